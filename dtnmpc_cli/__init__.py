@@ -1,0 +1,7 @@
+"""dtnmpc: discrete-time nonlinear MPC and feedback-linearisation control from a TOML plant file.
+
+The library's entry points are in :mod:`dtnmpc_cli.pipeline`; the command line
+is :mod:`dtnmpc_cli.cli`.
+"""
+
+__version__ = "0.1.0"

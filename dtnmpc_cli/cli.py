@@ -1,0 +1,169 @@
+"""The command line: a thin layer over :mod:`dtnmpc_cli.pipeline`.
+
+This is the only module that prints or imports typer. It parses the command
+line, calls one library function, renders the result, and translates our
+errors into messages and exit codes: 0 success, 1 a valid plant whose
+analysis or run fails, 2 bad input or a bad command line.
+"""
+
+from __future__ import annotations
+
+import enum
+import os
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.console import Console
+
+__all__ = ["app", "main"]
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    rich_markup_mode="rich",
+    help=("dtnmpc: discrete-time nonlinear MPC and feedback-linearisation control from one "
+          "plain TOML plant file.\n\n"
+          "Example: [bold]dtnmpc simulate plants/pendulum.toml --controller both[/]"),
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+stdout = Console(highlight=False, soft_wrap=False)
+stderr = Console(stderr=True, highlight=False)
+
+
+class Controller(str, enum.Enum):
+    dtnmpc = "dtnmpc"
+    flc = "flc"
+    both = "both"
+
+
+def _fail(message: str, code: int) -> "typer.Exit":
+    stderr.print(f"[bold red]error:[/] {message}", markup=True, highlight=False, soft_wrap=True)
+    return typer.Exit(code)
+
+
+def _run(fn):
+    """Call ``fn`` and translate our errors into messages and exit codes."""
+    from .errors import AnalysisError, DtnmpcError, SpecError
+    try:
+        return fn()
+    except SpecError as exc:
+        raise _fail(_escape(exc.format()), EXIT_BAD_INPUT) from None
+    except AnalysisError as exc:
+        raise _fail(_escape(str(exc)), EXIT_FAILED) from None
+    except DtnmpcError as exc:
+        raise _fail(_escape(str(exc)), EXIT_FAILED) from None
+    except KeyboardInterrupt:
+        raise _fail("interrupted", 130) from None
+    except (typer.Exit, typer.Abort, SystemExit):
+        raise
+    except Exception as exc:  # the edge: no traceback for users unless asked
+        if os.environ.get("DTNMPC_DEBUG"):
+            raise
+        raise _fail(f"internal error: {type(exc).__name__}: {_escape(str(exc))} "
+                    "(set DTNMPC_DEBUG=1 for a traceback, and please report it)", EXIT_FAILED) from None
+
+
+def _escape(text: str) -> str:
+    from rich.markup import escape
+    return escape(text)
+
+
+def _print_json(doc: dict) -> None:
+    from .report import dumps
+    sys.stdout.write(dumps(doc) + "\n")
+    sys.stdout.flush()
+
+
+def _warn(warnings) -> None:
+    for w in warnings:
+        stderr.print(f"[yellow]warning:[/] {_escape(w)}", soft_wrap=True)
+
+
+PLANT_ARG = typer.Argument(..., metavar="PLANT.toml", help="The plant file (TOML).",
+                           show_default=False)
+
+
+@app.command(epilog="Example: dtnmpc check plants/pendulum.toml   |   "
+                    "dtnmpc check plants/flexible_joint.toml --json")
+def check(plant: Path = PLANT_ARG,
+          json_out: bool = typer.Option(False, "--json", help="Print the JSON document only.")):
+    """Validate a plant file and analyse it symbolically.
+
+    Prints the Lie derivatives, relative degree, decoupling term and where it
+    vanishes, the Lie brackets, controllability and involutivity, the
+    feedback-linearising transformation and both controller designs with the
+    eigenvalues of each closed loop at the reference. Exits 1 when the plant
+    is valid but not controllable or its relative degree is not defined.
+    """
+    from .pipeline import check_plant
+
+    def go():
+        result = check_plant(plant)
+        if json_out:
+            _print_json(_report().check_json(result))
+            _warn(result.warnings)
+        else:
+            for part in _report().check_renderables(result):
+                stdout.print(part)
+        if result.failure is not None:
+            if json_out:
+                stderr.print(f"[red]failed:[/] {_escape(result.failure)}", soft_wrap=True)
+            raise typer.Exit(EXIT_FAILED)
+    _run(go)
+
+
+def _report():
+    from . import report
+    return report
+
+
+@app.command(epilog="Example: dtnmpc simulate plants/pendulum.toml --controller both --out results/")
+def simulate(plant: Path = PLANT_ARG,
+             controller: Controller = typer.Option(Controller.both, "--controller", "-c",
+                                                   help="Which controller(s) to run."),
+             t_final: Optional[float] = typer.Option(None, "--t-final", help="Override simulation.t_final, s."),
+             dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s (also enters T_hat)."),
+             integrator: Optional[str] = typer.Option(
+                 None, "--integrator", help="Override simulation.integrator: backward-euler, rk45 or radau."),
+             json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
+             out: Optional[Path] = typer.Option(None, "--out", help="Write trajectories (CSV) and metrics (CSV, JSON) here.")):
+    """Design the controllers and simulate them in closed loop.
+
+    Prints the metrics of each controller side by side. A run that ends
+    singular or diverged is reported with its status and message, and the
+    command exits 1.
+    """
+    from .errors import SpecError
+    from .pipeline import simulate_plant
+
+    def go():
+        if integrator is not None and integrator not in ("backward-euler", "rk45", "radau"):
+            raise SpecError(f"--integrator {integrator!r} is not one of backward-euler, rk45, radau")
+        result = simulate_plant(plant, controller.value, t_final=t_final, dt=dt, integrator=integrator)
+        rep = _report()
+        if json_out:
+            _print_json(rep.simulate_json(result))
+            _warn(result.warnings)
+        else:
+            for part in rep.simulate_renderables(result):
+                stdout.print(part)
+        if out is not None:
+            for path in rep.write_simulation_outputs(result, out):
+                stderr.print(f"wrote {path}")
+        if result.failed:
+            raise typer.Exit(EXIT_FAILED)
+    _run(go)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,71 @@
+"""Equilibria at the reference: f(x*) + g(x*) u* = 0 with h(x*) = w.
+
+Used for the offset-free steady-state input u_d of DT-NMPC (paper sec. 3.2)
+and for the local stability of the closed loops.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import sympy as sp
+from scipy import optimize
+
+from .numeric import compile_exprs
+from .symbolic import SymbolicPlant
+
+__all__ = ["find_equilibrium"]
+
+
+def find_equilibrium(plant: SymbolicPlant, w: float, parameter_values=None,
+                     tol: float = 1e-9) -> tuple[np.ndarray, float] | None:
+    """Solve f(x) + g(x) u = 0, h(x) = w for (x, u).
+
+    Several starting points are tried (x0, the origin, x0 with small
+    offsets); of the solutions found, the one nearest x0 is returned.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    w : float
+        The constant reference.
+    parameter_values : array of shape (m,), optional
+        Default: nominal.
+    tol : float
+        Largest residual accepted.
+
+    Returns
+    -------
+    (x_star, u_star) or None
+        x_star has shape (n,).
+    """
+    n = plant.n
+    u = sp.Symbol("u__eq", real=True)
+    exprs = list(plant.f + plant.g * u) + [plant.h]
+    fn = compile_exprs(list(plant.states) + [u] + list(plant.parameters), exprs, "math")
+    p = [float(v) for v in (plant.parameter_values if parameter_values is None else parameter_values)]
+
+    def residual(z):
+        try:
+            vals = fn(*z, *p)
+        except (ValueError, ZeroDivisionError, OverflowError):
+            return np.full(n + 1, 1e10)
+        r = np.array(vals, dtype=float)
+        r[-1] -= w
+        return np.where(np.isfinite(r), r, 1e10)
+
+    starts = [np.append(plant.x0, 0.0), np.zeros(n + 1)]
+    rng = np.random.default_rng(7)
+    starts += [np.append(plant.x0 + rng.normal(0, 0.5, n), 0.0) for _ in range(4)]
+    best = None
+    for z0 in starts:
+        with np.errstate(all="ignore"):
+            sol = optimize.root(residual, z0, method="hybr", tol=1e-13)
+        if not np.all(np.isfinite(sol.x)):
+            continue
+        if np.max(np.abs(residual(sol.x))) <= tol * (1 + abs(w)):
+            dist = np.linalg.norm(sol.x[:n] - plant.x0)
+            if best is None or dist < best[0] - 1e-12:
+                best = (dist, sol.x)
+    if best is None:
+        return None
+    return best[1][:n].copy(), float(best[1][n])

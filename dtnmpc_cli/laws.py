@@ -1,0 +1,359 @@
+"""Controller synthesis: the DT-NMPC law (20) and the FLC law (5), compiled.
+
+Each law is built symbolically from the analysis, with the nominal parameters
+folded in, and compiled once to a function of fixed argument order
+
+    law(t, x_1, ..., x_n, xp_1, ..., xp_n, u_d) -> [u, v, decoupling]
+
+where ``xp`` is the state at the previous sample (used by the paper's discrete
+Lie derivatives; ignored otherwise), ``u_d`` the steady-state input and ``v``
+the FLC's virtual input (NaN for DT-NMPC).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import sympy as sp
+from scipy import signal
+
+from .analysis import Analysis, lie_derivative
+from .errors import AnalysisError, SpecError
+from .numeric import compile_exprs
+from .symbolic import TIME, SymbolicPlant, flc_gain_values, flc_pole_values
+
+__all__ = [
+    "BESSEL_POLES_1S", "bessel_poles", "gains_from_poles", "prediction_weights",
+    "weighting_matrix", "discrete_lie_derivatives", "CompiledLaw", "design_dtnmpc", "design_flc",
+]
+
+#: Bessel poles normalised for a 1 s (1 % band) settling time, Franklin, Powell &
+#: Emami-Naeini, "Feedback Control of Dynamic Systems", table of Bessel poles.
+BESSEL_POLES_1S = {
+    1: [-4.6200],
+    2: [-4.0530 + 2.3400j, -4.0530 - 2.3400j],
+    3: [-5.0093, -3.9668 + 3.7845j, -3.9668 - 3.7845j],
+    4: [-4.0156 + 5.0723j, -4.0156 - 5.0723j, -5.5281 + 1.6553j, -5.5281 - 1.6553j],
+    5: [-6.4480, -4.1104 + 6.3142j, -4.1104 - 6.3142j, -5.9268 + 3.0813j, -5.9268 - 3.0813j],
+    6: [-4.2169 + 7.5300j, -4.2169 - 7.5300j, -6.3613 + 4.4018j, -6.3613 - 4.4018j,
+        -7.1205 + 1.4540j, -7.1205 - 1.4540j],
+}
+
+
+def derived_bessel_poles_1s(order: int) -> np.ndarray:
+    """Bessel poles for a 1 s settling time, derived from scipy.signal.bessel.
+
+    The delay-normalised poles are scaled by the 1 %-band settling time of
+    their own unit-step response, which is how the table values arise (they
+    agree with it to 0.5 %).
+
+    Parameters
+    ----------
+    order : int
+
+    Returns
+    -------
+    numpy.ndarray of complex, shape (order,)
+    """
+    _, p, _ = signal.bessel(order, 1.0, analog=True, output="zpk", norm="delay")
+    den = np.real(np.poly(p))
+    t = np.linspace(0.0, 10.0 + 2.0 * order, 40001)
+    _, y = signal.step((np.array([den[-1]]), den), T=t)
+    outside = np.nonzero(np.abs(y - 1.0) > 0.01)[0]
+    ts = t[outside[-1] + 1]
+    return np.asarray(p) * ts
+
+
+def bessel_poles(order: int, settling_time: float) -> np.ndarray:
+    """Bessel poles for a given settling time: the 1 s set divided by ``settling_time``.
+
+    Parameters
+    ----------
+    order : int
+        Number of poles (the relative degree).
+    settling_time : float
+        Desired settling time, s.
+
+    Returns
+    -------
+    numpy.ndarray of complex, shape (order,)
+    """
+    if order in BESSEL_POLES_1S:
+        base = np.array(BESSEL_POLES_1S[order], dtype=complex)
+    else:
+        base = derived_bessel_poles_1s(order)
+    return base / settling_time
+
+
+def gains_from_poles(poles) -> np.ndarray:
+    """Ackermann's formula on a chain of integrators.
+
+    For z' = A z + B v with A the shift (chain of integrators) and
+    v = -K z, Ackermann's formula gives K = the coefficients of the desired
+    characteristic polynomial s^n + k_(n-1) s^(n-1) + ... + k_0.
+
+    Parameters
+    ----------
+    poles : sequence of complex, length n
+        Closed in complex conjugation.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n,)
+        [k_0, k_1, ..., k_(n-1)].
+    """
+    poles = np.asarray(poles, dtype=complex)
+    coeffs = np.poly(poles)
+    if np.max(np.abs(coeffs.imag)) > 1e-9 * max(1.0, np.max(np.abs(coeffs.real))):
+        raise AnalysisError("the poles are not closed under complex conjugation; "
+                            "give complex poles in pairs such as '-4+4.59j', '-4-4.59j'")
+    return coeffs.real[1:][::-1].copy()
+
+
+def prediction_weights(tau: float, rho: int) -> np.ndarray:
+    """T_y = [1, tau, tau^2/2!, ..., tau^rho/rho!] (eq. 9).
+
+    Returns
+    -------
+    numpy.ndarray, shape (rho + 1,)
+    """
+    return np.array([tau ** i / math.factorial(i) for i in range(rho + 1)])
+
+
+def weighting_matrix(tau: float, rho: int, kh: int, dt: float) -> np.ndarray:
+    """T_hat = (k_h dt) T_y T_y^T (eqs. 16-17; dt as the paper's printed matrices imply).
+
+    Returns
+    -------
+    numpy.ndarray, shape (rho + 1, rho + 1)
+    """
+    ty = prediction_weights(tau, rho)
+    return kh * dt * np.outer(ty, ty)
+
+
+def _backward_partial(phi: sp.Expr, s: sp.Symbol, sp_prev: sp.Symbol) -> sp.Expr:
+    """The paper's backward difference in space, falling back to the exact partial."""
+    exact = sp.diff(phi, s)
+    if not exact.has(s):
+        return exact  # phi is linear in s: the difference quotient equals the partial
+    delta = s - sp_prev
+    quotient = (phi - phi.subs(s, sp_prev)) / delta
+    return sp.Piecewise((quotient, sp.Abs(delta) > 1e-8 * (1 + sp.Abs(s))), (exact, True))
+
+
+def discrete_lie_derivatives(plant: SymbolicPlant, exact: tuple, previous) -> list[sp.Expr]:
+    """The paper's discrete Lie derivatives (sec. 3.2, "backward scheme in space").
+
+    L_f^k h is formed from the exact L_f^(k-1) h whose partial derivatives are
+    replaced by backward differences between the current and the previous
+    sample, (phi(x^k) - phi(x^k with x_j = x_j^(k-1))) / (x_j^k - x_j^(k-1)),
+    with the exact partial when the state has not moved.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    exact : sequence of sympy.Expr
+        h, L_f h, ..., L_f^rho h (exact), nominal parameters substituted.
+    previous : sequence of sympy.Symbol, length n
+        Symbols of the previous sample's states.
+
+    Returns
+    -------
+    list of sympy.Expr
+        h, L_f h, ..., L_f^rho h with backward differences.
+    """
+    f = plant.f.subs(plant.nominal_substitutions())
+    out = [exact[0]]
+    for k in range(1, len(exact)):
+        phi = exact[k - 1]
+        out.append(sum((_backward_partial(phi, s, p) * f[j]
+                        for j, (s, p) in enumerate(zip(plant.states, previous))), sp.Integer(0)))
+    return out
+
+
+@dataclass(eq=False)
+class CompiledLaw:
+    """A synthesised controller.
+
+    Attributes
+    ----------
+    name : {"dtnmpc", "flc"}
+    relative_degree : int
+    expressions : list of sympy.Expr
+        [u, v, decoupling] in t, x, xp and u_d (nominal parameters folded in).
+    args : list of sympy.Symbol
+        (t, x_1..x_n, xp_1..xp_n, u_d).
+    u_d : float
+        Steady-state input of the reference equilibrium (0 when not used).
+    details : dict
+        Printable design data: T_y, T_hat, R, H at x0, gains, poles.
+    warnings : list of str
+    """
+
+    name: str
+    relative_degree: int
+    expressions: list
+    args: list
+    u_d: float
+    details: dict
+    warnings: list = field(default_factory=list)
+    _compiled: dict = field(default_factory=dict, repr=False)
+
+    def function(self, module: str = "math") -> Callable:
+        """The compiled law, ``fn(t, *x, *xp, u_d) -> [u, v, decoupling]``."""
+        if module not in self._compiled:
+            self._compiled[module] = compile_exprs(self.args, self.expressions, module)
+        return self._compiled[module]
+
+    def evaluate(self, t: float, x, xprev=None) -> tuple[float, float, float]:
+        """u, v and the decoupling term at one state (previous state defaults to x)."""
+        xprev = x if xprev is None else xprev
+        u, v, dec = self.function("math")(float(t), *map(float, x), *map(float, xprev), self.u_d)
+        return float(u), float(v), float(dec)
+
+
+def _reference_derivatives(plant: SymbolicPlant, rho: int) -> list[sp.Expr]:
+    """[w, w', ..., w^(rho)] with nominal parameters substituted."""
+    w = plant.reference.subs(plant.nominal_substitutions())
+    return [sp.diff(w, TIME, i) if i else w for i in range(rho + 1)]
+
+
+def _symbols(plant: SymbolicPlant):
+    prev = [sp.Symbol(f"{s.name}__prev", real=True) for s in plant.states]
+    ud = sp.Symbol("u_d__", real=True)
+    return prev, ud, [TIME, *plant.states, *prev, ud]
+
+
+def design_dtnmpc(analysis: Analysis, dt: float | None = None,
+                  u_d: float | None = None) -> CompiledLaw:
+    """Synthesise the DT-NMPC law (20).
+
+    u = u_d - (H^T T_hat H + lambda R)^(-1) H^T T_hat (M + H u_d), with
+    T_hat = k_h dt T_y T_y^T, R = k_h R_bar, H = [0, ..., 0, L_g L_f^(rho-1) h],
+    M = [h - w, L_f h - w', ..., L_f^rho h - w^(rho)]. For a scalar input the
+    inverse is a division, written out below.
+
+    Parameters
+    ----------
+    analysis : Analysis
+    dt : float, optional
+        Sampling time (default: the plant file's).
+    u_d : float, optional
+        Steady-state input; by default found from the reference equilibrium.
+
+    Returns
+    -------
+    CompiledLaw
+    """
+    plant = analysis.plant
+    tuning = plant.spec.controllers.dtnmpc
+    if tuning is None:
+        raise AnalysisError("the plant file has no [controllers.dtnmpc] table")
+    rho = _require_rho(analysis)
+    dt = float(plant.spec.simulation.dt if dt is None else dt)
+    subs = plant.nominal_substitutions()
+    prev, ud_sym, args = _symbols(plant)
+    exact = [e.subs(subs) for e in analysis.lie_derivatives]
+    lie = discrete_lie_derivatives(plant, exact, prev) if tuning.lie == "discrete" else exact
+    dec = analysis.decoupling_term.subs(subs)
+    w = _reference_derivatives(plant, rho)
+    ty = prediction_weights(float(tuning.Ty), rho)
+    kh, rbar, lam = int(tuning.kh), float(tuning.Rbar), float(tuning.lambda_)
+    c1 = kh * dt
+    lam_r = lam * kh * rbar
+    a_r = float(ty[rho])
+    s = sum((float(ty[i]) * (lie[i] - w[i]) for i in range(rho + 1)), sp.Integer(0))
+    u = ud_sym - c1 * a_r * dec * (s + a_r * dec * ud_sym) / (c1 * a_r ** 2 * dec ** 2 + lam_r)
+    warnings = []
+    if u_d is None:
+        u_d, warn = _steady_state_input(plant, enabled=tuning.offset_free)
+        if warn:
+            warnings.append(warn)
+    t_hat = weighting_matrix(float(tuning.Ty), rho, kh, dt)
+    dec_x0 = analysis.decoupling_at_x0
+    details = {
+        "T_y": ty.tolist(), "T_hat": t_hat.tolist(), "R": kh * rbar, "lambda": lam,
+        "H_at_x0": [0.0] * rho + [dec_x0], "u_d": u_d, "lie": tuning.lie, "dt": dt,
+    }
+    return CompiledLaw("dtnmpc", rho, [u, sp.nan, dec], args, float(u_d), details, warnings)
+
+
+def flc_gains(analysis: Analysis) -> tuple[np.ndarray, np.ndarray | None]:
+    """The FLC gains [k_0 .. k_(rho-1)] and the poles they place (None for given gains)."""
+    plant = analysis.plant
+    rho = _require_rho(analysis)
+    flc = plant.spec.controllers.flc
+    if flc.gains is not None:
+        gains = np.array(flc_gain_values(plant))
+        if len(gains) != rho:
+            raise SpecError(f"{len(gains)} gains given but the relative degree is {rho}; "
+                            f"give k_0 .. k_{rho - 1}", file=plant.file, key="controllers.flc.gains")
+        return gains, None
+    if flc.poles is not None:
+        poles = np.array(flc_pole_values(plant))
+        if len(poles) != rho:
+            raise SpecError(f"{len(poles)} poles given but the relative degree is {rho}; "
+                            f"give {rho} poles", file=plant.file, key="controllers.flc.poles")
+        try:
+            return gains_from_poles(poles), poles
+        except AnalysisError as exc:
+            raise SpecError(str(exc), file=plant.file, key="controllers.flc.poles") from None
+    else:
+        poles = bessel_poles(rho, float(flc.bessel_settling_time))
+    return gains_from_poles(poles), poles
+
+
+def design_flc(analysis: Analysis) -> CompiledLaw:
+    """Synthesise the feedback-linearising law (5).
+
+    u = (v - L_f^rho h) / (L_g L_f^(rho-1) h), v = w^(rho) - sum_i k_i (L_f^i h - w^(i)).
+
+    Returns
+    -------
+    CompiledLaw
+    """
+    plant = analysis.plant
+    if plant.spec.controllers.flc is None:
+        raise AnalysisError("the plant file has no [controllers.flc] table")
+    rho = _require_rho(analysis)
+    gains, poles = flc_gains(analysis)
+    subs = plant.nominal_substitutions()
+    _, _, args = _symbols(plant)
+    lie = [e.subs(subs) for e in analysis.lie_derivatives]
+    dec = analysis.decoupling_term.subs(subs)
+    w = _reference_derivatives(plant, rho)
+    v = w[rho] - sum((float(gains[i]) * (lie[i] - w[i]) for i in range(rho)), sp.Integer(0))
+    u = (v - lie[rho]) / dec
+    warnings = []
+    if poles is None:
+        poles = np.roots(np.concatenate([[1.0], gains[::-1]]))
+    if np.any(np.real(poles) >= 0):
+        warnings.append("FLC: a pole of the error dynamics has a non-negative real part: "
+                        + ", ".join(f"{p:.4g}" for p in poles))
+    details = {"gains": gains.tolist(),
+               "poles": [[float(p.real), float(p.imag)] for p in np.asarray(poles, dtype=complex)]}
+    return CompiledLaw("flc", rho, [u, v, dec], args, 0.0, details, warnings)
+
+
+def _require_rho(analysis: Analysis) -> int:
+    if analysis.relative_degree is None:
+        raise AnalysisError(analysis.failure or "the relative degree is not defined")
+    return analysis.relative_degree
+
+
+def _steady_state_input(plant: SymbolicPlant, enabled: bool = True) -> tuple[float, str | None]:
+    if not enabled:
+        return 0.0, None
+    if not plant.reference_is_constant:
+        return 0.0, ("DT-NMPC: the reference varies in time, so the steady-state input u_d is "
+                     "set to 0 (the paper's fallback); expect some tracking error")
+    from .equilibrium import find_equilibrium
+    w = float(plant.reference.subs(plant.nominal_substitutions()))
+    eq = find_equilibrium(plant, w)
+    if eq is None:
+        return 0.0, (f"DT-NMPC: no equilibrium with h(x) = {w:g} was found, so the steady-state "
+                     "input u_d is set to 0; expect an offset")
+    return float(eq[1]), None

@@ -1,0 +1,42 @@
+"""The one place that turns sympy expressions into fast numeric callables.
+
+Expressions are compiled once, with common-subexpression elimination, by
+``sympy.lambdify``: to scalar ``math`` code for the single-run simulator and
+to ``numpy`` code for the batch simulator. The argument order is fixed by the
+caller and documented where each function is built. sympy never runs inside a
+simulation loop.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import sympy as sp
+
+__all__ = ["compile_exprs"]
+
+
+def compile_exprs(args: Sequence[sp.Symbol], exprs: Sequence[sp.Expr],
+                  module: str = "math") -> Callable:
+    """Compile expressions to one function returning a list of values.
+
+    Parameters
+    ----------
+    args : sequence of sympy.Symbol
+        The positional arguments, in order.
+    exprs : sequence of sympy.Expr
+        The outputs.
+    module : {"math", "numpy"}
+        ``math`` for float arguments, ``numpy`` for array arguments
+        (constant outputs then come back as Python numbers; broadcast them).
+
+    Returns
+    -------
+    callable
+        ``fn(*args) -> list`` of ``len(exprs)`` values.
+    """
+    if module not in ("math", "numpy"):
+        raise ValueError(f"module must be 'math' or 'numpy', not {module!r}")
+    exprs = [sp.sympify(e) for e in exprs]
+    fn = sp.lambdify(list(args), list(exprs), modules=module, cse=True, dummify=True)
+    return fn

@@ -1,0 +1,303 @@
+"""Reports: JSON documents, rich renderables and CSV text. Nothing here prints.
+
+The JSON shapes are the contract's (``check --json``, ``simulate --json``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+import sympy as sp
+from rich.console import Group
+from rich.panel import Panel
+from rich.table import Table
+from rich.text import Text
+
+from .files import atomic_write_text, ensure_dir
+from .metrics import METRIC_NAMES
+from .pipeline import CheckResult, RunResult, SimulationResult
+from .simulate import Trajectory
+
+__all__ = ["check_json", "simulate_json", "check_renderables", "simulate_renderables",
+           "trajectory_csv", "metrics_csv", "write_simulation_outputs", "dumps", "METRIC_LABELS"]
+
+METRIC_LABELS = {
+    "settling_time_s": "settling time (2 %), s",
+    "overshoot_pct": "overshoot, %",
+    "u_max_abs": "max |u|",
+    "rise_time_s": "rise time 10-90 %, s",
+    "iae": "IAE",
+    "ise": "ISE",
+    "effort": "effort (int u^2 dt)",
+    "steady_state_error": "steady-state error",
+    "v_max_abs": "max |v| (FLC)",
+}
+
+
+def _num(v):
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _complex_list(values) -> list:
+    return [[_num(z.real), _num(z.imag)] for z in values]
+
+
+def dumps(doc: dict) -> str:
+    """JSON text of a report document (NaN never appears: it becomes null)."""
+    return json.dumps(doc, indent=2, allow_nan=False)
+
+
+def _stability_json(st) -> dict:
+    return {"controller": st.controller,
+            "equilibrium": None if st.equilibrium is None else [_num(v) for v in st.equilibrium],
+            "eigenvalues": None if st.eigenvalues is None else _complex_list(st.eigenvalues),
+            "stable": st.stable, "note": st.note}
+
+
+def _law_json(law) -> dict:
+    d = {k: v for k, v in law.details.items()}
+    return json.loads(json.dumps(d, default=float))
+
+
+def check_json(result: CheckResult) -> dict:
+    """The ``check --json`` document."""
+    a = result.analysis
+    p = result.plant
+    return {
+        "plant": p.name,
+        "file": p.file,
+        "states": list(p.state_names),
+        "input": p.input_name,
+        "output": p.output_name,
+        "relative_degree": a.relative_degree,
+        "controllable": a.controllable,
+        "involutive": a.involutive,
+        "input_state_linearizable": a.input_state_linearizable,
+        "lie_derivatives": [str(e) for e in a.lie_derivatives],
+        "decoupling": None if a.decoupling_term is None else str(a.decoupling_term),
+        "decoupling_at_x0": _num(a.decoupling_at_x0),
+        "singular_set": list(a.singular_set),
+        "brackets": [[str(e) for e in b] for b in a.brackets],
+        "controllability_rank": a.controllability_rank,
+        "controllability_rank_symbolic": a.controllability_rank_symbolic,
+        "controllability_determinant": (None if a.controllability_determinant is None
+                                        else str(a.controllability_determinant)),
+        "transformation": None if a.transformation is None else [str(e) for e in a.transformation],
+        "alpha": None if a.alpha is None else str(a.alpha),
+        "beta": None if a.beta is None else str(a.beta),
+        "controllers": {name: _law_json(law) for name, law in result.laws.items()},
+        "stability": [_stability_json(s) for s in result.stability],
+        "status": "ok" if result.failure is None else "failed",
+        "failure": result.failure,
+        "notes": list(a.notes),
+        "warnings": list(result.warnings),
+    }
+
+
+def _metrics_json(run: RunResult) -> dict:
+    d = run.metrics.as_dict(include_v=run.controller == "flc")
+    return {k: _num(v) for k, v in d.items()}
+
+
+def simulate_json(result: SimulationResult) -> dict:
+    """The ``simulate --json`` document."""
+    out = []
+    for run in result.runs:
+        item = {"controller": run.controller, "status": run.status}
+        if run.status != "ok":
+            item["message"] = run.message
+        item["metrics"] = _metrics_json(run)
+        item["u0"] = _num(run.trajectory.u[0]) if len(run.trajectory.u) else None
+        item["integrator"] = run.trajectory.integrator
+        item["dt"] = run.trajectory.dt
+        item["t_final"] = run.trajectory.t_final
+        item["stability"] = _stability_json(run.stability)
+        out.append(item)
+    return {"plant": result.plant.name, "results": out, "warnings": list(result.warnings)}
+
+
+def _yes(v) -> str:
+    return "[green]yes[/]" if v else "[red]no[/]"
+
+
+def check_renderables(result: CheckResult) -> list:
+    """Rich renderables of the ``check`` report: a summary table, then the derivations."""
+    a = result.analysis
+    p = result.plant
+    t = Table(title=f"dtnmpc check: {p.name}", show_header=False, title_justify="left")
+    t.add_column("item", style="bold")
+    t.add_column("value")
+    t.add_row("file", p.file)
+    t.add_row("states", ", ".join(p.state_names) + f"  (n = {p.n})")
+    t.add_row("input / output", f"{p.input_name} / y = {a.plant.h}")
+    t.add_row("relative degree", "not defined" if a.relative_degree is None else str(a.relative_degree))
+    t.add_row("decoupling L_g L_f^(rho-1) h", "-" if a.decoupling_term is None else
+              f"{a.decoupling_term}  (= {a.decoupling_at_x0:.6g} at x0)" if a.decoupling_at_x0 is not None
+              else str(a.decoupling_term))
+    t.add_row("vanishes where", "; ".join(a.singular_set) or "nowhere found")
+    t.add_row("controllable", f"{_yes(a.controllable)}  (rank {a.controllability_rank} of {p.n})")
+    t.add_row("involutive", _yes(a.involutive))
+    t.add_row("input-state linearisable", _yes(a.input_state_linearizable))
+    for st in result.stability:
+        if st.eigenvalues is None:
+            t.add_row(f"eigenvalues ({st.controller})", st.note)
+        else:
+            ev = ", ".join(_fmt_c(z) for z in st.eigenvalues)
+            t.add_row(f"eigenvalues ({st.controller})", ev + ("" if st.stable else "  [red](unstable)[/]"))
+    verdict = ("[green]OK: both laws can be designed[/]" if result.failure is None
+               else f"[red]FAILED: {result.failure}[/]")
+    t.add_row("verdict", verdict)
+    parts: list = [t]
+
+    d = Text()
+    d.append("Lie derivatives\n", style="bold")
+    for k, e in enumerate(a.lie_derivatives):
+        d.append(f"  L_f^{k} h = {e}\n" if k else f"  h = {e}\n")
+    for k, e in enumerate(a.lg_lie_derivatives):
+        d.append(f"  L_g L_f^{k} h = {e}\n")
+    d.append("Iterated Lie brackets (ad_f g = [f, g] = (dg/dx) f - (df/dx) g)\n", style="bold")
+    for k, b in enumerate(a.brackets):
+        name = "g" if k == 0 else ("ad_f g" if k == 1 else f"ad_f^{k} g")
+        d.append(f"  {name} = [{', '.join(str(e) for e in b)}]\n")
+    if a.controllability_determinant is not None:
+        d.append(f"  det[g, ..., ad_f^{p.n - 1} g] = {a.controllability_determinant}\n")
+    if a.transformation is not None:
+        d.append("Feedback linearisation (eqs. 5, 23-25)\n", style="bold")
+        d.append(f"  z = T(x) = [{', '.join(str(e) for e in a.transformation)}]\n")
+    if a.alpha is not None:
+        d.append(f"  alpha(x) = {a.alpha}\n  beta(x) = {a.beta}\n")
+    for name, law in result.laws.items():
+        det = law.details
+        if name == "dtnmpc":
+            d.append("DT-NMPC design (eqs. 9, 16-20)\n", style="bold")
+            d.append(f"  T_y = {_fmt_vec(det['T_y'])}\n")
+            d.append("  T_hat = k_h dt T_y T_y^T =\n")
+            for row in det["T_hat"]:
+                d.append(f"    {_fmt_vec(row)}\n")
+            d.append(f"  R = k_h R_bar = {det['R']:.6g}, lambda = {det['lambda']:.6g}, "
+                     f"H(x0) = {_fmt_vec(det['H_at_x0'])}, u_d = {det['u_d']:.6g}, "
+                     f"Lie derivatives: {det['lie']}\n")
+        else:
+            d.append("FLC design (eq. 5)\n", style="bold")
+            d.append(f"  gains k_0..k_(rho-1) = {_fmt_vec(det['gains'])}\n")
+            d.append("  poles = " + ", ".join(_fmt_c(complex(*z)) for z in det["poles"]) + "\n")
+    parts.append(Panel(d, title="derivations", title_align="left"))
+    notes = list(a.notes) + [f"[yellow]warning:[/] {w}" for w in result.warnings]
+    if notes:
+        parts.append(Text.from_markup("\n".join(f"- {n}" for n in notes)))
+    return parts
+
+
+def _fmt_vec(v) -> str:
+    return "[" + ", ".join(f"{float(x):.6g}" for x in v) + "]"
+
+
+def _fmt_c(z: complex) -> str:
+    if abs(z.imag) < 1e-12:
+        return f"{z.real:.4g}"
+    return f"{z.real:.4g}{'+' if z.imag >= 0 else '-'}{abs(z.imag):.4g}j"
+
+
+def _fmt_metric(v, key: str) -> str:
+    if v is None:
+        return "not settled" if key == "settling_time_s" else "-"
+    return f"{v:.4g}"
+
+
+def simulate_renderables(result: SimulationResult) -> list:
+    """A table with the controllers side by side, then failures and warnings."""
+    p = result.plant
+    t = Table(title=f"dtnmpc simulate: {p.name}", title_justify="left")
+    t.add_column("metric", style="bold")
+    for run in result.runs:
+        t.add_column(run.controller.upper() if run.controller == "flc" else "DT-NMPC", justify="right")
+    status_row = []
+    for run in result.runs:
+        status_row.append("[green]ok[/]" if run.status == "ok" else f"[red]{run.status}[/]")
+    t.add_row("status", *status_row)
+    unit_u = p.unit(p.input_name)
+    for key in METRIC_NAMES:
+        if key == "v_max_abs" and not any(r.controller == "flc" for r in result.runs):
+            continue
+        label = METRIC_LABELS[key]
+        if key == "u_max_abs" and unit_u:
+            label += f", {unit_u}"
+        cells = []
+        for run in result.runs:
+            val = getattr(run.metrics, key)
+            cells.append("-" if key == "v_max_abs" and run.controller != "flc" else _fmt_metric(val, key))
+        t.add_row(label, *cells)
+    t.add_row("u(0)", *[f"{r.trajectory.u[0]:.4g}" if len(r.trajectory.u) else "-" for r in result.runs])
+    t.add_row("eigenvalues at reference", *[
+        ", ".join(_fmt_c(z) for z in r.stability.eigenvalues) if r.stability.eigenvalues is not None
+        else "-" for r in result.runs])
+    run0 = result.runs[0].trajectory if result.runs else None
+    if run0 is not None:
+        t.caption = (f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s, integrator {run0.integrator}; "
+                     "settling band 2 % of |r - y0|")
+    parts: list = [t]
+    lines = [f"[red]{r.controller}: {r.status}[/]: {r.message}" for r in result.runs if r.status != "ok"]
+    lines += [f"[yellow]warning:[/] {w}" for w in result.warnings]
+    if lines:
+        parts.append(Text.from_markup("\n".join(lines)))
+    return parts
+
+
+def trajectory_csv(traj: Trajectory) -> str:
+    """CSV text: t, y, r, u, each state by name, and v for FLC."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    header = ["t", "y", "r", "u", *traj.state_names]
+    flc = traj.controller == "flc"
+    if flc:
+        header.append("v")
+    w.writerow(header)
+    for i in range(len(traj.t)):
+        row = [traj.t[i], traj.y[i], traj.r[i], traj.u[i], *traj.x[i]]
+        if flc:
+            row.append(traj.v[i])
+        w.writerow([_csv_num(v) for v in row])
+    return buf.getvalue()
+
+
+def _csv_num(v) -> str:
+    v = float(v)
+    return repr(v) if math.isfinite(v) else ""
+
+
+def metrics_csv(result: SimulationResult) -> str:
+    """CSV text, one row per controller: controller, status, then each metric."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["controller", "status", *METRIC_NAMES])
+    for run in result.runs:
+        d = run.metrics.as_dict()
+        w.writerow([run.controller, run.status, *["" if d[k] is None else repr(float(d[k]))
+                                                  for k in METRIC_NAMES]])
+    return buf.getvalue()
+
+
+def write_simulation_outputs(result: SimulationResult, out_dir, formats: Iterable[str] = ("csv", "json")
+                             ) -> list[Path]:
+    """Write trajectories (CSV) and metrics (CSV, JSON) into ``out_dir``; return the paths."""
+    out = ensure_dir(out_dir)
+    formats = set(formats)
+    paths = []
+    name = result.plant.name
+    if "csv" in formats:
+        for run in result.runs:
+            paths.append(atomic_write_text(out / f"{name}_{run.controller}_trajectory.csv",
+                                           trajectory_csv(run.trajectory)))
+        paths.append(atomic_write_text(out / f"{name}_metrics.csv", metrics_csv(result)))
+    if "json" in formats:
+        paths.append(atomic_write_text(out / f"{name}_metrics.json", dumps(simulate_json(result)) + "\n"))
+    return paths

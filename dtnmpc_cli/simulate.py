@@ -1,0 +1,410 @@
+"""The closed loop: sampling, zero-order hold, plant integrators.
+
+The controller samples the state every ``dt`` and holds its input until the
+next sample. The plant is integrated between samples by
+
+- ``backward-euler``: the paper's eq. (6), x_(k+1) = x_k + dt (f(x_(k+1)) +
+  g(x_(k+1)) u_k), solved by Newton's method with the analytic Jacobian;
+- ``rk45`` / ``radau``: scipy.integrate.solve_ivp with tight tolerances, for
+  checking the discretisation error of the former.
+
+A run that fails returns a :class:`Trajectory` with a status and the partial
+trajectory; it never raises.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+import sympy as sp
+
+from .laws import CompiledLaw
+from .numeric import compile_exprs
+from .spec import DisturbanceSpec
+from .symbolic import TIME, SymbolicPlant
+
+__all__ = ["Trajectory", "PlantKernels", "plant_kernels", "simulate", "disturbance_function",
+           "STATUS_OK", "FAILURE_STATUSES", "reference_samples", "solve_small"]
+
+STATUS_OK = "ok"
+#: Short failure words a run may end with.
+FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed", "domain_error")
+
+NEWTON_TOL = 1e-10
+NEWTON_MAXITER = 30
+
+
+@dataclass(eq=False)
+class Trajectory:
+    """One closed-loop run.
+
+    Attributes
+    ----------
+    controller : str
+    t : numpy.ndarray, shape (K + 1,)
+        Sample times (truncated at a failure).
+    x : numpy.ndarray, shape (K + 1, n)
+        States at the samples.
+    u : numpy.ndarray, shape (K + 1,)
+        Input applied from each sample to the next (after saturation); the
+        last entry is the law at the final sample, not applied.
+    y, r : numpy.ndarray, shape (K + 1,)
+        Output and reference.
+    v : numpy.ndarray, shape (K + 1,)
+        FLC virtual input (NaN for DT-NMPC).
+    status : str
+        "ok" or one of FAILURE_STATUSES.
+    message : str
+    state_names : tuple of str
+    dt : float
+    t_final : float
+        The requested end time.
+    """
+
+    controller: str
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    r: np.ndarray
+    v: np.ndarray
+    status: str
+    message: str
+    state_names: tuple
+    dt: float
+    t_final: float
+    integrator: str = "backward-euler"
+    warnings: list = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == STATUS_OK
+
+
+@dataclass(eq=False)
+class PlantKernels:
+    """Compiled plant functions; argument order (x_1..x_n, u, p_1..p_m).
+
+    Attributes
+    ----------
+    rhs : callable
+        -> [F_1 .. F_n], F = f + g u.
+    rhs_jac : callable
+        -> [F_1 .. F_n, dF_1/dx_1, dF_1/dx_2, ..., dF_n/dx_n] (row-major Jacobian).
+    output : callable
+        (x_1..x_n, p_1..p_m) -> [h].
+    """
+
+    n: int
+    rhs: Callable
+    rhs_jac: Callable
+    output: Callable
+
+
+def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
+    """Compile the plant's right-hand side, its Jacobian and its output."""
+    key = ("kernels", module)
+    if key in plant._cache:
+        return plant._cache[key]
+    u = sp.Symbol("u__in", real=True)
+    F = plant.f + plant.g * u
+    x = sp.Matrix(plant.states)
+    J = F.jacobian(x)
+    args = list(plant.states) + [u] + list(plant.parameters)
+    from .analysis import _clean
+    jac = [_clean(e) for e in J]
+    k = PlantKernels(
+        n=plant.n,
+        rhs=compile_exprs(args, list(F), module),
+        rhs_jac=compile_exprs(args, list(F) + jac, module),
+        output=compile_exprs(list(plant.states) + list(plant.parameters), [plant.h], module),
+    )
+    plant._cache[key] = k
+    return k
+
+
+def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: Sequence[str]):
+    """Build d(t) -> (input disturbance, state disturbances).
+
+    Returns
+    -------
+    callable or None
+        ``d(t) -> (du, [dx_1..dx_n])``; None when there are no disturbances.
+    """
+    if not disturbances:
+        return None
+    index = {name: i for i, name in enumerate(state_names)}
+    n = len(state_names)
+    items = [(d.target, d.shape, float(d.amplitude), float(d.start),
+              math.inf if d.stop is None else float(d.stop),
+              float(d.frequency_hz or 0.0)) for d in disturbances]
+
+    def d(t: float):
+        du = 0.0
+        dx = [0.0] * n
+        for target, shape, amp, start, stop, freq in items:
+            if not (start <= t < stop):
+                continue
+            val = amp * math.sin(2 * math.pi * freq * (t - start)) if shape == "sine" else amp
+            if target == "input":
+                du += val
+            else:
+                dx[index[target]] += val
+        return du, dx
+
+    return d
+
+
+def reference_samples(plant: SymbolicPlant, t: np.ndarray) -> np.ndarray:
+    """w(t) at the given times, shape like ``t``."""
+    w = plant.reference.subs(plant.nominal_substitutions())
+    if not w.has(TIME):
+        return np.full_like(t, float(w), dtype=float)
+    fn = sp.lambdify([TIME], w, modules="numpy")
+    return np.asarray(fn(t), dtype=float) * np.ones_like(t)
+
+
+def solve_small(J, r):
+    """Solve J dx = r for small n (floats or numpy arrays elementwise).
+
+    Parameters
+    ----------
+    J : list of lists, shape (n, n)
+    r : list, length n
+
+    Returns
+    -------
+    list, length n
+    """
+    n = len(r)
+    if n == 1:
+        return [r[0] / J[0][0]]
+    if n == 2:
+        det = J[0][0] * J[1][1] - J[0][1] * J[1][0]
+        return [(r[0] * J[1][1] - J[0][1] * r[1]) / det, (J[0][0] * r[1] - J[1][0] * r[0]) / det]
+    if n == 3:
+        a, b, c = J
+        c0 = b[1] * c[2] - b[2] * c[1]
+        c1 = b[2] * c[0] - b[0] * c[2]
+        c2 = b[0] * c[1] - b[1] * c[0]
+        det = a[0] * c0 + a[1] * c1 + a[2] * c2
+        x0 = (r[0] * c0 + a[1] * (b[2] * r[2] - r[1] * c[2]) + a[2] * (r[1] * c[1] - b[1] * r[2])) / det
+        x1 = (a[0] * (r[1] * c[2] - b[2] * r[2]) + r[0] * c1 + a[2] * (b[0] * r[2] - r[1] * c[0])) / det
+        x2 = (a[0] * (b[1] * r[2] - r[1] * c[1]) + a[1] * (r[1] * c[0] - b[0] * r[2]) + r[0] * c2) / det
+        return [x0, x1, x2]
+    if isinstance(r[0], np.ndarray):
+        A = np.stack([np.stack(row, axis=-1) for row in J], axis=-2)
+        b = np.stack(r, axis=-1)
+        return list(np.moveaxis(np.linalg.solve(A, b[..., None])[..., 0], -1, 0))
+    sol = np.linalg.solve(np.array(J, dtype=float), np.array(r, dtype=float))
+    return [float(v) for v in sol]
+
+
+def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = None,
+             dt: float | None = None, integrator: str | None = None,
+             parameter_values: Sequence[float] | None = None,
+             x0: Sequence[float] | None = None) -> Trajectory:
+    """Simulate one closed loop.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    law : CompiledLaw
+        Designed for the same plant (its model: nominal parameters).
+    t_final, dt : float, optional
+        Override the plant file.
+    integrator : {"backward-euler", "rk45", "radau"}, optional
+    parameter_values : array of shape (m,), optional
+        Parameters of the simulated plant (default: the file's plant parameters).
+    x0 : array of shape (n,), optional
+
+    Returns
+    -------
+    Trajectory
+    """
+    sim = plant.spec.simulation
+    dt = float(sim.dt if dt is None else dt)
+    t_final = float(sim.t_final if t_final is None else t_final)
+    integrator = integrator or sim.integrator
+    steps = int(round(t_final / dt))
+    if steps < 1:
+        steps = 1
+    n = plant.n
+    p = [float(v) for v in (plant.plant_parameter_values if parameter_values is None else parameter_values)]
+    x = [float(v) for v in (plant.x0 if x0 is None else x0)]
+    kern = plant_kernels(plant, "math")
+    law_fn = law.function("math")
+    dist = disturbance_function(sim.disturbances, plant.state_names)
+    u_lo = -math.inf if plant.u_min is None else plant.u_min
+    u_hi = math.inf if plant.u_max is None else plant.u_max
+    limit = float(sim.divergence_limit)
+    u_d = law.u_d
+
+    ts = np.empty(steps + 1)
+    xs = np.empty((steps + 1, n))
+    us = np.empty(steps + 1)
+    vs = np.empty(steps + 1)
+    status, message = STATUS_OK, ""
+    xprev = x
+    dec0 = None
+    last = steps
+    ode = None
+    if integrator != "backward-euler":
+        ode = _ode_stepper(kern, p, dist, integrator)
+    xs_list = []  # filled on the fly for speed, copied into xs at the end
+    us_list = []
+    vs_list = []
+    k = 0
+    x_older = x
+    for k in range(steps + 1):
+        t = k * dt
+        try:
+            u, v, dec = law_fn(t, *x, *xprev, u_d)
+        except (ZeroDivisionError, ValueError, OverflowError) as exc:
+            u = v = math.nan
+            dec = _safe_dec(law_fn, t, x, xprev, u_d)
+            if dec is None or dec != 0.0:
+                status, message = "domain_error", (f"the {law.name} law cannot be evaluated at "
+                                                   f"t = {t:.4g} s, x = {_fmt(x)}: {exc}")
+                xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
+                last = k
+                break
+        if dec0 is None:
+            dec0 = abs(dec) or 1.0
+        if abs(dec) <= 1e-9 * dec0:
+            status = "singular"
+            message = (f"the decoupling term L_g L_f^{law.relative_degree - 1} h vanished at "
+                       f"t = {t:.4g} s, x = {_fmt(x)}: the relative degree is not defined there")
+            xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
+            last = k
+            break
+        if u < u_lo:
+            u = u_lo
+        elif u > u_hi:
+            u = u_hi
+        xs_list.append(x)
+        us_list.append(u)
+        vs_list.append(v)
+        if k == steps:
+            break
+        t_next = t + dt
+        try:
+            if ode is None:
+                du, dx = dist(t_next) if dist is not None else (0.0, None)
+                z, err = _backward_euler(kern, x, x_older, u + du, dx, p, dt, n)
+            else:
+                z, err = ode(t, t_next, x, u)
+        except (ZeroDivisionError, ValueError, OverflowError) as exc:
+            z, err = None, f"domain_error:the plant cannot be evaluated near x = {_fmt(x)}: {exc}"
+        if err is not None:
+            word, _, text = err.partition(":")
+            status, message = word, f"at t = {t_next:.4g} s: {text}"
+            last = k
+            break
+        bad = False
+        for zi in z:
+            if not (abs(zi) <= limit):  # also catches NaN
+                bad = True
+                break
+        if bad:
+            status = "diverged"
+            message = (f"the state left |x| <= {limit:g} (divergence_limit) at t = {t_next:.4g} s: "
+                       f"x = {_fmt(z)}")
+            xs_list.append(z); us_list.append(math.nan); vs_list.append(math.nan)
+            last = k + 1
+            break
+        x_older = x
+        xprev, x = x, z
+    count = len(xs_list)
+    ts = np.arange(count) * dt
+    xs = np.array(xs_list, dtype=float).reshape(count, n)
+    us = np.array(us_list, dtype=float)
+    vs = np.array(vs_list, dtype=float)
+    ys = _outputs(kern, xs, p)
+    rs = reference_samples(plant, ts)
+    return Trajectory(controller=law.name, t=ts, x=xs, u=us, y=ys, r=rs, v=vs, status=status,
+                      message=message, state_names=plant.state_names, dt=dt, t_final=t_final,
+                      integrator=integrator, warnings=list(law.warnings))
+
+
+def _outputs(kern: PlantKernels, xs: np.ndarray, p) -> np.ndarray:
+    out = np.empty(len(xs))
+    for i, row in enumerate(xs):
+        try:
+            out[i] = kern.output(*row, *p)[0]
+        except (ValueError, ZeroDivisionError, OverflowError):
+            out[i] = math.nan
+    return out
+
+
+def _safe_dec(law_fn, t, x, xprev, u_d):
+    # the decoupling term alone, when the law itself raised (a division by it)
+    try:
+        return float(law_fn(t, *x, *xprev, 0.0)[2])
+    except (ZeroDivisionError, ValueError, OverflowError):
+        return None
+
+
+def _fmt(x) -> str:
+    return "[" + ", ".join(f"{v:.4g}" for v in x) + "]"
+
+
+def _backward_euler(kern: PlantKernels, x, x_older, u, dx, p, dt, n):
+    """One step of eq. (6) by Newton's method. Returns (state, error or None)."""
+    rhs_jac = kern.rhs_jac
+    # predictor: linear extrapolation from the last two samples
+    z = [2.0 * a - b for a, b in zip(x, x_older)]
+    for _ in range(NEWTON_MAXITER):
+        out = rhs_jac(*z, u, *p)
+        if dx is None:
+            r = [z[i] - x[i] - dt * out[i] for i in range(n)]
+        else:
+            r = [z[i] - x[i] - dt * (out[i] + dx[i]) for i in range(n)]
+        J = [[(1.0 if i == j else 0.0) - dt * out[n + i * n + j] for j in range(n)] for i in range(n)]
+        step = solve_small(J, r)
+        size = 0.0
+        scale = 1.0
+        for i in range(n):
+            z[i] -= step[i]
+            a = abs(step[i])
+            if a > size:
+                size = a
+            b = abs(z[i])
+            if b > scale:
+                scale = b
+        if size <= NEWTON_TOL * scale:
+            return z, None
+        if not math.isfinite(size):
+            break
+    return None, (f"newton_failed:Newton's method for the backward-Euler step did not converge "
+                  f"from x = {_fmt(x)} (try a smaller dt, or integrator = 'radau')")
+
+
+def _ode_stepper(kern: PlantKernels, p, dist, method: str):
+    from scipy.integrate import solve_ivp
+    n = kern.n
+    meth = "RK45" if method == "rk45" else "Radau"
+
+    def step(t0, t1, x, u):
+        def fun(t, z):
+            if dist is not None:
+                du, dx = dist(t)
+                vals = kern.rhs(*z, u + du, *p)
+                return [vals[i] + dx[i] for i in range(n)]
+            return kern.rhs(*z, u, *p)
+
+        def jac(t, z):
+            du = dist(t)[0] if dist is not None else 0.0
+            out = kern.rhs_jac(*z, u + du, *p)
+            return np.array(out[n:], dtype=float).reshape(n, n)
+
+        kw = {"jac": jac} if meth == "Radau" else {}
+        sol = solve_ivp(fun, (t0, t1), x, method=meth, rtol=1e-9, atol=1e-11, **kw)
+        if not sol.success:
+            return None, f"integrator_failed:solve_ivp ({meth}) failed: {sol.message}"
+        return [float(v) for v in sol.y[:, -1]], None
+
+    return step

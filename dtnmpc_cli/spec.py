@@ -1,0 +1,274 @@
+"""Pydantic models of a plant file.
+
+The models check the *shape* of a plant file: key names (``extra="forbid"``,
+so a typo is an error that names it), types, ranges and cross-field rules.
+Expressions stay text here; :mod:`dtnmpc_cli.symbolic` parses them, because
+what a name means depends on the declarations around it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal, Optional, Union
+
+from pydantic import (BaseModel, ConfigDict, Field, StrictFloat, StrictInt, StrictStr,
+                      field_validator, model_validator)
+
+from .errors import SpecError
+from .expressions import check_identifier
+
+__all__ = [
+    "ExprValue", "ModelSpec", "SimulationSpec", "DisturbanceSpec", "DtnmpcTuning",
+    "FlcTuning", "ControllersSpec", "MonteCarloSpec", "PlantSpec", "check_cross_fields",
+]
+
+#: A number, or an expression as a string.
+ExprValue = Union[StrictInt, StrictFloat, StrictStr]
+
+
+def _finite(v: float, what: str = "value") -> float:
+    if not math.isfinite(v):
+        raise ValueError(f"the {what} must be a finite number, not {v!r}")
+    return v
+
+
+PositiveFinite = Annotated[Union[StrictFloat, StrictInt], Field(gt=0)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=False)
+
+
+class ModelSpec(_Strict):
+    """The ``[model]`` table: x' = f(x) + g(x) u, y = h(x) (paper eq. 1)."""
+
+    states: list[StrictStr] = Field(min_length=1, max_length=12,
+                                    description="ordered state names, x_1 ... x_n")
+    input: StrictStr = Field(description="the input name, u")
+    f: list[ExprValue] = Field(description="drift vector field f(x), one entry per state")
+    g: list[ExprValue] = Field(description="input vector field g(x), one entry per state")
+    h: ExprValue = Field(description="the output y = h(x)")
+    output: StrictStr = Field("y", description="a name for the output, used in tables and plots")
+    units: dict[StrictStr, StrictStr] = Field(
+        default_factory=dict, description="units of states, the input and the output (key 'y' or the output name)")
+
+    @field_validator("states")
+    @classmethod
+    def _states(cls, v: list[str]) -> list[str]:
+        for name in v:
+            check_identifier(name)
+        if len(set(v)) != len(v):
+            dup = sorted({s for s in v if v.count(s) > 1})
+            raise ValueError(f"state names must be unique; repeated: {', '.join(dup)}")
+        return v
+
+    @field_validator("input")
+    @classmethod
+    def _input(cls, v: str) -> str:
+        return check_identifier(v)
+
+    @field_validator("units")
+    @classmethod
+    def _units(cls, v: dict[str, str]) -> dict[str, str]:
+        for key, unit in v.items():
+            if len(unit) > 40 or not unit.isprintable():
+                raise ValueError(f"the unit of {key!r} must be short printable text")
+        return v
+
+
+class DisturbanceSpec(_Strict):
+    """One disturbance: added to the input, or to one state's derivative."""
+
+    target: StrictStr = Field(description="'input' or a state name")
+    shape: Literal["step", "pulse", "sine"] = "step"
+    amplitude: Union[StrictFloat, StrictInt]
+    start: Union[StrictFloat, StrictInt] = Field(0.0, ge=0)
+    stop: Optional[Union[StrictFloat, StrictInt]] = None
+    frequency_hz: Optional[PositiveFinite] = None
+
+    @model_validator(mode="after")
+    def _window(self) -> "DisturbanceSpec":
+        _finite(float(self.amplitude), "amplitude")
+        _finite(float(self.start), "start")
+        if self.stop is not None:
+            _finite(float(self.stop), "stop")
+            if self.stop <= self.start:
+                raise ValueError(f"stop ({self.stop}) must be later than start ({self.start})")
+        if self.shape == "pulse" and self.stop is None:
+            raise ValueError("a pulse needs a stop time")
+        if self.shape == "sine" and self.frequency_hz is None:
+            raise ValueError("a sine disturbance needs frequency_hz")
+        if self.shape != "sine" and self.frequency_hz is not None:
+            raise ValueError("frequency_hz applies to shape = 'sine' only")
+        return self
+
+
+class SimulationSpec(_Strict):
+    """The ``[simulation]`` table."""
+
+    dt: PositiveFinite = Field(description="sampling time of the controller and the integrator, s")
+    t_final: PositiveFinite = Field(description="simulated time, s")
+    x0: list[ExprValue] = Field(description="initial state, numbers or constant expressions")
+    reference: ExprValue = Field(0.0, description="the reference w(t): a number or an expression of t")
+    integrator: Literal["backward-euler", "rk45", "radau"] = "backward-euler"
+    u_min: Optional[ExprValue] = Field(None, description="lower input limit (saturation)")
+    u_max: Optional[ExprValue] = Field(None, description="upper input limit (saturation)")
+    disturbances: list[DisturbanceSpec] = Field(default_factory=list, max_length=20)
+    plant_parameters: dict[StrictStr, ExprValue] = Field(
+        default_factory=dict, description="parameters of the simulated plant that differ from the model's")
+    divergence_limit: PositiveFinite = Field(1e6, description="|x| beyond which a run is 'diverged'")
+    max_steps: StrictInt = Field(2_000_000, gt=0, le=20_000_000,
+                                 description="refuse runs of more steps than this")
+
+    @model_validator(mode="after")
+    def _times(self) -> "SimulationSpec":
+        _finite(float(self.dt), "dt")
+        _finite(float(self.t_final), "t_final")
+        if self.t_final <= self.dt:
+            raise ValueError(f"t_final ({self.t_final}) must be larger than dt ({self.dt})")
+        steps = self.t_final / self.dt
+        if steps > self.max_steps:
+            raise ValueError(f"t_final/dt = {steps:.3g} steps exceeds max_steps = {self.max_steps}; "
+                             "raise dt or max_steps")
+        return self
+
+
+class DtnmpcTuning(_Strict):
+    """``[controllers.dtnmpc]``: the tuning of law (20)."""
+
+    Ty: PositiveFinite = Field(description="prediction time tau of T_y = [1, tau, tau^2/2!, ...] (eq. 9)")
+    lambda_: Union[StrictFloat, StrictInt] = Field(alias="lambda", ge=0,
+                                                   description="weight of the input (eq. 12)")
+    kh: StrictInt = Field(gt=0, le=100000, description="prediction horizon k_h (eq. 12)")
+    Rbar: PositiveFinite = Field(description="input weighting R_bar; R = k_h R_bar (eq. 16)")
+    lie: Literal["discrete", "exact"] = Field(
+        "discrete", description="'discrete': the paper's backward-difference Lie derivatives; 'exact'")
+    offset_free: bool = Field(True, description="use the steady-state input u_d (paper sec. 3.2)")
+
+    @model_validator(mode="after")
+    def _finite_all(self) -> "DtnmpcTuning":
+        for k in ("Ty", "lambda_", "Rbar"):
+            _finite(float(getattr(self, k)), k.rstrip("_"))
+        return self
+
+
+class FlcTuning(_Strict):
+    """``[controllers.flc]``: law (5) with exactly one design of the gains."""
+
+    gains: Optional[list[ExprValue]] = Field(None, description="k_0 ... k_(rho-1)")
+    poles: Optional[list[Union[StrictStr, StrictFloat, StrictInt]]] = Field(
+        None, description="closed-loop poles of the linearised error dynamics")
+    bessel_settling_time: Optional[PositiveFinite] = Field(
+        None, description="settling time of Bessel poles, s")
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> "FlcTuning":
+        given = [k for k in ("gains", "poles", "bessel_settling_time") if getattr(self, k) is not None]
+        if len(given) != 1:
+            which = ", ".join(given) if given else "none"
+            raise ValueError("give exactly one of gains, poles, bessel_settling_time "
+                             f"(given: {which})")
+        if self.bessel_settling_time is not None:
+            _finite(float(self.bessel_settling_time), "bessel_settling_time")
+        for key in ("gains", "poles"):
+            v = getattr(self, key)
+            if v is not None and not (1 <= len(v) <= 12):
+                raise ValueError(f"{key} must have between 1 and 12 entries")
+        return self
+
+
+class ControllersSpec(_Strict):
+    """The ``[controllers]`` table."""
+
+    dtnmpc: Optional[DtnmpcTuning] = None
+    flc: Optional[FlcTuning] = None
+
+    @model_validator(mode="after")
+    def _some(self) -> "ControllersSpec":
+        if self.dtnmpc is None and self.flc is None:
+            raise ValueError("give at least one of [controllers.dtnmpc] and [controllers.flc]")
+        return self
+
+
+class MonteCarloSpec(_Strict):
+    """The optional ``[montecarlo]`` table."""
+
+    samples: Optional[StrictInt] = Field(None, ge=1, le=10_000_000)
+    seed: Optional[StrictInt] = Field(None, ge=0)
+    vary: dict[StrictStr, StrictStr] = Field(default_factory=dict)
+
+
+class PlantSpec(_Strict):
+    """A whole plant file."""
+
+    name: StrictStr = Field(min_length=1, max_length=64)
+    description: StrictStr = Field("", max_length=4000)
+    parameters: dict[StrictStr, ExprValue] = Field(default_factory=dict)
+    model: ModelSpec
+    simulation: SimulationSpec
+    controllers: ControllersSpec
+    montecarlo: MonteCarloSpec = Field(default_factory=MonteCarloSpec)
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        import re
+        if not re.match(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", v):
+            raise ValueError("the name may use letters, digits, '-', '_' and '.', "
+                             "starting with a letter or digit (it names output files)")
+        return v
+
+    @field_validator("parameters")
+    @classmethod
+    def _parameters(cls, v: dict[str, object]) -> dict[str, object]:
+        if len(v) > 200:
+            raise ValueError("at most 200 parameters")
+        for name in v:
+            check_identifier(name)
+        return v
+
+
+
+def check_cross_fields(spec: PlantSpec) -> None:
+    """Rules that span several tables, each reported at its own key path.
+
+    Raises
+    ------
+    SpecError
+        With ``key`` set to the offending key path.
+    """
+    m = spec.model
+    n = len(m.states)
+    if len(m.f) != n:
+        raise SpecError(f"f has {len(m.f)} entries but there are {n} states; give one per state",
+                        key="model.f")
+    if len(m.g) != n:
+        raise SpecError(f"g has {len(m.g)} entries but there are {n} states; give one per state",
+                        key="model.g")
+    declared = list(spec.parameters) + m.states + [m.input]
+    clash = sorted({name for name in declared if declared.count(name) > 1})
+    if clash:
+        raise SpecError(f"names declared twice (as parameter, state or input): {', '.join(clash)}",
+                        key="model.states" if set(clash) & set(m.states) else "model.input")
+    known = set(m.states) | {m.input, "y", m.output}
+    unknown = sorted(set(m.units) - known)
+    if unknown:
+        raise SpecError(f"units given for unknown names: {', '.join(unknown)} "
+                        f"(use state names, {m.input!r}, 'y' or the output name)", key="model.units")
+    sim = spec.simulation
+    if len(sim.x0) != n:
+        raise SpecError(f"x0 has {len(sim.x0)} entries but there are {n} states; give one per state",
+                        key="simulation.x0")
+    for name in sim.plant_parameters:
+        if name not in spec.parameters:
+            raise SpecError(f"{name!r} is not a declared parameter (declared: "
+                            f"{', '.join(spec.parameters) or 'none'})",
+                            key=f"simulation.plant_parameters.{name}")
+    targets = ["input", *m.states]
+    for i, d in enumerate(sim.disturbances):
+        if d.target not in targets:
+            raise SpecError(f"target {d.target!r} is neither 'input' nor a state ({', '.join(m.states)})",
+                            key=f"simulation.disturbances[{i}].target")
+    for name in spec.montecarlo.vary:
+        if name not in spec.parameters:
+            raise SpecError(f"{name!r} is not a declared parameter", key=f"montecarlo.vary.{name}")
