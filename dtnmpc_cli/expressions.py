@@ -356,7 +356,8 @@ class _Walker:
 
     def _call(self, node: ast.Call) -> tuple[sp.Expr, float | None]:
         if not isinstance(node.func, ast.Name):
-            raise ExpressionError("only the listed functions may be called, by plain name")
+            hint = _REFUSED_HINTS.get(type(node.func))
+            raise ExpressionError(hint or "only the listed functions may be called, by plain name")
         fname = node.func.id
         if fname not in FUNCTIONS:
             allowed = ", ".join(sorted(FUNCTIONS))

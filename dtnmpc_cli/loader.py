@@ -36,13 +36,15 @@ def format_loc(loc: tuple) -> str:
 
 def _translate(exc: ValidationError, file: str) -> SpecError:
     errors = exc.errors(include_url=False)
+    # a misspelt key also makes the right one "missing": report the typo first
+    errors.sort(key=lambda e: e["type"] != "extra_forbidden")
     first = errors[0]
     # pydantic reports union members separately; keep the path, say it plainly
     loc = tuple(p for p in first["loc"] if not (isinstance(p, str) and p in _UNION_TAGS))
     key = format_loc(loc)
     kind = first["type"]
     if kind == "extra_forbidden":
-        msg = f"unknown key {str(loc[-1])!r}; check its spelling"
+        msg = f"unknown key {str(loc[-1])!r}" + _suggest(str(loc[-1]), errors)
     elif kind == "missing":
         msg = "this key is required"
     else:
@@ -59,6 +61,14 @@ def _translate(exc: ValidationError, file: str) -> SpecError:
 
 _UNION_TAGS = {"int", "float", "str", "bool", "list[...]", "dict[...]",
                "union[int,float,str]", "constrained-float", "constrained-int"}
+
+
+def _suggest(key: str, errors: list) -> str:
+    import difflib
+    missing = [str(e["loc"][-1]) for e in errors if e["type"] == "missing"]
+    close = difflib.get_close_matches(key, missing, n=1, cutoff=0.5) or [
+        m for m in missing if m.lower() == key.lower()]
+    return f"; did you mean {close[0]!r}?" if close else "; check its spelling"
 
 
 def _short(value: Any) -> str:

@@ -34,6 +34,8 @@ STATUS_OK = "ok"
 FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed", "domain_error")
 
 NEWTON_TOL = 1e-10
+#: |decoupling| below this fraction of its value at x0 counts as vanished.
+SINGULAR_TOL = 1e-8
 NEWTON_MAXITER = 30
 
 
@@ -273,11 +275,13 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
                 last = k
                 break
         if dec0 is None:
-            dec0 = abs(dec) or 1.0
-        if abs(dec) <= 1e-9 * dec0:
+            dec0 = dec if dec != 0.0 else 1.0
+        # vanished at this sample, or changed sign since x0: it vanished on the way
+        if abs(dec) <= SINGULAR_TOL * abs(dec0) or (dec > 0) != (dec0 > 0):
             status = "singular"
-            message = (f"the decoupling term L_g L_f^{law.relative_degree - 1} h vanished at "
-                       f"t = {t:.4g} s, x = {_fmt(x)}: the relative degree is not defined there")
+            message = (f"the decoupling term L_g L_f^{law.relative_degree - 1} h vanished by "
+                       f"t = {t:.4g} s (value {dec:.3g} at x = {_fmt(x)}, {dec0:.3g} at x0): the "
+                       "relative degree is not defined there")
             xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
             last = k
             break

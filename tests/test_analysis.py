@@ -1,0 +1,164 @@
+"""Symbolic analysis against hand derivations and the paper's printed brackets (sec. 4.1)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from conftest import GOOD, PLANTS_DIR
+from dtnmpc_cli.analysis import analyse, lie_bracket, lie_derivative
+from dtnmpc_cli.loader import spec_from_mapping
+from dtnmpc_cli.pipeline import load_plant
+import tomllib
+
+
+def plant_from_text(text):
+    from dtnmpc_cli.symbolic import build_plant
+    return build_plant(spec_from_mapping(tomllib.loads(text)))
+
+
+def sym(plant, name):
+    return {s.name: s for s in (*plant.states, *plant.parameters)}[name]
+
+
+def test_lie_derivative_and_bracket_by_hand():
+    x1, x2 = sp.symbols("x1 x2", real=True)
+    f = sp.Matrix([x2, -sp.sin(x1)])
+    g = sp.Matrix([0, sp.cos(x1)])
+    assert lie_derivative(x1 ** 2, f, [x1, x2]) == 2 * x1 * x2
+    # [f, g] = (dg/dx) f - (df/dx) g = [[0,0],[-sin x1, 0]] [x2, -sin x1] - [[0,1],[-cos x1,0]] [0, cos x1]
+    br = lie_bracket(f, g, [x1, x2])
+    assert sp.simplify(br[0] + sp.cos(x1)) == 0
+    assert sp.simplify(br[1] + x2 * sp.sin(x1)) == 0
+
+
+def test_flexible_joint_matches_paper_section_4_1():
+    p = load_plant(PLANTS_DIR / "flexible_joint.toml")
+    a = analyse(p)
+    x1, x2, x3 = p.states
+    c, fj, al, e, bb, d = (sym(p, n) for n in ("c", "fj", "a", "e", "bb", "d"))
+    assert a.relative_degree == 3
+    g, adg, ad2g = a.brackets
+    assert list(g) == [0, 0, c]
+    # The paper prints ad_f g = [0, fc, -ac]: that is [g, f], the opposite sign of the
+    # convention its own ad_f^2 g follows (ad_f^2 g is even in the sign). We use ad_f g = [f, g].
+    assert [sp.simplify(v) for v in adg] == [0, -fj * c, al * c]
+    expected_ad2 = [fj * c, -e * fj * c - al * fj * c, -bb * fj * c + al ** 2 * c]
+    assert all(sp.simplify(u - v) == 0 for u, v in zip(ad2g, expected_ad2))
+    # controllability determinant c^3 / J^2 = c^3 fj^2 (fj = 1/J)
+    assert sp.simplify(a.controllability_determinant - c ** 3 * fj ** 2) == 0
+    assert a.controllable and a.involutive and a.input_state_linearizable
+    # L_f^2 h = -d sin(x1) - e x2 + f x3 (the paper misprints -c x2) and L_g L_f^2 h = f c
+    assert sp.simplify(a.lie_derivatives[2] - (-d * sp.sin(x1) - e * x2 + fj * x3)) == 0
+    assert sp.simplify(a.decoupling_term - fj * c) == 0
+    # L_f^3 h = d x2 cos(x1) ... as derived from (23): the partial of z3 times f
+    lf3 = (-d * sp.cos(x1)) * x2 + (-e) * (-d * sp.sin(x1) - e * x2 + fj * x3) + fj * (-bb * x2 - al * x3)
+    assert sp.simplify(a.lie_derivatives[3] - lf3) == 0
+    assert a.transformation == tuple(a.lie_derivatives[:3])
+    assert sp.simplify(a.alpha + lf3 / (fj * c)) == 0
+    assert sp.simplify(a.beta - 1 / (fj * c)) == 0
+
+
+def test_pendulum_relative_degree_and_decoupling():
+    a = analyse(load_plant(PLANTS_DIR / "pendulum.toml"))
+    assert a.relative_degree == 2
+    assert str(a.decoupling_term) == "c"
+    assert a.decoupling_at_x0 == pytest.approx(1 / (0.104 * 0.98 ** 2), rel=1e-12)
+    assert a.singular_set == ()
+
+
+def test_relative_degree_below_order_and_zero_dynamics_note():
+    text = GOOD.replace('h = "x1"', 'h = "x2"')
+    a = analyse(plant_from_text(text))
+    assert a.relative_degree == 1
+    assert a.transformation is None
+    assert any("zero" in n for n in a.notes)
+
+
+def test_vanishing_decoupling_term_is_located():
+    text = GOOD.replace('g = ["0", "c"]', 'g = ["0", "c*cos(x1)"]')
+    a = analyse(plant_from_text(text))
+    assert a.relative_degree == 2
+    assert any("cos(x1) = 0" in s for s in a.singular_set)
+
+
+def test_decoupling_zero_at_x0_is_a_failure():
+    text = GOOD.replace('g = ["0", "c"]', 'g = ["0", "x1"]').replace("x0 = [1.0, 0.0]", "x0 = [0.0, 0.0]")
+    a = analyse(plant_from_text(text))
+    assert a.relative_degree == 2 and a.decoupling_at_x0 == 0.0
+    assert "initial state" in a.failure
+
+
+def test_trigonometric_identity_is_recognised_as_zero():
+    # L_g h = c (sin^2 + cos^2 - 1) = 0 identically: the relative degree is 2, not 1
+    text = GOOD.replace('g = ["0", "c"]', '["c*(sin(x2)**2 + cos(x2)**2 - 1)", "c"]'.join(['g = ', '']))
+    a = analyse(plant_from_text(text))
+    assert a.relative_degree == 2
+
+
+def test_uncontrollable_plant():
+    text = GOOD.replace('f = ["x2", "-k*x1 - x2"]', 'f = ["-x1", "-x2"]').replace('g = ["0", "c"]', 'g = ["c", "0"]')
+    a = analyse(plant_from_text(text))
+    assert not a.controllable and a.controllability_rank == 1
+    assert "not controllable" in a.failure
+
+
+def test_ball_beam_is_not_involutive():
+    a = analyse(load_plant(PLANTS_DIR / "ball_beam.toml"))
+    assert a.controllable
+    assert not a.involutive and not a.input_state_linearizable
+
+
+def test_non_involutive_hand_example():
+    # f = [x3^2, x3, 0], g = e3: ad_f g = -(2 x3, 1, 0); [g, ad_f g] = (-2, 0, 0) leaves span{g, ad_f g}
+    text = '''
+name = "noninv"
+[model]
+states = ["x1", "x2", "x3"]
+input = "u"
+f = ["x3**2 + x2", "x3", "0"]
+g = ["0", "0", "1"]
+h = "x2"
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [0.0, 0.0, 0.0]
+[controllers.flc]
+gains = [1.0, 1.0]
+'''
+    a = analyse(plant_from_text(text))
+    assert not a.involutive
+
+
+def test_relative_degree_five_warns():
+    text = '''
+name = "chain5"
+[model]
+states = ["x1", "x2", "x3", "x4", "x5"]
+input = "u"
+f = ["x2", "x3", "x4", "x5", "0"]
+g = ["0", "0", "0", "0", "1"]
+h = "x1"
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [1.0, 0.0, 0.0, 0.0, 0.0]
+[controllers.dtnmpc]
+Ty = 0.5
+lambda = 0.001
+kh = 10
+Rbar = 0.1
+'''
+    a = analyse(plant_from_text(text))
+    assert a.relative_degree == 5
+    assert any("not Hurwitz" in w for w in a.warnings)
+
+
+def test_truncated_exponential_is_hurwitz_only_up_to_degree_4():
+    # the fact behind the warning (paper-notes sec. 5), checked independently with numpy
+    from math import factorial
+    for deg, tau in [(2, 0.6), (3, 0.88), (4, 1.0), (5, 1.0), (5, 0.3), (6, 1.0)]:
+        coeffs = [tau ** i / factorial(i) for i in range(deg + 1)][::-1]
+        stable = bool(np.all(np.roots(coeffs).real < 0))
+        assert stable == (deg <= 4), deg

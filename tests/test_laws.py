@@ -1,0 +1,118 @@
+"""Control laws against the paper's printed matrices and gains, and scipy's pole placement."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy import signal
+
+from conftest import PLANTS_DIR
+from dtnmpc_cli.analysis import analyse
+from dtnmpc_cli.laws import (BESSEL_POLES_1S, bessel_poles, derived_bessel_poles_1s, design_dtnmpc,
+                             design_flc, gains_from_poles, prediction_weights, weighting_matrix)
+from dtnmpc_cli.pipeline import load_plant
+
+
+@pytest.fixture(scope="module")
+def pendulum():
+    return analyse(load_plant(PLANTS_DIR / "pendulum.toml"))
+
+
+@pytest.fixture(scope="module")
+def flexible():
+    return analyse(load_plant(PLANTS_DIR / "flexible_joint.toml"))
+
+
+def test_printed_t_hat_flexible_joint():
+    # paper sec. 4.1, printed to 4 decimals
+    printed = np.array([[0.33, 0.2904, 0.1278, 0.0375], [0.2904, 0.2556, 0.1124, 0.0330],
+                        [0.1278, 0.1124, 0.0495, 0.0145], [0.0375, 0.0330, 0.0145, 0.0043]])
+    assert_allclose(weighting_matrix(0.88, 3, 33, 0.01), printed, atol=5e-5)
+
+
+def test_printed_t_hat_pendulum():
+    printed = np.array([[0.14, 0.0840, 0.0252], [0.0840, 0.0504, 0.0151], [0.0252, 0.0151, 0.0045]])
+    assert_allclose(weighting_matrix(0.6, 2, 14, 0.01), printed, atol=5e-5)
+
+
+def test_prediction_weights():
+    assert_allclose(prediction_weights(0.6, 2), [1.0, 0.6, 0.18], rtol=1e-15)
+
+
+def test_printed_h_vectors(pendulum, flexible):
+    # H = [0, ..., 0, L_g L_f^(rho-1) h]: printed [0, 0, 10] and [0, 0, 0, 2]
+    assert_allclose(design_dtnmpc(pendulum).details["H_at_x0"], [0, 0, 10.0119], atol=1e-4)
+    assert_allclose(design_dtnmpc(flexible).details["H_at_x0"], [0, 0, 0, 2.0], atol=1e-12)
+
+
+def test_pendulum_dtnmpc_first_input(pendulum):
+    # paper-notes sec. 2: u(0) = -1.642 (Table 4 quotes 1.6 N m)
+    u, _, _ = design_dtnmpc(pendulum).evaluate(0.0, [np.pi, 0.0])
+    assert u == pytest.approx(-1.642, abs=5e-4)
+
+
+def test_dtnmpc_scalar_law_equals_matrix_form_of_eq_20(pendulum):
+    # u = -(H^T T H + lambda R)^-1 H^T T M, computed with numpy matrices at an arbitrary state
+    law = design_dtnmpc(pendulum)
+    x = np.array([0.7, -0.4])
+    a, b, c = 9.81 / 0.98, 0.099 / (0.104 * 0.98 ** 2), 1 / (0.104 * 0.98 ** 2)
+    M = np.array([x[0], x[1], -a * np.sin(x[0]) - b * x[1]])
+    H = np.array([0.0, 0.0, c])
+    T = weighting_matrix(0.6, 2, 14, 0.01)
+    u_ref = -(H @ T @ M) / (H @ T @ H + 0.02 * 14 * 0.1)
+    assert law.evaluate(0.0, x)[0] == pytest.approx(u_ref, rel=1e-12)
+
+
+def test_flexible_joint_flc_first_input(flexible):
+    # 236.5 V = k0 * pi / (f c) (Table 2 quotes 236 V)
+    u, v, _ = design_flc(flexible).evaluate(0.0, [0.0, 0.0, 0.0])
+    assert u == pytest.approx(236.5, abs=0.05)
+
+
+def test_flexible_joint_dtnmpc_first_input(flexible):
+    # paper-notes sec. 3: about 4.8 V, far from the 75 V of Table 2
+    u, _, _ = design_dtnmpc(flexible).evaluate(0.0, [0.0, 0.0, 0.0])
+    assert u == pytest.approx(4.83, abs=0.01)
+
+
+def test_bessel_gains_of_the_paper(flexible):
+    gains = design_flc(flexible).details["gains"]
+    assert_allclose(gains, [150.569, 69.799, 12.943], atol=2e-3)
+
+
+@pytest.mark.parametrize("poles", [[-1.0, -2.0], [-4 + 4.59j, -4 - 4.59j], [-5.009, -3.967 + 3.784j, -3.967 - 3.784j],
+                                   [-1.0, -2.0, -3.0, -4.0]])
+def test_ackermann_matches_scipy_place_poles(poles):
+    n = len(poles)
+    A = np.diag(np.ones(n - 1), 1)
+    B = np.zeros((n, 1))
+    B[-1, 0] = 1.0
+    K = signal.place_poles(A, B, np.array(poles)).gain_matrix[0]
+    assert_allclose(gains_from_poles(poles), K, rtol=1e-9)
+
+
+def test_paper_pendulum_poles_need_other_gains():
+    # notes sec. 2: the printed poles -4 +- 4.59j need [37.07, 8], not [3, 0.7]
+    assert_allclose(gains_from_poles([-4 + 4.59j, -4 - 4.59j]), [37.0681, 8.0], atol=1e-4)
+
+
+@pytest.mark.parametrize("order", [2, 3, 4, 5, 6])
+def test_derived_bessel_poles_match_table(order):
+    table = np.sort_complex(np.array(BESSEL_POLES_1S[order]))
+    derived = np.sort_complex(derived_bessel_poles_1s(order))
+    # n = 6: the table's pair -6.3613 +- 4.4018j is 1.2 % off the Bessel shape (the other
+    # pairs agree to 0.15 %), so it is checked more loosely; orders 2-5 agree to 0.6 %.
+    assert_allclose(np.abs(derived), np.abs(table), rtol=1.5e-2 if order == 6 else 6e-3)
+
+
+def test_bessel_poles_scale_with_settling_time():
+    assert_allclose(bessel_poles(3, 2.0), np.array(BESSEL_POLES_1S[3]) / 2.0)
+    p8 = bessel_poles(8, 1.0)
+    assert p8.shape == (8,) and np.all(p8.real < 0)
+
+
+def test_non_conjugate_poles_are_refused():
+    from dtnmpc_cli.errors import AnalysisError
+    with pytest.raises(AnalysisError):
+        gains_from_poles([-1 + 1j, -2.0])

@@ -1,0 +1,258 @@
+"""The closed loop against closed-form responses, accurate integrators, and built failures."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.linalg import expm
+
+from conftest import GOOD, PLANTS_DIR
+from dtnmpc_cli.analysis import analyse
+from dtnmpc_cli.laws import design_dtnmpc, design_flc
+from dtnmpc_cli.loader import spec_from_mapping
+from dtnmpc_cli.metrics import batch_metrics, compute_metrics
+from dtnmpc_cli.pipeline import load_plant
+from dtnmpc_cli.simulate import simulate, solve_small
+from dtnmpc_cli.symbolic import build_plant
+
+
+def plant_from_text(text):
+    return build_plant(spec_from_mapping(tomllib.loads(text)))
+
+
+LINEAR = GOOD  # x1' = x2, x2' = -k x1 - x2 + c u, FLC gains [4, 4]
+
+
+def test_flc_on_linear_plant_matches_closed_form():
+    # With exact cancellation the error obeys e'' + 4 e' + 4 e = 0 in continuous time. With the
+    # input held between samples the loop is sampled-data, so compare the accurate integrator at a
+    # small dt against the closed form x(t) = expm(A_cl t) x0.
+    p = plant_from_text(LINEAR.replace("dt = 0.01", "dt = 0.0005"))
+    law = design_flc(analyse(p))
+    tr = simulate(p, law, integrator="radau", t_final=2.0)
+    A = np.array([[0.0, 1.0], [-4.0, -4.0]])
+    exact = np.array([expm(A * t) @ np.array([1.0, 0.0]) for t in tr.t])
+    assert tr.ok
+    assert_allclose(tr.x, exact, atol=2e-3)  # O(dt) from the zero-order hold
+
+
+def test_flc_zoh_error_shrinks_with_dt():
+    errs = []
+    A = np.array([[0.0, 1.0], [-4.0, -4.0]])
+    for dt in (0.02, 0.01, 0.005):
+        p = plant_from_text(LINEAR.replace("dt = 0.01", f"dt = {dt}"))
+        tr = simulate(p, design_flc(analyse(p)), integrator="rk45", t_final=1.0)
+        exact = expm(A * tr.t[-1]) @ np.array([1.0, 0.0])
+        errs.append(np.max(np.abs(tr.x[-1] - exact)))
+    assert errs[0] > errs[1] > errs[2]
+    assert errs[1] / errs[2] == pytest.approx(2.0, rel=0.25)  # first order in dt
+
+
+def test_backward_euler_converges_to_solve_ivp_as_dt_shrinks():
+    p = load_plant(PLANTS_DIR / "pendulum.toml")
+    a = analyse(p)
+    diffs = []
+    for dt in (0.01, 0.005, 0.0025):
+        law = design_flc(a)
+        be = simulate(p, law, dt=dt, t_final=3.0)
+        ref = simulate(p, law, dt=dt, t_final=3.0, integrator="rk45")
+        diffs.append(np.max(np.abs(be.y - ref.y)))
+    assert diffs[0] > diffs[1] > diffs[2]
+    assert diffs[0] / diffs[1] == pytest.approx(2.0, rel=0.3)
+    assert diffs[2] < 0.01
+
+
+def test_pendulum_table_4_within_justified_tolerances():
+    """Table 4: DT-NMPC 2.7 s, 5.58 %, 1.6 N m; FLC 5 s, 17.14 %, 9.4 (= max|v|).
+
+    With the input held between samples (rk45 plant) the notes predict DT-NMPC 5.46 %
+    and 2.73 s in a 1 % band, FLC 17.0 % and 5.05 s; the paper's own integration is
+    unknown, so overshoot is checked to 0.25 points and settling to 0.1 s.
+    """
+    p = load_plant(PLANTS_DIR / "pendulum.toml")
+    a = analyse(p)
+    d = simulate(p, design_dtnmpc(a), integrator="rk45")
+    f = simulate(p, design_flc(a), integrator="rk45")
+    md = batch_metrics(d.t, d.y[None], d.r, d.u[None])
+    assert md["overshoot_pct"][0] == pytest.approx(5.58, abs=0.25)
+    assert md["u_max_abs"][0] == pytest.approx(1.642, abs=1e-3)
+    from dtnmpc_cli import metrics as M
+    old = M.SETTLING_BAND
+    try:
+        M.SETTLING_BAND = 0.01
+        d1 = M.batch_metrics(d.t, d.y[None], d.r, d.u[None])
+        f1 = M.batch_metrics(f.t, f.y[None], f.r, f.u[None], f.v[None])
+    finally:
+        M.SETTLING_BAND = old
+    assert d1["settling_time_s"][0] == pytest.approx(2.7, abs=0.1)
+    assert f1["settling_time_s"][0] == pytest.approx(5.0, abs=0.1)
+    assert f1["overshoot_pct"][0] == pytest.approx(17.14, abs=0.25)
+    assert f1["v_max_abs"][0] == pytest.approx(3 * math.pi, rel=1e-9)  # the table's "9.4"
+    assert f1["u_max_abs"][0] == pytest.approx(0.94, abs=0.005)      # the torque applied
+
+
+def test_singular_status_when_decoupling_vanishes():
+    text = GOOD.replace('g = ["0", "c"]', 'g = ["0", "cos(x1)"]').replace(
+        "x0 = [1.0, 0.0]", "x0 = [0.0, 0.0]").replace("reference = 0.0", "reference = 2.0")
+    p = plant_from_text(text)
+    tr = simulate(p, design_flc(analyse(p)))
+    assert tr.status == "singular"
+    assert "vanished" in tr.message
+    assert 0 < tr.t[-1] < 2.0 and len(tr.t) == len(tr.x) == len(tr.u)
+    m = compute_metrics(tr)
+    assert m.settling_time_s is None and m.u_max_abs is not None
+
+
+def test_diverged_status():
+    # unstable plant x' = x + u with an input limit too small to hold it
+    text = '''
+name = "runaway"
+[model]
+states = ["x"]
+input = "u"
+f = ["x"]
+g = ["1"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = 30.0
+x0 = [1.0]
+reference = 0.0
+u_max = 0.1
+u_min = -0.1
+divergence_limit = 1000.0
+[controllers.flc]
+gains = [1.0]
+'''
+    p = plant_from_text(text)
+    tr = simulate(p, design_flc(analyse(p)))
+    assert tr.status == "diverged"
+    assert "divergence_limit" in tr.message
+    assert tr.t[-1] < 30.0
+
+
+def test_newton_failure_status():
+    # x' = x^3 explodes within one step from a large state: the implicit equation has no root near
+    text = '''
+name = "blowup"
+[model]
+states = ["x"]
+input = "u"
+f = ["x**3"]
+g = ["1"]
+h = "x"
+[simulation]
+dt = 0.5
+t_final = 5.0
+x0 = [10.0]
+reference = 0.0
+u_max = 0.0
+u_min = -0.001
+[controllers.flc]
+gains = [1.0]
+'''
+    p = plant_from_text(text)
+    tr = simulate(p, design_flc(analyse(p)))
+    assert tr.status in ("newton_failed", "diverged")
+    assert tr.message
+
+
+def test_domain_error_status():
+    # sqrt of a level that the controller drives negative
+    text = '''
+name = "tank"
+[model]
+states = ["h1"]
+input = "q"
+f = ["-sqrt(h1)"]
+g = ["1"]
+h = "h1"
+[simulation]
+dt = 0.1
+t_final = 5.0
+x0 = [1.0]
+reference = -1.0
+[controllers.flc]
+gains = [5.0]
+'''
+    p = plant_from_text(text)
+    tr = simulate(p, design_flc(analyse(p)))
+    assert tr.status == "domain_error"
+    assert "cannot be evaluated" in tr.message
+
+
+def test_saturation_limits_the_applied_input():
+    p = load_plant(PLANTS_DIR / "cart_pendulum.toml")
+    tr = simulate(p, design_flc(analyse(p)))
+    assert np.max(np.abs(tr.u[:-1])) <= 30.0 + 1e-12
+
+
+def test_input_disturbance_acts_only_in_its_window():
+    text = GOOD + '''
+[[simulation.disturbances]]
+target = "input"
+shape = "pulse"
+amplitude = 1.0
+start = 0.5
+stop = 1.0
+'''
+    p = plant_from_text(text)
+    law = design_flc(analyse(p))
+    dist = simulate(p, law)
+    assert_allclose(simulate(p, law).y, dist.y)  # deterministic
+    p0 = plant_from_text(GOOD)
+    clean = simulate(p0, design_flc(analyse(p0)))
+    assert np.max(np.abs(dist.y - clean.y)) > 1e-3  # the pulse acts
+    i = np.searchsorted(dist.t, 0.5)
+    assert_allclose(dist.y[:i], clean.y[:i], atol=1e-12)  # not before it starts
+
+
+def test_plant_parameter_mismatch_changes_the_plant_not_the_model():
+    text = GOOD.replace("reference = 0.0", "reference = 0.0\nplant_parameters = { k = 3.0 }")
+    p = plant_from_text(text)
+    assert p.parameter_values[0] == 2.0 and p.plant_parameter_values[0] == 3.0
+    assert p.plant_parameter_values[1] == 1.5  # c = k/2 follows the plant's k
+    law = design_flc(analyse(p))
+    assert law.evaluate(0.0, [1.0, 0.0])[0] == pytest.approx(
+        design_flc(analyse(plant_from_text(GOOD))).evaluate(0.0, [1.0, 0.0])[0])
+
+
+def test_discrete_and_exact_lie_coincide_for_pendulum():
+    p = load_plant(PLANTS_DIR / "pendulum.toml")
+    a = analyse(p)
+    law = design_dtnmpc(a)
+    x, xp = [1.0, 0.3], [0.99, 0.31]
+    assert law.evaluate(0.0, x, xp)[0] == pytest.approx(law.evaluate(0.0, x, x)[0], rel=1e-14)
+
+
+def test_discrete_lie_uses_backward_difference_flexible_joint():
+    # notes sec. 3: L_f^3 h uses (sin x1^k - sin x1^(k-1)) / (x1^k - x1^(k-1)) in place of cos(x1)
+    p = load_plant(PLANTS_DIR / "flexible_joint.toml")
+    a = analyse(p)
+    law = design_dtnmpc(a)
+    x, xp = [1.0, 0.5, 0.2], [0.9, 0.45, 0.2]
+    u_disc = law.evaluate(0.0, x, xp)[0]
+    u_exact_prev = law.evaluate(0.0, x, x)[0]
+    assert u_disc != pytest.approx(u_exact_prev, rel=1e-6)
+    # the same law with cos(x1) replaced by the difference quotient, computed by hand
+    d, e, fj, bb, al, c = 9.81, 10.0, 100.0, 0.0002, 2.0, 0.02
+    q = (math.sin(1.0) - math.sin(0.9)) / 0.1
+    lf = [1.0 - math.pi, 0.5, -d * math.sin(1.0) - e * 0.5 + fj * 0.2]
+    lf3 = -d * q * 0.5 - e * lf[2] + fj * (-bb * 0.5 - al * 0.2)
+    ty = [1, 0.88, 0.88 ** 2 / 2, 0.88 ** 3 / 6]
+    s = sum(w * v for w, v in zip(ty, lf + [lf3]))
+    H = fj * c
+    u = -(0.33 * ty[3] * H * s) / (0.33 * ty[3] ** 2 * H ** 2 + 0.032 * 33 * 0.03)
+    assert u_disc == pytest.approx(u, rel=1e-9)
+
+
+def test_solve_small_matches_numpy():
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 4, 5):
+        J = rng.normal(size=(n, n)) + 3 * np.eye(n)
+        r = rng.normal(size=n)
+        assert_allclose(solve_small(J.tolist(), r.tolist()), np.linalg.solve(J, r), rtol=1e-10)
