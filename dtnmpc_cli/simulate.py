@@ -98,12 +98,17 @@ class PlantKernels:
         -> [F_1 .. F_n, dF_1/dx_1, dF_1/dx_2, ..., dF_n/dx_n] (row-major Jacobian).
     output : callable
         (x_1..x_n, p_1..p_m) -> [h].
+    newton_update : callable or None
+        For n <= 3, one Newton iteration of the backward-Euler equation in
+        closed form: (z_1..z_n, x_1..x_n, u, d_1..d_n, p_1..p_m, dt) ->
+        [z_new_1 .. z_new_n], where d is the state disturbance.
     """
 
     n: int
     rhs: Callable
     rhs_jac: Callable
     output: Callable
+    newton_update: Callable | None = None
 
 
 def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
@@ -123,9 +128,30 @@ def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
         rhs=compile_exprs(args, list(F), module),
         rhs_jac=compile_exprs(args, list(F) + jac, module),
         output=compile_exprs(list(plant.states) + list(plant.parameters), [plant.h], module),
+        newton_update=_newton_update(plant, F, J, u, module) if plant.n <= 3 else None,
     )
     plant._cache[key] = k
     return k
+
+
+def _newton_update(plant: SymbolicPlant, F: sp.Matrix, J: sp.Matrix, u: sp.Symbol, module: str):
+    """One Newton iteration of x_new - x - dt (F(x_new, u) + d) = 0, solved in closed form.
+
+    With the residual r(z) and its Jacobian I - dt dF/dz, the update is
+    z - adj(I - dt dF/dz) r / det(I - dt dF/dz) (Cramer's rule; n <= 3).
+    """
+    n = plant.n
+    xk = [sp.Symbol(f"xk__{i}", real=True) for i in range(n)]
+    d = [sp.Symbol(f"d__{i}", real=True) for i in range(n)]
+    dt = sp.Symbol("dt__", positive=True)
+    z = list(plant.states)
+    r = sp.Matrix([z[i] - xk[i] - dt * (F[i] + d[i]) for i in range(n)])
+    A = sp.eye(n) - dt * J
+    det = A.det(method="berkowitz")
+    delta = A.adjugate() * r / det
+    update = [z[i] - delta[i] for i in range(n)]
+    args = [*z, *xk, u, *d, *plant.parameters, dt]
+    return compile_exprs(args, update, module)
 
 
 def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: Sequence[str]):
@@ -245,22 +271,15 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     limit = float(sim.divergence_limit)
     u_d = law.u_d
 
-    ts = np.empty(steps + 1)
-    xs = np.empty((steps + 1, n))
-    us = np.empty(steps + 1)
-    vs = np.empty(steps + 1)
     status, message = STATUS_OK, ""
     xprev = x
     dec0 = None
-    last = steps
     ode = None
     if integrator != "backward-euler":
         ode = _ode_stepper(kern, p, dist, integrator)
-    xs_list = []  # filled on the fly for speed, copied into xs at the end
+    xs_list = []  # lists while running (fast appends), arrays at the end
     us_list = []
     vs_list = []
-    k = 0
-    x_older = x
     for k in range(steps + 1):
         t = k * dt
         try:
@@ -272,7 +291,6 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
                 status, message = "domain_error", (f"the {law.name} law cannot be evaluated at "
                                                    f"t = {t:.4g} s, x = {_fmt(x)}: {exc}")
                 xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
-                last = k
                 break
         if dec0 is None:
             dec0 = dec if dec != 0.0 else 1.0
@@ -283,7 +301,6 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
                        f"t = {t:.4g} s (value {dec:.3g} at x = {_fmt(x)}, {dec0:.3g} at x0): the "
                        "relative degree is not defined there")
             xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
-            last = k
             break
         if u < u_lo:
             u = u_lo
@@ -298,7 +315,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
         try:
             if ode is None:
                 du, dx = dist(t_next) if dist is not None else (0.0, None)
-                z, err = _backward_euler(kern, x, x_older, u + du, dx, p, dt, n)
+                z, err = _backward_euler(kern, x, xprev, u + du, dx, p, dt, n)
             else:
                 z, err = ode(t, t_next, x, u)
         except (ZeroDivisionError, ValueError, OverflowError) as exc:
@@ -306,7 +323,6 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
         if err is not None:
             word, _, text = err.partition(":")
             status, message = word, f"at t = {t_next:.4g} s: {text}"
-            last = k
             break
         bad = False
         for zi in z:
@@ -318,30 +334,26 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
             message = (f"the state left |x| <= {limit:g} (divergence_limit) at t = {t_next:.4g} s: "
                        f"x = {_fmt(z)}")
             xs_list.append(z); us_list.append(math.nan); vs_list.append(math.nan)
-            last = k + 1
             break
-        x_older = x
         xprev, x = x, z
     count = len(xs_list)
     ts = np.arange(count) * dt
     xs = np.array(xs_list, dtype=float).reshape(count, n)
     us = np.array(us_list, dtype=float)
     vs = np.array(vs_list, dtype=float)
-    ys = _outputs(kern, xs, p)
+    ys = _outputs(plant, xs, p)
     rs = reference_samples(plant, ts)
     return Trajectory(controller=law.name, t=ts, x=xs, u=us, y=ys, r=rs, v=vs, status=status,
                       message=message, state_names=plant.state_names, dt=dt, t_final=t_final,
                       integrator=integrator, warnings=list(law.warnings))
 
 
-def _outputs(kern: PlantKernels, xs: np.ndarray, p) -> np.ndarray:
-    out = np.empty(len(xs))
-    for i, row in enumerate(xs):
-        try:
-            out[i] = kern.output(*row, *p)[0]
-        except (ValueError, ZeroDivisionError, OverflowError):
-            out[i] = math.nan
-    return out
+def _outputs(plant: SymbolicPlant, xs: np.ndarray, p) -> np.ndarray:
+    """h at every sample at once (numpy), NaN where it is undefined."""
+    fn = plant_kernels(plant, "numpy").output
+    with np.errstate(all="ignore"):
+        y = fn(*xs.T, *p)[0]
+    return np.asarray(y, dtype=float) * np.ones(len(xs))
 
 
 def _safe_dec(law_fn, t, x, xprev, u_d):
@@ -356,11 +368,31 @@ def _fmt(x) -> str:
     return "[" + ", ".join(f"{v:.4g}" for v in x) + "]"
 
 
-def _backward_euler(kern: PlantKernels, x, x_older, u, dx, p, dt, n):
+def _backward_euler(kern: PlantKernels, x, xprev, u, dx, p, dt, n):
     """One step of eq. (6) by Newton's method. Returns (state, error or None)."""
-    rhs_jac = kern.rhs_jac
     # predictor: linear extrapolation from the last two samples
-    z = [2.0 * a - b for a, b in zip(x, x_older)]
+    z = [2.0 * a - b for a, b in zip(x, xprev)]
+    update = kern.newton_update
+    if update is not None:
+        d = dx if dx is not None else _ZEROS[n]
+        for _ in range(NEWTON_MAXITER):
+            zn = update(*z, *x, u, *d, *p, dt)
+            size = 0.0
+            scale = 1.0
+            for i in range(n):
+                a = zn[i]
+                e = abs(a - z[i])
+                if e > size:
+                    size = e
+                if abs(a) > scale:
+                    scale = abs(a)
+            z = zn
+            if size <= NEWTON_TOL * scale:
+                return z, None
+            if not math.isfinite(size):
+                break
+        return None, _newton_message(x)
+    rhs_jac = kern.rhs_jac
     for _ in range(NEWTON_MAXITER):
         out = rhs_jac(*z, u, *p)
         if dx is None:
@@ -383,8 +415,15 @@ def _backward_euler(kern: PlantKernels, x, x_older, u, dx, p, dt, n):
             return z, None
         if not math.isfinite(size):
             break
-    return None, (f"newton_failed:Newton's method for the backward-Euler step did not converge "
-                  f"from x = {_fmt(x)} (try a smaller dt, or integrator = 'radau')")
+    return None, _newton_message(x)
+
+
+_ZEROS = {n: [0.0] * n for n in range(1, 13)}
+
+
+def _newton_message(x) -> str:
+    return (f"newton_failed:Newton's method for the backward-Euler step did not converge "
+            f"from x = {_fmt(x)} (try a smaller dt, or integrator = 'radau')")
 
 
 def _ode_stepper(kern: PlantKernels, p, dist, method: str):
