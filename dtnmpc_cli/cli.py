@@ -160,6 +160,69 @@ def simulate(plant: Path = PLANT_ARG,
     _run(go)
 
 
+@app.command(epilog="Example: dtnmpc report plants/pendulum.toml --out pendulum-report --format png,pdf,csv,json,md")
+def report(plant: Path = PLANT_ARG,
+           controller: Controller = typer.Option(Controller.both, "--controller", "-c",
+                                                 help="Which controller(s) to run."),
+           out: Optional[Path] = typer.Option(None, "--out",
+                                              help="Output folder (default: NAME-report, after the plant)."),
+           formats: str = typer.Option("png,csv,json,md", "--format",
+                                       help="Comma-separated: png, svg, pdf, csv, json, md."),
+           t_final: Optional[float] = typer.Option(None, "--t-final", help="Override simulation.t_final, s."),
+           dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s.")):
+    """Simulate and write a report: figures in the paper's layout, CSV, JSON, Markdown.
+
+    Writes the output/reference and input figure (2 % band shaded, legend with
+    settling time, overshoot and max |u|), a figure of all states, one CSV
+    trajectory per controller, the metrics as CSV and JSON, and a Markdown
+    summary that embeds the figures. Prints the paths it wrote.
+    """
+    from .pipeline import simulate_plant
+
+    def go():
+        rep = _report()
+        fmts = rep.parse_formats(formats)
+        with stderr.status("simulating ..."):
+            result = simulate_plant(plant, controller.value, t_final=t_final, dt=dt)
+        folder = out if out is not None else Path(f"{result.plant.name}-report")
+        with stderr.status("writing the report ..."):
+            paths = rep.write_report(result, folder, fmts)
+        for part in rep.simulate_renderables(result):
+            stderr.print(part)
+        for path in paths:
+            stdout.print(str(path))
+        if result.failed:
+            raise typer.Exit(EXIT_FAILED)
+    _run(go)
+
+
+@app.command(epilog="Example: dtnmpc reproduce --out paper-figures")
+def reproduce(out: Optional[Path] = typer.Option(None, "--out", help="Also write both examples' figures here."),
+              json_out: bool = typer.Option(False, "--json", help="Print the JSON document only.")):
+    """Run the paper's two examples and set Tables 2 and 4 beside the measured values.
+
+    Each row shows the paper's value, the measured one, the difference and,
+    where the difference is not small, why (computed in the same run).
+    """
+    from . import reproduce as repro
+
+    def go():
+        with stderr.status("running the paper's examples ...") as status:
+            tables = repro.reproduce(progress=lambda text: status.update(text))
+        if json_out:
+            _print_json(repro.reproduce_json(tables))
+        else:
+            for part in repro.reproduce_renderables(tables):
+                stdout.print(part)
+        if out is not None:
+            rep = _report()
+            with stderr.status("writing figures ..."):
+                for t in tables:
+                    for path in rep.write_report(t.simulation, out, ("png", "md")):
+                        stderr.print(f"wrote {path}")
+    _run(go)
+
+
 def main() -> None:
     """Console-script entry point."""
     app()

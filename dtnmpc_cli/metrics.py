@@ -59,7 +59,8 @@ class Metrics:
 
 
 def batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
-                  v: np.ndarray | None = None, complete: np.ndarray | None = None) -> dict:
+                  v: np.ndarray | None = None, complete: np.ndarray | None = None,
+                  band: float = SETTLING_BAND) -> dict:
     """Metrics of N runs over common sample times.
 
     Parameters
@@ -75,6 +76,8 @@ def batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
     complete : numpy.ndarray of bool, shape (N,), optional
         Runs that reached the end; settling and steady-state error are
         undefined (NaN) for the others. Default: rows without NaN in y.
+    band : float
+        Settling band as a fraction of the step (default 2 %).
 
     Returns
     -------
@@ -92,9 +95,9 @@ def batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
     size = np.abs(step)
     zero_step = size <= 1e-12 * max(1.0, abs(r_final))
     norm = np.where(zero_step, max(abs(r_final), 1.0), size)
-    band = SETTLING_BAND * norm
+    tol = band * norm
     with np.errstate(invalid="ignore"):
-        outside = ~(np.abs(y - r_final) <= band[:, None])  # NaN counts as outside
+        outside = ~(np.abs(y - r_final) <= tol[:, None])  # NaN counts as outside
     # index of the last sample outside the band
     rev = outside[:, ::-1]
     any_out = rev.any(axis=1)
@@ -158,7 +161,7 @@ def _none(v: float) -> float | None:
     return None if not np.isfinite(v) else float(v)
 
 
-def compute_metrics(traj) -> Metrics:
+def compute_metrics(traj, band: float = SETTLING_BAND) -> Metrics:
     """Metrics of one :class:`~dtnmpc_cli.simulate.Trajectory`.
 
     A failed run keeps the metrics its partial trajectory defines (u_max_abs,
@@ -169,5 +172,5 @@ def compute_metrics(traj) -> Metrics:
     if len(traj.t) < 2:
         return Metrics(None, None, None, None, None, None, None, None, None)
     m = batch_metrics(traj.t, traj.y[None, :], traj.r, traj.u[None, :],
-                      traj.v[None, :] if has_v else None, complete=complete)
+                      traj.v[None, :] if has_v else None, complete=complete, band=band)
     return Metrics(**{k: _none(m[k][0]) for k in METRIC_NAMES})

@@ -301,3 +301,87 @@ def write_simulation_outputs(result: SimulationResult, out_dir, formats: Iterabl
     if "json" in formats:
         paths.append(atomic_write_text(out / f"{name}_metrics.json", dumps(simulate_json(result)) + "\n"))
     return paths
+
+
+#: Formats ``dtnmpc report`` can write.
+REPORT_FORMATS = ("png", "svg", "pdf", "csv", "json", "md")
+FIGURE_FORMATS = ("png", "svg", "pdf")
+
+
+def parse_formats(text: str) -> tuple[str, ...]:
+    """Parse ``png,csv,...``; raise SpecError naming the valid choices."""
+    from .errors import SpecError
+    items = [f.strip().lower() for f in text.split(",") if f.strip()]
+    bad = [f for f in items if f not in REPORT_FORMATS]
+    if bad or not items:
+        raise SpecError(f"--format {text!r}: unknown format(s) {', '.join(bad) or '(none given)'}; "
+                        f"choose from {','.join(REPORT_FORMATS)}")
+    return tuple(dict.fromkeys(items))
+
+
+def metrics_markdown(result: SimulationResult) -> str:
+    """The metrics table as Markdown, controllers side by side."""
+    names = ["DT-NMPC" if r.controller == "dtnmpc" else "FLC" for r in result.runs]
+    lines = ["| metric | " + " | ".join(names) + " |", "| --- |" + " ---: |" * len(names)]
+    lines.append("| status | " + " | ".join(r.status for r in result.runs) + " |")
+    unit_u = result.plant.unit(result.plant.input_name)
+    for key in METRIC_NAMES:
+        if key == "v_max_abs" and not any(r.controller == "flc" for r in result.runs):
+            continue
+        label = METRIC_LABELS[key] + (f", {unit_u}" if key == "u_max_abs" and unit_u else "")
+        cells = ["-" if key == "v_max_abs" and r.controller != "flc" else
+                 _fmt_metric(getattr(r.metrics, key), key) for r in result.runs]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def summary_markdown(result: SimulationResult, figures: dict[str, str]) -> str:
+    """A short Markdown summary embedding the figures and the metrics table."""
+    p = result.plant
+    tr = result.runs[0].trajectory if result.runs else None
+    out = [f"# {p.name}", ""]
+    if p.description:
+        out += [p.description, ""]
+    out += [f"Plant file: `{p.file}`. States: {', '.join(p.state_names)}; input {p.input_name}; "
+            f"output y = {p.h}. Relative degree {result.analysis.relative_degree}."]
+    if tr is not None:
+        out += ["", f"Simulated for {tr.t_final:g} s with dt = {tr.dt:g} s, plant integrator "
+                f"{tr.integrator}, input held between samples. Settling band: 2 % of |r - y0|; "
+                "overshoot in % of |r - y0|."]
+    out += ["", "## Metrics", "", metrics_markdown(result)]
+    for key, title in (("response", "Output and input"), ("states", "States")):
+        if key in figures:
+            out += [f"## {title}", "", f"![{title}]({figures[key]})", ""]
+    fails = [f"- **{r.controller}: {r.status}**: {r.message}" for r in result.runs if r.status != "ok"]
+    warns = [f"- {w}" for w in result.warnings]
+    if fails or warns:
+        out += ["## Warnings and failures", "", *fails, *warns, ""]
+    return "\n".join(out)
+
+
+def write_report(result: SimulationResult, out_dir, formats=("png", "csv", "json", "md")) -> list[Path]:
+    """Write the figures, CSV, JSON and Markdown summary of ``dtnmpc report``.
+
+    Returns
+    -------
+    list of pathlib.Path
+        Every file written, in order.
+    """
+    out = ensure_dir(out_dir)
+    formats = tuple(formats)
+    paths = write_simulation_outputs(result, out, [f for f in formats if f in ("csv", "json")])
+    name = result.plant.name
+    figures: dict[str, str] = {}
+    fig_formats = [f for f in FIGURE_FORMATS if f in formats]
+    if fig_formats:
+        from . import plotting
+        from .files import atomic_write_bytes
+        for key, make in (("response", plotting.response_figure), ("states", plotting.states_figure)):
+            for fmt in fig_formats:
+                fname = f"{name}_{key}.{fmt}"
+                paths.append(atomic_write_bytes(out / fname, plotting.figure_bytes(make(result), fmt)))
+                if fmt in ("png", "svg") and key not in figures:
+                    figures[key] = fname
+    if "md" in formats:
+        paths.append(atomic_write_text(out / f"{name}_summary.md", summary_markdown(result, figures)))
+    return paths

@@ -80,14 +80,8 @@ def test_pendulum_table_4_within_justified_tolerances():
     md = batch_metrics(d.t, d.y[None], d.r, d.u[None])
     assert md["overshoot_pct"][0] == pytest.approx(5.58, abs=0.25)
     assert md["u_max_abs"][0] == pytest.approx(1.642, abs=1e-3)
-    from dtnmpc_cli import metrics as M
-    old = M.SETTLING_BAND
-    try:
-        M.SETTLING_BAND = 0.01
-        d1 = M.batch_metrics(d.t, d.y[None], d.r, d.u[None])
-        f1 = M.batch_metrics(f.t, f.y[None], f.r, f.u[None], f.v[None])
-    finally:
-        M.SETTLING_BAND = old
+    d1 = batch_metrics(d.t, d.y[None], d.r, d.u[None], band=0.01)
+    f1 = batch_metrics(f.t, f.y[None], f.r, f.u[None], f.v[None], band=0.01)
     assert d1["settling_time_s"][0] == pytest.approx(2.7, abs=0.1)
     assert f1["settling_time_s"][0] == pytest.approx(5.0, abs=0.1)
     assert f1["overshoot_pct"][0] == pytest.approx(17.14, abs=0.25)

@@ -1,0 +1,221 @@
+"""The paper's Tables 2 and 4 beside what the tool measures.
+
+Both examples run from the shipped plant files with their own settings
+(backward Euler, 2 % band). Each difference that is not small gets an
+explanation built from extra measurements made in the same call (the same loop
+with an accurate integrator, a 1 % band, the FLC's v, the closed-loop
+eigenvalues), following ../shared/notes/paper-notes.md; the figures quoted in
+the explanations are computed, never typed in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .metrics import compute_metrics
+from .pipeline import SimulationResult, simulate_plant
+from .plants import shipped_plant
+from .simulate import simulate
+
+__all__ = ["PAPER_TABLES", "ReproduceRow", "ReproduceTable", "reproduce", "SMALL"]
+
+#: The paper's printed values: table -> (plant file, {controller: {metric: value}}).
+PAPER_TABLES = {
+    "Table 2": ("flexible_joint.toml", "single-link flexible joint (Example 1)", {
+        "dtnmpc": {"settling_time_s": 2.30, "overshoot_pct": 0.0, "u_max_abs": 75.0},
+        "flc": {"settling_time_s": 2.45, "overshoot_pct": 12.8, "u_max_abs": 236.0},
+    }),
+    "Table 4": ("pendulum.toml", "inverted pendulum (Example 2)", {
+        "dtnmpc": {"settling_time_s": 2.7, "overshoot_pct": 5.58, "u_max_abs": 1.6},
+        "flc": {"settling_time_s": 5.0, "overshoot_pct": 17.14, "u_max_abs": 9.4},
+    }),
+}
+
+#: What counts as a small difference, per metric: (absolute, relative).
+SMALL = {"settling_time_s": (0.1, 0.0), "overshoot_pct": (0.5, 0.0), "u_max_abs": (0.0, 0.05)}
+
+UNITS = {"settling_time_s": "s", "overshoot_pct": "%", "u_max_abs": ""}
+METRIC_TITLES = {"settling_time_s": "settling time", "overshoot_pct": "overshoot", "u_max_abs": "|u_max|"}
+
+
+@dataclass(frozen=True)
+class ReproduceRow:
+    controller: str
+    metric: str
+    paper: float
+    measured: float | None
+    difference: float | None
+    small: bool
+    explanation: str
+
+
+@dataclass(frozen=True)
+class ReproduceTable:
+    table: str
+    title: str
+    plant_file: str
+    unit_u: str
+    rows: tuple[ReproduceRow, ...]
+    notes: tuple[str, ...] = field(default=())
+    simulation: SimulationResult | None = None
+
+
+def _is_small(metric: str, paper: float, measured: float | None) -> bool:
+    if measured is None:
+        return False
+    a, r = SMALL[metric]
+    return abs(measured - paper) <= max(a, r * abs(paper))
+
+
+def _band_metrics(traj, band: float) -> dict:
+    return compute_metrics(traj, band=band).as_dict()
+
+
+def _zoh_exact(result: SimulationResult, controller: str):
+    run = next(r for r in result.runs if r.controller == controller)
+    return simulate(result.plant, run.law, integrator="rk45")
+
+
+def _f(v, spec=".3g"):
+    return "not settled" if v is None else format(v, spec)
+
+
+def _explain_pendulum(result: SimulationResult, controller: str, metric: str, measured) -> str:
+    exact = _zoh_exact(result, controller)
+    m2 = _band_metrics(exact, 0.02)
+    m1 = _band_metrics(exact, 0.01)
+    if controller == "dtnmpc":
+        if metric == "settling_time_s":
+            return (f"the paper's settling time matches a 1 % band: {_f(m1['settling_time_s'])} s "
+                    f"with the input held between samples and an accurate integrator (rk45); "
+                    f"{_f(m2['settling_time_s'])} s in a 2 % band")
+        if metric == "overshoot_pct":
+            return (f"backward Euler (eq. 6) adds numerical damping; the same loop integrated "
+                    f"accurately (rk45) gives {_f(m2['overshoot_pct'], '.2f')} %")
+        return "u(0) of law (20) at x0 = [pi, 0]; the table rounds it"
+    # FLC
+    run = next(r for r in result.runs if r.controller == "flc")
+    if metric == "u_max_abs":
+        return (f"the table's value is max|v| = {run.metrics.v_max_abs:.3f} (= 3 pi, the virtual input); "
+                f"the torque applied, u = (v - L_f^2 h)/c, peaks at {measured:.3g} N m")
+    if metric == "settling_time_s":
+        return (f"a 1 % band with an accurate integrator gives {_f(m1['settling_time_s'])} s "
+                f"({_f(m2['settling_time_s'])} s in a 2 % band); gains [3, 0.7 + b] reproduce "
+                "eq. (31)'s loop, which keeps the friction b")
+    return (f"backward Euler adds numerical damping; rk45 gives {_f(m2['overshoot_pct'], '.2f')} %, "
+            "with gains [3, 0.7 + b] (eq. 31 keeps the friction; law (5) cancels it)")
+
+
+def _explain_flexible(result: SimulationResult, controller: str, metric: str, measured) -> str:
+    run = next(r for r in result.runs if r.controller == controller)
+    plant = result.plant
+    mgl = dict(zip(plant.parameter_names, plant.parameter_values))
+    assumed = ""
+    if {"M", "grav", "Llink"} <= set(mgl):
+        assumed = f" (M g L = {mgl['M'] * mgl['grav'] * mgl['Llink']:.4g} N m assumed; not printed)"
+    if controller == "dtnmpc":
+        ev = run.stability.eigenvalues
+        unstable = ""
+        if ev is not None and run.stability.stable is False:
+            worst = max(ev, key=lambda z: z.real)
+            unstable = (f"; the loop linearised at x1 = pi is unstable (eigenvalue "
+                        f"{worst.real:+.3g}{'' if abs(worst.imag) < 1e-9 else f'{worst.imag:+.3g}j'})")
+        y_end = run.trajectory.y[-1]
+        if metric == "u_max_abs":
+            return (f"the printed tuning gives u(0) = {run.trajectory.u[0]:.3g} V, not 75 V: Table 2 is "
+                    "not reproduced by it" + assumed)
+        if metric == "settling_time_s":
+            return (f"with the printed tuning the link reaches only {y_end:.3g} rad of pi by "
+                    f"{run.trajectory.t_final:g} s{unstable}; Table 2's 2.30 s is not reproduced" + assumed)
+        return "no overshoot because the link never reaches pi" + assumed
+    if metric == "u_max_abs":
+        return "u(0) = k0 pi / (f c), independent of M g L"
+    gains = ", ".join(f"{g:.3f}" for g in run.law.details["gains"])
+    return (f"exact cancellation with the Bessel gains [{gains}] gives a near-"
+            "critically damped loop; the paper's eq. (24) has coefficients that do not follow from "
+            "(23), so its FLC was not an exact cancellation; Table 2's FLC row does not reproduce")
+
+
+def reproduce(progress=None) -> list[ReproduceTable]:
+    """Run both examples and compare them with Tables 2 and 4.
+
+    Parameters
+    ----------
+    progress : callable, optional
+        Called with a short text before each step.
+
+    Returns
+    -------
+    list of ReproduceTable
+    """
+    tables = []
+    for name in ("Table 2", "Table 4"):
+        file, title, paper = PAPER_TABLES[name]
+        if progress:
+            progress(f"{name}: simulating {file}")
+        result = simulate_plant(shipped_plant(file))
+        explain = _explain_flexible if file == "flexible_joint.toml" else _explain_pendulum
+        rows = []
+        for run in result.runs:
+            for metric, pv in paper[run.controller].items():
+                mv = getattr(run.metrics, metric)
+                diff = None if mv is None else mv - pv
+                small = _is_small(metric, pv, mv)
+                text = "" if small else explain(result, run.controller, metric, mv)
+                rows.append(ReproduceRow(run.controller, metric, pv, mv, diff, small, text))
+        unit = result.plant.unit(result.plant.input_name)
+        notes = ("measured with the plant file's own settings: backward Euler (eq. 6), "
+                 f"dt = {result.runs[0].trajectory.dt:g} s, settling band 2 % of |r - y0|",)
+        tables.append(ReproduceTable(name, title, file, unit, tuple(rows), notes, result))
+    return tables
+
+
+def reproduce_json(tables: list[ReproduceTable]) -> dict:
+    """The ``reproduce --json`` document."""
+    def num(v):
+        return None if v is None or not math.isfinite(v) else float(v)
+    return {"tables": [{
+        "table": t.table, "title": t.title, "plant_file": t.plant_file, "notes": list(t.notes),
+        "rows": [{"controller": r.controller, "metric": r.metric, "paper": r.paper,
+                  "measured": num(r.measured), "difference": num(r.difference), "small": r.small,
+                  "explanation": r.explanation} for r in t.rows]} for t in tables]}
+
+
+def reproduce_renderables(tables: list[ReproduceTable]) -> list:
+    """Rich tables (paper, measured, difference) with the explanations as numbered notes below."""
+    from rich.console import Group
+    from rich.table import Table
+    from rich.text import Text
+    out = []
+    for t in tables:
+        tab = Table(title=f"{t.table}: {t.title}, {t.plant_file}", title_justify="left")
+        tab.add_column("controller")
+        tab.add_column("metric")
+        tab.add_column("paper", justify="right")
+        tab.add_column("measured", justify="right")
+        tab.add_column("difference", justify="right")
+        tab.add_column("why")
+        notes: list[str] = []
+        for r in t.rows:
+            unit = UNITS[r.metric] or t.unit_u
+            measured = "not settled" if r.measured is None else f"{r.measured:.4g}"
+            diff = "-" if r.difference is None else f"{r.difference:+.3g}"
+            if r.small:
+                why = "[green]small[/]"
+            else:
+                if r.explanation not in notes:
+                    notes.append(r.explanation)
+                why = f"[yellow]see ({notes.index(r.explanation) + 1})[/]"
+            tab.add_row("DT-NMPC" if r.controller == "dtnmpc" else "FLC",
+                        f"{METRIC_TITLES[r.metric]}{', ' + unit if unit else ''}",
+                        f"{r.paper:g}", measured, diff, why)
+        text = Text()
+        for i, n in enumerate(notes, start=1):
+            text.append(f"({i}) ", style="yellow")
+            text.append(n + "\n")
+        text.append("; ".join(t.notes) + "\n", style="dim")
+        out.append(Group(tab, text))
+    return out

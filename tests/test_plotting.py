@@ -1,0 +1,55 @@
+"""Figures render with Agg into valid images of a sensible size."""
+
+from __future__ import annotations
+
+import struct
+
+import pytest
+
+from conftest import PLANTS_DIR
+from dtnmpc_cli.pipeline import simulate_plant
+
+
+@pytest.fixture(scope="module")
+def result():
+    return simulate_plant(PLANTS_DIR / "pendulum.toml", t_final=4.0)
+
+
+def png_size(data: bytes) -> tuple[int, int]:
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    return struct.unpack(">II", data[16:24])
+
+
+def test_response_figure_layout_and_labels(result):
+    from dtnmpc_cli import plotting
+    fig = plotting.response_figure(result)
+    ax_y, ax_u = fig.axes
+    assert ax_y.get_ylabel() == "theta [rad]"
+    assert ax_u.get_ylabel() == "u [N m]"
+    assert ax_u.get_xlabel() == "t [s]"
+    labels = [t.get_text() for t in ax_y.get_legend().get_texts()]
+    assert any(l.startswith("DT-NMPC: ts 2.51 s, OS 5.05 %, max|u| 1.64 N m") for l in labels), labels
+    assert any(l.startswith("FLC: ts") for l in labels)
+    assert "±2% band" in labels and "reference" in labels
+    data = plotting.figure_bytes(fig, "png")
+    w, h = png_size(data)
+    assert 900 <= w <= 2000 and 700 <= h <= 1500
+
+
+@pytest.mark.parametrize("fmt, magic", [("png", b"\x89PNG"), ("svg", b"<?xml"), ("pdf", b"%PDF")])
+def test_states_figure_formats(result, fmt, magic):
+    from dtnmpc_cli import plotting
+    data = plotting.figure_bytes(plotting.states_figure(result), fmt)
+    assert data.startswith(magic) and len(data) > 5000
+
+
+def test_check_and_simulate_do_not_import_matplotlib():
+    import subprocess
+    import sys
+    code = ("import sys; from dtnmpc_cli.cli import app; from typer.testing import CliRunner; "
+            f"r = CliRunner().invoke(app, ['simulate', '{PLANTS_DIR / 'pendulum.toml'}', '--t-final', '1']); "
+            "r2 = CliRunner().invoke(app, ['check', "
+            f"'{PLANTS_DIR / 'pendulum.toml'}']); "
+            "print(r.exit_code, r2.exit_code, 'matplotlib' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.split() == ["0", "0", "False"], out.stderr
