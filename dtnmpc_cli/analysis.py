@@ -28,6 +28,9 @@ __all__ = [
 MAX_RELATIVE_DEGREE_STABLE = 4
 
 _N_POINTS = 8
+#: Symbolic rank, determinant and factorisation are attempted only on expressions this small
+#: (sympy's elimination and factorisation grow too slowly beyond it; the numeric rank stands).
+MAX_SYMBOLIC_OPS = 400
 
 
 def lie_derivative(phi: sp.Expr, v: sp.Matrix, states) -> sp.Expr:
@@ -245,7 +248,7 @@ class Analysis:
 def _singular_conditions(expr: sp.Expr, plant: SymbolicPlant, label: str) -> list[str]:
     """Non-constant factors of ``expr`` that can vanish, as readable conditions."""
     states = set(plant.states)
-    if not expr.free_symbols & states:
+    if not expr.free_symbols & states or sp.count_ops(expr) > MAX_SYMBOLIC_OPS:
         return []
     try:
         num, _ = sp.fraction(sp.together(expr))
@@ -322,17 +325,21 @@ def analyse(plant: SymbolicPlant) -> Analysis:
     brs = brackets(plant.f, plant.g, plant.states, n)
     cmat = sp.Matrix.hstack(*brs)
     c_rank = numeric_rank(cmat, sampler)
-    c_rank_sym = _symbolic_rank(cmat, sampler)
-    if c_rank_sym is not None and c_rank_sym != c_rank:
+    size = sp.count_ops(cmat)
+    c_rank_sym = _symbolic_rank(cmat, sampler) if size <= MAX_SYMBOLIC_OPS else None
+    if c_rank_sym is None:
+        notes.append(f"the symbolic rank of [g, ..., ad_f^{n - 1} g] was not computed (its entries have "
+                     f"{size} operations); the numeric generic rank at {len(sampler.points)} states is used")
+    elif c_rank_sym != c_rank:
         warnings.append(f"sympy's symbolic rank of the controllability matrix ({c_rank_sym}) differs from "
                         f"the numeric generic rank ({c_rank}); the numeric rank is used")
     controllable = c_rank == n
     det = None
-    if n <= 4:
+    if n <= 4 and size <= MAX_SYMBOLIC_OPS:
         try:
             det = cmat.det(method="berkowitz")
-            det = sp.factor(det) if sp.count_ops(det) < 300 else det
-        except Exception:
+            det = sp.factor(det) if sp.count_ops(det) <= MAX_SYMBOLIC_OPS else det
+        except Exception:  # best effort: the determinant is shown when sympy manages it
             det = None
         if det is not None and controllable:
             singular += _singular_conditions(det, plant, "controllability rank drops")

@@ -223,6 +223,83 @@ def reproduce(out: Optional[Path] = typer.Option(None, "--out", help="Also write
     _run(go)
 
 
+@app.command(epilog="Example: dtnmpc montecarlo plants/pendulum.toml --samples 1000 --vary m=20% "
+                    "--vary l=0.95:1.01 --seed 1 --out mc/")
+def montecarlo(plant: Path = PLANT_ARG,
+               samples: Optional[int] = typer.Option(None, "--samples", "-n",
+                                                     help="Number of scenarios (default: montecarlo.samples)."),
+               seed: Optional[int] = typer.Option(None, "--seed", help="Random seed (default: montecarlo.seed or 0)."),
+               vary: List[str] = typer.Option([], "--vary", metavar="NAME=SPEC",
+                                              help="Vary a parameter: m=10% (uniform +-10 %), m=0.09:0.12 "
+                                                   "(uniform bounds), m=normal:0.104:0.005. Repeatable."),
+               controller: Controller = typer.Option(Controller.both, "--controller", "-c",
+                                                     help="Which controller(s) to run."),
+               workers: int = typer.Option(1, "--workers", help="Local worker processes."),
+               scheduler: Optional[str] = typer.Option(None, "--scheduler",
+                                                       help="Address of a running Dask scheduler, tcp://HOST:8786."),
+               chunk_size: int = typer.Option(2000, "--chunk-size", help="Scenarios per chunk of work."),
+               t_final: Optional[float] = typer.Option(None, "--t-final", help="Override simulation.t_final, s."),
+               dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s."),
+               json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
+               out: Optional[Path] = typer.Option(None, "--out",
+                                                  help="Write every scenario (CSV), the JSON and a figure here.")):
+    """Robustness under uncertain plant parameters: many closed-loop runs.
+
+    The controllers keep the nominal model; each scenario's plant draws the
+    varied parameters (derived ones follow). Prints p5 / p50 / p95 of every
+    metric per controller and the share of runs that settled, did not settle,
+    or failed. The same seed gives the same numbers whatever the chunk size or
+    the number of workers.
+    """
+    from .errors import SpecError
+    from .loader import read_plant_text
+    from .montecarlo import DEFAULT_SEED, montecarlo_json, parse_vary, parse_vary_option, run_montecarlo
+    from .pipeline import load_plant, resolve_controllers
+
+    def go():
+        text = read_plant_text(plant)
+        p = load_plant(plant)
+        from .pipeline import _check_overrides
+        _check_overrides(p, t_final, dt)
+        mc = p.spec.montecarlo
+        n = samples if samples is not None else mc.samples
+        if n is None:
+            raise SpecError("give --samples N (or montecarlo.samples in the plant file)")
+        if n < 1:
+            raise SpecError(f"--samples must be at least 1, got {n}")
+        specs = {name: parse_vary(name, s, p, f"montecarlo.vary.{name}") for name, s in mc.vary.items()}
+        for option in vary:
+            v = parse_vary_option(option, p)
+            specs[v.name] = v
+        if not specs:
+            raise SpecError("nothing to vary: give --vary NAME=SPEC (e.g. m=10%) or a [montecarlo] vary table")
+        names = resolve_controllers(p, controller.value)
+        from .analysis import analyse
+        a = analyse(p)
+        if a.failure is not None:
+            from .errors import AnalysisError
+            raise AnalysisError(a.failure)
+        s = seed if seed is not None else (mc.seed if mc.seed is not None else DEFAULT_SEED)
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+        with Progress(TextColumn("montecarlo"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                      TimeRemainingColumn(), console=stderr, transient=True) as bar:
+            task = bar.add_task("runs", total=1.0)
+            result = run_montecarlo(p, text, names, n, list(specs.values()), s, workers=workers,
+                                    scheduler=scheduler, chunk_size=chunk_size, t_final=t_final, dt=dt,
+                                    progress=lambda f: bar.update(task, completed=f), analysis=a)
+        rep = _report()
+        if json_out:
+            _print_json(montecarlo_json(result))
+        else:
+            for part in rep.montecarlo_renderables(result):
+                stdout.print(part)
+        if out is not None:
+            with stderr.status("writing ..."):
+                for path in rep.write_montecarlo_outputs(result, out):
+                    stderr.print(f"wrote {path}")
+    _run(go)
+
+
 def main() -> None:
     """Console-script entry point."""
     app()

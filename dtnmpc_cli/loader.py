@@ -17,7 +17,8 @@ from pydantic import ValidationError
 from .errors import SpecError
 from .spec import PlantSpec, check_cross_fields
 
-__all__ = ["MAX_FILE_BYTES", "load_spec", "spec_from_mapping", "format_loc"]
+__all__ = ["MAX_FILE_BYTES", "load_spec", "read_plant_text", "spec_from_text", "spec_from_mapping",
+           "format_loc"]
 
 #: Plant files larger than this are refused unread.
 MAX_FILE_BYTES = 1_000_000
@@ -105,6 +106,61 @@ def spec_from_mapping(data: Mapping[str, Any], file: str = "<input>") -> PlantSp
     return spec
 
 
+def read_plant_text(path: str | os.PathLike) -> str:
+    """Read a plant file as text, refusing missing, oversized, binary and non-UTF-8 files.
+
+    Raises
+    ------
+    SpecError
+    """
+    file = str(path)
+    p = Path(path)
+    try:
+        if not p.is_file():
+            raise SpecError("no such file" if not p.exists() else "not a regular file", file=file)
+        size = p.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise SpecError(f"the file is {size} bytes; plant files are limited to {MAX_FILE_BYTES}",
+                            file=file)
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise SpecError(f"cannot read the file: {exc.strerror or exc}", file=file) from None
+    if b"\x00" in raw:
+        raise SpecError("the file is binary, not TOML text", file=file)
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise SpecError("the file is not valid UTF-8 text", file=file, line=line) from None
+
+
+def spec_from_text(text: str, file: str = "<input>") -> PlantSpec:
+    """Parse TOML text and validate it.
+
+    Raises
+    ------
+    SpecError
+        With the line for TOML syntax errors.
+    """
+    if not text.strip():
+        raise SpecError("the file is empty; a plant file needs name, [model], [simulation] "
+                        "and [controllers]", file=file)
+    if len(text) > MAX_FILE_BYTES:
+        raise SpecError(f"the text is longer than {MAX_FILE_BYTES} characters", file=file)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        msg = str(exc)
+        m = re.search(r"\(at line (\d+), column (\d+)\)", msg)
+        line = int(m.group(1)) if m else None
+        if m:
+            msg = msg[:m.start()].strip() + f" (column {m.group(2)})"
+        raise SpecError(f"TOML syntax error: {msg}", file=file, line=line) from None
+    except RecursionError:
+        raise SpecError("TOML syntax error: the document is nested too deeply", file=file) from None
+    return spec_from_mapping(data, file)
+
+
 def load_spec(path: str | os.PathLike) -> PlantSpec:
     """Read and validate a plant file.
 
@@ -122,37 +178,4 @@ def load_spec(path: str | os.PathLike) -> PlantSpec:
     SpecError
         If the file cannot be read, is not UTF-8 TOML, or fails validation.
     """
-    file = str(path)
-    p = Path(path)
-    try:
-        if not p.is_file():
-            raise SpecError("no such file" if not p.exists() else "not a regular file", file=file)
-        size = p.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise SpecError(f"the file is {size} bytes; plant files are limited to {MAX_FILE_BYTES}",
-                            file=file)
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise SpecError(f"cannot read the file: {exc.strerror or exc}", file=file) from None
-    if not raw.strip():
-        raise SpecError("the file is empty; a plant file needs name, [model], [simulation] "
-                        "and [controllers]", file=file)
-    if b"\x00" in raw:
-        raise SpecError("the file is binary, not TOML text", file=file)
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = raw[:exc.start].count(b"\n") + 1
-        raise SpecError("the file is not valid UTF-8 text", file=file, line=line) from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        msg = str(exc)
-        m = re.search(r"\(at line (\d+), column (\d+)\)", msg)
-        line = int(m.group(1)) if m else None
-        if m:
-            msg = msg[:m.start()].strip() + f" (column {m.group(2)})"
-        raise SpecError(f"TOML syntax error: {msg}", file=file, line=line) from None
-    except RecursionError:
-        raise SpecError("TOML syntax error: the document is nested too deeply", file=file) from None
-    return spec_from_mapping(data, file)
+    return spec_from_text(read_plant_text(path), str(path))

@@ -15,6 +15,7 @@ from typing import Iterable
 import numpy as np
 import sympy as sp
 from rich.console import Group
+from rich.markup import escape
 from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
@@ -136,25 +137,25 @@ def check_renderables(result: CheckResult) -> list:
     t = Table(title=f"dtnmpc check: {p.name}", show_header=False, title_justify="left")
     t.add_column("item", style="bold")
     t.add_column("value")
-    t.add_row("file", p.file)
+    t.add_row("file", escape(p.file))
     t.add_row("states", ", ".join(p.state_names) + f"  (n = {p.n})")
     t.add_row("input / output", f"{p.input_name} / y = {a.plant.h}")
     t.add_row("relative degree", "not defined" if a.relative_degree is None else str(a.relative_degree))
     t.add_row("decoupling L_g L_f^(rho-1) h", "-" if a.decoupling_term is None else
               f"{a.decoupling_term}  (= {a.decoupling_at_x0:.6g} at x0)" if a.decoupling_at_x0 is not None
               else str(a.decoupling_term))
-    t.add_row("vanishes where", "; ".join(a.singular_set) or "nowhere found")
+    t.add_row("vanishes where", escape("; ".join(a.singular_set)) or "nowhere found")
     t.add_row("controllable", f"{_yes(a.controllable)}  (rank {a.controllability_rank} of {p.n})")
     t.add_row("involutive", _yes(a.involutive))
     t.add_row("input-state linearisable", _yes(a.input_state_linearizable))
     for st in result.stability:
         if st.eigenvalues is None:
-            t.add_row(f"eigenvalues ({st.controller})", st.note)
+            t.add_row(f"eigenvalues ({st.controller})", escape(st.note))
         else:
             ev = ", ".join(_fmt_c(z) for z in st.eigenvalues)
             t.add_row(f"eigenvalues ({st.controller})", ev + ("" if st.stable else "  [red](unstable)[/]"))
-    verdict = ("[green]OK: both laws can be designed[/]" if result.failure is None
-               else f"[red]FAILED: {result.failure}[/]")
+    verdict = ("[green]OK: the laws can be designed[/]" if result.failure is None
+               else f"[red]FAILED: {escape(result.failure)}[/]")
     t.add_row("verdict", verdict)
     parts: list = [t]
 
@@ -191,7 +192,7 @@ def check_renderables(result: CheckResult) -> list:
             d.append(f"  gains k_0..k_(rho-1) = {_fmt_vec(det['gains'])}\n")
             d.append("  poles = " + ", ".join(_fmt_c(complex(*z)) for z in det["poles"]) + "\n")
     parts.append(Panel(d, title="derivations", title_align="left"))
-    notes = list(a.notes) + [f"[yellow]warning:[/] {w}" for w in result.warnings]
+    notes = [escape(n) for n in a.notes] + [f"[yellow]warning:[/] {escape(w)}" for w in result.warnings]
     if notes:
         parts.append(Text.from_markup("\n".join(f"- {n}" for n in notes)))
     return parts
@@ -245,8 +246,8 @@ def simulate_renderables(result: SimulationResult) -> list:
         t.caption = (f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s, integrator {run0.integrator}; "
                      "settling band 2 % of |r - y0|")
     parts: list = [t]
-    lines = [f"[red]{r.controller}: {r.status}[/]: {r.message}" for r in result.runs if r.status != "ok"]
-    lines += [f"[yellow]warning:[/] {w}" for w in result.warnings]
+    lines = [f"[red]{r.controller}: {r.status}[/]: {escape(r.message)}" for r in result.runs if r.status != "ok"]
+    lines += [f"[yellow]warning:[/] {escape(w)}" for w in result.warnings]
     if lines:
         parts.append(Text.from_markup("\n".join(lines)))
     return parts
@@ -384,4 +385,47 @@ def write_report(result: SimulationResult, out_dir, formats=("png", "csv", "json
                     figures[key] = fname
     if "md" in formats:
         paths.append(atomic_write_text(out / f"{name}_summary.md", summary_markdown(result, figures)))
+    return paths
+
+
+def montecarlo_renderables(result) -> list:
+    """Percentiles of every metric per controller, and the share of runs that settled or failed."""
+    from .montecarlo import METRIC_NAMES as _MN
+    p = result.plant
+    t = Table(title=f"dtnmpc montecarlo: {p.name}, {result.samples} samples, seed {result.seed}",
+              title_justify="left")
+    t.add_column("metric (p5 / p50 / p95)", style="bold")
+    for s in result.results:
+        t.add_column("DT-NMPC" if s.controller == "dtnmpc" else "FLC", justify="right")
+    shares = [s.shares() for s in result.results]
+    t.add_row("settled", *[f"{sh['settled']:.1%}" for sh in shares])
+    t.add_row("not settled", *[f"{sh['not_settled']:.1%}" for sh in shares])
+    t.add_row("failed", *[f"{sh['failed']:.1%}" + ("" if not s.failures() else " (" + ", ".join(
+        f"{k} {v}" for k, v in s.failures().items()) + ")") for sh, s in zip(shares, result.results)])
+    unit_u = p.unit(p.input_name)
+    for key in _MN:
+        if key == "v_max_abs" and not any(s.controller == "flc" for s in result.results):
+            continue
+        label = METRIC_LABELS[key] + (f", {unit_u}" if key == "u_max_abs" and unit_u else "")
+        cells = []
+        for s in result.results:
+            q = None if (key == "v_max_abs" and s.controller != "flc") else s.percentiles(key)
+            cells.append("-" if q is None else f"{q['p5']:.3g} / {q['p50']:.3g} / {q['p95']:.3g}")
+        t.add_row(label, *cells)
+    t.caption = ("varied: " + "; ".join(v.describe() for v in result.varies) + f"; backend: {result.backend}; "
+                 "percentiles over the runs where each metric is defined")
+    return [t]
+
+
+def write_montecarlo_outputs(result, out_dir) -> list[Path]:
+    """Scenario CSV, the JSON document and the envelope/histogram figure."""
+    from . import plotting
+    from .files import atomic_write_bytes
+    from .montecarlo import montecarlo_json, scenarios_csv
+    out = ensure_dir(out_dir)
+    name = result.plant.name
+    paths = [atomic_write_text(out / f"{name}_montecarlo_scenarios.csv", scenarios_csv(result)),
+             atomic_write_text(out / f"{name}_montecarlo.json", dumps(montecarlo_json(result)) + "\n")]
+    fig = plotting.montecarlo_figure(result)
+    paths.append(atomic_write_bytes(out / f"{name}_montecarlo.png", plotting.figure_bytes(fig, "png")))
     return paths

@@ -162,3 +162,14 @@ def test_truncated_exponential_is_hurwitz_only_up_to_degree_4():
         coeffs = [tau ** i / factorial(i) for i in range(deg + 1)][::-1]
         stable = bool(np.all(np.roots(coeffs).real < 0))
         assert stable == (deg <= 4), deg
+
+
+def test_tora_controllability_rank_drops_where_cos_theta_vanishes():
+    # the claim of plants/tora.toml: rank [g, ad_f g, ad_f^2 g, ad_f^3 g] = 4 generically, 3 at theta = pi/2
+    from dtnmpc_cli.analysis import brackets
+    p = load_plant(PLANTS_DIR / "tora.toml")
+    C = sp.Matrix.hstack(*brackets(p.f, p.g, p.states, 4)).subs(p.nominal_substitutions())
+    fn = sp.lambdify(list(p.states), C, "numpy")
+    for theta, rank in [(0.3, 4), (1.2, 4), (np.pi / 2, 3), (-np.pi / 2, 3)]:
+        M = np.array(fn(0.2, -0.1, theta, 0.4), dtype=float)
+        assert np.linalg.matrix_rank(M, tol=1e-9 * np.abs(M).max()) == rank, theta

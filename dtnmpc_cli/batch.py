@@ -1,0 +1,273 @@
+"""The batch closed-loop simulator: N scenarios advanced together as numpy arrays.
+
+Each scenario may have its own plant parameters, initial state and
+disturbance amplitudes; all share the law (the controller's nominal model),
+the sampling time and the integrator. The arithmetic is the single-run
+simulator's, lane by lane: the same compiled expressions (numpy instead of
+math), the same Newton iteration with the same predictor and stopping rule
+(a lane stops iterating when it has converged, as the single run does), and
+the same failure statuses, one per scenario. A failed lane is frozen; its
+outputs after the failure are NaN.
+
+For ``rk45`` / ``radau`` the scenarios are run one by one through the
+single-run simulator (adaptive step sizes cannot be shared across lanes).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .laws import CompiledLaw
+from .simulate import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, plant_kernels, reference_samples,
+                       simulate, solve_small)
+from .symbolic import SymbolicPlant
+
+__all__ = ["BatchTrajectory", "simulate_batch", "STATUS_CODES", "STATUS_NAMES"]
+
+STATUS_NAMES = ("ok", "singular", "diverged", "newton_failed", "integrator_failed", "domain_error")
+STATUS_CODES = {name: i for i, name in enumerate(STATUS_NAMES)}
+
+
+@dataclass(eq=False)
+class BatchTrajectory:
+    """N closed-loop runs over common sample times.
+
+    Attributes
+    ----------
+    controller : str
+    t : numpy.ndarray, shape (K + 1,)
+    y, u, v : numpy.ndarray, shape (N, K + 1)
+        Output, input (last column not applied), FLC virtual input; NaN after a failure.
+    r : numpy.ndarray, shape (K + 1,)
+    x_final : numpy.ndarray, shape (N, n)
+        The last good state of each scenario.
+    status : numpy.ndarray of int, shape (N,)
+        Index into STATUS_NAMES.
+    fail_time : numpy.ndarray, shape (N,)
+        Time of the failure (NaN for "ok").
+    """
+
+    controller: str
+    t: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    r: np.ndarray
+    x_final: np.ndarray
+    status: np.ndarray
+    fail_time: np.ndarray
+    dt: float
+    t_final: float
+
+    @property
+    def n_scenarios(self) -> int:
+        return self.y.shape[0]
+
+    def status_names(self) -> list[str]:
+        return [STATUS_NAMES[s] for s in self.status]
+
+
+def _lanes(value, N):
+    """Broadcast a compiled function's output (a number or an array) to shape (N,)."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == (N,):
+        return arr
+    return np.broadcast_to(arr, (N,)).copy()
+
+
+def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.ndarray | None = None,
+                   x0: np.ndarray | None = None, disturbance_amplitudes: np.ndarray | None = None, *,
+                   n_scenarios: int | None = None, t_final: float | None = None,
+                   dt: float | None = None, integrator: str | None = None,
+                   progress: Callable[[int, int], None] | None = None) -> BatchTrajectory:
+    """Simulate N scenarios of one closed loop at once.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    law : CompiledLaw
+    parameter_values : numpy.ndarray, shape (N, m), optional
+        Parameters of each scenario's simulated plant (default: the file's plant parameters).
+    x0 : numpy.ndarray, shape (N, n) or (n,), optional
+    disturbance_amplitudes : numpy.ndarray, shape (N, D), optional
+        Amplitude of each of the file's D disturbances, per scenario.
+    n_scenarios : int, optional
+        N, when none of the arrays above fixes it.
+    t_final, dt : float, optional
+    integrator : str, optional
+    progress : callable, optional
+        ``progress(done_steps, total_steps)``, called about 50 times.
+
+    Returns
+    -------
+    BatchTrajectory
+    """
+    sim = plant.spec.simulation
+    dt = float(sim.dt if dt is None else dt)
+    t_final = float(sim.t_final if t_final is None else t_final)
+    integrator = integrator or sim.integrator
+    steps = max(1, int(round(t_final / dt)))
+    n, m = plant.n, len(plant.parameters)
+    N = n_scenarios
+    for arr in (parameter_values, disturbance_amplitudes):
+        if arr is not None:
+            N = np.asarray(arr).shape[0]
+    if x0 is not None and np.ndim(x0) == 2:
+        N = np.asarray(x0).shape[0]
+    if N is None:
+        N = 1
+    P = (np.tile(plant.plant_parameter_values, (N, 1)) if parameter_values is None
+         else np.asarray(parameter_values, dtype=float).reshape(N, m))
+    X0 = np.tile(plant.x0 if x0 is None else np.asarray(x0, dtype=float), (N, 1)) if (
+        x0 is None or np.ndim(x0) == 1) else np.asarray(x0, dtype=float)
+    dists = sim.disturbances
+    A = (np.tile([float(d.amplitude) for d in dists], (N, 1)) if disturbance_amplitudes is None
+         else np.asarray(disturbance_amplitudes, dtype=float).reshape(N, len(dists)))
+    if integrator != "backward-euler":
+        return _loop_single(plant, law, P, X0, A, t_final, dt, integrator, progress)
+
+    kern = plant_kernels(plant, "numpy")
+    law_fn = law.function("numpy")
+    u_lo = -math.inf if plant.u_min is None else plant.u_min
+    u_hi = math.inf if plant.u_max is None else plant.u_max
+    limit = float(sim.divergence_limit)
+    p_cols = [P[:, j].copy() for j in range(m)]
+    X = [X0[:, i].copy() for i in range(n)]
+    Xp = [c.copy() for c in X]
+    status = np.zeros(N, dtype=np.int8)
+    fail_time = np.full(N, np.nan)
+    active = np.ones(N, dtype=bool)
+    ys = np.full((N, steps + 1), np.nan)
+    us = np.full((N, steps + 1), np.nan)
+    vs = np.full((N, steps + 1), np.nan)
+    dec0 = None
+    state_index = {name: i for i, name in enumerate(plant.state_names)}
+    report_every = max(1, steps // 50)
+
+    def fail(mask, code, t):
+        nonlocal active
+        newly = mask & active
+        status[newly] = code
+        fail_time[newly] = t
+        active = active & ~newly
+        return newly
+
+    with np.errstate(all="ignore"):
+        for k in range(steps + 1):
+            t = k * dt
+            sampled = active.copy()
+            u, v, dec = (_lanes(q, N) for q in law_fn(t, *X, *Xp, law.u_d))
+            if dec0 is None:
+                dec0 = np.where(dec != 0.0, dec, 1.0)
+            # the same order of checks as the single-run simulator
+            fail(~np.isfinite(dec), STATUS_CODES["domain_error"], t)
+            sing = (np.abs(dec) <= SINGULAR_TOL * np.abs(dec0)) | ((dec > 0) != (dec0 > 0))
+            fail(sing, STATUS_CODES["singular"], t)
+            fail(~np.isfinite(u) & (dec != 0.0), STATUS_CODES["domain_error"], t)
+            u = np.clip(u, u_lo, u_hi)
+            y = _lanes(kern.output(*X, *p_cols)[0], N)
+            ys[sampled, k] = y[sampled]  # a lane failing here keeps its output, as a single run does
+            us[active, k] = u[active]
+            vs[active, k] = v[active]
+            if k == steps or not active.any():
+                break
+            t_next = t + dt
+            du = np.zeros(N)
+            d = [np.zeros(N) for _ in range(n)]
+            for j, dd in enumerate(dists):
+                if dd.start <= t_next < (math.inf if dd.stop is None else dd.stop):
+                    val = A[:, j] * (math.sin(2 * math.pi * float(dd.frequency_hz) * (t_next - dd.start))
+                                     if dd.shape == "sine" else 1.0)
+                    if dd.target == "input":
+                        du = du + val
+                    else:
+                        d[state_index[dd.target]] = d[state_index[dd.target]] + val
+            Z, ok = _newton(kern, X, Xp, u + du, d, p_cols, dt, n, N)
+            bad_domain = ~np.all(np.isfinite(np.stack(Z)), axis=0) & ~ok
+            fail(~ok & ~bad_domain, STATUS_CODES["newton_failed"], t_next)
+            fail(~ok, STATUS_CODES["domain_error"], t_next)
+            big = np.zeros(N, dtype=bool)
+            for zi in Z:
+                big |= ~(np.abs(zi) <= limit)
+            newly = fail(big, STATUS_CODES["diverged"], t_next)
+            if newly.any() and k + 1 <= steps:
+                ys[newly, k + 1] = _lanes(kern.output(*Z, *p_cols)[0], N)[newly]
+            for i in range(n):
+                keep = active
+                Xp[i] = np.where(keep, X[i], Xp[i])
+                X[i] = np.where(keep, Z[i], X[i])
+            if progress is not None and k % report_every == 0:
+                progress(k, steps)
+    if progress is not None:
+        progress(steps, steps)
+    t_arr = np.arange(steps + 1) * dt
+    return BatchTrajectory(law.name, t_arr, ys, us, vs, reference_samples(plant, t_arr),
+                           np.stack(X, axis=1), status, fail_time, dt, t_final)
+
+
+def _newton(kern, X, Xp, u, d, p_cols, dt, n, N):
+    """Backward-Euler step for all lanes; a lane stops updating once it has converged."""
+    Z = [2.0 * a - b for a, b in zip(X, Xp)]
+    done = np.zeros(N, dtype=bool)
+    update = kern.newton_update
+    for _ in range(NEWTON_MAXITER):
+        if update is not None:
+            Zn = [_lanes(q, N) for q in update(*Z, *X, u, *d, *p_cols, dt)]
+        else:
+            out = [_lanes(q, N) for q in kern.rhs_jac(*Z, u, *p_cols)]
+            r = [Z[i] - X[i] - dt * (out[i] + d[i]) for i in range(n)]
+            J = [[(1.0 if i == j else 0.0) - dt * out[n + i * n + j] for j in range(n)] for i in range(n)]
+            try:
+                step = solve_small(J, r)
+            except np.linalg.LinAlgError:
+                step = [np.full(N, np.nan) for _ in range(n)]
+            Zn = [Z[i] - step[i] for i in range(n)]
+        size = np.zeros(N)
+        scale = np.ones(N)
+        for i in range(n):
+            size = np.maximum(size, np.abs(Zn[i] - Z[i]))
+            scale = np.maximum(scale, np.abs(Zn[i]))
+        Z = [np.where(done, Z[i], Zn[i]) for i in range(n)]
+        done = done | (size <= NEWTON_TOL * scale)
+        if done.all():
+            break
+        if not np.any(np.isfinite(size) & ~done):
+            break
+    return Z, done
+
+
+def _loop_single(plant, law, P, X0, A, t_final, dt, integrator, progress) -> BatchTrajectory:
+    """rk45 / radau: one single-run simulation per scenario."""
+    import copy
+    N = P.shape[0]
+    steps = max(1, int(round(t_final / dt)))
+    ys = np.full((N, steps + 1), np.nan)
+    us, vs = ys.copy(), ys.copy()
+    status = np.zeros(N, dtype=np.int8)
+    fail_time = np.full(N, np.nan)
+    x_final = np.empty((N, plant.n))
+    for i in range(N):
+        target = plant
+        if A.shape[1]:
+            spec = plant.spec.model_copy(deep=True)
+            new = [d.model_copy(update={"amplitude": float(a)}) for d, a in zip(spec.simulation.disturbances, A[i])]
+            sim = spec.simulation.model_copy(update={"disturbances": new})
+            target = copy.copy(plant)
+            object.__setattr__(target, "spec", spec.model_copy(update={"simulation": sim}))
+        tr = simulate(target, law, t_final=t_final, dt=dt, integrator=integrator,
+                      parameter_values=P[i], x0=X0[i])
+        k = len(tr.t)
+        ys[i, :k], us[i, :k], vs[i, :k] = tr.y, tr.u, tr.v
+        status[i] = STATUS_CODES[tr.status]
+        if tr.status != "ok":
+            fail_time[i] = tr.t[-1]
+        x_final[i] = tr.x[-1]
+        if progress is not None:
+            progress(i + 1, N)
+    t_arr = np.arange(steps + 1) * dt
+    return BatchTrajectory(law.name, t_arr, ys, us, vs, reference_samples(plant, t_arr), x_final,
+                           status, fail_time, dt, t_final)

@@ -1,0 +1,132 @@
+"""The batch simulator matches the single-run simulator scenario by scenario."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from conftest import GOOD, PLANTS_DIR
+from dtnmpc_cli.analysis import analyse
+from dtnmpc_cli.batch import simulate_batch
+from dtnmpc_cli.laws import design_dtnmpc, design_flc
+from dtnmpc_cli.pipeline import load_plant
+from dtnmpc_cli.simulate import simulate
+
+
+def compare(plant, law, P, X0=None, A=None, **kw):
+    b = simulate_batch(plant, law, P, X0, A, **kw)
+    for i in range(P.shape[0]):
+        if A is not None:
+            import copy
+            spec = plant.spec.model_copy(deep=True)
+            new = [d.model_copy(update={"amplitude": float(a)}) for d, a in zip(spec.simulation.disturbances, A[i])]
+            target = copy.copy(plant)
+            object.__setattr__(target, "spec", spec.model_copy(update={
+                "simulation": spec.simulation.model_copy(update={"disturbances": new})}))
+        else:
+            target = plant
+        tr = simulate(target, law, parameter_values=P[i], x0=None if X0 is None else X0[i], **kw)
+        k = len(tr.t)
+        assert b.status_names()[i] == tr.status
+        assert_allclose(b.y[i, :k], tr.y, rtol=1e-12, atol=1e-13, equal_nan=True)
+        assert_allclose(b.u[i, :k - 1], tr.u[:-1], rtol=1e-12, atol=1e-13, equal_nan=True)
+        assert np.all(np.isnan(b.y[i, k:]))
+    return b
+
+
+def columns(plant, overrides, N):
+    return np.column_stack([np.broadcast_to(np.asarray(c, float), (N,))
+                            for c in plant.parameter_vector(overrides)])
+
+
+def draws(plant, name, spread, N, seed=3):
+    rng = np.random.default_rng(seed)
+    i = plant.parameter_names.index(name)
+    vals = plant.parameter_values[i] * (1 + spread * rng.uniform(-1, 1, N))
+    return columns(plant, {name: vals}, N)
+
+
+@pytest.mark.parametrize("file, name", [("pendulum.toml", "m"), ("flexible_joint.toml", "J"),
+                                        ("tora.toml", "eps"), ("two_tank.toml", "k1")])
+@pytest.mark.parametrize("controller", ["dtnmpc", "flc"])
+def test_each_scenario_matches_single_run(file, name, controller):
+    p = load_plant(PLANTS_DIR / file)
+    a = analyse(p)
+    law = design_dtnmpc(a) if controller == "dtnmpc" else design_flc(a)
+    P = draws(p, name, 0.2, 4)
+    rng = np.random.default_rng(5)
+    X0 = p.x0 + rng.normal(0, 0.05, (4, p.n)) * (p.x0 != 0)
+    compare(p, law, P, X0, t_final=3.0)
+
+
+def test_failure_statuses_per_scenario():
+    # cart pendulum: strong gravity makes DT-NMPC lose the pendulum past pi/2 (singular)
+    p = load_plant(PLANTS_DIR / "cart_pendulum.toml")
+    law = design_dtnmpc(analyse(p))
+    P = columns(p, {"grav": np.array([9.81, 30.0, 9.81, 40.0])}, 4)
+    b = compare(p, law, P)
+    assert b.status_names() == ["ok", "singular", "ok", "singular"]
+    assert np.isnan(b.fail_time[0]) and b.fail_time[1] > 0
+
+
+def test_diverged_and_domain_lanes(write_plant):
+    text = '''
+name = "runaway"
+[parameters]
+a = 1.0
+s = 5.0
+[model]
+states = ["x"]
+input = "u"
+f = ["a*x + sqrt(x + s) - sqrt(s)"]
+g = ["1"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = 20.0
+x0 = [1.0]
+u_max = 0.5
+u_min = -0.5
+divergence_limit = 100.0
+[controllers.flc]
+gains = [1.0]
+'''
+    p = load_plant(write_plant(text))
+    law = design_flc(analyse(p))
+    # a = 0.2: the limited input holds it; a = 3: it runs away; s = -2: sqrt(x - 2) at x0 = 1
+    P = np.array([[0.2, 5.0], [3.0, 5.0], [-3.0, -2.0]])
+    b = compare(p, law, P)
+    assert b.status_names() == ["ok", "diverged", "domain_error"]
+
+
+def test_disturbance_amplitudes_per_scenario(write_plant):
+    text = GOOD + '''
+[[simulation.disturbances]]
+target = "x2"
+shape = "sine"
+amplitude = 1.0
+frequency_hz = 0.5
+start = 0.2
+'''
+    p = load_plant(write_plant(text))
+    law = design_dtnmpc(analyse(p))
+    P = np.tile(p.plant_parameter_values, (3, 1))
+    A = np.array([[0.0], [1.0], [-2.5]])
+    b = compare(p, law, P, A=A)
+    assert not np.allclose(b.y[0], b.y[1])
+
+
+def test_rk45_batch_runs_single_simulator():
+    p = load_plant(PLANTS_DIR / "pendulum.toml")
+    law = design_flc(analyse(p))
+    compare(p, law, draws(p, "m", 0.1, 2), integrator="rk45", t_final=1.0)
+
+
+def test_chunks_are_independent():
+    p = load_plant(PLANTS_DIR / "pendulum.toml")
+    law = design_dtnmpc(analyse(p))
+    P = draws(p, "m", 0.3, 10)
+    whole = simulate_batch(p, law, P, t_final=2.0)
+    parts = [simulate_batch(p, law, P[i:i + 3], t_final=2.0) for i in range(0, 10, 3)]
+    assert np.array_equal(whole.y, np.concatenate([q.y for q in parts]), equal_nan=True)
