@@ -82,7 +82,7 @@ def test_help_shows_examples():
     result = invoke("--help")
     assert result.exit_code == 0
     assert "Example" in result.output
-    for command in ("check", "simulate"):
+    for command in ("check", "simulate", "report", "reproduce", "montecarlo"):
         r = invoke(command, "--help")
         assert r.exit_code == 0
         assert "Example: dtnmpc " + command in r.output
