@@ -140,8 +140,14 @@ def _backward_partial(phi: sp.Expr, s: sp.Symbol, sp_prev: sp.Symbol) -> sp.Expr
     if not exact.has(s):
         return exact  # phi is linear in s: the difference quotient equals the partial
     delta = s - sp_prev
-    quotient = (phi - phi.subs(s, sp_prev)) / delta
-    return sp.Piecewise((quotient, sp.Abs(delta) > 1e-8 * (1 + sp.Abs(s))), (exact, True))
+    moved = sp.Abs(delta) > 1e-8 * (1 + sp.Abs(s))
+    # The denominator is never zero, even where common-subexpression elimination hoists
+    # the division out of the branch or numpy evaluates both branches: it is delta where
+    # the state moved and 1 elsewhere. (Written as a sum, because sympy turns
+    # 1/Piecewise((delta, c), (1, True)) into Piecewise((1/delta, c), ...) again.)
+    safe_delta = delta + sp.Piecewise((0, moved), (1 - delta, True))
+    quotient = (phi - phi.subs(s, sp_prev)) / safe_delta
+    return sp.Piecewise((quotient, moved), (exact, True))
 
 
 def discrete_lie_derivatives(plant: SymbolicPlant, exact: tuple, previous) -> list[sp.Expr]:

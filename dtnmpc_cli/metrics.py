@@ -58,7 +58,13 @@ class Metrics:
         return d
 
 
-def batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
+def batch_metrics(*args, **kwargs) -> dict:
+    """Metrics of N runs; see :func:`_batch_metrics` (NaN inputs never warn)."""
+    with np.errstate(all="ignore"):
+        return _batch_metrics(*args, **kwargs)
+
+
+def _batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
                   v: np.ndarray | None = None, complete: np.ndarray | None = None,
                   band: float = SETTLING_BAND) -> dict:
     """Metrics of N runs over common sample times.

@@ -192,7 +192,8 @@ def reference_samples(plant: SymbolicPlant, t: np.ndarray) -> np.ndarray:
     if not w.has(TIME):
         return np.full_like(t, float(w), dtype=float)
     fn = sp.lambdify([TIME], w, modules="numpy")
-    return np.asarray(fn(t), dtype=float) * np.ones_like(t)
+    with np.errstate(all="ignore"):  # a reference undefined somewhere gives NaN there
+        return np.asarray(fn(t), dtype=float) * np.ones_like(t)
 
 
 def solve_small(J, r):

@@ -136,11 +136,13 @@ class SimulationSpec(_Strict):
 class DtnmpcTuning(_Strict):
     """``[controllers.dtnmpc]``: the tuning of law (20)."""
 
-    Ty: PositiveFinite = Field(description="prediction time tau of T_y = [1, tau, tau^2/2!, ...] (eq. 9)")
-    lambda_: Union[StrictFloat, StrictInt] = Field(alias="lambda", ge=0,
+    Ty: Union[StrictFloat, StrictInt] = Field(
+        gt=0, le=1e3, description="prediction time tau of T_y = [1, tau, tau^2/2!, ...] (eq. 9), s")
+    lambda_: Union[StrictFloat, StrictInt] = Field(alias="lambda", ge=0, le=1e12,
                                                    description="weight of the input (eq. 12)")
     kh: StrictInt = Field(gt=0, le=100000, description="prediction horizon k_h (eq. 12)")
-    Rbar: PositiveFinite = Field(description="input weighting R_bar; R = k_h R_bar (eq. 16)")
+    Rbar: Union[StrictFloat, StrictInt] = Field(gt=0, le=1e12,
+                                                description="input weighting R_bar; R = k_h R_bar (eq. 16)")
     lie: Literal["discrete", "exact"] = Field(
         "discrete", description="'discrete': the paper's backward-difference Lie derivatives; 'exact'")
     offset_free: bool = Field(True, description="use the steady-state input u_d (paper sec. 3.2)")

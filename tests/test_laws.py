@@ -116,3 +116,39 @@ def test_non_conjugate_poles_are_refused():
     from dtnmpc_cli.errors import AnalysisError
     with pytest.raises(AnalysisError):
         gains_from_poles([-1 + 1j, -2.0])
+
+
+def test_discrete_lie_never_divides_by_zero_when_states_have_not_moved(write_plant):
+    # nonlinear terms in several states make cse hoist the backward-difference division
+    text = '''
+name = "nl4"
+[model]
+states = ["x1", "x2", "x3", "x4"]
+input = "u"
+f = ["x2 + 0.1*sin(x1)", "x3 + 0.1*sin(x2)", "x4 + 0.1*sin(x3)", "-sin(x1)"]
+g = ["0", "0", "0", "1"]
+h = "x1"
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [0.5, 0.0, 0.0, 0.0]
+[controllers.dtnmpc]
+Ty = 0.5
+lambda = 0.01
+kh = 10
+Rbar = 0.1
+lie = "discrete"
+'''
+    from dtnmpc_cli.pipeline import load_plant
+    a = analyse(load_plant(write_plant(text)))
+    law = design_dtnmpc(a)
+    x = [0.5, 0.1, -0.2, 0.3]
+    u_same = law.evaluate(0.0, x, x)[0]
+    assert np.isfinite(u_same)
+    # the previous state equal to the current one: the exact partials are used
+    xp = [0.5 + 1e-12, 0.1, -0.2, 0.3]
+    assert law.evaluate(0.0, x, xp)[0] == pytest.approx(u_same, rel=1e-9)
+    fn = law.function("numpy")
+    with np.errstate(all="raise"):  # no division by zero even in the branch not taken
+        out = fn(0.0, *[np.array([v]) for v in x], *[np.array([v]) for v in x], 0.0)
+    assert np.isfinite(out[0]).all()
