@@ -117,6 +117,11 @@ def check(plant: Path = PLANT_ARG,
     _run(go)
 
 
+def _ensure_out(folder: Path) -> None:
+    from .files import ensure_dir
+    ensure_dir(folder)
+
+
 def _report():
     from . import report
     return report
@@ -144,6 +149,8 @@ def simulate(plant: Path = PLANT_ARG,
     def go():
         if integrator is not None and integrator not in ("backward-euler", "rk45", "radau"):
             raise SpecError(f"--integrator {integrator!r} is not one of backward-euler, rk45, radau")
+        if out is not None:
+            _ensure_out(out)
         result = simulate_plant(plant, controller.value, t_final=t_final, dt=dt, integrator=integrator)
         rep = _report()
         if json_out:
@@ -180,11 +187,14 @@ def report(plant: Path = PLANT_ARG,
     from .pipeline import simulate_plant
 
     def go():
+        from .pipeline import load_plant
         rep = _report()
         fmts = rep.parse_formats(formats)
+        p = load_plant(plant)
+        folder = out if out is not None else Path(f"{p.name}-report")
+        _ensure_out(folder)
         with stderr.status("simulating ..."):
-            result = simulate_plant(plant, controller.value, t_final=t_final, dt=dt)
-        folder = out if out is not None else Path(f"{result.plant.name}-report")
+            result = simulate_plant(p, controller.value, t_final=t_final, dt=dt)
         with stderr.status("writing the report ..."):
             paths = rep.write_report(result, folder, fmts)
         for part in rep.simulate_renderables(result):
@@ -207,6 +217,8 @@ def reproduce(out: Optional[Path] = typer.Option(None, "--out", help="Also write
     from . import reproduce as repro
 
     def go():
+        if out is not None:
+            _ensure_out(out)
         with stderr.status("running the paper's examples ...") as status:
             tables = repro.reproduce(progress=lambda text: status.update(text))
         if json_out:
@@ -259,6 +271,8 @@ def montecarlo(plant: Path = PLANT_ARG,
     def go():
         text = read_plant_text(plant)
         p = load_plant(plant)
+        if out is not None:
+            _ensure_out(out)
         from .pipeline import _check_overrides
         _check_overrides(p, t_final, dt)
         mc = p.spec.montecarlo

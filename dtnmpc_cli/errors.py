@@ -45,12 +45,13 @@ class SpecError(DtnmpcError, ValueError):
         super().__init__(self.format())
 
     def format(self) -> str:
-        where = self.file or "<input>"
-        if self.line is not None:
-            where += f":{self.line}"
+        parts = []
+        if self.file:
+            parts.append(self.file + (f":{self.line}" if self.line is not None else ""))
         if self.key:
-            return f"{where}: {self.key}: {self.message}"
-        return f"{where}: {self.message}"
+            parts.append(self.key)
+        parts.append(self.message)
+        return ": ".join(parts)
 
     def with_file(self, file: str) -> "SpecError":
         """Return a copy of this error that names ``file``."""

@@ -9,31 +9,49 @@ import os
 import tempfile
 from pathlib import Path
 
+from .errors import SpecError
+
 __all__ = ["atomic_write_bytes", "atomic_write_text", "ensure_dir"]
 
 
 def ensure_dir(path: str | os.PathLike) -> Path:
-    """Create a folder (and its parents) if needed."""
+    """Create a folder (and its parents) if needed.
+
+    Raises
+    ------
+    SpecError
+        When the folder cannot be created (a file of that name, no permission).
+    """
     p = Path(path)
-    p.mkdir(parents=True, exist_ok=True)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise SpecError(f"--out {path}: a file of that name exists; give a folder") from None
+    except OSError as exc:
+        raise SpecError(f"--out {path}: cannot create the folder: {exc.strerror or exc}") from None
     return p
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically."""
     target = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise SpecError(f"cannot write {target}: {exc.strerror or exc}") from None
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(exc, OSError):
+            raise SpecError(f"cannot write {target}: {exc.strerror or exc}") from None
         raise
     return target
 

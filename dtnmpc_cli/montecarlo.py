@@ -387,8 +387,9 @@ def _run_dask(address, text, file, tasks, P, t_final, dt, report) -> dict:
                         "(or pip install '.[dask]' from a checkout)") from None
     try:
         client = Client(address, timeout=5)
-    except (OSError, TimeoutError) as exc:
-        raise SpecError(f"cannot reach the Dask scheduler at {address!r}: {exc}") from None
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise SpecError(f"cannot reach the Dask scheduler at {address!r}: {exc} "
+                        "(give an address such as tcp://HOST:8786)") from None
     out = {}
     try:
         futs = {}

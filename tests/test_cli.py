@@ -167,3 +167,19 @@ def test_python_dash_m_works():
                           "--json"], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["relative_degree"] == 2
+
+
+def test_unusable_out_folder_is_bad_input(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    for command in (["simulate"], ["report"], ["montecarlo", "--samples", "3", "--vary", "m=5%"]):
+        r = invoke(command[0], PLANTS_DIR / "pendulum.toml", *command[1:], "--out", afile)
+        assert r.exit_code == 2, r.output
+        assert "a file of that name exists" in r.output
+        assert "settling" not in r.stdout  # refused before any run
+
+
+def test_flag_errors_name_the_flag():
+    r = invoke("simulate", PLANTS_DIR / "pendulum.toml", "--t-final", "nan")
+    assert r.exit_code == 2
+    assert "error: --t-final must be a positive finite number" in r.output
