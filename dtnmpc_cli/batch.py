@@ -187,9 +187,11 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                     else:
                         d[state_index[dd.target]] = d[state_index[dd.target]] + val
             Z, ok = _newton(kern, X, Xp, u + du, d, p_cols, dt, n, N)
-            bad_domain = ~np.all(np.isfinite(np.stack(Z)), axis=0) & ~ok
-            fail(~ok & ~bad_domain, STATUS_CODES["newton_failed"], t_next)
-            fail(~ok, STATUS_CODES["domain_error"], t_next)
+            # where Newton failed: a plant that cannot be evaluated is a domain error, as in a single run
+            rhs = np.stack([_lanes(q, N) for q in kern.rhs(*Z, u + du, *p_cols)])
+            bad_domain = ~ok & ~np.all(np.isfinite(rhs), axis=0)
+            fail(bad_domain, STATUS_CODES["domain_error"], t_next)
+            fail(~ok, STATUS_CODES["newton_failed"], t_next)
             big = np.zeros(N, dtype=bool)
             for zi in Z:
                 big |= ~(np.abs(zi) <= limit)
@@ -213,6 +215,7 @@ def _newton(kern, X, Xp, u, d, p_cols, dt, n, N):
     """Backward-Euler step for all lanes; a lane stops updating once it has converged."""
     Z = [2.0 * a - b for a, b in zip(X, Xp)]
     done = np.zeros(N, dtype=bool)
+    broken = np.zeros(N, dtype=bool)
     update = kern.newton_update
     for _ in range(NEWTON_MAXITER):
         if update is not None:
@@ -231,11 +234,11 @@ def _newton(kern, X, Xp, u, d, p_cols, dt, n, N):
         for i in range(n):
             size = np.maximum(size, np.abs(Zn[i] - Z[i]))
             scale = np.maximum(scale, np.abs(Zn[i]))
-        Z = [np.where(done, Z[i], Zn[i]) for i in range(n)]
-        done = done | (size <= NEWTON_TOL * scale)
-        if done.all():
-            break
-        if not np.any(np.isfinite(size) & ~done):
+        # a lane whose update is not finite stops where it was (the single run stops there too)
+        broken = broken | ~np.isfinite(size)
+        Z = [np.where(done | broken, Z[i], Zn[i]) for i in range(n)]
+        done = done | ((size <= NEWTON_TOL * scale) & ~broken)
+        if np.all(done | broken):
             break
     return Z, done
 

@@ -377,7 +377,11 @@ def _backward_euler(kern: PlantKernels, x, xprev, u, dx, p, dt, n):
     if update is not None:
         d = dx if dx is not None else _ZEROS[n]
         for _ in range(NEWTON_MAXITER):
-            zn = update(*z, *x, u, *d, *p, dt)
+            try:
+                zn = update(*z, *x, u, *d, *p, dt)
+            except ZeroDivisionError:
+                kern.rhs(*z, u, *p)  # a plant that divides by zero here is a domain error
+                return None, _newton_message(x, singular=True)
             size = 0.0
             scale = 1.0
             for i in range(n):
@@ -401,7 +405,10 @@ def _backward_euler(kern: PlantKernels, x, xprev, u, dx, p, dt, n):
         else:
             r = [z[i] - x[i] - dt * (out[i] + dx[i]) for i in range(n)]
         J = [[(1.0 if i == j else 0.0) - dt * out[n + i * n + j] for j in range(n)] for i in range(n)]
-        step = solve_small(J, r)
+        try:
+            step = solve_small(J, r)
+        except (np.linalg.LinAlgError, ZeroDivisionError):
+            return None, _newton_message(x, singular=True)
         size = 0.0
         scale = 1.0
         for i in range(n):
@@ -422,8 +429,9 @@ def _backward_euler(kern: PlantKernels, x, xprev, u, dx, p, dt, n):
 _ZEROS = {n: [0.0] * n for n in range(1, 13)}
 
 
-def _newton_message(x) -> str:
-    return (f"newton_failed:Newton's method for the backward-Euler step did not converge "
+def _newton_message(x, singular: bool = False) -> str:
+    why = " (its Jacobian I - dt dF/dx is singular)" if singular else ""
+    return (f"newton_failed:Newton's method for the backward-Euler step did not converge{why} "
             f"from x = {_fmt(x)} (try a smaller dt, or integrator = 'radau')")
 
 

@@ -36,7 +36,7 @@ PositiveFinite = Annotated[Union[StrictFloat, StrictInt], Field(gt=0)]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=False, allow_inf_nan=False)
 
 
 class ModelSpec(_Strict):

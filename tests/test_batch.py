@@ -130,3 +130,12 @@ def test_chunks_are_independent():
     whole = simulate_batch(p, law, P, t_final=2.0)
     parts = [simulate_batch(p, law, P[i:i + 3], t_final=2.0) for i in range(0, 10, 3)]
     assert np.array_equal(whole.y, np.concatenate([q.y for q in parts]), equal_nan=True)
+
+
+def test_newton_failures_match_single_run(write_plant):
+    from test_simulate import NO_ROOT
+    p = load_plant(write_plant(NO_ROOT.replace("X0", "1.0")))
+    law = design_flc(analyse(p))
+    X0 = np.array([[1.0], [2.0], [0.01]])
+    b = compare(p, law, np.tile(p.plant_parameter_values, (3, 1)), X0)
+    assert b.status_names() == ["newton_failed", "newton_failed", "ok"]

@@ -129,30 +129,45 @@ gains = [1.0]
     assert tr.t[-1] < 30.0
 
 
-def test_newton_failure_status():
-    # x' = x^3 explodes within one step from a large state: the implicit equation has no root near
-    text = '''
-name = "blowup"
+NO_ROOT = '''
+name = "no-root"
 [model]
 states = ["x"]
 input = "u"
-f = ["x**3"]
+f = ["x**2"]
 g = ["1"]
 h = "x"
 [simulation]
 dt = 0.5
 t_final = 5.0
-x0 = [10.0]
+x0 = [X0]
 reference = 0.0
-u_max = 0.0
-u_min = -0.001
+u_min = -0.000001
+u_max = 0.000001
 [controllers.flc]
 gains = [1.0]
 '''
-    p = plant_from_text(text)
+
+
+@pytest.mark.parametrize("x0, singular", [(1.0, True), (2.0, False)])
+def test_newton_failure_status(x0, singular):
+    # x' = x^2 (input limited to 1e-6): z - x0 - dt z^2 = 0 has no real root when 4 dt x0 > 1;
+    # from x0 = 1 the first Newton Jacobian 1 - 2 dt z is exactly singular
+    p = plant_from_text(NO_ROOT.replace("X0", str(x0)))
     tr = simulate(p, design_flc(analyse(p)))
-    assert tr.status in ("newton_failed", "diverged")
-    assert tr.message
+    assert tr.status == "newton_failed"
+    assert ("singular" in tr.message) == singular
+    assert tr.t[-1] == 0.0 and len(tr.x) == 1
+
+
+@pytest.mark.parametrize("method", ["rk45", "radau"])
+def test_integrator_failed_status(method):
+    # the exact solution 1/(1 - t) blows up inside the first step of 2 s
+    p = plant_from_text(NO_ROOT.replace("X0", "1.0").replace("dt = 0.5", "dt = 2.0").replace(
+        "t_final = 5.0", "t_final = 10.0"))
+    tr = simulate(p, design_flc(analyse(p)), integrator=method)
+    assert tr.status == "integrator_failed"
+    assert "solve_ivp" in tr.message
 
 
 def test_domain_error_status():
