@@ -332,7 +332,7 @@ def metrics_markdown(result: SimulationResult) -> str:
         label = METRIC_LABELS[key] + (f", {unit_u}" if key == "u_max_abs" and unit_u else "")
         cells = ["-" if key == "v_max_abs" and r.controller != "flc" else
                  _fmt_metric(getattr(r.metrics, key), key) for r in result.runs]
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines.append(f"| {label.replace('|', chr(92) + '|')} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

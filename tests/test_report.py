@@ -56,6 +56,8 @@ def test_write_report_files(result, tmp_path):
     md = (tmp_path / "rep" / "inverted-pendulum_summary.md").read_text()
     assert "![Output and input](inverted-pendulum_response.png)" in md
     assert metrics_markdown(result) in md
+    table = [l for l in md.splitlines() if l.startswith("| ")]
+    assert all(l.replace("\\|", "").count("|") == 4 for l in table), table  # metric + 2 controllers
     assert not [p for p in (tmp_path / "rep").iterdir() if p.name.startswith(".")]  # no temp files
 
 
