@@ -3,11 +3,13 @@
 Run: python benchmarks/bench_step.py [--repeat N]
 
 Whole-process runs of `dtnmpc simulate plants/pendulum.toml --controller dtnmpc`
-with two lengths (t_final 10 s and 200 s, dt = 0.01: 1000 and 20000 steps); the
-marginal cost per step is the difference of the median times over the difference
-of steps, so start-up and compile costs cancel. A straightforward loop (lambdify
-to numpy, scipy.optimize.fsolve per backward-Euler step) is measured the same
-way in the same run as the baseline. Target: <= 15 us per step.
+with two lengths (t_final 10 s and 1000 s, dt = 0.01: 1000 and 100000 steps);
+the marginal cost per step is the difference of the median times over the
+difference of steps, so start-up and compile costs cancel (the long run is long
+enough that start-up noise of +-0.1 s is small against it). A straightforward
+loop (lambdify to numpy, scipy.optimize.fsolve per backward-Euler step) is
+measured the same way in the same run as the baseline, with 10 s and 100 s
+runs. Target: <= 15 us per step.
 """
 
 from __future__ import annotations
@@ -53,8 +55,6 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     py = sys.executable
-    short, long_ = 10.0, 200.0
-    steps = (long_ - short) / 0.01
 
     def ours(T):
         return [py, "-m", "dtnmpc_cli", "simulate", "plants/pendulum.toml", "--controller", "dtnmpc",
@@ -64,7 +64,9 @@ def main() -> None:
         return [py, "-c", NAIVE, str(T)]
 
     results = {}
-    for name, make in (("dtnmpc", ours), ("naive lambdify+fsolve", naive)):
+    for name, make, short, long_ in (("dtnmpc", ours, 10.0, 1000.0),
+                                     ("naive lambdify+fsolve", naive, 10.0, 100.0)):
+        steps = (long_ - short) / 0.01
         wall(make(short))
         a, b = [], []
         for _ in range(args.repeat):

@@ -151,7 +151,8 @@ def simulate(plant: Path = PLANT_ARG,
             raise SpecError(f"--integrator {integrator!r} is not one of backward-euler, rk45, radau")
         if out is not None:
             _ensure_out(out)
-        result = simulate_plant(plant, controller.value, t_final=t_final, dt=dt, integrator=integrator)
+        with stderr.status("simulating ..."):
+            result = simulate_plant(plant, controller.value, t_final=t_final, dt=dt, integrator=integrator)
         rep = _report()
         if json_out:
             _print_json(rep.simulate_json(result))

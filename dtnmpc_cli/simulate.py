@@ -374,56 +374,40 @@ def _backward_euler(kern: PlantKernels, x, xprev, u, dx, p, dt, n):
     # predictor: linear extrapolation from the last two samples
     z = [2.0 * a - b for a, b in zip(x, xprev)]
     update = kern.newton_update
-    if update is not None:
-        d = dx if dx is not None else _ZEROS[n]
-        for _ in range(NEWTON_MAXITER):
-            try:
-                zn = update(*z, *x, u, *d, *p, dt)
-            except ZeroDivisionError:
-                kern.rhs(*z, u, *p)  # a plant that divides by zero here is a domain error
-                return None, _newton_message(x, singular=True)
-            size = 0.0
-            scale = 1.0
-            for i in range(n):
-                a = zn[i]
-                e = abs(a - z[i])
-                if e > size:
-                    size = e
-                if abs(a) > scale:
-                    scale = abs(a)
-            z = zn
-            if size <= NEWTON_TOL * scale:
-                return z, None
-            if not math.isfinite(size):
-                break
-        return None, _newton_message(x)
-    rhs_jac = kern.rhs_jac
+    d = dx if dx is not None else _ZEROS[n]
     for _ in range(NEWTON_MAXITER):
-        out = rhs_jac(*z, u, *p)
-        if dx is None:
-            r = [z[i] - x[i] - dt * out[i] for i in range(n)]
-        else:
-            r = [z[i] - x[i] - dt * (out[i] + dx[i]) for i in range(n)]
-        J = [[(1.0 if i == j else 0.0) - dt * out[n + i * n + j] for j in range(n)] for i in range(n)]
         try:
-            step = solve_small(J, r)
-        except (np.linalg.LinAlgError, ZeroDivisionError):
+            if update is not None:  # n <= 3: the iteration in closed form
+                zn = update(*z, *x, u, *d, *p, dt)
+            else:
+                zn = _general_update(kern, z, x, u, d, p, dt, n)
+        except (ZeroDivisionError, np.linalg.LinAlgError):
+            kern.rhs(*z, u, *p)  # a plant that cannot be evaluated here is a domain error
             return None, _newton_message(x, singular=True)
         size = 0.0
         scale = 1.0
         for i in range(n):
-            z[i] -= step[i]
-            a = abs(step[i])
-            if a > size:
-                size = a
-            b = abs(z[i])
-            if b > scale:
-                scale = b
+            a = zn[i]
+            e = abs(a - z[i])
+            if e > size:
+                size = e
+            if abs(a) > scale:
+                scale = abs(a)
+        z = zn
         if size <= NEWTON_TOL * scale:
             return z, None
         if not math.isfinite(size):
             break
     return None, _newton_message(x)
+
+
+def _general_update(kern: PlantKernels, z, x, u, d, p, dt, n):
+    """One Newton iteration for any n: residual and Jacobian, then a linear solve."""
+    out = kern.rhs_jac(*z, u, *p)
+    r = [z[i] - x[i] - dt * (out[i] + d[i]) for i in range(n)]
+    J = [[(1.0 if i == j else 0.0) - dt * out[n + i * n + j] for j in range(n)] for i in range(n)]
+    step = solve_small(J, r)
+    return [z[i] - step[i] for i in range(n)]
 
 
 _ZEROS = {n: [0.0] * n for n in range(1, 13)}
