@@ -318,8 +318,9 @@ def analyse(plant: SymbolicPlant) -> Analysis:
     if decoupling is not None:
         lf = lf[:rho + 1]
         dec_x0 = _value_at(decoupling, plant, plant.x0)
-        if dec_x0 is not None and abs(dec_x0) <= 1e-12 * (1 + abs(_value_at(decoupling, plant, plant.x0 + 0.37) or 0)):
-            dec_x0 = 0.0
+        typical = np.nanmax(np.abs(sampler.values([decoupling])), initial=0.0)
+        if dec_x0 is not None and abs(dec_x0) <= 1e-12 * max(1.0, typical):
+            dec_x0 = 0.0  # round-off of a term that vanishes at x0
         singular += _singular_conditions(decoupling, plant, "")
 
     brs = brackets(plant.f, plant.g, plant.states, n)

@@ -245,7 +245,6 @@ def _newton(kern, X, Xp, u, d, p_cols, dt, n, N):
 
 def _loop_single(plant, law, P, X0, A, t_final, dt, integrator, progress) -> BatchTrajectory:
     """rk45 / radau: one single-run simulation per scenario."""
-    import copy
     N = P.shape[0]
     steps = max(1, int(round(t_final / dt)))
     ys = np.full((N, steps + 1), np.nan)
@@ -254,15 +253,8 @@ def _loop_single(plant, law, P, X0, A, t_final, dt, integrator, progress) -> Bat
     fail_time = np.full(N, np.nan)
     x_final = np.empty((N, plant.n))
     for i in range(N):
-        target = plant
-        if A.shape[1]:
-            spec = plant.spec.model_copy(deep=True)
-            new = [d.model_copy(update={"amplitude": float(a)}) for d, a in zip(spec.simulation.disturbances, A[i])]
-            sim = spec.simulation.model_copy(update={"disturbances": new})
-            target = copy.copy(plant)
-            object.__setattr__(target, "spec", spec.model_copy(update={"simulation": sim}))
-        tr = simulate(target, law, t_final=t_final, dt=dt, integrator=integrator,
-                      parameter_values=P[i], x0=X0[i])
+        tr = simulate(plant, law, t_final=t_final, dt=dt, integrator=integrator,
+                      parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i])
         k = len(tr.t)
         ys[i, :k], us[i, :k], vs[i, :k] = tr.y, tr.u, tr.v
         status[i] = STATUS_CODES[tr.status]

@@ -118,8 +118,9 @@ def check(plant: Path = PLANT_ARG,
 
 
 def _ensure_out(folder: Path) -> None:
-    from .files import ensure_dir
-    ensure_dir(folder)
+    """Refuse an unusable --out before any work; the folder is created when writing."""
+    from .files import check_out_dir
+    check_out_dir(folder)
 
 
 def _report():
@@ -264,44 +265,18 @@ def montecarlo(plant: Path = PLANT_ARG,
     or failed. The same seed gives the same numbers whatever the chunk size or
     the number of workers.
     """
-    from .errors import SpecError
-    from .loader import read_plant_text
-    from .montecarlo import DEFAULT_SEED, montecarlo_json, parse_vary, parse_vary_option, run_montecarlo
-    from .pipeline import load_plant, resolve_controllers
+    from .montecarlo import montecarlo_json, study
 
     def go():
-        text = read_plant_text(plant)
-        p = load_plant(plant)
         if out is not None:
             _ensure_out(out)
-        from .pipeline import _check_overrides
-        _check_overrides(p, t_final, dt)
-        mc = p.spec.montecarlo
-        n = samples if samples is not None else mc.samples
-        if n is None:
-            raise SpecError("give --samples N (or montecarlo.samples in the plant file)")
-        if n < 1:
-            raise SpecError(f"--samples must be at least 1, got {n}")
-        specs = {name: parse_vary(name, s, p, f"montecarlo.vary.{name}") for name, s in mc.vary.items()}
-        for option in vary:
-            v = parse_vary_option(option, p)
-            specs[v.name] = v
-        if not specs:
-            raise SpecError("nothing to vary: give --vary NAME=SPEC (e.g. m=10%) or a [montecarlo] vary table")
-        names = resolve_controllers(p, controller.value)
-        from .analysis import analyse
-        a = analyse(p)
-        if a.failure is not None:
-            from .errors import AnalysisError
-            raise AnalysisError(a.failure)
-        s = seed if seed is not None else (mc.seed if mc.seed is not None else DEFAULT_SEED)
         from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
         with Progress(TextColumn("montecarlo"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                       TimeRemainingColumn(), console=stderr, transient=True) as bar:
             task = bar.add_task("runs", total=1.0)
-            result = run_montecarlo(p, text, names, n, list(specs.values()), s, workers=workers,
-                                    scheduler=scheduler, chunk_size=chunk_size, t_final=t_final, dt=dt,
-                                    progress=lambda f: bar.update(task, completed=f), analysis=a)
+            result = study(plant, samples=samples, seed=seed, vary=vary, controller=controller.value,
+                           workers=workers, scheduler=scheduler, chunk_size=chunk_size, t_final=t_final,
+                           dt=dt, progress=lambda f: bar.update(task, completed=f))
         rep = _report()
         if json_out:
             _print_json(montecarlo_json(result))

@@ -11,7 +11,29 @@ from pathlib import Path
 
 from .errors import SpecError
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "ensure_dir"]
+__all__ = ["atomic_write_bytes", "atomic_write_text", "ensure_dir", "check_out_dir"]
+
+
+def check_out_dir(path: str | os.PathLike) -> Path:
+    """Check, without creating anything, that ``path`` can be used as an output folder.
+
+    Raises
+    ------
+    SpecError
+        When a file of that name exists, or the nearest existing parent is not a
+        writable folder.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise SpecError(f"--out {path}: a file of that name exists; give a folder")
+    parent = p
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise SpecError(f"--out {path}: {parent} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise SpecError(f"--out {path}: no permission to write in {parent}")
+    return p
 
 
 def ensure_dir(path: str | os.PathLike) -> Path:

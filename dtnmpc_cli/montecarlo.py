@@ -30,7 +30,7 @@ from .metrics import METRIC_NAMES, batch_metrics
 from .symbolic import SymbolicPlant
 
 __all__ = ["VarySpec", "parse_vary", "draw_samples", "parameter_matrix", "ControllerStudy",
-           "MonteCarloResult", "run_montecarlo", "run_chunk", "montecarlo_json", "DEFAULT_SEED",
+           "MonteCarloResult", "run_montecarlo", "run_chunk", "study", "montecarlo_json", "DEFAULT_SEED",
            "DEFAULT_CHUNK"]
 
 DEFAULT_SEED = 0
@@ -402,6 +402,60 @@ def _run_dask(address, text, file, tasks, P, t_final, dt, report) -> dict:
     finally:
         client.close()
     return out
+
+
+def study(path, samples: int | None = None, seed: int | None = None, vary: Sequence[str] = (),
+          controller: str = "both", *, workers: int = 1, scheduler: str | None = None,
+          chunk_size: int = DEFAULT_CHUNK, t_final: float | None = None, dt: float | None = None,
+          progress: Callable[[float], None] | None = None) -> MonteCarloResult:
+    """A Monte Carlo study of a plant file, as ``dtnmpc montecarlo`` runs it.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The plant file.
+    samples, seed : int, optional
+        Default: the file's ``[montecarlo]`` table (seed 0 when neither gives one).
+    vary : sequence of str
+        ``NAME=SPEC`` items; they extend or override the file's ``montecarlo.vary``.
+    controller : {"both", "dtnmpc", "flc"}
+    workers, scheduler, chunk_size, t_final, dt, progress
+        As for :func:`run_montecarlo`.
+
+    Raises
+    ------
+    SpecError
+        Bad input (exit 2 on the command line).
+    AnalysisError
+        When the plant cannot be controlled.
+    """
+    from .analysis import analyse
+    from .errors import AnalysisError
+    from .loader import read_plant_text
+    from .pipeline import check_overrides, load_plant, resolve_controllers
+    text = read_plant_text(path)
+    plant = load_plant(path)
+    check_overrides(plant, t_final, dt)
+    mc = plant.spec.montecarlo
+    n = samples if samples is not None else mc.samples
+    if n is None:
+        raise SpecError("give --samples N (or montecarlo.samples in the plant file)")
+    if n < 1:
+        raise SpecError(f"--samples must be at least 1, got {n}")
+    specs = {name: parse_vary(name, s, plant, f"montecarlo.vary.{name}") for name, s in mc.vary.items()}
+    for option in vary:
+        v = parse_vary_option(option, plant)
+        specs[v.name] = v
+    if not specs:
+        raise SpecError("nothing to vary: give --vary NAME=SPEC (e.g. m=10%) or a [montecarlo] vary table")
+    names = resolve_controllers(plant, controller)
+    analysis = analyse(plant)
+    if analysis.failure is not None:
+        raise AnalysisError(analysis.failure)
+    s = seed if seed is not None else (mc.seed if mc.seed is not None else DEFAULT_SEED)
+    return run_montecarlo(plant, text, names, n, list(specs.values()), s, workers=workers,
+                          scheduler=scheduler, chunk_size=chunk_size, t_final=t_final, dt=dt,
+                          progress=progress, analysis=analysis)
 
 
 def montecarlo_json(result: MonteCarloResult) -> dict:

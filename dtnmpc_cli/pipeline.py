@@ -25,7 +25,7 @@ from .stability import LocalStability, local_stability
 from .symbolic import SymbolicPlant, build_plant
 
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
-           "simulate_plant", "resolve_controllers", "CONTROLLERS"]
+           "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS"]
 
 CONTROLLERS = ("dtnmpc", "flc")
 
@@ -164,7 +164,7 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
         degree undefined at x0).
     """
     plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
-    _check_overrides(plant, t_final, dt)
+    check_overrides(plant, t_final, dt)
     names = resolve_controllers(plant, controller)
     analysis = analyse(plant)
     if analysis.failure is not None:
@@ -183,7 +183,8 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
     return SimulationResult(plant, analysis, tuple(runs), tuple(warnings))
 
 
-def _check_overrides(plant: SymbolicPlant, t_final, dt) -> None:
+def check_overrides(plant: SymbolicPlant, t_final, dt) -> None:
+    """Refuse --t-final / --dt overrides that are not positive, finite and consistent."""
     import math
     sim = plant.spec.simulation
     for flag, v in (("--t-final", t_final), ("--dt", dt)):

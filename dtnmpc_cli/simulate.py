@@ -154,8 +154,16 @@ def _newton_update(plant: SymbolicPlant, F: sp.Matrix, J: sp.Matrix, u: sp.Symbo
     return compile_exprs(args, update, module)
 
 
-def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: Sequence[str]):
+def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: Sequence[str],
+                         amplitudes: Sequence[float] | None = None):
     """Build d(t) -> (input disturbance, state disturbances).
+
+    Parameters
+    ----------
+    disturbances : sequence of DisturbanceSpec
+    state_names : sequence of str
+    amplitudes : sequence of float, optional
+        Replace each disturbance's amplitude (per-scenario studies).
 
     Returns
     -------
@@ -166,9 +174,10 @@ def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: S
         return None
     index = {name: i for i, name in enumerate(state_names)}
     n = len(state_names)
-    items = [(d.target, d.shape, float(d.amplitude), float(d.start),
+    amps = [float(d.amplitude) for d in disturbances] if amplitudes is None else list(amplitudes)
+    items = [(d.target, d.shape, float(a), float(d.start),
               math.inf if d.stop is None else float(d.stop),
-              float(d.frequency_hz or 0.0)) for d in disturbances]
+              float(d.frequency_hz or 0.0)) for d, a in zip(disturbances, amps)]
 
     def d(t: float):
         du = 0.0
@@ -235,7 +244,8 @@ def solve_small(J, r):
 def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = None,
              dt: float | None = None, integrator: str | None = None,
              parameter_values: Sequence[float] | None = None,
-             x0: Sequence[float] | None = None) -> Trajectory:
+             x0: Sequence[float] | None = None,
+             disturbance_amplitudes: Sequence[float] | None = None) -> Trajectory:
     """Simulate one closed loop.
 
     Parameters
@@ -249,6 +259,8 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     parameter_values : array of shape (m,), optional
         Parameters of the simulated plant (default: the file's plant parameters).
     x0 : array of shape (n,), optional
+    disturbance_amplitudes : array of shape (D,), optional
+        Amplitudes of the file's D disturbances (default: as in the file).
 
     Returns
     -------
@@ -266,7 +278,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     x = [float(v) for v in (plant.x0 if x0 is None else x0)]
     kern = plant_kernels(plant, "math")
     law_fn = law.function("math")
-    dist = disturbance_function(sim.disturbances, plant.state_names)
+    dist = disturbance_function(sim.disturbances, plant.state_names, disturbance_amplitudes)
     u_lo = -math.inf if plant.u_min is None else plant.u_min
     u_hi = math.inf if plant.u_max is None else plant.u_max
     limit = float(sim.divergence_limit)

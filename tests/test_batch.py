@@ -17,16 +17,8 @@ from dtnmpc_cli.simulate import simulate
 def compare(plant, law, P, X0=None, A=None, **kw):
     b = simulate_batch(plant, law, P, X0, A, **kw)
     for i in range(P.shape[0]):
-        if A is not None:
-            import copy
-            spec = plant.spec.model_copy(deep=True)
-            new = [d.model_copy(update={"amplitude": float(a)}) for d, a in zip(spec.simulation.disturbances, A[i])]
-            target = copy.copy(plant)
-            object.__setattr__(target, "spec", spec.model_copy(update={
-                "simulation": spec.simulation.model_copy(update={"disturbances": new})}))
-        else:
-            target = plant
-        tr = simulate(target, law, parameter_values=P[i], x0=None if X0 is None else X0[i], **kw)
+        tr = simulate(plant, law, parameter_values=P[i], x0=None if X0 is None else X0[i],
+                      disturbance_amplitudes=None if A is None else A[i], **kw)
         k = len(tr.t)
         assert b.status_names()[i] == tr.status
         assert_allclose(b.y[i, :k], tr.y, rtol=1e-12, atol=1e-13, equal_nan=True)

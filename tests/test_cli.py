@@ -183,3 +183,11 @@ def test_flag_errors_name_the_flag():
     r = invoke("simulate", PLANTS_DIR / "pendulum.toml", "--t-final", "nan")
     assert r.exit_code == 2
     assert "error: --t-final must be a positive finite number" in r.output
+
+
+def test_bad_plant_with_out_creates_nothing(tmp_path, write_plant):
+    bad = write_plant("name = 1\n", "bad.toml")
+    for command in (["simulate"], ["report"], ["montecarlo", "--samples", "3", "--vary", "m=5%"]):
+        r = invoke(command[0], bad, *command[1:], "--out", tmp_path / "new" / "deeper")
+        assert r.exit_code == 2, r.output
+    assert not (tmp_path / "new").exists()
