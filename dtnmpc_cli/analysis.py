@@ -31,6 +31,11 @@ _N_POINTS = 8
 #: Symbolic rank, determinant and factorisation are attempted only on expressions this small
 #: (sympy's elimination and factorisation grow too slowly beyond it; the numeric rank stands).
 MAX_SYMBOLIC_OPS = 400
+#: Iterated brackets stop growing past this size (they grow about tenfold per order on coupled
+#: trigonometric plants); controllability and involutivity are then not determined by brackets.
+MAX_BRACKET_OPS = 5000
+#: Lie derivatives larger than this are refused: a controller compiled from them would be useless.
+MAX_LIE_OPS = 50000
 
 
 def lie_derivative(phi: sp.Expr, v: sp.Matrix, states) -> sp.Expr:
@@ -63,11 +68,16 @@ def lie_bracket(v: sp.Matrix, w: sp.Matrix, states) -> sp.Matrix:
     return (w.jacobian(x) * v - v.jacobian(x) * w).applyfunc(_clean)
 
 
-def brackets(f: sp.Matrix, g: sp.Matrix, states, count: int) -> list[sp.Matrix]:
-    """[g, ad_f g, ..., ad_f^(count-1) g]."""
+def brackets(f: sp.Matrix, g: sp.Matrix, states, count: int,
+             max_ops: int | None = None) -> list[sp.Matrix]:
+    """[g, ad_f g, ..., ad_f^(count-1) g], stopping early once one exceeds ``max_ops`` operations."""
     out = [g]
     for _ in range(count - 1):
+        if max_ops is not None and sp.count_ops(out[-1]) > max_ops:
+            break
         out.append(lie_bracket(f, out[-1], states))
+    if max_ops is not None and len(out) > 1 and sp.count_ops(out[-1]) > max_ops:
+        out.pop()  # too large to use
     return out
 
 
@@ -168,6 +178,10 @@ def relative_degree(plant: SymbolicPlant, sampler: _Sampler | None = None):
     for k in range(plant.n):
         lg.append(lie_derivative(lf[k], plant.g, plant.states))
         lf.append(lie_derivative(lf[k], plant.f, plant.states))
+        if sp.count_ops(lf[-1]) > MAX_LIE_OPS:
+            from .errors import AnalysisError
+            raise AnalysisError(f"L_f^{k + 1} h has more than {MAX_LIE_OPS} operations: the plant is too "
+                                "large for symbolic analysis (simplify the model or choose another output)")
         if not is_identically_zero(lg[-1], sampler):
             return k + 1, lf, lg
     return None, lf, lg
@@ -192,11 +206,11 @@ class Analysis:
         controllability determinant) vanishes.
     brackets : tuple of sympy.Matrix
         g, ad_f g, ..., ad_f^(n-1) g, each shape (n, 1).
-    controllability_rank, controllability_rank_symbolic : int, int or None
+    controllability_rank, controllability_rank_symbolic : int or None
+        None when the brackets grew too large to form.
     controllability_determinant : sympy.Expr or None
-    controllable : bool
-    involutive : bool
-    input_state_linearizable : bool
+    controllable, involutive, input_state_linearizable : bool or None
+        None when not determined (brackets too large, relative degree below n).
     transformation : tuple of sympy.Expr or None
         z = T(x) = [h, L_f h, ..., L_f^(n-1) h] when rho = n.
     alpha, beta : sympy.Expr or None
@@ -212,12 +226,12 @@ class Analysis:
     decoupling_at_x0: float | None
     singular_set: tuple[str, ...]
     brackets: tuple
-    controllability_rank: int
+    controllability_rank: int | None
     controllability_rank_symbolic: int | None
     controllability_determinant: sp.Expr | None
-    controllable: bool
-    involutive: bool
-    input_state_linearizable: bool
+    controllable: bool | None
+    involutive: bool | None
+    input_state_linearizable: bool | None
     transformation: tuple | None
     alpha: sp.Expr | None
     beta: sp.Expr | None
@@ -233,7 +247,7 @@ class Analysis:
     @property
     def failure(self) -> str | None:
         """Why the plant cannot be controlled as asked (exit status 1), or None."""
-        if not self.controllable:
+        if self.controllable is False:
             return (f"the plant is not controllable: rank [g, ad_f g, ..., ad_f^{self.plant.n - 1} g] "
                     f"= {self.controllability_rank} < n = {self.plant.n}")
         if self.relative_degree is None:
@@ -243,6 +257,27 @@ class Analysis:
             return (f"the relative degree is not defined at the initial state: the decoupling term "
                     f"L_g L_f^{self.relative_degree - 1} h = {self.decoupling_term} vanishes at x0")
         return None
+
+
+def _involutive(dist: list, plant: SymbolicPlant, sampler: _Sampler, notes: list) -> bool | None:
+    """Whether span(dist) is involutive: every pairwise bracket stays in the span (generic rank).
+
+    None when a bracket grows beyond MAX_BRACKET_OPS.
+    """
+    dmat = sp.Matrix.hstack(*dist)
+    d_rank = numeric_rank(dmat, sampler)
+    for i in range(len(dist)):
+        for j in range(i + 1, len(dist)):
+            br = lie_bracket(dist[i], dist[j], plant.states)
+            if all(e == 0 for e in br):
+                continue
+            if sp.count_ops(br) > 4 * MAX_BRACKET_OPS:
+                return None
+            if numeric_rank(sp.Matrix.hstack(dmat, br), sampler) > d_rank:
+                notes.append(f"span{{g, ..., ad_f^{len(dist) - 1} g}} is not involutive: the bracket "
+                             f"[ad_f^{i} g, ad_f^{j} g] leaves it")
+                return False
+    return True
 
 
 def _singular_conditions(expr: sp.Expr, plant: SymbolicPlant, label: str) -> list[str]:
@@ -323,46 +358,42 @@ def analyse(plant: SymbolicPlant) -> Analysis:
             dec_x0 = 0.0  # round-off of a term that vanishes at x0
         singular += _singular_conditions(decoupling, plant, "")
 
-    brs = brackets(plant.f, plant.g, plant.states, n)
-    cmat = sp.Matrix.hstack(*brs)
-    c_rank = numeric_rank(cmat, sampler)
-    size = sp.count_ops(cmat)
-    c_rank_sym = _symbolic_rank(cmat, sampler) if size <= MAX_SYMBOLIC_OPS else None
-    if c_rank_sym is None:
-        notes.append(f"the symbolic rank of [g, ..., ad_f^{n - 1} g] was not computed (its entries have "
-                     f"{size} operations); the numeric generic rank at {len(sampler.points)} states is used")
-    elif c_rank_sym != c_rank:
-        warnings.append(f"sympy's symbolic rank of the controllability matrix ({c_rank_sym}) differs from "
-                        f"the numeric generic rank ({c_rank}); the numeric rank is used")
-    controllable = c_rank == n
-    det = None
-    if n <= 4 and size <= MAX_SYMBOLIC_OPS:
-        try:
-            det = cmat.det(method="berkowitz")
-            det = sp.factor(det) if sp.count_ops(det) <= MAX_SYMBOLIC_OPS else det
-        except Exception:  # best effort: the determinant is shown when sympy manages it
-            det = None
-        if det is not None and controllable:
-            singular += _singular_conditions(det, plant, "controllability rank drops")
-
-    involutive = True
-    if n >= 3:
-        dist = brs[: n - 1]
-        dmat = sp.Matrix.hstack(*dist)
-        d_rank = numeric_rank(dmat, sampler)
-        for i in range(len(dist)):
-            for j in range(i + 1, len(dist)):
-                br = lie_bracket(dist[i], dist[j], plant.states)
-                if all(e == 0 for e in br):
-                    continue
-                if numeric_rank(sp.Matrix.hstack(dmat, br), sampler) > d_rank:
-                    involutive = False
-                    notes.append(f"span{{g, ..., ad_f^{n - 2} g}} is not involutive: the bracket "
-                                 f"[ad_f^{i} g, ad_f^{j} g] leaves it")
-                    break
-            if not involutive:
-                break
-    isl = controllable and involutive
+    brs = brackets(plant.f, plant.g, plant.states, n, max_ops=MAX_BRACKET_OPS)
+    complete = len(brs) == n
+    c_rank = c_rank_sym = det = None
+    controllable = involutive = None
+    if complete:
+        cmat = sp.Matrix.hstack(*brs)
+        c_rank = numeric_rank(cmat, sampler)
+        size = sp.count_ops(cmat)
+        c_rank_sym = _symbolic_rank(cmat, sampler) if size <= MAX_SYMBOLIC_OPS else None
+        if c_rank_sym is None:
+            notes.append(f"the symbolic rank of [g, ..., ad_f^{n - 1} g] was not computed (its entries have "
+                         f"{size} operations); the numeric generic rank at {len(sampler.points)} states is used")
+        elif c_rank_sym != c_rank:
+            warnings.append(f"sympy's symbolic rank of the controllability matrix ({c_rank_sym}) differs from "
+                            f"the numeric generic rank ({c_rank}); the numeric rank is used")
+        controllable = c_rank == n
+        if n <= 4 and size <= MAX_SYMBOLIC_OPS:
+            try:
+                det = cmat.det(method="berkowitz")
+                det = sp.factor(det) if sp.count_ops(det) <= MAX_SYMBOLIC_OPS else det
+            except Exception:  # best effort: the determinant is shown when sympy manages it
+                det = None
+            if det is not None and controllable:
+                singular += _singular_conditions(det, plant, "controllability rank drops")
+        involutive = _involutive(brs[: n - 1], plant, sampler, notes) if n >= 3 else True
+    if not complete or involutive is None:
+        if rho == n and dec_x0:
+            # a relative degree n at x0 implies both conditions near x0 (Isidori, Thm 4.2.3)
+            controllable = True if controllable is None else controllable
+            involutive = True
+            notes.append(f"the iterated brackets grow beyond {MAX_BRACKET_OPS} operations by ad_f^{len(brs)} g; "
+                         "controllability and involutivity near x0 follow from the relative degree n there")
+        else:
+            notes.append(f"the iterated brackets grow beyond {MAX_BRACKET_OPS} operations by ad_f^{len(brs)} g: "
+                         "controllability and involutivity were not determined")
+    isl = None if controllable is None or involutive is None else (controllable and involutive)
 
     transformation = alpha = beta = None
     if rho is not None:
@@ -381,7 +412,7 @@ def analyse(plant: SymbolicPlant) -> Analysis:
         warnings.append(f"relative degree {rho} >= 5: with small lambda the DT-NMPC law drives the "
                         "truncated exponential sum_i Ty^i/i! e^(i) to zero, which is not Hurwitz for "
                         "degree >= 5, so the loop is unstable; expect divergence")
-    if not isl and controllable:
+    if isl is False and controllable:
         notes.append("the plant is controllable but not input-state linearisable")
     return Analysis(
         plant=plant, relative_degree=rho, lie_derivatives=tuple(lf), lg_lie_derivatives=tuple(lg),

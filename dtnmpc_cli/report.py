@@ -127,6 +127,8 @@ def simulate_json(result: SimulationResult) -> dict:
 
 
 def _yes(v) -> str:
+    if v is None:
+        return "[yellow]not determined[/]"
     return "[green]yes[/]" if v else "[red]no[/]"
 
 
@@ -145,7 +147,8 @@ def check_renderables(result: CheckResult) -> list:
               f"{a.decoupling_term}  (= {a.decoupling_at_x0:.6g} at x0)" if a.decoupling_at_x0 is not None
               else str(a.decoupling_term))
     t.add_row("vanishes where", escape("; ".join(a.singular_set)) or "nowhere found")
-    t.add_row("controllable", f"{_yes(a.controllable)}  (rank {a.controllability_rank} of {p.n})")
+    rank = "" if a.controllability_rank is None else f"  (rank {a.controllability_rank} of {p.n})"
+    t.add_row("controllable", _yes(a.controllable) + rank)
     t.add_row("involutive", _yes(a.involutive))
     t.add_row("input-state linearisable", _yes(a.input_state_linearizable))
     for st in result.stability:

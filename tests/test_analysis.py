@@ -173,3 +173,22 @@ def test_tora_controllability_rank_drops_where_cos_theta_vanishes():
     for theta, rank in [(0.3, 4), (1.2, 4), (np.pi / 2, 3), (-np.pi / 2, 3)]:
         M = np.array(fn(0.2, -0.1, theta, 0.4), dtype=float)
         assert np.linalg.matrix_rank(M, tol=1e-9 * np.abs(M).max()) == rank, theta
+
+
+def test_bracket_growth_is_bounded_and_reported():
+    # coupled trigonometric 8-state plant: ad_f^k g grows about tenfold per order
+    n = 8
+    st = [f"x{i}" for i in range(1, n + 1)]
+    f = [f"x{i % n + 1}*sin(x{(i + 1) % n + 1}) + cos(x{i})*x{(i + 2) % n + 1}" for i in range(1, n + 1)]
+    q = lambda items: "[" + ", ".join(f'"{e}"' for e in items) + "]"
+    text = (f'name = "c8"\n[model]\nstates = {q(st)}\ninput = "u"\nf = {q(f)}\n'
+            f'g = {q(["0"] * (n - 1) + ["1"])}\nh = "x1"\n[simulation]\ndt = 0.01\nt_final = 1.0\n'
+            f'x0 = {[0.1] * n}\n[controllers.flc]\nbessel_settling_time = 2.0\n')
+    import time
+    start = time.perf_counter()
+    a = analyse(plant_from_text(text))
+    assert time.perf_counter() - start < 60
+    assert a.relative_degree == 4
+    assert a.controllable is None and a.involutive is None and a.input_state_linearizable is None
+    assert any("not determined" in n for n in a.notes)
+    assert a.failure is None  # undetermined is not a failure
