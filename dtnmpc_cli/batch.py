@@ -147,6 +147,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     dec0 = None
     state_index = {name: i for i, name in enumerate(plant.state_names)}
     report_every = max(1, steps // 50)
+    u_d = law.steady_state_inputs(np.arange(steps + 1) * dt)
 
     def fail(mask, code, t):
         nonlocal active
@@ -160,7 +161,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
         for k in range(steps + 1):
             t = k * dt
             sampled = active.copy()
-            u, v, dec = (_lanes(q, N) for q in law_fn(t, *X, *Xp, law.u_d))
+            u, v, dec = (_lanes(q, N) for q in law_fn(t, *X, *Xp, float(u_d[k])))
             if dec0 is None:
                 dec0 = np.where(dec != 0.0, dec, 1.0)
             # the same order of checks as the single-run simulator

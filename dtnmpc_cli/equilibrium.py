@@ -13,7 +13,7 @@ from scipy import optimize
 from .numeric import compile_exprs
 from .symbolic import SymbolicPlant
 
-__all__ = ["find_equilibrium"]
+__all__ = ["find_equilibrium", "equilibrium_inputs"]
 
 
 def find_equilibrium(plant: SymbolicPlant, w: float, parameter_values=None,
@@ -69,3 +69,56 @@ def find_equilibrium(plant: SymbolicPlant, w: float, parameter_values=None,
     if best is None:
         return None
     return best[1][:n].copy(), float(best[1][n])
+
+
+def equilibrium_inputs(plant: SymbolicPlant, w: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, int]:
+    """Quasi-static equilibrium inputs along a reference: u*(t_k) with h(x*) = w(t_k).
+
+    Each sample's solve starts from the previous sample's solution (nominal model).
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    w : numpy.ndarray, shape (K,)
+        The reference at the samples.
+
+    Returns
+    -------
+    u : numpy.ndarray, shape (K,)
+        Where no equilibrium is found, the last one found (0 before the first).
+    misses : int
+        How many samples had none.
+    """
+    n = plant.n
+    u_sym = sp.Symbol("u__eq", real=True)
+    exprs = list(plant.f + plant.g * u_sym) + [plant.h]
+    fn = compile_exprs(list(plant.states) + [u_sym] + list(plant.parameters), exprs, "math")
+    p = [float(v) for v in plant.parameter_values]
+    out = np.zeros(len(w))
+    misses = 0
+    first = find_equilibrium(plant, float(w[0])) if len(w) and np.isfinite(w[0]) else None
+    z = np.append(first[0], first[1]) if first is not None else np.append(plant.x0, 0.0)
+    last_u = 0.0
+    for k, wk in enumerate(w):
+        if not np.isfinite(wk):
+            out[k] = last_u
+            misses += 1
+            continue
+
+        def residual(zz, wk=wk):
+            try:
+                r = np.array(fn(*zz, *p), dtype=float)
+            except (ValueError, ZeroDivisionError, OverflowError):
+                return np.full(n + 1, 1e10)
+            r[-1] -= wk
+            return np.where(np.isfinite(r), r, 1e10)
+
+        with np.errstate(all="ignore"):
+            sol = optimize.root(residual, z, method="hybr", tol=1e-13)
+        if np.all(np.isfinite(sol.x)) and np.max(np.abs(residual(sol.x))) <= tol * (1 + abs(wk)):
+            z = sol.x
+            last_u = float(z[n])
+        else:
+            misses += 1
+        out[k] = last_u
+    return out, misses

@@ -194,6 +194,9 @@ class CompiledLaw:
         (t, x_1..x_n, xp_1..xp_n, u_d).
     u_d : float
         Steady-state input of the reference equilibrium (0 when not used).
+    quasi_static : bool
+        For a time-varying reference: u_d follows the equilibrium input along
+        w(t) (see :meth:`steady_state_inputs`).
     details : dict
         Printable design data: T_y, T_hat, R, H at x0, gains, poles.
     warnings : list of str
@@ -206,7 +209,32 @@ class CompiledLaw:
     u_d: float
     details: dict
     warnings: list = field(default_factory=list)
+    quasi_static: bool = False
+    plant: SymbolicPlant | None = field(default=None, repr=False)
     _compiled: dict = field(default_factory=dict, repr=False)
+
+    def steady_state_inputs(self, t: np.ndarray) -> np.ndarray:
+        """u_d at the sample times ``t`` (shape (K,)): constant, or quasi-static along w(t).
+
+        The quasi-static profile solves f(x*) + g(x*) u* = 0, h(x*) = w(t_k) at each
+        sample (nominal model), warm-started from the previous sample; where no
+        equilibrium exists it holds the last one found and adds a warning.
+        """
+        t = np.asarray(t, dtype=float)
+        if not self.quasi_static:
+            return np.full(t.shape, self.u_d)
+        key = ("u_d", t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
+        if key not in self._compiled:
+            from .equilibrium import equilibrium_inputs
+            from .simulate import reference_samples
+            u, misses = equilibrium_inputs(self.plant, reference_samples(self.plant, t))
+            if misses:
+                msg = (f"DT-NMPC: no equilibrium with h(x) = w(t) at {misses} of {t.size} samples; "
+                       "u_d holds the last one found there")
+                if msg not in self.warnings:
+                    self.warnings.append(msg)
+            self._compiled[key] = u
+        return self._compiled[key]
 
     def function(self, module: str = "math") -> Callable:
         """The compiled law, ``fn(t, *x, *xp, u_d) -> [u, v, decoupling]``."""
@@ -274,17 +302,21 @@ def design_dtnmpc(analysis: Analysis, dt: float | None = None,
     s = sum((float(ty[i]) * (lie[i] - w[i]) for i in range(rho + 1)), sp.Integer(0))
     u = ud_sym - c1 * a_r * dec * (s + a_r * dec * ud_sym) / (c1 * a_r ** 2 * dec ** 2 + lam_r)
     warnings = []
+    quasi_static = False
     if u_d is None:
-        u_d, warn = _steady_state_input(plant, enabled=tuning.offset_free)
+        quasi_static = tuning.offset_free and not plant.reference_is_constant
+        u_d, warn = (0.0, None) if quasi_static else _steady_state_input(plant, enabled=tuning.offset_free)
         if warn:
             warnings.append(warn)
     t_hat = weighting_matrix(float(tuning.Ty), rho, kh, dt)
     dec_x0 = analysis.decoupling_at_x0
     details = {
         "T_y": ty.tolist(), "T_hat": t_hat.tolist(), "R": kh * rbar, "lambda": lam,
-        "H_at_x0": [0.0] * rho + [dec_x0], "u_d": u_d, "lie": tuning.lie, "dt": dt,
+        "H_at_x0": [0.0] * rho + [dec_x0], "u_d": "quasi-static along w(t)" if quasi_static else u_d,
+        "lie": tuning.lie, "dt": dt,
     }
-    return CompiledLaw("dtnmpc", rho, [u, sp.nan, dec], args, float(u_d), details, warnings)
+    return CompiledLaw("dtnmpc", rho, [u, sp.nan, dec], args, float(u_d), details, warnings,
+                       quasi_static=quasi_static, plant=plant)
 
 
 def flc_gains(analysis: Analysis) -> tuple[np.ndarray, np.ndarray | None]:
@@ -353,9 +385,6 @@ def _require_rho(analysis: Analysis) -> int:
 def _steady_state_input(plant: SymbolicPlant, enabled: bool = True) -> tuple[float, str | None]:
     if not enabled:
         return 0.0, None
-    if not plant.reference_is_constant:
-        return 0.0, ("DT-NMPC: the reference varies in time, so the steady-state input u_d is "
-                     "set to 0 (the paper's fallback); expect some tracking error")
     from .equilibrium import find_equilibrium
     w = float(plant.reference.subs(plant.nominal_substitutions()))
     eq = find_equilibrium(plant, w)

@@ -282,7 +282,6 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     u_lo = -math.inf if plant.u_min is None else plant.u_min
     u_hi = math.inf if plant.u_max is None else plant.u_max
     limit = float(sim.divergence_limit)
-    u_d = law.u_d
 
     status, message = STATUS_OK, ""
     xprev = x
@@ -290,16 +289,17 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     ode = None
     if integrator != "backward-euler":
         ode = _ode_stepper(kern, p, dist, integrator)
+    u_d = law.steady_state_inputs(np.arange(steps + 1) * dt).tolist()
     xs_list = []  # lists while running (fast appends), arrays at the end
     us_list = []
     vs_list = []
     for k in range(steps + 1):
         t = k * dt
         try:
-            u, v, dec = law_fn(t, *x, *xprev, u_d)
+            u, v, dec = law_fn(t, *x, *xprev, u_d[k])
         except (ZeroDivisionError, ValueError, OverflowError) as exc:
             u = v = math.nan
-            dec = _safe_dec(law_fn, t, x, xprev, u_d)
+            dec = _safe_dec(law_fn, t, x, xprev, u_d[k])
             if dec is None or dec != 0.0:
                 status, message = "domain_error", (f"the {law.name} law cannot be evaluated at "
                                                    f"t = {t:.4g} s, x = {_fmt(x)}: {exc}")

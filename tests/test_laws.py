@@ -152,3 +152,30 @@ lie = "discrete"
     with np.errstate(all="raise"):  # no division by zero even in the branch not taken
         out = fn(0.0, *[np.array([v]) for v in x], *[np.array([v]) for v in x], 0.0)
     assert np.isfinite(out[0]).all()
+
+
+def test_quasi_static_steady_state_input_matches_closed_form(write_plant):
+    # pendulum equilibrium at theta = w: -a sin(w) + c u = 0, so u_d(t) = (a / c) sin(w(t))
+    from dtnmpc_cli.pipeline import load_plant
+    text = (PLANTS_DIR / "pendulum.toml").read_text().replace(
+        "reference = 0.0", 'reference = "1.0 + 0.3*sin(t)"')
+    p = load_plant(write_plant(text))
+    law = design_dtnmpc(analyse(p))
+    assert law.quasi_static
+    t = np.linspace(0.0, 5.0, 51)
+    a, c = 9.81 / 0.98, 1 / (0.104 * 0.98 ** 2)
+    assert_allclose(law.steady_state_inputs(t), a / c * np.sin(1.0 + 0.3 * np.sin(t)), rtol=1e-9)
+
+
+def test_quasi_static_input_removes_the_tracking_offset(write_plant):
+    from dtnmpc_cli.pipeline import load_plant
+    from dtnmpc_cli.simulate import simulate
+    base = (PLANTS_DIR / "pendulum.toml").read_text().replace(
+        "reference = 0.0", 'reference = "1.0 + 0.3*sin(t)"').replace('x0 = ["pi", 0.0]', "x0 = [1.0, 0.0]")
+    errors = {}
+    for offset_free in ("true", "false"):
+        p = load_plant(write_plant(base.replace('lie = "discrete"', f'lie = "discrete"\noffset_free = {offset_free}'),
+                                   f"p_{offset_free}.toml"))
+        tr = simulate(p, design_dtnmpc(analyse(p)))
+        errors[offset_free] = np.abs((tr.y - tr.r)[tr.t > 5]).mean()
+    assert errors["true"] < 0.1 * errors["false"]
