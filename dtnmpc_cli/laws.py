@@ -23,7 +23,7 @@ from scipy import signal
 from .analysis import Analysis, lie_derivative
 from .errors import AnalysisError, SpecError
 from .numeric import compile_exprs
-from .symbolic import TIME, SymbolicPlant, flc_gain_values, flc_pole_values
+from .symbolic import TIME, SymbolicPlant, flc_gain_values, flc_pole_values, reference_samples
 
 __all__ = [
     "BESSEL_POLES_1S", "bessel_poles", "gains_from_poles", "prediction_weights",
@@ -226,7 +226,6 @@ class CompiledLaw:
         key = ("u_d", t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
         if key not in self._compiled:
             from .equilibrium import equilibrium_inputs
-            from .simulate import reference_samples
             u, misses = equilibrium_inputs(self.plant, reference_samples(self.plant, t))
             if misses:
                 msg = (f"DT-NMPC: no equilibrium with h(x) = w(t) at {misses} of {t.size} samples; "

@@ -24,7 +24,7 @@ import sympy as sp
 from .laws import CompiledLaw
 from .numeric import compile_exprs
 from .spec import DisturbanceSpec
-from .symbolic import TIME, SymbolicPlant
+from .symbolic import TIME, SymbolicPlant, reference_samples
 
 __all__ = ["Trajectory", "PlantKernels", "plant_kernels", "simulate", "disturbance_function",
            "STATUS_OK", "FAILURE_STATUSES", "reference_samples", "solve_small"]
@@ -193,16 +193,6 @@ def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: S
         return du, dx
 
     return d
-
-
-def reference_samples(plant: SymbolicPlant, t: np.ndarray) -> np.ndarray:
-    """w(t) at the given times, shape like ``t``."""
-    w = plant.reference.subs(plant.nominal_substitutions())
-    if not w.has(TIME):
-        return np.full_like(t, float(w), dtype=float)
-    fn = sp.lambdify([TIME], w, modules="numpy")
-    with np.errstate(all="ignore"):  # a reference undefined somewhere gives NaN there
-        return np.asarray(fn(t), dtype=float) * np.ones_like(t)
 
 
 def solve_small(J, r):

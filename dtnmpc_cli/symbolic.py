@@ -19,7 +19,7 @@ from .errors import ExpressionError, SpecError
 from .expressions import Name, parse_complex, parse_expression
 from .spec import DisturbanceSpec, PlantSpec
 
-__all__ = ["SymbolicPlant", "build_plant", "TIME"]
+__all__ = ["SymbolicPlant", "build_plant", "reference_samples", "TIME"]
 
 #: The time symbol used in references.
 TIME = sp.Symbol("t", real=True)
@@ -144,6 +144,17 @@ def _propagate(names, funcs, base, overrides):
         else:
             values.append(float(base[i]))
     return values
+
+
+def reference_samples(plant: SymbolicPlant, t: np.ndarray) -> np.ndarray:
+    """w(t) at the given times (nominal parameters), shape like ``t``; NaN where undefined."""
+    t = np.asarray(t, dtype=float)
+    w = plant.reference.subs(plant.nominal_substitutions())
+    if not w.has(TIME):
+        return np.full_like(t, float(w), dtype=float)
+    fn = sp.lambdify([TIME], w, modules="numpy")
+    with np.errstate(all="ignore"):
+        return np.asarray(fn(t), dtype=float) * np.ones_like(t)
 
 
 def _parse(source, names, key: str, file: str, **kw):
