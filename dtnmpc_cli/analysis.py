@@ -21,7 +21,7 @@ from .symbolic import SymbolicPlant
 
 __all__ = [
     "Analysis", "analyse", "lie_derivative", "lie_bracket", "brackets",
-    "relative_degree", "is_identically_zero", "numeric_rank", "MAX_RELATIVE_DEGREE_STABLE",
+    "relative_degree", "is_identically_zero", "numeric_rank", "tidy_derivative", "MAX_RELATIVE_DEGREE_STABLE",
 ]
 
 #: Above this relative degree DT-NMPC with small lambda is unstable (paper-notes sec. 5).
@@ -49,7 +49,7 @@ def lie_derivative(phi: sp.Expr, v: sp.Matrix, states) -> sp.Expr:
         A vector field.
     states : sequence of sympy.Symbol, length n
     """
-    return _clean(sum((sp.diff(phi, s) * v[i] for i, s in enumerate(states)), sp.Integer(0)))
+    return tidy_derivative(sum((sp.diff(phi, s) * v[i] for i, s in enumerate(states)), sp.Integer(0)))
 
 
 def lie_bracket(v: sp.Matrix, w: sp.Matrix, states) -> sp.Matrix:
@@ -65,7 +65,7 @@ def lie_bracket(v: sp.Matrix, w: sp.Matrix, states) -> sp.Matrix:
     sympy.Matrix, shape (n, 1)
     """
     x = sp.Matrix(states)
-    return (w.jacobian(x) * v - v.jacobian(x) * w).applyfunc(_clean)
+    return (w.jacobian(x) * v - v.jacobian(x) * w).applyfunc(tidy_derivative)
 
 
 def brackets(f: sp.Matrix, g: sp.Matrix, states, count: int,
@@ -81,7 +81,8 @@ def brackets(f: sp.Matrix, g: sp.Matrix, states, count: int,
     return out
 
 
-def _clean(expr: sp.Expr) -> sp.Expr:
+def tidy_derivative(expr: sp.Expr) -> sp.Expr:
+    """Drop DiracDelta terms (the derivative of sign, zero almost everywhere) and expand products."""
     # d/dx sign(x) = 2 DiracDelta(x); treat the derivative of sign as zero (almost everywhere)
     if expr.has(sp.DiracDelta):
         expr = expr.replace(sp.DiracDelta, lambda *args: sp.Integer(0))

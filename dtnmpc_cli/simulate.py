@@ -121,8 +121,8 @@ def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
     x = sp.Matrix(plant.states)
     J = F.jacobian(x)
     args = list(plant.states) + [u] + list(plant.parameters)
-    from .analysis import _clean
-    jac = [_clean(e) for e in J]
+    from .analysis import tidy_derivative
+    jac = [tidy_derivative(e) for e in J]
     k = PlantKernels(
         n=plant.n,
         rhs=compile_exprs(args, list(F), module),
