@@ -11,7 +11,6 @@ symbolically with that numeric zero test; disagreements are reported.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np

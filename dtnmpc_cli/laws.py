@@ -20,7 +20,7 @@ import numpy as np
 import sympy as sp
 from scipy import signal
 
-from .analysis import Analysis, lie_derivative
+from .analysis import Analysis
 from .errors import AnalysisError, SpecError
 from .numeric import compile_exprs
 from .symbolic import TIME, SymbolicPlant, flc_gain_values, flc_pole_values, reference_samples

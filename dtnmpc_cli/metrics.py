@@ -22,7 +22,6 @@ and overshoot is reported in the output's units x 100 (documented fallback).
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 
 import numpy as np

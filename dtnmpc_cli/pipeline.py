@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from typing import Sequence
 
 from .analysis import Analysis, analyse
 from .errors import AnalysisError, SpecError

@@ -12,9 +12,6 @@ import math
 from pathlib import Path
 from typing import Iterable
 
-import numpy as np
-import sympy as sp
-from rich.console import Group
 from rich.markup import escape
 from rich.panel import Panel
 from rich.table import Table

@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
 
 from .metrics import compute_metrics
 from .pipeline import SimulationResult, simulate_plant

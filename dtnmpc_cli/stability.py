@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import sympy as sp
 
 from .equilibrium import find_equilibrium
 from .laws import CompiledLaw

@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from typing import Mapping
 
 import numpy as np
 import sympy as sp
 
 from .errors import ExpressionError, SpecError
 from .expressions import Name, parse_complex, parse_expression
-from .spec import DisturbanceSpec, PlantSpec
+from .spec import PlantSpec
 
 __all__ = ["SymbolicPlant", "build_plant", "reference_samples", "TIME"]
 
