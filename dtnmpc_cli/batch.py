@@ -17,13 +17,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 
 from .laws import CompiledLaw
-from .simulate import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, plant_kernels, reference_samples,
-                       simulate, solve_small)
+from .simulate import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, disturbance_function, plant_kernels,
+                       reference_samples, simulate, solve_small)
 from .symbolic import SymbolicPlant
 
 __all__ = ["BatchTrajectory", "simulate_batch", "STATUS_CODES", "STATUS_NAMES"]
@@ -145,7 +145,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     us = np.full((N, steps + 1), np.nan)
     vs = np.full((N, steps + 1), np.nan)
     dec0 = None
-    state_index = {name: i for i, name in enumerate(plant.state_names)}
+    dist = disturbance_function(dists, plant.state_names, [A[:, j] for j in range(len(dists))])
     report_every = max(1, steps // 50)
     u_d = law.steady_state_inputs(np.arange(steps + 1) * dt)
 
@@ -177,16 +177,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             if k == steps or not active.any():
                 break
             t_next = t + dt
-            du = np.zeros(N)
-            d = [np.zeros(N) for _ in range(n)]
-            for j, dd in enumerate(dists):
-                if dd.start <= t_next < (math.inf if dd.stop is None else dd.stop):
-                    val = A[:, j] * (math.sin(2 * math.pi * float(dd.frequency_hz) * (t_next - dd.start))
-                                     if dd.shape == "sine" else 1.0)
-                    if dd.target == "input":
-                        du = du + val
-                    else:
-                        d[state_index[dd.target]] = d[state_index[dd.target]] + val
+            du, d = dist(t_next) if dist is not None else (0.0, [0.0] * n)
             Z, ok = _newton(kern, X, Xp, u + du, d, p_cols, dt, n, N)
             # where Newton failed: a plant that cannot be evaluated is a domain error, as in a single run
             rhs = np.stack([_lanes(q, N) for q in kern.rhs(*Z, u + du, *p_cols)])

@@ -24,7 +24,7 @@ import sympy as sp
 from .laws import CompiledLaw
 from .numeric import compile_exprs
 from .spec import DisturbanceSpec
-from .symbolic import TIME, SymbolicPlant, reference_samples
+from .symbolic import SymbolicPlant, reference_samples
 
 __all__ = ["Trajectory", "PlantKernels", "plant_kernels", "simulate", "disturbance_function",
            "STATUS_OK", "FAILURE_STATUSES", "reference_samples", "solve_small"]
@@ -162,8 +162,9 @@ def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: S
     ----------
     disturbances : sequence of DisturbanceSpec
     state_names : sequence of str
-    amplitudes : sequence of float, optional
-        Replace each disturbance's amplitude (per-scenario studies).
+    amplitudes : sequence of float or of numpy.ndarray of shape (N,), optional
+        Replace each disturbance's amplitude (per-scenario studies; arrays give
+        one value per scenario, and d(t) then returns arrays).
 
     Returns
     -------
@@ -175,7 +176,7 @@ def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: S
     index = {name: i for i, name in enumerate(state_names)}
     n = len(state_names)
     amps = [float(d.amplitude) for d in disturbances] if amplitudes is None else list(amplitudes)
-    items = [(d.target, d.shape, float(a), float(d.start),
+    items = [(d.target, d.shape, a, float(d.start),
               math.inf if d.stop is None else float(d.stop),
               float(d.frequency_hz or 0.0)) for d, a in zip(disturbances, amps)]
 
