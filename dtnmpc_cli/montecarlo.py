@@ -431,10 +431,11 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     """
     from .analysis import analyse
     from .errors import AnalysisError
-    from .loader import read_plant_text
-    from .pipeline import check_overrides, load_plant, resolve_controllers
-    text = read_plant_text(path)
-    plant = load_plant(path)
+    from .loader import read_plant_text, spec_from_text
+    from .pipeline import check_overrides, resolve_controllers
+    from .symbolic import build_plant
+    text = read_plant_text(path)  # read once: the text validated is the text the workers get
+    plant = build_plant(spec_from_text(text, str(path)), str(path))
     check_overrides(plant, t_final, dt)
     mc = plant.spec.montecarlo
     n = samples if samples is not None else mc.samples

@@ -73,17 +73,20 @@ def _band_metrics(traj, band: float) -> dict:
     return compute_metrics(traj, band=band).as_dict()
 
 
-def _zoh_exact(result: SimulationResult, controller: str):
-    run = next(r for r in result.runs if r.controller == controller)
-    return simulate(result.plant, run.law, integrator="rk45")
+def _zoh_exact(result: SimulationResult, controller: str, cache: dict):
+    """The same loop with an accurate plant integrator (rk45), run once per controller."""
+    if controller not in cache:
+        run = next(r for r in result.runs if r.controller == controller)
+        cache[controller] = simulate(result.plant, run.law, integrator="rk45")
+    return cache[controller]
 
 
 def _f(v, spec=".3g"):
     return "not settled" if v is None else format(v, spec)
 
 
-def _explain_pendulum(result: SimulationResult, controller: str, metric: str, measured) -> str:
-    exact = _zoh_exact(result, controller)
+def _explain_pendulum(result: SimulationResult, controller: str, metric: str, measured, cache: dict) -> str:
+    exact = _zoh_exact(result, controller, cache)
     m2 = _band_metrics(exact, 0.02)
     m1 = _band_metrics(exact, 0.01)
     if controller == "dtnmpc":
@@ -108,7 +111,7 @@ def _explain_pendulum(result: SimulationResult, controller: str, metric: str, me
             "with gains [3, 0.7 + b] (eq. 31 keeps the friction; law (5) cancels it)")
 
 
-def _explain_flexible(result: SimulationResult, controller: str, metric: str, measured) -> str:
+def _explain_flexible(result: SimulationResult, controller: str, metric: str, measured, cache: dict) -> str:
     run = next(r for r in result.runs if r.controller == controller)
     plant = result.plant
     mgl = dict(zip(plant.parameter_names, plant.parameter_values))
@@ -158,12 +161,13 @@ def reproduce(progress=None) -> list[ReproduceTable]:
         result = simulate_plant(shipped_plant(file))
         explain = _explain_flexible if file == "flexible_joint.toml" else _explain_pendulum
         rows = []
+        exact_runs: dict = {}
         for run in result.runs:
             for metric, pv in paper[run.controller].items():
                 mv = getattr(run.metrics, metric)
                 diff = None if mv is None else mv - pv
                 small = _is_small(metric, pv, mv)
-                text = "" if small else explain(result, run.controller, metric, mv)
+                text = "" if small else explain(result, run.controller, metric, mv, exact_runs)
                 rows.append(ReproduceRow(run.controller, metric, pv, mv, diff, small, text))
         unit = result.plant.unit(result.plant.input_name)
         notes = ("measured with the plant file's own settings: backward Euler (eq. 6), "
