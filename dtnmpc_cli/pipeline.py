@@ -92,15 +92,10 @@ def check_plant(source: str | os.PathLike | SymbolicPlant) -> CheckResult:
     stab: list[LocalStability] = []
     if analysis.failure is None:
         for name in resolve_controllers(plant):
-            law = design(analysis, name)
+            law, st = _design_and_linearise(analysis, name, None, warnings)
             laws[name] = law
-            warnings += [w for w in law.warnings if w not in warnings]
-            st = local_stability(plant, law)
             stab.append(st)
-            if st.stable is False:
-                warnings.append(f"{name}: the closed loop linearised at the reference has an eigenvalue "
-                                "with non-negative real part (" +
-                                ", ".join(_fmt_complex(e) for e in st.eigenvalues) + ")")
+            _add_new(warnings, law.warnings)
     return CheckResult(plant, analysis, laws, tuple(stab), tuple(warnings))
 
 
@@ -171,15 +166,26 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
     warnings = list(analysis.warnings)
     runs = []
     for name in names:
-        law = design(analysis, name, dt=dt)
+        law, st = _design_and_linearise(analysis, name, dt, warnings)
         traj = simulate(plant, law, t_final=t_final, dt=dt, integrator=integrator)
-        st = local_stability(plant, law)
-        if st.stable is False:
-            warnings.append(f"{name}: locally unstable at the reference (eigenvalues " +
-                            ", ".join(_fmt_complex(e) for e in st.eigenvalues) + ")")
-        warnings += [w for w in law.warnings if w not in warnings]
+        _add_new(warnings, law.warnings)  # after the run: it may add some (quasi-static u_d)
         runs.append(RunResult(name, law, traj, compute_metrics(traj), st))
     return SimulationResult(plant, analysis, tuple(runs), tuple(warnings))
+
+
+def _design_and_linearise(analysis: Analysis, name: str, dt: float | None, warnings: list
+                          ) -> tuple[CompiledLaw, LocalStability]:
+    """Design one law and its local stability; warn when the linearised loop is not stable."""
+    law = design(analysis, name, dt=dt)
+    st = local_stability(analysis.plant, law)
+    if st.stable is False:
+        warnings.append(f"{name}: the closed loop linearised at the reference has an eigenvalue "
+                        "with non-negative real part (" + ", ".join(_fmt_complex(e) for e in st.eigenvalues) + ")")
+    return law, st
+
+
+def _add_new(warnings: list, more) -> None:
+    warnings += [w for w in more if w not in warnings]
 
 
 def check_overrides(plant: SymbolicPlant, t_final, dt) -> None:
