@@ -290,6 +290,50 @@ def montecarlo(plant: Path = PLANT_ARG,
     _run(go)
 
 
+class Language(str, enum.Enum):
+    c = "c"
+    python = "python"
+
+
+class Precision(str, enum.Enum):
+    double = "double"
+    single = "single"
+
+
+@app.command(epilog="Example: dtnmpc export plants/pendulum.toml --lang c --out firmware/   |   "
+                    "dtnmpc export plants/flexible_joint.toml --lang python")
+def export(plant: Path = PLANT_ARG,
+           lang: Language = typer.Option(Language.c, "--lang", help="c (C99, <math.h> only) or python (math only)."),
+           controller: Controller = typer.Option(Controller.both, "--controller", "-c",
+                                                 help="Which law(s) to export."),
+           precision: Precision = typer.Option(Precision.double, "--precision",
+                                               help="C arithmetic: double, or single (float) for a single-precision FPU."),
+           out: Optional[Path] = typer.Option(None, "--out",
+                                              help="Output folder (default: NAME-export, after the plant).")):
+    """Export the designed laws as code for the target: P_controller.h/.c or P_controller.py.
+
+    The code computes the same numbers as the simulator (the decoupling
+    test, the discrete Lie derivatives' guards, the input limits and the
+    reference are compiled in). Prints the paths it wrote. Exits 1 when the
+    plant has no law to export (relative degree not defined).
+    """
+    from .codegen import export_plant, write_export
+    from .errors import SpecError
+
+    def go():
+        if lang is Language.python and precision is Precision.single:
+            raise SpecError("--precision single is for --lang c (Python floats are double)")
+        from .pipeline import load_plant
+        p = load_plant(plant)
+        folder = out if out is not None else Path(f"{p.name}-export")
+        _ensure_out(folder)
+        code = export_plant(p, lang.value, controller.value, precision.value)
+        _warn(code.warnings)
+        for path in write_export(code, folder):
+            stdout.print(str(path), soft_wrap=True)
+    _run(go)
+
+
 def main() -> None:
     """Console-script entry point."""
     app()

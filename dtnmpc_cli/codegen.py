@@ -1,0 +1,762 @@
+"""Export a designed law as code for the target: C99 or plain Python (``math`` only).
+
+The paper's DT-NMPC law (20), like the FLC law (5), is a closed form, cheap
+enough for a microcontroller. This module turns a :class:`~dtnmpc_cli.laws.CompiledLaw`
+into source code that computes the same numbers as the simulator.
+
+One seam: ``sympy.cse`` runs once on the law's expressions ``[u, v,
+decoupling]`` (exactly as :func:`dtnmpc_cli.numeric.compile_exprs` does for the
+simulator), and the common subexpressions are printed by one printer per
+target (:mod:`dtnmpc_cli.codegen_printers`). Around them, the generated
+function adds what the simulator does around the compiled law:
+
+1. the decoupling term L_g L_f^(rho-1) h is computed first; the law is
+   *singular* when ``|dec| <= SINGULAR_TOL |dec(x0)|`` or its sign differs from
+   the sign at the file's x0 (the simulator's test, with x0 the file's initial
+   state): return 1, ``u`` untouched;
+2. the input is computed (the discrete Lie derivatives' guards are the law's
+   piecewise branches); a non-finite input (outside the model's domain, e.g.
+   the square root of a negative level) returns 2, ``u`` untouched;
+3. the input is saturated to ``simulation.u_min`` / ``u_max`` as the simulator
+   does, written, and 0 returned.
+
+The C interface (``P`` the plant's name as a C identifier)::
+
+    #define P_NX  <number of states>
+    #define P_NU  <number of inputs>
+    extern const double P_U_D[P_NU];
+    int P_dtnmpc(double t, const double x[P_NX], const double x_prev[P_NX],
+                 const double u_d[P_NU], double u[P_NU]);
+    int P_flc(double t, const double x[P_NX], double u[P_NU]);
+
+The Python module has ``P_dtnmpc(t, x, x_prev, u_d) -> (code, u)`` and
+``P_flc(t, x) -> (code, u)``, with ``u`` a tuple of ``P_NU`` floats, or None
+when ``code`` is not 0.
+
+For the proof that the code computes the same numbers, :func:`compile_c`
+builds the C file into a shared library, :func:`load_c_laws` wraps it with
+ctypes and :class:`ExternalLaw` puts such a callable in the place of the
+compiled law, so that :func:`dtnmpc_cli.simulate.simulate` runs it unchanged.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import math
+import os
+import re
+import shutil
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import sympy as sp
+
+from . import __version__
+from .codegen_printers import CLawPrinter, PythonLawPrinter
+from .errors import AnalysisError, SpecError
+from .laws import CompiledLaw
+from .simulate import SINGULAR_TOL
+
+__all__ = [
+    "LANGUAGES", "PRECISIONS", "STRICT_CFLAGS", "RC_OK", "RC_SINGULAR", "RC_NOT_FINITE",
+    "c_identifier", "LawForm", "law_form", "ExportedCode", "export_laws", "export_plant",
+    "write_export", "find_c_compiler", "compile_c", "load_c_laws", "load_python_laws",
+    "ExternalLaw",
+]
+
+LANGUAGES = ("c", "python")
+PRECISIONS = ("double", "single")
+#: The flags the exported C must compile cleanly with.
+STRICT_CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2")
+RC_OK, RC_SINGULAR, RC_NOT_FINITE = 0, 1, 2
+
+
+class NotExportable(Exception):
+    """A law that cannot be written in the target language (reported as bad input)."""
+
+
+def c_identifier(name: str) -> str:
+    """The plant's name as a C (and Python) identifier prefix.
+
+    Every character outside [A-Za-z0-9_] becomes ``_``; ``_`` is prepended
+    when the name starts with a digit.
+    """
+    out = re.sub(r"[^A-Za-z0-9_]", "_", name)
+    if not out or out[0].isdigit():
+        out = "_" + out
+    return out
+
+
+# --------------------------------------------------------------------------- law form
+
+@dataclass(frozen=True, eq=False)
+class LawForm:
+    """A law in common-subexpression form, with the code's own symbol names.
+
+    Attributes
+    ----------
+    name : {"dtnmpc", "flc"}
+    n : int
+        Number of states.
+    temporaries : list of (sympy.Symbol, sympy.Expr)
+        The common subexpressions, in evaluation order (``c_0``, ``c_1``, ...).
+    u, decoupling : sympy.Expr
+        The input and the decoupling term in ``t``, ``x_i``, ``xp_i``, ``ud_0``
+        and the temporaries.
+    t, x, xp, ud : sympy.Symbol, list, list, sympy.Symbol
+        The code's names of the law's arguments (time, state, previous state,
+        steady-state input).
+    dec_x0 : float
+        The decoupling term at the file's x0 (1.0 if it is zero there, as the
+        simulator takes it).
+    """
+
+    name: str
+    n: int
+    temporaries: list
+    u: sp.Expr
+    decoupling: sp.Expr
+    t: sp.Symbol
+    x: list
+    xp: list
+    ud: sp.Symbol
+    dec_x0: float
+
+    def needed(self, exprs: Sequence[sp.Expr], known: set = frozenset()) -> list:
+        """The temporaries ``exprs`` need (transitively) and ``known`` lacks, in order."""
+        names = {s for s, _ in self.temporaries}
+        want: set = set()
+        stack = [s for e in exprs for s in e.free_symbols if s in names]
+        defs = dict(self.temporaries)
+        while stack:
+            s = stack.pop()
+            if s in want or s in known:
+                continue
+            want.add(s)
+            stack += [q for q in defs[s].free_symbols if q in names]
+        return [(s, e) for s, e in self.temporaries if s in want]
+
+    def uses(self, symbol: sp.Symbol) -> bool:
+        """Whether the law reads ``symbol`` (an argument)."""
+        return any(symbol in e.free_symbols for e in [self.u, self.decoupling]
+                   + [e for _, e in self.needed([self.u, self.decoupling])])
+
+
+def law_form(law: CompiledLaw, x0: Sequence[float]) -> LawForm:
+    """Run ``sympy.cse`` once on the law's expressions and rename to the code's symbols.
+
+    The law's arguments are taken by position from ``law.args``
+    (t, x_1..x_n, xp_1..xp_n, u_d), whatever their names, so a state called
+    like an internal symbol cannot collide with anything.
+
+    Parameters
+    ----------
+    law : CompiledLaw
+    x0 : sequence of float, length n
+        The file's initial state (reference of the singular test).
+
+    Returns
+    -------
+    LawForm
+
+    Raises
+    ------
+    NotExportable
+        When the law has free symbols other than its arguments, or a constant
+        that is not a finite real number.
+    """
+    args = list(law.args)
+    n = (len(args) - 2) // 2
+    if len(args) != 2 * n + 2:
+        raise NotExportable(f"the {law.name} law has {len(args)} arguments; only single-input "
+                            "laws (t, x, x_prev, u_d) can be exported")
+    t = sp.Symbol("t", real=True)
+    x = [sp.Symbol(f"x_{i}", real=True) for i in range(n)]
+    xp = [sp.Symbol(f"xp_{i}", real=True) for i in range(n)]
+    ud = sp.Symbol("ud_0", real=True)
+    rename = dict(zip(args, [t, *x, *xp, ud]))
+    exprs = [sp.sympify(e) for e in law.expressions]
+    for label, e in (("input", exprs[0]), ("decoupling term", exprs[2])):
+        extra = e.free_symbols - set(args)
+        if extra:
+            raise NotExportable(f"the {law.name} law's {label} depends on "
+                                f"{', '.join(sorted(map(str, extra)))}, which is not an argument")
+        if e.has(sp.nan, sp.zoo, sp.oo, -sp.oo, sp.I):
+            raise NotExportable(f"the {law.name} law's {label} contains a constant that is not a "
+                                f"finite real number ({e}), so it cannot be exported")
+    # the same call as sympy.lambdify(..., cse=True) makes for the simulator
+    replacements, reduced = sp.cse(exprs, list=False)
+    temps = {s: sp.Symbol(f"c_{i}", real=True) for i, (s, _) in enumerate(replacements)}
+    rename_all = {**rename, **temps}
+    temporaries = [(temps[s], e.xreplace(rename_all)) for s, e in replacements]
+    u = reduced[0].xreplace(rename_all)
+    dec = reduced[2].xreplace(rename_all)
+    dec_x0 = _decoupling_at(law, x0)
+    return LawForm(law.name, n, temporaries, u, dec, t, x, xp, ud, dec_x0)
+
+
+def _decoupling_at(law: CompiledLaw, x0: Sequence[float]) -> float:
+    """The decoupling term at x0, evaluated as the simulator's first sample does."""
+    x0 = [float(v) for v in x0]
+    try:
+        dec = float(law.function("math")(0.0, *x0, *x0, 0.0)[2])
+    except Exception:  # noqa: BLE001 (a law the simulator cannot evaluate: take sympy's value)
+        try:
+            dec = complex(sp.sympify(law.expressions[2]).xreplace(
+                dict(zip(law.args[1:1 + len(x0)], x0))).evalf())
+            dec = dec.real if dec.imag == 0 else math.nan
+        except (TypeError, ValueError):
+            dec = math.nan
+    if not math.isfinite(dec):
+        raise NotExportable(f"the {law.name} law's decoupling term is not finite at x0 ({dec})")
+    return dec if dec != 0.0 else 1.0
+
+
+# --------------------------------------------------------------------------- generation
+
+@dataclass(frozen=True, eq=False)
+class ExportedCode:
+    """Generated source files, not yet written.
+
+    Attributes
+    ----------
+    prefix : str
+        The C identifier of the plant (``P``).
+    lang : {"c", "python"}
+    precision : {"double", "single"}
+    files : dict of str to str
+        File name -> text.
+    controllers : tuple of str
+    warnings : tuple of str
+    """
+
+    prefix: str
+    lang: str
+    precision: str
+    files: dict
+    controllers: tuple
+    warnings: tuple = field(default=())
+
+
+def _comment_text(text: str) -> str:
+    """Text safe inside a one-line comment of C or Python: no control characters,
+    no comment terminator, no trigraph."""
+    text = "".join(ch if ch.isprintable() else " " for ch in str(text))
+    text = text.replace("*/", "* /").replace("/*", "/ *").replace("??", "? ?")
+    return text.replace("\\", "/")
+
+
+def _plant_source(plant) -> str:
+    path = Path(plant.file)
+    try:
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+        return f"{plant.file} (sha256 {digest}...)"
+    except OSError:
+        return str(plant.file)
+
+
+def _describe(plant, laws: dict, precision: str) -> list[str]:
+    """The documentation lines shared by the C header and the Python module."""
+    sim = plant.spec.simulation
+    unit = plant.unit
+    lines = [
+        f"Plant: {plant.name}" + (f" - {plant.description}" if plant.description else ""),
+        f"Generated by dtnmpc {__version__} from {_plant_source(plant)}.",
+        "Do not edit: regenerate with `dtnmpc export` after changing the plant file.",
+        "",
+        f"Designed for the sampling time dt = {float(sim.dt):g} s: call the law once per sample.",
+        f"Arithmetic: {precision} precision.",
+        "",
+        "State x (x_prev in the same order):",
+    ]
+    for i, s in enumerate(plant.state_names):
+        lines.append(f"  x[{i}] = {s}" + (f" [{unit(s)}]" if unit(s) else ""))
+    lines.append("Input u:")
+    lines.append(f"  u[0] = {plant.input_name}" + (f" [{unit(plant.input_name)}]"
+                                                    if unit(plant.input_name) else ""))
+    out_unit = plant.unit(plant.output_name)
+    h_text = sp.sstr(plant.h)
+    lines.append(f"Output y = {plant.output_name}" + (f" = {h_text}" if h_text != plant.output_name else "")
+                 + (f" [{out_unit}]" if out_unit else ""))
+    ref = plant.reference.subs(plant.nominal_substitutions())
+    ref_text = f"{float(ref):.17g}" if ref.is_number else sp.sstr(ref, full_prec=False)
+    lines.append(f"Reference w(t) = {ref_text} (it and its derivatives are compiled in).")
+    if plant.u_min is None and plant.u_max is None:
+        lines.append("Input limits: none.")
+    else:
+        lo = "-inf" if plant.u_min is None else f"{plant.u_min:.17g}"
+        hi = "+inf" if plant.u_max is None else f"{plant.u_max:.17g}"
+        lines.append(f"Input limits, applied inside: [{lo}, {hi}].")
+    for name, (law, form) in laws.items():
+        if name == "dtnmpc":
+            tun = plant.spec.controllers.dtnmpc
+            lines.append(f"DT-NMPC (law 20): Ty = {float(tun.Ty):g}, lambda = {float(tun.lambda_):g}, "
+                         f"kh = {int(tun.kh)}, Rbar = {float(tun.Rbar):g}, lie = {tun.lie}, "
+                         f"relative degree {law.relative_degree}.")
+        else:
+            gains = ", ".join(f"{g:.6g}" for g in law.details["gains"])
+            lines.append(f"FLC (law 5): gains k_0..k_{law.relative_degree - 1} = [{gains}], "
+                         f"relative degree {law.relative_degree}.")
+    first = next(iter(laws.values()))[1]
+    lines += [
+        "",
+        "Return code: 0 u written; 1 the decoupling term L_g L_f^(rho-1) h is singular at x",
+        f"(|dec| <= {SINGULAR_TOL:g} |dec(x0)| = {SINGULAR_TOL * abs(first.dec_x0):.6g}, or its sign "
+        "differs from the sign at the file's x0), u left unchanged;",
+        "2 the law is not finite at x (outside the model's domain), u left unchanged.",
+    ]
+    return [_comment_text(line) for line in lines]
+
+
+def _u_d_value(plant, laws: dict) -> float:
+    """The steady-state input at the file's constant reference (0 when none)."""
+    if "dtnmpc" in laws:
+        law = laws["dtnmpc"][0]
+        return 0.0 if law.quasi_static else float(law.u_d)
+    if not plant.reference_is_constant:
+        return 0.0
+    from .equilibrium import find_equilibrium
+    w = float(plant.reference.subs(plant.nominal_substitutions()))
+    eq = find_equilibrium(plant, w)
+    return 0.0 if eq is None else float(eq[1])
+
+
+def _check_printed(printer, law_name: str, lang: str) -> None:
+    if printer.unsupported:
+        names = ", ".join(sorted(str(f) for f in printer.unsupported))
+        hint = (" (the derivative of sign(); a Lie derivative through sign() is not defined)"
+                if "DiracDelta" in names else "")
+        raise NotExportable(f"the {law_name} law uses {names}{hint}, which has no equivalent in "
+                            f"{lang}; it cannot be exported")
+
+
+def _c_function(prefix: str, form: LawForm, plant, printer) -> str:
+    """The C definition of one law."""
+    real_t = "float" if printer.single else "double"
+    fabs = "fabsf" if printer.single else "fabs"
+    lit = printer._literal
+    if form.name == "dtnmpc":
+        sig = (f"int {prefix}_dtnmpc({real_t} t, const {real_t} x[{prefix}_NX], "
+               f"const {real_t} x_prev[{prefix}_NX], const {real_t} u_d[{prefix}_NU], "
+               f"{real_t} u[{prefix}_NU])")
+        params = [("t", form.t), ("x_prev", None), ("u_d", form.ud)]
+    else:
+        sig = f"int {prefix}_flc({real_t} t, const {real_t} x[{prefix}_NX], {real_t} u[{prefix}_NU])"
+        params = [("t", form.t)]
+    body: list[str] = []
+    used_prev = any(form.uses(s) for s in form.xp)
+    for pname, sym in params:
+        if (pname == "x_prev" and not used_prev) or (sym is not None and not form.uses(sym)):
+            body.append(f"(void){pname};")
+    for i, s in enumerate(form.x):
+        if form.uses(s):
+            body.append(f"const {real_t} {s} = x[{i}]; /* {_comment_text(plant.state_names[i])} */")
+    if form.name == "dtnmpc":
+        for i, s in enumerate(form.xp):
+            if form.uses(s):
+                body.append(f"const {real_t} {s} = x_prev[{i}];")
+        if form.uses(form.ud):
+            body.append(f"const {real_t} {form.ud} = u_d[0];")
+
+    def assign(temps):
+        for s, e in temps:
+            ctype = "int" if isinstance(e, sp.logic.boolalg.Boolean) else real_t
+            body.append(f"const {ctype} {s} = {printer.doprint(e)};")
+
+    first = form.needed([form.decoupling])
+    assign(first)
+    body.append(f"const {real_t} dec = {printer.doprint(form.decoupling)};")
+    threshold = SINGULAR_TOL * abs(form.dec_x0)
+    sign_test = "!(dec > 0)" if form.dec_x0 > 0 else "(dec > 0)"
+    body.append("/* singular: vanished here, or changed sign since x0 (it vanished on the way) */")
+    body.append(f"if ({fabs}(dec) <= {lit(threshold)} || {sign_test}) return 1;")
+    assign(form.needed([form.u], known={s for s, _ in first}))
+    body.append(f"{real_t} v = {printer.doprint(form.u)};")
+    body.append("if (!isfinite(v)) return 2;")
+    if plant.u_min is not None:
+        body.append(f"if (v < {lit(plant.u_min)}) v = {lit(plant.u_min)};")
+    if plant.u_max is not None:
+        body.append(f"{'else ' if plant.u_min is not None else ''}if (v > {lit(plant.u_max)}) "
+                    f"v = {lit(plant.u_max)};")
+    body.append("u[0] = v;")
+    body.append("return 0;")
+    _check_printed(printer, form.name, "C99")
+    return sig + "\n{\n" + "\n".join("    " + line for line in body) + "\n}\n"
+
+
+def _c_files(prefix: str, plant, laws: dict, precision: str, u_d: float) -> dict:
+    single = precision == "single"
+    real_t = "float" if single else "double"
+    printer = CLawPrinter(single=single)
+    doc = _describe(plant, laws, precision)
+    guard = f"DTNMPC_{prefix.upper()}_CONTROLLER_H"
+    h = ["/*", *(f" * {line}".rstrip() for line in doc), " */",
+         f"#ifndef {guard}", f"#define {guard}", "",
+         "#ifdef __cplusplus", 'extern "C" {', "#endif", "",
+         f"#define {prefix}_NX  {plant.n}   /* number of states */",
+         f"#define {prefix}_NU  1   /* number of inputs */",
+         f"#define {prefix}_DT  {printer._literal(float(plant.spec.simulation.dt))}   "
+         "/* sampling time the law was designed for, s */", "",
+         "/* steady-state input at the file's constant reference (zeros if none): pass it as",
+         "   u_d, or your own u_d(t) for a reference that varies in time */",
+         f"extern const {real_t} {prefix}_U_D[{prefix}_NU];", ""]
+    if "dtnmpc" in laws:
+        h += ["/* DT-NMPC, law (20). t: time, s (the reference w(t) is compiled in); x: the state",
+              "   now; x_prev: the state at the previous sample (pass x at the first sample);",
+              "   u_d: the steady-state input; u: written on return 0. */",
+              f"int {prefix}_dtnmpc({real_t} t, const {real_t} x[{prefix}_NX], "
+              f"const {real_t} x_prev[{prefix}_NX],",
+              f"{' ' * (len(prefix) + 12)}const {real_t} u_d[{prefix}_NU], {real_t} u[{prefix}_NU]);", ""]
+    if "flc" in laws:
+        h += ["/* FLC, law (5). t: time, s; x: the state now; u: written on return 0. */",
+              f"int {prefix}_flc({real_t} t, const {real_t} x[{prefix}_NX], {real_t} u[{prefix}_NU]);", ""]
+    h += ["#ifdef __cplusplus", "}", "#endif", "", f"#endif /* {guard} */", ""]
+    c = ["/*", f" * {prefix}_controller.c: the laws of {_comment_text(plant.name)}, generated by "
+         f"dtnmpc {__version__}.", " * See {prefix}_controller.h for the interface. Pure C99, "
+         "<math.h> only, no allocation, no mutable state.".replace("{prefix}", prefix), " */",
+         "#include <math.h>", f'#include "{prefix}_controller.h"', "",
+         f"const {real_t} {prefix}_U_D[{prefix}_NU] = {{{printer._literal(u_d)}}};", ""]
+    for name in ("dtnmpc", "flc"):
+        if name in laws:
+            c.append(_c_function(prefix, laws[name][1], plant, printer))
+    return {f"{prefix}_controller.h": "\n".join(h), f"{prefix}_controller.c": "\n".join(c)}
+
+
+def _python_function(prefix: str, form: LawForm, plant) -> str:
+    printer = PythonLawPrinter()
+    if form.name == "dtnmpc":
+        head = [f"def {prefix}_dtnmpc(t, x, x_prev, u_d):",
+                '    """DT-NMPC, law (20): (code, u) at time t, state x, previous state x_prev',
+                "    (pass x at the first sample) and steady-state input u_d (a sequence of",
+                f'    {prefix}_NU floats). u is a tuple of {prefix}_NU floats, or None when code != 0."""']
+    else:
+        head = [f"def {prefix}_flc(t, x):",
+                '    """FLC, law (5): (code, u) at time t and state x. u is a tuple of',
+                f'    {prefix}_NU floats, or None when code != 0."""']
+    body = []
+    for i, s in enumerate(form.x):
+        if form.uses(s):
+            body.append(f"{s} = float(x[{i}])  # {_comment_text(plant.state_names[i])}")
+    if form.name == "dtnmpc":
+        for i, s in enumerate(form.xp):
+            if form.uses(s):
+                body.append(f"{s} = float(x_prev[{i}])")
+        if form.uses(form.ud):
+            body.append(f"{form.ud} = float(u_d[0])")
+    if form.uses(form.t):
+        body.append("t = float(t)")
+    first = form.needed([form.decoupling])
+    if first or not form.decoupling.is_number:
+        body.append("try:")
+        for s, e in first:
+            body.append(f"    {s} = {printer.doprint(e)}")
+        body.append(f"    dec = {printer.doprint(form.decoupling)}")
+        body.append("except (ValueError, ZeroDivisionError, OverflowError):")
+        body.append("    return 2, None")
+    else:
+        body.append(f"dec = {printer.doprint(form.decoupling)}")
+    sign_test = "not (dec > 0)" if form.dec_x0 > 0 else "(dec > 0)"
+    body.append("# singular: vanished here, or changed sign since x0 (it vanished on the way)")
+    body.append(f"if abs(dec) <= {SINGULAR_TOL * abs(form.dec_x0)!r} or {sign_test}:")
+    body.append("    return 1, None")
+    body.append("try:")
+    for s, e in form.needed([form.u], known={s for s, _ in first}):
+        body.append(f"    {s} = {printer.doprint(e)}")
+    body.append(f"    v = {printer.doprint(form.u)}")
+    body.append("except (ValueError, ZeroDivisionError, OverflowError):")
+    body.append("    return 2, None")
+    body.append("if not math.isfinite(v):")
+    body.append("    return 2, None")
+    if plant.u_min is not None:
+        body.append(f"if v < {float(plant.u_min)!r}:")
+        body.append(f"    v = {float(plant.u_min)!r}")
+    if plant.u_max is not None:
+        body.append(f"{'elif' if plant.u_min is not None else 'if'} v > {float(plant.u_max)!r}:")
+        body.append(f"    v = {float(plant.u_max)!r}")
+    body.append("return 0, (v,)")
+    _check_printed(printer, form.name, "Python's math module")
+    return "\n".join(head + ["    " + line for line in body]) + "\n"
+
+
+def _python_files(prefix: str, plant, laws: dict, u_d: float) -> dict:
+    doc = _describe(plant, laws, "double")
+    units = [plant.unit(s) for s in plant.state_names]
+    text = ["# " + line if line else "#" for line in doc]
+    text += ["#", "# Needs only the standard library's math module (MicroPython works too).", "",
+             "import math", "",
+             f"{prefix}_NX = {plant.n}  # number of states",
+             f"{prefix}_NU = 1  # number of inputs",
+             f"{prefix}_DT = {float(plant.spec.simulation.dt)!r}  # sampling time the law was designed for, s",
+             f"{prefix}_STATES = {tuple(plant.state_names)!r}",
+             f"{prefix}_STATE_UNITS = {tuple(units)!r}",
+             f"{prefix}_INPUTS = {(plant.input_name,)!r}",
+             "# steady-state input at the file's constant reference (zeros if none)",
+             f"{prefix}_U_D = ({float(u_d)!r},)", "", ""]
+    for name in ("dtnmpc", "flc"):
+        if name in laws:
+            text.append(_python_function(prefix, laws[name][1], plant))
+            text.append("")
+    return {f"{prefix}_controller.py": "\n".join(text).rstrip() + "\n"}
+
+
+def export_laws(plant, laws: Sequence[CompiledLaw], lang: str = "c",
+                precision: str = "double") -> ExportedCode:
+    """Generate the source files of designed laws.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    laws : sequence of CompiledLaw
+        Designed for ``plant`` (at most one per controller name).
+    lang : {"c", "python"}
+    precision : {"double", "single"}
+        ``single`` writes float C code (C only).
+
+    Returns
+    -------
+    ExportedCode
+
+    Raises
+    ------
+    SpecError
+        An unknown language or precision, or a law that cannot be exported
+        (not single-input, a function with no equivalent in the target, a
+        constant beyond the target's range); the message says why.
+    """
+    if lang not in LANGUAGES:
+        raise SpecError(f"--lang {lang!r} is not one of {', '.join(LANGUAGES)}")
+    if precision not in PRECISIONS:
+        raise SpecError(f"--precision {precision!r} is not one of {', '.join(PRECISIONS)}")
+    if lang == "python" and precision != "double":
+        raise SpecError("--precision single is for --lang c (Python floats are double)")
+    if not laws:
+        raise AnalysisError("no law to export")
+    prefix = c_identifier(plant.name)
+    try:
+        forms = {law.name: (law, law_form(law, plant.x0)) for law in laws}
+        u_d = _u_d_value(plant, forms)
+        if lang == "c":
+            files = _c_files(prefix, plant, forms, precision, u_d)
+        else:
+            files = _python_files(prefix, plant, forms, u_d)
+    except NotImplementedError as exc:  # sympy's strict printers: a function with no equivalent
+        func = str(exc).split(":")[-1].strip().splitlines()[0]
+        hint = (" (the derivative of sign() in a discrete Lie derivative; use lie = \"exact\" or a "
+                "smooth friction model such as tanh(x/eps))" if "DiracDelta" in func else "")
+        raise SpecError(f"cannot export as {lang}: the law uses {func}{hint}, which has no "
+                        "equivalent in the target", file=plant.file) from None
+    except NotExportable as exc:
+        raise SpecError(f"cannot export as {lang}: {exc}", file=plant.file) from None
+    except ValueError as exc:  # a printer met something it cannot write (a constant beyond float)
+        raise SpecError(f"cannot export as {lang} ({precision}): {exc}", file=plant.file) from None
+    warnings = [w for law in laws for w in law.warnings]
+    if any(law.quasi_static for law in laws):
+        warnings.append("the reference varies in time: the DT-NMPC law's u_d is quasi-static in the "
+                        f"simulator; {prefix}_U_D is zero and the caller supplies u_d(t)")
+    return ExportedCode(prefix, lang, precision, files, tuple(forms), tuple(dict.fromkeys(warnings)))
+
+
+def export_plant(source, lang: str = "c", controller: str = "both",
+                 precision: str = "double") -> ExportedCode:
+    """Load a plant file, design its laws and generate their code.
+
+    Parameters
+    ----------
+    source : path or SymbolicPlant
+    lang : {"c", "python"}
+    controller : {"both", "dtnmpc", "flc"}
+    precision : {"double", "single"}
+
+    Returns
+    -------
+    ExportedCode
+
+    Raises
+    ------
+    SpecError
+        Bad input.
+    AnalysisError
+        When the relative degree is not defined (no law exists) or a law
+        cannot be exported.
+    """
+    from .analysis import analyse
+    from .pipeline import design, load_plant, resolve_controllers
+    from .symbolic import SymbolicPlant
+    if lang not in LANGUAGES:
+        raise SpecError(f"--lang {lang!r} is not one of {', '.join(LANGUAGES)}")
+    plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
+    names = resolve_controllers(plant, controller)
+    analysis = analyse(plant)
+    if analysis.failure is not None:
+        raise AnalysisError(f"{plant.file}: no law to export: {analysis.failure}")
+    laws = [design(analysis, name) for name in names]
+    return export_laws(plant, laws, lang, precision)
+
+
+def write_export(code: ExportedCode, out: str | os.PathLike) -> list[Path]:
+    """Write the generated files into ``out`` (created if needed), each atomically.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The paths written, in order.
+    """
+    from .files import atomic_write_text, check_out_dir, ensure_dir
+    check_out_dir(out)
+    folder = ensure_dir(out)
+    return [atomic_write_text(folder / name, text) for name, text in code.files.items()]
+
+
+# --------------------------------------------------------------------------- verification
+
+def find_c_compiler() -> str | None:
+    """The system C compiler: ``$CC``, else ``cc``, ``gcc`` or ``clang`` on the PATH."""
+    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def compile_c(c_file: str | os.PathLike, output: str | os.PathLike, *, cc: str | None = None,
+              extra_flags: Sequence[str] = (), shared: bool = True) -> Path:
+    """Compile an exported C file with :data:`STRICT_CFLAGS` (warnings are errors).
+
+    Parameters
+    ----------
+    c_file : path
+        ``P_controller.c`` (its header beside it), or a driver including it.
+    output : path
+        The shared library (or executable with ``shared=False``) to build.
+    cc : str, optional
+        Compiler (default :func:`find_c_compiler`).
+    extra_flags : sequence of str
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    RuntimeError
+        When there is no compiler or the compilation fails (with its messages).
+    """
+    cc = cc or find_c_compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler found (set CC)")
+    cmd = [cc, *STRICT_CFLAGS, *extra_flags]
+    if shared:
+        cmd += ["-shared", "-fPIC"]
+    cmd += ["-o", str(output), str(c_file), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stdout}{proc.stderr}")
+    return Path(output)
+
+
+def load_c_laws(library: str | os.PathLike, prefix: str, n: int,
+                precision: str = "double") -> dict[str, Callable]:
+    """Wrap the laws of a compiled shared library as Python callables.
+
+    Returns
+    -------
+    dict
+        ``{"dtnmpc": fn(t, x, x_prev, u_d) -> (code, u), "flc": fn(t, x) -> (code, u)}``
+        for the laws the library defines; ``u`` is a float (NaN when the law
+        left it unchanged).
+    """
+    lib = ctypes.CDLL(str(Path(library).resolve()))
+    real_t = ctypes.c_float if precision == "single" else ctypes.c_double
+    vec_n, vec_1 = real_t * n, real_t * 1
+    out: dict[str, Callable] = {}
+    if hasattr(lib, f"{prefix}_dtnmpc"):
+        f_dt = getattr(lib, f"{prefix}_dtnmpc")
+        f_dt.restype = ctypes.c_int
+        f_dt.argtypes = [real_t, vec_n, vec_n, vec_1, vec_1]
+
+        def dtnmpc(t, x, x_prev, u_d):
+            u = vec_1(math.nan)
+            code = f_dt(t, vec_n(*x), vec_n(*x_prev), vec_1(float(u_d)), u)
+            return code, float(u[0])
+        out["dtnmpc"] = dtnmpc
+    if hasattr(lib, f"{prefix}_flc"):
+        f_flc = getattr(lib, f"{prefix}_flc")
+        f_flc.restype = ctypes.c_int
+        f_flc.argtypes = [real_t, vec_n, vec_1]
+
+        def flc(t, x, x_prev=None, u_d=0.0):
+            u = vec_1(math.nan)
+            code = f_flc(t, vec_n(*x), u)
+            return code, float(u[0])
+        out["flc"] = flc
+    out["_library"] = lib
+    return out
+
+
+def load_python_laws(module_file: str | os.PathLike, prefix: str) -> dict[str, Callable]:
+    """Import an exported Python module; same callables as :func:`load_c_laws`."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(f"{prefix}_controller_{id(module_file)}",
+                                                  str(module_file))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out: dict[str, Callable] = {"_module": module}
+    if hasattr(module, f"{prefix}_dtnmpc"):
+        f_dt = getattr(module, f"{prefix}_dtnmpc")
+
+        def dtnmpc(t, x, x_prev, u_d):
+            code, u = f_dt(t, x, x_prev, (u_d,))
+            return code, math.nan if u is None else u[0]
+        out["dtnmpc"] = dtnmpc
+    if hasattr(module, f"{prefix}_flc"):
+        f_flc = getattr(module, f"{prefix}_flc")
+
+        def flc(t, x, x_prev=None, u_d=0.0):
+            code, u = f_flc(t, x)
+            return code, math.nan if u is None else u[0]
+        out["flc"] = flc
+    return out
+
+
+class ExternalLaw:
+    """A compiled law with an exported implementation in its place, for the simulator.
+
+    :func:`dtnmpc_cli.simulate.simulate` calls ``law.function("math")(t, *x,
+    *xp, u_d) -> [u, v, decoupling]``. This adapter answers with the external
+    law's input; as the decoupling term it reports the law's value at x0 when
+    the external code returned 0 (so the simulator's singular test passes)
+    and 0 when it returned 1 (singular), and raises ValueError when it
+    returned 2 (not finite: the simulator's domain error). Everything else
+    (u_d profile, name, warnings) comes from the wrapped law.
+
+    Parameters
+    ----------
+    law : CompiledLaw
+    call : callable
+        ``call(t, x, x_prev, u_d) -> (code, u)`` (from :func:`load_c_laws` or
+        :func:`load_python_laws`).
+    dec_x0 : float
+        The decoupling term at x0 (:attr:`LawForm.dec_x0`).
+    """
+
+    def __init__(self, law: CompiledLaw, call: Callable, dec_x0: float):
+        self._law = law
+        n = (len(law.args) - 2) // 2
+
+        def fn(t, *args):
+            x, xp, ud = args[:n], args[n:2 * n], args[2 * n]
+            code, u = call(t, x, xp, ud)
+            if code == RC_SINGULAR:
+                return [math.nan, math.nan, 0.0]
+            if code != RC_OK:
+                raise ValueError("the exported law is not finite here")
+            return [u, math.nan, dec_x0]
+        self._fn = fn
+
+    def function(self, module: str = "math") -> Callable:
+        return self._fn
+
+    def __getattr__(self, name):
+        return getattr(self._law, name)

@@ -1,0 +1,504 @@
+"""Exported laws (dtnmpc_cli.codegen): the C and Python code computes the simulator's numbers.
+
+The generated C is compiled with the system compiler and the strict flags
+(``-std=c99 -Wall -Wextra -Werror -pedantic -O2``), loaded with ctypes and
+compared with the compiled Python law (``CompiledLaw.function("math")``) at
+random states, previous states, times and steady-state inputs, return codes
+included; then the project's simulator runs with the exported law in place of
+the compiled one and the trajectories are compared. The same for the
+generated Python module. Every shipped plant with a defined relative degree,
+both controllers.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import stat
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dtnmpc_cli import codegen
+from dtnmpc_cli.analysis import analyse
+from dtnmpc_cli.cli import app
+from dtnmpc_cli.pipeline import design, load_plant, resolve_controllers
+from dtnmpc_cli.simulate import SINGULAR_TOL, simulate
+
+PLANTS = Path(__file__).resolve().parent.parent / "dtnmpc_cli" / "plants"
+EXPORTABLE = ["cart_pendulum", "flexible_joint", "pendulum", "tora", "two_tank"]
+CC = codegen.find_c_compiler()
+needs_cc = pytest.mark.skipif(CC is None, reason="no C compiler (cc, gcc or clang) on this machine; "
+                                                 "set CC to run the C equality tests")
+
+RTOL = 1e-12          # random states: relative error of u, C or Python against the compiled law
+TRAJ_TOL = 1e-9       # closed loop: states and inputs of the run with the exported law
+
+
+def _export_and_build(path: Path, folder: Path) -> dict:
+    """Design both laws of a plant file, export C (double and single) and Python, build, load."""
+    plant = load_plant(path)
+    analysis = analyse(plant)
+    laws = {name: design(analysis, name) for name in resolve_controllers(plant)}
+    out = {"plant": plant, "laws": laws,
+           "forms": {name: codegen.law_form(law, plant.x0) for name, law in laws.items()}}
+    c_code = codegen.export_laws(plant, list(laws.values()), "c")
+    py_code = codegen.export_laws(plant, list(laws.values()), "python")
+    prefix = c_code.prefix
+    codegen.write_export(c_code, folder / "c")
+    codegen.write_export(py_code, folder / "py")
+    out.update(prefix=prefix, c_code=c_code, py_code=py_code, folder=folder)
+    out["py"] = codegen.load_python_laws(folder / "py" / f"{prefix}_controller.py", prefix)
+    if CC is not None:
+        lib = codegen.compile_c(folder / "c" / f"{prefix}_controller.c", folder / "c" / "liblaw.so")
+        out["c"] = codegen.load_c_laws(lib, prefix, plant.n)
+        single = codegen.export_laws(plant, list(laws.values()), "c", "single")
+        codegen.write_export(single, folder / "single")
+        lib1 = codegen.compile_c(folder / "single" / f"{prefix}_controller.c",
+                                 folder / "single" / "liblaw.so")
+        out["single"] = codegen.load_c_laws(lib1, prefix, plant.n, precision="single")
+    return out
+
+
+@pytest.fixture(scope="session")
+def exported(tmp_path_factory):
+    """exported(path) -> the designed, exported and built laws of a plant file, built once."""
+    cache: dict = {}
+
+    def get(path: Path) -> dict:
+        key = str(path)
+        if key not in cache:
+            cache[key] = _export_and_build(path, tmp_path_factory.mktemp(path.stem))
+        return cache[key]
+    return get
+
+
+def _random_cases(plant, law, rng, count=1000, moves=(-4, -1)):
+    """Random (t, x, x_prev, u_d): x_prev equal to x, moved by 10**moves (relative), moved
+    below the discrete Lie derivatives' guard, or far.
+
+    Moves between the guard (1e-8) and 1e-4 are left to
+    :func:`test_ill_conditioned_moves_are_no_worse_than_the_simulator`: there the
+    backward difference (phi(x) - phi(x_prev)) / (x - x_prev) loses digits in ANY
+    double evaluation (about eps |phi| / |x - x_prev|), so two correct programs differ
+    by more than 1e-12 relative.
+    """
+    n = plant.n
+    x0 = np.asarray(plant.x0, dtype=float)
+    scale = np.maximum(1.0, np.abs(x0))
+    t_final = float(plant.spec.simulation.t_final)
+    cases = []
+    for k in range(count):
+        x = x0 + rng.uniform(-2.0, 2.0, n) * scale
+        kind = k % 4
+        if kind == 0:
+            xp = x.copy()                                   # first sample
+        elif kind == 1:
+            xp = x - rng.choice([-1, 1], n) * 10.0 ** rng.uniform(*moves, n) * scale
+        elif kind == 2:
+            xp = x.copy()                                   # some states moved, some below the guard
+            moved = rng.random(n) < 0.5
+            xp[moved] -= rng.uniform(-0.1, 0.1, moved.sum())
+            xp[~moved] -= 1e-11 * rng.uniform(-1, 1, (~moved).sum())
+        else:
+            xp = x0 + rng.uniform(-2.0, 2.0, n) * scale
+        u_d = float(law.u_d) + rng.uniform(-1.0, 1.0)
+        cases.append((float(rng.uniform(0.0, t_final)), x, xp, u_d))
+    return cases
+
+
+def _expected(plant, law, form, t, x, xp, u_d):
+    """(code, u) the simulator would take from the compiled Python law at one sample."""
+    fn = law.function("math")
+    try:
+        dec = float(fn(t, *x, *xp, 0.0)[2])
+    except (ZeroDivisionError, ValueError, OverflowError, TypeError):
+        dec = None
+    if dec is not None and (abs(dec) <= SINGULAR_TOL * abs(form.dec_x0) or (dec > 0) != (form.dec_x0 > 0)):
+        return 1, math.nan
+    try:
+        u = fn(t, *x, *xp, u_d)[0]
+    except (ZeroDivisionError, ValueError, OverflowError):
+        return 2, math.nan
+    if isinstance(u, complex) or not math.isfinite(u):
+        return 2, math.nan
+    lo = -math.inf if plant.u_min is None else plant.u_min
+    hi = math.inf if plant.u_max is None else plant.u_max
+    return 0, min(max(float(u), lo), hi)
+
+
+def _compare_random(built, target, controller, seed=0):
+    plant, law, form = built["plant"], built["laws"][controller], built["forms"][controller]
+    call = built[target][controller]
+    rng = np.random.default_rng(seed)
+    codes = {0: 0, 1: 0, 2: 0}
+    worst = 0.0
+    for t, x, xp, u_d in _random_cases(plant, law, rng):
+        want_code, want_u = _expected(plant, law, form, t, x, xp, u_d)
+        code, u = call(t, list(x), list(xp), u_d)
+        assert code == want_code, (target, controller, t, x, xp, u_d, code, want_code)
+        codes[code] += 1
+        if code == 0:
+            err = abs(u - want_u) / max(abs(want_u), 1e-300)
+            worst = max(worst, err if want_u != 0.0 else abs(u))
+            np.testing.assert_allclose(u, want_u, rtol=RTOL, atol=0.0,
+                                       err_msg=f"{target} {controller} at t={t}, x={x}, xp={xp}")
+        else:
+            assert math.isnan(u), "the law wrote u although it returned a failure code"
+    return codes, worst
+
+
+@needs_cc
+@pytest.mark.parametrize("name", EXPORTABLE)
+def test_c_law_equals_the_compiled_law_at_random_states(exported, name):
+    built = exported(PLANTS / f"{name}.toml")
+    for controller in built["laws"]:
+        codes, worst = _compare_random(built, "c", controller)
+        assert codes[0] >= 300, codes  # most samples are regular ones
+
+
+@pytest.mark.parametrize("name", EXPORTABLE)
+def test_python_module_equals_the_compiled_law_at_random_states(exported, name):
+    built = exported(PLANTS / f"{name}.toml")
+    for controller in built["laws"]:
+        codes, _ = _compare_random(built, "py", controller)
+        assert codes[0] >= 300, codes
+
+
+@needs_cc
+def test_random_states_reach_every_return_code_and_the_limits(exported):
+    """The comparison above is not vacuous: singular states, domain errors and saturation occur."""
+    cart = exported(PLANTS / "cart_pendulum.toml")
+    codes, _ = _compare_random(cart, "c", "dtnmpc")
+    assert codes[1] > 50  # |theta| beyond pi/2: the decoupling -cos(theta)/l changed sign
+    tank = exported(PLANTS / "two_tank.toml")
+    codes, _ = _compare_random(tank, "c", "flc")
+    assert codes[2] > 50  # sqrt of a negative level
+    rng = np.random.default_rng(1)
+    saturated = 0
+    for t, x, xp, u_d in _random_cases(cart["plant"], cart["laws"]["flc"], rng, 200):
+        code, u = cart["c"]["flc"](t, list(x), list(xp), u_d)
+        saturated += code == 0 and abs(u) == 30.0
+    assert saturated > 10
+
+
+@needs_cc
+@pytest.mark.parametrize("name", ["flexible_joint", "tora", "cart_pendulum"])
+def test_ill_conditioned_moves_are_no_worse_than_the_simulator(exported, name):
+    """Previous states 1e-8..1e-4 away: against the law evaluated with 30 digits (mpmath), the C
+    law's error is as small as the compiled Python law's own (its round-off, amplified by the
+    backward difference, not a different law)."""
+    import mpmath
+    import sympy as sp
+    built = exported(PLANTS / f"{name}.toml")
+    plant = built["plant"]
+    for controller, law in built["laws"].items():
+        exact = sp.lambdify(law.args, law.expressions[0], "mpmath")
+        rng = np.random.default_rng(11)
+        worse = 0
+        cases = [c for i, c in enumerate(_random_cases(plant, law, rng, 400, moves=(-8, -4))) if i % 4 == 1]
+        for t, x, xp, u_d in cases:
+            want_code, want_u = _expected(plant, law, built["forms"][controller], t, x, xp, u_d)
+            code, u = built["c"][controller](t, list(x), list(xp), u_d)
+            assert code == want_code
+            if code != 0 or abs(want_u) in (abs(plant.u_min or math.inf), abs(plant.u_max or math.inf)):
+                continue
+            with mpmath.workdps(30):
+                true = float(exact(*[mpmath.mpf(float(v)) for v in (t, *x, *xp, u_d)]))
+            err_c, err_py = abs(u - true), abs(want_u - true)
+            assert err_c <= 1e-12 * abs(true) + 16 * err_py + 1e-300, (t, x, xp, u, want_u, true)
+            worse += err_c > err_py
+        assert worse <= len(cases) // 2  # not systematically worse
+
+
+def _closed_loop(built, target, controller):
+    plant, law, form = built["plant"], built["laws"][controller], built["forms"][controller]
+    ext = codegen.ExternalLaw(law, built[target][controller], form.dec_x0)
+    ref = simulate(plant, law)
+    run = simulate(plant, ext)
+    assert run.status == ref.status, (run.status, run.message, ref.status, ref.message)
+    assert run.x.shape == ref.x.shape
+    np.testing.assert_allclose(run.x, ref.x, rtol=TRAJ_TOL, atol=TRAJ_TOL)
+    np.testing.assert_allclose(run.u, ref.u, rtol=TRAJ_TOL, atol=TRAJ_TOL)
+    return ref
+
+
+@needs_cc
+@pytest.mark.parametrize("name", EXPORTABLE)
+def test_simulator_with_the_c_law_matches_the_python_run(exported, name):
+    built = exported(PLANTS / f"{name}.toml")
+    for controller in built["laws"]:
+        _closed_loop(built, "c", controller)
+
+
+@pytest.mark.parametrize("name", EXPORTABLE)
+def test_simulator_with_the_python_module_matches_the_python_run(exported, name):
+    built = exported(PLANTS / f"{name}.toml")
+    for controller in built["laws"]:
+        _closed_loop(built, "py", controller)
+
+
+@needs_cc
+def test_closed_loop_comparison_sees_a_wrong_law(exported):
+    """The trajectory test fails when the external law differs (here: its input scaled by 1 + 1e-6)."""
+    built = exported(PLANTS / "pendulum.toml")
+    law, form = built["laws"]["dtnmpc"], built["forms"]["dtnmpc"]
+    good = built["c"]["dtnmpc"]
+
+    def off(t, x, xp, u_d):
+        code, u = good(t, x, xp, u_d)
+        return code, u * (1 + 1e-6)
+    run = simulate(built["plant"], codegen.ExternalLaw(law, off, form.dec_x0))
+    ref = simulate(built["plant"], law)
+    assert np.max(np.abs(run.x - ref.x)) > TRAJ_TOL
+
+
+@needs_cc
+def test_singular_run_ends_singular_with_the_c_law_too(exported, write_plant, tmp_path):
+    """A run that reaches the singular set ends 'singular' at the same sample with the C law."""
+    text = (PLANTS / "cart_pendulum.toml").read_text()
+    text = text.replace("x0 = [0.6, 0.0]", "x0 = [1.2, 3.0]").replace("u_max = 30.0", "u_max = 0.5") \
+               .replace("u_min = -30.0", "u_min = -0.5")
+    built = _export_and_build(write_plant(text, "cart_fast.toml"), tmp_path)
+    for controller in built["laws"]:
+        ref = _closed_loop(built, "c", controller)
+        assert ref.status == "singular"
+
+
+@needs_cc
+def test_single_precision_stays_near_double_along_the_run(exported):
+    """Float code (--precision single) along the double closed loop: the input drifts little."""
+    for name in ("pendulum", "flexible_joint"):
+        built = exported(PLANTS / f"{name}.toml")
+        for controller, law in built["laws"].items():
+            ref = simulate(built["plant"], law)
+            peak = np.max(np.abs(ref.u[:-1]))
+            dev = 0.0
+            for k in range(1, len(ref.t) - 1):
+                _, u32 = built["single"][controller](ref.t[k], list(ref.x[k]), list(ref.x[k - 1]),
+                                                     law.u_d)
+                dev = max(dev, abs(u32 - ref.u[k]))
+            assert dev <= 1e-3 * peak, (name, controller, dev, peak)
+
+
+def test_time_varying_reference_is_compiled_in(exported, write_plant, tmp_path):
+    """w(t) and its derivatives enter the exported law: the input depends on t as the law's does."""
+    from conftest import GOOD
+    text = GOOD.replace('reference = 0.0', 'reference = "0.5*sin(2*t) + 0.1*t"')
+    built = _export_and_build(write_plant(text), tmp_path)
+    assert built["laws"]["dtnmpc"].quasi_static
+    assert "caller supplies u_d(t)" in " ".join(built["c_code"].warnings)
+    for target in ("py", "c") if CC else ("py",):
+        for controller in built["laws"]:
+            _compare_random(built, target, controller, seed=3)
+            _closed_loop(built, target, controller)
+        a = built[target]["flc"](0.0, [0.3, 0.1], [0.3, 0.1], 0.0)
+        b = built[target]["flc"](1.0, [0.3, 0.1], [0.3, 0.1], 0.0)
+        assert a[1] != b[1]
+    assert "U_D[test_plant_NU] = {0.0}" in built["c_code"].files["test_plant_controller.c"]
+
+
+HOSTILE = '''
+name = "9lives.v2-test"
+description = "ends a comment */ and a trigraph ??/ with \\\\ and a\\nnewline"
+[parameters]
+k = 2.0
+x_0 = 0.5
+ud_0 = 0.25
+[model]
+states = ["c_0", "x__prev", "xp_0"]
+input = "u_d__"
+f = ["x__prev", "-k*sin(c_0) - x_0*x__prev + tanh(xp_0)",
+     "-xp_0 + sqrt(abs(c_0) + 1) + 0.01*abs(x__prev)"]
+g = ["0", "ud_0 + 1 + 0.1*cos(c_0)", "0"]
+h = "c_0"
+units = { c_0 = "rad */ x", x__prev = "rad/s" }
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [0.5, 0.0, 0.1]
+reference = "0.2*cos(t)"
+u_min = -3
+u_max = 3
+[controllers.dtnmpc]
+Ty = 0.5
+lambda = 0.01
+kh = 10
+Rbar = 0.1
+[controllers.flc]
+gains = [4.0, 4.0]
+'''
+
+
+def test_names_comments_and_functions_of_a_hostile_file(write_plant, tmp_path):
+    """States named like the code's own symbols, comment terminators and a digit-led name:
+    the files still compile, import and agree; the prefix follows the contract."""
+    built = _export_and_build(write_plant(HOSTILE), tmp_path)
+    assert built["prefix"] == "_9lives_v2_test"
+    assert set(built["c_code"].files) == {"_9lives_v2_test_controller.h", "_9lives_v2_test_controller.c"}
+    header = built["c_code"].files["_9lives_v2_test_controller.h"]
+    assert header.count("*/") == 1 + header.count("/*") - 1  # only the comments' own terminators
+    assert "??/" not in header
+    for target in ("py", "c") if CC else ("py",):
+        for controller in built["laws"]:
+            _compare_random(built, target, controller, seed=5)
+            _closed_loop(built, target, controller)
+
+
+def test_exported_files_need_only_math_and_declare_only_configured_laws(write_plant, tmp_path):
+    from conftest import GOOD
+    only_flc = GOOD.split("[controllers.dtnmpc]")[0] + "[controllers.flc]\ngains = [4.0, 4.0]\n"
+    code = codegen.export_plant(write_plant(only_flc), "c")
+    h, c = code.files["test_plant_controller.h"], code.files["test_plant_controller.c"]
+    assert "test_plant_flc" in h and "dtnmpc(" not in h and "dtnmpc(" not in c
+    assert "#define test_plant_NX  2" in h and "#define test_plant_NU  1" in h
+    assert "extern const double test_plant_U_D[test_plant_NU];" in h
+    assert re.findall(r"#include\s*<([^>]+)>", c + h) == ["math.h"]
+    assert "malloc" not in c and "static" not in c and "M_PI" not in c
+    py = codegen.export_plant(write_plant(GOOD), "python").files["test_plant_controller.py"]
+    assert re.findall(r"^\s*(?:import|from)\s+(\S+)", py, re.M) == ["math"]
+
+
+runner = CliRunner()
+
+
+def test_refuses_what_cannot_be_exported(write_plant):
+    with pytest.raises(codegen.AnalysisError, match="relative degree"):
+        codegen.export_plant(PLANTS / "ball_beam.toml", "c")
+    with pytest.raises(codegen.SpecError, match="--lang"):
+        codegen.export_plant(PLANTS / "pendulum.toml", "fortran")
+    with pytest.raises(codegen.SpecError, match="single"):
+        codegen.export_plant(PLANTS / "pendulum.toml", "python", precision="single")
+
+
+SIGN_IN_LIE = """
+name = "sign-lie"
+[model]
+states = ["x1", "x2"]
+input = "u"
+f = ["x2 + 0.1*sign(x1)", "-x1"]
+g = ["0", "1"]
+h = "x1"
+[simulation]
+dt = 0.01
+t_final = 2.0
+x0 = [1.0, 0.0]
+reference = 0.5
+[controllers.dtnmpc]
+Ty = 0.5
+lambda = 0.01
+kh = 10
+Rbar = 0.1
+lie = "discrete"
+"""
+
+
+def test_law_with_no_equivalent_in_the_target_is_refused_as_bad_input(write_plant, tmp_path):
+    """The discrete L_f^2 h keeps d/dx sign(x1): a Dirac delta, which no target can compute."""
+    path = write_plant(SIGN_IN_LIE)
+    with pytest.raises(codegen.SpecError, match="DiracDelta") as info:
+        codegen.export_plant(path, "c")
+    assert str(path) in info.value.format()
+    res = runner.invoke(app, ["export", str(path), "--out", str(tmp_path / "o"), "--lang", "python"])
+    assert res.exit_code == 2, res.output
+    assert "DiracDelta" in res.output and "sign()" in res.output
+    assert not (tmp_path / "o").exists()
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def _files(folder: Path) -> list:
+    return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*")) if folder.exists() else []
+
+
+def test_cli_export_c_default_folder_and_paths_printed(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, ["export", str(PLANTS / "pendulum.toml"), "--lang", "c"])
+    assert res.exit_code == 0, res.output
+    folder = tmp_path / "inverted-pendulum-export"
+    assert _files(folder) == ["inverted_pendulum_controller.c", "inverted_pendulum_controller.h"]
+    printed = [line for line in res.stdout.splitlines() if line.strip()]
+    assert sorted(Path(p).name for p in printed) == _files(folder)
+    assert all(Path(p).exists() for p in printed)
+    header = (folder / "inverted_pendulum_controller.h").read_text()
+    for needle in ("x[0] = theta [rad]", "x[1] = omega [rad/s]", "u[0] = u [N m]",
+                   "dt = 0.01 s", "pendulum.toml", "dtnmpc 0.1.0", "inverted_pendulum_dtnmpc(double t",
+                   "inverted_pendulum_flc(double t"):
+        assert needle in header, needle
+
+
+def test_cli_export_python_and_controller_choice(tmp_path):
+    out = tmp_path / "deep" / "er"
+    res = runner.invoke(app, ["export", str(PLANTS / "two_tank.toml"), "--lang", "python",
+                              "--controller", "flc", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert _files(out) == ["two_tank_controller.py"]
+    text = (out / "two_tank_controller.py").read_text()
+    assert "def two_tank_flc(t, x):" in text and "two_tank_dtnmpc" not in text
+
+
+@needs_cc
+def test_cli_export_single_precision_compiles(tmp_path):
+    res = runner.invoke(app, ["export", str(PLANTS / "flexible_joint.toml"), "--precision", "single",
+                              "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    c = (tmp_path / "flexible_joint_controller.c").read_text()
+    assert "sinf(" in c and "double" not in c
+    codegen.compile_c(tmp_path / "flexible_joint_controller.c", tmp_path / "lib.so")
+
+
+@pytest.mark.parametrize("argv, code, message", [
+    (["--lang", "fortran"], 2, "fortran"),
+    (["--precision", "half"], 2, "half"),
+    (["--lang", "python", "--precision", "single"], 2, "single"),
+    (["--controller", "flc"], 2, "controllers.flc"),
+])
+def test_cli_bad_command_lines_exit_2_and_write_nothing(tmp_path, write_plant, argv, code, message):
+    from conftest import GOOD
+    plant = write_plant(GOOD.split("[controllers.flc]")[0])
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["export", str(plant), "--out", str(out), *argv])
+    assert res.exit_code == code, res.output
+    assert message in res.output
+    assert "Traceback" not in res.output
+    assert not out.exists()
+
+
+def test_cli_ball_beam_is_refused_with_the_reason(tmp_path):
+    out = tmp_path / "bb"
+    res = runner.invoke(app, ["export", str(PLANTS / "ball_beam.toml"), "--out", str(out)])
+    assert res.exit_code == 1, res.output
+    assert "relative degree" in res.output and "no law to export" in res.output
+    assert not out.exists()
+
+
+def test_cli_unwritable_out_exits_2_and_writes_nothing(tmp_path):
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("x")
+    res = runner.invoke(app, ["export", str(PLANTS / "pendulum.toml"), "--out", str(blocker)])
+    assert res.exit_code == 2, res.output
+    assert "file.txt" in res.output
+    res = runner.invoke(app, ["export", str(PLANTS / "pendulum.toml"), "--out", str(blocker / "sub")])
+    assert res.exit_code == 2, res.output
+    assert blocker.read_text() == "x"
+    if os.geteuid() != 0:  # root writes anywhere
+        locked = tmp_path / "locked"
+        locked.mkdir()
+        locked.chmod(stat.S_IRUSR | stat.S_IXUSR)
+        try:
+            res = runner.invoke(app, ["export", str(PLANTS / "pendulum.toml"), "--out", str(locked / "x")])
+            assert res.exit_code == 2, res.output
+            assert _files(locked) == []
+        finally:
+            locked.chmod(stat.S_IRWXU)
+
+
+def test_cli_bad_plant_file_exits_2(write_plant, tmp_path):
+    res = runner.invoke(app, ["export", str(write_plant("name = 'x'\n[model\n")), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2
+    assert "Traceback" not in res.output
+    assert not (tmp_path / "o").exists()
