@@ -281,7 +281,7 @@ def test_single_precision_stays_near_double_along_the_run(exported):
                 _, u32 = built["single"][controller](ref.t[k], list(ref.x[k]), list(ref.x[k - 1]),
                                                      law.u_d)
                 dev = max(dev, abs(u32 - ref.u[k]))
-            assert dev <= 1e-3 * peak, (name, controller, dev, peak)
+            assert dev <= 2e-5 * peak, (name, controller, dev, peak)  # measured: <= 2.3e-6
 
 
 def test_time_varying_reference_is_compiled_in(exported, write_plant, tmp_path):
@@ -502,3 +502,18 @@ def test_cli_bad_plant_file_exits_2(write_plant, tmp_path):
     assert res.exit_code == 2
     assert "Traceback" not in res.output
     assert not (tmp_path / "o").exists()
+
+
+@needs_cc
+def test_readme_control_loop_example_compiles_against_the_exported_header(exported):
+    """The README's C control loop uses the exported interface as it is (strict flags)."""
+    built = exported(PLANTS / "pendulum.toml")
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    start = readme.index('#include "inverted_pendulum_controller.h"')
+    example = readme[start:readme.index("```", start)]
+    src = built["folder"] / "c" / "loop.c"
+    src.write_text(example)
+    import subprocess
+    proc = subprocess.run([CC, *codegen.STRICT_CFLAGS, "-c", str(src), "-o", str(src.with_suffix(".o"))],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
