@@ -290,6 +290,62 @@ def montecarlo(plant: Path = PLANT_ARG,
     _run(go)
 
 
+@app.command(epilog="Example: dtnmpc basin plants/pendulum.toml --grid theta=-pi:pi:101 "
+                    "--grid omega=-8:8:101 --out basin/")
+def basin(plant: Path = PLANT_ARG,
+          grid: List[str] = typer.Option([], "--grid", metavar="STATE=LOW:HIGH:COUNT",
+                                         help="Grid a state: theta=-pi:pi:101 (LOW/HIGH numbers or constant "
+                                              "expressions such as pi/2; COUNT 2..1001). Once or twice."),
+          controller: Controller = typer.Option(Controller.both, "--controller", "-c",
+                                                help="Which controller(s) to map."),
+          t_final: Optional[float] = typer.Option(None, "--t-final", help="Override simulation.t_final, s."),
+          workers: int = typer.Option(1, "--workers", help="Local worker processes."),
+          scheduler: Optional[str] = typer.Option(None, "--scheduler",
+                                                  help="Address of a running Dask scheduler, tcp://HOST:8786."),
+          json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
+          out: Optional[Path] = typer.Option(None, "--out",
+                                             help="Write the map figure (PNG), every cell (CSV) and the JSON here.")):
+    """Region of attraction: from which initial states does each controller settle?
+
+    Grids one or two states (the others stay at the file's x0) and runs every
+    cell in closed loop. Prints per controller the share of cells that
+    settled, did not settle, or failed (with the failure words), and the
+    settling-time percentiles over the settled cells. Exits 0 when the map
+    was made, whatever share settled. The same map for any --workers.
+    """
+    from .basin import basin_json, basin_map, basin_renderables, write_basin_outputs
+
+    def go():
+        if out is not None:
+            _ensure_out(out)
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+        bar = Progress(TextColumn("basin"), BarColumn(), MofNCompleteColumn(), TextColumn("chunks"),
+                       TimeRemainingColumn(), console=stderr, transient=True)
+        task = bar.add_task("chunks", total=None)
+
+        def progress(done, total):  # the bar starts once the input is known to be good
+            if not bar.live.is_started:
+                bar.start()
+            bar.update(task, completed=done, total=total)
+        try:
+            result = basin_map(plant, grid, controller.value, t_final=t_final, workers=workers,
+                               scheduler=scheduler, progress=progress)
+        finally:
+            bar.stop()
+        if json_out:
+            _print_json(basin_json(result))
+        else:
+            for part in basin_renderables(result):
+                stdout.print(part)
+        _warn(result.warnings)
+        if out is not None:
+            with stderr.status("writing ..."):
+                paths = write_basin_outputs(result, out)
+            for path in paths:
+                (stderr if json_out else stdout).print(str(path), markup=False, soft_wrap=True)
+    _run(go)
+
+
 def main() -> None:
     """Console-script entry point."""
     app()

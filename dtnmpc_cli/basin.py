@@ -1,0 +1,610 @@
+"""Region-of-attraction maps: from which initial states does each closed loop settle?
+
+One or two states are gridded (``theta=-pi:pi:101``); every other state stays
+at the file's x0. Every cell is one closed-loop run from that initial state,
+simulated as a lane of the batch simulator (:func:`~dtnmpc_cli.batch.simulate_batch`)
+with the controllers designed once from the file, and reduced to the run's
+status and metrics. A cell's verdict is what ``dtnmpc simulate`` gives for
+the file with that x0:
+
+- ``settled``: status ok and the settling time (2 % band) is defined;
+- ``not settled``: status ok, but the output is outside the band at the end;
+- failed: the run's failure word (``diverged``, ``singular``, ...). A cell
+  whose x0 lies on the singular set, where the decoupling term vanishes (the
+  file's analysis would refuse that x0), is ``singular`` at t = 0.
+
+Chunks of cells run in this process, in local worker processes or on a Dask
+scheduler through :mod:`dtnmpc_cli.executor`; the lanes of the batch
+simulator are independent, so the map is bit-identical for any worker count
+or chunk size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .batch import STATUS_CODES, STATUS_NAMES, simulate_batch
+from .errors import AnalysisError, ExpressionError, SpecError
+from .metrics import METRIC_NAMES, batch_metrics
+from .symbolic import SymbolicPlant
+
+__all__ = ["GridAxis", "parse_grid", "ControllerMap", "BasinResult", "basin_map", "run_cells",
+           "basin_json", "cells_csv", "basin_renderables", "write_basin_outputs",
+           "MIN_COUNT", "MAX_COUNT", "MAX_AXES", "DEFAULT_CHUNK"]
+
+MIN_COUNT = 2
+MAX_COUNT = 1001
+MAX_AXES = 2
+#: Cells per task: large enough that numpy's per-step overhead is amortised.
+DEFAULT_CHUNK = 2048
+#: |decoupling at x0| below this fraction of its typical size counts as vanished
+#: (the rule of :func:`dtnmpc_cli.analysis.analyse` for a file's x0).
+VANISHING_AT_X0 = 1e-12
+
+_GRID_FORM = "use STATE=LOW:HIGH:COUNT, e.g. theta=-pi:pi:101"
+
+
+# ---- the grid ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class GridAxis:
+    """One gridded state.
+
+    Attributes
+    ----------
+    state : str
+    index : int
+        Its position in the plant's states.
+    values : numpy.ndarray, shape (COUNT,)
+        ``linspace(LOW, HIGH, COUNT)``.
+    text : str
+        The SPEC as written.
+    """
+
+    state: str
+    index: int
+    values: np.ndarray
+    text: str
+
+    def __repr__(self) -> str:
+        return (f"GridAxis({self.state}: {len(self.values)} values in "
+                f"[{self.values[0]:.6g}, {self.values[-1]:.6g}])")
+
+
+def _bound(text: str, what: str, where: str, file: str) -> float:
+    """A grid bound: a number or a constant expression (``pi``, ``-pi/2``), never eval."""
+    from .expressions import parse_expression
+    try:
+        _, value = parse_expression(text, {})
+    except ExpressionError as exc:
+        raise SpecError(f"{what} {text.strip()!r}: {exc}", key=where, file=file) from None
+    if value is None or not math.isfinite(value):
+        raise SpecError(f"{what} {text.strip()!r} is not a finite number", key=where, file=file)
+    return float(value)
+
+
+def parse_grid(text: str, plant: SymbolicPlant) -> GridAxis:
+    """Parse one ``STATE=LOW:HIGH:COUNT`` item.
+
+    LOW and HIGH are numbers or constant expressions (``pi``, ``-pi/2``),
+    parsed by the safe expression parser; COUNT is a whole number from
+    :data:`MIN_COUNT` to :data:`MAX_COUNT`.
+
+    Raises
+    ------
+    SpecError
+        Naming ``--grid`` and the item.
+    """
+    file = plant.file
+    if not isinstance(text, str):
+        raise SpecError(f"expected a string STATE=LOW:HIGH:COUNT, got {type(text).__name__}", key="--grid",
+                        file=file)
+    where = f"--grid {text}"
+    state, eq, rest = text.partition("=")
+    state = state.strip()
+    parts = rest.split(":")
+    if not eq or not state or len(parts) != 3:
+        raise SpecError(f"cannot read {text!r}: {_GRID_FORM}", key="--grid", file=file)
+    if state not in plant.state_names:
+        raise SpecError(f"unknown state {state!r}; the plant's states are {', '.join(plant.state_names)}",
+                        key=where, file=file)
+    low = _bound(parts[0], "LOW", where, file)
+    high = _bound(parts[1], "HIGH", where, file)
+    count_text = parts[2].strip()
+    if not re.fullmatch(r"\d{1,9}", count_text):
+        raise SpecError(f"COUNT {count_text!r} is not a whole number; {_GRID_FORM}", key=where, file=file)
+    count = int(count_text)
+    if not MIN_COUNT <= count <= MAX_COUNT:
+        raise SpecError(f"COUNT must be from {MIN_COUNT} to {MAX_COUNT}, got {count}", key=where, file=file)
+    if not low < high:
+        raise SpecError(f"LOW ({low:.6g}) must be below HIGH ({high:.6g})", key=where, file=file)
+    values = np.linspace(low, high, count)
+    if not np.all(np.diff(values) > 0):
+        raise SpecError(f"the range [{low:.6g}, {high:.6g}] is too narrow for {count} distinct values",
+                        key=where, file=file)
+    return GridAxis(state, plant.state_names.index(state), values, text)
+
+
+def _parse_axes(grid, plant: SymbolicPlant) -> tuple[GridAxis, ...]:
+    items = [grid] if isinstance(grid, (str, GridAxis)) else list(grid or ())
+    if not items:
+        raise SpecError(f"give one or two grids: {_GRID_FORM}", key="--grid", file=plant.file)
+    if len(items) > MAX_AXES:
+        raise SpecError(f"{len(items)} grids given; a map has one or two axes", key="--grid", file=plant.file)
+    axes = tuple(g if isinstance(g, GridAxis) else parse_grid(g, plant) for g in items)
+    if len(axes) == 2 and axes[0].state == axes[1].state:
+        raise SpecError(f"the state {axes[0].state!r} is gridded twice; grid two different states",
+                        key="--grid", file=plant.file)
+    return axes
+
+
+def _cell_states(x0: np.ndarray, axes: Sequence[GridAxis]) -> np.ndarray:
+    """Initial states of all cells, shape (N, n), axes[0] slowest (C order of the grid)."""
+    mesh = np.meshgrid(*[a.values for a in axes], indexing="ij")
+    X0 = np.tile(np.asarray(x0, dtype=float), (mesh[0].size, 1))
+    for a, m in zip(axes, mesh):
+        X0[:, a.index] = m.ravel()
+    return X0
+
+
+# ---- the unit of work, the same for every backend ---------------------------------------------
+
+_CACHE: dict = {}
+
+
+def _source_key(plant_source, file: str) -> tuple:
+    text = plant_source if isinstance(plant_source, str) else json.dumps(plant_source, sort_keys=True,
+                                                                         default=str)
+    return (hashlib.sha256(text.encode()).hexdigest(), file)
+
+
+def _prime(plant_source, file: str, plant: SymbolicPlant, analysis) -> None:
+    """Let this process reuse an already parsed and analysed plant."""
+    _CACHE.clear()
+    _CACHE[_source_key(plant_source, file)] = {"plant": plant, "analysis": analysis, "laws": {}}
+
+
+def _entry(plant_source, file: str) -> dict:
+    key = _source_key(plant_source, file)
+    if key not in _CACHE:
+        from .analysis import analyse
+        from .loader import spec_from_mapping, spec_from_text
+        from .symbolic import build_plant
+        spec = (spec_from_text(plant_source, file) if isinstance(plant_source, str)
+                else spec_from_mapping(plant_source, file))
+        plant = build_plant(spec, file)
+        _CACHE.clear()  # one plant per process at a time
+        _CACHE[key] = {"plant": plant, "analysis": analyse(plant), "laws": {}}
+    return _CACHE[key]
+
+
+def _law(entry: dict, controller: str):
+    from .pipeline import design
+    if controller not in entry["laws"]:
+        entry["laws"][controller] = design(entry["analysis"], controller)
+    return entry["laws"][controller]
+
+
+def decoupling_vanishes(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.ndarray:
+    """Which initial states lie on the singular set: the rule the analysis applies to a file's x0.
+
+    The decoupling term L_g L_f^(rho-1) h counts as vanished at x0 when
+    |value| <= 1e-12 max(1, typical), ``typical`` its largest magnitude at the
+    analysis's sample states (one of which is x0 plus a fixed offset).
+
+    Parameters
+    ----------
+    X0 : numpy.ndarray, shape (N, n)
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (N,)
+    """
+    from .analysis import _Sampler
+    from .numeric import compile_exprs
+    X0 = np.atleast_2d(np.asarray(X0, dtype=float))
+    N = X0.shape[0]
+    dec = analysis.decoupling_term
+    if dec is None:
+        return np.zeros(N, dtype=bool)
+    fn = compile_exprs(list(plant.states) + list(plant.parameters), [dec], "numpy")
+    p = [float(v) for v in plant.parameter_values]
+    sampler = _Sampler(plant)
+    offset = np.asarray(sampler.points[-1], dtype=float) - plant.x0  # independent of x0
+    fixed = np.abs(sampler.values([dec])[:-1, 0])
+    typical_fixed = float(np.nanmax(fixed, initial=0.0))
+    with np.errstate(all="ignore"):
+        value = np.broadcast_to(np.asarray(fn(*X0.T, *p)[0], dtype=float), (N,))
+        shifted = np.abs(np.broadcast_to(np.asarray(fn(*(X0 + offset).T, *p)[0], dtype=float), (N,)))
+    typical = np.maximum(typical_fixed, np.where(np.isfinite(shifted), shifted, 0.0))
+    return np.isfinite(value) & (np.abs(value) <= VANISHING_AT_X0 * np.maximum(1.0, typical))
+
+
+def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
+              t_final: float | None) -> dict:
+    """Simulate one chunk of cells and reduce each to its status and metrics.
+
+    A plain function of plain data, so that it pickles to worker processes and
+    Dask workers: the plant file's text (or its validated mapping) travels, and
+    the parsed plant and designed laws are cached in the worker.
+
+    Parameters
+    ----------
+    plant_source : str or dict
+        The plant file's TOML text, or its validated spec as a mapping.
+    file : str
+        Named in messages.
+    controller : {"dtnmpc", "flc"}
+    x0_cells : numpy.ndarray, shape (N, n)
+    t_final : float, optional
+
+    Returns
+    -------
+    dict
+        ``status`` (N,) int8 codes of :data:`~dtnmpc_cli.batch.STATUS_NAMES`,
+        ``fail_time`` (N,) (NaN when ok), ``metrics`` {name: (N,)} (NaN where undefined).
+    """
+    entry = _entry(plant_source, file)
+    plant, analysis = entry["plant"], entry["analysis"]
+    law = _law(entry, controller)
+    X0 = np.asarray(x0_cells, dtype=float).reshape(-1, plant.n)
+    N = X0.shape[0]
+    status = np.full(N, STATUS_CODES["singular"], dtype=np.int8)
+    fail_time = np.zeros(N)
+    keys = list(METRIC_NAMES)
+    metrics = {k: np.full(N, np.nan) for k in keys}
+    run = ~decoupling_vanishes(plant, analysis, X0)
+    if run.any():
+        traj = simulate_batch(plant, law, x0=X0[run], t_final=t_final)
+        m = batch_metrics(traj.t, traj.y, traj.r, traj.u, traj.v if controller == "flc" else None,
+                          complete=traj.status == STATUS_CODES["ok"])
+        status[run] = traj.status
+        fail_time[run] = traj.fail_time
+        for k, vals in m.items():
+            if k not in metrics:
+                metrics[k] = np.full(N, np.nan)
+            metrics[k][run] = vals
+    return {"status": status, "fail_time": fail_time, "metrics": metrics}
+
+
+# ---- results ----------------------------------------------------------------------------------
+
+@dataclass(eq=False)
+class ControllerMap:
+    """One controller over all cells.
+
+    Attributes
+    ----------
+    controller : str
+    status : numpy.ndarray of int, shape (COUNT_0,) or (COUNT_0, COUNT_1)
+        Codes of :data:`~dtnmpc_cli.batch.STATUS_NAMES`; [i, j] is the cell
+        (axes[0].values[i], axes[1].values[j]).
+    fail_time : numpy.ndarray, same shape
+        When the run failed, s (NaN for ok runs).
+    metrics : dict of str to numpy.ndarray, same shape
+        The simulate metrics, NaN where undefined.
+    """
+
+    controller: str
+    status: np.ndarray
+    fail_time: np.ndarray
+    metrics: dict
+
+    @property
+    def settling_time(self) -> np.ndarray:
+        return self.metrics["settling_time_s"]
+
+    @property
+    def settled(self) -> np.ndarray:
+        """Status ok and the settling time defined (simulate's meaning)."""
+        return (self.status == STATUS_CODES["ok"]) & np.isfinite(self.settling_time)
+
+    def counts(self) -> dict[str, int]:
+        ok = self.status == STATUS_CODES["ok"]
+        settled = self.settled
+        return {"settled": int(settled.sum()), "not_settled": int((ok & ~settled).sum()),
+                "failed": int((~ok).sum())}
+
+    def shares(self) -> dict[str, float]:
+        n = self.status.size
+        return {k: v / n for k, v in self.counts().items()}
+
+    def failures(self) -> dict[str, int]:
+        """Failure word -> number of cells, for the words that occur."""
+        return {name: int((self.status == code).sum()) for code, name in enumerate(STATUS_NAMES)
+                if code != STATUS_CODES["ok"] and (self.status == code).any()}
+
+    def status_words(self) -> np.ndarray:
+        """The status of each cell as a word, same shape as ``status``."""
+        return np.array(STATUS_NAMES, dtype=object)[self.status]
+
+    def settling_percentiles(self) -> dict | None:
+        """p5 / p50 / p95 of the settling time over the settled cells, with their n."""
+        vals = self.settling_time[self.settled]
+        if vals.size == 0:
+            return None
+        p5, p50, p95 = np.percentile(vals, [5, 50, 95])
+        return {"p5": float(p5), "p50": float(p50), "p95": float(p95), "n": int(vals.size)}
+
+
+@dataclass(eq=False)
+class BasinResult:
+    """A region-of-attraction map.
+
+    Attributes
+    ----------
+    plant : SymbolicPlant
+    axes : tuple of GridAxis
+        One or two.
+    x0 : numpy.ndarray, shape (n,)
+        The file's initial state (the states that are not gridded keep it).
+    equilibrium : numpy.ndarray of shape (n,) or None
+        The reference equilibrium x* (h(x*) = w, nominal model) when the reference is constant.
+    results : tuple of ControllerMap
+    t_final : float
+    backend : str
+    warnings : tuple of str
+    """
+
+    plant: SymbolicPlant
+    axes: tuple
+    x0: np.ndarray
+    equilibrium: np.ndarray | None
+    results: tuple
+    t_final: float
+    backend: str = "this process"
+    warnings: tuple = field(default=())
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(len(a.values) for a in self.axes)
+
+    @property
+    def cells(self) -> int:
+        return int(np.prod(self.shape))
+
+    def cell_states(self) -> np.ndarray:
+        """Initial state of every cell, shape (cells, n), in the grid's C order."""
+        return _cell_states(self.x0, self.axes)
+
+    def result(self, controller: str) -> ControllerMap:
+        for r in self.results:
+            if r.controller == controller:
+                return r
+        raise KeyError(controller)
+
+    def __repr__(self) -> str:
+        grid = " x ".join(f"{a.state}[{len(a.values)}]" for a in self.axes)
+        shares = ", ".join(f"{r.controller} settled {r.shares()['settled']:.1%}" for r in self.results)
+        return f"BasinResult({self.plant.name!r}, {grid}, t_final={self.t_final:g} s: {shares})"
+
+
+def _reference_equilibrium(plant: SymbolicPlant) -> np.ndarray | None:
+    if not plant.reference_is_constant:
+        return None
+    from .equilibrium import find_equilibrium
+    w = float(plant.reference.subs(plant.nominal_substitutions()))
+    eq = find_equilibrium(plant, w)
+    return None if eq is None else np.asarray(eq[0], dtype=float)
+
+
+def _equilibrium_warning(plant: SymbolicPlant, axes, x_star: np.ndarray | None) -> str | None:
+    """DT-NMPC's u_d is designed at the equilibrium nearest x0: say so when that depends on x0."""
+    if x_star is None or plant.spec.controllers.dtnmpc is None:
+        return None
+    from .equilibrium import find_equilibrium
+    w = float(plant.reference.subs(plant.nominal_substitutions()))
+    corners = _cell_states(plant.x0, [dataclasses.replace(a, values=a.values[[0, -1]]) for a in axes])
+    for x in corners:
+        eq = find_equilibrium(dataclasses.replace(plant, x0=x, _cache={}), w)
+        if eq is not None and not np.allclose(eq[0], x_star, rtol=1e-6, atol=1e-6):
+            fmt = lambda v: "[" + ", ".join(f"{c:.4g}" for c in v) + "]"  # noqa: E731
+            return (f"the equilibrium with h(x) = {w:g} nearest x0 depends on x0: from x0 = {fmt(x)} "
+                    f"it is {fmt(eq[0])}, not {fmt(x_star)}; every cell uses the DT-NMPC designed for "
+                    "the file's x0, so `dtnmpc simulate` on a file with such an x0 may differ")
+    return None
+
+
+def basin_map(source, grid, controller: str = "both", *, t_final: float | None = None,
+              workers: int | None = None, scheduler: str | None = None, chunk_size: int = DEFAULT_CHUNK,
+              progress: Callable[[int, int], None] | None = None) -> BasinResult:
+    """Map from which initial states each controller settles, as ``dtnmpc basin`` does.
+
+    Parameters
+    ----------
+    source : str, path-like or SymbolicPlant
+        The plant file (or an already parsed plant).
+    grid : str or sequence of str
+        One or two ``STATE=LOW:HIGH:COUNT`` items (or :class:`GridAxis`).
+    controller : {"both", "dtnmpc", "flc"}
+    t_final : float, optional
+        Override ``simulation.t_final``.
+    workers : int, optional
+        Local worker processes (None or 1: this process).
+    scheduler : str, optional
+        Address of a running Dask distributed scheduler.
+    chunk_size : int
+        Cells per task (the map does not depend on it).
+    progress : callable, optional
+        ``progress(done_tasks, total_tasks)``.
+
+    Returns
+    -------
+    BasinResult
+
+    Raises
+    ------
+    SpecError
+        Bad input (exit 2 on the command line).
+    AnalysisError
+        When the plant cannot be controlled at all (not controllable, no relative degree).
+
+    Examples
+    --------
+    >>> from dtnmpc_cli.basin import basin_map
+    >>> m = basin_map("plants/pendulum.toml", ["theta=-pi:pi:41", "omega=-8:8:41"])  # doctest: +SKIP
+    >>> m.result("dtnmpc").shares()  # doctest: +SKIP
+    """
+    from .analysis import analyse
+    from .executor import check_executor_options, run_tasks
+    from .loader import read_plant_text, spec_from_text
+    from .pipeline import check_overrides, resolve_controllers
+    from .symbolic import build_plant
+    check_executor_options(workers, scheduler)
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+        raise SpecError(f"the chunk size must be a whole number of at least 1, got {chunk_size!r}")
+    if isinstance(source, SymbolicPlant):
+        plant = source
+        plant_source = plant.spec.model_dump(by_alias=True, exclude_none=True, mode="json")
+    else:
+        plant_source = read_plant_text(source)  # read once: the text validated is the text workers get
+        plant = build_plant(spec_from_text(plant_source, str(source)), str(source))
+    axes = _parse_axes(grid, plant)
+    check_overrides(plant, t_final, None)
+    names = resolve_controllers(plant, controller)
+    analysis = analyse(plant)
+    if analysis.controllable is False or analysis.relative_degree is None:
+        raise AnalysisError(analysis.failure)
+    # (a decoupling term vanishing at the file's own x0 is no reason to refuse: the cells decide)
+    _prime(plant_source, plant.file, plant, analysis)
+    X0 = _cell_states(plant.x0, axes)
+    N = X0.shape[0]
+    bounds = [(lo, min(lo + chunk_size, N)) for lo in range(0, N, chunk_size)]
+    tasks = [(plant_source, plant.file, c, X0[lo:hi], t_final) for c in names for lo, hi in bounds]
+    if progress is not None:
+        progress(0, len(tasks))
+    parts = run_tasks(run_cells, tasks, workers=workers, scheduler=scheduler, progress=progress)
+    shape = tuple(len(a.values) for a in axes)
+    results = []
+    for ci, c in enumerate(names):
+        mine = parts[ci * len(bounds):(ci + 1) * len(bounds)]
+        keys = list(mine[0]["metrics"])
+        results.append(ControllerMap(
+            controller=c,
+            status=np.concatenate([p["status"] for p in mine]).reshape(shape),
+            fail_time=np.concatenate([p["fail_time"] for p in mine]).reshape(shape),
+            metrics={k: np.concatenate([p["metrics"][k] for p in mine]).reshape(shape) for k in keys}))
+    x_star = _reference_equilibrium(plant)
+    warnings = [w for w in analysis.warnings]
+    for c in names:
+        warnings += [w for w in _law(_CACHE[_source_key(plant_source, plant.file)], c).warnings
+                     if w not in warnings]
+    if "dtnmpc" in names:
+        note = _equilibrium_warning(plant, axes, x_star)
+        if note:
+            warnings.append(note)
+    backend = ("dask " + scheduler if scheduler is not None
+               else f"{workers} local processes" if workers not in (None, 1) else "this process")
+    tf = float(plant.spec.simulation.t_final if t_final is None else t_final)
+    return BasinResult(plant, axes, np.asarray(plant.x0, dtype=float).copy(), x_star, tuple(results), tf,
+                       backend, tuple(warnings))
+
+
+# ---- documents --------------------------------------------------------------------------------
+
+def _num(v) -> float | None:
+    return float(v) if np.isfinite(v) else None
+
+
+def basin_json(result: BasinResult) -> dict:
+    """The ``basin --json`` document (the contract's shape, plus a few keys)."""
+    res = []
+    for r in result.results:
+        ts = np.where(r.settled, r.settling_time, np.nan)
+        res.append({
+            "controller": r.controller,
+            "shares": r.shares(),
+            "counts": r.counts(),
+            "failures": r.failures(),
+            "settling_time_percentiles": r.settling_percentiles(),
+            "status": r.status_words().tolist(),
+            "settling_time_s": np.vectorize(_num, otypes=[object])(ts).tolist(),
+        })
+    p = result.plant
+    return {"plant": p.name,
+            "axes": [{"state": a.state, "unit": p.unit(a.state), "values": [float(v) for v in a.values]}
+                     for a in result.axes],
+            "x0": [float(v) for v in result.x0],
+            "equilibrium": None if result.equilibrium is None else [float(v) for v in result.equilibrium],
+            "t_final": result.t_final, "cells": result.cells, "backend": result.backend,
+            "results": res, "warnings": list(result.warnings)}
+
+
+def cells_csv(result: BasinResult) -> str:
+    """Every cell: its gridded values, then status, failure time and metrics, one row per controller."""
+    import csv
+    import io
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    index_cols = ["i", "j"][:len(result.axes)]
+    keys = [k for k in METRIC_NAMES if k in result.results[0].metrics] + [
+        k for k in result.results[0].metrics if k not in METRIC_NAMES] if result.results else []
+    w.writerow([*index_cols, *[a.state for a in result.axes], "controller", "status", "fail_time_s", *keys])
+    X0 = result.cell_states()
+    idx = list(np.ndindex(*result.shape))
+    for r in result.results:
+        words = r.status_words()
+        for flat, cell in enumerate(idx):
+            vals = [repr(float(X0[flat, a.index])) for a in result.axes]
+            ft = r.fail_time[cell]
+            w.writerow([*cell, *vals, r.controller, words[cell], "" if not np.isfinite(ft) else repr(float(ft)),
+                        *["" if not np.isfinite(r.metrics[k][cell]) else repr(float(r.metrics[k][cell]))
+                          for k in keys]])
+    return buf.getvalue()
+
+
+_LABELS = {"dtnmpc": "DT-NMPC", "flc": "FLC"}
+
+
+def basin_renderables(result: BasinResult) -> list:
+    """A rich table: per controller the shares, the failure words and the settling-time percentiles."""
+    from rich.table import Table
+    p = result.plant
+    grid = " x ".join(f"{a.state} in [{a.values[0]:.4g}, {a.values[-1]:.4g}] ({len(a.values)})"
+                      for a in result.axes)
+    t = Table(title=f"dtnmpc basin: {p.name}, {grid}, {result.cells} cells", title_justify="left")
+    t.add_column("cells", style="bold")
+    for r in result.results:
+        t.add_column(_LABELS.get(r.controller, r.controller), justify="right")
+    rows = {"settled": "settled", "not_settled": "not settled", "failed": "failed"}
+    for key, label in rows.items():
+        t.add_row(label, *[f"{r.counts()[key]} ({r.shares()[key]:.1%})" for r in result.results])
+    words = [w for w in STATUS_NAMES if any(w in r.failures() for r in result.results)]
+    for w in words:
+        t.add_row(f"  {w}", *[str(r.failures().get(w, 0)) for r in result.results])
+    qs = [r.settling_percentiles() for r in result.results]
+    t.add_row("settling time p5 / p50 / p95, s",
+              *["-" if q is None else f"{q['p5']:.3g} / {q['p50']:.3g} / {q['p95']:.3g}" for q in qs])
+    t.add_row("  over n settled cells", *["0" if q is None else f"n = {q['n']}" for q in qs])
+    others = [f"{s} = {result.x0[i]:.4g}" for i, s in enumerate(p.state_names)
+              if i not in {a.index for a in result.axes}]
+    t.caption = (f"t_final {result.t_final:g} s; " + (f"other states at x0: {', '.join(others)}; " if others else "")
+                 + "settled: status ok and within the 2 % band to the end; "
+                 f"percentiles over the settled cells; backend: {result.backend}")
+    return [t]
+
+
+def write_basin_outputs(result: BasinResult, out_dir) -> list:
+    """Write the cells CSV, the JSON document and the map figure (PNG), each atomically.
+
+    Returns
+    -------
+    list of pathlib.Path
+    """
+    from .files import atomic_write_bytes, atomic_write_text, ensure_dir
+    from .report import dumps
+    out = ensure_dir(out_dir)
+    name = result.plant.name
+    paths = [atomic_write_text(out / f"{name}_basin_cells.csv", cells_csv(result)),
+             atomic_write_text(out / f"{name}_basin.json", dumps(basin_json(result)) + "\n")]
+    from .basin_plots import basin_figure_bytes
+    paths.append(atomic_write_bytes(out / f"{name}_basin.png", basin_figure_bytes(result, "png")))
+    return paths

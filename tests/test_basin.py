@@ -1,0 +1,279 @@
+"""Region-of-attraction maps: honest cells, reproducible for any worker count, bad grids refused."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+from typer.testing import CliRunner
+
+from conftest import GOOD, PLANTS_DIR
+from dtnmpc_cli.basin import (MAX_COUNT, BasinResult, basin_json, basin_map, cells_csv, decoupling_vanishes,
+                              parse_grid)
+from dtnmpc_cli.cli import app
+from dtnmpc_cli.errors import AnalysisError, SpecError
+from dtnmpc_cli.pipeline import load_plant, simulate_plant
+from dtnmpc_cli.spec import SimulationSpec
+
+runner = CliRunner()
+PENDULUM = PLANTS_DIR / "pendulum.toml"
+CART = PLANTS_DIR / "cart_pendulum.toml"
+
+
+def with_x0(text: str, x0) -> str:
+    """The plant text with its x0 line replaced by exact floats."""
+    line = "x0 = [" + ", ".join(repr(float(v)) for v in x0) + "]"
+    out, n = re.subn(r"^x0\s*=.*$", line, text, count=1, flags=re.M)
+    assert n == 1
+    return out
+
+
+def single_run_verdicts(text: str, x0, t_final, tmp_path) -> dict:
+    """What `dtnmpc simulate` gives for the file with that x0: {controller: (status, settling time)}."""
+    path = tmp_path / "cell.toml"
+    path.write_text(with_x0(text, x0))
+    try:
+        res = simulate_plant(path, t_final=t_final)
+    except AnalysisError as exc:
+        assert "vanishes at x0" in str(exc)
+        return {"refused": True}
+    return {r.controller: (r.status, r.metrics.settling_time_s, r.metrics) for r in res.runs}
+
+
+# ---- honest cells -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("file, grid, t_final", [
+    (PENDULUM, ["theta=-pi:pi:13", "omega=-8:8:11"], 4.0),
+    (CART, ["theta=-pi:pi:41"], 3.0),
+    (CART, ["theta=-2:2:9", "omega=-6:6:7"], 3.0),
+])
+def test_cells_are_what_simulate_gives_for_that_x0(file, grid, t_final, tmp_path):
+    text = file.read_text()
+    m = basin_map(file, grid, t_final=t_final)
+    X0 = m.cell_states()
+    rng = np.random.default_rng(11)
+    picks = rng.choice(m.cells, size=6, replace=False)
+    if len(m.axes) == 1:  # include the cells on the singular set theta = +-pi/2 (indices 10, 30)
+        picks = np.concatenate([picks, [10, 30]])
+    for flat in picks:
+        cell = np.unravel_index(flat, m.shape)
+        ref = single_run_verdicts(text, X0[flat], t_final, tmp_path)
+        for r in m.results:
+            word = r.status_words()[cell]
+            if "refused" in ref:  # the analysis refuses that x0: the map says singular at t = 0
+                assert word == "singular", (flat, X0[flat])
+                assert r.fail_time[cell] == 0.0
+                assert math.isnan(r.settling_time[cell])
+                continue
+            status, ts, metrics = ref[r.controller]
+            assert word == status, (r.controller, X0[flat])
+            settled = bool(r.settled[cell])
+            assert settled == (status == "ok" and ts is not None), (r.controller, X0[flat])
+            if settled:
+                assert_allclose(r.settling_time[cell], ts, rtol=0, atol=1e-9)
+                assert_allclose(r.metrics["overshoot_pct"][cell], metrics.overshoot_pct, rtol=1e-9, atol=1e-9)
+                assert_allclose(r.metrics["u_max_abs"][cell], metrics.u_max_abs, rtol=1e-9, atol=1e-12)
+
+
+def test_initial_state_on_the_singular_set_is_singular_at_t0_for_any_plant(tmp_path):
+    # decoupling c*cos(x1) vanishes at x1 = +-pi/2, where floating point gives 6e-17, not 0
+    text = GOOD.replace('g = ["0", "c"]', 'g = ["0", "c*cos(x1)"]')
+    path = tmp_path / "p.toml"
+    path.write_text(text)
+    m = basin_map(path, ["x1=-pi:pi:5", "x2=-1:1:3"], t_final=1.0)
+    x1 = m.cell_states()[:, 0].reshape(m.shape)
+    on_set = np.isclose(np.abs(x1), math.pi / 2)
+    assert on_set.sum() == 6
+    for r in m.results:
+        assert (r.status_words()[on_set] == "singular").all()
+        assert (r.fail_time[on_set] == 0.0).all()
+        assert np.isnan(r.metrics["u_max_abs"][on_set]).all()
+        assert not (r.status_words()[~on_set] == "singular").all()
+    p = tmp_path / "on.toml"
+    p.write_text(with_x0(text, [math.pi / 2, 0.0]))
+    with pytest.raises(AnalysisError, match="vanishes at x0"):
+        simulate_plant(p)
+
+
+def test_singular_rule_is_the_analysis_rule_at_x0():
+    # cart pendulum: -cos(theta)/l vanishes at +-pi/2 only (cos(pi/2) is 6e-17 in floating point)
+    plant = load_plant(CART)
+    from dtnmpc_cli.analysis import analyse
+    a = analyse(plant)
+    theta = np.array([-math.pi / 2, -1.0, 0.0, 1.5, math.pi / 2, math.pi / 2 + 1e-6, 3.0])
+    X0 = np.column_stack([theta, np.zeros_like(theta)])
+    assert_array_equal(decoupling_vanishes(plant, a, X0), [True, False, False, False, True, False, False])
+
+
+@pytest.mark.skipif("limits" not in SimulationSpec.model_fields,
+                    reason="[simulation] limits (out_of_bounds) is not in this branch's plant-file spec yet")
+def test_leaving_the_limits_is_out_of_bounds(tmp_path):
+    text = PENDULUM.read_text().replace('reference = 0.0', 'reference = 0.0\nlimits = { omega = [-6.0, 6.0] }')
+    path = tmp_path / "lim.toml"
+    path.write_text(text)
+    m = basin_map(path, ["theta=-pi:pi:9", "omega=-8:8:9"], t_final=3.0)
+    omega = m.cell_states()[:, 1].reshape(m.shape)
+    for r in m.results:
+        words = r.status_words()
+        assert (words[np.abs(omega) > 6.0] == "out_of_bounds").all()
+        assert "out_of_bounds" in r.failures()
+
+
+# ---- reproducibility --------------------------------------------------------------------------
+
+def _same(a: BasinResult, b: BasinResult) -> None:
+    assert [r.controller for r in a.results] == [r.controller for r in b.results]
+    for ra, rb in zip(a.results, b.results):
+        assert_array_equal(ra.status, rb.status)
+        assert_array_equal(ra.fail_time, rb.fail_time)
+        for k in ra.metrics:
+            assert_array_equal(ra.metrics[k], rb.metrics[k])  # bit for bit, NaN where NaN
+
+
+def test_bit_identical_for_any_chunking_and_worker_count():
+    grid = ["theta=-pi:pi:17", "omega=-8:8:9"]
+    one = basin_map(CART, grid, t_final=2.0)
+    _same(one, basin_map(CART, grid, t_final=2.0, chunk_size=7))
+    # a parsed plant (its validated spec travels) on two spawned workers, small chunks
+    _same(one, basin_map(load_plant(CART), grid, t_final=2.0, workers=2, chunk_size=40))
+    assert "2 local processes" in basin_json(basin_map(CART, "theta=0:1:3", t_final=1.0, workers=2)).get(
+        "backend")
+
+
+# ---- the documents ----------------------------------------------------------------------------
+
+def test_json_shape_and_orientation():
+    m = basin_map(CART, ["theta=-1:1:3", "omega=-2:2:4"], t_final=2.0)
+    doc = json.loads(json.dumps(basin_json(m), allow_nan=False))
+    assert doc["plant"] == "cart-pendulum"
+    assert [a["state"] for a in doc["axes"]] == ["theta", "omega"]
+    assert_allclose(doc["axes"][0]["values"], [-1, 0, 1])
+    assert_allclose(doc["axes"][1]["values"], np.linspace(-2, 2, 4))
+    for res, r in zip(doc["results"], m.results):
+        assert set(res) >= {"controller", "shares", "status", "settling_time_s"}
+        assert set(res["shares"]) == {"settled", "not_settled", "failed"}
+        assert sum(res["shares"].values()) == pytest.approx(1.0)
+        assert len(res["status"]) == 3 and all(len(row) == 4 for row in res["status"])
+        for i in range(3):
+            for j in range(4):
+                # [i][j] is (axes[0].values[i], axes[1].values[j]); x0 of that cell:
+                tr_status = r.status_words()[i, j]
+                assert res["status"][i][j] == tr_status
+                ts = res["settling_time_s"][i][j]
+                assert (ts is None) == (not r.settled[i, j])
+    # the cell (theta = 1, omega = -2) is the one simulated from that x0
+    X0 = m.cell_states().reshape(3, 4, 2)
+    assert_allclose(X0[2, 0], [1.0, -2.0])
+
+
+def test_one_axis_gives_flat_lists_and_the_others_stay_at_x0():
+    m = basin_map(PENDULUM, "omega=-1:1:5", controller="dtnmpc", t_final=3.0)
+    doc = basin_json(m)
+    assert [r["controller"] for r in doc["results"]] == ["dtnmpc"]
+    assert len(doc["results"][0]["status"]) == 5 and isinstance(doc["results"][0]["status"][0], str)
+    assert_allclose(m.cell_states()[:, 0], math.pi)  # theta stays at the file's x0
+    assert "pendulum" in repr(m) and "omega[5]" in repr(m) and len(repr(m)) < 200
+
+
+def test_shares_count_every_cell_once_and_percentiles_carry_n():
+    m = basin_map(CART, "theta=-pi:pi:41", t_final=3.0)
+    for r in m.results:
+        c = r.counts()
+        assert sum(c.values()) == 41
+        assert c["failed"] == sum(r.failures().values())
+        q = r.settling_percentiles()
+        assert q["n"] == c["settled"]
+        assert q["p5"] <= q["p50"] <= q["p95"]
+
+
+def test_csv_has_every_cell_per_controller():
+    m = basin_map(CART, ["theta=-1:1:3", "omega=-2:2:4"], t_final=2.0)
+    lines = cells_csv(m).strip().splitlines()
+    assert lines[0].startswith("i,j,theta,omega,controller,status,fail_time_s,settling_time_s")
+    assert len(lines) == 1 + 12 * len(m.results)
+
+
+def test_parse_grid_accepts_constant_expressions():
+    plant = load_plant(PENDULUM)
+    ax = parse_grid(" theta = -pi/2 : 2*pi : 5 ", plant)
+    assert ax.state == "theta" and ax.index == 0
+    assert_allclose(ax.values, np.linspace(-math.pi / 2, 2 * math.pi, 5))
+    with pytest.raises(SpecError, match="--grid"):
+        parse_grid(f"theta=0:1:{MAX_COUNT + 1}", plant)
+
+
+# ---- the command line -------------------------------------------------------------------------
+
+def test_cli_prints_shares_failures_and_percentiles_and_writes_outputs(tmp_path):
+    out = tmp_path / "maps"
+    r = runner.invoke(app, ["basin", str(CART), "--grid", "theta=-pi:pi:21", "--grid", "omega=-3:3:5",
+                            "--t-final", "2", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "settled" in r.stdout and "not settled" in r.stdout and "singular" in r.stdout
+    assert "n = " in r.stdout
+    written = [line for line in r.stdout.splitlines() if line.startswith(str(out))]
+    names = sorted(p.split("/")[-1] for p in written)
+    assert names == ["cart-pendulum_basin.json", "cart-pendulum_basin.png", "cart-pendulum_basin_cells.csv"]
+    assert (out / "cart-pendulum_basin.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    doc = json.loads((out / "cart-pendulum_basin.json").read_text())
+    assert len(doc["results"][0]["status"]) == 21
+    assert not list(out.glob(".*tmp"))
+
+
+def test_cli_json_only_on_stdout_and_exit_0_even_when_nothing_settles(tmp_path):
+    r = runner.invoke(app, ["basin", str(PENDULUM), "--grid", "theta=1:2:3", "--t-final", "0.5", "--json",
+                            "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert all(res["shares"]["settled"] == 0.0 for res in doc["results"])
+    assert len(list((tmp_path / "o").iterdir())) == 3
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--grid", "phi=0:1:3"], "unknown state 'phi'"),
+    (["--grid", "theta=0:1:1"], "COUNT must be from 2 to 1001"),
+    (["--grid", "theta=0:1:1002"], "COUNT must be from 2 to 1001"),
+    (["--grid", "theta=0:1:2.5"], "not a whole number"),
+    (["--grid", "theta=1:1:5"], "LOW (1) must be below HIGH (1)"),
+    (["--grid", "theta=2:-pi:5"], "must be below HIGH"),
+    (["--grid", "theta=0:1e999:5"], "not finite"),
+    (["--grid", "theta=nan:1:5"], "unknown name 'nan'"),
+    (["--grid", "theta=0:inf:5"], "unknown name 'inf'"),
+    (["--grid", "theta=__import__('os').system('x'):1:5"], "not allowed"),
+    (["--grid", "theta=0:1"], "STATE=LOW:HIGH:COUNT"),
+    (["--grid", "theta0:1:3"], "STATE=LOW:HIGH:COUNT"),
+    (["--grid", "theta=0:1:3:4"], "STATE=LOW:HIGH:COUNT"),
+    (["--grid", "theta=0:1:3", "--grid", "theta=0:2:3"], "gridded twice"),
+    (["--grid", "theta=0:1:3", "--grid", "omega=0:1:3", "--grid", "theta=0:1:3"], "one or two axes"),
+    ([], "give one or two grids"),
+    (["--grid", "theta=0:1:3", "--workers", "0"], "--workers"),
+    (["--grid", "theta=0:1:3", "--t-final", "-1"], "--t-final"),
+])
+def test_bad_grids_exit_2_naming_the_flag_and_write_nothing(args, words, tmp_path):
+    out = tmp_path / "never"
+    r = runner.invoke(app, ["basin", str(PENDULUM), *args, "--out", str(out)])
+    assert r.exit_code == 2, r.output
+    assert words in r.output
+    if "--workers" not in words and "--t-final" not in words:
+        assert "--grid" in r.output
+    assert "Traceback" not in r.output
+    assert not out.exists()
+
+
+def test_map_without_figures_never_imports_matplotlib_and_figures_keep_global_rcparams(tmp_path):
+    code = ("import sys; from dtnmpc_cli.basin import basin_map, basin_json; "
+            f"m = basin_map({str(CART)!r}, 'theta=0:1:3', t_final=1.0); basin_json(m); "
+            "assert 'matplotlib' not in sys.modules, 'matplotlib imported'; "
+            "import matplotlib; before = dict(matplotlib.rcParams); "
+            "from dtnmpc_cli.basin import write_basin_outputs; "
+            f"write_basin_outputs(m, {str(tmp_path)!r}); "
+            "assert dict(matplotlib.rcParams) == before, 'rcParams changed'; print('fine')")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "fine" in r.stdout
