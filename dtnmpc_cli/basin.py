@@ -208,7 +208,6 @@ def decoupling_vanishes(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.nd
     -------
     numpy.ndarray of bool, shape (N,)
     """
-    from .analysis import _Sampler
     from .numeric import compile_exprs
     X0 = np.atleast_2d(np.asarray(X0, dtype=float))
     N = X0.shape[0]
@@ -217,10 +216,13 @@ def decoupling_vanishes(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.nd
         return np.zeros(N, dtype=bool)
     fn = compile_exprs(list(plant.states) + list(plant.parameters), [dec], "numpy")
     p = [float(v) for v in plant.parameter_values]
-    sampler = _Sampler(plant)
-    offset = np.asarray(sampler.points[-1], dtype=float) - plant.x0  # independent of x0
-    fixed = np.abs(sampler.values([dec])[:-1, 0])
-    typical_fixed = float(np.nanmax(fixed, initial=0.0))
+    try:
+        from .analysis import _Sampler
+        sampler = _Sampler(plant)
+        offset = np.asarray(sampler.points[-1], dtype=float) - plant.x0  # independent of x0
+        typical_fixed = float(np.nanmax(np.abs(sampler.values([dec])[:-1, 0]), initial=0.0))
+    except (ImportError, AttributeError, IndexError):  # the analysis changed its sampling: scale 1
+        offset, typical_fixed = np.zeros(plant.n), 0.0
     with np.errstate(all="ignore"):
         value = np.broadcast_to(np.asarray(fn(*X0.T, *p)[0], dtype=float), (N,))
         shifted = np.abs(np.broadcast_to(np.asarray(fn(*(X0 + offset).T, *p)[0], dtype=float), (N,)))

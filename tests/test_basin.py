@@ -277,3 +277,14 @@ def test_map_without_figures_never_imports_matplotlib_and_figures_keep_global_rc
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "fine" in r.stdout
+
+
+def test_a_dask_scheduler_gives_the_same_map():
+    distributed = pytest.importorskip("dask.distributed", reason="the optional Dask extra is not installed")
+    grid = ["theta=-pi:pi:9", "omega=-3:3:5"]
+    here = basin_map(CART, grid, t_final=1.0)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        there = basin_map(CART, grid, t_final=1.0, scheduler=cluster.scheduler_address, chunk_size=10)
+    _same(here, there)
+    assert there.backend.startswith("dask ")
