@@ -241,17 +241,24 @@ def reproduce(out: Optional[Path] = typer.Option(None, "--out", help="Also write
                     "--vary l=0.95:1.01 --seed 1 --out mc/")
 def montecarlo(plant: Path = PLANT_ARG,
                samples: Optional[int] = typer.Option(None, "--samples", "-n",
-                                                     help="Number of scenarios (default: montecarlo.samples)."),
-               seed: Optional[int] = typer.Option(None, "--seed", help="Random seed (default: montecarlo.seed or 0)."),
+                                                     help="Number of scenarios, at most 10000000 "
+                                                          "(default: montecarlo.samples)."),
+               seed: Optional[int] = typer.Option(None, "--seed", help="Random seed >= 0 (default: montecarlo.seed or 0)."),
                vary: List[str] = typer.Option([], "--vary", metavar="NAME=SPEC",
                                               help="Vary a parameter: m=10% (uniform +-10 %), m=0.09:0.12 "
                                                    "(uniform bounds), m=normal:0.104:0.005. Repeatable."),
                controller: Controller = typer.Option(Controller.both, "--controller", "-c",
                                                      help="Which controller(s) to run."),
-               workers: int = typer.Option(1, "--workers", help="Local worker processes."),
+               workers: Optional[int] = typer.Option(None, "--workers",
+                                                     help="Local worker processes (default: this process; "
+                                                          "capped at the number of cores)."),
                scheduler: Optional[str] = typer.Option(None, "--scheduler",
-                                                       help="Address of a running Dask scheduler, tcp://HOST:8786."),
-               chunk_size: int = typer.Option(2000, "--chunk-size", help="Scenarios per chunk of work."),
+                                                       help="Address of a running Dask scheduler, tcp://HOST:8786 "
+                                                            "(not with --workers)."),
+               chunk_size: int = typer.Option(2000, "--chunk-size",
+                                              help="Largest number of scenarios per chunk of work."),
+               memory_budget: float = typer.Option(2.0, "--memory-budget", metavar="GIB",
+                                                   help="Refuse a study estimated to need more memory, GiB."),
                t_final: Optional[float] = typer.Option(None, "--t-final", help="Override simulation.t_final, s."),
                dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s."),
                json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
@@ -261,9 +268,10 @@ def montecarlo(plant: Path = PLANT_ARG,
 
     The controllers keep the nominal model; each scenario's plant draws the
     varied parameters (derived ones follow). Prints p5 / p50 / p95 of every
-    metric per controller and the share of runs that settled, did not settle,
-    or failed. The same seed gives the same numbers whatever the chunk size or
-    the number of workers.
+    metric per controller over the runs that did not fail (with their number
+    n) and the share of runs that settled, did not settle, or failed. The same
+    seed gives the same numbers whatever the chunk size or the number of
+    workers. Ctrl-C stops the workers and exits 130.
     """
     from .montecarlo import montecarlo_json, study
 
@@ -276,8 +284,10 @@ def montecarlo(plant: Path = PLANT_ARG,
             task = bar.add_task("runs", total=1.0)
             result = study(plant, samples=samples, seed=seed, vary=vary, controller=controller.value,
                            workers=workers, scheduler=scheduler, chunk_size=chunk_size, t_final=t_final,
-                           dt=dt, progress=lambda f: bar.update(task, completed=f))
+                           dt=dt, progress=lambda f: bar.update(task, completed=f),
+                           memory_budget_gib=memory_budget)
         rep = _report()
+        _warn(result.warnings)
         if json_out:
             _print_json(montecarlo_json(result))
         else:

@@ -1,13 +1,24 @@
 """Monte Carlo robustness studies: uncertain plant parameters, many closed-loop runs.
 
 The controllers keep the nominal model; each scenario's simulated plant draws
-the varied parameters (derived parameters follow). Samples are drawn once,
-up front, from the seed, with one random stream per parameter (keyed by its
-declaration index), so the numbers do not depend on the batch size, the
-number of workers or the order of the ``--vary`` flags. Chunks of scenarios
-are simulated by the batch simulator in this process, in local worker
-processes (``workers``), or on a Dask distributed cluster (``scheduler``);
-results are reassembled in scenario order.
+the varied parameters (derived parameters follow). Draws come from one random
+stream per parameter (keyed by the seed and the parameter's declaration
+index), consumed in scenario order, so the numbers do not depend on the chunk
+size, the number of workers, the backend or the order of the ``--vary`` flags.
+
+Memory is bounded: scenarios are drawn, simulated and reduced to per-scenario
+metrics in chunks whose size follows from a memory budget (given the number
+of steps and of parameters); only the metrics, statuses and failure times of
+every scenario are kept, plus a decimated output of the first
+:data:`ENVELOPE_RUNS` scenarios for the envelope figure. The memory a study
+needs is estimated before it starts (:func:`plan_memory`) and a study that
+would exceed the budget is refused. Chunks run through
+:func:`dtnmpc_cli.executor.run_tasks` (this process, local processes or Dask).
+
+Every process compiles the same code from the same plant file (compilation is
+deterministic, :mod:`dtnmpc_cli.numeric`); each chunk checks a fingerprint of
+the parent's compiled code, so a worker can never silently compute different
+numbers.
 
 SPEC forms: ``10%`` (uniform within +-10 % of nominal), ``0.09:0.12``
 (uniform between the bounds), ``normal:0.104:0.005`` (normal, mean and
@@ -20,22 +31,49 @@ import hashlib
 import math
 import re
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
 from .batch import STATUS_CODES, STATUS_NAMES, simulate_batch
 from .errors import SpecError
+from .executor import capped_workers, check_executor_options, run_tasks
 from .metrics import METRIC_NAMES, batch_metrics
+from .spec import MonteCarloSpec
 from .symbolic import SymbolicPlant
 
-__all__ = ["VarySpec", "parse_vary", "draw_samples", "parameter_matrix", "ControllerStudy",
-           "MonteCarloResult", "run_montecarlo", "run_chunk", "study", "montecarlo_json", "DEFAULT_SEED",
-           "DEFAULT_CHUNK"]
+__all__ = ["VarySpec", "parse_vary", "parse_vary_option", "draw_samples", "parameter_matrix",
+           "iter_parameter_chunks", "ControllerStudy", "MonteCarloResult", "MemoryPlan", "plan_memory",
+           "run_montecarlo", "run_chunk", "study", "montecarlo_json", "scenarios_csv",
+           "write_scenarios_csv", "DEFAULT_SEED", "DEFAULT_CHUNK", "MAX_SAMPLES",
+           "DEFAULT_MEMORY_BUDGET_GIB", "ENVELOPE_RUNS"]
 
 DEFAULT_SEED = 0
+#: Largest chunk of scenarios simulated at once (the memory budget may make it smaller).
 DEFAULT_CHUNK = 2000
+#: Memory a study may use, GiB (beyond the interpreter's own, about 0.3 GiB per process).
+DEFAULT_MEMORY_BUDGET_GIB = 2.0
+#: The envelope figure uses the decimated outputs of the first this-many scenarios.
+ENVELOPE_RUNS = 2000
 _ENVELOPE_POINTS = 400
+#: Working memory of one chunk per process, bytes: the chunk size is chosen to stay below it.
+_CHUNK_WORK_BYTES = 256 * 2 ** 20
+#: Float arrays of shape (chunk, steps + 1) alive at the peak of one chunk: the batch
+#: simulator's y, u, v and the metrics' temporaries (measured with tracemalloc, rounded up).
+_TRAJECTORY_ARRAYS = 12
+#: Bytes kept per scenario and controller: status, failure time, every metric.
+_KEPT_BYTES = 1 + 8 + 8 * len(METRIC_NAMES)
+
+
+def _max_samples() -> int:
+    """The one cap on the number of scenarios, for the file and the command line alike."""
+    for meta in MonteCarloSpec.model_fields["samples"].metadata:
+        if getattr(meta, "le", None) is not None:
+            return int(meta.le)
+    return 10_000_000  # pragma: no cover - the spec always states it
+
+
+MAX_SAMPLES = _max_samples()
 
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 
@@ -52,6 +90,10 @@ class VarySpec:
         Bounds (uniform) or mean and standard deviation (normal).
     text : str
         The SPEC as written.
+    where : str
+        Where it was written, for messages: ``--vary m=10%`` or ``montecarlo.vary.m``.
+    file : str or None
+        The plant file, when the SPEC comes from its ``[montecarlo]`` table.
     """
 
     name: str
@@ -59,11 +101,17 @@ class VarySpec:
     a: float
     b: float
     text: str
+    where: str = ""
+    file: str | None = None
 
     def describe(self) -> str:
         if self.kind == "uniform":
             return f"{self.name} ~ U({self.a:.6g}, {self.b:.6g})"
         return f"{self.name} ~ N({self.a:.6g}, {self.b:.6g}^2)"
+
+    def draw(self, rng: np.random.Generator, size: int) -> np.ndarray:
+        """The next ``size`` draws from ``rng``, shape (size,)."""
+        return rng.uniform(self.a, self.b, size) if self.kind == "uniform" else rng.normal(self.a, self.b, size)
 
 
 def parse_vary(name: str, spec: str, plant: SymbolicPlant, where: str) -> VarySpec:
@@ -74,12 +122,14 @@ def parse_vary(name: str, spec: str, plant: SymbolicPlant, where: str) -> VarySp
     name, spec : str
     plant : SymbolicPlant
     where : str
-        Named in error messages (``--vary m=10%`` or ``montecarlo.vary.m``).
+        Named in error messages (``--vary m=10%`` or ``montecarlo.vary.m``); a key path
+        that starts with ``montecarlo.`` also names the plant file.
 
     Raises
     ------
     SpecError
     """
+    file = plant.file if where.startswith("montecarlo.") else None
     names = plant.parameter_names
     if name not in names:
         raise SpecError(f"unknown parameter {name!r}; the plant's parameters are "
@@ -96,19 +146,19 @@ def parse_vary(name: str, spec: str, plant: SymbolicPlant, where: str) -> VarySp
         if half == 0:
             raise SpecError(f"{name} is 0, so a percentage spread is empty; use bounds such as -0.1:0.1",
                             key=where, file=plant.file)
-        return VarySpec(name, "uniform", nominal - half, nominal + half, spec)
+        return VarySpec(name, "uniform", nominal - half, nominal + half, spec, where, file)
     m = re.fullmatch(rf"({_NUM}):({_NUM})", text)
     if m:
         a, b = float(m.group(1)), float(m.group(2))
         if not (math.isfinite(a) and math.isfinite(b)) or a >= b:
             raise SpecError(f"the bounds {spec!r} need LOW:HIGH with LOW < HIGH", key=where, file=plant.file)
-        return VarySpec(name, "uniform", a, b, spec)
+        return VarySpec(name, "uniform", a, b, spec, where, file)
     m = re.fullmatch(rf"normal:({_NUM}):({_NUM})", text, flags=re.IGNORECASE)
     if m:
         mu, sd = float(m.group(1)), float(m.group(2))
         if not (math.isfinite(mu) and math.isfinite(sd)) or sd <= 0:
             raise SpecError(f"{spec!r}: the standard deviation must be positive", key=where, file=plant.file)
-        return VarySpec(name, "normal", mu, sd, spec)
+        return VarySpec(name, "normal", mu, sd, spec, where, file)
     raise SpecError(f"cannot read the spread {spec!r}; {forms}", key=where, file=plant.file)
 
 
@@ -120,23 +170,52 @@ def parse_vary_option(option: str, plant: SymbolicPlant) -> VarySpec:
     return parse_vary(name.strip(), spec, plant, f"--vary {option}")
 
 
+def _streams(plant: SymbolicPlant, varies: Sequence[VarySpec], seed: int) -> list:
+    """One generator per varied parameter, seeded by (seed, declaration index)."""
+    return [(v, np.random.default_rng([int(seed), plant.parameter_names.index(v.name)])) for v in varies]
+
+
 def draw_samples(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int, seed: int
                  ) -> dict[str, np.ndarray]:
     """Draw every varied parameter for all scenarios at once.
 
     One stream per parameter, seeded by (seed, declaration index), so the draws
-    do not depend on how the scenarios are later split.
+    do not depend on how the scenarios are later split (:func:`iter_parameter_chunks`
+    draws the same numbers chunk by chunk).
 
     Returns
     -------
     dict of str to numpy.ndarray of shape (samples,)
     """
-    out = {}
-    for v in varies:
-        idx = plant.parameter_names.index(v.name)
-        rng = np.random.default_rng([int(seed), idx])
-        out[v.name] = rng.uniform(v.a, v.b, samples) if v.kind == "uniform" else rng.normal(v.a, v.b, samples)
-    return out
+    return {v.name: v.draw(rng, samples) for v, rng in _streams(plant, varies, seed)}
+
+
+def _matrix(plant: SymbolicPlant, draws: dict[str, np.ndarray], n: int) -> np.ndarray:
+    cols = plant.parameter_vector(draws, base=plant.plant_parameter_values)
+    with np.errstate(all="ignore"):
+        return np.column_stack([np.broadcast_to(np.asarray(c, dtype=float), (n,)) for c in cols])
+
+
+def _bad_counts(plant: SymbolicPlant, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per parameter: how many rows are non-finite, and how many are <= 0 where nominal > 0."""
+    nonfinite = (~np.isfinite(P)).sum(axis=0)
+    positive = np.asarray(plant.parameter_values, dtype=float) > 0
+    with np.errstate(invalid="ignore"):
+        nonpositive = np.where(positive, (P <= 0).sum(axis=0), 0)
+    return nonfinite, nonpositive
+
+
+def _raise_bad(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int,
+               nonfinite: np.ndarray, nonpositive: np.ndarray) -> None:
+    for j, name in enumerate(plant.parameter_names):
+        key, file = _where(plant, name, varies)
+        if nonfinite[j]:
+            raise SpecError(f"{int(nonfinite[j])} of {samples} samples make parameter {name!r} non-finite; "
+                            "narrow the spread", key=key, file=file)
+        if nonpositive[j]:
+            raise SpecError(f"{int(nonpositive[j])} of {samples} samples make {name!r} <= 0 (nominal "
+                            f"{plant.parameter_values[j]:.6g} > 0), which is not physical; narrow the spread"
+                            + _derived_note(plant, name, varies), key=key, file=file)
 
 
 def parameter_matrix(plant: SymbolicPlant, draws: dict[str, np.ndarray], samples: int,
@@ -149,87 +228,284 @@ def parameter_matrix(plant: SymbolicPlant, draws: dict[str, np.ndarray], samples
     Raises
     ------
     SpecError
-        Naming the parameter and how many samples are affected.
+        Naming the parameter, where its spread was given, the plant file and how
+        many samples are affected.
     """
-    base = plant.plant_parameter_values
-    nominal = plant.parameter_values
-    cols = plant.parameter_vector(draws, base=base)
-    with np.errstate(all="ignore"):
-        P = np.column_stack([np.broadcast_to(np.asarray(c, dtype=float), (samples,)) for c in cols])
-    where = {v.name: v.text for v in varies}
-    for j, name in enumerate(plant.parameter_names):
-        col = P[:, j]
-        bad = ~np.isfinite(col)
-        if bad.any():
-            raise SpecError(f"{int(bad.sum())} of {samples} samples make parameter {name!r} non-finite; "
-                            "narrow the spread", key=_where(name, where))
-        if nominal[j] > 0:
-            neg = col <= 0
-            if neg.any():
-                raise SpecError(f"{int(neg.sum())} of {samples} samples make {name!r} <= 0 (nominal "
-                                f"{nominal[j]:.6g} > 0), which is not physical; narrow the spread",
-                                key=_where(name, where))
+    P = _matrix(plant, draws, samples)
+    _raise_bad(plant, varies, samples, *_bad_counts(plant, P))
     return P
 
 
-def _where(name: str, varies: dict[str, str]) -> str:
-    return f"--vary {name}={varies[name]}" if name in varies else f"parameters.{name}"
+def iter_parameter_chunks(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int, seed: int,
+                          chunk: int) -> Iterator[tuple[int, int, np.ndarray]]:
+    """Draw the scenarios' parameters chunk by chunk (the same numbers as :func:`draw_samples`).
+
+    Yields
+    ------
+    lo, hi : int
+        The chunk's scenarios are ``lo .. hi - 1``.
+    P : numpy.ndarray, shape (hi - lo, m)
+        Every parameter of those scenarios' plants (not checked; see :func:`check_draws`).
+    """
+    streams = _streams(plant, varies, seed)
+    for lo in range(0, samples, chunk):
+        hi = min(lo + chunk, samples)
+        yield lo, hi, _matrix(plant, {v.name: v.draw(rng, hi - lo) for v, rng in streams}, hi - lo)
 
 
-@dataclass(eq=False)
+def check_draws(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int, seed: int,
+                chunk: int) -> None:
+    """Refuse non-physical draws over all ``samples`` scenarios, in bounded memory.
+
+    Raises
+    ------
+    SpecError
+        As :func:`parameter_matrix`, with the counts over every sample.
+    """
+    m = len(plant.parameter_names)
+    nonfinite, nonpositive = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
+    for _, _, P in iter_parameter_chunks(plant, varies, samples, seed, chunk):
+        a, b = _bad_counts(plant, P)
+        nonfinite += a
+        nonpositive += b
+    _raise_bad(plant, varies, samples, nonfinite, nonpositive)
+
+
+def _where(plant: SymbolicPlant, name: str, varies: Sequence[VarySpec]) -> tuple[str, str | None]:
+    """The key path and file to name for a bad draw of parameter ``name``."""
+    for v in varies:
+        if v.name == name:
+            return (v.where or f"--vary {name}={v.text}"), v.file
+    return f"parameters.{name}", plant.file
+
+
+def _derived_note(plant: SymbolicPlant, name: str, varies: Sequence[VarySpec]) -> str:
+    if any(v.name == name for v in varies):
+        return ""
+    varied = ", ".join(f"{v.name} ({v.where or '--vary'})" for v in varies)
+    return f" ({name} is derived; it follows the varied {varied})" if varied else ""
+
+
+# ---- results ----------------------------------------------------------------------------------
+
+def _short(arr) -> str:
+    a = np.asarray(arr)
+    return f"array{a.shape}"
+
+
+@dataclass(eq=False, repr=False)
 class ControllerStudy:
     """One controller over all scenarios.
 
     Attributes
     ----------
     controller : str
-    status : numpy.ndarray of int, shape (N,)
+        ``"dtnmpc"`` or ``"flc"``.
+    status : numpy.ndarray of int8, shape (N,)
+        Index into :data:`~dtnmpc_cli.batch.STATUS_NAMES` (0 is ``"ok"``).
     metrics : dict of str to numpy.ndarray of shape (N,)
-        NaN where undefined.
+        Every metric of every scenario; NaN where undefined. Failed runs keep what
+        their partial trajectory defines (the CSV shows it); the percentiles leave
+        them out.
+    fail_time : numpy.ndarray, shape (N,)
+        Time of each failure, s (NaN for runs that did not fail).
     t : numpy.ndarray, shape (T,)
         Decimated sample times for the envelope.
-    y : numpy.ndarray, shape (N, T)
+    y : numpy.ndarray, shape (K, T)
+        Decimated outputs of the first K = min(N, ENVELOPE_RUNS) scenarios (NaN after a failure).
     r : numpy.ndarray, shape (T,)
+        The reference at ``t``.
     """
 
     controller: str
     status: np.ndarray
-    metrics: dict
+    metrics: dict[str, np.ndarray]
+    fail_time: np.ndarray
     t: np.ndarray
     y: np.ndarray
     r: np.ndarray
 
+    def __repr__(self) -> str:
+        return (f"ControllerStudy(controller={self.controller!r}, runs={len(self.status)}, "
+                f"failed={int((self.status != 0).sum())}, envelope={_short(self.y)})")
+
+    @property
+    def ok(self) -> np.ndarray:
+        """Runs that did not fail, bool array of shape (N,)."""
+        return self.status == STATUS_CODES["ok"]
+
     def shares(self) -> dict[str, float]:
+        """Shares of runs that settled, did not settle and failed (each run counted once)."""
         n = len(self.status)
-        ok = self.status == 0
+        ok = self.ok
         settled = ok & np.isfinite(self.metrics["settling_time_s"])
         return {"settled": float(settled.sum()) / n, "not_settled": float((ok & ~settled).sum()) / n,
                 "failed": float((~ok).sum()) / n}
 
     def failures(self) -> dict[str, int]:
+        """Number of failed runs per failure status."""
         return {name: int((self.status == code).sum()) for code, name in enumerate(STATUS_NAMES)
                 if code and (self.status == code).any()}
 
+    def values(self, key: str) -> np.ndarray:
+        """Metric ``key`` over the runs that did not fail and define it, shape (n,)."""
+        vals = self.metrics[key][self.ok]
+        return vals[np.isfinite(vals)]
+
     def percentiles(self, key: str) -> dict | None:
-        vals = self.metrics[key]
-        vals = vals[np.isfinite(vals)]
+        """p5 / p50 / p95 of metric ``key`` over the runs that did not fail and define it.
+
+        Returns
+        -------
+        dict or None
+            ``{"p5", "p50", "p95", "n"}`` (``n`` the number of runs used), None when no run counts.
+        """
+        vals = self.values(key)
         if vals.size == 0:
             return None
         p5, p50, p95 = np.percentile(vals, [5, 50, 95])
         return {"p5": float(p5), "p50": float(p50), "p95": float(p95), "n": int(vals.size)}
 
+    def failed_share(self, t: np.ndarray) -> np.ndarray:
+        """Share of all N runs that have failed by each time in ``t`` (shape (T,))."""
+        times = np.sort(self.fail_time[np.isfinite(self.fail_time)])
+        return np.searchsorted(times, np.asarray(t, dtype=float), side="right") / max(len(self.status), 1)
 
-@dataclass(eq=False)
+
+@dataclass(eq=False, repr=False)
 class MonteCarloResult:
+    """A whole Monte Carlo study.
+
+    Attributes
+    ----------
+    plant : SymbolicPlant
+        The nominal plant (the controllers' model).
+    samples : int
+        N, the number of scenarios.
+    seed : int
+    varies : tuple of VarySpec
+        The varied parameters, in the order given.
+    results : list of ControllerStudy
+        One per controller.
+    backend : str
+        Where the chunks ran (``local``, ``2 local processes``, ``dask tcp://...``).
+    warnings : list of str
+    chunk_size : int
+        Scenarios per chunk actually used.
+    memory_estimate : int
+        Bytes the study was estimated to need before it ran.
+
+    The scenarios' parameters are not stored (they can be large); :attr:`parameters`
+    and :attr:`draws` redraw them from the seed.
+    """
+
     plant: SymbolicPlant
     samples: int
     seed: int
-    varies: tuple
-    draws: dict
-    parameters: np.ndarray
-    results: list
+    varies: tuple[VarySpec, ...]
+    results: list[ControllerStudy]
     backend: str = "local"
-    warnings: list = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    chunk_size: int = DEFAULT_CHUNK
+    memory_estimate: int = 0
+
+    def __repr__(self) -> str:
+        return (f"MonteCarloResult(plant={self.plant.name!r}, samples={self.samples}, seed={self.seed}, "
+                f"varies=[{', '.join(v.describe() for v in self.varies)}], "
+                f"controllers={[r.controller for r in self.results]}, backend={self.backend!r})")
+
+    @property
+    def draws(self) -> dict[str, np.ndarray]:
+        """The varied parameters of every scenario, {name: shape (N,)} (redrawn from the seed)."""
+        return draw_samples(self.plant, self.varies, self.samples, self.seed)
+
+    @property
+    def parameters(self) -> np.ndarray:
+        """Every parameter of every scenario's plant, shape (N, m) (redrawn from the seed)."""
+        return _matrix(self.plant, self.draws, self.samples)
+
+    def parameter_chunks(self) -> Iterator[tuple[int, int, np.ndarray]]:
+        """:func:`iter_parameter_chunks` of this study (bounded memory)."""
+        return iter_parameter_chunks(self.plant, self.varies, self.samples, self.seed, self.chunk_size)
+
+
+# ---- memory ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class MemoryPlan:
+    """How a study is split, and the memory it is estimated to need.
+
+    Attributes
+    ----------
+    chunk : int
+        Scenarios per chunk.
+    kept : int
+        Bytes kept for the whole study (per-scenario metrics, statuses, envelope).
+    per_process : int
+        Bytes of one chunk's working memory in one process.
+    processes : int
+        Processes that each hold a chunk.
+    total : int
+        The estimate, bytes.
+    """
+
+    chunk: int
+    kept: int
+    per_process: int
+    processes: int
+    total: int
+
+
+def _gib(n: float) -> str:
+    return f"{n / 2 ** 30:.2f} GiB"
+
+
+def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, processes: int = 1,
+                chunk_size: int = DEFAULT_CHUNK, budget_gib: float = DEFAULT_MEMORY_BUDGET_GIB) -> MemoryPlan:
+    """Choose the chunk size and estimate the memory of a study; refuse one beyond the budget.
+
+    Parameters
+    ----------
+    samples, controllers, steps, parameters : int
+        N, the controllers run, closed-loop steps per run, parameters per plant.
+    processes : int
+        Processes simulating at the same time (each holds one chunk).
+    chunk_size : int
+        The largest chunk wanted.
+    budget_gib : float
+        The memory budget, GiB.
+
+    Raises
+    ------
+    SpecError
+        When the estimate exceeds the budget (with the estimate and what to change).
+    """
+    per_scenario = (steps + 1) * 8 * _TRAJECTORY_ARRAYS + parameters * 8 * 3
+    chunk = int(max(1, min(chunk_size, samples, _CHUNK_WORK_BYTES // per_scenario)))
+    envelope_t = min(steps + 1, _ENVELOPE_POINTS + 1)
+    kept = (samples * controllers * _KEPT_BYTES + 3 * samples * 8
+            + min(samples, ENVELOPE_RUNS) * envelope_t * 8 * controllers * 2)
+    in_flight = 2 * processes * chunk * (parameters * 8 + _KEPT_BYTES)
+    per_process = chunk * per_scenario
+    total = kept + in_flight + processes * per_process
+    budget = budget_gib * 2 ** 30
+    if total > budget:
+        hints = []
+        if per_process > budget / 2:
+            hints.append("fewer steps per run (a shorter --t-final or a larger --dt: one run of "
+                         f"{steps} steps needs {_gib(per_scenario)})")
+        if kept > budget / 4:
+            hints.append("fewer --samples")
+            if controllers > 1:
+                hints.append("one --controller")
+        if processes > 1:
+            hints.append("fewer --workers")
+        hints.append("a larger --memory-budget if the machine has the memory")
+        raise SpecError(f"this study needs an estimated {_gib(total)} of memory ({_gib(kept)} kept for "
+                        f"{samples} samples x {controllers} controller(s), {_gib(per_process)} per chunk of "
+                        f"{chunk} scenarios x {processes} process(es)), above the memory budget of "
+                        f"{budget_gib:g} GiB; use " + ", or ".join(hints))
+    return MemoryPlan(chunk, kept, per_process, processes, total)
 
 
 # ---- the unit of work, the same for every backend -------------------------------------------
@@ -263,45 +539,140 @@ def _compiled(plant_text: str, file: str, controller: str, dt: float | None):
     plant, analysis = _PLANT_CACHE[pkey]
     lkey = (pkey, controller, dt)
     if lkey not in _LAW_CACHE:
-        _LAW_CACHE[lkey] = design(analysis, controller, dt=dt)
-    return plant, _LAW_CACHE[lkey]
+        law = design(analysis, controller, dt=dt)
+        _LAW_CACHE[lkey] = (law, _fingerprint(plant, law))
+    return plant, _LAW_CACHE[lkey][0], _LAW_CACHE[lkey][1]
+
+
+def _fingerprint(plant: SymbolicPlant, law) -> str:
+    """A hash of the numeric code the batch simulator runs for this plant and law."""
+    import inspect
+
+    from .simulate import plant_kernels
+    kern = plant_kernels(plant, "numpy")
+    parts = [law.function("numpy"), kern.rhs, kern.rhs_jac, kern.output, kern.newton_update]
+    h = hashlib.sha256()
+    for fn in parts:
+        if fn is None:
+            h.update(b"-")
+            continue
+        try:
+            h.update(inspect.getsource(fn).encode())
+        except (OSError, TypeError):
+            h.update(repr(fn.__code__.co_code).encode() + repr(fn.__code__.co_consts).encode())
+    h.update(repr((float(law.u_d), bool(law.quasi_static))).encode())
+    return h.hexdigest()
 
 
 def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarray,
-              t_final: float | None, dt: float | None, progress=None) -> dict:
-    """Simulate one chunk of scenarios and reduce it to metrics.
+              t_final: float | None, dt: float | None, progress=None, *, first_index: int = 0,
+              envelope_runs: int = ENVELOPE_RUNS, fingerprint: str | None = None) -> dict:
+    """Simulate one chunk of scenarios and reduce it to per-scenario metrics.
 
     A plain function of plain data, so that it pickles to worker processes and
     Dask workers: the plant file's text travels, not a path.
 
+    Parameters
+    ----------
+    plant_text, file : str
+        The plant file's text and name.
+    controller : {"dtnmpc", "flc"}
+    parameters : numpy.ndarray, shape (n, m)
+        The chunk's scenarios.
+    t_final, dt : float, optional
+    progress : callable, optional
+        Passed to the batch simulator.
+    first_index : int
+        Index of the chunk's first scenario in the study.
+    envelope_runs : int
+        Scenarios ``0 .. envelope_runs - 1`` of the study return their decimated output.
+    fingerprint : str, optional
+        The parent's :func:`_fingerprint`; a worker whose compiled code differs refuses to run.
+
     Returns
     -------
     dict
-        ``status`` (n,), ``metrics`` {name: (n,)}, ``t`` (T,), ``y`` (n, T), ``r`` (T,).
+        ``status`` (n,), ``metrics`` {name: (n,)}, ``fail_time`` (n,), ``t`` (T,),
+        ``y`` (k, T) for the chunk's scenarios below ``envelope_runs``, ``r`` (T,).
     """
-    plant, law = _compiled(plant_text, file, controller, dt)
+    plant, law, mine = _compiled(plant_text, file, controller, dt)
+    if fingerprint is not None and mine != fingerprint:
+        raise RuntimeError("this worker compiled different code for the plant than the main process; "
+                           "results would not be reproducible (are the dtnmpc and sympy versions the same?)")
     traj = simulate_batch(plant, law, parameters, t_final=t_final, dt=dt, progress=progress)
     metrics = batch_metrics(traj.t, traj.y, traj.r, traj.u, traj.v if controller == "flc" else None,
                             complete=traj.status == STATUS_CODES["ok"])
     stride = max(1, math.ceil(len(traj.t) / _ENVELOPE_POINTS))
-    return {"status": traj.status, "metrics": metrics, "t": traj.t[::stride], "y": traj.y[:, ::stride],
-            "r": traj.r[::stride]}
+    k = max(0, min(len(parameters), envelope_runs - first_index))
+    out = {"status": traj.status, "metrics": metrics, "fail_time": traj.fail_time,
+           "t": traj.t[::stride].copy(), "y": traj.y[:k, ::stride].copy(), "r": traj.r[::stride].copy()}
+    del traj
+    return out
 
 
 def _combine(controller: str, parts: list[dict]) -> ControllerStudy:
-    return ControllerStudy(
-        controller=controller,
-        status=np.concatenate([p["status"] for p in parts]),
-        metrics={k: np.concatenate([p["metrics"][k] for p in parts]) for k in parts[0]["metrics"]},
-        t=parts[0]["t"], y=np.concatenate([p["y"] for p in parts]), r=parts[0]["r"])
+    """Concatenate chunk results, freeing each chunk's arrays as they are copied."""
+    status = np.concatenate([p.pop("status") for p in parts])
+    fail_time = np.concatenate([p.pop("fail_time") for p in parts])
+    metrics = {}
+    for key in list(parts[0]["metrics"]):
+        metrics[key] = np.concatenate([p["metrics"].pop(key) for p in parts])
+    y = np.concatenate([p.pop("y") for p in parts])
+    return ControllerStudy(controller=controller, status=status, metrics=metrics, fail_time=fail_time,
+                           t=parts[0]["t"], y=y, r=parts[0]["r"])
+
+
+class _ChunkTasks:
+    """The tasks of a study, generated lazily in scenario order (each chunk drawn once)."""
+
+    def __init__(self, plant, varies, samples, seed, chunk, controllers, plant_text, t_final, dt,
+                 fingerprints):
+        self.args = (plant, varies, samples, seed, chunk)
+        self.controllers = list(controllers)
+        self.plant_text, self.file = plant_text, plant.file
+        self.t_final, self.dt = t_final, dt
+        self.fingerprints = fingerprints
+        self.n_chunks = -(-samples // chunk)
+
+    def __len__(self) -> int:
+        return self.n_chunks * len(self.controllers)
+
+    def __iter__(self):
+        for lo, _, P in iter_parameter_chunks(*self.args):
+            for c in self.controllers:
+                yield (self.plant_text, self.file, c, P, self.t_final, self.dt, None, lo, ENVELOPE_RUNS,
+                       self.fingerprints[c])
+
+
+def _run_chunk_task(plant_text, file, controller, parameters, t_final, dt, progress, first_index,
+                    envelope_runs, fingerprint) -> dict:
+    return run_chunk(plant_text, file, controller, parameters, t_final, dt, progress,
+                     first_index=first_index, envelope_runs=envelope_runs, fingerprint=fingerprint)
+
+
+def _check_seed(seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise SpecError(f"--seed must be a whole number >= 0, got {seed!r}")
+    return int(seed)
+
+
+def _check_samples(samples) -> int:
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)):
+        raise SpecError(f"--samples must be a whole number, got {samples!r}")
+    if samples < 1:
+        raise SpecError(f"--samples must be at least 1, got {samples}")
+    if samples > MAX_SAMPLES:
+        raise SpecError(f"--samples {samples} is above the limit of {MAX_SAMPLES} scenarios per study; "
+                        "split the study into several seeds")
+    return int(samples)
 
 
 def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[str], samples: int,
-                   varies: Sequence[VarySpec], seed: int = DEFAULT_SEED, *, workers: int = 1,
+                   varies: Sequence[VarySpec], seed: int = DEFAULT_SEED, *, workers: int | None = None,
                    scheduler: str | None = None, chunk_size: int = DEFAULT_CHUNK,
                    t_final: float | None = None, dt: float | None = None,
-                   progress: Callable[[float], None] | None = None,
-                   analysis=None) -> MonteCarloResult:
+                   progress: Callable[[float], None] | None = None, analysis=None,
+                   memory_budget_gib: float = DEFAULT_MEMORY_BUDGET_GIB) -> MonteCarloResult:
     """Run a Monte Carlo study.
 
     Parameters
@@ -312,102 +683,76 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
         The plant file's text (sent to workers).
     controllers : sequence of str
     samples : int
+        N, 1 .. :data:`MAX_SAMPLES`.
     varies : sequence of VarySpec
     seed : int
-    workers : int
-        Local worker processes (1: this process).
+        >= 0.
+    workers : int, optional
+        Local worker processes (None or 1: this process); capped at the cores, with a warning.
     scheduler : str, optional
-        Address of a running Dask distributed scheduler (``tcp://host:8786``).
+        Address of a running Dask distributed scheduler (``tcp://host:8786``); not with ``workers``.
     chunk_size : int
-        Scenarios per chunk.
+        The largest number of scenarios per chunk (the memory plan may lower it).
     progress : callable, optional
         ``progress(fraction_done)``.
     analysis : Analysis, optional
         The plant's analysis, if the caller has it (saves redoing it here).
+    memory_budget_gib : float
+        Refuse a study estimated to need more (see :func:`plan_memory`).
 
     Returns
     -------
     MonteCarloResult
+
+    Raises
+    ------
+    SpecError
+        Bad input, or a study beyond the memory budget.
     """
-    if samples < 1:
-        raise SpecError(f"--samples must be at least 1, got {samples}")
-    if workers < 1:
-        raise SpecError(f"--workers must be at least 1, got {workers}")
-    if chunk_size < 1:
+    samples = _check_samples(samples)
+    seed = _check_seed(seed)
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
         raise SpecError(f"the chunk size must be at least 1, got {chunk_size}")
+    if not (isinstance(memory_budget_gib, (int, float)) and math.isfinite(memory_budget_gib)
+            and memory_budget_gib > 0):
+        raise SpecError(f"--memory-budget must be a positive number of GiB, got {memory_budget_gib}")
+    check_executor_options(workers, scheduler)
+    warnings: list[str] = []
+    workers, note = capped_workers(workers)
+    if note:
+        warnings.append(note)
+    sim = plant.spec.simulation
+    steps = max(1, int(round(float(sim.t_final if t_final is None else t_final)
+                             / float(sim.dt if dt is None else dt))))
+    processes = workers if (workers or 1) > 1 else 1
+    plan = plan_memory(samples, len(controllers), steps, len(plant.parameter_names), processes=processes,
+                       chunk_size=int(chunk_size), budget_gib=float(memory_budget_gib))
+    check_draws(plant, varies, samples, seed, plan.chunk)
     if analysis is not None:
         _prime(plant_text, plant.file, plant, analysis)
-    draws = draw_samples(plant, varies, samples, seed)
-    P = parameter_matrix(plant, draws, samples, varies)
-    bounds = [(i, min(i + chunk_size, samples)) for i in range(0, samples, chunk_size)]
-    tasks = [(c, lo, hi) for c in controllers for lo, hi in bounds]
-    total = len(tasks)
-    parts: dict = {}
-    backend = "local"
-
-    def report(done):
-        if progress is not None:
-            progress(done / total)
-
+    fingerprints = {c: _compiled(plant_text, plant.file, c, dt)[2] for c in controllers}
+    tasks = _ChunkTasks(plant, tuple(varies), samples, seed, plan.chunk, controllers, plant_text, t_final,
+                        dt, fingerprints)
     if scheduler is not None:
         backend = f"dask {scheduler}"
-        parts = _run_dask(scheduler, plant_text, plant.file, tasks, P, t_final, dt, report)
-    elif workers > 1 and total > 1:
+    elif (workers or 1) > 1 and len(tasks) > 1:
         backend = f"{workers} local processes"
-        parts = _run_processes(workers, plant_text, plant.file, tasks, P, t_final, dt, report)
     else:
-        for i, (c, lo, hi) in enumerate(tasks):
-            cb = None
-            if progress is not None:
-                cb = (lambda k, K, i=i: progress((i + k / max(K, 1)) / total))
-            parts[(c, lo)] = run_chunk(plant_text, plant.file, c, P[lo:hi], t_final, dt, cb)
-            report(i + 1)
-    results = [_combine(c, [parts[(c, lo)] for lo, _ in bounds]) for c in controllers]
-    return MonteCarloResult(plant, samples, seed, tuple(varies), draws, P, results, backend)
-
-
-def _run_processes(workers, text, file, tasks, P, t_final, dt, report) -> dict:
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    out = {}
-    ctx = mp.get_context("spawn")  # no fork of a process that may hold threads
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futs = {pool.submit(run_chunk, text, file, c, P[lo:hi], t_final, dt): (c, lo) for c, lo, hi in tasks}
-        for done, fut in enumerate(as_completed(futs), start=1):
-            out[futs[fut]] = fut.result()
-            report(done)
-    return out
-
-
-def _run_dask(address, text, file, tasks, P, t_final, dt, report) -> dict:
-    try:
-        from dask.distributed import Client, as_completed
-    except ImportError:
-        raise SpecError("--scheduler needs the optional Dask extra: pip install 'dtnmpc[dask]' "
-                        "(or pip install '.[dask]' from a checkout)") from None
-    try:
-        client = Client(address, timeout=5)
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise SpecError(f"cannot reach the Dask scheduler at {address!r}: {exc} "
-                        "(give an address such as tcp://HOST:8786)") from None
-    out = {}
-    try:
-        futs = {}
-        for c, lo, hi in tasks:
-            f = client.submit(run_chunk, text, file, c, P[lo:hi], t_final, dt, pure=False)
-            futs[f] = (c, lo)
-        for done, fut in enumerate(as_completed(list(futs)), start=1):
-            out[futs[fut]] = fut.result()
-            report(done)
-    finally:
-        client.close()
-    return out
+        backend = "local"
+    parts = run_tasks(_run_chunk_task, tasks, workers=workers, scheduler=scheduler,
+                      progress=None if progress is None else (lambda done, total: progress(done / total)))
+    C = len(controllers)
+    results = [_combine(c, parts[i::C]) for i, c in enumerate(controllers)]
+    del parts
+    return MonteCarloResult(plant, samples, seed, tuple(varies), results, backend, warnings, plan.chunk,
+                            plan.total)
 
 
 def study(path, samples: int | None = None, seed: int | None = None, vary: Sequence[str] = (),
-          controller: str = "both", *, workers: int = 1, scheduler: str | None = None,
+          controller: str = "both", *, workers: int | None = None, scheduler: str | None = None,
           chunk_size: int = DEFAULT_CHUNK, t_final: float | None = None, dt: float | None = None,
-          progress: Callable[[float], None] | None = None) -> MonteCarloResult:
+          progress: Callable[[float], None] | None = None,
+          memory_budget_gib: float = DEFAULT_MEMORY_BUDGET_GIB) -> MonteCarloResult:
     """A Monte Carlo study of a plant file, as ``dtnmpc montecarlo`` runs it.
 
     Parameters
@@ -419,7 +764,7 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     vary : sequence of str
         ``NAME=SPEC`` items; they extend or override the file's ``montecarlo.vary``.
     controller : {"both", "dtnmpc", "flc"}
-    workers, scheduler, chunk_size, t_final, dt, progress
+    workers, scheduler, chunk_size, t_final, dt, progress, memory_budget_gib
         As for :func:`run_montecarlo`.
 
     Raises
@@ -434,6 +779,11 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     from .loader import read_plant_text, spec_from_text
     from .pipeline import check_overrides, resolve_controllers
     from .symbolic import build_plant
+    if seed is not None:
+        _check_seed(seed)
+    if samples is not None:
+        _check_samples(samples)
+    check_executor_options(workers, scheduler)
     text = read_plant_text(path)  # read once: the text validated is the text the workers get
     plant = build_plant(spec_from_text(text, str(path)), str(path))
     check_overrides(plant, t_final, dt)
@@ -441,8 +791,7 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     n = samples if samples is not None else mc.samples
     if n is None:
         raise SpecError("give --samples N (or montecarlo.samples in the plant file)")
-    if n < 1:
-        raise SpecError(f"--samples must be at least 1, got {n}")
+    _check_samples(n)
     specs = {name: parse_vary(name, s, plant, f"montecarlo.vary.{name}") for name, s in mc.vary.items()}
     for option in vary:
         v = parse_vary_option(option, plant)
@@ -456,22 +805,37 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     s = seed if seed is not None else (mc.seed if mc.seed is not None else DEFAULT_SEED)
     return run_montecarlo(plant, text, names, n, list(specs.values()), s, workers=workers,
                           scheduler=scheduler, chunk_size=chunk_size, t_final=t_final, dt=dt,
-                          progress=progress, analysis=analysis)
+                          progress=progress, analysis=analysis, memory_budget_gib=memory_budget_gib)
 
 
 def montecarlo_json(result: MonteCarloResult) -> dict:
-    """The ``montecarlo --json`` document (the contract's shape, plus a few keys)."""
+    """The ``montecarlo --json`` document (the contract's shape, plus a few keys).
+
+    Percentiles are over the runs that did not fail and define the metric; each
+    carries its ``n``.
+    """
     res = []
-    for study in result.results:
+    for st in result.results:
         res.append({
-            "controller": study.controller,
-            "shares": study.shares(),
-            "failures": study.failures(),
-            "metrics": {k: study.percentiles(k) for k in METRIC_NAMES
-                        if not (k == "v_max_abs" and study.controller != "flc")},
+            "controller": st.controller,
+            "shares": st.shares(),
+            "failures": st.failures(),
+            "metrics": {k: st.percentiles(k) for k in METRIC_NAMES
+                        if not (k == "v_max_abs" and st.controller != "flc")},
         })
     return {"plant": result.plant.name, "samples": result.samples, "seed": result.seed,
             "vary": {v.name: v.text for v in result.varies}, "backend": result.backend, "results": res}
+
+
+def _csv_rows(result: MonteCarloResult) -> Iterator[list]:
+    names = list(result.plant.parameter_names)
+    yield ["sample", "controller", "status", *names, *METRIC_NAMES]
+    for st in result.results:
+        for lo, hi, P in result.parameter_chunks():  # redrawn: the parameters are not stored
+            for i in range(lo, hi):
+                yield [i, st.controller, STATUS_NAMES[st.status[i]], *[repr(float(v)) for v in P[i - lo]],
+                       *["" if not np.isfinite(st.metrics[k][i]) else repr(float(st.metrics[k][i]))
+                         for k in METRIC_NAMES]]
 
 
 def scenarios_csv(result: MonteCarloResult) -> str:
@@ -479,13 +843,39 @@ def scenarios_csv(result: MonteCarloResult) -> str:
     import csv
     import io
     buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    names = list(result.plant.parameter_names)
-    w.writerow(["sample", "controller", "status", *names, *METRIC_NAMES])
-    for study in result.results:
-        for i in range(result.samples):
-            w.writerow([i, study.controller, STATUS_NAMES[study.status[i]],
-                        *[repr(float(v)) for v in result.parameters[i]],
-                        *["" if not np.isfinite(study.metrics[k][i]) else repr(float(study.metrics[k][i]))
-                          for k in METRIC_NAMES]])
+    csv.writer(buf, lineterminator="\n").writerows(_csv_rows(result))
     return buf.getvalue()
+
+
+def write_scenarios_csv(result: MonteCarloResult, path) -> "Path":
+    """Write :func:`scenarios_csv` to ``path`` atomically, streaming (bounded memory).
+
+    Raises
+    ------
+    SpecError
+        When the file cannot be written.
+    """
+    import csv
+    import os
+    import tempfile
+    from pathlib import Path
+    target = Path(path)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise SpecError(f"cannot write {target}: {exc.strerror or exc}") from None
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            csv.writer(fh, lineterminator="\n").writerows(_csv_rows(result))
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    except BaseException as exc:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        if isinstance(exc, OSError):
+            raise SpecError(f"cannot write {target}: {exc.strerror or exc}") from None
+        raise
+    return target

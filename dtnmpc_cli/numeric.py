@@ -38,5 +38,13 @@ def compile_exprs(args: Sequence[sp.Symbol], exprs: Sequence[sp.Expr],
     if module not in ("math", "numpy"):
         raise ValueError(f"module must be 'math' or 'numpy', not {module!r}")
     exprs = [sp.sympify(e) for e in exprs]
-    fn = sp.lambdify(list(args), list(exprs), modules=module, cse=True, dummify=True)
+    # Positional argument names instead of lambdify's Dummy symbols: Dummies sort by their
+    # creation counter, which depends on what the process did before, and that order decides
+    # the order of terms in the generated sums and products, hence the last digits of the
+    # results (a worker process computed different numbers than the parent). Names that
+    # cannot occur in a plant file (they start with an underscore) keep the code identical
+    # in every process.
+    positional = [sp.Symbol(f"_arg{i}") for i in range(len(args))]
+    renamed = [e.xreplace(dict(zip(args, positional))) for e in exprs]
+    fn = sp.lambdify(positional, renamed, modules=module, cse=True, dummify=False)
     return fn

@@ -114,8 +114,49 @@ def states_figure(result) -> Figure:
     return fig
 
 
+#: Failed runs drawn (up to their failure) in the envelope panel, per controller.
+_FAILED_TRACES = 20
+
+
+def _histogram(ax, vals, color) -> str:
+    """Histogram of ``vals`` on a range robust to outliers; return a title that says n.
+
+    The bins span the 1st to 99th percentile when values lie far outside it (an
+    overshoot of 8000 % would squash every other run into one bar); how many runs
+    fall outside is said in the title. Values that are all equal are said, not drawn.
+    """
+    n = vals.size
+    if n == 0:
+        ax.text(0.5, 0.5, "no run defines it", ha="center", va="center", transform=ax.transAxes)
+        return "n = 0"
+    lo, hi = float(vals.min()), float(vals.max())
+    if hi - lo <= 1e-12 * max(1.0, abs(lo), abs(hi)):
+        ax.text(0.5, 0.5, f"all {n} runs: {lo:.4g}", ha="center", va="center", transform=ax.transAxes)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        return f"n = {n}, all equal"
+    q1, q99 = (float(q) for q in np.percentile(vals, [1, 99]))
+    spread = q99 - q1
+    note = ""
+    if spread > 0 and (lo < q1 - 0.5 * spread or hi > q99 + 0.5 * spread):
+        lo, hi = q1, q99
+        outside = int(((vals < lo) | (vals > hi)).sum())
+        note = f", {outside} outside"
+    elif spread == 0:  # 98 % of the runs share one value: say it, the bars cannot show it
+        note = f", {int((vals == q1).sum())} at {q1:.4g}"
+    bins = min(40, max(5, int(np.sqrt(n))))
+    ax.hist(vals, bins=bins, range=(lo, hi), color=color, alpha=0.8)
+    return f"n = {n}{note}"
+
+
 def montecarlo_figure(study) -> Figure:
-    """Envelope of the output over time (5-95 % and 25-75 % bands, median) and metric histograms.
+    """Output envelope, share of failed runs over time, and metric histograms.
+
+    The envelope's bands (5-95 %, 25-75 %, median) are over the runs that did not
+    fail among the first ``ENVELOPE_RUNS`` scenarios (the number is in the legend);
+    failed runs are drawn thin up to their failure, marked with an x. The middle
+    panel shows the share of all runs failed by each time. The histograms are over
+    the runs that did not fail, each titled with its n.
 
     Parameters
     ----------
@@ -124,41 +165,57 @@ def montecarlo_figure(study) -> Figure:
     plant = study.plant
     controllers = [r.controller for r in study.results]
     keys = ["settling_time_s", "overshoot_pct", "u_max_abs"]
-    fig = plt.figure(figsize=(10.0, 3.2 + 2.4 * len(controllers)))
-    gs = fig.add_gridspec(1 + len(controllers), 3, height_ratios=[1.4] + [1.0] * len(controllers))
+    fig = plt.figure(figsize=(10.0, 4.4 + 2.5 * len(controllers)))
+    gs = fig.add_gridspec(2 + len(controllers), 3, height_ratios=[1.4, 0.6] + [1.0] * len(controllers))
     ax_env = fig.add_subplot(gs[0, :])
+    ax_fail = fig.add_subplot(gs[1, :], sharex=ax_env)
     uy = plant.unit("y")
     for res in study.results:
         name = res.controller
         t, y = res.t, res.y
+        ok_rows = res.ok[:y.shape[0]]
+        good = y[ok_rows]
         with np.errstate(all="ignore"):
-            finite = np.isfinite(y)
-            if finite.any():
-                q = np.nanpercentile(np.where(finite, y, np.nan), [5, 25, 50, 75, 95], axis=0)
+            if good.shape[0]:
+                q = np.nanpercentile(good, [5, 25, 50, 75, 95], axis=0)
                 ax_env.fill_between(t, q[0], q[4], color=COLORS[name], alpha=0.15, lw=0,
-                                    label=f"{LABELS[name]} 5-95 %")
+                                    label=f"{LABELS[name]} 5-95 % (n = {good.shape[0]})")
                 ax_env.fill_between(t, q[1], q[3], color=COLORS[name], alpha=0.3, lw=0,
                                     label=f"{LABELS[name]} 25-75 %")
                 ax_env.plot(t, q[2], color=COLORS[name], ls=STYLES[name], lw=1.6,
                             label=f"{LABELS[name]} median")
+        failed_rows = np.flatnonzero(~ok_rows)[:_FAILED_TRACES]
+        for j, i in enumerate(failed_rows):
+            row = y[i]
+            finite = np.flatnonzero(np.isfinite(row))
+            if finite.size == 0:
+                continue
+            last = finite[-1]
+            ax_env.plot(t[:last + 1], row[:last + 1], color=COLORS[name], lw=0.6, alpha=0.6, ls=":",
+                        label=(f"{LABELS[name]} failed runs (first {len(failed_rows)}), x = failure"
+                               if j == 0 else None))
+            ax_env.plot([t[last]], [row[last]], marker="x", color=COLORS[name], ms=5, ls="none")
+        share = res.failed_share(t)
+        ax_fail.step(t, 100.0 * share, where="post", color=COLORS[name], ls=STYLES[name], lw=1.4,
+                     label=f"{LABELS[name]}: {100.0 * share[-1]:.1f} % failed by the end")
     if study.results:
         ax_env.plot(study.results[0].t, study.results[0].r, color="0.25", ls=":", lw=1.2, label="reference")
-    ax_env.set_xlabel("t [s]")
     ax_env.set_ylabel(_label(plant.output_name, uy))
-    ax_env.set_title(f"{plant.name}: output envelope over {study.samples} samples", loc="left", fontsize=11)
-    ax_env.legend(loc="best", fontsize=8, ncol=2)
+    k = study.results[0].y.shape[0] if study.results else 0
+    ax_env.set_title(f"{plant.name}: output envelope of the runs that did not fail "
+                     f"({'first ' + str(k) + ' of ' if k < study.samples else ''}{study.samples} samples)",
+                     loc="left", fontsize=11)
+    ax_env.legend(loc="best", fontsize=7.5, ncol=2)
+    ax_fail.set_ylabel("failed, %")
+    ax_fail.set_xlabel("t [s]")
+    ax_fail.set_ylim(bottom=0)
+    ax_fail.legend(loc="upper left", fontsize=7.5)
     units = {"settling_time_s": "s", "overshoot_pct": "%", "u_max_abs": plant.unit(plant.input_name)}
     titles = {"settling_time_s": "settling time", "overshoot_pct": "overshoot", "u_max_abs": "max |u|"}
-    for row, res in enumerate(study.results, start=1):
+    for row, res in enumerate(study.results, start=2):
         for col, key in enumerate(keys):
             ax = fig.add_subplot(gs[row, col])
-            vals = res.metrics[key]
-            vals = vals[np.isfinite(vals)]
-            if vals.size:
-                ax.hist(vals, bins=min(40, max(5, int(np.sqrt(vals.size)))), color=COLORS[res.controller],
-                        alpha=0.8)
-            else:
-                ax.text(0.5, 0.5, "no defined values", ha="center", va="center", transform=ax.transAxes)
+            ax.set_title(_histogram(ax, res.values(key), COLORS[res.controller]), fontsize=8.5)
             ax.set_xlabel(_label(titles[key], units[key]))
             if col == 0:
                 ax.set_ylabel(f"{LABELS[res.controller]}\nruns")

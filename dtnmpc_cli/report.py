@@ -389,12 +389,13 @@ def write_report(result: SimulationResult, out_dir, formats=("png", "csv", "json
 
 
 def montecarlo_renderables(result) -> list:
-    """Percentiles of every metric per controller, and the share of runs that settled or failed."""
+    """Percentiles of every metric per controller (over the runs that did not fail, with their
+    number n), and the share of runs that settled, did not settle or failed."""
     from .montecarlo import METRIC_NAMES as _MN
     p = result.plant
     t = Table(title=f"dtnmpc montecarlo: {p.name}, {result.samples} samples, seed {result.seed}",
               title_justify="left")
-    t.add_column("metric (p5 / p50 / p95)", style="bold")
+    t.add_column("metric (p5 / p50 / p95, n runs)", style="bold")
     for s in result.results:
         t.add_column("DT-NMPC" if s.controller == "dtnmpc" else "FLC", justify="right")
     shares = [s.shares() for s in result.results]
@@ -410,21 +411,24 @@ def montecarlo_renderables(result) -> list:
         cells = []
         for s in result.results:
             q = None if (key == "v_max_abs" and s.controller != "flc") else s.percentiles(key)
-            cells.append("-" if q is None else f"{q['p5']:.3g} / {q['p50']:.3g} / {q['p95']:.3g}")
-        t.add_row(label, *cells)
-    t.caption = ("varied: " + "; ".join(v.describe() for v in result.varies) + f"; backend: {result.backend}; "
-                 "percentiles over the runs where each metric is defined")
+            cells.append("-" if q is None else
+                         f"{q['p5']:.3g} / {q['p50']:.3g} / {q['p95']:.3g}  (n={q['n']})")
+        t.add_row(escape(label), *cells)
+    failed = any(s.shares()["failed"] > 0 for s in result.results)
+    t.caption = escape("varied: " + "; ".join(v.describe() for v in result.varies) + f"; backend: {result.backend}; "
+                       "percentiles over the runs that did not fail and define each metric"
+                       + (" (failed runs are left out: see the failed row)" if failed else ""))
     return [t]
 
 
 def write_montecarlo_outputs(result, out_dir) -> list[Path]:
-    """Scenario CSV, the JSON document and the envelope/histogram figure."""
+    """Scenario CSV (streamed), the JSON document and the envelope/histogram figure."""
     from . import plotting
     from .files import atomic_write_bytes
-    from .montecarlo import montecarlo_json, scenarios_csv
+    from .montecarlo import montecarlo_json, write_scenarios_csv
     out = ensure_dir(out_dir)
     name = result.plant.name
-    paths = [atomic_write_text(out / f"{name}_montecarlo_scenarios.csv", scenarios_csv(result)),
+    paths = [write_scenarios_csv(result, out / f"{name}_montecarlo_scenarios.csv"),
              atomic_write_text(out / f"{name}_montecarlo.json", dumps(montecarlo_json(result)) + "\n")]
     fig = plotting.montecarlo_figure(result)
     paths.append(atomic_write_bytes(out / f"{name}_montecarlo.png", plotting.figure_bytes(fig, "png")))

@@ -1,0 +1,235 @@
+"""The executor: the same results in task order on every backend, option checks, interrupts."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from dtnmpc_cli import executor
+from dtnmpc_cli.errors import SpecError
+from dtnmpc_cli.executor import check_executor_options, run_tasks
+
+
+def square_plus(x, y):
+    return x * x + y
+
+
+def fails_on_three(x):
+    if x == 3:
+        raise ValueError("three")
+    return x
+
+
+TASKS = [(i, 0.5 * i) for i in range(9)]
+EXPECTED = [square_plus(*t) for t in TASKS]
+
+
+def test_in_process_in_order_with_progress():
+    seen = []
+    assert run_tasks(square_plus, TASKS, progress=lambda d, t: seen.append((d, t))) == EXPECTED
+    assert seen == [(i, 9) for i in range(1, 10)]
+
+
+def test_processes_return_in_task_order():
+    seen = []
+    assert run_tasks(square_plus, TASKS, workers=2, progress=lambda d, t: seen.append(d)) == EXPECTED
+    assert seen == list(range(1, 10))
+
+
+def test_lazy_stream_is_consumed_with_bounded_lookahead():
+    pulled = []
+
+    class Stream:
+        def __len__(self):
+            return 20
+
+        def __iter__(self):
+            for i in range(20):
+                pulled.append(i)
+                yield (i, 0)
+
+    done_when_pulled = []
+    out = run_tasks(square_plus, Stream(), workers=2,
+                    progress=lambda d, t: done_when_pulled.append((d, len(pulled))))
+    assert out == [i * i for i in range(20)]
+    # never more than 2 x workers tasks ahead of the finished ones
+    assert all(p - d <= 4 for d, p in done_when_pulled)
+
+
+def test_a_failing_task_raises_in_the_caller():
+    with pytest.raises(ValueError, match="three"):
+        run_tasks(fails_on_three, [(i,) for i in range(6)], workers=2)
+
+
+@pytest.mark.parametrize("kwargs, fragment", [
+    ({"workers": 0}, "at least 1"),
+    ({"workers": -3}, "at least 1"),
+    ({"workers": 2.5}, "whole number"),
+    ({"workers": 2, "scheduler": "tcp://127.0.0.1:8786"}, "--scheduler and --workers"),
+    ({"workers": 1, "scheduler": "tcp://127.0.0.1:8786"}, "--scheduler and --workers"),
+    ({"scheduler": "tls://127.0.0.1:1"}, "tls:// is not supported; supported: tcp://HOST:PORT"),
+    ({"scheduler": "ucx://127.0.0.1:1"}, "ucx:// is not supported"),
+    ({"scheduler": "inproc://x"}, "inproc:// is not supported"),
+    ({"scheduler": "tcp://127.0.0.1"}, "not an address"),
+    ({"scheduler": "tcp://127.0.0.1:99999"}, "between 1 and 65535"),
+    ({"scheduler": ""}, "needs an address"),
+])
+def test_bad_options_are_spec_errors(kwargs, fragment):
+    with pytest.raises(SpecError) as info:
+        check_executor_options(**kwargs)
+    assert fragment in str(info.value)
+    with pytest.raises(SpecError):
+        run_tasks(square_plus, TASKS, **kwargs)
+
+
+def test_good_addresses_pass():
+    for address in ("tcp://127.0.0.1:8786", "127.0.0.1:8786", "tcp://[::1]:8786", "tcp://sched.example:1"):
+        check_executor_options(scheduler=address)
+
+
+def test_workers_beyond_the_cores_are_capped(monkeypatch):
+    monkeypatch.setattr(executor, "available_cores", lambda: 2)
+    assert executor.capped_workers(12) == (2, "--workers 12 is more than the 2 core(s) of this machine; "
+                                               "using 2 worker processes")
+    assert executor.capped_workers(2) == (2, None)
+    with pytest.warns(RuntimeWarning, match="more than the 2 core"):
+        assert run_tasks(square_plus, TASKS, workers=12) == EXPECTED
+
+
+def test_unreachable_scheduler():
+    pytest.importorskip("dask.distributed")
+    with pytest.raises(SpecError, match="cannot reach"):
+        run_tasks(square_plus, TASKS, scheduler="tcp://127.0.0.1:1")
+
+
+def test_dask_matches_and_a_scheduler_without_workers_times_out(monkeypatch):
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        assert run_tasks(square_plus, TASKS, scheduler=cluster.scheduler_address) == EXPECTED
+    monkeypatch.setattr(executor, "DASK_WORKER_WAIT_S", 1.5)
+    with distributed.LocalCluster(n_workers=0, processes=False, protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        t0 = time.monotonic()
+        with pytest.raises(SpecError, match="has no workers"):
+            run_tasks(square_plus, TASKS, scheduler=cluster.scheduler_address)
+        assert time.monotonic() - t0 < 20
+
+
+# ---- interrupts and orphans: real processes, real signals ------------------------------------
+
+SLOW = textwrap.dedent("""
+    import sys, time
+    from dtnmpc_cli.executor import run_tasks
+
+    def slow(i):
+        time.sleep(60)
+        return i
+
+    if __name__ == "__main__":
+        print("started", flush=True)
+        try:
+            run_tasks(slow, [(i,) for i in range(8)], workers=2)
+        except KeyboardInterrupt:
+            print("interrupted", flush=True)
+            sys.exit(130)
+""")
+
+
+def children_of(pid: int) -> list[int]:
+    """Process ids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(entry))
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def wait_for_workers(proc, n=2, timeout=60.0) -> list[int]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        kids = [k for k in children_of(proc.pid) if _is_worker(k)]
+        if len(kids) >= n:
+            return kids
+        time.sleep(0.2)
+    raise AssertionError("workers did not start")
+
+
+def _is_worker(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            cmd = fh.read()
+    except OSError:
+        return False
+    return b"spawn_main" in cmd
+
+
+def _start(tmp_path, script=SLOW):
+    path = tmp_path / "slow_main.py"
+    path.write_text(script)
+    return subprocess.Popen([sys.executable, str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            cwd=tmp_path, start_new_session=True)
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc")
+def test_two_ctrl_c_stop_everything_quickly(tmp_path):
+    proc = _start(tmp_path)
+    try:
+        kids = wait_for_workers(proc)
+        time.sleep(1.0)  # the workers are inside the task
+        # Ctrl-C in a terminal reaches the whole foreground process group
+        os.killpg(proc.pid, signal.SIGINT)
+        time.sleep(0.3)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, (out, err)
+    assert b"interrupted" in out
+    assert b"Traceback" not in err, err.decode()
+    deadline = time.monotonic() + 5
+    while any(alive(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(k) for k in kids)
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc")
+def test_workers_exit_when_the_parent_is_killed(tmp_path):
+    proc = _start(tmp_path)
+    kids = []
+    try:
+        kids = wait_for_workers(proc)
+        proc.kill()
+        proc.wait(timeout=5)
+        deadline = time.monotonic() + 5
+        while any(alive(k) for k in kids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(alive(k) for k in kids)
+    finally:
+        for k in kids:
+            if alive(k):
+                os.kill(k, signal.SIGKILL)
+        proc.stdout.close()
+        proc.stderr.close()
