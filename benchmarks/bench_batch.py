@@ -4,7 +4,9 @@ Run: python benchmarks/bench_batch.py [--steps K]
 
 Measures N = 1, 100 and 10000 scenarios (one core), and, in the same run, the
 single-run simulator looped over scenarios as the baseline. Target: at least
-2 million scenario-steps per second at N = 10000.
+2 million scenario-steps per second at N = 10000. Also measures a whole
+``run_montecarlo`` study of N = 10000 in this process (drawing, chunking,
+metrics and aggregation included), against the bare batch figure of the same run.
 """
 
 from __future__ import annotations
@@ -59,6 +61,15 @@ def main() -> None:
     el = best_of(lambda: [simulate(plant, law, parameter_values=P[i], t_final=T) for i in range(n_loop)], 2)
     loop_rate = n_loop * args.steps / el
     print(f"single-run loop, {n_loop} scenarios: {el:8.3f} s  {loop_rate / 1e6:8.3f} M scenario-steps/s")
+    from dtnmpc_cli.loader import read_plant_text
+    from dtnmpc_cli.montecarlo import parse_vary, run_montecarlo
+    text = read_plant_text(shipped_plant("pendulum.toml"))
+    varies = [parse_vary("m", "20%", plant, "m")]
+    run_montecarlo(plant, text, ["dtnmpc"], 10, varies, t_final=0.1)  # compile once
+    el = best_of(lambda: run_montecarlo(plant, text, ["dtnmpc"], 10000, varies, t_final=T), 1)
+    mc_rate = 10000 * args.steps / el
+    print(f"run_montecarlo N = 10000 (in process): {el:8.3f} s  {mc_rate / 1e6:8.3f} M scenario-steps/s "
+          f"({mc_rate / rates[10000]:.2f} of the bare batch)")
     print(f"speed-up of the batch at N = 10000 over the loop: {rates[10000] / loop_rate:.1f}x   "
           f"target >= 2 M scenario-steps/s at N = 10000: {'met' if rates[10000] >= 2e6 else 'NOT met'}")
 

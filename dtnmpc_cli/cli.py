@@ -282,10 +282,16 @@ def montecarlo(plant: Path = PLANT_ARG,
         with Progress(TextColumn("montecarlo"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                       TimeRemainingColumn(), console=stderr, transient=True) as bar:
             task = bar.add_task("runs", total=1.0)
-            result = study(plant, samples=samples, seed=seed, vary=vary, controller=controller.value,
-                           workers=workers, scheduler=scheduler, chunk_size=chunk_size, t_final=t_final,
-                           dt=dt, progress=lambda f: bar.update(task, completed=f),
-                           memory_budget_gib=memory_budget)
+            try:
+                result = study(plant, samples=samples, seed=seed, vary=vary, controller=controller.value,
+                               workers=workers, scheduler=scheduler, chunk_size=chunk_size, t_final=t_final,
+                               dt=dt, progress=lambda f: bar.update(task, completed=f),
+                               memory_budget_gib=memory_budget)
+            except KeyboardInterrupt:
+                # the workers are stopped; a further Ctrl-C must not break the exit with a traceback
+                import signal
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+                raise
         rep = _report()
         _warn(result.warnings)
         if json_out:

@@ -121,7 +121,8 @@ _FAILED_TRACES = 20
 def _histogram(ax, vals, color) -> str:
     """Histogram of ``vals`` on a range robust to outliers; return a title that says n.
 
-    The bins span the 1st to 99th percentile when values lie far outside it (an
+    The bins span the 1st to 99th percentile, widened by half that span, when values lie
+    far outside it (an
     overshoot of 8000 % would squash every other run into one bar); how many runs
     fall outside is said in the title. Values that are all equal are said, not drawn.
     """
@@ -139,7 +140,7 @@ def _histogram(ax, vals, color) -> str:
     spread = q99 - q1
     note = ""
     if spread > 0 and (lo < q1 - 0.5 * spread or hi > q99 + 0.5 * spread):
-        lo, hi = q1, q99
+        lo, hi = max(lo, q1 - 0.5 * spread), min(hi, q99 + 0.5 * spread)
         outside = int(((vals < lo) | (vals > hi)).sum())
         note = f", {outside} outside"
     elif spread == 0:  # 98 % of the runs share one value: say it, the bars cannot show it

@@ -163,3 +163,358 @@ def test_plant_file_montecarlo_table(write_plant):
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout)
     assert (doc["samples"], doc["seed"], doc["vary"]) == (12, 4, {"m": "5%"})
+
+
+# ---- identical numbers whatever the workers (the exact reported case) -------------------------
+
+def _json_without_backend(args):
+    r = CliRunner().invoke(app, ["montecarlo", str(PEND), *args, "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    backend = doc.pop("backend")
+    from dtnmpc_cli.report import dumps
+    return dumps(doc), backend
+
+
+def test_one_and_two_workers_give_the_same_json_byte_for_byte():
+    args = ["--samples", "1000", "--vary", "m=20%", "--seed", "7"]
+    one, b1 = _json_without_backend(args)
+    two, b2 = _json_without_backend([*args, "--workers", "2"])
+    assert (b1, b2) == ("local", "2 local processes")
+    assert one == two
+
+
+def test_compiled_code_is_the_same_in_a_fresh_process_whatever_ran_before(plant, text):
+    """A worker that compiles only the FLC (the parent compiled the DT-NMPC first) and runs with
+    another hash seed must generate the same code: the fingerprint of everything compiled."""
+    import subprocess
+    import sys
+    from dtnmpc_cli import montecarlo as mc
+    mine = mc._compiled(text, str(PEND), "flc", None)[2]
+    code = ("import sys; from dtnmpc_cli import montecarlo as mc; "
+            "from dtnmpc_cli.loader import read_plant_text; "
+            f"print(mc._compiled(read_plant_text({str(PEND)!r}), {str(PEND)!r}, 'flc', None)[2])")
+    for seed in ("1", "12345"):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                             env={**__import__("os").environ, "PYTHONHASHSEED": seed})
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.strip() == mine
+
+
+def test_a_worker_with_different_code_refuses(plant, text):
+    from dtnmpc_cli.montecarlo import run_chunk
+    P = parameter_matrix(plant, draw_samples(plant, [parse_vary("m", "5%", plant, "x")], 3, 0), 3)
+    with pytest.raises(RuntimeError, match="compiled different code"):
+        run_chunk(text, str(PEND), "flc", P, 1.0, None, fingerprint="0" * 64)
+
+
+# ---- failed runs never enter the percentiles ------------------------------------------------
+
+CART = PLANTS_DIR / "cart_pendulum.toml"
+
+
+@pytest.fixture(scope="module")
+def cart_study():
+    from dtnmpc_cli.montecarlo import study
+    return study(CART, samples=300, seed=3, vary=["grav=30%"])
+
+
+def test_percentiles_are_over_runs_that_did_not_fail(cart_study):
+    dt = next(s for s in cart_study.results if s.controller == "dtnmpc")
+    failed = int((dt.status != 0).sum())
+    assert failed > 30  # the case: many DT-NMPC runs end singular
+    doc = montecarlo_json(cart_study)
+    res = next(r for r in doc["results"] if r["controller"] == "dtnmpc")
+    ok = dt.status == 0
+    for key in ("overshoot_pct", "u_max_abs", "iae", "rise_time_s"):
+        q = res["metrics"][key]
+        vals = dt.metrics[key][ok]
+        vals = vals[np.isfinite(vals)]
+        assert q["n"] == vals.size <= 300 - failed, key
+        np.testing.assert_allclose([q["p5"], q["p50"], q["p95"]], np.percentile(vals, [5, 50, 95]), rtol=0)
+    # every metric of one controller counts the same runs when all of them are defined
+    assert res["metrics"]["overshoot_pct"]["n"] == res["metrics"]["iae"]["n"] == int(ok.sum())
+    assert res["shares"]["failed"] == pytest.approx(failed / 300)
+
+
+def test_failed_share_over_time_counts_every_failure(cart_study):
+    dt = next(s for s in cart_study.results if s.controller == "dtnmpc")
+    share = dt.failed_share(dt.t)
+    assert share[0] == 0 and np.all(np.diff(share) >= 0)
+    assert share[-1] == pytest.approx(float((dt.status != 0).mean()))
+
+
+def test_table_shows_n_and_figure_is_written(cart_study, tmp_path):
+    from rich.console import Console
+    from dtnmpc_cli.report import montecarlo_renderables, write_montecarlo_outputs
+    console = Console(record=True, width=200)
+    for part in montecarlo_renderables(cart_study):
+        console.print(part)
+    text = console.export_text()
+    dt = next(s for s in cart_study.results if s.controller == "dtnmpc")
+    assert f"(n={int((dt.status == 0).sum())})" in text
+    paths = write_montecarlo_outputs(cart_study, tmp_path)
+    assert paths[-1].stat().st_size > 10000
+    assert len(paths[0].read_text().splitlines()) == 1 + 2 * 300
+
+
+def test_histogram_bins_resist_outliers_and_say_all_equal():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from dtnmpc_cli.plotting import _histogram
+    fig, ax = plt.subplots()
+    vals = np.concatenate([np.random.default_rng(0).normal(5, 1, 995), [8000.0] * 5])
+    title = _histogram(ax, vals, "C0")
+    assert title == "n = 1000, 5 outside"
+    counts = [p.get_height() for p in ax.patches]
+    assert len(counts) > 5 and max(counts) < 0.5 * 1000  # not one bar holding everything
+    assert ax.get_xlim()[1] < 100
+    fig2, ax2 = plt.subplots()
+    assert _histogram(ax2, np.full(50, 7.15), "C0") == "n = 50, all equal"
+    assert not ax2.patches and "all 50 runs: 7.15" in ax2.texts[0].get_text()
+    plt.close("all")
+
+
+# ---- bounded memory, one cap on N, bad command lines -----------------------------------------
+
+ADVERSARIAL = __import__("pathlib").Path(__file__).resolve().parent / "data"
+
+
+def test_memory_plan_bounds_the_chunk_and_refuses_beyond_the_budget():
+    from dtnmpc_cli.montecarlo import plan_memory
+    long = plan_memory(200, 1, 2_000_000, 1)  # a run of 2e6 steps: one scenario at a time
+    assert long.chunk == 1 and long.total < 2 * 2 ** 30
+    big = plan_memory(10_000_000, 1, 200, 191)  # the largest N with 191 parameters
+    assert big.total < 2 * 2 ** 30 and big.per_process * big.processes < 300 * 2 ** 20
+    with pytest.raises(SpecError) as info:
+        plan_memory(10_000_000, 2, 200, 191, budget_gib=0.5)
+    msg = str(info.value)
+    assert "needs an estimated" in msg and "0.5 GiB" in msg and "fewer --samples" in msg
+    with pytest.raises(SpecError, match="shorter --t-final"):
+        plan_memory(10, 1, 50_000_000, 1)
+
+
+def test_chunked_draws_equal_one_draw(plant):
+    from dtnmpc_cli.montecarlo import iter_parameter_chunks
+    varies = [parse_vary("m", "normal:0.104:0.002", plant, "x"), parse_vary("l", "0.9:1.1", plant, "y")]
+    whole = parameter_matrix(plant, draw_samples(plant, varies, 1001, 5), 1001)
+    for chunk in (1, 7, 1000, 5000):
+        parts = np.concatenate([P for _, _, P in iter_parameter_chunks(plant, varies, 1001, 5, chunk)])
+        assert np.array_equal(parts, whole), chunk
+
+
+BIG = '''name = "mc-big"
+[parameters]
+{params}
+[model]
+states = ["x"]
+input = "u"
+f = ["-m*x"]
+g = ["1"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = {t_final}
+x0 = [1.0]
+reference = 0.0
+[controllers.flc]
+bessel_settling_time = 1.0
+[montecarlo]
+{samples}vary = {{ m = "5%" }}
+'''
+
+
+def _peak_run(path, args, seconds, limit_kib=4_000_000):
+    """Run the CLI under ``ulimit -v`` for up to ``seconds``; return (returncode or None, stderr, peak RSS KiB)."""
+    import shutil
+    import subprocess
+    import sys
+    import time
+    exe = shutil.which("dtnmpc", path=str(__import__("pathlib").Path(sys.executable).parent))
+    proc = subprocess.Popen(["bash", "-c", f"ulimit -v {limit_kib}; exec {exe} montecarlo {path} {args}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    peak = 0
+    deadline = time.monotonic() + seconds
+    while proc.poll() is None and time.monotonic() < deadline:
+        try:
+            with open(f"/proc/{proc.pid}/status") as fh:
+                for line in fh:
+                    if line.startswith("VmHWM:"):
+                        peak = max(peak, int(line.split()[1]))
+        except OSError:
+            pass
+        time.sleep(0.2)
+    code = proc.poll()
+    if code is None:
+        proc.kill()
+    _, err = proc.communicate(timeout=30)
+    return code, err.decode(), peak
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="needs /proc")
+def test_huge_studies_run_in_bounded_memory_or_are_refused(write_plant):
+    """Every documented limit at once (10 million samples, 191 parameters), and a run of 2e6 steps:
+    under a 4 GB address-space limit each either runs with a bounded footprint or is refused
+    (exit 2, with the estimate), never a MemoryError or a traceback."""
+    params = "m = 1.0\n" + "".join(f"p{i} = {1.0 + i}\n" for i in range(190))
+    big = write_plant(BIG.format(params=params, t_final=2.0, samples="samples = 10000000\n"), "big.toml")
+    code, err, peak = _peak_run(big, "", 25)
+    assert code in (None, 2), err
+    assert "Traceback" not in err and "MemoryError" not in err
+    assert peak < 2_500_000, peak  # KiB: the estimate's 2 GiB budget plus the interpreter
+    code, err, _ = _peak_run(big, "--memory-budget 0.5", 60)
+    assert code == 2 and "needs an estimated" in err and "--memory-budget" in err, err
+    long = write_plant(BIG.format(params="m = 1.0", t_final=20000.0, samples=""), "long.toml")
+    code, err, peak = _peak_run(long, "-n 200", 25)
+    assert code in (None, 2), err
+    assert "Traceback" not in err and "MemoryError" not in err
+    assert peak < 1_500_000, peak
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--samples", "10", "--vary", "m=5%", "--seed", "-1"], "--seed must be a whole number >= 0"),
+    (["--samples", "1000000000", "--vary", "m=5%"], "above the limit of 10000000"),
+    (["--samples", "10", "--vary", "m=5%", "--scheduler", "tls://127.0.0.1:1"], "supported: tcp://"),
+    (["--samples", "10", "--vary", "m=5%", "--scheduler", "ucx://127.0.0.1:1"], "ucx:// is not supported"),
+    (["--samples", "10", "--vary", "m=5%", "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"],
+     "--scheduler and --workers"),
+    (["--samples", "10", "--vary", "m=5%", "--memory-budget", "0"], "--memory-budget"),
+    (["--samples", "1000000", "--vary", "m=5%", "--memory-budget", "0.01"], "needs an estimated"),
+])
+def test_cli_more_bad_input_exit_2(args, fragment):
+    r = CliRunner().invoke(app, ["montecarlo", str(PEND), *args])
+    assert r.exit_code == 2, r.output
+    assert fragment in r.output
+    assert "Traceback" not in r.output
+
+
+def test_workers_beyond_the_cores_warn(monkeypatch):
+    from dtnmpc_cli import executor
+    monkeypatch.setattr(executor, "available_cores", lambda: 1)
+    r = CliRunner().invoke(app, ["montecarlo", str(PEND), "-n", "20", "--vary", "m=5%", "--t-final", "1",
+                                 "--workers", "12", "--json"])
+    assert r.exit_code == 0, r.output
+    assert "--workers 12 is more than the 1 core(s)" in r.stderr
+    assert json.loads(r.stdout)["backend"] == "local"
+
+
+def test_scheduler_without_workers_times_out(monkeypatch):
+    distributed = pytest.importorskip("dask.distributed")
+    from dtnmpc_cli import executor
+    monkeypatch.setattr(executor, "DASK_WORKER_WAIT_S", 1.0)
+    with distributed.LocalCluster(n_workers=0, processes=False, protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=":0") as cluster:
+        r = CliRunner().invoke(app, ["montecarlo", str(PEND), "-n", "20", "--vary", "m=5%",
+                                     "--scheduler", cluster.scheduler_address])
+    assert r.exit_code == 2, r.output
+    assert "has no workers" in r.output
+
+
+# ---- messages name where the bad input came from ----------------------------------------------
+
+def test_bad_spread_in_the_file_names_the_table_and_the_file(write_plant):
+    path = write_plant(read_plant_text(PEND) + '\n[montecarlo]\nsamples = 1000\nvary = { m = "normal:0.104:0.1" }\n')
+    r = CliRunner().invoke(app, ["montecarlo", str(path)])
+    assert r.exit_code == 2, r.output
+    out = " ".join(r.output.split())
+    assert f"{path}: montecarlo.vary.m:" in out and "samples make 'm' <= 0" in out
+    assert "--vary" not in out
+    path2 = write_plant(read_plant_text(PEND) + '\n[montecarlo]\nsamples = 10\nvary = { m = "10" }\n', "b.toml")
+    r = CliRunner().invoke(app, ["montecarlo", str(path2)])
+    assert r.exit_code == 2 and f"{path2}: montecarlo.vary.m: cannot read" in " ".join(r.output.split())
+
+
+def test_derived_parameter_gone_negative_names_the_file(write_plant):
+    text = '''name = "derived-neg"
+[parameters]
+s = -1.0
+q = "-s"
+[model]
+states = ["x"]
+input = "u"
+f = ["-q*x"]
+g = ["1"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = 2.0
+x0 = [1.0]
+reference = 0.0
+[controllers.flc]
+bessel_settling_time = 1.0
+'''
+    path = write_plant(text)
+    r = CliRunner().invoke(app, ["montecarlo", str(path), "-n", "100", "--vary", "s=-1:1"])
+    assert r.exit_code == 2, r.output
+    out = " ".join(r.output.split())
+    assert f"{path}: parameters.q:" in out and "of 100 samples make 'q' <= 0" in out
+    assert "derived" in out and "s (--vary s=-1:1)" in out
+
+
+def test_reprs_are_short(plant, text):
+    res = _run(plant, text)
+    assert len(repr(res)) < 400 and "array(" not in repr(res)
+    assert len(repr(res.results[0])) < 200
+
+
+# ---- interrupts: the real command, real signals -------------------------------------------------
+
+def _start_long_cli(write_plant):
+    import shutil
+    import subprocess
+    import sys
+    path = write_plant(BIG.format(params="m = 1.0", t_final=2000.0, samples=""), "long.toml")
+    exe = shutil.which("dtnmpc", path=str(__import__("pathlib").Path(sys.executable).parent))
+    return subprocess.Popen([exe, "montecarlo", str(path), "-n", "40", "--chunk-size", "5", "--workers", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="needs /proc")
+def test_cli_ctrl_c_twice_exits_130_and_leaves_no_workers(write_plant):
+    import os
+    import signal
+    import time
+    from test_executor import alive, wait_for_workers
+    proc = _start_long_cli(write_plant)
+    try:
+        kids = wait_for_workers(proc, timeout=90)
+        time.sleep(2.0)  # inside the chunks
+        os.killpg(proc.pid, signal.SIGINT)  # a terminal's Ctrl-C reaches the whole group
+        time.sleep(0.5)
+        os.killpg(proc.pid, signal.SIGINT)
+        t0 = time.monotonic()
+        _, err = proc.communicate(timeout=15)
+        assert time.monotonic() - t0 < 10
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert b"interrupted" in err and b"Traceback" not in err, err.decode()
+    deadline = time.monotonic() + 5
+    while any(alive(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(k) for k in kids)
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="needs /proc")
+def test_cli_workers_exit_when_the_command_is_killed(write_plant):
+    import os
+    import signal
+    import time
+    from test_executor import alive, wait_for_workers
+    proc = _start_long_cli(write_plant)
+    kids = []
+    try:
+        kids = wait_for_workers(proc, timeout=90)
+        proc.kill()
+        proc.wait(timeout=5)
+        deadline = time.monotonic() + 5
+        while any(alive(k) for k in kids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(alive(k) for k in kids)
+    finally:
+        for k in kids:
+            if alive(k):
+                os.kill(k, signal.SIGKILL)
+        proc.communicate(timeout=10)
