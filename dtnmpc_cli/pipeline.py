@@ -20,7 +20,7 @@ from .laws import CompiledLaw, design_dtnmpc, design_flc
 from .loader import load_spec
 from .metrics import Metrics, compute_metrics
 from .simulate import Trajectory, simulate
-from .stability import LocalStability, local_stability
+from .stability import LocalStability, format_modulus, local_stability
 from .symbolic import SymbolicPlant, build_plant
 
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
@@ -166,22 +166,40 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
     warnings = list(analysis.warnings)
     runs = []
     for name in names:
-        law, st = _design_and_linearise(analysis, name, dt, warnings)
+        law, st = _design_and_linearise(analysis, name, dt, warnings, integrator)
         traj = simulate(plant, law, t_final=t_final, dt=dt, integrator=integrator)
         _add_new(warnings, law.warnings)  # after the run: it may add some (quasi-static u_d)
         runs.append(RunResult(name, law, traj, compute_metrics(traj), st))
     return SimulationResult(plant, analysis, tuple(runs), tuple(warnings))
 
 
-def _design_and_linearise(analysis: Analysis, name: str, dt: float | None, warnings: list
-                          ) -> tuple[CompiledLaw, LocalStability]:
+def _design_and_linearise(analysis: Analysis, name: str, dt: float | None, warnings: list,
+                          integrator: str | None = None) -> tuple[CompiledLaw, LocalStability]:
     """Design one law and its local stability; warn when the linearised loop is not stable."""
     law = design(analysis, name, dt=dt)
-    st = local_stability(analysis.plant, law)
+    st = local_stability(analysis.plant, law, dt=dt, integrator=integrator)
     if st.stable is False:
         warnings.append(f"{name}: the closed loop linearised at the reference has an eigenvalue "
                         "with non-negative real part (" + ", ".join(_fmt_complex(e) for e in st.eigenvalues) + ")")
+    _sampled_warnings(name, st, warnings)
     return law, st
+
+
+def _sampled_warnings(name: str, st: LocalStability, warnings: list) -> None:
+    """Warn when the sampled loop is unstable, or when linearisation cannot decide either loop."""
+    s = st.sampled
+    if st.stable is None and st.eigenvalues is not None:
+        warnings.append(f"{name}: continuous-time stability at the reference is {st.note}")
+    if s is None or s.eigenvalues is None:
+        return
+    where = f"dt = {s.dt:g} s, {s.integrator}"
+    if s.stable is False:
+        warnings.append(f"{name}: the designed law is unstable as sampled ({where}): the one-step "
+                        f"map at the reference has an eigenvalue of modulus {format_modulus(s.spectral_radius)} >= 1")
+    elif s.stable is None:
+        warnings.append(f"{name}: stability as sampled ({where}) is {s.note}")
+    elif s.note:
+        warnings.append(f"{name}: stable as sampled ({where}), but {s.note}")
 
 
 def _add_new(warnings: list, more) -> None:

@@ -58,7 +58,16 @@ def _stability_json(st) -> dict:
     return {"controller": st.controller,
             "equilibrium": None if st.equilibrium is None else [_num(v) for v in st.equilibrium],
             "eigenvalues": None if st.eigenvalues is None else _complex_list(st.eigenvalues),
-            "stable": st.stable, "note": st.note}
+            "stable": st.stable, "note": st.note, "sampled": _sampled_json(st.sampled)}
+
+
+def _sampled_json(s) -> dict | None:
+    """The sampled loop's one-step map: eigenvalues as [re, im] pairs, stable true/false/null."""
+    if s is None:
+        return None
+    return {"eigenvalues": None if s.eigenvalues is None else _complex_list(s.eigenvalues),
+            "stable": s.stable, "spectral_radius": _num(s.spectral_radius), "dt": s.dt,
+            "integrator": s.integrator, "augmented": s.augmented, "note": s.note}
 
 
 def _law_json(law) -> dict:
@@ -153,8 +162,10 @@ def check_renderables(result: CheckResult) -> list:
             t.add_row(f"eigenvalues ({st.controller})", escape(st.note))
         else:
             ev = ", ".join(_fmt_c(z) for z in st.eigenvalues)
-            t.add_row(f"eigenvalues ({st.controller})", ev + ("" if st.stable else "  [red](unstable)[/]"))
-    verdict = ("[green]OK: the laws can be designed[/]" if result.failure is None
+            t.add_row(f"eigenvalues ({st.controller})", ev + ("" if st.stable else "  [red](unstable)[/]"
+                                                              if st.stable is False else "  [yellow](not decided)[/]"))
+        t.add_row(f"sampled |z| ({st.controller})", _sampled_cell(st.sampled))
+    verdict = (_stability_verdict_markup(result.stability) if result.failure is None
                else f"[red]FAILED: {escape(result.failure)}[/]")
     t.add_row("verdict", verdict)
     parts: list = [t]
@@ -196,6 +207,29 @@ def check_renderables(result: CheckResult) -> list:
     if notes:
         parts.append(Text.from_markup("\n".join(f"- {n}" for n in notes)))
     return parts
+
+
+def _sampled_cell(s, where: bool = True) -> str:
+    """max |z| of the one-step map and its verdict, for the check and simulate tables."""
+    from .stability import format_modulus
+    if s is None or s.eigenvalues is None:
+        return escape(s.note) if s is not None and where else "-"
+    head = f"max {format_modulus(s.spectral_radius)}" + (f" (dt = {s.dt:g} s, {s.integrator})" if where else "")
+    if s.stable is True:
+        return head + "  [green](stable)[/]"
+    if s.stable is False:
+        return head + "  [red](unstable)[/]"
+    return head + "  [yellow](not decided)[/]"
+
+
+def _stability_verdict_markup(stabilities) -> str:
+    from .stability import stability_verdict
+    level, text = stability_verdict(stabilities)
+    if level == "unstable":
+        return f"[red]UNSTABLE: {escape(text)}[/]"
+    if level == "undecided":
+        return f"[yellow]OK: {escape(text)}[/]"
+    return "[green]OK: the laws can be designed[/]"
 
 
 def _fmt_vec(v) -> str:
@@ -241,6 +275,8 @@ def simulate_renderables(result: SimulationResult) -> list:
     t.add_row("eigenvalues at reference", *[
         ", ".join(_fmt_c(z) for z in r.stability.eigenvalues) if r.stability.eigenvalues is not None
         else "-" for r in result.runs])
+    t.add_row("sampled |z| at reference", *[_sampled_cell(r.stability.sampled, where=False)
+                                            for r in result.runs])
     run0 = result.runs[0].trajectory if result.runs else None
     if run0 is not None:
         t.caption = (f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s, integrator {run0.integrator}; "

@@ -1,14 +1,43 @@
 """Local stability of the closed loops at the reference equilibrium.
 
-The closed loop x' = f(x) + g(x) u(x), with the law applied continuously (the
-exact Lie derivatives; the discrete ones coincide with them at rest), is
-linearised at the equilibrium where h(x*) = w by central differences, and the
-eigenvalues of its Jacobian are returned. Sampling is ignored, so this is a
-check of the design, not of the sampled loop.
+Two linearisations at the rest point x* of the loop (the equilibrium where
+h(x*) = w, nominal model):
+
+- **continuous**: the loop x' = f(x) + g(x) u(x) with the law applied
+  continuously (the exact Lie derivatives; the discrete ones coincide with
+  them at rest), linearised by central differences; stable when every
+  eigenvalue has a negative real part;
+- **sampled**: the one-step map of the loop as the simulator runs it, i.e.
+  the controller samples x_k, the input is held over [t_k, t_k + dt) (zero-order
+  hold) and the plant is advanced by the file's integrator. With the paper's
+  discrete Lie derivatives the law also reads the previous sample x_(k-1), so
+  the map acts on the augmented state (x_k, x_(k-1)):
+
+      x_(k+1) = Phi(x_k, u(x_k, x_(k-1))),      x_k -> x_k.
+
+  Its Jacobian at (x*, x*) is
+
+      [[Phi_x + Phi_u K_x, Phi_u K_p],
+       [I,                 0        ]]
+
+  with K_x, K_p the law's derivatives along the current and the previous
+  sample (Richardson-extrapolated central differences) and, for backward Euler
+  (eq. 6, the implicit equation x_(k+1) = x_k + dt F(x_(k+1), u_k) that the
+  simulator's Newton iteration solves), Phi_x = (I - dt A)^(-1),
+  Phi_u = (I - dt A)^(-1) dt B; for ``rk45`` / ``radau`` (an accurate
+  integration of the held input) the exact zero-order hold
+  [Phi_x, Phi_u] = expm([[A, B], [0, 0]] dt)[:n]. A = dF/dx and B = g(x*)
+  are exact (compiled Jacobian). Stable when every modulus is below 1.
+
+Linearisation cannot decide when an eigenvalue is on the boundary (a real
+part within ``REL_TOL`` of the largest |eigenvalue| of 0, or a modulus within
+``REL_TOL`` max |z - 1| + ``ABS_TOL_SAMPLED`` of 1): the verdict is then
+``None``, "not decided by linearisation", never "stable".
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,7 +47,51 @@ from .laws import CompiledLaw
 from .simulate import plant_kernels
 from .symbolic import SymbolicPlant
 
-__all__ = ["LocalStability", "local_stability"]
+__all__ = ["LocalStability", "SampledStability", "local_stability", "sampled_stability",
+           "classify_continuous", "classify_sampled", "stability_verdict", "format_modulus", "REL_TOL",
+           "ABS_TOL_SAMPLED"]
+
+#: Eigenvalues this close to the stability boundary, relative to the scale of the
+#: spectrum, are "not decided by linearisation" (finite differences are accurate
+#: to ~1e-9 relative; anything nearer the boundary is decided by nonlinear terms).
+REL_TOL = 1e-7
+#: Floor of the sampled band: the map's Jacobian is ~I + O(dt), its entries O(1).
+ABS_TOL_SAMPLED = 1e-9
+#: Relative step of the law's central differences (the discrete Lie derivatives
+#: are difference quotients already; a smaller step would lose digits to them).
+LAW_STEP = 1e-4
+
+UNDECIDED = "not decided by linearisation"
+
+
+@dataclass(frozen=True)
+class SampledStability:
+    """Eigenvalues of the one-step map of the sampled loop.
+
+    Attributes
+    ----------
+    eigenvalues : numpy.ndarray of complex, shape (n,) or (2 n,), or None
+        Shape (2 n,) when the law reads the previous sample (``augmented``).
+    stable : bool or None
+        All moduli < 1; None when not computed or not decided by linearisation.
+    note : str
+    dt : float
+    integrator : str
+    augmented : bool
+        The map acts on (x_k, x_(k-1)).
+    """
+
+    eigenvalues: np.ndarray | None
+    stable: bool | None
+    note: str
+    dt: float
+    integrator: str
+    augmented: bool = False
+
+    @property
+    def spectral_radius(self) -> float | None:
+        """max |z|, or None."""
+        return None if self.eigenvalues is None else float(np.max(np.abs(self.eigenvalues)))
 
 
 @dataclass(frozen=True)
@@ -30,9 +103,13 @@ class LocalStability:
     controller : str
     equilibrium : numpy.ndarray of shape (n,) or None
     eigenvalues : numpy.ndarray of complex, shape (n,), or None
+        Of the continuous loop.
     stable : bool or None
-        All real parts negative; None when not computed.
+        All real parts negative; None when not computed or not decided by
+        linearisation.
     note : str
+    sampled : SampledStability or None
+        The sampled loop (None only when built without it).
     """
 
     controller: str
@@ -40,28 +117,114 @@ class LocalStability:
     eigenvalues: np.ndarray | None
     stable: bool | None
     note: str = ""
+    sampled: SampledStability | None = None
 
 
-def local_stability(plant: SymbolicPlant, law: CompiledLaw) -> LocalStability:
-    """Linearise a closed loop at the reference equilibrium (nominal model)."""
+def classify_continuous(eig: np.ndarray) -> tuple[bool | None, str]:
+    """Stable / unstable / not decided for continuous-time eigenvalues.
+
+    Parameters
+    ----------
+    eig : numpy.ndarray of complex, shape (n,)
+
+    Returns
+    -------
+    (stable, note)
+        ``stable`` is None when a real part lies within REL_TOL max |eig| of 0.
+    """
+    scale = float(np.max(np.abs(eig))) if eig.size else 0.0
+    tol = REL_TOL * scale
+    if np.any(eig.real > tol):
+        return False, ("an eigenvalue has a non-negative real part: the closed loop is not "
+                       "locally asymptotically stable at the reference")
+    if np.any(np.abs(eig.real) <= tol):
+        return None, (f"{UNDECIDED}: an eigenvalue has a real part within {tol:.2g} of 0 "
+                      f"({REL_TOL:g} of the largest |eigenvalue|), so the nonlinear terms decide")
+    return True, ""
+
+
+def classify_sampled(eig: np.ndarray) -> tuple[bool | None, str]:
+    """Stable / unstable / not decided for the eigenvalues of a one-step map.
+
+    Parameters
+    ----------
+    eig : numpy.ndarray of complex, shape (N,)
+
+    Returns
+    -------
+    (stable, note)
+        ``stable`` is None when a modulus lies within
+        REL_TOL max |eig - 1| + ABS_TOL_SAMPLED of 1.
+    """
+    mod = np.abs(eig)
+    scale = float(np.max(np.abs(eig - 1.0))) if eig.size else 0.0
+    tol = REL_TOL * scale + ABS_TOL_SAMPLED
+    if np.any(mod > 1.0 + tol):
+        return False, (f"an eigenvalue of the one-step map has modulus {format_modulus(float(np.max(mod)))} >= 1: "
+                       "the sampled loop is not locally asymptotically stable at the reference")
+    if np.any(mod >= 1.0 - tol):
+        return None, (f"{UNDECIDED}: an eigenvalue of the one-step map has modulus within "
+                      f"{tol:.2g} of 1, so the nonlinear terms decide")
+    return True, ""
+
+
+def _sorted(eig: np.ndarray) -> np.ndarray:
+    return eig[np.lexsort((eig.imag, eig.real))]
+
+
+def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None = None,
+                    integrator: str | None = None) -> LocalStability:
+    """Linearise a closed loop at the reference equilibrium (nominal model), continuous and sampled.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    law : CompiledLaw
+    dt : float, optional
+        Sampling time of the sampled loop (default: the plant file's).
+    integrator : {"backward-euler", "rk45", "radau"}, optional
+        Default: the plant file's.
+
+    Returns
+    -------
+    LocalStability
+    """
+    sim = plant.spec.simulation
+    dt = float(sim.dt if dt is None else dt)
+    integrator = integrator or sim.integrator
+
+    def none(note):
+        return LocalStability(law.name, None, None, None, note,
+                              SampledStability(None, None, note, dt, integrator))
+
     if not plant.reference_is_constant:
-        return LocalStability(law.name, None, None, None,
-                              "not computed: the reference varies in time")
+        return none("not computed: the reference varies in time")
     w = float(plant.reference.subs(plant.nominal_substitutions()))
     eq = find_equilibrium(plant, w)
     if eq is None:
-        return LocalStability(law.name, None, None, None,
-                              f"not computed: no equilibrium with h(x) = {w:g} was found")
+        return none(f"not computed: no equilibrium with h(x) = {w:g} was found")
     xs, _ = eq
     kern = plant_kernels(plant, "math")
     fn = law.function("math")
     p = [float(v) for v in plant.parameter_values]
-    t = float(plant.spec.simulation.t_final)
+    t = float(sim.t_final)
 
     def closed(x):
         u = fn(t, *x, *x, law.u_d)[0]
         return np.array(kern.rhs(*x, u, *p), dtype=float)
 
+    notes = []
+    try:
+        rest = _rest_point(closed, xs)
+    except (ValueError, ZeroDivisionError, OverflowError) as exc:
+        return none(f"not computed: {exc}")
+    if rest is None:
+        return none("not computed: the loop does not rest at the reference equilibrium "
+                    f"x* = {_fmt(xs)} (u_d is not its equilibrium input) and no rest point was found near it")
+    if rest is not xs:
+        notes.append(f"the loop rests at x = {_fmt(rest)}, not at the reference equilibrium "
+                     f"x* = {_fmt(xs)} (u_d is not the equilibrium input); linearised there")
+        xs = rest
     n = plant.n
     J = np.empty((n, n))
     try:
@@ -71,12 +234,223 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw) -> LocalStability:
             e[j] = h
             J[:, j] = (closed(xs + e) - closed(xs - e)) / (2 * h)
     except (ValueError, ZeroDivisionError, OverflowError) as exc:
-        return LocalStability(law.name, xs, None, None, f"not computed: {exc}")
+        return LocalStability(law.name, xs, None, None, f"not computed: {exc}",
+                              SampledStability(None, None, f"not computed: {exc}", dt, integrator))
+    sampled = sampled_stability(plant, law, xs, dt=dt, integrator=integrator)
     if not np.all(np.isfinite(J)):
-        return LocalStability(law.name, xs, None, None, "not computed: the Jacobian is not finite")
-    eig = np.linalg.eigvals(J)
-    eig = eig[np.lexsort((eig.imag, eig.real))]
-    stable = bool(np.all(eig.real < 0))
-    note = "" if stable else ("an eigenvalue has a non-negative real part: the closed loop is not "
-                              "locally asymptotically stable at the reference")
-    return LocalStability(law.name, xs, eig, stable, note)
+        return LocalStability(law.name, xs, None, None, "not computed: the Jacobian is not finite", sampled)
+    eig = _sorted(np.linalg.eigvals(J))
+    stable, note = classify_continuous(eig)
+    sat = _saturation_note(plant, float(fn(t, *xs, *xs, law.u_d)[0]))
+    note = "; ".join(s for s in (note, *notes, sat) if s)
+    return LocalStability(law.name, xs, eig, stable, note, sampled)
+
+
+def _rest_point(closed, xs: np.ndarray) -> np.ndarray | None:
+    """xs itself when the loop rests there; else the loop's rest point nearest it, or None."""
+    r = closed(xs)
+    if np.all(np.isfinite(r)) and np.max(np.abs(r)) <= 1e-7 * (1.0 + float(np.max(np.abs(xs)))):
+        return xs
+    from scipy import optimize
+
+    def residual(x):
+        try:
+            v = closed(x)
+        except (ValueError, ZeroDivisionError, OverflowError):
+            return np.full(len(xs), 1e10)
+        return np.where(np.isfinite(v), v, 1e10)
+
+    with np.errstate(all="ignore"):
+        sol = optimize.root(residual, xs, method="hybr", tol=1e-13)
+    if np.all(np.isfinite(sol.x)) and np.max(np.abs(residual(sol.x))) <= 1e-9 * (1 + np.max(np.abs(sol.x))):
+        return sol.x
+    return None
+
+
+def _input_limits(plant: SymbolicPlant) -> tuple[float, float]:
+    return (-math.inf if plant.u_min is None else float(plant.u_min),
+            math.inf if plant.u_max is None else float(plant.u_max))
+
+
+def _saturation_note(plant: SymbolicPlant, u_star: float) -> str:
+    lo, hi = _input_limits(plant)
+    tol = 1e-9 * (1.0 + abs(u_star))
+    if u_star < lo - tol or u_star > hi + tol:
+        return (f"the input limits are active at the equilibrium: it needs u* = {u_star:.6g}, outside "
+                f"[{lo:g}, {hi:g}], so the saturated loop cannot rest at the reference")
+    if abs(u_star - lo) <= tol or abs(u_star - hi) <= tol:
+        return (f"the input sits on its limit at the equilibrium (u* = {u_star:.6g}): saturation is "
+                "not differentiable there")
+    return ""
+
+
+def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: float,
+                      integrator: str) -> SampledStability:
+    """Eigenvalues of the sampled loop's one-step map at a rest point x_star.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    law : CompiledLaw
+    x_star : array of shape (n,)
+        A rest point of the loop (nominal model).
+    dt : float
+    integrator : {"backward-euler", "rk45", "radau"}
+
+    Returns
+    -------
+    SampledStability
+    """
+    n = plant.n
+    xs = np.asarray(x_star, dtype=float)
+    kern = plant_kernels(plant, "math")
+    fn = law.function("math")
+    p = [float(v) for v in plant.parameter_values]
+    t = float(plant.spec.simulation.t_final)
+    prev = set(law.args[1 + n:1 + 2 * n])
+    augmented = bool(sp_free(law.expressions[0]) & prev)
+
+    def fail(note):
+        return SampledStability(None, None, f"not computed: {note}", dt, integrator, augmented)
+
+    try:
+        u_star = float(fn(t, *xs, *xs, law.u_d)[0])
+        sat = _saturation_note(plant, u_star)
+        if sat.startswith("the input limits are active"):
+            return fail(sat)
+        out = kern.rhs_jac(*xs, u_star, *p)
+        A = np.array(out[n:], dtype=float).reshape(n, n)
+        du = 1.0 + abs(u_star)  # F is affine in u: the difference is g(x*) to round-off
+        B = (np.array(kern.rhs(*xs, u_star + du, *p), dtype=float)
+             - np.array(kern.rhs(*xs, u_star - du, *p), dtype=float)) / (2 * du)
+        K_x, K_p = _law_jacobian(fn, t, xs, law.u_d, augmented)
+    except (ValueError, ZeroDivisionError, OverflowError) as exc:
+        return fail(str(exc))
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(K_x))
+            and np.all(np.isfinite(K_p))):
+        return fail("the Jacobian is not finite")
+    if integrator == "backward-euler":
+        M = np.eye(n) - dt * A
+        if np.linalg.cond(M) > 1e14:
+            return fail("I - dt dF/dx is singular at the equilibrium (the backward-Euler step is not defined)")
+        phi_x = np.linalg.solve(M, np.eye(n))
+        phi_u = np.linalg.solve(M, dt * B)
+    else:
+        phi_x, phi_u = _zero_order_hold(A, B, dt)
+    Jd = _one_step_jacobian(phi_x, phi_u, K_x, K_p, augmented)
+    if not np.all(np.isfinite(Jd)):
+        return fail("the Jacobian is not finite")
+    eig = _sorted(np.linalg.eigvals(Jd))
+    stable, note = classify_sampled(eig)
+    if integrator == "backward-euler":
+        # backward Euler damps (|1/(1 - j w dt)| < 1): say when the exact hold disagrees
+        exact = np.linalg.eigvals(_one_step_jacobian(*_zero_order_hold(A, B, dt), K_x, K_p, augmented))
+        exact_stable, _ = classify_sampled(exact) if np.all(np.isfinite(exact)) else (None, "")
+        if exact_stable is not stable and not (stable is False):
+            word = "unstable" if exact_stable is False else UNDECIDED
+            note = "; ".join(s for s in (note, (
+                f"with an exact zero-order hold of the plant (rk45/radau) the map is {word} "
+                f"(max |z| = {format_modulus(float(np.max(np.abs(exact))))}): backward Euler's numerical damping "
+                "decides the simulated verdict")) if s)
+    if sat:
+        stable = None
+        note = "; ".join(s for s in (f"{UNDECIDED}: {sat}", note) if s)
+    return SampledStability(eig, stable, note, dt, integrator, augmented)
+
+
+def _zero_order_hold(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact ZOH of x' = A x + B u over dt: expm([[A, B], [0, 0]] dt) = [[Phi, Gamma], [0, 1]]."""
+    from scipy.linalg import expm
+    n = len(B)
+    Z = np.zeros((n + 1, n + 1))
+    Z[:n, :n] = A * dt
+    Z[:n, n] = B * dt
+    E = expm(Z)
+    return E[:n, :n], E[:n, n]
+
+
+def _one_step_jacobian(phi_x, phi_u, K_x, K_p, augmented: bool) -> np.ndarray:
+    """[[Phi_x + Phi_u K_x, Phi_u K_p], [I, 0]] (or its top-left block when not augmented)."""
+    n = len(phi_u)
+    top_x = phi_x + np.outer(phi_u, K_x)
+    if not augmented:
+        return top_x
+    Jd = np.zeros((2 * n, 2 * n))
+    Jd[:n, :n] = top_x
+    Jd[:n, n:] = np.outer(phi_u, K_p)
+    Jd[n:, :n] = np.eye(n)
+    return Jd
+
+
+def sp_free(expr) -> set:
+    """Free symbols of a sympy expression (empty for plain numbers)."""
+    return set(getattr(expr, "free_symbols", ()))
+
+
+def _law_jacobian(fn, t: float, xs: np.ndarray, u_d: float, augmented: bool
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """du/dx_k and du/dx_(k-1) at (x*, x*), Richardson-extrapolated central differences.
+
+    The extrapolation (4 D(h/2) - D(h)) / 3 cancels the h^2 error term, so a
+    cubic such as -x^3 gives an exactly zero slope at 0.
+    """
+    n = len(xs)
+
+    def u(x, xp):
+        return float(fn(t, *x, *xp, u_d)[0])
+
+    def slope(j, which):
+        def d(h):
+            e = np.zeros(n)
+            e[j] = h
+            if which == 0:
+                return (u(xs + e, xs) - u(xs - e, xs)) / (2 * h)
+            return (u(xs, xs + e) - u(xs, xs - e)) / (2 * h)
+        h = LAW_STEP * (1.0 + abs(xs[j]))
+        return (4.0 * d(h / 2) - d(h)) / 3.0
+
+    K_x = np.array([slope(j, 0) for j in range(n)])
+    K_p = np.array([slope(j, 1) for j in range(n)]) if augmented else np.zeros(n)
+    return K_x, K_p
+
+
+def stability_verdict(stabilities) -> tuple[str, str]:
+    """One line on the designed laws' local stability, worst first.
+
+    Parameters
+    ----------
+    stabilities : sequence of LocalStability
+
+    Returns
+    -------
+    (level, text)
+        level is "unstable", "undecided" or "ok".
+    """
+    unstable, undecided = [], []
+    for st in stabilities:
+        s = st.sampled
+        if s is not None and s.stable is False:
+            unstable.append(f"{st.controller} is unstable as sampled (dt = {s.dt:g} s, {s.integrator}; "
+                            f"max |z| = {format_modulus(s.spectral_radius)})")
+        elif st.stable is False:
+            unstable.append(f"{st.controller} is unstable in continuous time (linearised at the reference)")
+        elif (s is not None and s.stable is None and s.eigenvalues is not None) or (
+                st.stable is None and st.eigenvalues is not None):
+            undecided.append(st.controller)
+    if unstable:
+        return "unstable", "the designed law " + "; ".join(unstable)
+    if undecided:
+        return "undecided", ("the laws can be designed; local stability of " + ", ".join(undecided)
+                             + f" {UNDECIDED}")
+    return "ok", "the laws can be designed"
+
+
+def format_modulus(m: float) -> str:
+    """|z| with the digits that matter near 1 ("1 + 4e-08" rather than "1")."""
+    if m != 1.0 and abs(m - 1.0) < 1e-5:
+        return f"1 {'+' if m > 1 else '-'} {abs(m - 1.0):.2g}"
+    return f"{m:.6g}"
+
+
+def _fmt(x) -> str:
+    return "[" + ", ".join(f"{float(v):.6g}" for v in x) + "]"
