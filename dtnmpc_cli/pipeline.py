@@ -68,6 +68,7 @@ class CheckResult:
     laws: dict
     stability: tuple[LocalStability, ...]
     warnings: tuple[str, ...]
+    notes: tuple[str, ...] = ()
 
     @property
     def failure(self) -> str | None:
@@ -96,7 +97,17 @@ def check_plant(source: str | os.PathLike | SymbolicPlant) -> CheckResult:
             laws[name] = law
             stab.append(st)
             _add_new(warnings, law.warnings)
-    return CheckResult(plant, analysis, laws, tuple(stab), tuple(warnings))
+    notes = (kh_cancels_note(plant),) if "dtnmpc" in laws else ()
+    return CheckResult(plant, analysis, laws, tuple(stab), tuple(warnings), notes)
+
+
+def kh_cancels_note(plant: SymbolicPlant) -> str:
+    """Why k_h has no effect on law (20) for a scalar input (both weights carry it)."""
+    kh = plant.spec.controllers.dtnmpc.kh
+    return ("DT-NMPC: k_h cancels from law (20): T_hat = k_h dt T_y T_y^T and R = k_h R_bar both carry "
+            "it, so u = u_d - dt T_y[rho] A (T_y . (M + H u_d)) / (dt T_y[rho]^2 A^2 + lambda R_bar) "
+            f"with A = L_g L_f^(rho-1) h; changing kh (here {kh}) changes nothing: tune Ty, lambda "
+            "or Rbar instead")
 
 
 @dataclass(frozen=True, eq=False)

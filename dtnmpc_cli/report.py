@@ -105,7 +105,7 @@ def check_json(result: CheckResult) -> dict:
         "stability": [_stability_json(s) for s in result.stability],
         "status": "ok" if result.failure is None else "failed",
         "failure": result.failure,
-        "notes": list(a.notes),
+        "notes": list(a.notes) + list(result.notes),
         "warnings": list(result.warnings),
     }
 
@@ -203,7 +203,8 @@ def check_renderables(result: CheckResult) -> list:
             d.append(f"  gains k_0..k_(rho-1) = {_fmt_vec(det['gains'])}\n")
             d.append("  poles = " + ", ".join(_fmt_c(complex(*z)) for z in det["poles"]) + "\n")
     parts.append(Panel(d, title="derivations", title_align="left"))
-    notes = [escape(n) for n in a.notes] + [f"[yellow]warning:[/] {escape(w)}" for w in result.warnings]
+    notes = [escape(n) for n in (*a.notes, *result.notes)] + [f"[yellow]warning:[/] {escape(w)}"
+                                                              for w in result.warnings]
     if notes:
         parts.append(Text.from_markup("\n".join(f"- {n}" for n in notes)))
     return parts

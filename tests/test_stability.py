@@ -41,3 +41,432 @@ def test_time_varying_reference_is_not_linearised(tmp_path):
     p = load_plant(path)
     st = local_stability(p, design_flc(analyse(p)))
     assert st.eigenvalues is None and "varies" in st.note
+
+
+# ---------------------------------------------------------------------------
+# Sampled-data stability: the one-step map of the loop as the simulator runs it
+# ---------------------------------------------------------------------------
+
+import json  # noqa: E402
+
+import pytest  # noqa: E402
+from scipy import signal  # noqa: E402
+from typer.testing import CliRunner  # noqa: E402
+
+from conftest import SHIPPED  # noqa: E402
+from dtnmpc_cli import simulate as simulate_module  # noqa: E402
+from dtnmpc_cli.cli import app  # noqa: E402
+from dtnmpc_cli.pipeline import check_plant, simulate_plant  # noqa: E402
+from dtnmpc_cli.simulate import simulate  # noqa: E402
+from dtnmpc_cli.stability import ABS_TOL_SAMPLED, REL_TOL, classify_sampled, stability_verdict  # noqa: E402
+
+INTEGRATORS = ("backward-euler", "rk45", "radau")
+
+# x' = u, y = x: every law is u = -k (x - w), so the sampled map is z = 1 - k dt for
+# backward Euler and for the exact hold alike (F does not depend on x).
+INTEGRATOR_PLANT = '''
+name = "integrator"
+[parameters]
+k = {k}
+[model]
+states = ["x"]
+input = "u"
+f = ["0"]
+g = ["1"]
+h = "x"
+[simulation]
+dt = {dt}
+t_final = 1.0
+x0 = [1.0]
+reference = 0.5
+integrator = "{integrator}"
+[controllers.dtnmpc]
+Ty = {ty}
+lambda = {lam}
+kh = 7
+Rbar = 0.1
+[controllers.flc]
+gains = ["k"]
+'''
+
+# Magnetic levitation: x' = [vz, g - (k/m) i^2/z^2, -(R/L) i], g = [0, 0, 1/L], h = z.
+# The DT-NMPC loop at dt = 0.01 s is stable in continuous time (eigenvalues in the left
+# half-plane) but its one-step map has |z| = 1.008: the run ends "ok" in a limit cycle
+# (ball about 5 mm off at t_final, over 200 % overshoot).
+MAGLEV = '''
+name = "maglev"
+[parameters]
+grav = 9.81
+m = 0.02
+k = 2e-5
+R = 10.0
+L = 0.5
+[model]
+states = ["z", "vz", "i"]
+input = "u"
+f = ["vz", "grav - (k/m)*i**2/z**2", "-(R/L)*i"]
+g = ["0", "0", "1/L"]
+h = "z"
+units = { z = "m", vz = "m/s", i = "A", u = "V" }
+[simulation]
+dt = 0.01
+t_final = 3.0
+x0 = [0.024, 0.0, 2.3770906587675618]   # at rest: i = z sqrt(g m / k)
+reference = 0.02
+[controllers.dtnmpc]
+Ty = 0.1
+lambda = 1.8e-7
+kh = 10
+Rbar = 0.1
+lie = "discrete"
+'''
+
+# Zero dynamics x2' = -x2^3 (relative degree 1, h = x1): the linearisation has an
+# eigenvalue exactly 0 (continuous) and exactly 1 (sampled): the cubic decides.
+CUBIC_ZERO_DYNAMICS = '''
+name = "cubic-zero-dynamics"
+[model]
+states = ["x1", "x2"]
+input = "u"
+f = ["x2", "x2 - x2**3"]
+g = ["1", "1"]
+h = "x1"
+[simulation]
+dt = 0.01
+t_final = 2.0
+x0 = [1.0, 0.0]
+reference = 0.0
+integrator = "{integrator}"
+[controllers.dtnmpc]
+Ty = 0.3
+lambda = 0.01
+kh = 5
+Rbar = 0.1
+[controllers.flc]
+gains = [2.0]
+'''
+
+
+def _plant(tmp_path, text, name="p.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return load_plant(path)
+
+
+def _match(a, b):
+    """Pair the eigenvalues of b with those of a (nearest first); return b reordered."""
+    b = list(b)
+    out = []
+    for z in a:
+        i = int(np.argmin([abs(z - w) for w in b]))
+        out.append(b.pop(i))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+@pytest.mark.parametrize("k, dt", [(5.0, 0.1), (25.0, 0.1), (1.0, 0.01)])
+def test_integrator_flc_sampled_eigenvalue_is_one_minus_k_dt(tmp_path, integrator, k, dt):
+    p = _plant(tmp_path, INTEGRATOR_PLANT.format(k=k, dt=dt, integrator=integrator, ty=0.5, lam=0.01))
+    st = local_stability(p, design_flc(analyse(p)))
+    assert_allclose(st.eigenvalues, [-k], rtol=1e-8)
+    assert st.stable is True  # continuous time: always stable
+    assert_allclose(st.sampled.eigenvalues, [1.0 - k * dt], rtol=1e-9, atol=1e-12)
+    assert st.sampled.stable is (abs(1.0 - k * dt) < 1.0)
+    assert st.sampled.dt == dt and st.sampled.integrator == integrator
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+def test_integrator_dtnmpc_sampled_eigenvalue_closed_form(tmp_path, integrator):
+    # rho = 1: u = -k (x - w) with k = dt Ty / (dt Ty^2 + lambda Rbar) (kh cancels)
+    dt, ty, lam = 0.05, 0.02, 1e-5
+    p = _plant(tmp_path, INTEGRATOR_PLANT.format(k=1.0, dt=dt, integrator=integrator, ty=ty, lam=lam))
+    st = local_stability(p, design_dtnmpc(analyse(p)))
+    k = dt * ty / (dt * ty ** 2 + lam * 0.1)
+    assert k * dt > 2  # continuous-stable, sampled-unstable
+    assert st.stable is True
+    assert_allclose(st.sampled.eigenvalues, [1.0 - k * dt], rtol=1e-9)
+    assert st.sampled.stable is False
+
+
+def test_integrator_at_k_dt_two_is_not_decided(tmp_path):
+    p = _plant(tmp_path, INTEGRATOR_PLANT.format(k=20.0, dt=0.1, integrator="backward-euler", ty=0.5, lam=0.01))
+    st = local_stability(p, design_flc(analyse(p)))
+    assert_allclose(st.sampled.eigenvalues, [-1.0], atol=1e-12)
+    assert st.sampled.stable is None
+    assert "not decided by linearisation" in st.sampled.note
+
+
+SECOND_ORDER = '''
+name = "second-order"
+[parameters]
+a = 3.0
+b = 0.4
+c = 2.0
+[model]
+states = ["x1", "x2"]
+input = "u"
+f = ["x2", "-a*x1 - b*x2"]
+g = ["0", "c"]
+h = "x1"
+[simulation]
+dt = {dt}
+t_final = 2.0
+x0 = [1.0, 0.0]
+reference = 0.3
+integrator = "{integrator}"
+[controllers.flc]
+gains = [{k0}, {k1}]
+'''
+
+
+@pytest.mark.parametrize("integrator", ["rk45", "radau"])
+@pytest.mark.parametrize("dt, k0, k1", [(0.01, 9.0, 6.0), (0.1, 40.0, 12.0), (0.2, 40.0, 12.0)])
+def test_second_order_zoh_matches_cont2discrete(tmp_path, integrator, dt, k0, k1):
+    # FLC: u = (-k0 (x1 - w) - k1 x2 + a x1 + b x2) / c, i.e. u = K x + const
+    p = _plant(tmp_path, SECOND_ORDER.format(dt=dt, integrator=integrator, k0=k0, k1=k1))
+    st = local_stability(p, design_flc(analyse(p)))
+    a, b, c = 3.0, 0.4, 2.0
+    A = np.array([[0.0, 1.0], [-a, -b]])
+    B = np.array([[0.0], [c]])
+    Ad, Bd, *_ = signal.cont2discrete((A, B, np.eye(2), np.zeros((2, 1))), dt, method="zoh")
+    K = np.array([[(a - k0) / c, (b - k1) / c]])
+    ref = np.linalg.eigvals(Ad + Bd @ K)
+    assert_allclose(_match(ref, st.sampled.eigenvalues), ref, rtol=1e-8, atol=1e-10)
+    assert st.sampled.stable is bool(np.max(np.abs(ref)) < 1)
+
+
+def _step_map_jacobian_by_simulator(plant, law, xs, dt, h=1e-5):
+    """Reference: central differences of the simulator's own step (its Newton iteration and
+    the compiled law) on the augmented state (x_k, x_(k-1))."""
+    n = plant.n
+    kern = simulate_module.plant_kernels(plant, "math")
+    fn = law.function("math")
+    p = [float(v) for v in plant.parameter_values]
+
+    def step(y):
+        x, xp = list(y[:n]), list(y[n:])
+        u = fn(0.0, *x, *xp, law.u_d)[0]
+        z, err = simulate_module._backward_euler(kern, x, xp, u, None, p, dt, n)
+        assert err is None
+        return np.concatenate([z, x])
+
+    y0 = np.concatenate([xs, xs])
+    J = np.empty((2 * n, 2 * n))
+    for j in range(2 * n):
+        e = np.zeros(2 * n)
+        e[j] = h * (1 + abs(y0[j]))
+        J[:, j] = (step(y0 + e) - step(y0 - e)) / (2 * e[j])
+    return J
+
+
+def test_maglev_continuous_stable_but_unstable_as_sampled(tmp_path):
+    p = _plant(tmp_path, MAGLEV)
+    law = design_dtnmpc(analyse(p))
+    st = local_stability(p, law)
+    assert st.stable is True and np.all(st.eigenvalues.real < 0)
+    s = st.sampled
+    assert s.augmented and len(s.eigenvalues) == 6  # the discrete Lie derivatives read x_(k-1)
+    assert s.stable is False
+    assert s.spectral_radius == pytest.approx(1.008, abs=0.001)
+    # independent reference 1: finite differences through the simulator's Newton step
+    J = _step_map_jacobian_by_simulator(p, law, st.equilibrium, 0.01)
+    ref = np.linalg.eigvals(J)
+    assert_allclose(np.sort(np.abs(ref)), np.sort(np.abs(s.eigenvalues)), atol=2e-5)
+    # independent reference 2: the real run from a small offset grows like max|z|^k
+    x0 = st.equilibrium + np.array([1e-7, 0.0, 0.0])
+    tr = simulate(p, law, x0=x0, t_final=8.0)
+    dev = np.abs(tr.y - 0.02)
+    env = lambda k0: dev[k0:k0 + 200].max()  # noqa: E731 (over several periods of the mode)
+    rate = (env(600) / env(200)) ** (1 / 400)
+    assert rate == pytest.approx(s.spectral_radius, abs=5e-4)
+
+
+def test_maglev_run_ends_ok_yet_check_says_unstable(tmp_path):
+    path = tmp_path / "maglev.toml"
+    path.write_text(MAGLEV)
+    res = simulate_plant(path)
+    run = res.runs[0]
+    # the failure the sampled check exists for: status ok, but a limit cycle, not a rest
+    assert run.status == "ok" and run.metrics.settling_time_s is None
+    assert run.metrics.overshoot_pct > 100 and abs(run.metrics.steady_state_error) > 1e-3
+    assert any("unstable as sampled" in w for w in res.warnings)
+    runner = CliRunner()
+    out = runner.invoke(app, ["check", str(path)])
+    assert out.exit_code == 0
+    assert "UNSTABLE" in out.output and "OK: the laws can be designed" not in out.output
+    doc = json.loads(runner.invoke(app, ["check", str(path), "--json"]).stdout)
+    sampled = doc["stability"][0]["sampled"]
+    assert sampled["stable"] is False and len(sampled["eigenvalues"]) == 6
+    assert max(np.hypot(*z) for z in sampled["eigenvalues"]) == pytest.approx(1.008, abs=0.001)
+    assert doc["stability"][0]["stable"] is True  # the continuous verdict, unchanged
+    assert any("unstable as sampled" in w for w in doc["warnings"])
+    sim = json.loads(runner.invoke(app, ["simulate", str(path), "--json"]).stdout)
+    assert sim["results"][0]["stability"]["sampled"]["stable"] is False
+
+
+@pytest.mark.parametrize("integrator", ["backward-euler", "rk45"])
+@pytest.mark.parametrize("plant_name, controller", [("pendulum.toml", "flc"), ("flexible_joint.toml", "flc"),
+                                                    ("pendulum.toml", "dtnmpc")])
+def test_sampled_eigenvalues_converge_to_exp_lambda_dt(plant_name, controller, integrator):
+    p = load_plant(PLANTS_DIR / plant_name)
+    a = analyse(p)
+    errors = []
+    for dt in (0.01, 0.005, 0.0025):
+        law = design_flc(a) if controller == "flc" else design_dtnmpc(a, dt=dt)
+        st = local_stability(p, law, dt=dt, integrator=integrator)
+        ref = np.exp(st.eigenvalues * dt)  # the continuous loop of the law designed at this dt
+        assert st.sampled.augmented is False
+        errors.append(np.max(np.abs(_match(ref, st.sampled.eigenvalues) - ref)))
+    # the sampling error is O(dt^2) per step: halving dt quarters it (for DT-NMPC faster
+    # still, since its gain shrinks with dt through T_hat = k_h dt T_y T_y^T)
+    assert errors[2] < errors[1] < errors[0] < 0.01
+    ratios = [errors[0] / errors[1], errors[1] / errors[2]]
+    if controller == "flc":
+        assert_allclose(ratios, [4.0, 4.0], rtol=0.1)
+    else:
+        assert min(ratios) > 3.6
+
+
+@pytest.mark.parametrize("integrator", INTEGRATORS)
+@pytest.mark.parametrize("controller", ["flc", "dtnmpc"])
+def test_boundary_eigenvalue_is_not_decided(tmp_path, integrator, controller):
+    p = _plant(tmp_path, CUBIC_ZERO_DYNAMICS.format(integrator=integrator))
+    a = analyse(p)
+    st = local_stability(p, design_flc(a) if controller == "flc" else design_dtnmpc(a))
+    assert np.min(np.abs(st.eigenvalues)) < 1e-9  # the zero-dynamics eigenvalue, ~0 (or -1e-12)
+    assert st.stable is None and "not decided by linearisation" in st.note
+    assert np.min(np.abs(np.abs(st.sampled.eigenvalues) - 1)) < 1e-9
+    assert st.sampled.stable is None and "not decided by linearisation" in st.sampled.note
+    level, text = stability_verdict([st])
+    assert level == "undecided" and "not decided by linearisation" in text
+
+
+def test_check_reports_not_decided(tmp_path):
+    path = tmp_path / "cubic.toml"
+    path.write_text(CUBIC_ZERO_DYNAMICS.format(integrator="backward-euler"))
+    runner = CliRunner()
+    out = runner.invoke(app, ["check", str(path)])
+    assert out.exit_code == 0 and "not decided" in out.output
+    doc = json.loads(runner.invoke(app, ["check", str(path), "--json"]).stdout)
+    for st in doc["stability"]:
+        assert st["stable"] is None and st["sampled"]["stable"] is None
+
+
+def test_sampled_tolerance_scales_with_the_spectrum():
+    # decided just outside the band, undecided inside it
+    tol = REL_TOL * 1.0 + ABS_TOL_SAMPLED
+    assert classify_sampled(np.array([0.0, 1.0 + 3 * tol]))[0] is False
+    assert classify_sampled(np.array([0.0, 1.0 - 3 * tol]))[0] is True
+    assert classify_sampled(np.array([0.0, 1.0 + tol / 3]))[0] is None
+    assert classify_sampled(np.array([0.0, 1.0 - tol / 3]))[0] is None
+
+
+# plant file -> {controller: (continuous stable, sampled stable)} with the file's dt and integrator
+SHIPPED_SAMPLED = {
+    "pendulum.toml": {"dtnmpc": (True, True), "flc": (True, True)},
+    "flexible_joint.toml": {"dtnmpc": (False, False), "flc": (True, True)},
+    "cart_pendulum.toml": {"dtnmpc": (True, True), "flc": (True, True)},
+    "two_tank.toml": {"dtnmpc": (True, True), "flc": (True, True)},
+    # the FLC leaves TORA's undamped internal oscillator (eigenvalues +-1j): not decided in
+    # continuous time; backward Euler damps it (|z| = 1/sqrt(1 + dt^2)), which the note says
+    "tora.toml": {"dtnmpc": (True, True), "flc": (None, True)},
+    "ball_beam.toml": {},  # relative degree not defined at x0: no law
+}
+
+
+def test_every_shipped_plant_has_a_sampled_verdict():
+    assert sorted(SHIPPED_SAMPLED) == SHIPPED
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_plants_sampled_verdicts(name):
+    res = check_plant(PLANTS_DIR / name)
+    got = {st.controller: (st.stable, st.sampled.stable) for st in res.stability}
+    assert got == SHIPPED_SAMPLED[name]
+    for st in res.stability:
+        assert st.sampled.dt == res.plant.spec.simulation.dt
+        assert st.sampled.integrator == res.plant.spec.simulation.integrator
+        assert st.sampled.eigenvalues is not None
+    if name == "tora.toml":
+        flc = next(st for st in res.stability if st.controller == "flc")
+        assert "exact zero-order hold" in flc.sampled.note
+
+
+def test_flexible_joint_dtnmpc_sampled_modulus():
+    st = next(s for s in check_plant(PLANTS_DIR / "flexible_joint.toml").stability if s.controller == "dtnmpc")
+    # continuous +0.6287 -> backward Euler 1 / (1 - 0.6287 dt)
+    assert st.sampled.spectral_radius == pytest.approx(1.0 / (1.0 - 0.6287 * 0.01), abs=1e-4)
+
+
+def test_saturation_active_at_the_equilibrium_is_said(tmp_path):
+    from conftest import GOOD
+    # x1 = 1 needs u* = k x1 / c = 2; the limit 1 cannot hold it there
+    text = GOOD.replace("reference = 0.0", "reference = 1.0\nu_min = -1.0\nu_max = 1.0")
+    p = _plant(tmp_path, text)
+    st = local_stability(p, design_flc(analyse(p)))
+    assert st.sampled.stable is None and st.sampled.eigenvalues is None
+    assert "input limits are active at the equilibrium" in st.sampled.note
+    assert "input limits are active" in st.note
+
+
+def test_rest_point_away_from_the_reference_is_used_and_said(tmp_path):
+    from conftest import GOOD
+    text = GOOD.replace("reference = 0.0", "reference = 1.0").replace("Rbar = 0.1", "Rbar = 0.1\noffset_free = false")
+    p = _plant(tmp_path, text)
+    law = design_dtnmpc(analyse(p))
+    assert law.u_d == 0.0
+    st = local_stability(p, law)
+    assert "rests at" in st.note
+    # it is a rest point of the loop (law and plant, nominal model)
+    u = law.evaluate(0.0, st.equilibrium)[0]
+    kern = simulate_module.plant_kernels(p, "math")
+    assert_allclose(kern.rhs(*st.equilibrium, u, *p.parameter_values), [0.0, 0.0], atol=1e-9)
+    assert abs(st.equilibrium[0] - 1.0) > 1e-3
+
+
+def test_time_varying_reference_sampled_not_computed(tmp_path):
+    from conftest import GOOD
+    p = _plant(tmp_path, GOOD.replace("reference = 0.0", 'reference = "0.5*sin(t)"'))
+    st = local_stability(p, design_dtnmpc(analyse(p)))
+    assert st.sampled.eigenvalues is None and st.sampled.stable is None
+    assert "varies" in st.sampled.note
+
+
+def test_simulate_override_of_dt_and_integrator_reaches_the_sampled_map():
+    res = simulate_plant(PLANTS_DIR / "pendulum.toml", "flc", t_final=1.0, dt=0.02, integrator="rk45")
+    s = res.runs[0].stability.sampled
+    assert s.dt == 0.02 and s.integrator == "rk45"
+    assert_allclose(_match(np.exp(res.runs[0].stability.eigenvalues * 0.02), s.eigenvalues),
+                    np.exp(res.runs[0].stability.eigenvalues * 0.02), atol=1e-3)
+
+
+# ---------------------------------------------------------------------------
+# k_h cancels from law (20)
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["pendulum.toml", "flexible_joint.toml", "cart_pendulum.toml"])
+def test_kh_cancels_from_the_dtnmpc_law(tmp_path, name):
+    text = (PLANTS_DIR / name).read_text()
+    import re
+    laws = []
+    for kh in (1, 37):
+        p = _plant(tmp_path, re.sub(r"(?m)^kh = \d+", f"kh = {kh}", text), f"kh{kh}.toml")
+        assert p.spec.controllers.dtnmpc.kh == kh
+        laws.append(design_dtnmpc(analyse(p)))
+    rng = np.random.default_rng(3)
+    n = laws[0].plant.n
+    fns = [law.function("math") for law in laws]
+    for _ in range(50):
+        x, xp = rng.normal(0, 1, n), rng.normal(0, 1, n)
+        t, ud = float(rng.uniform(0, 5)), float(rng.normal())
+        u1, u2 = (fn(t, *x, *xp, ud)[0] for fn in fns)
+        assert_allclose(u1, u2, rtol=1e-12, atol=1e-14)
+
+
+def test_check_notes_that_kh_cancels():
+    res = check_plant(PLANTS_DIR / "pendulum.toml")
+    assert any("k_h cancels" in n for n in res.notes)
+    runner = CliRunner()
+    doc = json.loads(runner.invoke(app, ["check", str(PLANTS_DIR / "pendulum.toml"), "--json"]).stdout)
+    assert any("k_h cancels" in n for n in doc["notes"])
+    assert "k_h cancels" in runner.invoke(app, ["check", str(PLANTS_DIR / "pendulum.toml")]).output
