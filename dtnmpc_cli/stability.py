@@ -31,7 +31,8 @@ h(x*) = w, nominal model):
 
 Linearisation cannot decide when an eigenvalue is on the boundary (a real
 part within ``REL_TOL`` of the largest |eigenvalue| of 0, or a modulus within
-``REL_TOL`` max |z - 1| + ``ABS_TOL_SAMPLED`` of 1): the verdict is then
+``REL_TOL`` max |z - 1| + ``ABS_TOL_SAMPLED`` + the estimated error of the law's
+slopes of 1): the verdict is then
 ``None``, "not decided by linearisation", never "stable".
 """
 
@@ -52,9 +53,10 @@ __all__ = ["LocalStability", "SampledStability", "local_stability", "sampled_sta
            "ABS_TOL_SAMPLED"]
 
 #: Eigenvalues this close to the stability boundary, relative to the scale of the
-#: spectrum, are "not decided by linearisation" (finite differences are accurate
-#: to ~1e-9 relative; anything nearer the boundary is decided by nonlinear terms).
-REL_TOL = 1e-7
+#: spectrum, are "not decided by linearisation" (the Richardson-extrapolated central
+#: differences are accurate to ~1e-11 of the Jacobian's scale; anything nearer the
+#: boundary is decided by the nonlinear terms, or by noise).
+REL_TOL = 1e-9
 #: Floor of the sampled band: the map's Jacobian is ~I + O(dt), its entries O(1).
 ABS_TOL_SAMPLED = 1e-9
 #: Relative step of the law's central differences (the discrete Lie derivatives
@@ -143,22 +145,24 @@ def classify_continuous(eig: np.ndarray) -> tuple[bool | None, str]:
     return True, ""
 
 
-def classify_sampled(eig: np.ndarray) -> tuple[bool | None, str]:
+def classify_sampled(eig: np.ndarray, error: float = 0.0) -> tuple[bool | None, str]:
     """Stable / unstable / not decided for the eigenvalues of a one-step map.
 
     Parameters
     ----------
     eig : numpy.ndarray of complex, shape (N,)
+    error : float
+        Estimated error of the map's Jacobian (2-norm), added to the band.
 
     Returns
     -------
     (stable, note)
         ``stable`` is None when a modulus lies within
-        REL_TOL max |eig - 1| + ABS_TOL_SAMPLED of 1.
+        REL_TOL max |eig - 1| + ABS_TOL_SAMPLED + error of 1.
     """
     mod = np.abs(eig)
     scale = float(np.max(np.abs(eig - 1.0))) if eig.size else 0.0
-    tol = REL_TOL * scale + ABS_TOL_SAMPLED
+    tol = REL_TOL * scale + ABS_TOL_SAMPLED + error
     if np.any(mod > 1.0 + tol):
         return False, (f"an eigenvalue of the one-step map has modulus {format_modulus(float(np.max(mod)))} >= 1: "
                        "the sampled loop is not locally asymptotically stable at the reference")
@@ -221,7 +225,7 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
     if rest is None:
         return none("not computed: the loop does not rest at the reference equilibrium "
                     f"x* = {_fmt(xs)} (u_d is not its equilibrium input) and no rest point was found near it")
-    if rest is not xs:
+    if rest is not xs and np.max(np.abs(rest - xs) / (1.0 + np.abs(xs))) > 1e-6:
         notes.append(f"the loop rests at x = {_fmt(rest)}, not at the reference equilibrium "
                      f"x* = {_fmt(xs)} (u_d is not the equilibrium input); linearised there")
         xs = rest
@@ -229,10 +233,13 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
     J = np.empty((n, n))
     try:
         for j in range(n):
-            h = 1e-6 * (1.0 + abs(xs[j]))
             e = np.zeros(n)
-            e[j] = h
-            J[:, j] = (closed(xs + e) - closed(xs - e)) / (2 * h)
+            e[j] = 1.0
+
+            def d(h):
+                return (closed(xs + h * e) - closed(xs - h * e)) / (2 * h)
+            h = 1e-5 * (1.0 + abs(xs[j]))
+            J[:, j] = (4.0 * d(h / 2) - d(h)) / 3.0  # Richardson: the h^2 term cancels
     except (ValueError, ZeroDivisionError, OverflowError) as exc:
         return LocalStability(law.name, xs, None, None, f"not computed: {exc}",
                               SampledStability(None, None, f"not computed: {exc}", dt, integrator))
@@ -308,7 +315,7 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
     p = [float(v) for v in plant.parameter_values]
     t = float(plant.spec.simulation.t_final)
     prev = set(law.args[1 + n:1 + 2 * n])
-    augmented = bool(sp_free(law.expressions[0]) & prev)
+    augmented = bool(_free_symbols(law.expressions[0]) & prev)
 
     def fail(note):
         return SampledStability(None, None, f"not computed: {note}", dt, integrator, augmented)
@@ -323,7 +330,7 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
         du = 1.0 + abs(u_star)  # F is affine in u: the difference is g(x*) to round-off
         B = (np.array(kern.rhs(*xs, u_star + du, *p), dtype=float)
              - np.array(kern.rhs(*xs, u_star - du, *p), dtype=float)) / (2 * du)
-        K_x, K_p = _law_jacobian(fn, t, xs, law.u_d, augmented)
+        K_x, K_p, K_err = _law_jacobian(fn, t, xs, law.u_d, augmented)
     except (ValueError, ZeroDivisionError, OverflowError) as exc:
         return fail(str(exc))
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(K_x))
@@ -341,11 +348,13 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
     if not np.all(np.isfinite(Jd)):
         return fail("the Jacobian is not finite")
     eig = _sorted(np.linalg.eigvals(Jd))
-    stable, note = classify_sampled(eig)
+    # the law's slopes are the only differenced part: their error moves Jd by |Phi_u| |dK|
+    error = 10.0 * float(np.linalg.norm(phi_u)) * K_err
+    stable, note = classify_sampled(eig, error)
     if integrator == "backward-euler":
         # backward Euler damps (|1/(1 - j w dt)| < 1): say when the exact hold disagrees
         exact = np.linalg.eigvals(_one_step_jacobian(*_zero_order_hold(A, B, dt), K_x, K_p, augmented))
-        exact_stable, _ = classify_sampled(exact) if np.all(np.isfinite(exact)) else (None, "")
+        exact_stable, _ = classify_sampled(exact, error) if np.all(np.isfinite(exact)) else (None, "")
         if exact_stable is not stable and not (stable is False):
             word = "unstable" if exact_stable is False else UNDECIDED
             note = "; ".join(s for s in (note, (
@@ -400,17 +409,23 @@ def _one_step_jacobian(phi_x, phi_u, K_x, K_p, augmented: bool) -> np.ndarray:
     return Jd
 
 
-def sp_free(expr) -> set:
+def _free_symbols(expr) -> set:
     """Free symbols of a sympy expression (empty for plain numbers)."""
     return set(getattr(expr, "free_symbols", ()))
 
 
 def _law_jacobian(fn, t: float, xs: np.ndarray, u_d: float, augmented: bool
-                  ) -> tuple[np.ndarray, np.ndarray]:
+                  ) -> tuple[np.ndarray, np.ndarray, float]:
     """du/dx_k and du/dx_(k-1) at (x*, x*), Richardson-extrapolated central differences.
 
     The extrapolation (4 D(h/2) - D(h)) / 3 cancels the h^2 error term, so a
-    cubic such as -x^3 gives an exactly zero slope at 0.
+    cubic such as -x^3 gives an exactly zero slope at 0. The error estimate is
+    the 2-norm of the change of [K_x, K_p] when the step is doubled.
+
+    Returns
+    -------
+    K_x, K_p : numpy.ndarray, shape (n,)
+    error : float
     """
     n = len(xs)
 
@@ -425,11 +440,15 @@ def _law_jacobian(fn, t: float, xs: np.ndarray, u_d: float, augmented: bool
                 return (u(xs + e, xs) - u(xs - e, xs)) / (2 * h)
             return (u(xs, xs + e) - u(xs, xs - e)) / (2 * h)
         h = LAW_STEP * (1.0 + abs(xs[j]))
-        return (4.0 * d(h / 2) - d(h)) / 3.0
+        d1, d2, d4 = d(h / 2), d(h), d(2 * h)
+        return (4.0 * d1 - d2) / 3.0, (4.0 * d2 - d4) / 3.0
 
-    K_x = np.array([slope(j, 0) for j in range(n)])
-    K_p = np.array([slope(j, 1) for j in range(n)]) if augmented else np.zeros(n)
-    return K_x, K_p
+    sx = [slope(j, 0) for j in range(n)]
+    sp_ = [slope(j, 1) for j in range(n)] if augmented else [(0.0, 0.0)] * n
+    K_x = np.array([a for a, _ in sx])
+    K_p = np.array([a for a, _ in sp_])
+    error = float(np.linalg.norm([a - b for a, b in sx + sp_]))
+    return K_x, K_p, error
 
 
 def stability_verdict(stabilities) -> tuple[str, str]:

@@ -470,3 +470,45 @@ def test_check_notes_that_kh_cancels():
     doc = json.loads(runner.invoke(app, ["check", str(PLANTS_DIR / "pendulum.toml"), "--json"]).stdout)
     assert any("k_h cancels" in n for n in doc["notes"])
     assert "k_h cancels" in runner.invoke(app, ["check", str(PLANTS_DIR / "pendulum.toml")]).output
+
+
+STIFF = '''
+name = "stiff"
+[parameters]
+k = 1e8
+[model]
+states = ["x", "z"]
+input = "u"
+f = ["z - x", "-k*(z - x)"]
+g = ["1", "0"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = 2.0
+x0 = [1.0, 0.0]
+reference = 0.0
+integrator = "{integrator}"
+[controllers.flc]
+gains = [4.62]
+'''
+
+
+@pytest.mark.parametrize("integrator", ["backward-euler", "rk45"])
+def test_stiff_plant_slow_eigenvalue_is_decided(tmp_path, integrator):
+    # eigenvalues -1e8 and -4.62: the band is relative to the spectrum, but not so wide
+    # that the slow, well-determined mode becomes "not decided"
+    p = _plant(tmp_path, STIFF.format(integrator=integrator))
+    st = local_stability(p, design_flc(analyse(p)))
+    # u = -4.62 x - (z - x): x' = -4.62 x, z' = -k (z - x)
+    assert_allclose(np.sort(st.eigenvalues.real), [-1e8, -4.62], rtol=1e-6)
+    assert st.stable is True
+    # z - x relaxes within a sample, so x' = u over the hold: x_(k+1) = (1 - 4.62 dt) x_k
+    slow = st.sampled.eigenvalues[np.argmax(np.abs(st.sampled.eigenvalues))]
+    assert abs(slow) == pytest.approx(1 - 4.62 * 0.01, rel=1e-6)
+    assert st.sampled.stable is True
+
+
+def test_error_of_the_law_slopes_widens_the_band():
+    eig = np.array([0.5, 1.0 + 1e-6])
+    assert classify_sampled(eig)[0] is False
+    assert classify_sampled(eig, error=1e-5)[0] is None
