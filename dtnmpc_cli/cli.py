@@ -4,13 +4,24 @@ This is the only module that prints or imports typer. It parses the command
 line, calls one library function, renders the result, and translates our
 errors into messages and exit codes: 0 success, 1 a valid plant whose
 analysis or run fails, 2 bad input or a bad command line.
+
+Output conventions, the same for every command: stdout carries the command's
+result (its table, or with ``--json`` the JSON document and nothing else);
+warnings and progress go to stderr. Files written are listed one path per
+line, exactly as written (never wrapped, nothing else on the line): on stdout,
+or on stderr when ``--json`` holds stdout. ``report``'s result is its files,
+so its stdout is exactly that list and its table goes to stderr. Text from the
+plant file or the command line is printed literally (never read as markup).
 """
 
 from __future__ import annotations
 
 import enum
 import os
+import signal
 import sys
+import threading
+import warnings
 from pathlib import Path
 from typing import List, Optional
 
@@ -35,6 +46,19 @@ stdout = Console(highlight=False, soft_wrap=False)
 stderr = Console(stderr=True, highlight=False)
 
 
+def _version_callback(value: bool) -> None:
+    if value:
+        from . import __version__
+        sys.stdout.write(f"dtnmpc {__version__}\n")
+        raise typer.Exit(EXIT_OK)
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", is_eager=True, callback=_version_callback,
+                                       help="Print the version and exit.")):
+    """dtnmpc: discrete-time nonlinear MPC and feedback-linearisation control from one plain TOML plant file."""
+
+
 class Controller(str, enum.Enum):
     dtnmpc = "dtnmpc"
     flc = "flc"
@@ -46,8 +70,35 @@ def _fail(message: str, code: int) -> "typer.Exit":
     return typer.Exit(code)
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that cleanup (staged output, temporary files) runs."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def _run(fn):
-    """Call ``fn`` and translate our errors into messages and exit codes."""
+    """Call ``fn`` and translate our errors into messages and exit codes.
+
+    Python and numpy warnings are silenced here (unless DTNMPC_DEBUG is set):
+    stderr carries our own messages only, never a library's warning or the
+    generated source line it points at. SIGTERM is turned into an exception
+    for the duration, so it cleans up as Ctrl-C does (exit 143).
+    """
+    on_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if on_main else None
+    try:
+        with warnings.catch_warnings():
+            if not os.environ.get("DTNMPC_DEBUG"):
+                warnings.simplefilter("ignore")
+            return _translate_errors(fn)
+    finally:
+        if on_main:
+            signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
+
+
+def _translate_errors(fn):
     from .errors import AnalysisError, DtnmpcError, SpecError
     try:
         return fn()
@@ -59,6 +110,8 @@ def _run(fn):
         raise _fail(_escape(str(exc)), EXIT_FAILED) from None
     except KeyboardInterrupt:
         raise _fail("interrupted", 130) from None
+    except Terminated:
+        raise _fail("terminated", 143) from None
     except (typer.Exit, typer.Abort, SystemExit):
         raise
     except Exception as exc:  # the edge: no traceback for users unless asked
@@ -79,13 +132,36 @@ def _print_json(doc: dict) -> None:
     sys.stdout.flush()
 
 
-def _warn(warnings) -> None:
-    for w in warnings:
+def _warn(messages) -> None:
+    """Warnings, always on stderr."""
+    for w in messages:
         stderr.print(f"[yellow]warning:[/] {_escape(w)}", soft_wrap=True)
 
 
-PLANT_ARG = typer.Argument(..., metavar="PLANT.toml", help="The plant file (TOML).",
-                           show_default=False)
+def _print_paths(paths, to_stderr: bool = False) -> None:
+    """Written files, one path per line exactly as written: never wrapped, never read as markup."""
+    stream = sys.stderr if to_stderr else sys.stdout
+    stream.flush()
+    for path in paths:
+        data = os.fsencode(os.fspath(path)) + b"\n"
+        buffer = getattr(stream, "buffer", None)
+        if buffer is not None:
+            buffer.write(data)
+            buffer.flush()
+        else:
+            stream.write(os.fsdecode(data))
+    stream.flush()
+
+
+def _resolve_plant(value: Optional[Path]) -> Optional[Path]:
+    if value is None:
+        return None
+    from .pipeline import resolve_plant_path
+    return resolve_plant_path(value)
+
+
+PLANT_ARG = typer.Argument(..., metavar="PLANT", callback=_resolve_plant, show_default=False,
+                           help="The plant file (TOML), or a shipped plant's name (see `dtnmpc plants`).")
 
 
 @app.command(epilog="Example: dtnmpc check plants/pendulum.toml   |   "
@@ -106,10 +182,10 @@ def check(plant: Path = PLANT_ARG,
         result = check_plant(plant)
         if json_out:
             _print_json(_report().check_json(result))
-            _warn(result.warnings)
         else:
             for part in _report().check_renderables(result):
                 stdout.print(part)
+        _warn(result.warnings)
         if result.failure is not None:
             if json_out:
                 stderr.print(f"[red]failed:[/] {_escape(result.failure)}", soft_wrap=True)
@@ -145,25 +221,26 @@ def simulate(plant: Path = PLANT_ARG,
     command exits 1.
     """
     from .errors import SpecError
-    from .pipeline import simulate_plant
+    from .pipeline import check_overrides, load_plant, simulate_plant
 
     def go():
         if integrator is not None and integrator not in ("backward-euler", "rk45", "radau"):
             raise SpecError(f"--integrator {integrator!r} is not one of backward-euler, rk45, radau")
         if out is not None:
             _ensure_out(out)
+        p = load_plant(plant)
+        check_overrides(p, t_final, dt)
         with stderr.status("simulating ..."):
-            result = simulate_plant(plant, controller.value, t_final=t_final, dt=dt, integrator=integrator)
+            result = simulate_plant(p, controller.value, t_final=t_final, dt=dt, integrator=integrator)
         rep = _report()
         if json_out:
             _print_json(rep.simulate_json(result))
-            _warn(result.warnings)
         else:
             for part in rep.simulate_renderables(result):
                 stdout.print(part)
+        _warn(result.warnings)
         if out is not None:
-            for path in rep.write_simulation_outputs(result, out):
-                stderr.print(f"wrote {path}")
+            _print_paths(rep.write_simulation_outputs(result, out), to_stderr=json_out)
         if result.failed:
             raise typer.Exit(EXIT_FAILED)
     _run(go)
@@ -186,23 +263,25 @@ def report(plant: Path = PLANT_ARG,
     trajectory per controller, the metrics as CSV and JSON, and a Markdown
     summary that embeds the figures. Prints the paths it wrote.
     """
-    from .pipeline import simulate_plant
+    from .pipeline import check_overrides, load_plant, simulate_plant
 
     def go():
-        from .pipeline import load_plant
         rep = _report()
         fmts = rep.parse_formats(formats)
+        if out is not None:
+            _ensure_out(out)
         p = load_plant(plant)
         folder = out if out is not None else Path(f"{p.name}-report")
         _ensure_out(folder)
+        check_overrides(p, t_final, dt)
         with stderr.status("simulating ..."):
             result = simulate_plant(p, controller.value, t_final=t_final, dt=dt)
         with stderr.status("writing the report ..."):
             paths = rep.write_report(result, folder, fmts)
-        for part in rep.simulate_renderables(result):
+        for part in rep.simulate_renderables(result, command="report"):
             stderr.print(part)
-        for path in paths:
-            stdout.print(str(path))
+        _warn(result.warnings)
+        _print_paths(paths)
         if result.failed:
             raise typer.Exit(EXIT_FAILED)
     _run(go)
@@ -231,9 +310,8 @@ def reproduce(out: Optional[Path] = typer.Option(None, "--out", help="Also write
         if out is not None:
             rep = _report()
             with stderr.status("writing figures ..."):
-                for t in tables:
-                    for path in rep.write_report(t.simulation, out, ("png", "md")):
-                        stderr.print(f"wrote {path}")
+                paths = [path for t in tables for path in rep.write_report(t.simulation, out, ("png", "md"))]
+            _print_paths(paths, to_stderr=json_out)
     _run(go)
 
 
@@ -290,8 +368,42 @@ def montecarlo(plant: Path = PLANT_ARG,
     _run(go)
 
 
+@app.command(epilog="Example: dtnmpc plants   |   dtnmpc check pendulum")
+def plants(json_out: bool = typer.Option(False, "--json", help="Print the JSON document only.")):
+    """List the shipped plants: the name to give any command, and what each shows.
+
+    A shipped plant works by name from any folder (`dtnmpc check pendulum`,
+    also `pendulum.toml` or `plants/pendulum.toml`); a file of that name in
+    the current folder wins.
+    """
+    def go():
+        import tomllib
+        from .pipeline import shipped_plants
+        rows = []
+        for name, path in shipped_plants().items():
+            try:
+                doc = tomllib.loads(path.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                doc = {}
+            rows.append({"name": name, "plant": doc.get("name", ""),
+                         "description": str(doc.get("description", "")), "file": str(path)})
+        if json_out:
+            _print_json({"plants": rows})
+            return
+        from rich.table import Table
+        t = Table(title="shipped plants (dtnmpc check NAME)", title_justify="left")
+        t.add_column("name", style="bold", no_wrap=True)
+        t.add_column("description")
+        for row in rows:
+            t.add_row(_escape(row["name"]), _escape(row["description"]))
+        stdout.print(t)
+    _run(go)
+
+
 def main() -> None:
     """Console-script entry point."""
+    # figures are rendered off-screen whatever backend the user's environment names
+    os.environ.setdefault("MPLBACKEND", "Agg")
     app()
 
 

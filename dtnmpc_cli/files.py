@@ -1,17 +1,42 @@
 """Atomic file output: a temporary file in the target folder, then a rename.
 
-An interrupted run never leaves a half-written file behind.
+An interrupted run never leaves a half-written file behind, and a run that
+writes several files publishes them together (:func:`staged_folder`), so a
+folder never holds a mix of two runs' files. Files get the permissions a
+plain ``open()`` would give them: ``0o666`` less the umask for a new file, the
+old file's mode when one is replaced.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
 from .errors import SpecError
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "ensure_dir", "check_out_dir"]
+__all__ = ["atomic_write_bytes", "atomic_write_text", "ensure_dir", "check_out_dir", "staged_folder",
+           "current_umask"]
+
+#: Prefix of the hidden folder a run's files are staged in before they are published.
+STAGE_PREFIX = ".dtnmpc-stage-"
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it where the system allows."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)  # no other way: set and restore at once
+    os.umask(mask)
+    return mask
 
 
 def check_out_dir(path: str | os.PathLike) -> Path:
@@ -24,16 +49,46 @@ def check_out_dir(path: str | os.PathLike) -> Path:
         writable folder.
     """
     p = Path(path)
+    try:
+        return _check_out_dir(p, path)
+    except OSError as exc:  # e.g. ENAMETOOLONG from stat, ELOOP: a message, not a crash
+        raise SpecError(f"--out {path}: {exc.strerror or exc}") from None
+
+
+def _check_out_dir(p: Path, path) -> Path:
     if p.exists() and not p.is_dir():
         raise SpecError(f"--out {path}: a file of that name exists; give a folder")
     parent = p
     while not parent.exists():
+        if parent.is_symlink():
+            raise SpecError(f"--out {path}: {parent} is a symbolic link to {os.readlink(parent)}, "
+                            "which does not exist")
+        if parent == parent.parent:
+            break
         parent = parent.parent
     if not parent.is_dir():
         raise SpecError(f"--out {path}: {parent} is not a folder")
+    name_max = _pathconf(parent, "PC_NAME_MAX", 255)
+    # our file names and their temporary names add up to ~100 characters inside the folder
+    for part in p.parts:
+        if len(os.fsencode(part)) > name_max:
+            raise SpecError(f"--out {path}: a name in the path is longer than the system's limit of "
+                            f"{name_max} bytes")
+    path_max = _pathconf(parent, "PC_PATH_MAX", 4096)
+    if len(os.fsencode(os.path.abspath(p))) + 160 > path_max:
+        raise SpecError(f"--out {path}: the path is too long for the files it would hold "
+                        f"(limit {path_max} bytes)")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise SpecError(f"--out {path}: no permission to write in {parent}")
     return p
+
+
+def _pathconf(folder: Path, name: str, default: int) -> int:
+    try:
+        value = os.pathconf(folder, name)
+    except (OSError, ValueError, AttributeError):
+        return default
+    return value if value and value > 0 else default
 
 
 def ensure_dir(path: str | os.PathLike) -> Path:
@@ -48,6 +103,8 @@ def ensure_dir(path: str | os.PathLike) -> Path:
     try:
         p.mkdir(parents=True, exist_ok=True)
     except FileExistsError:
+        if p.is_symlink() and not p.exists():
+            raise SpecError(f"--out {path}: a symbolic link to a folder that does not exist") from None
         raise SpecError(f"--out {path}: a file of that name exists; give a folder") from None
     except OSError as exc:
         raise SpecError(f"--out {path}: cannot create the folder: {exc.strerror or exc}") from None
@@ -62,6 +119,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     except OSError as exc:
         raise SpecError(f"cannot write {target}: {exc.strerror or exc}") from None
     try:
+        # mkstemp makes the file 0600; give it what open() would have
+        os.fchmod(fd, _mode_for(target))
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
@@ -81,3 +140,87 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """Write UTF-8 ``text`` to ``path`` atomically."""
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def _mode_for(target: Path) -> int:
+    """Permission bits of a replaced file, else 0o666 less the umask (as open() does)."""
+    try:
+        return os.stat(target).st_mode & 0o7777
+    except OSError:
+        return 0o666 & ~current_umask()
+
+
+@contextlib.contextmanager
+def staged_folder(folder: str | os.PathLike):
+    """Write a run's files into a hidden staging folder, then publish them together.
+
+    Yields the staging folder; write every file there under its final name.
+    When the block ends normally, the folder is locked (``flock``, so two
+    runs into one folder publish one after the other) and each staged file is
+    renamed into it. When the block raises (including KeyboardInterrupt or
+    a termination turned into an exception), the staging folder is removed and
+    the folder is left as it was.
+
+    Parameters
+    ----------
+    folder : path-like
+        The output folder; created if needed.
+
+    Yields
+    ------
+    pathlib.Path
+        The staging folder, inside ``folder``.
+
+    Raises
+    ------
+    SpecError
+        When the folder cannot be created or written.
+    """
+    out = ensure_dir(folder)
+    try:
+        stage = Path(tempfile.mkdtemp(dir=out, prefix=STAGE_PREFIX))
+    except OSError as exc:
+        raise SpecError(f"cannot write in {out}: {exc.strerror or exc}") from None
+    try:
+        yield stage
+        with _locked(out):
+            for item in sorted(stage.iterdir()):
+                target = out / item.name
+                with contextlib.suppress(OSError):  # a replaced file keeps its mode
+                    os.chmod(item, os.stat(target).st_mode & 0o7777)
+                os.replace(item, target)
+            _fsync_dir(out)
+    except OSError as exc:
+        raise SpecError(f"cannot write in {out}: {exc.strerror or exc}") from None
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _locked(folder: Path):
+    """An exclusive advisory lock on ``folder`` (no-op where flock is missing)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        if exc.errno not in (errno.EINVAL, errno.EBADF):
+            raise
+    finally:
+        os.close(fd)

@@ -18,7 +18,6 @@ from typing import Callable
 
 import numpy as np
 import sympy as sp
-from scipy import signal
 
 from .analysis import Analysis
 from .errors import AnalysisError, SpecError
@@ -58,6 +57,7 @@ def derived_bessel_poles_1s(order: int) -> np.ndarray:
     -------
     numpy.ndarray of complex, shape (order,)
     """
+    from scipy import signal  # here, not at the top: 0.6 s of import that only this design needs
     _, p, _ = signal.bessel(order, 1.0, analog=True, output="zpk", norm="delay")
     den = np.real(np.poly(p))
     t = np.linspace(0.0, 10.0 + 2.0 * order, 40001)

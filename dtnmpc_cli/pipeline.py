@@ -12,27 +12,140 @@ none prints. Bad input raises :class:`~dtnmpc_cli.errors.SpecError`.
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping
 
 from .analysis import Analysis, analyse
 from .errors import AnalysisError, SpecError
 from .laws import CompiledLaw, design_dtnmpc, design_flc
-from .loader import load_spec
+from .loader import load_spec, spec_from_mapping
 from .metrics import Metrics, compute_metrics
 from .simulate import Trajectory, simulate
 from .stability import LocalStability, local_stability
 from .symbolic import SymbolicPlant, build_plant
 
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
-           "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS"]
+           "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
+           "resolve_plant_path", "shipped_plants", "with_overrides"]
 
 CONTROLLERS = ("dtnmpc", "flc")
 
 
+def shipped_plants() -> dict[str, Path]:
+    """The plant files shipped with the package, by name (the file name without ``.toml``).
+
+    Returns
+    -------
+    dict of str to pathlib.Path
+        Sorted by name.
+    """
+    from .plants import PLANTS_DIR
+    return {p.stem: p for p in sorted(PLANTS_DIR.glob("*.toml"))}
+
+
+def resolve_plant_path(plant: str | os.PathLike) -> Path:
+    """The file a PLANT argument names: a path that exists wins; else a shipped plant.
+
+    ``pendulum``, ``pendulum.toml`` and ``plants/pendulum.toml`` name the shipped
+    ``pendulum.toml`` (from any folder, also after ``pip install``) unless a file
+    or folder of that name exists where it was given.
+
+    Parameters
+    ----------
+    plant : str or path-like
+
+    Returns
+    -------
+    pathlib.Path
+        The path as given when it exists or names no shipped plant (reading it
+        then reports "no such file"); else the shipped file.
+    """
+    path = Path(plant)
+    try:
+        if path.exists() or path.is_symlink():
+            return path
+    except OSError:  # a name too long to stat, for one: let the reader say so
+        return path
+    text = os.fspath(plant)
+    m = re.fullmatch(r"(?:plants/)?([A-Za-z0-9][A-Za-z0-9_.-]*?)(?:\.toml)?", text)
+    if m:
+        found = shipped_plants().get(m.group(1))
+        if found is not None:
+            return found
+    return path
+
+
 def load_plant(path: str | os.PathLike) -> SymbolicPlant:
-    """Read, validate and parse a plant file."""
+    """Read, validate and parse a plant file (a path, or a shipped plant's name)."""
+    path = resolve_plant_path(path)
     spec = load_spec(path)
     return build_plant(spec, str(path))
+
+
+def with_overrides(plant: SymbolicPlant, overrides: Mapping[str, object]) -> SymbolicPlant:
+    """The plant with some keys of its file replaced, validated as the file is.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    overrides : mapping of str to value
+        Key paths as in the file, e.g. ``{"controllers.dtnmpc.lambda": 0.01,
+        "simulation.x0[0]": 0.5, "parameters.m": 0.11}``; the value ``None``
+        removes a key (to switch ``controllers.flc.gains`` for ``poles``, say).
+
+    Returns
+    -------
+    SymbolicPlant
+        A new plant; ``plant`` is unchanged.
+
+    Raises
+    ------
+    SpecError
+        With the file and the key path, exactly as a bad value in the file would.
+    """
+    if not overrides:
+        return plant
+    data = plant.spec.model_dump(by_alias=True, exclude_none=True, mode="python")
+    for key, value in overrides.items():
+        _set_key(data, key, value, plant.file)
+    return build_plant(spec_from_mapping(data, plant.file), plant.file)
+
+
+def _set_key(data: dict, key: str, value, file: str) -> None:
+    """Set ``a.b[2].c`` in nested dicts/lists (creating tables that are missing)."""
+    parts: list = []
+    for piece in str(key).split("."):
+        m = re.fullmatch(r"([^\[\]]+)((?:\[\d+\])*)", piece)
+        if not m:
+            raise SpecError(f"override key {key!r} is not a key path such as controllers.dtnmpc.lambda",
+                            file=file)
+        parts.append(m.group(1))
+        parts += [int(i) for i in re.findall(r"\[(\d+)\]", m.group(2))]
+    node = data
+    for i, part in enumerate(parts[:-1]):
+        nxt = parts[i + 1]
+        if isinstance(part, int):
+            if not isinstance(node, list) or part >= len(node):
+                raise SpecError(f"override key {key!r}: no entry [{part}] there", file=file, key=str(key))
+            node = node[part]
+        else:
+            if not isinstance(node, dict):
+                raise SpecError(f"override key {key!r}: {part!r} is not inside a table", file=file,
+                                key=str(key))
+            node = node.setdefault(part, [] if isinstance(nxt, int) else {})
+    last = parts[-1]
+    if isinstance(last, int):
+        if not isinstance(node, list) or last >= len(node):
+            raise SpecError(f"override key {key!r}: no entry [{last}] there", file=file, key=str(key))
+        node[last] = value
+    elif not isinstance(node, dict):
+        raise SpecError(f"override key {key!r}: {last!r} is not inside a table", file=file, key=str(key))
+    elif value is None:
+        node.pop(last, None)
+    else:
+        node[last] = value
 
 
 def resolve_controllers(plant: SymbolicPlant, choice: str = "both") -> tuple[str, ...]:
@@ -55,8 +168,18 @@ def resolve_controllers(plant: SymbolicPlant, choice: str = "both") -> tuple[str
 
 
 def design(analysis: Analysis, name: str, dt: float | None = None) -> CompiledLaw:
-    """Design one law by name ("dtnmpc" or "flc")."""
-    return design_dtnmpc(analysis, dt=dt) if name == "dtnmpc" else design_flc(analysis)
+    """Design one law by name ("dtnmpc" or "flc").
+
+    Raises
+    ------
+    SpecError
+        For any other name.
+    """
+    if name == "dtnmpc":
+        return design_dtnmpc(analysis, dt=dt)
+    if name == "flc":
+        return design_flc(analysis)
+    raise SpecError(f"unknown controller {name!r}; choose dtnmpc or flc")
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,21 +196,32 @@ class CheckResult:
     def failure(self) -> str | None:
         return self.analysis.failure
 
+    def __repr__(self) -> str:
+        a = self.analysis
+        verdict = "ok" if self.failure is None else f"failed: {_short(self.failure)}"
+        return (f"<CheckResult {self.plant.name!r}: relative degree {a.relative_degree}, "
+                f"controllable {a.controllable}, laws {list(self.laws)}, {verdict}, "
+                f"{len(self.warnings)} warning(s)>")
 
-def check_plant(source: str | os.PathLike | SymbolicPlant) -> CheckResult:
+
+def check_plant(source: str | os.PathLike | SymbolicPlant, *,
+                overrides: Mapping[str, object] | None = None) -> CheckResult:
     """Analyse a plant and, where its relative degree allows, design its laws.
 
     Parameters
     ----------
-    source : path or SymbolicPlant
+    source : path, shipped plant name or SymbolicPlant
+    overrides : mapping, optional
+        Keys of the file to replace first, see :func:`with_overrides`.
 
     Returns
     -------
     CheckResult
     """
-    plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
+    plant = _plant(source, overrides)
     analysis = analyse(plant)
     warnings = list(analysis.warnings)
+    _add_new(warnings, sampling_warnings(plant))
     laws: dict = {}
     stab: list[LocalStability] = []
     if analysis.failure is None:
@@ -117,6 +251,14 @@ class RunResult:
     def message(self) -> str:
         return self.trajectory.message
 
+    def __repr__(self) -> str:
+        m = self.metrics
+        status = self.status if self.status == "ok" else f"{self.status}: {_short(self.message)}"
+        settling = "not settled" if m.settling_time_s is None else f"settling {m.settling_time_s:.4g} s"
+        return (f"<RunResult {self.controller}: {status}, {settling}, "
+                f"overshoot {_g(m.overshoot_pct)} %, max|u| {_g(m.u_max_abs)}, "
+                f"{len(self.trajectory.t)} samples>")
+
 
 @dataclass(frozen=True, eq=False)
 class SimulationResult:
@@ -131,19 +273,58 @@ class SimulationResult:
     def failed(self) -> bool:
         return any(r.status != "ok" for r in self.runs)
 
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        """The controllers run, in order."""
+        return tuple(r.controller for r in self.runs)
+
+    def run(self, controller: str) -> RunResult:
+        """The run of one controller, by name: ``result.run("flc")`` (or ``result["flc"]``).
+
+        Raises
+        ------
+        KeyError
+            Naming the controllers that were run.
+        """
+        for r in self.runs:
+            if r.controller == controller:
+                return r
+        raise KeyError(f"no run of {controller!r}; runs: {', '.join(self.controllers) or 'none'}")
+
+    def __getitem__(self, controller: str) -> RunResult:
+        if isinstance(controller, int):
+            return self.runs[controller]
+        return self.run(controller)
+
+    def __iter__(self):
+        return iter(self.runs)
+
+    def __len__(self) -> int:
+        return len(self.runs)
+
+    def __repr__(self) -> str:
+        runs = "; ".join(f"{r.controller} {r.status}" for r in self.runs)
+        return (f"<SimulationResult {self.plant.name!r}: {runs or 'no runs'}, "
+                f"{len(self.warnings)} warning(s)>")
+
 
 def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = "both", *,
                    t_final: float | None = None, dt: float | None = None,
-                   integrator: str | None = None) -> SimulationResult:
+                   integrator: str | None = None,
+                   overrides: Mapping[str, object] | None = None) -> SimulationResult:
     """Design and simulate the requested controllers in closed loop.
 
     Parameters
     ----------
-    source : path or SymbolicPlant
+    source : path, shipped plant name or SymbolicPlant
     controller : {"both", "dtnmpc", "flc"}
     t_final, dt : float, optional
         Override the plant file (``dt`` also enters T_hat = k_h dt T_y T_y^T).
     integrator : {"backward-euler", "rk45", "radau"}, optional
+    overrides : mapping, optional
+        Any keys of the file, e.g. ``{"controllers.dtnmpc.lambda": 0.01}``,
+        see :func:`with_overrides`. All overrides are validated as the file
+        is, and a bad one raises the same SpecError (file, key path, message).
 
     Returns
     -------
@@ -157,13 +338,14 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
         When the plant cannot be controlled (not controllable, relative
         degree undefined at x0).
     """
-    plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
-    check_overrides(plant, t_final, dt)
+    plant = _plant(source, overrides)
+    _validate_simulation_overrides(plant, t_final=t_final, dt=dt, integrator=integrator)
     names = resolve_controllers(plant, controller)
     analysis = analyse(plant)
     if analysis.failure is not None:
         raise AnalysisError(analysis.failure)
     warnings = list(analysis.warnings)
+    _add_new(warnings, sampling_warnings(plant, dt))
     runs = []
     for name in names:
         law, st = _design_and_linearise(analysis, name, dt, warnings)
@@ -171,6 +353,56 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
         _add_new(warnings, law.warnings)  # after the run: it may add some (quasi-static u_d)
         runs.append(RunResult(name, law, traj, compute_metrics(traj), st))
     return SimulationResult(plant, analysis, tuple(runs), tuple(warnings))
+
+
+def _plant(source, overrides) -> SymbolicPlant:
+    plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
+    return with_overrides(plant, overrides) if overrides else plant
+
+
+def _validate_simulation_overrides(plant: SymbolicPlant, **values) -> None:
+    """Validate t_final / dt / integrator overrides with the file's own models.
+
+    Raises
+    ------
+    SpecError
+        Naming the file and ``simulation.KEY``, worded as for a bad value in the file.
+    """
+    given = {k: v for k, v in values.items() if v is not None}
+    if not given:
+        return
+    data = plant.spec.model_dump(by_alias=True, exclude_none=True, mode="python")
+    data["simulation"].update(given)
+    spec_from_mapping(data, plant.file)
+
+
+def sampling_warnings(plant: SymbolicPlant, dt: float | None = None) -> list[str]:
+    """Warnings about what sampling every ``dt`` hides: sine disturbances at or above Nyquist.
+
+    The disturbance is evaluated at the samples t_k = k dt (and held), so a sine
+    of frequency f >= 1/(2 dt) appears at its alias |f - round(f dt)/dt| (0 Hz:
+    no effect at all).
+
+    Returns
+    -------
+    list of str
+    """
+    step = float(plant.spec.simulation.dt if dt is None else dt)
+    nyquist = 0.5 / step
+    out = []
+    for i, d in enumerate(plant.spec.simulation.disturbances):
+        if d.shape != "sine" or d.frequency_hz is None:
+            continue
+        f = float(d.frequency_hz)
+        if f >= nyquist:
+            fs = 1.0 / step
+            alias = abs(f - fs * round(f / fs))
+            alias = 0.0 if alias <= 1e-9 * max(f, 1.0) else alias
+            seen = "has no effect at the samples" if alias == 0.0 else f"appears at {alias:.4g} Hz"
+            out.append(f"simulation.disturbances[{i}]: the sine's frequency {f:.4g} Hz is at or above "
+                       f"the Nyquist frequency 1/(2 dt) = {nyquist:.4g} Hz; sampled every dt it is "
+                       f"aliased and {seen}; lower frequency_hz or dt")
+    return out
 
 
 def _design_and_linearise(analysis: Analysis, name: str, dt: float | None, warnings: list
@@ -202,6 +434,15 @@ def check_overrides(plant: SymbolicPlant, t_final, dt) -> None:
     if tf / step > sim.max_steps:
         raise SpecError(f"t_final/dt = {tf / step:.3g} steps exceeds simulation.max_steps = "
                         f"{sim.max_steps}; raise dt or max_steps")
+
+
+def _short(text: str, limit: int = 80) -> str:
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _g(v) -> str:
+    return "None" if v is None else f"{v:.4g}"
 
 
 def _fmt_complex(z: complex) -> str:

@@ -1,21 +1,26 @@
 """Figures. Returns matplotlib Figures and never shows them; imported lazily.
 
-Only the commands that plot import this module, and it selects the Agg
-backend before pyplot is loaded.
+Only the commands that plot import this module. It leaves the process's
+matplotlib alone: no backend is selected and no rcParams change (our style is
+applied inside ``matplotlib.rc_context`` while a figure is made and saved);
+:func:`response_figure` and :func:`states_figure` build plain
+``matplotlib.figure.Figure`` objects that pyplot does not manage. Every text
+is drawn literally (``text.parse_math`` off), so a unit or name holding ``$``
+cannot be read as mathtext.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import io
 
 import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-
-from .metrics import SETTLING_BAND  # noqa: E402
+from .metrics import SETTLING_BAND
 
 __all__ = ["response_figure", "states_figure", "montecarlo_figure", "figure_bytes", "LABELS", "COLORS"]
 
@@ -23,10 +28,21 @@ LABELS = {"dtnmpc": "DT-NMPC", "flc": "FLC"}
 COLORS = {"dtnmpc": "#1f5fa8", "flc": "#c0392b"}
 STYLES = {"dtnmpc": "-", "flc": "--"}
 
-plt.rcParams.update({
+#: Our style, applied only inside :func:`styled` (never to the process's rcParams).
+STYLE = {
     "font.size": 10, "axes.grid": True, "grid.alpha": 0.3, "axes.spines.top": False,
     "axes.spines.right": False, "legend.framealpha": 0.9, "figure.dpi": 100,
-})
+    "text.parse_math": False, "text.usetex": False,
+}
+
+
+def styled(fn):
+    """Run ``fn`` inside ``matplotlib.rc_context(STYLE)``."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with matplotlib.rc_context(STYLE):
+            return fn(*args, **kwargs)
+    return wrapper
 
 
 def _label(name: str, unit: str) -> str:
@@ -37,6 +53,7 @@ def _fmt(v, spec: str, none: str = "n/a") -> str:
     return none if v is None else format(v, spec)
 
 
+@styled
 def response_figure(result) -> Figure:
     """The paper's layout (Figs. 3 and 6): output and reference on top, input below.
 
@@ -51,8 +68,8 @@ def response_figure(result) -> Figure:
         carries each controller's settling time, overshoot and max |u|.
     """
     plant = result.plant
-    fig, (ax_y, ax_u) = plt.subplots(2, 1, figsize=(8.0, 6.0), sharex=True,
-                                     gridspec_kw={"height_ratios": [3, 2]})
+    fig = Figure(figsize=(8.0, 6.0))
+    ax_y, ax_u = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 2]})
     uy = plant.unit("y")
     uu = plant.unit(plant.input_name)
     ref_drawn = False
@@ -88,14 +105,15 @@ def response_figure(result) -> Figure:
     return fig
 
 
+@styled
 def states_figure(result) -> Figure:
     """Every state over time, controllers overlaid, one axis per state."""
     plant = result.plant
     n = plant.n
     cols = 1 if n <= 3 else 2
     rows = int(np.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(8.0 if cols == 1 else 10.0, 2.2 * rows + 0.6),
-                             sharex=True, squeeze=False)
+    fig = Figure(figsize=(8.0 if cols == 1 else 10.0, 2.2 * rows + 0.6))
+    axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
     for i, name in enumerate(plant.state_names):
         ax = axes[i // cols][i % cols]
         for run in result.runs:
@@ -114,6 +132,7 @@ def states_figure(result) -> Figure:
     return fig
 
 
+@styled
 def montecarlo_figure(study) -> Figure:
     """Envelope of the output over time (5-95 % and 25-75 % bands, median) and metric histograms.
 
@@ -166,9 +185,19 @@ def montecarlo_figure(study) -> Figure:
     return fig
 
 
+@styled
 def figure_bytes(fig: Figure, fmt: str, dpi: int = 150) -> bytes:
     """Render a figure to bytes in ``fmt`` (png, svg or pdf) and close it."""
     buf = io.BytesIO()
+    with contextlib.suppress(Exception):
+        _literal_texts(fig)
     fig.savefig(buf, format=fmt, dpi=dpi, bbox_inches="tight")
     plt.close(fig)
     return buf.getvalue()
+
+
+def _literal_texts(fig: Figure) -> None:
+    """Turn mathtext off on every text of ``fig`` (figures made outside :func:`styled` too)."""
+    from matplotlib.text import Text
+    for text in fig.findobj(Text):
+        text.set_parse_math(False)

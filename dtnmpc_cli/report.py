@@ -1,6 +1,14 @@
 """Reports: JSON documents, rich renderables and CSV text. Nothing here prints.
 
 The JSON shapes are the contract's (``check --json``, ``simulate --json``).
+
+Text from the plant file or the command line (names, units, the description,
+paths, messages) is shown literally: escaped for rich markup in renderables
+and for Markdown/HTML in the summary. Numbers shown to people and written to
+metrics CSV/JSON carry no binary representation noise: they are rounded to 12
+significant digits, times that are multiples of dt (settling, rise) to the dt
+grid, and values below 1e-12 of their natural scale are 0. Trajectory CSV keeps
+every sample exactly (``repr``, it round-trips).
 """
 
 from __future__ import annotations
@@ -17,7 +25,7 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
-from .files import atomic_write_text, ensure_dir
+from .files import atomic_write_text, ensure_dir, staged_folder
 from .metrics import METRIC_NAMES
 from .pipeline import CheckResult, RunResult, SimulationResult
 from .simulate import Trajectory
@@ -38,15 +46,60 @@ METRIC_LABELS = {
 }
 
 
-def _num(v):
+def _num(v, scale: float | None = None, grid: float | None = None):
+    """A finite float without representation noise (None for None, NaN and inf).
+
+    Parameters
+    ----------
+    v : float or None
+    scale : float, optional
+        ``|v| <= 1e-12 scale`` becomes 0 (round-off of a quantity of that size).
+    grid : float, optional
+        Round to a multiple of ``grid`` first (times on the sample grid).
+    """
     if v is None:
         return None
     v = float(v)
-    return v if math.isfinite(v) else None
+    if not math.isfinite(v):
+        return None
+    if grid:
+        v = round(v / grid) * grid
+    if scale is not None and abs(v) <= 1e-12 * abs(scale):
+        return 0.0
+    return float(f"{v:.12g}") + 0.0  # + 0.0: no "-0.0"
+
+
+def _vector(values) -> list:
+    """Numbers of one vector, round-off relative to its largest entry set to 0."""
+    vals = [float(v) for v in values]
+    scale = max((abs(v) for v in vals if math.isfinite(v)), default=0.0)
+    return [_num(v, scale) for v in vals]
+
+
+def _complex(z: complex) -> list:
+    z = complex(z)
+    return [_num(z.real, abs(z)), _num(z.imag, abs(z))]
 
 
 def _complex_list(values) -> list:
-    return [[_num(z.real), _num(z.imag)] for z in values]
+    return [_complex(z) for z in values]
+
+
+def _clean_tree(value, key: str = ""):
+    """Law details for JSON: nested lists of numbers cleaned as vectors, u_d snapped at 1e-12."""
+    if isinstance(value, dict):
+        return {k: _clean_tree(v, str(k)) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        if value and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            return _vector(value)
+        return [_clean_tree(v, key) for v in value]
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, (int, float)) or hasattr(value, "__float__"):
+        if isinstance(value, int):
+            return value
+        return _num(value, 1.0 if key == "u_d" else None)
+    return value
 
 
 def dumps(doc: dict) -> str:
@@ -56,14 +109,14 @@ def dumps(doc: dict) -> str:
 
 def _stability_json(st) -> dict:
     return {"controller": st.controller,
-            "equilibrium": None if st.equilibrium is None else [_num(v) for v in st.equilibrium],
+            "equilibrium": None if st.equilibrium is None else _vector(st.equilibrium),
             "eigenvalues": None if st.eigenvalues is None else _complex_list(st.eigenvalues),
             "stable": st.stable, "note": st.note}
 
 
 def _law_json(law) -> dict:
     d = {k: v for k, v in law.details.items()}
-    return json.loads(json.dumps(d, default=float))
+    return _clean_tree(json.loads(json.dumps(d, default=float)))
 
 
 def check_json(result: CheckResult) -> dict:
@@ -103,7 +156,36 @@ def check_json(result: CheckResult) -> dict:
 
 def _metrics_json(run: RunResult) -> dict:
     d = run.metrics.as_dict(include_v=run.controller == "flc")
-    return {k: _num(v) for k, v in d.items()}
+    return clean_metrics(d, run.trajectory)
+
+
+#: Metrics that are times on the sample grid t_k = k dt.
+GRID_METRICS = ("settling_time_s", "rise_time_s")
+
+
+def clean_metrics(metrics: dict, traj: Trajectory) -> dict:
+    """Metric values for people and files: times on the dt grid, errors round-off free.
+
+    Parameters
+    ----------
+    metrics : dict of str to float or None
+    traj : Trajectory
+        For dt and the size of the step |r_final - y0|.
+    """
+    step = None
+    if len(traj.y) and len(traj.r):
+        y0, r_final = float(traj.y[0]), float(traj.r[-1])
+        if math.isfinite(y0) and math.isfinite(r_final):
+            step = abs(r_final - y0) or max(abs(r_final), 1.0)
+    scales = {"steady_state_error": step, "overshoot_pct": 100.0}
+    return {k: _num(v, scales.get(k), traj.dt if k in GRID_METRICS else None) for k, v in metrics.items()}
+
+
+def _u0(run: RunResult):
+    u = run.trajectory.u
+    if not len(u):
+        return None
+    return _num(u[0], run.metrics.u_max_abs)
 
 
 def simulate_json(result: SimulationResult) -> dict:
@@ -114,7 +196,7 @@ def simulate_json(result: SimulationResult) -> dict:
         if run.status != "ok":
             item["message"] = run.message
         item["metrics"] = _metrics_json(run)
-        item["u0"] = _num(run.trajectory.u[0]) if len(run.trajectory.u) else None
+        item["u0"] = _u0(run)
         item["integrator"] = run.trajectory.integrator
         item["dt"] = run.trajectory.dt
         item["t_final"] = run.trajectory.t_final
@@ -130,19 +212,22 @@ def _yes(v) -> str:
 
 
 def check_renderables(result: CheckResult) -> list:
-    """Rich renderables of the ``check`` report: a summary table, then the derivations."""
+    """Rich renderables of the ``check`` report: a summary table, then the derivations.
+
+    Warnings are not among them: the command line prints ``result.warnings`` on stderr.
+    """
     a = result.analysis
     p = result.plant
-    t = Table(title=f"dtnmpc check: {p.name}", show_header=False, title_justify="left")
+    t = Table(title=escape(f"dtnmpc check: {p.name}"), show_header=False, title_justify="left")
     t.add_column("item", style="bold")
-    t.add_column("value")
+    t.add_column("value", overflow="fold")
     t.add_row("file", escape(p.file))
-    t.add_row("states", ", ".join(p.state_names) + f"  (n = {p.n})")
-    t.add_row("input / output", f"{p.input_name} / y = {a.plant.h}")
+    t.add_row("states", escape(", ".join(p.state_names) + f"  (n = {p.n})"))
+    t.add_row("input / output", escape(f"{p.input_name} / y = {a.plant.h}"))
     t.add_row("relative degree", "not defined" if a.relative_degree is None else str(a.relative_degree))
-    t.add_row("decoupling L_g L_f^(rho-1) h", "-" if a.decoupling_term is None else
-              f"{a.decoupling_term}  (= {a.decoupling_at_x0:.6g} at x0)" if a.decoupling_at_x0 is not None
-              else str(a.decoupling_term))
+    t.add_row("decoupling L_g L_f^(rho-1) h", escape("-" if a.decoupling_term is None else
+              f"{a.decoupling_term}  (= {_num(a.decoupling_at_x0):.6g} at x0)"
+              if _num(a.decoupling_at_x0) is not None else str(a.decoupling_term)))
     t.add_row("vanishes where", escape("; ".join(a.singular_set)) or "nowhere found")
     rank = "" if a.controllability_rank is None else f"  (rank {a.controllability_rank} of {p.n})"
     t.add_row("controllable", _yes(a.controllable) + rank)
@@ -153,7 +238,8 @@ def check_renderables(result: CheckResult) -> list:
             t.add_row(f"eigenvalues ({st.controller})", escape(st.note))
         else:
             ev = ", ".join(_fmt_c(z) for z in st.eigenvalues)
-            t.add_row(f"eigenvalues ({st.controller})", ev + ("" if st.stable else "  [red](unstable)[/]"))
+            t.add_row(f"eigenvalues ({escape(st.controller)})",
+                      escape(ev) + ("" if st.stable else "  [red](unstable)[/]"))
     verdict = ("[green]OK: the laws can be designed[/]" if result.failure is None
                else f"[red]FAILED: {escape(result.failure)}[/]")
     t.add_row("verdict", verdict)
@@ -184,22 +270,24 @@ def check_renderables(result: CheckResult) -> list:
             d.append("  T_hat = k_h dt T_y T_y^T =\n")
             for row in det["T_hat"]:
                 d.append(f"    {_fmt_vec(row)}\n")
+            u_d = _num(det["u_d"], 1.0)
             d.append(f"  R = k_h R_bar = {det['R']:.6g}, lambda = {det['lambda']:.6g}, "
-                     f"H(x0) = {_fmt_vec(det['H_at_x0'])}, u_d = {det['u_d']:.6g}, "
+                     f"H(x0) = {_fmt_vec(det['H_at_x0'])}, u_d = "
+                     f"{'n/a' if u_d is None else format(u_d, '.6g')}, "
                      f"Lie derivatives: {det['lie']}\n")
         else:
             d.append("FLC design (eq. 5)\n", style="bold")
             d.append(f"  gains k_0..k_(rho-1) = {_fmt_vec(det['gains'])}\n")
             d.append("  poles = " + ", ".join(_fmt_c(complex(*z)) for z in det["poles"]) + "\n")
     parts.append(Panel(d, title="derivations", title_align="left"))
-    notes = [escape(n) for n in a.notes] + [f"[yellow]warning:[/] {escape(w)}" for w in result.warnings]
+    notes = [escape(n) for n in a.notes]
     if notes:
         parts.append(Text.from_markup("\n".join(f"- {n}" for n in notes)))
     return parts
 
 
 def _fmt_vec(v) -> str:
-    return "[" + ", ".join(f"{float(x):.6g}" for x in v) + "]"
+    return "[" + ", ".join(f"{x:.6g}" if x is not None else "nan" for x in _vector(v)) + "]"
 
 
 def _fmt_c(z: complex) -> str:
@@ -214,10 +302,30 @@ def _fmt_metric(v, key: str) -> str:
     return f"{v:.4g}"
 
 
-def simulate_renderables(result: SimulationResult) -> list:
-    """A table with the controllers side by side, then failures and warnings."""
+def _metric_cells(result: SimulationResult, key: str) -> list[str]:
+    cells = []
+    for run in result.runs:
+        if key == "v_max_abs" and run.controller != "flc":
+            cells.append("-")
+            continue
+        v = getattr(run.metrics, key)
+        cells.append(_fmt_metric(v if v is None else clean_metrics({key: v}, run.trajectory)[key], key))
+    return cells
+
+
+def simulate_renderables(result: SimulationResult, command: str = "simulate") -> list:
+    """A table with the controllers side by side, then the failures.
+
+    Warnings are not among them: the command line prints ``result.warnings`` on stderr.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    command : str
+        Named in the title (``dtnmpc simulate: NAME``, ``dtnmpc report: NAME``).
+    """
     p = result.plant
-    t = Table(title=f"dtnmpc simulate: {p.name}", title_justify="left")
+    t = Table(title=escape(f"dtnmpc {command}: {p.name}"), title_justify="left")
     t.add_column("metric", style="bold")
     for run in result.runs:
         t.add_column(run.controller.upper() if run.controller == "flc" else "DT-NMPC", justify="right")
@@ -232,22 +340,19 @@ def simulate_renderables(result: SimulationResult) -> list:
         label = METRIC_LABELS[key]
         if key == "u_max_abs" and unit_u:
             label += f", {unit_u}"
-        cells = []
-        for run in result.runs:
-            val = getattr(run.metrics, key)
-            cells.append("-" if key == "v_max_abs" and run.controller != "flc" else _fmt_metric(val, key))
-        t.add_row(label, *cells)
-    t.add_row("u(0)", *[f"{r.trajectory.u[0]:.4g}" if len(r.trajectory.u) else "-" for r in result.runs])
+        t.add_row(escape(label), *_metric_cells(result, key))
+    t.add_row("u(0)", *["-" if _u0(r) is None else f"{_u0(r):.4g}" for r in result.runs])
     t.add_row("eigenvalues at reference", *[
         ", ".join(_fmt_c(z) for z in r.stability.eigenvalues) if r.stability.eigenvalues is not None
         else "-" for r in result.runs])
     run0 = result.runs[0].trajectory if result.runs else None
     if run0 is not None:
-        t.caption = (f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s, integrator {run0.integrator}; "
-                     "settling band 2 % of |r - y0|")
+        # one line per fact, no space inside a formula: a narrow table wraps between facts only
+        t.caption = escape(f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s\n"
+                           f"integrator {run0.integrator}\nsettling band: 2 % of |r-y0|")
     parts: list = [t]
-    lines = [f"[red]{r.controller}: {r.status}[/]: {escape(r.message)}" for r in result.runs if r.status != "ok"]
-    lines += [f"[yellow]warning:[/] {escape(w)}" for w in result.warnings]
+    lines = [f"[red]{escape(r.controller)}: {escape(r.status)}[/]: {escape(r.message)}"
+             for r in result.runs if r.status != "ok"]
     if lines:
         parts.append(Text.from_markup("\n".join(lines)))
     return parts
@@ -281,27 +386,36 @@ def metrics_csv(result: SimulationResult) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["controller", "status", *METRIC_NAMES])
     for run in result.runs:
-        d = run.metrics.as_dict()
-        w.writerow([run.controller, run.status, *["" if d[k] is None else repr(float(d[k]))
+        d = clean_metrics(run.metrics.as_dict(), run.trajectory)
+        w.writerow([run.controller, run.status, *["" if d[k] is None else repr(d[k])
                                                   for k in METRIC_NAMES]])
     return buf.getvalue()
 
 
 def write_simulation_outputs(result: SimulationResult, out_dir, formats: Iterable[str] = ("csv", "json")
                              ) -> list[Path]:
-    """Write trajectories (CSV) and metrics (CSV, JSON) into ``out_dir``; return the paths."""
-    out = ensure_dir(out_dir)
+    """Write trajectories (CSV) and metrics (CSV, JSON) into ``out_dir``; return the paths.
+
+    The files are staged and published together (:func:`~dtnmpc_cli.files.staged_folder`).
+    """
+    with staged_folder(out_dir) as stage:
+        names = _write_simulation_files(result, stage, formats)
+    return [Path(out_dir) / n for n in names]
+
+
+def _write_simulation_files(result: SimulationResult, folder: Path, formats: Iterable[str]) -> list[str]:
     formats = set(formats)
-    paths = []
+    names = []
     name = result.plant.name
     if "csv" in formats:
         for run in result.runs:
-            paths.append(atomic_write_text(out / f"{name}_{run.controller}_trajectory.csv",
-                                           trajectory_csv(run.trajectory)))
-        paths.append(atomic_write_text(out / f"{name}_metrics.csv", metrics_csv(result)))
+            names.append(atomic_write_text(folder / f"{name}_{run.controller}_trajectory.csv",
+                                           trajectory_csv(run.trajectory)).name)
+        names.append(atomic_write_text(folder / f"{name}_metrics.csv", metrics_csv(result)).name)
     if "json" in formats:
-        paths.append(atomic_write_text(out / f"{name}_metrics.json", dumps(simulate_json(result)) + "\n"))
-    return paths
+        names.append(atomic_write_text(folder / f"{name}_metrics.json",
+                                       dumps(simulate_json(result)) + "\n").name)
+    return names
 
 
 #: Formats ``dtnmpc report`` can write.
@@ -324,27 +438,56 @@ def metrics_markdown(result: SimulationResult) -> str:
     """The metrics table as Markdown, controllers side by side."""
     names = ["DT-NMPC" if r.controller == "dtnmpc" else "FLC" for r in result.runs]
     lines = ["| metric | " + " | ".join(names) + " |", "| --- |" + " ---: |" * len(names)]
-    lines.append("| status | " + " | ".join(r.status for r in result.runs) + " |")
+    lines.append("| status | " + " | ".join(md_text(r.status) for r in result.runs) + " |")
     unit_u = result.plant.unit(result.plant.input_name)
     for key in METRIC_NAMES:
         if key == "v_max_abs" and not any(r.controller == "flc" for r in result.runs):
             continue
         label = METRIC_LABELS[key] + (f", {unit_u}" if key == "u_max_abs" and unit_u else "")
-        cells = ["-" if key == "v_max_abs" and r.controller != "flc" else
-                 _fmt_metric(getattr(r.metrics, key), key) for r in result.runs]
-        lines.append(f"| {label.replace('|', chr(92) + '|')} | " + " | ".join(cells) + " |")
+        lines.append(f"| {md_text(label)} | " + " | ".join(_metric_cells(result, key)) + " |")
     return "\n".join(lines) + "\n"
+
+
+#: Characters with a meaning anywhere in Markdown, backslash-escaped in user text.
+_MD_SPECIAL = set("\\`*_[]!|~")
+#: ... and at the start of a line (headings, lists, quotes, setext underlines).
+_MD_LINE_START = set("#+-=>")
+
+
+def md_text(text: str) -> str:
+    """User text made literal in Markdown (and HTML): no tags, links, images or emphasis.
+
+    Control characters (NUL and the like) are dropped, ``& < >`` become HTML
+    entities, Markdown punctuation is backslash-escaped, and each line break
+    becomes a hard break, so the text stays one paragraph and cannot start a
+    heading or a list.
+    """
+    import html
+    import re
+    import unicodedata
+    kept = "".join(c for c in str(text) if c in "\n\t" or unicodedata.category(c)[0] != "C")
+    out = []
+    for line in kept.split("\n"):
+        line = line.replace("\t", " ").strip()
+        line = "".join("\\" + c if c in _MD_SPECIAL else c for c in line)
+        line = html.escape(line, quote=False)
+        if line[:1] in _MD_LINE_START:
+            line = "\\" + line
+        line = re.sub(r"^(\d+)([.)])", r"\1\\\2", line)  # "1." / "1)" would start a list
+        out.append(line)
+    return "  \n".join(out).strip()
 
 
 def summary_markdown(result: SimulationResult, figures: dict[str, str]) -> str:
     """A short Markdown summary embedding the figures and the metrics table."""
     p = result.plant
     tr = result.runs[0].trajectory if result.runs else None
-    out = [f"# {p.name}", ""]
-    if p.description:
-        out += [p.description, ""]
-    out += [f"Plant file: `{p.file}`. States: {', '.join(p.state_names)}; input {p.input_name}; "
-            f"output y = {p.h}. Relative degree {result.analysis.relative_degree}."]
+    out = [f"# {md_text(p.name)}", ""]
+    if md_text(p.description):
+        out += [md_text(p.description), ""]
+    out += [f"Plant file: {md_text(p.file)}. States: {md_text(', '.join(p.state_names))}; input "
+            f"{md_text(p.input_name)}; output y = {md_text(str(p.h))}. Relative degree "
+            f"{result.analysis.relative_degree}."]
     if tr is not None:
         out += ["", f"Simulated for {tr.t_final:g} s with dt = {tr.dt:g} s, plant integrator "
                 f"{tr.integrator}, input held between samples. Settling band: 2 % of |r - y0|; "
@@ -352,25 +495,39 @@ def summary_markdown(result: SimulationResult, figures: dict[str, str]) -> str:
     out += ["", "## Metrics", "", metrics_markdown(result)]
     for key, title in (("response", "Output and input"), ("states", "States")):
         if key in figures:
-            out += [f"## {title}", "", f"![{title}]({figures[key]})", ""]
-    fails = [f"- **{r.controller}: {r.status}**: {r.message}" for r in result.runs if r.status != "ok"]
-    warns = [f"- {w}" for w in result.warnings]
+            out += [f"## {title}", "", f"![{title}]({_md_link(figures[key])})", ""]
+    fails = [f"- **{md_text(r.controller)}: {md_text(r.status)}**: {md_text(r.message)}"
+             for r in result.runs if r.status != "ok"]
+    warns = [f"- {md_text(w)}" for w in result.warnings]
     if fails or warns:
         out += ["## Warnings and failures", "", *fails, *warns, ""]
     return "\n".join(out)
 
 
+def _md_link(target: str) -> str:
+    from urllib.parse import quote
+    return quote(target)
+
+
 def write_report(result: SimulationResult, out_dir, formats=("png", "csv", "json", "md")) -> list[Path]:
     """Write the figures, CSV, JSON and Markdown summary of ``dtnmpc report``.
+
+    The files are staged and published together (:func:`~dtnmpc_cli.files.staged_folder`):
+    an interrupted run leaves the folder as it was, and of two runs into one
+    folder, one run's whole set stands.
 
     Returns
     -------
     list of pathlib.Path
         Every file written, in order.
     """
-    out = ensure_dir(out_dir)
-    formats = tuple(formats)
-    paths = write_simulation_outputs(result, out, [f for f in formats if f in ("csv", "json")])
+    with staged_folder(out_dir) as stage:
+        names = _write_report_files(result, stage, tuple(formats))
+    return [Path(out_dir) / n for n in names]
+
+
+def _write_report_files(result: SimulationResult, out: Path, formats: tuple) -> list[str]:
+    paths = _write_simulation_files(result, out, [f for f in formats if f in ("csv", "json")])
     name = result.plant.name
     figures: dict[str, str] = {}
     fig_formats = [f for f in FIGURE_FORMATS if f in formats]
@@ -380,11 +537,11 @@ def write_report(result: SimulationResult, out_dir, formats=("png", "csv", "json
         for key, make in (("response", plotting.response_figure), ("states", plotting.states_figure)):
             for fmt in fig_formats:
                 fname = f"{name}_{key}.{fmt}"
-                paths.append(atomic_write_bytes(out / fname, plotting.figure_bytes(make(result), fmt)))
+                paths.append(atomic_write_bytes(out / fname, plotting.figure_bytes(make(result), fmt)).name)
                 if fmt in ("png", "svg") and key not in figures:
                     figures[key] = fname
     if "md" in formats:
-        paths.append(atomic_write_text(out / f"{name}_summary.md", summary_markdown(result, figures)))
+        paths.append(atomic_write_text(out / f"{name}_summary.md", summary_markdown(result, figures)).name)
     return paths
 
 

@@ -85,6 +85,11 @@ class Trajectory:
     def ok(self) -> bool:
         return self.status == STATUS_OK
 
+    def __repr__(self) -> str:  # a summary: the arrays would print tens of thousands of characters
+        return (f"<Trajectory {self.controller}: {self.status}, {len(self.t)} samples, "
+                f"states {', '.join(self.state_names)}, dt {self.dt:g} s, t_final {self.t_final:g} s, "
+                f"{self.integrator}>")
+
 
 @dataclass(eq=False)
 class PlantKernels:
