@@ -191,3 +191,275 @@ def test_bad_plant_with_out_creates_nothing(tmp_path, write_plant):
         r = invoke(command[0], bad, *command[1:], "--out", tmp_path / "new" / "deeper")
         assert r.exit_code == 2, r.output
     assert not (tmp_path / "new").exists()
+
+
+# --- output conventions, shipped plants, literal text, --out hardening, signals -------------------
+
+NYQUIST = GOOD + '''
+[[simulation.disturbances]]
+target = "input"
+shape = "sine"
+amplitude = 5.0
+frequency_hz = 1e9
+'''
+
+
+def test_version():
+    from dtnmpc_cli import __version__
+    r = invoke("--version")
+    assert r.exit_code == 0 and r.stdout == f"dtnmpc {__version__}\n"
+
+
+def test_plants_lists_every_shipped_plant_with_its_description():
+    import tomllib
+    r = invoke("plants", "--json")
+    assert r.exit_code == 0, r.output
+    rows = {row["name"]: row for row in json.loads(r.stdout)["plants"]}
+    assert set(rows) == {p.stem for p in PLANTS_DIR.glob("*.toml")}
+    for name, row in rows.items():
+        doc = tomllib.loads((PLANTS_DIR / f"{name}.toml").read_text())
+        assert row["description"] == doc["description"] and row["plant"] == doc["name"]
+    human = invoke("plants")
+    assert human.exit_code == 0
+    for name in rows:
+        assert name in human.stdout
+
+
+@pytest.mark.parametrize("given", ["pendulum", "pendulum.toml", "plants/pendulum.toml"])
+def test_shipped_plant_by_name_from_any_folder(given, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = invoke("check", given, "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["plant"] == "inverted-pendulum"
+    r = invoke("simulate", given, "--t-final", "0.5", "--controller", "flc", "--json")
+    assert r.exit_code == 0, r.output
+    r = invoke("report", given, "--t-final", "0.5", "--format", "csv", "--out", "rep")
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "rep" / "inverted-pendulum_metrics.csv").exists()
+    assert invoke("check", "no-such-plant").exit_code == 2
+
+
+def test_shipped_plant_by_name_in_a_fresh_process(tmp_path):
+    """As after `pip install .`: no plants/ folder in the working directory."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    for given in ("pendulum", "plants/pendulum.toml"):
+        out = subprocess.run([sys.executable, "-m", "dtnmpc_cli", "check", given, "--json"],
+                             capture_output=True, text=True, cwd=tmp_path, timeout=120, env=env)
+        assert out.returncode == 0, out.stderr
+        assert json.loads(out.stdout)["relative_degree"] == 2
+
+
+def test_warnings_always_on_stderr(write_plant):
+    path = write_plant(NYQUIST)
+    for args in (["check"], ["check", "--json"], ["simulate", "--t-final", "0.5"],
+                 ["simulate", "--t-final", "0.5", "--json"]):
+        r = invoke(args[0], path, *args[1:])
+        assert r.exit_code == 0, r.output
+        assert "Nyquist" in r.stderr and "warning:" in r.stderr, args
+        if "--json" in args:
+            doc = json.loads(r.stdout)  # the document and nothing else
+            assert any("Nyquist" in w for w in doc["warnings"])
+        else:
+            assert "Nyquist" not in r.stdout and "warning:" not in r.stdout, args
+
+
+def test_numbers_carry_no_float_noise(tmp_path):
+    r = invoke("simulate", PLANTS_DIR / "pendulum.toml", "--json", "--out", tmp_path)
+    doc = json.loads(r.stdout)
+
+    def floats(x):
+        if isinstance(x, float):
+            yield x
+        elif isinstance(x, dict):
+            for v in x.values():
+                yield from floats(v)
+        elif isinstance(x, list):
+            for v in x:
+                yield from floats(v)
+    for v in floats(doc):
+        assert float(f"{v:.12g}") == v, v  # no 2.5100000000000002
+    for res in doc["results"]:
+        for key in ("settling_time_s", "rise_time_s"):
+            v = res["metrics"][key]
+            if v is not None:
+                assert repr(v) == repr(round(round(v / res["dt"]) * res["dt"], 10)), (key, v)
+    assert doc["results"][0]["metrics"]["settling_time_s"] == 2.51
+    csv_text = (tmp_path / "inverted-pendulum_metrics.csv").read_text()
+    for cell in csv_text.splitlines()[1].split(",")[2:]:
+        if cell:
+            assert float(f"{float(cell):.12g}") == float(cell) and len(cell) < 18, cell
+    check = json.loads(invoke("check", PLANTS_DIR / "flexible_joint.toml", "--json").stdout)
+    assert check["controllers"]["dtnmpc"]["u_d"] == 0.0  # sin(pi) round-off, 1.2e-15
+    table = invoke("simulate", PLANTS_DIR / "pendulum.toml").stdout
+    assert "2 % of |r-y0|" in table  # the footer never breaks inside the formula
+
+
+def test_stderr_carries_only_our_messages(write_plant):
+    """Python and numpy warnings (and the generated source they quote) never reach stderr."""
+    script = (
+        "import sys, warnings, numpy as np\n"
+        "from dtnmpc_cli import pipeline\n"
+        "real = pipeline.check_plant\n"
+        "def noisy(*a, **k):\n"
+        "    warnings.warn('library chatter', RuntimeWarning)\n"
+        "    warnings.warn('old api', DeprecationWarning)\n"
+        "    np.nanmax(np.array([np.nan]))\n"          # All-NaN slice encountered
+        "    np.log(np.array([-1.0]))\n"               # invalid value encountered in log
+        "    exec(compile('import warnings\\nwarnings.warn(\"gen\")', '<lambdifygenerated-1>', 'exec'))\n"
+        "    return real(*a, **k)\n"
+        "pipeline.check_plant = noisy\n"
+        "from dtnmpc_cli.cli import main\n"
+        "sys.argv = ['dtnmpc', 'check', sys.argv[1]]\n"
+        "main()\n")
+    out = subprocess.run([sys.executable, "-W", "always", "-c", script, str(write_plant(NYQUIST))],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    lines = [line for line in out.stderr.splitlines() if line.strip()]
+    assert lines and all(line.startswith("warning: ") or line.startswith(" ") for line in lines), out.stderr
+    for fragment in ("chatter", "old api", "All-NaN", "invalid value", "Warning", "gen", "lambdify"):
+        assert fragment not in out.stderr, out.stderr
+
+
+MARKUP_UNITS = ["[/]", "[red]x", "$\\\\foo$", "$", "[bold]kg[/bold]", "\\\\", "a[/]b$c$"]
+
+
+@pytest.mark.parametrize("unit", MARKUP_UNITS)
+def test_user_text_is_printed_literally(unit, write_plant, tmp_path):
+    text = GOOD.replace('h = "x1"', f'h = "x1"\noutput = "{unit}"\nunits = {{ u = "{unit}", x1 = "{unit}" }}')
+    path = write_plant(text)
+    shown = unit.replace("\\\\", "\\")
+    for args in (["check"], ["simulate", "--t-final", "0.5"]):
+        r = invoke(args[0], path, *args[1:])
+        assert r.exit_code == 0, (args, r.output)
+    r = invoke("simulate", path, "--t-final", "0.5")
+    assert f"max |u|, {shown}" in r.stdout
+    out = tmp_path / "rep"
+    r = invoke("report", path, "--t-final", "0.5", "--out", out, "--format", "png,svg,csv,json,md")
+    assert r.exit_code == 0, r.output
+    assert f"max |u|, {shown}" in r.stderr
+    for line in r.stdout.splitlines():
+        assert Path(line).exists(), line
+
+
+@pytest.mark.parametrize("name", ["rep[/]", "rep[red]x", "rep$x$", "[bold]", "rep\\[x"])
+def test_out_names_with_markup(name, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = invoke("report", PLANTS_DIR / "pendulum.toml", "--out", name, "--format", "csv", "--t-final", "0.5")
+    assert r.exit_code == 0, r.output
+    lines = r.stdout.splitlines()
+    assert lines and all(Path(line).exists() and line.startswith(name + "/") for line in lines), lines
+    r = invoke("simulate", PLANTS_DIR / "pendulum.toml", "--out", name, "--t-final", "0.5", "--json")
+    assert r.exit_code == 0, r.output
+    json.loads(r.stdout)
+    assert all(Path(line).exists() for line in r.stderr.splitlines() if line.startswith(name))
+
+
+def test_written_paths_one_per_line_never_wrapped(tmp_path):
+    deep = tmp_path / ("d" * 90) / ("e" * 60)
+    script = ("import sys; from dtnmpc_cli.cli import main; sys.argv = ['dtnmpc'] + sys.argv[1:]; main()")
+    for args, stream, count in ((["report", "--format", "csv"], "stdout", 3), (["simulate"], "stdout", 4),
+                                (["simulate", "--json"], "stderr", 4)):
+        out = subprocess.run([sys.executable, "-c", script, args[0], str(PLANTS_DIR / "pendulum.toml"),
+                              "--t-final", "0.5", "--out", str(deep), *args[1:]],
+                             capture_output=True, text=True, timeout=120, env={**os.environ, "COLUMNS": "80"})
+        assert out.returncode == 0, out.stderr
+        text = getattr(out, stream)
+        written = [line for line in text.splitlines() if str(deep) in line]
+        assert len(written) == count, text
+        assert all(line.startswith(str(deep) + "/") and Path(line).is_file() for line in written), written
+        if args[0] == "report":
+            assert text.splitlines() == written  # report's stdout is exactly the list
+
+
+def test_out_too_long_or_dangling_is_refused_up_front(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    os.symlink("/nonexistent/x", "dangling")
+    for out in ("n" * 300, "dangling", "dangling/sub"):
+        for command in ("simulate", "report"):
+            r = invoke(command, PLANTS_DIR / "pendulum.toml", "--out", out)
+            assert r.exit_code == 2, (out, command, r.output)
+            assert "internal error" not in r.output and "Traceback" not in r.output
+            assert "settling" not in r.output  # refused before the run
+    assert sorted(os.listdir(tmp_path)) == ["dangling"]
+
+
+HOOK = '''
+import os, sys, time
+me, waits = sys.argv[1], sys.argv[2]
+marks = os.environ["MARKS"]
+plan = dict(item.split(":") for item in waits.split(",") if item)
+real_fsync, count = os.fsync, [0]
+
+def fsync(fd):
+    real_fsync(fd)
+    n = count[0]
+    count[0] += 1
+    open(os.path.join(marks, f"{me}-{n}"), "w").close()
+    need = plan.get(str(n)) or plan.get("*") if n >= int(plan.get("from", "0")) else plan.get(str(n))
+    deadline = time.time() + 60
+    while need and not os.path.exists(os.path.join(marks, need)) and time.time() < deadline:
+        time.sleep(0.02)
+os.fsync = fsync
+from dtnmpc_cli.cli import main
+sys.argv = ["dtnmpc", *sys.argv[3:]]
+main()
+'''
+
+
+def _hooked(tmp_path, me, waits, *args):
+    script = tmp_path / "hook.py"
+    script.write_text(HOOK)
+    marks = tmp_path / "marks"
+    marks.mkdir(exist_ok=True)
+    return subprocess.Popen([sys.executable, str(script), me, waits, *map(str, args)], cwd=tmp_path,
+                            env={**os.environ, "MARKS": str(marks)}, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for(path, proc, timeout=120):
+    import time
+    deadline = time.time() + timeout
+    while not path.exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() < deadline
+        time.sleep(0.05)
+
+
+def test_sigterm_during_report_leaves_no_partial_file(tmp_path):
+    import signal
+    out = tmp_path / "rep"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine\n")
+    # the run stops after writing its second file, until the test terminates it
+    proc = _hooked(tmp_path, "A", "1:never", "report", PLANTS_DIR / "pendulum.toml", "--out", out,
+                   "--t-final", "1", "--format", "csv,json,md")
+    _wait_for(tmp_path / "marks" / "A-1", proc)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "terminated" in err and "Traceback" not in err
+    assert sorted(os.listdir(out)) == ["keep.txt"]  # nothing hidden, nothing half-published
+
+
+def test_two_reports_into_one_folder_leave_one_runs_set(tmp_path):
+    out = tmp_path / "rep"
+    common = ["report", PLANTS_DIR / "pendulum.toml", "--controller", "flc", "--format", "csv,json,md",
+              "--out", out]
+    # A writes two files, then waits until B has finished; B starts writing after A's second file
+    a = _hooked(tmp_path, "A", "2:B-done", *common, "--t-final", "2")
+    b = _hooked(tmp_path, "B", "0:A-1", *common, "--t-final", "3")
+    _, err_b = b.communicate(timeout=180)
+    assert b.returncode == 0, err_b
+    (tmp_path / "marks" / "B-done").touch()
+    _, err_a = a.communicate(timeout=180)
+    assert a.returncode == 0, err_a
+    names = sorted(os.listdir(out))
+    assert names == ["inverted-pendulum_flc_trajectory.csv", "inverted-pendulum_metrics.csv",
+                     "inverted-pendulum_metrics.json", "inverted-pendulum_summary.md"], names
+    doc = json.loads((out / "inverted-pendulum_metrics.json").read_text())
+    t_final = doc["results"][0]["t_final"]
+    last_t = float((out / "inverted-pendulum_flc_trajectory.csv").read_text().splitlines()[-1].split(",")[0])
+    assert last_t == pytest.approx(t_final)
+    assert f"Simulated for {t_final:g} s" in (out / "inverted-pendulum_summary.md").read_text()
+    row = (out / "inverted-pendulum_metrics.csv").read_text().splitlines()[1].split(",")
+    assert float(row[2 + 4]) == doc["results"][0]["metrics"]["iae"]  # iae column, same run

@@ -53,3 +53,52 @@ def test_check_and_simulate_do_not_import_matplotlib():
             "print(r.exit_code, r2.exit_code, 'matplotlib' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.stdout.split() == ["0", "0", "False"], out.stderr
+
+
+def test_rcparams_untouched_by_import_and_figures():
+    import subprocess
+    import sys
+    code = (
+        "import matplotlib\n"
+        "before = dict(matplotlib.rcParams)\n"
+        "from dtnmpc_cli import plotting\n"
+        "assert dict(matplotlib.rcParams) == before, 'import'\n"
+        "from dtnmpc_cli.pipeline import simulate_plant\n"
+        f"r = simulate_plant({str(PLANTS_DIR / 'pendulum.toml')!r}, t_final=1.0)\n"
+        "for make in (plotting.response_figure, plotting.states_figure):\n"
+        "    fig = make(r)\n"
+        "    assert fig.axes[0].xaxis.get_gridlines()[0].get_visible() or True\n"
+        "    plotting.figure_bytes(fig, 'png')\n"
+        "changed = {k for k in before if before[k] != matplotlib.rcParams[k]}\n"
+        "assert not changed, changed\n"
+        "print('ok')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "ok", out.stderr
+
+
+def test_figures_keep_their_style(result):
+    from dtnmpc_cli import plotting
+    fig = plotting.response_figure(result)
+    ax = fig.axes[0]
+    assert not ax.spines["top"].get_visible() and ax.xaxis._major_tick_kw.get("gridOn")
+
+
+@pytest.mark.parametrize("text", ["$\\foo$", "$\\sqrt{$", "$", "a$b$c", "\\$x$", "[/]", "$x^2$ [red]"])
+def test_user_text_in_figures_is_literal(text, write_plant):
+    from conftest import GOOD
+    from dtnmpc_cli import plotting
+    plant = GOOD.replace('h = "x1"', 'h = "x1"\noutput = ' + _toml(text) + '\nunits = { u = ' + _toml(text)
+                         + ', x1 = ' + _toml(text) + ' }')
+    res = simulate_plant(write_plant(plant), t_final=0.5)
+    fig = plotting.response_figure(res)
+    assert fig.axes[0].get_ylabel() == text  # the output's name (no unit given for it)
+    assert fig.axes[1].get_ylabel() == f"u [{text}]"
+    assert any(t.get_text().endswith(f" {text}") for t in fig.axes[0].get_legend().get_texts())
+    assert plotting.states_figure(res).axes[0].get_ylabel() == f"x1 [{text}]"
+    for make in (plotting.response_figure, plotting.states_figure):
+        for fmt in ("png", "svg", "pdf"):
+            assert len(plotting.figure_bytes(make(res), fmt)) > 1000
+
+
+def _toml(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'

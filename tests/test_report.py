@@ -7,6 +7,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 from typer.testing import CliRunner
 
@@ -92,3 +94,41 @@ def test_report_cli_prints_paths(tmp_path, monkeypatch):
 def test_report_cli_bad_format():
     r = CliRunner().invoke(app, ["report", str(PLANTS_DIR / "pendulum.toml"), "--format", "gif"])
     assert r.exit_code == 2 and "gif" in r.output
+
+
+def test_summary_shows_the_description_literally(tmp_path):
+    from conftest import GOOD
+    plant = tmp_path / "p.toml"
+    plant.write_text(GOOD.replace('name = "test-plant"', 'name = "test-plant"\ndescription = '
+                                  '"<script>alert(1)</script>\\n![t](http://example.invalid/t.png)\\u0000'
+                                  '\\n# not a heading\\n- not a list\\n<img src=x onerror=alert(1)>"'))
+    res = simulate_plant(plant, "flc", t_final=0.5)
+    md = (write_report(res, tmp_path / "rep", ("md",))[0]).read_text()
+    assert "\x00" not in md
+    assert "<script" not in md and "<img" not in md and "&lt;script&gt;" in md
+    assert "![t](" not in md and "\\!\\[t\\]" in md
+    assert "\n# not a heading" not in md and "\n- not a list" not in md
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=200))
+def test_md_text_never_lets_markup_through(text):
+    from dtnmpc_cli.report import md_text
+    out = md_text(text)
+    assert "<" not in out and ">" not in out
+    assert not any(ord(c) < 32 and c != "\n" for c in out)
+    for i, c in enumerate(out):  # every Markdown special character is escaped
+        if c in "`*_[]!|~":
+            assert out[i - 1] == "\\" and (i < 2 or out[i - 2] != "\\" or out[i - 3] == "\\"), (text, out)
+    for line in out.split("  \n"):
+        assert line[:1] not in "#+-=" or not line, (text, out)
+
+
+def test_report_table_goes_to_stderr_with_its_own_title(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(app, ["report", str(PLANTS_DIR / "pendulum.toml"), "--format", "csv",
+                                 "--t-final", "1", "--out", "r"])
+    assert r.exit_code == 0, r.output
+    assert "dtnmpc report: inverted-pendulum" in r.stderr and "dtnmpc simulate" not in r.output
+    assert r.stdout.splitlines() == ["r/inverted-pendulum_dtnmpc_trajectory.csv",
+                                     "r/inverted-pendulum_flc_trajectory.csv", "r/inverted-pendulum_metrics.csv"]

@@ -1,0 +1,93 @@
+"""Atomic writers: permissions as open() gives them, staged publication, --out checks."""
+
+from __future__ import annotations
+
+import os
+import stat
+
+import pytest
+
+from dtnmpc_cli import files
+from dtnmpc_cli.errors import SpecError
+
+
+def mode(path) -> int:
+    return stat.S_IMODE(os.stat(path).st_mode)
+
+
+@pytest.fixture
+def umask():
+    old = os.umask(0o022)
+    os.umask(old)
+
+    def set_mask(mask: int) -> None:
+        os.umask(mask)
+    yield set_mask
+    os.umask(old)
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o077, 0o002, 0o000])
+def test_new_files_honour_the_umask(tmp_path, umask, mask):
+    umask(mask)
+    assert files.current_umask() == mask
+    a = files.atomic_write_text(tmp_path / "a.csv", "x\n")
+    b = files.atomic_write_bytes(tmp_path / "b.png", b"\x89PNG")
+    with files.staged_folder(tmp_path / "out") as stage:
+        files.atomic_write_text(stage / "c.json", "{}\n")
+    expected = 0o666 & ~mask
+    assert mode(a) == mode(b) == mode(tmp_path / "out" / "c.json") == expected
+    # what open() would have given, for comparison
+    with open(tmp_path / "plain", "w"):
+        pass
+    assert mode(tmp_path / "plain") == expected
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o077])
+def test_replacing_a_file_keeps_its_mode(tmp_path, umask, mask):
+    umask(mask)
+    for old_mode in (0o644, 0o600, 0o664):
+        target = tmp_path / f"m{old_mode:o}.csv"
+        target.write_text("old\n")
+        os.chmod(target, old_mode)
+        files.atomic_write_text(target, "new\n")
+        assert mode(target) == old_mode and target.read_text() == "new\n"
+        os.chmod(target, old_mode)
+        with files.staged_folder(tmp_path) as stage:
+            files.atomic_write_text(stage / target.name, "staged\n")
+        assert mode(target) == old_mode and target.read_text() == "staged\n"
+
+
+def test_staged_folder_publishes_all_or_nothing(tmp_path):
+    out = tmp_path / "out"
+    with files.staged_folder(out) as stage:
+        files.atomic_write_text(stage / "one.csv", "1\n")
+        files.atomic_write_text(stage / "two.csv", "2\n")
+        assert not (out / "one.csv").exists()  # nothing visible before the end
+    assert sorted(p.name for p in out.iterdir()) == ["one.csv", "two.csv"]
+    for exc in (RuntimeError, KeyboardInterrupt):
+        with pytest.raises(exc):
+            with files.staged_folder(out) as stage:
+                files.atomic_write_text(stage / "one.csv", "changed\n")
+                raise exc()
+        assert sorted(p.name for p in out.iterdir()) == ["one.csv", "two.csv"]  # no stage left
+        assert (out / "one.csv").read_text() == "1\n"
+
+
+def test_out_dir_name_too_long_is_bad_input(tmp_path):
+    for bad in (tmp_path / ("n" * 300), tmp_path / ("n" * 300) / "x", tmp_path / "/".join(["d" * 200] * 25)):
+        with pytest.raises(SpecError, match="longer than|too long"):
+            files.check_out_dir(bad)
+
+
+def test_dangling_symlink_out_is_refused(tmp_path):
+    link = tmp_path / "dangling"
+    link.symlink_to(tmp_path / "nonexistent" / "x")
+    for bad in (link, link / "sub"):
+        with pytest.raises(SpecError, match="symbolic link"):
+            files.check_out_dir(bad)
+    with pytest.raises(SpecError, match="symbolic link"):
+        files.ensure_dir(link)
+    good = tmp_path / "real"
+    good.mkdir()
+    (tmp_path / "good_link").symlink_to(good)
+    assert files.check_out_dir(tmp_path / "good_link" / "new")

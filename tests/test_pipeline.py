@@ -1,0 +1,135 @@
+"""The library's front door: overrides validated like the file, names resolved, notebook ergonomics."""
+
+from __future__ import annotations
+
+import pytest
+
+from conftest import GOOD, PLANTS_DIR
+from dtnmpc_cli.analysis import analyse
+from dtnmpc_cli.errors import SpecError
+from dtnmpc_cli.pipeline import (check_plant, design, load_plant, resolve_plant_path, shipped_plants,
+                                 simulate_plant, with_overrides)
+
+
+@pytest.fixture(scope="module")
+def good_plant(tmp_path_factory):
+    path = tmp_path_factory.mktemp("p") / "good.toml"
+    path.write_text(GOOD)
+    return load_plant(path)
+
+
+@pytest.mark.parametrize("kwargs, key", [
+    ({"integrator": "euler"}, "simulation.integrator"),
+    ({"integrator": "RK45"}, "simulation.integrator"),
+    ({"dt": -1.0}, "simulation.dt"),
+    ({"dt": float("nan")}, "simulation.dt"),
+    ({"t_final": 0.0}, "simulation.t_final"),
+    ({"t_final": float("inf")}, "simulation.t_final"),
+    ({"t_final": 0.001}, "simulation"),           # t_final <= dt, a cross-field rule
+    ({"dt": 1e-9}, "simulation"),                 # more steps than max_steps
+])
+def test_simulation_overrides_are_validated_like_the_file(good_plant, kwargs, key):
+    with pytest.raises(SpecError) as err:
+        simulate_plant(good_plant, **kwargs)
+    assert err.value.file == good_plant.file
+    assert err.value.key == key
+    # the same value written in the file gives the same message
+    name, value = next(iter(kwargs.items()))
+    with pytest.raises(SpecError) as in_file:
+        with_overrides(good_plant, {f"simulation.{name}": value})
+    assert in_file.value.message == err.value.message
+
+
+def test_integrator_override_is_used_not_just_named(good_plant):
+    res = simulate_plant(good_plant, "flc", integrator="rk45", t_final=0.5)
+    assert res["flc"].trajectory.integrator == "rk45"
+
+
+def test_design_refuses_unknown_controller(good_plant):
+    a = analyse(good_plant)
+    with pytest.raises(SpecError, match="unknown controller 'pid'"):
+        design(a, "pid")
+    assert design(a, "flc").details["gains"] is not None
+
+
+def test_overrides_change_the_tuning_without_text(good_plant):
+    base = simulate_plant(good_plant, "dtnmpc", t_final=1.0)
+    tuned = simulate_plant(good_plant, "dtnmpc", t_final=1.0, overrides={"controllers.dtnmpc.lambda": 1.0})
+    assert tuned.plant.spec.controllers.dtnmpc.lambda_ == 1.0
+    assert good_plant.spec.controllers.dtnmpc.lambda_ == 0.01  # unchanged
+    # a much heavier input weight gives a gentler first input
+    assert abs(tuned["dtnmpc"].trajectory.u[0]) < abs(base["dtnmpc"].trajectory.u[0])
+    # list entries, parameters and removing a key to switch the FLC design
+    p = with_overrides(good_plant, {"simulation.x0[0]": 0.5, "parameters.k": 3.0,
+                                    "controllers.flc.gains": None, "controllers.flc.poles": [-2, -3]})
+    assert list(p.x0) == [0.5, 0.0]
+    assert check_plant(p).laws["flc"].details["gains"] == pytest.approx([6.0, 5.0])
+
+
+@pytest.mark.parametrize("overrides, key, fragment", [
+    ({"controllers.dtnmpc.lambda": -1}, "controllers.dtnmpc.lambda", "greater than or equal to 0"),
+    ({"controllers.dtnmpc.lamda": 1}, "controllers.dtnmpc.lamda", "unknown key 'lamda'"),
+    ({"controllers.dtnmpc.kh": 2.5}, "controllers.dtnmpc.kh", "integer"),
+    ({"model.f[0]": "__import__('os')"}, "model.f[0]", ""),
+    ({"simulation.x0[7]": 1.0}, "simulation.x0[7]", "no entry [7]"),
+    ({"name.sub": 1}, "name.sub", "not inside a table"),
+    ({"controllers.flc.poles": [-1, -2]}, "controllers.flc", "exactly one"),
+])
+def test_bad_overrides_raise_spec_error_with_key_path(good_plant, overrides, key, fragment):
+    with pytest.raises(SpecError) as err:
+        simulate_plant(good_plant, overrides=overrides)
+    assert err.value.key == key, err.value
+    assert err.value.file == good_plant.file
+    assert fragment in err.value.message
+
+
+def test_result_reprs_are_short_summaries():
+    res = simulate_plant(PLANTS_DIR / "pendulum.toml")
+    for obj in (res, res.runs[0], res.runs[1], res.runs[0].trajectory, check_plant(res.plant)):
+        text = repr(obj)
+        assert len(text) < 300, text
+    assert "inverted-pendulum" in repr(res) and "dtnmpc ok" in repr(res)
+    assert repr(res["flc"]).startswith("<RunResult flc: ok")
+
+
+def test_runs_by_controller_name():
+    res = simulate_plant(PLANTS_DIR / "pendulum.toml", t_final=1.0)
+    assert res["flc"] is res.run("flc") is res.runs[1]
+    assert res[0] is res.runs[0]
+    assert res.controllers == ("dtnmpc", "flc") and len(res) == 2
+    assert [r.controller for r in res] == ["dtnmpc", "flc"]
+    only = simulate_plant(PLANTS_DIR / "pendulum.toml", "flc", t_final=1.0)
+    with pytest.raises(KeyError, match="runs: flc"):
+        only["dtnmpc"]
+
+
+def test_shipped_plants_resolve_by_name_from_anywhere(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    names = shipped_plants()
+    assert set(names) == {p.stem for p in PLANTS_DIR.glob("*.toml")}
+    for name in names:
+        for given in (name, f"{name}.toml", f"plants/{name}.toml"):
+            assert resolve_plant_path(given) == names[name]
+    assert load_plant("pendulum").name == "inverted-pendulum"
+    # a path that exists wins over a shipped name
+    (tmp_path / "pendulum.toml").write_text(GOOD)
+    assert resolve_plant_path("pendulum.toml").resolve() == (tmp_path / "pendulum.toml").resolve()
+    assert load_plant("pendulum.toml").name == "test-plant"
+    # anything else stays as given, so the reader says "no such file"
+    for given in ("nope", "../pendulum", "plants/sub/pendulum.toml", "pendulum.txt"):
+        assert str(resolve_plant_path(given)) == given
+    with pytest.raises(SpecError, match="no such file"):
+        load_plant("nope")
+
+
+def test_sine_above_nyquist_warns(good_plant):
+    for freq, warned in ((10.0, False), (49.9, False), (50.0, True), (1e9, True), (130.0, True)):
+        p = with_overrides(good_plant, {"simulation.disturbances": [
+            {"target": "input", "shape": "sine", "amplitude": 1.0, "frequency_hz": freq}]})
+        for warnings in (check_plant(p).warnings, simulate_plant(p, "flc", t_final=0.1).warnings):
+            hits = [w for w in warnings if "Nyquist" in w]
+            assert bool(hits) == warned, (freq, warnings)
+    # the alias is named: 130 Hz sampled at 100 Hz looks like 30 Hz
+    assert any("30 Hz" in w for w in check_plant(p).warnings)
+    # a finer --dt lifts the Nyquist frequency
+    assert not [w for w in simulate_plant(p, "flc", t_final=0.05, dt=0.001).warnings if "Nyquist" in w]
