@@ -240,13 +240,14 @@ def _stop_pool(pool, pending: dict) -> None:
     in_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main else None  # a 2nd Ctrl-C waits
     try:
-        for fut in pending:
-            fut.cancel()
+        # No fut.cancel() / cancel_futures here: the pool's manager thread then marks every
+        # pending future broken, and on Python 3.11 a future cancelled before that makes it
+        # raise InvalidStateError in its thread (a traceback on stderr).
         processes = list(getattr(pool, "_processes", {}).values())
         for p in processes:
             if p.is_alive():
                 p.terminate()
-        pool.shutdown(wait=False, cancel_futures=True)
+        pool.shutdown(wait=False)
         deadline = time.monotonic() + 3.0
         for p in processes:
             p.join(max(0.0, deadline - time.monotonic()))
