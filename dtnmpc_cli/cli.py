@@ -334,6 +334,95 @@ def export(plant: Path = PLANT_ARG,
     _run(go)
 
 
+class Weighting(str, enum.Enum):
+    paper = "paper"
+    integral = "integral"
+    derivative = "derivative"
+    any = "any"
+
+
+@app.command(epilog="Example: dtnmpc tune plants/flexible_joint.toml --controller dtnmpc --settling-time 3 "
+                    "--overshoot 0.5 --u-max 75 --write tuned.toml")
+def tune(plant: Path = PLANT_ARG,
+         controller: Controller = typer.Option(Controller.both, "--controller", "-c",
+                                               help="Which controller(s) to tune."),
+         settling_time: Optional[float] = typer.Option(None, "--settling-time", help="Spec: settling time (2 % band) <= S, s."),
+         overshoot: Optional[float] = typer.Option(None, "--overshoot", help="Spec: overshoot <= PCT, %."),
+         u_max: Optional[float] = typer.Option(None, "--u-max", help="Spec: max |u| <= U."),
+         weighting: Optional[Weighting] = typer.Option(
+             None, "--weighting", help="DT-NMPC weighting searched (default: the file's); any = all three."),
+         robust: List[str] = typer.Option([], "--robust", metavar="NAME=SPEC",
+                                          help="Robust tuning: vary a parameter (10%, 0.09:0.12, normal:MEAN:SD); "
+                                               "the specs must hold at the 95th percentile. Repeatable."),
+         samples: Optional[int] = typer.Option(None, "--samples", "-n", help="Drawn plants of --robust (default 20)."),
+         seed: int = typer.Option(0, "--seed", help="Seed of the search design (and of --robust draws)."),
+         budget: int = typer.Option(2000, "--budget", help="Candidate loops to simulate per controller."),
+         json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
+         out: Optional[Path] = typer.Option(None, "--out", help="Write the Pareto and tuned-response figures and the JSON here."),
+         write: Optional[Path] = typer.Option(None, "--write", metavar="FILE",
+                                              help="Write a copy of the plant file with the tuned table(s).")):
+    """Search the controller tuning that meets the specs.
+
+    Among the tunings that meet every given spec (a spec left out is not
+    constrained) and whose sampled-data loop is stable at the reference, it
+    returns the one with the least IAE (integral of |y - r|). The candidates
+    run as lanes of one batch simulation: a seeded space-filling screen, then
+    shrinking boxes around the best. Prints the best tuning beside the file's
+    and a Pareto set (settling time against max |u| at the overshoot spec).
+    Exits 1 when a requested controller has no tuning meeting every spec (the
+    nearest point is printed, with the specs it misses).
+    """
+    from .errors import SpecError
+
+    def go():
+        import math
+        from .files import atomic_write_text
+        from .loader import read_plant_text
+        from .tuning import Specs, tune_plant, tune_renderables, tuned_file_text, write_tune_outputs
+        specs = Specs(settling_time, overshoot, u_max)
+        if budget < 1:
+            raise SpecError(f"--budget must be at least 1, got {budget}")
+        if samples is not None and samples < 1:
+            raise SpecError(f"--samples must be at least 1, got {samples}")
+        if write is not None:
+            _check_write_target(plant, write)
+        if out is not None:
+            _ensure_out(out)
+        text = read_plant_text(plant)
+        with stderr.status("tuning ..."):
+            outcome = tune_plant(plant, controller.value, specs, weighting=None if weighting is None else weighting.value,
+                                 budget=budget, seed=seed, robust=robust, samples=samples)
+        if json_out:
+            _print_json(outcome.as_json())
+        else:
+            for part in tune_renderables(outcome):
+                stdout.print(part)
+        if write is not None:
+            atomic_write_text(write, tuned_file_text(text, outcome.results))
+            stderr.print(f"wrote {write}")
+        if out is not None:
+            with stderr.status("writing figures ..."):
+                for path in write_tune_outputs(outcome, text, str(plant), out):
+                    stderr.print(f"wrote {path}")
+        if not outcome.all_feasible:
+            raise typer.Exit(EXIT_FAILED)
+    _run(go)
+
+
+def _check_write_target(source: Path, target: Path) -> None:
+    """Refuse --write onto the input file, onto a folder, or into a missing folder."""
+    from .errors import SpecError
+    if target.exists() and target.is_dir():
+        raise SpecError(f"--write {target}: is a folder; give a file name")
+    if target.exists() and source.exists() and os.path.samefile(source, target):
+        raise SpecError(f"--write {target}: that is the input file; write the tuned copy elsewhere")
+    parent = target.parent if str(target.parent) else Path(".")
+    if not parent.is_dir():
+        raise SpecError(f"--write {target}: the folder {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise SpecError(f"--write {target}: no permission to write in {parent}")
+
+
 def main() -> None:
     """Console-script entry point."""
     app()

@@ -298,8 +298,15 @@ def design_dtnmpc(analysis: Analysis, dt: float | None = None,
     c1 = kh * dt
     lam_r = lam * kh * rbar
     a_r = float(ty[rho])
-    s = sum((float(ty[i]) * (lie[i] - w[i]) for i in range(rho + 1)), sp.Integer(0))
-    u = ud_sym - c1 * a_r * dec * (s + a_r * dec * ud_sym) / (c1 * a_r ** 2 * dec ** 2 + lam_r)
+    t_hat = _weighting_matrix(plant, tuning, rho, dt)
+    if tuning.weighting == "paper":
+        # row rho of T_hat is c1 a_r T_y: factored so, as the paper writes it
+        s = sum((float(ty[i]) * (lie[i] - w[i]) for i in range(rho + 1)), sp.Integer(0))
+        u = ud_sym - c1 * a_r * dec * (s + a_r * dec * ud_sym) / (c1 * a_r ** 2 * dec ** 2 + lam_r)
+    else:
+        row = [float(v) for v in t_hat[rho]]
+        s = sum((row[i] * (lie[i] - w[i]) for i in range(rho + 1)), sp.Integer(0))
+        u = ud_sym - dec * (s + row[rho] * dec * ud_sym) / (row[rho] * dec ** 2 + lam_r)
     warnings = []
     quasi_static = False
     if u_d is None:
@@ -307,15 +314,26 @@ def design_dtnmpc(analysis: Analysis, dt: float | None = None,
         u_d, warn = (0.0, None) if quasi_static else _steady_state_input(plant, enabled=tuning.offset_free)
         if warn:
             warnings.append(warn)
-    t_hat = weighting_matrix(float(tuning.Ty), rho, kh, dt)
     dec_x0 = analysis.decoupling_at_x0
     details = {
         "T_y": ty.tolist(), "T_hat": t_hat.tolist(), "R": kh * rbar, "lambda": lam,
         "H_at_x0": [0.0] * rho + [dec_x0], "u_d": "quasi-static along w(t)" if quasi_static else u_d,
-        "lie": tuning.lie, "dt": dt,
+        "lie": tuning.lie, "dt": dt, "weighting": tuning.weighting,
+        "error_polynomial_lambda0": [float(c) for c in t_hat[rho]],
+        "derivative_weights": None if tuning.derivative_weights is None else [float(q) for q in tuning.derivative_weights],
     }
     return CompiledLaw("dtnmpc", rho, [u, sp.nan, dec], args, float(u_d), details, warnings,
                        quasi_static=quasi_static, plant=plant)
+
+
+def _weighting_matrix(plant: SymbolicPlant, tuning, rho: int, dt: float) -> np.ndarray:
+    """T_hat of the file's weighting (see :mod:`dtnmpc_cli.weighting`)."""
+    from .weighting import weighting_matrix as weighting_of
+    q = tuning.derivative_weights
+    if q is not None and len(q) != rho:
+        raise SpecError(f"{len(q)} derivative weights given but the relative degree is {rho}; "
+                        f"give q_1 .. q_{rho}", file=plant.file, key="controllers.dtnmpc.derivative_weights")
+    return weighting_of(tuning.weighting, float(tuning.Ty), rho, int(tuning.kh), dt, q)
 
 
 def flc_gains(analysis: Analysis) -> tuple[np.ndarray, np.ndarray | None]:

@@ -97,7 +97,9 @@ def check_plant(source: str | os.PathLike | SymbolicPlant) -> CheckResult:
             laws[name] = law
             stab.append(st)
             _add_new(warnings, law.warnings)
-    notes = (kh_cancels_note(plant),) if "dtnmpc" in laws else ()
+    # the note spells out the paper weighting (with "integral" the horizon k_h dt shapes T_hat)
+    notes = ((kh_cancels_note(plant),) if "dtnmpc" in laws
+             and plant.spec.controllers.dtnmpc.weighting == "paper" else ())
     return CheckResult(plant, analysis, laws, tuple(stab), tuple(warnings), notes)
 
 

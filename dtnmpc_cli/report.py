@@ -192,9 +192,12 @@ def check_renderables(result: CheckResult) -> list:
         if name == "dtnmpc":
             d.append("DT-NMPC design (eqs. 9, 16-20)\n", style="bold")
             d.append(f"  T_y = {_fmt_vec(det['T_y'])}\n")
-            d.append("  T_hat = k_h dt T_y T_y^T =\n")
+            d.append(f"  T_hat ({_WEIGHTING_FORMULA.get(det.get('weighting', 'paper'), '')}) =\n")
             for row in det["T_hat"]:
                 d.append(f"    {_fmt_vec(row)}\n")
+            from .weighting import describe_error_polynomial
+            d.append("  error dynamics at lambda = 0 (row rho of T_hat): "
+                     f"{describe_error_polynomial(det['T_hat'])}\n")
             d.append(f"  R = k_h R_bar = {det['R']:.6g}, lambda = {det['lambda']:.6g}, "
                      f"H(x0) = {_fmt_vec(det['H_at_x0'])}, u_d = {det['u_d']:.6g}, "
                      f"Lie derivatives: {det['lie']}\n")
@@ -208,6 +211,11 @@ def check_renderables(result: CheckResult) -> list:
     if notes:
         parts.append(Text.from_markup("\n".join(f"- {n}" for n in notes)))
     return parts
+
+
+_WEIGHTING_FORMULA = {"paper": "paper: k_h dt T_y T_y^T",
+                      "integral": "integral: Gram matrix of T(s) over [0, k_h dt]",
+                      "derivative": "derivative: k_h dt (T_y T_y^T + sum_k q_k T_y^(k) T_y^(k)^T)"}
 
 
 def _sampled_cell(s, where: bool = True) -> str:

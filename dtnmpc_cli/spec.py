@@ -146,11 +146,24 @@ class DtnmpcTuning(_Strict):
     lie: Literal["discrete", "exact"] = Field(
         "discrete", description="'discrete': the paper's backward-difference Lie derivatives; 'exact'")
     offset_free: bool = Field(True, description="use the steady-state input u_d (paper sec. 3.2)")
+    weighting: Literal["paper", "integral", "derivative"] = Field(
+        "paper", description="T_hat: 'paper' (k_h dt T_y T_y^T), 'integral' (Chen et al. 2003: Gram "
+                             "matrix of T(s) over [0, k_h dt]) or 'derivative' (adds derivative_weights)")
+    derivative_weights: Optional[list[Union[StrictFloat, StrictInt]]] = Field(
+        None, max_length=12, description="q_1 .. q_rho of weighting = 'derivative' (each >= 0)")
 
     @model_validator(mode="after")
     def _finite_all(self) -> "DtnmpcTuning":
         for k in ("Ty", "lambda_", "Rbar"):
             _finite(float(getattr(self, k)), k.rstrip("_"))
+        if self.weighting == "derivative" and self.derivative_weights is None:
+            raise ValueError("weighting = 'derivative' needs derivative_weights = [q_1, ..., q_rho]")
+        if self.weighting != "derivative" and self.derivative_weights is not None:
+            raise ValueError("derivative_weights applies to weighting = 'derivative' only")
+        for q in self.derivative_weights or ():
+            _finite(float(q), "derivative weight")
+            if q < 0:
+                raise ValueError(f"derivative weights must be >= 0, got {q}")
         return self
 
 

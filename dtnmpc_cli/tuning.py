@@ -1,0 +1,954 @@
+"""Tuning to specs: search the controller tuning that meets settling, overshoot and |u| specs.
+
+Among the tunings whose closed loop meets every given spec (settling time,
+overshoot, max |u|; a spec left out is not constrained) and whose sampled-data
+loop is stable at the reference (:func:`~dtnmpc_cli.stability.local_stability`,
+"not decided" does not count), the search returns the one of least IAE.
+
+Speed comes from the batch simulator: every candidate is one lane of
+:func:`~dtnmpc_cli.batch.simulate_batch`. The law is compiled once with the
+tuning as extra symbolic arguments (DT-NMPC: row rho of T_hat and lambda R;
+FLC: the gains k_0 .. k_(rho-1)); :class:`LaneLaw` binds per-lane arrays of
+them, so N candidates are one numpy pass per sample. The metrics are
+:func:`~dtnmpc_cli.metrics.batch_metrics`, i.e. what ``simulate`` reports for
+a file with that tuning.
+
+Only effective knobs are searched (unit cube -> tuning, values rounded to 4
+significant digits so that the written file reproduces the candidate):
+
+- DT-NMPC, ``paper``: k_h cancels from law (20) (T_hat and R both carry it),
+  so tau (= Ty, log scale) and lambda R_bar are searched; kh and Rbar stay the
+  file's, lambda varies. lambda is searched as the ratio of lambda R to
+  T_hat[rho, rho] A(x0)^2 (A the decoupling term), log10 in [-5, 3], which
+  makes the range independent of the plant's units;
+- ``integral``: the horizon h = kh dt (integer kh, log scale) and the same ratio;
+- ``derivative``: tau, the ratio and alpha in q_1 = alpha tau^2 (q_2.. = 0);
+- FLC: the settling time of Bessel poles (log scale).
+
+A space-filling screen (scrambled Sobol, seeded) spends half the budget; the
+rest refines in boxes shrinking around the best eligible point (or the nearest
+to feasible). Deterministic for a given seed.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings as _warnings
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+import sympy as sp
+
+from .analysis import Analysis, analyse
+from .batch import STATUS_CODES, simulate_batch
+from .errors import AnalysisError, SpecError
+from .laws import CompiledLaw, bessel_poles, design_dtnmpc, design_flc, discrete_lie_derivatives, gains_from_poles
+from .metrics import METRIC_NAMES, batch_metrics
+from .symbolic import TIME, SymbolicPlant
+from .weighting import WEIGHTINGS, error_polynomial, prediction_row, weighting_matrix
+
+__all__ = ["Specs", "LaneLaw", "Candidate", "TuneResult", "TuningStudy", "tune", "tune_plant",
+           "parametric_dtnmpc", "parametric_flc", "tuned_file_text", "SPEC_KEYS", "DEFAULT_BUDGET",
+           "DEFAULT_SEED", "SCREEN_FRACTION", "REFINE_ROUNDS"]
+
+SPEC_KEYS = ("settling_time_s", "overshoot_pct", "u_max_abs")
+DEFAULT_BUDGET = 2000
+DEFAULT_SEED = 0
+#: Share of the budget spent on the space-filling screen.
+SCREEN_FRACTION = 0.5
+#: Rounds of the shrinking-box refinement (the box halves each round).
+REFINE_ROUNDS = 4
+#: Lanes per batch call (memory: 3 arrays of lanes x steps doubles).
+MAX_LANES = 4000
+#: log10 range of lambda R / (T_hat[rho, rho] A(x0)^2).
+RATIO_RANGE = (-5.0, 3.0)
+#: Range of alpha in q_1 = alpha tau^2 (derivative weighting).
+ALPHA_RANGE = (0.0, 4.0)
+#: Stability checks spent per selection before giving up on the ranking.
+MAX_STABILITY_CHECKS = 60
+#: Largest Pareto set reported.
+MAX_PARETO = 40
+
+
+def _sig(x: float, digits: int = 4) -> float:
+    """x rounded to ``digits`` significant digits (the value written to the file)."""
+    return float(f"{x:.{digits}g}")
+
+
+@dataclass(frozen=True)
+class Specs:
+    """Upper bounds on settling time (s), overshoot (%) and max |u|; None = not constrained."""
+
+    settling_time_s: float | None = None
+    overshoot_pct: float | None = None
+    u_max_abs: float | None = None
+
+    def __post_init__(self):
+        for key in SPEC_KEYS:
+            v = getattr(self, key)
+            if v is not None and (not math.isfinite(v) or v < 0):
+                flag = {"settling_time_s": "--settling-time", "overshoot_pct": "--overshoot",
+                        "u_max_abs": "--u-max"}[key]
+                raise SpecError(f"{flag} must be a finite number >= 0, got {v}")
+
+    def as_dict(self) -> dict:
+        return {k: getattr(self, k) for k in SPEC_KEYS if getattr(self, k) is not None}
+
+    def violations(self, metrics: dict, dt: float) -> np.ndarray:
+        """Relative amount by which each spec is missed, shape (N, 3); 0 when met, inf when undefined.
+
+        Normalised by the limit (at least dt for settling, 1 % for overshoot).
+        """
+        N = len(metrics["iae"])
+        out = np.zeros((N, 3))
+        floors = {"settling_time_s": dt, "overshoot_pct": 1.0, "u_max_abs": 1e-9}
+        for j, key in enumerate(SPEC_KEYS):
+            lim = getattr(self, key)
+            if lim is None:
+                continue
+            m = np.asarray(metrics[key], dtype=float)
+            with np.errstate(invalid="ignore"):
+                v = np.maximum(0.0, (m - lim) / max(lim, floors[key]))
+            out[:, j] = np.where(np.isfinite(m), v, np.inf)
+        return out
+
+
+class LaneLaw:
+    """A parametric law bound to tuning values: per-lane arrays (batch) or floats (one loop).
+
+    ``function(module)`` returns ``fn(t, *x, *xp, u_d)`` as the simulators and
+    :func:`~dtnmpc_cli.stability.local_stability` call it; the tuning values are
+    appended as the parametric law's trailing arguments.
+
+    Parameters
+    ----------
+    base : CompiledLaw
+        Compiled with args (t, x, xp, u_d, *tuning symbols).
+    values : sequence of float or numpy.ndarray of shape (N,)
+        One entry per tuning symbol.
+    """
+
+    def __init__(self, base: CompiledLaw, values: Sequence):
+        self.base = base
+        self.values = tuple(values)
+        k = len(self.values)
+        self.name = base.name
+        self.relative_degree = base.relative_degree
+        self.args = base.args[:len(base.args) - k]
+        self.expressions = base.expressions
+        self.u_d = base.u_d
+        self.quasi_static = base.quasi_static
+        self.plant = base.plant
+        self.warnings = base.warnings
+        self.details = base.details
+
+    def steady_state_inputs(self, t: np.ndarray) -> np.ndarray:
+        return self.base.steady_state_inputs(t)
+
+    def function(self, module: str = "math") -> Callable:
+        fn = self.base.function(module)
+        values = self.values
+        return lambda *a: fn(*a, *values)
+
+
+def _law_symbols(law: CompiledLaw, n: int):
+    """(t, previous-state symbols, u_d symbol) of a designed law, whatever their names."""
+    return law.args[0], list(law.args[1 + n:1 + 2 * n]), law.args[-1]
+
+
+def _reference_derivatives(plant: SymbolicPlant, rho: int, t_sym) -> list:
+    w = plant.reference.subs(plant.nominal_substitutions())
+    out = [sp.diff(w, TIME, i) if i else w for i in range(rho + 1)]
+    return [e.subs(TIME, t_sym) if t_sym != TIME else e for e in out]
+
+
+def parametric_dtnmpc(analysis: Analysis, dt: float) -> CompiledLaw:
+    """Law (20) with row rho of T_hat (r_0 .. r_rho) and lambda R (q) as symbolic arguments.
+
+    u = u_d - A (sum_i r_i M_i + r_rho A u_d) / (r_rho A^2 + q), A = L_g L_f^(rho-1) h,
+    which is the file's law for r = T_hat[rho, :], q = lambda k_h R_bar.
+
+    Returns
+    -------
+    CompiledLaw
+        Args (t, x, xp, u_d, r_0, ..., r_rho, q); u_d and the Lie-derivative form are the file's.
+    """
+    plant = analysis.plant
+    file_law = design_dtnmpc(analysis, dt=dt)
+    rho = file_law.relative_degree
+    t_sym, prev, ud = _law_symbols(file_law, plant.n)
+    subs = plant.nominal_substitutions()
+    exact = [e.subs(subs) for e in analysis.lie_derivatives]
+    lie = discrete_lie_derivatives(plant, exact, prev) if plant.spec.controllers.dtnmpc.lie == "discrete" else exact
+    dec = analysis.decoupling_term.subs(subs)
+    w = _reference_derivatives(plant, rho, t_sym)
+    r = [sp.Dummy(f"r{i}", real=True) for i in range(rho + 1)]
+    q = sp.Dummy("lamR", real=True)
+    s = sum((r[i] * (lie[i] - w[i]) for i in range(rho + 1)), sp.Integer(0))
+    u = ud - dec * (s + r[rho] * dec * ud) / (r[rho] * dec ** 2 + q)
+    return CompiledLaw("dtnmpc", rho, [u, sp.nan, dec], [*file_law.args, *r, q], file_law.u_d,
+                       dict(file_law.details), list(file_law.warnings), quasi_static=file_law.quasi_static,
+                       plant=plant)
+
+
+def parametric_flc(analysis: Analysis) -> CompiledLaw:
+    """Law (5) with the gains k_0 .. k_(rho-1) as symbolic arguments.
+
+    Returns
+    -------
+    CompiledLaw
+        Args (t, x, xp, u_d, k_0, ..., k_(rho-1)).
+    """
+    plant = analysis.plant
+    file_law = design_flc(analysis)
+    rho = file_law.relative_degree
+    t_sym, _, _ = _law_symbols(file_law, plant.n)
+    subs = plant.nominal_substitutions()
+    lie = [e.subs(subs) for e in analysis.lie_derivatives]
+    dec = analysis.decoupling_term.subs(subs)
+    w = _reference_derivatives(plant, rho, t_sym)
+    k = [sp.Dummy(f"k{i}", real=True) for i in range(rho)]
+    v = w[rho] - sum((k[i] * (lie[i] - w[i]) for i in range(rho)), sp.Integer(0))
+    u = (v - lie[rho]) / dec
+    return CompiledLaw("flc", rho, [u, v, dec], [*file_law.args, *k], 0.0, dict(file_law.details),
+                       list(file_law.warnings))
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One tuning: what the file would say, and the lane values of the parametric law."""
+
+    controller: str
+    tuning: dict
+    values: tuple
+
+    @property
+    def key(self) -> tuple:
+        return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in self.tuning.items()))
+
+
+# ---------------------------------------------------------------- search spaces
+
+class _Space:
+    """Unit cube -> candidates for one controller / weighting."""
+
+    dim: int = 1
+
+    def candidate(self, x: np.ndarray) -> Candidate:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class _DtnmpcSpace(_Space):
+    def __init__(self, plant: SymbolicPlant, analysis: Analysis, weighting: str, dt: float):
+        tun = plant.spec.controllers.dtnmpc
+        self.weighting = weighting
+        self.rho = analysis.relative_degree
+        self.dt = dt
+        self.kh, self.rbar, self.lie = int(tun.kh), float(tun.Rbar), tun.lie
+        self.ty_file = float(tun.Ty)
+        dec0 = analysis.decoupling_at_x0
+        self.dec2 = float(dec0) ** 2 if dec0 not in (None, 0) and math.isfinite(dec0) else 1.0
+        t_final = float(plant.spec.simulation.t_final)
+        self.tau_range = (3 * dt, max(4 * dt, t_final / 3))
+        self.kh_range = (3, max(4, int(t_final / (3 * dt))))
+        self.dim = 3 if weighting == "derivative" else 2
+
+    def candidate(self, x) -> Candidate:
+        rho, dt = self.rho, self.dt
+        q_list = None
+        if self.weighting == "integral":
+            kh = int(round(_log_map(x[0], *self.kh_range)))
+            tau = self.ty_file
+        else:
+            kh = self.kh
+            tau = _sig(_log_map(x[0], *self.tau_range))
+            if self.weighting == "derivative":
+                alpha = ALPHA_RANGE[0] + x[2] * (ALPHA_RANGE[1] - ALPHA_RANGE[0])
+                q_list = [_sig(alpha * tau ** 2)] + [0.0] * (rho - 1)
+        t_hat = weighting_matrix(self.weighting, tau, rho, kh, dt, q_list)
+        ratio = 10.0 ** (RATIO_RANGE[0] + x[1] * (RATIO_RANGE[1] - RATIO_RANGE[0]))
+        lam = _sig(ratio * t_hat[rho, rho] * self.dec2 / (kh * self.rbar))
+        return dtnmpc_candidate(tau, lam, kh, self.rbar, self.weighting, q_list, rho, dt)
+
+
+def dtnmpc_candidate(tau: float, lam: float, kh: int, rbar: float, weighting: str, q_list, rho: int,
+                     dt: float) -> Candidate:
+    """A DT-NMPC candidate: the file's keys and the lane values (row rho of T_hat, lambda R)."""
+    t_hat = weighting_matrix(weighting, tau, rho, kh, dt, q_list)
+    lam_r = lam * kh * rbar  # as design_dtnmpc computes it
+    tuning = {"Ty": tau, "lambda": lam, "kh": kh, "Rbar": rbar, "weighting": weighting}
+    if q_list is not None:
+        tuning["derivative_weights"] = list(q_list)
+    return Candidate("dtnmpc", tuning, (*[float(v) for v in t_hat[rho]], float(lam_r)))
+
+
+class _FlcSpace(_Space):
+    dim = 1
+
+    def __init__(self, plant: SymbolicPlant, analysis: Analysis, dt: float):
+        self.rho = analysis.relative_degree
+        t_final = float(plant.spec.simulation.t_final)
+        self.range = (10 * dt, max(11 * dt, t_final / 2))
+
+    def candidate(self, x) -> Candidate:
+        ts = _sig(_log_map(x[0], *self.range))
+        return flc_candidate(ts, self.rho)
+
+
+def flc_candidate(settling: float, rho: int) -> Candidate:
+    """An FLC candidate with Bessel poles of the given settling time."""
+    gains = gains_from_poles(bessel_poles(rho, settling))
+    return Candidate("flc", {"bessel_settling_time": settling}, tuple(float(g) for g in gains))
+
+
+def _log_map(x: float, lo: float, hi: float) -> float:
+    return float(math.exp(math.log(lo) + float(x) * (math.log(hi) - math.log(lo))))
+
+
+# ---------------------------------------------------------------- evaluation
+
+@dataclass(eq=False)
+class _Pool:
+    """Every evaluated candidate with its metrics (arrays grown as the search proceeds)."""
+
+    candidates: list = field(default_factory=list)
+    units: list = field(default_factory=list)       # (space index, unit-cube point)
+    metrics: dict = field(default_factory=dict)     # key -> list of float
+    ok: list = field(default_factory=list)
+    robust: list = field(default_factory=list)      # p95 metrics dicts (robust mode) or None
+
+    def array(self, key: str) -> np.ndarray:
+        return np.asarray(self.metrics.get(key, []), dtype=float)
+
+
+class TuningStudy:
+    """The search for one controller (one or several DT-NMPC weightings).
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    analysis : Analysis
+    controller : {"dtnmpc", "flc"}
+    specs : Specs
+    weightings : sequence of str
+        DT-NMPC weightings searched (ignored for FLC).
+    scenario_parameters : numpy.ndarray, shape (S, m), optional
+        Robust mode: each candidate also runs on these plants; the specs must hold
+        at their 95th percentile and every one of these runs must succeed.
+    """
+
+    def __init__(self, plant: SymbolicPlant, analysis: Analysis, controller: str, specs: Specs,
+                 weightings: Sequence[str] = ("paper",), scenario_parameters: np.ndarray | None = None):
+        self.plant, self.analysis, self.controller, self.specs = plant, analysis, controller, specs
+        self.dt = float(plant.spec.simulation.dt)
+        if controller == "dtnmpc":
+            self.base = parametric_dtnmpc(analysis, self.dt)
+            self.spaces = [_DtnmpcSpace(plant, analysis, w, self.dt) for w in weightings]
+        else:
+            self.base = parametric_flc(analysis)
+            self.spaces = [_FlcSpace(plant, analysis, self.dt)]
+        nominal = np.asarray(plant.plant_parameter_values, dtype=float)[None, :]
+        self.scenarios = nominal if scenario_parameters is None else np.vstack([nominal, scenario_parameters])
+        self.pool = _Pool()
+        self._stability: dict = {}
+
+    # -- evaluation
+    def evaluate(self, cands: list[Candidate], units: list | None = None) -> None:
+        """Simulate candidates as batch lanes (x scenarios) and add them to the pool."""
+        S = len(self.scenarios)
+        per_call = max(1, MAX_LANES // S)
+        for start in range(0, len(cands), per_call):
+            chunk = cands[start:start + per_call]
+            C = len(chunk)
+            vals = np.array([c.values for c in chunk], dtype=float)  # (C, k)
+            lane_vals = [np.repeat(vals[:, j], S) for j in range(vals.shape[1])]
+            P = np.tile(self.scenarios, (C, 1))
+            traj = simulate_batch(self.plant, LaneLaw(self.base, lane_vals), P)
+            complete = traj.status == STATUS_CODES["ok"]
+            m = batch_metrics(traj.t, traj.y, traj.r, traj.u,
+                              traj.v if self.controller == "flc" else None, complete=complete)
+            for key in METRIC_NAMES:
+                col = np.asarray(m[key], dtype=float).reshape(C, S)
+                self.pool.metrics.setdefault(key, []).extend(col[:, 0].tolist())
+            ok_all = complete.reshape(C, S)
+            self.pool.ok.extend(ok_all[:, 0].tolist())
+            if S > 1:
+                for i in range(C):
+                    self.pool.robust.append(_robust_summary(m, i, S, ok_all[i, 1:]))
+            else:
+                self.pool.robust.extend([None] * C)
+        self.pool.candidates.extend(cands)
+        self.pool.units.extend(units if units is not None else [None] * len(cands))
+
+    def _spec_metrics(self) -> dict:
+        """The metrics the specs are judged on: nominal, or the 95th percentile (robust mode)."""
+        if len(self.scenarios) == 1:
+            return {k: self.pool.array(k) for k in METRIC_NAMES}
+        return {k: np.array([r[k] for r in self.pool.robust], dtype=float) for k in METRIC_NAMES}
+
+    def scores(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(feasible, violation, objective) per pooled candidate."""
+        sm = self._spec_metrics()
+        viol = self.specs.violations(sm, self.dt)
+        ok = np.asarray(self.pool.ok, dtype=bool)
+        if len(self.scenarios) > 1:
+            ok = ok & np.array([r["all_ok"] for r in self.pool.robust], dtype=bool)
+        total = np.where(ok, np.sum(np.minimum(viol, 1e6), axis=1) + 1e6 * np.any(np.isinf(viol), axis=1), np.inf)
+        feasible = ok & np.all(viol == 0.0, axis=1)
+        objective = np.where(np.isfinite(sm["iae"]), sm["iae"], np.inf)
+        return feasible, total, objective
+
+    def stable(self, i: int):
+        """The sampled-data verdict of candidate i (cached): True, False or None."""
+        c = self.pool.candidates[i]
+        if c.key not in self._stability:
+            from .stability import local_stability
+            law = LaneLaw(self.base, c.values)
+            try:
+                st = local_stability(self.plant, law, dt=self.dt)
+                s = st.sampled
+                self._stability[c.key] = (None if s is None else s.stable,
+                                          None if s is None else s.spectral_radius,
+                                          "" if s is None else s.note)
+            except (ValueError, ArithmeticError) as exc:
+                self._stability[c.key] = (None, None, f"not computed: {exc}")
+        return self._stability[c.key]
+
+    def best_eligible(self) -> tuple[int | None, bool]:
+        """(index, feasible): the least-IAE feasible stable candidate, else the nearest stable one."""
+        feasible, total, objective = self.scores()
+        order = np.lexsort((objective, ~feasible))  # feasible first, then by IAE
+        order = [i for i in order if feasible[i]]
+        for i in order[:MAX_STABILITY_CHECKS]:
+            if self.stable(int(i))[0] is True:
+                return int(i), True
+        near = [i for i in np.lexsort((objective, total)) if np.isfinite(total[i])]
+        for i in near[:MAX_STABILITY_CHECKS]:
+            if self.stable(int(i))[0] is True:
+                return int(i), False
+        return None, False
+
+    # -- the search
+    def run(self, budget: int, seed: int, extra: Sequence[Candidate] = ()) -> None:
+        """Screen and refine, spending ``budget`` candidate loops (plus ``extra``)."""
+        from scipy.stats import qmc
+        if extra:
+            self.evaluate(list(extra))
+        n_spaces = len(self.spaces)
+        per_space = [budget // n_spaces + (1 if s < budget % n_spaces else 0) for s in range(n_spaces)]
+        refine_budget = []
+        for s, space in enumerate(self.spaces):
+            n_screen = max(1, int(round(per_space[s] * SCREEN_FRACTION))) if per_space[s] > 1 else per_space[s]
+            if n_screen == 0:
+                refine_budget.append(0)
+                continue
+            sobol = qmc.Sobol(space.dim, scramble=True, seed=np.random.default_rng([seed, s]))
+            with _warnings.catch_warnings():
+                _warnings.simplefilter("ignore")  # balance warning for sizes other than 2^m
+                U = sobol.random(n_screen)
+            self.evaluate([space.candidate(u) for u in U], [(s, u) for u in U])
+            refine_budget.append(per_space[s] - n_screen)
+        # refine: shrinking boxes around the best point of each space
+        for rnd in range(REFINE_ROUNDS):
+            for s, space in enumerate(self.spaces):
+                n = refine_budget[s] // REFINE_ROUNDS + (1 if rnd < refine_budget[s] % REFINE_ROUNDS else 0)
+                if n <= 0:
+                    continue
+                center = self._center(s)
+                if center is None:
+                    center = np.full(space.dim, 0.5)
+                half = 0.25 * 0.5 ** rnd
+                lhs = qmc.LatinHypercube(space.dim, seed=np.random.default_rng([seed, s, rnd + 1]))
+                U = np.clip(center + (2.0 * lhs.random(n) - 1.0) * half, 0.0, 1.0)
+                self.evaluate([space.candidate(u) for u in U], [(s, u) for u in U])
+
+    def _center(self, s: int) -> np.ndarray | None:
+        """Unit point of the best eligible candidate found in space s (feasible by IAE, else nearest)."""
+        feasible, total, objective = self.scores()
+        idx = np.array([i for i, u in enumerate(self.pool.units) if u is not None and u[0] == s], dtype=int)
+        if not idx.size:
+            return None
+        feas = idx[feasible[idx]]
+        near = idx[np.isfinite(total[idx])]
+        for ranked in (feas[np.argsort(objective[feas], kind="stable")],
+                       near[np.lexsort((objective[near], total[near]))]):
+            for i in ranked[:10]:
+                if self.stable(int(i))[0] is True:
+                    return np.asarray(self.pool.units[i][1])
+        return None
+
+    def pareto(self, chosen: int | None = None) -> list[int]:
+        """Indices of the stable, successful candidates not dominated in (settling time, max |u|)
+        among those meeting the overshoot spec (and, robust, whose runs all succeed)."""
+        feasible, total, _ = self.scores()
+        sm = self._spec_metrics()
+        ts, um, ov = sm["settling_time_s"], sm["u_max_abs"], sm["overshoot_pct"]
+        lim = self.specs.overshoot_pct
+        pool_ok = np.isfinite(total) & np.isfinite(ts) & np.isfinite(um)
+        if lim is not None:
+            pool_ok &= ov <= lim
+        alive = set(np.nonzero(pool_ok)[0].tolist())
+        for _ in range(20):
+            front = _nondominated([i for i in sorted(alive)], ts, um)
+            if len(front) > MAX_PARETO:
+                front = [front[int(j)] for j in np.linspace(0, len(front) - 1, MAX_PARETO).round()]
+            bad = [i for i in front if self.stable(i)[0] is not True]
+            if not bad:
+                return sorted(front, key=lambda i: (ts[i], um[i]))
+            alive -= set(bad)
+        return []
+
+    def metrics_of(self, i: int) -> dict:
+        return _metric_dict({k: self.pool.metrics[k][i] for k in METRIC_NAMES}, self.controller)
+
+
+def _robust_summary(m: dict, i: int, S: int, ok_samples: np.ndarray) -> dict:
+    """95th percentiles over the drawn plants (lanes 1..S-1 of candidate i)."""
+    out = {"all_ok": bool(np.all(ok_samples)), "failed": int(np.sum(~ok_samples)), "samples": S - 1}
+    for key in METRIC_NAMES:
+        col = np.asarray(m[key], dtype=float).reshape(-1, S)[i, 1:]
+        out[key] = float(np.percentile(col, 95)) if np.all(np.isfinite(col)) else math.inf
+    return out
+
+
+def _nondominated(idx: list[int], a: np.ndarray, b: np.ndarray) -> list[int]:
+    """Indices not dominated in (a, b), both minimised (ties keep one point)."""
+    pts = sorted(idx, key=lambda i: (a[i], b[i]))
+    out, best_b = [], math.inf
+    for i in pts:
+        if b[i] < best_b:
+            out.append(i)
+            best_b = b[i]
+    return out
+
+
+def _metric_dict(values: dict, controller: str) -> dict:
+    d = {k: (None if v is None or not math.isfinite(v) else float(v)) for k, v in values.items()}
+    if controller != "flc":
+        d.pop("v_max_abs", None)
+    return d
+
+
+# ---------------------------------------------------------------- results
+
+@dataclass(frozen=True)
+class TuneResult:
+    """The outcome for one controller.
+
+    Attributes
+    ----------
+    controller : str
+    feasible : bool
+        A stable tuning meeting every spec was found.
+    tuning : dict or None
+        The chosen tuning (file keys), the least-IAE feasible one, else the nearest to feasible.
+    metrics : dict or None
+        Its nominal closed-loop metrics (what ``simulate`` reports).
+    misses : list of dict
+        For an infeasible result: spec, limit, value and by how much.
+    evaluated : int
+        Candidate loops simulated.
+    pareto : list of dict
+        ``{"tuning", "metrics"}`` sorted by settling time.
+    current : dict
+        The file's own tuning and its metrics.
+    stability : dict
+        Sampled-data verdict of the chosen tuning.
+    robust : dict or None
+        The 95th-percentile metrics over the drawn plants (robust mode).
+    note : str
+    """
+
+    controller: str
+    feasible: bool
+    tuning: dict | None
+    metrics: dict | None
+    misses: list
+    evaluated: int
+    pareto: list
+    current: dict
+    stability: dict
+    robust: dict | None = None
+    note: str = ""
+    pareto_all: dict = field(default_factory=dict, repr=False)
+
+    def as_json(self) -> dict:
+        d = {"controller": self.controller, "feasible": self.feasible, "tuning": self.tuning,
+             "metrics": self.metrics, "evaluated": self.evaluated, "pareto": self.pareto,
+             "misses": self.misses, "current": self.current, "stability": self.stability}
+        if self.robust is not None:
+            d["robust"] = self.robust
+        if self.note:
+            d["note"] = self.note
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class TuneOutcome:
+    """All controllers' results of one ``tune`` run."""
+
+    plant: SymbolicPlant
+    specs: Specs
+    results: tuple
+    budget: int
+    seed: int
+    robust: dict | None = None
+
+    @property
+    def all_feasible(self) -> bool:
+        return all(r.feasible for r in self.results)
+
+    def as_json(self) -> dict:
+        d = {"plant": self.plant.name, "specs": self.specs.as_dict(),
+             "results": [r.as_json() for r in self.results], "budget": self.budget, "seed": self.seed}
+        if self.robust is not None:
+            d["robust"] = self.robust
+        return d
+
+
+def _misses(specs: Specs, metrics: dict) -> list:
+    out = []
+    for key in SPEC_KEYS:
+        lim = getattr(specs, key)
+        if lim is None:
+            continue
+        v = metrics.get(key)
+        if v is None or not math.isfinite(v):
+            out.append({"spec": key, "limit": lim, "value": None, "by": None})
+        elif v > lim:
+            out.append({"spec": key, "limit": lim, "value": v, "by": v - lim})
+    return out
+
+
+def current_candidate(plant: SymbolicPlant, analysis: Analysis, controller: str, dt: float) -> Candidate:
+    """The file's own tuning as a candidate."""
+    rho = analysis.relative_degree
+    if controller == "dtnmpc":
+        t = plant.spec.controllers.dtnmpc
+        q = None if t.derivative_weights is None else [float(v) for v in t.derivative_weights]
+        return dtnmpc_candidate(float(t.Ty), float(t.lambda_), int(t.kh), float(t.Rbar), t.weighting, q, rho, dt)
+    from .laws import flc_gains
+    gains, _ = flc_gains(analysis)
+    flc = plant.spec.controllers.flc
+    tuning = {k: getattr(flc, k) for k in ("gains", "poles", "bessel_settling_time") if getattr(flc, k) is not None}
+    return Candidate("flc", tuning, tuple(float(g) for g in gains))
+
+
+def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str | None = None,
+         budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED, analysis: Analysis | None = None,
+         scenario_parameters: np.ndarray | None = None) -> TuneResult:
+    """Search one controller's tuning.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    controller : {"dtnmpc", "flc"}
+    specs : Specs
+    weighting : {"paper", "integral", "derivative", "any"}, optional
+        DT-NMPC weighting(s) searched (default: the file's).
+    budget : int
+        Candidate loops to simulate (the file's own tuning is run in addition).
+    seed : int
+    analysis : Analysis, optional
+    scenario_parameters : numpy.ndarray, shape (S, m), optional
+        Robust mode (see :class:`TuningStudy`).
+
+    Returns
+    -------
+    TuneResult
+    """
+    if budget < 1:
+        raise SpecError(f"--budget must be at least 1, got {budget}")
+    analysis = analysis or analyse(plant)
+    if analysis.failure is not None:
+        raise AnalysisError(analysis.failure)
+    dt = float(plant.spec.simulation.dt)
+    if controller == "dtnmpc":
+        w = weighting or plant.spec.controllers.dtnmpc.weighting
+        if w not in (*WEIGHTINGS, "any"):
+            raise SpecError(f"unknown weighting {w!r}; choose paper, integral, derivative or any")
+        weightings = WEIGHTINGS if w == "any" else (w,)
+    else:
+        weightings = ()
+    study = TuningStudy(plant, analysis, controller, specs, weightings, scenario_parameters)
+    current = current_candidate(plant, analysis, controller, dt)
+    study.run(budget, seed, extra=[current])
+    feasible_arr, _, _ = study.scores()
+    best, feasible = study.best_eligible()
+    evaluated = len(study.pool.candidates)
+    current_entry = {"tuning": current.tuning, "metrics": study.metrics_of(0),
+                     "feasible": bool(feasible_arr[0]) and study.stable(0)[0] is True,
+                     "sampled_stable": study.stable(0)[0]}
+    pareto = [{"tuning": study.pool.candidates[i].tuning, "metrics": study.metrics_of(i)}
+              for i in study.pareto(best)]
+    if best is None:
+        return TuneResult(controller, False, None, None, [], evaluated, pareto, current_entry,
+                          {"sampled_stable": None},
+                          note="no candidate with a stable sampled-data loop and a complete run was found")
+    stable, radius, snote = study.stable(best)
+    metrics = study.metrics_of(best)
+    robust = None
+    spec_metrics = metrics
+    if study.pool.robust[best] is not None:
+        r = study.pool.robust[best]
+        robust = {"p95": _metric_dict({k: r[k] for k in METRIC_NAMES}, controller),
+                  "failed": r["failed"], "samples": r["samples"]}
+        spec_metrics = robust["p95"]
+    misses = [] if feasible else _misses(specs, spec_metrics)
+    if not feasible and not misses and robust is not None and robust["failed"]:
+        misses = [{"spec": "every drawn plant's run succeeds", "limit": 0, "value": robust["failed"],
+                   "by": robust["failed"]}]
+    note = ""
+    if controller == "dtnmpc":
+        from .weighting import describe_error_polynomial
+        cand = study.pool.candidates[best]
+        t = cand.tuning
+        t_hat = weighting_matrix(t["weighting"], t["Ty"], analysis.relative_degree, t["kh"], dt,
+                                 t.get("derivative_weights"))
+        note = "error dynamics at lambda = 0: " + describe_error_polynomial(t_hat)
+    return TuneResult(controller, feasible, study.pool.candidates[best].tuning, metrics, misses, evaluated,
+                      pareto, current_entry, {"sampled_stable": stable, "spectral_radius": radius, "note": snote},
+                      robust, note, {"chosen": best})
+
+
+def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, weighting: str | None = None,
+               budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED, robust: Sequence[str] = (),
+               samples: int | None = None) -> TuneOutcome:
+    """Tune the requested controllers of a plant file (the library form of ``dtnmpc tune``).
+
+    Parameters
+    ----------
+    source : path or SymbolicPlant
+    controller : {"both", "dtnmpc", "flc"}
+    specs : Specs
+    weighting : {"paper", "integral", "derivative", "any"}, optional
+    budget, seed : int
+    robust : sequence of str
+        ``NAME=SPEC`` (the Monte Carlo forms); the specs then hold at the 95th
+        percentile over ``samples`` drawn plants.
+    samples : int, optional
+        Drawn plants of the robust mode (default 20).
+
+    Returns
+    -------
+    TuneOutcome
+    """
+    from .pipeline import load_plant, resolve_controllers
+    plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
+    specs = specs or Specs()
+    if budget < 1:
+        raise SpecError(f"--budget must be at least 1, got {budget}")
+    if weighting is not None and weighting not in (*WEIGHTINGS, "any"):
+        raise SpecError(f"unknown weighting {weighting!r}; choose paper, integral, derivative or any")
+    names = resolve_controllers(plant, controller)
+    P, robust_doc = None, None
+    if robust:
+        from .montecarlo import draw_samples, parameter_matrix, parse_vary_option
+        n = 20 if samples is None else int(samples)
+        if n < 1:
+            raise SpecError(f"--samples must be at least 1, got {n}")
+        varies = [parse_vary_option(opt, plant) for opt in robust]
+        draws = draw_samples(plant, varies, n, seed)
+        P = parameter_matrix(plant, draws, n, varies)
+        robust_doc = {"samples": n, "vary": [v.describe() for v in varies], "percentile": 95}
+    elif samples is not None:
+        raise SpecError("--samples applies to --robust only")
+    analysis = analyse(plant)
+    if analysis.failure is not None:
+        raise AnalysisError(analysis.failure)
+    results = tuple(tune(plant, name, specs, weighting=weighting, budget=budget, seed=seed, analysis=analysis,
+                         scenario_parameters=P) for name in names)
+    return TuneOutcome(plant, specs, results, budget, seed, robust_doc)
+
+
+# ---------------------------------------------------------------- the tuned file
+
+def tuned_file_text(text: str, results: Sequence[TuneResult]) -> str:
+    """The plant file's text with the tuned controller tables; everything else unchanged.
+
+    Parameters
+    ----------
+    text : str
+        The original file.
+    results : sequence of TuneResult
+        Those with a tuning are written.
+
+    Returns
+    -------
+    str
+    """
+    import tomlkit
+    doc = tomlkit.parse(text)
+    for r in results:
+        if r.tuning is None:
+            continue
+        table = doc["controllers"][r.controller]
+        if r.controller == "dtnmpc":
+            t = r.tuning
+            for key in ("Ty", "lambda", "kh", "Rbar"):
+                table[key] = t[key]
+            if t["weighting"] != "paper" or "weighting" in table:
+                table["weighting"] = t["weighting"]
+            if "derivative_weights" in t:
+                table["derivative_weights"] = [float(q) for q in t["derivative_weights"]]
+            elif "derivative_weights" in table:
+                del table["derivative_weights"]
+        else:
+            for key in ("gains", "poles"):
+                if key in table:
+                    del table[key]
+            table["bessel_settling_time"] = r.tuning["bessel_settling_time"]
+    return tomlkit.dumps(doc)
+
+
+def tuned_plant(source_text: str, file: str, outcome: TuneOutcome) -> SymbolicPlant:
+    """The plant of the tuned file (validated as ``simulate`` would read it)."""
+    from .loader import spec_from_text
+    from .symbolic import build_plant
+    text = tuned_file_text(source_text, outcome.results)
+    return build_plant(spec_from_text(text, file), file)
+
+
+# ---------------------------------------------------------------- rendering
+
+_SPEC_WORDS = {"settling_time_s": ("settling time", "s"), "overshoot_pct": ("overshoot", "%"),
+               "u_max_abs": ("max |u|", "")}
+
+
+def _fmt_tuning(t: dict | None) -> str:
+    if t is None:
+        return "-"
+    return ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}" for k, v in t.items())
+
+
+def _fmt_num(v, unit: str = "") -> str:
+    if v is None:
+        return "n/a"
+    return f"{v:.4g}{(' ' + unit) if unit else ''}"
+
+
+def tune_renderables(outcome: TuneOutcome) -> list:
+    """Rich renderables: per controller, the best tuning beside the file's, the misses, the Pareto set."""
+    from rich.markup import escape
+    from rich.table import Table
+    from rich.text import Text
+    parts: list = []
+    specs = outcome.specs.as_dict()
+    spec_line = ", ".join(f"{_SPEC_WORDS[k][0]} <= {v:g} {_SPEC_WORDS[k][1]}".rstrip() for k, v in specs.items())
+    parts.append(Text(f"dtnmpc tune: {outcome.plant.name}; specs: {spec_line or 'none'}; "
+                      f"least IAE among the tunings meeting them with a stable sampled-data loop"))
+    if outcome.robust:
+        parts.append(Text(f"robust: the specs at the 95th percentile over {outcome.robust['samples']} plants "
+                          f"({'; '.join(outcome.robust['vary'])}), every run must succeed"))
+    for r in outcome.results:
+        head = "[green]meets every spec[/]" if r.feasible else "[red]no tuning meets every spec[/]"
+        t = Table(title=f"{r.controller}: {head} ({r.evaluated} loops)", title_justify="left")
+        t.add_column("")
+        t.add_column("tuned" if r.feasible else "nearest")
+        t.add_column("file's current")
+        t.add_row("tuning", escape(_fmt_tuning(r.tuning)), escape(_fmt_tuning(r.current["tuning"])))
+        cm = r.current["metrics"]
+        for key in ("settling_time_s", "overshoot_pct", "u_max_abs", "rise_time_s", "iae"):
+            t.add_row(key, _fmt_num(None if r.metrics is None else r.metrics.get(key)), _fmt_num(cm.get(key)))
+        if r.robust is not None:
+            for key in SPEC_KEYS:
+                t.add_row(f"p95 {key}", _fmt_num(r.robust["p95"].get(key)), "")
+        t.add_row("sampled loop", _stable_word(r.stability.get("sampled_stable")),
+                  _stable_word(r.current.get("sampled_stable")))
+        parts.append(t)
+        lines = []
+        for m in r.misses:
+            word, unit = _SPEC_WORDS.get(m["spec"], (m["spec"], ""))
+            if m["value"] is None:
+                lines.append(f"misses {word} <= {m['limit']:g} {unit}: not defined (did not settle / failed)")
+            else:
+                lines.append(f"misses {word} <= {m['limit']:g} {unit}: {m['value']:.4g} (by {m['by']:.3g})")
+        if r.note:
+            lines.append(r.note)
+        if lines:
+            parts.append(Text("\n".join(f"  {s}" for s in lines)))
+        if r.pareto:
+            p = Table(title=f"{r.controller}: Pareto set (settling time against max |u| at the overshoot spec)",
+                      title_justify="left")
+            for c in ("tuning", "settling s", "max |u|", "overshoot %", "IAE"):
+                p.add_column(c)
+            for e in r.pareto:
+                m = e["metrics"]
+                p.add_row(escape(_fmt_tuning(e["tuning"])), _fmt_num(m["settling_time_s"]), _fmt_num(m["u_max_abs"]),
+                          _fmt_num(m["overshoot_pct"]), _fmt_num(m["iae"]))
+            parts.append(p)
+    return parts
+
+
+def _stable_word(v) -> str:
+    return {True: "stable", False: "[red]unstable[/]", None: "[yellow]not decided[/]"}[v]
+
+
+def pareto_figure(outcome: TuneOutcome):
+    """Settling time against max |u| of the Pareto points, coloured by overshoot; spec box; chosen point.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes per controller.
+    """
+    from . import plotting  # selects the Agg backend
+    plt = plotting.plt
+    res = list(outcome.results)
+    fig, axes = plt.subplots(1, len(res), figsize=(6.0 * len(res), 4.5), squeeze=False)
+    specs = outcome.specs
+    for ax, r in zip(axes[0], res):
+        pts = [(e["metrics"]["settling_time_s"], e["metrics"]["u_max_abs"], e["metrics"]["overshoot_pct"])
+               for e in r.pareto]
+        if pts:
+            a = np.array(pts, dtype=float)
+            sc = ax.scatter(a[:, 0], a[:, 1], c=a[:, 2], cmap="viridis", s=28, zorder=3)
+            fig.colorbar(sc, ax=ax, label="overshoot [%]")
+        else:
+            ax.text(0.5, 0.5, "no Pareto point", ha="center", va="center", transform=ax.transAxes)
+        if pts and np.nanmax(a[:, 1]) > 30 * max(np.nanmin(a[:, 1]), 1e-300):
+            ax.set_yscale("log")  # extreme points (lambda -> 0) would flatten the rest
+        ts_lim, u_lim = specs.settling_time_s, specs.u_max_abs
+        if ts_lim is not None or u_lim is not None:
+            (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+            bx = ts_lim if ts_lim is not None else x1
+            by = u_lim if u_lim is not None else y1
+            ax.plot([min(x0, 0.0), bx, bx], [by, by, y0], ls="--", color="#c0392b", lw=1.2, label="spec box")
+        if r.metrics is not None and r.metrics.get("settling_time_s") is not None:
+            ax.plot([r.metrics["settling_time_s"]], [r.metrics["u_max_abs"]], marker="*", ms=16, color="#c0392b",
+                    ls="none", zorder=4, label="chosen" if r.feasible else "nearest (infeasible)")
+        ax.set_xlabel("settling time [s]")
+        ax.set_ylabel("max |u|")
+        ax.set_title(f"{plotting.LABELS.get(r.controller, r.controller)}: Pareto set")
+        ax.set_xlim(left=0)
+        ax.legend(loc="upper right")
+    fig.tight_layout()
+    return fig
+
+
+def write_tune_outputs(outcome: TuneOutcome, source_text: str, file: str, out_dir) -> list:
+    """--out: the Pareto figure, the tuned loop's response figure and the JSON.
+
+    Returns
+    -------
+    list of pathlib.Path
+    """
+    from pathlib import Path
+    from . import plotting
+    from .files import atomic_write_bytes, atomic_write_text, ensure_dir
+    from .pipeline import simulate_plant
+    from .report import dumps
+    folder = ensure_dir(out_dir)
+    name = outcome.plant.name
+    paths = [atomic_write_bytes(Path(folder) / f"{name}-tune-pareto.png",
+                                plotting.figure_bytes(pareto_figure(outcome), "png"))]
+    chosen = [r.controller for r in outcome.results if r.tuning is not None]
+    if chosen:
+        plant = tuned_plant(source_text, file, outcome)
+        ctl = chosen[0] if len(chosen) == 1 else "both"
+        result = simulate_plant(plant, ctl)
+        paths.append(atomic_write_bytes(Path(folder) / f"{name}-tune-response.png",
+                                        plotting.figure_bytes(plotting.response_figure(result), "png")))
+    paths.append(atomic_write_text(Path(folder) / f"{name}-tune.json", dumps(outcome.as_json()) + "\n"))
+    return paths

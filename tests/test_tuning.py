@@ -1,0 +1,230 @@
+"""dtnmpc tune: candidates' metrics equal simulate's, the targets, determinism, robust mode, the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from typer.testing import CliRunner
+
+from conftest import PLANTS_DIR
+from dtnmpc_cli.analysis import analyse
+from dtnmpc_cli.batch import simulate_batch
+from dtnmpc_cli.cli import app
+from dtnmpc_cli.errors import SpecError
+from dtnmpc_cli.loader import spec_from_text
+from dtnmpc_cli.metrics import batch_metrics
+from dtnmpc_cli.pipeline import load_plant, simulate_plant
+from dtnmpc_cli.symbolic import build_plant
+from dtnmpc_cli.tuning import (Specs, TuneResult, TuningStudy, dtnmpc_candidate, flc_candidate, tune,
+                               tune_plant, tuned_file_text)
+
+runner = CliRunner()
+FJ = PLANTS_DIR / "flexible_joint.toml"
+PEND = PLANTS_DIR / "pendulum.toml"
+METRIC_KEYS = ("settling_time_s", "overshoot_pct", "u_max_abs", "rise_time_s", "iae", "ise", "effort",
+               "steady_state_error")
+
+
+def invoke(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def _result(c, metrics) -> TuneResult:
+    return TuneResult(c.controller, True, c.tuning, metrics, [], 1, [], {}, {})
+
+
+@pytest.mark.parametrize("path, cands", [
+    (FJ, [dtnmpc_candidate(0.9, 0.0024, 33, 0.03, "paper", None, 3, 0.01),
+          dtnmpc_candidate(0.88, 0.001, 57, 0.03, "integral", None, 3, 0.01),
+          dtnmpc_candidate(0.35, 2e-6, 33, 0.03, "derivative", [0.05, 0.0, 0.0], 3, 0.01),
+          flc_candidate(0.7, 3)]),
+    (PEND, [dtnmpc_candidate(0.5, 0.001, 14, 0.1, "paper", None, 2, 0.01), flc_candidate(1.3, 2)]),
+])
+def test_candidate_metrics_are_what_simulate_reports_for_the_written_file(path, cands):
+    plant = load_plant(path)
+    a = analyse(plant)
+    text = path.read_text()
+    for c in cands:
+        study = TuningStudy(plant, a, c.controller, Specs(), (c.tuning.get("weighting", "paper"),))
+        study.evaluate([c])
+        got = study.metrics_of(0)
+        written = tuned_file_text(text, [_result(c, got)])
+        tuned = build_plant(spec_from_text(written, "tuned.toml"), "tuned.toml")
+        run = simulate_plant(tuned, c.controller).runs[0]
+        ref = run.metrics.as_dict()
+        for key in METRIC_KEYS:
+            if ref[key] is None:
+                assert got[key] is None, key
+            else:
+                assert_allclose(got[key], ref[key], rtol=1e-9, atol=1e-12, err_msg=f"{c.tuning} {key}")
+
+
+def test_written_file_keeps_everything_else(tmp_path):
+    text = FJ.read_text()
+    c = dtnmpc_candidate(0.9, 0.0024, 33, 0.03, "derivative", [0.1, 0.0, 0.0], 3, 0.01)
+    out = tuned_file_text(text, [_result(c, {}), _result(flc_candidate(0.8, 3), {})])
+    import difflib
+    diff = [d for d in difflib.ndiff(text.splitlines(), out.splitlines()) if d[:1] in "+-"]
+    assert sorted(d[:1] + d[2:].split("=")[0].strip() for d in diff) == sorted([
+        "-Ty", "-lambda", "+Ty", "+lambda", "+weighting", "+derivative_weights",
+        "-bessel_settling_time", "+bessel_settling_time"])
+    assert "# Single-link flexible-joint robot" in out and "# the paper's tuning (sec. 4.1)" in out
+    spec = spec_from_text(out, "x.toml")
+    assert spec.controllers.dtnmpc.weighting == "derivative"
+    assert spec.controllers.dtnmpc.derivative_weights == [0.1, 0.0, 0.0]
+    # FLC given by gains (the pendulum): the gains give way to the Bessel settling time
+    out2 = tuned_file_text(PEND.read_text(), [_result(flc_candidate(1.2, 2), {})])
+    flc = spec_from_text(out2, "p.toml").controllers.flc
+    assert flc.gains is None and flc.bessel_settling_time == 1.2
+
+
+def test_flexible_joint_target_is_found():
+    """Paper weighting, settling <= 3 s, overshoot <= 0.5 %, |u| <= 75 V (README's first target)."""
+    specs = Specs(3.0, 0.5, 75.0)
+    r = tune(load_plant(FJ), "dtnmpc", specs, budget=2000, seed=0)
+    assert r.feasible and r.tuning["weighting"] == "paper"
+    m = r.metrics
+    assert m["settling_time_s"] <= 3.0 and m["overshoot_pct"] <= 0.5 and m["u_max_abs"] <= 75.0
+    assert r.stability["sampled_stable"] is True
+    assert r.tuning["kh"] == 33 and r.tuning["Rbar"] == 0.03  # only tau and lambda are searched
+    assert r.evaluated == 2001
+    # every Pareto point meets the overshoot spec and none dominates another
+    pts = [(e["metrics"]["settling_time_s"], e["metrics"]["u_max_abs"]) for e in r.pareto]
+    assert pts and all(e["metrics"]["overshoot_pct"] <= 0.5 for e in r.pareto)
+    for i, p in enumerate(pts):
+        assert not any(q[0] <= p[0] and q[1] <= p[1] and q != p for q in pts)
+
+
+def test_pendulum_paper_weighting_is_infeasible_with_misses():
+    """The do-mpc loop's 1.6 s / 1.1 % / 2.02 N m: out of reach of the rank-one weighting."""
+    r = tune(load_plant(PEND), "dtnmpc", Specs(1.6, 1.1, 2.02), weighting="paper", budget=300, seed=0)
+    assert not r.feasible
+    assert r.misses and all(m["value"] is None or m["value"] > m["limit"] for m in r.misses)
+    assert "damping 0.7071" in r.note
+
+
+def test_same_seed_same_result_other_seed_other_design():
+    plant = load_plant(PEND)
+    a = [tune(plant, "dtnmpc", Specs(3.0, 5.0, 2.0), budget=60, seed=s) for s in (1, 1)]
+    assert a[0].tuning == a[1].tuning and a[0].metrics == a[1].metrics
+    assert a[0].pareto == a[1].pareto
+    an = analyse(plant)
+    designs = []
+    for seed in (1, 1, 2):
+        study = TuningStudy(plant, an, "dtnmpc", Specs(3.0, 5.0, 2.0))
+        study.run(30, seed)
+        designs.append([c.tuning for c in study.pool.candidates])
+    assert designs[0] == designs[1] and designs[0] != designs[2]
+    assert len(designs[0]) == 30
+
+
+def test_robust_percentile_matches_the_drawn_plants():
+    from dtnmpc_cli.montecarlo import draw_samples, parameter_matrix, parse_vary_option
+    plant = load_plant(PEND)
+    out = tune_plant(plant, "dtnmpc", Specs(4.0, 10.0, None), budget=20, seed=3, robust=["m=10%"], samples=7)
+    r = out.results[0]
+    assert r.robust is not None and r.robust["samples"] == 7
+    varies = [parse_vary_option("m=10%", plant)]
+    P = parameter_matrix(plant, draw_samples(plant, varies, 7, 3), 7, varies)
+    text = tuned_file_text(PEND.read_text(), [r])
+    tuned = build_plant(spec_from_text(text, "t.toml"), "t.toml")
+    from dtnmpc_cli.laws import design_dtnmpc
+    tr = simulate_batch(tuned, design_dtnmpc(analyse(tuned)), P)
+    m = batch_metrics(tr.t, tr.y, tr.r, tr.u, complete=tr.status == 0)
+    for key in ("settling_time_s", "overshoot_pct", "u_max_abs"):
+        assert_allclose(r.robust["p95"][key], np.percentile(m[key], 95), rtol=1e-9)
+
+
+def test_robust_failed_run_is_a_violation():
+    plant = load_plant(PEND)
+    a = analyse(plant)
+    cols = plant.parameter_vector({"m": np.array([0.104, 1e-9])})  # the second plant: a near-massless rod
+    P = np.column_stack([np.broadcast_to(np.asarray(c, float), (2,)) for c in cols])
+    cand = dtnmpc_candidate(0.6, 0.02, 14, 0.1, "paper", None, 2, 0.01)
+    study = TuningStudy(plant, a, "dtnmpc", Specs(), ("paper",), P)
+    study.evaluate([cand])
+    assert study.pool.ok[0] is True  # the nominal run is fine
+    assert study.pool.robust[0]["failed"] >= 1
+    feasible, total, _ = study.scores()
+    assert not feasible[0] and not np.isfinite(total[0])
+    nominal_only = TuningStudy(plant, a, "dtnmpc", Specs(), ("paper",), P[:1])
+    nominal_only.evaluate([cand])
+    assert nominal_only.scores()[0][0]
+
+
+def test_bad_library_input():
+    with pytest.raises(SpecError, match="--overshoot"):
+        Specs(overshoot_pct=-1.0)
+    with pytest.raises(SpecError, match="--budget"):
+        tune_plant(PEND, "dtnmpc", Specs(), budget=0)
+    with pytest.raises(SpecError, match="unknown weighting"):
+        tune_plant(PEND, "dtnmpc", Specs(), weighting="chen", budget=5)
+
+
+# ------------------------------------------------------------------ CLI
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--overshoot", "-1"], "--overshoot"),
+    (["--settling-time", "-0.5"], "--settling-time"),
+    (["--u-max", "nan"], "--u-max"),
+    (["--budget", "0"], "--budget"),
+    (["--weighting", "chen"], "chen"),
+    (["--samples", "0", "--robust", "m=10%"], "--samples"),
+    (["--robust", "nosuch=10%"], "nosuch"),
+])
+def test_cli_bad_input_exit_2_writes_nothing(args, fragment, tmp_path):
+    target = tmp_path / "t.toml"
+    budget = [] if "--budget" in args else ["--budget", "5"]
+    res = invoke("tune", PEND, *args, *budget, "--write", target, "--out", tmp_path / "out")
+    assert res.exit_code == 2, res.output
+    assert fragment in res.output
+    assert not target.exists() and not (tmp_path / "out").exists()
+
+
+def test_cli_write_onto_input_or_missing_folder(tmp_path):
+    src = tmp_path / "p.toml"
+    src.write_text(PEND.read_text())
+    before = src.read_text()
+    res = invoke("tune", src, "--budget", "5", "--write", src)
+    assert res.exit_code == 2 and "input file" in res.output
+    assert src.read_text() == before
+    res = invoke("tune", src, "--budget", "5", "--write", tmp_path / "missing" / "t.toml")
+    assert res.exit_code == 2 and "does not exist" in res.output
+    res = invoke("tune", src, "--budget", "5", "--write", tmp_path)
+    assert res.exit_code == 2 and "folder" in res.output
+
+
+def test_cli_feasible_json_write_and_simulate(tmp_path):
+    target = tmp_path / "tuned.toml"
+    res = invoke("tune", PEND, "--controller", "dtnmpc", "--settling-time", "4", "--overshoot", "6",
+                 "--budget", "40", "--json", "--write", target)
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["plant"] == "inverted-pendulum"
+    assert doc["specs"] == {"settling_time_s": 4.0, "overshoot_pct": 6.0}
+    (r,) = doc["results"]
+    assert r["controller"] == "dtnmpc" and r["feasible"] is True and r["evaluated"] == 41
+    assert set(r["tuning"]) == {"Ty", "lambda", "kh", "Rbar", "weighting"}
+    assert isinstance(r["pareto"], list) and all({"tuning", "metrics"} <= set(e) for e in r["pareto"])
+    run = simulate_plant(target, "dtnmpc").runs[0]
+    assert_allclose(run.metrics.iae, r["metrics"]["iae"], rtol=1e-9)
+    assert run.metrics.settling_time_s == pytest.approx(r["metrics"]["settling_time_s"], abs=1e-12)
+
+
+def test_cli_infeasible_exit_1_json_still_printed(tmp_path):
+    res = invoke("tune", PEND, "--controller", "flc", "--settling-time", "0.05", "--budget", "10", "--json")
+    assert res.exit_code == 1
+    r = json.loads(res.stdout)["results"][0]
+    assert r["feasible"] is False and r["misses"][0]["spec"] == "settling_time_s"
+
+
+def test_cli_table_and_out_figures(tmp_path):
+    res = invoke("tune", PEND, "--settling-time", "4", "--budget", "16", "--out", tmp_path / "o")
+    assert res.exit_code in (0, 1), res.output
+    assert "file's current" in res.stdout and "least IAE" in res.stdout
+    names = sorted(p.name for p in (tmp_path / "o").iterdir())
+    assert names == ["inverted-pendulum-tune-pareto.png", "inverted-pendulum-tune-response.png",
+                     "inverted-pendulum-tune.json"]
