@@ -1,0 +1,63 @@
+"""Candidate loops per second of `dtnmpc tune` against looping the single-run simulator.
+
+Run: python benchmarks/bench_tune.py [--budget N]
+
+One search (flexible joint, paper weighting, the README's first target:
+settling <= 3 s, overshoot <= 0.5 %, |u| <= 75 V) of N candidate loops of
+1000 steps each (dt = 0.01 s, t_final = 10 s), timed end to end (compiling
+the parametric law, screening, refining, the stability checks and the Pareto
+set included). Baseline, in the same run: the single-run simulator looped over
+candidates with the same law (compiled once). Target: N >= 2000 in <= 60 s on
+one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from dtnmpc_cli.analysis import analyse
+from dtnmpc_cli.pipeline import load_plant
+from dtnmpc_cli.plants import shipped_plant
+from dtnmpc_cli.simulate import simulate
+from dtnmpc_cli.tuning import LaneLaw, Specs, TuningStudy, dtnmpc_candidate, parametric_dtnmpc, tune
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--budget", type=int, default=2000)
+    ap.add_argument("--loop", type=int, default=40, help="candidates of the single-run baseline")
+    args = ap.parse_args()
+    plant = load_plant(shipped_plant("flexible_joint.toml"))
+    steps = int(round(plant.spec.simulation.t_final / plant.spec.simulation.dt))
+
+    t0 = time.perf_counter()
+    r = tune(plant, "dtnmpc", Specs(3.0, 0.5, 75.0), budget=args.budget, seed=0)
+    el = time.perf_counter() - t0
+    rate = r.evaluated / el
+    print(f"tune search : {r.evaluated} loops x {steps} steps in {el:7.2f} s  = {rate:8.1f} loops/s "
+          f"(feasible: {r.feasible}, {r.tuning})")
+
+    a = analyse(plant)
+    base = parametric_dtnmpc(a, 0.01)
+    cands = [dtnmpc_candidate(0.5 + 0.01 * i, 0.002, 33, 0.03, "paper", None, 3, 0.01) for i in range(args.loop)]
+    simulate(plant, LaneLaw(base, cands[0].values), t_final=0.1)  # compile once
+    t0 = time.perf_counter()
+    for c in cands:
+        simulate(plant, LaneLaw(base, c.values))
+    el_loop = time.perf_counter() - t0
+    loop_rate = args.loop / el_loop
+    print(f"single runs : {args.loop} loops x {steps} steps in {el_loop:7.2f} s  = {loop_rate:8.1f} loops/s")
+
+    study = TuningStudy(plant, a, "dtnmpc", Specs())
+    big = [dtnmpc_candidate(0.5 + 1e-4 * i, 0.002, 33, 0.03, "paper", None, 3, 0.01) for i in range(args.budget)]
+    t0 = time.perf_counter()
+    study.evaluate(big)
+    el_b = time.perf_counter() - t0
+    print(f"batch only  : {args.budget} loops in {el_b:7.2f} s  = {args.budget / el_b:8.1f} loops/s")
+    print(f"speed-up of the whole search over looping single runs: {rate / loop_rate:.1f}x; "
+          f"target {'met' if r.evaluated >= 2000 and el <= 60 else 'NOT met'} (>= 2000 loops in <= 60 s)")
+
+
+if __name__ == "__main__":
+    main()
