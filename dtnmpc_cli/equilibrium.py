@@ -39,7 +39,7 @@ def find_equilibrium(plant: SymbolicPlant, w: float, parameter_values=None,
         x_star has shape (n,).
     """
     n = plant.n
-    u = sp.Symbol("u__eq", real=True)
+    u = sp.Dummy("u_eq", real=True)  # never a name of the plant file
     exprs = list(plant.f + plant.g * u) + [plant.h]
     fn = compile_exprs(list(plant.states) + [u] + list(plant.parameters), exprs, "math")
     p = [float(v) for v in (plant.parameter_values if parameter_values is None else parameter_values)]
@@ -90,7 +90,7 @@ def equilibrium_inputs(plant: SymbolicPlant, w: np.ndarray, tol: float = 1e-9) -
         How many samples had none.
     """
     n = plant.n
-    u_sym = sp.Symbol("u__eq", real=True)
+    u_sym = sp.Dummy("u_eq", real=True)
     exprs = list(plant.f + plant.g * u_sym) + [plant.h]
     fn = compile_exprs(list(plant.states) + [u_sym] + list(plant.parameters), exprs, "math")
     p = [float(v) for v in plant.parameter_values]

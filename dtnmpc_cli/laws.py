@@ -20,7 +20,7 @@ import numpy as np
 import sympy as sp
 from scipy import signal
 
-from .analysis import Analysis
+from .analysis import Analysis, tidy_derivative
 from .errors import AnalysisError, SpecError
 from .numeric import compile_exprs
 from .symbolic import TIME, SymbolicPlant, flc_gain_values, flc_pole_values, reference_samples
@@ -136,7 +136,7 @@ def weighting_matrix(tau: float, rho: int, kh: int, dt: float) -> np.ndarray:
 
 def _backward_partial(phi: sp.Expr, s: sp.Symbol, sp_prev: sp.Symbol) -> sp.Expr:
     """The paper's backward difference in space, falling back to the exact partial."""
-    exact = sp.diff(phi, s)
+    exact = tidy_derivative(sp.diff(phi, s))
     if not exact.has(s):
         return exact  # phi is linear in s: the difference quotient equals the partial
     delta = s - sp_prev
@@ -251,12 +251,14 @@ class CompiledLaw:
 def _reference_derivatives(plant: SymbolicPlant, rho: int) -> list[sp.Expr]:
     """[w, w', ..., w^(rho)] with nominal parameters substituted."""
     w = plant.reference.subs(plant.nominal_substitutions())
-    return [sp.diff(w, TIME, i) if i else w for i in range(rho + 1)]
+    return [tidy_derivative(sp.diff(w, TIME, i)) if i else w for i in range(rho + 1)]
 
 
 def _symbols(plant: SymbolicPlant):
-    prev = [sp.Symbol(f"{s.name}__prev", real=True) for s in plant.states]
-    ud = sp.Symbol("u_d__", real=True)
+    # Dummies: no name a plant file can declare equals them (a state named x_prev or u_d
+    # must stay the user's).
+    prev = [sp.Dummy(f"{s.name}_prev", real=True) for s in plant.states]
+    ud = sp.Dummy("u_d", real=True)
     return prev, ud, [TIME, *plant.states, *prev, ud]
 
 

@@ -17,7 +17,8 @@ __all__ = ["compile_exprs"]
 
 
 def compile_exprs(args: Sequence[sp.Symbol], exprs: Sequence[sp.Expr],
-                  module: str = "math") -> Callable:
+                  module: str = "math", *,
+                  definitions: Sequence[tuple[sp.Symbol, sp.Expr]] = ()) -> Callable:
     """Compile expressions to one function returning a list of values.
 
     Parameters
@@ -29,6 +30,12 @@ def compile_exprs(args: Sequence[sp.Symbol], exprs: Sequence[sp.Expr],
     module : {"math", "numpy"}
         ``math`` for float arguments, ``numpy`` for array arguments
         (constant outputs then come back as Python numbers; broadcast them).
+    definitions : sequence of (sympy.Symbol, sympy.Expr), optional
+        Intermediate values computed in order before the outputs, which may use
+        them (and earlier ones) as symbols. This builds a function in stages
+        without ever substituting the stages into one expression, which sympy
+        would re-evaluate (and may then simplify without end). The definitions
+        are themselves common-subexpression eliminated.
 
     Returns
     -------
@@ -38,5 +45,16 @@ def compile_exprs(args: Sequence[sp.Symbol], exprs: Sequence[sp.Expr],
     if module not in ("math", "numpy"):
         raise ValueError(f"module must be 'math' or 'numpy', not {module!r}")
     exprs = [sp.sympify(e) for e in exprs]
-    fn = sp.lambdify(list(args), list(exprs), modules=module, cse=True, dummify=True)
-    return fn
+    if not definitions:
+        return sp.lambdify(list(args), list(exprs), modules=module, cse=True, dummify=True)
+    names = [s for s, _ in definitions]
+
+    def staged_cse(outputs):
+        # the definitions' own common subexpressions, then the definitions, then the outputs'
+        fresh = sp.numbered_symbols("cse", cls=sp.Dummy)  # never a user's name
+        repl, reduced = sp.cse([e for _, e in definitions], symbols=fresh, list=True)
+        stages = list(repl) + list(zip(names, reduced))
+        repl2, out = sp.cse(outputs, symbols=fresh, list=False)
+        return stages + list(repl2), out
+
+    return sp.lambdify(list(args), list(exprs), modules=module, cse=staged_cse, dummify=True)

@@ -116,42 +116,56 @@ def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
     key = ("kernels", module)
     if key in plant._cache:
         return plant._cache[key]
-    u = sp.Symbol("u__in", real=True)
+    from .analysis import tidy_derivative
+    # Internal symbols are Dummies: no name a plant file can declare equals them.
+    u = sp.Dummy("u", real=True)
     F = plant.f + plant.g * u
     x = sp.Matrix(plant.states)
-    J = F.jacobian(x)
+    jac = [tidy_derivative(e) for e in F.jacobian(x)]
     args = list(plant.states) + [u] + list(plant.parameters)
-    from .analysis import tidy_derivative
-    jac = [tidy_derivative(e) for e in J]
     k = PlantKernels(
         n=plant.n,
         rhs=compile_exprs(args, list(F), module),
         rhs_jac=compile_exprs(args, list(F) + jac, module),
         output=compile_exprs(list(plant.states) + list(plant.parameters), [plant.h], module),
-        newton_update=_newton_update(plant, F, J, u, module) if plant.n <= 3 else None,
+        newton_update=_newton_update(plant, F, jac, u, module) if plant.n <= 3 else None,
     )
     plant._cache[key] = k
     return k
 
 
-def _newton_update(plant: SymbolicPlant, F: sp.Matrix, J: sp.Matrix, u: sp.Symbol, module: str):
-    """One Newton iteration of x_new - x - dt (F(x_new, u) + d) = 0, solved in closed form.
+#: The closed-form Newton update is compiled only when f + g u and its Jacobian have at
+#: most this many operations in all; beyond, the general iteration (residual, Jacobian,
+#: linear solve) does the same arithmetic in separate calls.
+NEWTON_CLOSED_FORM_MAX_OPS = 20000
 
-    With the residual r(z) and its Jacobian I - dt dF/dz, the update is
-    z - adj(I - dt dF/dz) r / det(I - dt dF/dz) (Cramer's rule; n <= 3).
+
+def _newton_update(plant: SymbolicPlant, F: sp.Matrix, jac: list, u: sp.Symbol, module: str):
+    """One Newton iteration of x_new - x - dt (F(x_new, u) + d) = 0, in one compiled call.
+
+    With the residual r(z) and A = I - dt dF/dz, the update is z - A^(-1) r, by Cramer's
+    rule (n <= 3). The function is built in stages (r and A first, then Cramer's rule
+    in their entries as placeholder symbols), so sympy never forms det(A) or adj(A) of
+    the plant's expressions: that can take without end when sympy's automatic
+    simplification meets parameters in fractions. Returns None (use the general
+    iteration) when the plant's expressions exceed NEWTON_CLOSED_FORM_MAX_OPS.
     """
     n = plant.n
-    xk = [sp.Symbol(f"xk__{i}", real=True) for i in range(n)]
-    d = [sp.Symbol(f"d__{i}", real=True) for i in range(n)]
-    dt = sp.Symbol("dt__", positive=True)
+    if sum(sp.count_ops(e) for e in [*F, *jac]) > NEWTON_CLOSED_FORM_MAX_OPS:
+        return None
+    xk = [sp.Dummy(f"xk{i}", real=True) for i in range(n)]
+    d = [sp.Dummy(f"d{i}", real=True) for i in range(n)]
+    dt = sp.Dummy("dt", positive=True)
     z = list(plant.states)
-    r = sp.Matrix([z[i] - xk[i] - dt * (F[i] + d[i]) for i in range(n)])
-    A = sp.eye(n) - dt * J
-    det = A.det(method="berkowitz")
-    delta = A.adjugate() * r / det
-    update = [z[i] - delta[i] for i in range(n)]
+    r = [sp.Dummy(f"r{i}") for i in range(n)]
+    a = [[sp.Dummy(f"a{i}{j}") for j in range(n)] for i in range(n)]
+    definitions = [(r[i], z[i] - xk[i] - dt * (F[i] + d[i])) for i in range(n)]
+    definitions += [(a[i][j], (1 if i == j else 0) - dt * jac[i * n + j])
+                    for i in range(n) for j in range(n)]
+    step = solve_small(a, r)
+    update = [z[i] - step[i] for i in range(n)]
     args = [*z, *xk, u, *d, *plant.parameters, dt]
-    return compile_exprs(args, update, module)
+    return compile_exprs(args, update, module, definitions=definitions)
 
 
 def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: Sequence[str],

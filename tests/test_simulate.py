@@ -6,6 +6,7 @@ import math
 import tomllib
 
 import numpy as np
+import sympy as sp
 import pytest
 from numpy.testing import assert_allclose
 from scipy.linalg import expm
@@ -265,3 +266,233 @@ def test_solve_small_matches_numpy():
         J = rng.normal(size=(n, n)) + 3 * np.eye(n)
         r = rng.normal(size=n)
         assert_allclose(solve_small(J.tolist(), r.tolist()), np.linalg.solve(J, r), rtol=1e-10)
+
+
+# --- internal symbols never collide with the plant file's names -------------------------------
+
+_RENAMED_TEMPLATE = '''
+name = "rename"
+[parameters]
+{P} = 2.0
+{Q} = "{P}/2"
+[model]
+states = ["{S1}", "{S2}"]
+input = "{U}"
+f = ["{S2}", "-{P}*{S1} - {S2} + 0.3*sin({S1})"]
+g = ["0", "{Q}"]
+h = "{S1}"
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [1.0, 0.0]
+reference = {REF}
+[[simulation.disturbances]]
+target = "{S2}"
+shape = "step"
+amplitude = 0.2
+start = 0.3
+[controllers.dtnmpc]
+Ty = 0.5
+lambda = 0.01
+kh = 10
+Rbar = 0.1
+lie = "discrete"
+[controllers.flc]
+bessel_settling_time = 1.0
+'''
+
+#: Names the simulator, the laws, the equilibrium solver and the Newton update once used for
+#: their own symbols, and look-alikes.
+_INTERNAL_LIKE = ["d__0", "d__1", "u__eq", "u__in", "u_d__", "u_d", "xk__0", "xk__1", "dt__",
+                  "x__prev", "s1__prev", "p__prev", "S1__prev", "x0", "x1", "cse0", "r0", "a00",
+                  "u", "d0", "dt", "Dummy_1", "x"]
+
+
+def _renamed_runs(names, reference):
+    from dtnmpc_cli.batch import simulate_batch
+    p = plant_from_text(_RENAMED_TEMPLATE.format(REF=reference, **names))
+    a = analyse(p)
+    out = []
+    for law in (design_dtnmpc(a), design_flc(a)):
+        tr = simulate(p, law)
+        b = simulate_batch(p, law, n_scenarios=2)
+        out.append((tr, b))
+    return out
+
+
+_ORDINARY = {"P": "k", "Q": "c", "S1": "s1", "S2": "s2", "U": "u"}
+
+
+def _valid_name():
+    from hypothesis import strategies as st
+    from dtnmpc_cli.expressions import check_identifier
+
+    def ok(name):
+        try:
+            check_identifier(name)
+            return True
+        except ValueError:
+            return False
+    return (st.sampled_from(_INTERNAL_LIKE)
+            | st.from_regex(r"[A-Za-z][A-Za-z0-9_]{0,10}", fullmatch=True)).filter(ok)
+
+
+def _check_same(runs, ref_runs):
+    for (tr, b), (tr0, b0) in zip(runs, ref_runs):
+        assert tr.status == tr0.status == "ok"
+        for key in ("x", "u", "y", "v"):
+            assert_allclose(getattr(tr, key), getattr(tr0, key), rtol=1e-12, atol=1e-14,
+                            err_msg=f"{tr.controller}: {key}")
+        for key in ("y", "u", "v"):
+            assert_allclose(getattr(b, key), getattr(b0, key), rtol=1e-12, atol=1e-14,
+                            err_msg=f"batch {tr.controller}: {key}")
+
+
+@pytest.mark.parametrize("reference", ["0.5", '"0.5 + 0.2*sin(t)"'])
+def test_renaming_to_internal_like_names_changes_no_number(reference):
+    # each collision once seen: a parameter d__0 / u__eq, a state x__prev / u__in
+    ref = _renamed_runs(_ORDINARY, reference)
+    for names in ({"P": "d__0", "Q": "u__eq", "S1": "x", "S2": "x__prev", "U": "u"},
+                  {"P": "dt__", "Q": "u_d__", "S1": "xk__0", "S2": "u__in", "U": "d__1"},
+                  {"P": "u_d", "Q": "d0", "S1": "s1", "S2": "s1__prev", "U": "u__eq"}):
+        _check_same(_renamed_runs(names, reference), ref)
+
+
+def test_renaming_any_parameter_or_state_changes_no_number():
+    from hypothesis import HealthCheck, given, settings, strategies as st
+    ref = {r: _renamed_runs(_ORDINARY, r) for r in ("0.5", '"0.5 + 0.2*sin(t)"')}
+
+    @settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(st.lists(_valid_name(), min_size=5, max_size=5, unique=True),
+           st.sampled_from(sorted(ref)))
+    def check(names, reference):
+        _check_same(_renamed_runs(dict(zip(("P", "Q", "S1", "S2", "U"), names)), reference), ref[reference])
+
+    check()
+
+
+# --- sign(): derivatives are taken through one tidy step (no DiracDelta reaches the code) -----
+
+_COULOMB = '''
+name = "coulomb"
+[model]
+states = ["x", "v"]
+input = "u"
+f = ["v", "-x - 0.4*v - 0.05*sign(v) + 0.1*abs(x)"]
+g = ["0", "1"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = 6.0
+x0 = [0.0, 0.0]
+reference = {REF}
+[controllers.dtnmpc]
+Ty = 0.5
+lambda = 0.001
+kh = 10
+Rbar = 0.1
+lie = "{LIE}"
+[controllers.flc]
+bessel_settling_time = 2.0
+'''
+
+
+@pytest.mark.parametrize("lie", ["discrete", "exact"])
+@pytest.mark.parametrize("reference", ['"0.5*sin(2*t)"', '"0.5*sin(2*t) + 0.1*sign(t - 1) + 0.1*abs(t - 2)"'])
+def test_coulomb_friction_plant_runs_with_both_controllers(lie, reference):
+    # A reference that keeps the mass moving: at rest Coulomb friction sticks, and backward
+    # Euler then has no solution (newton_failed, honestly); while it moves, both laws track.
+    p = plant_from_text(_COULOMB.format(REF=reference, LIE=lie))
+    a = analyse(p)
+    for law in (design_dtnmpc(a), design_flc(a)):
+        for expr in law.expressions:
+            assert not sp.sympify(expr).has(sp.DiracDelta)
+        tr = simulate(p, law)
+        assert tr.ok, tr.message
+        assert np.all(np.isfinite(tr.u[:-1]))
+        late = tr.t > 3.0
+        # FLC cancels the friction exactly; DT-NMPC (Ty = 0.5) lags the 2 rad/s sine by ~30 %
+        assert np.max(np.abs(tr.y - tr.r)[late]) < (0.02 if law.name == "flc" else 0.2), law.name
+
+
+def test_coulomb_friction_first_order_plant_settles():
+    p = plant_from_text(_COULOMB.format(REF="0.5", LIE="exact").replace(
+        'states = ["x", "v"]', 'states = ["x"]').replace(
+        'f = ["v", "-x - 0.4*v - 0.05*sign(v) + 0.1*abs(x)"]', 'f = ["-x - 0.1*sign(x)"]').replace(
+        'g = ["0", "1"]', 'g = ["1"]').replace("x0 = [0.0, 0.0]", "x0 = [1.0]"))
+    a = analyse(p)
+    for law in (design_dtnmpc(a), design_flc(a)):
+        tr = simulate(p, law)
+        assert tr.ok, tr.message
+        m = compute_metrics(tr)
+        assert m.settling_time_s is not None and abs(m.steady_state_error) < 1e-3, law.name
+
+
+def test_newton_jacobian_of_sign_is_zero_almost_everywhere():
+    # n = 1 and n = 2 closed-form Newton updates and the general one agree on a sign() plant
+    from dtnmpc_cli.simulate import _general_update, plant_kernels
+    p = plant_from_text(_COULOMB.format(REF="0.5", LIE="exact"))
+    kern = plant_kernels(p)
+    z, x = [0.3, -0.2], [0.31, -0.19]
+    closed = kern.newton_update(*z, *x, 0.7, 0.0, 0.1, 0.01)
+    general = _general_update(kern, z, x, 0.7, [0.0, 0.1], [], 0.01, 2)
+    assert_allclose(closed, general, rtol=1e-13)
+
+
+# --- the closed-form Newton update is built without sympy simplification -------------------
+
+MAGNETIC_SUSPENSION = '''
+name = "magnetic-suspension"
+description = "Khalil's magnetic suspension: L(y) = L1 + L0/(1 + y/a), parameters symbolic in fractions"
+[parameters]
+m = 0.1
+k = 0.001
+grav = 9.81
+a = 0.05
+L0 = 0.01
+L1 = 0.02
+R = 1.0
+[model]
+states = ["y", "v", "i"]
+input = "u"
+f = ["v", "grav - k/m*v - L0*a*i**2/(2*m*(a + y)**2)", "(-R*i + L0*a*v*i/(a + y)**2)/(L1 + L0/(1 + y/a))"]
+g = ["0", "0", "1/(L1 + L0/(1 + y/a))"]
+h = "y"
+[simulation]
+dt = 0.001
+t_final = 0.5
+x0 = [0.05, 0.0, 6.0]
+reference = 0.06
+[controllers.dtnmpc]
+Ty = 0.05
+lambda = 0.001
+kh = 10
+Rbar = 0.1
+[controllers.flc]
+bessel_settling_time = 0.2
+'''
+
+
+def test_magnetic_suspension_check_and_simulate_finish(write_plant, tmp_path):
+    # sympy's det/adjugate of I - dt J ran without end on this plant; the update is now
+    # built in stages. Run in a subprocess so that a regression fails instead of hanging.
+    import subprocess
+    import sys
+    path = write_plant(MAGNETIC_SUSPENSION)
+    for cmd in (["check", str(path)], ["simulate", str(path), "--json"]):
+        out = subprocess.run([sys.executable, "-m", "dtnmpc_cli", *cmd], capture_output=True,
+                             text=True, timeout=90)
+        assert out.returncode in (0, 1), out.stderr
+        assert "internal error" not in out.stderr and "Traceback" not in out.stderr
+
+
+def test_staged_newton_update_equals_general_iteration():
+    from dtnmpc_cli.simulate import _general_update, plant_kernels
+    p = plant_from_text(MAGNETIC_SUSPENSION)
+    kern = plant_kernels(p)
+    assert kern.newton_update is not None
+    pv = list(p.parameter_values)
+    z, x = [0.051, 0.02, 6.1], [0.05, 0.0, 6.0]
+    closed = kern.newton_update(*z, *x, 1.3, 0.0, 0.01, -0.02, *pv, 0.001)
+    general = _general_update(kern, z, x, 1.3, [0.0, 0.01, -0.02], pv, 0.001, 3)
+    assert_allclose(closed, general, rtol=1e-12)
