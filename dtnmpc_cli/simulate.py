@@ -21,17 +21,21 @@ from typing import Callable, Sequence
 import numpy as np
 import sympy as sp
 
+from .errors import SpecError
 from .laws import CompiledLaw
 from .numeric import compile_exprs
 from .spec import DisturbanceSpec
 from .symbolic import SymbolicPlant, reference_samples
 
 __all__ = ["Trajectory", "PlantKernels", "plant_kernels", "simulate", "disturbance_function",
-           "STATUS_OK", "FAILURE_STATUSES", "reference_samples", "solve_small"]
+           "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "reference_samples", "solve_small"]
 
 STATUS_OK = "ok"
 #: Short failure words a run may end with.
 FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed", "domain_error")
+
+#: The plant integrators a run may use.
+INTEGRATORS = ("backward-euler", "rk45", "radau")
 
 NEWTON_TOL = 1e-10
 #: |decoupling| below this fraction of its value at x0 counts as vanished.
@@ -275,6 +279,9 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     dt = float(sim.dt if dt is None else dt)
     t_final = float(sim.t_final if t_final is None else t_final)
     integrator = integrator or sim.integrator
+    if integrator not in INTEGRATORS:
+        raise SpecError(f"unknown integrator {integrator!r}; choose one of {', '.join(INTEGRATORS)}",
+                        key="simulation.integrator")
     steps = int(round(t_final / dt))
     if steps < 1:
         steps = 1
@@ -293,7 +300,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     dec0 = None
     ode = None
     if integrator != "backward-euler":
-        ode = _ode_stepper(kern, p, dist, integrator)
+        ode = _ode_stepper(kern, p, dist, integrator, int(sim.max_steps))
     u_d = law.steady_state_inputs(np.arange(steps + 1) * dt).tolist()
     xs_list = []  # lists while running (fast appends), arrays at the end
     us_list = []
@@ -302,12 +309,16 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
         t = k * dt
         try:
             u, v, dec = law_fn(t, *x, *xprev, u_d[k])
-        except (ZeroDivisionError, ValueError, OverflowError) as exc:
+            # math-mode powers of negative bases are complex (numpy gives NaN): a domain error
+            u, v, dec = float(u), float(v), float(dec)
+        except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
             u = v = math.nan
             dec = _safe_dec(law_fn, t, x, xprev, u_d[k])
             if dec is None or dec != 0.0:
+                why = ("it is not real-valued there (a fractional power of a negative number)"
+                       if isinstance(exc, TypeError) else str(exc))
                 status, message = "domain_error", (f"the {law.name} law cannot be evaluated at "
-                                                   f"t = {t:.4g} s, x = {_fmt(x)}: {exc}")
+                                                   f"t = {t:.4g} s, x = {_fmt(x)}: {why}")
                 xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
                 break
         if dec0 is None:
@@ -336,7 +347,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
                 z, err = _backward_euler(kern, x, xprev, u + du, dx, p, dt, n)
             else:
                 z, err = ode(t, t_next, x, u)
-        except (ZeroDivisionError, ValueError, OverflowError) as exc:
+        except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
             z, err = None, f"domain_error:the plant cannot be evaluated near x = {_fmt(x)}: {exc}"
         if err is not None:
             word, _, text = err.partition(":")
@@ -378,7 +389,7 @@ def _safe_dec(law_fn, t, x, xprev, u_d):
     # the decoupling term alone, when the law itself raised (a division by it)
     try:
         return float(law_fn(t, *x, *xprev, 0.0)[2])
-    except (ZeroDivisionError, ValueError, OverflowError):
+    except (ZeroDivisionError, ValueError, OverflowError, TypeError):
         return None
 
 
@@ -405,6 +416,9 @@ def _backward_euler(kern: PlantKernels, x, xprev, u, dx, p, dt, n):
         scale = 1.0
         for i in range(n):
             a = zn[i]
+            if a.__class__ is complex:  # a power of a negative base, in math mode
+                return None, (f"domain_error:the plant is not real-valued near x = {_fmt(x)} "
+                              "(a fractional power of a negative number)")
             e = abs(a - z[i])
             if e > size:
                 size = e
@@ -436,13 +450,34 @@ def _newton_message(x, singular: bool = False) -> str:
             f"from x = {_fmt(x)} (try a smaller dt, or integrator = 'radau')")
 
 
-def _ode_stepper(kern: PlantKernels, p, dist, method: str):
+#: solve_ivp may evaluate the plant at most this many times between two samples; a plant
+#: that needs more is stiff for the method (rk45 with k = 1e8 would take hours).
+ODE_MAX_EVALUATIONS_PER_SAMPLE = 20000
+
+
+class _TooManyEvaluations(Exception):
+    pass
+
+
+def _ode_stepper(kern: PlantKernels, p, dist, method: str, total_budget: int):
+    """solve_ivp between two samples, with the number of plant evaluations bounded.
+
+    At most ODE_MAX_EVALUATIONS_PER_SAMPLE per sample interval and ``total_budget``
+    over the run (``simulation.max_steps``); beyond, the step ends ``integrator_failed``.
+    """
     from scipy.integrate import solve_ivp
     n = kern.n
     meth = "RK45" if method == "rk45" else "Radau"
+    used = [0]
 
     def step(t0, t1, x, u):
+        limit = min(ODE_MAX_EVALUATIONS_PER_SAMPLE, max(total_budget - used[0], 0))
+        count = [0]
+
         def fun(t, z):
+            count[0] += 1
+            if count[0] > limit:
+                raise _TooManyEvaluations
             if dist is not None:
                 du, dx = dist(t)
                 vals = kern.rhs(*z, u + du, *p)
@@ -455,7 +490,17 @@ def _ode_stepper(kern: PlantKernels, p, dist, method: str):
             return np.array(out[n:], dtype=float).reshape(n, n)
 
         kw = {"jac": jac} if meth == "Radau" else {}
-        sol = solve_ivp(fun, (t0, t1), x, method=meth, rtol=1e-9, atol=1e-11, **kw)
+        try:
+            sol = solve_ivp(fun, (t0, t1), x, method=meth, rtol=1e-9, atol=1e-11, **kw)
+        except _TooManyEvaluations:
+            other = "'backward-euler' or 'radau'" if meth == "RK45" else "'backward-euler'"
+            where = ("in one sample interval" if limit == ODE_MAX_EVALUATIONS_PER_SAMPLE
+                     else "in the whole run (simulation.max_steps)")
+            return None, (f"integrator_failed:solve_ivp ({meth}) needed more than {limit} plant "
+                          f"evaluations {where} from t = {t0:.4g} s: the plant is stiff for this "
+                          f"method; use integrator = {other}")
+        finally:
+            used[0] += count[0]
         if not sol.success:
             return None, f"integrator_failed:solve_ivp ({meth}) failed: {sol.message}"
         return [float(v) for v in sol.y[:, -1]], None

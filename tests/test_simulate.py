@@ -496,3 +496,99 @@ def test_staged_newton_update_equals_general_iteration():
     closed = kern.newton_update(*z, *x, 1.3, 0.0, 0.01, -0.02, *pv, 0.001)
     general = _general_update(kern, z, x, 1.3, [0.0, 0.01, -0.02], pv, 0.001, 3)
     assert_allclose(closed, general, rtol=1e-12)
+
+
+# --- rk45 / radau end on a stiff plant; unknown integrators are refused ----------------------
+
+STIFF = '''
+name = "stiff"
+[parameters]
+k = K
+[model]
+states = ["x", "z"]
+input = "u"
+f = ["z - x", "-k*(z - x)"]
+g = ["1", "0"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = 2.0
+x0 = [1.0, 0.0]
+reference = 0.0
+[controllers.flc]
+bessel_settling_time = 1.0
+'''
+
+
+@pytest.mark.parametrize("k", ["1e8", "1e12"])
+def test_rk45_on_a_stiff_plant_ends_integrator_failed(k):
+    import time
+    p = plant_from_text(STIFF.replace("K", k))
+    start = time.process_time()
+    tr = simulate(p, design_flc(analyse(p)), integrator="rk45")
+    assert time.process_time() - start < 30  # a bound, not a benchmark: it took hours
+    assert tr.status == "integrator_failed"
+    assert "stiff" in tr.message and "backward-euler" in tr.message
+    assert len(tr.t) >= 1 and np.all(np.isfinite(tr.x))
+
+
+def test_ode_evaluations_are_bounded_by_max_steps():
+    # a small max_steps also bounds a non-stiff run's evaluations over the whole run
+    p = plant_from_text(STIFF.replace("K", "1.0").replace("t_final = 2.0", "t_final = 2.0\nmax_steps = 300"))
+    tr = simulate(p, design_flc(analyse(p)), integrator="rk45")
+    assert tr.status == "integrator_failed" and "max_steps" in tr.message
+    assert simulate(p, design_flc(analyse(p)), integrator="backward-euler").ok
+
+
+def test_unknown_integrator_is_refused():
+    from dtnmpc_cli.errors import SpecError
+    p = plant_from_text(LINEAR)
+    with pytest.raises(SpecError, match="euler"):
+        simulate(p, design_flc(analyse(p)), integrator="euler")
+
+
+# --- a fractional power of a negative state: domain_error, single run and batch alike -------
+
+@pytest.mark.parametrize("f, x0, ref", [("-k*x**(1/3)", -1.0, -2.0), ("-k*x**(1/3)", 1.0, -2.0),
+                                        ("-k*x + (x + 0.5)**1.5", 1.0, -1.0),
+                                        ("-k*x - (x + 2)**(2/3)", 0.0, -3.0)])
+@pytest.mark.parametrize("controller", ["dtnmpc", "flc"])
+def test_negative_base_fractional_power_is_a_domain_error_in_both_simulators(f, x0, ref, controller):
+    from dtnmpc_cli.batch import simulate_batch
+    text = f'''
+name = "root"
+[parameters]
+k = 1.0
+[model]
+states = ["x"]
+input = "u"
+f = ["{f}"]
+g = ["1"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = 3.0
+x0 = [{x0}]
+reference = {ref}
+[controllers.dtnmpc]
+Ty = 0.2
+lambda = 0.001
+kh = 10
+Rbar = 0.1
+offset_free = false
+[controllers.flc]
+bessel_settling_time = 0.5
+'''
+    p = plant_from_text(text)
+    a = analyse(p)
+    law = design_dtnmpc(a) if controller == "dtnmpc" else design_flc(a)
+    tr = simulate(p, law)
+    b = simulate_batch(p, law, n_scenarios=1)
+    assert tr.status == b.status_names()[0] == "domain_error", tr.message
+    # the same failing sample: the time the message names, and the samples kept
+    import re
+    assert float(re.search(r"t = ([-0-9.e+]+) s", tr.message).group(1)) == pytest.approx(b.fail_time[0])
+    k = len(tr.t)
+    assert_allclose(b.y[0, :k], tr.y, rtol=1e-12, atol=1e-13)
+    assert np.all(np.isnan(b.y[0, k:]))
+    assert "not real-valued" in tr.message
