@@ -198,7 +198,9 @@ class CompiledLaw:
         For a time-varying reference: u_d follows the equilibrium input along
         w(t) (see :meth:`steady_state_inputs`).
     details : dict
-        Printable design data: T_y, T_hat, R, H at x0, gains, poles.
+        Printable design data: T_y, T_hat, R, H at x0, gains, poles. For DT-NMPC,
+        ``u_d`` is always a number (for a quasi-static u_d its value at t = 0) and
+        ``u_d_quasi_static`` says whether it follows w(t).
     warnings : list of str
     """
 
@@ -313,15 +315,26 @@ def design_dtnmpc(analysis: Analysis, dt: float | None = None,
     dec_x0 = analysis.decoupling_at_x0
     details = {
         "T_y": ty.tolist(), "T_hat": t_hat.tolist(), "R": kh * rbar, "lambda": lam,
-        "H_at_x0": [0.0] * rho + [dec_x0], "u_d": "quasi-static along w(t)" if quasi_static else u_d,
+        "H_at_x0": [0.0] * rho + [dec_x0], "u_d": float(u_d), "u_d_quasi_static": quasi_static,
         "lie": tuning.lie, "dt": dt,
     }
-    return CompiledLaw("dtnmpc", rho, [u, sp.nan, dec], args, float(u_d), details, warnings,
-                       quasi_static=quasi_static, plant=plant)
+    law = CompiledLaw("dtnmpc", rho, [u, sp.nan, dec], args, float(u_d), details, warnings,
+                      quasi_static=quasi_static, plant=plant)
+    if quasi_static:
+        # a number, always: the quasi-static profile's value at t = 0 (the flag says it varies)
+        details["u_d"] = float(law.steady_state_inputs(np.array([0.0]))[0])
+    return law
 
 
 def flc_gains(analysis: Analysis) -> tuple[np.ndarray, np.ndarray | None]:
-    """The FLC gains [k_0 .. k_(rho-1)] and the poles they place (None for given gains)."""
+    """The FLC gains [k_0 .. k_(rho-1)] and the poles they place (None for given gains).
+
+    Raises
+    ------
+    SpecError
+        When the gains or poles are not finite numbers (an overflow, e.g. a
+        ``bessel_settling_time`` of 1e-200), naming the key they came from.
+    """
     plant = analysis.plant
     rho = _require_rho(analysis)
     flc = plant.spec.controllers.flc
@@ -330,19 +343,33 @@ def flc_gains(analysis: Analysis) -> tuple[np.ndarray, np.ndarray | None]:
         if len(gains) != rho:
             raise SpecError(f"{len(gains)} gains given but the relative degree is {rho}; "
                             f"give k_0 .. k_{rho - 1}", file=plant.file, key="controllers.flc.gains")
-        return gains, None
+        return _finite_design(plant, "gains", gains, None)
     if flc.poles is not None:
         poles = np.array(flc_pole_values(plant))
         if len(poles) != rho:
             raise SpecError(f"{len(poles)} poles given but the relative degree is {rho}; "
                             f"give {rho} poles", file=plant.file, key="controllers.flc.poles")
         try:
-            return gains_from_poles(poles), poles
+            with np.errstate(all="ignore"):
+                gains = gains_from_poles(poles)
         except AnalysisError as exc:
             raise SpecError(str(exc), file=plant.file, key="controllers.flc.poles") from None
-    else:
+        return _finite_design(plant, "poles", gains, poles)
+    with np.errstate(all="ignore"):
         poles = bessel_poles(rho, float(flc.bessel_settling_time))
-    return gains_from_poles(poles), poles
+        gains = gains_from_poles(poles) if np.all(np.isfinite(poles)) else np.full(rho, np.nan)
+    return _finite_design(plant, "bessel_settling_time", gains, poles)
+
+
+def _finite_design(plant: SymbolicPlant, key: str, gains: np.ndarray, poles):
+    """Refuse gains or poles that are not finite (they overflowed), naming their key."""
+    values = np.concatenate([np.abs(gains), [] if poles is None else np.abs(np.asarray(poles))])
+    if not np.all(np.isfinite(values)):
+        shown = ", ".join(f"{g:.4g}" for g in gains)
+        raise SpecError(f"the FLC gains are not finite numbers ({shown}): the design overflows "
+                        "double precision; choose a value of ordinary size",
+                        file=plant.file, key=f"controllers.flc.{key}")
+    return gains, poles
 
 
 def design_flc(analysis: Analysis) -> CompiledLaw:

@@ -62,8 +62,21 @@ def _stability_json(st) -> dict:
 
 
 def _law_json(law) -> dict:
-    d = {k: v for k, v in law.details.items()}
-    return json.loads(json.dumps(d, default=float))
+    return _finite_or_null(law.details)
+
+
+def _finite_or_null(v):
+    # design data may hold non-finite numbers (a decoupling term that overflows at x0): null
+    if isinstance(v, dict):
+        return {k: _finite_or_null(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite_or_null(x) for x in v]
+    if isinstance(v, (bool, str)) or v is None:
+        return v
+    try:
+        return _num(v)
+    except (TypeError, ValueError):
+        return str(v)
 
 
 def check_json(result: CheckResult) -> dict:
@@ -185,7 +198,8 @@ def check_renderables(result: CheckResult) -> list:
             for row in det["T_hat"]:
                 d.append(f"    {_fmt_vec(row)}\n")
             d.append(f"  R = k_h R_bar = {det['R']:.6g}, lambda = {det['lambda']:.6g}, "
-                     f"H(x0) = {_fmt_vec(det['H_at_x0'])}, u_d = {det['u_d']:.6g}, "
+                     f"H(x0) = {_fmt_vec(det['H_at_x0'])}, u_d = {det['u_d']:.6g}"
+                     f"{' (quasi-static along w(t); value at t = 0)' if det.get('u_d_quasi_static') else ''}, "
                      f"Lie derivatives: {det['lie']}\n")
         else:
             d.append("FLC design (eq. 5)\n", style="bold")

@@ -179,3 +179,47 @@ def test_quasi_static_input_removes_the_tracking_offset(write_plant):
         tr = simulate(p, design_dtnmpc(analyse(p)))
         errors[offset_free] = np.abs((tr.y - tr.r)[tr.t > 5]).mean()
     assert errors["true"] < 0.1 * errors["false"]
+
+
+# --- design data is typed and finite ----------------------------------------------------------
+
+def test_quasi_static_u_d_is_a_number_with_a_flag(write_plant):
+    from dtnmpc_cli.pipeline import load_plant
+    text = (PLANTS_DIR / "pendulum.toml").read_text().replace("reference = 0.0", 'reference = "0.5*sin(t) + 1"')
+    law = design_dtnmpc(analyse(load_plant(write_plant(text))))
+    assert law.details["u_d_quasi_static"] is True
+    a, c = 9.81 / 0.98, 1 / (0.104 * 0.98 ** 2)
+    assert law.details["u_d"] == pytest.approx(a / c * np.sin(1.0), rel=1e-9)  # u_d(0)
+    const = design_dtnmpc(analyse(load_plant(PLANTS_DIR / "pendulum.toml")))
+    assert const.details["u_d_quasi_static"] is False and isinstance(const.details["u_d"], float)
+
+
+_TWO_STATE_FLC = '''
+name = "design-overflow"
+[model]
+states = ["x", "v"]
+input = "u"
+f = ["v", "-x"]
+g = ["0", "1"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = 2.0
+x0 = [1.0, 0.0]
+[controllers.flc]
+DESIGN
+'''
+
+
+@pytest.mark.parametrize("design, key", [("bessel_settling_time = 1e-200", "bessel_settling_time"),
+                                         ("bessel_settling_time = 1e-160", "bessel_settling_time"),
+                                         ("poles = [-1e200, -1e200]", "poles"),
+                                         ('poles = ["-1e160+1e160j", "-1e160-1e160j"]', "poles")])
+def test_non_finite_flc_design_is_refused_naming_the_key(write_plant, design, key):
+    from dtnmpc_cli.errors import SpecError
+    from dtnmpc_cli.pipeline import load_plant
+    a = analyse(load_plant(write_plant(_TWO_STATE_FLC.replace("DESIGN", design))))
+    with pytest.raises(SpecError) as err:
+        design_flc(a)
+    assert err.value.key == f"controllers.flc.{key}"
+    assert "not finite" in err.value.message

@@ -92,3 +92,61 @@ def test_report_cli_prints_paths(tmp_path, monkeypatch):
 def test_report_cli_bad_format():
     r = CliRunner().invoke(app, ["report", str(PLANTS_DIR / "pendulum.toml"), "--format", "gif"])
     assert r.exit_code == 2 and "gif" in r.output
+
+
+@pytest.mark.parametrize("reference", ['"0.5*sin(t)"', '"0.2 + 0.1*t"'])
+def test_check_renders_a_quasi_static_u_d(write_plant, reference):
+    text = (PLANTS_DIR / "pendulum.toml").read_text().replace("reference = 0.0", f"reference = {reference}")
+    path = write_plant(text)
+    for args in (["check", str(path)], ["check", str(path), "--json"]):
+        res = CliRunner().invoke(app, args)
+        assert res.exit_code == 0, res.output
+        assert "internal error" not in res.output
+    res = CliRunner().invoke(app, ["check", str(path)])
+    assert "quasi-static" in res.output
+    doc = json.loads(CliRunner().invoke(app, ["check", str(path), "--json"]).stdout)
+    assert doc["controllers"]["dtnmpc"]["u_d_quasi_static"] is True
+    assert isinstance(doc["controllers"]["dtnmpc"]["u_d"], float)
+
+
+def test_non_finite_design_values_render_alike_in_check_and_json(write_plant):
+    text = '''
+name = "dec-inf"
+[parameters]
+c = 1e300
+[model]
+states = ["x"]
+input = "u"
+f = ["-x"]
+g = ["c*x**2"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = 2.0
+x0 = [1e10]
+reference = 1e10
+[controllers.dtnmpc]
+Ty = 0.5
+lambda = 0.01
+kh = 10
+Rbar = 0.1
+'''
+    path = write_plant(text)
+    table = CliRunner().invoke(app, ["check", str(path)])
+    js = CliRunner().invoke(app, ["check", str(path), "--json"])
+    assert table.exit_code == js.exit_code
+    assert "internal error" not in table.output + js.output
+    assert "inf" in table.stdout
+    doc = json.loads(js.stdout)
+    assert doc["decoupling_at_x0"] is None
+    assert doc["controllers"]["dtnmpc"]["H_at_x0"][-1] is None
+
+
+def test_overflowing_flc_design_exits_2_naming_the_key(write_plant):
+    text = (PLANTS_DIR / "pendulum.toml").read_text()
+    text = text.replace('gains = [3.0, "0.7 + b"]', "bessel_settling_time = 1e-200")
+    path = write_plant(text)
+    for args in (["check", str(path)], ["check", str(path), "--json"], ["simulate", str(path)]):
+        res = CliRunner().invoke(app, args)
+        assert res.exit_code == 2, res.output
+        assert "controllers.flc.bessel_settling_time" in res.output
