@@ -23,12 +23,13 @@ import numpy as np
 
 from .laws import CompiledLaw
 from .simulate import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, disturbance_function, plant_kernels,
-                       reference_samples, simulate, solve_small)
+                       reference_samples, simulate, solve_small, state_bounds)
 from .symbolic import SymbolicPlant
 
 __all__ = ["BatchTrajectory", "simulate_batch", "STATUS_CODES", "STATUS_NAMES"]
 
-STATUS_NAMES = ("ok", "singular", "diverged", "newton_failed", "integrator_failed", "domain_error")
+STATUS_NAMES = ("ok", "singular", "diverged", "newton_failed", "integrator_failed", "domain_error",
+                "out_of_bounds")
 STATUS_CODES = {name: i for i, name in enumerate(STATUS_NAMES)}
 
 
@@ -49,6 +50,9 @@ class BatchTrajectory:
         Index into STATUS_NAMES.
     fail_time : numpy.ndarray, shape (N,)
         Time of the failure (NaN for "ok").
+    u_ss : numpy.ndarray, shape (K + 1,), or None
+        The reference equilibrium's input (nominal model), NaN where none was found.
+    u_limits : (float or None, float or None)
     """
 
     controller: str
@@ -62,6 +66,8 @@ class BatchTrajectory:
     fail_time: np.ndarray
     dt: float
     t_final: float
+    u_ss: np.ndarray | None = None
+    u_limits: tuple = (None, None)
 
     @property
     def n_scenarios(self) -> int:
@@ -157,10 +163,20 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
         active = active & ~newly
         return newly
 
+    bounds = state_bounds(plant)
+
+    def outside(cols):
+        mask = np.zeros(N, dtype=bool)
+        for i, lo, hi in bounds:
+            mask |= ~((cols[i] >= lo) & (cols[i] <= hi))
+        return mask
+
     with np.errstate(all="ignore"):
         for k in range(steps + 1):
             t = k * dt
             sampled = active.copy()
+            if k == 0 and bounds:  # an initial state outside its limits, as in a single run
+                fail(outside(X), STATUS_CODES["out_of_bounds"], t)
             u, v, dec = (_lanes(q, N) for q in law_fn(t, *X, *Xp, float(u_d[k])))
             if dec0 is None:
                 dec0 = np.where(dec != 0.0, dec, 1.0)
@@ -188,6 +204,8 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             for zi in Z:
                 big |= ~(np.abs(zi) <= limit)
             newly = fail(big, STATUS_CODES["diverged"], t_next)
+            if bounds:
+                newly = newly | fail(outside(Z), STATUS_CODES["out_of_bounds"], t_next)
             if newly.any() and k + 1 <= steps:
                 ys[newly, k + 1] = _lanes(kern.output(*Z, *p_cols)[0], N)[newly]
             for i in range(n):
@@ -200,7 +218,8 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
         progress(steps, steps)
     t_arr = np.arange(steps + 1) * dt
     return BatchTrajectory(law.name, t_arr, ys, us, vs, reference_samples(plant, t_arr),
-                           np.stack(X, axis=1), status, fail_time, dt, t_final)
+                           np.stack(X, axis=1), status, fail_time, dt, t_final,
+                           law.equilibrium_inputs(t_arr), (plant.u_min, plant.u_max))
 
 
 def _newton(kern, X, Xp, u, d, p_cols, dt, n, N):
@@ -257,4 +276,5 @@ def _loop_single(plant, law, P, X0, A, t_final, dt, integrator, progress) -> Bat
             progress(i + 1, N)
     t_arr = np.arange(steps + 1) * dt
     return BatchTrajectory(law.name, t_arr, ys, us, vs, reference_samples(plant, t_arr), x_final,
-                           status, fail_time, dt, t_final)
+                           status, fail_time, dt, t_final, law.equilibrium_inputs(t_arr),
+                           (plant.u_min, plant.u_max))

@@ -137,7 +137,9 @@ def simulate(plant: Path = PLANT_ARG,
              integrator: Optional[str] = typer.Option(
                  None, "--integrator", help="Override simulation.integrator: backward-euler, rk45 or radau."),
              json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
-             out: Optional[Path] = typer.Option(None, "--out", help="Write trajectories (CSV) and metrics (CSV, JSON) here.")):
+             out: Optional[Path] = typer.Option(None, "--out", help="Write trajectories (CSV) and metrics (CSV, JSON) here."),
+             require_settled: bool = typer.Option(
+                 False, "--require-settled", help="Exit 1 when a run does not settle (settling time not defined).")):
     """Design the controllers and simulate them in closed loop.
 
     Prints the metrics of each controller side by side. A run that ends
@@ -165,6 +167,10 @@ def simulate(plant: Path = PLANT_ARG,
             for path in rep.write_simulation_outputs(result, out):
                 stderr.print(f"wrote {path}")
         if result.failed:
+            raise typer.Exit(EXIT_FAILED)
+        unsettled = [r.controller for r in result.runs if r.metrics.settling_time_s is None]
+        if require_settled and unsettled:
+            stderr.print(f"[red]not settled:[/] {', '.join(unsettled)} (--require-settled)", soft_wrap=True)
             raise typer.Exit(EXIT_FAILED)
     _run(go)
 

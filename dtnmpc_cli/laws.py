@@ -237,6 +237,50 @@ class CompiledLaw:
             self._compiled[key] = u
         return self._compiled[key]
 
+    def equilibrium_inputs(self, t: np.ndarray) -> np.ndarray:
+        """The input of the reference equilibrium at the sample times ``t`` (shape (K,)).
+
+        The nominal model's f(x*) + g(x*) u* = 0 with h(x*) = w(t_k), whatever this law
+        uses as u_d (FLC uses none; DT-NMPC may have ``offset_free = false``): the
+        reference input that metrics measure deviations from. NaN where none is found.
+        """
+        t = np.asarray(t, dtype=float)
+        if self.plant is None:
+            return np.full(t.shape, np.nan)
+        if self.quasi_static:
+            return self.steady_state_inputs(t)
+        key = "u_eq"
+        if key not in self._compiled:
+            u_eq = math.nan
+            if self.plant.reference_is_constant:
+                if self.name == "dtnmpc" and self.plant.spec.controllers.dtnmpc.offset_free \
+                        and not self.warnings_about_u_d():
+                    u_eq = self.u_d
+                else:
+                    from .equilibrium import find_equilibrium
+                    w = float(self.plant.reference.subs(self.plant.nominal_substitutions()))
+                    eq = find_equilibrium(self.plant, w)
+                    u_eq = math.nan if eq is None else float(eq[1])
+                self._compiled[key] = ("const", u_eq)
+            else:
+                self._compiled[key] = ("profile", None)
+        kind, value = self._compiled[key]
+        if kind == "const":
+            return np.full(t.shape, value)
+        pkey = ("u_eq", t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
+        if pkey not in self._compiled:
+            from .equilibrium import equilibrium_inputs
+            from .symbolic import reference_samples as _rs
+            u, misses = equilibrium_inputs(self.plant, _rs(self.plant, t))
+            u = np.asarray(u, dtype=float).copy()
+            if misses and u.size and not np.any(u):
+                u[:] = np.nan
+            self._compiled[pkey] = u
+        return self._compiled[pkey]
+
+    def warnings_about_u_d(self) -> bool:
+        return any("steady-state input u_d is set to 0" in w for w in self.warnings)
+
     def function(self, module: str = "math") -> Callable:
         """The compiled law, ``fn(t, *x, *xp, u_d) -> [u, v, decoupling]``."""
         if module not in self._compiled:
@@ -401,7 +445,7 @@ def design_flc(analysis: Analysis) -> CompiledLaw:
                         + ", ".join(f"{p:.4g}" for p in poles))
     details = {"gains": gains.tolist(),
                "poles": [[float(p.real), float(p.imag)] for p in np.asarray(poles, dtype=complex)]}
-    return CompiledLaw("flc", rho, [u, v, dec], args, 0.0, details, warnings)
+    return CompiledLaw("flc", rho, [u, v, dec], args, 0.0, details, warnings, plant=plant)
 
 
 def _require_rho(analysis: Analysis) -> int:

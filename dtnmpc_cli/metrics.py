@@ -15,6 +15,15 @@ times of shape (K + 1,); a single run is N = 1. The step is
 - effort: integral of u^2 over time (u held between samples).
 - u_max_abs: the largest |u| applied; v_max_abs the same for the FLC's v.
 - steady_state_error: r_final - y at the last sample.
+- rms_error: root mean square of y - r over the samples of the run.
+- du_max_abs: the largest |u - u_ss| applied, u_ss the input of the reference
+  equilibrium (nominal model, quasi-static along a time-varying reference): the
+  controller's action beyond the steady-state input, for plants that need a
+  large one. Not defined when no equilibrium was found.
+- saturated_share: the share of applied samples at an input limit (0 without limits).
+
+Settling time, overshoot and rise time are step metrics (of r_final - y0); for a
+reference that varies in time they describe the step to r(t_final) only.
 
 When the step is zero (y0 = r_final), the band is 2 % of max(|r_final|, 1)
 and overshoot is reported in the output's units x 100 (documented fallback).
@@ -26,14 +35,19 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["Metrics", "METRIC_NAMES", "compute_metrics", "batch_metrics", "SETTLING_BAND"]
+__all__ = ["Metrics", "METRIC_NAMES", "STEP_METRIC_NAMES", "compute_metrics", "batch_metrics",
+           "SETTLING_BAND"]
 
 #: Settling band, as a fraction of the step.
 SETTLING_BAND = 0.02
 
 #: Metric keys in the order tables show them.
 METRIC_NAMES = ("settling_time_s", "overshoot_pct", "u_max_abs", "rise_time_s", "iae", "ise",
-                "effort", "steady_state_error", "v_max_abs")
+                "effort", "steady_state_error", "v_max_abs", "rms_error", "du_max_abs",
+                "saturated_share")
+
+#: The metrics that describe a step response (of r_final - y0).
+STEP_METRIC_NAMES = ("settling_time_s", "overshoot_pct", "rise_time_s")
 
 
 @dataclass(frozen=True)
@@ -49,6 +63,9 @@ class Metrics:
     effort: float | None
     steady_state_error: float | None
     v_max_abs: float | None = None
+    rms_error: float | None = None
+    du_max_abs: float | None = None
+    saturated_share: float | None = None
 
     def as_dict(self, include_v: bool = True) -> dict:
         d = asdict(self)
@@ -59,13 +76,16 @@ class Metrics:
 
 def batch_metrics(*args, **kwargs) -> dict:
     """Metrics of N runs; see :func:`_batch_metrics` (NaN inputs never warn)."""
-    with np.errstate(all="ignore"):
+    import warnings
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows (failed runs) are expected
         return _batch_metrics(*args, **kwargs)
 
 
 def _batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
                   v: np.ndarray | None = None, complete: np.ndarray | None = None,
-                  band: float = SETTLING_BAND) -> dict:
+                  band: float = SETTLING_BAND, u_ss: np.ndarray | None = None,
+                  u_limits: tuple = (None, None)) -> dict:
     """Metrics of N runs over common sample times.
 
     Parameters
@@ -83,6 +103,10 @@ def _batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
         undefined (NaN) for the others. Default: rows without NaN in y.
     band : float
         Settling band as a fraction of the step (default 2 %).
+    u_ss : numpy.ndarray, shape (K + 1,), optional
+        Input of the reference equilibrium at each sample (for ``du_max_abs``).
+    u_limits : (float or None, float or None)
+        Input limits (for ``saturated_share``).
 
     Returns
     -------
@@ -149,7 +173,24 @@ def _batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
         out["v_max_abs"] = vm
     else:
         out["v_max_abs"] = np.full(N, np.nan)
-    for key in ("iae", "ise", "effort"):
+    with np.errstate(invalid="ignore"):
+        out["rms_error"] = np.sqrt(np.mean(err ** 2, axis=1))
+        if u_ss is not None and applied.shape[1]:
+            dev = np.abs(applied - np.asarray(u_ss, dtype=float)[None, :K1 - 1])
+            out["du_max_abs"] = np.nanmax(dev, axis=1)
+        else:
+            out["du_max_abs"] = np.full(N, np.nan)
+        finite = np.isfinite(applied)
+        lo, hi = u_limits
+        at_limit = np.zeros(applied.shape, dtype=bool)
+        if lo is not None:
+            at_limit |= applied <= lo
+        if hi is not None:
+            at_limit |= applied >= hi
+        count = finite.sum(axis=1)
+        out["saturated_share"] = np.where(count > 0, (at_limit & finite).sum(axis=1) / np.maximum(count, 1),
+                                          np.nan)
+    for key in ("iae", "ise", "effort", "rms_error"):
         out[key] = np.where(complete, out[key], np.nan)
     return out
 
@@ -177,5 +218,6 @@ def compute_metrics(traj, band: float = SETTLING_BAND) -> Metrics:
     if len(traj.t) < 2:
         return Metrics(None, None, None, None, None, None, None, None, None)
     m = batch_metrics(traj.t, traj.y[None, :], traj.r, traj.u[None, :],
-                      traj.v[None, :] if has_v else None, complete=complete, band=band)
+                      traj.v[None, :] if has_v else None, complete=complete, band=band,
+                      u_ss=getattr(traj, "u_ss", None), u_limits=getattr(traj, "u_limits", (None, None)))
     return Metrics(**{k: _none(m[k][0]) for k in METRIC_NAMES})

@@ -63,8 +63,9 @@ def response_figure(result) -> Figure:
         if not ref_drawn and len(tr.t):
             y0, r_final = tr.y[0], tr.r[-1]
             band = SETTLING_BAND * (abs(r_final - y0) or max(abs(r_final), 1.0))
-            ax_y.axhspan(r_final - band, r_final + band, color="#2e8b57", alpha=0.22, lw=0,
-                         label=f"±{SETTLING_BAND:.0%} band")
+            if plant.reference_is_constant:  # a band around r(t_final) means nothing for a moving w(t)
+                ax_y.axhspan(r_final - band, r_final + band, color="#2e8b57", alpha=0.22, lw=0,
+                             label=f"±{SETTLING_BAND:.0%} band")
             ax_y.plot(tr.t, tr.r, color="0.25", lw=1.2, ls=":", label="reference")
             ref_drawn = True
         ts = "not settled" if m.settling_time_s is None else f"{m.settling_time_s:.2f} s"

@@ -35,7 +35,21 @@ METRIC_LABELS = {
     "effort": "effort (int u^2 dt)",
     "steady_state_error": "steady-state error",
     "v_max_abs": "max |v| (FLC)",
+    "rms_error": "RMS error",
+    "du_max_abs": "max |u - u_d|",
+    "saturated_share": "share at input limit",
 }
+
+
+def _metric_label(key: str, result, unit_u: str) -> str:
+    """A metric's row label: units of u; step metrics say so when the reference varies."""
+    from .metrics import STEP_METRIC_NAMES
+    label = METRIC_LABELS[key]
+    if key in ("u_max_abs", "du_max_abs") and unit_u:
+        label += f", {unit_u}"
+    if key in STEP_METRIC_NAMES and not result.plant.reference_is_constant:
+        label = "step " + label + " (to r(t_final))"
+    return label
 
 
 def _num(v):
@@ -243,9 +257,7 @@ def simulate_renderables(result: SimulationResult) -> list:
     for key in METRIC_NAMES:
         if key == "v_max_abs" and not any(r.controller == "flc" for r in result.runs):
             continue
-        label = METRIC_LABELS[key]
-        if key == "u_max_abs" and unit_u:
-            label += f", {unit_u}"
+        label = _metric_label(key, result, unit_u)
         cells = []
         for run in result.runs:
             val = getattr(run.metrics, key)
@@ -258,7 +270,9 @@ def simulate_renderables(result: SimulationResult) -> list:
     run0 = result.runs[0].trajectory if result.runs else None
     if run0 is not None:
         t.caption = (f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s, integrator {run0.integrator}; "
-                     "settling band 2 % of |r - y0|")
+                     "settling band 2 % of |r - y0|"
+                     + ("" if p.reference_is_constant else
+                        "; the reference varies in time: step metrics describe the step to r(t_final)"))
     parts: list = [t]
     lines = [f"[red]{r.controller}: {r.status}[/]: {escape(r.message)}" for r in result.runs if r.status != "ok"]
     lines += [f"[yellow]warning:[/] {escape(w)}" for w in result.warnings]
@@ -343,7 +357,7 @@ def metrics_markdown(result: SimulationResult) -> str:
     for key in METRIC_NAMES:
         if key == "v_max_abs" and not any(r.controller == "flc" for r in result.runs):
             continue
-        label = METRIC_LABELS[key] + (f", {unit_u}" if key == "u_max_abs" and unit_u else "")
+        label = _metric_label(key, result, unit_u)
         cells = ["-" if key == "v_max_abs" and r.controller != "flc" else
                  _fmt_metric(getattr(r.metrics, key), key) for r in result.runs]
         lines.append(f"| {label.replace('|', chr(92) + '|')} | " + " | ".join(cells) + " |")

@@ -32,7 +32,8 @@ __all__ = ["Trajectory", "PlantKernels", "plant_kernels", "simulate", "disturban
 
 STATUS_OK = "ok"
 #: Short failure words a run may end with.
-FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed", "domain_error")
+FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed", "domain_error",
+                    "out_of_bounds")
 
 #: The plant integrators a run may use.
 INTEGRATORS = ("backward-euler", "rk45", "radau")
@@ -68,6 +69,11 @@ class Trajectory:
     dt : float
     t_final : float
         The requested end time.
+    u_ss : numpy.ndarray, shape (K + 1,), or None
+        The steady-state input of the reference equilibrium at each sample (nominal
+        model; quasi-static along a time-varying reference), NaN where none was found.
+    u_limits : (float or None, float or None)
+        The input limits that were applied.
     """
 
     controller: str
@@ -84,6 +90,8 @@ class Trajectory:
     t_final: float
     integrator: str = "backward-euler"
     warnings: list = field(default_factory=list)
+    u_ss: np.ndarray | None = None
+    u_limits: tuple = (None, None)
 
     @property
     def ok(self) -> bool:
@@ -295,6 +303,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     u_hi = math.inf if plant.u_max is None else plant.u_max
     limit = float(sim.divergence_limit)
 
+    bounds = state_bounds(plant)
     status, message = STATUS_OK, ""
     xprev = x
     dec0 = None
@@ -307,6 +316,10 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     vs_list = []
     for k in range(steps + 1):
         t = k * dt
+        if k == 0 and bounds and _outside(x, bounds) is not None:
+            status, message = "out_of_bounds", _bounds_message(plant, x, bounds, t)
+            xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
+            break
         try:
             u, v, dec = law_fn(t, *x, *xprev, u_d[k])
             # math-mode powers of negative bases are complex (numpy gives NaN): a domain error
@@ -364,6 +377,10 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
                        f"x = {_fmt(z)}")
             xs_list.append(z); us_list.append(math.nan); vs_list.append(math.nan)
             break
+        if bounds and _outside(z, bounds) is not None:
+            status, message = "out_of_bounds", _bounds_message(plant, z, bounds, t_next)
+            xs_list.append(z); us_list.append(math.nan); vs_list.append(math.nan)
+            break
         xprev, x = x, z
     count = len(xs_list)
     ts = np.arange(count) * dt
@@ -372,9 +389,32 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     vs = np.array(vs_list, dtype=float)
     ys = _outputs(plant, xs, p)
     rs = reference_samples(plant, ts)
+    u_ss = law.equilibrium_inputs(np.arange(steps + 1) * dt)[:count]
     return Trajectory(controller=law.name, t=ts, x=xs, u=us, y=ys, r=rs, v=vs, status=status,
                       message=message, state_names=plant.state_names, dt=dt, t_final=t_final,
-                      integrator=integrator, warnings=list(law.warnings))
+                      integrator=integrator, warnings=list(law.warnings), u_ss=u_ss,
+                      u_limits=(plant.u_min, plant.u_max))
+
+
+def state_bounds(plant: SymbolicPlant) -> list[tuple[int, float, float]]:
+    """``simulation.limits`` as (state index, low, high), in state order."""
+    limits = plant.spec.simulation.limits
+    return [(i, float(limits[name][0]), float(limits[name][1]))
+            for i, name in enumerate(plant.state_names) if name in limits]
+
+
+def _outside(x, bounds):
+    for i, lo, hi in bounds:
+        if not (lo <= x[i] <= hi):
+            return i
+    return None
+
+
+def _bounds_message(plant, x, bounds, t) -> str:
+    i = _outside(x, bounds)
+    _, lo, hi = next(b for b in bounds if b[0] == i)
+    return (f"the state {plant.state_names[i]} = {x[i]:.6g} left its limits [{lo:g}, {hi:g}] "
+            f"(simulation.limits) at t = {t:.4g} s")
 
 
 def _outputs(plant: SymbolicPlant, xs: np.ndarray, p) -> np.ndarray:

@@ -119,6 +119,9 @@ class SimulationSpec(_Strict):
     divergence_limit: PositiveFinite = Field(1e6, description="|x| beyond which a run is 'diverged'")
     max_steps: StrictInt = Field(2_000_000, gt=0, le=20_000_000,
                                  description="refuse runs of more steps than this")
+    limits: dict[StrictStr, list[Union[StrictFloat, StrictInt]]] = Field(
+        default_factory=dict, description="state name -> [low, high]; leaving the bounds ends a run "
+                                          "'out_of_bounds'")
 
     @model_validator(mode="after")
     def _times(self) -> "SimulationSpec":
@@ -266,6 +269,17 @@ def check_cross_fields(spec: PlantSpec) -> None:
             raise SpecError(f"{name!r} is not a declared parameter (declared: "
                             f"{', '.join(spec.parameters) or 'none'})",
                             key=f"simulation.plant_parameters.{name}")
+    for name, bounds in sim.limits.items():
+        key = f"simulation.limits.{name}"
+        if name not in m.states:
+            raise SpecError(f"{name!r} is not a state (states: {', '.join(m.states)})", key=key)
+        if len(bounds) != 2:
+            raise SpecError(f"give [low, high], not {len(bounds)} number(s)", key=key)
+        low, high = (float(b) for b in bounds)
+        if not (math.isfinite(low) and math.isfinite(high)):
+            raise SpecError("the bounds must be finite numbers", key=key)
+        if not low < high:
+            raise SpecError(f"low ({low:g}) must be below high ({high:g})", key=key)
     targets = ["input", *m.states]
     for i, d in enumerate(sim.disturbances):
         if d.target not in targets:

@@ -131,3 +131,92 @@ def test_newton_failures_match_single_run(write_plant):
     X0 = np.array([[1.0], [2.0], [0.01]])
     b = compare(p, law, np.tile(p.plant_parameter_values, (3, 1)), X0)
     assert b.status_names() == ["newton_failed", "newton_failed", "ok"]
+
+
+_LIMITED = '''
+name = "limited"
+[parameters]
+k = 2.0
+[model]
+states = ["x", "z"]
+input = "u"
+f = ["z", "-k*x - z"]
+g = ["0", "1"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = 2.0
+x0 = [1.0, 0.0]
+reference = 0.0
+limits = LIMITS
+[controllers.dtnmpc]
+Ty = 0.5
+lambda = 0.01
+kh = 10
+Rbar = 0.1
+[controllers.flc]
+bessel_settling_time = 1.0
+'''
+
+
+@pytest.mark.parametrize("limits", ["{ z = [-0.3, 0.1] }", "{ x = [0.02, 2.0] }", "{ z = [0.5, 1.0] }",
+                                    "{ x = [0.0, 2.0], z = [-10.0, 10.0] }"])
+@pytest.mark.parametrize("controller", ["dtnmpc", "flc"])
+def test_out_of_bounds_in_single_run_and_batch_alike(write_plant, limits, controller):
+    p = load_plant(write_plant(_LIMITED.replace("LIMITS", limits)))
+    a = analyse(p)
+    law = design_dtnmpc(a) if controller == "dtnmpc" else design_flc(a)
+    # k varies per scenario; the same sample fails in both simulators
+    P = np.array([[2.0], [1.0], [4.0]])
+    b = compare(p, law, P)
+    for i in range(3):
+        tr = simulate(p, law, parameter_values=P[i])
+        if tr.status == "out_of_bounds":
+            assert b.fail_time[i] == pytest.approx(float(tr.message.rsplit("t = ", 1)[1].split(" s")[0]))
+            bounds = p.spec.simulation.limits
+            j = next(j for j, s in enumerate(p.state_names) if s in bounds and not (
+                bounds[s][0] <= tr.x[-1, j] <= bounds[s][1]))
+            inside = [(bounds[s][0] <= tr.x[:-1, jj]).all() & (tr.x[:-1, jj] <= bounds[s][1]).all()
+                      for jj, s in enumerate(p.state_names) if s in bounds]
+            assert all(inside) and p.state_names[j] in tr.message  # partial trajectory kept
+    assert "out_of_bounds" in b.status_names()
+
+
+def test_out_of_bounds_is_a_failure_the_cli_reports(write_plant):
+    from typer.testing import CliRunner
+    from dtnmpc_cli.cli import app
+    path = write_plant(_LIMITED.replace("LIMITS", "{ z = [-0.3, 0.1] }"))
+    res = CliRunner().invoke(app, ["simulate", str(path)])
+    assert res.exit_code == 1 and "out_of_bounds" in res.output
+    import json
+    doc = json.loads(CliRunner().invoke(app, ["simulate", str(path), "--json"]).stdout)
+    assert {r["status"] for r in doc["results"]} == {"out_of_bounds"}
+
+
+@pytest.mark.parametrize("limits, key, words", [
+    ("{ q = [0.0, 1.0] }", "simulation.limits.q", "not a state"),
+    ("{ z = [1.0, 0.0] }", "simulation.limits.z", "below"),
+    ("{ z = [1.0, 1.0] }", "simulation.limits.z", "below"),
+    ("{ z = [0.0] }", "simulation.limits.z", "[low, high]"),
+    ("{ z = [0.0, 1.0, 2.0] }", "simulation.limits.z", "[low, high]"),
+    ("{ z = [0.0, inf] }", "simulation.limits.z", "finite"),
+    ("{ z = [nan, 1.0] }", "simulation.limits.z", "finite")])
+def test_limits_are_validated_with_the_key_path(write_plant, limits, key, words):
+    from dtnmpc_cli.errors import SpecError
+    with pytest.raises(SpecError) as err:
+        load_plant(write_plant(_LIMITED.replace("LIMITS", limits)))
+    assert key in err.value.format() and words in err.value.format()
+
+
+def test_require_settled_exits_1_only_when_a_run_does_not_settle(write_plant):
+    from typer.testing import CliRunner
+    from dtnmpc_cli.cli import app
+    path = write_plant(_LIMITED.replace("limits = LIMITS\n", ""))
+    assert CliRunner().invoke(app, ["simulate", str(path), "--controller", "flc"]).exit_code == 0
+    res = CliRunner().invoke(app, ["simulate", str(path), "--controller", "flc", "--require-settled"])
+    assert res.exit_code == 0, res.output
+    short = CliRunner().invoke(app, ["simulate", str(path), "--controller", "flc", "--t-final", "0.3"])
+    assert short.exit_code == 0
+    res = CliRunner().invoke(app, ["simulate", str(path), "--controller", "flc", "--t-final", "0.3",
+                                   "--require-settled"])
+    assert res.exit_code == 1 and "not settled" in res.output
