@@ -282,7 +282,8 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
     plant, law = _compiled(plant_text, file, controller, dt)
     traj = simulate_batch(plant, law, parameters, t_final=t_final, dt=dt, progress=progress)
     metrics = batch_metrics(traj.t, traj.y, traj.r, traj.u, traj.v if controller == "flc" else None,
-                            complete=traj.status == STATUS_CODES["ok"])
+                            complete=traj.status == STATUS_CODES["ok"], u_ss=traj.u_ss,
+                            u_limits=traj.u_limits)
     stride = max(1, math.ceil(len(traj.t) / _ENVELOPE_POINTS))
     return {"status": traj.status, "metrics": metrics, "t": traj.t[::stride], "y": traj.y[:, ::stride],
             "r": traj.r[::stride]}
