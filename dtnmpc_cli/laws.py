@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 import sympy as sp
 
-from .analysis import Analysis
+from .analysis import Analysis, tidy_derivative
 from .errors import AnalysisError, SpecError
 from .numeric import compile_exprs
 from .symbolic import TIME, SymbolicPlant, flc_gain_values, flc_pole_values, reference_samples
@@ -136,7 +136,7 @@ def weighting_matrix(tau: float, rho: int, kh: int, dt: float) -> np.ndarray:
 
 def _backward_partial(phi: sp.Expr, s: sp.Symbol, sp_prev: sp.Symbol) -> sp.Expr:
     """The paper's backward difference in space, falling back to the exact partial."""
-    exact = sp.diff(phi, s)
+    exact = tidy_derivative(sp.diff(phi, s))
     if not exact.has(s):
         return exact  # phi is linear in s: the difference quotient equals the partial
     delta = s - sp_prev
@@ -198,7 +198,9 @@ class CompiledLaw:
         For a time-varying reference: u_d follows the equilibrium input along
         w(t) (see :meth:`steady_state_inputs`).
     details : dict
-        Printable design data: T_y, T_hat, R, H at x0, gains, poles.
+        Printable design data: T_y, T_hat, R, H at x0, gains, poles. For DT-NMPC,
+        ``u_d`` is always a number (for a quasi-static u_d its value at t = 0) and
+        ``u_d_quasi_static`` says whether it follows w(t).
     warnings : list of str
     """
 
@@ -235,6 +237,50 @@ class CompiledLaw:
             self._compiled[key] = u
         return self._compiled[key]
 
+    def equilibrium_inputs(self, t: np.ndarray) -> np.ndarray:
+        """The input of the reference equilibrium at the sample times ``t`` (shape (K,)).
+
+        The nominal model's f(x*) + g(x*) u* = 0 with h(x*) = w(t_k), whatever this law
+        uses as u_d (FLC uses none; DT-NMPC may have ``offset_free = false``): the
+        reference input that metrics measure deviations from. NaN where none is found.
+        """
+        t = np.asarray(t, dtype=float)
+        if self.plant is None:
+            return np.full(t.shape, np.nan)
+        if self.quasi_static:
+            return self.steady_state_inputs(t)
+        key = "u_eq"
+        if key not in self._compiled:
+            u_eq = math.nan
+            if self.plant.reference_is_constant:
+                if self.name == "dtnmpc" and self.plant.spec.controllers.dtnmpc.offset_free \
+                        and not self.warnings_about_u_d():
+                    u_eq = self.u_d
+                else:
+                    from .equilibrium import find_equilibrium
+                    w = float(self.plant.reference.subs(self.plant.nominal_substitutions()))
+                    eq = find_equilibrium(self.plant, w)
+                    u_eq = math.nan if eq is None else float(eq[1])
+                self._compiled[key] = ("const", u_eq)
+            else:
+                self._compiled[key] = ("profile", None)
+        kind, value = self._compiled[key]
+        if kind == "const":
+            return np.full(t.shape, value)
+        pkey = ("u_eq", t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
+        if pkey not in self._compiled:
+            from .equilibrium import equilibrium_inputs
+            from .symbolic import reference_samples as _rs
+            u, misses = equilibrium_inputs(self.plant, _rs(self.plant, t))
+            u = np.asarray(u, dtype=float).copy()
+            if misses and u.size and not np.any(u):
+                u[:] = np.nan
+            self._compiled[pkey] = u
+        return self._compiled[pkey]
+
+    def warnings_about_u_d(self) -> bool:
+        return any("steady-state input u_d is set to 0" in w for w in self.warnings)
+
     def function(self, module: str = "math") -> Callable:
         """The compiled law, ``fn(t, *x, *xp, u_d) -> [u, v, decoupling]``."""
         if module not in self._compiled:
@@ -251,12 +297,14 @@ class CompiledLaw:
 def _reference_derivatives(plant: SymbolicPlant, rho: int) -> list[sp.Expr]:
     """[w, w', ..., w^(rho)] with nominal parameters substituted."""
     w = plant.reference.subs(plant.nominal_substitutions())
-    return [sp.diff(w, TIME, i) if i else w for i in range(rho + 1)]
+    return [tidy_derivative(sp.diff(w, TIME, i)) if i else w for i in range(rho + 1)]
 
 
 def _symbols(plant: SymbolicPlant):
-    prev = [sp.Symbol(f"{s.name}__prev", real=True) for s in plant.states]
-    ud = sp.Symbol("u_d__", real=True)
+    # Dummies: no name a plant file can declare equals them (a state named x_prev or u_d
+    # must stay the user's).
+    prev = [sp.Dummy(f"{s.name}_prev", real=True) for s in plant.states]
+    ud = sp.Dummy("u_d", real=True)
     return prev, ud, [TIME, *plant.states, *prev, ud]
 
 
@@ -317,13 +365,17 @@ def design_dtnmpc(analysis: Analysis, dt: float | None = None,
     dec_x0 = analysis.decoupling_at_x0
     details = {
         "T_y": ty.tolist(), "T_hat": t_hat.tolist(), "R": kh * rbar, "lambda": lam,
-        "H_at_x0": [0.0] * rho + [dec_x0], "u_d": "quasi-static along w(t)" if quasi_static else u_d,
+        "H_at_x0": [0.0] * rho + [dec_x0], "u_d": float(u_d), "u_d_quasi_static": quasi_static,
         "lie": tuning.lie, "dt": dt, "weighting": tuning.weighting,
         "error_polynomial_lambda0": [float(c) for c in t_hat[rho]],
         "derivative_weights": None if tuning.derivative_weights is None else [float(q) for q in tuning.derivative_weights],
     }
-    return CompiledLaw("dtnmpc", rho, [u, sp.nan, dec], args, float(u_d), details, warnings,
-                       quasi_static=quasi_static, plant=plant)
+    law = CompiledLaw("dtnmpc", rho, [u, sp.nan, dec], args, float(u_d), details, warnings,
+                      quasi_static=quasi_static, plant=plant)
+    if quasi_static:
+        # a number, always: the quasi-static profile's value at t = 0 (the flag says it varies)
+        details["u_d"] = float(law.steady_state_inputs(np.array([0.0]))[0])
+    return law
 
 
 def _weighting_matrix(plant: SymbolicPlant, tuning, rho: int, dt: float) -> np.ndarray:
@@ -337,7 +389,14 @@ def _weighting_matrix(plant: SymbolicPlant, tuning, rho: int, dt: float) -> np.n
 
 
 def flc_gains(analysis: Analysis) -> tuple[np.ndarray, np.ndarray | None]:
-    """The FLC gains [k_0 .. k_(rho-1)] and the poles they place (None for given gains)."""
+    """The FLC gains [k_0 .. k_(rho-1)] and the poles they place (None for given gains).
+
+    Raises
+    ------
+    SpecError
+        When the gains or poles are not finite numbers (an overflow, e.g. a
+        ``bessel_settling_time`` of 1e-200), naming the key they came from.
+    """
     plant = analysis.plant
     rho = _require_rho(analysis)
     flc = plant.spec.controllers.flc
@@ -346,19 +405,33 @@ def flc_gains(analysis: Analysis) -> tuple[np.ndarray, np.ndarray | None]:
         if len(gains) != rho:
             raise SpecError(f"{len(gains)} gains given but the relative degree is {rho}; "
                             f"give k_0 .. k_{rho - 1}", file=plant.file, key="controllers.flc.gains")
-        return gains, None
+        return _finite_design(plant, "gains", gains, None)
     if flc.poles is not None:
         poles = np.array(flc_pole_values(plant))
         if len(poles) != rho:
             raise SpecError(f"{len(poles)} poles given but the relative degree is {rho}; "
                             f"give {rho} poles", file=plant.file, key="controllers.flc.poles")
         try:
-            return gains_from_poles(poles), poles
+            with np.errstate(all="ignore"):
+                gains = gains_from_poles(poles)
         except AnalysisError as exc:
             raise SpecError(str(exc), file=plant.file, key="controllers.flc.poles") from None
-    else:
+        return _finite_design(plant, "poles", gains, poles)
+    with np.errstate(all="ignore"):
         poles = bessel_poles(rho, float(flc.bessel_settling_time))
-    return gains_from_poles(poles), poles
+        gains = gains_from_poles(poles) if np.all(np.isfinite(poles)) else np.full(rho, np.nan)
+    return _finite_design(plant, "bessel_settling_time", gains, poles)
+
+
+def _finite_design(plant: SymbolicPlant, key: str, gains: np.ndarray, poles):
+    """Refuse gains or poles that are not finite (they overflowed), naming their key."""
+    values = np.concatenate([np.abs(gains), [] if poles is None else np.abs(np.asarray(poles))])
+    if not np.all(np.isfinite(values)):
+        shown = ", ".join(f"{g:.4g}" for g in gains)
+        raise SpecError(f"the FLC gains are not finite numbers ({shown}): the design overflows "
+                        "double precision; choose a value of ordinary size",
+                        file=plant.file, key=f"controllers.flc.{key}")
+    return gains, poles
 
 
 def design_flc(analysis: Analysis) -> CompiledLaw:
@@ -390,7 +463,7 @@ def design_flc(analysis: Analysis) -> CompiledLaw:
                         + ", ".join(f"{p:.4g}" for p in poles))
     details = {"gains": gains.tolist(),
                "poles": [[float(p.real), float(p.imag)] for p in np.asarray(poles, dtype=complex)]}
-    return CompiledLaw("flc", rho, [u, v, dec], args, 0.0, details, warnings)
+    return CompiledLaw("flc", rho, [u, v, dec], args, 0.0, details, warnings, plant=plant)
 
 
 def _require_rho(analysis: Analysis) -> int:

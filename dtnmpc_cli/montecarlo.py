@@ -601,7 +601,8 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
                            "results would not be reproducible (are the dtnmpc and sympy versions the same?)")
     traj = simulate_batch(plant, law, parameters, t_final=t_final, dt=dt, progress=progress)
     metrics = batch_metrics(traj.t, traj.y, traj.r, traj.u, traj.v if controller == "flc" else None,
-                            complete=traj.status == STATUS_CODES["ok"])
+                            complete=traj.status == STATUS_CODES["ok"], u_ss=traj.u_ss,
+                            u_limits=traj.u_limits)
     stride = max(1, math.ceil(len(traj.t) / _ENVELOPE_POINTS))
     k = max(0, min(len(parameters), envelope_runs - first_index))
     out = {"status": traj.status, "metrics": metrics, "fail_time": traj.fail_time,

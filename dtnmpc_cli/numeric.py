@@ -17,7 +17,8 @@ __all__ = ["compile_exprs"]
 
 
 def compile_exprs(args: Sequence[sp.Symbol], exprs: Sequence[sp.Expr],
-                  module: str = "math") -> Callable:
+                  module: str = "math", *,
+                  definitions: Sequence[tuple[sp.Symbol, sp.Expr]] = ()) -> Callable:
     """Compile expressions to one function returning a list of values.
 
     Parameters
@@ -29,6 +30,12 @@ def compile_exprs(args: Sequence[sp.Symbol], exprs: Sequence[sp.Expr],
     module : {"math", "numpy"}
         ``math`` for float arguments, ``numpy`` for array arguments
         (constant outputs then come back as Python numbers; broadcast them).
+    definitions : sequence of (sympy.Symbol, sympy.Expr), optional
+        Intermediate values computed in order before the outputs, which may use
+        them (and earlier ones) as symbols. This builds a function in stages
+        without ever substituting the stages into one expression, which sympy
+        would re-evaluate (and may then simplify without end). The definitions
+        are themselves common-subexpression eliminated.
 
     Returns
     -------
@@ -45,6 +52,19 @@ def compile_exprs(args: Sequence[sp.Symbol], exprs: Sequence[sp.Expr],
     # cannot occur in a plant file (they start with an underscore) keep the code identical
     # in every process.
     positional = [sp.Symbol(f"_arg{i}") for i in range(len(args))]
-    renamed = [e.xreplace(dict(zip(args, positional))) for e in exprs]
-    fn = sp.lambdify(positional, renamed, modules=module, cse=True, dummify=False)
-    return fn
+    rename = dict(zip(args, positional))
+    renamed = [e.xreplace(rename) for e in exprs]
+    if not definitions:
+        return sp.lambdify(positional, renamed, modules=module, cse=True, dummify=False)
+    names = [s for s, _ in definitions]
+    bodies = [sp.sympify(e).xreplace(rename) for _, e in definitions]
+
+    def staged_cse(outputs):
+        # the definitions' own common subexpressions, then the definitions, then the outputs'
+        fresh = sp.numbered_symbols("cse", cls=sp.Dummy)  # never a user's name
+        repl, reduced = sp.cse(bodies, symbols=fresh, list=True)
+        stages = list(repl) + list(zip(names, reduced))
+        repl2, out = sp.cse(outputs, symbols=fresh, list=False)
+        return stages + list(repl2), out
+
+    return sp.lambdify(positional, renamed, modules=module, cse=staged_cse, dummify=False)

@@ -43,7 +43,21 @@ METRIC_LABELS = {
     "effort": "effort (int u^2 dt)",
     "steady_state_error": "steady-state error",
     "v_max_abs": "max |v| (FLC)",
+    "rms_error": "RMS error",
+    "du_max_abs": "max |u - u_d|",
+    "saturated_share": "share at input limit",
 }
+
+
+def _metric_label(key: str, result, unit_u: str) -> str:
+    """A metric's row label: units of u; step metrics say so when the reference varies."""
+    from .metrics import STEP_METRIC_NAMES
+    label = METRIC_LABELS[key]
+    if key in ("u_max_abs", "du_max_abs") and unit_u:
+        label += f", {unit_u}"
+    if key in STEP_METRIC_NAMES and not result.plant.reference_is_constant:
+        label = "step " + label + " (to r(t_final))"
+    return label
 
 
 def _num(v, scale: float | None = None, grid: float | None = None):
@@ -287,7 +301,8 @@ def check_renderables(result: CheckResult) -> list:
             u_d = _num(det["u_d"], 1.0)
             d.append(f"  R = k_h R_bar = {det['R']:.6g}, lambda = {det['lambda']:.6g}, "
                      f"H(x0) = {_fmt_vec(det['H_at_x0'])}, u_d = "
-                     f"{'n/a' if u_d is None else format(u_d, '.6g')}, "
+                     f"{'n/a' if u_d is None else format(u_d, '.6g')}"
+                     f"{' (quasi-static along w(t); value at t = 0)' if det.get('u_d_quasi_static') else ''}, "
                      f"Lie derivatives: {det['lie']}\n")
         else:
             d.append("FLC design (eq. 5)\n", style="bold")
@@ -379,9 +394,7 @@ def simulate_renderables(result: SimulationResult, command: str = "simulate") ->
     for key in METRIC_NAMES:
         if key == "v_max_abs" and not any(r.controller == "flc" for r in result.runs):
             continue
-        label = METRIC_LABELS[key]
-        if key == "u_max_abs" and unit_u:
-            label += f", {unit_u}"
+        label = _metric_label(key, result, unit_u)
         t.add_row(escape(label), *_metric_cells(result, key))
     t.add_row("u(0)", *["-" if _u0(r) is None else f"{_u0(r):.4g}" for r in result.runs])
     t.add_row("eigenvalues at reference", *[
@@ -393,7 +406,9 @@ def simulate_renderables(result: SimulationResult, command: str = "simulate") ->
     if run0 is not None:
         # one line per fact, no space inside a formula: a narrow table wraps between facts only
         t.caption = escape(f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s\n"
-                           f"integrator {run0.integrator}\nsettling band: 2 % of |r-y0|")
+                           f"integrator {run0.integrator}\nsettling band: 2 % of |r-y0|"
+                           + ("" if p.reference_is_constant else
+                              "\nthe reference varies in time:\nstep metrics describe the step to r(t_final)"))
     parts: list = [t]
     lines = [f"[red]{escape(r.controller)}: {escape(r.status)}[/]: {escape(r.message)}"
              for r in result.runs if r.status != "ok"]
@@ -487,7 +502,7 @@ def metrics_markdown(result: SimulationResult) -> str:
     for key in METRIC_NAMES:
         if key == "v_max_abs" and not any(r.controller == "flc" for r in result.runs):
             continue
-        label = METRIC_LABELS[key] + (f", {unit_u}" if key == "u_max_abs" and unit_u else "")
+        label = _metric_label(key, result, unit_u)
         lines.append(f"| {md_text(label)} | " + " | ".join(_metric_cells(result, key)) + " |")
     return "\n".join(lines) + "\n"
 

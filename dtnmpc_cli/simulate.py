@@ -21,17 +21,22 @@ from typing import Callable, Sequence
 import numpy as np
 import sympy as sp
 
+from .errors import SpecError
 from .laws import CompiledLaw
 from .numeric import compile_exprs
 from .spec import DisturbanceSpec
 from .symbolic import SymbolicPlant, reference_samples
 
 __all__ = ["Trajectory", "PlantKernels", "plant_kernels", "simulate", "disturbance_function",
-           "STATUS_OK", "FAILURE_STATUSES", "reference_samples", "solve_small"]
+           "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "reference_samples", "solve_small"]
 
 STATUS_OK = "ok"
 #: Short failure words a run may end with.
-FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed", "domain_error")
+FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed", "domain_error",
+                    "out_of_bounds")
+
+#: The plant integrators a run may use.
+INTEGRATORS = ("backward-euler", "rk45", "radau")
 
 NEWTON_TOL = 1e-10
 #: |decoupling| below this fraction of its value at x0 counts as vanished.
@@ -64,6 +69,11 @@ class Trajectory:
     dt : float
     t_final : float
         The requested end time.
+    u_ss : numpy.ndarray, shape (K + 1,), or None
+        The steady-state input of the reference equilibrium at each sample (nominal
+        model; quasi-static along a time-varying reference), NaN where none was found.
+    u_limits : (float or None, float or None)
+        The input limits that were applied.
     """
 
     controller: str
@@ -80,6 +90,8 @@ class Trajectory:
     t_final: float
     integrator: str = "backward-euler"
     warnings: list = field(default_factory=list)
+    u_ss: np.ndarray | None = None
+    u_limits: tuple = (None, None)
 
     @property
     def ok(self) -> bool:
@@ -121,42 +133,56 @@ def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
     key = ("kernels", module)
     if key in plant._cache:
         return plant._cache[key]
-    u = sp.Symbol("u__in", real=True)
+    from .analysis import tidy_derivative
+    # Internal symbols are Dummies: no name a plant file can declare equals them.
+    u = sp.Dummy("u", real=True)
     F = plant.f + plant.g * u
     x = sp.Matrix(plant.states)
-    J = F.jacobian(x)
+    jac = [tidy_derivative(e) for e in F.jacobian(x)]
     args = list(plant.states) + [u] + list(plant.parameters)
-    from .analysis import tidy_derivative
-    jac = [tidy_derivative(e) for e in J]
     k = PlantKernels(
         n=plant.n,
         rhs=compile_exprs(args, list(F), module),
         rhs_jac=compile_exprs(args, list(F) + jac, module),
         output=compile_exprs(list(plant.states) + list(plant.parameters), [plant.h], module),
-        newton_update=_newton_update(plant, F, J, u, module) if plant.n <= 3 else None,
+        newton_update=_newton_update(plant, F, jac, u, module) if plant.n <= 3 else None,
     )
     plant._cache[key] = k
     return k
 
 
-def _newton_update(plant: SymbolicPlant, F: sp.Matrix, J: sp.Matrix, u: sp.Symbol, module: str):
-    """One Newton iteration of x_new - x - dt (F(x_new, u) + d) = 0, solved in closed form.
+#: The closed-form Newton update is compiled only when f + g u and its Jacobian have at
+#: most this many operations in all; beyond, the general iteration (residual, Jacobian,
+#: linear solve) does the same arithmetic in separate calls.
+NEWTON_CLOSED_FORM_MAX_OPS = 20000
 
-    With the residual r(z) and its Jacobian I - dt dF/dz, the update is
-    z - adj(I - dt dF/dz) r / det(I - dt dF/dz) (Cramer's rule; n <= 3).
+
+def _newton_update(plant: SymbolicPlant, F: sp.Matrix, jac: list, u: sp.Symbol, module: str):
+    """One Newton iteration of x_new - x - dt (F(x_new, u) + d) = 0, in one compiled call.
+
+    With the residual r(z) and A = I - dt dF/dz, the update is z - A^(-1) r, by Cramer's
+    rule (n <= 3). The function is built in stages (r and A first, then Cramer's rule
+    in their entries as placeholder symbols), so sympy never forms det(A) or adj(A) of
+    the plant's expressions: that can take without end when sympy's automatic
+    simplification meets parameters in fractions. Returns None (use the general
+    iteration) when the plant's expressions exceed NEWTON_CLOSED_FORM_MAX_OPS.
     """
     n = plant.n
-    xk = [sp.Symbol(f"xk__{i}", real=True) for i in range(n)]
-    d = [sp.Symbol(f"d__{i}", real=True) for i in range(n)]
-    dt = sp.Symbol("dt__", positive=True)
+    if sum(sp.count_ops(e) for e in [*F, *jac]) > NEWTON_CLOSED_FORM_MAX_OPS:
+        return None
+    xk = [sp.Dummy(f"xk{i}", real=True) for i in range(n)]
+    d = [sp.Dummy(f"d{i}", real=True) for i in range(n)]
+    dt = sp.Dummy("dt", positive=True)
     z = list(plant.states)
-    r = sp.Matrix([z[i] - xk[i] - dt * (F[i] + d[i]) for i in range(n)])
-    A = sp.eye(n) - dt * J
-    det = A.det(method="berkowitz")
-    delta = A.adjugate() * r / det
-    update = [z[i] - delta[i] for i in range(n)]
+    r = [sp.Dummy(f"r{i}") for i in range(n)]
+    a = [[sp.Dummy(f"a{i}{j}") for j in range(n)] for i in range(n)]
+    definitions = [(r[i], z[i] - xk[i] - dt * (F[i] + d[i])) for i in range(n)]
+    definitions += [(a[i][j], (1 if i == j else 0) - dt * jac[i * n + j])
+                    for i in range(n) for j in range(n)]
+    step = solve_small(a, r)
+    update = [z[i] - step[i] for i in range(n)]
     args = [*z, *xk, u, *d, *plant.parameters, dt]
-    return compile_exprs(args, update, module)
+    return compile_exprs(args, update, module, definitions=definitions)
 
 
 def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: Sequence[str],
@@ -266,6 +292,9 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     dt = float(sim.dt if dt is None else dt)
     t_final = float(sim.t_final if t_final is None else t_final)
     integrator = integrator or sim.integrator
+    if integrator not in INTEGRATORS:
+        raise SpecError(f"unknown integrator {integrator!r}; choose one of {', '.join(INTEGRATORS)}",
+                        key="simulation.integrator")
     steps = int(round(t_final / dt))
     if steps < 1:
         steps = 1
@@ -279,26 +308,35 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     u_hi = math.inf if plant.u_max is None else plant.u_max
     limit = float(sim.divergence_limit)
 
+    bounds = state_bounds(plant)
     status, message = STATUS_OK, ""
     xprev = x
     dec0 = None
     ode = None
     if integrator != "backward-euler":
-        ode = _ode_stepper(kern, p, dist, integrator)
+        ode = _ode_stepper(kern, p, dist, integrator, int(sim.max_steps))
     u_d = law.steady_state_inputs(np.arange(steps + 1) * dt).tolist()
     xs_list = []  # lists while running (fast appends), arrays at the end
     us_list = []
     vs_list = []
     for k in range(steps + 1):
         t = k * dt
+        if k == 0 and bounds and _outside(x, bounds) is not None:
+            status, message = "out_of_bounds", _bounds_message(plant, x, bounds, t)
+            xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
+            break
         try:
             u, v, dec = law_fn(t, *x, *xprev, u_d[k])
-        except (ZeroDivisionError, ValueError, OverflowError) as exc:
+            # math-mode powers of negative bases are complex (numpy gives NaN): a domain error
+            u, v, dec = float(u), float(v), float(dec)
+        except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
             u = v = math.nan
             dec = _safe_dec(law_fn, t, x, xprev, u_d[k])
             if dec is None or dec != 0.0:
+                why = ("it is not real-valued there (a fractional power of a negative number)"
+                       if isinstance(exc, TypeError) else str(exc))
                 status, message = "domain_error", (f"the {law.name} law cannot be evaluated at "
-                                                   f"t = {t:.4g} s, x = {_fmt(x)}: {exc}")
+                                                   f"t = {t:.4g} s, x = {_fmt(x)}: {why}")
                 xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
                 break
         if dec0 is None:
@@ -327,7 +365,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
                 z, err = _backward_euler(kern, x, xprev, u + du, dx, p, dt, n)
             else:
                 z, err = ode(t, t_next, x, u)
-        except (ZeroDivisionError, ValueError, OverflowError) as exc:
+        except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
             z, err = None, f"domain_error:the plant cannot be evaluated near x = {_fmt(x)}: {exc}"
         if err is not None:
             word, _, text = err.partition(":")
@@ -344,6 +382,10 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
                        f"x = {_fmt(z)}")
             xs_list.append(z); us_list.append(math.nan); vs_list.append(math.nan)
             break
+        if bounds and _outside(z, bounds) is not None:
+            status, message = "out_of_bounds", _bounds_message(plant, z, bounds, t_next)
+            xs_list.append(z); us_list.append(math.nan); vs_list.append(math.nan)
+            break
         xprev, x = x, z
     count = len(xs_list)
     ts = np.arange(count) * dt
@@ -352,9 +394,32 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     vs = np.array(vs_list, dtype=float)
     ys = _outputs(plant, xs, p)
     rs = reference_samples(plant, ts)
+    u_ss = law.equilibrium_inputs(np.arange(steps + 1) * dt)[:count]
     return Trajectory(controller=law.name, t=ts, x=xs, u=us, y=ys, r=rs, v=vs, status=status,
                       message=message, state_names=plant.state_names, dt=dt, t_final=t_final,
-                      integrator=integrator, warnings=list(law.warnings))
+                      integrator=integrator, warnings=list(law.warnings), u_ss=u_ss,
+                      u_limits=(plant.u_min, plant.u_max))
+
+
+def state_bounds(plant: SymbolicPlant) -> list[tuple[int, float, float]]:
+    """``simulation.limits`` as (state index, low, high), in state order."""
+    limits = plant.spec.simulation.limits
+    return [(i, float(limits[name][0]), float(limits[name][1]))
+            for i, name in enumerate(plant.state_names) if name in limits]
+
+
+def _outside(x, bounds):
+    for i, lo, hi in bounds:
+        if not (lo <= x[i] <= hi):
+            return i
+    return None
+
+
+def _bounds_message(plant, x, bounds, t) -> str:
+    i = _outside(x, bounds)
+    _, lo, hi = next(b for b in bounds if b[0] == i)
+    return (f"the state {plant.state_names[i]} = {x[i]:.6g} left its limits [{lo:g}, {hi:g}] "
+            f"(simulation.limits) at t = {t:.4g} s")
 
 
 def _outputs(plant: SymbolicPlant, xs: np.ndarray, p) -> np.ndarray:
@@ -369,7 +434,7 @@ def _safe_dec(law_fn, t, x, xprev, u_d):
     # the decoupling term alone, when the law itself raised (a division by it)
     try:
         return float(law_fn(t, *x, *xprev, 0.0)[2])
-    except (ZeroDivisionError, ValueError, OverflowError):
+    except (ZeroDivisionError, ValueError, OverflowError, TypeError):
         return None
 
 
@@ -396,6 +461,9 @@ def _backward_euler(kern: PlantKernels, x, xprev, u, dx, p, dt, n):
         scale = 1.0
         for i in range(n):
             a = zn[i]
+            if a.__class__ is complex:  # a power of a negative base, in math mode
+                return None, (f"domain_error:the plant is not real-valued near x = {_fmt(x)} "
+                              "(a fractional power of a negative number)")
             e = abs(a - z[i])
             if e > size:
                 size = e
@@ -427,13 +495,34 @@ def _newton_message(x, singular: bool = False) -> str:
             f"from x = {_fmt(x)} (try a smaller dt, or integrator = 'radau')")
 
 
-def _ode_stepper(kern: PlantKernels, p, dist, method: str):
+#: solve_ivp may evaluate the plant at most this many times between two samples; a plant
+#: that needs more is stiff for the method (rk45 with k = 1e8 would take hours).
+ODE_MAX_EVALUATIONS_PER_SAMPLE = 20000
+
+
+class _TooManyEvaluations(Exception):
+    pass
+
+
+def _ode_stepper(kern: PlantKernels, p, dist, method: str, total_budget: int):
+    """solve_ivp between two samples, with the number of plant evaluations bounded.
+
+    At most ODE_MAX_EVALUATIONS_PER_SAMPLE per sample interval and ``total_budget``
+    over the run (``simulation.max_steps``); beyond, the step ends ``integrator_failed``.
+    """
     from scipy.integrate import solve_ivp
     n = kern.n
     meth = "RK45" if method == "rk45" else "Radau"
+    used = [0]
 
     def step(t0, t1, x, u):
+        limit = min(ODE_MAX_EVALUATIONS_PER_SAMPLE, max(total_budget - used[0], 0))
+        count = [0]
+
         def fun(t, z):
+            count[0] += 1
+            if count[0] > limit:
+                raise _TooManyEvaluations
             if dist is not None:
                 du, dx = dist(t)
                 vals = kern.rhs(*z, u + du, *p)
@@ -446,7 +535,17 @@ def _ode_stepper(kern: PlantKernels, p, dist, method: str):
             return np.array(out[n:], dtype=float).reshape(n, n)
 
         kw = {"jac": jac} if meth == "Radau" else {}
-        sol = solve_ivp(fun, (t0, t1), x, method=meth, rtol=1e-9, atol=1e-11, **kw)
+        try:
+            sol = solve_ivp(fun, (t0, t1), x, method=meth, rtol=1e-9, atol=1e-11, **kw)
+        except _TooManyEvaluations:
+            other = "'backward-euler' or 'radau'" if meth == "RK45" else "'backward-euler'"
+            where = ("in one sample interval" if limit == ODE_MAX_EVALUATIONS_PER_SAMPLE
+                     else "in the whole run (simulation.max_steps)")
+            return None, (f"integrator_failed:solve_ivp ({meth}) needed more than {limit} plant "
+                          f"evaluations {where} from t = {t0:.4g} s: the plant is stiff for this "
+                          f"method; use integrator = {other}")
+        finally:
+            used[0] += count[0]
         if not sol.success:
             return None, f"integrator_failed:solve_ivp ({meth}) failed: {sol.message}"
         return [float(v) for v in sol.y[:, -1]], None
