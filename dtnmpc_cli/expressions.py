@@ -34,6 +34,8 @@ __all__ = [
     "Name",
     "parse_expression",
     "check_identifier",
+    "names_used",
+    "UnknownNameError",
 ]
 
 #: The longest expression accepted, in characters.
@@ -42,8 +44,19 @@ MAX_LENGTH = 1000
 MAX_DEPTH = 40
 #: The largest magnitude a constant may take anywhere in an expression.
 MAX_MAGNITUDE = 1e300
-#: The largest |exponent| of a power whose base is not a plain number.
+#: The smallest nonzero magnitude a constant may take (below it a float is zero).
+MIN_MAGNITUDE = 1e-300
+#: The largest |exponent| of a power whose base is not a plain number, after sympy folds
+#: nested powers and products of powers (``((x+2)**99)**99`` is ``(x+2)**9801``).
 MAX_SYMBOLIC_EXPONENT = 100
+
+
+class UnknownNameError(ExpressionError):
+    """An expression uses a name that is not declared (``name`` says which)."""
+
+    def __init__(self, message: str, name: str):
+        super().__init__(message)
+        self.name = name
 
 
 def _fn(sym: Callable, num: Callable, arity: int = 1):
@@ -76,7 +89,7 @@ FUNCTIONS: dict[str, tuple[Callable, Callable, int]] = {
 #: Names that no parameter, state or input may take.
 RESERVED_NAMES = frozenset(FUNCTIONS) | {"t", "pi"}
 
-_IDENTIFIER = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,31}$")
+_IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,31}")
 
 
 def check_identifier(name: object) -> str:
@@ -100,7 +113,7 @@ def check_identifier(name: object) -> str:
     """
     if not isinstance(name, str):
         raise ValueError(f"a name must be a string, not {type(name).__name__}")
-    if not _IDENTIFIER.match(name):
+    if not _IDENTIFIER.fullmatch(name):  # fullmatch: "x\n" is not "x"
         raise ValueError(
             f"{name!r} is not a valid name: use a letter followed by up to 31 letters, "
             "digits or underscores")
@@ -127,6 +140,7 @@ class Name:
     value: float | None = None
 
 
+_DECIMAL_COMMA = re.compile(r"[+-]?[0-9]+,[0-9]+")
 _BINOPS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**"}
 _REFUSED_HINTS = {
     ast.Attribute: "attribute access (a.b) is not allowed",
@@ -191,6 +205,73 @@ def _float_op(op: str, a: float, b: float) -> float:
         return r
     except OverflowError:
         raise ExpressionError(f"a number in the expression exceeds {MAX_MAGNITUDE:g} in magnitude") from None
+
+
+def _check_folded(expr: sp.Expr) -> None:
+    """Apply the limits to what sympy made of a non-constant operation, not to its operands.
+
+    sympy folds as it builds: ``(a**99)**99`` becomes ``a**9801``, ``x**60*x**60``
+    becomes ``x**120`` and ``x*10**300*10**300`` becomes ``10**600*x``. Only the new
+    node, its arguments and (when a number is distributed over a sum) their arguments can
+    be folded, so only these two levels are looked at.
+    """
+    nodes = [expr]
+    for arg in expr.args:
+        nodes.append(arg)
+        if isinstance(arg, (sp.Mul, sp.Pow)):
+            nodes.extend(arg.args)
+    for node in nodes:
+        if isinstance(node, sp.Pow) and node.exp.is_Number and not node.base.is_Number:
+            if abs(node.exp) > MAX_SYMBOLIC_EXPONENT:
+                raise ExpressionError(
+                    f"the effective exponent {node.exp} of {_clip(node)} is too large; the limit is "
+                    f"{MAX_SYMBOLIC_EXPONENT} (nested powers multiply their exponents)")
+        elif node.is_Number and node != 0:
+            magnitude = _number_magnitude(node)
+            if magnitude > MAX_MAGNITUDE:
+                raise ExpressionError(f"a constant factor in the expression exceeds {MAX_MAGNITUDE:g} "
+                                      "in magnitude (constants multiply when sympy collects them)")
+            if magnitude < MIN_MAGNITUDE:
+                raise ExpressionError(f"a constant factor in the expression is smaller than "
+                                      f"{MIN_MAGNITUDE:g} in magnitude")
+
+
+def _number_magnitude(number: sp.Number) -> float:
+    """|number| as a float, inf when it does not fit, without converting huge integers to text."""
+    if isinstance(number, sp.Integer):
+        p = abs(int(number))
+        return math.inf if p.bit_length() > 1000 else float(p)
+    if isinstance(number, sp.Rational):
+        p, q = abs(int(number.p)), int(number.q)
+        if p.bit_length() - q.bit_length() > 1000:
+            return math.inf
+        if q.bit_length() - p.bit_length() > 1000:
+            return 0.0
+        return p / q
+    try:
+        return abs(float(number))
+    except (OverflowError, TypeError, ValueError):
+        return math.inf
+
+
+def _clip(expr: sp.Expr) -> str:
+    text = str(expr)
+    return text if len(text) <= 60 else "a power"
+
+
+def names_used(source: str) -> set[str]:
+    """The plain names an expression text refers to, read from its syntax tree (not its text).
+
+    ``1.e+3`` uses no name; ``e*2`` uses ``e``. Text that does not parse uses none (the
+    parser reports it).
+    """
+    try:
+        tree = ast.parse(source.strip(), mode="eval") if len(source) <= MAX_LENGTH else None
+    except (SyntaxError, RecursionError, MemoryError, ValueError):
+        return set()
+    if tree is None:
+        return set()
+    return {node.id for node in ast.walk(tree) if isinstance(node, ast.Name)}
 
 
 def _depth(tree: ast.AST) -> int:
@@ -259,6 +340,9 @@ def parse_expression(source: object, names: Mapping[str, Name], *, allow_time: b
         raise ExpressionError(f"the expression is {len(text)} characters long; the limit is {MAX_LENGTH}")
     if not text.isascii() or not text.isprintable():
         raise ExpressionError("the expression contains characters other than printable ASCII")
+    if _DECIMAL_COMMA.fullmatch(text):
+        raise ExpressionError(f"{text!r} is not a number: use a decimal point, "
+                              f"{text.replace(',', '.')!r}")
     depth = 0
     for ch in text:  # reject deep nesting before the parser recurses on it
         if ch == "(":
@@ -331,7 +415,7 @@ class _Walker:
             n = self.names[name]
             return n.symbol, n.value
         known = ", ".join(sorted(self.names)) or "none"
-        raise ExpressionError(f"unknown name {name!r} (known names: {known}; and pi)")
+        raise UnknownNameError(f"unknown name {name!r} (known names: {known}; and pi)", name)
 
     def _binop(self, op: str, node: ast.BinOp) -> tuple[sp.Expr, float | None]:
         a, av = self.visit(node.left)
@@ -342,17 +426,21 @@ class _Walker:
         if op == "**" and av is None and bv is not None and abs(bv) > MAX_SYMBOLIC_EXPONENT:
             raise ExpressionError(
                 f"the exponent {bv:g} is too large; the limit is {MAX_SYMBOLIC_EXPONENT}")
+        if op == "/" and bv == 0:
+            raise ExpressionError("division by zero")
         if op == "+":
-            return a + b, value
-        if op == "-":
-            return a - b, value
-        if op == "*":
-            return a * b, value
-        if op == "/":
-            if bv == 0:
-                raise ExpressionError("division by zero")
-            return a / b, value
-        return a ** b, value
+            result = a + b
+        elif op == "-":
+            result = a - b
+        elif op == "*":
+            result = a * b
+        elif op == "/":
+            result = a / b
+        else:
+            result = a ** b
+        if value is None:
+            _check_folded(result)
+        return result, value
 
     def _call(self, node: ast.Call) -> tuple[sp.Expr, float | None]:
         if not isinstance(node.func, ast.Name):

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import os
 import re
+import sys
 import tomllib
+import typing
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -39,37 +41,93 @@ def _translate(exc: ValidationError, file: str) -> SpecError:
     errors = exc.errors(include_url=False)
     # a misspelt key also makes the right one "missing": report the typo first
     errors.sort(key=lambda e: e["type"] != "extra_forbidden")
-    first = errors[0]
-    # pydantic reports union members separately; keep the path, say it plainly
-    loc = tuple(p for p in first["loc"] if not (isinstance(p, str) and p in _UNION_TAGS))
-    key = format_loc(loc)
-    kind = first["type"]
-    if kind == "extra_forbidden":
-        msg = f"unknown key {str(loc[-1])!r}" + _suggest(str(loc[-1]), errors)
-    elif kind == "missing":
-        msg = "this key is required"
-    else:
-        msg = first["msg"]
-        if msg.startswith("Value error, "):
-            msg = msg[len("Value error, "):]
-        if "input" in first and kind.endswith("_type"):
-            msg += f" (got {_short(first['input'])})"
-    more = len(errors) - 1
-    if more:
-        msg += f" (and {more} more problem{'s' if more > 1 else ''})"
+    problems: list[tuple[str, str]] = []
+    for error in errors:
+        key, msg = _describe(error, errors)
+        if all(k != key for k, _ in problems):  # union members report one value several times
+            problems.append((key, msg))
+    key, msg = problems[0]
+    others = problems[1:]
+    if others:
+        listed = "; ".join(f"{k or '(top level)'}: {m}" for k, m in others)
+        msg += f" (and {len(others)} more problem{'s' if len(others) > 1 else ''}: {listed})"
     return SpecError(msg, file=file, key=key or None)
 
 
+def _describe(error: dict, errors: list) -> tuple[str, str]:
+    """One pydantic error as (key path, message)."""
+    # pydantic reports union members separately; keep the path, say it plainly
+    loc = tuple(p for p in error["loc"] if not (isinstance(p, str) and p in _UNION_TAGS))
+    key = format_loc(loc)
+    kind = error["type"]
+    if kind == "extra_forbidden":
+        msg = f"unknown key {str(loc[-1])!r}" + _suggest(loc, errors)
+    elif kind == "missing":
+        msg = "this key is required"
+    else:
+        msg = error["msg"]
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
+        if "input" in error and kind.endswith("_type"):
+            msg += f" (got {_short(error['input'])})"
+            msg += _decimal_comma_hint(error["input"])
+    return key, msg
+
+
 _UNION_TAGS = {"int", "float", "str", "bool", "list[...]", "dict[...]",
-               "union[int,float,str]", "constrained-float", "constrained-int"}
+               "union[int,float,str]", "constrained-float", "constrained-int",
+               "function-before[_integral_float(), int]"}
+
+_DECIMAL_COMMA = re.compile(r"\s*[+-]?[0-9]+,[0-9]+\s*")
 
 
-def _suggest(key: str, errors: list) -> str:
+def _decimal_comma_hint(value: Any) -> str:
+    if isinstance(value, str) and _DECIMAL_COMMA.fullmatch(value):
+        return f"; use a decimal point and no quotes: {value.strip().replace(',', '.')}"
+    return ""
+
+
+def _known_keys(loc: tuple) -> list[str]:
+    """The keys allowed in the table at ``loc`` (the location of an unknown key)."""
+    model: Any = PlantSpec
+    for part in loc[:-1]:
+        if isinstance(part, int):
+            continue
+        fields = {(f.alias or name): f for name, f in model.model_fields.items()}
+        field = fields.get(str(part))
+        if field is None:
+            return []
+        model = _model_of(field.annotation)
+        if model is None:
+            return []
+    return [f.alias or name for name, f in model.model_fields.items()]
+
+
+def _model_of(annotation: Any):
+    """The pydantic model inside ``Optional[list[Model]]`` and the like, or None."""
+    from pydantic import BaseModel
+    stack = [annotation]
+    while stack:
+        a = stack.pop()
+        if isinstance(a, type) and issubclass(a, BaseModel):
+            return a
+        stack.extend(typing.get_args(a))
+    return None
+
+
+def _suggest(loc: tuple, errors: list) -> str:
     import difflib
-    missing = [str(e["loc"][-1]) for e in errors if e["type"] == "missing"]
-    close = difflib.get_close_matches(key, missing, n=1, cutoff=0.5) or [
-        m for m in missing if m.lower() == key.lower()]
-    return f"; did you mean {close[0]!r}?" if close else "; check its spelling"
+    key = str(loc[-1])
+    missing = [str(e["loc"][-1]) for e in errors if e["type"] == "missing" and e["loc"][:-1] == loc[:-1]]
+    known = _known_keys(loc)
+    for pool in (missing, known):
+        close = difflib.get_close_matches(key, pool, n=1, cutoff=0.5) or [
+            m for m in pool if m.lower() == key.lower()]
+        if close:
+            return f"; did you mean {close[0]!r}?"
+    if known:
+        return f"; the keys allowed here are {', '.join(known)}"
+    return "; check its spelling"
 
 
 def _short(value: Any) -> str:
@@ -158,7 +216,33 @@ def spec_from_text(text: str, file: str = "<input>") -> PlantSpec:
         raise SpecError(f"TOML syntax error: {msg}", file=file, line=line) from None
     except RecursionError:
         raise SpecError("TOML syntax error: the document is nested too deeply", file=file) from None
+    except ValueError as exc:  # Python refuses to read integers of more than 4300 digits
+        raise _long_integer_error(text, file, exc) from None
     return spec_from_mapping(data, file)
+
+
+_LONG_INTEGER = re.compile(r"[0-9][0-9_]{%d,}" % (sys.get_int_max_str_digits() or 4300))
+
+
+def _long_integer_error(text: str, file: str, exc: ValueError) -> SpecError:
+    """Locate the over-long integer that made the TOML reader fail, by line and key."""
+    m = _LONG_INTEGER.search(text)
+    if m is None:
+        return SpecError(f"TOML value error: {str(exc)[:200]}", file=file)
+    line_no = text.count("\n", 0, m.start()) + 1
+    lines = text.splitlines()
+    line = lines[line_no - 1]
+    key = line.split("=", 1)[0].strip() if "=" in line else ""
+    if not re.fullmatch(r"[A-Za-z0-9_.-]+", key):
+        key = ""
+    for above in reversed(lines[:line_no - 1]):  # the table the key belongs to
+        header = re.fullmatch(r"\s*\[\[?\s*([A-Za-z0-9_.-]+)\s*\]\]?\s*(#.*)?", above)
+        if header:
+            key = f"{header.group(1)}.{key}" if key else header.group(1)
+            break
+    digits = len(m.group(0).replace("_", ""))
+    return SpecError(f"an integer of {digits} digits: numbers are limited to 1e300 in magnitude "
+                     "(and integers to 4300 digits)", file=file, line=line_no, key=key or None)
 
 
 def load_spec(path: str | os.PathLike) -> PlantSpec:

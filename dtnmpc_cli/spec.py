@@ -9,9 +9,10 @@ what a name means depends on the declarations around it.
 from __future__ import annotations
 
 import math
+import re
 from typing import Annotated, Literal, Optional, Union
 
-from pydantic import (BaseModel, ConfigDict, Field, StrictFloat, StrictInt, StrictStr,
+from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, StrictFloat, StrictInt, StrictStr,
                       field_validator, model_validator)
 
 from .errors import SpecError
@@ -35,6 +36,20 @@ def _finite(v: float, what: str = "value") -> float:
 PositiveFinite = Annotated[Union[StrictFloat, StrictInt], Field(gt=0)]
 
 
+def _integral_float(v: object) -> object:
+    """``10.0`` stands for 10 where a count is expected; ``10.5`` stays a float (and is refused)."""
+    if isinstance(v, float) and math.isfinite(v) and v.is_integer() and abs(v) <= 2 ** 53:
+        return int(v)
+    return v
+
+
+#: An integer, also written as a float with an integer value (``kh = 10.0``).
+Count = Annotated[StrictInt, BeforeValidator(_integral_float)]
+
+#: A plant's name: it names output files, so letters, digits, '-', '_' and '.' only.
+_PLANT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=False, allow_inf_nan=False)
 
@@ -48,7 +63,8 @@ class ModelSpec(_Strict):
     f: list[ExprValue] = Field(description="drift vector field f(x), one entry per state")
     g: list[ExprValue] = Field(description="input vector field g(x), one entry per state")
     h: ExprValue = Field(description="the output y = h(x)")
-    output: StrictStr = Field("y", description="a name for the output, used in tables and plots")
+    output: StrictStr = Field("y", description="a name for the output, used in tables and plots "
+                                                "(an identifier, like the state names)")
     units: dict[StrictStr, StrictStr] = Field(
         default_factory=dict, description="units of states, the input and the output (key 'y' or the output name)")
 
@@ -67,10 +83,16 @@ class ModelSpec(_Strict):
     def _input(cls, v: str) -> str:
         return check_identifier(v)
 
+    @field_validator("output")
+    @classmethod
+    def _output(cls, v: str) -> str:
+        return check_identifier(v)
+
     @field_validator("units")
     @classmethod
     def _units(cls, v: dict[str, str]) -> dict[str, str]:
         for key, unit in v.items():
+            check_identifier(key)
             if len(unit) > 40 or not unit.isprintable():
                 raise ValueError(f"the unit of {key!r} must be short printable text")
         return v
@@ -117,7 +139,7 @@ class SimulationSpec(_Strict):
     plant_parameters: dict[StrictStr, ExprValue] = Field(
         default_factory=dict, description="parameters of the simulated plant that differ from the model's")
     divergence_limit: PositiveFinite = Field(1e6, description="|x| beyond which a run is 'diverged'")
-    max_steps: StrictInt = Field(2_000_000, gt=0, le=20_000_000,
+    max_steps: Count = Field(2_000_000, gt=0, le=20_000_000,
                                  description="refuse runs of more steps than this")
 
     @model_validator(mode="after")
@@ -140,7 +162,7 @@ class DtnmpcTuning(_Strict):
         gt=0, le=1e3, description="prediction time tau of T_y = [1, tau, tau^2/2!, ...] (eq. 9), s")
     lambda_: Union[StrictFloat, StrictInt] = Field(alias="lambda", ge=0, le=1e12,
                                                    description="weight of the input (eq. 12)")
-    kh: StrictInt = Field(gt=0, le=100000, description="prediction horizon k_h (eq. 12)")
+    kh: Count = Field(gt=0, le=100000, description="prediction horizon k_h (eq. 12)")
     Rbar: Union[StrictFloat, StrictInt] = Field(gt=0, le=1e12,
                                                 description="input weighting R_bar; R = k_h R_bar (eq. 16)")
     lie: Literal["discrete", "exact"] = Field(
@@ -195,8 +217,8 @@ class ControllersSpec(_Strict):
 class MonteCarloSpec(_Strict):
     """The optional ``[montecarlo]`` table."""
 
-    samples: Optional[StrictInt] = Field(None, ge=1, le=10_000_000)
-    seed: Optional[StrictInt] = Field(None, ge=0)
+    samples: Optional[Count] = Field(None, ge=1, le=10_000_000)
+    seed: Optional[Count] = Field(None, ge=0)
     vary: dict[StrictStr, StrictStr] = Field(default_factory=dict)
 
 
@@ -214,8 +236,7 @@ class PlantSpec(_Strict):
     @field_validator("name")
     @classmethod
     def _name(cls, v: str) -> str:
-        import re
-        if not re.match(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", v):
+        if not _PLANT_NAME.fullmatch(v):  # fullmatch: a trailing newline is not allowed
             raise ValueError("the name may use letters, digits, '-', '_' and '.', "
                              "starting with a letter or digit (it names output files)")
         return v

@@ -16,7 +16,7 @@ import numpy as np
 import sympy as sp
 
 from .errors import ExpressionError, SpecError
-from .expressions import Name, parse_complex, parse_expression
+from .expressions import Name, UnknownNameError, names_used, parse_complex, parse_expression
 from .spec import PlantSpec
 
 __all__ = ["SymbolicPlant", "build_plant", "reference_samples", "TIME"]
@@ -88,9 +88,16 @@ class SymbolicPlant:
         return not self.reference.has(TIME)
 
     def unit(self, name: str) -> str:
-        """The unit of a state, the input or the output ('' when not given)."""
+        """The unit of a state, the input or the output ('' when not given).
+
+        The output's unit is ``units[output name]``, else ``units["y"]``, else, when h is a
+        bare state, that state's unit.
+        """
         if name in ("y", self.output_name):
-            return self.units.get(self.output_name, self.units.get("y", ""))
+            unit = self.units.get(self.output_name) or self.units.get("y")
+            if not unit and self.h in self.states:
+                unit = self.units.get(str(self.h), "")
+            return unit or ""
         return self.units.get(name, "")
 
     def nominal_substitutions(self) -> dict[sp.Symbol, float]:
@@ -140,7 +147,12 @@ def _propagate(names, funcs, base, overrides):
             values.append(overrides[name])
             changed = True
         elif funcs[i] is not None and changed:
-            values.append(funcs[i](*values))
+            # a derived value that cannot be computed (1/m with m = 0) is NaN; callers check
+            try:
+                with np.errstate(all="ignore"):
+                    values.append(funcs[i](*values))
+            except (ZeroDivisionError, OverflowError, ValueError):
+                values.append(math.nan)
         else:
             values.append(float(base[i]))
     return values
@@ -196,9 +208,20 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
     params: list[sp.Symbol] = []
     defs: list[sp.Expr | None] = []
     values: list[float] = []
-    for pname, source in spec.parameters.items():
+    declared = list(spec.parameters)
+    for index, (pname, source) in enumerate(spec.parameters.items()):
         key = f"parameters.{pname}"
-        expr, value = _parse(source, names, key, file)
+        try:
+            expr, value = parse_expression(source, names)
+        except UnknownNameError as exc:
+            message = str(exc)
+            if exc.name in declared[index:]:
+                where = "itself" if exc.name == pname else f"parameters.{exc.name}, declared below it"
+                message = (f"unknown name {exc.name!r}: it refers to {where}; move it up "
+                           "(a parameter may use only the parameters declared above it)")
+            raise SpecError(message, file=file, key=key) from None
+        except ExpressionError as exc:
+            raise SpecError(str(exc), file=file, key=key) from None
         if value is None:
             raise SpecError("a parameter must be a number or an expression of the parameters above it",
                             file=file, key=key)
@@ -261,10 +284,17 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
             overrides[pname] = _finite_value(value, key, file, f"plant parameter {pname!r}")
         plant_values = [float(v) for v in _propagate(
             tuple(spec.parameters), _definition_functions(params, defs), values, overrides)]
-        for pname, v in zip(spec.parameters, plant_values):
-            if not math.isfinite(v):
+        for pname, d, v in zip(spec.parameters, defs, plant_values):
+            if math.isfinite(v):
+                continue
+            if pname in overrides:
                 raise SpecError(f"plant parameter {pname!r} evaluates to a non-finite value",
-                                file=file, key="simulation.plant_parameters")
+                                file=file, key=f"simulation.plant_parameters.{pname}")
+            cause = next((o for o in overrides if d is not None and sp.Symbol(o, real=True) in d.free_symbols),
+                         next(iter(overrides)))
+            raise SpecError(f"with this value the derived parameter {pname!r} = {d} is undefined or not "
+                            f"finite (division by zero, log of zero, ...)", file=file,
+                            key=f"simulation.plant_parameters.{cause}")
 
     plant = SymbolicPlant(
         name=spec.name, description=spec.description, state_names=tuple(m.states),
@@ -279,8 +309,8 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
 
 
 def _mentions(source: str, name: str) -> bool:
-    import re
-    return re.search(rf"(?<![A-Za-z0-9_]){re.escape(name)}(?![A-Za-z0-9_])", source) is not None
+    """Whether the expression uses ``name`` as a name (on its syntax tree: ``1.e+3`` does not use e)."""
+    return name in names_used(source)
 
 
 def _validate_flc_gains(plant: SymbolicPlant, file: str) -> None:
