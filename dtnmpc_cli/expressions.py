@@ -175,6 +175,8 @@ _REFUSED_OPS = {
 def _check_magnitude(value: float | None) -> float | None:
     if value is None:
         return None
+    if not isinstance(value, complex) and math.isinf(value):
+        raise ExpressionError(f"a number in the expression exceeds {MAX_MAGNITUDE:g} in magnitude")
     if isinstance(value, complex) or not math.isfinite(value):
         raise ExpressionError("the expression evaluates to a non-finite or complex number")
     if abs(value) > MAX_MAGNITUDE:

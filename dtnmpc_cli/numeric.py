@@ -115,7 +115,8 @@ def compile_exprs(args: Sequence[sp.Symbol], exprs: Sequence[sp.Expr],
     if module not in ("math", "numpy"):
         raise ValueError(f"module must be 'math' or 'numpy', not {module!r}")
     exprs = [sp.sympify(e) for e in exprs]
-    if _larger_than(exprs, MAX_CSE_NODES):
+    # lambdify renames each argument in a pass of its own: bound arguments x nodes as well
+    if _larger_than(exprs, min(MAX_CSE_NODES, max(500, 200_000 // max(1, len(args))))):
         # lambdify's renaming (dummify) rebuilds the whole expression once per argument,
         # minutes on large Lie derivatives: rename only the few unsafe names, in one pass
         args, exprs = _printable_args(list(args), exprs, module)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 import sympy as sp
 
 from conftest import GOOD, PLANTS_DIR
@@ -192,3 +193,182 @@ def test_bracket_growth_is_bounded_and_reported():
     assert a.controllable is None and a.involutive is None and a.input_state_linearizable is None
     assert any("not determined" in n for n in a.notes)
     assert a.failure is None  # undetermined is not a failure
+
+
+# --- the numeric zero test: relative to each expression's scale, or "not determined" -------
+
+import time
+
+from dtnmpc_cli.analysis import (_Sampler, expanded_size, is_identically_zero, numeric_rank,
+                                 tidy_derivative)
+
+
+def one_state(g, f="-x", x0="1.0", h="x", params=""):
+    return plant_from_text(f'''
+name = "one"
+[parameters]
+{params}
+[model]
+states = ["x"]
+input = "u"
+f = ["{f}"]
+g = ["{g}"]
+h = "{h}"
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [{x0}]
+[controllers.flc]
+bessel_settling_time = 1.0
+''')
+
+
+@pytest.mark.parametrize("gain", ["1e-3", "1e-11", "1e-15", "1e-60", "1e-250", "-3e-200"])
+@pytest.mark.parametrize("g", ["kg", "kg*(1 + x**2)", "kg*cos(x)**2 + kg", "kg*exp(x)"])
+def test_small_input_gain_is_not_zero(gain, g):
+    a = analyse(one_state(g, params=f"kg = {gain}"))
+    assert a.relative_degree == 1
+    assert a.decoupling_at_x0 != 0.0
+    assert a.failure is None
+
+
+@pytest.mark.parametrize("scale", ["1", "1e-12", "1e-200", "1e12", "1e200"])
+def test_zero_up_to_round_off_is_zero_at_every_scale(scale):
+    # L_g h = kg*(sin^2 + cos^2 - 1) + kg*(x - x**2/x) = 0 identically: rho = 2, not 1
+    text = GOOD.replace("k = 2.0", f"k = 2.0\nkg = {scale}").replace(
+        'g = ["0", "c"]', 'g = ["kg*(sin(x2)**2 + cos(x2)**2 - 1)*(x1 + 3)", "kg"]')
+    assert analyse(plant_from_text(text)).relative_degree == 2
+
+
+@pytest.mark.parametrize("g", ["exp(x + 1000)", "(x**2 + 1e150)**3", "cosh(800 + x)",
+                               "exp(1000*(1 + x**2))"])
+def test_overflow_everywhere_is_not_determined_never_a_verdict(g):
+    a = analyse(one_state(g))
+    assert a.relative_degree is None
+    assert a.relative_degree_undetermined
+    assert "not determined" in a.failure and "never reaches" not in a.failure
+    assert a.controllable is not False
+
+
+@pytest.mark.parametrize("entry", ["exp(x1 + 1000)", "(x1**2 + 1e150)**3"])
+def test_rank_from_overflowing_rows_is_not_determined(entry):
+    text = GOOD.replace('g = ["0", "c"]', f'g = ["0", "c*{entry}"]')
+    p = plant_from_text(text)
+    sampler = _Sampler(p)
+    assert numeric_rank(sp.Matrix([[sp.exp(p.states[0] + 1000), 0], [0, 1]]), sampler) is None
+    a = analyse(p)
+    assert a.controllable is None and a.involutive is not False
+    assert "not controllable" not in (a.failure or "")
+
+
+def test_full_rank_at_one_state_is_enough():
+    p = one_state("sqrt(x - 5)", f="5 - x", x0="6.0")
+    x = p.states[0]
+    assert numeric_rank(sp.Matrix([[sp.sqrt(x - 5)]]), _Sampler(p)) == 1
+
+
+@pytest.mark.parametrize("c", [5, 20, -7.5])
+@pytest.mark.parametrize("g", ["sqrt(x - {c})", "log(x - {c})", "sqrt(x - {c})*(1/(x + 1) + 1/(x + 2))",
+                               "asin(x - {c} - 0.5)"])
+def test_domain_away_from_the_sample_box_uses_states_near_x0(c, g):
+    start = time.process_time()
+    a = analyse(one_state(g.format(c=c), f=f"{c} - x", x0=f"{c + 0.6}"))
+    assert a.relative_degree == 1 and a.failure is None
+    assert time.process_time() - start < 10
+
+
+def test_is_identically_zero_is_three_valued():
+    p = one_state("1")
+    x = p.states[0]
+    s = _Sampler(p)
+    assert is_identically_zero(sp.sin(x) ** 2 + sp.cos(x) ** 2 - 1, s) is True
+    assert is_identically_zero(sp.Float(1e-13) * x, s) is False
+    assert is_identically_zero(sp.exp(x + 1000) - sp.exp(x + 1000) * sp.cos(x) ** 2, s) is None
+
+
+# --- bounded symbolic work: every family ends within seconds of CPU time --------------------
+
+def _params(k):
+    return "\n".join(f"a{i} = {i + 1}.0" for i in range(k))
+
+
+@pytest.mark.parametrize("k", [12, 16, 24])
+def test_products_of_many_binomials_are_bounded(k):
+    g = "*".join(f"(x+a{i})" for i in range(k))
+    start = time.process_time()
+    a = analyse(one_state(g, params=_params(k)))
+    assert a.relative_degree == 1
+    assert time.process_time() - start < 15
+
+
+@pytest.mark.parametrize("k", [8, 10, 12])
+@pytest.mark.parametrize("shape", ["{s}", "sqrt(x-5)*({s})"])
+def test_sums_of_reciprocals_are_bounded(k, shape):
+    g = shape.format(s="+".join(f"1/(x+a{i})" for i in range(k)))
+    start = time.process_time()
+    a = analyse(one_state(g, f="5-x" if "sqrt" in shape else "-x", x0="6.0", params=_params(k)))
+    assert a.relative_degree == 1
+    assert time.process_time() - start < 15
+
+
+def test_nested_power_sum_is_bounded_and_honest():
+    text = GOOD.replace('g = ["0", "c"]', 'g = ["((x1+x2+2)**99+1)**99", "1"]').replace(
+        "x0 = [1.0, 0.0]", "x0 = [0.1, 0.0]")
+    start = time.process_time()
+    a = analyse(plant_from_text(text))
+    assert time.process_time() - start < 15
+    assert a.relative_degree == 1
+    assert a.decoupling_at_x0 is None and "cannot be evaluated at x0" in a.failure
+
+
+# --- tidy_derivative ------------------------------------------------------------------------
+
+X, Y = sp.symbols("x y", real=True)
+
+
+@pytest.mark.parametrize("expr", [
+    sp.sign(X), sp.sign(X * Y), sp.sign(sp.sin(X)) * X, sp.Abs(X), sp.Abs(X) ** 3, sp.Abs(sp.sin(X) + Y),
+    sp.sign(sp.sqrt(X) - 1), sp.Abs(sp.sign(X)), sp.Abs(sp.log(X)) * sp.sign(X), X * sp.sign(X) ** 2,
+])
+@pytest.mark.parametrize("order", [1, 2, 3])
+def test_tidy_derivative_leaves_no_distributions(expr, order):
+    d = expr
+    for _ in range(order):
+        d = tidy_derivative(sp.diff(d, X))
+    assert not d.has(sp.DiracDelta) and not d.has(sp.Derivative)
+    # away from the kinks the tidy derivative is the ordinary one (central differences)
+    fn = sp.lambdify([X, Y], expr, "math")
+    dfn = sp.lambdify([X, Y], d, "math")
+    for xv, yv in [(0.37, 0.8), (2.3, -0.4)]:
+        h = 1e-2
+        stencil = {1: [-0.5, 0, 0.5], 2: [1, -2, 1], 3: [-0.5, 1, 0, -1, 0.5]}[order]
+        offsets = range(-(len(stencil) // 2), len(stencil) // 2 + 1)
+        fd = sum(c * fn(xv + o * h, yv) for c, o in zip(stencil, offsets)) / h ** order
+        np.testing.assert_allclose(float(dfn(xv, yv)), fd, rtol=1e-3 if order < 3 else 1e-2, atol=1e-3)
+
+
+def test_derivative_of_abs_is_sign():
+    assert tidy_derivative(sp.diff(sp.Abs(X), X)) == sp.sign(X)
+    assert tidy_derivative(sp.diff(sp.sign(X), X)) == 0
+
+
+@pytest.mark.parametrize("k", [10, 12, 24, 40])
+def test_tidy_derivative_is_bounded_on_products(k):
+    a = sp.symbols(f"a0:{k}", real=True)
+    prod = sp.Mul(*[X + ai for ai in a])
+    start = time.process_time()
+    d = tidy_derivative(sp.diff(prod, X))
+    assert time.process_time() - start < 5
+    vals = {X: 0.3, **{ai: 0.1 * (i + 1) for i, ai in enumerate(a)}}
+    np.testing.assert_allclose(float(d.subs(vals)), float(sp.diff(prod, X).subs(vals)), rtol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(1, 4), min_size=1, max_size=5))
+def test_expanded_size_predicts_expand_mul(term_counts):
+    syms = iter(sp.symbols("s0:40", real=True))
+    factors = [sp.Add(*[next(syms) for _ in range(t)]) for t in term_counts]
+    expr = sp.Mul(*factors)
+    actual = sum(1 for _ in sp.preorder_traversal(sp.expand_mul(expr)))
+    predicted = expanded_size(expr, 10 ** 9)
+    assert actual / 3 <= predicted <= 3 * actual + 3

@@ -133,3 +133,79 @@ def test_fuzz_parser_only_raises_our_error_and_is_fast(text):
         assert isinstance(expr, sp.Basic)
         assert value is None or math.isfinite(value)
     assert time.perf_counter() - start < 0.5
+
+
+# --- limits apply to what sympy folds, not to each written operand --------------------------
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(2, 100), st.integers(2, 100), st.sampled_from(["x", "(x+2)", "(k*x+1)", "sin(x)"]))
+def test_nested_power_limit_applies_to_the_folded_exponent(p, q, base):
+    text = f"({base}**{p})**{q}"
+    start = time.perf_counter()
+    if p * q > 100:
+        with pytest.raises(ExpressionError, match="effective exponent"):
+            parse_expression(text, NAMES)
+    else:
+        expr, _ = parse_expression(text, NAMES)
+        assert isinstance(expr, sp.Pow) and abs(expr.exp) <= 100
+    assert time.perf_counter() - start < 0.5
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.integers(1, 99), min_size=2, max_size=6))
+def test_products_of_powers_fold_under_the_same_limit(exponents):
+    text = "*".join(f"x**{e}" for e in exponents)
+    if sum(exponents) > 100:
+        with pytest.raises(ExpressionError, match="effective exponent"):
+            parse_expression(text, NAMES)
+    else:
+        assert parse_expression(text, NAMES)[0] == x ** sum(exponents)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.integers(1, 300), min_size=2, max_size=20), st.sampled_from(["10**{e}", "1e{e}", "-1e{e}"]),
+       st.sampled_from(["x*{c}", "-x*{c}", "{c}*x", "(x+1)*{c}", "sin(x)*{c}"]))
+def test_constants_collected_through_a_state_stay_within_the_limit(exponents, number, shape):
+    text = shape.replace("{c}", "*".join(number.replace("{e}", str(e)) for e in exponents))
+    start = time.perf_counter()
+    if sum(exponents) > 300:
+        with pytest.raises(ExpressionError, match="1e.300"):
+            parse_expression(text, NAMES)
+    else:
+        parse_expression(text, NAMES)
+    assert time.perf_counter() - start < 0.5
+
+
+@pytest.mark.parametrize("text", [
+    "1e200*(x*1e200 + 1)", "(x + 1e300) + 1e300", "x*10**300*10**300", "-x*1e300*1e300",
+    "x/1e-300/1e-300", "(x*1e300)*(x*1e300)", "x*1e-300*1e-300",
+])
+def test_collected_constants_refused(text):
+    with pytest.raises(ExpressionError, match="1e.300"):
+        parse_expression(text, NAMES)
+
+
+def test_constants_below_the_limit_still_parse():
+    expr, _ = parse_expression("x*1e150*1e150", NAMES)
+    assert expr == sp.Float(1e300) * x or float(expr / x) == pytest.approx(1e300)
+
+
+@pytest.mark.parametrize("name", ["x\n", "x\r\n", "x ", " x", "x\t", "x\n\n", "theta\n"])
+def test_identifier_must_match_in_full(name):
+    with pytest.raises(ValueError):
+        check_identifier(name)
+
+
+@pytest.mark.parametrize("text, names", [
+    ("-x*1.e+3", {"x"}), ("2e5*x", {"x"}), ("1E-3 + e", {"e"}), ("x*1.5e-3", {"x"}),
+    ("e*2 + sin(e)", {"e", "sin"}), ("E1", {"E1"}), ("1.e3", set()), ("x +", set()),
+])
+def test_names_used_reads_the_syntax_tree(text, names):
+    from dtnmpc_cli.expressions import names_used
+    assert names_used(text) == names
+
+
+@pytest.mark.parametrize("text", ["10,0", "0,1", "-3,25", " 2,5 "])
+def test_decimal_comma_hint(text):
+    with pytest.raises(ExpressionError, match="decimal point"):
+        parse_expression(text, NAMES)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import tomllib
 
+import numpy as np
 import pytest
 
 from conftest import GOOD, PLANTS_DIR, SHIPPED
@@ -65,3 +66,194 @@ def test_oversized_file_is_refused(tmp_path):
     p.write_text("# " + "x" * 2_000_000)
     with pytest.raises(SpecError, match="limited"):
         load_spec(p)
+
+
+# --- every unknown key gets a suggestion; every problem is listed ------------------------
+
+def _all_tables():
+    """(TOML table header, one of its keys) for every table of a plant file."""
+    from dtnmpc_cli.spec import (ControllersSpec, DisturbanceSpec, DtnmpcTuning, FlcTuning, ModelSpec,
+                                 MonteCarloSpec, PlantSpec, SimulationSpec)
+    tables = {"": PlantSpec, "model": ModelSpec, "simulation": SimulationSpec,
+              "controllers": ControllersSpec, "controllers.dtnmpc": DtnmpcTuning,
+              "controllers.flc": FlcTuning, "montecarlo": MonteCarloSpec,
+              "simulation.disturbances[0]": DisturbanceSpec}
+    for table, model in tables.items():
+        for name, field in model.model_fields.items():
+            yield table, field.alias or name
+
+
+def _misspell(key: str) -> str:
+    # drop one inner letter (or double the last one for short keys)
+    return key[:-1] + key[-1] * 2 if len(key) <= 3 else key[:2] + key[3:]
+
+
+@pytest.mark.parametrize("table, key", list(_all_tables()))
+def test_every_unknown_key_gets_did_you_mean(table, key):
+    data = tomllib.loads(GOOD + '[[simulation.disturbances]]\ntarget = "input"\namplitude = 1.0\n')
+    node = data
+    for part in table.replace("[0]", "").split(".") if table else []:
+        node = node.setdefault(part, {})
+        if isinstance(node, list):
+            node = node[0]
+    wrong = _misspell(key)
+    if wrong in node:
+        pytest.skip("the misspelling is itself a key")
+    node[wrong] = node.pop(key, 1.0)
+    with pytest.raises(SpecError) as info:
+        spec_from_mapping(data, "p.toml")
+    text = info.value.format()
+    assert f"unknown key {wrong!r}; did you mean {key!r}?" in text, text
+
+
+def test_all_problems_are_listed_with_their_key_paths():
+    text = (GOOD.replace("Rbar = 0.1", "Rbar = -1").replace("dt = 0.01", "dt = 0")
+            .replace("Ty = 0.5", 'Ty = "soon"'))
+    with pytest.raises(SpecError) as info:
+        spec_from_mapping(tomllib.loads(text), "p.toml")
+    message = info.value.format()
+    assert "(and 2 more problems:" in message
+    for key in ("simulation.dt", "controllers.dtnmpc.Ty", "controllers.dtnmpc.Rbar"):
+        assert key in message, message
+
+
+@pytest.mark.parametrize("key, old, new", [
+    ("controllers.dtnmpc.Rbar", "Rbar = 0.1", 'Rbar = "0,1"'),
+    ("controllers.dtnmpc.Ty", "Ty = 0.5", 'Ty = "0,5"'),
+    ("controllers.dtnmpc.lambda", "lambda = 0.01", 'lambda = "10,0"'),
+    ("simulation.dt", "dt = 0.01", 'dt = "0,01"'),
+])
+def test_decimal_comma_is_explained(key, old, new):
+    with pytest.raises(SpecError) as info:
+        spec_from_mapping(tomllib.loads(GOOD.replace(old, new)), "p.toml")
+    assert info.value.key == key
+    assert "decimal point" in info.value.message
+
+
+@pytest.mark.parametrize("old, new, attr, value", [
+    ("kh = 10", "kh = 10.0", "kh", 10),
+    ("kh = 10", "kh = 1e3", "kh", 1000),
+])
+def test_float_with_integer_value_is_a_count(old, new, attr, value):
+    spec = spec_from_mapping(tomllib.loads(GOOD.replace(old, new)))
+    got = getattr(spec.controllers.dtnmpc, attr)
+    assert got == value and isinstance(got, int)
+
+
+@pytest.mark.parametrize("bad", ["10.5", "1e-3", "inf", "nan"])
+def test_float_without_integer_value_is_not_a_count(bad):
+    with pytest.raises(SpecError) as info:
+        spec_from_mapping(tomllib.loads(GOOD.replace("kh = 10", f"kh = {bad}")))
+    assert info.value.key == "controllers.dtnmpc.kh"
+
+
+# --- identifiers match in full --------------------------------------------------------------
+
+SUFFIXES = ["\n", "\r\n", " ", "\t", "\n\n"]
+
+
+@pytest.mark.parametrize("suffix", SUFFIXES)
+@pytest.mark.parametrize("where", ["name", "state", "input", "output", "parameter", "units"])
+def test_names_with_trailing_whitespace_are_refused(where, suffix):
+    data = tomllib.loads(GOOD)
+    if where == "name":
+        data["name"] += suffix
+        key = "name"
+    elif where == "state":
+        data["model"]["states"][1] += suffix
+        key = "model.states"
+    elif where == "input":
+        data["model"]["input"] += suffix
+        key = "model.input"
+    elif where == "output":
+        data["model"]["output"] = "y" + suffix
+        key = "model.output"
+    elif where == "parameter":
+        data["parameters"]["q" + suffix] = 1.0
+        key = "parameters"
+    else:
+        data["model"]["units"] = {"x1" + suffix: "m"}
+        key = "model.units"
+    with pytest.raises(SpecError) as info:
+        spec_from_mapping(data, "p.toml")
+    assert info.value.key.startswith(key), info.value.format()
+
+
+@pytest.mark.parametrize("output", ["$\\theta$", "y" * 40, "1y", "sin", "a b"])
+def test_output_name_is_an_identifier(output):
+    data = tomllib.loads(GOOD)
+    data["model"]["output"] = output
+    with pytest.raises(SpecError) as info:
+        spec_from_mapping(data, "p.toml")
+    assert info.value.key == "model.output"
+
+
+# --- long integers and parameters ----------------------------------------------------------
+
+@pytest.mark.parametrize("digits", [4301, 5001, 20000])
+@pytest.mark.parametrize("old, template, line, key", [
+    ("kh = 10", "kh = {n}", 20, "controllers.dtnmpc.kh"),
+    ("k = 2.0", "k = {n}", 4, "parameters.k"),
+    ("t_final = 2.0", "t_final = -{n}", 14, "simulation.t_final"),
+    ("x0 = [1.0, 0.0]", "x0 = [{n}, 0.0]", 15, "simulation.x0"),
+])
+def test_integers_beyond_pythons_digit_limit_name_line_and_key(old, template, line, key, digits):
+    from dtnmpc_cli.loader import spec_from_text
+    text = GOOD.replace(old, template.format(n="9" * digits))
+    with pytest.raises(SpecError) as info:
+        spec_from_text(text, "p.toml")
+    assert (info.value.line, info.value.key) == (line, key)
+    assert f"{digits} digits" in info.value.message
+
+
+def test_parameter_declared_below_says_move_it_up():
+    from dtnmpc_cli.symbolic import build_plant
+    for text in (GOOD.replace('c = "k/2"', 'c = "z/2"\nz = 1.0'),
+                 GOOD.replace('k = 2.0\nc = "k/2"', 'c = "k/2"\nk = 2.0')):
+        with pytest.raises(SpecError) as info:
+            build_plant(spec_from_mapping(tomllib.loads(text)), "p.toml")
+        assert info.value.key == "parameters.c"
+        assert "declared below it; move it up" in info.value.message
+
+
+@pytest.mark.parametrize("definition, value", [
+    ("1/k", 0), ("1/k", 0.0), ("log(k)", 0), ("sqrt(k - 1.5)", 1.0), ("1/(k - 1)", 1), ("exp(k)", 1000.0),
+])
+def test_plant_parameter_that_breaks_a_derived_one_is_bad_input(definition, value):
+    from dtnmpc_cli.symbolic import build_plant
+    text = GOOD.replace('c = "k/2"', f'c = "{definition}"').replace(
+        "reference = 0.0", f"reference = 0.0\nplant_parameters = {{ k = {value} }}")
+    with pytest.raises(SpecError) as info:
+        build_plant(spec_from_mapping(tomllib.loads(text)), "p.toml")
+    assert info.value.key == "simulation.plant_parameters.k"
+    assert "'c'" in info.value.message
+
+
+def test_parameter_vector_with_a_breaking_override_gives_nan_not_an_exception():
+    plant = load_plant(PLANTS_DIR / "pendulum.toml")
+    v = dict(zip(plant.parameter_names, plant.parameter_vector({"m": 0.0})))
+    assert not np.isfinite(v["c"])
+
+
+# --- units -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("units, output, expected", [
+    ('{ x1 = "m" }', None, "m"),                    # h = x1 inherits the unit of x1
+    ('{ x1 = "m" }', "pos", "m"),
+    ('{ x1 = "m", y = "cm" }', None, "cm"),          # an explicit output unit wins
+    ('{ x1 = "m", pos = "mm" }', "pos", "mm"),
+    ('{ x2 = "m/s" }', None, ""),
+])
+def test_output_unit(units, output, expected):
+    from dtnmpc_cli.symbolic import build_plant
+    extra = f"\nunits = {units}" + (f'\noutput = "{output}"' if output else "")
+    plant = build_plant(spec_from_mapping(tomllib.loads(GOOD.replace('h = "x1"', 'h = "x1"' + extra))))
+    assert plant.unit(plant.output_name) == expected
+    assert plant.unit("x1") == ("m" if "x1 =" in units else "")
+
+
+def test_output_unit_not_inherited_when_h_is_not_a_bare_state():
+    from dtnmpc_cli.symbolic import build_plant
+    text = GOOD.replace('h = "x1"', 'h = "2*x1"\nunits = { x1 = "m" }')
+    plant = build_plant(spec_from_mapping(tomllib.loads(text)))
+    assert plant.unit(plant.output_name) == ""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from conftest import PLANTS_DIR, SHIPPED
@@ -67,3 +69,70 @@ def test_flexible_joint_dtnmpc_with_paper_tuning_does_not_settle():
     assert runs["dtnmpc"].stability.stable is False
     assert runs["flc"].metrics.settling_time_s == pytest.approx(0.95, abs=0.05)
     assert runs["flc"].metrics.overshoot_pct == pytest.approx(0.6, abs=0.1)
+
+
+# --- the adversarial plant families end cleanly through the command line --------------------
+
+import time as _time
+
+from typer.testing import CliRunner as _CliRunner
+
+from dtnmpc_cli.cli import app as _app
+
+_BASE = '''name = "adv"
+{params}
+[model]
+states = ["x"]
+input = "{input}"
+f = ["{f}"]
+g = ["{g}"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [{x0}]
+reference = {ref}
+[controllers.flc]
+bessel_settling_time = 1.0
+'''
+
+
+def _file(tmp_path, g, f="-x", x0="1.0", ref="0.0", params="", input="u"):
+    p = tmp_path / "adv.toml"
+    p.write_text(_BASE.format(g=g, f=f, x0=x0, ref=ref, params=params, input=input))
+    return p
+
+
+@pytest.mark.parametrize("g, f, x0, params, code, fragment", [
+    ("((x+2)**99)**99", "-x", "0.1", "", 2, "effective exponent"),
+    ("kg", "-x", "1.0", "[parameters]\nkg = 1e-11", 0, ""),
+    ("kg*(1+x**2)", "-x", "1.0", "[parameters]\nkg = 1e-40", 0, ""),
+    ("exp(x + 1000)", "-x", "1.0", "", 1, "not determined"),
+    ("sqrt(x-5)*(1/(x+1)+1/(x+2)+1/(x+3)+1/(x+4)+1/(x+5)+1/(x+6))", "5-x", "6.0", "", 0, ""),
+    ("(x+1)*(x+2)*(x+3)*(x+4)*(x+5)*(x+6)*(x+7)*(x+8)*(x+9)*(x+10)*(x+11)*(x+12)", "-x", "1.0", "", 0, ""),
+])
+def test_adversarial_families_check_cleanly(tmp_path, g, f, x0, params, code, fragment):
+    path = _file(tmp_path, g, f=f, x0=x0, params=params)
+    start = _time.process_time()
+    result = _CliRunner().invoke(_app, ["check", str(path), "--json"])
+    assert _time.process_time() - start < 30
+    assert result.exit_code == code, result.output
+    assert "Traceback" not in result.output and "internal error" not in result.output
+    assert fragment in result.output
+    if code != 2:
+        doc = json.loads(result.stdout)
+        if code == 1:
+            assert doc["relative_degree"] is None or doc["controllable"] is not False
+
+
+@pytest.mark.parametrize("number", ["1.e+3", "2e5", "1E-3", "3.5e+2"])
+def test_input_named_e_does_not_refuse_exponent_numbers(tmp_path, number):
+    path = _file(tmp_path, "1", f=f"-x*{number}", input="e")
+    result = _CliRunner().invoke(_app, ["check", str(path)])
+    assert result.exit_code == 0, result.output
+
+
+def test_input_named_e_in_f_is_still_refused(tmp_path):
+    path = _file(tmp_path, "1", f="-x + 2*e", input="e")
+    result = _CliRunner().invoke(_app, ["check", str(path)])
+    assert result.exit_code == 2 and "model.f[0]" in result.output
