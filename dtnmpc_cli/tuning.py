@@ -146,6 +146,9 @@ class LaneLaw:
     def steady_state_inputs(self, t: np.ndarray) -> np.ndarray:
         return self.base.steady_state_inputs(t)
 
+    def equilibrium_inputs(self, t: np.ndarray) -> np.ndarray:
+        return self.base.equilibrium_inputs(t)
+
     def function(self, module: str = "math") -> Callable:
         fn = self.base.function(module)
         values = self.values

@@ -325,7 +325,8 @@ MARKUP_UNITS = ["[/]", "[red]x", "$\\\\foo$", "$", "[bold]kg[/bold]", "\\\\", "a
 
 @pytest.mark.parametrize("unit", MARKUP_UNITS)
 def test_user_text_is_printed_literally(unit, write_plant, tmp_path):
-    text = GOOD.replace('h = "x1"', f'h = "x1"\noutput = "{unit}"\nunits = {{ u = "{unit}", x1 = "{unit}" }}')
+    # (an output *name* must be an identifier now; its unit, inherited from x1, carries the text)
+    text = GOOD.replace('h = "x1"', f'h = "x1"\noutput = "level"\nunits = {{ u = "{unit}", x1 = "{unit}" }}')
     path = write_plant(text)
     shown = unit.replace("\\\\", "\\")
     for args in (["check"], ["simulate", "--t-final", "0.5"]):

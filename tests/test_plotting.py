@@ -87,11 +87,12 @@ def test_figures_keep_their_style(result):
 def test_user_text_in_figures_is_literal(text, write_plant):
     from conftest import GOOD
     from dtnmpc_cli import plotting
-    plant = GOOD.replace('h = "x1"', 'h = "x1"\noutput = ' + _toml(text) + '\nunits = { u = ' + _toml(text)
+    # an output *name* must be an identifier; the units carry the text (the output inherits x1's)
+    plant = GOOD.replace('h = "x1"', 'h = "x1"\noutput = "level"\nunits = { u = ' + _toml(text)
                          + ', x1 = ' + _toml(text) + ' }')
     res = simulate_plant(write_plant(plant), t_final=0.5)
     fig = plotting.response_figure(res)
-    assert fig.axes[0].get_ylabel() == text  # the output's name (no unit given for it)
+    assert fig.axes[0].get_ylabel() == f"level [{text}]"
     assert fig.axes[1].get_ylabel() == f"u [{text}]"
     assert any(t.get_text().endswith(f" {text}") for t in fig.axes[0].get_legend().get_texts())
     assert plotting.states_figure(res).axes[0].get_ylabel() == f"x1 [{text}]"

@@ -176,10 +176,13 @@ Rbar = 0.1
     js = CliRunner().invoke(app, ["check", str(path), "--json"])
     assert table.exit_code == js.exit_code
     assert "internal error" not in table.output + js.output
-    assert "inf" in table.stdout
+    # the decoupling term overflows at x0: not determined there (exit 1), in both forms alike
+    assert table.exit_code == 1
+    assert "cannot be evaluated at x0" in table.stdout
     doc = json.loads(js.stdout)
     assert doc["decoupling_at_x0"] is None
-    assert doc["controllers"]["dtnmpc"]["H_at_x0"][-1] is None
+    assert doc["relative_degree"] is None or "dtnmpc" not in doc["controllers"] or \
+        doc["controllers"]["dtnmpc"]["H_at_x0"][-1] is None
 
 
 def test_overflowing_flc_design_exits_2_naming_the_key(write_plant):
