@@ -396,16 +396,17 @@ lie = "discrete"
 """
 
 
-def test_law_with_no_equivalent_in_the_target_is_refused_as_bad_input(write_plant, tmp_path):
-    """The discrete L_f^2 h keeps d/dx sign(x1): a Dirac delta, which no target can compute."""
+def test_sign_in_a_discrete_lie_derivative_exports_and_equals_the_compiled_law(exported, write_plant):
+    """The discrete L_f^2 h differentiates sign(x1): the one tidy step makes that 0 almost
+    everywhere (no Dirac delta is left), so the law exports and computes the simulator's numbers."""
     path = write_plant(SIGN_IN_LIE)
-    with pytest.raises(codegen.SpecError, match="DiracDelta") as info:
-        codegen.export_plant(path, "c")
-    assert str(path) in info.value.format()
-    res = runner.invoke(app, ["export", str(path), "--out", str(tmp_path / "o"), "--lang", "python"])
-    assert res.exit_code == 2, res.output
-    assert "DiracDelta" in res.output and "sign()" in res.output
-    assert not (tmp_path / "o").exists()
+    built = exported(path)
+    assert "DiracDelta" not in built["py_code"].files[next(iter(built["py_code"].files))]
+    codes, _ = _compare_random(built, "py", "dtnmpc")
+    assert codes[0] >= 300, codes
+    if CC is not None:
+        codes, _ = _compare_random(built, "c", "dtnmpc")
+        assert codes[0] >= 300, codes
 
 
 # --------------------------------------------------------------------------- command line
