@@ -4,8 +4,9 @@ Both examples run from the shipped plant files with their own settings
 (backward Euler, 2 % band). Each difference that is not small gets an
 explanation built from extra measurements made in the same call (the same loop
 with an accurate integrator, a 1 % band, the FLC's v, the closed-loop
-eigenvalues), following ../shared/notes/paper-notes.md; the figures quoted in
-the explanations are computed, never typed in.
+eigenvalues), following the analysis of the paper in the README ("What
+reproduces from the paper, and what does not"); the figures quoted in the
+explanations are computed in the same call, not typed in.
 """
 
 from __future__ import annotations
