@@ -145,7 +145,7 @@ class LawForm:
                    + [e for _, e in self.needed([self.u, self.decoupling])])
 
 
-def law_form(law: CompiledLaw, x0: Sequence[float]) -> LawForm:
+def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -> LawForm:
     """Run ``sympy.cse`` once on the law's expressions and rename to the code's symbols.
 
     The law's arguments are taken by position from ``law.args``
@@ -156,7 +156,12 @@ def law_form(law: CompiledLaw, x0: Sequence[float]) -> LawForm:
     ----------
     law : CompiledLaw
     x0 : sequence of float, length n
-        The file's initial state (reference of the singular test).
+        The file's initial state (reference of the singular test and of the
+        single-precision guards' scale).
+    precision : {"double", "single"}
+        ``single`` resizes the discrete Lie derivatives' guards for float
+        arithmetic (:func:`single_precision_guards`); ``double`` keeps the
+        law's expressions exactly as the simulator compiles them.
 
     Returns
     -------
@@ -179,6 +184,8 @@ def law_form(law: CompiledLaw, x0: Sequence[float]) -> LawForm:
     ud = sp.Symbol("ud_0", real=True)
     rename = dict(zip(args, [t, *x, *xp, ud]))
     exprs = [sp.sympify(e) for e in law.expressions]
+    if precision == "single":
+        exprs = single_precision_guards(exprs, args[1:1 + n], args[1 + n:1 + 2 * n], x0, law.name)
     for label, e in (("input", exprs[0]), ("decoupling term", exprs[2])):
         extra = e.free_symbols - set(args)
         if extra:
@@ -196,6 +203,87 @@ def law_form(law: CompiledLaw, x0: Sequence[float]) -> LawForm:
     dec = reduced[2].xreplace(rename_all)
     dec_x0 = _decoupling_at(law, x0)
     return LawForm(law.name, n, temporaries, u, dec, t, x, xp, ud, dec_x0)
+
+
+#: Relative guard of a backward difference in float code: sqrt(eps_float) = 2^-11.5.
+#: The float quotient (phi(x) - phi(x_prev)) / (x - x_prev) carries a relative
+#: error of about eps_float |x| / |x - x_prev| (x, x_prev and phi each rounded
+#: to float), and below the guard the exact partial replaces it, which differs
+#: from the double law's quotient by about |x - x_prev| / |x| (relative, for a
+#: phi that varies on the scale of x). sqrt(eps) balances the two: both stay
+#: near 3.5e-4, so the quotient keeps about 3.5 significant digits. The
+#: simulator's double guard, 1e-8, is the same rule for double (sqrt(2^-52)).
+SINGLE_GUARD_REL = 2.0 ** -11.5
+
+
+def singular_tol(precision: str) -> float:
+    """The relative singular test of the exported code, the simulator's in both precisions.
+
+    |dec| <= 1e-8 |dec(x0)| compares two numbers well inside float's normal
+    range; a decoupling term that is a product or quotient of the model's
+    terms (as on every shipped plant) keeps float's relative accuracy right
+    down to the threshold, so the float law turns singular where the double
+    law does. (Resizing it would make the float law refuse inputs the double
+    law gives.)
+    """
+    return SINGULAR_TOL
+
+
+def _guard_scale(value: float) -> float:
+    """The absolute floor of a state's guard: its size at x0, or 1 where x0 is 0 (as the simulator)."""
+    return abs(float(value)) if float(value) != 0.0 else 1.0
+
+
+def single_precision_guards(exprs: Sequence[sp.Expr], states: Sequence[sp.Symbol],
+                            previous: Sequence[sp.Symbol], x0: Sequence[float],
+                            law_name: str = "law") -> list:
+    """The law's expressions with the discrete Lie derivatives' guards sized for float.
+
+    The simulator's guard ``|x_j - xp_j| > 1e-8 (1 + |x_j|)`` is below one float
+    step for |x_j| near 1, so float code would divide a difference of one or two
+    rounding steps. In float the backward difference is used only where
+    ``|x_j - xp_j| > SINGLE_GUARD_REL (|x_j| + s_j)``, with ``s_j`` the state's
+    size at the file's x0 (1 where it is 0), so the guard follows the state's
+    own scale (a 0.02 m gap and a 2 A current alike).
+
+    Parameters
+    ----------
+    exprs : sequence of sympy.Expr
+        The law's [u, v, decoupling].
+    states, previous : sequence of sympy.Symbol, length n
+        The law's x_j and x_prev_j arguments.
+    x0 : sequence of float, length n
+
+    Returns
+    -------
+    list of sympy.Expr
+
+    Raises
+    ------
+    NotExportable
+        When a condition compares a state with its previous value in a form
+        this function does not recognise (it would stay sized for double).
+    """
+    pairs = {frozenset((s, p)): (s, p, _guard_scale(v)) for s, p, v in zip(states, previous, x0)}
+    prev = set(previous)
+    out = []
+    for e in exprs:
+        swap = {}
+        for rel in e.atoms(sp.core.relational.Relational):
+            if not rel.free_symbols & prev:
+                continue
+            key = frozenset(rel.free_symbols)
+            gap = [a for a in (rel.lhs, rel.rhs) if isinstance(a, sp.Abs)]
+            if key not in pairs or not gap or sp.expand(gap[-1].args[0] ** 2 - (
+                    pairs[key][0] - pairs[key][1]) ** 2) != 0:
+                raise NotExportable(f"the {law_name} law compares the previous state in {rel}, "
+                                    "which is not a discrete Lie derivative's guard; it cannot be "
+                                    "exported in single precision")
+            s, p, scale = pairs[key]
+            swap[rel] = sp.StrictLessThan(
+                sp.Float(SINGLE_GUARD_REL) * (sp.Abs(s) + sp.Float(scale)), sp.Abs(s - p))
+        out.append(e.xreplace(swap) if swap else e)
+    return out
 
 
 def _decoupling_at(law: CompiledLaw, x0: Sequence[float]) -> float:
@@ -301,10 +389,11 @@ def _describe(plant, laws: dict, precision: str) -> list[str]:
             lines.append(f"FLC (law 5): gains k_0..k_{law.relative_degree - 1} = [{gains}], "
                          f"relative degree {law.relative_degree}.")
     first = next(iter(laws.values()))[1]
+    tol = singular_tol(precision)
     lines += [
         "",
         "Return code: 0 u written; 1 the decoupling term L_g L_f^(rho-1) h is singular at x",
-        f"(|dec| <= {SINGULAR_TOL:g} |dec(x0)| = {SINGULAR_TOL * abs(first.dec_x0):.6g}, or its sign "
+        f"(|dec| <= {tol:.3g} |dec(x0)| = {tol * abs(first.dec_x0):.6g}, or its sign "
         "differs from the sign at the file's x0), u left unchanged;",
         "2 the law is not finite at x (outside the model's domain), u left unchanged.",
     ]
@@ -369,7 +458,7 @@ def _c_function(prefix: str, form: LawForm, plant, printer) -> str:
     first = form.needed([form.decoupling])
     assign(first)
     body.append(f"const {real_t} dec = {printer.doprint(form.decoupling)};")
-    threshold = SINGULAR_TOL * abs(form.dec_x0)
+    threshold = singular_tol("single" if printer.single else "double") * abs(form.dec_x0)
     sign_test = "!(dec > 0)" if form.dec_x0 > 0 else "(dec > 0)"
     body.append("/* singular: vanished here, or changed sign since x0 (it vanished on the way) */")
     body.append(f"if ({fabs}(dec) <= {lit(threshold)} || {sign_test}) return 1;")
@@ -536,7 +625,7 @@ def export_laws(plant, laws: Sequence[CompiledLaw], lang: str = "c",
         raise AnalysisError("no law to export")
     prefix = c_identifier(plant.name)
     try:
-        forms = {law.name: (law, law_form(law, plant.x0)) for law in laws}
+        forms = {law.name: (law, law_form(law, plant.x0, precision)) for law in laws}
         u_d = _u_d_value(plant, forms)
         if lang == "c":
             files = _c_files(prefix, plant, forms, precision, u_d)

@@ -284,6 +284,103 @@ def test_single_precision_stays_near_double_along_the_run(exported):
             assert dev <= 2e-5 * peak, (name, controller, dev, peak)  # measured: <= 2.3e-6
 
 
+MAGLEV = """
+name = "maglev"
+[parameters]
+m = 0.02
+k = 2e-5
+R = 10.0
+L = 0.5
+grav = 9.81
+[model]
+states = ["z", "vz", "i"]
+input = "u"
+f = ["vz", "grav - (k/m)*i**2/z**2", "-(R/L)*i"]
+g = ["0", "0", "1/L"]
+h = "z"
+[simulation]
+dt = 0.01
+t_final = 6.0
+x0 = [0.024, 0.0, 1.98]
+reference = 0.02
+[controllers.dtnmpc]
+Ty = 0.1
+lambda = 1e-6
+kh = 10
+Rbar = 1.0
+lie = "discrete"
+[controllers.flc]
+gains = [1000.0, 300.0, 30.0]
+"""
+
+SINGLE_TOL = 2e-4   # float law against the double law, of max |u| along a run; measured <= 3.4e-5
+
+
+def _single_against_double(built) -> list:
+    """Worst |u_float - u_double| / max |u_double| of each law along each law's closed loop.
+
+    Along the other controller's loop too: there the DT-NMPC law meets settled
+    states whose previous sample differs by a few float steps (the FLC loop of
+    a magnetic levitation settles to 1e-8), where a guard sized for double lets
+    float divide round-off.
+    """
+    runs = {name: simulate(built["plant"], law) for name, law in built["laws"].items()}
+    out = []
+    for name, law in built["laws"].items():
+        fn = law.function("math")
+        for run_name, ref in runs.items():
+            dev, peak = 0.0, 0.0
+            for k in range(1, len(ref.t)):
+                try:
+                    u64, _, dec = fn(ref.t[k], *ref.x[k], *ref.x[k - 1], law.u_d)
+                except (ValueError, ZeroDivisionError, OverflowError):
+                    continue
+                code, u32 = built["single"][name](ref.t[k], list(ref.x[k]), list(ref.x[k - 1]), law.u_d)
+                if not math.isfinite(u64) or abs(dec) <= SINGULAR_TOL * abs(built["forms"][name].dec_x0):
+                    continue  # singular or outside the domain in double: the codes are tested elsewhere
+                assert code == codegen.RC_OK, (name, run_name, k, code)
+                dev, peak = max(dev, abs(u32 - u64)), max(peak, abs(u64))
+            out.append((name, run_name, dev / peak))
+    return out
+
+
+@needs_cc
+@pytest.mark.parametrize("name", ["maglev", *EXPORTABLE])
+def test_single_precision_law_follows_the_double_law_on_every_loop(exported, write_plant, name):
+    """The float law's guards are sized for float: within SINGLE_TOL of max |u| of the double law."""
+    path = write_plant(MAGLEV, "maglev.toml") if name == "maglev" else PLANTS / f"{name}.toml"
+    built = exported(path)
+    worst = _single_against_double(built)
+    assert all(rel <= SINGLE_TOL for _, _, rel in worst), worst
+
+
+@needs_cc
+def test_single_precision_guards_are_sized_for_float_and_double_is_untouched(exported, write_plant):
+    """Float C carries no double-sized guard; the double C's guards are the simulator's."""
+    built = exported(write_plant(MAGLEV, "maglev.toml"))
+    prefix = built["prefix"]
+    single = (built["folder"] / "single" / f"{prefix}_controller.c").read_text()
+    double = (built["folder"] / "c" / f"{prefix}_controller.c").read_text()
+    assert "1.0e-08F" not in single and "1.0e-08" in double
+    guard = f"{codegen.SINGLE_GUARD_REL:.9g}F"
+    assert guard in single
+    # the float guard uses each state's own scale: z's size at x0 (0.024), i's (1.98)
+    for state, scale in ((0, 0.024), (2, 1.98)):
+        found = re.search(rf"{re.escape(guard)}\*fabsf\(x_{state}\) \+ ([0-9.e+-]+)F < fabsf", single)
+        assert found, (state, single)
+        assert float(found.group(1)) == pytest.approx(codegen.SINGLE_GUARD_REL * scale, rel=1e-6)
+    # the comparison of the single guard's formula with the simulator's double one
+    assert codegen.SINGLE_GUARD_REL == pytest.approx(math.sqrt(2.0 ** -23))
+    assert SINGULAR_TOL == codegen.singular_tol("single")
+
+
+def test_single_precision_refuses_an_unknown_comparison_with_the_previous_state():
+    import sympy as sp
+    x, xp = sp.symbols("x xp", real=True)
+    with pytest.raises(codegen.NotExportable, match="previous state"):
+        codegen.single_precision_guards([sp.Piecewise((x, x > xp), (0, True))], [x], [xp], [1.0])
+
+
 def test_time_varying_reference_is_compiled_in(exported, write_plant, tmp_path):
     """w(t) and its derivatives enter the exported law: the input depends on t as the law's does."""
     from conftest import GOOD
