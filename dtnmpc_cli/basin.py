@@ -38,13 +38,21 @@ from .symbolic import SymbolicPlant
 
 __all__ = ["GridAxis", "parse_grid", "ControllerMap", "BasinResult", "basin_map", "run_cells",
            "basin_json", "cells_csv", "basin_renderables", "write_basin_outputs",
-           "MIN_COUNT", "MAX_COUNT", "MAX_AXES", "DEFAULT_CHUNK"]
+           "MIN_COUNT", "MAX_COUNT", "MAX_AXES", "DEFAULT_CHUNK", "MIN_CHUNK", "chunk_size_for",
+           "chunk_bounds", "csv_columns"]
 
 MIN_COUNT = 2
 MAX_COUNT = 1001
 MAX_AXES = 2
-#: Cells per task: large enough that numpy's per-step overhead is amortised.
+#: Most cells per task: large enough that numpy's per-step overhead is amortised.
 DEFAULT_CHUNK = 2048
+#: Fewest cells per task when a map is split for several workers: below about
+#: this many lanes the batch simulator's per-step overhead dominates.
+MIN_CHUNK = 64
+#: Chunks each worker should get (so the work balances and the progress bar moves).
+CHUNKS_PER_WORKER = 4
+#: Workers assumed behind a Dask scheduler (its size is not known in advance).
+DASK_WORKERS_GUESS = 8
 #: |decoupling at x0| below this fraction of its typical size counts as vanished
 #: (the rule of :func:`dtnmpc_cli.analysis.analyse` for a file's x0).
 VANISHING_AT_X0 = 1e-12
@@ -79,13 +87,19 @@ class GridAxis:
                 f"[{self.values[0]:.6g}, {self.values[-1]:.6g}])")
 
 
+_BOUND_FORM = "LOW and HIGH are numbers or constant expressions (pi allowed), e.g. -pi/2"
+
+
 def _bound(text: str, what: str, where: str, file: str) -> float:
     """A grid bound: a number or a constant expression (``pi``, ``-pi/2``), never eval."""
-    from .expressions import parse_expression
+    from .expressions import UnknownNameError, parse_expression
     try:
         _, value = parse_expression(text, {})
+    except UnknownNameError as exc:  # (the parser's list of known names is empty here)
+        raise SpecError(f"{what} {text.strip()!r}: unknown name {exc.name!r}; {_BOUND_FORM}",
+                        key=where, file=file) from None
     except ExpressionError as exc:
-        raise SpecError(f"{what} {text.strip()!r}: {exc}", key=where, file=file) from None
+        raise SpecError(f"{what} {text.strip()!r}: {exc}; {_BOUND_FORM}", key=where, file=file) from None
     if value is None or not math.isfinite(value):
         raise SpecError(f"{what} {text.strip()!r} is not a finite number", key=where, file=file)
     return float(value)
@@ -415,8 +429,44 @@ def _equilibrium_warning(plant: SymbolicPlant, axes, x_star: np.ndarray | None) 
     return None
 
 
+def chunk_size_for(cells: int, workers: int | None = None, scheduler: str | None = None) -> int:
+    """Cells per task for a map of ``cells`` cells on the given backend.
+
+    At least :data:`CHUNKS_PER_WORKER` chunks per worker when there are enough
+    cells, never fewer than :data:`MIN_CHUNK` cells per chunk (batch
+    efficiency), at most :data:`DEFAULT_CHUNK`. In this process the map is
+    still cut in about :data:`CHUNKS_PER_WORKER` chunks, so the progress bar moves.
+
+    Parameters
+    ----------
+    cells : int
+    workers : int, optional
+        Local worker processes (None or 1: this process; capped at the cores).
+    scheduler : str, optional
+        A Dask scheduler: :data:`DASK_WORKERS_GUESS` workers are assumed.
+
+    Returns
+    -------
+    int
+    """
+    from .executor import capped_workers
+    if scheduler is not None:
+        parallel = DASK_WORKERS_GUESS
+    else:
+        parallel = capped_workers(workers)[0] or 1
+    want = math.ceil(max(int(cells), 1) / (CHUNKS_PER_WORKER * parallel))
+    return int(min(DEFAULT_CHUNK, max(MIN_CHUNK, want)))
+
+
+def chunk_bounds(cells: int, chunk_size: int) -> list[tuple[int, int]]:
+    """[lo, hi) of each chunk: as few chunks as ``chunk_size`` allows, sizes within one cell."""
+    count = max(1, math.ceil(cells / chunk_size))
+    edges = [k * cells // count for k in range(count + 1)]
+    return [(lo, hi) for lo, hi in zip(edges[:-1], edges[1:]) if hi > lo]
+
+
 def basin_map(source, grid, controller: str = "both", *, t_final: float | None = None,
-              workers: int | None = None, scheduler: str | None = None, chunk_size: int = DEFAULT_CHUNK,
+              workers: int | None = None, scheduler: str | None = None, chunk_size: int | None = None,
               progress: Callable[[int, int], None] | None = None) -> BasinResult:
     """Map from which initial states each controller settles, as ``dtnmpc basin`` does.
 
@@ -433,10 +483,14 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
         Local worker processes (None or 1: this process).
     scheduler : str, optional
         Address of a running Dask distributed scheduler.
-    chunk_size : int
-        Cells per task (the map does not depend on it).
+    chunk_size : int, optional
+        Cells per task (the map does not depend on it); default
+        :func:`chunk_size_for` the map and the backend.
     progress : callable, optional
-        ``progress(done_tasks, total_tasks)``.
+        ``progress(done_cells, total_cells)``, cells over all controllers
+        (counted from the finished chunks, whose sizes differ by at most one
+        cell, so it is exact at the start and the end and within one cell per
+        finished chunk between).
 
     Returns
     -------
@@ -461,7 +515,8 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     from .pipeline import check_overrides, resolve_controllers
     from .symbolic import build_plant
     check_executor_options(workers, scheduler)
-    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+    if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int)
+                                   or chunk_size < 1):
         raise SpecError(f"the chunk size must be a whole number of at least 1, got {chunk_size!r}")
     if isinstance(source, SymbolicPlant):
         plant = source
@@ -479,11 +534,18 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     _prime(plant_source, plant.file, plant, analysis)
     X0 = _cell_states(plant.x0, axes)
     N = X0.shape[0]
-    bounds = [(lo, min(lo + chunk_size, N)) for lo in range(0, N, chunk_size)]
+    if chunk_size is None:
+        chunk_size = chunk_size_for(N, workers, scheduler)
+    bounds = chunk_bounds(N, chunk_size)
     tasks = [(plant_source, plant.file, c, X0[lo:hi], t_final) for c in names for lo, hi in bounds]
+    total_cells = N * len(names)
+
+    def cells_done(done_tasks: int, total_tasks: int) -> None:
+        progress(min(total_cells, done_tasks * total_cells // max(total_tasks, 1)), total_cells)
     if progress is not None:
-        progress(0, len(tasks))
-    parts = run_tasks(run_cells, tasks, workers=workers, scheduler=scheduler, progress=progress)
+        progress(0, total_cells)
+    parts = run_tasks(run_cells, tasks, workers=workers, scheduler=scheduler,
+                      progress=None if progress is None else cells_done)
     shape = tuple(len(a.values) for a in axes)
     results = []
     for ci, c in enumerate(names):
@@ -503,8 +565,10 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
         note = _equilibrium_warning(plant, axes, x_star)
         if note:
             warnings.append(note)
+    from .executor import capped_workers
+    used = min(capped_workers(workers)[0] or 1, len(tasks))  # the processes that got work
     backend = ("dask " + scheduler if scheduler is not None
-               else f"{workers} local processes" if workers not in (None, 1) else "this process")
+               else f"{used} local processes" if used > 1 else "this process")
     tf = float(plant.spec.simulation.t_final if t_final is None else t_final)
     return BasinResult(plant, axes, np.asarray(plant.x0, dtype=float).copy(), x_star, tuple(results), tf,
                        backend, tuple(warnings))
@@ -540,16 +604,44 @@ def basin_json(result: BasinResult) -> dict:
             "results": res, "warnings": list(result.warnings)}
 
 
+def _metric_keys(result: BasinResult) -> list[str]:
+    if not result.results:
+        return []
+    have = result.results[0].metrics
+    return [k for k in METRIC_NAMES if k in have] + [k for k in have if k not in METRIC_NAMES]
+
+
+def csv_columns(result: BasinResult) -> list[str]:
+    """The header of :func:`cells_csv`: every name distinct, whatever the states are called.
+
+    ``index_0`` (``index_1``) is the cell's position along the first (second)
+    grid, then one column per gridded state named as the state, then
+    ``controller``, ``status``, ``fail_time_s`` and the metrics. A state whose
+    name is one of these fixed columns gets ``state_`` prefixed (as often as
+    needed to be distinct).
+    """
+    fixed = [f"index_{k}" for k in range(len(result.axes))]
+    tail = ["controller", "status", "fail_time_s", *_metric_keys(result)]
+    taken = set(fixed) | set(tail)
+    states = []
+    for a in result.axes:
+        name = a.state
+        while name in taken:
+            name = "state_" + name
+        taken.add(name)
+        states.append(name)
+    return [*fixed, *states, *tail]
+
+
 def cells_csv(result: BasinResult) -> str:
-    """Every cell: its gridded values, then status, failure time and metrics, one row per controller."""
+    """Every cell: its grid indices and gridded values, then status, failure time and metrics,
+    one row per controller (header: :func:`csv_columns`)."""
     import csv
     import io
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    index_cols = ["i", "j"][:len(result.axes)]
-    keys = [k for k in METRIC_NAMES if k in result.results[0].metrics] + [
-        k for k in result.results[0].metrics if k not in METRIC_NAMES] if result.results else []
-    w.writerow([*index_cols, *[a.state for a in result.axes], "controller", "status", "fail_time_s", *keys])
+    keys = _metric_keys(result)
+    w.writerow(csv_columns(result))
     X0 = result.cell_states()
     idx = list(np.ndindex(*result.shape))
     for r in result.results:

@@ -462,9 +462,9 @@ def basin(plant: Path = PLANT_ARG,
         if out is not None:
             _ensure_out(out)
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-        bar = Progress(TextColumn("basin"), BarColumn(), MofNCompleteColumn(), TextColumn("chunks"),
+        bar = Progress(TextColumn("basin"), BarColumn(), MofNCompleteColumn(), TextColumn("cells"),
                        TimeRemainingColumn(), console=stderr, transient=True)
-        task = bar.add_task("chunks", total=None)
+        task = bar.add_task("cells", total=None)
 
         def progress(done, total):  # the bar starts once the input is known to be good
             if not bar.live.is_started:

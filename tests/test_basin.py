@@ -14,7 +14,8 @@ from numpy.testing import assert_allclose, assert_array_equal
 from typer.testing import CliRunner
 
 from conftest import GOOD, PLANTS_DIR
-from dtnmpc_cli.basin import (MAX_COUNT, BasinResult, basin_json, basin_map, cells_csv, decoupling_vanishes,
+from dtnmpc_cli.basin import (DEFAULT_CHUNK, MAX_COUNT, MIN_CHUNK, BasinResult, basin_json, basin_map,
+                              cells_csv, chunk_bounds, chunk_size_for, csv_columns, decoupling_vanishes,
                               parse_grid)
 from dtnmpc_cli.cli import app
 from dtnmpc_cli.errors import AnalysisError, SpecError
@@ -195,8 +196,66 @@ def test_shares_count_every_cell_once_and_percentiles_carry_n():
 def test_csv_has_every_cell_per_controller():
     m = basin_map(CART, ["theta=-1:1:3", "omega=-2:2:4"], t_final=2.0)
     lines = cells_csv(m).strip().splitlines()
-    assert lines[0].startswith("i,j,theta,omega,controller,status,fail_time_s,settling_time_s")
+    assert lines[0].startswith("index_0,index_1,theta,omega,controller,status,fail_time_s,settling_time_s")
     assert len(lines) == 1 + 12 * len(m.results)
+
+
+@pytest.mark.parametrize("states, grids", [
+    (["i", "j"], ["i=-1:1:3", "j=-2:2:2"]),
+    (["i", "j"], ["j=-1:1:3", "i=-2:2:2"]),
+    (["i", "j"], ["i=-1:1:3"]),
+    (["index_0", "status"], ["status=-1:1:3", "index_0=-2:2:2"]),
+])
+def test_csv_column_names_are_distinct_whatever_the_states_are_called(states, grids, write_plant):
+    """A state called like a grid index or a fixed column never duplicates a column name."""
+    import csv
+    import io
+    a, b = states
+    text = (GOOD.replace('states = ["x1", "x2"]', f'states = ["{a}", "{b}"]')
+            .replace('"x2", "-k*x1 - x2"', f'"{b}", "-k*{a} - {b}"').replace('h = "x1"', f'h = "{a}"'))
+    m = basin_map(write_plant(text), grids, t_final=0.5)
+    rows = list(csv.reader(io.StringIO(cells_csv(m))))
+    header = rows[0]
+    assert header == csv_columns(m)
+    assert len(header) == len(set(header)), header
+    assert header[:len(grids)] == [f"index_{k}" for k in range(len(grids))]
+    # the value columns are the gridded states' values, in the --grid order
+    X0 = m.cell_states()
+    for k, ax in enumerate(m.axes):
+        col = header[len(grids) + k]
+        assert col == ax.state or col == "state_" + ax.state
+        assert_allclose([float(r[len(grids) + k]) for r in rows[1:1 + m.cells]], X0[:, ax.index])
+
+
+# ---- chunks and progress ----------------------------------------------------------------------
+
+def test_chunk_size_gives_every_worker_chunks_within_the_batch_limits():
+    for cells in (1, 3, 63, 64, 100, 1353, 2048, 10201, 1002001):
+        for workers in (None, 1, 2):
+            size = chunk_size_for(cells, workers)
+            assert MIN_CHUNK <= size <= DEFAULT_CHUNK
+            bounds = chunk_bounds(cells, size)
+            assert bounds[0][0] == 0 and bounds[-1][1] == cells
+            assert all(hi0 == lo1 for (_, hi0), (lo1, _) in zip(bounds, bounds[1:]))
+            lens = [hi - lo for lo, hi in bounds]
+            assert max(lens) <= size and max(lens) - min(lens) <= 1
+            enough = cells >= 4 * (workers or 1) * MIN_CHUNK
+            if enough:  # at least 4 chunks per worker (capped at the cores: 2 here or fewer)
+                assert len(bounds) >= 4 * min(workers or 1, 2) or size == DEFAULT_CHUNK
+    # the finding's map: 33 x 41 cells on 2 workers is cut for both, not run as one chunk
+    assert len(chunk_bounds(33 * 41, chunk_size_for(33 * 41, 2))) >= 2 * min(2, __import__("os").cpu_count())
+
+
+def test_progress_counts_cells_and_moves_with_two_workers():
+    grid = ["theta=-pi:pi:9", "omega=-8:8:15"]  # 135 cells: below one 2048-cell chunk
+    seen = []
+    two = basin_map(CART, grid, t_final=0.5, workers=2, progress=lambda d, t: seen.append((d, t)))
+    total = 135 * 2
+    assert seen[0] == (0, total) and seen[-1] == (total, total)
+    assert len(seen) > 3 and all(t == total for _, t in seen)
+    assert [d for d, _ in seen] == sorted(d for d, _ in seen)
+    assert "2 local processes" in two.backend
+    _same(two, basin_map(CART, grid, t_final=0.5))  # bit-identical in this process, default chunks
 
 
 def test_parse_grid_accepts_constant_expressions():
@@ -244,6 +303,7 @@ def test_cli_json_only_on_stdout_and_exit_0_even_when_nothing_settles(tmp_path):
     (["--grid", "theta=2:-pi:5"], "must be below HIGH"),
     (["--grid", "theta=0:1e999:5"], "not finite"),
     (["--grid", "theta=nan:1:5"], "unknown name 'nan'"),
+    (["--grid", "theta=x:1:5"], "LOW and HIGH are numbers or constant expressions (pi allowed)"),
     (["--grid", "theta=0:inf:5"], "unknown name 'inf'"),
     (["--grid", "theta=__import__('os').system('x'):1:5"], "not allowed"),
     (["--grid", "theta=0:1"], "STATE=LOW:HIGH:COUNT"),
@@ -263,6 +323,7 @@ def test_bad_grids_exit_2_naming_the_flag_and_write_nothing(args, words, tmp_pat
     if "--workers" not in words and "--t-final" not in words:
         assert "--grid" in r.output
     assert "Traceback" not in r.output
+    assert "known names" not in r.output
     assert not out.exists()
 
 
