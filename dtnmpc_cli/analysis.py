@@ -552,8 +552,8 @@ def _involutive(dist: list, plant: SymbolicPlant, sampler: _Sampler, notes: list
     return True
 
 
-def _singular_conditions(expr: sp.Expr, plant: SymbolicPlant, label: str) -> list[str]:
-    """Non-constant factors of ``expr`` that can vanish, as readable conditions."""
+def _singular_factors(expr: sp.Expr, plant: SymbolicPlant) -> list[sp.Expr]:
+    """Non-constant factors of ``expr`` that can vanish (each once)."""
     states = set(plant.states)
     if not expr.free_symbols & states or sp.count_ops(expr) > MAX_SYMBOLIC_OPS:
         return []
@@ -563,7 +563,7 @@ def _singular_conditions(expr: sp.Expr, plant: SymbolicPlant, label: str) -> lis
         factors = [(expr, 1)]
     except Exception:
         factors = [(expr, 1)]
-    out = []
+    out: list[sp.Expr] = []
     subs = plant.nominal_substitutions()
     for fac, _mult in factors:
         free = fac.free_symbols & states
@@ -571,11 +571,59 @@ def _singular_conditions(expr: sp.Expr, plant: SymbolicPlant, label: str) -> lis
             continue
         if len(free) == 1 and not _can_vanish(fac, next(iter(free)), subs):
             continue
-        cond = f"{fac} = 0"
-        if label:
-            cond = f"{cond} ({label})"
-        if cond not in out:
-            out.append(cond)
+        if not any(_same_condition(fac, seen, states) for seen in out):
+            out.append(fac)
+    return out
+
+
+def _same_condition(a: sp.Expr, b: sp.Expr, states) -> bool:
+    """Whether ``a = 0`` and ``b = 0`` are one condition: equal up to a factor free of the states."""
+    if a == b or a == -b:
+        return True
+    try:
+        ratio = run_bounded(sp.cancel, a / b, cpu_seconds=0.2)
+    except (BudgetExceeded, Exception):  # undecided: keep both (never merge two conditions wrongly)
+        return False
+    return not (ratio.free_symbols & states) and ratio != 0
+
+
+#: The source named for a factor of the decoupling term when a second source shares it.
+DECOUPLING_SOURCE = "decoupling term"
+#: The source named for a factor of the controllability determinant.
+CONTROLLABILITY_SOURCE = "controllability rank drops"
+
+
+def singular_conditions(sources: list[tuple[str, sp.Expr]], plant: SymbolicPlant) -> list[str]:
+    """Where the given expressions vanish, each distinct condition once with all its sources.
+
+    Parameters
+    ----------
+    sources : list of (label, sympy.Expr)
+        The decoupling term first (label :data:`DECOUPLING_SOURCE`), then any other
+        expression whose zeros matter (the controllability determinant).
+    plant : SymbolicPlant
+
+    Returns
+    -------
+    list of str
+        ``"FACTOR = 0"`` for a factor of the decoupling term alone, else
+        ``"FACTOR = 0 (SOURCE; SOURCE)"`` naming every source it comes from, e.g.
+        ``"i = 0 (decoupling term; controllability rank drops)"``.
+    """
+    states = set(plant.states)
+    found: list[tuple[sp.Expr, list[str]]] = []
+    for label, expr in sources:
+        for fac in _singular_factors(expr, plant):
+            for seen, labels in found:
+                if _same_condition(fac, seen, states):
+                    if label not in labels:
+                        labels.append(label)
+                    break
+            else:
+                found.append((fac, [label]))
+    out = []
+    for fac, labels in found:
+        out.append(f"{fac} = 0" if labels == [DECOUPLING_SOURCE] else f"{fac} = 0 ({'; '.join(labels)})")
     return out
 
 
@@ -642,13 +690,13 @@ def analyse(plant: SymbolicPlant) -> Analysis:
     rho, lf, lg = relative_degree(plant, sampler, undetermined)
     decoupling = lg[-1] if rho is not None else None
     dec_x0 = None
-    singular: list[str] = []
+    singular_sources: list[tuple[str, sp.Expr]] = []
     if decoupling is not None:
         lf = lf[:rho + 1]
         dec_x0 = _value_at(decoupling, plant, plant.x0)
         if dec_x0 is not None and _zero_at(decoupling, plant, plant.x0):
             dec_x0 = 0.0  # round-off of a term that vanishes at x0
-        singular += _singular_conditions(decoupling, plant, "")
+        singular_sources.append((DECOUPLING_SOURCE, decoupling))
 
     brs = brackets(plant.f, plant.g, plant.states, n, max_ops=MAX_BRACKET_OPS)
     complete = len(brs) == n
@@ -686,7 +734,7 @@ def analyse(plant: SymbolicPlant) -> Analysis:
             except Exception:  # best effort: the determinant is shown when sympy manages it
                 det = None
             if det is not None and controllable:
-                singular += _singular_conditions(det, plant, "controllability rank drops")
+                singular_sources.append((CONTROLLABILITY_SOURCE, det))
         involutive = _involutive(brs[: n - 1], plant, sampler, notes) if n >= 3 else True
         if involutive is None:
             unsure.append(f"the involutivity test could not be completed (a bracket beyond {4 * MAX_BRACKET_OPS} "
@@ -702,6 +750,7 @@ def analyse(plant: SymbolicPlant) -> Analysis:
         else:
             notes.append(f"{reason}: controllability and involutivity were not determined")
     isl = None if controllable is None or involutive is None else (controllable and involutive)
+    singular = singular_conditions(singular_sources, plant)
 
     transformation = alpha = beta = None
     if rho is not None:
