@@ -195,7 +195,26 @@ class CheckResult:
 
     @property
     def failure(self) -> str | None:
-        return self.analysis.failure
+        """Why the laws cannot do their job (exit status 1), or None.
+
+        The analysis's failure, else a reference equilibrium on the singular set
+        (the decoupling term vanishes where the loop must rest).
+        """
+        if self.analysis.failure is not None:
+            return self.analysis.failure
+        on_set = [st for st in self.stability if st.on_singular_set]
+        if on_set:
+            where = ""
+            if on_set[0].equilibrium is not None:
+                xs = [float(v) for v in on_set[0].equilibrium]
+                tiny = 1e-12 * (1.0 + max(abs(v) for v in xs))  # a root solved to round-off
+                where = " x* = [" + ", ".join(f"{0.0 if abs(v) <= tiny else v:.6g}" for v in xs) + "]"
+            rho = self.analysis.relative_degree
+            why = "is not finite" if "not finite" in on_set[0].note else "vanishes"
+            return (f"the law cannot hold the reference: the reference equilibrium{where} lies on the "
+                    f"singular set (the decoupling term L_g L_f^{rho - 1} h = {self.analysis.decoupling_term} "
+                    f"{why} there, so the relative degree is not defined at the reference)")
+        return None
 
     def __repr__(self) -> str:
         a = self.analysis

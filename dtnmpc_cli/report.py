@@ -338,8 +338,10 @@ def _stability_verdict_markup(stabilities) -> str:
     level, text = stability_verdict(stabilities)
     if level == "unstable":
         return f"[red]UNSTABLE: {escape(text)}[/]"
+    if level == "singular":
+        return f"[red]FAILED: {escape(text)}[/]"
     if level == "undecided":
-        return f"[yellow]OK: {escape(text)}[/]"
+        return f"[yellow]NOT DECIDED: {escape(text)}[/]"
     return "[green]OK: the laws can be designed[/]"
 
 

@@ -29,11 +29,19 @@ h(x*) = w, nominal model):
   [Phi_x, Phi_u] = expm([[A, B], [0, 0]] dt)[:n]. A = dF/dx and B = g(x*)
   are exact (compiled Jacobian). Stable when every modulus is below 1.
 
+Neither is computed when the reference equilibrium lies on the singular set
+(the decoupling term L_g L_f^(rho-1) h vanishes there, by the analysis's
+relative zero test or the simulator's ``|dec(x*)| <= 1e-8 |dec(x0)|``, or is not
+finite): no law of this relative degree can hold the reference, and the
+linearisation would only print the round-off of a division by zero.
+
 Linearisation cannot decide when an eigenvalue is on the boundary (a real
 part within ``REL_TOL`` of the largest |eigenvalue| of 0, or a modulus within
 ``REL_TOL`` max |z - 1| + ``ABS_TOL_SAMPLED`` + the estimated error of the law's
-slopes of 1): the verdict is then
-``None``, "not decided by linearisation", never "stable".
+slopes of 1), or when the closed-loop Jacobian is absurd (not finite, or
+entries beyond ``ABSURD_SCALE`` times the plant's own scale max(1, |df/dx|,
+|g|)): the verdict is then ``None``, "not decided by linearisation", never
+"stable" or "unstable".
 """
 
 from __future__ import annotations
@@ -45,12 +53,12 @@ import numpy as np
 
 from .equilibrium import find_equilibrium
 from .laws import CompiledLaw
-from .simulate import plant_kernels
+from .simulate import SINGULAR_TOL, plant_kernels
 from .symbolic import SymbolicPlant
 
 __all__ = ["LocalStability", "SampledStability", "local_stability", "sampled_stability",
            "classify_continuous", "classify_sampled", "stability_verdict", "format_modulus", "REL_TOL",
-           "ABS_TOL_SAMPLED"]
+           "ABS_TOL_SAMPLED", "ABSURD_SCALE", "ON_SINGULAR_SET", "decoupling_vanishes_at"]
 
 #: Eigenvalues this close to the stability boundary, relative to the scale of the
 #: spectrum, are "not decided by linearisation" (the Richardson-extrapolated central
@@ -64,6 +72,12 @@ ABS_TOL_SAMPLED = 1e-9
 LAW_STEP = 1e-4
 
 UNDECIDED = "not decided by linearisation"
+#: Jacobian entries beyond this many times the plant's own scale are round-off of a
+#: near-division by zero, not a linearisation: the verdict is "not decided".
+ABSURD_SCALE = 1e12
+#: The note of a loop whose reference equilibrium lies on the singular set.
+ON_SINGULAR_SET = ("not computed: the reference equilibrium lies on the singular set "
+                   "(L_g L_f^(rho-1) h = 0 there)")
 
 
 @dataclass(frozen=True)
@@ -120,6 +134,8 @@ class LocalStability:
     stable: bool | None
     note: str = ""
     sampled: SampledStability | None = None
+    #: The reference equilibrium lies on the singular set: no law can hold the reference.
+    on_singular_set: bool = False
 
 
 def classify_continuous(eig: np.ndarray) -> tuple[bool | None, str]:
@@ -212,6 +228,11 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
     fn = law.function("math")
     p = [float(v) for v in plant.parameter_values]
     t = float(sim.t_final)
+    why = decoupling_vanishes_at(plant, law, xs)
+    if why:
+        note = ON_SINGULAR_SET.replace("= 0", why)
+        return LocalStability(law.name, xs, None, None, note, SampledStability(None, None, note, dt, integrator),
+                              on_singular_set=True)
 
     def closed(x):
         u = fn(t, *x, *x, law.u_d)[0]
@@ -229,6 +250,11 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
         notes.append(f"the loop rests at x = {_fmt(rest)}, not at the reference equilibrium "
                      f"x* = {_fmt(xs)} (u_d is not the equilibrium input); linearised there")
         xs = rest
+        why = decoupling_vanishes_at(plant, law, xs)
+        if why:
+            note = ON_SINGULAR_SET.replace("the reference equilibrium", "the loop's rest point").replace("= 0", why)
+            return LocalStability(law.name, xs, None, None, note,
+                                  SampledStability(None, None, note, dt, integrator), on_singular_set=True)
     n = plant.n
     J = np.empty((n, n))
     try:
@@ -244,8 +270,10 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
         return LocalStability(law.name, xs, None, None, f"not computed: {exc}",
                               SampledStability(None, None, f"not computed: {exc}", dt, integrator))
     sampled = sampled_stability(plant, law, xs, dt=dt, integrator=integrator)
-    if not np.all(np.isfinite(J)):
-        return LocalStability(law.name, xs, None, None, "not computed: the Jacobian is not finite", sampled)
+    absurd = _absurd(J, _plant_scale(plant, kern, xs, float(fn(t, *xs, *xs, law.u_d)[0]), p))
+    if absurd:
+        return LocalStability(law.name, xs, None, None, f"{UNDECIDED}: the closed-loop Jacobian {absurd}",
+                              sampled)
     eig = _sorted(np.linalg.eigvals(J))
     stable, note = classify_continuous(eig)
     sat = _saturation_note(plant, float(fn(t, *xs, *xs, law.u_d)[0]))
@@ -333,9 +361,13 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
         K_x, K_p, K_err = _law_jacobian(fn, t, xs, law.u_d, augmented)
     except (ValueError, ZeroDivisionError, OverflowError) as exc:
         return fail(str(exc))
-    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(K_x))
-            and np.all(np.isfinite(K_p))):
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         return fail("the Jacobian is not finite")
+    scale = max(1.0, float(np.max(np.abs(A), initial=0.0)), float(np.max(np.abs(B), initial=0.0)))
+    absurd = _absurd(np.concatenate([np.outer(B, K_x).ravel(), np.outer(B, K_p).ravel()]), scale)
+    if absurd:
+        return SampledStability(None, None, f"{UNDECIDED}: the law's Jacobian g(x*) du/dx {absurd}", dt,
+                                integrator, augmented)
     if integrator == "backward-euler":
         M = np.eye(n) - dt * A
         if np.linalg.cond(M) > 1e14:
@@ -346,7 +378,8 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
         phi_x, phi_u = _zero_order_hold(A, B, dt)
     Jd = _one_step_jacobian(phi_x, phi_u, K_x, K_p, augmented)
     if not np.all(np.isfinite(Jd)):
-        return fail("the Jacobian is not finite")
+        return SampledStability(None, None, f"{UNDECIDED}: the one-step map's Jacobian is not finite", dt,
+                                integrator, augmented)
     eig = _sorted(np.linalg.eigvals(Jd))
     # the law's slopes are the only differenced part: their error moves Jd by |Phi_u| |dK|
     error = 10.0 * float(np.linalg.norm(phi_u)) * K_err
@@ -365,6 +398,82 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
         stable = None
         note = "; ".join(s for s in (f"{UNDECIDED}: {sat}", note) if s)
     return SampledStability(eig, stable, note, dt, integrator, augmented)
+
+
+def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
+    """Whether x lies on the singular set: the law's decoupling term is zero or not finite there.
+
+    Zero is the analysis's relative zero test (|dec| <= ZERO_TOLERANCE times its
+    rounding-error scale) or the simulator's singular test |dec(x)| <= SINGULAR_TOL |dec(x0)|
+    (an equilibrium solved to round-off sits 1e-150 off a root, not on it); not finite
+    is NaN or inf, or the same test on 1/dec, |dec(x)| >= |dec(x0)| / SINGULAR_TOL (a
+    pole such as 1/x1 at x1 = 1e-31).
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    law : CompiledLaw
+        Its ``expressions[2]`` is the decoupling term in (t, x, x_prev, u_d).
+    x : array of shape (n,)
+
+    Returns
+    -------
+    str
+        ``"= 0"``, ``"is not finite"``, or ``""`` (not on the singular set).
+    """
+    from .analysis import ZERO_TOLERANCE, evaluate_with_scale
+    dec = law.expressions[2] if len(law.expressions) > 2 else None
+    if dec is None:
+        return ""
+    n = plant.n
+    t = float(plant.spec.simulation.t_final)
+
+    def value(state):
+        vals = [t, *state, *state, law.u_d]
+        env = {a: np.array([float(v)]) for a, v in zip(law.args, vals)}
+        v, sc = evaluate_with_scale([dec], env, 1)
+        return float(v[0, 0]), float(sc[0, 0])
+
+    v, scale = value(np.asarray(x, dtype=float)[:n])
+    if not math.isfinite(v):
+        return "is not finite"
+    if abs(v) <= ZERO_TOLERANCE * scale:
+        return "= 0"
+    v0, _ = value(np.asarray(plant.x0, dtype=float))
+    if not (math.isfinite(v0) and v0 != 0.0):
+        return ""
+    if abs(v) <= SINGULAR_TOL * abs(v0):
+        return "= 0"
+    # "infinite" in the same sense: 1/dec passes the same test (a pole of the term)
+    return "is not finite" if SINGULAR_TOL * abs(v) >= abs(v0) else ""
+
+
+def _plant_scale(plant: SymbolicPlant, kern, xs: np.ndarray, u_star: float, p: list) -> float:
+    """max(1, |dF/dx|, |g|) at the rest point: the size of the plant's own linearisation."""
+    n = plant.n
+    try:
+        out = kern.rhs_jac(*xs, u_star, *p)
+        A = np.array(out[n:], dtype=float)
+        du = 1.0 + abs(u_star)
+        B = (np.array(kern.rhs(*xs, u_star + du, *p), dtype=float)
+             - np.array(kern.rhs(*xs, u_star - du, *p), dtype=float)) / (2 * du)
+    except (ValueError, ZeroDivisionError, OverflowError, TypeError):
+        return 1.0
+    vals = np.concatenate([A, B])
+    vals = vals[np.isfinite(vals)]
+    return max(1.0, float(np.max(np.abs(vals), initial=0.0)))
+
+
+def _absurd(entries: np.ndarray, scale: float) -> str:
+    """Why a Jacobian is no linearisation (not finite, or beyond ABSURD_SCALE scale), or ""."""
+    entries = np.asarray(entries, dtype=float)
+    if not np.all(np.isfinite(entries)):
+        return "is not finite"
+    big = float(np.max(np.abs(entries), initial=0.0))
+    if big > ABSURD_SCALE * scale:
+        return (f"has an entry of {big:.3g}, beyond {ABSURD_SCALE:g} times the plant's scale {scale:.3g} "
+                "(max of 1, |df/dx|, |g|): its eigenvalues would be round-off, not a linearisation")
+    return ""
 
 
 def _zero_order_hold(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -461,19 +570,30 @@ def stability_verdict(stabilities) -> tuple[str, str]:
     Returns
     -------
     (level, text)
-        level is "unstable", "undecided" or "ok".
+        level is "singular" (a reference equilibrium on the singular set: the law
+        cannot hold the reference), "unstable", "undecided" (eigenvalues on the
+        boundary, or an absurd Jacobian) or "ok".
     """
-    unstable, undecided = [], []
+    singular, unstable, undecided = [], [], []
+
+    def not_decided(x) -> bool:
+        return x is not None and x.stable is None and (x.eigenvalues is not None or x.note.startswith(UNDECIDED))
+
     for st in stabilities:
         s = st.sampled
-        if s is not None and s.stable is False:
+        if st.on_singular_set:
+            singular.append(st.controller)
+        elif s is not None and s.stable is False:
             unstable.append(f"{st.controller} is unstable as sampled (dt = {s.dt:g} s, {s.integrator}; "
                             f"max |z| = {format_modulus(s.spectral_radius)})")
         elif st.stable is False:
             unstable.append(f"{st.controller} is unstable in continuous time (linearised at the reference)")
-        elif (s is not None and s.stable is None and s.eigenvalues is not None) or (
-                st.stable is None and st.eigenvalues is not None):
+        elif not_decided(s) or not_decided(st):
             undecided.append(st.controller)
+    if singular:
+        return "singular", (f"the law ({', '.join(singular)}) cannot hold the reference: "
+                            "the reference equilibrium lies on the singular set "
+                            "(L_g L_f^(rho-1) h = 0 there)")
     if unstable:
         return "unstable", "the designed law " + "; ".join(unstable)
     if undecided:

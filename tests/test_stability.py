@@ -512,3 +512,107 @@ def test_error_of_the_law_slopes_widens_the_band():
     eig = np.array([0.5, 1.0 + 1e-6])
     assert classify_sampled(eig)[0] is False
     assert classify_sampled(eig, error=1e-5)[0] is None
+
+
+# The reference equilibrium on the singular set. By hand, with f = [x2, -x1 - x2]:
+# - h = x1^2 + x2^2, g = [0, 1]: L_g h = 2 x2 (relative degree 1); rest needs x1' = x2 = 0,
+#   so x* = (sqrt(w), 0) with u* = x1*: the decoupling term 2 x2 is 0 at x*.
+# - h = x1^2 + x2^2, g = [1, 0], w = 0: L_g h = 2 x1 and h(x*) = 0 forces x* = (0, 0).
+# - h = x1, g = [0, 1/x1], w = 0: L_g L_f h = 1/x1 (relative degree 2) and x* = (0, 0), a pole.
+ON_SET = '''
+name = "on-singular-set"
+[model]
+states = ["x1", "x2"]
+input = "u"
+f = ["x2", "-x1 - x2"]
+g = {g}
+h = "{h}"
+[simulation]
+dt = 0.01
+t_final = 2.0
+x0 = [1.0, 0.5]
+reference = {w}
+[controllers.dtnmpc]
+Ty = 0.5
+lambda = 0.01
+kh = 10
+Rbar = 0.1
+[controllers.flc]
+gains = {gains}
+'''
+ON_SET_CASES = {
+    "2*x2 = 0 at x* = (0.5, 0)": (ON_SET.format(g='["0", "1"]', h="x1**2 + x2**2", w=0.25, gains="[4.0]"),
+                                  [0.5, 0.0], "= 0"),
+    "2*x1 = 0 at x* = (0, 0)": (ON_SET.format(g='["1", "0"]', h="x1**2 + x2**2", w=0.0, gains="[4.0]"),
+                                [0.0, 0.0], "= 0"),
+    "1/x1 not finite at x* = (0, 0)": (ON_SET.format(g='["0", "1/x1"]', h="x1", w=0.0, gains="[4.0, 4.0]"),
+                                       [0.0, 0.0], "is not finite"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(ON_SET_CASES))
+def test_reference_equilibrium_on_the_singular_set_is_not_computed(case, tmp_path):
+    text, x_star, why = ON_SET_CASES[case]
+    path = tmp_path / "on_set.toml"
+    path.write_text(text)
+    p = load_plant(path)
+    a = analyse(p)
+    assert a.failure is None and a.decoupling_at_x0 != 0  # x0 itself is fine
+    note = f"not computed: the reference equilibrium lies on the singular set (L_g L_f^(rho-1) h {why} there)"
+    for law in (design_dtnmpc(a), design_flc(a)):
+        st = local_stability(p, law)
+        assert_allclose(st.equilibrium, x_star, atol=1e-9)
+        assert st.on_singular_set and st.stable is None and st.eigenvalues is None and st.note == note
+        assert st.sampled.stable is None and st.sampled.eigenvalues is None and st.sampled.note == note
+    runner = CliRunner()
+    out = runner.invoke(app, ["check", str(path)])
+    assert out.exit_code == 1, out.output
+    assert "OK" not in out.output and "e+2" not in out.output  # no absurd eigenvalues printed
+    assert "cannot hold the reference" in out.output
+    res = runner.invoke(app, ["check", str(path), "--json"])
+    assert res.exit_code == 1
+    doc = json.loads(res.stdout)
+    assert doc["status"] == "failed" and "cannot hold the reference" in doc["failure"]
+    for st in doc["stability"]:
+        assert st["stable"] is None and st["eigenvalues"] is None and st["note"] == note
+        assert st["sampled"]["stable"] is None and st["sampled"]["eigenvalues"] is None
+    level, _ = stability_verdict([local_stability(p, design_flc(a))])
+    assert level == "singular"
+
+
+def test_absurd_jacobian_is_not_decided_never_stable(tmp_path):
+    # x' = -x1 + u, FLC gain 1e14: the closed-loop Jacobian -1 - 1e14 is 1e14 times the plant's
+    # scale 1; its central differences are round-off, so neither verdict is stated as fact
+    path = tmp_path / "huge_gain.toml"
+    path.write_text('''
+name = "huge-gain"
+[model]
+states = ["x1"]
+input = "u"
+f = ["-x1"]
+g = ["1"]
+h = "x1"
+[simulation]
+dt = 0.01
+t_final = 2.0
+x0 = [1.0]
+reference = 0.5
+[controllers.flc]
+gains = [1e14]
+''')
+    p = load_plant(path)
+    st = local_stability(p, design_flc(analyse(p)))
+    assert st.stable is None and st.eigenvalues is None and st.note.startswith("not decided by linearisation")
+    assert "1e+12 times the plant's scale" in st.note
+    assert st.sampled.stable is None and st.sampled.eigenvalues is None
+    assert st.sampled.note.startswith("not decided by linearisation")
+    assert stability_verdict([st])[0] == "undecided"
+    out = CliRunner().invoke(app, ["check", str(path)])
+    assert out.exit_code == 0 and "NOT DECIDED" in out.output and "OK:" not in out.output
+    assert "(stable)" not in out.output and "(unstable)" not in out.output
+    # a moderate gain (1e3) is decided as ever: FLC cancels -x1, leaving x1' = -1e3 (x1 - w)
+    path.write_text(path.read_text().replace("gains = [1e14]", "gains = [1e3]"))
+    p = load_plant(path)
+    st = local_stability(p, design_flc(analyse(p)))
+    assert st.stable is True
+    assert_allclose(st.eigenvalues, [-1000.0], rtol=1e-6)
