@@ -193,6 +193,27 @@ def check(plant: Path = PLANT_ARG,
     _run(go)
 
 
+class _refusal:
+    """Around the simulation of a valid file: a failure of the analysis or of the set-up
+    (exit 1) names the file on stderr and, with ``--json``, still prints one JSON document
+    on stdout, ``{"plant": NAME, "results": [], "warnings": [], "failure": WHY}``."""
+
+    def __init__(self, plant, doing: str, json_out: bool):
+        self.plant, self.doing, self.json_out = plant, doing, json_out
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        from .errors import DtnmpcError, SpecError
+        if exc is None or not isinstance(exc, DtnmpcError) or isinstance(exc, SpecError):
+            return False
+        why = getattr(exc, "failure", None) or str(exc)
+        if self.json_out:
+            _print_json({"plant": self.plant.name, "results": [], "warnings": [], "failure": why})
+        raise _fail(_escape(f"{self.plant.file}: {self.doing}: {why}"), EXIT_FAILED) from None
+
+
 def _ensure_out(folder: Path) -> None:
     """Refuse an unusable --out before any work; the folder is created when writing."""
     from .files import check_out_dir
@@ -232,8 +253,9 @@ def simulate(plant: Path = PLANT_ARG,
             _ensure_out(out)
         p = load_plant(plant)
         check_overrides(p, t_final, dt)
-        with stderr.status("simulating ..."):
-            result = simulate_plant(p, controller.value, t_final=t_final, dt=dt, integrator=integrator)
+        with _refusal(p, "cannot simulate", json_out):
+            with stderr.status("simulating ..."):
+                result = simulate_plant(p, controller.value, t_final=t_final, dt=dt, integrator=integrator)
         rep = _report()
         if json_out:
             _print_json(rep.simulate_json(result))
@@ -280,8 +302,9 @@ def report(plant: Path = PLANT_ARG,
         folder = out if out is not None else Path(f"{p.name}-report")
         _ensure_out(folder)
         check_overrides(p, t_final, dt)
-        with stderr.status("simulating ..."):
-            result = simulate_plant(p, controller.value, t_final=t_final, dt=dt)
+        with _refusal(p, "no report written", False):
+            with stderr.status("simulating ..."):
+                result = simulate_plant(p, controller.value, t_final=t_final, dt=dt)
         with stderr.status("writing the report ..."):
             paths = rep.write_report(result, folder, fmts)
         for part in rep.simulate_renderables(result, command="report"):

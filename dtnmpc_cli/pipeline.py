@@ -28,9 +28,28 @@ from .symbolic import SymbolicPlant, build_plant
 
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
-           "resolve_plant_path", "shipped_plants", "with_overrides"]
+           "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused"]
 
 CONTROLLERS = ("dtnmpc", "flc")
+
+
+class AnalysisRefused(AnalysisError):
+    """The plant file is valid, but its analysis refuses to design a law (not controllable,
+    relative degree not defined at x0): nothing can be simulated.
+
+    Attributes
+    ----------
+    file : str
+        The plant file.
+    plant_name : str
+        Its ``name``.
+    failure : str
+        Why, as :attr:`Analysis.failure` says it (without the file).
+    """
+
+    def __init__(self, file: str, plant_name: str, failure: str):
+        self.file, self.plant_name, self.failure = file, plant_name, failure
+        super().__init__(f"{file}: {failure}" if file else failure)
 
 
 def shipped_plants() -> dict[str, Path]:
@@ -366,16 +385,16 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
     ------
     SpecError
         Bad input (including bad overrides).
-    AnalysisError
-        When the plant cannot be controlled (not controllable, relative
-        degree undefined at x0).
+    AnalysisRefused
+        (an AnalysisError) When the plant cannot be controlled (not
+        controllable, relative degree undefined at x0); it names the file.
     """
     plant = _plant(source, overrides)
     _validate_simulation_overrides(plant, t_final=t_final, dt=dt, integrator=integrator)
     names = resolve_controllers(plant, controller)
     analysis = analyse(plant)
     if analysis.failure is not None:
-        raise AnalysisError(analysis.failure)
+        raise AnalysisRefused(plant.file, plant.name, analysis.failure)
     warnings = list(analysis.warnings)
     _add_new(warnings, sampling_warnings(plant, dt))
     runs = []

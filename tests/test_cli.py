@@ -464,3 +464,42 @@ def test_two_reports_into_one_folder_leave_one_runs_set(tmp_path):
     assert f"Simulated for {t_final:g} s" in (out / "inverted-pendulum_summary.md").read_text()
     row = (out / "inverted-pendulum_metrics.csv").read_text().splitlines()[1].split(",")
     assert float(row[2 + 4]) == doc["results"][0]["metrics"]["iae"]  # iae column, same run
+
+
+REFUSED = {
+    # the relative degree is not defined at x0 (the decoupling term 2 B r thetadot is 0 there)
+    "ball_beam": (PLANTS_DIR / "ball_beam.toml").read_text(),
+    # x0 on the singular set: the decoupling term x1 vanishes at x0 = (0, 0)
+    "x0_singular": GOOD.replace('g = ["0", "c"]', 'g = ["0", "x1"]').replace("x0 = [1.0, 0.0]", "x0 = [0.0, 0.0]"),
+    # not controllable: x2' = -x2 whatever u
+    "uncontrollable": GOOD.replace('f = ["x2", "-k*x1 - x2"]', 'f = ["-x1", "-x2"]').replace(
+        'g = ["0", "c"]', 'g = ["c", "0"]'),
+}
+
+
+@pytest.mark.parametrize("case", sorted(REFUSED))
+def test_simulate_json_prints_one_document_when_the_analysis_refuses(case, write_plant):
+    path = write_plant(REFUSED[case])
+    success = invoke("simulate", PLANTS_DIR / "pendulum.toml", "--json", "--t-final", "0.5")
+    result = invoke("simulate", path, "--json")
+    assert result.exit_code == 1, result.output
+    doc = json.loads(result.stdout)  # one document, and nothing else on stdout
+    assert set(json.loads(success.stdout)) <= set(doc)  # every key of the success document
+    assert doc["results"] == [] and isinstance(doc["warnings"], list)
+    assert doc["plant"] == json.loads(invoke("check", path, "--json").stdout)["plant"]
+    assert doc["failure"] and doc["failure"] in result.stderr.replace("\n", " ")
+    assert str(path) in result.stderr and "cannot simulate" in result.stderr
+    assert "Traceback" not in result.output
+    plain = invoke("simulate", path)  # without --json: the same error, nothing on stdout
+    assert plain.exit_code == 1 and plain.stdout == "" and str(path) in plain.stderr
+
+
+@pytest.mark.parametrize("case", sorted(REFUSED))
+def test_report_refused_exits_1_naming_the_file_and_writes_nothing(case, write_plant, tmp_path):
+    path = write_plant(REFUSED[case])
+    out = tmp_path / "rep"
+    result = invoke("report", path, "--out", out)
+    assert result.exit_code == 1, result.output
+    assert result.stdout == ""  # its stdout is the list of files written: none
+    assert str(path) in result.stderr and "no report written" in result.stderr
+    assert not out.exists()

@@ -133,3 +133,15 @@ def test_sine_above_nyquist_warns(good_plant):
     assert any("30 Hz" in w for w in check_plant(p).warnings)
     # a finer --dt lifts the Nyquist frequency
     assert not [w for w in simulate_plant(p, "flc", t_final=0.05, dt=0.001).warnings if "Nyquist" in w]
+
+
+def test_simulate_plant_refusal_names_the_file_and_keeps_the_failure():
+    from dtnmpc_cli.errors import AnalysisError
+    from dtnmpc_cli.pipeline import AnalysisRefused, check_plant
+    path = PLANTS_DIR / "ball_beam.toml"
+    with pytest.raises(AnalysisRefused) as info:
+        simulate_plant(path)
+    exc = info.value
+    assert isinstance(exc, AnalysisError)  # callers catching AnalysisError still do
+    assert exc.failure == check_plant(path).failure and exc.plant_name == "ball-beam"
+    assert str(exc) == f"{exc.file}: {exc.failure}" and exc.file.endswith("ball_beam.toml")
