@@ -38,7 +38,7 @@ app = typer.Typer(
     rich_markup_mode="rich",
     help=("dtnmpc: discrete-time nonlinear MPC and feedback-linearisation control from one "
           "plain TOML plant file.\n\n"
-          "Example: [bold]dtnmpc simulate plants/pendulum.toml --controller both[/]"),
+          "Example: [bold]dtnmpc simulate pendulum --controller both[/]"),
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
@@ -164,8 +164,8 @@ PLANT_ARG = typer.Argument(..., metavar="PLANT", callback=_resolve_plant, show_d
                            help="The plant file (TOML), or a shipped plant's name (see `dtnmpc plants`).")
 
 
-@app.command(epilog="Example: dtnmpc check plants/pendulum.toml   |   "
-                    "dtnmpc check plants/flexible_joint.toml --json")
+@app.command(epilog="Example: dtnmpc check pendulum   |   "
+                    "dtnmpc check flexible_joint --json")
 def check(plant: Path = PLANT_ARG,
           json_out: bool = typer.Option(False, "--json", help="Print the JSON document only.")):
     """Validate a plant file and analyse it symbolically.
@@ -225,7 +225,7 @@ def _report():
     return report
 
 
-@app.command(epilog="Example: dtnmpc simulate plants/pendulum.toml --controller both --out results/")
+@app.command(epilog="Example: dtnmpc simulate pendulum --controller both --out results/")
 def simulate(plant: Path = PLANT_ARG,
              controller: Controller = typer.Option(Controller.both, "--controller", "-c",
                                                    help="Which controller(s) to run."),
@@ -274,7 +274,7 @@ def simulate(plant: Path = PLANT_ARG,
     _run(go)
 
 
-@app.command(epilog="Example: dtnmpc report plants/pendulum.toml --out pendulum-report --format png,pdf,csv,json,md")
+@app.command(epilog="Example: dtnmpc report pendulum --out pendulum-report --format png,pdf,csv,json,md")
 def report(plant: Path = PLANT_ARG,
            controller: Controller = typer.Option(Controller.both, "--controller", "-c",
                                                  help="Which controller(s) to run."),
@@ -344,7 +344,7 @@ def reproduce(out: Optional[Path] = typer.Option(None, "--out", help="Also write
     _run(go)
 
 
-@app.command(epilog="Example: dtnmpc montecarlo plants/pendulum.toml --samples 1000 --vary m=20% "
+@app.command(epilog="Example: dtnmpc montecarlo pendulum --samples 1000 --vary m=20% "
                     "--vary l=0.95:1.01 --seed 1 --out mc/")
 def montecarlo(plant: Path = PLANT_ARG,
                samples: Optional[int] = typer.Option(None, "--samples", "-n",
@@ -423,8 +423,8 @@ class Precision(str, enum.Enum):
     single = "single"
 
 
-@app.command(epilog="Example: dtnmpc export plants/pendulum.toml --lang c --out firmware/   |   "
-                    "dtnmpc export plants/flexible_joint.toml --lang python")
+@app.command(epilog="Example: dtnmpc export pendulum --lang c --out firmware/   |   "
+                    "dtnmpc export flexible_joint --lang python")
 def export(plant: Path = PLANT_ARG,
            lang: Language = typer.Option(Language.c, "--lang", help="c (C99, <math.h> only) or python (math only)."),
            controller: Controller = typer.Option(Controller.both, "--controller", "-c",
@@ -456,7 +456,7 @@ def export(plant: Path = PLANT_ARG,
     _run(go)
 
 
-@app.command(epilog="Example: dtnmpc basin plants/pendulum.toml --grid theta=-pi:pi:101 "
+@app.command(epilog="Example: dtnmpc basin pendulum --grid theta=-pi:pi:101 "
                     "--grid omega=-8:8:101 --out basin/")
 def basin(plant: Path = PLANT_ARG,
           grid: List[str] = typer.Option([], "--grid", metavar="STATE=LOW:HIGH:COUNT",
@@ -550,7 +550,7 @@ class Weighting(str, enum.Enum):
     any = "any"
 
 
-@app.command(epilog="Example: dtnmpc tune plants/flexible_joint.toml --controller dtnmpc --settling-time 3 "
+@app.command(epilog="Example: dtnmpc tune flexible_joint --controller dtnmpc --settling-time 3 "
                     "--overshoot 0.5 --u-max 75 --write tuned.toml")
 def tune(plant: Path = PLANT_ARG,
          controller: Controller = typer.Option(Controller.both, "--controller", "-c",

@@ -503,3 +503,64 @@ def test_report_refused_exits_1_naming_the_file_and_writes_nothing(case, write_p
     assert result.stdout == ""  # its stdout is the list of files written: none
     assert str(path) in result.stderr and "no report written" in result.stderr
     assert not out.exists()
+
+
+def _readme_commands() -> list[str]:
+    """The commands of the README's command table (`dtnmpc NAME ...` rows; options skipped)."""
+    import re
+    names = []
+    for line in (ROOT / "README.md").read_text(encoding="utf-8").splitlines():
+        m = re.match(r"\| `dtnmpc ([a-z][a-z-]*)\b", line)
+        if m and m.group(1) not in names:
+            names.append(m.group(1))
+    return names
+
+
+def test_readme_command_table_is_read():
+    assert {"check", "simulate", "report", "reproduce", "montecarlo", "export", "basin", "tune",
+            "plants"} <= set(_readme_commands())
+
+
+@pytest.mark.parametrize("command", _readme_commands())
+def test_every_readme_command_has_help_with_an_example(command):
+    result = invoke(command, "--help")
+    assert result.exit_code == 0, result.output
+    assert "Example" in result.output
+
+
+def _help_examples():
+    """(where, example command line) of every Example in `dtnmpc --help` and each command's --help."""
+    import re
+    import typer.main
+    group = typer.main.get_command(app)
+    texts = [("dtnmpc --help", group.help or "")]
+    texts += [(f"dtnmpc {name} --help", cmd.epilog or "") for name, cmd in group.commands.items()]
+    out = []
+    for where, text in texts:
+        text = re.sub(r"\[/?[a-z ]*\]", "", text)  # rich markup
+        for example in re.findall(r"dtnmpc [^|\n]+", text.split("Example", 1)[-1]):
+            out.append((where, example.strip()))
+    return out
+
+
+def test_help_examples_name_shipped_plants_by_bare_name_and_work_without_a_checkout(tmp_path, monkeypatch):
+    """A pip-installed user has no plants/ folder: every example's PLANT must resolve by name."""
+    import typer.main
+    from dtnmpc_cli.pipeline import resolve_plant_path, shipped_plants
+    group = typer.main.get_command(app)
+    takes_plant = {name for name, cmd in group.commands.items()
+                   if any(getattr(p, "name", "") == "plant" for p in cmd.params)}
+    examples = _help_examples()
+    assert {w for w, _ in examples} >= {f"dtnmpc {c} --help" for c in group.commands} | {"dtnmpc --help"}
+    monkeypatch.chdir(tmp_path)  # an empty folder: no checkout around
+    checked = 0
+    for where, example in examples:
+        words = example.split()
+        if len(words) < 3 or words[1] not in takes_plant:
+            continue
+        plant = words[2]
+        assert "/" not in plant and not plant.endswith(".toml"), (where, example)
+        assert plant in shipped_plants(), (where, example)
+        assert resolve_plant_path(plant).is_file(), (where, example)
+        checked += 1
+    assert checked >= len(takes_plant)
