@@ -372,6 +372,18 @@ def _metric_cells(result: SimulationResult, key: str) -> list[str]:
     return cells
 
 
+def display_status(run: RunResult) -> str:
+    """A run's status for people: "ok (not settled)" when it ran to the end without settling.
+
+    The JSON and CSV keep the contract's word (``ok`` or a failure word); a reader of a
+    table takes "ok" for "the loop worked", which a run that never entered its 2 % band
+    did not show.
+    """
+    if run.status == "ok" and run.metrics.settling_time_s is None:
+        return "ok (not settled)"
+    return run.status
+
+
 def simulate_renderables(result: SimulationResult, command: str = "simulate") -> list:
     """A table with the controllers side by side, then the failures.
 
@@ -390,7 +402,11 @@ def simulate_renderables(result: SimulationResult, command: str = "simulate") ->
         t.add_column(run.controller.upper() if run.controller == "flc" else "DT-NMPC", justify="right")
     status_row = []
     for run in result.runs:
-        status_row.append("[green]ok[/]" if run.status == "ok" else f"[red]{run.status}[/]")
+        shown = display_status(run)
+        if run.status != "ok":
+            status_row.append(f"[red]{escape(shown)}[/]")
+        else:
+            status_row.append(f"[green]{shown}[/]" if shown == "ok" else f"[yellow]{shown}[/]")
     t.add_row("status", *status_row)
     unit_u = p.unit(p.input_name)
     for key in METRIC_NAMES:
@@ -499,7 +515,7 @@ def metrics_markdown(result: SimulationResult) -> str:
     """The metrics table as Markdown, controllers side by side."""
     names = ["DT-NMPC" if r.controller == "dtnmpc" else "FLC" for r in result.runs]
     lines = ["| metric | " + " | ".join(names) + " |", "| --- |" + " ---: |" * len(names)]
-    lines.append("| status | " + " | ".join(md_text(r.status) for r in result.runs) + " |")
+    lines.append("| status | " + " | ".join(md_text(display_status(r)) for r in result.runs) + " |")
     unit_u = result.plant.unit(result.plant.input_name)
     for key in METRIC_NAMES:
         if key == "v_max_abs" and not any(r.controller == "flc" for r in result.runs):

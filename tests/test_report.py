@@ -193,3 +193,44 @@ def test_overflowing_flc_design_exits_2_naming_the_key(write_plant):
         res = CliRunner().invoke(app, args)
         assert res.exit_code == 2, res.output
         assert "controllers.flc.bessel_settling_time" in res.output
+
+
+def _status_row(res) -> tuple[list[str], list[str]]:
+    """The simulate table's status cells: (plain text, markup)."""
+    from rich.text import Text
+    from dtnmpc_cli.report import simulate_renderables
+    table = simulate_renderables(res)[0]
+    row = [c._cells[0] for c in table.columns]
+    assert row[0] == "status"
+    return [Text.from_markup(c).plain for c in row[1:]], row[1:]
+
+
+@pytest.mark.parametrize("t_final, settled", [(0.5, False), (None, True)])
+def test_an_ok_run_that_has_not_settled_is_shown_so(t_final, settled):
+    """Table and Markdown say "ok (not settled)"; the JSON and CSV keep the contract's "ok"."""
+    from dtnmpc_cli.report import metrics_csv, summary_markdown
+    res = simulate_plant(PLANTS_DIR / "pendulum.toml", t_final=t_final)
+    assert all(r.status == "ok" for r in res.runs)
+    assert all((r.metrics.settling_time_s is not None) == settled for r in res.runs)
+    shown = "ok" if settled else "ok (not settled)"
+    cells, markup = _status_row(res)
+    assert cells == [shown] * len(res.runs)
+    colour = "green" if settled else "yellow"
+    assert markup == [f"[{colour}]{shown}[/]"] * len(res.runs)
+    md_row = next(line for line in metrics_markdown(res).splitlines() if line.startswith("| status"))
+    assert md_row == "| status | " + " | ".join([shown] * len(res.runs)) + " |"
+    assert md_row in summary_markdown(res, {})
+    assert [r["status"] for r in simulate_json(res)["results"]] == ["ok"] * len(res.runs)
+    assert [row["status"] for row in csv.DictReader(metrics_csv(res).splitlines())] == ["ok"] * len(res.runs)
+
+
+def test_a_failed_run_keeps_its_failure_word_in_the_table(tmp_path):
+    # h = x1^2 + x2^2, g = [0, 1]: the decoupling term 2 x2 vanishes on the way to x* = (0.5, 0)
+    from test_stability import ON_SET
+    path = tmp_path / "p.toml"
+    path.write_text(ON_SET.format(g='["0", "1"]', h="x1**2 + x2**2", w=0.25, gains="[4.0]"))
+    res = simulate_plant(path)
+    words = [r.status for r in res.runs]
+    assert words == ["singular", "singular"]
+    cells, markup = _status_row(res)
+    assert cells == words and markup == ["[red]singular[/]"] * 2
