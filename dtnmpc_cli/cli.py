@@ -38,7 +38,7 @@ app = typer.Typer(
     rich_markup_mode="rich",
     help=("dtnmpc: discrete-time nonlinear MPC and feedback-linearisation control from one "
           "plain TOML plant file.\n\n"
-          "Example: [bold]dtnmpc simulate plants/pendulum.toml --controller both[/]"),
+          "Example: [bold]dtnmpc simulate pendulum --controller both[/]"),
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
@@ -164,8 +164,8 @@ PLANT_ARG = typer.Argument(..., metavar="PLANT", callback=_resolve_plant, show_d
                            help="The plant file (TOML), or a shipped plant's name (see `dtnmpc plants`).")
 
 
-@app.command(epilog="Example: dtnmpc check plants/pendulum.toml   |   "
-                    "dtnmpc check plants/flexible_joint.toml --json")
+@app.command(epilog="Example: dtnmpc check pendulum   |   "
+                    "dtnmpc check flexible_joint --json")
 def check(plant: Path = PLANT_ARG,
           json_out: bool = typer.Option(False, "--json", help="Print the JSON document only.")):
     """Validate a plant file and analyse it symbolically.
@@ -193,6 +193,27 @@ def check(plant: Path = PLANT_ARG,
     _run(go)
 
 
+class _refusal:
+    """Around the simulation of a valid file: a failure of the analysis or of the set-up
+    (exit 1) names the file on stderr and, with ``--json``, still prints one JSON document
+    on stdout, ``{"plant": NAME, "results": [], "warnings": [], "failure": WHY}``."""
+
+    def __init__(self, plant, doing: str, json_out: bool):
+        self.plant, self.doing, self.json_out = plant, doing, json_out
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        from .errors import DtnmpcError, SpecError
+        if exc is None or not isinstance(exc, DtnmpcError) or isinstance(exc, SpecError):
+            return False
+        why = getattr(exc, "failure", None) or str(exc)
+        if self.json_out:
+            _print_json({"plant": self.plant.name, "results": [], "warnings": [], "failure": why})
+        raise _fail(_escape(f"{self.plant.file}: {self.doing}: {why}"), EXIT_FAILED) from None
+
+
 def _ensure_out(folder: Path) -> None:
     """Refuse an unusable --out before any work; the folder is created when writing."""
     from .files import check_out_dir
@@ -204,7 +225,7 @@ def _report():
     return report
 
 
-@app.command(epilog="Example: dtnmpc simulate plants/pendulum.toml --controller both --out results/")
+@app.command(epilog="Example: dtnmpc simulate pendulum --controller both --out results/")
 def simulate(plant: Path = PLANT_ARG,
              controller: Controller = typer.Option(Controller.both, "--controller", "-c",
                                                    help="Which controller(s) to run."),
@@ -232,8 +253,9 @@ def simulate(plant: Path = PLANT_ARG,
             _ensure_out(out)
         p = load_plant(plant)
         check_overrides(p, t_final, dt)
-        with stderr.status("simulating ..."):
-            result = simulate_plant(p, controller.value, t_final=t_final, dt=dt, integrator=integrator)
+        with _refusal(p, "cannot simulate", json_out):
+            with stderr.status("simulating ..."):
+                result = simulate_plant(p, controller.value, t_final=t_final, dt=dt, integrator=integrator)
         rep = _report()
         if json_out:
             _print_json(rep.simulate_json(result))
@@ -252,7 +274,7 @@ def simulate(plant: Path = PLANT_ARG,
     _run(go)
 
 
-@app.command(epilog="Example: dtnmpc report plants/pendulum.toml --out pendulum-report --format png,pdf,csv,json,md")
+@app.command(epilog="Example: dtnmpc report pendulum --out pendulum-report --format png,pdf,csv,json,md")
 def report(plant: Path = PLANT_ARG,
            controller: Controller = typer.Option(Controller.both, "--controller", "-c",
                                                  help="Which controller(s) to run."),
@@ -280,8 +302,9 @@ def report(plant: Path = PLANT_ARG,
         folder = out if out is not None else Path(f"{p.name}-report")
         _ensure_out(folder)
         check_overrides(p, t_final, dt)
-        with stderr.status("simulating ..."):
-            result = simulate_plant(p, controller.value, t_final=t_final, dt=dt)
+        with _refusal(p, "no report written", False):
+            with stderr.status("simulating ..."):
+                result = simulate_plant(p, controller.value, t_final=t_final, dt=dt)
         with stderr.status("writing the report ..."):
             paths = rep.write_report(result, folder, fmts)
         for part in rep.simulate_renderables(result, command="report"):
@@ -321,7 +344,7 @@ def reproduce(out: Optional[Path] = typer.Option(None, "--out", help="Also write
     _run(go)
 
 
-@app.command(epilog="Example: dtnmpc montecarlo plants/pendulum.toml --samples 1000 --vary m=20% "
+@app.command(epilog="Example: dtnmpc montecarlo pendulum --samples 1000 --vary m=20% "
                     "--vary l=0.95:1.01 --seed 1 --out mc/")
 def montecarlo(plant: Path = PLANT_ARG,
                samples: Optional[int] = typer.Option(None, "--samples", "-n",
@@ -400,8 +423,8 @@ class Precision(str, enum.Enum):
     single = "single"
 
 
-@app.command(epilog="Example: dtnmpc export plants/pendulum.toml --lang c --out firmware/   |   "
-                    "dtnmpc export plants/flexible_joint.toml --lang python")
+@app.command(epilog="Example: dtnmpc export pendulum --lang c --out firmware/   |   "
+                    "dtnmpc export flexible_joint --lang python")
 def export(plant: Path = PLANT_ARG,
            lang: Language = typer.Option(Language.c, "--lang", help="c (C99, <math.h> only) or python (math only)."),
            controller: Controller = typer.Option(Controller.both, "--controller", "-c",
@@ -433,7 +456,7 @@ def export(plant: Path = PLANT_ARG,
     _run(go)
 
 
-@app.command(epilog="Example: dtnmpc basin plants/pendulum.toml --grid theta=-pi:pi:101 "
+@app.command(epilog="Example: dtnmpc basin pendulum --grid theta=-pi:pi:101 "
                     "--grid omega=-8:8:101 --out basin/")
 def basin(plant: Path = PLANT_ARG,
           grid: List[str] = typer.Option([], "--grid", metavar="STATE=LOW:HIGH:COUNT",
@@ -527,7 +550,7 @@ class Weighting(str, enum.Enum):
     any = "any"
 
 
-@app.command(epilog="Example: dtnmpc tune plants/flexible_joint.toml --controller dtnmpc --settling-time 3 "
+@app.command(epilog="Example: dtnmpc tune flexible_joint --controller dtnmpc --settling-time 3 "
                     "--overshoot 0.5 --u-max 75 --write tuned.toml")
 def tune(plant: Path = PLANT_ARG,
          controller: Controller = typer.Option(Controller.both, "--controller", "-c",

@@ -28,9 +28,28 @@ from .symbolic import SymbolicPlant, build_plant
 
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
-           "resolve_plant_path", "shipped_plants", "with_overrides"]
+           "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused"]
 
 CONTROLLERS = ("dtnmpc", "flc")
+
+
+class AnalysisRefused(AnalysisError):
+    """The plant file is valid, but its analysis refuses to design a law (not controllable,
+    relative degree not defined at x0): nothing can be simulated.
+
+    Attributes
+    ----------
+    file : str
+        The plant file.
+    plant_name : str
+        Its ``name``.
+    failure : str
+        Why, as :attr:`Analysis.failure` says it (without the file).
+    """
+
+    def __init__(self, file: str, plant_name: str, failure: str):
+        self.file, self.plant_name, self.failure = file, plant_name, failure
+        super().__init__(f"{file}: {failure}" if file else failure)
 
 
 def shipped_plants() -> dict[str, Path]:
@@ -195,7 +214,26 @@ class CheckResult:
 
     @property
     def failure(self) -> str | None:
-        return self.analysis.failure
+        """Why the laws cannot do their job (exit status 1), or None.
+
+        The analysis's failure, else a reference equilibrium on the singular set
+        (the decoupling term vanishes where the loop must rest).
+        """
+        if self.analysis.failure is not None:
+            return self.analysis.failure
+        on_set = [st for st in self.stability if st.on_singular_set]
+        if on_set:
+            where = ""
+            if on_set[0].equilibrium is not None:
+                xs = [float(v) for v in on_set[0].equilibrium]
+                tiny = 1e-12 * (1.0 + max(abs(v) for v in xs))  # a root solved to round-off
+                where = " x* = [" + ", ".join(f"{0.0 if abs(v) <= tiny else v:.6g}" for v in xs) + "]"
+            rho = self.analysis.relative_degree
+            why = "is not finite" if "not finite" in on_set[0].note else "vanishes"
+            return (f"the law cannot hold the reference: the reference equilibrium{where} lies on the "
+                    f"singular set (the decoupling term L_g L_f^{rho - 1} h = {self.analysis.decoupling_term} "
+                    f"{why} there, so the relative degree is not defined at the reference)")
+        return None
 
     def __repr__(self) -> str:
         a = self.analysis
@@ -347,16 +385,16 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
     ------
     SpecError
         Bad input (including bad overrides).
-    AnalysisError
-        When the plant cannot be controlled (not controllable, relative
-        degree undefined at x0).
+    AnalysisRefused
+        (an AnalysisError) When the plant cannot be controlled (not
+        controllable, relative degree undefined at x0); it names the file.
     """
     plant = _plant(source, overrides)
     _validate_simulation_overrides(plant, t_final=t_final, dt=dt, integrator=integrator)
     names = resolve_controllers(plant, controller)
     analysis = analyse(plant)
     if analysis.failure is not None:
-        raise AnalysisError(analysis.failure)
+        raise AnalysisRefused(plant.file, plant.name, analysis.failure)
     warnings = list(analysis.warnings)
     _add_new(warnings, sampling_warnings(plant, dt))
     runs = []

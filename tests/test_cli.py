@@ -464,3 +464,103 @@ def test_two_reports_into_one_folder_leave_one_runs_set(tmp_path):
     assert f"Simulated for {t_final:g} s" in (out / "inverted-pendulum_summary.md").read_text()
     row = (out / "inverted-pendulum_metrics.csv").read_text().splitlines()[1].split(",")
     assert float(row[2 + 4]) == doc["results"][0]["metrics"]["iae"]  # iae column, same run
+
+
+REFUSED = {
+    # the relative degree is not defined at x0 (the decoupling term 2 B r thetadot is 0 there)
+    "ball_beam": (PLANTS_DIR / "ball_beam.toml").read_text(),
+    # x0 on the singular set: the decoupling term x1 vanishes at x0 = (0, 0)
+    "x0_singular": GOOD.replace('g = ["0", "c"]', 'g = ["0", "x1"]').replace("x0 = [1.0, 0.0]", "x0 = [0.0, 0.0]"),
+    # not controllable: x2' = -x2 whatever u
+    "uncontrollable": GOOD.replace('f = ["x2", "-k*x1 - x2"]', 'f = ["-x1", "-x2"]').replace(
+        'g = ["0", "c"]', 'g = ["c", "0"]'),
+}
+
+
+@pytest.mark.parametrize("case", sorted(REFUSED))
+def test_simulate_json_prints_one_document_when_the_analysis_refuses(case, write_plant):
+    path = write_plant(REFUSED[case])
+    success = invoke("simulate", PLANTS_DIR / "pendulum.toml", "--json", "--t-final", "0.5")
+    result = invoke("simulate", path, "--json")
+    assert result.exit_code == 1, result.output
+    doc = json.loads(result.stdout)  # one document, and nothing else on stdout
+    assert set(json.loads(success.stdout)) <= set(doc)  # every key of the success document
+    assert doc["results"] == [] and isinstance(doc["warnings"], list)
+    assert doc["plant"] == json.loads(invoke("check", path, "--json").stdout)["plant"]
+    assert doc["failure"] and doc["failure"] in result.stderr.replace("\n", " ")
+    assert str(path) in result.stderr and "cannot simulate" in result.stderr
+    assert "Traceback" not in result.output
+    plain = invoke("simulate", path)  # without --json: the same error, nothing on stdout
+    assert plain.exit_code == 1 and plain.stdout == "" and str(path) in plain.stderr
+
+
+@pytest.mark.parametrize("case", sorted(REFUSED))
+def test_report_refused_exits_1_naming_the_file_and_writes_nothing(case, write_plant, tmp_path):
+    path = write_plant(REFUSED[case])
+    out = tmp_path / "rep"
+    result = invoke("report", path, "--out", out)
+    assert result.exit_code == 1, result.output
+    assert result.stdout == ""  # its stdout is the list of files written: none
+    assert str(path) in result.stderr and "no report written" in result.stderr
+    assert not out.exists()
+
+
+def _readme_commands() -> list[str]:
+    """The commands of the README's command table (`dtnmpc NAME ...` rows; options skipped)."""
+    import re
+    names = []
+    for line in (ROOT / "README.md").read_text(encoding="utf-8").splitlines():
+        m = re.match(r"\| `dtnmpc ([a-z][a-z-]*)\b", line)
+        if m and m.group(1) not in names:
+            names.append(m.group(1))
+    return names
+
+
+def test_readme_command_table_is_read():
+    assert {"check", "simulate", "report", "reproduce", "montecarlo", "export", "basin", "tune",
+            "plants"} <= set(_readme_commands())
+
+
+@pytest.mark.parametrize("command", _readme_commands())
+def test_every_readme_command_has_help_with_an_example(command):
+    result = invoke(command, "--help")
+    assert result.exit_code == 0, result.output
+    assert "Example" in result.output
+
+
+def _help_examples():
+    """(where, example command line) of every Example in `dtnmpc --help` and each command's --help."""
+    import re
+    import typer.main
+    group = typer.main.get_command(app)
+    texts = [("dtnmpc --help", group.help or "")]
+    texts += [(f"dtnmpc {name} --help", cmd.epilog or "") for name, cmd in group.commands.items()]
+    out = []
+    for where, text in texts:
+        text = re.sub(r"\[/?[a-z ]*\]", "", text)  # rich markup
+        for example in re.findall(r"dtnmpc [^|\n]+", text.split("Example", 1)[-1]):
+            out.append((where, example.strip()))
+    return out
+
+
+def test_help_examples_name_shipped_plants_by_bare_name_and_work_without_a_checkout(tmp_path, monkeypatch):
+    """A pip-installed user has no plants/ folder: every example's PLANT must resolve by name."""
+    import typer.main
+    from dtnmpc_cli.pipeline import resolve_plant_path, shipped_plants
+    group = typer.main.get_command(app)
+    takes_plant = {name for name, cmd in group.commands.items()
+                   if any(getattr(p, "name", "") == "plant" for p in cmd.params)}
+    examples = _help_examples()
+    assert {w for w, _ in examples} >= {f"dtnmpc {c} --help" for c in group.commands} | {"dtnmpc --help"}
+    monkeypatch.chdir(tmp_path)  # an empty folder: no checkout around
+    checked = 0
+    for where, example in examples:
+        words = example.split()
+        if len(words) < 3 or words[1] not in takes_plant:
+            continue
+        plant = words[2]
+        assert "/" not in plant and not plant.endswith(".toml"), (where, example)
+        assert plant in shipped_plants(), (where, example)
+        assert resolve_plant_path(plant).is_file(), (where, example)
+        checked += 1
+    assert checked >= len(takes_plant)
