@@ -4,4 +4,4 @@ The library's entry points are in :mod:`dtnmpc_cli.pipeline`; the command line
 is :mod:`dtnmpc_cli.cli`.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -564,3 +564,13 @@ def test_help_examples_name_shipped_plants_by_bare_name_and_work_without_a_check
         assert resolve_plant_path(plant).is_file(), (where, example)
         checked += 1
     assert checked >= len(takes_plant)
+
+
+def test_version_is_the_package_version():
+    """`dtnmpc --version` prints the version that pyproject.toml declares."""
+    import tomllib
+    from dtnmpc_cli import __version__
+    declared = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
+    assert declared["project"]["version"] == __version__
+    r = CliRunner().invoke(app, ["--version"])
+    assert r.exit_code == 0 and r.stdout.strip() == f"dtnmpc {__version__}"

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+import dtnmpc_cli
 from dtnmpc_cli import codegen
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.cli import app
@@ -524,7 +525,7 @@ def test_cli_export_c_default_folder_and_paths_printed(tmp_path, monkeypatch):
     assert all(Path(p).exists() for p in printed)
     header = (folder / "inverted_pendulum_controller.h").read_text()
     for needle in ("x[0] = theta [rad]", "x[1] = omega [rad/s]", "u[0] = u [N m]",
-                   "dt = 0.01 s", "pendulum.toml", "dtnmpc 0.1.0", "inverted_pendulum_dtnmpc(double t",
+                   "dt = 0.01 s", "pendulum.toml", f"dtnmpc {dtnmpc_cli.__version__}", "inverted_pendulum_dtnmpc(double t",
                    "inverted_pendulum_flc(double t"):
         assert needle in header, needle
 
