@@ -25,18 +25,28 @@ times of shape (K + 1,); a single run is N = 1. The step is
 Settling time, overshoot and rise time are step metrics (of r_final - y0); for a
 reference that varies in time they describe the step to r(t_final) only.
 
-When the step is zero (y0 = r_final), the band is 2 % of max(|r_final|, 1)
-and overshoot is reported in the output's units x 100 (documented fallback).
+When there is no step (|r_final - y0| <= 1e-12 max(1, |r_final|): the output
+starts at the reference, as in disturbance rejection or regulation at rest),
+every step-relative number would divide by zero, so the definitions become
+scale-free: the settling band is 2 % of the run's largest excursion
+max |y - r_final| (an output that never leaves r_final, up to that same
+1e-12 level, is settled at 0), and overshoot and rise time are not defined
+(None / NaN) rather than numbers in the output's own unit.
+
+Every metric is computed by :class:`MetricsAccumulator` from blocks of
+samples in time order; :func:`batch_metrics` feeds it one block, the batch
+simulator's metrics-only mode feeds it a few thousand samples at a time.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 __all__ = ["Metrics", "METRIC_NAMES", "STEP_METRIC_NAMES", "compute_metrics", "batch_metrics",
-           "SETTLING_BAND"]
+           "MetricsAccumulator", "SETTLING_BAND"]
 
 #: Settling band, as a fraction of the step.
 SETTLING_BAND = 0.02
@@ -74,19 +84,14 @@ class Metrics:
         return d
 
 
-def batch_metrics(*args, **kwargs) -> dict:
-    """Metrics of N runs; see :func:`_batch_metrics` (NaN inputs never warn)."""
-    import warnings
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows (failed runs) are expected
-        return _batch_metrics(*args, **kwargs)
-
-
-def _batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
+def batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
                   v: np.ndarray | None = None, complete: np.ndarray | None = None,
                   band: float = SETTLING_BAND, u_ss: np.ndarray | None = None,
                   u_limits: tuple = (None, None)) -> dict:
-    """Metrics of N runs over common sample times.
+    """Metrics of N runs over common sample times (NaN inputs never warn).
+
+    The whole-array form of :class:`MetricsAccumulator`: the same code, fed one
+    block that holds every sample, so the two forms cannot disagree.
 
     Parameters
     ----------
@@ -114,85 +119,235 @@ def _batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
         NaN where a metric is not defined.
     """
     y = np.atleast_2d(np.asarray(y, dtype=float))
-    u = np.atleast_2d(np.asarray(u, dtype=float))
     N, K1 = y.shape
-    if complete is None:
-        complete = np.all(np.isfinite(y), axis=1)
-    r_final = float(r[-1])
-    y0 = y[:, 0]
-    step = r_final - y0
-    size = np.abs(step)
-    zero_step = size <= 1e-12 * max(1.0, abs(r_final))
-    norm = np.where(zero_step, max(abs(r_final), 1.0), size)
-    tol = band * norm
-    with np.errstate(invalid="ignore"):
-        outside = ~(np.abs(y - r_final) <= tol[:, None])  # NaN counts as outside
-    # index of the last sample outside the band
-    rev = outside[:, ::-1]
-    any_out = rev.any(axis=1)
-    last_out = K1 - 1 - np.argmax(rev, axis=1)
-    settled = complete & ~outside[:, -1]
-    idx = np.where(any_out, last_out + 1, 0)
-    idx = np.minimum(idx, K1 - 1)
-    settling = np.where(settled, t[idx] - t[0], np.nan)
+    acc = MetricsAccumulator(N, K1, float(np.asarray(r, dtype=float)[-1]), band=band, u_limits=u_limits)
+    acc.add(t, y, r, u, v, u_ss)
+    return acc.result(complete)
 
-    direction = np.where(zero_step, 1.0, np.sign(step))
-    with np.errstate(invalid="ignore"):
-        excursion = np.nanmax(direction[:, None] * (y - r_final), axis=1) if K1 else np.zeros(N)
-    overshoot = np.maximum(excursion, 0.0) / norm * 100.0
-    if zero_step.any():
-        # with no step, the excursion either way counts
-        with np.errstate(invalid="ignore"):
-            exc2 = np.nanmax(np.abs(y - r_final), axis=1)
-        overshoot = np.where(zero_step, exc2 / norm * 100.0, overshoot)
 
-    # rise time 10 % -> 90 %
-    with np.errstate(invalid="ignore"):
-        frac = np.where(zero_step[:, None], np.nan, (y - y0[:, None]) / np.where(zero_step, 1.0, step)[:, None])
-    r10 = _first_crossing(t, frac, 0.1)
-    r90 = _first_crossing(t, frac, 0.9)
-    rise = r90 - r10
+def _quiet(fn):
+    """Run ``fn`` with NaN warnings off: all-NaN rows (failed runs) are expected."""
+    import functools
+    import warnings
 
-    dtv = np.diff(t)
-    err = y - r[None, :]
-    with np.errstate(invalid="ignore"):
-        iae = np.sum(0.5 * (np.abs(err[:, 1:]) + np.abs(err[:, :-1])) * dtv, axis=1)
-        ise = np.sum(0.5 * (err[:, 1:] ** 2 + err[:, :-1] ** 2) * dtv, axis=1)
-        applied = u[:, :-1]
-        effort = np.sum(applied ** 2 * dtv, axis=1)
-        u_max = np.nanmax(np.abs(applied), axis=1) if applied.shape[1] else np.full(N, np.nan)
-    sse = np.where(complete, r_final - y[:, -1], np.nan)
-    out = {
-        "settling_time_s": settling, "overshoot_pct": overshoot, "u_max_abs": u_max,
-        "rise_time_s": rise, "iae": iae, "ise": ise, "effort": effort, "steady_state_error": sse,
-    }
-    if v is not None:
-        v = np.atleast_2d(np.asarray(v, dtype=float))
-        with np.errstate(invalid="ignore"):
-            vm = np.nanmax(np.abs(v[:, :-1]), axis=1) if v.shape[1] > 1 else np.full(N, np.nan)
-        out["v_max_abs"] = vm
-    else:
-        out["v_max_abs"] = np.full(N, np.nan)
-    with np.errstate(invalid="ignore"):
-        out["rms_error"] = np.sqrt(np.mean(err ** 2, axis=1))
-        if u_ss is not None and applied.shape[1]:
-            dev = np.abs(applied - np.asarray(u_ss, dtype=float)[None, :K1 - 1])
-            out["du_max_abs"] = np.nanmax(dev, axis=1)
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return fn(*args, **kwargs)
+    return wrapper
+
+
+class MetricsAccumulator:
+    """Every metric of N runs, accumulated over time blocks in bounded memory.
+
+    Feed the samples in order with :meth:`add` (blocks of any length, the last
+    one may be short), then read :meth:`result`. The running state per run is a
+    few numbers: sums (IAE, ISE, effort, squared error, saturated and finite
+    sample counts), maxima (overshoot, largest excursion, max |u|, |u - u_ss|,
+    |v|), first-crossing times (rise), the sample after the last one outside
+    the settling band, and the last sample (steady-state error) and, for the
+    trapezoidal integrals, the previous block's last sample. Maxima, times and
+    counts equal the whole-array values exactly; the sums add per-block sums,
+    so they may differ from one whole-array sum in the last digits (relative
+    1e-12 for a few thousand blocks).
+
+    Parameters
+    ----------
+    n_runs : int
+        N.
+    n_samples : int
+        K + 1, the samples every run will have (the last input is not applied).
+    r_final : float
+        The reference at the last sample.
+    band : float
+        Settling band (fraction).
+    u_limits : (float or None, float or None)
+    """
+
+    def __init__(self, n_runs: int, n_samples: int, r_final: float, *, band: float = SETTLING_BAND,
+                 u_limits: tuple = (None, None)):
+        N = int(n_runs)
+        self.N, self.K1, self.r_final, self.band = N, int(n_samples), float(r_final), float(band)
+        self.u_limits = u_limits
+        self.seen = 0
+        self.t0 = math.nan
+        nan = np.full(N, np.nan)
+        self.y0 = nan.copy()
+        self.step = nan.copy()
+        self.zero_step = np.zeros(N, dtype=bool)
+        self.excursion = nan.copy()      # largest direction * (y - r_final)
+        self.largest = nan.copy()        # largest |y - r_final| so far (zero-step band)
+        self.any_out = np.zeros(N, dtype=bool)
+        self.after_out_t = nan.copy()    # time of the sample after the last one outside the band
+        self.out_pending = np.zeros(N, dtype=bool)  # that sample is the next block's first
+        self.last_outside = np.ones(N, dtype=bool)
+        self.r10, self.r90 = nan.copy(), nan.copy()
+        self.iae, self.ise, self.effort, self.sq = (np.zeros(N) for _ in range(4))
+        self.u_max, self.v_max, self.du_max = nan.copy(), nan.copy(), nan.copy()
+        self.has_v = self.has_du = False
+        self.at_limit = np.zeros(N, dtype=np.int64)
+        self.finite_count = np.zeros(N, dtype=np.int64)
+        self.all_finite = np.ones(N, dtype=bool)
+        self.y_last = nan.copy()
+        self._prev = None                # (t, |e|, e^2, u) of the previous block's last sample
+
+    @_quiet
+    def add(self, t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
+            v: np.ndarray | None = None, u_ss: np.ndarray | None = None) -> None:
+        """Take the next block of samples.
+
+        Parameters
+        ----------
+        t : numpy.ndarray, shape (B,)
+        y, u : numpy.ndarray, shape (N, B)
+        r : numpy.ndarray, shape (B,)
+        v : numpy.ndarray, shape (N, B), optional
+            The FLC's virtual input (``v_max_abs``); give it for every block or none.
+        u_ss : numpy.ndarray, shape (B,), optional
+            The reference equilibrium's input (``du_max_abs``); every block or none.
+        """
+        t = np.asarray(t, dtype=float)
+        r = np.asarray(r, dtype=float)
+        y = np.atleast_2d(np.asarray(y, dtype=float))
+        u = np.atleast_2d(np.asarray(u, dtype=float))
+        B = y.shape[1]
+        if B == 0:
+            return
+        if self.seen + B > self.K1:
+            raise ValueError(f"{self.seen + B} samples given, {self.K1} announced")
+        r_final, band = self.r_final, self.band
+        if self.seen == 0:
+            self.t0 = float(t[0])
+            self.y0 = y[:, 0].copy()
+            self.step = r_final - self.y0
+            size = np.abs(self.step)
+            self.zero_step = size <= _zero_level(r_final)
+        zero_step, step = self.zero_step, self.step
+        size = np.abs(step)
+
+        # settling: samples outside the band (NaN counts as outside)
+        dev = np.abs(y - r_final)
+        if zero_step.any():
+            # no step: the band is 2 % of the largest excursion so far; after the run's largest
+            # excursion that is 2 % of the largest of the run, which is all the last-outside needs
+            run = np.fmax.accumulate(np.concatenate([self.largest[:, None], dev], axis=1), axis=1)[:, 1:]
+            self.largest = run[:, -1].copy()
+            tol = np.where(zero_step[:, None], band * np.maximum(run, _zero_level(r_final)),
+                           (band * size)[:, None])
         else:
-            out["du_max_abs"] = np.full(N, np.nan)
-        finite = np.isfinite(applied)
-        lo, hi = u_limits
-        at_limit = np.zeros(applied.shape, dtype=bool)
-        if lo is not None:
-            at_limit |= applied <= lo
-        if hi is not None:
-            at_limit |= applied >= hi
-        count = finite.sum(axis=1)
-        out["saturated_share"] = np.where(count > 0, (at_limit & finite).sum(axis=1) / np.maximum(count, 1),
-                                          np.nan)
-    for key in ("iae", "ise", "effort", "rms_error"):
-        out[key] = np.where(complete, out[key], np.nan)
-    return out
+            tol = (band * size)[:, None]
+        outside = ~(dev <= tol)
+        pend = self.out_pending
+        self.after_out_t = np.where(pend, t[0], self.after_out_t)
+        rev = outside[:, ::-1]
+        out_here = rev.any(axis=1)
+        last_out = B - 1 - np.argmax(rev, axis=1)
+        nxt = np.minimum(last_out + 1, B - 1)
+        self.after_out_t = np.where(out_here & (last_out + 1 < B), t[nxt], self.after_out_t)
+        self.out_pending = np.where(out_here, last_out + 1 >= B, False)
+        self.any_out |= out_here
+        self.last_outside = outside[:, -1].copy()
+
+        # overshoot past r_final in the step's direction (not defined without a step)
+        direction = np.where(zero_step, 1.0, np.sign(step))
+        self.excursion = np.fmax(self.excursion, np.nanmax(direction[:, None] * (y - r_final), axis=1))
+
+        # rise time 10 % -> 90 % (first crossings)
+        frac = np.where(zero_step[:, None], np.nan,
+                        (y - self.y0[:, None]) / np.where(zero_step, 1.0, step)[:, None])
+        self.r10 = np.where(np.isnan(self.r10), _first_crossing(t, frac, 0.1), self.r10)
+        self.r90 = np.where(np.isnan(self.r90), _first_crossing(t, frac, 0.9), self.r90)
+
+        # integrals over the intervals between samples (the previous block's last sample opens this one)
+        err = y - r[None, :]
+        ae, se = np.abs(err), err ** 2
+        tt, uu = t, u
+        if self._prev is not None:
+            pt, pae, pse, pu = self._prev
+            tt = np.concatenate([[pt], t])
+            ae = np.concatenate([pae[:, None], ae], axis=1)
+            se = np.concatenate([pse[:, None], se], axis=1)
+            uu = np.concatenate([pu[:, None], u], axis=1)
+        dtv = np.diff(tt)
+        self.iae = self.iae + np.sum(0.5 * (ae[:, 1:] + ae[:, :-1]) * dtv, axis=1)
+        self.ise = self.ise + np.sum(0.5 * (se[:, 1:] + se[:, :-1]) * dtv, axis=1)
+        self.effort = self.effort + np.sum(uu[:, :-1] ** 2 * dtv, axis=1)
+        self.sq = self.sq + np.sum(err ** 2, axis=1)
+        self._prev = (float(t[-1]), ae[:, -1].copy(), se[:, -1].copy(), u[:, -1].copy())
+
+        # the applied inputs: every sample but the run's last
+        n_app = max(0, min(B, self.K1 - 1 - self.seen))
+        applied = u[:, :n_app]
+        if n_app:
+            self.u_max = np.fmax(self.u_max, np.nanmax(np.abs(applied), axis=1))
+            if v is not None:
+                self.has_v = True
+                vv = np.atleast_2d(np.asarray(v, dtype=float))[:, :n_app]
+                self.v_max = np.fmax(self.v_max, np.nanmax(np.abs(vv), axis=1))
+            if u_ss is not None:
+                self.has_du = True
+                dev_u = np.abs(applied - np.asarray(u_ss, dtype=float)[None, :n_app])
+                self.du_max = np.fmax(self.du_max, np.nanmax(dev_u, axis=1))
+            finite = np.isfinite(applied)
+            lo, hi = self.u_limits
+            at_limit = np.zeros(applied.shape, dtype=bool)
+            if lo is not None:
+                at_limit |= applied <= lo
+            if hi is not None:
+                at_limit |= applied >= hi
+            self.finite_count += finite.sum(axis=1)
+            self.at_limit += (at_limit & finite).sum(axis=1)
+        self.all_finite &= np.all(np.isfinite(y), axis=1)
+        self.y_last = y[:, -1].copy()
+        self.seen += B
+
+    @_quiet
+    def result(self, complete: np.ndarray | None = None) -> dict:
+        """The metrics of the samples given so far (samples never given count as NaN).
+
+        Parameters
+        ----------
+        complete : numpy.ndarray of bool, shape (N,), optional
+            Runs that reached the end (default: runs with every output finite).
+
+        Returns
+        -------
+        dict of str to numpy.ndarray of shape (N,)
+            NaN where a metric is not defined.
+        """
+        N = self.N
+        missing = self.seen < self.K1  # a run stopped early: its remaining samples are NaN
+        all_finite = self.all_finite & (not missing)
+        complete = all_finite if complete is None else np.asarray(complete, dtype=bool) & np.ones(N, bool)
+        last_outside = self.last_outside | missing
+        settled = complete & ~last_outside
+        settling = np.where(settled, np.where(self.any_out, self.after_out_t, self.t0) - self.t0, np.nan)
+        size = np.abs(self.step)
+        overshoot = np.where(self.zero_step, np.nan,
+                             np.maximum(self.excursion, 0.0) / np.where(self.zero_step, 1.0, size) * 100.0)
+        nan_tail = np.nan if missing else 0.0
+        sums = {"iae": self.iae + nan_tail, "ise": self.ise + nan_tail, "effort": self.effort + nan_tail}
+        rms = np.sqrt((self.sq + nan_tail) / self.K1)
+        y_last = np.full(N, np.nan) if missing else self.y_last
+        out = {
+            "settling_time_s": settling, "overshoot_pct": overshoot, "u_max_abs": self.u_max.copy(),
+            "rise_time_s": self.r90 - self.r10, **sums,
+            "steady_state_error": np.where(complete, self.r_final - y_last, np.nan),
+            "v_max_abs": self.v_max.copy() if self.has_v else np.full(N, np.nan),
+            "rms_error": rms,
+            "du_max_abs": self.du_max.copy() if self.has_du else np.full(N, np.nan),
+            "saturated_share": np.where(self.finite_count > 0,
+                                        self.at_limit / np.maximum(self.finite_count, 1), np.nan),
+        }
+        for key in ("iae", "ise", "effort", "rms_error"):
+            out[key] = np.where(complete, out[key], np.nan)
+        return out
+
+
+def _zero_level(r_final: float) -> float:
+    """Steps and excursions at or below this are zero (relative to the reference, at least 1e-12)."""
+    return 1e-12 * max(1.0, abs(r_final))
 
 
 def _first_crossing(t: np.ndarray, frac: np.ndarray, level: float) -> np.ndarray:

@@ -120,3 +120,131 @@ def test_single_run_metrics_carry_the_new_keys():
         assert m.du_max_abs == pytest.approx(m.u_max_abs, rel=1e-9, abs=1e-12)
         assert 0.0 <= m.saturated_share <= 1.0
         assert m.saturated_share == pytest.approx(np.mean((tr.u[:-1] <= p.u_min) | (tr.u[:-1] >= p.u_max)))
+
+
+# ---- no step: the output starts at the reference ---------------------------------------------
+
+def _settling_by_hand(t, e, band_abs):
+    """The sample after the last one with |e| > band_abs (0 when none), by a plain loop."""
+    last = -1
+    for k in range(len(e)):
+        if not abs(e[k]) <= band_abs:
+            last = k
+    return t[0] * 0.0 if last < 0 else t[last + 1] - t[0]
+
+
+@pytest.mark.parametrize("r", [0.0, 0.01, -3.0, 250.0])
+def test_zero_step_decaying_oscillation_band_is_two_percent_of_the_largest_excursion(r):
+    # y = r + A exp(-a t) sin(w t), starting at r: a disturbance rejected, as in a levitated ball
+    A, a, w = 0.014, 1.5, 4.0
+    t = np.linspace(0.0, 8.0, 8001)
+    e = A * np.exp(-a * t) * np.sin(w * t)
+    m = batch_metrics(t, (r + e)[None], np.full_like(t, r), np.zeros((1, t.size)))
+    # the largest excursion: the first peak, tan(w t*) = w / a
+    ts = math.atan(w / a) / w
+    M = A * math.exp(-a * ts) * math.sin(w * ts)
+    assert np.max(np.abs(e)) == pytest.approx(M, rel=1e-6)
+    settle = m["settling_time_s"][0]
+    assert settle == pytest.approx(_settling_by_hand(t, e, 0.02 * np.max(np.abs(e))), abs=1e-12)
+    # inside the envelope bound A exp(-a t) <= 0.02 M, and not more than half a period before it
+    bound = math.log(A / (0.02 * M)) / a
+    assert bound - math.pi / w - 1e-3 <= settle <= bound + 1e-3
+    assert np.isnan(m["overshoot_pct"][0]) and np.isnan(m["rise_time_s"][0])
+
+
+def test_zero_step_settling_is_scale_free():
+    t = np.linspace(0.0, 6.0, 601)
+    shape = np.exp(-t) * np.sin(3 * t)
+    times = [batch_metrics(t, (s * shape)[None], np.zeros_like(t), np.zeros((1, t.size)))["settling_time_s"][0]
+             for s in (1e-6, 1.0, 1e6)]
+    assert times[0] == times[1] == times[2] > 0
+
+
+def test_zero_step_run_that_never_moves_is_settled_at_zero():
+    t = np.linspace(0.0, 2.0, 201)
+    for r in (0.0, 0.01, 7.0):
+        for noise in (0.0, 1e-15 * max(1.0, r)):  # rounding noise at rest is not a movement
+            y = r + noise * np.sin(50 * t)
+            m = batch_metrics(t, y[None], np.full_like(t, r), np.zeros((1, t.size)), complete=np.array([True]))
+            assert m["settling_time_s"][0] == 0.0
+            assert np.isnan(m["overshoot_pct"][0]) and np.isnan(m["rise_time_s"][0])
+            assert abs(m["steady_state_error"][0]) <= 1e-15 * max(1.0, r)
+
+
+def test_zero_step_run_that_drifts_away_and_ends_offset_is_not_settled():
+    t = np.linspace(0.0, 5.0, 501)
+    y = 0.01 + 0.003 * (1 - np.exp(-t))  # ends at its largest excursion: outside any 2 % of it
+    m = batch_metrics(t, y[None], np.full_like(t, 0.01), np.zeros((1, t.size)), complete=np.array([True]))
+    assert np.isnan(m["settling_time_s"][0])
+    assert np.isnan(m["overshoot_pct"][0])
+    assert m["steady_state_error"][0] == pytest.approx(-0.003 * (1 - math.exp(-5.0)), rel=1e-12)
+    # drifts away, comes back to within 2 % of the excursion and stays: settled there
+    y2 = 0.01 + 0.003 * np.sin(np.pi * t / 2.5) ** 2 * (t <= 2.5)
+    m2 = batch_metrics(t, y2[None], np.full_like(t, 0.01), np.zeros((1, t.size)))
+    assert m2["settling_time_s"][0] == pytest.approx(_settling_by_hand(t, y2 - 0.01, 0.02 * 0.003), abs=1e-12)
+    assert 2.2 < m2["settling_time_s"][0] <= 2.5
+
+
+def test_zero_step_single_run_reports_no_overshoot():
+    from types import SimpleNamespace
+    t = np.linspace(0.0, 4.0, 401)
+    y = 0.01 + 0.014 * np.exp(-t) * np.sin(3 * t)
+    tr = SimpleNamespace(t=t, y=y, r=np.full_like(t, 0.01), u=np.zeros_like(t), v=np.zeros_like(t),
+                         ok=True, controller="dtnmpc")
+    m = compute_metrics(tr)
+    assert m.overshoot_pct is None and m.rise_time_s is None
+    assert m.settling_time_s == pytest.approx(_settling_by_hand(t, y - 0.01, 0.02 * np.max(np.abs(y - 0.01))),
+                                              abs=1e-12)
+
+
+# ---- the blocked form equals the whole-array form --------------------------------------------
+
+def _random_batch(seed, K1=997, N=9):
+    rng = np.random.default_rng(seed)
+    t = np.arange(K1) * 0.01
+    r = np.where(t < 3.0, 1.0, 1.0 + 0.2 * np.sin(t))
+    r[-1] = 1.3
+    y = 1.3 + (rng.normal(0, 1, (N, 1)) * np.exp(-t)[None, :] * np.cos(3 * t)[None, :]
+               + 0.01 * rng.normal(0, 1, (N, K1)))
+    y[0] = 1.3  # no step, never moves
+    y[1] = 1.3 + 0.05 * np.exp(-t) * np.sin(4 * t)  # no step, rejected disturbance
+    y[2, 500:] = np.nan  # a failed run
+    y[3, -1] = np.nan
+    u = rng.normal(0, 2, (N, K1))
+    u[4, 100:] = np.nan
+    v = rng.normal(0, 3, (N, K1))
+    u_ss = 0.3 * np.sin(t)
+    return t, y, r, u, v, u_ss
+
+
+@pytest.mark.parametrize("block", [1, 2, 7, 64, 500, 996, 997])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_blocked_metrics_equal_the_whole_array_ones(block, seed):
+    from dtnmpc_cli.metrics import METRIC_NAMES, MetricsAccumulator
+    t, y, r, u, v, u_ss = _random_batch(seed)
+    complete = np.all(np.isfinite(y), axis=1)
+    whole = batch_metrics(t, y, r, u, v, complete=complete, u_ss=u_ss, u_limits=(-2.0, 2.5))
+    acc = MetricsAccumulator(y.shape[0], t.size, r[-1], u_limits=(-2.0, 2.5))
+    for k in range(0, t.size, block):
+        s = slice(k, k + block)
+        acc.add(t[s], y[:, s], r[s], u[:, s], v[:, s], u_ss[s])
+    blocked = acc.result(complete)
+    for key in METRIC_NAMES:
+        # maxima, times, counts: exact; sums (iae, ise, effort, rms): per-block sums, last digits
+        rtol = 1e-12 if key in ("iae", "ise", "effort", "rms_error") else 0
+        assert_allclose(blocked[key], whole[key], rtol=rtol, atol=0, equal_nan=True, err_msg=key)
+    assert np.isfinite(whole["settling_time_s"][:2]).all()  # the no-step rows are settled
+
+
+def test_blocked_metrics_of_a_run_stopped_early_equal_a_nan_tail():
+    from dtnmpc_cli.metrics import METRIC_NAMES, MetricsAccumulator
+    t, y, r, u, v, u_ss = _random_batch(3)
+    y[:, 600:], u[:, 600:], v[:, 600:] = np.nan, np.nan, np.nan
+    whole = batch_metrics(t, y, r, u, v, complete=np.zeros(y.shape[0], bool), u_ss=u_ss)
+    acc = MetricsAccumulator(y.shape[0], t.size, r[-1])
+    for k in range(0, 600, 100):  # the samples after 600 are never given
+        acc.add(t[k:k + 100], y[:, k:k + 100], r[k:k + 100], u[:, k:k + 100], v[:, k:k + 100],
+                u_ss[k:k + 100])
+    blocked = acc.result(np.zeros(y.shape[0], bool))
+    for key in METRIC_NAMES:
+        assert_allclose(blocked[key], whole[key], rtol=0, equal_nan=True, err_msg=key)
