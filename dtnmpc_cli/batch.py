@@ -11,6 +11,12 @@ outputs after the failure are NaN.
 
 For ``rk45`` / ``radau`` the scenarios are run one by one through the
 single-run simulator (adaptive step sizes cannot be shared across lanes).
+
+With ``keep="metrics"`` no trajectory is stored: the samples are reduced to
+the per-scenario metrics in time blocks of a few thousand samples
+(:class:`~dtnmpc_cli.metrics.MetricsAccumulator`, the same code as
+:func:`~dtnmpc_cli.metrics.batch_metrics`), plus an output decimated for an
+envelope figure, so memory is O(N x block) instead of O(N x steps).
 """
 
 from __future__ import annotations
@@ -22,11 +28,18 @@ from typing import Callable
 import numpy as np
 
 from .laws import CompiledLaw
+from .metrics import MetricsAccumulator
 from .simulate import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, disturbance_function, plant_kernels,
                        reference_samples, simulate, solve_small, state_bounds)
 from .symbolic import SymbolicPlant
 
-__all__ = ["BatchTrajectory", "simulate_batch", "STATUS_CODES", "STATUS_NAMES"]
+__all__ = ["BatchTrajectory", "BatchMetrics", "simulate_batch", "envelope_stride", "STATUS_CODES",
+           "STATUS_NAMES", "DEFAULT_BLOCK_SAMPLES", "ENVELOPE_POINTS"]
+
+#: Samples per time block in the metrics-only mode.
+DEFAULT_BLOCK_SAMPLES = 4096
+#: About this many decimated samples are kept per run in the metrics-only mode.
+ENVELOPE_POINTS = 400
 
 STATUS_NAMES = ("ok", "singular", "diverged", "newton_failed", "integrator_failed", "domain_error",
                 "out_of_bounds")
@@ -77,6 +90,53 @@ class BatchTrajectory:
         return [STATUS_NAMES[s] for s in self.status]
 
 
+@dataclass(eq=False)
+class BatchMetrics:
+    """N closed-loop runs reduced to their metrics (``simulate_batch(..., keep="metrics")``).
+
+    Attributes
+    ----------
+    controller : str
+    metrics : dict of str to numpy.ndarray of shape (N,)
+        :func:`~dtnmpc_cli.metrics.batch_metrics` of the full trajectories (sums to the
+        last digits), with ``complete`` = status "ok".
+    status : numpy.ndarray of int, shape (N,)
+    fail_time : numpy.ndarray, shape (N,)
+    x_final : numpy.ndarray, shape (N, n)
+    t : numpy.ndarray, shape (T,)
+        The sample times ``t[::stride]`` of the full run.
+    y : numpy.ndarray, shape (N, T)
+        The outputs at those times (NaN after a failure).
+    r : numpy.ndarray, shape (T,)
+    stride : int
+    dt, t_final : float
+    """
+
+    controller: str
+    metrics: dict
+    status: np.ndarray
+    fail_time: np.ndarray
+    x_final: np.ndarray
+    t: np.ndarray
+    y: np.ndarray
+    r: np.ndarray
+    stride: int
+    dt: float
+    t_final: float
+
+    @property
+    def n_scenarios(self) -> int:
+        return self.status.shape[0]
+
+    def status_names(self) -> list[str]:
+        return [STATUS_NAMES[s] for s in self.status]
+
+
+def envelope_stride(n_samples: int, points: int = ENVELOPE_POINTS) -> int:
+    """The decimation stride that keeps about ``points`` of ``n_samples`` samples."""
+    return max(1, math.ceil(n_samples / points))
+
+
 def _lanes(value, N):
     """Broadcast a compiled function's output (a number or an array) to shape (N,)."""
     arr = np.asarray(value, dtype=float)
@@ -89,7 +149,9 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                    x0: np.ndarray | None = None, disturbance_amplitudes: np.ndarray | None = None, *,
                    n_scenarios: int | None = None, t_final: float | None = None,
                    dt: float | None = None, integrator: str | None = None,
-                   progress: Callable[[int, int], None] | None = None) -> BatchTrajectory:
+                   progress: Callable[[int, int], None] | None = None, keep: str = "trajectories",
+                   block_samples: int = DEFAULT_BLOCK_SAMPLES,
+                   stride: int | None = None) -> BatchTrajectory | BatchMetrics:
     """Simulate N scenarios of one closed loop at once.
 
     Parameters
@@ -107,11 +169,24 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     integrator : str, optional
     progress : callable, optional
         ``progress(done_steps, total_steps)``, called about 50 times.
+    keep : {"trajectories", "metrics"}
+        Store the full (N, K + 1) trajectories, or only the per-scenario metrics
+        and a decimated output (bounded memory for long runs).
+    block_samples : int
+        Samples per time block with ``keep="metrics"``.
+    stride : int, optional
+        Decimation of the output kept with ``keep="metrics"`` (default: about
+        :data:`ENVELOPE_POINTS` samples).
 
     Returns
     -------
-    BatchTrajectory
+    BatchTrajectory or BatchMetrics
+        (``keep="metrics"``).
     """
+    if keep not in ("trajectories", "metrics"):
+        raise ValueError(f"keep must be 'trajectories' or 'metrics', not {keep!r}")
+    if int(block_samples) < 1:
+        raise ValueError("block_samples must be at least 1")
     sim = plant.spec.simulation
     dt = float(sim.dt if dt is None else dt)
     t_final = float(sim.t_final if t_final is None else t_final)
@@ -133,7 +208,11 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     dists = sim.disturbances
     A = (np.tile([float(d.amplitude) for d in dists], (N, 1)) if disturbance_amplitudes is None
          else np.asarray(disturbance_amplitudes, dtype=float).reshape(N, len(dists)))
+    metrics_only = keep == "metrics"
+    stride = int(stride) if stride is not None else envelope_stride(steps + 1)
     if integrator != "backward-euler":
+        if metrics_only:
+            return _loop_single_metrics(plant, law, P, X0, A, t_final, dt, integrator, progress, stride)
         return _loop_single(plant, law, P, X0, A, t_final, dt, integrator, progress)
 
     kern = plant_kernels(plant, "numpy")
@@ -147,9 +226,34 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     status = np.zeros(N, dtype=np.int8)
     fail_time = np.full(N, np.nan)
     active = np.ones(N, dtype=bool)
-    ys = np.full((N, steps + 1), np.nan)
-    us = np.full((N, steps + 1), np.nan)
-    vs = np.full((N, steps + 1), np.nan)
+    t_arr = np.arange(steps + 1) * dt
+    # metrics-only: buffers of one block plus a column for the output written one sample ahead
+    width = min(int(block_samples), steps + 1) + 1 if metrics_only else steps + 1
+    ys = np.full((N, width), np.nan)
+    us = np.full((N, width), np.nan)
+    vs = np.full((N, width), np.nan)
+    k0 = 0  # the sample held in column 0
+    if metrics_only:
+        r_arr = reference_samples(plant, t_arr)
+        u_ss_arr = law.equilibrium_inputs(t_arr)
+        acc = MetricsAccumulator(N, steps + 1, float(r_arr[-1]), u_limits=(plant.u_min, plant.u_max))
+        envelope: list[np.ndarray] = []
+        with_v = law.name == "flc"
+
+        def flush(n_cols):
+            """Reduce columns 0 .. n_cols - 1 (samples k0 ..) and start the next block."""
+            nonlocal k0
+            s = slice(k0, k0 + n_cols)
+            acc.add(t_arr[s], ys[:, :n_cols], r_arr[s], us[:, :n_cols], vs[:, :n_cols] if with_v else None,
+                    u_ss_arr[s])
+            first = (-k0) % stride
+            envelope.append(ys[:, first:n_cols:stride].copy())
+            ahead = ys[:, n_cols].copy() if n_cols < width else None
+            for buf in (ys, us, vs):
+                buf.fill(np.nan)
+            if ahead is not None:
+                ys[:, 0] = ahead
+            k0 += n_cols
     dec0 = None
     dist = disturbance_function(dists, plant.state_names, [A[:, j] for j in range(len(dists))])
     report_every = max(1, steps // 50)
@@ -187,10 +291,13 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             fail(~np.isfinite(u) & (dec != 0.0), STATUS_CODES["domain_error"], t)
             u = np.clip(u, u_lo, u_hi)
             y = _lanes(kern.output(*X, *p_cols)[0], N)
-            ys[sampled, k] = y[sampled]  # a lane failing here keeps its output, as a single run does
-            us[active, k] = u[active]
-            vs[active, k] = v[active]
+            c = k - k0
+            ys[sampled, c] = y[sampled]  # a lane failing here keeps its output, as a single run does
+            us[active, c] = u[active]
+            vs[active, c] = v[active]
             if k == steps or not active.any():
+                if metrics_only:
+                    flush(c + 1)
                 break
             t_next = t + dt
             du, d = dist(t_next) if dist is not None else (0.0, [0.0] * n)
@@ -207,7 +314,9 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             if bounds:
                 newly = newly | fail(outside(Z), STATUS_CODES["out_of_bounds"], t_next)
             if newly.any() and k + 1 <= steps:
-                ys[newly, k + 1] = _lanes(kern.output(*Z, *p_cols)[0], N)[newly]
+                ys[newly, c + 1] = _lanes(kern.output(*Z, *p_cols)[0], N)[newly]
+            if metrics_only and c + 1 == width - 1:
+                flush(width - 1)
             for i in range(n):
                 keep = active
                 Xp[i] = np.where(keep, X[i], Xp[i])
@@ -216,10 +325,21 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                 progress(k, steps)
     if progress is not None:
         progress(steps, steps)
-    t_arr = np.arange(steps + 1) * dt
+    if metrics_only:
+        return BatchMetrics(law.name, acc.result(status == STATUS_CODES["ok"]), status, fail_time,
+                            np.stack(X, axis=1), t_arr[::stride].copy(),
+                            _pad(np.concatenate(envelope, axis=1), len(t_arr[::stride])),
+                            r_arr[::stride].copy(), stride, dt, t_final)
     return BatchTrajectory(law.name, t_arr, ys, us, vs, reference_samples(plant, t_arr),
                            np.stack(X, axis=1), status, fail_time, dt, t_final,
                            law.equilibrium_inputs(t_arr), (plant.u_min, plant.u_max))
+
+
+def _pad(y: np.ndarray, width: int) -> np.ndarray:
+    """NaN columns after the last sample simulated (every lane failed early)."""
+    if y.shape[1] >= width:
+        return y
+    return np.concatenate([y, np.full((y.shape[0], width - y.shape[1]), np.nan)], axis=1)
 
 
 def _newton(kern, X, Xp, u, d, p_cols, dt, n, N):
@@ -278,3 +398,38 @@ def _loop_single(plant, law, P, X0, A, t_final, dt, integrator, progress) -> Bat
     return BatchTrajectory(law.name, t_arr, ys, us, vs, reference_samples(plant, t_arr), x_final,
                            status, fail_time, dt, t_final, law.equilibrium_inputs(t_arr),
                            (plant.u_min, plant.u_max))
+
+
+def _loop_single_metrics(plant, law, P, X0, A, t_final, dt, integrator, progress, stride) -> BatchMetrics:
+    """rk45 / radau, metrics only: one single-run simulation at a time, reduced as it ends."""
+    from .metrics import METRIC_NAMES, batch_metrics
+    N = P.shape[0]
+    steps = max(1, int(round(t_final / dt)))
+    t_arr = np.arange(steps + 1) * dt
+    r_arr = reference_samples(plant, t_arr)
+    u_ss = law.equilibrium_inputs(t_arr)
+    status = np.zeros(N, dtype=np.int8)
+    fail_time = np.full(N, np.nan)
+    x_final = np.empty((N, plant.n))
+    metrics = {k: np.full(N, np.nan) for k in METRIC_NAMES}
+    y_dec = np.full((N, len(t_arr[::stride])), np.nan)
+    for i in range(N):
+        tr = simulate(plant, law, t_final=t_final, dt=dt, integrator=integrator,
+                      parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i])
+        y, u, v = (np.full(steps + 1, np.nan) for _ in range(3))
+        k = len(tr.t)
+        y[:k], u[:k], v[:k] = tr.y, tr.u, tr.v
+        status[i] = STATUS_CODES[tr.status]
+        if tr.status != "ok":
+            fail_time[i] = tr.t[-1]
+        x_final[i] = tr.x[-1]
+        m = batch_metrics(t_arr, y[None], r_arr, u[None], v[None] if law.name == "flc" else None,
+                          complete=np.array([tr.status == "ok"]), u_ss=u_ss,
+                          u_limits=(plant.u_min, plant.u_max))
+        for key in METRIC_NAMES:
+            metrics[key][i] = m[key][0]
+        y_dec[i] = y[::stride]
+        if progress is not None:
+            progress(i + 1, N)
+    return BatchMetrics(law.name, metrics, status, fail_time, x_final, t_arr[::stride].copy(), y_dec,
+                        r_arr[::stride].copy(), stride, dt, t_final)

@@ -220,3 +220,76 @@ def test_require_settled_exits_1_only_when_a_run_does_not_settle(write_plant):
     res = CliRunner().invoke(app, ["simulate", str(path), "--controller", "flc", "--t-final", "0.3",
                                    "--require-settled"])
     assert res.exit_code == 1 and "not settled" in res.output
+
+
+# ---- metrics only: no trajectory kept, the same numbers --------------------------------------
+
+def _assert_metrics_mode_matches(p, law, P, block, **kw):
+    from dtnmpc_cli.metrics import METRIC_NAMES, batch_metrics
+    full = simulate_batch(p, law, P, **kw)
+    lean = simulate_batch(p, law, P, keep="metrics", block_samples=block, **kw)
+    ref = batch_metrics(full.t, full.y, full.r, full.u, full.v if law.name == "flc" else None,
+                        complete=full.status == 0, u_ss=full.u_ss, u_limits=full.u_limits)
+    assert np.array_equal(lean.status, full.status)
+    assert_allclose(lean.fail_time, full.fail_time, rtol=0, equal_nan=True)
+    assert_allclose(lean.x_final, full.x_final, rtol=0)
+    for key in METRIC_NAMES:
+        # maxima, times and counts exactly; sums (integrals, rms) of per-block sums to 1e-12
+        rtol = 1e-12 if key in ("iae", "ise", "effort", "rms_error") else 0
+        assert_allclose(lean.metrics[key], ref[key], rtol=rtol, atol=0, equal_nan=True, err_msg=key)
+    s = lean.stride
+    assert_allclose(lean.t, full.t[::s], rtol=0)
+    assert_allclose(lean.r, full.r[::s], rtol=0)
+    assert_allclose(lean.y, full.y[:, ::s], rtol=0, equal_nan=True)
+    return lean
+
+
+@pytest.mark.parametrize("block", [1, 3, 50, 4096])
+@pytest.mark.parametrize("controller", ["dtnmpc", "flc"])
+def test_metrics_only_mode_equals_the_full_trajectories(block, controller):
+    p = load_plant(PLANTS_DIR / "cart_pendulum.toml")
+    a = analyse(p)
+    law = design_dtnmpc(a) if controller == "dtnmpc" else design_flc(a)
+    # strong gravity makes some runs fail (singular / diverged) at different times
+    P = columns(p, {"grav": np.array([9.81, 30.0, 9.81, 40.0, 12.0])}, 5)
+    lean = _assert_metrics_mode_matches(p, law, P, block, t_final=1.5)
+    assert lean.y.shape == (5, lean.t.size)
+
+
+def test_metrics_only_mode_with_every_run_failing_early(write_plant):
+    from test_simulate import NO_ROOT
+    p = load_plant(write_plant(NO_ROOT.replace("X0", "1.0")))
+    law = design_flc(analyse(p))
+    lean = _assert_metrics_mode_matches(p, law, np.tile(p.plant_parameter_values, (2, 1)), 7)
+    assert set(lean.status_names()) == {"newton_failed"}
+
+
+@pytest.mark.parametrize("file", ["pendulum.toml", "two_tank.toml", "tora.toml"])
+def test_metrics_only_mode_on_shipped_plants(file):
+    p = load_plant(PLANTS_DIR / file)
+    a = analyse(p)
+    for law in (design_dtnmpc(a), design_flc(a)):
+        name = p.parameter_names[0]
+        _assert_metrics_mode_matches(p, law, draws(p, name, 0.2, 3), 128, t_final=3.0)
+
+
+def test_metrics_only_mode_rk45():
+    p = load_plant(PLANTS_DIR / "pendulum.toml")
+    _assert_metrics_mode_matches(p, design_flc(analyse(p)), draws(p, "m", 0.1, 2), 64, integrator="rk45",
+                                 t_final=1.0)
+
+
+def test_metrics_only_mode_time_varying_reference_and_no_step(write_plant):
+    # a reference that moves (quasi-static u_d, u_ss per sample), and a run that starts at r(t_final)
+    base = (PLANTS_DIR / "pendulum.toml").read_text().replace(
+        "reference = 0.0", 'reference = "1.0 + 0.3*sin(t)"').replace('x0 = ["pi", 0.0]', "x0 = [1.0, 0.0]")
+    p = load_plant(write_plant(base))
+    a = analyse(p)
+    for law in (design_dtnmpc(a), design_flc(a)):
+        _assert_metrics_mode_matches(p, law, draws(p, "m", 0.2, 3), 33, t_final=2.0)
+    flat = (PLANTS_DIR / "pendulum.toml").read_text().replace('x0 = ["pi", 0.0]', "x0 = [0.0, 5.0]")
+    p = load_plant(write_plant(flat, "flat.toml"))
+    a = analyse(p)
+    for law in (design_dtnmpc(a), design_flc(a)):
+        lean = _assert_metrics_mode_matches(p, law, draws(p, "m", 0.2, 3), 100, t_final=4.0)
+        assert np.all(np.isnan(lean.metrics["overshoot_pct"]))  # no step: not defined
