@@ -370,7 +370,8 @@ def montecarlo(plant: Path = PLANT_ARG,
                 result = study(plant, samples=samples, seed=seed, vary=vary, controller=controller.value,
                                workers=workers, scheduler=scheduler, chunk_size=chunk_size, t_final=t_final,
                                dt=dt, progress=lambda f: bar.update(task, completed=f),
-                               memory_budget_gib=memory_budget)
+                               memory_budget_gib=memory_budget,
+                               notice=lambda text: stderr.print(_escape(text), soft_wrap=True))
             except KeyboardInterrupt:
                 # the workers are stopped; a further Ctrl-C must not break the exit with a traceback
                 import signal

@@ -46,7 +46,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 __all__ = ["Metrics", "METRIC_NAMES", "STEP_METRIC_NAMES", "compute_metrics", "batch_metrics",
-           "MetricsAccumulator", "SETTLING_BAND"]
+           "MetricsAccumulator", "SETTLING_BAND", "no_step"]
 
 #: Settling band, as a fraction of the step.
 SETTLING_BAND = 0.02
@@ -343,6 +343,11 @@ class MetricsAccumulator:
         for key in ("iae", "ise", "effort", "rms_error"):
             out[key] = np.where(complete, out[key], np.nan)
         return out
+
+
+def no_step(y0: float, r_final: float) -> bool:
+    """Whether a run from ``y0`` to ``r_final`` has no step (the no-step definitions apply)."""
+    return bool(abs(float(r_final) - float(y0)) <= _zero_level(r_final))
 
 
 def _zero_level(r_final: float) -> float:

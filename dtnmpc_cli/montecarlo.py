@@ -10,7 +10,11 @@ Memory is bounded: scenarios are drawn, simulated and reduced to per-scenario
 metrics in chunks whose size follows from a memory budget (given the number
 of steps and of parameters); only the metrics, statuses and failure times of
 every scenario are kept, plus a decimated output of the first
-:data:`ENVELOPE_RUNS` scenarios for the envelope figure. The memory a study
+:data:`ENVELOPE_RUNS` scenarios for the envelope figure. When the full
+trajectories of a chunk of at least :data:`MIN_TRAJECTORY_CHUNK` scenarios
+would not fit the chunk's budget (long runs), the batch simulator runs in its
+metrics-only mode (``keep="metrics"``: the metrics are accumulated in time
+blocks, no trajectory is stored), so chunks stay large and the study fast. The memory a study
 needs is estimated before it starts (:func:`plan_memory`) and a study that
 would exceed the budget is refused. Chunks run through
 :func:`dtnmpc_cli.executor.run_tasks` (this process, local processes or Dask).
@@ -61,6 +65,15 @@ _CHUNK_WORK_BYTES = 256 * 2 ** 20
 #: Float arrays of shape (chunk, steps + 1) alive at the peak of one chunk: the batch
 #: simulator's y, u, v and the metrics' temporaries (measured with tracemalloc, rounded up).
 _TRAJECTORY_ARRAYS = 12
+#: Below this many scenarios per chunk with full trajectories, chunks run metrics-only instead.
+MIN_TRAJECTORY_CHUNK = 256
+#: Metrics-only mode: float arrays of shape (chunk, block + 1) alive at the peak of one block
+#: (the simulator's three buffers and the metrics' temporaries, rounded up).
+_BLOCK_ARRAYS = 16
+#: Metrics-only mode: float arrays of shape (steps + 1,) per process (times, reference, u_d, u_ss).
+_TIME_ARRAYS = 6
+#: Metrics-only mode: the time block, samples (smaller for very large chunks).
+_MIN_BLOCK, _MAX_BLOCK = 256, 4096
 #: Bytes kept per scenario and controller: status, failure time, every metric.
 _KEPT_BYTES = 1 + 8 + 8 * len(METRIC_NAMES)
 
@@ -439,6 +452,10 @@ class MemoryPlan:
     ----------
     chunk : int
         Scenarios per chunk.
+    keep : {"trajectories", "metrics"}
+        Whether chunks store full trajectories or only accumulate metrics (long runs).
+    block : int
+        Samples per time block in the metrics-only mode (``steps + 1`` otherwise).
     kept : int
         Bytes kept for the whole study (per-scenario metrics, statuses, envelope).
     per_process : int
@@ -454,6 +471,8 @@ class MemoryPlan:
     per_process: int
     processes: int
     total: int
+    keep: str = "trajectories"
+    block: int = 0
 
 
 def _gib(n: float) -> str:
@@ -461,7 +480,8 @@ def _gib(n: float) -> str:
 
 
 def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, processes: int = 1,
-                chunk_size: int = DEFAULT_CHUNK, budget_gib: float = DEFAULT_MEMORY_BUDGET_GIB) -> MemoryPlan:
+                chunk_size: int = DEFAULT_CHUNK, budget_gib: float = DEFAULT_MEMORY_BUDGET_GIB,
+                keep: str | None = None) -> MemoryPlan:
     """Choose the chunk size and estimate the memory of a study; refuse one beyond the budget.
 
     Parameters
@@ -474,26 +494,44 @@ def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, 
         The largest chunk wanted.
     budget_gib : float
         The memory budget, GiB.
+    keep : {"trajectories", "metrics"}, optional
+        Force a mode; default: full trajectories unless a chunk of
+        min(chunk_size, samples, MIN_TRAJECTORY_CHUNK) scenarios would not fit.
 
     Raises
     ------
     SpecError
         When the estimate exceeds the budget (with the estimate and what to change).
     """
-    per_scenario = (steps + 1) * 8 * _TRAJECTORY_ARRAYS + parameters * 8 * 3
-    chunk = int(max(1, min(chunk_size, samples, _CHUNK_WORK_BYTES // per_scenario)))
     envelope_t = min(steps + 1, _ENVELOPE_POINTS + 1)
+    want = int(max(1, min(chunk_size, samples)))
+    per_trajectory = (steps + 1) * 8 * _TRAJECTORY_ARRAYS + parameters * 8 * 3
+    chunk = int(max(1, min(want, _CHUNK_WORK_BYTES // per_trajectory)))
+    if keep is None:
+        keep = "trajectories" if chunk >= min(want, MIN_TRAJECTORY_CHUNK) else "metrics"
+    if keep not in ("trajectories", "metrics"):
+        raise ValueError(f"keep must be 'trajectories' or 'metrics', not {keep!r}")
+    if keep == "trajectories":
+        per_scenario, block, fixed = per_trajectory, steps + 1, 0
+    else:
+        # the block shrinks (down to _MIN_BLOCK) before the chunk does
+        block = _CHUNK_WORK_BYTES // (want * 8 * _BLOCK_ARRAYS) - 1
+        block = int(max(_MIN_BLOCK, min(_MAX_BLOCK, steps + 1, block)))
+        per_scenario = (block + 1) * 8 * _BLOCK_ARRAYS + envelope_t * 8 * 2 + parameters * 8 * 3
+        chunk = int(max(1, min(want, _CHUNK_WORK_BYTES // per_scenario)))
+        fixed = (steps + 1) * 8 * _TIME_ARRAYS
     kept = (samples * controllers * _KEPT_BYTES + 3 * samples * 8
             + min(samples, ENVELOPE_RUNS) * envelope_t * 8 * controllers * 2)
     in_flight = 2 * processes * chunk * (parameters * 8 + _KEPT_BYTES)
-    per_process = chunk * per_scenario
+    per_process = chunk * per_scenario + fixed
     total = kept + in_flight + processes * per_process
     budget = budget_gib * 2 ** 30
     if total > budget:
         hints = []
         if per_process > budget / 2:
+            need = per_scenario if keep == "trajectories" else fixed
             hints.append("fewer steps per run (a shorter --t-final or a larger --dt: one run of "
-                         f"{steps} steps needs {_gib(per_scenario)})")
+                         f"{steps} steps needs {_gib(need)})")
         if kept > budget / 4:
             hints.append("fewer --samples")
             if controllers > 1:
@@ -505,7 +543,7 @@ def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, 
                         f"{samples} samples x {controllers} controller(s), {_gib(per_process)} per chunk of "
                         f"{chunk} scenarios x {processes} process(es)), above the memory budget of "
                         f"{budget_gib:g} GiB; use " + ", or ".join(hints))
-    return MemoryPlan(chunk, kept, per_process, processes, total)
+    return MemoryPlan(chunk, kept, per_process, processes, total, keep, block)
 
 
 # ---- the unit of work, the same for every backend -------------------------------------------
@@ -566,7 +604,8 @@ def _fingerprint(plant: SymbolicPlant, law) -> str:
 
 def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarray,
               t_final: float | None, dt: float | None, progress=None, *, first_index: int = 0,
-              envelope_runs: int = ENVELOPE_RUNS, fingerprint: str | None = None) -> dict:
+              envelope_runs: int = ENVELOPE_RUNS, fingerprint: str | None = None,
+              keep: str = "trajectories", block: int = _MAX_BLOCK) -> dict:
     """Simulate one chunk of scenarios and reduce it to per-scenario metrics.
 
     A plain function of plain data, so that it pickles to worker processes and
@@ -588,6 +627,11 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
         Scenarios ``0 .. envelope_runs - 1`` of the study return their decimated output.
     fingerprint : str, optional
         The parent's :func:`_fingerprint`; a worker whose compiled code differs refuses to run.
+    keep : {"trajectories", "metrics"}
+        Simulate with full trajectories, or in the batch simulator's metrics-only mode
+        (the same metrics, sums to the last digits; for long runs).
+    block : int
+        Samples per time block in the metrics-only mode.
 
     Returns
     -------
@@ -599,12 +643,22 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
     if fingerprint is not None and mine != fingerprint:
         raise RuntimeError("this worker compiled different code for the plant than the main process; "
                            "results would not be reproducible (are the dtnmpc and sympy versions the same?)")
+    k = max(0, min(len(parameters), envelope_runs - first_index))
+    if keep == "metrics":
+        steps = max(1, int(round(float(plant.spec.simulation.t_final if t_final is None else t_final)
+                                 / float(plant.spec.simulation.dt if dt is None else dt))))
+        lean = simulate_batch(plant, law, parameters, t_final=t_final, dt=dt, progress=progress,
+                              keep="metrics", block_samples=block,
+                              stride=max(1, math.ceil((steps + 1) / _ENVELOPE_POINTS)))
+        out = {"status": lean.status, "metrics": lean.metrics, "fail_time": lean.fail_time,
+               "t": lean.t, "y": lean.y[:k].copy(), "r": lean.r}
+        del lean
+        return out
     traj = simulate_batch(plant, law, parameters, t_final=t_final, dt=dt, progress=progress)
     metrics = batch_metrics(traj.t, traj.y, traj.r, traj.u, traj.v if controller == "flc" else None,
                             complete=traj.status == STATUS_CODES["ok"], u_ss=traj.u_ss,
                             u_limits=traj.u_limits)
     stride = max(1, math.ceil(len(traj.t) / _ENVELOPE_POINTS))
-    k = max(0, min(len(parameters), envelope_runs - first_index))
     out = {"status": traj.status, "metrics": metrics, "fail_time": traj.fail_time,
            "t": traj.t[::stride].copy(), "y": traj.y[:k, ::stride].copy(), "r": traj.r[::stride].copy()}
     del traj
@@ -627,8 +681,11 @@ class _ChunkTasks:
     """The tasks of a study, generated lazily in scenario order (each chunk drawn once)."""
 
     def __init__(self, plant, varies, samples, seed, chunk, controllers, plant_text, t_final, dt,
-                 fingerprints):
+                 fingerprints, keep="trajectories", block=_MAX_BLOCK, step_progress=None):
         self.args = (plant, varies, samples, seed, chunk)
+        self.keep, self.block = keep, block
+        # in this process only (a callable does not travel to workers): progress within each chunk
+        self.step_progress = step_progress
         self.controllers = list(controllers)
         self.plant_text, self.file = plant_text, plant.file
         self.t_final, self.dt = t_final, dt
@@ -639,16 +696,22 @@ class _ChunkTasks:
         return self.n_chunks * len(self.controllers)
 
     def __iter__(self):
+        i = 0
         for lo, _, P in iter_parameter_chunks(*self.args):
             for c in self.controllers:
-                yield (self.plant_text, self.file, c, P, self.t_final, self.dt, None, lo, ENVELOPE_RUNS,
-                       self.fingerprints[c])
+                prog = None
+                if self.step_progress is not None:
+                    prog = (lambda done, total, i=i: self.step_progress((i + done / max(total, 1)) / len(self)))
+                yield (self.plant_text, self.file, c, P, self.t_final, self.dt, prog, lo, ENVELOPE_RUNS,
+                       self.fingerprints[c], self.keep, self.block)
+                i += 1
 
 
 def _run_chunk_task(plant_text, file, controller, parameters, t_final, dt, progress, first_index,
-                    envelope_runs, fingerprint) -> dict:
+                    envelope_runs, fingerprint, keep="trajectories", block=_MAX_BLOCK) -> dict:
     return run_chunk(plant_text, file, controller, parameters, t_final, dt, progress,
-                     first_index=first_index, envelope_runs=envelope_runs, fingerprint=fingerprint)
+                     first_index=first_index, envelope_runs=envelope_runs, fingerprint=fingerprint,
+                     keep=keep, block=block)
 
 
 def _check_seed(seed) -> int:
@@ -673,7 +736,8 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
                    scheduler: str | None = None, chunk_size: int = DEFAULT_CHUNK,
                    t_final: float | None = None, dt: float | None = None,
                    progress: Callable[[float], None] | None = None, analysis=None,
-                   memory_budget_gib: float = DEFAULT_MEMORY_BUDGET_GIB) -> MonteCarloResult:
+                   memory_budget_gib: float = DEFAULT_MEMORY_BUDGET_GIB,
+                   notice: Callable[[str], None] | None = None) -> MonteCarloResult:
     """Run a Monte Carlo study.
 
     Parameters
@@ -700,6 +764,9 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
         The plant's analysis, if the caller has it (saves redoing it here).
     memory_budget_gib : float
         Refuse a study estimated to need more (see :func:`plan_memory`).
+    notice : callable, optional
+        ``notice(text)`` receives, before the work starts, an estimate of the wall time of a
+        long study (one of more than :data:`LONG_STUDY_SCENARIO_STEPS` scenario-steps).
 
     Returns
     -------
@@ -732,8 +799,16 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
     if analysis is not None:
         _prime(plant_text, plant.file, plant, analysis)
     fingerprints = {c: _compiled(plant_text, plant.file, c, dt)[2] for c in controllers}
+    if notice is not None and samples * steps * len(controllers) > LONG_STUDY_SCENARIO_STEPS:
+        seconds = estimate_seconds(plant, plant_text, controllers, samples, seed, varies, steps, plan,
+                                   t_final, dt, processes if scheduler is None else None)
+        notice(f"this study runs {samples} x {len(controllers)} runs of {steps} steps "
+               f"({samples * steps * len(controllers):.3g} scenario-steps, {plan.keep} mode, "
+               f"chunks of {plan.chunk}): estimated {_duration(seconds)} of wall time")
+    local = scheduler is None and not ((workers or 1) > 1 and -(-samples // plan.chunk) * len(controllers) > 1)
     tasks = _ChunkTasks(plant, tuple(varies), samples, seed, plan.chunk, controllers, plant_text, t_final,
-                        dt, fingerprints)
+                        dt, fingerprints, plan.keep, plan.block,
+                        step_progress=progress if (local and progress is not None) else None)
     if scheduler is not None:
         backend = f"dask {scheduler}"
     elif (workers or 1) > 1 and len(tasks) > 1:
@@ -749,11 +824,49 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
                             plan.total)
 
 
+#: Studies above this many scenario-steps (all controllers) get a time estimate before they run.
+LONG_STUDY_SCENARIO_STEPS = 2e8
+_PROBE_STEPS = 200
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"about {seconds:.0f} s"
+    if seconds < 5400:
+        return f"about {seconds / 60:.0f} min"
+    return f"about {seconds / 3600:.1f} h"
+
+
+def estimate_seconds(plant: SymbolicPlant, plant_text: str, controllers: Sequence[str], samples: int,
+                     seed: int, varies: Sequence[VarySpec], steps: int, plan: MemoryPlan,
+                     t_final: float | None, dt: float | None, processes: int | None) -> float:
+    """Wall time of a study, from timing :data:`_PROBE_STEPS` steps of one full chunk per controller.
+
+    The batch simulator's cost per step is about constant for a given chunk, so the
+    estimate is the probe's time per step x steps x chunks, divided among the local
+    processes (for a Dask cluster, whose size is not known here, one process is assumed).
+    """
+    import time
+    _, _, P = next(iter_parameter_chunks(plant, varies, samples, seed, plan.chunk))
+    sim = plant.spec.simulation
+    step_dt = float(sim.dt if dt is None else dt)
+    probe = min(steps, _PROBE_STEPS)
+    total = 0.0
+    for c in controllers:
+        _, law, _ = _compiled(plant_text, plant.file, c, dt)
+        start = time.perf_counter()
+        simulate_batch(plant, law, P, t_final=probe * step_dt, dt=step_dt, keep=plan.keep,
+                       block_samples=max(1, min(plan.block, probe + 1)))
+        total += (time.perf_counter() - start) / probe * steps * -(-samples // plan.chunk)
+    return total / max(1, processes or 1)
+
+
 def study(path, samples: int | None = None, seed: int | None = None, vary: Sequence[str] = (),
           controller: str = "both", *, workers: int | None = None, scheduler: str | None = None,
           chunk_size: int = DEFAULT_CHUNK, t_final: float | None = None, dt: float | None = None,
           progress: Callable[[float], None] | None = None,
-          memory_budget_gib: float = DEFAULT_MEMORY_BUDGET_GIB) -> MonteCarloResult:
+          memory_budget_gib: float = DEFAULT_MEMORY_BUDGET_GIB,
+          notice: Callable[[str], None] | None = None) -> MonteCarloResult:
     """A Monte Carlo study of a plant file, as ``dtnmpc montecarlo`` runs it.
 
     Parameters
@@ -765,7 +878,7 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     vary : sequence of str
         ``NAME=SPEC`` items; they extend or override the file's ``montecarlo.vary``.
     controller : {"both", "dtnmpc", "flc"}
-    workers, scheduler, chunk_size, t_final, dt, progress, memory_budget_gib
+    workers, scheduler, chunk_size, t_final, dt, progress, memory_budget_gib, notice
         As for :func:`run_montecarlo`.
 
     Raises
@@ -806,7 +919,8 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     s = seed if seed is not None else (mc.seed if mc.seed is not None else DEFAULT_SEED)
     return run_montecarlo(plant, text, names, n, list(specs.values()), s, workers=workers,
                           scheduler=scheduler, chunk_size=chunk_size, t_final=t_final, dt=dt,
-                          progress=progress, analysis=analysis, memory_budget_gib=memory_budget_gib)
+                          progress=progress, analysis=analysis, memory_budget_gib=memory_budget_gib,
+                          notice=notice)
 
 
 def montecarlo_json(result: MonteCarloResult) -> dict:

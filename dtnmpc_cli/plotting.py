@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from .metrics import SETTLING_BAND
+from .metrics import SETTLING_BAND, no_step
 
 __all__ = ["response_figure", "states_figure", "montecarlo_figure", "figure_bytes", "LABELS", "COLORS"]
 
@@ -79,8 +79,10 @@ def response_figure(result) -> Figure:
         name = run.controller
         if not ref_drawn and len(tr.t):
             y0, r_final = tr.y[0], tr.r[-1]
-            band = SETTLING_BAND * (abs(r_final - y0) or max(abs(r_final), 1.0))
-            if plant.reference_is_constant:  # a band around r(t_final) means nothing for a moving w(t)
+            band = SETTLING_BAND * abs(r_final - y0)
+            # a band around r(t_final) means nothing for a moving w(t); with no step each run's band
+            # is 2 % of its own largest excursion, so no common band is drawn
+            if plant.reference_is_constant and not no_step(y0, r_final):
                 ax_y.axhspan(r_final - band, r_final + band, color="#2e8b57", alpha=0.22, lw=0,
                              label=f"±{SETTLING_BAND:.0%} band")
             ax_y.plot(tr.t, tr.r, color="0.25", lw=1.2, ls=":", label="reference")

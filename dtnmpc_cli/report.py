@@ -26,7 +26,7 @@ from rich.table import Table
 from rich.text import Text
 
 from .files import atomic_write_text, ensure_dir, staged_folder
-from .metrics import METRIC_NAMES
+from .metrics import METRIC_NAMES, no_step
 from .pipeline import CheckResult, RunResult, SimulationResult
 from .simulate import Trajectory
 
@@ -406,7 +406,9 @@ def simulate_renderables(result: SimulationResult, command: str = "simulate") ->
     if run0 is not None:
         # one line per fact, no space inside a formula: a narrow table wraps between facts only
         t.caption = escape(f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s\n"
-                           f"integrator {run0.integrator}\nsettling band: 2 % of |r-y0|"
+                           f"integrator {run0.integrator}\nsettling band: "
+                           + ("2 % of |r-y0|" if len(run0.y) == 0 or not no_step(run0.y[0], run0.r[-1]) else
+                              "2 % of max|y-r|\n(no step: y0 = r; overshoot not defined)")
                            + ("" if p.reference_is_constant else
                               "\nthe reference varies in time:\nstep metrics describe the step to r(t_final)"))
     parts: list = [t]
@@ -549,8 +551,10 @@ def summary_markdown(result: SimulationResult, figures: dict[str, str]) -> str:
             f"{result.analysis.relative_degree}."]
     if tr is not None:
         out += ["", f"Simulated for {tr.t_final:g} s with dt = {tr.dt:g} s, plant integrator "
-                f"{tr.integrator}, input held between samples. Settling band: 2 % of |r - y0|; "
-                "overshoot in % of |r - y0|."]
+                f"{tr.integrator}, input held between samples. "
+                + ("Settling band: 2 % of |r - y0|; overshoot in % of |r - y0|."
+                   if len(tr.y) == 0 or not no_step(tr.y[0], tr.r[-1]) else
+                   "No step (y0 = r): settling band 2 % of the largest |y - r|; overshoot not defined.")]
     out += ["", "## Metrics", "", metrics_markdown(result)]
     for key, title in (("response", "Output and input"), ("states", "States")):
         if key in figures:

@@ -283,8 +283,15 @@ ADVERSARIAL = __import__("pathlib").Path(__file__).resolve().parent / "data"
 
 def test_memory_plan_bounds_the_chunk_and_refuses_beyond_the_budget():
     from dtnmpc_cli.montecarlo import plan_memory
-    long = plan_memory(200, 1, 2_000_000, 1)  # a run of 2e6 steps: one scenario at a time
+    # a run of 2e6 steps: with full trajectories one scenario at a time ...
+    long = plan_memory(200, 1, 2_000_000, 1, keep="trajectories")
     assert long.chunk == 1 and long.total < 2 * 2 ** 30
+    # ... so the default plan runs it metrics-only, all 200 scenarios in one chunk, in bounded memory
+    lean = plan_memory(200, 1, 2_000_000, 1)
+    assert lean.keep == "metrics" and lean.chunk == 200 and lean.total < 0.5 * 2 ** 30
+    assert plan_memory(10_000, 2, 2_000_000, 1).chunk >= 1000  # large lane counts, smaller blocks
+    # short runs keep the full trajectories (results unchanged)
+    assert plan_memory(10_000, 2, 1000, 3).keep == "trajectories"
     big = plan_memory(10_000_000, 1, 200, 191)  # the largest N with 191 parameters
     assert big.total < 2 * 2 ** 30 and big.per_process * big.processes < 300 * 2 ** 20
     with pytest.raises(SpecError) as info:
@@ -518,3 +525,47 @@ def test_cli_workers_exit_when_the_command_is_killed(write_plant):
             if alive(k):
                 os.kill(k, signal.SIGKILL)
         proc.communicate(timeout=10)
+
+
+# ---- long runs: metrics-only chunks give the same study --------------------------------------
+
+def test_metrics_only_chunks_give_the_same_study(monkeypatch, cart_study):
+    """A budget too small for full trajectories switches the chunks to metrics-only: the same
+    statuses, failure times, maxima and times exactly, the sums to 1e-12, the same envelope."""
+    from dtnmpc_cli import montecarlo as mc
+    from dtnmpc_cli.metrics import METRIC_NAMES
+    monkeypatch.setattr(mc, "_CHUNK_WORK_BYTES", 2 ** 20)
+    lean = mc.study(CART, samples=300, seed=3, vary=["grav=30%"])
+    steps = round(cart_study.plant.spec.simulation.t_final / cart_study.plant.spec.simulation.dt)
+    plan = mc.plan_memory(300, 2, steps, len(cart_study.plant.parameter_names))
+    assert plan.keep == "metrics" and lean.chunk_size == plan.chunk < 300
+    for a, b in zip(cart_study.results, lean.results):
+        assert a.controller == b.controller
+        assert np.array_equal(a.status, b.status)
+        assert a.controller != "dtnmpc" or (a.status != 0).any()  # failed runs are in the comparison
+        np.testing.assert_allclose(b.fail_time, a.fail_time, rtol=0, equal_nan=True)
+        for key in METRIC_NAMES:
+            rtol = 1e-12 if key in ("iae", "ise", "effort", "rms_error") else 0
+            np.testing.assert_allclose(b.metrics[key], a.metrics[key], rtol=rtol, atol=0, equal_nan=True,
+                                       err_msg=key)
+        np.testing.assert_allclose(b.t, a.t, rtol=0)
+        np.testing.assert_allclose(b.r, a.r, rtol=0)
+        np.testing.assert_allclose(b.y, a.y, rtol=0, equal_nan=True)
+
+
+def test_progress_moves_within_a_chunk():
+    from dtnmpc_cli.montecarlo import study
+    seen = []
+    study(PEND, samples=4, vary=["m=5%"], controller="dtnmpc", t_final=2.0, progress=seen.append)
+    assert len(seen) > 10 and all(0 <= f <= 1 for f in seen) and seen[-1] == 1.0
+    assert seen == sorted(seen)
+
+
+def test_long_studies_get_a_time_estimate_before_they_run(monkeypatch):
+    from dtnmpc_cli import montecarlo as mc
+    notes = []
+    mc.study(PEND, samples=4, vary=["m=5%"], t_final=2.0, notice=notes.append)
+    assert notes == []  # a short study: no estimate
+    monkeypatch.setattr(mc, "LONG_STUDY_SCENARIO_STEPS", 100)
+    mc.study(PEND, samples=4, vary=["m=5%"], t_final=2.0, notice=notes.append)
+    assert len(notes) == 1 and "4 x 2 runs of 200 steps" in notes[0] and "estimated about" in notes[0]
