@@ -77,7 +77,8 @@ def test_cells_are_what_simulate_gives_for_that_x0(file, grid, t_final, tmp_path
             assert settled == (status == "ok" and ts is not None), (r.controller, X0[flat])
             if settled:
                 assert_allclose(r.settling_time[cell], ts, rtol=0, atol=1e-9)
-                assert_allclose(r.metrics["overshoot_pct"][cell], metrics.overshoot_pct, rtol=1e-9, atol=1e-9)
+                os_ref = np.nan if metrics.overshoot_pct is None else metrics.overshoot_pct  # None: no step
+                assert_allclose(r.metrics["overshoot_pct"][cell], os_ref, rtol=1e-9, atol=1e-9, equal_nan=True)
                 assert_allclose(r.metrics["u_max_abs"][cell], metrics.u_max_abs, rtol=1e-9, atol=1e-12)
 
 
