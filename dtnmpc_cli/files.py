@@ -15,10 +15,11 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
+from typing import IO, Iterator
 
 from .errors import SpecError
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "ensure_dir", "check_out_dir", "staged_folder",
+__all__ = ["atomic_file", "atomic_write_bytes", "atomic_write_text", "ensure_dir", "check_out_dir", "staged_folder",
            "current_umask"]
 
 #: Prefix of the hidden folder a run's files are staged in before they are published.
@@ -111,8 +112,25 @@ def ensure_dir(path: str | os.PathLike) -> Path:
     return p
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically."""
+@contextlib.contextmanager
+def atomic_file(path: str | os.PathLike, *, text: bool = False) -> Iterator[IO]:
+    """Open ``path`` for writing so that it appears whole or not at all.
+
+    The content goes to a hidden temporary file in the same folder, which gets
+    the permissions ``open()`` would give (a replaced file keeps its own) and is
+    renamed over ``path`` when the block ends; on any error it is removed.
+
+    Parameters
+    ----------
+    path : path-like
+    text : bool
+        A UTF-8 text stream with ``newline=""`` (for csv) instead of a binary one.
+
+    Raises
+    ------
+    SpecError
+        When the file cannot be written.
+    """
     target = Path(path)
     try:
         fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
@@ -121,8 +139,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     try:
         # mkstemp makes the file 0600; give it what open() would have
         os.fchmod(fd, _mode_for(target))
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+        with (os.fdopen(fd, "w", encoding="utf-8", newline="") if text else os.fdopen(fd, "wb")) as fh:
+            yield fh
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, target)
@@ -134,7 +152,13 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
         if isinstance(exc, OSError):
             raise SpecError(f"cannot write {target}: {exc.strerror or exc}") from None
         raise
-    return target
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically."""
+    with atomic_file(path) as fh:
+        fh.write(data)
+    return Path(path)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

@@ -971,26 +971,9 @@ def write_scenarios_csv(result: MonteCarloResult, path) -> "Path":
         When the file cannot be written.
     """
     import csv
-    import os
-    import tempfile
     from pathlib import Path
-    target = Path(path)
-    try:
-        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    except OSError as exc:
-        raise SpecError(f"cannot write {target}: {exc.strerror or exc}") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            csv.writer(fh, lineterminator="\n").writerows(_csv_rows(result))
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException as exc:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        if isinstance(exc, OSError):
-            raise SpecError(f"cannot write {target}: {exc.strerror or exc}") from None
-        raise
-    return target
+
+    from .files import atomic_file
+    with atomic_file(path, text=True) as fh:
+        csv.writer(fh, lineterminator="\n").writerows(_csv_rows(result))
+    return Path(path)

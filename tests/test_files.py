@@ -91,3 +91,31 @@ def test_dangling_symlink_out_is_refused(tmp_path):
     good.mkdir()
     (tmp_path / "good_link").symlink_to(good)
     assert files.check_out_dir(tmp_path / "good_link" / "new")
+
+
+@pytest.mark.parametrize("text", [False, True])
+def test_atomic_file_streams_with_the_umask_and_leaves_nothing_on_error(tmp_path, umask, text):
+    umask(0o022)
+    target = tmp_path / "out.csv"
+    with files.atomic_file(target, text=text) as fh:
+        fh.write("a,b\n" if text else b"a,b\n")
+    assert target.read_bytes() == b"a,b\n" and mode(target) == 0o644
+    with pytest.raises(RuntimeError):
+        with files.atomic_file(tmp_path / "never.csv", text=text) as fh:
+            fh.write("x" if text else b"x")
+            raise RuntimeError("interrupted")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.csv"]
+
+
+def test_every_file_of_a_montecarlo_study_honours_the_umask(tmp_path, umask):
+    """The streamed scenarios CSV gets the same permissions as the JSON and figure beside it."""
+    from typer.testing import CliRunner
+    from conftest import PLANTS_DIR
+    from dtnmpc_cli.cli import app
+    umask(0o022)
+    r = CliRunner().invoke(app, ["montecarlo", str(PLANTS_DIR / "pendulum.toml"), "-n", "8", "--vary", "m=5%",
+                                 "--t-final", "1", "--controller", "flc", "--out", str(tmp_path / "mc")])
+    assert r.exit_code == 0, r.output
+    written = [p for p in (tmp_path / "mc").iterdir()]
+    assert any(p.suffix == ".csv" for p in written)
+    assert {p.name: mode(p) for p in written} == {p.name: 0o644 for p in written}
