@@ -117,8 +117,23 @@ def _clean_tree(value, key: str = ""):
 
 
 def dumps(doc: dict) -> str:
-    """JSON text of a report document (NaN never appears: it becomes null)."""
-    return json.dumps(doc, indent=2, allow_nan=False)
+    """JSON text of a report document, the one writer of every ``--json`` and JSON file.
+
+    Every float goes through :func:`_num` here, so no document of any command
+    carries representation noise (2.5100000000000002 is 2.51) and NaN or inf
+    never appears (it becomes null).
+    """
+    return json.dumps(_plain_numbers(doc), indent=2, allow_nan=False)
+
+
+def _plain_numbers(value):
+    if isinstance(value, dict):
+        return {k: _plain_numbers(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain_numbers(v) for v in value]
+    if isinstance(value, float):
+        return _num(value)
+    return value
 
 
 def _stability_json(st) -> dict:
