@@ -43,10 +43,12 @@ import sympy as sp
 from .analysis import Analysis, analyse
 from .batch import STATUS_CODES, simulate_batch
 from .errors import AnalysisError, SpecError
-from .laws import CompiledLaw, bessel_poles, design_dtnmpc, design_flc, discrete_lie_derivatives, gains_from_poles
+from .laws import (CompiledLaw, _reference_derivatives, bessel_poles, design_dtnmpc, design_flc,
+                   discrete_lie_derivatives, gains_from_poles)
 from .metrics import METRIC_NAMES, batch_metrics
+from .montecarlo import _check_samples, _check_seed
 from .symbolic import TIME, SymbolicPlant
-from .weighting import WEIGHTINGS, error_polynomial, prediction_row, weighting_matrix
+from .weighting import WEIGHTINGS, weighting_matrix
 
 __all__ = ["Specs", "LaneLaw", "Candidate", "TuneResult", "TuningStudy", "tune", "tune_plant",
            "parametric_dtnmpc", "parametric_flc", "tuned_file_text", "SPEC_KEYS", "DEFAULT_BUDGET",
@@ -59,7 +61,7 @@ DEFAULT_SEED = 0
 SCREEN_FRACTION = 0.5
 #: Rounds of the shrinking-box refinement (the box halves each round).
 REFINE_ROUNDS = 4
-#: Lanes per batch call (memory: 3 arrays of lanes x steps doubles).
+#: Largest number of lanes per batch call (the memory plan may make it smaller).
 MAX_LANES = 4000
 #: log10 range of lambda R / (T_hat[rho, rho] A(x0)^2).
 RATIO_RANGE = (-5.0, 3.0)
@@ -160,9 +162,9 @@ def _law_symbols(law: CompiledLaw, n: int):
     return law.args[0], list(law.args[1 + n:1 + 2 * n]), law.args[-1]
 
 
-def _reference_derivatives(plant: SymbolicPlant, rho: int, t_sym) -> list:
-    w = plant.reference.subs(plant.nominal_substitutions())
-    out = [sp.diff(w, TIME, i) if i else w for i in range(rho + 1)]
+def _reference_terms(plant: SymbolicPlant, rho: int, t_sym) -> list:
+    """[w, w', ..., w^(rho)] exactly as the file's laws use them (distributions tidied), in t_sym."""
+    out = _reference_derivatives(plant, rho)
     return [e.subs(TIME, t_sym) if t_sym != TIME else e for e in out]
 
 
@@ -185,7 +187,7 @@ def parametric_dtnmpc(analysis: Analysis, dt: float) -> CompiledLaw:
     exact = [e.subs(subs) for e in analysis.lie_derivatives]
     lie = discrete_lie_derivatives(plant, exact, prev) if plant.spec.controllers.dtnmpc.lie == "discrete" else exact
     dec = analysis.decoupling_term.subs(subs)
-    w = _reference_derivatives(plant, rho, t_sym)
+    w = _reference_terms(plant, rho, t_sym)
     r = [sp.Dummy(f"r{i}", real=True) for i in range(rho + 1)]
     q = sp.Dummy("lamR", real=True)
     s = sum((r[i] * (lie[i] - w[i]) for i in range(rho + 1)), sp.Integer(0))
@@ -210,12 +212,12 @@ def parametric_flc(analysis: Analysis) -> CompiledLaw:
     subs = plant.nominal_substitutions()
     lie = [e.subs(subs) for e in analysis.lie_derivatives]
     dec = analysis.decoupling_term.subs(subs)
-    w = _reference_derivatives(plant, rho, t_sym)
+    w = _reference_terms(plant, rho, t_sym)
     k = [sp.Dummy(f"k{i}", real=True) for i in range(rho)]
     v = w[rho] - sum((k[i] * (lie[i] - w[i]) for i in range(rho)), sp.Integer(0))
     u = (v - lie[rho]) / dec
     return CompiledLaw("flc", rho, [u, v, dec], [*file_law.args, *k], 0.0, dict(file_law.details),
-                       list(file_law.warnings))
+                       list(file_law.warnings), quasi_static=file_law.quasi_static, plant=plant)
 
 
 @dataclass(frozen=True)
@@ -325,6 +327,44 @@ class _Pool:
         return np.asarray(self.metrics.get(key, []), dtype=float)
 
 
+def plan_lanes(plant: SymbolicPlant, scenarios: int, memory_budget_gib: float | None = None) -> int:
+    """Lanes simulated at once, from the Monte Carlo memory plan; refuse a study beyond the budget.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+        Its ``simulation.t_final`` / ``dt`` fix the steps per run.
+    scenarios : int
+        Runs per candidate (1, or 1 + the drawn plants of the robust mode).
+    memory_budget_gib : float, optional
+        Default :data:`~dtnmpc_cli.montecarlo.DEFAULT_MEMORY_BUDGET_GIB`.
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    SpecError
+        With the estimate, when it exceeds the budget.
+    """
+    from .montecarlo import DEFAULT_MEMORY_BUDGET_GIB, plan_memory
+    budget = DEFAULT_MEMORY_BUDGET_GIB if memory_budget_gib is None else float(memory_budget_gib)
+    sim = plant.spec.simulation
+    steps = max(1, int(round(float(sim.t_final) / float(sim.dt))))
+    # the lanes of one evaluation group (at least one candidate's) are kept at once
+    plan = plan_memory(max(int(scenarios), MAX_LANES), 1, steps, len(plant.parameters), chunk_size=MAX_LANES,
+                       budget_gib=math.inf)
+    if plan.total > budget * 2 ** 30:
+        gib = lambda b: f"{b / 2 ** 30:.2f} GiB"  # noqa: E731
+        hints = ["fewer --samples"] if scenarios > 1 else []
+        hints.append(f"fewer steps per run (simulation.t_final / simulation.dt = {steps} steps)")
+        raise SpecError(f"tuning needs an estimated {gib(plan.total)} of memory ({scenarios} run(s) per "
+                        f"candidate of {steps} steps, {gib(plan.per_process)} per chunk of {plan.chunk} runs), "
+                        f"above the memory budget of {budget:g} GiB; use " + " or ".join(hints))
+    return plan.chunk
+
+
 class TuningStudy:
     """The search for one controller (one or several DT-NMPC weightings).
 
@@ -339,10 +379,18 @@ class TuningStudy:
     scenario_parameters : numpy.ndarray, shape (S, m), optional
         Robust mode: each candidate also runs on these plants; the specs must hold
         at their 95th percentile and every one of these runs must succeed.
+    memory_budget_gib : float, optional
+        See :func:`plan_lanes`.
+
+    Raises
+    ------
+    SpecError
+        When one candidate's runs would exceed the memory budget.
     """
 
     def __init__(self, plant: SymbolicPlant, analysis: Analysis, controller: str, specs: Specs,
-                 weightings: Sequence[str] = ("paper",), scenario_parameters: np.ndarray | None = None):
+                 weightings: Sequence[str] = ("paper",), scenario_parameters: np.ndarray | None = None,
+                 memory_budget_gib: float | None = None):
         self.plant, self.analysis, self.controller, self.specs = plant, analysis, controller, specs
         self.dt = float(plant.spec.simulation.dt)
         if controller == "dtnmpc":
@@ -353,24 +401,24 @@ class TuningStudy:
             self.spaces = [_FlcSpace(plant, analysis, self.dt)]
         nominal = np.asarray(plant.plant_parameter_values, dtype=float)[None, :]
         self.scenarios = nominal if scenario_parameters is None else np.vstack([nominal, scenario_parameters])
+        self.lanes_per_chunk = plan_lanes(plant, len(self.scenarios), memory_budget_gib)
         self.pool = _Pool()
         self._stability: dict = {}
 
     # -- evaluation
     def evaluate(self, cands: list[Candidate], units: list | None = None) -> None:
-        """Simulate candidates as batch lanes (x scenarios) and add them to the pool."""
+        """Simulate candidates (x scenarios) and add them to the pool.
+
+        The C x S lanes are run in chunks of :attr:`lanes_per_chunk` (the memory plan);
+        the metrics of a lane do not depend on the chunk it ran in.
+        """
         S = len(self.scenarios)
-        per_call = max(1, MAX_LANES // S)
-        for start in range(0, len(cands), per_call):
-            chunk = cands[start:start + per_call]
+        group = max(1, self.lanes_per_chunk // S)  # candidates whose lanes are kept at once
+        for start in range(0, len(cands), group):
+            chunk = cands[start:start + group]
             C = len(chunk)
             vals = np.array([c.values for c in chunk], dtype=float)  # (C, k)
-            lane_vals = [np.repeat(vals[:, j], S) for j in range(vals.shape[1])]
-            P = np.tile(self.scenarios, (C, 1))
-            traj = simulate_batch(self.plant, LaneLaw(self.base, lane_vals), P)
-            complete = traj.status == STATUS_CODES["ok"]
-            m = batch_metrics(traj.t, traj.y, traj.r, traj.u,
-                              traj.v if self.controller == "flc" else None, complete=complete)
+            m, complete = self._run_lanes(np.repeat(vals, S, axis=0), np.tile(self.scenarios, (C, 1)))
             for key in METRIC_NAMES:
                 col = np.asarray(m[key], dtype=float).reshape(C, S)
                 self.pool.metrics.setdefault(key, []).extend(col[:, 0].tolist())
@@ -383,6 +431,38 @@ class TuningStudy:
                 self.pool.robust.extend([None] * C)
         self.pool.candidates.extend(cands)
         self.pool.units.extend(units if units is not None else [None] * len(cands))
+
+    def _run_lanes(self, values: np.ndarray, P: np.ndarray) -> tuple[dict, np.ndarray]:
+        """Metrics of L lanes, lane i with tuning values[i] (shape (L, k)) on plant parameters P[i].
+
+        Returns
+        -------
+        metrics : dict of numpy.ndarray, shape (L,)
+            :func:`~dtnmpc_cli.metrics.batch_metrics` as ``simulate`` computes them
+            (with the reference input and the input limits).
+        complete : numpy.ndarray of bool, shape (L,)
+        """
+        L = values.shape[0]
+        parts, oks = [], []
+        backward_euler = self.plant.spec.simulation.integrator == "backward-euler"
+        # the batch simulator runs rk45 / radau lane by lane through the single-run simulator,
+        # which takes one value per tuning symbol: there, one lane per call
+        step = self.lanes_per_chunk if backward_euler else 1
+        for lo in range(0, L, step):
+            hi = min(L, lo + step)
+            if backward_euler:
+                law = LaneLaw(self.base, [values[lo:hi, j].copy() for j in range(values.shape[1])])
+            else:
+                law = LaneLaw(self.base, [float(v) for v in values[lo]])
+            traj = simulate_batch(self.plant, law, P[lo:hi])
+            complete = traj.status == STATUS_CODES["ok"]
+            parts.append(batch_metrics(traj.t, traj.y, traj.r, traj.u,
+                                       traj.v if self.controller == "flc" else None, complete=complete,
+                                       u_ss=traj.u_ss, u_limits=traj.u_limits))
+            oks.append(complete)
+        metrics = {k: np.concatenate([np.asarray(p[k], dtype=float).reshape(-1) for p in parts])
+                   for k in METRIC_NAMES}
+        return metrics, np.concatenate(oks)
 
     def _spec_metrics(self) -> dict:
         """The metrics the specs are judged on: nominal, or the 95th percentile (robust mode)."""
@@ -640,7 +720,7 @@ def current_candidate(plant: SymbolicPlant, analysis: Analysis, controller: str,
 
 def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str | None = None,
          budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED, analysis: Analysis | None = None,
-         scenario_parameters: np.ndarray | None = None) -> TuneResult:
+         scenario_parameters: np.ndarray | None = None, memory_budget_gib: float | None = None) -> TuneResult:
     """Search one controller's tuning.
 
     Parameters
@@ -656,6 +736,8 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
     analysis : Analysis, optional
     scenario_parameters : numpy.ndarray, shape (S, m), optional
         Robust mode (see :class:`TuningStudy`).
+    memory_budget_gib : float, optional
+        See :func:`plan_lanes`.
 
     Returns
     -------
@@ -663,6 +745,7 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
     """
     if budget < 1:
         raise SpecError(f"--budget must be at least 1, got {budget}")
+    seed = _check_seed(seed)
     analysis = analysis or analyse(plant)
     if analysis.failure is not None:
         raise AnalysisError(analysis.failure)
@@ -674,7 +757,7 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
         weightings = WEIGHTINGS if w == "any" else (w,)
     else:
         weightings = ()
-    study = TuningStudy(plant, analysis, controller, specs, weightings, scenario_parameters)
+    study = TuningStudy(plant, analysis, controller, specs, weightings, scenario_parameters, memory_budget_gib)
     current = current_candidate(plant, analysis, controller, dt)
     study.run(budget, seed, extra=[current])
     feasible_arr, _, _ = study.scores()
@@ -717,7 +800,7 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
 
 def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, weighting: str | None = None,
                budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED, robust: Sequence[str] = (),
-               samples: int | None = None) -> TuneOutcome:
+               samples: int | None = None, memory_budget_gib: float | None = None) -> TuneOutcome:
     """Tune the requested controllers of a plant file (the library form of ``dtnmpc tune``).
 
     Parameters
@@ -731,7 +814,10 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
         ``NAME=SPEC`` (the Monte Carlo forms); the specs then hold at the 95th
         percentile over ``samples`` drawn plants.
     samples : int, optional
-        Drawn plants of the robust mode (default 20).
+        Drawn plants of the robust mode (default 20), at most
+        :data:`~dtnmpc_cli.montecarlo.MAX_SAMPLES`.
+    memory_budget_gib : float, optional
+        See :func:`plan_lanes`: the study is refused (SpecError) beyond it.
 
     Returns
     -------
@@ -744,24 +830,26 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
         raise SpecError(f"--budget must be at least 1, got {budget}")
     if weighting is not None and weighting not in (*WEIGHTINGS, "any"):
         raise SpecError(f"unknown weighting {weighting!r}; choose paper, integral, derivative or any")
+    seed = _check_seed(seed)
     names = resolve_controllers(plant, controller)
     P, robust_doc = None, None
     if robust:
         from .montecarlo import draw_samples, parameter_matrix, parse_vary_option
-        n = 20 if samples is None else int(samples)
-        if n < 1:
-            raise SpecError(f"--samples must be at least 1, got {n}")
+        n = _check_samples(20 if samples is None else samples)
+        plan_lanes(plant, n + 1, memory_budget_gib)  # refuse before drawing
         varies = [parse_vary_option(opt, plant) for opt in robust]
         draws = draw_samples(plant, varies, n, seed)
         P = parameter_matrix(plant, draws, n, varies)
         robust_doc = {"samples": n, "vary": [v.describe() for v in varies], "percentile": 95}
     elif samples is not None:
         raise SpecError("--samples applies to --robust only")
+    else:
+        plan_lanes(plant, 1, memory_budget_gib)
     analysis = analyse(plant)
     if analysis.failure is not None:
         raise AnalysisError(analysis.failure)
     results = tuple(tune(plant, name, specs, weighting=weighting, budget=budget, seed=seed, analysis=analysis,
-                         scenario_parameters=P) for name in names)
+                         scenario_parameters=P, memory_budget_gib=memory_budget_gib) for name in names)
     return TuneOutcome(plant, specs, results, budget, seed, robust_doc)
 
 

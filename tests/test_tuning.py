@@ -24,6 +24,7 @@ from dtnmpc_cli.tuning import (Specs, TuneResult, TuningStudy, dtnmpc_candidate,
 runner = CliRunner()
 FJ = PLANTS_DIR / "flexible_joint.toml"
 PEND = PLANTS_DIR / "pendulum.toml"
+TT = PLANTS_DIR / "two_tank.toml"
 METRIC_KEYS = ("settling_time_s", "overshoot_pct", "u_max_abs", "rise_time_s", "iae", "ise", "effort",
                "steady_state_error")
 
@@ -36,14 +37,45 @@ def _result(c, metrics) -> TuneResult:
     return TuneResult(c.controller, True, c.tuning, metrics, [], 1, [], {}, {})
 
 
+def _two_tank_cands():
+    p = load_plant(TT)
+    t = p.spec.controllers.dtnmpc
+    rho = analyse(p).relative_degree
+    dt = float(p.spec.simulation.dt)
+    return [dtnmpc_candidate(float(t.Ty) * 0.5, float(t.lambda_) * 0.1, int(t.kh), float(t.Rbar), "paper", None,
+                             rho, dt),
+            dtnmpc_candidate(float(t.Ty), float(t.lambda_), int(t.kh), float(t.Rbar), "paper", None, rho, dt),
+            flc_candidate(20.0, rho)]
+
+
+def _with_integrator(path, integrator, tmp_path):
+    text = path.read_text()
+    assert 'integrator = "backward-euler"' in text or "integrator" not in text
+    if "integrator" in text:
+        text = text.replace('integrator = "backward-euler"', f'integrator = "{integrator}"')
+    else:
+        text = text.replace("[simulation]", f'[simulation]\nintegrator = "{integrator}"', 1)
+    out = tmp_path / f"{path.stem}-{integrator}.toml"
+    out.write_text(text)
+    return out
+
+
 @pytest.mark.parametrize("path, cands", [
     (FJ, [dtnmpc_candidate(0.9, 0.0024, 33, 0.03, "paper", None, 3, 0.01),
           dtnmpc_candidate(0.88, 0.001, 57, 0.03, "integral", None, 3, 0.01),
           dtnmpc_candidate(0.35, 2e-6, 33, 0.03, "derivative", [0.05, 0.0, 0.0], 3, 0.01),
           flc_candidate(0.7, 3)]),
     (PEND, [dtnmpc_candidate(0.5, 0.001, 14, 0.1, "paper", None, 2, 0.01), flc_candidate(1.3, 2)]),
+    (TT, "two_tank"),
+    ("pend-rk45", [dtnmpc_candidate(0.5, 0.001, 14, 0.1, "paper", None, 2, 0.01), flc_candidate(1.3, 2)]),
+    ("pend-radau", [flc_candidate(1.3, 2)]),
 ])
-def test_candidate_metrics_are_what_simulate_reports_for_the_written_file(path, cands):
+def test_candidate_metrics_are_what_simulate_reports_for_the_written_file(path, cands, tmp_path):
+    """Every metric key, on every integrator (rk45 / radau run lane by lane with their own tuning)."""
+    if path == TT:
+        cands = _two_tank_cands()
+    if isinstance(path, str):
+        path = _with_integrator(PEND, path.split("-")[1], tmp_path)
     plant = load_plant(path)
     a = analyse(plant)
     text = path.read_text()
@@ -54,11 +86,17 @@ def test_candidate_metrics_are_what_simulate_reports_for_the_written_file(path, 
         written = tuned_file_text(text, [_result(c, got)])
         tuned = build_plant(spec_from_text(written, "tuned.toml"), "tuned.toml")
         run = simulate_plant(tuned, c.controller).runs[0]
+        assert run.status == "ok", (c.tuning, run.status)
         ref = run.metrics.as_dict()
-        for key in METRIC_KEYS:
-            if ref[key] is None:
+        assert set(METRIC_KEYS) <= set(got)
+        assert set(got) <= set(ref), (sorted(got), sorted(ref))
+        for key in ref:
+            if key not in got:  # v_max_abs of DT-NMPC (no virtual input): not reported by tune
+                assert c.controller == "dtnmpc" and key == "v_max_abs" and ref[key] is None, key
+            elif ref[key] is None:
                 assert got[key] is None, key
             else:
+                assert got[key] is not None, (c.tuning, key, ref[key])
                 assert_allclose(got[key], ref[key], rtol=1e-9, atol=1e-12, err_msg=f"{c.tuning} {key}")
 
 
@@ -228,3 +266,89 @@ def test_cli_table_and_out_figures(tmp_path):
     names = sorted(p.name for p in (tmp_path / "o").iterdir())
     assert names == ["inverted-pendulum-tune-pareto.png", "inverted-pendulum-tune-response.png",
                      "inverted-pendulum-tune.json"]
+
+
+# ------------------------------------------------------------------ review fixes
+
+@pytest.mark.parametrize("reference", ["0.2*abs(sin(t))", "0.1 + 0.05*sign(sin(t))", "0.1*(sin(t) + abs(sin(t)))"])
+def test_parametric_laws_equal_the_file_laws_for_nonsmooth_references(reference, tmp_path):
+    """The parametric laws take w, w', ... as the file's laws do (distributions tidied away)."""
+    from dtnmpc_cli.laws import design_dtnmpc, design_flc
+    from dtnmpc_cli.tuning import LaneLaw, current_candidate, parametric_dtnmpc, parametric_flc
+    text = PEND.read_text()
+    line = next(ln for ln in text.splitlines() if ln.strip().startswith("reference"))
+    path = tmp_path / "ref.toml"
+    path.write_text(text.replace(line, f'reference = "{reference}"'))
+    plant = load_plant(path)
+    a = analyse(plant)
+    dt = float(plant.spec.simulation.dt)
+    pairs = [(design_dtnmpc(a, dt=dt), parametric_dtnmpc(a, dt), "dtnmpc"),
+             (design_flc(a), parametric_flc(a), "flc")]
+    rng = np.random.default_rng(4)
+    for file_law, base, name in pairs:
+        lane = LaneLaw(base, current_candidate(plant, a, name, dt).values)
+        f_ref, f_got = file_law.function("math"), lane.function("math")
+        for _ in range(5):
+            t = float(rng.uniform(0.1, 5.0))
+            x = rng.uniform(-0.5, 0.5, plant.n)
+            xp = x + rng.uniform(-1e-3, 1e-3, plant.n)
+            got = f_got(t, *x, *xp, file_law.u_d)
+            ref = f_ref(t, *x, *xp, file_law.u_d)
+            assert_allclose(got[0], ref[0], rtol=1e-9, atol=1e-12, err_msg=f"{name} {reference}")
+    r = invoke("tune", path, "--controller", "dtnmpc", "--budget", "2", "--json")
+    assert r.exit_code in (0, 1), r.output
+    assert "internal error" not in r.output.lower()
+    json.loads(r.stdout)
+
+
+def test_rk45_file_is_tuned_and_the_result_is_what_simulate_reports(tmp_path):
+    path = _with_integrator(PEND, "rk45", tmp_path)
+    r = invoke("tune", path, "--controller", "flc", "--settling-time", "6", "--budget", "2", "--json",
+               "--write", tmp_path / "tuned.toml")
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)["results"][0]
+    assert doc["feasible"] is True and doc["current"]["metrics"]["settling_time_s"] is not None
+    run = simulate_plant(load_plant(tmp_path / "tuned.toml"), "flc").runs[0]
+    assert_allclose(doc["metrics"]["settling_time_s"], run.metrics.settling_time_s, rtol=1e-9)
+
+
+def test_chunking_does_not_change_the_metrics():
+    plant = load_plant(PEND)
+    a = analyse(plant)
+    P = np.tile(plant.plant_parameter_values, (5, 1)) * np.linspace(0.95, 1.05, 5)[:, None]
+    cands = [dtnmpc_candidate(tau, 0.001, 14, 0.1, "paper", None, 2, 0.01) for tau in (0.3, 0.5, 0.8)]
+    out = []
+    for lanes in (None, 1, 4):
+        study = TuningStudy(plant, a, "dtnmpc", Specs(), ("paper",), P)
+        if lanes is not None:
+            study.lanes_per_chunk = lanes
+        study.evaluate(cands)
+        out.append((study.pool.metrics, study.pool.ok, study.pool.robust))
+    for metrics, ok, robust in out[1:]:  # bit-identical, NaN where undefined
+        for key in metrics:
+            np.testing.assert_array_equal(metrics[key], out[0][0][key], err_msg=key)
+        assert ok == out[0][1]
+        for r, r0 in zip(robust, out[0][2]):
+            assert r.keys() == r0.keys()
+            np.testing.assert_array_equal([r[k] for k in r], [r0[k] for k in r0])
+
+
+@pytest.mark.parametrize("kwargs, fragment", [
+    ({"seed": -1}, "--seed"),
+    ({"robust": ["m=10%"], "samples": 10_000_001}, "--samples"),
+    ({"robust": ["m=10%"], "samples": 50, "memory_budget_gib": 0.001}, "estimated"),
+    ({"memory_budget_gib": 1e-6}, "estimated"),
+])
+def test_seed_samples_and_memory_are_checked(kwargs, fragment):
+    with pytest.raises(SpecError, match=fragment):
+        tune_plant(PEND, "dtnmpc", Specs(), budget=2, **kwargs)
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--seed", "-1"], "--seed"),
+    (["--robust", "m=10%", "--samples", "10000001"], "--samples"),
+])
+def test_cli_seed_and_samples_cap_exit_2(args, fragment):
+    r = invoke("tune", PEND, "--controller", "dtnmpc", "--budget", "2", *args)
+    assert r.exit_code == 2, r.output
+    assert fragment in r.output and "internal error" not in r.output.lower()
