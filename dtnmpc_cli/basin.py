@@ -39,7 +39,7 @@ from .symbolic import SymbolicPlant
 __all__ = ["GridAxis", "parse_grid", "ControllerMap", "BasinResult", "basin_map", "run_cells",
            "basin_json", "cells_csv", "basin_renderables", "write_basin_outputs",
            "MIN_COUNT", "MAX_COUNT", "MAX_AXES", "DEFAULT_CHUNK", "MIN_CHUNK", "chunk_size_for",
-           "chunk_bounds", "csv_columns"]
+           "plan_map_memory", "chunk_bounds", "csv_columns"]
 
 MIN_COUNT = 2
 MAX_COUNT = 1001
@@ -281,7 +281,8 @@ def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
     if run.any():
         traj = simulate_batch(plant, law, x0=X0[run], t_final=t_final)
         m = batch_metrics(traj.t, traj.y, traj.r, traj.u, traj.v if controller == "flc" else None,
-                          complete=traj.status == STATUS_CODES["ok"])
+                          complete=traj.status == STATUS_CODES["ok"], u_ss=traj.u_ss,
+                          u_limits=traj.u_limits)  # as simulate computes them
         status[run] = traj.status
         fail_time[run] = traj.fail_time
         for k, vals in m.items():
@@ -465,9 +466,60 @@ def chunk_bounds(cells: int, chunk_size: int) -> list[tuple[int, int]]:
     return [(lo, hi) for lo, hi in zip(edges[:-1], edges[1:]) if hi > lo]
 
 
+def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final: float | None = None,
+                    workers: int | None = None, scheduler: str | None = None,
+                    memory_budget_gib: float | None = None) -> int:
+    """The most cells per chunk the memory allows; refuse a map beyond the budget.
+
+    The Monte Carlo memory plan (:func:`~dtnmpc_cli.montecarlo.plan_memory`): a
+    chunk's working memory grows with cells x steps (the batch simulator's and
+    the metrics' arrays of shape (cells, steps + 1)), the kept part with cells x
+    controllers.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    cells, controllers : int
+    t_final : float, optional
+        Override of ``simulation.t_final``.
+    workers : int, optional
+        Local processes (each holds one chunk).
+    scheduler : str, optional
+        A Dask scheduler: the chunks are held by its workers, one at a time here.
+    memory_budget_gib : float, optional
+        Default :data:`~dtnmpc_cli.montecarlo.DEFAULT_MEMORY_BUDGET_GIB`.
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    SpecError
+        With the estimate, when it exceeds the budget.
+    """
+    from .executor import capped_workers
+    from .montecarlo import DEFAULT_MEMORY_BUDGET_GIB, plan_memory
+    budget = DEFAULT_MEMORY_BUDGET_GIB if memory_budget_gib is None else float(memory_budget_gib)
+    sim = plant.spec.simulation
+    tf = float(sim.t_final if t_final is None else t_final)
+    steps = max(1, int(round(tf / float(sim.dt))))
+    processes = 1 if scheduler is not None else (capped_workers(workers)[0] or 1)
+    plan = plan_memory(cells, controllers, steps, plant.n, processes=processes, chunk_size=DEFAULT_CHUNK,
+                       budget_gib=math.inf)
+    if plan.total > budget * 2 ** 30:
+        gib = lambda b: f"{b / 2 ** 30:.2f} GiB"  # noqa: E731
+        raise SpecError(f"this map needs an estimated {gib(plan.total)} of memory ({cells} cells x {controllers} "
+                        f"controller(s) of {steps} steps, {gib(plan.per_process)} per chunk of {plan.chunk} cells "
+                        f"x {processes} process(es)), above the memory budget of {budget:g} GiB; use fewer steps "
+                        "per run (a shorter --t-final), fewer cells, one --controller or fewer --workers")
+    return plan.chunk
+
+
 def basin_map(source, grid, controller: str = "both", *, t_final: float | None = None,
               workers: int | None = None, scheduler: str | None = None, chunk_size: int | None = None,
-              progress: Callable[[int, int], None] | None = None) -> BasinResult:
+              progress: Callable[[int, int], None] | None = None,
+              memory_budget_gib: float | None = None) -> BasinResult:
     """Map from which initial states each controller settles, as ``dtnmpc basin`` does.
 
     Parameters
@@ -485,7 +537,10 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
         Address of a running Dask distributed scheduler.
     chunk_size : int, optional
         Cells per task (the map does not depend on it); default
-        :func:`chunk_size_for` the map and the backend.
+        :func:`chunk_size_for` the map and the backend; at most what
+        :func:`plan_map_memory` allows.
+    memory_budget_gib : float, optional
+        The map is refused beyond it (see :func:`plan_map_memory`).
     progress : callable, optional
         ``progress(done_cells, total_cells)``, cells over all controllers
         (counted from the finished chunks, whose sizes differ by at most one
@@ -527,6 +582,9 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     axes = _parse_axes(grid, plant)
     check_overrides(plant, t_final, None)
     names = resolve_controllers(plant, controller)
+    # refused before the analysis and any run; a chunk's size never changes a cell's result
+    memory_chunk = plan_map_memory(plant, math.prod(len(a.values) for a in axes), len(names), t_final, workers,
+                                   scheduler, memory_budget_gib)
     analysis = analyse(plant)
     if analysis.controllable is False or analysis.relative_degree is None:
         raise AnalysisError(analysis.failure)
@@ -536,6 +594,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     N = X0.shape[0]
     if chunk_size is None:
         chunk_size = chunk_size_for(N, workers, scheduler)
+    chunk_size = min(chunk_size, memory_chunk)
     bounds = chunk_bounds(N, chunk_size)
     tasks = [(plant_source, plant.file, c, X0[lo:hi], t_final) for c in names for lo, hi in bounds]
     total_cells = N * len(names)

@@ -25,6 +25,7 @@ from dtnmpc_cli.spec import SimulationSpec
 runner = CliRunner()
 PENDULUM = PLANTS_DIR / "pendulum.toml"
 CART = PLANTS_DIR / "cart_pendulum.toml"
+TWO_TANK = PLANTS_DIR / "two_tank.toml"
 
 
 def with_x0(text: str, x0) -> str:
@@ -53,6 +54,7 @@ def single_run_verdicts(text: str, x0, t_final, tmp_path) -> dict:
     (PENDULUM, ["theta=-pi:pi:13", "omega=-8:8:11"], 4.0),
     (CART, ["theta=-pi:pi:41"], 3.0),
     (CART, ["theta=-2:2:9", "omega=-6:6:7"], 3.0),
+    (TWO_TANK, ["h1=0.1:0.9:9", "h2=0.1:0.9:5"], 30.0),
 ])
 def test_cells_are_what_simulate_gives_for_that_x0(file, grid, t_final, tmp_path):
     text = file.read_text()
@@ -80,6 +82,15 @@ def test_cells_are_what_simulate_gives_for_that_x0(file, grid, t_final, tmp_path
                 assert_allclose(r.settling_time[cell], ts, rtol=0, atol=1e-9)
                 assert_allclose(r.metrics["overshoot_pct"][cell], metrics.overshoot_pct, rtol=1e-9, atol=1e-9)
                 assert_allclose(r.metrics["u_max_abs"][cell], metrics.u_max_abs, rtol=1e-9, atol=1e-12)
+            # every metric simulate reports (None there: NaN in the map)
+            ref_all = metrics.as_dict()
+            assert set(ref_all) <= set(r.metrics), sorted(set(ref_all) - set(r.metrics))
+            for key, want in ref_all.items():
+                got = r.metrics[key][cell]
+                if want is None:
+                    assert math.isnan(got), (r.controller, X0[flat], key, got)
+                else:
+                    assert_allclose(got, want, rtol=1e-9, atol=1e-12, err_msg=f"{r.controller} {X0[flat]} {key}")
 
 
 def test_initial_state_on_the_singular_set_is_singular_at_t0_for_any_plant(tmp_path):
@@ -145,6 +156,45 @@ def test_bit_identical_for_any_chunking_and_worker_count():
     _same(one, basin_map(load_plant(CART), grid, t_final=2.0, workers=2, chunk_size=40))
     assert "2 local processes" in basin_json(basin_map(CART, "theta=0:1:3", t_final=1.0, workers=2)).get(
         "backend")
+
+
+def test_chunks_follow_the_memory_plan_and_leave_the_map_unchanged(monkeypatch):
+    """Chunks shrink as runs grow (montecarlo's plan), the cells stay bit-identical."""
+    import dtnmpc_cli.basin as basin_mod
+    import dtnmpc_cli.montecarlo as mc
+    from dtnmpc_cli.basin import plan_map_memory
+    plant = load_plant(CART)
+    steps = int(round(2.0 / float(plant.spec.simulation.dt)))
+    per_cell = (steps + 1) * 8 * mc._TRAJECTORY_ARRAYS + plant.n * 24
+    grid = ["theta=-pi:pi:17", "omega=-8:8:9"]
+    one = basin_map(CART, grid, t_final=2.0)
+    sizes = []
+    real = basin_mod.run_cells
+
+    def spy(src, file, c, X0, tf):
+        sizes.append(len(X0))
+        return real(src, file, c, X0, tf)
+    monkeypatch.setattr(basin_mod, "run_cells", spy)
+    monkeypatch.setattr(mc, "_CHUNK_WORK_BYTES", 10 * per_cell)
+    assert plan_map_memory(plant, 153, 2, 2.0) == 10
+    small = basin_map(CART, grid, t_final=2.0, chunk_size=2048)  # the plan caps a given chunk size too
+    assert max(sizes) <= 10 and sum(sizes) == 2 * 153
+    _same(one, small)
+    # a 10 s run at dt = 1 ms: no longer 2048 cells per chunk
+    monkeypatch.undo()
+    long_run = load_plant(CART)
+    chunk = plan_map_memory(long_run, 101 * 101, 2, 10.0 * float(long_run.spec.simulation.dt) / 1e-3)
+    assert chunk * (10.0 / 1e-3) * 8 * mc._TRAJECTORY_ARRAYS <= mc._CHUNK_WORK_BYTES * 1.01
+
+
+def test_map_beyond_the_memory_budget_is_refused_before_any_run(monkeypatch):
+    import dtnmpc_cli.basin as basin_mod
+
+    def never(*a, **k):  # pragma: no cover - must not run
+        raise AssertionError("ran")
+    monkeypatch.setattr(basin_mod, "run_cells", never)
+    with pytest.raises(SpecError, match=r"estimated .* GiB .* above the memory budget of 0.01 GiB"):
+        basin_map(CART, ["theta=-pi:pi:1001"], t_final=20.0, memory_budget_gib=0.01)
 
 
 # ---- the documents ----------------------------------------------------------------------------
