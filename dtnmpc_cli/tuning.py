@@ -67,8 +67,6 @@ MAX_LANES = 4000
 RATIO_RANGE = (-5.0, 3.0)
 #: Range of alpha in q_1 = alpha tau^2 (derivative weighting).
 ALPHA_RANGE = (0.0, 4.0)
-#: Stability checks spent per selection before giving up on the ranking.
-MAX_STABILITY_CHECKS = 60
 #: Largest Pareto set reported.
 MAX_PARETO = 40
 
@@ -255,8 +253,10 @@ class _DtnmpcSpace(_Space):
         dec0 = analysis.decoupling_at_x0
         self.dec2 = float(dec0) ** 2 if dec0 not in (None, 0) and math.isfinite(dec0) else 1.0
         t_final = float(plant.spec.simulation.t_final)
-        self.tau_range = (3 * dt, max(4 * dt, t_final / 3))
-        self.kh_range = (3, max(4, int(t_final / (3 * dt))))
+        # the search box stays inside the ranges the plant file validates, so a written file checks
+        ty_max, kh_max = _spec_limit("Ty"), int(_spec_limit("kh"))
+        self.tau_range = (min(3 * dt, ty_max / 2), min(ty_max, max(4 * dt, t_final / 3)))
+        self.kh_range = (min(3, kh_max), min(kh_max, max(4, int(t_final / (3 * dt)))))
         self.dim = 3 if weighting == "derivative" else 2
 
     def candidate(self, x) -> Candidate:
@@ -273,8 +273,17 @@ class _DtnmpcSpace(_Space):
                 q_list = [_sig(alpha * tau ** 2)] + [0.0] * (rho - 1)
         t_hat = weighting_matrix(self.weighting, tau, rho, kh, dt, q_list)
         ratio = 10.0 ** (RATIO_RANGE[0] + x[1] * (RATIO_RANGE[1] - RATIO_RANGE[0]))
-        lam = _sig(ratio * t_hat[rho, rho] * self.dec2 / (kh * self.rbar))
+        lam = min(_sig(ratio * t_hat[rho, rho] * self.dec2 / (kh * self.rbar)), _spec_limit("lambda_"))
         return dtnmpc_candidate(tau, lam, kh, self.rbar, self.weighting, q_list, rho, dt)
+
+
+def _spec_limit(field_name: str) -> float:
+    """The upper bound (``le``) the plant file's ``[controllers.dtnmpc]`` validation puts on a key."""
+    from .spec import DtnmpcTuning
+    for meta in DtnmpcTuning.model_fields[field_name].metadata:
+        if getattr(meta, "le", None) is not None:
+            return float(meta.le)
+    return math.inf  # pragma: no cover - the spec states every bound searched here
 
 
 def dtnmpc_candidate(tau: float, lam: float, kh: int, rbar: float, weighting: str, q_list, rho: int,
@@ -503,11 +512,12 @@ class TuningStudy:
         feasible, total, objective = self.scores()
         order = np.lexsort((objective, ~feasible))  # feasible first, then by IAE
         order = [i for i in order if feasible[i]]
-        for i in order[:MAX_STABILITY_CHECKS]:
+        # every candidate in turn until one is stable (a check costs about a millisecond)
+        for i in order:
             if self.stable(int(i))[0] is True:
                 return int(i), True
         near = [i for i in np.lexsort((objective, total)) if np.isfinite(total[i])]
-        for i in near[:MAX_STABILITY_CHECKS]:
+        for i in near:
             if self.stable(int(i))[0] is True:
                 return int(i), False
         return None, False

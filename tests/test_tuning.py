@@ -352,3 +352,44 @@ def test_cli_seed_and_samples_cap_exit_2(args, fragment):
     r = invoke("tune", PEND, "--controller", "dtnmpc", "--budget", "2", *args)
     assert r.exit_code == 2, r.output
     assert fragment in r.output and "internal error" not in r.output.lower()
+
+
+def test_best_eligible_checks_every_feasible_candidate_until_a_stable_one(monkeypatch):
+    """A stable feasible candidate far down the IAE ranking is still found (no check budget)."""
+    plant = load_plant(PEND)
+    study = TuningStudy(plant, analyse(plant), "flc", Specs())
+    study.evaluate([flc_candidate(ts, 2) for ts in np.geomspace(0.5, 4.0, 90)])
+    feasible, _, objective = study.scores()
+    ranked = [int(i) for i in np.argsort(objective, kind="stable") if feasible[i]]
+    assert len(ranked) > 70
+    wanted = ranked[-1]  # the worst IAE: the only one called stable
+    monkeypatch.setattr(study, "stable", lambda i: (True, 0.5, "") if i == wanted else (False, 1.5, ""))
+    assert study.best_eligible() == (wanted, True)
+
+
+@pytest.mark.parametrize("weighting", ["paper", "integral", "derivative"])
+def test_search_box_stays_inside_the_validated_ranges(weighting, tmp_path):
+    """Long runs (t_final / 3 beyond Ty's 1e3 s, t_final / 3 dt beyond kh's 1e5): every corner validates."""
+    from dtnmpc_cli.spec import DtnmpcTuning
+    from dtnmpc_cli.tuning import _DtnmpcSpace
+    text = PEND.read_text()
+    lines = text.splitlines()
+    tf = next(ln for ln in lines if ln.strip().startswith("t_final"))
+    path = tmp_path / "long.toml"
+    path.write_text(text.replace(tf, "t_final = 6000.0\nmax_steps = 2000000"))
+    plant = load_plant(path)
+    a = analyse(plant)
+    space = _DtnmpcSpace(plant, a, weighting, float(plant.spec.simulation.dt))
+    for corner in np.array(np.meshgrid(*[[0.0, 0.5, 1.0]] * space.dim)).T.reshape(-1, space.dim):
+        t = dict(space.candidate(corner).tuning)
+        t["lambda"] = t.pop("lambda")
+        DtnmpcTuning.model_validate(t)  # raises if a bound is broken
+
+
+def test_written_file_passes_check(tmp_path):
+    target = tmp_path / "tuned.toml"
+    r = invoke("tune", PEND, "--budget", "6", "--settling-time", "8", "--write", target)
+    assert r.exit_code in (0, 1), r.output
+    assert target.exists()
+    c = invoke("check", target)
+    assert c.exit_code == 0, c.output
