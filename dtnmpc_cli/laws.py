@@ -114,24 +114,25 @@ def gains_from_poles(poles) -> np.ndarray:
 
 
 def prediction_weights(tau: float, rho: int) -> np.ndarray:
-    """T_y = [1, tau, tau^2/2!, ..., tau^rho/rho!] (eq. 9).
+    """T_y = [1, tau, tau^2/2!, ..., tau^rho/rho!] (eq. 9); :func:`dtnmpc_cli.weighting.prediction_row`.
 
     Returns
     -------
     numpy.ndarray, shape (rho + 1,)
     """
-    return np.array([tau ** i / math.factorial(i) for i in range(rho + 1)])
+    from .weighting import prediction_row
+    return prediction_row(tau, rho)
 
 
 def weighting_matrix(tau: float, rho: int, kh: int, dt: float) -> np.ndarray:
-    """T_hat = (k_h dt) T_y T_y^T (eqs. 16-17; dt as the paper's printed matrices imply).
+    """T_hat = (k_h dt) T_y T_y^T (eqs. 16-17): the ``paper`` weighting of :mod:`dtnmpc_cli.weighting`.
 
     Returns
     -------
     numpy.ndarray, shape (rho + 1, rho + 1)
     """
-    ty = prediction_weights(tau, rho)
-    return kh * dt * np.outer(ty, ty)
+    from .weighting import weighting_matrix as weighting_of
+    return weighting_of("paper", tau, rho, kh, dt)
 
 
 def _backward_partial(phi: sp.Expr, s: sp.Symbol, sp_prev: sp.Symbol) -> sp.Expr:

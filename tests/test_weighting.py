@@ -178,3 +178,13 @@ def test_wrong_number_of_derivative_weights_names_the_key():
     with pytest.raises(SpecError) as exc:
         design_dtnmpc(analyse(plant))
     assert "controllers.dtnmpc.derivative_weights" in exc.value.format()
+
+
+def test_laws_paper_weighting_is_this_module_s():
+    """laws.prediction_weights / weighting_matrix are the paper weighting here, bit for bit."""
+    from dtnmpc_cli import laws
+    from dtnmpc_cli.weighting import prediction_row
+    for tau, rho, kh, dt in [(0.88, 3, 33, 0.01), (0.6, 2, 14, 0.01), (2.5, 1, 7, 0.05)]:
+        np.testing.assert_array_equal(laws.prediction_weights(tau, rho), prediction_row(tau, rho))
+        np.testing.assert_array_equal(laws.weighting_matrix(tau, rho, kh, dt),
+                                      weighting_matrix("paper", tau, rho, kh, dt))
