@@ -505,8 +505,9 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
     tf = float(sim.t_final if t_final is None else t_final)
     steps = max(1, int(round(tf / float(sim.dt))))
     processes = 1 if scheduler is not None else (capped_workers(workers)[0] or 1)
+    # a map keeps each cell's whole run (the batch simulator's arrays), never the metrics-only mode
     plan = plan_memory(cells, controllers, steps, plant.n, processes=processes, chunk_size=DEFAULT_CHUNK,
-                       budget_gib=math.inf)
+                       budget_gib=math.inf, keep="trajectories")
     if plan.total > budget * 2 ** 30:
         gib = lambda b: f"{b / 2 ** 30:.2f} GiB"  # noqa: E731
         raise SpecError(f"this map needs an estimated {gib(plan.total)} of memory ({cells} cells x {controllers} "
