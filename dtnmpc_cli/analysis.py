@@ -354,27 +354,94 @@ def is_identically_zero(expr: sp.Expr, sampler: _Sampler) -> bool | None:
 def numeric_rank(mat: sp.Matrix, sampler: _Sampler) -> int | None:
     """Generic rank of a symbolic matrix: the largest rank at the sample states.
 
+    The rank does not depend on the units of the states, the input or time: at each
+    state, entries that are zero up to their rounding-error scale (the test of
+    :func:`is_identically_zero`) are set to zero, the rows and columns are equilibrated
+    (:func:`equilibrate`, a diagonal scaling that leaves the rank unchanged), and only
+    then are the singular values compared. Without this, the columns of
+    [g, ad_f g, ...] of a plant with a fast mode (an inductance L = 1e-4 gives a
+    factor 1/L per bracket) differ by 1e8 and a raw singular-value cutoff calls a
+    controllable plant uncontrollable.
+
+    Parameters
+    ----------
+    mat : sympy.Matrix, shape (m, k)
+    sampler : _Sampler
+
     Returns
     -------
     int or None
         None (not determined) when too few states evaluate to trust a rank below full;
         a full rank at any one state is always a valid answer.
     """
-    vals = sampler.values(list(mat))
+    vals, scales = sampler.values_and_scales(list(mat))
     best = 0
     good = 0
-    for row in vals:
-        if not np.all(np.isfinite(row)):
+    for row, srow in zip(vals, scales):
+        if not (np.all(np.isfinite(row)) and np.all(np.isfinite(srow))):
             continue
         good += 1
-        a = row.reshape(mat.shape)
-        s = np.linalg.svd(a, compute_uv=False)
-        if s.size == 0 or s[0] == 0:
-            continue
-        best = max(best, int(np.sum(s > s[0] * 1e-9)))
+        best = max(best, _rank_at(row.reshape(mat.shape), srow.reshape(mat.shape)))
     if best < min(mat.shape) and good < MIN_GOOD_POINTS:
         return None
     return best
+
+
+#: Singular values below this fraction of the largest (of the equilibrated matrix) count as zero.
+RANK_TOLERANCE = 1e-9
+
+
+def _rank_at(values: np.ndarray, scales: np.ndarray) -> int:
+    """Rank of one sampled matrix, independent of a diagonal scaling of its rows and columns.
+
+    Parameters
+    ----------
+    values, scales : numpy.ndarray, shape (m, k)
+        The entries and the bound of their rounding error (:func:`evaluate_with_scale`).
+    """
+    a = np.where(np.abs(values) <= ZERO_TOLERANCE * scales, 0.0, values)
+    if not np.any(a):
+        return 0
+    a = equilibrate(a)
+    s = np.linalg.svd(a, compute_uv=False)
+    return int(np.sum(s > s[0] * RANK_TOLERANCE))
+
+
+def equilibrate(a: np.ndarray, sweeps: int = 30) -> np.ndarray:
+    """``D_r a D_c`` with every nonzero row and column of largest magnitude 1 (Ruiz scaling).
+
+    Each sweep divides every row and every column by the square root of its largest
+    magnitude; the factors converge to 1 within a few sweeps. A diagonal scaling does not
+    change the rank, and the result does not depend (up to rounding) on how the rows and
+    columns were scaled before, so a rank decided on it does not depend on units. The
+    factors are powers of two, so the scaling itself adds no rounding error.
+
+    Parameters
+    ----------
+    a : numpy.ndarray, shape (m, k)
+
+    Returns
+    -------
+    numpy.ndarray, shape (m, k)
+    """
+    a = np.array(a, dtype=float)
+    for _ in range(sweeps):
+        r = np.max(np.abs(a), axis=1)
+        c = np.max(np.abs(a), axis=0)
+        r_f = _power_of_two_root(r)
+        c_f = _power_of_two_root(c)
+        if np.all(r_f == 1.0) and np.all(c_f == 1.0):
+            break
+        a = a / r_f[:, None] / c_f[None, :]
+    return a
+
+
+def _power_of_two_root(norms: np.ndarray) -> np.ndarray:
+    """The power of two nearest sqrt(norm) for each positive norm, 1 for a zero norm."""
+    out = np.ones_like(norms)
+    pos = norms > 0
+    out[pos] = np.exp2(np.round(0.5 * np.log2(norms[pos])))
+    return out
 
 
 class _Undecided(Exception):
@@ -384,6 +451,9 @@ class _Undecided(Exception):
 def _symbolic_rank(mat: sp.Matrix, sampler: _Sampler) -> int | None:
     plant = sampler.plant
     sub = mat.subs(plant.nominal_substitutions())
+    # exact binary values of the float coefficients: the elimination then cancels constants
+    # exactly, where float arithmetic leaves a round-off constant that no test can tell from 0
+    sub = sub.xreplace({c: sp.Rational(c) for c in sub.atoms(sp.Float)})
 
     def iszero(e):
         if e is None:
@@ -718,11 +788,24 @@ def analyse(plant: SymbolicPlant) -> Analysis:
         elif c_rank is None:
             c_rank = c_rank_sym  # every entry's zero test was decided during the elimination
         elif c_rank_sym != c_rank:
+            # two methods disagree: neither rank is reported as the verdict
             warnings.append(f"sympy's symbolic rank of the controllability matrix ({c_rank_sym}) differs from "
-                            f"the numeric generic rank ({c_rank}); the numeric rank is used")
-        if c_rank is None:
+                            f"the numeric generic rank ({c_rank}); the rank is not determined")
+            unsure.append(f"the symbolic ({c_rank_sym}) and numeric ({c_rank}) ranks of the controllability "
+                          "matrix disagree")
+            c_rank = None
+        if c_rank is None and not unsure:
             unsure.append("the controllability matrix cannot be evaluated (it overflows or leaves its "
                           "domain) at enough sample states to trust a rank below n")
+        if rho == n and dec_x0 and c_rank != n:
+            # rho = n with L_g L_f^(n-1) h != 0 at x0 makes d h, d L_f h, ... independent and
+            # [dL_f^i h . ad_f^j g] triangular with that term on its anti-diagonal, so the
+            # bracket matrix has rank n at x0: a lower numeric rank would be round-off.
+            if c_rank is not None:
+                notes.append(f"the numeric rank of [g, ..., ad_f^{n - 1} g] ({c_rank}) is below n, but the "
+                             "relative degree n with a nonzero decoupling term at x0 proves rank n there")
+            c_rank = n
+            unsure = [u for u in unsure if "controllability matrix" not in u]
         controllable = None if c_rank is None else c_rank == n
         if n <= 4 and size <= MAX_SYMBOLIC_OPS:
             try:

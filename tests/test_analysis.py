@@ -441,3 +441,97 @@ def test_shipped_plants_list_no_condition_twice(name):
     a = analyse(load_plant(PLANTS_DIR / f"{name}.toml"))
     conditions = [_condition(s) for s in a.singular_set]
     assert len(conditions) == len(set(conditions)), a.singular_set
+
+
+# --- verdicts do not depend on units -------------------------------------------------------
+
+def scaled_plant(states, f, g, h, x_scales, u_scale, t_scale, params=None):
+    """The plant in the units x_i = c_i z_i, u = d w, t = tau s (text of a plant file).
+
+    z' = tau C^-1 (f(C z) + g(C z) d w): each state, the input and time get their own unit.
+    """
+    import re
+
+    def sub(e):
+        for s, c in zip(states, x_scales):
+            e = re.sub(rf"\b{s}\b", f"({c!r}*{s})", e)
+        return e
+    fz = [f"({float(t_scale)!r}/{float(c)!r})*({sub(e)})" for e, c in zip(f, x_scales)]
+    gz = [f"({float(t_scale * u_scale)!r}/{float(c)!r})*({sub(e)})" for e, c in zip(g, x_scales)]
+    par = "".join(f"{k} = {v!r}\n" for k, v in (params or {}).items())
+    text = (f'name = "scaled"\n[parameters]\n{par}[model]\nstates = {states!r}\ninput = "u"\n'
+            f"f = {fz!r}\ng = {gz!r}\nh = {sub(h)!r}\n[simulation]\ndt = 0.01\nt_final = 1.0\n"
+            f"x0 = {[0.0] * len(states)!r}\nreference = 0.0\n[controllers.flc]\n"
+            "bessel_settling_time = 1.0\n").replace("'", '"')
+    return plant_from_text(text)
+
+
+_MOTOR = dict(J=1e-5, b=1e-6, K=0.02, R=0.5, L=1e-4)
+#: (states, f, g, h, params, controllable, involutive); outputs with rho < n where possible,
+#: so that the verdict rests on the rank tests alone (not on the relative degree n).
+#: "twin-modes" is uncontrollable through equal coefficients, not through a zero row: once the
+#: units are folded into float constants, its exact symbolic rank may come out 2 while the numeric
+#: rank is 1, so the verdict may be "not determined" (None), but never "controllable".
+UNIT_FAMILY = {
+    "dc-motor": (["th", "w", "i"], ["w", "(K*i - b*w)/J", "(-R*i - K*w)/L"], ["0", "0", "1/L"], "i",
+                 _MOTOR, True, True),
+    "fast-chain": (["x1", "x2", "x3", "x4"], ["a*x2", "a*x3", "a*x4", "0"], ["0", "0", "0", "1"], "x4",
+                   {"a": 3000.0}, True, True),
+    "nonlinear-involutive": (["x1", "x2", "x3"], ["x2 + x1**2", "a*x3", "0"], ["0", "0", "2 + cos(x1)"],
+                             "x2", {"a": 3000.0}, True, True),
+    "not-involutive": (["x1", "x2", "x3"], ["x3**2 + x2", "x3", "0"], ["0", "0", "1"], "x2", {}, True, False),
+    "motor-with-decoupled-mode": (["th", "w", "i", "x4"], ["w", "(K*i - b*w)/J", "(-R*i - K*w)/L", "-x4"],
+                                  ["0", "0", "1/L", "0"], "i", _MOTOR, False, None),
+    "twin-modes": (["x1", "x2"], ["-p*x1", "-p*x2"], ["1", "1"], "x1", {"p": 2000.0}, (False, None), True),
+}
+
+
+@pytest.mark.parametrize("name", sorted(UNIT_FAMILY))
+@settings(max_examples=12, deadline=None, derandomize=True)
+@given(exponents=st.lists(st.integers(-6, 6), min_size=6, max_size=6))
+def test_controllability_and_involutivity_do_not_depend_on_units(name, exponents):
+    states, f, g, h, params, controllable, involutive = UNIT_FAMILY[name]
+    n = len(states)
+    x_scales = [10.0 ** e for e in exponents[:n]] + [10.0 ** exponents[0]] * max(0, n - 4)
+    x_scales = x_scales[:n]
+    plant = scaled_plant(states, f, g, h, x_scales, 10.0 ** exponents[4], 10.0 ** exponents[5], params)
+    a = analyse(plant)
+    if isinstance(controllable, tuple):
+        assert a.controllable in controllable, (x_scales, a.controllability_rank, a.warnings)
+    else:
+        assert a.controllable is controllable, (x_scales, a.controllability_rank, a.warnings)
+        assert not any("differs from" in w for w in a.warnings)
+    if controllable is True:
+        assert a.controllability_rank == n
+    elif controllable is False:
+        assert a.controllability_rank < n and "not controllable" in a.failure
+    # the numeric generic rank alone is unit-free: full for the controllable plants, below n otherwise
+    rank = numeric_rank(sp.Matrix.hstack(*a.brackets), _Sampler(plant))
+    assert (rank == n) is (controllable is True)
+    if involutive is not None:
+        assert a.involutive is involutive
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1e-3, 1.0, 1e3, 1e6])
+@pytest.mark.parametrize("name", sorted(UNIT_FAMILY))
+def test_unit_family_at_uniform_extreme_scales(name, scale):
+    states, f, g, h, params, controllable, involutive = UNIT_FAMILY[name]
+    n = len(states)
+    for x_scales, u_scale, t_scale in (([scale] * n, 1.0, 1.0), ([1.0] * n, scale, 1.0),
+                                       ([1.0] * n, 1.0, scale),
+                                       ([scale ** (k % 2 * 2 - 1) for k in range(n)], scale, 1 / scale)):
+        a = analyse(scaled_plant(states, f, g, h, x_scales, u_scale, t_scale, params))
+        allowed = controllable if isinstance(controllable, tuple) else (controllable,)
+        assert a.controllable in allowed, (x_scales, u_scale, t_scale, a.controllability_rank)
+        if involutive is not None:
+            assert a.involutive is involutive
+
+
+@pytest.mark.parametrize("path", ["motor", "chain"])
+def test_relative_degree_n_implies_controllable(path):
+    # review reproducers: rho = n, yet a raw singular-value cutoff said rank 2 of 3 (exit 1)
+    states, f, g, h, params, *_ = UNIT_FAMILY["dc-motor" if path == "motor" else "fast-chain"]
+    a = analyse(scaled_plant(states, f, g, "th" if path == "motor" else "x1", [1.0] * len(states),
+                             1.0, 1.0, params))
+    assert a.relative_degree == len(states) and a.decoupling_at_x0
+    assert a.controllable and a.controllability_rank == len(states) and a.failure is None
