@@ -16,7 +16,7 @@ from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, StrictFloat
                       field_validator, model_validator)
 
 from .errors import SpecError
-from .expressions import check_identifier
+from .expressions import MAX_MAGNITUDE, check_identifier
 
 __all__ = [
     "ExprValue", "ModelSpec", "SimulationSpec", "DisturbanceSpec", "DtnmpcTuning",
@@ -33,7 +33,26 @@ def _finite(v: float, what: str = "value") -> float:
     return v
 
 
-PositiveFinite = Annotated[Union[StrictFloat, StrictInt], Field(gt=0)]
+def _number(v: object) -> object:
+    """An integer becomes a float; one beyond :data:`MAX_MAGNITUDE` is refused (not an OverflowError).
+
+    TOML integers have no size limit, and ``float(10**400)`` raises; a bool is left for the
+    strict float check to refuse.
+    """
+    if isinstance(v, int) and not isinstance(v, bool):
+        if abs(v) > MAX_MAGNITUDE:
+            raise ValueError(f"the number exceeds {MAX_MAGNITUDE:g} in magnitude")
+        return float(v)
+    return v
+
+
+#: Every real-valued key of a plant file: a float or an integer of at most 1e300 in magnitude,
+#: held as a float.
+Number = Annotated[StrictFloat, BeforeValidator(_number)]
+
+PositiveFinite = Annotated[Number, Field(gt=0)]
+#: A :data:`Number` or a text (a pole written as "-1+2j"); one message for a huge integer.
+NumberOrText = Annotated[Union[StrictStr, StrictFloat], BeforeValidator(_number)]
 
 
 def _integral_float(v: object) -> object:
@@ -103,9 +122,9 @@ class DisturbanceSpec(_Strict):
 
     target: StrictStr = Field(description="'input' or a state name")
     shape: Literal["step", "pulse", "sine"] = "step"
-    amplitude: Union[StrictFloat, StrictInt]
-    start: Union[StrictFloat, StrictInt] = Field(0.0, ge=0)
-    stop: Optional[Union[StrictFloat, StrictInt]] = None
+    amplitude: Number
+    start: Number = Field(0.0, ge=0)
+    stop: Optional[Number] = None
     frequency_hz: Optional[PositiveFinite] = None
 
     @model_validator(mode="after")
@@ -141,7 +160,7 @@ class SimulationSpec(_Strict):
     divergence_limit: PositiveFinite = Field(1e6, description="|x| beyond which a run is 'diverged'")
     max_steps: Count = Field(2_000_000, gt=0, le=20_000_000,
                                  description="refuse runs of more steps than this")
-    limits: dict[StrictStr, list[Union[StrictFloat, StrictInt]]] = Field(
+    limits: dict[StrictStr, list[Number]] = Field(
         default_factory=dict, description="state name -> [low, high]; leaving the bounds ends a run "
                                           "'out_of_bounds'")
 
@@ -161,12 +180,12 @@ class SimulationSpec(_Strict):
 class DtnmpcTuning(_Strict):
     """``[controllers.dtnmpc]``: the tuning of law (20)."""
 
-    Ty: Union[StrictFloat, StrictInt] = Field(
+    Ty: Number = Field(
         gt=0, le=1e3, description="prediction time tau of T_y = [1, tau, tau^2/2!, ...] (eq. 9), s")
-    lambda_: Union[StrictFloat, StrictInt] = Field(alias="lambda", ge=0, le=1e12,
+    lambda_: Number = Field(alias="lambda", ge=0, le=1e12,
                                                    description="weight of the input (eq. 12)")
     kh: Count = Field(gt=0, le=100000, description="prediction horizon k_h (eq. 12)")
-    Rbar: Union[StrictFloat, StrictInt] = Field(gt=0, le=1e12,
+    Rbar: Number = Field(gt=0, le=1e12,
                                                 description="input weighting R_bar; R = k_h R_bar (eq. 16)")
     lie: Literal["discrete", "exact"] = Field(
         "discrete", description="'discrete': the paper's backward-difference Lie derivatives; 'exact'")
@@ -174,7 +193,7 @@ class DtnmpcTuning(_Strict):
     weighting: Literal["paper", "integral", "derivative"] = Field(
         "paper", description="T_hat: 'paper' (k_h dt T_y T_y^T), 'integral' (Chen et al. 2003: Gram "
                              "matrix of T(s) over [0, k_h dt]) or 'derivative' (adds derivative_weights)")
-    derivative_weights: Optional[list[Union[StrictFloat, StrictInt]]] = Field(
+    derivative_weights: Optional[list[Number]] = Field(
         None, max_length=12, description="q_1 .. q_rho of weighting = 'derivative' (each >= 0)")
 
     @model_validator(mode="after")
@@ -196,7 +215,7 @@ class FlcTuning(_Strict):
     """``[controllers.flc]``: law (5) with exactly one design of the gains."""
 
     gains: Optional[list[ExprValue]] = Field(None, description="k_0 ... k_(rho-1)")
-    poles: Optional[list[Union[StrictStr, StrictFloat, StrictInt]]] = Field(
+    poles: Optional[list[NumberOrText]] = Field(
         None, description="closed-loop poles of the linearised error dynamics")
     bessel_settling_time: Optional[PositiveFinite] = Field(
         None, description="settling time of Bessel poles, s")

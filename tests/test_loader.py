@@ -257,3 +257,141 @@ def test_output_unit_not_inherited_when_h_is_not_a_bare_state():
     text = GOOD.replace('h = "x1"', 'h = "2*x1"\nunits = { x1 = "m" }')
     plant = build_plant(spec_from_mapping(tomllib.loads(text)))
     assert plant.unit(plant.output_name) == ""
+
+
+# --- huge integers in every real-valued key ---------------------------------------------------
+
+import copy
+import typing
+
+import pydantic
+
+from dtnmpc_cli.spec import PlantSpec
+
+#: GOOD with every optional real-valued key given, so that each can be replaced.
+_FULL = tomllib.loads(GOOD + '''
+[montecarlo]
+samples = 4
+''')
+_FULL["simulation"].update(
+    u_min=-5.0, u_max=5.0, divergence_limit=1e6, limits={"x1": [-10.0, 10.0]}, plant_parameters={"k": 2.5},
+    disturbances=[{"target": "input", "shape": "sine", "amplitude": 0.1, "start": 0.0, "stop": 1.0,
+                   "frequency_hz": 1.0}])
+_FULL["controllers"]["dtnmpc"].update(weighting="derivative", derivative_weights=[1.0, 1.0])
+#: Keys that exclude each other: each alternative is tried when the key is not in _FULL.
+_ALTERNATIVES = [{"controllers": {"flc": {"poles": [-1.0, -2.0]}}},
+                 {"controllers": {"flc": {"bessel_settling_time": 1.0}}}]
+
+
+def _accepts_float(tp) -> bool:
+    if tp is float:
+        return True
+    return any(_accepts_float(a) for a in typing.get_args(tp) if not isinstance(a, (str, int, float)))
+
+
+def _submodel(tp):
+    """(model class, is a list) of a field holding a table or an array of tables, else None."""
+    if isinstance(tp, type) and issubclass(tp, pydantic.BaseModel):
+        return tp, False
+    for a in typing.get_args(tp):
+        found = _submodel(a)
+        if found:
+            return found[0], found[1] or typing.get_origin(tp) is list
+    return None
+
+
+def _real_valued_keys(model=PlantSpec, path=()):
+    """Every key path whose value may hold a float, by introspecting the pydantic models."""
+    for name, info in model.model_fields.items():
+        key = info.alias or name
+        sub = _submodel(info.annotation)
+        if sub:
+            yield from _real_valued_keys(sub[0], path + ((key, 0) if sub[1] else (key,)))
+        elif _accepts_float(info.annotation):
+            yield path + (key,)
+
+
+def _huge(v, huge):
+    if isinstance(v, list):
+        return v[:-1] + [_huge(v[-1], huge)]
+    if isinstance(v, dict):
+        return {k: _huge(x, huge) for k, x in v.items()}
+    return huge
+
+
+def _with_huge(path, huge):
+    for base in [_FULL] + [_merge(copy.deepcopy(_FULL), alt) for alt in _ALTERNATIVES]:
+        data = copy.deepcopy(base)
+        node = data
+        try:
+            for part in path[:-1]:
+                node = node[part]
+            value = node[path[-1]]
+        except (KeyError, IndexError):
+            continue
+        node[path[-1]] = _huge(value, huge)
+        return data
+    raise AssertionError(f"add a valid value of {path} to _FULL (or _ALTERNATIVES) of this test")
+
+
+def _merge(data, alt):
+    for k, v in alt.items():
+        if k == "flc":
+            data[k] = v  # gains, poles and bessel_settling_time exclude each other
+        elif isinstance(v, dict):
+            _merge(data.setdefault(k, {}), v)
+        else:
+            data[k] = v
+    return data
+
+
+REAL_KEYS = sorted(_real_valued_keys(), key=str)
+
+
+def test_the_introspection_finds_the_known_real_valued_keys():
+    names = {".".join(str(p) for p in k) for k in REAL_KEYS}
+    assert {"simulation.t_final", "simulation.divergence_limit", "simulation.limits", "simulation.dt",
+            "controllers.dtnmpc.lambda", "controllers.flc.poles", "simulation.disturbances.0.amplitude",
+            "parameters", "simulation.x0"} <= names
+
+
+@pytest.mark.parametrize("sign", [1, -1])
+@pytest.mark.parametrize("path", REAL_KEYS, ids=lambda k: ".".join(map(str, k)))
+def test_every_real_valued_key_refuses_a_huge_integer_naming_file_and_key(path, sign):
+    # TOML integers have no size limit; float(10**400) raises OverflowError (an internal error)
+    from dtnmpc_cli.symbolic import build_plant
+    data = _with_huge(path, sign * 10 ** 400)
+    with pytest.raises(SpecError) as info:  # expression-valued keys are checked when parsed
+        build_plant(spec_from_mapping(data, "big.toml"), "big.toml")
+    err = info.value
+    top = ".".join(str(p) for p in path if not isinstance(p, int))
+    assert err.file == "big.toml"
+    assert err.key and err.key.replace("[0]", "").startswith(top.split(".disturbances")[0]), err.key
+    assert "1e+300" in err.message or "1e300" in err.message or "less than" in err.message \
+        or "greater than" in err.message, err.message
+
+
+@pytest.mark.parametrize("path", REAL_KEYS, ids=lambda k: ".".join(map(str, k)))
+def test_every_real_valued_key_takes_an_integer_up_to_1e300(path):
+    # the bound refuses only what cannot be a float; in range, an integer is a number as before
+    from dtnmpc_cli.symbolic import build_plant
+    data = _with_huge(path, 3)
+    try:
+        build_plant(spec_from_mapping(data, "ok.toml"), "ok.toml")
+    except SpecError as err:  # a range or cross-field rule, never an overflow
+        assert "1e+300" not in err.message and "internal" not in err.message
+
+
+@pytest.mark.parametrize("key, line", [("t_final = 10.0", "t_final = {}"),
+                                       ("divergence_limit = 1e6", "divergence_limit = {}"),
+                                       ("limits = {{ x1 = [-10.0, 10.0] }}", "limits = {{ x1 = [-1, {}] }}")])
+def test_huge_integer_literal_in_a_file_exits_2(write_plant, key, line):
+    from typer.testing import CliRunner
+    from dtnmpc_cli.cli import app
+    text = GOOD.replace("t_final = 2.0", "t_final = 2.0\n" + line.format(10 ** 400)
+                        if "t_final" not in key else line.format(10 ** 400))
+    path = write_plant(text)
+    for command in (["check", str(path)], ["simulate", str(path), "--json"]):
+        result = CliRunner().invoke(app, command)
+        assert result.exit_code == 2, (command, result.output)
+        assert "plant.toml" in result.output and "internal error" not in result.output
