@@ -105,17 +105,22 @@ class SymbolicPlant:
         return {s: float(v) for s, v in zip(self.parameters, self.parameter_values)}
 
     def parameter_vector(self, overrides: Mapping[str, float] | None = None,
-                         base: np.ndarray | None = None):
+                         base: np.ndarray | None = None, pinned=None):
         """Evaluate all parameters, derived ones included, with some values overridden.
 
         Parameters
         ----------
         overrides : mapping of str to float or numpy.ndarray of shape (N,), optional
-            New values of some parameters. Derived parameters that depend on an
-            overridden one are recomputed; an overridden derived parameter keeps
-            the value given.
+            New values of some parameters. Derived parameters whose definition uses an
+            overridden (or recomputed) one are recomputed; the others keep their value
+            in ``base``. An overridden derived parameter keeps the value given.
         base : numpy.ndarray, shape (m,), optional
             Values to start from (default: nominal).
+        pinned : collection of str, optional
+            Derived parameters that keep their ``base`` value even when their inputs
+            change. By default, when ``base`` is the simulated plant's values, the
+            parameters set in ``simulation.plant_parameters``: they override the plant
+            itself, not its formula (Monte Carlo varies the plant the file describes).
 
         Returns
         -------
@@ -128,9 +133,15 @@ class SymbolicPlant:
             raise SpecError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
         if "defs" not in self._cache:
             self._cache["defs"] = _definition_functions(self.parameters, self.parameter_definitions)
+            self._cache["deps"] = _dependencies(self.parameters, self.parameter_definitions)
+        if pinned is None:
+            pinned = ()
+            if base is not None and np.array_equal(np.asarray(base, dtype=float), self.plant_parameter_values,
+                                                   equal_nan=True):
+                pinned = tuple(self.spec.simulation.plant_parameters)
         return _propagate(self.parameter_names, self._cache["defs"],
-                          self.parameter_values if base is None else base, overrides)
-
+                          self.parameter_values if base is None else base, overrides,
+                          self._cache["deps"], pinned)
 
 
 def _definition_functions(params, defs):
@@ -139,20 +150,36 @@ def _definition_functions(params, defs):
             for i, d in enumerate(defs)]
 
 
-def _propagate(names, funcs, base, overrides):
+def _dependencies(params, defs) -> list[frozenset]:
+    """For each parameter, the indices of the earlier parameters its definition uses."""
+    index = {p: i for i, p in enumerate(params)}
+    return [frozenset() if d is None else frozenset(index[s] for s in d.free_symbols if s in index)
+            for d in defs]
+
+
+def _propagate(names, funcs, base, overrides, deps=None, pinned=()):
+    """Parameter values from ``base`` with ``overrides``, recomputing what depends on them.
+
+    A derived parameter is recomputed only when one of its inputs was overridden or
+    recomputed, and never when it is itself overridden or ``pinned`` (then it keeps its
+    given or base value), so a value that does not follow its formula in ``base`` (an
+    override of the simulated plant) survives a change of an unrelated parameter.
+    """
     values: list = []
-    changed = False
+    changed: set[int] = set()
     for i, name in enumerate(names):
+        uses_changed = bool(changed) if deps is None else bool(deps[i] & changed)
         if name in overrides:
             values.append(overrides[name])
-            changed = True
-        elif funcs[i] is not None and changed:
+            changed.add(i)
+        elif funcs[i] is not None and uses_changed and name not in pinned:
             # a derived value that cannot be computed (1/m with m = 0) is NaN; callers check
             try:
                 with np.errstate(all="ignore"):
                     values.append(funcs[i](*values))
             except (ZeroDivisionError, OverflowError, ValueError):
                 values.append(math.nan)
+            changed.add(i)
         else:
             values.append(float(base[i]))
     return values
@@ -283,7 +310,8 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
             _, value = _parse(src, names, key, file)
             overrides[pname] = _finite_value(value, key, file, f"plant parameter {pname!r}")
         plant_values = [float(v) for v in _propagate(
-            tuple(spec.parameters), _definition_functions(params, defs), values, overrides)]
+            tuple(spec.parameters), _definition_functions(params, defs), values, overrides,
+            _dependencies(params, defs))]
         for pname, d, v in zip(spec.parameters, defs, plant_values):
             if math.isfinite(v):
                 continue

@@ -395,3 +395,56 @@ def test_huge_integer_literal_in_a_file_exits_2(write_plant, key, line):
         result = CliRunner().invoke(app, command)
         assert result.exit_code == 2, (command, result.output)
         assert "plant.toml" in result.output and "internal error" not in result.output
+
+
+# --- plant_parameters overrides of derived parameters survive a variation ---------------------
+
+_PEND_TEXT = (PLANTS_DIR / "pendulum.toml").read_text()
+
+
+@pytest.mark.parametrize("override, vary, untouched", [
+    ("c = 5.0", "grav", "c"),          # c does not depend on grav
+    ("c = 5.0", "m", "c"),             # c = 1/(m l^2) depends on m: still the file's plant
+    ("a = 12.0, b = 0.3", "fr", "a"),  # b = fr/(m l^2): the override, not the formula
+])
+def test_parameter_vector_keeps_plant_parameter_overrides_of_derived_parameters(write_plant, override, vary,
+                                                                                 untouched):
+    text = _PEND_TEXT.replace('integrator = "backward-euler"',
+                              f'integrator = "backward-euler"\nplant_parameters = {{ {override} }}')
+    plant = load_plant(write_plant(text))
+    given = dict(tomllib.loads("x = {" + override + "}")["x"])
+    base = dict(zip(plant.parameter_names, plant.plant_parameter_values))
+    for k, v in given.items():
+        assert base[k] == v
+    nominal = dict(zip(plant.parameter_names, plant.parameter_values))
+    new = dict(zip(plant.parameter_names, plant.parameter_vector(
+        {vary: np.array([nominal[vary], 1.1 * nominal[vary]])}, base=plant.plant_parameter_values)))
+    for k, v in given.items():
+        np.testing.assert_array_equal(np.broadcast_to(new[k], (2,)), [v, v])
+    # what the file does not override still follows its formula
+    if vary == "m":
+        np.testing.assert_allclose(new["b"], 0.099 / (np.array([0.104, 0.1144]) * 0.98 ** 2), rtol=1e-15)
+    # the controllers' model (nominal base) is not pinned
+    model = dict(zip(plant.parameter_names, plant.parameter_vector({vary: 1.1 * nominal[vary]})))
+    if vary == "m":
+        assert model["c"] == pytest.approx(1 / (1.1 * 0.104 * 0.98 ** 2), rel=1e-15)
+    assert untouched in new
+
+
+def test_montecarlo_with_zero_spread_equals_simulate_on_a_file_with_plant_parameters(write_plant):
+    # review case: montecarlo --vary grav=normal:9.81:1e-12 gave the nominal plant's metrics
+    from dtnmpc_cli.montecarlo import study
+    from dtnmpc_cli.pipeline import simulate_plant
+    text = _PEND_TEXT.replace('integrator = "backward-euler"',
+                              'integrator = "backward-euler"\nplant_parameters = { c = 5.0, b = 0.5 }')
+    path = write_plant(text)
+    sim = simulate_plant(path, "flc")
+    mc = study(path, samples=3, seed=1, vary=["grav=normal:9.81:1e-12"], controller="flc")
+    run = sim.runs[0]
+    res = mc.results[0]
+    assert (res.status == 0).all() and run.status == "ok"
+    for key in ("overshoot_pct", "iae", "u_max_abs", "settling_time_s"):
+        assert getattr(run.metrics, key) is not None, key
+        np.testing.assert_allclose(res.metrics[key], getattr(run.metrics, key), rtol=1e-6, err_msg=key)
+    nominal = simulate_plant(write_plant(_PEND_TEXT, "nominal.toml"), "flc").runs[0]
+    assert abs(nominal.metrics.iae - run.metrics.iae) > 1e-3  # the overrides matter
