@@ -276,8 +276,22 @@ def names_used(source: str) -> set[str]:
     return {node.id for node in ast.walk(tree) if isinstance(node, ast.Name)}
 
 
+#: Operators of one precedence level: a left-deep chain of them (``a + b - c + ...``) is a flat
+#: sum or product, one level of nesting however long (Python's AST nests it one node per term).
+_CHAIN_FAMILY = {ast.Add: "sum", ast.Sub: "sum", ast.Mult: "product", ast.Div: "product"}
+
+
+def _family(node: ast.AST) -> str | None:
+    return _CHAIN_FAMILY.get(type(node.op)) if isinstance(node, ast.BinOp) else None
+
+
 def _depth(tree: ast.AST) -> int:
-    """Depth of an AST, computed without recursion."""
+    """Nesting depth of an AST, computed without recursion.
+
+    An operand of a sum (product) that is itself a sum (product) adds no level, so
+    ``x1 + x2 + ... + x200`` has depth 2, while ``sin(sin(...))`` or powers add one
+    level per call or operator.
+    """
     deepest = 0
     stack = [(tree, 1)]
     while stack:
@@ -285,8 +299,9 @@ def _depth(tree: ast.AST) -> int:
         deepest = max(deepest, d)
         if deepest > MAX_DEPTH + 5:
             return deepest
+        family = _family(node)
         for child in ast.iter_child_nodes(node):
-            stack.append((child, d + 1))
+            stack.append((child, d if family is not None and _family(child) == family else d + 1))
     return deepest
 
 
@@ -420,8 +435,25 @@ class _Walker:
         raise UnknownNameError(f"unknown name {name!r} (known names: {known}; and pi)", name)
 
     def _binop(self, op: str, node: ast.BinOp) -> tuple[sp.Expr, float | None]:
-        a, av = self.visit(node.left)
-        b, bv = self.visit(node.right)
+        family = _family(node)
+        if family is None:
+            a, av = self.visit(node.left)
+            b, bv = self.visit(node.right)
+            return self._combine(op, a, av, b, bv)
+        # a left-deep chain a + b - c + ... is folded in a loop, left to right as Python
+        # groups it, so its length costs no recursion
+        chain = [node]
+        while _family(chain[-1].left) == family:
+            chain.append(chain[-1].left)
+        acc, acc_v = self.visit(chain[-1].left)
+        for link in reversed(chain):
+            link_op = _BINOPS[type(link.op)]
+            b, bv = self.visit(link.right)
+            acc, acc_v = self._combine(link_op, acc, acc_v, b, bv)
+        return acc, acc_v
+
+    def _combine(self, op: str, a: sp.Expr, av: float | None, b: sp.Expr,
+                 bv: float | None) -> tuple[sp.Expr, float | None]:
         value = None
         if av is not None and bv is not None:
             value = _check_magnitude(_float_op(op, av, bv))

@@ -209,3 +209,64 @@ def test_names_used_reads_the_syntax_tree(text, names):
 def test_decimal_comma_hint(text):
     with pytest.raises(ExpressionError, match="decimal point"):
         parse_expression(text, NAMES)
+
+
+# --- long flat sums and products are one level; real nesting is still refused -------------------
+
+_MANY = {f"p{i}": Name(sp.Symbol(f"p{i}", real=True)) for i in range(200)}
+_MANY_NUMERIC = {f"q{i}": Name(sp.Symbol(f"q{i}", real=True), float(i + 1)) for i in range(200)}
+
+
+@pytest.mark.parametrize("sep", ["+", "-", "+-"])
+def test_flat_sum_of_200_terms_parses_exactly(sep):
+    names = [f"p{i}" for i in range(200)]
+    seps = [sep[i % len(sep)] for i in range(199)]
+    text = names[0] + "".join(s + n for s, n in zip(seps, names[1:]))
+    assert len(text) <= 1000
+    expr, value = parse_expression(text, _MANY)
+    sym = [_MANY[n].symbol for n in names]
+    expected = sym[0] + sp.Add(*[(s if c == "+" else -s) for c, s in zip(seps, sym[1:])])
+    assert sp.expand(expr - expected) == 0 and value is None
+
+
+def test_flat_constant_sum_and_product_evaluate_exactly_left_to_right():
+    # 1 - 2 + 3 - ... - 200 = -100, with Python's own left-to-right float evaluation
+    text = "".join(("" if i == 1 else ("-" if i % 2 == 0 else "+")) + str(i) for i in range(1, 201))
+    assert len(text) <= 1000
+    expr, value = parse_expression(text, {})
+    assert value == -100.0 and expr == -100
+    prod_text = "*".join(f"q{i}" for i in range(60)) + "/" + "/".join(f"q{i}" for i in range(60, 120))
+    assert len(prod_text) <= 1000
+    expr, value = parse_expression(prod_text, _MANY_NUMERIC)
+    py = 1.0
+    for i in range(60):
+        py *= float(i + 1)
+    for i in range(60, 120):
+        py /= float(i + 1)
+    assert value == py  # the same operations in the same order: bit for bit
+
+
+def test_a_long_flat_sum_costs_no_recursion():
+    import sys
+    text = "+".join(f"p{i}" for i in range(200))
+    old = sys.getrecursionlimit()
+    sys.setrecursionlimit(150)  # far below the 200 terms: a recursive walk would fail
+    try:
+        expr, _ = parse_expression(text, _MANY)
+    finally:
+        sys.setrecursionlimit(old)
+    assert len(expr.args) == 200
+
+
+@pytest.mark.parametrize("text", [
+    "(" * 41 + "x" + ")" * 41,
+    "sin(" * 41 + "x" + ")" * 41,
+    "x" + "**x" * 45,                      # a power chain nests one level per operator
+    "-" * 45 + "x",
+    "x+(" * 41 + "x" + ")" * 41,           # parenthesised sums are nesting, not one flat sum
+    "x*(x+(" * 20 + "x" + "))" * 20,
+])
+def test_genuinely_deep_nesting_is_still_refused(text):
+    assert len(text) <= 1000
+    with pytest.raises(ExpressionError, match="nested deeper|too complex|exponent"):
+        parse_expression(text, NAMES)
