@@ -9,6 +9,12 @@ spends is the tool's own start-up and work. Both are measured in the same run,
 alternating, so machine noise hits both alike; the figure of merit is the ratio
 of medians (target <= 1.5).
 
+Both run as a user's shell runs them, with bytecode caching on: a
+PYTHONDONTWRITEBYTECODE in the calling environment (some development shells
+set it) would make every run recompile the tool's modules from source, which
+no installed copy does (pip compiles them once). The warm-up run writes the
+cache.
+
 Each timed command's exit status is checked: a command that fails (the tool is
 not importable by this interpreter, the plant is bad) stops the benchmark with
 its stderr and exit status 1, instead of timing a quick failure.
@@ -17,6 +23,7 @@ its stderr and exit status 1, instead of timing a quick failure.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
@@ -29,8 +36,10 @@ TARGET = 1.5
 
 def wall(cmd: list[str], ok_codes: tuple[int, ...] = (0,)) -> float:
     """Wall time of one run of ``cmd``; exit loudly when it fails."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     start = time.perf_counter()
-    proc = subprocess.run(cmd, check=False, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
+    proc = subprocess.run(cmd, check=False, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT,
+                          env=env)
     elapsed = time.perf_counter() - start
     if proc.returncode not in ok_codes:
         sys.stderr.write(f"bench_check: {' '.join(cmd)} exited {proc.returncode}; nothing was measured\n"

@@ -125,7 +125,15 @@ class PlantKernels:
     rhs: Callable
     rhs_jac: Callable
     output: Callable
-    newton_update: Callable | None = None
+    #: builds ``newton_update`` on first use (``check`` linearises without ever needing it)
+    _build_newton_update: Callable[[], Callable | None] | None = field(default=None, repr=False)
+    _newton_update: Callable | None = field(default=None, repr=False)
+
+    @property
+    def newton_update(self) -> Callable | None:
+        if self._build_newton_update is not None:
+            self._newton_update, self._build_newton_update = self._build_newton_update(), None
+        return self._newton_update
 
 
 def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
@@ -145,7 +153,7 @@ def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
         rhs=compile_exprs(args, list(F), module),
         rhs_jac=compile_exprs(args, list(F) + jac, module),
         output=compile_exprs(list(plant.states) + list(plant.parameters), [plant.h], module),
-        newton_update=_newton_update(plant, F, jac, u, module) if plant.n <= 3 else None,
+        _build_newton_update=(lambda: _newton_update(plant, F, jac, u, module)) if plant.n <= 3 else None,
     )
     plant._cache[key] = k
     return k
