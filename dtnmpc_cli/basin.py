@@ -499,7 +499,7 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
         With the estimate, when it exceeds the budget.
     """
     from .executor import capped_workers
-    from .montecarlo import DEFAULT_MEMORY_BUDGET_GIB, plan_memory
+    from .montecarlo import DEFAULT_MEMORY_BUDGET_GIB, _gib as gib, plan_memory
     budget = DEFAULT_MEMORY_BUDGET_GIB if memory_budget_gib is None else float(memory_budget_gib)
     sim = plant.spec.simulation
     tf = float(sim.t_final if t_final is None else t_final)
@@ -509,7 +509,6 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
     plan = plan_memory(cells, controllers, steps, plant.n, processes=processes, chunk_size=DEFAULT_CHUNK,
                        budget_gib=math.inf, keep="trajectories")
     if plan.total > budget * 2 ** 30:
-        gib = lambda b: f"{b / 2 ** 30:.2f} GiB"  # noqa: E731
         raise SpecError(f"this map needs an estimated {gib(plan.total)} of memory ({cells} cells x {controllers} "
                         f"controller(s) of {steps} steps, {gib(plan.per_process)} per chunk of {plan.chunk} cells "
                         f"x {processes} process(es)), above the memory budget of {budget:g} GiB; use fewer steps "

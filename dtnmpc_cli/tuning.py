@@ -357,7 +357,7 @@ def plan_lanes(plant: SymbolicPlant, scenarios: int, memory_budget_gib: float | 
     SpecError
         With the estimate, when it exceeds the budget.
     """
-    from .montecarlo import DEFAULT_MEMORY_BUDGET_GIB, plan_memory
+    from .montecarlo import DEFAULT_MEMORY_BUDGET_GIB, _gib as gib, plan_memory
     budget = DEFAULT_MEMORY_BUDGET_GIB if memory_budget_gib is None else float(memory_budget_gib)
     sim = plant.spec.simulation
     steps = max(1, int(round(float(sim.t_final) / float(sim.dt))))
@@ -365,7 +365,6 @@ def plan_lanes(plant: SymbolicPlant, scenarios: int, memory_budget_gib: float | 
     plan = plan_memory(max(int(scenarios), MAX_LANES), 1, steps, len(plant.parameters), chunk_size=MAX_LANES,
                        budget_gib=math.inf)
     if plan.total > budget * 2 ** 30:
-        gib = lambda b: f"{b / 2 ** 30:.2f} GiB"  # noqa: E731
         hints = ["fewer --samples"] if scenarios > 1 else []
         hints.append(f"fewer steps per run (simulation.t_final / simulation.dt = {steps} steps)")
         raise SpecError(f"tuning needs an estimated {gib(plan.total)} of memory ({scenarios} run(s) per "
