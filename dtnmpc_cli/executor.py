@@ -229,14 +229,14 @@ def _run_processes(workers: int, function: Callable, tasks: Iterable[tuple], tot
                 done += 1
                 report(done)
     except BaseException:
-        _stop_pool(pool, pending)
+        _stop_pool(pool)
         raise
     pool.shutdown(wait=True)
     return results
 
 
-def _stop_pool(pool, pending: dict) -> None:
-    """Cancel queued work and stop the workers now (Ctrl-C, an error, or a failed task)."""
+def _stop_pool(pool) -> None:
+    """Stop the workers now (Ctrl-C, an error, or a failed task); queued work ends with the pool."""
     in_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main else None  # a 2nd Ctrl-C waits
     try:
