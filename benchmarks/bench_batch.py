@@ -18,7 +18,7 @@ import numpy as np
 
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.batch import simulate_batch
-from dtnmpc_cli.laws import design_dtnmpc
+from dtnmpc_cli.controllers import design_dtnmpc
 from dtnmpc_cli.pipeline import load_plant
 from dtnmpc_cli.plants import shipped_plant
 from dtnmpc_cli.simulate import simulate

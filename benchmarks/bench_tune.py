@@ -20,7 +20,8 @@ from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.pipeline import load_plant
 from dtnmpc_cli.plants import shipped_plant
 from dtnmpc_cli.simulate import simulate
-from dtnmpc_cli.tuning import LaneLaw, Specs, TuningStudy, dtnmpc_candidate, parametric_dtnmpc, tune
+from dtnmpc_cli.controllers import design_dtnmpc
+from dtnmpc_cli.tuning import Specs, TuningStudy, dtnmpc_candidate, tune
 
 
 def main() -> None:
@@ -39,12 +40,12 @@ def main() -> None:
           f"(feasible: {r.feasible}, {r.tuning})")
 
     a = analyse(plant)
-    base = parametric_dtnmpc(a, 0.01)
+    base = design_dtnmpc(a, dt=0.01, parametric=True)
     cands = [dtnmpc_candidate(0.5 + 0.01 * i, 0.002, 33, 0.03, "paper", None, 3, 0.01) for i in range(args.loop)]
-    simulate(plant, LaneLaw(base, cands[0].values), t_final=0.1)  # compile once
+    simulate(plant, base.with_tuning_values(cands[0].values), t_final=0.1)  # compile once
     t0 = time.perf_counter()
     for c in cands:
-        simulate(plant, LaneLaw(base, c.values))
+        simulate(plant, base.with_tuning_values(c.values))
     el_loop = time.perf_counter() - t0
     loop_rate = args.loop / el_loop
     print(f"single runs : {args.loop} loops x {steps} steps in {el_loop:7.2f} s  = {loop_rate:8.1f} loops/s")

@@ -27,7 +27,7 @@ from typing import Callable
 
 import numpy as np
 
-from .laws import CompiledLaw
+from .controllers.law import CompiledLaw
 from .metrics import MetricsAccumulator
 from .simulate import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, disturbance_function, plant_kernels,
                        reference_samples, simulate, solve_small, state_bounds)

@@ -1,7 +1,7 @@
 """Export a designed law as code for the target: C99 or plain Python (``math`` only).
 
 The paper's DT-NMPC law (20), like the FLC law (5), is a closed form, cheap
-enough for a microcontroller. This module turns a :class:`~dtnmpc_cli.laws.CompiledLaw`
+enough for a microcontroller. This module turns a :class:`~dtnmpc_cli.controllers.law.CompiledLaw`
 into source code that computes the same numbers as the simulator.
 
 One seam: ``sympy.cse`` runs once on the law's expressions ``[u, v,
@@ -57,7 +57,7 @@ import sympy as sp
 from . import __version__
 from .codegen_printers import CLawPrinter, PythonLawPrinter
 from .errors import AnalysisError, SpecError
-from .laws import CompiledLaw
+from .controllers.law import CompiledLaw
 from .simulate import SINGULAR_TOL
 
 __all__ = [
@@ -385,7 +385,7 @@ def _describe(plant, laws: dict, precision: str) -> list[str]:
                          f"kh = {int(tun.kh)}, Rbar = {float(tun.Rbar):g}, lie = {tun.lie}, "
                          f"relative degree {law.relative_degree}.")
         else:
-            gains = ", ".join(f"{g:.6g}" for g in law.details["gains"])
+            gains = ", ".join(f"{g:.6g}" for g in law.design.gains)
             lines.append(f"FLC (law 5): gains k_0..k_{law.relative_degree - 1} = [{gains}], "
                          f"relative degree {law.relative_degree}.")
     first = next(iter(laws.values()))[1]

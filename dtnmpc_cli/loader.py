@@ -19,7 +19,7 @@ from pydantic import ValidationError
 from .errors import SpecError
 from .spec import PlantSpec, check_cross_fields
 
-__all__ = ["MAX_FILE_BYTES", "load_spec", "read_plant_text", "spec_from_text", "spec_from_mapping",
+__all__ = ["MAX_FILE_BYTES", "load_spec", "read_plant_text", "spec_from_text", "spec_from_mapping", "validate_table",
            "format_loc"]
 
 #: Plant files larger than this are refused unread.
@@ -162,6 +162,33 @@ def spec_from_mapping(data: Mapping[str, Any], file: str = "<input>") -> PlantSp
     except SpecError as exc:
         raise exc.with_file(file) from None
     return spec
+
+
+def validate_table(model, data, file: str = "<input>", key: str = ""):
+    """Validate one table of a plant file (e.g. a tuning from Python) as the file's would be.
+
+    Parameters
+    ----------
+    model : type of pydantic.BaseModel
+        The table's model, e.g. :class:`~dtnmpc_cli.spec.DtnmpcTuning`.
+    data : mapping
+        The table's keys as the file spells them (``lambda``, not ``lambda_``).
+    file : str
+    key : str
+        The table's key path, prefixed to the messages' key paths (``controllers.dtnmpc``).
+
+    Raises
+    ------
+    SpecError
+        Naming the key path, as a bad value in the file would.
+    """
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        err = _translate(exc, file)
+        inner = err.key
+        raise SpecError(err.message, file=file,
+                        key=(f"{key}.{inner}" if inner else key) or None) from None
 
 
 def read_plant_text(path: str | os.PathLike) -> str:

@@ -19,7 +19,7 @@ from typing import Mapping
 
 from .analysis import Analysis, analyse
 from .errors import AnalysisError, SpecError
-from .laws import CompiledLaw, design_dtnmpc, design_flc
+from .controllers import CompiledLaw, controller_names, design
 from .loader import load_spec, spec_from_mapping
 from .metrics import Metrics, compute_metrics
 from .simulate import Trajectory, simulate
@@ -30,7 +30,8 @@ __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
            "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused"]
 
-CONTROLLERS = ("dtnmpc", "flc")
+#: The registered controllers' names, in report order.
+CONTROLLERS = controller_names()
 
 
 class AnalysisRefused(AnalysisError):
@@ -184,21 +185,6 @@ def resolve_controllers(plant: SymbolicPlant, choice: str = "both") -> tuple[str
         raise SpecError(f"--controller {choice} was asked for but the file has no "
                         f"[controllers.{choice}] table", file=plant.file, key=f"controllers.{choice}")
     return (choice,)
-
-
-def design(analysis: Analysis, name: str, dt: float | None = None) -> CompiledLaw:
-    """Design one law by name ("dtnmpc" or "flc").
-
-    Raises
-    ------
-    SpecError
-        For any other name.
-    """
-    if name == "dtnmpc":
-        return design_dtnmpc(analysis, dt=dt)
-    if name == "flc":
-        return design_flc(analysis)
-    raise SpecError(f"unknown controller {name!r}; choose dtnmpc or flc")
 
 
 @dataclass(frozen=True, eq=False)
@@ -401,7 +387,7 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
     for name in names:
         law, st = _design_and_linearise(analysis, name, dt, warnings, integrator)
         traj = simulate(plant, law, t_final=t_final, dt=dt, integrator=integrator)
-        _add_new(warnings, law.warnings)  # after the run: it may add some (quasi-static u_d)
+        _add_new(warnings, traj.warnings)  # the run's own (a quasi-static u_d that had to hold)
         runs.append(RunResult(name, law, traj, compute_metrics(traj), st))
     return SimulationResult(plant, analysis, tuple(runs), tuple(warnings))
 

@@ -153,7 +153,7 @@ def _sampled_json(s) -> dict | None:
 
 
 def _law_json(law) -> dict:
-    d = {k: v for k, v in law.details.items()}
+    d = law.design.as_dict()
     return _clean_tree(json.loads(json.dumps(d, default=float)))
 
 
@@ -303,14 +303,14 @@ def check_renderables(result: CheckResult) -> list:
     if a.alpha is not None:
         d.append(f"  alpha(x) = {a.alpha}\n  beta(x) = {a.beta}\n")
     for name, law in result.laws.items():
-        det = law.details
+        det = law.design.as_dict()
         if name == "dtnmpc":
             d.append("DT-NMPC design (eqs. 9, 16-20)\n", style="bold")
             d.append(f"  T_y = {_fmt_vec(det['T_y'])}\n")
             d.append(f"  T_hat ({_WEIGHTING_FORMULA.get(det.get('weighting', 'paper'), '')}) =\n")
             for row in det["T_hat"]:
                 d.append(f"    {_fmt_vec(row)}\n")
-            from .weighting import describe_error_polynomial
+            from .controllers.weighting import describe_error_polynomial
             d.append("  error dynamics at lambda = 0 (row rho of T_hat): "
                      f"{describe_error_polynomial(det['T_hat'])}\n")
             u_d = _num(det["u_d"], 1.0)

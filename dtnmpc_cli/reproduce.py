@@ -136,7 +136,7 @@ def _explain_flexible(result: SimulationResult, controller: str, metric: str, me
         return "no overshoot because the link never reaches pi" + assumed
     if metric == "u_max_abs":
         return "u(0) = k0 pi / (f c), independent of M g L"
-    gains = ", ".join(f"{g:.3f}" for g in run.law.details["gains"])
+    gains = ", ".join(f"{g:.3f}" for g in run.law.design.gains)
     return (f"exact cancellation with the Bessel gains [{gains}] gives a near-"
             "critically damped loop; the paper's eq. (24) has coefficients that do not follow from "
             "(23), so its FLC was not an exact cancellation; Table 2's FLC row does not reproduce")

@@ -22,7 +22,7 @@ import numpy as np
 import sympy as sp
 
 from .errors import SpecError
-from .laws import CompiledLaw
+from .controllers.law import CompiledLaw
 from .numeric import compile_exprs
 from .spec import DisturbanceSpec
 from .symbolic import SymbolicPlant, reference_samples
@@ -323,7 +323,9 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     ode = None
     if integrator != "backward-euler":
         ode = _ode_stepper(kern, p, dist, integrator, int(sim.max_steps))
-    u_d = law.steady_state_inputs(np.arange(steps + 1) * dt).tolist()
+    t_samples = np.arange(steps + 1) * dt
+    u_d = law.steady_state_inputs(t_samples).tolist()
+    run_warnings = [*law.warnings, *law.steady_state_warnings(t_samples)]
     xs_list = []  # lists while running (fast appends), arrays at the end
     us_list = []
     vs_list = []
@@ -405,7 +407,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     u_ss = law.equilibrium_inputs(np.arange(steps + 1) * dt)[:count]
     return Trajectory(controller=law.name, t=ts, x=xs, u=us, y=ys, r=rs, v=vs, status=status,
                       message=message, state_names=plant.state_names, dt=dt, t_final=t_final,
-                      integrator=integrator, warnings=list(law.warnings), u_ss=u_ss,
+                      integrator=integrator, warnings=run_warnings, u_ss=u_ss,
                       u_limits=(plant.u_min, plant.u_max))
 
 

@@ -52,7 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .equilibrium import find_equilibrium
-from .laws import CompiledLaw
+from .controllers.law import CompiledLaw
 from .simulate import SINGULAR_TOL, plant_kernels
 from .symbolic import SymbolicPlant
 

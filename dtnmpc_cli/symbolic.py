@@ -357,21 +357,3 @@ def _validate_flc_gains(plant: SymbolicPlant, file: str) -> None:
                 parse_complex(src)
             except ExpressionError as exc:
                 raise SpecError(str(exc), file=file, key=f"controllers.flc.poles[{i}]") from None
-
-
-def flc_gain_values(plant: SymbolicPlant) -> list[float] | None:
-    """The numeric FLC gains given in the file (None when another design is used)."""
-    flc = plant.spec.controllers.flc
-    if flc is None or flc.gains is None:
-        return None
-    names = {n: Name(s, float(v)) for n, s, v in zip(plant.parameter_names, plant.parameters,
-                                                       plant.parameter_values)}
-    return [float(parse_expression(src, names)[1]) for src in flc.gains]
-
-
-def flc_pole_values(plant: SymbolicPlant) -> list[complex] | None:
-    """The FLC poles given in the file (None when another design is used)."""
-    flc = plant.spec.controllers.flc
-    if flc is None or flc.poles is None:
-        return None
-    return [parse_complex(p) for p in flc.poles]

@@ -8,8 +8,8 @@ loop is stable at the reference (:func:`~dtnmpc_cli.stability.local_stability`,
 Speed comes from the batch simulator: every candidate is one lane of
 :func:`~dtnmpc_cli.batch.simulate_batch`. The law is compiled once with the
 tuning as extra symbolic arguments (DT-NMPC: row rho of T_hat and lambda R;
-FLC: the gains k_0 .. k_(rho-1)); :class:`LaneLaw` binds per-lane arrays of
-them, so N candidates are one numpy pass per sample. The metrics are
+FLC: the gains k_0 .. k_(rho-1)); :meth:`~dtnmpc_cli.controllers.law.CompiledLaw.with_tuning_values` binds
+per-lane arrays of them, so N candidates are one numpy pass per sample. The metrics are
 :func:`~dtnmpc_cli.metrics.batch_metrics`, i.e. what ``simulate`` reports for
 a file with that tuning.
 
@@ -43,15 +43,15 @@ import sympy as sp
 from .analysis import Analysis, analyse
 from .batch import STATUS_CODES, simulate_batch
 from .errors import AnalysisError, SpecError
-from .laws import (CompiledLaw, _reference_derivatives, bessel_poles, design_dtnmpc, design_flc,
-                   discrete_lie_derivatives, gains_from_poles)
+from .controllers import design_dtnmpc, design_flc
+from .controllers.flc import bessel_poles, gains_from_poles
 from .metrics import METRIC_NAMES, batch_metrics
 from .montecarlo import _check_samples, _check_seed
-from .symbolic import TIME, SymbolicPlant
-from .weighting import WEIGHTINGS, weighting_matrix
+from .symbolic import SymbolicPlant
+from .controllers.weighting import WEIGHTINGS, weighting_matrix
 
-__all__ = ["Specs", "LaneLaw", "Candidate", "TuneResult", "TuningStudy", "tune", "tune_plant",
-           "parametric_dtnmpc", "parametric_flc", "tuned_file_text", "SPEC_KEYS", "DEFAULT_BUDGET",
+__all__ = ["Specs", "Candidate", "TuneResult", "TuningStudy", "tune", "tune_plant",
+           "tuned_file_text", "SPEC_KEYS", "DEFAULT_BUDGET",
            "DEFAULT_SEED", "SCREEN_FRACTION", "REFINE_ROUNDS"]
 
 SPEC_KEYS = ("settling_time_s", "overshoot_pct", "u_max_abs")
@@ -112,110 +112,6 @@ class Specs:
                 v = np.maximum(0.0, (m - lim) / max(lim, floors[key]))
             out[:, j] = np.where(np.isfinite(m), v, np.inf)
         return out
-
-
-class LaneLaw:
-    """A parametric law bound to tuning values: per-lane arrays (batch) or floats (one loop).
-
-    ``function(module)`` returns ``fn(t, *x, *xp, u_d)`` as the simulators and
-    :func:`~dtnmpc_cli.stability.local_stability` call it; the tuning values are
-    appended as the parametric law's trailing arguments.
-
-    Parameters
-    ----------
-    base : CompiledLaw
-        Compiled with args (t, x, xp, u_d, *tuning symbols).
-    values : sequence of float or numpy.ndarray of shape (N,)
-        One entry per tuning symbol.
-    """
-
-    def __init__(self, base: CompiledLaw, values: Sequence):
-        self.base = base
-        self.values = tuple(values)
-        k = len(self.values)
-        self.name = base.name
-        self.relative_degree = base.relative_degree
-        self.args = base.args[:len(base.args) - k]
-        self.expressions = base.expressions
-        self.u_d = base.u_d
-        self.quasi_static = base.quasi_static
-        self.plant = base.plant
-        self.warnings = base.warnings
-        self.details = base.details
-
-    def steady_state_inputs(self, t: np.ndarray) -> np.ndarray:
-        return self.base.steady_state_inputs(t)
-
-    def equilibrium_inputs(self, t: np.ndarray) -> np.ndarray:
-        return self.base.equilibrium_inputs(t)
-
-    def function(self, module: str = "math") -> Callable:
-        fn = self.base.function(module)
-        values = self.values
-        return lambda *a: fn(*a, *values)
-
-
-def _law_symbols(law: CompiledLaw, n: int):
-    """(t, previous-state symbols, u_d symbol) of a designed law, whatever their names."""
-    return law.args[0], list(law.args[1 + n:1 + 2 * n]), law.args[-1]
-
-
-def _reference_terms(plant: SymbolicPlant, rho: int, t_sym) -> list:
-    """[w, w', ..., w^(rho)] exactly as the file's laws use them (distributions tidied), in t_sym."""
-    out = _reference_derivatives(plant, rho)
-    return [e.subs(TIME, t_sym) if t_sym != TIME else e for e in out]
-
-
-def parametric_dtnmpc(analysis: Analysis, dt: float) -> CompiledLaw:
-    """Law (20) with row rho of T_hat (r_0 .. r_rho) and lambda R (q) as symbolic arguments.
-
-    u = u_d - A (sum_i r_i M_i + r_rho A u_d) / (r_rho A^2 + q), A = L_g L_f^(rho-1) h,
-    which is the file's law for r = T_hat[rho, :], q = lambda k_h R_bar.
-
-    Returns
-    -------
-    CompiledLaw
-        Args (t, x, xp, u_d, r_0, ..., r_rho, q); u_d and the Lie-derivative form are the file's.
-    """
-    plant = analysis.plant
-    file_law = design_dtnmpc(analysis, dt=dt)
-    rho = file_law.relative_degree
-    t_sym, prev, ud = _law_symbols(file_law, plant.n)
-    subs = plant.nominal_substitutions()
-    exact = [e.subs(subs) for e in analysis.lie_derivatives]
-    lie = discrete_lie_derivatives(plant, exact, prev) if plant.spec.controllers.dtnmpc.lie == "discrete" else exact
-    dec = analysis.decoupling_term.subs(subs)
-    w = _reference_terms(plant, rho, t_sym)
-    r = [sp.Dummy(f"r{i}", real=True) for i in range(rho + 1)]
-    q = sp.Dummy("lamR", real=True)
-    s = sum((r[i] * (lie[i] - w[i]) for i in range(rho + 1)), sp.Integer(0))
-    u = ud - dec * (s + r[rho] * dec * ud) / (r[rho] * dec ** 2 + q)
-    return CompiledLaw("dtnmpc", rho, [u, sp.nan, dec], [*file_law.args, *r, q], file_law.u_d,
-                       dict(file_law.details), list(file_law.warnings), quasi_static=file_law.quasi_static,
-                       plant=plant)
-
-
-def parametric_flc(analysis: Analysis) -> CompiledLaw:
-    """Law (5) with the gains k_0 .. k_(rho-1) as symbolic arguments.
-
-    Returns
-    -------
-    CompiledLaw
-        Args (t, x, xp, u_d, k_0, ..., k_(rho-1)).
-    """
-    plant = analysis.plant
-    file_law = design_flc(analysis)
-    rho = file_law.relative_degree
-    t_sym, _, _ = _law_symbols(file_law, plant.n)
-    subs = plant.nominal_substitutions()
-    lie = [e.subs(subs) for e in analysis.lie_derivatives]
-    dec = analysis.decoupling_term.subs(subs)
-    w = _reference_terms(plant, rho, t_sym)
-    k = [sp.Dummy(f"k{i}", real=True) for i in range(rho)]
-    v = w[rho] - sum((k[i] * (lie[i] - w[i]) for i in range(rho)), sp.Integer(0))
-    u = (v - lie[rho]) / dec
-    return CompiledLaw("flc", rho, [u, v, dec], [*file_law.args, *k], 0.0, dict(file_law.details),
-                       list(file_law.warnings), quasi_static=file_law.quasi_static, plant=plant)
 
 
 @dataclass(frozen=True)
@@ -402,10 +298,10 @@ class TuningStudy:
         self.plant, self.analysis, self.controller, self.specs = plant, analysis, controller, specs
         self.dt = float(plant.spec.simulation.dt)
         if controller == "dtnmpc":
-            self.base = parametric_dtnmpc(analysis, self.dt)
+            self.base = design_dtnmpc(analysis, dt=self.dt, parametric=True)
             self.spaces = [_DtnmpcSpace(plant, analysis, w, self.dt) for w in weightings]
         else:
-            self.base = parametric_flc(analysis)
+            self.base = design_flc(analysis, parametric=True)
             self.spaces = [_FlcSpace(plant, analysis, self.dt)]
         nominal = np.asarray(plant.plant_parameter_values, dtype=float)[None, :]
         self.scenarios = nominal if scenario_parameters is None else np.vstack([nominal, scenario_parameters])
@@ -459,9 +355,9 @@ class TuningStudy:
         for lo in range(0, L, step):
             hi = min(L, lo + step)
             if backward_euler:
-                law = LaneLaw(self.base, [values[lo:hi, j].copy() for j in range(values.shape[1])])
+                law = self.base.with_tuning_values([values[lo:hi, j].copy() for j in range(values.shape[1])])
             else:
-                law = LaneLaw(self.base, [float(v) for v in values[lo]])
+                law = self.base.with_tuning_values([float(v) for v in values[lo]])
             traj = simulate_batch(self.plant, law, P[lo:hi])
             complete = traj.status == STATUS_CODES["ok"]
             parts.append(batch_metrics(traj.t, traj.y, traj.r, traj.u,
@@ -495,7 +391,7 @@ class TuningStudy:
         c = self.pool.candidates[i]
         if c.key not in self._stability:
             from .stability import local_stability
-            law = LaneLaw(self.base, c.values)
+            law = self.base.with_tuning_values(c.values)
             try:
                 st = local_stability(self.plant, law, dt=self.dt)
                 s = st.sampled
@@ -720,7 +616,7 @@ def current_candidate(plant: SymbolicPlant, analysis: Analysis, controller: str,
         t = plant.spec.controllers.dtnmpc
         q = None if t.derivative_weights is None else [float(v) for v in t.derivative_weights]
         return dtnmpc_candidate(float(t.Ty), float(t.lambda_), int(t.kh), float(t.Rbar), t.weighting, q, rho, dt)
-    from .laws import flc_gains
+    from .controllers.flc import flc_gains
     gains, _ = flc_gains(analysis)
     flc = plant.spec.controllers.flc
     tuning = {k: getattr(flc, k) for k in ("gains", "poles", "bessel_settling_time") if getattr(flc, k) is not None}
@@ -796,7 +692,7 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
                    "by": robust["failed"]}]
     note = ""
     if controller == "dtnmpc":
-        from .weighting import describe_error_polynomial
+        from .controllers.weighting import describe_error_polynomial
         cand = study.pool.candidates[best]
         t = cand.tuning
         t_hat = weighting_matrix(t["weighting"], t["Ty"], analysis.relative_degree, t["kh"], dt,

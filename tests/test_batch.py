@@ -9,7 +9,7 @@ from numpy.testing import assert_allclose
 from conftest import GOOD, PLANTS_DIR
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.batch import simulate_batch
-from dtnmpc_cli.laws import design_dtnmpc, design_flc
+from dtnmpc_cli.controllers import design_dtnmpc, design_flc
 from dtnmpc_cli.pipeline import load_plant
 from dtnmpc_cli.simulate import simulate
 

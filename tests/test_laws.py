@@ -9,8 +9,9 @@ from scipy import signal
 
 from conftest import PLANTS_DIR
 from dtnmpc_cli.analysis import analyse
-from dtnmpc_cli.laws import (BESSEL_POLES_1S, bessel_poles, derived_bessel_poles_1s, design_dtnmpc,
-                             design_flc, gains_from_poles, prediction_weights, weighting_matrix)
+from dtnmpc_cli.controllers import design_dtnmpc, design_flc
+from dtnmpc_cli.controllers.dtnmpc import prediction_weights, weighting_matrix
+from dtnmpc_cli.controllers.flc import BESSEL_POLES_1S, bessel_poles, derived_bessel_poles_1s, gains_from_poles
 from dtnmpc_cli.pipeline import load_plant
 
 
@@ -42,8 +43,8 @@ def test_prediction_weights():
 
 def test_printed_h_vectors(pendulum, flexible):
     # H = [0, ..., 0, L_g L_f^(rho-1) h]: printed [0, 0, 10] and [0, 0, 0, 2]
-    assert_allclose(design_dtnmpc(pendulum).details["H_at_x0"], [0, 0, 10.0119], atol=1e-4)
-    assert_allclose(design_dtnmpc(flexible).details["H_at_x0"], [0, 0, 0, 2.0], atol=1e-12)
+    assert_allclose(design_dtnmpc(pendulum).design.H_at_x0, [0, 0, 10.0119], atol=1e-4)
+    assert_allclose(design_dtnmpc(flexible).design.H_at_x0, [0, 0, 0, 2.0], atol=1e-12)
 
 
 def test_pendulum_dtnmpc_first_input(pendulum):
@@ -77,7 +78,7 @@ def test_flexible_joint_dtnmpc_first_input(flexible):
 
 
 def test_bessel_gains_of_the_paper(flexible):
-    gains = design_flc(flexible).details["gains"]
+    gains = design_flc(flexible).design.gains
     assert_allclose(gains, [150.569, 69.799, 12.943], atol=2e-3)
 
 
@@ -187,11 +188,11 @@ def test_quasi_static_u_d_is_a_number_with_a_flag(write_plant):
     from dtnmpc_cli.pipeline import load_plant
     text = (PLANTS_DIR / "pendulum.toml").read_text().replace("reference = 0.0", 'reference = "0.5*sin(t) + 1"')
     law = design_dtnmpc(analyse(load_plant(write_plant(text))))
-    assert law.details["u_d_quasi_static"] is True
+    assert law.design.u_d_quasi_static is True
     a, c = 9.81 / 0.98, 1 / (0.104 * 0.98 ** 2)
-    assert law.details["u_d"] == pytest.approx(a / c * np.sin(1.0), rel=1e-9)  # u_d(0)
+    assert law.design.u_d == pytest.approx(a / c * np.sin(1.0), rel=1e-9)  # u_d(0)
     const = design_dtnmpc(analyse(load_plant(PLANTS_DIR / "pendulum.toml")))
-    assert const.details["u_d_quasi_static"] is False and isinstance(const.details["u_d"], float)
+    assert const.design.u_d_quasi_static is False and isinstance(const.design.u_d, float)
 
 
 _TWO_STATE_FLC = '''

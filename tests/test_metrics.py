@@ -106,7 +106,7 @@ def test_new_metrics_leave_the_existing_ones_unchanged():
 
 def test_single_run_metrics_carry_the_new_keys():
     from dtnmpc_cli.analysis import analyse
-    from dtnmpc_cli.laws import design_dtnmpc, design_flc
+    from dtnmpc_cli.controllers import design_dtnmpc, design_flc
     from dtnmpc_cli.pipeline import load_plant
     from dtnmpc_cli.simulate import simulate
     p = load_plant(PLANTS_DIR / "cart_pendulum.toml")

@@ -49,7 +49,7 @@ def test_design_refuses_unknown_controller(good_plant):
     a = analyse(good_plant)
     with pytest.raises(SpecError, match="unknown controller 'pid'"):
         design(a, "pid")
-    assert design(a, "flc").details["gains"] is not None
+    assert design(a, "flc").design.gains is not None
 
 
 def test_overrides_change_the_tuning_without_text(good_plant):
@@ -63,7 +63,7 @@ def test_overrides_change_the_tuning_without_text(good_plant):
     p = with_overrides(good_plant, {"simulation.x0[0]": 0.5, "parameters.k": 3.0,
                                     "controllers.flc.gains": None, "controllers.flc.poles": [-2, -3]})
     assert list(p.x0) == [0.5, 0.0]
-    assert check_plant(p).laws["flc"].details["gains"] == pytest.approx([6.0, 5.0])
+    assert check_plant(p).laws["flc"].design.gains == pytest.approx([6.0, 5.0])
 
 
 @pytest.mark.parametrize("overrides, key, fragment", [

@@ -13,7 +13,7 @@ from scipy.linalg import expm
 
 from conftest import GOOD, PLANTS_DIR
 from dtnmpc_cli.analysis import analyse
-from dtnmpc_cli.laws import design_dtnmpc, design_flc
+from dtnmpc_cli.controllers import design_dtnmpc, design_flc
 from dtnmpc_cli.loader import spec_from_mapping
 from dtnmpc_cli.metrics import batch_metrics, compute_metrics
 from dtnmpc_cli.pipeline import load_plant

@@ -7,7 +7,7 @@ from numpy.testing import assert_allclose
 
 from conftest import PLANTS_DIR
 from dtnmpc_cli.analysis import analyse
-from dtnmpc_cli.laws import design_dtnmpc, design_flc
+from dtnmpc_cli.controllers import design_dtnmpc, design_flc
 from dtnmpc_cli.pipeline import load_plant
 from dtnmpc_cli.stability import local_stability
 

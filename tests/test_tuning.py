@@ -169,7 +169,7 @@ def test_robust_percentile_matches_the_drawn_plants():
     P = parameter_matrix(plant, draw_samples(plant, varies, 7, 3), 7, varies)
     text = tuned_file_text(PEND.read_text(), [r])
     tuned = build_plant(spec_from_text(text, "t.toml"), "t.toml")
-    from dtnmpc_cli.laws import design_dtnmpc
+    from dtnmpc_cli.controllers import design_dtnmpc
     tr = simulate_batch(tuned, design_dtnmpc(analyse(tuned)), P)
     m = batch_metrics(tr.t, tr.y, tr.r, tr.u, complete=tr.status == 0)
     for key in ("settling_time_s", "overshoot_pct", "u_max_abs"):
@@ -273,8 +273,8 @@ def test_cli_table_and_out_figures(tmp_path):
 @pytest.mark.parametrize("reference", ["0.2*abs(sin(t))", "0.1 + 0.05*sign(sin(t))", "0.1*(sin(t) + abs(sin(t)))"])
 def test_parametric_laws_equal_the_file_laws_for_nonsmooth_references(reference, tmp_path):
     """The parametric laws take w, w', ... as the file's laws do (distributions tidied away)."""
-    from dtnmpc_cli.laws import design_dtnmpc, design_flc
-    from dtnmpc_cli.tuning import LaneLaw, current_candidate, parametric_dtnmpc, parametric_flc
+    from dtnmpc_cli.controllers import design_dtnmpc, design_flc
+    from dtnmpc_cli.tuning import current_candidate
     text = PEND.read_text()
     line = next(ln for ln in text.splitlines() if ln.strip().startswith("reference"))
     path = tmp_path / "ref.toml"
@@ -282,11 +282,11 @@ def test_parametric_laws_equal_the_file_laws_for_nonsmooth_references(reference,
     plant = load_plant(path)
     a = analyse(plant)
     dt = float(plant.spec.simulation.dt)
-    pairs = [(design_dtnmpc(a, dt=dt), parametric_dtnmpc(a, dt), "dtnmpc"),
-             (design_flc(a), parametric_flc(a), "flc")]
+    pairs = [(design_dtnmpc(a, dt=dt), design_dtnmpc(a, dt=dt, parametric=True), "dtnmpc"),
+             (design_flc(a), design_flc(a, parametric=True), "flc")]
     rng = np.random.default_rng(4)
     for file_law, base, name in pairs:
-        lane = LaneLaw(base, current_candidate(plant, a, name, dt).values)
+        lane = base.with_tuning_values(current_candidate(plant, a, name, dt).values)
         f_ref, f_got = file_law.function("math"), lane.function("math")
         for _ in range(5):
             t = float(rng.uniform(0.1, 5.0))

@@ -11,13 +11,13 @@ from scipy import signal
 
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.errors import SpecError
-from dtnmpc_cli.laws import design_dtnmpc
+from dtnmpc_cli.controllers import design_dtnmpc
 from dtnmpc_cli.loader import spec_from_text
 from dtnmpc_cli.metrics import compute_metrics
 from dtnmpc_cli.pipeline import check_plant
 from dtnmpc_cli.simulate import simulate
 from dtnmpc_cli.symbolic import build_plant
-from dtnmpc_cli.weighting import (derivative_damping, describe_error_polynomial, error_damping,
+from dtnmpc_cli.controllers.weighting import (derivative_damping, describe_error_polynomial, error_damping,
                                   error_polynomial, gram_matrix, prediction_row, row_derivative,
                                   weighting_matrix)
 
@@ -122,7 +122,7 @@ def test_closed_loop_follows_the_lambda0_polynomial(extra, kh, zeta_expected):
     """Double integrator, lambda = 0, exact Lie derivatives: y follows c_0 / (c_2 s^2 + c_1 s + c_0)."""
     plant = _double_integrator(0.6, extra, kh=kh)
     law = design_dtnmpc(analyse(plant))
-    c = np.array(law.details["error_polynomial_lambda0"])
+    c = np.array(law.design.error_polynomial_lambda0)
     assert error_damping(c)[0] == pytest.approx(zeta_expected, rel=1e-12)
     tr = simulate(plant, law)
     assert tr.status == "ok"
@@ -139,11 +139,12 @@ def test_paper_weighting_law_reduces_to_the_general_row_form():
     """The general law with T_hat = k_h dt T_y T_y^T is the paper's law (20), at random states."""
     from dtnmpc_cli.pipeline import load_plant
     from dtnmpc_cli.plants import shipped_plant
-    from dtnmpc_cli.tuning import LaneLaw, dtnmpc_candidate, parametric_dtnmpc
+    from dtnmpc_cli.tuning import dtnmpc_candidate
     plant = load_plant(shipped_plant("flexible_joint.toml"))
     a = analyse(plant)
     law = design_dtnmpc(a)
-    general = LaneLaw(parametric_dtnmpc(a, 0.01), dtnmpc_candidate(0.88, 0.032, 33, 0.03, "paper", None, 3, 0.01).values)
+    general = design_dtnmpc(a, dt=0.01, parametric=True).with_tuning_values(
+        dtnmpc_candidate(0.88, 0.032, 33, 0.03, "paper", None, 3, 0.01).values)
     rng = np.random.default_rng(0)
     f1, f2 = law.function("math"), general.function("math")
     for _ in range(50):
@@ -153,7 +154,7 @@ def test_paper_weighting_law_reduces_to_the_general_row_form():
 
 def test_check_prints_the_error_polynomial(tmp_path):
     res = check_plant(_double_integrator(0.6, 'weighting = "integral"', dt=0.01))
-    text = describe_error_polynomial(res.laws["dtnmpc"].details["T_hat"])
+    text = describe_error_polynomial(res.laws["dtnmpc"].design.T_hat)
     assert "damping 0.6847" in text
     # k_h matters for the integral weighting: the "k_h cancels" note is not shown
     assert not any("cancels" in n for n in res.notes)
@@ -182,8 +183,8 @@ def test_wrong_number_of_derivative_weights_names_the_key():
 
 def test_laws_paper_weighting_is_this_module_s():
     """laws.prediction_weights / weighting_matrix are the paper weighting here, bit for bit."""
-    from dtnmpc_cli import laws
-    from dtnmpc_cli.weighting import prediction_row
+    from dtnmpc_cli.controllers import dtnmpc as laws
+    from dtnmpc_cli.controllers.weighting import prediction_row
     for tau, rho, kh, dt in [(0.88, 3, 33, 0.01), (0.6, 2, 14, 0.01), (2.5, 1, 7, 0.05)]:
         np.testing.assert_array_equal(laws.prediction_weights(tau, rho), prediction_row(tau, rho))
         np.testing.assert_array_equal(laws.weighting_matrix(tau, rho, kh, dt),

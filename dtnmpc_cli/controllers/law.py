@@ -1,0 +1,312 @@
+"""The law record: a designed controller, compiled, with a documented argument layout.
+
+Every law, whatever its controller, is compiled to one function of fixed
+argument order (see :class:`LawLayout`)
+
+    fn(t, x_1..x_n, xp_1..xp_n, ud_1..ud_m, *tuning) -> [u_1..u_m, v_1..v_m, det]
+
+``xp`` is the state at the previous sample (the paper's discrete Lie
+derivatives use it; other laws ignore it), ``ud`` the steady-state input,
+``tuning`` the values a search varies (empty for a law with its tuning folded
+in as constants), ``v`` the virtual input of a law that has one (NaN
+otherwise) and ``det`` the decoupling term (its determinant for several
+inputs). The single run, the batch, the stability analysis and code
+generation all call a law through this record.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from typing import Callable, Sequence
+
+import numpy as np
+import sympy as sp
+
+from ..numeric import compile_exprs
+from ..symbolic import TIME, SymbolicPlant, reference_samples
+
+__all__ = ["LawLayout", "CompiledLaw", "DtnmpcDesign", "FlcDesign", "law_layout", "bound_tuning"]
+
+
+@dataclass(frozen=True)
+class LawLayout:
+    """The argument layout of a compiled law.
+
+    Attributes
+    ----------
+    time : sympy.Symbol
+    states : tuple of sympy.Symbol, length n
+    previous : tuple of sympy.Symbol, length n
+        The previous sample's states (Dummy symbols: no plant-file name equals them).
+    steady_inputs : tuple of sympy.Symbol, length m
+        The steady-state input u_d.
+    tuning : tuple of sympy.Symbol
+        Tuning arguments of a parametric law, in :attr:`CompiledLaw.tuning_names` order.
+    """
+
+    time: sp.Symbol
+    states: tuple
+    previous: tuple
+    steady_inputs: tuple
+    tuning: tuple = ()
+
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return len(self.states)
+
+    @property
+    def m(self) -> int:
+        """Number of inputs."""
+        return len(self.steady_inputs)
+
+    @property
+    def args(self) -> list:
+        """Every argument in call order: t, x, xp, u_d, tuning."""
+        return [self.time, *self.states, *self.previous, *self.steady_inputs, *self.tuning]
+
+    def with_tuning(self, symbols: Sequence[sp.Symbol]) -> "LawLayout":
+        """The same layout with tuning arguments appended."""
+        return LawLayout(self.time, self.states, self.previous, self.steady_inputs, tuple(symbols))
+
+
+def law_layout(plant: SymbolicPlant, m: int = 1) -> LawLayout:
+    """A fresh layout for a plant: its states, Dummy previous states and u_d symbols."""
+    prev = tuple(sp.Dummy(f"{s.name}_prev", real=True) for s in plant.states)
+    ud = tuple(sp.Dummy("u_d" if m == 1 else f"u_d{j}", real=True) for j in range(m))
+    return LawLayout(TIME, tuple(plant.states), prev, ud)
+
+
+@dataclass(frozen=True)
+class DtnmpcDesign:
+    """The printable design of a DT-NMPC law (20).
+
+    Attributes
+    ----------
+    T_y : list of float, length rho + 1
+        Eq. (9).
+    T_hat : list of list of float, shape (rho + 1, rho + 1)
+        Eqs. (16-17), or the file's other weighting.
+    R : float
+        k_h R_bar (eq. 16).
+    lambda_ : float
+    H_at_x0 : list of float, length rho + 1
+        [0, ..., 0, L_g L_f^(rho-1) h (x0)].
+    u_d : float
+        The steady-state input (for a quasi-static u_d, its value at t = 0).
+    u_d_quasi_static : bool
+        Whether u_d follows the reference w(t).
+    lie : {"discrete", "exact"}
+    dt : float
+    weighting : {"paper", "integral", "derivative"}
+    error_polynomial_lambda0 : list of float
+        Row rho of T_hat: the error polynomial the law enforces as lambda -> 0.
+    derivative_weights : list of float or None
+    """
+
+    T_y: list
+    T_hat: list
+    R: float
+    lambda_: float
+    H_at_x0: list
+    u_d: float
+    u_d_quasi_static: bool
+    lie: str
+    dt: float
+    weighting: str
+    error_polynomial_lambda0: list
+    derivative_weights: list | None
+
+    def as_dict(self) -> dict:
+        """The design as the JSON documents print it (``lambda`` for ``lambda_``)."""
+        return {("lambda" if f.name == "lambda_" else f.name): getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class FlcDesign:
+    """The printable design of an FLC law (5).
+
+    Attributes
+    ----------
+    gains : list of float, length rho
+        [k_0, ..., k_(rho-1)].
+    poles : list of [float, float], length rho
+        The poles the gains place, as [real, imag].
+    """
+
+    gains: list
+    poles: list
+
+    def as_dict(self) -> dict:
+        """The design as the JSON documents print it."""
+        return {"gains": self.gains, "poles": self.poles}
+
+
+@dataclass(eq=False)
+class CompiledLaw:
+    """A synthesised controller: expressions, argument layout and compiled function.
+
+    Attributes
+    ----------
+    name : str
+        The controller's registry name (:mod:`dtnmpc_cli.controllers`).
+    relative_degree : int
+    expressions : list of sympy.Expr
+        [u, v, decoupling] in the layout's arguments (nominal parameters folded in).
+    layout : LawLayout
+    u_d : float
+        Steady-state input of the reference equilibrium (0 when not used).
+    design : DtnmpcDesign or FlcDesign
+    warnings : list of str
+        Found while designing (never added to during a run).
+    quasi_static : bool
+        For a time-varying reference: u_d follows the equilibrium input along w(t)
+        (see :meth:`steady_state_inputs`).
+    tuning_names : tuple of str
+        Names of the tuning arguments (the layout's ``tuning``), e.g. ``("r_0", "r_1", "q")``.
+    tuning_values : tuple of float
+        The design's own values of the tuning arguments.
+    u_d_is_equilibrium : bool
+        Whether u_d was designed as the reference equilibrium's input (DT-NMPC,
+        ``offset_free``), so :meth:`equilibrium_inputs` need not solve for it again.
+    plant : SymbolicPlant
+    """
+
+    name: str
+    relative_degree: int
+    expressions: list
+    layout: LawLayout
+    u_d: float
+    design: object
+    warnings: list = field(default_factory=list)
+    quasi_static: bool = False
+    tuning_names: tuple = ()
+    tuning_values: tuple = ()
+    u_d_is_equilibrium: bool = False
+    plant: SymbolicPlant | None = field(default=None, repr=False)
+    _compiled: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def args(self) -> list:
+        """The compiled function's arguments in call order (:attr:`LawLayout.args`)."""
+        return self.layout.args
+
+    def uses_previous_state(self) -> bool:
+        """Whether u depends on the previous sample's state (the discrete Lie derivatives)."""
+        return bool(sp.sympify(self.expressions[0]).free_symbols & set(self.layout.previous))
+
+    def steady_state_inputs(self, t: np.ndarray) -> np.ndarray:
+        """u_d at the sample times ``t`` (shape (K,)): constant, or quasi-static along w(t).
+
+        The quasi-static profile solves f(x*) + g(x*) u* = 0, h(x*) = w(t_k) at each
+        sample (nominal model), warm-started from the previous sample; where no
+        equilibrium exists it holds the last one found (:meth:`steady_state_warnings`
+        says so).
+        """
+        t = np.asarray(t, dtype=float)
+        if not self.quasi_static:
+            return np.full(t.shape, self.u_d)
+        return self._quasi_static(t)[0]
+
+    def steady_state_warnings(self, t: np.ndarray) -> list[str]:
+        """What :meth:`steady_state_inputs` had to hold at the sample times ``t`` (empty if nothing)."""
+        t = np.asarray(t, dtype=float)
+        if not self.quasi_static:
+            return []
+        misses = self._quasi_static(t)[1]
+        if not misses:
+            return []
+        return [f"DT-NMPC: no equilibrium with h(x) = w(t) at {misses} of {t.size} samples; "
+                "u_d holds the last one found there"]
+
+    def _quasi_static(self, t: np.ndarray):
+        key = ("u_d", t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
+        if key not in self._compiled:
+            from ..equilibrium import equilibrium_inputs
+            self._compiled[key] = equilibrium_inputs(self.plant, reference_samples(self.plant, t))
+        return self._compiled[key]
+
+    def equilibrium_inputs(self, t: np.ndarray) -> np.ndarray:
+        """The input of the reference equilibrium at the sample times ``t`` (shape (K,)).
+
+        The nominal model's f(x*) + g(x*) u* = 0 with h(x*) = w(t_k), whatever this law
+        uses as u_d (FLC uses none; DT-NMPC may have ``offset_free = false``): the
+        reference input that metrics measure deviations from. NaN where none is found.
+        """
+        t = np.asarray(t, dtype=float)
+        if self.plant is None:
+            return np.full(t.shape, np.nan)
+        if self.quasi_static:
+            return self.steady_state_inputs(t)
+        key = "u_eq"
+        if key not in self._compiled:
+            if self.plant.reference_is_constant:
+                if self.u_d_is_equilibrium and not self.warnings_about_u_d():
+                    u_eq = self.u_d
+                else:
+                    from ..equilibrium import find_equilibrium
+                    w = float(self.plant.reference.subs(self.plant.nominal_substitutions()))
+                    eq = find_equilibrium(self.plant, w)
+                    u_eq = math.nan if eq is None else float(eq[1])
+                self._compiled[key] = ("const", u_eq)
+            else:
+                self._compiled[key] = ("profile", None)
+        kind, value = self._compiled[key]
+        if kind == "const":
+            return np.full(t.shape, value)
+        pkey = ("u_eq", t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
+        if pkey not in self._compiled:
+            from ..equilibrium import equilibrium_inputs
+            u, misses = equilibrium_inputs(self.plant, reference_samples(self.plant, t))
+            u = np.asarray(u, dtype=float).copy()
+            if misses and u.size and not np.any(u):
+                u[:] = np.nan
+            self._compiled[pkey] = u
+        return self._compiled[pkey]
+
+    def warnings_about_u_d(self) -> bool:
+        """Whether the design could not find u_d and set it to 0."""
+        return any("steady-state input u_d is set to 0" in w for w in self.warnings)
+
+    def function(self, module: str = "math") -> Callable:
+        """The compiled law ``fn(t, *x, *xp, u_d) -> [u, v, decoupling]``.
+
+        The tuning arguments of a parametric law are bound to :attr:`tuning_values`;
+        :meth:`parametric_function` leaves them to the caller.
+        """
+        fn = self.parametric_function(module)
+        if not self.tuning_values:
+            return fn
+        return bound_tuning(fn, self.tuning_values)
+
+    def parametric_function(self, module: str = "math") -> Callable:
+        """The compiled law with every argument of the layout, tuning included."""
+        if module not in self._compiled:
+            self._compiled[module] = compile_exprs(self.args, self.expressions, module)
+        return self._compiled[module]
+
+    def with_tuning_values(self, values: Sequence) -> "CompiledLaw":
+        """The same compiled law with other tuning values (floats, or arrays of shape (N,) for lanes).
+
+        The compiled code is shared; only the bound values differ.
+        """
+        if len(values) != len(self.tuning_names):
+            raise ValueError(f"{len(values)} tuning values given; the law takes "
+                             f"{len(self.tuning_names)} ({', '.join(self.tuning_names)})")
+        law = CompiledLaw(self.name, self.relative_degree, self.expressions, self.layout, self.u_d,
+                          self.design, self.warnings, self.quasi_static, self.tuning_names,
+                          tuple(values), self.u_d_is_equilibrium, self.plant, self._compiled)
+        return law
+
+    def evaluate(self, t: float, x, xprev=None) -> tuple[float, float, float]:
+        """u, v and the decoupling term at one state (previous state defaults to x)."""
+        xprev = x if xprev is None else xprev
+        u, v, dec = self.function("math")(float(t), *map(float, x), *map(float, xprev), self.u_d)
+        return float(u), float(v), float(dec)
+
+
+def bound_tuning(fn: Callable, values: Sequence) -> Callable:
+    """``fn`` with trailing tuning arguments bound: ``lambda *a: fn(*a, *values)``."""
+    values = tuple(values)
+    return lambda *a: fn(*a, *values)
