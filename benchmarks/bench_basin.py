@@ -3,7 +3,7 @@
 Run: python benchmarks/bench_basin.py [--count 101] [--sample 100]
 
 Maps theta in [-pi, pi] x omega in [-8, 8] (10 201 cells, 1000 steps each) with
-:func:`dtnmpc_cli.basin.basin_map` in this process, one controller at a time,
+:func:`dtnmpc_cli.studies.basin.basin_map` in this process, one controller at a time,
 and, in the same run, the single-run simulator looped over a random sample of
 the same cells as the baseline (its time extrapolated to the whole grid).
 Target: at most 10 s per controller.
@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from dtnmpc_cli.analysis import analyse
-from dtnmpc_cli.basin import basin_map
+from dtnmpc_cli.studies.basin import basin_map
 from dtnmpc_cli.pipeline import design, load_plant
 from dtnmpc_cli.plants import shipped_plant
 from dtnmpc_cli.simulate import simulate

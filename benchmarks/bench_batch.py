@@ -62,7 +62,7 @@ def main() -> None:
     loop_rate = n_loop * args.steps / el
     print(f"single-run loop, {n_loop} scenarios: {el:8.3f} s  {loop_rate / 1e6:8.3f} M scenario-steps/s")
     from dtnmpc_cli.loader import read_plant_text
-    from dtnmpc_cli.montecarlo import parse_vary, run_montecarlo
+    from dtnmpc_cli.studies.montecarlo import parse_vary, run_montecarlo
     text = read_plant_text(shipped_plant("pendulum.toml"))
     varies = [parse_vary("m", "20%", plant, "m")]
     run_montecarlo(plant, text, ["dtnmpc"], 10, varies, t_final=0.1)  # compile once

@@ -20,7 +20,7 @@ from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.pipeline import load_plant
 from dtnmpc_cli.plants import shipped_plant
 from dtnmpc_cli.simulate import simulate
-from dtnmpc_cli.tuning import LaneLaw, Specs, TuningStudy, dtnmpc_candidate, parametric_dtnmpc, tune
+from dtnmpc_cli.studies.tuning import LaneLaw, Specs, TuningStudy, dtnmpc_candidate, parametric_dtnmpc, tune
 
 
 def main() -> None:

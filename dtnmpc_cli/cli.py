@@ -127,7 +127,7 @@ def _escape(text: str) -> str:
 
 
 def _print_json(doc: dict) -> None:
-    from .report import dumps
+    from .output.documents import dumps
     sys.stdout.write(dumps(doc) + "\n")
     sys.stdout.flush()
 
@@ -216,13 +216,13 @@ class _refusal:
 
 def _ensure_out(folder: Path) -> None:
     """Refuse an unusable --out before any work; the folder is created when writing."""
-    from .files import check_out_dir
+    from .output.files import check_out_dir
     check_out_dir(folder)
 
 
 def _report():
-    from . import report
-    return report
+    from .output import documents
+    return documents
 
 
 @app.command(epilog="Example: dtnmpc simulate pendulum --controller both --out results/")
@@ -324,7 +324,7 @@ def reproduce(out: Optional[Path] = typer.Option(None, "--out", help="Also write
     Each row shows the paper's value, the measured one, the difference and,
     where the difference is not small, why (computed in the same run).
     """
-    from . import reproduce as repro
+    from .studies import reproduce as repro
 
     def go():
         if out is not None:
@@ -380,7 +380,7 @@ def montecarlo(plant: Path = PLANT_ARG,
     seed gives the same numbers whatever the chunk size or the number of
     workers. Ctrl-C stops the workers and exits 130.
     """
-    from .montecarlo import montecarlo_json, study
+    from .studies.montecarlo import montecarlo_json, study
 
     def go():
         if out is not None:
@@ -480,7 +480,7 @@ def basin(plant: Path = PLANT_ARG,
     settling-time percentiles over the settled cells. Exits 0 when the map
     was made, whatever share settled. The same map for any --workers.
     """
-    from .basin import basin_json, basin_map, basin_renderables, write_basin_outputs
+    from .studies.basin import basin_json, basin_map, basin_renderables, write_basin_outputs
 
     def go():
         if out is not None:
@@ -586,9 +586,9 @@ def tune(plant: Path = PLANT_ARG,
 
     def go():
         import math
-        from .files import atomic_write_text
+        from .output.files import atomic_write_text
         from .loader import read_plant_text
-        from .tuning import Specs, tune_plant, tune_renderables, tuned_file_text, write_tune_outputs
+        from .studies.tuning import Specs, tune_plant, tune_renderables, tuned_file_text, write_tune_outputs
         specs = Specs(settling_time, overshoot, u_max)
         if budget < 1:
             raise SpecError(f"--budget must be at least 1, got {budget}")

@@ -693,7 +693,7 @@ def write_export(code: ExportedCode, out: str | os.PathLike) -> list[Path]:
     list of pathlib.Path
         The paths written, in order.
     """
-    from .files import atomic_write_text, check_out_dir, ensure_dir
+    from .output.files import atomic_write_text, check_out_dir, ensure_dir
     check_out_dir(out)
     folder = ensure_dir(out)
     return [atomic_write_text(folder / name, text) for name, text in code.files.items()]

@@ -14,7 +14,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 from typer.testing import CliRunner
 
 from conftest import GOOD, PLANTS_DIR
-from dtnmpc_cli.basin import (DEFAULT_CHUNK, MAX_COUNT, MIN_CHUNK, BasinResult, basin_json, basin_map,
+from dtnmpc_cli.studies.basin import (DEFAULT_CHUNK, MAX_COUNT, MIN_CHUNK, BasinResult, basin_json, basin_map,
                               cells_csv, chunk_bounds, chunk_size_for, csv_columns, decoupling_vanishes,
                               parse_grid)
 from dtnmpc_cli.cli import app
@@ -161,9 +161,9 @@ def test_bit_identical_for_any_chunking_and_worker_count():
 
 def test_chunks_follow_the_memory_plan_and_leave_the_map_unchanged(monkeypatch):
     """Chunks shrink as runs grow (montecarlo's plan), the cells stay bit-identical."""
-    import dtnmpc_cli.basin as basin_mod
-    import dtnmpc_cli.montecarlo as mc
-    from dtnmpc_cli.basin import plan_map_memory
+    import dtnmpc_cli.studies.basin as basin_mod
+    import dtnmpc_cli.studies.montecarlo as mc
+    from dtnmpc_cli.studies.basin import plan_map_memory
     plant = load_plant(CART)
     steps = int(round(2.0 / float(plant.spec.simulation.dt)))
     per_cell = (steps + 1) * 8 * mc._TRAJECTORY_ARRAYS + plant.n * 24
@@ -189,7 +189,7 @@ def test_chunks_follow_the_memory_plan_and_leave_the_map_unchanged(monkeypatch):
 
 
 def test_map_beyond_the_memory_budget_is_refused_before_any_run(monkeypatch):
-    import dtnmpc_cli.basin as basin_mod
+    import dtnmpc_cli.studies.basin as basin_mod
 
     def never(*a, **k):  # pragma: no cover - must not run
         raise AssertionError("ran")
@@ -379,11 +379,11 @@ def test_bad_grids_exit_2_naming_the_flag_and_write_nothing(args, words, tmp_pat
 
 
 def test_map_without_figures_never_imports_matplotlib_and_figures_keep_global_rcparams(tmp_path):
-    code = ("import sys; from dtnmpc_cli.basin import basin_map, basin_json; "
+    code = ("import sys; from dtnmpc_cli.studies.basin import basin_map, basin_json; "
             f"m = basin_map({str(CART)!r}, 'theta=0:1:3', t_final=1.0); basin_json(m); "
             "assert 'matplotlib' not in sys.modules, 'matplotlib imported'; "
             "import matplotlib; before = dict(matplotlib.rcParams); "
-            "from dtnmpc_cli.basin import write_basin_outputs; "
+            "from dtnmpc_cli.studies.basin import write_basin_outputs; "
             f"write_basin_outputs(m, {str(tmp_path)!r}); "
             "assert dict(matplotlib.rcParams) == before, 'rcParams changed'; print('fine')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

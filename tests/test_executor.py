@@ -11,9 +11,9 @@ import time
 
 import pytest
 
-from dtnmpc_cli import executor
+from dtnmpc_cli.studies import executor
 from dtnmpc_cli.errors import SpecError
-from dtnmpc_cli.executor import check_executor_options, run_tasks
+from dtnmpc_cli.studies.executor import check_executor_options, run_tasks
 
 
 def square_plus(x, y):
@@ -126,7 +126,7 @@ def test_dask_matches_and_a_scheduler_without_workers_times_out(monkeypatch):
 
 SLOW = textwrap.dedent("""
     import sys, time
-    from dtnmpc_cli.executor import run_tasks
+    from dtnmpc_cli.studies.executor import run_tasks
 
     def slow(i):
         time.sleep(60)

@@ -7,7 +7,7 @@ import stat
 
 import pytest
 
-from dtnmpc_cli import files
+from dtnmpc_cli.output import files
 from dtnmpc_cli.errors import SpecError
 
 

@@ -433,7 +433,7 @@ def test_parameter_vector_keeps_plant_parameter_overrides_of_derived_parameters(
 
 def test_montecarlo_with_zero_spread_equals_simulate_on_a_file_with_plant_parameters(write_plant):
     # review case: montecarlo --vary grav=normal:9.81:1e-12 gave the nominal plant's metrics
-    from dtnmpc_cli.montecarlo import study
+    from dtnmpc_cli.studies.montecarlo import study
     from dtnmpc_cli.pipeline import simulate_plant
     text = _PEND_TEXT.replace('integrator = "backward-euler"',
                               'integrator = "backward-euler"\nplant_parameters = { c = 5.0, b = 0.5 }')

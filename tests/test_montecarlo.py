@@ -12,7 +12,7 @@ from conftest import PLANTS_DIR
 from dtnmpc_cli.cli import app
 from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.loader import read_plant_text
-from dtnmpc_cli.montecarlo import (draw_samples, montecarlo_json, parameter_matrix, parse_vary,
+from dtnmpc_cli.studies.montecarlo import (draw_samples, montecarlo_json, parameter_matrix, parse_vary,
                                    parse_vary_option, run_montecarlo)
 from dtnmpc_cli.pipeline import load_plant
 
@@ -172,7 +172,7 @@ def _json_without_backend(args):
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout)
     backend = doc.pop("backend")
-    from dtnmpc_cli.report import dumps
+    from dtnmpc_cli.output.documents import dumps
     return dumps(doc), backend
 
 
@@ -189,9 +189,9 @@ def test_compiled_code_is_the_same_in_a_fresh_process_whatever_ran_before(plant,
     another hash seed must generate the same code: the fingerprint of everything compiled."""
     import subprocess
     import sys
-    from dtnmpc_cli import montecarlo as mc
+    from dtnmpc_cli.studies import montecarlo as mc
     mine = mc._compiled(text, str(PEND), "flc", None)[2]
-    code = ("import sys; from dtnmpc_cli import montecarlo as mc; "
+    code = ("import sys; from dtnmpc_cli.studies import montecarlo as mc; "
             "from dtnmpc_cli.loader import read_plant_text; "
             f"print(mc._compiled(read_plant_text({str(PEND)!r}), {str(PEND)!r}, 'flc', None)[2])")
     for seed in ("1", "12345"):
@@ -202,7 +202,7 @@ def test_compiled_code_is_the_same_in_a_fresh_process_whatever_ran_before(plant,
 
 
 def test_a_worker_with_different_code_refuses(plant, text):
-    from dtnmpc_cli.montecarlo import run_chunk
+    from dtnmpc_cli.studies.montecarlo import run_chunk
     P = parameter_matrix(plant, draw_samples(plant, [parse_vary("m", "5%", plant, "x")], 3, 0), 3)
     with pytest.raises(RuntimeError, match="compiled different code"):
         run_chunk(text, str(PEND), "flc", P, 1.0, None, fingerprint="0" * 64)
@@ -215,7 +215,7 @@ CART = PLANTS_DIR / "cart_pendulum.toml"
 
 @pytest.fixture(scope="module")
 def cart_study():
-    from dtnmpc_cli.montecarlo import study
+    from dtnmpc_cli.studies.montecarlo import study
     return study(CART, samples=300, seed=3, vary=["grav=30%"])
 
 
@@ -246,7 +246,7 @@ def test_failed_share_over_time_counts_every_failure(cart_study):
 
 def test_table_shows_n_and_figure_is_written(cart_study, tmp_path):
     from rich.console import Console
-    from dtnmpc_cli.report import montecarlo_renderables, write_montecarlo_outputs
+    from dtnmpc_cli.output.documents import montecarlo_renderables, write_montecarlo_outputs
     console = Console(record=True, width=200)
     for part in montecarlo_renderables(cart_study):
         console.print(part)
@@ -262,7 +262,7 @@ def test_histogram_bins_resist_outliers_and_say_all_equal():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from dtnmpc_cli.plotting import _histogram
+    from dtnmpc_cli.output.plotting import _histogram
     fig, ax = plt.subplots()
     vals = np.concatenate([np.random.default_rng(0).normal(5, 1, 995), [8000.0] * 5])
     title = _histogram(ax, vals, "C0")
@@ -282,7 +282,7 @@ ADVERSARIAL = __import__("pathlib").Path(__file__).resolve().parent / "data"
 
 
 def test_memory_plan_bounds_the_chunk_and_refuses_beyond_the_budget():
-    from dtnmpc_cli.montecarlo import plan_memory
+    from dtnmpc_cli.studies.montecarlo import plan_memory
     # a run of 2e6 steps: with full trajectories one scenario at a time ...
     long = plan_memory(200, 1, 2_000_000, 1, keep="trajectories")
     assert long.chunk == 1 and long.total < 2 * 2 ** 30
@@ -303,7 +303,7 @@ def test_memory_plan_bounds_the_chunk_and_refuses_beyond_the_budget():
 
 
 def test_chunked_draws_equal_one_draw(plant):
-    from dtnmpc_cli.montecarlo import iter_parameter_chunks
+    from dtnmpc_cli.studies.montecarlo import iter_parameter_chunks
     varies = [parse_vary("m", "normal:0.104:0.002", plant, "x"), parse_vary("l", "0.9:1.1", plant, "y")]
     whole = parameter_matrix(plant, draw_samples(plant, varies, 1001, 5), 1001)
     for chunk in (1, 7, 1000, 5000):
@@ -397,7 +397,7 @@ def test_cli_more_bad_input_exit_2(args, fragment):
 
 
 def test_workers_beyond_the_cores_warn(monkeypatch):
-    from dtnmpc_cli import executor
+    from dtnmpc_cli.studies import executor
     monkeypatch.setattr(executor, "available_cores", lambda: 1)
     r = CliRunner().invoke(app, ["montecarlo", str(PEND), "-n", "20", "--vary", "m=5%", "--t-final", "1",
                                  "--workers", "12", "--json"])
@@ -408,7 +408,7 @@ def test_workers_beyond_the_cores_warn(monkeypatch):
 
 def test_scheduler_without_workers_times_out(monkeypatch):
     distributed = pytest.importorskip("dask.distributed")
-    from dtnmpc_cli import executor
+    from dtnmpc_cli.studies import executor
     monkeypatch.setattr(executor, "DASK_WORKER_WAIT_S", 1.0)
     with distributed.LocalCluster(n_workers=0, processes=False, protocol="tcp", host="127.0.0.1",
                                   dashboard_address=":0") as cluster:
@@ -532,7 +532,7 @@ def test_cli_workers_exit_when_the_command_is_killed(write_plant):
 def test_metrics_only_chunks_give_the_same_study(monkeypatch, cart_study):
     """A budget too small for full trajectories switches the chunks to metrics-only: the same
     statuses, failure times, maxima and times exactly, the sums to 1e-12, the same envelope."""
-    from dtnmpc_cli import montecarlo as mc
+    from dtnmpc_cli.studies import montecarlo as mc
     from dtnmpc_cli.metrics import METRIC_NAMES
     monkeypatch.setattr(mc, "_CHUNK_WORK_BYTES", 2 ** 20)
     lean = mc.study(CART, samples=300, seed=3, vary=["grav=30%"])
@@ -554,7 +554,7 @@ def test_metrics_only_chunks_give_the_same_study(monkeypatch, cart_study):
 
 
 def test_progress_moves_within_a_chunk():
-    from dtnmpc_cli.montecarlo import study
+    from dtnmpc_cli.studies.montecarlo import study
     seen = []
     study(PEND, samples=4, vary=["m=5%"], controller="dtnmpc", t_final=2.0, progress=seen.append)
     assert len(seen) > 10 and all(0 <= f <= 1 for f in seen) and seen[-1] == 1.0
@@ -562,7 +562,7 @@ def test_progress_moves_within_a_chunk():
 
 
 def test_long_studies_get_a_time_estimate_before_they_run(monkeypatch):
-    from dtnmpc_cli import montecarlo as mc
+    from dtnmpc_cli.studies import montecarlo as mc
     notes = []
     mc.study(PEND, samples=4, vary=["m=5%"], t_final=2.0, notice=notes.append)
     assert notes == []  # a short study: no estimate

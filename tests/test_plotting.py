@@ -21,7 +21,7 @@ def png_size(data: bytes) -> tuple[int, int]:
 
 
 def test_response_figure_layout_and_labels(result):
-    from dtnmpc_cli import plotting
+    from dtnmpc_cli.output import plotting
     fig = plotting.response_figure(result)
     ax_y, ax_u = fig.axes
     assert ax_y.get_ylabel() == "theta [rad]"
@@ -38,7 +38,7 @@ def test_response_figure_layout_and_labels(result):
 
 @pytest.mark.parametrize("fmt, magic", [("png", b"\x89PNG"), ("svg", b"<?xml"), ("pdf", b"%PDF")])
 def test_states_figure_formats(result, fmt, magic):
-    from dtnmpc_cli import plotting
+    from dtnmpc_cli.output import plotting
     data = plotting.figure_bytes(plotting.states_figure(result), fmt)
     assert data.startswith(magic) and len(data) > 5000
 
@@ -61,7 +61,7 @@ def test_rcparams_untouched_by_import_and_figures():
     code = (
         "import matplotlib\n"
         "before = dict(matplotlib.rcParams)\n"
-        "from dtnmpc_cli import plotting\n"
+        "from dtnmpc_cli.output import plotting\n"
         "assert dict(matplotlib.rcParams) == before, 'import'\n"
         "from dtnmpc_cli.pipeline import simulate_plant\n"
         f"r = simulate_plant({str(PLANTS_DIR / 'pendulum.toml')!r}, t_final=1.0)\n"
@@ -77,7 +77,7 @@ def test_rcparams_untouched_by_import_and_figures():
 
 
 def test_figures_keep_their_style(result):
-    from dtnmpc_cli import plotting
+    from dtnmpc_cli.output import plotting
     fig = plotting.response_figure(result)
     ax = fig.axes[0]
     assert not ax.spines["top"].get_visible() and ax.xaxis._major_tick_kw.get("gridOn")
@@ -86,7 +86,7 @@ def test_figures_keep_their_style(result):
 @pytest.mark.parametrize("text", ["$\\foo$", "$\\sqrt{$", "$", "a$b$c", "\\$x$", "[/]", "$x^2$ [red]"])
 def test_user_text_in_figures_is_literal(text, write_plant):
     from conftest import GOOD
-    from dtnmpc_cli import plotting
+    from dtnmpc_cli.output import plotting
     # an output *name* must be an identifier; the units carry the text (the output inherits x1's)
     plant = GOOD.replace('h = "x1"', 'h = "x1"\noutput = "level"\nunits = { u = ' + _toml(text)
                          + ', x1 = ' + _toml(text) + ' }')

@@ -18,7 +18,7 @@ from dtnmpc_cli.loader import spec_from_text
 from dtnmpc_cli.metrics import batch_metrics
 from dtnmpc_cli.pipeline import load_plant, simulate_plant
 from dtnmpc_cli.symbolic import build_plant
-from dtnmpc_cli.tuning import (Specs, TuneResult, TuningStudy, dtnmpc_candidate, flc_candidate, tune,
+from dtnmpc_cli.studies.tuning import (Specs, TuneResult, TuningStudy, dtnmpc_candidate, flc_candidate, tune,
                                tune_plant, tuned_file_text)
 
 runner = CliRunner()
@@ -160,7 +160,7 @@ def test_same_seed_same_result_other_seed_other_design():
 
 
 def test_robust_percentile_matches_the_drawn_plants():
-    from dtnmpc_cli.montecarlo import draw_samples, parameter_matrix, parse_vary_option
+    from dtnmpc_cli.studies.montecarlo import draw_samples, parameter_matrix, parse_vary_option
     plant = load_plant(PEND)
     out = tune_plant(plant, "dtnmpc", Specs(4.0, 10.0, None), budget=20, seed=3, robust=["m=10%"], samples=7)
     r = out.results[0]
@@ -274,7 +274,7 @@ def test_cli_table_and_out_figures(tmp_path):
 def test_parametric_laws_equal_the_file_laws_for_nonsmooth_references(reference, tmp_path):
     """The parametric laws take w, w', ... as the file's laws do (distributions tidied away)."""
     from dtnmpc_cli.laws import design_dtnmpc, design_flc
-    from dtnmpc_cli.tuning import LaneLaw, current_candidate, parametric_dtnmpc, parametric_flc
+    from dtnmpc_cli.studies.tuning import LaneLaw, current_candidate, parametric_dtnmpc, parametric_flc
     text = PEND.read_text()
     line = next(ln for ln in text.splitlines() if ln.strip().startswith("reference"))
     path = tmp_path / "ref.toml"
@@ -371,7 +371,7 @@ def test_best_eligible_checks_every_feasible_candidate_until_a_stable_one(monkey
 def test_search_box_stays_inside_the_validated_ranges(weighting, tmp_path):
     """Long runs (t_final / 3 beyond Ty's 1e3 s, t_final / 3 dt beyond kh's 1e5): every corner validates."""
     from dtnmpc_cli.spec import DtnmpcTuning
-    from dtnmpc_cli.tuning import _DtnmpcSpace
+    from dtnmpc_cli.studies.tuning import _DtnmpcSpace
     text = PEND.read_text()
     lines = text.splitlines()
     tf = next(ln for ln in lines if ln.strip().startswith("t_final"))

@@ -139,7 +139,7 @@ def test_paper_weighting_law_reduces_to_the_general_row_form():
     """The general law with T_hat = k_h dt T_y T_y^T is the paper's law (20), at random states."""
     from dtnmpc_cli.pipeline import load_plant
     from dtnmpc_cli.plants import shipped_plant
-    from dtnmpc_cli.tuning import LaneLaw, dtnmpc_candidate, parametric_dtnmpc
+    from dtnmpc_cli.studies.tuning import LaneLaw, dtnmpc_candidate, parametric_dtnmpc
     plant = load_plant(shipped_plant("flexible_joint.toml"))
     a = analyse(plant)
     law = design_dtnmpc(a)

@@ -26,9 +26,9 @@ from rich.table import Table
 from rich.text import Text
 
 from .files import atomic_write_text, ensure_dir, staged_folder
-from .metrics import METRIC_NAMES, no_step
-from .pipeline import CheckResult, RunResult, SimulationResult
-from .simulate import Trajectory
+from ..metrics import METRIC_NAMES, no_step
+from ..pipeline import CheckResult, RunResult, SimulationResult
+from ..simulate import Trajectory
 
 __all__ = ["check_json", "simulate_json", "check_renderables", "simulate_renderables",
            "trajectory_csv", "metrics_csv", "write_simulation_outputs", "dumps", "METRIC_LABELS"]
@@ -51,7 +51,7 @@ METRIC_LABELS = {
 
 def _metric_label(key: str, result, unit_u: str) -> str:
     """A metric's row label: units of u; step metrics say so when the reference varies."""
-    from .metrics import STEP_METRIC_NAMES
+    from ..metrics import STEP_METRIC_NAMES
     label = METRIC_LABELS[key]
     if key in ("u_max_abs", "du_max_abs") and unit_u:
         label += f", {unit_u}"
@@ -310,7 +310,7 @@ def check_renderables(result: CheckResult) -> list:
             d.append(f"  T_hat ({_WEIGHTING_FORMULA.get(det.get('weighting', 'paper'), '')}) =\n")
             for row in det["T_hat"]:
                 d.append(f"    {_fmt_vec(row)}\n")
-            from .weighting import describe_error_polynomial
+            from ..weighting import describe_error_polynomial
             d.append("  error dynamics at lambda = 0 (row rho of T_hat): "
                      f"{describe_error_polynomial(det['T_hat'])}\n")
             u_d = _num(det["u_d"], 1.0)
@@ -337,7 +337,7 @@ _WEIGHTING_FORMULA = {"paper": "paper: k_h dt T_y T_y^T",
 
 def _sampled_cell(s, where: bool = True) -> str:
     """max |z| of the one-step map and its verdict, for the check and simulate tables."""
-    from .stability import format_modulus
+    from ..stability import format_modulus
     if s is None or s.eigenvalues is None:
         return escape(s.note) if s is not None and where else "-"
     head = f"max {format_modulus(s.spectral_radius)}" + (f" (dt = {s.dt:g} s, {s.integrator})" if where else "")
@@ -349,7 +349,7 @@ def _sampled_cell(s, where: bool = True) -> str:
 
 
 def _stability_verdict_markup(stabilities) -> str:
-    from .stability import stability_verdict
+    from ..stability import stability_verdict
     level, text = stability_verdict(stabilities)
     if level == "unstable":
         return f"[red]UNSTABLE: {escape(text)}[/]"
@@ -519,7 +519,7 @@ FIGURE_FORMATS = ("png", "svg", "pdf")
 
 def parse_formats(text: str) -> tuple[str, ...]:
     """Parse ``png,csv,...``; raise SpecError naming the valid choices."""
-    from .errors import SpecError
+    from ..errors import SpecError
     items = [f.strip().lower() for f in text.split(",") if f.strip()]
     bad = [f for f in items if f not in REPORT_FORMATS]
     if bad or not items:
@@ -644,7 +644,7 @@ def _write_report_files(result: SimulationResult, out: Path, formats: tuple) -> 
 def montecarlo_renderables(result) -> list:
     """Percentiles of every metric per controller (over the runs that did not fail, with their
     number n), and the share of runs that settled, did not settle or failed."""
-    from .montecarlo import METRIC_NAMES as _MN
+    from ..studies.montecarlo import METRIC_NAMES as _MN
     p = result.plant
     t = Table(title=f"dtnmpc montecarlo: {p.name}, {result.samples} samples, seed {result.seed}",
               title_justify="left")
@@ -678,7 +678,7 @@ def write_montecarlo_outputs(result, out_dir) -> list[Path]:
     """Scenario CSV (streamed), the JSON document and the envelope/histogram figure."""
     from . import plotting
     from .files import atomic_write_bytes
-    from .montecarlo import montecarlo_json, write_scenarios_csv
+    from ..studies.montecarlo import montecarlo_json, write_scenarios_csv
     out = ensure_dir(out_dir)
     name = result.plant.name
     paths = [write_scenarios_csv(result, out / f"{name}_montecarlo_scenarios.csv"),

@@ -18,8 +18,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from .basin import BasinResult
-from .batch import STATUS_CODES, STATUS_NAMES
+from ..studies.basin import BasinResult
+from ..batch import STATUS_CODES, STATUS_NAMES
 
 __all__ = ["basin_figure", "basin_figure_bytes", "FAILURE_COLORS", "NOT_SETTLED_COLOR"]
 

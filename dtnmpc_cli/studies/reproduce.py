@@ -15,10 +15,10 @@ import math
 from dataclasses import dataclass, field
 
 
-from .metrics import compute_metrics
-from .pipeline import SimulationResult, simulate_plant
-from .plants import shipped_plant
-from .simulate import simulate
+from ..metrics import compute_metrics
+from ..pipeline import SimulationResult, simulate_plant
+from ..plants import shipped_plant
+from ..simulate import simulate
 
 __all__ = ["PAPER_TABLES", "ReproduceRow", "ReproduceTable", "reproduce", "SMALL"]
 

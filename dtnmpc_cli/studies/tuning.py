@@ -40,15 +40,15 @@ from typing import Callable, Sequence
 import numpy as np
 import sympy as sp
 
-from .analysis import Analysis, analyse
-from .batch import STATUS_CODES, simulate_batch
-from .errors import AnalysisError, SpecError
-from .laws import (CompiledLaw, _reference_derivatives, bessel_poles, design_dtnmpc, design_flc,
+from ..analysis import Analysis, analyse
+from ..batch import STATUS_CODES, simulate_batch
+from ..errors import AnalysisError, SpecError
+from ..laws import (CompiledLaw, _reference_derivatives, bessel_poles, design_dtnmpc, design_flc,
                    discrete_lie_derivatives, gains_from_poles)
-from .metrics import METRIC_NAMES, batch_metrics
+from ..metrics import METRIC_NAMES, batch_metrics
 from .montecarlo import _check_samples, _check_seed
-from .symbolic import TIME, SymbolicPlant
-from .weighting import WEIGHTINGS, weighting_matrix
+from ..symbolic import TIME, SymbolicPlant
+from ..weighting import WEIGHTINGS, weighting_matrix
 
 __all__ = ["Specs", "LaneLaw", "Candidate", "TuneResult", "TuningStudy", "tune", "tune_plant",
            "parametric_dtnmpc", "parametric_flc", "tuned_file_text", "SPEC_KEYS", "DEFAULT_BUDGET",
@@ -279,7 +279,7 @@ class _DtnmpcSpace(_Space):
 
 def _spec_limit(field_name: str) -> float:
     """The upper bound (``le``) the plant file's ``[controllers.dtnmpc]`` validation puts on a key."""
-    from .spec import DtnmpcTuning
+    from ..spec import DtnmpcTuning
     for meta in DtnmpcTuning.model_fields[field_name].metadata:
         if getattr(meta, "le", None) is not None:
             return float(meta.le)
@@ -494,7 +494,7 @@ class TuningStudy:
         """The sampled-data verdict of candidate i (cached): True, False or None."""
         c = self.pool.candidates[i]
         if c.key not in self._stability:
-            from .stability import local_stability
+            from ..stability import local_stability
             law = LaneLaw(self.base, c.values)
             try:
                 st = local_stability(self.plant, law, dt=self.dt)
@@ -720,7 +720,7 @@ def current_candidate(plant: SymbolicPlant, analysis: Analysis, controller: str,
         t = plant.spec.controllers.dtnmpc
         q = None if t.derivative_weights is None else [float(v) for v in t.derivative_weights]
         return dtnmpc_candidate(float(t.Ty), float(t.lambda_), int(t.kh), float(t.Rbar), t.weighting, q, rho, dt)
-    from .laws import flc_gains
+    from ..laws import flc_gains
     gains, _ = flc_gains(analysis)
     flc = plant.spec.controllers.flc
     tuning = {k: getattr(flc, k) for k in ("gains", "poles", "bessel_settling_time") if getattr(flc, k) is not None}
@@ -796,7 +796,7 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
                    "by": robust["failed"]}]
     note = ""
     if controller == "dtnmpc":
-        from .weighting import describe_error_polynomial
+        from ..weighting import describe_error_polynomial
         cand = study.pool.candidates[best]
         t = cand.tuning
         t_hat = weighting_matrix(t["weighting"], t["Ty"], analysis.relative_degree, t["kh"], dt,
@@ -832,7 +832,7 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
     -------
     TuneOutcome
     """
-    from .pipeline import load_plant, resolve_controllers
+    from ..pipeline import load_plant, resolve_controllers
     plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
     specs = specs or Specs()
     if budget < 1:
@@ -904,8 +904,8 @@ def tuned_file_text(text: str, results: Sequence[TuneResult]) -> str:
 
 def tuned_plant(source_text: str, file: str, outcome: TuneOutcome) -> SymbolicPlant:
     """The plant of the tuned file (validated as ``simulate`` would read it)."""
-    from .loader import spec_from_text
-    from .symbolic import build_plant
+    from ..loader import spec_from_text
+    from ..symbolic import build_plant
     text = tuned_file_text(source_text, outcome.results)
     return build_plant(spec_from_text(text, file), file)
 
@@ -993,7 +993,7 @@ def pareto_figure(outcome: TuneOutcome):
     matplotlib.figure.Figure
         One axes per controller.
     """
-    from . import plotting  # selects the Agg backend
+    from ..output import plotting  # selects the Agg backend
     plt = plotting.plt
     res = list(outcome.results)
     fig, axes = plt.subplots(1, len(res), figsize=(6.0 * len(res), 4.5), squeeze=False)
@@ -1035,10 +1035,10 @@ def write_tune_outputs(outcome: TuneOutcome, source_text: str, file: str, out_di
     list of pathlib.Path
     """
     from pathlib import Path
-    from . import plotting
-    from .files import atomic_write_bytes, atomic_write_text, ensure_dir
-    from .pipeline import simulate_plant
-    from .report import dumps
+    from ..output import plotting
+    from ..output.files import atomic_write_bytes, atomic_write_text, ensure_dir
+    from ..pipeline import simulate_plant
+    from ..output.documents import dumps
     folder = ensure_dir(out_dir)
     name = outcome.plant.name
     paths = [atomic_write_bytes(Path(folder) / f"{name}-tune-pareto.png",

@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
-from .metrics import SETTLING_BAND, no_step
+from ..metrics import SETTLING_BAND, no_step
 
 __all__ = ["response_figure", "states_figure", "montecarlo_figure", "figure_bytes", "LABELS", "COLORS"]
 

@@ -39,12 +39,12 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
-from .batch import STATUS_CODES, STATUS_NAMES, simulate_batch
-from .errors import SpecError
+from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
+from ..errors import SpecError
 from .executor import capped_workers, check_executor_options, run_tasks
-from .metrics import METRIC_NAMES, batch_metrics
-from .spec import MonteCarloSpec
-from .symbolic import SymbolicPlant
+from ..metrics import METRIC_NAMES, batch_metrics
+from ..spec import MonteCarloSpec
+from ..symbolic import SymbolicPlant
 
 __all__ = ["VarySpec", "parse_vary", "parse_vary_option", "draw_samples", "parameter_matrix",
            "iter_parameter_chunks", "ControllerStudy", "MonteCarloResult", "MemoryPlan", "plan_memory",
@@ -564,12 +564,12 @@ def _prime(plant_text: str, file: str, plant: SymbolicPlant, analysis) -> None:
 
 
 def _compiled(plant_text: str, file: str, controller: str, dt: float | None):
-    from .pipeline import design
+    from ..pipeline import design
     pkey = _text_key(plant_text, file)
     if pkey not in _PLANT_CACHE:
-        from .analysis import analyse
-        from .loader import spec_from_text
-        from .symbolic import build_plant
+        from ..analysis import analyse
+        from ..loader import spec_from_text
+        from ..symbolic import build_plant
         plant = build_plant(spec_from_text(plant_text, file), file)
         _PLANT_CACHE.clear()  # one plant per process at a time
         _LAW_CACHE.clear()
@@ -586,7 +586,7 @@ def _fingerprint(plant: SymbolicPlant, law) -> str:
     """A hash of the numeric code the batch simulator runs for this plant and law."""
     import inspect
 
-    from .simulate import plant_kernels
+    from ..simulate import plant_kernels
     kern = plant_kernels(plant, "numpy")
     parts = [law.function("numpy"), kern.rhs, kern.rhs_jac, kern.output, kern.newton_update]
     h = hashlib.sha256()
@@ -888,11 +888,11 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     AnalysisError
         When the plant cannot be controlled.
     """
-    from .analysis import analyse
-    from .errors import AnalysisError
-    from .loader import read_plant_text, spec_from_text
-    from .pipeline import check_overrides, resolve_controllers
-    from .symbolic import build_plant
+    from ..analysis import analyse
+    from ..errors import AnalysisError
+    from ..loader import read_plant_text, spec_from_text
+    from ..pipeline import check_overrides, resolve_controllers
+    from ..symbolic import build_plant
     if seed is not None:
         _check_seed(seed)
     if samples is not None:
@@ -973,7 +973,7 @@ def write_scenarios_csv(result: MonteCarloResult, path) -> "Path":
     import csv
     from pathlib import Path
 
-    from .files import atomic_file
+    from ..output.files import atomic_file
     with atomic_file(path, text=True) as fh:
         csv.writer(fh, lineterminator="\n").writerows(_csv_rows(result))
     return Path(path)

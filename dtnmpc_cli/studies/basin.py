@@ -31,10 +31,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .batch import STATUS_CODES, STATUS_NAMES, simulate_batch
-from .errors import AnalysisError, ExpressionError, SpecError
-from .metrics import METRIC_NAMES, batch_metrics
-from .symbolic import SymbolicPlant
+from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
+from ..errors import AnalysisError, ExpressionError, SpecError
+from ..metrics import METRIC_NAMES, batch_metrics
+from ..symbolic import SymbolicPlant
 
 __all__ = ["GridAxis", "parse_grid", "ControllerMap", "BasinResult", "basin_map", "run_cells",
            "basin_json", "cells_csv", "basin_renderables", "write_basin_outputs",
@@ -92,7 +92,7 @@ _BOUND_FORM = "LOW and HIGH are numbers or constant expressions (pi allowed), e.
 
 def _bound(text: str, what: str, where: str, file: str) -> float:
     """A grid bound: a number or a constant expression (``pi``, ``-pi/2``), never eval."""
-    from .expressions import UnknownNameError, parse_expression
+    from ..expressions import UnknownNameError, parse_expression
     try:
         _, value = parse_expression(text, {})
     except UnknownNameError as exc:  # (the parser's list of known names is empty here)
@@ -189,9 +189,9 @@ def _prime(plant_source, file: str, plant: SymbolicPlant, analysis) -> None:
 def _entry(plant_source, file: str) -> dict:
     key = _source_key(plant_source, file)
     if key not in _CACHE:
-        from .analysis import analyse
-        from .loader import spec_from_mapping, spec_from_text
-        from .symbolic import build_plant
+        from ..analysis import analyse
+        from ..loader import spec_from_mapping, spec_from_text
+        from ..symbolic import build_plant
         spec = (spec_from_text(plant_source, file) if isinstance(plant_source, str)
                 else spec_from_mapping(plant_source, file))
         plant = build_plant(spec, file)
@@ -201,7 +201,7 @@ def _entry(plant_source, file: str) -> dict:
 
 
 def _law(entry: dict, controller: str):
-    from .pipeline import design
+    from ..pipeline import design
     if controller not in entry["laws"]:
         entry["laws"][controller] = design(entry["analysis"], controller)
     return entry["laws"][controller]
@@ -222,7 +222,7 @@ def decoupling_vanishes(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.nd
     -------
     numpy.ndarray of bool, shape (N,)
     """
-    from .numeric import compile_exprs
+    from ..numeric import compile_exprs
     X0 = np.atleast_2d(np.asarray(X0, dtype=float))
     N = X0.shape[0]
     dec = analysis.decoupling_term
@@ -231,7 +231,7 @@ def decoupling_vanishes(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.nd
     fn = compile_exprs(list(plant.states) + list(plant.parameters), [dec], "numpy")
     p = [float(v) for v in plant.parameter_values]
     try:
-        from .analysis import _Sampler
+        from ..analysis import _Sampler
         sampler = _Sampler(plant)
         offset = np.asarray(sampler.points[-1], dtype=float) - plant.x0  # independent of x0
         typical_fixed = float(np.nanmax(np.abs(sampler.values([dec])[:-1, 0]), initial=0.0))
@@ -407,7 +407,7 @@ class BasinResult:
 def _reference_equilibrium(plant: SymbolicPlant) -> np.ndarray | None:
     if not plant.reference_is_constant:
         return None
-    from .equilibrium import find_equilibrium
+    from ..equilibrium import find_equilibrium
     w = float(plant.reference.subs(plant.nominal_substitutions()))
     eq = find_equilibrium(plant, w)
     return None if eq is None else np.asarray(eq[0], dtype=float)
@@ -417,7 +417,7 @@ def _equilibrium_warning(plant: SymbolicPlant, axes, x_star: np.ndarray | None) 
     """DT-NMPC's u_d is designed at the equilibrium nearest x0: say so when that depends on x0."""
     if x_star is None or plant.spec.controllers.dtnmpc is None:
         return None
-    from .equilibrium import find_equilibrium
+    from ..equilibrium import find_equilibrium
     w = float(plant.reference.subs(plant.nominal_substitutions()))
     corners = _cell_states(plant.x0, [dataclasses.replace(a, values=a.values[[0, -1]]) for a in axes])
     for x in corners:
@@ -564,11 +564,11 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     >>> m = basin_map("plants/pendulum.toml", ["theta=-pi:pi:41", "omega=-8:8:41"])  # doctest: +SKIP
     >>> m.result("dtnmpc").shares()  # doctest: +SKIP
     """
-    from .analysis import analyse
+    from ..analysis import analyse
     from .executor import check_executor_options, run_tasks
-    from .loader import read_plant_text, spec_from_text
-    from .pipeline import check_overrides, resolve_controllers
-    from .symbolic import build_plant
+    from ..loader import read_plant_text, spec_from_text
+    from ..pipeline import check_overrides, resolve_controllers
+    from ..symbolic import build_plant
     check_executor_options(workers, scheduler)
     if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int)
                                    or chunk_size < 1):
@@ -752,12 +752,12 @@ def write_basin_outputs(result: BasinResult, out_dir) -> list:
     -------
     list of pathlib.Path
     """
-    from .files import atomic_write_bytes, atomic_write_text, ensure_dir
-    from .report import dumps
+    from ..output.files import atomic_write_bytes, atomic_write_text, ensure_dir
+    from ..output.documents import dumps
     out = ensure_dir(out_dir)
     name = result.plant.name
     paths = [atomic_write_text(out / f"{name}_basin_cells.csv", cells_csv(result)),
              atomic_write_text(out / f"{name}_basin.json", dumps(basin_json(result)) + "\n")]
-    from .basin_plots import basin_figure_bytes
+    from ..output.basin_plots import basin_figure_bytes
     paths.append(atomic_write_bytes(out / f"{name}_basin.png", basin_figure_bytes(result, "png")))
     return paths

@@ -30,7 +30,7 @@ import time
 import warnings
 from typing import Any, Callable, Iterable, Sequence
 
-from .errors import SpecError
+from ..errors import SpecError
 
 __all__ = ["run_tasks", "check_executor_options", "capped_workers", "available_cores",
            "DASK_WORKER_WAIT_S", "SUPPORTED_PROTOCOLS"]

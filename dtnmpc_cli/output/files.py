@@ -17,7 +17,7 @@ import tempfile
 from pathlib import Path
 from typing import IO, Iterator
 
-from .errors import SpecError
+from ..errors import SpecError
 
 __all__ = ["atomic_file", "atomic_write_bytes", "atomic_write_text", "ensure_dir", "check_out_dir", "staged_folder",
            "current_umask"]
