@@ -170,6 +170,10 @@ class CompiledLaw:
     u_d_is_equilibrium : bool
         Whether u_d was designed as the reference equilibrium's input (DT-NMPC,
         ``offset_free``), so :meth:`equilibrium_inputs` need not solve for it again.
+    assembly : (callable, callable) or None
+        For m > 1 inputs: ``expressions`` are the law's pieces (A(x) row-major, then
+        per-output terms) and these functions (floats, lanes) assemble the outputs
+        [u_1..u_m, v_1..v_m, det A] from them (:mod:`dtnmpc_cli.controllers.assembly`).
     plant : SymbolicPlant
     """
 
@@ -184,6 +188,7 @@ class CompiledLaw:
     tuning_names: tuple = ()
     tuning_values: tuple = ()
     u_d_is_equilibrium: bool = False
+    assembly: tuple | None = field(default=None, repr=False)
     plant: SymbolicPlant | None = field(default=None, repr=False)
     _compiled: dict = field(default_factory=dict, repr=False)
 
@@ -283,7 +288,10 @@ class CompiledLaw:
     def parametric_function(self, module: str = "math") -> Callable:
         """The compiled law with every argument of the layout, tuning included."""
         if module not in self._compiled:
-            self._compiled[module] = compile_exprs(self.args, self.expressions, module)
+            fn = compile_exprs(self.args, self.expressions, module)
+            if self.assembly is not None:
+                fn = _assembled(fn, self.assembly[0 if module == "math" else 1], self.layout)
+            self._compiled[module] = fn
         return self._compiled[module]
 
     def with_tuning_values(self, values: Sequence) -> "CompiledLaw":
@@ -299,11 +307,29 @@ class CompiledLaw:
                           tuple(values), self.u_d_is_equilibrium, self.plant, self._compiled)
         return law
 
-    def evaluate(self, t: float, x, xprev=None) -> tuple[float, float, float]:
-        """u, v and the decoupling term at one state (previous state defaults to x)."""
+    def evaluate(self, t: float, x, xprev=None):
+        """u, v and the decoupling term at one state (previous state defaults to x).
+
+        Returns floats for one input; for m inputs u and v are arrays of shape (m,)
+        and the last value is det A(x).
+        """
         xprev = x if xprev is None else xprev
-        u, v, dec = self.function("math")(float(t), *map(float, x), *map(float, xprev), self.u_d)
-        return float(u), float(v), float(dec)
+        ud = np.broadcast_to(np.asarray(self.u_d, dtype=float), (self.layout.m,))
+        out = self.function("math")(float(t), *map(float, x), *map(float, xprev), *map(float, ud))
+        m = self.layout.m
+        if m == 1:
+            return float(out[0]), float(out[1]), float(out[2])
+        return np.array(out[:m], dtype=float), np.array(out[m:2 * m], dtype=float), float(out[2 * m])
+
+
+def _assembled(pieces_fn: Callable, assemble: Callable, layout: LawLayout) -> Callable:
+    """A multi-input law's function: compiled pieces, then the numeric assembly."""
+    lo = 1 + 2 * layout.n
+    hi = lo + layout.m
+
+    def fn(*a):
+        return assemble(pieces_fn(*a), a[lo:hi])
+    return fn
 
 
 def bound_tuning(fn: Callable, values: Sequence) -> Callable:

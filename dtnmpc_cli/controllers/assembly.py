@@ -1,0 +1,168 @@
+"""Numeric assembly of multi-input laws from their compiled pieces.
+
+For m > 1 inputs a law is not compiled as one closed-form expression (the
+symbolic inverse of A(x) grows quickly); its pieces are compiled instead,
+the decoupling matrix A(x) (m x m, row-major) and per-output terms, and the
+small linear solve is done numerically at each sample. The same assembly
+serves floats (the single run: a few scalar operations, no numpy call) and
+lanes (the batch: arrays of shape (N,), batched ``numpy.linalg.solve``).
+
+Both assemblies return the law layout's outputs: [u_1..u_m, v_1..v_m, det A].
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence
+
+import numpy as np
+
+__all__ = ["solve_small_dense", "det_small", "dtnmpc_assembly", "flc_assembly"]
+
+
+def det_small(a: list) -> float:
+    """Determinant of a small square matrix given as a list of rows (floats), by elimination."""
+    m = len(a)
+    if m == 1:
+        return a[0][0]
+    if m == 2:
+        return a[0][0] * a[1][1] - a[0][1] * a[1][0]
+    a = [list(r) for r in a]
+    det = 1.0
+    for c in range(m):
+        p = max(range(c, m), key=lambda r: abs(a[r][c]))
+        if a[p][c] == 0.0:
+            return 0.0
+        if p != c:
+            a[c], a[p] = a[p], a[c]
+            det = -det
+        det *= a[c][c]
+        for r in range(c + 1, m):
+            f = a[r][c] / a[c][c]
+            for k in range(c, m):
+                a[r][k] -= f * a[c][k]
+    return det
+
+
+def solve_small_dense(a: list, b: list) -> list:
+    """x with a x = b for a small square matrix (list of rows of floats), partial pivoting.
+
+    Returns NaNs when the matrix is exactly singular (the caller's singularity test
+    has already stopped the run there).
+    """
+    m = len(b)
+    a = [list(r) + [b[i]] for i, r in enumerate(a)]
+    for c in range(m):
+        p = max(range(c, m), key=lambda r: abs(a[r][c]))
+        if a[p][c] == 0.0:
+            return [math.nan] * m
+        a[c], a[p] = a[p], a[c]
+        for r in range(c + 1, m):
+            f = a[r][c] / a[c][c]
+            for k in range(c, m + 1):
+                a[r][k] -= f * a[c][k]
+    x = [0.0] * m
+    for r in range(m - 1, -1, -1):
+        x[r] = (a[r][m] - sum(a[r][k] * x[k] for k in range(r + 1, m))) / a[r][r]
+    return x
+
+
+def _lanes(values, m: int):
+    """Pieces (scalars or arrays of shape (N,)) -> float arrays of shape (N, m, m) / (N, m)."""
+    arrs = [np.asarray(v, dtype=float) for v in values]
+    n = max((a.size for a in arrs if a.ndim), default=1)
+    return [np.broadcast_to(a, (n,)) for a in arrs], n
+
+
+def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple[Callable, Callable]:
+    """Law (20) for m outputs from its pieces, for floats and for lanes.
+
+    With T_hat block diagonal, H^T T_hat H = A^T D A and H^T T_hat M = A^T s, where
+    D = diag(T_hat_i[rho_i, rho_i]) and s_i = sum_k T_hat_i[rho_i, k] M_i,k, so
+
+        u = u_d - (A^T D A + lambda R)^(-1) A^T (s + D A u_d).
+
+    Parameters
+    ----------
+    m : int
+    d : sequence of float, length m
+        T_hat_i[rho_i, rho_i].
+    lam_r : sequence of float, length m
+        The diagonal of lambda R = lambda k_h diag(R_bar).
+
+    Returns
+    -------
+    (scalar, lanes) : two callables
+        ``f(pieces, u_d) -> [u_1..u_m, v_1..v_m, det]`` with pieces = [A row-major (m*m),
+        s (m)] as floats, or as arrays of shape (N,) (then u_d has m arrays too).
+    """
+    d = [float(v) for v in d]
+    lam_r = [float(v) for v in lam_r]
+    nan = [math.nan] * m
+
+    def scalar(pieces, u_d):
+        A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
+        s = pieces[m * m:m * m + m]
+        Au = [sum(A[i][j] * u_d[j] for j in range(m)) for i in range(m)]
+        e = [s[i] + d[i] * Au[i] for i in range(m)]
+        rhs = [sum(A[i][j] * e[i] for i in range(m)) for j in range(m)]
+        N = [[sum(A[i][j] * d[i] * A[i][k] for i in range(m)) + (lam_r[j] if j == k else 0.0)
+              for k in range(m)] for j in range(m)]
+        delta = solve_small_dense(N, rhs)
+        return [u_d[j] - delta[j] for j in range(m)] + nan + [det_small(A)]
+
+    D = np.array(d)
+    L = np.diag(lam_r)
+
+    def lanes(pieces, u_d):
+        arrs, n = _lanes(list(pieces) + list(u_d), m)
+        A = np.stack(arrs[:m * m], axis=-1).reshape(n, m, m)
+        s = np.stack(arrs[m * m:m * m + m], axis=-1)
+        ud = np.stack(arrs[m * m + m:], axis=-1)
+        e = s + D * np.einsum("nij,nj->ni", A, ud)
+        rhs = np.einsum("nij,ni->nj", A, e)
+        N = np.einsum("nij,i,nik->njk", A, D, A) + L
+        with np.errstate(all="ignore"):
+            det_n = np.linalg.det(N)
+            ok = np.isfinite(det_n) & (det_n != 0)
+            delta = np.full((n, m), np.nan)
+            if ok.any():
+                delta[ok] = np.linalg.solve(N[ok], rhs[ok][..., None])[..., 0]
+            u = ud - delta
+            det_a = np.linalg.det(A)
+        return [u[:, j] for j in range(m)] + [np.full(n, np.nan)] * m + [det_a]
+
+    return scalar, lanes
+
+
+def flc_assembly(m: int) -> tuple[Callable, Callable]:
+    """Law (5) for m outputs from its pieces: u = A(x)^(-1) (v - b(x)), for floats and for lanes.
+
+    Returns
+    -------
+    (scalar, lanes) : two callables
+        ``f(pieces, u_d) -> [u_1..u_m, v_1..v_m, det]`` with pieces = [A row-major (m*m),
+        v (m), b (m)]; u_d is not used.
+    """
+
+    def scalar(pieces, u_d):
+        A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
+        v = list(pieces[m * m:m * m + m])
+        b = pieces[m * m + m:m * m + 2 * m]
+        u = solve_small_dense(A, [v[i] - b[i] for i in range(m)])
+        return u + v + [det_small(A)]
+
+    def lanes(pieces, u_d):
+        arrs, n = _lanes(list(pieces), m)
+        A = np.stack(arrs[:m * m], axis=-1).reshape(n, m, m)
+        v = np.stack(arrs[m * m:m * m + m], axis=-1)
+        b = np.stack(arrs[m * m + m:], axis=-1)
+        with np.errstate(all="ignore"):
+            det_a = np.linalg.det(A)
+            ok = np.isfinite(det_a) & (det_a != 0)
+            u = np.full((n, m), np.nan)
+            if ok.any():
+                u[ok] = np.linalg.solve(A[ok], (v - b)[ok][..., None])[..., 0]
+        return [u[:, j] for j in range(m)] + [v[:, j] for j in range(m)] + [det_a]
+
+    return scalar, lanes

@@ -1,0 +1,94 @@
+"""The numeric assembly of multi-input laws, against the full matrix form of law (20) and law (5)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.linalg import block_diag
+
+from dtnmpc_cli.controllers.assembly import det_small, dtnmpc_assembly, flc_assembly, solve_small_dense
+from dtnmpc_cli.controllers.weighting import weighting_matrix
+
+
+def _law20_full(A, M_blocks, t_hats, rhos, lam_r, u_d):
+    """u = u_d - (H^T T H + lambda R)^(-1) H^T T (M + H u_d), with H, T and M built in full."""
+    m = A.shape[0]
+    T = block_diag(*t_hats)
+    rows = sum(r + 1 for r in rhos)
+    H = np.zeros((rows, m))
+    offset = 0
+    for i, rho in enumerate(rhos):
+        H[offset + rho, :] = A[i, :]
+        offset += rho + 1
+    M = np.concatenate(M_blocks)
+    N = H.T @ T @ H + np.diag(lam_r)
+    return u_d - np.linalg.solve(N, H.T @ T @ (M + H @ u_d))
+
+
+@pytest.mark.parametrize("m, rhos", [(1, [2]), (2, [1, 2]), (3, [2, 1, 3])])
+def test_dtnmpc_assembly_equals_the_full_matrix_law(m, rhos):
+    rng = np.random.default_rng(m)
+    dt, kh = 0.01, 10
+    t_hats = [weighting_matrix("paper", 0.3 + 0.1 * i, r, kh, dt) for i, r in enumerate(rhos)]
+    for _ in range(5):
+        A = rng.normal(size=(m, m)) + 2 * np.eye(m)
+        M_blocks = [rng.normal(size=r + 1) for r in rhos]
+        u_d = rng.normal(size=m)
+        lam_r = rng.uniform(1e-3, 1e-1, size=m)
+        s = [float(t[r] @ Mb) for t, r, Mb in zip(t_hats, rhos, M_blocks)]
+        d = [t[r, r] for t, r in zip(t_hats, rhos)]
+        scalar, lanes = dtnmpc_assembly(m, d, lam_r)
+        pieces = [*A.ravel().tolist(), *s]
+        expected = _law20_full(A, M_blocks, t_hats, rhos, lam_r, u_d)
+        out = scalar(pieces, list(u_d))
+        assert_allclose(out[:m], expected, rtol=1e-10, atol=1e-12)
+        assert all(math.isnan(v) for v in out[m:2 * m])
+        assert out[2 * m] == pytest.approx(np.linalg.det(A), rel=1e-12)
+        # lanes: three copies of the same point give the same numbers
+        lane_out = lanes([np.full(3, p) for p in pieces], [np.full(3, v) for v in u_d])
+        for j in range(m):
+            assert_allclose(lane_out[j], expected[j], rtol=1e-10, atol=1e-12)
+        assert_allclose(lane_out[2 * m], np.linalg.det(A), rtol=1e-12)
+
+
+def test_one_input_assembly_is_the_scalar_closed_form():
+    """For m = 1 the assembly is the division the SISO law writes out."""
+    A, s, d, lam_r, u_d = 1.7, -0.4, 2.5e-3, 1e-4, 0.3
+    scalar, _ = dtnmpc_assembly(1, [d], [lam_r])
+    u = scalar([A, s], [u_d])[0]
+    assert u == pytest.approx(u_d - A * (s + d * A * u_d) / (d * A ** 2 + lam_r), rel=1e-14)
+
+
+@pytest.mark.parametrize("m", [1, 2, 4])
+def test_flc_assembly_solves_a_u_equals_v_minus_b(m):
+    rng = np.random.default_rng(10 + m)
+    A = rng.normal(size=(m, m)) + 3 * np.eye(m)
+    v, b = rng.normal(size=m), rng.normal(size=m)
+    scalar, lanes = flc_assembly(m)
+    pieces = [*A.ravel().tolist(), *v, *b]
+    out = scalar(pieces, [0.0] * m)
+    assert_allclose(out[:m], np.linalg.solve(A, v - b), rtol=1e-11)
+    assert_allclose(out[m:2 * m], v)
+    lane = lanes([np.full(2, p) for p in pieces], [np.zeros(2)] * m)
+    assert_allclose(np.array(lane[:m])[:, 0], np.linalg.solve(A, v - b), rtol=1e-11)
+
+
+def test_singular_matrix_gives_nan_inputs_not_an_exception():
+    scalar, lanes = flc_assembly(2)
+    out = scalar([1.0, 2.0, 2.0, 4.0, 1.0, 1.0, 0.0, 0.0], [0.0, 0.0])
+    assert math.isnan(out[0]) and out[4] == 0.0
+    lane = lanes([np.array([1.0, 1.0]), np.array([2.0, 0.0]), np.array([2.0, 0.0]), np.array([4.0, 1.0]),
+                  np.ones(2), np.ones(2), np.zeros(2), np.zeros(2)], [np.zeros(2)] * 2)
+    assert math.isnan(lane[0][0]) and lane[0][1] == pytest.approx(1.0)
+
+
+def test_small_solvers_against_numpy():
+    rng = np.random.default_rng(3)
+    for m in (1, 2, 3, 5):
+        A = rng.normal(size=(m, m))
+        b = rng.normal(size=m)
+        assert_allclose(solve_small_dense(A.tolist(), b.tolist()), np.linalg.solve(A, b), rtol=1e-9)
+        assert det_small(A.tolist()) == pytest.approx(np.linalg.det(A), rel=1e-9)
