@@ -545,6 +545,46 @@ class Analysis:
     alpha, beta : sympy.Expr or None
         u = alpha(x) + beta(x) v, eq. (5), when rho is defined.
     warnings, notes : tuple of str
+
+    The fields above that name one output (``relative_degree``, ``lie_derivatives``,
+    ``lg_lie_derivatives``, ``decoupling_term``, ``decoupling_at_x0``, ``transformation``,
+    ``alpha``, ``beta``) describe a plant of one input; for a plant of m >= 2 inputs they are
+    None (or empty) and the per-output fields below hold the analysis:
+
+    m : int
+        Number of inputs (= outputs).
+    relative_degrees : tuple of int, length m, or None
+        The vector relative degree (rho_1 .. rho_m); None when some rho_i is not defined or
+        not determined. ``(rho,)`` for one input.
+    output_lie_derivatives : tuple of tuple of sympy.Expr, length m
+        Entry i is h_i, L_f h_i, ..., L_f^rho_i h_i (up to L_f^n h_i when rho_i is not defined).
+    decoupling_matrix : sympy.Matrix, shape (m, m), or None
+        A(x), entry (i, j) = L_gj L_f^(rho_i - 1) h_i; for one input the 1 x 1 matrix of the
+        decoupling term.
+    decoupling_matrix_at_x0 : numpy.ndarray, shape (m, m), or None
+        A(x0); None when it cannot be evaluated there.
+    decoupling_determinant : sympy.Expr or None
+        det A(x) (the decoupling term for one input); None when too large to form within the
+        symbolic budget.
+    decoupling_rank : int or None
+        The generic (numeric) rank of A(x); below m means singular at every state.
+    distribution_ranks : tuple of (int or None), length n (m >= 2 only; empty for one input)
+        Generic ranks of G_i = span{ad_f^k g_j : k <= i, all j}, i = 0 .. n-1.
+    distribution_constant_rank : tuple of (bool or None), length n (m >= 2 only)
+        Whether G_i has the same rank at x0 and at states within 10 % of it.
+    distribution_involutive : tuple of (bool or None), length n-1 (m >= 2 only)
+        Whether G_0 .. G_(n-2) are involutive.
+    zero_dynamics_dimension : int or None
+        n - sum rho_i (0: no zero dynamics).
+    zeros : tuple of complex or None
+        The finite zeros of the linearisation at the reference equilibrium (m >= 2 only):
+        the finite generalised eigenvalues of the Rosenbrock pencil [[A - s I, B], [C, 0]].
+    minimum_phase : bool or None
+        Whether every zero has a negative real part (True when there are no zero dynamics);
+        None when not determined (see ``zero_dynamics_note``).
+    zero_dynamics_equilibrium : tuple (x_star of shape (n,), u_star of shape (m,)) or None
+        Where the zeros were computed.
+    zero_dynamics_note : str
     """
 
     plant: SymbolicPlant
@@ -568,16 +608,59 @@ class Analysis:
     notes: tuple[str, ...] = field(default=())
     #: Why the relative degree is not determined (empty when it is, or is known not to exist).
     relative_degree_undetermined: str = ""
+    relative_degrees: tuple | None = None
+    output_lie_derivatives: tuple = ()
+    decoupling_matrix: sp.Matrix | None = None
+    decoupling_matrix_at_x0: np.ndarray | None = None
+    decoupling_determinant: sp.Expr | None = None
+    decoupling_rank: int | None = None
+    distribution_ranks: tuple = ()
+    distribution_constant_rank: tuple = ()
+    distribution_involutive: tuple = ()
+    zero_dynamics_dimension: int | None = None
+    zeros: tuple | None = None
+    minimum_phase: bool | None = None
+    zero_dynamics_equilibrium: tuple | None = None
+    zero_dynamics_note: str = ""
+
+    @property
+    def m(self) -> int:
+        """Number of inputs (= outputs)."""
+        return self.plant.m
 
     @property
     def relative_degree_defined(self) -> bool:
-        """rho exists and the decoupling term is nonzero at x0."""
+        """rho exists and the decoupling term is nonzero at x0 (m >= 2: A(x0) is nonsingular)."""
+        if self.plant.is_mimo:
+            return self.relative_degrees is not None and self.decoupling_failure is None
         return (self.relative_degree is not None and self.decoupling_at_x0 is not None
                 and abs(self.decoupling_at_x0) > 0)
 
     @property
+    def decoupling_failure(self) -> str | None:
+        """Why the decoupling matrix A(x) makes the vector relative degree undefined at x0, or None
+        (m >= 2; for one input see :attr:`failure`)."""
+        if self.relative_degrees is None:
+            return None
+        m = self.m
+        if self.decoupling_rank is not None and self.decoupling_rank < m:
+            return (f"the relative degree is not defined: the decoupling matrix A(x) is singular at every "
+                    f"state (generic rank {self.decoupling_rank} < m = {m}), so no static feedback "
+                    "decouples the outputs")
+        if self.decoupling_matrix_at_x0 is None:
+            return ("the relative degree is not determined at the initial state: the decoupling matrix "
+                    "A(x) cannot be evaluated at x0 (it overflows or is undefined there)")
+        if _matrix_rank_at_x0(self) < m:
+            det = "" if self.decoupling_determinant is None else f" (det A = {self.decoupling_determinant})"
+            return ("the relative degree is not defined at the initial state: the decoupling matrix A(x0) "
+                    f"is singular{det}")
+        return None
+
+    @property
     def failure(self) -> str | None:
         """Why the plant cannot be controlled as asked (exit status 1), or None."""
+        if self.plant.is_mimo:
+            return _mimo_failure(self)
         if self.controllable is False:
             return (f"the plant is not controllable: rank [g, ad_f g, ..., ad_f^{self.plant.n - 1} g] "
                     f"= {self.controllability_rank} < n = {self.plant.n}")
@@ -751,6 +834,8 @@ def analyse(plant: SymbolicPlant) -> Analysis:
     -------
     Analysis
     """
+    if plant.is_mimo:
+        return _analyse_mimo(plant)
     sampler = _Sampler(plant)
     n = plant.n
     warnings: list[str] = []
@@ -861,4 +946,461 @@ def analyse(plant: SymbolicPlant) -> Analysis:
         controllability_determinant=det, controllable=controllable, involutive=involutive,
         input_state_linearizable=isl, transformation=transformation, alpha=alpha, beta=beta,
         warnings=tuple(warnings), notes=tuple(notes),
-        relative_degree_undetermined=undetermined[0] if undetermined else "")
+        relative_degree_undetermined=undetermined[0] if undetermined else "",
+        relative_degrees=None if rho is None else (rho,), output_lie_derivatives=(tuple(lf),),
+        decoupling_matrix=None if decoupling is None else sp.Matrix([[decoupling]]),
+        decoupling_matrix_at_x0=None if dec_x0 is None else np.array([[dec_x0]]),
+        decoupling_determinant=decoupling,
+        decoupling_rank=None if decoupling is None else 1,
+        zero_dynamics_dimension=None if rho is None else n - rho)
+
+
+# ---------------------------------------------------------------------------------------------
+# Square plants of m >= 2 inputs and m outputs
+# ---------------------------------------------------------------------------------------------
+
+def _matrix_rank_at_x0(a: "Analysis") -> int:
+    """Rank of A(x0), whose entries below their rounding-error scale were already set to 0."""
+    values = np.asarray(a.decoupling_matrix_at_x0, dtype=float)
+    return _rank_at(values, np.zeros_like(values))
+
+
+def _mimo_failure(a: "Analysis") -> str | None:
+    """:attr:`Analysis.failure` for m >= 2: not controllable, or no vector relative degree at x0."""
+    p = a.plant
+    if a.controllable is False:
+        return (f"the plant is not controllable: rank [g_1 .. g_{p.m}, ad_f g_1, ..., ad_f^{p.n - 1} g_{p.m}] "
+                f"= {a.controllability_rank} < n = {p.n}")
+    if a.relative_degrees is None:
+        if a.relative_degree_undetermined:
+            return f"the relative degree is not determined: {a.relative_degree_undetermined}"
+        missing = [p.output_names[i] for i, lf in enumerate(a.output_lie_derivatives)
+                   if len(lf) > p.n]
+        return (f"the relative degree is not defined: for output {', '.join(missing) or '?'} "
+                f"L_gj L_f^k h vanishes identically for every input j and k = 0..{p.n - 1}, so no input "
+                "reaches it")
+    return a.decoupling_failure
+
+
+def _values_at(exprs: list, plant: SymbolicPlant, x: np.ndarray):
+    """Values and rounding-error scales of expressions at one state, each shape (len(exprs),)."""
+    env = {s: np.array([float(v)]) for s, v in zip(plant.states, x)}
+    env.update({s: np.array([float(v)]) for s, v in zip(plant.parameters, plant.parameter_values)})
+    v, scale = evaluate_with_scale(exprs, env, 1)
+    return v[0], _finite_scale(v[0], scale[0])
+
+
+def _finite_scale(values: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    """Scales with NaN replaced by |value| where the value itself is finite.
+
+    :func:`evaluate_with_scale` gives a NaN scale for ``x**2`` at x = 0 exactly (0 log 0);
+    at x0, where states are often exactly 0, such an entry is still a valid number.
+    """
+    return np.where(np.isnan(scales) & np.isfinite(values), np.abs(values), scales)
+
+
+def _matrix_at(mat: sp.Matrix, plant: SymbolicPlant, x: np.ndarray) -> np.ndarray | None:
+    """A symbolic matrix at ``x``, entries zero up to their rounding-error scale set to 0; None
+    when an entry cannot be evaluated there."""
+    v, scale = _values_at(list(mat), plant, x)
+    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(scale))):
+        return None
+    v = np.where(np.abs(v) <= ZERO_TOLERANCE * scale, 0.0, v)
+    return v.reshape(mat.shape)
+
+
+def vector_relative_degree(plant: SymbolicPlant, sampler: _Sampler | None = None,
+                           undetermined: list | None = None):
+    """The vector relative degree (rho_1 .. rho_m) and the Lie derivatives that define it.
+
+    rho_i is the smallest r such that some L_gj L_f^(r-1) h_i is not identically zero.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    sampler : _Sampler, optional
+    undetermined : list, optional
+        Receives the reason when a zero test could not decide (the result is then None).
+
+    Returns
+    -------
+    rhos : tuple of int, length m, or None
+        None when some rho_i is not defined (no input reaches output i within n
+        derivatives) or not determined.
+    lf : list of list of sympy.Expr, length m
+        lf[i] = h_i, L_f h_i, ..., L_f^rho_i h_i (up to L_f^n h_i when rho_i is not defined).
+    rows : list of (list of sympy.Expr or None), length m
+        rows[i] = [L_g1 L_f^(rho_i-1) h_i, ..., L_gm L_f^(rho_i-1) h_i], row i of A(x).
+    """
+    sampler = sampler or _Sampler(plant)
+    cols = [plant.g[:, j] for j in range(plant.m)]
+    rhos: list = []
+    lfs: list = []
+    rows: list = []
+    for i, h_i in enumerate(plant.outputs):
+        lf = [h_i]
+        rho = None
+        row = None
+        for k in range(plant.n):
+            row_k = [lie_derivative(lf[k], col, plant.states) for col in cols]
+            lf.append(lie_derivative(lf[k], plant.f, plant.states))
+            if sp.count_ops(lf[-1]) > MAX_LIE_OPS:
+                from .errors import AnalysisError
+                raise AnalysisError(f"L_f^{k + 1} h_{i + 1} has more than {MAX_LIE_OPS} operations: the plant "
+                                    "is too large for symbolic analysis (simplify the model or choose other "
+                                    "outputs)")
+            verdicts = [is_identically_zero(e, sampler) for e in row_k]
+            if any(v is False for v in verdicts):
+                rho, row = k + 1, row_k
+                break
+            if any(v is None for v in verdicts):
+                if undetermined is not None:
+                    undetermined.append(
+                        f"L_gj L_f^{k} h_{i + 1} (output {plant.output_names[i]}) cannot be evaluated (it "
+                        "overflows or leaves its domain) at enough sample states to decide whether it "
+                        "vanishes identically")
+                rho = "undetermined"
+                break
+        if rho is not None and rho != "undetermined":
+            lf = lf[:rho + 1]
+        rhos.append(rho)
+        lfs.append(lf)
+        rows.append(row)
+    if any(r is None or r == "undetermined" for r in rhos):
+        return None, lfs, rows
+    return tuple(rhos), lfs, rows
+
+
+def _constant_rank_near_x0(mat: sp.Matrix, sampler: _Sampler) -> tuple[int | None, bool | None]:
+    """Rank of ``mat`` at x0 and whether it is the same at states within 10 % of x0."""
+    plant = sampler.plant
+    points = [plant.x0] + list(sampler.near_points)
+    vals, scales = sampler._evaluate(list(mat), points)
+    scales = _finite_scale(vals, scales)
+    ranks = []
+    for row, srow in zip(vals, scales):
+        if np.all(np.isfinite(row)) and np.all(np.isfinite(srow)):
+            ranks.append(_rank_at(row.reshape(mat.shape), srow.reshape(mat.shape)))
+        else:
+            ranks.append(None)
+    at_x0 = ranks[0]
+    near = [r for r in ranks[1:] if r is not None]
+    if at_x0 is None or len(near) < MIN_GOOD_POINTS:
+        return at_x0, None
+    return at_x0, all(r == at_x0 for r in near)
+
+
+def _distribution_checks(ad: list, plant: SymbolicPlant, sampler: _Sampler, notes: list):
+    """Ranks, constant rank near x0 and involutivity of G_i = span{ad_f^k g_j : k <= i, all j}.
+
+    Parameters
+    ----------
+    ad : list of list of sympy.Matrix
+        ad[k][j] = ad_f^k g_j, k = 0 .. n-1.
+
+    Returns
+    -------
+    ranks, constant, involutive : tuples of length n, n and n-1
+    """
+    n = plant.n
+    ranks, constant, involutive = [], [], []
+    cache: dict = {}
+    for i in range(n):
+        fields = [(k, j, ad[k][j]) for k in range(i + 1) for j in range(plant.m)]
+        dmat = sp.Matrix.hstack(*[v for _, _, v in fields])
+        rank = numeric_rank(dmat, sampler)
+        ranks.append(rank)
+        _, const = _constant_rank_near_x0(dmat, sampler)
+        constant.append(const)
+        if i == n - 1:
+            break
+        if rank is None:
+            involutive.append(None)
+            continue
+        if rank == n:
+            involutive.append(True)  # the whole tangent space is involutive
+            continue
+        verdict: bool | None = True
+        for a in range(len(fields)):
+            for b in range(a + 1, len(fields)):
+                ka, ja, va = fields[a]
+                kb, jb, vb = fields[b]
+                key = (ka, ja, kb, jb)
+                if key not in cache:
+                    cache[key] = lie_bracket(va, vb, plant.states)
+                br = cache[key]
+                if all(e == 0 for e in br):
+                    continue
+                if sp.count_ops(br) > 4 * MAX_BRACKET_OPS:
+                    verdict = None
+                    break
+                r2 = numeric_rank(sp.Matrix.hstack(dmat, br), sampler)
+                if r2 is None:
+                    verdict = None
+                    break
+                if r2 > rank:
+                    notes.append(f"G_{i} = span{{ad_f^k g_j : k <= {i}}} is not involutive: the bracket "
+                                 f"[{_ad_name(ka, ja)}, {_ad_name(kb, jb)}] leaves it")
+                    verdict = False
+                    break
+            if verdict is not True:
+                break
+        involutive.append(verdict)
+    return tuple(ranks), tuple(constant), tuple(involutive)
+
+
+def _ad_name(k: int, j: int) -> str:
+    g = f"g_{j + 1}"
+    return g if k == 0 else (f"ad_f {g}" if k == 1 else f"ad_f^{k} {g}")
+
+
+#: Eigenvalues of the Rosenbrock pencil with |beta| below this fraction of |alpha| are infinite.
+INFINITE_ZERO_RATIO = 1e-9
+#: A zero whose real part is within this fraction of the pencil's scale of 0 is not decided.
+ZERO_BAND = 1e-9
+
+
+def transmission_zeros(a_mat: np.ndarray, b_mat: np.ndarray, c_mat: np.ndarray) -> np.ndarray:
+    """The finite zeros of a square linear system (A, B, C, D = 0).
+
+    The finite generalised eigenvalues s of the Rosenbrock pencil
+    [[A - s I, B], [C, 0]] (scipy's QZ algorithm); the infinite ones (beta = 0) are dropped.
+
+    Parameters
+    ----------
+    a_mat : numpy.ndarray, shape (n, n)
+    b_mat : numpy.ndarray, shape (n, m)
+    c_mat : numpy.ndarray, shape (m, n)
+
+    Returns
+    -------
+    numpy.ndarray of complex, shape (k,)
+        Sorted by real part.
+    """
+    from scipy import linalg
+    n, m = b_mat.shape
+    big = np.block([[a_mat, b_mat], [c_mat, np.zeros((m, m))]])
+    eye = np.zeros_like(big)
+    eye[:n, :n] = np.eye(n)
+    w = linalg.eigvals(big, eye, homogeneous_eigvals=True)
+    alpha, beta = w[0], w[1]
+    finite = np.abs(beta) > INFINITE_ZERO_RATIO * np.maximum(np.abs(alpha), 1e-300)
+    zeros = alpha[finite] / beta[finite]
+    return zeros[np.argsort(zeros.real, kind="stable")]
+
+
+def _linearisation(plant: SymbolicPlant, x_star: np.ndarray, u_star: np.ndarray):
+    """A = d(f + g u*)/dx, B = g, C = dh/dx at x* (nominal parameters)."""
+    x = sp.Matrix(plant.states)
+    u = sp.Matrix([sp.Dummy(f"u{j}", real=True) for j in range(plant.m)])
+    field_ = plant.f + plant.g * u
+    jac_a = field_.jacobian(x)
+    jac_c = sp.Matrix(list(plant.outputs)).jacobian(x)
+    exprs = list(jac_a) + list(plant.g) + list(jac_c)
+    fn = compile_exprs(list(plant.states) + list(u) + list(plant.parameters), exprs, "math", cse=False)
+    vals = np.array(fn(*x_star, *u_star, *plant.parameter_values), dtype=float)
+    n, m = plant.n, plant.m
+    a_mat = vals[:n * n].reshape(n, n)
+    b_mat = vals[n * n:n * n + n * m].reshape(n, m)
+    c_mat = vals[n * n + n * m:].reshape(m, n)
+    return a_mat, b_mat, c_mat
+
+
+def _zero_dynamics(plant: SymbolicPlant, rhos: tuple, decoupling: sp.Matrix):
+    """Dimension, zeros, minimum phase, equilibrium and note of the zero dynamics."""
+    from .equilibrium import find_equilibrium
+    from .symbolic import TIME
+    dim = plant.n - sum(rhos)
+    if dim == 0:
+        return dim, (), True, None, "sum rho_i = n: no zero dynamics"
+    subs = plant.nominal_substitutions()
+    try:
+        w = [float(r.subs(subs).subs(TIME, 0)) for r in plant.references]
+    except (TypeError, ValueError):
+        return dim, None, None, None, "not determined: the reference at t = 0 is not a finite number"
+    where = "" if plant.reference_is_constant else " (of the reference at t = 0: it varies in time)"
+    if not all(np.isfinite(w)):
+        return dim, None, None, None, "not determined: the reference at t = 0 is not a finite number"
+    eq = find_equilibrium(plant, w)
+    if eq is None:
+        return dim, None, None, None, ("not determined: no equilibrium f(x*) + g(x*) u* = 0 with h(x*) = w "
+                                       "was found")
+    x_star, u_star = eq
+    u_star = np.atleast_1d(np.asarray(u_star, dtype=float))
+    a_star = _matrix_at(decoupling, plant, x_star)
+    if a_star is None or _rank_at(a_star, np.zeros_like(a_star)) < plant.m:
+        return dim, None, None, (x_star, u_star), ("not determined: the decoupling matrix is singular (or "
+                                                   "not finite) at the reference equilibrium")
+    try:
+        a_mat, b_mat, c_mat = _linearisation(plant, x_star, u_star)
+    except (ValueError, ZeroDivisionError, OverflowError, TypeError):
+        return dim, None, None, (x_star, u_star), "not determined: the model cannot be linearised there"
+    if not (np.all(np.isfinite(a_mat)) and np.all(np.isfinite(b_mat)) and np.all(np.isfinite(c_mat))):
+        return dim, None, None, (x_star, u_star), "not determined: the linearisation is not finite there"
+    zeros = transmission_zeros(a_mat, b_mat, c_mat)
+    xs = ", ".join(f"{v:.6g}" for v in x_star)
+    at = f"the linearisation at the reference equilibrium x* = [{xs}]{where}"
+    if len(zeros) != dim:
+        return dim, tuple(complex(z) for z in zeros), None, (x_star, u_star), (
+            f"not determined: {at} has {len(zeros)} finite zeros, not n - sum rho_i = {dim} (the zero "
+            "dynamics are not decided by linearisation)")
+    scale = max(1.0, float(np.max(np.abs(np.block([[a_mat, b_mat], [c_mat, np.zeros((plant.m, plant.m))]])))),
+                float(np.max(np.abs(zeros))) if len(zeros) else 0.0)
+    undecided = [z for z in zeros if abs(z.real) <= ZERO_BAND * scale]
+    zs = ", ".join(_fmt_zero(z) for z in zeros)
+    if undecided:
+        return dim, tuple(complex(z) for z in zeros), None, (x_star, u_star), (
+            f"not decided by linearisation: a zero of {at} lies on the imaginary axis (zeros {zs})")
+    stable = bool(np.all(zeros.real < 0))
+    verdict = "stable (minimum phase)" if stable else "unstable (non-minimum phase)"
+    return dim, tuple(complex(z) for z in zeros), stable, (x_star, u_star), (
+        f"{verdict}: the zeros of {at} are {zs}")
+
+
+def _fmt_zero(z: complex) -> str:
+    if abs(z.imag) <= 1e-12 * max(1.0, abs(z)):
+        return f"{z.real:.6g}"
+    return f"{z.real:.6g}{'+' if z.imag >= 0 else '-'}{abs(z.imag):.6g}j"
+
+
+def _analyse_mimo(plant: SymbolicPlant) -> "Analysis":
+    """:func:`analyse` for a square plant of m >= 2 inputs and outputs (see :class:`Analysis`)."""
+    sampler = _Sampler(plant)
+    n, m = plant.n, plant.m
+    warnings: list[str] = []
+    notes: list[str] = []
+    undetermined: list[str] = []
+    rhos, lfs, rows = vector_relative_degree(plant, sampler, undetermined)
+
+    decoupling = dec_x0 = det = dec_rank = None
+    singular: list[str] = []
+    if rhos is not None:
+        decoupling = sp.Matrix(rows)
+        dec_rank = numeric_rank(decoupling, sampler)
+        dec_x0 = _matrix_at(decoupling, plant, plant.x0)
+        if sp.count_ops(decoupling) <= MAX_SYMBOLIC_OPS:
+            try:
+                det = run_bounded(_determinant, decoupling)
+            except BudgetExceeded:
+                notes.append("det A(x) was not computed: sympy needed more than the budget of "
+                             f"{STEP_CPU_SECONDS:g} s of CPU time for it")
+            except Exception:  # best effort, as the controllability determinant
+                det = None
+        else:
+            notes.append(f"det A(x) was not computed: the decoupling matrix has more than {MAX_SYMBOLIC_OPS} "
+                         "operations (the rank of A(x0) decides the relative degree at x0)")
+        if det is not None and dec_rank == m:
+            singular = singular_conditions([(DECOUPLING_SOURCE, det)], plant)
+        for i, rho in enumerate(rhos):
+            if rho > MAX_RELATIVE_DEGREE_STABLE:
+                warnings.append(f"output {plant.output_names[i]}: relative degree {rho} >= 5: with small lambda "
+                                "the DT-NMPC law drives the truncated exponential sum_i Ty^i/i! e^(i) to zero, "
+                                "which is not Hurwitz for degree >= 5, so the loop is unstable; expect divergence")
+
+    # controllability and the distributions G_i
+    ad_cols = [brackets(plant.f, plant.g[:, j], plant.states, n, max_ops=MAX_BRACKET_OPS) for j in range(m)]
+    complete = all(len(c) == n for c in ad_cols)
+    ad = [[ad_cols[j][k] for j in range(m)] for k in range(min(len(c) for c in ad_cols))]
+    flat = [v for level in ad for v in level]
+    unsure: list[str] = []
+    c_rank = c_rank_sym = None
+    controllable = involutive = None
+    ranks: tuple = ()
+    constant: tuple = ()
+    invol: tuple = ()
+    full_at_x0 = (rhos is not None and sum(rhos) == n and dec_x0 is not None
+                  and _rank_at(dec_x0, np.zeros_like(dec_x0)) == m)
+    if complete:
+        cmat = sp.Matrix.hstack(*flat)
+        c_rank = numeric_rank(cmat, sampler)
+        size = sp.count_ops(cmat)
+        c_rank_sym = _symbolic_rank(cmat, sampler) if size <= MAX_SYMBOLIC_OPS else None
+        if c_rank_sym is None:
+            why = (f"its entries have {size} operations" if size > MAX_SYMBOLIC_OPS else
+                   "sympy's elimination did not finish within its budget or could not decide an entry")
+            notes.append(f"the symbolic rank of [g_1 .. g_{m}, ..., ad_f^{n - 1} g_{m}] was not computed ({why}); "
+                         f"the numeric generic rank at {len(sampler.points)} states is used")
+        elif c_rank is None:
+            c_rank = c_rank_sym
+        elif c_rank_sym != c_rank:
+            warnings.append(f"sympy's symbolic rank of the controllability matrix ({c_rank_sym}) differs from "
+                            f"the numeric generic rank ({c_rank}); the rank is not determined")
+            unsure.append(f"the symbolic ({c_rank_sym}) and numeric ({c_rank}) ranks of the controllability "
+                          "matrix disagree")
+            c_rank = None
+        if c_rank is None and not unsure:
+            unsure.append("the controllability matrix cannot be evaluated at enough sample states to trust a "
+                          "rank below n")
+        if full_at_x0 and c_rank != n:
+            # sum rho_i = n with A(x0) nonsingular: the differentials of the h_i and their Lie
+            # derivatives are independent at x0 (Isidori, Prop. 5.1.2), so the brackets span R^n there
+            if c_rank is not None:
+                notes.append(f"the numeric rank of the controllability matrix ({c_rank}) is below n, but the "
+                             "vector relative degree with sum rho_i = n and A(x0) nonsingular proves rank n")
+            c_rank = n
+            unsure = [u for u in unsure if "controllability matrix" not in u]
+        controllable = None if c_rank is None else c_rank == n
+        ranks, constant, invol = _distribution_checks(ad, plant, sampler, notes)
+        for i, c in enumerate(constant[:-1] if len(constant) else ()):
+            if c is False:
+                notes.append(f"G_{i} does not have constant rank near x0 (its rank at x0 differs from nearby "
+                             "states)")
+        if any(v is None for v in invol):
+            unsure.append("the involutivity test could not be completed (a bracket too large, or a rank that "
+                          "cannot be evaluated at enough sample states)")
+            involutive = None
+        else:
+            involutive = all(invol)
+    else:
+        unsure.append(f"the iterated brackets grow beyond {MAX_BRACKET_OPS} operations by ad_f^{len(ad)}")
+    if controllable is None or involutive is None:
+        reason = "; ".join(unsure) or "not determined"
+        if full_at_x0:
+            controllable = True if controllable is None else controllable
+            involutive = True
+            notes.append(f"{reason}; controllability and involutivity near x0 follow from the vector relative "
+                         "degree with sum rho_i = n there")
+        else:
+            notes.append(f"{reason}: controllability and involutivity were not determined")
+    isl = None
+    if controllable is not None and involutive is not None:
+        const_ok = all(c is True for c in constant[:-1]) if constant else None
+        if full_at_x0:
+            const_ok = True  # the linearising coordinates exist near x0
+        isl = controllable and involutive and const_ok if const_ok is not None else (
+            False if not (controllable and involutive) else None)
+
+    # zero dynamics
+    zdim = zeros = mphase = zeq = None
+    znote = ""
+    analysis_defined = (rhos is not None and dec_rank == m and dec_x0 is not None
+                        and _rank_at(dec_x0, np.zeros_like(dec_x0)) == m)
+    if analysis_defined:
+        zdim, zeros, mphase, zeq, znote = _zero_dynamics(plant, rhos, decoupling)
+        if zdim:
+            notes.append(f"the relative degrees sum to {sum(rhos)} < n = {n}: zero dynamics of dimension {zdim} "
+                         f"remain, which input-output linearising laws do not act on; they are {znote}")
+            if mphase is False:
+                warnings.append(f"the zero dynamics are unstable (non-minimum phase): {znote.split(': ', 1)[-1]}; "
+                                "a law that linearises the outputs (FLC, DT-NMPC) makes them unstable")
+        if isl and zdim:
+            notes.append("the plant is input-state linearisable, but not with these outputs")
+    elif rhos is not None:
+        zdim = n - sum(rhos) if sum(rhos) <= n else None
+        znote = ("not determined: the decoupling matrix is singular at x0, so the zero dynamics are "
+                 "not defined there") if zdim else ""
+    if isl is False and controllable:
+        notes.append("the plant is controllable but not input-state linearisable")
+    return Analysis(
+        plant=plant, relative_degree=None, lie_derivatives=(), lg_lie_derivatives=(),
+        decoupling_term=None, decoupling_at_x0=None, singular_set=tuple(singular),
+        brackets=tuple(flat), controllability_rank=c_rank, controllability_rank_symbolic=c_rank_sym,
+        controllability_determinant=None, controllable=controllable, involutive=involutive,
+        input_state_linearizable=isl, transformation=None, alpha=None, beta=None,
+        warnings=tuple(warnings), notes=tuple(notes),
+        relative_degree_undetermined=undetermined[0] if undetermined else "",
+        relative_degrees=rhos, output_lie_derivatives=tuple(tuple(lf) for lf in lfs),
+        decoupling_matrix=decoupling, decoupling_matrix_at_x0=dec_x0, decoupling_determinant=det,
+        decoupling_rank=dec_rank, distribution_ranks=ranks, distribution_constant_rank=constant,
+        distribution_involutive=invol, zero_dynamics_dimension=zdim, zeros=zeros, minimum_phase=mphase,
+        zero_dynamics_equilibrium=zeq, zero_dynamics_note=znote)

@@ -567,7 +567,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     from .analysis import analyse
     from .executor import check_executor_options, run_tasks
     from .loader import read_plant_text, spec_from_text
-    from .pipeline import check_overrides, resolve_controllers
+    from .pipeline import check_overrides, require_single_input, resolve_controllers
     from .symbolic import build_plant
     check_executor_options(workers, scheduler)
     if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int)
@@ -579,6 +579,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     else:
         plant_source = read_plant_text(source)  # read once: the text validated is the text workers get
         plant = build_plant(spec_from_text(plant_source, str(source)), str(source))
+    require_single_input(plant, "basin")
     axes = _parse_axes(grid, plant)
     check_overrides(plant, t_final, None)
     names = resolve_controllers(plant, controller)

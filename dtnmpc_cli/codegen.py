@@ -672,11 +672,12 @@ def export_plant(source, lang: str = "c", controller: str = "both",
         cannot be exported.
     """
     from .analysis import analyse
-    from .pipeline import design, load_plant, resolve_controllers
+    from .pipeline import design, load_plant, require_single_input, resolve_controllers
     from .symbolic import SymbolicPlant
     if lang not in LANGUAGES:
         raise SpecError(f"--lang {lang!r} is not one of {', '.join(LANGUAGES)}")
     plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
+    require_single_input(plant, "export")
     names = resolve_controllers(plant, controller)
     analysis = analyse(plant)
     if analysis.failure is not None:

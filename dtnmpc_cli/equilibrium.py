@@ -16,9 +16,9 @@ from .symbolic import SymbolicPlant
 __all__ = ["find_equilibrium", "equilibrium_inputs"]
 
 
-def find_equilibrium(plant: SymbolicPlant, w: float, parameter_values=None,
-                     tol: float = 1e-9) -> tuple[np.ndarray, float] | None:
-    """Solve f(x) + g(x) u = 0, h(x) = w for (x, u).
+def find_equilibrium(plant: SymbolicPlant, w, parameter_values=None,
+                     tol: float = 1e-9) -> tuple[np.ndarray, float] | tuple[np.ndarray, np.ndarray] | None:
+    """Solve f(x) + g(x) u = 0, h(x) = w for (x, u): n + m equations in n + m unknowns.
 
     Several starting points are tried (x0, the origin, x0 with small
     offsets); of the solutions found, the one nearest x0 is returned.
@@ -26,49 +26,68 @@ def find_equilibrium(plant: SymbolicPlant, w: float, parameter_values=None,
     Parameters
     ----------
     plant : SymbolicPlant
-    w : float
-        The constant reference.
-    parameter_values : array of shape (m,), optional
+    w : float, or sequence of m floats
+        The constant reference (one per output for a plant of several inputs).
+    parameter_values : array of shape (p,), optional
         Default: nominal.
     tol : float
-        Largest residual accepted.
+        Largest residual accepted (relative to 1 + max |w_i|).
 
     Returns
     -------
     (x_star, u_star) or None
-        x_star has shape (n,).
+        x_star has shape (n,); u_star is a float for one input, an array of shape (m,)
+        for several.
     """
-    n = plant.n
-    u = sp.Dummy("u_eq", real=True)  # never a name of the plant file
-    exprs = list(plant.f + plant.g * u) + [plant.h]
-    fn = compile_exprs(list(plant.states) + [u] + list(plant.parameters), exprs, "math")
+    n, m = plant.n, plant.m
+    if m == 1:
+        w_vec = np.array([float(np.asarray(w, dtype=float).reshape(-1)[0])])
+    else:
+        w_vec = np.asarray(w, dtype=float).reshape(-1)
+        if w_vec.shape != (m,):
+            raise ValueError(f"w must have one entry per output ({m}), got shape {np.shape(w)}")
+    fn = _residual_function(plant)
     p = [float(v) for v in (plant.parameter_values if parameter_values is None else parameter_values)]
+    scale = 1 + float(np.max(np.abs(w_vec)))
 
     def residual(z):
         try:
             vals = fn(*z, *p)
         except (ValueError, ZeroDivisionError, OverflowError):
-            return np.full(n + 1, 1e10)
+            return np.full(n + m, 1e10)
         r = np.array(vals, dtype=float)
-        r[-1] -= w
+        r[n:] -= w_vec
         return np.where(np.isfinite(r), r, 1e10)
 
-    starts = [np.append(plant.x0, 0.0), np.zeros(n + 1)]
+    starts = [np.append(plant.x0, np.zeros(m)), np.zeros(n + m)]
     rng = np.random.default_rng(7)
-    starts += [np.append(plant.x0 + rng.normal(0, 0.5, n), 0.0) for _ in range(4)]
+    starts += [np.append(plant.x0 + rng.normal(0, 0.5, n), np.zeros(m)) for _ in range(4)]
     best = None
     for z0 in starts:
         with np.errstate(all="ignore"):
             sol = optimize.root(residual, z0, method="hybr", tol=1e-13)
         if not np.all(np.isfinite(sol.x)):
             continue
-        if np.max(np.abs(residual(sol.x))) <= tol * (1 + abs(w)):
+        if np.max(np.abs(residual(sol.x))) <= tol * scale:
             dist = np.linalg.norm(sol.x[:n] - plant.x0)
             if best is None or dist < best[0] - 1e-12:
                 best = (dist, sol.x)
     if best is None:
         return None
-    return best[1][:n].copy(), float(best[1][n])
+    if m == 1:
+        return best[1][:n].copy(), float(best[1][n])
+    return best[1][:n].copy(), best[1][n:].copy()
+
+
+def _residual_function(plant: SymbolicPlant):
+    """fn(*x, *u, *params) -> [f + g u (n entries), h_1 .. h_m]."""
+    if plant.m == 1:
+        u = sp.Dummy("u_eq", real=True)  # never a name of the plant file
+        exprs = list(plant.f + plant.g * u) + [plant.h]
+        return compile_exprs(list(plant.states) + [u] + list(plant.parameters), exprs, "math")
+    us = [sp.Dummy(f"u_eq{j}", real=True) for j in range(plant.m)]
+    exprs = list(plant.f + plant.g * sp.Matrix(us)) + list(plant.outputs)
+    return compile_exprs(list(plant.states) + us + list(plant.parameters), exprs, "math")
 
 
 def equilibrium_inputs(plant: SymbolicPlant, w: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, int]:
@@ -79,28 +98,30 @@ def equilibrium_inputs(plant: SymbolicPlant, w: np.ndarray, tol: float = 1e-9) -
     Parameters
     ----------
     plant : SymbolicPlant
-    w : numpy.ndarray, shape (K,)
+    w : numpy.ndarray, shape (K,) for one input, (K, m) for m inputs
         The reference at the samples.
 
     Returns
     -------
-    u : numpy.ndarray, shape (K,)
+    u : numpy.ndarray, shape (K,) for one input, (K, m) for m inputs
         Where no equilibrium is found, the last one found (0 before the first).
     misses : int
         How many samples had none.
     """
-    n = plant.n
-    u_sym = sp.Dummy("u_eq", real=True)
-    exprs = list(plant.f + plant.g * u_sym) + [plant.h]
-    fn = compile_exprs(list(plant.states) + [u_sym] + list(plant.parameters), exprs, "math")
+    n, m = plant.n, plant.m
+    fn = _residual_function(plant)
     p = [float(v) for v in plant.parameter_values]
-    out = np.zeros(len(w))
+    w = np.asarray(w, dtype=float)
+    w_rows = w.reshape(len(w), 1) if m == 1 else w.reshape(len(w), m)
+    out = np.zeros((len(w_rows), m))
     misses = 0
-    first = find_equilibrium(plant, float(w[0])) if len(w) and np.isfinite(w[0]) else None
-    z = np.append(first[0], first[1]) if first is not None else np.append(plant.x0, 0.0)
-    last_u = 0.0
-    for k, wk in enumerate(w):
-        if not np.isfinite(wk):
+    first = None
+    if len(w_rows) and np.all(np.isfinite(w_rows[0])):
+        first = find_equilibrium(plant, float(w_rows[0, 0]) if m == 1 else w_rows[0])
+    z = (np.append(first[0], first[1]) if first is not None else np.append(plant.x0, np.zeros(m)))
+    last_u = np.zeros(m)
+    for k, wk in enumerate(w_rows):
+        if not np.all(np.isfinite(wk)):
             out[k] = last_u
             misses += 1
             continue
@@ -109,16 +130,16 @@ def equilibrium_inputs(plant: SymbolicPlant, w: np.ndarray, tol: float = 1e-9) -
             try:
                 r = np.array(fn(*zz, *p), dtype=float)
             except (ValueError, ZeroDivisionError, OverflowError):
-                return np.full(n + 1, 1e10)
-            r[-1] -= wk
+                return np.full(n + m, 1e10)
+            r[n:] -= wk
             return np.where(np.isfinite(r), r, 1e10)
 
         with np.errstate(all="ignore"):
             sol = optimize.root(residual, z, method="hybr", tol=1e-13)
-        if np.all(np.isfinite(sol.x)) and np.max(np.abs(residual(sol.x))) <= tol * (1 + abs(wk)):
+        if np.all(np.isfinite(sol.x)) and np.max(np.abs(residual(sol.x))) <= tol * (1 + float(np.max(np.abs(wk)))):
             z = sol.x
-            last_u = float(z[n])
+            last_u = z[n:].copy()
         else:
             misses += 1
         out[k] = last_u
-    return out, misses
+    return (out[:, 0].copy() if m == 1 else out), misses

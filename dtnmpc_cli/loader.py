@@ -57,7 +57,7 @@ def _translate(exc: ValidationError, file: str) -> SpecError:
 def _describe(error: dict, errors: list) -> tuple[str, str]:
     """One pydantic error as (key path, message)."""
     # pydantic reports union members separately; keep the path, say it plainly
-    loc = tuple(p for p in error["loc"] if not (isinstance(p, str) and p in _UNION_TAGS))
+    loc = tuple(p for p in error["loc"] if not (isinstance(p, str) and _is_union_tag(p)))
     key = format_loc(loc)
     kind = error["type"]
     if kind == "extra_forbidden":
@@ -77,6 +77,15 @@ def _describe(error: dict, errors: list) -> tuple[str, str]:
 _UNION_TAGS = {"int", "float", "str", "bool", "list[...]", "dict[...]",
                "union[int,float,str]", "constrained-float", "constrained-int",
                "function-before[_integral_float(), int]"}
+
+#: How pydantic names the member of a union in an error location (``list[union[int,float,str]]``,
+#: ``function-after[...]`` for a constrained number): never a key of a plant file.
+_UNION_TAG = re.compile(r"(list|union|dict|function-(before|after|plain|wrap)|constrained-[a-z]+)\[")
+
+
+def _is_union_tag(part: str) -> bool:
+    return part in _UNION_TAGS or bool(_UNION_TAG.match(part))
+
 
 _DECIMAL_COMMA = re.compile(r"\s*[+-]?[0-9]+,[0-9]+\s*")
 

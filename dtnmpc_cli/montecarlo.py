@@ -891,7 +891,7 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     from .analysis import analyse
     from .errors import AnalysisError
     from .loader import read_plant_text, spec_from_text
-    from .pipeline import check_overrides, resolve_controllers
+    from .pipeline import check_overrides, require_single_input, resolve_controllers
     from .symbolic import build_plant
     if seed is not None:
         _check_seed(seed)
@@ -900,6 +900,7 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     check_executor_options(workers, scheduler)
     text = read_plant_text(path)  # read once: the text validated is the text the workers get
     plant = build_plant(spec_from_text(text, str(path)), str(path))
+    require_single_input(plant, "montecarlo")
     check_overrides(plant, t_final, dt)
     mc = plant.spec.montecarlo
     n = samples if samples is not None else mc.samples

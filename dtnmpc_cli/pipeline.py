@@ -28,7 +28,8 @@ from .symbolic import SymbolicPlant, build_plant
 
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
-           "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused"]
+           "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused",
+           "require_single_input", "MIMO_NOT_DESIGNED"]
 
 CONTROLLERS = ("dtnmpc", "flc")
 
@@ -50,6 +51,27 @@ class AnalysisRefused(AnalysisError):
     def __init__(self, file: str, plant_name: str, failure: str):
         self.file, self.plant_name, self.failure = file, plant_name, failure
         super().__init__(f"{file}: {failure}" if file else failure)
+
+
+#: What ``check`` says of a plant of several inputs: its analysis is complete, its laws are not.
+MIMO_NOT_DESIGNED = ("the laws are not designed yet for MIMO plants (several inputs): this version analyses "
+                     "them (vector relative degree, decoupling matrix, zero dynamics) but designs and "
+                     "simulates single-input plants only")
+
+
+def require_single_input(plant: SymbolicPlant, command: str = "simulate") -> None:
+    """Refuse a plant of several inputs where a law is designed or simulated (the one place).
+
+    Raises
+    ------
+    SpecError
+        Naming the file and ``model.inputs`` (exit 2 at the command line).
+    """
+    if plant.is_mimo:
+        raise SpecError(f"{command}: MIMO simulation is not available in this version: the plant has "
+                        f"{plant.m} inputs ({', '.join(plant.input_names)}); `dtnmpc check` analyses it, "
+                        "but the laws are designed and simulated for single-input plants only",
+                        file=plant.file, key="model.inputs")
 
 
 def shipped_plants() -> dict[str, Path]:
@@ -194,6 +216,7 @@ def design(analysis: Analysis, name: str, dt: float | None = None) -> CompiledLa
     SpecError
         For any other name.
     """
+    require_single_input(analysis.plant, "design")
     if name == "dtnmpc":
         return design_dtnmpc(analysis, dt=dt)
     if name == "flc":
@@ -211,6 +234,11 @@ class CheckResult:
     stability: tuple[LocalStability, ...]
     warnings: tuple[str, ...]
     notes: tuple[str, ...] = ()
+
+    @property
+    def designed(self) -> bool:
+        """Whether laws were designed at all (False for a plant of several inputs, for now)."""
+        return not self.plant.is_mimo
 
     @property
     def failure(self) -> str | None:
@@ -238,6 +266,10 @@ class CheckResult:
     def __repr__(self) -> str:
         a = self.analysis
         verdict = "ok" if self.failure is None else f"failed: {_short(self.failure)}"
+        if self.plant.is_mimo:
+            verdict = verdict if self.failure is not None else "laws not designed (MIMO)"
+            return (f"<CheckResult {self.plant.name!r}: relative degrees {a.relative_degrees}, "
+                    f"controllable {a.controllable}, {verdict}, {len(self.warnings)} warning(s)>")
         return (f"<CheckResult {self.plant.name!r}: relative degree {a.relative_degree}, "
                 f"controllable {a.controllable}, laws {list(self.laws)}, {verdict}, "
                 f"{len(self.warnings)} warning(s)>")
@@ -261,6 +293,8 @@ def check_plant(source: str | os.PathLike | SymbolicPlant, *,
     analysis = analyse(plant)
     warnings = list(analysis.warnings)
     _add_new(warnings, sampling_warnings(plant))
+    if plant.is_mimo:  # analysed; no law is designed for several inputs yet
+        return CheckResult(plant, analysis, {}, (), tuple(warnings), (MIMO_NOT_DESIGNED,))
     laws: dict = {}
     stab: list[LocalStability] = []
     if analysis.failure is None:
@@ -390,6 +424,7 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
         controllable, relative degree undefined at x0); it names the file.
     """
     plant = _plant(source, overrides)
+    require_single_input(plant, "simulate")
     _validate_simulation_overrides(plant, t_final=t_final, dt=dt, integrator=integrator)
     names = resolve_controllers(plant, controller)
     analysis = analyse(plant)

@@ -159,6 +159,8 @@ def _law_json(law) -> dict:
 
 def check_json(result: CheckResult) -> dict:
     """The ``check --json`` document."""
+    if result.plant.is_mimo:
+        return mimo_check_json(result)
     a = result.analysis
     p = result.plant
     return {
@@ -254,6 +256,8 @@ def check_renderables(result: CheckResult) -> list:
 
     Warnings are not among them: the command line prints ``result.warnings`` on stderr.
     """
+    if result.plant.is_mimo:
+        return mimo_check_renderables(result)
     a = result.analysis
     p = result.plant
     t = Table(title=escape(f"dtnmpc check: {p.name}"), show_header=False, title_justify="left")
@@ -686,3 +690,170 @@ def write_montecarlo_outputs(result, out_dir) -> list[Path]:
     fig = plotting.montecarlo_figure(result)
     paths.append(atomic_write_bytes(out / f"{name}_montecarlo.png", plotting.figure_bytes(fig, "png")))
     return paths
+
+
+# ---------------------------------------------------------------------------------------------
+# check of a square plant of m >= 2 inputs (kept together so that they can move as one)
+# ---------------------------------------------------------------------------------------------
+
+def _mimo_verdict(result: CheckResult) -> tuple[str, str]:
+    """(status, text) of a MIMO check: ``failed`` with the reason, else ``not_designed``."""
+    from .pipeline import MIMO_NOT_DESIGNED
+    if result.failure is not None:
+        return "failed", result.failure
+    a = result.analysis
+    text = MIMO_NOT_DESIGNED
+    if a.minimum_phase is False:
+        text += "; the zero dynamics are unstable (non-minimum phase)"
+    elif a.zero_dynamics_dimension and a.minimum_phase is None:
+        text += "; the stability of the zero dynamics is not determined"
+    return "not_designed", text
+
+
+def _zero_dynamics_json(a) -> dict:
+    eq = a.zero_dynamics_equilibrium
+    return {"dimension": a.zero_dynamics_dimension,
+            "zeros": None if a.zeros is None else _complex_list(a.zeros),
+            "minimum_phase": a.minimum_phase,
+            "equilibrium": None if eq is None else {"x": _vector(eq[0]), "u": _vector(eq[1])},
+            "note": a.zero_dynamics_note}
+
+
+def _bracket_label(k: int, j: int) -> str:
+    g = f"g_{j + 1}"
+    return g if k == 0 else (f"ad_f {g}" if k == 1 else f"ad_f^{k} {g}")
+
+
+def mimo_check_json(result: CheckResult) -> dict:
+    """The ``check --json`` document of a plant of several inputs (the contract's MIMO form)."""
+    a = result.analysis
+    p = result.plant
+    status, verdict = _mimo_verdict(result)
+    dec = a.decoupling_matrix
+    dec0 = a.decoupling_matrix_at_x0
+    m = p.m
+    return {
+        "plant": p.name,
+        "file": p.file,
+        "states": list(p.state_names),
+        "inputs": list(p.input_names),
+        "outputs": list(p.output_names),
+        "output_expressions": [str(h) for h in p.outputs],
+        "relative_degree": None if a.relative_degrees is None else list(a.relative_degrees),
+        "controllable": a.controllable,
+        "involutive": a.involutive,
+        "input_state_linearizable": a.input_state_linearizable,
+        "lie_derivatives": [[str(e) for e in lf] for lf in a.output_lie_derivatives],
+        "decoupling": None if dec is None else [[str(dec[i, j]) for j in range(m)] for i in range(m)],
+        "decoupling_at_x0": None if dec0 is None else [_vector(row) for row in dec0],
+        "decoupling_determinant": None if a.decoupling_determinant is None else str(a.decoupling_determinant),
+        "decoupling_rank": a.decoupling_rank,
+        "singular_set": list(a.singular_set),
+        "brackets": [{"field": _bracket_label(i // m, i % m), "value": [str(e) for e in b]}
+                     for i, b in enumerate(a.brackets)],
+        "controllability_rank": a.controllability_rank,
+        "controllability_rank_symbolic": a.controllability_rank_symbolic,
+        "distributions": [{"G": i, "rank": r,
+                           "constant_rank_near_x0": (a.distribution_constant_rank[i]
+                                                     if i < len(a.distribution_constant_rank) else None),
+                           "involutive": (a.distribution_involutive[i]
+                                          if i < len(a.distribution_involutive) else None)}
+                          for i, r in enumerate(a.distribution_ranks)],
+        "zero_dynamics": _zero_dynamics_json(a),
+        "controllers": {},
+        "stability": [],
+        "status": status,
+        "failure": result.failure,
+        "verdict": verdict,
+        "notes": list(a.notes) + list(result.notes),
+        "warnings": list(result.warnings),
+    }
+
+
+def _matrix_lines(rows) -> list[str]:
+    """Rows of a matrix as aligned text, one line per row."""
+    cells = [[str(c) for c in row] for row in rows]
+    if not cells:
+        return []
+    widths = [max(len(r[j]) for r in cells) for j in range(len(cells[0]))]
+    return ["[" + ", ".join(c.ljust(w) for c, w in zip(r, widths)) + "]" for r in cells]
+
+
+def mimo_check_renderables(result: CheckResult) -> list:
+    """Rich renderables of the ``check`` report of a plant of several inputs."""
+    a = result.analysis
+    p = result.plant
+    m = p.m
+    t = Table(title=escape(f"dtnmpc check: {p.name}"), show_header=False, title_justify="left")
+    t.add_column("item", style="bold")
+    t.add_column("value", overflow="fold")
+    t.add_row("file", escape(p.file))
+    t.add_row("states", escape(", ".join(p.state_names) + f"  (n = {p.n})"))
+    t.add_row("inputs", escape(", ".join(p.input_names) + f"  (m = {m})"))
+    t.add_row("outputs", escape("; ".join(f"{o} = {h}" for o, h in zip(p.output_names, p.outputs))))
+    rd = ("not defined" if a.relative_degrees is None else
+          "[" + ", ".join(str(r) for r in a.relative_degrees) + f"]  (sum {sum(a.relative_degrees)} of n = {p.n})")
+    t.add_row("relative degrees", escape(rd))
+    dec = a.decoupling_matrix
+    if dec is None:
+        t.add_row("decoupling matrix A(x)", "-")
+    else:
+        t.add_row("decoupling matrix A(x)", escape("\n".join(
+            _matrix_lines([[dec[i, j] for j in range(m)] for i in range(m)]))))
+        if a.decoupling_matrix_at_x0 is not None:
+            t.add_row("A(x0)", escape("\n".join(_matrix_lines(
+                [[f"{v:.6g}" for v in _vector(row)] for row in a.decoupling_matrix_at_x0]))))
+        else:
+            t.add_row("A(x0)", "cannot be evaluated at x0")
+        t.add_row("det A(x)", escape("not computed" if a.decoupling_determinant is None
+                                     else str(a.decoupling_determinant)))
+        t.add_row("det A vanishes where", escape("; ".join(a.singular_set)) or (
+            "everywhere (rank " + str(a.decoupling_rank) + f" < {m})" if a.decoupling_rank is not None
+            and a.decoupling_rank < m else "nowhere found"))
+    rank = "" if a.controllability_rank is None else f"  (rank {a.controllability_rank} of {p.n})"
+    t.add_row("controllable", _yes(a.controllable) + rank)
+    if a.distribution_ranks:
+        dist = []
+        for i, r in enumerate(a.distribution_ranks):
+            extra = []
+            if i < len(a.distribution_involutive):
+                extra.append("involutive" if a.distribution_involutive[i] else
+                             "not involutive" if a.distribution_involutive[i] is False else "involutivity ?")
+            c = a.distribution_constant_rank[i] if i < len(a.distribution_constant_rank) else None
+            if c is False:
+                extra.append("rank not constant near x0")
+            dist.append(f"G_{i}: rank {'?' if r is None else r}" + (f" ({', '.join(extra)})" if extra else ""))
+        t.add_row("distributions G_i", escape("; ".join(dist)))
+    t.add_row("involutive", _yes(a.involutive))
+    t.add_row("input-state linearisable", _yes(a.input_state_linearizable))
+    zd = a.zero_dynamics_dimension
+    if zd is None:
+        t.add_row("zero dynamics", "-")
+    elif zd == 0:
+        t.add_row("zero dynamics", "none (sum rho_i = n)")
+    else:
+        colour = "red" if a.minimum_phase is False else "green" if a.minimum_phase else "yellow"
+        t.add_row("zero dynamics", f"dimension {zd}: [{colour}]{escape(a.zero_dynamics_note)}[/]")
+    status, verdict = _mimo_verdict(result)
+    t.add_row("verdict", f"[red]FAILED: {escape(verdict)}[/]" if status == "failed"
+              else f"[yellow]NOT DESIGNED: {escape(verdict)}[/]")
+    parts: list = [t]
+
+    d = Text()
+    d.append("Lie derivatives\n", style="bold")
+    for i, lf in enumerate(a.output_lie_derivatives):
+        name = p.output_names[i]
+        for k, e in enumerate(lf):
+            d.append(f"  L_f^{k} h_{i + 1} = {e}\n" if k else f"  h_{i + 1} ({name}) = {e}\n")
+    if dec is not None:
+        d.append("Decoupling matrix A(x), entry (i, j) = L_gj L_f^(rho_i - 1) h_i\n", style="bold")
+        for line in _matrix_lines([[dec[i, j] for j in range(m)] for i in range(m)]):
+            d.append(f"  {line}\n")
+    d.append("Iterated Lie brackets (ad_f g_j = [f, g_j] = (dg_j/dx) f - (df/dx) g_j)\n", style="bold")
+    for i, b in enumerate(a.brackets):
+        d.append(f"  {_bracket_label(i // m, i % m)} = [{', '.join(str(e) for e in b)}]\n")
+    parts.append(Panel(d, title="derivations", title_align="left"))
+    notes = [escape(n) for n in (*a.notes, *result.notes)]
+    if notes:
+        parts.append(Text.from_markup("\n".join(f"- {n}" for n in notes)))
+    return parts

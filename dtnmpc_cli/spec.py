@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import dataclass
 from typing import Annotated, Literal, Optional, Union
 
 from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, StrictFloat, StrictInt, StrictStr,
@@ -74,16 +75,27 @@ class _Strict(BaseModel):
 
 
 class ModelSpec(_Strict):
-    """The ``[model]`` table: x' = f(x) + g(x) u, y = h(x) (paper eq. 1)."""
+    """The ``[model]`` table: x' = f(x) + g(x) u, y = h(x) (paper eq. 1).
+
+    One input (``input = "u"``, ``g`` one entry per state, ``h`` one expression), or a
+    square plant of m >= 2 inputs and m outputs (``inputs = [...]``, ``g`` n rows of m
+    entries, ``h`` a list of m expressions, optional ``outputs`` names).
+    """
 
     states: list[StrictStr] = Field(min_length=1, max_length=12,
                                     description="ordered state names, x_1 ... x_n")
-    input: StrictStr = Field(description="the input name, u")
+    input: Optional[StrictStr] = Field(None, description="the input name, u (one input)")
+    inputs: Optional[list[StrictStr]] = Field(
+        None, min_length=2, max_length=12, description="the input names u_1 ... u_m (m >= 2 inputs)")
     f: list[ExprValue] = Field(description="drift vector field f(x), one entry per state")
-    g: list[ExprValue] = Field(description="input vector field g(x), one entry per state")
-    h: ExprValue = Field(description="the output y = h(x)")
+    g: list[Union[ExprValue, list[ExprValue]]] = Field(
+        description="input vector field g(x): one entry per state, or n rows of m entries (one per input)")
+    h: Union[ExprValue, list[ExprValue]] = Field(description="the output y = h(x), or m outputs")
     output: StrictStr = Field("y", description="a name for the output, used in tables and plots "
                                                 "(an identifier, like the state names)")
+    outputs: Optional[list[StrictStr]] = Field(
+        None, max_length=12, description="names of the m outputs (default: each h entry that is a bare "
+                                         "state name, else y1 ... ym)")
     units: dict[StrictStr, StrictStr] = Field(
         default_factory=dict, description="units of states, the input and the output (key 'y' or the output name)")
 
@@ -99,8 +111,20 @@ class ModelSpec(_Strict):
 
     @field_validator("input")
     @classmethod
-    def _input(cls, v: str) -> str:
-        return check_identifier(v)
+    def _input(cls, v: str | None) -> str | None:
+        return None if v is None else check_identifier(v)
+
+    @field_validator("inputs", "outputs")
+    @classmethod
+    def _names(cls, v: list[str] | None) -> list[str] | None:
+        if v is None:
+            return v
+        for name in v:
+            check_identifier(name)
+        if len(set(v)) != len(v):
+            dup = sorted({s for s in v if v.count(s) > 1})
+            raise ValueError(f"names must be unique; repeated: {', '.join(dup)}")
+        return v
 
     @field_validator("output")
     @classmethod
@@ -116,11 +140,33 @@ class ModelSpec(_Strict):
                 raise ValueError(f"the unit of {key!r} must be short printable text")
         return v
 
+    @property
+    def is_mimo(self) -> bool:
+        """Whether the file declares several inputs (``inputs = [...]``)."""
+        return self.inputs is not None
+
+    @property
+    def input_names(self) -> list[str]:
+        """The input names: ``[input]`` or ``inputs``."""
+        return list(self.inputs) if self.inputs is not None else ([self.input] if self.input else [])
+
+    @property
+    def output_names(self) -> list[str]:
+        """The output names: ``[output]`` for one input; else ``outputs`` or the default names
+        (each h entry that is a bare state name, else ``y<i>``)."""
+        if not self.is_mimo:
+            return [self.output]
+        if self.outputs is not None:
+            return list(self.outputs)
+        hs = self.h if isinstance(self.h, list) else [self.h]
+        return [h if isinstance(h, str) and h.strip() in self.states else f"y{i + 1}"
+                for i, h in enumerate(hs)]
+
 
 class DisturbanceSpec(_Strict):
     """One disturbance: added to the input, or to one state's derivative."""
 
-    target: StrictStr = Field(description="'input' or a state name")
+    target: StrictStr = Field(description="'input' (one input), an input name (several) or a state name")
     shape: Literal["step", "pulse", "sine"] = "step"
     amplitude: Number
     start: Number = Field(0.0, ge=0)
@@ -150,10 +196,13 @@ class SimulationSpec(_Strict):
     dt: PositiveFinite = Field(description="sampling time of the controller and the integrator, s")
     t_final: PositiveFinite = Field(description="simulated time, s")
     x0: list[ExprValue] = Field(description="initial state, numbers or constant expressions")
-    reference: ExprValue = Field(0.0, description="the reference w(t): a number or an expression of t")
+    reference: Union[ExprValue, list[ExprValue]] = Field(
+        0.0, description="the reference w(t): a number or an expression of t; one per output for several")
     integrator: Literal["backward-euler", "rk45", "radau"] = "backward-euler"
-    u_min: Optional[ExprValue] = Field(None, description="lower input limit (saturation)")
-    u_max: Optional[ExprValue] = Field(None, description="upper input limit (saturation)")
+    u_min: Optional[Union[ExprValue, list[ExprValue]]] = Field(
+        None, description="lower input limit (saturation): a number, or one per input")
+    u_max: Optional[Union[ExprValue, list[ExprValue]]] = Field(
+        None, description="upper input limit (saturation): a number, or one per input")
     disturbances: list[DisturbanceSpec] = Field(default_factory=list, max_length=20)
     plant_parameters: dict[StrictStr, ExprValue] = Field(
         default_factory=dict, description="parameters of the simulated plant that differ from the model's")
@@ -177,16 +226,34 @@ class SimulationSpec(_Strict):
         return self
 
 
-class DtnmpcTuning(_Strict):
-    """``[controllers.dtnmpc]``: the tuning of law (20)."""
+#: A prediction time tau, s.
+_TyValue = Annotated[Number, Field(gt=0, le=1e3)]
+#: An input weighting R_bar.
+_RbarValue = Annotated[Number, Field(gt=0, le=1e12)]
 
-    Ty: Number = Field(
-        gt=0, le=1e3, description="prediction time tau of T_y = [1, tau, tau^2/2!, ...] (eq. 9), s")
+
+@dataclass(frozen=True)
+class UpperBound:
+    """The largest value a key allows, readable from the field's metadata (``meta.le``) when the
+    key is a number or a list of them (the bound itself is checked on each number)."""
+
+    le: float
+
+
+class DtnmpcTuning(_Strict):
+    """``[controllers.dtnmpc]``: the tuning of law (20).
+
+    ``Ty`` may be one number per output and ``Rbar`` one per input for a plant of several
+    inputs (a number applies to every channel).
+    """
+
+    Ty: Annotated[Union[_TyValue, list[_TyValue]], UpperBound(1e3)] = Field(
+        description="prediction time tau of T_y = [1, tau, tau^2/2!, ...] (eq. 9), s; or one per output")
     lambda_: Number = Field(alias="lambda", ge=0, le=1e12,
                                                    description="weight of the input (eq. 12)")
     kh: Count = Field(gt=0, le=100000, description="prediction horizon k_h (eq. 12)")
-    Rbar: Number = Field(gt=0, le=1e12,
-                                                description="input weighting R_bar; R = k_h R_bar (eq. 16)")
+    Rbar: Annotated[Union[_RbarValue, list[_RbarValue]], UpperBound(1e12)] = Field(
+        description="input weighting R_bar; R = k_h R_bar (eq. 16); or one per input (R = k_h diag(Rbar))")
     lie: Literal["discrete", "exact"] = Field(
         "discrete", description="'discrete': the paper's backward-difference Lie derivatives; 'exact'")
     offset_free: bool = Field(True, description="use the steady-state input u_d (paper sec. 3.2)")
@@ -199,7 +266,11 @@ class DtnmpcTuning(_Strict):
     @model_validator(mode="after")
     def _finite_all(self) -> "DtnmpcTuning":
         for k in ("Ty", "lambda_", "Rbar"):
-            _finite(float(getattr(self, k)), k.rstrip("_"))
+            v = getattr(self, k)
+            for item in (v if isinstance(v, list) else [v]):
+                _finite(float(item), k.rstrip("_"))
+            if isinstance(v, list) and not 1 <= len(v) <= 12:
+                raise ValueError(f"{k} must have between 1 and 12 entries")
         if self.weighting == "derivative" and self.derivative_weights is None:
             raise ValueError("weighting = 'derivative' needs derivative_weights = [q_1, ..., q_rho]")
         if self.weighting != "derivative" and self.derivative_weights is not None:
@@ -214,11 +285,12 @@ class DtnmpcTuning(_Strict):
 class FlcTuning(_Strict):
     """``[controllers.flc]``: law (5) with exactly one design of the gains."""
 
-    gains: Optional[list[ExprValue]] = Field(None, description="k_0 ... k_(rho-1)")
-    poles: Optional[list[NumberOrText]] = Field(
-        None, description="closed-loop poles of the linearised error dynamics")
-    bessel_settling_time: Optional[PositiveFinite] = Field(
-        None, description="settling time of Bessel poles, s")
+    gains: Optional[list[Union[ExprValue, list[ExprValue]]]] = Field(
+        None, description="k_0 ... k_(rho-1); one list per output for several outputs")
+    poles: Optional[list[Union[NumberOrText, list[NumberOrText]]]] = Field(
+        None, description="closed-loop poles of the linearised error dynamics; one list per output")
+    bessel_settling_time: Optional[Union[PositiveFinite, list[PositiveFinite]]] = Field(
+        None, description="settling time of Bessel poles, s; or one per output")
 
     @model_validator(mode="after")
     def _exactly_one(self) -> "FlcTuning":
@@ -227,12 +299,16 @@ class FlcTuning(_Strict):
             which = ", ".join(given) if given else "none"
             raise ValueError("give exactly one of gains, poles, bessel_settling_time "
                              f"(given: {which})")
-        if self.bessel_settling_time is not None:
-            _finite(float(self.bessel_settling_time), "bessel_settling_time")
+        bst = self.bessel_settling_time
+        for item in (bst if isinstance(bst, list) else [] if bst is None else [bst]):
+            _finite(float(item), "bessel_settling_time")
         for key in ("gains", "poles"):
             v = getattr(self, key)
             if v is not None and not (1 <= len(v) <= 12):
                 raise ValueError(f"{key} must have between 1 and 12 entries")
+            for row in (v or ()):
+                if isinstance(row, list) and not (1 <= len(row) <= 12):
+                    raise ValueError(f"each row of {key} must have between 1 and 12 entries")
         return self
 
 
@@ -297,20 +373,31 @@ def check_cross_fields(spec: PlantSpec) -> None:
     """
     m = spec.model
     n = len(m.states)
+    _check_input_form(m)
     if len(m.f) != n:
         raise SpecError(f"f has {len(m.f)} entries but there are {n} states; give one per state",
                         key="model.f")
     if len(m.g) != n:
         raise SpecError(f"g has {len(m.g)} entries but there are {n} states; give one per state",
                         key="model.g")
-    declared = list(spec.parameters) + m.states + [m.input]
+    _check_square(m)
+    inputs = m.input_names
+    declared = list(spec.parameters) + m.states + inputs
     clash = sorted({name for name in declared if declared.count(name) > 1})
     if clash:
         raise SpecError(f"names declared twice (as parameter, state or input): {', '.join(clash)}",
-                        key="model.states" if set(clash) & set(m.states) else "model.input")
-    known = set(m.states) | {m.input, "y", m.output}
+                        key="model.states" if set(clash) & set(m.states) else
+                        ("model.inputs" if m.is_mimo else "model.input"))
+    if m.is_mimo:
+        _check_mimo_channels(spec)
+    else:
+        _check_siso_scalars(spec)
+    known = set(m.states) | set(inputs) | {"y"} | set(m.output_names)
     unknown = sorted(set(m.units) - known)
     if unknown:
+        if m.is_mimo:
+            raise SpecError(f"units given for unknown names: {', '.join(unknown)} "
+                            "(use state, input or output names)", key="model.units")
         raise SpecError(f"units given for unknown names: {', '.join(unknown)} "
                         f"(use state names, {m.input!r}, 'y' or the output name)", key="model.units")
     sim = spec.simulation
@@ -333,11 +420,131 @@ def check_cross_fields(spec: PlantSpec) -> None:
             raise SpecError("the bounds must be finite numbers", key=key)
         if not low < high:
             raise SpecError(f"low ({low:g}) must be below high ({high:g})", key=key)
-    targets = ["input", *m.states]
+    targets = [*inputs, *m.states] if m.is_mimo else ["input", *m.states]
     for i, d in enumerate(sim.disturbances):
         if d.target not in targets:
+            if m.is_mimo:
+                raise SpecError(f"target {d.target!r} is neither an input ({', '.join(inputs)}) nor a state "
+                                f"({', '.join(m.states)})", key=f"simulation.disturbances[{i}].target")
             raise SpecError(f"target {d.target!r} is neither 'input' nor a state ({', '.join(m.states)})",
                             key=f"simulation.disturbances[{i}].target")
     for name in spec.montecarlo.vary:
         if name not in spec.parameters:
             raise SpecError(f"{name!r} is not a declared parameter", key=f"montecarlo.vary.{name}")
+
+
+def _check_input_form(m: ModelSpec) -> None:
+    """Exactly one of ``input`` (one input) and ``inputs`` (several)."""
+    if m.input is not None and m.inputs is not None:
+        raise SpecError("give either input = \"u\" (one input) or inputs = [...] (several), not both",
+                        key="model.inputs")
+    if m.input is None and m.inputs is None:
+        raise SpecError("this key is required (or inputs = [...] for a plant of several inputs)",
+                        key="model.input")
+    if m.outputs is not None and not m.is_mimo:
+        raise SpecError("outputs names the outputs of a plant of several inputs (inputs = [...]); "
+                        "with one input, name the output with output = \"...\"", key="model.outputs")
+
+
+def _check_square(m: ModelSpec) -> None:
+    """g has m columns and h has m entries: only square plants (as many outputs as inputs)."""
+    inputs = m.input_names
+    count = len(inputs)
+    h_count = len(m.h) if isinstance(m.h, list) else 1
+    if h_count != count:
+        raise SpecError(f"the plant has {h_count} output(s) in h but {count} input(s): only square plants "
+                        "(as many outputs as inputs) are supported; give one h entry per input",
+                        key="model.h")
+    if not m.is_mimo:
+        if isinstance(m.h, list):
+            raise SpecError("with one input h is one expression, not a list", key="model.h")
+        for i, row in enumerate(m.g):
+            if isinstance(row, list):
+                raise SpecError("with one input each g entry is one expression; for several inputs write "
+                                "inputs = [...] and one row of g per state, one entry per input",
+                                key=f"model.g[{i}]")
+        return
+    for i, row in enumerate(m.g):
+        if not isinstance(row, list):
+            raise SpecError(f"with {count} inputs each row of g (one per state) is a list of {count} entries, "
+                            f"one per input ({', '.join(inputs)})", key=f"model.g[{i}]")
+        if len(row) != count:
+            raise SpecError(f"row {i} of g has {len(row)} entries but there are {count} inputs; "
+                            "give one per input", key=f"model.g[{i}]")
+    if m.outputs is not None and len(m.outputs) != count:
+        raise SpecError(f"outputs has {len(m.outputs)} names but there are {count} outputs in h",
+                        key="model.outputs")
+    names = m.output_names
+    dup = sorted({o for o in names if names.count(o) > 1})
+    if dup:
+        raise SpecError(f"output names must be unique; repeated: {', '.join(dup)} (name them with "
+                        "outputs = [...])", key="model.outputs")
+
+
+_PER_CHANNEL = ("simulation.reference", "simulation.u_min", "simulation.u_max")
+
+
+def _check_siso_scalars(spec: PlantSpec) -> None:
+    """A plant of one input takes numbers where a plant of several takes one value per channel."""
+    sim = spec.simulation
+    why = ("a list gives one value per channel of a plant of several inputs (inputs = [...]); "
+           "this plant has one input: give one value")
+    for key in _PER_CHANNEL:
+        if isinstance(getattr(sim, key.split(".")[1]), list):
+            raise SpecError(why, key=key)
+    d = spec.controllers.dtnmpc
+    if d is not None:
+        for key in ("Ty", "Rbar"):
+            if isinstance(getattr(d, key), list):
+                raise SpecError(why, key=f"controllers.dtnmpc.{key}")
+    flc = spec.controllers.flc
+    if flc is not None:
+        if isinstance(flc.bessel_settling_time, list):
+            raise SpecError(why, key="controllers.flc.bessel_settling_time")
+        for key in ("gains", "poles"):
+            for i, row in enumerate(getattr(flc, key) or ()):
+                if isinstance(row, list):
+                    raise SpecError("one list per output is for a plant of several inputs; this plant has "
+                                    f"one input: give {key} as one list of numbers",
+                                    key=f"controllers.flc.{key}[{i}]")
+
+
+def _per_channel(value, count: int, what: str, key: str, required_list: bool = False) -> None:
+    """``value`` is one value (unless ``required_list``) or a list of ``count`` values."""
+    if isinstance(value, list):
+        if len(value) != count:
+            raise SpecError(f"{len(value)} entries but there are {count} {what}; give one per {what[:-1]}"
+                            + ("" if required_list else " (or one number for all)"), key=key)
+    elif required_list:
+        raise SpecError(f"give one per {what[:-1]}: a list of {count} entries", key=key)
+
+
+def _check_mimo_channels(spec: PlantSpec) -> None:
+    """Per-output and per-input lists of a square plant of m inputs have m entries."""
+    m = spec.model
+    count = len(m.input_names)
+    sim = spec.simulation
+    if "reference" in sim.model_fields_set:
+        _per_channel(sim.reference, count, "outputs", "simulation.reference", required_list=True)
+    for key in ("u_min", "u_max"):
+        v = getattr(sim, key)
+        if v is not None:
+            _per_channel(v, count, "inputs", f"simulation.{key}")
+    d = spec.controllers.dtnmpc
+    if d is not None:
+        _per_channel(d.Ty, count, "outputs", "controllers.dtnmpc.Ty")
+        _per_channel(d.Rbar, count, "inputs", "controllers.dtnmpc.Rbar")
+        if d.derivative_weights is not None:
+            raise SpecError("derivative_weights is for a plant of one input (not yet for several)",
+                            key="controllers.dtnmpc.derivative_weights")
+    flc = spec.controllers.flc
+    if flc is not None:
+        if flc.bessel_settling_time is not None:
+            _per_channel(flc.bessel_settling_time, count, "outputs", "controllers.flc.bessel_settling_time")
+        for key in ("gains", "poles"):
+            rows = getattr(flc, key)
+            if rows is None:
+                continue
+            if len(rows) != count or not all(isinstance(r, list) for r in rows):
+                raise SpecError(f"give one list per output ({count} lists), e.g. {key} = [[...], [...]]",
+                                key=f"controllers.flc.{key}")

@@ -15,51 +15,69 @@ from typing import Mapping
 import numpy as np
 import sympy as sp
 
-from .errors import ExpressionError, SpecError
+from .errors import DtnmpcError, ExpressionError, SpecError
 from .expressions import Name, UnknownNameError, names_used, parse_complex, parse_expression
 from .spec import PlantSpec
 
-__all__ = ["SymbolicPlant", "build_plant", "reference_samples", "TIME"]
+__all__ = ["SymbolicPlant", "NotSingleInputError", "build_plant", "reference_samples", "TIME"]
 
 #: The time symbol used in references.
 TIME = sp.Symbol("t", real=True)
 
 
+class NotSingleInputError(DtnmpcError, TypeError):
+    """A single-input field (``h``, ``u_min``, ...) was read on a plant of several inputs.
+
+    Those fields would silently give the first channel; read the per-channel tuples
+    (``outputs``, ``u_lower``, ...) instead.
+    """
+
+
 @dataclass(frozen=True, eq=False)
 class SymbolicPlant:
-    """A control-affine plant x' = f(x) + g(x) u, y = h(x) (paper eq. 1).
+    """A control-affine plant x' = f(x) + g(x) u, y = h(x) (paper eq. 1), with m inputs and m outputs.
 
     Attributes
     ----------
     name, description : str
     state_names : tuple of str, length n
-    input_name, output_name : str
+    input_names : tuple of str, length m
+    output_names : tuple of str, length m
     states : tuple of sympy.Symbol, length n
-    parameter_names : tuple of str, length m
-    parameters : tuple of sympy.Symbol, length m
-    parameter_definitions : tuple of sympy.Expr or None, length m
+    parameter_names : tuple of str, length p
+    parameters : tuple of sympy.Symbol, length p
+    parameter_definitions : tuple of sympy.Expr or None, length p
         The expression of a derived parameter in the parameters before it; None
         for a parameter given as a plain number.
-    parameter_values : numpy.ndarray, shape (m,)
+    parameter_values : numpy.ndarray, shape (p,)
         Nominal values, the controllers' model.
-    plant_parameter_values : numpy.ndarray, shape (m,)
+    plant_parameter_values : numpy.ndarray, shape (p,)
         Values of the simulated plant (differs where ``simulation.plant_parameters`` says).
-    f, g : sympy.Matrix, shape (n, 1)
-    h : sympy.Expr
-    reference : sympy.Expr
-        w(t), in ``TIME`` and parameters.
+    f : sympy.Matrix, shape (n, 1)
+    g : sympy.Matrix, shape (n, m)
+        Column j is the input vector field g_j of input j (n x 1 for one input, as before).
+    outputs : tuple of sympy.Expr, length m
+        h_1 ... h_m.
+    references : tuple of sympy.Expr, length m
+        w_i(t), in ``TIME`` and parameters.
     x0 : numpy.ndarray, shape (n,)
-    u_min, u_max : float or None
+    u_lower, u_upper : tuple of (float or None), length m
+        Per-input limits (None: no limit).
     units : dict of str to str
     spec : PlantSpec
     file : str
+
+    The single-input fields ``input_name``, ``output_name``, ``h``, ``reference``,
+    ``u_min`` and ``u_max`` are properties: for m = 1 they are the only channel's values
+    (exactly as before), for m > 1 reading one raises :class:`NotSingleInputError`
+    (never the first channel in silence).
     """
 
     name: str
     description: str
     state_names: tuple[str, ...]
-    input_name: str
-    output_name: str
+    input_names: tuple[str, ...]
+    output_names: tuple[str, ...]
     states: tuple[sp.Symbol, ...]
     parameter_names: tuple[str, ...]
     parameters: tuple[sp.Symbol, ...]
@@ -68,11 +86,11 @@ class SymbolicPlant:
     plant_parameter_values: np.ndarray
     f: sp.Matrix
     g: sp.Matrix
-    h: sp.Expr
-    reference: sp.Expr
+    outputs: tuple[sp.Expr, ...]
+    references: tuple[sp.Expr, ...]
     x0: np.ndarray
-    u_min: float | None
-    u_max: float | None
+    u_lower: tuple[float | None, ...]
+    u_upper: tuple[float | None, ...]
     units: dict[str, str]
     spec: PlantSpec
     file: str = "<input>"
@@ -84,19 +102,69 @@ class SymbolicPlant:
         return len(self.states)
 
     @property
+    def m(self) -> int:
+        """Number of inputs (= number of outputs: square plants only)."""
+        return len(self.input_names)
+
+    @property
+    def is_mimo(self) -> bool:
+        """Whether the plant has several inputs (and as many outputs)."""
+        return self.m > 1
+
+    def _single(self, values: tuple, what: str):
+        if len(values) != 1:
+            raise NotSingleInputError(
+                f"{what} is a single-input field, but the plant {self.name!r} has {self.m} inputs; "
+                "use the per-channel tuple instead")
+        return values[0]
+
+    @property
+    def input_name(self) -> str:
+        """The input's name (one input only; see ``input_names``)."""
+        return self._single(self.input_names, "input_name")
+
+    @property
+    def output_name(self) -> str:
+        """The output's name (one input only; see ``output_names``)."""
+        return self._single(self.output_names, "output_name")
+
+    @property
+    def h(self) -> sp.Expr:
+        """The output h(x) (one input only; see ``outputs``)."""
+        return self._single(self.outputs, "h")
+
+    @property
+    def reference(self) -> sp.Expr:
+        """The reference w(t) (one input only; see ``references``)."""
+        return self._single(self.references, "reference")
+
+    @property
+    def u_min(self) -> float | None:
+        """The lower input limit (one input only; see ``u_lower``)."""
+        return self._single(self.u_lower, "u_min")
+
+    @property
+    def u_max(self) -> float | None:
+        """The upper input limit (one input only; see ``u_upper``)."""
+        return self._single(self.u_upper, "u_max")
+
+    @property
     def reference_is_constant(self) -> bool:
-        return not self.reference.has(TIME)
+        return not any(w.has(TIME) for w in self.references)
 
     def unit(self, name: str) -> str:
-        """The unit of a state, the input or the output ('' when not given).
+        """The unit of a state, an input or an output ('' when not given).
 
-        The output's unit is ``units[output name]``, else ``units["y"]``, else, when h is a
-        bare state, that state's unit.
+        An output's unit is ``units[output name]``, else (one output) ``units["y"]``, else,
+        when h is a bare state, that state's unit.
         """
-        if name in ("y", self.output_name):
-            unit = self.units.get(self.output_name) or self.units.get("y")
-            if not unit and self.h in self.states:
-                unit = self.units.get(str(self.h), "")
+        single = len(self.output_names) == 1
+        if name in self.output_names or (single and name == "y"):
+            i = 0 if single and name == "y" else self.output_names.index(name)
+            oname = self.output_names[i]
+            unit = self.units.get(oname) or (self.units.get("y") if single else "")
+            if not unit and self.outputs[i] in self.states:
+                unit = self.units.get(str(self.outputs[i]), "")
             return unit or ""
         return self.units.get(name, "")
 
@@ -185,10 +253,13 @@ def _propagate(names, funcs, base, overrides, deps=None, pinned=()):
     return values
 
 
-def reference_samples(plant: SymbolicPlant, t: np.ndarray) -> np.ndarray:
-    """w(t) at the given times (nominal parameters), shape like ``t``; NaN where undefined."""
+def reference_samples(plant: SymbolicPlant, t: np.ndarray, output: int | None = None) -> np.ndarray:
+    """w(t) at the given times (nominal parameters), shape like ``t``; NaN where undefined.
+
+    ``output`` picks output i's reference w_i (required for a plant of several outputs).
+    """
     t = np.asarray(t, dtype=float)
-    w = plant.reference.subs(plant.nominal_substitutions())
+    w = (plant.reference if output is None else plant.references[output]).subs(plant.nominal_substitutions())
     if not w.has(TIME):
         return np.full_like(t, float(w), dtype=float)
     fn = sp.lambdify([TIME], w, modules="numpy")
@@ -260,47 +331,79 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
         names[pname] = Name(sym, value)
 
     m = spec.model
+    input_names = m.input_names
+    mimo = m.is_mimo
     states = tuple(sp.Symbol(s, real=True) for s in m.states)
     model_names = dict(names)
     for s, sym in zip(m.states, states):
         model_names[s] = Name(sym, None)
-    if m.input in model_names:
-        raise SpecError("the input name clashes with a parameter or state", file=file, key="model.input")
+    for name in input_names:
+        if name in model_names:
+            raise SpecError("the input name clashes with a parameter or state", file=file,
+                            key="model.inputs" if mimo else "model.input")
 
     def model_expr(source, key):
-        if isinstance(source, str) and _mentions(source, m.input):
-            raise SpecError(f"the input {m.input!r} may not appear in f, g or h; the model is "
-                            "x' = f(x) + g(x) u, so put the input's coefficient in g",
-                            file=file, key=key)
+        for name in input_names:
+            if isinstance(source, str) and _mentions(source, name):
+                raise SpecError(f"the input {name!r} may not appear in f, g or h; the model is "
+                                "x' = f(x) + g(x) u, so put the input's coefficient in g",
+                                file=file, key=key)
         expr, _ = _parse(source, model_names, key, file)
         return expr
 
     f = sp.Matrix([model_expr(src, f"model.f[{i}]") for i, src in enumerate(m.f)])
-    g = sp.Matrix([model_expr(src, f"model.g[{i}]") for i, src in enumerate(m.g)])
-    h = model_expr(m.h, "model.h")
-    if all(e == 0 for e in g):
-        raise SpecError("g is zero everywhere: the input does not act on the plant", file=file, key="model.g")
-    if not h.free_symbols & set(states):
-        raise SpecError("h does not depend on any state", file=file, key="model.h")
+    if mimo:
+        g = sp.Matrix([[model_expr(src, f"model.g[{i}][{j}]") for j, src in enumerate(row)]
+                       for i, row in enumerate(m.g)])
+        outputs = tuple(model_expr(src, f"model.h[{i}]") for i, src in enumerate(m.h))
+        for j in range(g.shape[1]):
+            if all(e == 0 for e in g[:, j]):
+                raise SpecError(f"column {j} of g is zero everywhere: the input {input_names[j]!r} does not "
+                                "act on the plant", file=file, key="model.g")
+        for i, h_i in enumerate(outputs):
+            if not h_i.free_symbols & set(states):
+                raise SpecError("h does not depend on any state", file=file, key=f"model.h[{i}]")
+    else:
+        g = sp.Matrix([model_expr(src, f"model.g[{i}]") for i, src in enumerate(m.g)])
+        outputs = (model_expr(m.h, "model.h"),)
+        if all(e == 0 for e in g):
+            raise SpecError("g is zero everywhere: the input does not act on the plant", file=file, key="model.g")
+        if not outputs[0].free_symbols & set(states):
+            raise SpecError("h does not depend on any state", file=file, key="model.h")
 
     sim = spec.simulation
     x0 = []
     for i, src in enumerate(sim.x0):
         _, value = _parse(src, names, f"simulation.x0[{i}]", file)
         x0.append(_finite_value(value, f"simulation.x0[{i}]", file, "x0"))
-    reference, _ = _parse(sim.reference, names, "simulation.reference", file, allow_time=True,
-                          time_symbol=TIME)
+    count = len(input_names)
+    if mimo:
+        sources = sim.reference if isinstance(sim.reference, list) else [sim.reference] * count
+        references = tuple(_parse(src, names, f"simulation.reference[{i}]", file, allow_time=True,
+                                  time_symbol=TIME)[0] for i, src in enumerate(sources))
+    else:
+        references = (_parse(sim.reference, names, "simulation.reference", file, allow_time=True,
+                             time_symbol=TIME)[0],)
     limits = []
     for key in ("u_min", "u_max"):
         src = getattr(sim, key)
         if src is None:
-            limits.append(None)
+            limits.append((None,) * count)
+            continue
+        if isinstance(src, list):
+            limits.append(tuple(_finite_value(_parse(item, names, f"simulation.{key}[{j}]", file)[1],
+                                              f"simulation.{key}[{j}]", file, key)
+                                for j, item in enumerate(src)))
             continue
         _, value = _parse(src, names, f"simulation.{key}", file)
-        limits.append(_finite_value(value, f"simulation.{key}", file, key))
-    if limits[0] is not None and limits[1] is not None and limits[0] >= limits[1]:
-        raise SpecError(f"u_min ({limits[0]}) must be below u_max ({limits[1]})", file=file,
-                        key="simulation.u_min")
+        limits.append((_finite_value(value, f"simulation.{key}", file, key),) * count)
+    for j, (lo, hi) in enumerate(zip(*limits)):
+        if lo is not None and hi is not None and lo >= hi:
+            if mimo:
+                raise SpecError(f"u_min ({lo}) must be below u_max ({hi}) for input {input_names[j]!r}",
+                                file=file, key=f"simulation.u_min[{j}]" if isinstance(sim.u_min, list)
+                                else "simulation.u_min")
+            raise SpecError(f"u_min ({lo}) must be below u_max ({hi})", file=file, key="simulation.u_min")
 
     plant_values = list(values)
     if sim.plant_parameters:
@@ -326,11 +429,11 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
 
     plant = SymbolicPlant(
         name=spec.name, description=spec.description, state_names=tuple(m.states),
-        input_name=m.input, output_name=m.output, states=states,
+        input_names=tuple(input_names), output_names=tuple(m.output_names), states=states,
         parameter_names=tuple(spec.parameters), parameters=tuple(params),
         parameter_definitions=tuple(defs), parameter_values=np.array(values, dtype=float),
-        plant_parameter_values=np.array(plant_values, dtype=float), f=f, g=g, h=h,
-        reference=reference, x0=np.array(x0, dtype=float), u_min=limits[0], u_max=limits[1],
+        plant_parameter_values=np.array(plant_values, dtype=float), f=f, g=g, outputs=outputs,
+        references=references, x0=np.array(x0, dtype=float), u_lower=limits[0], u_upper=limits[1],
         units=dict(m.units), spec=spec, file=file)
     _validate_flc_gains(plant, file)
     return plant
@@ -345,33 +448,66 @@ def _validate_flc_gains(plant: SymbolicPlant, file: str) -> None:
     flc = plant.spec.controllers.flc
     if flc is None:
         return
-    names = {n: Name(s, float(v)) for n, s, v in zip(plant.parameter_names, plant.parameters,
-                                                       plant.parameter_values)}
-    if flc.gains is not None:
-        for i, src in enumerate(flc.gains):
-            _, value = _parse(src, names, f"controllers.flc.gains[{i}]", file)
-            _finite_value(value, f"controllers.flc.gains[{i}]", file, "a gain")
-    if flc.poles is not None:
-        for i, src in enumerate(flc.poles):
+    names = _parameter_names(plant)
+    for i, row in enumerate(flc.gains or ()):
+        for k, src in (enumerate(row) if isinstance(row, list) else [(None, row)]):
+            key = f"controllers.flc.gains[{i}]" + ("" if k is None else f"[{k}]")
+            _, value = _parse(src, names, key, file)
+            _finite_value(value, key, file, "a gain")
+    for i, row in enumerate(flc.poles or ()):
+        for k, src in (enumerate(row) if isinstance(row, list) else [(None, row)]):
             try:
                 parse_complex(src)
             except ExpressionError as exc:
-                raise SpecError(str(exc), file=file, key=f"controllers.flc.poles[{i}]") from None
+                key = f"controllers.flc.poles[{i}]" + ("" if k is None else f"[{k}]")
+                raise SpecError(str(exc), file=file, key=key) from None
+
+
+def _parameter_names(plant: SymbolicPlant) -> dict:
+    return {n: Name(s, float(v)) for n, s, v in zip(plant.parameter_names, plant.parameters,
+                                                      plant.parameter_values)}
 
 
 def flc_gain_values(plant: SymbolicPlant) -> list[float] | None:
-    """The numeric FLC gains given in the file (None when another design is used)."""
+    """The numeric FLC gains given in the file (None when another design is used; one input)."""
     flc = plant.spec.controllers.flc
     if flc is None or flc.gains is None:
         return None
-    names = {n: Name(s, float(v)) for n, s, v in zip(plant.parameter_names, plant.parameters,
-                                                       plant.parameter_values)}
+    names = _parameter_names(plant)
     return [float(parse_expression(src, names)[1]) for src in flc.gains]
 
 
 def flc_pole_values(plant: SymbolicPlant) -> list[complex] | None:
-    """The FLC poles given in the file (None when another design is used)."""
+    """The FLC poles given in the file (None when another design is used; one input)."""
     flc = plant.spec.controllers.flc
     if flc is None or flc.poles is None:
         return None
     return [parse_complex(p) for p in flc.poles]
+
+
+def flc_gain_rows(plant: SymbolicPlant) -> list[list[float]] | None:
+    """The FLC gains of each output, k_i0 ... k_i(rho_i - 1) (None when another design is used).
+
+    One row for a plant of one input (the file's list), m rows for m outputs.
+    """
+    flc = plant.spec.controllers.flc
+    if flc is None or flc.gains is None:
+        return None
+    names = _parameter_names(plant)
+    rows = flc.gains if plant.spec.model.is_mimo else [flc.gains]
+    return [[float(parse_expression(src, names)[1]) for src in row] for row in rows]
+
+
+def flc_pole_rows(plant: SymbolicPlant) -> list[list[complex]] | None:
+    """The FLC poles of each output's error dynamics (None when another design is used)."""
+    flc = plant.spec.controllers.flc
+    if flc is None or flc.poles is None:
+        return None
+    rows = flc.poles if plant.spec.model.is_mimo else [flc.poles]
+    return [[parse_complex(p) for p in row] for row in rows]
+
+
+def per_output(value, m: int) -> list:
+    """A tuning value given as one number or one per channel, as a list of ``m`` (``Ty``, ``Rbar``,
+    ``bessel_settling_time``)."""
+    return [float(v) for v in value] if isinstance(value, list) else [float(value)] * m

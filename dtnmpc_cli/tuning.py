@@ -832,8 +832,9 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
     -------
     TuneOutcome
     """
-    from .pipeline import load_plant, resolve_controllers
+    from .pipeline import load_plant, require_single_input, resolve_controllers
     plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
+    require_single_input(plant, "tune")
     specs = specs or Specs()
     if budget < 1:
         raise SpecError(f"--budget must be at least 1, got {budget}")
