@@ -4,12 +4,17 @@ Each must give exit 2, a message that names the place, no traceback and no
 side effect.
 """
 
-from conftest import GOOD
+from conftest import GOOD, MIMO_GOOD
 
 
 def _sub(old: str, new: str) -> str:
     assert old in GOOD, old
     return GOOD.replace(old, new, 1)
+
+
+def _msub(old: str, new: str) -> str:
+    assert old in MIMO_GOOD, old
+    return MIMO_GOOD.replace(old, new, 1)
 
 
 CATALOGUE = [
@@ -105,4 +110,54 @@ CATALOGUE = [
     ("declared-below", _sub('c = "k/2"', 'c = "z/2"\nz = 1.0'), "declared below it; move it up"),
     ("typo-optional-key", _sub("dt = 0.01", 'dt = 0.01\nintegratr = "rk45"'), "did you mean 'integrator'"),
     ("typo-optional-table-key", _sub("Rbar = 0.1", 'Rbar = 0.1\nofset_free = false'), "did you mean 'offset_free'"),
+    # square MIMO plants (inputs = [...]): shapes and per-channel lists name their key path
+    ("mimo-input-and-inputs", _msub('inputs = ["u1", "u2"]', 'inputs = ["u1", "u2"]\ninput = "u"'), "model.inputs"),
+    ("mimo-no-input", _msub('inputs = ["u1", "u2"]', ""), "model.input"),
+    ("mimo-one-entry-inputs", _msub('inputs = ["u1", "u2"]', 'inputs = ["u1"]'), "model.inputs"),
+    ("mimo-duplicate-inputs", _msub('inputs = ["u1", "u2"]', 'inputs = ["u1", "u1"]'), "model.inputs"),
+    ("mimo-input-is-state", _msub('inputs = ["u1", "u2"]', 'inputs = ["u1", "x2"]'), "model.states"),
+    ("mimo-g-row-short", _msub('["1", "0.5"]', '["1"]'), "model.g[1]"),
+    ("mimo-g-row-scalar", _msub('["1", "0.5"]', '"1"'), "model.g[1]"),
+    ("mimo-g-rows", _msub('["0", "1"]]', ']'), "model.g"),
+    ("mimo-g-unknown-name", _msub('["1", "0.5"]', '["1", "zz"]'), "model.g[1][1]"),
+    ("mimo-g-column-zero", _msub('[["0", "0"], ["1", "0.5"], ["0", "0"], ["0", "1"]]',
+                                 '[["0", "0"], ["1", "0"], ["0", "0"], ["0", "0"]]'), "model.g"),
+    ("mimo-input-in-f", _msub('"-k*x1"', '"-k*x1 + u2"'), "model.f[1]"),
+    ("mimo-non-square", _msub('h = ["x1", "x3"]', 'h = ["x1", "x3", "x2"]'), "only square plants"),
+    ("mimo-non-square-key", _msub('h = ["x1", "x3"]', 'h = ["x1"]'), "model.h"),
+    ("siso-two-outputs", _sub('h = "x1"', 'h = ["x1", "x2"]'), "only square plants"),
+    ("mimo-h-scalar", _msub('h = ["x1", "x3"]', 'h = "x1"'), "model.h"),
+    ("mimo-h-constant", _msub('h = ["x1", "x3"]', 'h = ["x1", "k"]'), "model.h[1]"),
+    ("mimo-outputs-count", _msub('h = ["x1", "x3"]', 'h = ["x1", "x3"]\noutputs = ["a"]'), "model.outputs"),
+    ("mimo-outputs-duplicate", _msub('h = ["x1", "x3"]', 'h = ["x1", "x1"]'), "model.outputs"),
+    ("mimo-outputs-bad-name", _msub('h = ["x1", "x3"]', 'h = ["x1", "x3"]\noutputs = ["a", "b c"]'),
+     "model.outputs"),
+    ("siso-outputs", _sub('h = "x1"', 'h = "x1"\noutputs = ["a"]'), "model.outputs"),
+    ("mimo-reference-count", _msub("reference = [0.0, 0.2]", "reference = [0.0]"), "simulation.reference"),
+    ("mimo-reference-scalar", _msub("reference = [0.0, 0.2]", "reference = 0.0"), "simulation.reference"),
+    ("mimo-reference-bad", _msub("reference = [0.0, 0.2]", 'reference = [0.0, "x1"]'), "simulation.reference[1]"),
+    ("siso-reference-list", _sub("reference = 0.0", "reference = [0.0]"), "simulation.reference"),
+    ("mimo-u-min-count", _msub("u_min = [-10.0, -10.0]", "u_min = [-10.0, -10.0, 1.0]"), "simulation.u_min"),
+    ("mimo-u-min-above-max", _msub("u_min = [-10.0, -10.0]", "u_min = [-10.0, 20.0]"), "simulation.u_min[1]"),
+    ("siso-u-max-list", _sub("reference = 0.0", "reference = 0.0\nu_max = [1.0]"), "simulation.u_max"),
+    ("mimo-disturbance-input", MIMO_GOOD.replace("[controllers.dtnmpc]",
+     '[[simulation.disturbances]]\ntarget = "input"\namplitude = 1.0\n[controllers.dtnmpc]'),
+     "simulation.disturbances[0].target"),
+    ("mimo-ty-count", _msub("Ty = [0.5, 0.5]", "Ty = [0.5, 0.5, 0.5]"), "controllers.dtnmpc.Ty"),
+    ("mimo-ty-negative", _msub("Ty = [0.5, 0.5]", "Ty = [0.5, -0.5]"), "controllers.dtnmpc.Ty[1]"),
+    ("siso-ty-list", _sub("Ty = 0.5", "Ty = [0.5]"), "controllers.dtnmpc.Ty"),
+    ("mimo-rbar-count", _msub("Rbar = 0.1", "Rbar = [0.1]"), "controllers.dtnmpc.Rbar"),
+    ("siso-rbar-list", _sub("Rbar = 0.1", "Rbar = [0.1, 0.2]"), "controllers.dtnmpc.Rbar"),
+    ("mimo-gains-flat", _msub("gains = [[4.0, 4.0], [4.0, 4.0]]", "gains = [4.0, 4.0]"), "controllers.flc.gains"),
+    ("mimo-gains-rows", _msub("gains = [[4.0, 4.0], [4.0, 4.0]]", "gains = [[4.0, 4.0]]"), "controllers.flc.gains"),
+    ("mimo-gain-bad", _msub("gains = [[4.0, 4.0], [4.0, 4.0]]", 'gains = [[4.0, 4.0], [4.0, "zz"]]'),
+     "controllers.flc.gains[1][1]"),
+    ("mimo-pole-bad", _msub("gains = [[4.0, 4.0], [4.0, 4.0]]", 'poles = [[-1, -2], ["-1+", -2]]'),
+     "controllers.flc.poles[1][0]"),
+    ("siso-gains-nested", _sub("gains = [4.0, 4.0]", "gains = [[4.0, 4.0]]"), "controllers.flc.gains[0]"),
+    ("mimo-bessel-count", _msub("gains = [[4.0, 4.0], [4.0, 4.0]]", "bessel_settling_time = [1.0]"),
+     "controllers.flc.bessel_settling_time"),
+    ("siso-bessel-list", _sub("gains = [4.0, 4.0]", "bessel_settling_time = [1.0]"),
+     "controllers.flc.bessel_settling_time"),
+    ("mimo-units-unknown", _msub('h = ["x1", "x3"]', 'h = ["x1", "x3"]\nunits = { zz = "m" }'), "model.units"),
 ]

@@ -535,3 +535,248 @@ def test_relative_degree_n_implies_controllable(path):
                              1.0, 1.0, params))
     assert a.relative_degree == len(states) and a.decoupling_at_x0
     assert a.controllable and a.controllability_rank == len(states) and a.failure is None
+
+
+# --- square MIMO plants -----------------------------------------------------------------------
+
+MIMO_DIR = PLANTS_DIR.parent / "tests" / "data" / "mimo"
+
+
+def _mimo_text(states, inputs, f, g, h, x0, reference=None):
+    ref = "" if reference is None else f"reference = {reference}\n"
+    return f'''
+name = "mimo-test"
+[model]
+states = {states!r}
+inputs = {inputs!r}
+f = {f!r}
+g = {g!r}
+h = {h!r}
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = {x0!r}
+{ref}[controllers.flc]
+bessel_settling_time = 1.0
+'''.replace("'", '"')
+
+
+def _num(expr, plant, x):
+    fn = sp.lambdify(list(plant.states) + list(plant.parameters), expr, "numpy")
+    return np.asarray(fn(*x, *plant.parameter_values), dtype=float)
+
+
+def test_two_link_arm_decoupling_matrix_is_the_inverse_mass_matrix():
+    """A(x) = M(q)^-1 for outputs q1, q2 (relative degree [2, 2]), against numpy's inverse of the
+    mass matrix written by hand (Spong et al. sec. 7.4) at random joint angles."""
+    p = load_plant(MIMO_DIR / "two_link_arm.toml")
+    a = analyse(p)
+    assert a.relative_degrees == (2, 2)
+    assert a.zero_dynamics_dimension == 0 and a.minimum_phase is True
+    assert a.failure is None
+    m1 = m2 = 1.0
+    l1, lc1, lc2 = 1.0, 0.5, 0.5
+    i1 = i2 = 1.0 / 12
+    ia = m1 * lc1 ** 2 + m2 * (l1 ** 2 + lc2 ** 2) + i1 + i2
+    ib = m2 * l1 * lc2
+    id_ = m2 * lc2 ** 2 + i2
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        x = np.concatenate([rng.uniform(-np.pi, np.pi, 2), rng.uniform(-3, 3, 2)])
+        c2 = np.cos(x[1])
+        mass = np.array([[ia + 2 * ib * c2, id_ + ib * c2], [id_ + ib * c2, id_]])
+        np.testing.assert_allclose(_num(a.decoupling_matrix, p, x), np.linalg.inv(mass), rtol=1e-12, atol=0)
+    c2 = np.cos(p.x0[1])
+    mass0 = np.array([[ia + 2 * ib * c2, id_ + ib * c2], [id_ + ib * c2, id_]])
+    np.testing.assert_allclose(a.decoupling_matrix_at_x0, np.linalg.inv(mass0), rtol=1e-12)
+    # det A = 1 / det M never vanishes: nothing in the singular set
+    assert a.singular_set == ()
+    assert a.controllable is True and a.input_state_linearizable is True
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_linear_mimo_relative_degrees_and_decoupling_against_markov_parameters(seed):
+    """x' = A x + B u, y = C x: rho_i is the first k with C_i A^(k-1) B != 0, row i of the
+    decoupling matrix is C_i A^(rho_i - 1) B (integer matrices: exact)."""
+    rng = np.random.default_rng(seed)
+    n = 4
+    a_mat = rng.integers(-2, 3, (n, n))
+    b_mat = np.zeros((n, 2), dtype=int)
+    b_mat[3, 0] = 1
+    b_mat[rng.integers(0, 4), 1] = rng.integers(1, 3)
+    c_mat = np.zeros((2, n), dtype=int)
+    c_mat[0, 0] = 1
+    c_mat[1, rng.integers(0, 4)] = 1
+    names = [f"x{i + 1}" for i in range(n)]
+
+    def lin(row):
+        return " + ".join(f"({int(c)})*{nm}" for c, nm in zip(row, names) if c) or "0"
+    text = _mimo_text(names, ["u1", "u2"], [lin(r) for r in a_mat],
+                      [[str(int(v)) for v in r] for r in b_mat], [lin(r) for r in c_mat],
+                      [0.3, -0.2, 0.1, 0.4], "[0.0, 0.0]")
+    try:
+        p = plant_from_text(text)
+    except Exception as exc:  # a row of C equal to another gives duplicate default names
+        pytest.skip(f"degenerate draw: {exc}")
+    a = analyse(p)
+    expected_rho, rows = [], []
+    for i in range(2):
+        for k in range(n):
+            row = c_mat[i] @ np.linalg.matrix_power(a_mat, k) @ b_mat
+            if np.any(row != 0):
+                expected_rho.append(k + 1)
+                rows.append(row)
+                break
+        else:
+            expected_rho.append(None)
+    if None in expected_rho:
+        assert a.relative_degrees is None and a.failure is not None
+        return
+    assert a.relative_degrees == tuple(expected_rho)
+    np.testing.assert_array_equal(a.decoupling_matrix_at_x0, np.array(rows, dtype=float))
+    ctrb = np.hstack([np.linalg.matrix_power(a_mat, k) @ b_mat for k in range(n)])
+    assert a.controllability_rank == np.linalg.matrix_rank(ctrb)
+
+
+def _quadruple_tank_by_hand(path):
+    """Equilibrium, linearisation and zeros of the quadruple tank from Johansson (2000) sec. III."""
+    data = tomllib.loads(path.read_text())
+    prm = data["parameters"]
+    w1, w2 = data["simulation"]["reference"]
+    gam1, gam2, k1, k2 = prm["gam1"], prm["gam2"], prm["k1"], prm["k2"]
+    grav = prm["grav"]
+    q1 = prm["a1"] * np.sqrt(2 * grav * w1)
+    q2 = prm["a2"] * np.sqrt(2 * grav * w2)
+    # outflows: q1 = gam1 k1 v1 + (1 - gam2) k2 v2, q2 = (1 - gam1) k1 v1 + gam2 k2 v2
+    v = np.linalg.solve([[gam1 * k1, (1 - gam2) * k2], [(1 - gam1) * k1, gam2 * k2]], [q1, q2])
+    h3 = ((1 - gam2) * k2 * v[1] / prm["a3"]) ** 2 / (2 * grav)
+    h4 = ((1 - gam1) * k1 * v[0] / prm["a4"]) ** 2 / (2 * grav)
+    levels = [w1, w2, h3, h4]
+    t = [prm[f"A{i}"] / prm[f"a{i}"] * np.sqrt(2 * levels[i - 1] / grav) for i in range(1, 5)]
+    # zeros: det G(s) = 0 <=> (1 + s T3)(1 + s T4) - (1 - gam1)(1 - gam2)/(gam1 gam2) = 0
+    poly = np.polysub(np.polymul([t[2], 1.0], [t[3], 1.0]), [(1 - gam1) * (1 - gam2) / (gam1 * gam2)])
+    return np.array(levels), v, np.sort(np.roots(poly).real)
+
+
+@pytest.mark.parametrize("name, minimum_phase", [("quadruple_tank_minphase", True),
+                                                 ("quadruple_tank_nonminphase", False)])
+def test_quadruple_tank_zeros_against_johansson(name, minimum_phase):
+    path = MIMO_DIR / f"{name}.toml"
+    p = load_plant(path)
+    a = analyse(p)
+    assert a.relative_degrees == (1, 1)
+    assert a.zero_dynamics_dimension == 2
+    levels, v, zeros = _quadruple_tank_by_hand(path)
+    x_star, u_star = a.zero_dynamics_equilibrium
+    np.testing.assert_allclose(x_star, levels, rtol=1e-8)
+    np.testing.assert_allclose(u_star, v, rtol=1e-8)
+    got = np.array(a.zeros)
+    np.testing.assert_allclose(got.imag, 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.sort(got.real), zeros, rtol=1e-7)
+    assert a.minimum_phase is minimum_phase
+    # Johansson: the zero in the right half-plane exists exactly when gam1 + gam2 < 1
+    assert bool(np.max(zeros) < 0) is minimum_phase
+    if not minimum_phase:
+        assert any("zero dynamics are unstable" in w for w in a.warnings)
+    # the decoupling matrix is constant: diag(gam1 k1 / A1, gam2 k2 / A2)
+    prm = tomllib.loads(path.read_text())["parameters"]
+    np.testing.assert_allclose(a.decoupling_matrix_at_x0,
+                               np.diag([prm["gam1"] * prm["k1"] / prm["A1"], prm["gam2"] * prm["k2"] / prm["A2"]]),
+                               rtol=1e-14)
+
+
+def test_transmission_zeros_against_the_transfer_matrix_determinant():
+    """The Rosenbrock pencil's finite eigenvalues against the roots of the numerator of
+    det(C (sI - A)^-1 B), computed exactly by sympy (adjugate, cancel) for integer systems."""
+    from dtnmpc_cli.analysis import transmission_zeros
+    s = sp.Symbol("s")
+    rng = np.random.default_rng(11)
+    checked = 0
+    for _ in range(6):
+        n, m = 4, 2
+        a_mat = rng.integers(-3, 4, (n, n))
+        b_mat = rng.integers(-2, 3, (n, m))
+        c_mat = rng.integers(-2, 3, (m, n))
+        a_s, b_s, c_s = sp.Matrix(a_mat), sp.Matrix(b_mat), sp.Matrix(c_mat)
+        char = (s * sp.eye(n) - a_s).det()
+        det_g = sp.cancel((c_s * (s * sp.eye(n) - a_s).adjugate() * b_s).det() / char)
+        num, _den = sp.fraction(sp.together(det_g))
+        if num == 0 or (c_mat @ b_mat).shape and np.linalg.matrix_rank(c_mat @ b_mat) < m:
+            continue  # not relative degree (1, 1): keep to the generic case
+        expected = np.array([complex(r) for r in sp.Poly(num, s).nroots(n=30)]) if sp.degree(num, s) > 0 else np.array([])
+        got = transmission_zeros(a_mat.astype(float), b_mat.astype(float), c_mat.astype(float))
+        assert len(got) == len(expected)
+        np.testing.assert_allclose(np.sort_complex(got), np.sort_complex(expected), rtol=1e-8, atol=1e-10)
+        checked += 1
+    assert checked >= 3
+
+
+def test_mimo_controllability_and_involutivity_by_hand():
+    """A linear plant: G_i are constant distributions (involutive), rank of [B, AB, ...] by hand;
+    the planar VTOL with eps = 0: G_1 is not involutive (the bracket [g_1, ad_f g_2] =
+    [0, -cos th, 0, -sin th, 0, 0] is perpendicular to g_1 in the (dx, dy) plane) and A(x) has rank 1."""
+    from conftest import MIMO_GOOD
+    p = plant_from_text(MIMO_GOOD)
+    a = analyse(p)
+    assert a.controllable is True and a.controllability_rank == 4
+    assert a.distribution_ranks == (2, 4, 4, 4)
+    assert a.distribution_involutive == (True, True, True)
+    assert a.input_state_linearizable is True
+    assert a.relative_degrees == (2, 2)
+    np.testing.assert_allclose(a.decoupling_matrix_at_x0, [[1.0, 0.5], [0.0, 1.0]])
+
+    v = load_plant(MIMO_DIR / "planar_vtol.toml")
+    b = analyse(v)
+    assert b.relative_degrees == (2, 2)
+    assert b.decoupling_rank == 1
+    assert b.distribution_ranks[0] == 2 and b.distribution_involutive[0] is True
+    assert b.distribution_involutive[1] is False
+    assert any(n.startswith("G_1 ") and "[g_1, ad_f g_2]" in n for n in b.notes)
+    assert b.input_state_linearizable is False and b.controllable is True
+    assert "singular at every state" in b.failure
+
+
+def test_mimo_decoupling_singular_at_x0_only():
+    """A(x) = [[1, 0], [0, x1]] is invertible except on x1 = 0, where x0 lies: not defined at x0."""
+    text = _mimo_text(["x1", "x2"], ["u1", "u2"], ["0", "0"], [["1", "0"], ["0", "x1"]], ["x1", "x2"],
+                      [0.0, 1.0], "[0.5, 0.5]")
+    a = analyse(plant_from_text(text))
+    assert a.relative_degrees == (1, 1)
+    assert a.decoupling_rank == 2
+    assert "not defined at the initial state" in a.failure and "singular" in a.failure
+    assert a.singular_set == ("x1 = 0",)
+    # the same plant from x0 off the singular set is fine
+    b = analyse(plant_from_text(text.replace("x0 = [0.0, 1.0]", "x0 = [0.2, 1.0]")))
+    assert b.failure is None and b.zero_dynamics_dimension == 0
+
+
+def test_mimo_output_not_reached_has_no_relative_degree():
+    text = _mimo_text(["x1", "x2", "x3"], ["u1", "u2"], ["x2", "0", "-x3"], [["0", "0"], ["1", "1"], ["0", "0"]],
+                      ["x1", "x3"], [0.1, 0.0, 0.2])
+    a = analyse(plant_from_text(text))
+    assert a.relative_degrees is None
+    assert len(a.output_lie_derivatives[1]) == 4  # h_2, L_f h_2 .. L_f^3 h_2: never reached
+    assert "not controllable" in a.failure  # an output no input reaches makes the plant uncontrollable
+
+
+def test_mimo_relative_degree_five_warns_per_output():
+    states = [f"x{i}" for i in range(1, 7)]
+    f = ["x2", "x3", "x4", "x5", "0", "0"]
+    g = [["0", "0"]] * 4 + [["1", "0"], ["0", "1"]]
+    a = analyse(plant_from_text(_mimo_text(states, ["u1", "u2"], f, g, ["x1", "x6"], [0.0] * 6)))
+    assert a.relative_degrees == (5, 1)
+    assert [w for w in a.warnings if "relative degree 5" in w and "output x1" in w]
+    assert not [w for w in a.warnings if "output x6" in w]
+
+
+def test_siso_analysis_has_the_vector_fields_with_m_1():
+    for name in ("pendulum.toml", "two_tank.toml", "flexible_joint.toml"):
+        p = load_plant(PLANTS_DIR / name)
+        a = analyse(p)
+        assert a.m == 1
+        assert a.relative_degrees == (a.relative_degree,)
+        assert a.output_lie_derivatives == (a.lie_derivatives,)
+        assert a.decoupling_matrix.shape == (1, 1) and a.decoupling_matrix[0, 0] == a.decoupling_term
+        np.testing.assert_array_equal(a.decoupling_matrix_at_x0, [[a.decoupling_at_x0]])
+        assert a.decoupling_determinant == a.decoupling_term
+        assert a.zero_dynamics_dimension == p.n - a.relative_degree

@@ -448,3 +448,99 @@ def test_montecarlo_with_zero_spread_equals_simulate_on_a_file_with_plant_parame
         np.testing.assert_allclose(res.metrics[key], getattr(run.metrics, key), rtol=1e-6, err_msg=key)
     nominal = simulate_plant(write_plant(_PEND_TEXT, "nominal.toml"), "flc").runs[0]
     assert abs(nominal.metrics.iae - run.metrics.iae) > 1e-3  # the overrides matter
+
+
+# --- square MIMO plant files ------------------------------------------------------------------
+
+MIMO_DIR = PLANTS_DIR.parent / "tests" / "data" / "mimo"
+
+
+def _mimo(text=None):
+    from conftest import MIMO_GOOD
+    from dtnmpc_cli.symbolic import build_plant
+    return build_plant(spec_from_mapping(tomllib.loads(text or MIMO_GOOD)), "mimo.toml")
+
+
+def test_mimo_plant_fields():
+    import sympy as sp
+    p = _mimo()
+    assert p.m == 2 and p.is_mimo
+    assert p.input_names == ("u1", "u2")
+    assert p.output_names == ("x1", "x3")  # bare state names
+    assert p.g.shape == (4, 2)
+    x1, x2, x3, x4 = p.states
+    assert p.outputs == (x1, x3)
+    assert p.g[1, 1] == sp.Float(0.5) and p.g[3, 1] == 1 and p.g[3, 0] == 0
+    assert [float(w) for w in p.references] == [0.0, 0.2]
+    assert p.u_lower == (-10.0, -10.0) and p.u_upper == (10.0, 10.0)  # a number applies to every input
+    assert p.reference_is_constant
+
+
+def test_mimo_default_output_names_and_explicit_names():
+    from conftest import MIMO_GOOD
+    p = _mimo(MIMO_GOOD.replace('h = ["x1", "x3"]', 'h = ["x1", "x1 + x3"]'))
+    assert p.output_names == ("x1", "y2")
+    q = _mimo(MIMO_GOOD.replace('h = ["x1", "x3"]', 'h = ["x1", "x3"]\noutputs = ["pos", "angle"]'))
+    assert q.output_names == ("pos", "angle")
+
+
+def test_mimo_single_input_fields_refuse_instead_of_giving_the_first_channel():
+    from dtnmpc_cli.symbolic import NotSingleInputError
+    p = _mimo()
+    for name in ("input_name", "output_name", "h", "reference", "u_min", "u_max"):
+        with pytest.raises(NotSingleInputError, match=name):
+            getattr(p, name)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_siso_plants_keep_their_single_input_fields(name):
+    p = load_plant(PLANTS_DIR / name)
+    assert p.m == 1 and not p.is_mimo
+    assert p.g.shape == (p.n, 1)
+    assert p.input_names == (p.input_name,) and p.output_names == (p.output_name,)
+    assert p.outputs == (p.h,) and p.references == (p.reference,)
+    assert p.u_lower == (p.u_min,) and p.u_upper == (p.u_max,)
+    assert p.input_name == p.spec.model.input and p.output_name == p.spec.model.output
+
+
+def test_mimo_per_channel_tunings_and_expressions_of_t():
+    from conftest import MIMO_GOOD
+    from dtnmpc_cli.symbolic import TIME, flc_gain_rows, per_output
+    text = (MIMO_GOOD.replace("reference = [0.0, 0.2]", 'reference = [0.0, "0.2 + 0.1*sin(t)"]')
+            .replace("u_max = 10.0", "u_max = [10.0, 5.0]").replace("Rbar = 0.1", "Rbar = [0.1, 0.2]"))
+    p = _mimo(text)
+    assert p.references[1].has(TIME) and not p.reference_is_constant
+    assert p.u_upper == (10.0, 5.0)
+    assert per_output(p.spec.controllers.dtnmpc.Rbar, 2) == [0.1, 0.2]
+    assert per_output(p.spec.controllers.dtnmpc.Ty, 2) == [0.5, 0.5]
+    assert flc_gain_rows(p) == [[4.0, 4.0], [4.0, 4.0]]
+    q = _mimo(text.replace("gains = [[4.0, 4.0], [4.0, 4.0]]", "bessel_settling_time = [1.0, 2.0]"))
+    assert q.spec.controllers.flc.bessel_settling_time == [1.0, 2.0]
+
+
+def test_mimo_disturbance_targets_an_input_by_name():
+    from conftest import MIMO_GOOD
+    text = MIMO_GOOD.replace("[controllers.dtnmpc]",
+                             '[[simulation.disturbances]]\ntarget = "u2"\namplitude = 1.0\n[controllers.dtnmpc]')
+    assert _mimo(text).spec.simulation.disturbances[0].target == "u2"
+
+
+@pytest.mark.parametrize("path", sorted(MIMO_DIR.glob("*.toml")), ids=lambda p: p.stem)
+def test_staged_mimo_plants_load(path):
+    p = load_plant(path)
+    assert p.is_mimo and p.g.shape == (p.n, p.m) and len(p.outputs) == p.m
+
+
+def test_bad_mimo_catalogue_names_key_paths():
+    """Every bad MIMO file of the catalogue fails validation with its key path (loader level;
+    the CLI test runs the same catalogue for exit 2)."""
+    from bad_plants import CATALOGUE
+    from dtnmpc_cli.symbolic import build_plant
+    from dtnmpc_cli.loader import spec_from_text
+    cases = [c for c in CATALOGUE if c[0].startswith(("mimo-", "siso-"))]
+    assert len(cases) >= 30
+    for case_id, content, fragment in cases:
+        with pytest.raises(SpecError) as info:
+            build_plant(spec_from_text(content, "bad.toml"), "bad.toml")
+        assert fragment in str(info.value), (case_id, str(info.value))
+        assert "bad.toml" in str(info.value)

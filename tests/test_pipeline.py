@@ -145,3 +145,91 @@ def test_simulate_plant_refusal_names_the_file_and_keeps_the_failure():
     assert isinstance(exc, AnalysisError)  # callers catching AnalysisError still do
     assert exc.failure == check_plant(path).failure and exc.plant_name == "ball-beam"
     assert str(exc) == f"{exc.file}: {exc.failure}" and exc.file.endswith("ball_beam.toml")
+
+
+# --- square MIMO plants: check analyses them, every other command refuses them ---------------
+
+import json as _json
+
+from typer.testing import CliRunner as _CliRunner
+
+MIMO_DIR = PLANTS_DIR.parent / "tests" / "data" / "mimo"
+_runner = _CliRunner()
+
+
+def _cli(*args):
+    from dtnmpc_cli.cli import app
+    return _runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.mark.parametrize("name, exit_code, relative_degree, minimum_phase", [
+    ("quadruple_tank_minphase", 0, [1, 1], True),
+    ("quadruple_tank_nonminphase", 0, [1, 1], False),
+    ("two_link_arm", 0, [2, 2], True),
+    ("planar_vtol", 1, [2, 2], None),
+])
+def test_mimo_check_json_document(name, exit_code, relative_degree, minimum_phase):
+    r = _cli("check", MIMO_DIR / f"{name}.toml", "--json")
+    assert r.exit_code == exit_code, r.output
+    doc = _json.loads(r.stdout)
+    for key in ("plant", "states", "inputs", "outputs", "relative_degree", "controllable", "involutive",
+                "input_state_linearizable", "lie_derivatives", "decoupling", "decoupling_at_x0",
+                "decoupling_determinant", "singular_set", "warnings"):
+        assert key in doc, key
+    assert "input" not in doc and "output" not in doc
+    assert doc["relative_degree"] == relative_degree
+    m = len(doc["inputs"])
+    assert len(doc["outputs"]) == m == 2
+    assert len(doc["decoupling"]) == m and all(len(r) == m and all(isinstance(c, str) for c in r)
+                                               for r in doc["decoupling"])
+    assert all(isinstance(v, float) for row in doc["decoupling_at_x0"] for v in row)
+    assert isinstance(doc["decoupling_determinant"], str)
+    assert doc["zero_dynamics"]["minimum_phase"] is minimum_phase
+    assert doc["status"] != "ok"  # no law designed: the verdict is never "OK"
+    assert doc["controllers"] == {}
+    if exit_code == 1:
+        assert doc["status"] == "failed" and "singular at every state" in doc["failure"]
+    else:
+        assert doc["status"] == "not_designed" and "not designed yet for MIMO" in doc["verdict"]
+    if minimum_phase is False:
+        assert "zero dynamics are unstable" in doc["verdict"]
+        assert any("non-minimum phase" in w for w in doc["warnings"])
+
+
+def test_mimo_check_table_prints_the_matrix_and_the_verdict():
+    r = _cli("check", MIMO_DIR / "quadruple_tank_nonminphase.toml")
+    assert r.exit_code == 0, r.output
+    out = r.stdout
+    assert "decoupling matrix A(x)" in out
+    assert "[gam1*k1/A1, 0" in out and "[0         , gam2*k2/A2]" in out
+    assert "NOT DESIGNED" in out and "OK: the laws" not in out
+    assert "unstable (non-minimum phase)" in out
+    r = _cli("check", MIMO_DIR / "planar_vtol.toml")
+    assert r.exit_code == 1
+    assert "FAILED" in r.stdout and "everywhere (rank 1 < 2)" in r.stdout
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate"], ["simulate", "--json"], ["report"], ["montecarlo", "--samples", "3", "--vary", "m1=10%"],
+    ["tune", "--budget", "3"], ["basin", "--grid", "q1=-1:1:3"], ["export"],
+])
+def test_mimo_plants_are_refused_by_every_command_but_check(args, tmp_path):
+    r = _cli(args[0], MIMO_DIR / "two_link_arm.toml", *args[1:], "--out", tmp_path / "out") \
+        if args[0] in ("report", "export") else _cli(args[0], MIMO_DIR / "two_link_arm.toml", *args[1:])
+    assert r.exit_code == 2, r.output
+    assert "MIMO simulation is not available in this version" in r.output
+    assert "model.inputs" in r.output and "two_link_arm.toml" in r.output
+    assert "Traceback" not in r.output
+    assert not (tmp_path / "out").exists()
+
+
+def test_mimo_refusal_from_python():
+    from dtnmpc_cli.pipeline import require_single_input
+    p = load_plant(MIMO_DIR / "two_link_arm.toml")
+    with pytest.raises(SpecError, match="MIMO simulation is not available"):
+        simulate_plant(p)
+    with pytest.raises(SpecError, match="MIMO simulation is not available"):
+        design(analyse(p), "flc")
+    require_single_input(load_plant(PLANTS_DIR / "pendulum.toml"))  # one input: no refusal
+    res = check_plant(p)
+    assert res.laws == {} and res.stability == () and res.failure is None and not res.designed
