@@ -1105,6 +1105,7 @@ def _distribution_checks(ad: list, plant: SymbolicPlant, sampler: _Sampler, note
     n = plant.n
     ranks, constant, involutive = [], [], []
     cache: dict = {}
+    budget = [MAX_INVOLUTIVITY_BRACKETS]
     for i in range(n):
         fields = [(k, j, ad[k][j]) for k in range(i + 1) for j in range(plant.m)]
         dmat = sp.Matrix.hstack(*[v for _, _, v in fields])
@@ -1127,6 +1128,12 @@ def _distribution_checks(ad: list, plant: SymbolicPlant, sampler: _Sampler, note
                 kb, jb, vb = fields[b]
                 key = (ka, ja, kb, jb)
                 if key not in cache:
+                    if budget[0] <= 0:
+                        notes.append(f"the involutivity of G_{i} was not decided: more than "
+                                     f"{MAX_INVOLUTIVITY_BRACKETS} brackets would be needed")
+                        verdict = None
+                        break
+                    budget[0] -= 1
                     cache[key] = lie_bracket(va, vb, plant.states)
                 br = cache[key]
                 if all(e == 0 for e in br):
@@ -1147,6 +1154,10 @@ def _distribution_checks(ad: list, plant: SymbolicPlant, sampler: _Sampler, note
                 break
         involutive.append(verdict)
     return tuple(ranks), tuple(constant), tuple(involutive)
+
+
+#: The most pairwise brackets the involutivity tests of G_0 .. G_(n-2) compute together.
+MAX_INVOLUTIVITY_BRACKETS = 300
 
 
 def _ad_name(k: int, j: int) -> str:
