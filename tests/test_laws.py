@@ -224,3 +224,77 @@ def test_non_finite_flc_design_is_refused_naming_the_key(write_plant, design, ke
         design_flc(a)
     assert err.value.key == f"controllers.flc.{key}"
     assert "not finite" in err.value.message
+
+
+# ---------------------------------------------------------------- square MIMO laws
+
+MIMO_LINEAR = """
+name = "linear-mimo"
+[model]
+states = ["x1", "x2", "x3"]
+inputs = ["u1", "u2"]
+f = ["x2", "-x1 - 0.5*x2 + 0.2*x3", "-2*x3"]
+g = [["0", "0"], ["1", "0.3"], ["0.5", "1"]]
+h = ["x1", "x3"]
+[simulation]
+dt = 0.01
+t_final = 2.0
+x0 = [0.1, 0.0, 0.2]
+reference = [0.5, "0.3*sin(t)"]
+[controllers.dtnmpc]
+Ty = [0.4, 0.2]
+lambda = 1e-12
+kh = 10
+Rbar = [1.0, 2.0]
+lie = "exact"
+[controllers.flc]
+gains = [["6.25", "5.0"], ["10.0"]]
+"""
+
+
+def _mimo_analysis(text=MIMO_LINEAR):
+    from dtnmpc_cli.loader import spec_from_text
+    from dtnmpc_cli.symbolic import build_plant
+    return analyse(build_plant(spec_from_text(text, "mimo.toml"), "mimo.toml"))
+
+
+def test_mimo_decoupling_matrix_and_flc_law_against_hand_derivation():
+    """y1 = x1 (rho 2: y1'' = -x1 - 0.5 x2 + 0.2 x3 + u1 + 0.3 u2), y2 = x3 (rho 1: y2' = -2 x3 + 0.5 u1 + u2)."""
+    a = _mimo_analysis()
+    assert a.relative_degrees == (2, 1)
+    law = design_flc(a)
+    rng = np.random.default_rng(4)
+    A = np.array([[1.0, 0.3], [0.5, 1.0]])
+    for t in (0.0, 0.7):
+        x = rng.normal(size=3)
+        w1, w1d, w1dd = 0.5, 0.0, 0.0
+        w2, w2d = 0.3 * np.sin(t), 0.3 * np.cos(t)
+        v1 = w1dd - 6.25 * (x[0] - w1) - 5.0 * (x[1] - w1d)
+        v2 = w2d - 10.0 * (x[2] - w2)
+        b = np.array([-x[0] - 0.5 * x[1] + 0.2 * x[2], -2 * x[2]])
+        u, v, det = law.evaluate(t, x)
+        assert_allclose(v, [v1, v2], rtol=1e-12, atol=1e-12)
+        assert_allclose(u, np.linalg.solve(A, np.array([v1, v2]) - b), rtol=1e-10, atol=1e-12)
+        assert det == pytest.approx(np.linalg.det(A), rel=1e-12)
+
+
+def test_mimo_dtnmpc_at_lambda_zero_is_the_decoupled_law_of_truncated_exponentials():
+    """As lambda -> 0, law (20) enforces sum_k tau_i^k/k! e_i^(k) = 0 for each output: the FLC
+    whose gains are k_ik = (tau_i^k/k!) / (tau_i^rho_i/rho_i!)."""
+    a = _mimo_analysis()
+    mpc = design_dtnmpc(a, u_d=np.zeros(2))
+    tau1, tau2 = 0.4, 0.2
+    gains = [[str(1 / (tau1 ** 2 / 2)), str(tau1 / (tau1 ** 2 / 2))], [str(1 / tau2)]]
+    flc = design_flc(a, a.plant.spec.controllers.flc.model_copy(update={"gains": gains}))
+    rng = np.random.default_rng(5)
+    for t in (0.0, 1.3):
+        x = rng.normal(size=3)
+        assert_allclose(mpc.evaluate(t, x)[0], flc.evaluate(t, x)[0], rtol=1e-6, atol=1e-9)
+
+
+def test_mimo_per_output_list_of_the_wrong_length_names_its_key():
+    from dtnmpc_cli.errors import SpecError
+    bad = MIMO_LINEAR.replace("Ty = [0.4, 0.2]", "Ty = [0.4, 0.2, 0.1]")
+    with pytest.raises(SpecError) as err:
+        design_dtnmpc(_mimo_analysis(bad))
+    assert "controllers.dtnmpc.Ty" in str(err.value)

@@ -19,7 +19,7 @@ from .law import CompiledLaw, DtnmpcDesign, law_layout
 from .weighting import prediction_row, weighting_matrix as weighting_of
 
 __all__ = ["design_dtnmpc", "discrete_lie_derivatives", "prediction_weights", "weighting_matrix",
-           "reference_derivatives", "tuning_arguments", "require_relative_degree"]
+           "reference_derivatives", "tuning_arguments", "require_relative_degree", "per_channel"]
 
 
 def prediction_weights(tau: float, rho: int) -> np.ndarray:
@@ -50,9 +50,10 @@ def require_relative_degree(analysis: Analysis) -> int:
     return analysis.relative_degree
 
 
-def reference_derivatives(plant: SymbolicPlant, rho: int) -> list[sp.Expr]:
-    """[w, w', ..., w^(rho)] with nominal parameters substituted (distributions tidied)."""
-    w = plant.reference.subs(plant.nominal_substitutions())
+def reference_derivatives(plant: SymbolicPlant, rho: int, output: int | None = None) -> list[sp.Expr]:
+    """[w, w', ..., w^(rho)] of the reference (of output ``output`` for several outputs),
+    nominal parameters substituted, distributions tidied."""
+    w = (plant.reference if output is None else plant.references[output]).subs(plant.nominal_substitutions())
     return [tidy_derivative(sp.diff(w, TIME, i)) if i else w for i in range(rho + 1)]
 
 
@@ -162,8 +163,10 @@ def design_dtnmpc(analysis: Analysis, tuning: DtnmpcTuning | None = None, dt: fl
     from . import file_settings, file_tuning
     plant = analysis.plant
     tuning = file_tuning(plant, "dtnmpc") if tuning is None else tuning
-    rho = require_relative_degree(analysis)
     dt = float(file_settings(plant).dt if dt is None else dt)
+    if plant.m > 1:
+        return _design_dtnmpc_mimo(analysis, tuning, dt, u_d, parametric)
+    rho = require_relative_degree(analysis)
     subs = plant.nominal_substitutions()
     layout = law_layout(plant)
     ud_sym = layout.steady_inputs[0]
@@ -216,11 +219,99 @@ def design_dtnmpc(analysis: Analysis, tuning: DtnmpcTuning | None = None, dt: fl
     return law
 
 
+def per_channel(value, count: int, key: str, plant: SymbolicPlant) -> list[float]:
+    """A tuning value given as one number or one per channel, as a list of ``count`` floats."""
+    if isinstance(value, (list, tuple)):
+        if len(value) != count:
+            raise SpecError(f"{len(value)} values given, {count} expected (one per channel, or one number)",
+                            file=plant.file, key=key)
+        return [float(v) for v in value]
+    return [float(value)] * count
+
+
+def _design_dtnmpc_mimo(analysis: Analysis, tuning: DtnmpcTuning, dt: float, u_d, parametric: bool
+                        ) -> CompiledLaw:
+    """Law (20) for a square plant of m inputs and outputs (T_hat block diagonal).
+
+    Block i of T_hat is output i's weighting of order rho_i with its own tau_i; H has
+    row i of A(x) at the last entry of block i; R = k_h diag(R_bar). The law is
+    assembled numerically from A(x) and s_i = sum_k T_hat_i[rho_i, k] M_i,k
+    (:func:`~dtnmpc_cli.controllers.assembly.dtnmpc_assembly`).
+    """
+    from ..errors import AnalysisError
+    from .assembly import dtnmpc_assembly
+    plant = analysis.plant
+    m = plant.m
+    if parametric:
+        raise AnalysisError("a parametric DT-NMPC law (tuning search) is available for one input only")
+    rhos = analysis.relative_degrees
+    if rhos is None or not analysis.relative_degree_defined:
+        raise AnalysisError(analysis.decoupling_failure or analysis.failure
+                            or "the vector relative degree is not defined")
+    taus = per_channel(tuning.Ty, m, "controllers.dtnmpc.Ty", plant)
+    rbars = per_channel(tuning.Rbar, m, "controllers.dtnmpc.Rbar", plant)
+    kh, lam = int(tuning.kh), float(tuning.lambda_)
+    subs = plant.nominal_substitutions()
+    layout = law_layout(plant, m)
+    A = analysis.decoupling_matrix.subs(subs)
+    pieces = [A[i, j] for i in range(m) for j in range(m)]
+    t_hats, t_ys, d = [], [], []
+    for i, rho in enumerate(rhos):
+        exact = [e.subs(subs) for e in analysis.output_lie_derivatives[i]]
+        lie = discrete_lie_derivatives(plant, exact, layout.previous) if tuning.lie == "discrete" else exact
+        w = reference_derivatives(plant, rho, i)
+        q = tuning.derivative_weights
+        if q is not None and len(q) != rho:
+            raise SpecError(f"{len(q)} derivative weights given but output {i + 1} has relative degree "
+                            f"{rho}; give q_1 .. q_{rho}", file=plant.file,
+                            key="controllers.dtnmpc.derivative_weights")
+        t_hat = weighting_of(tuning.weighting, taus[i], rho, kh, dt, q)
+        row = [float(v) for v in t_hat[rho]]
+        pieces.append(sum((row[k] * (lie[k] - w[k]) for k in range(rho + 1)), sp.Integer(0)))
+        t_hats.append(t_hat.tolist())
+        t_ys.append(prediction_weights(taus[i], rho).tolist())
+        d.append(row[rho])
+    lam_r = [lam * kh * r for r in rbars]
+    warnings = []
+    quasi_static = False
+    if u_d is None:
+        quasi_static = tuning.offset_free and not plant.reference_is_constant
+        if quasi_static:
+            u_d = np.zeros(m)
+        else:
+            u_d, warn = _steady_state_input(plant, enabled=tuning.offset_free)
+            if warn:
+                warnings.append(warn)
+    u_d = np.broadcast_to(np.asarray(u_d, dtype=float), (m,)).copy()
+    law = CompiledLaw("dtnmpc", max(rhos), pieces, layout, u_d, None, warnings,
+                      quasi_static=quasi_static, u_d_is_equilibrium=bool(tuning.offset_free),
+                      assembly=dtnmpc_assembly(m, d, lam_r), plant=plant)
+    shown = law.steady_state_inputs(np.array([0.0]))[0] if quasi_static else u_d
+    warnings.extend(law.steady_state_warnings(np.array([0.0])))
+    law.design = DtnmpcDesign(
+        T_y=t_ys, T_hat=t_hats, R=[kh * r for r in rbars], lambda_=lam,
+        H_at_x0=np.asarray(analysis.decoupling_matrix_at_x0, dtype=float).tolist(),
+        u_d=[float(v) for v in np.ravel(shown)], u_d_quasi_static=quasi_static, lie=tuning.lie, dt=dt,
+        weighting=tuning.weighting, error_polynomial_lambda0=[t[r] for t, r in zip(t_hats, rhos)],
+        derivative_weights=None if tuning.derivative_weights is None
+        else [float(q) for q in tuning.derivative_weights])
+    return law
+
+
 def _steady_state_input(plant: SymbolicPlant, enabled: bool = True) -> tuple[float, str | None]:
     if not enabled:
         return 0.0, None
     from ..equilibrium import find_equilibrium
-    w = float(plant.reference.subs(plant.nominal_substitutions()))
+    subs = plant.nominal_substitutions()
+    if plant.m > 1:
+        w = np.array([float(r.subs(subs)) for r in plant.references])
+        eq = find_equilibrium(plant, w)
+        if eq is None:
+            shown = ", ".join(f"{v:g}" for v in w)
+            return np.zeros(plant.m), (f"DT-NMPC: no equilibrium with h(x) = [{shown}] was found, so "
+                                       "the steady-state input u_d is set to 0; expect an offset")
+        return np.asarray(eq[1], dtype=float), None
+    w = float(plant.reference.subs(subs))
     eq = find_equilibrium(plant, w)
     if eq is None:
         return 0.0, (f"DT-NMPC: no equilibrium with h(x) = {w:g} was found, so the steady-state "

@@ -19,7 +19,7 @@ from .dtnmpc import reference_derivatives, require_relative_degree
 from .law import CompiledLaw, FlcDesign, law_layout
 
 __all__ = ["BESSEL_POLES_1S", "bessel_poles", "derived_bessel_poles_1s", "gains_from_poles",
-           "flc_gains", "flc_gain_values", "flc_pole_values", "design_flc"]
+           "flc_gains", "flc_gain_values", "flc_pole_values", "channel_gains", "design_flc"]
 
 #: Bessel poles normalised for a 1 s (1 % band) settling time, Franklin, Powell &
 #: Emami-Naeini, "Feedback Control of Dynamic Systems", table of Bessel poles.
@@ -190,6 +190,8 @@ def design_flc(analysis: Analysis, tuning: FlcTuning | None = None, *, parametri
     from . import file_tuning
     plant = analysis.plant
     tuning = file_tuning(plant, "flc") if tuning is None else tuning
+    if plant.m > 1:
+        return _design_flc_mimo(analysis, tuning, parametric)
     rho = require_relative_degree(analysis)
     gains, poles = flc_gains(analysis, tuning)
     subs = plant.nominal_substitutions()
@@ -216,3 +218,72 @@ def design_flc(analysis: Analysis, tuning: FlcTuning | None = None, *, parametri
                        poles=[[float(p.real), float(p.imag)] for p in np.asarray(poles, dtype=complex)])
     return CompiledLaw("flc", rho, [u, v, dec], layout, 0.0, design, warnings,
                        tuning_names=names, tuning_values=values, plant=plant)
+
+
+def channel_gains(plant: SymbolicPlant, tuning: FlcTuning, i: int, rho: int):
+    """Output i's gains [k_i0 .. k_i(rho-1)] and poles (None for given gains) of a MIMO tuning."""
+    key = "controllers.flc"
+    if tuning.gains is not None:
+        rows = tuning.gains
+        row = rows[i] if isinstance(rows[0], (list, tuple)) else rows
+        names = {n: Name(s, float(v)) for n, s, v in zip(plant.parameter_names, plant.parameters,
+                                                           plant.parameter_values)}
+        gains = np.array([float(parse_expression(str(src), names)[1]) for src in row])
+        if len(gains) != rho:
+            raise SpecError(f"{len(gains)} gains given for output {i + 1} but its relative degree is "
+                            f"{rho}; give k_0 .. k_{rho - 1}", file=plant.file, key=f"{key}.gains[{i}]")
+        return _finite_design(plant, f"gains[{i}]", gains, None)
+    if tuning.poles is not None:
+        rows = tuning.poles
+        row = rows[i] if isinstance(rows[0], (list, tuple)) else rows
+        poles = np.array([parse_complex(p) for p in row])
+        if len(poles) != rho:
+            raise SpecError(f"{len(poles)} poles given for output {i + 1} but its relative degree is "
+                            f"{rho}; give {rho} poles", file=plant.file, key=f"{key}.poles[{i}]")
+        try:
+            with np.errstate(all="ignore"):
+                gains = gains_from_poles(poles)
+        except AnalysisError as exc:
+            raise SpecError(str(exc), file=plant.file, key=f"{key}.poles[{i}]") from None
+        return _finite_design(plant, f"poles[{i}]", gains, poles)
+    from .dtnmpc import per_channel
+    ts = per_channel(tuning.bessel_settling_time, plant.m, f"{key}.bessel_settling_time", plant)[i]
+    with np.errstate(all="ignore"):
+        poles = bessel_poles(rho, ts)
+        gains = gains_from_poles(poles) if np.all(np.isfinite(poles)) else np.full(rho, np.nan)
+    return _finite_design(plant, "bessel_settling_time", gains, poles)
+
+
+def _design_flc_mimo(analysis: Analysis, tuning: FlcTuning, parametric: bool) -> CompiledLaw:
+    """Law (5) for a square plant: u = A(x)^(-1) (v - b(x)), b_i = L_f^rho_i h_i,
+    v_i = w_i^(rho_i) - sum_k k_ik (L_f^k h_i - w_i^(k)), assembled numerically
+    (:func:`~dtnmpc_cli.controllers.assembly.flc_assembly`)."""
+    from .assembly import flc_assembly
+    plant = analysis.plant
+    m = plant.m
+    if parametric:
+        raise AnalysisError("a parametric FLC law (tuning search) is available for one input only")
+    rhos = analysis.relative_degrees
+    if rhos is None or not analysis.relative_degree_defined:
+        raise AnalysisError(analysis.decoupling_failure or analysis.failure
+                            or "the vector relative degree is not defined")
+    subs = plant.nominal_substitutions()
+    layout = law_layout(plant, m)
+    A = analysis.decoupling_matrix.subs(subs)
+    vs, bs, all_gains, all_poles, warnings = [], [], [], [], []
+    for i, rho in enumerate(rhos):
+        gains, poles = channel_gains(plant, tuning, i, rho)
+        lie = [e.subs(subs) for e in analysis.output_lie_derivatives[i]]
+        w = reference_derivatives(plant, rho, i)
+        vs.append(w[rho] - sum((float(gains[k]) * (lie[k] - w[k]) for k in range(rho)), sp.Integer(0)))
+        bs.append(lie[rho])
+        if poles is None:
+            poles = np.roots(np.concatenate([[1.0], gains[::-1]]))
+        if np.any(np.real(poles) >= 0):
+            warnings.append(f"FLC: a pole of output {i + 1}'s error dynamics has a non-negative real part: "
+                            + ", ".join(f"{p:.4g}" for p in poles))
+        all_gains.append(gains.tolist())
+        all_poles.append([[float(p.real), float(p.imag)] for p in np.asarray(poles, dtype=complex)])
+    pieces = [A[i, j] for i in range(m) for j in range(m)] + vs + bs
+    return CompiledLaw("flc", max(rhos), pieces, layout, np.zeros(m), FlcDesign(all_gains, all_poles),
+                       warnings, assembly=flc_assembly(m), plant=plant)
