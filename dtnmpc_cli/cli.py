@@ -99,14 +99,12 @@ def _run(fn):
 
 
 def _translate_errors(fn):
-    from .errors import AnalysisError, DtnmpcError, SpecError
+    from .errors import DtnmpcError, SpecError
     try:
         return fn()
     except SpecError as exc:
         raise _fail(_escape(exc.format()), EXIT_BAD_INPUT) from None
-    except AnalysisError as exc:
-        raise _fail(_escape(str(exc)), EXIT_FAILED) from None
-    except DtnmpcError as exc:
+    except DtnmpcError as exc:  # AnalysisError and the rest: a valid file whose analysis or run fails
         raise _fail(_escape(str(exc)), EXIT_FAILED) from None
     except KeyboardInterrupt:
         raise _fail("interrupted", 130) from None

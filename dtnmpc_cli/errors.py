@@ -7,7 +7,7 @@ This module imports nothing of ours.
 
 from __future__ import annotations
 
-__all__ = ["DtnmpcError", "SpecError", "ExpressionError", "AnalysisError", "SimulationError"]
+__all__ = ["DtnmpcError", "SpecError", "ExpressionError", "AnalysisError"]
 
 
 class DtnmpcError(Exception):
@@ -60,7 +60,3 @@ class SpecError(DtnmpcError, ValueError):
 
 class AnalysisError(DtnmpcError):
     """The plant is valid but cannot be analysed or controlled as asked."""
-
-
-class SimulationError(DtnmpcError):
-    """A simulation could not be set up (a run that fails returns a status instead)."""

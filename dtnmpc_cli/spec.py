@@ -27,12 +27,6 @@ __all__ = [
 ExprValue = Union[StrictInt, StrictFloat, StrictStr]
 
 
-def _finite(v: float, what: str = "value") -> float:
-    if not math.isfinite(v):
-        raise ValueError(f"the {what} must be a finite number, not {v!r}")
-    return v
-
-
 def _number(v: object) -> object:
     """An integer becomes a float; one beyond :data:`MAX_MAGNITUDE` is refused (not an OverflowError).
 
@@ -70,6 +64,7 @@ _PLANT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
 class _Strict(BaseModel):
+    # allow_inf_nan=False: every float key refuses inf and nan, so no validator re-checks finiteness
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=False, allow_inf_nan=False)
 
 
@@ -129,10 +124,7 @@ class DisturbanceSpec(_Strict):
 
     @model_validator(mode="after")
     def _window(self) -> "DisturbanceSpec":
-        _finite(float(self.amplitude), "amplitude")
-        _finite(float(self.start), "start")
         if self.stop is not None:
-            _finite(float(self.stop), "stop")
             if self.stop <= self.start:
                 raise ValueError(f"stop ({self.stop}) must be later than start ({self.start})")
         if self.shape == "pulse" and self.stop is None:
@@ -166,8 +158,6 @@ class SimulationSpec(_Strict):
 
     @model_validator(mode="after")
     def _times(self) -> "SimulationSpec":
-        _finite(float(self.dt), "dt")
-        _finite(float(self.t_final), "t_final")
         if self.t_final <= self.dt:
             raise ValueError(f"t_final ({self.t_final}) must be larger than dt ({self.dt})")
         steps = self.t_final / self.dt
@@ -197,15 +187,12 @@ class DtnmpcTuning(_Strict):
         None, max_length=12, description="q_1 .. q_rho of weighting = 'derivative' (each >= 0)")
 
     @model_validator(mode="after")
-    def _finite_all(self) -> "DtnmpcTuning":
-        for k in ("Ty", "lambda_", "Rbar"):
-            _finite(float(getattr(self, k)), k.rstrip("_"))
+    def _weights(self) -> "DtnmpcTuning":
         if self.weighting == "derivative" and self.derivative_weights is None:
             raise ValueError("weighting = 'derivative' needs derivative_weights = [q_1, ..., q_rho]")
         if self.weighting != "derivative" and self.derivative_weights is not None:
             raise ValueError("derivative_weights applies to weighting = 'derivative' only")
         for q in self.derivative_weights or ():
-            _finite(float(q), "derivative weight")
             if q < 0:
                 raise ValueError(f"derivative weights must be >= 0, got {q}")
         return self
@@ -227,8 +214,6 @@ class FlcTuning(_Strict):
             which = ", ".join(given) if given else "none"
             raise ValueError("give exactly one of gains, poles, bessel_settling_time "
                              f"(given: {which})")
-        if self.bessel_settling_time is not None:
-            _finite(float(self.bessel_settling_time), "bessel_settling_time")
         for key in ("gains", "poles"):
             v = getattr(self, key)
             if v is not None and not (1 <= len(v) <= 12):
@@ -329,8 +314,6 @@ def check_cross_fields(spec: PlantSpec) -> None:
         if len(bounds) != 2:
             raise SpecError(f"give [low, high], not {len(bounds)} number(s)", key=key)
         low, high = (float(b) for b in bounds)
-        if not (math.isfinite(low) and math.isfinite(high)):
-            raise SpecError("the bounds must be finite numbers", key=key)
         if not low < high:
             raise SpecError(f"low ({low:g}) must be below high ({high:g})", key=key)
     targets = ["input", *m.states]

@@ -663,7 +663,6 @@ class TuneResult:
     stability: dict
     robust: dict | None = None
     note: str = ""
-    pareto_all: dict = field(default_factory=dict, repr=False)
 
     def as_json(self) -> dict:
         d = {"controller": self.controller, "feasible": self.feasible, "tuning": self.tuning,
@@ -804,7 +803,7 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
         note = "error dynamics at lambda = 0: " + describe_error_polynomial(t_hat)
     return TuneResult(controller, feasible, study.pool.candidates[best].tuning, metrics, misses, evaluated,
                       pareto, current_entry, {"sampled_stable": stable, "spectral_radius": radius, "note": snote},
-                      robust, note, {"chosen": best})
+                      robust, note)
 
 
 def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, weighting: str | None = None,

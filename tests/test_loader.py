@@ -262,6 +262,7 @@ def test_output_unit_not_inherited_when_h_is_not_a_bare_state():
 # --- huge integers in every real-valued key ---------------------------------------------------
 
 import copy
+import math
 import typing
 
 import pydantic
@@ -448,3 +449,18 @@ def test_montecarlo_with_zero_spread_equals_simulate_on_a_file_with_plant_parame
         np.testing.assert_allclose(res.metrics[key], getattr(run.metrics, key), rtol=1e-6, err_msg=key)
     nominal = simulate_plant(write_plant(_PEND_TEXT, "nominal.toml"), "flc").runs[0]
     assert abs(nominal.metrics.iae - run.metrics.iae) > 1e-3  # the overrides matter
+
+
+@pytest.mark.parametrize("value", [math.inf, -math.inf, math.nan], ids=["inf", "-inf", "nan"])
+@pytest.mark.parametrize("path", REAL_KEYS, ids=lambda k: ".".join(map(str, k)))
+def test_every_real_valued_key_refuses_inf_and_nan_naming_file_and_key(path, value):
+    # TOML has inf and nan; the models' allow_inf_nan=False refuses them at every float key
+    from dtnmpc_cli.symbolic import build_plant
+    data = _with_huge(path, value)
+    with pytest.raises(SpecError) as info:
+        build_plant(spec_from_mapping(data, "inf.toml"), "inf.toml")
+    err = info.value
+    top = ".".join(str(p) for p in path if not isinstance(p, int))
+    assert err.file == "inf.toml"
+    assert err.key and err.key.replace("[0]", "").startswith(top.split(".disturbances")[0]), err.key
+    assert "internal" not in err.message
