@@ -23,6 +23,7 @@ from .symbolic import SymbolicPlant
 __all__ = [
     "Analysis", "analyse", "lie_derivative", "lie_bracket", "brackets",
     "relative_degree", "is_identically_zero", "numeric_rank", "tidy_derivative", "MAX_RELATIVE_DEGREE_STABLE",
+    "expanded_size", "evaluate_with_scale", "equilibrate", "singular_conditions",
 ]
 
 #: Above this relative degree DT-NMPC with small lambda is unstable (paper-notes sec. 5).

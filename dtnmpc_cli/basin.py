@@ -39,10 +39,14 @@ from .symbolic import SymbolicPlant
 __all__ = ["GridAxis", "parse_grid", "ControllerMap", "BasinResult", "basin_map", "run_cells",
            "basin_json", "cells_csv", "basin_renderables", "write_basin_outputs",
            "MIN_COUNT", "MAX_COUNT", "MAX_AXES", "DEFAULT_CHUNK", "MIN_CHUNK", "chunk_size_for",
-           "plan_map_memory", "chunk_bounds", "csv_columns"]
+           "plan_map_memory", "chunk_bounds", "csv_columns",
+           "decoupling_vanishes"]
 
+#: The fewest values of one ``--grid`` axis.
 MIN_COUNT = 2
+#: The most values of one ``--grid`` axis.
 MAX_COUNT = 1001
+#: At most this many states are gridded.
 MAX_AXES = 2
 #: Most cells per task: large enough that numpy's per-step overhead is amortised.
 DEFAULT_CHUNK = 2048

@@ -29,6 +29,7 @@ LINE_COLORS = {"dtnmpc": "#1f5fa8", "flc": "#c0392b"}
 FAILURE_COLORS = {"diverged": "#d62728", "singular": "#e377c2", "newton_failed": "#ff7f0e",
                   "integrator_failed": "#8c564b", "domain_error": "#17becf", "out_of_bounds": "#7f7f7f"}
 _SPARE = ["#bcbd22", "#393b79", "#843c39", "#637939"]
+#: The colour of cells that end ``ok`` but not settled.
 NOT_SETTLED_COLOR = "#c9c9c9"
 _SPAN_ALPHA = 0.5
 SETTLING_CMAP = "viridis"

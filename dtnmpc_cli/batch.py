@@ -41,8 +41,10 @@ DEFAULT_BLOCK_SAMPLES = 4096
 #: About this many decimated samples are kept per run in the metrics-only mode.
 ENVELOPE_POINTS = 400
 
+#: The run statuses, indexed by the integer status codes the batch simulator stores.
 STATUS_NAMES = ("ok", "singular", "diverged", "newton_failed", "integrator_failed", "domain_error",
                 "out_of_bounds")
+#: Status word -> integer code (the inverse of :data:`STATUS_NAMES`).
 STATUS_CODES = {name: i for i, name in enumerate(STATUS_NAMES)}
 
 

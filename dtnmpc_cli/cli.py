@@ -28,10 +28,12 @@ from typing import List, Optional
 import typer
 from rich.console import Console
 
-__all__ = ["app", "main"]
+__all__ = ["app", "main", "check", "simulate", "report", "reproduce", "montecarlo", "export", "basin", "plants",
+           "tune", "Controller", "Language", "Precision", "Weighting", "Terminated"]
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
+#: The typer application: ``dtnmpc`` and ``python -m dtnmpc_cli`` run it.
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
@@ -60,6 +62,8 @@ def _root(version: bool = typer.Option(False, "--version", is_eager=True, callba
 
 
 class Controller(str, enum.Enum):
+    """``--controller``: one law or both."""
+
     dtnmpc = "dtnmpc"
     flc = "flc"
     both = "both"
@@ -413,11 +417,15 @@ def montecarlo(plant: Path = PLANT_ARG,
 
 
 class Language(str, enum.Enum):
+    """``export --lang``: the target language of the exported laws."""
+
     c = "c"
     python = "python"
 
 
 class Precision(str, enum.Enum):
+    """``export --precision``: the floating-point type of the exported C code."""
+
     double = "double"
     single = "single"
 
@@ -543,6 +551,8 @@ def plants(json_out: bool = typer.Option(False, "--json", help="Print the JSON d
 
 
 class Weighting(str, enum.Enum):
+    """``tune --weighting``: the DT-NMPC weightings searched (``any``: all three)."""
+
     paper = "paper"
     integral = "integral"
     derivative = "derivative"

@@ -65,12 +65,16 @@ __all__ = [
     "c_identifier", "LawForm", "law_form", "ExportedCode", "export_laws", "export_plant",
     "write_export", "find_c_compiler", "compile_c", "load_c_laws", "load_python_laws",
     "ExternalLaw",
+    "NotExportable", "singular_tol", "single_precision_guards",
 ]
 
+#: The target languages of ``dtnmpc export --lang``.
 LANGUAGES = ("c", "python")
+#: The floating-point types of ``dtnmpc export --precision`` (single: C only).
 PRECISIONS = ("double", "single")
 #: The flags the exported C must compile cleanly with.
 STRICT_CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2")
+#: The exported laws' return codes: u written; decoupling term singular; law not finite.
 RC_OK, RC_SINGULAR, RC_NOT_FINITE = 0, 1, 2
 
 

@@ -28,7 +28,7 @@ import signal
 import threading
 import time
 import warnings
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable
 
 from .errors import SpecError
 

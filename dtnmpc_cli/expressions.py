@@ -36,6 +36,7 @@ __all__ = [
     "check_identifier",
     "names_used",
     "UnknownNameError",
+    "parse_complex",
 ]
 
 #: The longest expression accepted, in characters.

@@ -27,6 +27,7 @@ from .symbolic import TIME, SymbolicPlant, flc_gain_values, flc_pole_values, ref
 __all__ = [
     "BESSEL_POLES_1S", "bessel_poles", "gains_from_poles", "prediction_weights",
     "weighting_matrix", "discrete_lie_derivatives", "CompiledLaw", "design_dtnmpc", "design_flc",
+    "derived_bessel_poles_1s", "flc_gains",
 ]
 
 #: Bessel poles normalised for a 1 s (1 % band) settling time, Franklin, Powell &

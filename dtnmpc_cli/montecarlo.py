@@ -50,8 +50,10 @@ __all__ = ["VarySpec", "parse_vary", "parse_vary_option", "draw_samples", "param
            "iter_parameter_chunks", "ControllerStudy", "MonteCarloResult", "MemoryPlan", "plan_memory",
            "run_montecarlo", "run_chunk", "study", "montecarlo_json", "scenarios_csv",
            "write_scenarios_csv", "DEFAULT_SEED", "DEFAULT_CHUNK", "MAX_SAMPLES",
-           "DEFAULT_MEMORY_BUDGET_GIB", "ENVELOPE_RUNS"]
+           "DEFAULT_MEMORY_BUDGET_GIB", "ENVELOPE_RUNS",
+           "check_draws", "estimate_seconds"]
 
+#: The seed of a study when neither ``--seed`` nor ``montecarlo.seed`` is given.
 DEFAULT_SEED = 0
 #: Largest chunk of scenarios simulated at once (the memory budget may make it smaller).
 DEFAULT_CHUNK = 2000
@@ -86,6 +88,7 @@ def _max_samples() -> int:
     return 10_000_000  # pragma: no cover - the spec always states it
 
 
+#: The most scenarios a study may have (``--samples`` and ``montecarlo.samples``).
 MAX_SAMPLES = _max_samples()
 
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"

@@ -28,8 +28,10 @@ from .symbolic import SymbolicPlant, build_plant
 
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
-           "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused"]
+           "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused",
+           "kh_cancels_note", "sampling_warnings"]
 
+#: The controllers a plant file may configure, in the order they are run and reported.
 CONTROLLERS = ("dtnmpc", "flc")
 
 

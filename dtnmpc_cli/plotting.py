@@ -22,9 +22,12 @@ from matplotlib.figure import Figure
 
 from .metrics import SETTLING_BAND, no_step
 
-__all__ = ["response_figure", "states_figure", "montecarlo_figure", "figure_bytes", "LABELS", "COLORS"]
+__all__ = ["response_figure", "states_figure", "montecarlo_figure", "figure_bytes", "LABELS", "COLORS",
+           "styled"]
 
+#: Controller name -> the label figures and legends show.
 LABELS = {"dtnmpc": "DT-NMPC", "flc": "FLC"}
+#: Controller name -> its line colour in every figure.
 COLORS = {"dtnmpc": "#1f5fa8", "flc": "#c0392b"}
 STYLES = {"dtnmpc": "-", "flc": "--"}
 

@@ -31,8 +31,11 @@ from .pipeline import CheckResult, RunResult, SimulationResult
 from .simulate import Trajectory
 
 __all__ = ["check_json", "simulate_json", "check_renderables", "simulate_renderables",
-           "trajectory_csv", "metrics_csv", "write_simulation_outputs", "dumps", "METRIC_LABELS"]
+           "trajectory_csv", "metrics_csv", "write_simulation_outputs", "dumps", "METRIC_LABELS",
+           "clean_metrics", "display_status", "parse_formats", "metrics_markdown", "md_text", "summary_markdown",
+           "write_report", "montecarlo_renderables", "write_montecarlo_outputs"]
 
+#: Metric key -> its row label in tables and the Markdown summary.
 METRIC_LABELS = {
     "settling_time_s": "settling time (2 %), s",
     "overshoot_pct": "overshoot, %",

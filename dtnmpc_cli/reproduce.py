@@ -4,9 +4,12 @@ Both examples run from the shipped plant files with their own settings
 (backward Euler, 2 % band). Each difference that is not small gets an
 explanation built from extra measurements made in the same call (the same loop
 with an accurate integrator, a 1 % band, the FLC's v, the closed-loop
-eigenvalues), following the analysis of the paper in the README ("What
-reproduces from the paper, and what does not"); the figures quoted in the
-explanations are computed in the same call, not typed in.
+eigenvalues), following the analysis of the paper in ``docs/paper-analysis.md``.
+The measured figures quoted in the explanations (settling times, overshoots,
+u(0), max |v|, gains, eigenvalues, the assumed M g L) are computed in the same
+call; the paper's printed values (:data:`PAPER_TABLES`) and the reasons given
+(eq. (31) keeps the friction, max |v| = 3 pi, eq. (24) is not an exact
+cancellation) are that analysis, written into the text.
 """
 
 from __future__ import annotations
@@ -20,7 +23,8 @@ from .pipeline import SimulationResult, simulate_plant
 from .plants import shipped_plant
 from .simulate import simulate
 
-__all__ = ["PAPER_TABLES", "ReproduceRow", "ReproduceTable", "reproduce", "SMALL"]
+__all__ = ["PAPER_TABLES", "ReproduceRow", "ReproduceTable", "reproduce", "SMALL",
+           "reproduce_json", "reproduce_renderables"]
 
 #: The paper's printed values: table -> (plant file, {controller: {metric: value}}).
 PAPER_TABLES = {
@@ -43,6 +47,26 @@ METRIC_TITLES = {"settling_time_s": "settling time", "overshoot_pct": "overshoot
 
 @dataclass(frozen=True)
 class ReproduceRow:
+    """One metric of one controller: the paper's value beside the measured one.
+
+    Attributes
+    ----------
+    controller : str
+        ``"dtnmpc"`` or ``"flc"``.
+    metric : str
+        ``settling_time_s``, ``overshoot_pct`` or ``u_max_abs``.
+    paper : float
+        The value the paper prints.
+    measured : float or None
+        The value measured from the shipped plant file (None: not settled).
+    difference : float or None
+        measured - paper.
+    small : bool
+        Whether the difference is within :data:`SMALL`.
+    explanation : str
+        Why the values differ (empty when the difference is small).
+    """
+
     controller: str
     metric: str
     paper: float
@@ -54,6 +78,25 @@ class ReproduceRow:
 
 @dataclass(frozen=True)
 class ReproduceTable:
+    """One of the paper's tables, reproduced.
+
+    Attributes
+    ----------
+    table : str
+        ``"Table 2"`` or ``"Table 4"``.
+    title : str
+        Which example of the paper it is.
+    plant_file : str
+        The shipped plant file that was run.
+    unit_u : str
+        The input's unit, for the ``u_max_abs`` rows.
+    rows : tuple of ReproduceRow
+    notes : tuple of str
+        How the values were measured.
+    simulation : SimulationResult or None
+        The run the measured values come from.
+    """
+
     table: str
     title: str
     plant_file: str

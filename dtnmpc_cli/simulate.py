@@ -28,8 +28,10 @@ from .spec import DisturbanceSpec
 from .symbolic import SymbolicPlant, reference_samples
 
 __all__ = ["Trajectory", "PlantKernels", "plant_kernels", "simulate", "disturbance_function",
-           "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "reference_samples", "solve_small"]
+           "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "reference_samples", "solve_small",
+           "state_bounds"]
 
+#: The status of a run that ended at t_final without a failure.
 STATUS_OK = "ok"
 #: Short failure words a run may end with.
 FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed", "domain_error",

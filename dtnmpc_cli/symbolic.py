@@ -19,7 +19,7 @@ from .errors import ExpressionError, SpecError
 from .expressions import Name, UnknownNameError, names_used, parse_complex, parse_expression
 from .spec import PlantSpec
 
-__all__ = ["SymbolicPlant", "build_plant", "reference_samples", "TIME"]
+__all__ = ["SymbolicPlant", "build_plant", "reference_samples", "TIME", "flc_gain_values", "flc_pole_values"]
 
 #: The time symbol used in references.
 TIME = sp.Symbol("t", real=True)

@@ -52,10 +52,15 @@ from .weighting import WEIGHTINGS, weighting_matrix
 
 __all__ = ["Specs", "LaneLaw", "Candidate", "TuneResult", "TuningStudy", "tune", "tune_plant",
            "parametric_dtnmpc", "parametric_flc", "tuned_file_text", "SPEC_KEYS", "DEFAULT_BUDGET",
-           "DEFAULT_SEED", "SCREEN_FRACTION", "REFINE_ROUNDS"]
+           "DEFAULT_SEED", "SCREEN_FRACTION", "REFINE_ROUNDS",
+           "dtnmpc_candidate", "flc_candidate", "plan_lanes", "TuneOutcome", "current_candidate", "tuned_plant",
+           "tune_renderables", "pareto_figure", "write_tune_outputs"]
 
+#: The metrics a spec may bound: settling time, overshoot and max |u|.
 SPEC_KEYS = ("settling_time_s", "overshoot_pct", "u_max_abs")
+#: Candidate tunings evaluated per controller when ``--budget`` is not given.
 DEFAULT_BUDGET = 2000
+#: The seed of the search design when ``--seed`` is not given.
 DEFAULT_SEED = 0
 #: Share of the budget spent on the space-filling screen.
 SCREEN_FRACTION = 0.5

@@ -34,6 +34,7 @@ import numpy as np
 __all__ = ["WEIGHTINGS", "prediction_row", "row_derivative", "gram_matrix", "weighting_matrix",
            "error_polynomial", "error_damping", "derivative_damping", "describe_error_polynomial"]
 
+#: The DT-NMPC weightings T_hat of ``[controllers.dtnmpc] weighting``.
 WEIGHTINGS = ("paper", "integral", "derivative")
 
 

@@ -1,0 +1,193 @@
+"""Documentation stays true: every module's ``__all__`` and docstrings, and the README's command table.
+
+In the spirit of python-control's ``docstrings_test`` and sqlite-utils' ``test_docs``:
+
+- every module of the package, found by walking it with :mod:`pkgutil` (so modules and
+  subpackages added later are covered without touching this file), has an ``__all__``;
+  every name in it exists and is documented (a docstring for a function or a class, a
+  ``#:`` comment for a constant); every public function or class *defined* in the module
+  is listed in it (helpers are private, ``_name``);
+- every command of the README's command table exists in the CLI and answers ``--help``
+  with exit 0 and an example, and every CLI command is in that table.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import inspect
+import pkgutil
+import re
+import sys
+import textwrap
+from types import ModuleType
+
+import pytest
+from typer.testing import CliRunner
+
+import dtnmpc_cli
+from conftest import ROOT
+from dtnmpc_cli.cli import app
+
+
+def _module_names(package: ModuleType = dtnmpc_cli) -> list[str]:
+    """The package and every module and subpackage below it (``__main__`` runs the CLI: skipped)."""
+    names = [package.__name__]
+    for info in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
+        if info.name.rsplit(".", 1)[-1] != "__main__":
+            names.append(info.name)
+    return names
+
+
+MODULES = _module_names()
+
+
+def _top_level(module: ModuleType) -> dict[str, tuple[ast.stmt, ast.stmt | None, list[str]]]:
+    """name -> (its defining statement, the statement after it, the source lines) at module level."""
+    source = inspect.getsource(module)
+    lines = source.splitlines()
+    body = ast.parse(source).body
+    found: dict[str, tuple[ast.stmt, ast.stmt | None, list[str]]] = {}
+    for i, stmt in enumerate(body):
+        after = body[i + 1] if i + 1 < len(body) else None
+        if isinstance(stmt, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names = [stmt.name]
+        elif isinstance(stmt, ast.Assign):
+            names = [n.id for t in stmt.targets for n in ast.walk(t) if isinstance(n, ast.Name)]
+        elif isinstance(stmt, ast.AnnAssign) and isinstance(stmt.target, ast.Name):
+            names = [stmt.target.id]
+        else:
+            continue
+        for name in names:
+            found[name] = (stmt, after, lines)
+    return found
+
+
+def _documented(module: ModuleType, name: str) -> bool:
+    """Whether ``name`` of ``module`` carries its own documentation.
+
+    A function or class needs its own docstring (not one inherited, nor the signature a
+    dataclass puts in ``__doc__``); a constant a Sphinx ``#:`` comment on the line above or
+    on its line, or a string right after it. A name imported from another of our modules
+    is judged where it is defined.
+    """
+    obj = getattr(module, name)
+    home = getattr(obj, "__module__", None)
+    if (inspect.isclass(obj) or inspect.isfunction(obj)) and home != module.__name__:
+        return home in sys.modules and _documented(sys.modules[home], obj.__name__)
+    if inspect.ismodule(obj):
+        return bool(obj.__doc__ and obj.__doc__.strip())
+    stmt, after, lines = _top_level(module).get(name, (None, None, []))
+    if stmt is None:
+        return False
+    if isinstance(stmt, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+        return bool((ast.get_docstring(stmt) or "").strip())
+    if lines[stmt.lineno - 2].lstrip().startswith("#:") or "#:" in lines[stmt.lineno - 1]:
+        return True
+    return isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant) \
+        and isinstance(after.value.value, str)
+
+
+def api_problems(module: ModuleType) -> list[str]:
+    """What is wrong with ``module``'s public interface; empty when nothing is."""
+    name = module.__name__
+    if not (module.__doc__ or "").strip():
+        return [f"{name} has no module docstring"]
+    public = getattr(module, "__all__", None)
+    if public is None:
+        return [f"{name} has no __all__"]
+    problems = []
+    for item in public:
+        if not hasattr(module, item):
+            problems.append(f"{name}.__all__ lists {item!r}, which does not exist")
+        elif not _documented(module, item):
+            problems.append(f"{name}.{item} is in __all__ but has no docstring (or #: comment)")
+    for item, obj in vars(module).items():
+        if item.startswith("_") or not (inspect.isfunction(obj) or inspect.isclass(obj)):
+            continue
+        if obj.__module__ == name and item not in public:
+            problems.append(f"{name}.{item} is public but not in __all__ (add it, or name it _{item})")
+    return problems
+
+
+def test_the_walk_finds_the_package_and_its_subpackages():
+    assert "dtnmpc_cli" in MODULES and "dtnmpc_cli.cli" in MODULES and "dtnmpc_cli.plants" in MODULES
+    assert len(MODULES) >= 25  # every module of the package, not a hand-made list
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_module_interface_is_complete_and_documented(name):
+    problems = api_problems(importlib.import_module(name))
+    assert not problems, "\n".join(problems)
+
+
+def test_the_check_fails_on_an_undocumented_or_unlisted_public_function(tmp_path, monkeypatch):
+    # the checker itself can fail: a module with a public function and no docstring is caught
+    (tmp_path / "fake_module_for_docs.py").write_text(textwrap.dedent('''\
+        """A module."""
+        __all__ = ["documented", "bare", "LIMIT", "ghost"]
+        LIMIT = 3
+        #: A documented constant.
+        SIZE = 4
+
+
+        def documented():
+            """Has a docstring."""
+
+
+        def bare():
+            return 1
+
+
+        def unlisted():
+            """Public, documented, but not in __all__."""
+
+
+        def _helper():
+            return 2
+        '''))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    module = importlib.import_module("fake_module_for_docs")
+    try:
+        problems = api_problems(module)
+    finally:
+        sys.modules.pop("fake_module_for_docs", None)
+    assert problems == [
+        "fake_module_for_docs.bare is in __all__ but has no docstring (or #: comment)",
+        "fake_module_for_docs.LIMIT is in __all__ but has no docstring (or #: comment)",
+        "fake_module_for_docs.__all__ lists 'ghost', which does not exist",
+        "fake_module_for_docs.unlisted is public but not in __all__ (add it, or name it _unlisted)",
+    ]
+
+
+# --- the README's command table ----------------------------------------------------------------
+
+def _readme_commands() -> list[str]:
+    """The first word after ``dtnmpc`` in each row of the README's "Commands" table."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = text.split("\n## Commands\n", 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"^\| `dtnmpc ([-\w]+)", section, flags=re.MULTILINE)
+
+
+README_COMMANDS = _readme_commands()
+CLI_COMMANDS = sorted(c.name or c.callback.__name__ for c in app.registered_commands)
+
+
+def test_the_readme_table_lists_every_cli_command():
+    assert README_COMMANDS, "no command table found under '## Commands' in README.md"
+    assert set(CLI_COMMANDS) == {c for c in README_COMMANDS if not c.startswith("-")}
+    assert "--version" in README_COMMANDS
+
+
+@pytest.mark.parametrize("command", [c for c in README_COMMANDS if not c.startswith("-")])
+def test_every_readme_command_answers_help_with_an_example(command):
+    result = CliRunner().invoke(app, [command, "--help"])
+    assert result.exit_code == 0, result.output
+    assert "Example" in result.output, result.output
+    assert f"dtnmpc {command}" in result.output  # the example is of this command
+
+
+def test_readme_version_option_prints_the_version():
+    result = CliRunner().invoke(app, ["--version"])
+    assert result.exit_code == 0
+    assert result.output == f"dtnmpc {dtnmpc_cli.__version__}\n"
