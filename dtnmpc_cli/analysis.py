@@ -26,7 +26,7 @@ __all__ = [
     "expanded_size", "evaluate_with_scale", "equilibrate", "singular_conditions",
 ]
 
-#: Above this relative degree DT-NMPC with small lambda is unstable (paper-notes sec. 5).
+#: Above this relative degree DT-NMPC with small lambda is unstable (docs/paper-analysis.md sec. 3).
 MAX_RELATIVE_DEGREE_STABLE = 4
 
 _N_POINTS = 8

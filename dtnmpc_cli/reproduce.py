@@ -8,8 +8,11 @@ eigenvalues), following the analysis of the paper in ``docs/paper-analysis.md``.
 The measured figures quoted in the explanations (settling times, overshoots,
 u(0), max |v|, gains, eigenvalues, the assumed M g L) are computed in the same
 call; the paper's printed values (:data:`PAPER_TABLES`) and the reasons given
-(eq. (31) keeps the friction, max |v| = 3 pi, eq. (24) is not an exact
-cancellation) are that analysis, written into the text.
+(eq. (31) keeps the friction, max |v| = 3 pi, M g L is not printed) are that
+analysis, written into the text. One reason is known to be wrong and kept only
+because this round keeps every output unchanged: the flexible joint's FLC note
+says eq. (24) is not an exact cancellation, but it is (docs/paper-analysis.md
+sec. 6); the paper's FLC row stays unexplained.
 """
 
 from __future__ import annotations

@@ -9,7 +9,8 @@ next sample. The plant is integrated between samples by
   checking the discretisation error of the former.
 
 A run that fails returns a :class:`Trajectory` with a status and the partial
-trajectory; it never raises.
+trajectory; it does not raise (a bad argument, such as an unknown integrator,
+is a :class:`~dtnmpc_cli.errors.SpecError` before the run starts).
 """
 
 from __future__ import annotations

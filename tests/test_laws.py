@@ -47,7 +47,7 @@ def test_printed_h_vectors(pendulum, flexible):
 
 
 def test_pendulum_dtnmpc_first_input(pendulum):
-    # paper-notes sec. 2: u(0) = -1.642 (Table 4 quotes 1.6 N m)
+    # docs/paper-analysis.md sec. 2: u(0) = -1.642 (Table 4 quotes 1.6 N m)
     u, _, _ = design_dtnmpc(pendulum).evaluate(0.0, [np.pi, 0.0])
     assert u == pytest.approx(-1.642, abs=5e-4)
 
@@ -71,7 +71,7 @@ def test_flexible_joint_flc_first_input(flexible):
 
 
 def test_flexible_joint_dtnmpc_first_input(flexible):
-    # paper-notes sec. 3: about 4.8 V, far from the 75 V of Table 2
+    # docs/paper-analysis.md sec. 6: 4.83 V, far from the 75 V of Table 2
     u, _, _ = design_dtnmpc(flexible).evaluate(0.0, [0.0, 0.0, 0.0])
     assert u == pytest.approx(4.83, abs=0.01)
 

@@ -62,7 +62,7 @@ def test_tuned_plants_settle(name):
 
 
 def test_flexible_joint_dtnmpc_with_paper_tuning_does_not_settle():
-    # paper-notes sec. 3: Table 2's 2.30 s is not reproduced by the printed tuning
+    # docs/paper-analysis.md sec. 6: Table 2's 2.30 s is not reproduced by the printed tuning
     res = simulate_plant(PLANTS_DIR / "flexible_joint.toml")
     runs = {r.controller: r for r in res.runs}
     assert runs["dtnmpc"].metrics.settling_time_s is None
