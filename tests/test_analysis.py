@@ -7,16 +7,9 @@ import pytest
 from hypothesis import given, settings, strategies as st
 import sympy as sp
 
-from conftest import GOOD, PLANTS_DIR
+from conftest import GOOD, PLANTS_DIR, plant_from_text
 from dtnmpc_cli.analysis import analyse, lie_bracket, lie_derivative
-from dtnmpc_cli.loader import spec_from_mapping
 from dtnmpc_cli.pipeline import load_plant
-import tomllib
-
-
-def plant_from_text(text):
-    from dtnmpc_cli.symbolic import build_plant
-    return build_plant(spec_from_mapping(tomllib.loads(text)))
 
 
 def sym(plant, name):
@@ -157,7 +150,7 @@ Rbar = 0.1
 
 
 def test_truncated_exponential_is_hurwitz_only_up_to_degree_4():
-    # the fact behind the warning (paper-notes sec. 5), checked independently with numpy
+    # the fact behind the warning (docs/paper-analysis.md sec. 3), checked independently with numpy
     from math import factorial
     for deg, tau in [(2, 0.6), (3, 0.88), (4, 1.0), (5, 1.0), (5, 0.3), (6, 1.0)]:
         coeffs = [tau ** i / factorial(i) for i in range(deg + 1)][::-1]

@@ -125,7 +125,7 @@ def test_chunks_are_independent():
 
 
 def test_newton_failures_match_single_run(write_plant):
-    from test_simulate import NO_ROOT
+    from conftest import NO_ROOT
     p = load_plant(write_plant(NO_ROOT.replace("X0", "1.0")))
     law = design_flc(analyse(p))
     X0 = np.array([[1.0], [2.0], [0.01]])
@@ -257,7 +257,7 @@ def test_metrics_only_mode_equals_the_full_trajectories(block, controller):
 
 
 def test_metrics_only_mode_with_every_run_failing_early(write_plant):
-    from test_simulate import NO_ROOT
+    from conftest import NO_ROOT
     p = load_plant(write_plant(NO_ROOT.replace("X0", "1.0")))
     law = design_flc(analyse(p))
     lean = _assert_metrics_mode_matches(p, law, np.tile(p.plant_parameter_values, (2, 1)), 7)

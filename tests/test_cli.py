@@ -12,7 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from bad_plants import CATALOGUE
-from conftest import GOOD, PLANTS_DIR, ROOT
+from conftest import GOOD, PLANTS_DIR, ROOT, readme_commands
 from dtnmpc_cli.cli import app
 
 runner = CliRunner()
@@ -505,23 +505,12 @@ def test_report_refused_exits_1_naming_the_file_and_writes_nothing(case, write_p
     assert not out.exists()
 
 
-def _readme_commands() -> list[str]:
-    """The commands of the README's command table (`dtnmpc NAME ...` rows; options skipped)."""
-    import re
-    names = []
-    for line in (ROOT / "README.md").read_text(encoding="utf-8").splitlines():
-        m = re.match(r"\| `dtnmpc ([a-z][a-z-]*)\b", line)
-        if m and m.group(1) not in names:
-            names.append(m.group(1))
-    return names
-
-
 def test_readme_command_table_is_read():
     assert {"check", "simulate", "report", "reproduce", "montecarlo", "export", "basin", "tune",
-            "plants"} <= set(_readme_commands())
+            "plants"} <= set(readme_commands())
 
 
-@pytest.mark.parametrize("command", _readme_commands())
+@pytest.mark.parametrize("command", readme_commands())
 def test_every_readme_command_has_help_with_an_example(command):
     result = invoke(command, "--help")
     assert result.exit_code == 0, result.output

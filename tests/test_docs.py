@@ -17,7 +17,6 @@ import ast
 import importlib
 import inspect
 import pkgutil
-import re
 import sys
 import textwrap
 from types import ModuleType
@@ -26,7 +25,7 @@ import pytest
 from typer.testing import CliRunner
 
 import dtnmpc_cli
-from conftest import ROOT
+from conftest import ROOT, readme_commands
 from dtnmpc_cli.cli import app
 
 
@@ -162,24 +161,18 @@ def test_the_check_fails_on_an_undocumented_or_unlisted_public_function(tmp_path
 
 # --- the README's command table ----------------------------------------------------------------
 
-def _readme_commands() -> list[str]:
-    """The first word after ``dtnmpc`` in each row of the README's "Commands" table."""
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
-    section = text.split("\n## Commands\n", 1)[1].split("\n## ", 1)[0]
-    return re.findall(r"^\| `dtnmpc ([-\w]+)", section, flags=re.MULTILINE)
-
-
-README_COMMANDS = _readme_commands()
+README_COMMANDS = readme_commands()
 CLI_COMMANDS = sorted(c.name or c.callback.__name__ for c in app.registered_commands)
 
 
 def test_the_readme_table_lists_every_cli_command():
-    assert README_COMMANDS, "no command table found under '## Commands' in README.md"
-    assert set(CLI_COMMANDS) == {c for c in README_COMMANDS if not c.startswith("-")}
-    assert "--version" in README_COMMANDS
+    assert README_COMMANDS, "no `dtnmpc NAME` rows found in README.md's command table"
+    assert set(CLI_COMMANDS) == set(README_COMMANDS)
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert "| `dtnmpc --version` |" in readme
 
 
-@pytest.mark.parametrize("command", [c for c in README_COMMANDS if not c.startswith("-")])
+@pytest.mark.parametrize("command", README_COMMANDS)
 def test_every_readme_command_answers_help_with_an_example(command):
     result = CliRunner().invoke(app, [command, "--help"])
     assert result.exit_code == 0, result.output

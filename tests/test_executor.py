@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+from conftest import alive, children_of, wait_for_workers
 from dtnmpc_cli import executor
 from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.executor import check_executor_options, run_tasks
@@ -140,49 +141,6 @@ SLOW = textwrap.dedent("""
             print("interrupted", flush=True)
             sys.exit(130)
 """)
-
-
-def children_of(pid: int) -> list[int]:
-    """Process ids whose parent is ``pid`` (from /proc)."""
-    out = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as fh:
-                fields = fh.read().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid and fields[0] != "Z":
-            out.append(int(entry))
-    return out
-
-
-def alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
-def wait_for_workers(proc, n=2, timeout=60.0) -> list[int]:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        kids = [k for k in children_of(proc.pid) if _is_worker(k)]
-        if len(kids) >= n:
-            return kids
-        time.sleep(0.2)
-    raise AssertionError("workers did not start")
-
-
-def _is_worker(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as fh:
-            cmd = fh.read()
-    except OSError:
-        return False
-    return b"spawn_main" in cmd
 
 
 def _start(tmp_path, script=SLOW):

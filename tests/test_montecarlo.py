@@ -482,7 +482,7 @@ def test_cli_ctrl_c_twice_exits_130_and_leaves_no_workers(write_plant):
     import os
     import signal
     import time
-    from test_executor import alive, wait_for_workers
+    from conftest import alive, wait_for_workers
     proc = _start_long_cli(write_plant)
     try:
         kids = wait_for_workers(proc, timeout=90)
@@ -509,7 +509,7 @@ def test_cli_workers_exit_when_the_command_is_killed(write_plant):
     import os
     import signal
     import time
-    from test_executor import alive, wait_for_workers
+    from conftest import alive, wait_for_workers
     proc = _start_long_cli(write_plant)
     kids = []
     try:

@@ -226,7 +226,7 @@ def test_an_ok_run_that_has_not_settled_is_shown_so(t_final, settled):
 
 def test_a_failed_run_keeps_its_failure_word_in_the_table(tmp_path):
     # h = x1^2 + x2^2, g = [0, 1]: the decoupling term 2 x2 vanishes on the way to x* = (0.5, 0)
-    from test_stability import ON_SET
+    from conftest import ON_SET
     path = tmp_path / "p.toml"
     path.write_text(ON_SET.format(g='["0", "1"]', h="x1**2 + x2**2", w=0.25, gains="[4.0]"))
     res = simulate_plant(path)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import tomllib
 
 import numpy as np
 import sympy as sp
@@ -11,18 +10,12 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.linalg import expm
 
-from conftest import GOOD, PLANTS_DIR
+from conftest import GOOD, NO_ROOT, PLANTS_DIR, plant_from_text
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.laws import design_dtnmpc, design_flc
-from dtnmpc_cli.loader import spec_from_mapping
 from dtnmpc_cli.metrics import batch_metrics, compute_metrics
 from dtnmpc_cli.pipeline import load_plant
 from dtnmpc_cli.simulate import simulate, solve_small
-from dtnmpc_cli.symbolic import build_plant
-
-
-def plant_from_text(text):
-    return build_plant(spec_from_mapping(tomllib.loads(text)))
 
 
 LINEAR = GOOD  # x1' = x2, x2' = -k x1 - x2 + c u, FLC gains [4, 4]
@@ -70,7 +63,7 @@ def test_backward_euler_converges_to_solve_ivp_as_dt_shrinks():
 def test_pendulum_table_4_within_justified_tolerances():
     """Table 4: DT-NMPC 2.7 s, 5.58 %, 1.6 N m; FLC 5 s, 17.14 %, 9.4 (= max|v|).
 
-    With the input held between samples (rk45 plant) the notes predict DT-NMPC 5.46 %
+    With the input held between samples (rk45 plant) docs/paper-analysis.md sec. 5 has DT-NMPC 5.46 %
     and 2.73 s in a 1 % band, FLC 17.0 % and 5.05 s; the paper's own integration is
     unknown, so overshoot is checked to 0.25 points and settling to 0.1 s.
     """
@@ -128,26 +121,6 @@ gains = [1.0]
     assert tr.status == "diverged"
     assert "divergence_limit" in tr.message
     assert tr.t[-1] < 30.0
-
-
-NO_ROOT = '''
-name = "no-root"
-[model]
-states = ["x"]
-input = "u"
-f = ["x**2"]
-g = ["1"]
-h = "x"
-[simulation]
-dt = 0.5
-t_final = 5.0
-x0 = [X0]
-reference = 0.0
-u_min = -0.000001
-u_max = 0.000001
-[controllers.flc]
-gains = [1.0]
-'''
 
 
 @pytest.mark.parametrize("x0, singular", [(1.0, True), (2.0, False)])

@@ -53,7 +53,7 @@ import pytest  # noqa: E402
 from scipy import signal  # noqa: E402
 from typer.testing import CliRunner  # noqa: E402
 
-from conftest import SHIPPED  # noqa: E402
+from conftest import ON_SET, SHIPPED  # noqa: E402
 from dtnmpc_cli import simulate as simulate_module  # noqa: E402
 from dtnmpc_cli.cli import app  # noqa: E402
 from dtnmpc_cli.pipeline import check_plant, simulate_plant  # noqa: E402
@@ -519,27 +519,6 @@ def test_error_of_the_law_slopes_widens_the_band():
 #   so x* = (sqrt(w), 0) with u* = x1*: the decoupling term 2 x2 is 0 at x*.
 # - h = x1^2 + x2^2, g = [1, 0], w = 0: L_g h = 2 x1 and h(x*) = 0 forces x* = (0, 0).
 # - h = x1, g = [0, 1/x1], w = 0: L_g L_f h = 1/x1 (relative degree 2) and x* = (0, 0), a pole.
-ON_SET = '''
-name = "on-singular-set"
-[model]
-states = ["x1", "x2"]
-input = "u"
-f = ["x2", "-x1 - x2"]
-g = {g}
-h = "{h}"
-[simulation]
-dt = 0.01
-t_final = 2.0
-x0 = [1.0, 0.5]
-reference = {w}
-[controllers.dtnmpc]
-Ty = 0.5
-lambda = 0.01
-kh = 10
-Rbar = 0.1
-[controllers.flc]
-gains = {gains}
-'''
 ON_SET_CASES = {
     "2*x2 = 0 at x* = (0.5, 0)": (ON_SET.format(g='["0", "1"]', h="x1**2 + x2**2", w=0.25, gains="[4.0]"),
                                   [0.5, 0.0], "= 0"),
