@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -37,8 +39,19 @@ def test_bad_plant_files_exit_2_with_place(case_id, content, fragment, write_pla
     assert not Path("/tmp/dtnmpc_pwned").exists()
 
 
-def test_catalogue_is_large_enough():
+def test_catalogue_is_large_enough(write_plant):
     assert len(CATALOGUE) >= 20
+    ids = [c[0] for c in CATALOGUE]
+    assert len(set(ids)) == len(ids), "case ids must be unique"
+    # GOOD itself is valid, so each case's exit 2 comes from its own change to it
+    assert invoke("check", write_plant(GOOD)).exit_code == 0
+    assert all(content != GOOD for _, content, _ in CATALOGUE)
+    # the catalogue covers the whole file, TOML syntax (with its line) and every table's keys
+    fragments = [f for _, _, f in CATALOGUE]
+    assert {"empty", "binary", "UTF-8"} <= set(fragments)
+    assert any(re.fullmatch(r":\d+:", f) for f in fragments)
+    for table in ("model.", "simulation.", "controllers.dtnmpc.", "controllers.flc", "parameters."):
+        assert any(f.startswith(table) for f in fragments), table
 
 
 def test_toml_syntax_error_names_the_line(write_plant):
@@ -131,6 +144,22 @@ def test_simulate_json_shape():
         assert set(r["metrics"]) >= {"settling_time_s", "overshoot_pct", "u_max_abs", "rise_time_s",
                                      "iae", "ise", "effort", "steady_state_error"}
     assert "v_max_abs" in doc["results"][1]["metrics"]
+    # the values are the library's (12 significant digits) ...
+    from dtnmpc_cli.pipeline import simulate_plant
+    lib = simulate_plant(PLANTS_DIR / "pendulum.toml", t_final=3.0)
+    for r, run in zip(doc["results"], lib.runs):
+        for key, value in run.metrics.as_dict().items():
+            if value is None:
+                assert r["metrics"].get(key) is None, key  # null, or absent (v_max_abs of DT-NMPC)
+            else:
+                assert r["metrics"][key] == pytest.approx(value, rel=1e-11, abs=1e-12), key
+        assert r["metrics"]["steady_state_error"] == pytest.approx(-run.trajectory.y[-1], rel=1e-11, abs=1e-12)
+    # ... and match hand references: DT-NMPC's largest input is u(0) of law (20) at x0 = [pi, 0]
+    # (docs/paper-analysis.md sec. 2), FLC's max |v| is |v(0)| = 3 pi (gains [3, 0.7 + b], x0 = [pi, 0])
+    c = 1 / (0.104 * 0.98 ** 2)
+    u0 = 0.01 * 0.18 * c * math.pi / (0.01 * 0.18 ** 2 * c ** 2 + 0.02 * 0.1)
+    assert doc["results"][0]["metrics"]["u_max_abs"] == pytest.approx(u0, rel=1e-9)
+    assert doc["results"][1]["metrics"]["v_max_abs"] == pytest.approx(3 * math.pi, rel=1e-11)
 
 
 def test_simulate_table_side_by_side():

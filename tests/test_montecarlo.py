@@ -138,6 +138,21 @@ def test_cli_json_shape_and_out(tmp_path):
     assert set(doc["results"][0]["metrics"]["overshoot_pct"]) >= {"p5", "p50", "p95"}
     rows = (tmp_path / "inverted-pendulum_montecarlo_scenarios.csv").read_text().splitlines()
     assert len(rows) == 1 + 2 * 30 and rows[0].startswith("sample,controller,status,grav,l,m")
+    # the shares and percentiles are those of the scenarios written to the CSV
+    import csv
+    table = list(csv.DictReader(rows))
+    for res in doc["results"]:
+        mine = [t for t in table if t["controller"] == res["controller"]]
+        ok = [t for t in mine if t["status"] == "ok"]
+        settled = [t for t in ok if t["settling_time_s"] != ""]
+        assert res["shares"]["failed"] == pytest.approx(1 - len(ok) / len(mine))
+        assert res["shares"]["settled"] == pytest.approx(len(settled) / len(mine))
+        assert sum(res["shares"].values()) == pytest.approx(1.0)
+        for key in ("overshoot_pct", "u_max_abs"):
+            vals = [float(t[key]) for t in ok if t[key] != ""]
+            p = res["metrics"][key]
+            assert p["n"] == len(vals)
+            assert [p["p5"], p["p50"], p["p95"]] == pytest.approx(np.percentile(vals, [5, 50, 95]), rel=1e-9)
     assert (tmp_path / "inverted-pendulum_montecarlo.png").stat().st_size > 10000
 
 

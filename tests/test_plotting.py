@@ -28,9 +28,25 @@ def test_response_figure_layout_and_labels(result):
     assert ax_u.get_ylabel() == "u [N m]"
     assert ax_u.get_xlabel() == "t [s]"
     labels = [t.get_text() for t in ax_y.get_legend().get_texts()]
-    assert any(l.startswith("DT-NMPC: ts 2.51 s, OS 5.05 %, max|u| 1.64 N m") for l in labels), labels
-    assert any(l.startswith("FLC: ts") for l in labels)
-    assert "±2% band" in labels and "reference" in labels
+    # one entry per controller, naming it and carrying its settling time, overshoot and max |u|
+    # (compared as numbers, so a change of formatting does not break the test), plus band and reference
+    for run in result.runs:
+        name = plotting.LABELS[run.controller]
+        mine = [l for l in labels if l.split(":")[0] == name]
+        assert len(mine) == 1, (name, labels)
+        shown = _numbers(mine[0])
+        m = run.metrics
+        assert (m.settling_time_s is None) == ("not settled" in mine[0]), mine[0]
+        for value in (m.settling_time_s, m.overshoot_pct, m.u_max_abs):
+            if value is not None:
+                assert any(v == pytest.approx(value, rel=5e-3, abs=5e-3) for v in shown), (value, mine[0])
+        assert mine[0].endswith(result.plant.unit(result.plant.input_name)), mine[0]
+    assert len(labels) == len(result.runs) + 2, labels
+    assert sum("band" in l for l in labels) == 1 and sum(l == "reference" for l in labels) == 1, labels
+    line_colors = {l.get_label(): l.get_color() for l in ax_y.get_lines()}
+    for run in result.runs:
+        label = next(l for l in labels if l.split(":")[0] == plotting.LABELS[run.controller])
+        assert line_colors[label] == plotting.COLORS[run.controller]
     data = plotting.figure_bytes(fig, "png")
     w, h = png_size(data)
     assert 900 <= w <= 2000 and 700 <= h <= 1500
@@ -99,6 +115,12 @@ def test_user_text_in_figures_is_literal(text, write_plant):
     for make in (plotting.response_figure, plotting.states_figure):
         for fmt in ("png", "svg", "pdf"):
             assert len(plotting.figure_bytes(make(res), fmt)) > 1000
+
+
+def _numbers(text: str) -> list[float]:
+    """Every decimal number written in ``text``."""
+    import re
+    return [float(v) for v in re.findall(r"[-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?", text)]
 
 
 def _toml(text: str) -> str:

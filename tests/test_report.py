@@ -48,6 +48,18 @@ def test_simulate_json_matches_contract(result):
         for k in ("settling_time_s", "overshoot_pct", "u_max_abs", "rise_time_s", "iae", "ise",
                   "effort", "steady_state_error"):
             assert k in r["metrics"]
+    # the values, recomputed here from each trajectory: the integrals by the trapezoidal rule (u held
+    # between samples for the effort), the maxima and the final error directly
+    for r, run in zip(doc["results"], result.runs):
+        tr = run.trajectory
+        m = r["metrics"]
+        e = tr.y - tr.r
+        assert m["iae"] == pytest.approx(np.trapezoid(np.abs(e), tr.t), rel=1e-9)
+        assert m["ise"] == pytest.approx(np.trapezoid(e ** 2, tr.t), rel=1e-9)
+        assert m["effort"] == pytest.approx(np.sum(tr.u[:-1] ** 2 * np.diff(tr.t)), rel=1e-9)
+        assert m["u_max_abs"] == pytest.approx(np.max(np.abs(tr.u)), rel=1e-11)
+        assert m["steady_state_error"] == pytest.approx(tr.r[-1] - tr.y[-1], rel=1e-9, abs=1e-12)
+        assert m["rms_error"] == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-9)
 
 
 def test_write_report_files(result, tmp_path):

@@ -247,6 +247,13 @@ def test_cli_feasible_json_write_and_simulate(tmp_path):
     assert r["controller"] == "dtnmpc" and r["feasible"] is True and r["evaluated"] == 41
     assert set(r["tuning"]) == {"Ty", "lambda", "kh", "Rbar", "weighting"}
     assert isinstance(r["pareto"], list) and all({"tuning", "metrics"} <= set(e) for e in r["pareto"])
+    # the chosen tuning meets the specs; the Pareto set meets the overshoot spec, is sorted by settling
+    # time, and no point in it beats another in both settling time and max |u|
+    assert r["metrics"]["settling_time_s"] <= 4.0 and r["metrics"]["overshoot_pct"] <= 6.0
+    front = [(e["metrics"]["settling_time_s"], e["metrics"]["u_max_abs"]) for e in r["pareto"]]
+    assert front and all(e["metrics"]["overshoot_pct"] <= 6.0 for e in r["pareto"])
+    assert [ts for ts, _ in front] == sorted(ts for ts, _ in front)
+    assert not any(b[0] < a[0] and b[1] < a[1] for a in front for b in front)
     run = simulate_plant(target, "dtnmpc").runs[0]
     assert_allclose(run.metrics.iae, r["metrics"]["iae"], rtol=1e-9)
     assert run.metrics.settling_time_s == pytest.approx(r["metrics"]["settling_time_s"], abs=1e-12)
