@@ -23,9 +23,9 @@ from .symbolic import SymbolicPlant
 __all__ = [
     "Analysis", "analyse", "lie_derivative", "lie_bracket", "brackets",
     "relative_degree", "is_identically_zero", "numeric_rank", "tidy_derivative", "MAX_RELATIVE_DEGREE_STABLE",
-]
+    "expanded_size", "evaluate_with_scale", "equilibrate", "singular_conditions", "vector_relative_degree", "transmission_zeros"]
 
-#: Above this relative degree DT-NMPC with small lambda is unstable (paper-notes sec. 5).
+#: Above this relative degree DT-NMPC with small lambda is unstable (docs/paper-analysis.md sec. 3).
 MAX_RELATIVE_DEGREE_STABLE = 4
 
 _N_POINTS = 8

@@ -29,9 +29,9 @@ from .symbolic import SymbolicPlant, build_plant
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
            "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused",
-           "require_single_input", "MIMO_NOT_DESIGNED"]
+           "require_single_input", "MIMO_NOT_DESIGNED", "kh_cancels_note", "sampling_warnings"]
 
-#: The registered controllers' names, in report order.
+#: The controllers a plant file may configure, in the order they are run and reported (the registry's).
 CONTROLLERS = controller_names()
 
 

@@ -9,7 +9,8 @@ next sample. The plant is integrated between samples by
   checking the discretisation error of the former.
 
 A run that fails returns a :class:`Trajectory` with a status and the partial
-trajectory; it never raises.
+trajectory; it does not raise (a bad argument, such as an unknown integrator,
+is a :class:`~dtnmpc_cli.errors.SpecError` before the run starts).
 """
 
 from __future__ import annotations
@@ -28,8 +29,10 @@ from .spec import DisturbanceSpec
 from .symbolic import SymbolicPlant, reference_samples
 
 __all__ = ["Trajectory", "PlantKernels", "plant_kernels", "simulate", "disturbance_function",
-           "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "reference_samples", "solve_small"]
+           "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "reference_samples", "solve_small",
+           "state_bounds"]
 
+#: The status of a run that ended at t_final without a failure.
 STATUS_OK = "ok"
 #: Short failure words a run may end with.
 FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed", "domain_error",

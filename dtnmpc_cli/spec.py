@@ -21,17 +21,10 @@ from .expressions import MAX_MAGNITUDE, check_identifier
 
 __all__ = [
     "ExprValue", "ModelSpec", "SimulationSpec", "DisturbanceSpec", "DtnmpcTuning",
-    "FlcTuning", "ControllersSpec", "MonteCarloSpec", "PlantSpec", "check_cross_fields",
-]
+    "FlcTuning", "ControllersSpec", "MonteCarloSpec", "PlantSpec", "check_cross_fields", "UpperBound"]
 
 #: A number, or an expression as a string.
 ExprValue = Union[StrictInt, StrictFloat, StrictStr]
-
-
-def _finite(v: float, what: str = "value") -> float:
-    if not math.isfinite(v):
-        raise ValueError(f"the {what} must be a finite number, not {v!r}")
-    return v
 
 
 def _number(v: object) -> object:
@@ -71,6 +64,7 @@ _PLANT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
 class _Strict(BaseModel):
+    # allow_inf_nan=False: every float key refuses inf and nan, so no validator re-checks finiteness
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=False, allow_inf_nan=False)
 
 
@@ -175,10 +169,7 @@ class DisturbanceSpec(_Strict):
 
     @model_validator(mode="after")
     def _window(self) -> "DisturbanceSpec":
-        _finite(float(self.amplitude), "amplitude")
-        _finite(float(self.start), "start")
         if self.stop is not None:
-            _finite(float(self.stop), "stop")
             if self.stop <= self.start:
                 raise ValueError(f"stop ({self.stop}) must be later than start ({self.start})")
         if self.shape == "pulse" and self.stop is None:
@@ -215,8 +206,6 @@ class SimulationSpec(_Strict):
 
     @model_validator(mode="after")
     def _times(self) -> "SimulationSpec":
-        _finite(float(self.dt), "dt")
-        _finite(float(self.t_final), "t_final")
         if self.t_final <= self.dt:
             raise ValueError(f"t_final ({self.t_final}) must be larger than dt ({self.dt})")
         steps = self.t_final / self.dt
@@ -264,11 +253,9 @@ class DtnmpcTuning(_Strict):
         None, max_length=12, description="q_1 .. q_rho of weighting = 'derivative' (each >= 0)")
 
     @model_validator(mode="after")
-    def _finite_all(self) -> "DtnmpcTuning":
-        for k in ("Ty", "lambda_", "Rbar"):
+    def _weights(self) -> "DtnmpcTuning":
+        for k in ("Ty", "Rbar"):
             v = getattr(self, k)
-            for item in (v if isinstance(v, list) else [v]):
-                _finite(float(item), k.rstrip("_"))
             if isinstance(v, list) and not 1 <= len(v) <= 12:
                 raise ValueError(f"{k} must have between 1 and 12 entries")
         if self.weighting == "derivative" and self.derivative_weights is None:
@@ -276,7 +263,6 @@ class DtnmpcTuning(_Strict):
         if self.weighting != "derivative" and self.derivative_weights is not None:
             raise ValueError("derivative_weights applies to weighting = 'derivative' only")
         for q in self.derivative_weights or ():
-            _finite(float(q), "derivative weight")
             if q < 0:
                 raise ValueError(f"derivative weights must be >= 0, got {q}")
         return self
@@ -299,9 +285,6 @@ class FlcTuning(_Strict):
             which = ", ".join(given) if given else "none"
             raise ValueError("give exactly one of gains, poles, bessel_settling_time "
                              f"(given: {which})")
-        bst = self.bessel_settling_time
-        for item in (bst if isinstance(bst, list) else [] if bst is None else [bst]):
-            _finite(float(item), "bessel_settling_time")
         for key in ("gains", "poles"):
             v = getattr(self, key)
             if v is not None and not (1 <= len(v) <= 12):
@@ -416,8 +399,6 @@ def check_cross_fields(spec: PlantSpec) -> None:
         if len(bounds) != 2:
             raise SpecError(f"give [low, high], not {len(bounds)} number(s)", key=key)
         low, high = (float(b) for b in bounds)
-        if not (math.isfinite(low) and math.isfinite(high)):
-            raise SpecError("the bounds must be finite numbers", key=key)
         if not low < high:
             raise SpecError(f"low ({low:g}) must be below high ({high:g})", key=key)
     targets = [*inputs, *m.states] if m.is_mimo else ["input", *m.states]

@@ -262,6 +262,7 @@ def test_output_unit_not_inherited_when_h_is_not_a_bare_state():
 # --- huge integers in every real-valued key ---------------------------------------------------
 
 import copy
+import math
 import typing
 
 import pydantic
@@ -549,3 +550,16 @@ def test_bad_mimo_catalogue_names_key_paths():
             build_plant(spec_from_text(content, "bad.toml"), "bad.toml")
         assert fragment in str(info.value), (case_id, str(info.value))
         assert "bad.toml" in str(info.value)
+@pytest.mark.parametrize("value", [math.inf, -math.inf, math.nan], ids=["inf", "-inf", "nan"])
+@pytest.mark.parametrize("path", REAL_KEYS, ids=lambda k: ".".join(map(str, k)))
+def test_every_real_valued_key_refuses_inf_and_nan_naming_file_and_key(path, value):
+    # TOML has inf and nan; the models' allow_inf_nan=False refuses them at every float key
+    from dtnmpc_cli.symbolic import build_plant
+    data = _with_huge(path, value)
+    with pytest.raises(SpecError) as info:
+        build_plant(spec_from_mapping(data, "inf.toml"), "inf.toml")
+    err = info.value
+    top = ".".join(str(p) for p in path if not isinstance(p, int))
+    assert err.file == "inf.toml"
+    assert err.key and err.key.replace("[0]", "").startswith(top.split(".disturbances")[0]), err.key
+    assert "internal" not in err.message

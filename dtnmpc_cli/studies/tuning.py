@@ -52,10 +52,15 @@ from .montecarlo import _check_samples, _check_seed
 
 __all__ = ["Specs", "Candidate", "TuneResult", "TuningStudy", "tune", "tune_plant",
            "tuned_file_text", "SPEC_KEYS", "DEFAULT_BUDGET",
-           "DEFAULT_SEED", "SCREEN_FRACTION", "REFINE_ROUNDS"]
+           "DEFAULT_SEED", "SCREEN_FRACTION", "REFINE_ROUNDS",
+           "dtnmpc_candidate", "flc_candidate", "plan_lanes", "TuneOutcome", "current_candidate", "tuned_plant",
+           "tune_renderables", "pareto_figure", "write_tune_outputs"]
 
+#: The metrics a spec may bound: settling time, overshoot and max |u|.
 SPEC_KEYS = ("settling_time_s", "overshoot_pct", "u_max_abs")
+#: Candidate tunings evaluated per controller when ``--budget`` is not given.
 DEFAULT_BUDGET = 2000
+#: The seed of the search design when ``--seed`` is not given.
 DEFAULT_SEED = 0
 #: Share of the budget spent on the space-filling screen.
 SCREEN_FRACTION = 0.5
@@ -559,7 +564,6 @@ class TuneResult:
     stability: dict
     robust: dict | None = None
     note: str = ""
-    pareto_all: dict = field(default_factory=dict, repr=False)
 
     def as_json(self) -> dict:
         d = {"controller": self.controller, "feasible": self.feasible, "tuning": self.tuning,
@@ -700,7 +704,7 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
         note = "error dynamics at lambda = 0: " + describe_error_polynomial(t_hat)
     return TuneResult(controller, feasible, study.pool.candidates[best].tuning, metrics, misses, evaluated,
                       pareto, current_entry, {"sampled_stable": stable, "spectral_radius": radius, "note": snote},
-                      robust, note, {"chosen": best})
+                      robust, note)
 
 
 def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, weighting: str | None = None,
