@@ -27,11 +27,13 @@ from typing import Callable
 
 import numpy as np
 
+from .kernels import (NEWTON_MAXITER, NEWTON_TOL, decoupling_vanished, general_newton_update, newton_predictor,
+                      plant_kernels)
 from .laws import CompiledLaw
 from .metrics import MetricsAccumulator
-from .simulate import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, disturbance_function, plant_kernels,
-                       reference_samples, simulate, solve_small, state_bounds)
-from .symbolic import SymbolicPlant
+from .simulate import simulate
+from .steps import FAILURE_STATUSES, STATUS_OK, Hold, LawStep, StateFeedback, lanes, measure, run_length, state_bounds
+from .symbolic import SymbolicPlant, reference_samples
 
 __all__ = ["BatchTrajectory", "BatchMetrics", "simulate_batch", "envelope_stride", "STATUS_CODES",
            "STATUS_NAMES", "DEFAULT_BLOCK_SAMPLES", "ENVELOPE_POINTS"]
@@ -41,8 +43,8 @@ DEFAULT_BLOCK_SAMPLES = 4096
 #: About this many decimated samples are kept per run in the metrics-only mode.
 ENVELOPE_POINTS = 400
 
-STATUS_NAMES = ("ok", "singular", "diverged", "newton_failed", "integrator_failed", "domain_error",
-                "out_of_bounds")
+#: The statuses a lane may end with, indexed by its status code.
+STATUS_NAMES = (STATUS_OK, *FAILURE_STATUSES)
 STATUS_CODES = {name: i for i, name in enumerate(STATUS_NAMES)}
 
 
@@ -137,14 +139,6 @@ def envelope_stride(n_samples: int, points: int = ENVELOPE_POINTS) -> int:
     return max(1, math.ceil(n_samples / points))
 
 
-def _lanes(value, N):
-    """Broadcast a compiled function's output (a number or an array) to shape (N,)."""
-    arr = np.asarray(value, dtype=float)
-    if arr.shape == (N,):
-        return arr
-    return np.broadcast_to(arr, (N,)).copy()
-
-
 def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.ndarray | None = None,
                    x0: np.ndarray | None = None, disturbance_amplitudes: np.ndarray | None = None, *,
                    n_scenarios: int | None = None, t_final: float | None = None,
@@ -188,10 +182,8 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     if int(block_samples) < 1:
         raise ValueError("block_samples must be at least 1")
     sim = plant.spec.simulation
-    dt = float(sim.dt if dt is None else dt)
-    t_final = float(sim.t_final if t_final is None else t_final)
+    dt, t_final, steps = run_length(plant, t_final, dt)
     integrator = integrator or sim.integrator
-    steps = max(1, int(round(t_final / dt)))
     n, m = plant.n, len(plant.parameters)
     N = n_scenarios
     for arr in (parameter_values, disturbance_amplitudes):
@@ -216,9 +208,6 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
         return _loop_single(plant, law, P, X0, A, t_final, dt, integrator, progress)
 
     kern = plant_kernels(plant, "numpy")
-    law_fn = law.function("numpy")
-    u_lo = -math.inf if plant.u_min is None else plant.u_min
-    u_hi = math.inf if plant.u_max is None else plant.u_max
     limit = float(sim.divergence_limit)
     p_cols = [P[:, j].copy() for j in range(m)]
     X = [X0[:, i].copy() for i in range(n)]
@@ -227,6 +216,8 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     fail_time = np.full(N, np.nan)
     active = np.ones(N, dtype=bool)
     t_arr = np.arange(steps + 1) * dt
+    hold = Hold(plant, [A[:, j] for j in range(len(dists))])
+    estimator = StateFeedback()
     # metrics-only: buffers of one block plus a column for the output written one sample ahead
     width = min(int(block_samples), steps + 1) + 1 if metrics_only else steps + 1
     ys = np.full((N, width), np.nan)
@@ -235,10 +226,11 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     k0 = 0  # the sample held in column 0
     if metrics_only:
         r_arr = reference_samples(plant, t_arr)
-        u_ss_arr = law.equilibrium_inputs(t_arr)
+        law_step = LawStep(law, "numpy", t_arr)
+        u_ss_arr = law_step.equilibrium_inputs()
         acc = MetricsAccumulator(N, steps + 1, float(r_arr[-1]), u_limits=(plant.u_min, plant.u_max))
         envelope: list[np.ndarray] = []
-        with_v = law.name == "flc"
+        with_v = law_step.has_virtual_input
 
         def flush(n_cols):
             """Reduce columns 0 .. n_cols - 1 (samples k0 ..) and start the next block."""
@@ -254,10 +246,11 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             if ahead is not None:
                 ys[:, 0] = ahead
             k0 += n_cols
+    else:
+        law_step = LawStep(law, "numpy", t_arr)
     dec0 = None
-    dist = disturbance_function(dists, plant.state_names, [A[:, j] for j in range(len(dists))])
     report_every = max(1, steps // 50)
-    u_d = law.steady_state_inputs(np.arange(steps + 1) * dt)
+    zeros = [0.0] * n
 
     def fail(mask, code, t):
         nonlocal active
@@ -281,16 +274,16 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             sampled = active.copy()
             if k == 0 and bounds:  # an initial state outside its limits, as in a single run
                 fail(outside(X), STATUS_CODES["out_of_bounds"], t)
-            u, v, dec = (_lanes(q, N) for q in law_fn(t, *X, *Xp, float(u_d[k])))
+            Xh, Xhp = (X, Xp) if estimator.identity else (estimator(None, X), estimator(None, Xp))
+            u, v, dec = law_step.on_lanes(k, t, Xh, Xhp, N)
             if dec0 is None:
                 dec0 = np.where(dec != 0.0, dec, 1.0)
             # the same order of checks as the single-run simulator
             fail(~np.isfinite(dec), STATUS_CODES["domain_error"], t)
-            sing = (np.abs(dec) <= SINGULAR_TOL * np.abs(dec0)) | ((dec > 0) != (dec0 > 0))
-            fail(sing, STATUS_CODES["singular"], t)
+            fail(decoupling_vanished(dec, dec0), STATUS_CODES["singular"], t)
             fail(~np.isfinite(u) & (dec != 0.0), STATUS_CODES["domain_error"], t)
-            u = np.clip(u, u_lo, u_hi)
-            y = _lanes(kern.output(*X, *p_cols)[0], N)
+            u = hold.saturate_lanes(u)
+            y = measure(kern, X, p_cols, N)
             c = k - k0
             ys[sampled, c] = y[sampled]  # a lane failing here keeps its output, as a single run does
             us[active, c] = u[active]
@@ -300,10 +293,10 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                     flush(c + 1)
                 break
             t_next = t + dt
-            du, d = dist(t_next) if dist is not None else (0.0, [0.0] * n)
+            du, d = hold.disturbed(t_next, zeros)
             Z, ok = _newton(kern, X, Xp, u + du, d, p_cols, dt, n, N)
             # where Newton failed: a plant that cannot be evaluated is a domain error, as in a single run
-            rhs = np.stack([_lanes(q, N) for q in kern.rhs(*Z, u + du, *p_cols)])
+            rhs = np.stack([lanes(q, N) for q in kern.rhs(*Z, u + du, *p_cols)])
             bad_domain = ~ok & ~np.all(np.isfinite(rhs), axis=0)
             fail(bad_domain, STATUS_CODES["domain_error"], t_next)
             fail(~ok, STATUS_CODES["newton_failed"], t_next)
@@ -314,7 +307,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             if bounds:
                 newly = newly | fail(outside(Z), STATUS_CODES["out_of_bounds"], t_next)
             if newly.any() and k + 1 <= steps:
-                ys[newly, c + 1] = _lanes(kern.output(*Z, *p_cols)[0], N)[newly]
+                ys[newly, c + 1] = measure(kern, Z, p_cols, N)[newly]
             if metrics_only and c + 1 == width - 1:
                 flush(width - 1)
             for i in range(n):
@@ -332,7 +325,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                             r_arr[::stride].copy(), stride, dt, t_final)
     return BatchTrajectory(law.name, t_arr, ys, us, vs, reference_samples(plant, t_arr),
                            np.stack(X, axis=1), status, fail_time, dt, t_final,
-                           law.equilibrium_inputs(t_arr), (plant.u_min, plant.u_max))
+                           law_step.equilibrium_inputs(), hold.limits)
 
 
 def _pad(y: np.ndarray, width: int) -> np.ndarray:
@@ -344,22 +337,18 @@ def _pad(y: np.ndarray, width: int) -> np.ndarray:
 
 def _newton(kern, X, Xp, u, d, p_cols, dt, n, N):
     """Backward-Euler step for all lanes; a lane stops updating once it has converged."""
-    Z = [2.0 * a - b for a, b in zip(X, Xp)]
+    Z = newton_predictor(X, Xp)
     done = np.zeros(N, dtype=bool)
     broken = np.zeros(N, dtype=bool)
     update = kern.newton_update
     for _ in range(NEWTON_MAXITER):
         if update is not None:
-            Zn = [_lanes(q, N) for q in update(*Z, *X, u, *d, *p_cols, dt)]
+            Zn = [lanes(q, N) for q in update(*Z, *X, u, *d, *p_cols, dt)]
         else:
-            out = [_lanes(q, N) for q in kern.rhs_jac(*Z, u, *p_cols)]
-            r = [Z[i] - X[i] - dt * (out[i] + d[i]) for i in range(n)]
-            J = [[(1.0 if i == j else 0.0) - dt * out[n + i * n + j] for j in range(n)] for i in range(n)]
             try:
-                step = solve_small(J, r)
+                Zn = [lanes(q, N) for q in general_newton_update(kern, Z, X, u, d, p_cols, dt, n)]
             except np.linalg.LinAlgError:
-                step = [np.full(N, np.nan) for _ in range(n)]
-            Zn = [Z[i] - step[i] for i in range(n)]
+                Zn = [np.full(N, np.nan) for _ in range(n)]
         size = np.zeros(N)
         scale = np.ones(N)
         for i in range(n):

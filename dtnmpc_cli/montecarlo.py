@@ -586,7 +586,7 @@ def _fingerprint(plant: SymbolicPlant, law) -> str:
     """A hash of the numeric code the batch simulator runs for this plant and law."""
     import inspect
 
-    from .simulate import plant_kernels
+    from .kernels import plant_kernels
     kern = plant_kernels(plant, "numpy")
     parts = [law.function("numpy"), kern.rhs, kern.rhs_jac, kern.output, kern.newton_update]
     h = hashlib.sha256()

@@ -53,7 +53,7 @@ import numpy as np
 
 from .equilibrium import find_equilibrium
 from .laws import CompiledLaw
-from .simulate import SINGULAR_TOL, plant_kernels
+from .kernels import SINGULAR_TOL, plant_kernels
 from .symbolic import SymbolicPlant
 
 __all__ = ["LocalStability", "SampledStability", "local_stability", "sampled_stability",

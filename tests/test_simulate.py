@@ -430,7 +430,7 @@ def test_coulomb_friction_first_order_plant_settles():
 
 def test_newton_jacobian_of_sign_is_zero_almost_everywhere():
     # n = 1 and n = 2 closed-form Newton updates and the general one agree on a sign() plant
-    from dtnmpc_cli.simulate import _general_update, plant_kernels
+    from dtnmpc_cli.kernels import general_newton_update as _general_update, plant_kernels
     p = plant_from_text(_COULOMB.format(REF="0.5", LIE="exact"))
     kern = plant_kernels(p)
     z, x = [0.3, -0.2], [0.31, -0.19]
@@ -487,7 +487,7 @@ def test_magnetic_suspension_check_and_simulate_finish(write_plant, tmp_path):
 
 
 def test_staged_newton_update_equals_general_iteration():
-    from dtnmpc_cli.simulate import _general_update, plant_kernels
+    from dtnmpc_cli.kernels import general_newton_update as _general_update, plant_kernels
     p = plant_from_text(MAGNETIC_SUSPENSION)
     kern = plant_kernels(p)
     assert kern.newton_update is not None

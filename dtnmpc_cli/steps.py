@@ -1,0 +1,247 @@
+"""The steps both closed-loop simulators are built from: measure, estimate, law, hold, integrate.
+
+At each sample k (time t = k dt) a loop
+
+1. **measures** the output, y = h(x) (:func:`measure`);
+2. **estimates** the state from it (:class:`StateFeedback`: the identity, x_hat = x,
+   the place of a state estimator later);
+3. evaluates the **law** at the estimate, u, v, dec = law(t, x_hat, x_hat_prev, u_d(t))
+   (:class:`LawStep`, the one place that calls the controller), and applies the
+   singular test :func:`~dtnmpc_cli.kernels.decoupling_vanished`;
+4. **holds** the input over the sample interval (:class:`Hold`): saturated to
+   [u_min, u_max], held constant (zero-order hold), with the file's disturbances added;
+5. **integrates** the plant to t + dt with the file's integrator (the single run's
+   :mod:`dtnmpc_cli.simulate`, the batch's :mod:`dtnmpc_cli.batch`).
+
+The single run (:func:`dtnmpc_cli.simulate.simulate`) applies them to floats, the
+batch (:func:`dtnmpc_cli.batch.simulate_batch`) to lanes, arrays of shape (N,) with
+one entry per scenario. A step that fails reports a :data:`Status`, the pair
+``(status, message)`` with ``status`` one of :data:`FAILURE_STATUSES`.
+
+Since the state is measured in full, the single run measures all samples at once
+after its loop (one numpy call instead of one per sample); the batch measures at
+every sample, because a lane failing there keeps its last output.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from .laws import CompiledLaw
+from .spec import DisturbanceSpec
+from .symbolic import SymbolicPlant
+
+__all__ = ["Status", "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "LawStep", "StateFeedback", "Hold",
+           "measure", "lanes", "disturbance_function", "state_bounds", "run_length"]
+
+#: A step's verdict: (status, message); status "ok" or one of FAILURE_STATUSES.
+Status = tuple[str, str]
+
+STATUS_OK = "ok"
+#: Short failure words a run may end with.
+FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed", "domain_error",
+                    "out_of_bounds")
+
+#: The plant integrators a run may use.
+INTEGRATORS = ("backward-euler", "rk45", "radau")
+
+
+def run_length(plant: SymbolicPlant, t_final: float | None, dt: float | None) -> tuple[float, float, int]:
+    """(dt, t_final, number of sample intervals K >= 1): the arguments, else the file's."""
+    sim = plant.spec.simulation
+    dt = float(sim.dt if dt is None else dt)
+    t_final = float(sim.t_final if t_final is None else t_final)
+    return dt, t_final, max(1, int(round(t_final / dt)))
+
+
+def lanes(value, N: int) -> np.ndarray:
+    """Broadcast a compiled function's output (a number or an array) to shape (N,)."""
+    arr = np.asarray(value, dtype=float)
+    if arr.shape == (N,):
+        return arr
+    return np.broadcast_to(arr, (N,)).copy()
+
+
+def measure(kern, x, p, size: int) -> np.ndarray:
+    """y = h(x) for ``size`` states at once (numpy kernels), NaN where h is undefined.
+
+    Parameters
+    ----------
+    kern : PlantKernels
+        Compiled for ``numpy``.
+    x : sequence of n arrays of shape (size,)
+        The states, one array per state (the samples of a run, or the lanes of a batch).
+    p : sequence of m floats or arrays of shape (size,)
+    size : int
+
+    Returns
+    -------
+    numpy.ndarray, shape (size,)
+        (Call it under ``numpy.errstate(all="ignore")``: h may be undefined at some states.)
+    """
+    return lanes(kern.output(*x, *p)[0], size)
+
+
+class StateFeedback:
+    """The estimate step of full state feedback: the law sees the measured state, x_hat = x.
+
+    A state estimator would take this place, ``estimate(y, x_hat_prev, u_prev) -> x_hat``;
+    ``identity`` tells a loop it may skip the call.
+    """
+
+    identity = True
+
+    def __call__(self, y, x):
+        return x
+
+
+class LawStep:
+    """The law at the samples of one run: the one place that calls the controller.
+
+    Parameters
+    ----------
+    law : CompiledLaw
+    module : {"math", "numpy"}
+        Floats (single run) or lanes (batch).
+    times : numpy.ndarray, shape (K + 1,)
+        The sample times.
+
+    Attributes
+    ----------
+    fn : callable
+        The compiled law, ``fn(t, *x_hat, *x_hat_prev, u_d) -> [u, v, dec]``.
+    u_d : numpy.ndarray, shape (K + 1,)
+        The steady-state input at each sample.
+    """
+
+    def __init__(self, law: CompiledLaw, module: str, times: np.ndarray):
+        self.law = law
+        self.name = law.name
+        self.relative_degree = law.relative_degree
+        self.has_virtual_input = law.name == "flc"
+        self.times = times
+        self.fn = law.function(module)
+        self.u_d = law.steady_state_inputs(times)
+
+    def __call__(self, k: int, t: float, x, xprev) -> list:
+        """[u, v, dec] at sample k (floats, or lanes as the compiled function returns them)."""
+        return self.fn(t, *x, *xprev, float(self.u_d[k]))
+
+    def on_lanes(self, k: int, t: float, x, xprev, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """u, v, dec at sample k for N lanes, each of shape (N,)."""
+        u, v, dec = (lanes(q, N) for q in self.fn(t, *x, *xprev, float(self.u_d[k])))
+        return u, v, dec
+
+    def decoupling_alone(self, t: float, x, xprev) -> float | None:
+        """The decoupling term when the law itself raised (a division by it); None if it raises too."""
+        try:
+            return float(self.fn(t, *x, *xprev, 0.0)[2])
+        except (ZeroDivisionError, ValueError, OverflowError, TypeError):
+            return None
+
+    def equilibrium_inputs(self) -> np.ndarray:
+        """u_ss at every sample time (nominal model), NaN where no equilibrium was found."""
+        return self.law.equilibrium_inputs(self.times)
+
+    @property
+    def warnings(self) -> list:
+        return list(self.law.warnings)
+
+
+class Hold:
+    """Between two samples: the input saturated, held constant, and the disturbances added.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    amplitudes : sequence of float or of arrays of shape (N,), optional
+        The file's disturbances' amplitudes (default: as in the file; arrays for lanes).
+
+    Attributes
+    ----------
+    u_lo, u_hi : float
+        The input limits (infinite where the file sets none).
+    disturbance : callable or None
+        ``d(t) -> (du, [dx_1..dx_n])`` (:func:`disturbance_function`).
+    """
+
+    def __init__(self, plant: SymbolicPlant, amplitudes=None):
+        self.n = plant.n
+        self.u_lo = -math.inf if plant.u_min is None else plant.u_min
+        self.u_hi = math.inf if plant.u_max is None else plant.u_max
+        self.limits = (plant.u_min, plant.u_max)
+        self.disturbance = disturbance_function(plant.spec.simulation.disturbances, plant.state_names,
+                                                amplitudes)
+
+    def saturate(self, u: float) -> float:
+        """u clipped to [u_lo, u_hi] (NaN stays NaN)."""
+        if u < self.u_lo:
+            return self.u_lo
+        if u > self.u_hi:
+            return self.u_hi
+        return u
+
+    def saturate_lanes(self, u: np.ndarray) -> np.ndarray:
+        """:meth:`saturate` lane by lane."""
+        return np.clip(u, self.u_lo, self.u_hi)
+
+    def disturbed(self, t: float, zero_dx=None):
+        """(du, dx): the disturbances acting over the interval ending at ``t``.
+
+        ``zero_dx`` is returned as dx when there are none (None, or n zeros or lanes).
+        """
+        if self.disturbance is None:
+            return 0.0, zero_dx
+        return self.disturbance(t)
+
+
+def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: Sequence[str],
+                         amplitudes: Sequence[float] | None = None):
+    """Build d(t) -> (input disturbance, state disturbances).
+
+    Parameters
+    ----------
+    disturbances : sequence of DisturbanceSpec
+    state_names : sequence of str
+    amplitudes : sequence of float or of numpy.ndarray of shape (N,), optional
+        Replace each disturbance's amplitude (per-scenario studies; arrays give
+        one value per scenario, and d(t) then returns arrays).
+
+    Returns
+    -------
+    callable or None
+        ``d(t) -> (du, [dx_1..dx_n])``; None when there are no disturbances.
+    """
+    if not disturbances:
+        return None
+    index = {name: i for i, name in enumerate(state_names)}
+    n = len(state_names)
+    amps = [float(d.amplitude) for d in disturbances] if amplitudes is None else list(amplitudes)
+    items = [(d.target, d.shape, a, float(d.start),
+              math.inf if d.stop is None else float(d.stop),
+              float(d.frequency_hz or 0.0)) for d, a in zip(disturbances, amps)]
+
+    def d(t: float):
+        du = 0.0
+        dx = [0.0] * n
+        for target, shape, amp, start, stop, freq in items:
+            if not (start <= t < stop):
+                continue
+            val = amp * math.sin(2 * math.pi * freq * (t - start)) if shape == "sine" else amp
+            if target == "input":
+                du += val
+            else:
+                dx[index[target]] += val
+        return du, dx
+
+    return d
+
+
+def state_bounds(plant: SymbolicPlant) -> list[tuple[int, float, float]]:
+    """``simulation.limits`` as (state index, low, high), in state order."""
+    limits = plant.spec.simulation.limits
+    return [(i, float(limits[name][0]), float(limits[name][1]))
+            for i, name in enumerate(plant.state_names) if name in limits]

@@ -1,0 +1,152 @@
+"""steps: measure, estimate, law, hold on floats and on lanes give the same numbers."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from conftest import GOOD, PLANTS_DIR, SHIPPED
+from dtnmpc_cli import simulate as simulate_module
+from dtnmpc_cli.analysis import analyse
+from dtnmpc_cli.kernels import plant_kernels
+from dtnmpc_cli.laws import design_dtnmpc, design_flc
+from dtnmpc_cli.loader import spec_from_mapping
+from dtnmpc_cli.pipeline import load_plant
+from dtnmpc_cli.steps import (FAILURE_STATUSES, Hold, LawStep, StateFeedback, lanes, measure, run_length,
+                              state_bounds)
+from dtnmpc_cli.symbolic import build_plant
+
+DISTURBED = GOOD.replace("[simulation]", "[simulation]\nlimits = { x1 = [-2.0, 2.0] }") + '''
+[[simulation.disturbances]]
+target = "input"
+shape = "pulse"
+amplitude = 1.0
+start = 0.5
+stop = 1.0
+[[simulation.disturbances]]
+target = "x2"
+shape = "sine"
+amplitude = 0.2
+start = 0.0
+frequency_hz = 2.0
+'''
+
+
+def _plant(text):
+    return build_plant(spec_from_mapping(tomllib.loads(text)))
+
+
+def test_saturation_on_floats_and_lanes_agree_including_nan_and_infinite_limits():
+    p = load_plant(PLANTS_DIR / "cart_pendulum.toml")  # u limits +-30
+    hold = Hold(p)
+    u = np.array([-1e9, -30.0, -0.0, 12.5, 30.0, 31.0, np.inf, -np.inf, np.nan])
+    floats = [hold.saturate(float(v)) for v in u]
+    assert_array_equal(hold.saturate_lanes(u), floats)
+    assert floats[:6] == [-30.0, -30.0, 0.0, 12.5, 30.0, 30.0] and math.isnan(floats[-1])
+    free = Hold(_plant(GOOD))  # no limits: nothing is clipped
+    assert (free.u_lo, free.u_hi) == (-math.inf, math.inf)
+    assert_array_equal(free.saturate_lanes(u), [free.saturate(float(v)) for v in u])
+
+
+def test_disturbances_on_floats_and_lanes_agree():
+    p = _plant(DISTURBED)
+    amps = [np.array([1.0, 2.0, -1.0]), np.array([0.2, 0.0, 0.4])]
+    lane_hold, float_holds = Hold(p, amps), [Hold(p, [a[i] for a in amps]) for i in range(3)]
+    for t in (0.0, 0.3, 0.5, 0.75, 1.0, 1.7):
+        du, dx = lane_hold.disturbed(t)
+        for i, h in enumerate(float_holds):
+            fdu, fdx = h.disturbed(t)
+            assert np.broadcast_to(du, (3,))[i] == fdu
+            assert [np.broadcast_to(v, (3,))[i] for v in dx] == fdx
+    assert Hold(p).disturbed(0.7)[0] == 1.0  # the file's amplitude inside the pulse window
+    zeros = [0.0, 0.0]
+    assert Hold(_plant(GOOD)).disturbed(0.7, zeros) == (0.0, zeros)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+@pytest.mark.parametrize("design", [design_dtnmpc, design_flc])
+def test_law_step_on_floats_and_lanes_is_the_law(name, design):
+    plant = load_plant(PLANTS_DIR / name)
+    law = design(analyse(plant))
+    dt, _, steps = run_length(plant, 5 * plant.spec.simulation.dt, None)
+    assert steps == 5
+    times = np.arange(steps + 1) * dt
+    single, batch = LawStep(law, "math", times), LawStep(law, "numpy", times)
+    assert_array_equal(single.u_d, law.steady_state_inputs(times))
+    rng = np.random.default_rng(7)
+    X = [plant.x0[i] + rng.uniform(-0.05, 0.05, 4) for i in range(plant.n)]
+    Xp = [c + 1e-3 for c in X]
+    u, v, dec = batch.on_lanes(2, times[2], X, Xp, 4)
+    for j in range(4):
+        x, xp = [float(c[j]) for c in X], [float(c[j]) for c in Xp]
+        fu, fv, fdec = (float(q) for q in single(2, float(times[2]), x, xp))
+        assert_allclose([u[j], dec[j]], [fu, fdec], rtol=1e-13, atol=1e-13)
+        if law.name == "flc":
+            assert_allclose(v[j], fv, rtol=1e-13, atol=1e-13)
+        assert_allclose(single.decoupling_alone(float(times[2]), x, xp), fdec, rtol=1e-13, atol=1e-300)
+    assert_array_equal(single.equilibrium_inputs(), law.equilibrium_inputs(times))
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_measure_is_h_on_samples_and_lanes(name):
+    plant = load_plant(PLANTS_DIR / name)
+    kern_n, kern_m = plant_kernels(plant, "numpy"), plant_kernels(plant, "math")
+    p = [float(v) for v in plant.parameter_values]
+    X = [plant.x0[i] + np.linspace(-0.1, 0.1, 5) for i in range(plant.n)]
+    y = measure(kern_n, X, p, 5)
+    assert y.shape == (5,)
+    ref = [kern_m.output(*[float(c[j]) for c in X], *p)[0] for j in range(5)]
+    assert_allclose(y, ref, rtol=1e-14, atol=1e-14)
+
+
+def test_lanes_broadcasts_constants():
+    assert_array_equal(lanes(2.0, 3), [2.0, 2.0, 2.0])
+    a = np.arange(3.0)
+    assert lanes(a, 3) is a
+
+
+def test_state_feedback_is_the_identity():
+    est = StateFeedback()
+    x = [1.0, 2.0]
+    assert est.identity and est(None, x) is x
+
+
+def test_state_bounds_in_state_order():
+    assert state_bounds(_plant(DISTURBED)) == [(0, -2.0, 2.0)]
+    assert state_bounds(_plant(GOOD)) == []
+
+
+SQUARE = """
+name = "square"
+[model]
+states = ["x"]
+input = "u"
+f = ["x**2"]
+g = ["1"]
+h = "x"
+[simulation]
+dt = 0.5
+t_final = 5.0
+x0 = [2.0]
+reference = 0.0
+[controllers.flc]
+gains = [1.0]
+"""
+
+
+@pytest.mark.parametrize("integrator", ["backward-euler", "rk45"])
+def test_integrate_step_reports_a_status_tuple(integrator):
+    # the integrate step returns (state, None) or (None, (status, message)), never "word:message"
+    p = _plant(SQUARE)  # x' = x^2: z - x - dt z^2 = 0 has no real root when 4 dt x > 1
+    step = simulate_module._integrator(plant_kernels(p, "math"), [], Hold(p), integrator, 10 ** 6, 0.5)
+    z, failure = step(0.0, 0.5, [0.1], [0.1], 0.0)
+    assert failure is None and len(z) == 1
+    z, failure = step(0.0, 0.5, [2.0], [2.0], 0.0)  # no root / blows up within the interval
+    assert z is None
+    status, message = failure
+    assert status in FAILURE_STATUSES and ":" not in status
+    assert status == ("newton_failed" if integrator == "backward-euler" else "integrator_failed")
