@@ -17,7 +17,7 @@ import numpy as np
 import sympy as sp
 
 from .budget import STEP_CPU_SECONDS, BudgetExceeded, run_bounded
-from .numeric import compile_exprs
+from .numeric import compile_exprs, compile_numpy, numpy_function
 from .symbolic import SymbolicPlant
 
 __all__ = [
@@ -266,8 +266,7 @@ def _evaluate_node(node, memo, env, ones):
         return v, np.abs(v) + _DERIVATIVE_MAGNITUDE[func](v, av) * asc
     # anything else (never produced from a plant file): its value, and its arguments' scales
     try:
-        dummies = [sp.Dummy() for _ in node.args]
-        fn = sp.lambdify(dummies, node.func(*dummies), modules="numpy")
+        fn = numpy_function(node.func, len(node.args))
         v = np.asarray(fn(*[p[0] for p in parts]), dtype=float) * ones
     except Exception:  # noqa: BLE001 - an unknown function is simply not evaluated
         v = np.nan * ones
@@ -710,7 +709,7 @@ def _determinant(cmat: sp.Matrix) -> sp.Expr:
 def _can_vanish(fac: sp.Expr, s: sp.Symbol, subs) -> bool:
     """Whether a one-state factor changes sign or touches zero on [-10, 10]."""
     try:
-        fn = sp.lambdify([s], fac.subs(subs), modules="numpy")
+        fn = compile_numpy([s], fac.subs(subs))
         grid = np.linspace(-10.0, 10.0, 4001)
         with np.errstate(all="ignore"):
             v = np.asarray(fn(grid), dtype=float) * np.ones_like(grid)

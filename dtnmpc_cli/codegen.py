@@ -4,10 +4,11 @@ The paper's DT-NMPC law (20), like the FLC law (5), is a closed form, cheap
 enough for a microcontroller. This module turns a :class:`~dtnmpc_cli.laws.CompiledLaw`
 into source code that computes the same numbers as the simulator.
 
-One seam: ``sympy.cse`` runs once on the law's expressions ``[u, v,
-decoupling]`` (exactly as :func:`dtnmpc_cli.numeric.compile_exprs` does for the
-simulator), and the common subexpressions are printed by one printer per
-target (:mod:`dtnmpc_cli.codegen_printers`). Around them, the generated
+One seam: :func:`dtnmpc_cli.numeric.cse_form` runs ``sympy.cse`` once on the
+law's expressions ``[u, v, decoupling]``; the simulator's compiled law
+(:func:`dtnmpc_cli.numeric.compile_exprs`) evaluates that same form, and its
+common subexpressions are printed by one printer per target
+(:mod:`dtnmpc_cli.codegen_printers`). Around them, the generated
 function adds what the simulator does around the compiled law:
 
 1. the decoupling term L_g L_f^(rho-1) h is computed first; the law is
@@ -58,7 +59,8 @@ from . import __version__
 from .codegen_printers import CLawPrinter, PythonLawPrinter
 from .errors import AnalysisError, SpecError
 from .laws import CompiledLaw
-from .simulate import SINGULAR_TOL
+from .kernels import SINGULAR_TOL
+from .numeric import cse_form
 
 __all__ = [
     "LANGUAGES", "PRECISIONS", "STRICT_CFLAGS", "RC_OK", "RC_SINGULAR", "RC_NOT_FINITE",
@@ -146,7 +148,7 @@ class LawForm:
 
 
 def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -> LawForm:
-    """Run ``sympy.cse`` once on the law's expressions and rename to the code's symbols.
+    """The law's CSE form (:func:`~dtnmpc_cli.numeric.cse_form`, the simulator's), in the code's symbols.
 
     The law's arguments are taken by position from ``law.args``
     (t, x_1..x_n, xp_1..xp_n, u_d), whatever their names, so a state called
@@ -182,7 +184,6 @@ def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -
     x = [sp.Symbol(f"x_{i}", real=True) for i in range(n)]
     xp = [sp.Symbol(f"xp_{i}", real=True) for i in range(n)]
     ud = sp.Symbol("ud_0", real=True)
-    rename = dict(zip(args, [t, *x, *xp, ud]))
     exprs = [sp.sympify(e) for e in law.expressions]
     if precision == "single":
         exprs = single_precision_guards(exprs, args[1:1 + n], args[1 + n:1 + 2 * n], x0, law.name)
@@ -194,13 +195,14 @@ def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -
         if e.has(sp.nan, sp.zoo, sp.oo, -sp.oo, sp.I):
             raise NotExportable(f"the {law.name} law's {label} contains a constant that is not a "
                                 f"finite real number ({e}), so it cannot be exported")
-    # the same call as sympy.lambdify(..., cse=True) makes for the simulator
-    replacements, reduced = sp.cse(exprs, list=False)
-    temps = {s: sp.Symbol(f"c_{i}", real=True) for i, (s, _) in enumerate(replacements)}
+    # exactly the form the simulator's compiled law evaluates (one CSE pass, shared)
+    form = cse_form(args, exprs)
+    rename = dict(zip(form.args, [t, *x, *xp, ud]))
+    temps = {s: sp.Symbol(f"c_{i}", real=True) for i, (s, _) in enumerate(form.temporaries)}
     rename_all = {**rename, **temps}
-    temporaries = [(temps[s], e.xreplace(rename_all)) for s, e in replacements]
-    u = reduced[0].xreplace(rename_all)
-    dec = reduced[2].xreplace(rename_all)
+    temporaries = [(temps[s], e.xreplace(rename_all)) for s, e in form.temporaries]
+    u = form.outputs[0].xreplace(rename_all)
+    dec = form.outputs[2].xreplace(rename_all)
     dec_x0 = _decoupling_at(law, x0)
     return LawForm(law.name, n, temporaries, u, dec, t, x, xp, ud, dec_x0)
 

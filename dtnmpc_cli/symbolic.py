@@ -17,6 +17,7 @@ import sympy as sp
 
 from .errors import ExpressionError, SpecError
 from .expressions import Name, UnknownNameError, names_used, parse_complex, parse_expression
+from .numeric import derived_parameter_functions, function_of_time
 from .spec import PlantSpec
 
 __all__ = ["SymbolicPlant", "build_plant", "reference_samples", "TIME"]
@@ -132,7 +133,7 @@ class SymbolicPlant:
         if unknown:
             raise SpecError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
         if "defs" not in self._cache:
-            self._cache["defs"] = _definition_functions(self.parameters, self.parameter_definitions)
+            self._cache["defs"] = derived_parameter_functions(self.parameters, self.parameter_definitions)
             self._cache["deps"] = _dependencies(self.parameters, self.parameter_definitions)
         if pinned is None:
             pinned = ()
@@ -142,12 +143,6 @@ class SymbolicPlant:
         return _propagate(self.parameter_names, self._cache["defs"],
                           self.parameter_values if base is None else base, overrides,
                           self._cache["deps"], pinned)
-
-
-def _definition_functions(params, defs):
-    """Compile each derived parameter's definition (None for plain numbers)."""
-    return [None if d is None else sp.lambdify(list(params[:i]), d, modules="numpy", dummify=True)
-            for i, d in enumerate(defs)]
 
 
 def _dependencies(params, defs) -> list[frozenset]:
@@ -191,7 +186,7 @@ def reference_samples(plant: SymbolicPlant, t: np.ndarray) -> np.ndarray:
     w = plant.reference.subs(plant.nominal_substitutions())
     if not w.has(TIME):
         return np.full_like(t, float(w), dtype=float)
-    fn = sp.lambdify([TIME], w, modules="numpy")
+    fn = function_of_time(w, TIME)
     with np.errstate(all="ignore"):
         return np.asarray(fn(t), dtype=float) * np.ones_like(t)
 
@@ -310,7 +305,7 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
             _, value = _parse(src, names, key, file)
             overrides[pname] = _finite_value(value, key, file, f"plant parameter {pname!r}")
         plant_values = [float(v) for v in _propagate(
-            tuple(spec.parameters), _definition_functions(params, defs), values, overrides,
+            tuple(spec.parameters), derived_parameter_functions(params, defs), values, overrides,
             _dependencies(params, defs))]
         for pname, d, v in zip(spec.parameters, defs, plant_values):
             if math.isfinite(v):

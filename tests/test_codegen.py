@@ -27,7 +27,8 @@ from dtnmpc_cli import codegen
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.cli import app
 from dtnmpc_cli.pipeline import design, load_plant, resolve_controllers
-from dtnmpc_cli.simulate import SINGULAR_TOL, simulate
+from dtnmpc_cli.kernels import SINGULAR_TOL
+from dtnmpc_cli.simulate import simulate
 
 PLANTS = Path(__file__).resolve().parent.parent / "dtnmpc_cli" / "plants"
 EXPORTABLE = ["cart_pendulum", "flexible_joint", "pendulum", "tora", "two_tank"]
@@ -616,3 +617,27 @@ def test_readme_control_loop_example_compiles_against_the_exported_header(export
     proc = subprocess.run([CC, *codegen.STRICT_CFLAGS, "-c", str(src), "-o", str(src.with_suffix(".o"))],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize("name", ["ball_beam", "cart_pendulum", "flexible_joint", "pendulum", "tora",
+                                  "two_tank"])
+def test_exported_form_is_the_simulators_cse_form(name):
+    # one CSE pass: the code prints exactly the temporaries and outputs the simulator evaluates
+    import sympy as sp
+
+    from dtnmpc_cli.numeric import cse_form
+    plant = load_plant(name)
+    an = analyse(plant)
+    for controller in ("dtnmpc", "flc"):
+        law = design(an, controller)
+        form = cse_form(law.args, law.expressions)
+        lf = codegen.law_form(law, plant.x0)
+        back = dict(zip([lf.t, *lf.x, *lf.xp, lf.ud], form.args))
+        back.update({s: f for (s, _), (f, _) in zip(lf.temporaries, form.temporaries)})
+        assert len(lf.temporaries) == len(form.temporaries)
+        for (_, e), (_, f) in zip(lf.temporaries, form.temporaries):
+            assert e.xreplace(back) == f
+        assert lf.u.xreplace(back) == form.outputs[0]
+        assert lf.decoupling.xreplace(back) == form.outputs[2]
+        assert all(str(s).startswith("c_") for s, _ in lf.temporaries)
+        assert not any(isinstance(s, sp.Dummy) for e in [lf.u, lf.decoupling] for s in e.free_symbols)
