@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Callable, Sequence
 
 import numpy as np
 
 from .errors import SpecError
-from .kernels import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, PlantKernels, decoupling_vanished,  # noqa: F401
-                      general_newton_update, newton_predictor, plant_kernels, solve_small)
+from .kernels import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, PlantKernels,  # noqa: F401
+                      general_newton_update, plant_kernels, solve_small)
 from .laws import CompiledLaw
 from .steps import (FAILURE_STATUSES, INTEGRATORS, STATUS_OK, Hold, LawStep, StateFeedback, Status,
                     disturbance_function, measure, run_length, state_bounds)
@@ -173,7 +174,8 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
                 break
         if dec0 is None:
             dec0 = dec if dec != 0.0 else 1.0
-        if decoupling_vanished(dec, dec0):
+        # decoupling_vanished(dec, dec0), spelled out on floats (short-circuit, no call per sample)
+        if abs(dec) <= SINGULAR_TOL * abs(dec0) or (dec > 0) != (dec0 > 0):
             status = ("singular",
                       f"the decoupling term L_g L_f^{law_step.relative_degree - 1} h vanished by "
                       f"t = {t:.4g} s (value {dec:.3g} at x = {_fmt(x)}, {dec0:.3g} at x0): the "
@@ -254,21 +256,18 @@ def _integrator(kern: PlantKernels, p, hold: Hold, method: str, total_budget: in
     """
     if method != "backward-euler":
         return _ode_stepper(kern, p, hold.disturbance, method, total_budget)
-    n = kern.n
-    dist = hold.disturbance
-
-    def integrate(t, t_next, x, xprev, u):
-        du, dx = dist(t_next) if dist is not None else (0.0, None)
-        return _backward_euler(kern, x, xprev, u + du, dx, p, dt, n)
-
-    return integrate
+    return partial(_backward_euler_step, kern, p, dt, kern.n, hold.disturbance)
 
 
-def _backward_euler(kern: PlantKernels, x, xprev, u, dx, p, dt, n):
-    """One step of eq. (6) by Newton's method. Returns (state, None) or (None, Status)."""
-    z = newton_predictor(x, xprev)
+def _backward_euler_step(kern: PlantKernels, p, dt, n, dist, t, t_next, x, xprev, u):
+    """One step of eq. (6) from t to t_next by Newton's method: (state, None) or (None, Status)."""
+    if dist is not None:
+        du, d = dist(t_next)
+        u = u + du
+    else:
+        u, d = u + 0.0, _ZEROS[n]
+    z = [2.0 * a - b for a, b in zip(x, xprev)]  # kernels.newton_predictor, inline
     update = kern.newton_update
-    d = dx if dx is not None else _ZEROS[n]
     for _ in range(NEWTON_MAXITER):
         try:
             if update is not None:  # n <= 3: the iteration in closed form

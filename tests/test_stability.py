@@ -246,7 +246,7 @@ def _step_map_jacobian_by_simulator(plant, law, xs, dt, h=1e-5):
     def step(y):
         x, xp = list(y[:n]), list(y[n:])
         u = fn(0.0, *x, *xp, law.u_d)[0]
-        z, err = simulate_module._backward_euler(kern, x, xp, u, None, p, dt, n)
+        z, err = simulate_module._backward_euler_step(kern, p, dt, n, None, 0.0, dt, x, xp, u)
         assert err is None
         return np.concatenate([z, x])
 
