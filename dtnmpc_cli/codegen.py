@@ -4,10 +4,11 @@ The paper's DT-NMPC law (20), like the FLC law (5), is a closed form, cheap
 enough for a microcontroller. This module turns a :class:`~dtnmpc_cli.controllers.law.CompiledLaw`
 into source code that computes the same numbers as the simulator.
 
-One seam: ``sympy.cse`` runs once on the law's expressions ``[u, v,
-decoupling]`` (exactly as :func:`dtnmpc_cli.numeric.compile_exprs` does for the
-simulator), and the common subexpressions are printed by one printer per
-target (:mod:`dtnmpc_cli.codegen_printers`). Around them, the generated
+One seam: :func:`dtnmpc_cli.numeric.cse_form` runs ``sympy.cse`` once on the
+law's expressions ``[u, v, decoupling]``; the simulator's compiled law
+(:func:`dtnmpc_cli.numeric.compile_exprs`) evaluates that same form, and its
+common subexpressions are printed by one printer per target
+(:mod:`dtnmpc_cli.codegen_printers`). Around them, the generated
 function adds what the simulator does around the compiled law:
 
 1. the decoupling term L_g L_f^(rho-1) h is computed first; the law is
@@ -58,7 +59,8 @@ from . import __version__
 from .codegen_printers import CLawPrinter, PythonLawPrinter
 from .errors import AnalysisError, SpecError
 from .controllers.law import CompiledLaw
-from .simulate import SINGULAR_TOL
+from .kernels import SINGULAR_TOL
+from .numeric import cse_form
 
 __all__ = [
     "LANGUAGES", "PRECISIONS", "STRICT_CFLAGS", "RC_OK", "RC_SINGULAR", "RC_NOT_FINITE",
@@ -150,7 +152,7 @@ class LawForm:
 
 
 def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -> LawForm:
-    """Run ``sympy.cse`` once on the law's expressions and rename to the code's symbols.
+    """The law's CSE form (:func:`~dtnmpc_cli.numeric.cse_form`, the simulator's), in the code's symbols.
 
     The law's arguments are taken by position from ``law.args``
     (t, x_1..x_n, xp_1..xp_n, u_d), whatever their names, so a state called
@@ -178,15 +180,14 @@ def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -
         that is not a finite real number.
     """
     args = list(law.args)
-    n = (len(args) - 2) // 2
-    if len(args) != 2 * n + 2:
+    n = law.layout.n
+    if law.layout.m != 1 or law.layout.tuning or law.assembly is not None:
         raise NotExportable(f"the {law.name} law has {len(args)} arguments; only single-input "
                             "laws (t, x, x_prev, u_d) can be exported")
     t = sp.Symbol("t", real=True)
     x = [sp.Symbol(f"x_{i}", real=True) for i in range(n)]
     xp = [sp.Symbol(f"xp_{i}", real=True) for i in range(n)]
     ud = sp.Symbol("ud_0", real=True)
-    rename = dict(zip(args, [t, *x, *xp, ud]))
     exprs = [sp.sympify(e) for e in law.expressions]
     if precision == "single":
         exprs = single_precision_guards(exprs, args[1:1 + n], args[1 + n:1 + 2 * n], x0, law.name)
@@ -198,13 +199,14 @@ def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -
         if e.has(sp.nan, sp.zoo, sp.oo, -sp.oo, sp.I):
             raise NotExportable(f"the {law.name} law's {label} contains a constant that is not a "
                                 f"finite real number ({e}), so it cannot be exported")
-    # the same call as sympy.lambdify(..., cse=True) makes for the simulator
-    replacements, reduced = sp.cse(exprs, list=False)
-    temps = {s: sp.Symbol(f"c_{i}", real=True) for i, (s, _) in enumerate(replacements)}
+    # exactly the form the simulator's compiled law evaluates (one CSE pass, shared)
+    form = cse_form(args, exprs)
+    rename = dict(zip(form.args, [t, *x, *xp, ud]))
+    temps = {s: sp.Symbol(f"c_{i}", real=True) for i, (s, _) in enumerate(form.temporaries)}
     rename_all = {**rename, **temps}
-    temporaries = [(temps[s], e.xreplace(rename_all)) for s, e in replacements]
-    u = reduced[0].xreplace(rename_all)
-    dec = reduced[2].xreplace(rename_all)
+    temporaries = [(temps[s], e.xreplace(rename_all)) for s, e in form.temporaries]
+    u = form.outputs[0].xreplace(rename_all)
+    dec = form.outputs[2].xreplace(rename_all)
     dec_x0 = _decoupling_at(law, x0)
     return LawForm(law.name, n, temporaries, u, dec, t, x, xp, ud, dec_x0)
 
@@ -837,7 +839,7 @@ class ExternalLaw:
 
     def __init__(self, law: CompiledLaw, call: Callable, dec_x0: float):
         self._law = law
-        n = (len(law.args) - 2) // 2
+        n = law.layout.n
 
         def fn(t, *args):
             x, xp, ud = args[:n], args[n:2 * n], args[2 * n]

@@ -53,7 +53,7 @@ import numpy as np
 
 from .equilibrium import find_equilibrium
 from .controllers.law import CompiledLaw
-from .simulate import SINGULAR_TOL, plant_kernels
+from .kernels import SINGULAR_TOL, plant_kernels
 from .symbolic import SymbolicPlant
 
 __all__ = ["LocalStability", "SampledStability", "local_stability", "sampled_stability",
@@ -342,8 +342,7 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
     fn = law.function("math")
     p = [float(v) for v in plant.parameter_values]
     t = float(plant.spec.simulation.t_final)
-    prev = set(law.args[1 + n:1 + 2 * n])
-    augmented = bool(_free_symbols(law.expressions[0]) & prev)
+    augmented = law.uses_previous_state()
 
     def fail(note):
         return SampledStability(None, None, f"not computed: {note}", dt, integrator, augmented)
@@ -516,11 +515,6 @@ def _one_step_jacobian(phi_x, phi_u, K_x, K_p, augmented: bool) -> np.ndarray:
     Jd[:n, n:] = np.outer(phi_u, K_p)
     Jd[n:, :n] = np.eye(n)
     return Jd
-
-
-def _free_symbols(expr) -> set:
-    """Free symbols of a sympy expression (empty for plain numbers)."""
-    return set(getattr(expr, "free_symbols", ()))
 
 
 def _law_jacobian(fn, t: float, xs: np.ndarray, u_d: float, augmented: bool

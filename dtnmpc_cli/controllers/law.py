@@ -17,6 +17,7 @@ generation all call a law through this record.
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass, field, fields
 from typing import Callable, Sequence
 
@@ -198,8 +199,9 @@ class CompiledLaw:
         return self.layout.args
 
     def uses_previous_state(self) -> bool:
-        """Whether u depends on the previous sample's state (the discrete Lie derivatives)."""
-        return bool(sp.sympify(self.expressions[0]).free_symbols & set(self.layout.previous))
+        """Whether the law reads the previous sample's state (the discrete Lie derivatives)."""
+        prev = set(self.layout.previous)
+        return any(getattr(sp.sympify(e), "free_symbols", set()) & prev for e in self.expressions)
 
     def steady_state_inputs(self, t: np.ndarray) -> np.ndarray:
         """u_d at the sample times ``t`` (shape (K,)): constant, or quasi-static along w(t).
@@ -302,9 +304,9 @@ class CompiledLaw:
         if len(values) != len(self.tuning_names):
             raise ValueError(f"{len(values)} tuning values given; the law takes "
                              f"{len(self.tuning_names)} ({', '.join(self.tuning_names)})")
-        law = CompiledLaw(self.name, self.relative_degree, self.expressions, self.layout, self.u_d,
-                          self.design, self.warnings, self.quasi_static, self.tuning_names,
-                          tuple(values), self.u_d_is_equilibrium, self.plant, self._compiled)
+        # the compiled code (and cached u_d profiles) are shared: the cache dict is the same object
+        law = dataclasses.replace(self, tuning_values=tuple(values))
+        law._compiled = self._compiled
         return law
 
     def evaluate(self, t: float, x, xprev=None):
