@@ -45,6 +45,7 @@ ENVELOPE_POINTS = 400
 
 #: The statuses a lane may end with, indexed by its status code.
 STATUS_NAMES = (STATUS_OK, *FAILURE_STATUSES)
+#: Status word -> integer code (the inverse of :data:`STATUS_NAMES`).
 STATUS_CODES = {name: i for i, name in enumerate(STATUS_NAMES)}
 
 

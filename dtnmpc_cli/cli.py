@@ -269,7 +269,7 @@ def simulate(plant: Path = PLANT_ARG,
             _print_paths(rep.write_simulation_outputs(result, out), to_stderr=json_out)
         if result.failed:
             raise typer.Exit(EXIT_FAILED)
-        unsettled = [r.controller for r in result.runs if r.metrics.settling_time_s is None]
+        unsettled = [r.controller for r in result.runs if not r.settled]
         if require_settled and unsettled:
             stderr.print(f"[red]not settled:[/] {', '.join(unsettled)} (--require-settled)", soft_wrap=True)
             raise typer.Exit(EXIT_FAILED)

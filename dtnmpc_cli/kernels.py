@@ -67,7 +67,7 @@ def general_newton_update(kern: "PlantKernels", z, x, u, d, p, dt, n) -> list:
     a float or lane. Returns the next iterate, n entries. Raises ZeroDivisionError or
     numpy.linalg.LinAlgError when I - dt dF/dz is singular (floats).
     """
-    out = kern.rhs_jac(*z, u, *p)
+    out = kern.rhs_jac(*z, u, *p)  # u: a float, a lane, or (m > 1) one sequence of m
     r = [z[i] - x[i] - dt * (out[i] + d[i]) for i in range(n)]
     J = [[(1.0 if i == j else 0.0) - dt * out[n + i * n + j] for j in range(n)] for i in range(n)]
     step = solve_small(J, r)
@@ -78,6 +78,9 @@ def general_newton_update(kern: "PlantKernels", z, x, u, d, p, dt, n) -> list:
 class PlantKernels:
     """Compiled plant functions; argument order (x_1..x_n, u, p_1..p_m).
 
+    For a plant of m > 1 inputs, ``u`` is one argument too: a sequence (numpy array)
+    of the m inputs, unpacked into the compiled function's positional arguments.
+
     Attributes
     ----------
     rhs : callable
@@ -85,7 +88,7 @@ class PlantKernels:
     rhs_jac : callable
         -> [F_1 .. F_n, dF_1/dx_1, dF_1/dx_2, ..., dF_n/dx_n] (row-major Jacobian).
     output : callable
-        (x_1..x_n, p_1..p_m) -> [h].
+        (x_1..x_n, p_1..p_m) -> [h] ([h_1 .. h_m] for m outputs).
     newton_update : callable or None
         For n <= 3, one Newton iteration of the backward-Euler equation in
         closed form: (z_1..z_n, x_1..x_n, u, d_1..d_n, p_1..p_m, dt) ->
@@ -114,20 +117,50 @@ def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
         return plant._cache[key]
     from .analysis import tidy_derivative
     # Internal symbols are Dummies: no name a plant file can declare equals them.
-    u = sp.Dummy("u", real=True)
-    F = plant.f + plant.g * u
+    m = plant.m
+    us = [sp.Dummy("u", real=True)] if m == 1 else [sp.Dummy(f"u{j}", real=True) for j in range(m)]
+    F = plant.f + plant.g * sp.Matrix(us)
     x = sp.Matrix(plant.states)
     jac = [tidy_derivative(e) for e in F.jacobian(x)]
-    args = list(plant.states) + [u] + list(plant.parameters)
-    k = PlantKernels(
-        n=plant.n,
-        rhs=compile_exprs(args, list(F), module),
-        rhs_jac=compile_exprs(args, list(F) + jac, module),
-        output=compile_exprs(list(plant.states) + list(plant.parameters), [plant.h], module),
-        _build_newton_update=(lambda: _newton_update(plant, F, jac, u, module)) if plant.n <= 3 else None,
-    )
+    args = list(plant.states) + us + list(plant.parameters)
+    output = compile_exprs(list(plant.states) + list(plant.parameters), list(plant.outputs), module)
+    if m == 1:
+        k = PlantKernels(
+            n=plant.n,
+            rhs=compile_exprs(args, list(F), module),
+            rhs_jac=compile_exprs(args, list(F) + jac, module),
+            output=output,
+            _build_newton_update=(lambda: _newton_update(plant, F, jac, us, module)) if plant.n <= 3 else None,
+        )
+    else:
+        n = plant.n
+        k = PlantKernels(
+            n=n,
+            rhs=_packed(compile_exprs(args, list(F), module), n),
+            rhs_jac=_packed(compile_exprs(args, list(F) + jac, module), n),
+            output=output,
+            _build_newton_update=(lambda: _packed_update(_newton_update(plant, F, jac, us, module), n))
+            if plant.n <= 3 else None,
+        )
     plant._cache[key] = k
     return k
+
+
+def _packed(fn: Callable, n: int) -> Callable:
+    """``fn(x_1..x_n, u_1..u_m, p...)`` called as ``(x_1..x_n, u, p...)`` with u one sequence of m."""
+    def call(*a):
+        return fn(*a[:n], *a[n], *a[n + 1:])
+    return call
+
+
+def _packed_update(fn: Callable | None, n: int) -> Callable | None:
+    """The Newton update ``(z, xk, u_1..u_m, d, p, dt)`` called with u one sequence of m."""
+    if fn is None:
+        return None
+
+    def call(*a):
+        return fn(*a[:2 * n], *a[2 * n], *a[2 * n + 1:])
+    return call
 
 
 #: The closed-form Newton update is compiled only when f + g u and its Jacobian have at
@@ -136,7 +169,7 @@ def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
 NEWTON_CLOSED_FORM_MAX_OPS = 20000
 
 
-def _newton_update(plant: SymbolicPlant, F: sp.Matrix, jac: list, u: sp.Symbol, module: str):
+def _newton_update(plant: SymbolicPlant, F: sp.Matrix, jac: list, u: list, module: str):
     """One Newton iteration of x_new - x - dt (F(x_new, u) + d) = 0, in one compiled call.
 
     With the residual r(z) and A = I - dt dF/dz, the update is z - A^(-1) r, by Cramer's
@@ -160,7 +193,7 @@ def _newton_update(plant: SymbolicPlant, F: sp.Matrix, jac: list, u: sp.Symbol, 
                     for i in range(n) for j in range(n)]
     step = solve_small(a, r)
     update = [z[i] - step[i] for i in range(n)]
-    args = [*z, *xk, u, *d, *plant.parameters, dt]
+    args = [*z, *xk, *u, *d, *plant.parameters, dt]
     return compile_exprs(args, update, module, definitions=definitions)
 
 

@@ -46,7 +46,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 __all__ = ["Metrics", "METRIC_NAMES", "STEP_METRIC_NAMES", "compute_metrics", "batch_metrics",
-           "MetricsAccumulator", "SETTLING_BAND", "no_step"]
+           "MetricsAccumulator", "SETTLING_BAND", "no_step", "ChannelMetrics", "channel_metrics",
+           "OUTPUT_METRIC_NAMES", "INPUT_METRIC_NAMES"]
 
 #: Settling band, as a fraction of the step.
 SETTLING_BAND = 0.02
@@ -381,3 +382,64 @@ def compute_metrics(traj, band: float = SETTLING_BAND) -> Metrics:
                       traj.v[None, :] if has_v else None, complete=complete, band=band,
                       u_ss=getattr(traj, "u_ss", None), u_limits=getattr(traj, "u_limits", (None, None)))
     return Metrics(**{k: _none(m[k][0]) for k in METRIC_NAMES})
+
+
+#: The metrics of one output channel of a plant of several outputs (the error y_i - r_i).
+OUTPUT_METRIC_NAMES = ("settling_time_s", "overshoot_pct", "rise_time_s", "iae", "ise",
+                       "steady_state_error", "v_max_abs", "rms_error")
+#: The metrics of one input channel of a plant of several inputs.
+INPUT_METRIC_NAMES = ("u_max_abs", "effort", "du_max_abs", "saturated_share")
+
+
+@dataclass(frozen=True)
+class ChannelMetrics:
+    """Metrics of one run of a plant of m > 1 inputs and outputs, per channel.
+
+    Attributes
+    ----------
+    outputs : dict of str to Metrics
+        By output name; the input metrics of each entry are None (see ``inputs``).
+    inputs : dict of str to dict
+        By input name: u_max_abs, effort, du_max_abs, saturated_share (None where undefined).
+    """
+
+    outputs: dict
+    inputs: dict
+
+
+def channel_metrics(traj, output_names, input_names, band: float = SETTLING_BAND) -> ChannelMetrics:
+    """Per-channel metrics of a :class:`~dtnmpc_cli.simulate.Trajectory` of m > 1 inputs.
+
+    Output i's metrics are those of y_i against r_i (and v_i for a law with a virtual
+    input); input j's those of u_j against u_ss,j and its own limits. Each channel is
+    measured by the same :func:`batch_metrics` as a single-input run.
+
+    Parameters
+    ----------
+    traj : Trajectory
+        With y, r, u, v of shape (K + 1, m).
+    output_names, input_names : sequence of str, length m
+
+    Returns
+    -------
+    ChannelMetrics
+    """
+    from .controllers import controller
+    has_v = controller(traj.controller).virtual_input
+    complete = np.array([traj.ok])
+    m = len(input_names)
+    lo, hi = traj.u_limits
+    outputs, inputs = {}, {}
+    for i in range(m):
+        if len(traj.t) < 2:
+            values = {k: None for k in METRIC_NAMES}
+        else:
+            u_ss = None if traj.u_ss is None else np.asarray(traj.u_ss)[:, i]
+            res = batch_metrics(traj.t, traj.y[None, :, i], traj.r[:, i], traj.u[None, :, i],
+                                traj.v[None, :, i] if has_v else None, complete=complete, band=band,
+                                u_ss=u_ss, u_limits=(lo[i], hi[i]))
+            values = {k: _none(res[k][0]) for k in METRIC_NAMES}
+        outputs[output_names[i]] = Metrics(**{k: (values[k] if k in OUTPUT_METRIC_NAMES else None)
+                                              for k in METRIC_NAMES})
+        inputs[input_names[i]] = {k: values[k] for k in INPUT_METRIC_NAMES}
+    return ChannelMetrics(outputs, inputs)

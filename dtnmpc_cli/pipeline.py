@@ -21,7 +21,7 @@ from .analysis import Analysis, analyse
 from .errors import AnalysisError, SpecError
 from .controllers import CompiledLaw, controller_names, design
 from .loader import load_spec, spec_from_mapping
-from .metrics import Metrics, compute_metrics
+from .metrics import ChannelMetrics, Metrics, channel_metrics, compute_metrics
 from .simulate import Trajectory, simulate
 from .stability import LocalStability, format_modulus, local_stability
 from .symbolic import SymbolicPlant, build_plant
@@ -29,7 +29,7 @@ from .symbolic import SymbolicPlant, build_plant
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
            "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused",
-           "require_single_input", "MIMO_NOT_DESIGNED", "kh_cancels_note", "sampling_warnings"]
+           "require_single_input", "kh_cancels_note", "sampling_warnings"]
 
 #: The controllers a plant file may configure, in the order they are run and reported (the registry's).
 CONTROLLERS = controller_names()
@@ -54,14 +54,9 @@ class AnalysisRefused(AnalysisError):
         super().__init__(f"{file}: {failure}" if file else failure)
 
 
-#: What ``check`` says of a plant of several inputs: its analysis is complete, its laws are not.
-MIMO_NOT_DESIGNED = ("the laws are not designed yet for MIMO plants (several inputs): this version analyses "
-                     "them (vector relative degree, decoupling matrix, zero dynamics) but designs and "
-                     "simulates single-input plants only")
-
-
-def require_single_input(plant: SymbolicPlant, command: str = "simulate") -> None:
-    """Refuse a plant of several inputs where a law is designed or simulated (the one place).
+def require_single_input(plant: SymbolicPlant, command: str) -> None:
+    """Refuse a plant of several inputs in the commands that handle one input only (the one place):
+    ``montecarlo``, ``tune``, ``basin`` and ``export``.
 
     Raises
     ------
@@ -69,9 +64,9 @@ def require_single_input(plant: SymbolicPlant, command: str = "simulate") -> Non
         Naming the file and ``model.inputs`` (exit 2 at the command line).
     """
     if plant.is_mimo:
-        raise SpecError(f"{command}: MIMO simulation is not available in this version: the plant has "
-                        f"{plant.m} inputs ({', '.join(plant.input_names)}); `dtnmpc check` analyses it, "
-                        "but the laws are designed and simulated for single-input plants only",
+        raise SpecError(f"{command} is not available for plants of several inputs in this version: the "
+                        f"plant has {plant.m} inputs ({', '.join(plant.input_names)}); `dtnmpc check`, "
+                        "`simulate` and `report` handle it",
                         file=plant.file, key="model.inputs")
 
 
@@ -222,8 +217,8 @@ class CheckResult:
 
     @property
     def designed(self) -> bool:
-        """Whether laws were designed at all (False for a plant of several inputs, for now)."""
-        return not self.plant.is_mimo
+        """Whether laws were designed (False when the analysis refused the plant)."""
+        return bool(self.laws)
 
     @property
     def failure(self) -> str | None:
@@ -252,9 +247,9 @@ class CheckResult:
         a = self.analysis
         verdict = "ok" if self.failure is None else f"failed: {_short(self.failure)}"
         if self.plant.is_mimo:
-            verdict = verdict if self.failure is not None else "laws not designed (MIMO)"
             return (f"<CheckResult {self.plant.name!r}: relative degrees {a.relative_degrees}, "
-                    f"controllable {a.controllable}, {verdict}, {len(self.warnings)} warning(s)>")
+                    f"controllable {a.controllable}, laws {list(self.laws)}, {verdict}, "
+                    f"{len(self.warnings)} warning(s)>")
         return (f"<CheckResult {self.plant.name!r}: relative degree {a.relative_degree}, "
                 f"controllable {a.controllable}, laws {list(self.laws)}, {verdict}, "
                 f"{len(self.warnings)} warning(s)>")
@@ -278,8 +273,6 @@ def check_plant(source: str | os.PathLike | SymbolicPlant, *,
     analysis = analyse(plant)
     warnings = list(analysis.warnings)
     _add_new(warnings, sampling_warnings(plant))
-    if plant.is_mimo:  # analysed; no law is designed for several inputs yet
-        return CheckResult(plant, analysis, {}, (), tuple(warnings), (MIMO_NOT_DESIGNED,))
     laws: dict = {}
     stab: list[LocalStability] = []
     if analysis.failure is None:
@@ -289,7 +282,7 @@ def check_plant(source: str | os.PathLike | SymbolicPlant, *,
             stab.append(st)
             _add_new(warnings, law.warnings)
     # the note spells out the paper weighting (with "integral" the horizon k_h dt shapes T_hat)
-    notes = ((kh_cancels_note(plant),) if "dtnmpc" in laws
+    notes = ((kh_cancels_note(plant),) if "dtnmpc" in laws and not plant.is_mimo
              and plant.spec.controllers.dtnmpc.weighting == "paper" else ())
     return CheckResult(plant, analysis, laws, tuple(stab), tuple(warnings), notes)
 
@@ -310,7 +303,7 @@ class RunResult:
     controller: str
     law: CompiledLaw
     trajectory: Trajectory
-    metrics: Metrics
+    metrics: Metrics | ChannelMetrics
     stability: LocalStability
 
     @property
@@ -321,9 +314,22 @@ class RunResult:
     def message(self) -> str:
         return self.trajectory.message
 
+    @property
+    def settled(self) -> bool:
+        """Whether the output (every output, for several) entered its 2 % band and stayed there."""
+        m = self.metrics
+        if isinstance(m, ChannelMetrics):
+            return all(o.settling_time_s is not None for o in m.outputs.values())
+        return m.settling_time_s is not None
+
     def __repr__(self) -> str:
         m = self.metrics
         status = self.status if self.status == "ok" else f"{self.status}: {_short(self.message)}"
+        if isinstance(m, ChannelMetrics):
+            settling = ", ".join(f"{k} " + ("not settled" if v.settling_time_s is None
+                                            else f"settling {v.settling_time_s:.4g} s")
+                                 for k, v in m.outputs.items())
+            return f"<RunResult {self.controller}: {status}, {settling}, {len(self.trajectory.t)} samples>"
         settling = "not settled" if m.settling_time_s is None else f"settling {m.settling_time_s:.4g} s"
         return (f"<RunResult {self.controller}: {status}, {settling}, "
                 f"overshoot {_g(m.overshoot_pct)} %, max|u| {_g(m.u_max_abs)}, "
@@ -409,7 +415,6 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
         controllable, relative degree undefined at x0); it names the file.
     """
     plant = _plant(source, overrides)
-    require_single_input(plant, "simulate")
     _validate_simulation_overrides(plant, t_final=t_final, dt=dt, integrator=integrator)
     names = resolve_controllers(plant, controller)
     analysis = analyse(plant)
@@ -422,7 +427,9 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
         law, st = _design_and_linearise(analysis, name, dt, warnings, integrator)
         traj = simulate(plant, law, t_final=t_final, dt=dt, integrator=integrator)
         _add_new(warnings, traj.warnings)  # the run's own (a quasi-static u_d that had to hold)
-        runs.append(RunResult(name, law, traj, compute_metrics(traj), st))
+        metrics = (compute_metrics(traj) if plant.m == 1
+                   else channel_metrics(traj, plant.output_names, plant.input_names))
+        runs.append(RunResult(name, law, traj, metrics, st))
     return SimulationResult(plant, analysis, tuple(runs), tuple(warnings))
 
 

@@ -24,17 +24,13 @@ import numpy as np
 
 from .errors import SpecError
 from .kernels import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, PlantKernels,  # noqa: F401
-                      general_newton_update, plant_kernels, solve_small)
+                      decoupling_vanished, general_newton_update, plant_kernels, solve_small)
 from .controllers.law import CompiledLaw
 from .steps import (FAILURE_STATUSES, INTEGRATORS, STATUS_OK, Hold, LawStep, StateFeedback, Status,
-                    disturbance_function, measure, run_length, state_bounds)
-from .symbolic import SymbolicPlant, reference_samples
+                    disturbance_function, lanes, measure, run_length, state_bounds)
+from .symbolic import SymbolicPlant, reference_samples, references_at
 
-# PlantKernels, plant_kernels, solve_small (kernels) and disturbance_function, STATUS_OK,
-# FAILURE_STATUSES, INTEGRATORS (steps) are re-exported here for existing callers.
-__all__ = ["Trajectory", "PlantKernels", "plant_kernels", "simulate", "disturbance_function",
-           "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "reference_samples", "solve_small",
-           "state_bounds"]
+__all__ = ["Trajectory", "simulate", "ODE_MAX_EVALUATIONS_PER_SAMPLE"]
 
 
 @dataclass(eq=False)
@@ -48,12 +44,12 @@ class Trajectory:
         Sample times (truncated at a failure).
     x : numpy.ndarray, shape (K + 1, n)
         States at the samples.
-    u : numpy.ndarray, shape (K + 1,)
+    u : numpy.ndarray, shape (K + 1,), or (K + 1, m) for m > 1 inputs
         Input applied from each sample to the next (after saturation); the
         last entry is the law at the final sample, not applied.
-    y, r : numpy.ndarray, shape (K + 1,)
+    y, r : numpy.ndarray, shape (K + 1,), or (K + 1, m) for m outputs
         Output and reference.
-    v : numpy.ndarray, shape (K + 1,)
+    v : numpy.ndarray, shape like ``u``
         FLC virtual input (NaN for DT-NMPC).
     status : str
         "ok" or one of FAILURE_STATUSES.
@@ -138,6 +134,9 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     law_step = LawStep(law, "math", np.arange(steps + 1) * dt)
     estimator = StateFeedback()
     limit = float(sim.divergence_limit)
+    if law_step.m > 1:
+        return _simulate_channels(plant, law_step, hold, integrate, estimator, x, p, dt, t_final, steps,
+                                  integrator, limit)
 
     bounds = state_bounds(plant)
     status: Status = (STATUS_OK, "")
@@ -230,6 +229,88 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
                       message=status[1], state_names=plant.state_names, dt=dt, t_final=t_final,
                       integrator=integrator, warnings=law_step.warnings, u_ss=u_ss,
                       u_limits=hold.limits)
+
+
+def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, integrate: Callable,
+                       estimator: StateFeedback, x: list, p: list, dt: float, t_final: float, steps: int,
+                       integrator: str, limit: float) -> Trajectory:
+    """The loop of :func:`simulate` for m > 1 inputs: the same steps, with u, v of shape (m,).
+
+    The single-input loop above is written out on floats for speed; this one holds
+    the inputs in small arrays (the hold saturates each input to its own limits, and
+    the singular test watches det A(x)).
+    """
+    n, m = plant.n, law_step.m
+    bounds = state_bounds(plant)
+    status: Status = (STATUS_OK, "")
+    nan = np.full(m, np.nan)
+    xprev = xh = xhprev = x
+    dec0 = None
+    xs_list, us_list, vs_list = [], [], []
+    for k in range(steps + 1):
+        t = k * dt
+        if k == 0 and bounds and _outside(x, bounds) is not None:
+            status = ("out_of_bounds", _bounds_message(plant, x, bounds, t))
+            xs_list.append(x); us_list.append(nan); vs_list.append(nan)
+            break
+        if estimator.identity:
+            xhprev, xh = xprev, x
+        else:
+            xhprev, xh = xh, estimator(None, x)
+        try:
+            out = law_step(k, t, xh, xhprev)
+            u = np.array([complex(v).real if complex(v).imag == 0 else math.nan for v in out[:m]])
+            v = np.array(out[m:2 * m], dtype=float)
+            dec = float(out[2 * m])
+        except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
+            status = ("domain_error", f"the {law_step.name} law cannot be evaluated at t = {t:.4g} s, "
+                                      f"x = {_fmt(x)}: {exc}")
+            xs_list.append(x); us_list.append(nan); vs_list.append(nan)
+            break
+        if dec0 is None:
+            dec0 = dec if dec != 0.0 else 1.0
+        if decoupling_vanished(dec, dec0) or not np.all(np.isfinite(u)):
+            what = ("the decoupling matrix A(x) became singular" if decoupling_vanished(dec, dec0)
+                    else "the law is not finite")
+            status = ("singular" if decoupling_vanished(dec, dec0) else "domain_error",
+                      f"{what} by t = {t:.4g} s (det A = {dec:.3g} at x = {_fmt(x)}, {dec0:.3g} at x0): "
+                      "the vector relative degree is not defined there")
+            xs_list.append(x); us_list.append(nan); vs_list.append(nan)
+            break
+        u = np.minimum(np.maximum(u, hold.u_lo), hold.u_hi)  # the hold step: each input to its limits
+        xs_list.append(x); us_list.append(u); vs_list.append(v)
+        if k == steps:
+            break
+        t_next = t + dt
+        try:
+            z, failure = integrate(t, t_next, x, xprev, u)
+        except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
+            z, failure = None, ("domain_error", f"the plant cannot be evaluated near x = {_fmt(x)}: {exc}")
+        if failure is not None:
+            status = (failure[0], f"at t = {t_next:.4g} s: {failure[1]}")
+            break
+        z = [float(v) for v in z]
+        if not all(abs(zi) <= limit for zi in z):
+            status = ("diverged", f"the state left |x| <= {limit:g} (divergence_limit) at t = {t_next:.4g} s: "
+                                  f"x = {_fmt(z)}")
+            xs_list.append(z); us_list.append(nan); vs_list.append(nan)
+            break
+        if bounds and _outside(z, bounds) is not None:
+            status = ("out_of_bounds", _bounds_message(plant, z, bounds, t_next))
+            xs_list.append(z); us_list.append(nan); vs_list.append(nan)
+            break
+        xprev, x = x, z
+    count = len(xs_list)
+    ts = np.arange(count) * dt
+    xs = np.array(xs_list, dtype=float).reshape(count, n)
+    with np.errstate(all="ignore"):  # the measure step, every sample at once
+        kern = plant_kernels(plant, "numpy")
+        ys = np.stack([lanes(v, count) for v in kern.output(*xs.T, *p)], axis=-1)
+    return Trajectory(controller=law_step.name, t=ts, x=xs, u=np.array(us_list, dtype=float).reshape(count, m),
+                      y=ys, r=references_at(plant, ts), v=np.array(vs_list, dtype=float).reshape(count, m),
+                      status=status[0], message=status[1], state_names=plant.state_names, dt=dt,
+                      t_final=t_final, integrator=integrator, warnings=law_step.warnings,
+                      u_ss=law_step.equilibrium_inputs()[:count], u_limits=hold.limits)
 
 
 def _outside(x, bounds):

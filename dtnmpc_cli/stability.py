@@ -219,6 +219,8 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
 
     if not plant.reference_is_constant:
         return none("not computed: the reference varies in time")
+    if plant.m > 1:
+        return none("not computed: this version linearises loops of one input only")
     w = float(plant.reference.subs(plant.nominal_substitutions()))
     eq = find_equilibrium(plant, w)
     if eq is None:
@@ -566,9 +568,10 @@ def stability_verdict(stabilities) -> tuple[str, str]:
     (level, text)
         level is "singular" (a reference equilibrium on the singular set: the law
         cannot hold the reference), "unstable", "undecided" (eigenvalues on the
-        boundary, or an absurd Jacobian) or "ok".
+        boundary, or an absurd Jacobian), "not_computed" (no linearisation was made,
+        e.g. for a reference that varies in time: nothing is claimed) or "ok".
     """
-    singular, unstable, undecided = [], [], []
+    singular, unstable, undecided, not_computed = [], [], [], []
 
     def not_decided(x) -> bool:
         return x is not None and x.stable is None and (x.eigenvalues is not None or x.note.startswith(UNDECIDED))
@@ -584,6 +587,8 @@ def stability_verdict(stabilities) -> tuple[str, str]:
             unstable.append(f"{st.controller} is unstable in continuous time (linearised at the reference)")
         elif not_decided(s) or not_decided(st):
             undecided.append(st.controller)
+        elif st.stable is None and st.note.startswith("not computed"):
+            not_computed.append(f"{st.controller} ({st.note[len('not computed: '):]})")
     if singular:
         return "singular", (f"the law ({', '.join(singular)}) cannot hold the reference: "
                             "the reference equilibrium lies on the singular set "
@@ -593,6 +598,9 @@ def stability_verdict(stabilities) -> tuple[str, str]:
     if undecided:
         return "undecided", ("the laws can be designed; local stability of " + ", ".join(undecided)
                              + f" {UNDECIDED}")
+    if not_computed:
+        return "not_computed", ("the laws can be designed; their local stability was not computed: "
+                                + "; ".join(not_computed))
     return "ok", "the laws can be designed"
 
 

@@ -40,6 +40,7 @@ __all__ = ["Status", "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "LawStep", 
 #: A step's verdict: (status, message); status "ok" or one of FAILURE_STATUSES.
 Status = tuple[str, str]
 
+#: The status of a run that ended at t_final without a failure.
 STATUS_OK = "ok"
 #: Short failure words a run may end with.
 FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed", "domain_error",
@@ -123,11 +124,15 @@ class LawStep:
         self.relative_degree = law.relative_degree
         self.has_virtual_input = law.name == "flc"
         self.times = times
+        self.m = law.layout.m
         self.fn = law.function(module)
         self.u_d = law.steady_state_inputs(times)
 
     def __call__(self, k: int, t: float, x, xprev) -> list:
-        """[u, v, dec] at sample k (floats, or lanes as the compiled function returns them)."""
+        """[u, v, dec] at sample k (floats, or lanes as the compiled function returns them);
+        [u_1..u_m, v_1..v_m, det A] for m > 1 inputs."""
+        if self.m > 1:
+            return self.fn(t, *x, *xprev, *self.u_d[k])
         return self.fn(t, *x, *xprev, float(self.u_d[k]))
 
     def on_lanes(self, k: int, t: float, x, xprev, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -138,7 +143,7 @@ class LawStep:
     def decoupling_alone(self, t: float, x, xprev) -> float | None:
         """The decoupling term when the law itself raised (a division by it); None if it raises too."""
         try:
-            return float(self.fn(t, *x, *xprev, 0.0)[2])
+            return float(self.fn(t, *x, *xprev, *([0.0] * self.m))[2 * self.m])
         except (ZeroDivisionError, ValueError, OverflowError, TypeError):
             return None
 
@@ -163,19 +168,25 @@ class Hold:
 
     Attributes
     ----------
-    u_lo, u_hi : float
+    u_lo, u_hi : float, or numpy.ndarray of shape (m,) for m > 1 inputs
         The input limits (infinite where the file sets none).
+    limits : (float or None, float or None), or (tuple, tuple) of length m for m > 1
     disturbance : callable or None
         ``d(t) -> (du, [dx_1..dx_n])`` (:func:`disturbance_function`).
     """
 
     def __init__(self, plant: SymbolicPlant, amplitudes=None):
         self.n = plant.n
-        self.u_lo = -math.inf if plant.u_min is None else plant.u_min
-        self.u_hi = math.inf if plant.u_max is None else plant.u_max
-        self.limits = (plant.u_min, plant.u_max)
+        self.m = plant.m
+        lo = [-math.inf if v is None else v for v in plant.u_lower]
+        hi = [math.inf if v is None else v for v in plant.u_upper]
+        if plant.m == 1:
+            self.u_lo, self.u_hi = lo[0], hi[0]
+        else:  # one limit per input: arrays of shape (m,)
+            self.u_lo, self.u_hi = np.array(lo), np.array(hi)
+        self.limits = (plant.u_lower[0], plant.u_upper[0]) if plant.m == 1 else (plant.u_lower, plant.u_upper)
         self.disturbance = disturbance_function(plant.spec.simulation.disturbances, plant.state_names,
-                                                amplitudes)
+                                                amplitudes, plant.input_names)
 
     def saturate(self, u: float) -> float:
         """u clipped to [u_lo, u_hi] (NaN stays NaN)."""
@@ -200,7 +211,7 @@ class Hold:
 
 
 def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: Sequence[str],
-                         amplitudes: Sequence[float] | None = None):
+                         amplitudes: Sequence[float] | None = None, input_names: Sequence[str] = ("input",)):
     """Build d(t) -> (input disturbance, state disturbances).
 
     Parameters
@@ -210,6 +221,9 @@ def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: S
     amplitudes : sequence of float or of numpy.ndarray of shape (N,), optional
         Replace each disturbance's amplitude (per-scenario studies; arrays give
         one value per scenario, and d(t) then returns arrays).
+    input_names : sequence of str, optional
+        For m > 1 inputs, their names: a disturbance targets an input by name and
+        du is then an array of shape (m,). One input is targeted as ``"input"``.
 
     Returns
     -------
@@ -220,6 +234,8 @@ def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: S
         return None
     index = {name: i for i, name in enumerate(state_names)}
     n = len(state_names)
+    if len(input_names) > 1:
+        return _input_vector_disturbance(disturbances, index, n, list(input_names), amplitudes)
     amps = [float(d.amplitude) for d in disturbances] if amplitudes is None else list(amplitudes)
     items = [(d.target, d.shape, a, float(d.start),
               math.inf if d.stop is None else float(d.stop),
@@ -234,6 +250,30 @@ def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: S
             val = amp * math.sin(2 * math.pi * freq * (t - start)) if shape == "sine" else amp
             if target == "input":
                 du += val
+            else:
+                dx[index[target]] += val
+        return du, dx
+
+    return d
+
+
+def _input_vector_disturbance(disturbances, index: dict, n: int, input_names: list, amplitudes):
+    """d(t) for m > 1 inputs: du of shape (m,), each disturbance on the input it names."""
+    m = len(input_names)
+    inputs = {name: j for j, name in enumerate(input_names)}
+    amps = [float(d.amplitude) for d in disturbances] if amplitudes is None else list(amplitudes)
+    items = [(d.target, d.shape, a, float(d.start), math.inf if d.stop is None else float(d.stop),
+              float(d.frequency_hz or 0.0)) for d, a in zip(disturbances, amps)]
+
+    def d(t: float):
+        du = np.zeros(m)
+        dx = [0.0] * n
+        for target, shape, amp, start, stop, freq in items:
+            if not (start <= t < stop):
+                continue
+            val = amp * math.sin(2 * math.pi * freq * (t - start)) if shape == "sine" else amp
+            if target in inputs:
+                du[inputs[target]] += val
             else:
                 dx[index[target]] += val
         return du, dx

@@ -20,7 +20,7 @@ from .expressions import Name, UnknownNameError, names_used, parse_complex, pars
 from .numeric import derived_parameter_functions, function_of_time
 from .spec import PlantSpec
 
-__all__ = ["SymbolicPlant", "NotSingleInputError", "build_plant", "reference_samples", "TIME"]
+__all__ = ["SymbolicPlant", "NotSingleInputError", "build_plant", "reference_samples", "references_at", "TIME"]
 
 #: The time symbol used in references.
 TIME = sp.Symbol("t", real=True)
@@ -260,6 +260,13 @@ def reference_samples(plant: SymbolicPlant, t: np.ndarray, output: int | None = 
     fn = function_of_time(w, TIME)
     with np.errstate(all="ignore"):
         return np.asarray(fn(t), dtype=float) * np.ones_like(t)
+
+
+def references_at(plant: SymbolicPlant, t: np.ndarray) -> np.ndarray:
+    """Every output's reference at the times ``t``: shape (K,) for one output, (K, m) for m outputs."""
+    if plant.m == 1:
+        return reference_samples(plant, t)
+    return np.stack([reference_samples(plant, t, i) for i in range(plant.m)], axis=-1)
 
 
 def _parse(source, names, key: str, file: str, **kw):

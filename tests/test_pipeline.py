@@ -185,12 +185,15 @@ def test_mimo_check_json_document(name, exit_code, relative_degree, minimum_phas
     assert all(isinstance(v, float) for row in doc["decoupling_at_x0"] for v in row)
     assert isinstance(doc["decoupling_determinant"], str)
     assert doc["zero_dynamics"]["minimum_phase"] is minimum_phase
-    assert doc["status"] != "ok"  # no law designed: the verdict is never "OK"
-    assert doc["controllers"] == {}
     if exit_code == 1:
         assert doc["status"] == "failed" and "singular at every state" in doc["failure"]
+        assert doc["controllers"] == {}
     else:
-        assert doc["status"] == "not_designed" and "not designed yet for MIMO" in doc["verdict"]
+        assert doc["status"] == "ok" and set(doc["controllers"]) == {"dtnmpc", "flc"}
+        # the loop is not linearised for several inputs: the verdict never claims stability
+        assert all(s["stable"] is None and s["note"].startswith("not computed") for s in doc["stability"])
+        assert "not computed" in doc["verdict"] or "zero dynamics are unstable" in doc["verdict"]
+        assert len(doc["controllers"]["flc"]["gains"]) == 2
     if minimum_phase is False:
         assert "zero dynamics are unstable" in doc["verdict"]
         assert any("non-minimum phase" in w for w in doc["warnings"])
@@ -202,7 +205,7 @@ def test_mimo_check_table_prints_the_matrix_and_the_verdict():
     out = r.stdout
     assert "decoupling matrix A(x)" in out
     assert "[gam1*k1/A1, 0" in out and "[0         , gam2*k2/A2]" in out
-    assert "NOT DESIGNED" in out and "OK: the laws" not in out
+    assert "UNSTABLE" in out and "OK: the laws" not in out
     assert "unstable (non-minimum phase)" in out
     r = _cli("check", MIMO_DIR / "planar_vtol.toml")
     assert r.exit_code == 1
@@ -210,26 +213,26 @@ def test_mimo_check_table_prints_the_matrix_and_the_verdict():
 
 
 @pytest.mark.parametrize("args", [
-    ["simulate"], ["simulate", "--json"], ["report"], ["montecarlo", "--samples", "3", "--vary", "m1=10%"],
+    ["montecarlo", "--samples", "3", "--vary", "m1=10%"],
     ["tune", "--budget", "3"], ["basin", "--grid", "q1=-1:1:3"], ["export"],
 ])
-def test_mimo_plants_are_refused_by_every_command_but_check(args, tmp_path):
+def test_mimo_plants_are_refused_by_the_studies_and_export(args, tmp_path):
     r = _cli(args[0], MIMO_DIR / "two_link_arm.toml", *args[1:], "--out", tmp_path / "out") \
         if args[0] in ("report", "export") else _cli(args[0], MIMO_DIR / "two_link_arm.toml", *args[1:])
     assert r.exit_code == 2, r.output
-    assert "MIMO simulation is not available in this version" in r.output
+    assert "not available for plants of several inputs in this version" in r.output
     assert "model.inputs" in r.output and "two_link_arm.toml" in r.output
     assert "Traceback" not in r.output
     assert not (tmp_path / "out").exists()
 
 
-def test_mimo_refusal_from_python():
+def test_mimo_refusal_from_python_and_the_designed_laws():
     from dtnmpc_cli.pipeline import require_single_input
     p = load_plant(MIMO_DIR / "two_link_arm.toml")
-    with pytest.raises(SpecError, match="MIMO simulation is not available"):
-        simulate_plant(p)
-    with pytest.raises(SpecError, match="MIMO simulation is not available"):
-        design(analyse(p), "flc")
-    require_single_input(load_plant(PLANTS_DIR / "pendulum.toml"))  # one input: no refusal
+    with pytest.raises(SpecError, match="not available for plants of several inputs"):
+        require_single_input(p, "montecarlo")
+    require_single_input(load_plant(PLANTS_DIR / "pendulum.toml"), "montecarlo")  # one input: no refusal
     res = check_plant(p)
-    assert res.laws == {} and res.stability == () and res.failure is None and not res.designed
+    assert set(res.laws) == {"dtnmpc", "flc"} and res.failure is None and res.designed
+    sim = simulate_plant(p)
+    assert [r.status for r in sim.runs] == ["ok", "ok"] and all(r.settled for r in sim.runs)

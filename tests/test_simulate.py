@@ -16,7 +16,8 @@ from dtnmpc_cli.controllers import design_dtnmpc, design_flc
 from dtnmpc_cli.loader import spec_from_mapping
 from dtnmpc_cli.metrics import batch_metrics, compute_metrics
 from dtnmpc_cli.pipeline import load_plant
-from dtnmpc_cli.simulate import simulate, solve_small
+from dtnmpc_cli.kernels import solve_small
+from dtnmpc_cli.simulate import simulate
 
 
 LINEAR = GOOD  # x1' = x2, x2' = -k x1 - x2 + c u, FLC gains [4, 4]

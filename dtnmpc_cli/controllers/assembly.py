@@ -111,6 +111,26 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
         delta = solve_small_dense(N, rhs)
         return [u_d[j] - delta[j] for j in range(m)] + nan + [det_small(A)]
 
+    if m == 2:  # written out: the common case, a few dozen float operations per sample
+        d0, d1 = d
+        l0, l1 = lam_r
+
+        def scalar(pieces, u_d):  # noqa: F811 - the same law as the general form, unrolled
+            a, b, c, e, s0, s1 = pieces[:6]  # A = [[a, b], [c, e]]
+            u0, u1 = u_d
+            e0 = s0 + d0 * (a * u0 + b * u1)
+            e1 = s1 + d1 * (c * u0 + e * u1)
+            r0 = a * e0 + c * e1
+            r1 = b * e0 + e * e1
+            n00 = a * d0 * a + c * d1 * c + l0
+            n01 = a * d0 * b + c * d1 * e
+            n11 = b * d0 * b + e * d1 * e + l1
+            det_n = n00 * n11 - n01 * n01
+            if det_n == 0.0:
+                return [math.nan, math.nan, math.nan, math.nan, a * e - b * c]
+            return [u0 - (n11 * r0 - n01 * r1) / det_n, u1 - (n00 * r1 - n01 * r0) / det_n,
+                    math.nan, math.nan, a * e - b * c]
+
     D = np.array(d)
     L = np.diag(lam_r)
 
@@ -151,6 +171,15 @@ def flc_assembly(m: int) -> tuple[Callable, Callable]:
         b = pieces[m * m + m:m * m + 2 * m]
         u = solve_small_dense(A, [v[i] - b[i] for i in range(m)])
         return u + v + [det_small(A)]
+
+    if m == 2:  # written out: Cramer's rule
+        def scalar(pieces, u_d):  # noqa: F811 - the same law as the general form, unrolled
+            a, b, c, e, v0, v1, b0, b1 = pieces[:8]
+            det = a * e - b * c
+            if det == 0.0:
+                return [math.nan, math.nan, v0, v1, det]
+            r0, r1 = v0 - b0, v1 - b1
+            return [(e * r0 - b * r1) / det, (a * r1 - c * r0) / det, v0, v1, det]
 
     def lanes(pieces, u_d):
         arrs, n = _lanes(list(pieces), m)

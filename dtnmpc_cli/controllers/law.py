@@ -25,7 +25,7 @@ import numpy as np
 import sympy as sp
 
 from ..numeric import compile_exprs
-from ..symbolic import TIME, SymbolicPlant, reference_samples
+from ..symbolic import TIME, SymbolicPlant, references_at
 
 __all__ = ["LawLayout", "CompiledLaw", "DtnmpcDesign", "FlcDesign", "law_layout", "bound_tuning"]
 
@@ -213,8 +213,14 @@ class CompiledLaw:
         """
         t = np.asarray(t, dtype=float)
         if not self.quasi_static:
-            return np.full(t.shape, self.u_d)
+            return self._constant(t, self.u_d)
         return self._quasi_static(t)[0]
+
+    def _constant(self, t: np.ndarray, value) -> np.ndarray:
+        """``value`` at every sample: shape (K,) for one input, (K, m) for m inputs."""
+        if self.layout.m == 1:
+            return np.full(t.shape, value)
+        return np.tile(np.broadcast_to(np.asarray(value, dtype=float), (self.layout.m,)), (t.size, 1))
 
     def steady_state_warnings(self, t: np.ndarray) -> list[str]:
         """What :meth:`steady_state_inputs` had to hold at the sample times ``t`` (empty if nothing)."""
@@ -231,7 +237,7 @@ class CompiledLaw:
         key = ("u_d", t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
         if key not in self._compiled:
             from ..equilibrium import equilibrium_inputs
-            self._compiled[key] = equilibrium_inputs(self.plant, reference_samples(self.plant, t))
+            self._compiled[key] = equilibrium_inputs(self.plant, references_at(self.plant, t))
         return self._compiled[key]
 
     def equilibrium_inputs(self, t: np.ndarray) -> np.ndarray:
@@ -243,7 +249,7 @@ class CompiledLaw:
         """
         t = np.asarray(t, dtype=float)
         if self.plant is None:
-            return np.full(t.shape, np.nan)
+            return self._constant(t, np.nan)
         if self.quasi_static:
             return self.steady_state_inputs(t)
         key = "u_eq"
@@ -253,19 +259,23 @@ class CompiledLaw:
                     u_eq = self.u_d
                 else:
                     from ..equilibrium import find_equilibrium
-                    w = float(self.plant.reference.subs(self.plant.nominal_substitutions()))
-                    eq = find_equilibrium(self.plant, w)
-                    u_eq = math.nan if eq is None else float(eq[1])
+                    subs = self.plant.nominal_substitutions()
+                    w = [float(r.subs(subs)) for r in self.plant.references]
+                    eq = find_equilibrium(self.plant, w[0] if self.layout.m == 1 else np.array(w))
+                    if self.layout.m == 1:
+                        u_eq = math.nan if eq is None else float(eq[1])
+                    else:
+                        u_eq = np.full(self.layout.m, np.nan) if eq is None else np.asarray(eq[1], dtype=float)
                 self._compiled[key] = ("const", u_eq)
             else:
                 self._compiled[key] = ("profile", None)
         kind, value = self._compiled[key]
         if kind == "const":
-            return np.full(t.shape, value)
+            return self._constant(t, value)
         pkey = ("u_eq", t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
         if pkey not in self._compiled:
             from ..equilibrium import equilibrium_inputs
-            u, misses = equilibrium_inputs(self.plant, reference_samples(self.plant, t))
+            u, misses = equilibrium_inputs(self.plant, references_at(self.plant, t))
             u = np.asarray(u, dtype=float).copy()
             if misses and u.size and not np.any(u):
                 u[:] = np.nan

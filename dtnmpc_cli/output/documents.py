@@ -198,8 +198,35 @@ def check_json(result: CheckResult) -> dict:
 
 
 def _metrics_json(run: RunResult) -> dict:
+    if run.trajectory.u.ndim > 1:  # several outputs: keyed by output name (the contract's MIMO form)
+        return {name: _channel_json(run, i, m) for i, (name, m) in enumerate(run.metrics.outputs.items())}
     d = run.metrics.as_dict(include_v=run.controller == "flc")
     return clean_metrics(d, run.trajectory)
+
+
+def _channel_json(run: RunResult, i: int, metrics) -> dict:
+    """Output i's metrics of a run of several outputs (output metrics only)."""
+    from ..metrics import OUTPUT_METRIC_NAMES
+    traj = run.trajectory
+    d = {k: v for k, v in metrics.as_dict(include_v=run.controller == "flc").items() if k in OUTPUT_METRIC_NAMES}
+    return clean_metrics(d, _Channel(traj.y[:, i], traj.r[:, i], traj.dt))
+
+
+def _input_metrics_json(run: RunResult) -> dict:
+    """Each input's metrics of a run of several inputs, keyed by input name."""
+    u = run.trajectory.u
+    out = {}
+    for j, (name, vals) in enumerate(run.metrics.inputs.items()):
+        scale = vals.get("u_max_abs")
+        out[name] = {k: _num(v, scale if k in ("du_max_abs",) else None) for k, v in vals.items()}
+    return out
+
+
+class _Channel:
+    """The y, r and dt of one output channel, as :func:`clean_metrics` reads a trajectory."""
+
+    def __init__(self, y, r, dt):
+        self.y, self.r, self.dt = y, r, dt
 
 
 #: Metrics that are times on the sample grid t_k = k dt.
@@ -228,6 +255,8 @@ def _u0(run: RunResult):
     u = run.trajectory.u
     if not len(u):
         return None
+    if u.ndim > 1:
+        return [_num(v, run.metrics.inputs[k]["u_max_abs"]) for v, k in zip(u[0], run.metrics.inputs)]
     return _num(u[0], run.metrics.u_max_abs)
 
 
@@ -239,6 +268,8 @@ def simulate_json(result: SimulationResult) -> dict:
         if run.status != "ok":
             item["message"] = run.message
         item["metrics"] = _metrics_json(run)
+        if run.trajectory.u.ndim > 1:
+            item["input_metrics"] = _input_metrics_json(run)
         item["u0"] = _u0(run)
         item["integrator"] = run.trajectory.integrator
         item["dt"] = run.trajectory.dt
@@ -362,7 +393,7 @@ def _stability_verdict_markup(stabilities) -> str:
         return f"[red]UNSTABLE: {escape(text)}[/]"
     if level == "singular":
         return f"[red]FAILED: {escape(text)}[/]"
-    if level == "undecided":
+    if level in ("undecided", "not_computed"):
         return f"[yellow]NOT DECIDED: {escape(text)}[/]"
     return "[green]OK: the laws can be designed[/]"
 
@@ -401,7 +432,7 @@ def display_status(run: RunResult) -> str:
     table takes "ok" for "the loop worked", which a run that never entered its 2 % band
     did not show.
     """
-    if run.status == "ok" and run.metrics.settling_time_s is None:
+    if run.status == "ok" and not run.settled:
         return "ok (not settled)"
     return run.status
 
@@ -418,6 +449,8 @@ def simulate_renderables(result: SimulationResult, command: str = "simulate") ->
         Named in the title (``dtnmpc simulate: NAME``, ``dtnmpc report: NAME``).
     """
     p = result.plant
+    if p.is_mimo:
+        return _mimo_simulate_renderables(result, command)
     t = Table(title=escape(f"dtnmpc {command}: {p.name}"), title_justify="left")
     t.add_column("metric", style="bold")
     for run in result.runs:
@@ -459,10 +492,63 @@ def simulate_renderables(result: SimulationResult, command: str = "simulate") ->
     return parts
 
 
-def trajectory_csv(traj: Trajectory) -> str:
-    """CSV text: t, y, r, u, each state by name, and v for FLC."""
+def _mimo_simulate_renderables(result: SimulationResult, command: str) -> list:
+    """The simulate table of a plant of several inputs: per output, then per input, controllers side by side."""
+    from ..controllers import controller
+    from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
+    p = result.plant
+    t = Table(title=escape(f"dtnmpc {command}: {p.name}"), title_justify="left")
+    t.add_column("metric", style="bold")
+    for run in result.runs:
+        t.add_column(controller(run.controller).label, justify="right")
+    t.add_row("status", *[(f"[green]{s}[/]" if s == "ok" else f"[yellow]{s}[/]" if r.status == "ok"
+                           else f"[red]{escape(s)}[/]") for r in result.runs for s in [display_status(r)]])
+    docs = [_metrics_json(r) for r in result.runs]
+    for name in p.output_names:
+        unit = p.unit(name)
+        t.add_row(f"[bold]output {escape(name)}[/]" + (f" ({escape(unit)})" if unit else ""), *[""] * len(result.runs))
+        for key in OUTPUT_METRIC_NAMES:
+            if key == "v_max_abs" and not any(controller(r.controller).virtual_input for r in result.runs):
+                continue
+            cells = [_fmt_metric(d[name].get(key), key) if key in d[name] else "-" for d in docs]
+            t.add_row("  " + escape(METRIC_LABELS[key]), *cells)
+    inputs = [_input_metrics_json(r) for r in result.runs]
+    for j, name in enumerate(p.input_names):
+        unit = p.unit(name)
+        t.add_row(f"[bold]input {escape(name)}[/]" + (f" ({escape(unit)})" if unit else ""), *[""] * len(result.runs))
+        for key in INPUT_METRIC_NAMES:
+            t.add_row("  " + escape(METRIC_LABELS[key]), *[_fmt_metric(d[name][key], key) for d in inputs])
+        t.add_row("  u(0)", *["-" if _u0(r) is None else f"{_u0(r)[j]:.4g}" for r in result.runs])
+    t.add_row("local stability", *[escape(r.stability.note or "-") for r in result.runs])
+    run0 = result.runs[0].trajectory if result.runs else None
+    if run0 is not None:
+        t.caption = escape(f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s\nintegrator {run0.integrator}\n"
+                           "settling band: 2 % of each output's step")
+    parts: list = [t]
+    lines = [f"[red]{escape(r.controller)}: {escape(r.status)}[/]: {escape(r.message)}"
+             for r in result.runs if r.status != "ok"]
+    if lines:
+        parts.append(Text.from_markup("\n".join(lines)))
+    return parts
+
+
+def trajectory_csv(traj: Trajectory, output_names=None, input_names=None) -> str:
+    """CSV text: t, y, r, u, each state by name, and v for FLC.
+
+    For several outputs and inputs (``traj.y`` of shape (K + 1, m)): t, then y_NAME and
+    r_NAME per output, u_NAME per input, the states, and v_NAME per output for FLC.
+    """
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
+    if traj.y.ndim > 1:
+        outs, ins = list(output_names), list(input_names)
+        flc = traj.controller == "flc"
+        w.writerow(["t", *[f"y_{o}" for o in outs], *[f"r_{o}" for o in outs], *[f"u_{i}" for i in ins],
+                    *traj.state_names, *([f"v_{o}" for o in outs] if flc else [])])
+        for k in range(len(traj.t)):
+            row = [traj.t[k], *traj.y[k], *traj.r[k], *traj.u[k], *traj.x[k], *(traj.v[k] if flc else [])]
+            w.writerow([_csv_num(v) for v in row])
+        return buf.getvalue()
     header = ["t", "y", "r", "u", *traj.state_names]
     flc = traj.controller == "flc"
     if flc:
@@ -485,6 +571,14 @@ def metrics_csv(result: SimulationResult) -> str:
     """CSV text, one row per controller: controller, status, then each metric."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
+    if result.plant.is_mimo:  # one row per controller and channel (an output, or an input)
+        from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
+        keys = [*OUTPUT_METRIC_NAMES, *INPUT_METRIC_NAMES]
+        w.writerow(["controller", "status", "channel", *keys])
+        for run in result.runs:
+            for name, d in [*_metrics_json(run).items(), *_input_metrics_json(run).items()]:
+                w.writerow([run.controller, run.status, name, *["" if d.get(k) is None else repr(d[k]) for k in keys]])
+        return buf.getvalue()
     w.writerow(["controller", "status", *METRIC_NAMES])
     for run in result.runs:
         d = clean_metrics(run.metrics.as_dict(), run.trajectory)
@@ -510,8 +604,8 @@ def _write_simulation_files(result: SimulationResult, folder: Path, formats: Ite
     name = result.plant.name
     if "csv" in formats:
         for run in result.runs:
-            names.append(atomic_write_text(folder / f"{name}_{run.controller}_trajectory.csv",
-                                           trajectory_csv(run.trajectory)).name)
+            text = trajectory_csv(run.trajectory, result.plant.output_names, result.plant.input_names)
+            names.append(atomic_write_text(folder / f"{name}_{run.controller}_trajectory.csv", text).name)
         names.append(atomic_write_text(folder / f"{name}_metrics.csv", metrics_csv(result)).name)
     if "json" in formats:
         names.append(atomic_write_text(folder / f"{name}_metrics.json",
@@ -538,6 +632,8 @@ def parse_formats(text: str) -> tuple[str, ...]:
 def metrics_markdown(result: SimulationResult) -> str:
     """The metrics table as Markdown, controllers side by side."""
     names = ["DT-NMPC" if r.controller == "dtnmpc" else "FLC" for r in result.runs]
+    if result.plant.is_mimo:
+        return _channels_markdown(result, names)
     lines = ["| metric | " + " | ".join(names) + " |", "| --- |" + " ---: |" * len(names)]
     lines.append("| status | " + " | ".join(md_text(display_status(r)) for r in result.runs) + " |")
     unit_u = result.plant.unit(result.plant.input_name)
@@ -546,6 +642,25 @@ def metrics_markdown(result: SimulationResult) -> str:
             continue
         label = _metric_label(key, result, unit_u)
         lines.append(f"| {md_text(label)} | " + " | ".join(_metric_cells(result, key)) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _channels_markdown(result: SimulationResult, names: list) -> str:
+    """The metrics of several outputs and inputs as Markdown: a row per channel and metric."""
+    from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
+    lines = ["| channel | metric | " + " | ".join(names) + " |", "| --- | --- |" + " ---: |" * len(names)]
+    lines.append("| | status | " + " | ".join(md_text(display_status(r)) for r in result.runs) + " |")
+    docs = [_metrics_json(r) for r in result.runs]
+    for name in result.plant.output_names:
+        for key in OUTPUT_METRIC_NAMES:
+            if key in docs[0][name] or any(key in d[name] for d in docs):
+                lines.append(f"| {md_text(name)} | {md_text(METRIC_LABELS[key])} | "
+                             + " | ".join(_fmt_metric(d[name].get(key), key) for d in docs) + " |")
+    inputs = [_input_metrics_json(r) for r in result.runs]
+    for name in result.plant.input_names:
+        for key in INPUT_METRIC_NAMES:
+            lines.append(f"| {md_text(name)} | {md_text(METRIC_LABELS[key])} | "
+                         + " | ".join(_fmt_metric(d[name][key], key) for d in inputs) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -586,14 +701,20 @@ def summary_markdown(result: SimulationResult, figures: dict[str, str]) -> str:
     out = [f"# {md_text(p.name)}", ""]
     if md_text(p.description):
         out += [md_text(p.description), ""]
-    out += [f"Plant file: {md_text(p.file)}. States: {md_text(', '.join(p.state_names))}; input "
-            f"{md_text(p.input_name)}; output y = {md_text(str(p.h))}. Relative degree "
-            f"{result.analysis.relative_degree}."]
+    if p.is_mimo:
+        out += [f"Plant file: {md_text(p.file)}. States: {md_text(', '.join(p.state_names))}; inputs "
+                f"{md_text(', '.join(p.input_names))}; outputs "
+                + md_text("; ".join(f"{o} = {h}" for o, h in zip(p.output_names, p.outputs)))
+                + f". Relative degrees {list(result.analysis.relative_degrees)}."]
+    else:
+        out += [f"Plant file: {md_text(p.file)}. States: {md_text(', '.join(p.state_names))}; input "
+                f"{md_text(p.input_name)}; output y = {md_text(str(p.h))}. Relative degree "
+                f"{result.analysis.relative_degree}."]
     if tr is not None:
         out += ["", f"Simulated for {tr.t_final:g} s with dt = {tr.dt:g} s, plant integrator "
                 f"{tr.integrator}, input held between samples. "
                 + ("Settling band: 2 % of |r - y0|; overshoot in % of |r - y0|."
-                   if len(tr.y) == 0 or not no_step(tr.y[0], tr.r[-1]) else
+                   if p.is_mimo or len(tr.y) == 0 or not no_step(tr.y[0], tr.r[-1]) else
                    "No step (y0 = r): settling band 2 % of the largest |y - r|; overshoot not defined.")]
     out += ["", "## Metrics", "", metrics_markdown(result)]
     for key, title in (("response", "Output and input"), ("states", "States")):
@@ -700,17 +821,22 @@ def write_montecarlo_outputs(result, out_dir) -> list[Path]:
 # ---------------------------------------------------------------------------------------------
 
 def _mimo_verdict(result: CheckResult) -> tuple[str, str]:
-    """(status, text) of a MIMO check: ``failed`` with the reason, else ``not_designed``."""
-    from .pipeline import MIMO_NOT_DESIGNED
+    """(level, text) of a MIMO check: ``failed`` with the reason; ``unstable`` for unstable zero
+    dynamics (both laws decouple the outputs, so they make the internal dynamics diverge);
+    ``undecided`` / ``not_computed`` (:func:`~dtnmpc_cli.stability.stability_verdict`); ``ok``."""
+    from ..stability import stability_verdict
     if result.failure is not None:
         return "failed", result.failure
     a = result.analysis
-    text = MIMO_NOT_DESIGNED
     if a.minimum_phase is False:
-        text += "; the zero dynamics are unstable (non-minimum phase)"
-    elif a.zero_dynamics_dimension and a.minimum_phase is None:
+        return "unstable", ("the zero dynamics are unstable (non-minimum phase): the laws decouple and "
+                            "track the outputs by inverting the plant, so its internal dynamics diverge "
+                            f"({a.zero_dynamics_note})")
+    level, text = stability_verdict(result.stability)
+    if a.zero_dynamics_dimension and a.minimum_phase is None:
+        level = "undecided" if level == "ok" else level
         text += "; the stability of the zero dynamics is not determined"
-    return "not_designed", text
+    return level, text
 
 
 def _zero_dynamics_json(a) -> dict:
@@ -731,7 +857,7 @@ def mimo_check_json(result: CheckResult) -> dict:
     """The ``check --json`` document of a plant of several inputs (the contract's MIMO form)."""
     a = result.analysis
     p = result.plant
-    status, verdict = _mimo_verdict(result)
+    _, verdict = _mimo_verdict(result)
     dec = a.decoupling_matrix
     dec0 = a.decoupling_matrix_at_x0
     m = p.m
@@ -763,9 +889,9 @@ def mimo_check_json(result: CheckResult) -> dict:
                                           if i < len(a.distribution_involutive) else None)}
                           for i, r in enumerate(a.distribution_ranks)],
         "zero_dynamics": _zero_dynamics_json(a),
-        "controllers": {},
-        "stability": [],
-        "status": status,
+        "controllers": {name: _law_json(law) for name, law in result.laws.items()},
+        "stability": [_stability_json(s) for s in result.stability],
+        "status": "ok" if result.failure is None else "failed",
         "failure": result.failure,
         "verdict": verdict,
         "notes": list(a.notes) + list(result.notes),
@@ -837,9 +963,9 @@ def mimo_check_renderables(result: CheckResult) -> list:
     else:
         colour = "red" if a.minimum_phase is False else "green" if a.minimum_phase else "yellow"
         t.add_row("zero dynamics", f"dimension {zd}: [{colour}]{escape(a.zero_dynamics_note)}[/]")
-    status, verdict = _mimo_verdict(result)
-    t.add_row("verdict", f"[red]FAILED: {escape(verdict)}[/]" if status == "failed"
-              else f"[yellow]NOT DESIGNED: {escape(verdict)}[/]")
+    level, verdict = _mimo_verdict(result)
+    shown = {"failed": "[red]FAILED", "unstable": "[red]UNSTABLE", "ok": "[green]OK"}.get(level, "[yellow]NOT DECIDED")
+    t.add_row("verdict", f"{shown}: {escape(verdict)}[/]")
     parts: list = [t]
 
     d = Text()

@@ -71,6 +71,8 @@ def response_figure(result) -> Figure:
         carries each controller's settling time, overshoot and max |u|.
     """
     plant = result.plant
+    if plant.is_mimo:
+        return _channels_response_figure(result)
     fig = Figure(figsize=(8.0, 6.0))
     ax_y, ax_u = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 2]})
     uy = plant.unit("y")
@@ -107,6 +109,54 @@ def response_figure(result) -> Figure:
     ax_u.legend(loc="best", fontsize=8.5)
     if result.runs:
         ax_u.set_xlim(0, max(r.trajectory.t_final for r in result.runs))
+    fig.tight_layout()
+    return fig
+
+
+def _channels_response_figure(result) -> Figure:
+    """Several outputs and inputs: one panel per output (reference and 2 % band), one per input."""
+    plant = result.plant
+    m = plant.m
+    fig = Figure(figsize=(8.0, 2.4 * 2 * m))
+    axes = fig.subplots(2 * m, 1, sharex=True)
+    for i, name in enumerate(plant.output_names):
+        ax = axes[i]
+        unit = plant.unit(name)
+        for k, run in enumerate(result.runs):
+            tr = run.trajectory
+            if k == 0 and len(tr.t):
+                y0, r_final = tr.y[0, i], tr.r[-1, i]
+                if plant.reference_is_constant and not no_step(y0, r_final):
+                    band = SETTLING_BAND * abs(r_final - y0)
+                    ax.axhspan(r_final - band, r_final + band, color="#2e8b57", alpha=0.22, lw=0,
+                               label=f"±{SETTLING_BAND:.0%} band")
+                ax.plot(tr.t, tr.r[:, i], color="0.25", lw=1.2, ls=":", label="reference")
+            om = run.metrics.outputs[name]
+            ts = "not settled" if om.settling_time_s is None else f"{om.settling_time_s:.2f} s"
+            label = f"{LABELS[run.controller]}: ts {ts}, OS {_fmt(om.overshoot_pct, '.2f')} %"
+            if run.status != "ok":
+                label += f" [{run.status}]"
+            ax.plot(tr.t, tr.y[:, i], color=COLORS[run.controller], ls=STYLES[run.controller], lw=1.8,
+                    label=label)
+        ax.set_ylabel(_label(name, unit))
+        ax.set_title(f"output {name} and its reference", loc="left", fontsize=10)
+        ax.legend(loc="best", fontsize=8)
+    for j, name in enumerate(plant.input_names):
+        ax = axes[m + j]
+        unit = plant.unit(name)
+        for run in result.runs:
+            tr = run.trajectory
+            um = run.metrics.inputs[name]["u_max_abs"]
+            ax.step(tr.t, tr.u[:, j], where="post", color=COLORS[run.controller], ls=STYLES[run.controller],
+                    lw=1.5, label=f"{LABELS[run.controller]}: max|{name}| {_fmt(um, '.3g')}"
+                                  + (f" {unit}" if unit else ""))
+        ax.set_ylabel(_label(name, unit))
+        ax.set_title(f"input {name}", loc="left", fontsize=10)
+        ax.legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    axes[0].set_title(f"{plant.name}: output {plant.output_names[0]} and its reference", loc="left", fontsize=11)
+    if result.runs:
+        axes[-1].set_xlim(0, max(r.trajectory.t_final for r in result.runs))
     fig.tight_layout()
     return fig
 
