@@ -19,6 +19,7 @@ from dtnmpc_cli.pipeline import load_plant
 from dtnmpc_cli.steps import (FAILURE_STATUSES, Hold, LawStep, StateFeedback, lanes, measure, run_length,
                               state_bounds)
 from dtnmpc_cli.symbolic import build_plant
+from test_simulate import NO_ROOT
 
 DISTURBED = GOOD.replace("[simulation]", "[simulation]\nlimits = { x1 = [-2.0, 2.0] }") + '''
 [[simulation.disturbances]]
@@ -120,28 +121,10 @@ def test_state_bounds_in_state_order():
     assert state_bounds(_plant(GOOD)) == []
 
 
-SQUARE = """
-name = "square"
-[model]
-states = ["x"]
-input = "u"
-f = ["x**2"]
-g = ["1"]
-h = "x"
-[simulation]
-dt = 0.5
-t_final = 5.0
-x0 = [2.0]
-reference = 0.0
-[controllers.flc]
-gains = [1.0]
-"""
-
-
 @pytest.mark.parametrize("integrator", ["backward-euler", "rk45"])
 def test_integrate_step_reports_a_status_tuple(integrator):
     # the integrate step returns (state, None) or (None, (status, message)), never "word:message"
-    p = _plant(SQUARE)  # x' = x^2: z - x - dt z^2 = 0 has no real root when 4 dt x > 1
+    p = _plant(NO_ROOT.replace("X0", "2.0"))  # x' = x^2: z - x - dt z^2 = 0 has no real root when 4 dt x > 1
     step = simulate_module._integrator(plant_kernels(p, "math"), [], Hold(p), integrator, 10 ** 6, 0.5)
     z, failure = step(0.0, 0.5, [0.1], [0.1], 0.0)
     assert failure is None and len(z) == 1
