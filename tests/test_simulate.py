@@ -567,3 +567,59 @@ bessel_settling_time = 0.5
     assert_allclose(b.y[0, :k], tr.y, rtol=1e-12, atol=1e-13)
     assert np.all(np.isnan(b.y[0, k:]))
     assert "not real-valued" in tr.message
+
+
+# ---------------------------------------------------------------- square MIMO plants
+
+MIMO_LINEAR = """
+name = "linear-mimo"
+[model]
+states = ["x1", "x2", "x3"]
+inputs = ["u1", "u2"]
+f = ["x2", "-x1 - 0.5*x2 + 0.2*x3", "-2*x3"]
+g = [["0", "0"], ["1", "0.3"], ["0.5", "1"]]
+h = ["x1", "x3"]
+[simulation]
+dt = DT
+t_final = 3.0
+x0 = [0.1, 0.0, 0.2]
+reference = [0.5, -0.3]
+integrator = "rk45"
+[controllers.flc]
+gains = [["6.25", "5.0"], ["3.0"]]
+"""
+
+
+def _mimo_flc_error(dt):
+    """Largest deviation of the FLC loop from its decoupled closed form (continuous time)."""
+    from scipy.linalg import expm
+    p = plant_from_text(MIMO_LINEAR.replace("DT", repr(dt)))
+    tr = simulate(p, design_flc(analyse(p)))
+    assert tr.status == "ok" and tr.u.shape == (len(tr.t), 2) and tr.y.shape == (len(tr.t), 2)
+    # e1'' + 5 e1' + 6.25 e1 = 0 and e2' + 3 e2 = 0 (law (5) decouples the outputs)
+    A1 = np.array([[0.0, 1.0], [-6.25, -5.0]])
+    e1 = np.array([expm(A1 * t) @ [0.1 - 0.5, 0.0] for t in tr.t])[:, 0]
+    e2 = (0.2 + 0.3) * np.exp(-3.0 * tr.t)
+    return max(np.max(np.abs(tr.y[:, 0] - 0.5 - e1)), np.max(np.abs(tr.y[:, 1] + 0.3 - e2)))
+
+
+def test_mimo_flc_on_a_linear_plant_gives_the_decoupled_closed_form_responses():
+    """Against scipy's expm of each output's error dynamics; the zero-order hold's error is O(dt)."""
+    errors = [_mimo_flc_error(dt) for dt in (0.004, 0.002, 0.001)]
+    assert errors[-1] < 2e-3
+    assert errors[0] / errors[1] == pytest.approx(2.0, rel=0.15)  # first order in dt
+    assert errors[1] / errors[2] == pytest.approx(2.0, rel=0.15)
+
+
+def test_mimo_run_saturates_each_input_to_its_own_limit_and_detects_a_singular_matrix():
+    text = MIMO_LINEAR.replace("DT", "0.01").replace('integrator = "rk45"', 'u_min = [-0.5, -10.0]\nu_max = [0.5, 10.0]')
+    p = plant_from_text(text)
+    tr = simulate(p, design_flc(analyse(p)))
+    assert tr.status == "ok"
+    assert np.max(np.abs(tr.u[:-1, 0])) <= 0.5 + 1e-15 and np.max(np.abs(tr.u[:-1, 1])) > 0.5
+    # g's columns become parallel where x1 = 1: A(x) = [[1, 0.3 x1], [0.5, 0.15]] is singular there
+    sing = plant_from_text(MIMO_LINEAR.replace("DT", "0.01").replace('g = [["0", "0"], ["1", "0.3"], ["0.5", "1"]]',
+                                        'g = [["0", "0"], ["1", "0.3*x1"], ["0.5", "0.15"]]')
+                           .replace("reference = [0.5, -0.3]", "reference = [1.5, -0.3]"))
+    res = simulate(sing, design_flc(analyse(sing)))
+    assert res.status == "singular" and "decoupling matrix A(x) became singular" in res.message
