@@ -16,6 +16,22 @@ from .symbolic import SymbolicPlant
 __all__ = ["find_equilibrium", "equilibrium_inputs"]
 
 
+def _equilibrium_function(plant: SymbolicPlant):
+    """(x_1..x_n, u, p_1..p_m) -> [f_1 + g_1 u, ..., f_n + g_n u, h], compiled once per plant.
+
+    ``check`` and ``simulate`` look for the same equilibrium for the steady-state input and
+    for each law's linearisation; compiling it once saves the repeated code generation. The
+    compiled code does not depend on the placeholder for u (compile_exprs renames the
+    arguments), so the numbers are those of a fresh compilation.
+    """
+    key = ("equilibrium", "math")
+    if key not in plant._cache:
+        u = sp.Dummy("u_eq", real=True)  # never a name of the plant file
+        exprs = list(plant.f + plant.g * u) + [plant.h]
+        plant._cache[key] = compile_exprs(list(plant.states) + [u] + list(plant.parameters), exprs, "math")
+    return plant._cache[key]
+
+
 def find_equilibrium(plant: SymbolicPlant, w: float, parameter_values=None,
                      tol: float = 1e-9) -> tuple[np.ndarray, float] | None:
     """Solve f(x) + g(x) u = 0, h(x) = w for (x, u).
@@ -39,9 +55,7 @@ def find_equilibrium(plant: SymbolicPlant, w: float, parameter_values=None,
         x_star has shape (n,).
     """
     n = plant.n
-    u = sp.Dummy("u_eq", real=True)  # never a name of the plant file
-    exprs = list(plant.f + plant.g * u) + [plant.h]
-    fn = compile_exprs(list(plant.states) + [u] + list(plant.parameters), exprs, "math")
+    fn = _equilibrium_function(plant)
     p = [float(v) for v in (plant.parameter_values if parameter_values is None else parameter_values)]
 
     def residual(z):
@@ -90,9 +104,7 @@ def equilibrium_inputs(plant: SymbolicPlant, w: np.ndarray, tol: float = 1e-9) -
         How many samples had none.
     """
     n = plant.n
-    u_sym = sp.Dummy("u_eq", real=True)
-    exprs = list(plant.f + plant.g * u_sym) + [plant.h]
-    fn = compile_exprs(list(plant.states) + [u_sym] + list(plant.parameters), exprs, "math")
+    fn = _equilibrium_function(plant)
     p = [float(v) for v in plant.parameter_values]
     out = np.zeros(len(w))
     misses = 0
