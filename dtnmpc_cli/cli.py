@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import List, Optional
 
 import typer
-from rich.console import Console
 
 __all__ = ["app", "main"]
 
@@ -42,8 +41,31 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
-stdout = Console(highlight=False, soft_wrap=False)
-stderr = Console(stderr=True, highlight=False)
+class _LazyConsole:
+    """A rich Console made on first use: a ``--json`` run that prints no warning never imports rich."""
+
+    def __init__(self, **options):
+        self._options, self._console = options, None
+
+    def _real(self):
+        if self._console is None:
+            from rich.console import Console
+            self._console = Console(**self._options)
+        return self._console
+
+    def __getattr__(self, name):
+        return getattr(self._real(), name)
+
+    # rich's Live and Progress (given console=stderr) enter the console as a context
+    def __enter__(self):
+        return self._real().__enter__()
+
+    def __exit__(self, *exc):
+        return self._real().__exit__(*exc)
+
+
+stdout = _LazyConsole(highlight=False, soft_wrap=False)
+stderr = _LazyConsole(stderr=True, highlight=False)
 
 
 def _version_callback(value: bool) -> None:

@@ -20,11 +20,6 @@ import math
 from pathlib import Path
 from typing import Iterable
 
-from rich.markup import escape
-from rich.panel import Panel
-from rich.table import Table
-from rich.text import Text
-
 from .files import atomic_write_text, ensure_dir, staged_folder
 from .metrics import METRIC_NAMES, no_step
 from .pipeline import CheckResult, RunResult, SimulationResult
@@ -254,6 +249,11 @@ def check_renderables(result: CheckResult) -> list:
 
     Warnings are not among them: the command line prints ``result.warnings`` on stderr.
     """
+    # rich only when a table is printed: `--json` runs never import it
+    from rich.markup import escape
+    from rich.panel import Panel
+    from rich.table import Table
+    from rich.text import Text
     a = result.analysis
     p = result.plant
     t = Table(title=escape(f"dtnmpc check: {p.name}"), show_header=False, title_justify="left")
@@ -337,6 +337,7 @@ _WEIGHTING_FORMULA = {"paper": "paper: k_h dt T_y T_y^T",
 
 def _sampled_cell(s, where: bool = True) -> str:
     """max |z| of the one-step map and its verdict, for the check and simulate tables."""
+    from rich.markup import escape
     from .stability import format_modulus
     if s is None or s.eigenvalues is None:
         return escape(s.note) if s is not None and where else "-"
@@ -349,6 +350,7 @@ def _sampled_cell(s, where: bool = True) -> str:
 
 
 def _stability_verdict_markup(stabilities) -> str:
+    from rich.markup import escape
     from .stability import stability_verdict
     level, text = stability_verdict(stabilities)
     if level == "unstable":
@@ -410,6 +412,9 @@ def simulate_renderables(result: SimulationResult, command: str = "simulate") ->
     command : str
         Named in the title (``dtnmpc simulate: NAME``, ``dtnmpc report: NAME``).
     """
+    from rich.markup import escape
+    from rich.table import Table
+    from rich.text import Text
     p = result.plant
     t = Table(title=escape(f"dtnmpc {command}: {p.name}"), title_justify="left")
     t.add_column("metric", style="bold")
@@ -644,6 +649,8 @@ def _write_report_files(result: SimulationResult, out: Path, formats: tuple) -> 
 def montecarlo_renderables(result) -> list:
     """Percentiles of every metric per controller (over the runs that did not fail, with their
     number n), and the share of runs that settled, did not settle or failed."""
+    from rich.markup import escape
+    from rich.table import Table
     from .montecarlo import METRIC_NAMES as _MN
     p = result.plant
     t = Table(title=f"dtnmpc montecarlo: {p.name}, {result.samples} samples, seed {result.seed}",

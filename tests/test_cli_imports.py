@@ -1,0 +1,73 @@
+"""What a command imports: `check` and `simulate` load only what they use (start-up time).
+
+Each case runs the command in a fresh interpreter (``import dtnmpc_cli.cli`` and
+its ``main()``, as the ``dtnmpc`` script does) and lists the modules loaded at
+the end. The study and output-file modules are matched by their own name
+wherever they live in the package, so moving them does not weaken the test.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import PLANTS_DIR
+
+PENDULUM = str(PLANTS_DIR / "pendulum.toml")
+
+#: never needed by check or simulate: figures, signal processing, the studies and code export
+NEVER = ("matplotlib", "PIL", "scipy.signal", "dask", "distributed")
+#: modules of the package a check or simulate never calls, by their last name
+NEVER_OWN = ("plotting", "basin_plots", "montecarlo", "executor", "tuning", "basin", "reproduce",
+             "codegen", "codegen_printers", "batch")
+
+SCRIPT = r"""
+import json, sys
+import dtnmpc_cli.cli as cli
+out_file, *argv = sys.argv[1:]
+sys.argv = ["dtnmpc", *argv]
+code = 0
+try:
+    cli.main()
+except SystemExit as exc:
+    code = exc.code
+with open(out_file, "w") as fh:
+    json.dump({"code": code, "modules": sorted(sys.modules)}, fh)
+"""
+
+
+def _modules_after(tmp_path, *argv: str) -> list[str]:
+    out_file = tmp_path / "modules.json"
+    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(out_file), *argv], capture_output=True,
+                          text=True, cwd=tmp_path, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out_file.read_text())
+    assert doc["code"] in (0, None), (doc["code"], proc.stderr)
+    return doc["modules"]
+
+
+def _unwanted(modules: list[str], extra: tuple[str, ...] = ()) -> list[str]:
+    roots = NEVER + extra
+    own = [m for m in modules if m.startswith("dtnmpc_cli.") and m.rsplit(".", 1)[-1] in NEVER_OWN]
+    return own + [m for m in modules if any(m == r or m.startswith(r + ".") for r in roots)]
+
+
+@pytest.mark.parametrize("argv, extra", [
+    (("check", PENDULUM), ()),
+    (("simulate", PENDULUM), ("scipy.integrate",)),  # backward Euler: no solve_ivp
+    (("simulate", PENDULUM, "--json"), ("scipy.integrate",)),
+    # with --json the document is written by json, the table (and rich) never built
+    (("check", PENDULUM, "--json"), ("rich", "scipy.integrate")),
+], ids=["check", "simulate", "simulate-json", "check-json"])
+def test_command_imports_only_what_it_uses(tmp_path, argv, extra):
+    modules = _modules_after(tmp_path, *argv)
+    assert "dtnmpc_cli.pipeline" in modules  # the command really ran
+    assert _unwanted(modules, extra) == []
+
+
+def test_check_table_still_uses_rich(tmp_path):
+    # the guard above is not vacuous: a table run does load rich
+    assert "rich.table" in _modules_after(tmp_path, "check", PENDULUM)
