@@ -432,7 +432,15 @@ def _bounds_message(plant, x, bounds, t) -> str:
 
 def _outputs(plant: SymbolicPlant, xs: np.ndarray, p) -> np.ndarray:
     """h at every sample at once (numpy), NaN where it is undefined."""
-    fn = plant_kernels(plant, "numpy").output
+    # only h: the numpy right-hand side and Jacobian of plant_kernels are for batches, and
+    # compiling them here cost a simulate more than this whole evaluation
+    if ("kernels", "numpy") in plant._cache:
+        fn = plant._cache["kernels", "numpy"].output
+    else:
+        if ("output", "numpy") not in plant._cache:
+            plant._cache["output", "numpy"] = compile_exprs(list(plant.states) + list(plant.parameters),
+                                                            [plant.h], "numpy")
+        fn = plant._cache["output", "numpy"]
     with np.errstate(all="ignore"):
         y = fn(*xs.T, *p)[0]
     return np.asarray(y, dtype=float) * np.ones(len(xs))

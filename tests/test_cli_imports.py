@@ -1,4 +1,5 @@
-"""What a command imports: `check` and `simulate` load only what they use (start-up time).
+"""Start-up work of `check` and `simulate`: they import only what they use and compile
+each function once.
 
 Each case runs the command in a fresh interpreter (``import dtnmpc_cli.cli`` and
 its ``main()``, as the ``dtnmpc`` script does) and lists the modules loaded at
@@ -71,3 +72,46 @@ def test_command_imports_only_what_it_uses(tmp_path, argv, extra):
 def test_check_table_still_uses_rich(tmp_path):
     # the guard above is not vacuous: a table run does load rich
     assert "rich.table" in _modules_after(tmp_path, "check", PENDULUM)
+
+
+def _count_compilations(monkeypatch) -> list:
+    """Patch compile_exprs wherever the package bound it; record what each call compiles.
+
+    The record is the call as compile_exprs sees it after renaming the arguments
+    positionally, so the same function built around a fresh placeholder symbol counts
+    as the same compilation.
+    """
+    import sympy as sp
+
+    from dtnmpc_cli import numeric
+    original = numeric.compile_exprs
+    calls = []
+
+    def recording(args, exprs, module="math", cse=True, **kw):
+        rename = {a: sp.Symbol(f"_arg{i}") for i, a in enumerate(args)}
+        key = (len(args), tuple(sp.sympify(e).xreplace(rename) for e in exprs), module, cse,
+               tuple((s, sp.sympify(e).xreplace(rename)) for s, e in kw.get("definitions", ())))
+        calls.append(key)
+        return original(args, exprs, module, cse, **kw)
+
+    for name, mod in list(sys.modules.items()):
+        if name.startswith("dtnmpc_cli") and getattr(mod, "compile_exprs", None) is original:
+            monkeypatch.setattr(mod, "compile_exprs", recording)
+    return calls
+
+
+@pytest.mark.parametrize("command", ["check", "simulate"])
+def test_each_function_is_compiled_once(monkeypatch, command):
+    # code generation is most of a check's own work: the equilibrium residual was compiled
+    # for u_d and again for each law's linearisation, and simulate compiled the numpy
+    # right-hand side and Jacobian (for batches) to evaluate h once over the trajectory
+    from dtnmpc_cli import pipeline
+    calls = _count_compilations(monkeypatch)
+    plant = pipeline.load_plant(PENDULUM)
+    if command == "check":
+        pipeline.check_plant(plant)
+    else:
+        pipeline.simulate_plant(plant, "both")
+    assert calls, "nothing was compiled: the recording did not take"
+    assert len(calls) == len(set(calls)), [c[:1] + c[2:4] for c in calls if calls.count(c) > 1]
+    assert [c for c in calls if c[2] == "numpy" and len(c[1]) > 1] == []
