@@ -284,7 +284,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             fail(decoupling_vanished(dec, dec0), STATUS_CODES["singular"], t)
             fail(~np.isfinite(u) & (dec != 0.0), STATUS_CODES["domain_error"], t)
             u = hold.saturate_lanes(u)
-            y = measure(kern, X, p_cols, N)
+            y = measure(kern.output, X, p_cols, N)
             c = k - k0
             ys[sampled, c] = y[sampled]  # a lane failing here keeps its output, as a single run does
             us[active, c] = u[active]
@@ -308,7 +308,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             if bounds:
                 newly = newly | fail(outside(Z), STATUS_CODES["out_of_bounds"], t_next)
             if newly.any() and k + 1 <= steps:
-                ys[newly, c + 1] = measure(kern, Z, p_cols, N)[newly]
+                ys[newly, c + 1] = measure(kern.output, Z, p_cols, N)[newly]
             if metrics_only and c + 1 == width - 1:
                 flush(width - 1)
             for i in range(n):

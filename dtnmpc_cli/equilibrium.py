@@ -80,14 +80,20 @@ def find_equilibrium(plant: SymbolicPlant, w, parameter_values=None,
 
 
 def _residual_function(plant: SymbolicPlant):
-    """fn(*x, *u, *params) -> [f + g u (n entries), h_1 .. h_m]."""
-    if plant.m == 1:
-        u = sp.Dummy("u_eq", real=True)  # never a name of the plant file
-        exprs = list(plant.f + plant.g * u) + [plant.h]
-        return compile_exprs(list(plant.states) + [u] + list(plant.parameters), exprs, "math")
-    us = [sp.Dummy(f"u_eq{j}", real=True) for j in range(plant.m)]
-    exprs = list(plant.f + plant.g * sp.Matrix(us)) + list(plant.outputs)
-    return compile_exprs(list(plant.states) + us + list(plant.parameters), exprs, "math")
+    """fn(*x, *u, *params) -> [f + g u (n entries), h_1 .. h_m], compiled once per plant.
+
+    ``check`` and ``simulate`` look for the same equilibrium for the steady-state input and
+    for each law's linearisation; compiling it once saves the repeated code generation. The
+    compiled code does not depend on the placeholders for u (compile_exprs renames the
+    arguments), so the numbers are those of a fresh compilation.
+    """
+    key = ("equilibrium", "math")
+    if key not in plant._cache:
+        us = [sp.Dummy("u_eq" if plant.m == 1 else f"u_eq{j}", real=True)  # never a name of the file
+              for j in range(plant.m)]
+        exprs = list(plant.f + plant.g * sp.Matrix(us)) + list(plant.outputs)
+        plant._cache[key] = compile_exprs(list(plant.states) + us + list(plant.parameters), exprs, "math")
+    return plant._cache[key]
 
 
 def equilibrium_inputs(plant: SymbolicPlant, w: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, int]:

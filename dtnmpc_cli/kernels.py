@@ -23,7 +23,7 @@ from .numeric import compile_exprs
 from .symbolic import SymbolicPlant
 
 __all__ = ["PlantKernels", "plant_kernels", "solve_small", "newton_predictor", "general_newton_update",
-           "decoupling_vanished", "SINGULAR_TOL", "NEWTON_TOL", "NEWTON_MAXITER",
+           "decoupling_vanished", "plant_output", "SINGULAR_TOL", "NEWTON_TOL", "NEWTON_MAXITER",
            "NEWTON_CLOSED_FORM_MAX_OPS"]
 
 #: Newton's method for the backward-Euler step stops when the update is below this
@@ -110,6 +110,22 @@ class PlantKernels:
         return self._newton_update
 
 
+def plant_output(plant: SymbolicPlant, module: str = "numpy") -> Callable:
+    """The compiled output, ``(x_1..x_n, p_1..p_m) -> [h_1 .. h_m]``, without the rest of the kernels.
+
+    A single run measures its whole trajectory at once with numpy; compiling the numpy
+    right-hand side and Jacobian of :func:`plant_kernels` for that (they serve the batch)
+    would cost more than the evaluation, so only h is compiled, or the batch kernels'
+    output is reused when they exist.
+    """
+    if ("kernels", module) in plant._cache:
+        return plant._cache["kernels", module].output
+    key = ("output", module)
+    if key not in plant._cache:
+        plant._cache[key] = compile_exprs(list(plant.states) + list(plant.parameters), list(plant.outputs), module)
+    return plant._cache[key]
+
+
 def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
     """Compile the plant's right-hand side, its Jacobian and its output."""
     key = ("kernels", module)
@@ -123,7 +139,8 @@ def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
     x = sp.Matrix(plant.states)
     jac = [tidy_derivative(e) for e in F.jacobian(x)]
     args = list(plant.states) + us + list(plant.parameters)
-    output = compile_exprs(list(plant.states) + list(plant.parameters), list(plant.outputs), module)
+    output = plant._cache.get(("output", module)) or compile_exprs(
+        list(plant.states) + list(plant.parameters), list(plant.outputs), module)
     if m == 1:
         k = PlantKernels(
             n=plant.n,

@@ -24,10 +24,10 @@ import numpy as np
 
 from .errors import SpecError
 from .kernels import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, PlantKernels,  # noqa: F401
-                      decoupling_vanished, general_newton_update, plant_kernels, solve_small)
+                      decoupling_vanished, general_newton_update, plant_kernels, plant_output, solve_small)
 from .controllers.law import CompiledLaw
 from .steps import (FAILURE_STATUSES, INTEGRATORS, STATUS_OK, Hold, LawStep, StateFeedback, Status,
-                    disturbance_function, lanes, measure, run_length, state_bounds)
+                    disturbance_function, measure, run_length, state_bounds)
 from .symbolic import SymbolicPlant, reference_samples, references_at
 
 __all__ = ["Trajectory", "simulate", "ODE_MAX_EVALUATIONS_PER_SAMPLE"]
@@ -222,7 +222,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     us = np.array(us_list, dtype=float)
     vs = np.array(vs_list, dtype=float)
     with np.errstate(all="ignore"):  # the measure step, every sample at once
-        ys = measure(plant_kernels(plant, "numpy"), xs.T, p, count)
+        ys = measure(plant_output(plant, "numpy"), xs.T, p, count)
     rs = reference_samples(plant, ts)
     u_ss = law_step.equilibrium_inputs()[:count]
     return Trajectory(controller=law.name, t=ts, x=xs, u=us, y=ys, r=rs, v=vs, status=status[0],
@@ -304,8 +304,7 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
     ts = np.arange(count) * dt
     xs = np.array(xs_list, dtype=float).reshape(count, n)
     with np.errstate(all="ignore"):  # the measure step, every sample at once
-        kern = plant_kernels(plant, "numpy")
-        ys = np.stack([lanes(v, count) for v in kern.output(*xs.T, *p)], axis=-1)
+        ys = measure(plant_output(plant, "numpy"), xs.T, p, count)
     return Trajectory(controller=law_step.name, t=ts, x=xs, u=np.array(us_list, dtype=float).reshape(count, m),
                       y=ys, r=references_at(plant, ts), v=np.array(vs_list, dtype=float).reshape(count, m),
                       status=status[0], message=status[1], state_names=plant.state_names, dt=dt,

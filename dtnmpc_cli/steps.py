@@ -66,13 +66,14 @@ def lanes(value, N: int) -> np.ndarray:
     return np.broadcast_to(arr, (N,)).copy()
 
 
-def measure(kern, x, p, size: int) -> np.ndarray:
-    """y = h(x) for ``size`` states at once (numpy kernels), NaN where h is undefined.
+def measure(output, x, p, size: int) -> np.ndarray:
+    """y = h(x) for ``size`` states at once (numpy), NaN where h is undefined.
 
     Parameters
     ----------
-    kern : PlantKernels
-        Compiled for ``numpy``.
+    output : callable
+        The compiled output for ``numpy``: ``PlantKernels.output`` or
+        :func:`~dtnmpc_cli.kernels.plant_output`.
     x : sequence of n arrays of shape (size,)
         The states, one array per state (the samples of a run, or the lanes of a batch).
     p : sequence of m floats or arrays of shape (size,)
@@ -80,10 +81,13 @@ def measure(kern, x, p, size: int) -> np.ndarray:
 
     Returns
     -------
-    numpy.ndarray, shape (size,)
+    numpy.ndarray, shape (size,), or (size, m) for m outputs
         (Call it under ``numpy.errstate(all="ignore")``: h may be undefined at some states.)
     """
-    return lanes(kern.output(*x, *p)[0], size)
+    values = output(*x, *p)
+    if len(values) == 1:
+        return lanes(values[0], size)
+    return np.stack([lanes(v, size) for v in values], axis=-1)
 
 
 class StateFeedback:

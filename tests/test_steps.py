@@ -98,7 +98,7 @@ def test_measure_is_h_on_samples_and_lanes(name):
     kern_n, kern_m = plant_kernels(plant, "numpy"), plant_kernels(plant, "math")
     p = [float(v) for v in plant.parameter_values]
     X = [plant.x0[i] + np.linspace(-0.1, 0.1, 5) for i in range(plant.n)]
-    y = measure(kern_n, X, p, 5)
+    y = measure(kern_n.output, X, p, 5)
     assert y.shape == (5,)
     ref = [kern_m.output(*[float(c[j]) for c in X], *p)[0] for j in range(5)]
     assert_allclose(y, ref, rtol=1e-14, atol=1e-14)
