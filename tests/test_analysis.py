@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import tomllib
+
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -532,7 +534,7 @@ def test_relative_degree_n_implies_controllable(path):
 
 # --- square MIMO plants -----------------------------------------------------------------------
 
-MIMO_DIR = PLANTS_DIR.parent / "tests" / "data" / "mimo"
+MIMO_DIR = PLANTS_DIR  # the square MIMO plants ship with the others
 
 
 def _mimo_text(states, inputs, f, g, h, x0, reference=None):

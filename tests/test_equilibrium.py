@@ -10,7 +10,7 @@ from conftest import PLANTS_DIR
 from dtnmpc_cli.equilibrium import equilibrium_inputs, find_equilibrium
 from dtnmpc_cli.pipeline import load_plant
 
-MIMO_DIR = PLANTS_DIR.parent / "tests" / "data" / "mimo"
+MIMO_DIR = PLANTS_DIR  # the square MIMO plants ship with the others
 
 
 def test_quadruple_tank_equilibrium_by_hand():

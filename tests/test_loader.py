@@ -453,7 +453,7 @@ def test_montecarlo_with_zero_spread_equals_simulate_on_a_file_with_plant_parame
 
 # --- square MIMO plant files ------------------------------------------------------------------
 
-MIMO_DIR = PLANTS_DIR.parent / "tests" / "data" / "mimo"
+MIMO_DIR = PLANTS_DIR  # the square MIMO plants ship with the others
 
 
 def _mimo(text=None):
@@ -493,7 +493,7 @@ def test_mimo_single_input_fields_refuse_instead_of_giving_the_first_channel():
             getattr(p, name)
 
 
-@pytest.mark.parametrize("name", SHIPPED)
+@pytest.mark.parametrize("name", [n for n in SHIPPED if "input = " in (PLANTS_DIR / n).read_text()])
 def test_siso_plants_keep_their_single_input_fields(name):
     p = load_plant(PLANTS_DIR / name)
     assert p.m == 1 and not p.is_mimo
@@ -531,8 +531,11 @@ def test_mimo_disturbance_targets_an_input_by_name():
     assert _mimo(text).spec.simulation.disturbances[0].target == "u2"
 
 
-@pytest.mark.parametrize("path", sorted(MIMO_DIR.glob("*.toml")), ids=lambda p: p.stem)
-def test_staged_mimo_plants_load(path):
+MIMO_SHIPPED = ("planar_vtol", "quadruple_tank_minphase", "quadruple_tank_nonminphase", "two_link_arm")
+
+
+@pytest.mark.parametrize("path", [MIMO_DIR / f"{n}.toml" for n in MIMO_SHIPPED], ids=lambda p: p.stem)
+def test_shipped_mimo_plants_load(path):
     p = load_plant(path)
     assert p.is_mimo and p.g.shape == (p.n, p.m) and len(p.outputs) == p.m
 

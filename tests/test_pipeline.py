@@ -153,7 +153,7 @@ import json as _json
 
 from typer.testing import CliRunner as _CliRunner
 
-MIMO_DIR = PLANTS_DIR.parent / "tests" / "data" / "mimo"
+MIMO_DIR = PLANTS_DIR  # the square MIMO plants ship with the others
 _runner = _CliRunner()
 
 

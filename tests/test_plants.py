@@ -18,6 +18,11 @@ VERDICTS = {
     "two_tank.toml": (1, True, True, True, True),
     "tora.toml": (2, True, True, True, True),
     "ball_beam.toml": (3, True, False, False, False),
+    # square MIMO plants: the vector relative degree
+    "quadruple_tank_minphase.toml": ((1, 1), True, True, True, True),
+    "quadruple_tank_nonminphase.toml": ((1, 1), True, True, True, True),
+    "two_link_arm.toml": ((2, 2), True, True, True, True),
+    "planar_vtol.toml": ((2, 2), True, False, False, False),
 }
 
 
@@ -30,7 +35,8 @@ def test_shipped_plant_checks(name):
     result = check_plant(PLANTS_DIR / name)
     a = result.analysis
     rho, ctrb, inv, isl, passes = VERDICTS[name]
-    assert (a.relative_degree, a.controllable, a.involutive, a.input_state_linearizable) == (rho, ctrb, inv, isl)
+    degree = a.relative_degrees if result.plant.is_mimo else a.relative_degree
+    assert (degree, a.controllable, a.involutive, a.input_state_linearizable) == (rho, ctrb, inv, isl)
     assert (result.failure is None) == passes
     text = (PLANTS_DIR / name).read_text()
     assert text.lstrip().startswith("#"), "each shipped plant is commented for a new reader"
@@ -40,25 +46,36 @@ def test_shipped_plant_checks(name):
 def test_shipped_plant_simulates(name):
     rho, *_, passes = VERDICTS[name]
     if not passes:
-        with pytest.raises(AnalysisError, match="not defined at the initial state"):
+        with pytest.raises(AnalysisError, match="not defined at the initial state|singular at every state"):
             simulate_plant(PLANTS_DIR / name)
         return
     result = simulate_plant(PLANTS_DIR / name)
     assert {r.controller for r in result.runs} == {"dtnmpc", "flc"}
+    if name == "quadruple_tank_nonminphase.toml":
+        # the unstable zero dynamics: while the levels track, tank 4 drains until sqrt(h4) is undefined
+        for run in result.runs:
+            assert run.status == "domain_error", (run.controller, run.status)
+            assert run.trajectory.x[-1, 3] < 0.05 * run.trajectory.x[0, 3]
+        return
     for run in result.runs:
         assert run.status == "ok", (name, run.controller, run.message)
-        assert run.metrics.u_max_abs is not None
+        if result.plant.is_mimo:
+            assert all(v["u_max_abs"] is not None for v in run.metrics.inputs.values())
+        else:
+            assert run.metrics.u_max_abs is not None
 
 
 # plants whose both controllers are expected to settle with the file's tuning
-SETTLE = ["pendulum.toml", "cart_pendulum.toml", "two_tank.toml", "tora.toml"]
+SETTLE = ["pendulum.toml", "cart_pendulum.toml", "two_tank.toml", "tora.toml", "two_link_arm.toml",
+          "quadruple_tank_minphase.toml"]
 
 
 @pytest.mark.parametrize("name", SETTLE)
 def test_tuned_plants_settle(name):
     for run in simulate_plant(PLANTS_DIR / name).runs:
-        assert run.metrics.settling_time_s is not None, (name, run.controller)
-        assert abs(run.metrics.steady_state_error) < 0.02
+        assert run.settled, (name, run.controller)
+        channels = run.metrics.outputs.values() if hasattr(run.metrics, "outputs") else [run.metrics]
+        assert all(abs(m.steady_state_error) < 0.02 for m in channels)
 
 
 def test_flexible_joint_dtnmpc_with_paper_tuning_does_not_settle():
