@@ -20,7 +20,8 @@ from typing import Mapping
 from .analysis import Analysis, analyse
 from .errors import AnalysisError, SpecError
 from .controllers import CompiledLaw, controller_names, design
-from .loader import load_spec, spec_from_mapping
+from .loader import load_spec, spec_from_mapping, validate_table
+from .spec import SimulationSpec
 from .metrics import ChannelMetrics, Metrics, channel_metrics, compute_metrics
 from .simulate import Trajectory, simulate
 from .stability import LocalStability, format_modulus, local_stability
@@ -29,7 +30,7 @@ from .symbolic import SymbolicPlant, build_plant
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
            "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused",
-           "require_single_input", "kh_cancels_note", "sampling_warnings"]
+           "require_single_input", "simulation_settings", "kh_cancels_note", "sampling_warnings"]
 
 #: The controllers a plant file may configure, in the order they are run and reported (the registry's).
 CONTROLLERS = controller_names()
@@ -415,7 +416,7 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
         controllable, relative degree undefined at x0); it names the file.
     """
     plant = _plant(source, overrides)
-    _validate_simulation_overrides(plant, t_final=t_final, dt=dt, integrator=integrator)
+    settings = simulation_settings(plant, t_final=t_final, dt=dt, integrator=integrator)
     names = resolve_controllers(plant, controller)
     analysis = analyse(plant)
     if analysis.failure is not None:
@@ -425,7 +426,7 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
     runs = []
     for name in names:
         law, st = _design_and_linearise(analysis, name, dt, warnings, integrator)
-        traj = simulate(plant, law, t_final=t_final, dt=dt, integrator=integrator)
+        traj = simulate(plant, law, settings)
         _add_new(warnings, traj.warnings)  # the run's own (a quasi-static u_d that had to hold)
         metrics = (compute_metrics(traj) if plant.m == 1
                    else channel_metrics(traj, plant.output_names, plant.input_names))
@@ -438,20 +439,32 @@ def _plant(source, overrides) -> SymbolicPlant:
     return with_overrides(plant, overrides) if overrides else plant
 
 
-def _validate_simulation_overrides(plant: SymbolicPlant, **values) -> None:
-    """Validate t_final / dt / integrator overrides with the file's own models.
+def simulation_settings(plant: SymbolicPlant, **overrides) -> SimulationSpec:
+    """The plant file's ``[simulation]`` settings with some keys replaced, validated as the file's are.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    **overrides
+        Keys of the table as the file spells them (``t_final``, ``dt``, ``integrator``,
+        ``divergence_limit``, ...); None leaves a key as the file has it.
+
+    Returns
+    -------
+    SimulationSpec
+        To pass to :func:`~dtnmpc_cli.simulate.simulate` beside the plant and the law.
 
     Raises
     ------
     SpecError
         Naming the file and ``simulation.KEY``, worded as for a bad value in the file.
     """
-    given = {k: v for k, v in values.items() if v is not None}
+    given = {k: v for k, v in overrides.items() if v is not None}
     if not given:
-        return
-    data = plant.spec.model_dump(by_alias=True, exclude_none=True, mode="python")
-    data["simulation"].update(given)
-    spec_from_mapping(data, plant.file)
+        return plant.spec.simulation
+    data = plant.spec.simulation.model_dump(by_alias=True, exclude_none=True, mode="python")
+    data.update(given)
+    return validate_table(SimulationSpec, data, plant.file, "simulation")
 
 
 def sampling_warnings(plant: SymbolicPlant, dt: float | None = None) -> list[str]:

@@ -28,6 +28,7 @@ from .kernels import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, PlantKernels,  #
 from .controllers.law import CompiledLaw
 from .steps import (FAILURE_STATUSES, INTEGRATORS, STATUS_OK, Hold, LawStep, StateFeedback, Status,
                     disturbance_function, measure, run_length, state_bounds)
+from .spec import SimulationSpec
 from .symbolic import SymbolicPlant, reference_samples, references_at
 
 __all__ = ["Trajectory", "simulate", "ODE_MAX_EVALUATIONS_PER_SAMPLE"]
@@ -92,7 +93,8 @@ class Trajectory:
                 f"{self.integrator}>")
 
 
-def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = None,
+def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | None = None, *,
+             t_final: float | None = None,
              dt: float | None = None, integrator: str | None = None,
              parameter_values: Sequence[float] | None = None,
              x0: Sequence[float] | None = None,
@@ -107,8 +109,12 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     plant : SymbolicPlant
     law : CompiledLaw
         Designed for the same plant (its model: nominal parameters).
+    settings : SimulationSpec, optional
+        The simulation settings (dt, t_final, integrator, disturbances, state limits,
+        divergence limit, max_steps), validated as the file's ``[simulation]`` table is
+        (:func:`dtnmpc_cli.pipeline.simulation_settings`); default: the plant file's.
     t_final, dt : float, optional
-        Override the plant file.
+        Override the settings.
     integrator : {"backward-euler", "rk45", "radau"}, optional
     parameter_values : array of shape (m,), optional
         Parameters of the simulated plant (default: the file's plant parameters).
@@ -120,8 +126,8 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     -------
     Trajectory
     """
-    sim = plant.spec.simulation
-    dt, t_final, steps = run_length(plant, t_final, dt)
+    sim = plant.spec.simulation if settings is None else settings
+    dt, t_final, steps = run_length(plant, t_final, dt, sim)
     integrator = integrator or sim.integrator
     if integrator not in INTEGRATORS:
         raise SpecError(f"unknown integrator {integrator!r}; choose one of {', '.join(INTEGRATORS)}",
@@ -129,16 +135,16 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
     n = plant.n
     p = [float(v) for v in (plant.plant_parameter_values if parameter_values is None else parameter_values)]
     x = [float(v) for v in (plant.x0 if x0 is None else x0)]
-    hold = Hold(plant, disturbance_amplitudes)
+    hold = Hold(plant, disturbance_amplitudes, sim)
     integrate = _integrator(plant_kernels(plant, "math"), p, hold, integrator, int(sim.max_steps), dt)
     law_step = LawStep(law, "math", np.arange(steps + 1) * dt)
     estimator = StateFeedback()
     limit = float(sim.divergence_limit)
     if law_step.m > 1:
         return _simulate_channels(plant, law_step, hold, integrate, estimator, x, p, dt, t_final, steps,
-                                  integrator, limit)
+                                  integrator, limit, state_bounds(plant, sim))
 
-    bounds = state_bounds(plant)
+    bounds = state_bounds(plant, sim)
     status: Status = (STATUS_OK, "")
     xprev = x
     dec0 = None
@@ -233,7 +239,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
 
 def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, integrate: Callable,
                        estimator: StateFeedback, x: list, p: list, dt: float, t_final: float, steps: int,
-                       integrator: str, limit: float) -> Trajectory:
+                       integrator: str, limit: float, bounds: list) -> Trajectory:
     """The loop of :func:`simulate` for m > 1 inputs: the same steps, with u, v of shape (m,).
 
     The single-input loop above is written out on floats for speed; this one holds
@@ -241,9 +247,9 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
     the singular test watches det A(x)).
     """
     n, m = plant.n, law_step.m
-    bounds = state_bounds(plant)
     status: Status = (STATUS_OK, "")
-    nan = np.full(m, np.nan)
+    nan = [math.nan] * m
+    lo, hi = [float(v) for v in hold.u_lo], [float(v) for v in hold.u_hi]
     xprev = xh = xhprev = x
     dec0 = None
     xs_list, us_list, vs_list = [], [], []
@@ -259,8 +265,9 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
             xhprev, xh = xh, estimator(None, x)
         try:
             out = law_step(k, t, xh, xhprev)
-            u = np.array([complex(v).real if complex(v).imag == 0 else math.nan for v in out[:m]])
-            v = np.array(out[m:2 * m], dtype=float)
+            # math-mode powers of negative bases are complex: float() raises TypeError, a domain error
+            u = [float(q) for q in out[:m]]
+            v = [float(q) for q in out[m:2 * m]]
             dec = float(out[2 * m])
         except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
             status = ("domain_error", f"the {law_step.name} law cannot be evaluated at t = {t:.4g} s, "
@@ -269,7 +276,7 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
             break
         if dec0 is None:
             dec0 = dec if dec != 0.0 else 1.0
-        if decoupling_vanished(dec, dec0) or not np.all(np.isfinite(u)):
+        if decoupling_vanished(dec, dec0) or not all(math.isfinite(q) for q in u):
             what = ("the decoupling matrix A(x) became singular" if decoupling_vanished(dec, dec0)
                     else "the law is not finite")
             status = ("singular" if decoupling_vanished(dec, dec0) else "domain_error",
@@ -277,7 +284,7 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
                       "the vector relative degree is not defined there")
             xs_list.append(x); us_list.append(nan); vs_list.append(nan)
             break
-        u = np.minimum(np.maximum(u, hold.u_lo), hold.u_hi)  # the hold step: each input to its limits
+        u = tuple(min(max(q, lo[j]), hi[j]) for j, q in enumerate(u))  # the hold: each input to its limits
         xs_list.append(x); us_list.append(u); vs_list.append(v)
         if k == steps:
             break
@@ -347,7 +354,7 @@ def _backward_euler_step(kern: PlantKernels, p, dt, n, dist, t, t_next, x, xprev
         du, d = dist(t_next)
         u = u + du
     else:
-        u, d = u + 0.0, _ZEROS[n]
+        u, d = (u + 0.0 if u.__class__ is float else u), _ZEROS[n]  # m > 1: a tuple of floats
     z = [2.0 * a - b for a, b in zip(x, xprev)]  # kernels.newton_predictor, inline
     update = kern.newton_update
     for _ in range(NEWTON_MAXITER):

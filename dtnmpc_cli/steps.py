@@ -31,7 +31,7 @@ from typing import Sequence
 import numpy as np
 
 from .controllers.law import CompiledLaw
-from .spec import DisturbanceSpec
+from .spec import DisturbanceSpec, SimulationSpec
 from .symbolic import SymbolicPlant
 
 __all__ = ["Status", "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "LawStep", "StateFeedback", "Hold",
@@ -50,9 +50,11 @@ FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed"
 INTEGRATORS = ("backward-euler", "rk45", "radau")
 
 
-def run_length(plant: SymbolicPlant, t_final: float | None, dt: float | None) -> tuple[float, float, int]:
-    """(dt, t_final, number of sample intervals K >= 1): the arguments, else the file's."""
-    sim = plant.spec.simulation
+def run_length(plant: SymbolicPlant, t_final: float | None, dt: float | None,
+               settings: SimulationSpec | None = None) -> tuple[float, float, int]:
+    """(dt, t_final, number of sample intervals K >= 1): the arguments, else the settings'
+    (default: the plant file's ``[simulation]``)."""
+    sim = plant.spec.simulation if settings is None else settings
     dt = float(sim.dt if dt is None else dt)
     t_final = float(sim.t_final if t_final is None else t_final)
     return dt, t_final, max(1, int(round(t_final / dt)))
@@ -140,7 +142,10 @@ class LawStep:
         return self.fn(t, *x, *xprev, float(self.u_d[k]))
 
     def on_lanes(self, k: int, t: float, x, xprev, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """u, v, dec at sample k for N lanes, each of shape (N,)."""
+        """u, v, dec at sample k for N lanes, each of shape (N,); u and v of shape (m, N) for m > 1."""
+        if self.m > 1:
+            out = [lanes(q, N) for q in self.fn(t, *x, *xprev, *self.u_d[k])]
+            return np.stack(out[:self.m]), np.stack(out[self.m:2 * self.m]), out[2 * self.m]
         u, v, dec = (lanes(q, N) for q in self.fn(t, *x, *xprev, float(self.u_d[k])))
         return u, v, dec
 
@@ -169,6 +174,8 @@ class Hold:
     plant : SymbolicPlant
     amplitudes : sequence of float or of arrays of shape (N,), optional
         The file's disturbances' amplitudes (default: as in the file; arrays for lanes).
+    settings : SimulationSpec, optional
+        The simulation settings whose disturbances act (default: the plant file's).
 
     Attributes
     ----------
@@ -179,7 +186,7 @@ class Hold:
         ``d(t) -> (du, [dx_1..dx_n])`` (:func:`disturbance_function`).
     """
 
-    def __init__(self, plant: SymbolicPlant, amplitudes=None):
+    def __init__(self, plant: SymbolicPlant, amplitudes=None, settings: SimulationSpec | None = None):
         self.n = plant.n
         self.m = plant.m
         lo = [-math.inf if v is None else v for v in plant.u_lower]
@@ -189,8 +196,9 @@ class Hold:
         else:  # one limit per input: arrays of shape (m,)
             self.u_lo, self.u_hi = np.array(lo), np.array(hi)
         self.limits = (plant.u_lower[0], plant.u_upper[0]) if plant.m == 1 else (plant.u_lower, plant.u_upper)
-        self.disturbance = disturbance_function(plant.spec.simulation.disturbances, plant.state_names,
-                                                amplitudes, plant.input_names)
+        sim = plant.spec.simulation if settings is None else settings
+        self.disturbance = disturbance_function(sim.disturbances, plant.state_names, amplitudes,
+                                                plant.input_names)
 
     def saturate(self, u: float) -> float:
         """u clipped to [u_lo, u_hi] (NaN stays NaN)."""
@@ -285,8 +293,8 @@ def _input_vector_disturbance(disturbances, index: dict, n: int, input_names: li
     return d
 
 
-def state_bounds(plant: SymbolicPlant) -> list[tuple[int, float, float]]:
-    """``simulation.limits`` as (state index, low, high), in state order."""
-    limits = plant.spec.simulation.limits
+def state_bounds(plant: SymbolicPlant, settings: SimulationSpec | None = None) -> list[tuple[int, float, float]]:
+    """``simulation.limits`` (of the settings, default the file's) as (state index, low, high), in state order."""
+    limits = (plant.spec.simulation if settings is None else settings).limits
     return [(i, float(limits[name][0]), float(limits[name][1]))
             for i, name in enumerate(plant.state_names) if name in limits]

@@ -71,14 +71,16 @@ def test_general_update_equals_the_closed_form_update_on_floats_and_lanes(name):
     xp = list(plant.x0 + rng.uniform(-0.1, 0.1, n))
     z = newton_predictor(x, xp)
     assert_allclose(z, 2 * np.array(x) - np.array(xp), rtol=0, atol=0)
-    d, dt, u = [0.0] * n, 0.01, 0.3
+    d, dt = [0.0] * n, 0.01
+    u = 0.3 if plant.m == 1 else (0.3, -0.2)  # several inputs: one sequence of m (kernels' packing)
     km, kn = plant_kernels(plant, "math"), plant_kernels(plant, "numpy")
     general = general_newton_update(km, z, x, u, d, p, dt, n)
     if km.newton_update is not None:
         assert_allclose(general, km.newton_update(*z, *x, u, *d, *p, dt), rtol=1e-10, atol=1e-12)
     # lanes: two identical lanes give the float result in each
     L = [np.array([v, v]) for v in z], [np.array([v, v]) for v in x]
-    lanes = general_newton_update(kn, L[0], L[1], np.array([u, u]), d, p, dt, n)
+    u_lanes = np.array([u, u]) if plant.m == 1 else [np.array([v, v]) for v in u]
+    lanes = general_newton_update(kn, L[0], L[1], u_lanes, d, p, dt, n)
     assert_allclose(np.stack([np.broadcast_to(v, (2,)) for v in lanes]), np.array([general, general]).T,
                     rtol=1e-12, atol=1e-14)
 

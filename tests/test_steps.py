@@ -72,7 +72,12 @@ def test_disturbances_on_floats_and_lanes_agree():
 @pytest.mark.parametrize("design", [design_dtnmpc, design_flc])
 def test_law_step_on_floats_and_lanes_is_the_law(name, design):
     plant = load_plant(PLANTS_DIR / name)
-    law = design(analyse(plant))
+    analysis = analyse(plant)
+    if plant.is_mimo:
+        if analysis.failure is not None:
+            pytest.skip("the check refuses this plant: no law to step")
+        return _mimo_lanes_are_the_law(plant, design(analysis))
+    law = design(analysis)
     dt, _, steps = run_length(plant, 5 * plant.spec.simulation.dt, None)
     assert steps == 5
     times = np.arange(steps + 1) * dt
@@ -99,9 +104,9 @@ def test_measure_is_h_on_samples_and_lanes(name):
     p = [float(v) for v in plant.parameter_values]
     X = [plant.x0[i] + np.linspace(-0.1, 0.1, 5) for i in range(plant.n)]
     y = measure(kern_n.output, X, p, 5)
-    assert y.shape == (5,)
-    ref = [kern_m.output(*[float(c[j]) for c in X], *p)[0] for j in range(5)]
-    assert_allclose(y, ref, rtol=1e-14, atol=1e-14)
+    assert y.shape == ((5,) if plant.m == 1 else (5, plant.m))
+    ref = [kern_m.output(*[float(c[j]) for c in X], *p) for j in range(5)]
+    assert_allclose(y, [r[0] for r in ref] if plant.m == 1 else ref, rtol=1e-14, atol=1e-14)
 
 
 def test_lanes_broadcasts_constants():
@@ -133,3 +138,22 @@ def test_integrate_step_reports_a_status_tuple(integrator):
     status, message = failure
     assert status in FAILURE_STATUSES and ":" not in status
     assert status == ("newton_failed" if integrator == "backward-euler" else "integrator_failed")
+
+
+def _mimo_lanes_are_the_law(plant, law):
+    """For m > 1 inputs each lane of the numpy law (batched small solves) is the float law."""
+    dt = float(plant.spec.simulation.dt)
+    times = np.arange(6) * dt
+    single, batch = LawStep(law, "math", times), LawStep(law, "numpy", times)
+    rng = np.random.default_rng(8)
+    X = [plant.x0[i] + rng.uniform(-0.05, 0.05, 4) * (1 + abs(plant.x0[i])) for i in range(plant.n)]
+    Xp = [c + 1e-3 for c in X]
+    u, v, dec = batch.on_lanes(2, times[2], X, Xp, 4)
+    assert u.shape == (plant.m, 4) and dec.shape == (4,)
+    for j in range(4):
+        out = single(2, float(times[2]), [float(c[j]) for c in X], [float(c[j]) for c in Xp])
+        m = plant.m
+        assert_allclose(u[:, j], out[:m], rtol=1e-11, atol=1e-12)
+        assert_allclose(dec[j], out[2 * m], rtol=1e-12)
+        if law.name == "flc":
+            assert_allclose(v[:, j], out[m:2 * m], rtol=1e-12, atol=1e-12)
