@@ -32,6 +32,20 @@ __all__ = ["app", "main"]
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
+#: The flag of each library parameter a message may name (:func:`dtnmpc_cli.errors.parameter`):
+#: the library speaks of parameters, the command line of its flags.
+FLAGS = {"samples": "--samples", "seed": "--seed", "vary": "--vary", "workers": "--workers",
+         "scheduler": "--scheduler", "memory_budget_gib": "--memory-budget", "t_final": "--t-final", "dt": "--dt",
+         "controller": "--controller", "grid": "--grid", "out_dir": "--out", "formats": "--format",
+         "budget": "--budget", "robust": "--robust", "settling_time_s": "--settling-time",
+         "overshoot_pct": "--overshoot", "u_max_abs": "--u-max"}
+
+
+def _flags(text: str) -> str:
+    """A library message with each parameter it names shown as its flag."""
+    from .errors import name_parameters
+    return name_parameters(text, FLAGS)
+
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
@@ -103,11 +117,11 @@ def _translate_errors(fn):
     try:
         return fn()
     except SpecError as exc:
-        raise _fail(_escape(exc.format()), EXIT_BAD_INPUT) from None
+        raise _fail(_escape(exc.format(FLAGS)), EXIT_BAD_INPUT) from None
     except AnalysisError as exc:
-        raise _fail(_escape(str(exc)), EXIT_FAILED) from None
+        raise _fail(_escape(_flags(str(exc))), EXIT_FAILED) from None
     except DtnmpcError as exc:
-        raise _fail(_escape(str(exc)), EXIT_FAILED) from None
+        raise _fail(_escape(_flags(str(exc))), EXIT_FAILED) from None
     except KeyboardInterrupt:
         raise _fail("interrupted", 130) from None
     except Terminated:
@@ -135,7 +149,7 @@ def _print_json(doc: dict) -> None:
 def _warn(messages) -> None:
     """Warnings, always on stderr."""
     for w in messages:
-        stderr.print(f"[yellow]warning:[/] {_escape(w)}", soft_wrap=True)
+        stderr.print(f"[yellow]warning:[/] {_escape(_flags(w))}", soft_wrap=True)
 
 
 def _print_paths(paths, to_stderr: bool = False) -> None:
@@ -181,9 +195,11 @@ def check(plant: Path = PLANT_ARG,
     def go():
         result = check_plant(plant)
         if json_out:
-            _print_json(_report().check_json(result))
+            from .output.documents import check_json
+            _print_json(check_json(result))
         else:
-            for part in _report().check_renderables(result):
+            from .output.console import check_renderables
+            for part in check_renderables(result):
                 stdout.print(part)
         _warn(result.warnings)
         if result.failure is not None:
@@ -220,11 +236,6 @@ def _ensure_out(folder: Path) -> None:
     check_out_dir(folder)
 
 
-def _report():
-    from .output import documents
-    return documents
-
-
 @app.command(epilog="Example: dtnmpc simulate pendulum --controller both --out results/")
 def simulate(plant: Path = PLANT_ARG,
              controller: Controller = typer.Option(Controller.both, "--controller", "-c",
@@ -256,15 +267,17 @@ def simulate(plant: Path = PLANT_ARG,
         with _refusal(p, "cannot simulate", json_out):
             with stderr.status("simulating ..."):
                 result = simulate_plant(p, controller.value, t_final=t_final, dt=dt, integrator=integrator)
-        rep = _report()
         if json_out:
-            _print_json(rep.simulate_json(result))
+            from .output.documents import simulate_json
+            _print_json(simulate_json(result))
         else:
-            for part in rep.simulate_renderables(result):
+            from .output.console import simulate_renderables
+            for part in simulate_renderables(result):
                 stdout.print(part)
         _warn(result.warnings)
         if out is not None:
-            _print_paths(rep.write_simulation_outputs(result, out), to_stderr=json_out)
+            from .output.writers import write_simulation_outputs
+            _print_paths(write_simulation_outputs(result, out), to_stderr=json_out)
         if result.failed:
             raise typer.Exit(EXIT_FAILED)
         unsettled = [r.controller for r in result.runs if r.metrics.settling_time_s is None]
@@ -294,8 +307,9 @@ def report(plant: Path = PLANT_ARG,
     from .pipeline import check_overrides, load_plant, simulate_plant
 
     def go():
-        rep = _report()
-        fmts = rep.parse_formats(formats)
+        from .output.console import simulate_renderables
+        from .output.writers import parse_formats, write_report
+        fmts = parse_formats(formats)
         if out is not None:
             _ensure_out(out)
         p = load_plant(plant)
@@ -306,8 +320,8 @@ def report(plant: Path = PLANT_ARG,
             with stderr.status("simulating ..."):
                 result = simulate_plant(p, controller.value, t_final=t_final, dt=dt)
         with stderr.status("writing the report ..."):
-            paths = rep.write_report(result, folder, fmts)
-        for part in rep.simulate_renderables(result, command="report"):
+            paths = write_report(result, folder, fmts)
+        for part in simulate_renderables(result, command="report"):
             stderr.print(part)
         _warn(result.warnings)
         _print_paths(paths)
@@ -324,6 +338,9 @@ def reproduce(out: Optional[Path] = typer.Option(None, "--out", help="Also write
     Each row shows the paper's value, the measured one, the difference and,
     where the difference is not small, why (computed in the same run).
     """
+    from .output.console import reproduce_renderables
+    from .output.documents import reproduce_json
+    from .output.writers import write_report
     from .studies import reproduce as repro
 
     def go():
@@ -332,14 +349,13 @@ def reproduce(out: Optional[Path] = typer.Option(None, "--out", help="Also write
         with stderr.status("running the paper's examples ...") as status:
             tables = repro.reproduce(progress=lambda text: status.update(text))
         if json_out:
-            _print_json(repro.reproduce_json(tables))
+            _print_json(reproduce_json(tables))
         else:
-            for part in repro.reproduce_renderables(tables):
+            for part in reproduce_renderables(tables):
                 stdout.print(part)
         if out is not None:
-            rep = _report()
             with stderr.status("writing figures ..."):
-                paths = [path for t in tables for path in rep.write_report(t.simulation, out, ("png", "md"))]
+                paths = [path for t in tables for path in write_report(t.simulation, out, ("png", "md"))]
             _print_paths(paths, to_stderr=json_out)
     _run(go)
 
@@ -380,7 +396,9 @@ def montecarlo(plant: Path = PLANT_ARG,
     seed gives the same numbers whatever the chunk size or the number of
     workers. Ctrl-C stops the workers and exits 130.
     """
-    from .studies.montecarlo import montecarlo_json, study
+    from .output.console import montecarlo_renderables
+    from .output.documents import montecarlo_json
+    from .studies.montecarlo import study
 
     def go():
         if out is not None:
@@ -400,16 +418,16 @@ def montecarlo(plant: Path = PLANT_ARG,
                 import signal
                 signal.signal(signal.SIGINT, signal.SIG_IGN)
                 raise
-        rep = _report()
         _warn(result.warnings)
         if json_out:
             _print_json(montecarlo_json(result))
         else:
-            for part in rep.montecarlo_renderables(result):
+            for part in montecarlo_renderables(result):
                 stdout.print(part)
         if out is not None:
             with stderr.status("writing ..."):
-                paths = rep.write_montecarlo_outputs(result, out)
+                from .output.writers import write_montecarlo_outputs
+                paths = write_montecarlo_outputs(result, out)
             _print_paths(paths, to_stderr=json_out)
     _run(go)
 
@@ -480,7 +498,9 @@ def basin(plant: Path = PLANT_ARG,
     settling-time percentiles over the settled cells. Exits 0 when the map
     was made, whatever share settled. The same map for any --workers.
     """
-    from .studies.basin import basin_json, basin_map, basin_renderables, write_basin_outputs
+    from .output.console import basin_renderables
+    from .output.documents import basin_json
+    from .studies.basin import basin_map
 
     def go():
         if out is not None:
@@ -507,6 +527,7 @@ def basin(plant: Path = PLANT_ARG,
         _warn(result.warnings)
         if out is not None:
             with stderr.status("writing ..."):
+                from .output.writers import write_basin_outputs
                 paths = write_basin_outputs(result, out)
             _print_paths(paths, to_stderr=json_out)
     _run(go)
@@ -588,7 +609,10 @@ def tune(plant: Path = PLANT_ARG,
         import math
         from .output.files import atomic_write_text
         from .loader import read_plant_text
-        from .studies.tuning import Specs, tune_plant, tune_renderables, tuned_file_text, write_tune_outputs
+        from .output.console import tune_renderables
+        from .output.documents import tune_json
+        from .output.writers import write_tune_outputs
+        from .studies.tuning import Specs, tune_plant, tuned_file_text
         specs = Specs(settling_time, overshoot, u_max)
         if budget < 1:
             raise SpecError(f"--budget must be at least 1, got {budget}")
@@ -603,7 +627,7 @@ def tune(plant: Path = PLANT_ARG,
             outcome = tune_plant(plant, controller.value, specs, weighting=None if weighting is None else weighting.value,
                                  budget=budget, seed=seed, robust=robust, samples=samples)
         if json_out:
-            _print_json(outcome.as_json())
+            _print_json(tune_json(outcome))
         else:
             for part in tune_renderables(outcome):
                 stdout.print(part)

@@ -7,7 +7,31 @@ This module imports nothing of ours.
 
 from __future__ import annotations
 
-__all__ = ["DtnmpcError", "SpecError", "ExpressionError", "AnalysisError", "SimulationError"]
+import re
+from typing import Mapping
+
+__all__ = ["DtnmpcError", "SpecError", "ExpressionError", "AnalysisError", "SimulationError", "parameter",
+           "name_parameters"]
+
+#: Brackets a parameter's name in a message (see :func:`parameter`).
+_MARK = "\x1f"
+_MARKED = re.compile(_MARK + r"([A-Za-z_][A-Za-z0-9_]*)" + _MARK)
+
+
+def parameter(name: str) -> str:
+    """A library parameter's name, marked in a message so that a front end can name it its way.
+
+    The library speaks of its parameters (``workers``, ``memory_budget_gib``); the
+    command line translates each into its flag (``--workers``, ``--memory-budget``)
+    at its edge with :func:`name_parameters`. Unmarked, the text shows the name.
+    """
+    return f"{_MARK}{name}{_MARK}"
+
+
+def name_parameters(text: str, names: Mapping[str, str] | None = None) -> str:
+    """``text`` with each :func:`parameter` shown as ``names[parameter]`` (default: its own name)."""
+    names = names or {}
+    return _MARKED.sub(lambda m: names.get(m.group(1), m.group(1)), text)
 
 
 class DtnmpcError(Exception):
@@ -38,24 +62,26 @@ class SpecError(DtnmpcError, ValueError):
 
     def __init__(self, message: str, *, file: str | None = None, key: str | None = None,
                  line: int | None = None):
-        self.message = message
+        self.marked_message, self.marked_key = message, key  # parameters marked (:func:`parameter`)
+        self.message = name_parameters(message)
         self.file = file
-        self.key = key
+        self.key = None if key is None else name_parameters(key)
         self.line = line
         super().__init__(self.format())
 
-    def format(self) -> str:
+    def format(self, names: Mapping[str, str] | None = None) -> str:
+        """``file:line: key: message``; ``names`` shows each marked parameter its way (a flag)."""
         parts = []
         if self.file:
             parts.append(self.file + (f":{self.line}" if self.line is not None else ""))
-        if self.key:
-            parts.append(self.key)
-        parts.append(self.message)
+        if self.marked_key:
+            parts.append(name_parameters(self.marked_key, names))
+        parts.append(name_parameters(self.marked_message, names))
         return ": ".join(parts)
 
     def with_file(self, file: str) -> "SpecError":
         """Return a copy of this error that names ``file``."""
-        return SpecError(self.message, file=file, key=self.key, line=self.line)
+        return SpecError(self.marked_message, file=file, key=self.marked_key, line=self.line)
 
 
 class AnalysisError(DtnmpcError):

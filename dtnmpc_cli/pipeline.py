@@ -23,7 +23,8 @@ from .laws import CompiledLaw, design_dtnmpc, design_flc
 from .loader import load_spec, spec_from_mapping
 from .metrics import Metrics, compute_metrics
 from .simulate import Trajectory, simulate
-from .stability import LocalStability, format_modulus, local_stability
+from .output.format import format_complex, format_modulus, format_number
+from .stability import LocalStability, local_stability
 from .symbolic import SymbolicPlant, build_plant
 
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
@@ -307,7 +308,8 @@ class RunResult:
         status = self.status if self.status == "ok" else f"{self.status}: {_short(self.message)}"
         settling = "not settled" if m.settling_time_s is None else f"settling {m.settling_time_s:.4g} s"
         return (f"<RunResult {self.controller}: {status}, {settling}, "
-                f"overshoot {_g(m.overshoot_pct)} %, max|u| {_g(m.u_max_abs)}, "
+                f"overshoot {format_number(m.overshoot_pct, '.4g', 'None')} %, "
+                f"max|u| {format_number(m.u_max_abs, '.4g', 'None')}, "
                 f"{len(self.trajectory.t)} samples>")
 
 
@@ -463,7 +465,7 @@ def _design_and_linearise(analysis: Analysis, name: str, dt: float | None, warni
     st = local_stability(analysis.plant, law, dt=dt, integrator=integrator)
     if st.stable is False:
         warnings.append(f"{name}: the closed loop linearised at the reference has an eigenvalue "
-                        "with non-negative real part (" + ", ".join(_fmt_complex(e) for e in st.eigenvalues) + ")")
+                        "with non-negative real part (" + ", ".join(format_complex(e) for e in st.eigenvalues) + ")")
     _sampled_warnings(name, st, warnings)
     return law, st
 
@@ -510,11 +512,3 @@ def _short(text: str, limit: int = 80) -> str:
     return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
-def _g(v) -> str:
-    return "None" if v is None else f"{v:.4g}"
-
-
-def _fmt_complex(z: complex) -> str:
-    if abs(z.imag) < 1e-12:
-        return f"{z.real:.4g}"
-    return f"{z.real:.4g}{'+' if z.imag >= 0 else '-'}{abs(z.imag):.4g}j"

@@ -24,6 +24,7 @@ import sympy as sp
 from .errors import SpecError
 from .laws import CompiledLaw
 from .numeric import compile_exprs
+from .output.format import format_vector
 from .spec import DisturbanceSpec
 from .symbolic import SymbolicPlant, reference_samples
 
@@ -344,7 +345,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
                 why = ("it is not real-valued there (a fractional power of a negative number)"
                        if isinstance(exc, TypeError) else str(exc))
                 status, message = "domain_error", (f"the {law.name} law cannot be evaluated at "
-                                                   f"t = {t:.4g} s, x = {_fmt(x)}: {why}")
+                                                   f"t = {t:.4g} s, x = {format_vector(x, '.4g')}: {why}")
                 xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
                 break
         if dec0 is None:
@@ -353,7 +354,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
         if abs(dec) <= SINGULAR_TOL * abs(dec0) or (dec > 0) != (dec0 > 0):
             status = "singular"
             message = (f"the decoupling term L_g L_f^{law.relative_degree - 1} h vanished by "
-                       f"t = {t:.4g} s (value {dec:.3g} at x = {_fmt(x)}, {dec0:.3g} at x0): the "
+                       f"t = {t:.4g} s (value {dec:.3g} at x = {format_vector(x, '.4g')}, {dec0:.3g} at x0): the "
                        "relative degree is not defined there")
             xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
             break
@@ -374,7 +375,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
             else:
                 z, err = ode(t, t_next, x, u)
         except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
-            z, err = None, f"domain_error:the plant cannot be evaluated near x = {_fmt(x)}: {exc}"
+            z, err = None, f"domain_error:the plant cannot be evaluated near x = {format_vector(x, '.4g')}: {exc}"
         if err is not None:
             word, _, text = err.partition(":")
             status, message = word, f"at t = {t_next:.4g} s: {text}"
@@ -387,7 +388,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, *, t_final: float | None = 
         if bad:
             status = "diverged"
             message = (f"the state left |x| <= {limit:g} (divergence_limit) at t = {t_next:.4g} s: "
-                       f"x = {_fmt(z)}")
+                       f"x = {format_vector(z, '.4g')}")
             xs_list.append(z); us_list.append(math.nan); vs_list.append(math.nan)
             break
         if bounds and _outside(z, bounds) is not None:
@@ -446,10 +447,6 @@ def _safe_dec(law_fn, t, x, xprev, u_d):
         return None
 
 
-def _fmt(x) -> str:
-    return "[" + ", ".join(f"{v:.4g}" for v in x) + "]"
-
-
 def _backward_euler(kern: PlantKernels, x, xprev, u, dx, p, dt, n):
     """One step of eq. (6) by Newton's method. Returns (state, error or None)."""
     # predictor: linear extrapolation from the last two samples
@@ -470,7 +467,7 @@ def _backward_euler(kern: PlantKernels, x, xprev, u, dx, p, dt, n):
         for i in range(n):
             a = zn[i]
             if a.__class__ is complex:  # a power of a negative base, in math mode
-                return None, (f"domain_error:the plant is not real-valued near x = {_fmt(x)} "
+                return None, (f"domain_error:the plant is not real-valued near x = {format_vector(x, '.4g')} "
                               "(a fractional power of a negative number)")
             e = abs(a - z[i])
             if e > size:
@@ -500,7 +497,7 @@ _ZEROS = {n: [0.0] * n for n in range(1, 13)}
 def _newton_message(x, singular: bool = False) -> str:
     why = " (its Jacobian I - dt dF/dx is singular)" if singular else ""
     return (f"newton_failed:Newton's method for the backward-Euler step did not converge{why} "
-            f"from x = {_fmt(x)} (try a smaller dt, or integrator = 'radau')")
+            f"from x = {format_vector(x, '.4g')} (try a smaller dt, or integrator = 'radau')")
 
 
 #: solve_ivp may evaluate the plant at most this many times between two samples; a plant

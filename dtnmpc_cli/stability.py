@@ -53,11 +53,12 @@ import numpy as np
 
 from .equilibrium import find_equilibrium
 from .laws import CompiledLaw
+from .output.format import format_modulus, format_vector
 from .simulate import SINGULAR_TOL, plant_kernels
 from .symbolic import SymbolicPlant
 
 __all__ = ["LocalStability", "SampledStability", "local_stability", "sampled_stability",
-           "classify_continuous", "classify_sampled", "stability_verdict", "format_modulus", "REL_TOL",
+           "classify_continuous", "classify_sampled", "stability_verdict", "REL_TOL",
            "ABS_TOL_SAMPLED", "ABSURD_SCALE", "ON_SINGULAR_SET", "decoupling_vanishes_at"]
 
 #: Eigenvalues this close to the stability boundary, relative to the scale of the
@@ -245,10 +246,10 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
         return none(f"not computed: {exc}")
     if rest is None:
         return none("not computed: the loop does not rest at the reference equilibrium "
-                    f"x* = {_fmt(xs)} (u_d is not its equilibrium input) and no rest point was found near it")
+                    f"x* = {format_vector(xs)} (u_d is not its equilibrium input) and no rest point was found near it")
     if rest is not xs and np.max(np.abs(rest - xs) / (1.0 + np.abs(xs))) > 1e-6:
-        notes.append(f"the loop rests at x = {_fmt(rest)}, not at the reference equilibrium "
-                     f"x* = {_fmt(xs)} (u_d is not the equilibrium input); linearised there")
+        notes.append(f"the loop rests at x = {format_vector(rest)}, not at the reference equilibrium "
+                     f"x* = {format_vector(xs)} (u_d is not the equilibrium input); linearised there")
         xs = rest
         why = decoupling_vanishes_at(plant, law, xs)
         if why:
@@ -600,14 +601,3 @@ def stability_verdict(stabilities) -> tuple[str, str]:
         return "undecided", ("the laws can be designed; local stability of " + ", ".join(undecided)
                              + f" {UNDECIDED}")
     return "ok", "the laws can be designed"
-
-
-def format_modulus(m: float) -> str:
-    """|z| with the digits that matter near 1 ("1 + 4e-08" rather than "1")."""
-    if m != 1.0 and abs(m - 1.0) < 1e-5:
-        return f"1 {'+' if m > 1 else '-'} {abs(m - 1.0):.2g}"
-    return f"{m:.6g}"
-
-
-def _fmt(x) -> str:
-    return "[" + ", ".join(f"{float(v):.6g}" for v in x) + "]"

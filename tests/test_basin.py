@@ -14,9 +14,10 @@ from numpy.testing import assert_allclose, assert_array_equal
 from typer.testing import CliRunner
 
 from conftest import GOOD, PLANTS_DIR
-from dtnmpc_cli.studies.basin import (DEFAULT_CHUNK, MAX_COUNT, MIN_CHUNK, BasinResult, basin_json, basin_map,
-                              cells_csv, chunk_bounds, chunk_size_for, csv_columns, decoupling_vanishes,
-                              parse_grid)
+from dtnmpc_cli.output.documents import basin_json
+from dtnmpc_cli.output.tables import cells_csv, csv_columns
+from dtnmpc_cli.studies.basin import (DEFAULT_CHUNK, MAX_COUNT, MIN_CHUNK, BasinResult, basin_map, chunk_bounds,
+                                      chunk_size_for, decoupling_vanishes, parse_grid)
 from dtnmpc_cli.cli import app
 from dtnmpc_cli.errors import AnalysisError, SpecError
 from dtnmpc_cli.pipeline import load_plant, simulate_plant
@@ -172,9 +173,9 @@ def test_chunks_follow_the_memory_plan_and_leave_the_map_unchanged(monkeypatch):
     sizes = []
     real = basin_mod.run_cells
 
-    def spy(src, file, c, X0, tf):
+    def spy(src, file, c, X0, tf, *fingerprint):
         sizes.append(len(X0))
-        return real(src, file, c, X0, tf)
+        return real(src, file, c, X0, tf, *fingerprint)
     monkeypatch.setattr(basin_mod, "run_cells", spy)
     monkeypatch.setattr(mc, "_CHUNK_WORK_BYTES", 10 * per_cell)
     assert plan_map_memory(plant, 153, 2, 2.0) == 10
@@ -314,8 +315,10 @@ def test_parse_grid_accepts_constant_expressions():
     ax = parse_grid(" theta = -pi/2 : 2*pi : 5 ", plant)
     assert ax.state == "theta" and ax.index == 0
     assert_allclose(ax.values, np.linspace(-math.pi / 2, 2 * math.pi, 5))
-    with pytest.raises(SpecError, match="--grid"):
+    with pytest.raises(SpecError) as info:  # the library names the parameter, the command line its flag
         parse_grid(f"theta=0:1:{MAX_COUNT + 1}", plant)
+    from dtnmpc_cli.cli import FLAGS
+    assert "--grid" in info.value.format(FLAGS) and "--grid" not in str(info.value)
 
 
 # ---- the command line -------------------------------------------------------------------------
@@ -379,11 +382,11 @@ def test_bad_grids_exit_2_naming_the_flag_and_write_nothing(args, words, tmp_pat
 
 
 def test_map_without_figures_never_imports_matplotlib_and_figures_keep_global_rcparams(tmp_path):
-    code = ("import sys; from dtnmpc_cli.studies.basin import basin_map, basin_json; "
+    code = ("import sys; from dtnmpc_cli.studies.basin import basin_map; from dtnmpc_cli.output.documents import basin_json; "
             f"m = basin_map({str(CART)!r}, 'theta=0:1:3', t_final=1.0); basin_json(m); "
             "assert 'matplotlib' not in sys.modules, 'matplotlib imported'; "
             "import matplotlib; before = dict(matplotlib.rcParams); "
-            "from dtnmpc_cli.studies.basin import write_basin_outputs; "
+            "from dtnmpc_cli.output.writers import write_basin_outputs; "
             f"write_basin_outputs(m, {str(tmp_path)!r}); "
             "assert dict(matplotlib.rcParams) == before, 'rcParams changed'; print('fine')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -400,3 +403,23 @@ def test_a_dask_scheduler_gives_the_same_map():
         there = basin_map(CART, grid, t_final=1.0, scheduler=cluster.scheduler_address, chunk_size=10)
     _same(here, there)
     assert there.backend.startswith("dask ")
+
+
+@pytest.mark.parametrize("n", [1, 2, 8, 40])
+def test_chunks_behind_a_scheduler_follow_its_worker_count(monkeypatch, n):
+    """No assumed cluster size: the scheduler is asked (here a fake client with n workers)."""
+    import dtnmpc_cli.studies.executor as executor
+
+    class Fake:
+        def wait_for_workers(self, count, timeout=None):
+            pass
+
+        def nthreads(self):
+            return {f"w{i}": 1 for i in range(n)}
+
+        def close(self):
+            pass
+    monkeypatch.setattr(executor, "_connect", lambda address: Fake())
+    cells = 101 * 101
+    expected = min(DEFAULT_CHUNK, max(MIN_CHUNK, -(-cells // (4 * n))))
+    assert chunk_size_for(cells, scheduler="tcp://10.0.0.1:8786") == expected

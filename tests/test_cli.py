@@ -574,3 +574,75 @@ def test_version_is_the_package_version():
     assert declared["project"]["version"] == __version__
     r = CliRunner().invoke(app, ["--version"])
     assert r.exit_code == 0 and r.stdout.strip() == f"dtnmpc {__version__}"
+
+
+def test_every_subpackage_ships():
+    """pyproject lists the packages explicitly: a new subpackage left out would be missing after
+    `pip install .` (an editable install hides it)."""
+    import tomllib
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(root).parts) for p in (root / "dtnmpc_cli").rglob("__init__.py")}
+    assert found <= listed, sorted(found - listed)
+
+
+def _code_strings(path):
+    """String constants of a module that are not docstrings (f-string parts included)."""
+    import ast
+    tree = ast.parse(path.read_text())
+    docs = {id(n.body[0].value) for n in ast.walk(tree)
+            if isinstance(n, (ast.Module, ast.FunctionDef, ast.ClassDef, ast.AsyncFunctionDef))
+            and n.body and isinstance(n.body[0], ast.Expr) and isinstance(n.body[0].value, ast.Constant)}
+    return [n.value for n in ast.walk(tree)
+            if isinstance(n, ast.Constant) and isinstance(n.value, str) and id(n) not in docs]
+
+
+def test_flag_names_live_in_the_cli_only():
+    """The output and studies layers speak of parameters; the command line names its flags."""
+    import re
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1] / "dtnmpc_cli"
+    flag = re.compile(r"(?:^|[\s(\[])--[a-z][a-z-]*")
+    for package in ("output", "studies"):
+        for path in (root / package).glob("*.py"):
+            hits = [s for s in _code_strings(path) if flag.search(s)]
+            assert not hits, f"{path.relative_to(root)} names flags: {hits}"
+
+
+@pytest.mark.parametrize("call, library, flag", [
+    (lambda: __import__("dtnmpc_cli.studies.executor", fromlist=["x"]).check_executor_options(workers=0),
+     "workers must be at least 1, got 0", "--workers must be at least 1, got 0"),
+    (lambda: __import__("dtnmpc_cli.studies.executor", fromlist=["x"]).check_executor_options(
+        workers=2, scheduler="tcp://h:1"), "scheduler and workers cannot be used together",
+     "--scheduler and --workers cannot be used together"),
+    (lambda: __import__("dtnmpc_cli.studies.montecarlo", fromlist=["x"])._check_seed(-1),
+     "seed must be a whole number >= 0", "--seed must be a whole number >= 0"),
+    (lambda: __import__("dtnmpc_cli.studies.tuning", fromlist=["x"]).Specs(settling_time_s=-1.0),
+     "settling_time_s must be a finite number >= 0", "--settling-time must be a finite number >= 0"),
+    (lambda: __import__("dtnmpc_cli.output.writers", fromlist=["x"]).parse_formats("gif"),
+     "formats 'gif': unknown format(s) gif", "--format 'gif': unknown format(s) gif"),
+])
+def test_library_errors_name_parameters_and_the_cli_names_flags(call, library, flag):
+    from dtnmpc_cli.cli import FLAGS
+    from dtnmpc_cli.errors import SpecError
+    with pytest.raises(SpecError) as info:
+        call()
+    assert str(info.value).startswith(library) and "\x1f" not in str(info.value)
+    assert info.value.message.startswith(library)
+    assert info.value.format(FLAGS).startswith(flag)
+    assert info.value.with_file("f.toml").format(FLAGS) == "f.toml: " + info.value.format(FLAGS)
+
+
+def test_every_parameter_a_library_message_names_has_a_flag():
+    """A parameter marked in output/ or studies/ without an entry in FLAGS would reach users bare."""
+    import re
+    from pathlib import Path
+    from dtnmpc_cli.cli import FLAGS
+    root = Path(__file__).resolve().parents[1] / "dtnmpc_cli"
+    named = set()
+    for path in [*(root / "output").glob("*.py"), *(root / "studies").glob("*.py")]:
+        named |= set(re.findall(r"parameter\('(\w+)'\)", path.read_text()))
+    named.discard("key")  # Specs marks its own field names, listed below
+    named |= {"settling_time_s", "overshoot_pct", "u_max_abs"}
+    assert named and named <= set(FLAGS), sorted(named - set(FLAGS))

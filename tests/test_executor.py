@@ -81,9 +81,11 @@ def test_a_failing_task_raises_in_the_caller():
     ({"scheduler": ""}, "needs an address"),
 ])
 def test_bad_options_are_spec_errors(kwargs, fragment):
+    from dtnmpc_cli.cli import FLAGS  # the library names parameters, the command line its flags
     with pytest.raises(SpecError) as info:
         check_executor_options(**kwargs)
-    assert fragment in str(info.value)
+    assert fragment in info.value.format(FLAGS)
+    assert "--" not in str(info.value)
     with pytest.raises(SpecError):
         run_tasks(square_plus, TASKS, **kwargs)
 
@@ -95,8 +97,12 @@ def test_good_addresses_pass():
 
 def test_workers_beyond_the_cores_are_capped(monkeypatch):
     monkeypatch.setattr(executor, "available_cores", lambda: 2)
-    assert executor.capped_workers(12) == (2, "--workers 12 is more than the 2 core(s) of this machine; "
-                                               "using 2 worker processes")
+    from dtnmpc_cli.cli import FLAGS
+    from dtnmpc_cli.errors import name_parameters
+    n, note = executor.capped_workers(12)
+    assert (n, name_parameters(note, FLAGS)) == (2, "--workers 12 is more than the 2 core(s) of this machine; "
+                                                    "using 2 worker processes")
+    assert name_parameters(note).startswith("workers 12 is more")
     assert executor.capped_workers(2) == (2, None)
     with pytest.warns(RuntimeWarning, match="more than the 2 core"):
         assert run_tasks(square_plus, TASKS, workers=12) == EXPECTED
@@ -233,3 +239,43 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
                 os.kill(k, signal.SIGKILL)
         proc.stdout.close()
         proc.stderr.close()
+
+
+class _FakeClient:
+    """Stands in for a dask.distributed.Client connected to a scheduler with ``n`` workers."""
+
+    def __init__(self, n):
+        self.n, self.closed = n, False
+
+    def wait_for_workers(self, count, timeout=None):
+        if self.n < count:
+            raise TimeoutError("no workers")
+
+    def nthreads(self):
+        return {f"tcp://10.0.0.{i}:1": 2 for i in range(self.n)}
+
+    def close(self):
+        self.closed = True
+
+
+@pytest.mark.parametrize("n", [1, 3, 16])
+def test_scheduler_workers_asks_the_scheduler_and_closes_the_client(monkeypatch, n):
+    fake = _FakeClient(n)
+    seen = []
+    monkeypatch.setattr(executor, "_connect", lambda address: seen.append(address) or fake)
+    assert executor.scheduler_workers("10.0.0.1:8786") == n
+    assert seen == ["tcp://10.0.0.1:8786"] and fake.closed
+
+
+def test_scheduler_workers_without_workers_is_a_spec_error(monkeypatch):
+    fake = _FakeClient(0)
+    monkeypatch.setattr(executor, "_connect", lambda address: fake)
+    with pytest.raises(SpecError, match="has no workers"):
+        executor.scheduler_workers("tcp://10.0.0.1:8786")
+    assert fake.closed
+
+
+def test_scheduler_workers_refuses_a_bad_address_before_connecting(monkeypatch):
+    monkeypatch.setattr(executor, "_connect", lambda address: pytest.fail("connected"))
+    with pytest.raises(SpecError, match="not supported"):
+        executor.scheduler_workers("tls://10.0.0.1:8786")

@@ -12,8 +12,9 @@ from conftest import PLANTS_DIR
 from dtnmpc_cli.cli import app
 from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.loader import read_plant_text
-from dtnmpc_cli.studies.montecarlo import (draw_samples, montecarlo_json, parameter_matrix, parse_vary,
-                                   parse_vary_option, run_montecarlo)
+from dtnmpc_cli.output.documents import montecarlo_json
+from dtnmpc_cli.studies.montecarlo import (draw_samples, parameter_matrix, parse_vary, parse_vary_option,
+                                           run_montecarlo)
 from dtnmpc_cli.pipeline import load_plant
 
 PEND = PLANTS_DIR / "pendulum.toml"
@@ -189,11 +190,11 @@ def test_compiled_code_is_the_same_in_a_fresh_process_whatever_ran_before(plant,
     another hash seed must generate the same code: the fingerprint of everything compiled."""
     import subprocess
     import sys
-    from dtnmpc_cli.studies import montecarlo as mc
-    mine = mc._compiled(text, str(PEND), "flc", None)[2]
-    code = ("import sys; from dtnmpc_cli.studies import montecarlo as mc; "
+    from dtnmpc_cli.studies.cache import compiled_law
+    mine = compiled_law(text, str(PEND), "flc", None)[2]
+    code = ("import sys; from dtnmpc_cli.studies.cache import compiled_law; "
             "from dtnmpc_cli.loader import read_plant_text; "
-            f"print(mc._compiled(read_plant_text({str(PEND)!r}), {str(PEND)!r}, 'flc', None)[2])")
+            f"print(compiled_law(read_plant_text({str(PEND)!r}), {str(PEND)!r}, 'flc', None)[2])")
     for seed in ("1", "12345"):
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                              env={**__import__("os").environ, "PYTHONHASHSEED": seed})
@@ -246,7 +247,8 @@ def test_failed_share_over_time_counts_every_failure(cart_study):
 
 def test_table_shows_n_and_figure_is_written(cart_study, tmp_path):
     from rich.console import Console
-    from dtnmpc_cli.output.documents import montecarlo_renderables, write_montecarlo_outputs
+    from dtnmpc_cli.output.console import montecarlo_renderables
+    from dtnmpc_cli.output.writers import write_montecarlo_outputs
     console = Console(record=True, width=200)
     for part in montecarlo_renderables(cart_study):
         console.print(part)
@@ -296,10 +298,13 @@ def test_memory_plan_bounds_the_chunk_and_refuses_beyond_the_budget():
     assert big.total < 2 * 2 ** 30 and big.per_process * big.processes < 300 * 2 ** 20
     with pytest.raises(SpecError) as info:
         plan_memory(10_000_000, 2, 200, 191, budget_gib=0.5)
-    msg = str(info.value)
+    from dtnmpc_cli.cli import FLAGS  # the library names parameters, the command line its flags
+    msg = info.value.format(FLAGS)
     assert "needs an estimated" in msg and "0.5 GiB" in msg and "fewer --samples" in msg
-    with pytest.raises(SpecError, match="shorter --t-final"):
+    assert "fewer samples" in str(info.value)
+    with pytest.raises(SpecError) as info:
         plan_memory(10, 1, 50_000_000, 1)
+    assert "shorter --t-final" in info.value.format(FLAGS) and "shorter t_final" in str(info.value)
 
 
 def test_chunked_draws_equal_one_draw(plant):

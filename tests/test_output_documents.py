@@ -16,8 +16,9 @@ from conftest import PLANTS_DIR
 from dtnmpc_cli.cli import app
 from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.pipeline import simulate_plant
-from dtnmpc_cli.output.documents import (metrics_markdown, parse_formats, simulate_json, trajectory_csv,
-                               write_report)
+from dtnmpc_cli.output.documents import simulate_json
+from dtnmpc_cli.output.tables import metrics_markdown, trajectory_csv
+from dtnmpc_cli.output.writers import parse_formats, write_report
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +114,7 @@ def test_summary_shows_the_description_literally(tmp_path):
 @settings(max_examples=200, deadline=None)
 @given(st.text(max_size=200))
 def test_md_text_never_lets_markup_through(text):
-    from dtnmpc_cli.output.documents import md_text
+    from dtnmpc_cli.output.tables import md_text
     out = md_text(text)
     assert "<" not in out and ">" not in out
     assert not any(ord(c) < 32 and c != "\n" for c in out)
@@ -198,7 +199,7 @@ def test_overflowing_flc_design_exits_2_naming_the_key(write_plant):
 def _status_row(res) -> tuple[list[str], list[str]]:
     """The simulate table's status cells: (plain text, markup)."""
     from rich.text import Text
-    from dtnmpc_cli.output.documents import simulate_renderables
+    from dtnmpc_cli.output.console import simulate_renderables
     table = simulate_renderables(res)[0]
     row = [c._cells[0] for c in table.columns]
     assert row[0] == "status"
@@ -208,7 +209,7 @@ def _status_row(res) -> tuple[list[str], list[str]]:
 @pytest.mark.parametrize("t_final, settled", [(0.5, False), (None, True)])
 def test_an_ok_run_that_has_not_settled_is_shown_so(t_final, settled):
     """Table and Markdown say "ok (not settled)"; the JSON and CSV keep the contract's "ok"."""
-    from dtnmpc_cli.output.documents import metrics_csv, summary_markdown
+    from dtnmpc_cli.output.tables import metrics_csv, summary_markdown
     res = simulate_plant(PLANTS_DIR / "pendulum.toml", t_final=t_final)
     assert all(r.status == "ok" for r in res.runs)
     assert all((r.metrics.settling_time_s is not None) == settled for r in res.runs)

@@ -19,7 +19,7 @@ from dtnmpc_cli.metrics import batch_metrics
 from dtnmpc_cli.pipeline import load_plant, simulate_plant
 from dtnmpc_cli.symbolic import build_plant
 from dtnmpc_cli.studies.tuning import (Specs, TuneResult, TuningStudy, dtnmpc_candidate, flc_candidate, tune,
-                               tune_plant, tuned_file_text)
+                                       tune_plant, tuned_file_text)
 
 runner = CliRunner()
 FJ = PLANTS_DIR / "flexible_joint.toml"
@@ -194,10 +194,13 @@ def test_robust_failed_run_is_a_violation():
 
 
 def test_bad_library_input():
-    with pytest.raises(SpecError, match="--overshoot"):
+    from dtnmpc_cli.cli import FLAGS  # the library names parameters, the command line its flags
+    with pytest.raises(SpecError) as info:
         Specs(overshoot_pct=-1.0)
-    with pytest.raises(SpecError, match="--budget"):
+    assert "--overshoot" in info.value.format(FLAGS) and str(info.value).startswith("overshoot_pct")
+    with pytest.raises(SpecError) as info:
         tune_plant(PEND, "dtnmpc", Specs(), budget=0)
+    assert "--budget" in info.value.format(FLAGS) and str(info.value).startswith("budget")
     with pytest.raises(SpecError, match="unknown weighting"):
         tune_plant(PEND, "dtnmpc", Specs(), weighting="chen", budget=5)
 

@@ -20,10 +20,10 @@ from matplotlib.patches import Patch
 
 from ..studies.basin import BasinResult
 from ..batch import STATUS_CODES, STATUS_NAMES
+from .format import controller_label
 
 __all__ = ["basin_figure", "basin_figure_bytes", "FAILURE_COLORS", "NOT_SETTLED_COLOR"]
 
-LABELS = {"dtnmpc": "DT-NMPC", "flc": "FLC"}
 LINE_COLORS = {"dtnmpc": "#1f5fa8", "flc": "#c0392b"}
 #: Failure words -> colours (outside viridis, which shows settling time).
 FAILURE_COLORS = {"diverged": "#d62728", "singular": "#e377c2", "newton_failed": "#ff7f0e",
@@ -73,7 +73,7 @@ def _category_handles(result: BasinResult, alpha: float = 1.0) -> list:
         counts = []
         for r in result.results:
             n = r.counts()["not_settled"] if cat == "not settled" else int((r.status == STATUS_NAMES.index(cat)).sum())
-            counts.append(f"{LABELS.get(r.controller, r.controller)} {n}")
+            counts.append(f"{controller_label(r.controller)} {n}")
         handles.append(Patch(facecolor=color, edgecolor="0.3", lw=0.5, alpha=alpha,
                              label=f"{cat.replace('_', ' ')} ({', '.join(counts)})"))
     return handles
@@ -100,7 +100,7 @@ def _cell_colors(r, norm: Normalize, cmap) -> np.ndarray:
 
 def _title(r) -> str:
     sh = r.shares()
-    return (f"{LABELS.get(r.controller, r.controller)}: settled {sh['settled']:.1%}, "
+    return (f"{controller_label(r.controller)}: settled {sh['settled']:.1%}, "
             f"not settled {sh['not_settled']:.1%}, failed {sh['failed']:.1%}")
 
 
@@ -173,11 +173,11 @@ def _one_axis(result: BasinResult) -> Figure:
             ax.axvspan(edges[a], edges[b], color=NOT_SETTLED_COLOR, alpha=_SPAN_ALPHA, lw=0)
         ts = np.where(r.settled, r.settling_time, np.nan)
         ax.plot(x, ts, color=LINE_COLORS.get(r.controller, "black"), marker="." if len(x) <= 201 else None,
-                ms=4, lw=1.4, label=f"{LABELS.get(r.controller, r.controller)} settling time")
+                ms=4, lw=1.4, label=f"{controller_label(r.controller)} settling time")
         ax.axvline(result.x0[ax0.index], color="black", ls="--", lw=1.0)
         if result.equilibrium is not None:
             ax.axvline(result.equilibrium[ax0.index], color="black", ls=":", lw=1.2)
-        ax.set_ylabel(f"{LABELS.get(r.controller, r.controller)}\nsettling time [s]")
+        ax.set_ylabel(f"{controller_label(r.controller)}\nsettling time [s]")
         ax.set_title(_title(r), loc="left", fontsize=10)
         ax.set_ylim(0, top * 1.08)
         ax.grid(True, alpha=0.3)

@@ -1,102 +1,23 @@
-"""Reports: JSON documents, rich renderables and CSV text. Nothing here prints.
+"""Every ``--json`` document of dtnmpc, and :func:`dumps`, the one JSON writer. Nothing here prints.
 
-The JSON shapes are the contract's (``check --json``, ``simulate --json``).
-
-Text from the plant file or the command line (names, units, the description,
-paths, messages) is shown literally: escaped for rich markup in renderables
-and for Markdown/HTML in the summary. Numbers shown to people and written to
-metrics CSV/JSON carry no binary representation noise: they are rounded to 12
-significant digits, times that are multiples of dt (settling, rise) to the dt
-grid, and values below 1e-12 of their natural scale are 0. Trajectory CSV keeps
-every sample exactly (``repr``, it round-trips).
+The shapes are the contract's: ``check``, ``simulate``, ``montecarlo``,
+``basin``, ``tune`` and ``reproduce`` (``--json``, and the JSON files written
+into ``--out``). A builder returns plain dicts and lists; :func:`dumps` turns
+one into text, cleaning every float on the way (:mod:`.format`), so no document
+carries representation noise and none carries NaN or inf (they are null).
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import json
-import math
-from pathlib import Path
-from typing import Iterable
 
-from rich.markup import escape
-from rich.panel import Panel
-from rich.table import Table
-from rich.text import Text
+import numpy as np
 
-from .files import atomic_write_text, ensure_dir, staged_folder
-from ..metrics import METRIC_NAMES, no_step
-from ..pipeline import CheckResult, RunResult, SimulationResult
-from ..simulate import Trajectory
+from ..metrics import METRIC_NAMES
+from .format import clean_complex_list, clean_metrics, clean_number, clean_vector, finite_or_none
 
-__all__ = ["check_json", "simulate_json", "check_renderables", "simulate_renderables",
-           "trajectory_csv", "metrics_csv", "write_simulation_outputs", "dumps", "METRIC_LABELS"]
-
-METRIC_LABELS = {
-    "settling_time_s": "settling time (2 %), s",
-    "overshoot_pct": "overshoot, %",
-    "u_max_abs": "max |u|",
-    "rise_time_s": "rise time 10-90 %, s",
-    "iae": "IAE",
-    "ise": "ISE",
-    "effort": "effort (int u^2 dt)",
-    "steady_state_error": "steady-state error",
-    "v_max_abs": "max |v| (FLC)",
-    "rms_error": "RMS error",
-    "du_max_abs": "max |u - u_d|",
-    "saturated_share": "share at input limit",
-}
-
-
-def _metric_label(key: str, result, unit_u: str) -> str:
-    """A metric's row label: units of u; step metrics say so when the reference varies."""
-    from ..metrics import STEP_METRIC_NAMES
-    label = METRIC_LABELS[key]
-    if key in ("u_max_abs", "du_max_abs") and unit_u:
-        label += f", {unit_u}"
-    if key in STEP_METRIC_NAMES and not result.plant.reference_is_constant:
-        label = "step " + label + " (to r(t_final))"
-    return label
-
-
-def _num(v, scale: float | None = None, grid: float | None = None):
-    """A finite float without representation noise (None for None, NaN and inf).
-
-    Parameters
-    ----------
-    v : float or None
-    scale : float, optional
-        ``|v| <= 1e-12 scale`` becomes 0 (round-off of a quantity of that size).
-    grid : float, optional
-        Round to a multiple of ``grid`` first (times on the sample grid).
-    """
-    if v is None:
-        return None
-    v = float(v)
-    if not math.isfinite(v):
-        return None
-    if grid:
-        v = round(v / grid) * grid
-    if scale is not None and abs(v) <= 1e-12 * abs(scale):
-        return 0.0
-    return float(f"{v:.12g}") + 0.0  # + 0.0: no "-0.0"
-
-
-def _vector(values) -> list:
-    """Numbers of one vector, round-off relative to its largest entry set to 0."""
-    vals = [float(v) for v in values]
-    scale = max((abs(v) for v in vals if math.isfinite(v)), default=0.0)
-    return [_num(v, scale) for v in vals]
-
-
-def _complex(z: complex) -> list:
-    z = complex(z)
-    return [_num(z.real, abs(z)), _num(z.imag, abs(z))]
-
-
-def _complex_list(values) -> list:
-    return [_complex(z) for z in values]
+__all__ = ["dumps", "check_json", "simulate_json", "montecarlo_json", "basin_json", "tune_json",
+           "tune_result_json", "reproduce_json", "u0_value"]
 
 
 def _clean_tree(value, key: str = ""):
@@ -105,21 +26,21 @@ def _clean_tree(value, key: str = ""):
         return {k: _clean_tree(v, str(k)) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         if value and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-            return _vector(value)
+            return clean_vector(value)
         return [_clean_tree(v, key) for v in value]
     if isinstance(value, bool) or value is None or isinstance(value, str):
         return value
     if isinstance(value, (int, float)) or hasattr(value, "__float__"):
         if isinstance(value, int):
             return value
-        return _num(value, 1.0 if key == "u_d" else None)
+        return clean_number(value, 1.0 if key == "u_d" else None)
     return value
 
 
 def dumps(doc: dict) -> str:
     """JSON text of a report document, the one writer of every ``--json`` and JSON file.
 
-    Every float goes through :func:`_num` here, so no document of any command
+    Every float goes through :func:`~dtnmpc_cli.output.format.clean_number` here, so no document of any command
     carries representation noise (2.5100000000000002 is 2.51) and NaN or inf
     never appears (it becomes null).
     """
@@ -132,14 +53,14 @@ def _plain_numbers(value):
     if isinstance(value, (list, tuple)):
         return [_plain_numbers(v) for v in value]
     if isinstance(value, float):
-        return _num(value)
+        return clean_number(value)
     return value
 
 
 def _stability_json(st) -> dict:
     return {"controller": st.controller,
-            "equilibrium": None if st.equilibrium is None else _vector(st.equilibrium),
-            "eigenvalues": None if st.eigenvalues is None else _complex_list(st.eigenvalues),
+            "equilibrium": None if st.equilibrium is None else clean_vector(st.equilibrium),
+            "eigenvalues": None if st.eigenvalues is None else clean_complex_list(st.eigenvalues),
             "stable": st.stable, "note": st.note, "sampled": _sampled_json(st.sampled)}
 
 
@@ -147,8 +68,8 @@ def _sampled_json(s) -> dict | None:
     """The sampled loop's one-step map: eigenvalues as [re, im] pairs, stable true/false/null."""
     if s is None:
         return None
-    return {"eigenvalues": None if s.eigenvalues is None else _complex_list(s.eigenvalues),
-            "stable": s.stable, "spectral_radius": _num(s.spectral_radius), "dt": s.dt,
+    return {"eigenvalues": None if s.eigenvalues is None else clean_complex_list(s.eigenvalues),
+            "stable": s.stable, "spectral_radius": clean_number(s.spectral_radius), "dt": s.dt,
             "integrator": s.integrator, "augmented": s.augmented, "note": s.note}
 
 
@@ -157,7 +78,7 @@ def _law_json(law) -> dict:
     return _clean_tree(json.loads(json.dumps(d, default=float)))
 
 
-def check_json(result: CheckResult) -> dict:
+def check_json(result) -> dict:
     """The ``check --json`` document."""
     a = result.analysis
     p = result.plant
@@ -173,7 +94,7 @@ def check_json(result: CheckResult) -> dict:
         "input_state_linearizable": a.input_state_linearizable,
         "lie_derivatives": [str(e) for e in a.lie_derivatives],
         "decoupling": None if a.decoupling_term is None else str(a.decoupling_term),
-        "decoupling_at_x0": _num(a.decoupling_at_x0),
+        "decoupling_at_x0": clean_number(a.decoupling_at_x0),
         "singular_set": list(a.singular_set),
         "brackets": [[str(e) for e in b] for b in a.brackets],
         "controllability_rank": a.controllability_rank,
@@ -192,41 +113,20 @@ def check_json(result: CheckResult) -> dict:
     }
 
 
-def _metrics_json(run: RunResult) -> dict:
+def _metrics_json(run) -> dict:
     d = run.metrics.as_dict(include_v=run.controller == "flc")
     return clean_metrics(d, run.trajectory)
 
 
-#: Metrics that are times on the sample grid t_k = k dt.
-GRID_METRICS = ("settling_time_s", "rise_time_s")
-
-
-def clean_metrics(metrics: dict, traj: Trajectory) -> dict:
-    """Metric values for people and files: times on the dt grid, errors round-off free.
-
-    Parameters
-    ----------
-    metrics : dict of str to float or None
-    traj : Trajectory
-        For dt and the size of the step |r_final - y0|.
-    """
-    step = None
-    if len(traj.y) and len(traj.r):
-        y0, r_final = float(traj.y[0]), float(traj.r[-1])
-        if math.isfinite(y0) and math.isfinite(r_final):
-            step = abs(r_final - y0) or max(abs(r_final), 1.0)
-    scales = {"steady_state_error": step, "overshoot_pct": 100.0}
-    return {k: _num(v, scales.get(k), traj.dt if k in GRID_METRICS else None) for k, v in metrics.items()}
-
-
-def _u0(run: RunResult):
+def u0_value(run):
+    """The run's first input u(0), round-off relative to max |u| set to 0; None for an empty run."""
     u = run.trajectory.u
     if not len(u):
         return None
-    return _num(u[0], run.metrics.u_max_abs)
+    return clean_number(u[0], run.metrics.u_max_abs)
 
 
-def simulate_json(result: SimulationResult) -> dict:
+def simulate_json(result) -> dict:
     """The ``simulate --json`` document."""
     out = []
     for run in result.runs:
@@ -234,7 +134,7 @@ def simulate_json(result: SimulationResult) -> dict:
         if run.status != "ok":
             item["message"] = run.message
         item["metrics"] = _metrics_json(run)
-        item["u0"] = _u0(run)
+        item["u0"] = u0_value(run)
         item["integrator"] = run.trajectory.integrator
         item["dt"] = run.trajectory.dt
         item["t_final"] = run.trajectory.t_final
@@ -243,446 +143,75 @@ def simulate_json(result: SimulationResult) -> dict:
     return {"plant": result.plant.name, "results": out, "warnings": list(result.warnings)}
 
 
-def _yes(v) -> str:
-    if v is None:
-        return "[yellow]not determined[/]"
-    return "[green]yes[/]" if v else "[red]no[/]"
+def montecarlo_json(result) -> dict:
+    """The ``montecarlo --json`` document (the contract's shape, plus a few keys).
 
-
-def check_renderables(result: CheckResult) -> list:
-    """Rich renderables of the ``check`` report: a summary table, then the derivations.
-
-    Warnings are not among them: the command line prints ``result.warnings`` on stderr.
+    Percentiles are over the runs that did not fail and define the metric; each
+    carries its ``n``.
     """
-    a = result.analysis
+    res = []
+    for st in result.results:
+        res.append({
+            "controller": st.controller,
+            "shares": st.shares(),
+            "failures": st.failures(),
+            "metrics": {k: st.percentiles(k) for k in METRIC_NAMES
+                        if not (k == "v_max_abs" and st.controller != "flc")},
+        })
+    return {"plant": result.plant.name, "samples": result.samples, "seed": result.seed,
+            "vary": {v.name: v.text for v in result.varies}, "backend": result.backend, "results": res}
+
+
+def basin_json(result) -> dict:
+    """The ``basin --json`` document (the contract's shape, plus a few keys)."""
+    res = []
+    for r in result.results:
+        ts = np.where(r.settled, r.settling_time, np.nan)
+        res.append({
+            "controller": r.controller,
+            "shares": r.shares(),
+            "counts": r.counts(),
+            "failures": r.failures(),
+            "settling_time_percentiles": r.settling_percentiles(),
+            "status": r.status_words().tolist(),
+            "settling_time_s": np.vectorize(finite_or_none, otypes=[object])(ts).tolist(),
+        })
     p = result.plant
-    t = Table(title=escape(f"dtnmpc check: {p.name}"), show_header=False, title_justify="left")
-    t.add_column("item", style="bold")
-    t.add_column("value", overflow="fold")
-    t.add_row("file", escape(p.file))
-    t.add_row("states", escape(", ".join(p.state_names) + f"  (n = {p.n})"))
-    t.add_row("input / output", escape(f"{p.input_name} / y = {a.plant.h}"))
-    t.add_row("relative degree", "not defined" if a.relative_degree is None else str(a.relative_degree))
-    t.add_row("decoupling L_g L_f^(rho-1) h", escape("-" if a.decoupling_term is None else
-              f"{a.decoupling_term}  (= {_num(a.decoupling_at_x0):.6g} at x0)"
-              if _num(a.decoupling_at_x0) is not None else str(a.decoupling_term)))
-    t.add_row("vanishes where", escape("; ".join(a.singular_set)) or "nowhere found")
-    rank = "" if a.controllability_rank is None else f"  (rank {a.controllability_rank} of {p.n})"
-    t.add_row("controllable", _yes(a.controllable) + rank)
-    t.add_row("involutive", _yes(a.involutive))
-    t.add_row("input-state linearisable", _yes(a.input_state_linearizable))
-    for st in result.stability:
-        if st.eigenvalues is None:
-            t.add_row(f"eigenvalues ({st.controller})", escape(st.note))
-        else:
-            ev = ", ".join(_fmt_c(z) for z in st.eigenvalues)
-            t.add_row(f"eigenvalues ({escape(st.controller)})",
-                      escape(ev) + ("" if st.stable else "  [red](unstable)[/]"
-                                    if st.stable is False else "  [yellow](not decided)[/]"))
-        t.add_row(f"sampled |z| ({escape(st.controller)})", _sampled_cell(st.sampled))
-    verdict = (_stability_verdict_markup(result.stability) if result.failure is None
-               else f"[red]FAILED: {escape(result.failure)}[/]")
-    t.add_row("verdict", verdict)
-    parts: list = [t]
-
-    d = Text()
-    d.append("Lie derivatives\n", style="bold")
-    for k, e in enumerate(a.lie_derivatives):
-        d.append(f"  L_f^{k} h = {e}\n" if k else f"  h = {e}\n")
-    for k, e in enumerate(a.lg_lie_derivatives):
-        d.append(f"  L_g L_f^{k} h = {e}\n")
-    d.append("Iterated Lie brackets (ad_f g = [f, g] = (dg/dx) f - (df/dx) g)\n", style="bold")
-    for k, b in enumerate(a.brackets):
-        name = "g" if k == 0 else ("ad_f g" if k == 1 else f"ad_f^{k} g")
-        d.append(f"  {name} = [{', '.join(str(e) for e in b)}]\n")
-    if a.controllability_determinant is not None:
-        d.append(f"  det[g, ..., ad_f^{p.n - 1} g] = {a.controllability_determinant}\n")
-    if a.transformation is not None:
-        d.append("Feedback linearisation (eqs. 5, 23-25)\n", style="bold")
-        d.append(f"  z = T(x) = [{', '.join(str(e) for e in a.transformation)}]\n")
-    if a.alpha is not None:
-        d.append(f"  alpha(x) = {a.alpha}\n  beta(x) = {a.beta}\n")
-    for name, law in result.laws.items():
-        det = law.details
-        if name == "dtnmpc":
-            d.append("DT-NMPC design (eqs. 9, 16-20)\n", style="bold")
-            d.append(f"  T_y = {_fmt_vec(det['T_y'])}\n")
-            d.append(f"  T_hat ({_WEIGHTING_FORMULA.get(det.get('weighting', 'paper'), '')}) =\n")
-            for row in det["T_hat"]:
-                d.append(f"    {_fmt_vec(row)}\n")
-            from ..weighting import describe_error_polynomial
-            d.append("  error dynamics at lambda = 0 (row rho of T_hat): "
-                     f"{describe_error_polynomial(det['T_hat'])}\n")
-            u_d = _num(det["u_d"], 1.0)
-            d.append(f"  R = k_h R_bar = {det['R']:.6g}, lambda = {det['lambda']:.6g}, "
-                     f"H(x0) = {_fmt_vec(det['H_at_x0'])}, u_d = "
-                     f"{'n/a' if u_d is None else format(u_d, '.6g')}"
-                     f"{' (quasi-static along w(t); value at t = 0)' if det.get('u_d_quasi_static') else ''}, "
-                     f"Lie derivatives: {det['lie']}\n")
-        else:
-            d.append("FLC design (eq. 5)\n", style="bold")
-            d.append(f"  gains k_0..k_(rho-1) = {_fmt_vec(det['gains'])}\n")
-            d.append("  poles = " + ", ".join(_fmt_c(complex(*z)) for z in det["poles"]) + "\n")
-    parts.append(Panel(d, title="derivations", title_align="left"))
-    notes = [escape(n) for n in (*a.notes, *result.notes)]
-    if notes:
-        parts.append(Text.from_markup("\n".join(f"- {n}" for n in notes)))
-    return parts
+    return {"plant": p.name,
+            "axes": [{"state": a.state, "unit": p.unit(a.state), "values": [float(v) for v in a.values]}
+                     for a in result.axes],
+            "x0": [float(v) for v in result.x0],
+            "equilibrium": None if result.equilibrium is None else [float(v) for v in result.equilibrium],
+            "t_final": result.t_final, "cells": result.cells, "backend": result.backend,
+            "results": res, "warnings": list(result.warnings)}
 
 
-_WEIGHTING_FORMULA = {"paper": "paper: k_h dt T_y T_y^T",
-                      "integral": "integral: Gram matrix of T(s) over [0, k_h dt]",
-                      "derivative": "derivative: k_h dt (T_y T_y^T + sum_k q_k T_y^(k) T_y^(k)^T)"}
+def tune_result_json(r) -> dict:
+    """One controller's part of the ``tune --json`` document (a :class:`~dtnmpc_cli.studies.tuning.TuneResult`)."""
+    d = {"controller": r.controller, "feasible": r.feasible, "tuning": r.tuning,
+         "metrics": r.metrics, "evaluated": r.evaluated, "pareto": r.pareto,
+         "misses": r.misses, "current": r.current, "stability": r.stability}
+    if r.robust is not None:
+        d["robust"] = r.robust
+    if r.note:
+        d["note"] = r.note
+    return d
 
 
-def _sampled_cell(s, where: bool = True) -> str:
-    """max |z| of the one-step map and its verdict, for the check and simulate tables."""
-    from ..stability import format_modulus
-    if s is None or s.eigenvalues is None:
-        return escape(s.note) if s is not None and where else "-"
-    head = f"max {format_modulus(s.spectral_radius)}" + (f" (dt = {s.dt:g} s, {s.integrator})" if where else "")
-    if s.stable is True:
-        return head + "  [green](stable)[/]"
-    if s.stable is False:
-        return head + "  [red](unstable)[/]"
-    return head + "  [yellow](not decided)[/]"
+def tune_json(outcome) -> dict:
+    """The ``tune --json`` document (a :class:`~dtnmpc_cli.studies.tuning.TuneOutcome`)."""
+    d = {"plant": outcome.plant.name, "specs": outcome.specs.as_dict(),
+         "results": [tune_result_json(r) for r in outcome.results], "budget": outcome.budget,
+         "seed": outcome.seed}
+    if outcome.robust is not None:
+        d["robust"] = outcome.robust
+    return d
 
 
-def _stability_verdict_markup(stabilities) -> str:
-    from ..stability import stability_verdict
-    level, text = stability_verdict(stabilities)
-    if level == "unstable":
-        return f"[red]UNSTABLE: {escape(text)}[/]"
-    if level == "singular":
-        return f"[red]FAILED: {escape(text)}[/]"
-    if level == "undecided":
-        return f"[yellow]NOT DECIDED: {escape(text)}[/]"
-    return "[green]OK: the laws can be designed[/]"
-
-
-def _fmt_vec(v) -> str:
-    return "[" + ", ".join(f"{x:.6g}" if x is not None else "nan" for x in _vector(v)) + "]"
-
-
-def _fmt_c(z: complex) -> str:
-    if abs(z.imag) < 1e-12:
-        return f"{z.real:.4g}"
-    return f"{z.real:.4g}{'+' if z.imag >= 0 else '-'}{abs(z.imag):.4g}j"
-
-
-def _fmt_metric(v, key: str) -> str:
-    if v is None:
-        return "not settled" if key == "settling_time_s" else "-"
-    return f"{v:.4g}"
-
-
-def _metric_cells(result: SimulationResult, key: str) -> list[str]:
-    cells = []
-    for run in result.runs:
-        if key == "v_max_abs" and run.controller != "flc":
-            cells.append("-")
-            continue
-        v = getattr(run.metrics, key)
-        cells.append(_fmt_metric(v if v is None else clean_metrics({key: v}, run.trajectory)[key], key))
-    return cells
-
-
-def display_status(run: RunResult) -> str:
-    """A run's status for people: "ok (not settled)" when it ran to the end without settling.
-
-    The JSON and CSV keep the contract's word (``ok`` or a failure word); a reader of a
-    table takes "ok" for "the loop worked", which a run that never entered its 2 % band
-    did not show.
-    """
-    if run.status == "ok" and run.metrics.settling_time_s is None:
-        return "ok (not settled)"
-    return run.status
-
-
-def simulate_renderables(result: SimulationResult, command: str = "simulate") -> list:
-    """A table with the controllers side by side, then the failures.
-
-    Warnings are not among them: the command line prints ``result.warnings`` on stderr.
-
-    Parameters
-    ----------
-    result : SimulationResult
-    command : str
-        Named in the title (``dtnmpc simulate: NAME``, ``dtnmpc report: NAME``).
-    """
-    p = result.plant
-    t = Table(title=escape(f"dtnmpc {command}: {p.name}"), title_justify="left")
-    t.add_column("metric", style="bold")
-    for run in result.runs:
-        t.add_column(run.controller.upper() if run.controller == "flc" else "DT-NMPC", justify="right")
-    status_row = []
-    for run in result.runs:
-        shown = display_status(run)
-        if run.status != "ok":
-            status_row.append(f"[red]{escape(shown)}[/]")
-        else:
-            status_row.append(f"[green]{shown}[/]" if shown == "ok" else f"[yellow]{shown}[/]")
-    t.add_row("status", *status_row)
-    unit_u = p.unit(p.input_name)
-    for key in METRIC_NAMES:
-        if key == "v_max_abs" and not any(r.controller == "flc" for r in result.runs):
-            continue
-        label = _metric_label(key, result, unit_u)
-        t.add_row(escape(label), *_metric_cells(result, key))
-    t.add_row("u(0)", *["-" if _u0(r) is None else f"{_u0(r):.4g}" for r in result.runs])
-    t.add_row("eigenvalues at reference", *[
-        ", ".join(_fmt_c(z) for z in r.stability.eigenvalues) if r.stability.eigenvalues is not None
-        else "-" for r in result.runs])
-    t.add_row("sampled |z| at reference", *[_sampled_cell(r.stability.sampled, where=False)
-                                            for r in result.runs])
-    run0 = result.runs[0].trajectory if result.runs else None
-    if run0 is not None:
-        # one line per fact, no space inside a formula: a narrow table wraps between facts only
-        t.caption = escape(f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s\n"
-                           f"integrator {run0.integrator}\nsettling band: "
-                           + ("2 % of |r-y0|" if len(run0.y) == 0 or not no_step(run0.y[0], run0.r[-1]) else
-                              "2 % of max|y-r|\n(no step: y0 = r; overshoot not defined)")
-                           + ("" if p.reference_is_constant else
-                              "\nthe reference varies in time:\nstep metrics describe the step to r(t_final)"))
-    parts: list = [t]
-    lines = [f"[red]{escape(r.controller)}: {escape(r.status)}[/]: {escape(r.message)}"
-             for r in result.runs if r.status != "ok"]
-    if lines:
-        parts.append(Text.from_markup("\n".join(lines)))
-    return parts
-
-
-def trajectory_csv(traj: Trajectory) -> str:
-    """CSV text: t, y, r, u, each state by name, and v for FLC."""
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    header = ["t", "y", "r", "u", *traj.state_names]
-    flc = traj.controller == "flc"
-    if flc:
-        header.append("v")
-    w.writerow(header)
-    for i in range(len(traj.t)):
-        row = [traj.t[i], traj.y[i], traj.r[i], traj.u[i], *traj.x[i]]
-        if flc:
-            row.append(traj.v[i])
-        w.writerow([_csv_num(v) for v in row])
-    return buf.getvalue()
-
-
-def _csv_num(v) -> str:
-    v = float(v)
-    return repr(v) if math.isfinite(v) else ""
-
-
-def metrics_csv(result: SimulationResult) -> str:
-    """CSV text, one row per controller: controller, status, then each metric."""
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["controller", "status", *METRIC_NAMES])
-    for run in result.runs:
-        d = clean_metrics(run.metrics.as_dict(), run.trajectory)
-        w.writerow([run.controller, run.status, *["" if d[k] is None else repr(d[k])
-                                                  for k in METRIC_NAMES]])
-    return buf.getvalue()
-
-
-def write_simulation_outputs(result: SimulationResult, out_dir, formats: Iterable[str] = ("csv", "json")
-                             ) -> list[Path]:
-    """Write trajectories (CSV) and metrics (CSV, JSON) into ``out_dir``; return the paths.
-
-    The files are staged and published together (:func:`~dtnmpc_cli.files.staged_folder`).
-    """
-    with staged_folder(out_dir) as stage:
-        names = _write_simulation_files(result, stage, formats)
-    return [Path(out_dir) / n for n in names]
-
-
-def _write_simulation_files(result: SimulationResult, folder: Path, formats: Iterable[str]) -> list[str]:
-    formats = set(formats)
-    names = []
-    name = result.plant.name
-    if "csv" in formats:
-        for run in result.runs:
-            names.append(atomic_write_text(folder / f"{name}_{run.controller}_trajectory.csv",
-                                           trajectory_csv(run.trajectory)).name)
-        names.append(atomic_write_text(folder / f"{name}_metrics.csv", metrics_csv(result)).name)
-    if "json" in formats:
-        names.append(atomic_write_text(folder / f"{name}_metrics.json",
-                                       dumps(simulate_json(result)) + "\n").name)
-    return names
-
-
-#: Formats ``dtnmpc report`` can write.
-REPORT_FORMATS = ("png", "svg", "pdf", "csv", "json", "md")
-FIGURE_FORMATS = ("png", "svg", "pdf")
-
-
-def parse_formats(text: str) -> tuple[str, ...]:
-    """Parse ``png,csv,...``; raise SpecError naming the valid choices."""
-    from ..errors import SpecError
-    items = [f.strip().lower() for f in text.split(",") if f.strip()]
-    bad = [f for f in items if f not in REPORT_FORMATS]
-    if bad or not items:
-        raise SpecError(f"--format {text!r}: unknown format(s) {', '.join(bad) or '(none given)'}; "
-                        f"choose from {','.join(REPORT_FORMATS)}")
-    return tuple(dict.fromkeys(items))
-
-
-def metrics_markdown(result: SimulationResult) -> str:
-    """The metrics table as Markdown, controllers side by side."""
-    names = ["DT-NMPC" if r.controller == "dtnmpc" else "FLC" for r in result.runs]
-    lines = ["| metric | " + " | ".join(names) + " |", "| --- |" + " ---: |" * len(names)]
-    lines.append("| status | " + " | ".join(md_text(display_status(r)) for r in result.runs) + " |")
-    unit_u = result.plant.unit(result.plant.input_name)
-    for key in METRIC_NAMES:
-        if key == "v_max_abs" and not any(r.controller == "flc" for r in result.runs):
-            continue
-        label = _metric_label(key, result, unit_u)
-        lines.append(f"| {md_text(label)} | " + " | ".join(_metric_cells(result, key)) + " |")
-    return "\n".join(lines) + "\n"
-
-
-#: Characters with a meaning anywhere in Markdown, backslash-escaped in user text.
-_MD_SPECIAL = set("\\`*_[]!|~")
-#: ... and at the start of a line (headings, lists, quotes, setext underlines).
-_MD_LINE_START = set("#+-=>")
-
-
-def md_text(text: str) -> str:
-    """User text made literal in Markdown (and HTML): no tags, links, images or emphasis.
-
-    Control characters (NUL and the like) are dropped, ``& < >`` become HTML
-    entities, Markdown punctuation is backslash-escaped, and each line break
-    becomes a hard break, so the text stays one paragraph and cannot start a
-    heading or a list.
-    """
-    import html
-    import re
-    import unicodedata
-    kept = "".join(c for c in str(text) if c in "\n\t" or unicodedata.category(c)[0] != "C")
-    out = []
-    for line in kept.split("\n"):
-        line = line.replace("\t", " ").strip()
-        line = "".join("\\" + c if c in _MD_SPECIAL else c for c in line)
-        line = html.escape(line, quote=False)
-        if line[:1] in _MD_LINE_START:
-            line = "\\" + line
-        line = re.sub(r"^(\d+)([.)])", r"\1\\\2", line)  # "1." / "1)" would start a list
-        out.append(line)
-    return "  \n".join(out).strip()
-
-
-def summary_markdown(result: SimulationResult, figures: dict[str, str]) -> str:
-    """A short Markdown summary embedding the figures and the metrics table."""
-    p = result.plant
-    tr = result.runs[0].trajectory if result.runs else None
-    out = [f"# {md_text(p.name)}", ""]
-    if md_text(p.description):
-        out += [md_text(p.description), ""]
-    out += [f"Plant file: {md_text(p.file)}. States: {md_text(', '.join(p.state_names))}; input "
-            f"{md_text(p.input_name)}; output y = {md_text(str(p.h))}. Relative degree "
-            f"{result.analysis.relative_degree}."]
-    if tr is not None:
-        out += ["", f"Simulated for {tr.t_final:g} s with dt = {tr.dt:g} s, plant integrator "
-                f"{tr.integrator}, input held between samples. "
-                + ("Settling band: 2 % of |r - y0|; overshoot in % of |r - y0|."
-                   if len(tr.y) == 0 or not no_step(tr.y[0], tr.r[-1]) else
-                   "No step (y0 = r): settling band 2 % of the largest |y - r|; overshoot not defined.")]
-    out += ["", "## Metrics", "", metrics_markdown(result)]
-    for key, title in (("response", "Output and input"), ("states", "States")):
-        if key in figures:
-            out += [f"## {title}", "", f"![{title}]({_md_link(figures[key])})", ""]
-    fails = [f"- **{md_text(r.controller)}: {md_text(r.status)}**: {md_text(r.message)}"
-             for r in result.runs if r.status != "ok"]
-    warns = [f"- {md_text(w)}" for w in result.warnings]
-    if fails or warns:
-        out += ["## Warnings and failures", "", *fails, *warns, ""]
-    return "\n".join(out)
-
-
-def _md_link(target: str) -> str:
-    from urllib.parse import quote
-    return quote(target)
-
-
-def write_report(result: SimulationResult, out_dir, formats=("png", "csv", "json", "md")) -> list[Path]:
-    """Write the figures, CSV, JSON and Markdown summary of ``dtnmpc report``.
-
-    The files are staged and published together (:func:`~dtnmpc_cli.files.staged_folder`):
-    an interrupted run leaves the folder as it was, and of two runs into one
-    folder, one run's whole set stands.
-
-    Returns
-    -------
-    list of pathlib.Path
-        Every file written, in order.
-    """
-    with staged_folder(out_dir) as stage:
-        names = _write_report_files(result, stage, tuple(formats))
-    return [Path(out_dir) / n for n in names]
-
-
-def _write_report_files(result: SimulationResult, out: Path, formats: tuple) -> list[str]:
-    paths = _write_simulation_files(result, out, [f for f in formats if f in ("csv", "json")])
-    name = result.plant.name
-    figures: dict[str, str] = {}
-    fig_formats = [f for f in FIGURE_FORMATS if f in formats]
-    if fig_formats:
-        from . import plotting
-        from .files import atomic_write_bytes
-        for key, make in (("response", plotting.response_figure), ("states", plotting.states_figure)):
-            for fmt in fig_formats:
-                fname = f"{name}_{key}.{fmt}"
-                paths.append(atomic_write_bytes(out / fname, plotting.figure_bytes(make(result), fmt)).name)
-                if fmt in ("png", "svg") and key not in figures:
-                    figures[key] = fname
-    if "md" in formats:
-        paths.append(atomic_write_text(out / f"{name}_summary.md", summary_markdown(result, figures)).name)
-    return paths
-
-
-def montecarlo_renderables(result) -> list:
-    """Percentiles of every metric per controller (over the runs that did not fail, with their
-    number n), and the share of runs that settled, did not settle or failed."""
-    from ..studies.montecarlo import METRIC_NAMES as _MN
-    p = result.plant
-    t = Table(title=f"dtnmpc montecarlo: {p.name}, {result.samples} samples, seed {result.seed}",
-              title_justify="left")
-    t.add_column("metric (p5 / p50 / p95, n runs)", style="bold")
-    for s in result.results:
-        t.add_column("DT-NMPC" if s.controller == "dtnmpc" else "FLC", justify="right")
-    shares = [s.shares() for s in result.results]
-    t.add_row("settled", *[f"{sh['settled']:.1%}" for sh in shares])
-    t.add_row("not settled", *[f"{sh['not_settled']:.1%}" for sh in shares])
-    t.add_row("failed", *[f"{sh['failed']:.1%}" + ("" if not s.failures() else " (" + ", ".join(
-        f"{k} {v}" for k, v in s.failures().items()) + ")") for sh, s in zip(shares, result.results)])
-    unit_u = p.unit(p.input_name)
-    for key in _MN:
-        if key == "v_max_abs" and not any(s.controller == "flc" for s in result.results):
-            continue
-        label = METRIC_LABELS[key] + (f", {unit_u}" if key == "u_max_abs" and unit_u else "")
-        cells = []
-        for s in result.results:
-            q = None if (key == "v_max_abs" and s.controller != "flc") else s.percentiles(key)
-            cells.append("-" if q is None else
-                         f"{q['p5']:.3g} / {q['p50']:.3g} / {q['p95']:.3g}  (n={q['n']})")
-        t.add_row(escape(label), *cells)
-    failed = any(s.shares()["failed"] > 0 for s in result.results)
-    t.caption = escape("varied: " + "; ".join(v.describe() for v in result.varies) + f"; backend: {result.backend}; "
-                       "percentiles over the runs that did not fail and define each metric"
-                       + (" (failed runs are left out: see the failed row)" if failed else ""))
-    return [t]
-
-
-def write_montecarlo_outputs(result, out_dir) -> list[Path]:
-    """Scenario CSV (streamed), the JSON document and the envelope/histogram figure."""
-    from . import plotting
-    from .files import atomic_write_bytes
-    from ..studies.montecarlo import montecarlo_json, write_scenarios_csv
-    out = ensure_dir(out_dir)
-    name = result.plant.name
-    paths = [write_scenarios_csv(result, out / f"{name}_montecarlo_scenarios.csv"),
-             atomic_write_text(out / f"{name}_montecarlo.json", dumps(montecarlo_json(result)) + "\n")]
-    fig = plotting.montecarlo_figure(result)
-    paths.append(atomic_write_bytes(out / f"{name}_montecarlo.png", plotting.figure_bytes(fig, "png")))
-    return paths
+def reproduce_json(tables) -> dict:
+    """The ``reproduce --json`` document."""
+    return {"tables": [{
+        "table": t.table, "title": t.title, "plant_file": t.plant_file, "notes": list(t.notes),
+        "rows": [{"controller": r.controller, "metric": r.metric, "paper": r.paper,
+                  "measured": finite_or_none(r.measured), "difference": finite_or_none(r.difference), "small": r.small,
+                  "explanation": r.explanation} for r in t.rows]} for t in tables]}

@@ -17,7 +17,7 @@ import tempfile
 from pathlib import Path
 from typing import IO, Iterator
 
-from ..errors import SpecError
+from ..errors import SpecError, parameter
 
 __all__ = ["atomic_file", "atomic_write_bytes", "atomic_write_text", "ensure_dir", "check_out_dir", "staged_folder",
            "current_umask"]
@@ -53,34 +53,34 @@ def check_out_dir(path: str | os.PathLike) -> Path:
     try:
         return _check_out_dir(p, path)
     except OSError as exc:  # e.g. ENAMETOOLONG from stat, ELOOP: a message, not a crash
-        raise SpecError(f"--out {path}: {exc.strerror or exc}") from None
+        raise SpecError(f"{parameter('out_dir')} {path}: {exc.strerror or exc}") from None
 
 
 def _check_out_dir(p: Path, path) -> Path:
     if p.exists() and not p.is_dir():
-        raise SpecError(f"--out {path}: a file of that name exists; give a folder")
+        raise SpecError(f"{parameter('out_dir')} {path}: a file of that name exists; give a folder")
     parent = p
     while not parent.exists():
         if parent.is_symlink():
-            raise SpecError(f"--out {path}: {parent} is a symbolic link to {os.readlink(parent)}, "
+            raise SpecError(f"{parameter('out_dir')} {path}: {parent} is a symbolic link to {os.readlink(parent)}, "
                             "which does not exist")
         if parent == parent.parent:
             break
         parent = parent.parent
     if not parent.is_dir():
-        raise SpecError(f"--out {path}: {parent} is not a folder")
+        raise SpecError(f"{parameter('out_dir')} {path}: {parent} is not a folder")
     name_max = _pathconf(parent, "PC_NAME_MAX", 255)
     # our file names and their temporary names add up to ~100 characters inside the folder
     for part in p.parts:
         if len(os.fsencode(part)) > name_max:
-            raise SpecError(f"--out {path}: a name in the path is longer than the system's limit of "
+            raise SpecError(f"{parameter('out_dir')} {path}: a name in the path is longer than the system's limit of "
                             f"{name_max} bytes")
     path_max = _pathconf(parent, "PC_PATH_MAX", 4096)
     if len(os.fsencode(os.path.abspath(p))) + 160 > path_max:
-        raise SpecError(f"--out {path}: the path is too long for the files it would hold "
+        raise SpecError(f"{parameter('out_dir')} {path}: the path is too long for the files it would hold "
                         f"(limit {path_max} bytes)")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise SpecError(f"--out {path}: no permission to write in {parent}")
+        raise SpecError(f"{parameter('out_dir')} {path}: no permission to write in {parent}")
     return p
 
 
@@ -105,10 +105,10 @@ def ensure_dir(path: str | os.PathLike) -> Path:
         p.mkdir(parents=True, exist_ok=True)
     except FileExistsError:
         if p.is_symlink() and not p.exists():
-            raise SpecError(f"--out {path}: a symbolic link to a folder that does not exist") from None
-        raise SpecError(f"--out {path}: a file of that name exists; give a folder") from None
+            raise SpecError(f"{parameter('out_dir')} {path}: a symbolic link to a folder that does not exist") from None
+        raise SpecError(f"{parameter('out_dir')} {path}: a file of that name exists; give a folder") from None
     except OSError as exc:
-        raise SpecError(f"--out {path}: cannot create the folder: {exc.strerror or exc}") from None
+        raise SpecError(f"{parameter('out_dir')} {path}: cannot create the folder: {exc.strerror or exc}") from None
     return p
 
 

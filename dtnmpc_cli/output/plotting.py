@@ -21,10 +21,12 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..metrics import SETTLING_BAND, no_step
+from .format import CONTROLLER_LABELS, controller_label, format_number
 
-__all__ = ["response_figure", "states_figure", "montecarlo_figure", "figure_bytes", "LABELS", "COLORS"]
+__all__ = ["response_figure", "states_figure", "montecarlo_figure", "pareto_figure", "figure_bytes", "LABELS",
+           "COLORS"]
 
-LABELS = {"dtnmpc": "DT-NMPC", "flc": "FLC"}
+LABELS = CONTROLLER_LABELS
 COLORS = {"dtnmpc": "#1f5fa8", "flc": "#c0392b"}
 STYLES = {"dtnmpc": "-", "flc": "--"}
 
@@ -47,10 +49,6 @@ def styled(fn):
 
 def _label(name: str, unit: str) -> str:
     return f"{name} [{unit}]" if unit else name
-
-
-def _fmt(v, spec: str, none: str = "n/a") -> str:
-    return none if v is None else format(v, spec)
 
 
 @styled
@@ -88,8 +86,8 @@ def response_figure(result) -> Figure:
             ax_y.plot(tr.t, tr.r, color="0.25", lw=1.2, ls=":", label="reference")
             ref_drawn = True
         ts = "not settled" if m.settling_time_s is None else f"{m.settling_time_s:.2f} s"
-        label = (f"{LABELS[name]}: ts {ts}, OS {_fmt(m.overshoot_pct, '.2f')} %, "
-                 f"max|u| {_fmt(m.u_max_abs, '.3g')}{(' ' + uu) if uu else ''}")
+        label = (f"{LABELS[name]}: ts {ts}, OS {format_number(m.overshoot_pct, '.2f')} %, "
+                 f"max|u| {format_number(m.u_max_abs, '.3g')}{(' ' + uu) if uu else ''}")
         if run.status != "ok":
             label += f" [{run.status}]"
         ax_y.plot(tr.t, tr.y, color=COLORS[name], ls=STYLES[name], lw=1.8, label=label)
@@ -247,6 +245,50 @@ def montecarlo_figure(study) -> Figure:
 
 
 @styled
+def pareto_figure(outcome) -> Figure:
+    """Settling time against max |u| of the Pareto points, coloured by overshoot; spec box; chosen point.
+
+    Parameters
+    ----------
+    outcome : TuneOutcome
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axes per controller.
+    """
+    res = list(outcome.results)
+    fig, axes = plt.subplots(1, len(res), figsize=(6.0 * len(res), 4.5), squeeze=False)
+    specs = outcome.specs
+    for ax, r in zip(axes[0], res):
+        pts = [(e["metrics"]["settling_time_s"], e["metrics"]["u_max_abs"], e["metrics"]["overshoot_pct"])
+               for e in r.pareto]
+        if pts:
+            a = np.array(pts, dtype=float)
+            sc = ax.scatter(a[:, 0], a[:, 1], c=a[:, 2], cmap="viridis", s=28, zorder=3)
+            fig.colorbar(sc, ax=ax, label="overshoot [%]")
+        else:
+            ax.text(0.5, 0.5, "no Pareto point", ha="center", va="center", transform=ax.transAxes)
+        if pts and np.nanmax(a[:, 1]) > 30 * max(np.nanmin(a[:, 1]), 1e-300):
+            ax.set_yscale("log")  # extreme points (lambda -> 0) would flatten the rest
+        ts_lim, u_lim = specs.settling_time_s, specs.u_max_abs
+        if ts_lim is not None or u_lim is not None:
+            (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+            bx = ts_lim if ts_lim is not None else x1
+            by = u_lim if u_lim is not None else y1
+            ax.plot([min(x0, 0.0), bx, bx], [by, by, y0], ls="--", color="#c0392b", lw=1.2, label="spec box")
+        if r.metrics is not None and r.metrics.get("settling_time_s") is not None:
+            ax.plot([r.metrics["settling_time_s"]], [r.metrics["u_max_abs"]], marker="*", ms=16, color="#c0392b",
+                    ls="none", zorder=4, label="chosen" if r.feasible else "nearest (infeasible)")
+        ax.set_xlabel("settling time [s]")
+        ax.set_ylabel("max |u|")
+        ax.set_title(f"{controller_label(r.controller)}: Pareto set")
+        ax.set_xlim(left=0)
+        ax.legend(loc="upper right")
+    fig.tight_layout()
+    return fig
+
+
 def figure_bytes(fig: Figure, fmt: str, dpi: int = 150) -> bytes:
     """Render a figure to bytes in ``fmt`` (png, svg or pdf) and close it."""
     buf = io.BytesIO()

@@ -14,7 +14,7 @@ the file with that x0:
   file's analysis would refuse that x0), is ``singular`` at t = 0.
 
 Chunks of cells run in this process, in local worker processes or on a Dask
-scheduler through :mod:`dtnmpc_cli.executor`; the lanes of the batch
+scheduler through :mod:`dtnmpc_cli.studies.executor`; the lanes of the batch
 simulator are independent, so the map is bit-identical for any worker count
 or chunk size.
 """
@@ -22,8 +22,6 @@ or chunk size.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import math
 import re
 from dataclasses import dataclass, field
@@ -32,14 +30,14 @@ from typing import Callable, Sequence
 import numpy as np
 
 from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
-from ..errors import AnalysisError, ExpressionError, SpecError
+from ..errors import AnalysisError, ExpressionError, SpecError, parameter
 from ..metrics import METRIC_NAMES, batch_metrics
 from ..symbolic import SymbolicPlant
+from .cache import cached_plant, check_fingerprint, compiled_law, prime
 
 __all__ = ["GridAxis", "parse_grid", "ControllerMap", "BasinResult", "basin_map", "run_cells",
-           "basin_json", "cells_csv", "basin_renderables", "write_basin_outputs",
-           "MIN_COUNT", "MAX_COUNT", "MAX_AXES", "DEFAULT_CHUNK", "MIN_CHUNK", "chunk_size_for",
-           "plan_map_memory", "chunk_bounds", "csv_columns"]
+           "decoupling_vanishes", "MIN_COUNT", "MAX_COUNT", "MAX_AXES", "DEFAULT_CHUNK", "MIN_CHUNK", "chunk_size_for",
+           "plan_map_memory", "chunk_bounds", "CHUNKS_PER_WORKER", "VANISHING_AT_X0"]
 
 MIN_COUNT = 2
 MAX_COUNT = 1001
@@ -51,8 +49,6 @@ DEFAULT_CHUNK = 2048
 MIN_CHUNK = 64
 #: Chunks each worker should get (so the work balances and the progress bar moves).
 CHUNKS_PER_WORKER = 4
-#: Workers assumed behind a Dask scheduler (its size is not known in advance).
-DASK_WORKERS_GUESS = 8
 #: |decoupling at x0| below this fraction of its typical size counts as vanished
 #: (the rule of :func:`dtnmpc_cli.analysis.analyse` for a file's x0).
 VANISHING_AT_X0 = 1e-12
@@ -119,14 +115,14 @@ def parse_grid(text: str, plant: SymbolicPlant) -> GridAxis:
     """
     file = plant.file
     if not isinstance(text, str):
-        raise SpecError(f"expected a string STATE=LOW:HIGH:COUNT, got {type(text).__name__}", key="--grid",
+        raise SpecError(f"expected a string STATE=LOW:HIGH:COUNT, got {type(text).__name__}", key=parameter('grid'),
                         file=file)
-    where = f"--grid {text}"
+    where = f"{parameter('grid')} {text}"
     state, eq, rest = text.partition("=")
     state = state.strip()
     parts = rest.split(":")
     if not eq or not state or len(parts) != 3:
-        raise SpecError(f"cannot read {text!r}: {_GRID_FORM}", key="--grid", file=file)
+        raise SpecError(f"cannot read {text!r}: {_GRID_FORM}", key=parameter('grid'), file=file)
     if state not in plant.state_names:
         raise SpecError(f"unknown state {state!r}; the plant's states are {', '.join(plant.state_names)}",
                         key=where, file=file)
@@ -150,13 +146,13 @@ def parse_grid(text: str, plant: SymbolicPlant) -> GridAxis:
 def _parse_axes(grid, plant: SymbolicPlant) -> tuple[GridAxis, ...]:
     items = [grid] if isinstance(grid, (str, GridAxis)) else list(grid or ())
     if not items:
-        raise SpecError(f"give one or two grids: {_GRID_FORM}", key="--grid", file=plant.file)
+        raise SpecError(f"give one or two grids: {_GRID_FORM}", key=parameter('grid'), file=plant.file)
     if len(items) > MAX_AXES:
-        raise SpecError(f"{len(items)} grids given; a map has one or two axes", key="--grid", file=plant.file)
+        raise SpecError(f"{len(items)} grids given; a map has one or two axes", key=parameter('grid'), file=plant.file)
     axes = tuple(g if isinstance(g, GridAxis) else parse_grid(g, plant) for g in items)
     if len(axes) == 2 and axes[0].state == axes[1].state:
         raise SpecError(f"the state {axes[0].state!r} is gridded twice; grid two different states",
-                        key="--grid", file=plant.file)
+                        key=parameter('grid'), file=plant.file)
     return axes
 
 
@@ -170,42 +166,6 @@ def _cell_states(x0: np.ndarray, axes: Sequence[GridAxis]) -> np.ndarray:
 
 
 # ---- the unit of work, the same for every backend ---------------------------------------------
-
-_CACHE: dict = {}
-
-
-def _source_key(plant_source, file: str) -> tuple:
-    text = plant_source if isinstance(plant_source, str) else json.dumps(plant_source, sort_keys=True,
-                                                                         default=str)
-    return (hashlib.sha256(text.encode()).hexdigest(), file)
-
-
-def _prime(plant_source, file: str, plant: SymbolicPlant, analysis) -> None:
-    """Let this process reuse an already parsed and analysed plant."""
-    _CACHE.clear()
-    _CACHE[_source_key(plant_source, file)] = {"plant": plant, "analysis": analysis, "laws": {}}
-
-
-def _entry(plant_source, file: str) -> dict:
-    key = _source_key(plant_source, file)
-    if key not in _CACHE:
-        from ..analysis import analyse
-        from ..loader import spec_from_mapping, spec_from_text
-        from ..symbolic import build_plant
-        spec = (spec_from_text(plant_source, file) if isinstance(plant_source, str)
-                else spec_from_mapping(plant_source, file))
-        plant = build_plant(spec, file)
-        _CACHE.clear()  # one plant per process at a time
-        _CACHE[key] = {"plant": plant, "analysis": analyse(plant), "laws": {}}
-    return _CACHE[key]
-
-
-def _law(entry: dict, controller: str):
-    from ..pipeline import design
-    if controller not in entry["laws"]:
-        entry["laws"][controller] = design(entry["analysis"], controller)
-    return entry["laws"][controller]
-
 
 def decoupling_vanishes(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.ndarray:
     """Which initial states lie on the singular set: the rule the analysis applies to a file's x0.
@@ -245,12 +205,13 @@ def decoupling_vanishes(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.nd
 
 
 def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
-              t_final: float | None) -> dict:
+              t_final: float | None, fingerprint: str | None = None) -> dict:
     """Simulate one chunk of cells and reduce each to its status and metrics.
 
     A plain function of plain data, so that it pickles to worker processes and
     Dask workers: the plant file's text (or its validated mapping) travels, and
-    the parsed plant and designed laws are cached in the worker.
+    the parsed plant and designed laws are cached in the worker
+    (:mod:`dtnmpc_cli.studies.cache`).
 
     Parameters
     ----------
@@ -261,6 +222,9 @@ def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
     controller : {"dtnmpc", "flc"}
     x0_cells : numpy.ndarray, shape (N, n)
     t_final : float, optional
+    fingerprint : str, optional
+        The parent's :func:`~dtnmpc_cli.studies.cache.fingerprint` of the law; a worker whose
+        compiled code differs refuses to run.
 
     Returns
     -------
@@ -268,9 +232,9 @@ def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
         ``status`` (N,) int8 codes of :data:`~dtnmpc_cli.batch.STATUS_NAMES`,
         ``fail_time`` (N,) (NaN when ok), ``metrics`` {name: (N,)} (NaN where undefined).
     """
-    entry = _entry(plant_source, file)
-    plant, analysis = entry["plant"], entry["analysis"]
-    law = _law(entry, controller)
+    plant, law, mine = compiled_law(plant_source, file, controller)
+    check_fingerprint(mine, fingerprint)
+    analysis = cached_plant(plant_source, file)[1]
     X0 = np.asarray(x0_cells, dtype=float).reshape(-1, plant.n)
     N = X0.shape[0]
     status = np.full(N, STATUS_CODES["singular"], dtype=np.int8)
@@ -444,15 +408,16 @@ def chunk_size_for(cells: int, workers: int | None = None, scheduler: str | None
     workers : int, optional
         Local worker processes (None or 1: this process; capped at the cores).
     scheduler : str, optional
-        A Dask scheduler: :data:`DASK_WORKERS_GUESS` workers are assumed.
+        A Dask scheduler: it is asked for its number of workers
+        (:func:`~dtnmpc_cli.studies.executor.scheduler_workers`).
 
     Returns
     -------
     int
     """
-    from .executor import capped_workers
+    from .executor import capped_workers, scheduler_workers
     if scheduler is not None:
-        parallel = DASK_WORKERS_GUESS
+        parallel = scheduler_workers(scheduler)
     else:
         parallel = capped_workers(workers)[0] or 1
     want = math.ceil(max(int(cells), 1) / (CHUNKS_PER_WORKER * parallel))
@@ -471,7 +436,7 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
                     memory_budget_gib: float | None = None) -> int:
     """The most cells per chunk the memory allows; refuse a map beyond the budget.
 
-    The Monte Carlo memory plan (:func:`~dtnmpc_cli.montecarlo.plan_memory`): a
+    The Monte Carlo memory plan (:func:`~dtnmpc_cli.studies.montecarlo.plan_memory`): a
     chunk's working memory grows with cells x steps (the batch simulator's and
     the metrics' arrays of shape (cells, steps + 1)), the kept part with cells x
     controllers.
@@ -487,7 +452,7 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
     scheduler : str, optional
         A Dask scheduler: the chunks are held by its workers, one at a time here.
     memory_budget_gib : float, optional
-        Default :data:`~dtnmpc_cli.montecarlo.DEFAULT_MEMORY_BUDGET_GIB`.
+        Default :data:`~dtnmpc_cli.studies.montecarlo.DEFAULT_MEMORY_BUDGET_GIB`.
 
     Returns
     -------
@@ -512,7 +477,7 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
         raise SpecError(f"this map needs an estimated {gib(plan.total)} of memory ({cells} cells x {controllers} "
                         f"controller(s) of {steps} steps, {gib(plan.per_process)} per chunk of {plan.chunk} cells "
                         f"x {processes} process(es)), above the memory budget of {budget:g} GiB; use fewer steps "
-                        "per run (a shorter --t-final), fewer cells, one --controller or fewer --workers")
+                        f"per run (a shorter {parameter('t_final')}), fewer cells, one {parameter('controller')} or fewer {parameter('workers')}")
     return plan.chunk
 
 
@@ -560,7 +525,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
 
     Examples
     --------
-    >>> from dtnmpc_cli.basin import basin_map
+    >>> from dtnmpc_cli.studies.basin import basin_map
     >>> m = basin_map("plants/pendulum.toml", ["theta=-pi:pi:41", "omega=-8:8:41"])  # doctest: +SKIP
     >>> m.result("dtnmpc").shares()  # doctest: +SKIP
     """
@@ -589,14 +554,15 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     if analysis.controllable is False or analysis.relative_degree is None:
         raise AnalysisError(analysis.failure)
     # (a decoupling term vanishing at the file's own x0 is no reason to refuse: the cells decide)
-    _prime(plant_source, plant.file, plant, analysis)
+    prime(plant_source, plant.file, plant, analysis)
     X0 = _cell_states(plant.x0, axes)
     N = X0.shape[0]
     if chunk_size is None:
         chunk_size = chunk_size_for(N, workers, scheduler)
     chunk_size = min(chunk_size, memory_chunk)
     bounds = chunk_bounds(N, chunk_size)
-    tasks = [(plant_source, plant.file, c, X0[lo:hi], t_final) for c in names for lo, hi in bounds]
+    fingerprints = {c: compiled_law(plant_source, plant.file, c)[2] for c in names}
+    tasks = [(plant_source, plant.file, c, X0[lo:hi], t_final, fingerprints[c]) for c in names for lo, hi in bounds]
     total_cells = N * len(names)
 
     def cells_done(done_tasks: int, total_tasks: int) -> None:
@@ -618,8 +584,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     x_star = _reference_equilibrium(plant)
     warnings = [w for w in analysis.warnings]
     for c in names:
-        warnings += [w for w in _law(_CACHE[_source_key(plant_source, plant.file)], c).warnings
-                     if w not in warnings]
+        warnings += [w for w in compiled_law(plant_source, plant.file, c)[1].warnings if w not in warnings]
     if "dtnmpc" in names:
         note = _equilibrium_warning(plant, axes, x_star)
         if note:
@@ -635,129 +600,3 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
 
 # ---- documents --------------------------------------------------------------------------------
 
-def _num(v) -> float | None:
-    return float(v) if np.isfinite(v) else None
-
-
-def basin_json(result: BasinResult) -> dict:
-    """The ``basin --json`` document (the contract's shape, plus a few keys)."""
-    res = []
-    for r in result.results:
-        ts = np.where(r.settled, r.settling_time, np.nan)
-        res.append({
-            "controller": r.controller,
-            "shares": r.shares(),
-            "counts": r.counts(),
-            "failures": r.failures(),
-            "settling_time_percentiles": r.settling_percentiles(),
-            "status": r.status_words().tolist(),
-            "settling_time_s": np.vectorize(_num, otypes=[object])(ts).tolist(),
-        })
-    p = result.plant
-    return {"plant": p.name,
-            "axes": [{"state": a.state, "unit": p.unit(a.state), "values": [float(v) for v in a.values]}
-                     for a in result.axes],
-            "x0": [float(v) for v in result.x0],
-            "equilibrium": None if result.equilibrium is None else [float(v) for v in result.equilibrium],
-            "t_final": result.t_final, "cells": result.cells, "backend": result.backend,
-            "results": res, "warnings": list(result.warnings)}
-
-
-def _metric_keys(result: BasinResult) -> list[str]:
-    if not result.results:
-        return []
-    have = result.results[0].metrics
-    return [k for k in METRIC_NAMES if k in have] + [k for k in have if k not in METRIC_NAMES]
-
-
-def csv_columns(result: BasinResult) -> list[str]:
-    """The header of :func:`cells_csv`: every name distinct, whatever the states are called.
-
-    ``index_0`` (``index_1``) is the cell's position along the first (second)
-    grid, then one column per gridded state named as the state, then
-    ``controller``, ``status``, ``fail_time_s`` and the metrics. A state whose
-    name is one of these fixed columns gets ``state_`` prefixed (as often as
-    needed to be distinct).
-    """
-    fixed = [f"index_{k}" for k in range(len(result.axes))]
-    tail = ["controller", "status", "fail_time_s", *_metric_keys(result)]
-    taken = set(fixed) | set(tail)
-    states = []
-    for a in result.axes:
-        name = a.state
-        while name in taken:
-            name = "state_" + name
-        taken.add(name)
-        states.append(name)
-    return [*fixed, *states, *tail]
-
-
-def cells_csv(result: BasinResult) -> str:
-    """Every cell: its grid indices and gridded values, then status, failure time and metrics,
-    one row per controller (header: :func:`csv_columns`)."""
-    import csv
-    import io
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    keys = _metric_keys(result)
-    w.writerow(csv_columns(result))
-    X0 = result.cell_states()
-    idx = list(np.ndindex(*result.shape))
-    for r in result.results:
-        words = r.status_words()
-        for flat, cell in enumerate(idx):
-            vals = [repr(float(X0[flat, a.index])) for a in result.axes]
-            ft = r.fail_time[cell]
-            w.writerow([*cell, *vals, r.controller, words[cell], "" if not np.isfinite(ft) else repr(float(ft)),
-                        *["" if not np.isfinite(r.metrics[k][cell]) else repr(float(r.metrics[k][cell]))
-                          for k in keys]])
-    return buf.getvalue()
-
-
-_LABELS = {"dtnmpc": "DT-NMPC", "flc": "FLC"}
-
-
-def basin_renderables(result: BasinResult) -> list:
-    """A rich table: per controller the shares, the failure words and the settling-time percentiles."""
-    from rich.table import Table
-    p = result.plant
-    grid = " x ".join(f"{a.state} in [{a.values[0]:.4g}, {a.values[-1]:.4g}] ({len(a.values)})"
-                      for a in result.axes)
-    t = Table(title=f"dtnmpc basin: {p.name}, {grid}, {result.cells} cells", title_justify="left")
-    t.add_column("cells", style="bold")
-    for r in result.results:
-        t.add_column(_LABELS.get(r.controller, r.controller), justify="right")
-    rows = {"settled": "settled", "not_settled": "not settled", "failed": "failed"}
-    for key, label in rows.items():
-        t.add_row(label, *[f"{r.counts()[key]} ({r.shares()[key]:.1%})" for r in result.results])
-    words = [w for w in STATUS_NAMES if any(w in r.failures() for r in result.results)]
-    for w in words:
-        t.add_row(f"  {w}", *[str(r.failures().get(w, 0)) for r in result.results])
-    qs = [r.settling_percentiles() for r in result.results]
-    t.add_row("settling time p5 / p50 / p95, s",
-              *["-" if q is None else f"{q['p5']:.3g} / {q['p50']:.3g} / {q['p95']:.3g}" for q in qs])
-    t.add_row("  over n settled cells", *["0" if q is None else f"n = {q['n']}" for q in qs])
-    others = [f"{s} = {result.x0[i]:.4g}" for i, s in enumerate(p.state_names)
-              if i not in {a.index for a in result.axes}]
-    t.caption = (f"t_final {result.t_final:g} s; " + (f"other states at x0: {', '.join(others)}; " if others else "")
-                 + "settled: status ok and within the 2 % band to the end; "
-                 f"percentiles over the settled cells; backend: {result.backend}")
-    return [t]
-
-
-def write_basin_outputs(result: BasinResult, out_dir) -> list:
-    """Write the cells CSV, the JSON document and the map figure (PNG), each atomically.
-
-    Returns
-    -------
-    list of pathlib.Path
-    """
-    from ..output.files import atomic_write_bytes, atomic_write_text, ensure_dir
-    from ..output.documents import dumps
-    out = ensure_dir(out_dir)
-    name = result.plant.name
-    paths = [atomic_write_text(out / f"{name}_basin_cells.csv", cells_csv(result)),
-             atomic_write_text(out / f"{name}_basin.json", dumps(basin_json(result)) + "\n")]
-    from ..output.basin_plots import basin_figure_bytes
-    paths.append(atomic_write_bytes(out / f"{name}_basin.png", basin_figure_bytes(result, "png")))
-    return paths

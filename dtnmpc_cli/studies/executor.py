@@ -28,11 +28,11 @@ import signal
 import threading
 import time
 import warnings
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable
 
-from ..errors import SpecError
+from ..errors import SpecError, name_parameters, parameter
 
-__all__ = ["run_tasks", "check_executor_options", "capped_workers", "available_cores",
+__all__ = ["run_tasks", "check_executor_options", "capped_workers", "available_cores", "scheduler_workers",
            "DASK_WORKER_WAIT_S", "SUPPORTED_PROTOCOLS"]
 
 #: Seconds to wait for a Dask scheduler to have at least one worker (and, during
@@ -71,7 +71,7 @@ def capped_workers(workers: int | None) -> tuple[int | None, str | None]:
         return None, None
     cores = available_cores()
     if workers > cores:
-        return cores, (f"--workers {workers} is more than the {cores} core(s) of this machine; "
+        return cores, (f"{parameter('workers')} {workers} is more than the {cores} core(s) of this machine; "
                        f"using {cores} worker processes")
     return workers, None
 
@@ -94,14 +94,14 @@ def check_executor_options(workers: int | None = None, scheduler: str | None = N
     """
     if workers is not None:
         if isinstance(workers, bool) or not isinstance(workers, int):
-            raise SpecError(f"--workers must be a whole number, got {workers!r}")
+            raise SpecError(f"{parameter('workers')} must be a whole number, got {workers!r}")
         if workers < 1:
-            raise SpecError(f"--workers must be at least 1, got {workers}")
+            raise SpecError(f"{parameter('workers')} must be at least 1, got {workers}")
     if scheduler is None:
         return
     if workers is not None:
-        raise SpecError("--scheduler and --workers cannot be used together: with --scheduler the Dask "
-                        "cluster's workers do the work; drop --workers (or drop --scheduler to use "
+        raise SpecError(f"{parameter('scheduler')} and {parameter('workers')} cannot be used together: with {parameter('scheduler')} the Dask "
+                        f"cluster's workers do the work; drop {parameter('workers')} (or drop {parameter('scheduler')} to use "
                         "local processes)")
     _parse_address(scheduler)
 
@@ -110,18 +110,18 @@ def _parse_address(address: object) -> str:
     """Return ``tcp://HOST:PORT`` for a valid address; raise SpecError otherwise."""
     supported = ", ".join(f"{p}://HOST:PORT" for p in SUPPORTED_PROTOCOLS)
     if not isinstance(address, str) or not address.strip():
-        raise SpecError(f"--scheduler needs an address such as tcp://HOST:8786, got {address!r}")
+        raise SpecError(f"{parameter('scheduler')} needs an address such as tcp://HOST:8786, got {address!r}")
     text = address.strip()
     m = _ADDRESS.match(text)
     proto = text.split("://", 1)[0].lower() if "://" in text else "tcp"
     if proto not in SUPPORTED_PROTOCOLS:
-        raise SpecError(f"--scheduler {address}: the protocol {proto}:// is not supported; "
+        raise SpecError(f"{parameter('scheduler')} {address}: the protocol {proto}:// is not supported; "
                         f"supported: {supported}")
     if m is None:
-        raise SpecError(f"--scheduler {address}: not an address of the form {supported}")
+        raise SpecError(f"{parameter('scheduler')} {address}: not an address of the form {supported}")
     port = int(m.group("port"))
     if not 1 <= port <= 65535:
-        raise SpecError(f"--scheduler {address}: the port must be between 1 and 65535")
+        raise SpecError(f"{parameter('scheduler')} {address}: the port must be between 1 and 65535")
     return f"tcp://{m.group('host')}:{port}"
 
 
@@ -174,7 +174,7 @@ def run_tasks(function: Callable, tasks: Iterable[tuple], *, workers: int | None
         return _run_dask(_parse_address(scheduler), function, tasks, total, report)
     n, warning = capped_workers(workers)
     if warning is not None:
-        warnings.warn(warning, RuntimeWarning, stacklevel=2)
+        warnings.warn(name_parameters(warning), RuntimeWarning, stacklevel=2)
     if n is None or n == 1 or total <= 1:
         out = []
         for i, task in enumerate(tasks, start=1):
@@ -261,18 +261,58 @@ def _stop_pool(pool) -> None:
 
 # ---- Dask -------------------------------------------------------------------------------------
 
-def _run_dask(address: str, function: Callable, tasks: Iterable[tuple], total: int,
-              report: Callable[[int], None]) -> list:
+def _connect(address: str):
+    """A Dask client connected to the scheduler at ``address`` (``tcp://HOST:PORT``).
+
+    Raises
+    ------
+    SpecError
+        Without the optional Dask extra, or when the scheduler cannot be reached.
+    """
     try:
-        from dask.distributed import Client, wait
+        from dask.distributed import Client
     except ImportError:
-        raise SpecError("--scheduler needs the optional Dask extra: pip install 'dtnmpc[dask]' "
+        raise SpecError(f"{parameter('scheduler')} needs the optional Dask extra: pip install 'dtnmpc[dask]' "
                         "(or pip install '.[dask]' from a checkout)") from None
     try:
-        client = Client(address, timeout=DASK_CONNECT_TIMEOUT_S)
+        return Client(address, timeout=DASK_CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
         raise SpecError(f"cannot reach the Dask scheduler at {address!r}: {exc} "
                         "(give the address of a running scheduler, e.g. tcp://HOST:8786)") from None
+
+
+def scheduler_workers(scheduler: str) -> int:
+    """The number of workers the Dask scheduler at ``scheduler`` has now (waiting for the first one).
+
+    Parameters
+    ----------
+    scheduler : str
+        ``tcp://HOST:PORT`` (or ``HOST:PORT``).
+
+    Returns
+    -------
+    int
+        At least 1.
+
+    Raises
+    ------
+    SpecError
+        As :func:`run_tasks` for a bad or unreachable scheduler, or one without workers for
+        :data:`DASK_WORKER_WAIT_S` seconds.
+    """
+    address = _parse_address(scheduler)
+    client = _connect(address)
+    try:
+        _wait_for_workers(client, address)
+        return max(1, _n_workers(client))
+    finally:
+        client.close()
+
+
+def _run_dask(address: str, function: Callable, tasks: Iterable[tuple], total: int,
+              report: Callable[[int], None]) -> list:
+    client = _connect(address)
+    from dask.distributed import wait
     results: list[Any] = [None] * total
     pending: dict = {}
     try:

@@ -17,7 +17,7 @@ metrics-only mode (``keep="metrics"``: the metrics are accumulated in time
 blocks, no trajectory is stored), so chunks stay large and the study fast. The memory a study
 needs is estimated before it starts (:func:`plan_memory`) and a study that
 would exceed the budget is refused. Chunks run through
-:func:`dtnmpc_cli.executor.run_tasks` (this process, local processes or Dask).
+:func:`dtnmpc_cli.studies.executor.run_tasks` (this process, local processes or Dask).
 
 Every process compiles the same code from the same plant file (compilation is
 deterministic, :mod:`dtnmpc_cli.numeric`); each chunk checks a fingerprint of
@@ -31,7 +31,6 @@ standard deviation).
 
 from __future__ import annotations
 
-import hashlib
 import math
 import re
 from dataclasses import dataclass, field
@@ -40,7 +39,8 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 
 from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
-from ..errors import SpecError
+from ..errors import SpecError, parameter
+from .cache import check_fingerprint, compiled_law, prime
 from .executor import capped_workers, check_executor_options, run_tasks
 from ..metrics import METRIC_NAMES, batch_metrics
 from ..spec import MonteCarloSpec
@@ -48,9 +48,9 @@ from ..symbolic import SymbolicPlant
 
 __all__ = ["VarySpec", "parse_vary", "parse_vary_option", "draw_samples", "parameter_matrix",
            "iter_parameter_chunks", "ControllerStudy", "MonteCarloResult", "MemoryPlan", "plan_memory",
-           "run_montecarlo", "run_chunk", "study", "montecarlo_json", "scenarios_csv",
-           "write_scenarios_csv", "DEFAULT_SEED", "DEFAULT_CHUNK", "MAX_SAMPLES",
-           "DEFAULT_MEMORY_BUDGET_GIB", "ENVELOPE_RUNS"]
+           "run_montecarlo", "run_chunk", "study", "check_draws", "estimate_seconds", "DEFAULT_SEED", "DEFAULT_CHUNK", "MAX_SAMPLES",
+           "DEFAULT_MEMORY_BUDGET_GIB", "ENVELOPE_RUNS", "MIN_TRAJECTORY_CHUNK",
+           "LONG_STUDY_SCENARIO_STEPS"]
 
 DEFAULT_SEED = 0
 #: Largest chunk of scenarios simulated at once (the memory budget may make it smaller).
@@ -178,9 +178,9 @@ def parse_vary(name: str, spec: str, plant: SymbolicPlant, where: str) -> VarySp
 def parse_vary_option(option: str, plant: SymbolicPlant) -> VarySpec:
     """Parse ``NAME=SPEC`` from the command line."""
     if "=" not in option:
-        raise SpecError(f"--vary {option!r} needs the form NAME=SPEC, e.g. m=10%")
+        raise SpecError(f"{parameter('vary')} {option!r} needs the form NAME=SPEC, e.g. m=10%")
     name, spec = option.split("=", 1)
-    return parse_vary(name.strip(), spec, plant, f"--vary {option}")
+    return parse_vary(name.strip(), spec, plant, f"{parameter('vary')} {option}")
 
 
 def _streams(plant: SymbolicPlant, varies: Sequence[VarySpec], seed: int) -> list:
@@ -288,14 +288,14 @@ def _where(plant: SymbolicPlant, name: str, varies: Sequence[VarySpec]) -> tuple
     """The key path and file to name for a bad draw of parameter ``name``."""
     for v in varies:
         if v.name == name:
-            return (v.where or f"--vary {name}={v.text}"), v.file
+            return (v.where or f"{parameter('vary')} {name}={v.text}"), v.file
     return f"parameters.{name}", plant.file
 
 
 def _derived_note(plant: SymbolicPlant, name: str, varies: Sequence[VarySpec]) -> str:
     if any(v.name == name for v in varies):
         return ""
-    varied = ", ".join(f"{v.name} ({v.where or '--vary'})" for v in varies)
+    varied = ", ".join(f"{v.name} ({v.where or parameter('vary')})" for v in varies)
     return f" ({name} is derived; it follows the varied {varied})" if varied else ""
 
 
@@ -403,6 +403,9 @@ class MonteCarloResult:
     backend : str
         Where the chunks ran (``local``, ``2 local processes``, ``dask tcp://...``).
     warnings : list of str
+        Warnings about the study (a lowered worker count); the parameters they name are
+        marked (:func:`dtnmpc_cli.errors.parameter`): :func:`dtnmpc_cli.errors.name_parameters`
+        shows them as text, the command line as its flags.
     chunk_size : int
         Scenarios per chunk actually used.
     memory_estimate : int
@@ -530,15 +533,15 @@ def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, 
         hints = []
         if per_process > budget / 2:
             need = per_scenario if keep == "trajectories" else fixed
-            hints.append("fewer steps per run (a shorter --t-final or a larger --dt: one run of "
+            hints.append(f"fewer steps per run (a shorter {parameter('t_final')} or a larger {parameter('dt')}: one run of "
                          f"{steps} steps needs {_gib(need)})")
         if kept > budget / 4:
-            hints.append("fewer --samples")
+            hints.append(f"fewer {parameter('samples')}")
             if controllers > 1:
-                hints.append("one --controller")
+                hints.append(f"one {parameter('controller')}")
         if processes > 1:
-            hints.append("fewer --workers")
-        hints.append("a larger --memory-budget if the machine has the memory")
+            hints.append(f"fewer {parameter('workers')}")
+        hints.append(f"a larger {parameter('memory_budget_gib')} if the machine has the memory")
         raise SpecError(f"this study needs an estimated {_gib(total)} of memory ({_gib(kept)} kept for "
                         f"{samples} samples x {controllers} controller(s), {_gib(per_process)} per chunk of "
                         f"{chunk} scenarios x {processes} process(es)), above the memory budget of "
@@ -547,60 +550,6 @@ def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, 
 
 
 # ---- the unit of work, the same for every backend -------------------------------------------
-
-_PLANT_CACHE: dict = {}
-_LAW_CACHE: dict = {}
-
-
-def _text_key(plant_text: str, file: str) -> tuple:
-    return (hashlib.sha256(plant_text.encode()).hexdigest(), file)
-
-
-def _prime(plant_text: str, file: str, plant: SymbolicPlant, analysis) -> None:
-    """Let this process reuse an already parsed and analysed plant."""
-    _PLANT_CACHE.clear()
-    _LAW_CACHE.clear()
-    _PLANT_CACHE[_text_key(plant_text, file)] = (plant, analysis)
-
-
-def _compiled(plant_text: str, file: str, controller: str, dt: float | None):
-    from ..pipeline import design
-    pkey = _text_key(plant_text, file)
-    if pkey not in _PLANT_CACHE:
-        from ..analysis import analyse
-        from ..loader import spec_from_text
-        from ..symbolic import build_plant
-        plant = build_plant(spec_from_text(plant_text, file), file)
-        _PLANT_CACHE.clear()  # one plant per process at a time
-        _LAW_CACHE.clear()
-        _PLANT_CACHE[pkey] = (plant, analyse(plant))
-    plant, analysis = _PLANT_CACHE[pkey]
-    lkey = (pkey, controller, dt)
-    if lkey not in _LAW_CACHE:
-        law = design(analysis, controller, dt=dt)
-        _LAW_CACHE[lkey] = (law, _fingerprint(plant, law))
-    return plant, _LAW_CACHE[lkey][0], _LAW_CACHE[lkey][1]
-
-
-def _fingerprint(plant: SymbolicPlant, law) -> str:
-    """A hash of the numeric code the batch simulator runs for this plant and law."""
-    import inspect
-
-    from ..simulate import plant_kernels
-    kern = plant_kernels(plant, "numpy")
-    parts = [law.function("numpy"), kern.rhs, kern.rhs_jac, kern.output, kern.newton_update]
-    h = hashlib.sha256()
-    for fn in parts:
-        if fn is None:
-            h.update(b"-")
-            continue
-        try:
-            h.update(inspect.getsource(fn).encode())
-        except (OSError, TypeError):
-            h.update(repr(fn.__code__.co_code).encode() + repr(fn.__code__.co_consts).encode())
-    h.update(repr((float(law.u_d), bool(law.quasi_static))).encode())
-    return h.hexdigest()
-
 
 def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarray,
               t_final: float | None, dt: float | None, progress=None, *, first_index: int = 0,
@@ -626,7 +575,7 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
     envelope_runs : int
         Scenarios ``0 .. envelope_runs - 1`` of the study return their decimated output.
     fingerprint : str, optional
-        The parent's :func:`_fingerprint`; a worker whose compiled code differs refuses to run.
+        The parent's :func:`~dtnmpc_cli.studies.cache.fingerprint`; a worker whose compiled code differs refuses to run.
     keep : {"trajectories", "metrics"}
         Simulate with full trajectories, or in the batch simulator's metrics-only mode
         (the same metrics, sums to the last digits; for long runs).
@@ -639,10 +588,8 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
         ``status`` (n,), ``metrics`` {name: (n,)}, ``fail_time`` (n,), ``t`` (T,),
         ``y`` (k, T) for the chunk's scenarios below ``envelope_runs``, ``r`` (T,).
     """
-    plant, law, mine = _compiled(plant_text, file, controller, dt)
-    if fingerprint is not None and mine != fingerprint:
-        raise RuntimeError("this worker compiled different code for the plant than the main process; "
-                           "results would not be reproducible (are the dtnmpc and sympy versions the same?)")
+    plant, law, mine = compiled_law(plant_text, file, controller, dt)
+    check_fingerprint(mine, fingerprint)
     k = max(0, min(len(parameters), envelope_runs - first_index))
     if keep == "metrics":
         steps = max(1, int(round(float(plant.spec.simulation.t_final if t_final is None else t_final)
@@ -716,17 +663,17 @@ def _run_chunk_task(plant_text, file, controller, parameters, t_final, dt, progr
 
 def _check_seed(seed) -> int:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise SpecError(f"--seed must be a whole number >= 0, got {seed!r}")
+        raise SpecError(f"{parameter('seed')} must be a whole number >= 0, got {seed!r}")
     return int(seed)
 
 
 def _check_samples(samples) -> int:
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)):
-        raise SpecError(f"--samples must be a whole number, got {samples!r}")
+        raise SpecError(f"{parameter('samples')} must be a whole number, got {samples!r}")
     if samples < 1:
-        raise SpecError(f"--samples must be at least 1, got {samples}")
+        raise SpecError(f"{parameter('samples')} must be at least 1, got {samples}")
     if samples > MAX_SAMPLES:
-        raise SpecError(f"--samples {samples} is above the limit of {MAX_SAMPLES} scenarios per study; "
+        raise SpecError(f"{parameter('samples')} {samples} is above the limit of {MAX_SAMPLES} scenarios per study; "
                         "split the study into several seeds")
     return int(samples)
 
@@ -783,7 +730,7 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
         raise SpecError(f"the chunk size must be at least 1, got {chunk_size}")
     if not (isinstance(memory_budget_gib, (int, float)) and math.isfinite(memory_budget_gib)
             and memory_budget_gib > 0):
-        raise SpecError(f"--memory-budget must be a positive number of GiB, got {memory_budget_gib}")
+        raise SpecError(f"{parameter('memory_budget_gib')} must be a positive number of GiB, got {memory_budget_gib}")
     check_executor_options(workers, scheduler)
     warnings: list[str] = []
     workers, note = capped_workers(workers)
@@ -797,8 +744,8 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
                        chunk_size=int(chunk_size), budget_gib=float(memory_budget_gib))
     check_draws(plant, varies, samples, seed, plan.chunk)
     if analysis is not None:
-        _prime(plant_text, plant.file, plant, analysis)
-    fingerprints = {c: _compiled(plant_text, plant.file, c, dt)[2] for c in controllers}
+        prime(plant_text, plant.file, plant, analysis)
+    fingerprints = {c: compiled_law(plant_text, plant.file, c, dt)[2] for c in controllers}
     if notice is not None and samples * steps * len(controllers) > LONG_STUDY_SCENARIO_STEPS:
         seconds = estimate_seconds(plant, plant_text, controllers, samples, seed, varies, steps, plan,
                                    t_final, dt, processes if scheduler is None else None)
@@ -853,7 +800,7 @@ def estimate_seconds(plant: SymbolicPlant, plant_text: str, controllers: Sequenc
     probe = min(steps, _PROBE_STEPS)
     total = 0.0
     for c in controllers:
-        _, law, _ = _compiled(plant_text, plant.file, c, dt)
+        _, law, _ = compiled_law(plant_text, plant.file, c, dt)
         start = time.perf_counter()
         simulate_batch(plant, law, P, t_final=probe * step_dt, dt=step_dt, keep=plan.keep,
                        block_samples=max(1, min(plan.block, probe + 1)))
@@ -904,14 +851,14 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     mc = plant.spec.montecarlo
     n = samples if samples is not None else mc.samples
     if n is None:
-        raise SpecError("give --samples N (or montecarlo.samples in the plant file)")
+        raise SpecError(f"give {parameter('samples')} N (or montecarlo.samples in the plant file)")
     _check_samples(n)
     specs = {name: parse_vary(name, s, plant, f"montecarlo.vary.{name}") for name, s in mc.vary.items()}
     for option in vary:
         v = parse_vary_option(option, plant)
         specs[v.name] = v
     if not specs:
-        raise SpecError("nothing to vary: give --vary NAME=SPEC (e.g. m=10%) or a [montecarlo] vary table")
+        raise SpecError(f"nothing to vary: give {parameter('vary')} NAME=SPEC (e.g. m=10%) or a [montecarlo] vary table")
     names = resolve_controllers(plant, controller)
     analysis = analyse(plant)
     if analysis.failure is not None:
@@ -923,57 +870,3 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
                           notice=notice)
 
 
-def montecarlo_json(result: MonteCarloResult) -> dict:
-    """The ``montecarlo --json`` document (the contract's shape, plus a few keys).
-
-    Percentiles are over the runs that did not fail and define the metric; each
-    carries its ``n``.
-    """
-    res = []
-    for st in result.results:
-        res.append({
-            "controller": st.controller,
-            "shares": st.shares(),
-            "failures": st.failures(),
-            "metrics": {k: st.percentiles(k) for k in METRIC_NAMES
-                        if not (k == "v_max_abs" and st.controller != "flc")},
-        })
-    return {"plant": result.plant.name, "samples": result.samples, "seed": result.seed,
-            "vary": {v.name: v.text for v in result.varies}, "backend": result.backend, "results": res}
-
-
-def _csv_rows(result: MonteCarloResult) -> Iterator[list]:
-    names = list(result.plant.parameter_names)
-    yield ["sample", "controller", "status", *names, *METRIC_NAMES]
-    for st in result.results:
-        for lo, hi, P in result.parameter_chunks():  # redrawn: the parameters are not stored
-            for i in range(lo, hi):
-                yield [i, st.controller, STATUS_NAMES[st.status[i]], *[repr(float(v)) for v in P[i - lo]],
-                       *["" if not np.isfinite(st.metrics[k][i]) else repr(float(st.metrics[k][i]))
-                         for k in METRIC_NAMES]]
-
-
-def scenarios_csv(result: MonteCarloResult) -> str:
-    """Every scenario's parameters and metrics, one row per scenario and controller."""
-    import csv
-    import io
-    buf = io.StringIO()
-    csv.writer(buf, lineterminator="\n").writerows(_csv_rows(result))
-    return buf.getvalue()
-
-
-def write_scenarios_csv(result: MonteCarloResult, path) -> "Path":
-    """Write :func:`scenarios_csv` to ``path`` atomically, streaming (bounded memory).
-
-    Raises
-    ------
-    SpecError
-        When the file cannot be written.
-    """
-    import csv
-    from pathlib import Path
-
-    from ..output.files import atomic_file
-    with atomic_file(path, text=True) as fh:
-        csv.writer(fh, lineterminator="\n").writerows(_csv_rows(result))
-    return Path(path)

@@ -11,16 +11,16 @@ explanations are computed in the same call, not typed in.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 
 from ..metrics import compute_metrics
+from ..output.format import format_number
 from ..pipeline import SimulationResult, simulate_plant
 from ..plants import shipped_plant
 from ..simulate import simulate
 
-__all__ = ["PAPER_TABLES", "ReproduceRow", "ReproduceTable", "reproduce", "SMALL"]
+__all__ = ["PAPER_TABLES", "ReproduceRow", "ReproduceTable", "reproduce", "SMALL", "UNITS", "METRIC_TITLES"]
 
 #: The paper's printed values: table -> (plant file, {controller: {metric: value}}).
 PAPER_TABLES = {
@@ -83,7 +83,7 @@ def _zoh_exact(result: SimulationResult, controller: str, cache: dict):
 
 
 def _f(v, spec=".3g"):
-    return "not settled" if v is None else format(v, spec)
+    return format_number(v, spec, "not settled")
 
 
 def _explain_pendulum(result: SimulationResult, controller: str, metric: str, measured, cache: dict) -> str:
@@ -177,49 +177,3 @@ def reproduce(progress=None) -> list[ReproduceTable]:
     return tables
 
 
-def reproduce_json(tables: list[ReproduceTable]) -> dict:
-    """The ``reproduce --json`` document."""
-    def num(v):
-        return None if v is None or not math.isfinite(v) else float(v)
-    return {"tables": [{
-        "table": t.table, "title": t.title, "plant_file": t.plant_file, "notes": list(t.notes),
-        "rows": [{"controller": r.controller, "metric": r.metric, "paper": r.paper,
-                  "measured": num(r.measured), "difference": num(r.difference), "small": r.small,
-                  "explanation": r.explanation} for r in t.rows]} for t in tables]}
-
-
-def reproduce_renderables(tables: list[ReproduceTable]) -> list:
-    """Rich tables (paper, measured, difference) with the explanations as numbered notes below."""
-    from rich.console import Group
-    from rich.table import Table
-    from rich.text import Text
-    out = []
-    for t in tables:
-        tab = Table(title=f"{t.table}: {t.title}, {t.plant_file}", title_justify="left")
-        tab.add_column("controller")
-        tab.add_column("metric")
-        tab.add_column("paper", justify="right")
-        tab.add_column("measured", justify="right")
-        tab.add_column("difference", justify="right")
-        tab.add_column("why")
-        notes: list[str] = []
-        for r in t.rows:
-            unit = UNITS[r.metric] or t.unit_u
-            measured = "not settled" if r.measured is None else f"{r.measured:.4g}"
-            diff = "-" if r.difference is None else f"{r.difference:+.3g}"
-            if r.small:
-                why = "[green]small[/]"
-            else:
-                if r.explanation not in notes:
-                    notes.append(r.explanation)
-                why = f"[yellow]see ({notes.index(r.explanation) + 1})[/]"
-            tab.add_row("DT-NMPC" if r.controller == "dtnmpc" else "FLC",
-                        f"{METRIC_TITLES[r.metric]}{', ' + unit if unit else ''}",
-                        f"{r.paper:g}", measured, diff, why)
-        text = Text()
-        for i, n in enumerate(notes, start=1):
-            text.append(f"({i}) ", style="yellow")
-            text.append(n + "\n")
-        text.append("; ".join(t.notes) + "\n", style="dim")
-        out.append(Group(tab, text))
-    return out

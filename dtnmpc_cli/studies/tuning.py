@@ -42,16 +42,18 @@ import sympy as sp
 
 from ..analysis import Analysis, analyse
 from ..batch import STATUS_CODES, simulate_batch
-from ..errors import AnalysisError, SpecError
+from ..errors import AnalysisError, SpecError, parameter
 from ..laws import (CompiledLaw, _reference_derivatives, bessel_poles, design_dtnmpc, design_flc,
                    discrete_lie_derivatives, gains_from_poles)
 from ..metrics import METRIC_NAMES, batch_metrics
+from ..output.format import finite_or_none
 from .montecarlo import _check_samples, _check_seed
 from ..symbolic import TIME, SymbolicPlant
 from ..weighting import WEIGHTINGS, weighting_matrix
 
 __all__ = ["Specs", "LaneLaw", "Candidate", "TuneResult", "TuningStudy", "tune", "tune_plant",
-           "parametric_dtnmpc", "parametric_flc", "tuned_file_text", "SPEC_KEYS", "DEFAULT_BUDGET",
+           "TuneOutcome", "parametric_dtnmpc", "parametric_flc", "tuned_file_text", "tuned_plant",
+           "current_candidate", "dtnmpc_candidate", "flc_candidate", "plan_lanes", "SPEC_KEYS", "DEFAULT_BUDGET",
            "DEFAULT_SEED", "SCREEN_FRACTION", "REFINE_ROUNDS"]
 
 SPEC_KEYS = ("settling_time_s", "overshoot_pct", "u_max_abs")
@@ -88,9 +90,7 @@ class Specs:
         for key in SPEC_KEYS:
             v = getattr(self, key)
             if v is not None and (not math.isfinite(v) or v < 0):
-                flag = {"settling_time_s": "--settling-time", "overshoot_pct": "--overshoot",
-                        "u_max_abs": "--u-max"}[key]
-                raise SpecError(f"{flag} must be a finite number >= 0, got {v}")
+                raise SpecError(f"{parameter(key)} must be a finite number >= 0, got {v}")
 
     def as_dict(self) -> dict:
         return {k: getattr(self, k) for k in SPEC_KEYS if getattr(self, k) is not None}
@@ -346,7 +346,7 @@ def plan_lanes(plant: SymbolicPlant, scenarios: int, memory_budget_gib: float | 
     scenarios : int
         Runs per candidate (1, or 1 + the drawn plants of the robust mode).
     memory_budget_gib : float, optional
-        Default :data:`~dtnmpc_cli.montecarlo.DEFAULT_MEMORY_BUDGET_GIB`.
+        Default :data:`~dtnmpc_cli.studies.montecarlo.DEFAULT_MEMORY_BUDGET_GIB`.
 
     Returns
     -------
@@ -365,7 +365,7 @@ def plan_lanes(plant: SymbolicPlant, scenarios: int, memory_budget_gib: float | 
     plan = plan_memory(max(int(scenarios), MAX_LANES), 1, steps, len(plant.parameters), chunk_size=MAX_LANES,
                        budget_gib=math.inf)
     if plan.total > budget * 2 ** 30:
-        hints = ["fewer --samples"] if scenarios > 1 else []
+        hints = [f"fewer {parameter('samples')}"] if scenarios > 1 else []
         hints.append(f"fewer steps per run (simulation.t_final / simulation.dt = {steps} steps)")
         raise SpecError(f"tuning needs an estimated {gib(plan.total)} of memory ({scenarios} run(s) per "
                         f"candidate of {steps} steps, {gib(plan.per_process)} per chunk of {plan.chunk} runs), "
@@ -616,7 +616,7 @@ def _nondominated(idx: list[int], a: np.ndarray, b: np.ndarray) -> list[int]:
 
 
 def _metric_dict(values: dict, controller: str) -> dict:
-    d = {k: (None if v is None or not math.isfinite(v) else float(v)) for k, v in values.items()}
+    d = {k: finite_or_none(v) for k, v in values.items()}
     if controller != "flc":
         d.pop("v_max_abs", None)
     return d
@@ -665,16 +665,6 @@ class TuneResult:
     note: str = ""
     pareto_all: dict = field(default_factory=dict, repr=False)
 
-    def as_json(self) -> dict:
-        d = {"controller": self.controller, "feasible": self.feasible, "tuning": self.tuning,
-             "metrics": self.metrics, "evaluated": self.evaluated, "pareto": self.pareto,
-             "misses": self.misses, "current": self.current, "stability": self.stability}
-        if self.robust is not None:
-            d["robust"] = self.robust
-        if self.note:
-            d["note"] = self.note
-        return d
-
 
 @dataclass(frozen=True, eq=False)
 class TuneOutcome:
@@ -690,13 +680,6 @@ class TuneOutcome:
     @property
     def all_feasible(self) -> bool:
         return all(r.feasible for r in self.results)
-
-    def as_json(self) -> dict:
-        d = {"plant": self.plant.name, "specs": self.specs.as_dict(),
-             "results": [r.as_json() for r in self.results], "budget": self.budget, "seed": self.seed}
-        if self.robust is not None:
-            d["robust"] = self.robust
-        return d
 
 
 def _misses(specs: Specs, metrics: dict) -> list:
@@ -753,7 +736,7 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
     TuneResult
     """
     if budget < 1:
-        raise SpecError(f"--budget must be at least 1, got {budget}")
+        raise SpecError(f"{parameter('budget')} must be at least 1, got {budget}")
     seed = _check_seed(seed)
     analysis = analysis or analyse(plant)
     if analysis.failure is not None:
@@ -824,7 +807,7 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
         percentile over ``samples`` drawn plants.
     samples : int, optional
         Drawn plants of the robust mode (default 20), at most
-        :data:`~dtnmpc_cli.montecarlo.MAX_SAMPLES`.
+        :data:`~dtnmpc_cli.studies.montecarlo.MAX_SAMPLES`.
     memory_budget_gib : float, optional
         See :func:`plan_lanes`: the study is refused (SpecError) beyond it.
 
@@ -836,7 +819,7 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
     plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
     specs = specs or Specs()
     if budget < 1:
-        raise SpecError(f"--budget must be at least 1, got {budget}")
+        raise SpecError(f"{parameter('budget')} must be at least 1, got {budget}")
     if weighting is not None and weighting not in (*WEIGHTINGS, "any"):
         raise SpecError(f"unknown weighting {weighting!r}; choose paper, integral, derivative or any")
     seed = _check_seed(seed)
@@ -851,7 +834,7 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
         P = parameter_matrix(plant, draws, n, varies)
         robust_doc = {"samples": n, "vary": [v.describe() for v in varies], "percentile": 95}
     elif samples is not None:
-        raise SpecError("--samples applies to --robust only")
+        raise SpecError(f"{parameter('samples')} applies to {parameter('robust')} only")
     else:
         plan_lanes(plant, 1, memory_budget_gib)
     analysis = analyse(plant)
@@ -912,143 +895,3 @@ def tuned_plant(source_text: str, file: str, outcome: TuneOutcome) -> SymbolicPl
 
 # ---------------------------------------------------------------- rendering
 
-_SPEC_WORDS = {"settling_time_s": ("settling time", "s"), "overshoot_pct": ("overshoot", "%"),
-               "u_max_abs": ("max |u|", "")}
-
-
-def _fmt_tuning(t: dict | None) -> str:
-    if t is None:
-        return "-"
-    return ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}" for k, v in t.items())
-
-
-def _fmt_num(v, unit: str = "") -> str:
-    if v is None:
-        return "n/a"
-    return f"{v:.4g}{(' ' + unit) if unit else ''}"
-
-
-def tune_renderables(outcome: TuneOutcome) -> list:
-    """Rich renderables: per controller, the best tuning beside the file's, the misses, the Pareto set."""
-    from rich.markup import escape
-    from rich.table import Table
-    from rich.text import Text
-    parts: list = []
-    specs = outcome.specs.as_dict()
-    spec_line = ", ".join(f"{_SPEC_WORDS[k][0]} <= {v:g} {_SPEC_WORDS[k][1]}".rstrip() for k, v in specs.items())
-    parts.append(Text(f"dtnmpc tune: {outcome.plant.name}; specs: {spec_line or 'none'}; "
-                      f"least IAE among the tunings meeting them with a stable sampled-data loop"))
-    if outcome.robust:
-        parts.append(Text(f"robust: the specs at the 95th percentile over {outcome.robust['samples']} plants "
-                          f"({'; '.join(outcome.robust['vary'])}), every run must succeed"))
-    for r in outcome.results:
-        head = "[green]meets every spec[/]" if r.feasible else "[red]no tuning meets every spec[/]"
-        t = Table(title=f"{r.controller}: {head} ({r.evaluated} loops)", title_justify="left")
-        t.add_column("")
-        t.add_column("tuned" if r.feasible else "nearest")
-        t.add_column("file's current")
-        t.add_row("tuning", escape(_fmt_tuning(r.tuning)), escape(_fmt_tuning(r.current["tuning"])))
-        cm = r.current["metrics"]
-        for key in ("settling_time_s", "overshoot_pct", "u_max_abs", "rise_time_s", "iae"):
-            t.add_row(key, _fmt_num(None if r.metrics is None else r.metrics.get(key)), _fmt_num(cm.get(key)))
-        if r.robust is not None:
-            for key in SPEC_KEYS:
-                t.add_row(f"p95 {key}", _fmt_num(r.robust["p95"].get(key)), "")
-        t.add_row("sampled loop", _stable_word(r.stability.get("sampled_stable")),
-                  _stable_word(r.current.get("sampled_stable")))
-        parts.append(t)
-        lines = []
-        for m in r.misses:
-            word, unit = _SPEC_WORDS.get(m["spec"], (m["spec"], ""))
-            if m["value"] is None:
-                lines.append(f"misses {word} <= {m['limit']:g} {unit}: not defined (did not settle / failed)")
-            else:
-                lines.append(f"misses {word} <= {m['limit']:g} {unit}: {m['value']:.4g} (by {m['by']:.3g})")
-        if r.note:
-            lines.append(r.note)
-        if lines:
-            parts.append(Text("\n".join(f"  {s}" for s in lines)))
-        if r.pareto:
-            p = Table(title=f"{r.controller}: Pareto set (settling time against max |u| at the overshoot spec)",
-                      title_justify="left")
-            for c in ("tuning", "settling s", "max |u|", "overshoot %", "IAE"):
-                p.add_column(c)
-            for e in r.pareto:
-                m = e["metrics"]
-                p.add_row(escape(_fmt_tuning(e["tuning"])), _fmt_num(m["settling_time_s"]), _fmt_num(m["u_max_abs"]),
-                          _fmt_num(m["overshoot_pct"]), _fmt_num(m["iae"]))
-            parts.append(p)
-    return parts
-
-
-def _stable_word(v) -> str:
-    return {True: "stable", False: "[red]unstable[/]", None: "[yellow]not decided[/]"}[v]
-
-
-def pareto_figure(outcome: TuneOutcome):
-    """Settling time against max |u| of the Pareto points, coloured by overshoot; spec box; chosen point.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        One axes per controller.
-    """
-    from ..output import plotting  # selects the Agg backend
-    plt = plotting.plt
-    res = list(outcome.results)
-    fig, axes = plt.subplots(1, len(res), figsize=(6.0 * len(res), 4.5), squeeze=False)
-    specs = outcome.specs
-    for ax, r in zip(axes[0], res):
-        pts = [(e["metrics"]["settling_time_s"], e["metrics"]["u_max_abs"], e["metrics"]["overshoot_pct"])
-               for e in r.pareto]
-        if pts:
-            a = np.array(pts, dtype=float)
-            sc = ax.scatter(a[:, 0], a[:, 1], c=a[:, 2], cmap="viridis", s=28, zorder=3)
-            fig.colorbar(sc, ax=ax, label="overshoot [%]")
-        else:
-            ax.text(0.5, 0.5, "no Pareto point", ha="center", va="center", transform=ax.transAxes)
-        if pts and np.nanmax(a[:, 1]) > 30 * max(np.nanmin(a[:, 1]), 1e-300):
-            ax.set_yscale("log")  # extreme points (lambda -> 0) would flatten the rest
-        ts_lim, u_lim = specs.settling_time_s, specs.u_max_abs
-        if ts_lim is not None or u_lim is not None:
-            (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
-            bx = ts_lim if ts_lim is not None else x1
-            by = u_lim if u_lim is not None else y1
-            ax.plot([min(x0, 0.0), bx, bx], [by, by, y0], ls="--", color="#c0392b", lw=1.2, label="spec box")
-        if r.metrics is not None and r.metrics.get("settling_time_s") is not None:
-            ax.plot([r.metrics["settling_time_s"]], [r.metrics["u_max_abs"]], marker="*", ms=16, color="#c0392b",
-                    ls="none", zorder=4, label="chosen" if r.feasible else "nearest (infeasible)")
-        ax.set_xlabel("settling time [s]")
-        ax.set_ylabel("max |u|")
-        ax.set_title(f"{plotting.LABELS.get(r.controller, r.controller)}: Pareto set")
-        ax.set_xlim(left=0)
-        ax.legend(loc="upper right")
-    fig.tight_layout()
-    return fig
-
-
-def write_tune_outputs(outcome: TuneOutcome, source_text: str, file: str, out_dir) -> list:
-    """--out: the Pareto figure, the tuned loop's response figure and the JSON.
-
-    Returns
-    -------
-    list of pathlib.Path
-    """
-    from pathlib import Path
-    from ..output import plotting
-    from ..output.files import atomic_write_bytes, atomic_write_text, ensure_dir
-    from ..pipeline import simulate_plant
-    from ..output.documents import dumps
-    folder = ensure_dir(out_dir)
-    name = outcome.plant.name
-    paths = [atomic_write_bytes(Path(folder) / f"{name}-tune-pareto.png",
-                                plotting.figure_bytes(pareto_figure(outcome), "png"))]
-    chosen = [r.controller for r in outcome.results if r.tuning is not None]
-    if chosen:
-        plant = tuned_plant(source_text, file, outcome)
-        ctl = chosen[0] if len(chosen) == 1 else "both"
-        result = simulate_plant(plant, ctl)
-        paths.append(atomic_write_bytes(Path(folder) / f"{name}-tune-response.png",
-                                        plotting.figure_bytes(plotting.response_figure(result), "png")))
-    paths.append(atomic_write_text(Path(folder) / f"{name}-tune.json", dumps(outcome.as_json()) + "\n"))
-    return paths

@@ -1,0 +1,361 @@
+"""Rich renderables of every command: tables, the derivations, notes. Nothing here prints.
+
+The command line prints what these return (warnings are not among them: it
+prints them on stderr). Text from the plant file or the command line (names,
+units, paths, messages) is escaped, never read as rich markup. Every table
+with the controllers side by side is built by :func:`controller_table`.
+"""
+
+from __future__ import annotations
+
+from rich.markup import escape
+from rich.panel import Panel
+from rich.table import Table
+from rich.text import Text
+
+from ..metrics import METRIC_NAMES, no_step
+from .documents import u0_value
+from .format import (clean_number, controller_label, format_complex, format_modulus, format_number,
+                     format_vector)
+from .tables import display_status, metric_label, metric_rows
+
+__all__ = ["controller_table", "check_renderables", "simulate_renderables", "montecarlo_renderables",
+           "basin_renderables", "tune_renderables", "reproduce_renderables"]
+
+
+def controller_table(title: str, first_column: str, controllers) -> Table:
+    """A table with a bold row-label column, then one right-aligned column per controller.
+
+    Parameters
+    ----------
+    title : str
+        Already escaped where it holds user text.
+    first_column : str
+        The header of the row labels.
+    controllers : sequence of str
+        ``"dtnmpc"`` / ``"flc"``, one column each (:func:`~.format.controller_label`).
+    """
+    t = Table(title=title, title_justify="left")
+    t.add_column(first_column, style="bold")
+    for name in controllers:
+        t.add_column(controller_label(name), justify="right")
+    return t
+
+
+def _yes(v) -> str:
+    if v is None:
+        return "[yellow]not determined[/]"
+    return "[green]yes[/]" if v else "[red]no[/]"
+
+
+def check_renderables(result) -> list:
+    """Rich renderables of the ``check`` report: a summary table, then the derivations.
+
+    Warnings are not among them: the command line prints ``result.warnings`` on stderr.
+    """
+    a = result.analysis
+    p = result.plant
+    t = Table(title=escape(f"dtnmpc check: {p.name}"), show_header=False, title_justify="left")
+    t.add_column("item", style="bold")
+    t.add_column("value", overflow="fold")
+    t.add_row("file", escape(p.file))
+    t.add_row("states", escape(", ".join(p.state_names) + f"  (n = {p.n})"))
+    t.add_row("input / output", escape(f"{p.input_name} / y = {a.plant.h}"))
+    t.add_row("relative degree", "not defined" if a.relative_degree is None else str(a.relative_degree))
+    t.add_row("decoupling L_g L_f^(rho-1) h", escape("-" if a.decoupling_term is None else
+              f"{a.decoupling_term}  (= {clean_number(a.decoupling_at_x0):.6g} at x0)"
+              if clean_number(a.decoupling_at_x0) is not None else str(a.decoupling_term)))
+    t.add_row("vanishes where", escape("; ".join(a.singular_set)) or "nowhere found")
+    rank = "" if a.controllability_rank is None else f"  (rank {a.controllability_rank} of {p.n})"
+    t.add_row("controllable", _yes(a.controllable) + rank)
+    t.add_row("involutive", _yes(a.involutive))
+    t.add_row("input-state linearisable", _yes(a.input_state_linearizable))
+    for st in result.stability:
+        if st.eigenvalues is None:
+            t.add_row(f"eigenvalues ({st.controller})", escape(st.note))
+        else:
+            ev = ", ".join(format_complex(z) for z in st.eigenvalues)
+            t.add_row(f"eigenvalues ({escape(st.controller)})",
+                      escape(ev) + ("" if st.stable else "  [red](unstable)[/]"
+                                    if st.stable is False else "  [yellow](not decided)[/]"))
+        t.add_row(f"sampled |z| ({escape(st.controller)})", _sampled_cell(st.sampled))
+    verdict = (_stability_verdict_markup(result.stability) if result.failure is None
+               else f"[red]FAILED: {escape(result.failure)}[/]")
+    t.add_row("verdict", verdict)
+    parts: list = [t]
+
+    d = Text()
+    d.append("Lie derivatives\n", style="bold")
+    for k, e in enumerate(a.lie_derivatives):
+        d.append(f"  L_f^{k} h = {e}\n" if k else f"  h = {e}\n")
+    for k, e in enumerate(a.lg_lie_derivatives):
+        d.append(f"  L_g L_f^{k} h = {e}\n")
+    d.append("Iterated Lie brackets (ad_f g = [f, g] = (dg/dx) f - (df/dx) g)\n", style="bold")
+    for k, b in enumerate(a.brackets):
+        name = "g" if k == 0 else ("ad_f g" if k == 1 else f"ad_f^{k} g")
+        d.append(f"  {name} = [{', '.join(str(e) for e in b)}]\n")
+    if a.controllability_determinant is not None:
+        d.append(f"  det[g, ..., ad_f^{p.n - 1} g] = {a.controllability_determinant}\n")
+    if a.transformation is not None:
+        d.append("Feedback linearisation (eqs. 5, 23-25)\n", style="bold")
+        d.append(f"  z = T(x) = [{', '.join(str(e) for e in a.transformation)}]\n")
+    if a.alpha is not None:
+        d.append(f"  alpha(x) = {a.alpha}\n  beta(x) = {a.beta}\n")
+    for name, law in result.laws.items():
+        det = law.details
+        if name == "dtnmpc":
+            d.append("DT-NMPC design (eqs. 9, 16-20)\n", style="bold")
+            d.append(f"  T_y = {format_vector(det['T_y'], clean=True)}\n")
+            d.append(f"  T_hat ({_WEIGHTING_FORMULA.get(det.get('weighting', 'paper'), '')}) =\n")
+            for row in det["T_hat"]:
+                d.append(f"    {format_vector(row, clean=True)}\n")
+            from ..weighting import describe_error_polynomial
+            d.append("  error dynamics at lambda = 0 (row rho of T_hat): "
+                     f"{describe_error_polynomial(det['T_hat'])}\n")
+            u_d = clean_number(det["u_d"], 1.0)
+            d.append(f"  R = k_h R_bar = {det['R']:.6g}, lambda = {det['lambda']:.6g}, "
+                     f"H(x0) = {format_vector(det['H_at_x0'], clean=True)}, u_d = "
+                     f"{'n/a' if u_d is None else format(u_d, '.6g')}"
+                     f"{' (quasi-static along w(t); value at t = 0)' if det.get('u_d_quasi_static') else ''}, "
+                     f"Lie derivatives: {det['lie']}\n")
+        else:
+            d.append("FLC design (eq. 5)\n", style="bold")
+            d.append(f"  gains k_0..k_(rho-1) = {format_vector(det['gains'], clean=True)}\n")
+            d.append("  poles = " + ", ".join(format_complex(complex(*z)) for z in det["poles"]) + "\n")
+    parts.append(Panel(d, title="derivations", title_align="left"))
+    notes = [escape(n) for n in (*a.notes, *result.notes)]
+    if notes:
+        parts.append(Text.from_markup("\n".join(f"- {n}" for n in notes)))
+    return parts
+
+
+_WEIGHTING_FORMULA = {"paper": "paper: k_h dt T_y T_y^T",
+                      "integral": "integral: Gram matrix of T(s) over [0, k_h dt]",
+                      "derivative": "derivative: k_h dt (T_y T_y^T + sum_k q_k T_y^(k) T_y^(k)^T)"}
+
+
+def _sampled_cell(s, where: bool = True) -> str:
+    """max |z| of the one-step map and its verdict, for the check and simulate tables."""
+    if s is None or s.eigenvalues is None:
+        return escape(s.note) if s is not None and where else "-"
+    head = f"max {format_modulus(s.spectral_radius)}" + (f" (dt = {s.dt:g} s, {s.integrator})" if where else "")
+    if s.stable is True:
+        return head + "  [green](stable)[/]"
+    if s.stable is False:
+        return head + "  [red](unstable)[/]"
+    return head + "  [yellow](not decided)[/]"
+
+
+def _stability_verdict_markup(stabilities) -> str:
+    from ..stability import stability_verdict
+    level, text = stability_verdict(stabilities)
+    if level == "unstable":
+        return f"[red]UNSTABLE: {escape(text)}[/]"
+    if level == "singular":
+        return f"[red]FAILED: {escape(text)}[/]"
+    if level == "undecided":
+        return f"[yellow]NOT DECIDED: {escape(text)}[/]"
+    return "[green]OK: the laws can be designed[/]"
+
+
+def simulate_renderables(result, command: str = "simulate") -> list:
+    """A table with the controllers side by side, then the failures.
+
+    Warnings are not among them: the command line prints ``result.warnings`` on stderr.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    command : str
+        Named in the title (``dtnmpc simulate: NAME``, ``dtnmpc report: NAME``).
+    """
+    p = result.plant
+    t = controller_table(escape(f"dtnmpc {command}: {p.name}"), "metric", [r.controller for r in result.runs])
+    status_row = []
+    for run in result.runs:
+        shown = display_status(run)
+        if run.status != "ok":
+            status_row.append(f"[red]{escape(shown)}[/]")
+        else:
+            status_row.append(f"[green]{shown}[/]" if shown == "ok" else f"[yellow]{shown}[/]")
+    t.add_row("status", *status_row)
+    for label, cells in metric_rows(result):
+        t.add_row(escape(label), *cells)
+    t.add_row("u(0)", *[format_number(u0_value(r), ".4g", "-") for r in result.runs])
+    t.add_row("eigenvalues at reference", *[
+        ", ".join(format_complex(z) for z in r.stability.eigenvalues) if r.stability.eigenvalues is not None
+        else "-" for r in result.runs])
+    t.add_row("sampled |z| at reference", *[_sampled_cell(r.stability.sampled, where=False)
+                                            for r in result.runs])
+    run0 = result.runs[0].trajectory if result.runs else None
+    if run0 is not None:
+        # one line per fact, no space inside a formula: a narrow table wraps between facts only
+        t.caption = escape(f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s\n"
+                           f"integrator {run0.integrator}\nsettling band: "
+                           + ("2 % of |r-y0|" if len(run0.y) == 0 or not no_step(run0.y[0], run0.r[-1]) else
+                              "2 % of max|y-r|\n(no step: y0 = r; overshoot not defined)")
+                           + ("" if p.reference_is_constant else
+                              "\nthe reference varies in time:\nstep metrics describe the step to r(t_final)"))
+    parts: list = [t]
+    lines = [f"[red]{escape(r.controller)}: {escape(r.status)}[/]: {escape(r.message)}"
+             for r in result.runs if r.status != "ok"]
+    if lines:
+        parts.append(Text.from_markup("\n".join(lines)))
+    return parts
+
+
+def montecarlo_renderables(result) -> list:
+    """Percentiles of every metric per controller (over the runs that did not fail, with their
+    number n), and the share of runs that settled, did not settle or failed."""
+    p = result.plant
+    t = controller_table(f"dtnmpc montecarlo: {p.name}, {result.samples} samples, seed {result.seed}",
+                         "metric (p5 / p50 / p95, n runs)", [s.controller for s in result.results])
+    shares = [s.shares() for s in result.results]
+    t.add_row("settled", *[f"{sh['settled']:.1%}" for sh in shares])
+    t.add_row("not settled", *[f"{sh['not_settled']:.1%}" for sh in shares])
+    t.add_row("failed", *[f"{sh['failed']:.1%}" + ("" if not s.failures() else " (" + ", ".join(
+        f"{k} {v}" for k, v in s.failures().items()) + ")") for sh, s in zip(shares, result.results)])
+    unit_u = p.unit(p.input_name)
+    for key in METRIC_NAMES:
+        if key == "v_max_abs" and not any(s.controller == "flc" for s in result.results):
+            continue
+        label = metric_label(key, unit_u, with_unit=("u_max_abs",))
+        cells = []
+        for s in result.results:
+            q = None if (key == "v_max_abs" and s.controller != "flc") else s.percentiles(key)
+            cells.append("-" if q is None else
+                         f"{q['p5']:.3g} / {q['p50']:.3g} / {q['p95']:.3g}  (n={q['n']})")
+        t.add_row(escape(label), *cells)
+    failed = any(s.shares()["failed"] > 0 for s in result.results)
+    t.caption = escape("varied: " + "; ".join(v.describe() for v in result.varies) + f"; backend: {result.backend}; "
+                       "percentiles over the runs that did not fail and define each metric"
+                       + (" (failed runs are left out: see the failed row)" if failed else ""))
+    return [t]
+
+
+def basin_renderables(result) -> list:
+    """A rich table: per controller the shares, the failure words and the settling-time percentiles."""
+    p = result.plant
+    grid = " x ".join(f"{a.state} in [{a.values[0]:.4g}, {a.values[-1]:.4g}] ({len(a.values)})"
+                      for a in result.axes)
+    t = controller_table(f"dtnmpc basin: {p.name}, {grid}, {result.cells} cells", "cells",
+                         [r.controller for r in result.results])
+    rows = {"settled": "settled", "not_settled": "not settled", "failed": "failed"}
+    for key, label in rows.items():
+        t.add_row(label, *[f"{r.counts()[key]} ({r.shares()[key]:.1%})" for r in result.results])
+    from ..batch import STATUS_NAMES
+    words = [w for w in STATUS_NAMES if any(w in r.failures() for r in result.results)]
+    for w in words:
+        t.add_row(f"  {w}", *[str(r.failures().get(w, 0)) for r in result.results])
+    qs = [r.settling_percentiles() for r in result.results]
+    t.add_row("settling time p5 / p50 / p95, s",
+              *["-" if q is None else f"{q['p5']:.3g} / {q['p50']:.3g} / {q['p95']:.3g}" for q in qs])
+    t.add_row("  over n settled cells", *["0" if q is None else f"n = {q['n']}" for q in qs])
+    others = [f"{s} = {result.x0[i]:.4g}" for i, s in enumerate(p.state_names)
+              if i not in {a.index for a in result.axes}]
+    t.caption = (f"t_final {result.t_final:g} s; " + (f"other states at x0: {', '.join(others)}; " if others else "")
+                 + "settled: status ok and within the 2 % band to the end; "
+                 f"percentiles over the settled cells; backend: {result.backend}")
+    return [t]
+
+
+_SPEC_WORDS = {"settling_time_s": ("settling time", "s"), "overshoot_pct": ("overshoot", "%"),
+               "u_max_abs": ("max |u|", "")}
+
+
+def _fmt_tuning(t: dict | None) -> str:
+    if t is None:
+        return "-"
+    return ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}" for k, v in t.items())
+
+
+def tune_renderables(outcome) -> list:
+    """Rich renderables: per controller, the best tuning beside the file's, the misses, the Pareto set."""
+    from ..studies.tuning import SPEC_KEYS
+    parts: list = []
+    specs = outcome.specs.as_dict()
+    spec_line = ", ".join(f"{_SPEC_WORDS[k][0]} <= {v:g} {_SPEC_WORDS[k][1]}".rstrip() for k, v in specs.items())
+    parts.append(Text(f"dtnmpc tune: {outcome.plant.name}; specs: {spec_line or 'none'}; "
+                      f"least IAE among the tunings meeting them with a stable sampled-data loop"))
+    if outcome.robust:
+        parts.append(Text(f"robust: the specs at the 95th percentile over {outcome.robust['samples']} plants "
+                          f"({'; '.join(outcome.robust['vary'])}), every run must succeed"))
+    for r in outcome.results:
+        head = "[green]meets every spec[/]" if r.feasible else "[red]no tuning meets every spec[/]"
+        t = Table(title=f"{r.controller}: {head} ({r.evaluated} loops)", title_justify="left")
+        t.add_column("")
+        t.add_column("tuned" if r.feasible else "nearest")
+        t.add_column("file's current")
+        t.add_row("tuning", escape(_fmt_tuning(r.tuning)), escape(_fmt_tuning(r.current["tuning"])))
+        cm = r.current["metrics"]
+        for key in ("settling_time_s", "overshoot_pct", "u_max_abs", "rise_time_s", "iae"):
+            t.add_row(key, format_number(None if r.metrics is None else r.metrics.get(key)), format_number(cm.get(key)))
+        if r.robust is not None:
+            for key in SPEC_KEYS:
+                t.add_row(f"p95 {key}", format_number(r.robust["p95"].get(key)), "")
+        t.add_row("sampled loop", _stable_word(r.stability.get("sampled_stable")),
+                  _stable_word(r.current.get("sampled_stable")))
+        parts.append(t)
+        lines = []
+        for m in r.misses:
+            word, unit = _SPEC_WORDS.get(m["spec"], (m["spec"], ""))
+            if m["value"] is None:
+                lines.append(f"misses {word} <= {m['limit']:g} {unit}: not defined (did not settle / failed)")
+            else:
+                lines.append(f"misses {word} <= {m['limit']:g} {unit}: {m['value']:.4g} (by {m['by']:.3g})")
+        if r.note:
+            lines.append(r.note)
+        if lines:
+            parts.append(Text("\n".join(f"  {s}" for s in lines)))
+        if r.pareto:
+            p = Table(title=f"{r.controller}: Pareto set (settling time against max |u| at the overshoot spec)",
+                      title_justify="left")
+            for c in ("tuning", "settling s", "max |u|", "overshoot %", "IAE"):
+                p.add_column(c)
+            for e in r.pareto:
+                m = e["metrics"]
+                p.add_row(escape(_fmt_tuning(e["tuning"])), format_number(m["settling_time_s"]), format_number(m["u_max_abs"]),
+                          format_number(m["overshoot_pct"]), format_number(m["iae"]))
+            parts.append(p)
+    return parts
+
+
+def _stable_word(v) -> str:
+    return {True: "stable", False: "[red]unstable[/]", None: "[yellow]not decided[/]"}[v]
+
+
+def reproduce_renderables(tables) -> list:
+    """Rich tables (paper, measured, difference) with the explanations as numbered notes below."""
+    from rich.console import Group
+
+    from ..studies.reproduce import METRIC_TITLES, UNITS
+    out = []
+    for t in tables:
+        tab = Table(title=f"{t.table}: {t.title}, {t.plant_file}", title_justify="left")
+        tab.add_column("controller")
+        tab.add_column("metric")
+        tab.add_column("paper", justify="right")
+        tab.add_column("measured", justify="right")
+        tab.add_column("difference", justify="right")
+        tab.add_column("why")
+        notes: list[str] = []
+        for r in t.rows:
+            unit = UNITS[r.metric] or t.unit_u
+            measured = format_number(r.measured, ".4g", "not settled")
+            diff = format_number(r.difference, "+.3g", "-")
+            if r.small:
+                why = "[green]small[/]"
+            else:
+                if r.explanation not in notes:
+                    notes.append(r.explanation)
+                why = f"[yellow]see ({notes.index(r.explanation) + 1})[/]"
+            tab.add_row(controller_label(r.controller),
+                        f"{METRIC_TITLES[r.metric]}{', ' + unit if unit else ''}",
+                        f"{r.paper:g}", measured, diff, why)
+        text = Text()
+        for i, n in enumerate(notes, start=1):
+            text.append(f"({i}) ", style="yellow")
+            text.append(n + "\n")
+        text.append("; ".join(t.notes) + "\n", style="dim")
+        out.append(Group(tab, text))
+    return out

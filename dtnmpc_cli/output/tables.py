@@ -1,0 +1,273 @@
+"""Tables as text: the metrics rows shared by the terminal and Markdown, CSV and Markdown text.
+
+Numbers in the metrics tables and the metrics CSV go through
+:func:`~dtnmpc_cli.output.format.clean_metrics` (no representation noise);
+trajectory, scenario and cell CSVs keep every sample exactly (``repr``, they
+round-trip). User text in Markdown is made literal (:func:`md_text`).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from typing import Iterator
+
+import numpy as np
+
+from ..metrics import METRIC_NAMES, no_step
+from .format import clean_metrics, controller_label, format_number
+
+__all__ = ["METRIC_LABELS", "metric_label", "metric_rows", "metric_cells", "display_status", "trajectory_csv",
+           "metrics_csv", "metrics_markdown", "md_text", "summary_markdown", "scenario_rows", "scenarios_csv",
+           "csv_columns", "cells_csv"]
+
+#: Row labels of the metrics, by metric name.
+METRIC_LABELS = {
+    "settling_time_s": "settling time (2 %), s",
+    "overshoot_pct": "overshoot, %",
+    "u_max_abs": "max |u|",
+    "rise_time_s": "rise time 10-90 %, s",
+    "iae": "IAE",
+    "ise": "ISE",
+    "effort": "effort (int u^2 dt)",
+    "steady_state_error": "steady-state error",
+    "v_max_abs": "max |v| (FLC)",
+    "rms_error": "RMS error",
+    "du_max_abs": "max |u - u_d|",
+    "saturated_share": "share at input limit",
+}
+
+
+def metric_label(key: str, unit_u: str = "", reference_varies: bool = False,
+                 with_unit: tuple[str, ...] = ("u_max_abs", "du_max_abs")) -> str:
+    """A metric's row label (:data:`METRIC_LABELS`), with the unit of u on the metrics in ``with_unit``;
+    step metrics say so when the reference varies in time."""
+    from ..metrics import STEP_METRIC_NAMES
+    label = METRIC_LABELS[key]
+    if key in with_unit and unit_u:
+        label += f", {unit_u}"
+    if reference_varies and key in STEP_METRIC_NAMES:
+        label = "step " + label + " (to r(t_final))"
+    return label
+
+
+def metric_rows(result) -> list[tuple[str, list[str]]]:
+    """The metrics table of a simulation, as plain text: ``(label, cells)`` per metric.
+
+    The one table builder behind the terminal's and the Markdown summary's metrics
+    (each escapes the label for its medium): one cell per run, side by side; a
+    metric a controller does not define (max |v| of DT-NMPC) is ``-``; the max |v|
+    row only when an FLC run is among them.
+    """
+    p = result.plant
+    unit_u = p.unit(p.input_name)
+    rows = []
+    for key in METRIC_NAMES:
+        if key == "v_max_abs" and not any(r.controller == "flc" for r in result.runs):
+            continue
+        rows.append((metric_label(key, unit_u, not p.reference_is_constant), metric_cells(result, key)))
+    return rows
+
+
+def _fmt_metric(v, key: str) -> str:
+    return format_number(v, ".4g", "not settled" if key == "settling_time_s" else "-")
+
+
+def metric_cells(result, key: str) -> list[str]:
+    cells = []
+    for run in result.runs:
+        if key == "v_max_abs" and run.controller != "flc":
+            cells.append("-")
+            continue
+        v = getattr(run.metrics, key)
+        cells.append(_fmt_metric(v if v is None else clean_metrics({key: v}, run.trajectory)[key], key))
+    return cells
+
+
+def display_status(run) -> str:
+    """A run's status for people: "ok (not settled)" when it ran to the end without settling.
+
+    The JSON and CSV keep the contract's word (``ok`` or a failure word); a reader of a
+    table takes "ok" for "the loop worked", which a run that never entered its 2 % band
+    did not show.
+    """
+    if run.status == "ok" and run.metrics.settling_time_s is None:
+        return "ok (not settled)"
+    return run.status
+
+
+def trajectory_csv(traj) -> str:
+    """CSV text: t, y, r, u, each state by name, and v for FLC."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    header = ["t", "y", "r", "u", *traj.state_names]
+    flc = traj.controller == "flc"
+    if flc:
+        header.append("v")
+    w.writerow(header)
+    for i in range(len(traj.t)):
+        row = [traj.t[i], traj.y[i], traj.r[i], traj.u[i], *traj.x[i]]
+        if flc:
+            row.append(traj.v[i])
+        w.writerow([_csv_num(v) for v in row])
+    return buf.getvalue()
+
+
+def _csv_num(v) -> str:
+    v = float(v)
+    return repr(v) if math.isfinite(v) else ""
+
+
+def metrics_csv(result) -> str:
+    """CSV text, one row per controller: controller, status, then each metric."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["controller", "status", *METRIC_NAMES])
+    for run in result.runs:
+        d = clean_metrics(run.metrics.as_dict(), run.trajectory)
+        w.writerow([run.controller, run.status, *["" if d[k] is None else repr(d[k])
+                                                  for k in METRIC_NAMES]])
+    return buf.getvalue()
+
+
+def metrics_markdown(result) -> str:
+    """The metrics table as Markdown, controllers side by side."""
+    names = [controller_label(r.controller) for r in result.runs]
+    lines = ["| metric | " + " | ".join(names) + " |", "| --- |" + " ---: |" * len(names)]
+    lines.append("| status | " + " | ".join(md_text(display_status(r)) for r in result.runs) + " |")
+    for label, cells in metric_rows(result):
+        lines.append(f"| {md_text(label)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+#: Characters with a meaning anywhere in Markdown, backslash-escaped in user text.
+_MD_SPECIAL = set("\\`*_[]!|~")
+#: ... and at the start of a line (headings, lists, quotes, setext underlines).
+_MD_LINE_START = set("#+-=>")
+
+
+def md_text(text: str) -> str:
+    """User text made literal in Markdown (and HTML): no tags, links, images or emphasis.
+
+    Control characters (NUL and the like) are dropped, ``& < >`` become HTML
+    entities, Markdown punctuation is backslash-escaped, and each line break
+    becomes a hard break, so the text stays one paragraph and cannot start a
+    heading or a list.
+    """
+    import html
+    import re
+    import unicodedata
+    kept = "".join(c for c in str(text) if c in "\n\t" or unicodedata.category(c)[0] != "C")
+    out = []
+    for line in kept.split("\n"):
+        line = line.replace("\t", " ").strip()
+        line = "".join("\\" + c if c in _MD_SPECIAL else c for c in line)
+        line = html.escape(line, quote=False)
+        if line[:1] in _MD_LINE_START:
+            line = "\\" + line
+        line = re.sub(r"^(\d+)([.)])", r"\1\\\2", line)  # "1." / "1)" would start a list
+        out.append(line)
+    return "  \n".join(out).strip()
+
+
+def summary_markdown(result, figures: dict[str, str]) -> str:
+    """A short Markdown summary embedding the figures and the metrics table."""
+    p = result.plant
+    tr = result.runs[0].trajectory if result.runs else None
+    out = [f"# {md_text(p.name)}", ""]
+    if md_text(p.description):
+        out += [md_text(p.description), ""]
+    out += [f"Plant file: {md_text(p.file)}. States: {md_text(', '.join(p.state_names))}; input "
+            f"{md_text(p.input_name)}; output y = {md_text(str(p.h))}. Relative degree "
+            f"{result.analysis.relative_degree}."]
+    if tr is not None:
+        out += ["", f"Simulated for {tr.t_final:g} s with dt = {tr.dt:g} s, plant integrator "
+                f"{tr.integrator}, input held between samples. "
+                + ("Settling band: 2 % of |r - y0|; overshoot in % of |r - y0|."
+                   if len(tr.y) == 0 or not no_step(tr.y[0], tr.r[-1]) else
+                   "No step (y0 = r): settling band 2 % of the largest |y - r|; overshoot not defined.")]
+    out += ["", "## Metrics", "", metrics_markdown(result)]
+    for key, title in (("response", "Output and input"), ("states", "States")):
+        if key in figures:
+            out += [f"## {title}", "", f"![{title}]({_md_link(figures[key])})", ""]
+    fails = [f"- **{md_text(r.controller)}: {md_text(r.status)}**: {md_text(r.message)}"
+             for r in result.runs if r.status != "ok"]
+    warns = [f"- {md_text(w)}" for w in result.warnings]
+    if fails or warns:
+        out += ["## Warnings and failures", "", *fails, *warns, ""]
+    return "\n".join(out)
+
+
+def _md_link(target: str) -> str:
+    from urllib.parse import quote
+    return quote(target)
+
+
+def scenario_rows(result) -> Iterator[list]:
+    """The rows of :func:`scenarios_csv`, header first, generated lazily (bounded memory)."""
+    from ..batch import STATUS_NAMES
+    names = list(result.plant.parameter_names)
+    yield ["sample", "controller", "status", *names, *METRIC_NAMES]
+    for st in result.results:
+        for lo, hi, P in result.parameter_chunks():  # redrawn: the parameters are not stored
+            for i in range(lo, hi):
+                yield [i, st.controller, STATUS_NAMES[st.status[i]], *[repr(float(v)) for v in P[i - lo]],
+                       *["" if not np.isfinite(st.metrics[k][i]) else repr(float(st.metrics[k][i]))
+                         for k in METRIC_NAMES]]
+
+
+def scenarios_csv(result) -> str:
+    """Every scenario's parameters and metrics, one row per scenario and controller."""
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerows(scenario_rows(result))
+    return buf.getvalue()
+
+
+def _metric_keys(result) -> list[str]:
+    if not result.results:
+        return []
+    have = result.results[0].metrics
+    return [k for k in METRIC_NAMES if k in have] + [k for k in have if k not in METRIC_NAMES]
+
+
+def csv_columns(result) -> list[str]:
+    """The header of :func:`cells_csv`: every name distinct, whatever the states are called.
+
+    ``index_0`` (``index_1``) is the cell's position along the first (second)
+    grid, then one column per gridded state named as the state, then
+    ``controller``, ``status``, ``fail_time_s`` and the metrics. A state whose
+    name is one of these fixed columns gets ``state_`` prefixed (as often as
+    needed to be distinct).
+    """
+    fixed = [f"index_{k}" for k in range(len(result.axes))]
+    tail = ["controller", "status", "fail_time_s", *_metric_keys(result)]
+    taken = set(fixed) | set(tail)
+    states = []
+    for a in result.axes:
+        name = a.state
+        while name in taken:
+            name = "state_" + name
+        taken.add(name)
+        states.append(name)
+    return [*fixed, *states, *tail]
+
+
+def cells_csv(result) -> str:
+    """Every cell: its grid indices and gridded values, then status, failure time and metrics,
+    one row per controller (header: :func:`csv_columns`)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    keys = _metric_keys(result)
+    w.writerow(csv_columns(result))
+    X0 = result.cell_states()
+    idx = list(np.ndindex(*result.shape))
+    for r in result.results:
+        words = r.status_words()
+        for flat, cell in enumerate(idx):
+            vals = [repr(float(X0[flat, a.index])) for a in result.axes]
+            ft = r.fail_time[cell]
+            w.writerow([*cell, *vals, r.controller, words[cell], "" if not np.isfinite(ft) else repr(float(ft)),
+                        *["" if not np.isfinite(r.metrics[k][cell]) else repr(float(r.metrics[k][cell]))
+                          for k in keys]])
+    return buf.getvalue()

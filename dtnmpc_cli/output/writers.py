@@ -1,0 +1,164 @@
+"""What each command writes into ``--out``: the sets of files, each written atomically.
+
+``simulate`` and ``report`` stage their files and publish them together
+(:func:`~dtnmpc_cli.output.files.staged_folder`); ``montecarlo``, ``basin`` and
+``tune`` write each file atomically (:mod:`.files`). Every function returns the
+paths it wrote, in order. Figures are imported on use (matplotlib is not
+loaded by a command that writes none).
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Iterable
+
+from .documents import basin_json, dumps, montecarlo_json, simulate_json, tune_json
+from .files import atomic_file, atomic_write_bytes, atomic_write_text, ensure_dir, staged_folder
+from .tables import cells_csv, metrics_csv, scenario_rows, summary_markdown, trajectory_csv
+
+__all__ = ["REPORT_FORMATS", "FIGURE_FORMATS", "parse_formats", "write_simulation_outputs", "write_report",
+           "write_montecarlo_outputs", "write_scenarios_csv", "write_basin_outputs", "write_tune_outputs"]
+
+
+def write_simulation_outputs(result, out_dir, formats: Iterable[str] = ("csv", "json")
+                             ) -> list[Path]:
+    """Write trajectories (CSV) and metrics (CSV, JSON) into ``out_dir``; return the paths.
+
+    The files are staged and published together (:func:`~dtnmpc_cli.output.files.staged_folder`).
+    """
+    with staged_folder(out_dir) as stage:
+        names = _write_simulation_files(result, stage, formats)
+    return [Path(out_dir) / n for n in names]
+
+
+def _write_simulation_files(result, folder: Path, formats: Iterable[str]) -> list[str]:
+    formats = set(formats)
+    names = []
+    name = result.plant.name
+    if "csv" in formats:
+        for run in result.runs:
+            names.append(atomic_write_text(folder / f"{name}_{run.controller}_trajectory.csv",
+                                           trajectory_csv(run.trajectory)).name)
+        names.append(atomic_write_text(folder / f"{name}_metrics.csv", metrics_csv(result)).name)
+    if "json" in formats:
+        names.append(atomic_write_text(folder / f"{name}_metrics.json",
+                                       dumps(simulate_json(result)) + "\n").name)
+    return names
+
+
+#: Formats ``dtnmpc report`` can write.
+REPORT_FORMATS = ("png", "svg", "pdf", "csv", "json", "md")
+FIGURE_FORMATS = ("png", "svg", "pdf")
+
+
+def parse_formats(text: str) -> tuple[str, ...]:
+    """Parse ``png,csv,...``; raise SpecError naming the valid choices."""
+    from ..errors import SpecError, parameter
+    items = [f.strip().lower() for f in text.split(",") if f.strip()]
+    bad = [f for f in items if f not in REPORT_FORMATS]
+    if bad or not items:
+        raise SpecError(f"{parameter('formats')} {text!r}: unknown format(s) {', '.join(bad) or '(none given)'}; "
+                        f"choose from {','.join(REPORT_FORMATS)}")
+    return tuple(dict.fromkeys(items))
+
+
+def write_report(result, out_dir, formats=("png", "csv", "json", "md")) -> list[Path]:
+    """Write the figures, CSV, JSON and Markdown summary of ``dtnmpc report``.
+
+    The files are staged and published together (:func:`~dtnmpc_cli.output.files.staged_folder`):
+    an interrupted run leaves the folder as it was, and of two runs into one
+    folder, one run's whole set stands.
+
+    Returns
+    -------
+    list of pathlib.Path
+        Every file written, in order.
+    """
+    with staged_folder(out_dir) as stage:
+        names = _write_report_files(result, stage, tuple(formats))
+    return [Path(out_dir) / n for n in names]
+
+
+def _write_report_files(result, out: Path, formats: tuple) -> list[str]:
+    paths = _write_simulation_files(result, out, [f for f in formats if f in ("csv", "json")])
+    name = result.plant.name
+    figures: dict[str, str] = {}
+    fig_formats = [f for f in FIGURE_FORMATS if f in formats]
+    if fig_formats:
+        from . import plotting
+        for key, make in (("response", plotting.response_figure), ("states", plotting.states_figure)):
+            for fmt in fig_formats:
+                fname = f"{name}_{key}.{fmt}"
+                paths.append(atomic_write_bytes(out / fname, plotting.figure_bytes(make(result), fmt)).name)
+                if fmt in ("png", "svg") and key not in figures:
+                    figures[key] = fname
+    if "md" in formats:
+        paths.append(atomic_write_text(out / f"{name}_summary.md", summary_markdown(result, figures)).name)
+    return paths
+
+
+def write_montecarlo_outputs(result, out_dir) -> list[Path]:
+    """Scenario CSV (streamed), the JSON document and the envelope/histogram figure."""
+    from . import plotting
+    out = ensure_dir(out_dir)
+    name = result.plant.name
+    paths = [write_scenarios_csv(result, out / f"{name}_montecarlo_scenarios.csv"),
+             atomic_write_text(out / f"{name}_montecarlo.json", dumps(montecarlo_json(result)) + "\n")]
+    fig = plotting.montecarlo_figure(result)
+    paths.append(atomic_write_bytes(out / f"{name}_montecarlo.png", plotting.figure_bytes(fig, "png")))
+    return paths
+
+
+def write_scenarios_csv(result, path) -> Path:
+    """Write :func:`~dtnmpc_cli.output.tables.scenarios_csv` to ``path`` atomically, streaming (bounded memory).
+
+    Raises
+    ------
+    SpecError
+        When the file cannot be written.
+    """
+    with atomic_file(path, text=True) as fh:
+        csv.writer(fh, lineterminator="\n").writerows(scenario_rows(result))
+    return Path(path)
+
+
+def write_basin_outputs(result, out_dir) -> list:
+    """Write the cells CSV, the JSON document and the map figure (PNG), each atomically.
+
+    Returns
+    -------
+    list of pathlib.Path
+    """
+    out = ensure_dir(out_dir)
+    name = result.plant.name
+    paths = [atomic_write_text(out / f"{name}_basin_cells.csv", cells_csv(result)),
+             atomic_write_text(out / f"{name}_basin.json", dumps(basin_json(result)) + "\n")]
+    from .basin_plots import basin_figure_bytes
+    paths.append(atomic_write_bytes(out / f"{name}_basin.png", basin_figure_bytes(result, "png")))
+    return paths
+
+
+def write_tune_outputs(outcome, source_text: str, file: str, out_dir) -> list:
+    """What `tune` writes into its output folder: the Pareto figure, the tuned loop's response figure and the JSON.
+
+    Returns
+    -------
+    list of pathlib.Path
+    """
+    from ..pipeline import simulate_plant
+    from ..studies.tuning import tuned_plant
+    from . import plotting
+    folder = ensure_dir(out_dir)
+    name = outcome.plant.name
+    paths = [atomic_write_bytes(Path(folder) / f"{name}-tune-pareto.png",
+                                plotting.figure_bytes(plotting.pareto_figure(outcome), "png"))]
+    chosen = [r.controller for r in outcome.results if r.tuning is not None]
+    if chosen:
+        plant = tuned_plant(source_text, file, outcome)
+        ctl = chosen[0] if len(chosen) == 1 else "both"
+        result = simulate_plant(plant, ctl)
+        paths.append(atomic_write_bytes(Path(folder) / f"{name}-tune-response.png",
+                                        plotting.figure_bytes(plotting.response_figure(result), "png")))
+    paths.append(atomic_write_text(Path(folder) / f"{name}-tune.json", dumps(tune_json(outcome)) + "\n"))
+    return paths

@@ -1,0 +1,114 @@
+"""The per-process cache of the parsed plant, its analysis and its designed laws, for every study.
+
+A study's unit of work is a plain function of plain data (it pickles to worker
+processes and Dask workers): the plant file's text, or its validated spec as a
+mapping, travels, not a parsed plant. Each process parses, analyses and
+designs once and keeps the result here, one plant at a time (a new plant
+clears the cache). The parent process primes it with what it already has.
+
+Every law comes with the fingerprint of the numeric code the batch simulator
+runs for it (:func:`fingerprint`); compilation is deterministic
+(:mod:`dtnmpc_cli.numeric`), so a worker whose fingerprint differs from the
+parent's compiled something else and refuses to run (:func:`check_fingerprint`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+from typing import Any
+
+__all__ = ["source_key", "prime", "cached_plant", "compiled_law", "fingerprint", "check_fingerprint", "clear"]
+
+#: {"key": source_key, "plant": SymbolicPlant, "analysis": Analysis, "laws": {(controller, dt): (law, fingerprint)}}
+_ENTRY: dict[str, Any] = {}
+
+
+def source_key(plant_source, file: str) -> tuple[str, str]:
+    """(sha256 of the plant's source, file): the key of one plant in this process.
+
+    Parameters
+    ----------
+    plant_source : str or dict
+        The plant file's TOML text, or its validated spec as a mapping.
+    file : str
+    """
+    text = plant_source if isinstance(plant_source, str) else json.dumps(plant_source, sort_keys=True, default=str)
+    return (hashlib.sha256(text.encode()).hexdigest(), file)
+
+
+def clear() -> None:
+    """Forget the cached plant and its laws."""
+    _ENTRY.clear()
+
+
+def prime(plant_source, file: str, plant, analysis) -> None:
+    """Let this process reuse an already parsed and analysed plant (the parent of a study)."""
+    _ENTRY.clear()
+    _ENTRY.update(key=source_key(plant_source, file), plant=plant, analysis=analysis, laws={})
+
+
+def cached_plant(plant_source, file: str) -> tuple:
+    """``(plant, analysis)`` of the plant source, parsed and analysed on first use in this process."""
+    key = source_key(plant_source, file)
+    if _ENTRY.get("key") != key:
+        from ..analysis import analyse
+        from ..loader import spec_from_mapping, spec_from_text
+        from ..symbolic import build_plant
+        spec = (spec_from_text(plant_source, file) if isinstance(plant_source, str)
+                else spec_from_mapping(plant_source, file))
+        plant = build_plant(spec, file)
+        prime(plant_source, file, plant, analyse(plant))  # one plant per process at a time
+    return _ENTRY["plant"], _ENTRY["analysis"]
+
+
+def compiled_law(plant_source, file: str, controller: str, dt: float | None = None) -> tuple:
+    """``(plant, law, fingerprint)`` of one controller, designed on first use in this process.
+
+    Parameters
+    ----------
+    plant_source : str or dict
+    file : str
+    controller : {"dtnmpc", "flc"}
+    dt : float, optional
+        Override of ``simulation.dt`` (it enters the DT-NMPC design).
+    """
+    from ..pipeline import design
+    plant, analysis = cached_plant(plant_source, file)
+    laws = _ENTRY["laws"]
+    if (controller, dt) not in laws:
+        law = design(analysis, controller, dt=dt)
+        laws[(controller, dt)] = (law, fingerprint(plant, law))
+    law, mark = laws[(controller, dt)]
+    return plant, law, mark
+
+
+def fingerprint(plant, law) -> str:
+    """A hash of the numeric code the batch simulator runs for this plant and law."""
+    from ..simulate import plant_kernels
+    kern = plant_kernels(plant, "numpy")
+    parts = [law.function("numpy"), kern.rhs, kern.rhs_jac, kern.output, kern.newton_update]
+    h = hashlib.sha256()
+    for fn in parts:
+        if fn is None:
+            h.update(b"-")
+            continue
+        try:
+            h.update(inspect.getsource(fn).encode())
+        except (OSError, TypeError):
+            h.update(repr(fn.__code__.co_code).encode() + repr(fn.__code__.co_consts).encode())
+    h.update(repr((float(law.u_d), bool(law.quasi_static))).encode())
+    return h.hexdigest()
+
+
+def check_fingerprint(mine: str, expected: str | None) -> None:
+    """Refuse to run when this process compiled different code than the parent (``expected``).
+
+    Raises
+    ------
+    RuntimeError
+    """
+    if expected is not None and mine != expected:
+        raise RuntimeError("this worker compiled different code for the plant than the main process; "
+                           "results would not be reproducible (are the dtnmpc and sympy versions the same?)")
