@@ -343,8 +343,11 @@ def test_chunking_does_not_change_the_metrics():
     ({"memory_budget_gib": 1e-6}, "estimated"),
 ])
 def test_seed_samples_and_memory_are_checked(kwargs, fragment):
-    with pytest.raises(SpecError, match=fragment):
+    from dtnmpc_cli.cli import FLAGS  # the library names parameters, the command line its flags
+    with pytest.raises(SpecError) as info:
         tune_plant(PEND, "dtnmpc", Specs(), budget=2, **kwargs)
+    assert fragment in info.value.format(FLAGS)
+    assert fragment.lstrip("-") in str(info.value)
 
 
 @pytest.mark.parametrize("args, fragment", [
