@@ -28,6 +28,7 @@ from .kernels import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, PlantKernels,  #
 from .controllers.law import CompiledLaw
 from .steps import (FAILURE_STATUSES, INTEGRATORS, STATUS_OK, Hold, LawStep, StateFeedback, Status,
                     disturbance_function, measure, run_length, state_bounds)
+from .output.format import format_vector
 from .spec import SimulationSpec
 from .symbolic import SymbolicPlant, reference_samples, references_at
 
@@ -176,7 +177,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
                 why = ("it is not real-valued there (a fractional power of a negative number)"
                        if isinstance(exc, TypeError) else str(exc))
                 status = ("domain_error", f"the {law.name} law cannot be evaluated at "
-                                          f"t = {t:.4g} s, x = {_fmt(x)}: {why}")
+                                          f"t = {t:.4g} s, x = {format_vector(x, '.4g')}: {why}")
                 xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
                 break
         if dec0 is None:
@@ -185,7 +186,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
         if abs(dec) <= SINGULAR_TOL * abs(dec0) or (dec > 0) != (dec0 > 0):
             status = ("singular",
                       f"the decoupling term L_g L_f^{law_step.relative_degree - 1} h vanished by "
-                      f"t = {t:.4g} s (value {dec:.3g} at x = {_fmt(x)}, {dec0:.3g} at x0): the "
+                      f"t = {t:.4g} s (value {dec:.3g} at x = {format_vector(x, '.4g')}, {dec0:.3g} at x0): the "
                       "relative degree is not defined there")
             xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
             break
@@ -203,7 +204,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
         try:
             z, failure = integrate(t, t_next, x, xprev, u)
         except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
-            z, failure = None, ("domain_error", f"the plant cannot be evaluated near x = {_fmt(x)}: {exc}")
+            z, failure = None, ("domain_error", f"the plant cannot be evaluated near x = {format_vector(x, '.4g')}: {exc}")
         if failure is not None:
             status = (failure[0], f"at t = {t_next:.4g} s: {failure[1]}")
             break
@@ -214,7 +215,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
                 break
         if bad:
             status = ("diverged", f"the state left |x| <= {limit:g} (divergence_limit) at t = {t_next:.4g} s: "
-                                  f"x = {_fmt(z)}")
+                                  f"x = {format_vector(z, '.4g')}")
             xs_list.append(z); us_list.append(math.nan); vs_list.append(math.nan)
             break
         if bounds and _outside(z, bounds) is not None:
@@ -271,7 +272,7 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
             dec = float(out[2 * m])
         except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
             status = ("domain_error", f"the {law_step.name} law cannot be evaluated at t = {t:.4g} s, "
-                                      f"x = {_fmt(x)}: {exc}")
+                                      f"x = {format_vector(x, '.4g')}: {exc}")
             xs_list.append(x); us_list.append(nan); vs_list.append(nan)
             break
         if dec0 is None:
@@ -280,7 +281,7 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
             what = ("the decoupling matrix A(x) became singular" if decoupling_vanished(dec, dec0)
                     else "the law is not finite")
             status = ("singular" if decoupling_vanished(dec, dec0) else "domain_error",
-                      f"{what} by t = {t:.4g} s (det A = {dec:.3g} at x = {_fmt(x)}, {dec0:.3g} at x0): "
+                      f"{what} by t = {t:.4g} s (det A = {dec:.3g} at x = {format_vector(x, '.4g')}, {dec0:.3g} at x0): "
                       "the vector relative degree is not defined there")
             xs_list.append(x); us_list.append(nan); vs_list.append(nan)
             break
@@ -292,14 +293,14 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
         try:
             z, failure = integrate(t, t_next, x, xprev, u)
         except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
-            z, failure = None, ("domain_error", f"the plant cannot be evaluated near x = {_fmt(x)}: {exc}")
+            z, failure = None, ("domain_error", f"the plant cannot be evaluated near x = {format_vector(x, '.4g')}: {exc}")
         if failure is not None:
             status = (failure[0], f"at t = {t_next:.4g} s: {failure[1]}")
             break
         z = [float(v) for v in z]
         if not all(abs(zi) <= limit for zi in z):
             status = ("diverged", f"the state left |x| <= {limit:g} (divergence_limit) at t = {t_next:.4g} s: "
-                                  f"x = {_fmt(z)}")
+                                  f"x = {format_vector(z, '.4g')}")
             xs_list.append(z); us_list.append(nan); vs_list.append(nan)
             break
         if bounds and _outside(z, bounds) is not None:
@@ -331,10 +332,6 @@ def _bounds_message(plant, x, bounds, t) -> str:
     _, lo, hi = next(b for b in bounds if b[0] == i)
     return (f"the state {plant.state_names[i]} = {x[i]:.6g} left its limits [{lo:g}, {hi:g}] "
             f"(simulation.limits) at t = {t:.4g} s")
-
-
-def _fmt(x) -> str:
-    return "[" + ", ".join(f"{v:.4g}" for v in x) + "]"
 
 
 def _integrator(kern: PlantKernels, p, hold: Hold, method: str, total_budget: int, dt: float) -> Callable:
@@ -371,7 +368,7 @@ def _backward_euler_step(kern: PlantKernels, p, dt, n, dist, t, t_next, x, xprev
         for i in range(n):
             a = zn[i]
             if a.__class__ is complex:  # a power of a negative base, in math mode
-                return None, ("domain_error", f"the plant is not real-valued near x = {_fmt(x)} "
+                return None, ("domain_error", f"the plant is not real-valued near x = {format_vector(x, '.4g')} "
                                               "(a fractional power of a negative number)")
             e = abs(a - z[i])
             if e > size:
@@ -392,7 +389,7 @@ _ZEROS = {n: [0.0] * n for n in range(1, 13)}
 def _newton_failure(x, singular: bool = False) -> Status:
     why = " (its Jacobian I - dt dF/dx is singular)" if singular else ""
     return ("newton_failed", f"Newton's method for the backward-Euler step did not converge{why} "
-                             f"from x = {_fmt(x)} (try a smaller dt, or integrator = 'radau')")
+                             f"from x = {format_vector(x, '.4g')} (try a smaller dt, or integrator = 'radau')")
 
 
 #: solve_ivp may evaluate the plant at most this many times between two samples; a plant
