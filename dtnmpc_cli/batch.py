@@ -29,6 +29,7 @@ import numpy as np
 
 from .kernels import (NEWTON_MAXITER, NEWTON_TOL, decoupling_vanished, general_newton_update, newton_predictor,
                       plant_kernels)
+from .controllers import has_virtual_input
 from .controllers.law import CompiledLaw
 from .metrics import MetricsAccumulator
 from .simulate import simulate
@@ -413,7 +414,7 @@ def _loop_single_metrics(plant, law, P, X0, A, t_final, dt, integrator, progress
         if tr.status != "ok":
             fail_time[i] = tr.t[-1]
         x_final[i] = tr.x[-1]
-        m = batch_metrics(t_arr, y[None], r_arr, u[None], v[None] if law.name == "flc" else None,
+        m = batch_metrics(t_arr, y[None], r_arr, u[None], v[None] if has_virtual_input(law.name) else None,
                           complete=np.array([tr.status == "ok"]), u_ss=u_ss,
                           u_limits=(plant.u_min, plant.u_max))
         for key in METRIC_NAMES:

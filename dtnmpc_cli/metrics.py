@@ -375,7 +375,8 @@ def compute_metrics(traj, band: float = SETTLING_BAND) -> Metrics:
     overshoot so far); settling time, integrals and steady-state error are None.
     """
     complete = np.array([traj.ok])
-    has_v = traj.controller == "flc"
+    from .controllers import has_virtual_input
+    has_v = has_virtual_input(traj.controller)
     if len(traj.t) < 2:
         return Metrics(None, None, None, None, None, None, None, None, None)
     m = batch_metrics(traj.t, traj.y[None, :], traj.r, traj.u[None, :],

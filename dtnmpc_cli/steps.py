@@ -30,6 +30,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .controllers import has_virtual_input
 from .controllers.law import CompiledLaw
 from .spec import DisturbanceSpec, SimulationSpec
 from .symbolic import SymbolicPlant
@@ -128,7 +129,7 @@ class LawStep:
         self.law = law
         self.name = law.name
         self.relative_degree = law.relative_degree
-        self.has_virtual_input = law.name == "flc"
+        self.has_virtual_input = has_virtual_input(law.name)
         self.times = times
         self.m = law.layout.m
         self.fn = law.function(module)

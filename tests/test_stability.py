@@ -371,6 +371,11 @@ SHIPPED_SAMPLED = {
     # continuous time; backward Euler damps it (|z| = 1/sqrt(1 + dt^2)), which the note says
     "tora.toml": {"dtnmpc": (True, True), "flc": (None, True)},
     "ball_beam.toml": {},  # relative degree not defined at x0: no law
+    # square MIMO plants: the loop is not linearised for several inputs yet (None, None: never "stable")
+    "quadruple_tank_minphase.toml": {"dtnmpc": (None, None), "flc": (None, None)},
+    "quadruple_tank_nonminphase.toml": {"dtnmpc": (None, None), "flc": (None, None)},
+    "two_link_arm.toml": {"dtnmpc": (None, None), "flc": (None, None)},
+    "planar_vtol.toml": {},  # A(x) singular everywhere: no law
 }
 
 
@@ -386,7 +391,10 @@ def test_shipped_plants_sampled_verdicts(name):
     for st in res.stability:
         assert st.sampled.dt == res.plant.spec.simulation.dt
         assert st.sampled.integrator == res.plant.spec.simulation.integrator
-        assert st.sampled.eigenvalues is not None
+        if res.plant.is_mimo:
+            assert st.sampled.eigenvalues is None and st.note.startswith("not computed")
+        else:
+            assert st.sampled.eigenvalues is not None
     if name == "tora.toml":
         flc = next(st for st in res.stability if st.controller == "flc")
         assert "exact zero-order hold" in flc.sampled.note

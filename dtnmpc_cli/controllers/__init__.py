@@ -27,7 +27,8 @@ from .flc import design_flc
 from .law import CompiledLaw
 
 __all__ = ["Controller", "CONTROLLERS", "controller", "controller_names", "file_tuning",
-           "file_settings", "tuning_from_mapping", "design", "design_dtnmpc", "design_flc", "CompiledLaw"]
+           "file_settings", "tuning_from_mapping", "design", "design_dtnmpc", "design_flc", "CompiledLaw",
+           "has_virtual_input"]
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,12 @@ CONTROLLERS: dict[str, Controller] = {
 def controller_names() -> tuple[str, ...]:
     """The registered controllers' names, in report order."""
     return tuple(CONTROLLERS)
+
+
+def has_virtual_input(name: str) -> bool:
+    """Whether the registered controller ``name`` has a virtual input v (False for an unknown name)."""
+    ctl = CONTROLLERS.get(name)
+    return bool(ctl and ctl.virtual_input)
 
 
 def controller(name: str) -> Controller:

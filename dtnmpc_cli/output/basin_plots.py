@@ -18,13 +18,14 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
+from ..controllers import CONTROLLERS
 from ..studies.basin import BasinResult
 from ..batch import STATUS_CODES, STATUS_NAMES
 from .format import controller_label
 
 __all__ = ["basin_figure", "basin_figure_bytes", "FAILURE_COLORS", "NOT_SETTLED_COLOR"]
 
-LINE_COLORS = {"dtnmpc": "#1f5fa8", "flc": "#c0392b"}
+LINE_COLORS = {name: c.colour for name, c in CONTROLLERS.items()}
 #: Failure words -> colours (outside viridis, which shows settling time).
 FAILURE_COLORS = {"diverged": "#d62728", "singular": "#e377c2", "newton_failed": "#ff7f0e",
                   "integrator_failed": "#8c564b", "domain_error": "#17becf", "out_of_bounds": "#7f7f7f"}

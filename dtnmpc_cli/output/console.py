@@ -13,6 +13,7 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
+from ..controllers import has_virtual_input
 from ..metrics import METRIC_NAMES, no_step
 from .documents import bracket_label, channel_metrics_json, input_metrics_json, mimo_verdict, u0_value
 from .format import (clean_number, clean_vector, controller_label, format_complex, format_modulus,
@@ -111,7 +112,7 @@ def check_renderables(result) -> list:
             d.append(f"  T_hat ({_WEIGHTING_FORMULA.get(det.get('weighting', 'paper'), '')}) =\n")
             for row in det["T_hat"]:
                 d.append(f"    {format_vector(row, clean=True)}\n")
-            from ..weighting import describe_error_polynomial
+            from ..controllers.weighting import describe_error_polynomial
             d.append("  error dynamics at lambda = 0 (row rho of T_hat): "
                      f"{describe_error_polynomial(det['T_hat'])}\n")
             u_d = clean_number(det["u_d"], 1.0)
@@ -221,12 +222,12 @@ def montecarlo_renderables(result) -> list:
         f"{k} {v}" for k, v in s.failures().items()) + ")") for sh, s in zip(shares, result.results)])
     unit_u = p.unit(p.input_name)
     for key in METRIC_NAMES:
-        if key == "v_max_abs" and not any(s.controller == "flc" for s in result.results):
+        if key == "v_max_abs" and not any(has_virtual_input(s.controller) for s in result.results):
             continue
         label = metric_label(key, unit_u, with_unit=("u_max_abs",))
         cells = []
         for s in result.results:
-            q = None if (key == "v_max_abs" and s.controller != "flc") else s.percentiles(key)
+            q = None if (key == "v_max_abs" and not has_virtual_input(s.controller)) else s.percentiles(key)
             cells.append("-" if q is None else
                          f"{q['p5']:.3g} / {q['p50']:.3g} / {q['p95']:.3g}  (n={q['n']})")
         t.add_row(escape(label), *cells)

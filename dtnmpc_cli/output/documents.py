@@ -13,6 +13,7 @@ import json
 
 import numpy as np
 
+from ..controllers import has_virtual_input
 from ..metrics import METRIC_NAMES
 from .format import clean_complex_list, clean_metrics, clean_number, clean_vector, finite_or_none
 
@@ -119,7 +120,7 @@ def check_json(result) -> dict:
 def _metrics_json(run) -> dict:
     if run.trajectory.u.ndim > 1:  # several outputs: keyed by output name (the contract's MIMO form)
         return channel_metrics_json(run)
-    d = run.metrics.as_dict(include_v=run.controller == "flc")
+    d = run.metrics.as_dict(include_v=has_virtual_input(run.controller))
     return clean_metrics(d, run.trajectory)
 
 
@@ -136,7 +137,7 @@ def channel_metrics_json(run) -> dict:
     traj = run.trajectory
     out = {}
     for i, (name, m) in enumerate(run.metrics.outputs.items()):
-        d = {k: v for k, v in m.as_dict(include_v=run.controller == "flc").items() if k in OUTPUT_METRIC_NAMES}
+        d = {k: v for k, v in m.as_dict(include_v=has_virtual_input(run.controller)).items() if k in OUTPUT_METRIC_NAMES}
         out[name] = clean_metrics(d, _Channel(traj.y[:, i], traj.r[:, i], traj.dt))
     return out
 
@@ -192,7 +193,7 @@ def montecarlo_json(result) -> dict:
             "shares": st.shares(),
             "failures": st.failures(),
             "metrics": {k: st.percentiles(k) for k in METRIC_NAMES
-                        if not (k == "v_max_abs" and st.controller != "flc")},
+                        if not (k == "v_max_abs" and not has_virtual_input(st.controller))},
         })
     return {"plant": result.plant.name, "samples": result.samples, "seed": result.seed,
             "vary": {v.name: v.text for v in result.varies}, "backend": result.backend, "results": res}

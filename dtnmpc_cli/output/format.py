@@ -24,7 +24,7 @@ __all__ = ["finite_or_none", "clean_number", "clean_vector", "clean_complex", "c
            "CONTROLLER_LABELS", "controller_label"]
 
 #: The controllers' names in tables and figures.
-CONTROLLER_LABELS = {"dtnmpc": "DT-NMPC", "flc": "FLC"}
+CONTROLLER_LABELS = {"dtnmpc": "DT-NMPC", "flc": "FLC"}  # the registry's labels (tests check they agree)
 
 #: Metrics that are times on the sample grid t_k = k dt.
 GRID_METRICS = ("settling_time_s", "rise_time_s")

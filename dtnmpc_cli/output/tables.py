@@ -15,6 +15,7 @@ from typing import Iterator
 
 import numpy as np
 
+from ..controllers import has_virtual_input
 from ..metrics import METRIC_NAMES, no_step
 from .format import clean_metrics, controller_label, format_number
 
@@ -64,7 +65,7 @@ def metric_rows(result) -> list[tuple[str, list[str]]]:
     unit_u = p.unit(p.input_name)
     rows = []
     for key in METRIC_NAMES:
-        if key == "v_max_abs" and not any(r.controller == "flc" for r in result.runs):
+        if key == "v_max_abs" and not any(has_virtual_input(r.controller) for r in result.runs):
             continue
         rows.append((metric_label(key, unit_u, not p.reference_is_constant), metric_cells(result, key)))
     return rows
@@ -75,9 +76,10 @@ def _fmt_metric(v, key: str) -> str:
 
 
 def metric_cells(result, key: str) -> list[str]:
+    """One metric's cells, one per run, formatted for a table ("-" where it does not apply)."""
     cells = []
     for run in result.runs:
-        if key == "v_max_abs" and run.controller != "flc":
+        if key == "v_max_abs" and not has_virtual_input(run.controller):
             cells.append("-")
             continue
         v = getattr(run.metrics, key)
@@ -107,7 +109,7 @@ def trajectory_csv(traj: Trajectory, output_names=None, input_names=None) -> str
     w = csv.writer(buf, lineterminator="\n")
     if traj.y.ndim > 1:
         outs, ins = list(output_names), list(input_names)
-        flc = traj.controller == "flc"
+        flc = has_virtual_input(traj.controller)
         w.writerow(["t", *[f"y_{o}" for o in outs], *[f"r_{o}" for o in outs], *[f"u_{i}" for i in ins],
                     *traj.state_names, *([f"v_{o}" for o in outs] if flc else [])])
         for k in range(len(traj.t)):
@@ -115,7 +117,7 @@ def trajectory_csv(traj: Trajectory, output_names=None, input_names=None) -> str
             w.writerow([_csv_num(v) for v in row])
         return buf.getvalue()
     header = ["t", "y", "r", "u", *traj.state_names]
-    flc = traj.controller == "flc"
+    flc = has_virtual_input(traj.controller)
     if flc:
         header.append("v")
     w.writerow(header)

@@ -50,6 +50,7 @@ def _write_simulation_files(result, folder: Path, formats: Iterable[str]) -> lis
 
 #: Formats ``dtnmpc report`` can write.
 REPORT_FORMATS = ("png", "svg", "pdf", "csv", "json", "md")
+#: The formats of ``report --format`` that are figures.
 FIGURE_FORMATS = ("png", "svg", "pdf")
 
 

@@ -31,6 +31,7 @@ import numpy as np
 
 from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
 from ..errors import AnalysisError, ExpressionError, SpecError, parameter
+from ..controllers import has_virtual_input
 from ..metrics import METRIC_NAMES, batch_metrics
 from ..symbolic import SymbolicPlant
 from .cache import cached_plant, check_fingerprint, compiled_law, prime
@@ -247,7 +248,7 @@ def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
     run = ~decoupling_vanishes(plant, analysis, X0)
     if run.any():
         traj = simulate_batch(plant, law, x0=X0[run], t_final=t_final)
-        m = batch_metrics(traj.t, traj.y, traj.r, traj.u, traj.v if controller == "flc" else None,
+        m = batch_metrics(traj.t, traj.y, traj.r, traj.u, traj.v if has_virtual_input(controller) else None,
                           complete=traj.status == STATUS_CODES["ok"], u_ss=traj.u_ss,
                           u_limits=traj.u_limits)  # as simulate computes them
         status[run] = traj.status

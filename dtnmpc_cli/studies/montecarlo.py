@@ -42,6 +42,7 @@ from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
 from ..errors import SpecError, parameter
 from .cache import check_fingerprint, compiled_law, prime
 from .executor import capped_workers, check_executor_options, run_tasks
+from ..controllers import has_virtual_input
 from ..metrics import METRIC_NAMES, batch_metrics
 from ..spec import MonteCarloSpec
 from ..symbolic import SymbolicPlant
@@ -604,7 +605,7 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
         del lean
         return out
     traj = simulate_batch(plant, law, parameters, t_final=t_final, dt=dt, progress=progress)
-    metrics = batch_metrics(traj.t, traj.y, traj.r, traj.u, traj.v if controller == "flc" else None,
+    metrics = batch_metrics(traj.t, traj.y, traj.r, traj.u, traj.v if has_virtual_input(controller) else None,
                             complete=traj.status == STATUS_CODES["ok"], u_ss=traj.u_ss,
                             u_limits=traj.u_limits)
     stride = max(1, math.ceil(len(traj.t) / _ENVELOPE_POINTS))

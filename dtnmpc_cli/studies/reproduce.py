@@ -43,7 +43,9 @@ PAPER_TABLES = {
 #: What counts as a small difference, per metric: (absolute, relative).
 SMALL = {"settling_time_s": (0.1, 0.0), "overshoot_pct": (0.5, 0.0), "u_max_abs": (0.0, 0.05)}
 
+#: The unit of each compared metric, as the tables print it.
 UNITS = {"settling_time_s": "s", "overshoot_pct": "%", "u_max_abs": ""}
+#: The title of each compared metric in the tables.
 METRIC_TITLES = {"settling_time_s": "settling time", "overshoot_pct": "overshoot", "u_max_abs": "|u_max|"}
 
 

@@ -46,6 +46,7 @@ from ..controllers import design_dtnmpc, design_flc
 from ..controllers.flc import bessel_poles, gains_from_poles
 from ..controllers.weighting import WEIGHTINGS, weighting_matrix
 from ..errors import AnalysisError, SpecError, parameter
+from ..controllers import has_virtual_input
 from ..metrics import METRIC_NAMES, batch_metrics
 from ..symbolic import SymbolicPlant
 from ..output.format import finite_or_none
@@ -364,7 +365,7 @@ class TuningStudy:
             traj = simulate_batch(self.plant, law, P[lo:hi])
             complete = traj.status == STATUS_CODES["ok"]
             parts.append(batch_metrics(traj.t, traj.y, traj.r, traj.u,
-                                       traj.v if self.controller == "flc" else None, complete=complete,
+                                       traj.v if has_virtual_input(self.controller) else None, complete=complete,
                                        u_ss=traj.u_ss, u_limits=traj.u_limits))
             oks.append(complete)
         metrics = {k: np.concatenate([np.asarray(p[k], dtype=float).reshape(-1) for p in parts])
