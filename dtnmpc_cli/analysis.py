@@ -23,7 +23,7 @@ from .symbolic import SymbolicPlant
 __all__ = [
     "Analysis", "analyse", "lie_derivative", "lie_bracket", "brackets",
     "relative_degree", "is_identically_zero", "numeric_rank", "tidy_derivative", "MAX_RELATIVE_DEGREE_STABLE",
-    "expanded_size", "evaluate_with_scale", "equilibrate", "singular_conditions", "vector_relative_degree", "transmission_zeros"]
+    "expanded_size", "evaluate_with_scale", "equilibrate", "singular_conditions", "vector_relative_degree", "transmission_zeros", "controllability_ranks"]
 
 #: Above this relative degree DT-NMPC with small lambda is unstable (docs/paper-analysis.md sec. 3).
 MAX_RELATIVE_DEGREE_STABLE = 4
@@ -822,6 +822,49 @@ def _zero_at(expr: sp.Expr, plant: SymbolicPlant, x: np.ndarray) -> bool:
     return bool(np.isfinite(v[0, 0]) and abs(v[0, 0]) <= ZERO_TOLERANCE * scale[0, 0])
 
 
+def controllability_ranks(cmat: sp.Matrix, sampler: "_Sampler", label: str, notes: list, warnings: list,
+                          unsure: list) -> tuple[int | None, int | None]:
+    """The generic rank of a controllability matrix, numeric with sympy's symbolic cross-check.
+
+    The numeric generic rank at the sampler's states is the verdict; sympy's elimination
+    confirms it where its entries are small enough. When the elimination is skipped or
+    gives up, a note says so and the numeric rank stands; when the numeric rank is not
+    decided, the symbolic one is used (every entry's zero test was decided there); when
+    the two disagree, neither is reported (a warning, and the reason in ``unsure``).
+
+    Parameters
+    ----------
+    cmat : sympy.Matrix, shape (n, k)
+    sampler : _Sampler
+    label : str
+        How the notes name the matrix, e.g. ``[g, ..., ad_f^3 g]``.
+    notes, warnings, unsure : list of str
+        Appended to.
+
+    Returns
+    -------
+    (rank, symbolic_rank) : int or None each
+    """
+    c_rank = numeric_rank(cmat, sampler)
+    size = sp.count_ops(cmat)
+    c_rank_sym = _symbolic_rank(cmat, sampler) if size <= MAX_SYMBOLIC_OPS else None
+    if c_rank_sym is None:
+        why = (f"its entries have {size} operations" if size > MAX_SYMBOLIC_OPS else
+               "sympy's elimination did not finish within its budget or could not decide an entry")
+        notes.append(f"the symbolic rank of {label} was not computed ({why}); "
+                     f"the numeric generic rank at {len(sampler.points)} states is used")
+    elif c_rank is None:
+        c_rank = c_rank_sym  # every entry's zero test was decided during the elimination
+    elif c_rank_sym != c_rank:
+        # two methods disagree: neither rank is reported as the verdict
+        warnings.append(f"sympy's symbolic rank of the controllability matrix ({c_rank_sym}) differs from "
+                        f"the numeric generic rank ({c_rank}); the rank is not determined")
+        unsure.append(f"the symbolic ({c_rank_sym}) and numeric ({c_rank}) ranks of the controllability "
+                      "matrix disagree")
+        c_rank = None
+    return c_rank, c_rank_sym
+
+
 def analyse(plant: SymbolicPlant) -> Analysis:
     """Analyse a plant: relative degree, brackets, controllability, involutivity.
 
@@ -861,23 +904,8 @@ def analyse(plant: SymbolicPlant) -> Analysis:
     controllable = involutive = None
     if complete:
         cmat = sp.Matrix.hstack(*brs)
-        c_rank = numeric_rank(cmat, sampler)
-        size = sp.count_ops(cmat)
-        c_rank_sym = _symbolic_rank(cmat, sampler) if size <= MAX_SYMBOLIC_OPS else None
-        if c_rank_sym is None:
-            why = (f"its entries have {size} operations" if size > MAX_SYMBOLIC_OPS else
-                   "sympy's elimination did not finish within its budget or could not decide an entry")
-            notes.append(f"the symbolic rank of [g, ..., ad_f^{n - 1} g] was not computed ({why}); "
-                         f"the numeric generic rank at {len(sampler.points)} states is used")
-        elif c_rank is None:
-            c_rank = c_rank_sym  # every entry's zero test was decided during the elimination
-        elif c_rank_sym != c_rank:
-            # two methods disagree: neither rank is reported as the verdict
-            warnings.append(f"sympy's symbolic rank of the controllability matrix ({c_rank_sym}) differs from "
-                            f"the numeric generic rank ({c_rank}); the rank is not determined")
-            unsure.append(f"the symbolic ({c_rank_sym}) and numeric ({c_rank}) ranks of the controllability "
-                          "matrix disagree")
-            c_rank = None
+        c_rank, c_rank_sym = controllability_ranks(cmat, sampler, f"[g, ..., ad_f^{n - 1} g]", notes,
+                                                   warnings, unsure)
         if c_rank is None and not unsure:
             unsure.append("the controllability matrix cannot be evaluated (it overflows or leaves its "
                           "domain) at enough sample states to trust a rank below n")
@@ -891,7 +919,7 @@ def analyse(plant: SymbolicPlant) -> Analysis:
             c_rank = n
             unsure = [u for u in unsure if "controllability matrix" not in u]
         controllable = None if c_rank is None else c_rank == n
-        if n <= 4 and size <= MAX_SYMBOLIC_OPS:
+        if n <= 4 and sp.count_ops(cmat) <= MAX_SYMBOLIC_OPS:
             try:
                 det = run_bounded(_determinant, cmat)
             except BudgetExceeded:
@@ -1322,22 +1350,8 @@ def _analyse_mimo(plant: SymbolicPlant) -> "Analysis":
                   and _rank_at(dec_x0, np.zeros_like(dec_x0)) == m)
     if complete:
         cmat = sp.Matrix.hstack(*flat)
-        c_rank = numeric_rank(cmat, sampler)
-        size = sp.count_ops(cmat)
-        c_rank_sym = _symbolic_rank(cmat, sampler) if size <= MAX_SYMBOLIC_OPS else None
-        if c_rank_sym is None:
-            why = (f"its entries have {size} operations" if size > MAX_SYMBOLIC_OPS else
-                   "sympy's elimination did not finish within its budget or could not decide an entry")
-            notes.append(f"the symbolic rank of [g_1 .. g_{m}, ..., ad_f^{n - 1} g_{m}] was not computed ({why}); "
-                         f"the numeric generic rank at {len(sampler.points)} states is used")
-        elif c_rank is None:
-            c_rank = c_rank_sym
-        elif c_rank_sym != c_rank:
-            warnings.append(f"sympy's symbolic rank of the controllability matrix ({c_rank_sym}) differs from "
-                            f"the numeric generic rank ({c_rank}); the rank is not determined")
-            unsure.append(f"the symbolic ({c_rank_sym}) and numeric ({c_rank}) ranks of the controllability "
-                          "matrix disagree")
-            c_rank = None
+        c_rank, c_rank_sym = controllability_ranks(cmat, sampler, f"[g_1 .. g_{m}, ..., ad_f^{n - 1} g_{m}]",
+                                                   notes, warnings, unsure)
         if c_rank is None and not unsure:
             unsure.append("the controllability matrix cannot be evaluated at enough sample states to trust a "
                           "rank below n")

@@ -204,7 +204,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
         try:
             z, failure = integrate(t, t_next, x, xprev, u)
         except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
-            z, failure = None, ("domain_error", f"the plant cannot be evaluated near x = {format_vector(x, '.4g')}: {exc}")
+            z, failure = None, _cannot_evaluate(x, exc)
         if failure is not None:
             status = (failure[0], f"at t = {t_next:.4g} s: {failure[1]}")
             break
@@ -214,8 +214,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
                 bad = True
                 break
         if bad:
-            status = ("diverged", f"the state left |x| <= {limit:g} (divergence_limit) at t = {t_next:.4g} s: "
-                                  f"x = {format_vector(z, '.4g')}")
+            status = _diverged(z, limit, t_next)
             xs_list.append(z); us_list.append(math.nan); vs_list.append(math.nan)
             break
         if bounds and _outside(z, bounds) is not None:
@@ -293,14 +292,13 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
         try:
             z, failure = integrate(t, t_next, x, xprev, u)
         except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
-            z, failure = None, ("domain_error", f"the plant cannot be evaluated near x = {format_vector(x, '.4g')}: {exc}")
+            z, failure = None, _cannot_evaluate(x, exc)
         if failure is not None:
             status = (failure[0], f"at t = {t_next:.4g} s: {failure[1]}")
             break
         z = [float(v) for v in z]
         if not all(abs(zi) <= limit for zi in z):
-            status = ("diverged", f"the state left |x| <= {limit:g} (divergence_limit) at t = {t_next:.4g} s: "
-                                  f"x = {format_vector(z, '.4g')}")
+            status = _diverged(z, limit, t_next)
             xs_list.append(z); us_list.append(nan); vs_list.append(nan)
             break
         if bounds and _outside(z, bounds) is not None:
@@ -318,6 +316,15 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
                       status=status[0], message=status[1], state_names=plant.state_names, dt=dt,
                       t_final=t_final, integrator=integrator, warnings=law_step.warnings,
                       u_ss=law_step.equilibrium_inputs()[:count], u_limits=hold.limits)
+
+
+def _cannot_evaluate(x, exc) -> Status:
+    return ("domain_error", f"the plant cannot be evaluated near x = {format_vector(x, '.4g')}: {exc}")
+
+
+def _diverged(z, limit: float, t_next: float) -> Status:
+    return ("diverged", f"the state left |x| <= {limit:g} (divergence_limit) at t = {t_next:.4g} s: "
+                        f"x = {format_vector(z, '.4g')}")
 
 
 def _outside(x, bounds):
