@@ -38,7 +38,8 @@ FLAGS = {"samples": "--samples", "seed": "--seed", "vary": "--vary", "workers": 
          "scheduler": "--scheduler", "memory_budget_gib": "--memory-budget", "t_final": "--t-final", "dt": "--dt",
          "controller": "--controller", "grid": "--grid", "out_dir": "--out", "formats": "--format",
          "budget": "--budget", "robust": "--robust", "settling_time_s": "--settling-time",
-         "overshoot_pct": "--overshoot", "u_max_abs": "--u-max"}
+         "overshoot_pct": "--overshoot", "u_max_abs": "--u-max", "lang": "--lang",
+         "precision": "--precision"}
 
 
 def _flags(text: str) -> str:

@@ -57,7 +57,7 @@ import sympy as sp
 
 from . import __version__
 from .codegen_printers import CLawPrinter, PythonLawPrinter
-from .errors import AnalysisError, SpecError
+from .errors import AnalysisError, SpecError, parameter
 from .controllers.law import CompiledLaw
 from .kernels import SINGULAR_TOL
 from .numeric import cse_form
@@ -622,11 +622,11 @@ def export_laws(plant, laws: Sequence[CompiledLaw], lang: str = "c",
         constant beyond the target's range); the message says why.
     """
     if lang not in LANGUAGES:
-        raise SpecError(f"--lang {lang!r} is not one of {', '.join(LANGUAGES)}")
+        raise SpecError(f"{parameter('lang')} {lang!r} is not one of {', '.join(LANGUAGES)}")
     if precision not in PRECISIONS:
-        raise SpecError(f"--precision {precision!r} is not one of {', '.join(PRECISIONS)}")
+        raise SpecError(f"{parameter('precision')} {precision!r} is not one of {', '.join(PRECISIONS)}")
     if lang == "python" and precision != "double":
-        raise SpecError("--precision single is for --lang c (Python floats are double)")
+        raise SpecError(f"{parameter('precision')} single is for {parameter('lang')} c (Python floats are double)")
     if not laws:
         raise AnalysisError("no law to export")
     prefix = c_identifier(plant.name)
@@ -681,7 +681,7 @@ def export_plant(source, lang: str = "c", controller: str = "both",
     from .pipeline import design, load_plant, require_single_input, resolve_controllers
     from .symbolic import SymbolicPlant
     if lang not in LANGUAGES:
-        raise SpecError(f"--lang {lang!r} is not one of {', '.join(LANGUAGES)}")
+        raise SpecError(f"{parameter('lang')} {lang!r} is not one of {', '.join(LANGUAGES)}")
     plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
     require_single_input(plant, "export")
     names = resolve_controllers(plant, controller)

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Mapping
 
 from .analysis import Analysis, analyse
-from .errors import AnalysisError, SpecError
+from .errors import AnalysisError, SpecError, parameter
 from .controllers import CompiledLaw, controller_names, design
 from .loader import load_spec, spec_from_mapping, validate_table
 from .spec import SimulationSpec
@@ -201,7 +201,7 @@ def resolve_controllers(plant: SymbolicPlant, choice: str = "both") -> tuple[str
     if choice not in CONTROLLERS:
         raise SpecError(f"unknown controller {choice!r}; choose dtnmpc, flc or both")
     if choice not in present:
-        raise SpecError(f"--controller {choice} was asked for but the file has no "
+        raise SpecError(f"{parameter('controller')} {choice} was asked for but the file has no "
                         f"[controllers.{choice}] table", file=plant.file, key=f"controllers.{choice}")
     return (choice,)
 
@@ -532,16 +532,16 @@ def _add_new(warnings: list, more) -> None:
 
 
 def check_overrides(plant: SymbolicPlant, t_final, dt) -> None:
-    """Refuse --t-final / --dt overrides that are not positive, finite and consistent."""
+    """Refuse t_final / dt overrides that are not positive, finite and consistent."""
     import math
     sim = plant.spec.simulation
-    for flag, v in (("--t-final", t_final), ("--dt", dt)):
+    for flag, v in ((parameter("t_final"), t_final), (parameter("dt"), dt)):
         if v is not None and (not math.isfinite(v) or v <= 0):
             raise SpecError(f"{flag} must be a positive finite number, got {v}")
     tf = sim.t_final if t_final is None else t_final
     step = sim.dt if dt is None else dt
     if tf <= step:
-        raise SpecError(f"t_final ({tf}) must be larger than dt ({step}); check --t-final and --dt")
+        raise SpecError(f"t_final ({tf}) must be larger than dt ({step}); check {parameter('t_final')} and {parameter('dt')}")
     if tf / step > sim.max_steps:
         raise SpecError(f"t_final/dt = {tf / step:.3g} steps exceeds simulation.max_steps = "
                         f"{sim.max_steps}; raise dt or max_steps")

@@ -617,15 +617,16 @@ def _code_strings(path):
 
 
 def test_flag_names_live_in_the_cli_only():
-    """The output and studies layers speak of parameters; the command line names its flags."""
+    """The library speaks of parameters; the command line (cli.py) alone names its flags."""
     import re
     from pathlib import Path
     root = Path(__file__).resolve().parents[1] / "dtnmpc_cli"
     flag = re.compile(r"(?:^|[\s(\[])--[a-z][a-z-]*")
-    for package in ("output", "studies"):
-        for path in (root / package).glob("*.py"):
-            hits = [s for s in _code_strings(path) if flag.search(s)]
-            assert not hits, f"{path.relative_to(root)} names flags: {hits}"
+    for path in sorted(root.rglob("*.py")):
+        if path.name == "cli.py":
+            continue
+        hits = [s for s in _code_strings(path) if flag.search(s)]
+        assert not hits, f"{path.relative_to(root)} names flags: {hits}"
 
 
 @pytest.mark.parametrize("call, library, flag", [

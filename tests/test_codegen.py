@@ -467,8 +467,10 @@ runner = CliRunner()
 def test_refuses_what_cannot_be_exported(write_plant):
     with pytest.raises(codegen.AnalysisError, match="relative degree"):
         codegen.export_plant(PLANTS / "ball_beam.toml", "c")
-    with pytest.raises(codegen.SpecError, match="--lang"):
+    with pytest.raises(codegen.SpecError, match="lang 'fortran' is not one of c, python") as err:
         codegen.export_plant(PLANTS / "pendulum.toml", "fortran")
+    from dtnmpc_cli.cli import FLAGS  # the library names its parameter; the command line, its flag
+    assert "--lang 'fortran'" in err.value.format(FLAGS)
     with pytest.raises(codegen.SpecError, match="single"):
         codegen.export_plant(PLANTS / "pendulum.toml", "python", precision="single")
 

@@ -1,0 +1,92 @@
+"""The rich tables of check and simulate (output.console)."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+from typer.testing import CliRunner
+
+from conftest import PLANTS_DIR
+from dtnmpc_cli.cli import app
+from dtnmpc_cli.errors import SpecError
+from dtnmpc_cli.pipeline import simulate_plant
+from dtnmpc_cli.output.documents import simulate_json
+from dtnmpc_cli.output.tables import metrics_markdown, trajectory_csv
+from dtnmpc_cli.output.writers import parse_formats, write_report
+
+
+@pytest.fixture(scope="module")
+def result():
+    return simulate_plant(PLANTS_DIR / "pendulum.toml", t_final=3.0)
+
+
+def test_report_table_goes_to_stderr_with_its_own_title(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(app, ["report", str(PLANTS_DIR / "pendulum.toml"), "--format", "csv",
+                                 "--t-final", "1", "--out", "r"])
+    assert r.exit_code == 0, r.output
+    assert "dtnmpc report: inverted-pendulum" in r.stderr and "dtnmpc simulate" not in r.output
+    assert r.stdout.splitlines() == ["r/inverted-pendulum_dtnmpc_trajectory.csv",
+                                     "r/inverted-pendulum_flc_trajectory.csv", "r/inverted-pendulum_metrics.csv"]
+
+
+@pytest.mark.parametrize("reference", ['"0.5*sin(t)"', '"0.2 + 0.1*t"'])
+def test_check_renders_a_quasi_static_u_d(write_plant, reference):
+    text = (PLANTS_DIR / "pendulum.toml").read_text().replace("reference = 0.0", f"reference = {reference}")
+    path = write_plant(text)
+    for args in (["check", str(path)], ["check", str(path), "--json"]):
+        res = CliRunner().invoke(app, args)
+        assert res.exit_code == 0, res.output
+        assert "internal error" not in res.output
+    res = CliRunner().invoke(app, ["check", str(path)])
+    assert "quasi-static" in res.output
+    doc = json.loads(CliRunner().invoke(app, ["check", str(path), "--json"]).stdout)
+    assert doc["controllers"]["dtnmpc"]["u_d_quasi_static"] is True
+    assert isinstance(doc["controllers"]["dtnmpc"]["u_d"], float)
+
+
+def _status_row(res) -> tuple[list[str], list[str]]:
+    """The simulate table's status cells: (plain text, markup)."""
+    from rich.text import Text
+    from dtnmpc_cli.output.console import simulate_renderables
+    table = simulate_renderables(res)[0]
+    row = [c._cells[0] for c in table.columns]
+    assert row[0] == "status"
+    return [Text.from_markup(c).plain for c in row[1:]], row[1:]
+
+
+@pytest.mark.parametrize("t_final, settled", [(0.5, False), (None, True)])
+def test_an_ok_run_that_has_not_settled_is_shown_so(t_final, settled):
+    """Table and Markdown say "ok (not settled)"; the JSON and CSV keep the contract's "ok"."""
+    from dtnmpc_cli.output.tables import metrics_csv, summary_markdown
+    res = simulate_plant(PLANTS_DIR / "pendulum.toml", t_final=t_final)
+    assert all(r.status == "ok" for r in res.runs)
+    assert all((r.metrics.settling_time_s is not None) == settled for r in res.runs)
+    shown = "ok" if settled else "ok (not settled)"
+    cells, markup = _status_row(res)
+    assert cells == [shown] * len(res.runs)
+    colour = "green" if settled else "yellow"
+    assert markup == [f"[{colour}]{shown}[/]"] * len(res.runs)
+    md_row = next(line for line in metrics_markdown(res).splitlines() if line.startswith("| status"))
+    assert md_row == "| status | " + " | ".join([shown] * len(res.runs)) + " |"
+    assert md_row in summary_markdown(res, {})
+    assert [r["status"] for r in simulate_json(res)["results"]] == ["ok"] * len(res.runs)
+    assert [row["status"] for row in csv.DictReader(metrics_csv(res).splitlines())] == ["ok"] * len(res.runs)
+
+
+def test_a_failed_run_keeps_its_failure_word_in_the_table(tmp_path):
+    # h = x1^2 + x2^2, g = [0, 1]: the decoupling term 2 x2 vanishes on the way to x* = (0.5, 0)
+    from conftest import ON_SET
+    path = tmp_path / "p.toml"
+    path.write_text(ON_SET.format(g='["0", "1"]', h="x1**2 + x2**2", w=0.25, gains="[4.0]"))
+    res = simulate_plant(path)
+    words = [r.status for r in res.runs]
+    assert words == ["singular", "singular"]
+    cells, markup = _status_row(res)
+    assert cells == words and markup == ["[red]singular[/]"] * 2

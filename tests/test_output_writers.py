@@ -1,0 +1,72 @@
+"""What report and simulate --out write (output.writers): files, formats, atomicity."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+from typer.testing import CliRunner
+
+from conftest import PLANTS_DIR
+from dtnmpc_cli.cli import app
+from dtnmpc_cli.errors import SpecError
+from dtnmpc_cli.pipeline import simulate_plant
+from dtnmpc_cli.output.documents import simulate_json
+from dtnmpc_cli.output.tables import metrics_markdown, trajectory_csv
+from dtnmpc_cli.output.writers import parse_formats, write_report
+
+
+@pytest.fixture(scope="module")
+def result():
+    return simulate_plant(PLANTS_DIR / "pendulum.toml", t_final=3.0)
+
+
+def test_write_report_files(result, tmp_path):
+    paths = write_report(result, tmp_path / "rep", ("png", "svg", "csv", "json", "md"))
+    names = sorted(p.name for p in paths)
+    assert "inverted-pendulum_response.png" in names and "inverted-pendulum_states.svg" in names
+    assert "inverted-pendulum_summary.md" in names
+    md = (tmp_path / "rep" / "inverted-pendulum_summary.md").read_text()
+    assert "![Output and input](inverted-pendulum_response.png)" in md
+    assert metrics_markdown(result) in md
+    table = [l for l in md.splitlines() if l.startswith("| ")]
+    assert all(l.replace("\\|", "").count("|") == 4 for l in table), table  # metric + 2 controllers
+    assert not [p for p in (tmp_path / "rep").iterdir() if p.name.startswith(".")]  # no temp files
+
+
+def test_interrupted_write_leaves_no_file(tmp_path, monkeypatch):
+    import os
+    from dtnmpc_cli.output import files
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(os, "replace", boom)
+    with pytest.raises(KeyboardInterrupt):
+        files.atomic_write_text(tmp_path / "x.csv", "a,b\n")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_parse_formats():
+    assert parse_formats("png, PDF,csv") == ("png", "pdf", "csv")
+    with pytest.raises(SpecError, match="choose from"):
+        parse_formats("png,gif")
+
+
+def test_report_cli_prints_paths(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(app, ["report", str(PLANTS_DIR / "pendulum.toml"), "--format", "png,csv",
+                                 "--t-final", "2"])
+    assert r.exit_code == 0, r.output
+    out = tmp_path / "inverted-pendulum-report"  # default folder after the plant
+    assert (out / "inverted-pendulum_response.png").exists()
+    assert str(out.relative_to(tmp_path) / "inverted-pendulum_response.png") in r.stdout
+
+
+def test_report_cli_bad_format():
+    r = CliRunner().invoke(app, ["report", str(PLANTS_DIR / "pendulum.toml"), "--format", "gif"])
+    assert r.exit_code == 2 and "gif" in r.output
