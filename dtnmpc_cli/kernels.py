@@ -23,7 +23,7 @@ from .numeric import compile_exprs
 from .symbolic import SymbolicPlant
 
 __all__ = ["PlantKernels", "plant_kernels", "solve_small", "newton_predictor", "general_newton_update",
-           "decoupling_vanished", "plant_output", "SINGULAR_TOL", "NEWTON_TOL", "NEWTON_MAXITER",
+           "decoupling_vanished", "plant_output", "solve_small_dense", "SINGULAR_TOL", "NEWTON_TOL", "NEWTON_MAXITER",
            "NEWTON_CLOSED_FORM_MAX_OPS"]
 
 #: Newton's method for the backward-Euler step stops when the update is below this
@@ -70,7 +70,7 @@ def general_newton_update(kern: "PlantKernels", z, x, u, d, p, dt, n) -> list:
     out = kern.rhs_jac(*z, u, *p)  # u: a float, a lane, or (m > 1) one sequence of m
     r = [z[i] - x[i] - dt * (out[i] + d[i]) for i in range(n)]
     J = [[(1.0 if i == j else 0.0) - dt * out[n + i * n + j] for j in range(n)] for i in range(n)]
-    step = solve_small(J, r)
+    step = kern.solve(J, r)
     return [z[i] - step[i] for i in range(n)]
 
 
@@ -99,9 +99,16 @@ class PlantKernels:
     rhs: Callable
     rhs_jac: Callable
     output: Callable
+    #: the Newton iteration's linear solve for n > 3 (``solve_small``; plain-Python elimination for
+    #: the float kernels of a plant of several inputs)
+    solve: Callable = field(default=None, repr=False)
     #: builds ``newton_update`` on first use (``check`` linearises without ever needing it)
     _build_newton_update: Callable[[], Callable | None] | None = field(default=None, repr=False)
     _newton_update: Callable | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.solve is None:
+            self.solve = solve_small
 
     @property
     def newton_update(self) -> Callable | None:
@@ -158,6 +165,7 @@ def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
             output=output,
             _build_newton_update=(lambda: _packed_update(_newton_update(plant, F, jac, us, module), n))
             if plant.n <= 3 else None,
+            solve=solve_small_dense if module == "math" else solve_small,
         )
     plant._cache[key] = k
     return k
@@ -212,6 +220,46 @@ def _newton_update(plant: SymbolicPlant, F: sp.Matrix, jac: list, u: list, modul
     update = [z[i] - step[i] for i in range(n)]
     args = [*z, *xk, *u, *d, *plant.parameters, dt]
     return compile_exprs(args, update, module, definitions=definitions)
+
+
+def solve_small_dense(a: list, b: list) -> list:
+    """x with a x = b for a small square matrix (list of rows of floats): Gaussian elimination
+    with partial pivoting, in plain Python (for n of a few, cheaper than a numpy call).
+
+    Raises
+    ------
+    ZeroDivisionError
+        When the matrix is exactly singular (as ``solve_small`` does on floats).
+    """
+    m = len(b)
+    a = [list(r) + [b[i]] for i, r in enumerate(a)]
+    for c in range(m):
+        p = c
+        best = abs(a[c][c])
+        for i in range(c + 1, m):
+            v = abs(a[i][c])
+            if v > best:
+                best, p = v, i
+        if best == 0.0:
+            raise ZeroDivisionError("the matrix is singular")
+        if p != c:
+            a[c], a[p] = a[p], a[c]
+        piv = a[c]
+        inv = 1.0 / piv[c]
+        for i in range(c + 1, m):
+            row = a[i]
+            f = row[c] * inv
+            if f:
+                for k in range(c + 1, m + 1):
+                    row[k] -= f * piv[k]
+    x = [0.0] * m
+    for i in range(m - 1, -1, -1):
+        row = a[i]
+        s = row[m]
+        for k in range(i + 1, m):
+            s -= row[k] * x[k]
+        x[i] = s / row[i]
+    return x
 
 
 def solve_small(J, r):

@@ -9,7 +9,8 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.linalg import block_diag
 
-from dtnmpc_cli.controllers.assembly import det_small, dtnmpc_assembly, flc_assembly, solve_small_dense
+from dtnmpc_cli.controllers.assembly import det_small, dtnmpc_assembly, flc_assembly
+from dtnmpc_cli.kernels import solve_small_dense
 from dtnmpc_cli.controllers.weighting import weighting_matrix
 
 

@@ -86,12 +86,18 @@ def test_general_update_equals_the_closed_form_update_on_floats_and_lanes(name):
 
 
 def test_singular_newton_system_raises_on_floats():
+    from dtnmpc_cli.kernels import solve_small, solve_small_dense
+
     class OneState:  # dF/dx = 1/dt: I - dt dF/dx = 0
         n = 1
+        solve = staticmethod(solve_small)
 
         @staticmethod
         def rhs_jac(z, u):
             return [0.0, 100.0]
 
+    with pytest.raises(ZeroDivisionError):
+        general_newton_update(OneState, [0.0], [0.0], 0.0, [0.0], [], 0.01, 1)
+    OneState.solve = staticmethod(solve_small_dense)  # the float solve of plants of several inputs
     with pytest.raises(ZeroDivisionError):
         general_newton_update(OneState, [0.0], [0.0], 0.0, [0.0], [], 0.01, 1)

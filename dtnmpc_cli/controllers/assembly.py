@@ -17,7 +17,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["solve_small_dense", "det_small", "dtnmpc_assembly", "flc_assembly"]
+from ..kernels import solve_small_dense
+
+__all__ = ["det_small", "dtnmpc_assembly", "flc_assembly"]
 
 
 def det_small(a: list) -> float:
@@ -42,29 +44,6 @@ def det_small(a: list) -> float:
             for k in range(c, m):
                 a[r][k] -= f * a[c][k]
     return det
-
-
-def solve_small_dense(a: list, b: list) -> list:
-    """x with a x = b for a small square matrix (list of rows of floats), partial pivoting.
-
-    Returns NaNs when the matrix is exactly singular (the caller's singularity test
-    has already stopped the run there).
-    """
-    m = len(b)
-    a = [list(r) + [b[i]] for i, r in enumerate(a)]
-    for c in range(m):
-        p = max(range(c, m), key=lambda r: abs(a[r][c]))
-        if a[p][c] == 0.0:
-            return [math.nan] * m
-        a[c], a[p] = a[p], a[c]
-        for r in range(c + 1, m):
-            f = a[r][c] / a[c][c]
-            for k in range(c, m + 1):
-                a[r][k] -= f * a[c][k]
-    x = [0.0] * m
-    for r in range(m - 1, -1, -1):
-        x[r] = (a[r][m] - sum(a[r][k] * x[k] for k in range(r + 1, m))) / a[r][r]
-    return x
 
 
 def _lanes(values, m: int):
@@ -108,7 +87,10 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
         rhs = [sum(A[i][j] * e[i] for i in range(m)) for j in range(m)]
         N = [[sum(A[i][j] * d[i] * A[i][k] for i in range(m)) + (lam_r[j] if j == k else 0.0)
               for k in range(m)] for j in range(m)]
-        delta = solve_small_dense(N, rhs)
+        try:
+            delta = solve_small_dense(N, rhs)
+        except ZeroDivisionError:  # exactly singular: the run's singular test stops there
+            delta = [math.nan] * m
         return [u_d[j] - delta[j] for j in range(m)] + nan + [det_small(A)]
 
     if m == 2:  # written out: the common case, a few dozen float operations per sample
@@ -169,7 +151,10 @@ def flc_assembly(m: int) -> tuple[Callable, Callable]:
         A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
         v = list(pieces[m * m:m * m + m])
         b = pieces[m * m + m:m * m + 2 * m]
-        u = solve_small_dense(A, [v[i] - b[i] for i in range(m)])
+        try:
+            u = solve_small_dense(A, [v[i] - b[i] for i in range(m)])
+        except ZeroDivisionError:  # exactly singular: the run's singular test stops there
+            u = [math.nan] * m
         return u + v + [det_small(A)]
 
     if m == 2:  # written out: Cramer's rule
