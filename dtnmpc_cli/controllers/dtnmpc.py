@@ -19,7 +19,7 @@ from .law import CompiledLaw, DtnmpcDesign, law_layout
 from .weighting import prediction_row, weighting_matrix as weighting_of
 
 __all__ = ["design_dtnmpc", "discrete_lie_derivatives", "prediction_weights", "weighting_matrix",
-           "reference_derivatives", "tuning_arguments", "require_relative_degree", "per_channel"]
+           "reference_derivatives", "tuning_arguments", "require_relative_degree", "require_relative_degrees", "per_channel"]
 
 
 def prediction_weights(tau: float, rho: int) -> np.ndarray:
@@ -48,6 +48,16 @@ def require_relative_degree(analysis: Analysis) -> int:
     if analysis.relative_degree is None:
         raise AnalysisError(analysis.failure or "the relative degree is not defined")
     return analysis.relative_degree
+
+
+def require_relative_degrees(analysis: Analysis) -> tuple[int, ...]:
+    """The vector relative degree (rho_1 .. rho_m), or the analysis's reason why it is not
+    defined at x0 (AnalysisError)."""
+    from ..errors import AnalysisError
+    if analysis.relative_degrees is None or not analysis.relative_degree_defined:
+        raise AnalysisError(analysis.decoupling_failure or analysis.failure
+                            or "the vector relative degree is not defined")
+    return analysis.relative_degrees
 
 
 def reference_derivatives(plant: SymbolicPlant, rho: int, output: int | None = None) -> list[sp.Expr]:
@@ -244,10 +254,7 @@ def _design_dtnmpc_mimo(analysis: Analysis, tuning: DtnmpcTuning, dt: float, u_d
     m = plant.m
     if parametric:
         raise AnalysisError("a parametric DT-NMPC law (tuning search) is available for one input only")
-    rhos = analysis.relative_degrees
-    if rhos is None or not analysis.relative_degree_defined:
-        raise AnalysisError(analysis.decoupling_failure or analysis.failure
-                            or "the vector relative degree is not defined")
+    rhos = require_relative_degrees(analysis)
     taus = per_channel(tuning.Ty, m, "controllers.dtnmpc.Ty", plant)
     rbars = per_channel(tuning.Rbar, m, "controllers.dtnmpc.Rbar", plant)
     kh, lam = int(tuning.kh), float(tuning.lambda_)

@@ -15,7 +15,7 @@ from ..errors import AnalysisError, SpecError
 from ..expressions import Name, parse_complex, parse_expression
 from ..spec import FlcTuning
 from ..symbolic import SymbolicPlant
-from .dtnmpc import reference_derivatives, require_relative_degree
+from .dtnmpc import reference_derivatives, require_relative_degree, require_relative_degrees
 from .law import CompiledLaw, FlcDesign, law_layout
 
 __all__ = ["BESSEL_POLES_1S", "bessel_poles", "derived_bessel_poles_1s", "gains_from_poles",
@@ -263,10 +263,7 @@ def _design_flc_mimo(analysis: Analysis, tuning: FlcTuning, parametric: bool) ->
     m = plant.m
     if parametric:
         raise AnalysisError("a parametric FLC law (tuning search) is available for one input only")
-    rhos = analysis.relative_degrees
-    if rhos is None or not analysis.relative_degree_defined:
-        raise AnalysisError(analysis.decoupling_failure or analysis.failure
-                            or "the vector relative degree is not defined")
+    rhos = require_relative_degrees(analysis)
     subs = plant.nominal_substitutions()
     layout = law_layout(plant, m)
     A = analysis.decoupling_matrix.subs(subs)
