@@ -83,6 +83,10 @@ def law_layout(plant: SymbolicPlant, m: int = 1) -> LawLayout:
 class DtnmpcDesign:
     """The printable design of a DT-NMPC law (20).
 
+    For a plant of m > 1 inputs, ``T_y``, ``T_hat`` and ``error_polynomial_lambda0`` hold
+    one entry per output (block i of T_hat), ``R`` one per input, ``H_at_x0`` is A(x0)
+    (m x m) and ``u_d`` a list of m.
+
     Attributes
     ----------
     T_y : list of float, length rho + 1
@@ -131,9 +135,9 @@ class FlcDesign:
     Attributes
     ----------
     gains : list of float, length rho
-        [k_0, ..., k_(rho-1)].
+        [k_0, ..., k_(rho-1)] (one such list per output for several outputs).
     poles : list of [float, float], length rho
-        The poles the gains place, as [real, imag].
+        The poles the gains place, as [real, imag] (one list per output for several).
     """
 
     gains: list
