@@ -371,10 +371,33 @@ def check_cross_fields(spec: PlantSpec) -> None:
         raise SpecError(f"names declared twice (as parameter, state or input): {', '.join(clash)}",
                         key="model.states" if set(clash) & set(m.states) else
                         ("model.inputs" if m.is_mimo else "model.input"))
+    # beyond the model's shape the rules are independent: every broken one is reported
+    problems: list[SpecError] = []
+
+    def attempt(check, *args) -> None:
+        try:
+            check(*args)
+        except SpecError as exc:
+            problems.append(exc)
+
     if m.is_mimo:
-        _check_mimo_channels(spec)
+        _check_mimo_channels(spec, attempt)
     else:
-        _check_siso_scalars(spec)
+        attempt(_check_siso_scalars, spec)
+    attempt(_check_rest, spec, inputs)
+    if problems:
+        first, others = problems[0], problems[1:]
+        message = first.message
+        if others:
+            listed = "; ".join(f"{e.key or '(top level)'}: {e.message}" for e in others)
+            message += f" (and {len(others)} more problem{'s' if len(others) > 1 else ''}: {listed})"
+        raise SpecError(message, key=first.key)
+
+
+def _check_rest(spec: PlantSpec, inputs) -> None:
+    """Units, x0, plant parameters, limits, disturbances and the Monte Carlo table."""
+    m = spec.model
+    n = len(m.states)
     known = set(m.states) | set(inputs) | {"y"} | set(m.output_names)
     unknown = sorted(set(m.units) - known)
     if unknown:
@@ -500,21 +523,34 @@ def _per_channel(value, count: int, what: str, key: str, required_list: bool = F
         raise SpecError(f"give one per {what[:-1]}: a list of {count} entries", key=key)
 
 
-def _check_mimo_channels(spec: PlantSpec) -> None:
-    """Per-output and per-input lists of a square plant of m inputs have m entries."""
+def _check_mimo_channels(spec: PlantSpec, attempt=None) -> None:
+    """Per-output and per-input lists of a square plant of m inputs have m entries.
+
+    ``attempt(check, *args)`` runs each key's check (default: at once, the first problem raises);
+    the rest of this function's checks run as one.
+    """
+    if attempt is None:
+        def attempt(check, *args):
+            check(*args)
     m = spec.model
     count = len(m.input_names)
     sim = spec.simulation
     if "reference" in sim.model_fields_set:
-        _per_channel(sim.reference, count, "outputs", "simulation.reference", required_list=True)
+        attempt(lambda: _per_channel(sim.reference, count, "outputs", "simulation.reference", required_list=True))
     for key in ("u_min", "u_max"):
         v = getattr(sim, key)
         if v is not None:
-            _per_channel(v, count, "inputs", f"simulation.{key}")
+            attempt(_per_channel, v, count, "inputs", f"simulation.{key}")
     d = spec.controllers.dtnmpc
     if d is not None:
-        _per_channel(d.Ty, count, "outputs", "controllers.dtnmpc.Ty")
-        _per_channel(d.Rbar, count, "inputs", "controllers.dtnmpc.Rbar")
+        attempt(_per_channel, d.Ty, count, "outputs", "controllers.dtnmpc.Ty")
+        attempt(_per_channel, d.Rbar, count, "inputs", "controllers.dtnmpc.Rbar")
+    attempt(_check_mimo_controllers, spec, count)
+
+
+def _check_mimo_controllers(spec: PlantSpec, count: int) -> None:
+    d = spec.controllers.dtnmpc
+    if d is not None:
         if d.derivative_weights is not None:
             raise SpecError("derivative_weights is for a plant of one input (not yet for several)",
                             key="controllers.dtnmpc.derivative_weights")

@@ -566,3 +566,24 @@ def test_every_real_valued_key_refuses_inf_and_nan_naming_file_and_key(path, val
     assert err.file == "inf.toml"
     assert err.key and err.key.replace("[0]", "").startswith(top.split(".disturbances")[0]), err.key
     assert "internal" not in err.message
+
+
+def test_every_cross_field_problem_is_listed():
+    """Beyond the model's shape, each broken rule of a file is reported, not only the first."""
+    from conftest import MIMO_GOOD
+    text = (MIMO_GOOD.replace("reference = [0.0, 0.2]", "reference = [0.0, 0.2, 0.3]")
+            .replace("u_max = 10.0", "u_max = [10.0]").replace("x0 = [1.0, 0.0, 0.5, 0.0]", "x0 = [1.0]"))
+    with pytest.raises(SpecError) as info:
+        build_plant_from_text(text)
+    err = info.value
+    assert err.key == "simulation.reference"
+    assert "(and 2 more problems: simulation.u_max:" in err.message and "simulation.x0:" in err.message
+    # one problem alone reads as before
+    with pytest.raises(SpecError) as one:
+        build_plant_from_text(MIMO_GOOD.replace("u_max = 10.0", "u_max = [10.0]"))
+    assert one.value.key == "simulation.u_max" and "more problem" not in one.value.message
+
+
+def build_plant_from_text(text):
+    from dtnmpc_cli.symbolic import build_plant
+    return build_plant(spec_from_mapping(tomllib.loads(text), "mimo.toml"), "mimo.toml")
