@@ -71,6 +71,8 @@ def _describe(error: dict, errors: list) -> tuple[str, str]:
         if "input" in error and kind.endswith("_type"):
             msg += f" (got {_short(error['input'])})"
             msg += _decimal_comma_hint(error["input"])
+        if kind == "too_short" and key == "model.inputs":
+            msg += '; a plant of one input writes input = "u" instead'
     return key, msg
 
 

@@ -587,3 +587,11 @@ def test_every_cross_field_problem_is_listed():
 def build_plant_from_text(text):
     from dtnmpc_cli.symbolic import build_plant
     return build_plant(spec_from_mapping(tomllib.loads(text), "mimo.toml"), "mimo.toml")
+
+
+def test_one_entry_inputs_list_points_at_the_single_input_form():
+    from conftest import MIMO_GOOD
+    text = (MIMO_GOOD.replace('inputs = ["u1", "u2"]', 'inputs = ["u1"]'))
+    with pytest.raises(SpecError) as info:
+        build_plant_from_text(text)
+    assert info.value.key == "model.inputs" and 'writes input = "u" instead' in info.value.message
