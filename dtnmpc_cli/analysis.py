@@ -843,7 +843,8 @@ def controllability_ranks(cmat: sp.Matrix, sampler: "_Sampler", label: str, note
 
     Returns
     -------
-    (rank, symbolic_rank) : int or None each
+    (rank, symbolic_rank, size) : int or None, int or None, int
+        ``size`` is the matrix's operation count (what decides whether sympy may work on it).
     """
     c_rank = numeric_rank(cmat, sampler)
     size = sp.count_ops(cmat)
@@ -862,7 +863,7 @@ def controllability_ranks(cmat: sp.Matrix, sampler: "_Sampler", label: str, note
         unsure.append(f"the symbolic ({c_rank_sym}) and numeric ({c_rank}) ranks of the controllability "
                       "matrix disagree")
         c_rank = None
-    return c_rank, c_rank_sym
+    return c_rank, c_rank_sym, size
 
 
 def analyse(plant: SymbolicPlant) -> Analysis:
@@ -904,8 +905,8 @@ def analyse(plant: SymbolicPlant) -> Analysis:
     controllable = involutive = None
     if complete:
         cmat = sp.Matrix.hstack(*brs)
-        c_rank, c_rank_sym = controllability_ranks(cmat, sampler, f"[g, ..., ad_f^{n - 1} g]", notes,
-                                                   warnings, unsure)
+        c_rank, c_rank_sym, size = controllability_ranks(cmat, sampler, f"[g, ..., ad_f^{n - 1} g]", notes,
+                                                         warnings, unsure)
         if c_rank is None and not unsure:
             unsure.append("the controllability matrix cannot be evaluated (it overflows or leaves its "
                           "domain) at enough sample states to trust a rank below n")
@@ -919,7 +920,7 @@ def analyse(plant: SymbolicPlant) -> Analysis:
             c_rank = n
             unsure = [u for u in unsure if "controllability matrix" not in u]
         controllable = None if c_rank is None else c_rank == n
-        if n <= 4 and sp.count_ops(cmat) <= MAX_SYMBOLIC_OPS:
+        if n <= 4 and size <= MAX_SYMBOLIC_OPS:
             try:
                 det = run_bounded(_determinant, cmat)
             except BudgetExceeded:
@@ -1350,8 +1351,8 @@ def _analyse_mimo(plant: SymbolicPlant) -> "Analysis":
                   and _rank_at(dec_x0, np.zeros_like(dec_x0)) == m)
     if complete:
         cmat = sp.Matrix.hstack(*flat)
-        c_rank, c_rank_sym = controllability_ranks(cmat, sampler, f"[g_1 .. g_{m}, ..., ad_f^{n - 1} g_{m}]",
-                                                   notes, warnings, unsure)
+        c_rank, c_rank_sym, _ = controllability_ranks(cmat, sampler, f"[g_1 .. g_{m}, ..., ad_f^{n - 1} g_{m}]",
+                                                      notes, warnings, unsure)
         if c_rank is None and not unsure:
             unsure.append("the controllability matrix cannot be evaluated at enough sample states to trust a "
                           "rank below n")

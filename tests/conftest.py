@@ -103,6 +103,18 @@ Rbar = 0.1
 gains = {gains}
 '''
 
+#: The model of a linear square plant: y1 = x1 of relative degree 2, y2 = x3 of relative
+#: degree 1, A = [[1, 0.3], [0.5, 1]] (the MIMO law and simulation tests add their tables).
+LINEAR_MIMO_MODEL = '''
+name = "linear-mimo"
+[model]
+states = ["x1", "x2", "x3"]
+inputs = ["u1", "u2"]
+f = ["x2", "-x1 - 0.5*x2 + 0.2*x3", "-2*x3"]
+g = [["0", "0"], ["1", "0.3"], ["0.5", "1"]]
+h = ["x1", "x3"]
+'''
+
 #: A known-good square plant of two inputs (two decoupled double integrators, coupled in g).
 MIMO_GOOD = '''
 name = "test-mimo"

@@ -7,7 +7,7 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy import signal
 
-from conftest import PLANTS_DIR
+from conftest import PLANTS_DIR, LINEAR_MIMO_MODEL
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.controllers import design_dtnmpc, design_flc
 from dtnmpc_cli.controllers.dtnmpc import prediction_weights, weighting_matrix
@@ -228,15 +228,7 @@ def test_non_finite_flc_design_is_refused_naming_the_key(write_plant, design, ke
 
 # ---------------------------------------------------------------- square MIMO laws
 
-MIMO_LINEAR = """
-name = "linear-mimo"
-[model]
-states = ["x1", "x2", "x3"]
-inputs = ["u1", "u2"]
-f = ["x2", "-x1 - 0.5*x2 + 0.2*x3", "-2*x3"]
-g = [["0", "0"], ["1", "0.3"], ["0.5", "1"]]
-h = ["x1", "x3"]
-[simulation]
+MIMO_LINEAR = LINEAR_MIMO_MODEL + """[simulation]
 dt = 0.01
 t_final = 2.0
 x0 = [0.1, 0.0, 0.2]

@@ -10,7 +10,7 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.linalg import expm
 
-from conftest import GOOD, NO_ROOT, PLANTS_DIR, plant_from_text
+from conftest import GOOD, NO_ROOT, PLANTS_DIR, plant_from_text, LINEAR_MIMO_MODEL
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.controllers import design_dtnmpc, design_flc
 from dtnmpc_cli.loader import spec_from_mapping
@@ -571,15 +571,7 @@ bessel_settling_time = 0.5
 
 # ---------------------------------------------------------------- square MIMO plants
 
-MIMO_LINEAR = """
-name = "linear-mimo"
-[model]
-states = ["x1", "x2", "x3"]
-inputs = ["u1", "u2"]
-f = ["x2", "-x1 - 0.5*x2 + 0.2*x3", "-2*x3"]
-g = [["0", "0"], ["1", "0.3"], ["0.5", "1"]]
-h = ["x1", "x3"]
-[simulation]
+MIMO_LINEAR = LINEAR_MIMO_MODEL + """[simulation]
 dt = DT
 t_final = 3.0
 x0 = [0.1, 0.0, 0.2]

@@ -122,8 +122,7 @@ def _weighting(plant: SymbolicPlant, tuning: DtnmpcTuning, rho: int, dt: float) 
     return weighting_of(tuning.weighting, float(tuning.Ty), rho, int(tuning.kh), dt, q)
 
 
-def tuning_arguments(tuning: DtnmpcTuning, rho: int, dt: float, plant: SymbolicPlant | None = None
-                     ) -> tuple[float, ...]:
+def tuning_arguments(tuning: DtnmpcTuning, rho: int, dt: float, plant: SymbolicPlant) -> tuple[float, ...]:
     """The values of a parametric DT-NMPC law's tuning arguments: (T_hat[rho, 0..rho], lambda R).
 
     Parameters
@@ -131,13 +130,14 @@ def tuning_arguments(tuning: DtnmpcTuning, rho: int, dt: float, plant: SymbolicP
     tuning : DtnmpcTuning
     rho : int
     dt : float
+    plant : SymbolicPlant
+        Names its file in a message about the derivative weights.
 
     Returns
     -------
     tuple of float, length rho + 2
     """
-    t_hat = _weighting(plant, tuning, rho, dt) if plant is not None else weighting_of(
-        tuning.weighting, float(tuning.Ty), rho, int(tuning.kh), dt, tuning.derivative_weights)
+    t_hat = _weighting(plant, tuning, rho, dt)
     lam_r = float(tuning.lambda_) * int(tuning.kh) * float(tuning.Rbar)
     return (*[float(v) for v in t_hat[rho]], float(lam_r))
 

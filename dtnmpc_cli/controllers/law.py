@@ -278,8 +278,7 @@ class CompiledLaw:
             return self._constant(t, value)
         pkey = ("u_eq", t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
         if pkey not in self._compiled:
-            from ..equilibrium import equilibrium_inputs
-            u, misses = equilibrium_inputs(self.plant, references_at(self.plant, t))
+            u, misses = self._quasi_static(t)
             u = np.asarray(u, dtype=float).copy()
             if misses and u.size and not np.any(u):
                 u[:] = np.nan

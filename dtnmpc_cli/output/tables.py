@@ -182,7 +182,7 @@ def _channels_markdown(result) -> str:
     docs = [channel_metrics_json(r) for r in result.runs]
     for name in result.plant.output_names:
         for key in OUTPUT_METRIC_NAMES:
-            if key in docs[0][name] or any(key in d[name] for d in docs):
+            if any(key in d[name] for d in docs):
                 lines.append(f"| {md_text(name)} | {md_text(METRIC_LABELS[key])} | "
                              + " | ".join(_fmt_metric(d[name].get(key), key) for d in docs) + " |")
     inputs = [input_metrics_json(r) for r in result.runs]
