@@ -112,6 +112,33 @@ def _fail(message: str, code: int) -> "typer.Exit":
     return typer.Exit(code)
 
 
+class _ProgressBar:
+    """A transient progress bar on stderr that appears at the first report, once the input is known to be good.
+
+    Off a terminal it shows nothing (rich would print an empty line when it stops).
+    """
+
+    def __init__(self, label: str, unit: str):
+        self.label, self.unit, self._bar, self._task = label, unit, None, None
+
+    def update(self, done: float, total: float | None) -> None:
+        if self._bar is None:
+            if not stderr.is_terminal:
+                return
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+            count = ([TextColumn("{task.percentage:>3.0f}%")] if self.unit == "percent"
+                     else [MofNCompleteColumn(), TextColumn(self.unit)])
+            self._bar = Progress(TextColumn(self.label), BarColumn(), *count, TimeRemainingColumn(),
+                                 console=stderr, transient=True)
+            self._task = self._bar.add_task(self.label, total=total)
+            self._bar.start()
+        self._bar.update(self._task, completed=done, total=total)
+
+    def stop(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
 class Terminated(BaseException):
     """SIGTERM, raised in the main thread so that cleanup (staged output, temporary files) runs."""
 
@@ -429,21 +456,20 @@ def montecarlo(plant: Path = PLANT_ARG,
     def go():
         if out is not None:
             _ensure_out(out)
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-        with Progress(TextColumn("montecarlo"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                      TimeRemainingColumn(), console=stderr, transient=True) as bar:
-            task = bar.add_task("runs", total=1.0)
-            try:
-                result = study(plant, samples=samples, seed=seed, vary=vary, controller=controller.value,
-                               workers=workers, scheduler=scheduler, chunk_size=chunk_size, t_final=t_final,
-                               dt=dt, progress=lambda f: bar.update(task, completed=f),
-                               memory_budget_gib=memory_budget,
-                               notice=lambda text: stderr.print(_escape(text), soft_wrap=True))
-            except KeyboardInterrupt:
-                # the workers are stopped; a further Ctrl-C must not break the exit with a traceback
-                import signal
-                signal.signal(signal.SIGINT, signal.SIG_IGN)
-                raise
+        bar = _ProgressBar("montecarlo", "percent")
+        try:
+            result = study(plant, samples=samples, seed=seed, vary=vary, controller=controller.value,
+                           workers=workers, scheduler=scheduler, chunk_size=chunk_size, t_final=t_final,
+                           dt=dt, progress=lambda f: bar.update(f, 1.0),
+                           memory_budget_gib=memory_budget,
+                           notice=lambda text: stderr.print(_escape(text), soft_wrap=True))
+        except KeyboardInterrupt:
+            # the workers are stopped; a further Ctrl-C must not break the exit with a traceback
+            import signal
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            raise
+        finally:
+            bar.stop()
         _warn(result.warnings)
         if json_out:
             _print_json(montecarlo_json(result))
@@ -535,18 +561,10 @@ def basin(plant: Path = PLANT_ARG,
     def go():
         if out is not None:
             _ensure_out(out)
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-        bar = Progress(TextColumn("basin"), BarColumn(), MofNCompleteColumn(), TextColumn("cells"),
-                       TimeRemainingColumn(), console=stderr, transient=True)
-        task = bar.add_task("cells", total=None)
-
-        def progress(done, total):  # the bar starts once the input is known to be good
-            if not bar.live.is_started:
-                bar.start()
-            bar.update(task, completed=done, total=total)
+        bar = _ProgressBar("basin", "cells")
         try:
             result = basin_map(plant, grid, controller.value, t_final=t_final, workers=workers,
-                               scheduler=scheduler, progress=progress)
+                               scheduler=scheduler, progress=bar.update)
         finally:
             bar.stop()
         if json_out:

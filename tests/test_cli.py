@@ -665,3 +665,16 @@ def test_every_parameter_a_library_message_names_has_a_flag():
     named.discard("key")  # Specs marks its own field names, listed below
     named |= {"settling_time_s", "overshoot_pct", "u_max_abs"}
     assert named and named <= set(FLAGS), sorted(named - set(FLAGS))
+
+
+@pytest.mark.parametrize("args", [
+    ("montecarlo", "pendulum", "--samples", "3", "--vary", "m=10%", "--t-final", "0.5", "--json"),
+    ("basin", "pendulum", "--grid", "theta=0.9:0.1:3"),  # refused: LOW above HIGH
+])
+def test_studies_leave_no_blank_line_on_stderr(args):
+    """Off a terminal the progress bar shows nothing, and stopping it does not print an empty line."""
+    result = CliRunner().invoke(app, list(args))
+    assert result.exit_code in (0, 2), result.output
+    assert not result.stderr.startswith("\n"), repr(result.stderr[:80])
+    if result.exit_code == 2:
+        assert result.stderr.startswith("error: "), result.stderr
