@@ -63,7 +63,8 @@ def test_step_over_its_cpu_budget_stops(step, where):
         with pytest.raises(BudgetExceeded):
             call()
     else:
-        assert isinstance(in_thread(call).get("error"), BudgetExceeded)
+        box = in_thread(call)
+        assert isinstance(box.get("error"), BudgetExceeded), box  # the box says what came back instead
     assert time.perf_counter() - start < 60  # wall clock on a loaded machine; CPU is 0.5 s
 
 
