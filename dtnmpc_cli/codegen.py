@@ -117,7 +117,19 @@ class LawForm:
         steady-state input).
     dec_x0 : float
         The decoupling term at the file's x0 (1.0 if it is zero there, as the
-        simulator takes it).
+        simulator takes it); for m > 1 inputs det A(x0).
+    m : int
+        Number of inputs.
+    pieces : tuple of sympy.Expr
+        For m > 1: the law's compiled pieces (A(x) row-major, m * m entries, then
+        the per-output terms: s_1..s_m for DT-NMPC, v_1..v_m and b_1..b_m for FLC)
+        in the code's symbols; ``u`` and ``decoupling`` are then NaN (the law is
+        assembled numerically from the pieces, as the simulator does).
+    uds : tuple of sympy.Symbol
+        For m > 1: the steady-state inputs ``ud_0 .. ud_(m-1)``.
+    weights : tuple
+        For an m-input DT-NMPC law: (d, lam_r), d_i = T_hat_i[rho_i, rho_i] and the
+        diagonal of lambda R (:func:`~dtnmpc_cli.controllers.assembly.dtnmpc_assembly`).
     """
 
     name: str
@@ -130,6 +142,15 @@ class LawForm:
     xp: list
     ud: sp.Symbol
     dec_x0: float
+    m: int = 1
+    pieces: tuple = ()
+    uds: tuple = ()
+    weights: tuple = ()
+
+    @property
+    def outputs(self) -> list:
+        """The expressions the code prints: [u, decoupling], or the pieces for m > 1."""
+        return list(self.pieces) if self.m > 1 else [self.u, self.decoupling]
 
     def needed(self, exprs: Sequence[sp.Expr], known: set = frozenset()) -> list:
         """The temporaries ``exprs`` need (transitively) and ``known`` lacks, in order."""
@@ -147,8 +168,8 @@ class LawForm:
 
     def uses(self, symbol: sp.Symbol) -> bool:
         """Whether the law reads ``symbol`` (an argument)."""
-        return any(symbol in e.free_symbols for e in [self.u, self.decoupling]
-                   + [e for _, e in self.needed([self.u, self.decoupling])])
+        return any(symbol in e.free_symbols for e in self.outputs
+                   + [e for _, e in self.needed(self.outputs)])
 
 
 def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -> LawForm:
@@ -181,9 +202,11 @@ def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -
     """
     args = list(law.args)
     n = law.layout.n
-    if law.layout.m != 1 or law.layout.tuning or law.assembly is not None:
-        raise NotExportable(f"the {law.name} law has {len(args)} arguments; only single-input "
-                            "laws (t, x, x_prev, u_d) can be exported")
+    if law.layout.tuning:
+        raise NotExportable(f"the {law.name} law has {len(args)} arguments; only laws of "
+                            "(t, x, x_prev, u_d) can be exported (no tuning arguments)")
+    if law.layout.m > 1 or law.assembly is not None:
+        return _mimo_law_form(law, x0, precision)
     t = sp.Symbol("t", real=True)
     x = [sp.Symbol(f"x_{i}", real=True) for i in range(n)]
     xp = [sp.Symbol(f"xp_{i}", real=True) for i in range(n)]
@@ -292,9 +315,59 @@ def single_precision_guards(exprs: Sequence[sp.Expr], states: Sequence[sp.Symbol
     return out
 
 
+def _mimo_law_form(law: CompiledLaw, x0: Sequence[float], precision: str) -> LawForm:
+    """:func:`law_form` for a law of m > 1 inputs: its pieces' CSE form (the simulator's)."""
+    args = list(law.args)
+    n, m = law.layout.n, law.layout.m
+    if law.assembly is None or len(law.expressions) != m * m + (m if law.name == "dtnmpc" else 2 * m):
+        raise NotExportable(f"the {law.name} law of {m} inputs is not assembled from A(x) and "
+                            "per-output terms; it cannot be exported")
+    weights = ()
+    if law.name == "dtnmpc":
+        weights = getattr(law.assembly[0], "weights", None)
+        if weights is None:
+            raise NotExportable("the DT-NMPC law of several inputs does not carry its weights")
+    t = sp.Symbol("t", real=True)
+    x = [sp.Symbol(f"x_{i}", real=True) for i in range(n)]
+    xp = [sp.Symbol(f"xp_{i}", real=True) for i in range(n)]
+    uds = [sp.Symbol(f"ud_{j}", real=True) for j in range(m)]
+    exprs = [sp.sympify(e) for e in law.expressions]
+    if precision == "single":
+        exprs = single_precision_guards(exprs, args[1:1 + n], args[1 + n:1 + 2 * n], x0, law.name)
+    for k, e in enumerate(exprs):
+        label = (f"decoupling matrix entry A[{k // m + 1}][{k % m + 1}]" if k < m * m
+                 else f"term {k - m * m + 1} after A(x)")
+        extra = e.free_symbols - set(args)
+        if extra:
+            raise NotExportable(f"the {law.name} law's {label} depends on "
+                                f"{', '.join(sorted(map(str, extra)))}, which is not an argument")
+        if e.has(sp.nan, sp.zoo, sp.oo, -sp.oo, sp.I):
+            raise NotExportable(f"the {law.name} law's {label} contains a constant that is not a "
+                                f"finite real number ({e}), so it cannot be exported")
+    # the pieces' CSE form, exactly as CompiledLaw.function compiles them (one pass, shared)
+    form = cse_form(args, exprs)
+    rename = dict(zip(form.args, [t, *x, *xp, *uds]))
+    temps = {s: sp.Symbol(f"c_{i}", real=True) for i, (s, _) in enumerate(form.temporaries)}
+    rename_all = {**rename, **temps}
+    temporaries = [(temps[s], e.xreplace(rename_all)) for s, e in form.temporaries]
+    pieces = tuple(e.xreplace(rename_all) for e in form.outputs)
+    dec_x0 = _decoupling_at(law, x0)
+    return LawForm(law.name, n, temporaries, sp.nan, sp.nan, t, x, xp, uds[0], dec_x0,
+                   m=m, pieces=pieces, uds=tuple(uds), weights=tuple(tuple(w) for w in weights))
+
+
 def _decoupling_at(law: CompiledLaw, x0: Sequence[float]) -> float:
-    """The decoupling term at x0, evaluated as the simulator's first sample does."""
+    """The decoupling term at x0 (det A(x0) for m > 1), evaluated as the simulator's first sample does."""
     x0 = [float(v) for v in x0]
+    m = law.layout.m
+    if m > 1:
+        try:
+            dec = float(law.function("math")(0.0, *x0, *x0, *([0.0] * m))[2 * m])
+        except Exception:  # noqa: BLE001 (the simulator cannot evaluate it either)
+            dec = math.nan
+        if not math.isfinite(dec):
+            raise NotExportable(f"the {law.name} law's decoupling matrix is not finite at x0 ({dec})")
+        return dec if dec != 0.0 else 1.0
     try:
         dec = float(law.function("math")(0.0, *x0, *x0, 0.0)[2])
     except Exception:  # noqa: BLE001 (a law the simulator cannot evaluate: take sympy's value)
@@ -354,6 +427,8 @@ def _plant_source(plant) -> str:
 
 def _describe(plant, laws: dict, precision: str) -> list[str]:
     """The documentation lines shared by the C header and the Python module."""
+    if plant.is_mimo:
+        return _describe_mimo(plant, laws, precision)
     sim = plant.spec.simulation
     unit = plant.unit
     lines = [
@@ -406,8 +481,75 @@ def _describe(plant, laws: dict, precision: str) -> list[str]:
     return [_comment_text(line) for line in lines]
 
 
-def _u_d_value(plant, laws: dict) -> float:
-    """The steady-state input at the file's constant reference (0 when none)."""
+def _numbers(value) -> str:
+    """A tuning value of one number or one per channel, as the file writes it."""
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(f"{float(v):g}" for v in value) + "]"
+    return f"{float(value):g}"
+
+
+def _describe_mimo(plant, laws: dict, precision: str) -> list[str]:
+    """:func:`_describe` for a square plant of m > 1 inputs and outputs."""
+    sim = plant.spec.simulation
+    unit = plant.unit
+    m = plant.m
+    lines = [
+        f"Plant: {plant.name}" + (f" - {plant.description}" if plant.description else ""),
+        f"Generated by dtnmpc {__version__} from {_plant_source(plant)}.",
+        "Do not edit: regenerate with `dtnmpc export` after changing the plant file.",
+        "",
+        f"Designed for the sampling time dt = {float(sim.dt):g} s: call the law once per sample.",
+        f"Arithmetic: {precision} precision.",
+        "",
+        "State x (x_prev in the same order):",
+    ]
+    for i, s in enumerate(plant.state_names):
+        lines.append(f"  x[{i}] = {s}" + (f" [{unit(s)}]" if unit(s) else ""))
+    lines.append(f"Inputs u ({m}; u_d in the same order), with the limits applied inside:")
+    for j, name in enumerate(plant.input_names):
+        lo, hi = plant.u_lower[j], plant.u_upper[j]
+        limits = ("no limits" if lo is None and hi is None else
+                  f"limits [{'-inf' if lo is None else f'{lo:.17g}'}, {'+inf' if hi is None else f'{hi:.17g}'}]")
+        lines.append(f"  u[{j}] = {name}" + (f" [{unit(name)}]" if unit(name) else "") + f", {limits}")
+    lines.append("Outputs y and references w(t) (compiled in, with their derivatives):")
+    subs = plant.nominal_substitutions()
+    for i, (name, h, ref) in enumerate(zip(plant.output_names, plant.outputs, plant.references)):
+        out_unit = unit(name)
+        h_text = sp.sstr(h)
+        ref = ref.subs(subs)
+        ref_text = f"{float(ref):.17g}" if ref.is_number else sp.sstr(ref, full_prec=False)
+        lines.append(f"  y[{i}] = {name}" + (f" = {h_text}" if h_text != name else "")
+                     + (f" [{out_unit}]" if out_unit else "") + f", w = {ref_text}")
+    for name, (law, form) in laws.items():
+        if name == "dtnmpc":
+            tun = plant.spec.controllers.dtnmpc
+            lines.append(f"DT-NMPC (law 20, T_hat block diagonal): Ty = {_numbers(tun.Ty)}, "
+                         f"lambda = {float(tun.lambda_):g}, kh = {int(tun.kh)}, Rbar = {_numbers(tun.Rbar)}, "
+                         f"lie = {tun.lie}, relative degrees [{', '.join(str(len(r) - 1) for r in law.design.T_y)}].")
+        else:
+            gains = "; ".join(", ".join(f"{g:.6g}" for g in row) for row in law.design.gains)
+            lines.append(f"FLC (law 5, u = A(x)^-1 (v - b(x))): gains per output [{gains}], "
+                         f"relative degrees [{', '.join(str(len(r)) for r in law.design.gains)}].")
+    first = next(iter(laws.values()))[1]
+    tol = singular_tol(precision)
+    lines += [
+        "",
+        "Return code: 0 u written; 1 the decoupling matrix A(x) is singular at x:",
+        f"|det A(x)| <= {tol:.3g} |det A(x0)| = {tol * abs(first.dec_x0):.6g}, or det A(x) has the",
+        "other sign than at the file's x0 (it vanished on the way); u left unchanged.",
+        "This is the simulator's test with x0 the file's initial state compiled in (a stateless",
+        "function cannot know where the run started): a loop started where det A has the",
+        "other sign than at the file's x0 is refused here although the simulator, started",
+        "there, would run it. 2 the law is not finite at x (outside the model's domain, or",
+        "a non-finite A(x)), u left unchanged.",
+    ]
+    return [_comment_text(line) for line in lines]
+
+
+def _u_d_value(plant, laws: dict):
+    """The steady-state input at the file's constant reference (0 when none); m floats for m > 1."""
+    if plant.is_mimo:
+        return _u_d_values(plant, laws)
     if "dtnmpc" in laws:
         law = laws["dtnmpc"][0]
         return 0.0 if law.quasi_static else float(law.u_d)
@@ -417,6 +559,21 @@ def _u_d_value(plant, laws: dict) -> float:
     w = float(plant.reference.subs(plant.nominal_substitutions()))
     eq = find_equilibrium(plant, w)
     return 0.0 if eq is None else float(eq[1])
+
+
+def _u_d_values(plant, laws: dict) -> list:
+    """:func:`_u_d_value` for m > 1 inputs."""
+    import numpy as np
+    m = plant.m
+    if "dtnmpc" in laws:
+        law = laws["dtnmpc"][0]
+        return [0.0] * m if law.quasi_static else [float(v) for v in np.ravel(law.u_d)]
+    if not plant.reference_is_constant:
+        return [0.0] * m
+    from .equilibrium import find_equilibrium
+    subs = plant.nominal_substitutions()
+    eq = find_equilibrium(plant, np.array([float(r.subs(subs)) for r in plant.references]))
+    return [0.0] * m if eq is None else [float(v) for v in np.ravel(eq[1])]
 
 
 def _check_printed(printer, law_name: str, lang: str) -> None:
@@ -482,6 +639,227 @@ def _c_function(prefix: str, form: LawForm, plant, printer) -> str:
     return sig + "\n{\n" + "\n".join("    " + line for line in body) + "\n}\n"
 
 
+def _c_function_mimo(prefix: str, form: LawForm, plant, printer) -> str:
+    """The C definition of one law of m > 1 inputs: its pieces (the simulator's CSE form), then
+    the numeric assembly of :mod:`dtnmpc_cli.controllers.assembly`, operation for operation.
+
+    For m = 2 the assembly is written out (Cramer's rule, as the simulator's); for m > 2 it
+    calls the file's static ``P_det`` and ``P_solve`` (Gaussian elimination with partial
+    pivoting, on stack arrays), the simulator's ``det_small`` and ``solve_small_dense``.
+    """
+    real_t = "float" if printer.single else "double"
+    fabs = "fabsf" if printer.single else "fabs"
+    lit = printer._literal
+    m = form.m
+    zero = lit(0.0)
+    if form.name == "dtnmpc":
+        sig = (f"int {prefix}_dtnmpc({real_t} t, const {real_t} x[{prefix}_NX], "
+               f"const {real_t} x_prev[{prefix}_NX], const {real_t} u_d[{prefix}_NU], "
+               f"{real_t} u[{prefix}_NU])")
+    else:
+        sig = f"int {prefix}_flc({real_t} t, const {real_t} x[{prefix}_NX], {real_t} u[{prefix}_NU])"
+    body: list[str] = []
+    if not form.uses(form.t):
+        body.append("(void)t;")
+    if form.name == "dtnmpc" and not any(form.uses(s) for s in form.xp):
+        body.append("(void)x_prev;")
+    for i, s in enumerate(form.x):
+        if form.uses(s):
+            body.append(f"const {real_t} {s} = x[{i}]; /* {_comment_text(plant.state_names[i])} */")
+    if form.name == "dtnmpc":
+        for i, s in enumerate(form.xp):
+            if form.uses(s):
+                body.append(f"const {real_t} {s} = x_prev[{i}];")
+        for j, s in enumerate(form.uds):  # the assembly always reads u_d
+            body.append(f"const {real_t} {s} = u_d[{j}];")
+
+    known: set = set()
+
+    def assign(exprs):
+        for s, e in form.needed(exprs, known=known):
+            ctype = "int" if isinstance(e, sp.logic.boolalg.Boolean) else real_t
+            body.append(f"const {ctype} {s} = {printer.doprint(e)};")
+            known.add(s)
+
+    A = [[f"A_{i}_{j}" for j in range(m)] for i in range(m)]
+    a_pieces = list(form.pieces[:m * m])
+    rest = list(form.pieces[m * m:])
+    assign(a_pieces)
+    for k, e in enumerate(a_pieces):
+        body.append(f"const {real_t} {A[k // m][k % m]} = {printer.doprint(e)};")
+    body.append("/* A(x) not finite: outside the model's domain */")
+    body.append("if (!(" + " && ".join(f"isfinite({a})" for row in A for a in row) + ")) return 2;")
+    if m == 2:
+        body.append(f"const {real_t} det = A_0_0 * A_1_1 - A_0_1 * A_1_0;")
+    else:
+        body.append(f"{real_t} M[{prefix}_NU][{prefix}_NU];")
+        body.append(f"{real_t} det;")
+        for i in range(m):
+            for j in range(m):
+                body.append(f"M[{i}][{j}] = {A[i][j]};")
+        body.append(f"det = {prefix}_det(M);")
+    threshold = singular_tol("single" if printer.single else "double") * abs(form.dec_x0)
+    sign_test = "!(det > 0)" if form.dec_x0 > 0 else "(det > 0)"
+    body.append("/* singular: det A vanished here, or changed sign since x0 (it vanished on the way) */")
+    body.append(f"if ({fabs}(det) <= {lit(threshold)} || {sign_test}) return 1;")
+    assign(rest)
+    names = ([f"s_{i}" for i in range(m)] if form.name == "dtnmpc"
+             else [f"v_{i}" for i in range(m)] + [f"b_{i}" for i in range(m)])
+    for name, e in zip(names, rest):
+        body.append(f"const {real_t} {name} = {printer.doprint(e)};")
+    out = [f"w_{j}" for j in range(m)]
+    if form.name == "dtnmpc":
+        d, lam_r = form.weights
+        dl = [lit(float(v)) for v in d]
+        ll = [lit(float(v)) for v in lam_r]
+        ud = [str(s) for s in form.uds]
+        if m == 2:  # the simulator's unrolled form (assembly.dtnmpc_assembly, m == 2)
+            body += [
+                f"const {real_t} e_0 = s_0 + {dl[0]} * (A_0_0 * {ud[0]} + A_0_1 * {ud[1]});",
+                f"const {real_t} e_1 = s_1 + {dl[1]} * (A_1_0 * {ud[0]} + A_1_1 * {ud[1]});",
+                f"const {real_t} r_0 = A_0_0 * e_0 + A_1_0 * e_1;",
+                f"const {real_t} r_1 = A_0_1 * e_0 + A_1_1 * e_1;",
+                f"const {real_t} n_00 = A_0_0 * {dl[0]} * A_0_0 + A_1_0 * {dl[1]} * A_1_0 + {ll[0]};",
+                f"const {real_t} n_01 = A_0_0 * {dl[0]} * A_0_1 + A_1_0 * {dl[1]} * A_1_1;",
+                f"const {real_t} n_11 = A_0_1 * {dl[0]} * A_0_1 + A_1_1 * {dl[1]} * A_1_1 + {ll[1]};",
+                f"const {real_t} det_n = n_00 * n_11 - n_01 * n_01;",
+                "if (det_n == 0) return 2;",
+                f"{real_t} w_0 = {ud[0]} - (n_11 * r_0 - n_01 * r_1) / det_n;",
+                f"{real_t} w_1 = {ud[1]} - (n_00 * r_1 - n_01 * r_0) / det_n;",
+            ]
+        else:  # the simulator's general form: N delta = rhs, u = u_d - delta
+            body.append(f"{real_t} N[{prefix}_NU][{prefix}_NU], rhs[{prefix}_NU], delta[{prefix}_NU];")
+            for i in range(m):
+                au = " + ".join(f"{A[i][j]} * {ud[j]}" for j in range(m))
+                body.append(f"const {real_t} e_{i} = s_{i} + {dl[i]} * ({zero} + {au});")
+            for j in range(m):
+                body.append(f"rhs[{j}] = {zero} + " + " + ".join(f"{A[i][j]} * e_{i}" for i in range(m)) + ";")
+            for j in range(m):
+                for k in range(m):
+                    terms = " + ".join(f"{A[i][j]} * {dl[i]} * {A[i][k]}" for i in range(m))
+                    body.append(f"N[{j}][{k}] = ({zero} + {terms}) + {ll[j] if j == k else zero};")
+            body.append(f"if ({prefix}_solve(N, rhs, delta) != 0) return 2;")
+            for j in range(m):
+                body.append(f"{real_t} w_{j} = {ud[j]} - delta[{j}];")
+    else:
+        if m == 2:  # Cramer's rule, the simulator's unrolled form (assembly.flc_assembly, m == 2)
+            body += [
+                f"const {real_t} r_0 = v_0 - b_0;",
+                f"const {real_t} r_1 = v_1 - b_1;",
+                f"{real_t} w_0 = (A_1_1 * r_0 - A_0_1 * r_1) / det;",
+                f"{real_t} w_1 = (A_0_0 * r_1 - A_1_0 * r_0) / det;",
+            ]
+        else:
+            body.append(f"{real_t} rhs[{prefix}_NU], sol[{prefix}_NU];")
+            for i in range(m):
+                body.append(f"rhs[{i}] = v_{i} - b_{i};")
+            body.append(f"if ({prefix}_solve(M, rhs, sol) != 0) return 2;")
+            for j in range(m):
+                body.append(f"{real_t} w_{j} = sol[{j}];")
+    body.append("if (!(" + " && ".join(f"isfinite({w})" for w in out) + ")) return 2;")
+    body.append("/* each input to its own limits */")
+    for j, w in enumerate(out):
+        lo, hi = plant.u_lower[j], plant.u_upper[j]
+        if lo is not None:
+            body.append(f"if ({w} < {lit(lo)}) {w} = {lit(lo)};")
+        if hi is not None:
+            body.append(f"{'else ' if lo is not None else ''}if ({w} > {lit(hi)}) {w} = {lit(hi)};")
+    for j, w in enumerate(out):
+        body.append(f"u[{j}] = {w};")
+    body.append("return 0;")
+    _check_printed(printer, form.name, "C99")
+    return sig + "\n{\n" + "\n".join("    " + line for line in body) + "\n}\n"
+
+
+def _c_small_linear_algebra(prefix: str, real_t: str, fabs: str) -> str:
+    """Static m x m determinant and solve for m > 2 inputs: the simulator's ``det_small`` and
+    ``solve_small_dense`` (Gaussian elimination with partial pivoting), on stack arrays."""
+    n = f"{prefix}_NU"
+    return f"""/* det of a (copied): elimination with partial pivoting (the simulator's det_small) */
+static {real_t} {prefix}_det({real_t} a_in[{n}][{n}])
+{{
+    {real_t} a[{n}][{n}];
+    {real_t} det = 1;
+    int r, c, k;
+    for (r = 0; r < {n}; ++r)
+        for (c = 0; c < {n}; ++c)
+            a[r][c] = a_in[r][c];
+    for (c = 0; c < {n}; ++c) {{
+        int p = c;
+        for (r = c + 1; r < {n}; ++r)
+            if ({fabs}(a[r][c]) > {fabs}(a[p][c])) p = r;
+        if (a[p][c] == 0) return 0;
+        if (p != c) {{
+            for (k = 0; k < {n}; ++k) {{
+                const {real_t} tmp = a[c][k];
+                a[c][k] = a[p][k];
+                a[p][k] = tmp;
+            }}
+            det = -det;
+        }}
+        det *= a[c][c];
+        for (r = c + 1; r < {n}; ++r) {{
+            const {real_t} f = a[r][c] / a[c][c];
+            for (k = c; k < {n}; ++k)
+                a[r][k] -= f * a[c][k];
+        }}
+    }}
+    return det;
+}}
+
+/* x with a x = b (a, b copied): elimination with partial pivoting (the simulator's
+   solve_small_dense); returns 1, x untouched, when a pivot is exactly zero */
+static int {prefix}_solve({real_t} a_in[{n}][{n}], const {real_t} b[{n}], {real_t} x[{n}])
+{{
+    {real_t} a[{n}][{n} + 1];
+    {real_t} sol[{n}];
+    int i, c, k;
+    for (i = 0; i < {n}; ++i) {{
+        for (c = 0; c < {n}; ++c)
+            a[i][c] = a_in[i][c];
+        a[i][{n}] = b[i];
+    }}
+    for (c = 0; c < {n}; ++c) {{
+        int p = c;
+        {real_t} best = {fabs}(a[c][c]);
+        for (i = c + 1; i < {n}; ++i) {{
+            const {real_t} v = {fabs}(a[i][c]);
+            if (v > best) {{
+                best = v;
+                p = i;
+            }}
+        }}
+        if (best == 0) return 1;
+        if (p != c) {{
+            for (k = 0; k <= {n}; ++k) {{
+                const {real_t} tmp = a[c][k];
+                a[c][k] = a[p][k];
+                a[p][k] = tmp;
+            }}
+        }}
+        {{
+            const {real_t} inv = 1 / a[c][c];
+            for (i = c + 1; i < {n}; ++i) {{
+                const {real_t} f = a[i][c] * inv;
+                if (f != 0)
+                    for (k = c + 1; k <= {n}; ++k)
+                        a[i][k] -= f * a[c][k];
+            }}
+        }}
+    }}
+    for (i = {n} - 1; i >= 0; --i) {{
+        {real_t} s = a[i][{n}];
+        for (k = i + 1; k < {n}; ++k)
+            s -= a[i][k] * sol[k];
+        sol[i] = s / a[i][i];
+    }}
+    for (i = 0; i < {n}; ++i)
+        x[i] = sol[i];
+    return 0;
+}}
+"""
+
+
 def _c_files(prefix: str, plant, laws: dict, precision: str, u_d: float) -> dict:
     single = precision == "single"
     real_t = "float" if single else "double"
@@ -492,7 +870,7 @@ def _c_files(prefix: str, plant, laws: dict, precision: str, u_d: float) -> dict
          f"#ifndef {guard}", f"#define {guard}", "",
          "#ifdef __cplusplus", 'extern "C" {', "#endif", "",
          f"#define {prefix}_NX  {plant.n}   /* number of states */",
-         f"#define {prefix}_NU  1   /* number of inputs */",
+         f"#define {prefix}_NU  {plant.m}   /* number of inputs */",
          f"#define {prefix}_DT  {printer._literal(float(plant.spec.simulation.dt))}   "
          "/* sampling time the law was designed for, s */", "",
          "/* steady-state input at the file's constant reference (zeros if none): pass it as",
@@ -513,10 +891,14 @@ def _c_files(prefix: str, plant, laws: dict, precision: str, u_d: float) -> dict
          f"dtnmpc {__version__}.", " * See {prefix}_controller.h for the interface. Pure C99, "
          "<math.h> only, no allocation, no mutable state.".replace("{prefix}", prefix), " */",
          "#include <math.h>", f'#include "{prefix}_controller.h"', "",
-         f"const {real_t} {prefix}_U_D[{prefix}_NU] = {{{printer._literal(u_d)}}};", ""]
+         f"const {real_t} {prefix}_U_D[{prefix}_NU] = "
+         f"{{{', '.join(printer._literal(v) for v in (u_d if plant.is_mimo else [u_d]))}}};", ""]
+    if plant.m > 2:
+        c.append(_c_small_linear_algebra(prefix, real_t, "fabsf" if single else "fabs"))
     for name in ("dtnmpc", "flc"):
         if name in laws:
-            c.append(_c_function(prefix, laws[name][1], plant, printer))
+            make = _c_function_mimo if plant.is_mimo else _c_function
+            c.append(make(prefix, laws[name][1], plant, printer))
     return {f"{prefix}_controller.h": "\n".join(h), f"{prefix}_controller.c": "\n".join(c)}
 
 
@@ -597,6 +979,14 @@ def _python_files(prefix: str, plant, laws: dict, u_d: float) -> dict:
     return {f"{prefix}_controller.py": "\n".join(text).rstrip() + "\n"}
 
 
+def _require_c_for_several_inputs(plant, lang: str) -> None:
+    """The Python target writes laws of one input only (SpecError, exit 2, naming ``model.inputs``)."""
+    if lang == "python" and plant.is_mimo:
+        raise SpecError(f"{parameter('lang')} python exports plants of one input in this version; the plant "
+                        f"has {plant.m} inputs ({', '.join(plant.input_names)}): use {parameter('lang')} c",
+                        file=plant.file, key="model.inputs")
+
+
 def export_laws(plant, laws: Sequence[CompiledLaw], lang: str = "c",
                 precision: str = "double") -> ExportedCode:
     """Generate the source files of designed laws.
@@ -629,6 +1019,7 @@ def export_laws(plant, laws: Sequence[CompiledLaw], lang: str = "c",
         raise SpecError(f"{parameter('precision')} single is for {parameter('lang')} c (Python floats are double)")
     if not laws:
         raise AnalysisError("no law to export")
+    _require_c_for_several_inputs(plant, lang)
     prefix = c_identifier(plant.name)
     try:
         forms = {law.name: (law, law_form(law, plant.x0, precision)) for law in laws}
@@ -678,12 +1069,12 @@ def export_plant(source, lang: str = "c", controller: str = "both",
         cannot be exported.
     """
     from .analysis import analyse
-    from .pipeline import design, load_plant, require_single_input, resolve_controllers
+    from .pipeline import design, load_plant, resolve_controllers
     from .symbolic import SymbolicPlant
     if lang not in LANGUAGES:
         raise SpecError(f"{parameter('lang')} {lang!r} is not one of {', '.join(LANGUAGES)}")
     plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
-    require_single_input(plant, "export")
+    _require_c_for_several_inputs(plant, lang)
     names = resolve_controllers(plant, controller)
     analysis = analyse(plant)
     if analysis.failure is not None:
@@ -753,20 +1144,33 @@ def compile_c(c_file: str | os.PathLike, output: str | os.PathLike, *, cc: str |
 
 
 def load_c_laws(library: str | os.PathLike, prefix: str, n: int,
-                precision: str = "double") -> dict[str, Callable]:
+                precision: str = "double", m: int = 1) -> dict[str, Callable]:
     """Wrap the laws of a compiled shared library as Python callables.
+
+    Parameters
+    ----------
+    library : path
+    prefix : str
+    n : int
+        Number of states.
+    precision : {"double", "single"}
+    m : int
+        Number of inputs.
 
     Returns
     -------
     dict
         ``{"dtnmpc": fn(t, x, x_prev, u_d) -> (code, u), "flc": fn(t, x) -> (code, u)}``
-        for the laws the library defines; ``u`` is a float (NaN when the law
-        left it unchanged).
+        for the laws the library defines; for one input ``u_d`` and ``u`` are floats,
+        for m > 1 ``u_d`` is a sequence of m and ``u`` a list of m floats. ``u`` is
+        NaN where the law left it unchanged.
     """
     lib = ctypes.CDLL(str(Path(library).resolve()))
     real_t = ctypes.c_float if precision == "single" else ctypes.c_double
     vec_n, vec_1 = real_t * n, real_t * 1
     out: dict[str, Callable] = {}
+    if m > 1:
+        return _load_c_laws_mimo(lib, prefix, real_t, vec_n, real_t * m, m)
     if hasattr(lib, f"{prefix}_dtnmpc"):
         f_dt = getattr(lib, f"{prefix}_dtnmpc")
         f_dt.restype = ctypes.c_int
@@ -786,6 +1190,33 @@ def load_c_laws(library: str | os.PathLike, prefix: str, n: int,
             u = vec_1(math.nan)
             code = f_flc(t, vec_n(*x), u)
             return code, float(u[0])
+        out["flc"] = flc
+    out["_library"] = lib
+    return out
+
+
+def _load_c_laws_mimo(lib, prefix: str, real_t, vec_n, vec_m, m: int) -> dict[str, Callable]:
+    """:func:`load_c_laws` for m > 1 inputs."""
+    out: dict[str, Callable] = {}
+    if hasattr(lib, f"{prefix}_dtnmpc"):
+        f_dt = getattr(lib, f"{prefix}_dtnmpc")
+        f_dt.restype = ctypes.c_int
+        f_dt.argtypes = [real_t, vec_n, vec_n, vec_m, vec_m]
+
+        def dtnmpc(t, x, x_prev, u_d):
+            u = vec_m(*([math.nan] * m))
+            code = f_dt(t, vec_n(*x), vec_n(*x_prev), vec_m(*map(float, u_d)), u)
+            return code, [float(q) for q in u]
+        out["dtnmpc"] = dtnmpc
+    if hasattr(lib, f"{prefix}_flc"):
+        f_flc = getattr(lib, f"{prefix}_flc")
+        f_flc.restype = ctypes.c_int
+        f_flc.argtypes = [real_t, vec_n, vec_m]
+
+        def flc(t, x, x_prev=None, u_d=None):
+            u = vec_m(*([math.nan] * m))
+            code = f_flc(t, vec_n(*x), u)
+            return code, [float(q) for q in u]
         out["flc"] = flc
     out["_library"] = lib
     return out
@@ -839,7 +1270,18 @@ class ExternalLaw:
 
     def __init__(self, law: CompiledLaw, call: Callable, dec_x0: float):
         self._law = law
-        n = law.layout.n
+        n, m = law.layout.n, law.layout.m
+        if m > 1:
+            def fn(t, *args):  # [u_1..u_m, v_1..v_m, det A]
+                x, xp, ud = args[:n], args[n:2 * n], args[2 * n:2 * n + m]
+                code, u = call(t, x, xp, ud)
+                if code == RC_SINGULAR:
+                    return [math.nan] * (2 * m) + [0.0]
+                if code != RC_OK:
+                    raise ValueError("the exported law is not finite here")
+                return list(u) + [math.nan] * m + [dec_x0]
+            self._fn = fn
+            return
 
         def fn(t, *args):
             x, xp, ud = args[:n], args[n:2 * n], args[2 * n]

@@ -58,7 +58,7 @@ class AnalysisRefused(AnalysisError):
 
 def require_single_input(plant: SymbolicPlant, command: str) -> None:
     """Refuse a plant of several inputs in the commands that handle one input only (the one place):
-    ``montecarlo``, ``tune``, ``basin`` and ``export``.
+    ``montecarlo``, ``tune`` and ``basin`` (``export`` takes square plants).
 
     Raises
     ------
@@ -68,7 +68,7 @@ def require_single_input(plant: SymbolicPlant, command: str) -> None:
     if plant.is_mimo:
         raise SpecError(f"{command} is not available for plants of several inputs in this version: the "
                         f"plant has {plant.m} inputs ({', '.join(plant.input_names)}); `dtnmpc check`, "
-                        "`simulate` and `report` handle it",
+                        "`simulate`, `report` and `export` handle it",
                         file=plant.file, key="model.inputs")
 
 

@@ -643,3 +643,304 @@ def test_exported_form_is_the_simulators_cse_form(name):
         assert lf.decoupling.xreplace(back) == form.outputs[2]
         assert all(str(s).startswith("c_") for s, _ in lf.temporaries)
         assert not any(isinstance(s, sp.Dummy) for e in [lf.u, lf.decoupling] for s in e.free_symbols)
+
+
+# --------------------------------------------------------------------------- square MIMO plants
+
+#: Two inputs: y1 = x1 of relative degree 2 with a nonlinear L_f h (the discrete Lie derivative
+#: reads x_prev), y2 = x3 of relative degree 1; A(x) = [[1, 0.3], [0.5, x4]], det A = x4 - 0.15,
+#: and x4 falls at about 0.5 per second from 1 (u1 moves it a little), so det A vanishes near
+#: t = 1.7 s.
+MIMO_SINGULAR_2 = '''
+name = "coupled-2"
+[model]
+states = ["x1", "x2", "x3", "x4"]
+inputs = ["u1", "u2"]
+f = ["x2 + 0.1*sin(x1)", "-x1 - 0.5*x2", "-x3 + 0.2*x1", "-0.5"]
+g = [["0", "0"], ["1", "0.3"], ["0.5", "x4"], ["0.01", "0"]]
+h = ["x1", "x3"]
+[simulation]
+dt = 0.01
+t_final = 2.0
+x0 = [0.5, 0.0, 0.2, 1.0]
+reference = [0.0, "0.1*sin(t)"]
+u_min = [-2.0, -1.5]
+u_max = [2.0, 1.0]
+[controllers.dtnmpc]
+Ty = [0.5, 0.2]
+lambda = 0.01
+kh = 10
+Rbar = [0.1, 0.2]
+[controllers.flc]
+gains = [[4.0, 4.0], [3.0]]
+'''
+
+#: Three inputs (the general m x m elimination): relative degree 1 each, A(x) =
+#: [[1, 0.2, 0], [0.1, x4, 0.3], [0, 0.4, 1]], det A = x4 - 0.14 (0.86 at x0); only u1 is
+#: limited, u3 only from above.
+MIMO_3 = '''
+name = "coupled-3"
+[model]
+states = ["x1", "x2", "x3", "x4"]
+inputs = ["u1", "u2", "u3"]
+f = ["-x1 + 0.2*x2", "-x2 + sin(x1)", "-x3 + x2*x3", "-0.1*x4"]
+g = [["1", "0.2", "0"], ["0.1", "x4", "0.3"], ["0", "0.4", "1"], ["0", "0", "0.05"]]
+h = ["x1", "x2", "x3"]
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [0.3, -0.2, 0.1, 1.0]
+reference = [0.5, 0.0, -0.2]
+u_min = [-3.0, -1e6, -1e6]
+u_max = [3.0, 1e6, 2.0]
+[controllers.dtnmpc]
+Ty = 0.3
+lambda = 0.001
+kh = 10
+Rbar = 1.0
+[controllers.flc]
+gains = [[5.0], [5.0], [5.0]]
+'''
+
+MIMO_TOL = dict(rtol=1e-12, atol=1e-12)   # C against the simulator's law, per input
+
+
+def _mimo_build(path: Path, folder: Path) -> dict:
+    """Design both laws of a square plant, export C (double), build it once, load it."""
+    plant = load_plant(path)
+    analysis = analyse(plant)
+    laws = {name: design(analysis, name) for name in resolve_controllers(plant)}
+    forms = {name: codegen.law_form(law, plant.x0) for name, law in laws.items()}
+    code = codegen.export_laws(plant, list(laws.values()), "c")
+    codegen.write_export(code, folder)
+    lib = codegen.compile_c(folder / f"{code.prefix}_controller.c", folder / "liblaw.so")
+    return {"plant": plant, "laws": laws, "forms": forms, "code": code, "folder": folder,
+            "c": codegen.load_c_laws(lib, code.prefix, plant.n, m=plant.m)}
+
+
+@pytest.fixture(scope="module")
+def mimo(tmp_path_factory):
+    """The two shipped square plants of the task and two constructed ones, each built once."""
+    if CC is None:
+        pytest.skip("no C compiler")
+    root = tmp_path_factory.mktemp("mimo")
+    paths = {"two_link_arm": PLANTS / "two_link_arm.toml",
+             "quadruple_tank_minphase": PLANTS / "quadruple_tank_minphase.toml"}
+    for name, text in (("coupled_2", MIMO_SINGULAR_2), ("coupled_3", MIMO_3)):
+        paths[name] = root / f"{name}.toml"
+        paths[name].write_text(text)
+    cache: dict = {}
+
+    def get(name: str) -> dict:
+        if name not in cache:
+            cache[name] = _mimo_build(paths[name], root / name)
+        return cache[name]
+    return get
+
+
+_A_FUNCTIONS: dict = {}
+
+
+def _decoupling_matrix_function(law):
+    """A(x) alone, row-major, compiled from the law's first m * m pieces (once per law)."""
+    from dtnmpc_cli.numeric import compile_exprs
+    m = law.layout.m
+    if id(law) not in _A_FUNCTIONS:
+        _A_FUNCTIONS[id(law)] = (law, compile_exprs(law.args, law.expressions[:m * m], "math"))
+    return _A_FUNCTIONS[id(law)][1]
+
+
+def _expected_mimo(plant, law, form, t, x, xp, u_d):
+    """(code, u) the simulator would take at one sample: A(x) from the law's own compiled
+    pieces, the singular test on det A against det A(x0), then the assembled law (the
+    simulator's function) and each input clipped to its limits."""
+    from dtnmpc_cli.controllers.assembly import det_small
+    m = plant.m
+    a_fn = _decoupling_matrix_function(law)
+    args = (t, *x, *xp, *u_d)
+    try:
+        a = [float(v) for v in a_fn(*args)]
+    except (ZeroDivisionError, ValueError, OverflowError, TypeError):
+        return 2, [math.nan] * m
+    if not all(math.isfinite(v) for v in a):
+        return 2, [math.nan] * m
+    det = det_small([a[i * m:(i + 1) * m] for i in range(m)])
+    if abs(det) <= SINGULAR_TOL * abs(form.dec_x0) or (det > 0) != (form.dec_x0 > 0):
+        return 1, [math.nan] * m
+    try:
+        out = law.function("math")(*args)
+        u = [float(q) for q in out[:m]]
+    except (ZeroDivisionError, ValueError, OverflowError, TypeError):
+        return 2, [math.nan] * m
+    if not all(math.isfinite(q) for q in u):
+        return 2, [math.nan] * m
+    lo = [-math.inf if v is None else v for v in plant.u_lower]
+    hi = [math.inf if v is None else v for v in plant.u_upper]
+    return 0, [min(max(q, lo[j]), hi[j]) for j, q in enumerate(u)]
+
+
+def _mimo_cases(plant, law, rng, count):
+    """Random (t, x, x_prev, u_d) around x0 (x_prev equal, moved a little, or far)."""
+    n, m = plant.n, plant.m
+    x0 = np.asarray(plant.x0, dtype=float)
+    scale = np.maximum(1.0, np.abs(x0))
+    ud0 = np.broadcast_to(np.asarray(law.u_d, dtype=float), (m,))
+    t_final = float(plant.spec.simulation.t_final)
+    cases = []
+    for k in range(count):
+        x = x0 + rng.uniform(-1.5, 1.5, n) * scale
+        xp = (x.copy() if k % 3 == 0 else x - rng.uniform(-1e-2, 1e-2, n) * scale if k % 3 == 1
+              else x0 + rng.uniform(-1.5, 1.5, n) * scale)
+        u_d = ud0 + rng.uniform(-1.0, 1.0, m) * np.maximum(1.0, np.abs(ud0))
+        cases.append((float(rng.uniform(0.0, t_final)), x.tolist(), xp.tolist(), u_d.tolist()))
+    return cases
+
+
+def _compare_mimo(built, controller, count=400, seed=0):
+    plant, law, form = built["plant"], built["laws"][controller], built["forms"][controller]
+    call = built["c"][controller]
+    codes = {0: 0, 1: 0, 2: 0}
+    clipped = np.zeros(plant.m, dtype=int)
+    for t, x, xp, u_d in _mimo_cases(plant, law, np.random.default_rng(seed), count):
+        want_code, want_u = _expected_mimo(plant, law, form, t, x, xp, u_d)
+        code, u = call(t, x, xp, u_d)
+        assert code == want_code, (controller, t, x, xp, u_d, code, want_code)
+        codes[code] += 1
+        if code == 0:
+            np.testing.assert_allclose(u, want_u, **MIMO_TOL, err_msg=f"{controller} t={t} x={x} xp={xp}")
+            clipped += [u[j] in (plant.u_lower[j], plant.u_upper[j]) for j in range(plant.m)]
+        else:
+            assert all(math.isnan(q) for q in u), "the law wrote u although it returned a failure code"
+    return codes, clipped
+
+
+@pytest.mark.parametrize("name", ["two_link_arm", "quadruple_tank_minphase", "coupled_2", "coupled_3"])
+def test_mimo_c_law_equals_the_compiled_law_at_random_states(mimo, name):
+    """Both laws of a square plant, C against the simulator's (pieces + numeric assembly), at
+    random states, previous states, times and u_d: return codes, clipping and every input."""
+    built = mimo(name)
+    for controller in built["laws"]:
+        codes, clipped = _compare_mimo(built, controller)
+        assert codes[0] >= 100, (controller, codes)
+        if name == "quadruple_tank_minphase":
+            assert codes[2] > 20, codes  # sqrt of a negative level: outside the model's domain
+
+
+def test_mimo_random_states_reach_the_singular_set_and_each_inputs_limits(mimo):
+    """Not vacuous: det A changes sign (x4 < 0.15 / 0.14) and every limited input saturates."""
+    for name in ("coupled_2", "coupled_3"):
+        built = mimo(name)
+        clipped = 0
+        for controller in built["laws"]:
+            codes, hits = _compare_mimo(built, controller, count=200, seed=3)
+            assert codes[1] > 25, (name, controller, codes)
+            clipped = clipped + hits
+        limited = [j for j in range(built["plant"].m) if abs(built["plant"].u_upper[j]) < 1e3]
+        assert all(clipped[j] > 5 for j in limited), (name, clipped)
+    arm = mimo("two_link_arm")
+    _, clipped = _compare_mimo(arm, "flc", count=200, seed=3)
+    assert (clipped > 5).all(), clipped
+
+
+def test_mimo_singular_state_returns_1_and_leaves_u_unchanged(mimo):
+    """At det A = 0 exactly, at det A of the other sign and just inside the relative test."""
+    for name, x4_zero in (("coupled_2", 0.15), ("coupled_3", 0.14)):
+        built = mimo(name)
+        plant, m = built["plant"], built["plant"].m
+        dec0 = built["forms"]["flc"].dec_x0
+        for x4 in (x4_zero, x4_zero - 0.5, x4_zero + 0.5 * SINGULAR_TOL * dec0):
+            x = [0.1, 0.2, 0.3, x4]
+            for controller, call in (("dtnmpc", lambda: built["c"]["dtnmpc"](0.3, x, x, [0.0] * m)),
+                                     ("flc", lambda: built["c"]["flc"](0.3, x))):
+                code, u = call()
+                assert code == codegen.RC_SINGULAR, (name, controller, x4, code, u)
+                assert all(math.isnan(q) for q in u)
+        code, u = built["c"]["flc"](0.3, [0.1, 0.2, 0.3, x4_zero + 0.1])
+        assert code == codegen.RC_OK and all(math.isfinite(q) for q in u)
+
+
+def _mimo_closed_loop(built, controller, t_final):
+    plant, law, form = built["plant"], built["laws"][controller], built["forms"][controller]
+    ref = simulate(plant, law, t_final=t_final)
+    run = simulate(plant, codegen.ExternalLaw(law, built["c"][controller], form.dec_x0), t_final=t_final)
+    assert run.status == ref.status, (run.status, run.message, ref.status, ref.message)
+    assert run.x.shape == ref.x.shape and run.u.shape == ref.u.shape
+    np.testing.assert_allclose(run.x, ref.x, rtol=TRAJ_TOL, atol=TRAJ_TOL)
+    np.testing.assert_allclose(run.u, ref.u, rtol=TRAJ_TOL, atol=TRAJ_TOL)
+    return ref
+
+
+@pytest.mark.parametrize("name, t_final", [("two_link_arm", 1.0), ("quadruple_tank_minphase", 60.0),
+                                           ("coupled_3", 1.0)])
+def test_mimo_simulator_with_the_c_law_matches_the_python_run(mimo, name, t_final):
+    """The simulator with the C law in place of the compiled one: the same trajectory."""
+    built = mimo(name)
+    for controller in built["laws"]:
+        ref = _mimo_closed_loop(built, controller, t_final)
+        assert ref.status == "ok"
+        assert np.ptp(ref.u, axis=0).min() > 0  # every input moves: the loop is not trivial
+
+
+def test_mimo_run_into_the_singular_set_ends_singular_with_the_c_law_too(mimo):
+    """det A = x4 - 0.15 vanishes near t = 1.7 s: both runs end "singular" at the same sample."""
+    built = mimo("coupled_2")
+    for controller in built["laws"]:
+        ref = _mimo_closed_loop(built, controller, 2.0)
+        assert ref.status == "singular", (ref.status, ref.message)
+        assert 1.6 < ref.t[-1] <= 1.71
+
+
+def test_mimo_header_and_source(mimo):
+    """P_NU is the number of inputs, P_U_D the steady-state inputs, limits per input documented;
+    only <math.h>; the m > 2 helpers are static; the SISO-only wording is absent."""
+    arm, three = mimo("two_link_arm"), mimo("coupled_3")
+    h = arm["code"].files["two_link_arm_controller.h"]
+    c = arm["code"].files["two_link_arm_controller.c"]
+    assert "#define two_link_arm_NU  2" in h
+    assert "u[0] = tau1 [N m], limits [-60, 60]" in h and "u[1] = tau2 [N m], limits [-30, 30]" in h
+    assert "det A(x0)" in h and "the simulator's test" in h
+    u_d = np.ravel(arm["laws"]["dtnmpc"].u_d)
+    printed = re.search(r"two_link_arm_U_D\[two_link_arm_NU\] = \{([^}]*)\};", c).group(1)
+    assert [float(v) for v in printed.split(",")] == [float(v) for v in u_d]
+    assert re.findall(r"#include <(\w+)\.h>", c + h) == ["math"]
+    c3 = three["code"].files["coupled_3_controller.c"]
+    assert "static double coupled_3_det(" in c3 and "static int coupled_3_solve(" in c3
+    assert "#define coupled_3_NU  3" in three["code"].files["coupled_3_controller.h"]
+
+
+def test_mimo_single_precision_compiles_and_follows_the_double_law(mimo, tmp_path):
+    built = mimo("two_link_arm")
+    plant = built["plant"]
+    code = codegen.export_laws(plant, list(built["laws"].values()), "c", "single")
+    codegen.write_export(code, tmp_path)
+    assert "float u[two_link_arm_NU]" in code.files["two_link_arm_controller.h"]
+    lib = codegen.compile_c(tmp_path / "two_link_arm_controller.c", tmp_path / "lib1.so")
+    single = codegen.load_c_laws(lib, code.prefix, plant.n, "single", m=plant.m)
+    ref = simulate(plant, built["laws"]["flc"], t_final=1.0)
+    for controller in built["laws"]:
+        worst = 0.0
+        for k in range(1, len(ref.t)):
+            x, xp = ref.x[k].tolist(), ref.x[k - 1].tolist()
+            c1, u1 = single[controller](ref.t[k], x, xp, np.ravel(built["laws"][controller].u_d))
+            c2, u2 = built["c"][controller](ref.t[k], x, xp, np.ravel(built["laws"][controller].u_d))
+            assert c1 == c2 == 0
+            worst = max(worst, float(np.max(np.abs(np.subtract(u1, u2)))))
+        assert worst <= 2e-4 * 60.0, (controller, worst)
+
+
+def test_cli_export_mimo_plant(tmp_path, write_plant):
+    """`dtnmpc export` takes a square plant (exit 0, both files, --controller honoured);
+    --lang python refuses it (exit 2, nothing written)."""
+    path = write_plant(MIMO_3, "coupled_3.toml")
+    r = CliRunner().invoke(app, ["export", str(path), "--controller", "flc", "--out", str(tmp_path / "c3")])
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in (tmp_path / "c3").iterdir()) == [
+        "coupled_3_controller.c", "coupled_3_controller.h"]
+    header = (tmp_path / "c3" / "coupled_3_controller.h").read_text()
+    assert "int coupled_3_flc(" in header and "coupled_3_dtnmpc" not in header
+    if CC is not None:
+        codegen.compile_c(tmp_path / "c3" / "coupled_3_controller.c", tmp_path / "c3.so")
+    r = CliRunner().invoke(app, ["export", str(path), "--lang", "python", "--out", str(tmp_path / "py")])
+    assert r.exit_code == 2, r.output
+    assert "model.inputs" in r.output and "--lang c" in r.output and "Traceback" not in r.output
+    assert not (tmp_path / "py").exists()

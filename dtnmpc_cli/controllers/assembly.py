@@ -73,7 +73,8 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
     -------
     (scalar, lanes) : two callables
         ``f(pieces, u_d) -> [u_1..u_m, v_1..v_m, det]`` with pieces = [A row-major (m*m),
-        s (m)] as floats, or as arrays of shape (N,) (then u_d has m arrays too).
+        s (m)] as floats, or as arrays of shape (N,) (then u_d has m arrays too). Both carry
+        ``weights = (d, lam_r)``, the constants they assemble with.
     """
     d = [float(v) for v in d]
     lam_r = [float(v) for v in lam_r]
@@ -134,6 +135,7 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
             det_a = np.linalg.det(A)
         return [u[:, j] for j in range(m)] + [np.full(n, np.nan)] * m + [det_a]
 
+    scalar.weights = lanes.weights = (tuple(d), tuple(lam_r))  # read by code export (codegen)
     return scalar, lanes
 
 
