@@ -10,6 +10,13 @@ them), timed by C's clock(); the best of 5 repeats is kept. In the same run,
 the law the simulator uses (CompiledLaw.function("math"), Python) and the
 exported Python module are timed over the same states. Target: the C law at
 most 200 ns per call for the pendulum and the flexible joint.
+
+Square MIMO plants (``--mimo-plants``, default the two-link arm and the
+quadruple tank): the time of `dtnmpc export --lang c`'s work (load, analyse,
+design both laws, generate; in this process, first thing for the plant)
+against the same for the single-input pendulum, and each C law's cost per
+call against the law the simulator runs (compiled pieces + numeric assembly),
+over the states of its own simulated loop, in the same run.
 """
 
 from __future__ import annotations
@@ -99,6 +106,33 @@ def py_ns_per_call(fn, samples, calls: int) -> float:
     return best
 
 
+def mimo_rows(names, calls: int, python_calls: int, tmp: Path) -> None:
+    """Export time and C against Python cost per call for square plants (pendulum: baseline)."""
+    print("\nsquare MIMO plants: export time (load, analyse, design, generate) and cost per call")
+    print(f"{'plant':24s} {'m':>2s} {'export s':>9s} {'law':7s} {'C ns/call':>10s} "
+          f"{'simulator law ns/call':>22s} {'ratio':>7s}")
+    for name in ["pendulum", *names]:
+        path = ROOT / "dtnmpc_cli" / "plants" / f"{name}.toml"
+        start = time.perf_counter()
+        code = codegen.export_plant(path, "c")
+        export_s = time.perf_counter() - start
+        plant = load_plant(path)
+        analysis = analyse(plant)
+        for controller in resolve_controllers(plant):
+            law = design(analysis, controller)
+            run = simulate(plant, law, t_final=min(float(plant.spec.simulation.t_final),
+                                                   200 * float(plant.spec.simulation.dt)))
+            xs, xps = run.x[1:], run.x[:-1]
+            one = codegen.export_laws(plant, [law], "c")
+            c_ns = c_ns_per_call(one, controller, xs, xps, calls, tmp / f"mimo_{name}_{controller}")
+            ud = [float(v) for v in (law.u_d if plant.is_mimo else [law.u_d])]
+            samples = [(0.01 * i, *x, *xp, *ud) for i, (x, xp) in enumerate(zip(xs, xps))]
+            py_ns = py_ns_per_call(law.function("math"), samples, python_calls)
+            print(f"{name:24s} {plant.m:2d} {export_s:9.2f} {controller:7s} {c_ns:10.1f} "
+                  f"{py_ns:22.1f} {py_ns / c_ns:6.0f}x")
+        del code
+
+
 def drift(name: str, tmp: Path) -> None:
     """Float law against the double law: along the double run, and in its own closed loop."""
     import numpy as np
@@ -134,13 +168,16 @@ def main() -> None:
     ap.add_argument("--calls", type=int, default=1_000_000)
     ap.add_argument("--python-calls", type=int, default=100_000)
     ap.add_argument("--plants", default="pendulum,flexible_joint,cart_pendulum,two_tank,tora")
+    ap.add_argument("--mimo-plants", default="two_link_arm,quadruple_tank_minphase")
     args = ap.parse_args()
     if codegen.find_c_compiler() is None:
         raise SystemExit("no C compiler found (set CC)")
-    print(f"{'plant':16s} {'law':7s} {'C ns/call':>10s} {'compiled Python law':>20s} "
-          f"{'exported .py':>13s} {'ratio':>7s}")
     failed = []
     with tempfile.TemporaryDirectory() as tmp:
+        if args.mimo_plants:
+            mimo_rows(args.mimo_plants.split(","), args.calls, args.python_calls, Path(tmp))
+        print(f"\n{'plant':16s} {'law':7s} {'C ns/call':>10s} {'compiled Python law':>20s} "
+              f"{'exported .py':>13s} {'ratio':>7s}")
         for name in args.plants.split(","):
             plant = load_plant(ROOT / "dtnmpc_cli" / "plants" / f"{name}.toml")
             analysis = analyse(plant)
