@@ -847,7 +847,7 @@ static int {prefix}_solve({real_t} a_in[{n}][{n}], const {real_t} b[{n}], {real_
             }}
         }}
     }}
-    for (i = {n} - 1; i >= 0; --i) {{
+    for (i = {n} - 1; i >= 0; i -= 1) {{
         {real_t} s = a[i][{n}];
         for (k = i + 1; k < {n}; ++k)
             s -= a[i][k] * sol[k];
