@@ -238,8 +238,14 @@ class CheckResult:
                 xs = [float(v) for v in on_set[0].equilibrium]
                 tiny = 1e-12 * (1.0 + max(abs(v) for v in xs))  # a root solved to round-off
                 where = " x* = [" + ", ".join(f"{0.0 if abs(v) <= tiny else v:.6g}" for v in xs) + "]"
-            rho = self.analysis.relative_degree
             why = "is not finite" if "not finite" in on_set[0].note else "vanishes"
+            if self.plant.is_mimo:
+                det = self.analysis.decoupling_determinant
+                return (f"the law cannot hold the reference: the reference equilibrium{where} lies on the "
+                        "singular set (the decoupling matrix's determinant det A(x)"
+                        f"{'' if det is None else f' = {det}'} {why} there, so the vector relative degree "
+                        "is not defined at the reference)")
+            rho = self.analysis.relative_degree
             return (f"the law cannot hold the reference: the reference equilibrium{where} lies on the "
                     f"singular set (the decoupling term L_g L_f^{rho - 1} h = {self.analysis.decoupling_term} "
                     f"{why} there, so the relative degree is not defined at the reference)")

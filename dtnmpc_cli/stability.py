@@ -59,7 +59,8 @@ from .symbolic import SymbolicPlant
 
 __all__ = ["LocalStability", "SampledStability", "local_stability", "sampled_stability",
            "classify_continuous", "classify_sampled", "stability_verdict", "REL_TOL",
-           "ABS_TOL_SAMPLED", "ABSURD_SCALE", "ON_SINGULAR_SET", "decoupling_vanishes_at"]
+           "ABS_TOL_SAMPLED", "ABSURD_SCALE", "ON_SINGULAR_SET", "ON_SINGULAR_SET_MIMO",
+           "decoupling_vanishes_at"]
 
 #: Eigenvalues this close to the stability boundary, relative to the scale of the
 #: spectrum, are "not decided by linearisation" (the Richardson-extrapolated central
@@ -79,6 +80,9 @@ ABSURD_SCALE = 1e12
 #: The note of a loop whose reference equilibrium lies on the singular set.
 ON_SINGULAR_SET = ("not computed: the reference equilibrium lies on the singular set "
                    "(L_g L_f^(rho-1) h = 0 there)")
+#: Its form for a plant of several inputs: the decoupling matrix A(x) is singular there.
+ON_SINGULAR_SET_MIMO = ("not computed: the reference equilibrium lies on the singular set "
+                        "(det A(x) = 0 there, A the decoupling matrix)")
 
 
 @dataclass(frozen=True)
@@ -220,26 +224,32 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
 
     if not plant.reference_is_constant:
         return none("not computed: the reference varies in time")
-    if plant.m > 1:
-        return none("not computed: this version linearises loops of one input only")
-    w = float(plant.reference.subs(plant.nominal_substitutions()))
-    eq = find_equilibrium(plant, w)
+    subs = plant.nominal_substitutions()
+    m = plant.m
+    if m == 1:
+        w = float(plant.reference.subs(subs))
+        eq = find_equilibrium(plant, w)
+        where = f"h(x) = {w:g}"
+    else:
+        w = np.array([float(r.subs(subs)) for r in plant.references])
+        eq = find_equilibrium(plant, w)
+        where = f"h(x) = w = {format_vector(w, '.6g')}"
     if eq is None:
-        return none(f"not computed: no equilibrium with h(x) = {w:g} was found")
+        return none(f"not computed: no equilibrium with {where} was found")
     xs, _ = eq
     kern = plant_kernels(plant, "math")
-    fn = law.function("math")
     p = [float(v) for v in plant.parameter_values]
     t = float(sim.t_final)
+    on_set = _on_singular_set_note(plant)
     why = decoupling_vanishes_at(plant, law, xs)
     if why:
-        note = ON_SINGULAR_SET.replace("= 0", why)
+        note = on_set.replace("= 0", why)
         return LocalStability(law.name, xs, None, None, note, SampledStability(None, None, note, dt, integrator),
                               on_singular_set=True)
 
     def closed(x):
-        u = fn(t, *x, *x, law.u_d)[0]
-        return np.array(kern.rhs(*x, u, *p), dtype=float)
+        u = _law_input(law, t, x, x)
+        return np.array(kern.rhs(*x, _plant_input(u), *p), dtype=float)
 
     notes = []
     try:
@@ -247,15 +257,16 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
     except (ValueError, ZeroDivisionError, OverflowError) as exc:
         return none(f"not computed: {exc}")
     if rest is None:
+        u_d = "u_d is not its equilibrium input" if m == 1 else "u_d is not its equilibrium input vector"
         return none("not computed: the loop does not rest at the reference equilibrium "
-                    f"x* = {format_vector(xs)} (u_d is not its equilibrium input) and no rest point was found near it")
+                    f"x* = {format_vector(xs)} ({u_d}) and no rest point was found near it")
     if rest is not xs and np.max(np.abs(rest - xs) / (1.0 + np.abs(xs))) > 1e-6:
         notes.append(f"the loop rests at x = {format_vector(rest)}, not at the reference equilibrium "
                      f"x* = {format_vector(xs)} (u_d is not the equilibrium input); linearised there")
         xs = rest
         why = decoupling_vanishes_at(plant, law, xs)
         if why:
-            note = ON_SINGULAR_SET.replace("the reference equilibrium", "the loop's rest point").replace("= 0", why)
+            note = on_set.replace("the reference equilibrium", "the loop's rest point").replace("= 0", why)
             return LocalStability(law.name, xs, None, None, note,
                                   SampledStability(None, None, note, dt, integrator), on_singular_set=True)
     n = plant.n
@@ -273,15 +284,31 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
         return LocalStability(law.name, xs, None, None, f"not computed: {exc}",
                               SampledStability(None, None, f"not computed: {exc}", dt, integrator))
     sampled = sampled_stability(plant, law, xs, dt=dt, integrator=integrator)
-    absurd = _absurd(J, _plant_scale(plant, kern, xs, float(fn(t, *xs, *xs, law.u_d)[0]), p))
+    u_star = _law_input(law, t, xs, xs)
+    absurd = _absurd(J, _plant_scale(plant, kern, xs, u_star, p))
     if absurd:
         return LocalStability(law.name, xs, None, None, f"{UNDECIDED}: the closed-loop Jacobian {absurd}",
                               sampled)
     eig = _sorted(np.linalg.eigvals(J))
     stable, note = classify_continuous(eig)
-    sat = _saturation_note(plant, float(fn(t, *xs, *xs, law.u_d)[0]))
+    sat = _saturation_note(plant, u_star)
     note = "; ".join(s for s in (note, *notes, sat) if s)
     return LocalStability(law.name, xs, eig, stable, note, sampled)
+
+
+def _law_input(law: CompiledLaw, t: float, x, xp) -> np.ndarray:
+    """The law's input u(x_k, x_(k-1)) through its record (:meth:`CompiledLaw.evaluate`), shape (m,)."""
+    return np.atleast_1d(np.asarray(law.evaluate(t, x, xp)[0], dtype=float))
+
+
+def _plant_input(u: np.ndarray):
+    """u as the plant kernels take it: a float for one input, the array of m for several."""
+    return float(u[0]) if len(u) == 1 else u
+
+
+def _on_singular_set_note(plant: SymbolicPlant) -> str:
+    """ON_SINGULAR_SET, or for several inputs its form with the decoupling matrix's determinant."""
+    return ON_SINGULAR_SET if plant.m == 1 else ON_SINGULAR_SET_MIMO
 
 
 def _rest_point(closed, xs: np.ndarray) -> np.ndarray | None:
@@ -305,21 +332,55 @@ def _rest_point(closed, xs: np.ndarray) -> np.ndarray | None:
     return None
 
 
-def _input_limits(plant: SymbolicPlant) -> tuple[float, float]:
-    return (-math.inf if plant.u_min is None else float(plant.u_min),
-            math.inf if plant.u_max is None else float(plant.u_max))
+def _input_limits(plant: SymbolicPlant, j: int = 0) -> tuple[float, float]:
+    lo, hi = plant.u_lower[j], plant.u_upper[j]
+    return (-math.inf if lo is None else float(lo), math.inf if hi is None else float(hi))
 
 
-def _saturation_note(plant: SymbolicPlant, u_star: float) -> str:
-    lo, hi = _input_limits(plant)
-    tol = 1e-9 * (1.0 + abs(u_star))
-    if u_star < lo - tol or u_star > hi + tol:
-        return (f"the input limits are active at the equilibrium: it needs u* = {u_star:.6g}, outside "
-                f"[{lo:g}, {hi:g}], so the saturated loop cannot rest at the reference")
-    if abs(u_star - lo) <= tol or abs(u_star - hi) <= tol:
-        return (f"the input sits on its limit at the equilibrium (u* = {u_star:.6g}): saturation is "
+def _saturation_note(plant: SymbolicPlant, u_star) -> str:
+    """Whether the equilibrium input u* (float, or shape (m,)) is beyond or on a limit, or ""."""
+    u = np.atleast_1d(np.asarray(u_star, dtype=float))
+    if plant.m == 1:
+        u_star = float(u[0])
+        lo, hi = _input_limits(plant)
+        tol = 1e-9 * (1.0 + abs(u_star))
+        if u_star < lo - tol or u_star > hi + tol:
+            return (f"the input limits are active at the equilibrium: it needs u* = {u_star:.6g}, outside "
+                    f"[{lo:g}, {hi:g}], so the saturated loop cannot rest at the reference")
+        if abs(u_star - lo) <= tol or abs(u_star - hi) <= tol:
+            return (f"the input sits on its limit at the equilibrium (u* = {u_star:.6g}): saturation is "
+                    "not differentiable there")
+        return ""
+    beyond, on = [], []
+    for j, name in enumerate(plant.input_names):
+        lo, hi = _input_limits(plant, j)
+        uj = float(u[j])
+        tol = 1e-9 * (1.0 + abs(uj))
+        if uj < lo - tol or uj > hi + tol:
+            beyond.append(f"{name}* = {uj:.6g}, outside [{lo:g}, {hi:g}]")
+        elif abs(uj - lo) <= tol or abs(uj - hi) <= tol:
+            on.append(f"{name}* = {uj:.6g}")
+    if beyond:
+        return ("the input limits are active at the equilibrium: it needs " + "; ".join(beyond)
+                + ", so the saturated loop cannot rest at the reference")
+    if on:
+        return (f"an input sits on its limit at the equilibrium ({', '.join(on)}): saturation is "
                 "not differentiable there")
     return ""
+
+
+def _input_matrix(kern, xs: np.ndarray, u_star: np.ndarray, p: list) -> np.ndarray:
+    """B = g(x*), shape (n, m): central differences of F in each input (F is affine in u, so
+    the difference is g(x*) to round-off)."""
+    cols = []
+    for j in range(len(u_star)):
+        du = 1.0 + abs(float(u_star[j]))
+        up, um = u_star.copy(), u_star.copy()
+        up[j] += du
+        um[j] -= du
+        cols.append((np.array(kern.rhs(*xs, _plant_input(up), *p), dtype=float)
+                     - np.array(kern.rhs(*xs, _plant_input(um), *p), dtype=float)) / (2 * du))
+    return np.stack(cols, axis=1)
 
 
 def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: float,
@@ -342,7 +403,6 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
     n = plant.n
     xs = np.asarray(x_star, dtype=float)
     kern = plant_kernels(plant, "math")
-    fn = law.function("math")
     p = [float(v) for v in plant.parameter_values]
     t = float(plant.spec.simulation.t_final)
     augmented = law.uses_previous_state()
@@ -351,22 +411,20 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
         return SampledStability(None, None, f"not computed: {note}", dt, integrator, augmented)
 
     try:
-        u_star = float(fn(t, *xs, *xs, law.u_d)[0])
+        u_star = _law_input(law, t, xs, xs)
         sat = _saturation_note(plant, u_star)
         if sat.startswith("the input limits are active"):
             return fail(sat)
-        out = kern.rhs_jac(*xs, u_star, *p)
+        out = kern.rhs_jac(*xs, _plant_input(u_star), *p)
         A = np.array(out[n:], dtype=float).reshape(n, n)
-        du = 1.0 + abs(u_star)  # F is affine in u: the difference is g(x*) to round-off
-        B = (np.array(kern.rhs(*xs, u_star + du, *p), dtype=float)
-             - np.array(kern.rhs(*xs, u_star - du, *p), dtype=float)) / (2 * du)
-        K_x, K_p, K_err = _law_jacobian(fn, t, xs, law.u_d, augmented)
+        B = _input_matrix(kern, xs, u_star, p)  # (n, m)
+        K_x, K_p, K_err = _law_jacobian(law, t, xs, augmented)
     except (ValueError, ZeroDivisionError, OverflowError) as exc:
         return fail(str(exc))
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         return fail("the Jacobian is not finite")
     scale = max(1.0, float(np.max(np.abs(A), initial=0.0)), float(np.max(np.abs(B), initial=0.0)))
-    absurd = _absurd(np.concatenate([np.outer(B, K_x).ravel(), np.outer(B, K_p).ravel()]), scale)
+    absurd = _absurd(np.concatenate([(B @ K_x).ravel(), (B @ K_p).ravel()]), scale)
     if absurd:
         return SampledStability(None, None, f"{UNDECIDED}: the law's Jacobian g(x*) du/dx {absurd}", dt,
                                 integrator, augmented)
@@ -424,6 +482,8 @@ def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
         ``"= 0"``, ``"is not finite"``, or ``""`` (not on the singular set).
     """
     from .analysis import ZERO_TOLERANCE, evaluate_with_scale
+    if plant.m > 1:
+        return _determinant_vanishes_at(plant, law, x)
     dec = law.expressions[2] if len(law.expressions) > 2 else None
     if dec is None:
         return ""
@@ -450,15 +510,38 @@ def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
     return "is not finite" if SINGULAR_TOL * abs(v) >= abs(v0) else ""
 
 
-def _plant_scale(plant: SymbolicPlant, kern, xs: np.ndarray, u_star: float, p: list) -> float:
+def _determinant_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
+    """:func:`decoupling_vanishes_at` for m > 1 inputs: the law's output det A(x) (the
+    decoupling matrix's determinant), by the simulator's test |det A(x)| <= SINGULAR_TOL
+    |det A(x0)| (and its reciprocal for a pole), or not finite."""
+    t = float(plant.spec.simulation.t_final)
+
+    def det(state):
+        try:
+            return float(law.evaluate(t, state)[2])
+        except (ValueError, ZeroDivisionError, OverflowError):
+            return math.nan
+    v = det(np.asarray(x, dtype=float)[:plant.n])
+    if not math.isfinite(v):
+        return "is not finite"
+    if v == 0.0:
+        return "= 0"
+    v0 = det(np.asarray(plant.x0, dtype=float))
+    if not (math.isfinite(v0) and v0 != 0.0):
+        return ""
+    if abs(v) <= SINGULAR_TOL * abs(v0):
+        return "= 0"
+    return "is not finite" if SINGULAR_TOL * abs(v) >= abs(v0) else ""
+
+
+def _plant_scale(plant: SymbolicPlant, kern, xs: np.ndarray, u_star, p: list) -> float:
     """max(1, |dF/dx|, |g|) at the rest point: the size of the plant's own linearisation."""
     n = plant.n
+    u_star = np.atleast_1d(np.asarray(u_star, dtype=float))
     try:
-        out = kern.rhs_jac(*xs, u_star, *p)
+        out = kern.rhs_jac(*xs, _plant_input(u_star), *p)
         A = np.array(out[n:], dtype=float)
-        du = 1.0 + abs(u_star)
-        B = (np.array(kern.rhs(*xs, u_star + du, *p), dtype=float)
-             - np.array(kern.rhs(*xs, u_star - du, *p), dtype=float)) / (2 * du)
+        B = _input_matrix(kern, xs, u_star, p).ravel()
     except (ValueError, ZeroDivisionError, OverflowError, TypeError):
         return 1.0
     vals = np.concatenate([A, B])
@@ -479,13 +562,16 @@ def _absurd(entries: np.ndarray, scale: float) -> str:
 
 
 def _zero_order_hold(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact ZOH of x' = A x + B u over dt: expm([[A, B], [0, 0]] dt) = [[Phi, Gamma], [0, 1]]."""
-    n = len(B)
-    Z = np.zeros((n + 1, n + 1))
+    """Exact ZOH of x' = A x + B u over dt: expm([[A, B], [0, 0]] dt) = [[Phi, Gamma], [0, I]].
+
+    A has shape (n, n), B (n, m); returns Phi (n, n) and Gamma (n, m).
+    """
+    n, m = B.shape
+    Z = np.zeros((n + m, n + m))
     Z[:n, :n] = A * dt
-    Z[:n, n] = B * dt
+    Z[:n, n:] = B * dt
     E = _expm_small(Z)
-    return E[:n, :n], E[:n, n]
+    return E[:n, :n], E[:n, n:]
 
 
 def _expm_small(Z: np.ndarray) -> np.ndarray:
@@ -508,35 +594,40 @@ def _expm_small(Z: np.ndarray) -> np.ndarray:
 
 
 def _one_step_jacobian(phi_x, phi_u, K_x, K_p, augmented: bool) -> np.ndarray:
-    """[[Phi_x + Phi_u K_x, Phi_u K_p], [I, 0]] (or its top-left block when not augmented)."""
+    """[[Phi_x + Phi_u K_x, Phi_u K_p], [I, 0]] (or its top-left block when not augmented).
+
+    phi_x (n, n), phi_u (n, m), K_x and K_p (m, n).
+    """
     n = len(phi_u)
-    top_x = phi_x + np.outer(phi_u, K_x)
+    top_x = phi_x + phi_u @ K_x
     if not augmented:
         return top_x
     Jd = np.zeros((2 * n, 2 * n))
     Jd[:n, :n] = top_x
-    Jd[:n, n:] = np.outer(phi_u, K_p)
+    Jd[:n, n:] = phi_u @ K_p
     Jd[n:, :n] = np.eye(n)
     return Jd
 
 
-def _law_jacobian(fn, t: float, xs: np.ndarray, u_d: float, augmented: bool
+def _law_jacobian(law: CompiledLaw, t: float, xs: np.ndarray, augmented: bool
                   ) -> tuple[np.ndarray, np.ndarray, float]:
     """du/dx_k and du/dx_(k-1) at (x*, x*), Richardson-extrapolated central differences.
 
     The extrapolation (4 D(h/2) - D(h)) / 3 cancels the h^2 error term, so a
     cubic such as -x^3 gives an exactly zero slope at 0. The error estimate is
-    the 2-norm of the change of [K_x, K_p] when the step is doubled.
+    the 2-norm of the change of [K_x, K_p] when the step is doubled. The law is
+    called through its record (:meth:`CompiledLaw.evaluate`).
 
     Returns
     -------
-    K_x, K_p : numpy.ndarray, shape (n,)
+    K_x, K_p : numpy.ndarray, shape (m, n)
     error : float
     """
     n = len(xs)
+    m = law.layout.m
 
     def u(x, xp):
-        return float(fn(t, *x, *xp, u_d)[0])
+        return _law_input(law, t, x, xp)
 
     def slope(j, which):
         def d(h):
@@ -549,11 +640,13 @@ def _law_jacobian(fn, t: float, xs: np.ndarray, u_d: float, augmented: bool
         d1, d2, d4 = d(h / 2), d(h), d(2 * h)
         return (4.0 * d1 - d2) / 3.0, (4.0 * d2 - d4) / 3.0
 
+    zero = np.zeros(m)
     sx = [slope(j, 0) for j in range(n)]
-    sp_ = [slope(j, 1) for j in range(n)] if augmented else [(0.0, 0.0)] * n
-    K_x = np.array([a for a, _ in sx])
-    K_p = np.array([a for a, _ in sp_])
-    error = float(np.linalg.norm([a - b for a, b in sx + sp_]))
+    sp_ = [slope(j, 1) for j in range(n)] if augmented else [(zero, zero)] * n
+    K_x = np.array([a for a, _ in sx]).T
+    K_p = np.array([a for a, _ in sp_]).T
+    # one input: the 2n differences in the order [x_k slopes, x_(k-1) slopes], as floats
+    error = float(np.linalg.norm(np.concatenate([a - b for a, b in sx + sp_])))
     return K_x, K_p, error
 
 
@@ -591,9 +684,10 @@ def stability_verdict(stabilities) -> tuple[str, str]:
         elif st.stable is None and st.note.startswith("not computed"):
             not_computed.append(f"{st.controller} ({st.note[len('not computed: '):]})")
     if singular:
+        where = ("(det A(x) = 0 there, A the decoupling matrix)" if any(
+            "det A(x)" in st.note for st in stabilities if st.on_singular_set) else "(L_g L_f^(rho-1) h = 0 there)")
         return "singular", (f"the law ({', '.join(singular)}) cannot hold the reference: "
-                            "the reference equilibrium lies on the singular set "
-                            "(L_g L_f^(rho-1) h = 0 there)")
+                            f"the reference equilibrium lies on the singular set {where}")
     if unstable:
         return "unstable", "the designed law " + "; ".join(unstable)
     if undecided:

@@ -190,9 +190,10 @@ def test_mimo_check_json_document(name, exit_code, relative_degree, minimum_phas
         assert doc["controllers"] == {}
     else:
         assert doc["status"] == "ok" and set(doc["controllers"]) == {"dtnmpc", "flc"}
-        # the loop is not linearised for several inputs: the verdict never claims stability
-        assert all(s["stable"] is None and s["note"].startswith("not computed") for s in doc["stability"])
-        assert "not computed" in doc["verdict"] or "zero dynamics are unstable" in doc["verdict"]
+        # the loops are linearised (continuous and sampled): stable exactly when minimum phase
+        assert all(s["stable"] is minimum_phase and s["sampled"]["stable"] is minimum_phase
+                   and len(s["eigenvalues"]) == len(doc["states"]) for s in doc["stability"])
+        assert (doc["verdict"] == "the laws can be designed") is minimum_phase
         assert len(doc["controllers"]["flc"]["gains"]) == 2
     if minimum_phase is False:
         assert "zero dynamics are unstable" in doc["verdict"]

@@ -47,6 +47,7 @@ def test_time_varying_reference_is_not_linearised(tmp_path):
 # Sampled-data stability: the one-step map of the loop as the simulator runs it
 # ---------------------------------------------------------------------------
 
+import functools  # noqa: E402
 import json  # noqa: E402
 
 import pytest  # noqa: E402
@@ -371,12 +372,19 @@ SHIPPED_SAMPLED = {
     # continuous time; backward Euler damps it (|z| = 1/sqrt(1 + dt^2)), which the note says
     "tora.toml": {"dtnmpc": (True, True), "flc": (None, True)},
     "ball_beam.toml": {},  # relative degree not defined at x0: no law
-    # square MIMO plants: the loop is not linearised for several inputs yet (None, None: never "stable")
-    "quadruple_tank_minphase.toml": {"dtnmpc": (None, None), "flc": (None, None)},
-    "quadruple_tank_nonminphase.toml": {"dtnmpc": (None, None), "flc": (None, None)},
-    "two_link_arm.toml": {"dtnmpc": (None, None), "flc": (None, None)},
+    # square MIMO plants (their shipped runs settle, except the non-minimum-phase tank's,
+    # whose unstable zero dynamics both laws leave in the loop: it ends domain_error)
+    "quadruple_tank_minphase.toml": {"dtnmpc": (True, True), "flc": (True, True)},
+    "quadruple_tank_nonminphase.toml": {"dtnmpc": (False, False), "flc": (False, False)},
+    "two_link_arm.toml": {"dtnmpc": (True, True), "flc": (True, True)},
     "planar_vtol.toml": {},  # A(x) singular everywhere: no law
 }
+
+
+@functools.lru_cache(maxsize=None)
+def _checked(name):
+    """check_plant of a shipped plant, once per test session (several tests read it)."""
+    return check_plant(PLANTS_DIR / name)
 
 
 def test_every_shipped_plant_has_a_sampled_verdict():
@@ -385,14 +393,14 @@ def test_every_shipped_plant_has_a_sampled_verdict():
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_plants_sampled_verdicts(name):
-    res = check_plant(PLANTS_DIR / name)
+    res = _checked(name)
     got = {st.controller: (st.stable, st.sampled.stable) for st in res.stability}
     assert got == SHIPPED_SAMPLED[name]
     for st in res.stability:
         assert st.sampled.dt == res.plant.spec.simulation.dt
         assert st.sampled.integrator == res.plant.spec.simulation.integrator
-        if res.plant.is_mimo:
-            assert st.sampled.eigenvalues is None and st.note.startswith("not computed")
+        if res.plant.is_mimo:  # linearised as for one input: n continuous eigenvalues, n sampled
+            assert st.eigenvalues.shape == (res.plant.n,) and st.sampled.eigenvalues.shape == (res.plant.n,)
         else:
             assert st.sampled.eigenvalues is not None
     if name == "tora.toml":
@@ -603,3 +611,261 @@ gains = [1e14]
     st = local_stability(p, design_flc(analyse(p)))
     assert st.stable is True
     assert_allclose(st.eigenvalues, [-1000.0], rtol=1e-6)
+
+
+# ---------------------------------------------------------------------------
+# Square MIMO loops: the same linearisation with B = g(x*) of n x m and K of m x n
+# ---------------------------------------------------------------------------
+
+from scipy import linalg  # noqa: E402
+
+from conftest import LINEAR_MIMO_MODEL, plant_from_text  # noqa: E402
+
+# x1' = x2, x2' = -x1 - 0.5 x2 + 0.2 x3 + u1 + 0.3 u2, x3' = -2 x3 + 0.5 u1 + u2; y = (x1, x3):
+# relative degrees (2, 1), A_dec = [[1, 0.3], [0.5, 1]], no zero dynamics (2 + 1 = n)
+LIN_A = np.array([[0.0, 1.0, 0.0], [-1.0, -0.5, 0.2], [0.0, 0.0, -2.0]])
+LIN_B = np.array([[0.0, 0.0], [1.0, 0.3], [0.5, 1.0]])
+LIN_GAINS = ([6.0, 5.0], [10.0])  # s^2 + 5 s + 6 (roots -2, -3) and s + 10
+
+
+def _linear_mimo_text(integrator="backward-euler", dt=0.05, lie="exact"):
+    return LINEAR_MIMO_MODEL + f'''[simulation]
+dt = {dt}
+t_final = 2.0
+integrator = "{integrator}"
+x0 = [0.1, 0.0, 0.2]
+reference = [0.5, 0.2]
+[controllers.dtnmpc]
+Ty = [0.4, 0.2]
+lambda = 1e-12
+kh = 10
+Rbar = [1.0, 2.0]
+lie = "{lie}"
+[controllers.flc]
+gains = [[{LIN_GAINS[0][0]}, {LIN_GAINS[0][1]}], [{LIN_GAINS[1][0]}]]
+'''
+
+
+def _linear_mimo(integrator="backward-euler", dt=0.05, lie="exact"):
+    return plant_from_text(_linear_mimo_text(integrator, dt, lie))
+
+
+def _linear_flc_gain():
+    """K of the FLC u = A_dec^(-1) (v - b) on the linear plant, by hand: u = K x + const."""
+    (k10, k11), (k20,) = LIN_GAINS
+    A_dec = np.array([[1.0, 0.3], [0.5, 1.0]])
+    dv = np.array([[-k10, -k11, 0.0], [0.0, 0.0, -k20]])  # v1 = -k10 (x1 - w1) - k11 x2, v2 = -k20 (x3 - w2)
+    db = np.array([LIN_A[1], LIN_A[2]])  # b1 = L_f^2 x1 = row 2 of A x, b2 = L_f x3 = row 3
+    return np.linalg.solve(A_dec, dv - db)
+
+
+def test_linear_mimo_flc_continuous_eigenvalues_are_the_error_polynomials_roots():
+    p = _linear_mimo()
+    st = local_stability(p, design_flc(analyse(p)))
+    (k10, k11), (k20,) = LIN_GAINS
+    expected = np.concatenate([np.roots([1.0, k11, k10]), np.roots([1.0, k20])])
+    assert_allclose(np.sort_complex(st.eigenvalues), np.sort_complex(expected), rtol=1e-6)
+    assert st.stable is True and st.note == ""
+    assert_allclose(st.equilibrium, [0.5, 0.0, 0.2], atol=1e-12)
+    # the hand-derived K gives the same closed loop A + B K
+    assert_allclose(np.sort_complex(np.linalg.eigvals(LIN_A + LIN_B @ _linear_flc_gain())),
+                    np.sort_complex(expected), rtol=1e-9)
+
+
+def test_linear_mimo_dtnmpc_continuous_eigenvalues_are_the_truncated_exponentials():
+    # lambda -> 0 (1e-12), exact Lie derivatives: output i obeys sum_k tau_i^k / k! e_i^(k) = 0
+    p = _linear_mimo()
+    st = local_stability(p, design_dtnmpc(analyse(p)))
+    expected = np.concatenate([np.roots([0.4 ** 2 / 2, 0.4, 1.0]), np.roots([0.2, 1.0])])
+    assert_allclose(np.sort_complex(st.eigenvalues), np.sort_complex(expected), rtol=1e-6)
+    assert st.stable is True and not st.sampled.augmented
+
+
+@pytest.mark.parametrize("integrator, dt", [("backward-euler", 0.05), ("backward-euler", 0.2), ("rk45", 0.05)])
+def test_linear_mimo_flc_sampled_map_against_hand_computed_matrix(integrator, dt):
+    p = _linear_mimo(integrator, dt)
+    st = local_stability(p, design_flc(analyse(p)))
+    K = _linear_flc_gain()
+    n = 3
+    if integrator == "backward-euler":
+        phi_x = np.linalg.inv(np.eye(n) - dt * LIN_A)
+        phi_u = phi_x @ (dt * LIN_B)
+    else:
+        E = linalg.expm(np.block([[LIN_A, LIN_B], [np.zeros((2, n + 2))]]) * dt)
+        phi_x, phi_u = E[:n, :n], E[:n, n:]
+    expected = np.linalg.eigvals(phi_x + phi_u @ K)  # FLC has no memory: the map acts on x_k only
+    s = st.sampled
+    assert not s.augmented and s.integrator == integrator and s.dt == dt
+    assert_allclose(np.sort_complex(s.eigenvalues), np.sort_complex(expected), rtol=1e-7)
+    assert s.stable is bool(np.max(np.abs(expected)) < 1)
+
+
+def test_mimo_discrete_lie_map_is_augmented_and_converges_to_exp_lambda_dt():
+    # y1's L_f h1 = x2 + 0.1 x1^2 is nonlinear, so its discrete Lie derivative reads x_(k-1)
+    # (on the linear plant the backward differences are exact): the map has 2 n eigenvalues,
+    # and as dt -> 0 the n slowest approach exp(lambda dt) of the continuous loop
+    errors = []
+    for dt in (0.004, 0.002):
+        p = plant_from_text(_linear_mimo_text(dt=dt, lie="discrete").replace('f = ["x2",', 'f = ["x2 + 0.1*x1**2",'))
+        st = local_stability(p, design_dtnmpc(analyse(p), dt=dt))
+        s = st.sampled
+        assert s.augmented and s.eigenvalues.shape == (6,) and s.stable is True and st.stable is True
+        ref = np.exp(st.eigenvalues * dt)
+        errors.append(np.max(np.abs(_match(ref, s.eigenvalues) - ref)))
+    assert errors[1] < errors[0] < 1e-3
+
+
+def test_linear_mimo_input_on_its_limit_is_said():
+    # the equilibrium input by hand (A x* + B u* = 0 at x* = (0.5, 0, 0.2)); u1's limit put on it
+    xs = np.array([0.5, 0.0, 0.2])
+    u_star = np.linalg.lstsq(LIN_B, -LIN_A @ xs, rcond=None)[0]
+    text_limits = f"u_min = [-100.0, -100.0]\nu_max = [{float(u_star[0])!r}, 100.0]\n"
+    p = plant_from_text(_linear_mimo_text().replace("reference = [0.5, 0.2]\n",
+                                                    "reference = [0.5, 0.2]\n" + text_limits))
+    st = local_stability(p, design_flc(analyse(p)))
+    assert "an input sits on its limit at the equilibrium (u1* = " in st.note
+    assert st.sampled.stable is None  # saturation is not differentiable there
+    beyond = plant_from_text(_linear_mimo_text().replace(
+        "reference = [0.5, 0.2]\n", f"reference = [0.5, 0.2]\nu_max = [{float(u_star[0]) / 2!r}, 100.0]\n"))
+    st = local_stability(beyond, design_flc(analyse(beyond)))
+    assert st.sampled.eigenvalues is None and "the input limits are active" in st.sampled.note
+    assert "u1* = " in st.sampled.note and "input limits are active" in st.note
+
+
+def _rosenbrock_zeros(plant, x_star):
+    """Finite zeros of the linearisation (A, B, C) at x_star: det [[A - s I, B], [C, 0]] = 0.
+
+    A, B, C by sympy's Jacobians of f + g u and h (u* from g(x*) u* = -f(x*)), independent
+    of the stability module; the zeros are the finite generalised eigenvalues of the pencil.
+    """
+    import sympy as sp
+    subs = plant.nominal_substitutions()
+    at = dict(zip(plant.states, x_star))
+    f = plant.f.subs(subs)
+    g = plant.g.subs(subs)
+    g_num = np.array(g.subs(at), dtype=float)
+    u_star = np.linalg.lstsq(g_num, -np.array(f.subs(at), dtype=float).ravel(), rcond=None)[0]
+    F = f + g * sp.Matrix(u_star)
+    x = sp.Matrix(plant.states)
+    A = np.array(F.jacobian(x).subs(at), dtype=float)
+    C = np.array(sp.Matrix(plant.outputs).subs(subs).jacobian(x).subs(at), dtype=float)
+    n, m = g_num.shape
+    M = np.block([[A, g_num], [C, np.zeros((m, m))]])
+    N = np.block([[np.eye(n), np.zeros((n, m))], [np.zeros((m, n + m))]])
+    z = linalg.eigvals(M, N)
+    return z[np.isfinite(z)]
+
+
+def test_nonminimum_phase_tank_flc_keeps_the_unstable_zero():
+    # FLC cancels the zero dynamics: its closed loop has the plant's transmission zeros as
+    # eigenvalues, the unstable one (~0.0128) among them
+    res = _checked("quadruple_tank_nonminphase.toml")
+    st = next(s for s in res.stability if s.controller == "flc")
+    zeros = _rosenbrock_zeros(res.plant, st.equilibrium)
+    unstable_zero = zeros[zeros.real > 0]
+    assert unstable_zero.shape == (1,)
+    positive = st.eigenvalues[st.eigenvalues.real > 0]
+    assert positive.shape == (1,) and st.stable is False
+    assert_allclose(positive, unstable_zero, rtol=1e-6)
+    # the other zero is also an eigenvalue; the remaining two are the error polynomials' roots
+    assert_allclose(_match(zeros, st.eigenvalues), zeros, rtol=1e-6)
+    level, text = stability_verdict(res.stability)
+    assert level == "unstable" and "flc is unstable as sampled" in text
+
+
+@pytest.mark.parametrize("name", ["quadruple_tank_minphase.toml", "two_link_arm.toml"])
+def test_shipped_mimo_loops_stable_and_their_runs_settle(name):
+    res = _checked(name)
+    for st in res.stability:
+        assert st.stable is True and st.sampled.stable is True and st.note == ""
+    assert stability_verdict(res.stability)[0] == "ok"
+    if name.startswith("quadruple"):
+        # minimum phase: FLC's loop has the zeros as eigenvalues, all in the left half-plane
+        st = next(s for s in res.stability if s.controller == "flc")
+        zeros = _rosenbrock_zeros(res.plant, st.equilibrium)
+        assert np.all(zeros.real < 0)
+        assert_allclose(_match(zeros, st.eigenvalues), zeros, rtol=1e-6)
+
+
+def test_mimo_simulate_json_and_table_carry_the_stability(tmp_path):
+    path = tmp_path / "linear_mimo.toml"
+    path.write_text(_linear_mimo_text().replace("t_final = 2.0", "t_final = 0.5"))
+    runner = CliRunner()
+    out = runner.invoke(app, ["simulate", str(path), "--json"])
+    assert out.exit_code == 0, out.output
+    doc = json.loads(out.stdout)
+    for item in doc["results"]:
+        st = item["stability"]
+        assert st["stable"] is True and len(st["eigenvalues"]) == 3
+        assert st["sampled"]["stable"] is True and len(st["sampled"]["eigenvalues"]) == 3
+        assert st["sampled"]["spectral_radius"] < 1
+    table = runner.invoke(app, ["simulate", str(path)])
+    assert table.exit_code == 0 and "eigenvalues at reference" in table.output and "(stable)" in table.output
+    check = runner.invoke(app, ["check", str(path), "--json"])
+    doc = json.loads(check.stdout)
+    assert doc["verdict"] == "the laws can be designed" and all(s["sampled"]["stable"] for s in doc["stability"])
+
+
+def test_mimo_check_table_shows_the_unstable_loop():
+    from rich.console import Console
+    from dtnmpc_cli.output.console import check_renderables
+    console = Console(width=200, record=True)
+    for part in check_renderables(_checked("quadruple_tank_nonminphase.toml")):
+        console.print(part)
+    text = console.export_text()
+    assert "UNSTABLE" in text and "(unstable)" in text and "0.0128" in text and "sampled |z| (flc)" in text
+
+
+def test_planar_vtol_singular_decoupling_is_never_stable():
+    # eps = 0: A(x) singular at every state; no law, no stability claimed, verdict FAILED
+    res = _checked("planar_vtol.toml")
+    assert res.failure is not None and "singular at every state" in res.failure
+    assert res.stability == () and res.laws == {}
+    doc = json.loads(CliRunner().invoke(app, ["check", "planar_vtol", "--json"]).stdout)
+    assert doc["stability"] == [] and doc["status"] == "failed" and "OK" not in doc["verdict"]
+
+
+# x' = -x + g(x) u with A(x) = g(x) (h = x): det A = x1 (zero at the reference x1 = 0) or
+# 1/x1 (a pole there); A(x0) = I is regular, so the laws are designed
+MIMO_ON_SET = '''
+name = "mimo-on-set"
+[model]
+states = ["x1", "x2"]
+inputs = ["u1", "u2"]
+f = ["-x1", "-x2"]
+g = [["{g11}", "0"], ["0", "1"]]
+h = ["x1", "x2"]
+[simulation]
+dt = 0.01
+t_final = 2.0
+x0 = [1.0, 1.0]
+reference = [0.0, 0.5]
+[controllers.dtnmpc]
+Ty = 0.5
+lambda = 0.01
+kh = 10
+Rbar = 0.1
+[controllers.flc]
+gains = [[4.0], [4.0]]
+'''
+
+
+@pytest.mark.parametrize("g11, why", [("x1", "= 0"), ("1/x1", "is not finite")])
+def test_mimo_reference_equilibrium_on_the_singular_set_is_not_computed(g11, why, tmp_path):
+    path = tmp_path / "on_set.toml"
+    path.write_text(MIMO_ON_SET.format(g11=g11))
+    note = ("not computed: the reference equilibrium lies on the singular set "
+            f"(det A(x) {why} there, A the decoupling matrix)")
+    res = check_plant(path)
+    assert len(res.stability) == 2
+    for st in res.stability:
+        assert_allclose(st.equilibrium, [0.0, 0.5], atol=1e-9)
+        assert st.on_singular_set and st.stable is None and st.eigenvalues is None and st.note == note
+        assert st.sampled.stable is None and st.sampled.eigenvalues is None and st.sampled.note == note
+    assert "cannot hold the reference" in res.failure and "det A(x)" in res.failure
+    level, text = stability_verdict(res.stability)
+    assert level == "singular" and "det A(x) = 0 there" in text
+    out = CliRunner().invoke(app, ["check", str(path), "--json"])
+    assert out.exit_code == 1
+    doc = json.loads(out.stdout)
+    assert doc["status"] == "failed" and all(s["stable"] is None for s in doc["stability"])

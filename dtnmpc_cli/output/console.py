@@ -73,15 +73,7 @@ def check_renderables(result) -> list:
     t.add_row("controllable", _yes(a.controllable) + rank)
     t.add_row("involutive", _yes(a.involutive))
     t.add_row("input-state linearisable", _yes(a.input_state_linearizable))
-    for st in result.stability:
-        if st.eigenvalues is None:
-            t.add_row(f"eigenvalues ({st.controller})", escape(st.note))
-        else:
-            ev = ", ".join(format_complex(z) for z in st.eigenvalues)
-            t.add_row(f"eigenvalues ({escape(st.controller)})",
-                      escape(ev) + ("" if st.stable else "  [red](unstable)[/]"
-                                    if st.stable is False else "  [yellow](not decided)[/]"))
-        t.add_row(f"sampled |z| ({escape(st.controller)})", _sampled_cell(st.sampled))
+    _stability_rows(t, result.stability)
     verdict = (_stability_verdict_markup(result.stability) if result.failure is None
                else f"[red]FAILED: {escape(result.failure)}[/]")
     t.add_row("verdict", verdict)
@@ -135,6 +127,19 @@ def check_renderables(result) -> list:
 _WEIGHTING_FORMULA = {"paper": "paper: k_h dt T_y T_y^T",
                       "integral": "integral: Gram matrix of T(s) over [0, k_h dt]",
                       "derivative": "derivative: k_h dt (T_y T_y^T + sum_k q_k T_y^(k) T_y^(k)^T)"}
+
+
+def _stability_rows(t: Table, stabilities) -> None:
+    """The check table's rows of each law's continuous eigenvalues and sampled max |z|."""
+    for st in stabilities:
+        if st.eigenvalues is None:
+            t.add_row(f"eigenvalues ({st.controller})", escape(st.note))
+        else:
+            ev = ", ".join(format_complex(z) for z in st.eigenvalues)
+            t.add_row(f"eigenvalues ({escape(st.controller)})",
+                      escape(ev) + ("" if st.stable else "  [red](unstable)[/]"
+                                    if st.stable is False else "  [yellow](not decided)[/]"))
+        t.add_row(f"sampled |z| ({escape(st.controller)})", _sampled_cell(st.sampled))
 
 
 def _sampled_cell(s, where: bool = True) -> str:
@@ -430,6 +435,7 @@ def mimo_check_renderables(result: CheckResult) -> list:
     else:
         colour = "red" if a.minimum_phase is False else "green" if a.minimum_phase else "yellow"
         t.add_row("zero dynamics", f"dimension {zd}: [{colour}]{escape(a.zero_dynamics_note)}[/]")
+    _stability_rows(t, result.stability)
     level, verdict = mimo_verdict(result)
     shown = {"failed": "[red]FAILED", "unstable": "[red]UNSTABLE", "ok": "[green]OK"}.get(level, "[yellow]NOT DECIDED")
     t.add_row("verdict", f"{shown}: {escape(verdict)}[/]")
@@ -483,6 +489,11 @@ def _mimo_simulate_renderables(result: SimulationResult, command: str) -> list:
         for key in INPUT_METRIC_NAMES:
             t.add_row("  " + escape(METRIC_LABELS[key]), *[_fmt_metric(d[name][key], key) for d in inputs])
         t.add_row("  u(0)", *["-" if u0_value(r) is None else f"{u0_value(r)[j]:.4g}" for r in result.runs])
+    t.add_row("eigenvalues at reference", *[
+        ", ".join(format_complex(z) for z in r.stability.eigenvalues) if r.stability.eigenvalues is not None
+        else "-" for r in result.runs])
+    t.add_row("sampled |z| at reference", *[_sampled_cell(r.stability.sampled, where=False)
+                                            for r in result.runs])
     t.add_row("local stability", *[escape(r.stability.note or "-") for r in result.runs])
     run0 = result.runs[0].trajectory if result.runs else None
     if run0 is not None:
