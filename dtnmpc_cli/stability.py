@@ -29,10 +29,17 @@ h(x*) = w, nominal model):
   [Phi_x, Phi_u] = expm([[A, B], [0, 0]] dt)[:n]. A = dF/dx and B = g(x*)
   are exact (compiled Jacobian). Stable when every modulus is below 1.
 
+For a square plant of m inputs the same maps are formed with B = g(x*) of
+shape (n, m), the law's slopes K_x, K_p of shape (m, n) and u* in R^m, the
+equilibrium f(x*) + g(x*) u* = 0, h(x*) = w of the m outputs; an input at or
+beyond its own limit at the equilibrium is said per input. The law is always
+called through its record (:meth:`CompiledLaw.evaluate`).
+
 Neither is computed when the reference equilibrium lies on the singular set
 (the decoupling term L_g L_f^(rho-1) h vanishes there, by the analysis's
 relative zero test or the simulator's ``|dec(x*)| <= 1e-8 |dec(x0)|``, or is not
-finite): no law of this relative degree can hold the reference, and the
+finite; for m inputs the law's output det A(x), the decoupling matrix's
+determinant, by the simulator's test): no law of this relative degree can hold the reference, and the
 linearisation would only print the round-off of a division by zero.
 
 Linearisation cannot decide when an eigenvalue is on the boundary (a real
