@@ -265,9 +265,8 @@ def mimo_verdict(result: CheckResult) -> tuple[str, str]:
         return "failed", result.failure
     a = result.analysis
     if a.minimum_phase is False:
-        return "unstable", ("the zero dynamics are unstable (non-minimum phase): the laws decouple and "
-                            "track the outputs by inverting the plant, so its internal dynamics diverge "
-                            f"({a.zero_dynamics_note})")
+        return "unstable", (f"the zero dynamics are {a.zero_dynamics_note}; the laws decouple and track the "
+                            "outputs by inverting the plant, so its internal dynamics diverge")
     level, text = stability_verdict(result.stability)
     if a.zero_dynamics_dimension and a.minimum_phase is None:
         level = "undecided" if level == "ok" else level
