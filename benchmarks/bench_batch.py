@@ -19,7 +19,7 @@ import numpy as np
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.batch import simulate_batch
 from dtnmpc_cli.controllers import design_dtnmpc
-from dtnmpc_cli.pipeline import load_plant
+from dtnmpc_cli.pipeline import load_plant, simulation_settings
 from dtnmpc_cli.plants import shipped_plant
 from dtnmpc_cli.simulate import simulate
 
@@ -48,11 +48,12 @@ def main() -> None:
         return np.column_stack([np.broadcast_to(np.asarray(c, float), (N,))
                                 for c in plant.parameter_vector({"m": m})])
 
-    simulate_batch(plant, law, params(10), t_final=0.1)  # compile once
+    simulate_batch(plant, law, params(10), settings=simulation_settings(plant, t_final=0.1))  # compile once
+    settings = simulation_settings(plant, t_final=T)
     rates = {}
     for N in (1, 100, 10000):
         P = params(N)
-        el = best_of(lambda: simulate_batch(plant, law, P, t_final=T), 3 if N < 10000 else 2)
+        el = best_of(lambda: simulate_batch(plant, law, P, settings=settings), 3 if N < 10000 else 2)
         rates[N] = N * args.steps / el
         print(f"batch   N = {N:6d}: {el:8.3f} s  {rates[N] / 1e6:8.3f} M scenario-steps/s")
     n_loop = 100

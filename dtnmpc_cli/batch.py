@@ -12,6 +12,15 @@ outputs after the failure are NaN.
 For ``rk45`` / ``radau`` the scenarios are run one by one through the
 single-run simulator (adaptive step sizes cannot be shared across lanes).
 
+A plant of m > 1 inputs and outputs runs the same steps with the channels on a
+last axis: the law's m x m solve is done for all lanes at once (the law's lanes
+assembly, :mod:`dtnmpc_cli.controllers.assembly`), each input is saturated to its
+own limits, a disturbance acts on the input it names, and the singular test watches
+det A(x), in the single run's order of checks. Shapes: y, u, v of shape (N, K + 1)
+for one input, (N, K + 1, m) for m; metrics of shape (N,) or (N, m) (channel i's
+metrics in column i, as :func:`~dtnmpc_cli.metrics.channel_metrics` measures a
+single run; :func:`~dtnmpc_cli.metrics.split_channels` keys them by name).
+
 With ``keep="metrics"`` no trajectory is stored: the samples are reduced to
 the per-scenario metrics in time blocks of a few thousand samples
 (:class:`~dtnmpc_cli.metrics.MetricsAccumulator`, the same code as
@@ -33,8 +42,9 @@ from .controllers import has_virtual_input
 from .controllers.law import CompiledLaw
 from .metrics import MetricsAccumulator
 from .simulate import simulate
+from .spec import SimulationSpec
 from .steps import FAILURE_STATUSES, STATUS_OK, Hold, LawStep, StateFeedback, lanes, measure, run_length, state_bounds
-from .symbolic import SymbolicPlant, reference_samples
+from .symbolic import SymbolicPlant, references_at
 
 __all__ = ["BatchTrajectory", "BatchMetrics", "simulate_batch", "envelope_stride", "STATUS_CODES",
            "STATUS_NAMES", "DEFAULT_BLOCK_SAMPLES", "ENVELOPE_POINTS"]
@@ -58,18 +68,18 @@ class BatchTrajectory:
     ----------
     controller : str
     t : numpy.ndarray, shape (K + 1,)
-    y, u, v : numpy.ndarray, shape (N, K + 1)
+    y, u, v : numpy.ndarray, shape (N, K + 1), or (N, K + 1, m) for m > 1 inputs
         Output, input (last column not applied), FLC virtual input; NaN after a failure.
-    r : numpy.ndarray, shape (K + 1,)
+    r : numpy.ndarray, shape (K + 1,), or (K + 1, m)
     x_final : numpy.ndarray, shape (N, n)
         The last good state of each scenario.
     status : numpy.ndarray of int, shape (N,)
         Index into STATUS_NAMES.
     fail_time : numpy.ndarray, shape (N,)
         Time of the failure (NaN for "ok").
-    u_ss : numpy.ndarray, shape (K + 1,), or None
+    u_ss : numpy.ndarray, shape (K + 1,) or (K + 1, m), or None
         The reference equilibrium's input (nominal model), NaN where none was found.
-    u_limits : (float or None, float or None)
+    u_limits : (float or None, float or None), or (tuple, tuple) of length m
     """
 
     controller: str
@@ -101,17 +111,18 @@ class BatchMetrics:
     Attributes
     ----------
     controller : str
-    metrics : dict of str to numpy.ndarray of shape (N,)
-        :func:`~dtnmpc_cli.metrics.batch_metrics` of the full trajectories (sums to the
-        last digits), with ``complete`` = status "ok".
+    metrics : dict of str to numpy.ndarray of shape (N,), or (N, m) for m > 1 inputs
+        :func:`~dtnmpc_cli.metrics.batch_metrics` (per channel
+        :func:`~dtnmpc_cli.metrics.batch_channel_metrics`) of the full trajectories (sums
+        to the last digits), with ``complete`` = status "ok".
     status : numpy.ndarray of int, shape (N,)
     fail_time : numpy.ndarray, shape (N,)
     x_final : numpy.ndarray, shape (N, n)
     t : numpy.ndarray, shape (T,)
         The sample times ``t[::stride]`` of the full run.
-    y : numpy.ndarray, shape (N, T)
+    y : numpy.ndarray, shape (N, T), or (N, T, m)
         The outputs at those times (NaN after a failure).
-    r : numpy.ndarray, shape (T,)
+    r : numpy.ndarray, shape (T,), or (T, m)
     stride : int
     dt, t_final : float
     """
@@ -143,8 +154,7 @@ def envelope_stride(n_samples: int, points: int = ENVELOPE_POINTS) -> int:
 
 def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.ndarray | None = None,
                    x0: np.ndarray | None = None, disturbance_amplitudes: np.ndarray | None = None, *,
-                   n_scenarios: int | None = None, t_final: float | None = None,
-                   dt: float | None = None, integrator: str | None = None,
+                   settings: SimulationSpec | None = None, n_scenarios: int | None = None,
                    progress: Callable[[int, int], None] | None = None, keep: str = "trajectories",
                    block_samples: int = DEFAULT_BLOCK_SAMPLES,
                    stride: int | None = None) -> BatchTrajectory | BatchMetrics:
@@ -154,19 +164,22 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     ----------
     plant : SymbolicPlant
     law : CompiledLaw
-    parameter_values : numpy.ndarray, shape (N, m), optional
+    parameter_values : numpy.ndarray, shape (N, p), optional
         Parameters of each scenario's simulated plant (default: the file's plant parameters).
     x0 : numpy.ndarray, shape (N, n) or (n,), optional
     disturbance_amplitudes : numpy.ndarray, shape (N, D), optional
-        Amplitude of each of the file's D disturbances, per scenario.
+        Amplitude of each of the settings' D disturbances, per scenario.
+    settings : SimulationSpec, optional
+        The simulation settings (dt, t_final, integrator, disturbances, state limits,
+        divergence limit), validated as the file's ``[simulation]`` table is
+        (:func:`dtnmpc_cli.pipeline.simulation_settings`), as for
+        :func:`~dtnmpc_cli.simulate.simulate`; default: the plant file's.
     n_scenarios : int, optional
         N, when none of the arrays above fixes it.
-    t_final, dt : float, optional
-    integrator : str, optional
     progress : callable, optional
         ``progress(done_steps, total_steps)``, called about 50 times.
     keep : {"trajectories", "metrics"}
-        Store the full (N, K + 1) trajectories, or only the per-scenario metrics
+        Store the full trajectories, or only the per-scenario metrics
         and a decimated output (bounded memory for long runs).
     block_samples : int
         Samples per time block with ``keep="metrics"``.
@@ -177,16 +190,18 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     Returns
     -------
     BatchTrajectory or BatchMetrics
-        (``keep="metrics"``).
+        (``keep="metrics"``). For m > 1 inputs and outputs, y, u, v have a last axis of
+        the m channels and each metric is of shape (N, m).
     """
     if keep not in ("trajectories", "metrics"):
         raise ValueError(f"keep must be 'trajectories' or 'metrics', not {keep!r}")
     if int(block_samples) < 1:
         raise ValueError("block_samples must be at least 1")
-    sim = plant.spec.simulation
-    dt, t_final, steps = run_length(plant, t_final, dt)
-    integrator = integrator or sim.integrator
+    sim = plant.spec.simulation if settings is None else settings
+    dt, t_final, steps = run_length(plant, None, None, sim)
+    integrator = sim.integrator
     n, m = plant.n, len(plant.parameters)
+    mi = plant.m
     N = n_scenarios
     for arr in (parameter_values, disturbance_amplitudes):
         if arr is not None:
@@ -206,8 +221,8 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     stride = int(stride) if stride is not None else envelope_stride(steps + 1)
     if integrator != "backward-euler":
         if metrics_only:
-            return _loop_single_metrics(plant, law, P, X0, A, t_final, dt, integrator, progress, stride)
-        return _loop_single(plant, law, P, X0, A, t_final, dt, integrator, progress)
+            return _loop_single_metrics(plant, law, sim, P, X0, A, progress, stride)
+        return _loop_single(plant, law, sim, P, X0, A, progress)
 
     kern = plant_kernels(plant, "numpy")
     limit = float(sim.divergence_limit)
@@ -218,19 +233,22 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     fail_time = np.full(N, np.nan)
     active = np.ones(N, dtype=bool)
     t_arr = np.arange(steps + 1) * dt
-    hold = Hold(plant, [A[:, j] for j in range(len(dists))])
+    hold = Hold(plant, [A[:, j] for j in range(len(dists))], sim)
     estimator = StateFeedback()
     # metrics-only: buffers of one block plus a column for the output written one sample ahead
     width = min(int(block_samples), steps + 1) + 1 if metrics_only else steps + 1
-    ys = np.full((N, width), np.nan)
-    us = np.full((N, width), np.nan)
-    vs = np.full((N, width), np.nan)
+    shape = (N, width) if mi == 1 else (N, width, mi)  # m > 1: the channels on the last axis
+    ys = np.full(shape, np.nan)
+    us = np.full(shape, np.nan)
+    vs = np.full(shape, np.nan)
     k0 = 0  # the sample held in column 0
+    r_arr = references_at(plant, t_arr)
+    law_step = LawStep(law, "numpy", t_arr)
     if metrics_only:
-        r_arr = reference_samples(plant, t_arr)
-        law_step = LawStep(law, "numpy", t_arr)
         u_ss_arr = law_step.equilibrium_inputs()
-        acc = MetricsAccumulator(N, steps + 1, float(r_arr[-1]), u_limits=(plant.u_min, plant.u_max))
+        lo_lim, hi_lim = (plant.u_lower, plant.u_upper)
+        accs = [MetricsAccumulator(N, steps + 1, float(r_arr[-1] if mi == 1 else r_arr[-1, i]),
+                                   u_limits=(lo_lim[i], hi_lim[i])) for i in range(mi)]
         envelope: list[np.ndarray] = []
         with_v = law_step.has_virtual_input
 
@@ -238,8 +256,13 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             """Reduce columns 0 .. n_cols - 1 (samples k0 ..) and start the next block."""
             nonlocal k0
             s = slice(k0, k0 + n_cols)
-            acc.add(t_arr[s], ys[:, :n_cols], r_arr[s], us[:, :n_cols], vs[:, :n_cols] if with_v else None,
-                    u_ss_arr[s])
+            for i, acc in enumerate(accs):
+                if mi == 1:
+                    acc.add(t_arr[s], ys[:, :n_cols], r_arr[s], us[:, :n_cols],
+                            vs[:, :n_cols] if with_v else None, u_ss_arr[s])
+                else:
+                    acc.add(t_arr[s], ys[:, :n_cols, i], r_arr[s, i], us[:, :n_cols, i],
+                            vs[:, :n_cols, i] if with_v else None, u_ss_arr[s, i])
             first = (-k0) % stride
             envelope.append(ys[:, first:n_cols:stride].copy())
             ahead = ys[:, n_cols].copy() if n_cols < width else None
@@ -248,8 +271,6 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             if ahead is not None:
                 ys[:, 0] = ahead
             k0 += n_cols
-    else:
-        law_step = LawStep(law, "numpy", t_arr)
     dec0 = None
     report_every = max(1, steps // 50)
     zeros = [0.0] * n
@@ -262,7 +283,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
         active = active & ~newly
         return newly
 
-    bounds = state_bounds(plant)
+    bounds = state_bounds(plant, sim)
 
     def outside(cols):
         mask = np.zeros(N, dtype=bool)
@@ -283,25 +304,36 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             # the same order of checks as the single-run simulator
             fail(~np.isfinite(dec), STATUS_CODES["domain_error"], t)
             fail(decoupling_vanished(dec, dec0), STATUS_CODES["singular"], t)
-            fail(~np.isfinite(u) & (dec != 0.0), STATUS_CODES["domain_error"], t)
+            if mi == 1:
+                fail(~np.isfinite(u) & (dec != 0.0), STATUS_CODES["domain_error"], t)
+            else:  # a law not finite where det A is not vanished (as _simulate_channels)
+                fail(~np.all(np.isfinite(u), axis=0), STATUS_CODES["domain_error"], t)
             u = hold.saturate_lanes(u)
             y = measure(kern.output, X, p_cols, N)
             c = k - k0
             ys[sampled, c] = y[sampled]  # a lane failing here keeps its output, as a single run does
-            us[active, c] = u[active]
-            vs[active, c] = v[active]
+            if mi == 1:
+                us[active, c] = u[active]
+                vs[active, c] = v[active]
+            else:
+                us[active, c] = u.T[active]
+                vs[active, c] = v.T[active]
             if k == steps or not active.any():
                 if metrics_only:
                     flush(c + 1)
                 break
             t_next = t + dt
             du, d = hold.disturbed(t_next, zeros)
-            Z, ok = _newton(kern, X, Xp, u + du, d, p_cols, dt, n, N)
-            # where Newton failed: a plant that cannot be evaluated is a domain error, as in a single run
-            rhs = np.stack([lanes(q, N) for q in kern.rhs(*Z, u + du, *p_cols)])
-            bad_domain = ~ok & ~np.all(np.isfinite(rhs), axis=0)
-            fail(bad_domain, STATUS_CODES["domain_error"], t_next)
-            fail(~ok, STATUS_CODES["newton_failed"], t_next)
+            if mi > 1 and np.ndim(du) == 1:
+                du = np.asarray(du)[:, None]  # (m,) -> (m, 1): every lane the same
+            ud = u + du
+            Z, ok = _newton(kern, X, Xp, ud, d, p_cols, dt, n, N)
+            if not ok.all():
+                # where Newton failed: a plant that cannot be evaluated is a domain error, as in a single run
+                rhs = np.stack([lanes(q, N) for q in kern.rhs(*Z, ud, *p_cols)])
+                bad_domain = ~ok & ~np.all(np.isfinite(rhs), axis=0)
+                fail(bad_domain, STATUS_CODES["domain_error"], t_next)
+                fail(~ok, STATUS_CODES["newton_failed"], t_next)
             big = np.zeros(N, dtype=bool)
             for zi in Z:
                 big |= ~(np.abs(zi) <= limit)
@@ -312,20 +344,28 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                 ys[newly, c + 1] = measure(kern.output, Z, p_cols, N)[newly]
             if metrics_only and c + 1 == width - 1:
                 flush(width - 1)
-            for i in range(n):
-                keep = active
-                Xp[i] = np.where(keep, X[i], Xp[i])
-                X[i] = np.where(keep, Z[i], X[i])
+            if active.all():
+                Xp, X = X, Z
+            else:
+                for i in range(n):
+                    keep = active
+                    Xp[i] = np.where(keep, X[i], Xp[i])
+                    X[i] = np.where(keep, Z[i], X[i])
             if progress is not None and k % report_every == 0:
                 progress(k, steps)
     if progress is not None:
         progress(steps, steps)
     if metrics_only:
-        return BatchMetrics(law.name, acc.result(status == STATUS_CODES["ok"]), status, fail_time,
+        if mi == 1:
+            metrics = accs[0].result(status == STATUS_CODES["ok"])
+        else:
+            per = [acc.result(status == STATUS_CODES["ok"]) for acc in accs]
+            metrics = {key: np.stack([q[key] for q in per], axis=-1) for key in per[0]}
+        return BatchMetrics(law.name, metrics, status, fail_time,
                             np.stack(X, axis=1), t_arr[::stride].copy(),
                             _pad(np.concatenate(envelope, axis=1), len(t_arr[::stride])),
                             r_arr[::stride].copy(), stride, dt, t_final)
-    return BatchTrajectory(law.name, t_arr, ys, us, vs, reference_samples(plant, t_arr),
+    return BatchTrajectory(law.name, t_arr, ys, us, vs, r_arr,
                            np.stack(X, axis=1), status, fail_time, dt, t_final,
                            law_step.equilibrium_inputs(), hold.limits)
 
@@ -334,7 +374,7 @@ def _pad(y: np.ndarray, width: int) -> np.ndarray:
     """NaN columns after the last sample simulated (every lane failed early)."""
     if y.shape[1] >= width:
         return y
-    return np.concatenate([y, np.full((y.shape[0], width - y.shape[1]), np.nan)], axis=1)
+    return np.concatenate([y, np.full((y.shape[0], width - y.shape[1], *y.shape[2:]), np.nan)], axis=1)
 
 
 def _newton(kern, X, Xp, u, d, p_cols, dt, n, N):
@@ -365,20 +405,31 @@ def _newton(kern, X, Xp, u, d, p_cols, dt, n, N):
     return Z, done
 
 
-def _loop_single(plant, law, P, X0, A, t_final, dt, integrator, progress) -> BatchTrajectory:
+def _run_arrays(tr, steps: int, mi: int):
+    """A single run's y, u, v padded with NaN to K + 1 samples: shape (K + 1,) for one
+    channel, (K + 1, m) for m (either shape of the single run's arrays is read)."""
+    k = len(tr.t)
+    out = []
+    for a in (tr.y, tr.u, tr.v):
+        full = np.full((steps + 1, mi), np.nan)
+        full[:k] = np.reshape(a, (k, -1))
+        out.append(full[:, 0] if mi == 1 else full)
+    return out
+
+
+def _loop_single(plant, law, sim, P, X0, A, progress) -> BatchTrajectory:
     """rk45 / radau: one single-run simulation per scenario."""
     N = P.shape[0]
-    steps = max(1, int(round(t_final / dt)))
-    ys = np.full((N, steps + 1), np.nan)
+    dt, t_final, steps = run_length(plant, None, None, sim)
+    mi = plant.m
+    ys = np.full((N, steps + 1) if mi == 1 else (N, steps + 1, mi), np.nan)
     us, vs = ys.copy(), ys.copy()
     status = np.zeros(N, dtype=np.int8)
     fail_time = np.full(N, np.nan)
     x_final = np.empty((N, plant.n))
     for i in range(N):
-        tr = simulate(plant, law, t_final=t_final, dt=dt, integrator=integrator,
-                      parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i])
-        k = len(tr.t)
-        ys[i, :k], us[i, :k], vs[i, :k] = tr.y, tr.u, tr.v
+        tr = simulate(plant, law, sim, parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i])
+        ys[i], us[i], vs[i] = _run_arrays(tr, steps, mi)
         status[i] = STATUS_CODES[tr.status]
         if tr.status != "ok":
             fail_time[i] = tr.t[-1]
@@ -386,39 +437,43 @@ def _loop_single(plant, law, P, X0, A, t_final, dt, integrator, progress) -> Bat
         if progress is not None:
             progress(i + 1, N)
     t_arr = np.arange(steps + 1) * dt
-    return BatchTrajectory(law.name, t_arr, ys, us, vs, reference_samples(plant, t_arr), x_final,
+    return BatchTrajectory(law.name, t_arr, ys, us, vs, references_at(plant, t_arr), x_final,
                            status, fail_time, dt, t_final, law.equilibrium_inputs(t_arr),
-                           (plant.u_min, plant.u_max))
+                           Hold(plant, None, sim).limits)
 
 
-def _loop_single_metrics(plant, law, P, X0, A, t_final, dt, integrator, progress, stride) -> BatchMetrics:
+def _loop_single_metrics(plant, law, sim, P, X0, A, progress, stride) -> BatchMetrics:
     """rk45 / radau, metrics only: one single-run simulation at a time, reduced as it ends."""
-    from .metrics import METRIC_NAMES, batch_metrics
+    from .metrics import METRIC_NAMES, batch_channel_metrics, batch_metrics
     N = P.shape[0]
-    steps = max(1, int(round(t_final / dt)))
+    dt, t_final, steps = run_length(plant, None, None, sim)
+    mi = plant.m
     t_arr = np.arange(steps + 1) * dt
-    r_arr = reference_samples(plant, t_arr)
+    r_arr = references_at(plant, t_arr)
     u_ss = law.equilibrium_inputs(t_arr)
     status = np.zeros(N, dtype=np.int8)
     fail_time = np.full(N, np.nan)
     x_final = np.empty((N, plant.n))
-    metrics = {k: np.full(N, np.nan) for k in METRIC_NAMES}
-    y_dec = np.full((N, len(t_arr[::stride])), np.nan)
+    metrics = {k: np.full(N if mi == 1 else (N, mi), np.nan) for k in METRIC_NAMES}
+    y_dec = np.full((N, len(t_arr[::stride])) if mi == 1 else (N, len(t_arr[::stride]), mi), np.nan)
+    with_v = has_virtual_input(law.name)
+    limits = Hold(plant, None, sim).limits
     for i in range(N):
-        tr = simulate(plant, law, t_final=t_final, dt=dt, integrator=integrator,
-                      parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i])
-        y, u, v = (np.full(steps + 1, np.nan) for _ in range(3))
-        k = len(tr.t)
-        y[:k], u[:k], v[:k] = tr.y, tr.u, tr.v
+        tr = simulate(plant, law, sim, parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i])
+        y, u, v = _run_arrays(tr, steps, mi)
         status[i] = STATUS_CODES[tr.status]
         if tr.status != "ok":
             fail_time[i] = tr.t[-1]
         x_final[i] = tr.x[-1]
-        m = batch_metrics(t_arr, y[None], r_arr, u[None], v[None] if has_virtual_input(law.name) else None,
-                          complete=np.array([tr.status == "ok"]), u_ss=u_ss,
-                          u_limits=(plant.u_min, plant.u_max))
+        done = np.array([tr.status == "ok"])
+        if mi == 1:
+            res = batch_metrics(t_arr, y[None], r_arr, u[None], v[None] if with_v else None,
+                                complete=done, u_ss=u_ss, u_limits=limits)
+        else:
+            res = batch_channel_metrics(t_arr, y[None], r_arr, u[None], v[None] if with_v else None,
+                                        complete=done, u_ss=u_ss, u_limits=limits)
         for key in METRIC_NAMES:
-            metrics[key][i] = m[key][0]
+            metrics[key][i] = res[key][0]
         y_dec[i] = y[::stride]
         if progress is not None:
             progress(i + 1, N)

@@ -23,7 +23,7 @@ from .numeric import compile_exprs
 from .symbolic import SymbolicPlant
 
 __all__ = ["PlantKernels", "plant_kernels", "solve_small", "newton_predictor", "general_newton_update",
-           "decoupling_vanished", "plant_output", "solve_small_dense", "SINGULAR_TOL", "NEWTON_TOL", "NEWTON_MAXITER",
+           "decoupling_vanished", "plant_output", "solve_small_dense", "solve_small_lanes", "SINGULAR_TOL", "NEWTON_TOL", "NEWTON_MAXITER",
            "NEWTON_CLOSED_FORM_MAX_OPS"]
 
 #: Newton's method for the backward-Euler step stops when the update is below this
@@ -165,7 +165,7 @@ def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
             output=output,
             _build_newton_update=(lambda: _packed_update(_newton_update(plant, F, jac, us, module), n))
             if plant.n <= 3 else None,
-            solve=solve_small_dense if module == "math" else solve_small,
+            solve=solve_small_dense if module == "math" else solve_small_lanes,
         )
     plant._cache[key] = k
     return k
@@ -259,6 +259,60 @@ def solve_small_dense(a: list, b: list) -> list:
         for k in range(i + 1, m):
             s -= row[k] * x[k]
         x[i] = s / row[i]
+    return x
+
+
+def solve_small_lanes(J, r):
+    """:func:`solve_small_dense` on lanes: the same elimination with partial pivoting, pivot
+    chosen lane by lane, elementwise on arrays of shape (N,) (no batched matrix call).
+
+    Each lane does the float arithmetic of :func:`solve_small_dense` (the single run's solve
+    for a plant of several inputs), so the batch's Newton steps equal the single run's; a lane
+    whose matrix is singular gets inf / NaN (the batch reports its Newton step failed), the
+    other lanes are not affected.
+
+    Parameters
+    ----------
+    J : list of lists, shape (n, n), of floats or arrays of shape (N,)
+    r : list of n arrays of shape (N,)
+
+    Returns
+    -------
+    list of n arrays of shape (N,)
+    """
+    n = len(r)
+    shape = np.broadcast_shapes(*(np.shape(v) for row in J for v in row), *(np.shape(v) for v in r))
+    a = [[np.broadcast_to(np.asarray(v, dtype=float), shape) for v in row] + [np.asarray(r[i], dtype=float)]
+         for i, row in enumerate(J)]
+    with np.errstate(all="ignore"):
+        for c in range(n):
+            best = np.abs(a[c][c])
+            piv = c  # an array of row indices once a lane picks another row
+            for i in range(c + 1, n):
+                v = np.abs(a[i][c])
+                better = v > best  # the first largest, as the float form's strict comparison
+                best = np.where(better, v, best)
+                piv = np.where(better, i, piv)
+            for i in range(c + 1, n):
+                swap = piv == i
+                if np.any(swap):
+                    for k in range(c, n + 1):
+                        top, low = a[c][k], a[i][k]
+                        a[c][k], a[i][k] = np.where(swap, low, top), np.where(swap, top, low)
+            row_c = a[c]
+            inv = 1.0 / row_c[c]
+            for i in range(c + 1, n):
+                row = a[i]
+                f = row[c] * inv
+                for k in range(c + 1, n + 1):
+                    row[k] = row[k] - f * row_c[k]
+        x = [None] * n
+        for i in range(n - 1, -1, -1):
+            row = a[i]
+            acc = row[n]
+            for k in range(i + 1, n):
+                acc = acc - row[k] * x[k]
+            x[i] = acc / row[i]
     return x
 
 

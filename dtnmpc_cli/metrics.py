@@ -47,7 +47,7 @@ import numpy as np
 
 __all__ = ["Metrics", "METRIC_NAMES", "STEP_METRIC_NAMES", "compute_metrics", "batch_metrics",
            "MetricsAccumulator", "SETTLING_BAND", "no_step", "ChannelMetrics", "channel_metrics",
-           "OUTPUT_METRIC_NAMES", "INPUT_METRIC_NAMES"]
+           "OUTPUT_METRIC_NAMES", "INPUT_METRIC_NAMES", "batch_channel_metrics", "split_channels"]
 
 #: Settling band, as a fraction of the step.
 SETTLING_BAND = 0.02
@@ -444,3 +444,55 @@ def channel_metrics(traj, output_names, input_names, band: float = SETTLING_BAND
                                               for k in METRIC_NAMES})
         inputs[input_names[i]] = {k: values[k] for k in INPUT_METRIC_NAMES}
     return ChannelMetrics(outputs, inputs)
+
+
+def batch_channel_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
+                          v: np.ndarray | None = None, complete: np.ndarray | None = None,
+                          band: float = SETTLING_BAND, u_ss: np.ndarray | None = None,
+                          u_limits: tuple = ((), ())) -> dict:
+    """Per-channel metrics of N runs of a plant of m > 1 inputs and outputs.
+
+    Channel i is measured as :func:`channel_metrics` measures it in a single run:
+    y_i against r_i (v_i for a law with a virtual input), u_i against u_ss,i and
+    its own limits, by the same :func:`batch_metrics`.
+
+    Parameters
+    ----------
+    t : numpy.ndarray, shape (K + 1,)
+    y, u : numpy.ndarray, shape (N, K + 1, m)
+    r : numpy.ndarray, shape (K + 1, m)
+    v : numpy.ndarray, shape (N, K + 1, m), optional
+    complete : numpy.ndarray of bool, shape (N,), optional
+    u_ss : numpy.ndarray, shape (K + 1, m), optional
+    u_limits : (sequence of float or None, sequence of float or None), each of length m
+
+    Returns
+    -------
+    dict of str to numpy.ndarray of shape (N, m)
+        Every metric of :data:`METRIC_NAMES`, column i of channel i (:func:`split_channels`
+        keys them by output and input name).
+    """
+    m = y.shape[-1]
+    lo, hi = u_limits
+    cols = []
+    for i in range(m):
+        cols.append(batch_metrics(t, y[..., i], r[:, i], u[..., i], None if v is None else v[..., i],
+                                  complete=complete, band=band,
+                                  u_ss=None if u_ss is None else np.asarray(u_ss)[:, i],
+                                  u_limits=(lo[i] if len(lo) else None, hi[i] if len(hi) else None)))
+    return {k: np.stack([c[k] for c in cols], axis=-1) for k in METRIC_NAMES}
+
+
+def split_channels(metrics: dict, output_names, input_names) -> tuple[dict, dict]:
+    """Per-channel metrics of shape (N, m) keyed by channel, as :class:`ChannelMetrics` keys one run.
+
+    Returns
+    -------
+    outputs : dict of str to dict of str to numpy.ndarray of shape (N,)
+        By output name, the :data:`OUTPUT_METRIC_NAMES`.
+    inputs : dict of str to dict of str to numpy.ndarray of shape (N,)
+        By input name, the :data:`INPUT_METRIC_NAMES`.
+    """
+    outputs = {name: {k: metrics[k][:, i] for k in OUTPUT_METRIC_NAMES} for i, name in enumerate(output_names)}
+    inputs = {name: {k: metrics[k][:, j] for k in INPUT_METRIC_NAMES} for j, name in enumerate(input_names)}
+    return outputs, inputs

@@ -210,7 +210,10 @@ class Hold:
         return u
 
     def saturate_lanes(self, u: np.ndarray) -> np.ndarray:
-        """:meth:`saturate` lane by lane."""
+        """:meth:`saturate` lane by lane: u of shape (N,), or (m, N) for m > 1 inputs (each
+        input to its own limits)."""
+        if self.m > 1:
+            return np.clip(u, self.u_lo[:, None], self.u_hi[:, None])
         return np.clip(u, self.u_lo, self.u_hi)
 
     def disturbed(self, t: float, zero_dx=None):
@@ -271,7 +274,11 @@ def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: S
 
 
 def _input_vector_disturbance(disturbances, index: dict, n: int, input_names: list, amplitudes):
-    """d(t) for m > 1 inputs: du of shape (m,), each disturbance on the input it names."""
+    """d(t) for m > 1 inputs: du of shape (m,), each disturbance on the input it names.
+
+    With amplitudes given as lanes of shape (N,), du is of shape (m, N) while a disturbance
+    acts (and (m,) when none does).
+    """
     m = len(input_names)
     inputs = {name: j for j, name in enumerate(input_names)}
     amps = [float(d.amplitude) for d in disturbances] if amplitudes is None else list(amplitudes)
@@ -279,17 +286,17 @@ def _input_vector_disturbance(disturbances, index: dict, n: int, input_names: li
               float(d.frequency_hz or 0.0)) for d, a in zip(disturbances, amps)]
 
     def d(t: float):
-        du = np.zeros(m)
+        du = [0.0] * m
         dx = [0.0] * n
         for target, shape, amp, start, stop, freq in items:
             if not (start <= t < stop):
                 continue
             val = amp * math.sin(2 * math.pi * freq * (t - start)) if shape == "sine" else amp
             if target in inputs:
-                du[inputs[target]] += val
+                du[inputs[target]] = du[inputs[target]] + val
             else:
                 dx[index[target]] += val
-        return du, dx
+        return np.array(np.broadcast_arrays(*du), dtype=float), dx
 
     return d
 

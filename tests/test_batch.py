@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
@@ -10,15 +12,16 @@ from conftest import GOOD, PLANTS_DIR
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.batch import simulate_batch
 from dtnmpc_cli.controllers import design_dtnmpc, design_flc
-from dtnmpc_cli.pipeline import load_plant
+from dtnmpc_cli.pipeline import load_plant, simulation_settings
 from dtnmpc_cli.simulate import simulate
 
 
 def compare(plant, law, P, X0=None, A=None, **kw):
-    b = simulate_batch(plant, law, P, X0, A, **kw)
+    settings = simulation_settings(plant, **kw)
+    b = simulate_batch(plant, law, P, X0, A, settings=settings)
     for i in range(P.shape[0]):
-        tr = simulate(plant, law, parameter_values=P[i], x0=None if X0 is None else X0[i],
-                      disturbance_amplitudes=None if A is None else A[i], **kw)
+        tr = simulate(plant, law, settings, parameter_values=P[i], x0=None if X0 is None else X0[i],
+                      disturbance_amplitudes=None if A is None else A[i])
         k = len(tr.t)
         assert b.status_names()[i] == tr.status
         assert_allclose(b.y[i, :k], tr.y, rtol=1e-12, atol=1e-13, equal_nan=True)
@@ -119,8 +122,9 @@ def test_chunks_are_independent():
     p = load_plant(PLANTS_DIR / "pendulum.toml")
     law = design_dtnmpc(analyse(p))
     P = draws(p, "m", 0.3, 10)
-    whole = simulate_batch(p, law, P, t_final=2.0)
-    parts = [simulate_batch(p, law, P[i:i + 3], t_final=2.0) for i in range(0, 10, 3)]
+    settings = simulation_settings(p, t_final=2.0)
+    whole = simulate_batch(p, law, P, settings=settings)
+    parts = [simulate_batch(p, law, P[i:i + 3], settings=settings) for i in range(0, 10, 3)]
     assert np.array_equal(whole.y, np.concatenate([q.y for q in parts]), equal_nan=True)
 
 
@@ -226,8 +230,9 @@ def test_require_settled_exits_1_only_when_a_run_does_not_settle(write_plant):
 
 def _assert_metrics_mode_matches(p, law, P, block, **kw):
     from dtnmpc_cli.metrics import METRIC_NAMES, batch_metrics
-    full = simulate_batch(p, law, P, **kw)
-    lean = simulate_batch(p, law, P, keep="metrics", block_samples=block, **kw)
+    settings = simulation_settings(p, **kw)
+    full = simulate_batch(p, law, P, settings=settings)
+    lean = simulate_batch(p, law, P, settings=settings, keep="metrics", block_samples=block)
     ref = batch_metrics(full.t, full.y, full.r, full.u, full.v if law.name == "flc" else None,
                         complete=full.status == 0, u_ss=full.u_ss, u_limits=full.u_limits)
     assert np.array_equal(lean.status, full.status)
@@ -293,3 +298,130 @@ def test_metrics_only_mode_time_varying_reference_and_no_step(write_plant):
     for law in (design_dtnmpc(a), design_flc(a)):
         lean = _assert_metrics_mode_matches(p, law, draws(p, "m", 0.2, 3), 100, t_final=4.0)
         assert np.all(np.isnan(lean.metrics["overshoot_pct"]))  # no step: not defined
+
+
+# ---- square MIMO plants: m inputs and outputs on lanes --------------------------------------
+
+@functools.lru_cache(maxsize=None)
+def mimo_law(file: str, controller: str):
+    """(plant, law) of a shipped MIMO plant, designed once per module (the design is the slow part)."""
+    p = load_plant(PLANTS_DIR / file)
+    a = analyse(p)
+    return p, (design_dtnmpc(a) if controller == "dtnmpc" else design_flc(a))
+
+
+def _mimo_compare(plant, law, P, X0=None, A=None, settings=None):
+    """Each lane of a MIMO batch equals the single run: status, y, u, v and per-channel metrics."""
+    from dtnmpc_cli.metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES, batch_channel_metrics, \
+        channel_metrics, split_channels
+    b = simulate_batch(plant, law, P, X0, A, settings=settings)
+    N, m = P.shape[0], plant.m
+    assert b.y.shape == b.u.shape == b.v.shape == (N, len(b.t), m)
+    assert b.r.shape == (len(b.t), m)
+    metrics = batch_channel_metrics(b.t, b.y, b.r, b.u, b.v if law.name == "flc" else None,
+                                    complete=b.status == 0, u_ss=b.u_ss, u_limits=b.u_limits)
+    outs, ins = split_channels(metrics, plant.output_names, plant.input_names)
+    for i in range(N):
+        tr = simulate(plant, law, settings, parameter_values=P[i], x0=None if X0 is None else X0[i],
+                      disturbance_amplitudes=None if A is None else A[i])
+        k = len(tr.t)
+        y, u, v = (np.reshape(a, (k, -1)) for a in (tr.y, tr.u, tr.v))
+        assert b.status_names()[i] == tr.status
+        assert_allclose(b.y[i, :k], y, rtol=1e-12, atol=1e-13, equal_nan=True)
+        assert_allclose(b.u[i, :k - 1], u[:-1], rtol=1e-12, atol=1e-13, equal_nan=True)
+        assert_allclose(b.v[i, :k - 1], v[:-1], rtol=1e-12, atol=1e-13, equal_nan=True)
+        assert np.all(np.isnan(b.y[i, k:]))
+        single = channel_metrics(tr, plant.output_names, plant.input_names)
+        for name, mt in single.outputs.items():
+            for key in OUTPUT_METRIC_NAMES:
+                want = getattr(mt, key)
+                assert_allclose(outs[name][key][i], np.nan if want is None else want, rtol=1e-12,
+                                atol=1e-13, equal_nan=True, err_msg=f"{name} {key}")
+        for name, vals in single.inputs.items():
+            for key in INPUT_METRIC_NAMES:
+                want = vals[key]
+                assert_allclose(ins[name][key][i], np.nan if want is None else want, rtol=1e-12,
+                                atol=1e-13, equal_nan=True, err_msg=f"{name} {key}")
+    return b
+
+
+@pytest.mark.parametrize("file, name, t_final", [("two_link_arm.toml", "m2", 1.0),
+                                                 ("quadruple_tank_minphase.toml", "a1", 40.0)])
+@pytest.mark.parametrize("controller", ["dtnmpc", "flc"])
+def test_mimo_lanes_match_single_run(file, name, t_final, controller):
+    p, law = mimo_law(file, controller)
+    P = draws(p, name, 0.3, 3)
+    rng = np.random.default_rng(7)
+    X0 = p.x0 * (1 + rng.uniform(-0.1, 0.1, (3, p.n)))
+    b = _mimo_compare(p, law, P, X0, settings=simulation_settings(p, t_final=t_final))
+    assert len(set(b.y[:, -1, 0])) == 3  # the lanes really differ
+
+
+SINGULAR_MIMO = '''
+name = "singular-mimo"
+[model]
+states = ["x1", "x2"]
+inputs = ["u1", "u2"]
+f = ["0", "-x2"]
+g = [["1", "0"], ["0", "x1"]]
+h = ["x1", "x2"]
+[simulation]
+dt = 0.01
+t_final = 1.5
+x0 = [-1.0, 0.0]
+reference = [1.0, 0.5]
+u_min = [-3.0, -2.0]
+u_max = [3.0, 2.0]
+[[simulation.disturbances]]
+target = "u2"
+shape = "step"
+amplitude = 0.3
+start = 0.5
+[controllers.dtnmpc]
+Ty = [0.3, 0.3]
+lambda = 0.01
+kh = 10
+Rbar = 0.1
+[controllers.flc]
+bessel_settling_time = [1.0, 1.0]
+'''
+
+
+@pytest.mark.parametrize("controller", ["dtnmpc", "flc"])
+def test_mimo_singular_lane_and_input_disturbance_as_single_run(write_plant, controller):
+    # det A = x1: the lane starting at x1 = -1 crosses 0 on its way to r1 = 1 (singular), the
+    # one at 0.5 does not; each lane's own amplitude of the disturbance on input u2
+    p = load_plant(write_plant(SINGULAR_MIMO))
+    a = analyse(p)
+    law = design_dtnmpc(a) if controller == "dtnmpc" else design_flc(a)
+    X0 = np.array([[-1.0, 0.0], [0.5, 0.0], [0.8, 0.1]])
+    A = np.array([[0.3], [-0.5], [2.5]])
+    b = _mimo_compare(p, law, np.empty((3, 0)), X0, A)
+    assert b.status_names()[0] == "singular"
+    assert b.status_names()[1] == "ok"
+    assert np.nanmax(b.u[2, :, 1]) <= 2.0  # u2 saturated to its own limit
+
+
+def test_mimo_metrics_only_mode_equals_full_trajectories():
+    from dtnmpc_cli.metrics import METRIC_NAMES, batch_channel_metrics
+    p, law = mimo_law("two_link_arm.toml", "flc")
+    P = draws(p, "m2", 0.4, 3)
+    settings = simulation_settings(p, t_final=0.6)
+    full = simulate_batch(p, law, P, settings=settings)
+    lean = simulate_batch(p, law, P, settings=settings, keep="metrics", block_samples=17)
+    ref = batch_channel_metrics(full.t, full.y, full.r, full.u, full.v, complete=full.status == 0,
+                                u_ss=full.u_ss, u_limits=full.u_limits)
+    for key in METRIC_NAMES:
+        rtol = 1e-12 if key in ("iae", "ise", "effort", "rms_error") else 0
+        assert lean.metrics[key].shape == (3, 2)
+        assert_allclose(lean.metrics[key], ref[key], rtol=rtol, atol=0, equal_nan=True, err_msg=key)
+    assert_allclose(lean.y, full.y[:, ::lean.stride], rtol=0, equal_nan=True)
+    assert lean.r.shape == (lean.t.size, 2)
+
+
+def test_mimo_rk45_batch_runs_single_simulator():
+    p, law = mimo_law("two_link_arm.toml", "flc")
+    settings = simulation_settings(p, t_final=0.1, integrator="rk45")
+    _mimo_compare(p, law, draws(p, "m2", 0.2, 2), settings=settings)
+    lean = simulate_batch(p, law, draws(p, "m2", 0.2, 2), settings=settings, keep="metrics")
+    assert lean.metrics["iae"].shape == (2, 2)

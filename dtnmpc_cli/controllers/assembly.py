@@ -116,6 +116,29 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
     D = np.array(d)
     L = np.diag(lam_r)
 
+    def lanes2(pieces, u_d):
+        """m = 2 on lanes: the unrolled float form's arithmetic, elementwise (no matrix call)."""
+        a, b, c, e, s0, s1 = (np.asarray(q, dtype=float) for q in pieces[:6])
+        u0, u1 = u_d
+        d0, d1 = d
+        l0, l1 = lam_r
+        with np.errstate(all="ignore"):
+            e0 = s0 + d0 * (a * u0 + b * u1)
+            e1 = s1 + d1 * (c * u0 + e * u1)
+            r0 = a * e0 + c * e1
+            r1 = b * e0 + e * e1
+            n00 = a * d0 * a + c * d1 * c + l0
+            n01 = a * d0 * b + c * d1 * e
+            n11 = b * d0 * b + e * d1 * e + l1
+            det_n = n00 * n11 - n01 * n01
+            det_n = np.where(det_n == 0.0, np.nan, det_n)
+            nan = np.full(np.broadcast(a, b, c, e, s0, s1, u0, u1).shape, np.nan)
+            return [u0 - (n11 * r0 - n01 * r1) / det_n, u1 - (n00 * r1 - n01 * r0) / det_n,
+                    nan, nan, a * e - b * c]
+
+    if m == 2:
+        return scalar, lanes2
+
     def lanes(pieces, u_d):
         arrs, n = _lanes(list(pieces) + list(u_d), m)
         A = np.stack(arrs[:m * m], axis=-1).reshape(n, m, m)
@@ -165,6 +188,18 @@ def flc_assembly(m: int) -> tuple[Callable, Callable]:
                 return [math.nan, math.nan, v0, v1, det]
             r0, r1 = v0 - b0, v1 - b1
             return [(e * r0 - b * r1) / det, (a * r1 - c * r0) / det, v0, v1, det]
+
+    if m == 2:  # on lanes: the same Cramer's rule, elementwise
+        def lanes(pieces, u_d):
+            a, b, c, e, v0, v1, b0, b1 = (np.asarray(q, dtype=float) for q in pieces[:8])
+            with np.errstate(all="ignore"):
+                det = a * e - b * c
+                den = np.where(det == 0.0, np.nan, det)
+                r0, r1 = v0 - b0, v1 - b1
+                shape = np.broadcast(a, b, c, e, v0, v1, b0, b1).shape
+                return [(e * r0 - b * r1) / den, (a * r1 - c * r0) / den, np.broadcast_to(v0, shape),
+                        np.broadcast_to(v1, shape), np.broadcast_to(det, shape)]
+        return scalar, lanes
 
     def lanes(pieces, u_d):
         arrs, n = _lanes(list(pieces), m)

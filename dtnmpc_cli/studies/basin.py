@@ -247,7 +247,8 @@ def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
     metrics = {k: np.full(N, np.nan) for k in keys}
     run = ~decoupling_vanishes(plant, analysis, X0)
     if run.any():
-        traj = simulate_batch(plant, law, x0=X0[run], t_final=t_final)
+        from ..pipeline import simulation_settings
+        traj = simulate_batch(plant, law, x0=X0[run], settings=simulation_settings(plant, t_final=t_final))
         m = batch_metrics(traj.t, traj.y, traj.r, traj.u, traj.v if has_virtual_input(controller) else None,
                           complete=traj.status == STATUS_CODES["ok"], u_ss=traj.u_ss,
                           u_limits=traj.u_limits)  # as simulate computes them
@@ -468,16 +469,14 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
         With the estimate, when it exceeds the budget.
     """
     from .executor import capped_workers
-    from .montecarlo import DEFAULT_MEMORY_BUDGET_GIB, _gib as gib, plan_memory
-    budget = DEFAULT_MEMORY_BUDGET_GIB if memory_budget_gib is None else float(memory_budget_gib)
-    sim = plant.spec.simulation
-    tf = float(sim.t_final if t_final is None else t_final)
-    steps = max(1, int(round(tf / float(sim.dt))))
+    from .memory import study_plan
+    from .montecarlo import _gib as gib
     processes = 1 if scheduler is not None else (capped_workers(workers)[0] or 1)
     # a map keeps each cell's whole run (the batch simulator's arrays), never the metrics-only mode
-    plan = plan_memory(cells, controllers, steps, plant.n, processes=processes, chunk_size=DEFAULT_CHUNK,
-                       budget_gib=math.inf, keep="trajectories")
-    if plan.total > budget * 2 ** 30:
+    sp = study_plan(plant, cells, controllers, plant.n, t_final=t_final, processes=processes,
+                    chunk_size=DEFAULT_CHUNK, keep="trajectories", memory_budget_gib=memory_budget_gib)
+    plan, steps, budget = sp.plan, sp.steps, sp.budget_gib
+    if sp.over_budget:
         raise SpecError(f"this map needs an estimated {gib(plan.total)} of memory ({cells} cells x {controllers} "
                         f"controller(s) of {steps} steps, {gib(plan.per_process)} per chunk of {plan.chunk} cells "
                         f"x {processes} process(es)), above the memory budget of {budget:g} GiB; use fewer steps "

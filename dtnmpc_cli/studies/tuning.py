@@ -257,14 +257,13 @@ def plan_lanes(plant: SymbolicPlant, scenarios: int, memory_budget_gib: float | 
     SpecError
         With the estimate, when it exceeds the budget.
     """
-    from .montecarlo import DEFAULT_MEMORY_BUDGET_GIB, _gib as gib, plan_memory
-    budget = DEFAULT_MEMORY_BUDGET_GIB if memory_budget_gib is None else float(memory_budget_gib)
-    sim = plant.spec.simulation
-    steps = max(1, int(round(float(sim.t_final) / float(sim.dt))))
+    from .memory import study_plan
+    from .montecarlo import _gib as gib
     # the lanes of one evaluation group (at least one candidate's) are kept at once
-    plan = plan_memory(max(int(scenarios), MAX_LANES), 1, steps, len(plant.parameters), chunk_size=MAX_LANES,
-                       budget_gib=math.inf)
-    if plan.total > budget * 2 ** 30:
+    sp = study_plan(plant, max(int(scenarios), MAX_LANES), 1, len(plant.parameters), chunk_size=MAX_LANES,
+                    memory_budget_gib=memory_budget_gib)
+    plan, steps, budget = sp.plan, sp.steps, sp.budget_gib
+    if sp.over_budget:
         hints = [f"fewer {parameter('samples')}"] if scenarios > 1 else []
         hints.append(f"fewer steps per run (simulation.t_final / simulation.dt = {steps} steps)")
         raise SpecError(f"tuning needs an estimated {gib(plan.total)} of memory ({scenarios} run(s) per "
@@ -362,7 +361,7 @@ class TuningStudy:
                 law = self.base.with_tuning_values([values[lo:hi, j].copy() for j in range(values.shape[1])])
             else:
                 law = self.base.with_tuning_values([float(v) for v in values[lo]])
-            traj = simulate_batch(self.plant, law, P[lo:hi])
+            traj = simulate_batch(self.plant, law, P[lo:hi], settings=self.plant.spec.simulation)
             complete = traj.status == STATUS_CODES["ok"]
             parts.append(batch_metrics(traj.t, traj.y, traj.r, traj.u,
                                        traj.v if has_virtual_input(self.controller) else None, complete=complete,
