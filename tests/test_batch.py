@@ -425,3 +425,28 @@ def test_mimo_rk45_batch_runs_single_simulator():
     _mimo_compare(p, law, draws(p, "m2", 0.2, 2), settings=settings)
     lean = simulate_batch(p, law, draws(p, "m2", 0.2, 2), settings=settings, keep="metrics")
     assert lean.metrics["iae"].shape == (2, 2)
+
+
+def test_lane_solve_is_the_single_runs_elimination_lane_by_lane():
+    # the MIMO Newton solve for n > 3: each lane's float arithmetic is solve_small_dense's (pivots
+    # chosen per lane), and a singular lane does not spoil the others
+    from dtnmpc_cli.kernels import solve_small_dense, solve_small_lanes
+    rng = np.random.default_rng(11)
+    n, N = 5, 40
+    J = rng.normal(size=(N, n, n))
+    J[3] = 0.0  # exactly singular
+    J[4, :, 0] = 0.0  # singular in its first column only
+    r = rng.normal(size=(N, n))
+    x = solve_small_lanes([[J[:, i, j] for j in range(n)] for i in range(n)], [r[:, i] for i in range(n)])
+    x = np.stack(x, axis=1)
+    for k in range(N):
+        if k in (3, 4):
+            assert not np.all(np.isfinite(x[k]))
+            with pytest.raises(ZeroDivisionError):
+                solve_small_dense(J[k].tolist(), r[k].tolist())
+            continue
+        assert np.array_equal(x[k], solve_small_dense(J[k].tolist(), r[k].tolist()))
+        assert_allclose(x[k], np.linalg.solve(J[k], r[k]), rtol=1e-9, atol=1e-12)
+    # constant entries (numbers) broadcast to the lanes
+    y = solve_small_lanes([[2.0, 0.0], [1.0, r[:, 1]]], [r[:, 0], r[:, 2]])
+    assert_allclose(y[0], r[:, 0] / 2.0)

@@ -589,3 +589,47 @@ def test_long_studies_get_a_time_estimate_before_they_run(monkeypatch):
     monkeypatch.setattr(mc, "LONG_STUDY_SCENARIO_STEPS", 100)
     mc.study(PEND, samples=4, vary=["m=5%"], t_final=2.0, notice=notes.append)
     assert len(notes) == 1 and "4 x 2 runs of 200 steps" in notes[0] and "estimated about" in notes[0]
+
+
+# ---- square MIMO plants: per-channel percentiles ---------------------------------------------
+
+def test_cli_montecarlo_on_a_mimo_plant_keys_metrics_by_channel(write_plant, tmp_path):
+    from conftest import MIMO_GOOD
+    from dtnmpc_cli.batch import simulate_batch
+    from dtnmpc_cli.metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES, batch_channel_metrics
+    path = write_plant(MIMO_GOOD)
+    r = CliRunner().invoke(app, ["montecarlo", str(path), "--samples", "6", "--vary", "k=30%", "--seed", "2",
+                                 "--t-final", "1.5", "--out", str(tmp_path / "mc")])
+    assert r.exit_code == 0, r.output
+    assert "x3: IAE" in r.stdout and "u1: effort" in r.stdout  # the table: rows per output and input
+    doc = json.loads((tmp_path / "mc" / "test-mimo_montecarlo.json").read_text())
+    assert doc["samples"] == 6 and doc["vary"] == {"k": "30%"}
+    plant0 = load_plant(path)
+    P = parameter_matrix(plant0, draw_samples(plant0, [parse_vary_option("k=30%", plant0)], 6, 2), 6)
+    for item in doc["results"]:
+        assert set(item) == {"controller", "shares", "failures", "metrics", "input_metrics"}
+        assert set(item["metrics"]) == {"x1", "x3"} and set(item["input_metrics"]) == {"u1", "u2"}
+        want_out = [k for k in OUTPUT_METRIC_NAMES if not (k == "v_max_abs" and item["controller"] != "flc")]
+        assert list(item["metrics"]["x1"]) == want_out
+        assert list(item["input_metrics"]["u2"]) == list(INPUT_METRIC_NAMES)
+        # the percentiles are those of the batch's per-channel metrics of the same draws
+        from dtnmpc_cli.pipeline import simulation_settings
+        from dtnmpc_cli.studies.cache import compiled_law
+        plant, law, _ = compiled_law(read_plant_text(path), str(path), item["controller"], None)
+        b = simulate_batch(plant, law, P, settings=simulation_settings(plant, t_final=1.5))
+        m = batch_channel_metrics(b.t, b.y, b.r, b.u, b.v if law.name == "flc" else None,
+                                  complete=b.status == 0, u_ss=b.u_ss, u_limits=b.u_limits)
+        ok = b.status == 0
+        for j, name in enumerate(["u1", "u2"]):
+            vals = m["effort"][ok, j]
+            q = item["input_metrics"][name]["effort"]
+            assert q["n"] == ok.sum()
+            np.testing.assert_allclose([q["p5"], q["p50"], q["p95"]], np.percentile(vals, [5, 50, 95]), rtol=1e-9)
+        vals = m["iae"][ok, 1]
+        np.testing.assert_allclose(item["metrics"]["x3"]["iae"]["p50"], np.median(vals), rtol=1e-9)
+        settled = ok & np.isfinite(m["settling_time_s"]).all(axis=1)
+        assert item["shares"]["settled"] == pytest.approx(settled.mean())
+    files = sorted(p.name for p in (tmp_path / "mc").iterdir())
+    assert files == ["test-mimo_montecarlo.json", "test-mimo_montecarlo.png", "test-mimo_montecarlo_scenarios.csv"]
+    header = (tmp_path / "mc" / "test-mimo_montecarlo_scenarios.csv").read_text().splitlines()[0].split(",")
+    assert "x1_settling_time_s" in header and "u2_effort" in header

@@ -213,7 +213,6 @@ def test_mimo_check_table_prints_the_matrix_and_the_verdict():
 
 
 @pytest.mark.parametrize("args", [
-    ["montecarlo", "--samples", "3", "--vary", "m1=10%"],
     ["tune", "--budget", "3"], ["basin", "--grid", "q1=-1:1:3"], ["export"],
 ])
 def test_mimo_plants_are_refused_by_the_studies_and_export(args, tmp_path):

@@ -220,17 +220,27 @@ def montecarlo_renderables(result) -> list:
     t.add_row("not settled", *[f"{sh['not_settled']:.1%}" for sh in shares])
     t.add_row("failed", *[f"{sh['failed']:.1%}" + ("" if not s.failures() else " (" + ", ".join(
         f"{k} {v}" for k, v in s.failures().items()) + ")") for sh, s in zip(shares, result.results)])
-    unit_u = p.unit(p.input_name)
-    for key in METRIC_NAMES:
-        if key == "v_max_abs" and not any(has_virtual_input(s.controller) for s in result.results):
-            continue
-        label = metric_label(key, unit_u, with_unit=("u_max_abs",))
-        cells = []
-        for s in result.results:
-            q = None if (key == "v_max_abs" and not has_virtual_input(s.controller)) else s.percentiles(key)
-            cells.append("-" if q is None else
-                         f"{q['p5']:.3g} / {q['p50']:.3g} / {q['p95']:.3g}  (n={q['n']})")
-        t.add_row(escape(label), *cells)
+    def add_rows(keys, unit_u, channel=None, prefix=""):
+        for key in keys:
+            if key == "v_max_abs" and not any(has_virtual_input(s.controller) for s in result.results):
+                continue
+            label = prefix + metric_label(key, unit_u, with_unit=("u_max_abs",))
+            cells = []
+            for s in result.results:
+                q = (None if (key == "v_max_abs" and not has_virtual_input(s.controller))
+                     else s.percentiles(key, channel))
+                cells.append("-" if q is None else
+                             f"{q['p5']:.3g} / {q['p50']:.3g} / {q['p95']:.3g}  (n={q['n']})")
+            t.add_row(escape(label), *cells)
+
+    if p.m == 1:
+        add_rows(METRIC_NAMES, p.unit(p.input_name))
+    else:  # several channels: each output's metrics, then each input's
+        from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
+        for i, name in enumerate(p.output_names):
+            add_rows(OUTPUT_METRIC_NAMES, "", i, f"{name}: ")
+        for j, name in enumerate(p.input_names):
+            add_rows(INPUT_METRIC_NAMES, p.unit(name), j, f"{name}: ")
     failed = any(s.shares()["failed"] > 0 for s in result.results)
     t.caption = escape("varied: " + "; ".join(v.describe() for v in result.varies) + f"; backend: {result.backend}; "
                        "percentiles over the runs that did not fail and define each metric"

@@ -187,14 +187,20 @@ def montecarlo_json(result) -> dict:
     carries its ``n``.
     """
     res = []
+    plant = result.plant
     for st in result.results:
-        res.append({
-            "controller": st.controller,
-            "shares": st.shares(),
-            "failures": st.failures(),
-            "metrics": {k: st.percentiles(k) for k in METRIC_NAMES
-                        if not (k == "v_max_abs" and not has_virtual_input(st.controller))},
-        })
+        item = {"controller": st.controller, "shares": st.shares(), "failures": st.failures()}
+        with_v = has_virtual_input(st.controller)
+        if plant.m == 1:
+            item["metrics"] = {k: st.percentiles(k) for k in METRIC_NAMES if not (k == "v_max_abs" and not with_v)}
+        else:  # several outputs: keyed by output and by input name, as simulate --json keys one run
+            from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
+            item["metrics"] = {name: {k: st.percentiles(k, i) for k in OUTPUT_METRIC_NAMES
+                                      if not (k == "v_max_abs" and not with_v)}
+                               for i, name in enumerate(plant.output_names)}
+            item["input_metrics"] = {name: {k: st.percentiles(k, j) for k in INPUT_METRIC_NAMES}
+                                     for j, name in enumerate(plant.input_names)}
+        res.append(item)
     return {"plant": result.plant.name, "samples": result.samples, "seed": result.seed,
             "vary": {v.name: v.text for v in result.varies}, "backend": result.backend, "results": res}
 

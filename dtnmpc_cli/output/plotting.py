@@ -223,6 +223,54 @@ def _histogram(ax, vals, color) -> str:
     return f"n = {n}{note}"
 
 
+def _montecarlo_channels_figure(study) -> Figure:
+    """:func:`montecarlo_figure` of a plant of m > 1 outputs: one envelope per output (runs that
+    did not fail, 5-95 % band and median), the failed share, and per output the settling-time
+    histogram of each controller."""
+    plant = study.plant
+    m = plant.m
+    controllers = [r.controller for r in study.results]
+    fig = plt.figure(figsize=(10.0, 2.6 * m + 1.6 + 2.3 * len(controllers)))
+    gs = fig.add_gridspec(m + 1 + len(controllers), m, height_ratios=[1.2] * m + [0.6] + [1.0] * len(controllers))
+    axes = [fig.add_subplot(gs[i, :]) for i in range(m)]
+    ax_fail = fig.add_subplot(gs[m, :], sharex=axes[0])
+    for res in study.results:
+        name = res.controller
+        ok_rows = res.ok[:res.y.shape[0]]
+        for i, ax in enumerate(axes):
+            good = res.y[ok_rows, :, i]
+            with np.errstate(all="ignore"):
+                if good.shape[0]:
+                    q = np.nanpercentile(good, [5, 50, 95], axis=0)
+                    ax.fill_between(res.t, q[0], q[2], color=COLORS[name], alpha=0.2, lw=0,
+                                    label=f"{LABELS[name]} 5-95 % (n = {good.shape[0]})")
+                    ax.plot(res.t, q[1], color=COLORS[name], ls=STYLES[name], lw=1.6, label=f"{LABELS[name]} median")
+        share = res.failed_share(res.t)
+        ax_fail.step(res.t, 100.0 * share, where="post", color=COLORS[name], ls=STYLES[name], lw=1.4,
+                     label=f"{LABELS[name]}: {100.0 * share[-1]:.1f} % failed by the end")
+    for i, ax in enumerate(axes):
+        out = plant.output_names[i]
+        if study.results:
+            ax.plot(study.results[0].t, study.results[0].r[:, i], color="0.25", ls=":", lw=1.2, label="reference")
+        ax.set_ylabel(_label(out, plant.unit(out)))
+        ax.legend(loc="best", fontsize=7.5, ncol=2)
+    axes[0].set_title(f"{plant.name}: output envelopes of the runs that did not fail ({study.samples} samples)",
+                      loc="left", fontsize=11)
+    ax_fail.set_ylabel("failed, %")
+    ax_fail.set_xlabel("t [s]")
+    ax_fail.set_ylim(bottom=0)
+    ax_fail.legend(loc="upper left", fontsize=7.5)
+    for row, res in enumerate(study.results, start=m + 1):
+        for i, out in enumerate(plant.output_names):
+            ax = fig.add_subplot(gs[row, i])
+            ax.set_title(_histogram(ax, res.values("settling_time_s", i), COLORS[res.controller]), fontsize=8.5)
+            ax.set_xlabel(_label(f"{out} settling time", "s"))
+            if i == 0:
+                ax.set_ylabel(f"{LABELS[res.controller]}\nruns")
+    fig.tight_layout()
+    return fig
+
+
 @styled
 def montecarlo_figure(study) -> Figure:
     """Output envelope, share of failed runs over time, and metric histograms.
@@ -238,6 +286,8 @@ def montecarlo_figure(study) -> Figure:
     study : MonteCarloResult
     """
     plant = study.plant
+    if plant.m > 1:
+        return _montecarlo_channels_figure(study)
     controllers = [r.controller for r in study.results]
     keys = ["settling_time_s", "overshoot_pct", "u_max_abs"]
     fig = plt.figure(figsize=(10.0, 4.4 + 2.5 * len(controllers)))

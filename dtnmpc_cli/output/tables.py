@@ -259,14 +259,21 @@ def _md_link(target: str) -> str:
 def scenario_rows(result) -> Iterator[list]:
     """The rows of :func:`scenarios_csv`, header first, generated lazily (bounded memory)."""
     from ..batch import STATUS_NAMES
-    names = list(result.plant.parameter_names)
-    yield ["sample", "controller", "status", *names, *METRIC_NAMES]
+    plant = result.plant
+    names = list(plant.parameter_names)
+    if plant.m == 1:
+        columns = [(k, k, None) for k in METRIC_NAMES]
+    else:  # several channels: OUTPUT_METRIC for each output, INPUT_METRIC for each input
+        from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
+        columns = ([(f"{o}_{k}", k, i) for i, o in enumerate(plant.output_names) for k in OUTPUT_METRIC_NAMES]
+                   + [(f"{u}_{k}", k, j) for j, u in enumerate(plant.input_names) for k in INPUT_METRIC_NAMES])
+    yield ["sample", "controller", "status", *names, *[c[0] for c in columns]]
     for st in result.results:
+        cols = [st.metrics[k] if i is None else st.metrics[k][:, i] for _, k, i in columns]
         for lo, hi, P in result.parameter_chunks():  # redrawn: the parameters are not stored
             for i in range(lo, hi):
                 yield [i, st.controller, STATUS_NAMES[st.status[i]], *[repr(float(v)) for v in P[i - lo]],
-                       *["" if not np.isfinite(st.metrics[k][i]) else repr(float(st.metrics[k][i]))
-                         for k in METRIC_NAMES]]
+                       *["" if not np.isfinite(c[i]) else repr(float(c[i])) for c in cols]]
 
 
 def scenarios_csv(result) -> str:

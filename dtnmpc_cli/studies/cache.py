@@ -14,6 +14,8 @@ parent's compiled something else and refuses to run (:func:`check_fingerprint`).
 
 from __future__ import annotations
 
+import numpy as np
+
 import hashlib
 import inspect
 import json
@@ -98,7 +100,8 @@ def fingerprint(plant, law) -> str:
             h.update(inspect.getsource(fn).encode())
         except (OSError, TypeError):
             h.update(repr(fn.__code__.co_code).encode() + repr(fn.__code__.co_consts).encode())
-    h.update(repr((float(law.u_d), bool(law.quasi_static))).encode())
+    u_d = float(law.u_d) if np.ndim(law.u_d) == 0 else tuple(float(v) for v in np.ravel(law.u_d))  # m > 1: m values
+    h.update(repr((u_d, bool(law.quasi_static))).encode())
     return h.hexdigest()
 
 

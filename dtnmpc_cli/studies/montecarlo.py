@@ -43,7 +43,7 @@ from ..errors import SpecError, parameter
 from .cache import check_fingerprint, compiled_law, prime
 from .executor import capped_workers, check_executor_options, run_tasks
 from ..controllers import has_virtual_input
-from ..metrics import METRIC_NAMES, batch_metrics
+from ..metrics import METRIC_NAMES, batch_channel_metrics, batch_metrics
 from ..spec import MonteCarloSpec
 from ..symbolic import SymbolicPlant
 
@@ -319,17 +319,18 @@ class ControllerStudy:
         ``"dtnmpc"`` or ``"flc"``.
     status : numpy.ndarray of int8, shape (N,)
         Index into :data:`~dtnmpc_cli.batch.STATUS_NAMES` (0 is ``"ok"``).
-    metrics : dict of str to numpy.ndarray of shape (N,)
-        Every metric of every scenario; NaN where undefined. Failed runs keep what
+    metrics : dict of str to numpy.ndarray of shape (N,), or (N, m) for m > 1 inputs
+        Every metric of every scenario (for m channels, column i of channel i: output i's
+        metrics, input i's metrics); NaN where undefined. Failed runs keep what
         their partial trajectory defines (the CSV shows it); the percentiles leave
         them out.
     fail_time : numpy.ndarray, shape (N,)
         Time of each failure, s (NaN for runs that did not fail).
     t : numpy.ndarray, shape (T,)
         Decimated sample times for the envelope.
-    y : numpy.ndarray, shape (K, T)
+    y : numpy.ndarray, shape (K, T), or (K, T, m)
         Decimated outputs of the first K = min(N, ENVELOPE_RUNS) scenarios (NaN after a failure).
-    r : numpy.ndarray, shape (T,)
+    r : numpy.ndarray, shape (T,), or (T, m)
         The reference at ``t``.
     """
 
@@ -350,11 +351,21 @@ class ControllerStudy:
         """Runs that did not fail, bool array of shape (N,)."""
         return self.status == STATUS_CODES["ok"]
 
+    @property
+    def channels(self) -> int:
+        """m, the number of output (and input) channels of each metric."""
+        first = next(iter(self.metrics.values()), None)
+        return 1 if first is None or np.ndim(first) == 1 else int(np.shape(first)[1])
+
     def shares(self) -> dict[str, float]:
-        """Shares of runs that settled, did not settle and failed (each run counted once)."""
+        """Shares of runs that settled, did not settle and failed (each run counted once).
+
+        With several outputs a run settled when every output settled.
+        """
         n = len(self.status)
         ok = self.ok
-        settled = ok & np.isfinite(self.metrics["settling_time_s"])
+        finite = np.isfinite(self.metrics["settling_time_s"])
+        settled = ok & (finite if finite.ndim == 1 else finite.all(axis=1))
         return {"settled": float(settled.sum()) / n, "not_settled": float((ok & ~settled).sum()) / n,
                 "failed": float((~ok).sum()) / n}
 
@@ -363,20 +374,29 @@ class ControllerStudy:
         return {name: int((self.status == code).sum()) for code, name in enumerate(STATUS_NAMES)
                 if code and (self.status == code).any()}
 
-    def values(self, key: str) -> np.ndarray:
-        """Metric ``key`` over the runs that did not fail and define it, shape (n,)."""
-        vals = self.metrics[key][self.ok]
+    def values(self, key: str, channel: int | None = None) -> np.ndarray:
+        """Metric ``key`` over the runs that did not fail and define it, shape (n,).
+
+        ``channel``: which output/input channel, for m > 1 (required there).
+        """
+        vals = self.metrics[key]
+        if vals.ndim == 2:
+            if channel is None:
+                raise ValueError(f"the study has {vals.shape[1]} channels: give the channel of {key!r}")
+            vals = vals[:, channel]
+        vals = vals[self.ok]
         return vals[np.isfinite(vals)]
 
-    def percentiles(self, key: str) -> dict | None:
-        """p5 / p50 / p95 of metric ``key`` over the runs that did not fail and define it.
+    def percentiles(self, key: str, channel: int | None = None) -> dict | None:
+        """p5 / p50 / p95 of metric ``key`` (of output/input ``channel`` for m > 1) over the runs
+        that did not fail and define it.
 
         Returns
         -------
         dict or None
             ``{"p5", "p50", "p95", "n"}`` (``n`` the number of runs used), None when no run counts.
         """
-        vals = self.values(key)
+        vals = self.values(key, channel)
         if vals.size == 0:
             return None
         p5, p50, p95 = np.percentile(vals, [5, 50, 95])
@@ -487,7 +507,7 @@ def _gib(n: float) -> str:
 
 def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, processes: int = 1,
                 chunk_size: int = DEFAULT_CHUNK, budget_gib: float = DEFAULT_MEMORY_BUDGET_GIB,
-                keep: str | None = None) -> MemoryPlan:
+                keep: str | None = None, channels: int = 1) -> MemoryPlan:
     """Choose the chunk size and estimate the memory of a study; refuse one beyond the budget.
 
     Parameters
@@ -503,6 +523,9 @@ def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, 
     keep : {"trajectories", "metrics"}, optional
         Force a mode; default: full trajectories unless a chunk of
         min(chunk_size, samples, MIN_TRAJECTORY_CHUNK) scenarios would not fit.
+    channels : int
+        m, the inputs (and outputs) of the plant: trajectories, metrics and envelope
+        hold m channels each.
 
     Raises
     ------
@@ -511,7 +534,8 @@ def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, 
     """
     envelope_t = min(steps + 1, _ENVELOPE_POINTS + 1)
     want = int(max(1, min(chunk_size, samples)))
-    per_trajectory = (steps + 1) * 8 * _TRAJECTORY_ARRAYS + parameters * 8 * 3
+    mc = int(max(1, channels))
+    per_trajectory = (steps + 1) * 8 * _TRAJECTORY_ARRAYS * mc + parameters * 8 * 3
     chunk = int(max(1, min(want, _CHUNK_WORK_BYTES // per_trajectory)))
     if keep is None:
         keep = "trajectories" if chunk >= min(want, MIN_TRAJECTORY_CHUNK) else "metrics"
@@ -521,14 +545,15 @@ def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, 
         per_scenario, block, fixed = per_trajectory, steps + 1, 0
     else:
         # the block shrinks (down to _MIN_BLOCK) before the chunk does
-        block = _CHUNK_WORK_BYTES // (want * 8 * _BLOCK_ARRAYS) - 1
+        block = _CHUNK_WORK_BYTES // (want * 8 * _BLOCK_ARRAYS * mc) - 1
         block = int(max(_MIN_BLOCK, min(_MAX_BLOCK, steps + 1, block)))
-        per_scenario = (block + 1) * 8 * _BLOCK_ARRAYS + envelope_t * 8 * 2 + parameters * 8 * 3
+        per_scenario = (block + 1) * 8 * _BLOCK_ARRAYS * mc + envelope_t * 8 * 2 * mc + parameters * 8 * 3
         chunk = int(max(1, min(want, _CHUNK_WORK_BYTES // per_scenario)))
         fixed = (steps + 1) * 8 * _TIME_ARRAYS
-    kept = (samples * controllers * _KEPT_BYTES + 3 * samples * 8
-            + min(samples, ENVELOPE_RUNS) * envelope_t * 8 * controllers * 2)
-    in_flight = 2 * processes * chunk * (parameters * 8 + _KEPT_BYTES)
+    kept_bytes = 1 + 8 + 8 * len(METRIC_NAMES) * mc  # _KEPT_BYTES for one channel
+    kept = (samples * controllers * kept_bytes + 3 * samples * 8
+            + min(samples, ENVELOPE_RUNS) * envelope_t * 8 * controllers * 2 * mc)
+    in_flight = 2 * processes * chunk * (parameters * 8 + kept_bytes)
     per_process = chunk * per_scenario + fixed
     total = kept + in_flight + processes * per_process
     budget = budget_gib * 2 ** 30
@@ -589,25 +614,28 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
     -------
     dict
         ``status`` (n,), ``metrics`` {name: (n,)}, ``fail_time`` (n,), ``t`` (T,),
-        ``y`` (k, T) for the chunk's scenarios below ``envelope_runs``, ``r`` (T,).
+        ``y`` (k, T) for the chunk's scenarios below ``envelope_runs``, ``r`` (T,);
+        for m > 1 inputs the metrics are (n, m), y (k, T, m) and r (T, m).
     """
+    from ..pipeline import simulation_settings
     plant, law, mine = compiled_law(plant_text, file, controller, dt)
     check_fingerprint(mine, fingerprint)
+    settings = simulation_settings(plant, t_final=t_final, dt=dt)
     k = max(0, min(len(parameters), envelope_runs - first_index))
     if keep == "metrics":
-        steps = max(1, int(round(float(plant.spec.simulation.t_final if t_final is None else t_final)
-                                 / float(plant.spec.simulation.dt if dt is None else dt))))
-        lean = simulate_batch(plant, law, parameters, t_final=t_final, dt=dt, progress=progress,
+        steps = max(1, int(round(float(settings.t_final) / float(settings.dt))))
+        lean = simulate_batch(plant, law, parameters, settings=settings, progress=progress,
                               keep="metrics", block_samples=block,
                               stride=max(1, math.ceil((steps + 1) / _ENVELOPE_POINTS)))
         out = {"status": lean.status, "metrics": lean.metrics, "fail_time": lean.fail_time,
                "t": lean.t, "y": lean.y[:k].copy(), "r": lean.r}
         del lean
         return out
-    traj = simulate_batch(plant, law, parameters, t_final=t_final, dt=dt, progress=progress)
-    metrics = batch_metrics(traj.t, traj.y, traj.r, traj.u, traj.v if has_virtual_input(controller) else None,
-                            complete=traj.status == STATUS_CODES["ok"], u_ss=traj.u_ss,
-                            u_limits=traj.u_limits)
+    traj = simulate_batch(plant, law, parameters, settings=settings, progress=progress)
+    measure = batch_metrics if plant.m == 1 else batch_channel_metrics  # m > 1: (n, m) per channel
+    metrics = measure(traj.t, traj.y, traj.r, traj.u, traj.v if has_virtual_input(controller) else None,
+                      complete=traj.status == STATUS_CODES["ok"], u_ss=traj.u_ss,
+                      u_limits=traj.u_limits)
     stride = max(1, math.ceil(len(traj.t) / _ENVELOPE_POINTS))
     out = {"status": traj.status, "metrics": metrics, "fail_time": traj.fail_time,
            "t": traj.t[::stride].copy(), "y": traj.y[:k, ::stride].copy(), "r": traj.r[::stride].copy()}
@@ -744,7 +772,7 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
                              / float(sim.dt if dt is None else dt))))
     processes = workers if (workers or 1) > 1 else 1
     plan = plan_memory(samples, len(controllers), steps, len(plant.parameter_names), processes=processes,
-                       chunk_size=int(chunk_size), budget_gib=float(memory_budget_gib))
+                       chunk_size=int(chunk_size), budget_gib=float(memory_budget_gib), channels=plant.m)
     check_draws(plant, varies, samples, seed, plan.chunk)
     if analysis is not None:
         prime(plant_text, plant.file, plant, analysis)
@@ -797,15 +825,17 @@ def estimate_seconds(plant: SymbolicPlant, plant_text: str, controllers: Sequenc
     processes (for a Dask cluster, whose size is not known here, one process is assumed).
     """
     import time
+    from ..pipeline import simulation_settings
     _, _, P = next(iter_parameter_chunks(plant, varies, samples, seed, plan.chunk))
     sim = plant.spec.simulation
     step_dt = float(sim.dt if dt is None else dt)
     probe = min(steps, _PROBE_STEPS)
+    settings = simulation_settings(plant, t_final=probe * step_dt, dt=step_dt)
     total = 0.0
     for c in controllers:
         _, law, _ = compiled_law(plant_text, plant.file, c, dt)
         start = time.perf_counter()
-        simulate_batch(plant, law, P, t_final=probe * step_dt, dt=step_dt, keep=plan.keep,
+        simulate_batch(plant, law, P, settings=settings, keep=plan.keep,
                        block_samples=max(1, min(plan.block, probe + 1)))
         total += (time.perf_counter() - start) / probe * steps * -(-samples // plan.chunk)
     return total / max(1, processes or 1)
@@ -841,7 +871,7 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     from ..analysis import analyse
     from ..errors import AnalysisError
     from ..loader import read_plant_text, spec_from_text
-    from ..pipeline import check_overrides, require_single_input, resolve_controllers
+    from ..pipeline import check_overrides, resolve_controllers
     from ..symbolic import build_plant
     if seed is not None:
         _check_seed(seed)
@@ -850,7 +880,6 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     check_executor_options(workers, scheduler)
     text = read_plant_text(path)  # read once: the text validated is the text the workers get
     plant = build_plant(spec_from_text(text, str(path)), str(path))
-    require_single_input(plant, "montecarlo")
     check_overrides(plant, t_final, dt)
     mc = plant.spec.montecarlo
     n = samples if samples is not None else mc.samples
