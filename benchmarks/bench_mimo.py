@@ -10,8 +10,11 @@ The single-input pendulum (DT-NMPC, backward Euler) is measured the same way in
 the same run, as the baseline of this machine at this moment.
 
 Target (issue "Square MIMO plants"): at most 40 us per step for the two-link arm.
-The batch simulator does not take plants of several inputs yet: its target
-(N = 10 000, >= 1 M scenario-steps/s) is not measured here.
+
+The batch simulator is measured too (``--batch-steps K``, default 200): N = 10 000
+two-link arms (m2 within +-20 %) for K steps, one core, as scenario-steps per second
+(target >= 1 M/s), against the single-input pendulum batch (DT-NMPC, N = 10 000,
+the ``bench_batch.py`` figure) of the same run as the baseline.
 """
 
 from __future__ import annotations
@@ -22,10 +25,37 @@ import time
 
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.controllers import design
-from dtnmpc_cli.pipeline import load_plant
+import numpy as np
+
+from dtnmpc_cli.batch import simulate_batch
+from dtnmpc_cli.pipeline import load_plant, simulation_settings
 from dtnmpc_cli.simulate import simulate
 
 TARGET_US = 40.0
+#: Scenario-steps per second of the batch simulator at N = 10 000 on the two-link arm.
+TARGET_BATCH_RATE = 1e6
+BATCH_N = 10_000
+
+
+def batch_rate(plant, law, name: str, steps: int, repeat: int) -> float:
+    """Scenario-steps per second of ``BATCH_N`` scenarios (``name`` varied +-20 %) over ``steps`` steps."""
+    rng = np.random.default_rng(0)
+    i = plant.parameter_names.index(name)
+    vals = plant.parameter_values[i] * (1 + 0.2 * rng.uniform(-1, 1, BATCH_N))
+    P = np.column_stack([np.broadcast_to(np.asarray(c, float), (BATCH_N,))
+                         for c in plant.parameter_vector({name: vals})])
+    dt = float(plant.spec.simulation.dt)
+    simulate_batch(plant, law, P[:10], settings=simulation_settings(plant, t_final=2 * dt))  # compile
+    settings = simulation_settings(plant, t_final=steps * dt)
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.process_time()
+        b = simulate_batch(plant, law, P, settings=settings)
+        best = min(best, time.process_time() - t0)
+    failed = int((b.status != 0).sum())
+    if failed:
+        print(f"  ({plant.name} {law.name}: {failed} of {BATCH_N} runs failed)")
+    return BATCH_N * steps / best
 
 
 def per_step(plant, law, repeat: int) -> float:
@@ -47,6 +77,7 @@ def per_step(plant, law, repeat: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--batch-steps", type=int, default=200, help="steps of the N = 10 000 batch runs")
     args = ap.parse_args()
     pend = load_plant("pendulum")
     base = per_step(pend, design(analyse(pend), "dtnmpc"), args.repeat)
@@ -58,6 +89,14 @@ def main() -> None:
         verdict = "meets" if cost * 1e6 <= TARGET_US else "misses"
         print(f"two-link arm (n = 4, m = 2), {name}: {cost * 1e6:.2f} us per step "
               f"({cost / base:.1f} x the baseline; {verdict} the {TARGET_US:g} us target)")
+    repeat = max(1, min(args.repeat, 2))
+    siso = batch_rate(pend, design(analyse(pend), "dtnmpc"), "m", args.batch_steps, repeat)
+    print(f"batch baseline: pendulum, DT-NMPC, N = {BATCH_N}: {siso / 1e6:.3f} M scenario-steps/s")
+    for name in ("dtnmpc", "flc"):
+        rate = batch_rate(arm, design(a, name), "m2", args.batch_steps, repeat)
+        verdict = "meets" if rate >= TARGET_BATCH_RATE else "misses"
+        print(f"batch two-link arm, {name}, N = {BATCH_N}: {rate / 1e6:.3f} M scenario-steps/s "
+              f"({rate / siso:.2f} x the pendulum batch; {verdict} the {TARGET_BATCH_RATE / 1e6:g} M/s target)")
 
 
 if __name__ == "__main__":

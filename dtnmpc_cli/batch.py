@@ -311,13 +311,18 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             u = hold.saturate_lanes(u)
             y = measure(kern.output, X, p_cols, N)
             c = k - k0
-            ys[sampled, c] = y[sampled]  # a lane failing here keeps its output, as a single run does
-            if mi == 1:
-                us[active, c] = u[active]
-                vs[active, c] = v[active]
+            if mi > 1:
+                u_t, v_t = u.T, v.T  # (N, m), the buffers' layout
             else:
-                us[active, c] = u.T[active]
-                vs[active, c] = v.T[active]
+                u_t, v_t = u, v
+            if active.all():  # the common case: no lane has failed (plain copies, no masks)
+                ys[:, c] = y
+                us[:, c] = u_t
+                vs[:, c] = v_t
+            else:
+                ys[sampled, c] = y[sampled]  # a lane failing here keeps its output, as a single run does
+                us[active, c] = u_t[active]
+                vs[active, c] = v_t[active]
             if k == steps or not active.any():
                 if metrics_only:
                     flush(c + 1)

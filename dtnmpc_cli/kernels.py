@@ -281,15 +281,18 @@ def solve_small_lanes(J, r):
     list of n arrays of shape (N,)
     """
     n = len(r)
-    shape = np.broadcast_shapes(*(np.shape(v) for row in J for v in row), *(np.shape(v) for v in r))
-    a = [[np.broadcast_to(np.asarray(v, dtype=float), shape) for v in row] + [np.asarray(r[i], dtype=float)]
+    # constant entries stay numbers (a Jacobian's zeros and ones): no work for them on lanes,
+    # and a zero factor skips its row update as the float form's ``if f:`` does
+    a = [[v if np.ndim(v) == 0 else np.asarray(v, dtype=float) for v in row] + [np.asarray(r[i], dtype=float)]
          for i, row in enumerate(J)]
     with np.errstate(all="ignore"):
         for c in range(n):
             best = np.abs(a[c][c])
-            piv = c  # an array of row indices once a lane picks another row
+            piv = c  # an array of row indices once some lane picks another row
             for i in range(c + 1, n):
                 v = np.abs(a[i][c])
+                if np.ndim(v) == 0 and v == 0.0:
+                    continue  # never larger
                 better = v > best  # the first largest, as the float form's strict comparison
                 best = np.where(better, v, best)
                 piv = np.where(better, i, piv)
@@ -304,6 +307,8 @@ def solve_small_lanes(J, r):
             for i in range(c + 1, n):
                 row = a[i]
                 f = row[c] * inv
+                if np.ndim(f) == 0 and f == 0.0:
+                    continue
                 for k in range(c + 1, n + 1):
                     row[k] = row[k] - f * row_c[k]
         x = [None] * n

@@ -68,6 +68,41 @@ def test_disturbances_on_floats_and_lanes_agree():
     assert Hold(_plant(GOOD)).disturbed(0.7, zeros) == (0.0, zeros)
 
 
+def test_mimo_saturation_and_named_input_disturbances_on_floats_and_lanes_agree():
+    from conftest import MIMO_GOOD
+    text = MIMO_GOOD + '''
+[[simulation.disturbances]]
+target = "u2"
+shape = "step"
+amplitude = 0.5
+start = 0.2
+[[simulation.disturbances]]
+target = "u1"
+shape = "sine"
+amplitude = 1.0
+start = 0.0
+stop = 1.0
+frequency_hz = 1.0
+'''
+    p = _plant(text)  # u_min = [-10, -10], u_max = 10
+    amps = [np.array([0.5, -2.0, 0.0]), np.array([1.0, 0.3, 4.0])]
+    lane_hold, float_holds = Hold(p, amps), [Hold(p, [a[i] for a in amps]) for i in range(3)]
+    for t in (0.0, 0.1, 0.25, 0.9, 1.5):
+        du, dx = lane_hold.disturbed(t)
+        du = np.broadcast_to(np.asarray(du)[:, None] if np.ndim(du) == 1 else du, (2, 3))
+        for i, h in enumerate(float_holds):
+            fdu, _ = h.disturbed(t)
+            assert fdu.shape == (2,)
+            assert_array_equal(du[:, i], fdu)
+    # each input to its own limits, lanes of shape (m, N) as floats one by one
+    hold = Hold(_plant(MIMO_GOOD.replace("u_max = 10.0", "u_max = [10.0, 3.0]")))
+    u = np.array([[-11.0, 0.5, 12.0, np.nan], [-11.0, 2.9, 3.5, 1.0]])
+    lo, hi = hold.u_lo, hold.u_hi
+    floats = [[min(max(q, lo[j]), hi[j]) for q in u[j]] for j in range(2)]
+    assert_array_equal(hold.saturate_lanes(u), floats)
+    assert_array_equal(hold.saturate_lanes(u)[:, :3], [[-10.0, 0.5, 10.0], [-10.0, 2.9, 3.0]])
+
+
 @pytest.mark.parametrize("name", SHIPPED)
 @pytest.mark.parametrize("design", [design_dtnmpc, design_flc])
 def test_law_step_on_floats_and_lanes_is_the_law(name, design):

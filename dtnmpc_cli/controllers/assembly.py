@@ -132,7 +132,7 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
             n11 = b * d0 * b + e * d1 * e + l1
             det_n = n00 * n11 - n01 * n01
             det_n = np.where(det_n == 0.0, np.nan, det_n)
-            nan = np.full(np.broadcast(a, b, c, e, s0, s1, u0, u1).shape, np.nan)
+            nan = np.broadcast_to(np.nan, np.broadcast(a, b, c, e, s0, s1, u0, u1).shape)  # read-only, no copy
             return [u0 - (n11 * r0 - n01 * r1) / det_n, u1 - (n00 * r1 - n01 * r0) / det_n,
                     nan, nan, a * e - b * c]
 
