@@ -93,11 +93,15 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
             delta = [math.nan] * m
         return [u_d[j] - delta[j] for j in range(m)] + nan + [det_small(A)]
 
+    D = np.array(d)
+    L = np.diag(lam_r)
+
     if m == 2:  # written out: the common case, a few dozen float operations per sample
         d0, d1 = d
         l0, l1 = lam_r
 
-        def scalar(pieces, u_d):  # noqa: F811 - the same law as the general form, unrolled
+        def law2(pieces, u_d):
+            """(u_0 numerator, u_1 numerator, det N, det A) of the unrolled law: floats or lanes."""
             a, b, c, e, s0, s1 = pieces[:6]  # A = [[a, b], [c, e]]
             u0, u1 = u_d
             e0 = s0 + d0 * (a * u0 + b * u1)
@@ -107,36 +111,22 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
             n00 = a * d0 * a + c * d1 * c + l0
             n01 = a * d0 * b + c * d1 * e
             n11 = b * d0 * b + e * d1 * e + l1
-            det_n = n00 * n11 - n01 * n01
+            return n11 * r0 - n01 * r1, n00 * r1 - n01 * r0, n00 * n11 - n01 * n01, a * e - b * c
+
+        def scalar(pieces, u_d):  # noqa: F811 - the same law as the general form, unrolled
+            p0, p1, det_n, det_a = law2(pieces, u_d)
             if det_n == 0.0:
-                return [math.nan, math.nan, math.nan, math.nan, a * e - b * c]
-            return [u0 - (n11 * r0 - n01 * r1) / det_n, u1 - (n00 * r1 - n01 * r0) / det_n,
-                    math.nan, math.nan, a * e - b * c]
+                return [math.nan, math.nan, math.nan, math.nan, det_a]
+            return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, math.nan, math.nan, det_a]
 
-    D = np.array(d)
-    L = np.diag(lam_r)
+        def lanes2(pieces, u_d):
+            """On lanes: the float form's arithmetic elementwise (no matrix call)."""
+            with np.errstate(all="ignore"):
+                p0, p1, det_n, det_a = law2([np.asarray(q, dtype=float) for q in pieces[:6]], u_d)
+                det_n = np.where(det_n == 0.0, np.nan, det_n)
+                nan = np.broadcast_to(np.nan, np.shape(det_a))  # read-only, no copy
+                return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, nan, nan, det_a]
 
-    def lanes2(pieces, u_d):
-        """m = 2 on lanes: the unrolled float form's arithmetic, elementwise (no matrix call)."""
-        a, b, c, e, s0, s1 = (np.asarray(q, dtype=float) for q in pieces[:6])
-        u0, u1 = u_d
-        d0, d1 = d
-        l0, l1 = lam_r
-        with np.errstate(all="ignore"):
-            e0 = s0 + d0 * (a * u0 + b * u1)
-            e1 = s1 + d1 * (c * u0 + e * u1)
-            r0 = a * e0 + c * e1
-            r1 = b * e0 + e * e1
-            n00 = a * d0 * a + c * d1 * c + l0
-            n01 = a * d0 * b + c * d1 * e
-            n11 = b * d0 * b + e * d1 * e + l1
-            det_n = n00 * n11 - n01 * n01
-            det_n = np.where(det_n == 0.0, np.nan, det_n)
-            nan = np.broadcast_to(np.nan, np.broadcast(a, b, c, e, s0, s1, u0, u1).shape)  # read-only, no copy
-            return [u0 - (n11 * r0 - n01 * r1) / det_n, u1 - (n00 * r1 - n01 * r0) / det_n,
-                    nan, nan, a * e - b * c]
-
-    if m == 2:
         return scalar, lanes2
 
     def lanes(pieces, u_d):
