@@ -94,11 +94,15 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
             delta = [math.nan] * m
         return [u_d[j] - delta[j] for j in range(m)] + nan + [det_small(A)]
 
+    D = np.array(d)
+    L = np.diag(lam_r)
+
     if m == 2:  # written out: the common case, a few dozen float operations per sample
         d0, d1 = d
         l0, l1 = lam_r
 
-        def scalar(pieces, u_d):  # noqa: F811 - the same law as the general form, unrolled
+        def law2(pieces, u_d):
+            """(u_0 numerator, u_1 numerator, det N, det A) of the unrolled law: floats or lanes."""
             a, b, c, e, s0, s1 = pieces[:6]  # A = [[a, b], [c, e]]
             u0, u1 = u_d
             e0 = s0 + d0 * (a * u0 + b * u1)
@@ -108,14 +112,23 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
             n00 = a * d0 * a + c * d1 * c + l0
             n01 = a * d0 * b + c * d1 * e
             n11 = b * d0 * b + e * d1 * e + l1
-            det_n = n00 * n11 - n01 * n01
-            if det_n == 0.0:
-                return [math.nan, math.nan, math.nan, math.nan, a * e - b * c]
-            return [u0 - (n11 * r0 - n01 * r1) / det_n, u1 - (n00 * r1 - n01 * r0) / det_n,
-                    math.nan, math.nan, a * e - b * c]
+            return n11 * r0 - n01 * r1, n00 * r1 - n01 * r0, n00 * n11 - n01 * n01, a * e - b * c
 
-    D = np.array(d)
-    L = np.diag(lam_r)
+        def scalar(pieces, u_d):  # noqa: F811 - the same law as the general form, unrolled
+            p0, p1, det_n, det_a = law2(pieces, u_d)
+            if det_n == 0.0:
+                return [math.nan, math.nan, math.nan, math.nan, det_a]
+            return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, math.nan, math.nan, det_a]
+
+        def lanes2(pieces, u_d):
+            """On lanes: the float form's arithmetic elementwise (no matrix call)."""
+            with np.errstate(all="ignore"):
+                p0, p1, det_n, det_a = law2([np.asarray(q, dtype=float) for q in pieces[:6]], u_d)
+                det_n = np.where(det_n == 0.0, np.nan, det_n)
+                nan = np.broadcast_to(np.nan, np.shape(det_a))  # read-only, no copy
+                return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, nan, nan, det_a]
+
+        return scalar, lanes2
 
     def lanes(pieces, u_d):
         arrs, n = _lanes(list(pieces) + list(u_d), m)
@@ -167,6 +180,18 @@ def flc_assembly(m: int) -> tuple[Callable, Callable]:
                 return [math.nan, math.nan, v0, v1, det]
             r0, r1 = v0 - b0, v1 - b1
             return [(e * r0 - b * r1) / det, (a * r1 - c * r0) / det, v0, v1, det]
+
+    if m == 2:  # on lanes: the same Cramer's rule, elementwise
+        def lanes(pieces, u_d):
+            a, b, c, e, v0, v1, b0, b1 = (np.asarray(q, dtype=float) for q in pieces[:8])
+            with np.errstate(all="ignore"):
+                det = a * e - b * c
+                den = np.where(det == 0.0, np.nan, det)
+                r0, r1 = v0 - b0, v1 - b1
+                shape = np.broadcast(a, b, c, e, v0, v1, b0, b1).shape
+                return [(e * r0 - b * r1) / den, (a * r1 - c * r0) / den, np.broadcast_to(v0, shape),
+                        np.broadcast_to(v1, shape), np.broadcast_to(det, shape)]
+        return scalar, lanes
 
     def lanes(pieces, u_d):
         arrs, n = _lanes(list(pieces), m)
