@@ -128,6 +128,7 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
                 nan = np.broadcast_to(np.nan, np.shape(det_a))  # read-only, no copy
                 return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, nan, nan, det_a]
 
+        scalar.weights = lanes2.weights = (tuple(d), tuple(lam_r))  # read by code export (codegen)
         return scalar, lanes2
 
     def lanes(pieces, u_d):
