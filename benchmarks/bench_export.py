@@ -116,7 +116,7 @@ def drift(name: str, tmp: Path) -> None:
         dev = 0.0
         for k in range(1, len(ref.t) - 1):
             rc, u = call(ref.t[k], list(ref.x[k]), list(ref.x[k - 1]), law.u_d)
-            dev = max(dev, abs(u - ref.u[k]) if rc == 0 else float("inf"))
+            dev = max(dev, abs(u - ref.u[k, 0]) if rc == 0 else float("inf"))
         peak = float(np.max(np.abs(ref.u[:-1])))
         form = codegen.law_form(law, plant.x0)
         run = simulate(plant, codegen.ExternalLaw(law, call, form.dec_x0))

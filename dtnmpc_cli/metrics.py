@@ -368,21 +368,48 @@ def _none(v: float) -> float | None:
     return None if not np.isfinite(v) else float(v)
 
 
+def _channel_values(ch, band: float) -> dict:
+    """Every metric of one :class:`~dtnmpc_cli.simulate.Channel` (None where not defined).
+
+    Output i's metrics are those of y_i against r_i (and v_i for a law with a virtual
+    input); the input metrics those of u_i against u_ss,i and its own limits: one
+    :func:`batch_metrics` run of N = 1 for any number of channels.
+    """
+    if len(ch.t) < 2:
+        return {k: None for k in METRIC_NAMES}
+    from .controllers import has_virtual_input
+    m = batch_metrics(ch.t, ch.y[None, :], ch.r, ch.u[None, :],
+                      ch.v[None, :] if has_virtual_input(ch.controller) else None,
+                      complete=np.array([ch.ok]), band=band, u_ss=ch.u_ss, u_limits=ch.u_limits)
+    return {k: _none(m[k][0]) for k in METRIC_NAMES}
+
+
 def compute_metrics(traj, band: float = SETTLING_BAND) -> Metrics:
-    """Metrics of one :class:`~dtnmpc_cli.simulate.Trajectory`.
+    """Metrics of one :class:`~dtnmpc_cli.simulate.Trajectory` of one input and output.
 
     A failed run keeps the metrics its partial trajectory defines (u_max_abs,
     overshoot so far); settling time, integrals and steady-state error are None.
+
+    Parameters
+    ----------
+    traj : Trajectory
+        With y, r, u, v of shape (K + 1, 1).
+    band : float
+
+    Returns
+    -------
+    Metrics
+        Channel 0's output and input metrics together.
+
+    Raises
+    ------
+    ValueError
+        For a trajectory of several channels (use :func:`channel_metrics`).
     """
-    complete = np.array([traj.ok])
-    from .controllers import has_virtual_input
-    has_v = has_virtual_input(traj.controller)
-    if len(traj.t) < 2:
-        return Metrics(None, None, None, None, None, None, None, None, None)
-    m = batch_metrics(traj.t, traj.y[None, :], traj.r, traj.u[None, :],
-                      traj.v[None, :] if has_v else None, complete=complete, band=band,
-                      u_ss=getattr(traj, "u_ss", None), u_limits=getattr(traj, "u_limits", (None, None)))
-    return Metrics(**{k: _none(m[k][0]) for k in METRIC_NAMES})
+    if traj.m != 1:
+        raise ValueError(f"compute_metrics measures one channel; this trajectory has {traj.m}: "
+                         "use channel_metrics")
+    return Metrics(**_channel_values(traj.channel(0), band))
 
 
 #: The metrics of one output channel of a plant of several outputs (the error y_i - r_i).
@@ -394,7 +421,7 @@ INPUT_METRIC_NAMES = ("u_max_abs", "effort", "du_max_abs", "saturated_share")
 
 @dataclass(frozen=True)
 class ChannelMetrics:
-    """Metrics of one run of a plant of m > 1 inputs and outputs, per channel.
+    """Metrics of one run per channel (any number m of inputs and outputs).
 
     Attributes
     ----------
@@ -408,38 +435,30 @@ class ChannelMetrics:
     inputs: dict
 
 
-def channel_metrics(traj, output_names, input_names, band: float = SETTLING_BAND) -> ChannelMetrics:
-    """Per-channel metrics of a :class:`~dtnmpc_cli.simulate.Trajectory` of m > 1 inputs.
+def channel_metrics(traj, output_names=None, input_names=None, band: float = SETTLING_BAND) -> ChannelMetrics:
+    """Per-channel metrics of a :class:`~dtnmpc_cli.simulate.Trajectory` (any number m of channels).
 
     Output i's metrics are those of y_i against r_i (and v_i for a law with a virtual
-    input); input j's those of u_j against u_ss,j and its own limits. Each channel is
-    measured by the same :func:`batch_metrics` as a single-input run.
+    input); input i's those of u_i against u_ss,i and its own limits. Each channel is
+    measured as :func:`compute_metrics` measures a single-input run (the same code).
 
     Parameters
     ----------
     traj : Trajectory
         With y, r, u, v of shape (K + 1, m).
-    output_names, input_names : sequence of str, length m
+    output_names, input_names : sequence of str, length m, optional
+        Default: the trajectory's.
+    band : float
 
     Returns
     -------
     ChannelMetrics
     """
-    from .controllers import controller
-    has_v = controller(traj.controller).virtual_input
-    complete = np.array([traj.ok])
-    m = len(input_names)
-    lo, hi = traj.u_limits
+    output_names = traj.output_names if output_names is None else output_names
+    input_names = traj.input_names if input_names is None else input_names
     outputs, inputs = {}, {}
-    for i in range(m):
-        if len(traj.t) < 2:
-            values = {k: None for k in METRIC_NAMES}
-        else:
-            u_ss = None if traj.u_ss is None else np.asarray(traj.u_ss)[:, i]
-            res = batch_metrics(traj.t, traj.y[None, :, i], traj.r[:, i], traj.u[None, :, i],
-                                traj.v[None, :, i] if has_v else None, complete=complete, band=band,
-                                u_ss=u_ss, u_limits=(lo[i], hi[i]))
-            values = {k: _none(res[k][0]) for k in METRIC_NAMES}
+    for i in range(traj.m):
+        values = _channel_values(traj.channel(i), band)
         outputs[output_names[i]] = Metrics(**{k: (values[k] if k in OUTPUT_METRIC_NAMES else None)
                                               for k in METRIC_NAMES})
         inputs[input_names[i]] = {k: values[k] for k in INPUT_METRIC_NAMES}

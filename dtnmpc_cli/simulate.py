@@ -30,14 +30,60 @@ from .steps import (FAILURE_STATUSES, INTEGRATORS, STATUS_OK, Hold, LawStep, Sta
                     disturbance_function, measure, run_length, state_bounds)
 from .output.format import format_vector
 from .spec import SimulationSpec
-from .symbolic import SymbolicPlant, reference_samples, references_at
+from .symbolic import SymbolicPlant, references_at
 
-__all__ = ["Trajectory", "simulate", "ODE_MAX_EVALUATIONS_PER_SAMPLE"]
+__all__ = ["Trajectory", "Channel", "simulate", "ODE_MAX_EVALUATIONS_PER_SAMPLE"]
+
+
+@dataclass(frozen=True)
+class Channel:
+    """Output channel i of a :class:`Trajectory` with its input i, as 1-D arrays.
+
+    A square plant pairs output i with input i (the FLC's virtual input v_i is
+    output i's); one channel is what the single-channel metrics, tables and
+    figures read. Get it with :meth:`Trajectory.channel`.
+
+    Attributes
+    ----------
+    index : int
+    output_name, input_name : str
+        Empty when the trajectory carries no names.
+    controller : str
+    t : numpy.ndarray, shape (K + 1,)
+    y, r : numpy.ndarray, shape (K + 1,)
+        Output i and its reference.
+    u, v : numpy.ndarray, shape (K + 1,)
+        Input i and virtual input i (NaN for DT-NMPC).
+    u_ss : numpy.ndarray, shape (K + 1,), or None
+    u_limits : (float or None, float or None)
+        Input i's limits.
+    dt : float
+    ok : bool
+        Whether the run reached its end (status "ok").
+    """
+
+    index: int
+    output_name: str
+    input_name: str
+    controller: str
+    t: np.ndarray
+    y: np.ndarray
+    r: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    u_ss: np.ndarray | None
+    u_limits: tuple
+    dt: float
+    ok: bool
 
 
 @dataclass(eq=False)
 class Trajectory:
     """One closed-loop run.
+
+    Every signal is 2-D with one column per channel, for any number of inputs m
+    (one input is m = 1: column 0; ``y[:, 0]`` is the output as a 1-D array).
+    :meth:`channel` gives output i with input i as 1-D arrays, by index or name.
 
     Attributes
     ----------
@@ -46,13 +92,13 @@ class Trajectory:
         Sample times (truncated at a failure).
     x : numpy.ndarray, shape (K + 1, n)
         States at the samples.
-    u : numpy.ndarray, shape (K + 1,), or (K + 1, m) for m > 1 inputs
+    u : numpy.ndarray, shape (K + 1, m)
         Input applied from each sample to the next (after saturation); the
-        last entry is the law at the final sample, not applied.
-    y, r : numpy.ndarray, shape (K + 1,), or (K + 1, m) for m outputs
-        Output and reference.
-    v : numpy.ndarray, shape like ``u``
-        FLC virtual input (NaN for DT-NMPC).
+        last row is the law at the final sample, not applied.
+    y, r : numpy.ndarray, shape (K + 1, m)
+        Outputs and references (a square plant has as many outputs as inputs).
+    v : numpy.ndarray, shape (K + 1, m)
+        FLC virtual inputs (NaN for DT-NMPC).
     status : str
         "ok" or one of FAILURE_STATUSES.
     message : str
@@ -60,11 +106,13 @@ class Trajectory:
     dt : float
     t_final : float
         The requested end time.
-    u_ss : numpy.ndarray, shape (K + 1,), or None
+    u_ss : numpy.ndarray, shape (K + 1, m), or None
         The steady-state input of the reference equilibrium at each sample (nominal
         model; quasi-static along a time-varying reference), NaN where none was found.
-    u_limits : (float or None, float or None)
-        The input limits that were applied.
+    u_limits : (float or None, float or None), or (tuple, tuple) of length m for m > 1
+        The input limits that were applied (as :attr:`dtnmpc_cli.steps.Hold.limits`).
+    output_names, input_names : tuple of str, length m
+        The plant's names (empty for a trajectory built without them).
     """
 
     controller: str
@@ -83,10 +131,53 @@ class Trajectory:
     warnings: list = field(default_factory=list)
     u_ss: np.ndarray | None = None
     u_limits: tuple = (None, None)
+    output_names: tuple = ()
+    input_names: tuple = ()
 
     @property
     def ok(self) -> bool:
         return self.status == STATUS_OK
+
+    @property
+    def m(self) -> int:
+        """The number of inputs (and outputs): the columns of ``u``."""
+        return self.u.shape[1]
+
+    def channel(self, key: int | str = 0) -> Channel:
+        """Output i and input i as 1-D arrays.
+
+        Parameters
+        ----------
+        key : int or str
+            The channel's index, or an output or input name (``traj.channel("theta")``).
+
+        Returns
+        -------
+        Channel
+
+        Raises
+        ------
+        KeyError
+            For a name that is neither an output nor an input; IndexError for an index
+            outside 0 .. m - 1.
+        """
+        if isinstance(key, str):
+            names = [*self.output_names, *self.input_names]
+            if key not in names:
+                raise KeyError(f"no output or input {key!r}; outputs: {', '.join(self.output_names) or 'none'}, "
+                               f"inputs: {', '.join(self.input_names) or 'none'}")
+            i = names.index(key) % max(len(self.output_names), 1)
+        else:
+            i = int(key)
+            if not 0 <= i < self.m:
+                raise IndexError(f"channel {key} of a trajectory of {self.m} channel(s)")
+        lo, hi = self.u_limits
+        if self.m > 1:
+            lo, hi = lo[i], hi[i]
+        name = (lambda names: names[i] if len(names) > i else "")
+        return Channel(i, name(self.output_names), name(self.input_names), self.controller, self.t,
+                       self.y[:, i], self.r[:, i], self.u[:, i], self.v[:, i],
+                       None if self.u_ss is None else self.u_ss[:, i], (lo, hi), self.dt, self.ok)
 
     def __repr__(self) -> str:  # a summary: the arrays would print tens of thousands of characters
         return (f"<Trajectory {self.controller}: {self.status}, {len(self.t)} samples, "
@@ -133,7 +224,6 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
     if integrator not in INTEGRATORS:
         raise SpecError(f"unknown integrator {integrator!r}; choose one of {', '.join(INTEGRATORS)}",
                         key="simulation.integrator")
-    n = plant.n
     p = [float(v) for v in (plant.plant_parameter_values if parameter_values is None else parameter_values)]
     x = [float(v) for v in (plant.x0 if x0 is None else x0)]
     hold = Hold(plant, disturbance_amplitudes, sim)
@@ -222,19 +312,27 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
             xs_list.append(z); us_list.append(math.nan); vs_list.append(math.nan)
             break
         xprev, x = x, z
-    count = len(xs_list)
+    return _trajectory(plant, law_step, hold, xs_list, us_list, vs_list, p, dt, t_final, integrator, status)
+
+
+def _trajectory(plant: SymbolicPlant, law_step: LawStep, hold: Hold, xs_list: list, us_list: list,
+                vs_list: list, p: list, dt: float, t_final: float, integrator: str,
+                status: Status) -> Trajectory:
+    """The :class:`Trajectory` of a finished loop: the samples as arrays of one column per channel."""
+    count, n, m = len(xs_list), plant.n, law_step.m
     ts = np.arange(count) * dt
     xs = np.array(xs_list, dtype=float).reshape(count, n)
-    us = np.array(us_list, dtype=float)
-    vs = np.array(vs_list, dtype=float)
     with np.errstate(all="ignore"):  # the measure step, every sample at once
-        ys = measure(plant_output(plant, "numpy"), xs.T, p, count)
-    rs = reference_samples(plant, ts)
-    u_ss = law_step.equilibrium_inputs()[:count]
-    return Trajectory(controller=law.name, t=ts, x=xs, u=us, y=ys, r=rs, v=vs, status=status[0],
-                      message=status[1], state_names=plant.state_names, dt=dt, t_final=t_final,
-                      integrator=integrator, warnings=law_step.warnings, u_ss=u_ss,
-                      u_limits=hold.limits)
+        ys = measure(plant_output(plant, "numpy"), xs.T, p, count).reshape(count, m)
+    u_ss = law_step.equilibrium_inputs()
+    return Trajectory(controller=law_step.name, t=ts, x=xs, u=np.array(us_list, dtype=float).reshape(count, m),
+                      y=ys, r=references_at(plant, ts).reshape(count, m),
+                      v=np.array(vs_list, dtype=float).reshape(count, m), status=status[0], message=status[1],
+                      state_names=plant.state_names, dt=dt, t_final=t_final, integrator=integrator,
+                      warnings=law_step.warnings,
+                      u_ss=None if u_ss is None else np.asarray(u_ss, dtype=float)[:count].reshape(count, m),
+                      u_limits=hold.limits, output_names=tuple(plant.output_names),
+                      input_names=tuple(plant.input_names))
 
 
 def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, integrate: Callable,
@@ -246,7 +344,7 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
     the inputs in small arrays (the hold saturates each input to its own limits, and
     the singular test watches det A(x)).
     """
-    n, m = plant.n, law_step.m
+    m = law_step.m
     status: Status = (STATUS_OK, "")
     nan = [math.nan] * m
     lo, hi = [float(v) for v in hold.u_lo], [float(v) for v in hold.u_hi]
@@ -306,16 +404,7 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
             xs_list.append(z); us_list.append(nan); vs_list.append(nan)
             break
         xprev, x = x, z
-    count = len(xs_list)
-    ts = np.arange(count) * dt
-    xs = np.array(xs_list, dtype=float).reshape(count, n)
-    with np.errstate(all="ignore"):  # the measure step, every sample at once
-        ys = measure(plant_output(plant, "numpy"), xs.T, p, count)
-    return Trajectory(controller=law_step.name, t=ts, x=xs, u=np.array(us_list, dtype=float).reshape(count, m),
-                      y=ys, r=references_at(plant, ts), v=np.array(vs_list, dtype=float).reshape(count, m),
-                      status=status[0], message=status[1], state_names=plant.state_names, dt=dt,
-                      t_final=t_final, integrator=integrator, warnings=law_step.warnings,
-                      u_ss=law_step.equilibrium_inputs()[:count], u_limits=hold.limits)
+    return _trajectory(plant, law_step, hold, xs_list, us_list, vs_list, p, dt, t_final, integrator, status)
 
 
 def _cannot_evaluate(x, exc) -> Status:

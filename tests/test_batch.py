@@ -21,8 +21,8 @@ def compare(plant, law, P, X0=None, A=None, **kw):
                       disturbance_amplitudes=None if A is None else A[i], **kw)
         k = len(tr.t)
         assert b.status_names()[i] == tr.status
-        assert_allclose(b.y[i, :k], tr.y, rtol=1e-12, atol=1e-13, equal_nan=True)
-        assert_allclose(b.u[i, :k - 1], tr.u[:-1], rtol=1e-12, atol=1e-13, equal_nan=True)
+        assert_allclose(b.y[i, :k], tr.y[:, 0], rtol=1e-12, atol=1e-13, equal_nan=True)  # one output: column 0
+        assert_allclose(b.u[i, :k - 1], tr.u[:-1, 0], rtol=1e-12, atol=1e-13, equal_nan=True)
         assert np.all(np.isnan(b.y[i, k:]))
     return b
 

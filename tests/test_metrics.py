@@ -186,11 +186,12 @@ def test_zero_step_run_that_drifts_away_and_ends_offset_is_not_settled():
 
 
 def test_zero_step_single_run_reports_no_overshoot():
-    from types import SimpleNamespace
+    from dtnmpc_cli.simulate import Trajectory
     t = np.linspace(0.0, 4.0, 401)
     y = 0.01 + 0.014 * np.exp(-t) * np.sin(3 * t)
-    tr = SimpleNamespace(t=t, y=y, r=np.full_like(t, 0.01), u=np.zeros_like(t), v=np.zeros_like(t),
-                         ok=True, controller="dtnmpc")
+    col = lambda a: a[:, None]  # noqa: E731  one channel: shape (K + 1, 1)
+    tr = Trajectory("dtnmpc", t, np.zeros((t.size, 1)), col(np.zeros_like(t)), col(y), col(np.full_like(t, 0.01)),
+                    col(np.zeros_like(t)), "ok", "", ("x",), 0.01, 4.0)
     m = compute_metrics(tr)
     assert m.overshoot_pct is None and m.rise_time_s is None
     assert m.settling_time_s == pytest.approx(_settling_by_hand(t, y - 0.01, 0.02 * np.max(np.abs(y - 0.01))),

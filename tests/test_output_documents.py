@@ -37,7 +37,7 @@ def test_simulate_json_matches_contract(result):
     # the values, recomputed here from each trajectory: the integrals by the trapezoidal rule (u held
     # between samples for the effort), the maxima and the final error directly
     for r, run in zip(doc["results"], result.runs):
-        tr = run.trajectory
+        tr = run.trajectory.channel(0)  # one output and input: 1-D arrays
         m = r["metrics"]
         e = tr.y - tr.r
         assert m["iae"] == pytest.approx(np.trapezoid(np.abs(e), tr.t), rel=1e-9)

@@ -37,8 +37,8 @@ def test_trajectory_csv_rows_match(result):
         data = np.array([[float(c) for c in row] for row in body])
         assert data.shape[0] == len(tr.t)
         assert_allclose(data[:, 0], tr.t, rtol=0, atol=0)
-        assert_allclose(data[:, 1], tr.y, rtol=0, atol=0)  # repr round-trips exactly
-        assert_allclose(data[:, 3], tr.u, rtol=0, atol=0)
+        assert_allclose(data[:, 1], tr.y[:, 0], rtol=0, atol=0)  # repr round-trips exactly
+        assert_allclose(data[:, 3], tr.u[:, 0], rtol=0, atol=0)
         assert_allclose(data[:, 4:6], tr.x, rtol=0, atol=0)
 
 

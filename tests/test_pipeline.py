@@ -58,7 +58,7 @@ def test_overrides_change_the_tuning_without_text(good_plant):
     assert tuned.plant.spec.controllers.dtnmpc.lambda_ == 1.0
     assert good_plant.spec.controllers.dtnmpc.lambda_ == 0.01  # unchanged
     # a much heavier input weight gives a gentler first input
-    assert abs(tuned["dtnmpc"].trajectory.u[0]) < abs(base["dtnmpc"].trajectory.u[0])
+    assert abs(tuned["dtnmpc"].trajectory.u[0, 0]) < abs(base["dtnmpc"].trajectory.u[0, 0])
     # list entries, parameters and removing a key to switch the FLC design
     p = with_overrides(good_plant, {"simulation.x0[0]": 0.5, "parameters.k": 3.0,
                                     "controllers.flc.gains": None, "controllers.flc.poles": [-2, -3]})

@@ -73,11 +73,11 @@ def test_pendulum_table_4_within_justified_tolerances():
     a = analyse(p)
     d = simulate(p, design_dtnmpc(a), integrator="rk45")
     f = simulate(p, design_flc(a), integrator="rk45")
-    md = batch_metrics(d.t, d.y[None], d.r, d.u[None])
+    md = batch_metrics(d.t, d.y.T, d.r[:, 0], d.u.T)  # one channel: (K + 1, 1) -> (N = 1, K + 1)
     assert md["overshoot_pct"][0] == pytest.approx(5.58, abs=0.25)
     assert md["u_max_abs"][0] == pytest.approx(1.642, abs=1e-3)
-    d1 = batch_metrics(d.t, d.y[None], d.r, d.u[None], band=0.01)
-    f1 = batch_metrics(f.t, f.y[None], f.r, f.u[None], f.v[None], band=0.01)
+    d1 = batch_metrics(d.t, d.y.T, d.r[:, 0], d.u.T, band=0.01)
+    f1 = batch_metrics(f.t, f.y.T, f.r[:, 0], f.u.T, f.v.T, band=0.01)
     assert d1["settling_time_s"][0] == pytest.approx(2.7, abs=0.1)
     assert f1["settling_time_s"][0] == pytest.approx(5.0, abs=0.1)
     assert f1["overshoot_pct"][0] == pytest.approx(17.14, abs=0.25)
@@ -564,7 +564,7 @@ bessel_settling_time = 0.5
     import re
     assert float(re.search(r"t = ([-0-9.e+]+) s", tr.message).group(1)) == pytest.approx(b.fail_time[0])
     k = len(tr.t)
-    assert_allclose(b.y[0, :k], tr.y, rtol=1e-12, atol=1e-13)
+    assert_allclose(b.y[0, :k], tr.y[:, 0], rtol=1e-12, atol=1e-13)
     assert np.all(np.isnan(b.y[0, k:]))
     assert "not real-valued" in tr.message
 
@@ -615,3 +615,86 @@ def test_mimo_run_saturates_each_input_to_its_own_limit_and_detects_a_singular_m
                            .replace("reference = [0.5, -0.3]", "reference = [1.5, -0.3]"))
     res = simulate(sing, design_flc(analyse(sing)))
     assert res.status == "singular" and "decoupling matrix A(x) became singular" in res.message
+
+
+# ---------------------------------------------------------------- one shape for every m
+
+FIRST_ORDER = '''
+name = "first-order"
+[model]
+states = ["x"]
+input = "u"
+f = ["-x"]
+g = ["1"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = 3.0
+x0 = [0.0]
+reference = 1.0
+[controllers.dtnmpc]
+Ty = 0.5
+lambda = 0.01
+kh = 10
+Rbar = 0.1
+[controllers.flc]
+gains = [2.0]
+'''
+
+
+def _assert_documented_shapes(tr, n, m):
+    K1 = len(tr.t)
+    assert tr.t.shape == (K1,) and tr.x.shape == (K1, n) and tr.m == m
+    for name in ("u", "v", "y", "r"):
+        assert getattr(tr, name).shape == (K1, m), name
+    assert tr.u_ss is None or tr.u_ss.shape == (K1, m)
+    for i in range(m):
+        ch = tr.channel(i)
+        assert ch.y.shape == ch.r.shape == ch.u.shape == ch.v.shape == (K1,)
+        assert_allclose(ch.y, tr.y[:, i], rtol=0, atol=0)
+        assert_allclose(ch.u, tr.u[:, i], rtol=0, atol=0)
+        assert tr.channel(tr.output_names[i]).index == tr.channel(tr.input_names[i]).index == i
+
+
+def test_every_trajectory_array_is_2d_for_one_and_for_several_inputs():
+    """The documented shapes for m = 1 and m = 2, both controllers, a full and a truncated run."""
+    from conftest import MIMO_GOOD
+    siso, mimo = plant_from_text(FIRST_ORDER), plant_from_text(MIMO_GOOD)
+    for p, m in ((siso, 1), (mimo, 2)):
+        a = analyse(p)
+        for law in (design_dtnmpc(a), design_flc(a)):
+            _assert_documented_shapes(simulate(p, law, t_final=0.5), p.n, m)
+            failed = simulate(p, law, t_final=0.5, x0=[1e9] * p.n)  # outside divergence_limit at once
+            assert failed.status != "ok" and len(failed.t) < 5
+            _assert_documented_shapes(failed, p.n, m)
+    with pytest.raises(KeyError, match="no output or input 'nope'"):
+        simulate(siso, design_flc(analyse(siso)), t_final=0.1).channel("nope")
+
+
+def test_first_order_loop_metrics_equal_the_discrete_closed_form():
+    """x' = -x + u, FLC u = x + k (r - x): backward Euler (eq. 6) gives e_(k+1) = a e_k exactly,
+    a = 1 - k dt / (1 + dt), so every metric of the 2-D trajectory has a closed form."""
+    from dtnmpc_cli.metrics import channel_metrics
+    p = plant_from_text(FIRST_ORDER)
+    tr = simulate(p, design_flc(analyse(p)))
+    k, dt, K = 2.0, 0.01, 300
+    a = 1.0 - k * dt / (1.0 + dt)
+    e = a ** np.arange(K + 1)                    # r - y, from y0 = 0 to r = 1
+    assert_allclose(tr.y[:, 0], 1.0 - e, rtol=0, atol=1e-12)
+    m = compute_metrics(tr)
+    first = lambda level: math.ceil(math.log(level) / math.log(a)) * dt  # noqa: E731  first sample with e <= level
+    assert m.settling_time_s == pytest.approx(first(0.02), abs=1e-12)
+    assert m.rise_time_s == pytest.approx(first(0.1) - first(0.9), abs=1e-12)
+    assert m.overshoot_pct == 0.0
+    assert m.iae == pytest.approx(dt * np.sum(0.5 * (e[1:] + e[:-1])), rel=1e-10)
+    assert m.ise == pytest.approx(dt * np.sum(0.5 * (e[1:] ** 2 + e[:-1] ** 2)), rel=1e-10)
+    assert m.steady_state_error == pytest.approx(e[-1], rel=1e-9)
+    assert m.rms_error == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-10)
+    u = 1.0 + (k - 1.0) * e                      # u_k = x_k + k (r - x_k)
+    assert m.u_max_abs == pytest.approx(k, rel=1e-12) and m.v_max_abs == pytest.approx(k, rel=1e-12)
+    assert m.effort == pytest.approx(dt * np.sum(u[:-1] ** 2), rel=1e-10)
+    assert m.du_max_abs == pytest.approx(k - 1.0, rel=1e-12)   # u_ss = 1 holds x = 1
+    # the per-channel form of the same run: the same numbers, split into output and input
+    ch = channel_metrics(tr)
+    assert list(ch.outputs) == ["y"] and list(ch.inputs) == ["u"]
+    assert ch.outputs["y"].settling_time_s == m.settling_time_s and ch.inputs["u"]["effort"] == m.effort

@@ -128,7 +128,7 @@ def test_closed_loop_follows_the_lambda0_polynomial(extra, kh, zeta_expected):
     assert tr.status == "ok"
     _, y_ref = signal.step(([c[0]], c[::-1]), T=tr.t)
     # backward Euler at dt = 1e-3: first-order error, a few 1e-3
-    assert_allclose(tr.y, y_ref, atol=4e-3)
+    assert_allclose(tr.y[:, 0], y_ref, atol=4e-3)
     m = compute_metrics(tr)
     zeta = zeta_expected
     overshoot = 100 * math.exp(-math.pi * zeta / math.sqrt(1 - zeta ** 2)) if zeta < 1 else 0.0

@@ -197,7 +197,7 @@ def simulate_renderables(result, command: str = "simulate") -> list:
         # one line per fact, no space inside a formula: a narrow table wraps between facts only
         t.caption = escape(f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s\n"
                            f"integrator {run0.integrator}\nsettling band: "
-                           + ("2 % of |r-y0|" if len(run0.y) == 0 or not no_step(run0.y[0], run0.r[-1]) else
+                           + ("2 % of |r-y0|" if len(run0.y) == 0 or not no_step(run0.y[0, 0], run0.r[-1, 0]) else
                               "2 % of max|y-r|\n(no step: y0 = r; overshoot not defined)")
                            + ("" if p.reference_is_constant else
                               "\nthe reference varies in time:\nstep metrics describe the step to r(t_final)"))

@@ -118,17 +118,10 @@ def check_json(result) -> dict:
 
 
 def _metrics_json(run) -> dict:
-    if run.trajectory.u.ndim > 1:  # several outputs: keyed by output name (the contract's MIMO form)
+    if run.trajectory.m > 1:  # several outputs: keyed by output name (the contract's MIMO form)
         return channel_metrics_json(run)
     d = run.metrics.as_dict(include_v=has_virtual_input(run.controller))
-    return clean_metrics(d, run.trajectory)
-
-
-class _Channel:
-    """The y, r and dt of one output channel, as :func:`clean_metrics` reads a trajectory."""
-
-    def __init__(self, y, r, dt):
-        self.y, self.r, self.dt = y, r, dt
+    return clean_metrics(d, run.trajectory.channel(0))
 
 
 def channel_metrics_json(run) -> dict:
@@ -138,7 +131,7 @@ def channel_metrics_json(run) -> dict:
     out = {}
     for i, (name, m) in enumerate(run.metrics.outputs.items()):
         d = {k: v for k, v in m.as_dict(include_v=has_virtual_input(run.controller)).items() if k in OUTPUT_METRIC_NAMES}
-        out[name] = clean_metrics(d, _Channel(traj.y[:, i], traj.r[:, i], traj.dt))
+        out[name] = clean_metrics(d, traj.channel(i))
     return out
 
 
@@ -156,9 +149,9 @@ def u0_value(run):
     u = run.trajectory.u
     if not len(u):
         return None
-    if u.ndim > 1:
+    if run.trajectory.m > 1:
         return [clean_number(v, run.metrics.inputs[k]["u_max_abs"]) for v, k in zip(u[0], run.metrics.inputs)]
-    return clean_number(u[0], run.metrics.u_max_abs)
+    return clean_number(u[0, 0], run.metrics.u_max_abs)
 
 
 def simulate_json(result) -> dict:
@@ -169,7 +162,7 @@ def simulate_json(result) -> dict:
         if run.status != "ok":
             item["message"] = run.message
         item["metrics"] = _metrics_json(run)
-        if run.trajectory.u.ndim > 1:
+        if run.trajectory.m > 1:
             item["input_metrics"] = input_metrics_json(run)
         item["u0"] = u0_value(run)
         item["integrator"] = run.trajectory.integrator

@@ -82,22 +82,24 @@ def clean_complex_list(values) -> list:
     return [clean_complex(z) for z in values]
 
 
-def clean_metrics(metrics: dict, traj) -> dict:
+def clean_metrics(metrics: dict, channel) -> dict:
     """Metric values for people and files: times on the dt grid, errors round-off free.
 
     Parameters
     ----------
     metrics : dict of str to float or None
-    traj : Trajectory
-        For dt and the size of the step |r_final - y0|.
+    channel : Channel
+        The run's channel the metrics measure (:meth:`Trajectory.channel
+        <dtnmpc_cli.simulate.Trajectory.channel>`; y, r of shape (K + 1,), and dt):
+        for dt and the size of the step |r_final - y0|.
     """
     step = None
-    if len(traj.y) and len(traj.r):
-        y0, r_final = float(traj.y[0]), float(traj.r[-1])
+    if len(channel.y) and len(channel.r):
+        y0, r_final = float(channel.y[0]), float(channel.r[-1])
         if math.isfinite(y0) and math.isfinite(r_final):
             step = abs(r_final - y0) or max(abs(r_final), 1.0)
     scales = {"steady_state_error": step, "overshoot_pct": 100.0}
-    return {k: clean_number(v, scales.get(k), traj.dt if k in GRID_METRICS else None) for k, v in metrics.items()}
+    return {k: clean_number(v, scales.get(k), channel.dt if k in GRID_METRICS else None) for k, v in metrics.items()}
 
 
 def format_number(v, spec: str = ".4g", none: str = "n/a", unit: str = "") -> str:

@@ -81,23 +81,17 @@ def response_figure(result) -> Figure:
         tr = run.trajectory
         m = run.metrics
         name = run.controller
+        ch = tr.channel(0)
         if not ref_drawn and len(tr.t):
-            y0, r_final = tr.y[0], tr.r[-1]
-            band = SETTLING_BAND * abs(r_final - y0)
-            # a band around r(t_final) means nothing for a moving w(t); with no step each run's band
-            # is 2 % of its own largest excursion, so no common band is drawn
-            if plant.reference_is_constant and not no_step(y0, r_final):
-                ax_y.axhspan(r_final - band, r_final + band, color="#2e8b57", alpha=0.22, lw=0,
-                             label=f"±{SETTLING_BAND:.0%} band")
-            ax_y.plot(tr.t, tr.r, color="0.25", lw=1.2, ls=":", label="reference")
+            _reference_and_band(ax_y, plant, ch)
             ref_drawn = True
         ts = "not settled" if m.settling_time_s is None else f"{m.settling_time_s:.2f} s"
         label = (f"{LABELS[name]}: ts {ts}, OS {format_number(m.overshoot_pct, '.2f')} %, "
                  f"max|u| {format_number(m.u_max_abs, '.3g')}{(' ' + uu) if uu else ''}")
         if run.status != "ok":
             label += f" [{run.status}]"
-        ax_y.plot(tr.t, tr.y, color=COLORS[name], ls=STYLES[name], lw=1.8, label=label)
-        ax_u.step(tr.t, tr.u, where="post", color=COLORS[name], ls=STYLES[name], lw=1.5,
+        ax_y.plot(tr.t, ch.y, color=COLORS[name], ls=STYLES[name], lw=1.8, label=label)
+        ax_u.step(tr.t, ch.u, where="post", color=COLORS[name], ls=STYLES[name], lw=1.5,
                   label=LABELS[name])
     ax_y.set_ylabel(_label(plant.output_name, uy))
     ax_u.set_ylabel(_label(plant.input_name, uu))
@@ -112,6 +106,20 @@ def response_figure(result) -> Figure:
     return fig
 
 
+def _reference_and_band(ax, plant, ch) -> None:
+    """Channel ``ch``'s reference, and its 2 % band around r(t_final) when that means something.
+
+    A band around r(t_final) means nothing for a moving w(t); with no step each run's band
+    is 2 % of its own largest excursion, so no common band is drawn.
+    """
+    y0, r_final = ch.y[0], ch.r[-1]
+    if plant.reference_is_constant and not no_step(y0, r_final):
+        band = SETTLING_BAND * abs(r_final - y0)
+        ax.axhspan(r_final - band, r_final + band, color="#2e8b57", alpha=0.22, lw=0,
+                   label=f"±{SETTLING_BAND:.0%} band")
+    ax.plot(ch.t, ch.r, color="0.25", lw=1.2, ls=":", label="reference")
+
+
 def _channels_response_figure(result) -> Figure:
     """Several outputs and inputs: one panel per output (reference and 2 % band), one per input."""
     plant = result.plant
@@ -124,18 +132,13 @@ def _channels_response_figure(result) -> Figure:
         for k, run in enumerate(result.runs):
             tr = run.trajectory
             if k == 0 and len(tr.t):
-                y0, r_final = tr.y[0, i], tr.r[-1, i]
-                if plant.reference_is_constant and not no_step(y0, r_final):
-                    band = SETTLING_BAND * abs(r_final - y0)
-                    ax.axhspan(r_final - band, r_final + band, color="#2e8b57", alpha=0.22, lw=0,
-                               label=f"±{SETTLING_BAND:.0%} band")
-                ax.plot(tr.t, tr.r[:, i], color="0.25", lw=1.2, ls=":", label="reference")
+                _reference_and_band(ax, plant, tr.channel(i))
             om = run.metrics.outputs[name]
             ts = "not settled" if om.settling_time_s is None else f"{om.settling_time_s:.2f} s"
             label = f"{LABELS[run.controller]}: ts {ts}, OS {format_number(om.overshoot_pct, '.2f')} %"
             if run.status != "ok":
                 label += f" [{run.status}]"
-            ax.plot(tr.t, tr.y[:, i], color=COLORS[run.controller], ls=STYLES[run.controller], lw=1.8,
+            ax.plot(tr.t, tr.channel(i).y, color=COLORS[run.controller], ls=STYLES[run.controller], lw=1.8,
                     label=label)
         ax.set_ylabel(_label(name, unit))
         ax.set_title(f"output {name} and its reference", loc="left", fontsize=10)
@@ -146,7 +149,7 @@ def _channels_response_figure(result) -> Figure:
         for run in result.runs:
             tr = run.trajectory
             um = run.metrics.inputs[name]["u_max_abs"]
-            ax.step(tr.t, tr.u[:, j], where="post", color=COLORS[run.controller], ls=STYLES[run.controller],
+            ax.step(tr.t, tr.channel(j).u, where="post", color=COLORS[run.controller], ls=STYLES[run.controller],
                     lw=1.5, label=f"{LABELS[run.controller]}: max|{name}| {format_number(um, '.3g')}"
                                   + (f" {unit}" if unit else ""))
         ax.set_ylabel(_label(name, unit))

@@ -83,7 +83,7 @@ def metric_cells(result, key: str) -> list[str]:
             cells.append("-")
             continue
         v = getattr(run.metrics, key)
-        cells.append(_fmt_metric(v if v is None else clean_metrics({key: v}, run.trajectory)[key], key))
+        cells.append(_fmt_metric(v if v is None else clean_metrics({key: v}, run.trajectory.channel(0))[key], key))
     return cells
 
 
@@ -102,31 +102,26 @@ def display_status(run) -> str:
 def trajectory_csv(traj: Trajectory, output_names=None, input_names=None) -> str:
     """CSV text: t, y, r, u, each state by name, and v for FLC.
 
-    For several outputs and inputs (``traj.y`` of shape (K + 1, m)): t, then y_NAME and
-    r_NAME per output, u_NAME per input, the states, and v_NAME per output for FLC.
+    For several outputs and inputs (``traj.y`` of shape (K + 1, m), m > 1): t, then
+    y_NAME and r_NAME per output, u_NAME per input, the states, and v_NAME per output
+    for FLC (names: the arguments, default the trajectory's).
     """
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    if traj.y.ndim > 1:
-        outs, ins = list(output_names), list(input_names)
-        flc = has_virtual_input(traj.controller)
-        w.writerow(["t", *[f"y_{o}" for o in outs], *[f"r_{o}" for o in outs], *[f"u_{i}" for i in ins],
-                    *traj.state_names, *([f"v_{o}" for o in outs] if flc else [])])
-        for k in range(len(traj.t)):
-            row = [traj.t[k], *traj.y[k], *traj.r[k], *traj.u[k], *traj.x[k], *(traj.v[k] if flc else [])]
-            w.writerow([_csv_num(v) for v in row])
-        return buf.getvalue()
-    header = ["t", "y", "r", "u", *traj.state_names]
     flc = has_virtual_input(traj.controller)
-    if flc:
-        header.append("v")
-    w.writerow(header)
-    for i in range(len(traj.t)):
-        row = [traj.t[i], traj.y[i], traj.r[i], traj.u[i], *traj.x[i]]
-        if flc:
-            row.append(traj.v[i])
+    if traj.m > 1:
+        outs = list(traj.output_names if output_names is None else output_names)
+        ins = list(traj.input_names if input_names is None else input_names)
+        y_cols, r_cols, v_cols = ([f"{s}_{o}" for o in outs] for s in "yrv")
+        u_cols = [f"u_{i}" for i in ins]
+    else:
+        y_cols, r_cols, u_cols, v_cols = ["y"], ["r"], ["u"], ["v"]
+    w.writerow(["t", *y_cols, *r_cols, *u_cols, *traj.state_names, *(v_cols if flc else [])])
+    for k in range(len(traj.t)):
+        row = [traj.t[k], *traj.y[k], *traj.r[k], *traj.u[k], *traj.x[k], *(traj.v[k] if flc else [])]
         w.writerow([_csv_num(v) for v in row])
     return buf.getvalue()
+
 
 def _csv_num(v) -> str:
     v = float(v)
@@ -148,7 +143,7 @@ def metrics_csv(result) -> str:
         return buf.getvalue()
     w.writerow(["controller", "status", *METRIC_NAMES])
     for run in result.runs:
-        d = clean_metrics(run.metrics.as_dict(), run.trajectory)
+        d = clean_metrics(run.metrics.as_dict(), run.trajectory.channel(0))
         w.writerow([run.controller, run.status, *["" if d[k] is None else repr(d[k])
                                                   for k in METRIC_NAMES]])
     return buf.getvalue()
@@ -237,7 +232,7 @@ def summary_markdown(result, figures: dict[str, str]) -> str:
         out += ["", f"Simulated for {tr.t_final:g} s with dt = {tr.dt:g} s, plant integrator "
                 f"{tr.integrator}, input held between samples. "
                 + ("Settling band: 2 % of |r - y0|; overshoot in % of |r - y0|."
-                   if p.is_mimo or len(tr.y) == 0 or not no_step(tr.y[0], tr.r[-1]) else
+                   if p.is_mimo or len(tr.y) == 0 or not no_step(tr.y[0, 0], tr.r[-1, 0]) else
                    "No step (y0 = r): settling band 2 % of the largest |y - r|; overshoot not defined.")]
     out += ["", "## Metrics", "", metrics_markdown(result)]
     for key, title in (("response", "Output and input"), ("states", "States")):

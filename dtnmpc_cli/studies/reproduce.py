@@ -173,9 +173,9 @@ def _explain_flexible(result: SimulationResult, controller: str, metric: str, me
             worst = max(ev, key=lambda z: z.real)
             unstable = (f"; the loop linearised at x1 = pi is unstable (eigenvalue "
                         f"{worst.real:+.3g}{'' if abs(worst.imag) < 1e-9 else f'{worst.imag:+.3g}j'})")
-        y_end = run.trajectory.y[-1]
+        y_end = run.trajectory.y[-1, 0]  # one output: column 0
         if metric == "u_max_abs":
-            return (f"the printed tuning gives u(0) = {run.trajectory.u[0]:.3g} V, not 75 V: Table 2 is "
+            return (f"the printed tuning gives u(0) = {run.trajectory.u[0, 0]:.3g} V, not 75 V: Table 2 is "
                     "not reproduced by it" + assumed)
         if metric == "settling_time_s":
             return (f"with the printed tuning the link reaches only {y_end:.3g} rad of pi by "
