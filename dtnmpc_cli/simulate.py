@@ -217,6 +217,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
     Returns
     -------
     Trajectory
+        u, v, y, r and u_ss of shape (K + 1, m), one column per channel (m = 1 for one input).
     """
     sim = plant.spec.simulation if settings is None else settings
     dt, t_final, steps = run_length(plant, t_final, dt, sim)
