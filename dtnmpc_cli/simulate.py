@@ -35,7 +35,7 @@ from .symbolic import SymbolicPlant, references_at
 __all__ = ["Trajectory", "Channel", "simulate", "ODE_MAX_EVALUATIONS_PER_SAMPLE"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # arrays: no element-wise ==
 class Channel:
     """Output channel i of a :class:`Trajectory` with its input i, as 1-D arrays.
 
