@@ -417,21 +417,21 @@ def equilibrate(a: np.ndarray, sweeps: int = 30) -> np.ndarray:
 
     Parameters
     ----------
-    a : numpy.ndarray, shape (m, k)
+    a : numpy.ndarray, shape (m, k), or (N, m, k) for N matrices scaled each on its own
 
     Returns
     -------
-    numpy.ndarray, shape (m, k)
+    numpy.ndarray, shape of ``a``
     """
     a = np.array(a, dtype=float)
     for _ in range(sweeps):
-        r = np.max(np.abs(a), axis=1)
-        c = np.max(np.abs(a), axis=0)
+        r = np.max(np.abs(a), axis=-1)
+        c = np.max(np.abs(a), axis=-2)
         r_f = _power_of_two_root(r)
         c_f = _power_of_two_root(c)
         if np.all(r_f == 1.0) and np.all(c_f == 1.0):
             break
-        a = a / r_f[:, None] / c_f[None, :]
+        a = a / r_f[..., :, None] / c_f[..., None, :]
     return a
 
 

@@ -58,7 +58,7 @@ class AnalysisRefused(AnalysisError):
 
 def require_single_input(plant: SymbolicPlant, command: str) -> None:
     """Refuse a plant of several inputs in the commands that handle one input only (the one place):
-    ``tune`` and ``basin`` (``montecarlo`` and ``export`` take square plants).
+    ``tune`` (``montecarlo``, ``basin`` and ``export`` take square plants).
 
     Raises
     ------
@@ -68,7 +68,7 @@ def require_single_input(plant: SymbolicPlant, command: str) -> None:
     if plant.is_mimo:
         raise SpecError(f"{command} is not available for plants of several inputs in this version: the "
                         f"plant has {plant.m} inputs ({', '.join(plant.input_names)}); `dtnmpc check`, "
-                        "`simulate`, `report`, `montecarlo` and `export` handle it",
+                        "`simulate`, `report`, `montecarlo`, `basin` and `export` handle it",
                         file=plant.file, key="model.inputs")
 
 

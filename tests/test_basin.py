@@ -423,3 +423,82 @@ def test_chunks_behind_a_scheduler_follow_its_worker_count(monkeypatch, n):
     cells = 101 * 101
     expected = min(DEFAULT_CHUNK, max(MIN_CHUNK, -(-cells // (4 * n))))
     assert chunk_size_for(cells, scheduler="tcp://10.0.0.1:8786") == expected
+
+
+# ---- square MIMO plants -----------------------------------------------------------------------
+
+def _mimo_plant(g4="1"):
+    """conftest's MIMO_GOOD, with A(x) = [[1, 0.5], [0, g4]] (g4 = "x3": singular where x3 = 0)."""
+    from conftest import MIMO_GOOD, plant_from_text
+    return plant_from_text(MIMO_GOOD.replace('["0", "1"]]', f'["0", "{g4}"]]'))
+
+
+def test_mimo_cells_are_what_the_single_run_gives_for_that_x0():
+    import dataclasses
+    from dtnmpc_cli.analysis import analyse
+    from dtnmpc_cli.controllers import design
+    from dtnmpc_cli.metrics import channel_metrics
+    from dtnmpc_cli.simulate import simulate
+    plant = _mimo_plant("x3")
+    m = basin_map(plant, ["x1=-2:2:3", "x3=0.25:1.25:3"], t_final=4.0)
+    analysis = analyse(plant)
+    X0 = m.cell_states()
+    for r in m.results:
+        law = design(analysis, r.controller)
+        for flat in range(m.cells):
+            cell = np.unravel_index(flat, m.shape)
+            tr = simulate(dataclasses.replace(plant, x0=X0[flat]), law, t_final=4.0)
+            ref = channel_metrics(tr)
+            assert r.status_words()[cell] == tr.status, (r.controller, X0[flat])
+            ts = [ref.outputs[name].settling_time_s for name in plant.output_names]
+            settled = tr.status == "ok" and all(t is not None for t in ts)
+            assert bool(r.settled[cell]) == settled, (r.controller, X0[flat], ts)
+            if settled:  # the cell's settling time is its slowest output's
+                assert_allclose(r.settling_time[cell], max(ts), rtol=0, atol=1e-12)
+            for name in plant.output_names:
+                for key, want in ref.outputs[name].as_dict().items():
+                    got = r.metrics.get(f"{name}_{key}")
+                    if got is None:
+                        continue  # input metrics of an output entry: kept per input below
+                    want = np.nan if want is None else want
+                    assert_allclose(got[cell], want, rtol=1e-12, atol=1e-12, equal_nan=True, err_msg=key)
+            for name in plant.input_names:
+                for key, want in ref.inputs[name].items():
+                    want = np.nan if want is None else want
+                    assert_allclose(r.metrics[f"{name}_{key}"][cell], want, rtol=1e-12, atol=1e-12,
+                                    equal_nan=True, err_msg=f"{name} {key}")
+    counts = m.result("flc").counts()
+    assert counts["settled"] > 0 and sum(counts.values()) == m.cells
+
+
+def test_mimo_cells_where_the_decoupling_matrix_is_singular_are_singular_at_t0():
+    from dtnmpc_cli.analysis import analyse
+    plant = _mimo_plant("x3")
+    a = analyse(plant)
+    X0 = np.tile(plant.x0, (5, 1))
+    X0[:, 2] = [-1.0, -1e-20, 0.0, 1e-3, 1.0]
+    # det A = x3: rank 1 at x3 = 0 only; 1e-20 is far below the rank tolerance once the rows are scaled
+    assert_array_equal(decoupling_vanishes(plant, a, X0), [False, False, True, False, False])
+    m = basin_map(plant, ["x3=-1:1:5"], t_final=4.0)
+    x3 = m.cell_states()[:, 2]
+    for r in m.results:
+        words = r.status_words()
+        assert words[x3 == 0.0].tolist() == ["singular"]
+        assert r.fail_time[x3 == 0.0].tolist() == [0.0]
+    # FLC from x3 = -1 tracks x3 -> 0.2 and so must cross x3 = 0, where det A = x3 changes sign
+    flc = m.result("flc")
+    assert flc.status_words()[x3 == -1.0].tolist() == ["singular"]
+    assert 0.0 < flc.fail_time[x3 == -1.0][0] < 4.0
+
+
+def test_cli_basin_on_a_mimo_plant(tmp_path):
+    path = tmp_path / "mimo.toml"
+    from conftest import MIMO_GOOD
+    path.write_text(MIMO_GOOD)
+    r = runner.invoke(app, ["basin", str(path), "--grid", "x1=-1:1:3", "--t-final", "1", "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.stdout)
+    assert [a["state"] for a in doc["axes"]] == ["x1"]
+    assert {res["controller"] for res in doc["results"]} == {"dtnmpc", "flc"}
+    for res in doc["results"]:
+        assert len(res["status"]) == 3 and abs(sum(res["shares"].values()) - 1.0) < 1e-12

@@ -214,7 +214,7 @@ def test_mimo_check_table_prints_the_matrix_and_the_verdict():
 
 
 @pytest.mark.parametrize("args", [
-    ["tune", "--budget", "3"], ["basin", "--grid", "q1=-1:1:3"],
+    ["tune", "--budget", "3"],
 ])
 def test_mimo_plants_are_refused_by_the_studies_and_export(args, tmp_path):
     r = _cli(args[0], MIMO_DIR / "two_link_arm.toml", *args[1:], "--out", tmp_path / "out") \

@@ -13,6 +13,13 @@ the file with that x0:
   whose x0 lies on the singular set, where the decoupling term vanishes (the
   file's analysis would refuse that x0), is ``singular`` at t = 0.
 
+For a square plant of m > 1 inputs and outputs a cell settled when every
+output settled; its ``settling_time_s`` is the largest of the outputs'
+(``simulate`` reports them per output), and the singular set is where the
+decoupling matrix A(x) loses rank by the analysis's numeric rank test. The
+per-channel metrics are kept too, keyed ``<output>_<metric>`` and
+``<input>_<metric>`` as the Monte Carlo CSV names them.
+
 Chunks of cells run in this process, in local worker processes or on a Dask
 scheduler through :mod:`dtnmpc_cli.studies.executor`; the lanes of the batch
 simulator are independent, so the map is bit-identical for any worker count
@@ -32,7 +39,7 @@ import numpy as np
 from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
 from ..errors import AnalysisError, ExpressionError, SpecError, parameter
 from ..controllers import has_virtual_input
-from ..metrics import METRIC_NAMES, batch_metrics
+from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES, batch_channel_metrics, batch_metrics
 from ..symbolic import SymbolicPlant
 from .cache import cached_plant, check_fingerprint, compiled_law, prime
 
@@ -189,6 +196,8 @@ def decoupling_vanishes(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.nd
     from ..numeric import compile_exprs
     X0 = np.atleast_2d(np.asarray(X0, dtype=float))
     N = X0.shape[0]
+    if plant.m > 1:
+        return _decoupling_matrix_singular(plant, analysis, X0)
     dec = analysis.decoupling_term
     if dec is None:
         return np.zeros(N, dtype=bool)
@@ -206,6 +215,53 @@ def decoupling_vanishes(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.nd
         shifted = np.abs(np.broadcast_to(np.asarray(fn(*(X0 + offset).T, *p)[0], dtype=float), (N,)))
     typical = np.maximum(typical_fixed, np.where(np.isfinite(shifted), shifted, 0.0))
     return np.isfinite(value) & (np.abs(value) <= VANISHING_AT_X0 * np.maximum(1.0, typical))
+
+
+def _decoupling_matrix_singular(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.ndarray:
+    """m > 1: the cells where A(x) has numeric rank below m, by the test the analysis applies at x0.
+
+    A cell where A(x) cannot be evaluated (not finite) is left to the run, which reports it.
+    """
+    from ..analysis import RANK_TOLERANCE, equilibrate
+    from ..numeric import compile_exprs
+    N, m = X0.shape[0], plant.m
+    A = analysis.decoupling_matrix
+    if A is None:
+        return np.zeros(N, dtype=bool)
+    entries = [A[i, j] for i in range(m) for j in range(m)]
+    fn = compile_exprs(list(plant.states) + list(plant.parameters), entries, "numpy")
+    p = [float(v) for v in plant.parameter_values]
+    with np.errstate(all="ignore"):
+        values = np.stack([np.broadcast_to(np.asarray(v, dtype=float), (N,)) for v in fn(*X0.T, *p)], axis=-1)
+    values = values.reshape(N, m, m)
+    finite = np.all(np.isfinite(values), axis=(1, 2))
+    singular = np.zeros(N, dtype=bool)
+    if finite.any():
+        a = equilibrate(values[finite])
+        s = np.linalg.svd(a, compute_uv=False)  # (k, m), descending
+        rank = np.sum(s > s[:, :1] * RANK_TOLERANCE, axis=1)
+        singular[finite] = rank < m
+    return singular
+
+
+def _cell_metrics(plant: SymbolicPlant, controller: str, traj) -> dict:
+    """The metrics of each simulated cell, shape (N,) each (m > 1: worst settling time and per channel)."""
+    v = traj.v if has_virtual_input(controller) else None
+    complete = traj.status == STATUS_CODES["ok"]
+    if plant.m == 1:
+        return batch_metrics(traj.t, traj.y, traj.r, traj.u, v, complete=complete, u_ss=traj.u_ss,
+                             u_limits=traj.u_limits)  # as simulate computes them
+    per = batch_channel_metrics(traj.t, traj.y, traj.r, traj.u, v, complete=complete, u_ss=traj.u_ss,
+                                u_limits=traj.u_limits)
+    ts = np.asarray(per["settling_time_s"], dtype=float)
+    out = {"settling_time_s": np.where(np.all(np.isfinite(ts), axis=1), np.max(ts, axis=1), np.nan)}
+    for i, name in enumerate(plant.output_names):
+        for k in OUTPUT_METRIC_NAMES:
+            out[f"{name}_{k}"] = np.asarray(per[k], dtype=float)[:, i]
+    for j, name in enumerate(plant.input_names):
+        for k in INPUT_METRIC_NAMES:
+            out[f"{name}_{k}"] = np.asarray(per[k], dtype=float)[:, j]
+    return out
 
 
 def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
@@ -243,15 +299,13 @@ def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
     N = X0.shape[0]
     status = np.full(N, STATUS_CODES["singular"], dtype=np.int8)
     fail_time = np.zeros(N)
-    keys = list(METRIC_NAMES)
+    keys = list(METRIC_NAMES) if plant.m == 1 else ["settling_time_s"]
     metrics = {k: np.full(N, np.nan) for k in keys}
     run = ~decoupling_vanishes(plant, analysis, X0)
     if run.any():
         from ..pipeline import simulation_settings
         traj = simulate_batch(plant, law, x0=X0[run], settings=simulation_settings(plant, t_final=t_final))
-        m = batch_metrics(traj.t, traj.y, traj.r, traj.u, traj.v if has_virtual_input(controller) else None,
-                          complete=traj.status == STATUS_CODES["ok"], u_ss=traj.u_ss,
-                          u_limits=traj.u_limits)  # as simulate computes them
+        m = _cell_metrics(plant, controller, traj)
         status[run] = traj.status
         fail_time[run] = traj.fail_time
         for k, vals in m.items():
@@ -373,12 +427,23 @@ class BasinResult:
         return f"BasinResult({self.plant.name!r}, {grid}, t_final={self.t_final:g} s: {shares})"
 
 
+def _reference_value(plant: SymbolicPlant):
+    """The constant reference: a float, or an array of m for a plant of m > 1 outputs."""
+    subs = plant.nominal_substitutions()
+    if plant.m == 1:
+        return float(plant.reference.subs(subs))
+    return np.array([float(w.subs(subs)) for w in plant.references])
+
+
+def _shown(w) -> str:
+    return f"{w:g}" if np.ndim(w) == 0 else "[" + ", ".join(f"{v:g}" for v in w) + "]"
+
+
 def _reference_equilibrium(plant: SymbolicPlant) -> np.ndarray | None:
     if not plant.reference_is_constant:
         return None
     from ..equilibrium import find_equilibrium
-    w = float(plant.reference.subs(plant.nominal_substitutions()))
-    eq = find_equilibrium(plant, w)
+    eq = find_equilibrium(plant, _reference_value(plant))
     return None if eq is None else np.asarray(eq[0], dtype=float)
 
 
@@ -387,13 +452,13 @@ def _equilibrium_warning(plant: SymbolicPlant, axes, x_star: np.ndarray | None) 
     if x_star is None or plant.spec.controllers.dtnmpc is None:
         return None
     from ..equilibrium import find_equilibrium
-    w = float(plant.reference.subs(plant.nominal_substitutions()))
+    w = _reference_value(plant)
     corners = _cell_states(plant.x0, [dataclasses.replace(a, values=a.values[[0, -1]]) for a in axes])
     for x in corners:
         eq = find_equilibrium(dataclasses.replace(plant, x0=x, _cache={}), w)
         if eq is not None and not np.allclose(eq[0], x_star, rtol=1e-6, atol=1e-6):
             fmt = lambda v: "[" + ", ".join(f"{c:.4g}" for c in v) + "]"  # noqa: E731
-            return (f"the equilibrium with h(x) = {w:g} nearest x0 depends on x0: from x0 = {fmt(x)} "
+            return (f"the equilibrium with h(x) = {_shown(w)} nearest x0 depends on x0: from x0 = {fmt(x)} "
                     f"it is {fmt(eq[0])}, not {fmt(x_star)}; every cell uses the DT-NMPC designed for "
                     "the file's x0, so `dtnmpc simulate` on a file with such an x0 may differ")
     return None
@@ -535,7 +600,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     from ..analysis import analyse
     from .executor import check_executor_options, run_tasks
     from ..loader import read_plant_text, spec_from_text
-    from ..pipeline import check_overrides, require_single_input, resolve_controllers
+    from ..pipeline import check_overrides, resolve_controllers
     from ..symbolic import build_plant
     check_executor_options(workers, scheduler)
     if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int)
@@ -547,7 +612,6 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     else:
         plant_source = read_plant_text(source)  # read once: the text validated is the text workers get
         plant = build_plant(spec_from_text(plant_source, str(source)), str(source))
-    require_single_input(plant, "basin")
     axes = _parse_axes(grid, plant)
     check_overrides(plant, t_final, None)
     names = resolve_controllers(plant, controller)
@@ -555,7 +619,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     memory_chunk = plan_map_memory(plant, math.prod(len(a.values) for a in axes), len(names), t_final, workers,
                                    scheduler, memory_budget_gib)
     analysis = analyse(plant)
-    if analysis.controllable is False or analysis.relative_degree is None:
+    if analysis.controllable is False or analysis.relative_degrees is None:
         raise AnalysisError(analysis.failure)
     # (a decoupling term vanishing at the file's own x0 is no reason to refuse: the cells decide)
     prime(plant_source, plant.file, plant, analysis)
