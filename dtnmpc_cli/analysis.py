@@ -82,7 +82,7 @@ def brackets(f: sp.Matrix, g: sp.Matrix, states, count: int,
     return out
 
 
-def tidy_derivative(expr: sp.Expr) -> sp.Expr:
+def tidy_derivative(expr: sp.Expr, expand: bool = True) -> sp.Expr:
     """The one tidy step of every derivative: drop distributions, expand small products.
 
     - ``d sign(x)/dx = 2 DiracDelta(x)`` and its derivatives are zero almost everywhere,
@@ -95,6 +95,9 @@ def tidy_derivative(expr: sp.Expr) -> sp.Expr:
     Parameters
     ----------
     expr : sympy.Expr
+    expand : bool
+        False: drop the distributions only (what a compiled kernel may prefer, when the
+        expanded form costs more operations).
 
     Returns
     -------
@@ -106,7 +109,7 @@ def tidy_derivative(expr: sp.Expr) -> sp.Expr:
     if expr.has(sp.Derivative):
         expr = expr.replace(lambda e: isinstance(e, sp.Derivative) and isinstance(e.expr, sp.sign),
                             lambda e: sp.Integer(0))
-    if expr.count_ops() < 400 and expanded_size(expr, MAX_EXPANDED_SIZE) <= MAX_EXPANDED_SIZE:
+    if expand and expr.count_ops() < 400 and expanded_size(expr, MAX_EXPANDED_SIZE) <= MAX_EXPANDED_SIZE:
         return sp.expand_mul(expr)
     return expr
 
