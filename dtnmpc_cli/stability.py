@@ -67,7 +67,7 @@ from .symbolic import SymbolicPlant
 __all__ = ["LocalStability", "SampledStability", "local_stability", "sampled_stability",
            "classify_continuous", "classify_sampled", "stability_verdict", "REL_TOL",
            "ABS_TOL_SAMPLED", "ABSURD_SCALE", "ON_SINGULAR_SET", "ON_SINGULAR_SET_MIMO",
-           "decoupling_vanishes_at"]
+           "decoupling_vanishes_at", "SATURATED_AT_REFERENCE"]
 
 #: Eigenvalues this close to the stability boundary, relative to the scale of the
 #: spectrum, are "not decided by linearisation" (the Richardson-extrapolated central
@@ -299,6 +299,10 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
     eig = _sorted(np.linalg.eigvals(J))
     stable, note = classify_continuous(eig)
     sat = _saturation_note(plant, u_star)
+    if sat.startswith(SATURATED_AT_REFERENCE):
+        # the eigenvalues are the unsaturated law's; the saturated loop has no rest point at x*
+        return LocalStability(law.name, xs, eig, None, "not computed: " + "; ".join(s for s in (*notes, sat) if s),
+                              sampled)
     note = "; ".join(s for s in (note, *notes, sat) if s)
     return LocalStability(law.name, xs, eig, stable, note, sampled)
 
@@ -344,6 +348,10 @@ def _input_limits(plant: SymbolicPlant, j: int = 0) -> tuple[float, float]:
     return (-math.inf if lo is None else float(lo), math.inf if hi is None else float(hi))
 
 
+#: The note's words when the reference equilibrium needs an input beyond its limits.
+SATURATED_AT_REFERENCE = "the input limits are active at the equilibrium"
+
+
 def _saturation_note(plant: SymbolicPlant, u_star) -> str:
     """Whether the equilibrium input u* (float, or shape (m,)) is beyond or on a limit, or ""."""
     u = np.atleast_1d(np.asarray(u_star, dtype=float))
@@ -352,7 +360,7 @@ def _saturation_note(plant: SymbolicPlant, u_star) -> str:
         lo, hi = _input_limits(plant)
         tol = 1e-9 * (1.0 + abs(u_star))
         if u_star < lo - tol or u_star > hi + tol:
-            return (f"the input limits are active at the equilibrium: it needs u* = {u_star:.6g}, outside "
+            return (f"{SATURATED_AT_REFERENCE}: it needs u* = {u_star:.6g}, outside "
                     f"[{lo:g}, {hi:g}], so the saturated loop cannot rest at the reference")
         if abs(u_star - lo) <= tol or abs(u_star - hi) <= tol:
             return (f"the input sits on its limit at the equilibrium (u* = {u_star:.6g}): saturation is "
@@ -368,7 +376,7 @@ def _saturation_note(plant: SymbolicPlant, u_star) -> str:
         elif abs(uj - lo) <= tol or abs(uj - hi) <= tol:
             on.append(f"{name}* = {uj:.6g}")
     if beyond:
-        return ("the input limits are active at the equilibrium: it needs " + "; ".join(beyond)
+        return (f"{SATURATED_AT_REFERENCE}: it needs " + "; ".join(beyond)
                 + ", so the saturated loop cannot rest at the reference")
     if on:
         return (f"an input sits on its limit at the equilibrium ({', '.join(on)}): saturation is "
@@ -420,7 +428,7 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
     try:
         u_star = _law_input(law, t, xs, xs)
         sat = _saturation_note(plant, u_star)
-        if sat.startswith("the input limits are active"):
+        if sat.startswith(SATURATED_AT_REFERENCE):
             return fail(sat)
         out = kern.rhs_jac(*xs, _plant_input(u_star), *p)
         A = np.array(out[n:], dtype=float).reshape(n, n)
@@ -668,11 +676,13 @@ def stability_verdict(stabilities) -> tuple[str, str]:
     -------
     (level, text)
         level is "singular" (a reference equilibrium on the singular set: the law
-        cannot hold the reference), "unstable", "undecided" (eigenvalues on the
+        cannot hold the reference), "saturated" (the reference equilibrium needs an
+        input beyond its limits: the saturated loop cannot rest there), "unstable",
+        "undecided" (eigenvalues on the
         boundary, or an absurd Jacobian), "not_computed" (no linearisation was made,
         e.g. for a reference that varies in time: nothing is claimed) or "ok".
     """
-    singular, unstable, undecided, not_computed = [], [], [], []
+    singular, saturated, unstable, undecided, not_computed = [], [], [], [], []
 
     def not_decided(x) -> bool:
         return x is not None and x.stable is None and (x.eigenvalues is not None or x.note.startswith(UNDECIDED))
@@ -681,6 +691,9 @@ def stability_verdict(stabilities) -> tuple[str, str]:
         s = st.sampled
         if st.on_singular_set:
             singular.append(st.controller)
+        elif any(x is not None and SATURATED_AT_REFERENCE in x.note for x in (st, s)):
+            note = next(x.note for x in (s, st) if x is not None and SATURATED_AT_REFERENCE in x.note)
+            saturated.append((st.controller, note[note.index(SATURATED_AT_REFERENCE):]))
         elif s is not None and s.stable is False:
             unstable.append(f"{st.controller} is unstable as sampled (dt = {s.dt:g} s, {s.integrator}; "
                             f"max |z| = {format_modulus(s.spectral_radius)})")
@@ -695,6 +708,9 @@ def stability_verdict(stabilities) -> tuple[str, str]:
             "det A(x)" in st.note for st in stabilities if st.on_singular_set) else "(L_g L_f^(rho-1) h = 0 there)")
         return "singular", (f"the law ({', '.join(singular)}) cannot hold the reference: "
                             f"the reference equilibrium lies on the singular set {where}")
+    if saturated:
+        return "saturated", (f"the law ({', '.join(c for c, _ in saturated)}) cannot hold the reference: "
+                             f"{saturated[0][1]}")
     if unstable:
         return "unstable", "the designed law " + "; ".join(unstable)
     if undecided:

@@ -423,6 +423,10 @@ def test_saturation_active_at_the_equilibrium_is_said(tmp_path):
     assert st.sampled.stable is None and st.sampled.eigenvalues is None
     assert "input limits are active at the equilibrium" in st.sampled.note
     assert "input limits are active" in st.note
+    # the saturated loop cannot rest at x*: no stability is claimed, and the verdict is never "ok"
+    assert st.stable is None and st.note.startswith("not computed: ")
+    level, text = stability_verdict([st])
+    assert level == "saturated" and "cannot hold the reference" in text and "u* = 2" in text
 
 
 def test_rest_point_away_from_the_reference_is_used_and_said(tmp_path):
@@ -730,6 +734,7 @@ def test_linear_mimo_input_on_its_limit_is_said():
     st = local_stability(beyond, design_flc(analyse(beyond)))
     assert st.sampled.eigenvalues is None and "the input limits are active" in st.sampled.note
     assert "u1* = " in st.sampled.note and "input limits are active" in st.note
+    assert st.stable is None and stability_verdict([st])[0] == "saturated"
 
 
 def _rosenbrock_zeros(plant, x_star):

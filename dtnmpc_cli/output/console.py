@@ -159,7 +159,7 @@ def _stability_verdict_markup(stabilities) -> str:
     level, text = stability_verdict(stabilities)
     if level == "unstable":
         return f"[red]UNSTABLE: {escape(text)}[/]"
-    if level == "singular":
+    if level in ("singular", "saturated"):
         return f"[red]FAILED: {escape(text)}[/]"
     if level in ("undecided", "not_computed"):
         return f"[yellow]NOT DECIDED: {escape(text)}[/]"
@@ -447,7 +447,8 @@ def mimo_check_renderables(result: CheckResult) -> list:
         t.add_row("zero dynamics", f"dimension {zd}: [{colour}]{escape(a.zero_dynamics_note)}[/]")
     _stability_rows(t, result.stability)
     level, verdict = mimo_verdict(result)
-    shown = {"failed": "[red]FAILED", "unstable": "[red]UNSTABLE", "ok": "[green]OK"}.get(level, "[yellow]NOT DECIDED")
+    shown = {"failed": "[red]FAILED", "singular": "[red]FAILED", "saturated": "[red]FAILED", "unstable": "[red]UNSTABLE",
+             "ok": "[green]OK"}.get(level, "[yellow]NOT DECIDED")
     t.add_row("verdict", f"{shown}: {escape(verdict)}[/]")
     parts: list = [t]
 
