@@ -15,7 +15,7 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
+from typing import TYPE_CHECKING, Mapping
 
 from .analysis import Analysis, analyse
 from .errors import AnalysisError, SpecError, parameter
@@ -23,10 +23,12 @@ from .controllers import CompiledLaw, controller_names, design
 from .loader import load_spec, spec_from_mapping, validate_table
 from .spec import SimulationSpec
 from .metrics import ChannelMetrics, Metrics, channel_metrics, compute_metrics
-from .simulate import Trajectory, simulate
 from .output.format import format_complex, format_modulus, format_number
 from .stability import LocalStability, local_stability
 from .symbolic import SymbolicPlant, build_plant
+
+if TYPE_CHECKING:
+    from .simulate import Trajectory
 
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
@@ -425,6 +427,7 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
         raise AnalysisRefused(plant.file, plant.name, analysis.failure)
     warnings = list(analysis.warnings)
     _add_new(warnings, sampling_warnings(plant, dt))
+    from .simulate import simulate  # here, not at the top: a check never simulates
     runs = []
     for name in names:
         law, st = _design_and_linearise(analysis, name, dt, warnings, integrator)

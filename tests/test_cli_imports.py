@@ -50,28 +50,44 @@ def _modules_after(tmp_path, *argv: str) -> list[str]:
     return doc["modules"]
 
 
+@pytest.fixture(scope="module")
+def modules_after(tmp_path_factory):
+    """``_modules_after`` run once per command line in this module (several tests read one run)."""
+    runs = {}
+
+    def get(*argv: str) -> list[str]:
+        if argv not in runs:
+            runs[argv] = _modules_after(tmp_path_factory.mktemp("run"), *argv)
+        return runs[argv]
+    return get
+
+
 def _unwanted(modules: list[str], extra: tuple[str, ...] = ()) -> list[str]:
     roots = NEVER + extra
     own = [m for m in modules if m.startswith("dtnmpc_cli.") and m.rsplit(".", 1)[-1] in NEVER_OWN]
     return own + [m for m in modules if any(m == r or m.startswith(r + ".") for r in roots)]
 
 
+#: a check designs and linearises the laws but never runs the loop: no simulation or step modules
+NOT_IN_CHECK = ("dtnmpc_cli.simulate", "dtnmpc_cli.steps")
+
+
 @pytest.mark.parametrize("argv, extra", [
-    (("check", PENDULUM), ()),
+    (("check", PENDULUM), NOT_IN_CHECK),
     (("simulate", PENDULUM), ("scipy.integrate",)),  # backward Euler: no solve_ivp
     (("simulate", PENDULUM, "--json"), ("scipy.integrate",)),
     # with --json the document is written by json, the table (and rich) never built
-    (("check", PENDULUM, "--json"), ("rich", "scipy.integrate")),
+    (("check", PENDULUM, "--json"), ("rich", "scipy.integrate", *NOT_IN_CHECK)),
 ], ids=["check", "simulate", "simulate-json", "check-json"])
-def test_command_imports_only_what_it_uses(tmp_path, argv, extra):
-    modules = _modules_after(tmp_path, *argv)
+def test_command_imports_only_what_it_uses(modules_after, argv, extra):
+    modules = modules_after(*argv)
     assert "dtnmpc_cli.pipeline" in modules  # the command really ran
     assert _unwanted(modules, extra) == []
 
 
-def test_check_table_still_uses_rich(tmp_path):
+def test_check_table_still_uses_rich(modules_after):
     # the guard above is not vacuous: a table run does load rich
-    assert "rich.table" in _modules_after(tmp_path, "check", PENDULUM)
+    assert "rich.table" in modules_after("check", PENDULUM)
 
 
 def _count_compilations(monkeypatch) -> list:
