@@ -4,6 +4,13 @@ text, the README's command table, and watching worker processes."""
 from __future__ import annotations
 
 import os
+
+# One BLAS thread: the suite's linear algebra is on tiny matrices, where OpenBLAS's thread start-up
+# costs more than the work (10-20x on a loaded 2-core machine). Set before numpy is first imported;
+# worker processes and subprocesses inherit it. An explicit setting in the environment wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import re
 import time
 import tomllib

@@ -31,7 +31,7 @@ def test_flc_on_linear_plant_matches_closed_form():
     law = design_flc(analyse(p))
     tr = simulate(p, law, integrator="radau", t_final=2.0)
     A = np.array([[0.0, 1.0], [-4.0, -4.0]])
-    exact = np.array([expm(A * t) @ np.array([1.0, 0.0]) for t in tr.t])
+    exact = expm(A * tr.t[:, None, None]) @ np.array([1.0, 0.0])  # one batched expm per sample time
     assert tr.ok
     assert_allclose(tr.x, exact, atol=2e-3)  # O(dt) from the zero-order hold
 
@@ -590,7 +590,7 @@ def _mimo_flc_error(dt):
     assert tr.status == "ok" and tr.u.shape == (len(tr.t), 2) and tr.y.shape == (len(tr.t), 2)
     # e1'' + 5 e1' + 6.25 e1 = 0 and e2' + 3 e2 = 0 (law (5) decouples the outputs)
     A1 = np.array([[0.0, 1.0], [-6.25, -5.0]])
-    e1 = np.array([expm(A1 * t) @ [0.1 - 0.5, 0.0] for t in tr.t])[:, 0]
+    e1 = (expm(A1 * tr.t[:, None, None]) @ [0.1 - 0.5, 0.0])[:, 0]  # one batched expm per sample time
     e2 = (0.2 + 0.3) * np.exp(-3.0 * tr.t)
     return max(np.max(np.abs(tr.y[:, 0] - 0.5 - e1)), np.max(np.abs(tr.y[:, 1] + 0.3 - e2)))
 
