@@ -290,3 +290,56 @@ def test_mimo_per_output_list_of_the_wrong_length_names_its_key():
     with pytest.raises(SpecError) as err:
         design_dtnmpc(_mimo_analysis(bad))
     assert "controllers.dtnmpc.Ty" in str(err.value)
+
+
+MIMO_THREE = """
+name = "three-inputs"
+[model]
+states = ["x1", "x2", "x3", "x4"]
+inputs = ["u1", "u2", "u3"]
+f = ["x4", "-x2 + 0.1*x1*x1", "-x3", "-x1"]
+g = [["0", "0", "0"], ["0.5", "1", "0"], ["0", "0.2", "1"], ["1", "0.3", "0"]]
+h = ["x1", "x2", "x3"]
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [0.1, 0.0, 0.2, 0.0]
+reference = [0.5, "0.3*sin(t)", 0.1]
+[controllers.dtnmpc]
+Ty = [0.4, 0.2, 0.3]
+lambda = 0.05
+kh = 10
+Rbar = [1.0, 2.0, 0.5]
+[controllers.flc]
+bessel_settling_time = [1.0, 0.5, 2.0]
+"""
+
+
+@pytest.mark.parametrize("text", [MIMO_LINEAR, MIMO_LINEAR.replace('lie = "exact"', 'weighting = "integral"'),
+                                  MIMO_THREE], ids=["m2", "m2-integral", "m3"])
+def test_parametric_mimo_laws_with_the_file_tuning_equal_the_fixed_laws(text):
+    """The tuning search's parametric laws (tuning as arguments, d and lambda R read by the
+    assembly at evaluation) give the fixed laws' u at random states: floats and lanes."""
+    a = _mimo_analysis(text)
+    m = a.plant.m
+    for design in (design_dtnmpc, design_flc):
+        fixed, par = design(a), design(a, parametric=True)
+        assert not fixed.tuning_names and len(par.tuning_names) == len(par.tuning_values) > 0
+        rng = np.random.default_rng(6)
+        n = a.plant.n
+        for _ in range(4):
+            t, x = rng.uniform(0, 2), rng.normal(size=n)
+            xp = x + 0.01 * rng.normal(size=n)
+            assert_allclose(par.evaluate(t, x, xp)[0], fixed.evaluate(t, x, xp)[0], rtol=1e-12)
+        N = 9
+        X, XP = rng.normal(size=(n, N)), rng.normal(size=(n, N))
+        ud = [np.full(N, u) for u in np.broadcast_to(np.asarray(fixed.u_d, dtype=float), (m,))]
+        ref = np.array(fixed.function("numpy")(0.4, *X, *XP, *ud)[:m])
+        lanes = par.with_tuning_values([np.full(N, v) for v in par.tuning_values])
+        assert_allclose(np.array(lanes.function("numpy")(0.4, *X, *XP, *ud)[:m]), ref, rtol=1e-12)
+        # per-lane values differ: lane j with doubled values equals the law of those values in floats
+        vals = [np.where(np.arange(N) % 2 == 0, v, 2 * v) for v in par.tuning_values]
+        got = np.array(par.with_tuning_values(vals).function("numpy")(0.4, *X, *XP, *ud)[:m])
+        for j in (0, 1):
+            one = par.with_tuning_values([float(v[j]) for v in vals]).function("math")
+            assert_allclose(got[:, j], one(0.4, *X[:, j], *XP[:, j], *[u[j] for u in ud])[:m], rtol=1e-12)

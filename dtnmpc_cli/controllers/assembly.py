@@ -19,7 +19,7 @@ import numpy as np
 
 from ..kernels import solve_small_dense
 
-__all__ = ["det_small", "dtnmpc_assembly", "flc_assembly"]
+__all__ = ["det_small", "dtnmpc_assembly", "dtnmpc_parametric_assembly", "flc_assembly"]
 
 
 def det_small(a: list) -> float:
@@ -51,6 +51,20 @@ def _lanes(values, m: int):
     arrs = [np.asarray(v, dtype=float) for v in values]
     n = max((a.size for a in arrs if a.ndim), default=1)
     return [np.broadcast_to(a, (n,)) for a in arrs], n
+
+
+def _law2(pieces, u_d, d0, d1, l0, l1):
+    """(u_0 numerator, u_1 numerator, det N, det A) of the unrolled m = 2 law (20): floats or lanes."""
+    a, b, c, e, s0, s1 = pieces[:6]  # A = [[a, b], [c, e]]
+    u0, u1 = u_d
+    e0 = s0 + d0 * (a * u0 + b * u1)
+    e1 = s1 + d1 * (c * u0 + e * u1)
+    r0 = a * e0 + c * e1
+    r1 = b * e0 + e * e1
+    n00 = a * d0 * a + c * d1 * c + l0
+    n01 = a * d0 * b + c * d1 * e
+    n11 = b * d0 * b + e * d1 * e + l1
+    return n11 * r0 - n01 * r1, n00 * r1 - n01 * r0, n00 * n11 - n01 * n01, a * e - b * c
 
 
 def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple[Callable, Callable]:
@@ -103,16 +117,7 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
 
         def law2(pieces, u_d):
             """(u_0 numerator, u_1 numerator, det N, det A) of the unrolled law: floats or lanes."""
-            a, b, c, e, s0, s1 = pieces[:6]  # A = [[a, b], [c, e]]
-            u0, u1 = u_d
-            e0 = s0 + d0 * (a * u0 + b * u1)
-            e1 = s1 + d1 * (c * u0 + e * u1)
-            r0 = a * e0 + c * e1
-            r1 = b * e0 + e * e1
-            n00 = a * d0 * a + c * d1 * c + l0
-            n01 = a * d0 * b + c * d1 * e
-            n11 = b * d0 * b + e * d1 * e + l1
-            return n11 * r0 - n01 * r1, n00 * r1 - n01 * r0, n00 * n11 - n01 * n01, a * e - b * c
+            return _law2(pieces, u_d, d0, d1, l0, l1)
 
         def scalar(pieces, u_d):  # noqa: F811 - the same law as the general form, unrolled
             p0, p1, det_n, det_a = law2(pieces, u_d)
@@ -150,6 +155,79 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
         return [u[:, j] for j in range(m)] + [np.full(n, np.nan)] * m + [det_a]
 
     scalar.weights = lanes.weights = (tuple(d), tuple(lam_r))  # read by code export (codegen)
+    return scalar, lanes
+
+
+def dtnmpc_parametric_assembly(m: int) -> tuple[Callable, Callable]:
+    """Law (20) for m outputs with its weights read at evaluation (the tuning search).
+
+    The same law as :func:`dtnmpc_assembly`, but d_i = T_hat_i[rho_i, rho_i] and the
+    diagonal of lambda R are not constants: they come after the pieces, so they may be
+    floats or per-lane arrays of shape (N,) bound through
+    :meth:`~dtnmpc_cli.controllers.law.CompiledLaw.with_tuning_values`.
+
+    Returns
+    -------
+    (scalar, lanes) : two callables
+        ``f(pieces, u_d) -> [u_1..u_m, v_1..v_m, det]`` with pieces = [A row-major (m*m),
+        s (m), d (m), lambda R diagonal (m)].
+    """
+    k = m * m + m
+    nan = [math.nan] * m
+
+    if m == 2:
+        def scalar(pieces, u_d):
+            d0, d1, l0, l1 = pieces[k:k + 4]
+            p0, p1, det_n, det_a = _law2(pieces, u_d, d0, d1, l0, l1)
+            if det_n == 0.0:
+                return [math.nan, math.nan, math.nan, math.nan, det_a]
+            return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, math.nan, math.nan, det_a]
+
+        def lanes(pieces, u_d):
+            with np.errstate(all="ignore"):
+                q = [np.asarray(v, dtype=float) for v in pieces[:k + 4]]
+                p0, p1, det_n, det_a = _law2(q, u_d, *q[k:k + 4])
+                det_n = np.where(det_n == 0.0, np.nan, det_n)
+                nan2 = np.broadcast_to(np.nan, np.shape(det_a))  # read-only, no copy
+                return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, nan2, nan2, det_a]
+        return scalar, lanes
+
+    def scalar(pieces, u_d):  # noqa: F811 - the general form
+        d = list(pieces[k:k + m])
+        lam_r = list(pieces[k + m:k + 2 * m])
+        A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
+        s = pieces[m * m:m * m + m]
+        Au = [sum(A[i][j] * u_d[j] for j in range(m)) for i in range(m)]
+        e = [s[i] + d[i] * Au[i] for i in range(m)]
+        rhs = [sum(A[i][j] * e[i] for i in range(m)) for j in range(m)]
+        N = [[sum(A[i][j] * d[i] * A[i][kk] for i in range(m)) + (lam_r[j] if j == kk else 0.0)
+              for kk in range(m)] for j in range(m)]
+        try:
+            delta = solve_small_dense(N, rhs)
+        except ZeroDivisionError:
+            delta = [math.nan] * m
+        return [u_d[j] - delta[j] for j in range(m)] + nan + [det_small(A)]
+
+    def lanes(pieces, u_d):  # noqa: F811 - the general form
+        arrs, n = _lanes(list(pieces) + list(u_d), m)
+        A = np.stack(arrs[:m * m], axis=-1).reshape(n, m, m)
+        s = np.stack(arrs[m * m:k], axis=-1)
+        D = np.stack(arrs[k:k + m], axis=-1)
+        L = np.stack(arrs[k + m:k + 2 * m], axis=-1)
+        ud = np.stack(arrs[k + 2 * m:], axis=-1)
+        e = s + D * np.einsum("nij,nj->ni", A, ud)
+        rhs = np.einsum("nij,ni->nj", A, e)
+        N = np.einsum("nij,ni,nik->njk", A, D, A) + L[:, :, None] * np.eye(m)
+        with np.errstate(all="ignore"):
+            det_n = np.linalg.det(N)
+            ok = np.isfinite(det_n) & (det_n != 0)
+            delta = np.full((n, m), np.nan)
+            if ok.any():
+                delta[ok] = np.linalg.solve(N[ok], rhs[ok][..., None])[..., 0]
+            u = ud - delta
+            det_a = np.linalg.det(A)
+        return [u[:, j] for j in range(m)] + [np.full(n, np.nan)] * m + [det_a]
+
     return scalar, lanes
 
 

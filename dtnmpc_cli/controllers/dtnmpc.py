@@ -8,6 +8,8 @@ For a scalar input the inverse is a division.
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 import sympy as sp
 
@@ -19,7 +21,7 @@ from .law import CompiledLaw, DtnmpcDesign, law_layout
 from .weighting import prediction_row, weighting_matrix as weighting_of
 
 __all__ = ["design_dtnmpc", "discrete_lie_derivatives", "prediction_weights", "weighting_matrix",
-           "reference_derivatives", "tuning_arguments", "require_relative_degree", "require_relative_degrees", "per_channel"]
+           "reference_derivatives", "tuning_arguments", "mimo_tuning_arguments", "require_relative_degree", "require_relative_degrees", "per_channel"]
 
 
 def prediction_weights(tau: float, rho: int) -> np.ndarray:
@@ -142,6 +144,29 @@ def tuning_arguments(tuning: DtnmpcTuning, rho: int, dt: float, plant: SymbolicP
     return (*[float(v) for v in t_hat[rho]], float(lam_r))
 
 
+def mimo_tuning_arguments(tuning: DtnmpcTuning, rhos: Sequence[int], dt: float, plant: SymbolicPlant
+                          ) -> tuple[float, ...]:
+    """The values of a parametric MIMO DT-NMPC law's tuning arguments.
+
+    (T_hat_1[rho_1, 0..rho_1], ..., T_hat_m[rho_m, 0..rho_m], lambda R_1 .. lambda R_m), each
+    block output i's weighting with its own tau_i (``Ty`` one number or one per output),
+    lambda R_i = lambda k_h R_bar_i.
+
+    Returns
+    -------
+    tuple of float, length sum(rho_i + 1) + m
+    """
+    m = len(rhos)
+    taus = per_channel(tuning.Ty, m, "controllers.dtnmpc.Ty", plant)
+    rbars = per_channel(tuning.Rbar, m, "controllers.dtnmpc.Rbar", plant)
+    kh, lam = int(tuning.kh), float(tuning.lambda_)
+    rows = []
+    for i, rho in enumerate(rhos):
+        t_hat = weighting_of(tuning.weighting, taus[i], rho, kh, dt, tuning.derivative_weights)
+        rows.extend(float(v) for v in t_hat[rho])
+    return (*rows, *(lam * kh * r for r in rbars))
+
+
 def design_dtnmpc(analysis: Analysis, tuning: DtnmpcTuning | None = None, dt: float | None = None,
                   u_d: float | None = None, *, parametric: bool = False) -> CompiledLaw:
     """Synthesise the DT-NMPC law (20).
@@ -164,7 +189,9 @@ def design_dtnmpc(analysis: Analysis, tuning: DtnmpcTuning | None = None, dt: fl
         Compile row rho of T_hat (r_0 .. r_rho) and lambda R (q) as tuning arguments
         instead of constants: u = u_d - A (sum_i r_i M_i + r_rho A u_d) / (r_rho A^2 + q),
         A = L_g L_f^(rho-1) h, so a search varies them without compiling again
-        (:meth:`CompiledLaw.with_tuning_values`, :func:`tuning_arguments`).
+        (:meth:`CompiledLaw.with_tuning_values`, :func:`tuning_arguments`). For m > 1 inputs:
+        the rows T_hat_i[rho_i, 0..rho_i] of every output, then lambda R_1 .. lambda R_m
+        (:func:`mimo_tuning_arguments`), d_i and lambda R_i read by the numeric assembly.
 
     Returns
     -------
@@ -248,12 +275,9 @@ def _design_dtnmpc_mimo(analysis: Analysis, tuning: DtnmpcTuning, dt: float, u_d
     assembled numerically from A(x) and s_i = sum_k T_hat_i[rho_i, k] M_i,k
     (:func:`~dtnmpc_cli.controllers.assembly.dtnmpc_assembly`).
     """
-    from ..errors import AnalysisError
-    from .assembly import dtnmpc_assembly
+    from .assembly import dtnmpc_assembly, dtnmpc_parametric_assembly
     plant = analysis.plant
     m = plant.m
-    if parametric:
-        raise AnalysisError("a parametric DT-NMPC law (tuning search) is available for one input only")
     rhos = require_relative_degrees(analysis)
     taus = per_channel(tuning.Ty, m, "controllers.dtnmpc.Ty", plant)
     rbars = per_channel(tuning.Rbar, m, "controllers.dtnmpc.Rbar", plant)
@@ -262,7 +286,7 @@ def _design_dtnmpc_mimo(analysis: Analysis, tuning: DtnmpcTuning, dt: float, u_d
     layout = law_layout(plant, m)
     A = analysis.decoupling_matrix.subs(subs)
     pieces = [A[i, j] for i in range(m) for j in range(m)]
-    t_hats, t_ys, d = [], [], []
+    t_hats, t_ys, d, row_symbols = [], [], [], []
     for i, rho in enumerate(rhos):
         exact = [e.subs(subs) for e in analysis.output_lie_derivatives[i]]
         lie = discrete_lie_derivatives(plant, exact, layout.previous) if tuning.lie == "discrete" else exact
@@ -274,11 +298,29 @@ def _design_dtnmpc_mimo(analysis: Analysis, tuning: DtnmpcTuning, dt: float, u_d
                             key="controllers.dtnmpc.derivative_weights")
         t_hat = weighting_of(tuning.weighting, taus[i], rho, kh, dt, q)
         row = [float(v) for v in t_hat[rho]]
-        pieces.append(sum((row[k] * (lie[k] - w[k]) for k in range(rho + 1)), sp.Integer(0)))
+        if parametric:  # the row as symbols: a search binds it per lane
+            r = [sp.Dummy(f"r{i + 1}_{k}", real=True) for k in range(rho + 1)]
+            row_symbols.append(r)
+            pieces.append(sum((r[k] * (lie[k] - w[k]) for k in range(rho + 1)), sp.Integer(0)))
+        else:
+            pieces.append(sum((row[k] * (lie[k] - w[k]) for k in range(rho + 1)), sp.Integer(0)))
         t_hats.append(t_hat.tolist())
         t_ys.append(prediction_weights(taus[i], rho).tolist())
         d.append(row[rho])
     lam_r = [lam * kh * r for r in rbars]
+    names, values, assembly = (), (), None
+    if parametric:
+        # d_i (the row's last entry) and lambda R_i are read by the assembly at evaluation:
+        # they are pieces after s, the tuning symbols themselves
+        lam_symbols = [sp.Dummy(f"lamR{i + 1}", real=True) for i in range(m)]
+        pieces.extend([r[-1] for r in row_symbols] + lam_symbols)
+        layout = layout.with_tuning([*(v for r in row_symbols for v in r), *lam_symbols])
+        names = (*(f"r{i + 1}_{k}" for i, r in enumerate(row_symbols) for k in range(len(r))),
+                 *(f"lambda_R{i + 1}" for i in range(m)))
+        values = mimo_tuning_arguments(tuning, rhos, dt, plant)
+        assembly = dtnmpc_parametric_assembly(m)
+    else:
+        assembly = dtnmpc_assembly(m, d, lam_r)
     warnings = []
     quasi_static = False
     if u_d is None:
@@ -292,7 +334,7 @@ def _design_dtnmpc_mimo(analysis: Analysis, tuning: DtnmpcTuning, dt: float, u_d
     u_d = np.broadcast_to(np.asarray(u_d, dtype=float), (m,)).copy()
     law = CompiledLaw("dtnmpc", max(rhos), pieces, layout, u_d, None, warnings,
                       quasi_static=quasi_static, u_d_is_equilibrium=bool(tuning.offset_free),
-                      assembly=dtnmpc_assembly(m, d, lam_r), plant=plant)
+                      tuning_names=names, tuning_values=values, assembly=assembly, plant=plant)
     shown = law.steady_state_inputs(np.array([0.0]))[0] if quasi_static else u_d
     warnings.extend(law.steady_state_warnings(np.array([0.0])))
     law.design = DtnmpcDesign(

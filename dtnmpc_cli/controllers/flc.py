@@ -257,22 +257,29 @@ def channel_gains(plant: SymbolicPlant, tuning: FlcTuning, i: int, rho: int):
 def _design_flc_mimo(analysis: Analysis, tuning: FlcTuning, parametric: bool) -> CompiledLaw:
     """Law (5) for a square plant: u = A(x)^(-1) (v - b(x)), b_i = L_f^rho_i h_i,
     v_i = w_i^(rho_i) - sum_k k_ik (L_f^k h_i - w_i^(k)), assembled numerically
-    (:func:`~dtnmpc_cli.controllers.assembly.flc_assembly`)."""
+    (:func:`~dtnmpc_cli.controllers.assembly.flc_assembly`). Parametric: the gains
+    k_i0 .. k_i(rho_i - 1) of every output, in order, are the tuning arguments."""
     from .assembly import flc_assembly
     plant = analysis.plant
     m = plant.m
-    if parametric:
-        raise AnalysisError("a parametric FLC law (tuning search) is available for one input only")
     rhos = require_relative_degrees(analysis)
     subs = plant.nominal_substitutions()
     layout = law_layout(plant, m)
     A = analysis.decoupling_matrix.subs(subs)
     vs, bs, all_gains, all_poles, warnings = [], [], [], [], []
+    gain_symbols, names, values = [], [], []
     for i, rho in enumerate(rhos):
         gains, poles = channel_gains(plant, tuning, i, rho)
         lie = [e.subs(subs) for e in analysis.output_lie_derivatives[i]]
         w = reference_derivatives(plant, rho, i)
-        vs.append(w[rho] - sum((float(gains[k]) * (lie[k] - w[k]) for k in range(rho)), sp.Integer(0)))
+        if parametric:  # the gains as symbols: a search binds them per lane
+            k_sym = [sp.Dummy(f"k{i + 1}_{k}", real=True) for k in range(rho)]
+            gain_symbols.extend(k_sym)
+            names.extend(f"k{i + 1}_{k}" for k in range(rho))
+            values.extend(float(g) for g in gains)
+            vs.append(w[rho] - sum((k_sym[k] * (lie[k] - w[k]) for k in range(rho)), sp.Integer(0)))
+        else:
+            vs.append(w[rho] - sum((float(gains[k]) * (lie[k] - w[k]) for k in range(rho)), sp.Integer(0)))
         bs.append(lie[rho])
         if poles is None:
             poles = np.roots(np.concatenate([[1.0], gains[::-1]]))
@@ -282,5 +289,8 @@ def _design_flc_mimo(analysis: Analysis, tuning: FlcTuning, parametric: bool) ->
         all_gains.append(gains.tolist())
         all_poles.append([[float(p.real), float(p.imag)] for p in np.asarray(poles, dtype=complex)])
     pieces = [A[i, j] for i in range(m) for j in range(m)] + vs + bs
+    if parametric:
+        layout = layout.with_tuning(gain_symbols)
     return CompiledLaw("flc", max(rhos), pieces, layout, np.zeros(m), FlcDesign(all_gains, all_poles),
-                       warnings, assembly=flc_assembly(m), plant=plant)
+                       warnings, tuning_names=tuple(names), tuning_values=tuple(values),
+                       assembly=flc_assembly(m), plant=plant)
