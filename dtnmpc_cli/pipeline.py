@@ -31,7 +31,7 @@ from .symbolic import SymbolicPlant, build_plant
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
            "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused",
-           "require_single_input", "simulation_settings", "kh_cancels_note", "sampling_warnings"]
+           "simulation_settings", "kh_cancels_note", "sampling_warnings"]
 
 #: The controllers a plant file may configure, in the order they are run and reported (the registry's).
 CONTROLLERS = controller_names()
@@ -54,22 +54,6 @@ class AnalysisRefused(AnalysisError):
     def __init__(self, file: str, plant_name: str, failure: str):
         self.file, self.plant_name, self.failure = file, plant_name, failure
         super().__init__(f"{file}: {failure}" if file else failure)
-
-
-def require_single_input(plant: SymbolicPlant, command: str) -> None:
-    """Refuse a plant of several inputs in the commands that handle one input only (the one place):
-    ``tune`` (``montecarlo``, ``basin`` and ``export`` take square plants).
-
-    Raises
-    ------
-    SpecError
-        Naming the file and ``model.inputs`` (exit 2 at the command line).
-    """
-    if plant.is_mimo:
-        raise SpecError(f"{command} is not available for plants of several inputs in this version: the "
-                        f"plant has {plant.m} inputs ({', '.join(plant.input_names)}); `dtnmpc check`, "
-                        "`simulate`, `report`, `montecarlo`, `basin` and `export` handle it",
-                        file=plant.file, key="model.inputs")
 
 
 def shipped_plants() -> dict[str, Path]:

@@ -213,25 +213,22 @@ def test_mimo_check_table_prints_the_matrix_and_the_verdict():
     assert "FAILED" in r.stdout and "everywhere (rank 1 < 2)" in r.stdout
 
 
-@pytest.mark.parametrize("args", [
-    ["tune", "--budget", "3"],
+@pytest.mark.parametrize("args, message", [
+    (["tune", "--budget", "0"], "--budget must be at least 1"),
+    (["montecarlo", "--samples", "0"], "--samples must be at least 1"),
+    (["basin", "--grid", "0"], "--grid: cannot read '0'"),
 ])
-def test_mimo_plants_are_refused_by_the_studies_and_export(args, tmp_path):
-    r = _cli(args[0], MIMO_DIR / "two_link_arm.toml", *args[1:], "--out", tmp_path / "out") \
-        if args[0] in ("report", "export") else _cli(args[0], MIMO_DIR / "two_link_arm.toml", *args[1:])
+def test_every_study_takes_a_mimo_plant_up_to_its_argument_validation(args, message, tmp_path):
+    """No command refuses a plant for its number of inputs: a bad option is the only complaint."""
+    r = _cli(args[0], MIMO_DIR / "two_link_arm.toml", *args[1:])
     assert r.exit_code == 2, r.output
-    assert "not available for plants of several inputs in this version" in r.output
-    assert "model.inputs" in r.output and "two_link_arm.toml" in r.output
+    assert message in r.output
+    assert "several inputs" not in r.output and "model.inputs" not in r.output
     assert "Traceback" not in r.output
-    assert not (tmp_path / "out").exists()
 
 
-def test_mimo_refusal_from_python_and_the_designed_laws():
-    from dtnmpc_cli.pipeline import require_single_input
+def test_mimo_plant_from_python_and_the_designed_laws():
     p = load_plant(MIMO_DIR / "two_link_arm.toml")
-    with pytest.raises(SpecError, match="not available for plants of several inputs"):
-        require_single_input(p, "montecarlo")
-    require_single_input(load_plant(PLANTS_DIR / "pendulum.toml"), "montecarlo")  # one input: no refusal
     res = check_plant(p)
     assert set(res.laws) == {"dtnmpc", "flc"} and res.failure is None and res.designed
     sim = simulate_plant(p)

@@ -406,3 +406,90 @@ def test_written_file_passes_check(tmp_path):
     assert target.exists()
     c = invoke("check", target)
     assert c.exit_code == 0, c.output
+
+
+# ------------------------------------------------------------------ square MIMO plants
+
+@pytest.fixture(scope="module")
+def mimo_file(tmp_path_factory):
+    from conftest import MIMO_GOOD
+    path = tmp_path_factory.mktemp("mimo") / "mimo.toml"
+    path.write_text(MIMO_GOOD, encoding="utf-8")
+    return path
+
+
+@pytest.fixture(scope="module")
+def mimo_tuned(mimo_file, tmp_path_factory):
+    """A small MIMO tune of both laws at loose specs, written (``--json --write``)."""
+    target = tmp_path_factory.mktemp("mimo-out") / "tuned.toml"
+    res = invoke("tune", mimo_file, "--settling-time", "1.5", "--overshoot", "5", "--u-max", "10",
+                 "--budget", "12", "--json", "--write", target)
+    return res, target
+
+
+def test_mimo_tune_finds_a_tuning_meeting_every_spec_on_every_channel(mimo_tuned):
+    res, _ = mimo_tuned
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["plant"] == "test-mimo" and [r["controller"] for r in doc["results"]] == ["dtnmpc", "flc"]
+    for r in doc["results"]:
+        assert r["feasible"] is True and r["misses"] == [] and r["evaluated"] == 13
+        assert r["stability"]["sampled_stable"] is True
+        m = r["metrics"]
+        assert set(m) == {"x1", "x3", "input_metrics"} and set(m["input_metrics"]) == {"u1", "u2"}
+        for out in ("x1", "x3"):
+            assert m[out]["settling_time_s"] <= 1.5 and m[out]["overshoot_pct"] <= 5.0
+        assert all(v["u_max_abs"] <= 10.0 for v in m["input_metrics"].values())
+        assert all({"tuning", "metrics"} <= set(e) for e in r["pareto"]) and r["pareto"]
+    dt_tuning, flc_tuning = doc["results"][0]["tuning"], doc["results"][1]["tuning"]
+    assert set(dt_tuning) == {"Ty", "lambda", "kh", "Rbar", "weighting"} and len(dt_tuning["Ty"]) == 2
+    assert dt_tuning["weighting"] == "paper" and dt_tuning["kh"] == 10 and dt_tuning["Rbar"] == 0.1
+    assert set(flc_tuning) == {"bessel_settling_time"} and len(flc_tuning["bessel_settling_time"]) == 2
+
+
+def test_mimo_tuned_file_simulates_to_the_reported_metrics(mimo_tuned):
+    """`simulate FILE` of the written file gives every channel's metrics the tune reported."""
+    res, target = mimo_tuned
+    reported = {r["controller"]: r["metrics"] for r in json.loads(res.stdout)["results"]}
+    text = target.read_text(encoding="utf-8")
+    assert "Ty = [" in text and "bessel_settling_time = [" in text and "gains" not in text
+    for run in simulate_plant(target).runs:
+        rep = reported[run.controller]
+        assert run.status == "ok"
+        for name, m in run.metrics.outputs.items():
+            for key, value in rep[name].items():
+                got = getattr(m, key)
+                # round-off-level values (a steady-state error of 1e-12) differ in their last digits
+                assert_allclose(np.nan if got is None else got, np.nan if value is None else value,
+                                rtol=1e-9, atol=1e-10, err_msg=f"{run.controller} {name} {key}")
+        for name, vals in run.metrics.inputs.items():
+            for key, value in rep["input_metrics"][name].items():
+                assert_allclose(vals[key], value, rtol=1e-9, atol=1e-10, err_msg=f"{run.controller} {name} {key}")
+
+
+def test_mimo_tune_impossible_spec_is_infeasible_exit_1_json_printed(mimo_file):
+    res = invoke("tune", mimo_file, "--controller", "flc", "--settling-time", "0.015", "--budget", "6", "--json")
+    assert res.exit_code == 1, res.output
+    (r,) = json.loads(res.stdout)["results"]
+    assert r["feasible"] is False and r["misses"] and r["misses"][0]["spec"] == "settling_time_s"
+    assert r["misses"][0]["channel"] in ("x1", "x3")
+
+
+def test_mimo_tune_other_weightings_are_refused(mimo_file):
+    from dtnmpc_cli.studies.tuning import tune_plant
+    for w in ("integral", "any"):
+        with pytest.raises(SpecError, match="'paper' weighting only"):
+            tune_plant(mimo_file, "dtnmpc", Specs(), weighting=w, budget=2)
+    res = invoke("tune", mimo_file, "--controller", "dtnmpc", "--weighting", "derivative", "--budget", "2")
+    assert res.exit_code == 2 and "'paper' weighting only" in res.output and "Traceback" not in res.output
+
+
+def test_mimo_worst_case_columns():
+    """The search judges the worst channel: max over outputs/inputs, IAE summed; NaN stays NaN."""
+    from dtnmpc_cli.metrics import METRIC_NAMES
+    from dtnmpc_cli.studies.tuning import worst_case
+    per = {k: np.array([[1.0, 3.0], [2.0, np.nan]]) for k in METRIC_NAMES}
+    w = worst_case(per)
+    assert_allclose(w["settling_time_s"], [3.0, np.nan])
+    assert_allclose(w["u_max_abs"], [3.0, np.nan])
+    assert_allclose(w["iae"], [4.0, np.nan])

@@ -300,6 +300,11 @@ def tune_renderables(outcome) -> list:
     if outcome.robust:
         parts.append(Text(f"robust: the specs at the 95th percentile over {outcome.robust['samples']} plants "
                           f"({'; '.join(outcome.robust['vary'])}), every run must succeed"))
+    from ..studies.tuning import worst_case_metrics
+    mimo = outcome.plant.m > 1
+    if mimo:
+        parts.append(Text("every spec holds on every channel: the rows show the worst channel (the largest "
+                          "settling time, overshoot, rise time and max |u|; IAE summed over the outputs)"))
     for r in outcome.results:
         head = "[green]meets every spec[/]" if r.feasible else "[red]no tuning meets every spec[/]"
         t = Table(title=f"{r.controller}: {head} ({r.evaluated} loops)", title_justify="left")
@@ -307,9 +312,18 @@ def tune_renderables(outcome) -> list:
         t.add_column("tuned" if r.feasible else "nearest")
         t.add_column("file's current")
         t.add_row("tuning", escape(_fmt_tuning(r.tuning)), escape(_fmt_tuning(r.current["tuning"])))
-        cm = r.current["metrics"]
+        cm, rm = worst_case_metrics(r.current["metrics"]), worst_case_metrics(r.metrics)
         for key in ("settling_time_s", "overshoot_pct", "u_max_abs", "rise_time_s", "iae"):
-            t.add_row(key, format_number(None if r.metrics is None else r.metrics.get(key)), format_number(cm.get(key)))
+            t.add_row(("worst " if mimo else "") + key if key != "iae" or not mimo else "iae (sum)",
+                      format_number(None if rm is None else rm.get(key)), format_number(cm.get(key)))
+        if mimo and r.metrics is not None:  # each channel's values of the tuned (or nearest) loop
+            for name, vals in r.metrics.items():
+                if name != "input_metrics":
+                    t.add_row(f"  {escape(name)}: settling s / overshoot % / IAE",
+                              " / ".join(format_number(vals.get(k)) for k in ("settling_time_s", "overshoot_pct", "iae")),
+                              "")
+            for name, vals in r.metrics["input_metrics"].items():
+                t.add_row(f"  {escape(name)}: max |u|", format_number(vals.get("u_max_abs")), "")
         if r.robust is not None:
             for key in SPEC_KEYS:
                 t.add_row(f"p95 {key}", format_number(r.robust["p95"].get(key)), "")
@@ -319,10 +333,11 @@ def tune_renderables(outcome) -> list:
         lines = []
         for m in r.misses:
             word, unit = _SPEC_WORDS.get(m["spec"], (m["spec"], ""))
+            where = f" ({m['channel']})" if m.get("channel") else ""
             if m["value"] is None:
-                lines.append(f"misses {word} <= {m['limit']:g} {unit}: not defined (did not settle / failed)")
+                lines.append(f"misses {word} <= {m['limit']:g} {unit}{where}: not defined (did not settle / failed)")
             else:
-                lines.append(f"misses {word} <= {m['limit']:g} {unit}: {m['value']:.4g} (by {m['by']:.3g})")
+                lines.append(f"misses {word} <= {m['limit']:g} {unit}{where}: {m['value']:.4g} (by {m['by']:.3g})")
         if r.note:
             lines.append(r.note)
         if lines:
@@ -333,7 +348,7 @@ def tune_renderables(outcome) -> list:
             for c in ("tuning", "settling s", "max |u|", "overshoot %", "IAE"):
                 p.add_column(c)
             for e in r.pareto:
-                m = e["metrics"]
+                m = worst_case_metrics(e["metrics"])
                 p.add_row(escape(_fmt_tuning(e["tuning"])), format_number(m["settling_time_s"]), format_number(m["u_max_abs"]),
                           format_number(m["overshoot_pct"]), format_number(m["iae"]))
             parts.append(p)

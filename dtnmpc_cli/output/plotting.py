@@ -367,9 +367,10 @@ def pareto_figure(outcome) -> Figure:
     res = list(outcome.results)
     fig, axes = plt.subplots(1, len(res), figsize=(6.0 * len(res), 4.5), squeeze=False)
     specs = outcome.specs
+    from ..studies.tuning import worst_case_metrics  # several outputs: the worst channel's values
     for ax, r in zip(axes[0], res):
-        pts = [(e["metrics"]["settling_time_s"], e["metrics"]["u_max_abs"], e["metrics"]["overshoot_pct"])
-               for e in r.pareto]
+        front = [worst_case_metrics(e["metrics"]) for e in r.pareto]
+        pts = [(m["settling_time_s"], m["u_max_abs"], m["overshoot_pct"]) for m in front]
         if pts:
             a = np.array(pts, dtype=float)
             sc = ax.scatter(a[:, 0], a[:, 1], c=a[:, 2], cmap="viridis", s=28, zorder=3)
@@ -384,8 +385,9 @@ def pareto_figure(outcome) -> Figure:
             bx = ts_lim if ts_lim is not None else x1
             by = u_lim if u_lim is not None else y1
             ax.plot([min(x0, 0.0), bx, bx], [by, by, y0], ls="--", color="#c0392b", lw=1.2, label="spec box")
-        if r.metrics is not None and r.metrics.get("settling_time_s") is not None:
-            ax.plot([r.metrics["settling_time_s"]], [r.metrics["u_max_abs"]], marker="*", ms=16, color="#c0392b",
+        chosen = worst_case_metrics(r.metrics)
+        if chosen is not None and chosen.get("settling_time_s") is not None:
+            ax.plot([chosen["settling_time_s"]], [chosen["u_max_abs"]], marker="*", ms=16, color="#c0392b",
                     ls="none", zorder=4, label="chosen" if r.feasible else "nearest (infeasible)")
         ax.set_xlabel("settling time [s]")
         ax.set_ylabel("max |u|")

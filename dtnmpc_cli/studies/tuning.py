@@ -25,6 +25,22 @@ significant digits so that the written file reproduces the candidate):
 - ``derivative``: tau, the ratio and alpha in q_1 = alpha tau^2 (q_2.. = 0);
 - FLC: the settling time of Bessel poles (log scale).
 
+A square plant of m > 1 inputs and outputs is searched the same way, every
+candidate a lane of the MIMO batch (the parametric laws take the rows
+T_hat_i[rho_i, .] and lambda R_i, or the gains k_ik, of every output):
+
+- DT-NMPC (``paper`` weighting only): one tau_i (= ``Ty``, a list, log scale)
+  per output and one lambda, searched as the ratio of lambda to the geometric
+  mean over outputs of T_hat_i[rho_i, rho_i] |A_i(x0)|^2 / (k_h R_bar_i)
+  (A_i(x0) row i of the decoupling matrix), log10 in the same range;
+- FLC: one Bessel settling time per output (``bessel_settling_time``, a list).
+
+The specs apply to every channel: the search reads worst-case columns (the
+largest settling time and overshoot over the outputs, the largest max |u|
+over the inputs, rise time the largest, IAE / ISE / effort summed over the
+channels; :func:`worst_case`) where it reads a single run's metrics, and
+reports the per-channel metrics as ``simulate`` does.
+
 A space-filling screen (scrambled Sobol, seeded) spends half the budget; the
 rest refines in boxes shrinking around the best eligible point (or the nearest
 to feasible). Deterministic for a given seed.
@@ -47,14 +63,15 @@ from ..controllers.flc import bessel_poles, gains_from_poles
 from ..controllers.weighting import WEIGHTINGS, weighting_matrix
 from ..errors import AnalysisError, SpecError, parameter
 from ..controllers import has_virtual_input
-from ..metrics import METRIC_NAMES, batch_metrics
+from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES, batch_channel_metrics, batch_metrics
 from ..symbolic import SymbolicPlant
 from ..output.format import finite_or_none
 from .montecarlo import _check_samples, _check_seed
 
 __all__ = ["Specs", "Candidate", "TuneResult", "TuningStudy", "tune", "tune_plant",
            "TuneOutcome", "tuned_file_text", "tuned_plant",
-           "current_candidate", "dtnmpc_candidate", "flc_candidate", "plan_lanes", "SPEC_KEYS", "DEFAULT_BUDGET",
+           "current_candidate", "dtnmpc_candidate", "flc_candidate", "mimo_dtnmpc_candidate", "mimo_flc_candidate",
+           "worst_case", "worst_case_metrics", "plan_lanes", "SPEC_KEYS", "DEFAULT_BUDGET",
            "DEFAULT_SEED", "SCREEN_FRACTION", "REFINE_ROUNDS"]
 
 #: The metrics a spec may bound: settling time, overshoot and max |u|.
@@ -128,7 +145,12 @@ class Candidate:
 
     @property
     def key(self) -> tuple:
-        return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in self.tuning.items()))
+        return tuple(sorted((k, _frozen(v)) for k, v in self.tuning.items()))
+
+
+def _frozen(v):
+    """A tuning value as a hashable one (lists, also nested, as tuples)."""
+    return tuple(_frozen(e) for e in v) if isinstance(v, (list, tuple)) else v
 
 
 # ---------------------------------------------------------------- search spaces
@@ -175,6 +197,109 @@ class _DtnmpcSpace(_Space):
         ratio = 10.0 ** (RATIO_RANGE[0] + x[1] * (RATIO_RANGE[1] - RATIO_RANGE[0]))
         lam = min(_sig(ratio * t_hat[rho, rho] * self.dec2 / (kh * self.rbar)), _spec_limit("lambda_"))
         return dtnmpc_candidate(tau, lam, kh, self.rbar, self.weighting, q_list, rho, dt)
+
+
+class _MimoDtnmpcSpace(_Space):
+    """tau_1 .. tau_m (log) and the lambda ratio, ``paper`` weighting, for m > 1 outputs."""
+
+    def __init__(self, plant: SymbolicPlant, analysis: Analysis, weighting: str, dt: float):
+        from ..controllers.dtnmpc import per_channel
+        if weighting != "paper":
+            raise SpecError(f"tuning a plant of {plant.m} inputs searches the 'paper' weighting only, not "
+                            f"{weighting!r}; set weighting = \"paper\" in [controllers.dtnmpc] or pass "
+                            f"{parameter('weighting')} paper")
+        tun = plant.spec.controllers.dtnmpc
+        self.m, self.dt, self.weighting = plant.m, dt, weighting
+        self.rhos = tuple(analysis.relative_degrees)
+        self.kh = int(tun.kh)
+        self.rbar_file = tun.Rbar
+        self.rbars = per_channel(tun.Rbar, plant.m, "controllers.dtnmpc.Rbar", plant)
+        A0 = np.asarray(analysis.decoupling_matrix_at_x0, dtype=float)
+        rows = np.linalg.norm(A0, axis=1) ** 2 if A0.shape == (plant.m, plant.m) else np.ones(plant.m)
+        self.row2 = np.where(np.isfinite(rows) & (rows > 0), rows, 1.0)
+        t_final = float(plant.spec.simulation.t_final)
+        ty_max = _spec_limit("Ty")
+        self.tau_range = (min(3 * dt, ty_max / 2), min(ty_max, max(4 * dt, t_final / 3)))
+        self.dim = plant.m + 1
+
+    def candidate(self, x) -> Candidate:
+        taus = [_sig(_log_map(x[i], *self.tau_range)) for i in range(self.m)]
+        d = [weighting_matrix("paper", tau, rho, self.kh, self.dt)[rho, rho] for tau, rho in zip(taus, self.rhos)]
+        scale = math.exp(float(np.mean([math.log(di * a2 / (self.kh * rb))
+                                        for di, a2, rb in zip(d, self.row2, self.rbars)])))
+        ratio = 10.0 ** (RATIO_RANGE[0] + x[self.m] * (RATIO_RANGE[1] - RATIO_RANGE[0]))
+        lam = min(_sig(ratio * scale), _spec_limit("lambda_"))
+        return mimo_dtnmpc_candidate(taus, lam, self.kh, self.rbar_file, self.rbars, self.rhos, self.dt)
+
+
+def mimo_dtnmpc_candidate(taus, lam: float, kh: int, rbar_file, rbars, rhos, dt: float,
+                          weighting: str = "paper", q_list=None) -> Candidate:
+    """A DT-NMPC candidate of m > 1 outputs: the file's keys (``Ty`` a list) and the lane values
+    (the rows T_hat_i[rho_i, .] of every output, then lambda R_i = lambda k_h R_bar_i)."""
+    rows = []
+    for tau, rho in zip(taus, rhos):
+        rows.extend(float(v) for v in weighting_matrix(weighting, tau, rho, kh, dt, q_list)[rho])
+    rbar_value = list(rbar_file) if isinstance(rbar_file, (list, tuple)) else rbar_file
+    tuning = {"Ty": list(taus), "lambda": lam, "kh": kh, "Rbar": rbar_value, "weighting": weighting}
+    if q_list is not None:
+        tuning["derivative_weights"] = list(q_list)
+    return Candidate("dtnmpc", tuning, (*rows, *(float(lam * kh * r) for r in rbars)))
+
+
+class _MimoFlcSpace(_Space):
+    """One Bessel settling time per output (log), for m > 1 outputs."""
+
+    def __init__(self, plant: SymbolicPlant, analysis: Analysis, dt: float):
+        self.rhos = tuple(analysis.relative_degrees)
+        self.dim = plant.m
+        t_final = float(plant.spec.simulation.t_final)
+        self.range = (10 * dt, max(11 * dt, t_final / 2))
+
+    def candidate(self, x) -> Candidate:
+        return mimo_flc_candidate([_sig(_log_map(x[i], *self.range)) for i in range(self.dim)], self.rhos)
+
+
+def mimo_flc_candidate(settling, rhos) -> Candidate:
+    """An FLC candidate of m > 1 outputs: Bessel poles of output i's settling time, gains k_i0 .. in order."""
+    gains = [float(g) for ts, rho in zip(settling, rhos) for g in gains_from_poles(bessel_poles(rho, ts))]
+    return Candidate("flc", {"bessel_settling_time": list(settling)}, tuple(gains))
+
+
+def worst_case(per_channel: dict) -> dict:
+    """Per-channel metrics (arrays of shape (N, m)) reduced to the columns the specs judge, shape (N,).
+
+    The largest settling time, overshoot, rise time and steady-state error over the outputs
+    and the largest max |u|, max |du| and saturated share over the inputs (max |v| over the
+    outputs); IAE, ISE and effort summed over the channels. NaN in any channel stays NaN.
+    """
+    out = {}
+    for key in METRIC_NAMES:
+        col = np.asarray(per_channel[key], dtype=float)
+        if key == "steady_state_error":
+            col = np.abs(col)
+        out[key] = np.sum(col, axis=-1) if key in ("iae", "ise", "effort") else np.max(col, axis=-1)
+    return out
+
+
+def worst_case_metrics(metrics: dict | None) -> dict | None:
+    """A reported metrics dict as one number per metric: itself for one output; for the
+    per-channel form of several outputs, :func:`worst_case` of its values (None if any is None)."""
+    if metrics is None or "input_metrics" not in metrics:
+        return metrics
+    outs = [v for k, v in metrics.items() if k != "input_metrics"]
+    ins = list(metrics["input_metrics"].values())
+    out = {}
+    for key in METRIC_NAMES:
+        vals = [c.get(key) for c in (outs if key in OUTPUT_METRIC_NAMES else ins) if key in c]
+        if not vals:
+            continue
+        if any(v is None for v in vals):
+            out[key] = None
+        elif key == "steady_state_error":
+            out[key] = max(abs(v) for v in vals)
+        else:
+            out[key] = sum(vals) if key in ("iae", "ise", "effort") else max(vals)
+    return out
 
 
 def _spec_limit(field_name: str) -> float:
@@ -231,6 +356,7 @@ class _Pool:
     metrics: dict = field(default_factory=dict)     # key -> list of float
     ok: list = field(default_factory=list)
     robust: list = field(default_factory=list)      # p95 metrics dicts (robust mode) or None
+    channels: list = field(default_factory=list)    # m > 1: per-channel metrics, key -> shape (m,)
 
     def array(self, key: str) -> np.ndarray:
         return np.asarray(self.metrics.get(key, []), dtype=float)
@@ -300,7 +426,13 @@ class TuningStudy:
                  memory_budget_gib: float | None = None):
         self.plant, self.analysis, self.controller, self.specs = plant, analysis, controller, specs
         self.dt = float(plant.spec.simulation.dt)
-        if controller == "dtnmpc":
+        self.mimo = plant.m > 1
+        if self.mimo:
+            self.spaces = ([_MimoDtnmpcSpace(plant, analysis, w, self.dt) for w in weightings]
+                           if controller == "dtnmpc" else [_MimoFlcSpace(plant, analysis, self.dt)])
+            self.base = (design_dtnmpc(analysis, dt=self.dt, parametric=True) if controller == "dtnmpc"
+                         else design_flc(analysis, parametric=True))
+        elif controller == "dtnmpc":
             self.base = design_dtnmpc(analysis, dt=self.dt, parametric=True)
             self.spaces = [_DtnmpcSpace(plant, analysis, w, self.dt) for w in weightings]
         else:
@@ -326,6 +458,10 @@ class TuningStudy:
             C = len(chunk)
             vals = np.array([c.values for c in chunk], dtype=float)  # (C, k)
             m, complete = self._run_lanes(np.repeat(vals, S, axis=0), np.tile(self.scenarios, (C, 1)))
+            if self.mimo:  # the nominal lanes' per-channel metrics, for the report
+                per = m.pop("per_channel")
+                self.pool.channels.extend({k: np.asarray(per[k]).reshape(C, S, -1)[i, 0].copy() for k in METRIC_NAMES}
+                                          for i in range(C))
             for key in METRIC_NAMES:
                 col = np.asarray(m[key], dtype=float).reshape(C, S)
                 self.pool.metrics.setdefault(key, []).extend(col[:, 0].tolist())
@@ -363,10 +499,16 @@ class TuningStudy:
                 law = self.base.with_tuning_values([float(v) for v in values[lo]])
             traj = simulate_batch(self.plant, law, P[lo:hi], settings=self.plant.spec.simulation)
             complete = traj.status == STATUS_CODES["ok"]
-            parts.append(batch_metrics(traj.t, traj.y, traj.r, traj.u,
-                                       traj.v if has_virtual_input(self.controller) else None, complete=complete,
-                                       u_ss=traj.u_ss, u_limits=traj.u_limits))
+            measure = batch_channel_metrics if self.mimo else batch_metrics
+            parts.append(measure(traj.t, traj.y, traj.r, traj.u,
+                                 traj.v if has_virtual_input(self.controller) else None, complete=complete,
+                                 u_ss=traj.u_ss, u_limits=traj.u_limits))
             oks.append(complete)
+        if self.mimo:  # (L, m) per channel; the search reads the worst-case columns
+            per = {k: np.concatenate([np.asarray(p[k], dtype=float) for p in parts]) for k in METRIC_NAMES}
+            metrics = worst_case(per)
+            metrics["per_channel"] = per
+            return metrics, np.concatenate(oks)
         metrics = {k: np.concatenate([np.asarray(p[k], dtype=float).reshape(-1) for p in parts])
                    for k in METRIC_NAMES}
         return metrics, np.concatenate(oks)
@@ -491,6 +633,9 @@ class TuningStudy:
         return []
 
     def metrics_of(self, i: int) -> dict:
+        """Candidate i's nominal metrics as ``simulate --json`` reports them (per channel for m > 1)."""
+        if self.mimo:
+            return _channel_metric_dict(self.pool.channels[i], self.plant, self.controller)
         return _metric_dict({k: self.pool.metrics[k][i] for k in METRIC_NAMES}, self.controller)
 
 
@@ -511,6 +656,16 @@ def _nondominated(idx: list[int], a: np.ndarray, b: np.ndarray) -> list[int]:
         if b[i] < best_b:
             out.append(i)
             best_b = b[i]
+    return out
+
+
+def _channel_metric_dict(values: dict, plant: SymbolicPlant, controller: str) -> dict:
+    """Per-channel values (key -> shape (m,)) keyed by output name, plus ``input_metrics`` by input name."""
+    out = {}
+    for i, name in enumerate(plant.output_names):
+        out[name] = _metric_dict({k: float(values[k][i]) for k in OUTPUT_METRIC_NAMES}, controller)
+    out["input_metrics"] = {name: {k: finite_or_none(float(values[k][j])) for k in INPUT_METRIC_NAMES}
+                            for j, name in enumerate(plant.input_names)}
     return out
 
 
@@ -596,6 +751,8 @@ def _misses(specs: Specs, metrics: dict) -> list:
 
 def current_candidate(plant: SymbolicPlant, analysis: Analysis, controller: str, dt: float) -> Candidate:
     """The file's own tuning as a candidate."""
+    if plant.m > 1:
+        return _mimo_current_candidate(plant, analysis, controller, dt)
     rho = analysis.relative_degree
     if controller == "dtnmpc":
         t = plant.spec.controllers.dtnmpc
@@ -606,6 +763,25 @@ def current_candidate(plant: SymbolicPlant, analysis: Analysis, controller: str,
     flc = plant.spec.controllers.flc
     tuning = {k: getattr(flc, k) for k in ("gains", "poles", "bessel_settling_time") if getattr(flc, k) is not None}
     return Candidate("flc", tuning, tuple(float(g) for g in gains))
+
+
+def _mimo_current_candidate(plant: SymbolicPlant, analysis: Analysis, controller: str, dt: float) -> Candidate:
+    """The file's own tuning of a plant of m > 1 inputs as a candidate (values of the parametric law)."""
+    rhos = tuple(analysis.relative_degrees)
+    if controller == "dtnmpc":
+        from ..controllers.dtnmpc import mimo_tuning_arguments
+        t = plant.spec.controllers.dtnmpc
+        tuning = {"Ty": t.Ty if not isinstance(t.Ty, (list, tuple)) else list(t.Ty), "lambda": float(t.lambda_),
+                  "kh": int(t.kh), "Rbar": t.Rbar if not isinstance(t.Rbar, (list, tuple)) else list(t.Rbar),
+                  "weighting": t.weighting}
+        if t.derivative_weights is not None:
+            tuning["derivative_weights"] = [float(q) for q in t.derivative_weights]
+        return Candidate("dtnmpc", tuning, mimo_tuning_arguments(t, rhos, dt, plant))
+    from ..controllers.flc import channel_gains
+    flc = plant.spec.controllers.flc
+    gains = [float(g) for i, rho in enumerate(rhos) for g in channel_gains(plant, flc, i, rho)[0]]
+    tuning = {k: getattr(flc, k) for k in ("gains", "poles", "bessel_settling_time") if getattr(flc, k) is not None}
+    return Candidate("flc", tuning, tuple(gains))
 
 
 def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str | None = None,
@@ -645,6 +821,10 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
         if w not in (*WEIGHTINGS, "any"):
             raise SpecError(f"unknown weighting {w!r}; choose paper, integral, derivative or any")
         weightings = WEIGHTINGS if w == "any" else (w,)
+        if plant.m > 1 and w != "paper":
+            raise SpecError(f"tuning a plant of {plant.m} inputs searches the 'paper' weighting only, not "
+                            f"{w!r}; set weighting = \"paper\" in [controllers.dtnmpc] or pass "
+                            f"{parameter('weighting')} paper")
     else:
         weightings = ()
     study = TuningStudy(plant, analysis, controller, specs, weightings, scenario_parameters, memory_budget_gib)
@@ -665,18 +845,28 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
     stable, radius, snote = study.stable(best)
     metrics = study.metrics_of(best)
     robust = None
-    spec_metrics = metrics
+    spec_metrics = worst_case_metrics(metrics)
     if study.pool.robust[best] is not None:
         r = study.pool.robust[best]
         robust = {"p95": _metric_dict({k: r[k] for k in METRIC_NAMES}, controller),
                   "failed": r["failed"], "samples": r["samples"]}
         spec_metrics = robust["p95"]
     misses = [] if feasible else _misses(specs, spec_metrics)
+    if plant.m > 1 and robust is None:  # name the channel that misses
+        for miss in misses:
+            miss["channel"] = _worst_channel(metrics, miss["spec"])
     if not feasible and not misses and robust is not None and robust["failed"]:
         misses = [{"spec": "every drawn plant's run succeeds", "limit": 0, "value": robust["failed"],
                    "by": robust["failed"]}]
     note = ""
-    if controller == "dtnmpc":
+    if controller == "dtnmpc" and plant.m > 1:
+        from ..controllers.weighting import describe_error_polynomial
+        t = study.pool.candidates[best].tuning
+        note = "error dynamics at lambda = 0: " + "; ".join(
+            f"{name}: " + describe_error_polynomial(weighting_matrix(t["weighting"], tau, rho, t["kh"], dt,
+                                                                     t.get("derivative_weights")))
+            for name, tau, rho in zip(plant.output_names, t["Ty"], analysis.relative_degrees))
+    elif controller == "dtnmpc":
         from ..controllers.weighting import describe_error_polynomial
         cand = study.pool.candidates[best]
         t = cand.tuning
@@ -686,6 +876,14 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
     return TuneResult(controller, feasible, study.pool.candidates[best].tuning, metrics, misses, evaluated,
                       pareto, current_entry, {"sampled_stable": stable, "spectral_radius": radius, "note": snote},
                       robust, note)
+
+
+def _worst_channel(metrics: dict, spec: str) -> str | None:
+    """The name of the channel with the worst value of ``spec`` in a per-channel metrics dict."""
+    chans = metrics["input_metrics"] if spec == "u_max_abs" else {k: v for k, v in metrics.items()
+                                                                  if k != "input_metrics"}
+    vals = [(math.inf if v.get(spec) is None else v[spec], name) for name, v in chans.items()]
+    return max(vals)[1] if vals else None
 
 
 def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, weighting: str | None = None,
@@ -713,9 +911,8 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
     -------
     TuneOutcome
     """
-    from ..pipeline import load_plant, require_single_input, resolve_controllers
+    from ..pipeline import load_plant, resolve_controllers
     plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
-    require_single_input(plant, "tune")
     specs = specs or Specs()
     if budget < 1:
         raise SpecError(f"{parameter('budget')} must be at least 1, got {budget}")
