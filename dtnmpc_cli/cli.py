@@ -39,7 +39,7 @@ FLAGS = {"samples": "--samples", "seed": "--seed", "vary": "--vary", "workers": 
          "controller": "--controller", "grid": "--grid", "out_dir": "--out", "formats": "--format",
          "budget": "--budget", "robust": "--robust", "settling_time_s": "--settling-time",
          "overshoot_pct": "--overshoot", "u_max_abs": "--u-max", "lang": "--lang",
-         "precision": "--precision"}
+         "precision": "--precision", "weighting": "--weighting"}
 
 
 def _flags(text: str) -> str:

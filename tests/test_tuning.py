@@ -482,6 +482,13 @@ def test_mimo_tune_other_weightings_are_refused(mimo_file):
             tune_plant(mimo_file, "dtnmpc", Specs(), weighting=w, budget=2)
     res = invoke("tune", mimo_file, "--controller", "dtnmpc", "--weighting", "derivative", "--budget", "2")
     assert res.exit_code == 2 and "'paper' weighting only" in res.output and "Traceback" not in res.output
+    # the file's own weighting: the message names the file and the key
+    other = mimo_file.with_name("mimo-integral.toml")
+    other.write_text(mimo_file.read_text(encoding="utf-8").replace("Rbar = 0.1", 'Rbar = 0.1\nweighting = "integral"'),
+                     encoding="utf-8")
+    res = invoke("tune", other, "--controller", "dtnmpc", "--budget", "2")
+    assert res.exit_code == 2 and "mimo-integral.toml" in res.output
+    assert "controllers.dtnmpc.weighting" in res.output and "--weighting paper" in res.output
 
 
 def test_mimo_worst_case_columns():

@@ -822,9 +822,11 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
             raise SpecError(f"unknown weighting {w!r}; choose paper, integral, derivative or any")
         weightings = WEIGHTINGS if w == "any" else (w,)
         if plant.m > 1 and w != "paper":
+            from_file = weighting is None  # the file's own weighting: name the file and the key
             raise SpecError(f"tuning a plant of {plant.m} inputs searches the 'paper' weighting only, not "
                             f"{w!r}; set weighting = \"paper\" in [controllers.dtnmpc] or pass "
-                            f"{parameter('weighting')} paper")
+                            f"{parameter('weighting')} paper", file=plant.file if from_file else None,
+                            key="controllers.dtnmpc.weighting" if from_file else None)
     else:
         weightings = ()
     study = TuningStudy(plant, analysis, controller, specs, weightings, scenario_parameters, memory_budget_gib)
