@@ -500,3 +500,19 @@ def test_mimo_worst_case_columns():
     assert_allclose(w["settling_time_s"], [3.0, np.nan])
     assert_allclose(w["u_max_abs"], [3.0, np.nan])
     assert_allclose(w["iae"], [4.0, np.nan])
+
+
+def test_mimo_rk45_and_robust_tunes_run_and_report_per_channel(mimo_file):
+    """rk45 lanes run one by one with their own tuning values; the robust p95 is of the worst channel."""
+    from dtnmpc_cli.studies.tuning import tune_plant, tuned_plant
+    text = mimo_file.read_text(encoding="utf-8").replace("t_final = 2.0", 't_final = 2.0\nintegrator = "rk45"')
+    out = tune_plant(build_plant(spec_from_text(text, "rk.toml"), "rk.toml"), "flc", Specs(settling_time_s=1.5),
+                     budget=3)
+    (r,) = out.results
+    run = simulate_plant(tuned_plant(text, "rk.toml", out), "flc").runs[0]
+    for name, m in run.metrics.outputs.items():
+        assert_allclose(m.iae, r.metrics[name]["iae"], rtol=1e-9)
+    rob = tune_plant(mimo_file, "flc", Specs(settling_time_s=1.5), budget=2, robust=["k=10%"], samples=2)
+    (r,) = rob.results
+    assert r.robust["samples"] == 2 and set(r.robust["p95"]) >= {"settling_time_s", "u_max_abs", "iae"}
+    assert "input_metrics" in r.metrics
