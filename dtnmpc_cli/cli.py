@@ -82,8 +82,9 @@ class _LazyConsole:
         return self._real().__exit__(*exc)
 
 
-stdout = _LazyConsole(highlight=False, soft_wrap=False)
-stderr = _LazyConsole(stderr=True, highlight=False)
+# emoji=False: a ":name:" in a file name, unit or value is shown as written, never as an emoji
+stdout = _LazyConsole(highlight=False, soft_wrap=False, emoji=False)
+stderr = _LazyConsole(stderr=True, highlight=False, emoji=False)
 
 
 def _version_callback(value: bool) -> None:

@@ -213,7 +213,9 @@ class CheckResult:
         """Why the laws cannot do their job (exit status 1), or None.
 
         The analysis's failure, else a reference equilibrium on the singular set
-        (the decoupling term vanishes where the loop must rest).
+        (the decoupling term vanishes where the loop must rest), else a reference
+        equilibrium that needs an input beyond its limits (the saturated loop cannot
+        rest there).
         """
         if self.analysis.failure is not None:
             return self.analysis.failure
@@ -235,6 +237,11 @@ class CheckResult:
             return (f"the law cannot hold the reference: the reference equilibrium{where} lies on the "
                     f"singular set (the decoupling term L_g L_f^{rho - 1} h = {self.analysis.decoupling_term} "
                     f"{why} there, so the relative degree is not defined at the reference)")
+        from .stability import SATURATED_AT_REFERENCE
+        for st in self.stability:
+            for x in (st.sampled, st):
+                if x is not None and SATURATED_AT_REFERENCE in x.note:
+                    return "the law cannot hold the reference: " + x.note[x.note.index(SATURATED_AT_REFERENCE):]
         return None
 
     def __repr__(self) -> str:

@@ -678,3 +678,13 @@ def test_studies_leave_no_blank_line_on_stderr(args):
     assert not result.stderr.startswith("\n"), repr(result.stderr[:80])
     if result.exit_code == 2:
         assert result.stderr.startswith("error: "), result.stderr
+
+
+def test_colon_names_are_shown_as_written_never_as_emoji(tmp_path):
+    """rich would turn ':-1:' or ':smile:' in user text into emoji; the consoles do not."""
+    r = invoke("basin", "pendulum", "--grid", "theta=1:-1:3")
+    assert r.exit_code == 2 and "theta=1:-1:3" in r.output, r.output
+    path = tmp_path / "e:smile:x.toml"
+    path.write_text((ROOT / "dtnmpc_cli" / "plants" / "pendulum.toml").read_text())
+    r = invoke("check", path)
+    assert r.exit_code == 0 and "e:smile:x.toml" in r.output.replace("\n", ""), r.output[:300]

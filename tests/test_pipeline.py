@@ -233,3 +233,18 @@ def test_mimo_plant_from_python_and_the_designed_laws():
     assert set(res.laws) == {"dtnmpc", "flc"} and res.failure is None and res.designed
     sim = simulate_plant(p)
     assert [r.status for r in sim.runs] == ["ok", "ok"] and all(r.settled for r in sim.runs)
+
+
+@pytest.mark.parametrize("args", [
+    ["montecarlo", "--samples", "3", "--vary", "k=10%"], ["basin", "--grid", "x1=-1:1:3"], ["tune", "--budget", "3"],
+])
+def test_studies_name_the_file_when_the_analysis_refuses_it(args, tmp_path):
+    from conftest import MIMO_GOOD
+    # A(x) = [[1, 0.5], [0, x3]] is singular at the file's x0 (x3 = 0)
+    text = MIMO_GOOD.replace('["0", "1"]]', '["0", "x3"]]').replace("x0 = [1.0, 0.0, 0.5, 0.0]",
+                                                                   "x0 = [1.0, 0.0, 0.0, 0.0]")
+    path = tmp_path / "singular_at_x0.toml"
+    path.write_text(text)
+    r = _cli(args[0], path, *args[1:])
+    assert r.exit_code == 1, r.output
+    assert f"{path}: " in r.output and "singular" in r.output and "Traceback" not in r.output

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 from numpy.testing import assert_allclose
 
@@ -425,8 +427,17 @@ def test_saturation_active_at_the_equilibrium_is_said(tmp_path):
     assert "input limits are active" in st.note
     # the saturated loop cannot rest at x*: no stability is claimed, and the verdict is never "ok"
     assert st.stable is None and st.note.startswith("not computed: ")
-    level, text = stability_verdict([st])
-    assert level == "saturated" and "cannot hold the reference" in text and "u* = 2" in text
+    level, verdict = stability_verdict([st])
+    assert level == "saturated" and "cannot hold the reference" in verdict and "u* = 2" in verdict
+    # ... and check fails (exit 1, status "failed"), as for a reference on the singular set
+    from typer.testing import CliRunner
+    from dtnmpc_cli.cli import app
+    path = tmp_path / "saturated.toml"
+    path.write_text(text)
+    r = CliRunner().invoke(app, ["check", str(path), "--json"])
+    assert r.exit_code == 1, r.output
+    doc = json.loads(r.stdout)
+    assert doc["status"] == "failed" and "cannot hold the reference" in doc["failure"]
 
 
 def test_rest_point_away_from_the_reference_is_used_and_said(tmp_path):

@@ -620,7 +620,8 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
                                    scheduler, memory_budget_gib)
     analysis = analyse(plant)
     if analysis.controllable is False or analysis.relative_degrees is None:
-        raise AnalysisError(analysis.failure)
+        from ..pipeline import AnalysisRefused
+        raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
     # (a decoupling term vanishing at the file's own x0 is no reason to refuse: the cells decide)
     prime(plant_source, plant.file, plant, analysis)
     X0 = _cell_states(plant.x0, axes)
@@ -629,7 +630,13 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
         chunk_size = chunk_size_for(N, workers, scheduler)
     chunk_size = min(chunk_size, memory_chunk)
     bounds = chunk_bounds(N, chunk_size)
-    fingerprints = {c: compiled_law(plant_source, plant.file, c)[2] for c in names}
+    from ..pipeline import AnalysisRefused
+    try:
+        fingerprints = {c: compiled_law(plant_source, plant.file, c)[2] for c in names}
+    except AnalysisError as exc:  # a law that cannot be designed (e.g. A(x0) singular): name the file
+        if isinstance(exc, AnalysisRefused):
+            raise
+        raise AnalysisRefused(plant.file, plant.name, str(exc)) from None
     tasks = [(plant_source, plant.file, c, X0[lo:hi], t_final, fingerprints[c]) for c in names for lo, hi in bounds]
     total_cells = N * len(names)
 

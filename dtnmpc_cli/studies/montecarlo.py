@@ -895,7 +895,8 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     names = resolve_controllers(plant, controller)
     analysis = analyse(plant)
     if analysis.failure is not None:
-        raise AnalysisError(analysis.failure)
+        from ..pipeline import AnalysisRefused
+        raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
     s = seed if seed is not None else (mc.seed if mc.seed is not None else DEFAULT_SEED)
     return run_montecarlo(plant, text, names, n, list(specs.values()), s, workers=workers,
                           scheduler=scheduler, chunk_size=chunk_size, t_final=t_final, dt=dt,

@@ -814,7 +814,8 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
     seed = _check_seed(seed)
     analysis = analysis or analyse(plant)
     if analysis.failure is not None:
-        raise AnalysisError(analysis.failure)
+        from ..pipeline import AnalysisRefused
+        raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
     dt = float(plant.spec.simulation.dt)
     if controller == "dtnmpc":
         w = weighting or plant.spec.controllers.dtnmpc.weighting
@@ -937,7 +938,8 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
         plan_lanes(plant, 1, memory_budget_gib)
     analysis = analyse(plant)
     if analysis.failure is not None:
-        raise AnalysisError(analysis.failure)
+        from ..pipeline import AnalysisRefused
+        raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
     results = tuple(tune(plant, name, specs, weighting=weighting, budget=budget, seed=seed, analysis=analysis,
                          scenario_parameters=P, memory_budget_gib=memory_budget_gib) for name in names)
     return TuneOutcome(plant, specs, results, budget, seed, robust_doc)
