@@ -361,7 +361,11 @@ def check_cross_fields(spec: PlantSpec) -> None:
         raise SpecError(f"f has {len(m.f)} entries but there are {n} states; give one per state",
                         key="model.f")
     if len(m.g) != n:
-        raise SpecError(f"g has {len(m.g)} entries but there are {n} states; give one per state",
+        rows = isinstance(m.g, list) and m.g and all(isinstance(r, list) for r in m.g)
+        hint = (f"; with several inputs g is {n} rows (one per state) of one entry per input"
+                + (f" (this g has {len(m.g)} rows of {len(m.g[0])}: transposed?)"
+                   if rows and len(m.g[0]) == n else "")) if rows else ""
+        raise SpecError(f"g has {len(m.g)} entries but there are {n} states; give one per state{hint}",
                         key="model.g")
     _check_square(m)
     inputs = m.input_names

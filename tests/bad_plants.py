@@ -117,6 +117,8 @@ CATALOGUE = [
     ("mimo-duplicate-inputs", _msub('inputs = ["u1", "u2"]', 'inputs = ["u1", "u1"]'), "model.inputs"),
     ("mimo-input-is-state", _msub('inputs = ["u1", "u2"]', 'inputs = ["u1", "x2"]'), "model.states"),
     ("mimo-g-row-short", _msub('["1", "0.5"]', '["1"]'), "model.g[1]"),
+    ("mimo-g-transposed", _msub('g = [["0", "0"], ["1", "0.5"], ["0", "0"], ["0", "1"]]',
+                                'g = [["0", "1", "0", "0"], ["0", "0.5", "0", "1"]]'), "transposed?"),
     ("mimo-g-row-scalar", _msub('["1", "0.5"]', '"1"'), "model.g[1]"),
     ("mimo-g-rows", _msub('["0", "1"]]', ']'), "model.g"),
     ("mimo-g-unknown-name", _msub('["1", "0.5"]', '["1", "zz"]'), "model.g[1][1]"),
