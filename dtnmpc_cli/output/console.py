@@ -154,6 +154,15 @@ def _sampled_cell(s, where: bool = True) -> str:
     return head + "  [yellow](not decided)[/]"
 
 
+def _eigenvalue_cell(st) -> str:
+    """The continuous eigenvalues at the reference, marked "(not decided)" when they decide nothing
+    (e.g. the unsaturated law's, where the input limits are active at the equilibrium)."""
+    if st.eigenvalues is None:
+        return "-"
+    text = ", ".join(format_complex(z) for z in st.eigenvalues)
+    return text if st.stable is not None else text + "  (not decided)"
+
+
 def _stability_verdict_markup(stabilities) -> str:
     from ..stability import stability_verdict
     level, text = stability_verdict(stabilities)
@@ -192,9 +201,7 @@ def simulate_renderables(result, command: str = "simulate") -> list:
     for label, cells in metric_rows(result):
         t.add_row(escape(label), *cells)
     t.add_row("u(0)", *[format_number(u0_value(r), ".4g", "-") for r in result.runs])
-    t.add_row("eigenvalues at reference", *[
-        ", ".join(format_complex(z) for z in r.stability.eigenvalues) if r.stability.eigenvalues is not None
-        else "-" for r in result.runs])
+    t.add_row("eigenvalues at reference", *[_eigenvalue_cell(r.stability) for r in result.runs])
     t.add_row("sampled |z| at reference", *[_sampled_cell(r.stability.sampled, where=False)
                                             for r in result.runs])
     run0 = result.runs[0].trajectory if result.runs else None
@@ -515,12 +522,10 @@ def _mimo_simulate_renderables(result: SimulationResult, command: str) -> list:
         for key in INPUT_METRIC_NAMES:
             t.add_row("  " + escape(METRIC_LABELS[key]), *[_fmt_metric(d[name][key], key) for d in inputs])
         t.add_row("  u(0)", *["-" if u0_value(r) is None else f"{u0_value(r)[j]:.4g}" for r in result.runs])
-    t.add_row("eigenvalues at reference", *[
-        ", ".join(format_complex(z) for z in r.stability.eigenvalues) if r.stability.eigenvalues is not None
-        else "-" for r in result.runs])
+    t.add_row("eigenvalues at reference", *[_eigenvalue_cell(r.stability) for r in result.runs])
     t.add_row("sampled |z| at reference", *[_sampled_cell(r.stability.sampled, where=False)
                                             for r in result.runs])
-    t.add_row("local stability", *[escape(r.stability.note or "-") for r in result.runs])
+    t.add_row("stability note", *[escape(r.stability.note or "none") for r in result.runs])
     run0 = result.runs[0].trajectory if result.runs else None
     if run0 is not None:
         t.caption = escape(f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s\nintegrator {run0.integrator}\n"
