@@ -67,6 +67,25 @@ def _law2(pieces, u_d, d0, d1, l0, l1):
     return n11 * r0 - n01 * r1, n00 * r1 - n01 * r0, n00 * n11 - n01 * n01, a * e - b * c
 
 
+def _general_law(pieces, u_d, d, lam_r, m: int) -> list:
+    """Law (20) of m inputs on floats: u = u_d - (A^T D A + lambda R)^(-1) A^T (s + D A u_d).
+
+    ``pieces`` starts with A row-major (m*m) and s (m); returns [u_1..u_m, v_1..v_m (NaN), det A].
+    """
+    A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
+    s = pieces[m * m:m * m + m]
+    Au = [sum(A[i][j] * u_d[j] for j in range(m)) for i in range(m)]
+    e = [s[i] + d[i] * Au[i] for i in range(m)]
+    rhs = [sum(A[i][j] * e[i] for i in range(m)) for j in range(m)]
+    N = [[sum(A[i][j] * d[i] * A[i][k] for i in range(m)) + (lam_r[j] if j == k else 0.0)
+          for k in range(m)] for j in range(m)]
+    try:
+        delta = solve_small_dense(N, rhs)
+    except ZeroDivisionError:  # exactly singular: the run's singular test stops there
+        delta = [math.nan] * m
+    return [u_d[j] - delta[j] for j in range(m)] + [math.nan] * m + [det_small(A)]
+
+
 def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple[Callable, Callable]:
     """Law (20) for m outputs from its pieces, for floats and for lanes.
 
@@ -92,21 +111,9 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
     """
     d = [float(v) for v in d]
     lam_r = [float(v) for v in lam_r]
-    nan = [math.nan] * m
 
     def scalar(pieces, u_d):
-        A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
-        s = pieces[m * m:m * m + m]
-        Au = [sum(A[i][j] * u_d[j] for j in range(m)) for i in range(m)]
-        e = [s[i] + d[i] * Au[i] for i in range(m)]
-        rhs = [sum(A[i][j] * e[i] for i in range(m)) for j in range(m)]
-        N = [[sum(A[i][j] * d[i] * A[i][k] for i in range(m)) + (lam_r[j] if j == k else 0.0)
-              for k in range(m)] for j in range(m)]
-        try:
-            delta = solve_small_dense(N, rhs)
-        except ZeroDivisionError:  # exactly singular: the run's singular test stops there
-            delta = [math.nan] * m
-        return [u_d[j] - delta[j] for j in range(m)] + nan + [det_small(A)]
+        return _general_law(pieces, u_d, d, lam_r, m)
 
     D = np.array(d)
     L = np.diag(lam_r)
@@ -173,7 +180,6 @@ def dtnmpc_parametric_assembly(m: int) -> tuple[Callable, Callable]:
         s (m), d (m), lambda R diagonal (m)].
     """
     k = m * m + m
-    nan = [math.nan] * m
 
     if m == 2:
         def scalar(pieces, u_d):
@@ -193,20 +199,7 @@ def dtnmpc_parametric_assembly(m: int) -> tuple[Callable, Callable]:
         return scalar, lanes
 
     def scalar(pieces, u_d):  # noqa: F811 - the general form
-        d = list(pieces[k:k + m])
-        lam_r = list(pieces[k + m:k + 2 * m])
-        A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
-        s = pieces[m * m:m * m + m]
-        Au = [sum(A[i][j] * u_d[j] for j in range(m)) for i in range(m)]
-        e = [s[i] + d[i] * Au[i] for i in range(m)]
-        rhs = [sum(A[i][j] * e[i] for i in range(m)) for j in range(m)]
-        N = [[sum(A[i][j] * d[i] * A[i][kk] for i in range(m)) + (lam_r[j] if j == kk else 0.0)
-              for kk in range(m)] for j in range(m)]
-        try:
-            delta = solve_small_dense(N, rhs)
-        except ZeroDivisionError:
-            delta = [math.nan] * m
-        return [u_d[j] - delta[j] for j in range(m)] + nan + [det_small(A)]
+        return _general_law(pieces, u_d, list(pieces[k:k + m]), list(pieces[k + m:k + 2 * m]), m)
 
     def lanes(pieces, u_d):  # noqa: F811 - the general form
         arrs, n = _lanes(list(pieces) + list(u_d), m)
