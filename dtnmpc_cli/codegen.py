@@ -207,29 +207,10 @@ def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -
                             "(t, x, x_prev, u_d) can be exported (no tuning arguments)")
     if law.layout.m > 1 or law.assembly is not None:
         return _mimo_law_form(law, x0, precision)
-    t = sp.Symbol("t", real=True)
-    x = [sp.Symbol(f"x_{i}", real=True) for i in range(n)]
-    xp = [sp.Symbol(f"xp_{i}", real=True) for i in range(n)]
-    ud = sp.Symbol("ud_0", real=True)
-    exprs = [sp.sympify(e) for e in law.expressions]
-    if precision == "single":
-        exprs = single_precision_guards(exprs, args[1:1 + n], args[1 + n:1 + 2 * n], x0, law.name)
-    for label, e in (("input", exprs[0]), ("decoupling term", exprs[2])):
-        extra = e.free_symbols - set(args)
-        if extra:
-            raise NotExportable(f"the {law.name} law's {label} depends on "
-                                f"{', '.join(sorted(map(str, extra)))}, which is not an argument")
-        if e.has(sp.nan, sp.zoo, sp.oo, -sp.oo, sp.I):
-            raise NotExportable(f"the {law.name} law's {label} contains a constant that is not a "
-                                f"finite real number ({e}), so it cannot be exported")
-    # exactly the form the simulator's compiled law evaluates (one CSE pass, shared)
-    form = cse_form(args, exprs)
-    rename = dict(zip(form.args, [t, *x, *xp, ud]))
-    temps = {s: sp.Symbol(f"c_{i}", real=True) for i, (s, _) in enumerate(form.temporaries)}
-    rename_all = {**rename, **temps}
-    temporaries = [(temps[s], e.xreplace(rename_all)) for s, e in form.temporaries]
-    u = form.outputs[0].xreplace(rename_all)
-    dec = form.outputs[2].xreplace(rename_all)
+    t, x, xp, uds, temporaries, outputs = _checked_form(
+        law, x0, precision, 1, lambda k: {0: "input", 2: "decoupling term"}.get(k))
+    ud = uds[0]
+    u, dec = outputs[0], outputs[2]
     dec_x0 = _decoupling_at(law, x0)
     return LawForm(law.name, n, temporaries, u, dec, t, x, xp, ud, dec_x0)
 
@@ -315,6 +296,40 @@ def single_precision_guards(exprs: Sequence[sp.Expr], states: Sequence[sp.Symbol
     return out
 
 
+def _checked_form(law: CompiledLaw, x0: Sequence[float], precision: str, m: int, label) -> tuple:
+    """The law's expressions, checked, in the CSE form the simulator compiles (one pass, shared).
+
+    ``label(k)`` names output k in a message (None: output k is not checked). Returns
+    (t, x, x_prev, u_d symbols, temporaries, outputs) with the C-side names substituted.
+    """
+    args = list(law.args)
+    n = law.layout.n
+    t = sp.Symbol("t", real=True)
+    x = [sp.Symbol(f"x_{i}", real=True) for i in range(n)]
+    xp = [sp.Symbol(f"xp_{i}", real=True) for i in range(n)]
+    uds = [sp.Symbol(f"ud_{j}", real=True) for j in range(m)]
+    exprs = [sp.sympify(e) for e in law.expressions]
+    if precision == "single":
+        exprs = single_precision_guards(exprs, args[1:1 + n], args[1 + n:1 + 2 * n], x0, law.name)
+    for k, e in enumerate(exprs):
+        what = label(k)
+        if what is None:
+            continue
+        extra = e.free_symbols - set(args)
+        if extra:
+            raise NotExportable(f"the {law.name} law's {what} depends on "
+                                f"{', '.join(sorted(map(str, extra)))}, which is not an argument")
+        if e.has(sp.nan, sp.zoo, sp.oo, -sp.oo, sp.I):
+            raise NotExportable(f"the {law.name} law's {what} contains a constant that is not a "
+                                f"finite real number ({e}), so it cannot be exported")
+    form = cse_form(args, exprs)
+    rename = dict(zip(form.args, [t, *x, *xp, *uds]))
+    temps = {s: sp.Symbol(f"c_{i}", real=True) for i, (s, _) in enumerate(form.temporaries)}
+    rename_all = {**rename, **temps}
+    temporaries = [(temps[s], e.xreplace(rename_all)) for s, e in form.temporaries]
+    return t, x, xp, uds, temporaries, tuple(e.xreplace(rename_all) for e in form.outputs)
+
+
 def _mimo_law_form(law: CompiledLaw, x0: Sequence[float], precision: str) -> LawForm:
     """:func:`law_form` for a law of m > 1 inputs: its pieces' CSE form (the simulator's)."""
     args = list(law.args)
@@ -327,30 +342,9 @@ def _mimo_law_form(law: CompiledLaw, x0: Sequence[float], precision: str) -> Law
         weights = getattr(law.assembly[0], "weights", None)
         if weights is None:
             raise NotExportable("the DT-NMPC law of several inputs does not carry its weights")
-    t = sp.Symbol("t", real=True)
-    x = [sp.Symbol(f"x_{i}", real=True) for i in range(n)]
-    xp = [sp.Symbol(f"xp_{i}", real=True) for i in range(n)]
-    uds = [sp.Symbol(f"ud_{j}", real=True) for j in range(m)]
-    exprs = [sp.sympify(e) for e in law.expressions]
-    if precision == "single":
-        exprs = single_precision_guards(exprs, args[1:1 + n], args[1 + n:1 + 2 * n], x0, law.name)
-    for k, e in enumerate(exprs):
-        label = (f"decoupling matrix entry A[{k // m + 1}][{k % m + 1}]" if k < m * m
-                 else f"term {k - m * m + 1} after A(x)")
-        extra = e.free_symbols - set(args)
-        if extra:
-            raise NotExportable(f"the {law.name} law's {label} depends on "
-                                f"{', '.join(sorted(map(str, extra)))}, which is not an argument")
-        if e.has(sp.nan, sp.zoo, sp.oo, -sp.oo, sp.I):
-            raise NotExportable(f"the {law.name} law's {label} contains a constant that is not a "
-                                f"finite real number ({e}), so it cannot be exported")
-    # the pieces' CSE form, exactly as CompiledLaw.function compiles them (one pass, shared)
-    form = cse_form(args, exprs)
-    rename = dict(zip(form.args, [t, *x, *xp, *uds]))
-    temps = {s: sp.Symbol(f"c_{i}", real=True) for i, (s, _) in enumerate(form.temporaries)}
-    rename_all = {**rename, **temps}
-    temporaries = [(temps[s], e.xreplace(rename_all)) for s, e in form.temporaries]
-    pieces = tuple(e.xreplace(rename_all) for e in form.outputs)
+    t, x, xp, uds, temporaries, pieces = _checked_form(
+        law, x0, precision, m, lambda k: (f"decoupling matrix entry A[{k // m + 1}][{k % m + 1}]" if k < m * m
+                                          else f"term {k - m * m + 1} after A(x)"))
     dec_x0 = _decoupling_at(law, x0)
     return LawForm(law.name, n, temporaries, sp.nan, sp.nan, t, x, xp, uds[0], dec_x0,
                    m=m, pieces=pieces, uds=tuple(uds), weights=tuple(tuple(w) for w in weights))
@@ -425,24 +419,31 @@ def _plant_source(plant) -> str:
         return str(plant.file)
 
 
-def _describe(plant, laws: dict, precision: str) -> list[str]:
-    """The documentation lines shared by the C header and the Python module."""
-    if plant.is_mimo:
-        return _describe_mimo(plant, laws, precision)
-    sim = plant.spec.simulation
+def _describe_head(plant, precision: str) -> list[str]:
+    """The first documentation lines of every export: the plant, the source, dt, precision, the states."""
     unit = plant.unit
     lines = [
         f"Plant: {plant.name}" + (f" - {plant.description}" if plant.description else ""),
         f"Generated by dtnmpc {__version__} from {_plant_source(plant)}.",
         "Do not edit: regenerate with `dtnmpc export` after changing the plant file.",
         "",
-        f"Designed for the sampling time dt = {float(sim.dt):g} s: call the law once per sample.",
+        f"Designed for the sampling time dt = {float(plant.spec.simulation.dt):g} s: call the law once per sample.",
         f"Arithmetic: {precision} precision.",
         "",
         "State x (x_prev in the same order):",
     ]
     for i, s in enumerate(plant.state_names):
         lines.append(f"  x[{i}] = {s}" + (f" [{unit(s)}]" if unit(s) else ""))
+    return lines
+
+
+def _describe(plant, laws: dict, precision: str) -> list[str]:
+    """The documentation lines shared by the C header and the Python module."""
+    if plant.is_mimo:
+        return _describe_mimo(plant, laws, precision)
+    sim = plant.spec.simulation
+    unit = plant.unit
+    lines = _describe_head(plant, precision)
     lines.append("Input u:")
     lines.append(f"  u[0] = {plant.input_name}" + (f" [{unit(plant.input_name)}]"
                                                     if unit(plant.input_name) else ""))
@@ -493,18 +494,7 @@ def _describe_mimo(plant, laws: dict, precision: str) -> list[str]:
     sim = plant.spec.simulation
     unit = plant.unit
     m = plant.m
-    lines = [
-        f"Plant: {plant.name}" + (f" - {plant.description}" if plant.description else ""),
-        f"Generated by dtnmpc {__version__} from {_plant_source(plant)}.",
-        "Do not edit: regenerate with `dtnmpc export` after changing the plant file.",
-        "",
-        f"Designed for the sampling time dt = {float(sim.dt):g} s: call the law once per sample.",
-        f"Arithmetic: {precision} precision.",
-        "",
-        "State x (x_prev in the same order):",
-    ]
-    for i, s in enumerate(plant.state_names):
-        lines.append(f"  x[{i}] = {s}" + (f" [{unit(s)}]" if unit(s) else ""))
+    lines = _describe_head(plant, precision)
     lines.append(f"Inputs u ({m}; u_d in the same order), with the limits applied inside:")
     for j, name in enumerate(plant.input_names):
         lo, hi = plant.u_lower[j], plant.u_upper[j]
