@@ -16,10 +16,13 @@ A plant of m > 1 inputs and outputs runs the same steps with the channels on a
 last axis: the law's m x m solve is done for all lanes at once (the law's lanes
 assembly, :mod:`dtnmpc_cli.controllers.assembly`), each input is saturated to its
 own limits, a disturbance acts on the input it names, and the singular test watches
-det A(x), in the single run's order of checks. Shapes: y, u, v of shape (N, K + 1)
-for one input, (N, K + 1, m) for m; metrics of shape (N,) or (N, m) (channel i's
-metrics in column i, as :func:`~dtnmpc_cli.metrics.channel_metrics` measures a
-single run; :func:`~dtnmpc_cli.metrics.split_channels` keys them by name).
+det A(x), in the single run's order of checks. Shapes: a :class:`BatchTrajectory`
+has y, u, v of shape (N, K + 1, m) for every m (as a single run's Trajectory has
+(K + 1, m)); metrics (:meth:`BatchTrajectory.measure`, :class:`BatchMetrics`) are of
+shape (N,) for one input and (N, m) for m > 1 (channel i's metrics in column i, as
+:func:`~dtnmpc_cli.metrics.channel_metrics` measures a single run;
+:func:`~dtnmpc_cli.metrics.split_channels` keys them by name), and the decimated
+output a :class:`BatchMetrics` keeps is (N, T) or (N, T, m).
 
 With ``keep="metrics"`` no trajectory is stored: the samples are reduced to
 the per-scenario metrics in time blocks of a few thousand samples
@@ -68,16 +71,16 @@ class BatchTrajectory:
     ----------
     controller : str
     t : numpy.ndarray, shape (K + 1,)
-    y, u, v : numpy.ndarray, shape (N, K + 1), or (N, K + 1, m) for m > 1 inputs
-        Output, input (last column not applied), FLC virtual input; NaN after a failure.
-    r : numpy.ndarray, shape (K + 1,), or (K + 1, m)
+    y, u, v : numpy.ndarray, shape (N, K + 1, m), for every m (m = 1 included)
+        Output, input (last sample not applied), FLC virtual input; NaN after a failure.
+    r : numpy.ndarray, shape (K + 1, m)
     x_final : numpy.ndarray, shape (N, n)
         The last good state of each scenario.
     status : numpy.ndarray of int, shape (N,)
         Index into STATUS_NAMES.
     fail_time : numpy.ndarray, shape (N,)
         Time of the failure (NaN for "ok").
-    u_ss : numpy.ndarray, shape (K + 1,) or (K + 1, m), or None
+    u_ss : numpy.ndarray, shape (K + 1, m), or None
         The reference equilibrium's input (nominal model), NaN where none was found.
     u_limits : (float or None, float or None), or (tuple, tuple) of length m
     """
@@ -95,6 +98,42 @@ class BatchTrajectory:
     t_final: float
     u_ss: np.ndarray | None = None
     u_limits: tuple = (None, None)
+
+    def __post_init__(self):
+        # one channel axis for every m: a single-input run's (N, K + 1) arrays get a last axis of 1 (views)
+        if np.ndim(self.y) == 2:
+            self.y, self.u, self.v = self.y[..., None], self.u[..., None], self.v[..., None]
+        if np.ndim(self.r) == 1:
+            self.r = self.r[:, None]
+        if self.u_ss is not None and np.ndim(self.u_ss) == 1:
+            self.u_ss = self.u_ss[:, None]
+
+    def measure(self, with_virtual_input: bool, band: float | None = None) -> dict:
+        """The metrics of every run, as ``simulate`` computes them for one run.
+
+        Parameters
+        ----------
+        with_virtual_input : bool
+            Measure v (the FLC's virtual input).
+        band : float, optional
+            Settling band (default :data:`~dtnmpc_cli.metrics.SETTLING_BAND`).
+
+        Returns
+        -------
+        dict of str to numpy.ndarray
+            Shape (N,) per metric for one input and output
+            (:func:`~dtnmpc_cli.metrics.batch_metrics`), (N, m) for m > 1
+            (:func:`~dtnmpc_cli.metrics.batch_channel_metrics`).
+        """
+        from .metrics import SETTLING_BAND, batch_channel_metrics, batch_metrics
+        band = SETTLING_BAND if band is None else band
+        complete = self.status == STATUS_CODES["ok"]
+        if self.y.shape[-1] > 1:
+            return batch_channel_metrics(self.t, self.y, self.r, self.u, self.v if with_virtual_input else None,
+                                         complete=complete, band=band, u_ss=self.u_ss, u_limits=self.u_limits)
+        return batch_metrics(self.t, self.y[..., 0], self.r[:, 0], self.u[..., 0],
+                             self.v[..., 0] if with_virtual_input else None, complete=complete, band=band,
+                             u_ss=None if self.u_ss is None else self.u_ss[:, 0], u_limits=self.u_limits)
 
     @property
     def n_scenarios(self) -> int:

@@ -24,8 +24,8 @@ def compare(plant, law, P, X0=None, A=None, **kw):
                       disturbance_amplitudes=None if A is None else A[i])
         k = len(tr.t)
         assert b.status_names()[i] == tr.status
-        assert_allclose(b.y[i, :k], tr.y[:, 0], rtol=1e-12, atol=1e-13, equal_nan=True)  # one output: column 0
-        assert_allclose(b.u[i, :k - 1], tr.u[:-1, 0], rtol=1e-12, atol=1e-13, equal_nan=True)
+        assert_allclose(b.y[i, :k], tr.y, rtol=1e-12, atol=1e-13, equal_nan=True)  # both (K + 1, 1)
+        assert_allclose(b.u[i, :k - 1], tr.u[:-1], rtol=1e-12, atol=1e-13, equal_nan=True)
         assert np.all(np.isnan(b.y[i, k:]))
     return b
 
@@ -233,8 +233,7 @@ def _assert_metrics_mode_matches(p, law, P, block, **kw):
     settings = simulation_settings(p, **kw)
     full = simulate_batch(p, law, P, settings=settings)
     lean = simulate_batch(p, law, P, settings=settings, keep="metrics", block_samples=block)
-    ref = batch_metrics(full.t, full.y, full.r, full.u, full.v if law.name == "flc" else None,
-                        complete=full.status == 0, u_ss=full.u_ss, u_limits=full.u_limits)
+    ref = full.measure(law.name == "flc")
     assert np.array_equal(lean.status, full.status)
     assert_allclose(lean.fail_time, full.fail_time, rtol=0, equal_nan=True)
     assert_allclose(lean.x_final, full.x_final, rtol=0)
@@ -244,8 +243,8 @@ def _assert_metrics_mode_matches(p, law, P, block, **kw):
         assert_allclose(lean.metrics[key], ref[key], rtol=rtol, atol=0, equal_nan=True, err_msg=key)
     s = lean.stride
     assert_allclose(lean.t, full.t[::s], rtol=0)
-    assert_allclose(lean.r, full.r[::s], rtol=0)
-    assert_allclose(lean.y, full.y[:, ::s], rtol=0, equal_nan=True)
+    assert_allclose(lean.r, full.r[::s, 0], rtol=0)  # the lean envelope of one output: no channel axis
+    assert_allclose(lean.y, full.y[:, ::s, 0], rtol=0, equal_nan=True)
     return lean
 
 

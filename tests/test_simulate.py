@@ -564,7 +564,7 @@ bessel_settling_time = 0.5
     import re
     assert float(re.search(r"t = ([-0-9.e+]+) s", tr.message).group(1)) == pytest.approx(b.fail_time[0])
     k = len(tr.t)
-    assert_allclose(b.y[0, :k], tr.y[:, 0], rtol=1e-12, atol=1e-13)
+    assert_allclose(b.y[0, :k], tr.y, rtol=1e-12, atol=1e-13)  # both (K + 1, 1)
     assert np.all(np.isnan(b.y[0, k:]))
     assert "not real-valued" in tr.message
 

@@ -171,7 +171,7 @@ def test_robust_percentile_matches_the_drawn_plants():
     tuned = build_plant(spec_from_text(text, "t.toml"), "t.toml")
     from dtnmpc_cli.controllers import design_dtnmpc
     tr = simulate_batch(tuned, design_dtnmpc(analyse(tuned)), P)
-    m = batch_metrics(tr.t, tr.y, tr.r, tr.u, complete=tr.status == 0)
+    m = batch_metrics(tr.t, tr.y[..., 0], tr.r[:, 0], tr.u[..., 0], complete=tr.status == 0)  # one channel
     for key in ("settling_time_s", "overshoot_pct", "u_max_abs"):
         assert_allclose(r.robust["p95"][key], np.percentile(m[key], 95), rtol=1e-9)
 

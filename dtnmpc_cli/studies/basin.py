@@ -39,7 +39,7 @@ import numpy as np
 from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
 from ..errors import AnalysisError, ExpressionError, SpecError, parameter
 from ..controllers import has_virtual_input
-from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES, batch_channel_metrics, batch_metrics
+from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 from ..symbolic import SymbolicPlant
 from .cache import cached_plant, check_fingerprint, compiled_law, prime
 
@@ -246,13 +246,9 @@ def _decoupling_matrix_singular(plant: SymbolicPlant, analysis, X0: np.ndarray) 
 
 def _cell_metrics(plant: SymbolicPlant, controller: str, traj) -> dict:
     """The metrics of each simulated cell, shape (N,) each (m > 1: worst settling time and per channel)."""
-    v = traj.v if has_virtual_input(controller) else None
-    complete = traj.status == STATUS_CODES["ok"]
+    per = traj.measure(has_virtual_input(controller))  # as simulate computes them
     if plant.m == 1:
-        return batch_metrics(traj.t, traj.y, traj.r, traj.u, v, complete=complete, u_ss=traj.u_ss,
-                             u_limits=traj.u_limits)  # as simulate computes them
-    per = batch_channel_metrics(traj.t, traj.y, traj.r, traj.u, v, complete=complete, u_ss=traj.u_ss,
-                                u_limits=traj.u_limits)
+        return per
     ts = np.asarray(per["settling_time_s"], dtype=float)
     out = {"settling_time_s": np.where(np.all(np.isfinite(ts), axis=1), np.max(ts, axis=1), np.nan)}
     for i, name in enumerate(plant.output_names):

@@ -43,7 +43,7 @@ from ..errors import SpecError, parameter
 from .cache import check_fingerprint, compiled_law, prime
 from .executor import capped_workers, check_executor_options, run_tasks
 from ..controllers import has_virtual_input
-from ..metrics import METRIC_NAMES, batch_channel_metrics, batch_metrics
+from ..metrics import METRIC_NAMES
 from ..spec import MonteCarloSpec
 from ..symbolic import SymbolicPlant
 
@@ -632,13 +632,11 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
         del lean
         return out
     traj = simulate_batch(plant, law, parameters, settings=settings, progress=progress)
-    measure = batch_metrics if plant.m == 1 else batch_channel_metrics  # m > 1: (n, m) per channel
-    metrics = measure(traj.t, traj.y, traj.r, traj.u, traj.v if has_virtual_input(controller) else None,
-                      complete=traj.status == STATUS_CODES["ok"], u_ss=traj.u_ss,
-                      u_limits=traj.u_limits)
+    metrics = traj.measure(has_virtual_input(controller))  # m > 1: (n, m) per channel
     stride = max(1, math.ceil(len(traj.t) / _ENVELOPE_POINTS))
+    y, r = (traj.y[..., 0], traj.r[:, 0]) if plant.m == 1 else (traj.y, traj.r)
     out = {"status": traj.status, "metrics": metrics, "fail_time": traj.fail_time,
-           "t": traj.t[::stride].copy(), "y": traj.y[:k, ::stride].copy(), "r": traj.r[::stride].copy()}
+           "t": traj.t[::stride].copy(), "y": y[:k, ::stride].copy(), "r": r[::stride].copy()}
     del traj
     return out
 

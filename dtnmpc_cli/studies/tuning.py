@@ -63,7 +63,7 @@ from ..controllers.flc import bessel_poles, gains_from_poles
 from ..controllers.weighting import WEIGHTINGS, weighting_matrix
 from ..errors import AnalysisError, SpecError, parameter
 from ..controllers import has_virtual_input
-from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES, batch_channel_metrics, batch_metrics
+from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 from ..symbolic import SymbolicPlant
 from ..output.format import finite_or_none
 from .montecarlo import _check_samples, _check_seed
@@ -498,12 +498,8 @@ class TuningStudy:
             else:
                 law = self.base.with_tuning_values([float(v) for v in values[lo]])
             traj = simulate_batch(self.plant, law, P[lo:hi], settings=self.plant.spec.simulation)
-            complete = traj.status == STATUS_CODES["ok"]
-            measure = batch_channel_metrics if self.mimo else batch_metrics
-            parts.append(measure(traj.t, traj.y, traj.r, traj.u,
-                                 traj.v if has_virtual_input(self.controller) else None, complete=complete,
-                                 u_ss=traj.u_ss, u_limits=traj.u_limits))
-            oks.append(complete)
+            parts.append(traj.measure(has_virtual_input(self.controller)))
+            oks.append(traj.status == STATUS_CODES["ok"])
         if self.mimo:  # (L, m) per channel; the search reads the worst-case columns
             per = {k: np.concatenate([np.asarray(p[k], dtype=float) for p in parts]) for k in METRIC_NAMES}
             metrics = worst_case(per)
