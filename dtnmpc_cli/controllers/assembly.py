@@ -86,6 +86,26 @@ def _general_law(pieces, u_d, d, lam_r, m: int) -> list:
     return [u_d[j] - delta[j] for j in range(m)] + [math.nan] * m + [det_small(A)]
 
 
+def _general_law_lanes(A: np.ndarray, s: np.ndarray, ud: np.ndarray, D: np.ndarray, L: np.ndarray) -> list:
+    """:func:`_general_law` on N lanes: A (N, m, m), s, ud, D (N, m), lambda R as L (N, m, m).
+
+    A lane whose N matrix is singular or not finite gets NaN inputs; the others are not affected.
+    """
+    n, m = s.shape
+    e = s + D * np.einsum("nij,nj->ni", A, ud)
+    rhs = np.einsum("nij,ni->nj", A, e)
+    N = np.einsum("nij,ni,nik->njk", A, D, A) + L
+    with np.errstate(all="ignore"):
+        det_n = np.linalg.det(N)
+        ok = np.isfinite(det_n) & (det_n != 0)
+        delta = np.full((n, m), np.nan)
+        if ok.any():
+            delta[ok] = np.linalg.solve(N[ok], rhs[ok][..., None])[..., 0]
+        u = ud - delta
+        det_a = np.linalg.det(A)
+    return [u[:, j] for j in range(m)] + [np.full(n, np.nan)] * m + [det_a]
+
+
 def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple[Callable, Callable]:
     """Law (20) for m outputs from its pieces, for floats and for lanes.
 
@@ -148,18 +168,7 @@ def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple
         A = np.stack(arrs[:m * m], axis=-1).reshape(n, m, m)
         s = np.stack(arrs[m * m:m * m + m], axis=-1)
         ud = np.stack(arrs[m * m + m:], axis=-1)
-        e = s + D * np.einsum("nij,nj->ni", A, ud)
-        rhs = np.einsum("nij,ni->nj", A, e)
-        N = np.einsum("nij,i,nik->njk", A, D, A) + L
-        with np.errstate(all="ignore"):
-            det_n = np.linalg.det(N)
-            ok = np.isfinite(det_n) & (det_n != 0)
-            delta = np.full((n, m), np.nan)
-            if ok.any():
-                delta[ok] = np.linalg.solve(N[ok], rhs[ok][..., None])[..., 0]
-            u = ud - delta
-            det_a = np.linalg.det(A)
-        return [u[:, j] for j in range(m)] + [np.full(n, np.nan)] * m + [det_a]
+        return _general_law_lanes(A, s, ud, np.broadcast_to(D, (n, m)), np.broadcast_to(L, (n, m, m)))
 
     scalar.weights = lanes.weights = (tuple(d), tuple(lam_r))  # read by code export (codegen)
     return scalar, lanes
@@ -208,18 +217,7 @@ def dtnmpc_parametric_assembly(m: int) -> tuple[Callable, Callable]:
         D = np.stack(arrs[k:k + m], axis=-1)
         L = np.stack(arrs[k + m:k + 2 * m], axis=-1)
         ud = np.stack(arrs[k + 2 * m:], axis=-1)
-        e = s + D * np.einsum("nij,nj->ni", A, ud)
-        rhs = np.einsum("nij,ni->nj", A, e)
-        N = np.einsum("nij,ni,nik->njk", A, D, A) + L[:, :, None] * np.eye(m)
-        with np.errstate(all="ignore"):
-            det_n = np.linalg.det(N)
-            ok = np.isfinite(det_n) & (det_n != 0)
-            delta = np.full((n, m), np.nan)
-            if ok.any():
-                delta[ok] = np.linalg.solve(N[ok], rhs[ok][..., None])[..., 0]
-            u = ud - delta
-            det_a = np.linalg.det(A)
-        return [u[:, j] for j in range(m)] + [np.full(n, np.nan)] * m + [det_a]
+        return _general_law_lanes(A, s, ud, D, L[:, :, None] * np.eye(m))
 
     return scalar, lanes
 

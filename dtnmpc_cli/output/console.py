@@ -49,6 +49,16 @@ def _yes(v) -> str:
     return "[green]yes[/]" if v else "[red]no[/]"
 
 
+def _check_table(p) -> Table:
+    """The ``check`` table of any plant, with its first rows: the file and the states."""
+    t = Table(title=escape(f"dtnmpc check: {p.name}"), show_header=False, title_justify="left")
+    t.add_column("item", style="bold")
+    t.add_column("value", overflow="fold")
+    t.add_row("file", escape(p.file))
+    t.add_row("states", escape(", ".join(p.state_names) + f"  (n = {p.n})"))
+    return t
+
+
 def check_renderables(result) -> list:
     """Rich renderables of the ``check`` report: a summary table, then the derivations.
 
@@ -58,11 +68,7 @@ def check_renderables(result) -> list:
         return mimo_check_renderables(result)
     a = result.analysis
     p = result.plant
-    t = Table(title=escape(f"dtnmpc check: {p.name}"), show_header=False, title_justify="left")
-    t.add_column("item", style="bold")
-    t.add_column("value", overflow="fold")
-    t.add_row("file", escape(p.file))
-    t.add_row("states", escape(", ".join(p.state_names) + f"  (n = {p.n})"))
+    t = _check_table(p)
     t.add_row("input / output", escape(f"{p.input_name} / y = {a.plant.h}"))
     t.add_row("relative degree", "not defined" if a.relative_degree is None else str(a.relative_degree))
     t.add_row("decoupling L_g L_f^(rho-1) h", escape("-" if a.decoupling_term is None else
@@ -417,11 +423,7 @@ def mimo_check_renderables(result: CheckResult) -> list:
     a = result.analysis
     p = result.plant
     m = p.m
-    t = Table(title=escape(f"dtnmpc check: {p.name}"), show_header=False, title_justify="left")
-    t.add_column("item", style="bold")
-    t.add_column("value", overflow="fold")
-    t.add_row("file", escape(p.file))
-    t.add_row("states", escape(", ".join(p.state_names) + f"  (n = {p.n})"))
+    t = _check_table(p)
     t.add_row("inputs", escape(", ".join(p.input_names) + f"  (m = {m})"))
     t.add_row("outputs", escape("; ".join(f"{o} = {h}" for o, h in zip(p.output_names, p.outputs))))
     rd = ("not defined" if a.relative_degrees is None else
