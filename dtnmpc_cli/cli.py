@@ -657,7 +657,6 @@ def tune(plant: Path = PLANT_ARG,
     from .errors import SpecError
 
     def go():
-        import math
         from .output.files import atomic_write_text
         from .loader import read_plant_text
         from .output.console import tune_renderables

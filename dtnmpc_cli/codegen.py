@@ -332,7 +332,6 @@ def _checked_form(law: CompiledLaw, x0: Sequence[float], precision: str, m: int,
 
 def _mimo_law_form(law: CompiledLaw, x0: Sequence[float], precision: str) -> LawForm:
     """:func:`law_form` for a law of m > 1 inputs: its pieces' CSE form (the simulator's)."""
-    args = list(law.args)
     n, m = law.layout.n, law.layout.m
     if law.assembly is None or len(law.expressions) != m * m + (m if law.name == "dtnmpc" else 2 * m):
         raise NotExportable(f"the {law.name} law of {m} inputs is not assembled from A(x) and "
@@ -441,7 +440,6 @@ def _describe(plant, laws: dict, precision: str) -> list[str]:
     """The documentation lines shared by the C header and the Python module."""
     if plant.is_mimo:
         return _describe_mimo(plant, laws, precision)
-    sim = plant.spec.simulation
     unit = plant.unit
     lines = _describe_head(plant, precision)
     lines.append("Input u:")
@@ -491,7 +489,6 @@ def _numbers(value) -> str:
 
 def _describe_mimo(plant, laws: dict, precision: str) -> list[str]:
     """:func:`_describe` for a square plant of m > 1 inputs and outputs."""
-    sim = plant.spec.simulation
     unit = plant.unit
     m = plant.m
     lines = _describe_head(plant, precision)

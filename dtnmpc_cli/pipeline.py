@@ -237,11 +237,9 @@ class CheckResult:
             return (f"the law cannot hold the reference: the reference equilibrium{where} lies on the "
                     f"singular set (the decoupling term L_g L_f^{rho - 1} h = {self.analysis.decoupling_term} "
                     f"{why} there, so the relative degree is not defined at the reference)")
-        from .stability import SATURATED_AT_REFERENCE
         for st in self.stability:
-            for x in (st.sampled, st):
-                if x is not None and SATURATED_AT_REFERENCE in x.note:
-                    return "the law cannot hold the reference: " + x.note[x.note.index(SATURATED_AT_REFERENCE):]
+            if st.saturated_at_reference is not None:
+                return "the law cannot hold the reference: " + st.saturated_at_reference
         return None
 
     def __repr__(self) -> str:

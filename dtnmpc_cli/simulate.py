@@ -26,8 +26,8 @@ from .errors import SpecError
 from .kernels import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, PlantKernels,  # noqa: F401
                       decoupling_vanished, general_newton_update, plant_kernels, plant_output, solve_small)
 from .controllers.law import CompiledLaw
-from .steps import (FAILURE_STATUSES, INTEGRATORS, STATUS_OK, Hold, LawStep, StateFeedback, Status,
-                    disturbance_function, measure, run_length, state_bounds)
+from .steps import (INTEGRATORS, STATUS_OK, Hold, LawStep, StateFeedback, Status, measure, run_length,
+                    state_bounds)
 from .output.format import format_vector
 from .spec import SimulationSpec
 from .symbolic import SymbolicPlant, references_at

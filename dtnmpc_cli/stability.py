@@ -149,6 +149,15 @@ class LocalStability:
     #: The reference equilibrium lies on the singular set: no law can hold the reference.
     on_singular_set: bool = False
 
+    @property
+    def saturated_at_reference(self) -> str | None:
+        """Why the saturated loop cannot rest at the reference (the equilibrium needs an input
+        beyond its limits), from the sampled or continuous note; None when it can."""
+        for part in (self.sampled, self):
+            if part is not None and SATURATED_AT_REFERENCE in part.note:
+                return part.note[part.note.index(SATURATED_AT_REFERENCE):]
+        return None
+
 
 def classify_continuous(eig: np.ndarray) -> tuple[bool | None, str]:
     """Stable / unstable / not decided for continuous-time eigenvalues.
@@ -691,9 +700,8 @@ def stability_verdict(stabilities) -> tuple[str, str]:
         s = st.sampled
         if st.on_singular_set:
             singular.append(st.controller)
-        elif any(x is not None and SATURATED_AT_REFERENCE in x.note for x in (st, s)):
-            note = next(x.note for x in (s, st) if x is not None and SATURATED_AT_REFERENCE in x.note)
-            saturated.append((st.controller, note[note.index(SATURATED_AT_REFERENCE):]))
+        elif st.saturated_at_reference is not None:
+            saturated.append((st.controller, st.saturated_at_reference))
         elif s is not None and s.stable is False:
             unstable.append(f"{st.controller} is unstable as sampled (dt = {s.dt:g} s, {s.integrator}; "
                             f"max |z| = {format_modulus(s.spectral_radius)})")

@@ -160,6 +160,13 @@ def _sampled_cell(s, where: bool = True) -> str:
     return head + "  [yellow](not decided)[/]"
 
 
+def _failures(result) -> list:
+    """The lines of the runs that did not end ok (none when every run did), one renderable."""
+    lines = [f"[red]{escape(r.controller)}: {escape(r.status)}[/]: {escape(r.message)}"
+             for r in result.runs if r.status != "ok"]
+    return [Text.from_markup("\n".join(lines))] if lines else []
+
+
 def _eigenvalue_cell(st) -> str:
     """The continuous eigenvalues at the reference, marked "(not decided)" when they decide nothing
     (e.g. the unsaturated law's, where the input limits are active at the equilibrium)."""
@@ -219,12 +226,7 @@ def simulate_renderables(result, command: str = "simulate") -> list:
                               "2 % of max|y-r|\n(no step: y0 = r; overshoot not defined)")
                            + ("" if p.reference_is_constant else
                               "\nthe reference varies in time:\nstep metrics describe the step to r(t_final)"))
-    parts: list = [t]
-    lines = [f"[red]{escape(r.controller)}: {escape(r.status)}[/]: {escape(r.message)}"
-             for r in result.runs if r.status != "ok"]
-    if lines:
-        parts.append(Text.from_markup("\n".join(lines)))
-    return parts
+    return [t, *_failures(result)]
 
 
 def montecarlo_renderables(result) -> list:
@@ -532,9 +534,4 @@ def _mimo_simulate_renderables(result: SimulationResult, command: str) -> list:
     if run0 is not None:
         t.caption = escape(f"dt = {run0.dt:g} s, t_final = {run0.t_final:g} s\nintegrator {run0.integrator}\n"
                            "settling band: 2 % of each output's step")
-    parts: list = [t]
-    lines = [f"[red]{escape(r.controller)}: {escape(r.status)}[/]: {escape(r.message)}"
-             for r in result.runs if r.status != "ok"]
-    if lines:
-        parts.append(Text.from_markup("\n".join(lines)))
-    return parts
+    return [t, *_failures(result)]

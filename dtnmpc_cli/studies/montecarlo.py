@@ -867,7 +867,6 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
         When the plant cannot be controlled.
     """
     from ..analysis import analyse
-    from ..errors import AnalysisError
     from ..loader import read_plant_text, spec_from_text
     from ..pipeline import check_overrides, resolve_controllers
     from ..symbolic import build_plant

@@ -51,17 +51,16 @@ from __future__ import annotations
 import math
 import warnings as _warnings
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
-import sympy as sp
 
 from ..analysis import Analysis, analyse
 from ..batch import STATUS_CODES, simulate_batch
 from ..controllers import design_dtnmpc, design_flc
 from ..controllers.flc import bessel_poles, gains_from_poles
 from ..controllers.weighting import WEIGHTINGS, weighting_matrix
-from ..errors import AnalysisError, SpecError, parameter
+from ..errors import SpecError, parameter
 from ..controllers import has_virtual_input
 from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 from ..symbolic import SymbolicPlant
@@ -386,10 +385,10 @@ def plan_lanes(plant: SymbolicPlant, scenarios: int, memory_budget_gib: float | 
     from .memory import study_plan
     from .montecarlo import _gib as gib
     # the lanes of one evaluation group (at least one candidate's) are kept at once
-    sp = study_plan(plant, max(int(scenarios), MAX_LANES), 1, len(plant.parameters), chunk_size=MAX_LANES,
-                    memory_budget_gib=memory_budget_gib)
-    plan, steps, budget = sp.plan, sp.steps, sp.budget_gib
-    if sp.over_budget:
+    study = study_plan(plant, max(int(scenarios), MAX_LANES), 1, len(plant.parameters), chunk_size=MAX_LANES,
+                       memory_budget_gib=memory_budget_gib)
+    plan, steps, budget = study.plan, study.steps, study.budget_gib
+    if study.over_budget:
         hints = [f"fewer {parameter('samples')}"] if scenarios > 1 else []
         hints.append(f"fewer steps per run (simulation.t_final / simulation.dt = {steps} steps)")
         raise SpecError(f"tuning needs an estimated {gib(plan.total)} of memory ({scenarios} run(s) per "
