@@ -23,7 +23,7 @@ from .symbolic import SymbolicPlant
 __all__ = [
     "Analysis", "analyse", "lie_derivative", "lie_bracket", "brackets",
     "relative_degree", "is_identically_zero", "numeric_rank", "tidy_derivative", "MAX_RELATIVE_DEGREE_STABLE",
-    "expanded_size", "evaluate_with_scale", "equilibrate", "singular_conditions", "vector_relative_degree", "transmission_zeros", "controllability_ranks"]
+    "expanded_size", "evaluate_with_scale", "equilibrate", "singular_conditions", "vector_relative_degree", "transmission_zeros", "controllability_ranks", "ranks_at"]
 
 #: Above this relative degree DT-NMPC with small lambda is unstable (docs/paper-analysis.md sec. 3).
 MAX_RELATIVE_DEGREE_STABLE = 4
@@ -401,12 +401,27 @@ def _rank_at(values: np.ndarray, scales: np.ndarray) -> int:
     values, scales : numpy.ndarray, shape (m, k)
         The entries and the bound of their rounding error (:func:`evaluate_with_scale`).
     """
+    return int(ranks_at(np.asarray(values)[None], np.asarray(scales)[None])[0])
+
+
+def ranks_at(values: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    """:func:`_rank_at` of a stack of sampled matrices, each decided on its own.
+
+    Parameters
+    ----------
+    values, scales : numpy.ndarray, shape (N, m, k)
+
+    Returns
+    -------
+    numpy.ndarray of int, shape (N,)
+    """
     a = np.where(np.abs(values) <= ZERO_TOLERANCE * scales, 0.0, values)
-    if not np.any(a):
-        return 0
-    a = equilibrate(a)
-    s = np.linalg.svd(a, compute_uv=False)
-    return int(np.sum(s > s[0] * RANK_TOLERANCE))
+    ranks = np.zeros(a.shape[0], dtype=int)
+    nonzero = np.any(a, axis=(1, 2))
+    if nonzero.any():
+        s = np.linalg.svd(equilibrate(a[nonzero]), compute_uv=False)  # (k, min(m, k)), descending
+        ranks[nonzero] = np.sum(s > s[:, :1] * RANK_TOLERANCE, axis=1)
+    return ranks
 
 
 def equilibrate(a: np.ndarray, sweeps: int = 30) -> np.ndarray:

@@ -222,7 +222,7 @@ def _decoupling_matrix_singular(plant: SymbolicPlant, analysis, X0: np.ndarray) 
 
     A cell where A(x) cannot be evaluated (not finite) is left to the run, which reports it.
     """
-    from ..analysis import RANK_TOLERANCE, equilibrate
+    from ..analysis import ranks_at
     from ..numeric import compile_exprs
     N, m = X0.shape[0], plant.m
     A = analysis.decoupling_matrix
@@ -237,10 +237,7 @@ def _decoupling_matrix_singular(plant: SymbolicPlant, analysis, X0: np.ndarray) 
     finite = np.all(np.isfinite(values), axis=(1, 2))
     singular = np.zeros(N, dtype=bool)
     if finite.any():
-        a = equilibrate(values[finite])
-        s = np.linalg.svd(a, compute_uv=False)  # (k, m), descending
-        rank = np.sum(s > s[:, :1] * RANK_TOLERANCE, axis=1)
-        singular[finite] = rank < m
+        singular[finite] = ranks_at(values[finite], np.zeros_like(values[finite])) < m
     return singular
 
 
