@@ -15,7 +15,11 @@ a = sp.symbols("a0:10")
 
 
 def slow_factor():
-    # the determinant of 03f: sum of ten reciprocals in ten symbols, minutes in sympy's factor
+    # the determinant of 03f: sum of ten reciprocals in ten symbols, minutes in sympy's factor.
+    # From an empty cache: an earlier interrupted factor leaves its partial results in sympy's
+    # cache (a forked worker inherits it), and from there the rest once fit in the budget
+    from sympy.core.cache import clear_cache
+    clear_cache()
     return sp.factor(sum(1 / (x + ai) for ai in a))
 
 
