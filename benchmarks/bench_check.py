@@ -26,6 +26,14 @@ Every command runs as a user's shell runs an installed tool:
   plant is given by its absolute path. The location each interpreter imports
   is printed.
 
+The console entry point pauses the garbage collector during its imports and
+freezes what they built before the work starts (``cli._end_startup``), which
+makes the libraries' own import cheaper in ``check`` than in the bare
+baseline. So that this gain is not mistaken for the tool's own start-up
+getting smaller, the same imports with the collector paused are timed too
+(``baseline, collector paused``) and each command's ratio to that second
+baseline is printed beside the figure of merit.
+
 ``--compare PY`` times another interpreter (e.g. the main branch's venv) in
 the same rounds, each against its own baseline (its own sympy, numpy, scipy).
 
@@ -48,6 +56,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 TARGET = 1.5
 BASELINE_CODE = "import sympy, numpy, scipy.optimize"
+#: the same imports as the tool's entry point makes them: no collection while they run
+BASELINE_PAUSED_CODE = "import gc; gc.disable(); import sympy, numpy, scipy.optimize"
 
 
 def _env() -> dict:
@@ -100,6 +110,7 @@ def main() -> None:
     pythons = [args.python, *args.compare]
     commands = {
         "baseline": lambda py: [py, "-c", BASELINE_CODE],
+        "paused": lambda py: [py, "-c", BASELINE_PAUSED_CODE],
         "check": lambda py: [py, "-m", "dtnmpc_cli", "check", str(plant)],
         "simulate": lambda py: [py, "-m", "dtnmpc_cli", "simulate", str(plant)],
     }
@@ -117,7 +128,9 @@ def main() -> None:
     for py in pythons:
         base = times[py, "baseline"]
         print(f"\n{py}")
+        paused = times[py, "paused"]
         print(f"  baseline : {_summary(base)}")
+        print(f"  baseline, collector paused: {_summary(paused)}")
         for name in ("check", "simulate"):
             t = times[py, name]
             ratio = statistics.median(t) / statistics.median(base)
@@ -125,6 +138,7 @@ def main() -> None:
             print(f"  {name:9s}: {_summary(t)}")
             print(f"  {'':9s}  ratio of medians {ratio:.2f} (per-round median {paired:.2f})   "
                   f"target <= {TARGET}   {'met' if ratio <= TARGET else 'NOT MET'}")
+            print(f"  {'':9s}  against the paused baseline {statistics.median(t) / statistics.median(paused):.2f}")
 
 
 if __name__ == "__main__":

@@ -7,4 +7,4 @@ is :mod:`dtnmpc_cli.cli`.
 __all__ = ["__version__"]
 
 #: The package version, as ``dtnmpc --version`` prints it.
-__version__ = "0.4.0"
+__version__ = "0.4.1"

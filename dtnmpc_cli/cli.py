@@ -17,6 +17,7 @@ plant file or the command line is printed literally (never read as markup).
 from __future__ import annotations
 
 import enum
+import gc
 import os
 import signal
 import sys
@@ -148,6 +149,28 @@ def _on_sigterm(signum, frame):
     raise Terminated()
 
 
+#: Whether :func:`main` paused the garbage collector for start-up (see :func:`_end_startup`).
+_collector_paused = False
+
+
+def _end_startup() -> None:
+    """Freeze the start-up heap and resume the garbage collector paused by :func:`main`.
+
+    A command's imports (sympy, numpy, scipy, pydantic) leave about a million
+    long-lived objects that no collection can free. Collected as they are
+    built, and again at every full pass of the work that follows, they cost a
+    ``check`` about a fifth of its time; frozen (``gc.freeze``) they are never
+    scanned again, while everything the work allocates is collected as usual.
+    Only the console entry point pauses the collector: a library caller's, a
+    notebook's or a test's process is left as it is.
+    """
+    global _collector_paused
+    if _collector_paused:
+        _collector_paused = False
+        gc.freeze()
+        gc.enable()
+
+
 def _run(fn):
     """Call ``fn`` and translate our errors into messages and exit codes.
 
@@ -156,6 +179,7 @@ def _run(fn):
     generated source line it points at. SIGTERM is turned into an exception
     for the duration, so it cleans up as Ctrl-C does (exit 143).
     """
+    _end_startup()  # the command's imports are done: its work begins
     on_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if on_main else None
     try:
@@ -709,9 +733,16 @@ def _check_write_target(source: Path, target: Path) -> None:
 
 def main() -> None:
     """Console-script entry point."""
+    global _collector_paused
     # figures are rendered off-screen whatever backend the user's environment names
     os.environ.setdefault("MPLBACKEND", "Agg")
-    app()
+    # no collection during start-up: _run freezes what the imports built, then resumes it
+    gc.disable()
+    _collector_paused = True
+    try:
+        app()
+    finally:
+        _end_startup()
 
 
 if __name__ == "__main__":  # pragma: no cover

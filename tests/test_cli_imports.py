@@ -26,7 +26,7 @@ NEVER_OWN = ("plotting", "basin_plots", "montecarlo", "executor", "tuning", "bas
              "codegen", "codegen_printers", "batch")
 
 SCRIPT = r"""
-import json, sys
+import gc, json, sys
 import dtnmpc_cli.cli as cli
 out_file, *argv = sys.argv[1:]
 sys.argv = ["dtnmpc", *argv]
@@ -36,18 +36,23 @@ try:
 except SystemExit as exc:
     code = exc.code
 with open(out_file, "w") as fh:
-    json.dump({"code": code, "modules": sorted(sys.modules)}, fh)
+    json.dump({"code": code, "modules": sorted(sys.modules), "gc_enabled": gc.isenabled(),
+               "frozen": gc.get_freeze_count()}, fh)
 """
 
 
-def _modules_after(tmp_path, *argv: str) -> list[str]:
+def _run_main(tmp_path, *argv: str) -> dict:
     out_file = tmp_path / "modules.json"
     proc = subprocess.run([sys.executable, "-c", SCRIPT, str(out_file), *argv], capture_output=True,
                           text=True, cwd=tmp_path, timeout=180)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out_file.read_text())
     assert doc["code"] in (0, None), (doc["code"], proc.stderr)
-    return doc["modules"]
+    return doc
+
+
+def _modules_after(tmp_path, *argv: str) -> list[str]:
+    return _run_main(tmp_path, *argv)["modules"]
 
 
 @pytest.fixture(scope="module")
@@ -88,6 +93,30 @@ def test_command_imports_only_what_it_uses(modules_after, argv, extra):
 def test_check_table_still_uses_rich(modules_after):
     # the guard above is not vacuous: a table run does load rich
     assert "rich.table" in modules_after("check", PENDULUM)
+
+
+@pytest.mark.parametrize("argv", [("check", PENDULUM, "--json"), ("reproduce", "--help")], ids=["check", "help"])
+def test_main_freezes_the_start_up_heap_and_resumes_collection(tmp_path, argv):
+    # main() pauses the collector for the imports; _run freezes what they built (sympy, scipy:
+    # far more than 100 000 objects) and resumes it, so the work is collected as usual. A command
+    # that stops before _run (--help) still ends with the collector running.
+    doc = _run_main(tmp_path, *argv)
+    assert doc["gc_enabled"] is True
+    if argv[0] == "check":
+        assert "sympy" in doc["modules"] and doc["frozen"] > 100_000, doc["frozen"]
+
+
+def test_in_process_invocation_leaves_the_collector_alone():
+    # a test's or notebook's process is not the console script's: no freeze there
+    import gc
+
+    from typer.testing import CliRunner
+
+    from dtnmpc_cli.cli import app
+    before = gc.get_freeze_count()
+    result = CliRunner().invoke(app, ["check", PENDULUM, "--json"])
+    assert result.exit_code == 0, result.output
+    assert gc.isenabled() and gc.get_freeze_count() == before
 
 
 def _count_compilations(monkeypatch) -> list:
