@@ -571,8 +571,10 @@ class Analysis:
     m : int
         Number of inputs (= outputs).
     relative_degrees : tuple of int, length m, or None
-        The vector relative degree (rho_1 .. rho_m); None when some rho_i is not defined or
-        not determined. ``(rho,)`` for one input.
+        The row degrees (rho_1 .. rho_m): rho_i is the first k + 1 with L_g L_f^k h_i not
+        identically zero; None when some rho_i is not defined or not determined. They are
+        the vector relative degree only where A(x) is nonsingular (see
+        :attr:`vector_relative_degree`). ``(rho,)`` for one input.
     output_lie_derivatives : tuple of tuple of sympy.Expr, length m
         Entry i is h_i, L_f h_i, ..., L_f^rho_i h_i (up to L_f^n h_i when rho_i is not defined).
     decoupling_matrix : sympy.Matrix, shape (m, m), or None
@@ -644,6 +646,14 @@ class Analysis:
     def m(self) -> int:
         """Number of inputs (= outputs)."""
         return self.plant.m
+
+    @property
+    def vector_relative_degree(self) -> tuple | None:
+        """(rho_1 .. rho_m) when they are the vector relative degree at generic states, i.e. A(x)
+        is not singular at every state; None otherwise (``(rho,)`` or None for one input)."""
+        if self.relative_degrees is None or (self.decoupling_rank is not None and self.decoupling_rank < self.m):
+            return None
+        return self.relative_degrees
 
     @property
     def relative_degree_defined(self) -> bool:
@@ -1428,6 +1438,9 @@ def _analyse_mimo(plant: SymbolicPlant) -> "Analysis":
                                 "a law that linearises the outputs (FLC, DT-NMPC) makes them unstable")
         if isl and zdim:
             notes.append("the plant is input-state linearisable, but not with these outputs")
+    elif rhos is not None and dec_rank is not None and dec_rank < m:
+        znote = ("not defined: the decoupling matrix A(x) is singular at every state, so there is no "
+                 "vector relative degree")
     elif rhos is not None:
         zdim = n - sum(rhos) if sum(rhos) <= n else None
         znote = ("not determined: the decoupling matrix is singular at x0, so the zero dynamics are "

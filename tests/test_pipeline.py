@@ -162,13 +162,14 @@ def _cli(*args):
     return _runner.invoke(app, [str(a) for a in args])
 
 
-@pytest.mark.parametrize("name, exit_code, relative_degree, minimum_phase", [
-    ("quadruple_tank_minphase", 0, [1, 1], True),
-    ("quadruple_tank_nonminphase", 0, [1, 1], False),
-    ("two_link_arm", 0, [2, 2], True),
-    ("planar_vtol", 1, [2, 2], None),
+@pytest.mark.parametrize("name, exit_code, relative_degree, row_degrees, minimum_phase", [
+    ("quadruple_tank_minphase", 0, [1, 1], [1, 1], True),
+    ("quadruple_tank_nonminphase", 0, [1, 1], [1, 1], False),
+    ("two_link_arm", 0, [2, 2], [2, 2], True),
+    # eps = 0: A(x) has rank 1 at every state, so its rows' degrees are no vector relative degree
+    ("planar_vtol", 1, None, [2, 2], None),
 ])
-def test_mimo_check_json_document(name, exit_code, relative_degree, minimum_phase):
+def test_mimo_check_json_document(name, exit_code, relative_degree, row_degrees, minimum_phase):
     r = _cli("check", MIMO_DIR / f"{name}.toml", "--json")
     assert r.exit_code == exit_code, r.output
     doc = _json.loads(r.stdout)
@@ -177,7 +178,7 @@ def test_mimo_check_json_document(name, exit_code, relative_degree, minimum_phas
                 "decoupling_determinant", "singular_set", "warnings"):
         assert key in doc, key
     assert "input" not in doc and "output" not in doc
-    assert doc["relative_degree"] == relative_degree
+    assert doc["relative_degree"] == relative_degree and doc["row_degrees"] == row_degrees
     m = len(doc["inputs"])
     assert len(doc["outputs"]) == m == 2
     assert len(doc["decoupling"]) == m and all(len(r) == m and all(isinstance(c, str) for c in r)
@@ -187,6 +188,7 @@ def test_mimo_check_json_document(name, exit_code, relative_degree, minimum_phas
     assert doc["zero_dynamics"]["minimum_phase"] is minimum_phase
     if exit_code == 1:
         assert doc["status"] == "failed" and "singular at every state" in doc["failure"]
+        assert doc["zero_dynamics"]["dimension"] is None and "not defined" in doc["zero_dynamics"]["note"]
         assert doc["controllers"] == {}
     else:
         assert doc["status"] == "ok" and set(doc["controllers"]) == {"dtnmpc", "flc"}

@@ -428,8 +428,13 @@ def mimo_check_renderables(result: CheckResult) -> list:
     t = _check_table(p)
     t.add_row("inputs", escape(", ".join(p.input_names) + f"  (m = {m})"))
     t.add_row("outputs", escape("; ".join(f"{o} = {h}" for o, h in zip(p.output_names, p.outputs))))
-    rd = ("not defined" if a.relative_degrees is None else
-          "[" + ", ".join(str(r) for r in a.relative_degrees) + f"]  (sum {sum(a.relative_degrees)} of n = {p.n})")
+    if a.relative_degrees is None:
+        rd = "not defined"
+    elif a.vector_relative_degree is None:
+        rd = ("not defined: A(x) is singular at every state (its rows are at degrees ["
+              + ", ".join(str(r) for r in a.relative_degrees) + "])")
+    else:
+        rd = "[" + ", ".join(str(r) for r in a.relative_degrees) + f"]  (sum {sum(a.relative_degrees)} of n = {p.n})"
     t.add_row("relative degrees", escape(rd))
     dec = a.decoupling_matrix
     if dec is None:
@@ -465,7 +470,7 @@ def mimo_check_renderables(result: CheckResult) -> list:
     t.add_row("input-state linearisable", _yes(a.input_state_linearizable))
     zd = a.zero_dynamics_dimension
     if zd is None:
-        t.add_row("zero dynamics", "-")
+        t.add_row("zero dynamics", escape(a.zero_dynamics_note) if a.zero_dynamics_note else "-")
     elif zd == 0:
         t.add_row("zero dynamics", "none (sum rho_i = n)")
     else:
