@@ -90,3 +90,22 @@ def test_a_failed_run_keeps_its_failure_word_in_the_table(tmp_path):
     assert words == ["singular", "singular"]
     cells, markup = _status_row(res)
     assert cells == words and markup == ["[red]singular[/]"] * 2
+
+
+def test_mimo_check_shows_each_outputs_design(monkeypatch):
+    # the two-link arm: rho = [2, 2], Ty = 0.3 per output, FLC poles -4, -5 per output. The paper
+    # weighting's row rho of T_hat is k_h dt tau^2/2 [1, tau, tau^2/2], so the lambda = 0 error
+    # polynomial is s^2 + (2/tau) s + 2/tau^2; the FLC gains are those of (s + 4)(s + 5) = s^2 + 9 s + 20
+    monkeypatch.setenv("COLUMNS", "200")
+    r = CliRunner().invoke(app, ["check", str(PLANTS_DIR / "two_link_arm.toml")])
+    assert r.exit_code == 0, r.output
+    out = " ".join(r.stdout.split())
+    tau = 0.3
+    polynomial = f"s^2 + {2 / tau:.6g} s + {2 / tau ** 2:.6g}"
+    for name in ("q1", "q2"):
+        assert f"output {name}: T_y = [1, 0.3, 0.045]" in out
+        assert f"output {name}: gains k_0..k_(rho-1) = [20, 9], poles = -4, -5" in out
+    assert out.count(f"error dynamics at lambda = 0: {polynomial}") == 2, out
+    doc = json.loads(CliRunner().invoke(app, ["check", str(PLANTS_DIR / "two_link_arm.toml"), "--json"]).stdout)
+    u_d = doc["controllers"]["dtnmpc"]["u_d"]
+    assert f"u_d = [{u_d[0]:.6g}, {u_d[1]:.6g}]" in out

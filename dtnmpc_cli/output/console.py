@@ -496,11 +496,45 @@ def mimo_check_renderables(result: CheckResult) -> list:
     d.append("Iterated Lie brackets (ad_f g_j = [f, g_j] = (dg_j/dx) f - (df/dx) g_j)\n", style="bold")
     for i, b in enumerate(a.brackets):
         d.append(f"  {bracket_label(i // m, i % m)} = [{', '.join(str(e) for e in b)}]\n")
+    _mimo_design_lines(d, result)
     parts.append(Panel(d, title="derivations", title_align="left"))
     notes = [escape(n) for n in (*a.notes, *result.notes)]
     if notes:
         parts.append(Text.from_markup("\n".join(f"- {n}" for n in notes)))
     return parts
+
+
+def _mimo_design_lines(d: Text, result: CheckResult) -> None:
+    """Each designed law of a plant of several inputs, output by output (as ``check --json``'s ``controllers``)."""
+    import numpy as np
+
+    from ..controllers.weighting import describe_error_polynomial
+    p = result.plant
+    for name, law in result.laws.items():
+        det = law.design.as_dict()
+        if name == "dtnmpc":
+            d.append("DT-NMPC design (eqs. 9, 16-20; T_hat block diagonal, one block per output)\n", style="bold")
+            for i, out in enumerate(p.output_names):
+                t_hat = np.asarray(det["T_hat"][i], dtype=float)
+                d.append(f"  output {out}: T_y = {format_vector(det['T_y'][i], clean=True)}, row rho of T_hat "
+                         f"({_WEIGHTING_FORMULA.get(det.get('weighting', 'paper'), '')}) = "
+                         f"{format_vector(t_hat[-1], clean=True)}\n")
+                d.append(f"    error dynamics at lambda = 0: {describe_error_polynomial(t_hat)}\n")
+            u_d = det["u_d"]
+            u_d_text = "n/a" if u_d is None else format_vector(u_d, clean=True)
+            d.append(f"  R = k_h R_bar = {format_vector(det['R'], clean=True)}, lambda = {det['lambda']:.6g}, "
+                     f"Lie derivatives: {det['lie']}\n")
+            d.append(f"  u_d = {u_d_text}"
+                     f"{' (quasi-static along w(t); value at t = 0)' if det.get('u_d_quasi_static') else ''}\n")
+            if det.get("H_at_x0") is not None:
+                d.append("  H(x0) =\n")
+                for row in det["H_at_x0"]:
+                    d.append(f"    {format_vector(row, clean=True)}\n")
+        else:
+            d.append("FLC design (eq. 5, per output: v_i = w_i^(rho_i) - sum_k k_ik e_i^(k))\n", style="bold")
+            for i, out in enumerate(p.output_names):
+                d.append(f"  output {out}: gains k_0..k_(rho-1) = {format_vector(det['gains'][i], clean=True)}, "
+                         "poles = " + ", ".join(format_complex(complex(*z)) for z in det["poles"][i]) + "\n")
 
 
 def _mimo_simulate_renderables(result: SimulationResult, command: str) -> list:
