@@ -945,33 +945,210 @@ def _python_function(prefix: str, form: LawForm, plant) -> str:
     return "\n".join(head + ["    " + line for line in body]) + "\n"
 
 
-def _python_files(prefix: str, plant, laws: dict, u_d: float) -> dict:
+def _python_function_mimo(prefix: str, form: LawForm, plant) -> str:
+    """The Python definition of one law of m > 1 inputs: :func:`_c_function_mimo`'s steps, in
+    the same order and with the same operations (the simulator's pieces and assembly), on
+    Python floats; a math-domain error (``sqrt`` of a negative, a division by zero) is code 2,
+    as the simulator's domain error."""
+    printer = PythonLawPrinter()
+    m = form.m
+    if form.name == "dtnmpc":
+        head = [f"def {prefix}_dtnmpc(t, x, x_prev, u_d):",
+                '    """DT-NMPC, law (20): (code, u) at time t, state x, previous state x_prev',
+                f"    (pass x at the first sample) and steady-state inputs u_d ({prefix}_NU floats).",
+                f'    u is a tuple of {prefix}_NU floats, or None when code != 0."""']
+    else:
+        head = [f"def {prefix}_flc(t, x):",
+                '    """FLC, law (5): (code, u) at time t and state x. u is a tuple of',
+                f'    {prefix}_NU floats, or None when code != 0."""']
+    body: list[str] = []
+    for i, s in enumerate(form.x):
+        if form.uses(s):
+            body.append(f"{s} = float(x[{i}])  # {_comment_text(plant.state_names[i])}")
+    if form.name == "dtnmpc":
+        for i, s in enumerate(form.xp):
+            if form.uses(s):
+                body.append(f"{s} = float(x_prev[{i}])")
+        for j, s in enumerate(form.uds):  # the assembly always reads u_d
+            body.append(f"{s} = float(u_d[{j}])")
+    if form.uses(form.t):
+        body.append("t = float(t)")
+    known: set = set()
+
+    def assign(exprs, out):
+        for s, e in form.needed(exprs, known=known):
+            out.append(f"    {s} = {printer.doprint(e)}")
+            known.add(s)
+
+    A = [[f"A_{i}_{j}" for j in range(m)] for i in range(m)]
+    a_pieces = list(form.pieces[:m * m])
+    rest = list(form.pieces[m * m:])
+    block: list[str] = []
+    assign(a_pieces, block)
+    for k, e in enumerate(a_pieces):
+        block.append(f"    {A[k // m][k % m]} = {printer.doprint(e)}")
+    body += ["try:", *block, "except (ValueError, ZeroDivisionError, OverflowError):", "    return 2, None"]
+    body.append("# A(x) not finite: outside the model's domain")
+    body.append("if not (" + " and ".join(f"math.isfinite({a})" for row in A for a in row) + "):")
+    body.append("    return 2, None")
+    if m == 2:
+        body.append("det = A_0_0 * A_1_1 - A_0_1 * A_1_0")
+    else:
+        body.append("M = [" + ", ".join("[" + ", ".join(row) + "]" for row in A) + "]")
+        body.append("det = _det(M)")
+    threshold = singular_tol("double") * abs(form.dec_x0)
+    sign_test = "not (det > 0)" if form.dec_x0 > 0 else "(det > 0)"
+    body.append("# singular: det A vanished here, or changed sign since x0 (it vanished on the way)")
+    body.append(f"if abs(det) <= {threshold!r} or {sign_test}:")
+    body.append("    return 1, None")
+    block = []
+    assign(rest, block)
+    names = ([f"s_{i}" for i in range(m)] if form.name == "dtnmpc"
+             else [f"v_{i}" for i in range(m)] + [f"b_{i}" for i in range(m)])
+    for name, e in zip(names, rest):
+        block.append(f"    {name} = {printer.doprint(e)}")
+    out = [f"w_{j}" for j in range(m)]
+    if form.name == "dtnmpc":
+        d, lam_r = form.weights
+        dl = [repr(float(v)) for v in d]
+        ll = [repr(float(v)) for v in lam_r]
+        ud = [str(q) for q in form.uds]
+        if m == 2:  # the simulator's unrolled form (assembly.dtnmpc_assembly, m == 2)
+            block += [f"    {line}" for line in (
+                f"e_0 = s_0 + {dl[0]} * (A_0_0 * {ud[0]} + A_0_1 * {ud[1]})",
+                f"e_1 = s_1 + {dl[1]} * (A_1_0 * {ud[0]} + A_1_1 * {ud[1]})",
+                "r_0 = A_0_0 * e_0 + A_1_0 * e_1",
+                "r_1 = A_0_1 * e_0 + A_1_1 * e_1",
+                f"n_00 = A_0_0 * {dl[0]} * A_0_0 + A_1_0 * {dl[1]} * A_1_0 + {ll[0]}",
+                f"n_01 = A_0_0 * {dl[0]} * A_0_1 + A_1_0 * {dl[1]} * A_1_1",
+                f"n_11 = A_0_1 * {dl[0]} * A_0_1 + A_1_1 * {dl[1]} * A_1_1 + {ll[1]}",
+                "det_n = n_00 * n_11 - n_01 * n_01",
+                "if det_n == 0:",
+                "    return 2, None",
+                f"w_0 = {ud[0]} - (n_11 * r_0 - n_01 * r_1) / det_n",
+                f"w_1 = {ud[1]} - (n_00 * r_1 - n_01 * r_0) / det_n")]
+        else:  # the simulator's general form: N delta = rhs, u = u_d - delta
+            for i in range(m):
+                au = " + ".join(f"{A[i][j]} * {ud[j]}" for j in range(m))
+                block.append(f"    e_{i} = s_{i} + {dl[i]} * (0.0 + {au})")
+            rhs = ", ".join("0.0 + " + " + ".join(f"{A[i][j]} * e_{i}" for i in range(m)) for j in range(m))
+            block.append(f"    rhs = [{rhs}]")
+            rows = []
+            for j in range(m):
+                cells = []
+                for k in range(m):
+                    terms = " + ".join(f"{A[i][j]} * {dl[i]} * {A[i][k]}" for i in range(m))
+                    cells.append(f"(0.0 + {terms}) + {ll[j] if j == k else '0.0'}")
+                rows.append("[" + ", ".join(cells) + "]")
+            block.append("    N = [" + ", ".join(rows) + "]")
+            block += ["    delta = _solve(N, rhs)", "    if delta is None:", "        return 2, None"]
+            block += [f"    w_{j} = {ud[j]} - delta[{j}]" for j in range(m)]
+    else:
+        if m == 2:  # Cramer's rule, the simulator's unrolled form (assembly.flc_assembly, m == 2)
+            block += ["    r_0 = v_0 - b_0", "    r_1 = v_1 - b_1",
+                      "    w_0 = (A_1_1 * r_0 - A_0_1 * r_1) / det",
+                      "    w_1 = (A_0_0 * r_1 - A_1_0 * r_0) / det"]
+        else:
+            block.append("    rhs = [" + ", ".join(f"v_{i} - b_{i}" for i in range(m)) + "]")
+            block += ["    sol = _solve(M, rhs)", "    if sol is None:", "        return 2, None"]
+            block += [f"    w_{j} = sol[{j}]" for j in range(m)]
+    body += ["try:", *block, "except (ValueError, ZeroDivisionError, OverflowError):", "    return 2, None"]
+    body.append("if not (" + " and ".join(f"math.isfinite({w})" for w in out) + "):")
+    body.append("    return 2, None")
+    body.append("# each input to its own limits")
+    for j, w in enumerate(out):
+        lo, hi = plant.u_lower[j], plant.u_upper[j]
+        if lo is not None:
+            body += [f"if {w} < {float(lo)!r}:", f"    {w} = {float(lo)!r}"]
+        if hi is not None:
+            body += [f"{'elif' if lo is not None else 'if'} {w} > {float(hi)!r}:", f"    {w} = {float(hi)!r}"]
+    body.append("return 0, (" + ", ".join(out) + ")")
+    _check_printed(printer, form.name, "Python's math module")
+    return "\n".join(head + ["    " + line for line in body]) + "\n"
+
+
+#: The m > 2 helpers of an exported Python module: the simulator's ``det_small`` and
+#: ``solve_small_dense`` (elimination with partial pivoting), on lists.
+_PYTHON_SMALL_LINEAR_ALGEBRA = '''
+def _det(a):
+    """det a (a copied): elimination with partial pivoting (the simulator's det_small)."""
+    m = len(a)
+    a = [list(r) for r in a]
+    det = 1.0
+    for c in range(m):
+        p = max(range(c, m), key=lambda r: abs(a[r][c]))
+        if a[p][c] == 0.0:
+            return 0.0
+        if p != c:
+            a[c], a[p] = a[p], a[c]
+            det = -det
+        det *= a[c][c]
+        for r in range(c + 1, m):
+            f = a[r][c] / a[c][c]
+            for k in range(c, m):
+                a[r][k] -= f * a[c][k]
+    return det
+
+
+def _solve(a, b):
+    """x with a x = b (copied), or None when a pivot is exactly zero (the simulator's
+    solve_small_dense)."""
+    m = len(b)
+    a = [list(r) + [b[i]] for i, r in enumerate(a)]
+    for c in range(m):
+        p = c
+        best = abs(a[c][c])
+        for i in range(c + 1, m):
+            v = abs(a[i][c])
+            if v > best:
+                best, p = v, i
+        if best == 0.0:
+            return None
+        if p != c:
+            a[c], a[p] = a[p], a[c]
+        piv = a[c]
+        inv = 1.0 / piv[c]
+        for i in range(c + 1, m):
+            row = a[i]
+            f = row[c] * inv
+            if f:
+                for k in range(c + 1, m + 1):
+                    row[k] -= f * piv[k]
+    x = [0.0] * m
+    for i in range(m - 1, -1, -1):
+        row = a[i]
+        s = row[m]
+        for k in range(i + 1, m):
+            s -= row[k] * x[k]
+        x[i] = s / row[i]
+    return x
+'''
+
+
+def _python_files(prefix: str, plant, laws: dict, u_d) -> dict:
     doc = _describe(plant, laws, "double")
     units = [plant.unit(s) for s in plant.state_names]
+    inputs = tuple(plant.input_names) if plant.is_mimo else (plant.input_name,)
+    u_ds = [float(v) for v in (u_d if plant.is_mimo else [u_d])]
     text = ["# " + line if line else "#" for line in doc]
     text += ["#", "# Needs only the standard library's math module (MicroPython works too).", "",
              "import math", "",
              f"{prefix}_NX = {plant.n}  # number of states",
-             f"{prefix}_NU = 1  # number of inputs",
+             f"{prefix}_NU = {plant.m}  # number of inputs",
              f"{prefix}_DT = {float(plant.spec.simulation.dt)!r}  # sampling time the law was designed for, s",
              f"{prefix}_STATES = {tuple(plant.state_names)!r}",
              f"{prefix}_STATE_UNITS = {tuple(units)!r}",
-             f"{prefix}_INPUTS = {(plant.input_name,)!r}",
+             f"{prefix}_INPUTS = {inputs!r}",
              "# steady-state input at the file's constant reference (zeros if none)",
-             f"{prefix}_U_D = ({float(u_d)!r},)", "", ""]
+             f"{prefix}_U_D = ({', '.join(repr(v) for v in u_ds)},)", "", ""]
+    if plant.m > 2:
+        text += [_PYTHON_SMALL_LINEAR_ALGEBRA.strip("\n"), "", ""]
+    make = _python_function_mimo if plant.is_mimo else _python_function
     for name in ("dtnmpc", "flc"):
         if name in laws:
-            text.append(_python_function(prefix, laws[name][1], plant))
+            text.append(make(prefix, laws[name][1], plant))
             text.append("")
     return {f"{prefix}_controller.py": "\n".join(text).rstrip() + "\n"}
-
-
-def _require_c_for_several_inputs(plant, lang: str) -> None:
-    """The Python target writes laws of one input only (SpecError, exit 2, naming ``model.inputs``)."""
-    if lang == "python" and plant.is_mimo:
-        raise SpecError(f"{parameter('lang')} python exports plants of one input in this version; the plant "
-                        f"has {plant.m} inputs ({', '.join(plant.input_names)}): use {parameter('lang')} c",
-                        file=plant.file, key="model.inputs")
 
 
 def export_laws(plant, laws: Sequence[CompiledLaw], lang: str = "c",
@@ -1006,7 +1183,6 @@ def export_laws(plant, laws: Sequence[CompiledLaw], lang: str = "c",
         raise SpecError(f"{parameter('precision')} single is for {parameter('lang')} c (Python floats are double)")
     if not laws:
         raise AnalysisError("no law to export")
-    _require_c_for_several_inputs(plant, lang)
     prefix = c_identifier(plant.name)
     try:
         forms = {law.name: (law, law_form(law, plant.x0, precision)) for law in laws}
@@ -1061,7 +1237,6 @@ def export_plant(source, lang: str = "c", controller: str = "both",
     if lang not in LANGUAGES:
         raise SpecError(f"{parameter('lang')} {lang!r} is not one of {', '.join(LANGUAGES)}")
     plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
-    _require_c_for_several_inputs(plant, lang)
     names = resolve_controllers(plant, controller)
     analysis = analyse(plant)
     if analysis.failure is not None:
@@ -1217,6 +1392,24 @@ def load_python_laws(module_file: str | os.PathLike, prefix: str) -> dict[str, C
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     out: dict[str, Callable] = {"_module": module}
+    m = int(getattr(module, f"{prefix}_NU", 1))
+    if m > 1:
+        nan = [math.nan] * m
+        if hasattr(module, f"{prefix}_dtnmpc"):
+            f_dt_m = getattr(module, f"{prefix}_dtnmpc")
+
+            def dtnmpc_m(t, x, x_prev, u_d):
+                code, u = f_dt_m(t, x, x_prev, u_d)
+                return code, list(nan) if u is None else list(u)
+            out["dtnmpc"] = dtnmpc_m
+        if hasattr(module, f"{prefix}_flc"):
+            f_flc_m = getattr(module, f"{prefix}_flc")
+
+            def flc_m(t, x, x_prev=None, u_d=None):
+                code, u = f_flc_m(t, x)
+                return code, list(nan) if u is None else list(u)
+            out["flc"] = flc_m
+        return out
     if hasattr(module, f"{prefix}_dtnmpc"):
         f_dt = getattr(module, f"{prefix}_dtnmpc")
 

@@ -714,8 +714,11 @@ def _mimo_build(path: Path, folder: Path) -> dict:
     code = codegen.export_laws(plant, list(laws.values()), "c")
     codegen.write_export(code, folder)
     lib = codegen.compile_c(folder / f"{code.prefix}_controller.c", folder / "liblaw.so")
-    return {"plant": plant, "laws": laws, "forms": forms, "code": code, "folder": folder,
-            "c": codegen.load_c_laws(lib, code.prefix, plant.n, m=plant.m)}
+    py_code = codegen.export_laws(plant, list(laws.values()), "python")
+    codegen.write_export(py_code, folder / "py")
+    return {"plant": plant, "laws": laws, "forms": forms, "code": code, "folder": folder, "py_code": py_code,
+            "c": codegen.load_c_laws(lib, code.prefix, plant.n, m=plant.m),
+            "python": codegen.load_python_laws(folder / "py" / f"{code.prefix}_controller.py", code.prefix)}
 
 
 @pytest.fixture(scope="module")
@@ -796,9 +799,9 @@ def _mimo_cases(plant, law, rng, count):
     return cases
 
 
-def _compare_mimo(built, controller, count=400, seed=0):
+def _compare_mimo(built, controller, count=400, seed=0, lang="c"):
     plant, law, form = built["plant"], built["laws"][controller], built["forms"][controller]
-    call = built["c"][controller]
+    call = built[lang][controller]
     codes = {0: 0, 1: 0, 2: 0}
     clipped = np.zeros(plant.m, dtype=int)
     for t, x, xp, u_d in _mimo_cases(plant, law, np.random.default_rng(seed), count):
@@ -814,55 +817,60 @@ def _compare_mimo(built, controller, count=400, seed=0):
     return codes, clipped
 
 
+@pytest.mark.parametrize("lang", ["c", "python"])
 @pytest.mark.parametrize("name", ["two_link_arm", "quadruple_tank_minphase", "coupled_2", "coupled_3"])
-def test_mimo_c_law_equals_the_compiled_law_at_random_states(mimo, name):
-    """Both laws of a square plant, C against the simulator's (pieces + numeric assembly), at
-    random states, previous states, times and u_d: return codes, clipping and every input."""
+def test_mimo_c_law_equals_the_compiled_law_at_random_states(mimo, name, lang):
+    """Both laws of a square plant, C (and the Python export) against the simulator's (pieces +
+    numeric assembly), at random states, previous states, times and u_d: return codes,
+    clipping and every input."""
     built = mimo(name)
     for controller in built["laws"]:
-        codes, clipped = _compare_mimo(built, controller)
+        codes, clipped = _compare_mimo(built, controller, lang=lang)
         assert codes[0] >= 100, (controller, codes)
         if name == "quadruple_tank_minphase":
             assert codes[2] > 20, codes  # sqrt of a negative level: outside the model's domain
 
 
-def test_mimo_random_states_reach_the_singular_set_and_each_inputs_limits(mimo):
+@pytest.mark.parametrize("lang", ["c", "python"])
+def test_mimo_random_states_reach_the_singular_set_and_each_inputs_limits(mimo, lang):
     """Not vacuous: det A changes sign (x4 < 0.15 / 0.14) and every limited input saturates."""
     for name in ("coupled_2", "coupled_3"):
         built = mimo(name)
         clipped = 0
         for controller in built["laws"]:
-            codes, hits = _compare_mimo(built, controller, count=200, seed=3)
+            codes, hits = _compare_mimo(built, controller, count=200, seed=3, lang=lang)
             assert codes[1] > 25, (name, controller, codes)
             clipped = clipped + hits
         limited = [j for j in range(built["plant"].m) if abs(built["plant"].u_upper[j]) < 1e3]
         assert all(clipped[j] > 5 for j in limited), (name, clipped)
     arm = mimo("two_link_arm")
-    _, clipped = _compare_mimo(arm, "flc", count=200, seed=3)
+    _, clipped = _compare_mimo(arm, "flc", count=200, seed=3, lang=lang)
     assert (clipped > 5).all(), clipped
 
 
-def test_mimo_singular_state_returns_1_and_leaves_u_unchanged(mimo):
+@pytest.mark.parametrize("lang", ["c", "python"])
+def test_mimo_singular_state_returns_1_and_leaves_u_unchanged(mimo, lang):
     """At det A = 0 exactly, at det A of the other sign and just inside the relative test."""
     for name, x4_zero in (("coupled_2", 0.15), ("coupled_3", 0.14)):
         built = mimo(name)
         plant, m = built["plant"], built["plant"].m
         dec0 = built["forms"]["flc"].dec_x0
+        laws = built[lang]
         for x4 in (x4_zero, x4_zero - 0.5, x4_zero + 0.5 * SINGULAR_TOL * dec0):
             x = [0.1, 0.2, 0.3, x4]
-            for controller, call in (("dtnmpc", lambda: built["c"]["dtnmpc"](0.3, x, x, [0.0] * m)),
-                                     ("flc", lambda: built["c"]["flc"](0.3, x))):
+            for controller, call in (("dtnmpc", lambda: laws["dtnmpc"](0.3, x, x, [0.0] * m)),
+                                     ("flc", lambda: laws["flc"](0.3, x))):
                 code, u = call()
                 assert code == codegen.RC_SINGULAR, (name, controller, x4, code, u)
                 assert all(math.isnan(q) for q in u)
-        code, u = built["c"]["flc"](0.3, [0.1, 0.2, 0.3, x4_zero + 0.1])
+        code, u = laws["flc"](0.3, [0.1, 0.2, 0.3, x4_zero + 0.1])
         assert code == codegen.RC_OK and all(math.isfinite(q) for q in u)
 
 
-def _mimo_closed_loop(built, controller, t_final):
+def _mimo_closed_loop(built, controller, t_final, lang="c"):
     plant, law, form = built["plant"], built["laws"][controller], built["forms"][controller]
     ref = simulate(plant, law, t_final=t_final)
-    run = simulate(plant, codegen.ExternalLaw(law, built["c"][controller], form.dec_x0), t_final=t_final)
+    run = simulate(plant, codegen.ExternalLaw(law, built[lang][controller], form.dec_x0), t_final=t_final)
     assert run.status == ref.status, (run.status, run.message, ref.status, ref.message)
     assert run.x.shape == ref.x.shape and run.u.shape == ref.u.shape
     np.testing.assert_allclose(run.x, ref.x, rtol=TRAJ_TOL, atol=TRAJ_TOL)
@@ -870,22 +878,25 @@ def _mimo_closed_loop(built, controller, t_final):
     return ref
 
 
+@pytest.mark.parametrize("lang", ["c", "python"])
 @pytest.mark.parametrize("name, t_final", [("two_link_arm", 1.0), ("quadruple_tank_minphase", 60.0),
                                            ("coupled_3", 1.0)])
-def test_mimo_simulator_with_the_c_law_matches_the_python_run(mimo, name, t_final):
-    """The simulator with the C law in place of the compiled one: the same trajectory."""
+def test_mimo_simulator_with_the_c_law_matches_the_python_run(mimo, name, t_final, lang):
+    """The simulator with the exported law (C or Python) in place of the compiled one: the same
+    trajectory."""
     built = mimo(name)
     for controller in built["laws"]:
-        ref = _mimo_closed_loop(built, controller, t_final)
+        ref = _mimo_closed_loop(built, controller, t_final, lang)
         assert ref.status == "ok"
         assert np.ptp(ref.u, axis=0).min() > 0  # every input moves: the loop is not trivial
 
 
-def test_mimo_run_into_the_singular_set_ends_singular_with_the_c_law_too(mimo):
+@pytest.mark.parametrize("lang", ["c", "python"])
+def test_mimo_run_into_the_singular_set_ends_singular_with_the_c_law_too(mimo, lang):
     """det A = x4 - 0.15 vanishes near t = 1.7 s: both runs end "singular" at the same sample."""
     built = mimo("coupled_2")
     for controller in built["laws"]:
-        ref = _mimo_closed_loop(built, controller, 2.0)
+        ref = _mimo_closed_loop(built, controller, 2.0, lang)
         assert ref.status == "singular", (ref.status, ref.message)
         assert 1.6 < ref.t[-1] <= 1.71
 
@@ -906,6 +917,13 @@ def test_mimo_header_and_source(mimo):
     c3 = three["code"].files["coupled_3_controller.c"]
     assert "static double coupled_3_det(" in c3 and "static int coupled_3_solve(" in c3
     assert "#define coupled_3_NU  3" in three["code"].files["coupled_3_controller.h"]
+    py = arm["py_code"].files["two_link_arm_controller.py"]
+    assert "two_link_arm_NU = 2" in py and "two_link_arm_INPUTS = ('tau1', 'tau2')" in py
+    printed = re.search(r"two_link_arm_U_D = \(([^)]*)\)", py).group(1)
+    assert [float(v) for v in printed.split(",") if v.strip()] == [float(v) for v in u_d]
+    assert re.findall(r"^(?:import|from) (\w+)", py, re.M) == ["math"]
+    py3 = three["py_code"].files["coupled_3_controller.py"]
+    assert "def _det(" in py3 and "def _solve(" in py3 and "def _det(" not in py
 
 
 def test_mimo_single_precision_compiles_and_follows_the_double_law(mimo, tmp_path):
@@ -929,8 +947,8 @@ def test_mimo_single_precision_compiles_and_follows_the_double_law(mimo, tmp_pat
 
 
 def test_cli_export_mimo_plant(tmp_path, write_plant):
-    """`dtnmpc export` takes a square plant (exit 0, both files, --controller honoured);
-    --lang python refuses it (exit 2, nothing written)."""
+    """`dtnmpc export` takes a square plant (exit 0, both files, --controller honoured), in C
+    and in Python."""
     path = write_plant(MIMO_3, "coupled_3.toml")
     r = CliRunner().invoke(app, ["export", str(path), "--controller", "flc", "--out", str(tmp_path / "c3")])
     assert r.exit_code == 0, r.output
@@ -941,6 +959,7 @@ def test_cli_export_mimo_plant(tmp_path, write_plant):
     if CC is not None:
         codegen.compile_c(tmp_path / "c3" / "coupled_3_controller.c", tmp_path / "c3.so")
     r = CliRunner().invoke(app, ["export", str(path), "--lang", "python", "--out", str(tmp_path / "py")])
-    assert r.exit_code == 2, r.output
-    assert "model.inputs" in r.output and "--lang c" in r.output and "Traceback" not in r.output
-    assert not (tmp_path / "py").exists()
+    assert r.exit_code == 0, r.output
+    laws = codegen.load_python_laws(tmp_path / "py" / "coupled_3_controller.py", "coupled_3")
+    code, u = laws["flc"](0.0, [0.3, -0.2, 0.1, 1.0])
+    assert code == codegen.RC_OK and len(u) == 3 and all(math.isfinite(q) for q in u)
