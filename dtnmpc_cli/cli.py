@@ -705,6 +705,7 @@ def tune(plant: Path = PLANT_ARG,
         else:
             for part in tune_renderables(outcome):
                 stdout.print(part)
+        _warn(outcome.warnings)
         written = []
         if write is not None:
             written.append(atomic_write_text(write, tuned_file_text(text, outcome.results)))

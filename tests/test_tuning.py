@@ -18,8 +18,8 @@ from dtnmpc_cli.loader import spec_from_text
 from dtnmpc_cli.metrics import batch_metrics
 from dtnmpc_cli.pipeline import load_plant, simulate_plant
 from dtnmpc_cli.symbolic import build_plant
-from dtnmpc_cli.studies.tuning import (Specs, TuneResult, TuningStudy, dtnmpc_candidate, flc_candidate, tune,
-                                       tune_plant, tuned_file_text)
+from dtnmpc_cli.studies.tuning import (Specs, TuneResult, TuningStudy, dtnmpc_candidate, flc_candidate,
+                                       spec_warnings, tune, tune_plant, tuned_file_text)
 
 runner = CliRunner()
 FJ = PLANTS_DIR / "flexible_joint.toml"
@@ -260,6 +260,22 @@ def test_cli_feasible_json_write_and_simulate(tmp_path):
     run = simulate_plant(target, "dtnmpc").runs[0]
     assert_allclose(run.metrics.iae, r["metrics"]["iae"], rtol=1e-9)
     assert run.metrics.settling_time_s == pytest.approx(r["metrics"]["settling_time_s"], abs=1e-12)
+
+
+def test_a_u_max_spec_the_limits_already_enforce_is_flagged():
+    # cart pendulum: |u| <= 30 by its limits, so --u-max 30 (or more) binds nothing; 29.9 binds; a plant
+    # with an unlimited input (the pendulum) can always exceed any value
+    cart = load_plant(PLANTS_DIR / "cart_pendulum.toml")
+    (w,) = spec_warnings(cart, Specs(u_max_abs=30.0))
+    assert "max |u| spec 30 constrains nothing" in w and "[-30, 30]" in w
+    assert spec_warnings(cart, Specs(u_max_abs=1e6)) != []
+    assert spec_warnings(cart, Specs(u_max_abs=29.9)) == [] and spec_warnings(cart, Specs(settling_time_s=3)) == []
+    assert spec_warnings(load_plant(PEND), Specs(u_max_abs=1e-3)) == []
+    res = invoke("tune", PLANTS_DIR / "cart_pendulum.toml", "--controller", "flc", "--u-max", "40", "--budget", "4",
+                 "--json")
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout)["warnings"] == spec_warnings(cart, Specs(u_max_abs=40.0))
+    assert "warning: the max |u| spec 40 constrains nothing" in " ".join(res.stderr.split())
 
 
 def test_cli_infeasible_exit_1_json_still_printed(tmp_path):

@@ -238,7 +238,7 @@ def tune_json(outcome) -> dict:
     """The ``tune --json`` document (a :class:`~dtnmpc_cli.studies.tuning.TuneOutcome`)."""
     d = {"plant": outcome.plant.name, "specs": outcome.specs.as_dict(),
          "results": [tune_result_json(r) for r in outcome.results], "budget": outcome.budget,
-         "seed": outcome.seed}
+         "seed": outcome.seed, "warnings": list(outcome.warnings)}
     if outcome.robust is not None:
         d["robust"] = outcome.robust
     return d

@@ -724,6 +724,8 @@ class TuneOutcome:
     budget: int
     seed: int
     robust: dict | None = None
+    #: What the user should know about the specs themselves (e.g. one that cannot bind).
+    warnings: tuple = ()
 
     @property
     def all_feasible(self) -> bool:
@@ -937,7 +939,22 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
         raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
     results = tuple(tune(plant, name, specs, weighting=weighting, budget=budget, seed=seed, analysis=analysis,
                          scenario_parameters=P, memory_budget_gib=memory_budget_gib) for name in names)
-    return TuneOutcome(plant, specs, results, budget, seed, robust_doc)
+    return TuneOutcome(plant, specs, results, budget, seed, robust_doc, tuple(spec_warnings(plant, specs)))
+
+
+def spec_warnings(plant: SymbolicPlant, specs: Specs) -> list[str]:
+    """Specs that cannot bind: a max |u| at or above what the input limits already allow."""
+    if specs.u_max_abs is None:
+        return []
+    reach = [None if lo is None or hi is None else max(abs(lo), abs(hi))
+             for lo, hi in zip(plant.u_lower, plant.u_upper)]
+    if any(r is None for r in reach) or max(reach) > specs.u_max_abs:
+        return []
+    names = ", ".join(f"{name} [{lo:g}, {hi:g}]" for name, lo, hi in
+                      zip(plant.input_names, plant.u_lower, plant.u_upper))
+    return [f"the max |u| spec {specs.u_max_abs:g} constrains nothing: the input limits ({names}) "
+            f"already keep every |u| <= {max(reach):g}, so every candidate meets it; give a value below "
+            f"{max(reach):g}, or leave it out"]
 
 
 # ---------------------------------------------------------------- the tuned file
