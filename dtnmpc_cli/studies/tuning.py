@@ -68,7 +68,7 @@ from ..output.format import finite_or_none
 from .montecarlo import _check_samples, _check_seed
 
 __all__ = ["Specs", "Candidate", "TuneResult", "TuningStudy", "tune", "tune_plant",
-           "TuneOutcome", "tuned_file_text", "tuned_plant",
+           "TuneOutcome", "tuned_file_text", "tuned_plant", "spec_warnings",
            "current_candidate", "dtnmpc_candidate", "flc_candidate", "mimo_dtnmpc_candidate", "mimo_flc_candidate",
            "worst_case", "worst_case_metrics", "plan_lanes", "SPEC_KEYS", "DEFAULT_BUDGET",
            "DEFAULT_SEED", "SCREEN_FRACTION", "REFINE_ROUNDS"]
