@@ -46,7 +46,8 @@ from .controllers.law import CompiledLaw
 from .metrics import MetricsAccumulator
 from .simulate import simulate
 from .spec import SimulationSpec
-from .steps import FAILURE_STATUSES, STATUS_OK, Hold, LawStep, StateFeedback, lanes, measure, run_length, state_bounds
+from .steps import (FAILURE_STATUSES, STATUS_OK, Hold, LawStep, RunawayWatch, StateFeedback, lanes, measure,
+                    run_length, state_bounds)
 from .symbolic import SymbolicPlant, references_at
 
 __all__ = ["BatchTrajectory", "BatchMetrics", "simulate_batch", "envelope_stride", "STATUS_CODES",
@@ -196,7 +197,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                    settings: SimulationSpec | None = None, n_scenarios: int | None = None,
                    progress: Callable[[int, int], None] | None = None, keep: str = "trajectories",
                    block_samples: int = DEFAULT_BLOCK_SAMPLES,
-                   stride: int | None = None) -> BatchTrajectory | BatchMetrics:
+                   stride: int | None = None, watch_runaway: bool = False) -> BatchTrajectory | BatchMetrics:
     """Simulate N scenarios of one closed loop at once.
 
     Parameters
@@ -225,6 +226,9 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     stride : int, optional
         Decimation of the output kept with ``keep="metrics"`` (default: about
         :data:`ENVELOPE_POINTS` samples).
+    watch_runaway : bool
+        A lane that would end ``ok`` ends ``diverged`` (at t_final) when a state is running
+        away at its end, as :func:`~dtnmpc_cli.simulate.simulate` with the same flag.
 
     Returns
     -------
@@ -313,6 +317,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     dec0 = None
     report_every = max(1, steps // 50)
     zeros = [0.0] * n
+    watch = RunawayWatch(steps if watch_runaway else 0)  # 0: watches nothing
 
     def fail(mask, code, t):
         nonlocal active
@@ -336,6 +341,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             sampled = active.copy()
             if k == 0 and bounds:  # an initial state outside its limits, as in a single run
                 fail(outside(X), STATUS_CODES["out_of_bounds"], t)
+            watch.observe(k, X)
             Xh, Xhp = (X, Xp) if estimator.identity else (estimator(None, X), estimator(None, Xp))
             u, v, dec = law_step.on_lanes(k, t, Xh, Xhp, N)
             if dec0 is None:
@@ -399,6 +405,8 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                 progress(k, steps)
     if progress is not None:
         progress(steps, steps)
+    # a lane whose output may look settled while a state it does not see diverges (as a single run)
+    fail(watch.running_away(watch.reference_steady(r_arr)).any(axis=0), STATUS_CODES["diverged"], steps * dt)
     if metrics_only:
         if mi == 1:
             metrics = accs[0].result(status == STATUS_CODES["ok"])

@@ -6,7 +6,9 @@ times of shape (K + 1,); a single run is N = 1. The step is
 
 - settling time: the first sample after which |y - r_final| stays within 2 %
   of |r_final - y0| to the end; None (not settled) when the last sample is
-  outside the band. (python-control's step_info uses 2 % of |y_final|, which
+  outside the band, or when the output has been inside it for less than the
+  last 10 % of the run (:data:`SETTLING_CONFIRMATION`): one sample in the band
+  at the end of an undamped oscillation is no evidence that it stays there. (python-control's step_info uses 2 % of |y_final|, which
   divides by zero when regulating to 0.)
 - overshoot: the largest excursion past r_final in the step's direction, in %
   of |r_final - y0| (0 when it never passes r_final).
@@ -46,11 +48,14 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 __all__ = ["Metrics", "METRIC_NAMES", "STEP_METRIC_NAMES", "compute_metrics", "batch_metrics",
-           "MetricsAccumulator", "SETTLING_BAND", "no_step", "ChannelMetrics", "channel_metrics",
+           "MetricsAccumulator", "SETTLING_BAND", "SETTLING_CONFIRMATION", "no_step", "ChannelMetrics", "channel_metrics",
            "OUTPUT_METRIC_NAMES", "INPUT_METRIC_NAMES", "batch_channel_metrics", "split_channels"]
 
 #: Settling band, as a fraction of the step.
 SETTLING_BAND = 0.02
+#: A run counts as settled only when its output has stayed in the band for at least this
+#: share of the run's duration at its end (the evidence that it stays there).
+SETTLING_CONFIRMATION = 0.1
 
 #: Metric keys in the order tables show them.
 METRIC_NAMES = ("settling_time_s", "overshoot_pct", "u_max_abs", "rise_time_s", "iae", "ise",
@@ -172,7 +177,7 @@ class MetricsAccumulator:
         self.N, self.K1, self.r_final, self.band = N, int(n_samples), float(r_final), float(band)
         self.u_limits = u_limits
         self.seen = 0
-        self.t0 = math.nan
+        self.t0 = self.t_last = math.nan
         nan = np.full(N, np.nan)
         self.y0 = nan.copy()
         self.step = nan.copy()
@@ -301,6 +306,7 @@ class MetricsAccumulator:
             self.at_limit += (at_limit & finite).sum(axis=1)
         self.all_finite &= np.all(np.isfinite(y), axis=1)
         self.y_last = y[:, -1].copy()
+        self.t_last = float(t[-1])
         self.seen += B
 
     @_quiet
@@ -322,8 +328,12 @@ class MetricsAccumulator:
         all_finite = self.all_finite & (not missing)
         complete = all_finite if complete is None else np.asarray(complete, dtype=bool) & np.ones(N, bool)
         last_outside = self.last_outside | missing
-        settled = complete & ~last_outside
-        settling = np.where(settled, np.where(self.any_out, self.after_out_t, self.t0) - self.t0, np.nan)
+        entered = np.where(self.any_out, self.after_out_t, self.t0)
+        span = self.t_last - self.t0
+        # in the band for the last SETTLING_CONFIRMATION of the run at least (times are multiples of dt)
+        confirmed = self.t_last - entered >= SETTLING_CONFIRMATION * span * (1 - 1e-9)
+        settled = complete & ~last_outside & confirmed
+        settling = np.where(settled, entered - self.t0, np.nan)
         size = np.abs(self.step)
         overshoot = np.where(self.zero_step, np.nan,
                              np.maximum(self.excursion, 0.0) / np.where(self.zero_step, 1.0, size) * 100.0)

@@ -26,8 +26,8 @@ from .errors import SpecError
 from .kernels import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, PlantKernels,  # noqa: F401
                       decoupling_vanished, general_newton_update, plant_kernels, plant_output, solve_small)
 from .controllers.law import CompiledLaw
-from .steps import (INTEGRATORS, STATUS_OK, Hold, LawStep, StateFeedback, Status, measure, run_length,
-                    state_bounds)
+from .steps import (INTEGRATORS, STATUS_OK, Hold, LawStep, RunawayWatch, StateFeedback, Status, measure,
+                    run_length, runaway_message, state_bounds)
 from .output.format import format_vector
 from .spec import SimulationSpec
 from .symbolic import SymbolicPlant, references_at
@@ -190,7 +190,8 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
              dt: float | None = None, integrator: str | None = None,
              parameter_values: Sequence[float] | None = None,
              x0: Sequence[float] | None = None,
-             disturbance_amplitudes: Sequence[float] | None = None) -> Trajectory:
+             disturbance_amplitudes: Sequence[float] | None = None,
+             watch_runaway: bool = False) -> Trajectory:
     """Simulate one closed loop.
 
     Built from the steps of :mod:`dtnmpc_cli.steps` (measure, estimate, law, hold,
@@ -213,6 +214,12 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
     x0 : array of shape (n,), optional
     disturbance_amplitudes : array of shape (D,), optional
         Amplitudes of the file's D disturbances (default: as in the file).
+    watch_runaway : bool
+        End a run that would be ``ok`` as ``diverged`` when a state is running away at its end
+        (:class:`~dtnmpc_cli.steps.RunawayWatch`). Meant for a loop known to be unstable at the
+        reference (``LocalStability.unstable_at_reference``; :func:`~dtnmpc_cli.pipeline.simulate_plant`
+        sets it so): there an output may look settled while a state it does not see diverges.
+        A stable loop's slow swing can look the same over a window, hence not by default.
 
     Returns
     -------
@@ -234,7 +241,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
     limit = float(sim.divergence_limit)
     if law_step.m > 1:
         return _simulate_channels(plant, law_step, hold, integrate, estimator, x, p, dt, t_final, steps,
-                                  integrator, limit, state_bounds(plant, sim))
+                                  integrator, limit, state_bounds(plant, sim), watch_runaway)
 
     bounds = state_bounds(plant, sim)
     status: Status = (STATUS_OK, "")
@@ -313,12 +320,13 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
             xs_list.append(z); us_list.append(math.nan); vs_list.append(math.nan)
             break
         xprev, x = x, z
-    return _trajectory(plant, law_step, hold, xs_list, us_list, vs_list, p, dt, t_final, integrator, status)
+    return _trajectory(plant, law_step, hold, xs_list, us_list, vs_list, p, dt, t_final, integrator, status,
+                       watch_runaway)
 
 
 def _trajectory(plant: SymbolicPlant, law_step: LawStep, hold: Hold, xs_list: list, us_list: list,
                 vs_list: list, p: list, dt: float, t_final: float, integrator: str,
-                status: Status) -> Trajectory:
+                status: Status, watch_runaway: bool = False) -> Trajectory:
     """The :class:`Trajectory` of a finished loop: the samples as arrays of one column per channel."""
     count, n, m = len(xs_list), plant.n, law_step.m
     ts = np.arange(count) * dt
@@ -326,8 +334,15 @@ def _trajectory(plant: SymbolicPlant, law_step: LawStep, hold: Hold, xs_list: li
     with np.errstate(all="ignore"):  # the measure step, every sample at once
         ys = measure(plant_output(plant, "numpy"), xs.T, p, count).reshape(count, m)
     u_ss = law_step.equilibrium_inputs()
+    rs = references_at(plant, ts).reshape(count, m)
+    if watch_runaway and status[0] == STATUS_OK:  # the output may look settled while a state diverges
+        watch = RunawayWatch(count - 1)
+        watch.observe_history(xs)
+        away = watch.running_away(watch.reference_steady(rs))
+        if away.any():
+            status = ("diverged", runaway_message(watch, plant.state_names, away, dt))
     return Trajectory(controller=law_step.name, t=ts, x=xs, u=np.array(us_list, dtype=float).reshape(count, m),
-                      y=ys, r=references_at(plant, ts).reshape(count, m),
+                      y=ys, r=rs,
                       v=np.array(vs_list, dtype=float).reshape(count, m), status=status[0], message=status[1],
                       state_names=plant.state_names, dt=dt, t_final=t_final, integrator=integrator,
                       warnings=law_step.warnings,
@@ -338,7 +353,7 @@ def _trajectory(plant: SymbolicPlant, law_step: LawStep, hold: Hold, xs_list: li
 
 def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, integrate: Callable,
                        estimator: StateFeedback, x: list, p: list, dt: float, t_final: float, steps: int,
-                       integrator: str, limit: float, bounds: list) -> Trajectory:
+                       integrator: str, limit: float, bounds: list, watch_runaway: bool = False) -> Trajectory:
     """The loop of :func:`simulate` for m > 1 inputs: the same steps, with u, v of shape (m,).
 
     The single-input loop above is written out on floats for speed; this one holds
@@ -405,7 +420,8 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
             xs_list.append(z); us_list.append(nan); vs_list.append(nan)
             break
         xprev, x = x, z
-    return _trajectory(plant, law_step, hold, xs_list, us_list, vs_list, p, dt, t_final, integrator, status)
+    return _trajectory(plant, law_step, hold, xs_list, us_list, vs_list, p, dt, t_final, integrator, status,
+                       watch_runaway)
 
 
 def _cannot_evaluate(x, exc) -> Status:

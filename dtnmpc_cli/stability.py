@@ -150,6 +150,17 @@ class LocalStability:
     on_singular_set: bool = False
 
     @property
+    def unstable_at_reference(self) -> bool:
+        """Whether the loop is decided unstable at the reference: as sampled (the run's loop),
+        or in continuous time when the sampled loop was not computed. False when the input limits
+        keep the loop off the reference (:attr:`saturated_at_reference`): it cannot rest there."""
+        if self.saturated_at_reference is not None:
+            return False
+        if self.sampled is not None and self.sampled.stable is not None:
+            return self.sampled.stable is False
+        return self.stable is False
+
+    @property
     def saturated_at_reference(self) -> str | None:
         """Why the saturated loop cannot rest at the reference (the equilibrium needs an input
         beyond its limits), from the sampled or continuous note; None when it can."""

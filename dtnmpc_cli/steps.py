@@ -36,7 +36,8 @@ from .spec import DisturbanceSpec, SimulationSpec
 from .symbolic import SymbolicPlant
 
 __all__ = ["Status", "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "LawStep", "StateFeedback", "Hold",
-           "measure", "lanes", "disturbance_function", "state_bounds", "run_length"]
+           "measure", "lanes", "disturbance_function", "state_bounds", "run_length", "RunawayWatch",
+           "runaway_message"]
 
 #: A step's verdict: (status, message); status "ok" or one of FAILURE_STATUSES.
 Status = tuple[str, str]
@@ -306,3 +307,108 @@ def state_bounds(plant: SymbolicPlant, settings: SimulationSpec | None = None) -
     limits = (plant.spec.simulation if settings is None else settings).limits
     return [(i, float(limits[name][0]), float(limits[name][1]))
             for i, name in enumerate(plant.state_names) if name in limits]
+
+
+class RunawayWatch:
+    """Whether a run's state is running away at its end, sample by sample (floats or lanes).
+
+    A loop can bring its output to the reference while a state it does not see diverges
+    (unstable zero dynamics: x2' = x2 + x1 with h = x1); until that state crosses the
+    divergence limit the run would end "ok" and even "settled". A state counts as running
+    away when, over the last 10 % of the run split into four equal intervals,
+
+    - it moves the same way in all four and farther in each than in the one before
+      (accelerating: an exponential growth, not a decay, a constant drift or a swing),
+    - it ends farther from where it started than it has ever been, and
+    - the last 10 % holds at least 5 % of that distance (the growth is not a rounding ripple).
+
+    Only runs whose reference is constant over that window are judged (a reference that
+    accelerates would move the state so too). The run is then ``diverged`` at t_final.
+
+    Parameters
+    ----------
+    steps : int
+        Sample intervals K of the run; runs of fewer than 8 are not judged.
+    """
+
+    #: Share of the run at its end that is watched.
+    WINDOW = 0.1
+
+    def __init__(self, steps: int):
+        self.steps = int(steps)
+        q = max(2, int(round(self.WINDOW * self.steps / 4)))
+        self.quarter = q
+        self.marks = [self.steps - (4 - j) * q for j in range(5)] if self.steps >= 4 * q + 1 else []
+        self.snap: dict = {}
+        self.start = None
+        self.widest = None
+
+    def observe(self, k: int, x) -> None:
+        """Take the state at sample k: a sequence of n floats, or of n arrays of shape (N,)."""
+        if not self.marks:
+            return
+        xa = np.asarray([np.asarray(v, dtype=float) for v in x])
+        if self.start is None:
+            self.start = xa.copy()
+            self.widest = np.zeros_like(xa)
+        with np.errstate(invalid="ignore"):
+            self.widest = np.fmax(self.widest, np.abs(xa - self.start))
+        if k in self.marks:
+            self.snap[k] = xa.copy()
+
+    def observe_history(self, xs: np.ndarray) -> None:
+        """Take a whole run at once: ``xs`` of shape (K + 1, n), K = ``steps``."""
+        xs = np.asarray(xs, dtype=float)
+        if not self.marks or xs.shape[0] != self.steps + 1:
+            return
+        self.start = xs[0].copy()
+        with np.errstate(invalid="ignore"):
+            self.widest = np.nanmax(np.abs(xs - xs[0]), axis=0)
+        self.snap = {k: xs[k].copy() for k in self.marks}
+
+    def reference_steady(self, r: np.ndarray) -> bool:
+        """Whether the reference samples ``r`` (shape (K + 1,) or (K + 1, m)) are constant over the window."""
+        if not self.marks:
+            return False
+        tail = np.asarray(r, dtype=float)[self.marks[0]:]
+        return bool(np.all(tail == tail[0]))
+
+    def running_away(self, reference_steady=True) -> np.ndarray:
+        """Per state (and lane), whether it runs away: bool array shaped like the state, (n,) or (n, N).
+
+        ``reference_steady``: bool (or per-lane bool array), whether the reference is constant
+        over the watched window; False gives no verdict (all False).
+        """
+        if not self.marks or len(self.snap) < 5 or self.start is None:
+            shape = () if self.start is None else self.start.shape
+            return np.zeros(shape, dtype=bool)
+        pts = np.stack([self.snap[k] for k in self.marks])  # (5, n[, N])
+        with np.errstate(invalid="ignore"):
+            d = np.diff(pts, axis=0)
+            same_way = np.all(d > 0, axis=0) | np.all(d < 0, axis=0)
+            a = np.abs(d)
+            faster = np.all(a[1:] > a[:-1], axis=0)
+            final = np.abs(pts[-1] - self.start)
+            farthest = final >= self.widest
+            window = np.abs(pts[-1] - pts[0])
+            large = (window >= 0.05 * final) & (final > 1e-9 * np.maximum(1.0, np.abs(self.start)))
+            out = same_way & faster & farthest & large
+        return out & np.asarray(reference_steady, dtype=bool)
+
+    def points(self) -> np.ndarray:
+        """The five watched states, shape (5, n[, N]) (for the message)."""
+        return np.stack([self.snap[k] for k in self.marks])
+
+
+def runaway_message(watch: RunawayWatch, state_names: Sequence[str], which: np.ndarray, dt: float) -> str:
+    """The single run's ``diverged`` message for the states ``which`` (bool, shape (n,))."""
+    pts = watch.points()
+    i = int(np.flatnonzero(which)[0])
+    steps = np.abs(np.diff(pts[:, i]))
+    others = [state_names[j] for j in np.flatnonzero(which)[1:]]
+    return (f"the state {state_names[i]} is running away at the end of the run: it moved "
+            + ", ".join(f"{v:.3g}" for v in steps) + f" over the last four intervals of "
+            f"{watch.quarter * dt:.4g} s, each farther than the one before, and ends at {pts[-1, i]:.6g}, "
+            "the farthest from its start it has been" + (f" (so do {', '.join(others)})" if others else "")
+            + ": the loop is unstable (its output may look settled while a state it does not see diverges: "
+            "unstable zero dynamics); dtnmpc check shows the eigenvalues at the reference")

@@ -187,15 +187,41 @@ def test_zero_step_run_that_drifts_away_and_ends_offset_is_not_settled():
 
 def test_zero_step_single_run_reports_no_overshoot():
     from dtnmpc_cli.simulate import Trajectory
-    t = np.linspace(0.0, 4.0, 401)
+    t = np.linspace(0.0, 8.0, 801)
     y = 0.01 + 0.014 * np.exp(-t) * np.sin(3 * t)
     col = lambda a: a[:, None]  # noqa: E731  one channel: shape (K + 1, 1)
     tr = Trajectory("dtnmpc", t, np.zeros((t.size, 1)), col(np.zeros_like(t)), col(y), col(np.full_like(t, 0.01)),
-                    col(np.zeros_like(t)), "ok", "", ("x",), 0.01, 4.0)
+                    col(np.zeros_like(t)), "ok", "", ("x",), 0.01, 8.0)
     m = compute_metrics(tr)
     assert m.overshoot_pct is None and m.rise_time_s is None
     assert m.settling_time_s == pytest.approx(_settling_by_hand(t, y - 0.01, 0.02 * np.max(np.abs(y - 0.01))),
                                               abs=1e-12)
+
+
+def test_one_sample_in_the_band_at_the_end_is_not_settled():
+    # y = 1 - cos(2 t): an undamped oscillation about r = 1 (e'' + 4 e = 0). Ending the run where
+    # it passes through the band (t = 3 pi / 4: cos = 0) leaves only the last samples inside it,
+    # which is no evidence that it stays there
+    t = np.arange(0, 236) * 0.01  # to 2.35 s, cos(4.70) = -0.012: inside the 2 % band
+    y = 1.0 - np.cos(2 * t)
+    assert abs(y[-1] - 1.0) <= 0.02 and abs(y[-3] - 1.0) > 0.02  # the last two samples only
+    m = batch_metrics(t, y[None], np.ones_like(t), np.zeros((1, t.size)))
+    assert np.isnan(m["settling_time_s"][0])
+
+
+@pytest.mark.parametrize("t_final, settled", [(4.0, False), (4.35, False), (4.36, True), (8.0, True)])
+def test_settled_needs_the_last_tenth_of_the_run_in_the_band(t_final, settled):
+    # y = 1 - exp(-t): inside the 2 % band from t = ln 50 = 3.912 s on; the run must stay there for
+    # 10 % of its length, i.e. settle by 0.9 t_final: t_final >= 3.92 / 0.9 = 4.356 (3.92 the sample)
+    t = np.arange(0, int(round(t_final / 0.01)) + 1) * 0.01
+    y = 1.0 - np.exp(-t)
+    m = batch_metrics(t, y[None], np.ones_like(t), np.zeros((1, t.size)))
+    entered = _settling_by_hand(t, y - 1.0, 0.02)
+    assert entered == pytest.approx(3.92)
+    if settled:
+        assert m["settling_time_s"][0] == pytest.approx(entered, abs=1e-12)
+    else:
+        assert np.isnan(m["settling_time_s"][0])
 
 
 # ---- the blocked form equals the whole-array form --------------------------------------------

@@ -698,3 +698,58 @@ def test_first_order_loop_metrics_equal_the_discrete_closed_form():
     ch = channel_metrics(tr)
     assert list(ch.outputs) == ["y"] and list(ch.inputs) == ["u"]
     assert ch.outputs["y"].settling_time_s == m.settling_time_s and ch.inputs["u"]["effort"] == m.effort
+
+
+# ---------------------------------------------------------------- unstable zero dynamics
+
+#: h = x1 reaches the reference while x2' = a x2 + x1 (a = 1: eigenvalue +1, unseen by the output)
+#: grows like e^t: by t = 10 s x2 is about 2e4, far below the divergence limit.
+UNSTABLE_ZERO_DYNAMICS = '''
+name = "unstable-zero-dynamics"
+[parameters]
+a = 1.0
+[model]
+states = ["x1", "x2"]
+input = "u"
+f = ["-x1", "a*x2 + x1"]
+g = ["1", "0"]
+h = "x1"
+[simulation]
+dt = 0.01
+t_final = 10.0
+x0 = [0.0, 0.0]
+reference = 1.0
+[controllers.dtnmpc]
+Ty = 0.3
+lambda = 0.001
+kh = 10
+Rbar = 1.0
+[controllers.flc]
+poles = ["-3"]
+'''
+
+
+def test_output_settled_while_a_hidden_state_diverges_is_diverged_not_ok():
+    from dtnmpc_cli.batch import STATUS_CODES, simulate_batch
+    from dtnmpc_cli.pipeline import simulate_plant
+    plant = plant_from_text(UNSTABLE_ZERO_DYNAMICS)
+    law = design_flc(analyse(plant))
+    plain = simulate(plant, law)
+    # what the run shows without the watch: the output settled (e' = -3 e), x2 ~ e^t
+    assert plain.status == "ok" and compute_metrics(plain).settling_time_s is not None
+    assert plain.x[-1, 1] > 1e4 and plain.x[-1, 1] / plain.x[-101, 1] == pytest.approx(math.e, rel=0.02)
+    result = simulate_plant(plant)  # the loop is unstable at the reference: the runs are watched
+    for run in result.runs:
+        assert run.stability.unstable_at_reference
+        assert run.status == "diverged" and "the state x2 is running away" in run.message, run.message
+        assert not run.settled
+    watched = simulate_batch(plant, law, np.tile(plant.plant_parameter_values, (3, 1)), watch_runaway=True)
+    assert (watched.status == STATUS_CODES["diverged"]).all() and np.allclose(watched.fail_time, 10.0)
+    assert (simulate_batch(plant, law, n_scenarios=2).status == STATUS_CODES["ok"]).all()
+
+
+def test_a_stable_loop_is_never_watched():
+    # the pendulum's loops are stable at the reference: simulate_plant leaves their runs alone
+    from dtnmpc_cli.pipeline import simulate_plant
+    result = simulate_plant(PLANTS_DIR / "pendulum.toml")
+    assert all(not r.stability.unstable_at_reference and r.status == "ok" for r in result.runs)

@@ -16,7 +16,7 @@ from dtnmpc_cli.kernels import plant_kernels
 from dtnmpc_cli.controllers import design_dtnmpc, design_flc
 from dtnmpc_cli.loader import spec_from_mapping
 from dtnmpc_cli.pipeline import load_plant
-from dtnmpc_cli.steps import (FAILURE_STATUSES, Hold, LawStep, StateFeedback, lanes, measure, run_length,
+from dtnmpc_cli.steps import (FAILURE_STATUSES, RunawayWatch, Hold, LawStep, StateFeedback, lanes, measure, run_length,
                               state_bounds)
 from dtnmpc_cli.symbolic import build_plant
 from test_simulate import NO_ROOT
@@ -192,3 +192,46 @@ def _mimo_lanes_are_the_law(plant, law):
         assert_allclose(dec[j], out[2 * m], rtol=1e-12)
         if law.name == "flc":
             assert_allclose(v[:, j], out[m:2 * m], rtol=1e-12, atol=1e-12)
+
+
+# ---------------------------------------------------------------- a state running away at the end
+
+def _watched(x: np.ndarray, r=None) -> np.ndarray:
+    """RunawayWatch's verdict per state on a history x of shape (K + 1, n), fed sample by sample
+    (the batch's way) and as a whole (the single run's way): both must agree."""
+    K = x.shape[0] - 1
+    whole = RunawayWatch(K)
+    whole.observe_history(x)
+    steps = RunawayWatch(K)
+    for k in range(K + 1):
+        steps.observe(k, x[k])
+    r = np.ones(K + 1) if r is None else r
+    a, b = whole.running_away(whole.reference_steady(r)), steps.running_away(steps.reference_steady(r))
+    assert_array_equal(a, b)
+    return a
+
+
+def test_runaway_watch_flags_growth_and_nothing_that_comes_to_rest():
+    t = np.arange(0, 1001) * 0.01  # 10 s
+    cases = {
+        "growth e^t": np.exp(t) - 1,                 # unstable zero dynamics: x2' = x2 + x1
+        "slow growth e^(0.1 t)": np.exp(0.1 * t),    # 2.5 % more per quarter of the window
+        "decay": 3 * (1 - np.exp(-0.3 * t)),         # still moving at t_final, but slowing down
+        "constant drift": 0.5 * t,                   # an integrator at constant speed
+        "at rest": np.full_like(t, 2.0),
+        "rounding ripple": 1e-15 * np.exp(t),        # grows, but is nothing
+        "damped swing": np.exp(-0.5 * t) * np.sin(2 * t),
+    }
+    x = np.stack(list(cases.values()), axis=1)
+    got = dict(zip(cases, _watched(x)))
+    assert got == {"growth e^t": True, "slow growth e^(0.1 t)": True, "decay": False, "constant drift": False,
+                   "at rest": False, "rounding ripple": False, "damped swing": False}
+
+
+def test_runaway_watch_judges_no_run_whose_reference_moves_at_the_end_nor_a_short_run():
+    t = np.arange(0, 1001) * 0.01
+    x = (np.exp(t) - 1)[:, None]
+    assert _watched(x).all()
+    assert not _watched(x, r=np.sin(t)).any()
+    assert not _watched(x[:8]).any()  # 7 intervals: too short to split the last tenth in four
+    assert not RunawayWatch(0).running_away().any()  # steps 0: the batch's "not watched"

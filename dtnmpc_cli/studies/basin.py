@@ -41,7 +41,7 @@ from ..errors import AnalysisError, ExpressionError, SpecError, parameter
 from ..controllers import has_virtual_input
 from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 from ..symbolic import SymbolicPlant
-from .cache import cached_plant, check_fingerprint, compiled_law, prime
+from .cache import cached_plant, check_fingerprint, compiled_law, prime, unstable_at_reference
 
 __all__ = ["GridAxis", "parse_grid", "ControllerMap", "BasinResult", "basin_map", "run_cells",
            "decoupling_vanishes", "MIN_COUNT", "MAX_COUNT", "MAX_AXES", "DEFAULT_CHUNK", "MIN_CHUNK", "chunk_size_for",
@@ -297,7 +297,8 @@ def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
     run = ~decoupling_vanishes(plant, analysis, X0)
     if run.any():
         from ..pipeline import simulation_settings
-        traj = simulate_batch(plant, law, x0=X0[run], settings=simulation_settings(plant, t_final=t_final))
+        traj = simulate_batch(plant, law, x0=X0[run], settings=simulation_settings(plant, t_final=t_final),
+                              watch_runaway=unstable_at_reference(plant_source, file, controller))
         m = _cell_metrics(plant, controller, traj)
         status[run] = traj.status
         fail_time[run] = traj.fail_time

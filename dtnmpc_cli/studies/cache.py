@@ -21,7 +21,8 @@ import inspect
 import json
 from typing import Any
 
-__all__ = ["source_key", "prime", "cached_plant", "compiled_law", "fingerprint", "check_fingerprint", "clear"]
+__all__ = ["source_key", "prime", "cached_plant", "compiled_law", "unstable_at_reference", "fingerprint",
+           "check_fingerprint", "clear"]
 
 #: {"key": source_key, "plant": SymbolicPlant, "analysis": Analysis, "laws": {(controller, dt): (law, fingerprint)}}
 _ENTRY: dict[str, Any] = {}
@@ -84,6 +85,18 @@ def compiled_law(plant_source, file: str, controller: str, dt: float | None = No
         laws[(controller, dt)] = (law, fingerprint(plant, law))
     law, mark = laws[(controller, dt)]
     return plant, law, mark
+
+
+def unstable_at_reference(plant_source, file: str, controller: str, dt: float | None = None) -> bool:
+    """Whether the nominal loop of ``controller`` is decided unstable at the reference (as sampled),
+    computed once per process: the batch then watches each lane for a state running away
+    (:class:`~dtnmpc_cli.steps.RunawayWatch`)."""
+    plant, law, _ = compiled_law(plant_source, file, controller, dt)
+    known = _ENTRY.setdefault("unstable", {})  # emptied with the entry when the plant changes
+    if (controller, dt) not in known:
+        from ..stability import local_stability
+        known[(controller, dt)] = local_stability(plant, law, dt=dt).unstable_at_reference
+    return known[(controller, dt)]
 
 
 def fingerprint(plant, law) -> str:

@@ -40,7 +40,7 @@ import numpy as np
 
 from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
 from ..errors import SpecError, parameter
-from .cache import check_fingerprint, compiled_law, prime
+from .cache import check_fingerprint, compiled_law, prime, unstable_at_reference
 from .executor import capped_workers, check_executor_options, run_tasks
 from ..controllers import has_virtual_input
 from ..metrics import METRIC_NAMES
@@ -621,17 +621,18 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
     plant, law, mine = compiled_law(plant_text, file, controller, dt)
     check_fingerprint(mine, fingerprint)
     settings = simulation_settings(plant, t_final=t_final, dt=dt)
+    watch = unstable_at_reference(plant_text, file, controller, dt)  # the nominal loop's verdict
     k = max(0, min(len(parameters), envelope_runs - first_index))
     if keep == "metrics":
         steps = max(1, int(round(float(settings.t_final) / float(settings.dt))))
         lean = simulate_batch(plant, law, parameters, settings=settings, progress=progress,
-                              keep="metrics", block_samples=block,
+                              keep="metrics", block_samples=block, watch_runaway=watch,
                               stride=max(1, math.ceil((steps + 1) / _ENVELOPE_POINTS)))
         out = {"status": lean.status, "metrics": lean.metrics, "fail_time": lean.fail_time,
                "t": lean.t, "y": lean.y[:k].copy(), "r": lean.r}
         del lean
         return out
-    traj = simulate_batch(plant, law, parameters, settings=settings, progress=progress)
+    traj = simulate_batch(plant, law, parameters, settings=settings, progress=progress, watch_runaway=watch)
     metrics = traj.measure(has_virtual_input(controller))  # m > 1: (n, m) per channel
     stride = max(1, math.ceil(len(traj.t) / _ENVELOPE_POINTS))
     y, r = (traj.y[..., 0], traj.r[:, 0]) if plant.m == 1 else (traj.y, traj.r)
