@@ -775,3 +775,50 @@ def test_siso_analysis_has_the_vector_fields_with_m_1():
         np.testing.assert_array_equal(a.decoupling_matrix_at_x0, [[a.decoupling_at_x0]])
         assert a.decoupling_determinant == a.decoupling_term
         assert a.zero_dynamics_dimension == p.n - a.relative_degree
+
+
+THREE_TANK_SIGN = '''
+name = "three-tank"
+[parameters]
+A = 0.0154
+k1 = 2.2147e-4
+k2 = 2.2147e-4
+k3 = 2.2147e-4
+[model]
+states = ["h1", "h2", "h3"]
+inputs = ["q1", "q2"]
+f = ["-k1*sign(h1 - h2)*sqrt(abs(h1 - h2))/A",
+     "(k1*sign(h1 - h2)*sqrt(abs(h1 - h2)) + k3*sign(h3 - h2)*sqrt(abs(h3 - h2)) - k2*sqrt(h2))/A",
+     "-k3*sign(h3 - h2)*sqrt(abs(h3 - h2))/A"]
+g = [["1/A", "0"], ["0", "0"], ["0", "1/A"]]
+h = ["h1", "h3"]
+[simulation]
+dt = 1.0
+t_final = 600.0
+x0 = [0.30, 0.10, 0.25]
+reference = [0.40, 0.30]
+[controllers.dtnmpc]
+Ty = [30.0, 30.0]
+lambda = 1e-6
+kh = 10
+Rbar = 1.0
+[controllers.flc]
+bessel_settling_time = [120.0, 120.0]
+'''
+
+
+def test_mimo_zero_dynamics_of_a_plant_with_sign_are_those_of_its_smooth_form():
+    # d sign/dx is a DiracDelta, which the linearisation at x* compiled as a name no printer
+    # knows (NameError, "internal error" in check). At x* = [0.4, h2*, 0.3] both differences
+    # are positive, so sign = 1 there and the plant linearises as its form without sign.
+    smooth = THREE_TANK_SIGN.replace("sign(h1 - h2)*sqrt(abs(h1 - h2))", "sqrt(h1 - h2)").replace(
+        "sign(h3 - h2)*sqrt(abs(h3 - h2))", "sqrt(h3 - h2)")
+    with_sign, without = analyse(plant_from_text(THREE_TANK_SIGN)), analyse(plant_from_text(smooth))
+    assert without.zeros is not None and len(without.zeros) == 1
+    assert with_sign.zeros is not None and with_sign.minimum_phase is True
+    np.testing.assert_allclose(np.real(with_sign.zeros), np.real(without.zeros), rtol=1e-9)
+    # the zero of x2' = -(k1 + k3) ... linearised by hand: d/dh2 of the h2 row at x* with h1, h3 held
+    x = without.zero_dynamics_equilibrium[0]
+    k, A = 2.2147e-4, 0.0154
+    by_hand = (-k / (2 * np.sqrt(x[0] - x[1])) - k / (2 * np.sqrt(x[2] - x[1])) - k / (2 * np.sqrt(x[1]))) / A
+    np.testing.assert_allclose(np.real(with_sign.zeros[0]), by_hand, rtol=1e-9)
