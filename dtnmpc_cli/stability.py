@@ -404,6 +404,32 @@ def _saturation_note(plant: SymbolicPlant, u_star) -> str:
     return ""
 
 
+def _plant_jacobian(kern, xs: np.ndarray, u_star, p: list) -> np.ndarray:
+    """dF/dx at (x*, u*), shape (n, n): the compiled symbolic Jacobian, or, where it cannot be
+    evaluated (a removable 0/0 such as d(v |v|)/dv at v = 0 through sqrt(v^2)), Richardson-
+    extrapolated central differences of F itself."""
+    n = len(xs)
+    ui = _plant_input(np.atleast_1d(np.asarray(u_star, dtype=float)))
+    try:
+        with np.errstate(all="ignore"):
+            A = np.array(kern.rhs_jac(*xs, ui, *p)[n:], dtype=float).reshape(n, n)
+        if np.all(np.isfinite(A)):
+            return A
+    except (ValueError, ZeroDivisionError, OverflowError, TypeError):
+        pass
+    A = np.empty((n, n))
+    for j in range(n):
+        e = np.zeros(n)
+        e[j] = 1.0
+
+        def d(h):
+            return (np.array(kern.rhs(*(xs + h * e), ui, *p), dtype=float)
+                    - np.array(kern.rhs(*(xs - h * e), ui, *p), dtype=float)) / (2 * h)
+        h = 1e-5 * (1.0 + abs(xs[j]))
+        A[:, j] = (4.0 * d(h / 2) - d(h)) / 3.0
+    return A
+
+
 def _input_matrix(kern, xs: np.ndarray, u_star: np.ndarray, p: list) -> np.ndarray:
     """B = g(x*), shape (n, m): central differences of F in each input (F is affine in u, so
     the difference is g(x*) to round-off)."""
@@ -450,8 +476,7 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
         sat = _saturation_note(plant, u_star)
         if sat.startswith(SATURATED_AT_REFERENCE):
             return fail(sat)
-        out = kern.rhs_jac(*xs, _plant_input(u_star), *p)
-        A = np.array(out[n:], dtype=float).reshape(n, n)
+        A = _plant_jacobian(kern, xs, u_star, p)
         B = _input_matrix(kern, xs, u_star, p)  # (n, m)
         K_x, K_p, K_err = _law_jacobian(law, t, xs, augmented)
     except (ValueError, ZeroDivisionError, OverflowError) as exc:
@@ -574,8 +599,7 @@ def _plant_scale(plant: SymbolicPlant, kern, xs: np.ndarray, u_star, p: list) ->
     n = plant.n
     u_star = np.atleast_1d(np.asarray(u_star, dtype=float))
     try:
-        out = kern.rhs_jac(*xs, _plant_input(u_star), *p)
-        A = np.array(out[n:], dtype=float)
+        A = _plant_jacobian(kern, xs, u_star, p).ravel()
         B = _input_matrix(kern, xs, u_star, p).ravel()
     except (ValueError, ZeroDivisionError, OverflowError, TypeError):
         return 1.0
@@ -722,6 +746,9 @@ def stability_verdict(stabilities) -> tuple[str, str]:
             undecided.append(st.controller)
         elif st.stable is None and st.note.startswith("not computed"):
             not_computed.append(f"{st.controller} ({st.note[len('not computed: '):]})")
+        elif s is not None and s.stable is None and s.note.startswith("not computed"):
+            # stable in continuous time says nothing of the sampled loop the run is
+            not_computed.append(f"{st.controller} as sampled ({s.note[len('not computed: '):]})")
     if singular:
         where = ("(det A(x) = 0 there, A the decoupling matrix)" if any(
             "det A(x)" in st.note for st in stabilities if st.on_singular_set) else "(L_g L_f^(rho-1) h = 0 there)")

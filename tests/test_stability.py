@@ -885,3 +885,57 @@ def test_mimo_reference_equilibrium_on_the_singular_set_is_not_computed(g11, why
     assert out.exit_code == 1
     doc = json.loads(out.stdout)
     assert doc["status"] == "failed" and all(s["stable"] is None for s in doc["stability"])
+
+
+POINT_MASS_DRAG = '''
+name = "pointmass-2d-drag"
+[parameters]
+m = 2.0
+cd = 0.3
+[model]
+states = ["px", "py", "vx", "vy"]
+inputs = ["Fx", "Fy"]
+f = ["vx", "vy", "-cd*vx*sqrt(vx**2 + vy**2)/m", "-cd*vy*sqrt(vx**2 + vy**2)/m"]
+g = [["0", "0"], ["0", "0"], ["1/m", "0"], ["0", "1/m"]]
+h = ["px", "py"]
+[simulation]
+dt = 0.01
+t_final = 10.0
+x0 = [0.0, 0.0, 0.0, 0.0]
+reference = [2.0, -1.0]
+[controllers.dtnmpc]
+Ty = [0.6, 0.8]
+lambda = 1e-4
+kh = 10
+Rbar = [1.0, 1.0]
+[controllers.flc]
+gains = [[6.0, 5.0], [2.0, 3.0]]
+'''
+
+
+def test_sampled_loop_through_a_removable_zero_over_zero_in_the_jacobian():
+    # d(vx sqrt(vx^2 + vy^2))/dvx = sqrt(.) + vx^2 / sqrt(.) is 0/0 at rest although the drag is
+    # smooth there (its derivative is 0): the sampled map was "not computed: float division by
+    # zero" and the verdict still said OK. At rest the plant is two double integrators: under FLC
+    # u = m v, v_i = -k_i0 (p_i - r_i) - k_i1 v_i, the map is (I - dt A)^-1 (I - dt B K), by hand.
+    from conftest import plant_from_text
+    plant = plant_from_text(POINT_MASS_DRAG)
+    law = design_flc(analyse(plant))
+    st = local_stability(plant, law)
+    dt = 0.01
+    A = np.zeros((4, 4))
+    A[0, 2] = A[1, 3] = 1.0
+    Bv = np.zeros((4, 2))
+    Bv[2, 0] = Bv[3, 1] = 1.0
+    K = np.array([[6.0, 0.0, 5.0, 0.0], [0.0, 2.0, 0.0, 3.0]])
+    phi = np.linalg.solve(np.eye(4) - dt * A, np.eye(4) - dt * Bv @ K)
+    assert st.sampled.stable is True
+    assert_allclose(st.sampled.spectral_radius, max(abs(np.linalg.eigvals(phi))), rtol=1e-7)
+
+
+def test_a_sampled_loop_not_computed_is_no_ok():
+    from dtnmpc_cli.stability import LocalStability, SampledStability
+    st = LocalStability("flc", np.zeros(2), np.array([-1.0, -2.0]), True, "",
+                        SampledStability(None, None, "not computed: float division by zero", 0.01, "backward-euler"))
+    level, text = stability_verdict([st])
+    assert level == "not_computed" and "flc as sampled (float division by zero)" in text
