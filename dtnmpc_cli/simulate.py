@@ -475,6 +475,14 @@ def _backward_euler_step(kern: PlantKernels, p, dt, n, dist, t, t_next, x, xprev
                 zn = general_newton_update(kern, z, x, u, d, p, dt, n)
         except (ZeroDivisionError, np.linalg.LinAlgError):
             kern.rhs(*z, u, *p)  # a plant that cannot be evaluated here is a domain error
+            try:
+                kern.rhs_jac(*z, u, *p)
+            except (ZeroDivisionError, ValueError, OverflowError):  # the plant can, its Jacobian cannot
+                return None, ("newton_failed", "the backward-Euler step needs the plant's Jacobian dF/dx, "
+                              f"which cannot be evaluated at x = {format_vector(z, '.4g')} although the plant "
+                              "can (a 0/0 such as d(v sqrt(v^2))/dv at v = 0): write the model without it "
+                              "(v*abs(v) for v*sqrt(v**2); sqrt(vx**2 + vy**2 + 1e-12) for a norm), or use "
+                              "integrator = 'rk45', which needs no Jacobian")
             return None, _newton_failure(x, singular=True)
         size = 0.0
         scale = 1.0

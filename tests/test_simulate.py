@@ -753,3 +753,18 @@ def test_a_stable_loop_is_never_watched():
     from dtnmpc_cli.pipeline import simulate_plant
     result = simulate_plant(PLANTS_DIR / "pendulum.toml")
     assert all(not r.stability.unstable_at_reference and r.status == "ok" for r in result.runs)
+
+
+def test_a_jacobian_that_is_zero_over_zero_where_the_plant_is_not_says_so():
+    # x2' = -k x1 - x2 |x| + c u: smooth, but d/dx2 = |x| + x2^2/|x| is 0/0 at x = 0, where the run
+    # starts; backward Euler needs it, rk45 does not
+    from dtnmpc_cli.batch import STATUS_CODES, simulate_batch
+    text = GOOD.replace('"-k*x1 - x2"', '"-k*x1 - x2*sqrt(x1**2 + x2**2)"').replace("x0 = [1.0, 0.0]",
+                                                                                   "x0 = [0.0, 0.0]")
+    assert text != GOOD
+    plant = plant_from_text(text)
+    law = design_flc(analyse(plant))
+    run = simulate(plant, law)
+    assert run.status == "newton_failed" and "cannot be evaluated at x = [0, 0] although the plant can" in run.message
+    assert (simulate_batch(plant, law, n_scenarios=2).status == STATUS_CODES["newton_failed"]).all()
+    assert simulate(plant, law, integrator="rk45").status == "ok"
