@@ -78,3 +78,26 @@ def test_mimo_trajectory_csv_names_each_output_reference_and_input():
     assert len(rows) == len(traj.t) + 1
     k = 37
     assert float(rows[k + 1][2]) == traj.y[k, 1] and float(rows[k + 1][6]) == traj.u[k, 1]
+
+
+def test_trajectory_csv_states_named_like_a_column_are_prefixed():
+    # states "y", "r" and "v" (a velocity): a reader by name must get the state, not the output,
+    # the reference or the FLC's virtual input; the DT-NMPC file names them the same way
+    import csv
+    import io
+
+    from conftest import GOOD, plant_from_text
+    from dtnmpc_cli.pipeline import simulate_plant
+    text = (GOOD.replace('states = ["x1", "x2"]', 'states = ["y", "v"]').replace('"x2"', '"v"')
+            .replace('"-k*x1 - x2"', '"-k*y - v"').replace('h = "x1"', 'h = "y"'))
+    result = simulate_plant(plant_from_text(text), t_final=0.5)
+    heads = {}
+    for run in result.runs:
+        text_csv = trajectory_csv(run.trajectory)
+        rows = list(csv.DictReader(io.StringIO(text_csv)))
+        heads[run.controller] = text_csv.splitlines()[0]
+        assert [float(r["state_v"]) for r in rows] == [float(v) for v in run.trajectory.x[:, 1]]
+        assert [float(r["state_y"]) for r in rows] == [float(v) for v in run.trajectory.x[:, 0]]
+        if run.controller == "flc":
+            assert [float(r["v"]) for r in rows[:-1]] == [float(v) for v in run.trajectory.v[:-1, 0]]
+    assert heads == {"dtnmpc": "t,y,r,u,state_y,state_v", "flc": "t,y,r,u,state_y,state_v,v"}

@@ -104,7 +104,10 @@ def trajectory_csv(traj: Trajectory, output_names=None, input_names=None) -> str
 
     For several outputs and inputs (``traj.y`` of shape (K + 1, m), m > 1): t, then
     y_NAME and r_NAME per output, u_NAME per input, the states, and v_NAME per output
-    for FLC (names: the arguments, default the trajectory's).
+    for FLC (names: the arguments, default the trajectory's). A state named as one of
+    the other columns (a velocity ``v``, a state ``r``) gets ``state_`` prefixed, as often
+    as needed to be distinct, in both controllers' files alike (``v`` counts as taken
+    for DT-NMPC too), so that a reader by column name never reads the wrong one.
     """
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
@@ -116,7 +119,8 @@ def trajectory_csv(traj: Trajectory, output_names=None, input_names=None) -> str
         u_cols = [f"u_{i}" for i in ins]
     else:
         y_cols, r_cols, u_cols, v_cols = ["y"], ["r"], ["u"], ["v"]
-    w.writerow(["t", *y_cols, *r_cols, *u_cols, *traj.state_names, *(v_cols if flc else [])])
+    w.writerow(["t", *y_cols, *r_cols, *u_cols, *_distinct(traj.state_names, {"t", *y_cols, *r_cols, *u_cols, *v_cols}),
+                *(v_cols if flc else [])])
     for k in range(len(traj.t)):
         row = [traj.t[k], *traj.y[k], *traj.r[k], *traj.u[k], *traj.x[k], *(traj.v[k] if flc else [])]
         w.writerow([_csv_num(v) for v in row])
@@ -296,15 +300,19 @@ def csv_columns(result) -> list[str]:
     """
     fixed = [f"index_{k}" for k in range(len(result.axes))]
     tail = ["controller", "status", "fail_time_s", *_metric_keys(result)]
-    taken = set(fixed) | set(tail)
-    states = []
-    for a in result.axes:
-        name = a.state
+    return [*fixed, *_distinct([a.state for a in result.axes], {*fixed, *tail}), *tail]
+
+
+def _distinct(names, taken: set) -> list[str]:
+    """``names`` with ``state_`` prefixed to each one in ``taken`` (or met before), until it is not."""
+    taken = set(taken)
+    out = []
+    for name in names:
         while name in taken:
             name = "state_" + name
         taken.add(name)
-        states.append(name)
-    return [*fixed, *states, *tail]
+        out.append(name)
+    return out
 
 
 def cells_csv(result) -> str:
