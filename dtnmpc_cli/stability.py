@@ -567,7 +567,9 @@ def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
     if abs(v) <= SINGULAR_TOL * abs(v0):
         return "= 0"
     # "infinite" in the same sense: 1/dec passes the same test (a pole of the term)
-    return "is not finite" if SINGULAR_TOL * abs(v) >= abs(v0) else ""
+    if SINGULAR_TOL * abs(v) >= abs(v0):
+        return "is not finite"
+    return _within_reach(lambda state: value(state)[0], np.asarray(x, dtype=float)[:n], v)
 
 
 def _determinant_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
@@ -591,7 +593,37 @@ def _determinant_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
         return ""
     if abs(v) <= SINGULAR_TOL * abs(v0):
         return "= 0"
-    return "is not finite" if SINGULAR_TOL * abs(v) >= abs(v0) else ""
+    if SINGULAR_TOL * abs(v) >= abs(v0):
+        return "is not finite"
+    return _within_reach(det, np.asarray(x, dtype=float)[:plant.n], v)
+
+
+#: How far from the true equilibrium a solved one may lie, relative to 1 + |x*|: where the singular
+#: set passes through the equilibrium, its equations lose rank and the solve is only accurate to
+#: about the square root of the residual accepted (sqrt(1e-15) ~ 3e-8 for the arm stretched straight).
+EQUILIBRIUM_REACH = 1e-7
+
+
+def _within_reach(value, x: np.ndarray, v: float) -> str:
+    """"= 0 ..." when the decoupling term (or det A) ``value`` would vanish within
+    :data:`EQUILIBRIUM_REACH` of x to first order: |v| <= reach * sum_j |d value/dx_j| (1 + |x_j|)."""
+    slope = 0.0
+    for j in range(len(x)):
+        h = 1e-6 * (1.0 + abs(x[j]))
+        up, down = x.copy(), x.copy()
+        up[j] += h
+        down[j] -= h
+        try:
+            d = (value(up) - value(down)) / (2 * h)
+        except (ValueError, ZeroDivisionError, OverflowError):
+            return ""
+        if not math.isfinite(d):
+            return ""
+        slope += abs(d) * (1.0 + abs(x[j]))
+    if slope > 0.0 and abs(v) <= EQUILIBRIUM_REACH * slope:
+        return (f"= 0 within the equilibrium's accuracy: {v:.3g} there, a relative move of "
+                f"{abs(v) / slope:.2g} in x reaches 0")
+    return ""
 
 
 def _plant_scale(plant: SymbolicPlant, kern, xs: np.ndarray, u_star, p: list) -> float:

@@ -939,3 +939,47 @@ def test_a_sampled_loop_not_computed_is_no_ok():
                         SampledStability(None, None, "not computed: float division by zero", 0.01, "backward-euler"))
     level, text = stability_verdict([st])
     assert level == "not_computed" and "flc as sampled (float division by zero)" in text
+
+
+ARM_KINEMATIC = '''
+name = "arm-kinematic"
+[parameters]
+l1 = 1.0
+l2 = 1.0
+c = 0.5
+[model]
+states = ["q1", "q2"]
+inputs = ["w1", "w2"]
+outputs = ["ex", "ey"]
+f = ["-c*q1", "-c*q2"]
+g = [["1", "0"], ["0", "1"]]
+h = ["l1*cos(q1) + l2*cos(q1 + q2)", "l1*sin(q1) + l2*sin(q1 + q2)"]
+[simulation]
+dt = 0.01
+t_final = 6.0
+x0 = [0.0, 1.5]
+reference = REF
+[controllers.dtnmpc]
+Ty = 0.3
+lambda = 1e-4
+kh = 10
+Rbar = 1.0
+[controllers.flc]
+bessel_settling_time = 1.0
+'''
+
+
+@pytest.mark.parametrize("reference, on_set", [("[2.0, 0.0]", True), ("[0.0, 0.0]", True), ("[1.2, 0.9]", False)])
+def test_reference_on_the_singular_set_is_found_although_solved_only_to_the_square_root(reference, on_set):
+    # det A = l1 l2 sin(q2): the arm stretched straight (|w| = l1 + l2 = 2) or folded (w = 0) has
+    # q2 = 0 or pi. There the equilibrium equations lose rank, the solve stops at q2 ~ 3e-8
+    # (the square root of the residual), and |det A| = 3e-8 passed the relative test 1e-8 |det A(x0)|:
+    # FLC was "unstable in continuous time", DT-NMPC "stable".
+    from conftest import plant_from_text
+    plant = plant_from_text(ARM_KINEMATIC.replace("REF", reference))
+    a = analyse(plant)
+    for law in (design_dtnmpc(a), design_flc(a)):
+        st = local_stability(plant, law)
+        assert st.on_singular_set is on_set, (reference, law.name, st.note)
+        if not on_set:
+            assert st.stable is True and st.sampled.stable is True
