@@ -16,7 +16,7 @@ from conftest import PLANTS_DIR
 from dtnmpc_cli.cli import app
 from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.pipeline import simulate_plant
-from dtnmpc_cli.output.documents import simulate_json
+from dtnmpc_cli.output.documents import check_json, simulate_json
 from dtnmpc_cli.output.tables import metrics_markdown, trajectory_csv
 from dtnmpc_cli.output.writers import parse_formats, write_report
 
@@ -109,3 +109,21 @@ def test_mimo_simulate_document_is_keyed_by_output_and_input_name():
     for i, name in enumerate(("q1", "q2")):
         e = traj.y[:, i] - traj.r[:, i]
         assert doc["metrics"][name]["rms_error"] == pytest.approx(np.sqrt(np.mean(e ** 2)), rel=1e-3)
+
+
+@pytest.mark.parametrize("name, level", [("pendulum", "ok"), ("quadruple_tank_nonminphase", "unstable"),
+                                         ("two_link_arm", "ok"), ("planar_vtol", "failed")])
+def test_check_json_verdict_level_is_ok_only_for_a_stable_design(name, level):
+    # "status" says whether the laws can be designed (the non-minimum-phase tank: ok); a script that
+    # must know whether the design works reads verdict_level, ok only when every loop is stable
+    from dtnmpc_cli.pipeline import check_plant
+    doc = check_json(check_plant(PLANTS_DIR / f"{name}.toml"))
+    assert doc["verdict_level"] == level and isinstance(doc["verdict"], str) and doc["verdict"]
+    assert doc["status"] == ("failed" if level == "failed" else "ok")
+
+
+def test_check_json_of_unstable_zero_dynamics_with_one_input_is_unstable(write_plant):
+    from test_simulate import UNSTABLE_ZERO_DYNAMICS
+    from dtnmpc_cli.pipeline import check_plant
+    doc = check_json(check_plant(write_plant(UNSTABLE_ZERO_DYNAMICS, "uzd.toml")))
+    assert doc["status"] == "ok" and doc["verdict_level"] == "unstable" and "unstable" in doc["verdict"]

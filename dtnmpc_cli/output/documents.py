@@ -18,7 +18,7 @@ from ..metrics import METRIC_NAMES
 from .format import clean_complex_list, clean_metrics, clean_number, clean_vector, finite_or_none
 
 __all__ = ["dumps", "check_json", "simulate_json", "montecarlo_json", "basin_json", "tune_json",
-           "tune_result_json", "reproduce_json", "u0_value", "mimo_check_json", "mimo_verdict",
+           "tune_result_json", "reproduce_json", "u0_value", "mimo_check_json", "mimo_verdict", "siso_verdict",
            "channel_metrics_json", "input_metrics_json", "bracket_label"]
 
 
@@ -112,9 +112,26 @@ def check_json(result) -> dict:
         "stability": [_stability_json(s) for s in result.stability],
         "status": "ok" if result.failure is None else "failed",
         "failure": result.failure,
+        **_verdict_json(*siso_verdict(result)),
         "notes": list(a.notes) + list(result.notes),
         "warnings": list(result.warnings),
     }
+
+
+def siso_verdict(result) -> tuple[str, str]:
+    """(level, text) of a check of one input, the table's verdict: ``failed`` with the reason,
+    else :func:`~dtnmpc_cli.stability.stability_verdict`'s level (``ok``, ``unstable``,
+    ``undecided``, ``not_computed``, ``singular``, ``saturated``)."""
+    from ..stability import stability_verdict
+    if result.failure is not None:
+        return "failed", result.failure
+    return stability_verdict(result.stability)
+
+
+def _verdict_json(level: str, text: str) -> dict:
+    """``verdict`` (the table's sentence) and ``verdict_level`` (one word a script can test: ``ok``
+    only when the laws can be designed and every loop is stable at the reference as sampled)."""
+    return {"verdict": text, "verdict_level": level}
 
 
 def _metrics_json(run) -> dict:
@@ -292,7 +309,7 @@ def mimo_check_json(result: CheckResult) -> dict:
     """The ``check --json`` document of a plant of several inputs (the contract's MIMO form)."""
     a = result.analysis
     p = result.plant
-    _, verdict = mimo_verdict(result)
+    level, verdict = mimo_verdict(result)
     dec = a.decoupling_matrix
     dec0 = a.decoupling_matrix_at_x0
     m = p.m
@@ -329,7 +346,7 @@ def mimo_check_json(result: CheckResult) -> dict:
         "stability": [_stability_json(s) for s in result.stability],
         "status": "ok" if result.failure is None else "failed",
         "failure": result.failure,
-        "verdict": verdict,
+        **_verdict_json(level, verdict),
         "notes": list(a.notes) + list(result.notes),
         "warnings": list(result.warnings),
     }
