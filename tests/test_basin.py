@@ -502,3 +502,16 @@ def test_cli_basin_on_a_mimo_plant(tmp_path):
     assert {res["controller"] for res in doc["results"]} == {"dtnmpc", "flc"}
     for res in doc["results"]:
         assert len(res["status"]) == 3 and abs(sum(res["shares"].values()) - 1.0) < 1e-12
+
+
+def test_mimo_cell_where_a_is_singular_up_to_round_off_is_singular_at_t0(write_plant):
+    # the kinematic arm: A(x) singular where sin(q2) = 0. At q2 = pi, sin(pi) = 1.2e-16 makes one row of
+    # A rounding noise, which equilibration scaled up to a full-rank matrix: the cell ran and "diverged"
+    # at t = 0.01 where simulate from that x0 refuses the file (A(x0) singular)
+    from test_stability import ARM_KINEMATIC
+    path = write_plant(ARM_KINEMATIC.replace("REF", "[1.9, 0.3]"), "arm.toml")
+    flc = basin_map(path, ["q2=-pi:pi:5"], controller="flc").result("flc")
+    status = flc.status_words().tolist()
+    assert status[0] == status[2] == status[4] == "singular", status  # q2 = -pi, 0, pi
+    assert flc.fail_time[[0, 2, 4]].tolist() == [0.0, 0.0, 0.0]
+    assert status[1] == status[3] == "ok"

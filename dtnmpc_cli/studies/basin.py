@@ -222,22 +222,24 @@ def _decoupling_matrix_singular(plant: SymbolicPlant, analysis, X0: np.ndarray) 
 
     A cell where A(x) cannot be evaluated (not finite) is left to the run, which reports it.
     """
-    from ..analysis import ranks_at
-    from ..numeric import compile_exprs
+    from ..analysis import _finite_scale, evaluate_with_scale, ranks_at
     N, m = X0.shape[0], plant.m
     A = analysis.decoupling_matrix
     if A is None:
         return np.zeros(N, dtype=bool)
     entries = [A[i, j] for i in range(m) for j in range(m)]
-    fn = compile_exprs(list(plant.states) + list(plant.parameters), entries, "numpy")
-    p = [float(v) for v in plant.parameter_values]
-    with np.errstate(all="ignore"):
-        values = np.stack([np.broadcast_to(np.asarray(v, dtype=float), (N,)) for v in fn(*X0.T, *p)], axis=-1)
-    values = values.reshape(N, m, m)
-    finite = np.all(np.isfinite(values), axis=(1, 2))
+    # each entry with its rounding-error scale, as the analysis's _matrix_at takes A(x0): an entry
+    # that is zero up to round-off (sin(pi) = 1.2e-16) is zero, not a row that equilibration
+    # would scale up to full rank
+    env = {s: X0[:, i] for i, s in enumerate(plant.states)}
+    env.update({s: np.full(N, float(v)) for s, v in zip(plant.parameters, plant.parameter_values)})
+    values, scales = evaluate_with_scale(entries, env, N)
+    scales = _finite_scale(values, scales)
+    values, scales = values.reshape(N, m, m), scales.reshape(N, m, m)
+    finite = np.all(np.isfinite(values), axis=(1, 2)) & np.all(np.isfinite(scales), axis=(1, 2))
     singular = np.zeros(N, dtype=bool)
     if finite.any():
-        singular[finite] = ranks_at(values[finite], np.zeros_like(values[finite])) < m
+        singular[finite] = ranks_at(values[finite], scales[finite]) < m
     return singular
 
 
