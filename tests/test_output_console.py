@@ -109,3 +109,16 @@ def test_mimo_check_shows_each_outputs_design(monkeypatch):
     doc = json.loads(CliRunner().invoke(app, ["check", str(PLANTS_DIR / "two_link_arm.toml"), "--json"]).stdout)
     u_d = doc["controllers"]["dtnmpc"]["u_d"]
     assert f"u_d = [{u_d[0]:.6g}, {u_d[1]:.6g}]" in out
+
+
+def test_mimo_simulate_labels_the_step_metrics_of_an_output_whose_reference_varies(write_plant, monkeypatch):
+    from conftest import MIMO_GOOD
+    text = MIMO_GOOD.replace("reference = [0.0, 0.2]", 'reference = ["0.1*sin(t)", 0.2]')
+    assert text != MIMO_GOOD
+    monkeypatch.setenv("COLUMNS", "200")
+    r = CliRunner().invoke(app, ["simulate", str(write_plant(text, "m.toml"))])
+    assert r.exit_code == 0, r.output
+    rows = [" ".join(line.replace("│", " ").split()) for line in r.stdout.splitlines()]
+    step = [row for row in rows if row.startswith("step settling time")]
+    plain = [row for row in rows if row.startswith("settling time")]
+    assert len(step) == 1 and "(to r(t_final))" in step[0] and len(plain) == 1, rows

@@ -549,15 +549,17 @@ def _mimo_simulate_renderables(result: SimulationResult, command: str) -> list:
         t.add_column(controller(run.controller).label, justify="right")
     t.add_row("status", *[(f"[green]{s}[/]" if s == "ok" else f"[yellow]{s}[/]" if r.status == "ok"
                            else f"[red]{escape(s)}[/]") for r in result.runs for s in [display_status(r)]])
+    from ..symbolic import TIME
     docs = [channel_metrics_json(r) for r in result.runs]
-    for name in p.output_names:
+    for i, name in enumerate(p.output_names):
         unit = p.unit(name)
+        varies = p.references[i].has(TIME)  # its step metrics are to r_i(t_final), and say so
         t.add_row(f"[bold]output {escape(name)}[/]" + (f" ({escape(unit)})" if unit else ""), *[""] * len(result.runs))
         for key in OUTPUT_METRIC_NAMES:
             if key == "v_max_abs" and not any(controller(r.controller).virtual_input for r in result.runs):
                 continue
             cells = [_fmt_metric(d[name].get(key), key) if key in d[name] else "-" for d in docs]
-            t.add_row("  " + escape(METRIC_LABELS[key]), *cells)
+            t.add_row("  " + escape(metric_label(key, reference_varies=varies)), *cells)
     inputs = [input_metrics_json(r) for r in result.runs]
     for j, name in enumerate(p.input_names):
         unit = p.unit(name)
