@@ -39,13 +39,19 @@ def format_loc(loc: tuple) -> str:
 
 def _translate(exc: ValidationError, file: str) -> SpecError:
     errors = exc.errors(include_url=False)
-    # a misspelt key also makes the right one "missing": report the typo first
-    errors.sort(key=lambda e: e["type"] != "extra_forbidden")
+    # a misspelt key also makes the right one "missing": report the typo first; of the union
+    # members that report one value, a member's "wrong type" comes after what another member
+    # found wrong with the value itself (nan: "not a finite number", not "not an integer")
+    errors.sort(key=lambda e: (e["type"] != "extra_forbidden", e["type"].endswith("_type")))
+    described = [_describe(error, errors) + (error["type"].endswith("_type"),) for error in errors]
     problems: list[tuple[str, str]] = []
-    for error in errors:
-        key, msg = _describe(error, errors)
+    for key, msg, wrong_type in described:
+        if wrong_type and any(k.startswith(key + "[") or k.startswith(key + ".") for k, _, _ in described):
+            continue  # another member took the value's shape and says what is wrong inside it
         if all(k != key for k, _ in problems):  # union members report one value several times
             problems.append((key, msg))
+    if not problems:
+        problems = [(k, m) for k, m, _ in described[:1]]
     key, msg = problems[0]
     others = problems[1:]
     if others:

@@ -595,3 +595,17 @@ def test_one_entry_inputs_list_points_at_the_single_input_form():
     with pytest.raises(SpecError) as info:
         build_plant_from_text(text)
     assert info.value.key == "model.inputs" and 'writes input = "u" instead' in info.value.message
+
+
+@pytest.mark.parametrize("old, new, key, message", [
+    # a parameter may be an integer, a number or a formula: nan is no finite number (not "no integer")
+    ("k = 2.0", "k = nan", "parameters.k", "Input should be a finite number"),
+    # Ty, Rbar: one number or one per channel; the list member says what is wrong inside the list
+    ("Rbar = 0.1", "Rbar = [1.0, -1.0]", "controllers.dtnmpc.Rbar[1]", "Input should be greater than 0"),
+])
+def test_a_union_reports_what_is_wrong_with_the_value_not_another_members_type(old, new, key, message):
+    assert old in GOOD
+    with pytest.raises(SpecError) as info:
+        spec_from_mapping(tomllib.loads(GOOD.replace(old, new)), "p.toml")
+    assert info.value.key == key and info.value.message.startswith(message), (info.value.key, info.value.message)
+    assert "valid integer" not in info.value.message and "valid number (got [" not in info.value.message
