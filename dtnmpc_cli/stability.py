@@ -770,7 +770,8 @@ def stability_verdict(stabilities) -> tuple[str, str]:
         elif st.saturated_at_reference is not None:
             saturated.append((st.controller, st.saturated_at_reference))
         elif s is not None and s.stable is False:
-            unstable.append(f"{st.controller} is unstable as sampled (dt = {s.dt:g} s, {s.integrator}; "
+            both = "in continuous time and " if st.stable is False else ""  # the design itself, not the sampling
+            unstable.append(f"{st.controller} is unstable {both}as sampled (dt = {s.dt:g} s, {s.integrator}; "
                             f"max |z| = {format_modulus(s.spectral_radius)})")
         elif st.stable is False:
             unstable.append(f"{st.controller} is unstable in continuous time (linearised at the reference)")

@@ -786,7 +786,7 @@ def test_nonminimum_phase_tank_flc_keeps_the_unstable_zero():
     # the other zero is also an eigenvalue; the remaining two are the error polynomials' roots
     assert_allclose(_match(zeros, st.eigenvalues), zeros, rtol=1e-6)
     level, text = stability_verdict(res.stability)
-    assert level == "unstable" and "flc is unstable as sampled" in text
+    assert level == "unstable" and "flc is unstable in continuous time and as sampled" in text
 
 
 @pytest.mark.parametrize("name", ["quadruple_tank_minphase.toml", "two_link_arm.toml"])

@@ -122,7 +122,7 @@ def format_vector(values, spec: str = ".6g", clean: bool = False) -> str:
 
 def format_complex(z: complex) -> str:
     """An eigenvalue for people: ``-4`` or ``-4+4.59j`` (4 significant digits)."""
-    if abs(z.imag) < 1e-12:
+    if abs(z.imag) < 1e-12 or abs(z.imag) <= 1e-9 * abs(z):  # a double root's round-off split
         return f"{z.real:.4g}"
     return f"{z.real:.4g}{'+' if z.imag >= 0 else '-'}{abs(z.imag):.4g}j"
 
