@@ -628,7 +628,6 @@ def _within_reach(value, x: np.ndarray, v: float) -> str:
 
 def _plant_scale(plant: SymbolicPlant, kern, xs: np.ndarray, u_star, p: list) -> float:
     """max(1, |dF/dx|, |g|) at the rest point: the size of the plant's own linearisation."""
-    n = plant.n
     u_star = np.atleast_1d(np.asarray(u_star, dtype=float))
     try:
         A = _plant_jacobian(kern, xs, u_star, p).ravel()
