@@ -46,7 +46,7 @@ from .controllers.law import CompiledLaw
 from .metrics import MetricsAccumulator
 from .simulate import simulate
 from .spec import SimulationSpec
-from .steps import (FAILURE_STATUSES, STATUS_OK, Hold, LawStep, RunawayWatch, StateFeedback, lanes, measure,
+from .steps import (FAILURE_STATUSES, STATUS_OK, Hold, LawStep, RestWatch, StateFeedback, lanes, measure,
                     run_length, state_bounds)
 from .symbolic import SymbolicPlant, references_at
 
@@ -99,6 +99,8 @@ class BatchTrajectory:
     t_final: float
     u_ss: np.ndarray | None = None
     u_limits: tuple = (None, None)
+    #: (N,) whether each run's state came to rest at the end (False: not settled); None: all
+    at_rest: np.ndarray | None = None
 
     def __post_init__(self):
         # one channel axis for every m: a single-input run's (N, K + 1) arrays get a last axis of 1 (views)
@@ -131,10 +133,12 @@ class BatchTrajectory:
         complete = self.status == STATUS_CODES["ok"]
         if self.y.shape[-1] > 1:
             return batch_channel_metrics(self.t, self.y, self.r, self.u, self.v if with_virtual_input else None,
-                                         complete=complete, band=band, u_ss=self.u_ss, u_limits=self.u_limits)
+                                         complete=complete, band=band, u_ss=self.u_ss, u_limits=self.u_limits,
+                                         at_rest=self.at_rest)
         return batch_metrics(self.t, self.y[..., 0], self.r[:, 0], self.u[..., 0],
                              self.v[..., 0] if with_virtual_input else None, complete=complete, band=band,
-                             u_ss=None if self.u_ss is None else self.u_ss[:, 0], u_limits=self.u_limits)
+                             u_ss=None if self.u_ss is None else self.u_ss[:, 0], u_limits=self.u_limits,
+                             at_rest=self.at_rest)
 
     @property
     def n_scenarios(self) -> int:
@@ -197,7 +201,8 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                    settings: SimulationSpec | None = None, n_scenarios: int | None = None,
                    progress: Callable[[int, int], None] | None = None, keep: str = "trajectories",
                    block_samples: int = DEFAULT_BLOCK_SAMPLES,
-                   stride: int | None = None, watch_runaway: bool = False) -> BatchTrajectory | BatchMetrics:
+                   stride: int | None = None,
+                   unstable_at_reference: bool = False) -> BatchTrajectory | BatchMetrics:
     """Simulate N scenarios of one closed loop at once.
 
     Parameters
@@ -226,9 +231,9 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     stride : int, optional
         Decimation of the output kept with ``keep="metrics"`` (default: about
         :data:`ENVELOPE_POINTS` samples).
-    watch_runaway : bool
-        A lane that would end ``ok`` ends ``diverged`` (at t_final) when a state is running
-        away at its end, as :func:`~dtnmpc_cli.simulate.simulate` with the same flag.
+    unstable_at_reference : bool
+        As for :func:`~dtnmpc_cli.simulate.simulate`: a lane whose state has not come to rest
+        at the end (:class:`~dtnmpc_cli.steps.RestWatch`) is not settled, by the same rule.
 
     Returns
     -------
@@ -264,8 +269,8 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     stride = int(stride) if stride is not None else envelope_stride(steps + 1)
     if integrator != "backward-euler":
         if metrics_only:
-            return _loop_single_metrics(plant, law, sim, P, X0, A, progress, stride)
-        return _loop_single(plant, law, sim, P, X0, A, progress)
+            return _loop_single_metrics(plant, law, sim, P, X0, A, progress, stride, unstable_at_reference)
+        return _loop_single(plant, law, sim, P, X0, A, progress, unstable_at_reference)
 
     kern = plant_kernels(plant, "numpy")
     limit = float(sim.divergence_limit)
@@ -317,7 +322,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     dec0 = None
     report_every = max(1, steps // 50)
     zeros = [0.0] * n
-    watch = RunawayWatch(steps if watch_runaway else 0)  # 0: watches nothing
+    watch = RestWatch(steps)
 
     def fail(mask, code, t):
         nonlocal active
@@ -405,13 +410,14 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                 progress(k, steps)
     if progress is not None:
         progress(steps, steps)
-    # a lane whose output may look settled while a state it does not see diverges (as a single run)
-    fail(watch.running_away(watch.reference_steady(r_arr)).any(axis=0), STATUS_CODES["diverged"], steps * dt)
+    # a lane whose state is still moving at the end is not settled, as a single run
+    moving = watch.moving(RestWatch.GROWTH_UNSTABLE if unstable_at_reference else RestWatch.GROWTH)
+    at_rest = ~np.broadcast_to(moving.any(axis=0) if moving.ndim else moving, (N,))
     if metrics_only:
         if mi == 1:
-            metrics = accs[0].result(status == STATUS_CODES["ok"])
+            metrics = accs[0].result(status == STATUS_CODES["ok"], at_rest)
         else:
-            per = [acc.result(status == STATUS_CODES["ok"]) for acc in accs]
+            per = [acc.result(status == STATUS_CODES["ok"], at_rest) for acc in accs]
             metrics = {key: np.stack([q[key] for q in per], axis=-1) for key in per[0]}
         return BatchMetrics(law.name, metrics, status, fail_time,
                             np.stack(X, axis=1), t_arr[::stride].copy(),
@@ -419,7 +425,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                             r_arr[::stride].copy(), stride, dt, t_final)
     return BatchTrajectory(law.name, t_arr, ys, us, vs, r_arr,
                            np.stack(X, axis=1), status, fail_time, dt, t_final,
-                           law_step.equilibrium_inputs(), hold.limits)
+                           law_step.equilibrium_inputs(), hold.limits, at_rest.copy())
 
 
 def _pad(y: np.ndarray, width: int) -> np.ndarray:
@@ -469,7 +475,7 @@ def _run_arrays(tr, steps: int, mi: int):
     return out
 
 
-def _loop_single(plant, law, sim, P, X0, A, progress) -> BatchTrajectory:
+def _loop_single(plant, law, sim, P, X0, A, progress, unstable_at_reference=False) -> BatchTrajectory:
     """rk45 / radau: one single-run simulation per scenario."""
     N = P.shape[0]
     dt, t_final, steps = run_length(plant, None, None, sim)
@@ -479,22 +485,25 @@ def _loop_single(plant, law, sim, P, X0, A, progress) -> BatchTrajectory:
     status = np.zeros(N, dtype=np.int8)
     fail_time = np.full(N, np.nan)
     x_final = np.empty((N, plant.n))
+    at_rest = np.ones(N, dtype=bool)
     for i in range(N):
-        tr = simulate(plant, law, sim, parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i])
+        tr = simulate(plant, law, sim, parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i],
+                      unstable_at_reference=unstable_at_reference)
         ys[i], us[i], vs[i] = _run_arrays(tr, steps, mi)
         status[i] = STATUS_CODES[tr.status]
         if tr.status != "ok":
             fail_time[i] = tr.t[-1]
         x_final[i] = tr.x[-1]
+        at_rest[i] = tr.at_rest
         if progress is not None:
             progress(i + 1, N)
     t_arr = np.arange(steps + 1) * dt
     return BatchTrajectory(law.name, t_arr, ys, us, vs, references_at(plant, t_arr), x_final,
                            status, fail_time, dt, t_final, law.equilibrium_inputs(t_arr),
-                           Hold(plant, None, sim).limits)
+                           Hold(plant, None, sim).limits, at_rest)
 
 
-def _loop_single_metrics(plant, law, sim, P, X0, A, progress, stride) -> BatchMetrics:
+def _loop_single_metrics(plant, law, sim, P, X0, A, progress, stride, unstable_at_reference=False) -> BatchMetrics:
     """rk45 / radau, metrics only: one single-run simulation at a time, reduced as it ends."""
     from .metrics import METRIC_NAMES, batch_channel_metrics, batch_metrics
     N = P.shape[0]
@@ -511,7 +520,8 @@ def _loop_single_metrics(plant, law, sim, P, X0, A, progress, stride) -> BatchMe
     with_v = has_virtual_input(law.name)
     limits = Hold(plant, None, sim).limits
     for i in range(N):
-        tr = simulate(plant, law, sim, parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i])
+        tr = simulate(plant, law, sim, parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i],
+                      unstable_at_reference=unstable_at_reference)
         y, u, v = _run_arrays(tr, steps, mi)
         status[i] = STATUS_CODES[tr.status]
         if tr.status != "ok":
@@ -520,10 +530,10 @@ def _loop_single_metrics(plant, law, sim, P, X0, A, progress, stride) -> BatchMe
         done = np.array([tr.status == "ok"])
         if mi == 1:
             res = batch_metrics(t_arr, y[None], r_arr, u[None], v[None] if with_v else None,
-                                complete=done, u_ss=u_ss, u_limits=limits)
+                                complete=done, u_ss=u_ss, u_limits=limits, at_rest=np.array([tr.at_rest]))
         else:
             res = batch_channel_metrics(t_arr, y[None], r_arr, u[None], v[None] if with_v else None,
-                                        complete=done, u_ss=u_ss, u_limits=limits)
+                                        complete=done, u_ss=u_ss, u_limits=limits, at_rest=np.array([tr.at_rest]))
         for key in METRIC_NAMES:
             metrics[key][i] = res[key][0]
         y_dec[i] = y[::stride]

@@ -93,7 +93,7 @@ class Metrics:
 def batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
                   v: np.ndarray | None = None, complete: np.ndarray | None = None,
                   band: float = SETTLING_BAND, u_ss: np.ndarray | None = None,
-                  u_limits: tuple = (None, None)) -> dict:
+                  u_limits: tuple = (None, None), at_rest: np.ndarray | None = None) -> dict:
     """Metrics of N runs over common sample times (NaN inputs never warn).
 
     The whole-array form of :class:`MetricsAccumulator`: the same code, fed one
@@ -118,6 +118,9 @@ def batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
         Input of the reference equilibrium at each sample (for ``du_max_abs``).
     u_limits : (float or None, float or None)
         Input limits (for ``saturated_share``).
+    at_rest : numpy.ndarray of bool, shape (N,), optional
+        Runs whose state came to rest (default: all); the others are not settled, whatever
+        their output did (:class:`~dtnmpc_cli.steps.RestWatch`).
 
     Returns
     -------
@@ -128,7 +131,7 @@ def batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
     N, K1 = y.shape
     acc = MetricsAccumulator(N, K1, float(np.asarray(r, dtype=float)[-1]), band=band, u_limits=u_limits)
     acc.add(t, y, r, u, v, u_ss)
-    return acc.result(complete)
+    return acc.result(complete, at_rest)
 
 
 def _quiet(fn):
@@ -310,13 +313,15 @@ class MetricsAccumulator:
         self.seen += B
 
     @_quiet
-    def result(self, complete: np.ndarray | None = None) -> dict:
+    def result(self, complete: np.ndarray | None = None, at_rest: np.ndarray | None = None) -> dict:
         """The metrics of the samples given so far (samples never given count as NaN).
 
         Parameters
         ----------
         complete : numpy.ndarray of bool, shape (N,), optional
             Runs that reached the end (default: runs with every output finite).
+        at_rest : numpy.ndarray of bool, shape (N,), optional
+            Runs whose state came to rest (default: all); the others are not settled.
 
         Returns
         -------
@@ -333,6 +338,8 @@ class MetricsAccumulator:
         # in the band for the last SETTLING_CONFIRMATION of the run at least (times are multiples of dt)
         confirmed = self.t_last - entered >= SETTLING_CONFIRMATION * span * (1 - 1e-9)
         settled = complete & ~last_outside & confirmed
+        if at_rest is not None:
+            settled &= np.asarray(at_rest, dtype=bool)
         settling = np.where(settled, entered - self.t0, np.nan)
         size = np.abs(self.step)
         overshoot = np.where(self.zero_step, np.nan,
@@ -390,7 +397,8 @@ def _channel_values(ch, band: float) -> dict:
     from .controllers import has_virtual_input
     m = batch_metrics(ch.t, ch.y[None, :], ch.r, ch.u[None, :],
                       ch.v[None, :] if has_virtual_input(ch.controller) else None,
-                      complete=np.array([ch.ok]), band=band, u_ss=ch.u_ss, u_limits=ch.u_limits)
+                      complete=np.array([ch.ok]), band=band, u_ss=ch.u_ss, u_limits=ch.u_limits,
+                      at_rest=np.array([ch.at_rest]))
     return {k: _none(m[k][0]) for k in METRIC_NAMES}
 
 
@@ -477,6 +485,7 @@ def channel_metrics(traj, output_names=None, input_names=None, band: float = SET
 
 def batch_channel_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
                           v: np.ndarray | None = None, complete: np.ndarray | None = None,
+                          at_rest: np.ndarray | None = None,
                           band: float = SETTLING_BAND, u_ss: np.ndarray | None = None,
                           u_limits: tuple = ((), ())) -> dict:
     """Per-channel metrics of N runs of a plant of m > 1 inputs and outputs.
@@ -506,7 +515,7 @@ def batch_channel_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.nda
     cols = []
     for i in range(m):
         cols.append(batch_metrics(t, y[..., i], r[:, i], u[..., i], None if v is None else v[..., i],
-                                  complete=complete, band=band,
+                                  complete=complete, band=band, at_rest=at_rest,
                                   u_ss=None if u_ss is None else np.asarray(u_ss)[:, i],
                                   u_limits=(lo[i] if len(lo) else None, hi[i] if len(hi) else None)))
     return {k: np.stack([c[k] for c in cols], axis=-1) for k in METRIC_NAMES}

@@ -426,7 +426,7 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
     runs = []
     for name in names:
         law, st = _design_and_linearise(analysis, name, dt, warnings, integrator)
-        traj = simulate(plant, law, settings, watch_runaway=st.unstable_at_reference)
+        traj = simulate(plant, law, settings, unstable_at_reference=st.unstable_at_reference)
         _add_new(warnings, traj.warnings)  # the run's own (a quasi-static u_d that had to hold)
         metrics = (compute_metrics(traj) if plant.m == 1
                    else channel_metrics(traj, plant.output_names, plant.input_names))

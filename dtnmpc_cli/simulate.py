@@ -26,8 +26,8 @@ from .errors import SpecError
 from .kernels import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, PlantKernels,  # noqa: F401
                       decoupling_vanished, general_newton_update, plant_kernels, plant_output, solve_small)
 from .controllers.law import CompiledLaw
-from .steps import (INTEGRATORS, STATUS_OK, Hold, LawStep, RunawayWatch, StateFeedback, Status, measure,
-                    run_length, runaway_message, state_bounds)
+from .steps import (INTEGRATORS, STATUS_OK, Hold, LawStep, RestWatch, StateFeedback, Status, measure,
+                    rest_message, run_length, state_bounds)
 from .output.format import format_vector
 from .spec import SimulationSpec
 from .symbolic import SymbolicPlant, references_at
@@ -60,6 +60,9 @@ class Channel:
     dt : float
     ok : bool
         Whether the run reached its end (status "ok").
+    at_rest : bool
+        Whether the state came to rest at the end (:class:`~dtnmpc_cli.steps.RestWatch`);
+        a run that is not is not settled.
     """
 
     index: int
@@ -75,6 +78,7 @@ class Channel:
     u_limits: tuple
     dt: float
     ok: bool
+    at_rest: bool = True
 
 
 @dataclass(eq=False)
@@ -133,6 +137,9 @@ class Trajectory:
     u_limits: tuple = (None, None)
     output_names: tuple = ()
     input_names: tuple = ()
+    #: Whether the state came to rest at the end of the run (False: not settled; the reason is in
+    #: ``warnings``).
+    at_rest: bool = True
 
     @property
     def ok(self) -> bool:
@@ -177,7 +184,7 @@ class Trajectory:
         name = (lambda names: names[i] if len(names) > i else "")
         return Channel(i, name(self.output_names), name(self.input_names), self.controller, self.t,
                        self.y[:, i], self.r[:, i], self.u[:, i], self.v[:, i],
-                       None if self.u_ss is None else self.u_ss[:, i], (lo, hi), self.dt, self.ok)
+                       None if self.u_ss is None else self.u_ss[:, i], (lo, hi), self.dt, self.ok, self.at_rest)
 
     def __repr__(self) -> str:  # a summary: the arrays would print tens of thousands of characters
         return (f"<Trajectory {self.controller}: {self.status}, {len(self.t)} samples, "
@@ -191,7 +198,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
              parameter_values: Sequence[float] | None = None,
              x0: Sequence[float] | None = None,
              disturbance_amplitudes: Sequence[float] | None = None,
-             watch_runaway: bool = False) -> Trajectory:
+             unstable_at_reference: bool = False) -> Trajectory:
     """Simulate one closed loop.
 
     Built from the steps of :mod:`dtnmpc_cli.steps` (measure, estimate, law, hold,
@@ -214,12 +221,11 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
     x0 : array of shape (n,), optional
     disturbance_amplitudes : array of shape (D,), optional
         Amplitudes of the file's D disturbances (default: as in the file).
-    watch_runaway : bool
-        End a run that would be ``ok`` as ``diverged`` when a state is running away at its end
-        (:class:`~dtnmpc_cli.steps.RunawayWatch`). Meant for a loop known to be unstable at the
-        reference (``LocalStability.unstable_at_reference``; :func:`~dtnmpc_cli.pipeline.simulate_plant`
-        sets it so): there an output may look settled while a state it does not see diverges.
-        A stable loop's slow swing can look the same over a window, hence not by default.
+    unstable_at_reference : bool
+        Whether the loop is known unstable at the reference (``LocalStability.unstable_at_reference``;
+        :func:`~dtnmpc_cli.pipeline.simulate_plant` passes it): the check that the state came to
+        rest (:class:`~dtnmpc_cli.steps.RestWatch`, which decides ``Trajectory.at_rest``) then
+        counts any growth at the end, not only a clear one.
 
     Returns
     -------
@@ -241,7 +247,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
     limit = float(sim.divergence_limit)
     if law_step.m > 1:
         return _simulate_channels(plant, law_step, hold, integrate, estimator, x, p, dt, t_final, steps,
-                                  integrator, limit, state_bounds(plant, sim), watch_runaway)
+                                  integrator, limit, state_bounds(plant, sim), unstable_at_reference)
 
     bounds = state_bounds(plant, sim)
     status: Status = (STATUS_OK, "")
@@ -321,12 +327,12 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
             break
         xprev, x = x, z
     return _trajectory(plant, law_step, hold, xs_list, us_list, vs_list, p, dt, t_final, integrator, status,
-                       watch_runaway)
+                       unstable_at_reference)
 
 
 def _trajectory(plant: SymbolicPlant, law_step: LawStep, hold: Hold, xs_list: list, us_list: list,
                 vs_list: list, p: list, dt: float, t_final: float, integrator: str,
-                status: Status, watch_runaway: bool = False) -> Trajectory:
+                status: Status, unstable_at_reference: bool = False) -> Trajectory:
     """The :class:`Trajectory` of a finished loop: the samples as arrays of one column per channel."""
     count, n, m = len(xs_list), plant.n, law_step.m
     ts = np.arange(count) * dt
@@ -335,25 +341,30 @@ def _trajectory(plant: SymbolicPlant, law_step: LawStep, hold: Hold, xs_list: li
         ys = measure(plant_output(plant, "numpy"), xs.T, p, count).reshape(count, m)
     u_ss = law_step.equilibrium_inputs()
     rs = references_at(plant, ts).reshape(count, m)
-    if watch_runaway and status[0] == STATUS_OK:  # the output may look settled while a state diverges
-        watch = RunawayWatch(count - 1)
+    warnings = list(law_step.warnings)
+    at_rest = True
+    if status[0] == STATUS_OK:  # the output may look settled while a state it does not see still moves
+        watch = RestWatch(count - 1)
         watch.observe_history(xs)
-        away = watch.running_away(watch.reference_steady(rs))
-        if away.any():
-            status = ("diverged", runaway_message(watch, plant.state_names, away, dt))
+        moving = watch.moving(RestWatch.GROWTH_UNSTABLE if unstable_at_reference else RestWatch.GROWTH)
+        if moving.any():
+            at_rest = False
+            warnings.append(f"{law_step.name}: "
+                            + rest_message(watch, plant.state_names, moving, dt, unstable_at_reference))
     return Trajectory(controller=law_step.name, t=ts, x=xs, u=np.array(us_list, dtype=float).reshape(count, m),
                       y=ys, r=rs,
                       v=np.array(vs_list, dtype=float).reshape(count, m), status=status[0], message=status[1],
                       state_names=plant.state_names, dt=dt, t_final=t_final, integrator=integrator,
-                      warnings=law_step.warnings,
+                      warnings=warnings,
                       u_ss=None if u_ss is None else np.asarray(u_ss, dtype=float)[:count].reshape(count, m),
                       u_limits=hold.limits, output_names=tuple(plant.output_names),
-                      input_names=tuple(plant.input_names))
+                      input_names=tuple(plant.input_names), at_rest=at_rest)
 
 
 def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, integrate: Callable,
                        estimator: StateFeedback, x: list, p: list, dt: float, t_final: float, steps: int,
-                       integrator: str, limit: float, bounds: list, watch_runaway: bool = False) -> Trajectory:
+                       integrator: str, limit: float, bounds: list,
+                       unstable_at_reference: bool = False) -> Trajectory:
     """The loop of :func:`simulate` for m > 1 inputs: the same steps, with u, v of shape (m,).
 
     The single-input loop above is written out on floats for speed; this one holds
@@ -421,7 +432,7 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
             break
         xprev, x = x, z
     return _trajectory(plant, law_step, hold, xs_list, us_list, vs_list, p, dt, t_final, integrator, status,
-                       watch_runaway)
+                       unstable_at_reference)
 
 
 def _cannot_evaluate(x, exc) -> Status:

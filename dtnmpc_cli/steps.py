@@ -36,8 +36,8 @@ from .spec import DisturbanceSpec, SimulationSpec
 from .symbolic import SymbolicPlant
 
 __all__ = ["Status", "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "LawStep", "StateFeedback", "Hold",
-           "measure", "lanes", "disturbance_function", "state_bounds", "run_length", "RunawayWatch",
-           "runaway_message"]
+           "measure", "lanes", "disturbance_function", "state_bounds", "run_length", "RestWatch",
+           "rest_message"]
 
 #: A step's verdict: (status, message); status "ok" or one of FAILURE_STATUSES.
 Status = tuple[str, str]
@@ -309,106 +309,96 @@ def state_bounds(plant: SymbolicPlant, settings: SimulationSpec | None = None) -
             for i, name in enumerate(plant.state_names) if name in limits]
 
 
-class RunawayWatch:
-    """Whether a run's state is running away at its end, sample by sample (floats or lanes).
 
-    A loop can bring its output to the reference while a state it does not see diverges
-    (unstable zero dynamics: x2' = x2 + x1 with h = x1); until that state crosses the
-    divergence limit the run would end "ok" and even "settled". A state counts as running
-    away when, over the last 10 % of the run split into four equal intervals,
+class RestWatch:
+    """Whether a run's state has come to rest at its end, sample by sample (floats or lanes).
 
-    - it moves the same way in all four and farther in each than in the one before
-      (accelerating: an exponential growth, not a decay, a constant drift or a swing),
-    - it ends farther from where it started than it has ever been, and
-    - the last 10 % holds at least 5 % of that distance (the growth is not a rounding ripple).
-
-    Only runs whose reference is constant over that window are judged (a reference that
-    accelerates would move the state so too). The run is then ``diverged`` at t_final.
+    A loop can bring its output to the reference while a state it does not see keeps
+    moving (unstable zero dynamics: x2' = x2 + x1 with h = x1 grows like e^t below the
+    divergence limit; an internal oscillation that grows). Such a run is not settled,
+    whatever its output did. The last 40 % of the run is split into two windows of 20 %;
+    a state is still moving when its range (max - min) over the later window exceeds
+    ``growth`` times its range over the earlier one and is at least 10 % of its range
+    over the whole run and 1e-6 of its magnitude (not a ripple: a residual wiggle inside
+    the settling band can grow with the phase). This sees growth, monotone or oscillating;
+    a decaying or converging state, a constant drift and a steady oscillation faster than
+    the windows do not pass.
+    A window cannot tell a state in transit to another rest point from one that diverges:
+    both are reported as not at rest, which is true of both.
 
     Parameters
     ----------
     steps : int
-        Sample intervals K of the run; runs of fewer than 8 are not judged.
+        Sample intervals K of the run; runs of fewer than 10 are not judged.
     """
 
-    #: Share of the run at its end that is watched.
-    WINDOW = 0.1
+    #: Share of the run each of the two watched windows covers, at its end.
+    WINDOW = 0.2
+    #: Growth of the range that counts: for a loop linearised stable (or not decided) at the
+    #: reference a clear one (a stable loop's slow swing changes its windowed range by up to
+    #: about 1.4 with the phase), for a loop check finds unstable there any growth.
+    GROWTH = 1.5
+    GROWTH_UNSTABLE = 1.05
 
     def __init__(self, steps: int):
         self.steps = int(steps)
-        q = max(2, int(round(self.WINDOW * self.steps / 4)))
-        self.quarter = q
-        self.marks = [self.steps - (4 - j) * q for j in range(5)] if self.steps >= 4 * q + 1 else []
-        self.snap: dict = {}
-        self.start = None
-        self.widest = None
+        w = max(2, int(round(self.WINDOW * self.steps)))
+        self.width = w
+        self.first = self.steps - 2 * w + 1 if self.steps >= 10 else None  # the earlier window's first sample
+        self.lo = self.hi = None  # (3, n[, N]): the whole run, the earlier window, the later window
 
     def observe(self, k: int, x) -> None:
         """Take the state at sample k: a sequence of n floats, or of n arrays of shape (N,)."""
-        if not self.marks:
+        if self.first is None:
             return
         xa = np.asarray([np.asarray(v, dtype=float) for v in x])
-        if self.start is None:
-            self.start = xa.copy()
-            self.widest = np.zeros_like(xa)
-        with np.errstate(invalid="ignore"):
-            self.widest = np.fmax(self.widest, np.abs(xa - self.start))
-        if k in self.marks:
-            self.snap[k] = xa.copy()
+        if self.lo is None:
+            self.lo = np.stack([xa, np.full_like(xa, np.inf), np.full_like(xa, np.inf)])
+            self.hi = np.stack([xa, np.full_like(xa, -np.inf), np.full_like(xa, -np.inf)])
+        rows = [0] if k < self.first else [0, 1] if k < self.first + self.width else [0, 2]
+        for j in rows:
+            self.lo[j] = np.fmin(self.lo[j], xa)
+            self.hi[j] = np.fmax(self.hi[j], xa)
 
     def observe_history(self, xs: np.ndarray) -> None:
         """Take a whole run at once: ``xs`` of shape (K + 1, n), K = ``steps``."""
         xs = np.asarray(xs, dtype=float)
-        if not self.marks or xs.shape[0] != self.steps + 1:
+        if self.first is None or xs.shape[0] != self.steps + 1:
             return
-        self.start = xs[0].copy()
+        a, b = self.first, self.first + self.width
         with np.errstate(invalid="ignore"):
-            self.widest = np.nanmax(np.abs(xs - xs[0]), axis=0)
-        self.snap = {k: xs[k].copy() for k in self.marks}
+            self.lo = np.stack([np.nanmin(xs, axis=0), np.nanmin(xs[a:b], axis=0), np.nanmin(xs[b:], axis=0)])
+            self.hi = np.stack([np.nanmax(xs, axis=0), np.nanmax(xs[a:b], axis=0), np.nanmax(xs[b:], axis=0)])
 
-    def reference_steady(self, r: np.ndarray) -> bool:
-        """Whether the reference samples ``r`` (shape (K + 1,) or (K + 1, m)) are constant over the window."""
-        if not self.marks:
-            return False
-        tail = np.asarray(r, dtype=float)[self.marks[0]:]
-        return bool(np.all(tail == tail[0]))
+    def ranges(self) -> np.ndarray:
+        """(3, n[, N]): each state's range over the whole run, the earlier and the later window."""
+        return self.hi - self.lo
 
-    def running_away(self, reference_steady=True) -> np.ndarray:
-        """Per state (and lane), whether it runs away: bool array shaped like the state, (n,) or (n, N).
-
-        ``reference_steady``: bool (or per-lane bool array), whether the reference is constant
-        over the watched window; False gives no verdict (all False).
-        """
-        if not self.marks or len(self.snap) < 5 or self.start is None:
-            shape = () if self.start is None else self.start.shape
-            return np.zeros(shape, dtype=bool)
-        pts = np.stack([self.snap[k] for k in self.marks])  # (5, n[, N])
+    def moving(self, growth: float = GROWTH) -> np.ndarray:
+        """Per state (and lane), whether it is still moving at the end: bool, (n,) or (n, N)."""
+        if self.lo is None:
+            return np.zeros((), dtype=bool)
+        whole, early, late = self.ranges()
         with np.errstate(invalid="ignore"):
-            d = np.diff(pts, axis=0)
-            same_way = np.all(d > 0, axis=0) | np.all(d < 0, axis=0)
-            a = np.abs(d)
-            faster = np.all(a[1:] > a[:-1], axis=0)
-            final = np.abs(pts[-1] - self.start)
-            farthest = final >= self.widest
-            window = np.abs(pts[-1] - pts[0])
-            large = (window >= 0.05 * final) & (final > 1e-9 * np.maximum(1.0, np.abs(self.start)))
-            out = same_way & faster & farthest & large
-        return out & np.asarray(reference_steady, dtype=bool)
+            floor = 1e-6 * np.maximum(1.0, np.fmax(np.abs(self.lo[0]), np.abs(self.hi[0])))
+            return (late > growth * early) & (late >= 0.1 * whole) & (late > floor)
 
-    def points(self) -> np.ndarray:
-        """The five watched states, shape (5, n[, N]) (for the message)."""
-        return np.stack([self.snap[k] for k in self.marks])
+    def seconds(self, dt: float) -> float:
+        """The length of one watched window, s."""
+        return self.width * dt
 
 
-def runaway_message(watch: RunawayWatch, state_names: Sequence[str], which: np.ndarray, dt: float) -> str:
-    """The single run's ``diverged`` message for the states ``which`` (bool, shape (n,))."""
-    pts = watch.points()
+def rest_message(watch: RestWatch, state_names: Sequence[str], which: np.ndarray, dt: float,
+                 unstable: bool) -> str:
+    """Why a single run is not settled although its output may be: the states ``which`` (bool, (n,))."""
+    _, early, late = watch.ranges()
+    names = [state_names[j] for j in np.flatnonzero(which)]
     i = int(np.flatnonzero(which)[0])
-    steps = np.abs(np.diff(pts[:, i]))
-    others = [state_names[j] for j in np.flatnonzero(which)[1:]]
-    return (f"the state {state_names[i]} is running away at the end of the run: it moved "
-            + ", ".join(f"{v:.3g}" for v in steps) + f" over the last four intervals of "
-            f"{watch.quarter * dt:.4g} s, each farther than the one before, and ends at {pts[-1, i]:.6g}, "
-            "the farthest from its start it has been" + (f" (so do {', '.join(others)})" if others else "")
-            + ": the loop is unstable (its output may look settled while a state it does not see diverges: "
-            "unstable zero dynamics); dtnmpc check shows the eigenvalues at the reference")
+    why = ("the loop is unstable at the reference equilibrium (dtnmpc check) and the state is leaving it: "
+           "it diverges while the output may look settled, or it goes to another rest point with the same "
+           "output; run longer to tell" if unstable else
+           "run longer to see whether it comes to rest, e.g. at another equilibrium with the same output")
+    subject = f"the state {names[0]} is" if len(names) == 1 else f"the states {', '.join(names)} are"
+    return (f"not settled: {subject} still moving at the end of the run "
+            f"({state_names[i]} ranged over {late[i]:.3g} in the last {watch.seconds(dt):.4g} s against "
+            f"{early[i]:.3g} in the {watch.seconds(dt):.4g} s before); {why}")

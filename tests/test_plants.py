@@ -66,7 +66,7 @@ def test_shipped_plant_simulates(name):
 
 
 # plants whose both controllers are expected to settle with the file's tuning
-SETTLE = ["pendulum.toml", "cart_pendulum.toml", "two_tank.toml", "tora.toml", "two_link_arm.toml",
+SETTLE = ["pendulum.toml", "cart_pendulum.toml", "two_tank.toml", "two_link_arm.toml",
           "quadruple_tank_minphase.toml"]
 
 
@@ -76,6 +76,18 @@ def test_tuned_plants_settle(name):
         assert run.settled, (name, run.controller)
         channels = run.metrics.outputs.values() if hasattr(run.metrics, "outputs") else [run.metrics]
         assert all(abs(m.steady_state_error) < 0.02 for m in channels)
+
+
+def test_tora_output_settles_but_its_cart_keeps_swinging():
+    # the TORA's zero dynamics are the cart's oscillator (+-1j under FLC, -0.0044 +- 0.998j under
+    # DT-NMPC): the rotor angle settles while the cart swings on, so neither run is settled
+    from dtnmpc_cli.metrics import batch_metrics
+    res = simulate_plant(PLANTS_DIR / "tora.toml")
+    for run in res.runs:
+        ch = run.trajectory.channel(0)
+        assert batch_metrics(ch.t, ch.y[None], ch.r, ch.u[None])["settling_time_s"][0] < 8.0  # the output alone
+        assert run.status == "ok" and not run.trajectory.at_rest and not run.settled
+        assert any(w.startswith(f"{run.controller}: not settled: the state xi is still moving") for w in res.warnings)
 
 
 def test_flexible_joint_dtnmpc_with_paper_tuning_does_not_settle():

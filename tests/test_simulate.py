@@ -729,30 +729,34 @@ poles = ["-3"]
 '''
 
 
-def test_output_settled_while_a_hidden_state_diverges_is_diverged_not_ok():
-    from dtnmpc_cli.batch import STATUS_CODES, simulate_batch
+def test_output_settled_while_a_hidden_state_diverges_is_not_settled():
+    from dtnmpc_cli.batch import simulate_batch
     from dtnmpc_cli.pipeline import simulate_plant
     plant = plant_from_text(UNSTABLE_ZERO_DYNAMICS)
     law = design_flc(analyse(plant))
-    plain = simulate(plant, law)
-    # what the run shows without the watch: the output settled (e' = -3 e), x2 ~ e^t
-    assert plain.status == "ok" and compute_metrics(plain).settling_time_s is not None
-    assert plain.x[-1, 1] > 1e4 and plain.x[-1, 1] / plain.x[-101, 1] == pytest.approx(math.e, rel=0.02)
-    result = simulate_plant(plant)  # the loop is unstable at the reference: the runs are watched
+    # the output settles (e' = -3 e) while x2 grows like e^t: by its output alone the run "settled"
+    tr = simulate(plant, law)
+    assert tr.x[-1, 1] > 1e4 and tr.x[-1, 1] / tr.x[-101, 1] == pytest.approx(math.e, rel=0.02)
+    ch = tr.channel(0)
+    assert batch_metrics(ch.t, ch.y[None], ch.r, ch.u[None])["settling_time_s"][0] < 2.0
+    assert tr.status == "ok" and not tr.at_rest and compute_metrics(tr).settling_time_s is None
+    assert any("the state x2 is still moving at the end of the run" in w for w in tr.warnings), tr.warnings
+    result = simulate_plant(plant)
     for run in result.runs:
-        assert run.stability.unstable_at_reference
-        assert run.status == "diverged" and "the state x2 is running away" in run.message, run.message
-        assert not run.settled
-    watched = simulate_batch(plant, law, np.tile(plant.plant_parameter_values, (3, 1)), watch_runaway=True)
-    assert (watched.status == STATUS_CODES["diverged"]).all() and np.allclose(watched.fail_time, 10.0)
-    assert (simulate_batch(plant, law, n_scenarios=2).status == STATUS_CODES["ok"]).all()
+        assert run.stability.unstable_at_reference and run.status == "ok" and not run.settled
+    assert any("x2 is still moving" in w and "unstable at the reference" in w for w in result.warnings)
+    # the batch, both ways, agrees lane by lane
+    for keep in ("trajectories", "metrics"):
+        out = simulate_batch(plant, law, np.tile(plant.plant_parameter_values, (3, 1)), keep=keep)
+        m = out.measure(False) if keep == "trajectories" else out.metrics
+        assert np.isnan(m["settling_time_s"]).all()
 
 
-def test_a_stable_loop_is_never_watched():
-    # the pendulum's loops are stable at the reference: simulate_plant leaves their runs alone
+def test_stable_loops_come_to_rest():
+    # the pendulum's loops are stable at the reference and settle: their states are at rest
     from dtnmpc_cli.pipeline import simulate_plant
     result = simulate_plant(PLANTS_DIR / "pendulum.toml")
-    assert all(not r.stability.unstable_at_reference and r.status == "ok" for r in result.runs)
+    assert all(not r.stability.unstable_at_reference and r.trajectory.at_rest and r.settled for r in result.runs)
 
 
 def test_a_jacobian_that_is_zero_over_zero_where_the_plant_is_not_says_so():

@@ -16,7 +16,7 @@ from dtnmpc_cli.kernels import plant_kernels
 from dtnmpc_cli.controllers import design_dtnmpc, design_flc
 from dtnmpc_cli.loader import spec_from_mapping
 from dtnmpc_cli.pipeline import load_plant
-from dtnmpc_cli.steps import (FAILURE_STATUSES, RunawayWatch, Hold, LawStep, StateFeedback, lanes, measure, run_length,
+from dtnmpc_cli.steps import (FAILURE_STATUSES, RestWatch, Hold, LawStep, StateFeedback, lanes, measure, run_length,
                               state_bounds)
 from dtnmpc_cli.symbolic import build_plant
 from test_simulate import NO_ROOT
@@ -194,44 +194,48 @@ def _mimo_lanes_are_the_law(plant, law):
             assert_allclose(v[:, j], out[m:2 * m], rtol=1e-12, atol=1e-12)
 
 
-# ---------------------------------------------------------------- a state running away at the end
+# ---------------------------------------------------------------- a state still moving at the end
 
-def _watched(x: np.ndarray, r=None) -> np.ndarray:
-    """RunawayWatch's verdict per state on a history x of shape (K + 1, n), fed sample by sample
+def _moving(x: np.ndarray, growth: float = RestWatch.GROWTH) -> np.ndarray:
+    """RestWatch's verdict per state on a history x of shape (K + 1, n), fed sample by sample
     (the batch's way) and as a whole (the single run's way): both must agree."""
     K = x.shape[0] - 1
-    whole = RunawayWatch(K)
+    whole = RestWatch(K)
     whole.observe_history(x)
-    steps = RunawayWatch(K)
+    steps = RestWatch(K)
     for k in range(K + 1):
         steps.observe(k, x[k])
-    r = np.ones(K + 1) if r is None else r
-    a, b = whole.running_away(whole.reference_steady(r)), steps.running_away(steps.reference_steady(r))
+    a, b = whole.moving(growth), steps.moving(growth)
     assert_array_equal(a, b)
+    if whole.lo is not None:
+        assert_allclose(whole.ranges(), steps.ranges(), rtol=0, atol=0)
     return a
 
 
-def test_runaway_watch_flags_growth_and_nothing_that_comes_to_rest():
-    t = np.arange(0, 1001) * 0.01  # 10 s
+def test_rest_watch_sees_growth_monotone_or_oscillating_and_nothing_that_comes_to_rest():
+    t = np.arange(0, 2001) * 0.01  # 20 s: two watched windows of 4 s
     cases = {
-        "growth e^t": np.exp(t) - 1,                 # unstable zero dynamics: x2' = x2 + x1
-        "slow growth e^(0.1 t)": np.exp(0.1 * t),    # 2.5 % more per quarter of the window
-        "decay": 3 * (1 - np.exp(-0.3 * t)),         # still moving at t_final, but slowing down
-        "constant drift": 0.5 * t,                   # an integrator at constant speed
+        "growth e^t": np.exp(t) - 1,                            # unstable zero dynamics, real eigenvalue
+        "growing swing e^(0.2 t) sin 2t": np.exp(0.2 * t) * np.sin(2 * t),   # 0.2 +- 2j
+        "transit to another rest point": 1 / (1 + 999 * np.exp(-0.3 * t)),   # logistic, still accelerating
+        "decay": 3 * (1 - np.exp(-0.3 * t)),                    # still moving at t_final, slowing down
+        "constant drift": 0.5 * t,                              # an integrator at constant speed
+        "steady swing": np.sin(2 * t),                          # a limit cycle: ranges equal
+        "slow decaying swing": np.exp(-0.01 * t) * np.sin(t),   # period 6.3 s against 4 s windows
         "at rest": np.full_like(t, 2.0),
-        "rounding ripple": 1e-15 * np.exp(t),        # grows, but is nothing
-        "damped swing": np.exp(-0.5 * t) * np.sin(2 * t),
+        "rounding ripple": 1e-15 * np.exp(t) + 5.0,             # grows, but is nothing beside 5
     }
-    x = np.stack(list(cases.values()), axis=1)
-    got = dict(zip(cases, _watched(x)))
-    assert got == {"growth e^t": True, "slow growth e^(0.1 t)": True, "decay": False, "constant drift": False,
-                   "at rest": False, "rounding ripple": False, "damped swing": False}
+    got = dict(zip(cases, _moving(np.stack(list(cases.values()), axis=1))))
+    assert got == {"growth e^t": True, "growing swing e^(0.2 t) sin 2t": True,
+                   "transit to another rest point": True, "decay": False, "constant drift": False,
+                   "steady swing": False, "slow decaying swing": False, "at rest": False,
+                   "rounding ripple": False}
 
 
-def test_runaway_watch_judges_no_run_whose_reference_moves_at_the_end_nor_a_short_run():
-    t = np.arange(0, 1001) * 0.01
-    x = (np.exp(t) - 1)[:, None]
-    assert _watched(x).all()
-    assert not _watched(x, r=np.sin(t)).any()
-    assert not _watched(x[:8]).any()  # 7 intervals: too short to split the last tenth in four
-    assert not RunawayWatch(0).running_away().any()  # steps 0: the batch's "not watched"
+def test_rest_watch_counts_slow_growth_only_for_a_loop_known_unstable():
+    # e^(0.05 t) sin 2t: the range grows by e^(0.05 * 4) = 1.22 per window, below the clear 1.5 but
+    # above the 1.05 counted when check finds the loop unstable at the reference
+    t = np.arange(0, 2001) * 0.01
+    x = (np.exp(0.05 * t) * np.sin(2 * t))[:, None]
+    assert not _moving(x).any() and _moving(x, RestWatch.GROWTH_UNSTABLE).all()
+    assert not _moving(x[:9]).any()  # 8 intervals: too short to judge

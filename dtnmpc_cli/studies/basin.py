@@ -300,7 +300,7 @@ def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
     if run.any():
         from ..pipeline import simulation_settings
         traj = simulate_batch(plant, law, x0=X0[run], settings=simulation_settings(plant, t_final=t_final),
-                              watch_runaway=unstable_at_reference(plant_source, file, controller))
+                              unstable_at_reference=unstable_at_reference(plant_source, file, controller))
         m = _cell_metrics(plant, controller, traj)
         status[run] = traj.status
         fail_time[run] = traj.fail_time

@@ -89,8 +89,8 @@ def compiled_law(plant_source, file: str, controller: str, dt: float | None = No
 
 def unstable_at_reference(plant_source, file: str, controller: str, dt: float | None = None) -> bool:
     """Whether the nominal loop of ``controller`` is decided unstable at the reference (as sampled),
-    computed once per process: the batch then watches each lane for a state running away
-    (:class:`~dtnmpc_cli.steps.RunawayWatch`)."""
+    computed once per process: the batch then counts any growth of a state at the end of a
+    lane as "not at rest" (:class:`~dtnmpc_cli.steps.RestWatch`)."""
     plant, law, _ = compiled_law(plant_source, file, controller, dt)
     known = _ENTRY.setdefault("unstable", {})  # emptied with the entry when the plant changes
     if (controller, dt) not in known:

@@ -626,13 +626,13 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
     if keep == "metrics":
         steps = max(1, int(round(float(settings.t_final) / float(settings.dt))))
         lean = simulate_batch(plant, law, parameters, settings=settings, progress=progress,
-                              keep="metrics", block_samples=block, watch_runaway=watch,
+                              keep="metrics", block_samples=block, unstable_at_reference=watch,
                               stride=max(1, math.ceil((steps + 1) / _ENVELOPE_POINTS)))
         out = {"status": lean.status, "metrics": lean.metrics, "fail_time": lean.fail_time,
                "t": lean.t, "y": lean.y[:k].copy(), "r": lean.r}
         del lean
         return out
-    traj = simulate_batch(plant, law, parameters, settings=settings, progress=progress, watch_runaway=watch)
+    traj = simulate_batch(plant, law, parameters, settings=settings, progress=progress, unstable_at_reference=watch)
     metrics = traj.measure(has_virtual_input(controller))  # m > 1: (n, m) per channel
     stride = max(1, math.ceil(len(traj.t) / _ENVELOPE_POINTS))
     y, r = (traj.y[..., 0], traj.r[:, 0]) if plant.m == 1 else (traj.y, traj.r)
