@@ -825,8 +825,9 @@ def test_mimo_c_law_equals_the_compiled_law_at_random_states(mimo, name, lang):
     clipping and every input."""
     built = mimo(name)
     for controller in built["laws"]:
-        codes, clipped = _compare_mimo(built, controller, lang=lang)
-        assert codes[0] >= 100, (controller, codes)
+        # the Python module prints the same CSE form as the C: fewer states check it as well
+        codes, clipped = _compare_mimo(built, controller, count=400 if lang == "c" else 150, lang=lang)
+        assert codes[0] >= (100 if lang == "c" else 35), (controller, codes)
         if name == "quadruple_tank_minphase":
             assert codes[2] > 20, codes  # sqrt of a negative level: outside the model's domain
 

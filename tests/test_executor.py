@@ -109,8 +109,9 @@ def test_workers_beyond_the_cores_are_capped(monkeypatch):
         assert run_tasks(square_plus, TASKS, workers=12) == EXPECTED
 
 
-def test_unreachable_scheduler():
+def test_unreachable_scheduler(monkeypatch):
     pytest.importorskip("dask.distributed")
+    monkeypatch.setattr(executor, "DASK_CONNECT_TIMEOUT_S", 0.5)  # refused at once; the wait is all the time
     with pytest.raises(SpecError, match="cannot reach"):
         run_tasks(square_plus, TASKS, scheduler="tcp://127.0.0.1:1")
 

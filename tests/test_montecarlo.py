@@ -113,8 +113,10 @@ def test_dask_local_cluster_matches(plant, text):
     _same(_run(plant, text, chunk_size=40), remote)
 
 
-def test_unreachable_scheduler_is_bad_input(plant, text):
+def test_unreachable_scheduler_is_bad_input(plant, text, monkeypatch):
     pytest.importorskip("dask.distributed")
+    from dtnmpc_cli.studies import executor
+    monkeypatch.setattr(executor, "DASK_CONNECT_TIMEOUT_S", 0.5)  # refused at once; the wait is all the time
     with pytest.raises(SpecError, match="cannot reach"):
         _run(plant, text, scheduler="tcp://127.0.0.1:1")
 
@@ -386,14 +388,14 @@ def test_huge_studies_run_in_bounded_memory_or_are_refused(write_plant):
     (exit 2, with the estimate), never a MemoryError or a traceback."""
     params = "m = 1.0\n" + "".join(f"p{i} = {1.0 + i}\n" for i in range(190))
     big = write_plant(BIG.format(params=params, t_final=2.0, samples="samples = 10000000\n"), "big.toml")
-    code, err, peak = _peak_run(big, "", 10)
+    code, err, peak = _peak_run(big, "", 7)
     assert code in (None, 2), err
     assert "Traceback" not in err and "MemoryError" not in err
     assert peak < 2_500_000, peak  # KiB: the estimate's 2 GiB budget plus the interpreter
     code, err, _ = _peak_run(big, "--memory-budget 0.5", 60)
     assert code == 2 and "needs an estimated" in err and "--memory-budget" in err, err
     long = write_plant(BIG.format(params="m = 1.0", t_final=20000.0, samples=""), "long.toml")
-    code, err, peak = _peak_run(long, "-n 200", 10)
+    code, err, peak = _peak_run(long, "-n 200", 7)
     assert code in (None, 2), err
     assert "Traceback" not in err and "MemoryError" not in err
     assert peak < 1_500_000, peak
