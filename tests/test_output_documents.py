@@ -112,7 +112,8 @@ def test_mimo_simulate_document_is_keyed_by_output_and_input_name():
 
 
 @pytest.mark.parametrize("name, level", [("pendulum", "ok"), ("quadruple_tank_nonminphase", "unstable"),
-                                         ("two_link_arm", "ok"), ("planar_vtol", "failed")])
+                                         ("quadruple_tank_minphase", "ok"), ("planar_vtol", "failed"),
+                                         ("tora", "undecided")])
 def test_check_json_verdict_level_is_ok_only_for_a_stable_design(name, level):
     # "status" says whether the laws can be designed (the non-minimum-phase tank: ok); a script that
     # must know whether the design works reads verdict_level, ok only when every loop is stable
