@@ -93,20 +93,22 @@ def test_a_failed_run_keeps_its_failure_word_in_the_table(tmp_path):
 
 
 def test_mimo_check_shows_each_outputs_design(monkeypatch):
-    # the two-link arm: rho = [2, 2], Ty = 0.3 per output, FLC poles -4, -5 per output. The paper
-    # weighting's row rho of T_hat is k_h dt tau^2/2 [1, tau, tau^2/2], so the lambda = 0 error
-    # polynomial is s^2 + (2/tau) s + 2/tau^2; the FLC gains are those of (s + 4)(s + 5) = s^2 + 9 s + 20
+    # the minimum-phase quadruple tank: rho = [1, 1], Ty = 20 per output, kh = 10, dt = 1 s. The paper
+    # weighting's row rho of T_hat is k_h dt tau [1, tau] = [200, 4000], so the lambda = 0 error
+    # polynomial is s + 1/tau = s + 0.05; a first-order FLC channel has its gain equal to minus its pole
     monkeypatch.setenv("COLUMNS", "200")
-    r = CliRunner().invoke(app, ["check", str(PLANTS_DIR / "two_link_arm.toml")])
+    path = str(PLANTS_DIR / "quadruple_tank_minphase.toml")
+    r = CliRunner().invoke(app, ["check", path])
     assert r.exit_code == 0, r.output
     out = " ".join(r.stdout.split())
-    tau = 0.3
-    polynomial = f"s^2 + {2 / tau:.6g} s + {2 / tau ** 2:.6g}"
-    for name in ("q1", "q2"):
-        assert f"output {name}: T_y = [1, 0.3, 0.045]" in out
-        assert f"output {name}: gains k_0..k_(rho-1) = [20, 9], poles = -4, -5" in out
-    assert out.count(f"error dynamics at lambda = 0: {polynomial}") == 2, out
-    doc = json.loads(CliRunner().invoke(app, ["check", str(PLANTS_DIR / "two_link_arm.toml"), "--json"]).stdout)
+    doc = json.loads(CliRunner().invoke(app, ["check", path, "--json"]).stdout)
+    for i, name in enumerate(("h1", "h2")):
+        assert f"output {name}: T_y = [1, 20], row rho of T_hat (paper: k_h dt T_y T_y^T) = [200, 4000]" in out
+        (gain,) = doc["controllers"]["flc"]["gains"][i]
+        ((pole_re, pole_im),) = doc["controllers"]["flc"]["poles"][i]
+        assert pole_im == 0 and gain == pytest.approx(-pole_re, rel=1e-12)
+        assert f"output {name}: gains k_0..k_(rho-1) = [{gain:.6g}], poles = {pole_re:.4g}" in out
+    assert out.count("error dynamics at lambda = 0: s + 0.05: roots -0.05") == 2, out
     u_d = doc["controllers"]["dtnmpc"]["u_d"]
     assert f"u_d = [{u_d[0]:.6g}, {u_d[1]:.6g}]" in out
 
