@@ -45,6 +45,9 @@ MAX_LENGTH = 1000
 MAX_DEPTH = 40
 #: The largest magnitude a constant may take anywhere in an expression.
 MAX_MAGNITUDE = 1e300
+#: Relative slack of the limits on computed numbers: 1e53 * 1e54 * 1e193 is 1.0000000000000002e300
+#: in floating point, and a product of numbers within the limit that is exactly at it is not over.
+_ROUNDING_SLACK = 1e-12
 #: The smallest nonzero magnitude a constant may take (below it a float is zero).
 MIN_MAGNITUDE = 1e-300
 #: The largest |exponent| of a power whose base is not a plain number, after sympy folds
@@ -180,7 +183,7 @@ def _check_magnitude(value: float | None) -> float | None:
         raise ExpressionError(f"a number in the expression exceeds {MAX_MAGNITUDE:g} in magnitude")
     if isinstance(value, complex) or not math.isfinite(value):
         raise ExpressionError("the expression evaluates to a non-finite or complex number")
-    if abs(value) > MAX_MAGNITUDE:
+    if abs(value) > MAX_MAGNITUDE * (1 + _ROUNDING_SLACK):
         raise ExpressionError(f"a number in the expression exceeds {MAX_MAGNITUDE:g} in magnitude")
     return value
 
@@ -231,10 +234,10 @@ def _check_folded(expr: sp.Expr) -> None:
                     f"{MAX_SYMBOLIC_EXPONENT} (nested powers multiply their exponents)")
         elif node.is_Number and node != 0:
             magnitude = _number_magnitude(node)
-            if magnitude > MAX_MAGNITUDE:
+            if magnitude > MAX_MAGNITUDE * (1 + _ROUNDING_SLACK):
                 raise ExpressionError(f"a constant factor in the expression exceeds {MAX_MAGNITUDE:g} "
                                       "in magnitude (constants multiply when sympy collects them)")
-            if magnitude < MIN_MAGNITUDE:
+            if magnitude < MIN_MAGNITUDE * (1 - _ROUNDING_SLACK):
                 raise ExpressionError(f"a constant factor in the expression is smaller than "
                                       f"{MIN_MAGNITUDE:g} in magnitude")
 

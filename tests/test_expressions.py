@@ -270,3 +270,12 @@ def test_genuinely_deep_nesting_is_still_refused(text):
     assert len(text) <= 1000
     with pytest.raises(ExpressionError, match="nested deeper|too complex|exponent"):
         parse_expression(text, NAMES)
+
+
+@pytest.mark.parametrize("text", ["x*1e53*1e54*1e193", "10**53*10**54*10**193*x", "-x*1e53*1e54*1e193",
+                                  "x*1e-53*1e-54*1e-193"])
+def test_constants_exactly_at_the_limit_are_accepted_whatever_the_rounding(text):
+    # 1e53 * 1e54 * 1e193 is 1.0000000000000002e300 in floating point: at the limit, not over it
+    # (hypothesis found this case in CI)
+    expr, _ = parse_expression(text, NAMES)
+    assert expr.free_symbols == {x}
