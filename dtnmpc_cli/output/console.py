@@ -15,7 +15,8 @@ from rich.text import Text
 
 from ..controllers import has_virtual_input
 from ..metrics import METRIC_NAMES, no_step
-from .documents import bracket_label, channel_metrics_json, input_metrics_json, mimo_verdict, u0_value
+from .documents import (bracket_label, channel_metrics_json, input_metrics_json, mimo_verdict, siso_verdict,
+                        u0_value)
 from .format import (clean_number, clean_vector, controller_label, format_complex, format_modulus,
                      format_number, format_vector)
 from .tables import display_status, metric_label, metric_rows
@@ -80,9 +81,7 @@ def check_renderables(result) -> list:
     t.add_row("involutive", _yes(a.involutive))
     t.add_row("input-state linearisable", _yes(a.input_state_linearizable))
     _stability_rows(t, result.stability)
-    verdict = (_stability_verdict_markup(result.stability) if result.failure is None
-               else f"[red]FAILED: {escape(result.failure)}[/]")
-    t.add_row("verdict", verdict)
+    t.add_row("verdict", _verdict_markup(*siso_verdict(result)))
     parts: list = [t]
 
     d = Text()
@@ -176,16 +175,12 @@ def _eigenvalue_cell(st) -> str:
     return text if st.stable is not None else text + "  (not decided)"
 
 
-def _stability_verdict_markup(stabilities) -> str:
-    from ..stability import stability_verdict
-    level, text = stability_verdict(stabilities)
-    if level == "unstable":
-        return f"[red]UNSTABLE: {escape(text)}[/]"
-    if level in ("singular", "saturated"):
-        return f"[red]FAILED: {escape(text)}[/]"
-    if level in ("undecided", "not_computed"):
-        return f"[yellow]NOT DECIDED: {escape(text)}[/]"
-    return "[green]OK: the laws can be designed[/]"
+def _verdict_markup(level: str, text: str) -> str:
+    """The check table's verdict cell from a verdict (:func:`~.documents.siso_verdict`,
+    :func:`~.documents.mimo_verdict`): FAILED, UNSTABLE, NOT DECIDED or OK, then the sentence."""
+    shown = {"failed": "[red]FAILED", "singular": "[red]FAILED", "saturated": "[red]FAILED",
+             "unstable": "[red]UNSTABLE", "ok": "[green]OK"}.get(level, "[yellow]NOT DECIDED")
+    return f"{shown}: {escape(text)}[/]"
 
 
 def simulate_renderables(result, command: str = "simulate") -> list:
@@ -477,10 +472,7 @@ def mimo_check_renderables(result: CheckResult) -> list:
         colour = "red" if a.minimum_phase is False else "green" if a.minimum_phase else "yellow"
         t.add_row("zero dynamics", f"dimension {zd}: [{colour}]{escape(a.zero_dynamics_note)}[/]")
     _stability_rows(t, result.stability)
-    level, verdict = mimo_verdict(result)
-    shown = {"failed": "[red]FAILED", "singular": "[red]FAILED", "saturated": "[red]FAILED", "unstable": "[red]UNSTABLE",
-             "ok": "[green]OK"}.get(level, "[yellow]NOT DECIDED")
-    t.add_row("verdict", f"{shown}: {escape(verdict)}[/]")
+    t.add_row("verdict", _verdict_markup(*mimo_verdict(result)))
     parts: list = [t]
 
     d = Text()
