@@ -296,17 +296,8 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
             note = on_set.replace("the reference equilibrium", "the loop's rest point").replace("= 0", why)
             return LocalStability(law.name, xs, None, None, note,
                                   SampledStability(None, None, note, dt, integrator), on_singular_set=True)
-    n = plant.n
-    J = np.empty((n, n))
     try:
-        for j in range(n):
-            e = np.zeros(n)
-            e[j] = 1.0
-
-            def d(h):
-                return (closed(xs + h * e) - closed(xs - h * e)) / (2 * h)
-            h = 1e-5 * (1.0 + abs(xs[j]))
-            J[:, j] = (4.0 * d(h / 2) - d(h)) / 3.0  # Richardson: the h^2 term cancels
+        J = _central_jacobian(closed, xs)
     except (ValueError, ZeroDivisionError, OverflowError) as exc:
         return LocalStability(law.name, xs, None, None, f"not computed: {exc}",
                               SampledStability(None, None, f"not computed: {exc}", dt, integrator))
@@ -417,17 +408,24 @@ def _plant_jacobian(kern, xs: np.ndarray, u_star, p: list) -> np.ndarray:
             return A
     except (ValueError, ZeroDivisionError, OverflowError, TypeError):
         pass
-    A = np.empty((n, n))
+    return _central_jacobian(lambda x: kern.rhs(*x, ui, *p), xs)
+
+
+def _central_jacobian(fn, xs: np.ndarray) -> np.ndarray:
+    """d fn/dx at xs, shape (k, n) for fn: (n,) -> (k,), by central differences of step
+    1e-5 (1 + |x_j|), Richardson-extrapolated (4 D(h/2) - D(h)) / 3 so that the h^2 term
+    cancels. Raises what ``fn`` raises."""
+    n = len(xs)
+    cols = []
     for j in range(n):
         e = np.zeros(n)
         e[j] = 1.0
 
         def d(h):
-            return (np.array(kern.rhs(*(xs + h * e), ui, *p), dtype=float)
-                    - np.array(kern.rhs(*(xs - h * e), ui, *p), dtype=float)) / (2 * h)
+            return (np.asarray(fn(xs + h * e), dtype=float) - np.asarray(fn(xs - h * e), dtype=float)) / (2 * h)
         h = 1e-5 * (1.0 + abs(xs[j]))
-        A[:, j] = (4.0 * d(h / 2) - d(h)) / 3.0
-    return A
+        cols.append((4.0 * d(h / 2) - d(h)) / 3.0)
+    return np.stack(cols, axis=-1)
 
 
 def _input_matrix(kern, xs: np.ndarray, u_star: np.ndarray, p: list) -> np.ndarray:
@@ -607,19 +605,13 @@ EQUILIBRIUM_REACH = 1e-7
 def _within_reach(value, x: np.ndarray, v: float) -> str:
     """"= 0 ..." when the decoupling term (or det A) ``value`` would vanish within
     :data:`EQUILIBRIUM_REACH` of x to first order: |v| <= reach * sum_j |d value/dx_j| (1 + |x_j|)."""
-    slope = 0.0
-    for j in range(len(x)):
-        h = 1e-6 * (1.0 + abs(x[j]))
-        up, down = x.copy(), x.copy()
-        up[j] += h
-        down[j] -= h
-        try:
-            d = (value(up) - value(down)) / (2 * h)
-        except (ValueError, ZeroDivisionError, OverflowError):
-            return ""
-        if not math.isfinite(d):
-            return ""
-        slope += abs(d) * (1.0 + abs(x[j]))
+    try:
+        grad = _central_jacobian(lambda state: [value(state)], x)[0]
+    except (ValueError, ZeroDivisionError, OverflowError):
+        return ""
+    if not np.all(np.isfinite(grad)):
+        return ""
+    slope = float(np.sum(np.abs(grad) * (1.0 + np.abs(x))))
     if slope > 0.0 and abs(v) <= EQUILIBRIUM_REACH * slope:
         return (f"= 0 within the equilibrium's accuracy: {v:.3g} there, a relative move of "
                 f"{abs(v) / slope:.2g} in x reaches 0")
