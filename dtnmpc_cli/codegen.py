@@ -1041,7 +1041,7 @@ def _python_function_mimo(prefix: str, form: LawForm, plant) -> str:
                     cells.append(f"(0.0 + {terms}) + {ll[j] if j == k else '0.0'}")
                 rows.append("[" + ", ".join(cells) + "]")
             block.append("    N = [" + ", ".join(rows) + "]")
-            block += ["    delta = _solve(N, rhs)", "    if delta is None:", "        return 2, None"]
+            block.append("    delta = _solve(N, rhs)")
             block += [f"    w_{j} = {ud[j]} - delta[{j}]" for j in range(m)]
     else:
         if m == 2:  # Cramer's rule, the simulator's unrolled form (assembly.flc_assembly, m == 2)
@@ -1050,7 +1050,7 @@ def _python_function_mimo(prefix: str, form: LawForm, plant) -> str:
                       "    w_1 = (A_0_0 * r_1 - A_1_0 * r_0) / det"]
         else:
             block.append("    rhs = [" + ", ".join(f"v_{i} - b_{i}" for i in range(m)) + "]")
-            block += ["    sol = _solve(M, rhs)", "    if sol is None:", "        return 2, None"]
+            block.append("    sol = _solve(M, rhs)")
             block += [f"    w_{j} = sol[{j}]" for j in range(m)]
     body += ["try:", *block, "except (ValueError, ZeroDivisionError, OverflowError):", "    return 2, None"]
     body.append("if not (" + " and ".join(f"math.isfinite({w})" for w in out) + "):")
@@ -1067,62 +1067,17 @@ def _python_function_mimo(prefix: str, form: LawForm, plant) -> str:
     return "\n".join(head + ["    " + line for line in body]) + "\n"
 
 
-#: The m > 2 helpers of an exported Python module: the simulator's ``det_small`` and
-#: ``solve_small_dense`` (elimination with partial pivoting), on lists.
-_PYTHON_SMALL_LINEAR_ALGEBRA = '''
-def _det(a):
-    """det a (a copied): elimination with partial pivoting (the simulator's det_small)."""
-    m = len(a)
-    a = [list(r) for r in a]
-    det = 1.0
-    for c in range(m):
-        p = max(range(c, m), key=lambda r: abs(a[r][c]))
-        if a[p][c] == 0.0:
-            return 0.0
-        if p != c:
-            a[c], a[p] = a[p], a[c]
-            det = -det
-        det *= a[c][c]
-        for r in range(c + 1, m):
-            f = a[r][c] / a[c][c]
-            for k in range(c, m):
-                a[r][k] -= f * a[c][k]
-    return det
+def _python_small_linear_algebra() -> str:
+    """The m > 2 helpers of an exported Python module: the simulator's own ``det_small`` and
+    ``solve_small_dense`` (their source, renamed ``_det`` and ``_solve``), so the module
+    eliminates exactly as the simulator does. A singular matrix raises ZeroDivisionError,
+    which the law's ``try`` turns into code 2."""
+    import inspect
 
-
-def _solve(a, b):
-    """x with a x = b (copied), or None when a pivot is exactly zero (the simulator's
-    solve_small_dense)."""
-    m = len(b)
-    a = [list(r) + [b[i]] for i, r in enumerate(a)]
-    for c in range(m):
-        p = c
-        best = abs(a[c][c])
-        for i in range(c + 1, m):
-            v = abs(a[i][c])
-            if v > best:
-                best, p = v, i
-        if best == 0.0:
-            return None
-        if p != c:
-            a[c], a[p] = a[p], a[c]
-        piv = a[c]
-        inv = 1.0 / piv[c]
-        for i in range(c + 1, m):
-            row = a[i]
-            f = row[c] * inv
-            if f:
-                for k in range(c + 1, m + 1):
-                    row[k] -= f * piv[k]
-    x = [0.0] * m
-    for i in range(m - 1, -1, -1):
-        row = a[i]
-        s = row[m]
-        for k in range(i + 1, m):
-            s -= row[k] * x[k]
-        x[i] = s / row[i]
-    return x
-'''
+    from .controllers.assembly import det_small
+    from .kernels import solve_small_dense
+    return "\n\n\n".join(inspect.getsource(fn).replace(f"def {fn.__name__}(", f"def {name}(", 1).rstrip()
+                          for fn, name in ((det_small, "_det"), (solve_small_dense, "_solve")))
 
 
 def _python_files(prefix: str, plant, laws: dict, u_d) -> dict:
@@ -1142,7 +1097,7 @@ def _python_files(prefix: str, plant, laws: dict, u_d) -> dict:
              "# steady-state input at the file's constant reference (zeros if none)",
              f"{prefix}_U_D = ({', '.join(repr(v) for v in u_ds)},)", "", ""]
     if plant.m > 2:
-        text += [_PYTHON_SMALL_LINEAR_ALGEBRA.strip("\n"), "", ""]
+        text += [_python_small_linear_algebra(), "", ""]
     make = _python_function_mimo if plant.is_mimo else _python_function
     for name in ("dtnmpc", "flc"):
         if name in laws:
