@@ -49,9 +49,7 @@ def _translate(exc: ValidationError, file: str) -> SpecError:
         if wrong_type and any(k.startswith(key + "[") or k.startswith(key + ".") for k, _, _ in described):
             continue  # another member took the value's shape and says what is wrong inside it
         if all(k != key for k, _ in problems):  # union members report one value several times
-            problems.append((key, msg))
-    if not problems:
-        problems = [(k, m) for k, m, _ in described[:1]]
+            problems.append((key, msg))  # never empty: the entry of the deepest key is never skipped
     key, msg = problems[0]
     others = problems[1:]
     if others:
