@@ -17,10 +17,10 @@ import time
 import numpy as np
 
 from dtnmpc_cli.analysis import analyse
-from dtnmpc_cli.studies.basin import basin_map
 from dtnmpc_cli.pipeline import design, load_plant
 from dtnmpc_cli.plants import shipped_plant
 from dtnmpc_cli.simulate import simulate
+from dtnmpc_cli.studies.basin import basin_map
 
 TARGET_S = 10.0
 

@@ -136,6 +136,7 @@ def mimo_rows(names, calls: int, python_calls: int, tmp: Path) -> None:
 def drift(name: str, tmp: Path) -> None:
     """Float law against the double law: along the double run, and in its own closed loop."""
     import numpy as np
+
     from dtnmpc_cli.metrics import compute_metrics
     plant = load_plant(ROOT / "dtnmpc_cli" / "plants" / f"{name}.toml")
     analysis = analyse(plant)

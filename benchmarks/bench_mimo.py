@@ -23,11 +23,11 @@ import argparse
 import statistics
 import time
 
-from dtnmpc_cli.analysis import analyse
-from dtnmpc_cli.controllers import design
 import numpy as np
 
+from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.batch import simulate_batch
+from dtnmpc_cli.controllers import design
 from dtnmpc_cli.pipeline import load_plant, simulation_settings
 from dtnmpc_cli.simulate import simulate
 

@@ -17,10 +17,10 @@ import argparse
 import time
 
 from dtnmpc_cli.analysis import analyse
+from dtnmpc_cli.controllers import design_dtnmpc
 from dtnmpc_cli.pipeline import load_plant
 from dtnmpc_cli.plants import shipped_plant
 from dtnmpc_cli.simulate import simulate
-from dtnmpc_cli.controllers import design_dtnmpc
 from dtnmpc_cli.studies.tuning import Specs, TuningStudy, dtnmpc_candidate, tune
 
 

@@ -850,7 +850,7 @@ def _zero_at(expr: sp.Expr, plant: SymbolicPlant, x: np.ndarray) -> bool:
     return bool(np.isfinite(v[0, 0]) and abs(v[0, 0]) <= ZERO_TOLERANCE * scale[0, 0])
 
 
-def controllability_ranks(cmat: sp.Matrix, sampler: "_Sampler", label: str, notes: list, warnings: list,
+def controllability_ranks(cmat: sp.Matrix, sampler: _Sampler, label: str, notes: list, warnings: list,
                           unsure: list) -> tuple[int | None, int | None]:
     """The generic rank of a controllability matrix, numeric with sympy's symbolic cross-check.
 
@@ -1015,13 +1015,13 @@ def analyse(plant: SymbolicPlant) -> Analysis:
 # Square plants of m >= 2 inputs and m outputs
 # ---------------------------------------------------------------------------------------------
 
-def _matrix_rank_at_x0(a: "Analysis") -> int:
+def _matrix_rank_at_x0(a: Analysis) -> int:
     """Rank of A(x0), whose entries below their rounding-error scale were already set to 0."""
     values = np.asarray(a.decoupling_matrix_at_x0, dtype=float)
     return _rank_at(values, np.zeros_like(values))
 
 
-def _mimo_failure(a: "Analysis") -> str | None:
+def _mimo_failure(a: Analysis) -> str | None:
     """:attr:`Analysis.failure` for m >= 2: not controllable, or no vector relative degree at x0."""
     p = a.plant
     if a.controllable is False:
@@ -1331,7 +1331,7 @@ def _fmt_zero(z: complex) -> str:
     return f"{z.real:.6g}{'+' if z.imag >= 0 else '-'}{abs(z.imag):.6g}j"
 
 
-def _analyse_mimo(plant: SymbolicPlant) -> "Analysis":
+def _analyse_mimo(plant: SymbolicPlant) -> Analysis:
     """:func:`analyse` for a square plant of m >= 2 inputs and outputs (see :class:`Analysis`)."""
     sampler = _Sampler(plant)
     n, m = plant.n, plant.m

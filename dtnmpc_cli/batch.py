@@ -34,20 +34,36 @@ envelope figure, so memory is O(N x block) instead of O(N x steps).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
-from .kernels import (NEWTON_MAXITER, NEWTON_TOL, decoupling_vanished, general_newton_update, newton_predictor,
-                      plant_kernels)
 from .controllers import has_virtual_input
 from .controllers.law import CompiledLaw
+from .kernels import (
+    NEWTON_MAXITER,
+    NEWTON_TOL,
+    decoupling_vanished,
+    general_newton_update,
+    newton_predictor,
+    plant_kernels,
+)
 from .metrics import MetricsAccumulator
 from .simulate import simulate
 from .spec import SimulationSpec
-from .steps import (FAILURE_STATUSES, STATUS_OK, Hold, LawStep, RestWatch, StateFeedback, lanes, measure,
-                    run_length, state_bounds)
+from .steps import (
+    FAILURE_STATUSES,
+    STATUS_OK,
+    Hold,
+    LawStep,
+    RestWatch,
+    StateFeedback,
+    lanes,
+    measure,
+    run_length,
+    state_bounds,
+)
 from .symbolic import SymbolicPlant, references_at
 
 __all__ = ["BatchTrajectory", "BatchMetrics", "simulate_batch", "envelope_stride", "STATUS_CODES",

@@ -24,7 +24,8 @@ import select
 import signal
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 __all__ = ["BudgetExceeded", "run_bounded", "STEP_CPU_SECONDS", "STEP_MEMORY_BYTES"]
 

@@ -24,7 +24,7 @@ import sys
 import threading
 import warnings
 from pathlib import Path
-from typing import List, Optional
+from typing import Optional
 
 import typer
 
@@ -109,7 +109,7 @@ class Controller(str, enum.Enum):
     both = "both"
 
 
-def _fail(message: str, code: int) -> "typer.Exit":
+def _fail(message: str, code: int) -> typer.Exit:
     stderr.print(f"[bold red]error:[/] {message}", markup=True, highlight=False, soft_wrap=True)
     return typer.Exit(code)
 
@@ -445,7 +445,7 @@ def montecarlo(plant: Path = PLANT_ARG,
                                                      help="Number of scenarios, at most 10000000 "
                                                           "(default: montecarlo.samples)."),
                seed: Optional[int] = typer.Option(None, "--seed", help="Random seed >= 0 (default: montecarlo.seed or 0)."),
-               vary: List[str] = typer.Option([], "--vary", metavar="NAME=SPEC",
+               vary: list[str] = typer.Option([], "--vary", metavar="NAME=SPEC",
                                               help="Vary a parameter: m=10% (uniform +-10 %), m=0.09:0.12 "
                                                    "(uniform bounds), m=normal:0.104:0.005. Repeatable."),
                controller: Controller = typer.Option(Controller.both, "--controller", "-c",
@@ -559,7 +559,7 @@ def export(plant: Path = PLANT_ARG,
 @app.command(epilog="Example: dtnmpc basin pendulum --grid theta=-pi:pi:101 "
                     "--grid omega=-8:8:101 --out basin/")
 def basin(plant: Path = PLANT_ARG,
-          grid: List[str] = typer.Option([], "--grid", metavar="STATE=LOW:HIGH:COUNT",
+          grid: list[str] = typer.Option([], "--grid", metavar="STATE=LOW:HIGH:COUNT",
                                          help="Grid a state: theta=-pi:pi:101 (LOW/HIGH numbers or constant "
                                               "expressions such as pi/2; COUNT 2..1001). Once or twice."),
           controller: Controller = typer.Option(Controller.both, "--controller", "-c",
@@ -616,6 +616,7 @@ def plants(json_out: bool = typer.Option(False, "--json", help="Print the JSON d
     """
     def go():
         import tomllib
+
         from .pipeline import shipped_plants
         rows = []
         for name, path in shipped_plants().items():
@@ -657,7 +658,7 @@ def tune(plant: Path = PLANT_ARG,
          u_max: Optional[float] = typer.Option(None, "--u-max", help="Spec: max |u| <= U."),
          weighting: Optional[Weighting] = typer.Option(
              None, "--weighting", help="DT-NMPC weighting searched (default: the file's); any = all three."),
-         robust: List[str] = typer.Option([], "--robust", metavar="NAME=SPEC",
+         robust: list[str] = typer.Option([], "--robust", metavar="NAME=SPEC",
                                           help="Robust tuning: vary a parameter (10%, 0.09:0.12, normal:MEAN:SD); "
                                                "the specs must hold at the 95th percentile. Repeatable."),
          samples: Optional[int] = typer.Option(None, "--samples", "-n", help="Drawn plants of --robust (default 20)."),
@@ -681,10 +682,10 @@ def tune(plant: Path = PLANT_ARG,
     from .errors import SpecError
 
     def go():
-        from .output.files import atomic_write_text
         from .loader import read_plant_text
         from .output.console import tune_renderables
         from .output.documents import tune_json
+        from .output.files import atomic_write_text
         from .output.writers import write_tune_outputs
         from .studies.tuning import Specs, tune_plant, tuned_file_text
         specs = Specs(settling_time, overshoot, u_max)

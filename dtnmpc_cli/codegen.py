@@ -49,16 +49,16 @@ import os
 import re
 import shutil
 import subprocess
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
 
 import sympy as sp
 
 from . import __version__
 from .codegen_printers import CLawPrinter, PythonLawPrinter
-from .errors import AnalysisError, SpecError, parameter
 from .controllers.law import CompiledLaw
+from .errors import AnalysisError, SpecError, parameter
 from .kernels import SINGULAR_TOL
 from .numeric import cse_form
 

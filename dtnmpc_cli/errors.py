@@ -8,7 +8,7 @@ This module imports nothing of ours.
 from __future__ import annotations
 
 import re
-from typing import Mapping
+from collections.abc import Mapping
 
 __all__ = ["DtnmpcError", "SpecError", "ExpressionError", "AnalysisError", "parameter",
            "name_parameters"]
@@ -79,7 +79,7 @@ class SpecError(DtnmpcError, ValueError):
         parts.append(name_parameters(self.marked_message, names))
         return ": ".join(parts)
 
-    def with_file(self, file: str) -> "SpecError":
+    def with_file(self, file: str) -> SpecError:
         """Return a copy of this error that names ``file``."""
         return SpecError(self.marked_message, file=file, key=self.marked_key, line=self.line)
 

@@ -18,8 +18,8 @@ import cmath
 import keyword
 import math
 import re
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Callable, Mapping
 
 import sympy as sp
 

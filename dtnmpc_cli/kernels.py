@@ -13,8 +13,8 @@ sign), used by the simulators, the sampled-data stability and exported code.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 import sympy as sp
@@ -60,7 +60,7 @@ def newton_predictor(x, xprev) -> list:
     return [2.0 * a - b for a, b in zip(x, xprev)]
 
 
-def general_newton_update(kern: "PlantKernels", z, x, u, d, p, dt, n) -> list:
+def general_newton_update(kern: PlantKernels, z, x, u, d, p, dt, n) -> list:
     """One Newton iteration of z - x - dt (F(z, u) + d) = 0 for any n: residual, Jacobian, solve.
 
     Every argument is a list of n (m) floats, or of lanes of shape (N,); ``u`` and ``dt``

@@ -11,8 +11,9 @@ import re
 import sys
 import tomllib
 import typing
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from pydantic import ValidationError
 
@@ -263,7 +264,7 @@ def spec_from_text(text: str, file: str = "<input>") -> PlantSpec:
     return spec_from_mapping(data, file)
 
 
-_LONG_INTEGER = re.compile(r"[0-9][0-9_]{%d,}" % (sys.get_int_max_str_digits() or 4300))
+_LONG_INTEGER = re.compile(r"[0-9][0-9_]{" + str(sys.get_int_max_str_digits() or 4300) + ",}")
 
 
 def _long_integer_error(text: str, file: str, exc: ValueError) -> SpecError:

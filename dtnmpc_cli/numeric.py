@@ -27,9 +27,9 @@ compiled to plain numpy code by :func:`compile_numpy`, also cached.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Callable, Sequence
 
 import sympy as sp
 

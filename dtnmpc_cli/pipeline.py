@@ -13,17 +13,18 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Mapping
+from typing import TYPE_CHECKING
 
 from .analysis import Analysis, analyse
-from .errors import AnalysisError, SpecError, parameter
 from .controllers import CompiledLaw, controller_names, design
+from .errors import AnalysisError, SpecError, parameter
+from .formatting import format_complex, format_modulus, format_number
 from .loader import load_spec, spec_from_mapping, validate_table
-from .spec import SimulationSpec
 from .metrics import ChannelMetrics, Metrics, channel_metrics, compute_metrics
-from .output.format import format_complex, format_modulus, format_number
+from .spec import SimulationSpec
 from .stability import LocalStability, local_stability
 from .symbolic import SymbolicPlant, build_plant
 

@@ -16,20 +16,40 @@ is a :class:`~dtnmpc_cli.errors.SpecError` before the run starts).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
-from typing import Callable, Sequence
 
 import numpy as np
 
-from .errors import SpecError
-from .kernels import (NEWTON_MAXITER, NEWTON_TOL, SINGULAR_TOL, PlantKernels,  # noqa: F401
-                      decoupling_vanished, general_newton_update, plant_kernels, plant_output, solve_small)
 from .controllers.law import CompiledLaw
-from .steps import (INTEGRATORS, STATUS_OK, Hold, LawStep, RestWatch, StateFeedback, Status, measure,
-                    rest_message, run_length, state_bounds)
-from .output.format import format_vector
+from .errors import SpecError
+from .formatting import format_vector
+from .kernels import (  # noqa: F401
+    NEWTON_MAXITER,
+    NEWTON_TOL,
+    SINGULAR_TOL,
+    PlantKernels,
+    decoupling_vanished,
+    general_newton_update,
+    plant_kernels,
+    plant_output,
+    solve_small,
+)
 from .spec import SimulationSpec
+from .steps import (
+    INTEGRATORS,
+    STATUS_OK,
+    Hold,
+    LawStep,
+    RestWatch,
+    StateFeedback,
+    Status,
+    measure,
+    rest_message,
+    run_length,
+    state_bounds,
+)
 from .symbolic import SymbolicPlant, references_at
 
 __all__ = ["Trajectory", "Channel", "simulate", "ODE_MAX_EVALUATIONS_PER_SAMPLE"]

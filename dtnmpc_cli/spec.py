@@ -11,10 +11,19 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
-from typing import Annotated, Literal, Optional, Union
+from typing import Annotated, Literal
 
-from pydantic import (BaseModel, BeforeValidator, ConfigDict, Field, StrictFloat, StrictInt, StrictStr,
-                      field_validator, model_validator)
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    StrictFloat,
+    StrictInt,
+    StrictStr,
+    field_validator,
+    model_validator,
+)
 
 from .errors import SpecError
 from .expressions import MAX_MAGNITUDE, check_identifier
@@ -24,7 +33,7 @@ __all__ = [
     "FlcTuning", "ControllersSpec", "MonteCarloSpec", "PlantSpec", "check_cross_fields", "UpperBound"]
 
 #: A number, or an expression as a string.
-ExprValue = Union[StrictInt, StrictFloat, StrictStr]
+ExprValue = StrictInt | StrictFloat | StrictStr
 
 
 def _number(v: object) -> object:
@@ -46,7 +55,7 @@ Number = Annotated[StrictFloat, BeforeValidator(_number)]
 
 PositiveFinite = Annotated[Number, Field(gt=0)]
 #: A :data:`Number` or a text (a pole written as "-1+2j"); one message for a huge integer.
-NumberOrText = Annotated[Union[StrictStr, StrictFloat], BeforeValidator(_number)]
+NumberOrText = Annotated[StrictStr | StrictFloat, BeforeValidator(_number)]
 
 
 def _integral_float(v: object) -> object:
@@ -78,16 +87,16 @@ class ModelSpec(_Strict):
 
     states: list[StrictStr] = Field(min_length=1, max_length=12,
                                     description="ordered state names, x_1 ... x_n")
-    input: Optional[StrictStr] = Field(None, description="the input name, u (one input)")
-    inputs: Optional[list[StrictStr]] = Field(
+    input: StrictStr | None = Field(None, description="the input name, u (one input)")
+    inputs: list[StrictStr] | None = Field(
         None, min_length=2, max_length=12, description="the input names u_1 ... u_m (m >= 2 inputs)")
     f: list[ExprValue] = Field(description="drift vector field f(x), one entry per state")
-    g: list[Union[ExprValue, list[ExprValue]]] = Field(
+    g: list[ExprValue | list[ExprValue]] = Field(
         description="input vector field g(x): one entry per state, or n rows of m entries (one per input)")
-    h: Union[ExprValue, list[ExprValue]] = Field(description="the output y = h(x), or m outputs")
+    h: ExprValue | list[ExprValue] = Field(description="the output y = h(x), or m outputs")
     output: StrictStr = Field("y", description="a name for the output, used in tables and plots "
                                                 "(an identifier, like the state names)")
-    outputs: Optional[list[StrictStr]] = Field(
+    outputs: list[StrictStr] | None = Field(
         None, max_length=12, description="names of the m outputs (default: each h entry that is a bare "
                                          "state name, else y1 ... ym)")
     units: dict[StrictStr, StrictStr] = Field(
@@ -164,11 +173,11 @@ class DisturbanceSpec(_Strict):
     shape: Literal["step", "pulse", "sine"] = "step"
     amplitude: Number
     start: Number = Field(0.0, ge=0)
-    stop: Optional[Number] = None
-    frequency_hz: Optional[PositiveFinite] = None
+    stop: Number | None = None
+    frequency_hz: PositiveFinite | None = None
 
     @model_validator(mode="after")
-    def _window(self) -> "DisturbanceSpec":
+    def _window(self) -> DisturbanceSpec:
         if self.stop is not None:
             if self.stop <= self.start:
                 raise ValueError(f"stop ({self.stop}) must be later than start ({self.start})")
@@ -187,12 +196,12 @@ class SimulationSpec(_Strict):
     dt: PositiveFinite = Field(description="sampling time of the controller and the integrator, s")
     t_final: PositiveFinite = Field(description="simulated time, s")
     x0: list[ExprValue] = Field(description="initial state, numbers or constant expressions")
-    reference: Union[ExprValue, list[ExprValue]] = Field(
+    reference: ExprValue | list[ExprValue] = Field(
         0.0, description="the reference w(t): a number or an expression of t; one per output for several")
     integrator: Literal["backward-euler", "rk45", "radau"] = "backward-euler"
-    u_min: Optional[Union[ExprValue, list[ExprValue]]] = Field(
+    u_min: ExprValue | list[ExprValue] | None = Field(
         None, description="lower input limit (saturation): a number, or one per input")
-    u_max: Optional[Union[ExprValue, list[ExprValue]]] = Field(
+    u_max: ExprValue | list[ExprValue] | None = Field(
         None, description="upper input limit (saturation): a number, or one per input")
     disturbances: list[DisturbanceSpec] = Field(default_factory=list, max_length=20)
     plant_parameters: dict[StrictStr, ExprValue] = Field(
@@ -205,7 +214,7 @@ class SimulationSpec(_Strict):
                                           "'out_of_bounds'")
 
     @model_validator(mode="after")
-    def _times(self) -> "SimulationSpec":
+    def _times(self) -> SimulationSpec:
         if self.t_final <= self.dt:
             raise ValueError(f"t_final ({self.t_final}) must be larger than dt ({self.dt})")
         steps = self.t_final / self.dt
@@ -236,12 +245,12 @@ class DtnmpcTuning(_Strict):
     inputs (a number applies to every channel).
     """
 
-    Ty: Annotated[Union[_TyValue, list[_TyValue]], UpperBound(1e3)] = Field(
+    Ty: Annotated[_TyValue | list[_TyValue], UpperBound(1e3)] = Field(
         description="prediction time tau of T_y = [1, tau, tau^2/2!, ...] (eq. 9), s; or one per output")
     lambda_: Number = Field(alias="lambda", ge=0, le=1e12,
                                                    description="weight of the input (eq. 12)")
     kh: Count = Field(gt=0, le=100000, description="prediction horizon k_h (eq. 12)")
-    Rbar: Annotated[Union[_RbarValue, list[_RbarValue]], UpperBound(1e12)] = Field(
+    Rbar: Annotated[_RbarValue | list[_RbarValue], UpperBound(1e12)] = Field(
         description="input weighting R_bar; R = k_h R_bar (eq. 16); or one per input (R = k_h diag(Rbar))")
     lie: Literal["discrete", "exact"] = Field(
         "discrete", description="'discrete': the paper's backward-difference Lie derivatives; 'exact'")
@@ -249,11 +258,11 @@ class DtnmpcTuning(_Strict):
     weighting: Literal["paper", "integral", "derivative"] = Field(
         "paper", description="T_hat: 'paper' (k_h dt T_y T_y^T), 'integral' (Chen et al. 2003: Gram "
                              "matrix of T(s) over [0, k_h dt]) or 'derivative' (adds derivative_weights)")
-    derivative_weights: Optional[list[Number]] = Field(
+    derivative_weights: list[Number] | None = Field(
         None, max_length=12, description="q_1 .. q_rho of weighting = 'derivative' (each >= 0)")
 
     @model_validator(mode="after")
-    def _weights(self) -> "DtnmpcTuning":
+    def _weights(self) -> DtnmpcTuning:
         for k in ("Ty", "Rbar"):
             v = getattr(self, k)
             if isinstance(v, list) and not 1 <= len(v) <= 12:
@@ -271,15 +280,15 @@ class DtnmpcTuning(_Strict):
 class FlcTuning(_Strict):
     """``[controllers.flc]``: law (5) with exactly one design of the gains."""
 
-    gains: Optional[list[Union[ExprValue, list[ExprValue]]]] = Field(
+    gains: list[ExprValue | list[ExprValue]] | None = Field(
         None, description="k_0 ... k_(rho-1); one list per output for several outputs")
-    poles: Optional[list[Union[NumberOrText, list[NumberOrText]]]] = Field(
+    poles: list[NumberOrText | list[NumberOrText]] | None = Field(
         None, description="closed-loop poles of the linearised error dynamics; one list per output")
-    bessel_settling_time: Optional[Union[PositiveFinite, list[PositiveFinite]]] = Field(
+    bessel_settling_time: PositiveFinite | list[PositiveFinite] | None = Field(
         None, description="settling time of Bessel poles, s; or one per output")
 
     @model_validator(mode="after")
-    def _exactly_one(self) -> "FlcTuning":
+    def _exactly_one(self) -> FlcTuning:
         given = [k for k in ("gains", "poles", "bessel_settling_time") if getattr(self, k) is not None]
         if len(given) != 1:
             which = ", ".join(given) if given else "none"
@@ -298,11 +307,11 @@ class FlcTuning(_Strict):
 class ControllersSpec(_Strict):
     """The ``[controllers]`` table."""
 
-    dtnmpc: Optional[DtnmpcTuning] = None
-    flc: Optional[FlcTuning] = None
+    dtnmpc: DtnmpcTuning | None = None
+    flc: FlcTuning | None = None
 
     @model_validator(mode="after")
-    def _some(self) -> "ControllersSpec":
+    def _some(self) -> ControllersSpec:
         if self.dtnmpc is None and self.flc is None:
             raise ValueError("give at least one of [controllers.dtnmpc] and [controllers.flc]")
         return self
@@ -311,8 +320,8 @@ class ControllersSpec(_Strict):
 class MonteCarloSpec(_Strict):
     """The optional ``[montecarlo]`` table."""
 
-    samples: Optional[Count] = Field(None, ge=1, le=10_000_000)
-    seed: Optional[Count] = Field(None, ge=0)
+    samples: Count | None = Field(None, ge=1, le=10_000_000)
+    seed: Count | None = Field(None, ge=0)
     vary: dict[StrictStr, StrictStr] = Field(default_factory=dict)
 
 

@@ -58,10 +58,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .equilibrium import find_equilibrium
 from .controllers.law import CompiledLaw
+from .equilibrium import find_equilibrium
+from .formatting import format_modulus, format_vector
 from .kernels import SINGULAR_TOL, plant_kernels
-from .output.format import format_modulus, format_vector
 from .symbolic import SymbolicPlant
 
 __all__ = ["LocalStability", "SampledStability", "local_stability", "sampled_stability",
@@ -421,7 +421,7 @@ def _central_jacobian(fn, xs: np.ndarray) -> np.ndarray:
         e = np.zeros(n)
         e[j] = 1.0
 
-        def d(h):
+        def d(h, e=e):
             return (np.asarray(fn(xs + h * e), dtype=float) - np.asarray(fn(xs - h * e), dtype=float)) / (2 * h)
         h = 1e-5 * (1.0 + abs(xs[j]))
         cols.append((4.0 * d(h / 2) - d(h)) / 3.0)
@@ -506,7 +506,7 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
         # backward Euler damps (|1/(1 - j w dt)| < 1): say when the exact hold disagrees
         exact = np.linalg.eigvals(_one_step_jacobian(*_zero_order_hold(A, B, dt), K_x, K_p, augmented))
         exact_stable, _ = classify_sampled(exact, error) if np.all(np.isfinite(exact)) else (None, "")
-        if exact_stable is not stable and not (stable is False):
+        if exact_stable is not stable and stable is not False:
             word = "unstable" if exact_stable is False else UNDECIDED
             note = "; ".join(s for s in (note, (
                 f"with an exact zero-order hold of the plant (rk45/radau) the map is {word} "

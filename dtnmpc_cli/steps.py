@@ -26,7 +26,7 @@ every sample, because a lane failing there keeps its last output.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -9,8 +9,8 @@ and carry nominal numeric values beside them. Derived parameters
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 import numpy as np
 import sympy as sp

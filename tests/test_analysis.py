@@ -6,10 +6,11 @@ import tomllib
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
 import sympy as sp
-
 from conftest import GOOD, PLANTS_DIR, plant_from_text
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from dtnmpc_cli.analysis import analyse, lie_bracket, lie_derivative
 from dtnmpc_cli.pipeline import load_plant
 
@@ -194,8 +195,7 @@ def test_bracket_growth_is_bounded_and_reported():
 
 import time
 
-from dtnmpc_cli.analysis import (_Sampler, expanded_size, is_identically_zero, numeric_rank,
-                                 tidy_derivative)
+from dtnmpc_cli.analysis import _Sampler, expanded_size, is_identically_zero, numeric_rank, tidy_derivative
 
 
 def one_state(g, f="-x", x0="1.0", h="x", params=""):

@@ -10,8 +10,8 @@ from numpy.testing import assert_allclose
 from scipy.linalg import block_diag
 
 from dtnmpc_cli.controllers.assembly import det_small, dtnmpc_assembly, flc_assembly
-from dtnmpc_cli.kernels import solve_small_dense
 from dtnmpc_cli.controllers.weighting import weighting_matrix
+from dtnmpc_cli.kernels import solve_small_dense
 
 
 def _law20_full(A, M_blocks, t_hats, rhos, lam_r, u_d):

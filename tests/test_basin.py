@@ -10,18 +10,27 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import GOOD, PLANTS_DIR
 from numpy.testing import assert_allclose, assert_array_equal
 from typer.testing import CliRunner
 
-from conftest import GOOD, PLANTS_DIR
-from dtnmpc_cli.output.documents import basin_json
-from dtnmpc_cli.output.tables import cells_csv, csv_columns
-from dtnmpc_cli.studies.basin import (DEFAULT_CHUNK, MAX_COUNT, MIN_CHUNK, BasinResult, basin_map, chunk_bounds,
-                                      chunk_size_for, decoupling_vanishes, parse_grid)
 from dtnmpc_cli.cli import app
 from dtnmpc_cli.errors import AnalysisError, SpecError
+from dtnmpc_cli.output.documents import basin_json
+from dtnmpc_cli.output.tables import cells_csv, csv_columns
 from dtnmpc_cli.pipeline import load_plant, simulate_plant
 from dtnmpc_cli.spec import SimulationSpec
+from dtnmpc_cli.studies.basin import (
+    DEFAULT_CHUNK,
+    MAX_COUNT,
+    MIN_CHUNK,
+    BasinResult,
+    basin_map,
+    chunk_bounds,
+    chunk_size_for,
+    decoupling_vanishes,
+    parse_grid,
+)
 
 runner = CliRunner()
 PENDULUM = PLANTS_DIR / "pendulum.toml"
@@ -435,6 +444,7 @@ def _mimo_plant(g4="1"):
 
 def test_mimo_cells_are_what_the_single_run_gives_for_that_x0():
     import dataclasses
+
     from dtnmpc_cli.analysis import analyse
     from dtnmpc_cli.controllers import design
     from dtnmpc_cli.metrics import channel_metrics

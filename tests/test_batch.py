@@ -6,9 +6,9 @@ import functools
 
 import numpy as np
 import pytest
+from conftest import GOOD, PLANTS_DIR
 from numpy.testing import assert_allclose
 
-from conftest import GOOD, PLANTS_DIR
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.batch import simulate_batch
 from dtnmpc_cli.controllers import design_dtnmpc, design_flc
@@ -188,6 +188,7 @@ def test_out_of_bounds_in_single_run_and_batch_alike(write_plant, limits, contro
 
 def test_out_of_bounds_is_a_failure_the_cli_reports(write_plant):
     from typer.testing import CliRunner
+
     from dtnmpc_cli.cli import app
     path = write_plant(_LIMITED.replace("LIMITS", "{ z = [-0.3, 0.1] }"))
     res = CliRunner().invoke(app, ["simulate", str(path)])
@@ -214,6 +215,7 @@ def test_limits_are_validated_with_the_key_path(write_plant, limits, key, words)
 
 def test_require_settled_exits_1_only_when_a_run_does_not_settle(write_plant):
     from typer.testing import CliRunner
+
     from dtnmpc_cli.cli import app
     path = write_plant(_LIMITED.replace("limits = LIMITS\n", ""))
     assert CliRunner().invoke(app, ["simulate", str(path), "--controller", "flc"]).exit_code == 0
@@ -229,7 +231,7 @@ def test_require_settled_exits_1_only_when_a_run_does_not_settle(write_plant):
 # ---- metrics only: no trajectory kept, the same numbers --------------------------------------
 
 def _assert_metrics_mode_matches(p, law, P, block, **kw):
-    from dtnmpc_cli.metrics import METRIC_NAMES, batch_metrics
+    from dtnmpc_cli.metrics import METRIC_NAMES
     settings = simulation_settings(p, **kw)
     full = simulate_batch(p, law, P, settings=settings)
     lean = simulate_batch(p, law, P, settings=settings, keep="metrics", block_samples=block)
@@ -301,7 +303,7 @@ def test_metrics_only_mode_time_varying_reference_and_no_step(write_plant):
 
 # ---- square MIMO plants: m inputs and outputs on lanes --------------------------------------
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def mimo_law(file: str, controller: str):
     """(plant, law) of a shipped MIMO plant, designed once per module (the design is the slow part)."""
     p = load_plant(PLANTS_DIR / file)
@@ -311,8 +313,13 @@ def mimo_law(file: str, controller: str):
 
 def _mimo_compare(plant, law, P, X0=None, A=None, settings=None):
     """Each lane of a MIMO batch equals the single run: status, y, u, v and per-channel metrics."""
-    from dtnmpc_cli.metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES, batch_channel_metrics, \
-        channel_metrics, split_channels
+    from dtnmpc_cli.metrics import (
+        INPUT_METRIC_NAMES,
+        OUTPUT_METRIC_NAMES,
+        batch_channel_metrics,
+        channel_metrics,
+        split_channels,
+    )
     b = simulate_batch(plant, law, P, X0, A, settings=settings)
     N, m = P.shape[0], plant.m
     assert b.y.shape == b.u.shape == b.v.shape == (N, len(b.t), m)

@@ -1,14 +1,13 @@
 """The per-process plant and law cache every study shares (dtnmpc_cli.studies.cache)."""
 
 import pytest
+from conftest import PLANTS_DIR
 
 from dtnmpc_cli.loader import read_plant_text
 from dtnmpc_cli.pipeline import load_plant
 from dtnmpc_cli.studies import cache
 from dtnmpc_cli.studies.basin import basin_map, run_cells
 from dtnmpc_cli.studies.montecarlo import run_chunk
-
-from conftest import PLANTS_DIR
 
 PEND = PLANTS_DIR / "pendulum.toml"
 

@@ -11,10 +11,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
-
 from bad_plants import CATALOGUE
 from conftest import GOOD, PLANTS_DIR, ROOT, readme_commands
+from typer.testing import CliRunner
+
 from dtnmpc_cli.cli import app
 
 runner = CliRunner()
@@ -549,6 +549,7 @@ def test_every_readme_command_has_help_with_an_example(command):
 def _help_examples():
     """(where, example command line) of every Example in `dtnmpc --help` and each command's --help."""
     import re
+
     import typer.main
     group = typer.main.get_command(app)
     texts = [("dtnmpc --help", group.help or "")]
@@ -564,6 +565,7 @@ def _help_examples():
 def test_help_examples_name_shipped_plants_by_bare_name_and_work_without_a_checkout(tmp_path, monkeypatch):
     """A pip-installed user has no plants/ folder: every example's PLANT must resolve by name."""
     import typer.main
+
     from dtnmpc_cli.pipeline import resolve_plant_path, shipped_plants
     group = typer.main.get_command(app)
     takes_plant = {name for name, cmd in group.commands.items()
@@ -587,6 +589,7 @@ def test_help_examples_name_shipped_plants_by_bare_name_and_work_without_a_check
 def test_version_is_the_package_version():
     """`dtnmpc --version` prints the version that pyproject.toml declares."""
     import tomllib
+
     from dtnmpc_cli import __version__
     declared = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
     assert declared["project"]["version"] == __version__
@@ -657,6 +660,7 @@ def test_every_parameter_a_library_message_names_has_a_flag():
     """A parameter marked in output/ or studies/ without an entry in FLAGS would reach users bare."""
     import re
     from pathlib import Path
+
     from dtnmpc_cli.cli import FLAGS
     root = Path(__file__).resolve().parents[1] / "dtnmpc_cli"
     named = set()

@@ -14,7 +14,6 @@ import subprocess
 import sys
 
 import pytest
-
 from conftest import PLANTS_DIR
 
 PENDULUM = str(PLANTS_DIR / "pendulum.toml")

@@ -26,8 +26,8 @@ import dtnmpc_cli
 from dtnmpc_cli import codegen
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.cli import app
-from dtnmpc_cli.pipeline import design, load_plant, resolve_controllers
 from dtnmpc_cli.kernels import SINGULAR_TOL
+from dtnmpc_cli.pipeline import design, load_plant, resolve_controllers
 from dtnmpc_cli.simulate import simulate
 
 PLANTS = Path(__file__).resolve().parent.parent / "dtnmpc_cli" / "plants"

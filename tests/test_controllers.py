@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 import pytest
-
 from conftest import PLANTS_DIR
+
 from dtnmpc_cli.analysis import analyse
-from dtnmpc_cli.controllers import (CONTROLLERS, controller, controller_names, design, has_virtual_input,
-                                    tuning_from_mapping)
+from dtnmpc_cli.controllers import (
+    CONTROLLERS,
+    controller,
+    controller_label,
+    controller_names,
+    design,
+    has_virtual_input,
+    tuning_from_mapping,
+)
 from dtnmpc_cli.errors import SpecError
-from dtnmpc_cli.output.format import CONTROLLER_LABELS
-from dtnmpc_cli.output.plotting import COLORS, STYLES
+from dtnmpc_cli.output.plotting import COLORS, LABELS, STYLES
 from dtnmpc_cli.pipeline import load_plant
 from dtnmpc_cli.spec import DtnmpcTuning, FlcTuning
 
@@ -21,7 +27,8 @@ def test_registry_describes_both_controllers():
     assert [has_virtual_input(n) for n in controller_names()] == [False, True]
     assert has_virtual_input("pid") is False
     # the labels, colours and styles every table and figure uses are the registry's
-    assert CONTROLLER_LABELS == {n: c.label for n, c in CONTROLLERS.items()}
+    assert LABELS == {n: c.label for n, c in CONTROLLERS.items()}
+    assert [controller_label(n) for n in ("dtnmpc", "flc", "other")] == ["DT-NMPC", "FLC", "other"]
     assert COLORS == {n: c.colour for n, c in CONTROLLERS.items()}
     assert STYLES == {n: c.line_style for n, c in CONTROLLERS.items()}
 

@@ -22,10 +22,10 @@ import textwrap
 from types import ModuleType
 
 import pytest
+from conftest import ROOT, readme_commands
 from typer.testing import CliRunner
 
 import dtnmpc_cli
-from conftest import ROOT, readme_commands
 from dtnmpc_cli.cli import app
 
 
@@ -77,8 +77,9 @@ def _documented(module: ModuleType, name: str) -> bool:
     if inspect.ismodule(obj):
         return bool(obj.__doc__ and obj.__doc__.strip())
     stmt, after, lines = _top_level(module).get(name, (None, None, []))
-    if stmt is None:
-        return False
+    if stmt is None:  # served by the module's __getattr__: documented there
+        lazy = _top_level(module).get("__getattr__", (None, None, []))[0]
+        return isinstance(lazy, ast.FunctionDef) and f"``{name}``" in (ast.get_docstring(lazy) or "")
     if isinstance(stmt, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
         return bool((ast.get_docstring(stmt) or "").strip())
     if lines[stmt.lineno - 2].lstrip().startswith("#:") or "#:" in lines[stmt.lineno - 1]:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import tomllib
 
 import numpy as np
-
 from conftest import PLANTS_DIR
+
 from dtnmpc_cli.equilibrium import equilibrium_inputs, find_equilibrium
 from dtnmpc_cli.pipeline import load_plant
 

@@ -10,10 +10,10 @@ import textwrap
 import time
 
 import pytest
+from conftest import alive, wait_for_workers
 
-from conftest import alive, children_of, wait_for_workers
-from dtnmpc_cli.studies import executor
 from dtnmpc_cli.errors import SpecError
+from dtnmpc_cli.studies import executor
 from dtnmpc_cli.studies.executor import check_executor_options, run_tasks
 
 

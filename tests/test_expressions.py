@@ -7,11 +7,11 @@ import time
 
 import pytest
 import sympy as sp
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dtnmpc_cli.errors import ExpressionError
-from dtnmpc_cli.expressions import (FUNCTIONS, Name, check_identifier, parse_complex,
-                                    parse_expression)
+from dtnmpc_cli.expressions import FUNCTIONS, Name, check_identifier, parse_complex, parse_expression
 
 x = sp.Symbol("x", real=True)
 NAMES = {"x": Name(x), "k": Name(sp.Symbol("k", real=True), 2.0)}

@@ -4,11 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import PLANTS_DIR, SHIPPED
 from numpy.testing import assert_allclose, assert_array_equal
 
-from conftest import PLANTS_DIR, SHIPPED
-from dtnmpc_cli.kernels import (SINGULAR_TOL, decoupling_vanished, general_newton_update, newton_predictor,
-                                plant_kernels, solve_small)
+from dtnmpc_cli.kernels import (
+    SINGULAR_TOL,
+    decoupling_vanished,
+    general_newton_update,
+    newton_predictor,
+    plant_kernels,
+    solve_small,
+)
 from dtnmpc_cli.pipeline import load_plant
 
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import LINEAR_MIMO_MODEL, PLANTS_DIR
 from numpy.testing import assert_allclose
 from scipy import signal
 
-from conftest import PLANTS_DIR, LINEAR_MIMO_MODEL
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.controllers import design_dtnmpc, design_flc
 from dtnmpc_cli.controllers.dtnmpc import prediction_weights, weighting_matrix

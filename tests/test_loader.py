@@ -6,8 +6,8 @@ import tomllib
 
 import numpy as np
 import pytest
-
 from conftest import GOOD, PLANTS_DIR, SHIPPED
+
 from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.loader import format_loc, load_spec, spec_from_mapping
 from dtnmpc_cli.pipeline import load_plant
@@ -72,8 +72,16 @@ def test_oversized_file_is_refused(tmp_path):
 
 def _all_tables():
     """(TOML table header, one of its keys) for every table of a plant file."""
-    from dtnmpc_cli.spec import (ControllersSpec, DisturbanceSpec, DtnmpcTuning, FlcTuning, ModelSpec,
-                                 MonteCarloSpec, PlantSpec, SimulationSpec)
+    from dtnmpc_cli.spec import (
+        ControllersSpec,
+        DisturbanceSpec,
+        DtnmpcTuning,
+        FlcTuning,
+        ModelSpec,
+        MonteCarloSpec,
+        PlantSpec,
+        SimulationSpec,
+    )
     tables = {"": PlantSpec, "model": ModelSpec, "simulation": SimulationSpec,
               "controllers": ControllersSpec, "controllers.dtnmpc": DtnmpcTuning,
               "controllers.flc": FlcTuning, "montecarlo": MonteCarloSpec,
@@ -388,6 +396,7 @@ def test_every_real_valued_key_takes_an_integer_up_to_1e300(path):
                                        ("limits = {{ x1 = [-10.0, 10.0] }}", "limits = {{ x1 = [-1, {}] }}")])
 def test_huge_integer_literal_in_a_file_exits_2(write_plant, key, line):
     from typer.testing import CliRunner
+
     from dtnmpc_cli.cli import app
     text = GOOD.replace("t_final = 2.0", "t_final = 2.0\n" + line.format(10 ** 400)
                         if "t_final" not in key else line.format(10 ** 400))
@@ -434,8 +443,8 @@ def test_parameter_vector_keeps_plant_parameter_overrides_of_derived_parameters(
 
 def test_montecarlo_with_zero_spread_equals_simulate_on_a_file_with_plant_parameters(write_plant):
     # review case: montecarlo --vary grav=normal:9.81:1e-12 gave the nominal plant's metrics
-    from dtnmpc_cli.studies.montecarlo import study
     from dtnmpc_cli.pipeline import simulate_plant
+    from dtnmpc_cli.studies.montecarlo import study
     text = _PEND_TEXT.replace('integrator = "backward-euler"',
                               'integrator = "backward-euler"\nplant_parameters = { c = 5.0, b = 0.5 }')
     path = write_plant(text)
@@ -458,6 +467,7 @@ MIMO_DIR = PLANTS_DIR  # the square MIMO plants ship with the others
 
 def _mimo(text=None):
     from conftest import MIMO_GOOD
+
     from dtnmpc_cli.symbolic import build_plant
     return build_plant(spec_from_mapping(tomllib.loads(text or MIMO_GOOD)), "mimo.toml")
 
@@ -506,6 +516,7 @@ def test_siso_plants_keep_their_single_input_fields(name):
 
 def test_mimo_per_channel_tunings_and_expressions_of_t():
     from conftest import MIMO_GOOD
+
     from dtnmpc_cli.controllers.dtnmpc import per_channel
     from dtnmpc_cli.controllers.flc import channel_gains
     from dtnmpc_cli.symbolic import TIME
@@ -544,8 +555,9 @@ def test_bad_mimo_catalogue_names_key_paths():
     """Every bad MIMO file of the catalogue fails validation with its key path (loader level;
     the CLI test runs the same catalogue for exit 2)."""
     from bad_plants import CATALOGUE
-    from dtnmpc_cli.symbolic import build_plant
+
     from dtnmpc_cli.loader import spec_from_text
+    from dtnmpc_cli.symbolic import build_plant
     cases = [c for c in CATALOGUE if c[0].startswith(("mimo-", "siso-"))]
     assert len(cases) >= 30
     for case_id, content, fragment in cases:

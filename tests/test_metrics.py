@@ -6,10 +6,9 @@ import math
 
 import numpy as np
 import pytest
-
+from conftest import PLANTS_DIR
 from numpy.testing import assert_allclose
 
-from conftest import PLANTS_DIR
 from dtnmpc_cli.metrics import batch_metrics, compute_metrics
 
 

@@ -6,16 +6,15 @@ import json
 
 import numpy as np
 import pytest
+from conftest import PLANTS_DIR
 from typer.testing import CliRunner
 
-from conftest import PLANTS_DIR
 from dtnmpc_cli.cli import app
 from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.loader import read_plant_text
 from dtnmpc_cli.output.documents import montecarlo_json
-from dtnmpc_cli.studies.montecarlo import (draw_samples, parameter_matrix, parse_vary, parse_vary_option,
-                                           run_montecarlo)
 from dtnmpc_cli.pipeline import load_plant
+from dtnmpc_cli.studies.montecarlo import draw_samples, parameter_matrix, parse_vary, parse_vary_option, run_montecarlo
 
 PEND = PLANTS_DIR / "pendulum.toml"
 
@@ -207,6 +206,7 @@ def test_compiled_code_is_the_same_in_a_fresh_process_whatever_ran_before(plant,
     another hash seed must generate the same code: the fingerprint of everything compiled."""
     import subprocess
     import sys
+
     from dtnmpc_cli.studies.cache import compiled_law
     mine = compiled_law(text, str(PEND), "flc", None)[2]
     code = ("import sys; from dtnmpc_cli.studies.cache import compiled_law; "
@@ -264,6 +264,7 @@ def test_failed_share_over_time_counts_every_failure(cart_study):
 
 def test_table_shows_n_and_figure_is_written(cart_study, tmp_path):
     from rich.console import Console
+
     from dtnmpc_cli.output.console import montecarlo_renderables
     from dtnmpc_cli.output.writers import write_montecarlo_outputs
     console = Console(record=True, width=200)
@@ -281,6 +282,7 @@ def test_histogram_bins_resist_outliers_and_say_all_equal():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     from dtnmpc_cli.output.plotting import _histogram
     fig, ax = plt.subplots()
     vals = np.concatenate([np.random.default_rng(0).normal(5, 1, 995), [8000.0] * 5])
@@ -504,6 +506,7 @@ def test_cli_ctrl_c_twice_exits_130_and_leaves_no_workers(write_plant):
     import os
     import signal
     import time
+
     from conftest import alive, wait_for_workers
     proc = _start_long_cli(write_plant)
     try:
@@ -531,6 +534,7 @@ def test_cli_workers_exit_when_the_command_is_killed(write_plant):
     import os
     import signal
     import time
+
     from conftest import alive, wait_for_workers
     proc = _start_long_cli(write_plant)
     kids = []
@@ -554,8 +558,8 @@ def test_cli_workers_exit_when_the_command_is_killed(write_plant):
 def test_metrics_only_chunks_give_the_same_study(monkeypatch, cart_study):
     """A budget too small for full trajectories switches the chunks to metrics-only: the same
     statuses, failure times, maxima and times exactly, the sums to 1e-12, the same envelope."""
-    from dtnmpc_cli.studies import montecarlo as mc
     from dtnmpc_cli.metrics import METRIC_NAMES
+    from dtnmpc_cli.studies import montecarlo as mc
     monkeypatch.setattr(mc, "_CHUNK_WORK_BYTES", 2 ** 20)
     lean = mc.study(CART, samples=300, seed=3, vary=["grav=30%"])
     steps = round(cart_study.plant.spec.simulation.t_final / cart_study.plant.spec.simulation.dt)
@@ -597,6 +601,7 @@ def test_long_studies_get_a_time_estimate_before_they_run(monkeypatch):
 
 def test_cli_montecarlo_on_a_mimo_plant_keys_metrics_by_channel(write_plant, tmp_path):
     from conftest import MIMO_GOOD
+
     from dtnmpc_cli.batch import simulate_batch
     from dtnmpc_cli.metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES, batch_channel_metrics
     path = write_plant(MIMO_GOOD)

@@ -79,6 +79,7 @@ def test_compiled_function_is_sympys_cse_bit_for_bit(module):
 
 def test_cse_form_has_prefixed_temporaries_and_is_what_compile_exprs_prints():
     import inspect
+
     from dtnmpc_cli.numeric import CSE_PREFIX, compile_form, cse_form
     args, exprs = _some_exprs()
     form = cse_form(args, exprs)
@@ -124,6 +125,7 @@ def test_reference_samples_compile_w_once(monkeypatch):
     import tomllib
 
     from conftest import GOOD
+
     from dtnmpc_cli.loader import spec_from_mapping
     from dtnmpc_cli.symbolic import build_plant, reference_samples
     plant = build_plant(spec_from_mapping(tomllib.loads(

@@ -5,20 +5,14 @@ from __future__ import annotations
 import csv
 import json
 
-import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from numpy.testing import assert_allclose
+from conftest import PLANTS_DIR
 from typer.testing import CliRunner
 
-from conftest import PLANTS_DIR
 from dtnmpc_cli.cli import app
-from dtnmpc_cli.errors import SpecError
-from dtnmpc_cli.pipeline import simulate_plant
 from dtnmpc_cli.output.documents import simulate_json
-from dtnmpc_cli.output.tables import metrics_markdown, trajectory_csv
-from dtnmpc_cli.output.writers import parse_formats, write_report
+from dtnmpc_cli.output.tables import metrics_markdown
+from dtnmpc_cli.pipeline import simulate_plant
 
 
 @pytest.fixture(scope="module")
@@ -54,6 +48,7 @@ def test_check_renders_a_quasi_static_u_d(write_plant, reference):
 def _status_row(res) -> tuple[list[str], list[str]]:
     """The simulate table's status cells: (plain text, markup)."""
     from rich.text import Text
+
     from dtnmpc_cli.output.console import simulate_renderables
     table = simulate_renderables(res)[0]
     row = [c._cells[0] for c in table.columns]

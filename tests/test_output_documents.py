@@ -2,23 +2,16 @@
 
 from __future__ import annotations
 
-import csv
 import json
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from numpy.testing import assert_allclose
+from conftest import PLANTS_DIR
 from typer.testing import CliRunner
 
-from conftest import PLANTS_DIR
 from dtnmpc_cli.cli import app
-from dtnmpc_cli.errors import SpecError
-from dtnmpc_cli.pipeline import simulate_plant
 from dtnmpc_cli.output.documents import check_json, simulate_json
-from dtnmpc_cli.output.tables import metrics_markdown, trajectory_csv
-from dtnmpc_cli.output.writers import parse_formats, write_report
+from dtnmpc_cli.pipeline import simulate_plant
 
 
 @pytest.fixture(scope="module")
@@ -125,6 +118,7 @@ def test_check_json_verdict_level_is_ok_only_for_a_stable_design(name, level):
 
 def test_check_json_of_unstable_zero_dynamics_with_one_input_is_unstable(write_plant):
     from test_simulate import UNSTABLE_ZERO_DYNAMICS
+
     from dtnmpc_cli.pipeline import check_plant
     doc = check_json(check_plant(write_plant(UNSTABLE_ZERO_DYNAMICS, "uzd.toml")))
     assert doc["status"] == "ok" and doc["verdict_level"] == "unstable" and "unstable" in doc["verdict"]

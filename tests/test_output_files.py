@@ -7,8 +7,8 @@ import stat
 
 import pytest
 
-from dtnmpc_cli.output import files
 from dtnmpc_cli.errors import SpecError
+from dtnmpc_cli.output import files
 
 
 def mode(path) -> int:
@@ -109,8 +109,9 @@ def test_atomic_file_streams_with_the_umask_and_leaves_nothing_on_error(tmp_path
 
 def test_every_file_of_a_montecarlo_study_honours_the_umask(tmp_path, umask):
     """The streamed scenarios CSV gets the same permissions as the JSON and figure beside it."""
-    from typer.testing import CliRunner
     from conftest import PLANTS_DIR
+    from typer.testing import CliRunner
+
     from dtnmpc_cli.cli import app
     umask(0o022)
     r = CliRunner().invoke(app, ["montecarlo", str(PLANTS_DIR / "pendulum.toml"), "-n", "8", "--vary", "m=5%",

@@ -5,8 +5,8 @@ from __future__ import annotations
 import struct
 
 import pytest
-
 from conftest import PLANTS_DIR
+
 from dtnmpc_cli.pipeline import simulate_plant
 
 
@@ -102,6 +102,7 @@ def test_figures_keep_their_style(result):
 @pytest.mark.parametrize("text", ["$\\foo$", "$\\sqrt{$", "$", "a$b$c", "\\$x$", "[/]", "$x^2$ [red]"])
 def test_user_text_in_figures_is_literal(text, write_plant):
     from conftest import GOOD
+
     from dtnmpc_cli.output import plotting
     # an output *name* must be an identifier; the units carry the text (the output inherits x1's)
     plant = GOOD.replace('h = "x1"', 'h = "x1"\noutput = "level"\nunits = { u = ' + _toml(text)

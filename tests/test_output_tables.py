@@ -4,22 +4,17 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 
 import numpy as np
 import pytest
+from conftest import PLANTS_DIR
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
-from typer.testing import CliRunner
 
-from conftest import PLANTS_DIR
-from dtnmpc_cli.cli import app
-from dtnmpc_cli.errors import SpecError
+from dtnmpc_cli.output.tables import trajectory_csv
+from dtnmpc_cli.output.writers import write_report
 from dtnmpc_cli.pipeline import simulate_plant
-from dtnmpc_cli.output.documents import simulate_json
-from dtnmpc_cli.output.tables import metrics_markdown, trajectory_csv
-from dtnmpc_cli.output.writers import parse_formats, write_report
 
 
 @pytest.fixture(scope="module")
@@ -87,6 +82,7 @@ def test_trajectory_csv_states_named_like_a_column_are_prefixed():
     import io
 
     from conftest import GOOD, plant_from_text
+
     from dtnmpc_cli.pipeline import simulate_plant
     text = (GOOD.replace('states = ["x1", "x2"]', 'states = ["y", "v"]').replace('"x2"', '"v"')
             .replace('"-k*x1 - x2"', '"-k*y - v"').replace('h = "x1"', 'h = "y"'))

@@ -2,23 +2,15 @@
 
 from __future__ import annotations
 
-import csv
-import json
-
-import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from numpy.testing import assert_allclose
+from conftest import PLANTS_DIR
 from typer.testing import CliRunner
 
-from conftest import PLANTS_DIR
 from dtnmpc_cli.cli import app
 from dtnmpc_cli.errors import SpecError
-from dtnmpc_cli.pipeline import simulate_plant
-from dtnmpc_cli.output.documents import simulate_json
-from dtnmpc_cli.output.tables import metrics_markdown, trajectory_csv
+from dtnmpc_cli.output.tables import metrics_markdown
 from dtnmpc_cli.output.writers import parse_formats, write_report
+from dtnmpc_cli.pipeline import simulate_plant
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +33,7 @@ def test_write_report_files(result, tmp_path):
 
 def test_interrupted_write_leaves_no_file(tmp_path, monkeypatch):
     import os
+
     from dtnmpc_cli.output import files
 
     def boom(*a, **k):

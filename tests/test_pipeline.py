@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 import pytest
-
 from conftest import GOOD, PLANTS_DIR
+
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.errors import SpecError
-from dtnmpc_cli.pipeline import (check_plant, design, load_plant, resolve_plant_path, shipped_plants,
-                                 simulate_plant, with_overrides)
+from dtnmpc_cli.pipeline import (
+    check_plant,
+    design,
+    load_plant,
+    resolve_plant_path,
+    shipped_plants,
+    simulate_plant,
+    with_overrides,
+)
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from conftest import PLANTS_DIR, SHIPPED
+
 from dtnmpc_cli.errors import AnalysisError
 from dtnmpc_cli.pipeline import check_plant, simulate_plant
 

@@ -5,20 +5,18 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import sympy as sp
 import pytest
+import sympy as sp
+from conftest import GOOD, LINEAR_MIMO_MODEL, NO_ROOT, PLANTS_DIR, plant_from_text
 from numpy.testing import assert_allclose
 from scipy.linalg import expm
 
-from conftest import GOOD, NO_ROOT, PLANTS_DIR, plant_from_text, LINEAR_MIMO_MODEL
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.controllers import design_dtnmpc, design_flc
-from dtnmpc_cli.loader import spec_from_mapping
+from dtnmpc_cli.kernels import solve_small
 from dtnmpc_cli.metrics import batch_metrics, compute_metrics
 from dtnmpc_cli.pipeline import load_plant
-from dtnmpc_cli.kernels import solve_small
 from dtnmpc_cli.simulate import simulate
-
 
 LINEAR = GOOD  # x1' = x2, x2' = -k x1 - x2 + c u, FLC gains [4, 4]
 
@@ -300,6 +298,7 @@ _ORDINARY = {"P": "k", "Q": "c", "S1": "s1", "S2": "s2", "U": "u"}
 
 def _valid_name():
     from hypothesis import strategies as st
+
     from dtnmpc_cli.expressions import check_identifier
 
     def ok(name):
@@ -334,7 +333,8 @@ def test_renaming_to_internal_like_names_changes_no_number(reference):
 
 
 def test_renaming_any_parameter_or_state_changes_no_number():
-    from hypothesis import HealthCheck, given, settings, strategies as st
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
     ref = {r: _renamed_runs(_ORDINARY, r) for r in ("0.5", '"0.5 + 0.2*sin(t)"')}
 
     @settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck))
@@ -405,7 +405,8 @@ def test_coulomb_friction_first_order_plant_settles():
 
 def test_newton_jacobian_of_sign_is_zero_almost_everywhere():
     # n = 1 and n = 2 closed-form Newton updates and the general one agree on a sign() plant
-    from dtnmpc_cli.kernels import general_newton_update as _general_update, plant_kernels
+    from dtnmpc_cli.kernels import general_newton_update as _general_update
+    from dtnmpc_cli.kernels import plant_kernels
     p = plant_from_text(_COULOMB.format(REF="0.5", LIE="exact"))
     kern = plant_kernels(p)
     z, x = [0.3, -0.2], [0.31, -0.19]
@@ -462,7 +463,8 @@ def test_magnetic_suspension_check_and_simulate_finish(write_plant, tmp_path):
 
 
 def test_staged_newton_update_equals_general_iteration():
-    from dtnmpc_cli.kernels import general_newton_update as _general_update, plant_kernels
+    from dtnmpc_cli.kernels import general_newton_update as _general_update
+    from dtnmpc_cli.kernels import plant_kernels
     p = plant_from_text(MAGNETIC_SUSPENSION)
     kern = plant_kernels(p)
     assert kern.newton_update is not None

@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from conftest import PLANTS_DIR
 from numpy.testing import assert_allclose
 
-from conftest import PLANTS_DIR
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.controllers import design_dtnmpc, design_flc
 from dtnmpc_cli.pipeline import load_plant
@@ -50,13 +50,12 @@ def test_time_varying_reference_is_not_linearised(tmp_path):
 # ---------------------------------------------------------------------------
 
 import functools  # noqa: E402
-import json  # noqa: E402
 
 import pytest  # noqa: E402
+from conftest import ON_SET, SHIPPED  # noqa: E402
 from scipy import signal  # noqa: E402
 from typer.testing import CliRunner  # noqa: E402
 
-from conftest import ON_SET, SHIPPED  # noqa: E402
 from dtnmpc_cli import simulate as simulate_module  # noqa: E402
 from dtnmpc_cli.cli import app  # noqa: E402
 from dtnmpc_cli.pipeline import check_plant, simulate_plant  # noqa: E402
@@ -383,7 +382,7 @@ SHIPPED_SAMPLED = {
 }
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _checked(name):
     """check_plant of a shipped plant, once per test session (several tests read it)."""
     return check_plant(PLANTS_DIR / name)
@@ -431,6 +430,7 @@ def test_saturation_active_at_the_equilibrium_is_said(tmp_path):
     assert level == "saturated" and "cannot hold the reference" in verdict and "u* = 2" in verdict
     # ... and check fails (exit 1, status "failed"), as for a reference on the singular set
     from typer.testing import CliRunner
+
     from dtnmpc_cli.cli import app
     path = tmp_path / "saturated.toml"
     path.write_text(text)
@@ -632,9 +632,8 @@ gains = [1e14]
 # Square MIMO loops: the same linearisation with B = g(x*) of n x m and K of m x n
 # ---------------------------------------------------------------------------
 
-from scipy import linalg  # noqa: E402
-
 from conftest import LINEAR_MIMO_MODEL, plant_from_text  # noqa: E402
+from scipy import linalg  # noqa: E402
 
 # x1' = x2, x2' = -x1 - 0.5 x2 + 0.2 x3 + u1 + 0.3 u2, x3' = -2 x3 + 0.5 u1 + u2; y = (x1, x3):
 # relative degrees (2, 1), A_dec = [[1, 0.3], [0.5, 1]], no zero dynamics (2 + 1 = n)
@@ -824,6 +823,7 @@ def test_mimo_simulate_json_and_table_carry_the_stability(tmp_path):
 
 def test_mimo_check_table_shows_the_unstable_loop():
     from rich.console import Console
+
     from dtnmpc_cli.output.console import check_renderables
     console = Console(width=200, record=True)
     for part in check_renderables(_checked("quadruple_tank_nonminphase.toml")):

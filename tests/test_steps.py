@@ -7,19 +7,28 @@ import tomllib
 
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose, assert_array_equal
-
 from conftest import GOOD, PLANTS_DIR, SHIPPED
+from numpy.testing import assert_allclose, assert_array_equal
+from test_simulate import NO_ROOT
+
 from dtnmpc_cli import simulate as simulate_module
 from dtnmpc_cli.analysis import analyse
-from dtnmpc_cli.kernels import plant_kernels
 from dtnmpc_cli.controllers import design_dtnmpc, design_flc
+from dtnmpc_cli.kernels import plant_kernels
 from dtnmpc_cli.loader import spec_from_mapping
 from dtnmpc_cli.pipeline import load_plant
-from dtnmpc_cli.steps import (FAILURE_STATUSES, RestWatch, Hold, LawStep, StateFeedback, lanes, measure, run_length,
-                              state_bounds)
+from dtnmpc_cli.steps import (
+    FAILURE_STATUSES,
+    Hold,
+    LawStep,
+    RestWatch,
+    StateFeedback,
+    lanes,
+    measure,
+    run_length,
+    state_bounds,
+)
 from dtnmpc_cli.symbolic import build_plant
-from test_simulate import NO_ROOT
 
 DISTURBED = GOOD.replace("[simulation]", "[simulation]\nlimits = { x1 = [-2.0, 2.0] }") + '''
 [[simulation.disturbances]]

@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 import pytest
+from conftest import PLANTS_DIR
 from numpy.testing import assert_allclose
 from typer.testing import CliRunner
 
-from conftest import PLANTS_DIR
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.batch import simulate_batch
 from dtnmpc_cli.cli import app
@@ -17,9 +17,18 @@ from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.loader import spec_from_text
 from dtnmpc_cli.metrics import batch_metrics
 from dtnmpc_cli.pipeline import load_plant, simulate_plant
+from dtnmpc_cli.studies.tuning import (
+    Specs,
+    TuneResult,
+    TuningStudy,
+    dtnmpc_candidate,
+    flc_candidate,
+    spec_warnings,
+    tune,
+    tune_plant,
+    tuned_file_text,
+)
 from dtnmpc_cli.symbolic import build_plant
-from dtnmpc_cli.studies.tuning import (Specs, TuneResult, TuningStudy, dtnmpc_candidate, flc_candidate,
-                                       spec_warnings, tune, tune_plant, tuned_file_text)
 
 runner = CliRunner()
 FJ = PLANTS_DIR / "flexible_joint.toml"

@@ -10,16 +10,23 @@ from numpy.testing import assert_allclose
 from scipy import signal
 
 from dtnmpc_cli.analysis import analyse
-from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.controllers import design_dtnmpc
+from dtnmpc_cli.controllers.weighting import (
+    derivative_damping,
+    describe_error_polynomial,
+    error_damping,
+    error_polynomial,
+    gram_matrix,
+    prediction_row,
+    row_derivative,
+    weighting_matrix,
+)
+from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.loader import spec_from_text
 from dtnmpc_cli.metrics import compute_metrics
 from dtnmpc_cli.pipeline import check_plant
 from dtnmpc_cli.simulate import simulate
 from dtnmpc_cli.symbolic import build_plant
-from dtnmpc_cli.controllers.weighting import (derivative_damping, describe_error_polynomial, error_damping,
-                                  error_polynomial, gram_matrix, prediction_row, row_derivative,
-                                  weighting_matrix)
 
 DOUBLE_INTEGRATOR = '''
 name = "double-integrator"

@@ -17,8 +17,8 @@ rebuilding or re-validating the plant::
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Callable, Mapping
 
 from ..errors import AnalysisError, SpecError
 from ..spec import DtnmpcTuning, FlcTuning, SimulationSpec
@@ -28,7 +28,7 @@ from .law import CompiledLaw
 
 __all__ = ["Controller", "CONTROLLERS", "controller", "controller_names", "file_tuning",
            "file_settings", "tuning_from_mapping", "design", "design_dtnmpc", "design_flc", "CompiledLaw",
-           "has_virtual_input"]
+           "has_virtual_input", "controller_label"]
 
 
 @dataclass(frozen=True)
@@ -76,6 +76,12 @@ CONTROLLERS: dict[str, Controller] = {
 def controller_names() -> tuple[str, ...]:
     """The registered controllers' names, in report order."""
     return tuple(CONTROLLERS)
+
+
+def controller_label(name: str) -> str:
+    """How tables and figures name a controller: the registry's label, another name as it is."""
+    ctl = CONTROLLERS.get(name)
+    return ctl.label if ctl else name
 
 
 def has_virtual_input(name: str) -> bool:

@@ -13,7 +13,7 @@ Both assemblies return the law layout's outputs: [u_1..u_m, v_1..v_m, det A].
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 

@@ -8,7 +8,7 @@ For a scalar input the inverse is a division.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import sympy as sp
@@ -18,7 +18,8 @@ from ..errors import SpecError
 from ..spec import DtnmpcTuning
 from ..symbolic import TIME, SymbolicPlant
 from .law import CompiledLaw, DtnmpcDesign, law_layout
-from .weighting import prediction_row, weighting_matrix as weighting_of
+from .weighting import prediction_row
+from .weighting import weighting_matrix as weighting_of
 
 __all__ = ["design_dtnmpc", "discrete_lie_derivatives", "prediction_weights", "weighting_matrix",
            "reference_derivatives", "tuning_arguments", "mimo_tuning_arguments", "require_relative_degree", "require_relative_degrees", "per_channel"]

@@ -16,10 +16,10 @@ generation all call a law through this record.
 
 from __future__ import annotations
 
-import math
 import dataclasses
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
-from typing import Callable, Sequence
 
 import numpy as np
 import sympy as sp
@@ -67,7 +67,7 @@ class LawLayout:
         """Every argument in call order: t, x, xp, u_d, tuning."""
         return [self.time, *self.states, *self.previous, *self.steady_inputs, *self.tuning]
 
-    def with_tuning(self, symbols: Sequence[sp.Symbol]) -> "LawLayout":
+    def with_tuning(self, symbols: Sequence[sp.Symbol]) -> LawLayout:
         """The same layout with tuning arguments appended."""
         return LawLayout(self.time, self.states, self.previous, self.steady_inputs, tuple(symbols))
 
@@ -309,7 +309,7 @@ class CompiledLaw:
             self._compiled[module] = fn
         return self._compiled[module]
 
-    def with_tuning_values(self, values: Sequence) -> "CompiledLaw":
+    def with_tuning_values(self, values: Sequence) -> CompiledLaw:
         """The same compiled law with other tuning values (floats, or arrays of shape (N,) for lanes).
 
         The compiled code is shared; only the bound values differ.

@@ -27,7 +27,7 @@ error dynamics are the polynomial whose coefficients are row rho of T_hat.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

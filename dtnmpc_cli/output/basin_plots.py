@@ -18,10 +18,9 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from ..controllers import CONTROLLERS
-from ..studies.basin import BasinResult
 from ..batch import STATUS_CODES, STATUS_NAMES
-from .format import controller_label
+from ..controllers import CONTROLLERS, controller_label
+from ..studies.basin import BasinResult
 
 __all__ = ["basin_figure", "basin_figure_bytes", "FAILURE_COLORS", "NOT_SETTLED_COLOR"]
 

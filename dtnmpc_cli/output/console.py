@@ -8,18 +8,28 @@ with the controllers side by side is built by :func:`controller_table`.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from rich.markup import escape
 from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
-from ..controllers import has_virtual_input
+from ..controllers import controller_label, has_virtual_input
+from ..formatting import (
+    clean_number,
+    clean_vector,
+    format_complex,
+    format_modulus,
+    format_number,
+    format_vector,
+)
 from ..metrics import METRIC_NAMES, no_step
-from .documents import (bracket_label, channel_metrics_json, input_metrics_json, mimo_verdict, siso_verdict,
-                        u0_value)
-from .format import (clean_number, clean_vector, controller_label, format_complex, format_modulus,
-                     format_number, format_vector)
+from .documents import bracket_label, channel_metrics_json, input_metrics_json, mimo_verdict, siso_verdict, u0_value
 from .tables import display_status, metric_label, metric_rows
+
+if TYPE_CHECKING:  # annotations only
+    from ..pipeline import CheckResult, SimulationResult
 
 __all__ = ["controller_table", "check_renderables", "simulate_renderables", "montecarlo_renderables",
            "basin_renderables", "tune_renderables", "reproduce_renderables", "mimo_check_renderables"]
@@ -35,7 +45,7 @@ def controller_table(title: str, first_column: str, controllers) -> Table:
     first_column : str
         The header of the row labels.
     controllers : sequence of str
-        ``"dtnmpc"`` / ``"flc"``, one column each (:func:`~.format.controller_label`).
+        ``"dtnmpc"`` / ``"flc"``, one column each (:func:`~dtnmpc_cli.controllers.controller_label`).
     """
     t = Table(title=title, title_justify="left")
     t.add_column(first_column, style="bold")

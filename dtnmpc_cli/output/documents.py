@@ -10,12 +10,17 @@ carries representation noise and none carries NaN or inf (they are null).
 from __future__ import annotations
 
 import json
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..controllers import has_virtual_input
 from ..metrics import METRIC_NAMES
-from .format import clean_complex_list, clean_metrics, clean_number, clean_vector, finite_or_none
+
+if TYPE_CHECKING:  # annotations only
+    from ..pipeline import CheckResult
+
+from ..formatting import clean_complex_list, clean_metrics, clean_number, clean_vector, finite_or_none
 
 __all__ = ["dumps", "check_json", "simulate_json", "montecarlo_json", "basin_json", "tune_json",
            "tune_result_json", "reproduce_json", "u0_value", "mimo_check_json", "mimo_verdict", "siso_verdict",
@@ -42,7 +47,7 @@ def _clean_tree(value, key: str = ""):
 def dumps(doc: dict) -> str:
     """JSON text of a report document, the one writer of every ``--json`` and JSON file.
 
-    Every float goes through :func:`~dtnmpc_cli.output.format.clean_number` here, so no document of any command
+    Every float goes through :func:`~dtnmpc_cli.formatting.clean_number` here, so no document of any command
     carries representation noise (2.5100000000000002 is 2.51) and NaN or inf
     never appears (it becomes null).
     """

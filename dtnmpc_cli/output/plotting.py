@@ -20,16 +20,16 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
+from ..controllers import CONTROLLERS, controller_label
+from ..formatting import format_number
 from ..metrics import SETTLING_BAND, no_step
-from ..controllers import CONTROLLERS
-from .format import CONTROLLER_LABELS, controller_label, format_number
 
 __all__ = ["response_figure", "states_figure", "montecarlo_figure", "pareto_figure", "figure_bytes", "LABELS",
            "COLORS",
            "styled"]
 
 #: Controller name -> the label figures and legends show.
-LABELS = CONTROLLER_LABELS
+LABELS = {name: c.label for name, c in CONTROLLERS.items()}
 #: Controller name -> its line colour and style in every figure (the registry's).
 COLORS = {name: c.colour for name, c in CONTROLLERS.items()}
 STYLES = {name: c.line_style for name, c in CONTROLLERS.items()}

@@ -1,7 +1,7 @@
 """Tables as text: the metrics rows shared by the terminal and Markdown, CSV and Markdown text.
 
 Numbers in the metrics tables and the metrics CSV go through
-:func:`~dtnmpc_cli.output.format.clean_metrics` (no representation noise);
+:func:`~dtnmpc_cli.formatting.clean_metrics` (no representation noise);
 trajectory, scenario and cell CSVs keep every sample exactly (``repr``, they
 round-trip). User text in Markdown is made literal (:func:`md_text`).
 """
@@ -11,13 +11,17 @@ from __future__ import annotations
 import csv
 import io
 import math
-from typing import Iterator
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..controllers import has_virtual_input
+from ..controllers import controller_label, has_virtual_input
+from ..formatting import clean_metrics, format_number
 from ..metrics import METRIC_NAMES, no_step
-from .format import clean_metrics, controller_label, format_number
+
+if TYPE_CHECKING:  # annotations only
+    from ..simulate import Trajectory
 
 __all__ = ["METRIC_LABELS", "metric_label", "metric_rows", "metric_cells", "display_status", "trajectory_csv",
            "metrics_csv", "metrics_markdown", "md_text", "summary_markdown", "scenario_rows", "scenarios_csv",

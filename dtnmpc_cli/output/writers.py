@@ -10,8 +10,8 @@ loaded by a command that writes none).
 from __future__ import annotations
 
 import csv
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 from .documents import basin_json, dumps, montecarlo_json, simulate_json, tune_json
 from .files import atomic_file, atomic_write_bytes, atomic_write_text, ensure_dir, staged_folder

@@ -31,14 +31,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 
 from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
-from ..errors import AnalysisError, ExpressionError, SpecError, parameter
 from ..controllers import has_virtual_input
+from ..errors import AnalysisError, ExpressionError, SpecError, parameter
 from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 from ..symbolic import SymbolicPlant
 from .cache import cached_plant, check_fingerprint, compiled_law, prime, unstable_at_reference
@@ -594,10 +594,10 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     >>> m.result("dtnmpc").shares()  # doctest: +SKIP
     """
     from ..analysis import analyse
-    from .executor import check_executor_options, run_tasks
     from ..loader import read_plant_text, spec_from_text
     from ..pipeline import check_overrides, resolve_controllers
     from ..symbolic import build_plant
+    from .executor import check_executor_options, run_tasks
     check_executor_options(workers, scheduler)
     if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int)
                                    or chunk_size < 1):

@@ -14,12 +14,12 @@ parent's compiled something else and refuses to run (:func:`check_fingerprint`).
 
 from __future__ import annotations
 
-import numpy as np
-
 import hashlib
 import inspect
 import json
 from typing import Any
+
+import numpy as np
 
 __all__ = ["source_key", "prime", "cached_plant", "compiled_law", "unstable_at_reference", "fingerprint",
            "check_fingerprint", "clear"]

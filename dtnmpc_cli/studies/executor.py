@@ -28,7 +28,8 @@ import signal
 import threading
 import time
 import warnings
-from typing import Any, Callable, Iterable
+from collections.abc import Callable, Iterable
+from typing import Any
 
 from ..errors import SpecError, name_parameters, parameter
 

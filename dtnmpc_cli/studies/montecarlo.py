@@ -33,19 +33,19 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
 from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
-from ..errors import SpecError, parameter
-from .cache import check_fingerprint, compiled_law, prime, unstable_at_reference
-from .executor import capped_workers, check_executor_options, run_tasks
 from ..controllers import has_virtual_input
+from ..errors import SpecError, parameter
 from ..metrics import METRIC_NAMES
 from ..spec import MonteCarloSpec
 from ..symbolic import SymbolicPlant
+from .cache import check_fingerprint, compiled_law, prime, unstable_at_reference
+from .executor import capped_workers, check_executor_options, run_tasks
 
 __all__ = ["VarySpec", "parse_vary", "parse_vary_option", "draw_samples", "parameter_matrix",
            "iter_parameter_chunks", "ControllerStudy", "MonteCarloResult", "MemoryPlan", "plan_memory",
@@ -824,6 +824,7 @@ def estimate_seconds(plant: SymbolicPlant, plant_text: str, controllers: Sequenc
     processes (for a Dask cluster, whose size is not known here, one process is assumed).
     """
     import time
+
     from ..pipeline import simulation_settings
     _, _, P = next(iter_parameter_chunks(plant, varies, samples, seed, plan.chunk))
     sim = plant.spec.simulation

@@ -19,9 +19,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-
+from ..formatting import format_number
 from ..metrics import compute_metrics
-from ..output.format import format_number
 from ..pipeline import SimulationResult, simulate_plant
 from ..plants import shipped_plant
 from ..simulate import simulate

@@ -50,21 +50,20 @@ from __future__ import annotations
 
 import math
 import warnings as _warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
 from ..analysis import Analysis, analyse
 from ..batch import STATUS_CODES, simulate_batch
-from ..controllers import design_dtnmpc, design_flc
+from ..controllers import design_dtnmpc, design_flc, has_virtual_input
 from ..controllers.flc import bessel_poles, gains_from_poles
 from ..controllers.weighting import WEIGHTINGS, weighting_matrix
 from ..errors import SpecError, parameter
-from ..controllers import has_virtual_input
+from ..formatting import finite_or_none
 from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 from ..symbolic import SymbolicPlant
-from ..output.format import finite_or_none
 from .montecarlo import _check_samples, _check_seed
 
 __all__ = ["Specs", "Candidate", "TuneResult", "TuningStudy", "tune", "tune_plant",

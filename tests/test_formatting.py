@@ -1,4 +1,4 @@
-"""The one finite-or-None test, round-off cleaning and formatters of dtnmpc_cli.output.format."""
+"""The one finite-or-None test, round-off cleaning and formatters of dtnmpc_cli.formatting."""
 
 import ast
 import math
@@ -7,8 +7,16 @@ import pathlib
 import numpy as np
 import pytest
 
-from dtnmpc_cli.output.format import (clean_complex, clean_number, clean_vector, controller_label, finite_or_none,
-                                      format_complex, format_modulus, format_number, format_vector)
+from dtnmpc_cli.formatting import (
+    clean_complex,
+    clean_number,
+    clean_vector,
+    finite_or_none,
+    format_complex,
+    format_modulus,
+    format_number,
+    format_vector,
+)
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "dtnmpc_cli"
 
@@ -45,8 +53,6 @@ def test_format_number_vector_modulus_and_labels():
     assert format_vector([1.0, 1e-14, math.nan], clean=True) == "[1, 0, nan]"
     assert format_modulus(1.0 + 4e-8) == "1 + 4e-08"
     assert format_modulus(0.5) == "0.5"
-    assert controller_label("dtnmpc") == "DT-NMPC" and controller_label("flc") == "FLC"
-    assert controller_label("other") == "other"
 
 
 def _local_functions(tree):
@@ -57,14 +63,14 @@ def test_no_module_keeps_its_own_copy_of_the_formatters():
     """The class of duplicates this module replaced: a local eigenvalue, vector or modulus formatter."""
     copies = {"_fmt_complex", "_fmt_c", "_complex", "_fmt_vec", "format_modulus", "_num", "_g"}
     for path in PACKAGE.rglob("*.py"):
-        if path.name == "format.py":
+        if path.name == "formatting.py":
             continue
         found = _local_functions(ast.parse(path.read_text())) & copies
         assert not found, f"{path.relative_to(PACKAGE)} defines its own {sorted(found)}"
 
 
 def test_format_imports_nothing_of_ours():
-    tree = ast.parse((PACKAGE / "output" / "format.py").read_text())
+    tree = ast.parse((PACKAGE / "formatting.py").read_text())
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
             assert node.module == "__future__", node.module

@@ -9,7 +9,6 @@ these helpers, so that "the same number" is written the same way everywhere:
   digits, times on the dt grid, values below 1e-12 of their natural scale 0;
 - :func:`format_number`, :func:`format_vector`, :func:`format_complex` and
   :func:`format_modulus` the text shown to people;
-- :data:`CONTROLLER_LABELS` the controllers' names in tables and figures.
 
 This module imports nothing of ours (the simulation and stability messages use
 it too), and nothing beyond the standard library.
@@ -20,19 +19,10 @@ from __future__ import annotations
 import math
 
 __all__ = ["finite_or_none", "clean_number", "clean_vector", "clean_complex", "clean_complex_list",
-           "clean_metrics", "GRID_METRICS", "format_number", "format_vector", "format_complex", "format_modulus",
-           "CONTROLLER_LABELS", "controller_label"]
-
-#: The controllers' names in tables and figures.
-CONTROLLER_LABELS = {"dtnmpc": "DT-NMPC", "flc": "FLC"}  # the registry's labels (tests check they agree)
+           "clean_metrics", "GRID_METRICS", "format_number", "format_vector", "format_complex", "format_modulus"]
 
 #: Metrics that are times on the sample grid t_k = k dt.
 GRID_METRICS = ("settling_time_s", "rise_time_s")
-
-
-def controller_label(name: str) -> str:
-    """``"DT-NMPC"`` / ``"FLC"``; another name as it is."""
-    return CONTROLLER_LABELS.get(name, name)
 
 
 def finite_or_none(v) -> float | None:
