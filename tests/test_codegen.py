@@ -608,9 +608,9 @@ def test_cli_bad_plant_file_exits_2(write_plant, tmp_path):
 
 @needs_cc
 def test_readme_control_loop_example_compiles_against_the_exported_header(exported):
-    """The README's C control loop uses the exported interface as it is (strict flags)."""
+    """docs/export.md's C control loop uses the exported interface as it is (strict flags)."""
     built = exported(PLANTS / "pendulum.toml")
-    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    readme = (Path(__file__).resolve().parent.parent / "docs" / "export.md").read_text()
     start = readme.index('#include "inverted_pendulum_controller.h"')
     example = readme[start:readme.index("```", start)]
     src = built["folder"] / "c" / "loop.c"

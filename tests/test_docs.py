@@ -8,7 +8,11 @@ In the spirit of python-control's ``docstrings_test`` and sqlite-utils' ``test_d
   ``#:`` comment for a constant); every public function or class *defined* in the module
   is listed in it (helpers are private, ``_name``);
 - every command of the README's command table exists in the CLI and answers ``--help``
-  with exit 0 and an example, and every CLI command is in that table.
+  with exit 0 and an example, and every CLI command is in that table;
+- the README stays a front page (at most 30 KB, the two set-up commands verbatim, a first
+  plant file that loads), every page under docs/ is linked from it, each command's row links
+  the page that documents it, and every link in README.md, CHANGELOG.md and docs/*.md
+  resolves inside the repository, #anchors included.
 """
 
 from __future__ import annotations
@@ -17,8 +21,10 @@ import ast
 import importlib
 import inspect
 import pkgutil
+import re
 import sys
 import textwrap
+from pathlib import Path
 from types import ModuleType
 
 import pytest
@@ -185,3 +191,146 @@ def test_readme_version_option_prints_the_version():
     result = CliRunner().invoke(app, ["--version"])
     assert result.exit_code == 0
     assert result.output == f"dtnmpc {dtnmpc_cli.__version__}\n"
+
+
+# --- the README and the pages under docs/ -----------------------------------------------------
+
+README = ROOT / "README.md"
+DOCS = ROOT / "docs"
+PAGES = [README, ROOT / "CHANGELOG.md", *sorted(DOCS.glob("*.md"))]
+README_LIMIT_BYTES = 30 * 1024  # a front page, not a manual: reference detail lives in docs/
+
+#: The two set-up commands: they must keep working exactly as printed (CI runs the second).
+SETUP_COMMANDS = [
+    "python3 -m venv .venv && .venv/bin/pip install . && .venv/bin/dtnmpc report plants/pendulum.toml",
+    "python3 -m venv .venv && .venv/bin/pip install '.[test,dask]' && .venv/bin/python -m pytest",
+]
+
+_FENCE = re.compile(r"^(```|~~~).*?^\1[^\n]*$", re.M | re.S)
+_CODE_SPAN = re.compile(r"`+[^`]*`+")
+_LINK = re.compile(r"!?\[(?:[^\[\]]|\[[^\]]*\])*\]\(([^()\s]+)\)")
+
+
+def _prose(text: str) -> str:
+    """The Markdown text without fenced code blocks (a ``# comment`` in TOML is no heading)."""
+    return _FENCE.sub("", text)
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor for a heading: lower case, punctuation dropped, spaces to hyphens."""
+    text = re.sub(r"!?\[([^\]]*)\]\([^)]*\)", r"\1", heading.strip())  # a link: its text
+    text = re.sub(r"[^\w\- ]", "", text.lower())
+    return text.replace(" ", "-")
+
+
+def anchors(path: Path) -> set[str]:
+    """The #anchors a Markdown page defines (its headings; a repeated heading gets -1, -2, ...)."""
+    seen: dict[str, int] = {}
+    out = set()
+    for line in _prose(path.read_text(encoding="utf-8")).splitlines():
+        m = re.match(r"#{1,6} +(.+?) *#* *$", line)
+        if not m:
+            continue
+        slug = _slug(m.group(1))
+        n = seen.get(slug, 0)
+        seen[slug] = n + 1
+        out.add(slug if n == 0 else f"{slug}-{n}")
+    return out
+
+
+def links(text: str) -> list[str]:
+    """Every link target of a Markdown text (images included), outside code."""
+    return _LINK.findall(_CODE_SPAN.sub("", _prose(text)))
+
+
+def link_problems(path: Path, text: str | None = None) -> list[str]:
+    """What is wrong with the links of the page at ``path`` (its ``text``, read from the file
+    unless given); empty when every one resolves inside the repository."""
+    problems = []
+    for target in links(path.read_text(encoding="utf-8") if text is None else text):
+        where = f"{path.relative_to(ROOT)}: ({target})"
+        if re.match(r"[a-z][a-z0-9+.-]*:", target, re.I):
+            problems.append(f"{where} leaves the repository")
+            continue
+        file_part, _, anchor = target.partition("#")
+        dest = (path.parent / file_part).resolve() if file_part else path
+        if ROOT not in dest.parents and dest != ROOT:
+            problems.append(f"{where} points outside the repository")
+        elif not dest.exists():
+            problems.append(f"{where}: no such file")
+        elif anchor and dest.suffix == ".md" and anchor not in anchors(dest):
+            problems.append(f"{where}: no heading with anchor #{anchor} in {dest.name}")
+    return problems
+
+
+def test_the_anchor_rule_is_githubs():
+    assert _slug("Outcomes on the shipped plants (as measured, `--seed 0`)") == \
+        "outcomes-on-the-shipped-plants-as-measured---seed-0"
+    assert _slug("`dtnmpc simulate`") == "dtnmpc-simulate"
+    assert _slug("DT-NMPC, law (20)") == "dt-nmpc-law-20"
+    assert _slug("The shipped plants' maps") == "the-shipped-plants-maps"
+
+
+def test_the_link_check_can_fail():
+    text = ("[a](README.md) [b](../README.md#commands) [c](../README.md#no-such) "
+            "[d](../../elsewhere.md) [e](https://example.org) `[f](ghost.md)`\n"
+            "```\n[g](ghost.md)\n```\n")
+    # judged as a page of docs/ (never written there); code spans and blocks are not links
+    assert link_problems(DOCS / "x.md", text) == [
+        "docs/x.md: (README.md): no such file",
+        "docs/x.md: (../README.md#no-such): no heading with anchor #no-such in README.md",
+        "docs/x.md: (../../elsewhere.md) points outside the repository",
+        "docs/x.md: (https://example.org) leaves the repository",
+    ]
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_link_resolves_inside_the_repository(page):
+    problems = link_problems(page)
+    assert not problems, "\n".join(problems)
+    assert "../shared/" not in page.read_text(encoding="utf-8")
+
+
+def test_readme_is_a_front_page_of_at_most_30_kb():
+    size = len(README.read_bytes())
+    assert size <= README_LIMIT_BYTES, f"README.md is {size} bytes: move reference detail to docs/"
+
+
+def test_readme_keeps_the_two_setup_commands_verbatim():
+    lines = [line.strip() for line in README.read_text(encoding="utf-8").splitlines()]
+    for command in SETUP_COMMANDS:
+        assert command in lines, command
+
+
+def test_every_docs_page_is_linked_from_the_readme():
+    linked = {(ROOT / t.partition("#")[0]).resolve() for t in links(README.read_text(encoding="utf-8"))
+              if not t.startswith("#")}
+    assert (ROOT / "CHANGELOG.md").resolve() in linked
+    for page in sorted(DOCS.glob("*.md")):
+        assert page.resolve() in linked, f"{page.relative_to(ROOT)} is not linked from README.md"
+
+
+@pytest.mark.parametrize("command", [c for c in README_COMMANDS if c != "plants"])
+def test_each_command_row_links_the_page_that_documents_it(command):
+    row = next(line for line in README.read_text(encoding="utf-8").splitlines()
+               if line.startswith(f"| `dtnmpc {command}"))
+    pages = [t.partition("#")[0] for t in _LINK.findall(_CODE_SPAN.sub("", row))]
+    assert pages, f"the README row of {command} links no page"
+    assert any(f"dtnmpc {command}" in (ROOT / p).read_text(encoding="utf-8") for p in pages)
+
+
+def _first_toml_block(path: Path) -> str:
+    m = re.search(r"^```toml\n(.*?)^```", path.read_text(encoding="utf-8"), re.M | re.S)
+    assert m, f"no TOML block in {path.name}"
+    return m.group(1)
+
+
+@pytest.mark.parametrize("page", [README, DOCS / "plant-file.md"], ids=["README", "plant-file"])
+def test_the_documented_plant_file_loads(page):
+    """The README's first plant file, and plant-file.md's file of every key, are valid files."""
+    import tomllib
+
+    from dtnmpc_cli.loader import spec_from_mapping
+    from dtnmpc_cli.symbolic import build_plant
+    plant = build_plant(spec_from_mapping(tomllib.loads(_first_toml_block(page))))
+    assert plant.n == 2

@@ -129,7 +129,7 @@ def test_written_file_keeps_everything_else(tmp_path):
 
 
 def test_flexible_joint_target_is_found():
-    """Paper weighting, settling <= 3 s, overshoot <= 0.5 %, |u| <= 75 V (README's first target)."""
+    """Paper weighting, settling <= 3 s, overshoot <= 0.5 %, |u| <= 75 V (docs/tune.md's first target)."""
     specs = Specs(3.0, 0.5, 75.0)
     r = tune(load_plant(FJ), "dtnmpc", specs, budget=2000, seed=0)
     assert r.feasible and r.tuning["weighting"] == "paper"
