@@ -119,3 +119,11 @@ def test_mimo_simulate_labels_the_step_metrics_of_an_output_whose_reference_vari
     step = [row for row in rows if row.startswith("step settling time")]
     plain = [row for row in rows if row.startswith("settling time")]
     assert len(step) == 1 and "(to r(t_final))" in step[0] and len(plain) == 1, rows
+
+
+def test_check_text_of_one_input_prints_zero_dynamics_only_below_the_order():
+    runner = CliRunner()
+    out = runner.invoke(app, ["check", str(PLANTS_DIR / "two_tank.toml")], env={"COLUMNS": "100"}).output
+    assert "zero dynamics: dimension 1: stable (minimum phase): the zeros of the linearisation" in out
+    out = runner.invoke(app, ["check", str(PLANTS_DIR / "pendulum.toml")], env={"COLUMNS": "100"}).output
+    assert "zero dynamics" not in out

@@ -122,3 +122,23 @@ def test_check_json_of_unstable_zero_dynamics_with_one_input_is_unstable(write_p
     from dtnmpc_cli.pipeline import check_plant
     doc = check_json(check_plant(write_plant(UNSTABLE_ZERO_DYNAMICS, "uzd.toml")))
     assert doc["status"] == "ok" and doc["verdict_level"] == "unstable" and "unstable" in doc["verdict"]
+
+
+@pytest.mark.parametrize("name, minimum_phase", [("two_tank", True), ("tora", None), ("pendulum", "absent")])
+def test_check_json_of_one_input_has_zero_dynamics_only_below_the_order(name, minimum_phase):
+    # rho < n: the zero dynamics as for several inputs (two tanks: the zero -a2 sqrt(g/(2 h2)) / A2 of the
+    # lower tank, stable; TORA: +-j, undecided); rho = n (pendulum): no key, the document as before
+    from dtnmpc_cli.pipeline import check_plant
+    doc = check_json(check_plant(PLANTS_DIR / f"{name}.toml"))
+    if minimum_phase == "absent":
+        assert "zero_dynamics" not in doc
+        return
+    zd = doc["zero_dynamics"]
+    assert set(zd) == {"dimension", "zeros", "minimum_phase", "equilibrium", "note"}
+    assert zd["dimension"] == (1 if name == "two_tank" else 2)
+    assert zd["minimum_phase"] is minimum_phase
+    if name == "two_tank":  # A2 h2' = k1 sqrt(h1) - k2 sqrt(h2): d/dh2 = -k2 / (2 A2 sqrt(h2*))
+        h2 = zd["equilibrium"]["x"][1]
+        assert zd["zeros"] == [[pytest.approx(-0.1 / (2 * 0.5 * np.sqrt(h2)), rel=1e-9), 0.0]]
+    else:  # the TORA's internal oscillator: zeros +-j, on the imaginary axis
+        assert sorted(z[1] for z in zd["zeros"]) == [pytest.approx(-1.0), pytest.approx(1.0)]

@@ -93,6 +93,9 @@ def check_renderables(result) -> list:
     _stability_rows(t, result.stability)
     t.add_row("verdict", _verdict_markup(*siso_verdict(result)))
     parts: list = [t]
+    if a.zero_dynamics_dimension:
+        # rho < n only, on a line of its own below the table (whose width stays what it was)
+        parts.append(Text.from_markup("zero dynamics: " + _zero_dynamics_markup(a, "rho = n")))
 
     d = Text()
     d.append("Lie derivatives\n", style="bold")
@@ -425,6 +428,17 @@ def _matrix_lines(rows) -> list[str]:
     return ["[" + ", ".join(c.ljust(w) for c, w in zip(r, widths)) + "]" for r in cells]
 
 
+def _zero_dynamics_markup(a, no_zero_dynamics: str) -> str:
+    """What ``check`` says of the zero dynamics: dimension and verdict, coloured by minimum phase."""
+    zd = a.zero_dynamics_dimension
+    if zd is None:
+        return escape(a.zero_dynamics_note) if a.zero_dynamics_note else "-"
+    if zd == 0:
+        return f"none ({no_zero_dynamics})"
+    colour = "red" if a.minimum_phase is False else "green" if a.minimum_phase else "yellow"
+    return f"dimension {zd}: [{colour}]{escape(a.zero_dynamics_note)}[/]"
+
+
 def mimo_check_renderables(result: CheckResult) -> list:
     """Rich renderables of the ``check`` report of a plant of several inputs."""
     a = result.analysis
@@ -473,14 +487,7 @@ def mimo_check_renderables(result: CheckResult) -> list:
         t.add_row("distributions G_i", escape("; ".join(dist)))
     t.add_row("involutive", _yes(a.involutive))
     t.add_row("input-state linearisable", _yes(a.input_state_linearizable))
-    zd = a.zero_dynamics_dimension
-    if zd is None:
-        t.add_row("zero dynamics", escape(a.zero_dynamics_note) if a.zero_dynamics_note else "-")
-    elif zd == 0:
-        t.add_row("zero dynamics", "none (sum rho_i = n)")
-    else:
-        colour = "red" if a.minimum_phase is False else "green" if a.minimum_phase else "yellow"
-        t.add_row("zero dynamics", f"dimension {zd}: [{colour}]{escape(a.zero_dynamics_note)}[/]")
+    t.add_row("zero dynamics", _zero_dynamics_markup(a, "sum rho_i = n"))
     _stability_rows(t, result.stability)
     t.add_row("verdict", _verdict_markup(*mimo_verdict(result)))
     parts: list = [t]

@@ -113,6 +113,8 @@ def check_json(result) -> dict:
         "transformation": None if a.transformation is None else [str(e) for e in a.transformation],
         "alpha": None if a.alpha is None else str(a.alpha),
         "beta": None if a.beta is None else str(a.beta),
+        # rho < n only: a plant with rho = n has no zero dynamics, and its document stays as it was
+        **({"zero_dynamics": _zero_dynamics_json(a)} if a.zero_dynamics_dimension else {}),
         "controllers": {name: _law_json(law) for name, law in result.laws.items()},
         "stability": [_stability_json(s) for s in result.stability],
         "status": "ok" if result.failure is None else "failed",

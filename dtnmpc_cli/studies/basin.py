@@ -204,8 +204,8 @@ def decoupling_vanishes(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.nd
     fn = compile_exprs(list(plant.states) + list(plant.parameters), [dec], "numpy")
     p = [float(v) for v in plant.parameter_values]
     try:
-        from ..analysis import _Sampler
-        sampler = _Sampler(plant)
+        from ..analysis import Sampler
+        sampler = Sampler(plant)
         offset = np.asarray(sampler.points[-1], dtype=float) - plant.x0  # independent of x0
         typical_fixed = float(np.nanmax(np.abs(sampler.values([dec])[:-1, 0]), initial=0.0))
     except (ImportError, AttributeError, IndexError):  # the analysis changed its sampling: scale 1
@@ -222,7 +222,7 @@ def _decoupling_matrix_singular(plant: SymbolicPlant, analysis, X0: np.ndarray) 
 
     A cell where A(x) cannot be evaluated (not finite) is left to the run, which reports it.
     """
-    from ..analysis import _finite_scale, evaluate_with_scale, ranks_at
+    from ..analysis import evaluate_with_scale, finite_scale, ranks_at
     N, m = X0.shape[0], plant.m
     A = analysis.decoupling_matrix
     if A is None:
@@ -234,7 +234,7 @@ def _decoupling_matrix_singular(plant: SymbolicPlant, analysis, X0: np.ndarray) 
     env = {s: X0[:, i] for i, s in enumerate(plant.states)}
     env.update({s: np.full(N, float(v)) for s, v in zip(plant.parameters, plant.parameter_values)})
     values, scales = evaluate_with_scale(entries, env, N)
-    scales = _finite_scale(values, scales)
+    scales = finite_scale(values, scales)
     values, scales = values.reshape(N, m, m), scales.reshape(N, m, m)
     finite = np.all(np.isfinite(values), axis=(1, 2)) & np.all(np.isfinite(scales), axis=(1, 2))
     singular = np.zeros(N, dtype=bool)
