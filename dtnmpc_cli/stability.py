@@ -539,7 +539,7 @@ def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
     str
         ``"= 0"``, ``"is not finite"``, or ``""`` (not on the singular set).
     """
-    from .analysis import ZERO_TOLERANCE, evaluate_with_scale
+    from .analysis.zero_test import ZERO_TOLERANCE, evaluate_with_scale
     if plant.m > 1:
         return _determinant_vanishes_at(plant, law, x)
     dec = law.expressions[2] if len(law.expressions) > 2 else None

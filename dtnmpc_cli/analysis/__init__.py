@@ -12,7 +12,7 @@ Modules, from the bottom up:
 
 - :mod:`.lie`: Lie derivatives and brackets, the tidy step of every derivative, size limits;
 - :mod:`.zero_test`: the sampler, the scaled numeric zero test, numeric and symbolic ranks;
-- :mod:`.relative_degree`: the vector relative degree and the decoupling matrix A(x);
+- :mod:`.decoupling`: the (vector) relative degree and the decoupling matrix A(x);
 - :mod:`.singular_set`: where det A(x) or the controllability determinant vanish;
 - :mod:`.controllability`: bracket ranks, distributions, involutivity;
 - :mod:`.zero_dynamics`: linearisation at the reference, transmission zeros, minimum phase;
@@ -24,37 +24,24 @@ This package exports what other layers use; constants live in (and are imported 
 from __future__ import annotations
 
 from .controllability import controllability_ranks
-from .lie import (
-           MAX_BRACKET_OPS,
-           MAX_LIE_OPS,
-           MAX_SYMBOLIC_OPS,
-           brackets,
-           expanded_size,
-           lie_bracket,
-           lie_derivative,
-           tidy_derivative,
-)
-from .plant_analysis import MAX_RELATIVE_DEGREE_STABLE, Analysis, analyse
-from .relative_degree import decoupling_matrix, relative_degree
+from .decoupling import decoupling_matrix, relative_degree
+from .lie import brackets, expanded_size, lie_bracket, lie_derivative, tidy_derivative
+from .plant_analysis import Analysis, analyse
 from .singular_set import singular_conditions
 from .zero_dynamics import transmission_zeros
 from .zero_test import (
-           ZERO_TOLERANCE,
-           Sampler,
-           equilibrate,
-           evaluate_with_scale,
-           finite_scale,
-           is_identically_zero,
-           matrix_at,
-           numeric_rank,
-           rank_at,
-           ranks_at,
+    Sampler,
+    equilibrate,
+    evaluate_with_scale,
+    finite_scale,
+    is_identically_zero,
+    matrix_at,
+    numeric_rank,
+    rank_at,
+    ranks_at,
 )
 
 __all__ = ["Analysis", "analyse", "lie_derivative", "lie_bracket", "brackets", "tidy_derivative",
            "expanded_size", "relative_degree", "decoupling_matrix", "Sampler", "is_identically_zero",
            "numeric_rank", "evaluate_with_scale", "finite_scale", "matrix_at", "rank_at", "ranks_at",
            "equilibrate", "singular_conditions", "controllability_ranks", "transmission_zeros"]
-
-# constants re-exported for callers of the former single module (documented where defined)
-_CONSTANTS = (MAX_RELATIVE_DEGREE_STABLE, MAX_BRACKET_OPS, MAX_LIE_OPS, MAX_SYMBOLIC_OPS, ZERO_TOLERANCE)

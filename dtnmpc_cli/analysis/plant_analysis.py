@@ -16,8 +16,8 @@ import sympy as sp
 from ..budget import STEP_CPU_SECONDS, BudgetExceeded, run_bounded
 from ..symbolic import SymbolicPlant
 from .controllability import controllability
+from .decoupling import decoupling_matrix, relative_degree
 from .lie import MAX_SYMBOLIC_OPS
-from .relative_degree import decoupling_matrix, relative_degree
 from .singular_set import CONTROLLABILITY_SOURCE, DECOUPLING_SOURCE, singular_conditions, symbolic_determinant
 from .zero_dynamics import zero_dynamics
 from .zero_test import Sampler, matrix_at, numeric_rank, rank_at

@@ -1,4 +1,4 @@
-"""The vector relative degree and decoupling matrix (dtnmpc_cli.analysis.relative_degree), against
+"""The vector relative degree and decoupling matrix (dtnmpc_cli.analysis.decoupling), against
 hand derivations, Markov parameters of linear plants and the inverse mass matrix."""
 
 from __future__ import annotations
