@@ -228,7 +228,7 @@ def _decoupling_matrix_singular(plant: SymbolicPlant, analysis, X0: np.ndarray) 
     if A is None:
         return np.zeros(N, dtype=bool)
     entries = [A[i, j] for i in range(m) for j in range(m)]
-    # each entry with its rounding-error scale, as the analysis's _matrix_at takes A(x0): an entry
+    # each entry with its rounding-error scale, as the analysis's matrix_at takes A(x0): an entry
     # that is zero up to round-off (sin(pi) = 1.2e-16) is zero, not a row that equilibration
     # would scale up to full rank
     env = {s: X0[:, i] for i, s in enumerate(plant.states)}
