@@ -10,7 +10,7 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping
 
-__all__ = ["DtnmpcError", "SpecError", "ExpressionError", "AnalysisError", "parameter",
+__all__ = ["DtnmpcError", "SpecError", "ExpressionError", "AnalysisError", "AnalysisRefused", "parameter",
            "name_parameters"]
 
 #: Brackets a parameter's name in a message (see :func:`parameter`).
@@ -86,3 +86,22 @@ class SpecError(DtnmpcError, ValueError):
 
 class AnalysisError(DtnmpcError):
     """The plant is valid but cannot be analysed or controlled as asked."""
+
+
+class AnalysisRefused(AnalysisError):
+    """The plant file is valid, but its analysis refuses to design a law (not controllable,
+    relative degree not defined at x0): nothing can be simulated.
+
+    Attributes
+    ----------
+    file : str
+        The plant file.
+    plant_name : str
+        Its ``name``.
+    failure : str
+        Why, as :attr:`Analysis.failure` says it (without the file).
+    """
+
+    def __init__(self, file: str, plant_name: str, failure: str):
+        self.file, self.plant_name, self.failure = file, plant_name, failure
+        super().__init__(f"{file}: {failure}" if file else failure)

@@ -12,21 +12,26 @@ none prints. Bad input raises :class:`~dtnmpc_cli.errors.SpecError`.
 from __future__ import annotations
 
 import os
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .analysis import Analysis, analyse
 from .controllers import CompiledLaw, controller_names, design
-from .errors import AnalysisError, SpecError, parameter
+from .errors import AnalysisRefused
 from .formatting import format_complex, format_modulus, format_number
-from .loader import load_spec, spec_from_mapping, validate_table
 from .metrics import ChannelMetrics, Metrics, channel_metrics, compute_metrics
-from .spec import SimulationSpec
+from .setup import (
+    check_overrides,
+    load_plant,
+    resolve_controllers,
+    resolve_plant_path,
+    shipped_plants,
+    simulation_settings,
+    with_overrides,
+)
 from .stability import LocalStability, local_stability
-from .symbolic import SymbolicPlant, build_plant
+from .symbolic import SymbolicPlant
 
 if TYPE_CHECKING:
     from .simulate import Trajectory
@@ -38,159 +43,6 @@ __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_
 
 #: The controllers a plant file may configure, in the order they are run and reported (the registry's).
 CONTROLLERS = controller_names()
-
-
-class AnalysisRefused(AnalysisError):
-    """The plant file is valid, but its analysis refuses to design a law (not controllable,
-    relative degree not defined at x0): nothing can be simulated.
-
-    Attributes
-    ----------
-    file : str
-        The plant file.
-    plant_name : str
-        Its ``name``.
-    failure : str
-        Why, as :attr:`Analysis.failure` says it (without the file).
-    """
-
-    def __init__(self, file: str, plant_name: str, failure: str):
-        self.file, self.plant_name, self.failure = file, plant_name, failure
-        super().__init__(f"{file}: {failure}" if file else failure)
-
-
-def shipped_plants() -> dict[str, Path]:
-    """The plant files shipped with the package, by name (the file name without ``.toml``).
-
-    Returns
-    -------
-    dict of str to pathlib.Path
-        Sorted by name.
-    """
-    from .plants import PLANTS_DIR
-    return {p.stem: p for p in sorted(PLANTS_DIR.glob("*.toml"))}
-
-
-def resolve_plant_path(plant: str | os.PathLike) -> Path:
-    """The file a PLANT argument names: a path that exists wins; else a shipped plant.
-
-    ``pendulum``, ``pendulum.toml`` and ``plants/pendulum.toml`` name the shipped
-    ``pendulum.toml`` (from any folder, also after ``pip install``) unless a file
-    or folder of that name exists where it was given.
-
-    Parameters
-    ----------
-    plant : str or path-like
-
-    Returns
-    -------
-    pathlib.Path
-        The path as given when it exists or names no shipped plant (reading it
-        then reports "no such file"); else the shipped file.
-    """
-    path = Path(plant)
-    try:
-        if path.exists() or path.is_symlink():
-            return path
-    except OSError:  # a name too long to stat, for one: let the reader say so
-        return path
-    text = os.fspath(plant)
-    m = re.fullmatch(r"(?:plants/)?([A-Za-z0-9][A-Za-z0-9_.-]*?)(?:\.toml)?", text)
-    if m:
-        found = shipped_plants().get(m.group(1))
-        if found is not None:
-            return found
-    return path
-
-
-def load_plant(path: str | os.PathLike) -> SymbolicPlant:
-    """Read, validate and parse a plant file (a path, or a shipped plant's name)."""
-    path = resolve_plant_path(path)
-    spec = load_spec(path)
-    return build_plant(spec, str(path))
-
-
-def with_overrides(plant: SymbolicPlant, overrides: Mapping[str, object]) -> SymbolicPlant:
-    """The plant with some keys of its file replaced, validated as the file is.
-
-    Parameters
-    ----------
-    plant : SymbolicPlant
-    overrides : mapping of str to value
-        Key paths as in the file, e.g. ``{"controllers.dtnmpc.lambda": 0.01,
-        "simulation.x0[0]": 0.5, "parameters.m": 0.11}``; the value ``None``
-        removes a key (to switch ``controllers.flc.gains`` for ``poles``, say).
-
-    Returns
-    -------
-    SymbolicPlant
-        A new plant; ``plant`` is unchanged.
-
-    Raises
-    ------
-    SpecError
-        With the file and the key path, exactly as a bad value in the file would.
-    """
-    if not overrides:
-        return plant
-    data = plant.spec.model_dump(by_alias=True, exclude_none=True, mode="python")
-    for key, value in overrides.items():
-        _set_key(data, key, value, plant.file)
-    return build_plant(spec_from_mapping(data, plant.file), plant.file)
-
-
-def _set_key(data: dict, key: str, value, file: str) -> None:
-    """Set ``a.b[2].c`` in nested dicts/lists (creating tables that are missing)."""
-    parts: list = []
-    for piece in str(key).split("."):
-        m = re.fullmatch(r"([^\[\]]+)((?:\[\d+\])*)", piece)
-        if not m:
-            raise SpecError(f"override key {key!r} is not a key path such as controllers.dtnmpc.lambda",
-                            file=file)
-        parts.append(m.group(1))
-        parts += [int(i) for i in re.findall(r"\[(\d+)\]", m.group(2))]
-    node = data
-    for i, part in enumerate(parts[:-1]):
-        nxt = parts[i + 1]
-        if isinstance(part, int):
-            if not isinstance(node, list) or part >= len(node):
-                raise SpecError(f"override key {key!r}: no entry [{part}] there", file=file, key=str(key))
-            node = node[part]
-        else:
-            if not isinstance(node, dict):
-                raise SpecError(f"override key {key!r}: {part!r} is not inside a table", file=file,
-                                key=str(key))
-            node = node.setdefault(part, [] if isinstance(nxt, int) else {})
-    last = parts[-1]
-    if isinstance(last, int):
-        if not isinstance(node, list) or last >= len(node):
-            raise SpecError(f"override key {key!r}: no entry [{last}] there", file=file, key=str(key))
-        node[last] = value
-    elif not isinstance(node, dict):
-        raise SpecError(f"override key {key!r}: {last!r} is not inside a table", file=file, key=str(key))
-    elif value is None:
-        node.pop(last, None)
-    else:
-        node[last] = value
-
-
-def resolve_controllers(plant: SymbolicPlant, choice: str = "both") -> tuple[str, ...]:
-    """The controllers to run: ``both`` means every one the file configures.
-
-    Raises
-    ------
-    SpecError
-        When a requested controller has no table in the file.
-    """
-    present = tuple(c for c in CONTROLLERS if getattr(plant.spec.controllers, c) is not None)
-    if choice == "both":
-        return present
-    if choice not in CONTROLLERS:
-        raise SpecError(f"unknown controller {choice!r}; choose dtnmpc, flc or both")
-    if choice not in present:
-        raise SpecError(f"{parameter('controller')} {choice} was asked for but the file has no "
-                        f"[controllers.{choice}] table", file=plant.file, key=f"controllers.{choice}")
-    return (choice,)
 
 
 @dataclass(frozen=True, eq=False)
@@ -440,34 +292,6 @@ def _plant(source, overrides) -> SymbolicPlant:
     return with_overrides(plant, overrides) if overrides else plant
 
 
-def simulation_settings(plant: SymbolicPlant, **overrides) -> SimulationSpec:
-    """The plant file's ``[simulation]`` settings with some keys replaced, validated as the file's are.
-
-    Parameters
-    ----------
-    plant : SymbolicPlant
-    **overrides
-        Keys of the table as the file spells them (``t_final``, ``dt``, ``integrator``,
-        ``divergence_limit``, ...); None leaves a key as the file has it.
-
-    Returns
-    -------
-    SimulationSpec
-        To pass to :func:`~dtnmpc_cli.simulate.simulate` beside the plant and the law.
-
-    Raises
-    ------
-    SpecError
-        Naming the file and ``simulation.KEY``, worded as for a bad value in the file.
-    """
-    given = {k: v for k, v in overrides.items() if v is not None}
-    if not given:
-        return plant.spec.simulation
-    data = plant.spec.simulation.model_dump(by_alias=True, exclude_none=True, mode="python")
-    data.update(given)
-    return validate_table(SimulationSpec, data, plant.file, "simulation")
-
-
 def sampling_warnings(plant: SymbolicPlant, dt: float | None = None) -> list[str]:
     """Warnings about what sampling every ``dt`` hides: sine disturbances at or above Nyquist.
 
@@ -528,22 +352,6 @@ def _sampled_warnings(name: str, st: LocalStability, warnings: list) -> None:
 
 def _add_new(warnings: list, more) -> None:
     warnings += [w for w in more if w not in warnings]
-
-
-def check_overrides(plant: SymbolicPlant, t_final, dt) -> None:
-    """Refuse t_final / dt overrides that are not positive, finite and consistent."""
-    import math
-    sim = plant.spec.simulation
-    for flag, v in ((parameter("t_final"), t_final), (parameter("dt"), dt)):
-        if v is not None and (not math.isfinite(v) or v <= 0):
-            raise SpecError(f"{flag} must be a positive finite number, got {v}")
-    tf = sim.t_final if t_final is None else t_final
-    step = sim.dt if dt is None else dt
-    if tf <= step:
-        raise SpecError(f"t_final ({tf}) must be larger than dt ({step}); check {parameter('t_final')} and {parameter('dt')}")
-    if tf / step > sim.max_steps:
-        raise SpecError(f"t_final/dt = {tf / step:.3g} steps exceeds simulation.max_steps = "
-                        f"{sim.max_steps}; raise dt or max_steps")
 
 
 def _short(text: str, limit: int = 80) -> str:

@@ -638,7 +638,7 @@ def test_flag_names_live_in_the_cli_only():
     (lambda: __import__("dtnmpc_cli.studies.executor", fromlist=["x"]).check_executor_options(
         workers=2, scheduler="tcp://h:1"), "scheduler and workers cannot be used together",
      "--scheduler and --workers cannot be used together"),
-    (lambda: __import__("dtnmpc_cli.studies.montecarlo", fromlist=["x"])._check_seed(-1),
+    (lambda: __import__("dtnmpc_cli.studies.montecarlo", fromlist=["x"]).check_seed(-1),
      "seed must be a whole number >= 0", "--seed must be a whole number >= 0"),
     (lambda: __import__("dtnmpc_cli.studies.tuning", fromlist=["x"]).Specs(settling_time_s=-1.0),
      "settling_time_s must be a finite number >= 0", "--settling-time must be a finite number >= 0"),

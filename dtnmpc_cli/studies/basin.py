@@ -38,7 +38,7 @@ import numpy as np
 
 from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
 from ..controllers import has_virtual_input
-from ..errors import AnalysisError, ExpressionError, SpecError, parameter
+from ..errors import AnalysisError, AnalysisRefused, ExpressionError, SpecError, parameter
 from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 from ..symbolic import SymbolicPlant
 from .cache import cached_plant, check_fingerprint, compiled_law, prime, unstable_at_reference
@@ -298,7 +298,7 @@ def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
     metrics = {k: np.full(N, np.nan) for k in keys}
     run = ~decoupling_vanishes(plant, analysis, X0)
     if run.any():
-        from ..pipeline import simulation_settings
+        from ..setup import simulation_settings
         traj = simulate_batch(plant, law, x0=X0[run], settings=simulation_settings(plant, t_final=t_final),
                               unstable_at_reference=unstable_at_reference(plant_source, file, controller))
         m = _cell_metrics(plant, controller, traj)
@@ -531,7 +531,7 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
     """
     from .executor import capped_workers
     from .memory import study_plan
-    from .montecarlo import _gib as gib
+    from .montecarlo import format_gib as gib
     processes = 1 if scheduler is not None else (capped_workers(workers)[0] or 1)
     # a map keeps each cell's whole run (the batch simulator's arrays), never the metrics-only mode
     sp = study_plan(plant, cells, controllers, plant.n, t_final=t_final, processes=processes,
@@ -595,7 +595,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     """
     from ..analysis import analyse
     from ..loader import read_plant_text, spec_from_text
-    from ..pipeline import check_overrides, resolve_controllers
+    from ..setup import check_overrides, resolve_controllers
     from ..symbolic import build_plant
     from .executor import check_executor_options, run_tasks
     check_executor_options(workers, scheduler)
@@ -616,7 +616,6 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
                                    scheduler, memory_budget_gib)
     analysis = analyse(plant)
     if analysis.controllable is False or analysis.relative_degrees is None:
-        from ..pipeline import AnalysisRefused
         raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
     # (a decoupling term vanishing at the file's own x0 is no reason to refuse: the cells decide)
     prime(plant_source, plant.file, plant, analysis)
@@ -626,7 +625,6 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
         chunk_size = chunk_size_for(N, workers, scheduler)
     chunk_size = min(chunk_size, memory_chunk)
     bounds = chunk_bounds(N, chunk_size)
-    from ..pipeline import AnalysisRefused
     try:
         fingerprints = {c: compiled_law(plant_source, plant.file, c)[2] for c in names}
     except AnalysisError as exc:  # a law that cannot be designed (e.g. A(x0) singular): name the file

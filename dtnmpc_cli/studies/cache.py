@@ -77,7 +77,7 @@ def compiled_law(plant_source, file: str, controller: str, dt: float | None = No
     dt : float, optional
         Override of ``simulation.dt`` (it enters the DT-NMPC design).
     """
-    from ..pipeline import design
+    from ..controllers import design
     plant, analysis = cached_plant(plant_source, file)
     laws = _ENTRY["laws"]
     if (controller, dt) not in laws:

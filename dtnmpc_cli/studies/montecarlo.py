@@ -40,7 +40,7 @@ import numpy as np
 
 from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
 from ..controllers import has_virtual_input
-from ..errors import SpecError, parameter
+from ..errors import AnalysisRefused, SpecError, parameter
 from ..metrics import METRIC_NAMES
 from ..spec import MonteCarloSpec
 from ..symbolic import SymbolicPlant
@@ -49,7 +49,7 @@ from .executor import capped_workers, check_executor_options, run_tasks
 
 __all__ = ["VarySpec", "parse_vary", "parse_vary_option", "draw_samples", "parameter_matrix",
            "iter_parameter_chunks", "ControllerStudy", "MonteCarloResult", "MemoryPlan", "plan_memory",
-           "run_montecarlo", "run_chunk", "study", "check_draws", "estimate_seconds", "DEFAULT_SEED", "DEFAULT_CHUNK", "MAX_SAMPLES",
+           "run_montecarlo", "run_chunk", "study", "check_draws", "check_seed", "check_samples", "format_gib", "estimate_seconds", "DEFAULT_SEED", "DEFAULT_CHUNK", "MAX_SAMPLES",
            "DEFAULT_MEMORY_BUDGET_GIB", "ENVELOPE_RUNS", "MIN_TRAJECTORY_CHUNK",
            "LONG_STUDY_SCENARIO_STEPS"]
 
@@ -501,7 +501,8 @@ class MemoryPlan:
     block: int = 0
 
 
-def _gib(n: float) -> str:
+def format_gib(n: float) -> str:
+    """A number of bytes as GiB with two decimals, as memory messages print it (``1.50 GiB``)."""
     return f"{n / 2 ** 30:.2f} GiB"
 
 
@@ -562,7 +563,7 @@ def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, 
         if per_process > budget / 2:
             need = per_scenario if keep == "trajectories" else fixed
             hints.append(f"fewer steps per run (a shorter {parameter('t_final')} or a larger {parameter('dt')}: one run of "
-                         f"{steps} steps needs {_gib(need)})")
+                         f"{steps} steps needs {format_gib(need)})")
         if kept > budget / 4:
             hints.append(f"fewer {parameter('samples')}")
             if controllers > 1:
@@ -570,8 +571,8 @@ def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, 
         if processes > 1:
             hints.append(f"fewer {parameter('workers')}")
         hints.append(f"a larger {parameter('memory_budget_gib')} if the machine has the memory")
-        raise SpecError(f"this study needs an estimated {_gib(total)} of memory ({_gib(kept)} kept for "
-                        f"{samples} samples x {controllers} controller(s), {_gib(per_process)} per chunk of "
+        raise SpecError(f"this study needs an estimated {format_gib(total)} of memory ({format_gib(kept)} kept for "
+                        f"{samples} samples x {controllers} controller(s), {format_gib(per_process)} per chunk of "
                         f"{chunk} scenarios x {processes} process(es)), above the memory budget of "
                         f"{budget_gib:g} GiB; use " + ", or ".join(hints))
     return MemoryPlan(chunk, kept, per_process, processes, total, keep, block)
@@ -617,7 +618,7 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
         ``y`` (k, T) for the chunk's scenarios below ``envelope_runs``, ``r`` (T,);
         for m > 1 inputs the metrics are (n, m), y (k, T, m) and r (T, m).
     """
-    from ..pipeline import simulation_settings
+    from ..setup import simulation_settings
     plant, law, mine = compiled_law(plant_text, file, controller, dt)
     check_fingerprint(mine, fingerprint)
     settings = simulation_settings(plant, t_final=t_final, dt=dt)
@@ -691,13 +692,25 @@ def _run_chunk_task(plant_text, file, controller, parameters, t_final, dt, progr
                      keep=keep, block=block)
 
 
-def _check_seed(seed) -> int:
+def check_seed(seed) -> int:
+    """A study's seed, checked: a whole number >= 0 (``--seed``, ``montecarlo.seed``).
+
+    Raises
+    ------
+    SpecError
+    """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise SpecError(f"{parameter('seed')} must be a whole number >= 0, got {seed!r}")
     return int(seed)
 
 
-def _check_samples(samples) -> int:
+def check_samples(samples) -> int:
+    """A study's number of scenarios, checked: a whole number, 1 .. :data:`MAX_SAMPLES`.
+
+    Raises
+    ------
+    SpecError
+    """
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)):
         raise SpecError(f"{parameter('samples')} must be a whole number, got {samples!r}")
     if samples < 1:
@@ -754,8 +767,8 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
     SpecError
         Bad input, or a study beyond the memory budget.
     """
-    samples = _check_samples(samples)
-    seed = _check_seed(seed)
+    samples = check_samples(samples)
+    seed = check_seed(seed)
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
         raise SpecError(f"the chunk size must be at least 1, got {chunk_size}")
     if not (isinstance(memory_budget_gib, (int, float)) and math.isfinite(memory_budget_gib)
@@ -825,7 +838,7 @@ def estimate_seconds(plant: SymbolicPlant, plant_text: str, controllers: Sequenc
     """
     import time
 
-    from ..pipeline import simulation_settings
+    from ..setup import simulation_settings
     _, _, P = next(iter_parameter_chunks(plant, varies, samples, seed, plan.chunk))
     sim = plant.spec.simulation
     step_dt = float(sim.dt if dt is None else dt)
@@ -870,12 +883,12 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     """
     from ..analysis import analyse
     from ..loader import read_plant_text, spec_from_text
-    from ..pipeline import check_overrides, resolve_controllers
+    from ..setup import check_overrides, resolve_controllers
     from ..symbolic import build_plant
     if seed is not None:
-        _check_seed(seed)
+        check_seed(seed)
     if samples is not None:
-        _check_samples(samples)
+        check_samples(samples)
     check_executor_options(workers, scheduler)
     text = read_plant_text(path)  # read once: the text validated is the text the workers get
     plant = build_plant(spec_from_text(text, str(path)), str(path))
@@ -884,7 +897,7 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     n = samples if samples is not None else mc.samples
     if n is None:
         raise SpecError(f"give {parameter('samples')} N (or montecarlo.samples in the plant file)")
-    _check_samples(n)
+    check_samples(n)
     specs = {name: parse_vary(name, s, plant, f"montecarlo.vary.{name}") for name, s in mc.vary.items()}
     for option in vary:
         v = parse_vary_option(option, plant)
@@ -894,7 +907,6 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     names = resolve_controllers(plant, controller)
     analysis = analyse(plant)
     if analysis.failure is not None:
-        from ..pipeline import AnalysisRefused
         raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
     s = seed if seed is not None else (mc.seed if mc.seed is not None else DEFAULT_SEED)
     return run_montecarlo(plant, text, names, n, list(specs.values()), s, workers=workers,

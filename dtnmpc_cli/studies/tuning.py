@@ -60,11 +60,11 @@ from ..batch import STATUS_CODES, simulate_batch
 from ..controllers import design_dtnmpc, design_flc, has_virtual_input
 from ..controllers.flc import bessel_poles, gains_from_poles
 from ..controllers.weighting import WEIGHTINGS, weighting_matrix
-from ..errors import SpecError, parameter
+from ..errors import AnalysisRefused, SpecError, parameter
 from ..formatting import finite_or_none
 from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 from ..symbolic import SymbolicPlant
-from .montecarlo import _check_samples, _check_seed
+from .montecarlo import check_samples, check_seed
 
 __all__ = ["Specs", "Candidate", "TuneResult", "TuningStudy", "tune", "tune_plant",
            "TuneOutcome", "tuned_file_text", "tuned_plant", "spec_warnings",
@@ -382,7 +382,7 @@ def plan_lanes(plant: SymbolicPlant, scenarios: int, memory_budget_gib: float | 
         With the estimate, when it exceeds the budget.
     """
     from .memory import study_plan
-    from .montecarlo import _gib as gib
+    from .montecarlo import format_gib as gib
     # the lanes of one evaluation group (at least one candidate's) are kept at once
     study = study_plan(plant, max(int(scenarios), MAX_LANES), 1, len(plant.parameters), chunk_size=MAX_LANES,
                        memory_budget_gib=memory_budget_gib)
@@ -807,10 +807,9 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
     """
     if budget < 1:
         raise SpecError(f"{parameter('budget')} must be at least 1, got {budget}")
-    seed = _check_seed(seed)
+    seed = check_seed(seed)
     analysis = analysis or analyse(plant)
     if analysis.failure is not None:
-        from ..pipeline import AnalysisRefused
         raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
     dt = float(plant.spec.simulation.dt)
     if controller == "dtnmpc":
@@ -910,19 +909,19 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
     -------
     TuneOutcome
     """
-    from ..pipeline import load_plant, resolve_controllers
+    from ..setup import load_plant, resolve_controllers
     plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
     specs = specs or Specs()
     if budget < 1:
         raise SpecError(f"{parameter('budget')} must be at least 1, got {budget}")
     if weighting is not None and weighting not in (*WEIGHTINGS, "any"):
         raise SpecError(f"unknown weighting {weighting!r}; choose paper, integral, derivative or any")
-    seed = _check_seed(seed)
+    seed = check_seed(seed)
     names = resolve_controllers(plant, controller)
     P, robust_doc = None, None
     if robust:
         from .montecarlo import draw_samples, parameter_matrix, parse_vary_option
-        n = _check_samples(20 if samples is None else samples)
+        n = check_samples(20 if samples is None else samples)
         plan_lanes(plant, n + 1, memory_budget_gib)  # refuse before drawing
         varies = [parse_vary_option(opt, plant) for opt in robust]
         draws = draw_samples(plant, varies, n, seed)
@@ -934,7 +933,6 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
         plan_lanes(plant, 1, memory_budget_gib)
     analysis = analyse(plant)
     if analysis.failure is not None:
-        from ..pipeline import AnalysisRefused
         raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
     results = tuple(tune(plant, name, specs, weighting=weighting, budget=budget, seed=seed, analysis=analysis,
                          scenario_parameters=P, memory_budget_gib=memory_budget_gib) for name in names)

@@ -1,0 +1,205 @@
+"""From a plant file to the plant a command runs: reading, overrides and settings.
+
+The layer below the studies and the front door (:mod:`dtnmpc_cli.pipeline`): a
+PLANT argument names a file or a shipped plant (:func:`resolve_plant_path`),
+which is read, validated and parsed (:func:`load_plant`); some of its keys may be
+replaced, validated as the file's are (:func:`with_overrides`); the controllers
+to run are resolved against the registry (:func:`resolve_controllers`); and the
+``[simulation]`` settings of a run, with the command line's t_final / dt, are
+checked and built (:func:`check_overrides`, :func:`simulation_settings`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from collections.abc import Mapping
+from pathlib import Path
+
+from .controllers import controller_names
+from .errors import SpecError, parameter
+from .loader import load_spec, spec_from_mapping, validate_table
+from .spec import SimulationSpec
+from .symbolic import SymbolicPlant, build_plant
+
+__all__ = ["shipped_plants", "resolve_plant_path", "load_plant", "with_overrides", "resolve_controllers",
+           "simulation_settings", "check_overrides"]
+
+def shipped_plants() -> dict[str, Path]:
+    """The plant files shipped with the package, by name (the file name without ``.toml``).
+
+    Returns
+    -------
+    dict of str to pathlib.Path
+        Sorted by name.
+    """
+    from .plants import PLANTS_DIR
+    return {p.stem: p for p in sorted(PLANTS_DIR.glob("*.toml"))}
+
+
+def resolve_plant_path(plant: str | os.PathLike) -> Path:
+    """The file a PLANT argument names: a path that exists wins; else a shipped plant.
+
+    ``pendulum``, ``pendulum.toml`` and ``plants/pendulum.toml`` name the shipped
+    ``pendulum.toml`` (from any folder, also after ``pip install``) unless a file
+    or folder of that name exists where it was given.
+
+    Parameters
+    ----------
+    plant : str or path-like
+
+    Returns
+    -------
+    pathlib.Path
+        The path as given when it exists or names no shipped plant (reading it
+        then reports "no such file"); else the shipped file.
+    """
+    path = Path(plant)
+    try:
+        if path.exists() or path.is_symlink():
+            return path
+    except OSError:  # a name too long to stat, for one: let the reader say so
+        return path
+    text = os.fspath(plant)
+    m = re.fullmatch(r"(?:plants/)?([A-Za-z0-9][A-Za-z0-9_.-]*?)(?:\.toml)?", text)
+    if m:
+        found = shipped_plants().get(m.group(1))
+        if found is not None:
+            return found
+    return path
+
+
+def load_plant(path: str | os.PathLike) -> SymbolicPlant:
+    """Read, validate and parse a plant file (a path, or a shipped plant's name)."""
+    path = resolve_plant_path(path)
+    spec = load_spec(path)
+    return build_plant(spec, str(path))
+
+
+def with_overrides(plant: SymbolicPlant, overrides: Mapping[str, object]) -> SymbolicPlant:
+    """The plant with some keys of its file replaced, validated as the file is.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    overrides : mapping of str to value
+        Key paths as in the file, e.g. ``{"controllers.dtnmpc.lambda": 0.01,
+        "simulation.x0[0]": 0.5, "parameters.m": 0.11}``; the value ``None``
+        removes a key (to switch ``controllers.flc.gains`` for ``poles``, say).
+
+    Returns
+    -------
+    SymbolicPlant
+        A new plant; ``plant`` is unchanged.
+
+    Raises
+    ------
+    SpecError
+        With the file and the key path, exactly as a bad value in the file would.
+    """
+    if not overrides:
+        return plant
+    data = plant.spec.model_dump(by_alias=True, exclude_none=True, mode="python")
+    for key, value in overrides.items():
+        _set_key(data, key, value, plant.file)
+    return build_plant(spec_from_mapping(data, plant.file), plant.file)
+
+
+def _set_key(data: dict, key: str, value, file: str) -> None:
+    """Set ``a.b[2].c`` in nested dicts/lists (creating tables that are missing)."""
+    parts: list = []
+    for piece in str(key).split("."):
+        m = re.fullmatch(r"([^\[\]]+)((?:\[\d+\])*)", piece)
+        if not m:
+            raise SpecError(f"override key {key!r} is not a key path such as controllers.dtnmpc.lambda",
+                            file=file)
+        parts.append(m.group(1))
+        parts += [int(i) for i in re.findall(r"\[(\d+)\]", m.group(2))]
+    node = data
+    for i, part in enumerate(parts[:-1]):
+        nxt = parts[i + 1]
+        if isinstance(part, int):
+            if not isinstance(node, list) or part >= len(node):
+                raise SpecError(f"override key {key!r}: no entry [{part}] there", file=file, key=str(key))
+            node = node[part]
+        else:
+            if not isinstance(node, dict):
+                raise SpecError(f"override key {key!r}: {part!r} is not inside a table", file=file,
+                                key=str(key))
+            node = node.setdefault(part, [] if isinstance(nxt, int) else {})
+    last = parts[-1]
+    if isinstance(last, int):
+        if not isinstance(node, list) or last >= len(node):
+            raise SpecError(f"override key {key!r}: no entry [{last}] there", file=file, key=str(key))
+        node[last] = value
+    elif not isinstance(node, dict):
+        raise SpecError(f"override key {key!r}: {last!r} is not inside a table", file=file, key=str(key))
+    elif value is None:
+        node.pop(last, None)
+    else:
+        node[last] = value
+
+
+def resolve_controllers(plant: SymbolicPlant, choice: str = "both") -> tuple[str, ...]:
+    """The controllers to run: ``both`` means every one the file configures.
+
+    Raises
+    ------
+    SpecError
+        When a requested controller has no table in the file.
+    """
+    names = controller_names()
+    present = tuple(c for c in names if getattr(plant.spec.controllers, c) is not None)
+    if choice == "both":
+        return present
+    if choice not in names:
+        raise SpecError(f"unknown controller {choice!r}; choose dtnmpc, flc or both")
+    if choice not in present:
+        raise SpecError(f"{parameter('controller')} {choice} was asked for but the file has no "
+                        f"[controllers.{choice}] table", file=plant.file, key=f"controllers.{choice}")
+    return (choice,)
+
+
+def simulation_settings(plant: SymbolicPlant, **overrides) -> SimulationSpec:
+    """The plant file's ``[simulation]`` settings with some keys replaced, validated as the file's are.
+
+    Parameters
+    ----------
+    plant : SymbolicPlant
+    **overrides
+        Keys of the table as the file spells them (``t_final``, ``dt``, ``integrator``,
+        ``divergence_limit``, ...); None leaves a key as the file has it.
+
+    Returns
+    -------
+    SimulationSpec
+        To pass to :func:`~dtnmpc_cli.simulate.simulate` beside the plant and the law.
+
+    Raises
+    ------
+    SpecError
+        Naming the file and ``simulation.KEY``, worded as for a bad value in the file.
+    """
+    given = {k: v for k, v in overrides.items() if v is not None}
+    if not given:
+        return plant.spec.simulation
+    data = plant.spec.simulation.model_dump(by_alias=True, exclude_none=True, mode="python")
+    data.update(given)
+    return validate_table(SimulationSpec, data, plant.file, "simulation")
+
+
+
+def check_overrides(plant: SymbolicPlant, t_final, dt) -> None:
+    """Refuse t_final / dt overrides that are not positive, finite and consistent."""
+    sim = plant.spec.simulation
+    for flag, v in ((parameter("t_final"), t_final), (parameter("dt"), dt)):
+        if v is not None and (not math.isfinite(v) or v <= 0):
+            raise SpecError(f"{flag} must be a positive finite number, got {v}")
+    tf = sim.t_final if t_final is None else t_final
+    step = sim.dt if dt is None else dt
+    if tf <= step:
+        raise SpecError(f"t_final ({tf}) must be larger than dt ({step}); check {parameter('t_final')} and {parameter('dt')}")
+    if tf / step > sim.max_steps:
+        raise SpecError(f"t_final/dt = {tf / step:.3g} steps exceeds simulation.max_steps = "
+                        f"{sim.max_steps}; raise dt or max_steps")
