@@ -419,7 +419,7 @@ def reproduce(out: Optional[Path] = typer.Option(None, "--out", help="Also write
     from .output.console import reproduce_renderables
     from .output.documents import reproduce_json
     from .output.writers import write_report
-    from .studies import reproduce as repro
+    from . import reproduce as repro
 
     def go():
         if out is not None:

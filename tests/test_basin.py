@@ -172,7 +172,7 @@ def test_bit_identical_for_any_chunking_and_worker_count():
 def test_chunks_follow_the_memory_plan_and_leave_the_map_unchanged(monkeypatch):
     """Chunks shrink as runs grow (montecarlo's plan), the cells stay bit-identical."""
     import dtnmpc_cli.studies.basin as basin_mod
-    import dtnmpc_cli.studies.montecarlo as mc
+    import dtnmpc_cli.studies.memory as mc
     from dtnmpc_cli.studies.basin import plan_map_memory
     plant = load_plant(CART)
     steps = int(round(2.0 / float(plant.spec.simulation.dt)))

@@ -14,7 +14,8 @@ from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.loader import read_plant_text
 from dtnmpc_cli.output.documents import montecarlo_json
 from dtnmpc_cli.pipeline import load_plant
-from dtnmpc_cli.studies.montecarlo import draw_samples, parameter_matrix, parse_vary, parse_vary_option, run_montecarlo
+from dtnmpc_cli.studies.draws import draw_samples, parameter_matrix, parse_vary, parse_vary_option
+from dtnmpc_cli.studies.montecarlo import run_montecarlo
 
 PEND = PLANTS_DIR / "pendulum.toml"
 
@@ -303,7 +304,7 @@ ADVERSARIAL = __import__("pathlib").Path(__file__).resolve().parent / "data"
 
 
 def test_memory_plan_bounds_the_chunk_and_refuses_beyond_the_budget():
-    from dtnmpc_cli.studies.montecarlo import plan_memory
+    from dtnmpc_cli.studies.memory import plan_memory
     # a run of 2e6 steps: with full trajectories one scenario at a time ...
     long = plan_memory(200, 1, 2_000_000, 1, keep="trajectories")
     assert long.chunk == 1 and long.total < 2 * 2 ** 30
@@ -327,7 +328,7 @@ def test_memory_plan_bounds_the_chunk_and_refuses_beyond_the_budget():
 
 
 def test_chunked_draws_equal_one_draw(plant):
-    from dtnmpc_cli.studies.montecarlo import iter_parameter_chunks
+    from dtnmpc_cli.studies.draws import iter_parameter_chunks
     varies = [parse_vary("m", "normal:0.104:0.002", plant, "x"), parse_vary("l", "0.9:1.1", plant, "y")]
     whole = parameter_matrix(plant, draw_samples(plant, varies, 1001, 5), 1001)
     for chunk in (1, 7, 1000, 5000):
@@ -559,8 +560,9 @@ def test_metrics_only_chunks_give_the_same_study(monkeypatch, cart_study):
     """A budget too small for full trajectories switches the chunks to metrics-only: the same
     statuses, failure times, maxima and times exactly, the sums to 1e-12, the same envelope."""
     from dtnmpc_cli.metrics import METRIC_NAMES
+    from dtnmpc_cli.studies import memory
     from dtnmpc_cli.studies import montecarlo as mc
-    monkeypatch.setattr(mc, "_CHUNK_WORK_BYTES", 2 ** 20)
+    monkeypatch.setattr(memory, "_CHUNK_WORK_BYTES", 2 ** 20)
     lean = mc.study(CART, samples=300, seed=3, vary=["grav=30%"])
     steps = round(cart_study.plant.spec.simulation.t_final / cart_study.plant.spec.simulation.dt)
     plan = mc.plan_memory(300, 2, steps, len(cart_study.plant.parameter_names))

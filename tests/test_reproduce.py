@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from dtnmpc_cli.cli import app
-from dtnmpc_cli.studies.reproduce import PAPER_TABLES, reproduce
+from dtnmpc_cli.reproduce import PAPER_TABLES, reproduce
 
 
 @pytest.fixture(scope="module")

@@ -141,7 +141,7 @@ def test_flexible_joint_target_is_found():
     # every Pareto point meets the overshoot spec and none dominates another
     pts = [(e["metrics"]["settling_time_s"], e["metrics"]["u_max_abs"]) for e in r.pareto]
     assert pts and all(e["metrics"]["overshoot_pct"] <= 0.5 for e in r.pareto)
-    for i, p in enumerate(pts):
+    for p in pts:
         assert not any(q[0] <= p[0] and q[1] <= p[1] and q != p for q in pts)
 
 
@@ -169,7 +169,7 @@ def test_same_seed_same_result_other_seed_other_design():
 
 
 def test_robust_percentile_matches_the_drawn_plants():
-    from dtnmpc_cli.studies.montecarlo import draw_samples, parameter_matrix, parse_vary_option
+    from dtnmpc_cli.studies.draws import draw_samples, parameter_matrix, parse_vary_option
     plant = load_plant(PEND)
     out = tune_plant(plant, "dtnmpc", Specs(4.0, 10.0, None), budget=20, seed=3, robust=["m=10%"], samples=7)
     r = out.results[0]

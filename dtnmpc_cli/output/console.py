@@ -383,7 +383,7 @@ def reproduce_renderables(tables) -> list:
     """Rich tables (paper, measured, difference) with the explanations as numbered notes below."""
     from rich.console import Group
 
-    from ..studies.reproduce import METRIC_TITLES, UNITS
+    from ..reproduce import METRIC_TITLES, UNITS
     out = []
     for t in tables:
         tab = Table(title=f"{t.table}: {t.title}, {t.plant_file}", title_justify="left")

@@ -4,10 +4,10 @@
 - :mod:`.cache` the per-process plant and law cache every study's workers share;
 - :mod:`.montecarlo` robustness under uncertain parameters;
 - :mod:`.tuning` the search of a tuning meeting specs;
-- :mod:`.basin` region-of-attraction maps;
-- :mod:`.reproduce` the paper's tables beside the measured values.
+- :mod:`.basin` region-of-attraction maps.
 
-What a study shows or writes lives in :mod:`dtnmpc_cli.output`.
+What a study shows or writes lives in :mod:`dtnmpc_cli.output`; the paper's tables beside
+the measured values (:mod:`dtnmpc_cli.reproduce`) run the front door, so they sit above it.
 """
 
 __all__: list[str] = []

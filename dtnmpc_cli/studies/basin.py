@@ -502,7 +502,7 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
                     memory_budget_gib: float | None = None) -> int:
     """The most cells per chunk the memory allows; refuse a map beyond the budget.
 
-    The Monte Carlo memory plan (:func:`~dtnmpc_cli.studies.montecarlo.plan_memory`): a
+    The Monte Carlo memory plan (:func:`~dtnmpc_cli.studies.memory.plan_memory`): a
     chunk's working memory grows with cells x steps (the batch simulator's and
     the metrics' arrays of shape (cells, steps + 1)), the kept part with cells x
     controllers.
@@ -518,7 +518,7 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
     scheduler : str, optional
         A Dask scheduler: the chunks are held by its workers, one at a time here.
     memory_budget_gib : float, optional
-        Default :data:`~dtnmpc_cli.studies.montecarlo.DEFAULT_MEMORY_BUDGET_GIB`.
+        Default :data:`~dtnmpc_cli.studies.memory.DEFAULT_MEMORY_BUDGET_GIB`.
 
     Returns
     -------
@@ -530,8 +530,8 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
         With the estimate, when it exceeds the budget.
     """
     from .executor import capped_workers
+    from .memory import format_gib as gib
     from .memory import study_plan
-    from .montecarlo import format_gib as gib
     processes = 1 if scheduler is not None else (capped_workers(workers)[0] or 1)
     # a map keeps each cell's whole run (the batch simulator's arrays), never the metrics-only mode
     sp = study_plan(plant, cells, controllers, plant.n, t_final=t_final, processes=processes,
@@ -604,10 +604,11 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
         raise SpecError(f"the chunk size must be a whole number of at least 1, got {chunk_size!r}")
     if isinstance(source, SymbolicPlant):
         plant = source
-        plant_source = plant.spec.model_dump(by_alias=True, exclude_none=True, mode="json")
+        plant_source: str | dict = plant.spec.model_dump(by_alias=True, exclude_none=True, mode="json")
     else:
-        plant_source = read_plant_text(source)  # read once: the text validated is the text workers get
-        plant = build_plant(spec_from_text(plant_source, str(source)), str(source))
+        text = read_plant_text(source)  # read once: the text validated is the text workers get
+        plant = build_plant(spec_from_text(text, str(source)), str(source))
+        plant_source = text
     axes = _parse_axes(grid, plant)
     check_overrides(plant, t_final, None)
     names = resolve_controllers(plant, controller)
@@ -616,7 +617,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
                                    scheduler, memory_budget_gib)
     analysis = analyse(plant)
     if analysis.controllable is False or analysis.relative_degrees is None:
-        raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
+        raise AnalysisRefused(plant.file, plant.name, str(analysis.failure))  # names the file, as simulate does
     # (a decoupling term vanishing at the file's own x0 is no reason to refuse: the cells decide)
     prime(plant_source, plant.file, plant, analysis)
     X0 = _cell_states(plant.x0, axes)
@@ -635,6 +636,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     total_cells = N * len(names)
 
     def cells_done(done_tasks: int, total_tasks: int) -> None:
+        assert progress is not None  # passed to run_tasks only when given
         progress(min(total_cells, done_tasks * total_cells // max(total_tasks, 1)), total_cells)
     if progress is not None:
         progress(0, total_cells)

@@ -28,7 +28,7 @@ import signal
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sized
 from typing import Any
 
 from ..errors import SpecError, name_parameters, parameter
@@ -162,8 +162,9 @@ def run_tasks(function: Callable, tasks: Iterable[tuple], *, workers: int | None
         On Ctrl-C, after the queued work is cancelled and the workers are stopped.
     """
     check_executor_options(workers, scheduler)
-    total = len(tasks) if hasattr(tasks, "__len__") else None
-    if total is None:
+    if isinstance(tasks, Sized):
+        total = len(tasks)
+    else:
         tasks = list(tasks)
         total = len(tasks)
 

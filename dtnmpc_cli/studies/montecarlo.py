@@ -1,581 +1,62 @@
 """Monte Carlo robustness studies: uncertain plant parameters, many closed-loop runs.
 
 The controllers keep the nominal model; each scenario's simulated plant draws
-the varied parameters (derived parameters follow). Draws come from one random
-stream per parameter (keyed by the seed and the parameter's declaration
-index), consumed in scenario order, so the numbers do not depend on the chunk
-size, the number of workers, the backend or the order of the ``--vary`` flags.
-
-Memory is bounded: scenarios are drawn, simulated and reduced to per-scenario
-metrics in chunks whose size follows from a memory budget (given the number
-of steps and of parameters); only the metrics, statuses and failure times of
-every scenario are kept, plus a decimated output of the first
-:data:`ENVELOPE_RUNS` scenarios for the envelope figure. When the full
-trajectories of a chunk of at least :data:`MIN_TRAJECTORY_CHUNK` scenarios
-would not fit the chunk's budget (long runs), the batch simulator runs in its
-metrics-only mode (``keep="metrics"``: the metrics are accumulated in time
-blocks, no trajectory is stored), so chunks stay large and the study fast. The memory a study
-needs is estimated before it starts (:func:`plan_memory`) and a study that
-would exceed the budget is refused. Chunks run through
-:func:`dtnmpc_cli.studies.executor.run_tasks` (this process, local processes or Dask).
+the varied parameters (derived parameters follow). The draws, their SPEC forms
+and their checks are :mod:`.draws` (one random stream per parameter, so the
+numbers do not depend on the chunk size, the number of workers, the backend or
+the order of the ``--vary`` flags); the chunks, their mode and the memory
+estimate are :mod:`.memory` (a study beyond the budget is refused before it
+starts); the result is :mod:`.montecarlo_result`. This module runs the study:
+chunks go through :func:`dtnmpc_cli.studies.executor.run_tasks` (this process,
+local processes or Dask), each reduced to per-scenario metrics by :func:`run_chunk`.
 
 Every process compiles the same code from the same plant file (compilation is
 deterministic, :mod:`dtnmpc_cli.numeric`); each chunk checks a fingerprint of
 the parent's compiled code, so a worker can never silently compute different
 numbers.
-
-SPEC forms: ``10%`` (uniform within +-10 % of nominal), ``0.09:0.12``
-(uniform between the bounds), ``normal:0.104:0.005`` (normal, mean and
-standard deviation).
 """
 
 from __future__ import annotations
 
 import math
-import re
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
+from ..batch import BatchMetrics, BatchTrajectory, simulate_batch
 from ..controllers import has_virtual_input
 from ..errors import AnalysisRefused, SpecError, parameter
-from ..metrics import METRIC_NAMES
-from ..spec import MonteCarloSpec
 from ..symbolic import SymbolicPlant
 from .cache import check_fingerprint, compiled_law, prime, unstable_at_reference
+from .draws import (
+    DEFAULT_SEED,
+    VarySpec,
+    check_draws,
+    check_samples,
+    check_seed,
+    draw_samples,
+    iter_parameter_chunks,
+    parameter_matrix,
+    parse_vary,
+    parse_vary_option,
+)
 from .executor import capped_workers, check_executor_options, run_tasks
-
-__all__ = ["VarySpec", "parse_vary", "parse_vary_option", "draw_samples", "parameter_matrix",
-           "iter_parameter_chunks", "ControllerStudy", "MonteCarloResult", "MemoryPlan", "plan_memory",
-           "run_montecarlo", "run_chunk", "study", "check_draws", "check_seed", "check_samples", "format_gib", "estimate_seconds", "DEFAULT_SEED", "DEFAULT_CHUNK", "MAX_SAMPLES",
-           "DEFAULT_MEMORY_BUDGET_GIB", "ENVELOPE_RUNS", "MIN_TRAJECTORY_CHUNK",
-           "LONG_STUDY_SCENARIO_STEPS"]
-
-#: The seed of a study when neither ``--seed`` nor ``montecarlo.seed`` is given.
-DEFAULT_SEED = 0
-#: Largest chunk of scenarios simulated at once (the memory budget may make it smaller).
-DEFAULT_CHUNK = 2000
-#: Memory a study may use, GiB (beyond the interpreter's own, about 0.3 GiB per process).
-DEFAULT_MEMORY_BUDGET_GIB = 2.0
-#: The envelope figure uses the decimated outputs of the first this-many scenarios.
-ENVELOPE_RUNS = 2000
-_ENVELOPE_POINTS = 400
-#: Working memory of one chunk per process, bytes: the chunk size is chosen to stay below it.
-_CHUNK_WORK_BYTES = 256 * 2 ** 20
-#: Float arrays of shape (chunk, steps + 1) alive at the peak of one chunk: the batch
-#: simulator's y, u, v and the metrics' temporaries (measured with tracemalloc, rounded up).
-_TRAJECTORY_ARRAYS = 12
-#: Below this many scenarios per chunk with full trajectories, chunks run metrics-only instead.
-MIN_TRAJECTORY_CHUNK = 256
-#: Metrics-only mode: float arrays of shape (chunk, block + 1) alive at the peak of one block
-#: (the simulator's three buffers and the metrics' temporaries, rounded up).
-_BLOCK_ARRAYS = 16
-#: Metrics-only mode: float arrays of shape (steps + 1,) per process (times, reference, u_d, u_ss).
-_TIME_ARRAYS = 6
-#: Metrics-only mode: the time block, samples (smaller for very large chunks).
-_MIN_BLOCK, _MAX_BLOCK = 256, 4096
-#: Bytes kept per scenario and controller: status, failure time, every metric.
-_KEPT_BYTES = 1 + 8 + 8 * len(METRIC_NAMES)
-
-
-def _max_samples() -> int:
-    """The one cap on the number of scenarios, for the file and the command line alike."""
-    for meta in MonteCarloSpec.model_fields["samples"].metadata:
-        if getattr(meta, "le", None) is not None:
-            return int(meta.le)
-    return 10_000_000  # pragma: no cover - the spec always states it
-
-
-#: The most scenarios a study may have (``--samples`` and ``montecarlo.samples``).
-MAX_SAMPLES = _max_samples()
-
-_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
-
-
-@dataclass(frozen=True)
-class VarySpec:
-    """How one parameter is drawn.
-
-    Attributes
-    ----------
-    name : str
-    kind : {"uniform", "normal"}
-    a, b : float
-        Bounds (uniform) or mean and standard deviation (normal).
-    text : str
-        The SPEC as written.
-    where : str
-        Where it was written, for messages: ``--vary m=10%`` or ``montecarlo.vary.m``.
-    file : str or None
-        The plant file, when the SPEC comes from its ``[montecarlo]`` table.
-    """
-
-    name: str
-    kind: str
-    a: float
-    b: float
-    text: str
-    where: str = ""
-    file: str | None = None
-
-    def describe(self) -> str:
-        if self.kind == "uniform":
-            return f"{self.name} ~ U({self.a:.6g}, {self.b:.6g})"
-        return f"{self.name} ~ N({self.a:.6g}, {self.b:.6g}^2)"
-
-    def draw(self, rng: np.random.Generator, size: int) -> np.ndarray:
-        """The next ``size`` draws from ``rng``, shape (size,)."""
-        return rng.uniform(self.a, self.b, size) if self.kind == "uniform" else rng.normal(self.a, self.b, size)
-
-
-def parse_vary(name: str, spec: str, plant: SymbolicPlant, where: str) -> VarySpec:
-    """Parse one SPEC for parameter ``name``.
-
-    Parameters
-    ----------
-    name, spec : str
-    plant : SymbolicPlant
-    where : str
-        Named in error messages (``--vary m=10%`` or ``montecarlo.vary.m``); a key path
-        that starts with ``montecarlo.`` also names the plant file.
-
-    Raises
-    ------
-    SpecError
-    """
-    file = plant.file if where.startswith("montecarlo.") else None
-    names = plant.parameter_names
-    if name not in names:
-        raise SpecError(f"unknown parameter {name!r}; the plant's parameters are "
-                        f"{', '.join(names) or '(none)'}", key=where, file=plant.file)
-    nominal = float(plant.parameter_values[names.index(name)])
-    text = spec.strip().replace(" ", "")
-    forms = "use 10% (uniform +-10 % of nominal), 0.09:0.12 (uniform bounds) or normal:MEAN:SD"
-    m = re.fullmatch(rf"({_NUM})%", text)
-    if m:
-        pct = float(m.group(1))
-        if not (0 < pct < 1e6) or not math.isfinite(pct):
-            raise SpecError(f"the spread {spec!r} must be a positive percentage", key=where, file=plant.file)
-        half = abs(nominal) * pct / 100.0
-        if half == 0:
-            raise SpecError(f"{name} is 0, so a percentage spread is empty; use bounds such as -0.1:0.1",
-                            key=where, file=plant.file)
-        return VarySpec(name, "uniform", nominal - half, nominal + half, spec, where, file)
-    m = re.fullmatch(rf"({_NUM}):({_NUM})", text)
-    if m:
-        a, b = float(m.group(1)), float(m.group(2))
-        if not (math.isfinite(a) and math.isfinite(b)) or a >= b:
-            raise SpecError(f"the bounds {spec!r} need LOW:HIGH with LOW < HIGH", key=where, file=plant.file)
-        return VarySpec(name, "uniform", a, b, spec, where, file)
-    m = re.fullmatch(rf"normal:({_NUM}):({_NUM})", text, flags=re.IGNORECASE)
-    if m:
-        mu, sd = float(m.group(1)), float(m.group(2))
-        if not (math.isfinite(mu) and math.isfinite(sd)) or sd <= 0:
-            raise SpecError(f"{spec!r}: the standard deviation must be positive", key=where, file=plant.file)
-        return VarySpec(name, "normal", mu, sd, spec, where, file)
-    raise SpecError(f"cannot read the spread {spec!r}; {forms}", key=where, file=plant.file)
-
-
-def parse_vary_option(option: str, plant: SymbolicPlant) -> VarySpec:
-    """Parse ``NAME=SPEC`` from the command line."""
-    if "=" not in option:
-        raise SpecError(f"{parameter('vary')} {option!r} needs the form NAME=SPEC, e.g. m=10%")
-    name, spec = option.split("=", 1)
-    return parse_vary(name.strip(), spec, plant, f"{parameter('vary')} {option}")
-
-
-def _streams(plant: SymbolicPlant, varies: Sequence[VarySpec], seed: int) -> list:
-    """One generator per varied parameter, seeded by (seed, declaration index)."""
-    return [(v, np.random.default_rng([int(seed), plant.parameter_names.index(v.name)])) for v in varies]
-
-
-def draw_samples(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int, seed: int
-                 ) -> dict[str, np.ndarray]:
-    """Draw every varied parameter for all scenarios at once.
-
-    One stream per parameter, seeded by (seed, declaration index), so the draws
-    do not depend on how the scenarios are later split (:func:`iter_parameter_chunks`
-    draws the same numbers chunk by chunk).
-
-    Returns
-    -------
-    dict of str to numpy.ndarray of shape (samples,)
-    """
-    return {v.name: v.draw(rng, samples) for v, rng in _streams(plant, varies, seed)}
-
-
-def _matrix(plant: SymbolicPlant, draws: dict[str, np.ndarray], n: int) -> np.ndarray:
-    cols = plant.parameter_vector(draws, base=plant.plant_parameter_values)
-    with np.errstate(all="ignore"):
-        return np.column_stack([np.broadcast_to(np.asarray(c, dtype=float), (n,)) for c in cols])
-
-
-def _bad_counts(plant: SymbolicPlant, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per parameter: how many rows are non-finite, and how many are <= 0 where nominal > 0."""
-    nonfinite = (~np.isfinite(P)).sum(axis=0)
-    positive = np.asarray(plant.parameter_values, dtype=float) > 0
-    with np.errstate(invalid="ignore"):
-        nonpositive = np.where(positive, (P <= 0).sum(axis=0), 0)
-    return nonfinite, nonpositive
-
-
-def _raise_bad(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int,
-               nonfinite: np.ndarray, nonpositive: np.ndarray) -> None:
-    for j, name in enumerate(plant.parameter_names):
-        key, file = _where(plant, name, varies)
-        if nonfinite[j]:
-            raise SpecError(f"{int(nonfinite[j])} of {samples} samples make parameter {name!r} non-finite; "
-                            "narrow the spread", key=key, file=file)
-        if nonpositive[j]:
-            raise SpecError(f"{int(nonpositive[j])} of {samples} samples make {name!r} <= 0 (nominal "
-                            f"{plant.parameter_values[j]:.6g} > 0), which is not physical; narrow the spread"
-                            + _derived_note(plant, name, varies), key=key, file=file)
-
-
-def parameter_matrix(plant: SymbolicPlant, draws: dict[str, np.ndarray], samples: int,
-                     varies: Sequence[VarySpec] = ()) -> np.ndarray:
-    """All parameters of every scenario's plant, shape (samples, m); refuse non-physical draws.
-
-    A draw is refused when a parameter that is positive in the model becomes
-    zero or negative (a negative mass), or when any parameter becomes non-finite.
-
-    Raises
-    ------
-    SpecError
-        Naming the parameter, where its spread was given, the plant file and how
-        many samples are affected.
-    """
-    P = _matrix(plant, draws, samples)
-    _raise_bad(plant, varies, samples, *_bad_counts(plant, P))
-    return P
-
-
-def iter_parameter_chunks(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int, seed: int,
-                          chunk: int) -> Iterator[tuple[int, int, np.ndarray]]:
-    """Draw the scenarios' parameters chunk by chunk (the same numbers as :func:`draw_samples`).
-
-    Yields
-    ------
-    lo, hi : int
-        The chunk's scenarios are ``lo .. hi - 1``.
-    P : numpy.ndarray, shape (hi - lo, m)
-        Every parameter of those scenarios' plants (not checked; see :func:`check_draws`).
-    """
-    streams = _streams(plant, varies, seed)
-    for lo in range(0, samples, chunk):
-        hi = min(lo + chunk, samples)
-        yield lo, hi, _matrix(plant, {v.name: v.draw(rng, hi - lo) for v, rng in streams}, hi - lo)
-
-
-def check_draws(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int, seed: int,
-                chunk: int) -> None:
-    """Refuse non-physical draws over all ``samples`` scenarios, in bounded memory.
-
-    Raises
-    ------
-    SpecError
-        As :func:`parameter_matrix`, with the counts over every sample.
-    """
-    m = len(plant.parameter_names)
-    nonfinite, nonpositive = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
-    for _, _, P in iter_parameter_chunks(plant, varies, samples, seed, chunk):
-        a, b = _bad_counts(plant, P)
-        nonfinite += a
-        nonpositive += b
-    _raise_bad(plant, varies, samples, nonfinite, nonpositive)
-
-
-def _where(plant: SymbolicPlant, name: str, varies: Sequence[VarySpec]) -> tuple[str, str | None]:
-    """The key path and file to name for a bad draw of parameter ``name``."""
-    for v in varies:
-        if v.name == name:
-            return (v.where or f"{parameter('vary')} {name}={v.text}"), v.file
-    return f"parameters.{name}", plant.file
-
-
-def _derived_note(plant: SymbolicPlant, name: str, varies: Sequence[VarySpec]) -> str:
-    if any(v.name == name for v in varies):
-        return ""
-    varied = ", ".join(f"{v.name} ({v.where or parameter('vary')})" for v in varies)
-    return f" ({name} is derived; it follows the varied {varied})" if varied else ""
-
-
-# ---- results ----------------------------------------------------------------------------------
-
-def _short(arr) -> str:
-    a = np.asarray(arr)
-    return f"array{a.shape}"
-
-
-@dataclass(eq=False, repr=False)
-class ControllerStudy:
-    """One controller over all scenarios.
-
-    Attributes
-    ----------
-    controller : str
-        ``"dtnmpc"`` or ``"flc"``.
-    status : numpy.ndarray of int8, shape (N,)
-        Index into :data:`~dtnmpc_cli.batch.STATUS_NAMES` (0 is ``"ok"``).
-    metrics : dict of str to numpy.ndarray of shape (N,), or (N, m) for m > 1 inputs
-        Every metric of every scenario (for m channels, column i of channel i: output i's
-        metrics, input i's metrics); NaN where undefined. Failed runs keep what
-        their partial trajectory defines (the CSV shows it); the percentiles leave
-        them out.
-    fail_time : numpy.ndarray, shape (N,)
-        Time of each failure, s (NaN for runs that did not fail).
-    t : numpy.ndarray, shape (T,)
-        Decimated sample times for the envelope.
-    y : numpy.ndarray, shape (K, T), or (K, T, m)
-        Decimated outputs of the first K = min(N, ENVELOPE_RUNS) scenarios (NaN after a failure).
-    r : numpy.ndarray, shape (T,), or (T, m)
-        The reference at ``t``.
-    """
-
-    controller: str
-    status: np.ndarray
-    metrics: dict[str, np.ndarray]
-    fail_time: np.ndarray
-    t: np.ndarray
-    y: np.ndarray
-    r: np.ndarray
-
-    def __repr__(self) -> str:
-        return (f"ControllerStudy(controller={self.controller!r}, runs={len(self.status)}, "
-                f"failed={int((self.status != 0).sum())}, envelope={_short(self.y)})")
-
-    @property
-    def ok(self) -> np.ndarray:
-        """Runs that did not fail, bool array of shape (N,)."""
-        return self.status == STATUS_CODES["ok"]
-
-    @property
-    def channels(self) -> int:
-        """m, the number of output (and input) channels of each metric."""
-        first = next(iter(self.metrics.values()), None)
-        return 1 if first is None or np.ndim(first) == 1 else int(np.shape(first)[1])
-
-    def shares(self) -> dict[str, float]:
-        """Shares of runs that settled, did not settle and failed (each run counted once).
-
-        With several outputs a run settled when every output settled.
-        """
-        n = len(self.status)
-        ok = self.ok
-        finite = np.isfinite(self.metrics["settling_time_s"])
-        settled = ok & (finite if finite.ndim == 1 else finite.all(axis=1))
-        return {"settled": float(settled.sum()) / n, "not_settled": float((ok & ~settled).sum()) / n,
-                "failed": float((~ok).sum()) / n}
-
-    def failures(self) -> dict[str, int]:
-        """Number of failed runs per failure status."""
-        return {name: int((self.status == code).sum()) for code, name in enumerate(STATUS_NAMES)
-                if code and (self.status == code).any()}
-
-    def values(self, key: str, channel: int | None = None) -> np.ndarray:
-        """Metric ``key`` over the runs that did not fail and define it, shape (n,).
-
-        ``channel``: which output/input channel, for m > 1 (required there).
-        """
-        vals = self.metrics[key]
-        if vals.ndim == 2:
-            if channel is None:
-                raise ValueError(f"the study has {vals.shape[1]} channels: give the channel of {key!r}")
-            vals = vals[:, channel]
-        vals = vals[self.ok]
-        return vals[np.isfinite(vals)]
-
-    def percentiles(self, key: str, channel: int | None = None) -> dict | None:
-        """p5 / p50 / p95 of metric ``key`` (of output/input ``channel`` for m > 1) over the runs
-        that did not fail and define it.
-
-        Returns
-        -------
-        dict or None
-            ``{"p5", "p50", "p95", "n"}`` (``n`` the number of runs used), None when no run counts.
-        """
-        vals = self.values(key, channel)
-        if vals.size == 0:
-            return None
-        p5, p50, p95 = np.percentile(vals, [5, 50, 95])
-        return {"p5": float(p5), "p50": float(p50), "p95": float(p95), "n": int(vals.size)}
-
-    def failed_share(self, t: np.ndarray) -> np.ndarray:
-        """Share of all N runs that have failed by each time in ``t`` (shape (T,))."""
-        times = np.sort(self.fail_time[np.isfinite(self.fail_time)])
-        return np.searchsorted(times, np.asarray(t, dtype=float), side="right") / max(len(self.status), 1)
-
-
-@dataclass(eq=False, repr=False)
-class MonteCarloResult:
-    """A whole Monte Carlo study.
-
-    Attributes
-    ----------
-    plant : SymbolicPlant
-        The nominal plant (the controllers' model).
-    samples : int
-        N, the number of scenarios.
-    seed : int
-    varies : tuple of VarySpec
-        The varied parameters, in the order given.
-    results : list of ControllerStudy
-        One per controller.
-    backend : str
-        Where the chunks ran (``local``, ``2 local processes``, ``dask tcp://...``).
-    warnings : list of str
-        Warnings about the study (a lowered worker count); the parameters they name are
-        marked (:func:`dtnmpc_cli.errors.parameter`): :func:`dtnmpc_cli.errors.name_parameters`
-        shows them as text, the command line as its flags.
-    chunk_size : int
-        Scenarios per chunk actually used.
-    memory_estimate : int
-        Bytes the study was estimated to need before it ran.
-
-    The scenarios' parameters are not stored (they can be large); :attr:`parameters`
-    and :attr:`draws` redraw them from the seed.
-    """
-
-    plant: SymbolicPlant
-    samples: int
-    seed: int
-    varies: tuple[VarySpec, ...]
-    results: list[ControllerStudy]
-    backend: str = "local"
-    warnings: list[str] = field(default_factory=list)
-    chunk_size: int = DEFAULT_CHUNK
-    memory_estimate: int = 0
-
-    def __repr__(self) -> str:
-        return (f"MonteCarloResult(plant={self.plant.name!r}, samples={self.samples}, seed={self.seed}, "
-                f"varies=[{', '.join(v.describe() for v in self.varies)}], "
-                f"controllers={[r.controller for r in self.results]}, backend={self.backend!r})")
-
-    @property
-    def draws(self) -> dict[str, np.ndarray]:
-        """The varied parameters of every scenario, {name: shape (N,)} (redrawn from the seed)."""
-        return draw_samples(self.plant, self.varies, self.samples, self.seed)
-
-    @property
-    def parameters(self) -> np.ndarray:
-        """Every parameter of every scenario's plant, shape (N, m) (redrawn from the seed)."""
-        return _matrix(self.plant, self.draws, self.samples)
-
-    def parameter_chunks(self) -> Iterator[tuple[int, int, np.ndarray]]:
-        """:func:`iter_parameter_chunks` of this study (bounded memory)."""
-        return iter_parameter_chunks(self.plant, self.varies, self.samples, self.seed, self.chunk_size)
-
-
-# ---- memory ---------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class MemoryPlan:
-    """How a study is split, and the memory it is estimated to need.
-
-    Attributes
-    ----------
-    chunk : int
-        Scenarios per chunk.
-    keep : {"trajectories", "metrics"}
-        Whether chunks store full trajectories or only accumulate metrics (long runs).
-    block : int
-        Samples per time block in the metrics-only mode (``steps + 1`` otherwise).
-    kept : int
-        Bytes kept for the whole study (per-scenario metrics, statuses, envelope).
-    per_process : int
-        Bytes of one chunk's working memory in one process.
-    processes : int
-        Processes that each hold a chunk.
-    total : int
-        The estimate, bytes.
-    """
-
-    chunk: int
-    kept: int
-    per_process: int
-    processes: int
-    total: int
-    keep: str = "trajectories"
-    block: int = 0
-
-
-def format_gib(n: float) -> str:
-    """A number of bytes as GiB with two decimals, as memory messages print it (``1.50 GiB``)."""
-    return f"{n / 2 ** 30:.2f} GiB"
-
-
-def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, processes: int = 1,
-                chunk_size: int = DEFAULT_CHUNK, budget_gib: float = DEFAULT_MEMORY_BUDGET_GIB,
-                keep: str | None = None, channels: int = 1) -> MemoryPlan:
-    """Choose the chunk size and estimate the memory of a study; refuse one beyond the budget.
-
-    Parameters
-    ----------
-    samples, controllers, steps, parameters : int
-        N, the controllers run, closed-loop steps per run, parameters per plant.
-    processes : int
-        Processes simulating at the same time (each holds one chunk).
-    chunk_size : int
-        The largest chunk wanted.
-    budget_gib : float
-        The memory budget, GiB.
-    keep : {"trajectories", "metrics"}, optional
-        Force a mode; default: full trajectories unless a chunk of
-        min(chunk_size, samples, MIN_TRAJECTORY_CHUNK) scenarios would not fit.
-    channels : int
-        m, the inputs (and outputs) of the plant: trajectories, metrics and envelope
-        hold m channels each.
-
-    Raises
-    ------
-    SpecError
-        When the estimate exceeds the budget (with the estimate and what to change).
-    """
-    envelope_t = min(steps + 1, _ENVELOPE_POINTS + 1)
-    want = int(max(1, min(chunk_size, samples)))
-    mc = int(max(1, channels))
-    per_trajectory = (steps + 1) * 8 * _TRAJECTORY_ARRAYS * mc + parameters * 8 * 3
-    chunk = int(max(1, min(want, _CHUNK_WORK_BYTES // per_trajectory)))
-    if keep is None:
-        keep = "trajectories" if chunk >= min(want, MIN_TRAJECTORY_CHUNK) else "metrics"
-    if keep not in ("trajectories", "metrics"):
-        raise ValueError(f"keep must be 'trajectories' or 'metrics', not {keep!r}")
-    if keep == "trajectories":
-        per_scenario, block, fixed = per_trajectory, steps + 1, 0
-    else:
-        # the block shrinks (down to _MIN_BLOCK) before the chunk does
-        block = _CHUNK_WORK_BYTES // (want * 8 * _BLOCK_ARRAYS * mc) - 1
-        block = int(max(_MIN_BLOCK, min(_MAX_BLOCK, steps + 1, block)))
-        per_scenario = (block + 1) * 8 * _BLOCK_ARRAYS * mc + envelope_t * 8 * 2 * mc + parameters * 8 * 3
-        chunk = int(max(1, min(want, _CHUNK_WORK_BYTES // per_scenario)))
-        fixed = (steps + 1) * 8 * _TIME_ARRAYS
-    kept_bytes = 1 + 8 + 8 * len(METRIC_NAMES) * mc  # _KEPT_BYTES for one channel
-    kept = (samples * controllers * kept_bytes + 3 * samples * 8
-            + min(samples, ENVELOPE_RUNS) * envelope_t * 8 * controllers * 2 * mc)
-    in_flight = 2 * processes * chunk * (parameters * 8 + kept_bytes)
-    per_process = chunk * per_scenario + fixed
-    total = kept + in_flight + processes * per_process
-    budget = budget_gib * 2 ** 30
-    if total > budget:
-        hints = []
-        if per_process > budget / 2:
-            need = per_scenario if keep == "trajectories" else fixed
-            hints.append(f"fewer steps per run (a shorter {parameter('t_final')} or a larger {parameter('dt')}: one run of "
-                         f"{steps} steps needs {format_gib(need)})")
-        if kept > budget / 4:
-            hints.append(f"fewer {parameter('samples')}")
-            if controllers > 1:
-                hints.append(f"one {parameter('controller')}")
-        if processes > 1:
-            hints.append(f"fewer {parameter('workers')}")
-        hints.append(f"a larger {parameter('memory_budget_gib')} if the machine has the memory")
-        raise SpecError(f"this study needs an estimated {format_gib(total)} of memory ({format_gib(kept)} kept for "
-                        f"{samples} samples x {controllers} controller(s), {format_gib(per_process)} per chunk of "
-                        f"{chunk} scenarios x {processes} process(es)), above the memory budget of "
-                        f"{budget_gib:g} GiB; use " + ", or ".join(hints))
-    return MemoryPlan(chunk, kept, per_process, processes, total, keep, block)
+from .memory import (
+    DEFAULT_CHUNK,
+    DEFAULT_MEMORY_BUDGET_GIB,
+    ENVELOPE_POINTS,
+    ENVELOPE_RUNS,
+    MAX_BLOCK,
+    MemoryPlan,
+    plan_memory,
+)
+from .montecarlo_result import ControllerStudy, MonteCarloResult
+
+# the draws, the memory plan and the result have homes of their own; their names stay importable here
+__all__ = ["run_montecarlo", "run_chunk", "study", "estimate_seconds", "LONG_STUDY_SCENARIO_STEPS",
+           "VarySpec", "parse_vary", "parse_vary_option", "draw_samples", "parameter_matrix",
+           "iter_parameter_chunks", "check_draws", "check_seed", "check_samples", "MemoryPlan", "plan_memory",
+           "ControllerStudy", "MonteCarloResult"]
 
 
 # ---- the unit of work, the same for every backend -------------------------------------------
@@ -583,7 +64,7 @@ def plan_memory(samples: int, controllers: int, steps: int, parameters: int, *, 
 def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarray,
               t_final: float | None, dt: float | None, progress=None, *, first_index: int = 0,
               envelope_runs: int = ENVELOPE_RUNS, fingerprint: str | None = None,
-              keep: str = "trajectories", block: int = _MAX_BLOCK) -> dict:
+              keep: str = "trajectories", block: int = MAX_BLOCK) -> dict:
     """Simulate one chunk of scenarios and reduce it to per-scenario metrics.
 
     A plain function of plain data, so that it pickles to worker processes and
@@ -628,14 +109,16 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
         steps = max(1, int(round(float(settings.t_final) / float(settings.dt))))
         lean = simulate_batch(plant, law, parameters, settings=settings, progress=progress,
                               keep="metrics", block_samples=block, unstable_at_reference=watch,
-                              stride=max(1, math.ceil((steps + 1) / _ENVELOPE_POINTS)))
+                              stride=max(1, math.ceil((steps + 1) / ENVELOPE_POINTS)))
+        assert isinstance(lean, BatchMetrics)  # keep="metrics"
         out = {"status": lean.status, "metrics": lean.metrics, "fail_time": lean.fail_time,
                "t": lean.t, "y": lean.y[:k].copy(), "r": lean.r}
         del lean
         return out
     traj = simulate_batch(plant, law, parameters, settings=settings, progress=progress, unstable_at_reference=watch)
+    assert isinstance(traj, BatchTrajectory)  # keep="trajectories"
     metrics = traj.measure(has_virtual_input(controller))  # m > 1: (n, m) per channel
-    stride = max(1, math.ceil(len(traj.t) / _ENVELOPE_POINTS))
+    stride = max(1, math.ceil(len(traj.t) / ENVELOPE_POINTS))
     y, r = (traj.y[..., 0], traj.r[:, 0]) if plant.m == 1 else (traj.y, traj.r)
     out = {"status": traj.status, "metrics": metrics, "fail_time": traj.fail_time,
            "t": traj.t[::stride].copy(), "y": y[:k, ::stride].copy(), "r": r[::stride].copy()}
@@ -659,7 +142,7 @@ class _ChunkTasks:
     """The tasks of a study, generated lazily in scenario order (each chunk drawn once)."""
 
     def __init__(self, plant, varies, samples, seed, chunk, controllers, plant_text, t_final, dt,
-                 fingerprints, keep="trajectories", block=_MAX_BLOCK, step_progress=None):
+                 fingerprints, keep="trajectories", block=MAX_BLOCK, step_progress=None):
         self.args = (plant, varies, samples, seed, chunk)
         self.keep, self.block = keep, block
         # in this process only (a callable does not travel to workers): progress within each chunk
@@ -686,39 +169,10 @@ class _ChunkTasks:
 
 
 def _run_chunk_task(plant_text, file, controller, parameters, t_final, dt, progress, first_index,
-                    envelope_runs, fingerprint, keep="trajectories", block=_MAX_BLOCK) -> dict:
+                    envelope_runs, fingerprint, keep="trajectories", block=MAX_BLOCK) -> dict:
     return run_chunk(plant_text, file, controller, parameters, t_final, dt, progress,
                      first_index=first_index, envelope_runs=envelope_runs, fingerprint=fingerprint,
                      keep=keep, block=block)
-
-
-def check_seed(seed) -> int:
-    """A study's seed, checked: a whole number >= 0 (``--seed``, ``montecarlo.seed``).
-
-    Raises
-    ------
-    SpecError
-    """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise SpecError(f"{parameter('seed')} must be a whole number >= 0, got {seed!r}")
-    return int(seed)
-
-
-def check_samples(samples) -> int:
-    """A study's number of scenarios, checked: a whole number, 1 .. :data:`MAX_SAMPLES`.
-
-    Raises
-    ------
-    SpecError
-    """
-    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)):
-        raise SpecError(f"{parameter('samples')} must be a whole number, got {samples!r}")
-    if samples < 1:
-        raise SpecError(f"{parameter('samples')} must be at least 1, got {samples}")
-    if samples > MAX_SAMPLES:
-        raise SpecError(f"{parameter('samples')} {samples} is above the limit of {MAX_SAMPLES} scenarios per study; "
-                        "split the study into several seeds")
-    return int(samples)
 
 
 def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[str], samples: int,
@@ -738,7 +192,7 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
         The plant file's text (sent to workers).
     controllers : sequence of str
     samples : int
-        N, 1 .. :data:`MAX_SAMPLES`.
+        N, 1 .. :data:`~dtnmpc_cli.studies.draws.MAX_SAMPLES`.
     varies : sequence of VarySpec
     seed : int
         >= 0.
@@ -782,7 +236,7 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
     sim = plant.spec.simulation
     steps = max(1, int(round(float(sim.t_final if t_final is None else t_final)
                              / float(sim.dt if dt is None else dt))))
-    processes = workers if (workers or 1) > 1 else 1
+    processes = workers if workers is not None and workers > 1 else 1
     plan = plan_memory(samples, len(controllers), steps, len(plant.parameter_names), processes=processes,
                        chunk_size=int(chunk_size), budget_gib=float(memory_budget_gib), channels=plant.m)
     check_draws(plant, varies, samples, seed, plan.chunk)
@@ -913,5 +367,3 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
                           scheduler=scheduler, chunk_size=chunk_size, t_final=t_final, dt=dt,
                           progress=progress, analysis=analysis, memory_budget_gib=memory_budget_gib,
                           notice=notice)
-
-

@@ -64,7 +64,7 @@ from ..errors import AnalysisRefused, SpecError, parameter
 from ..formatting import finite_or_none
 from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 from ..symbolic import SymbolicPlant
-from .montecarlo import check_samples, check_seed
+from .draws import check_samples, check_seed
 
 __all__ = ["Specs", "Candidate", "TuneResult", "TuningStudy", "tune", "tune_plant",
            "TuneOutcome", "tuned_file_text", "tuned_plant", "spec_warnings",
@@ -370,7 +370,7 @@ def plan_lanes(plant: SymbolicPlant, scenarios: int, memory_budget_gib: float | 
     scenarios : int
         Runs per candidate (1, or 1 + the drawn plants of the robust mode).
     memory_budget_gib : float, optional
-        Default :data:`~dtnmpc_cli.studies.montecarlo.DEFAULT_MEMORY_BUDGET_GIB`.
+        Default :data:`~dtnmpc_cli.studies.memory.DEFAULT_MEMORY_BUDGET_GIB`.
 
     Returns
     -------
@@ -381,8 +381,8 @@ def plan_lanes(plant: SymbolicPlant, scenarios: int, memory_budget_gib: float | 
     SpecError
         With the estimate, when it exceeds the budget.
     """
+    from .memory import format_gib as gib
     from .memory import study_plan
-    from .montecarlo import format_gib as gib
     # the lanes of one evaluation group (at least one candidate's) are kept at once
     study = study_plan(plant, max(int(scenarios), MAX_LANES), 1, len(plant.parameters), chunk_size=MAX_LANES,
                        memory_budget_gib=memory_budget_gib)
@@ -901,7 +901,7 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
         percentile over ``samples`` drawn plants.
     samples : int, optional
         Drawn plants of the robust mode (default 20), at most
-        :data:`~dtnmpc_cli.studies.montecarlo.MAX_SAMPLES`.
+        :data:`~dtnmpc_cli.studies.draws.MAX_SAMPLES`.
     memory_budget_gib : float, optional
         See :func:`plan_lanes`: the study is refused (SpecError) beyond it.
 
@@ -920,7 +920,7 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
     names = resolve_controllers(plant, controller)
     P, robust_doc = None, None
     if robust:
-        from .montecarlo import draw_samples, parameter_matrix, parse_vary_option
+        from .draws import draw_samples, parameter_matrix, parse_vary_option
         n = check_samples(20 if samples is None else samples)
         plan_lanes(plant, n + 1, memory_budget_gib)  # refuse before drawing
         varies = [parse_vary_option(opt, plant) for opt in robust]

@@ -13,17 +13,22 @@ analysis, written into the text. One reason is known to be wrong and kept only
 because this round keeps every output unchanged: the flexible joint's FLC note
 says eq. (24) is not an exact cancellation, but it is (docs/paper-analysis.md
 sec. 6); the paper's FLC row stays unexplained.
+
+It runs the front door (:func:`~dtnmpc_cli.pipeline.simulate_plant`) on the shipped
+plants, so it sits beside it, above the studies.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import cast
 
-from ..formatting import format_number
-from ..metrics import compute_metrics
-from ..pipeline import SimulationResult, simulate_plant
-from ..plants import shipped_plant
-from ..simulate import simulate
+from .controllers.law import FlcDesign
+from .formatting import format_number
+from .metrics import Metrics, compute_metrics
+from .pipeline import SimulationResult, simulate_plant
+from .plants import shipped_plant
+from .simulate import simulate
 
 __all__ = ["PAPER_TABLES", "ReproduceRow", "ReproduceTable", "reproduce", "SMALL", "UNITS", "METRIC_TITLES"]
 
@@ -148,7 +153,8 @@ def _explain_pendulum(result: SimulationResult, controller: str, metric: str, me
     # FLC
     run = next(r for r in result.runs if r.controller == "flc")
     if metric == "u_max_abs":
-        return (f"the table's value is max|v| = {run.metrics.v_max_abs:.3f} (= 3 pi, the virtual input); "
+        v_max = cast(Metrics, run.metrics).v_max_abs  # the paper's plants have one input
+        return (f"the table's value is max|v| = {v_max:.3f} (= 3 pi, the virtual input); "
                 f"the torque applied, u = (v - L_f^2 h)/c, peaks at {measured:.3g} N m")
     if metric == "settling_time_s":
         return (f"a 1 % band with an accurate integrator gives {_f(m1['settling_time_s'])} s "
@@ -182,7 +188,7 @@ def _explain_flexible(result: SimulationResult, controller: str, metric: str, me
         return "no overshoot because the link never reaches pi" + assumed
     if metric == "u_max_abs":
         return "u(0) = k0 pi / (f c), independent of M g L"
-    gains = ", ".join(f"{g:.3f}" for g in run.law.design.gains)
+    gains = ", ".join(f"{g:.3f}" for g in cast(FlcDesign, run.law.design).gains)
     return (f"exact cancellation with the Bessel gains [{gains}] gives a near-"
             "critically damped loop; the paper's eq. (24) has coefficients that do not follow from "
             "(23), so its FLC was not an exact cancellation; Table 2's FLC row does not reproduce")
