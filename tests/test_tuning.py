@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -409,7 +410,7 @@ def test_best_eligible_checks_every_feasible_candidate_until_a_stable_one(monkey
 def test_search_box_stays_inside_the_validated_ranges(weighting, tmp_path):
     """Long runs (t_final / 3 beyond Ty's 1e3 s, t_final / 3 dt beyond kh's 1e5): every corner validates."""
     from dtnmpc_cli.spec import DtnmpcTuning
-    from dtnmpc_cli.studies.tuning import _DtnmpcSpace
+    from dtnmpc_cli.studies.tuning.spaces import DtnmpcSpace
     text = PEND.read_text()
     lines = text.splitlines()
     tf = next(ln for ln in lines if ln.strip().startswith("t_final"))
@@ -417,7 +418,7 @@ def test_search_box_stays_inside_the_validated_ranges(weighting, tmp_path):
     path.write_text(text.replace(tf, "t_final = 6000.0\nmax_steps = 2000000"))
     plant = load_plant(path)
     a = analyse(plant)
-    space = _DtnmpcSpace(plant, a, weighting, float(plant.spec.simulation.dt))
+    space = DtnmpcSpace(plant, a, weighting, float(plant.spec.simulation.dt))
     for corner in np.array(np.meshgrid(*[[0.0, 0.5, 1.0]] * space.dim)).T.reshape(-1, space.dim):
         t = dict(space.candidate(corner).tuning)
         t["lambda"] = t.pop("lambda")
@@ -541,3 +542,64 @@ def test_mimo_rk45_and_robust_tunes_run_and_report_per_channel(mimo_file):
     (r,) = rob.results
     assert r.robust["samples"] == 2 and set(r.robust["p95"]) >= {"settling_time_s", "u_max_abs", "iae"}
     assert "input_metrics" in r.metrics
+
+
+# ------------------------------------------------------------------ one search space per law, keyed by the registry
+
+def test_every_registered_law_has_a_search_and_nothing_else_does():
+    from dtnmpc_cli.controllers import controller_names
+    from dtnmpc_cli.studies.tuning.laws import LAW_SEARCHES, law_search
+    assert tuple(LAW_SEARCHES) == controller_names()
+    with pytest.raises(SpecError, match="unknown controller"):
+        law_search("pid")
+
+
+def test_one_output_dtnmpc_space_is_the_closed_form_paper_ratio():
+    """x = (1/2, 1/2): tau the geometric mean of the box, lambda = 10^-1 T_hat[rho, rho] A(x0)^2 / (k_h R_bar),
+    with T_hat = k_h dt T_y T_y^T and T_y[rho] = tau^rho / rho! (eq. 12), both rounded to 4 digits."""
+    from dtnmpc_cli.studies.tuning.spaces import DtnmpcSpace
+    plant = load_plant(PEND)
+    a = analyse(plant)
+    t = plant.spec.controllers.dtnmpc
+    dt, rho, kh, rbar = float(plant.spec.simulation.dt), a.relative_degree, int(t.kh), float(t.Rbar)
+    space = DtnmpcSpace(plant, a, "paper", dt)
+    assert space.dim == 2
+    c = space.candidate(np.array([0.5, 0.5]))
+    lo, hi = space.tau_range
+    tau = float(f"{math.sqrt(lo * hi):.4g}")
+    t_hat_rr = kh * dt * (tau ** rho / math.factorial(rho)) ** 2
+    lam = float(f"{0.1 * t_hat_rr * float(a.decoupling_at_x0) ** 2 / (kh * rbar):.4g}")
+    assert c.tuning == {"Ty": pytest.approx(tau, rel=1e-12), "lambda": pytest.approx(lam, rel=1e-12), "kh": kh,
+                        "Rbar": rbar, "weighting": "paper"}
+    row = [kh * dt * (tau ** rho / math.factorial(rho)) * tau ** k / math.factorial(k) for k in range(rho + 1)]
+    np.testing.assert_allclose(c.values, [*row, lam * kh * rbar], rtol=1e-12)
+
+
+def test_several_outputs_search_one_tau_per_output_and_the_lanes_follow_the_law(mimo_file):
+    """m = 2: x[0], x[1] the taus, x[2] the ratio; the lanes are T_hat_i[rho_i, .] of each output, then
+    lambda k_h R_bar_i; FLC: Bessel gains of each output's settling time, in output order."""
+    from dtnmpc_cli.controllers.flc import bessel_poles
+    from dtnmpc_cli.studies.tuning.spaces import DtnmpcSpace, FlcSpace
+    plant = load_plant(mimo_file)
+    a = analyse(plant)
+    dt = float(plant.spec.simulation.dt)
+    space = DtnmpcSpace(plant, a, "paper", dt)
+    assert space.dim == plant.m + 1 == 3
+    c = space.candidate(np.array([0.0, 1.0, 0.5]))
+    taus = c.tuning["Ty"]
+    assert isinstance(taus, list) and len(taus) == 2 and taus[0] < taus[1]
+    kh = c.tuning["kh"]
+    rbars = c.tuning["Rbar"] if isinstance(c.tuning["Rbar"], list) else [c.tuning["Rbar"]] * 2
+    expected = []
+    for tau, rho in zip(taus, a.relative_degrees):
+        ty = [tau ** k / math.factorial(k) for k in range(rho + 1)]
+        expected += [kh * dt * ty[rho] * v for v in ty]
+    expected += [c.tuning["lambda"] * kh * r for r in rbars]
+    np.testing.assert_allclose(c.values, expected, rtol=1e-12)
+    flc = FlcSpace(plant, a, dt).candidate(np.array([0.25, 0.75]))
+    settling = flc.tuning["bessel_settling_time"]
+    assert isinstance(settling, list) and len(settling) == 2
+    gains = []
+    for ts, rho in zip(settling, a.relative_degrees):  # the monic polynomial prod(s - p_j) = s^rho + sum k_j s^j
+        gains += list(np.real(np.poly(bessel_poles(rho, ts)))[::-1][:rho])
+    np.testing.assert_allclose(flc.values, gains, rtol=1e-10)

@@ -1,0 +1,92 @@
+"""The records of a tuning search: one controller's result, a whole run's outcome, and the
+metrics in the form ``simulate --json`` reports them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ...controllers import has_virtual_input
+from ...formatting import finite_or_none
+from ...metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
+from ...symbolic import SymbolicPlant
+from .specs import Specs
+
+__all__ = ["TuneResult", "TuneOutcome", "metric_dict", "channel_metric_dict"]
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    """The outcome for one controller.
+
+    Attributes
+    ----------
+    controller : str
+    feasible : bool
+        A stable tuning meeting every spec was found.
+    tuning : dict or None
+        The chosen tuning (file keys), the least-IAE feasible one, else the nearest to feasible.
+    metrics : dict or None
+        Its nominal closed-loop metrics (what ``simulate`` reports).
+    misses : list of dict
+        For an infeasible result: spec, limit, value and by how much.
+    evaluated : int
+        Candidate loops simulated.
+    pareto : list of dict
+        ``{"tuning", "metrics"}`` sorted by settling time.
+    current : dict
+        The file's own tuning and its metrics.
+    stability : dict
+        Sampled-data verdict of the chosen tuning.
+    robust : dict or None
+        The 95th-percentile metrics over the drawn plants (robust mode).
+    note : str
+    """
+
+    controller: str
+    feasible: bool
+    tuning: dict | None
+    metrics: dict | None
+    misses: list
+    evaluated: int
+    pareto: list
+    current: dict
+    stability: dict
+    robust: dict | None = None
+    note: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class TuneOutcome:
+    """All controllers' results of one ``tune`` run."""
+
+    plant: SymbolicPlant
+    specs: Specs
+    results: tuple
+    budget: int
+    seed: int
+    robust: dict | None = None
+    #: What the user should know about the specs themselves (e.g. one that cannot bind).
+    warnings: tuple = ()
+
+    @property
+    def all_feasible(self) -> bool:
+        return all(r.feasible for r in self.results)
+
+
+def channel_metric_dict(values: dict, plant: SymbolicPlant, controller: str) -> dict:
+    """Per-channel values (key -> shape (m,)) keyed by output name, plus ``input_metrics`` by input name."""
+    out: dict = {}
+    for i, name in enumerate(plant.output_names):
+        out[name] = metric_dict({k: float(values[k][i]) for k in OUTPUT_METRIC_NAMES}, controller)
+    out["input_metrics"] = {name: {k: finite_or_none(float(values[k][j])) for k in INPUT_METRIC_NAMES}
+                            for j, name in enumerate(plant.input_names)}
+    return out
+
+
+def metric_dict(values: dict, controller: str) -> dict:
+    """One run's metrics as ``simulate --json`` reports them: None where not finite, and ``v_max_abs``
+    only for a law with a virtual input v (the registry's :func:`~dtnmpc_cli.controllers.has_virtual_input`)."""
+    d = {k: finite_or_none(v) for k, v in values.items()}
+    if not has_virtual_input(controller):
+        d.pop("v_max_abs", None)
+    return d

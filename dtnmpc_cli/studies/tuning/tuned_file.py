@@ -1,0 +1,42 @@
+"""The tuned plant file: the original text with the tuned controller tables, everything else kept."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from ...symbolic import SymbolicPlant
+from .laws import law_search
+from .results import TuneOutcome, TuneResult
+
+__all__ = ["tuned_file_text", "tuned_plant"]
+
+
+def tuned_file_text(text: str, results: Sequence[TuneResult]) -> str:
+    """The plant file's text with the tuned controller tables; everything else unchanged.
+
+    Parameters
+    ----------
+    text : str
+        The original file.
+    results : sequence of TuneResult
+        Those with a tuning are written.
+
+    Returns
+    -------
+    str
+    """
+    import tomlkit  # here, not at the top: only a run that writes the file needs it
+    doc = tomlkit.parse(text)
+    for r in results:
+        if r.tuning is None:
+            continue
+        law_search(r.controller).write(doc["controllers"][r.controller], r.tuning)
+    return tomlkit.dumps(doc)
+
+
+def tuned_plant(source_text: str, file: str, outcome: TuneOutcome) -> SymbolicPlant:
+    """The plant of the tuned file (validated as ``simulate`` would read it)."""
+    from ...loader import spec_from_text
+    from ...symbolic import build_plant
+    text = tuned_file_text(source_text, outcome.results)
+    return build_plant(spec_from_text(text, file), file)
