@@ -525,3 +525,36 @@ def test_mimo_cell_where_a_is_singular_up_to_round_off_is_singular_at_t0(write_p
     assert status[0] == status[2] == status[4] == "singular", status  # q2 = -pi, 0, pi
     assert flc.fail_time[[0, 2, 4]].tolist() == [0.0, 0.0, 0.0]
     assert status[1] == status[3] == "ok"
+
+
+def test_a_law_with_a_steady_input_warns_when_the_equilibrium_nearest_x0_depends_on_x0(write_plant):
+    """h = x1^2 = 1 has two equilibria, x1 = +1 and x1 = -1: a map over x1 in [-1.5, 1.5] reaches both, and
+    DT-NMPC's u_d (the registry's steady_input) is that of the one nearest the file's x0 (x1 = +1); FLC has none."""
+    text = """name = "two-equilibria"
+[model]
+states = ["x1", "x2"]
+input = "u"
+output = "y"
+f = ["x2", "-x1"]
+g = ["0", "1"]
+h = "x1**2"
+[simulation]
+dt = 0.01
+t_final = 0.5
+x0 = [0.5, 0.0]
+reference = 1.0
+[controllers.dtnmpc]
+Ty = 0.5
+lambda = 0.01
+kh = 10
+Rbar = 0.1
+[controllers.flc]
+bessel_settling_time = 1.0
+"""
+    path = write_plant(text)
+    both = basin_map(path, ["x1=-1.5:1.5:3"])
+    notes = [w for w in both.warnings if "nearest x0 depends on x0" in w]
+    assert len(notes) == 1 and "from x0 = [-1.5, 0] it is [-1, " in notes[0] and ", not [1, " in notes[0]
+    assert "every cell uses the DT-NMPC designed for the file's x0" in notes[0]
+    flc = basin_map(path, ["x1=-1.5:1.5:3"], controller="flc")
+    assert not [w for w in flc.warnings if "nearest x0 depends on x0" in w]

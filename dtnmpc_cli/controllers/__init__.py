@@ -51,6 +51,9 @@ class Controller:
         ``design(analysis, tuning, dt) -> CompiledLaw``.
     virtual_input : bool
         Whether the law has a virtual input v (reported as ``v_max_abs``).
+    steady_input : bool
+        Whether the design holds a steady-state input u_d, that of the reference
+        equilibrium nearest x0 (so the law depends on x0 through it).
     """
 
     name: str
@@ -60,6 +63,7 @@ class Controller:
     tuning_model: type
     design: Callable
     virtual_input: bool
+    steady_input: bool = False
 
 
 def _design_flc(analysis, tuning=None, dt=None, **kw) -> CompiledLaw:
@@ -68,7 +72,7 @@ def _design_flc(analysis, tuning=None, dt=None, **kw) -> CompiledLaw:
 
 #: The registry, in the order reports show the controllers.
 CONTROLLERS: dict[str, Controller] = {
-    "dtnmpc": Controller("dtnmpc", "DT-NMPC", "#1f5fa8", "-", DtnmpcTuning, design_dtnmpc, False),
+    "dtnmpc": Controller("dtnmpc", "DT-NMPC", "#1f5fa8", "-", DtnmpcTuning, design_dtnmpc, False, True),
     "flc": Controller("flc", "FLC", "#c0392b", "--", FlcTuning, _design_flc, True),
 }
 

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
-from ..controllers import has_virtual_input
+from ..controllers import CONTROLLERS, controller_label, has_virtual_input
 from ..errors import AnalysisError, AnalysisRefused, ExpressionError, SpecError, parameter
 from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 from ..symbolic import SymbolicPlant
@@ -443,9 +443,10 @@ def _reference_equilibrium(plant: SymbolicPlant) -> np.ndarray | None:
     return None if eq is None else np.asarray(eq[0], dtype=float)
 
 
-def _equilibrium_warning(plant: SymbolicPlant, axes, x_star: np.ndarray | None) -> str | None:
-    """DT-NMPC's u_d is designed at the equilibrium nearest x0: say so when that depends on x0."""
-    if x_star is None or plant.spec.controllers.dtnmpc is None:
+def _equilibrium_warning(plant: SymbolicPlant, axes, x_star: np.ndarray | None, label: str) -> str | None:
+    """A law's u_d designed at the equilibrium nearest x0 (the registry's ``steady_input``): say so
+    when that equilibrium depends on x0."""
+    if x_star is None:
         return None
     from ..equilibrium import find_equilibrium
     w = _reference_value(plant)
@@ -455,7 +456,7 @@ def _equilibrium_warning(plant: SymbolicPlant, axes, x_star: np.ndarray | None) 
         if eq is not None and not np.allclose(eq[0], x_star, rtol=1e-6, atol=1e-6):
             fmt = lambda v: "[" + ", ".join(f"{c:.4g}" for c in v) + "]"  # noqa: E731
             return (f"the equilibrium with h(x) = {_shown(w)} nearest x0 depends on x0: from x0 = {fmt(x)} "
-                    f"it is {fmt(eq[0])}, not {fmt(x_star)}; every cell uses the DT-NMPC designed for "
+                    f"it is {fmt(eq[0])}, not {fmt(x_star)}; every cell uses the {label} designed for "
                     "the file's x0, so `dtnmpc simulate` on a file with such an x0 may differ")
     return None
 
@@ -656,10 +657,11 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     warnings = [w for w in analysis.warnings]
     for c in names:
         warnings += [w for w in compiled_law(plant_source, plant.file, c)[1].warnings if w not in warnings]
-    if "dtnmpc" in names:
-        note = _equilibrium_warning(plant, axes, x_star)
-        if note:
-            warnings.append(note)
+    for c in names:
+        if CONTROLLERS[c].steady_input:
+            note = _equilibrium_warning(plant, axes, x_star, controller_label(c))
+            if note:
+                warnings.append(note)
     from .executor import capped_workers
     used = min(capped_workers(workers)[0] or 1, len(tasks))  # the processes that got work
     backend = ("dask " + scheduler if scheduler is not None
