@@ -1,4 +1,5 @@
-"""Monte Carlo: SPEC parsing, reproducibility across chunking and backends, bad input."""
+"""Monte Carlo studies: reproducibility across chunking and backends, results, bad input (the draws are
+tests/test_draws.py, the memory plan tests/test_memory.py)."""
 
 from __future__ import annotations
 
@@ -28,46 +29,6 @@ def plant():
 @pytest.fixture(scope="module")
 def text():
     return read_plant_text(PEND)
-
-
-def test_spec_forms(plant):
-    v = parse_vary("m", "10%", plant, "x")
-    assert (v.kind, v.a, v.b) == ("uniform", pytest.approx(0.0936), pytest.approx(0.1144))
-    v = parse_vary("m", "0.09:0.12", plant, "x")
-    assert (v.kind, v.a, v.b) == ("uniform", 0.09, 0.12)
-    v = parse_vary("m", "normal:0.104:0.005", plant, "x")
-    assert (v.kind, v.a, v.b) == ("normal", 0.104, 0.005)
-
-
-@pytest.mark.parametrize("option, fragment", [
-    ("m", "NAME=SPEC"), ("m=", "cannot read"), ("m=abc", "cannot read"), ("m=10%%", "cannot read"),
-    ("m=0.12:0.09", "LOW < HIGH"), ("m=normal:1", "cannot read"), ("m=normal:1:-1", "must be positive"),
-    ("m=normal:1:0", "positive"), ("zz=10%", "unknown parameter 'zz'"), ("m=-5%", "positive percentage"),
-    ("m=inf:1", "cannot read"),
-])
-def test_bad_specs(plant, option, fragment):
-    with pytest.raises(SpecError) as info:
-        parse_vary_option(option, plant)
-    assert fragment in str(info.value)
-
-
-def test_non_physical_spread_reports_the_count(plant):
-    v = parse_vary("m", "normal:0.104:0.1", plant, "--vary m=normal:0.104:0.1")
-    draws = draw_samples(plant, [v], 1000, 1)
-    expected = int((draws["m"] <= 0).sum())
-    assert expected > 0
-    with pytest.raises(SpecError) as info:
-        parameter_matrix(plant, draws, 1000, [v])
-    assert f"{expected} of 1000 samples make 'm' <= 0" in str(info.value)
-    assert info.value.key == "--vary m=normal:0.104:0.1"
-
-
-def test_derived_parameters_follow_the_draws(plant):
-    v = parse_vary("m", "20%", plant, "x")
-    draws = draw_samples(plant, [v], 50, 2)
-    P = parameter_matrix(plant, draws, 50)
-    c = P[:, plant.parameter_names.index("c")]
-    np.testing.assert_allclose(c, 1 / (draws["m"] * 0.98 ** 2), rtol=1e-14)
 
 
 def _run(plant, text, **kw):
@@ -301,39 +262,6 @@ def test_histogram_bins_resist_outliers_and_say_all_equal():
 # ---- bounded memory, one cap on N, bad command lines -----------------------------------------
 
 ADVERSARIAL = __import__("pathlib").Path(__file__).resolve().parent / "data"
-
-
-def test_memory_plan_bounds_the_chunk_and_refuses_beyond_the_budget():
-    from dtnmpc_cli.studies.memory import plan_memory
-    # a run of 2e6 steps: with full trajectories one scenario at a time ...
-    long = plan_memory(200, 1, 2_000_000, 1, keep="trajectories")
-    assert long.chunk == 1 and long.total < 2 * 2 ** 30
-    # ... so the default plan runs it metrics-only, all 200 scenarios in one chunk, in bounded memory
-    lean = plan_memory(200, 1, 2_000_000, 1)
-    assert lean.keep == "metrics" and lean.chunk == 200 and lean.total < 0.5 * 2 ** 30
-    assert plan_memory(10_000, 2, 2_000_000, 1).chunk >= 1000  # large lane counts, smaller blocks
-    # short runs keep the full trajectories (results unchanged)
-    assert plan_memory(10_000, 2, 1000, 3).keep == "trajectories"
-    big = plan_memory(10_000_000, 1, 200, 191)  # the largest N with 191 parameters
-    assert big.total < 2 * 2 ** 30 and big.per_process * big.processes < 300 * 2 ** 20
-    with pytest.raises(SpecError) as info:
-        plan_memory(10_000_000, 2, 200, 191, budget_gib=0.5)
-    from dtnmpc_cli.cli import FLAGS  # the library names parameters, the command line its flags
-    msg = info.value.format(FLAGS)
-    assert "needs an estimated" in msg and "0.5 GiB" in msg and "fewer --samples" in msg
-    assert "fewer samples" in str(info.value)
-    with pytest.raises(SpecError) as info:
-        plan_memory(10, 1, 50_000_000, 1)
-    assert "shorter --t-final" in info.value.format(FLAGS) and "shorter t_final" in str(info.value)
-
-
-def test_chunked_draws_equal_one_draw(plant):
-    from dtnmpc_cli.studies.draws import iter_parameter_chunks
-    varies = [parse_vary("m", "normal:0.104:0.002", plant, "x"), parse_vary("l", "0.9:1.1", plant, "y")]
-    whole = parameter_matrix(plant, draw_samples(plant, varies, 1001, 5), 1001)
-    for chunk in (1, 7, 1000, 5000):
-        parts = np.concatenate([P for _, _, P in iter_parameter_chunks(plant, varies, 1001, 5, chunk)])
-        assert np.array_equal(parts, whole), chunk
 
 
 BIG = '''name = "mc-big"
