@@ -311,7 +311,7 @@ def _fmt_tuning(t: dict | None) -> str:
 
 def tune_renderables(outcome) -> list:
     """Rich renderables: per controller, the best tuning beside the file's, the misses, the Pareto set."""
-    from ..studies.tuning.specs import SPEC_KEYS
+    from ..studies.tuning import SPEC_KEYS
     parts: list = []
     specs = outcome.specs.as_dict()
     spec_line = ", ".join(f"{_SPEC_WORDS[k][0]} <= {v:g} {_SPEC_WORDS[k][1]}".rstrip() for k, v in specs.items())

@@ -19,11 +19,17 @@ The package, one job per module:
 - :mod:`.tuned_file` the plant file with the tuned tables.
 """
 
+# the constants (SPEC_KEYS, DEFAULT_BUDGET, ...) are documented in their modules; importable here as before
 from .laws import current_candidate
 from .results import TuneOutcome, TuneResult
+from .search import DEFAULT_BUDGET as DEFAULT_BUDGET
+from .search import DEFAULT_SEED as DEFAULT_SEED
 from .search import tune, tune_plant
 from .spaces import Candidate, dtnmpc_candidate, flc_candidate
+from .specs import SPEC_KEYS as SPEC_KEYS
 from .specs import Specs, spec_warnings, worst_case, worst_case_metrics
+from .study import REFINE_ROUNDS as REFINE_ROUNDS
+from .study import SCREEN_FRACTION as SCREEN_FRACTION
 from .study import TuningStudy, plan_lanes
 from .tuned_file import tuned_file_text, tuned_plant
 
