@@ -37,8 +37,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
-from ..controllers import has_virtual_input
-from ..errors import AnalysisError, ExpressionError, SpecError, parameter
+from ..controllers import CONTROLLERS, controller_label, has_virtual_input
+from ..errors import AnalysisError, AnalysisRefused, ExpressionError, SpecError, parameter
 from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 from ..symbolic import SymbolicPlant
 from .cache import cached_plant, check_fingerprint, compiled_law, prime, unstable_at_reference
@@ -298,7 +298,7 @@ def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
     metrics = {k: np.full(N, np.nan) for k in keys}
     run = ~decoupling_vanishes(plant, analysis, X0)
     if run.any():
-        from ..pipeline import simulation_settings
+        from ..setup import simulation_settings
         traj = simulate_batch(plant, law, x0=X0[run], settings=simulation_settings(plant, t_final=t_final),
                               unstable_at_reference=unstable_at_reference(plant_source, file, controller))
         m = _cell_metrics(plant, controller, traj)
@@ -443,9 +443,10 @@ def _reference_equilibrium(plant: SymbolicPlant) -> np.ndarray | None:
     return None if eq is None else np.asarray(eq[0], dtype=float)
 
 
-def _equilibrium_warning(plant: SymbolicPlant, axes, x_star: np.ndarray | None) -> str | None:
-    """DT-NMPC's u_d is designed at the equilibrium nearest x0: say so when that depends on x0."""
-    if x_star is None or plant.spec.controllers.dtnmpc is None:
+def _equilibrium_warning(plant: SymbolicPlant, axes, x_star: np.ndarray | None, label: str) -> str | None:
+    """A law's u_d designed at the equilibrium nearest x0 (the registry's ``steady_input``): say so
+    when that equilibrium depends on x0."""
+    if x_star is None:
         return None
     from ..equilibrium import find_equilibrium
     w = _reference_value(plant)
@@ -455,7 +456,7 @@ def _equilibrium_warning(plant: SymbolicPlant, axes, x_star: np.ndarray | None) 
         if eq is not None and not np.allclose(eq[0], x_star, rtol=1e-6, atol=1e-6):
             fmt = lambda v: "[" + ", ".join(f"{c:.4g}" for c in v) + "]"  # noqa: E731
             return (f"the equilibrium with h(x) = {_shown(w)} nearest x0 depends on x0: from x0 = {fmt(x)} "
-                    f"it is {fmt(eq[0])}, not {fmt(x_star)}; every cell uses the DT-NMPC designed for "
+                    f"it is {fmt(eq[0])}, not {fmt(x_star)}; every cell uses the {label} designed for "
                     "the file's x0, so `dtnmpc simulate` on a file with such an x0 may differ")
     return None
 
@@ -502,7 +503,7 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
                     memory_budget_gib: float | None = None) -> int:
     """The most cells per chunk the memory allows; refuse a map beyond the budget.
 
-    The Monte Carlo memory plan (:func:`~dtnmpc_cli.studies.montecarlo.plan_memory`): a
+    The Monte Carlo memory plan (:func:`~dtnmpc_cli.studies.memory.plan_memory`): a
     chunk's working memory grows with cells x steps (the batch simulator's and
     the metrics' arrays of shape (cells, steps + 1)), the kept part with cells x
     controllers.
@@ -518,7 +519,7 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
     scheduler : str, optional
         A Dask scheduler: the chunks are held by its workers, one at a time here.
     memory_budget_gib : float, optional
-        Default :data:`~dtnmpc_cli.studies.montecarlo.DEFAULT_MEMORY_BUDGET_GIB`.
+        Default :data:`~dtnmpc_cli.studies.memory.DEFAULT_MEMORY_BUDGET_GIB`.
 
     Returns
     -------
@@ -530,8 +531,8 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
         With the estimate, when it exceeds the budget.
     """
     from .executor import capped_workers
+    from .memory import format_gib as gib
     from .memory import study_plan
-    from .montecarlo import _gib as gib
     processes = 1 if scheduler is not None else (capped_workers(workers)[0] or 1)
     # a map keeps each cell's whole run (the batch simulator's arrays), never the metrics-only mode
     sp = study_plan(plant, cells, controllers, plant.n, t_final=t_final, processes=processes,
@@ -595,7 +596,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     """
     from ..analysis import analyse
     from ..loader import read_plant_text, spec_from_text
-    from ..pipeline import check_overrides, resolve_controllers
+    from ..setup import check_overrides, resolve_controllers
     from ..symbolic import build_plant
     from .executor import check_executor_options, run_tasks
     check_executor_options(workers, scheduler)
@@ -604,10 +605,11 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
         raise SpecError(f"the chunk size must be a whole number of at least 1, got {chunk_size!r}")
     if isinstance(source, SymbolicPlant):
         plant = source
-        plant_source = plant.spec.model_dump(by_alias=True, exclude_none=True, mode="json")
+        plant_source: str | dict = plant.spec.model_dump(by_alias=True, exclude_none=True, mode="json")
     else:
-        plant_source = read_plant_text(source)  # read once: the text validated is the text workers get
-        plant = build_plant(spec_from_text(plant_source, str(source)), str(source))
+        text = read_plant_text(source)  # read once: the text validated is the text workers get
+        plant = build_plant(spec_from_text(text, str(source)), str(source))
+        plant_source = text
     axes = _parse_axes(grid, plant)
     check_overrides(plant, t_final, None)
     names = resolve_controllers(plant, controller)
@@ -616,8 +618,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
                                    scheduler, memory_budget_gib)
     analysis = analyse(plant)
     if analysis.controllable is False or analysis.relative_degrees is None:
-        from ..pipeline import AnalysisRefused
-        raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
+        raise AnalysisRefused(plant.file, plant.name, str(analysis.failure))  # names the file, as simulate does
     # (a decoupling term vanishing at the file's own x0 is no reason to refuse: the cells decide)
     prime(plant_source, plant.file, plant, analysis)
     X0 = _cell_states(plant.x0, axes)
@@ -626,7 +627,6 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
         chunk_size = chunk_size_for(N, workers, scheduler)
     chunk_size = min(chunk_size, memory_chunk)
     bounds = chunk_bounds(N, chunk_size)
-    from ..pipeline import AnalysisRefused
     try:
         fingerprints = {c: compiled_law(plant_source, plant.file, c)[2] for c in names}
     except AnalysisError as exc:  # a law that cannot be designed (e.g. A(x0) singular): name the file
@@ -637,6 +637,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     total_cells = N * len(names)
 
     def cells_done(done_tasks: int, total_tasks: int) -> None:
+        assert progress is not None  # passed to run_tasks only when given
         progress(min(total_cells, done_tasks * total_cells // max(total_tasks, 1)), total_cells)
     if progress is not None:
         progress(0, total_cells)
@@ -656,10 +657,11 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     warnings = [w for w in analysis.warnings]
     for c in names:
         warnings += [w for w in compiled_law(plant_source, plant.file, c)[1].warnings if w not in warnings]
-    if "dtnmpc" in names:
-        note = _equilibrium_warning(plant, axes, x_star)
-        if note:
-            warnings.append(note)
+    for c in names:
+        if CONTROLLERS[c].steady_input:
+            note = _equilibrium_warning(plant, axes, x_star, controller_label(c))
+            if note:
+                warnings.append(note)
     from .executor import capped_workers
     used = min(capped_workers(workers)[0] or 1, len(tasks))  # the processes that got work
     backend = ("dask " + scheduler if scheduler is not None
