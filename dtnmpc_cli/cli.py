@@ -16,7 +16,6 @@ plant file or the command line is printed literally (never read as markup).
 
 from __future__ import annotations
 
-import enum
 import gc
 import os
 import signal
@@ -24,12 +23,28 @@ import sys
 import threading
 import warnings
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Literal, Optional
 
 import typer
 
+from .choices import ANY_WEIGHTING, INTEGRATORS, REPORT_FORMATS, WEIGHTINGS, Language, Precision, words
+from .controllers import EVERY_CONTROLLER, controller_names
+from .errors import DtnmpcError, SpecError, name_parameters
+
 __all__ = ["app", "main", "check", "simulate", "report", "reproduce", "montecarlo", "export", "basin", "plants",
-           "tune", "Controller", "Language", "Precision", "Weighting", "Terminated"]
+           "tune", "Terminated"]
+
+if TYPE_CHECKING:  # a type checker sees text; typer, at run time, the choices themselves
+    from rich.console import Console
+    from rich.progress import Progress, TaskID
+
+    ControllerChoice = str
+    WeightingChoice = str
+else:
+    # ``--controller``: a registered law's name, or every one the plant file configures
+    ControllerChoice = Literal[(*controller_names(), EVERY_CONTROLLER)]
+    # ``tune --weighting``: a DT-NMPC weighting, or any of them
+    WeightingChoice = Literal[(*WEIGHTINGS, ANY_WEIGHTING)]
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -45,7 +60,6 @@ FLAGS = {"samples": "--samples", "seed": "--seed", "vary": "--vary", "workers": 
 
 def _flags(text: str) -> str:
     """A library message with each parameter it names shown as its flag."""
-    from .errors import name_parameters
     return name_parameters(text, FLAGS)
 
 
@@ -64,23 +78,25 @@ class _LazyConsole:
     """A rich Console made on first use: a ``--json`` run that prints no warning never imports rich."""
 
     def __init__(self, **options):
-        self._options, self._console = options, None
+        self._options = options
+        self._console: Console | None = None
 
-    def _real(self):
+    def real(self) -> Console:
+        """The console itself, made on the first call."""
         if self._console is None:
-            from rich.console import Console
+            from rich.console import Console  # start-up time: rich only when something is printed
             self._console = Console(**self._options)
         return self._console
 
     def __getattr__(self, name):
-        return getattr(self._real(), name)
+        return getattr(self.real(), name)
 
     # rich's Live and Progress (given console=stderr) enter the console as a context
     def __enter__(self):
-        return self._real().__enter__()
+        return self.real().__enter__()
 
     def __exit__(self, *exc):
-        return self._real().__exit__(*exc)
+        return self.real().__exit__(*exc)
 
 
 # emoji=False: a ":name:" in a file name, unit or value is shown as written, never as an emoji
@@ -90,7 +106,7 @@ stderr = _LazyConsole(stderr=True, highlight=False, emoji=False)
 
 def _version_callback(value: bool) -> None:
     if value:
-        from . import __version__
+        from . import __version__  # start-up time: importlib.metadata only for --version
         sys.stdout.write(f"dtnmpc {__version__}\n")
         raise typer.Exit(EXIT_OK)
 
@@ -99,14 +115,6 @@ def _version_callback(value: bool) -> None:
 def _root(version: bool = typer.Option(False, "--version", is_eager=True, callback=_version_callback,
                                        help="Print the version and exit.")):
     """dtnmpc: discrete-time nonlinear MPC and feedback-linearisation control from one plain TOML plant file."""
-
-
-class Controller(str, enum.Enum):
-    """``--controller``: one law or both."""
-
-    dtnmpc = "dtnmpc"
-    flc = "flc"
-    both = "both"
 
 
 def _fail(message: str, code: int) -> typer.Exit:
@@ -121,24 +129,27 @@ class _ProgressBar:
     """
 
     def __init__(self, label: str, unit: str):
-        self.label, self.unit, self._bar, self._task = label, unit, None, None
+        self.label, self.unit = label, unit
+        self._bar: tuple[Progress, TaskID] | None = None
 
     def update(self, done: float, total: float | None) -> None:
         if self._bar is None:
             if not stderr.is_terminal:
                 return
+            # start-up time: rich's progress bar only when a study reports progress on a terminal
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
             count = ([TextColumn("{task.percentage:>3.0f}%")] if self.unit == "percent"
                      else [MofNCompleteColumn(), TextColumn(self.unit)])
-            self._bar = Progress(TextColumn(self.label), BarColumn(), *count, TimeRemainingColumn(),
-                                 console=stderr, transient=True)
-            self._task = self._bar.add_task(self.label, total=total)
-            self._bar.start()
-        self._bar.update(self._task, completed=done, total=total)
+            bar = Progress(TextColumn(self.label), BarColumn(), *count, TimeRemainingColumn(),
+                           console=stderr.real(), transient=True)
+            self._bar = bar, bar.add_task(self.label, total=total)
+            bar.start()
+        bar, task = self._bar
+        bar.update(task, completed=done, total=total)
 
     def stop(self) -> None:
         if self._bar is not None:
-            self._bar.stop()
+            self._bar[0].stop()
 
 
 class Terminated(BaseException):
@@ -193,7 +204,6 @@ def _run(fn):
 
 
 def _translate_errors(fn):
-    from .errors import DtnmpcError, SpecError
     try:
         return fn()
     except SpecError as exc:
@@ -214,11 +224,13 @@ def _translate_errors(fn):
 
 
 def _escape(text: str) -> str:
+    # start-up time: imported when the command runs
     from rich.markup import escape
     return escape(text)
 
 
 def _print_json(doc: dict) -> None:
+    # start-up time: imported when the command runs
     from .output.documents import dumps
     sys.stdout.write(dumps(doc) + "\n")
     sys.stdout.flush()
@@ -248,6 +260,7 @@ def _print_paths(paths, to_stderr: bool = False) -> None:
 def _resolve_plant(value: Optional[Path]) -> Optional[Path]:
     if value is None:
         return None
+    # start-up time: imported when the command runs
     from .pipeline import resolve_plant_path
     return resolve_plant_path(value)
 
@@ -268,14 +281,17 @@ def check(plant: Path = PLANT_ARG,
     eigenvalues of each closed loop at the reference. Exits 1 when the plant
     is valid but not controllable or its relative degree is not defined.
     """
+    # start-up time: imported when the command runs
     from .pipeline import check_plant
 
     def go():
         result = check_plant(plant)
         if json_out:
+            # start-up time: imported when the command runs
             from .output.documents import check_json
             _print_json(check_json(result))
         else:
+            # start-up time: imported when the command runs
             from .output.console import check_renderables
             for part in check_renderables(result):
                 stdout.print(part)
@@ -299,7 +315,6 @@ class _refusal:
         return self
 
     def __exit__(self, kind, exc, tb):
-        from .errors import DtnmpcError, SpecError
         if exc is None or not isinstance(exc, DtnmpcError) or isinstance(exc, SpecError):
             return False
         why = getattr(exc, "failure", None) or str(exc)
@@ -310,18 +325,19 @@ class _refusal:
 
 def _ensure_out(folder: Path) -> None:
     """Refuse an unusable --out before any work; the folder is created when writing."""
+    # start-up time: imported when the command runs
     from .output.files import check_out_dir
     check_out_dir(folder)
 
 
 @app.command(epilog="Example: dtnmpc simulate pendulum --controller both --out results/")
 def simulate(plant: Path = PLANT_ARG,
-             controller: Controller = typer.Option(Controller.both, "--controller", "-c",
+             controller: ControllerChoice = typer.Option(EVERY_CONTROLLER, "--controller", "-c",
                                                    help="Which controller(s) to run."),
              t_final: Optional[float] = typer.Option(None, "--t-final", help="Override simulation.t_final, s."),
              dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s (also enters T_hat)."),
              integrator: Optional[str] = typer.Option(
-                 None, "--integrator", help="Override simulation.integrator: backward-euler, rk45 or radau."),
+                 None, "--integrator", help=f"Override simulation.integrator: {words(INTEGRATORS)}."),
              json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
              out: Optional[Path] = typer.Option(None, "--out", help="Write trajectories (CSV) and metrics (CSV, JSON) here."),
              require_settled: bool = typer.Option(
@@ -332,28 +348,31 @@ def simulate(plant: Path = PLANT_ARG,
     singular or diverged is reported with its status and message, and the
     command exits 1.
     """
-    from .errors import SpecError
+    # start-up time: imported when the command runs
     from .pipeline import check_overrides, load_plant, simulate_plant
 
     def go():
-        if integrator is not None and integrator not in ("backward-euler", "rk45", "radau"):
-            raise SpecError(f"--integrator {integrator!r} is not one of backward-euler, rk45, radau")
+        if integrator is not None and integrator not in INTEGRATORS:
+            raise SpecError(f"--integrator {integrator!r} is not one of {', '.join(INTEGRATORS)}")
         if out is not None:
             _ensure_out(out)
         p = load_plant(plant)
         check_overrides(p, t_final, dt)
         with _refusal(p, "cannot simulate", json_out):
             with stderr.status("simulating ..."):
-                result = simulate_plant(p, controller.value, t_final=t_final, dt=dt, integrator=integrator)
+                result = simulate_plant(p, controller, t_final=t_final, dt=dt, integrator=integrator)
         if json_out:
+            # start-up time: imported when the command runs
             from .output.documents import simulate_json
             _print_json(simulate_json(result))
         else:
+            # start-up time: imported when the command runs
             from .output.console import simulate_renderables
             for part in simulate_renderables(result):
                 stdout.print(part)
         _warn(result.warnings)
         if out is not None:
+            # start-up time: imported when the command runs
             from .output.writers import write_simulation_outputs
             _print_paths(write_simulation_outputs(result, out), to_stderr=json_out)
         if result.failed:
@@ -367,12 +386,12 @@ def simulate(plant: Path = PLANT_ARG,
 
 @app.command(epilog="Example: dtnmpc report pendulum --out pendulum-report --format png,pdf,csv,json,md")
 def report(plant: Path = PLANT_ARG,
-           controller: Controller = typer.Option(Controller.both, "--controller", "-c",
+           controller: ControllerChoice = typer.Option(EVERY_CONTROLLER, "--controller", "-c",
                                                  help="Which controller(s) to run."),
            out: Optional[Path] = typer.Option(None, "--out",
                                               help="Output folder (default: NAME-report, after the plant)."),
            formats: str = typer.Option("png,csv,json,md", "--format",
-                                       help="Comma-separated: png, svg, pdf, csv, json, md."),
+                                       help=f"Comma-separated: {', '.join(REPORT_FORMATS)}."),
            t_final: Optional[float] = typer.Option(None, "--t-final", help="Override simulation.t_final, s."),
            dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s.")):
     """Simulate and write a report: figures in the paper's layout, CSV, JSON, Markdown.
@@ -382,9 +401,11 @@ def report(plant: Path = PLANT_ARG,
     trajectory per controller, the metrics as CSV and JSON, and a Markdown
     summary that embeds the figures. Prints the paths it wrote.
     """
+    # start-up time: imported when the command runs
     from .pipeline import check_overrides, load_plant, simulate_plant
 
     def go():
+        # start-up time: imported when the command runs
         from .output.console import simulate_renderables
         from .output.writers import parse_formats, write_report
         fmts = parse_formats(formats)
@@ -396,7 +417,7 @@ def report(plant: Path = PLANT_ARG,
         check_overrides(p, t_final, dt)
         with _refusal(p, "no report written", False):
             with stderr.status("simulating ..."):
-                result = simulate_plant(p, controller.value, t_final=t_final, dt=dt)
+                result = simulate_plant(p, controller, t_final=t_final, dt=dt)
         with stderr.status("writing the report ..."):
             paths = write_report(result, folder, fmts)
         for part in simulate_renderables(result, command="report"):
@@ -416,6 +437,7 @@ def reproduce(out: Optional[Path] = typer.Option(None, "--out", help="Also write
     Each row shows the paper's value, the measured one, the difference and,
     where the difference is not small, why (computed in the same run).
     """
+    # start-up time: imported when the command runs
     from .output.console import reproduce_renderables
     from .output.documents import reproduce_json
     from .output.writers import write_report
@@ -448,7 +470,7 @@ def montecarlo(plant: Path = PLANT_ARG,
                vary: list[str] = typer.Option([], "--vary", metavar="NAME=SPEC",
                                               help="Vary a parameter: m=10% (uniform +-10 %), m=0.09:0.12 "
                                                    "(uniform bounds), m=normal:0.104:0.005. Repeatable."),
-               controller: Controller = typer.Option(Controller.both, "--controller", "-c",
+               controller: ControllerChoice = typer.Option(EVERY_CONTROLLER, "--controller", "-c",
                                                      help="Which controller(s) to run."),
                workers: Optional[int] = typer.Option(None, "--workers",
                                                      help="Local worker processes (default: this process; "
@@ -474,6 +496,7 @@ def montecarlo(plant: Path = PLANT_ARG,
     seed gives the same numbers whatever the chunk size or the number of
     workers. Ctrl-C stops the workers and exits 130.
     """
+    # start-up time: imported when the command runs
     from .output.console import montecarlo_renderables
     from .output.documents import montecarlo_json
     from .studies.montecarlo import study
@@ -483,14 +506,13 @@ def montecarlo(plant: Path = PLANT_ARG,
             _ensure_out(out)
         bar = _ProgressBar("montecarlo", "percent")
         try:
-            result = study(plant, samples=samples, seed=seed, vary=vary, controller=controller.value,
+            result = study(plant, samples=samples, seed=seed, vary=vary, controller=controller,
                            workers=workers, scheduler=scheduler, chunk_size=chunk_size, t_final=t_final,
                            dt=dt, progress=lambda f: bar.update(f, 1.0),
                            memory_budget_gib=memory_budget,
                            notice=lambda text: stderr.print(_escape(text), soft_wrap=True))
         except KeyboardInterrupt:
             # the workers are stopped; a further Ctrl-C must not break the exit with a traceback
-            import signal
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             raise
         finally:
@@ -503,33 +525,20 @@ def montecarlo(plant: Path = PLANT_ARG,
                 stdout.print(part)
         if out is not None:
             with stderr.status("writing ..."):
+                # start-up time: imported when the command runs
                 from .output.writers import write_montecarlo_outputs
                 paths = write_montecarlo_outputs(result, out)
             _print_paths(paths, to_stderr=json_out)
     _run(go)
 
 
-class Language(str, enum.Enum):
-    """``export --lang``: the target language of the exported laws."""
-
-    c = "c"
-    python = "python"
-
-
-class Precision(str, enum.Enum):
-    """``export --precision``: the floating-point type of the exported C code."""
-
-    double = "double"
-    single = "single"
-
-
 @app.command(epilog="Example: dtnmpc export pendulum --lang c --out firmware/   |   "
                     "dtnmpc export flexible_joint --lang python")
 def export(plant: Path = PLANT_ARG,
-           lang: Language = typer.Option(Language.c, "--lang", help="c (C99, <math.h> only) or python (math only)."),
-           controller: Controller = typer.Option(Controller.both, "--controller", "-c",
+           lang: Language = typer.Option("c", "--lang", help="c (C99, <math.h> only) or python (math only)."),
+           controller: ControllerChoice = typer.Option(EVERY_CONTROLLER, "--controller", "-c",
                                                  help="Which law(s) to export."),
-           precision: Precision = typer.Option(Precision.double, "--precision",
+           precision: Precision = typer.Option("double", "--precision",
                                                help="C arithmetic: double, or single (float) for a single-precision FPU."),
            out: Optional[Path] = typer.Option(None, "--out",
                                               help="Output folder (default: NAME-export, after the plant).")):
@@ -540,17 +549,18 @@ def export(plant: Path = PLANT_ARG,
     reference are compiled in). Prints the paths it wrote. Exits 1 when the
     plant has no law to export (relative degree not defined).
     """
+    # start-up time: imported when the command runs
     from .codegen import export_plant, write_export
-    from .errors import SpecError
 
     def go():
-        if lang is Language.python and precision is Precision.single:
+        if lang == "python" and precision == "single":
             raise SpecError("--precision single is for --lang c (Python floats are double)")
+        # start-up time: imported when the command runs
         from .pipeline import load_plant
         p = load_plant(plant)
         folder = out if out is not None else Path(f"{p.name}-export")
         _ensure_out(folder)
-        code = export_plant(p, lang.value, controller.value, precision.value)
+        code = export_plant(p, lang, controller, precision)
         _warn(code.warnings)
         _print_paths(write_export(code, folder))
     _run(go)
@@ -562,7 +572,7 @@ def basin(plant: Path = PLANT_ARG,
           grid: list[str] = typer.Option([], "--grid", metavar="STATE=LOW:HIGH:COUNT",
                                          help="Grid a state: theta=-pi:pi:101 (LOW/HIGH numbers or constant "
                                               "expressions such as pi/2; COUNT 2..1001). Once or twice."),
-          controller: Controller = typer.Option(Controller.both, "--controller", "-c",
+          controller: ControllerChoice = typer.Option(EVERY_CONTROLLER, "--controller", "-c",
                                                 help="Which controller(s) to map."),
           t_final: Optional[float] = typer.Option(None, "--t-final", help="Override simulation.t_final, s."),
           workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes (default: this process; not with --scheduler)."),
@@ -579,6 +589,7 @@ def basin(plant: Path = PLANT_ARG,
     settling-time percentiles over the settled cells. Exits 0 when the map
     was made, whatever share settled. The same map for any --workers.
     """
+    # start-up time: imported when the command runs
     from .output.console import basin_renderables
     from .output.documents import basin_json
     from .studies.basin import basin_map
@@ -588,7 +599,7 @@ def basin(plant: Path = PLANT_ARG,
             _ensure_out(out)
         bar = _ProgressBar("basin", "cells")
         try:
-            result = basin_map(plant, grid, controller.value, t_final=t_final, workers=workers,
+            result = basin_map(plant, grid, controller, t_final=t_final, workers=workers,
                                scheduler=scheduler, progress=bar.update)
         finally:
             bar.stop()
@@ -600,6 +611,7 @@ def basin(plant: Path = PLANT_ARG,
         _warn(result.warnings)
         if out is not None:
             with stderr.status("writing ..."):
+                # start-up time: imported when the command runs
                 from .output.writers import write_basin_outputs
                 paths = write_basin_outputs(result, out)
             _print_paths(paths, to_stderr=json_out)
@@ -615,8 +627,10 @@ def plants(json_out: bool = typer.Option(False, "--json", help="Print the JSON d
     the current folder wins.
     """
     def go():
+        # start-up time: imported when the command runs
         import tomllib
 
+        # start-up time: imported when the command runs
         from .pipeline import shipped_plants
         rows = []
         for name, path in shipped_plants().items():
@@ -629,6 +643,7 @@ def plants(json_out: bool = typer.Option(False, "--json", help="Print the JSON d
         if json_out:
             _print_json({"plants": rows})
             return
+        # start-up time: imported when the command runs
         from rich.table import Table
         t = Table(title="shipped plants (dtnmpc check NAME)", title_justify="left")
         t.add_column("name", style="bold", no_wrap=True)
@@ -639,24 +654,15 @@ def plants(json_out: bool = typer.Option(False, "--json", help="Print the JSON d
     _run(go)
 
 
-class Weighting(str, enum.Enum):
-    """``tune --weighting``: the DT-NMPC weightings searched (``any``: all three)."""
-
-    paper = "paper"
-    integral = "integral"
-    derivative = "derivative"
-    any = "any"
-
-
 @app.command(epilog="Example: dtnmpc tune flexible_joint --controller dtnmpc --settling-time 3 "
                     "--overshoot 0.5 --u-max 75 --write tuned.toml")
 def tune(plant: Path = PLANT_ARG,
-         controller: Controller = typer.Option(Controller.both, "--controller", "-c",
+         controller: ControllerChoice = typer.Option(EVERY_CONTROLLER, "--controller", "-c",
                                                help="Which controller(s) to tune."),
          settling_time: Optional[float] = typer.Option(None, "--settling-time", help="Spec: settling time (2 % band) <= S, s."),
          overshoot: Optional[float] = typer.Option(None, "--overshoot", help="Spec: overshoot <= PCT, %."),
          u_max: Optional[float] = typer.Option(None, "--u-max", help="Spec: max |u| <= U."),
-         weighting: Optional[Weighting] = typer.Option(
+         weighting: Optional[WeightingChoice] = typer.Option(
              None, "--weighting", help="DT-NMPC weighting searched (default: the file's); any = all three."),
          robust: list[str] = typer.Option([], "--robust", metavar="NAME=SPEC",
                                           help="Robust tuning: vary a parameter (10%, 0.09:0.12, normal:MEAN:SD); "
@@ -679,9 +685,9 @@ def tune(plant: Path = PLANT_ARG,
     Exits 1 when a requested controller has no tuning meeting every spec (the
     nearest point is printed, with the specs it misses).
     """
-    from .errors import SpecError
 
     def go():
+        # start-up time: imported when the command runs
         from .loader import read_plant_text
         from .output.console import tune_renderables
         from .output.documents import tune_json
@@ -699,7 +705,7 @@ def tune(plant: Path = PLANT_ARG,
             _ensure_out(out)
         text = read_plant_text(plant)
         with stderr.status("tuning ..."):
-            outcome = tune_plant(plant, controller.value, specs, weighting=None if weighting is None else weighting.value,
+            outcome = tune_plant(plant, controller, specs, weighting=weighting,
                                  budget=budget, seed=seed, robust=robust, samples=samples)
         if json_out:
             _print_json(tune_json(outcome))
@@ -721,7 +727,6 @@ def tune(plant: Path = PLANT_ARG,
 
 def _check_write_target(source: Path, target: Path) -> None:
     """Refuse --write onto the input file, onto a folder, or into a missing folder."""
-    from .errors import SpecError
     if target.exists() and target.is_dir():
         raise SpecError(f"--write {target}: is a folder; give a file name")
     if target.exists() and source.exists() and os.path.samefile(source, target):

@@ -55,7 +55,7 @@ from pathlib import Path
 
 import sympy as sp
 
-from . import __version__
+from . import __version__, choices
 from .codegen_printers import CLawPrinter, PythonLawPrinter
 from .controllers.law import CompiledLaw
 from .errors import AnalysisError, SpecError, parameter
@@ -71,9 +71,9 @@ __all__ = [
 ]
 
 #: The target languages of ``dtnmpc export --lang``.
-LANGUAGES = ("c", "python")
+LANGUAGES = choices.LANGUAGES
 #: The floating-point types of ``dtnmpc export --precision`` (single: C only).
-PRECISIONS = ("double", "single")
+PRECISIONS = choices.PRECISIONS
 #: The flags the exported C must compile cleanly with.
 STRICT_CFLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2")
 #: The exported laws' return codes: u written; decoupling term singular; law not finite.

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
-from typing import Annotated, Literal
+from typing import Annotated
 
 from pydantic import (
     BaseModel,
@@ -25,6 +25,7 @@ from pydantic import (
     model_validator,
 )
 
+from .choices import DisturbanceShape, Integrator, LieMode, Weighting
 from .errors import SpecError
 from .expressions import MAX_MAGNITUDE, check_identifier
 
@@ -170,7 +171,7 @@ class DisturbanceSpec(_Strict):
     """One disturbance: added to the input, or to one state's derivative."""
 
     target: StrictStr = Field(description="'input' (one input), an input name (several) or a state name")
-    shape: Literal["step", "pulse", "sine"] = "step"
+    shape: DisturbanceShape = "step"
     amplitude: Number
     start: Number = Field(0.0, ge=0)
     stop: Number | None = None
@@ -198,7 +199,7 @@ class SimulationSpec(_Strict):
     x0: list[ExprValue] = Field(description="initial state, numbers or constant expressions")
     reference: ExprValue | list[ExprValue] = Field(
         0.0, description="the reference w(t): a number or an expression of t; one per output for several")
-    integrator: Literal["backward-euler", "rk45", "radau"] = "backward-euler"
+    integrator: Integrator = "backward-euler"
     u_min: ExprValue | list[ExprValue] | None = Field(
         None, description="lower input limit (saturation): a number, or one per input")
     u_max: ExprValue | list[ExprValue] | None = Field(
@@ -252,10 +253,10 @@ class DtnmpcTuning(_Strict):
     kh: Count = Field(gt=0, le=100000, description="prediction horizon k_h (eq. 12)")
     Rbar: Annotated[_RbarValue | list[_RbarValue], UpperBound(1e12)] = Field(
         description="input weighting R_bar; R = k_h R_bar (eq. 16); or one per input (R = k_h diag(Rbar))")
-    lie: Literal["discrete", "exact"] = Field(
+    lie: LieMode = Field(
         "discrete", description="'discrete': the paper's backward-difference Lie derivatives; 'exact'")
     offset_free: bool = Field(True, description="use the steady-state input u_d (paper sec. 3.2)")
-    weighting: Literal["paper", "integral", "derivative"] = Field(
+    weighting: Weighting = Field(
         "paper", description="T_hat: 'paper' (k_h dt T_y T_y^T), 'integral' (Chen et al. 2003: Gram "
                              "matrix of T(s) over [0, k_h dt]) or 'derivative' (adds derivative_weights)")
     derivative_weights: list[Number] | None = Field(

@@ -30,6 +30,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from . import choices
 from .controllers import has_virtual_input
 from .controllers.law import CompiledLaw
 from .spec import DisturbanceSpec, SimulationSpec
@@ -49,7 +50,7 @@ FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed"
                     "out_of_bounds")
 
 #: The plant integrators a run may use.
-INTEGRATORS = ("backward-euler", "rk45", "radau")
+INTEGRATORS = choices.INTEGRATORS
 
 
 def run_length(plant: SymbolicPlant, t_final: float | None, dt: float | None,

@@ -89,6 +89,27 @@ def test_command_imports_only_what_it_uses(modules_after, argv, extra):
     assert _unwanted(modules, extra) == []
 
 
+@pytest.mark.parametrize("argv", [("--help",), ("simulate", "--help"), ("tune", "--help")],
+                         ids=["root", "simulate", "tune"])
+def test_help_builds_its_choices_without_the_numeric_libraries(modules_after, argv):
+    # the --controller, --weighting, --lang, --precision and --integrator choices come from the
+    # registry and dtnmpc_cli.choices at start-up: neither may pull in sympy, numpy or scipy
+    # (typer itself validates a command's options with pydantic)
+    modules = modules_after(*argv)
+    assert "dtnmpc_cli.choices" in modules and "dtnmpc_cli.controllers" in modules
+    heavy = [m for m in modules if m.split(".")[0] in ("sympy", "numpy", "scipy")]
+    assert heavy == []
+
+
+def test_the_registry_imports_its_heavy_parts_on_use():
+    # the light part (names, labels, colours) is plain data; the design functions and the tuning
+    # models are imported when first asked for
+    script = ("import sys; from dtnmpc_cli import controllers as c; before = 'sympy' in sys.modules; "
+              "c.controller('flc').design; c.design_dtnmpc; print(before, 'sympy' in sys.modules)")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=180)
+    assert proc.stdout.split() == ["False", "True"], proc.stderr
+
+
 def test_check_table_still_uses_rich(modules_after):
     # the guard above is not vacuous: a table run does load rich
     assert "rich.table" in modules_after("check", PENDULUM)

@@ -17,23 +17,36 @@ rebuilding or re-validating the plant::
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 from ..errors import AnalysisError, SpecError
-from ..spec import DtnmpcTuning, FlcTuning, SimulationSpec
-from .dtnmpc import design_dtnmpc
-from .flc import design_flc
-from .law import CompiledLaw
 
-__all__ = ["Controller", "CONTROLLERS", "controller", "controller_names", "file_tuning",
+if TYPE_CHECKING:
+    from ..spec import SimulationSpec
+    from .law import CompiledLaw
+
+__all__ = ["Controller", "CONTROLLERS", "EVERY_CONTROLLER", "controller", "controller_names", "file_tuning",
            "file_settings", "tuning_from_mapping", "design", "design_dtnmpc", "design_flc", "CompiledLaw",
            "has_virtual_input", "controller_label"]
+
+
+def _resolve(reference: str) -> Any:
+    """The object ``"package.module:name"`` names, imported on first use."""
+    module, _, name = reference.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 @dataclass(frozen=True)
 class Controller:
     """One controller dtnmpc can design.
+
+    The light part (name, label, colour, line style, virtual input) is plain data, so
+    the command line reads it at start-up; the heavy parts (the tuning model, a pydantic
+    model, and the design function, which needs sympy and numpy) are named by
+    ``"module:name"`` and imported when first used.
 
     Attributes
     ----------
@@ -45,32 +58,76 @@ class Controller:
         Its line colour in figures (hex).
     line_style : str
         Its matplotlib line style.
-    tuning_model : type
-        The pydantic model of its table.
-    design : callable
-        ``design(analysis, tuning, dt) -> CompiledLaw``.
     virtual_input : bool
         Whether the law has a virtual input v (reported as ``v_max_abs``).
+    tuning_model_ref : str
+        ``"module:name"`` of the pydantic model of its table.
+    design_ref : str
+        ``"module:name"`` of its design function, ``f(analysis, tuning=None, dt=None, **kw)``
+        when ``sampled``, else ``f(analysis, tuning=None, **kw)``.
+    sampled : bool
+        Whether the law depends on the sampling time dt (the design function takes it).
     """
 
     name: str
     label: str
     colour: str
     line_style: str
-    tuning_model: type
-    design: Callable
     virtual_input: bool
+    tuning_model_ref: str
+    design_ref: str
+    sampled: bool = True
+
+    @property
+    def tuning_model(self) -> type:
+        """The pydantic model of the controller's ``[controllers.NAME]`` table."""
+        model: type = _resolve(self.tuning_model_ref)
+        return model
+
+    @property
+    def design(self) -> Callable[..., CompiledLaw]:
+        """``design(analysis, tuning=None, dt=None, **kw) -> CompiledLaw``."""
+        function = _resolve(self.design_ref)
+        if self.sampled:
+            return function
+
+        def unsampled(analysis, tuning=None, dt=None, **kw) -> CompiledLaw:
+            return function(analysis, tuning, **kw)  # the law does not depend on dt
+        return unsampled
 
 
-def _design_flc(analysis, tuning=None, dt=None, **kw) -> CompiledLaw:
-    return design_flc(analysis, tuning, **kw)  # the FLC law does not depend on dt
-
-
-#: The registry, in the order reports show the controllers.
+#: The registry, in the order reports show the controllers. Adding a law is adding its entry here
+#: (and its table to :class:`dtnmpc_cli.spec.ControllersSpec`).
 CONTROLLERS: dict[str, Controller] = {
-    "dtnmpc": Controller("dtnmpc", "DT-NMPC", "#1f5fa8", "-", DtnmpcTuning, design_dtnmpc, False),
-    "flc": Controller("flc", "FLC", "#c0392b", "--", FlcTuning, _design_flc, True),
+    "dtnmpc": Controller("dtnmpc", "DT-NMPC", "#1f5fa8", "-", virtual_input=False,
+                         tuning_model_ref="dtnmpc_cli.spec:DtnmpcTuning",
+                         design_ref="dtnmpc_cli.controllers.dtnmpc:design_dtnmpc"),
+    "flc": Controller("flc", "FLC", "#c0392b", "--", virtual_input=True,
+                      tuning_model_ref="dtnmpc_cli.spec:FlcTuning",
+                      design_ref="dtnmpc_cli.controllers.flc:design_flc", sampled=False),
 }
+
+#: The ``--controller`` choice (and the library's ``controller=`` value) that means every
+#: controller the plant file configures.
+EVERY_CONTROLLER = "both"
+
+#: What this package serves on first use (start-up time: they import sympy and numpy).
+_LAZY = {"CompiledLaw": "dtnmpc_cli.controllers.law:CompiledLaw",
+         "design_dtnmpc": "dtnmpc_cli.controllers.dtnmpc:design_dtnmpc",
+         "design_flc": "dtnmpc_cli.controllers.flc:design_flc"}
+
+
+def __getattr__(name: str) -> Any:
+    """``CompiledLaw``, ``design_dtnmpc`` and ``design_flc``, imported on first use.
+
+    Importing the registry stays free of sympy and numpy (the command line reads its
+    names at start-up); the law record and the design functions come with their modules.
+    """
+    if name in _LAZY:
+        value = _resolve(_LAZY[name])
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def controller_names() -> tuple[str, ...]:
@@ -132,7 +189,7 @@ def tuning_from_mapping(plant, name: str, data: Mapping):
     SpecError
         Naming ``controllers.NAME.KEY``, as a bad value in the file would.
     """
-    from ..loader import validate_table
+    from ..loader import validate_table  # start-up time: pydantic, only when a mapping is validated
     return validate_table(controller(name).tuning_model, dict(data), plant.file, f"controllers.{name}")
 
 

@@ -31,11 +31,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .. import choices
+
 __all__ = ["WEIGHTINGS", "prediction_row", "row_derivative", "gram_matrix", "weighting_matrix",
            "error_polynomial", "error_damping", "derivative_damping", "describe_error_polynomial"]
 
 #: The DT-NMPC weightings T_hat of ``[controllers.dtnmpc] weighting``.
-WEIGHTINGS = ("paper", "integral", "derivative")
+WEIGHTINGS = choices.WEIGHTINGS
 
 
 def prediction_row(tau: float, rho: int) -> np.ndarray:

@@ -13,6 +13,7 @@ import csv
 from collections.abc import Iterable
 from pathlib import Path
 
+from .. import choices
 from .documents import basin_json, dumps, montecarlo_json, simulate_json, tune_json
 from .files import atomic_file, atomic_write_bytes, atomic_write_text, ensure_dir, staged_folder
 from .tables import cells_csv, metrics_csv, scenario_rows, summary_markdown, trajectory_csv
@@ -49,9 +50,9 @@ def _write_simulation_files(result, folder: Path, formats: Iterable[str]) -> lis
 
 
 #: Formats ``dtnmpc report`` can write.
-REPORT_FORMATS = ("png", "svg", "pdf", "csv", "json", "md")
+REPORT_FORMATS = choices.REPORT_FORMATS
 #: The formats of ``report --format`` that are figures.
-FIGURE_FORMATS = ("png", "svg", "pdf")
+FIGURE_FORMATS = choices.FIGURE_FORMATS
 
 
 def parse_formats(text: str) -> tuple[str, ...]:
