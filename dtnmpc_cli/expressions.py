@@ -447,8 +447,8 @@ class _Walker:
         # a left-deep chain a + b - c + ... is folded in a loop, left to right as Python
         # groups it, so its length costs no recursion
         chain = [node]
-        while _family(chain[-1].left) == family:
-            chain.append(chain[-1].left)
+        while isinstance(left := chain[-1].left, ast.BinOp) and _family(left) == family:
+            chain.append(left)
         acc, acc_v = self.visit(chain[-1].left)
         for link in reversed(chain):
             link_op = _BINOPS[type(link.op)]

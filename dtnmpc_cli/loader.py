@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
+from pydantic_core import ErrorDetails
 
 from .errors import SpecError
 from .spec import PlantSpec, check_cross_fields
@@ -59,7 +60,7 @@ def _translate(exc: ValidationError, file: str) -> SpecError:
     return SpecError(msg, file=file, key=key or None)
 
 
-def _describe(error: dict, errors: list) -> tuple[str, str]:
+def _describe(error: ErrorDetails, errors: list[ErrorDetails]) -> tuple[str, str]:
     """One pydantic error as (key path, message)."""
     # pydantic reports union members separately; keep the path, say it plainly
     loc = tuple(p for p in error["loc"] if not (isinstance(p, str) and _is_union_tag(p)))

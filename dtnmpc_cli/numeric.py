@@ -180,21 +180,21 @@ def _cse_form(args: tuple, exprs: tuple, cse: bool, definitions: tuple) -> CSEFo
     # (e, pi, sign, ...). One xreplace pass per expression, whatever its size.
     positional = [sp.Symbol(f"_arg{i}") for i in range(len(args))]
     rename = dict(zip(args, positional))
-    exprs = [e.xreplace(rename) for e in exprs]
-    definitions = [(s, e.xreplace(rename)) for s, e in definitions]
-    do_cse = cse and not _larger_than(exprs + [e for _, e in definitions], MAX_CSE_NODES)
-    if not definitions and do_cse and not _has_wide_node(exprs):
+    renamed = [e.xreplace(rename) for e in exprs]
+    renamed_definitions = [(s, e.xreplace(rename)) for s, e in definitions]
+    do_cse = cse and not _larger_than(renamed + [e for _, e in renamed_definitions], MAX_CSE_NODES)
+    if not renamed_definitions and do_cse and not _has_wide_node(renamed):
         # the common case, small and narrow: sympy's own CSE, as lambdify(..., cse=True) runs it
-        lines, reduced = sp.cse(exprs, list=False)
+        lines, reduced = sp.cse(renamed, list=False)
     else:
-        lines, reduced = _staged_cse(definitions, do_cse)(exprs)
+        lines, reduced = _staged_cse(renamed_definitions, do_cse)(renamed)
     # sympy's names for the common subexpressions (x0, x1, ...) get the documented prefix
     named = {sym: sp.Symbol(f"{CSE_PREFIX}{sym.name[1:]}") for sym, _ in lines
              if sym.name[:1] == "x" and sym.name[1:].isdigit()}
     if named:
         lines = [(named.get(sym, sym), e.xreplace(named)) for sym, e in lines]
         reduced = [e.xreplace(named) for e in reduced]
-    return CSEForm(tuple(positional), tuple(lines), tuple(reduced), tuple(exprs))
+    return CSEForm(tuple(positional), tuple(lines), tuple(reduced), tuple(renamed))
 
 
 def compile_form(form: CSEForm, module: str = "math") -> Callable:

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .analysis import Analysis, analyse
-from .controllers import CompiledLaw, controller_names, design
+from .controllers import CompiledLaw, controller_names, design, file_tuning
 from .errors import AnalysisError, SpecError, parameter
 from .formatting import format_complex, format_modulus, format_number
 from .loader import load_spec, spec_from_mapping, validate_table
@@ -235,6 +235,7 @@ class CheckResult:
                         f"{'' if det is None else f' = {det}'} {why} there, so the vector relative degree "
                         "is not defined at the reference)")
             rho = self.analysis.relative_degree
+            assert rho is not None  # laws were designed, so the relative degree is defined
             return (f"the law cannot hold the reference: the reference equilibrium{where} lies on the "
                     f"singular set (the decoupling term L_g L_f^{rho - 1} h = {self.analysis.decoupling_term} "
                     f"{why} there, so the relative degree is not defined at the reference)")
@@ -282,14 +283,15 @@ def check_plant(source: str | os.PathLike | SymbolicPlant, *,
             stab.append(st)
             _add_new(warnings, law.warnings)
     # the note spells out the paper weighting (with "integral" the horizon k_h dt shapes T_hat)
+    dtnmpc = plant.spec.controllers.dtnmpc
     notes = ((kh_cancels_note(plant),) if "dtnmpc" in laws and not plant.is_mimo
-             and plant.spec.controllers.dtnmpc.weighting == "paper" else ())
+             and dtnmpc is not None and dtnmpc.weighting == "paper" else ())
     return CheckResult(plant, analysis, laws, tuple(stab), tuple(warnings), notes)
 
 
 def kh_cancels_note(plant: SymbolicPlant) -> str:
     """Why k_h has no effect on law (20) for a scalar input (both weights carry it)."""
-    kh = plant.spec.controllers.dtnmpc.kh
+    kh = file_tuning(plant, "dtnmpc").kh
     return ("DT-NMPC: k_h cancels from law (20): T_hat = k_h dt T_y T_y^T and R = k_h R_bar both carry "
             "it, so u = u_d - dt T_y[rho] A (T_y . (M + H u_d)) / (dt T_y[rho]^2 A^2 + lambda R_bar) "
             f"with A = L_g L_f^(rho-1) h; changing kh (here {kh}) changes nothing: tune Ty, lambda "
@@ -502,7 +504,7 @@ def _design_and_linearise(analysis: Analysis, name: str, dt: float | None, warni
     """Design one law and its local stability; warn when the linearised loop is not stable."""
     law = design(analysis, name, dt=dt)
     st = local_stability(analysis.plant, law, dt=dt, integrator=integrator)
-    if st.stable is False:
+    if st.stable is False and st.eigenvalues is not None:  # a verdict comes with its eigenvalues
         warnings.append(f"{name}: the closed loop linearised at the reference has an eigenvalue "
                         "with non-negative real part (" + ", ".join(format_complex(e) for e in st.eigenvalues) + ")")
     _sampled_warnings(name, st, warnings)
@@ -517,7 +519,7 @@ def _sampled_warnings(name: str, st: LocalStability, warnings: list) -> None:
     if s is None or s.eigenvalues is None:
         return
     where = f"dt = {s.dt:g} s, {s.integrator}"
-    if s.stable is False:
+    if s.stable is False and s.spectral_radius is not None:  # a verdict comes with its radius
         warnings.append(f"{name}: the designed law is unstable as sampled ({where}): the one-step "
                         f"map at the reference has an eigenvalue of modulus {format_modulus(s.spectral_radius)} >= 1")
     elif s.stable is None:

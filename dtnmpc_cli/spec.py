@@ -335,7 +335,8 @@ class PlantSpec(_Strict):
     model: ModelSpec
     simulation: SimulationSpec
     controllers: ControllersSpec
-    montecarlo: MonteCarloSpec = Field(default_factory=MonteCarloSpec)
+    # mypy, without pydantic's plugin, does not see that every field of MonteCarloSpec has a default
+    montecarlo: MonteCarloSpec = Field(default_factory=MonteCarloSpec)  # type: ignore[arg-type]
 
     @field_validator("name")
     @classmethod
@@ -371,10 +372,11 @@ def check_cross_fields(spec: PlantSpec) -> None:
         raise SpecError(f"f has {len(m.f)} entries but there are {n} states; give one per state",
                         key="model.f")
     if len(m.g) != n:
-        rows = isinstance(m.g, list) and m.g and all(isinstance(r, list) for r in m.g)
+        first_row = m.g[0] if m.g else None
+        rows = isinstance(first_row, list) and all(isinstance(r, list) for r in m.g)
         hint = (f"; with several inputs g is {n} rows (one per state) of one entry per input"
-                + (f" (this g has {len(m.g)} rows of {len(m.g[0])}: transposed?)"
-                   if rows and len(m.g[0]) == n else "")) if rows else ""
+                + (f" (this g has {len(m.g)} rows of {len(first_row)}: transposed?)"
+                   if isinstance(first_row, list) and len(first_row) == n else "")) if rows else ""
         raise SpecError(f"g has {len(m.g)} entries but there are {n} states; give one per state{hint}",
                         key="model.g")
     _check_square(m)

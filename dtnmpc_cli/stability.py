@@ -253,6 +253,7 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
         return none("not computed: the reference varies in time")
     subs = plant.nominal_substitutions()
     m = plant.m
+    w: float | np.ndarray
     if m == 1:
         w = float(plant.reference.subs(subs))
         eq = find_equilibrium(plant, w)

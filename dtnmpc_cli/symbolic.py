@@ -355,9 +355,12 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
 
     f = sp.Matrix([model_expr(src, f"model.f[{i}]") for i, src in enumerate(m.f)])
     if mimo:
+        # validated (spec.check_cross_fields): g is rows of one entry per input, h a list
+        rows = [row if isinstance(row, list) else [row] for row in m.g]
         g = sp.Matrix([[model_expr(src, f"model.g[{i}][{j}]") for j, src in enumerate(row)]
-                       for i, row in enumerate(m.g)])
-        outputs = tuple(model_expr(src, f"model.h[{i}]") for i, src in enumerate(m.h))
+                       for i, row in enumerate(rows)])
+        outputs = tuple(model_expr(src, f"model.h[{i}]")
+                        for i, src in enumerate(m.h if isinstance(m.h, list) else [m.h]))
         for j in range(g.shape[1]):
             if all(e == 0 for e in g[:, j]):
                 raise SpecError(f"column {j} of g is zero everywhere: the input {input_names[j]!r} does not "
@@ -386,7 +389,7 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
     else:
         references = (_parse(sim.reference, names, "simulation.reference", file, allow_time=True,
                              time_symbol=TIME)[0],)
-    limits = []
+    limits: list[tuple[float | None, ...]] = []
     for key in ("u_min", "u_max"):
         src = getattr(sim, key)
         if src is None:

@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import copy
+import math
 import tomllib
+import typing
 
 import numpy as np
+import pydantic
 import pytest
 from conftest import GOOD, PLANTS_DIR, SHIPPED
 
 from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.loader import format_loc, load_spec, spec_from_mapping
 from dtnmpc_cli.pipeline import load_plant
+from dtnmpc_cli.spec import PlantSpec
 
 
 @pytest.mark.parametrize("name", SHIPPED)
@@ -269,13 +274,6 @@ def test_output_unit_not_inherited_when_h_is_not_a_bare_state():
 
 # --- huge integers in every real-valued key ---------------------------------------------------
 
-import copy
-import math
-import typing
-
-import pydantic
-
-from dtnmpc_cli.spec import PlantSpec
 
 #: GOOD with every optional real-valued key given, so that each can be replaced.
 _FULL = tomllib.loads(GOOD + '''

@@ -87,7 +87,7 @@ def test_cse_form_has_prefixed_temporaries_and_is_what_compile_exprs_prints():
     names = [str(s) for s, _ in form.temporaries]
     assert names and all(n.startswith(CSE_PREFIX) for n in names)
     source = inspect.getsource(compile_exprs(args, exprs))
-    for s, e in form.temporaries:
+    for s, _ in form.temporaries:
         assert f"{s} = " in source
     assert inspect.getsource(compile_form(form)) == source
     # the form evaluates to the expressions

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json as _json
+
 import pytest
 from conftest import GOOD, PLANTS_DIR
+from typer.testing import CliRunner as _CliRunner
 
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.errors import SpecError
@@ -156,9 +159,6 @@ def test_simulate_plant_refusal_names_the_file_and_keeps_the_failure():
 
 # --- square MIMO plants: check analyses them, every other command refuses them ---------------
 
-import json as _json
-
-from typer.testing import CliRunner as _CliRunner
 
 MIMO_DIR = PLANTS_DIR  # the square MIMO plants ship with the others
 _runner = _CliRunner()

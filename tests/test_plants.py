@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import json
+import time as _time
 
 import pytest
 from conftest import PLANTS_DIR, SHIPPED
+from typer.testing import CliRunner as _CliRunner
 
+from dtnmpc_cli.cli import app as _app
 from dtnmpc_cli.errors import AnalysisError
 from dtnmpc_cli.pipeline import check_plant, simulate_plant
 
@@ -102,11 +105,6 @@ def test_flexible_joint_dtnmpc_with_paper_tuning_does_not_settle():
 
 # --- the adversarial plant families end cleanly through the command line --------------------
 
-import time as _time
-
-from typer.testing import CliRunner as _CliRunner
-
-from dtnmpc_cli.cli import app as _app
 
 _BASE = '''name = "adv"
 {params}

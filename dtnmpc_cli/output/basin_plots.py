@@ -8,6 +8,7 @@ are never changed.
 from __future__ import annotations
 
 import io
+from typing import Any
 
 import matplotlib
 import numpy as np
@@ -34,7 +35,7 @@ NOT_SETTLED_COLOR = "#c9c9c9"
 _SPAN_ALPHA = 0.5
 SETTLING_CMAP = "viridis"
 
-_STYLE = {"font.size": 10, "axes.grid": False, "axes.spines.top": False, "axes.spines.right": False,
+_STYLE: dict[Any, Any] = {"font.size": 10, "axes.grid": False, "axes.spines.top": False, "axes.spines.right": False,
           "legend.framealpha": 0.92, "figure.dpi": 100, "savefig.dpi": 110}
 
 
@@ -48,12 +49,18 @@ def _label(name: str, unit: str) -> str:
     return f"{name} [{unit}]" if unit else name
 
 
+def _settling_top(result: BasinResult) -> float:
+    """The top of the settling-time scale: the longest settling time of any controller's
+    settled cells (t_final when none settled), at least 1e-9."""
+    settled = [r.settling_time[r.settled] for r in result.results]
+    vals = np.concatenate(settled) if settled else np.array([])
+    vmax = float(vals.max()) if vals.size else result.t_final
+    return float(max(vmax, 1e-9))
+
+
 def _scale(result: BasinResult) -> Normalize:
     """One settling-time colour scale for every controller."""
-    vals = [r.settling_time[r.settled] for r in result.results]
-    vals = np.concatenate(vals) if vals else np.array([])
-    vmax = float(vals.max()) if vals.size else result.t_final
-    return Normalize(vmin=0.0, vmax=max(vmax, 1e-9))
+    return Normalize(vmin=0.0, vmax=_settling_top(result))
 
 
 def _categories(result: BasinResult) -> list[str]:
@@ -162,7 +169,7 @@ def _one_axis(result: BasinResult) -> Figure:
     axes = fig.subplots(k, 1, sharex=True, sharey=True, squeeze=False)[:, 0]
     x = ax0.values
     edges = _edges(x)
-    top = _scale(result).vmax
+    top = _settling_top(result)
     for ax, r in zip(axes, result.results):
         ok = r.status == STATUS_CODES["ok"]
         for code, word in enumerate(STATUS_NAMES):

@@ -335,7 +335,8 @@ def tune_renderables(outcome) -> list:
         cm, rm = worst_case_metrics(r.current["metrics"]), worst_case_metrics(r.metrics)
         for key in ("settling_time_s", "overshoot_pct", "u_max_abs", "rise_time_s", "iae"):
             t.add_row(("worst " if mimo else "") + key if key != "iae" or not mimo else "iae (sum)",
-                      format_number(None if rm is None else rm.get(key)), format_number(cm.get(key)))
+                      format_number(None if rm is None else rm.get(key)),
+                      format_number(None if cm is None else cm.get(key)))
         if mimo and r.metrics is not None:  # each channel's values of the tuned (or nearest) loop
             for name, vals in r.metrics.items():
                 if name != "input_metrics":
@@ -369,6 +370,7 @@ def tune_renderables(outcome) -> list:
                 p.add_column(c)
             for e in r.pareto:
                 m = worst_case_metrics(e["metrics"])
+                assert m is not None  # a Pareto point always carries its metrics
                 p.add_row(escape(_fmt_tuning(e["tuning"])), format_number(m["settling_time_s"]), format_number(m["u_max_abs"]),
                           format_number(m["overshoot_pct"]), format_number(m["iae"]))
             parts.append(p)

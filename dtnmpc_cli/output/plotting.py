@@ -370,7 +370,7 @@ def pareto_figure(outcome) -> Figure:
     from ..studies.tuning import worst_case_metrics  # several outputs: the worst channel's values
     for ax, r in zip(axes[0], res):
         front = [worst_case_metrics(e["metrics"]) for e in r.pareto]
-        pts = [(m["settling_time_s"], m["u_max_abs"], m["overshoot_pct"]) for m in front]
+        pts = [(m["settling_time_s"], m["u_max_abs"], m["overshoot_pct"]) for m in front if m is not None]
         if pts:
             a = np.array(pts, dtype=float)
             sc = ax.scatter(a[:, 0], a[:, 1], c=a[:, 2], cmap="viridis", s=28, zorder=3)

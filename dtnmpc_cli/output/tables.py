@@ -264,12 +264,13 @@ def scenario_rows(result) -> Iterator[list]:
     from ..batch import STATUS_NAMES
     plant = result.plant
     names = list(plant.parameter_names)
+    columns: list[tuple[str, str, int | None]]
     if plant.m == 1:
         columns = [(k, k, None) for k in METRIC_NAMES]
     else:  # several channels: OUTPUT_METRIC for each output, INPUT_METRIC for each input
         from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
-        columns = ([(f"{o}_{k}", k, i) for i, o in enumerate(plant.output_names) for k in OUTPUT_METRIC_NAMES]
-                   + [(f"{u}_{k}", k, j) for j, u in enumerate(plant.input_names) for k in INPUT_METRIC_NAMES])
+        columns = [(f"{o}_{k}", k, i) for i, o in enumerate(plant.output_names) for k in OUTPUT_METRIC_NAMES]
+        columns += [(f"{u}_{k}", k, j) for j, u in enumerate(plant.input_names) for k in INPUT_METRIC_NAMES]
     yield ["sample", "controller", "status", *names, *[c[0] for c in columns]]
     for st in result.results:
         cols = [st.metrics[k] if i is None else st.metrics[k][:, i] for _, k, i in columns]
