@@ -126,7 +126,7 @@ def _in_process(fn, args, cpu_seconds, memory_bytes):
 
 
 def _in_worker(fn, args, cpu_seconds, memory_bytes):
-    import resource
+    import resource  # here, not at the top: POSIX only (the caller runs this only where fork exists)
     read_fd, write_fd = os.pipe()
     pid = os.fork()
     if pid == 0:  # the worker: bounded by the kernel, reports through the pipe

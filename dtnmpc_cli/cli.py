@@ -693,6 +693,7 @@ def tune(plant: Path = PLANT_ARG,
         from .output.documents import tune_json
         from .output.files import atomic_write_text
         from .output.writers import write_tune_outputs
+        from .pipeline import simulate_tuned
         from .studies.tuning import Specs, tune_plant, tuned_file_text
         specs = Specs(settling_time, overshoot, u_max)
         if budget < 1:
@@ -718,7 +719,8 @@ def tune(plant: Path = PLANT_ARG,
             written.append(atomic_write_text(write, tuned_file_text(text, outcome.results)))
         if out is not None:
             with stderr.status("writing figures ..."):
-                written.extend(write_tune_outputs(outcome, text, str(plant), out))
+                response = simulate_tuned(outcome, text, str(plant))
+                written.extend(write_tune_outputs(outcome, out, response))
         _print_paths(written, to_stderr=json_out)
         if not outcome.all_feasible:
             raise typer.Exit(EXIT_FAILED)

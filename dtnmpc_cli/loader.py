@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 from pydantic_core import ErrorDetails
 
 from .errors import SpecError
@@ -122,7 +122,6 @@ def _known_keys(loc: tuple) -> list[str]:
 
 def _model_of(annotation: Any):
     """The pydantic model inside ``Optional[list[Model]]`` and the like, or None."""
-    from pydantic import BaseModel
     stack = [annotation]
     while stack:
         a = stack.pop()
@@ -133,7 +132,7 @@ def _model_of(annotation: Any):
 
 
 def _suggest(loc: tuple, errors: list) -> str:
-    import difflib
+    import difflib  # start-up time: only a misspelt key needs it
     key = str(loc[-1])
     missing = [str(e["loc"][-1]) for e in errors if e["type"] == "missing" and e["loc"][:-1] == loc[:-1]]
     known = _known_keys(loc)

@@ -19,22 +19,24 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .analysis import Analysis, analyse
-from .controllers import CompiledLaw, controller_names, design, file_tuning
+from .controllers import EVERY_CONTROLLER, CompiledLaw, controller_names, design, file_tuning
 from .errors import AnalysisError, SpecError, parameter
 from .formatting import format_complex, format_modulus, format_number
 from .loader import load_spec, spec_from_mapping, validate_table
 from .metrics import ChannelMetrics, Metrics, channel_metrics, compute_metrics
+from .plants import PLANTS_DIR
 from .spec import SimulationSpec
 from .stability import LocalStability, local_stability
 from .symbolic import SymbolicPlant, build_plant
 
 if TYPE_CHECKING:
     from .simulate import Trajectory
+    from .studies.tuning import TuneOutcome
 
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
            "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused",
-           "simulation_settings", "kh_cancels_note", "sampling_warnings"]
+           "simulation_settings", "kh_cancels_note", "sampling_warnings", "simulate_tuned"]
 
 #: The controllers a plant file may configure, in the order they are run and reported (the registry's).
 CONTROLLERS = controller_names()
@@ -67,7 +69,6 @@ def shipped_plants() -> dict[str, Path]:
     dict of str to pathlib.Path
         Sorted by name.
     """
-    from .plants import PLANTS_DIR
     return {p.stem: p for p in sorted(PLANTS_DIR.glob("*.toml"))}
 
 
@@ -435,6 +436,32 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
                    else channel_metrics(traj, plant.output_names, plant.input_names))
         runs.append(RunResult(name, law, traj, metrics, st))
     return SimulationResult(plant, analysis, tuple(runs), tuple(warnings))
+
+
+def simulate_tuned(outcome: TuneOutcome, source_text: str, file: str) -> SimulationResult | None:
+    """The closed loop of a search's tunings: the plant file with the tuned tables, simulated.
+
+    Parameters
+    ----------
+    outcome : TuneOutcome
+        What :func:`~dtnmpc_cli.studies.tuning.tune_plant` returned.
+    source_text : str
+        The plant file's text, the one the search read.
+    file : str
+        The plant file's name (messages name it).
+
+    Returns
+    -------
+    SimulationResult or None
+        The runs of every controller the search tuned (the tuned one alone when it tuned one);
+        None when it tuned none.
+    """
+    from .studies.tuning import tuned_plant  # start-up time: only tune loads the study
+    chosen = [r.controller for r in outcome.results if r.tuning is not None]
+    if not chosen:
+        return None
+    plant = tuned_plant(source_text, file, outcome)
+    return simulate_plant(plant, chosen[0] if len(chosen) == 1 else EVERY_CONTROLLER)
 
 
 def _plant(source, overrides) -> SymbolicPlant:

@@ -257,3 +257,12 @@ def test_studies_name_the_file_when_the_analysis_refuses_it(args, tmp_path):
     r = _cli(args[0], path, *args[1:])
     assert r.exit_code == 1, r.output
     assert f"{path}: " in r.output and "singular" in r.output and "Traceback" not in r.output
+
+
+def test_simulate_tuned_runs_nothing_when_no_controller_was_tuned():
+    # the front door runs the tuned loop for `tune --out`; the output layer only draws it
+    from types import SimpleNamespace
+
+    from dtnmpc_cli.pipeline import simulate_tuned
+    outcome = SimpleNamespace(results=[SimpleNamespace(controller="dtnmpc", tuning=None)])
+    assert simulate_tuned(outcome, "", "unused.toml") is None

@@ -14,6 +14,7 @@ import matplotlib
 import numpy as np
 from matplotlib import patheffects
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize, to_rgba
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -141,7 +142,6 @@ def _two_axes(result: BasinResult) -> Figure:
                                    marker="o", ms=10, mfc="none", mec="black", mew=1.6, clip_on=False,
                                    zorder=5, path_effects=ring, label="reference equilibrium")[0])
     axes[0].set_ylabel(_label(ax1.state, plant.unit(ax1.state)))
-    from matplotlib.cm import ScalarMappable
     sm = ScalarMappable(norm=norm, cmap=cmap)
     cb = fig.colorbar(sm, ax=list(axes), shrink=0.9, pad=0.015)
     cb.set_label("settling time [s] (settled cells)")

@@ -10,12 +10,15 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import numpy as np
+from rich.console import Group
 from rich.markup import escape
 from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
-from ..controllers import controller_label, has_virtual_input
+from ..controllers import controller, controller_label, has_virtual_input
+from ..controllers.weighting import describe_error_polynomial
 from ..formatting import (
     clean_number,
     clean_vector,
@@ -24,9 +27,10 @@ from ..formatting import (
     format_number,
     format_vector,
 )
-from ..metrics import METRIC_NAMES, no_step
+from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES, no_step
+from ..symbolic import TIME
 from .documents import bracket_label, channel_metrics_json, input_metrics_json, mimo_verdict, siso_verdict, u0_value
-from .tables import display_status, metric_label, metric_rows
+from .tables import METRIC_LABELS, display_status, metric_cell, metric_label, metric_rows
 
 if TYPE_CHECKING:  # annotations only
     from ..pipeline import CheckResult, SimulationResult
@@ -119,7 +123,6 @@ def check_renderables(result) -> list:
             d.append(f"  T_hat ({_WEIGHTING_FORMULA.get(det.get('weighting', 'paper'), '')}) =\n")
             for row in det["T_hat"]:
                 d.append(f"    {format_vector(row, clean=True)}\n")
-            from ..controllers.weighting import describe_error_polynomial
             d.append("  error dynamics at lambda = 0 (row rho of T_hat): "
                      f"{describe_error_polynomial(det['T_hat'])}\n")
             u_d = clean_number(det["u_d"], 1.0)
@@ -261,7 +264,6 @@ def montecarlo_renderables(result) -> list:
     if p.m == 1:
         add_rows(METRIC_NAMES, p.unit(p.input_name))
     else:  # several channels: each output's metrics, then each input's
-        from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
         for i, name in enumerate(p.output_names):
             add_rows(OUTPUT_METRIC_NAMES, "", i, f"{name}: ")
         for j, name in enumerate(p.input_names):
@@ -283,7 +285,7 @@ def basin_renderables(result) -> list:
     rows = {"settled": "settled", "not_settled": "not settled", "failed": "failed"}
     for key, label in rows.items():
         t.add_row(label, *[f"{r.counts()[key]} ({r.shares()[key]:.1%})" for r in result.results])
-    from ..batch import STATUS_NAMES
+    from ..batch import STATUS_NAMES  # start-up time: check and simulate never load the batch simulator
     words = [w for w in STATUS_NAMES if any(w in r.failures() for r in result.results)]
     for w in words:
         t.add_row(f"  {w}", *[str(r.failures().get(w, 0)) for r in result.results])
@@ -311,7 +313,7 @@ def _fmt_tuning(t: dict | None) -> str:
 
 def tune_renderables(outcome) -> list:
     """Rich renderables: per controller, the best tuning beside the file's, the misses, the Pareto set."""
-    from ..studies.tuning import SPEC_KEYS
+    from ..studies.tuning import SPEC_KEYS, worst_case_metrics  # start-up time: only tune loads the study
     parts: list = []
     specs = outcome.specs.as_dict()
     spec_line = ", ".join(f"{_SPEC_WORDS[k][0]} <= {v:g} {_SPEC_WORDS[k][1]}".rstrip() for k, v in specs.items())
@@ -320,7 +322,6 @@ def tune_renderables(outcome) -> list:
     if outcome.robust:
         parts.append(Text(f"robust: the specs at the 95th percentile over {outcome.robust['samples']} plants "
                           f"({'; '.join(outcome.robust['vary'])}), every run must succeed"))
-    from ..studies.tuning import worst_case_metrics
     mimo = outcome.plant.m > 1
     if mimo:
         parts.append(Text("every spec holds on every channel: the rows show the worst channel (the largest "
@@ -383,9 +384,7 @@ def _stable_word(v) -> str:
 
 def reproduce_renderables(tables) -> list:
     """Rich tables (paper, measured, difference) with the explanations as numbered notes below."""
-    from rich.console import Group
-
-    from ..studies.reproduce import METRIC_TITLES, UNITS
+    from ..studies.reproduce import METRIC_TITLES, UNITS  # start-up time: only reproduce loads the study
     out = []
     for t in tables:
         tab = Table(title=f"{t.table}: {t.title}, {t.plant_file}", title_justify="left")
@@ -510,9 +509,6 @@ def mimo_check_renderables(result: CheckResult) -> list:
 
 def _mimo_design_lines(d: Text, result: CheckResult) -> None:
     """Each designed law of a plant of several inputs, output by output (as ``check --json``'s ``controllers``)."""
-    import numpy as np
-
-    from ..controllers.weighting import describe_error_polynomial
     p = result.plant
     for name, law in result.laws.items():
         det = law.design.as_dict()
@@ -543,9 +539,6 @@ def _mimo_design_lines(d: Text, result: CheckResult) -> None:
 
 def _mimo_simulate_renderables(result: SimulationResult, command: str) -> list:
     """The simulate table of a plant of several inputs: per output, then per input, controllers side by side."""
-    from ..controllers import controller
-    from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
-    from .tables import METRIC_LABELS, _fmt_metric
     p = result.plant
     t = Table(title=escape(f"dtnmpc {command}: {p.name}"), title_justify="left")
     t.add_column("metric", style="bold")
@@ -553,7 +546,6 @@ def _mimo_simulate_renderables(result: SimulationResult, command: str) -> list:
         t.add_column(controller(run.controller).label, justify="right")
     t.add_row("status", *[(f"[green]{s}[/]" if s == "ok" else f"[yellow]{s}[/]" if r.status == "ok"
                            else f"[red]{escape(s)}[/]") for r in result.runs for s in [display_status(r)]])
-    from ..symbolic import TIME
     docs = [channel_metrics_json(r) for r in result.runs]
     for i, name in enumerate(p.output_names):
         unit = p.unit(name)
@@ -562,14 +554,14 @@ def _mimo_simulate_renderables(result: SimulationResult, command: str) -> list:
         for key in OUTPUT_METRIC_NAMES:
             if key == "v_max_abs" and not any(controller(r.controller).virtual_input for r in result.runs):
                 continue
-            cells = [_fmt_metric(d[name].get(key), key) if key in d[name] else "-" for d in docs]
+            cells = [metric_cell(d[name].get(key), key) if key in d[name] else "-" for d in docs]
             t.add_row("  " + escape(metric_label(key, reference_varies=varies)), *cells)
     inputs = [input_metrics_json(r) for r in result.runs]
     for j, name in enumerate(p.input_names):
         unit = p.unit(name)
         t.add_row(f"[bold]input {escape(name)}[/]" + (f" ({escape(unit)})" if unit else ""), *[""] * len(result.runs))
         for key in INPUT_METRIC_NAMES:
-            t.add_row("  " + escape(METRIC_LABELS[key]), *[_fmt_metric(d[name][key], key) for d in inputs])
+            t.add_row("  " + escape(METRIC_LABELS[key]), *[metric_cell(d[name][key], key) for d in inputs])
         t.add_row("  u(0)", *["-" if u0_value(r) is None else f"{u0_value(r)[j]:.4g}" for r in result.runs])
     t.add_row("eigenvalues at reference", *[_eigenvalue_cell(r.stability) for r in result.runs])
     t.add_row("sampled |z| at reference", *[_sampled_cell(r.stability.sampled, where=False)

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..controllers import has_virtual_input
-from ..metrics import METRIC_NAMES
+from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 
 if TYPE_CHECKING:  # annotations only
     from ..pipeline import CheckResult
@@ -127,7 +127,7 @@ def siso_verdict(result) -> tuple[str, str]:
     """(level, text) of a check of one input, the table's verdict: ``failed`` with the reason,
     else :func:`~dtnmpc_cli.stability.stability_verdict`'s level (``ok``, ``unstable``,
     ``undecided``, ``not_computed``, ``singular``, ``saturated``)."""
-    from ..stability import stability_verdict
+    from ..stability import stability_verdict  # start-up time: dumps (plants --json) needs no numeric stack
     if result.failure is not None:
         return "failed", result.failure
     return stability_verdict(result.stability)
@@ -148,7 +148,6 @@ def _metrics_json(run) -> dict:
 
 def channel_metrics_json(run) -> dict:
     """Each output's metrics of a run of several outputs, keyed by output name (output metrics only)."""
-    from ..metrics import OUTPUT_METRIC_NAMES
     traj = run.trajectory
     out = {}
     for i, (name, m) in enumerate(run.metrics.outputs.items()):
@@ -209,7 +208,6 @@ def montecarlo_json(result) -> dict:
         if plant.m == 1:
             item["metrics"] = {k: st.percentiles(k) for k in METRIC_NAMES if not (k == "v_max_abs" and not with_v)}
         else:  # several outputs: keyed by output and by input name, as simulate --json keys one run
-            from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
             item["metrics"] = {name: {k: st.percentiles(k, i) for k in OUTPUT_METRIC_NAMES
                                       if not (k == "v_max_abs" and not with_v)}
                                for i, name in enumerate(plant.output_names)}
@@ -281,7 +279,7 @@ def mimo_verdict(result: CheckResult) -> tuple[str, str]:
     """(level, text) of a MIMO check: ``failed`` with the reason; ``unstable`` for unstable zero
     dynamics (both laws decouple the outputs, so they make the internal dynamics diverge);
     ``undecided`` / ``not_computed`` (:func:`~dtnmpc_cli.stability.stability_verdict`); ``ok``."""
-    from ..stability import stability_verdict
+    from ..stability import stability_verdict  # start-up time: dumps (plants --json) needs no numeric stack
     if result.failure is not None:
         return "failed", result.failure
     a = result.analysis

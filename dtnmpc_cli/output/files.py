@@ -225,7 +225,7 @@ def staged_folder(folder: str | os.PathLike):
 def _locked(folder: Path):
     """An exclusive advisory lock on ``folder`` (no-op where flock is missing)."""
     try:
-        import fcntl
+        import fcntl  # here, not at the top: POSIX only
     except ImportError:  # pragma: no cover - not POSIX
         yield
         return

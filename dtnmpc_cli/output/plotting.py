@@ -19,6 +19,7 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.text import Text
 
 from ..controllers import CONTROLLERS, controller_label
 from ..formatting import format_number
@@ -410,6 +411,5 @@ def figure_bytes(fig: Figure, fmt: str, dpi: int = 150) -> bytes:
 
 def _literal_texts(fig: Figure) -> None:
     """Turn mathtext off on every text of ``fig`` (figures made outside :func:`styled` too)."""
-    from matplotlib.text import Text
     for text in fig.findobj(Text):
         text.set_parse_math(False)

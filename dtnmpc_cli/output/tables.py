@@ -18,12 +18,13 @@ import numpy as np
 
 from ..controllers import controller_label, has_virtual_input
 from ..formatting import clean_metrics, format_number
-from ..metrics import METRIC_NAMES, no_step
+from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES, STEP_METRIC_NAMES, no_step
+from .documents import channel_metrics_json, input_metrics_json
 
 if TYPE_CHECKING:  # annotations only
     from ..simulate import Trajectory
 
-__all__ = ["METRIC_LABELS", "metric_label", "metric_rows", "metric_cells", "display_status", "trajectory_csv",
+__all__ = ["METRIC_LABELS", "metric_label", "metric_rows", "metric_cells", "metric_cell", "display_status", "trajectory_csv",
            "metrics_csv", "metrics_markdown", "md_text", "summary_markdown", "scenario_rows", "scenarios_csv",
            "csv_columns", "cells_csv"]
 
@@ -48,7 +49,6 @@ def metric_label(key: str, unit_u: str = "", reference_varies: bool = False,
                  with_unit: tuple[str, ...] = ("u_max_abs", "du_max_abs")) -> str:
     """A metric's row label (:data:`METRIC_LABELS`), with the unit of u on the metrics in ``with_unit``;
     step metrics say so when the reference varies in time."""
-    from ..metrics import STEP_METRIC_NAMES
     label = METRIC_LABELS[key]
     if key in with_unit and unit_u:
         label += f", {unit_u}"
@@ -75,7 +75,9 @@ def metric_rows(result) -> list[tuple[str, list[str]]]:
     return rows
 
 
-def _fmt_metric(v, key: str) -> str:
+def metric_cell(v, key: str) -> str:
+    """One metric's value as a table cell: 4 significant digits, "not settled" for a settling time
+    that is not defined, "-" for another value that is not."""
     return format_number(v, ".4g", "not settled" if key == "settling_time_s" else "-")
 
 
@@ -87,7 +89,7 @@ def metric_cells(result, key: str) -> list[str]:
             cells.append("-")
             continue
         v = getattr(run.metrics, key)
-        cells.append(_fmt_metric(v if v is None else clean_metrics({key: v}, run.trajectory.channel(0))[key], key))
+        cells.append(metric_cell(v if v is None else clean_metrics({key: v}, run.trajectory.channel(0))[key], key))
     return cells
 
 
@@ -141,8 +143,6 @@ def metrics_csv(result) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     if result.plant.is_mimo:  # one row per controller and channel (an output, or an input)
-        from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
-        from .documents import channel_metrics_json, input_metrics_json
         keys = [*OUTPUT_METRIC_NAMES, *INPUT_METRIC_NAMES]
         w.writerow(["controller", "status", "channel", *keys])
         for run in result.runs:
@@ -177,8 +177,6 @@ _MD_LINE_START = set("#+-=>")
 
 def _channels_markdown(result) -> str:
     """The metrics of several outputs and inputs as Markdown: a row per channel and metric."""
-    from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
-    from .documents import channel_metrics_json, input_metrics_json
     names = [controller_label(r.controller) for r in result.runs]
     lines = ["| channel | metric | " + " | ".join(names) + " |", "| --- | --- |" + " ---: |" * len(names)]
     lines.append("| | status | " + " | ".join(md_text(display_status(r)) for r in result.runs) + " |")
@@ -187,12 +185,12 @@ def _channels_markdown(result) -> str:
         for key in OUTPUT_METRIC_NAMES:
             if any(key in d[name] for d in docs):
                 lines.append(f"| {md_text(name)} | {md_text(METRIC_LABELS[key])} | "
-                             + " | ".join(_fmt_metric(d[name].get(key), key) for d in docs) + " |")
+                             + " | ".join(metric_cell(d[name].get(key), key) for d in docs) + " |")
     inputs = [input_metrics_json(r) for r in result.runs]
     for name in result.plant.input_names:
         for key in INPUT_METRIC_NAMES:
             lines.append(f"| {md_text(name)} | {md_text(METRIC_LABELS[key])} | "
-                         + " | ".join(_fmt_metric(d[name][key], key) for d in inputs) + " |")
+                         + " | ".join(metric_cell(d[name][key], key) for d in inputs) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -204,6 +202,7 @@ def md_text(text: str) -> str:
     becomes a hard break, so the text stays one paragraph and cannot start a
     heading or a list.
     """
+    # start-up time: only the Markdown summary needs these
     import html
     import re
     import unicodedata
@@ -255,20 +254,19 @@ def summary_markdown(result, figures: dict[str, str]) -> str:
 
 
 def _md_link(target: str) -> str:
-    from urllib.parse import quote
+    from urllib.parse import quote  # start-up time: only the Markdown summary needs it
     return quote(target)
 
 
 def scenario_rows(result) -> Iterator[list]:
     """The rows of :func:`scenarios_csv`, header first, generated lazily (bounded memory)."""
-    from ..batch import STATUS_NAMES
+    from ..batch import STATUS_NAMES  # start-up time: check and simulate never load the batch simulator
     plant = result.plant
     names = list(plant.parameter_names)
     columns: list[tuple[str, str, int | None]]
     if plant.m == 1:
         columns = [(k, k, None) for k in METRIC_NAMES]
     else:  # several channels: OUTPUT_METRIC for each output, INPUT_METRIC for each input
-        from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
         columns = [(f"{o}_{k}", k, i) for i, o in enumerate(plant.output_names) for k in OUTPUT_METRIC_NAMES]
         columns += [(f"{u}_{k}", k, j) for j, u in enumerate(plant.input_names) for k in INPUT_METRIC_NAMES]
     yield ["sample", "controller", "status", *names, *[c[0] for c in columns]]

@@ -5,6 +5,10 @@
 ``tune`` write each file atomically (:mod:`.files`). Every function returns the
 paths it wrote, in order. Figures are imported on use (matplotlib is not
 loaded by a command that writes none).
+
+This layer only writes the results it is given: whatever must be run to make
+them (the tuned loop's response, say) is run by the front door
+(:mod:`dtnmpc_cli.pipeline`) first.
 """
 
 from __future__ import annotations
@@ -12,17 +16,25 @@ from __future__ import annotations
 import csv
 from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .. import choices
+from ..errors import SpecError, parameter
 from .documents import basin_json, dumps, montecarlo_json, simulate_json, tune_json
 from .files import atomic_file, atomic_write_bytes, atomic_write_text, ensure_dir, staged_folder
 from .tables import cells_csv, metrics_csv, scenario_rows, summary_markdown, trajectory_csv
+
+if TYPE_CHECKING:  # annotations only: the output layer is given results, it never makes them
+    from ..pipeline import SimulationResult
+    from ..studies.basin import BasinResult
+    from ..studies.montecarlo import MonteCarloResult
+    from ..studies.tuning import TuneOutcome
 
 __all__ = ["REPORT_FORMATS", "FIGURE_FORMATS", "parse_formats", "write_simulation_outputs", "write_report",
            "write_montecarlo_outputs", "write_scenarios_csv", "write_basin_outputs", "write_tune_outputs"]
 
 
-def write_simulation_outputs(result, out_dir, formats: Iterable[str] = ("csv", "json")
+def write_simulation_outputs(result: SimulationResult, out_dir, formats: Iterable[str] = ("csv", "json")
                              ) -> list[Path]:
     """Write trajectories (CSV) and metrics (CSV, JSON) into ``out_dir``; return the paths.
 
@@ -33,7 +45,7 @@ def write_simulation_outputs(result, out_dir, formats: Iterable[str] = ("csv", "
     return [Path(out_dir) / n for n in names]
 
 
-def _write_simulation_files(result, folder: Path, formats: Iterable[str]) -> list[str]:
+def _write_simulation_files(result: SimulationResult, folder: Path, formats: Iterable[str]) -> list[str]:
     formats = set(formats)
     names = []
     name = result.plant.name
@@ -57,7 +69,6 @@ FIGURE_FORMATS = choices.FIGURE_FORMATS
 
 def parse_formats(text: str) -> tuple[str, ...]:
     """Parse ``png,csv,...``; raise SpecError naming the valid choices."""
-    from ..errors import SpecError, parameter
     items = [f.strip().lower() for f in text.split(",") if f.strip()]
     bad = [f for f in items if f not in REPORT_FORMATS]
     if bad or not items:
@@ -66,7 +77,7 @@ def parse_formats(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(items))
 
 
-def write_report(result, out_dir, formats=("png", "csv", "json", "md")) -> list[Path]:
+def write_report(result: SimulationResult, out_dir, formats=("png", "csv", "json", "md")) -> list[Path]:
     """Write the figures, CSV, JSON and Markdown summary of ``dtnmpc report``.
 
     The files are staged and published together (:func:`~dtnmpc_cli.output.files.staged_folder`):
@@ -83,13 +94,13 @@ def write_report(result, out_dir, formats=("png", "csv", "json", "md")) -> list[
     return [Path(out_dir) / n for n in names]
 
 
-def _write_report_files(result, out: Path, formats: tuple) -> list[str]:
+def _write_report_files(result: SimulationResult, out: Path, formats: tuple) -> list[str]:
     paths = _write_simulation_files(result, out, [f for f in formats if f in ("csv", "json")])
     name = result.plant.name
     figures: dict[str, str] = {}
     fig_formats = [f for f in FIGURE_FORMATS if f in formats]
     if fig_formats:
-        from . import plotting
+        from . import plotting  # start-up time: matplotlib only when figures are written
         for key, make in (("response", plotting.response_figure), ("states", plotting.states_figure)):
             for fmt in fig_formats:
                 fname = f"{name}_{key}.{fmt}"
@@ -101,9 +112,9 @@ def _write_report_files(result, out: Path, formats: tuple) -> list[str]:
     return paths
 
 
-def write_montecarlo_outputs(result, out_dir) -> list[Path]:
+def write_montecarlo_outputs(result: MonteCarloResult, out_dir) -> list[Path]:
     """Scenario CSV (streamed), the JSON document and the envelope/histogram figure."""
-    from . import plotting
+    from . import plotting  # start-up time: matplotlib only when figures are written
     out = ensure_dir(out_dir)
     name = result.plant.name
     paths = [write_scenarios_csv(result, out / f"{name}_montecarlo_scenarios.csv"),
@@ -113,7 +124,7 @@ def write_montecarlo_outputs(result, out_dir) -> list[Path]:
     return paths
 
 
-def write_scenarios_csv(result, path) -> Path:
+def write_scenarios_csv(result: MonteCarloResult, path) -> Path:
     """Write :func:`~dtnmpc_cli.output.tables.scenarios_csv` to ``path`` atomically, streaming (bounded memory).
 
     Raises
@@ -126,7 +137,7 @@ def write_scenarios_csv(result, path) -> Path:
     return Path(path)
 
 
-def write_basin_outputs(result, out_dir) -> list:
+def write_basin_outputs(result: BasinResult, out_dir) -> list[Path]:
     """Write the cells CSV, the JSON document and the map figure (PNG), each atomically.
 
     Returns
@@ -137,31 +148,33 @@ def write_basin_outputs(result, out_dir) -> list:
     name = result.plant.name
     paths = [atomic_write_text(out / f"{name}_basin_cells.csv", cells_csv(result)),
              atomic_write_text(out / f"{name}_basin.json", dumps(basin_json(result)) + "\n")]
-    from .basin_plots import basin_figure_bytes
+    from .basin_plots import basin_figure_bytes  # start-up time: matplotlib only when figures are written
     paths.append(atomic_write_bytes(out / f"{name}_basin.png", basin_figure_bytes(result, "png")))
     return paths
 
 
-def write_tune_outputs(outcome, source_text: str, file: str, out_dir) -> list:
+def write_tune_outputs(outcome: TuneOutcome, out_dir, response: SimulationResult | None = None) -> list[Path]:
     """What `tune` writes into its output folder: the Pareto figure, the tuned loop's response figure and the JSON.
+
+    Parameters
+    ----------
+    outcome : TuneOutcome
+    out_dir : path-like
+    response : SimulationResult, optional
+        The tuned loop's runs (:func:`~dtnmpc_cli.pipeline.simulate_tuned`); no response
+        figure without them.
 
     Returns
     -------
     list of pathlib.Path
     """
-    from ..pipeline import simulate_plant
-    from ..studies.tuning import tuned_plant
-    from . import plotting
+    from . import plotting  # start-up time: matplotlib only when figures are written
     folder = ensure_dir(out_dir)
     name = outcome.plant.name
     paths = [atomic_write_bytes(Path(folder) / f"{name}-tune-pareto.png",
                                 plotting.figure_bytes(plotting.pareto_figure(outcome), "png"))]
-    chosen = [r.controller for r in outcome.results if r.tuning is not None]
-    if chosen:
-        plant = tuned_plant(source_text, file, outcome)
-        ctl = chosen[0] if len(chosen) == 1 else "both"
-        result = simulate_plant(plant, ctl)
+    if response is not None:
         paths.append(atomic_write_bytes(Path(folder) / f"{name}-tune-response.png",
-                                        plotting.figure_bytes(plotting.response_figure(result), "png")))
+                                        plotting.figure_bytes(plotting.response_figure(response), "png")))
     paths.append(atomic_write_text(Path(folder) / f"{name}-tune.json", dumps(tune_json(outcome)) + "\n"))
     return paths
