@@ -388,7 +388,7 @@ class SimulationResult:
                 f"{len(self.warnings)} warning(s)>")
 
 
-def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = "both", *,
+def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = EVERY_CONTROLLER, *,
                    t_final: float | None = None, dt: float | None = None,
                    integrator: str | None = None,
                    overrides: Mapping[str, object] | None = None) -> SimulationResult:

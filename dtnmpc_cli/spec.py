@@ -306,15 +306,17 @@ class FlcTuning(_Strict):
 
 
 class ControllersSpec(_Strict):
-    """The ``[controllers]`` table."""
+    """The ``[controllers]`` table: one optional table per registered controller
+    (:data:`dtnmpc_cli.controllers.CONTROLLERS`, in its order), at least one given."""
 
     dtnmpc: DtnmpcTuning | None = None
     flc: FlcTuning | None = None
 
     @model_validator(mode="after")
     def _some(self) -> ControllersSpec:
-        if self.dtnmpc is None and self.flc is None:
-            raise ValueError("give at least one of [controllers.dtnmpc] and [controllers.flc]")
+        names = list(type(self).model_fields)
+        if all(getattr(self, name) is None for name in names):
+            raise ValueError("give at least one of " + " and ".join(f"[controllers.{n}]" for n in names))
         return self
 
 

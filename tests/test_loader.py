@@ -619,3 +619,15 @@ def test_a_union_reports_what_is_wrong_with_the_value_not_another_members_type(o
         spec_from_mapping(tomllib.loads(GOOD.replace(old, new)), "p.toml")
     assert info.value.key == key and info.value.message.startswith(message), (info.value.key, info.value.message)
     assert "valid integer" not in info.value.message and "valid number (got [" not in info.value.message
+
+
+def test_the_controllers_table_has_one_key_per_registered_controller_in_its_order():
+    # the registry decides: each registered controller has its optional table, with its tuning model
+    from dtnmpc_cli.controllers import CONTROLLERS
+    from dtnmpc_cli.spec import ControllersSpec
+    fields = ControllersSpec.model_fields
+    assert list(fields) == list(CONTROLLERS)
+    for name, ctl in CONTROLLERS.items():
+        assert fields[name].annotation == ctl.tuning_model | None
+    with pytest.raises(SpecError, match=r"give at least one of \[controllers\.dtnmpc\] and \[controllers\.flc\]"):
+        spec_from_mapping({**tomllib.loads(GOOD), "controllers": {}})

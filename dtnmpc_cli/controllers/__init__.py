@@ -24,8 +24,10 @@ from typing import TYPE_CHECKING, Any
 
 from ..errors import AnalysisError, SpecError
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # annotations only: importing the registry loads neither sympy nor numpy
+    from ..analysis import Analysis
     from ..spec import SimulationSpec
+    from ..symbolic import SymbolicPlant
     from .law import CompiledLaw
 
 __all__ = ["Controller", "CONTROLLERS", "EVERY_CONTROLLER", "controller", "controller_names", "file_tuning",
@@ -91,7 +93,7 @@ class Controller:
         if self.sampled:
             return function
 
-        def unsampled(analysis, tuning=None, dt=None, **kw) -> CompiledLaw:
+        def unsampled(analysis: Analysis, tuning: Any = None, dt: float | None = None, **kw: Any) -> CompiledLaw:
             return function(analysis, tuning, **kw)  # the law does not depend on dt
         return unsampled
 
@@ -162,7 +164,7 @@ def controller(name: str) -> Controller:
         raise SpecError(f"unknown controller {name!r}; choose {choices}") from None
 
 
-def file_tuning(plant, name: str):
+def file_tuning(plant: SymbolicPlant, name: str) -> Any:
     """The tuning the plant file gives a controller (its ``[controllers.NAME]`` table).
 
     Raises
@@ -176,12 +178,12 @@ def file_tuning(plant, name: str):
     return tuning
 
 
-def file_settings(plant) -> SimulationSpec:
+def file_settings(plant: SymbolicPlant) -> SimulationSpec:
     """The plant file's ``[simulation]`` settings."""
     return plant.spec.simulation
 
 
-def tuning_from_mapping(plant, name: str, data: Mapping):
+def tuning_from_mapping(plant: SymbolicPlant, name: str, data: Mapping) -> Any:
     """A tuning given as a mapping (keys as the file spells them), validated as the file's table is.
 
     Raises
@@ -193,7 +195,7 @@ def tuning_from_mapping(plant, name: str, data: Mapping):
     return validate_table(controller(name).tuning_model, dict(data), plant.file, f"controllers.{name}")
 
 
-def design(analysis, name: str, tuning=None, dt: float | None = None, **kw) -> CompiledLaw:
+def design(analysis: Analysis, name: str, tuning: Any = None, dt: float | None = None, **kw: Any) -> CompiledLaw:
     """Design one registered controller: ``controller(name).design(analysis, tuning, dt)``.
 
     Parameters

@@ -1,7 +1,5 @@
 """The output layer: everything a command shows or writes, and nothing it computes.
 
-- :mod:`.format` numbers for people and documents: the one finite-or-None
-  helper, the round-off cleaning, the number, vector and complex formatters;
 - :mod:`.documents` every ``--json`` document and :func:`~.documents.dumps`;
 - :mod:`.console` the rich renderables (tables, derivations) of every command;
 - :mod:`.tables` CSV and Markdown text;
@@ -9,9 +7,12 @@
 - :mod:`.files` atomic writers and the check of an output folder;
 - :mod:`.plotting`, :mod:`.basin_plots` the figures (matplotlib, imported on use).
 
-Importing this package imports nothing else (the helpers of :mod:`.format` are
-used by the simulation layers' messages, which must not pull in rich or
-matplotlib).
+The modules here are given results (:mod:`dtnmpc_cli.pipeline`'s and the
+studies'), import their types for annotations only, and never run a design or
+a simulation. Numbers are formatted by :mod:`dtnmpc_cli.formatting`, which lives
+below every layer (the simulation layers' messages use it too).
+
+Importing this package imports nothing else.
 """
 
 __all__: list[str] = []
