@@ -692,3 +692,30 @@ def test_colon_names_are_shown_as_written_never_as_emoji(tmp_path):
     path.write_text((ROOT / "dtnmpc_cli" / "plants" / "pendulum.toml").read_text())
     r = invoke("check", path)
     assert r.exit_code == 0 and "e:smile:x.toml" in r.output.replace("\n", ""), r.output[:300]
+
+
+@pytest.mark.parametrize("command, flag, choices", [
+    ("simulate", "--controller", "registry"), ("export", "--lang", "LANGUAGES"),
+    ("export", "--precision", "PRECISIONS"), ("tune", "--weighting", "WEIGHTINGS"),
+])
+def test_choice_flags_offer_the_registry_and_choices_words(command, flag, choices):
+    # the command line repeats no list: --controller is the registry's names plus "both", the
+    # others are dtnmpc_cli.choices' tuples (plus "any" for --weighting)
+    from dtnmpc_cli import choices as words
+    from dtnmpc_cli.controllers import EVERY_CONTROLLER, controller_names
+    expected = {"registry": (*controller_names(), EVERY_CONTROLLER), "LANGUAGES": words.LANGUAGES,
+                "PRECISIONS": words.PRECISIONS, "WEIGHTINGS": (*words.WEIGHTINGS, words.ANY_WEIGHTING)}[choices]
+    result = CliRunner().invoke(app, [command, "--help"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0
+    line = next(x for x in result.output.splitlines() if flag in x)
+    assert "<" + "|".join(expected) + ">" in line
+    bad = CliRunner().invoke(app, [command, "pendulum", flag, "nonesuch"], env={"COLUMNS": "300"})
+    assert bad.exit_code == 2
+    assert "is not one of " + ", ".join(repr(w) for w in expected) + "." in bad.output
+
+
+def test_integrator_flag_is_checked_against_the_integrators():
+    from dtnmpc_cli.choices import INTEGRATORS
+    result = invoke("simulate", "pendulum", "--integrator", "euler")
+    assert result.exit_code == 2
+    assert f"is not one of {', '.join(INTEGRATORS)}" in result.output
