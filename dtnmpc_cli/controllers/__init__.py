@@ -4,7 +4,15 @@ Each controller is described once (:class:`Controller`): its name in plant files
 and on the command line, the label and colour reports use, its tuning model
 (the pydantic model of its ``[controllers.NAME]`` table), its design function,
 and whether it has a virtual input v. Code that treats controllers alike looks
-them up here instead of testing for a name.
+them up here instead of testing for a name; adding a law is adding its entry to
+:data:`CONTROLLERS` (with its tuning model in :mod:`dtnmpc_cli.spec` and its
+design module here).
+
+The registry itself is plain data, importable without sympy, numpy or pydantic
+(the command line builds its ``--controller`` choices from it at start-up); the
+tuning models and design functions are named ``"module:name"`` and imported on
+first use, as are :class:`~dtnmpc_cli.controllers.law.CompiledLaw` and the
+design functions this package re-exports.
 
 The design functions take the analysis, the tuning and the sampling time
 separately from the plant, so a search can try another tuning without
