@@ -12,6 +12,11 @@ line, exactly as written (never wrapped, nothing else on the line): on stdout,
 or on stderr when ``--json`` holds stdout. ``report``'s result is its files,
 so its stdout is exactly that list and its table goes to stderr. Text from the
 plant file or the command line is printed literally (never read as markup).
+
+Start-up: importing this module loads typer and the word lists the options
+offer, :mod:`dtnmpc_cli.choices` and the controller registry (neither loads
+sympy, numpy or pydantic); each command imports the library modules it runs in
+its own body, so ``--help`` and the other commands never pay for them.
 """
 
 from __future__ import annotations
