@@ -57,9 +57,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import optimize
 
-from .analysis import ZERO_TOLERANCE, evaluate_with_scale
 from .controllers.law import CompiledLaw
 from .equilibrium import find_equilibrium
 from .formatting import format_modulus, format_vector
@@ -341,6 +339,10 @@ def _rest_point(closed, xs: np.ndarray) -> np.ndarray | None:
     r = closed(xs)
     if np.all(np.isfinite(r)) and np.max(np.abs(r)) <= 1e-7 * (1.0 + float(np.max(np.abs(xs)))):
         return xs
+    # here, not at the top: imported at the top of this module (ahead of .equilibrium's import)
+    # it measurably slowed a check (bench_check); it is loaded by then anyway
+    from scipy import optimize
+
     def residual(x):
         try:
             v = closed(x)
@@ -540,6 +542,7 @@ def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
     str
         ``"= 0"``, ``"is not finite"``, or ``""`` (not on the singular set).
     """
+    from .analysis import ZERO_TOLERANCE, evaluate_with_scale  # here, not at the top: see _rest_point
     if plant.m > 1:
         return _determinant_vanishes_at(plant, law, x)
     dec = law.expressions[2] if len(law.expressions) > 2 else None
