@@ -15,7 +15,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
+from pydantic_core import ErrorDetails
 
 from .errors import SpecError
 from .spec import PlantSpec, check_cross_fields
@@ -59,7 +60,7 @@ def _translate(exc: ValidationError, file: str) -> SpecError:
     return SpecError(msg, file=file, key=key or None)
 
 
-def _describe(error: dict, errors: list) -> tuple[str, str]:
+def _describe(error: ErrorDetails, errors: list[ErrorDetails]) -> tuple[str, str]:
     """One pydantic error as (key path, message)."""
     # pydantic reports union members separately; keep the path, say it plainly
     loc = tuple(p for p in error["loc"] if not (isinstance(p, str) and _is_union_tag(p)))
@@ -121,7 +122,6 @@ def _known_keys(loc: tuple) -> list[str]:
 
 def _model_of(annotation: Any):
     """The pydantic model inside ``Optional[list[Model]]`` and the like, or None."""
-    from pydantic import BaseModel
     stack = [annotation]
     while stack:
         a = stack.pop()
@@ -132,7 +132,7 @@ def _model_of(annotation: Any):
 
 
 def _suggest(loc: tuple, errors: list) -> str:
-    import difflib
+    import difflib  # start-up time: only a misspelt key needs it
     key = str(loc[-1])
     missing = [str(e["loc"][-1]) for e in errors if e["type"] == "missing" and e["loc"][:-1] == loc[:-1]]
     known = _known_keys(loc)
