@@ -39,12 +39,14 @@ from .kernels import (  # noqa: F401
 from .spec import SimulationSpec
 from .steps import (
     INTEGRATORS,
+    MODEL_EVALUATION_ERRORS,
     STATUS_OK,
     Hold,
     LawStep,
     RestWatch,
     StateFeedback,
     Status,
+    is_model_domain_error,
     measure,
     rest_message,
     run_length,
@@ -294,7 +296,9 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
             u, v, dec = law_fn(t, *xh, *xhprev, u_d[k])  # the law step (LawStep.fn)
             # math-mode powers of negative bases are complex (numpy gives NaN): a domain error
             u, v, dec = float(u), float(v), float(dec)
-        except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
+        except MODEL_EVALUATION_ERRORS as exc:
+            if not is_model_domain_error(exc):
+                raise
             u = v = math.nan
             dec = law_step.decoupling_alone(t, xh, xhprev)
             if dec is None or dec != 0.0:
@@ -327,7 +331,9 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
         t_next = t + dt
         try:
             z, failure = integrate(t, t_next, x, xprev, u)
-        except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
+        except MODEL_EVALUATION_ERRORS as exc:
+            if not is_model_domain_error(exc):
+                raise
             z, failure = None, _cannot_evaluate(x, exc)
         if failure is not None:
             status = (failure[0], f"at t = {t_next:.4g} s: {failure[1]}")
@@ -414,7 +420,9 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
             u = [float(q) for q in out[:m]]
             v = [float(q) for q in out[m:2 * m]]
             dec = float(out[2 * m])
-        except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
+        except MODEL_EVALUATION_ERRORS as exc:
+            if not is_model_domain_error(exc):
+                raise
             status = ("domain_error", f"the {law_step.name} law cannot be evaluated at t = {t:.4g} s, "
                                       f"x = {format_vector(x, '.4g')}: {exc}")
             xs_list.append(x); us_list.append(nan); vs_list.append(nan)
@@ -436,7 +444,9 @@ def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, inte
         t_next = t + dt
         try:
             z, failure = integrate(t, t_next, x, xprev, u)
-        except (ZeroDivisionError, ValueError, OverflowError, TypeError) as exc:
+        except MODEL_EVALUATION_ERRORS as exc:
+            if not is_model_domain_error(exc):
+                raise
             z, failure = None, _cannot_evaluate(x, exc)
         if failure is not None:
             status = (failure[0], f"at t = {t_next:.4g} s: {failure[1]}")
@@ -508,7 +518,9 @@ def _backward_euler_step(kern: PlantKernels, p, dt, n, dist, t, t_next, x, xprev
             kern.rhs(*z, u, *p)  # a plant that cannot be evaluated here is a domain error
             try:
                 kern.rhs_jac(*z, u, *p)
-            except (ZeroDivisionError, ValueError, OverflowError):  # the plant can, its Jacobian cannot
+            except MODEL_EVALUATION_ERRORS as exc:  # the plant can, its Jacobian cannot
+                if not is_model_domain_error(exc):
+                    raise
                 return None, ("newton_failed", "the backward-Euler step needs the plant's Jacobian dF/dx, "
                               f"which cannot be evaluated at x = {format_vector(z, '.4g')} although the plant "
                               "can (a 0/0 such as d(v sqrt(v^2))/dv at v = 0): write the model without it "
@@ -579,8 +591,8 @@ def _ode_stepper(kern: PlantKernels, p, dist, method: str, total_budget: int):
             return kern.rhs(*z, u, *p)
 
         def jac(t, z):
-            du = dist(t)[0] if dist is not None else 0.0
-            out = kern.rhs_jac(*z, u + du, *p)
+            # u is m floats for a plant of several inputs: add a disturbance only where there is one
+            out = kern.rhs_jac(*z, u if dist is None else u + dist(t)[0], *p)
             return np.array(out[n:], dtype=float).reshape(n, n)
 
         kw = {"jac": jac} if meth == "Radau" else {}

@@ -35,9 +35,9 @@ from .controllers.law import CompiledLaw
 from .spec import DisturbanceSpec, SimulationSpec
 from .symbolic import SymbolicPlant
 
-__all__ = ["Status", "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "LawStep", "StateFeedback", "Hold",
-           "measure", "lanes", "disturbance_function", "state_bounds", "run_length", "RestWatch",
-           "rest_message"]
+__all__ = ["Status", "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "MODEL_EVALUATION_ERRORS",
+           "is_model_domain_error", "LawStep", "StateFeedback", "Hold", "measure", "lanes",
+           "disturbance_function", "state_bounds", "run_length", "RestWatch", "rest_message"]
 
 #: A step's verdict: (status, message); status "ok" or one of FAILURE_STATUSES.
 Status = tuple[str, str]
@@ -50,6 +50,40 @@ FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed"
 
 #: The plant integrators a run may use.
 INTEGRATORS = ("backward-euler", "rk45", "radau")
+
+#: The exception classes by which a compiled model expression (math mode) may say it cannot be
+#: evaluated at a point; :func:`is_model_domain_error` tells which of them are the model's.
+MODEL_EVALUATION_ERRORS = (ZeroDivisionError, ValueError, OverflowError, TypeError)
+
+
+def is_model_domain_error(exc: BaseException) -> bool:
+    """Whether an exception raised while evaluating the model is a math domain error of the model.
+
+    The model's: a division by zero, an overflow (``math.exp(1000)``), a math domain error
+    (``log`` or ``sqrt`` of a negative number, ``floor`` of NaN), a singular matrix
+    (:class:`numpy.linalg.LinAlgError`), and a value that is not real (in math mode a
+    fractional power of a negative number is complex, and the next math function, comparison
+    or ``float()`` raises a TypeError naming ``complex``). Anything else, such as a TypeError
+    adding a tuple to a float, is a bug of the code: the caller re-raises it instead of
+    reporting a ``domain_error``.
+
+    Parameters
+    ----------
+    exc : BaseException
+        Caught as one of :data:`MODEL_EVALUATION_ERRORS`.
+
+    Returns
+    -------
+    bool
+    """
+    if isinstance(exc, (ZeroDivisionError, OverflowError, np.linalg.LinAlgError)):
+        return True
+    text = str(exc)
+    if isinstance(exc, TypeError):
+        return "complex" in text
+    if isinstance(exc, ValueError):
+        return "math domain error" in text or "NaN" in text
+    return False
 
 
 def run_length(plant: SymbolicPlant, t_final: float | None, dt: float | None,
@@ -155,7 +189,9 @@ class LawStep:
         """The decoupling term when the law itself raised (a division by it); None if it raises too."""
         try:
             return float(self.fn(t, *x, *xprev, *([0.0] * self.m))[2 * self.m])
-        except (ZeroDivisionError, ValueError, OverflowError, TypeError):
+        except MODEL_EVALUATION_ERRORS as exc:
+            if not is_model_domain_error(exc):
+                raise
             return None
 
     def equilibrium_inputs(self) -> np.ndarray:

@@ -584,11 +584,11 @@ gains = [["6.25", "5.0"], ["3.0"]]
 """
 
 
-def _mimo_flc_error(dt):
+def _mimo_flc_error(dt, integrator="rk45"):
     """Largest deviation of the FLC loop from its decoupled closed form (continuous time)."""
     from scipy.linalg import expm
     p = plant_from_text(MIMO_LINEAR.replace("DT", repr(dt)))
-    tr = simulate(p, design_flc(analyse(p)))
+    tr = simulate(p, design_flc(analyse(p)), integrator=integrator)
     assert tr.status == "ok" and tr.u.shape == (len(tr.t), 2) and tr.y.shape == (len(tr.t), 2)
     # e1'' + 5 e1' + 6.25 e1 = 0 and e2' + 3 e2 = 0 (law (5) decouples the outputs)
     A1 = np.array([[0.0, 1.0], [-6.25, -5.0]])
@@ -603,6 +603,54 @@ def test_mimo_flc_on_a_linear_plant_gives_the_decoupled_closed_form_responses():
     assert errors[-1] < 2e-3
     assert errors[0] / errors[1] == pytest.approx(2.0, rel=0.15)  # first order in dt
     assert errors[1] / errors[2] == pytest.approx(2.0, rel=0.15)
+
+
+def test_radau_on_a_plant_of_two_inputs_gives_the_closed_form_and_rk45s_trajectory():
+    """Regression: radau on a plant of several inputs failed at its first step ("domain_error ...
+    can only concatenate tuple"). It is the closed form to O(dt), and rk45's run, with and without
+    an input disturbance (the Jacobian radau asks for adds it)."""
+    errors = [_mimo_flc_error(dt, "radau") for dt in (0.004, 0.002)]
+    assert errors[1] < 4e-3
+    assert errors[0] / errors[1] == pytest.approx(2.0, rel=0.15)  # first order in dt: the hold, not radau
+    text = MIMO_LINEAR.replace("DT", "0.01").replace("t_final = 3.0", "t_final = 1.0")
+    disturbed = text + """[[simulation.disturbances]]
+target = "u2"
+shape = "sine"
+amplitude = 0.5
+frequency_hz = 2.0
+start = 0.2
+"""
+    for case in (text, disturbed):
+        p = plant_from_text(case)
+        law = design_flc(analyse(p))
+        runs = [simulate(p, law, integrator=method) for method in ("radau", "rk45")]
+        assert [r.status for r in runs] == ["ok", "ok"], runs[0].message
+        assert_allclose(runs[0].x, runs[1].x, rtol=0, atol=1e-7)  # both to tolerances 1e-9 / 1e-11
+
+
+@pytest.mark.parametrize("integrator", ["backward-euler", "rk45", "radau"])
+@pytest.mark.parametrize("where", ["law", "plant"])
+def test_an_error_of_the_code_propagates_and_is_not_a_domain_error(monkeypatch, integrator, where):
+    """Only the model's math domain errors become a ``domain_error`` status; a TypeError or
+    ValueError of the code itself (a tuple plus a float) propagates out of simulate."""
+    from dtnmpc_cli.kernels import plant_kernels
+    p = plant_from_text(LINEAR)
+    law = design_flc(analyse(p))
+
+    def broken(*args):
+        return (1.0, 2.0) + 0.0  # TypeError: can only concatenate tuple (not "float") to tuple
+
+    if where == "law":
+        law.function("math")
+        monkeypatch.setitem(law._compiled, "math", broken)
+    else:
+        kern = plant_kernels(p, "math")
+        for name in ("rhs", "rhs_jac"):
+            monkeypatch.setattr(kern, name, broken)
+        monkeypatch.setattr(kern, "_build_newton_update", None)
+        monkeypatch.setattr(kern, "_newton_update", broken)
+    with pytest.raises(TypeError, match="concatenate tuple"):
+        simulate(p, law, integrator=integrator, t_final=0.1)
 
 
 def test_mimo_run_saturates_each_input_to_its_own_limit_and_detects_a_singular_matrix():

@@ -23,6 +23,7 @@ from dtnmpc_cli.steps import (
     LawStep,
     RestWatch,
     StateFeedback,
+    is_model_domain_error,
     lanes,
     measure,
     run_length,
@@ -248,3 +249,30 @@ def test_rest_watch_counts_slow_growth_only_for_a_loop_known_unstable():
     x = (np.exp(0.05 * t) * np.sin(2 * t))[:, None]
     assert not _moving(x).any() and _moving(x, RestWatch.GROWTH_UNSTABLE).all()
     assert not _moving(x[:9]).any()  # 8 intervals: too short to judge
+
+
+def _raised(fn):
+    try:
+        fn()
+    except Exception as exc:  # noqa: BLE001 - the exception is the test's subject
+        return exc
+    raise AssertionError("no exception")
+
+
+@pytest.mark.parametrize("fn", [lambda: math.sqrt(-1.0), lambda: math.log(0.0), lambda: 1.0 / 0.0,
+                                lambda: 0.0 ** -1, lambda: math.exp(1000.0),
+                                lambda: math.floor(float("nan")), lambda: math.sin((-1.0) ** 0.5),
+                                lambda: float((-8.0) ** (1 / 3)), lambda: (-1.0) ** 0.5 < 2.0,
+                                lambda: np.linalg.solve(np.zeros((4, 4)), np.ones(4))])
+def test_math_domain_errors_of_the_model_are_domain_errors(fn):
+    # Python's and numpy's own exceptions where an expression cannot be evaluated at a point
+    assert is_model_domain_error(_raised(fn))
+
+
+@pytest.mark.parametrize("fn", [lambda: (1.0, 2.0) + 0.0, lambda: [1.0][3], lambda: dict()["u"],
+                                lambda: (lambda a, b: a)(1.0), lambda: [*map(float, "xy")],
+                                lambda: (lambda: [1.0, 2.0])().nope])
+def test_errors_of_the_code_are_not_domain_errors(fn):
+    # a bug of the simulator (a tuple plus a float, a bad index or call) must propagate
+    exc = _raised(fn)
+    assert not is_model_domain_error(exc), exc
