@@ -10,7 +10,12 @@ the same failure statuses, one per scenario. A failed lane is frozen; its
 outputs after the failure are NaN.
 
 For ``rk45`` / ``radau`` the scenarios are run one by one through the
-single-run simulator (adaptive step sizes cannot be shared across lanes).
+single-run simulator (adaptive step sizes cannot be shared across lanes), stored or
+reduced to their metrics as each ends.
+
+Inside, every m runs the same code: inputs on lanes are arrays of shape (m, N) and the
+buffers of y, u, v (N, samples, m), the channels on the last axis; only the records
+handed out drop that axis for one input where they document it.
 
 A plant of m > 1 inputs and outputs runs the same steps with the channels on a
 last axis: the law's m x m solve is done for all lanes at once (the law's lanes
@@ -144,17 +149,18 @@ class BatchTrajectory:
             (:func:`~dtnmpc_cli.metrics.batch_metrics`), (N, m) for m > 1
             (:func:`~dtnmpc_cli.metrics.batch_channel_metrics`).
         """
-        from .metrics import SETTLING_BAND, batch_channel_metrics, batch_metrics
+        from .metrics import SETTLING_BAND, batch_channel_metrics
         band = SETTLING_BAND if band is None else band
         complete = self.status == STATUS_CODES["ok"]
-        if self.y.shape[-1] > 1:
-            return batch_channel_metrics(self.t, self.y, self.r, self.u, self.v if with_virtual_input else None,
-                                         complete=complete, band=band, u_ss=self.u_ss, u_limits=self.u_limits,
-                                         at_rest=self.at_rest)
-        return batch_metrics(self.t, self.y[..., 0], self.r[:, 0], self.u[..., 0],
-                             self.v[..., 0] if with_virtual_input else None, complete=complete, band=band,
-                             u_ss=None if self.u_ss is None else self.u_ss[:, 0], u_limits=self.u_limits,
-                             at_rest=self.at_rest)
+        lo, hi = self.u_limits
+        if self.y.shape[-1] == 1:  # one input's limits are two numbers (Hold.limits)
+            lo, hi = (lo,), (hi,)
+        metrics = batch_channel_metrics(self.t, self.y, self.r, self.u, self.v if with_virtual_input else None,
+                                        complete=complete, band=band, u_ss=self.u_ss, u_limits=(lo, hi),
+                                        at_rest=self.at_rest)
+        if self.y.shape[-1] == 1:  # one channel: (N,) per metric, as documented
+            return {key: value[..., 0] for key, value in metrics.items()}
+        return metrics
 
     @property
     def n_scenarios(self) -> int:
@@ -284,9 +290,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     metrics_only = keep == "metrics"
     stride = int(stride) if stride is not None else envelope_stride(steps + 1)
     if integrator != "backward-euler":
-        if metrics_only:
-            return _loop_single_metrics(plant, law, sim, P, X0, A, progress, stride, unstable_at_reference)
-        return _loop_single(plant, law, sim, P, X0, A, progress, unstable_at_reference)
+        return _one_by_one(plant, law, sim, P, X0, A, progress, metrics_only, stride, unstable_at_reference)
 
     kern = plant_kernels(plant, "numpy")
     limit = float(sim.divergence_limit)
@@ -301,18 +305,16 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     estimator = StateFeedback()
     # metrics-only: buffers of one block plus a column for the output written one sample ahead
     width = min(int(block_samples), steps + 1) + 1 if metrics_only else steps + 1
-    shape = (N, width) if mi == 1 else (N, width, mi)  # m > 1: the channels on the last axis
-    ys = np.full(shape, np.nan)
-    us = np.full(shape, np.nan)
-    vs = np.full(shape, np.nan)
+    ys = np.full((N, width, mi), np.nan)  # the channels on the last axis, for every m
+    us = np.full((N, width, mi), np.nan)
+    vs = np.full((N, width, mi), np.nan)
     k0 = 0  # the sample held in column 0
-    r_arr = references_at(plant, t_arr)
+    r_arr = np.reshape(references_at(plant, t_arr), (steps + 1, mi))
     law_step = LawStep(law, "numpy", t_arr)
     if metrics_only:
-        u_ss_arr = law_step.equilibrium_inputs()
-        lo_lim, hi_lim = (plant.u_lower, plant.u_upper)
-        accs = [MetricsAccumulator(N, steps + 1, float(r_arr[-1] if mi == 1 else r_arr[-1, i]),
-                                   u_limits=(lo_lim[i], hi_lim[i])) for i in range(mi)]
+        u_ss_arr = np.reshape(law_step.equilibrium_inputs(), (steps + 1, mi))
+        accs = [MetricsAccumulator(N, steps + 1, float(r_arr[-1, i]), u_limits=(plant.u_lower[i], plant.u_upper[i]))
+                for i in range(mi)]
         envelope: list[np.ndarray] = []
         with_v = law_step.has_virtual_input
 
@@ -321,12 +323,8 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             nonlocal k0
             s = slice(k0, k0 + n_cols)
             for i, acc in enumerate(accs):
-                if mi == 1:
-                    acc.add(t_arr[s], ys[:, :n_cols], r_arr[s], us[:, :n_cols],
-                            vs[:, :n_cols] if with_v else None, u_ss_arr[s])
-                else:
-                    acc.add(t_arr[s], ys[:, :n_cols, i], r_arr[s, i], us[:, :n_cols, i],
-                            vs[:, :n_cols, i] if with_v else None, u_ss_arr[s, i])
+                acc.add(t_arr[s], ys[:, :n_cols, i], r_arr[s, i], us[:, :n_cols, i],
+                        vs[:, :n_cols, i] if with_v else None, u_ss_arr[s, i])
             first = (-k0) % stride
             envelope.append(ys[:, first:n_cols:stride].copy())
             ahead = ys[:, n_cols].copy() if n_cols < width else None
@@ -364,40 +362,31 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                 fail(outside(X), STATUS_CODES["out_of_bounds"], t)
             watch.observe(k, X)
             Xh, Xhp = (X, Xp) if estimator.identity else (estimator(None, X), estimator(None, Xp))
-            u, v, dec = law_step.on_lanes(k, t, Xh, Xhp, N)
+            u, v, dec = law_step.on_lanes(k, t, Xh, Xhp, N)  # u, v: (m, N)
             if dec0 is None:
                 dec0 = np.where(dec != 0.0, dec, 1.0)
             # the same order of checks as the single-run simulator
             fail(~np.isfinite(dec), STATUS_CODES["domain_error"], t)
             fail(decoupling_vanished(dec, dec0), STATUS_CODES["singular"], t)
-            if mi == 1:
-                fail(~np.isfinite(u) & (dec != 0.0), STATUS_CODES["domain_error"], t)
-            else:  # a law not finite where det A is not vanished (as _simulate_channels)
-                fail(~np.all(np.isfinite(u), axis=0), STATUS_CODES["domain_error"], t)
+            fail(~np.all(np.isfinite(u), axis=0), STATUS_CODES["domain_error"], t)
             u = hold.saturate_lanes(u)
-            y = measure(kern.output, X, p_cols, N)
+            y = measure(kern.output, X, p_cols, N)  # (N, m)
             c = k - k0
-            if mi > 1:
-                u_t, v_t = u.T, v.T  # (N, m), the buffers' layout
-            else:
-                u_t, v_t = u, v
             if active.all():  # the common case: no lane has failed (plain copies, no masks)
                 ys[:, c] = y
-                us[:, c] = u_t
-                vs[:, c] = v_t
+                us[:, c] = u.T
+                vs[:, c] = v.T
             else:
                 ys[sampled, c] = y[sampled]  # a lane failing here keeps its output, as a single run does
-                us[active, c] = u_t[active]
-                vs[active, c] = v_t[active]
+                us[active, c] = u.T[active]
+                vs[active, c] = v.T[active]
             if k == steps or not active.any():
                 if metrics_only:
                     flush(c + 1)
                 break
             t_next = t + dt
-            du, d = hold.disturbed(t_next, zeros)
-            if mi > 1 and np.ndim(du) == 1:
-                du = np.asarray(du)[:, None]  # (m,) -> (m, 1): every lane the same
-            ud = u + du
+            du, d = hold.disturbed_lanes(t_next, zeros)
+            ud = kern.input_argument(u + du)  # the held inputs as the compiled plant takes them
             Z, ok = _newton(kern, X, Xp, ud, d, p_cols, dt, n, N)
             if not ok.all():
                 # where Newton failed: a plant that cannot be evaluated is a domain error, as in a single run
@@ -419,9 +408,8 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                 Xp, X = X, Z
             else:
                 for i in range(n):
-                    keep = active
-                    Xp[i] = np.where(keep, X[i], Xp[i])
-                    X[i] = np.where(keep, Z[i], X[i])
+                    Xp[i] = np.where(active, X[i], Xp[i])
+                    X[i] = np.where(active, Z[i], X[i])
             if progress is not None and k % report_every == 0:
                 progress(k, steps)
     if progress is not None:
@@ -430,18 +418,25 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     moving = watch.moving(RestWatch.GROWTH_UNSTABLE if unstable_at_reference else RestWatch.GROWTH)
     at_rest = ~np.broadcast_to(moving.any(axis=0) if moving.ndim else moving, (N,))
     if metrics_only:
-        if mi == 1:
-            metrics = accs[0].result(status == STATUS_CODES["ok"], at_rest)
-        else:
-            per = [acc.result(status == STATUS_CODES["ok"], at_rest) for acc in accs]
-            metrics = {key: np.stack([q[key] for q in per], axis=-1) for key in per[0]}
-        return BatchMetrics(law.name, metrics, status, fail_time,
-                            np.stack(X, axis=1), t_arr[::stride].copy(),
-                            _pad(np.concatenate(envelope, axis=1), len(t_arr[::stride])),
-                            r_arr[::stride].copy(), stride, dt, t_final)
+        per = [acc.result(status == STATUS_CODES["ok"], at_rest) for acc in accs]
+        metrics = {key: np.stack([q[key] for q in per], axis=-1) for key in per[0]}
+        return _batch_metrics(law.name, metrics, status, fail_time, np.stack(X, axis=1), t_arr, stride,
+                              _pad(np.concatenate(envelope, axis=1), len(t_arr[::stride])), r_arr, dt, t_final)
     return BatchTrajectory(law.name, t_arr, ys, us, vs, r_arr,
                            np.stack(X, axis=1), status, fail_time, dt, t_final,
                            law_step.equilibrium_inputs(), hold.limits, at_rest.copy())
+
+
+def _batch_metrics(controller: str, metrics: dict, status: np.ndarray, fail_time: np.ndarray,
+                   x_final: np.ndarray, t_arr: np.ndarray, stride: int, y_kept: np.ndarray,
+                   r_arr: np.ndarray, dt: float, t_final: float) -> BatchMetrics:
+    """The :class:`BatchMetrics` of channel-last arrays (metrics (N, m), y_kept (N, T, m), r_arr
+    (K + 1, m)): one input's record drops the channel axis, as documented."""
+    if y_kept.shape[-1] == 1:
+        metrics = {key: value[..., 0] for key, value in metrics.items()}
+        y_kept, r_arr = y_kept[..., 0], r_arr[:, 0]
+    return BatchMetrics(controller, metrics, status, fail_time, x_final, t_arr[::stride].copy(), y_kept,
+                        r_arr[::stride].copy(), stride, dt, t_final)
 
 
 def _pad(y: np.ndarray, width: int) -> np.ndarray:
@@ -479,81 +474,52 @@ def _newton(kern, X, Xp, u, d, p_cols, dt, n, N):
     return Z, done
 
 
-def _run_arrays(tr, steps: int, mi: int):
-    """A single run's y, u, v padded with NaN to K + 1 samples: shape (K + 1,) for one
-    channel, (K + 1, m) for m (either shape of the single run's arrays is read)."""
-    k = len(tr.t)
-    out = []
-    for a in (tr.y, tr.u, tr.v):
-        full = np.full((steps + 1, mi), np.nan)
-        full[:k] = np.reshape(a, (k, -1))
-        out.append(full[:, 0] if mi == 1 else full)
-    return out
+def _one_by_one(plant, law, sim, P, X0, A, progress, metrics_only: bool, stride: int,
+                unstable_at_reference: bool = False) -> BatchTrajectory | BatchMetrics:
+    """rk45 / radau: one single-run simulation per scenario (adaptive steps are not shared by lanes).
 
-
-def _loop_single(plant, law, sim, P, X0, A, progress, unstable_at_reference=False) -> BatchTrajectory:
-    """rk45 / radau: one single-run simulation per scenario."""
+    Each run's y, u, v are padded with NaN to K + 1 samples, shape (K + 1, m); with
+    ``metrics_only`` each is reduced as it ends (and only its decimated output kept).
+    """
+    from .metrics import METRIC_NAMES, batch_channel_metrics
     N = P.shape[0]
     dt, t_final, steps = run_length(plant, None, None, sim)
     mi = plant.m
-    ys = np.full((N, steps + 1) if mi == 1 else (N, steps + 1, mi), np.nan)
-    us, vs = ys.copy(), ys.copy()
+    t_arr = np.arange(steps + 1) * dt
+    r_arr = np.reshape(references_at(plant, t_arr), (steps + 1, mi))
+    u_ss = np.reshape(law.equilibrium_inputs(t_arr), (steps + 1, mi))
     status = np.zeros(N, dtype=np.int8)
     fail_time = np.full(N, np.nan)
     x_final = np.empty((N, plant.n))
     at_rest = np.ones(N, dtype=bool)
+    kept = len(t_arr[::stride]) if metrics_only else steps + 1
+    ys = np.full((N, kept, mi), np.nan)
+    us, vs = (np.empty((N, 0, mi)),) * 2 if metrics_only else (ys.copy(), ys.copy())  # metrics: none kept
+    metrics = {k: np.full((N, mi), np.nan) for k in METRIC_NAMES}
+    with_v = has_virtual_input(law.name)
     for i in range(N):
         tr = simulate(plant, law, sim, parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i],
                       unstable_at_reference=unstable_at_reference)
-        ys[i], us[i], vs[i] = _run_arrays(tr, steps, mi)
+        y, u, v = (np.full((steps + 1, mi), np.nan) for _ in range(3))
+        y[:len(tr.t)], u[:len(tr.t)], v[:len(tr.t)] = tr.y, tr.u, tr.v
         status[i] = STATUS_CODES[tr.status]
         if tr.status != "ok":
             fail_time[i] = tr.t[-1]
         x_final[i] = tr.x[-1]
         at_rest[i] = tr.at_rest
-        if progress is not None:
-            progress(i + 1, N)
-    t_arr = np.arange(steps + 1) * dt
-    return BatchTrajectory(law.name, t_arr, ys, us, vs, references_at(plant, t_arr), x_final,
-                           status, fail_time, dt, t_final, law.equilibrium_inputs(t_arr),
-                           Hold(plant, None, sim).limits, at_rest)
-
-
-def _loop_single_metrics(plant, law, sim, P, X0, A, progress, stride, unstable_at_reference=False) -> BatchMetrics:
-    """rk45 / radau, metrics only: one single-run simulation at a time, reduced as it ends."""
-    from .metrics import METRIC_NAMES, batch_channel_metrics, batch_metrics
-    N = P.shape[0]
-    dt, t_final, steps = run_length(plant, None, None, sim)
-    mi = plant.m
-    t_arr = np.arange(steps + 1) * dt
-    r_arr = references_at(plant, t_arr)
-    u_ss = law.equilibrium_inputs(t_arr)
-    status = np.zeros(N, dtype=np.int8)
-    fail_time = np.full(N, np.nan)
-    x_final = np.empty((N, plant.n))
-    metrics = {k: np.full(N if mi == 1 else (N, mi), np.nan) for k in METRIC_NAMES}
-    y_dec = np.full((N, len(t_arr[::stride])) if mi == 1 else (N, len(t_arr[::stride]), mi), np.nan)
-    with_v = has_virtual_input(law.name)
-    limits = Hold(plant, None, sim).limits
-    for i in range(N):
-        tr = simulate(plant, law, sim, parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i],
-                      unstable_at_reference=unstable_at_reference)
-        y, u, v = _run_arrays(tr, steps, mi)
-        status[i] = STATUS_CODES[tr.status]
-        if tr.status != "ok":
-            fail_time[i] = tr.t[-1]
-        x_final[i] = tr.x[-1]
-        done = np.array([tr.status == "ok"])
-        if mi == 1:
-            res = batch_metrics(t_arr, y[None], r_arr, u[None], v[None] if with_v else None,
-                                complete=done, u_ss=u_ss, u_limits=limits, at_rest=np.array([tr.at_rest]))
-        else:
+        if metrics_only:
             res = batch_channel_metrics(t_arr, y[None], r_arr, u[None], v[None] if with_v else None,
-                                        complete=done, u_ss=u_ss, u_limits=limits, at_rest=np.array([tr.at_rest]))
-        for key in METRIC_NAMES:
-            metrics[key][i] = res[key][0]
-        y_dec[i] = y[::stride]
+                                        complete=np.array([tr.ok]), u_ss=u_ss,
+                                        u_limits=(plant.u_lower, plant.u_upper), at_rest=np.array([tr.at_rest]))
+            for key in METRIC_NAMES:
+                metrics[key][i] = res[key][0]
+            ys[i] = y[::stride]
+        else:
+            ys[i], us[i], vs[i] = y, u, v
         if progress is not None:
             progress(i + 1, N)
-    return BatchMetrics(law.name, metrics, status, fail_time, x_final, t_arr[::stride].copy(), y_dec,
-                        r_arr[::stride].copy(), stride, dt, t_final)
+    if metrics_only:
+        return _batch_metrics(law.name, metrics, status, fail_time, x_final, t_arr, stride, ys, r_arr, dt,
+                              t_final)
+    return BatchTrajectory(law.name, t_arr, ys, us, vs, r_arr, x_final, status, fail_time, dt, t_final,
+                           u_ss, Hold(plant, None, sim).limits, at_rest)

@@ -79,7 +79,8 @@ class PlantKernels:
     """Compiled plant functions; argument order (x_1..x_n, u, p_1..p_m).
 
     For a plant of m > 1 inputs, ``u`` is one argument too: a sequence (numpy array)
-    of the m inputs, unpacked into the compiled function's positional arguments.
+    of the m inputs, unpacked into the compiled function's positional arguments; one input
+    is a float (or lane). :meth:`input_argument` turns m inputs into that argument.
 
     Attributes
     ----------
@@ -99,16 +100,19 @@ class PlantKernels:
     rhs: Callable
     rhs_jac: Callable
     output: Callable
+    #: the number of inputs
+    m: int = 1
     #: the Newton iteration's linear solve for n > 3 (``solve_small``; plain-Python elimination for
     #: the float kernels of a plant of several inputs)
-    solve: Callable = field(default=None, repr=False)
+    solve: Callable = field(default_factory=lambda: solve_small, repr=False)
     #: builds ``newton_update`` on first use (``check`` linearises without ever needing it)
     _build_newton_update: Callable[[], Callable | None] | None = field(default=None, repr=False)
     _newton_update: Callable | None = field(default=None, repr=False)
 
-    def __post_init__(self):
-        if self.solve is None:
-            self.solve = solve_small
+    def input_argument(self, u):
+        """The m inputs ``u`` (a sequence of m floats or lanes, e.g. an array of shape (m, N)) as
+        the compiled functions take them: ``u[0]`` for one input, ``u`` itself for several."""
+        return u[0] if self.m == 1 else u
 
     @property
     def newton_update(self) -> Callable | None:
@@ -161,6 +165,7 @@ def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
         n = plant.n
         k = PlantKernels(
             n=n,
+            m=m,
             rhs=_packed(compile_exprs(args, list(F), module), n),
             rhs_jac=_packed(compile_exprs(args, list(F) + jac, module), n),
             output=output,

@@ -277,7 +277,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
     dec0 = None
     # hot loop: the steps' pieces as locals (the law's compiled function, u_d as floats)
     law_fn, u_d, estimated = law_step.fn, law_step.u_d.tolist(), not estimator.identity
-    u_lo, u_hi = hold.u_lo, hold.u_hi
+    u_lo, u_hi = float(hold.u_lo[0]), float(hold.u_hi[0])
     xh = xhprev = x
     xs_list = []  # lists while running (fast appends), arrays at the end
     us_list = []

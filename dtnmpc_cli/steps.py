@@ -119,13 +119,11 @@ def measure(output, x, p, size: int) -> np.ndarray:
 
     Returns
     -------
-    numpy.ndarray, shape (size,), or (size, m) for m outputs
-        (Call it under ``numpy.errstate(all="ignore")``: h may be undefined at some states.)
+    numpy.ndarray, shape (size, m)
+        One column per output, for every m (call it under ``numpy.errstate(all="ignore")``:
+        h may be undefined at some states).
     """
-    values = output(*x, *p)
-    if len(values) == 1:
-        return lanes(values[0], size)
-    return np.stack([lanes(v, size) for v in values], axis=-1)
+    return np.stack([lanes(v, size) for v in output(*x, *p)], axis=-1)
 
 
 class StateFeedback:
@@ -156,8 +154,11 @@ class LawStep:
     ----------
     fn : callable
         The compiled law, ``fn(t, *x_hat, *x_hat_prev, u_d) -> [u, v, dec]``.
-    u_d : numpy.ndarray, shape (K + 1,)
-        The steady-state input at each sample.
+    u_d : numpy.ndarray, shape (K + 1,), or (K + 1, m) for m > 1
+        The steady-state input at each sample (as :meth:`CompiledLaw.steady_state_inputs`).
+    u_d_columns : list of m lists of K + 1 floats
+        u_d of each input at the samples (the law's last m arguments at sample k are
+        ``u_d_columns[j][k]``).
     """
 
     def __init__(self, law: CompiledLaw, module: str, times: np.ndarray):
@@ -169,21 +170,19 @@ class LawStep:
         self.m = law.layout.m
         self.fn = law.function(module)
         self.u_d = law.steady_state_inputs(times)
+        self.u_d_columns = np.reshape(self.u_d, (len(times), self.m)).T.tolist()
 
     def __call__(self, k: int, t: float, x, xprev) -> list:
-        """[u, v, dec] at sample k (floats, or lanes as the compiled function returns them);
-        [u_1..u_m, v_1..v_m, det A] for m > 1 inputs."""
-        if self.m > 1:
-            return self.fn(t, *x, *xprev, *self.u_d[k])
-        return self.fn(t, *x, *xprev, float(self.u_d[k]))
+        """[u_1..u_m, v_1..v_m, dec] at sample k: floats, or lanes as the compiled function returns them.
+
+        ``dec`` is the decoupling term L_g L_f^(rho-1) h (m = 1) or det A(x) (m > 1).
+        """
+        return self.fn(t, *x, *xprev, *[column[k] for column in self.u_d_columns])
 
     def on_lanes(self, k: int, t: float, x, xprev, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """u, v, dec at sample k for N lanes, each of shape (N,); u and v of shape (m, N) for m > 1."""
-        if self.m > 1:
-            out = [lanes(q, N) for q in self.fn(t, *x, *xprev, *self.u_d[k])]
-            return np.stack(out[:self.m]), np.stack(out[self.m:2 * self.m]), out[2 * self.m]
-        u, v, dec = (lanes(q, N) for q in self.fn(t, *x, *xprev, float(self.u_d[k])))
-        return u, v, dec
+        """u, v of shape (m, N) and dec of shape (N,) at sample k for N lanes, for every m."""
+        out = [lanes(q, N) for q in self(k, t, x, xprev)]
+        return np.stack(out[:self.m]), np.stack(out[self.m:2 * self.m]), out[2 * self.m]
 
     def decoupling_alone(self, t: float, x, xprev) -> float | None:
         """The decoupling term when the law itself raised (a division by it); None if it raises too."""
@@ -217,8 +216,8 @@ class Hold:
 
     Attributes
     ----------
-    u_lo, u_hi : float, or numpy.ndarray of shape (m,) for m > 1 inputs
-        The input limits (infinite where the file sets none).
+    u_lo, u_hi : numpy.ndarray, shape (m,)
+        The input limits (infinite where the file sets none), for every m.
     limits : (float or None, float or None), or (tuple, tuple) of length m for m > 1
     disturbance : callable or None
         ``d(t) -> (du, [dx_1..dx_n])`` (:func:`disturbance_function`).
@@ -227,40 +226,44 @@ class Hold:
     def __init__(self, plant: SymbolicPlant, amplitudes=None, settings: SimulationSpec | None = None):
         self.n = plant.n
         self.m = plant.m
-        lo = [-math.inf if v is None else v for v in plant.u_lower]
-        hi = [math.inf if v is None else v for v in plant.u_upper]
-        if plant.m == 1:
-            self.u_lo, self.u_hi = lo[0], hi[0]
-        else:  # one limit per input: arrays of shape (m,)
-            self.u_lo, self.u_hi = np.array(lo), np.array(hi)
+        self.u_lo = np.array([-math.inf if v is None else v for v in plant.u_lower], dtype=float)
+        self.u_hi = np.array([math.inf if v is None else v for v in plant.u_upper], dtype=float)
         self.limits = (plant.u_lower[0], plant.u_upper[0]) if plant.m == 1 else (plant.u_lower, plant.u_upper)
         sim = plant.spec.simulation if settings is None else settings
         self.disturbance = disturbance_function(sim.disturbances, plant.state_names, amplitudes,
                                                 plant.input_names)
 
-    def saturate(self, u: float) -> float:
-        """u clipped to [u_lo, u_hi] (NaN stays NaN)."""
-        if u < self.u_lo:
-            return self.u_lo
-        if u > self.u_hi:
-            return self.u_hi
-        return u
+    def saturate(self, u: Sequence[float]) -> list[float]:
+        """The m inputs, each clipped to its own [u_lo, u_hi] (NaN stays NaN): floats.
+
+        The single run's loop does this inline (:func:`dtnmpc_cli.simulate.simulate`).
+        """
+        out = []
+        for q, lo, hi in zip(u, self.u_lo.tolist(), self.u_hi.tolist()):
+            out.append(lo if q < lo else hi if q > hi else q)
+        return out
 
     def saturate_lanes(self, u: np.ndarray) -> np.ndarray:
-        """:meth:`saturate` lane by lane: u of shape (N,), or (m, N) for m > 1 inputs (each
-        input to its own limits)."""
-        if self.m > 1:
-            return np.clip(u, self.u_lo[:, None], self.u_hi[:, None])
-        return np.clip(u, self.u_lo, self.u_hi)
+        """:meth:`saturate` lane by lane: u of shape (m, N), each input to its own limits."""
+        return np.clip(u, self.u_lo[:, None], self.u_hi[:, None])
 
     def disturbed(self, t: float, zero_dx=None):
         """(du, dx): the disturbances acting over the interval ending at ``t``.
 
-        ``zero_dx`` is returned as dx when there are none (None, or n zeros or lanes).
+        ``zero_dx`` is returned as dx when there are none (None, or n zeros or lanes); du is
+        as :func:`disturbance_function` gives it (0.0 when there are none).
         """
         if self.disturbance is None:
             return 0.0, zero_dx
         return self.disturbance(t)
+
+    def disturbed_lanes(self, t: float, zero_dx=None):
+        """:meth:`disturbed` for inputs on lanes: du of shape (m, 1) or (m, N), to add to u of
+        shape (m, N), for every m."""
+        if self.disturbance is None:
+            return 0.0, zero_dx
+        du, dx = self.disturbance(t)
+        return np.reshape(du, (self.m, -1)), dx
 
 
 def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: Sequence[str],
@@ -381,14 +384,16 @@ class RestWatch:
         w = max(2, int(round(self.WINDOW * self.steps)))
         self.width = w
         self.first = self.steps - 2 * w + 1 if self.steps >= 10 else None  # the earlier window's first sample
-        self.lo = self.hi = None  # (3, n[, N]): the whole run, the earlier window, the later window
+        # (3, n[, N]): the whole run, the earlier window, the later window
+        self.lo: np.ndarray | None = None
+        self.hi: np.ndarray | None = None
 
     def observe(self, k: int, x) -> None:
         """Take the state at sample k: a sequence of n floats, or of n arrays of shape (N,)."""
         if self.first is None:
             return
         xa = np.asarray([np.asarray(v, dtype=float) for v in x])
-        if self.lo is None:
+        if self.lo is None or self.hi is None:
             self.lo = np.stack([xa, np.full_like(xa, np.inf), np.full_like(xa, np.inf)])
             self.hi = np.stack([xa, np.full_like(xa, -np.inf), np.full_like(xa, -np.inf)])
         rows = [0] if k < self.first else [0, 1] if k < self.first + self.width else [0, 2]
@@ -408,11 +413,13 @@ class RestWatch:
 
     def ranges(self) -> np.ndarray:
         """(3, n[, N]): each state's range over the whole run, the earlier and the later window."""
+        if self.lo is None or self.hi is None:
+            raise ValueError("no state observed yet")
         return self.hi - self.lo
 
     def moving(self, growth: float = GROWTH) -> np.ndarray:
         """Per state (and lane), whether it is still moving at the end: bool, (n,) or (n, N)."""
-        if self.lo is None:
+        if self.lo is None or self.hi is None:
             return np.zeros((), dtype=bool)
         whole, early, late = self.ranges()
         with np.errstate(invalid="ignore"):
@@ -428,7 +435,7 @@ def rest_message(watch: RestWatch, state_names: Sequence[str], which: np.ndarray
                  unstable: bool) -> str:
     """Why a single run is not settled although its output may be: the states ``which`` (bool, (n,))."""
     _, early, late = watch.ranges()
-    names = [state_names[j] for j in np.flatnonzero(which)]
+    names = [state_names[int(j)] for j in np.flatnonzero(which)]
     i = int(np.flatnonzero(which)[0])
     why = ("the loop is unstable at the reference equilibrium (dtnmpc check) and the state is leaving it: "
            "it diverges while the output may look settled, or it goes to another rest point with the same "

@@ -55,12 +55,12 @@ def test_saturation_on_floats_and_lanes_agree_including_nan_and_infinite_limits(
     p = load_plant(PLANTS_DIR / "cart_pendulum.toml")  # u limits +-30
     hold = Hold(p)
     u = np.array([-1e9, -30.0, -0.0, 12.5, 30.0, 31.0, np.inf, -np.inf, np.nan])
-    floats = [hold.saturate(float(v)) for v in u]
-    assert_array_equal(hold.saturate_lanes(u), floats)
+    floats = [hold.saturate([float(v)])[0] for v in u]
+    assert_array_equal(hold.saturate_lanes(u[None]), [floats])  # lanes of shape (m, N), m = 1
     assert floats[:6] == [-30.0, -30.0, 0.0, 12.5, 30.0, 30.0] and math.isnan(floats[-1])
     free = Hold(_plant(GOOD))  # no limits: nothing is clipped
-    assert (free.u_lo, free.u_hi) == (-math.inf, math.inf)
-    assert_array_equal(free.saturate_lanes(u), [free.saturate(float(v)) for v in u])
+    assert (list(free.u_lo), list(free.u_hi)) == ([-math.inf], [math.inf])
+    assert_array_equal(free.saturate_lanes(u[None]), [[free.saturate([float(v)])[0] for v in u]])
 
 
 def test_disturbances_on_floats_and_lanes_agree():
@@ -76,6 +76,10 @@ def test_disturbances_on_floats_and_lanes_agree():
     assert Hold(p).disturbed(0.7)[0] == 1.0  # the file's amplitude inside the pulse window
     zeros = [0.0, 0.0]
     assert Hold(_plant(GOOD)).disturbed(0.7, zeros) == (0.0, zeros)
+    # on lanes, du adds to inputs of shape (m, N) = (1, 3)
+    du, _ = lane_hold.disturbed_lanes(0.75)
+    assert du.shape == (1, 3) and np.array_equal(du[0], [1.0, 2.0, -1.0])
+    assert np.shape(Hold(p).disturbed_lanes(0.75)[0]) == (1, 1)
 
 
 def test_mimo_saturation_and_named_input_disturbances_on_floats_and_lanes_agree():
@@ -98,8 +102,7 @@ frequency_hz = 1.0
     amps = [np.array([0.5, -2.0, 0.0]), np.array([1.0, 0.3, 4.0])]
     lane_hold, float_holds = Hold(p, amps), [Hold(p, [a[i] for a in amps]) for i in range(3)]
     for t in (0.0, 0.1, 0.25, 0.9, 1.5):
-        du, dx = lane_hold.disturbed(t)
-        du = np.broadcast_to(np.asarray(du)[:, None] if np.ndim(du) == 1 else du, (2, 3))
+        du = np.broadcast_to(lane_hold.disturbed_lanes(t)[0], (2, 3))  # (m, 1) or (m, N)
         for i, h in enumerate(float_holds):
             fdu, _ = h.disturbed(t)
             assert fdu.shape == (2,)
@@ -110,6 +113,7 @@ frequency_hz = 1.0
     lo, hi = hold.u_lo, hold.u_hi
     floats = [[min(max(q, lo[j]), hi[j]) for q in u[j]] for j in range(2)]
     assert_array_equal(hold.saturate_lanes(u), floats)
+    assert_array_equal(np.transpose([hold.saturate(list(col)) for col in u.T]), floats)
     assert_array_equal(hold.saturate_lanes(u)[:, :3], [[-10.0, 0.5, 10.0], [-10.0, 2.9, 3.0]])
 
 
@@ -132,12 +136,13 @@ def test_law_step_on_floats_and_lanes_is_the_law(name, design):
     X = [plant.x0[i] + rng.uniform(-0.05, 0.05, 4) for i in range(plant.n)]
     Xp = [c + 1e-3 for c in X]
     u, v, dec = batch.on_lanes(2, times[2], X, Xp, 4)
+    assert u.shape == v.shape == (1, 4) and dec.shape == (4,)  # (m, N) for m = 1 too
     for j in range(4):
         x, xp = [float(c[j]) for c in X], [float(c[j]) for c in Xp]
         fu, fv, fdec = (float(q) for q in single(2, float(times[2]), x, xp))
-        assert_allclose([u[j], dec[j]], [fu, fdec], rtol=1e-13, atol=1e-13)
+        assert_allclose([u[0, j], dec[j]], [fu, fdec], rtol=1e-13, atol=1e-13)
         if law.name == "flc":
-            assert_allclose(v[j], fv, rtol=1e-13, atol=1e-13)
+            assert_allclose(v[0, j], fv, rtol=1e-13, atol=1e-13)
         assert_allclose(single.decoupling_alone(float(times[2]), x, xp), fdec, rtol=1e-13, atol=1e-300)
     assert_array_equal(single.equilibrium_inputs(), law.equilibrium_inputs(times))
 
@@ -149,9 +154,9 @@ def test_measure_is_h_on_samples_and_lanes(name):
     p = [float(v) for v in plant.parameter_values]
     X = [plant.x0[i] + np.linspace(-0.1, 0.1, 5) for i in range(plant.n)]
     y = measure(kern_n.output, X, p, 5)
-    assert y.shape == ((5,) if plant.m == 1 else (5, plant.m))
+    assert y.shape == (5, plant.m)  # one column per output, for every m
     ref = [kern_m.output(*[float(c[j]) for c in X], *p) for j in range(5)]
-    assert_allclose(y, [r[0] for r in ref] if plant.m == 1 else ref, rtol=1e-14, atol=1e-14)
+    assert_allclose(y, ref, rtol=1e-14, atol=1e-14)
 
 
 def test_lanes_broadcasts_constants():
