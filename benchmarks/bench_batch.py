@@ -53,7 +53,7 @@ def main() -> None:
     rates = {}
     for N in (1, 100, 10000):
         P = params(N)
-        el = best_of(lambda: simulate_batch(plant, law, P, settings=settings), 3 if N < 10000 else 2)
+        el = best_of(lambda P=P: simulate_batch(plant, law, P, settings=settings), 3 if N < 10000 else 2)
         rates[N] = N * args.steps / el
         print(f"batch   N = {N:6d}: {el:8.3f} s  {rates[N] / 1e6:8.3f} M scenario-steps/s")
     n_loop = 100

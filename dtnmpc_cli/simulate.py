@@ -8,17 +8,28 @@ next sample. The plant is integrated between samples by
 - ``rk45`` / ``radau``: scipy.integrate.solve_ivp with tight tolerances, for
   checking the discretisation error of the former.
 
+One loop serves every number of inputs m: :func:`closed_loop` writes its one
+description out for m (one input is the 1 x 1 case, unrolled to the float arithmetic
+of a loop written for it). Its checks come in the batch's order, so a run and a lane
+end with the same status: the law raising a math domain error, or its decoupling
+term or inputs not finite, is ``domain_error``; the decoupling term (det A(x) for
+m > 1) vanished is ``singular``.
+
 A run that fails returns a :class:`Trajectory` with a status and the partial
 trajectory; it does not raise (a bad argument, such as an unknown integrator,
-is a :class:`~dtnmpc_cli.errors.SpecError` before the run starts).
+is a :class:`~dtnmpc_cli.errors.SpecError` before the run starts). An exception
+that is not a math domain error of the model (:func:`~dtnmpc_cli.steps.is_model_domain_error`)
+is a bug and propagates.
 """
 
 from __future__ import annotations
 
+import linecache
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
+from typing import Any
 
 import numpy as np
 
@@ -54,7 +65,7 @@ from .steps import (
 )
 from .symbolic import SymbolicPlant, references_at
 
-__all__ = ["Trajectory", "Channel", "simulate", "ODE_MAX_EVALUATIONS_PER_SAMPLE"]
+__all__ = ["Trajectory", "Channel", "simulate", "closed_loop", "ODE_MAX_EVALUATIONS_PER_SAMPLE"]
 
 
 @dataclass(frozen=True, eq=False)  # arrays: no element-wise ==
@@ -224,7 +235,7 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
     """Simulate one closed loop.
 
     Built from the steps of :mod:`dtnmpc_cli.steps` (measure, estimate, law, hold,
-    integrate) on floats.
+    integrate) on floats, by the loop :func:`closed_loop` writes for the law's m inputs.
 
     Parameters
     ----------
@@ -265,76 +276,88 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
     hold = Hold(plant, disturbance_amplitudes, sim)
     integrate = _integrator(plant_kernels(plant, "math"), p, hold, integrator, int(sim.max_steps), dt)
     law_step = LawStep(law, "math", np.arange(steps + 1) * dt)
-    estimator = StateFeedback()
-    limit = float(sim.divergence_limit)
-    if law_step.m > 1:
-        return _simulate_channels(plant, law_step, hold, integrate, estimator, x, p, dt, t_final, steps,
-                                  integrator, limit, state_bounds(plant, sim), unstable_at_reference)
+    loop = closed_loop(law_step.m)
+    xs_list, us_list, vs_list, status = loop(plant, law_step, StateFeedback(), integrate, x, dt, steps,
+                                             float(sim.divergence_limit), state_bounds(plant, sim),
+                                             hold.u_lo.tolist(), hold.u_hi.tolist())
+    return _trajectory(plant, law_step, hold, xs_list, us_list, vs_list, p, dt, t_final, integrator, status,
+                       unstable_at_reference)
 
-    bounds = state_bounds(plant, sim)
-    status: Status = (STATUS_OK, "")
-    xprev = x
+
+#: The closed loop of one run on floats (:func:`closed_loop` specialises it for m inputs): at each
+#: sample the steps of :mod:`dtnmpc_cli.steps` (estimate, law, the singular test, hold, integrate,
+#: the divergence and state-limit tests), in the batch's order of checks. A line holding ``@`` is
+#: written once per input j with ``@`` -> j; ``{U}`` and ``{V}`` are the m inputs as the plant's
+#: kernels take them (a float for one input, a tuple of m), ``{NAN}`` the same of NaNs, ``{UVD}``
+#: the names of the law's outputs and ``{UD}`` its last m arguments, u_d at sample k.
+_LOOP_SOURCE = """
+def loop(plant, law_step, estimator, integrate, x, dt, steps, limit, bounds, lo, hi):
+    status = OK
+    law_fn = law_step.fn
+    estimated = not estimator.identity
+    lo@, hi@ = lo[@], hi[@]
+    ud@ = law_step.u_d_columns[@]
+    nan = {NAN}
+    inf = math.inf
+    xprev = xh = xhprev = x
     dec0 = None
-    # hot loop: the steps' pieces as locals (the law's compiled function, u_d as floats)
-    law_fn, u_d, estimated = law_step.fn, law_step.u_d.tolist(), not estimator.identity
-    u_lo, u_hi = float(hold.u_lo[0]), float(hold.u_hi[0])
-    xh = xhprev = x
     xs_list = []  # lists while running (fast appends), arrays at the end
     us_list = []
     vs_list = []
     for k in range(steps + 1):
         t = k * dt
-        if k == 0 and bounds and _outside(x, bounds) is not None:
-            status = ("out_of_bounds", _bounds_message(plant, x, bounds, t))
-            xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
+        if k == 0 and bounds and outside(x, bounds) is not None:
+            status = bounds_failure(plant, x, bounds, t)
+            xs_list.append(x)
+            us_list.append(nan)
+            vs_list.append(nan)
             break
         if estimated:  # the estimate step; x itself under state feedback
             xhprev, xh = xh, estimator(None, x)
         else:
             xhprev, xh = xprev, x
         try:
-            u, v, dec = law_fn(t, *xh, *xhprev, u_d[k])  # the law step (LawStep.fn)
-            # math-mode powers of negative bases are complex (numpy gives NaN): a domain error
-            u, v, dec = float(u), float(v), float(dec)
+            {UVD} = law_fn(t, *xh, *xhprev, {UD})  # the law step (LawStep.fn)
+            # math-mode powers of negative bases are complex: float() raises TypeError, a domain error
+            u@ = float(u@)
+            v@ = float(v@)
+            dec = float(dec)
         except MODEL_EVALUATION_ERRORS as exc:
             if not is_model_domain_error(exc):
                 raise
-            u = v = math.nan
+            u@ = v@ = math.nan
             dec = law_step.decoupling_alone(t, xh, xhprev)
-            if dec is None or dec != 0.0:
-                why = ("it is not real-valued there (a fractional power of a negative number)"
-                       if isinstance(exc, TypeError) else str(exc))
-                status = ("domain_error", f"the {law.name} law cannot be evaluated at "
-                                          f"t = {t:.4g} s, x = {format_vector(x, '.4g')}: {why}")
-                xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
+            if dec is None or dec != 0.0:  # else a division by the vanished decoupling term: singular
+                status = law_failure(law_step, t, x, exc)
+                xs_list.append(x)
+                us_list.append(nan)
+                vs_list.append(nan)
                 break
         if dec0 is None:
             dec0 = dec if dec != 0.0 else 1.0
-        # decoupling_vanished(dec, dec0), spelled out on floats (short-circuit, no call per sample)
-        if abs(dec) <= SINGULAR_TOL * abs(dec0) or (dec > 0) != (dec0 > 0):
-            status = ("singular",
-                      f"the decoupling term L_g L_f^{law_step.relative_degree - 1} h vanished by "
-                      f"t = {t:.4g} s (value {dec:.3g} at x = {format_vector(x, '.4g')}, {dec0:.3g} at x0): the "
-                      "relative degree is not defined there")
-            xs_list.append(x); us_list.append(math.nan); vs_list.append(math.nan)
+            floor = SINGULAR_TOL * abs(dec0)
+            positive = dec0 > 0
+        # the decoupling term not finite, vanished (decoupling_vanished(dec, dec0) on floats, without a
+        # call per sample: |dec| <= floor or a sign change), or an input not finite, as in the batch
+        if not (floor < abs(dec) < inf) or (dec > 0) is not positive or {NOT_FINITE}:
+            status = law_failure(law_step, t, x, None, dec, dec0, {U})
+            xs_list.append(x)
+            us_list.append(nan)
+            vs_list.append(nan)
             break
-        # the hold step: saturation (inline Hold.saturate), held until the next sample
-        if u < u_lo:
-            u = u_lo
-        elif u > u_hi:
-            u = u_hi
+        u@ = lo@ if u@ < lo@ else hi@ if u@ > hi@ else u@  # the hold step: each input to its limits
         xs_list.append(x)
-        us_list.append(u)
-        vs_list.append(v)
+        us_list.append({U})
+        vs_list.append({V})
         if k == steps:
             break
         t_next = t + dt
         try:
-            z, failure = integrate(t, t_next, x, xprev, u)
+            z, failure = integrate(t, t_next, x, xprev, {U})
         except MODEL_EVALUATION_ERRORS as exc:
             if not is_model_domain_error(exc):
                 raise
-            z, failure = None, _cannot_evaluate(x, exc)
+            z, failure = None, cannot_evaluate(x, exc)
         if failure is not None:
             status = (failure[0], f"at t = {t_next:.4g} s: {failure[1]}")
             break
@@ -344,16 +367,63 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
                 bad = True
                 break
         if bad:
-            status = _diverged(z, limit, t_next)
-            xs_list.append(z); us_list.append(math.nan); vs_list.append(math.nan)
+            status = diverged(z, limit, t_next)
+            xs_list.append(z)
+            us_list.append(nan)
+            vs_list.append(nan)
             break
-        if bounds and _outside(z, bounds) is not None:
-            status = ("out_of_bounds", _bounds_message(plant, z, bounds, t_next))
-            xs_list.append(z); us_list.append(math.nan); vs_list.append(math.nan)
+        if bounds and outside(z, bounds) is not None:
+            status = bounds_failure(plant, z, bounds, t_next)
+            xs_list.append(z)
+            us_list.append(nan)
+            vs_list.append(nan)
             break
         xprev, x = x, z
-    return _trajectory(plant, law_step, hold, xs_list, us_list, vs_list, p, dt, t_final, integrator, status,
-                       unstable_at_reference)
+    return xs_list, us_list, vs_list, status
+"""
+
+_LOOPS: dict[int, Callable] = {}
+
+
+def closed_loop(m: int) -> Callable:
+    """The closed loop of one run for m inputs, :data:`_LOOP_SOURCE` written out for m (cached).
+
+    One description for every m: the per-input lines are unrolled, so that one input runs
+    the float arithmetic of a loop written for it (no lists of one input), and m inputs the
+    same steps on m floats.
+
+    Returns
+    -------
+    callable
+        ``loop(plant, law_step, estimator, integrate, x, dt, steps, limit, bounds, lo, hi)
+        -> (states, inputs, virtual_inputs, status)``: lists of the samples' x (n floats), u and
+        v (as the kernels take them) and the run's :data:`~dtnmpc_cli.steps.Status`; ``lo``,
+        ``hi`` are the m input limits.
+    """
+    if m not in _LOOPS:
+        def inputs(prefix: str) -> str:
+            names = [f"{prefix}{j}" for j in range(m)]
+            return names[0] if m == 1 else "(" + ", ".join(names) + ",)"  # the kernels' input argument
+        source = _LOOP_SOURCE.replace("{U}", inputs("u")).replace("{V}", inputs("v"))
+        source = source.replace("{NAN}", "math.nan" if m == 1 else "(" + "math.nan, " * m + ")")
+        source = source.replace("{UVD}", ", ".join([*(f"u{j}" for j in range(m)), *(f"v{j}" for j in range(m)),
+                                                    "dec"]))
+        source = source.replace("{UD}", ", ".join(f"ud{j}[k]" for j in range(m)))
+        source = source.replace("{NOT_FINITE}", " or ".join(f"u{j} - u{j} != 0.0" for j in range(m)))
+        lines = []
+        for line in source.splitlines():
+            lines += [line.replace("@", str(j)) for j in range(m)] if "@" in line else [line]
+        source = "\n".join(lines) + "\n"
+        filename = f"<dtnmpc closed loop, m = {m}>"
+        linecache.cache[filename] = (len(source), None, source.splitlines(True), filename)  # for tracebacks
+        namespace: dict[str, Any] = {"math": math, "OK": (STATUS_OK, ""), "SINGULAR_TOL": SINGULAR_TOL,
+                     "MODEL_EVALUATION_ERRORS": MODEL_EVALUATION_ERRORS,
+                     "is_model_domain_error": is_model_domain_error, "outside": _outside,
+                     "bounds_failure": _bounds_failure, "law_failure": _law_failure,
+                     "cannot_evaluate": _cannot_evaluate, "diverged": _diverged}
+        exec(compile(source, filename, "exec"), namespace)  # noqa: S102 - our own template, no input
+        _LOOPS[m] = namespace["loop"]
+    return _LOOPS[m]
 
 
 def _trajectory(plant: SymbolicPlant, law_step: LawStep, hold: Hold, xs_list: list, us_list: list,
@@ -387,84 +457,6 @@ def _trajectory(plant: SymbolicPlant, law_step: LawStep, hold: Hold, xs_list: li
                       input_names=tuple(plant.input_names), at_rest=at_rest)
 
 
-def _simulate_channels(plant: SymbolicPlant, law_step: LawStep, hold: Hold, integrate: Callable,
-                       estimator: StateFeedback, x: list, p: list, dt: float, t_final: float, steps: int,
-                       integrator: str, limit: float, bounds: list,
-                       unstable_at_reference: bool = False) -> Trajectory:
-    """The loop of :func:`simulate` for m > 1 inputs: the same steps, with u, v of shape (m,).
-
-    The single-input loop above is written out on floats for speed; this one holds
-    the inputs in small arrays (the hold saturates each input to its own limits, and
-    the singular test watches det A(x)).
-    """
-    m = law_step.m
-    status: Status = (STATUS_OK, "")
-    nan = [math.nan] * m
-    lo, hi = [float(v) for v in hold.u_lo], [float(v) for v in hold.u_hi]
-    xprev = xh = xhprev = x
-    dec0 = None
-    xs_list, us_list, vs_list = [], [], []
-    for k in range(steps + 1):
-        t = k * dt
-        if k == 0 and bounds and _outside(x, bounds) is not None:
-            status = ("out_of_bounds", _bounds_message(plant, x, bounds, t))
-            xs_list.append(x); us_list.append(nan); vs_list.append(nan)
-            break
-        if estimator.identity:
-            xhprev, xh = xprev, x
-        else:
-            xhprev, xh = xh, estimator(None, x)
-        try:
-            out = law_step(k, t, xh, xhprev)
-            # math-mode powers of negative bases are complex: float() raises TypeError, a domain error
-            u = [float(q) for q in out[:m]]
-            v = [float(q) for q in out[m:2 * m]]
-            dec = float(out[2 * m])
-        except MODEL_EVALUATION_ERRORS as exc:
-            if not is_model_domain_error(exc):
-                raise
-            status = ("domain_error", f"the {law_step.name} law cannot be evaluated at t = {t:.4g} s, "
-                                      f"x = {format_vector(x, '.4g')}: {exc}")
-            xs_list.append(x); us_list.append(nan); vs_list.append(nan)
-            break
-        if dec0 is None:
-            dec0 = dec if dec != 0.0 else 1.0
-        if decoupling_vanished(dec, dec0) or not all(math.isfinite(q) for q in u):
-            what = ("the decoupling matrix A(x) became singular" if decoupling_vanished(dec, dec0)
-                    else "the law is not finite")
-            status = ("singular" if decoupling_vanished(dec, dec0) else "domain_error",
-                      f"{what} by t = {t:.4g} s (det A = {dec:.3g} at x = {format_vector(x, '.4g')}, {dec0:.3g} at x0): "
-                      "the vector relative degree is not defined there")
-            xs_list.append(x); us_list.append(nan); vs_list.append(nan)
-            break
-        u = tuple(min(max(q, lo[j]), hi[j]) for j, q in enumerate(u))  # the hold: each input to its limits
-        xs_list.append(x); us_list.append(u); vs_list.append(v)
-        if k == steps:
-            break
-        t_next = t + dt
-        try:
-            z, failure = integrate(t, t_next, x, xprev, u)
-        except MODEL_EVALUATION_ERRORS as exc:
-            if not is_model_domain_error(exc):
-                raise
-            z, failure = None, _cannot_evaluate(x, exc)
-        if failure is not None:
-            status = (failure[0], f"at t = {t_next:.4g} s: {failure[1]}")
-            break
-        z = [float(v) for v in z]
-        if not all(abs(zi) <= limit for zi in z):
-            status = _diverged(z, limit, t_next)
-            xs_list.append(z); us_list.append(nan); vs_list.append(nan)
-            break
-        if bounds and _outside(z, bounds) is not None:
-            status = ("out_of_bounds", _bounds_message(plant, z, bounds, t_next))
-            xs_list.append(z); us_list.append(nan); vs_list.append(nan)
-            break
-        xprev, x = x, z
-    return _trajectory(plant, law_step, hold, xs_list, us_list, vs_list, p, dt, t_final, integrator, status,
-                       unstable_at_reference)
-
-
 def _cannot_evaluate(x, exc) -> Status:
     return ("domain_error", f"the plant cannot be evaluated near x = {format_vector(x, '.4g')}: {exc}")
 
@@ -474,6 +466,28 @@ def _diverged(z, limit: float, t_next: float) -> Status:
                         f"x = {format_vector(z, '.4g')}")
 
 
+def _law_failure(law_step: LawStep, t: float, x, exc: BaseException | None, dec: float = math.nan,
+                 dec0: float = math.nan, u=None) -> Status:
+    """Why the law step stopped the run at sample time t: it raised ``exc`` (a model domain error),
+    its decoupling term is not finite, vanished (``singular``), or its inputs ``u`` are not finite."""
+    where = f"the {law_step.name} law cannot be evaluated at t = {t:.4g} s, x = {format_vector(x, '.4g')}: "
+    if exc is not None:
+        return ("domain_error", where + ("it is not real-valued there (a fractional power of a negative number)"
+                                         if isinstance(exc, TypeError) else str(exc)))
+    if not math.isfinite(dec):
+        return ("domain_error", where + f"its decoupling term is {dec} there")
+    if decoupling_vanished(dec, dec0):
+        if law_step.m == 1:
+            return ("singular",
+                    f"the decoupling term L_g L_f^{law_step.relative_degree - 1} h vanished by t = {t:.4g} s "
+                    f"(value {dec:.3g} at x = {format_vector(x, '.4g')}, {dec0:.3g} at x0): the relative "
+                    "degree is not defined there")
+        return ("singular", f"the decoupling matrix A(x) became singular by t = {t:.4g} s (det A = {dec:.3g} at "
+                            f"x = {format_vector(x, '.4g')}, {dec0:.3g} at x0): the vector relative degree is "
+                            "not defined there")
+    return ("domain_error", where + f"it is not finite there (u = {format_vector(np.ravel(u), '.4g')})")
+
+
 def _outside(x, bounds):
     for i, lo, hi in bounds:
         if not (lo <= x[i] <= hi):
@@ -481,11 +495,11 @@ def _outside(x, bounds):
     return None
 
 
-def _bounds_message(plant, x, bounds, t) -> str:
+def _bounds_failure(plant, x, bounds, t) -> Status:
     i = _outside(x, bounds)
     _, lo, hi = next(b for b in bounds if b[0] == i)
-    return (f"the state {plant.state_names[i]} = {x[i]:.6g} left its limits [{lo:g}, {hi:g}] "
-            f"(simulation.limits) at t = {t:.4g} s")
+    return ("out_of_bounds", f"the state {plant.state_names[i]} = {x[i]:.6g} left its limits [{lo:g}, {hi:g}] "
+                             f"(simulation.limits) at t = {t:.4g} s")
 
 
 def _integrator(kern: PlantKernels, p, hold: Hold, method: str, total_budget: int, dt: float) -> Callable:
@@ -499,13 +513,21 @@ def _integrator(kern: PlantKernels, p, hold: Hold, method: str, total_budget: in
     return partial(_backward_euler_step, kern, p, dt, kern.n, hold.disturbance)
 
 
+def _disturbed_input(u, du):
+    """The held input plus the input disturbance, as the plant's kernels take it: ``u + du`` for one
+    input (floats), the m sums as a tuple of floats for several (``du`` an array of m)."""
+    if u.__class__ is float:
+        return u + du
+    return tuple(a + b for a, b in zip(u, du.tolist()))
+
+
 def _backward_euler_step(kern: PlantKernels, p, dt, n, dist, t, t_next, x, xprev, u):
     """One step of eq. (6) from t to t_next by Newton's method: (state, None) or (None, Status)."""
     if dist is not None:
         du, d = dist(t_next)
-        u = u + du
+        u = _disturbed_input(u, du)
     else:
-        u, d = (u + 0.0 if u.__class__ is float else u), _ZEROS[n]  # m > 1: a tuple of floats
+        d = _ZEROS[n]
     z = [2.0 * a - b for a, b in zip(x, xprev)]  # kernels.newton_predictor, inline
     update = kern.newton_update
     for _ in range(NEWTON_MAXITER):
@@ -586,13 +608,12 @@ def _ode_stepper(kern: PlantKernels, p, dist, method: str, total_budget: int):
                 raise _TooManyEvaluations
             if dist is not None:
                 du, dx = dist(t)
-                vals = kern.rhs(*z, u + du, *p)
+                vals = kern.rhs(*z, _disturbed_input(u, du), *p)
                 return [vals[i] + dx[i] for i in range(n)]
             return kern.rhs(*z, u, *p)
 
         def jac(t, z):
-            # u is m floats for a plant of several inputs: add a disturbance only where there is one
-            out = kern.rhs_jac(*z, u if dist is None else u + dist(t)[0], *p)
+            out = kern.rhs_jac(*z, u if dist is None else _disturbed_input(u, dist(t)[0]), *p)
             return np.array(out[n:], dtype=float).reshape(n, n)
 
         kw = {"jac": jac} if meth == "Radau" else {}

@@ -653,6 +653,54 @@ def test_an_error_of_the_code_propagates_and_is_not_a_domain_error(monkeypatch, 
         simulate(p, law, integrator=integrator, t_final=0.1)
 
 
+#: x' = -x + g u with g = 1e-320 (a denormal): the FLC input (r - x + x) / g overflows to inf
+#: without raising, while the decoupling term g is finite and does not vanish
+TINY_GAIN = {1: """
+name = "tiny-gain"
+[model]
+states = ["x"]
+input = "u"
+f = ["-x"]
+g = ["1e-320"]
+h = "x"
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [0.0]
+reference = 1.0
+[controllers.flc]
+gains = [1.0]
+""", 2: """
+name = "tiny-gain-2"
+[model]
+states = ["x1", "x2"]
+inputs = ["u1", "u2"]
+f = ["-x1", "-x2"]
+g = [["1e-320", "0"], ["0", "1"]]
+h = ["x1", "x2"]
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [0.0, 0.0]
+reference = [1.0, 0.5]
+[controllers.flc]
+gains = [[1.0], [1.0]]
+"""}
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_a_law_that_is_not_finite_is_a_domain_error_in_both_simulators_for_every_m(m):
+    """Regression: the one-input run did not test the law's finiteness (it ended ``diverged`` one
+    step later, the batch ``domain_error``); every m now ends as the batch does, at the sample."""
+    from dtnmpc_cli.batch import simulate_batch
+    p = plant_from_text(TINY_GAIN[m])
+    law = design_flc(analyse(p))
+    tr = simulate(p, law)
+    assert tr.status == "domain_error" and "not finite" in tr.message and len(tr.t) == 1
+    b = simulate_batch(p, law, n_scenarios=2)
+    assert b.status_names() == ["domain_error"] * 2 and list(b.fail_time) == [0.0, 0.0]
+
+
 def test_mimo_run_saturates_each_input_to_its_own_limit_and_detects_a_singular_matrix():
     text = MIMO_LINEAR.replace("DT", "0.01").replace('integrator = "rk45"', 'u_min = [-0.5, -10.0]\nu_max = [0.5, 10.0]')
     p = plant_from_text(text)
