@@ -368,7 +368,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             # the same order of checks as the single-run simulator
             fail(~np.isfinite(dec), STATUS_CODES["domain_error"], t)
             fail(decoupling_vanished(dec, dec0), STATUS_CODES["singular"], t)
-            fail(~np.all(np.isfinite(u), axis=0), STATUS_CODES["domain_error"], t)
+            fail(~np.isfinite(u).all(axis=0), STATUS_CODES["domain_error"], t)
             u = hold.saturate_lanes(u)
             y = measure(kern.output, X, p_cols, N)  # (N, m)
             c = k - k0

@@ -123,7 +123,7 @@ def measure(output, x, p, size: int) -> np.ndarray:
         One column per output, for every m (call it under ``numpy.errstate(all="ignore")``:
         h may be undefined at some states).
     """
-    return np.stack([lanes(v, size) for v in output(*x, *p)], axis=-1)
+    return np.array([lanes(v, size) for v in output(*x, *p)]).T  # np.array: cheaper than np.stack per call
 
 
 class StateFeedback:
@@ -181,8 +181,8 @@ class LawStep:
 
     def on_lanes(self, k: int, t: float, x, xprev, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """u, v of shape (m, N) and dec of shape (N,) at sample k for N lanes, for every m."""
-        out = [lanes(q, N) for q in self(k, t, x, xprev)]
-        return np.stack(out[:self.m]), np.stack(out[self.m:2 * self.m]), out[2 * self.m]
+        out = [lanes(q, N) for q in self.fn(t, *x, *xprev, *[column[k] for column in self.u_d_columns])]
+        return np.array(out[:self.m]), np.array(out[self.m:2 * self.m]), out[2 * self.m]
 
     def decoupling_alone(self, t: float, x, xprev) -> float | None:
         """The decoupling term when the law itself raised (a division by it); None if it raises too."""
@@ -228,6 +228,7 @@ class Hold:
         self.m = plant.m
         self.u_lo = np.array([-math.inf if v is None else v for v in plant.u_lower], dtype=float)
         self.u_hi = np.array([math.inf if v is None else v for v in plant.u_upper], dtype=float)
+        self._lo_column, self._hi_column = self.u_lo[:, None], self.u_hi[:, None]  # for lanes (m, N)
         self.limits = (plant.u_lower[0], plant.u_upper[0]) if plant.m == 1 else (plant.u_lower, plant.u_upper)
         sim = plant.spec.simulation if settings is None else settings
         self.disturbance = disturbance_function(sim.disturbances, plant.state_names, amplitudes,
@@ -245,7 +246,7 @@ class Hold:
 
     def saturate_lanes(self, u: np.ndarray) -> np.ndarray:
         """:meth:`saturate` lane by lane: u of shape (m, N), each input to its own limits."""
-        return np.clip(u, self.u_lo[:, None], self.u_hi[:, None])
+        return np.clip(u, self._lo_column, self._hi_column)
 
     def disturbed(self, t: float, zero_dx=None):
         """(du, dx): the disturbances acting over the interval ending at ``t``.
