@@ -13,7 +13,7 @@ For ``rk45`` / ``radau`` the scenarios are run one by one through the
 single-run simulator (adaptive step sizes cannot be shared across lanes), stored or
 reduced to their metrics as each ends.
 
-Inside, every m runs the same code: inputs on lanes are arrays of shape (m, N) and the
+Inside, every m runs the same code: the inputs on lanes are m lanes of shape (N,) and the
 buffers of y, u, v (N, samples, m), the channels on the last axis; only the records
 handed out drop that axis for one input where they document it.
 
@@ -362,31 +362,33 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                 fail(outside(X), STATUS_CODES["out_of_bounds"], t)
             watch.observe(k, X)
             Xh, Xhp = (X, Xp) if estimator.identity else (estimator(None, X), estimator(None, Xp))
-            u, v, dec = law_step.on_lanes(k, t, Xh, Xhp, N)  # u, v: (m, N)
+            u, v, dec = law_step.on_lanes(k, t, Xh, Xhp, N)  # u, v: m lanes each
             if dec0 is None:
                 dec0 = np.where(dec != 0.0, dec, 1.0)
             # the same order of checks as the single-run simulator
             fail(~np.isfinite(dec), STATUS_CODES["domain_error"], t)
             fail(decoupling_vanished(dec, dec0), STATUS_CODES["singular"], t)
-            fail(~np.isfinite(u).all(axis=0), STATUS_CODES["domain_error"], t)
+            fail(_not_finite(u), STATUS_CODES["domain_error"], t)
             u = hold.saturate_lanes(u)
             y = measure(kern.output, X, p_cols, N)  # (N, m)
             c = k - k0
             if active.all():  # the common case: no lane has failed (plain copies, no masks)
                 ys[:, c] = y
-                us[:, c] = u.T
-                vs[:, c] = v.T
+                for j in range(mi):
+                    us[:, c, j] = u[j]
+                    vs[:, c, j] = v[j]
             else:
                 ys[sampled, c] = y[sampled]  # a lane failing here keeps its output, as a single run does
-                us[active, c] = u.T[active]
-                vs[active, c] = v.T[active]
+                for j in range(mi):
+                    us[active, c, j] = u[j][active]
+                    vs[active, c, j] = v[j][active]
             if k == steps or not active.any():
                 if metrics_only:
                     flush(c + 1)
                 break
             t_next = t + dt
             du, d = hold.disturbed_lanes(t_next, zeros)
-            ud = kern.input_argument(u + du)  # the held inputs as the compiled plant takes them
+            ud = kern.input_argument([q + e for q, e in zip(u, du)])  # as the compiled plant takes them
             Z, ok = _newton(kern, X, Xp, ud, d, p_cols, dt, n, N)
             if not ok.all():
                 # where Newton failed: a plant that cannot be evaluated is a domain error, as in a single run
@@ -437,6 +439,14 @@ def _batch_metrics(controller: str, metrics: dict, status: np.ndarray, fail_time
         y_kept, r_arr = y_kept[..., 0], r_arr[:, 0]
     return BatchMetrics(controller, metrics, status, fail_time, x_final, t_arr[::stride].copy(), y_kept,
                         r_arr[::stride].copy(), stride, dt, t_final)
+
+
+def _not_finite(u: list) -> np.ndarray:
+    """(N,) where any of the m input lanes is not finite."""
+    bad = ~np.isfinite(u[0])
+    for q in u[1:]:
+        bad |= ~np.isfinite(q)
+    return bad
 
 
 def _pad(y: np.ndarray, width: int) -> np.ndarray:

@@ -526,8 +526,8 @@ def _backward_euler_step(kern: PlantKernels, p, dt, n, dist, t, t_next, x, xprev
     if dist is not None:
         du, d = dist(t_next)
         u = _disturbed_input(u, du)
-    else:
-        d = _ZEROS[n]
+    else:  # one input plus 0.0 (-0.0 -> 0.0), as the batch's u + du; m inputs: a tuple as held
+        u, d = (u + 0.0 if u.__class__ is float else u), _ZEROS[n]
     z = [2.0 * a - b for a, b in zip(x, xprev)]  # kernels.newton_predictor, inline
     update = kern.newton_update
     for _ in range(NEWTON_MAXITER):

@@ -179,10 +179,10 @@ class LawStep:
         """
         return self.fn(t, *x, *xprev, *[column[k] for column in self.u_d_columns])
 
-    def on_lanes(self, k: int, t: float, x, xprev, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """u, v of shape (m, N) and dec of shape (N,) at sample k for N lanes, for every m."""
+    def on_lanes(self, k: int, t: float, x, xprev, N: int) -> tuple[list, list, np.ndarray]:
+        """u, v as lists of m lanes of shape (N,) and dec of shape (N,) at sample k, for every m."""
         out = [lanes(q, N) for q in self.fn(t, *x, *xprev, *[column[k] for column in self.u_d_columns])]
-        return np.array(out[:self.m]), np.array(out[self.m:2 * self.m]), out[2 * self.m]
+        return out[:self.m], out[self.m:2 * self.m], out[2 * self.m]
 
     def decoupling_alone(self, t: float, x, xprev) -> float | None:
         """The decoupling term when the law itself raised (a division by it); None if it raises too."""
@@ -228,7 +228,7 @@ class Hold:
         self.m = plant.m
         self.u_lo = np.array([-math.inf if v is None else v for v in plant.u_lower], dtype=float)
         self.u_hi = np.array([math.inf if v is None else v for v in plant.u_upper], dtype=float)
-        self._lo_column, self._hi_column = self.u_lo[:, None], self.u_hi[:, None]  # for lanes (m, N)
+        self._limits = list(zip(self.u_lo.tolist(), self.u_hi.tolist()))
         self.limits = (plant.u_lower[0], plant.u_upper[0]) if plant.m == 1 else (plant.u_lower, plant.u_upper)
         sim = plant.spec.simulation if settings is None else settings
         self.disturbance = disturbance_function(sim.disturbances, plant.state_names, amplitudes,
@@ -244,9 +244,10 @@ class Hold:
             out.append(lo if q < lo else hi if q > hi else q)
         return out
 
-    def saturate_lanes(self, u: np.ndarray) -> np.ndarray:
-        """:meth:`saturate` lane by lane: u of shape (m, N), each input to its own limits."""
-        return np.clip(u, self._lo_column, self._hi_column)
+    def saturate_lanes(self, u) -> list:
+        """:meth:`saturate` lane by lane: u a sequence of m lanes of shape (N,) (or an array of
+        shape (m, N)), each input to its own limits; a list of m lanes."""
+        return [np.clip(q, lo, hi) for q, (lo, hi) in zip(u, self._limits)]
 
     def disturbed(self, t: float, zero_dx=None):
         """(du, dx): the disturbances acting over the interval ending at ``t``.
@@ -259,12 +260,12 @@ class Hold:
         return self.disturbance(t)
 
     def disturbed_lanes(self, t: float, zero_dx=None):
-        """:meth:`disturbed` for inputs on lanes: du of shape (m, 1) or (m, N), to add to u of
-        shape (m, N), for every m."""
+        """:meth:`disturbed` for inputs on lanes: du as a list of m (a number or a lane of shape
+        (N,) each), to add to the m input lanes, for every m."""
         if self.disturbance is None:
-            return 0.0, zero_dx
+            return [0.0] * self.m, zero_dx
         du, dx = self.disturbance(t)
-        return np.reshape(du, (self.m, -1)), dx
+        return list(np.reshape(du, (self.m, -1))), dx
 
 
 def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: Sequence[str],

@@ -56,7 +56,7 @@ def test_saturation_on_floats_and_lanes_agree_including_nan_and_infinite_limits(
     hold = Hold(p)
     u = np.array([-1e9, -30.0, -0.0, 12.5, 30.0, 31.0, np.inf, -np.inf, np.nan])
     floats = [hold.saturate([float(v)])[0] for v in u]
-    assert_array_equal(hold.saturate_lanes(u[None]), [floats])  # lanes of shape (m, N), m = 1
+    assert_array_equal(hold.saturate_lanes(u[None]), [floats])  # m lanes of shape (N,), m = 1
     assert floats[:6] == [-30.0, -30.0, 0.0, 12.5, 30.0, 30.0] and math.isnan(floats[-1])
     free = Hold(_plant(GOOD))  # no limits: nothing is clipped
     assert (list(free.u_lo), list(free.u_hi)) == ([-math.inf], [math.inf])
@@ -78,7 +78,7 @@ def test_disturbances_on_floats_and_lanes_agree():
     assert Hold(_plant(GOOD)).disturbed(0.7, zeros) == (0.0, zeros)
     # on lanes, du adds to inputs of shape (m, N) = (1, 3)
     du, _ = lane_hold.disturbed_lanes(0.75)
-    assert du.shape == (1, 3) and np.array_equal(du[0], [1.0, 2.0, -1.0])
+    assert np.shape(du) == (1, 3) and np.array_equal(du[0], [1.0, 2.0, -1.0])
     assert np.shape(Hold(p).disturbed_lanes(0.75)[0]) == (1, 1)
 
 
@@ -102,7 +102,7 @@ frequency_hz = 1.0
     amps = [np.array([0.5, -2.0, 0.0]), np.array([1.0, 0.3, 4.0])]
     lane_hold, float_holds = Hold(p, amps), [Hold(p, [a[i] for a in amps]) for i in range(3)]
     for t in (0.0, 0.1, 0.25, 0.9, 1.5):
-        du = np.broadcast_to(lane_hold.disturbed_lanes(t)[0], (2, 3))  # (m, 1) or (m, N)
+        du = np.broadcast_to(np.array(lane_hold.disturbed_lanes(t)[0]), (2, 3))  # m of (1,) or (N,)
         for i, h in enumerate(float_holds):
             fdu, _ = h.disturbed(t)
             assert fdu.shape == (2,)
@@ -114,7 +114,7 @@ frequency_hz = 1.0
     floats = [[min(max(q, lo[j]), hi[j]) for q in u[j]] for j in range(2)]
     assert_array_equal(hold.saturate_lanes(u), floats)
     assert_array_equal(np.transpose([hold.saturate(list(col)) for col in u.T]), floats)
-    assert_array_equal(hold.saturate_lanes(u)[:, :3], [[-10.0, 0.5, 10.0], [-10.0, 2.9, 3.0]])
+    assert_array_equal(np.array(hold.saturate_lanes(u))[:, :3], [[-10.0, 0.5, 10.0], [-10.0, 2.9, 3.0]])
 
 
 @pytest.mark.parametrize("name", SHIPPED)
@@ -135,8 +135,8 @@ def test_law_step_on_floats_and_lanes_is_the_law(name, design):
     rng = np.random.default_rng(7)
     X = [plant.x0[i] + rng.uniform(-0.05, 0.05, 4) for i in range(plant.n)]
     Xp = [c + 1e-3 for c in X]
-    u, v, dec = batch.on_lanes(2, times[2], X, Xp, 4)
-    assert u.shape == v.shape == (1, 4) and dec.shape == (4,)  # (m, N) for m = 1 too
+    u, v, dec = (np.array(q) for q in batch.on_lanes(2, times[2], X, Xp, 4))
+    assert u.shape == v.shape == (1, 4) and dec.shape == (4,)  # m lanes for m = 1 too
     for j in range(4):
         x, xp = [float(c[j]) for c in X], [float(c[j]) for c in Xp]
         fu, fv, fdec = (float(q) for q in single(2, float(times[2]), x, xp))
@@ -198,7 +198,7 @@ def _mimo_lanes_are_the_law(plant, law):
     rng = np.random.default_rng(8)
     X = [plant.x0[i] + rng.uniform(-0.05, 0.05, 4) * (1 + abs(plant.x0[i])) for i in range(plant.n)]
     Xp = [c + 1e-3 for c in X]
-    u, v, dec = batch.on_lanes(2, times[2], X, Xp, 4)
+    u, v, dec = (np.array(q) for q in batch.on_lanes(2, times[2], X, Xp, 4))
     assert u.shape == (plant.m, 4) and dec.shape == (4,)
     for j in range(4):
         out = single(2, float(times[2]), [float(c[j]) for c in X], [float(c[j]) for c in Xp])
