@@ -54,7 +54,7 @@ from .kernels import (
     newton_predictor,
     plant_kernels,
 )
-from .metrics import MetricsAccumulator
+from .metrics import METRIC_NAMES, SETTLING_BAND, MetricsAccumulator, batch_channel_metrics
 from .simulate import simulate
 from .spec import SimulationSpec
 from .steps import (
@@ -149,7 +149,6 @@ class BatchTrajectory:
             (:func:`~dtnmpc_cli.metrics.batch_metrics`), (N, m) for m > 1
             (:func:`~dtnmpc_cli.metrics.batch_channel_metrics`).
         """
-        from .metrics import SETTLING_BAND, batch_channel_metrics
         band = SETTLING_BAND if band is None else band
         complete = self.status == STATUS_CODES["ok"]
         lo, hi = self.u_limits
@@ -491,7 +490,6 @@ def _one_by_one(plant, law, sim, P, X0, A, progress, metrics_only: bool, stride:
     Each run's y, u, v are padded with NaN to K + 1 samples, shape (K + 1, m); with
     ``metrics_only`` each is reduced as it ends (and only its decimated output kept).
     """
-    from .metrics import METRIC_NAMES, batch_channel_metrics
     N = P.shape[0]
     dt, t_final, steps = run_length(plant, None, None, sim)
     mi = plant.m

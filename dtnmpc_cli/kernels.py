@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import sympy as sp
 
+from .analysis import tidy_derivative
 from .numeric import compile_exprs
 from .symbolic import SymbolicPlant
 
@@ -142,7 +143,6 @@ def plant_kernels(plant: SymbolicPlant, module: str = "math") -> PlantKernels:
     key = ("kernels", module)
     if key in plant._cache:
         return plant._cache[key]
-    from .analysis import tidy_derivative
     # Internal symbols are Dummies: no name a plant file can declare equals them.
     m = plant.m
     us = [sp.Dummy("u", real=True)] if m == 1 else [sp.Dummy(f"u{j}", real=True) for j in range(m)]
@@ -184,7 +184,6 @@ def _cheaper_derivative(expr: sp.Expr) -> sp.Expr:
     arm's Jacobian: 1165 operations expanded, 468 not, 1.5x faster on lanes). Single-input
     kernels keep the expanded form, so that their numbers stay as they were.
     """
-    from .analysis import tidy_derivative
     raw = tidy_derivative(expr, expand=False)
     tidy = tidy_derivative(raw)
     return tidy if sp.count_ops(tidy) <= sp.count_ops(raw) else raw

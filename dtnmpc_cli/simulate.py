@@ -593,7 +593,7 @@ def _ode_stepper(kern: PlantKernels, p, dist, method: str, total_budget: int):
     ``step(t0, t1, x, xprev, u) -> (state, None)`` or ``(None, Status)``. At most ODE_MAX_EVALUATIONS_PER_SAMPLE per sample interval and ``total_budget``
     over the run (``simulation.max_steps``); beyond, the step ends ``integrator_failed``.
     """
-    from scipy.integrate import solve_ivp
+    from scipy.integrate import solve_ivp  # here: only rk45 / radau need it (start-up time)
     n = kern.n
     meth = "RK45" if method == "rk45" else "Radau"
     used = [0]
