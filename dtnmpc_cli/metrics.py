@@ -199,7 +199,8 @@ class MetricsAccumulator:
         self.finite_count = np.zeros(N, dtype=np.int64)
         self.all_finite = np.ones(N, dtype=bool)
         self.y_last = nan.copy()
-        self._prev = None                # (t, |e|, e^2, u) of the previous block's last sample
+        # (t, |e|, e^2, u) of the previous block's last sample
+        self._prev: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @_quiet
     def add(self, t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,

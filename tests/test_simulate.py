@@ -798,6 +798,39 @@ def test_first_order_loop_metrics_equal_the_discrete_closed_form():
     assert ch.outputs["y"].settling_time_s == m.settling_time_s and ch.inputs["u"]["effort"] == m.effort
 
 
+@pytest.mark.parametrize("m", [2, 3])
+def test_m_decoupled_first_order_loops_each_give_the_discrete_closed_form(m):
+    """m copies of x' = -x + u (FLC gain 2) run by the loop written for m inputs: each channel is
+    e_(k+1) = a e_k exactly, a = 1 - k dt / (1 + dt), as the one-input loop gives it."""
+    states = [f"x{i}" for i in range(m)]
+    refs = [1.0, -0.5, 2.0][:m]
+    text = f"""
+name = "first-order-x{m}"
+[model]
+states = {states}
+inputs = {[f"u{i}" for i in range(m)]}
+f = {[f"-{x}" for x in states]}
+g = {[["1" if i == j else "0" for j in range(m)] for i in range(m)]}
+h = {states}
+[simulation]
+dt = 0.01
+t_final = 3.0
+x0 = {[0.0] * m}
+reference = {refs}
+[controllers.flc]
+gains = {[[2.0]] * m}
+""".replace("'", '"')
+    p = plant_from_text(text)
+    tr = simulate(p, design_flc(analyse(p)))
+    a = 1.0 - 2.0 * 0.01 / (1.0 + 0.01)
+    e = a ** np.arange(301)
+    assert tr.ok and tr.y.shape == (301, m)
+    for i, r in enumerate(refs):
+        assert_allclose(tr.y[:, i], r * (1.0 - e), rtol=0, atol=1e-12)
+    one = simulate(plant_from_text(FIRST_ORDER), design_flc(analyse(plant_from_text(FIRST_ORDER))))
+    assert_allclose(tr.y[:, 0], one.y[:, 0], rtol=0, atol=1e-13)  # the 1 x 1 case of the same loop
+
+
 # ---------------------------------------------------------------- unstable zero dynamics
 
 #: h = x1 reaches the reference while x2' = a x2 + x1 (a = 1: eigenvalue +1, unseen by the output)
