@@ -51,6 +51,7 @@ gains = [1.0, 1.0]
     assert not a.involutive
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(UNIT_FAMILY))
 @settings(max_examples=12, deadline=None, derandomize=True)
 @given(exponents=st.lists(st.integers(-6, 6), min_size=6, max_size=6))
@@ -77,6 +78,7 @@ def test_controllability_and_involutivity_do_not_depend_on_units(name, exponents
         assert a.involutive is involutive
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scale", [1e-6, 1e-3, 1.0, 1e3, 1e6])
 @pytest.mark.parametrize("name", sorted(UNIT_FAMILY))
 def test_unit_family_at_uniform_extreme_scales(name, scale):
@@ -127,6 +129,7 @@ def test_mimo_controllability_and_involutivity_by_hand():
     assert "singular at every state" in b.failure
 
 
+@pytest.mark.slow
 def test_bracket_growth_is_bounded_and_reported():
     # coupled trigonometric 8-state plant: ad_f^k g grows about tenfold per order
     n = 8

@@ -51,6 +51,7 @@ def test_products_of_many_binomials_are_bounded(k):
     assert time.process_time() - start < 15
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", [8, 10, 12])
 @pytest.mark.parametrize("shape", ["{s}", "sqrt(x-5)*({s})"])
 def test_sums_of_reciprocals_are_bounded(k, shape):
@@ -61,6 +62,7 @@ def test_sums_of_reciprocals_are_bounded(k, shape):
     assert time.process_time() - start < 15
 
 
+@pytest.mark.slow
 def test_nested_power_sum_is_bounded_and_honest():
     text = GOOD.replace('g = ["0", "c"]', 'g = ["((x1+x2+2)**99+1)**99", "1"]').replace(
         "x0 = [1.0, 0.0]", "x0 = [0.1, 0.0]")
@@ -100,6 +102,7 @@ def test_derivative_of_abs_is_sign():
     assert tidy_derivative(sp.diff(sp.sign(X), X)) == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", [10, 12, 24, 40])
 def test_tidy_derivative_is_bounded_on_products(k):
     a = sp.symbols(f"a0:{k}", real=True)

@@ -72,6 +72,7 @@ def test_singular_set_keeps_a_lone_source_as_before():
     assert a.singular_set == ("x1 = 0",)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(p.stem for p in PLANTS_DIR.glob("*.toml")))
 def test_shipped_plants_list_no_condition_twice(name):
     a = analyse(load_plant(PLANTS_DIR / f"{name}.toml"))

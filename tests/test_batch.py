@@ -44,6 +44,7 @@ def draws(plant, name, spread, N, seed=3):
 
 @pytest.mark.parametrize("file, name", [("pendulum.toml", "m"), ("flexible_joint.toml", "J"),
                                         ("tora.toml", "eps"), ("two_tank.toml", "k1")])
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", ["dtnmpc", "flc"])
 def test_each_scenario_matches_single_run(file, name, controller):
     p = load_plant(PLANTS_DIR / file)
@@ -270,6 +271,7 @@ def test_metrics_only_mode_with_every_run_failing_early(write_plant):
     assert set(lean.status_names()) == {"newton_failed"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("file", ["pendulum.toml", "two_tank.toml", "tora.toml"])
 def test_metrics_only_mode_on_shipped_plants(file):
     p = load_plant(PLANTS_DIR / file)
@@ -353,6 +355,7 @@ def _mimo_compare(plant, law, P, X0=None, A=None, settings=None):
 
 @pytest.mark.parametrize("file, name, t_final", [("two_link_arm.toml", "m2", 1.0),
                                                  ("quadruple_tank_minphase.toml", "a1", 40.0)])
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", ["dtnmpc", "flc"])
 def test_mimo_lanes_match_single_run(file, name, t_final, controller):
     p, law = mimo_law(file, controller)

@@ -58,6 +58,7 @@ def in_thread(fn):
     return box
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("step", [slow_factor, spin, swallowing_spin])
 @pytest.mark.parametrize("where", ["main", "thread"])
 def test_step_over_its_cpu_budget_stops(step, where):

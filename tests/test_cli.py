@@ -191,6 +191,7 @@ def test_simulate_failure_exits_1_and_explains(write_plant):
     assert "vanished" in result.output
 
 
+@pytest.mark.slow
 def test_python_dash_m_works():
     out = subprocess.run([sys.executable, "-m", "dtnmpc_cli", "check", str(PLANTS_DIR / "pendulum.toml"),
                           "--json"], capture_output=True, text=True, cwd=ROOT, timeout=120)
@@ -268,6 +269,7 @@ def test_shipped_plant_by_name_from_any_folder(given, tmp_path, monkeypatch):
     assert invoke("check", "no-such-plant").exit_code == 2
 
 
+@pytest.mark.slow
 def test_shipped_plant_by_name_in_a_fresh_process(tmp_path):
     """As after `pip install .`: no plants/ folder in the working directory."""
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
@@ -323,6 +325,7 @@ def test_numbers_carry_no_float_noise(tmp_path):
     assert "2 % of |r-y0|" in table  # the footer never breaks inside the formula
 
 
+@pytest.mark.slow
 def test_stderr_carries_only_our_messages(write_plant):
     """Python and numpy warnings (and the generated source they quote) never reach stderr."""
     script = (
@@ -352,6 +355,7 @@ def test_stderr_carries_only_our_messages(write_plant):
 MARKUP_UNITS = ["[/]", "[red]x", "$\\\\foo$", "$", "[bold]kg[/bold]", "\\\\", "a[/]b$c$"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("unit", MARKUP_UNITS)
 def test_user_text_is_printed_literally(unit, write_plant, tmp_path):
     # (an output *name* must be an identifier now; its unit, inherited from x1, carries the text)
@@ -384,6 +388,7 @@ def test_out_names_with_markup(name, tmp_path, monkeypatch):
     assert all(Path(line).exists() for line in r.stderr.splitlines() if line.startswith(name))
 
 
+@pytest.mark.slow
 def test_written_paths_one_per_line_never_wrapped(tmp_path):
     deep = tmp_path / ("d" * 90) / ("e" * 60)
     script = ("import sys; from dtnmpc_cli.cli import main; sys.argv = ['dtnmpc'] + sys.argv[1:]; main()")
@@ -471,6 +476,7 @@ def test_sigterm_during_report_leaves_no_partial_file(tmp_path):
     assert sorted(os.listdir(out)) == ["keep.txt"]  # nothing hidden, nothing half-published
 
 
+@pytest.mark.slow
 def test_two_reports_into_one_folder_leave_one_runs_set(tmp_path):
     out = tmp_path / "rep"
     common = ["report", PLANTS_DIR / "pendulum.toml", "--controller", "flc", "--format", "csv,json,md",

@@ -83,6 +83,7 @@ NOT_IN_CHECK = ("dtnmpc_cli.simulate", "dtnmpc_cli.steps")
     # with --json the document is written by json, the table (and rich) never built
     (("check", PENDULUM, "--json"), ("rich", "scipy.integrate", *NOT_IN_CHECK)),
 ], ids=["check", "simulate", "simulate-json", "check-json"])
+@pytest.mark.slow
 def test_command_imports_only_what_it_uses(modules_after, argv, extra):
     modules = modules_after(*argv)
     assert "dtnmpc_cli.pipeline" in modules  # the command really ran

@@ -121,6 +121,7 @@ def test_the_walk_finds_the_package_and_its_subpackages():
     assert len(MODULES) >= 25  # every module of the package, not a hand-made list
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", MODULES)
 def test_module_interface_is_complete_and_documented(name):
     problems = api_problems(importlib.import_module(name))

@@ -14,6 +14,7 @@ from dtnmpc_cli.numeric import compile_exprs
 x = sp.Symbol("x", real=True)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("width", [65, 1000, 5000])
 @pytest.mark.parametrize("module", ["math", "numpy"])
 def test_wide_sums_and_products_compile(width, module):
@@ -29,6 +30,7 @@ def test_wide_sums_and_products_compile(width, module):
     np.testing.assert_allclose(float(got[1]), expected_prod, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_expanded_product_of_twelve_binomials_compiles_quickly():
     # 4096 terms: sympy's own lambdify fails with a RecursionError in the compiler
     a = sp.symbols("a0:12", real=True)
@@ -41,6 +43,7 @@ def test_expanded_product_of_twelve_binomials_compiles_quickly():
     np.testing.assert_allclose(fn(*vals)[0], exact, rtol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("names", [["e", "x0"], ["sign", "pi"], ["x0", "x1"], ["lambda_", "inf"]])
 def test_argument_names_that_shadow_the_namespace(names):
     # large expressions take the path that does not rename every argument: unsafe names still work

@@ -87,6 +87,7 @@ def test_overflowing_flc_design_exits_2_naming_the_key(write_plant):
         assert "controllers.flc.bessel_settling_time" in res.output
 
 
+@pytest.mark.slow
 def test_mimo_simulate_document_is_keyed_by_output_and_input_name():
     """The contract's MIMO form: metrics by output name, input_metrics by input name, u0 a list."""
     import numpy as np

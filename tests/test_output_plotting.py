@@ -59,6 +59,7 @@ def test_states_figure_formats(result, fmt, magic):
     assert data.startswith(magic) and len(data) > 5000
 
 
+@pytest.mark.slow
 def test_check_and_simulate_do_not_import_matplotlib():
     import subprocess
     import sys
@@ -71,6 +72,7 @@ def test_check_and_simulate_do_not_import_matplotlib():
     assert out.stdout.split() == ["0", "0", "False"], out.stderr
 
 
+@pytest.mark.slow
 def test_rcparams_untouched_by_import_and_figures():
     import subprocess
     import sys
@@ -99,6 +101,7 @@ def test_figures_keep_their_style(result):
     assert not ax.spines["top"].get_visible() and ax.xaxis._major_tick_kw.get("gridOn")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("text", ["$\\foo$", "$\\sqrt{$", "$", "a$b$c", "\\$x$", "[/]", "$x^2$ [red]"])
 def test_user_text_in_figures_is_literal(text, write_plant):
     from conftest import GOOD

@@ -65,6 +65,7 @@ def test_md_text_never_lets_markup_through(text):
         assert line[:1] not in "#+-=" or not line, (text, out)
 
 
+@pytest.mark.slow
 def test_mimo_trajectory_csv_names_each_output_reference_and_input():
     res = simulate_plant(PLANTS_DIR / "two_link_arm.toml", "flc")
     traj = res.runs[0].trajectory

@@ -18,6 +18,7 @@ def result():
     return simulate_plant(PLANTS_DIR / "pendulum.toml", t_final=3.0)
 
 
+@pytest.mark.slow
 def test_write_report_files(result, tmp_path):
     paths = write_report(result, tmp_path / "rep", ("png", "svg", "csv", "json", "md"))
     names = sorted(p.name for p in paths)

@@ -176,6 +176,7 @@ def _cli(*args):
     # eps = 0: A(x) has rank 1 at every state, so its rows' degrees are no vector relative degree
     ("planar_vtol", 1, None, [2, 2], None),
 ])
+@pytest.mark.slow
 def test_mimo_check_json_document(name, exit_code, relative_degree, row_degrees, minimum_phase):
     r = _cli("check", MIMO_DIR / f"{name}.toml", "--json")
     assert r.exit_code == exit_code, r.output
@@ -236,6 +237,7 @@ def test_every_study_takes_a_mimo_plant_up_to_its_argument_validation(args, mess
     assert "Traceback" not in r.output
 
 
+@pytest.mark.slow
 def test_mimo_plant_from_python_and_the_designed_laws():
     p = load_plant(MIMO_DIR / "two_link_arm.toml")
     res = check_plant(p)

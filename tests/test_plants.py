@@ -33,6 +33,7 @@ def test_every_shipped_plant_has_a_verdict():
     assert sorted(VERDICTS) == SHIPPED
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_plant_checks(name):
     result = check_plant(PLANTS_DIR / name)
@@ -45,6 +46,7 @@ def test_shipped_plant_checks(name):
     assert text.lstrip().startswith("#"), "each shipped plant is commented for a new reader"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_plant_simulates(name):
     rho, *_, passes = VERDICTS[name]
@@ -73,6 +75,7 @@ SETTLE = ["pendulum.toml", "cart_pendulum.toml", "two_tank.toml", "two_link_arm.
           "quadruple_tank_minphase.toml"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SETTLE)
 def test_tuned_plants_settle(name):
     for run in simulate_plant(PLANTS_DIR / name).runs:

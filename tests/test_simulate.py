@@ -21,6 +21,7 @@ from dtnmpc_cli.simulate import simulate
 LINEAR = GOOD  # x1' = x2, x2' = -k x1 - x2 + c u, FLC gains [4, 4]
 
 
+@pytest.mark.slow
 def test_flc_on_linear_plant_matches_closed_form():
     # With exact cancellation the error obeys e'' + 4 e' + 4 e = 0 in continuous time. With the
     # input held between samples the loop is sampled-data, so compare the accurate integrator at a
@@ -322,6 +323,7 @@ def _check_same(runs, ref_runs):
                             err_msg=f"batch {tr.controller}: {key}")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reference", ["0.5", '"0.5 + 0.2*sin(t)"'])
 def test_renaming_to_internal_like_names_changes_no_number(reference):
     # each collision once seen: a parameter d__0 / u__eq, a state x__prev / u__in
@@ -332,6 +334,7 @@ def test_renaming_to_internal_like_names_changes_no_number(reference):
         _check_same(_renamed_runs(names, reference), ref)
 
 
+@pytest.mark.slow
 def test_renaming_any_parameter_or_state_changes_no_number():
     from hypothesis import HealthCheck, given, settings
     from hypothesis import strategies as st
@@ -372,6 +375,7 @@ bessel_settling_time = 2.0
 '''
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lie", ["discrete", "exact"])
 @pytest.mark.parametrize("reference", ['"0.5*sin(2*t)"', '"0.5*sin(2*t) + 0.1*sign(t - 1) + 0.1*abs(t - 2)"'])
 def test_coulomb_friction_plant_runs_with_both_controllers(lie, reference):
@@ -449,6 +453,7 @@ bessel_settling_time = 0.2
 '''
 
 
+@pytest.mark.slow
 def test_magnetic_suspension_check_and_simulate_finish(write_plant, tmp_path):
     # sympy's det/adjugate of I - dt J ran without end on this plant; the update is now
     # built in stages. Run in a subprocess so that a regression fails instead of hanging.

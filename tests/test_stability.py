@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from conftest import PLANTS_DIR
 from numpy.testing import assert_allclose
 
@@ -51,7 +52,6 @@ def test_time_varying_reference_is_not_linearised(tmp_path):
 
 import functools  # noqa: E402
 
-import pytest  # noqa: E402
 from conftest import ON_SET, SHIPPED  # noqa: E402
 from scipy import signal  # noqa: E402
 from typer.testing import CliRunner  # noqa: E402
@@ -392,6 +392,7 @@ def test_every_shipped_plant_has_a_sampled_verdict():
     assert sorted(SHIPPED_SAMPLED) == SHIPPED
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_plants_sampled_verdicts(name):
     res = _checked(name)

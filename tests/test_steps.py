@@ -117,6 +117,7 @@ frequency_hz = 1.0
     assert_array_equal(np.array(hold.saturate_lanes(u))[:, :3], [[-10.0, 0.5, 10.0], [-10.0, 2.9, 3.0]])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 @pytest.mark.parametrize("design", [design_dtnmpc, design_flc])
 def test_law_step_on_floats_and_lanes_is_the_law(name, design):
@@ -147,6 +148,7 @@ def test_law_step_on_floats_and_lanes_is_the_law(name, design):
     assert_array_equal(single.equilibrium_inputs(), law.equilibrium_inputs(times))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_measure_is_h_on_samples_and_lanes(name):
     plant = load_plant(PLANTS_DIR / name)
