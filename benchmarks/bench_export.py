@@ -33,7 +33,8 @@ sys.path.insert(0, str(ROOT))
 
 from dtnmpc_cli import codegen  # noqa: E402
 from dtnmpc_cli.analysis import analyse  # noqa: E402
-from dtnmpc_cli.pipeline import design, load_plant, resolve_controllers  # noqa: E402
+from dtnmpc_cli.output.files import write_export  # noqa: E402
+from dtnmpc_cli.pipeline import design, export_plant, load_plant, resolve_controllers  # noqa: E402
 from dtnmpc_cli.simulate import simulate  # noqa: E402
 
 TARGET_NS = 200.0
@@ -73,7 +74,7 @@ int main(void)
 
 
 def c_ns_per_call(code: codegen.ExportedCode, controller: str, xs, xps, calls: int, folder: Path) -> float:
-    codegen.write_export(code, folder)
+    write_export(code, folder)
     prefix = code.prefix
     rows = lambda arr: ",".join("{" + ",".join(repr(float(v)) for v in row) + "}" for row in arr)  # noqa: E731
     if controller == "dtnmpc":
@@ -114,7 +115,7 @@ def mimo_rows(names, calls: int, python_calls: int, tmp: Path) -> None:
     for name in ["pendulum", *names]:
         path = ROOT / "dtnmpc_cli" / "plants" / f"{name}.toml"
         start = time.perf_counter()
-        code = codegen.export_plant(path, "c")
+        code = export_plant(path, "c")
         export_s = time.perf_counter() - start
         plant = load_plant(path)
         analysis = analyse(plant)
@@ -145,12 +146,12 @@ def drift(name: str, tmp: Path) -> None:
         ref = simulate(plant, law)
         code = codegen.export_laws(plant, [law], "c", "single")
         folder = tmp / f"single_{name}_{controller}"
-        codegen.write_export(code, folder)
+        write_export(code, folder)
         lib = codegen.compile_c(folder / f"{code.prefix}_controller.c", folder / "lib.so")
         call = codegen.load_c_laws(lib, code.prefix, plant.n, "single")[controller]
         dev = 0.0
         for k in range(1, len(ref.t) - 1):
-            rc, u = call(ref.t[k], list(ref.x[k]), list(ref.x[k - 1]), law.u_d)
+            rc, (u,) = call(ref.t[k], list(ref.x[k]), list(ref.x[k - 1]), [law.u_d])
             dev = max(dev, abs(u - ref.u[k, 0]) if rc == 0 else float("inf"))
         peak = float(np.max(np.abs(ref.u[:-1])))
         form = codegen.law_form(law, plant.x0)
@@ -194,7 +195,7 @@ def main() -> None:
                 samples = [(0.01 * i, *x, *xp, law.u_d) for i, (x, xp) in enumerate(zip(xs, xps))]
                 py_ns = py_ns_per_call(fn, samples, args.python_calls)
                 py_code = codegen.export_laws(plant, [law], "python")
-                codegen.write_export(py_code, folder)
+                write_export(py_code, folder)
                 mod = codegen.load_python_laws(folder / f"{code.prefix}_controller.py", code.prefix)
                 raw = getattr(mod["_module"], f"{code.prefix}_{controller}")
                 if controller == "dtnmpc":

@@ -540,7 +540,8 @@ def export(plant: Path = PLANT_ARG,
     reference are compiled in). Prints the paths it wrote. Exits 1 when the
     plant has no law to export (relative degree not defined).
     """
-    from .codegen import export_plant, write_export
+    from .output.files import write_export
+    from .pipeline import export_plant
     from .errors import SpecError
 
     def go():

@@ -34,7 +34,7 @@ if TYPE_CHECKING:
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
            "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused",
-           "simulation_settings", "kh_cancels_note", "sampling_warnings"]
+           "simulation_settings", "kh_cancels_note", "sampling_warnings", "export_plant"]
 
 #: The controllers a plant file may configure, in the order they are run and reported (the registry's).
 CONTROLLERS = controller_names()
@@ -551,3 +551,37 @@ def _short(text: str, limit: int = 80) -> str:
     return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
+def export_plant(source, lang: str = "c", controller: str = "both",
+                 precision: str = "double"):
+    """Load a plant file, design its laws and generate their code (:func:`dtnmpc_cli.codegen.export_laws`).
+
+    Parameters
+    ----------
+    source : path or SymbolicPlant
+    lang : {"c", "python"}
+    controller : {"both", "dtnmpc", "flc"}
+    precision : {"double", "single"}
+
+    Returns
+    -------
+    ExportedCode
+
+    Raises
+    ------
+    SpecError
+        Bad input.
+    AnalysisError
+        When the relative degree is not defined (no law exists) or a law
+        cannot be exported.
+    """
+    # here, not at the top: check and simulate import this module and never need code export
+    from .codegen import LANGUAGES, export_laws
+    if lang not in LANGUAGES:
+        raise SpecError(f"{parameter('lang')} {lang!r} is not one of {', '.join(LANGUAGES)}")
+    plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
+    names = resolve_controllers(plant, controller)
+    analysis = analyse(plant)
+    if analysis.failure is not None:
+        raise AnalysisError(f"{plant.file}: no law to export: {analysis.failure}")
+    laws = [design(analysis, name) for name in names]
+    return export_laws(plant, laws, lang, precision)

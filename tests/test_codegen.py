@@ -26,8 +26,10 @@ import dtnmpc_cli
 from dtnmpc_cli import codegen
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.cli import app
+from dtnmpc_cli.errors import AnalysisError, SpecError
 from dtnmpc_cli.kernels import SINGULAR_TOL
-from dtnmpc_cli.pipeline import design, load_plant, resolve_controllers
+from dtnmpc_cli.output.files import write_export
+from dtnmpc_cli.pipeline import design, export_plant, load_plant, resolve_controllers
 from dtnmpc_cli.simulate import simulate
 
 PLANTS = Path(__file__).resolve().parent.parent / "dtnmpc_cli" / "plants"
@@ -50,15 +52,15 @@ def _export_and_build(path: Path, folder: Path) -> dict:
     c_code = codegen.export_laws(plant, list(laws.values()), "c")
     py_code = codegen.export_laws(plant, list(laws.values()), "python")
     prefix = c_code.prefix
-    codegen.write_export(c_code, folder / "c")
-    codegen.write_export(py_code, folder / "py")
+    write_export(c_code, folder / "c")
+    write_export(py_code, folder / "py")
     out.update(prefix=prefix, c_code=c_code, py_code=py_code, folder=folder)
     out["py"] = codegen.load_python_laws(folder / "py" / f"{prefix}_controller.py", prefix)
     if CC is not None:
         lib = codegen.compile_c(folder / "c" / f"{prefix}_controller.c", folder / "c" / "liblaw.so")
         out["c"] = codegen.load_c_laws(lib, prefix, plant.n)
         single = codegen.export_laws(plant, list(laws.values()), "c", "single")
-        codegen.write_export(single, folder / "single")
+        write_export(single, folder / "single")
         lib1 = codegen.compile_c(folder / "single" / f"{prefix}_controller.c",
                                  folder / "single" / "liblaw.so")
         out["single"] = codegen.load_c_laws(lib1, prefix, plant.n, precision="single")
@@ -140,7 +142,7 @@ def _compare_random(built, target, controller, seed=0):
     worst = 0.0
     for t, x, xp, u_d in _random_cases(plant, law, rng):
         want_code, want_u = _expected(plant, law, form, t, x, xp, u_d)
-        code, u = call(t, list(x), list(xp), u_d)
+        code, (u,) = call(t, list(x), list(xp), [u_d])
         assert code == want_code, (target, controller, t, x, xp, u_d, code, want_code)
         codes[code] += 1
         if code == 0:
@@ -182,7 +184,7 @@ def test_random_states_reach_every_return_code_and_the_limits(exported):
     rng = np.random.default_rng(1)
     saturated = 0
     for t, x, xp, u_d in _random_cases(cart["plant"], cart["laws"]["flc"], rng, 200):
-        code, u = cart["c"]["flc"](t, list(x), list(xp), u_d)
+        code, (u,) = cart["c"]["flc"](t, list(x), list(xp), [u_d])
         saturated += code == 0 and abs(u) == 30.0
     assert saturated > 10
 
@@ -204,7 +206,7 @@ def test_ill_conditioned_moves_are_no_worse_than_the_simulator(exported, name):
         cases = [c for i, c in enumerate(_random_cases(plant, law, rng, 400, moves=(-8, -4))) if i % 4 == 1]
         for t, x, xp, u_d in cases:
             want_code, want_u = _expected(plant, law, built["forms"][controller], t, x, xp, u_d)
-            code, u = built["c"][controller](t, list(x), list(xp), u_d)
+            code, (u,) = built["c"][controller](t, list(x), list(xp), [u_d])
             assert code == want_code
             if code != 0 or abs(want_u) in (abs(plant.u_min or math.inf), abs(plant.u_max or math.inf)):
                 continue
@@ -252,7 +254,7 @@ def test_closed_loop_comparison_sees_a_wrong_law(exported):
 
     def off(t, x, xp, u_d):
         code, u = good(t, x, xp, u_d)
-        return code, u * (1 + 1e-6)
+        return code, [q * (1 + 1e-6) for q in u]
     run = simulate(built["plant"], codegen.ExternalLaw(law, off, form.dec_x0))
     ref = simulate(built["plant"], law)
     assert np.max(np.abs(run.x - ref.x)) > TRAJ_TOL
@@ -280,8 +282,8 @@ def test_single_precision_stays_near_double_along_the_run(exported):
             peak = np.max(np.abs(ref.u[:-1]))
             dev = 0.0
             for k in range(1, len(ref.t) - 1):
-                _, u32 = built["single"][controller](ref.t[k], list(ref.x[k]), list(ref.x[k - 1]),
-                                                     law.u_d)
+                _, (u32,) = built["single"][controller](ref.t[k], list(ref.x[k]), list(ref.x[k - 1]),
+                                                        [law.u_d])
                 dev = max(dev, abs(u32 - ref.u[k]))
             assert dev <= 2e-5 * peak, (name, controller, dev, peak)  # measured: <= 2.3e-6
 
@@ -337,7 +339,7 @@ def _single_against_double(built) -> list:
                     u64, _, dec = fn(ref.t[k], *ref.x[k], *ref.x[k - 1], law.u_d)
                 except (ValueError, ZeroDivisionError, OverflowError):
                     continue
-                code, u32 = built["single"][name](ref.t[k], list(ref.x[k]), list(ref.x[k - 1]), law.u_d)
+                code, (u32,) = built["single"][name](ref.t[k], list(ref.x[k]), list(ref.x[k - 1]), [law.u_d])
                 if not math.isfinite(u64) or abs(dec) <= SINGULAR_TOL * abs(built["forms"][name].dec_x0):
                     continue  # singular or outside the domain in double: the codes are tested elsewhere
                 assert code == codegen.RC_OK, (name, run_name, k, code)
@@ -394,8 +396,8 @@ def test_time_varying_reference_is_compiled_in(exported, write_plant, tmp_path):
         for controller in built["laws"]:
             _compare_random(built, target, controller, seed=3)
             _closed_loop(built, target, controller)
-        a = built[target]["flc"](0.0, [0.3, 0.1], [0.3, 0.1], 0.0)
-        b = built[target]["flc"](1.0, [0.3, 0.1], [0.3, 0.1], 0.0)
+        a = built[target]["flc"](0.0, [0.3, 0.1], [0.3, 0.1], [0.0])
+        b = built[target]["flc"](1.0, [0.3, 0.1], [0.3, 0.1], [0.0])
         assert a[1] != b[1]
     assert "U_D[test_plant_NU] = {0.0}" in built["c_code"].files["test_plant_controller.c"]
 
@@ -450,14 +452,14 @@ def test_names_comments_and_functions_of_a_hostile_file(write_plant, tmp_path):
 def test_exported_files_need_only_math_and_declare_only_configured_laws(write_plant, tmp_path):
     from conftest import GOOD
     only_flc = GOOD.split("[controllers.dtnmpc]")[0] + "[controllers.flc]\ngains = [4.0, 4.0]\n"
-    code = codegen.export_plant(write_plant(only_flc), "c")
+    code = export_plant(write_plant(only_flc), "c")
     h, c = code.files["test_plant_controller.h"], code.files["test_plant_controller.c"]
     assert "test_plant_flc" in h and "dtnmpc(" not in h and "dtnmpc(" not in c
     assert "#define test_plant_NX  2" in h and "#define test_plant_NU  1" in h
     assert "extern const double test_plant_U_D[test_plant_NU];" in h
     assert re.findall(r"#include\s*<([^>]+)>", c + h) == ["math.h"]
     assert "malloc" not in c and "static" not in c and "M_PI" not in c
-    py = codegen.export_plant(write_plant(GOOD), "python").files["test_plant_controller.py"]
+    py = export_plant(write_plant(GOOD), "python").files["test_plant_controller.py"]
     assert re.findall(r"^\s*(?:import|from)\s+(\S+)", py, re.M) == ["math"]
 
 
@@ -465,14 +467,14 @@ runner = CliRunner()
 
 
 def test_refuses_what_cannot_be_exported(write_plant):
-    with pytest.raises(codegen.AnalysisError, match="relative degree"):
-        codegen.export_plant(PLANTS / "ball_beam.toml", "c")
-    with pytest.raises(codegen.SpecError, match="lang 'fortran' is not one of c, python") as err:
-        codegen.export_plant(PLANTS / "pendulum.toml", "fortran")
+    with pytest.raises(AnalysisError, match="relative degree"):
+        export_plant(PLANTS / "ball_beam.toml", "c")
+    with pytest.raises(SpecError, match="lang 'fortran' is not one of c, python") as err:
+        export_plant(PLANTS / "pendulum.toml", "fortran")
     from dtnmpc_cli.cli import FLAGS  # the library names its parameter; the command line, its flag
     assert "--lang 'fortran'" in err.value.format(FLAGS)
-    with pytest.raises(codegen.SpecError, match="single"):
-        codegen.export_plant(PLANTS / "pendulum.toml", "python", precision="single")
+    with pytest.raises(SpecError, match="single"):
+        export_plant(PLANTS / "pendulum.toml", "python", precision="single")
 
 
 SIGN_IN_LIE = """
@@ -712,10 +714,10 @@ def _mimo_build(path: Path, folder: Path) -> dict:
     laws = {name: design(analysis, name) for name in resolve_controllers(plant)}
     forms = {name: codegen.law_form(law, plant.x0) for name, law in laws.items()}
     code = codegen.export_laws(plant, list(laws.values()), "c")
-    codegen.write_export(code, folder)
+    write_export(code, folder)
     lib = codegen.compile_c(folder / f"{code.prefix}_controller.c", folder / "liblaw.so")
     py_code = codegen.export_laws(plant, list(laws.values()), "python")
-    codegen.write_export(py_code, folder / "py")
+    write_export(py_code, folder / "py")
     return {"plant": plant, "laws": laws, "forms": forms, "code": code, "folder": folder, "py_code": py_code,
             "c": codegen.load_c_laws(lib, code.prefix, plant.n, m=plant.m),
             "python": codegen.load_python_laws(folder / "py" / f"{code.prefix}_controller.py", code.prefix)}
@@ -854,14 +856,13 @@ def test_mimo_singular_state_returns_1_and_leaves_u_unchanged(mimo, lang):
     """At det A = 0 exactly, at det A of the other sign and just inside the relative test."""
     for name, x4_zero in (("coupled_2", 0.15), ("coupled_3", 0.14)):
         built = mimo(name)
-        plant, m = built["plant"], built["plant"].m
+        m = built["plant"].m
         dec0 = built["forms"]["flc"].dec_x0
         laws = built[lang]
         for x4 in (x4_zero, x4_zero - 0.5, x4_zero + 0.5 * SINGULAR_TOL * dec0):
             x = [0.1, 0.2, 0.3, x4]
-            for controller, call in (("dtnmpc", lambda: laws["dtnmpc"](0.3, x, x, [0.0] * m)),
-                                     ("flc", lambda: laws["flc"](0.3, x))):
-                code, u = call()
+            for controller in ("dtnmpc", "flc"):
+                code, u = laws[controller](0.3, x, x, [0.0] * m)  # one convention: FLC ignores x_prev, u_d
                 assert code == codegen.RC_SINGULAR, (name, controller, x4, code, u)
                 assert all(math.isnan(q) for q in u)
         code, u = laws["flc"](0.3, [0.1, 0.2, 0.3, x4_zero + 0.1])
@@ -931,7 +932,7 @@ def test_mimo_single_precision_compiles_and_follows_the_double_law(mimo, tmp_pat
     built = mimo("two_link_arm")
     plant = built["plant"]
     code = codegen.export_laws(plant, list(built["laws"].values()), "c", "single")
-    codegen.write_export(code, tmp_path)
+    write_export(code, tmp_path)
     assert "float u[two_link_arm_NU]" in code.files["two_link_arm_controller.h"]
     lib = codegen.compile_c(tmp_path / "two_link_arm_controller.c", tmp_path / "lib1.so")
     single = codegen.load_c_laws(lib, code.prefix, plant.n, "single", m=plant.m)

@@ -24,7 +24,7 @@ from ..errors import AnalysisError, SpecError
 from ..spec import DtnmpcTuning, FlcTuning, SimulationSpec
 from .dtnmpc import design_dtnmpc
 from .flc import design_flc
-from .law import CompiledLaw
+from .law import DTNMPC_EXPORT, FLC_EXPORT, CompiledLaw, ExportInterface
 
 __all__ = ["Controller", "CONTROLLERS", "controller", "controller_names", "file_tuning",
            "file_settings", "tuning_from_mapping", "design", "design_dtnmpc", "design_flc", "CompiledLaw",
@@ -51,6 +51,8 @@ class Controller:
         ``design(analysis, tuning, dt) -> CompiledLaw``.
     virtual_input : bool
         Whether the law has a virtual input v (reported as ``v_max_abs``).
+    export : ExportInterface
+        How its exported code is called and documented (:mod:`dtnmpc_cli.codegen`).
     """
 
     name: str
@@ -60,6 +62,7 @@ class Controller:
     tuning_model: type
     design: Callable
     virtual_input: bool
+    export: ExportInterface
 
 
 def _design_flc(analysis, tuning=None, dt=None, **kw) -> CompiledLaw:
@@ -68,8 +71,9 @@ def _design_flc(analysis, tuning=None, dt=None, **kw) -> CompiledLaw:
 
 #: The registry, in the order reports show the controllers.
 CONTROLLERS: dict[str, Controller] = {
-    "dtnmpc": Controller("dtnmpc", "DT-NMPC", "#1f5fa8", "-", DtnmpcTuning, design_dtnmpc, False),
-    "flc": Controller("flc", "FLC", "#c0392b", "--", FlcTuning, _design_flc, True),
+    "dtnmpc": Controller("dtnmpc", "DT-NMPC", "#1f5fa8", "-", DtnmpcTuning, design_dtnmpc, False,
+                         DTNMPC_EXPORT),
+    "flc": Controller("flc", "FLC", "#c0392b", "--", FlcTuning, _design_flc, True, FLC_EXPORT),
 }
 
 

@@ -27,7 +27,8 @@ import sympy as sp
 from ..numeric import compile_exprs
 from ..symbolic import TIME, SymbolicPlant, references_at
 
-__all__ = ["LawLayout", "CompiledLaw", "DtnmpcDesign", "FlcDesign", "law_layout", "bound_tuning"]
+__all__ = ["LawLayout", "CompiledLaw", "DtnmpcDesign", "FlcDesign", "ExportInterface", "DTNMPC_EXPORT",
+           "FLC_EXPORT", "law_layout", "bound_tuning"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +81,54 @@ def law_layout(plant: SymbolicPlant, m: int = 1) -> LawLayout:
 
 
 @dataclass(frozen=True)
+class ExportInterface:
+    """How an exported law is called and documented (:mod:`dtnmpc_cli.codegen`).
+
+    Text lines may contain ``{P}``, the plant's prefix in the generated code.
+
+    Attributes
+    ----------
+    history : bool
+        The exported function takes the previous state and u_d: ``P_name(t, x, x_prev,
+        u_d, u)``; otherwise ``P_name(t, x, u)``.
+    c_comment : tuple of str
+        The C header's comment above the declaration.
+    python_doc : tuple of str
+        The Python function's docstring, one input.
+    python_doc_several : tuple of str
+        The same for several inputs.
+    """
+
+    history: bool
+    c_comment: tuple
+    python_doc: tuple
+    python_doc_several: tuple
+
+
+#: The exported DT-NMPC law (20): it reads the previous sample's state and u_d.
+DTNMPC_EXPORT = ExportInterface(
+    True,
+    ("/* DT-NMPC, law (20). t: time, s (the reference w(t) is compiled in); x: the state",
+     "   now; x_prev: the state at the previous sample (pass x at the first sample);",
+     "   u_d: the steady-state input; u: written on return 0. */"),
+    ("DT-NMPC, law (20): (code, u) at time t, state x, previous state x_prev",
+     "(pass x at the first sample) and steady-state input u_d (a sequence of",
+     "{P}_NU floats). u is a tuple of {P}_NU floats, or None when code != 0."),
+    ("DT-NMPC, law (20): (code, u) at time t, state x, previous state x_prev",
+     "(pass x at the first sample) and steady-state inputs u_d ({P}_NU floats).",
+     "u is a tuple of {P}_NU floats, or None when code != 0."))
+
+#: The exported FLC law (5): a function of time and state only.
+FLC_EXPORT = ExportInterface(
+    False,
+    ("/* FLC, law (5). t: time, s; x: the state now; u: written on return 0. */",),
+    ("FLC, law (5): (code, u) at time t and state x. u is a tuple of",
+     "{P}_NU floats, or None when code != 0."),
+    ("FLC, law (5): (code, u) at time t and state x. u is a tuple of",
+     "{P}_NU floats, or None when code != 0."))
+
+
+@dataclass(frozen=True)
 class DtnmpcDesign:
     """The printable design of a DT-NMPC law (20).
 
@@ -127,6 +176,26 @@ class DtnmpcDesign:
         """The design as the JSON documents print it (``lambda`` for ``lambda_``)."""
         return {("lambda" if f.name == "lambda_" else f.name): getattr(self, f.name) for f in fields(self)}
 
+    def description(self, tuning, relative_degree: int, m: int) -> str:
+        """One line naming the law and its tuning (the exported code's header).
+
+        Parameters
+        ----------
+        tuning : DtnmpcTuning
+            The tuning the law was designed with.
+        relative_degree : int
+        m : int
+            Number of inputs.
+        """
+        if m == 1:
+            return (f"DT-NMPC (law 20): Ty = {float(tuning.Ty):g}, lambda = {float(tuning.lambda_):g}, "
+                    f"kh = {int(tuning.kh)}, Rbar = {float(tuning.Rbar):g}, lie = {tuning.lie}, "
+                    f"relative degree {relative_degree}.")
+        degrees = ", ".join(str(len(r) - 1) for r in self.T_y)
+        return (f"DT-NMPC (law 20, T_hat block diagonal): Ty = {_numbers(tuning.Ty)}, "
+                f"lambda = {float(tuning.lambda_):g}, kh = {int(tuning.kh)}, Rbar = {_numbers(tuning.Rbar)}, "
+                f"lie = {tuning.lie}, relative degrees [{degrees}].")
+
 
 @dataclass(frozen=True)
 class FlcDesign:
@@ -146,6 +215,24 @@ class FlcDesign:
     def as_dict(self) -> dict:
         """The design as the JSON documents print it."""
         return {"gains": self.gains, "poles": self.poles}
+
+    def description(self, tuning, relative_degree: int, m: int) -> str:
+        """One line naming the law and its gains (the exported code's header); see
+        :meth:`DtnmpcDesign.description`."""
+        if m == 1:
+            gains = ", ".join(f"{g:.6g}" for g in self.gains)
+            return (f"FLC (law 5): gains k_0..k_{relative_degree - 1} = [{gains}], "
+                    f"relative degree {relative_degree}.")
+        gains = "; ".join(", ".join(f"{g:.6g}" for g in row) for row in self.gains)
+        return (f"FLC (law 5, u = A(x)^-1 (v - b(x))): gains per output [{gains}], "
+                f"relative degrees [{', '.join(str(len(r)) for r in self.gains)}].")
+
+
+def _numbers(value) -> str:
+    """A tuning value of one number or one per channel, as the file writes it."""
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(f"{float(v):g}" for v in value) + "]"
+    return f"{float(value):g}"
 
 
 @dataclass(eq=False)

@@ -21,7 +21,7 @@ from typing import IO
 from ..errors import SpecError, parameter
 
 __all__ = ["atomic_file", "atomic_write_bytes", "atomic_write_text", "ensure_dir", "check_out_dir", "staged_folder",
-           "current_umask"]
+           "current_umask", "write_export"]
 
 #: Prefix of the hidden folder a run's files are staged in before they are published.
 STAGE_PREFIX = ".dtnmpc-stage-"
@@ -249,3 +249,17 @@ def _fsync_dir(folder: Path) -> None:
             raise
     finally:
         os.close(fd)
+
+
+def write_export(code, out: str | os.PathLike) -> list[Path]:
+    """Write exported code's files (:class:`dtnmpc_cli.codegen.ExportedCode`) into ``out``
+    (created if needed), each atomically.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The paths written, in order.
+    """
+    check_out_dir(out)
+    folder = ensure_dir(out)
+    return [atomic_write_text(folder / name, text) for name, text in code.files.items()]

@@ -15,7 +15,7 @@ what the exported law needs:
   taken is evaluated (the discrete Lie derivatives' guard).
 
 A printer records every function it cannot translate in ``unsupported``;
-:mod:`dtnmpc_cli.codegen` refuses to export such a law.
+:func:`check_printed` refuses to export such a law.
 """
 
 from __future__ import annotations
@@ -28,7 +28,9 @@ from sympy.printing.c import C99CodePrinter
 from sympy.printing.precedence import precedence
 from sympy.printing.pycode import PythonCodePrinter
 
-__all__ = ["CLawPrinter", "PythonLawPrinter"]
+from .form import NotExportable
+
+__all__ = ["CLawPrinter", "PythonLawPrinter", "check_printed"]
 
 
 class CLawPrinter(C99CodePrinter):
@@ -146,3 +148,19 @@ class PythonLawPrinter(PythonCodePrinter):
         for e, c in reversed(expr.args[:-1]):
             out = f"(({self._print(e)}) if ({self._print(c)}) else ({out}))"
         return out
+
+
+def check_printed(printer, law_name: str, lang: str) -> None:
+    """Refuse a law whose printing met a function the target lacks (``printer.unsupported``).
+
+    Raises
+    ------
+    NotExportable
+        Naming the functions (and, for DiracDelta, why a Lie derivative produced it).
+    """
+    if printer.unsupported:
+        names = ", ".join(sorted(str(f) for f in printer.unsupported))
+        hint = (" (the derivative of sign(); a Lie derivative through sign() is not defined)"
+                if "DiracDelta" in names else "")
+        raise NotExportable(f"the {law_name} law uses {names}{hint}, which has no equivalent in "
+                            f"{lang}; it cannot be exported")
