@@ -531,7 +531,7 @@ def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
     ----------
     plant : SymbolicPlant
     law : CompiledLaw
-        Its ``expressions[2]`` is the decoupling term in (t, x, x_prev, u_d).
+        Its ``decoupling_term`` is in (t, x, x_prev, u_d).
     x : array of shape (n,)
 
     Returns
@@ -542,7 +542,7 @@ def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
     from .analysis import ZERO_TOLERANCE, evaluate_with_scale
     if plant.m > 1:
         return _determinant_vanishes_at(plant, law, x)
-    dec = law.expressions[2] if len(law.expressions) > 2 else None
+    dec = law.decoupling_term
     if dec is None:
         return ""
     n = plant.n

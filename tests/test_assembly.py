@@ -9,7 +9,7 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.linalg import block_diag
 
-from dtnmpc_cli.controllers.assembly import det_small, dtnmpc_assembly, flc_assembly
+from dtnmpc_cli.controllers.assembly import DtnmpcAssembly, FlcAssembly, det_small
 from dtnmpc_cli.controllers.weighting import weighting_matrix
 from dtnmpc_cli.kernels import solve_small_dense
 
@@ -41,7 +41,8 @@ def test_dtnmpc_assembly_equals_the_full_matrix_law(m, rhos):
         lam_r = rng.uniform(1e-3, 1e-1, size=m)
         s = [float(t[r] @ Mb) for t, r, Mb in zip(t_hats, rhos, M_blocks)]
         d = [t[r, r] for t, r in zip(t_hats, rhos)]
-        scalar, lanes = dtnmpc_assembly(m, d, lam_r)
+        assembly = DtnmpcAssembly(tuple(d), tuple(lam_r))
+        scalar, lanes = assembly.scalar, assembly.lanes
         pieces = [*A.ravel().tolist(), *s]
         expected = _law20_full(A, M_blocks, t_hats, rhos, lam_r, u_d)
         out = scalar(pieces, list(u_d))
@@ -58,7 +59,7 @@ def test_dtnmpc_assembly_equals_the_full_matrix_law(m, rhos):
 def test_one_input_assembly_is_the_scalar_closed_form():
     """For m = 1 the assembly is the division the SISO law writes out."""
     A, s, d, lam_r, u_d = 1.7, -0.4, 2.5e-3, 1e-4, 0.3
-    scalar, _ = dtnmpc_assembly(1, [d], [lam_r])
+    scalar = DtnmpcAssembly((d,), (lam_r,)).scalar
     u = scalar([A, s], [u_d])[0]
     assert u == pytest.approx(u_d - A * (s + d * A * u_d) / (d * A ** 2 + lam_r), rel=1e-14)
 
@@ -68,7 +69,7 @@ def test_flc_assembly_solves_a_u_equals_v_minus_b(m):
     rng = np.random.default_rng(10 + m)
     A = rng.normal(size=(m, m)) + 3 * np.eye(m)
     v, b = rng.normal(size=m), rng.normal(size=m)
-    scalar, lanes = flc_assembly(m)
+    scalar, lanes = FlcAssembly(m).scalar, FlcAssembly(m).lanes
     pieces = [*A.ravel().tolist(), *v, *b]
     out = scalar(pieces, [0.0] * m)
     assert_allclose(out[:m], np.linalg.solve(A, v - b), rtol=1e-11)
@@ -78,7 +79,7 @@ def test_flc_assembly_solves_a_u_equals_v_minus_b(m):
 
 
 def test_singular_matrix_gives_nan_inputs_not_an_exception():
-    scalar, lanes = flc_assembly(2)
+    scalar, lanes = FlcAssembly(2).scalar, FlcAssembly(2).lanes
     out = scalar([1.0, 2.0, 2.0, 4.0, 1.0, 1.0, 0.0, 0.0], [0.0, 0.0])
     assert math.isnan(out[0]) and out[4] == 0.0
     lane = lanes([np.array([1.0, 1.0]), np.array([2.0, 0.0]), np.array([2.0, 0.0]), np.array([4.0, 1.0]),

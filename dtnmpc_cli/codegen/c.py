@@ -13,6 +13,7 @@ import sympy as sp
 
 from .. import __version__
 from ..controllers import CONTROLLERS, controller
+from ..controllers.assembly import determinant_text
 from .document import comment_text, describe
 from .form import LawForm, singular_tol
 from .printers import CLawPrinter, check_printed
@@ -30,18 +31,41 @@ def _signature(prefix: str, name: str, history: bool, real_t: str) -> str:
 
 
 def _c_function(prefix: str, form: LawForm, plant, printer) -> str:
-    """The C definition of one law."""
+    """The C definition of one law, for every number of inputs.
+
+    A closed form (one input) prints the decoupling term, the singular test and the
+    input from the one CSE form. Otherwise the pieces are printed (A(x) first, its
+    determinant and the singular test, then the per-output terms) and the assembly's
+    :meth:`~dtnmpc_cli.controllers.assembly.DtnmpcAssembly.program`, step for step the
+    simulator's arithmetic (for m > 2 through the file's static ``P_det`` and ``P_solve``).
+    """
     real_t = "float" if printer.single else "double"
-    fabs = "fabsf" if printer.single else "fabs"
-    lit = printer._literal
     history = controller(form.name).export.history
-    sig = _signature(prefix, form.name, history, real_t)
-    params = [("t", form.t), ("x_prev", None), ("u_d", form.ud)] if history else [("t", form.t)]
-    body: list[str] = []
-    used_prev = any(form.uses(s) for s in form.xp)
-    for pname, sym in params:
-        if (pname == "x_prev" and not used_prev) or (sym is not None and not form.uses(sym)):
-            body.append(f"(void){pname};")
+    body: list[str] = _c_arguments(form, plant, history, real_t)
+    if form.closed:
+        body += _c_closed(form, plant, printer, real_t)
+    else:
+        body += _c_assembled(prefix, form, plant, printer, real_t)
+    body.append("return 0;")
+    check_printed(printer, form.name, "C99")
+    return _signature(prefix, form.name, history, real_t) + "\n{\n" + "\n".join("    " + line for line in body) + "\n}\n"
+
+
+def _reads_steady_input(form: LawForm, symbol) -> bool:
+    """Whether the code reads u_d's entry ``symbol``: the closed form where it uses it, an
+    assembly that reads u_d always."""
+    return form.uses(symbol) or (not form.closed and form.assembly.reads_steady_input)
+
+
+def _c_arguments(form: LawForm, plant, history: bool, real_t: str) -> list[str]:
+    """The unused arguments voided, then the state (and previous state, u_d) read into the code's names."""
+    body = []
+    if not form.uses(form.t):
+        body.append("(void)t;")
+    if history and not any(form.uses(s) for s in form.xp):
+        body.append("(void)x_prev;")
+    if history and not any(_reads_steady_input(form, s) for s in form.uds):
+        body.append("(void)u_d;")
     for i, s in enumerate(form.x):
         if form.uses(s):
             body.append(f"const {real_t} {s} = x[{i}]; /* {comment_text(plant.state_names[i])} */")
@@ -49,8 +73,17 @@ def _c_function(prefix: str, form: LawForm, plant, printer) -> str:
         for i, s in enumerate(form.xp):
             if form.uses(s):
                 body.append(f"const {real_t} {s} = x_prev[{i}];")
-        if form.uses(form.ud):
-            body.append(f"const {real_t} {form.ud} = u_d[0];")
+        for j, s in enumerate(form.uds):
+            if _reads_steady_input(form, s):
+                body.append(f"const {real_t} {s} = u_d[{j}];")
+    return body
+
+
+def _c_closed(form: LawForm, plant, printer, real_t: str) -> list[str]:
+    """The closed form's body: decoupling term, singular test, the input, its limits."""
+    fabs = "fabsf" if printer.single else "fabs"
+    lit = printer.literal
+    body: list[str] = []
 
     def assign(temps):
         for s, e in temps:
@@ -67,47 +100,22 @@ def _c_function(prefix: str, form: LawForm, plant, printer) -> str:
     assign(form.needed([form.u], known={s for s, _ in first}))
     body.append(f"{real_t} v = {printer.doprint(form.u)};")
     body.append("if (!isfinite(v)) return 2;")
-    if plant.u_min is not None:
-        body.append(f"if (v < {lit(plant.u_min)}) v = {lit(plant.u_min)};")
-    if plant.u_max is not None:
-        body.append(f"{'else ' if plant.u_min is not None else ''}if (v > {lit(plant.u_max)}) "
-                    f"v = {lit(plant.u_max)};")
+    lo, hi = plant.u_lower[0], plant.u_upper[0]
+    if lo is not None:
+        body.append(f"if (v < {lit(lo)}) v = {lit(lo)};")
+    if hi is not None:
+        body.append(f"{'else ' if lo is not None else ''}if (v > {lit(hi)}) v = {lit(hi)};")
     body.append("u[0] = v;")
-    body.append("return 0;")
-    check_printed(printer, form.name, "C99")
-    return sig + "\n{\n" + "\n".join("    " + line for line in body) + "\n}\n"
+    return body
 
 
-def _c_function_mimo(prefix: str, form: LawForm, plant, printer) -> str:
-    """The C definition of one law of m > 1 inputs: its pieces (the simulator's CSE form), then
-    the numeric assembly of :mod:`dtnmpc_cli.controllers.assembly`, operation for operation.
-
-    For m = 2 the assembly is written out (Cramer's rule, as the simulator's); for m > 2 it
-    calls the file's static ``P_det`` and ``P_solve`` (Gaussian elimination with partial
-    pivoting, on stack arrays), the simulator's ``det_small`` and ``solve_small_dense``.
-    """
-    real_t = "float" if printer.single else "double"
+def _c_assembled(prefix: str, form: LawForm, plant, printer, real_t: str) -> list[str]:
+    """The assembled form's body: A(x), det A and the singular test, the per-output terms,
+    the assembly's program, each input's limits."""
     fabs = "fabsf" if printer.single else "fabs"
-    lit = printer._literal
+    lit = printer.literal
     m = form.m
-    zero = lit(0.0)
-    history = controller(form.name).export.history
-    sig = _signature(prefix, form.name, history, real_t)
     body: list[str] = []
-    if not form.uses(form.t):
-        body.append("(void)t;")
-    if history and not any(form.uses(s) for s in form.xp):
-        body.append("(void)x_prev;")
-    for i, s in enumerate(form.x):
-        if form.uses(s):
-            body.append(f"const {real_t} {s} = x[{i}]; /* {comment_text(plant.state_names[i])} */")
-    if history:
-        for i, s in enumerate(form.xp):
-            if form.uses(s):
-                body.append(f"const {real_t} {s} = x_prev[{i}];")
-        for j, s in enumerate(form.uds):  # the assembly always reads u_d
-            body.append(f"const {real_t} {s} = u_d[{j}];")
-
     known: set = set()
 
     def assign(exprs):
@@ -124,73 +132,54 @@ def _c_function_mimo(prefix: str, form: LawForm, plant, printer) -> str:
         body.append(f"const {real_t} {A[k // m][k % m]} = {printer.doprint(e)};")
     body.append("/* A(x) not finite: outside the model's domain */")
     body.append("if (!(" + " && ".join(f"isfinite({a})" for row in A for a in row) + ")) return 2;")
-    if m == 2:
-        body.append(f"const {real_t} det = A_0_0 * A_1_1 - A_0_1 * A_1_0;")
-    else:
+    declared = set()
+    det = determinant_text(A)
+    if det is not None:
+        body.append(f"const {real_t} det = {det};")
+    else:  # elimination on a copy: the simulator's det_small
         body.append(f"{real_t} M[{prefix}_NU][{prefix}_NU];")
         body.append(f"{real_t} det;")
         for i in range(m):
             for j in range(m):
                 body.append(f"M[{i}][{j}] = {A[i][j]};")
         body.append(f"det = {prefix}_det(M);")
+        declared.add("M")
     threshold = singular_tol("single" if printer.single else "double") * abs(form.dec_x0)
     sign_test = "!(det > 0)" if form.dec_x0 > 0 else "(det > 0)"
     body.append("/* singular: det A vanished here, or changed sign since x0 (it vanished on the way) */")
     body.append(f"if ({fabs}(det) <= {lit(threshold)} || {sign_test}) return 1;")
     assign(rest)
-    names = ([f"s_{i}" for i in range(m)] if form.weights
-             else [f"v_{i}" for i in range(m)] + [f"b_{i}" for i in range(m)])
+    names = form.assembly.piece_names()
     for name, e in zip(names, rest):
         body.append(f"const {real_t} {name} = {printer.doprint(e)};")
-    out = [f"w_{j}" for j in range(m)]
-    if form.weights:
-        d, lam_r = form.weights
-        dl = [lit(float(v)) for v in d]
-        ll = [lit(float(v)) for v in lam_r]
-        ud = [str(s) for s in form.uds]
-        if m == 2:  # the simulator's unrolled form (assembly.dtnmpc_assembly, m == 2)
-            body += [
-                f"const {real_t} e_0 = s_0 + {dl[0]} * (A_0_0 * {ud[0]} + A_0_1 * {ud[1]});",
-                f"const {real_t} e_1 = s_1 + {dl[1]} * (A_1_0 * {ud[0]} + A_1_1 * {ud[1]});",
-                f"const {real_t} r_0 = A_0_0 * e_0 + A_1_0 * e_1;",
-                f"const {real_t} r_1 = A_0_1 * e_0 + A_1_1 * e_1;",
-                f"const {real_t} n_00 = A_0_0 * {dl[0]} * A_0_0 + A_1_0 * {dl[1]} * A_1_0 + {ll[0]};",
-                f"const {real_t} n_01 = A_0_0 * {dl[0]} * A_0_1 + A_1_0 * {dl[1]} * A_1_1;",
-                f"const {real_t} n_11 = A_0_1 * {dl[0]} * A_0_1 + A_1_1 * {dl[1]} * A_1_1 + {ll[1]};",
-                f"const {real_t} det_n = n_00 * n_11 - n_01 * n_01;",
-                "if (det_n == 0) return 2;",
-                f"{real_t} w_0 = {ud[0]} - (n_11 * r_0 - n_01 * r_1) / det_n;",
-                f"{real_t} w_1 = {ud[1]} - (n_00 * r_1 - n_01 * r_0) / det_n;",
-            ]
-        else:  # the simulator's general form: N delta = rhs, u = u_d - delta
-            body.append(f"{real_t} N[{prefix}_NU][{prefix}_NU], rhs[{prefix}_NU], delta[{prefix}_NU];")
-            for i in range(m):
-                au = " + ".join(f"{A[i][j]} * {ud[j]}" for j in range(m))
-                body.append(f"const {real_t} e_{i} = s_{i} + {dl[i]} * ({zero} + {au});")
-            for j in range(m):
-                body.append(f"rhs[{j}] = {zero} + " + " + ".join(f"{A[i][j]} * e_{i}" for i in range(m)) + ";")
-            for j in range(m):
-                for k in range(m):
-                    terms = " + ".join(f"{A[i][j]} * {dl[i]} * {A[i][k]}" for i in range(m))
-                    body.append(f"N[{j}][{k}] = ({zero} + {terms}) + {ll[j] if j == k else zero};")
-            body.append(f"if ({prefix}_solve(N, rhs, delta) != 0) return 2;")
-            for j in range(m):
-                body.append(f"{real_t} w_{j} = {ud[j]} - delta[{j}];")
-    else:
-        if m == 2:  # Cramer's rule, the simulator's unrolled form (assembly.flc_assembly, m == 2)
-            body += [
-                f"const {real_t} r_0 = v_0 - b_0;",
-                f"const {real_t} r_1 = v_1 - b_1;",
-                f"{real_t} w_0 = (A_1_1 * r_0 - A_0_1 * r_1) / det;",
-                f"{real_t} w_1 = (A_0_0 * r_1 - A_1_0 * r_0) / det;",
-            ]
-        else:
-            body.append(f"{real_t} rhs[{prefix}_NU], sol[{prefix}_NU];")
-            for i in range(m):
-                body.append(f"rhs[{i}] = v_{i} - b_{i};")
-            body.append(f"if ({prefix}_solve(M, rhs, sol) != 0) return 2;")
-            for j in range(m):
-                body.append(f"{real_t} w_{j} = sol[{j}];")
+    steps = form.assembly.program(A, names, [str(s) for s in form.uds], "M", "det", lit)
+    shapes = {"matrix": f"[{prefix}_NU][{prefix}_NU]", "vector": f"[{prefix}_NU]"}
+    arrays = []  # the solves' arrays, declared first
+    for step in steps:
+        if step.kind == "solve":
+            for name, shape in ((step.value[0], shapes["matrix"]), (step.value[1], shapes["vector"]),
+                                (step.name, shapes["vector"])):
+                if name not in declared:
+                    arrays.append(name + shape)
+                    declared.add(name)
+    if arrays:
+        body.append(f"{real_t} " + ", ".join(arrays) + ";")
+    out = []
+    for step in steps:
+        if step.kind == "let":
+            body.append(f"const {real_t} {step.name} = {step.value};")
+        elif step.kind == "nonzero":
+            body.append(f"if ({step.name} == 0) return 2;")
+        elif step.kind == "vector":
+            body += [f"{step.name}[{j}] = {entry};" for j, entry in enumerate(step.value)]
+        elif step.kind == "matrix":
+            body += [f"{step.name}[{j}][{k}] = {cell};" for j, row in enumerate(step.value)
+                     for k, cell in enumerate(row)]
+        elif step.kind == "solve":
+            body.append(f"if ({prefix}_solve({step.value[0]}, {step.value[1]}, {step.name}) != 0) return 2;")
+        else:  # an input
+            body.append(f"{real_t} {step.name} = {step.value};")
+            out.append(step.name)
     body.append("if (!(" + " && ".join(f"isfinite({w})" for w in out) + ")) return 2;")
     body.append("/* each input to its own limits */")
     for j, w in enumerate(out):
@@ -201,9 +190,7 @@ def _c_function_mimo(prefix: str, form: LawForm, plant, printer) -> str:
             body.append(f"{'else ' if lo is not None else ''}if ({w} > {lit(hi)}) {w} = {lit(hi)};")
     for j, w in enumerate(out):
         body.append(f"u[{j}] = {w};")
-    body.append("return 0;")
-    check_printed(printer, form.name, "C99")
-    return sig + "\n{\n" + "\n".join("    " + line for line in body) + "\n}\n"
+    return body
 
 
 def _c_small_linear_algebra(prefix: str, real_t: str, fabs: str) -> str:
@@ -323,7 +310,7 @@ def c_files(prefix: str, plant, laws: dict, precision: str, u_d: list) -> dict:
          "#ifdef __cplusplus", 'extern "C" {', "#endif", "",
          f"#define {prefix}_NX  {plant.n}   /* number of states */",
          f"#define {prefix}_NU  {plant.m}   /* number of inputs */",
-         f"#define {prefix}_DT  {printer._literal(float(plant.spec.simulation.dt))}   "
+         f"#define {prefix}_DT  {printer.literal(float(plant.spec.simulation.dt))}   "
          "/* sampling time the law was designed for, s */", "",
          "/* steady-state input at the file's constant reference (zeros if none): pass it as",
          "   u_d, or your own u_d(t) for a reference that varies in time */",
@@ -344,12 +331,11 @@ def c_files(prefix: str, plant, laws: dict, precision: str, u_d: list) -> dict:
          "<math.h> only, no allocation, no mutable state.".replace("{prefix}", prefix), " */",
          "#include <math.h>", f'#include "{prefix}_controller.h"', "",
          f"const {real_t} {prefix}_U_D[{prefix}_NU] = "
-         f"{{{', '.join(printer._literal(v) for v in u_d)}}};", ""]
+         f"{{{', '.join(printer.literal(v) for v in u_d)}}};", ""]
     if plant.m > 2:
         c.append(_c_small_linear_algebra(prefix, real_t, "fabsf" if single else "fabs"))
     for name in names:
-        make = _c_function_mimo if plant.is_mimo else _c_function
-        c.append(make(prefix, laws[name][1], plant, printer))
+        c.append(_c_function(prefix, laws[name][1], plant, printer))
     return {f"{prefix}_controller.h": "\n".join(h), f"{prefix}_controller.c": "\n".join(c)}
 
 

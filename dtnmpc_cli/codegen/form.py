@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence, Set
 from dataclasses import dataclass
+from typing import Any
 
 import sympy as sp
 
@@ -37,52 +38,64 @@ class LawForm:
     ----------
     name : str
         The law's registry name (:mod:`dtnmpc_cli.controllers`).
-    n : int
-        Number of states.
+    n, m : int
+        Numbers of states and inputs.
     temporaries : list of (sympy.Symbol, sympy.Expr)
         The common subexpressions, in evaluation order (``c_0``, ``c_1``, ...).
-    u, decoupling : sympy.Expr
-        The input and the decoupling term in ``t``, ``x_i``, ``xp_i``, ``ud_0``
-        and the temporaries.
-    t, x, xp, ud : sympy.Symbol, list, list, sympy.Symbol
+    outputs : tuple of sympy.Expr
+        The law's compiled expressions (:attr:`~dtnmpc_cli.controllers.law.CompiledLaw.expressions`)
+        in ``t``, ``x_i``, ``xp_i``, ``ud_j`` and the temporaries: the closed form
+        [u, v, decoupling] when ``closed``, else the pieces (A(x) row-major, then the
+        per-output terms), which the code assembles as the simulator does
+        (``assembly``'s :meth:`~dtnmpc_cli.controllers.assembly.DtnmpcAssembly.program`).
+    closed : bool
+    t, x, xp, uds : sympy.Symbol, list, list, tuple
         The code's names of the law's arguments (time, state, previous state,
-        steady-state input).
+        steady-state inputs).
     dec_x0 : float
-        The decoupling term at the file's x0 (1.0 if it is zero there, as the
-        simulator takes it); for m > 1 inputs det A(x0).
-    m : int
-        Number of inputs.
-    pieces : tuple of sympy.Expr
-        For m > 1: the law's compiled pieces (A(x) row-major, m * m entries, then
-        the per-output terms: s_1..s_m for DT-NMPC, v_1..v_m and b_1..b_m for FLC)
-        in the code's symbols; ``u`` and ``decoupling`` are then NaN (the law is
-        assembled numerically from the pieces, as the simulator does).
-    uds : tuple of sympy.Symbol
-        For m > 1: the steady-state inputs ``ud_0 .. ud_(m-1)``.
-    weights : tuple
-        For an m-input DT-NMPC law: (d, lam_r), d_i = T_hat_i[rho_i, rho_i] and the
-        diagonal of lambda R (:func:`~dtnmpc_cli.controllers.assembly.dtnmpc_assembly`).
+        The decoupling term (det A for several inputs) at the file's x0 (1.0 if it is
+        zero there, as the simulator takes it).
+    assembly : DtnmpcAssembly or FlcAssembly
+        The law's assembly.
     """
 
     name: str
     n: int
+    m: int
     temporaries: list
-    u: sp.Expr
-    decoupling: sp.Expr
+    outputs: tuple
+    closed: bool
     t: sp.Symbol
     x: list
     xp: list
-    ud: sp.Symbol
+    uds: tuple
     dec_x0: float
-    m: int = 1
-    pieces: tuple = ()
-    uds: tuple = ()
-    weights: tuple = ()
+    assembly: Any
 
     @property
-    def outputs(self) -> list:
-        """The expressions the code prints: [u, decoupling], or the pieces for m > 1."""
-        return list(self.pieces) if self.m > 1 else [self.u, self.decoupling]
+    def ud(self) -> sp.Symbol:
+        """The first steady-state input ``ud_0`` (the only one of a one-input law)."""
+        return self.uds[0]
+
+    @property
+    def u(self) -> sp.Expr:
+        """The input of a closed form."""
+        return self.outputs[0]
+
+    @property
+    def decoupling(self) -> sp.Expr:
+        """The decoupling term of a closed form."""
+        return self.outputs[2]
+
+    @property
+    def pieces(self) -> tuple:
+        """The pieces of an assembled form."""
+        return self.outputs
+
+    @property
+    def printed(self) -> list:
+        """The expressions the code prints: [u, decoupling] of a closed form, else the pieces."""
+        return [self.u, self.decoupling] if self.closed else list(self.outputs)
 
     def needed(self, exprs: Sequence[sp.Expr], known: Set = frozenset()) -> list:
         """The temporaries ``exprs`` need (transitively) and ``known`` lacks, in order."""
@@ -100,8 +113,8 @@ class LawForm:
 
     def uses(self, symbol: sp.Symbol) -> bool:
         """Whether the law reads ``symbol`` (an argument)."""
-        return any(symbol in e.free_symbols for e in self.outputs
-                   + [e for _, e in self.needed(self.outputs)])
+        return any(symbol in e.free_symbols for e in self.printed
+                   + [e for _, e in self.needed(self.printed)])
 
 
 def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -> LawForm:
@@ -133,18 +146,19 @@ def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -
         that is not a finite real number.
     """
     args = list(law.args)
-    n = law.layout.n
+    n, m = law.layout.n, law.layout.m
     if law.layout.tuning:
         raise NotExportable(f"the {law.name} law has {len(args)} arguments; only laws of "
                             "(t, x, x_prev, u_d) can be exported (no tuning arguments)")
-    if law.layout.m > 1 or law.assembly is not None:
-        return _mimo_law_form(law, x0, precision)
-    t, x, xp, uds, temporaries, outputs = _checked_form(
-        law, x0, precision, 1, lambda k: {0: "input", 2: "decoupling term"}.get(k))
-    ud = uds[0]
-    u, dec = outputs[0], outputs[2]
-    dec_x0 = _decoupling_at(law, x0)
-    return LawForm(law.name, n, temporaries, u, dec, t, x, xp, ud, dec_x0)
+    if law.closed:
+        label = {0: "input", 2: "decoupling term"}.get
+    else:
+        def label(k: int) -> str:
+            return (f"decoupling matrix entry A[{k // m + 1}][{k % m + 1}]" if k < m * m
+                    else f"term {k - m * m + 1} after A(x)")
+    t, x, xp, uds, temporaries, outputs = _checked_form(law, x0, precision, m, label)
+    return LawForm(law.name, n, m, temporaries, outputs, law.closed, t, x, xp, tuple(uds),
+                   _decoupling_at(law, x0), law.assembly)
 
 
 #: Relative guard of a backward difference in float code: sqrt(eps_float) = 2^-11.5.
@@ -262,42 +276,22 @@ def _checked_form(law: CompiledLaw, x0: Sequence[float], precision: str, m: int,
     return t, x, xp, uds, temporaries, tuple(e.xreplace(rename_all) for e in form.outputs)
 
 
-def _mimo_law_form(law: CompiledLaw, x0: Sequence[float], precision: str) -> LawForm:
-    """:func:`law_form` for a law of m > 1 inputs: its pieces' CSE form (the simulator's)."""
-    n, m = law.layout.n, law.layout.m
-    weights = getattr(law.assembly[0], "weights", ()) if law.assembly is not None else ()
-    if law.assembly is None or len(law.expressions) != m * m + (m if weights else 2 * m):
-        raise NotExportable(f"the {law.name} law of {m} inputs is not assembled from A(x) and "
-                            "per-output terms; it cannot be exported")
-    t, x, xp, uds, temporaries, pieces = _checked_form(
-        law, x0, precision, m, lambda k: (f"decoupling matrix entry A[{k // m + 1}][{k % m + 1}]" if k < m * m
-                                          else f"term {k - m * m + 1} after A(x)"))
-    dec_x0 = _decoupling_at(law, x0)
-    return LawForm(law.name, n, temporaries, sp.nan, sp.nan, t, x, xp, uds[0], dec_x0,
-                   m=m, pieces=pieces, uds=tuple(uds), weights=tuple(tuple(w) for w in weights))
-
-
 def _decoupling_at(law: CompiledLaw, x0: Sequence[float]) -> float:
     """The decoupling term at x0 (det A(x0) for m > 1), evaluated as the simulator's first sample does."""
     x0 = [float(v) for v in x0]
     m = law.layout.m
-    if m > 1:
-        try:
-            dec = float(law.function("math")(0.0, *x0, *x0, *([0.0] * m))[2 * m])
-        except Exception:  # noqa: BLE001 (the simulator cannot evaluate it either)
-            dec = math.nan
-        if not math.isfinite(dec):
-            raise NotExportable(f"the {law.name} law's decoupling matrix is not finite at x0 ({dec})")
-        return dec if dec != 0.0 else 1.0
+    what = "decoupling term" if m == 1 else "decoupling matrix"
     try:
-        dec = float(law.function("math")(0.0, *x0, *x0, 0.0)[2])
+        dec = float(law.function("math")(0.0, *x0, *x0, *([0.0] * m))[2 * m])
     except Exception:  # noqa: BLE001 (a law the simulator cannot evaluate: take sympy's value)
-        try:
-            value = complex(sp.sympify(law.expressions[2]).xreplace(
-                dict(zip(law.args[1:1 + len(x0)], x0))).evalf())
-            dec = value.real if value.imag == 0 else math.nan
-        except (TypeError, ValueError):
-            dec = math.nan
+        dec = math.nan
+        if m == 1:
+            try:
+                value = complex(sp.sympify(law.decoupling_term).xreplace(
+                    dict(zip(law.args[1:1 + len(x0)], x0))).evalf())
+                dec = value.real if value.imag == 0 else math.nan
+            except (TypeError, ValueError):
+                dec = math.nan
     if not math.isfinite(dec):
-        raise NotExportable(f"the {law.name} law's decoupling term is not finite at x0 ({dec})")
+        raise NotExportable(f"the {law.name} law's {what} is not finite at x0 ({dec})")
     return dec if dec != 0.0 else 1.0

@@ -52,6 +52,16 @@ class CLawPrinter(C99CodePrinter):
     def unsupported(self) -> set:
         return set(self._not_supported)
 
+    def literal(self, value: float) -> str:
+        """A float constant as a C literal that round-trips (17 digits, or 9 and ``F`` for float).
+
+        Raises
+        ------
+        ValueError
+            For a value with no finite literal of the type.
+        """
+        return self._literal(value)
+
     def _literal(self, value: float) -> str:
         value = float(value)
         if not math.isfinite(value) or (self.single and abs(value) > 3.4028234663852886e38):

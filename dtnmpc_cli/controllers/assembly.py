@@ -1,25 +1,37 @@
-"""Numeric assembly of multi-input laws from their compiled pieces.
+"""The assembly of a law from its compiled pieces: one description, every target.
 
-For m > 1 inputs a law is not compiled as one closed-form expression (the
-symbolic inverse of A(x) grows quickly); its pieces are compiled instead,
-the decoupling matrix A(x) (m x m, row-major) and per-output terms, and the
-small linear solve is done numerically at each sample. The same assembly
-serves floats (the single run: a few scalar operations, no numpy call) and
-lanes (the batch: arrays of shape (N,), batched ``numpy.linalg.solve``).
+A law is compiled as *pieces*, sympy expressions in the layout's arguments: the
+decoupling matrix A(x) (m x m, row-major) and per-output terms (s_i for DT-NMPC,
+v_i and b_i for FLC). Its *assembly* (:class:`DtnmpcAssembly`, :class:`FlcAssembly`,
+small frozen records whose fields are the law's weights) turns the pieces into the
+law layout's outputs [u_1..u_m, v_1..v_m, decoupling] in each form a target needs:
 
-Both assemblies return the law layout's outputs: [u_1..u_m, v_1..v_m, det A].
+- :meth:`closed_form`: sympy, for m = 1: the whole law as one expression (the
+  division law (20) and law (5) reduce to), which the simulator compiles and
+  code export prints as one common-subexpression form;
+- :meth:`scalar`: floats, the single run (for m = 2 written out, a few dozen float
+  operations; for m > 2 Gaussian elimination, :func:`det_small` and
+  :func:`~dtnmpc_cli.kernels.solve_small_dense`);
+- :meth:`lanes`: arrays of shape (N,), the batch (m = 2 the same arithmetic
+  elementwise, m > 2 batched ``numpy.linalg.solve``);
+- :meth:`program`: the same arithmetic as :meth:`scalar`, step by step as text
+  (:class:`Step`), which the C and Python emitters of :mod:`dtnmpc_cli.codegen`
+  print in their syntax, so the exported code computes the simulator's numbers.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
+import sympy as sp
 
 from ..kernels import solve_small_dense
 
-__all__ = ["det_small", "dtnmpc_assembly", "dtnmpc_parametric_assembly", "flc_assembly"]
+__all__ = ["det_small", "Step", "DtnmpcAssembly", "FlcAssembly", "determinant_text"]
 
 
 def det_small(a: list) -> float:
@@ -106,133 +118,248 @@ def _general_law_lanes(A: np.ndarray, s: np.ndarray, ud: np.ndarray, D: np.ndarr
     return [u[:, j] for j in range(m)] + [np.full(n, np.nan)] * m + [det_a]
 
 
-def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple[Callable, Callable]:
-    """Law (20) for m outputs from its pieces, for floats and for lanes.
+class Step(NamedTuple):
+    """One step of a printed assembly (:meth:`DtnmpcAssembly.program`).
+
+    ``kind`` is one of
+
+    - ``"let"``: ``name = value`` (a constant intermediate);
+    - ``"nonzero"``: the law is not finite (code 2) when ``name`` is exactly 0;
+    - ``"vector"``: ``name`` holds the entries ``value`` (tuple of text);
+    - ``"matrix"``: ``name`` holds the rows ``value`` (tuple of tuples of text);
+    - ``"solve"``: ``name`` solves ``value[0] name = value[1]`` by elimination (the
+      simulator's ``solve_small_dense``); code 2 when a pivot is exactly 0;
+    - ``"input"``: input ``name = value`` (then saturated and written).
+
+    Expressions are text common to C and Python: names, ``+ - * /``, parentheses,
+    ``name[k]`` and literals printed by the emitter's ``literal``.
+    """
+
+    kind: str
+    name: str
+    value: Any = None
+
+
+def determinant_text(a: Sequence[Sequence[str]]) -> str | None:
+    """det A written out for m <= 2 (``a`` the entries' names), None for m > 2 (elimination)."""
+    m = len(a)
+    if m == 1:
+        return a[0][0]
+    if m == 2:
+        return f"{a[0][0]} * {a[1][1]} - {a[0][1]} * {a[1][0]}"
+    return None
+
+
+def _is_symbolic(values: Sequence) -> bool:
+    return any(isinstance(v, sp.Basic) for v in values)
+
+
+@dataclass(frozen=True)
+class DtnmpcAssembly:
+    """Law (20) of m outputs from its pieces [A(x) row-major (m*m), s_1..s_m].
 
     With T_hat block diagonal, H^T T_hat H = A^T D A and H^T T_hat M = A^T s, where
     D = diag(T_hat_i[rho_i, rho_i]) and s_i = sum_k T_hat_i[rho_i, k] M_i,k, so
 
         u = u_d - (A^T D A + lambda R)^(-1) A^T (s + D A u_d).
 
-    Parameters
+    For m = 1 this is the division u = u_d - A (s + d A u_d) / (d A^2 + lambda R).
+
+    Attributes
     ----------
-    m : int
-    d : sequence of float, length m
-        T_hat_i[rho_i, rho_i].
-    lam_r : sequence of float, length m
-        The diagonal of lambda R = lambda k_h diag(R_bar).
-
-    Returns
-    -------
-    (scalar, lanes) : two callables
-        ``f(pieces, u_d) -> [u_1..u_m, v_1..v_m, det]`` with pieces = [A row-major (m*m),
-        s (m)] as floats, or as arrays of shape (N,) (then u_d has m arrays too). Both carry
-        ``weights = (d, lam_r)``, the constants they assemble with.
+    d : tuple, length m
+        T_hat_i[rho_i, rho_i]: floats, or for a parametric law the layout's tuning
+        symbols (their values then come after the pieces, :meth:`weight_pieces`).
+    lam_r : tuple, length m
+        The diagonal of lambda R = lambda k_h diag(R_bar) (floats or symbols, as ``d``).
+    gain : float or None
+        The paper's factored one-input form (``paper`` weighting, m = 1): row rho of
+        T_hat is ``gain`` T_y, the piece is s = T_y . M, and the law is
+        u = u_d - gain A (s + weight A u_d) / (d A^2 + lambda R), with weight = T_y[rho].
+    weight : float or None
+        T_y[rho] of that form.
     """
-    d = [float(v) for v in d]
-    lam_r = [float(v) for v in lam_r]
 
-    def scalar(pieces, u_d):
-        return _general_law(pieces, u_d, d, lam_r, m)
+    d: tuple
+    lam_r: tuple
+    gain: float | None = None
+    weight: float | None = None
 
-    D = np.array(d)
-    L = np.diag(lam_r)
+    #: The exported law reads u_d (its interface takes it, :class:`~dtnmpc_cli.controllers.law.ExportInterface`).
+    reads_steady_input = True
 
-    if m == 2:  # written out: the common case, a few dozen float operations per sample
-        d0, d1 = d
-        l0, l1 = lam_r
+    @property
+    def m(self) -> int:
+        """Number of inputs."""
+        return len(self.d)
 
-        def law2(pieces, u_d):
-            """(u_0 numerator, u_1 numerator, det N, det A) of the unrolled law: floats or lanes."""
-            return _law2(pieces, u_d, d0, d1, l0, l1)
+    @property
+    def parametric(self) -> bool:
+        """Whether the weights are the layout's tuning symbols (read at evaluation)."""
+        return _is_symbolic((*self.d, *self.lam_r))
 
-        def scalar(pieces, u_d):  # noqa: F811 - the same law as the general form, unrolled
-            p0, p1, det_n, det_a = law2(pieces, u_d)
+    def weight_pieces(self) -> list:
+        """What a parametric law compiles after its pieces for the assembly to read: d, lambda R."""
+        return [*self.d, *self.lam_r] if self.parametric else []
+
+    def piece_names(self) -> list[str]:
+        """The per-output pieces' names in exported code: s_0 .. s_(m-1)."""
+        return [f"s_{i}" for i in range(self.m)]
+
+    def closed_form(self, pieces: Sequence, u_d: Sequence) -> list | None:
+        """For m = 1: [u, v, A] as sympy (v NaN: the law has no virtual input); None for m > 1."""
+        if self.m != 1:
+            return None
+        A, s = pieces[0], pieces[1]
+        ud = u_d[0]
+        d, lam_r = self.d[0], self.lam_r[0]
+        if self.gain is None:
+            u = ud - A * (s + d * A * ud) / (d * A ** 2 + lam_r)
+        else:  # the paper's factorisation (row rho of T_hat = gain T_y), as eq. (20) is printed
+            u = ud - self.gain * A * (s + self.weight * A * ud) / (d * A ** 2 + lam_r)
+        return [u, sp.nan, A]
+
+    def _weights(self, pieces: Sequence) -> tuple[list, list]:
+        if not self.parametric:
+            return list(self.d), list(self.lam_r)
+        k, m = self.m * self.m + self.m, self.m
+        return list(pieces[k:k + m]), list(pieces[k + m:k + 2 * m])
+
+    def scalar(self, pieces: Sequence[float], u_d: Sequence[float]) -> list[float]:
+        """The outputs [u_1..u_m, v_1..v_m (NaN), det A] on floats (a singular N gives NaN inputs)."""
+        m = self.m
+        d, lam_r = self._weights(pieces)
+        if m == 2:  # written out: the common case, a few dozen float operations per sample
+            p0, p1, det_n, det_a = _law2(pieces, u_d, d[0], d[1], lam_r[0], lam_r[1])
             if det_n == 0.0:
                 return [math.nan, math.nan, math.nan, math.nan, det_a]
             return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, math.nan, math.nan, det_a]
+        return _general_law(pieces, u_d, d, lam_r, m)
 
-        def lanes2(pieces, u_d):
-            """On lanes: the float form's arithmetic elementwise (no matrix call)."""
+    def lanes(self, pieces: Sequence, u_d: Sequence) -> list:
+        """:meth:`scalar` on N lanes: pieces and u_d scalars or arrays of shape (N,)."""
+        m = self.m
+        k = m * m + m
+        if m == 2:  # the float form's arithmetic elementwise (no matrix call)
             with np.errstate(all="ignore"):
-                p0, p1, det_n, det_a = law2([np.asarray(q, dtype=float) for q in pieces[:6]], u_d)
+                q = [np.asarray(v, dtype=float) for v in pieces[:6]]
+                if self.parametric:
+                    weights = [np.asarray(v, dtype=float) for v in pieces[k:k + 4]]
+                else:
+                    weights = [*self.d, *self.lam_r]
+                p0, p1, det_n, det_a = _law2(q, u_d, *weights)
                 det_n = np.where(det_n == 0.0, np.nan, det_n)
                 nan = np.broadcast_to(np.nan, np.shape(det_a))  # read-only, no copy
                 return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, nan, nan, det_a]
-
-        scalar.weights = lanes2.weights = (tuple(d), tuple(lam_r))  # read by code export (codegen)
-        return scalar, lanes2
-
-    def lanes(pieces, u_d):
-        arrs, n = _lanes(list(pieces) + list(u_d), m)
-        A = np.stack(arrs[:m * m], axis=-1).reshape(n, m, m)
-        s = np.stack(arrs[m * m:m * m + m], axis=-1)
-        ud = np.stack(arrs[m * m + m:], axis=-1)
-        return _general_law_lanes(A, s, ud, np.broadcast_to(D, (n, m)), np.broadcast_to(L, (n, m, m)))
-
-    scalar.weights = lanes.weights = (tuple(d), tuple(lam_r))  # read by code export (codegen)
-    return scalar, lanes
-
-
-def dtnmpc_parametric_assembly(m: int) -> tuple[Callable, Callable]:
-    """Law (20) for m outputs with its weights read at evaluation (the tuning search).
-
-    The same law as :func:`dtnmpc_assembly`, but d_i = T_hat_i[rho_i, rho_i] and the
-    diagonal of lambda R are not constants: they come after the pieces, so they may be
-    floats or per-lane arrays of shape (N,) bound through
-    :meth:`~dtnmpc_cli.controllers.law.CompiledLaw.with_tuning_values`.
-
-    Returns
-    -------
-    (scalar, lanes) : two callables
-        ``f(pieces, u_d) -> [u_1..u_m, v_1..v_m, det]`` with pieces = [A row-major (m*m),
-        s (m), d (m), lambda R diagonal (m)].
-    """
-    k = m * m + m
-
-    if m == 2:
-        def scalar(pieces, u_d):
-            d0, d1, l0, l1 = pieces[k:k + 4]
-            p0, p1, det_n, det_a = _law2(pieces, u_d, d0, d1, l0, l1)
-            if det_n == 0.0:
-                return [math.nan, math.nan, math.nan, math.nan, det_a]
-            return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, math.nan, math.nan, det_a]
-
-        def lanes(pieces, u_d):
-            with np.errstate(all="ignore"):
-                q = [np.asarray(v, dtype=float) for v in pieces[:k + 4]]
-                p0, p1, det_n, det_a = _law2(q, u_d, *q[k:k + 4])
-                det_n = np.where(det_n == 0.0, np.nan, det_n)
-                nan2 = np.broadcast_to(np.nan, np.shape(det_a))  # read-only, no copy
-                return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, nan2, nan2, det_a]
-        return scalar, lanes
-
-    def scalar(pieces, u_d):  # noqa: F811 - the general form
-        return _general_law(pieces, u_d, list(pieces[k:k + m]), list(pieces[k + m:k + 2 * m]), m)
-
-    def lanes(pieces, u_d):  # noqa: F811 - the general form
         arrs, n = _lanes(list(pieces) + list(u_d), m)
         A = np.stack(arrs[:m * m], axis=-1).reshape(n, m, m)
         s = np.stack(arrs[m * m:k], axis=-1)
-        D = np.stack(arrs[k:k + m], axis=-1)
-        L = np.stack(arrs[k + m:k + 2 * m], axis=-1)
-        ud = np.stack(arrs[k + 2 * m:], axis=-1)
-        return _general_law_lanes(A, s, ud, D, L[:, :, None] * np.eye(m))
+        if self.parametric:
+            D = np.stack(arrs[k:k + m], axis=-1)
+            L = np.stack(arrs[k + m:k + 2 * m], axis=-1)[:, :, None] * np.eye(m)
+            ud = np.stack(arrs[k + 2 * m:], axis=-1)
+        else:
+            D = np.broadcast_to(np.array(self.d, dtype=float), (n, m))
+            L = np.broadcast_to(np.diag(np.array(self.lam_r, dtype=float)), (n, m, m))
+            ud = np.stack(arrs[k:], axis=-1)
+        return _general_law_lanes(A, s, ud, D, L)
 
-    return scalar, lanes
+    def program(self, a: Sequence[Sequence[str]], pieces: Sequence[str], ud: Sequence[str],
+                matrix: str, det: str, literal: Callable[[float], str]) -> list[Step]:
+        """The arithmetic of :meth:`scalar`, operation for operation, as printable steps.
+
+        Parameters
+        ----------
+        a : m x m names of A(x)'s entries
+        pieces : names of s_1..s_m
+        ud : names of u_d
+        matrix, det : str
+            Names of the emitter's copy of A (for m > 2) and of det A (not used here).
+        literal : callable
+            Prints a float constant in the target.
+        """
+        if self.parametric:
+            raise ValueError("a parametric law has no printed assembly (its weights are arguments)")
+        m = self.m
+        dl = [literal(float(v)) for v in self.d]
+        ll = [literal(float(v)) for v in self.lam_r]
+        s = list(pieces)
+        if m == 2:  # the simulator's unrolled form (_law2)
+            return [
+                Step("let", "e_0", f"{s[0]} + {dl[0]} * ({a[0][0]} * {ud[0]} + {a[0][1]} * {ud[1]})"),
+                Step("let", "e_1", f"{s[1]} + {dl[1]} * ({a[1][0]} * {ud[0]} + {a[1][1]} * {ud[1]})"),
+                Step("let", "r_0", f"{a[0][0]} * e_0 + {a[1][0]} * e_1"),
+                Step("let", "r_1", f"{a[0][1]} * e_0 + {a[1][1]} * e_1"),
+                Step("let", "n_00", f"{a[0][0]} * {dl[0]} * {a[0][0]} + {a[1][0]} * {dl[1]} * {a[1][0]} + {ll[0]}"),
+                Step("let", "n_01", f"{a[0][0]} * {dl[0]} * {a[0][1]} + {a[1][0]} * {dl[1]} * {a[1][1]}"),
+                Step("let", "n_11", f"{a[0][1]} * {dl[0]} * {a[0][1]} + {a[1][1]} * {dl[1]} * {a[1][1]} + {ll[1]}"),
+                Step("let", "det_n", "n_00 * n_11 - n_01 * n_01"),
+                Step("nonzero", "det_n"),
+                Step("input", "w_0", f"{ud[0]} - (n_11 * r_0 - n_01 * r_1) / det_n"),
+                Step("input", "w_1", f"{ud[1]} - (n_00 * r_1 - n_01 * r_0) / det_n"),
+            ]
+        # the simulator's general form (_general_law): N delta = rhs, u = u_d - delta; its sums start at 0
+        zero = literal(0.0)
+        steps = []
+        for i in range(m):
+            au = " + ".join(f"{a[i][j]} * {ud[j]}" for j in range(m))
+            steps.append(Step("let", f"e_{i}", f"{s[i]} + {dl[i]} * ({zero} + {au})"))
+        steps.append(Step("vector", "rhs", tuple(f"{zero} + " + " + ".join(f"{a[i][j]} * e_{i}" for i in range(m))
+                                                 for j in range(m))))
+        steps.append(Step("matrix", "N", tuple(
+            tuple(f"({zero} + " + " + ".join(f"{a[i][j]} * {dl[i]} * {a[i][k]}" for i in range(m)) + ") + "
+                  + (ll[j] if j == k else zero) for k in range(m)) for j in range(m))))
+        steps.append(Step("solve", "delta", ("N", "rhs")))
+        steps += [Step("input", f"w_{j}", f"{ud[j]} - delta[{j}]") for j in range(m)]
+        return steps
 
 
-def flc_assembly(m: int) -> tuple[Callable, Callable]:
-    """Law (5) for m outputs from its pieces: u = A(x)^(-1) (v - b(x)), for floats and for lanes.
+@dataclass(frozen=True)
+class FlcAssembly:
+    """Law (5) of m outputs from its pieces [A(x) row-major (m*m), v_1..v_m, b_1..b_m]:
+    u = A(x)^(-1) (v - b(x)), b_i = L_f^rho_i h_i (for m = 1, u = (v - b) / A).
 
-    Returns
-    -------
-    (scalar, lanes) : two callables
-        ``f(pieces, u_d) -> [u_1..u_m, v_1..v_m, det]`` with pieces = [A row-major (m*m),
-        v (m), b (m)]; u_d is not used.
+    Attributes
+    ----------
+    m : int
+        Number of inputs (the gains are in the pieces v_i).
     """
 
-    def scalar(pieces, u_d):
+    m: int
+
+    #: The exported law does not read u_d.
+    reads_steady_input = False
+
+    @property
+    def parametric(self) -> bool:
+        """Always False: the gains of a parametric law are in its pieces."""
+        return False
+
+    def weight_pieces(self) -> list:
+        """Nothing: the law has no weights of its own."""
+        return []
+
+    def piece_names(self) -> list[str]:
+        """The per-output pieces' names in exported code: v_0 .. v_(m-1), then b_0 .. b_(m-1)."""
+        return [f"v_{i}" for i in range(self.m)] + [f"b_{i}" for i in range(self.m)]
+
+    def closed_form(self, pieces: Sequence, u_d: Sequence) -> list | None:
+        """For m = 1: [(v - b) / A, v, A] as sympy; None for m > 1."""
+        if self.m != 1:
+            return None
+        A, v, b = pieces[0], pieces[1], pieces[2]
+        return [(v - b) / A, v, A]
+
+    def scalar(self, pieces: Sequence[float], u_d: Sequence[float]) -> list[float]:
+        """The outputs [u_1..u_m, v_1..v_m, det A] on floats (a singular A gives NaN inputs)."""
+        m = self.m
+        if m == 2:  # written out: Cramer's rule
+            a, b, c, e, v0, v1, b0, b1 = pieces[:8]
+            det = a * e - b * c
+            if det == 0.0:
+                return [math.nan, math.nan, v0, v1, det]
+            r0, r1 = v0 - b0, v1 - b1
+            return [(e * r0 - b * r1) / det, (a * r1 - c * r0) / det, v0, v1, det]
         A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
         v = list(pieces[m * m:m * m + m])
         b = pieces[m * m + m:m * m + 2 * m]
@@ -242,17 +369,10 @@ def flc_assembly(m: int) -> tuple[Callable, Callable]:
             u = [math.nan] * m
         return u + v + [det_small(A)]
 
-    if m == 2:  # written out: Cramer's rule
-        def scalar(pieces, u_d):  # noqa: F811 - the same law as the general form, unrolled
-            a, b, c, e, v0, v1, b0, b1 = pieces[:8]
-            det = a * e - b * c
-            if det == 0.0:
-                return [math.nan, math.nan, v0, v1, det]
-            r0, r1 = v0 - b0, v1 - b1
-            return [(e * r0 - b * r1) / det, (a * r1 - c * r0) / det, v0, v1, det]
-
-    if m == 2:  # on lanes: the same Cramer's rule, elementwise
-        def lanes(pieces, u_d):
+    def lanes(self, pieces: Sequence, u_d: Sequence) -> list:
+        """:meth:`scalar` on N lanes: pieces scalars or arrays of shape (N,)."""
+        m = self.m
+        if m == 2:  # the same Cramer's rule, elementwise
             a, b, c, e, v0, v1, b0, b1 = (np.asarray(q, dtype=float) for q in pieces[:8])
             with np.errstate(all="ignore"):
                 det = a * e - b * c
@@ -261,9 +381,6 @@ def flc_assembly(m: int) -> tuple[Callable, Callable]:
                 shape = np.broadcast(a, b, c, e, v0, v1, b0, b1).shape
                 return [(e * r0 - b * r1) / den, (a * r1 - c * r0) / den, np.broadcast_to(v0, shape),
                         np.broadcast_to(v1, shape), np.broadcast_to(det, shape)]
-        return scalar, lanes
-
-    def lanes(pieces, u_d):
         arrs, n = _lanes(list(pieces), m)
         A = np.stack(arrs[:m * m], axis=-1).reshape(n, m, m)
         v = np.stack(arrs[m * m:m * m + m], axis=-1)
@@ -276,4 +393,18 @@ def flc_assembly(m: int) -> tuple[Callable, Callable]:
                 u[ok] = np.linalg.solve(A[ok], (v - b)[ok][..., None])[..., 0]
         return [u[:, j] for j in range(m)] + [v[:, j] for j in range(m)] + [det_a]
 
-    return scalar, lanes
+    def program(self, a: Sequence[Sequence[str]], pieces: Sequence[str], ud: Sequence[str],
+                matrix: str, det: str, literal: Callable[[float], str]) -> list[Step]:
+        """The arithmetic of :meth:`scalar` as printable steps (see :meth:`DtnmpcAssembly.program`).
+
+        det A is known nonzero here: the exported code's singular test precedes.
+        """
+        m = self.m
+        v, b = pieces[:m], pieces[m:]
+        if m == 2:  # Cramer's rule, the simulator's unrolled form
+            return [Step("let", "r_0", f"{v[0]} - {b[0]}"), Step("let", "r_1", f"{v[1]} - {b[1]}"),
+                    Step("input", "w_0", f"({a[1][1]} * r_0 - {a[0][1]} * r_1) / {det}"),
+                    Step("input", "w_1", f"({a[0][0]} * r_1 - {a[1][0]} * r_0) / {det}")]
+        return [Step("vector", "rhs", tuple(f"{v[i]} - {b[i]}" for i in range(m))),
+                Step("solve", "sol", (matrix, "rhs")),
+                *(Step("input", f"w_{j}", f"sol[{j}]") for j in range(m))]

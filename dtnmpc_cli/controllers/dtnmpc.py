@@ -3,7 +3,8 @@
 u = u_d - (H^T T_hat H + lambda R)^(-1) H^T T_hat (M + H u_d), with
 T_hat the weighting (:mod:`dtnmpc_cli.controllers.weighting`), R = k_h R_bar,
 H = [0, ..., 0, L_g L_f^(rho-1) h] and M = [h - w, L_f h - w', ..., L_f^rho h - w^(rho)].
-For a scalar input the inverse is a division.
+For a scalar input the inverse is a division. One design for every number of inputs m:
+m = 1 is the 1 x 1 case (:func:`design_dtnmpc`).
 """
 
 from __future__ import annotations
@@ -17,12 +18,14 @@ from ..analysis import Analysis, tidy_derivative
 from ..errors import SpecError
 from ..spec import DtnmpcTuning
 from ..symbolic import TIME, SymbolicPlant
+from .assembly import DtnmpcAssembly
 from .law import CompiledLaw, DtnmpcDesign, law_layout
 from .weighting import prediction_row
 from .weighting import weighting_matrix as weighting_of
 
 __all__ = ["design_dtnmpc", "discrete_lie_derivatives", "prediction_weights", "weighting_matrix",
-           "reference_derivatives", "tuning_arguments", "mimo_tuning_arguments", "require_relative_degree", "require_relative_degrees", "per_channel"]
+           "reference_derivatives", "tuning_arguments", "mimo_tuning_arguments", "require_relative_degree",
+           "require_relative_degrees", "per_channel"]
 
 
 def prediction_weights(tau: float, rho: int) -> np.ndarray:
@@ -45,22 +48,21 @@ def weighting_matrix(tau: float, rho: int, kh: int, dt: float) -> np.ndarray:
     return weighting_of("paper", tau, rho, kh, dt)
 
 
-def require_relative_degree(analysis: Analysis) -> int:
-    """The relative degree, or the analysis's reason why there is none (AnalysisError)."""
-    from ..errors import AnalysisError
-    if analysis.relative_degree is None:
-        raise AnalysisError(analysis.failure or "the relative degree is not defined")
-    return analysis.relative_degree
-
-
 def require_relative_degrees(analysis: Analysis) -> tuple[int, ...]:
-    """The vector relative degree (rho_1 .. rho_m), or the analysis's reason why it is not
-    defined at x0 (AnalysisError)."""
+    """The (vector) relative degree (rho_1 .. rho_m), or the analysis's reason why there is none
+    (AnalysisError); for m > 1 also when A(x0) is singular."""
     from ..errors import AnalysisError
-    if analysis.relative_degrees is None or not analysis.relative_degree_defined:
+    undefined = analysis.relative_degrees is None or (analysis.plant.is_mimo
+                                                      and not analysis.relative_degree_defined)
+    if undefined:
         raise AnalysisError(analysis.decoupling_failure or analysis.failure
-                            or "the vector relative degree is not defined")
-    return analysis.relative_degrees
+                            or "the relative degree is not defined")
+    return tuple(analysis.relative_degrees)
+
+
+def require_relative_degree(analysis: Analysis) -> int:
+    """The relative degree max(rho_i) (the one of a single input), or why there is none (AnalysisError)."""
+    return max(require_relative_degrees(analysis))
 
 
 def reference_derivatives(plant: SymbolicPlant, rho: int, output: int | None = None) -> list[sp.Expr]:
@@ -116,145 +118,50 @@ def discrete_lie_derivatives(plant: SymbolicPlant, exact: tuple, previous) -> li
     return out
 
 
-def _weighting(plant: SymbolicPlant, tuning: DtnmpcTuning, rho: int, dt: float) -> np.ndarray:
-    """T_hat of the tuning's weighting (see :mod:`dtnmpc_cli.controllers.weighting`)."""
+def _weighting(plant: SymbolicPlant, tuning: DtnmpcTuning, tau: float, rho: int, dt: float,
+               output: int) -> np.ndarray:
+    """T_hat of output ``output`` for the tuning's weighting (:mod:`dtnmpc_cli.controllers.weighting`)."""
     q = tuning.derivative_weights
     if q is not None and len(q) != rho:
-        raise SpecError(f"{len(q)} derivative weights given but the relative degree is {rho}; "
-                        f"give q_1 .. q_{rho}", file=plant.file, key="controllers.dtnmpc.derivative_weights")
-    return weighting_of(tuning.weighting, float(tuning.Ty), rho, int(tuning.kh), dt, q)
+        whose = "the relative degree is" if plant.m == 1 else f"output {output + 1} has relative degree"
+        raise SpecError(f"{len(q)} derivative weights given but {whose} {rho}; give q_1 .. q_{rho}",
+                        file=plant.file, key="controllers.dtnmpc.derivative_weights")
+    return weighting_of(tuning.weighting, tau, rho, int(tuning.kh), dt, q)
 
 
-def tuning_arguments(tuning: DtnmpcTuning, rho: int, dt: float, plant: SymbolicPlant) -> tuple[float, ...]:
-    """The values of a parametric DT-NMPC law's tuning arguments: (T_hat[rho, 0..rho], lambda R).
+def tuning_arguments(tuning: DtnmpcTuning, rhos: Sequence[int] | int, dt: float, plant: SymbolicPlant
+                     ) -> tuple[float, ...]:
+    """The values of a parametric DT-NMPC law's tuning arguments.
+
+    (T_hat_1[rho_1, 0..rho_1], ..., T_hat_m[rho_m, 0..rho_m], lambda R_1 .. lambda R_m), each
+    block output i's weighting with its own tau_i (``Ty`` one number or one per output),
+    lambda R_i = lambda k_h R_bar_i.
 
     Parameters
     ----------
     tuning : DtnmpcTuning
-    rho : int
+    rhos : sequence of int, length m (an int for one input)
     dt : float
     plant : SymbolicPlant
         Names its file in a message about the derivative weights.
 
     Returns
     -------
-    tuple of float, length rho + 2
-    """
-    t_hat = _weighting(plant, tuning, rho, dt)
-    lam_r = float(tuning.lambda_) * int(tuning.kh) * float(tuning.Rbar)
-    return (*[float(v) for v in t_hat[rho]], float(lam_r))
-
-
-def mimo_tuning_arguments(tuning: DtnmpcTuning, rhos: Sequence[int], dt: float, plant: SymbolicPlant
-                          ) -> tuple[float, ...]:
-    """The values of a parametric MIMO DT-NMPC law's tuning arguments.
-
-    (T_hat_1[rho_1, 0..rho_1], ..., T_hat_m[rho_m, 0..rho_m], lambda R_1 .. lambda R_m), each
-    block output i's weighting with its own tau_i (``Ty`` one number or one per output),
-    lambda R_i = lambda k_h R_bar_i.
-
-    Returns
-    -------
     tuple of float, length sum(rho_i + 1) + m
     """
+    rhos = (rhos,) if isinstance(rhos, int) else tuple(rhos)
     m = len(rhos)
     taus = per_channel(tuning.Ty, m, "controllers.dtnmpc.Ty", plant)
     rbars = per_channel(tuning.Rbar, m, "controllers.dtnmpc.Rbar", plant)
     kh, lam = int(tuning.kh), float(tuning.lambda_)
     rows = []
     for i, rho in enumerate(rhos):
-        t_hat = weighting_of(tuning.weighting, taus[i], rho, kh, dt, tuning.derivative_weights)
-        rows.extend(float(v) for v in t_hat[rho])
+        rows.extend(float(v) for v in _weighting(plant, tuning, taus[i], rho, dt, i)[rho])
     return (*rows, *(lam * kh * r for r in rbars))
 
 
-def design_dtnmpc(analysis: Analysis, tuning: DtnmpcTuning | None = None, dt: float | None = None,
-                  u_d: float | None = None, *, parametric: bool = False) -> CompiledLaw:
-    """Synthesise the DT-NMPC law (20).
-
-    u = u_d - (H^T T_hat H + lambda R)^(-1) H^T T_hat (M + H u_d), with
-    T_hat = k_h dt T_y T_y^T, R = k_h R_bar, H = [0, ..., 0, L_g L_f^(rho-1) h],
-    M = [h - w, L_f h - w', ..., L_f^rho h - w^(rho)]. For a scalar input the
-    inverse is a division, written out below.
-
-    Parameters
-    ----------
-    analysis : Analysis
-    tuning : DtnmpcTuning, optional
-        The tuning (default: the plant file's ``[controllers.dtnmpc]``).
-    dt : float, optional
-        Sampling time (default: the plant file's).
-    u_d : float, optional
-        Steady-state input; by default found from the reference equilibrium.
-    parametric : bool
-        Compile row rho of T_hat (r_0 .. r_rho) and lambda R (q) as tuning arguments
-        instead of constants: u = u_d - A (sum_i r_i M_i + r_rho A u_d) / (r_rho A^2 + q),
-        A = L_g L_f^(rho-1) h, so a search varies them without compiling again
-        (:meth:`CompiledLaw.with_tuning_values`, :func:`tuning_arguments`). For m > 1 inputs:
-        the rows T_hat_i[rho_i, 0..rho_i] of every output, then lambda R_1 .. lambda R_m
-        (:func:`mimo_tuning_arguments`), d_i and lambda R_i read by the numeric assembly.
-
-    Returns
-    -------
-    CompiledLaw
-    """
-    from . import file_settings, file_tuning
-    plant = analysis.plant
-    tuning = file_tuning(plant, "dtnmpc") if tuning is None else tuning
-    dt = float(file_settings(plant).dt if dt is None else dt)
-    if plant.m > 1:
-        return _design_dtnmpc_mimo(analysis, tuning, dt, u_d, parametric)
-    rho = require_relative_degree(analysis)
-    subs = plant.nominal_substitutions()
-    layout = law_layout(plant)
-    ud_sym = layout.steady_inputs[0]
-    exact = [e.subs(subs) for e in analysis.lie_derivatives]
-    lie = discrete_lie_derivatives(plant, exact, layout.previous) if tuning.lie == "discrete" else exact
-    dec = analysis.decoupling_term.subs(subs)
-    w = reference_derivatives(plant, rho)
-    ty = prediction_weights(float(tuning.Ty), rho)
-    kh, rbar, lam = int(tuning.kh), float(tuning.Rbar), float(tuning.lambda_)
-    t_hat = _weighting(plant, tuning, rho, dt)
-    names, values = (), ()
-    if parametric:
-        r = [sp.Dummy(f"r{i}", real=True) for i in range(rho + 1)]
-        q = sp.Dummy("lamR", real=True)
-        s = sum((r[i] * (lie[i] - w[i]) for i in range(rho + 1)), sp.Integer(0))
-        u = ud_sym - dec * (s + r[rho] * dec * ud_sym) / (r[rho] * dec ** 2 + q)
-        layout = layout.with_tuning([*r, q])
-        names = (*(f"r_{i}" for i in range(rho + 1)), "lambda_R")
-        values = tuning_arguments(tuning, rho, dt, plant)
-    elif tuning.weighting == "paper":
-        # row rho of T_hat is c1 a_r T_y: factored so, as the paper writes it
-        c1, a_r, lam_r = kh * dt, float(ty[rho]), lam * kh * rbar
-        s = sum((float(ty[i]) * (lie[i] - w[i]) for i in range(rho + 1)), sp.Integer(0))
-        u = ud_sym - c1 * a_r * dec * (s + a_r * dec * ud_sym) / (c1 * a_r ** 2 * dec ** 2 + lam_r)
-    else:
-        lam_r = lam * kh * rbar
-        row = [float(v) for v in t_hat[rho]]
-        s = sum((row[i] * (lie[i] - w[i]) for i in range(rho + 1)), sp.Integer(0))
-        u = ud_sym - dec * (s + row[rho] * dec * ud_sym) / (row[rho] * dec ** 2 + lam_r)
-    warnings = []
-    quasi_static = False
-    if u_d is None:
-        quasi_static = tuning.offset_free and not plant.reference_is_constant
-        u_d, warn = (0.0, None) if quasi_static else _steady_state_input(plant, enabled=tuning.offset_free)
-        if warn:
-            warnings.append(warn)
-    law = CompiledLaw("dtnmpc", rho, [u, sp.nan, dec], layout, float(u_d), None, warnings,
-                      quasi_static=quasi_static, tuning_names=names, tuning_values=values,
-                      u_d_is_equilibrium=bool(tuning.offset_free), plant=plant)
-    # a number, always: for a quasi-static u_d, the profile's value at t = 0 (the flag says it varies)
-    shown_u_d = float(law.steady_state_inputs(np.array([0.0]))[0]) if quasi_static else float(u_d)
-    warnings.extend(law.steady_state_warnings(np.array([0.0])))
-    law.design = DtnmpcDesign(
-        T_y=ty.tolist(), T_hat=t_hat.tolist(), R=kh * rbar, lambda_=lam,
-        H_at_x0=[0.0] * rho + [analysis.decoupling_at_x0], u_d=shown_u_d, u_d_quasi_static=quasi_static,
-        lie=tuning.lie, dt=dt, weighting=tuning.weighting,
-        error_polynomial_lambda0=[float(c) for c in t_hat[rho]],
-        derivative_weights=None if tuning.derivative_weights is None
-        else [float(q) for q in tuning.derivative_weights])
-    return law
+#: The former name of :func:`tuning_arguments` for several inputs (the same function).
+mimo_tuning_arguments = tuning_arguments
 
 
 def per_channel(value, count: int, key: str, plant: SymbolicPlant) -> list[float]:
@@ -267,17 +174,43 @@ def per_channel(value, count: int, key: str, plant: SymbolicPlant) -> list[float
     return [float(value)] * count
 
 
-def _design_dtnmpc_mimo(analysis: Analysis, tuning: DtnmpcTuning, dt: float, u_d, parametric: bool
-                        ) -> CompiledLaw:
-    """Law (20) for a square plant of m inputs and outputs (T_hat block diagonal).
+def design_dtnmpc(analysis: Analysis, tuning: DtnmpcTuning | None = None, dt: float | None = None,
+                  u_d=None, *, parametric: bool = False) -> CompiledLaw:
+    """Synthesise the DT-NMPC law (20) for a square plant of m >= 1 inputs and outputs.
 
-    Block i of T_hat is output i's weighting of order rho_i with its own tau_i; H has
-    row i of A(x) at the last entry of block i; R = k_h diag(R_bar). The law is
-    assembled numerically from A(x) and s_i = sum_k T_hat_i[rho_i, k] M_i,k
-    (:func:`~dtnmpc_cli.controllers.assembly.dtnmpc_assembly`).
+    u = u_d - (H^T T_hat H + lambda R)^(-1) H^T T_hat (M + H u_d), with T_hat block
+    diagonal (block i: output i's weighting of order rho_i with its own tau_i, eqs. 9,
+    16-17 for the ``paper`` weighting), R = k_h diag(R_bar), H with row i of A(x) at the
+    last entry of block i and M_i = [h_i - w_i, ..., L_f^rho_i h_i - w_i^(rho_i)]. The
+    pieces are A(x) and s_i = sum_k T_hat_i[rho_i, k] M_i,k; the assembly
+    (:class:`~dtnmpc_cli.controllers.assembly.DtnmpcAssembly`) solves the m x m system.
+    For one input the inverse is a division, compiled as one expression; with the paper
+    weighting it is factored as the paper writes it, row rho of T_hat = k_h dt T_y[rho] T_y.
+
+    Parameters
+    ----------
+    analysis : Analysis
+    tuning : DtnmpcTuning, optional
+        The tuning (default: the plant file's ``[controllers.dtnmpc]``).
+    dt : float, optional
+        Sampling time (default: the plant file's).
+    u_d : float or sequence of m floats, optional
+        Steady-state input; by default found from the reference equilibrium.
+    parametric : bool
+        Compile the rows T_hat_i[rho_i, 0..rho_i] of every output and lambda R_1 ..
+        lambda R_m as tuning arguments instead of constants (named ``r_0 .. r_rho``,
+        ``lambda_R`` for one input; ``ri_k``, ``lambda_Ri`` for several), so a search
+        varies them without compiling again (:meth:`CompiledLaw.with_tuning_values`,
+        :func:`tuning_arguments`).
+
+    Returns
+    -------
+    CompiledLaw
     """
-    from .assembly import dtnmpc_assembly, dtnmpc_parametric_assembly
+    from . import file_settings, file_tuning
     plant = analysis.plant
+    tuning = file_tuning(plant, "dtnmpc") if tuning is None else tuning
+    dt = float(file_settings(plant).dt if dt is None else dt)
     m = plant.m
     rhos = require_relative_degrees(analysis)
     taus = per_channel(tuning.Ty, m, "controllers.dtnmpc.Ty", plant)
@@ -287,42 +220,44 @@ def _design_dtnmpc_mimo(analysis: Analysis, tuning: DtnmpcTuning, dt: float, u_d
     layout = law_layout(plant, m)
     A = analysis.decoupling_matrix.subs(subs)
     pieces = [A[i, j] for i in range(m) for j in range(m)]
+    lam_r = [lam * kh * r for r in rbars]
     t_hats, t_ys, d, row_symbols = [], [], [], []
+    gain = weight = None
     for i, rho in enumerate(rhos):
         exact = [e.subs(subs) for e in analysis.output_lie_derivatives[i]]
         lie = discrete_lie_derivatives(plant, exact, layout.previous) if tuning.lie == "discrete" else exact
         w = reference_derivatives(plant, rho, i)
-        q = tuning.derivative_weights
-        if q is not None and len(q) != rho:
-            raise SpecError(f"{len(q)} derivative weights given but output {i + 1} has relative degree "
-                            f"{rho}; give q_1 .. q_{rho}", file=plant.file,
-                            key="controllers.dtnmpc.derivative_weights")
-        t_hat = weighting_of(tuning.weighting, taus[i], rho, kh, dt, q)
+        ty = prediction_weights(taus[i], rho)
+        t_hat = _weighting(plant, tuning, taus[i], rho, dt, i)
         row = [float(v) for v in t_hat[rho]]
-        if parametric:  # the row as symbols: a search binds it per lane
-            r = [sp.Dummy(f"r{i + 1}_{k}", real=True) for k in range(rho + 1)]
+        if parametric:  # the row as symbols: a search binds it (per lane)
+            r = [sp.Dummy(f"r{k}" if m == 1 else f"r{i + 1}_{k}", real=True) for k in range(rho + 1)]
             row_symbols.append(r)
-            pieces.append(sum((r[k] * (lie[k] - w[k]) for k in range(rho + 1)), sp.Integer(0)))
+            weights, d_i = r, r[rho]
+        elif m == 1 and tuning.weighting == "paper":
+            # row rho of T_hat is c1 a_r T_y: factored so, as the paper writes it
+            c1, a_r = kh * dt, float(ty[rho])
+            weights, d_i = [float(v) for v in ty], c1 * a_r ** 2
+            gain, weight = c1 * a_r, a_r
         else:
-            pieces.append(sum((row[k] * (lie[k] - w[k]) for k in range(rho + 1)), sp.Integer(0)))
+            weights, d_i = row, row[rho]
+        pieces.append(sum((weights[k] * (lie[k] - w[k]) for k in range(rho + 1)), sp.Integer(0)))
         t_hats.append(t_hat.tolist())
-        t_ys.append(prediction_weights(taus[i], rho).tolist())
-        d.append(row[rho])
-    lam_r = [lam * kh * r for r in rbars]
-    names, values, assembly = (), (), None
+        t_ys.append(ty.tolist())
+        d.append(d_i)
+    names: tuple = ()
+    values: tuple = ()
     if parametric:
-        # d_i (the row's last entry) and lambda R_i are read by the assembly at evaluation:
-        # they are pieces after s, the tuning symbols themselves
-        lam_symbols = [sp.Dummy(f"lamR{i + 1}", real=True) for i in range(m)]
-        pieces.extend([r[-1] for r in row_symbols] + lam_symbols)
+        lam_symbols = [sp.Dummy("lamR" if m == 1 else f"lamR{i + 1}", real=True) for i in range(m)]
         layout = layout.with_tuning([*(v for r in row_symbols for v in r), *lam_symbols])
-        names = (*(f"r{i + 1}_{k}" for i, r in enumerate(row_symbols) for k in range(len(r))),
-                 *(f"lambda_R{i + 1}" for i in range(m)))
-        values = mimo_tuning_arguments(tuning, rhos, dt, plant)
-        assembly = dtnmpc_parametric_assembly(m)
+        names = (*(f"r_{k}" if m == 1 else f"r{i + 1}_{k}" for i, r in enumerate(row_symbols)
+                   for k in range(len(r))),
+                 *("lambda_R" if m == 1 else f"lambda_R{i + 1}" for i in range(m)))
+        values = tuning_arguments(tuning, rhos, dt, plant)
+        assembly = DtnmpcAssembly(tuple(d), tuple(lam_symbols))
     else:
-        assembly = dtnmpc_assembly(m, d, lam_r)
-    warnings = []
+        assembly = DtnmpcAssembly(tuple(d), tuple(lam_r), gain, weight)
+    warnings: list[str] = []
     quasi_static = False
     if u_d is None:
         quasi_static = tuning.offset_free and not plant.reference_is_constant
@@ -333,37 +268,35 @@ def _design_dtnmpc_mimo(analysis: Analysis, tuning: DtnmpcTuning, dt: float, u_d
             if warn:
                 warnings.append(warn)
     u_d = np.broadcast_to(np.asarray(u_d, dtype=float), (m,)).copy()
-    law = CompiledLaw("dtnmpc", max(rhos), pieces, layout, u_d, None, warnings,
-                      quasi_static=quasi_static, u_d_is_equilibrium=bool(tuning.offset_free),
-                      tuning_names=names, tuning_values=values, assembly=assembly, plant=plant)
-    shown = law.steady_state_inputs(np.array([0.0]))[0] if quasi_static else u_d
+    law = CompiledLaw("dtnmpc", max(rhos), pieces, assembly, layout, float(u_d[0]) if m == 1 else u_d, None,
+                      warnings, quasi_static=quasi_static, tuning_names=names, tuning_values=values,
+                      u_d_is_equilibrium=bool(tuning.offset_free), plant=plant)
+    shown = np.ravel(law.steady_state_inputs(np.array([0.0]))[0]) if quasi_static else u_d
     warnings.extend(law.steady_state_warnings(np.array([0.0])))
+    one = m == 1  # one input: the design prints scalars and the H vector, not per-output lists
     law.design = DtnmpcDesign(
-        T_y=t_ys, T_hat=t_hats, R=[kh * r for r in rbars], lambda_=lam,
-        H_at_x0=np.asarray(analysis.decoupling_matrix_at_x0, dtype=float).tolist(),
-        u_d=[float(v) for v in np.ravel(shown)], u_d_quasi_static=quasi_static, lie=tuning.lie, dt=dt,
-        weighting=tuning.weighting, error_polynomial_lambda0=[t[r] for t, r in zip(t_hats, rhos)],
+        T_y=t_ys[0] if one else t_ys, T_hat=t_hats[0] if one else t_hats,
+        R=kh * rbars[0] if one else [kh * r for r in rbars], lambda_=lam,
+        H_at_x0=([0.0] * rhos[0] + [analysis.decoupling_at_x0]) if one
+        else np.asarray(analysis.decoupling_matrix_at_x0, dtype=float).tolist(),
+        u_d=float(shown[0]) if one else [float(v) for v in shown], u_d_quasi_static=quasi_static,
+        lie=tuning.lie, dt=dt, weighting=tuning.weighting,
+        error_polynomial_lambda0=t_hats[0][rhos[0]] if one else [t[r] for t, r in zip(t_hats, rhos)],
         derivative_weights=None if tuning.derivative_weights is None
         else [float(q) for q in tuning.derivative_weights])
     return law
 
 
-def _steady_state_input(plant: SymbolicPlant, enabled: bool = True) -> tuple[float, str | None]:
+def _steady_state_input(plant: SymbolicPlant, enabled: bool = True):
+    """u_d of the reference equilibrium (m floats; a float for one input) and a warning, or None."""
     if not enabled:
-        return 0.0, None
+        return np.zeros(plant.m), None
     from ..equilibrium import find_equilibrium
     subs = plant.nominal_substitutions()
-    if plant.m > 1:
-        w = np.array([float(r.subs(subs)) for r in plant.references])
-        eq = find_equilibrium(plant, w)
-        if eq is None:
-            shown = ", ".join(f"{v:g}" for v in w)
-            return np.zeros(plant.m), (f"DT-NMPC: no equilibrium with h(x) = [{shown}] was found, so "
-                                       "the steady-state input u_d is set to 0; expect an offset")
-        return np.asarray(eq[1], dtype=float), None
-    w = float(plant.reference.subs(subs))
-    eq = find_equilibrium(plant, w)
+    w = [float(r.subs(subs)) for r in plant.references]
+    eq = find_equilibrium(plant, w[0] if plant.m == 1 else np.array(w))
     if eq is None:
-        return 0.0, (f"DT-NMPC: no equilibrium with h(x) = {w:g} was found, so the steady-state "
-                     "input u_d is set to 0; expect an offset")
-    return float(eq[1]), None
+        shown = f"{w[0]:g}" if plant.m == 1 else "[" + ", ".join(f"{v:g}" for v in w) + "]"
+        return np.zeros(plant.m), (f"DT-NMPC: no equilibrium with h(x) = {shown} was found, so the "
+                                   "steady-state input u_d is set to 0; expect an offset")
+    return np.ravel(np.asarray(eq[1], dtype=float)), None

@@ -3,6 +3,7 @@
 u = (v - L_f^rho h) / (L_g L_f^(rho-1) h), v = w^(rho) - sum_i k_i (L_f^i h - w^(i)).
 The gains come from the tuning: given directly, from given poles (Ackermann's
 formula on a chain of integrators), or from Bessel poles of a settling time.
+One design for every number of inputs m: m = 1 is the 1 x 1 case (:func:`design_flc`).
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from ..errors import AnalysisError, SpecError
 from ..expressions import Name, parse_complex, parse_expression
 from ..spec import FlcTuning
 from ..symbolic import SymbolicPlant
-from .dtnmpc import reference_derivatives, require_relative_degree, require_relative_degrees
+from .assembly import FlcAssembly
+from .dtnmpc import per_channel, reference_derivatives, require_relative_degrees
 from .law import CompiledLaw, FlcDesign, law_layout
 
 __all__ = ["BESSEL_POLES_1S", "bessel_poles", "derived_bessel_poles_1s", "gains_from_poles",
@@ -122,7 +124,8 @@ def flc_pole_values(tuning: FlcTuning) -> list[complex] | None:
 
 
 def flc_gains(analysis: Analysis, tuning: FlcTuning | None = None) -> tuple[np.ndarray, np.ndarray | None]:
-    """The FLC gains [k_0 .. k_(rho-1)] and the poles they place (None for given gains).
+    """The FLC gains [k_0 .. k_(rho-1)] of one input and the poles they place (None for given
+    gains): :func:`channel_gains` of output 0.
 
     Raises
     ------
@@ -133,28 +136,7 @@ def flc_gains(analysis: Analysis, tuning: FlcTuning | None = None) -> tuple[np.n
     from . import file_tuning
     plant = analysis.plant
     flc = file_tuning(plant, "flc") if tuning is None else tuning
-    rho = require_relative_degree(analysis)
-    if flc.gains is not None:
-        gains = np.array(flc_gain_values(plant, flc))
-        if len(gains) != rho:
-            raise SpecError(f"{len(gains)} gains given but the relative degree is {rho}; "
-                            f"give k_0 .. k_{rho - 1}", file=plant.file, key="controllers.flc.gains")
-        return _finite_design(plant, "gains", gains, None)
-    if flc.poles is not None:
-        poles = np.array(flc_pole_values(flc))
-        if len(poles) != rho:
-            raise SpecError(f"{len(poles)} poles given but the relative degree is {rho}; "
-                            f"give {rho} poles", file=plant.file, key="controllers.flc.poles")
-        try:
-            with np.errstate(all="ignore"):
-                gains = gains_from_poles(poles)
-        except AnalysisError as exc:
-            raise SpecError(str(exc), file=plant.file, key="controllers.flc.poles") from None
-        return _finite_design(plant, "poles", gains, poles)
-    with np.errstate(all="ignore"):
-        poles = bessel_poles(rho, float(flc.bessel_settling_time))
-        gains = gains_from_poles(poles) if np.all(np.isfinite(poles)) else np.full(rho, np.nan)
-    return _finite_design(plant, "bessel_settling_time", gains, poles)
+    return channel_gains(plant, flc, 0, require_relative_degrees(analysis)[0])
 
 
 def _finite_design(plant: SymbolicPlant, key: str, gains: np.ndarray, poles):
@@ -168,11 +150,54 @@ def _finite_design(plant: SymbolicPlant, key: str, gains: np.ndarray, poles):
     return gains, poles
 
 
+def channel_gains(plant: SymbolicPlant, tuning: FlcTuning, i: int, rho: int):
+    """Output i's gains [k_i0 .. k_i(rho-1)] and poles (None for given gains).
+
+    The tuning gives one list for every output, or one per output; for one input the
+    messages and keys name no output.
+    """
+    key = "controllers.flc"
+    one = plant.m == 1
+    at = "" if one else f"[{i}]"
+    given = "given" if one else f"given for output {i + 1}"
+    degree = "the relative degree" if one else "its relative degree"
+    if tuning.gains is not None:
+        rows = tuning.gains
+        row = rows[i] if isinstance(rows[0], (list, tuple)) else rows
+        names = {n: Name(s, float(v)) for n, s, v in zip(plant.parameter_names, plant.parameters,
+                                                           plant.parameter_values)}
+        gains = np.array([float(parse_expression(src, names)[1]) for src in row])
+        if len(gains) != rho:
+            raise SpecError(f"{len(gains)} gains {given} but {degree} is {rho}; give k_0 .. k_{rho - 1}",
+                            file=plant.file, key=f"{key}.gains{at}")
+        return _finite_design(plant, f"gains{at}", gains, None)
+    if tuning.poles is not None:
+        rows = tuning.poles
+        row = rows[i] if isinstance(rows[0], (list, tuple)) else rows
+        poles = np.array([parse_complex(p) for p in row])
+        if len(poles) != rho:
+            raise SpecError(f"{len(poles)} poles {given} but {degree} is {rho}; give {rho} poles",
+                            file=plant.file, key=f"{key}.poles{at}")
+        try:
+            with np.errstate(all="ignore"):
+                gains = gains_from_poles(poles)
+        except AnalysisError as exc:
+            raise SpecError(str(exc), file=plant.file, key=f"{key}.poles{at}") from None
+        return _finite_design(plant, f"poles{at}", gains, poles)
+    ts = per_channel(tuning.bessel_settling_time, plant.m, f"{key}.bessel_settling_time", plant)[i]
+    with np.errstate(all="ignore"):
+        poles = bessel_poles(rho, ts)
+        gains = gains_from_poles(poles) if np.all(np.isfinite(poles)) else np.full(rho, np.nan)
+    return _finite_design(plant, "bessel_settling_time", gains, poles)
+
+
 def design_flc(analysis: Analysis, tuning: FlcTuning | None = None, *, parametric: bool = False
                ) -> CompiledLaw:
-    """Synthesise the feedback-linearising law (5).
+    """Synthesise the feedback-linearising law (5) for a square plant of m >= 1 inputs and outputs.
 
-    u = (v - L_f^rho h) / (L_g L_f^(rho-1) h), v = w^(rho) - sum_i k_i (L_f^i h - w^(i)).
+    u = A(x)^(-1) (v - b(x)), b_i = L_f^rho_i h_i, v_i = w_i^(rho_i) - sum_k k_ik (L_f^k h_i - w_i^(k))
+    (for one input u = (v - L_f^rho h) / (L_g L_f^(rho-1) h)); the pieces are A(x), v and b,
+    the assembly :class:`~dtnmpc_cli.controllers.assembly.FlcAssembly`.
 
     Parameters
     ----------
@@ -180,8 +205,9 @@ def design_flc(analysis: Analysis, tuning: FlcTuning | None = None, *, parametri
     tuning : FlcTuning, optional
         The tuning (default: the plant file's ``[controllers.flc]``).
     parametric : bool
-        Compile the gains k_0 .. k_(rho-1) as tuning arguments instead of constants
-        (:meth:`CompiledLaw.with_tuning_values`).
+        Compile the gains k_i0 .. k_i(rho_i - 1) of every output, in order, as tuning
+        arguments instead of constants (named ``k_0 ..`` for one input, ``ki_k`` for
+        several; :meth:`CompiledLaw.with_tuning_values`).
 
     Returns
     -------
@@ -190,107 +216,41 @@ def design_flc(analysis: Analysis, tuning: FlcTuning | None = None, *, parametri
     from . import file_tuning
     plant = analysis.plant
     tuning = file_tuning(plant, "flc") if tuning is None else tuning
-    if plant.m > 1:
-        return _design_flc_mimo(analysis, tuning, parametric)
-    rho = require_relative_degree(analysis)
-    gains, poles = flc_gains(analysis, tuning)
-    subs = plant.nominal_substitutions()
-    layout = law_layout(plant)
-    lie = [e.subs(subs) for e in analysis.lie_derivatives]
-    dec = analysis.decoupling_term.subs(subs)
-    w = reference_derivatives(plant, rho)
-    names, values = (), ()
-    if parametric:
-        k = [sp.Dummy(f"k{i}", real=True) for i in range(rho)]
-        layout = layout.with_tuning(k)
-        names, values = tuple(f"k_{i}" for i in range(rho)), tuple(float(g) for g in gains)
-    else:
-        k = [float(g) for g in gains]
-    v = w[rho] - sum((k[i] * (lie[i] - w[i]) for i in range(rho)), sp.Integer(0))
-    u = (v - lie[rho]) / dec
-    warnings = []
-    if poles is None:
-        poles = np.roots(np.concatenate([[1.0], gains[::-1]]))
-    if np.any(np.real(poles) >= 0):
-        warnings.append("FLC: a pole of the error dynamics has a non-negative real part: "
-                        + ", ".join(f"{p:.4g}" for p in poles))
-    design = FlcDesign(gains=gains.tolist(),
-                       poles=[[float(p.real), float(p.imag)] for p in np.asarray(poles, dtype=complex)])
-    return CompiledLaw("flc", rho, [u, v, dec], layout, 0.0, design, warnings,
-                       tuning_names=names, tuning_values=values, plant=plant)
-
-
-def channel_gains(plant: SymbolicPlant, tuning: FlcTuning, i: int, rho: int):
-    """Output i's gains [k_i0 .. k_i(rho-1)] and poles (None for given gains) of a MIMO tuning."""
-    key = "controllers.flc"
-    if tuning.gains is not None:
-        rows = tuning.gains
-        row = rows[i] if isinstance(rows[0], (list, tuple)) else rows
-        names = {n: Name(s, float(v)) for n, s, v in zip(plant.parameter_names, plant.parameters,
-                                                           plant.parameter_values)}
-        gains = np.array([float(parse_expression(str(src), names)[1]) for src in row])
-        if len(gains) != rho:
-            raise SpecError(f"{len(gains)} gains given for output {i + 1} but its relative degree is "
-                            f"{rho}; give k_0 .. k_{rho - 1}", file=plant.file, key=f"{key}.gains[{i}]")
-        return _finite_design(plant, f"gains[{i}]", gains, None)
-    if tuning.poles is not None:
-        rows = tuning.poles
-        row = rows[i] if isinstance(rows[0], (list, tuple)) else rows
-        poles = np.array([parse_complex(p) for p in row])
-        if len(poles) != rho:
-            raise SpecError(f"{len(poles)} poles given for output {i + 1} but its relative degree is "
-                            f"{rho}; give {rho} poles", file=plant.file, key=f"{key}.poles[{i}]")
-        try:
-            with np.errstate(all="ignore"):
-                gains = gains_from_poles(poles)
-        except AnalysisError as exc:
-            raise SpecError(str(exc), file=plant.file, key=f"{key}.poles[{i}]") from None
-        return _finite_design(plant, f"poles[{i}]", gains, poles)
-    from .dtnmpc import per_channel
-    ts = per_channel(tuning.bessel_settling_time, plant.m, f"{key}.bessel_settling_time", plant)[i]
-    with np.errstate(all="ignore"):
-        poles = bessel_poles(rho, ts)
-        gains = gains_from_poles(poles) if np.all(np.isfinite(poles)) else np.full(rho, np.nan)
-    return _finite_design(plant, "bessel_settling_time", gains, poles)
-
-
-def _design_flc_mimo(analysis: Analysis, tuning: FlcTuning, parametric: bool) -> CompiledLaw:
-    """Law (5) for a square plant: u = A(x)^(-1) (v - b(x)), b_i = L_f^rho_i h_i,
-    v_i = w_i^(rho_i) - sum_k k_ik (L_f^k h_i - w_i^(k)), assembled numerically
-    (:func:`~dtnmpc_cli.controllers.assembly.flc_assembly`). Parametric: the gains
-    k_i0 .. k_i(rho_i - 1) of every output, in order, are the tuning arguments."""
-    from .assembly import flc_assembly
-    plant = analysis.plant
     m = plant.m
     rhos = require_relative_degrees(analysis)
     subs = plant.nominal_substitutions()
     layout = law_layout(plant, m)
     A = analysis.decoupling_matrix.subs(subs)
     vs, bs, all_gains, all_poles, warnings = [], [], [], [], []
-    gain_symbols, names, values = [], [], []
+    gain_symbols: list = []
+    names: list[str] = []
+    values: list[float] = []
     for i, rho in enumerate(rhos):
         gains, poles = channel_gains(plant, tuning, i, rho)
         lie = [e.subs(subs) for e in analysis.output_lie_derivatives[i]]
         w = reference_derivatives(plant, rho, i)
-        if parametric:  # the gains as symbols: a search binds them per lane
-            k_sym = [sp.Dummy(f"k{i + 1}_{k}", real=True) for k in range(rho)]
-            gain_symbols.extend(k_sym)
-            names.extend(f"k{i + 1}_{k}" for k in range(rho))
+        k: list
+        if parametric:  # the gains as symbols: a search binds them (per lane)
+            k = [sp.Dummy(f"k{j}" if m == 1 else f"k{i + 1}_{j}", real=True) for j in range(rho)]
+            gain_symbols.extend(k)
+            names.extend(f"k_{j}" if m == 1 else f"k{i + 1}_{j}" for j in range(rho))
             values.extend(float(g) for g in gains)
-            vs.append(w[rho] - sum((k_sym[k] * (lie[k] - w[k]) for k in range(rho)), sp.Integer(0)))
         else:
-            vs.append(w[rho] - sum((float(gains[k]) * (lie[k] - w[k]) for k in range(rho)), sp.Integer(0)))
+            k = [float(g) for g in gains]
+        vs.append(w[rho] - sum((k[j] * (lie[j] - w[j]) for j in range(rho)), sp.Integer(0)))
         bs.append(lie[rho])
         if poles is None:
             poles = np.roots(np.concatenate([[1.0], gains[::-1]]))
         if np.any(np.real(poles) >= 0):
-            warnings.append(f"FLC: a pole of output {i + 1}'s error dynamics has a non-negative real part: "
+            whose = "the error dynamics" if m == 1 else f"output {i + 1}'s error dynamics"
+            warnings.append(f"FLC: a pole of {whose} has a non-negative real part: "
                             + ", ".join(f"{p:.4g}" for p in poles))
         all_gains.append(gains.tolist())
         all_poles.append([[float(p.real), float(p.imag)] for p in np.asarray(poles, dtype=complex)])
     pieces = [A[i, j] for i in range(m) for j in range(m)] + vs + bs
     if parametric:
         layout = layout.with_tuning(gain_symbols)
-    return CompiledLaw("flc", max(rhos), pieces, layout, np.zeros(m), FlcDesign(all_gains, all_poles),
-                       warnings, tuning_names=tuple(names), tuning_values=tuple(values),
-                       assembly=flc_assembly(m), plant=plant)
+    # one input: the design prints one list of gains and poles, not one per output
+    design = FlcDesign(all_gains[0], all_poles[0]) if m == 1 else FlcDesign(all_gains, all_poles)
+    return CompiledLaw("flc", max(rhos), pieces, FlcAssembly(m), layout, 0.0 if m == 1 else np.zeros(m),
+                       design, warnings, tuning_names=tuple(names), tuning_values=tuple(values), plant=plant)

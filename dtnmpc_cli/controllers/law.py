@@ -1,5 +1,10 @@
 """The law record: a designed controller, compiled, with a documented argument layout.
 
+A law is its *pieces* (sympy expressions in the layout's arguments: the decoupling
+matrix A(x), row-major, then per-output terms) and its *assembly*
+(:mod:`dtnmpc_cli.controllers.assembly`, a small record of the law's weights that
+turns the pieces into the outputs), the same for every number of inputs m.
+
 Every law, whatever its controller, is compiled to one function of fixed
 argument order (see :class:`LawLayout`)
 
@@ -20,6 +25,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -237,18 +243,25 @@ def _numbers(value) -> str:
 
 @dataclass(eq=False)
 class CompiledLaw:
-    """A synthesised controller: expressions, argument layout and compiled function.
+    """A synthesised controller: pieces, assembly, argument layout and compiled function.
 
     Attributes
     ----------
     name : str
         The controller's registry name (:mod:`dtnmpc_cli.controllers`).
     relative_degree : int
-    expressions : list of sympy.Expr
-        [u, v, decoupling] in the layout's arguments (nominal parameters folded in).
+        max(rho_1 .. rho_m).
+    pieces : list of sympy.Expr
+        In the layout's arguments (nominal parameters folded in): A(x) row-major (m*m
+        entries), then the per-output terms of the assembly (s_1..s_m for DT-NMPC,
+        v_1..v_m and b_1..b_m for FLC).
+    assembly : DtnmpcAssembly or FlcAssembly
+        Turns the pieces into the outputs [u_1..u_m, v_1..v_m, decoupling]; its fields
+        are the law's weights.
     layout : LawLayout
-    u_d : float
-        Steady-state input of the reference equilibrium (0 when not used).
+    u_d : float or numpy.ndarray of shape (m,)
+        Steady-state input of the reference equilibrium (0 when not used): a float for
+        one input.
     design : DtnmpcDesign or FlcDesign
     warnings : list of str
         Found while designing (never added to during a run).
@@ -262,16 +275,13 @@ class CompiledLaw:
     u_d_is_equilibrium : bool
         Whether u_d was designed as the reference equilibrium's input (DT-NMPC,
         ``offset_free``), so :meth:`equilibrium_inputs` need not solve for it again.
-    assembly : (callable, callable) or None
-        For m > 1 inputs: ``expressions`` are the law's pieces (A(x) row-major, then
-        per-output terms) and these functions (floats, lanes) assemble the outputs
-        [u_1..u_m, v_1..v_m, det A] from them (:mod:`dtnmpc_cli.controllers.assembly`).
     plant : SymbolicPlant
     """
 
     name: str
     relative_degree: int
-    expressions: list
+    pieces: list
+    assembly: Any
     layout: LawLayout
     u_d: float
     design: object
@@ -280,7 +290,6 @@ class CompiledLaw:
     tuning_names: tuple = ()
     tuning_values: tuple = ()
     u_d_is_equilibrium: bool = False
-    assembly: tuple | None = field(default=None, repr=False)
     plant: SymbolicPlant | None = field(default=None, repr=False)
     _compiled: dict = field(default_factory=dict, repr=False)
 
@@ -289,10 +298,46 @@ class CompiledLaw:
         """The compiled function's arguments in call order (:attr:`LawLayout.args`)."""
         return self.layout.args
 
+    @property
+    def expressions(self) -> list:
+        """What the law's function compiles, in the layout's arguments.
+
+        The closed form [u, v, decoupling] of the assembly when it has one (m = 1: one
+        expression, one common-subexpression pass, as the paper writes the law); otherwise
+        the pieces, then the weights a parametric assembly reads at evaluation.
+        """
+        return self._expressions()[1]
+
+    def _expressions(self) -> tuple[bool, list]:
+        key = "expressions"
+        if key not in self._compiled:
+            closed = self.assembly.closed_form(self.pieces, self.layout.steady_inputs)
+            self._compiled[key] = ((True, closed) if closed is not None
+                                   else (False, [*self.pieces, *self.assembly.weight_pieces()]))
+        return self._compiled[key]
+
+    @property
+    def closed(self) -> bool:
+        """Whether :attr:`expressions` is the closed form [u, v, decoupling] (else pieces, assembled)."""
+        return self._expressions()[0]
+
+    @property
+    def decoupling_matrix(self) -> sp.Matrix:
+        """A(x), shape (m, m), in the layout's arguments (for one input, [[L_g L_f^(rho-1) h]])."""
+        m = self.layout.m
+        return sp.Matrix(m, m, list(self.pieces[:m * m]))
+
+    @property
+    def decoupling_term(self) -> sp.Expr:
+        """The decoupling term L_g L_f^(rho-1) h of one input; det A(x) for several."""
+        if self.layout.m == 1:
+            return self.pieces[0]
+        return self.decoupling_matrix.det(method="berkowitz")
+
     def uses_previous_state(self) -> bool:
         """Whether the law reads the previous sample's state (the discrete Lie derivatives)."""
         prev = set(self.layout.previous)
-        return any(getattr(sp.sympify(e), "free_symbols", set()) & prev for e in self.expressions)
+        return any(getattr(sp.sympify(e), "free_symbols", set()) & prev for e in self.pieces)
 
     def steady_state_inputs(self, t: np.ndarray) -> np.ndarray:
         """u_d at the sample times ``t`` (shape (K,)): constant, or quasi-static along w(t).
@@ -377,7 +422,7 @@ class CompiledLaw:
         return any("steady-state input u_d is set to 0" in w for w in self.warnings)
 
     def function(self, module: str = "math") -> Callable:
-        """The compiled law ``fn(t, *x, *xp, u_d) -> [u, v, decoupling]``.
+        """The compiled law ``fn(t, *x, *xp, *u_d) -> [u_1..u_m, v_1..v_m, decoupling]``.
 
         The tuning arguments of a parametric law are bound to :attr:`tuning_values`;
         :meth:`parametric_function` leaves them to the caller.
@@ -391,8 +436,9 @@ class CompiledLaw:
         """The compiled law with every argument of the layout, tuning included."""
         if module not in self._compiled:
             fn = compile_exprs(self.args, self.expressions, module)
-            if self.assembly is not None:
-                fn = _assembled(fn, self.assembly[0 if module == "math" else 1], self.layout)
+            if not self.closed:
+                assemble = self.assembly.scalar if module == "math" else self.assembly.lanes
+                fn = _assembled(fn, assemble, self.layout)
             self._compiled[module] = fn
         return self._compiled[module]
 
@@ -425,7 +471,7 @@ class CompiledLaw:
 
 
 def _assembled(pieces_fn: Callable, assemble: Callable, layout: LawLayout) -> Callable:
-    """A multi-input law's function: compiled pieces, then the numeric assembly."""
+    """A law's function from its compiled pieces, then the numeric assembly (floats or lanes)."""
     lo = 1 + 2 * layout.n
     hi = lo + layout.m
 
