@@ -94,3 +94,43 @@ def test_small_solvers_against_numpy():
         b = rng.normal(size=m)
         assert_allclose(solve_small_dense(A.tolist(), b.tolist()), np.linalg.solve(A, b), rtol=1e-9)
         assert det_small(A.tolist()) == pytest.approx(np.linalg.det(A), rel=1e-9)
+
+
+def _run_program(assembly, pieces, u_d):
+    """Execute the printed assembly (its text is Python too) on floats: the exported code's arithmetic."""
+    m = assembly.m
+    a = [[f"A_{i}_{j}" for j in range(m)] for i in range(m)]
+    names = assembly.piece_names()
+    env = {a[i][j]: pieces[i * m + j] for i in range(m) for j in range(m)}
+    env.update(zip(names, pieces[m * m:]))
+    env.update({f"ud_{j}": u for j, u in enumerate(u_d)})
+    env["M"] = [[env[a[i][j]] for j in range(m)] for i in range(m)]
+    env["det"] = det_small(env["M"])
+    out = []
+    for step in assembly.program(a, names, [f"ud_{j}" for j in range(m)], "M", "det", repr):
+        if step.kind in ("let", "input"):
+            env[step.name] = eval(step.value, {}, env)
+            if step.kind == "input":
+                out.append(env[step.name])
+        elif step.kind == "nonzero":
+            assert env[step.name] != 0
+        elif step.kind == "vector":
+            env[step.name] = [eval(e, {}, env) for e in step.value]
+        elif step.kind == "matrix":
+            env[step.name] = [[eval(e, {}, env) for e in row] for row in step.value]
+        else:
+            env[step.name] = solve_small_dense(env[step.value[0]], env[step.value[1]])
+    return out
+
+
+@pytest.mark.parametrize("m", [2, 3, 4])
+def test_printed_program_is_the_float_assembly_bit_for_bit(m):
+    """The C and Python emitters print :meth:`program`; run as Python it gives the simulator's
+    float assembly exactly (the same operations in the same order)."""
+    rng = np.random.default_rng(20 + m)
+    for assembly, extra in ((DtnmpcAssembly(tuple(rng.uniform(1e-3, 1.0, m)), tuple(rng.uniform(1e-4, 1e-2, m))), m),
+                            (FlcAssembly(m), 2 * m)):
+        for _ in range(5):
+            pieces = [*(rng.normal(size=(m, m)) + 2 * np.eye(m)).ravel().tolist(), *rng.normal(size=extra).tolist()]
+            u_d = rng.normal(size=m).tolist()
+            assert _run_program(assembly, pieces, u_d) == assembly.scalar(pieces, u_d)[:m]

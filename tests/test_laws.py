@@ -343,3 +343,101 @@ def test_parametric_mimo_laws_with_the_file_tuning_equal_the_fixed_laws(text):
         for j in (0, 1):
             one = par.with_tuning_values([float(v[j]) for v in vals]).function("math")
             assert_allclose(got[:, j], one(0.4, *X[:, j], *XP[:, j], *[u[j] for u in ud])[:m], rtol=1e-12)
+
+
+DECOUPLED = """
+name = "decoupled"
+[model]
+states = ["x1", "x2", "x3"]
+inputs = ["u1", "u2"]
+f = ["x2", "-sin(x1) - 0.2*x2", "-x3**3"]
+g = [["0", "0"], ["1 + 0.5*cos(x1)", "0"], ["0", "2 + x3**2"]]
+h = ["x1", "x3"]
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [0.3, 0.0, 0.2]
+reference = [0.5, "0.3*sin(t)"]
+[controllers.dtnmpc]
+Ty = [0.4, 0.2]
+lambda = 0.05
+kh = 10
+Rbar = [1.0, 2.0]
+[controllers.flc]
+gains = [["6.25", "5.0"], ["10.0"]]
+"""
+
+#: The same two channels as plants of one input each.
+DECOUPLED_ONE = ["""
+name = "channel-1"
+[model]
+states = ["x1", "x2"]
+input = "u1"
+f = ["x2", "-sin(x1) - 0.2*x2"]
+g = ["0", "1 + 0.5*cos(x1)"]
+h = "x1"
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [0.3, 0.0]
+reference = 0.5
+[controllers.dtnmpc]
+Ty = 0.4
+lambda = 0.05
+kh = 10
+Rbar = 1.0
+[controllers.flc]
+gains = ["6.25", "5.0"]
+""", """
+name = "channel-2"
+[model]
+states = ["x3"]
+input = "u2"
+f = ["-x3**3"]
+g = ["2 + x3**2"]
+h = "x3"
+[simulation]
+dt = 0.01
+t_final = 1.0
+x0 = [0.2]
+reference = "0.3*sin(t)"
+[controllers.dtnmpc]
+Ty = 0.2
+lambda = 0.05
+kh = 10
+Rbar = 2.0
+[controllers.flc]
+gains = ["10.0"]
+"""]
+
+
+@pytest.mark.parametrize("weighting", ["paper", "integral"])
+@pytest.mark.parametrize("lie", ["discrete", "exact"])
+def test_law_of_several_inputs_on_a_decoupled_plant_is_the_stacked_one_input_laws(weighting, lie):
+    """As scipy.signal checks a MIMO system against its SISO channels: on a plant whose channels
+    do not interact (A(x) diagonal, T_hat and R block diagonal), law (20) and law (5) of two
+    inputs give, input for input, the one-input laws of each channel (floats and lanes)."""
+    def tuned(text):
+        return text.replace('kh = 10', f'kh = 10\nweighting = "{weighting}"\nlie = "{lie}"')
+    mimo = _mimo_analysis(tuned(DECOUPLED))
+    channels = [_mimo_analysis(tuned(text)) for text in DECOUPLED_ONE]
+    u_d = [0.4, -0.1]
+    rng = np.random.default_rng(12)
+    for design in (design_dtnmpc, design_flc):
+        kw = {"u_d": np.array(u_d)} if design is design_dtnmpc else {}
+        law = design(mimo, **kw)
+        ones = [design(a, **({"u_d": u} if design is design_dtnmpc else {})) for a, u in zip(channels, u_d)]
+        for _ in range(6):
+            t = rng.uniform(0.0, 2.0)
+            x = rng.normal(size=3)
+            xp = x + 0.01 * rng.normal(size=3)
+            u, v, _ = law.evaluate(t, x, xp)
+            parts = [ones[0].evaluate(t, x[:2], xp[:2]), ones[1].evaluate(t, x[2:], xp[2:])]
+            assert_allclose(u, [p[0] for p in parts], rtol=1e-12, atol=1e-14)
+            if design is design_flc:
+                assert_allclose(v, [p[1] for p in parts], rtol=1e-12, atol=1e-14)
+        X, XP = rng.normal(size=(3, 5)), rng.normal(size=(3, 5))
+        lanes = law.function("numpy")(0.3, *X, *XP, *[np.full(5, u) for u in u_d])
+        for j, (one, rows) in enumerate(zip(ones, ([0, 1], [2]))):
+            ref = one.function("numpy")(0.3, *X[rows], *XP[rows], np.full(5, u_d[j]))
+            assert_allclose(lanes[j], ref[0], rtol=1e-12, atol=1e-14)

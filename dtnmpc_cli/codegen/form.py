@@ -150,12 +150,11 @@ def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -
     if law.layout.tuning:
         raise NotExportable(f"the {law.name} law has {len(args)} arguments; only laws of "
                             "(t, x, x_prev, u_d) can be exported (no tuning arguments)")
-    if law.closed:
-        label = {0: "input", 2: "decoupling term"}.get
-    else:
-        def label(k: int) -> str:
-            return (f"decoupling matrix entry A[{k // m + 1}][{k % m + 1}]" if k < m * m
-                    else f"term {k - m * m + 1} after A(x)")
+    def label(k: int) -> str | None:
+        if law.closed:  # the closed form's v is not printed (NaN for a law without one)
+            return {0: "input", 2: "decoupling term"}.get(k)
+        return (f"decoupling matrix entry A[{k // m + 1}][{k % m + 1}]" if k < m * m
+                else f"term {k - m * m + 1} after A(x)")
     t, x, xp, uds, temporaries, outputs = _checked_form(law, x0, precision, m, label)
     return LawForm(law.name, n, m, temporaries, outputs, law.closed, t, x, xp, tuple(uds),
                    _decoupling_at(law, x0), law.assembly)

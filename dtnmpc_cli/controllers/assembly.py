@@ -362,9 +362,9 @@ class FlcAssembly:
             return [(e * r0 - b * r1) / det, (a * r1 - c * r0) / det, v0, v1, det]
         A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
         v = list(pieces[m * m:m * m + m])
-        b = pieces[m * m + m:m * m + 2 * m]
+        drift = list(pieces[m * m + m:m * m + 2 * m])  # b(x)
         try:
-            u = solve_small_dense(A, [v[i] - b[i] for i in range(m)])
+            u = solve_small_dense(A, [v[i] - drift[i] for i in range(m)])
         except ZeroDivisionError:  # exactly singular: the run's singular test stops there
             u = [math.nan] * m
         return u + v + [det_small(A)]

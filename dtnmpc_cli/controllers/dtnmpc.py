@@ -25,7 +25,7 @@ from .weighting import weighting_matrix as weighting_of
 
 __all__ = ["design_dtnmpc", "discrete_lie_derivatives", "prediction_weights", "weighting_matrix",
            "reference_derivatives", "tuning_arguments", "mimo_tuning_arguments", "require_relative_degree",
-           "require_relative_degrees", "per_channel"]
+           "require_relative_degrees", "per_channel", "decoupling_matrix"]
 
 
 def prediction_weights(tau: float, rho: int) -> np.ndarray:
@@ -57,7 +57,15 @@ def require_relative_degrees(analysis: Analysis) -> tuple[int, ...]:
     if undefined:
         raise AnalysisError(analysis.decoupling_failure or analysis.failure
                             or "the relative degree is not defined")
-    return tuple(analysis.relative_degrees)
+    return tuple(analysis.relative_degrees or ())
+
+
+def decoupling_matrix(analysis: Analysis) -> sp.Matrix:
+    """A(x) of the analysis, shape (m, m) (AnalysisError when it is not defined)."""
+    from ..errors import AnalysisError
+    if analysis.decoupling_matrix is None:
+        raise AnalysisError(analysis.failure or "the decoupling matrix is not defined")
+    return analysis.decoupling_matrix
 
 
 def require_relative_degree(analysis: Analysis) -> int:
@@ -88,7 +96,7 @@ def _backward_partial(phi: sp.Expr, s: sp.Symbol, sp_prev: sp.Symbol) -> sp.Expr
     return sp.Piecewise((quotient, moved), (exact, True))
 
 
-def discrete_lie_derivatives(plant: SymbolicPlant, exact: tuple, previous) -> list[sp.Expr]:
+def discrete_lie_derivatives(plant: SymbolicPlant, exact: Sequence[sp.Expr], previous) -> list[sp.Expr]:
     """The paper's discrete Lie derivatives (sec. 3.2, "backward scheme in space").
 
     L_f^k h is formed from the exact L_f^(k-1) h whose partial derivatives are
@@ -154,7 +162,7 @@ def tuning_arguments(tuning: DtnmpcTuning, rhos: Sequence[int] | int, dt: float,
     taus = per_channel(tuning.Ty, m, "controllers.dtnmpc.Ty", plant)
     rbars = per_channel(tuning.Rbar, m, "controllers.dtnmpc.Rbar", plant)
     kh, lam = int(tuning.kh), float(tuning.lambda_)
-    rows = []
+    rows: list[float] = []
     for i, rho in enumerate(rhos):
         rows.extend(float(v) for v in _weighting(plant, tuning, taus[i], rho, dt, i)[rho])
     return (*rows, *(lam * kh * r for r in rbars))
@@ -218,7 +226,7 @@ def design_dtnmpc(analysis: Analysis, tuning: DtnmpcTuning | None = None, dt: fl
     kh, lam = int(tuning.kh), float(tuning.lambda_)
     subs = plant.nominal_substitutions()
     layout = law_layout(plant, m)
-    A = analysis.decoupling_matrix.subs(subs)
+    A = decoupling_matrix(analysis).subs(subs)
     pieces = [A[i, j] for i in range(m) for j in range(m)]
     lam_r = [lam * kh * r for r in rbars]
     t_hats, t_ys, d, row_symbols = [], [], [], []

@@ -17,6 +17,7 @@ from ..expressions import Name, parse_complex, parse_expression
 from ..spec import FlcTuning
 from ..symbolic import SymbolicPlant
 from .assembly import FlcAssembly
+from .dtnmpc import decoupling_matrix as _decoupling_matrix
 from .dtnmpc import per_channel, reference_derivatives, require_relative_degrees
 from .law import CompiledLaw, FlcDesign, law_layout
 
@@ -113,7 +114,14 @@ def flc_gain_values(plant: SymbolicPlant, tuning: FlcTuning) -> list[float] | No
         return None
     names = {n: Name(s, float(v)) for n, s, v in zip(plant.parameter_names, plant.parameters,
                                                        plant.parameter_values)}
-    return [float(parse_expression(src, names)[1]) for src in tuning.gains]
+    return [_number(parse_expression(src, names)[1]) for src in tuning.gains]
+
+
+def _number(value: float | None) -> float:
+    """A parsed plant-file number (the parser gives None only for an expression of the states)."""
+    if value is None:
+        raise ValueError("a gain must be a number")
+    return float(value)
 
 
 def flc_pole_values(tuning: FlcTuning) -> list[complex] | None:
@@ -162,17 +170,17 @@ def channel_gains(plant: SymbolicPlant, tuning: FlcTuning, i: int, rho: int):
     given = "given" if one else f"given for output {i + 1}"
     degree = "the relative degree" if one else "its relative degree"
     if tuning.gains is not None:
-        rows = tuning.gains
+        rows: list = list(tuning.gains)
         row = rows[i] if isinstance(rows[0], (list, tuple)) else rows
         names = {n: Name(s, float(v)) for n, s, v in zip(plant.parameter_names, plant.parameters,
                                                            plant.parameter_values)}
-        gains = np.array([float(parse_expression(src, names)[1]) for src in row])
+        gains = np.array([_number(parse_expression(src, names)[1]) for src in row])
         if len(gains) != rho:
             raise SpecError(f"{len(gains)} gains {given} but {degree} is {rho}; give k_0 .. k_{rho - 1}",
                             file=plant.file, key=f"{key}.gains{at}")
         return _finite_design(plant, f"gains{at}", gains, None)
     if tuning.poles is not None:
-        rows = tuning.poles
+        rows = list(tuning.poles)
         row = rows[i] if isinstance(rows[0], (list, tuple)) else rows
         poles = np.array([parse_complex(p) for p in row])
         if len(poles) != rho:
@@ -220,7 +228,7 @@ def design_flc(analysis: Analysis, tuning: FlcTuning | None = None, *, parametri
     rhos = require_relative_degrees(analysis)
     subs = plant.nominal_substitutions()
     layout = law_layout(plant, m)
-    A = analysis.decoupling_matrix.subs(subs)
+    A = _decoupling_matrix(analysis).subs(subs)
     vs, bs, all_gains, all_poles, warnings = [], [], [], [], []
     gain_symbols: list = []
     names: list[str] = []

@@ -167,10 +167,10 @@ class DtnmpcDesign:
 
     T_y: list
     T_hat: list
-    R: float
+    R: float | list
     lambda_: float
     H_at_x0: list
-    u_d: float
+    u_d: float | list
     u_d_quasi_static: bool
     lie: str
     dt: float
@@ -283,8 +283,8 @@ class CompiledLaw:
     pieces: list
     assembly: Any
     layout: LawLayout
-    u_d: float
-    design: object
+    u_d: float | np.ndarray
+    design: Any
     warnings: list = field(default_factory=list)
     quasi_static: bool = False
     tuning_names: tuple = ()
@@ -373,6 +373,7 @@ class CompiledLaw:
         key = ("u_d", t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
         if key not in self._compiled:
             from ..equilibrium import equilibrium_inputs
+            assert self.plant is not None  # a quasi-static u_d is designed from the plant
             self._compiled[key] = equilibrium_inputs(self.plant, references_at(self.plant, t))
         return self._compiled[key]
 
@@ -391,6 +392,7 @@ class CompiledLaw:
         key = "u_eq"
         if key not in self._compiled:
             if self.plant.reference_is_constant:
+                u_eq: float | np.ndarray
                 if self.u_d_is_equilibrium and not self.warnings_about_u_d():
                     u_eq = self.u_d
                 else:

@@ -124,7 +124,7 @@ def error_polynomial(t_hat: np.ndarray) -> np.ndarray:
     return t_hat[-1].copy()
 
 
-def error_damping(coeffs: Sequence[float]) -> tuple[float, float]:
+def error_damping(coeffs: Sequence[float] | np.ndarray) -> tuple[float, float]:
     """Damping ratio and natural frequency of c_2 s^2 + c_1 s + c_0 (rho = 2).
 
     Returns
