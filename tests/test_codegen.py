@@ -965,3 +965,23 @@ def test_cli_export_mimo_plant(tmp_path, write_plant):
     laws = codegen.load_python_laws(tmp_path / "py" / "coupled_3_controller.py", "coupled_3")
     code, u = laws["flc"](0.0, [0.3, -0.2, 0.1, 1.0])
     assert code == codegen.RC_OK and len(u) == 3 and all(math.isfinite(q) for q in u)
+
+
+def test_codegen_imports_neither_the_front_door_nor_output():
+    """Layers point down: code export sits below pipeline and output (a fresh interpreter)."""
+    import subprocess
+    import sys
+    code = ("import sys, dtnmpc_cli.codegen; "
+            "print(sorted(m for m in sys.modules if m.startswith(('dtnmpc_cli.pipeline', 'dtnmpc_cli.output', "
+            "'dtnmpc_cli.cli', 'dtnmpc_cli.studies'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "PYTHONPATH": str(Path(dtnmpc_cli.__file__).parent.parent)})
+    assert out.stdout.strip() == "[]"
+
+
+def test_codegen_asks_the_registry_not_the_law_names():
+    """What differs per law comes from the registry or the law record: no "dtnmpc"/"flc" literal."""
+    folder = Path(codegen.__file__).parent
+    for path in folder.glob("*.py"):
+        text = path.read_text()
+        assert '"dtnmpc"' not in text and '"flc"' not in text, path.name

@@ -14,6 +14,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from ..controllers import controller_label
 from ..controllers.law import CompiledLaw
 from ..errors import AnalysisError, SpecError, parameter
 from .c import c_files
@@ -118,9 +119,9 @@ def export_laws(plant, laws: Sequence[CompiledLaw], lang: str = "c",
     except ValueError as exc:  # a printer met something it cannot write (a constant beyond float)
         raise SpecError(f"cannot export as {lang} ({precision}): {exc}", file=plant.file) from None
     warnings = [w for law in laws for w in law.warnings]
-    if any(law.quasi_static for law in laws):
-        warnings.append("the reference varies in time: the DT-NMPC law's u_d is quasi-static in the "
-                        f"simulator; {prefix}_U_D is zero and the caller supplies u_d(t)")
+    warnings += [f"the reference varies in time: the {controller_label(law.name)} law's u_d is quasi-static "
+                 f"in the simulator; {prefix}_U_D is zero and the caller supplies u_d(t)"
+                 for law in laws if law.quasi_static]
     return ExportedCode(prefix, lang, precision, files, tuple(forms), tuple(dict.fromkeys(warnings)))
 
 
