@@ -31,7 +31,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from dtnmpc_cli import codegen  # noqa: E402
+from dtnmpc_cli import codegen  # noqa: E402  (the package: export_laws, compile_c, load_*_laws)
 from dtnmpc_cli.analysis import analyse  # noqa: E402
 from dtnmpc_cli.output.files import write_export  # noqa: E402
 from dtnmpc_cli.pipeline import design, export_plant, load_plant, resolve_controllers  # noqa: E402
@@ -109,6 +109,7 @@ def py_ns_per_call(fn, samples, calls: int) -> float:
 
 def mimo_rows(names, calls: int, python_calls: int, tmp: Path) -> None:
     """Export time and C against Python cost per call for square plants (pendulum: baseline)."""
+    import numpy as np
     print("\nsquare MIMO plants: export time (load, analyse, design, generate) and cost per call")
     print(f"{'plant':24s} {'m':>2s} {'export s':>9s} {'law':7s} {'C ns/call':>10s} "
           f"{'simulator law ns/call':>22s} {'ratio':>7s}")
@@ -126,7 +127,7 @@ def mimo_rows(names, calls: int, python_calls: int, tmp: Path) -> None:
             xs, xps = run.x[1:], run.x[:-1]
             one = codegen.export_laws(plant, [law], "c")
             c_ns = c_ns_per_call(one, controller, xs, xps, calls, tmp / f"mimo_{name}_{controller}")
-            ud = [float(v) for v in (law.u_d if plant.is_mimo else [law.u_d])]
+            ud = [float(v) for v in np.ravel(law.u_d)]
             samples = [(0.01 * i, *x, *xp, *ud) for i, (x, xp) in enumerate(zip(xs, xps))]
             py_ns = py_ns_per_call(law.function("math"), samples, python_calls)
             print(f"{name:24s} {plant.m:2d} {export_s:9.2f} {controller:7s} {c_ns:10.1f} "

@@ -134,3 +134,14 @@ def test_printed_program_is_the_float_assembly_bit_for_bit(m):
             pieces = [*(rng.normal(size=(m, m)) + 2 * np.eye(m)).ravel().tolist(), *rng.normal(size=extra).tolist()]
             u_d = rng.normal(size=m).tolist()
             assert _run_program(assembly, pieces, u_d) == assembly.scalar(pieces, u_d)[:m]
+
+
+@pytest.mark.parametrize("m", [1, 2, 3])
+def test_the_laws_float_function_is_scalar(m):
+    """The closure the compiled law calls per sample computes :meth:`scalar`'s numbers exactly."""
+    rng = np.random.default_rng(40 + m)
+    for assembly, extra in ((DtnmpcAssembly(tuple(rng.uniform(1e-3, 1.0, m)), tuple(rng.uniform(1e-4, 1e-2, m))), m),
+                            (FlcAssembly(m), 2 * m)):
+        pieces = [*(rng.normal(size=(m, m)) + 2 * np.eye(m)).ravel().tolist(), *rng.normal(size=extra).tolist()]
+        u_d = rng.normal(size=m).tolist()
+        assert assembly.float_function()(pieces, u_d) == assembly.scalar(pieces, u_d)

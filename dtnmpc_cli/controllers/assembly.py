@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -77,6 +78,24 @@ def _law2(pieces, u_d, d0, d1, l0, l1):
     n01 = a * d0 * b + c * d1 * e
     n11 = b * d0 * b + e * d1 * e + l1
     return n11 * r0 - n01 * r1, n00 * r1 - n01 * r0, n00 * n11 - n01 * n01, a * e - b * c
+
+
+def _law2_outputs(pieces, u_d, d0, d1, l0, l1) -> list:
+    """The outputs of the unrolled m = 2 law (20) on floats; NaN inputs where N is singular."""
+    p0, p1, det_n, det_a = _law2(pieces, u_d, d0, d1, l0, l1)
+    if det_n == 0.0:
+        return [math.nan, math.nan, math.nan, math.nan, det_a]
+    return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, math.nan, math.nan, det_a]
+
+
+def _flc2(pieces, u_d) -> list:
+    """Law (5) for m = 2 on floats, Cramer's rule: u = A^(-1) (v - b); NaN inputs where det A = 0."""
+    a, b, c, e, v0, v1, b0, b1 = pieces[:8]
+    det = a * e - b * c
+    if det == 0.0:
+        return [math.nan, math.nan, v0, v1, det]
+    r0, r1 = v0 - b0, v1 - b1
+    return [(e * r0 - b * r1) / det, (a * r1 - c * r0) / det, v0, v1, det]
 
 
 def _general_law(pieces, u_d, d, lam_r, m: int) -> list:
@@ -193,7 +212,7 @@ class DtnmpcAssembly:
         """Number of inputs."""
         return len(self.d)
 
-    @property
+    @cached_property
     def parametric(self) -> bool:
         """Whether the weights are the layout's tuning symbols (read at evaluation)."""
         return _is_symbolic((*self.d, *self.lam_r))
@@ -219,22 +238,35 @@ class DtnmpcAssembly:
             u = ud - self.gain * A * (s + self.weight * A * ud) / (d * A ** 2 + lam_r)
         return [u, sp.nan, A]
 
-    def _weights(self, pieces: Sequence) -> tuple[list, list]:
+    def _weights(self, pieces: Sequence) -> tuple[Sequence, Sequence]:
         if not self.parametric:
-            return list(self.d), list(self.lam_r)
-        k, m = self.m * self.m + self.m, self.m
-        return list(pieces[k:k + m]), list(pieces[k + m:k + 2 * m])
+            return self.d, self.lam_r
+        m = len(self.d)
+        k = m * m + m
+        return pieces[k:k + m], pieces[k + m:k + 2 * m]
 
     def scalar(self, pieces: Sequence[float], u_d: Sequence[float]) -> list[float]:
         """The outputs [u_1..u_m, v_1..v_m (NaN), det A] on floats (a singular N gives NaN inputs)."""
-        m = self.m
         d, lam_r = self._weights(pieces)
-        if m == 2:  # written out: the common case, a few dozen float operations per sample
-            p0, p1, det_n, det_a = _law2(pieces, u_d, d[0], d[1], lam_r[0], lam_r[1])
-            if det_n == 0.0:
-                return [math.nan, math.nan, math.nan, math.nan, det_a]
-            return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, math.nan, math.nan, det_a]
-        return _general_law(pieces, u_d, d, lam_r, m)
+        if len(d) == 2:  # written out: the common case, a few dozen float operations per sample
+            return _law2_outputs(pieces, u_d, d[0], d[1], lam_r[0], lam_r[1])
+        return _general_law(pieces, u_d, list(d), list(lam_r), len(d))
+
+    def float_function(self) -> Callable:
+        """:meth:`scalar` as the law's function calls it at every sample: with constant
+        weights, a closure with them bound (no attribute lookups, no copies per call)."""
+        if self.parametric:
+            return self.scalar
+        m, d, lam_r = len(self.d), list(self.d), list(self.lam_r)
+        if m != 2:
+            def general(pieces, u_d):
+                return _general_law(pieces, u_d, d, lam_r, m)
+            return general
+        (d0, d1), (l0, l1) = d, lam_r
+
+        def scalar2(pieces, u_d):
+            return _law2_outputs(pieces, u_d, d0, d1, l0, l1)
+        return scalar2
 
     def lanes(self, pieces: Sequence, u_d: Sequence) -> list:
         """:meth:`scalar` on N lanes: pieces and u_d scalars or arrays of shape (N,)."""
@@ -354,12 +386,7 @@ class FlcAssembly:
         """The outputs [u_1..u_m, v_1..v_m, det A] on floats (a singular A gives NaN inputs)."""
         m = self.m
         if m == 2:  # written out: Cramer's rule
-            a, b, c, e, v0, v1, b0, b1 = pieces[:8]
-            det = a * e - b * c
-            if det == 0.0:
-                return [math.nan, math.nan, v0, v1, det]
-            r0, r1 = v0 - b0, v1 - b1
-            return [(e * r0 - b * r1) / det, (a * r1 - c * r0) / det, v0, v1, det]
+            return _flc2(pieces, u_d)
         A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
         v = list(pieces[m * m:m * m + m])
         drift = list(pieces[m * m + m:m * m + 2 * m])  # b(x)
@@ -368,6 +395,10 @@ class FlcAssembly:
         except ZeroDivisionError:  # exactly singular: the run's singular test stops there
             u = [math.nan] * m
         return u + v + [det_small(A)]
+
+    def float_function(self) -> Callable:
+        """:meth:`scalar` as the law's function calls it at every sample (m = 2: Cramer's rule itself)."""
+        return _flc2 if self.m == 2 else self.scalar
 
     def lanes(self, pieces: Sequence, u_d: Sequence) -> list:
         """:meth:`scalar` on N lanes: pieces scalars or arrays of shape (N,)."""
