@@ -125,8 +125,9 @@ def _run_program(assembly, pieces, u_d):
 
 @pytest.mark.parametrize("m", [2, 3, 4])
 def test_printed_program_is_the_float_assembly_bit_for_bit(m):
-    """The C and Python emitters print :meth:`program`; run as Python it gives the simulator's
-    float assembly exactly (the same operations in the same order)."""
+    """The C and Python emitters print :meth:`program`, and the simulator's float assembly is
+    generated from it: run by a separate small interpreter of its steps, it gives the same
+    numbers exactly (the generator adds nothing and drops nothing)."""
     rng = np.random.default_rng(20 + m)
     for assembly, extra in ((DtnmpcAssembly(tuple(rng.uniform(1e-3, 1.0, m)), tuple(rng.uniform(1e-4, 1e-2, m))), m),
                             (FlcAssembly(m), 2 * m)):
@@ -144,4 +145,14 @@ def test_the_laws_float_function_is_scalar(m):
                             (FlcAssembly(m), 2 * m)):
         pieces = [*(rng.normal(size=(m, m)) + 2 * np.eye(m)).ravel().tolist(), *rng.normal(size=extra).tolist()]
         u_d = rng.normal(size=m).tolist()
-        assert assembly.float_function()(pieces, u_d) == assembly.scalar(pieces, u_d)
+        assert assembly.float_function(pieces, u_d) == assembly.scalar(pieces, u_d)
+
+
+def test_an_assembly_pickles_after_use_and_regenerates_its_functions():
+    """A law may travel to a worker process: the generated functions are a cache, not state."""
+    import pickle
+    assembly = DtnmpcAssembly((0.1, 0.2), (0.01, 0.02))
+    pieces, u_d = [1.0, 0.3, 0.2, 1.0, 0.5, -0.5], [0.1, 0.2]
+    out = assembly.scalar(pieces, u_d)
+    again = pickle.loads(pickle.dumps(assembly))
+    assert again == assembly and again.scalar(pieces, u_d) == out

@@ -4,19 +4,21 @@ A law is compiled as *pieces*, sympy expressions in the layout's arguments: the
 decoupling matrix A(x) (m x m, row-major) and per-output terms (s_i for DT-NMPC,
 v_i and b_i for FLC). Its *assembly* (:class:`DtnmpcAssembly`, :class:`FlcAssembly`,
 small frozen records whose fields are the law's weights) turns the pieces into the
-law layout's outputs [u_1..u_m, v_1..v_m, decoupling] in each form a target needs:
+law layout's outputs [u_1..u_m, v_1..v_m, decoupling] in each form a target needs,
+all from one description, :meth:`~DtnmpcAssembly.program` (the law's arithmetic as
+:class:`Step` s of text common to C and Python; for m = 2 written out, Cramer's rule
+for law (5), a few dozen operations for law (20); for m > 2 Gaussian elimination with
+partial pivoting, :func:`det_small` and :func:`~dtnmpc_cli.kernels.solve_small_dense`):
 
-- :meth:`closed_form`: sympy, for m = 1: the whole law as one expression (the
-  division law (20) and law (5) reduce to), which the simulator compiles and
-  code export prints as one common-subexpression form;
-- :meth:`scalar`: floats, the single run (for m = 2 written out, a few dozen float
-  operations; for m > 2 Gaussian elimination, :func:`det_small` and
-  :func:`~dtnmpc_cli.kernels.solve_small_dense`);
-- :meth:`lanes`: arrays of shape (N,), the batch (m = 2 the same arithmetic
-  elementwise, m > 2 batched ``numpy.linalg.solve``);
-- :meth:`program`: the same arithmetic as :meth:`scalar`, step by step as text
-  (:class:`Step`), which the C and Python emitters of :mod:`dtnmpc_cli.codegen`
-  print in their syntax, so the exported code computes the simulator's numbers.
+- :meth:`~DtnmpcAssembly.closed_form`: sympy, for m = 1: the whole law as one
+  expression (the division law (20) and law (5) reduce to), which the simulator
+  compiles and code export prints as one common-subexpression form;
+- :attr:`~DtnmpcAssembly.float_function` / :meth:`~DtnmpcAssembly.scalar`: the program
+  generated as a Python function on floats, once (the single run);
+- :meth:`~DtnmpcAssembly.lanes`: arrays of shape (N,), the batch: for m = 2 the
+  program generated elementwise, for m > 2 batched ``numpy.linalg.solve``;
+- the C and Python emitters of :mod:`dtnmpc_cli.codegen` print the program in their
+  syntax, so the exported code computes the simulator's numbers.
 """
 
 from __future__ import annotations
@@ -66,59 +68,8 @@ def _lanes(values, m: int):
     return [np.broadcast_to(a, (n,)) for a in arrs], n
 
 
-def _law2(pieces, u_d, d0, d1, l0, l1):
-    """(u_0 numerator, u_1 numerator, det N, det A) of the unrolled m = 2 law (20): floats or lanes."""
-    a, b, c, e, s0, s1 = pieces[:6]  # A = [[a, b], [c, e]]
-    u0, u1 = u_d
-    e0 = s0 + d0 * (a * u0 + b * u1)
-    e1 = s1 + d1 * (c * u0 + e * u1)
-    r0 = a * e0 + c * e1
-    r1 = b * e0 + e * e1
-    n00 = a * d0 * a + c * d1 * c + l0
-    n01 = a * d0 * b + c * d1 * e
-    n11 = b * d0 * b + e * d1 * e + l1
-    return n11 * r0 - n01 * r1, n00 * r1 - n01 * r0, n00 * n11 - n01 * n01, a * e - b * c
-
-
-def _law2_outputs(pieces, u_d, d0, d1, l0, l1) -> list:
-    """The outputs of the unrolled m = 2 law (20) on floats; NaN inputs where N is singular."""
-    p0, p1, det_n, det_a = _law2(pieces, u_d, d0, d1, l0, l1)
-    if det_n == 0.0:
-        return [math.nan, math.nan, math.nan, math.nan, det_a]
-    return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, math.nan, math.nan, det_a]
-
-
-def _flc2(pieces, u_d) -> list:
-    """Law (5) for m = 2 on floats, Cramer's rule: u = A^(-1) (v - b); NaN inputs where det A = 0."""
-    a, b, c, e, v0, v1, b0, b1 = pieces[:8]
-    det = a * e - b * c
-    if det == 0.0:
-        return [math.nan, math.nan, v0, v1, det]
-    r0, r1 = v0 - b0, v1 - b1
-    return [(e * r0 - b * r1) / det, (a * r1 - c * r0) / det, v0, v1, det]
-
-
-def _general_law(pieces, u_d, d, lam_r, m: int) -> list:
-    """Law (20) of m inputs on floats: u = u_d - (A^T D A + lambda R)^(-1) A^T (s + D A u_d).
-
-    ``pieces`` starts with A row-major (m*m) and s (m); returns [u_1..u_m, v_1..v_m (NaN), det A].
-    """
-    A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
-    s = pieces[m * m:m * m + m]
-    Au = [sum(A[i][j] * u_d[j] for j in range(m)) for i in range(m)]
-    e = [s[i] + d[i] * Au[i] for i in range(m)]
-    rhs = [sum(A[i][j] * e[i] for i in range(m)) for j in range(m)]
-    N = [[sum(A[i][j] * d[i] * A[i][k] for i in range(m)) + (lam_r[j] if j == k else 0.0)
-          for k in range(m)] for j in range(m)]
-    try:
-        delta = solve_small_dense(N, rhs)
-    except ZeroDivisionError:  # exactly singular: the run's singular test stops there
-        delta = [math.nan] * m
-    return [u_d[j] - delta[j] for j in range(m)] + [math.nan] * m + [det_small(A)]
-
-
 def _general_law_lanes(A: np.ndarray, s: np.ndarray, ud: np.ndarray, D: np.ndarray, L: np.ndarray) -> list:
-    """:func:`_general_law` on N lanes: A (N, m, m), s, ud, D (N, m), lambda R as L (N, m, m).
+    """Law (20) of m > 2 inputs on N lanes: A (N, m, m), s, ud, D (N, m), lambda R as L (N, m, m).
 
     A lane whose N matrix is singular or not finite gets NaN inputs; the others are not affected.
     """
@@ -173,8 +124,87 @@ def _is_symbolic(values: Sequence) -> bool:
     return any(isinstance(v, sp.Basic) for v in values)
 
 
+def _generated(assembly, lanes: bool) -> Callable:
+    """The assembly's :meth:`program` as a Python function ``f(pieces, u_d) -> outputs``.
+
+    On floats (``lanes`` False): the program's operations in its order; where it cannot
+    go on (a zero divisor, a ``nonzero`` step, a singular solve) the inputs are NaN and the
+    law's singular test stops the run. On lanes (m = 2): the same operations elementwise,
+    a lane whose divisor is exactly 0 (det A, a ``nonzero`` step) gets NaN inputs.
+    """
+    m = assembly.m
+    a = [[f"A_{i}_{j}" for j in range(m)] for i in range(m)]
+    names = assembly.piece_names()
+    unpacked = [*(x for row in a for x in row), *names]
+    weights = None
+    if assembly.parametric:
+        weights = ([f"d_{i}" for i in range(m)], [f"l_{i}" for i in range(m)])
+        unpacked += [*weights[0], *weights[1]]
+    ud = [f"ud_{j}" for j in range(m)]
+    det = determinant_text(a)
+    divisor = "det_nz" if lanes else "det"
+    steps = assembly.program(a, names, ud, "M", divisor, lambda v: repr(float(v)), weights)
+    virtual = assembly.virtual_inputs(names) or ["nan"] * m
+    inputs = [step.name for step in steps if step.kind == "input"]
+    lines = ["def assemble(pieces, u_d):"]
+    if lanes:
+        lines.append(f"    {', '.join(unpacked)}, = [asarray(q, dtype=float) for q in pieces[:{len(unpacked)}]]")
+    else:
+        lines.append(f"    {', '.join(unpacked)}, = pieces[:{len(unpacked)}]")
+    lines.append(f"    {', '.join(ud)}, = u_d")
+    if lanes:  # m = 2 only: everything elementwise, no matrix call
+        body = [f"det = {det}"]
+        if any(divisor in str(step.value) for step in steps):  # a lane with det A = 0 gets NaN inputs
+            body.append(f"{divisor} = where(det == 0.0, nan, det)")
+        for step in steps:
+            if step.kind in ("let", "input"):
+                body.append(f"{step.name} = {step.value}")
+            elif step.kind == "nonzero":
+                body.append(f"{step.name} = where({step.name} == 0.0, nan, {step.name})")
+            else:
+                raise ValueError(f"no lanes form of a {step.kind} step")
+        shape = f"broadcast({', '.join(unpacked)}).shape"
+        body.append(f"shape = {shape}")
+        outs = inputs + [f"broadcast_to({v}, shape)" for v in virtual] + ["broadcast_to(det, shape)"]
+        body.append(f"return [{', '.join(outs)}]")
+        lines.append("    with errstate(all='ignore'):")
+        lines += [f"        {line}" for line in body]
+    else:
+        if det is None or m == 1:  # the emitter's copy of A, for det_small and the solves
+            lines.append("    M = [" + ", ".join("[" + ", ".join(row) + "]" for row in a) + "]")
+        lines.append(f"    det = {det if det is not None else '_det(M)'}")
+        fail = "[" + ", ".join(["nan"] * m + virtual + ["det"]) + "]"
+        lines.append("    try:")
+        for step in steps:
+            if step.kind in ("let", "input"):
+                lines.append(f"        {step.name} = {step.value}")
+            elif step.kind == "nonzero":
+                lines += [f"        if {step.name} == 0.0:", f"            return {fail}"]
+            elif step.kind == "vector":
+                lines.append(f"        {step.name} = [" + ", ".join(step.value) + "]")
+            elif step.kind == "matrix":
+                lines.append(f"        {step.name} = [" + ", ".join("[" + ", ".join(r) + "]" for r in step.value) + "]")
+            else:  # a singular matrix raises ZeroDivisionError
+                lines.append(f"        {step.name} = _solve({step.value[0]}, {step.value[1]})")
+        lines += ["    except ZeroDivisionError:  # exactly singular: the run's singular test stops there",
+                  f"        return {fail}"]
+        lines.append(f"    return [{', '.join(inputs + virtual + ['det'])}]")
+    namespace: dict[str, Any] = {"nan": math.nan, "_det": det_small, "_solve": solve_small_dense, "asarray": np.asarray,
+                 "where": np.where, "broadcast": np.broadcast, "broadcast_to": np.broadcast_to,
+                 "errstate": np.errstate}
+    exec(compile("\n".join(lines) + "\n", f"<{type(assembly).__name__} m={m}>", "exec"), namespace)
+    return namespace["assemble"]
+
+
+class _Generated:
+    """Mixin: the generated functions are a cache, rebuilt after unpickling (not pickled)."""
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in ("float_function", "_lanes2")}
+
+
 @dataclass(frozen=True)
-class DtnmpcAssembly:
+class DtnmpcAssembly(_Generated):
     """Law (20) of m outputs from its pieces [A(x) row-major (m*m), s_1..s_m].
 
     With T_hat block diagonal, H^T T_hat H = A^T D A and H^T T_hat M = A^T s, where
@@ -238,51 +268,37 @@ class DtnmpcAssembly:
             u = ud - self.gain * A * (s + self.weight * A * ud) / (d * A ** 2 + lam_r)
         return [u, sp.nan, A]
 
-    def _weights(self, pieces: Sequence) -> tuple[Sequence, Sequence]:
-        if not self.parametric:
-            return self.d, self.lam_r
-        m = len(self.d)
-        k = m * m + m
-        return pieces[k:k + m], pieces[k + m:k + 2 * m]
+    def virtual_inputs(self, pieces: Sequence[str]) -> list[str] | None:
+        """The outputs v_1..v_m among the named pieces: None (law (20) has no virtual input)."""
+        return None
+
+    @cached_property
+    def float_function(self) -> Callable:
+        """:meth:`program` as a Python function on floats (generated once; the single run's
+        per-sample assembly): ``f(pieces, u_d) -> [u_1..u_m, v_1..v_m (NaN), det A]``."""
+        return _generated(self, lanes=False)
 
     def scalar(self, pieces: Sequence[float], u_d: Sequence[float]) -> list[float]:
-        """The outputs [u_1..u_m, v_1..v_m (NaN), det A] on floats (a singular N gives NaN inputs)."""
-        d, lam_r = self._weights(pieces)
-        if len(d) == 2:  # written out: the common case, a few dozen float operations per sample
-            return _law2_outputs(pieces, u_d, d[0], d[1], lam_r[0], lam_r[1])
-        return _general_law(pieces, u_d, list(d), list(lam_r), len(d))
+        """The outputs [u_1..u_m, v_1..v_m (NaN), det A] on floats (a singular N gives NaN inputs).
 
-    def float_function(self) -> Callable:
-        """:meth:`scalar` as the law's function calls it at every sample: with constant
-        weights, a closure with them bound (no attribute lookups, no copies per call)."""
-        if self.parametric:
-            return self.scalar
-        m, d, lam_r = len(self.d), list(self.d), list(self.lam_r)
-        if m != 2:
-            def general(pieces, u_d):
-                return _general_law(pieces, u_d, d, lam_r, m)
-            return general
-        (d0, d1), (l0, l1) = d, lam_r
+        ``pieces``: A(x) row-major (m*m), s (m), then for a parametric law d (m) and the
+        diagonal of lambda R (m).
+        """
+        return self.float_function(pieces, u_d)
 
-        def scalar2(pieces, u_d):
-            return _law2_outputs(pieces, u_d, d0, d1, l0, l1)
-        return scalar2
+    @cached_property
+    def _lanes2(self) -> Callable:
+        return _generated(self, lanes=True)
 
     def lanes(self, pieces: Sequence, u_d: Sequence) -> list:
-        """:meth:`scalar` on N lanes: pieces and u_d scalars or arrays of shape (N,)."""
+        """:meth:`scalar` on N lanes: pieces and u_d scalars or arrays of shape (N,).
+
+        m = 2: the program's arithmetic elementwise; m > 2: batched ``numpy.linalg.solve``.
+        """
         m = self.m
         k = m * m + m
-        if m == 2:  # the float form's arithmetic elementwise (no matrix call)
-            with np.errstate(all="ignore"):
-                q = [np.asarray(v, dtype=float) for v in pieces[:6]]
-                if self.parametric:
-                    weights = [np.asarray(v, dtype=float) for v in pieces[k:k + 4]]
-                else:
-                    weights = [*self.d, *self.lam_r]
-                p0, p1, det_n, det_a = _law2(q, u_d, *weights)
-                det_n = np.where(det_n == 0.0, np.nan, det_n)
-                nan = np.broadcast_to(np.nan, np.shape(det_a))  # read-only, no copy
-                return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, nan, nan, det_a]
+        if m == 2:
+            return self._lanes2(pieces, u_d)
         arrs, n = _lanes(list(pieces) + list(u_d), m)
         A = np.stack(arrs[:m * m], axis=-1).reshape(n, m, m)
         s = np.stack(arrs[m * m:k], axis=-1)
@@ -297,8 +313,11 @@ class DtnmpcAssembly:
         return _general_law_lanes(A, s, ud, D, L)
 
     def program(self, a: Sequence[Sequence[str]], pieces: Sequence[str], ud: Sequence[str],
-                matrix: str, det: str, literal: Callable[[float], str]) -> list[Step]:
-        """The arithmetic of :meth:`scalar`, operation for operation, as printable steps.
+                matrix: str, det: str, literal: Callable[[float], str],
+                weights: tuple | None = None) -> list[Step]:
+        """Law (20)'s assembly, operation for operation, as printable steps: the one
+        description the float assembly (:attr:`float_function`, generated from it), the
+        lanes (m = 2) and the C and Python emitters are made from.
 
         Parameters
         ----------
@@ -309,14 +328,19 @@ class DtnmpcAssembly:
             Names of the emitter's copy of A (for m > 2) and of det A (not used here).
         literal : callable
             Prints a float constant in the target.
+        weights : (names of d, names of lambda R), optional
+            For a parametric law: the weights are read from these names, not printed.
         """
-        if self.parametric:
-            raise ValueError("a parametric law has no printed assembly (its weights are arguments)")
         m = self.m
-        dl = [literal(float(v)) for v in self.d]
-        ll = [literal(float(v)) for v in self.lam_r]
+        if weights is not None:
+            dl, ll = list(weights[0]), list(weights[1])
+        elif self.parametric:
+            raise ValueError("a parametric law has no printed assembly (its weights are arguments)")
+        else:
+            dl = [literal(float(v)) for v in self.d]
+            ll = [literal(float(v)) for v in self.lam_r]
         s = list(pieces)
-        if m == 2:  # the simulator's unrolled form (_law2)
+        if m == 2:  # written out: a few dozen float operations
             return [
                 Step("let", "e_0", f"{s[0]} + {dl[0]} * ({a[0][0]} * {ud[0]} + {a[0][1]} * {ud[1]})"),
                 Step("let", "e_1", f"{s[1]} + {dl[1]} * ({a[1][0]} * {ud[0]} + {a[1][1]} * {ud[1]})"),
@@ -330,7 +354,7 @@ class DtnmpcAssembly:
                 Step("input", "w_0", f"{ud[0]} - (n_11 * r_0 - n_01 * r_1) / det_n"),
                 Step("input", "w_1", f"{ud[1]} - (n_00 * r_1 - n_01 * r_0) / det_n"),
             ]
-        # the simulator's general form (_general_law): N delta = rhs, u = u_d - delta; its sums start at 0
+        # the general form: N delta = rhs, u = u_d - delta (sums from 0, elimination with pivoting)
         zero = literal(0.0)
         steps = []
         for i in range(m):
@@ -347,7 +371,7 @@ class DtnmpcAssembly:
 
 
 @dataclass(frozen=True)
-class FlcAssembly:
+class FlcAssembly(_Generated):
     """Law (5) of m outputs from its pieces [A(x) row-major (m*m), v_1..v_m, b_1..b_m]:
     u = A(x)^(-1) (v - b(x)), b_i = L_f^rho_i h_i (for m = 1, u = (v - b) / A).
 
@@ -382,36 +406,30 @@ class FlcAssembly:
         A, v, b = pieces[0], pieces[1], pieces[2]
         return [(v - b) / A, v, A]
 
+    def virtual_inputs(self, pieces: Sequence[str]) -> list[str]:
+        """The outputs v_1..v_m among the named pieces: the first m after A(x)."""
+        return list(pieces[:self.m])
+
+    @cached_property
+    def float_function(self) -> Callable:
+        """:meth:`program` as a Python function on floats (generated once; see
+        :attr:`DtnmpcAssembly.float_function`)."""
+        return _generated(self, lanes=False)
+
     def scalar(self, pieces: Sequence[float], u_d: Sequence[float]) -> list[float]:
         """The outputs [u_1..u_m, v_1..v_m, det A] on floats (a singular A gives NaN inputs)."""
-        m = self.m
-        if m == 2:  # written out: Cramer's rule
-            return _flc2(pieces, u_d)
-        A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
-        v = list(pieces[m * m:m * m + m])
-        drift = list(pieces[m * m + m:m * m + 2 * m])  # b(x)
-        try:
-            u = solve_small_dense(A, [v[i] - drift[i] for i in range(m)])
-        except ZeroDivisionError:  # exactly singular: the run's singular test stops there
-            u = [math.nan] * m
-        return u + v + [det_small(A)]
+        return self.float_function(pieces, u_d)
 
-    def float_function(self) -> Callable:
-        """:meth:`scalar` as the law's function calls it at every sample (m = 2: Cramer's rule itself)."""
-        return _flc2 if self.m == 2 else self.scalar
+    @cached_property
+    def _lanes2(self) -> Callable:
+        return _generated(self, lanes=True)
 
     def lanes(self, pieces: Sequence, u_d: Sequence) -> list:
-        """:meth:`scalar` on N lanes: pieces scalars or arrays of shape (N,)."""
+        """:meth:`scalar` on N lanes: pieces scalars or arrays of shape (N,) (m = 2 elementwise
+        from :meth:`program`, m > 2 batched ``numpy.linalg.solve``)."""
         m = self.m
-        if m == 2:  # the same Cramer's rule, elementwise
-            a, b, c, e, v0, v1, b0, b1 = (np.asarray(q, dtype=float) for q in pieces[:8])
-            with np.errstate(all="ignore"):
-                det = a * e - b * c
-                den = np.where(det == 0.0, np.nan, det)
-                r0, r1 = v0 - b0, v1 - b1
-                shape = np.broadcast(a, b, c, e, v0, v1, b0, b1).shape
-                return [(e * r0 - b * r1) / den, (a * r1 - c * r0) / den, np.broadcast_to(v0, shape),
-                        np.broadcast_to(v1, shape), np.broadcast_to(det, shape)]
+        if m == 2:
+            return self._lanes2(pieces, u_d)
         arrs, n = _lanes(list(pieces), m)
         A = np.stack(arrs[:m * m], axis=-1).reshape(n, m, m)
         v = np.stack(arrs[m * m:m * m + m], axis=-1)
@@ -425,10 +443,13 @@ class FlcAssembly:
         return [u[:, j] for j in range(m)] + [v[:, j] for j in range(m)] + [det_a]
 
     def program(self, a: Sequence[Sequence[str]], pieces: Sequence[str], ud: Sequence[str],
-                matrix: str, det: str, literal: Callable[[float], str]) -> list[Step]:
-        """The arithmetic of :meth:`scalar` as printable steps (see :meth:`DtnmpcAssembly.program`).
+                matrix: str, det: str, literal: Callable[[float], str],
+                weights: tuple | None = None) -> list[Step]:
+        """Law (5)'s assembly as printable steps (see :meth:`DtnmpcAssembly.program`).
 
-        det A is known nonzero here: the exported code's singular test precedes.
+        In exported code det A is nonzero here (the singular test precedes); the float
+        assembly turns a division by zero into NaN inputs, the lanes divide by ``det``
+        with its zeros as NaN.
         """
         m = self.m
         v, b = pieces[:m], pieces[m:]

@@ -439,7 +439,7 @@ class CompiledLaw:
         if module not in self._compiled:
             fn = compile_exprs(self.args, self.expressions, module)
             if not self.closed:
-                assemble = self.assembly.float_function() if module == "math" else self.assembly.lanes
+                assemble = self.assembly.float_function if module == "math" else self.assembly.lanes
                 fn = _assembled(fn, assemble, self.layout)
             self._compiled[module] = fn
         return self._compiled[module]
