@@ -12,185 +12,38 @@ none prints. Bad input raises :class:`~dtnmpc_cli.errors.SpecError`.
 from __future__ import annotations
 
 import os
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .analysis import Analysis, analyse
-from .controllers import CompiledLaw, controller_names, design
-from .errors import AnalysisError, SpecError, parameter
+from .controllers import EVERY_CONTROLLER, CompiledLaw, controller_names, design, file_tuning
+from .errors import AnalysisError, AnalysisRefused, SpecError, parameter
 from .formatting import format_complex, format_modulus, format_number
-from .loader import load_spec, spec_from_mapping, validate_table
 from .metrics import ChannelMetrics, Metrics, channel_metrics, compute_metrics
-from .spec import SimulationSpec
+from .setup import (
+    check_overrides,
+    load_plant,
+    resolve_controllers,
+    resolve_plant_path,
+    shipped_plants,
+    simulation_settings,
+    with_overrides,
+)
 from .stability import LocalStability, local_stability
-from .symbolic import SymbolicPlant, build_plant
+from .symbolic import SymbolicPlant
 
 if TYPE_CHECKING:
     from .simulate import Trajectory
+    from .studies.tuning import TuneOutcome
 
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
            "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused",
-           "simulation_settings", "kh_cancels_note", "sampling_warnings", "export_plant"]
+           "simulation_settings", "kh_cancels_note", "sampling_warnings", "simulate_tuned", "export_plant"]
 
 #: The controllers a plant file may configure, in the order they are run and reported (the registry's).
 CONTROLLERS = controller_names()
-
-
-class AnalysisRefused(AnalysisError):
-    """The plant file is valid, but its analysis refuses to design a law (not controllable,
-    relative degree not defined at x0): nothing can be simulated.
-
-    Attributes
-    ----------
-    file : str
-        The plant file.
-    plant_name : str
-        Its ``name``.
-    failure : str
-        Why, as :attr:`Analysis.failure` says it (without the file).
-    """
-
-    def __init__(self, file: str, plant_name: str, failure: str):
-        self.file, self.plant_name, self.failure = file, plant_name, failure
-        super().__init__(f"{file}: {failure}" if file else failure)
-
-
-def shipped_plants() -> dict[str, Path]:
-    """The plant files shipped with the package, by name (the file name without ``.toml``).
-
-    Returns
-    -------
-    dict of str to pathlib.Path
-        Sorted by name.
-    """
-    from .plants import PLANTS_DIR
-    return {p.stem: p for p in sorted(PLANTS_DIR.glob("*.toml"))}
-
-
-def resolve_plant_path(plant: str | os.PathLike) -> Path:
-    """The file a PLANT argument names: a path that exists wins; else a shipped plant.
-
-    ``pendulum``, ``pendulum.toml`` and ``plants/pendulum.toml`` name the shipped
-    ``pendulum.toml`` (from any folder, also after ``pip install``) unless a file
-    or folder of that name exists where it was given.
-
-    Parameters
-    ----------
-    plant : str or path-like
-
-    Returns
-    -------
-    pathlib.Path
-        The path as given when it exists or names no shipped plant (reading it
-        then reports "no such file"); else the shipped file.
-    """
-    path = Path(plant)
-    try:
-        if path.exists() or path.is_symlink():
-            return path
-    except OSError:  # a name too long to stat, for one: let the reader say so
-        return path
-    text = os.fspath(plant)
-    m = re.fullmatch(r"(?:plants/)?([A-Za-z0-9][A-Za-z0-9_.-]*?)(?:\.toml)?", text)
-    if m:
-        found = shipped_plants().get(m.group(1))
-        if found is not None:
-            return found
-    return path
-
-
-def load_plant(path: str | os.PathLike) -> SymbolicPlant:
-    """Read, validate and parse a plant file (a path, or a shipped plant's name)."""
-    path = resolve_plant_path(path)
-    spec = load_spec(path)
-    return build_plant(spec, str(path))
-
-
-def with_overrides(plant: SymbolicPlant, overrides: Mapping[str, object]) -> SymbolicPlant:
-    """The plant with some keys of its file replaced, validated as the file is.
-
-    Parameters
-    ----------
-    plant : SymbolicPlant
-    overrides : mapping of str to value
-        Key paths as in the file, e.g. ``{"controllers.dtnmpc.lambda": 0.01,
-        "simulation.x0[0]": 0.5, "parameters.m": 0.11}``; the value ``None``
-        removes a key (to switch ``controllers.flc.gains`` for ``poles``, say).
-
-    Returns
-    -------
-    SymbolicPlant
-        A new plant; ``plant`` is unchanged.
-
-    Raises
-    ------
-    SpecError
-        With the file and the key path, exactly as a bad value in the file would.
-    """
-    if not overrides:
-        return plant
-    data = plant.spec.model_dump(by_alias=True, exclude_none=True, mode="python")
-    for key, value in overrides.items():
-        _set_key(data, key, value, plant.file)
-    return build_plant(spec_from_mapping(data, plant.file), plant.file)
-
-
-def _set_key(data: dict, key: str, value, file: str) -> None:
-    """Set ``a.b[2].c`` in nested dicts/lists (creating tables that are missing)."""
-    parts: list = []
-    for piece in str(key).split("."):
-        m = re.fullmatch(r"([^\[\]]+)((?:\[\d+\])*)", piece)
-        if not m:
-            raise SpecError(f"override key {key!r} is not a key path such as controllers.dtnmpc.lambda",
-                            file=file)
-        parts.append(m.group(1))
-        parts += [int(i) for i in re.findall(r"\[(\d+)\]", m.group(2))]
-    node = data
-    for i, part in enumerate(parts[:-1]):
-        nxt = parts[i + 1]
-        if isinstance(part, int):
-            if not isinstance(node, list) or part >= len(node):
-                raise SpecError(f"override key {key!r}: no entry [{part}] there", file=file, key=str(key))
-            node = node[part]
-        else:
-            if not isinstance(node, dict):
-                raise SpecError(f"override key {key!r}: {part!r} is not inside a table", file=file,
-                                key=str(key))
-            node = node.setdefault(part, [] if isinstance(nxt, int) else {})
-    last = parts[-1]
-    if isinstance(last, int):
-        if not isinstance(node, list) or last >= len(node):
-            raise SpecError(f"override key {key!r}: no entry [{last}] there", file=file, key=str(key))
-        node[last] = value
-    elif not isinstance(node, dict):
-        raise SpecError(f"override key {key!r}: {last!r} is not inside a table", file=file, key=str(key))
-    elif value is None:
-        node.pop(last, None)
-    else:
-        node[last] = value
-
-
-def resolve_controllers(plant: SymbolicPlant, choice: str = "both") -> tuple[str, ...]:
-    """The controllers to run: ``both`` means every one the file configures.
-
-    Raises
-    ------
-    SpecError
-        When a requested controller has no table in the file.
-    """
-    present = tuple(c for c in CONTROLLERS if getattr(plant.spec.controllers, c) is not None)
-    if choice == "both":
-        return present
-    if choice not in CONTROLLERS:
-        raise SpecError(f"unknown controller {choice!r}; choose dtnmpc, flc or both")
-    if choice not in present:
-        raise SpecError(f"{parameter('controller')} {choice} was asked for but the file has no "
-                        f"[controllers.{choice}] table", file=plant.file, key=f"controllers.{choice}")
-    return (choice,)
 
 
 @dataclass(frozen=True, eq=False)
@@ -235,6 +88,7 @@ class CheckResult:
                         f"{'' if det is None else f' = {det}'} {why} there, so the vector relative degree "
                         "is not defined at the reference)")
             rho = self.analysis.relative_degree
+            assert rho is not None  # laws were designed, so the relative degree is defined
             return (f"the law cannot hold the reference: the reference equilibrium{where} lies on the "
                     f"singular set (the decoupling term L_g L_f^{rho - 1} h = {self.analysis.decoupling_term} "
                     f"{why} there, so the relative degree is not defined at the reference)")
@@ -282,14 +136,15 @@ def check_plant(source: str | os.PathLike | SymbolicPlant, *,
             stab.append(st)
             _add_new(warnings, law.warnings)
     # the note spells out the paper weighting (with "integral" the horizon k_h dt shapes T_hat)
+    dtnmpc = plant.spec.controllers.dtnmpc
     notes = ((kh_cancels_note(plant),) if "dtnmpc" in laws and not plant.is_mimo
-             and plant.spec.controllers.dtnmpc.weighting == "paper" else ())
+             and dtnmpc is not None and dtnmpc.weighting == "paper" else ())
     return CheckResult(plant, analysis, laws, tuple(stab), tuple(warnings), notes)
 
 
 def kh_cancels_note(plant: SymbolicPlant) -> str:
     """Why k_h has no effect on law (20) for a scalar input (both weights carry it)."""
-    kh = plant.spec.controllers.dtnmpc.kh
+    kh = file_tuning(plant, "dtnmpc").kh
     return ("DT-NMPC: k_h cancels from law (20): T_hat = k_h dt T_y T_y^T and R = k_h R_bar both carry "
             "it, so u = u_d - dt T_y[rho] A (T_y . (M + H u_d)) / (dt T_y[rho]^2 A^2 + lambda R_bar) "
             f"with A = L_g L_f^(rho-1) h; changing kh (here {kh}) changes nothing: tune Ty, lambda "
@@ -385,7 +240,7 @@ class SimulationResult:
                 f"{len(self.warnings)} warning(s)>")
 
 
-def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = "both", *,
+def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = EVERY_CONTROLLER, *,
                    t_final: float | None = None, dt: float | None = None,
                    integrator: str | None = None,
                    overrides: Mapping[str, object] | None = None) -> SimulationResult:
@@ -435,37 +290,35 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
     return SimulationResult(plant, analysis, tuple(runs), tuple(warnings))
 
 
-def _plant(source, overrides) -> SymbolicPlant:
-    plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
-    return with_overrides(plant, overrides) if overrides else plant
-
-
-def simulation_settings(plant: SymbolicPlant, **overrides) -> SimulationSpec:
-    """The plant file's ``[simulation]`` settings with some keys replaced, validated as the file's are.
+def simulate_tuned(outcome: TuneOutcome, source_text: str, file: str) -> SimulationResult | None:
+    """The closed loop of a search's tunings: the plant file with the tuned tables, simulated.
 
     Parameters
     ----------
-    plant : SymbolicPlant
-    **overrides
-        Keys of the table as the file spells them (``t_final``, ``dt``, ``integrator``,
-        ``divergence_limit``, ...); None leaves a key as the file has it.
+    outcome : TuneOutcome
+        What :func:`~dtnmpc_cli.studies.tuning.tune_plant` returned.
+    source_text : str
+        The plant file's text, the one the search read.
+    file : str
+        The plant file's name (messages name it).
 
     Returns
     -------
-    SimulationSpec
-        To pass to :func:`~dtnmpc_cli.simulate.simulate` beside the plant and the law.
-
-    Raises
-    ------
-    SpecError
-        Naming the file and ``simulation.KEY``, worded as for a bad value in the file.
+    SimulationResult or None
+        The runs of every controller the search tuned (the tuned one alone when it tuned one);
+        None when it tuned none.
     """
-    given = {k: v for k, v in overrides.items() if v is not None}
-    if not given:
-        return plant.spec.simulation
-    data = plant.spec.simulation.model_dump(by_alias=True, exclude_none=True, mode="python")
-    data.update(given)
-    return validate_table(SimulationSpec, data, plant.file, "simulation")
+    from .studies.tuning import tuned_plant  # start-up time: only tune loads the study
+    chosen = [r.controller for r in outcome.results if r.tuning is not None]
+    if not chosen:
+        return None
+    plant = tuned_plant(source_text, file, outcome)
+    return simulate_plant(plant, chosen[0] if len(chosen) == 1 else EVERY_CONTROLLER)
+
+
+def _plant(source, overrides) -> SymbolicPlant:
+    plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
+    return with_overrides(plant, overrides) if overrides else plant
 
 
 def sampling_warnings(plant: SymbolicPlant, dt: float | None = None) -> list[str]:
@@ -502,7 +355,7 @@ def _design_and_linearise(analysis: Analysis, name: str, dt: float | None, warni
     """Design one law and its local stability; warn when the linearised loop is not stable."""
     law = design(analysis, name, dt=dt)
     st = local_stability(analysis.plant, law, dt=dt, integrator=integrator)
-    if st.stable is False:
+    if st.stable is False and st.eigenvalues is not None:  # a verdict comes with its eigenvalues
         warnings.append(f"{name}: the closed loop linearised at the reference has an eigenvalue "
                         "with non-negative real part (" + ", ".join(format_complex(e) for e in st.eigenvalues) + ")")
     _sampled_warnings(name, st, warnings)
@@ -517,7 +370,7 @@ def _sampled_warnings(name: str, st: LocalStability, warnings: list) -> None:
     if s is None or s.eigenvalues is None:
         return
     where = f"dt = {s.dt:g} s, {s.integrator}"
-    if s.stable is False:
+    if s.stable is False and s.spectral_radius is not None:  # a verdict comes with its radius
         warnings.append(f"{name}: the designed law is unstable as sampled ({where}): the one-step "
                         f"map at the reference has an eigenvalue of modulus {format_modulus(s.spectral_radius)} >= 1")
     elif s.stable is None:
@@ -530,28 +383,12 @@ def _add_new(warnings: list, more) -> None:
     warnings += [w for w in more if w not in warnings]
 
 
-def check_overrides(plant: SymbolicPlant, t_final, dt) -> None:
-    """Refuse t_final / dt overrides that are not positive, finite and consistent."""
-    import math
-    sim = plant.spec.simulation
-    for flag, v in ((parameter("t_final"), t_final), (parameter("dt"), dt)):
-        if v is not None and (not math.isfinite(v) or v <= 0):
-            raise SpecError(f"{flag} must be a positive finite number, got {v}")
-    tf = sim.t_final if t_final is None else t_final
-    step = sim.dt if dt is None else dt
-    if tf <= step:
-        raise SpecError(f"t_final ({tf}) must be larger than dt ({step}); check {parameter('t_final')} and {parameter('dt')}")
-    if tf / step > sim.max_steps:
-        raise SpecError(f"t_final/dt = {tf / step:.3g} steps exceeds simulation.max_steps = "
-                        f"{sim.max_steps}; raise dt or max_steps")
-
-
 def _short(text: str, limit: int = 80) -> str:
     text = " ".join(str(text).split())
     return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
-def export_plant(source, lang: str = "c", controller: str = "both",
+def export_plant(source, lang: str = "c", controller: str = EVERY_CONTROLLER,
                  precision: str = "double"):
     """Load a plant file, design its laws and generate their code (:func:`dtnmpc_cli.codegen.export_laws`).
 

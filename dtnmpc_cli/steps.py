@@ -30,14 +30,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from . import choices
 from .controllers import has_virtual_input
 from .controllers.law import CompiledLaw
 from .spec import DisturbanceSpec, SimulationSpec
 from .symbolic import SymbolicPlant
 
-__all__ = ["Status", "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "LawStep", "StateFeedback", "Hold",
-           "measure", "lanes", "disturbance_function", "state_bounds", "run_length", "RestWatch",
-           "rest_message"]
+__all__ = ["Status", "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "MODEL_EVALUATION_ERRORS",
+           "is_model_domain_error", "LawStep", "StateFeedback", "Hold", "measure", "lanes",
+           "disturbance_function", "state_bounds", "run_length", "RestWatch", "rest_message"]
 
 #: A step's verdict: (status, message); status "ok" or one of FAILURE_STATUSES.
 Status = tuple[str, str]
@@ -49,7 +50,41 @@ FAILURE_STATUSES = ("singular", "diverged", "newton_failed", "integrator_failed"
                     "out_of_bounds")
 
 #: The plant integrators a run may use.
-INTEGRATORS = ("backward-euler", "rk45", "radau")
+INTEGRATORS = choices.INTEGRATORS
+
+#: The exception classes by which a compiled model expression (math mode) may say it cannot be
+#: evaluated at a point; :func:`is_model_domain_error` tells which of them are the model's.
+MODEL_EVALUATION_ERRORS = (ZeroDivisionError, ValueError, OverflowError, TypeError)
+
+
+def is_model_domain_error(exc: BaseException) -> bool:
+    """Whether an exception raised while evaluating the model is a math domain error of the model.
+
+    The model's: a division by zero, an overflow (``math.exp(1000)``), a math domain error
+    (``log`` or ``sqrt`` of a negative number, ``floor`` of NaN), a singular matrix
+    (:class:`numpy.linalg.LinAlgError`), and a value that is not real (in math mode a
+    fractional power of a negative number is complex, and the next math function, comparison
+    or ``float()`` raises a TypeError naming ``complex``). Anything else, such as a TypeError
+    adding a tuple to a float, is a bug of the code: the caller re-raises it instead of
+    reporting a ``domain_error``.
+
+    Parameters
+    ----------
+    exc : BaseException
+        Caught as one of :data:`MODEL_EVALUATION_ERRORS`.
+
+    Returns
+    -------
+    bool
+    """
+    if isinstance(exc, (ZeroDivisionError, OverflowError, np.linalg.LinAlgError)):
+        return True
+    text = str(exc)
+    if isinstance(exc, TypeError):
+        return "complex" in text
+    if isinstance(exc, ValueError):
+        return "math domain error" in text or "NaN" in text
+    return False
 
 
 def run_length(plant: SymbolicPlant, t_final: float | None, dt: float | None,
@@ -85,13 +120,11 @@ def measure(output, x, p, size: int) -> np.ndarray:
 
     Returns
     -------
-    numpy.ndarray, shape (size,), or (size, m) for m outputs
-        (Call it under ``numpy.errstate(all="ignore")``: h may be undefined at some states.)
+    numpy.ndarray, shape (size, m)
+        One column per output, for every m (call it under ``numpy.errstate(all="ignore")``:
+        h may be undefined at some states).
     """
-    values = output(*x, *p)
-    if len(values) == 1:
-        return lanes(values[0], size)
-    return np.stack([lanes(v, size) for v in values], axis=-1)
+    return np.array([lanes(v, size) for v in output(*x, *p)]).T  # np.array: cheaper than np.stack per call
 
 
 class StateFeedback:
@@ -122,8 +155,11 @@ class LawStep:
     ----------
     fn : callable
         The compiled law, ``fn(t, *x_hat, *x_hat_prev, u_d) -> [u, v, dec]``.
-    u_d : numpy.ndarray, shape (K + 1,)
-        The steady-state input at each sample.
+    u_d : numpy.ndarray, shape (K + 1,), or (K + 1, m) for m > 1
+        The steady-state input at each sample (as :meth:`CompiledLaw.steady_state_inputs`).
+    u_d_columns : list of m lists of K + 1 floats
+        u_d of each input at the samples (the law's last m arguments at sample k are
+        ``u_d_columns[j][k]``).
     """
 
     def __init__(self, law: CompiledLaw, module: str, times: np.ndarray):
@@ -135,27 +171,27 @@ class LawStep:
         self.m = law.layout.m
         self.fn = law.function(module)
         self.u_d = law.steady_state_inputs(times)
+        self.u_d_columns = np.reshape(self.u_d, (len(times), self.m)).T.tolist()
 
     def __call__(self, k: int, t: float, x, xprev) -> list:
-        """[u, v, dec] at sample k (floats, or lanes as the compiled function returns them);
-        [u_1..u_m, v_1..v_m, det A] for m > 1 inputs."""
-        if self.m > 1:
-            return self.fn(t, *x, *xprev, *self.u_d[k])
-        return self.fn(t, *x, *xprev, float(self.u_d[k]))
+        """[u_1..u_m, v_1..v_m, dec] at sample k: floats, or lanes as the compiled function returns them.
 
-    def on_lanes(self, k: int, t: float, x, xprev, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """u, v, dec at sample k for N lanes, each of shape (N,); u and v of shape (m, N) for m > 1."""
-        if self.m > 1:
-            out = [lanes(q, N) for q in self.fn(t, *x, *xprev, *self.u_d[k])]
-            return np.stack(out[:self.m]), np.stack(out[self.m:2 * self.m]), out[2 * self.m]
-        u, v, dec = (lanes(q, N) for q in self.fn(t, *x, *xprev, float(self.u_d[k])))
-        return u, v, dec
+        ``dec`` is the decoupling term L_g L_f^(rho-1) h (m = 1) or det A(x) (m > 1).
+        """
+        return self.fn(t, *x, *xprev, *[column[k] for column in self.u_d_columns])
+
+    def on_lanes(self, k: int, t: float, x, xprev, N: int) -> tuple[list, list, np.ndarray]:
+        """u, v as lists of m lanes of shape (N,) and dec of shape (N,) at sample k, for every m."""
+        out = [lanes(q, N) for q in self.fn(t, *x, *xprev, *[column[k] for column in self.u_d_columns])]
+        return out[:self.m], out[self.m:2 * self.m], out[2 * self.m]
 
     def decoupling_alone(self, t: float, x, xprev) -> float | None:
         """The decoupling term when the law itself raised (a division by it); None if it raises too."""
         try:
             return float(self.fn(t, *x, *xprev, *([0.0] * self.m))[2 * self.m])
-        except (ZeroDivisionError, ValueError, OverflowError, TypeError):
+        except MODEL_EVALUATION_ERRORS as exc:
+            if not is_model_domain_error(exc):
+                raise
             return None
 
     def equilibrium_inputs(self) -> np.ndarray:
@@ -181,8 +217,8 @@ class Hold:
 
     Attributes
     ----------
-    u_lo, u_hi : float, or numpy.ndarray of shape (m,) for m > 1 inputs
-        The input limits (infinite where the file sets none).
+    u_lo, u_hi : numpy.ndarray, shape (m,)
+        The input limits (infinite where the file sets none), for every m.
     limits : (float or None, float or None), or (tuple, tuple) of length m for m > 1
     disturbance : callable or None
         ``d(t) -> (du, [dx_1..dx_n])`` (:func:`disturbance_function`).
@@ -191,40 +227,46 @@ class Hold:
     def __init__(self, plant: SymbolicPlant, amplitudes=None, settings: SimulationSpec | None = None):
         self.n = plant.n
         self.m = plant.m
-        lo = [-math.inf if v is None else v for v in plant.u_lower]
-        hi = [math.inf if v is None else v for v in plant.u_upper]
-        if plant.m == 1:
-            self.u_lo, self.u_hi = lo[0], hi[0]
-        else:  # one limit per input: arrays of shape (m,)
-            self.u_lo, self.u_hi = np.array(lo), np.array(hi)
+        self.u_lo = np.array([-math.inf if v is None else v for v in plant.u_lower], dtype=float)
+        self.u_hi = np.array([math.inf if v is None else v for v in plant.u_upper], dtype=float)
+        self._limits = list(zip(self.u_lo.tolist(), self.u_hi.tolist()))
         self.limits = (plant.u_lower[0], plant.u_upper[0]) if plant.m == 1 else (plant.u_lower, plant.u_upper)
         sim = plant.spec.simulation if settings is None else settings
         self.disturbance = disturbance_function(sim.disturbances, plant.state_names, amplitudes,
                                                 plant.input_names)
 
-    def saturate(self, u: float) -> float:
-        """u clipped to [u_lo, u_hi] (NaN stays NaN)."""
-        if u < self.u_lo:
-            return self.u_lo
-        if u > self.u_hi:
-            return self.u_hi
-        return u
+    def saturate(self, u: Sequence[float]) -> list[float]:
+        """The m inputs, each clipped to its own [u_lo, u_hi] (NaN stays NaN): floats.
 
-    def saturate_lanes(self, u: np.ndarray) -> np.ndarray:
-        """:meth:`saturate` lane by lane: u of shape (N,), or (m, N) for m > 1 inputs (each
-        input to its own limits)."""
-        if self.m > 1:
-            return np.clip(u, self.u_lo[:, None], self.u_hi[:, None])
-        return np.clip(u, self.u_lo, self.u_hi)
+        The single run's loop does this inline (:func:`dtnmpc_cli.simulate.simulate`).
+        """
+        out = []
+        for q, lo, hi in zip(u, self.u_lo.tolist(), self.u_hi.tolist()):
+            out.append(lo if q < lo else hi if q > hi else q)
+        return out
+
+    def saturate_lanes(self, u) -> list:
+        """:meth:`saturate` lane by lane: u a sequence of m lanes of shape (N,) (or an array of
+        shape (m, N)), each input to its own limits; a list of m lanes."""
+        return [np.clip(q, lo, hi) for q, (lo, hi) in zip(u, self._limits)]
 
     def disturbed(self, t: float, zero_dx=None):
         """(du, dx): the disturbances acting over the interval ending at ``t``.
 
-        ``zero_dx`` is returned as dx when there are none (None, or n zeros or lanes).
+        ``zero_dx`` is returned as dx when there are none (None, or n zeros or lanes); du is
+        as :func:`disturbance_function` gives it (0.0 when there are none).
         """
         if self.disturbance is None:
             return 0.0, zero_dx
         return self.disturbance(t)
+
+    def disturbed_lanes(self, t: float, zero_dx=None):
+        """:meth:`disturbed` for inputs on lanes: du as a list of m (a number or a lane of shape
+        (N,) each), to add to the m input lanes, for every m."""
+        if self.disturbance is None:
+            return [0.0] * self.m, zero_dx
+        du, dx = self.disturbance(t)
+        return list(np.reshape(du, (self.m, -1))), dx
 
 
 def disturbance_function(disturbances: Sequence[DisturbanceSpec], state_names: Sequence[str],
@@ -345,14 +387,16 @@ class RestWatch:
         w = max(2, int(round(self.WINDOW * self.steps)))
         self.width = w
         self.first = self.steps - 2 * w + 1 if self.steps >= 10 else None  # the earlier window's first sample
-        self.lo = self.hi = None  # (3, n[, N]): the whole run, the earlier window, the later window
+        # (3, n[, N]): the whole run, the earlier window, the later window
+        self.lo: np.ndarray | None = None
+        self.hi: np.ndarray | None = None
 
     def observe(self, k: int, x) -> None:
         """Take the state at sample k: a sequence of n floats, or of n arrays of shape (N,)."""
         if self.first is None:
             return
         xa = np.asarray([np.asarray(v, dtype=float) for v in x])
-        if self.lo is None:
+        if self.lo is None or self.hi is None:
             self.lo = np.stack([xa, np.full_like(xa, np.inf), np.full_like(xa, np.inf)])
             self.hi = np.stack([xa, np.full_like(xa, -np.inf), np.full_like(xa, -np.inf)])
         rows = [0] if k < self.first else [0, 1] if k < self.first + self.width else [0, 2]
@@ -372,11 +416,13 @@ class RestWatch:
 
     def ranges(self) -> np.ndarray:
         """(3, n[, N]): each state's range over the whole run, the earlier and the later window."""
+        if self.lo is None or self.hi is None:
+            raise ValueError("no state observed yet")
         return self.hi - self.lo
 
     def moving(self, growth: float = GROWTH) -> np.ndarray:
         """Per state (and lane), whether it is still moving at the end: bool, (n,) or (n, N)."""
-        if self.lo is None:
+        if self.lo is None or self.hi is None:
             return np.zeros((), dtype=bool)
         whole, early, late = self.ranges()
         with np.errstate(invalid="ignore"):
@@ -392,7 +438,7 @@ def rest_message(watch: RestWatch, state_names: Sequence[str], which: np.ndarray
                  unstable: bool) -> str:
     """Why a single run is not settled although its output may be: the states ``which`` (bool, (n,))."""
     _, early, late = watch.ranges()
-    names = [state_names[j] for j in np.flatnonzero(which)]
+    names = [state_names[int(j)] for j in np.flatnonzero(which)]
     i = int(np.flatnonzero(which)[0])
     why = ("the loop is unstable at the reference equilibrium (dtnmpc check) and the state is leaving it: "
            "it diverges while the output may look settled, or it goes to another rest point with the same "

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json as _json
+
 import pytest
 from conftest import GOOD, PLANTS_DIR
+from typer.testing import CliRunner as _CliRunner
 
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.errors import SpecError
@@ -156,9 +159,6 @@ def test_simulate_plant_refusal_names_the_file_and_keeps_the_failure():
 
 # --- square MIMO plants: check analyses them, every other command refuses them ---------------
 
-import json as _json
-
-from typer.testing import CliRunner as _CliRunner
 
 MIMO_DIR = PLANTS_DIR  # the square MIMO plants ship with the others
 _runner = _CliRunner()
@@ -257,3 +257,12 @@ def test_studies_name_the_file_when_the_analysis_refuses_it(args, tmp_path):
     r = _cli(args[0], path, *args[1:])
     assert r.exit_code == 1, r.output
     assert f"{path}: " in r.output and "singular" in r.output and "Traceback" not in r.output
+
+
+def test_simulate_tuned_runs_nothing_when_no_controller_was_tuned():
+    # the front door runs the tuned loop for `tune --out`; the output layer only draws it
+    from types import SimpleNamespace
+
+    from dtnmpc_cli.pipeline import simulate_tuned
+    outcome = SimpleNamespace(results=[SimpleNamespace(controller="dtnmpc", tuning=None)])
+    assert simulate_tuned(outcome, "", "unused.toml") is None

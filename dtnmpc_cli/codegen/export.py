@@ -14,6 +14,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from .. import choices
 from ..controllers import controller_label
 from ..controllers.law import CompiledLaw
 from ..errors import AnalysisError, SpecError, parameter
@@ -25,9 +26,9 @@ from .python import python_files
 __all__ = ["LANGUAGES", "PRECISIONS", "c_identifier", "ExportedCode", "export_laws"]
 
 #: The target languages of ``dtnmpc export --lang``.
-LANGUAGES = ("c", "python")
+LANGUAGES = choices.LANGUAGES
 #: The floating-point types of ``dtnmpc export --precision`` (single: C only).
-PRECISIONS = ("double", "single")
+PRECISIONS = choices.PRECISIONS
 
 
 def c_identifier(name: str) -> str:

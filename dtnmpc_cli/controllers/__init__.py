@@ -4,7 +4,15 @@ Each controller is described once (:class:`Controller`): its name in plant files
 and on the command line, the label and colour reports use, its tuning model
 (the pydantic model of its ``[controllers.NAME]`` table), its design function,
 and whether it has a virtual input v. Code that treats controllers alike looks
-them up here instead of testing for a name.
+them up here instead of testing for a name; adding a law is adding its entry to
+:data:`CONTROLLERS` (with its tuning model in :mod:`dtnmpc_cli.spec` and its
+design module here).
+
+The registry itself is plain data, importable without sympy, numpy or pydantic
+(the command line builds its ``--controller`` choices from it at start-up); the
+tuning models and design functions are named ``"module:name"`` and imported on
+first use, as are :class:`~dtnmpc_cli.controllers.law.CompiledLaw` and the
+design functions this package re-exports.
 
 The design functions take the analysis, the tuning and the sampling time
 separately from the plant, so a search can try another tuning without
@@ -17,23 +25,38 @@ rebuilding or re-validating the plant::
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 from ..errors import AnalysisError, SpecError
-from ..spec import DtnmpcTuning, FlcTuning, SimulationSpec
-from .dtnmpc import design_dtnmpc
-from .flc import design_flc
-from .law import DTNMPC_EXPORT, FLC_EXPORT, CompiledLaw, ExportInterface
 
-__all__ = ["Controller", "CONTROLLERS", "controller", "controller_names", "file_tuning",
+if TYPE_CHECKING:  # annotations only: importing the registry loads neither sympy nor numpy
+    from ..analysis import Analysis
+    from ..spec import SimulationSpec
+    from ..symbolic import SymbolicPlant
+    from .law import CompiledLaw, ExportInterface
+
+__all__ = ["Controller", "CONTROLLERS", "EVERY_CONTROLLER", "controller", "controller_names", "file_tuning",
            "file_settings", "tuning_from_mapping", "design", "design_dtnmpc", "design_flc", "CompiledLaw",
            "has_virtual_input", "controller_label"]
+
+
+def _resolve(reference: str) -> Any:
+    """The object ``"package.module:name"`` names, imported on first use."""
+    module, _, name = reference.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 @dataclass(frozen=True)
 class Controller:
     """One controller dtnmpc can design.
+
+    The light part (name, label, colour, line style, virtual input) is plain data, so
+    the command line reads it at start-up; the heavy parts (the tuning model, a pydantic
+    model, and the design function, which needs sympy and numpy) are named by
+    ``"module:name"`` and imported when first used.
 
     Attributes
     ----------
@@ -45,36 +68,92 @@ class Controller:
         Its line colour in figures (hex).
     line_style : str
         Its matplotlib line style.
-    tuning_model : type
-        The pydantic model of its table.
-    design : callable
-        ``design(analysis, tuning, dt) -> CompiledLaw``.
     virtual_input : bool
         Whether the law has a virtual input v (reported as ``v_max_abs``).
-    export : ExportInterface
-        How its exported code is called and documented (:mod:`dtnmpc_cli.codegen`).
+    steady_input : bool
+        Whether the design holds a steady-state input u_d, that of the reference
+        equilibrium nearest x0 (so the law depends on x0 through it).
+    tuning_model_ref : str
+        ``"module:name"`` of the pydantic model of its table.
+    design_ref : str
+        ``"module:name"`` of its design function, ``f(analysis, tuning=None, dt=None, **kw)``
+        when ``sampled``, else ``f(analysis, tuning=None, **kw)``.
+    sampled : bool
+        Whether the law depends on the sampling time dt (the design function takes it).
+    export_ref : str
+        ``"module:name"`` of its :class:`~dtnmpc_cli.controllers.law.ExportInterface`:
+        how its exported code is called and documented (:mod:`dtnmpc_cli.codegen`).
     """
 
     name: str
     label: str
     colour: str
     line_style: str
-    tuning_model: type
-    design: Callable
     virtual_input: bool
-    export: ExportInterface
+    tuning_model_ref: str
+    design_ref: str
+    sampled: bool = True
+    steady_input: bool = False
+    export_ref: str = ""
+
+    @property
+    def export(self) -> ExportInterface:
+        """How its exported code is called and documented (:attr:`export_ref`, imported on use)."""
+        interface: ExportInterface = _resolve(self.export_ref)
+        return interface
+
+    @property
+    def tuning_model(self) -> type:
+        """The pydantic model of the controller's ``[controllers.NAME]`` table."""
+        model: type = _resolve(self.tuning_model_ref)
+        return model
+
+    @property
+    def design(self) -> Callable[..., CompiledLaw]:
+        """``design(analysis, tuning=None, dt=None, **kw) -> CompiledLaw``."""
+        function = _resolve(self.design_ref)
+        if self.sampled:
+            return function
+
+        def unsampled(analysis: Analysis, tuning: Any = None, dt: float | None = None, **kw: Any) -> CompiledLaw:
+            return function(analysis, tuning, **kw)  # the law does not depend on dt
+        return unsampled
 
 
-def _design_flc(analysis, tuning=None, dt=None, **kw) -> CompiledLaw:
-    return design_flc(analysis, tuning, **kw)  # the FLC law does not depend on dt
-
-
-#: The registry, in the order reports show the controllers.
+#: The registry, in the order reports show the controllers. Adding a law is adding its entry here
+#: (and its table to :class:`dtnmpc_cli.spec.ControllersSpec`).
 CONTROLLERS: dict[str, Controller] = {
-    "dtnmpc": Controller("dtnmpc", "DT-NMPC", "#1f5fa8", "-", DtnmpcTuning, design_dtnmpc, False,
-                         DTNMPC_EXPORT),
-    "flc": Controller("flc", "FLC", "#c0392b", "--", FlcTuning, _design_flc, True, FLC_EXPORT),
+    "dtnmpc": Controller("dtnmpc", "DT-NMPC", "#1f5fa8", "-", virtual_input=False,
+                         tuning_model_ref="dtnmpc_cli.spec:DtnmpcTuning",
+                         design_ref="dtnmpc_cli.controllers.dtnmpc:design_dtnmpc", steady_input=True,
+                         export_ref="dtnmpc_cli.controllers.law:DTNMPC_EXPORT"),
+    "flc": Controller("flc", "FLC", "#c0392b", "--", virtual_input=True,
+                      tuning_model_ref="dtnmpc_cli.spec:FlcTuning",
+                      design_ref="dtnmpc_cli.controllers.flc:design_flc", sampled=False,
+                      export_ref="dtnmpc_cli.controllers.law:FLC_EXPORT"),
 }
+
+#: The ``--controller`` choice (and the library's ``controller=`` value) that means every
+#: controller the plant file configures.
+EVERY_CONTROLLER = "both"
+
+#: What this package serves on first use (start-up time: they import sympy and numpy).
+_LAZY = {"CompiledLaw": "dtnmpc_cli.controllers.law:CompiledLaw",
+         "design_dtnmpc": "dtnmpc_cli.controllers.dtnmpc:design_dtnmpc",
+         "design_flc": "dtnmpc_cli.controllers.flc:design_flc"}
+
+
+def __getattr__(name: str) -> Any:
+    """``CompiledLaw``, ``design_dtnmpc`` and ``design_flc``, imported on first use.
+
+    Importing the registry stays free of sympy and numpy (the command line reads its
+    names at start-up); the law record and the design functions come with their modules.
+    """
+    if name in _LAZY:
+        value = _resolve(_LAZY[name])
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def controller_names() -> tuple[str, ...]:
@@ -109,7 +188,7 @@ def controller(name: str) -> Controller:
         raise SpecError(f"unknown controller {name!r}; choose {choices}") from None
 
 
-def file_tuning(plant, name: str):
+def file_tuning(plant: SymbolicPlant, name: str) -> Any:
     """The tuning the plant file gives a controller (its ``[controllers.NAME]`` table).
 
     Raises
@@ -123,12 +202,12 @@ def file_tuning(plant, name: str):
     return tuning
 
 
-def file_settings(plant) -> SimulationSpec:
+def file_settings(plant: SymbolicPlant) -> SimulationSpec:
     """The plant file's ``[simulation]`` settings."""
     return plant.spec.simulation
 
 
-def tuning_from_mapping(plant, name: str, data: Mapping):
+def tuning_from_mapping(plant: SymbolicPlant, name: str, data: Mapping) -> Any:
     """A tuning given as a mapping (keys as the file spells them), validated as the file's table is.
 
     Raises
@@ -136,11 +215,11 @@ def tuning_from_mapping(plant, name: str, data: Mapping):
     SpecError
         Naming ``controllers.NAME.KEY``, as a bad value in the file would.
     """
-    from ..loader import validate_table
+    from ..loader import validate_table  # start-up time: pydantic, only when a mapping is validated
     return validate_table(controller(name).tuning_model, dict(data), plant.file, f"controllers.{name}")
 
 
-def design(analysis, name: str, tuning=None, dt: float | None = None, **kw) -> CompiledLaw:
+def design(analysis: Analysis, name: str, tuning: Any = None, dt: float | None = None, **kw: Any) -> CompiledLaw:
     """Design one registered controller: ``controller(name).design(analysis, tuning, dt)``.
 
     Parameters

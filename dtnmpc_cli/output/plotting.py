@@ -19,6 +19,7 @@ import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.text import Text
 
 from ..controllers import CONTROLLERS, controller_label
 from ..formatting import format_number
@@ -370,7 +371,7 @@ def pareto_figure(outcome) -> Figure:
     from ..studies.tuning import worst_case_metrics  # several outputs: the worst channel's values
     for ax, r in zip(axes[0], res):
         front = [worst_case_metrics(e["metrics"]) for e in r.pareto]
-        pts = [(m["settling_time_s"], m["u_max_abs"], m["overshoot_pct"]) for m in front]
+        pts = [(m["settling_time_s"], m["u_max_abs"], m["overshoot_pct"]) for m in front if m is not None]
         if pts:
             a = np.array(pts, dtype=float)
             sc = ax.scatter(a[:, 0], a[:, 1], c=a[:, 2], cmap="viridis", s=28, zorder=3)
@@ -410,6 +411,5 @@ def figure_bytes(fig: Figure, fmt: str, dpi: int = 150) -> bytes:
 
 def _literal_texts(fig: Figure) -> None:
     """Turn mathtext off on every text of ``fig`` (figures made outside :func:`styled` too)."""
-    from matplotlib.text import Text
     for text in fig.findobj(Text):
         text.set_parse_math(False)
