@@ -555,7 +555,8 @@ def export(plant: Path = PLANT_ARG,
     plant has no law to export (relative degree not defined).
     """
     # start-up time: imported when the command runs
-    from .codegen import export_plant, write_export
+    from .output.files import write_export
+    from .pipeline import export_plant
 
     def go():
         if lang == "python" and precision == "single":

@@ -36,7 +36,7 @@ if TYPE_CHECKING:  # annotations only: importing the registry loads neither symp
     from ..analysis import Analysis
     from ..spec import SimulationSpec
     from ..symbolic import SymbolicPlant
-    from .law import CompiledLaw
+    from .law import CompiledLaw, ExportInterface
 
 __all__ = ["Controller", "CONTROLLERS", "EVERY_CONTROLLER", "controller", "controller_names", "file_tuning",
            "file_settings", "tuning_from_mapping", "design", "design_dtnmpc", "design_flc", "CompiledLaw",
@@ -80,6 +80,9 @@ class Controller:
         when ``sampled``, else ``f(analysis, tuning=None, **kw)``.
     sampled : bool
         Whether the law depends on the sampling time dt (the design function takes it).
+    export_ref : str
+        ``"module:name"`` of its :class:`~dtnmpc_cli.controllers.law.ExportInterface`:
+        how its exported code is called and documented (:mod:`dtnmpc_cli.codegen`).
     """
 
     name: str
@@ -91,6 +94,13 @@ class Controller:
     design_ref: str
     sampled: bool = True
     steady_input: bool = False
+    export_ref: str = ""
+
+    @property
+    def export(self) -> ExportInterface:
+        """How its exported code is called and documented (:attr:`export_ref`, imported on use)."""
+        interface: ExportInterface = _resolve(self.export_ref)
+        return interface
 
     @property
     def tuning_model(self) -> type:
@@ -115,10 +125,12 @@ class Controller:
 CONTROLLERS: dict[str, Controller] = {
     "dtnmpc": Controller("dtnmpc", "DT-NMPC", "#1f5fa8", "-", virtual_input=False,
                          tuning_model_ref="dtnmpc_cli.spec:DtnmpcTuning",
-                         design_ref="dtnmpc_cli.controllers.dtnmpc:design_dtnmpc", steady_input=True),
+                         design_ref="dtnmpc_cli.controllers.dtnmpc:design_dtnmpc", steady_input=True,
+                         export_ref="dtnmpc_cli.controllers.law:DTNMPC_EXPORT"),
     "flc": Controller("flc", "FLC", "#c0392b", "--", virtual_input=True,
                       tuning_model_ref="dtnmpc_cli.spec:FlcTuning",
-                      design_ref="dtnmpc_cli.controllers.flc:design_flc", sampled=False),
+                      design_ref="dtnmpc_cli.controllers.flc:design_flc", sampled=False,
+                      export_ref="dtnmpc_cli.controllers.law:FLC_EXPORT"),
 }
 
 #: The ``--controller`` choice (and the library's ``controller=`` value) that means every

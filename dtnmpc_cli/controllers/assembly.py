@@ -1,25 +1,40 @@
-"""Numeric assembly of multi-input laws from their compiled pieces.
+"""The assembly of a law from its compiled pieces: one description, every target.
 
-For m > 1 inputs a law is not compiled as one closed-form expression (the
-symbolic inverse of A(x) grows quickly); its pieces are compiled instead,
-the decoupling matrix A(x) (m x m, row-major) and per-output terms, and the
-small linear solve is done numerically at each sample. The same assembly
-serves floats (the single run: a few scalar operations, no numpy call) and
-lanes (the batch: arrays of shape (N,), batched ``numpy.linalg.solve``).
+A law is compiled as *pieces*, sympy expressions in the layout's arguments: the
+decoupling matrix A(x) (m x m, row-major) and per-output terms (s_i for DT-NMPC,
+v_i and b_i for FLC). Its *assembly* (:class:`DtnmpcAssembly`, :class:`FlcAssembly`,
+small frozen records whose fields are the law's weights) turns the pieces into the
+law layout's outputs [u_1..u_m, v_1..v_m, decoupling] in each form a target needs,
+all from one description, :meth:`~DtnmpcAssembly.program` (the law's arithmetic as
+:class:`Step` s of text common to C and Python; for m = 2 written out, Cramer's rule
+for law (5), a few dozen operations for law (20); for m > 2 Gaussian elimination with
+partial pivoting, :func:`det_small` and :func:`~dtnmpc_cli.kernels.solve_small_dense`):
 
-Both assemblies return the law layout's outputs: [u_1..u_m, v_1..v_m, det A].
+- :meth:`~DtnmpcAssembly.closed_form`: sympy, for m = 1: the whole law as one
+  expression (the division law (20) and law (5) reduce to), which the simulator
+  compiles and code export prints as one common-subexpression form;
+- :attr:`~DtnmpcAssembly.float_function` / :meth:`~DtnmpcAssembly.scalar`: the program
+  generated as a Python function on floats, once (the single run);
+- :meth:`~DtnmpcAssembly.lanes`: arrays of shape (N,), the batch: for m = 2 the
+  program generated elementwise, for m > 2 batched ``numpy.linalg.solve``;
+- the C and Python emitters of :mod:`dtnmpc_cli.codegen` print the program in their
+  syntax, so the exported code computes the simulator's numbers.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any, NamedTuple
 
 import numpy as np
+import sympy as sp
 
 from ..kernels import solve_small_dense
 
-__all__ = ["det_small", "dtnmpc_assembly", "dtnmpc_parametric_assembly", "flc_assembly"]
+__all__ = ["det_small", "Step", "DtnmpcAssembly", "FlcAssembly", "determinant_text"]
 
 
 def det_small(a: list) -> float:
@@ -53,41 +68,8 @@ def _lanes(values, m: int):
     return [np.broadcast_to(a, (n,)) for a in arrs], n
 
 
-def _law2(pieces, u_d, d0, d1, l0, l1):
-    """(u_0 numerator, u_1 numerator, det N, det A) of the unrolled m = 2 law (20): floats or lanes."""
-    a, b, c, e, s0, s1 = pieces[:6]  # A = [[a, b], [c, e]]
-    u0, u1 = u_d
-    e0 = s0 + d0 * (a * u0 + b * u1)
-    e1 = s1 + d1 * (c * u0 + e * u1)
-    r0 = a * e0 + c * e1
-    r1 = b * e0 + e * e1
-    n00 = a * d0 * a + c * d1 * c + l0
-    n01 = a * d0 * b + c * d1 * e
-    n11 = b * d0 * b + e * d1 * e + l1
-    return n11 * r0 - n01 * r1, n00 * r1 - n01 * r0, n00 * n11 - n01 * n01, a * e - b * c
-
-
-def _general_law(pieces, u_d, d, lam_r, m: int) -> list:
-    """Law (20) of m inputs on floats: u = u_d - (A^T D A + lambda R)^(-1) A^T (s + D A u_d).
-
-    ``pieces`` starts with A row-major (m*m) and s (m); returns [u_1..u_m, v_1..v_m (NaN), det A].
-    """
-    A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
-    s = pieces[m * m:m * m + m]
-    Au = [sum(A[i][j] * u_d[j] for j in range(m)) for i in range(m)]
-    e = [s[i] + d[i] * Au[i] for i in range(m)]
-    rhs = [sum(A[i][j] * e[i] for i in range(m)) for j in range(m)]
-    N = [[sum(A[i][j] * d[i] * A[i][k] for i in range(m)) + (lam_r[j] if j == k else 0.0)
-          for k in range(m)] for j in range(m)]
-    try:
-        delta = solve_small_dense(N, rhs)
-    except ZeroDivisionError:  # exactly singular: the run's singular test stops there
-        delta = [math.nan] * m
-    return [u_d[j] - delta[j] for j in range(m)] + [math.nan] * m + [det_small(A)]
-
-
 def _general_law_lanes(A: np.ndarray, s: np.ndarray, ud: np.ndarray, D: np.ndarray, L: np.ndarray) -> list:
-    """:func:`_general_law` on N lanes: A (N, m, m), s, ud, D (N, m), lambda R as L (N, m, m).
+    """Law (20) of m > 2 inputs on N lanes: A (N, m, m), s, ud, D (N, m), lambda R as L (N, m, m).
 
     A lane whose N matrix is singular or not finite gets NaN inputs; the others are not affected.
     """
@@ -106,164 +88,348 @@ def _general_law_lanes(A: np.ndarray, s: np.ndarray, ud: np.ndarray, D: np.ndarr
     return [u[:, j] for j in range(m)] + [np.full(n, np.nan)] * m + [det_a]
 
 
-def dtnmpc_assembly(m: int, d: Sequence[float], lam_r: Sequence[float]) -> tuple[Callable, Callable]:
-    """Law (20) for m outputs from its pieces, for floats and for lanes.
+class Step(NamedTuple):
+    """One step of a printed assembly (:meth:`DtnmpcAssembly.program`).
+
+    ``kind`` is one of
+
+    - ``"let"``: ``name = value`` (a constant intermediate);
+    - ``"nonzero"``: the law is not finite (code 2) when ``name`` is exactly 0;
+    - ``"vector"``: ``name`` holds the entries ``value`` (tuple of text);
+    - ``"matrix"``: ``name`` holds the rows ``value`` (tuple of tuples of text);
+    - ``"solve"``: ``name`` solves ``value[0] name = value[1]`` by elimination (the
+      simulator's ``solve_small_dense``); code 2 when a pivot is exactly 0;
+    - ``"input"``: input ``name = value`` (then saturated and written).
+
+    Expressions are text common to C and Python: names, ``+ - * /``, parentheses,
+    ``name[k]`` and literals printed by the emitter's ``literal``.
+    """
+
+    kind: str
+    name: str
+    value: Any = None
+
+
+def determinant_text(a: Sequence[Sequence[str]]) -> str | None:
+    """det A written out for m <= 2 (``a`` the entries' names), None for m > 2 (elimination)."""
+    m = len(a)
+    if m == 1:
+        return a[0][0]
+    if m == 2:
+        return f"{a[0][0]} * {a[1][1]} - {a[0][1]} * {a[1][0]}"
+    return None
+
+
+def _is_symbolic(values: Sequence) -> bool:
+    return any(isinstance(v, sp.Basic) for v in values)
+
+
+def _generated(assembly, lanes: bool) -> Callable:
+    """The assembly's :meth:`program` as a Python function ``f(pieces, u_d) -> outputs``.
+
+    On floats (``lanes`` False): the program's operations in its order; where it cannot
+    go on (a zero divisor, a ``nonzero`` step, a singular solve) the inputs are NaN and the
+    law's singular test stops the run. On lanes (m = 2): the same operations elementwise,
+    a lane whose divisor is exactly 0 (det A, a ``nonzero`` step) gets NaN inputs.
+    """
+    m = assembly.m
+    a = [[f"A_{i}_{j}" for j in range(m)] for i in range(m)]
+    names = assembly.piece_names()
+    unpacked = [*(x for row in a for x in row), *names]
+    weights = None
+    if assembly.parametric:
+        weights = ([f"d_{i}" for i in range(m)], [f"l_{i}" for i in range(m)])
+        unpacked += [*weights[0], *weights[1]]
+    ud = [f"ud_{j}" for j in range(m)]
+    det = determinant_text(a)
+    divisor = "det_nz" if lanes else "det"
+    steps = assembly.program(a, names, ud, "M", divisor, lambda v: repr(float(v)), weights)
+    virtual = assembly.virtual_inputs(names) or ["nan"] * m
+    inputs = [step.name for step in steps if step.kind == "input"]
+    lines = ["def assemble(pieces, u_d):"]
+    if lanes:
+        lines.append(f"    {', '.join(unpacked)}, = [asarray(q, dtype=float) for q in pieces[:{len(unpacked)}]]")
+    else:
+        lines.append(f"    {', '.join(unpacked)}, = pieces[:{len(unpacked)}]")
+    lines.append(f"    {', '.join(ud)}, = u_d")
+    if lanes:  # m = 2 only: everything elementwise, no matrix call
+        body = [f"det = {det}"]
+        if any(divisor in str(step.value) for step in steps):  # a lane with det A = 0 gets NaN inputs
+            body.append(f"{divisor} = where(det == 0.0, nan, det)")
+        for step in steps:
+            if step.kind in ("let", "input"):
+                body.append(f"{step.name} = {step.value}")
+            elif step.kind == "nonzero":
+                body.append(f"{step.name} = where({step.name} == 0.0, nan, {step.name})")
+            else:
+                raise ValueError(f"no lanes form of a {step.kind} step")
+        shape = f"broadcast({', '.join(unpacked)}).shape"
+        body.append(f"shape = {shape}")
+        outs = inputs + [f"broadcast_to({v}, shape)" for v in virtual] + ["broadcast_to(det, shape)"]
+        body.append(f"return [{', '.join(outs)}]")
+        lines.append("    with errstate(all='ignore'):")
+        lines += [f"        {line}" for line in body]
+    else:
+        if det is None or m == 1:  # the emitter's copy of A, for det_small and the solves
+            lines.append("    M = [" + ", ".join("[" + ", ".join(row) + "]" for row in a) + "]")
+        lines.append(f"    det = {det if det is not None else '_det(M)'}")
+        fail = "[" + ", ".join(["nan"] * m + virtual + ["det"]) + "]"
+        lines.append("    try:")
+        for step in steps:
+            if step.kind in ("let", "input"):
+                lines.append(f"        {step.name} = {step.value}")
+            elif step.kind == "nonzero":
+                lines += [f"        if {step.name} == 0.0:", f"            return {fail}"]
+            elif step.kind == "vector":
+                lines.append(f"        {step.name} = [" + ", ".join(step.value) + "]")
+            elif step.kind == "matrix":
+                lines.append(f"        {step.name} = [" + ", ".join("[" + ", ".join(r) + "]" for r in step.value) + "]")
+            else:  # a singular matrix raises ZeroDivisionError
+                lines.append(f"        {step.name} = _solve({step.value[0]}, {step.value[1]})")
+        lines += ["    except ZeroDivisionError:  # exactly singular: the run's singular test stops there",
+                  f"        return {fail}"]
+        lines.append(f"    return [{', '.join(inputs + virtual + ['det'])}]")
+    namespace: dict[str, Any] = {"nan": math.nan, "_det": det_small, "_solve": solve_small_dense, "asarray": np.asarray,
+                 "where": np.where, "broadcast": np.broadcast, "broadcast_to": np.broadcast_to,
+                 "errstate": np.errstate}
+    exec(compile("\n".join(lines) + "\n", f"<{type(assembly).__name__} m={m}>", "exec"), namespace)
+    return namespace["assemble"]
+
+
+class _Generated:
+    """Mixin: the generated functions are a cache, rebuilt after unpickling (not pickled)."""
+
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in ("float_function", "_lanes2")}
+
+
+@dataclass(frozen=True)
+class DtnmpcAssembly(_Generated):
+    """Law (20) of m outputs from its pieces [A(x) row-major (m*m), s_1..s_m].
 
     With T_hat block diagonal, H^T T_hat H = A^T D A and H^T T_hat M = A^T s, where
     D = diag(T_hat_i[rho_i, rho_i]) and s_i = sum_k T_hat_i[rho_i, k] M_i,k, so
 
         u = u_d - (A^T D A + lambda R)^(-1) A^T (s + D A u_d).
 
-    Parameters
+    For m = 1 this is the division u = u_d - A (s + d A u_d) / (d A^2 + lambda R).
+
+    Attributes
     ----------
-    m : int
-    d : sequence of float, length m
-        T_hat_i[rho_i, rho_i].
-    lam_r : sequence of float, length m
-        The diagonal of lambda R = lambda k_h diag(R_bar).
-
-    Returns
-    -------
-    (scalar, lanes) : two callables
-        ``f(pieces, u_d) -> [u_1..u_m, v_1..v_m, det]`` with pieces = [A row-major (m*m),
-        s (m)] as floats, or as arrays of shape (N,) (then u_d has m arrays too). Both carry
-        ``weights = (d, lam_r)``, the constants they assemble with.
+    d : tuple, length m
+        T_hat_i[rho_i, rho_i]: floats, or for a parametric law the layout's tuning
+        symbols (their values then come after the pieces, :meth:`weight_pieces`).
+    lam_r : tuple, length m
+        The diagonal of lambda R = lambda k_h diag(R_bar) (floats or symbols, as ``d``).
+    gain : float or None
+        The paper's factored one-input form (``paper`` weighting, m = 1): row rho of
+        T_hat is ``gain`` T_y, the piece is s = T_y . M, and the law is
+        u = u_d - gain A (s + weight A u_d) / (d A^2 + lambda R), with weight = T_y[rho].
+    weight : float or None
+        T_y[rho] of that form.
     """
-    d = [float(v) for v in d]
-    lam_r = [float(v) for v in lam_r]
 
-    def scalar(pieces, u_d):
-        return _general_law(pieces, u_d, d, lam_r, m)
+    d: tuple
+    lam_r: tuple
+    gain: float | None = None
+    weight: float | None = None
 
-    D = np.array(d)
-    L = np.diag(lam_r)
+    #: The exported law reads u_d (its interface takes it, :class:`~dtnmpc_cli.controllers.law.ExportInterface`).
+    reads_steady_input = True
 
-    if m == 2:  # written out: the common case, a few dozen float operations per sample
-        d0, d1 = d
-        l0, l1 = lam_r
+    @property
+    def m(self) -> int:
+        """Number of inputs."""
+        return len(self.d)
 
-        def law2(pieces, u_d):
-            """(u_0 numerator, u_1 numerator, det N, det A) of the unrolled law: floats or lanes."""
-            return _law2(pieces, u_d, d0, d1, l0, l1)
+    @cached_property
+    def parametric(self) -> bool:
+        """Whether the weights are the layout's tuning symbols (read at evaluation)."""
+        return _is_symbolic((*self.d, *self.lam_r))
 
-        def scalar(pieces, u_d):  # noqa: F811 - the same law as the general form, unrolled
-            p0, p1, det_n, det_a = law2(pieces, u_d)
-            if det_n == 0.0:
-                return [math.nan, math.nan, math.nan, math.nan, det_a]
-            return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, math.nan, math.nan, det_a]
+    def weight_pieces(self) -> list:
+        """What a parametric law compiles after its pieces for the assembly to read: d, lambda R."""
+        return [*self.d, *self.lam_r] if self.parametric else []
 
-        def lanes2(pieces, u_d):
-            """On lanes: the float form's arithmetic elementwise (no matrix call)."""
-            with np.errstate(all="ignore"):
-                p0, p1, det_n, det_a = law2([np.asarray(q, dtype=float) for q in pieces[:6]], u_d)
-                det_n = np.where(det_n == 0.0, np.nan, det_n)
-                nan = np.broadcast_to(np.nan, np.shape(det_a))  # read-only, no copy
-                return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, nan, nan, det_a]
+    def piece_names(self) -> list[str]:
+        """The per-output pieces' names in exported code: s_0 .. s_(m-1)."""
+        return [f"s_{i}" for i in range(self.m)]
 
-        scalar.weights = lanes2.weights = (tuple(d), tuple(lam_r))  # read by code export (codegen)
-        return scalar, lanes2
+    def closed_form(self, pieces: Sequence, u_d: Sequence) -> list | None:
+        """For m = 1: [u, v, A] as sympy (v NaN: the law has no virtual input); None for m > 1."""
+        if self.m != 1:
+            return None
+        A, s = pieces[0], pieces[1]
+        ud = u_d[0]
+        d, lam_r = self.d[0], self.lam_r[0]
+        if self.gain is None:
+            u = ud - A * (s + d * A * ud) / (d * A ** 2 + lam_r)
+        else:  # the paper's factorisation (row rho of T_hat = gain T_y), as eq. (20) is printed
+            u = ud - self.gain * A * (s + self.weight * A * ud) / (d * A ** 2 + lam_r)
+        return [u, sp.nan, A]
 
-    def lanes(pieces, u_d):
-        arrs, n = _lanes(list(pieces) + list(u_d), m)
-        A = np.stack(arrs[:m * m], axis=-1).reshape(n, m, m)
-        s = np.stack(arrs[m * m:m * m + m], axis=-1)
-        ud = np.stack(arrs[m * m + m:], axis=-1)
-        return _general_law_lanes(A, s, ud, np.broadcast_to(D, (n, m)), np.broadcast_to(L, (n, m, m)))
+    def virtual_inputs(self, pieces: Sequence[str]) -> list[str] | None:
+        """The outputs v_1..v_m among the named pieces: None (law (20) has no virtual input)."""
+        return None
 
-    scalar.weights = lanes.weights = (tuple(d), tuple(lam_r))  # read by code export (codegen)
-    return scalar, lanes
+    @cached_property
+    def float_function(self) -> Callable:
+        """:meth:`program` as a Python function on floats (generated once; the single run's
+        per-sample assembly): ``f(pieces, u_d) -> [u_1..u_m, v_1..v_m (NaN), det A]``."""
+        return _generated(self, lanes=False)
 
+    def scalar(self, pieces: Sequence[float], u_d: Sequence[float]) -> list[float]:
+        """The outputs [u_1..u_m, v_1..v_m (NaN), det A] on floats (a singular N gives NaN inputs).
 
-def dtnmpc_parametric_assembly(m: int) -> tuple[Callable, Callable]:
-    """Law (20) for m outputs with its weights read at evaluation (the tuning search).
+        ``pieces``: A(x) row-major (m*m), s (m), then for a parametric law d (m) and the
+        diagonal of lambda R (m).
+        """
+        return self.float_function(pieces, u_d)
 
-    The same law as :func:`dtnmpc_assembly`, but d_i = T_hat_i[rho_i, rho_i] and the
-    diagonal of lambda R are not constants: they come after the pieces, so they may be
-    floats or per-lane arrays of shape (N,) bound through
-    :meth:`~dtnmpc_cli.controllers.law.CompiledLaw.with_tuning_values`.
+    @cached_property
+    def _lanes2(self) -> Callable:
+        return _generated(self, lanes=True)
 
-    Returns
-    -------
-    (scalar, lanes) : two callables
-        ``f(pieces, u_d) -> [u_1..u_m, v_1..v_m, det]`` with pieces = [A row-major (m*m),
-        s (m), d (m), lambda R diagonal (m)].
-    """
-    k = m * m + m
+    def lanes(self, pieces: Sequence, u_d: Sequence) -> list:
+        """:meth:`scalar` on N lanes: pieces and u_d scalars or arrays of shape (N,).
 
-    if m == 2:
-        def scalar(pieces, u_d):
-            d0, d1, l0, l1 = pieces[k:k + 4]
-            p0, p1, det_n, det_a = _law2(pieces, u_d, d0, d1, l0, l1)
-            if det_n == 0.0:
-                return [math.nan, math.nan, math.nan, math.nan, det_a]
-            return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, math.nan, math.nan, det_a]
-
-        def lanes(pieces, u_d):
-            with np.errstate(all="ignore"):
-                q = [np.asarray(v, dtype=float) for v in pieces[:k + 4]]
-                p0, p1, det_n, det_a = _law2(q, u_d, *q[k:k + 4])
-                det_n = np.where(det_n == 0.0, np.nan, det_n)
-                nan2 = np.broadcast_to(np.nan, np.shape(det_a))  # read-only, no copy
-                return [u_d[0] - p0 / det_n, u_d[1] - p1 / det_n, nan2, nan2, det_a]
-        return scalar, lanes
-
-    def scalar(pieces, u_d):  # noqa: F811 - the general form
-        return _general_law(pieces, u_d, list(pieces[k:k + m]), list(pieces[k + m:k + 2 * m]), m)
-
-    def lanes(pieces, u_d):  # noqa: F811 - the general form
+        m = 2: the program's arithmetic elementwise; m > 2: batched ``numpy.linalg.solve``.
+        """
+        m = self.m
+        k = m * m + m
+        if m == 2:
+            return self._lanes2(pieces, u_d)
         arrs, n = _lanes(list(pieces) + list(u_d), m)
         A = np.stack(arrs[:m * m], axis=-1).reshape(n, m, m)
         s = np.stack(arrs[m * m:k], axis=-1)
-        D = np.stack(arrs[k:k + m], axis=-1)
-        L = np.stack(arrs[k + m:k + 2 * m], axis=-1)
-        ud = np.stack(arrs[k + 2 * m:], axis=-1)
-        return _general_law_lanes(A, s, ud, D, L[:, :, None] * np.eye(m))
+        if self.parametric:
+            D = np.stack(arrs[k:k + m], axis=-1)
+            L = np.stack(arrs[k + m:k + 2 * m], axis=-1)[:, :, None] * np.eye(m)
+            ud = np.stack(arrs[k + 2 * m:], axis=-1)
+        else:
+            D = np.broadcast_to(np.array(self.d, dtype=float), (n, m))
+            L = np.broadcast_to(np.diag(np.array(self.lam_r, dtype=float)), (n, m, m))
+            ud = np.stack(arrs[k:], axis=-1)
+        return _general_law_lanes(A, s, ud, D, L)
 
-    return scalar, lanes
+    def program(self, a: Sequence[Sequence[str]], pieces: Sequence[str], ud: Sequence[str],
+                matrix: str, det: str, literal: Callable[[float], str],
+                weights: tuple | None = None) -> list[Step]:
+        """Law (20)'s assembly, operation for operation, as printable steps: the one
+        description the float assembly (:attr:`float_function`, generated from it), the
+        lanes (m = 2) and the C and Python emitters are made from.
+
+        Parameters
+        ----------
+        a : m x m names of A(x)'s entries
+        pieces : names of s_1..s_m
+        ud : names of u_d
+        matrix, det : str
+            Names of the emitter's copy of A (for m > 2) and of det A (not used here).
+        literal : callable
+            Prints a float constant in the target.
+        weights : (names of d, names of lambda R), optional
+            For a parametric law: the weights are read from these names, not printed.
+        """
+        m = self.m
+        if weights is not None:
+            dl, ll = list(weights[0]), list(weights[1])
+        elif self.parametric:
+            raise ValueError("a parametric law has no printed assembly (its weights are arguments)")
+        else:
+            dl = [literal(float(v)) for v in self.d]
+            ll = [literal(float(v)) for v in self.lam_r]
+        s = list(pieces)
+        if m == 2:  # written out: a few dozen float operations
+            return [
+                Step("let", "e_0", f"{s[0]} + {dl[0]} * ({a[0][0]} * {ud[0]} + {a[0][1]} * {ud[1]})"),
+                Step("let", "e_1", f"{s[1]} + {dl[1]} * ({a[1][0]} * {ud[0]} + {a[1][1]} * {ud[1]})"),
+                Step("let", "r_0", f"{a[0][0]} * e_0 + {a[1][0]} * e_1"),
+                Step("let", "r_1", f"{a[0][1]} * e_0 + {a[1][1]} * e_1"),
+                Step("let", "n_00", f"{a[0][0]} * {dl[0]} * {a[0][0]} + {a[1][0]} * {dl[1]} * {a[1][0]} + {ll[0]}"),
+                Step("let", "n_01", f"{a[0][0]} * {dl[0]} * {a[0][1]} + {a[1][0]} * {dl[1]} * {a[1][1]}"),
+                Step("let", "n_11", f"{a[0][1]} * {dl[0]} * {a[0][1]} + {a[1][1]} * {dl[1]} * {a[1][1]} + {ll[1]}"),
+                Step("let", "det_n", "n_00 * n_11 - n_01 * n_01"),
+                Step("nonzero", "det_n"),
+                Step("input", "w_0", f"{ud[0]} - (n_11 * r_0 - n_01 * r_1) / det_n"),
+                Step("input", "w_1", f"{ud[1]} - (n_00 * r_1 - n_01 * r_0) / det_n"),
+            ]
+        # the general form: N delta = rhs, u = u_d - delta (sums from 0, elimination with pivoting)
+        zero = literal(0.0)
+        steps = []
+        for i in range(m):
+            au = " + ".join(f"{a[i][j]} * {ud[j]}" for j in range(m))
+            steps.append(Step("let", f"e_{i}", f"{s[i]} + {dl[i]} * ({zero} + {au})"))
+        steps.append(Step("vector", "rhs", tuple(f"{zero} + " + " + ".join(f"{a[i][j]} * e_{i}" for i in range(m))
+                                                 for j in range(m))))
+        steps.append(Step("matrix", "N", tuple(
+            tuple(f"({zero} + " + " + ".join(f"{a[i][j]} * {dl[i]} * {a[i][k]}" for i in range(m)) + ") + "
+                  + (ll[j] if j == k else zero) for k in range(m)) for j in range(m))))
+        steps.append(Step("solve", "delta", ("N", "rhs")))
+        steps += [Step("input", f"w_{j}", f"{ud[j]} - delta[{j}]") for j in range(m)]
+        return steps
 
 
-def flc_assembly(m: int) -> tuple[Callable, Callable]:
-    """Law (5) for m outputs from its pieces: u = A(x)^(-1) (v - b(x)), for floats and for lanes.
+@dataclass(frozen=True)
+class FlcAssembly(_Generated):
+    """Law (5) of m outputs from its pieces [A(x) row-major (m*m), v_1..v_m, b_1..b_m]:
+    u = A(x)^(-1) (v - b(x)), b_i = L_f^rho_i h_i (for m = 1, u = (v - b) / A).
 
-    Returns
-    -------
-    (scalar, lanes) : two callables
-        ``f(pieces, u_d) -> [u_1..u_m, v_1..v_m, det]`` with pieces = [A row-major (m*m),
-        v (m), b (m)]; u_d is not used.
+    Attributes
+    ----------
+    m : int
+        Number of inputs (the gains are in the pieces v_i).
     """
 
-    def scalar(pieces, u_d):
-        A = [list(pieces[i * m:(i + 1) * m]) for i in range(m)]
-        v = list(pieces[m * m:m * m + m])
-        b = pieces[m * m + m:m * m + 2 * m]
-        try:
-            u = solve_small_dense(A, [v[i] - b[i] for i in range(m)])
-        except ZeroDivisionError:  # exactly singular: the run's singular test stops there
-            u = [math.nan] * m
-        return u + v + [det_small(A)]
+    m: int
 
-    if m == 2:  # written out: Cramer's rule
-        def scalar(pieces, u_d):  # noqa: F811 - the same law as the general form, unrolled
-            a, b, c, e, v0, v1, b0, b1 = pieces[:8]
-            det = a * e - b * c
-            if det == 0.0:
-                return [math.nan, math.nan, v0, v1, det]
-            r0, r1 = v0 - b0, v1 - b1
-            return [(e * r0 - b * r1) / det, (a * r1 - c * r0) / det, v0, v1, det]
+    #: The exported law does not read u_d.
+    reads_steady_input = False
 
-    if m == 2:  # on lanes: the same Cramer's rule, elementwise
-        def lanes(pieces, u_d):
-            a, b, c, e, v0, v1, b0, b1 = (np.asarray(q, dtype=float) for q in pieces[:8])
-            with np.errstate(all="ignore"):
-                det = a * e - b * c
-                den = np.where(det == 0.0, np.nan, det)
-                r0, r1 = v0 - b0, v1 - b1
-                shape = np.broadcast(a, b, c, e, v0, v1, b0, b1).shape
-                return [(e * r0 - b * r1) / den, (a * r1 - c * r0) / den, np.broadcast_to(v0, shape),
-                        np.broadcast_to(v1, shape), np.broadcast_to(det, shape)]
-        return scalar, lanes
+    @property
+    def parametric(self) -> bool:
+        """Always False: the gains of a parametric law are in its pieces."""
+        return False
 
-    def lanes(pieces, u_d):
+    def weight_pieces(self) -> list:
+        """Nothing: the law has no weights of its own."""
+        return []
+
+    def piece_names(self) -> list[str]:
+        """The per-output pieces' names in exported code: v_0 .. v_(m-1), then b_0 .. b_(m-1)."""
+        return [f"v_{i}" for i in range(self.m)] + [f"b_{i}" for i in range(self.m)]
+
+    def closed_form(self, pieces: Sequence, u_d: Sequence) -> list | None:
+        """For m = 1: [(v - b) / A, v, A] as sympy; None for m > 1."""
+        if self.m != 1:
+            return None
+        A, v, b = pieces[0], pieces[1], pieces[2]
+        return [(v - b) / A, v, A]
+
+    def virtual_inputs(self, pieces: Sequence[str]) -> list[str]:
+        """The outputs v_1..v_m among the named pieces: the first m after A(x)."""
+        return list(pieces[:self.m])
+
+    @cached_property
+    def float_function(self) -> Callable:
+        """:meth:`program` as a Python function on floats (generated once; see
+        :attr:`DtnmpcAssembly.float_function`)."""
+        return _generated(self, lanes=False)
+
+    def scalar(self, pieces: Sequence[float], u_d: Sequence[float]) -> list[float]:
+        """The outputs [u_1..u_m, v_1..v_m, det A] on floats (a singular A gives NaN inputs)."""
+        return self.float_function(pieces, u_d)
+
+    @cached_property
+    def _lanes2(self) -> Callable:
+        return _generated(self, lanes=True)
+
+    def lanes(self, pieces: Sequence, u_d: Sequence) -> list:
+        """:meth:`scalar` on N lanes: pieces scalars or arrays of shape (N,) (m = 2 elementwise
+        from :meth:`program`, m > 2 batched ``numpy.linalg.solve``)."""
+        m = self.m
+        if m == 2:
+            return self._lanes2(pieces, u_d)
         arrs, n = _lanes(list(pieces), m)
         A = np.stack(arrs[:m * m], axis=-1).reshape(n, m, m)
         v = np.stack(arrs[m * m:m * m + m], axis=-1)
@@ -276,4 +442,21 @@ def flc_assembly(m: int) -> tuple[Callable, Callable]:
                 u[ok] = np.linalg.solve(A[ok], (v - b)[ok][..., None])[..., 0]
         return [u[:, j] for j in range(m)] + [v[:, j] for j in range(m)] + [det_a]
 
-    return scalar, lanes
+    def program(self, a: Sequence[Sequence[str]], pieces: Sequence[str], ud: Sequence[str],
+                matrix: str, det: str, literal: Callable[[float], str],
+                weights: tuple | None = None) -> list[Step]:
+        """Law (5)'s assembly as printable steps (see :meth:`DtnmpcAssembly.program`).
+
+        In exported code det A is nonzero here (the singular test precedes); the float
+        assembly turns a division by zero into NaN inputs, the lanes divide by ``det``
+        with its zeros as NaN.
+        """
+        m = self.m
+        v, b = pieces[:m], pieces[m:]
+        if m == 2:  # Cramer's rule, the simulator's unrolled form
+            return [Step("let", "r_0", f"{v[0]} - {b[0]}"), Step("let", "r_1", f"{v[1]} - {b[1]}"),
+                    Step("input", "w_0", f"({a[1][1]} * r_0 - {a[0][1]} * r_1) / {det}"),
+                    Step("input", "w_1", f"({a[0][0]} * r_1 - {a[1][0]} * r_0) / {det}")]
+        return [Step("vector", "rhs", tuple(f"{v[i]} - {b[i]}" for i in range(m))),
+                Step("solve", "sol", (matrix, "rhs")),
+                *(Step("input", f"w_{j}", f"sol[{j}]") for j in range(m))]

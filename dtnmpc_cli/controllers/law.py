@@ -1,5 +1,10 @@
 """The law record: a designed controller, compiled, with a documented argument layout.
 
+A law is its *pieces* (sympy expressions in the layout's arguments: the decoupling
+matrix A(x), row-major, then per-output terms) and its *assembly*
+(:mod:`dtnmpc_cli.controllers.assembly`, a small record of the law's weights that
+turns the pieces into the outputs), the same for every number of inputs m.
+
 Every law, whatever its controller, is compiled to one function of fixed
 argument order (see :class:`LawLayout`)
 
@@ -20,6 +25,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -27,7 +33,8 @@ import sympy as sp
 from ..numeric import compile_exprs
 from ..symbolic import TIME, SymbolicPlant, references_at
 
-__all__ = ["LawLayout", "CompiledLaw", "DtnmpcDesign", "FlcDesign", "law_layout", "bound_tuning"]
+__all__ = ["LawLayout", "CompiledLaw", "DtnmpcDesign", "FlcDesign", "ExportInterface", "DTNMPC_EXPORT",
+           "FLC_EXPORT", "law_layout", "bound_tuning"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +87,54 @@ def law_layout(plant: SymbolicPlant, m: int = 1) -> LawLayout:
 
 
 @dataclass(frozen=True)
+class ExportInterface:
+    """How an exported law is called and documented (:mod:`dtnmpc_cli.codegen`).
+
+    Text lines may contain ``{P}``, the plant's prefix in the generated code.
+
+    Attributes
+    ----------
+    history : bool
+        The exported function takes the previous state and u_d: ``P_name(t, x, x_prev,
+        u_d, u)``; otherwise ``P_name(t, x, u)``.
+    c_comment : tuple of str
+        The C header's comment above the declaration.
+    python_doc : tuple of str
+        The Python function's docstring, one input.
+    python_doc_several : tuple of str
+        The same for several inputs.
+    """
+
+    history: bool
+    c_comment: tuple
+    python_doc: tuple
+    python_doc_several: tuple
+
+
+#: The exported DT-NMPC law (20): it reads the previous sample's state and u_d.
+DTNMPC_EXPORT = ExportInterface(
+    True,
+    ("/* DT-NMPC, law (20). t: time, s (the reference w(t) is compiled in); x: the state",
+     "   now; x_prev: the state at the previous sample (pass x at the first sample);",
+     "   u_d: the steady-state input; u: written on return 0. */"),
+    ("DT-NMPC, law (20): (code, u) at time t, state x, previous state x_prev",
+     "(pass x at the first sample) and steady-state input u_d (a sequence of",
+     "{P}_NU floats). u is a tuple of {P}_NU floats, or None when code != 0."),
+    ("DT-NMPC, law (20): (code, u) at time t, state x, previous state x_prev",
+     "(pass x at the first sample) and steady-state inputs u_d ({P}_NU floats).",
+     "u is a tuple of {P}_NU floats, or None when code != 0."))
+
+#: The exported FLC law (5): a function of time and state only.
+FLC_EXPORT = ExportInterface(
+    False,
+    ("/* FLC, law (5). t: time, s; x: the state now; u: written on return 0. */",),
+    ("FLC, law (5): (code, u) at time t and state x. u is a tuple of",
+     "{P}_NU floats, or None when code != 0."),
+    ("FLC, law (5): (code, u) at time t and state x. u is a tuple of",
+     "{P}_NU floats, or None when code != 0."))
+
+
+@dataclass(frozen=True)
 class DtnmpcDesign:
     """The printable design of a DT-NMPC law (20).
 
@@ -112,10 +167,10 @@ class DtnmpcDesign:
 
     T_y: list
     T_hat: list
-    R: float
+    R: float | list
     lambda_: float
     H_at_x0: list
-    u_d: float
+    u_d: float | list
     u_d_quasi_static: bool
     lie: str
     dt: float
@@ -126,6 +181,26 @@ class DtnmpcDesign:
     def as_dict(self) -> dict:
         """The design as the JSON documents print it (``lambda`` for ``lambda_``)."""
         return {("lambda" if f.name == "lambda_" else f.name): getattr(self, f.name) for f in fields(self)}
+
+    def description(self, tuning, relative_degree: int, m: int) -> str:
+        """One line naming the law and its tuning (the exported code's header).
+
+        Parameters
+        ----------
+        tuning : DtnmpcTuning
+            The tuning the law was designed with.
+        relative_degree : int
+        m : int
+            Number of inputs.
+        """
+        if m == 1:
+            return (f"DT-NMPC (law 20): Ty = {float(tuning.Ty):g}, lambda = {float(tuning.lambda_):g}, "
+                    f"kh = {int(tuning.kh)}, Rbar = {float(tuning.Rbar):g}, lie = {tuning.lie}, "
+                    f"relative degree {relative_degree}.")
+        degrees = ", ".join(str(len(r) - 1) for r in self.T_y)
+        return (f"DT-NMPC (law 20, T_hat block diagonal): Ty = {_numbers(tuning.Ty)}, "
+                f"lambda = {float(tuning.lambda_):g}, kh = {int(tuning.kh)}, Rbar = {_numbers(tuning.Rbar)}, "
+                f"lie = {tuning.lie}, relative degrees [{degrees}].")
 
 
 @dataclass(frozen=True)
@@ -147,21 +222,46 @@ class FlcDesign:
         """The design as the JSON documents print it."""
         return {"gains": self.gains, "poles": self.poles}
 
+    def description(self, tuning, relative_degree: int, m: int) -> str:
+        """One line naming the law and its gains (the exported code's header); see
+        :meth:`DtnmpcDesign.description`."""
+        if m == 1:
+            gains = ", ".join(f"{g:.6g}" for g in self.gains)
+            return (f"FLC (law 5): gains k_0..k_{relative_degree - 1} = [{gains}], "
+                    f"relative degree {relative_degree}.")
+        gains = "; ".join(", ".join(f"{g:.6g}" for g in row) for row in self.gains)
+        return (f"FLC (law 5, u = A(x)^-1 (v - b(x))): gains per output [{gains}], "
+                f"relative degrees [{', '.join(str(len(r)) for r in self.gains)}].")
+
+
+def _numbers(value) -> str:
+    """A tuning value of one number or one per channel, as the file writes it."""
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(f"{float(v):g}" for v in value) + "]"
+    return f"{float(value):g}"
+
 
 @dataclass(eq=False)
 class CompiledLaw:
-    """A synthesised controller: expressions, argument layout and compiled function.
+    """A synthesised controller: pieces, assembly, argument layout and compiled function.
 
     Attributes
     ----------
     name : str
         The controller's registry name (:mod:`dtnmpc_cli.controllers`).
     relative_degree : int
-    expressions : list of sympy.Expr
-        [u, v, decoupling] in the layout's arguments (nominal parameters folded in).
+        max(rho_1 .. rho_m).
+    pieces : list of sympy.Expr
+        In the layout's arguments (nominal parameters folded in): A(x) row-major (m*m
+        entries), then the per-output terms of the assembly (s_1..s_m for DT-NMPC,
+        v_1..v_m and b_1..b_m for FLC).
+    assembly : DtnmpcAssembly or FlcAssembly
+        Turns the pieces into the outputs [u_1..u_m, v_1..v_m, decoupling]; its fields
+        are the law's weights.
     layout : LawLayout
-    u_d : float
-        Steady-state input of the reference equilibrium (0 when not used).
+    u_d : float or numpy.ndarray of shape (m,)
+        Steady-state input of the reference equilibrium (0 when not used): a float for
+        one input.
     design : DtnmpcDesign or FlcDesign
     warnings : list of str
         Found while designing (never added to during a run).
@@ -175,25 +275,21 @@ class CompiledLaw:
     u_d_is_equilibrium : bool
         Whether u_d was designed as the reference equilibrium's input (DT-NMPC,
         ``offset_free``), so :meth:`equilibrium_inputs` need not solve for it again.
-    assembly : (callable, callable) or None
-        For m > 1 inputs: ``expressions`` are the law's pieces (A(x) row-major, then
-        per-output terms) and these functions (floats, lanes) assemble the outputs
-        [u_1..u_m, v_1..v_m, det A] from them (:mod:`dtnmpc_cli.controllers.assembly`).
     plant : SymbolicPlant
     """
 
     name: str
     relative_degree: int
-    expressions: list
+    pieces: list
+    assembly: Any
     layout: LawLayout
-    u_d: float
-    design: object
+    u_d: float | np.ndarray
+    design: Any
     warnings: list = field(default_factory=list)
     quasi_static: bool = False
     tuning_names: tuple = ()
     tuning_values: tuple = ()
     u_d_is_equilibrium: bool = False
-    assembly: tuple | None = field(default=None, repr=False)
     plant: SymbolicPlant | None = field(default=None, repr=False)
     _compiled: dict = field(default_factory=dict, repr=False)
 
@@ -202,10 +298,46 @@ class CompiledLaw:
         """The compiled function's arguments in call order (:attr:`LawLayout.args`)."""
         return self.layout.args
 
+    @property
+    def expressions(self) -> list:
+        """What the law's function compiles, in the layout's arguments.
+
+        The closed form [u, v, decoupling] of the assembly when it has one (m = 1: one
+        expression, one common-subexpression pass, as the paper writes the law); otherwise
+        the pieces, then the weights a parametric assembly reads at evaluation.
+        """
+        return self._expressions()[1]
+
+    def _expressions(self) -> tuple[bool, list]:
+        key = "expressions"
+        if key not in self._compiled:
+            closed = self.assembly.closed_form(self.pieces, self.layout.steady_inputs)
+            self._compiled[key] = ((True, closed) if closed is not None
+                                   else (False, [*self.pieces, *self.assembly.weight_pieces()]))
+        return self._compiled[key]
+
+    @property
+    def closed(self) -> bool:
+        """Whether :attr:`expressions` is the closed form [u, v, decoupling] (else pieces, assembled)."""
+        return self._expressions()[0]
+
+    @property
+    def decoupling_matrix(self) -> sp.Matrix:
+        """A(x), shape (m, m), in the layout's arguments (for one input, [[L_g L_f^(rho-1) h]])."""
+        m = self.layout.m
+        return sp.Matrix(m, m, list(self.pieces[:m * m]))
+
+    @property
+    def decoupling_term(self) -> sp.Expr:
+        """The decoupling term L_g L_f^(rho-1) h of one input; det A(x) for several."""
+        if self.layout.m == 1:
+            return self.pieces[0]
+        return self.decoupling_matrix.det(method="berkowitz")
+
     def uses_previous_state(self) -> bool:
         """Whether the law reads the previous sample's state (the discrete Lie derivatives)."""
         prev = set(self.layout.previous)
-        return any(getattr(sp.sympify(e), "free_symbols", set()) & prev for e in self.expressions)
+        return any(getattr(sp.sympify(e), "free_symbols", set()) & prev for e in self.pieces)
 
     def steady_state_inputs(self, t: np.ndarray) -> np.ndarray:
         """u_d at the sample times ``t`` (shape (K,)): constant, or quasi-static along w(t).
@@ -241,6 +373,7 @@ class CompiledLaw:
         key = ("u_d", t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
         if key not in self._compiled:
             from ..equilibrium import equilibrium_inputs
+            assert self.plant is not None  # a quasi-static u_d is designed from the plant
             self._compiled[key] = equilibrium_inputs(self.plant, references_at(self.plant, t))
         return self._compiled[key]
 
@@ -259,6 +392,7 @@ class CompiledLaw:
         key = "u_eq"
         if key not in self._compiled:
             if self.plant.reference_is_constant:
+                u_eq: float | np.ndarray
                 if self.u_d_is_equilibrium and not self.warnings_about_u_d():
                     u_eq = self.u_d
                 else:
@@ -290,7 +424,7 @@ class CompiledLaw:
         return any("steady-state input u_d is set to 0" in w for w in self.warnings)
 
     def function(self, module: str = "math") -> Callable:
-        """The compiled law ``fn(t, *x, *xp, u_d) -> [u, v, decoupling]``.
+        """The compiled law ``fn(t, *x, *xp, *u_d) -> [u_1..u_m, v_1..v_m, decoupling]``.
 
         The tuning arguments of a parametric law are bound to :attr:`tuning_values`;
         :meth:`parametric_function` leaves them to the caller.
@@ -304,8 +438,9 @@ class CompiledLaw:
         """The compiled law with every argument of the layout, tuning included."""
         if module not in self._compiled:
             fn = compile_exprs(self.args, self.expressions, module)
-            if self.assembly is not None:
-                fn = _assembled(fn, self.assembly[0 if module == "math" else 1], self.layout)
+            if not self.closed:
+                assemble = self.assembly.float_function if module == "math" else self.assembly.lanes
+                fn = _assembled(fn, assemble, self.layout)
             self._compiled[module] = fn
         return self._compiled[module]
 
@@ -338,7 +473,7 @@ class CompiledLaw:
 
 
 def _assembled(pieces_fn: Callable, assemble: Callable, layout: LawLayout) -> Callable:
-    """A multi-input law's function: compiled pieces, then the numeric assembly."""
+    """A law's function from its compiled pieces, then the numeric assembly (floats or lanes)."""
     lo = 1 + 2 * layout.n
     hi = lo + layout.m
 
