@@ -68,6 +68,12 @@ def is_model_domain_error(exc: BaseException) -> bool:
     adding a tuple to a float, is a bug of the code: the caller re-raises it instead of
     reporting a ``domain_error``.
 
+    A ValueError is the model's when a math function raised it from the compiled model code
+    (the innermost frame of its traceback is generated code, a file name in angle brackets such
+    as ``<lambdifygenerated-3>``), whatever its wording: Python 3.14 words ``math.sqrt(-1)`` as
+    "expected a nonnegative input", not "math domain error". The wordings of Python 3.11-3.13
+    are recognised too, for a math function called from one of our own helpers.
+
     Parameters
     ----------
     exc : BaseException
@@ -83,8 +89,21 @@ def is_model_domain_error(exc: BaseException) -> bool:
     if isinstance(exc, TypeError):
         return "complex" in text
     if isinstance(exc, ValueError):
-        return "math domain error" in text or "NaN" in text
+        return _raised_in_generated_code(exc) or "math domain error" in text or "NaN" in text
     return False
+
+
+def _raised_in_generated_code(exc: BaseException) -> bool:
+    """Whether the innermost Python frame of ``exc``'s traceback is code compiled from the model
+    (lambdify's ``<lambdifygenerated-N>``, an assembly's ``<DtnmpcAssembly m=2>``): a C math function
+    called there adds no frame of its own."""
+    tb = exc.__traceback__
+    if tb is None:
+        return False
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    name = tb.tb_frame.f_code.co_filename
+    return name.startswith("<") and name.endswith(">")
 
 
 def run_length(plant: SymbolicPlant, t_final: float | None, dt: float | None,

@@ -283,3 +283,31 @@ def test_errors_of_the_code_are_not_domain_errors(fn):
     # a bug of the simulator (a tuple plus a float, a bad index or call) must propagate
     exc = _raised(fn)
     assert not is_model_domain_error(exc), exc
+
+
+def test_a_math_error_raised_in_compiled_model_code_is_the_models_whatever_its_wording():
+    # Python 3.14 words math.sqrt(-1) "expected a nonnegative input, got -1.0", not "math domain
+    # error": what decides is where it was raised, the model's generated code (here a builtin
+    # raising a ValueError of another wording, called from code compiled as lambdify names it)
+    generated: dict = {}
+    exec(compile("def f(x):\n    return int(x)\n", "<lambdifygenerated-0>", "exec"), generated)
+    exc = _raised(lambda: generated["f"]("expected a nonnegative input, got -1.0"))
+    assert isinstance(exc, ValueError) and "domain" not in str(exc)
+    assert is_model_domain_error(exc)
+    # the same error raised in our own code is a bug, not the model's
+    assert not is_model_domain_error(_raised(lambda: int("expected a nonnegative input")))
+
+
+def test_the_compiled_model_raises_from_generated_code():
+    # the premise of the rule above, on the real seam: sqrt of a negative number in a compiled law
+    import sympy as sp
+
+    from dtnmpc_cli.numeric import compile_exprs
+    x = sp.Symbol("x", real=True)
+    f = compile_exprs([x], [sp.sqrt(x)], module="math")
+    exc = _raised(lambda: f(-1.0))
+    assert isinstance(exc, ValueError) and is_model_domain_error(exc)
+    tb = exc.__traceback__
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    assert tb.tb_frame.f_code.co_filename.startswith("<")
