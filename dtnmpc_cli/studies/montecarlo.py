@@ -52,7 +52,7 @@ from .memory import (
 )
 from .montecarlo_result import ControllerStudy, MonteCarloResult
 
-# the draws, the memory plan and the result have homes of their own; their names stay importable here
+# the draws, the memory plan and the result have homes of their own; the study's names stay importable here
 __all__ = ["run_montecarlo", "run_chunk", "study", "estimate_seconds", "LONG_STUDY_SCENARIO_STEPS",
            "VarySpec", "parse_vary", "parse_vary_option", "draw_samples", "parameter_matrix",
            "iter_parameter_chunks", "check_draws", "check_seed", "check_samples", "MemoryPlan", "plan_memory",
