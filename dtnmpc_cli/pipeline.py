@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 from .analysis import Analysis, analyse
 from .controllers import EVERY_CONTROLLER, CompiledLaw, controller_names, design, file_tuning
+from .controllers.law import DtnmpcDesign
 from .errors import AnalysisError, AnalysisRefused, SpecError, parameter
 from .formatting import format_complex, format_modulus, format_number
 from .metrics import ChannelMetrics, Metrics, channel_metrics, compute_metrics
@@ -136,9 +137,8 @@ def check_plant(source: str | os.PathLike | SymbolicPlant, *,
             stab.append(st)
             _add_new(warnings, law.warnings)
     # the note spells out the paper weighting (with "integral" the horizon k_h dt shapes T_hat)
-    dtnmpc = plant.spec.controllers.dtnmpc
-    notes = ((kh_cancels_note(plant),) if "dtnmpc" in laws and not plant.is_mimo
-             and dtnmpc is not None and dtnmpc.weighting == "paper" else ())
+    notes = ((kh_cancels_note(plant),) if not plant.is_mimo and any(
+        isinstance(law.design, DtnmpcDesign) and law.design.weighting == "paper" for law in laws.values()) else ())
     return CheckResult(plant, analysis, laws, tuple(stab), tuple(warnings), notes)
 
 

@@ -563,14 +563,21 @@ def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
     if abs(v) <= ZERO_TOLERANCE * scale:
         return "= 0"
     v0, _ = value(np.asarray(plant.x0, dtype=float))
+    return _against_x0(lambda state: value(state)[0], np.asarray(x, dtype=float)[:n], v, v0)
+
+
+def _against_x0(fn, x: np.ndarray, v: float, v0: float) -> str:
+    """The simulator's singular test of the value v = fn(x) against v0 = fn(x0): ``"= 0"`` when
+    |v| <= SINGULAR_TOL |v0|, ``"is not finite"`` when 1/v passes the same test (a pole of the
+    term), else whether the set is within the equilibrium's reach (:func:`_within_reach`);
+    ``""`` when v0 gives no scale (zero or not finite)."""
     if not (math.isfinite(v0) and v0 != 0.0):
         return ""
     if abs(v) <= SINGULAR_TOL * abs(v0):
         return "= 0"
-    # "infinite" in the same sense: 1/dec passes the same test (a pole of the term)
     if SINGULAR_TOL * abs(v) >= abs(v0):
         return "is not finite"
-    return _within_reach(lambda state: value(state)[0], np.asarray(x, dtype=float)[:n], v)
+    return _within_reach(fn, x, v)
 
 
 def _determinant_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
@@ -589,14 +596,7 @@ def _determinant_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
         return "is not finite"
     if v == 0.0:
         return "= 0"
-    v0 = det(np.asarray(plant.x0, dtype=float))
-    if not (math.isfinite(v0) and v0 != 0.0):
-        return ""
-    if abs(v) <= SINGULAR_TOL * abs(v0):
-        return "= 0"
-    if SINGULAR_TOL * abs(v) >= abs(v0):
-        return "is not finite"
-    return _within_reach(det, np.asarray(x, dtype=float)[:plant.n], v)
+    return _against_x0(det, np.asarray(x, dtype=float)[:plant.n], v, det(np.asarray(plant.x0, dtype=float)))
 
 
 #: How far from the true equilibrium a solved one may lie, relative to 1 + |x*|: where the singular

@@ -18,6 +18,7 @@ from rich.table import Table
 from rich.text import Text
 
 from ..controllers import controller, controller_label, has_virtual_input
+from ..controllers.law import DtnmpcDesign
 from ..controllers.weighting import describe_error_polynomial
 from ..formatting import (
     clean_number,
@@ -118,9 +119,9 @@ def check_renderables(result) -> list:
         d.append(f"  z = T(x) = [{', '.join(str(e) for e in a.transformation)}]\n")
     if a.alpha is not None:
         d.append(f"  alpha(x) = {a.alpha}\n  beta(x) = {a.beta}\n")
-    for name, law in result.laws.items():
+    for law in result.laws.values():
         det = law.design.as_dict()
-        if name == "dtnmpc":
+        if isinstance(law.design, DtnmpcDesign):
             d.append("DT-NMPC design (eqs. 9, 16-20)\n", style="bold")
             d.append(f"  T_y = {format_vector(det['T_y'], clean=True)}\n")
             d.append(f"  T_hat ({_WEIGHTING_FORMULA.get(det.get('weighting', 'paper'), '')}) =\n")
@@ -517,9 +518,9 @@ def mimo_check_renderables(result: CheckResult) -> list:
 def _mimo_design_lines(d: Text, result: CheckResult) -> None:
     """Each designed law of a plant of several inputs, output by output (as ``check --json``'s ``controllers``)."""
     p = result.plant
-    for name, law in result.laws.items():
+    for law in result.laws.values():
         det = law.design.as_dict()
-        if name == "dtnmpc":
+        if isinstance(law.design, DtnmpcDesign):
             d.append("DT-NMPC design (eqs. 9, 16-20; T_hat block diagonal, one block per output)\n", style="bold")
             for i, out in enumerate(p.output_names):
                 t_hat = np.asarray(det["T_hat"][i], dtype=float)
