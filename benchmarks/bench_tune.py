@@ -2,7 +2,7 @@
 
 Run: python benchmarks/bench_tune.py [--budget N]
 
-One search (flexible joint, paper weighting, the README's first target:
+One search (flexible joint, paper weighting, docs/tune.md's first target:
 settling <= 3 s, overshoot <= 0.5 %, |u| <= 75 V) of N candidate loops of
 1000 steps each (dt = 0.01 s, t_final = 10 s), timed end to end (compiling
 the parametric law, screening, refining, the stability checks and the Pareto

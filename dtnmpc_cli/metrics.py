@@ -1,4 +1,4 @@
-"""Closed-loop metrics, pure numpy (definitions: README "Metrics"; why: docs/paper-analysis.md sec. 7).
+"""Closed-loop metrics, pure numpy (definitions: docs/simulate.md, "Metrics"; why: docs/paper-analysis.md sec. 7).
 
 All functions work on a batch: outputs of shape (N, K + 1) over common sample
 times of shape (K + 1,); a single run is N = 1. The step is
