@@ -137,21 +137,25 @@ def _f(v, spec=".3g"):
     return format_number(v, spec, "not settled")
 
 
-def _explain_pendulum(result: SimulationResult, controller: str, metric: str, measured, cache: dict) -> str:
+def _pendulum_dtnmpc(result: SimulationResult, controller: str, metric: str, measured, cache: dict) -> str:
     exact = _zoh_exact(result, controller, cache)
     m2 = _band_metrics(exact, 0.02)
     m1 = _band_metrics(exact, 0.01)
-    if controller == "dtnmpc":
-        if metric == "settling_time_s":
-            return (f"the paper's settling time matches a 1 % band: {_f(m1['settling_time_s'])} s "
-                    f"with the input held between samples and an accurate integrator (rk45); "
-                    f"{_f(m2['settling_time_s'])} s in a 2 % band")
-        if metric == "overshoot_pct":
-            return (f"backward Euler (eq. 6) adds numerical damping; the same loop integrated "
-                    f"accurately (rk45) gives {_f(m2['overshoot_pct'], '.2f')} %")
-        return "u(0) of law (20) at x0 = [pi, 0]; the table rounds it"
-    # FLC
-    run = next(r for r in result.runs if r.controller == "flc")
+    if metric == "settling_time_s":
+        return (f"the paper's settling time matches a 1 % band: {_f(m1['settling_time_s'])} s "
+                f"with the input held between samples and an accurate integrator (rk45); "
+                f"{_f(m2['settling_time_s'])} s in a 2 % band")
+    if metric == "overshoot_pct":
+        return (f"backward Euler (eq. 6) adds numerical damping; the same loop integrated "
+                f"accurately (rk45) gives {_f(m2['overshoot_pct'], '.2f')} %")
+    return "u(0) of law (20) at x0 = [pi, 0]; the table rounds it"
+
+
+def _pendulum_flc(result: SimulationResult, controller: str, metric: str, measured, cache: dict) -> str:
+    exact = _zoh_exact(result, controller, cache)
+    m2 = _band_metrics(exact, 0.02)
+    m1 = _band_metrics(exact, 0.01)
+    run = next(r for r in result.runs if r.controller == controller)
     if metric == "u_max_abs":
         v_max = cast(Metrics, run.metrics).v_max_abs  # the paper's plants have one input
         return (f"the table's value is max|v| = {v_max:.3f} (= 3 pi, the virtual input); "
@@ -164,34 +168,45 @@ def _explain_pendulum(result: SimulationResult, controller: str, metric: str, me
             "with gains [3, 0.7 + b] (eq. 31 keeps the friction; law (5) cancels it)")
 
 
-def _explain_flexible(result: SimulationResult, controller: str, metric: str, measured, cache: dict) -> str:
+def _flexible_dtnmpc(result: SimulationResult, controller: str, metric: str, measured, cache: dict) -> str:
     run = next(r for r in result.runs if r.controller == controller)
     plant = result.plant
     mgl = dict(zip(plant.parameter_names, plant.parameter_values))
     assumed = ""
     if {"M", "grav", "Llink"} <= set(mgl):
         assumed = f" (M g L = {mgl['M'] * mgl['grav'] * mgl['Llink']:.4g} N m assumed; not printed)"
-    if controller == "dtnmpc":
-        ev = run.stability.eigenvalues
-        unstable = ""
-        if ev is not None and run.stability.stable is False:
-            worst = max(ev, key=lambda z: z.real)
-            unstable = (f"; the loop linearised at x1 = pi is unstable (eigenvalue "
-                        f"{worst.real:+.3g}{'' if abs(worst.imag) < 1e-9 else f'{worst.imag:+.3g}j'})")
-        y_end = run.trajectory.y[-1, 0]  # one output: column 0
-        if metric == "u_max_abs":
-            return (f"the printed tuning gives u(0) = {run.trajectory.u[0, 0]:.3g} V, not 75 V: Table 2 is "
-                    "not reproduced by it" + assumed)
-        if metric == "settling_time_s":
-            return (f"with the printed tuning the link reaches only {y_end:.3g} rad of pi by "
-                    f"{run.trajectory.t_final:g} s{unstable}; Table 2's 2.30 s is not reproduced" + assumed)
-        return "no overshoot because the link never reaches pi" + assumed
+    ev = run.stability.eigenvalues
+    unstable = ""
+    if ev is not None and run.stability.stable is False:
+        worst = max(ev, key=lambda z: z.real)
+        unstable = (f"; the loop linearised at x1 = pi is unstable (eigenvalue "
+                    f"{worst.real:+.3g}{'' if abs(worst.imag) < 1e-9 else f'{worst.imag:+.3g}j'})")
+    y_end = run.trajectory.y[-1, 0]  # one output: column 0
+    if metric == "u_max_abs":
+        return (f"the printed tuning gives u(0) = {run.trajectory.u[0, 0]:.3g} V, not 75 V: Table 2 is "
+                "not reproduced by it" + assumed)
+    if metric == "settling_time_s":
+        return (f"with the printed tuning the link reaches only {y_end:.3g} rad of pi by "
+                f"{run.trajectory.t_final:g} s{unstable}; Table 2's 2.30 s is not reproduced" + assumed)
+    return "no overshoot because the link never reaches pi" + assumed
+
+
+def _flexible_flc(result: SimulationResult, controller: str, metric: str, measured, cache: dict) -> str:
+    run = next(r for r in result.runs if r.controller == controller)
     if metric == "u_max_abs":
         return "u(0) = k0 pi / (f c), independent of M g L"
     gains = ", ".join(f"{g:.3f}" for g in cast(FlcDesign, run.law.design).gains)
     return (f"exact cancellation with the Bessel gains [{gains}] gives a near-"
             "critically damped loop; the paper's eq. (24) has coefficients that do not follow from "
             "(23), so its FLC was not an exact cancellation; Table 2's FLC row does not reproduce")
+
+
+#: Why a row of the paper differs from the measurement: table -> {the paper's law: explain}, the same
+#: keys as :data:`PAPER_TABLES` (the paper's rows, not a choice among the registry's laws)
+_EXPLANATIONS = {
+    "Table 2": {"dtnmpc": _flexible_dtnmpc, "flc": _flexible_flc},
+    "Table 4": {"dtnmpc": _pendulum_dtnmpc, "flc": _pendulum_flc},
+}
 
 
 def reproduce(progress=None) -> list[ReproduceTable]:
@@ -212,7 +227,6 @@ def reproduce(progress=None) -> list[ReproduceTable]:
         if progress:
             progress(f"{name}: simulating {file}")
         result = simulate_plant(shipped_plant(file))
-        explain = _explain_flexible if file == "flexible_joint.toml" else _explain_pendulum
         rows = []
         exact_runs: dict = {}
         for run in result.runs:
@@ -220,6 +234,7 @@ def reproduce(progress=None) -> list[ReproduceTable]:
                 mv = getattr(run.metrics, metric)
                 diff = None if mv is None else mv - pv
                 small = _is_small(metric, pv, mv)
+                explain = _EXPLANATIONS[name][run.controller]
                 text = "" if small else explain(result, run.controller, metric, mv, exact_runs)
                 rows.append(ReproduceRow(run.controller, metric, pv, mv, diff, small, text))
         unit = result.plant.unit(result.plant.input_name)

@@ -20,6 +20,7 @@ from pathlib import Path
 from .controllers import controller_names
 from .errors import SpecError, parameter
 from .loader import load_spec, spec_from_mapping, validate_table
+from .plants import PLANTS_DIR
 from .spec import SimulationSpec
 from .symbolic import SymbolicPlant, build_plant
 
@@ -34,7 +35,6 @@ def shipped_plants() -> dict[str, Path]:
     dict of str to pathlib.Path
         Sorted by name.
     """
-    from .plants import PLANTS_DIR
     return {p.stem: p for p in sorted(PLANTS_DIR.glob("*.toml"))}
 
 

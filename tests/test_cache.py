@@ -18,9 +18,8 @@ def test_one_cache_serves_montecarlo_and_basin(monkeypatch):
     text = read_plant_text(PEND)
     cache.clear()
     builds = []
-    import dtnmpc_cli.symbolic as symbolic
-    real = symbolic.build_plant
-    monkeypatch.setattr(symbolic, "build_plant", lambda *a, **k: builds.append(1) or real(*a, **k))
+    real = cache.build_plant  # the cache's own binding: the name it calls
+    monkeypatch.setattr(cache, "build_plant", lambda *a, **k: builds.append(1) or real(*a, **k))
     plant, law, mark = cache.compiled_law(text, str(PEND), "flc")
     P = np.array([plant.parameter_values] * 2, dtype=float)
     run_chunk(text, str(PEND), "flc", P, 0.5, None, fingerprint=mark)

@@ -36,12 +36,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..analysis import Sampler, analyse, evaluate_with_scale, finite_scale, ranks_at
 from ..batch import STATUS_CODES, STATUS_NAMES, simulate_batch
 from ..controllers import CONTROLLERS, controller_label, has_virtual_input
+from ..equilibrium import find_equilibrium
 from ..errors import AnalysisError, AnalysisRefused, ExpressionError, SpecError, parameter
+from ..expressions import UnknownNameError, parse_expression
+from ..loader import read_plant_text, spec_from_text
 from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
-from ..symbolic import SymbolicPlant
+from ..numeric import compile_exprs
+from ..setup import check_overrides, resolve_controllers, simulation_settings
+from ..symbolic import SymbolicPlant, build_plant
 from .cache import cached_plant, check_fingerprint, compiled_law, prime, unstable_at_reference
+from .executor import capped_workers, check_executor_options, run_tasks, scheduler_workers
+from .memory import format_gib as gib
+from .memory import study_plan
 
 __all__ = ["GridAxis", "parse_grid", "ControllerMap", "BasinResult", "basin_map", "run_cells",
            "decoupling_vanishes", "MIN_COUNT", "MAX_COUNT", "MAX_AXES", "DEFAULT_CHUNK", "MIN_CHUNK", "chunk_size_for",
@@ -99,7 +108,6 @@ _BOUND_FORM = "LOW and HIGH are numbers or constant expressions (pi allowed), e.
 
 def _bound(text: str, what: str, where: str, file: str) -> float:
     """A grid bound: a number or a constant expression (``pi``, ``-pi/2``), never eval."""
-    from ..expressions import UnknownNameError, parse_expression
     try:
         _, value = parse_expression(text, {})
     except UnknownNameError as exc:  # (the parser's list of known names is empty here)
@@ -193,7 +201,6 @@ def decoupling_vanishes(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.nd
     -------
     numpy.ndarray of bool, shape (N,)
     """
-    from ..numeric import compile_exprs
     X0 = np.atleast_2d(np.asarray(X0, dtype=float))
     N = X0.shape[0]
     if plant.m > 1:
@@ -204,7 +211,6 @@ def decoupling_vanishes(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.nd
     fn = compile_exprs(list(plant.states) + list(plant.parameters), [dec], "numpy")
     p = [float(v) for v in plant.parameter_values]
     try:
-        from ..analysis import Sampler
         sampler = Sampler(plant)
         offset = np.asarray(sampler.points[-1], dtype=float) - plant.x0  # independent of x0
         typical_fixed = float(np.nanmax(np.abs(sampler.values([dec])[:-1, 0]), initial=0.0))
@@ -222,7 +228,6 @@ def _decoupling_matrix_singular(plant: SymbolicPlant, analysis, X0: np.ndarray) 
 
     A cell where A(x) cannot be evaluated (not finite) is left to the run, which reports it.
     """
-    from ..analysis import evaluate_with_scale, finite_scale, ranks_at
     N, m = X0.shape[0], plant.m
     A = analysis.decoupling_matrix
     if A is None:
@@ -298,7 +303,6 @@ def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
     metrics = {k: np.full(N, np.nan) for k in keys}
     run = ~decoupling_vanishes(plant, analysis, X0)
     if run.any():
-        from ..setup import simulation_settings
         traj = simulate_batch(plant, law, x0=X0[run], settings=simulation_settings(plant, t_final=t_final),
                               unstable_at_reference=unstable_at_reference(plant_source, file, controller))
         m = _cell_metrics(plant, controller, traj)
@@ -438,7 +442,6 @@ def _shown(w) -> str:
 def _reference_equilibrium(plant: SymbolicPlant) -> np.ndarray | None:
     if not plant.reference_is_constant:
         return None
-    from ..equilibrium import find_equilibrium
     eq = find_equilibrium(plant, _reference_value(plant))
     return None if eq is None else np.asarray(eq[0], dtype=float)
 
@@ -448,7 +451,6 @@ def _equilibrium_warning(plant: SymbolicPlant, axes, x_star: np.ndarray | None, 
     when that equilibrium depends on x0."""
     if x_star is None:
         return None
-    from ..equilibrium import find_equilibrium
     w = _reference_value(plant)
     corners = _cell_states(plant.x0, [dataclasses.replace(a, values=a.values[[0, -1]]) for a in axes])
     for x in corners:
@@ -482,7 +484,6 @@ def chunk_size_for(cells: int, workers: int | None = None, scheduler: str | None
     -------
     int
     """
-    from .executor import capped_workers, scheduler_workers
     if scheduler is not None:
         parallel = scheduler_workers(scheduler)
     else:
@@ -530,9 +531,6 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
     SpecError
         With the estimate, when it exceeds the budget.
     """
-    from .executor import capped_workers
-    from .memory import format_gib as gib
-    from .memory import study_plan
     processes = 1 if scheduler is not None else (capped_workers(workers)[0] or 1)
     # a map keeps each cell's whole run (the batch simulator's arrays), never the metrics-only mode
     sp = study_plan(plant, cells, controllers, plant.n, t_final=t_final, processes=processes,
@@ -594,11 +592,6 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     >>> m = basin_map("plants/pendulum.toml", ["theta=-pi:pi:41", "omega=-8:8:41"])  # doctest: +SKIP
     >>> m.result("dtnmpc").shares()  # doctest: +SKIP
     """
-    from ..analysis import analyse
-    from ..loader import read_plant_text, spec_from_text
-    from ..setup import check_overrides, resolve_controllers
-    from ..symbolic import build_plant
-    from .executor import check_executor_options, run_tasks
     check_executor_options(workers, scheduler)
     if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int)
                                    or chunk_size < 1):
@@ -662,7 +655,6 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
             note = _equilibrium_warning(plant, axes, x_star, controller_label(c))
             if note:
                 warnings.append(note)
-    from .executor import capped_workers
     used = min(capped_workers(workers)[0] or 1, len(tasks))  # the processes that got work
     backend = ("dask " + scheduler if scheduler is not None
                else f"{used} local processes" if used > 1 else "this process")

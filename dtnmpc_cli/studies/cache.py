@@ -21,6 +21,13 @@ from typing import Any
 
 import numpy as np
 
+from ..analysis import analyse
+from ..controllers import design
+from ..kernels import plant_kernels
+from ..loader import spec_from_mapping, spec_from_text
+from ..stability import local_stability
+from ..symbolic import build_plant
+
 __all__ = ["source_key", "prime", "cached_plant", "compiled_law", "unstable_at_reference", "fingerprint",
            "check_fingerprint", "clear"]
 
@@ -56,9 +63,6 @@ def cached_plant(plant_source, file: str) -> tuple:
     """``(plant, analysis)`` of the plant source, parsed and analysed on first use in this process."""
     key = source_key(plant_source, file)
     if _ENTRY.get("key") != key:
-        from ..analysis import analyse
-        from ..loader import spec_from_mapping, spec_from_text
-        from ..symbolic import build_plant
         spec = (spec_from_text(plant_source, file) if isinstance(plant_source, str)
                 else spec_from_mapping(plant_source, file))
         plant = build_plant(spec, file)
@@ -77,7 +81,6 @@ def compiled_law(plant_source, file: str, controller: str, dt: float | None = No
     dt : float, optional
         Override of ``simulation.dt`` (it enters the DT-NMPC design).
     """
-    from ..controllers import design
     plant, analysis = cached_plant(plant_source, file)
     laws = _ENTRY["laws"]
     if (controller, dt) not in laws:
@@ -94,14 +97,12 @@ def unstable_at_reference(plant_source, file: str, controller: str, dt: float | 
     plant, law, _ = compiled_law(plant_source, file, controller, dt)
     known = _ENTRY.setdefault("unstable", {})  # emptied with the entry when the plant changes
     if (controller, dt) not in known:
-        from ..stability import local_stability
         known[(controller, dt)] = local_stability(plant, law, dt=dt).unstable_at_reference
     return known[(controller, dt)]
 
 
 def fingerprint(plant, law) -> str:
     """A hash of the numeric code the batch simulator runs for this plant and law."""
-    from ..kernels import plant_kernels
     kern = plant_kernels(plant, "numpy")
     parts = [law.function("numpy"), kern.rhs, kern.rhs_jac, kern.output, kern.newton_update]
     h = hashlib.sha256()

@@ -22,6 +22,7 @@ scheduler address, an unreachable scheduler, or one without workers.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 import re
 import signal
@@ -29,6 +30,7 @@ import threading
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sized
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
 
 from ..errors import SpecError, name_parameters, parameter
@@ -203,9 +205,6 @@ def _worker_init(parent_pid: int) -> None:
 
 def _run_processes(workers: int, function: Callable, tasks: Iterable[tuple], total: int,
                    report: Callable[[int], None]) -> list:
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
     results: list[Any] = [None] * total
     ctx = mp.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
@@ -272,7 +271,7 @@ def _connect(address: str):
         Without the optional Dask extra, or when the scheduler cannot be reached.
     """
     try:
-        from dask.distributed import Client
+        from dask.distributed import Client  # lazy: an optional extra, and slow start-up
     except ImportError:
         raise SpecError(f"{parameter('scheduler')} needs the optional Dask extra: pip install 'dtnmpc[dask]' "
                         "(or pip install '.[dask]' from a checkout)") from None
@@ -314,7 +313,7 @@ def scheduler_workers(scheduler: str) -> int:
 def _run_dask(address: str, function: Callable, tasks: Iterable[tuple], total: int,
               report: Callable[[int], None]) -> list:
     client = _connect(address)
-    from dask.distributed import wait
+    from dask.distributed import wait  # lazy: an optional extra, and slow start-up
     results: list[Any] = [None] * total
     pending: dict = {}
     try:

@@ -19,14 +19,18 @@ numbers.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from ..analysis import analyse
 from ..batch import BatchMetrics, BatchTrajectory, simulate_batch
 from ..controllers import has_virtual_input
 from ..errors import AnalysisRefused, SpecError, parameter
-from ..symbolic import SymbolicPlant
+from ..loader import read_plant_text, spec_from_text
+from ..setup import check_overrides, resolve_controllers, simulation_settings
+from ..symbolic import SymbolicPlant, build_plant
 from .cache import check_fingerprint, compiled_law, prime, unstable_at_reference
 from .draws import (
     DEFAULT_SEED,
@@ -99,7 +103,6 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
         ``y`` (k, T) for the chunk's scenarios below ``envelope_runs``, ``r`` (T,);
         for m > 1 inputs the metrics are (n, m), y (k, T, m) and r (T, m).
     """
-    from ..setup import simulation_settings
     plant, law, mine = compiled_law(plant_text, file, controller, dt)
     check_fingerprint(mine, fingerprint)
     settings = simulation_settings(plant, t_final=t_final, dt=dt)
@@ -290,9 +293,6 @@ def estimate_seconds(plant: SymbolicPlant, plant_text: str, controllers: Sequenc
     estimate is the probe's time per step x steps x chunks, divided among the local
     processes (for a Dask cluster, whose size is not known here, one process is assumed).
     """
-    import time
-
-    from ..setup import simulation_settings
     _, _, P = next(iter_parameter_chunks(plant, varies, samples, seed, plan.chunk))
     sim = plant.spec.simulation
     step_dt = float(sim.dt if dt is None else dt)
@@ -335,10 +335,6 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     AnalysisError
         When the plant cannot be controlled.
     """
-    from ..analysis import analyse
-    from ..loader import read_plant_text, spec_from_text
-    from ..setup import check_overrides, resolve_controllers
-    from ..symbolic import build_plant
     if seed is not None:
         check_seed(seed)
     if samples is not None:

@@ -15,6 +15,10 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from ...controllers import controller, file_tuning
+from ...controllers.dtnmpc import mimo_tuning_arguments
+from ...controllers.flc import channel_gains
+from ...controllers.weighting import WEIGHTINGS, describe_error_polynomial, weighting_matrix
 from ...errors import SpecError
 from ...symbolic import SymbolicPlant
 from .spaces import Candidate, DtnmpcSpace, FlcSpace, SearchSpace, paper_only
@@ -51,8 +55,6 @@ class LawSearch:
 # ---- DT-NMPC, law (20)
 
 def _dtnmpc_weightings(plant: SymbolicPlant, weighting: str | None) -> tuple[str, ...]:
-    from ...controllers import file_tuning
-    from ...controllers.weighting import WEIGHTINGS
     w = weighting or file_tuning(plant, "dtnmpc").weighting
     if w not in (*WEIGHTINGS, "any"):
         raise SpecError(f"unknown weighting {w!r}; choose paper, integral, derivative or any")
@@ -65,8 +67,6 @@ def _dtnmpc_spaces(plant: SymbolicPlant, analysis, weightings: Sequence[str], dt
 
 
 def _dtnmpc_current(plant: SymbolicPlant, analysis, dt: float) -> Candidate:
-    from ...controllers import file_tuning
-    from ...controllers.dtnmpc import mimo_tuning_arguments
     t = file_tuning(plant, "dtnmpc")
     tuning = {"Ty": t.Ty if not isinstance(t.Ty, (list, tuple)) else list(t.Ty), "lambda": float(t.lambda_),
               "kh": int(t.kh), "Rbar": t.Rbar if not isinstance(t.Rbar, (list, tuple)) else list(t.Rbar),
@@ -78,7 +78,6 @@ def _dtnmpc_current(plant: SymbolicPlant, analysis, dt: float) -> Candidate:
 
 def _dtnmpc_note(plant: SymbolicPlant, analysis, tuning: dict, dt: float) -> str:
     """The error dynamics at lambda = 0 of the chosen weighting(s), per output for several."""
-    from ...controllers.weighting import describe_error_polynomial, weighting_matrix
     taus = tuning["Ty"] if isinstance(tuning["Ty"], (list, tuple)) else [tuning["Ty"]]
     parts = [describe_error_polynomial(weighting_matrix(tuning["weighting"], tau, rho, tuning["kh"], dt,
                                                         tuning.get("derivative_weights")))
@@ -111,8 +110,6 @@ def _flc_spaces(plant: SymbolicPlant, analysis, weightings: Sequence[str], dt: f
 
 
 def _flc_current(plant: SymbolicPlant, analysis, dt: float) -> Candidate:
-    from ...controllers import file_tuning
-    from ...controllers.flc import channel_gains
     flc = file_tuning(plant, "flc")
     gains = [float(g) for i, rho in enumerate(analysis.relative_degrees)
              for g in channel_gains(plant, flc, i, rho)[0]]
@@ -146,7 +143,6 @@ def law_search(name: str) -> LawSearch:
     SpecError
         For a name that is not registered (as the registry words it).
     """
-    from ...controllers import controller
     return LAW_SEARCHES[controller(name).name]
 
 

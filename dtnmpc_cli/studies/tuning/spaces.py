@@ -30,7 +30,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...controllers import file_tuning
+from ...controllers.dtnmpc import per_channel
+from ...controllers.flc import bessel_poles, gains_from_poles
+from ...controllers.weighting import weighting_matrix
 from ...errors import SpecError, parameter
+from ...spec import DtnmpcTuning
 from ...symbolic import SymbolicPlant
 
 __all__ = ["Candidate", "SearchSpace", "DtnmpcSpace", "FlcSpace", "dtnmpc_candidate", "flc_candidate",
@@ -53,7 +58,6 @@ def _log_map(x: float, lo: float, hi: float) -> float:
 
 def _spec_limit(field_name: str) -> float:
     """The upper bound (``le``) the plant file's ``[controllers.dtnmpc]`` validation puts on a key."""
-    from ...spec import DtnmpcTuning
     for meta in DtnmpcTuning.model_fields[field_name].metadata:
         if getattr(meta, "le", None) is not None:
             return float(meta.le)
@@ -151,7 +155,6 @@ def dtnmpc_candidate(tau, lam: float, kh: int, rbar, weighting: str, q_list, rho
         lambda R_i = lambda k_h R_bar_i of every input (law (20), as ``design_dtnmpc``
         computes them).
     """
-    from ...controllers.weighting import weighting_matrix
     rhos = _channels(rho)
     taus = _channels(tau)
     rbars = [float(r) for r in rbar] if isinstance(rbar, (list, tuple)) else [float(rbar)] * len(rhos)
@@ -180,7 +183,6 @@ def flc_candidate(settling, rho) -> Candidate:
     Candidate
         Values: output i's gains k_i0 .. k_i(rho_i - 1), in output order.
     """
-    from ...controllers.flc import bessel_poles, gains_from_poles
     gains = [float(g) for ts, rho_i in zip(_channels(settling), _channels(rho))
              for g in gains_from_poles(bessel_poles(rho_i, ts))]
     value = list(settling) if isinstance(settling, (list, tuple)) else settling
@@ -205,8 +207,6 @@ class DtnmpcSpace(SearchSpace):
     """
 
     def __init__(self, plant: SymbolicPlant, analysis, weighting: str, dt: float):
-        from ...controllers import file_tuning
-        from ...controllers.dtnmpc import per_channel
         paper_only(plant, weighting)
         tun = file_tuning(plant, "dtnmpc")
         self.m, self.dt, self.weighting = plant.m, dt, weighting
@@ -227,7 +227,6 @@ class DtnmpcSpace(SearchSpace):
 
     def candidate(self, x) -> Candidate:
         """The candidate at unit point ``x``, shape (dim,)."""
-        from ...controllers.weighting import weighting_matrix
         m, dt = self.m, self.dt
         q_list = None
         if self.weighting == "integral":  # one output (paper_only)

@@ -28,6 +28,7 @@ from ...batch import STATUS_CODES, BatchTrajectory, simulate_batch
 from ...controllers import design, has_virtual_input
 from ...errors import SpecError, parameter
 from ...metrics import METRIC_NAMES
+from ...stability import local_stability
 from ...symbolic import SymbolicPlant
 from ..memory import format_gib as gib
 from ..memory import study_plan
@@ -224,7 +225,6 @@ class TuningStudy:
         """The sampled-data verdict of candidate i (cached): True, False or None."""
         c = self.pool.candidates[i]
         if c.key not in self._stability:
-            from ...stability import local_stability  # here: only the chosen few are checked
             law = self.base.with_tuning_values(c.values)
             try:
                 st = local_stability(self.plant, law, dt=self.dt)
@@ -253,7 +253,7 @@ class TuningStudy:
     # -- the search
     def run(self, budget: int, seed: int, extra: Sequence[Candidate] = ()) -> None:
         """Screen and refine, spending ``budget`` candidate loops (plus ``extra``)."""
-        from scipy.stats import qmc  # here, not at the top: scipy.stats is slow to import
+        from scipy.stats import qmc  # lazy: scipy.stats is slow to import, a start-up cost for every tune
         if extra:
             self.evaluate(list(extra))
         n_spaces = len(self.spaces)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from ...symbolic import SymbolicPlant
+from ...loader import spec_from_text
+from ...symbolic import SymbolicPlant, build_plant
 from .laws import law_search
 from .results import TuneOutcome, TuneResult
 
@@ -25,7 +26,7 @@ def tuned_file_text(text: str, results: Sequence[TuneResult]) -> str:
     -------
     str
     """
-    import tomlkit  # here, not at the top: only a run that writes the file needs it
+    import tomlkit  # lazy: only a run that writes the file needs it, the others save its start-up
     doc = tomlkit.parse(text)
     for r in results:
         if r.tuning is None:
@@ -36,7 +37,5 @@ def tuned_file_text(text: str, results: Sequence[TuneResult]) -> str:
 
 def tuned_plant(source_text: str, file: str, outcome: TuneOutcome) -> SymbolicPlant:
     """The plant of the tuned file (validated as ``simulate`` would read it)."""
-    from ...loader import spec_from_text
-    from ...symbolic import build_plant
     text = tuned_file_text(source_text, outcome.results)
     return build_plant(spec_from_text(text, file), file)
