@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from .analysis import Analysis, analyse
-from .controllers import CompiledLaw, controller_names, design
+from .controllers import EVERY_CONTROLLER, CompiledLaw, controller_names, design, file_tuning
 from .errors import AnalysisRefused
 from .formatting import format_complex, format_modulus, format_number
 from .metrics import ChannelMetrics, Metrics, channel_metrics, compute_metrics
@@ -35,11 +35,12 @@ from .symbolic import SymbolicPlant
 
 if TYPE_CHECKING:
     from .simulate import Trajectory
+    from .studies.tuning import TuneOutcome
 
 __all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
            "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused",
-           "simulation_settings", "kh_cancels_note", "sampling_warnings"]
+           "simulation_settings", "kh_cancels_note", "sampling_warnings", "simulate_tuned"]
 
 #: The controllers a plant file may configure, in the order they are run and reported (the registry's).
 CONTROLLERS = controller_names()
@@ -87,6 +88,7 @@ class CheckResult:
                         f"{'' if det is None else f' = {det}'} {why} there, so the vector relative degree "
                         "is not defined at the reference)")
             rho = self.analysis.relative_degree
+            assert rho is not None  # laws were designed, so the relative degree is defined
             return (f"the law cannot hold the reference: the reference equilibrium{where} lies on the "
                     f"singular set (the decoupling term L_g L_f^{rho - 1} h = {self.analysis.decoupling_term} "
                     f"{why} there, so the relative degree is not defined at the reference)")
@@ -134,14 +136,15 @@ def check_plant(source: str | os.PathLike | SymbolicPlant, *,
             stab.append(st)
             _add_new(warnings, law.warnings)
     # the note spells out the paper weighting (with "integral" the horizon k_h dt shapes T_hat)
+    dtnmpc = plant.spec.controllers.dtnmpc
     notes = ((kh_cancels_note(plant),) if "dtnmpc" in laws and not plant.is_mimo
-             and plant.spec.controllers.dtnmpc.weighting == "paper" else ())
+             and dtnmpc is not None and dtnmpc.weighting == "paper" else ())
     return CheckResult(plant, analysis, laws, tuple(stab), tuple(warnings), notes)
 
 
 def kh_cancels_note(plant: SymbolicPlant) -> str:
     """Why k_h has no effect on law (20) for a scalar input (both weights carry it)."""
-    kh = plant.spec.controllers.dtnmpc.kh
+    kh = file_tuning(plant, "dtnmpc").kh
     return ("DT-NMPC: k_h cancels from law (20): T_hat = k_h dt T_y T_y^T and R = k_h R_bar both carry "
             "it, so u = u_d - dt T_y[rho] A (T_y . (M + H u_d)) / (dt T_y[rho]^2 A^2 + lambda R_bar) "
             f"with A = L_g L_f^(rho-1) h; changing kh (here {kh}) changes nothing: tune Ty, lambda "
@@ -237,7 +240,7 @@ class SimulationResult:
                 f"{len(self.warnings)} warning(s)>")
 
 
-def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = "both", *,
+def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = EVERY_CONTROLLER, *,
                    t_final: float | None = None, dt: float | None = None,
                    integrator: str | None = None,
                    overrides: Mapping[str, object] | None = None) -> SimulationResult:
@@ -287,6 +290,32 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
     return SimulationResult(plant, analysis, tuple(runs), tuple(warnings))
 
 
+def simulate_tuned(outcome: TuneOutcome, source_text: str, file: str) -> SimulationResult | None:
+    """The closed loop of a search's tunings: the plant file with the tuned tables, simulated.
+
+    Parameters
+    ----------
+    outcome : TuneOutcome
+        What :func:`~dtnmpc_cli.studies.tuning.tune_plant` returned.
+    source_text : str
+        The plant file's text, the one the search read.
+    file : str
+        The plant file's name (messages name it).
+
+    Returns
+    -------
+    SimulationResult or None
+        The runs of every controller the search tuned (the tuned one alone when it tuned one);
+        None when it tuned none.
+    """
+    from .studies.tuning import tuned_plant  # start-up time: only tune loads the study
+    chosen = [r.controller for r in outcome.results if r.tuning is not None]
+    if not chosen:
+        return None
+    plant = tuned_plant(source_text, file, outcome)
+    return simulate_plant(plant, chosen[0] if len(chosen) == 1 else EVERY_CONTROLLER)
+
+
 def _plant(source, overrides) -> SymbolicPlant:
     plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
     return with_overrides(plant, overrides) if overrides else plant
@@ -326,7 +355,7 @@ def _design_and_linearise(analysis: Analysis, name: str, dt: float | None, warni
     """Design one law and its local stability; warn when the linearised loop is not stable."""
     law = design(analysis, name, dt=dt)
     st = local_stability(analysis.plant, law, dt=dt, integrator=integrator)
-    if st.stable is False:
+    if st.stable is False and st.eigenvalues is not None:  # a verdict comes with its eigenvalues
         warnings.append(f"{name}: the closed loop linearised at the reference has an eigenvalue "
                         "with non-negative real part (" + ", ".join(format_complex(e) for e in st.eigenvalues) + ")")
     _sampled_warnings(name, st, warnings)
@@ -341,7 +370,7 @@ def _sampled_warnings(name: str, st: LocalStability, warnings: list) -> None:
     if s is None or s.eigenvalues is None:
         return
     where = f"dt = {s.dt:g} s, {s.integrator}"
-    if s.stable is False:
+    if s.stable is False and s.spectral_radius is not None:  # a verdict comes with its radius
         warnings.append(f"{name}: the designed law is unstable as sampled ({where}): the one-step "
                         f"map at the reference has an eigenvalue of modulus {format_modulus(s.spectral_radius)} >= 1")
     elif s.stable is None:

@@ -253,6 +253,7 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
         return none("not computed: the reference varies in time")
     subs = plant.nominal_substitutions()
     m = plant.m
+    w: float | np.ndarray
     if m == 1:
         w = float(plant.reference.subs(subs))
         eq = find_equilibrium(plant, w)
@@ -338,6 +339,8 @@ def _rest_point(closed, xs: np.ndarray) -> np.ndarray | None:
     r = closed(xs)
     if np.all(np.isfinite(r)) and np.max(np.abs(r)) <= 1e-7 * (1.0 + float(np.max(np.abs(xs)))):
         return xs
+    # here, not at the top: imported at the top of this module (ahead of .equilibrium's import)
+    # it measurably slowed a check (bench_check); it is loaded by then anyway
     from scipy import optimize
 
     def residual(x):
@@ -539,7 +542,7 @@ def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
     str
         ``"= 0"``, ``"is not finite"``, or ``""`` (not on the singular set).
     """
-    from .analysis.zero_test import ZERO_TOLERANCE, evaluate_with_scale
+    from .analysis.zero_test import ZERO_TOLERANCE, evaluate_with_scale  # here, not at the top: see _rest_point
     if plant.m > 1:
         return _determinant_vanishes_at(plant, law, x)
     dec = law.expressions[2] if len(law.expressions) > 2 else None

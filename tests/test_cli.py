@@ -191,6 +191,7 @@ def test_simulate_failure_exits_1_and_explains(write_plant):
     assert "vanished" in result.output
 
 
+@pytest.mark.slow
 def test_python_dash_m_works():
     out = subprocess.run([sys.executable, "-m", "dtnmpc_cli", "check", str(PLANTS_DIR / "pendulum.toml"),
                           "--json"], capture_output=True, text=True, cwd=ROOT, timeout=120)
@@ -268,6 +269,7 @@ def test_shipped_plant_by_name_from_any_folder(given, tmp_path, monkeypatch):
     assert invoke("check", "no-such-plant").exit_code == 2
 
 
+@pytest.mark.slow
 def test_shipped_plant_by_name_in_a_fresh_process(tmp_path):
     """As after `pip install .`: no plants/ folder in the working directory."""
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
@@ -323,6 +325,7 @@ def test_numbers_carry_no_float_noise(tmp_path):
     assert "2 % of |r-y0|" in table  # the footer never breaks inside the formula
 
 
+@pytest.mark.slow
 def test_stderr_carries_only_our_messages(write_plant):
     """Python and numpy warnings (and the generated source they quote) never reach stderr."""
     script = (
@@ -352,6 +355,7 @@ def test_stderr_carries_only_our_messages(write_plant):
 MARKUP_UNITS = ["[/]", "[red]x", "$\\\\foo$", "$", "[bold]kg[/bold]", "\\\\", "a[/]b$c$"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("unit", MARKUP_UNITS)
 def test_user_text_is_printed_literally(unit, write_plant, tmp_path):
     # (an output *name* must be an identifier now; its unit, inherited from x1, carries the text)
@@ -384,6 +388,7 @@ def test_out_names_with_markup(name, tmp_path, monkeypatch):
     assert all(Path(line).exists() for line in r.stderr.splitlines() if line.startswith(name))
 
 
+@pytest.mark.slow
 def test_written_paths_one_per_line_never_wrapped(tmp_path):
     deep = tmp_path / ("d" * 90) / ("e" * 60)
     script = ("import sys; from dtnmpc_cli.cli import main; sys.argv = ['dtnmpc'] + sys.argv[1:]; main()")
@@ -471,6 +476,7 @@ def test_sigterm_during_report_leaves_no_partial_file(tmp_path):
     assert sorted(os.listdir(out)) == ["keep.txt"]  # nothing hidden, nothing half-published
 
 
+@pytest.mark.slow
 def test_two_reports_into_one_folder_leave_one_runs_set(tmp_path):
     out = tmp_path / "rep"
     common = ["report", PLANTS_DIR / "pendulum.toml", "--controller", "flc", "--format", "csv,json,md",
@@ -598,14 +604,18 @@ def test_version_is_the_package_version():
 
 
 def test_every_subpackage_ships():
-    """pyproject lists the packages explicitly: a new subpackage left out would be missing after
-    `pip install .` (an editable install hides it)."""
+    """pyproject finds the packages by pattern: every subpackage (each folder with an __init__.py)
+    must match it, or it would be missing after `pip install .` (an editable install hides that)."""
     import tomllib
     from pathlib import Path
+
+    from setuptools import find_packages
     root = Path(__file__).resolve().parents[1]
-    listed = set(tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    pattern = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]
+    shipped = set(find_packages(str(root), include=pattern["include"]))
     found = {".".join(p.parent.relative_to(root).parts) for p in (root / "dtnmpc_cli").rglob("__init__.py")}
-    assert found <= listed, sorted(found - listed)
+    assert "dtnmpc_cli.analysis" in found and "dtnmpc_cli.studies.tuning" in found
+    assert found <= shipped, sorted(found - shipped)
 
 
 def _code_strings(path):
@@ -692,3 +702,30 @@ def test_colon_names_are_shown_as_written_never_as_emoji(tmp_path):
     path.write_text((ROOT / "dtnmpc_cli" / "plants" / "pendulum.toml").read_text())
     r = invoke("check", path)
     assert r.exit_code == 0 and "e:smile:x.toml" in r.output.replace("\n", ""), r.output[:300]
+
+
+@pytest.mark.parametrize("command, flag, choices", [
+    ("simulate", "--controller", "registry"), ("export", "--lang", "LANGUAGES"),
+    ("export", "--precision", "PRECISIONS"), ("tune", "--weighting", "WEIGHTINGS"),
+])
+def test_choice_flags_offer_the_registry_and_choices_words(command, flag, choices):
+    # the command line repeats no list: --controller is the registry's names plus "both", the
+    # others are dtnmpc_cli.choices' tuples (plus "any" for --weighting)
+    from dtnmpc_cli import choices as words
+    from dtnmpc_cli.controllers import EVERY_CONTROLLER, controller_names
+    expected = {"registry": (*controller_names(), EVERY_CONTROLLER), "LANGUAGES": words.LANGUAGES,
+                "PRECISIONS": words.PRECISIONS, "WEIGHTINGS": (*words.WEIGHTINGS, words.ANY_WEIGHTING)}[choices]
+    result = CliRunner().invoke(app, [command, "--help"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0
+    line = next(x for x in result.output.splitlines() if flag in x)
+    assert "<" + "|".join(expected) + ">" in line
+    bad = CliRunner().invoke(app, [command, "pendulum", flag, "nonesuch"], env={"COLUMNS": "300"})
+    assert bad.exit_code == 2
+    assert "is not one of " + ", ".join(repr(w) for w in expected) + "." in bad.output
+
+
+def test_integrator_flag_is_checked_against_the_integrators():
+    from dtnmpc_cli.choices import INTEGRATORS
+    result = invoke("simulate", "pendulum", "--integrator", "euler")
+    assert result.exit_code == 2
+    assert f"is not one of {', '.join(INTEGRATORS)}" in result.output

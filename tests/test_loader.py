@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+import copy
+import math
 import tomllib
+import typing
 
 import numpy as np
+import pydantic
 import pytest
 from conftest import GOOD, PLANTS_DIR, SHIPPED
 
 from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.loader import format_loc, load_spec, spec_from_mapping
 from dtnmpc_cli.pipeline import load_plant
+from dtnmpc_cli.spec import PlantSpec
 
 
 @pytest.mark.parametrize("name", SHIPPED)
@@ -269,13 +274,6 @@ def test_output_unit_not_inherited_when_h_is_not_a_bare_state():
 
 # --- huge integers in every real-valued key ---------------------------------------------------
 
-import copy
-import math
-import typing
-
-import pydantic
-
-from dtnmpc_cli.spec import PlantSpec
 
 #: GOOD with every optional real-valued key given, so that each can be replaced.
 _FULL = tomllib.loads(GOOD + '''
@@ -621,3 +619,15 @@ def test_a_union_reports_what_is_wrong_with_the_value_not_another_members_type(o
         spec_from_mapping(tomllib.loads(GOOD.replace(old, new)), "p.toml")
     assert info.value.key == key and info.value.message.startswith(message), (info.value.key, info.value.message)
     assert "valid integer" not in info.value.message and "valid number (got [" not in info.value.message
+
+
+def test_the_controllers_table_has_one_key_per_registered_controller_in_its_order():
+    # the registry decides: each registered controller has its optional table, with its tuning model
+    from dtnmpc_cli.controllers import CONTROLLERS
+    from dtnmpc_cli.spec import ControllersSpec
+    fields = ControllersSpec.model_fields
+    assert list(fields) == list(CONTROLLERS)
+    for name, ctl in CONTROLLERS.items():
+        assert fields[name].annotation == ctl.tuning_model | None
+    with pytest.raises(SpecError, match=r"give at least one of \[controllers\.dtnmpc\] and \[controllers\.flc\]"):
+        spec_from_mapping({**tomllib.loads(GOOD), "controllers": {}})

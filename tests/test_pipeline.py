@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json as _json
+
 import pytest
 from conftest import GOOD, PLANTS_DIR
+from typer.testing import CliRunner as _CliRunner
 
 from dtnmpc_cli.analysis import analyse
 from dtnmpc_cli.errors import SpecError
@@ -156,9 +159,6 @@ def test_simulate_plant_refusal_names_the_file_and_keeps_the_failure():
 
 # --- square MIMO plants: check analyses them, every other command refuses them ---------------
 
-import json as _json
-
-from typer.testing import CliRunner as _CliRunner
 
 MIMO_DIR = PLANTS_DIR  # the square MIMO plants ship with the others
 _runner = _CliRunner()
@@ -176,6 +176,7 @@ def _cli(*args):
     # eps = 0: A(x) has rank 1 at every state, so its rows' degrees are no vector relative degree
     ("planar_vtol", 1, None, [2, 2], None),
 ])
+@pytest.mark.slow
 def test_mimo_check_json_document(name, exit_code, relative_degree, row_degrees, minimum_phase):
     r = _cli("check", MIMO_DIR / f"{name}.toml", "--json")
     assert r.exit_code == exit_code, r.output
@@ -236,6 +237,7 @@ def test_every_study_takes_a_mimo_plant_up_to_its_argument_validation(args, mess
     assert "Traceback" not in r.output
 
 
+@pytest.mark.slow
 def test_mimo_plant_from_python_and_the_designed_laws():
     p = load_plant(MIMO_DIR / "two_link_arm.toml")
     res = check_plant(p)
@@ -257,3 +259,12 @@ def test_studies_name_the_file_when_the_analysis_refuses_it(args, tmp_path):
     r = _cli(args[0], path, *args[1:])
     assert r.exit_code == 1, r.output
     assert f"{path}: " in r.output and "singular" in r.output and "Traceback" not in r.output
+
+
+def test_simulate_tuned_runs_nothing_when_no_controller_was_tuned():
+    # the front door runs the tuned loop for `tune --out`; the output layer only draws it
+    from types import SimpleNamespace
+
+    from dtnmpc_cli.pipeline import simulate_tuned
+    outcome = SimpleNamespace(results=[SimpleNamespace(controller="dtnmpc", tuning=None)])
+    assert simulate_tuned(outcome, "", "unused.toml") is None

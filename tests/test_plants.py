@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import json
+import time as _time
 
 import pytest
 from conftest import PLANTS_DIR, SHIPPED
+from typer.testing import CliRunner as _CliRunner
 
+from dtnmpc_cli.cli import app as _app
 from dtnmpc_cli.errors import AnalysisError
 from dtnmpc_cli.pipeline import check_plant, simulate_plant
 
@@ -30,6 +33,7 @@ def test_every_shipped_plant_has_a_verdict():
     assert sorted(VERDICTS) == SHIPPED
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_plant_checks(name):
     result = check_plant(PLANTS_DIR / name)
@@ -42,6 +46,7 @@ def test_shipped_plant_checks(name):
     assert text.lstrip().startswith("#"), "each shipped plant is commented for a new reader"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_plant_simulates(name):
     rho, *_, passes = VERDICTS[name]
@@ -70,6 +75,7 @@ SETTLE = ["pendulum.toml", "cart_pendulum.toml", "two_tank.toml", "two_link_arm.
           "quadruple_tank_minphase.toml"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SETTLE)
 def test_tuned_plants_settle(name):
     for run in simulate_plant(PLANTS_DIR / name).runs:
@@ -102,11 +108,6 @@ def test_flexible_joint_dtnmpc_with_paper_tuning_does_not_settle():
 
 # --- the adversarial plant families end cleanly through the command line --------------------
 
-import time as _time
-
-from typer.testing import CliRunner as _CliRunner
-
-from dtnmpc_cli.cli import app as _app
 
 _BASE = '''name = "adv"
 {params}

@@ -8,11 +8,13 @@ are never changed.
 from __future__ import annotations
 
 import io
+from typing import Any
 
 import matplotlib
 import numpy as np
 from matplotlib import patheffects
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize, to_rgba
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -34,7 +36,7 @@ NOT_SETTLED_COLOR = "#c9c9c9"
 _SPAN_ALPHA = 0.5
 SETTLING_CMAP = "viridis"
 
-_STYLE = {"font.size": 10, "axes.grid": False, "axes.spines.top": False, "axes.spines.right": False,
+_STYLE: dict[Any, Any] = {"font.size": 10, "axes.grid": False, "axes.spines.top": False, "axes.spines.right": False,
           "legend.framealpha": 0.92, "figure.dpi": 100, "savefig.dpi": 110}
 
 
@@ -48,12 +50,18 @@ def _label(name: str, unit: str) -> str:
     return f"{name} [{unit}]" if unit else name
 
 
+def _settling_top(result: BasinResult) -> float:
+    """The top of the settling-time scale: the longest settling time of any controller's
+    settled cells (t_final when none settled), at least 1e-9."""
+    settled = [r.settling_time[r.settled] for r in result.results]
+    vals = np.concatenate(settled) if settled else np.array([])
+    vmax = float(vals.max()) if vals.size else result.t_final
+    return float(max(vmax, 1e-9))
+
+
 def _scale(result: BasinResult) -> Normalize:
     """One settling-time colour scale for every controller."""
-    vals = [r.settling_time[r.settled] for r in result.results]
-    vals = np.concatenate(vals) if vals else np.array([])
-    vmax = float(vals.max()) if vals.size else result.t_final
-    return Normalize(vmin=0.0, vmax=max(vmax, 1e-9))
+    return Normalize(vmin=0.0, vmax=_settling_top(result))
 
 
 def _categories(result: BasinResult) -> list[str]:
@@ -134,7 +142,6 @@ def _two_axes(result: BasinResult) -> Figure:
                                    marker="o", ms=10, mfc="none", mec="black", mew=1.6, clip_on=False,
                                    zorder=5, path_effects=ring, label="reference equilibrium")[0])
     axes[0].set_ylabel(_label(ax1.state, plant.unit(ax1.state)))
-    from matplotlib.cm import ScalarMappable
     sm = ScalarMappable(norm=norm, cmap=cmap)
     cb = fig.colorbar(sm, ax=list(axes), shrink=0.9, pad=0.015)
     cb.set_label("settling time [s] (settled cells)")
@@ -162,7 +169,7 @@ def _one_axis(result: BasinResult) -> Figure:
     axes = fig.subplots(k, 1, sharex=True, sharey=True, squeeze=False)[:, 0]
     x = ax0.values
     edges = _edges(x)
-    top = _scale(result).vmax
+    top = _settling_top(result)
     for ax, r in zip(axes, result.results):
         ok = r.status == STATUS_CODES["ok"]
         for code, word in enumerate(STATUS_NAMES):
