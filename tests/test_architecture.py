@@ -13,7 +13,9 @@ b. **Function-local imports are for start-up time only and say so** (:func:`sile
    every ``import`` / ``from ... import`` inside a function body, except under
    ``if TYPE_CHECKING:``, carries a comment containing ``start-up``, ``startup`` or ``lazy``
    (case-insensitive) on a line of the statement itself or on the line just above it. A run of
-   consecutive import statements shares the comment above its first statement.
+   consecutive import statements shares the comment above its first statement. The one other
+   reason accepted is a module that exists on some platforms only (``fcntl``, ``resource``),
+   which cannot be imported at the top: its comment says ``POSIX only``.
 c. **The registry decides** (:func:`law_name_tests`): outside ``dtnmpc_cli/controllers/`` (where
    the registry lives), no code tests a value against the law names ``"dtnmpc"`` or ``"flc"``:
    no ``==`` / ``!=`` / ``in`` / ``not in`` with such a literal (alone, or inside a literal
@@ -52,8 +54,9 @@ Violation = tuple[str, int, str]
 
 #: the line limit of a module (house rules: at most ~800 lines, one job each)
 MAX_LINES = 800
-#: words one of which a function-local import's comment must contain (case-insensitive)
-LOCAL_IMPORT_WORDS = ("start-up", "startup", "lazy")
+#: words one of which a function-local import's comment must contain (case-insensitive): start-up
+#: time, or a module of some platforms only
+LOCAL_IMPORT_WORDS = ("start-up", "startup", "lazy", "posix only")
 #: the law names the controller registry owns
 LAW_NAMES = frozenset({"dtnmpc", "flc"})
 
@@ -294,12 +297,7 @@ def _known(by_file: Mapping[str, tuple[str, ...]]) -> set[tuple[str, str]]:
 
 
 #: (file, stripped line text) of private imports in others' files
-KNOWN_PRIVATE: set[tuple[str, str]] = _known({
-    # gates
-    'dtnmpc_cli/output/console.py': (
-        'from .tables import METRIC_LABELS, _fmt_metric',
-    ),
-})
+KNOWN_PRIVATE: set[tuple[str, str]] = set()
 #: (file, stripped line text) of function-local imports without a start-up comment in others' files
 KNOWN_LOCAL_IMPORTS: set[tuple[str, str]] = _known({
     # laws
@@ -332,127 +330,21 @@ KNOWN_LOCAL_IMPORTS: set[tuple[str, str]] = _known({
         'from ..equilibrium import find_equilibrium',
     ),
     # sim
-    'dtnmpc_cli/batch.py': (
-        'from .metrics import SETTLING_BAND, batch_channel_metrics, batch_metrics',
-        'from .metrics import METRIC_NAMES, batch_channel_metrics, batch_metrics',
-    ),
-    'dtnmpc_cli/kernels.py': (
-        'from .analysis import tidy_derivative',
-    ),
     'dtnmpc_cli/metrics.py': (
         'import functools',
         'import warnings',
         'from .controllers import has_virtual_input',
     ),
-    'dtnmpc_cli/simulate.py': (
-        'from scipy.integrate import solve_ivp',
-    ),
     # gates
-    'dtnmpc_cli/budget.py': (
-        'import resource',
-    ),
-    'dtnmpc_cli/cli.py': (
-        'from .errors import name_parameters',
-        'from rich.console import Console',
-        'from . import __version__',
-        'from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn',
-        'from .errors import DtnmpcError, SpecError',
-        'from rich.markup import escape',
-        'from .output.documents import dumps',
-        'from .pipeline import resolve_plant_path',
-        'from .pipeline import check_plant',
-        'from .output.documents import check_json',
-        'from .output.console import check_renderables',
-        'from .output.files import check_out_dir',
-        'from .errors import SpecError',
-        'from .pipeline import check_overrides, load_plant, simulate_plant',
-        'from .output.documents import simulate_json',
-        'from .output.console import simulate_renderables',
-        'from .output.writers import write_simulation_outputs',
-        'from .output.writers import parse_formats, write_report',
-        'from .output.console import reproduce_renderables',
-        'from .output.documents import reproduce_json',
-        'from .output.writers import write_report',
-        'from . import reproduce as repro',
-        'from .output.console import montecarlo_renderables',
-        'from .output.documents import montecarlo_json',
-        'from .studies.montecarlo import study',
-        'import signal',
-        'from .output.writers import write_montecarlo_outputs',
-        'from .codegen import export_plant, write_export',
-        'from .pipeline import load_plant',
-        'from .output.console import basin_renderables',
-        'from .output.documents import basin_json',
-        'from .studies.basin import basin_map',
-        'from .output.writers import write_basin_outputs',
-        'import tomllib',
-        'from .pipeline import shipped_plants',
-        'from rich.table import Table',
-        'from .loader import read_plant_text',
-        'from .output.console import tune_renderables',
-        'from .output.documents import tune_json',
-        'from .output.files import atomic_write_text',
-        'from .output.writers import write_tune_outputs',
-        'from .studies.tuning import Specs, tune_plant, tuned_file_text',
-    ),
-    'dtnmpc_cli/controllers/__init__.py': (
-        'from ..loader import validate_table',
-    ),
-    'dtnmpc_cli/loader.py': (
-        'from pydantic import BaseModel',
-        'import difflib',
-    ),
-    'dtnmpc_cli/output/basin_plots.py': (
-        'from matplotlib.cm import ScalarMappable',
-    ),
-    'dtnmpc_cli/output/console.py': (
-        'from ..controllers.weighting import describe_error_polynomial',
-        'from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES',
-        'from ..batch import STATUS_NAMES',
-        'from ..studies.tuning import SPEC_KEYS',
-        'from ..studies.tuning import worst_case_metrics',
-        'from rich.console import Group',
-        'from ..reproduce import METRIC_TITLES, UNITS',
-        'import numpy as np',
-        'from ..controllers import controller',
-        'from .tables import METRIC_LABELS, _fmt_metric',
-        'from ..symbolic import TIME',
-    ),
-    'dtnmpc_cli/output/documents.py': (
-        'from ..stability import stability_verdict',
-        'from ..metrics import OUTPUT_METRIC_NAMES',
-        'from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES',
-    ),
-    'dtnmpc_cli/output/files.py': (
-        'import fcntl',
-    ),
     'dtnmpc_cli/output/plotting.py': (
         "from ..studies.tuning import worst_case_metrics  # several outputs: the worst channel's values",
-        'from matplotlib.text import Text',
-    ),
-    'dtnmpc_cli/output/tables.py': (
-        'from ..metrics import STEP_METRIC_NAMES',
-        'from ..metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES',
-        'from .documents import channel_metrics_json, input_metrics_json',
-        'import html',
-        'import re',
-        'import unicodedata',
-        'from urllib.parse import quote',
-        'from ..batch import STATUS_NAMES',
-    ),
-    'dtnmpc_cli/output/writers.py': (
-        'from ..errors import SpecError, parameter',
-        'from . import plotting',
-        'from .basin_plots import basin_figure_bytes',
-        'from ..pipeline import simulate_plant',
-        'from ..studies.tuning import tuned_plant',
     ),
     'dtnmpc_cli/pipeline.py': (
         'from .simulate import simulate  # here, not at the top: a check never simulates',
     ),
     'dtnmpc_cli/stability.py': (
         'from scipy import optimize',
-        'from .analysis.zero_test import ZERO_TOLERANCE, evaluate_with_scale',
+        'from .analysis.zero_test import ZERO_TOLERANCE, evaluate_with_scale  # here, not at the top: see _rest_point',
     ),
 })
 #: (file, stripped line text) of law-name tests in others' files
@@ -599,6 +491,11 @@ def silent():
 def commented_inline():
     import os  # lazy: os is slow to import
     return os
+
+
+def platform_only():
+    import fcntl  # here, not at the top: POSIX only
+    return fcntl
 
 
 def commented_above():
