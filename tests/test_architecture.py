@@ -31,8 +31,10 @@ d. **No module over 800 lines** (:func:`long_modules`).
 ``KNOWN`` entries are violations in files owned by helpers still at work when this file was
 written (they are named in each set's comment); they are matched by file and line text (not
 number), so an edit elsewhere in the file does not disturb them, and a known entry that no
-longer occurs fails the test, so the set shrinks as they are fixed. Each finder has a
-self-test on a small synthetic package that shows it can fail.
+longer occurs fails the test, so the set shrinks as they are fixed. One violation in a finished
+part is kept visible the same way because its fix needs an active helper's file
+(``WAITING_ON_REGISTRY``: tuning's table of law searches belongs on the registry's record). Each
+finder has a self-test on a small synthetic package that shows it can fail.
 """
 
 from __future__ import annotations
