@@ -159,6 +159,7 @@ def _same(a: BasinResult, b: BasinResult) -> None:
             assert_array_equal(ra.metrics[k], rb.metrics[k])  # bit for bit, NaN where NaN
 
 
+@pytest.mark.slow
 def test_bit_identical_for_any_chunking_and_worker_count():
     grid = ["theta=-pi:pi:17", "omega=-8:8:9"]
     one = basin_map(CART, grid, t_final=2.0)
@@ -169,6 +170,7 @@ def test_bit_identical_for_any_chunking_and_worker_count():
         "backend")
 
 
+@pytest.mark.slow
 def test_chunks_follow_the_memory_plan_and_leave_the_map_unchanged(monkeypatch):
     """Chunks shrink as runs grow (montecarlo's plan), the cells stay bit-identical."""
     import dtnmpc_cli.studies.basin as basin_mod
@@ -307,6 +309,7 @@ def test_chunk_size_gives_every_worker_chunks_within_the_batch_limits():
     assert len(chunk_bounds(33 * 41, chunk_size_for(33 * 41, 2))) >= 2 * min(2, __import__("os").cpu_count())
 
 
+@pytest.mark.slow
 def test_progress_counts_cells_and_moves_with_two_workers():
     grid = ["theta=-pi:pi:9", "omega=-8:8:15"]  # 135 cells: below one 2048-cell chunk
     seen = []
@@ -390,6 +393,7 @@ def test_bad_grids_exit_2_naming_the_flag_and_write_nothing(args, words, tmp_pat
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_map_without_figures_never_imports_matplotlib_and_figures_keep_global_rcparams(tmp_path):
     code = ("import sys; from dtnmpc_cli.studies.basin import basin_map; from dtnmpc_cli.output.documents import basin_json; "
             f"m = basin_map({str(CART)!r}, 'theta=0:1:3', t_final=1.0); basin_json(m); "

@@ -116,6 +116,7 @@ def test_unreachable_scheduler(monkeypatch):
         run_tasks(square_plus, TASKS, scheduler="tcp://127.0.0.1:1")
 
 
+@pytest.mark.slow
 def test_dask_matches_and_a_scheduler_without_workers_times_out(monkeypatch):
     distributed = pytest.importorskip("dask.distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1",
@@ -157,6 +158,7 @@ def _start(tmp_path, script=SLOW):
                             cwd=tmp_path, start_new_session=True)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc")
 def test_two_ctrl_c_stop_everything_quickly(tmp_path):
     proc = _start(tmp_path)

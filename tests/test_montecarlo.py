@@ -44,6 +44,7 @@ def _same(a, b):
     assert np.array_equal(a.parameters, b.parameters)
 
 
+@pytest.mark.slow
 def test_same_seed_same_numbers_whatever_the_chunking(plant, text):
     base = _run(plant, text, chunk_size=40)
     _same(base, _run(plant, text, chunk_size=7))
@@ -60,10 +61,12 @@ def test_vary_order_does_not_matter(plant, text):
     assert np.array_equal(pa, pb)
 
 
+@pytest.mark.slow
 def test_local_processes_match(plant, text):
     _same(_run(plant, text, chunk_size=40), _run(plant, text, chunk_size=15, workers=2))
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_matches(plant, text):
     distributed = pytest.importorskip("dask.distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -91,6 +94,7 @@ def test_shares_count_every_run_once(plant, text):
         assert q["p5"] <= q["p50"] <= q["p95"]
 
 
+@pytest.mark.slow
 def test_cli_json_shape_and_out(tmp_path):
     r = CliRunner().invoke(app, ["montecarlo", str(PEND), "--samples", "30", "--vary", "m=20%", "--seed", "1",
                                  "--json", "--out", str(tmp_path), "--t-final", "3"])
@@ -155,6 +159,7 @@ def _json_without_backend(args):
     return dumps(doc), backend
 
 
+@pytest.mark.slow
 def test_one_and_two_workers_give_the_same_json_byte_for_byte():
     args = ["--samples", "1000", "--vary", "m=20%", "--seed", "7"]
     one, b1 = _json_without_backend(args)
@@ -163,6 +168,7 @@ def test_one_and_two_workers_give_the_same_json_byte_for_byte():
     assert one == two
 
 
+@pytest.mark.slow
 def test_compiled_code_is_the_same_in_a_fresh_process_whatever_ran_before(plant, text):
     """A worker that compiles only the FLC (the parent compiled the DT-NMPC first) and runs with
     another hash seed must generate the same code: the fingerprint of everything compiled."""
@@ -312,6 +318,7 @@ def _peak_run(path, args, seconds, limit_kib=4_000_000):
     return code, err.decode(), peak
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="needs /proc")
 def test_huge_studies_run_in_bounded_memory_or_are_refused(write_plant):
     """Every documented limit at once (10 million samples, 191 parameters), and a run of 2e6 steps:
@@ -359,6 +366,7 @@ def test_workers_beyond_the_cores_warn(monkeypatch):
     assert json.loads(r.stdout)["backend"] == "local"
 
 
+@pytest.mark.slow
 def test_scheduler_without_workers_times_out(monkeypatch):
     distributed = pytest.importorskip("dask.distributed")
     from dtnmpc_cli.studies import executor
@@ -430,6 +438,7 @@ def _start_long_cli(write_plant):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="needs /proc")
 def test_cli_ctrl_c_twice_exits_130_and_leaves_no_workers(write_plant):
     import os
@@ -458,6 +467,7 @@ def test_cli_ctrl_c_twice_exits_130_and_leaves_no_workers(write_plant):
     assert not any(alive(k) for k in kids)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="needs /proc")
 def test_cli_workers_exit_when_the_command_is_killed(write_plant):
     import os
@@ -484,6 +494,7 @@ def test_cli_workers_exit_when_the_command_is_killed(write_plant):
 
 # ---- long runs: metrics-only chunks give the same study --------------------------------------
 
+@pytest.mark.slow
 def test_metrics_only_chunks_give_the_same_study(monkeypatch, cart_study):
     """A budget too small for full trajectories switches the chunks to metrics-only: the same
     statuses, failure times, maxima and times exactly, the sums to 1e-12, the same envelope."""

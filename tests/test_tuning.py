@@ -70,6 +70,7 @@ def _with_integrator(path, integrator, tmp_path):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path, cands", [
     (FJ, [dtnmpc_candidate(0.9, 0.0024, 33, 0.03, "paper", None, 3, 0.01),
           dtnmpc_candidate(0.88, 0.001, 57, 0.03, "integral", None, 3, 0.01),
@@ -129,6 +130,7 @@ def test_written_file_keeps_everything_else(tmp_path):
     assert flc.gains is None and flc.bessel_settling_time == 1.2
 
 
+@pytest.mark.slow
 def test_flexible_joint_target_is_found():
     """Paper weighting, settling <= 3 s, overshoot <= 0.5 %, |u| <= 75 V (docs/tune.md's first target)."""
     specs = Specs(3.0, 0.5, 75.0)
@@ -154,6 +156,7 @@ def test_pendulum_paper_weighting_is_infeasible_with_misses():
     assert "damping 0.7071" in r.note
 
 
+@pytest.mark.slow
 def test_same_seed_same_result_other_seed_other_design():
     plant = load_plant(PEND)
     a = [tune(plant, "dtnmpc", Specs(3.0, 5.0, 2.0), budget=60, seed=s) for s in (1, 1)]
@@ -295,6 +298,7 @@ def test_cli_infeasible_exit_1_json_still_printed(tmp_path):
     assert r["feasible"] is False and r["misses"][0]["spec"] == "settling_time_s"
 
 
+@pytest.mark.slow
 def test_cli_table_and_out_figures(tmp_path):
     res = invoke("tune", PEND, "--settling-time", "4", "--budget", "16", "--out", tmp_path / "o")
     assert res.exit_code in (0, 1), res.output
@@ -348,6 +352,7 @@ def test_rk45_file_is_tuned_and_the_result_is_what_simulate_reports(tmp_path):
     assert_allclose(doc["metrics"]["settling_time_s"], run.metrics.settling_time_s, rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_chunking_does_not_change_the_metrics():
     plant = load_plant(PEND)
     a = analyse(plant)
@@ -425,6 +430,7 @@ def test_search_box_stays_inside_the_validated_ranges(weighting, tmp_path):
         DtnmpcTuning.model_validate(t)  # raises if a bound is broken
 
 
+@pytest.mark.slow
 def test_written_file_passes_check(tmp_path):
     target = tmp_path / "tuned.toml"
     r = invoke("tune", PEND, "--budget", "6", "--settling-time", "8", "--write", target)
