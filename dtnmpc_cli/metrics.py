@@ -42,10 +42,14 @@ simulator's metrics-only mode feeds it a few thousand samples at a time.
 
 from __future__ import annotations
 
+import functools
 import math
+import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from .controllers import has_virtual_input
 
 __all__ = ["Metrics", "METRIC_NAMES", "STEP_METRIC_NAMES", "compute_metrics", "batch_metrics",
            "MetricsAccumulator", "SETTLING_BAND", "SETTLING_CONFIRMATION", "no_step", "ChannelMetrics", "channel_metrics",
@@ -136,8 +140,6 @@ def batch_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray, u: np.ndarray,
 
 def _quiet(fn):
     """Run ``fn`` with NaN warnings off: all-NaN rows (failed runs) are expected."""
-    import functools
-    import warnings
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -395,7 +397,6 @@ def _channel_values(ch, band: float) -> dict:
     """
     if len(ch.t) < 2:
         return {k: None for k in METRIC_NAMES}
-    from .controllers import has_virtual_input
     m = batch_metrics(ch.t, ch.y[None, :], ch.r, ch.u[None, :],
                       ch.v[None, :] if has_virtual_input(ch.controller) else None,
                       complete=np.array([ch.ok]), band=band, u_ss=ch.u_ss, u_limits=ch.u_limits,

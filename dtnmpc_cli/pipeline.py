@@ -278,7 +278,7 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
         raise AnalysisRefused(plant.file, plant.name, analysis.failure)
     warnings = list(analysis.warnings)
     _add_new(warnings, sampling_warnings(plant, dt))
-    from .simulate import simulate  # here, not at the top: a check never simulates
+    from .simulate import simulate  # start-up time: a check never simulates
     runs = []
     for name in names:
         law, st = _design_and_linearise(analysis, name, dt, warnings, integrator)
@@ -411,7 +411,7 @@ def export_plant(source, lang: str = "c", controller: str = EVERY_CONTROLLER,
         When the relative degree is not defined (no law exists) or a law
         cannot be exported.
     """
-    # here, not at the top: check and simulate import this module and never need code export
+    # start-up time: check and simulate import this module and never need code export
     from .codegen import LANGUAGES, export_laws
     if lang not in LANGUAGES:
         raise SpecError(f"{parameter('lang')} {lang!r} is not one of {', '.join(LANGUAGES)}")

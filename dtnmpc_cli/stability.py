@@ -339,8 +339,8 @@ def _rest_point(closed, xs: np.ndarray) -> np.ndarray | None:
     r = closed(xs)
     if np.all(np.isfinite(r)) and np.max(np.abs(r)) <= 1e-7 * (1.0 + float(np.max(np.abs(xs)))):
         return xs
-    # here, not at the top: imported at the top of this module (ahead of .equilibrium's import)
-    # it measurably slowed a check (bench_check); it is loaded by then anyway
+    # imported at the top of this module (ahead of .equilibrium's import) it measurably slowed
+    # a check (bench_check): here for start-up time; it is loaded by then anyway
     from scipy import optimize
 
     def residual(x):
@@ -542,7 +542,7 @@ def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
     str
         ``"= 0"``, ``"is not finite"``, or ``""`` (not on the singular set).
     """
-    from .analysis.zero_test import ZERO_TOLERANCE, evaluate_with_scale  # here, not at the top: see _rest_point
+    from .analysis.zero_test import ZERO_TOLERANCE, evaluate_with_scale  # start-up time: see _rest_point
     if plant.m > 1:
         return _determinant_vanishes_at(plant, law, x)
     dec = law.decoupling_term

@@ -28,12 +28,11 @@ c. **The registry decides** (:func:`law_name_tests`): outside ``dtnmpc_cli/contr
    data about the paper and allowed by name (``PAPER_ROWS``).
 d. **No module over 800 lines** (:func:`long_modules`).
 
-``KNOWN`` entries are violations in files owned by helpers still at work when this file was
-written (they are named in each set's comment); they are matched by file and line text (not
-number), so an edit elsewhere in the file does not disturb them, and a known entry that no
-longer occurs fails the test, so the set shrinks as they are fixed. One violation in a finished
-part is kept visible the same way because its fix needs an active helper's file
-(``WAITING_ON_REGISTRY``: tuning's table of law searches belongs on the registry's record). Each
+``KNOWN`` sets hold violations still to fix (none today): they are matched by file and line text
+(not number), so an edit elsewhere in the file does not disturb them, and a known entry that no
+longer occurs fails the test, so a set can only shrink. Two law-keyed tables are allowed by name:
+the paper's rows (``PAPER_ROWS``) and the tuning search's table of laws (``LAW_TABLES``, whose keys
+a test holds equal to the registry's). Each
 finder has a self-test on a small synthetic package that shows it can fail.
 """
 
@@ -301,75 +300,9 @@ def _known(by_file: Mapping[str, tuple[str, ...]]) -> set[tuple[str, str]]:
 #: (file, stripped line text) of private imports in others' files
 KNOWN_PRIVATE: set[tuple[str, str]] = set()
 #: (file, stripped line text) of function-local imports without a start-up comment in others' files
-KNOWN_LOCAL_IMPORTS: set[tuple[str, str]] = _known({
-    # laws
-    'dtnmpc_cli/codegen.py': (
-        'from .equilibrium import find_equilibrium',
-        'import numpy as np',
-        'import inspect',
-        'from .controllers.assembly import det_small',
-        'from .kernels import solve_small_dense',
-        'from .analysis import analyse',
-        'from .pipeline import design, load_plant, resolve_controllers',
-        'from .symbolic import SymbolicPlant',
-        'from .output.files import atomic_write_text, check_out_dir, ensure_dir',
-        'import importlib.util',
-    ),
-    'dtnmpc_cli/controllers/dtnmpc.py': (
-        'from ..errors import AnalysisError',
-        'from . import file_settings, file_tuning',
-        'from .assembly import dtnmpc_assembly, dtnmpc_parametric_assembly',
-        'from ..equilibrium import find_equilibrium',
-    ),
-    'dtnmpc_cli/controllers/flc.py': (
-        'from scipy import signal  # here, not at the top: 0.6 s of import that only this design needs',
-        'from . import file_tuning',
-        'from .dtnmpc import per_channel',
-        'from .assembly import flc_assembly',
-    ),
-    'dtnmpc_cli/controllers/law.py': (
-        'from ..equilibrium import equilibrium_inputs',
-        'from ..equilibrium import find_equilibrium',
-    ),
-    # sim
-    'dtnmpc_cli/metrics.py': (
-        'import functools',
-        'import warnings',
-        'from .controllers import has_virtual_input',
-    ),
-    # gates
-    'dtnmpc_cli/output/plotting.py': (
-        "from ..studies.tuning import worst_case_metrics  # several outputs: the worst channel's values",
-    ),
-    'dtnmpc_cli/pipeline.py': (
-        'from .simulate import simulate  # here, not at the top: a check never simulates',
-    ),
-    'dtnmpc_cli/stability.py': (
-        'from scipy import optimize',
-        'from .analysis.zero_test import ZERO_TOLERANCE, evaluate_with_scale  # here, not at the top: see _rest_point',
-    ),
-})
+KNOWN_LOCAL_IMPORTS: set[tuple[str, str]] = set()
 #: (file, stripped line text) of law-name tests in others' files
-KNOWN_LAW_NAMES: set[tuple[str, str]] = _known({
-    # laws
-    'dtnmpc_cli/codegen.py': (
-        'if law.assembly is None or len(law.expressions) != m * m + (m if law.name == "dtnmpc" else 2 * m):',
-        'if law.name == "dtnmpc":',
-        'if name == "dtnmpc":',
-        'if "dtnmpc" in laws:',
-        'if form.name == "dtnmpc":',
-        'if form.name == "dtnmpc" and not any(form.uses(s) for s in form.xp):',
-        'names = ([f"s_{i}" for i in range(m)] if form.name == "dtnmpc"',
-        'if "flc" in laws:',
-    ),
-    # gates
-    'dtnmpc_cli/output/console.py': (
-        'if name == "dtnmpc":',
-    ),
-    'dtnmpc_cli/pipeline.py': (
-        'notes = ((kh_cancels_note(plant),) if "dtnmpc" in laws and not plant.is_mimo',
-    ),
-})
+KNOWN_LAW_NAMES: set[tuple[str, str]] = set()
 #: law-keyed literals that are not a choice among the registry's laws, allowed for good: the paper's
 #: Tables 2 and 4 print one row per law of the paper, so reproduce.py keys the printed values and
 #: the explanation of each row by the paper's law names (data about the paper, not a dispatch)
@@ -381,13 +314,14 @@ PAPER_ROWS: set[tuple[str, str]] = _known({
         '"Table 4": {"dtnmpc": _pendulum_dtnmpc, "flc": _pendulum_flc},',
     ),
 })
-#: a law table of a finished part that waits on an active helper: the search space of each law
-#: belongs on the registry's Controller record (controllers/__init__.py, gates), then this table goes
-WAITING_ON_REGISTRY: set[tuple[str, str]] = _known({
+#: a table keyed by the registry's names, allowed because a test holds its keys equal to the
+#: registry's (tests/test_tuning.py): what the tuning search does for each law lives in the studies
+#: layer, which the registry (controllers layer) cannot import
+LAW_TABLES: set[tuple[str, str]] = _known({
     "dtnmpc_cli/studies/tuning/laws.py": ("LAW_SEARCHES: dict[str, LawSearch] = {",),
 })
-#: files over MAX_LINES owned by others (laws: codegen.py, 1435 lines)
-KNOWN_LONG: set[str] = {"dtnmpc_cli/codegen.py"}
+#: files over MAX_LINES, each to be split by job
+KNOWN_LONG: set[str] = set()
 
 
 def _unexpected(found: Iterable[Violation], known: set[tuple[str, str]]) -> tuple[list[str], list[str]]:
@@ -417,7 +351,7 @@ def test_function_local_imports_say_why(sources):
 
 
 def test_registry_decides_the_law(sources):
-    new, gone = _unexpected(law_name_tests(sources), KNOWN_LAW_NAMES | PAPER_ROWS | WAITING_ON_REGISTRY)
+    new, gone = _unexpected(law_name_tests(sources), KNOWN_LAW_NAMES | PAPER_ROWS | LAW_TABLES)
     assert not new, "law names tested outside controllers/ (ask the registry):\n" + "\n".join(new)
     assert not gone, "known violations fixed: remove them from KNOWN_LAW_NAMES:\n" + "\n".join(gone)
 

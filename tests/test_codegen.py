@@ -155,6 +155,7 @@ def _compare_random(built, target, controller, seed=0):
     return codes, worst
 
 
+@pytest.mark.slow
 @needs_cc
 @pytest.mark.parametrize("name", EXPORTABLE)
 def test_c_law_equals_the_compiled_law_at_random_states(exported, name):
@@ -164,6 +165,7 @@ def test_c_law_equals_the_compiled_law_at_random_states(exported, name):
         assert codes[0] >= 300, codes  # most samples are regular ones
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", EXPORTABLE)
 def test_python_module_equals_the_compiled_law_at_random_states(exported, name):
     built = exported(PLANTS / f"{name}.toml")
@@ -434,6 +436,7 @@ gains = [4.0, 4.0]
 '''
 
 
+@pytest.mark.slow
 def test_names_comments_and_functions_of_a_hostile_file(write_plant, tmp_path):
     """States named like the code's own symbols, comment terminators and a digit-led name:
     the files still compile, import and agree; the prefix follows the contract."""
@@ -819,6 +822,7 @@ def _compare_mimo(built, controller, count=400, seed=0, lang="c"):
     return codes, clipped
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lang", ["c", "python"])
 @pytest.mark.parametrize("name", ["two_link_arm", "quadruple_tank_minphase", "coupled_2", "coupled_3"])
 def test_mimo_c_law_equals_the_compiled_law_at_random_states(mimo, name, lang):

@@ -70,6 +70,7 @@ def test_reproduce_cli_json(tables):
     assert rows["Table 2", "flc", "u_max_abs"] == pytest.approx(k0 * math.pi / 2, rel=1e-3)
 
 
+@pytest.mark.slow
 def test_reproduce_cli_table_and_figures(tmp_path):
     r = CliRunner().invoke(app, ["reproduce", "--out", str(tmp_path)])
     assert r.exit_code == 0

@@ -15,6 +15,7 @@ import sympy as sp
 
 from .. import __version__
 from ..controllers import controller, file_tuning
+from ..equilibrium import find_equilibrium
 from .form import singular_tol
 
 __all__ = ["comment_text", "describe", "steady_state_input"]
@@ -150,7 +151,6 @@ def steady_state_input(plant, laws: dict) -> list[float]:
             return [0.0] * m if law.quasi_static else [float(v) for v in np.ravel(law.u_d)]
     if not plant.reference_is_constant:
         return [0.0] * m
-    from ..equilibrium import find_equilibrium  # here: only an export without DT-NMPC needs it
     subs = plant.nominal_substitutions()
     w = [float(r.subs(subs)) for r in plant.references]
     eq = find_equilibrium(plant, w[0] if m == 1 else np.array(w))

@@ -8,9 +8,11 @@ laws printed from their :class:`~dtnmpc_cli.codegen.form.LawForm` by
 
 from __future__ import annotations
 
+import inspect
+
 from ..controllers import CONTROLLERS, controller
-from ..controllers.assembly import determinant_text
-from ..kernels import SINGULAR_TOL
+from ..controllers.assembly import det_small, determinant_text
+from ..kernels import SINGULAR_TOL, solve_small_dense
 from .document import comment_text, describe
 from .form import LawForm, singular_tol
 from .printers import PythonLawPrinter, check_printed
@@ -163,10 +165,7 @@ def _python_small_linear_algebra() -> str:
     ``solve_small_dense`` (their source, renamed ``_det`` and ``_solve``), so the module
     eliminates exactly as the simulator does. A singular matrix raises ZeroDivisionError,
     which the law's ``try`` turns into code 2."""
-    import inspect
 
-    from ..controllers.assembly import det_small
-    from ..kernels import solve_small_dense
     return "\n\n\n".join(inspect.getsource(fn).replace(f"def {fn.__name__}(", f"def {name}(", 1).rstrip()
                           for fn, name in ((det_small, "_det"), (solve_small_dense, "_solve")))
 

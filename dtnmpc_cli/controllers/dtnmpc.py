@@ -15,9 +15,11 @@ import numpy as np
 import sympy as sp
 
 from ..analysis import Analysis, tidy_derivative
-from ..errors import SpecError
+from ..equilibrium import find_equilibrium
+from ..errors import AnalysisError, SpecError
 from ..spec import DtnmpcTuning
 from ..symbolic import TIME, SymbolicPlant
+from . import file_settings, file_tuning
 from .assembly import DtnmpcAssembly
 from .law import CompiledLaw, DtnmpcDesign, law_layout
 from .weighting import prediction_row
@@ -51,7 +53,6 @@ def weighting_matrix(tau: float, rho: int, kh: int, dt: float) -> np.ndarray:
 def require_relative_degrees(analysis: Analysis) -> tuple[int, ...]:
     """The (vector) relative degree (rho_1 .. rho_m), or the analysis's reason why there is none
     (AnalysisError); for m > 1 also when A(x0) is singular."""
-    from ..errors import AnalysisError
     undefined = analysis.relative_degrees is None or (analysis.plant.is_mimo
                                                       and not analysis.relative_degree_defined)
     if undefined:
@@ -62,7 +63,6 @@ def require_relative_degrees(analysis: Analysis) -> tuple[int, ...]:
 
 def decoupling_matrix(analysis: Analysis) -> sp.Matrix:
     """A(x) of the analysis, shape (m, m) (AnalysisError when it is not defined)."""
-    from ..errors import AnalysisError
     if analysis.decoupling_matrix is None:
         raise AnalysisError(analysis.failure or "the decoupling matrix is not defined")
     return analysis.decoupling_matrix
@@ -215,7 +215,6 @@ def design_dtnmpc(analysis: Analysis, tuning: DtnmpcTuning | None = None, dt: fl
     -------
     CompiledLaw
     """
-    from . import file_settings, file_tuning
     plant = analysis.plant
     tuning = file_tuning(plant, "dtnmpc") if tuning is None else tuning
     dt = float(file_settings(plant).dt if dt is None else dt)
@@ -299,7 +298,6 @@ def _steady_state_input(plant: SymbolicPlant, enabled: bool = True):
     """u_d of the reference equilibrium (m floats; a float for one input) and a warning, or None."""
     if not enabled:
         return np.zeros(plant.m), None
-    from ..equilibrium import find_equilibrium
     subs = plant.nominal_substitutions()
     w = [float(r.subs(subs)) for r in plant.references]
     eq = find_equilibrium(plant, w[0] if plant.m == 1 else np.array(w))

@@ -16,6 +16,7 @@ from ..errors import AnalysisError, SpecError
 from ..expressions import Name, parse_complex, parse_expression
 from ..spec import FlcTuning
 from ..symbolic import SymbolicPlant
+from . import file_tuning
 from .assembly import FlcAssembly
 from .dtnmpc import decoupling_matrix as _decoupling_matrix
 from .dtnmpc import per_channel, reference_derivatives, require_relative_degrees
@@ -52,7 +53,7 @@ def derived_bessel_poles_1s(order: int) -> np.ndarray:
     -------
     numpy.ndarray of complex, shape (order,)
     """
-    from scipy import signal  # here, not at the top: 0.6 s of import that only this design needs
+    from scipy import signal  # start-up time: 0.6 s of import that only this design needs
     _, p, _ = signal.bessel(order, 1.0, analog=True, output="zpk", norm="delay")
     den = np.real(np.poly(p))
     t = np.linspace(0.0, 10.0 + 2.0 * order, 40001)
@@ -141,7 +142,6 @@ def flc_gains(analysis: Analysis, tuning: FlcTuning | None = None) -> tuple[np.n
         When the gains or poles are not finite numbers (an overflow, e.g. a
         ``bessel_settling_time`` of 1e-200), naming the key they came from.
     """
-    from . import file_tuning
     plant = analysis.plant
     flc = file_tuning(plant, "flc") if tuning is None else tuning
     return channel_gains(plant, flc, 0, require_relative_degrees(analysis)[0])
@@ -221,7 +221,6 @@ def design_flc(analysis: Analysis, tuning: FlcTuning | None = None, *, parametri
     -------
     CompiledLaw
     """
-    from . import file_tuning
     plant = analysis.plant
     tuning = file_tuning(plant, "flc") if tuning is None else tuning
     m = plant.m

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
+from ..equilibrium import equilibrium_inputs, find_equilibrium
 from ..numeric import compile_exprs
 from ..symbolic import TIME, SymbolicPlant, references_at
 
@@ -372,7 +373,6 @@ class CompiledLaw:
     def _quasi_static(self, t: np.ndarray):
         key = ("u_d", t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
         if key not in self._compiled:
-            from ..equilibrium import equilibrium_inputs
             assert self.plant is not None  # a quasi-static u_d is designed from the plant
             self._compiled[key] = equilibrium_inputs(self.plant, references_at(self.plant, t))
         return self._compiled[key]
@@ -396,7 +396,6 @@ class CompiledLaw:
                 if self.u_d_is_equilibrium and not self.warnings_about_u_d():
                     u_eq = self.u_d
                 else:
-                    from ..equilibrium import find_equilibrium
                     subs = self.plant.nominal_substitutions()
                     w = [float(r.subs(subs)) for r in self.plant.references]
                     eq = find_equilibrium(self.plant, w[0] if self.layout.m == 1 else np.array(w))

@@ -368,7 +368,7 @@ def pareto_figure(outcome) -> Figure:
     res = list(outcome.results)
     fig, axes = plt.subplots(1, len(res), figsize=(6.0 * len(res), 4.5), squeeze=False)
     specs = outcome.specs
-    from ..studies.tuning import worst_case_metrics  # several outputs: the worst channel's values
+    from ..studies.tuning import worst_case_metrics  # start-up time: only tune's figures load the study
     for ax, r in zip(axes[0], res):
         front = [worst_case_metrics(e["metrics"]) for e in r.pareto]
         pts = [(m["settling_time_s"], m["u_max_abs"], m["overshoot_pct"]) for m in front if m is not None]
