@@ -11,16 +11,18 @@ import sympy as sp
 from dtnmpc_cli.budget import BudgetExceeded, run_bounded
 
 x = sp.Symbol("x")
-a = sp.symbols("a0:10")
 
 
 def slow_factor():
-    # the determinant of 03f: sum of ten reciprocals in ten symbols, minutes in sympy's factor.
-    # From an empty cache: an earlier interrupted factor leaves its partial results in sympy's
-    # cache (a forked worker inherits it), and from there the rest once fit in the budget
+    # the determinant of 03f: a sum of reciprocals in many symbols, minutes in sympy's factor.
+    # From an empty cache and in symbols no other test has used (fresh Dummies): an earlier
+    # factor, interrupted or not, leaves partial results in sympy's caches (clear_cache does not
+    # reach all of them, and a forked worker inherits them), and from there the rest once fit in
+    # the budget (the box held the factor's result in CI; a full local run failed once more)
     from sympy.core.cache import clear_cache
     clear_cache()
-    return sp.factor(sum(1 / (x + ai) for ai in a))
+    xd, *ad = sp.symbols("x a0:12", cls=sp.Dummy)
+    return sp.factor(sum(1 / (xd + ai) for ai in ad))
 
 
 def spin():
