@@ -193,6 +193,7 @@ def _packed(fn: Callable, n: int) -> Callable:
     """``fn(x_1..x_n, u_1..u_m, p...)`` called as ``(x_1..x_n, u, p...)`` with u one sequence of m."""
     def call(*a):
         return fn(*a[:n], *a[n], *a[n + 1:])
+    call.__wrapped__ = fn  # type: ignore[attr-defined]  # inspect (a study's fingerprint) reads the compiled code
     return call
 
 
@@ -203,6 +204,7 @@ def _packed_update(fn: Callable | None, n: int) -> Callable | None:
 
     def call(*a):
         return fn(*a[:2 * n], *a[2 * n], *a[2 * n + 1:])
+    call.__wrapped__ = fn  # type: ignore[attr-defined]  # inspect (a study's fingerprint) reads the compiled code
     return call
 
 

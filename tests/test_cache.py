@@ -1,5 +1,6 @@
 """The per-process plant and law cache every study shares (dtnmpc_cli.studies.cache)."""
 
+import numpy as np
 import pytest
 from conftest import PLANTS_DIR
 
@@ -55,3 +56,23 @@ def test_basin_primes_the_shared_cache():
     assert m.cells == 2
     key = cache.source_key(read_plant_text(PEND), str(PEND))
     assert cache._ENTRY["key"] == key
+
+
+@pytest.mark.parametrize("name, override", [
+    ("dtnmpc", {"controllers.dtnmpc.lambda": 1e-3}),
+    ("flc", {"controllers.flc.poles": [["-3", "-6"], ["-4", "-5"]]}),
+])
+def test_fingerprint_tells_laws_of_several_inputs_apart(name, override):
+    # a worker must be able to tell that it compiled other code than the parent: the fingerprint
+    # reads the compiled pieces behind a law of several inputs (and its assembly's weights), not
+    # only the wrapper that assembles them, which is the same text for every such law
+    from dtnmpc_cli.analysis import analyse
+    from dtnmpc_cli.controllers import design
+    from dtnmpc_cli.setup import load_plant, with_overrides
+    from dtnmpc_cli.studies.cache import fingerprint
+    plant = load_plant("two_link_arm")
+    other = with_overrides(plant, override)
+    law, other_law = design(analyse(plant), name), design(analyse(other), name)
+    assert np.allclose(np.ravel(law.u_d), np.ravel(other_law.u_d))  # u_d alone cannot tell them apart
+    assert fingerprint(plant, law) != fingerprint(other, other_law)
+    assert fingerprint(plant, law) == fingerprint(plant, design(analyse(plant), name))

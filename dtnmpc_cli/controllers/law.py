@@ -478,6 +478,7 @@ def _assembled(pieces_fn: Callable, assemble: Callable, layout: LawLayout) -> Ca
 
     def fn(*a):
         return assemble(pieces_fn(*a), a[lo:hi])
+    fn.__wrapped__ = pieces_fn  # type: ignore[attr-defined]  # inspect (a study's fingerprint) reads the pieces
     return fn
 
 

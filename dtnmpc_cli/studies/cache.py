@@ -115,7 +115,8 @@ def fingerprint(plant, law) -> str:
         except (OSError, TypeError):
             h.update(repr(fn.__code__.co_code).encode() + repr(fn.__code__.co_consts).encode())
     u_d = float(law.u_d) if np.ndim(law.u_d) == 0 else tuple(float(v) for v in np.ravel(law.u_d))  # m > 1: m values
-    h.update(repr((u_d, bool(law.quasi_static))).encode())
+    # the assembly of a law of several inputs: its weights are data, not code
+    h.update(repr((u_d, bool(law.quasi_static), law.assembly)).encode())
     return h.hexdigest()
 
 
