@@ -51,12 +51,6 @@ def _c_function(prefix: str, form: LawForm, plant, printer) -> str:
     return _signature(prefix, form.name, history, real_t) + "\n{\n" + "\n".join("    " + line for line in body) + "\n}\n"
 
 
-def _reads_steady_input(form: LawForm, symbol) -> bool:
-    """Whether the code reads u_d's entry ``symbol``: the closed form where it uses it, an
-    assembly that reads u_d always."""
-    return form.uses(symbol) or (not form.closed and form.assembly.reads_steady_input)
-
-
 def _c_arguments(form: LawForm, plant, history: bool, real_t: str) -> list[str]:
     """The unused arguments voided, then the state (and previous state, u_d) read into the code's names."""
     body = []
@@ -64,7 +58,7 @@ def _c_arguments(form: LawForm, plant, history: bool, real_t: str) -> list[str]:
         body.append("(void)t;")
     if history and not any(form.uses(s) for s in form.xp):
         body.append("(void)x_prev;")
-    if history and not any(_reads_steady_input(form, s) for s in form.uds):
+    if history and not any(form.reads_steady_input(s) for s in form.uds):
         body.append("(void)u_d;")
     for i, s in enumerate(form.x):
         if form.uses(s):
@@ -74,7 +68,7 @@ def _c_arguments(form: LawForm, plant, history: bool, real_t: str) -> list[str]:
             if form.uses(s):
                 body.append(f"const {real_t} {s} = x_prev[{i}];")
         for j, s in enumerate(form.uds):
-            if _reads_steady_input(form, s):
+            if form.reads_steady_input(s):
                 body.append(f"const {real_t} {s} = u_d[{j}];")
     return body
 

@@ -116,6 +116,11 @@ class LawForm:
         return any(symbol in e.free_symbols for e in self.printed
                    + [e for _, e in self.needed(self.printed)])
 
+    def reads_steady_input(self, symbol: sp.Symbol) -> bool:
+        """Whether the code reads u_d's entry ``symbol``: the closed form where it uses it, an
+        assembly that reads u_d always."""
+        return self.uses(symbol) or (not self.closed and self.assembly.reads_steady_input)
+
 
 def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -> LawForm:
     """The law's CSE form (:func:`~dtnmpc_cli.numeric.cse_form`, the simulator's), in the code's symbols.

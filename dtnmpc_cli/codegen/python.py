@@ -47,8 +47,8 @@ def _python_function(prefix: str, form: LawForm, plant) -> str:
         for i, s in enumerate(form.xp):
             if form.uses(s):
                 body.append(f"{s} = float(x_prev[{i}])")
-        for j, s in enumerate(form.uds):  # an assembly reads u_d always
-            if form.uses(s) or (not form.closed and form.assembly.reads_steady_input):
+        for j, s in enumerate(form.uds):
+            if form.reads_steady_input(s):
                 body.append(f"{s} = float(u_d[{j}])")
     if form.uses(form.t):
         body.append("t = float(t)")
