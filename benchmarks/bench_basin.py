@@ -32,11 +32,11 @@ def main() -> None:
     args = ap.parse_args()
     path = shipped_plant("pendulum.toml")
     grid = [f"theta=-pi:pi:{args.count}", f"omega=-8:8:{args.count}"]
-    plant = load_plant(path)
-    analysis = analyse(plant)
+    plant, plant_settings = load_plant(path)
+    analysis = analyse(plant, plant_settings)
     basin_map(path, ["theta=0:1:2"], t_final=0.1)  # compile once
     cells = args.count ** 2
-    steps = int(round(plant.spec.simulation.t_final / plant.spec.simulation.dt))
+    steps = int(round(plant_settings.simulation.t_final / plant_settings.simulation.dt))
     rng = np.random.default_rng(0)
     verdicts = []
     for controller in ("dtnmpc", "flc"):

@@ -37,8 +37,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=1000, help="closed-loop steps per scenario (dt = 0.01 s)")
     args = ap.parse_args()
-    plant = load_plant(shipped_plant("pendulum.toml"))
-    law = design_dtnmpc(analyse(plant))
+    plant, plant_settings = load_plant(shipped_plant("pendulum.toml"))
+    law = design_dtnmpc(analyse(plant, plant_settings))
     T = args.steps * 0.01
     rng = np.random.default_rng(0)
     i_m = plant.parameter_names.index("m")
@@ -48,12 +48,12 @@ def main() -> None:
         return np.column_stack([np.broadcast_to(np.asarray(c, float), (N,))
                                 for c in plant.parameter_vector({"m": m})])
 
-    simulate_batch(plant, law, params(10), settings=simulation_settings(plant, t_final=0.1))  # compile once
-    settings = simulation_settings(plant, t_final=T)
+    simulate_batch(plant, law, params(10), simulation=simulation_settings(plant_settings, t_final=0.1))  # compile once
+    settings = simulation_settings(plant_settings, t_final=T)
     rates = {}
     for N in (1, 100, 10000):
         P = params(N)
-        el = best_of(lambda P=P: simulate_batch(plant, law, P, settings=settings), 3 if N < 10000 else 2)
+        el = best_of(lambda P=P: simulate_batch(plant, law, P, simulation=settings), 3 if N < 10000 else 2)
         rates[N] = N * args.steps / el
         print(f"batch   N = {N:6d}: {el:8.3f} s  {rates[N] / 1e6:8.3f} M scenario-steps/s")
     n_loop = 100
@@ -66,8 +66,8 @@ def main() -> None:
     from dtnmpc_cli.studies.montecarlo import parse_vary, run_montecarlo
     text = read_plant_text(shipped_plant("pendulum.toml"))
     varies = [parse_vary("m", "20%", plant, "m")]
-    run_montecarlo(plant, text, ["dtnmpc"], 10, varies, t_final=0.1)  # compile once
-    el = best_of(lambda: run_montecarlo(plant, text, ["dtnmpc"], 10000, varies, t_final=T), 1)
+    run_montecarlo(plant, plant_settings, text, ["dtnmpc"], 10, varies, t_final=0.1)  # compile once
+    el = best_of(lambda: run_montecarlo(plant, plant_settings, text, ["dtnmpc"], 10000, varies, t_final=T), 1)
     mc_rate = 10000 * args.steps / el
     print(f"run_montecarlo N = 10000 (in process): {el:8.3f} s  {mc_rate / 1e6:8.3f} M scenario-steps/s "
           f"({mc_rate / rates[10000]:.2f} of the bare batch)")

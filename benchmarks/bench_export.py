@@ -118,14 +118,14 @@ def mimo_rows(names, calls: int, python_calls: int, tmp: Path) -> None:
         start = time.perf_counter()
         code = export_plant(path, "c")
         export_s = time.perf_counter() - start
-        plant = load_plant(path)
-        analysis = analyse(plant)
-        for controller in resolve_controllers(plant):
+        plant, plant_settings = load_plant(path)
+        analysis = analyse(plant, plant_settings)
+        for controller in resolve_controllers(plant_settings):
             law = design(analysis, controller)
-            run = simulate(plant, law, t_final=min(float(plant.spec.simulation.t_final),
-                                                   200 * float(plant.spec.simulation.dt)))
+            run = simulate(plant, law, t_final=min(float(plant_settings.simulation.t_final),
+                                                   200 * float(plant_settings.simulation.dt)))
             xs, xps = run.x[1:], run.x[:-1]
-            one = codegen.export_laws(plant, [law], "c")
+            one = codegen.export_laws(plant, plant_settings, [law], "c")
             c_ns = c_ns_per_call(one, controller, xs, xps, calls, tmp / f"mimo_{name}_{controller}")
             ud = [float(v) for v in np.ravel(law.u_d)]
             samples = [(0.01 * i, *x, *xp, *ud) for i, (x, xp) in enumerate(zip(xs, xps))]
@@ -140,12 +140,12 @@ def drift(name: str, tmp: Path) -> None:
     import numpy as np
 
     from dtnmpc_cli.metrics import compute_metrics
-    plant = load_plant(ROOT / "dtnmpc_cli" / "plants" / f"{name}.toml")
-    analysis = analyse(plant)
-    for controller in resolve_controllers(plant):
+    plant, plant_settings = load_plant(ROOT / "dtnmpc_cli" / "plants" / f"{name}.toml")
+    analysis = analyse(plant, plant_settings)
+    for controller in resolve_controllers(plant_settings):
         law = design(analysis, controller)
         ref = simulate(plant, law)
-        code = codegen.export_laws(plant, [law], "c", "single")
+        code = codegen.export_laws(plant, plant_settings, [law], "c", "single")
         folder = tmp / f"single_{name}_{controller}"
         write_export(code, folder)
         lib = codegen.compile_c(folder / f"{code.prefix}_controller.c", folder / "lib.so")
@@ -155,7 +155,7 @@ def drift(name: str, tmp: Path) -> None:
             rc, (u,) = call(ref.t[k], list(ref.x[k]), list(ref.x[k - 1]), [law.u_d])
             dev = max(dev, abs(u - ref.u[k, 0]) if rc == 0 else float("inf"))
         peak = float(np.max(np.abs(ref.u[:-1])))
-        form = codegen.law_form(law, plant.x0)
+        form = codegen.law_form(law, plant_settings.x0)
         run = simulate(plant, codegen.ExternalLaw(law, call, form.dec_x0))
         run.v[:] = ref.v[:len(run.v)] if len(run.v) <= len(ref.v) else run.v  # v is internal to the C law
         m = min(len(run.y), len(ref.y))
@@ -182,20 +182,20 @@ def main() -> None:
         print(f"\n{'plant':16s} {'law':7s} {'C ns/call':>10s} {'compiled Python law':>20s} "
               f"{'exported .py':>13s} {'ratio':>7s}")
         for name in args.plants.split(","):
-            plant = load_plant(ROOT / "dtnmpc_cli" / "plants" / f"{name}.toml")
-            analysis = analyse(plant)
-            for controller in resolve_controllers(plant):
+            plant, plant_settings = load_plant(ROOT / "dtnmpc_cli" / "plants" / f"{name}.toml")
+            analysis = analyse(plant, plant_settings)
+            for controller in resolve_controllers(plant_settings):
                 law = design(analysis, controller)
                 run = simulate(plant, law)
                 xs = run.x[1:]
                 xps = run.x[:-1]
-                code = codegen.export_laws(plant, [law], "c")
+                code = codegen.export_laws(plant, plant_settings, [law], "c")
                 folder = Path(tmp) / f"{name}_{controller}"
                 c_ns = c_ns_per_call(code, controller, xs, xps, args.calls, folder)
                 fn = law.function("math")
                 samples = [(0.01 * i, *x, *xp, law.u_d) for i, (x, xp) in enumerate(zip(xs, xps))]
                 py_ns = py_ns_per_call(fn, samples, args.python_calls)
-                py_code = codegen.export_laws(plant, [law], "python")
+                py_code = codegen.export_laws(plant, plant_settings, [law], "python")
                 write_export(py_code, folder)
                 mod = codegen.load_python_laws(folder / f"{code.prefix}_controller.py", code.prefix)
                 raw = getattr(mod["_module"], f"{code.prefix}_{controller}")

@@ -44,13 +44,13 @@ def batch_rate(plant, law, name: str, steps: int, repeat: int) -> float:
     vals = plant.parameter_values[i] * (1 + 0.2 * rng.uniform(-1, 1, BATCH_N))
     P = np.column_stack([np.broadcast_to(np.asarray(c, float), (BATCH_N,))
                          for c in plant.parameter_vector({name: vals})])
-    dt = float(plant.spec.simulation.dt)
-    simulate_batch(plant, law, P[:10], settings=simulation_settings(plant, t_final=2 * dt))  # compile
-    settings = simulation_settings(plant, t_final=steps * dt)
+    dt = float(law.settings.simulation.dt)
+    simulate_batch(plant, law, P[:10], simulation=simulation_settings(law.settings, t_final=2 * dt))  # compile
+    settings = simulation_settings(law.settings, t_final=steps * dt)
     best = float("inf")
     for _ in range(repeat):
         t0 = time.process_time()
-        b = simulate_batch(plant, law, P, settings=settings)
+        b = simulate_batch(plant, law, P, simulation=settings)
         best = min(best, time.process_time() - t0)
     failed = int((b.status != 0).sum())
     if failed:
@@ -70,7 +70,7 @@ def per_step(plant, law, repeat: int) -> float:
             times[tf].append(time.process_time() - t0)
             if tr.status != "ok":
                 raise SystemExit(f"{plant.name} {law.name}: the run ended {tr.status}: {tr.message}")
-    steps = (long_ - short) / float(plant.spec.simulation.dt)
+    steps = (long_ - short) / float(law.settings.simulation.dt)
     return (statistics.median(times[long_]) - statistics.median(times[short])) / steps
 
 
@@ -79,18 +79,18 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--batch-steps", type=int, default=200, help="steps of the N = 10 000 batch runs")
     args = ap.parse_args()
-    pend = load_plant("pendulum")
-    base = per_step(pend, design(analyse(pend), "dtnmpc"), args.repeat)
+    pend, pend_settings = load_plant("pendulum")
+    base = per_step(pend, design(analyse(pend, pend_settings), "dtnmpc"), args.repeat)
     print(f"baseline: pendulum (n = 2, m = 1), DT-NMPC: {base * 1e6:.2f} us per step")
-    arm = load_plant("two_link_arm")
-    a = analyse(arm)
+    arm, arm_settings = load_plant("two_link_arm")
+    a = analyse(arm, arm_settings)
     for name in ("dtnmpc", "flc"):
         cost = per_step(arm, design(a, name), args.repeat)
         verdict = "meets" if cost * 1e6 <= TARGET_US else "misses"
         print(f"two-link arm (n = 4, m = 2), {name}: {cost * 1e6:.2f} us per step "
               f"({cost / base:.1f} x the baseline; {verdict} the {TARGET_US:g} us target)")
     repeat = max(1, min(args.repeat, 2))
-    siso = batch_rate(pend, design(analyse(pend), "dtnmpc"), "m", args.batch_steps, repeat)
+    siso = batch_rate(pend, design(analyse(pend, pend_settings), "dtnmpc"), "m", args.batch_steps, repeat)
     print(f"batch baseline: pendulum, DT-NMPC, N = {BATCH_N}: {siso / 1e6:.3f} M scenario-steps/s")
     for name in ("dtnmpc", "flc"):
         rate = batch_rate(arm, design(a, name), "m2", args.batch_steps, repeat)

@@ -29,17 +29,17 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=2000)
     ap.add_argument("--loop", type=int, default=40, help="candidates of the single-run baseline")
     args = ap.parse_args()
-    plant = load_plant(shipped_plant("flexible_joint.toml"))
-    steps = int(round(plant.spec.simulation.t_final / plant.spec.simulation.dt))
+    plant, plant_settings = load_plant(shipped_plant("flexible_joint.toml"))
+    steps = int(round(plant_settings.simulation.t_final / plant_settings.simulation.dt))
 
     t0 = time.perf_counter()
-    r = tune(plant, "dtnmpc", Specs(3.0, 0.5, 75.0), budget=args.budget, seed=0)
+    r = tune(plant, plant_settings, "dtnmpc", Specs(3.0, 0.5, 75.0), budget=args.budget, seed=0)
     el = time.perf_counter() - t0
     rate = r.evaluated / el
     print(f"tune search : {r.evaluated} loops x {steps} steps in {el:7.2f} s  = {rate:8.1f} loops/s "
           f"(feasible: {r.feasible}, {r.tuning})")
 
-    a = analyse(plant)
+    a = analyse(plant, plant_settings)
     base = design_dtnmpc(a, dt=0.01, parametric=True)
     cands = [dtnmpc_candidate(0.5 + 0.01 * i, 0.002, 33, 0.03, "paper", None, 3, 0.01) for i in range(args.loop)]
     simulate(plant, base.with_tuning_values(cands[0].values), t_final=0.1)  # compile once

@@ -55,6 +55,7 @@ from .kernels import (
     plant_kernels,
 )
 from .metrics import METRIC_NAMES, SETTLING_BAND, MetricsAccumulator, batch_channel_metrics
+from .settings import PlantSettings, references_at
 from .simulate import simulate
 from .spec import SimulationSpec
 from .steps import (
@@ -67,9 +68,10 @@ from .steps import (
     lanes,
     measure,
     run_length,
+    run_settings,
     state_bounds,
 )
-from .symbolic import SymbolicPlant, references_at
+from .symbolic import SymbolicPlant
 
 __all__ = ["BatchTrajectory", "BatchMetrics", "simulate_batch", "envelope_stride", "STATUS_CODES",
            "STATUS_NAMES", "DEFAULT_BLOCK_SAMPLES", "ENVELOPE_POINTS"]
@@ -219,7 +221,8 @@ def envelope_stride(n_samples: int, points: int = ENVELOPE_POINTS) -> int:
 
 def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.ndarray | None = None,
                    x0: np.ndarray | None = None, disturbance_amplitudes: np.ndarray | None = None, *,
-                   settings: SimulationSpec | None = None, n_scenarios: int | None = None,
+                   settings: PlantSettings | None = None, simulation: SimulationSpec | None = None,
+                   n_scenarios: int | None = None,
                    progress: Callable[[int, int], None] | None = None, keep: str = "trajectories",
                    block_samples: int = DEFAULT_BLOCK_SAMPLES,
                    stride: int | None = None,
@@ -235,11 +238,14 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     x0 : numpy.ndarray, shape (N, n) or (n,), optional
     disturbance_amplitudes : numpy.ndarray, shape (N, D), optional
         Amplitude of each of the settings' D disturbances, per scenario.
-    settings : SimulationSpec, optional
+    settings : PlantSettings, optional
+        The plant file's settings (x0, references, input limits, the simulated plant's
+        parameters); default: the ones the law was designed with, ``law.settings``.
+    simulation : SimulationSpec, optional
         The simulation settings (dt, t_final, integrator, disturbances, state limits,
         divergence limit), validated as the file's ``[simulation]`` table is
-        (:func:`dtnmpc_cli.pipeline.simulation_settings`), as for
-        :func:`~dtnmpc_cli.simulate.simulate`; default: the plant file's.
+        (:func:`dtnmpc_cli.setup.simulation_settings`), as for
+        :func:`~dtnmpc_cli.simulate.simulate`; default: ``settings.simulation``.
     n_scenarios : int, optional
         N, when none of the arrays above fixes it.
     progress : callable, optional
@@ -266,8 +272,8 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
         raise ValueError(f"keep must be 'trajectories' or 'metrics', not {keep!r}")
     if int(block_samples) < 1:
         raise ValueError("block_samples must be at least 1")
-    sim = plant.spec.simulation if settings is None else settings
-    dt, t_final, steps = run_length(plant, None, None, sim)
+    settings, sim = run_settings(law, settings, simulation)
+    dt, t_final, steps = run_length(sim, None, None)
     integrator = sim.integrator
     n, m = plant.n, len(plant.parameters)
     mi = plant.m
@@ -279,9 +285,9 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
         N = np.asarray(x0).shape[0]
     if N is None:
         N = 1
-    P = (np.tile(plant.plant_parameter_values, (N, 1)) if parameter_values is None
+    P = (np.tile(settings.plant_parameter_values, (N, 1)) if parameter_values is None
          else np.asarray(parameter_values, dtype=float).reshape(N, m))
-    X0 = np.tile(plant.x0 if x0 is None else np.asarray(x0, dtype=float), (N, 1)) if (
+    X0 = np.tile(settings.x0 if x0 is None else np.asarray(x0, dtype=float), (N, 1)) if (
         x0 is None or np.ndim(x0) == 1) else np.asarray(x0, dtype=float)
     dists = sim.disturbances
     A = (np.tile([float(d.amplitude) for d in dists], (N, 1)) if disturbance_amplitudes is None
@@ -289,7 +295,8 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     metrics_only = keep == "metrics"
     stride = int(stride) if stride is not None else envelope_stride(steps + 1)
     if integrator != "backward-euler":
-        return _one_by_one(plant, law, sim, P, X0, A, progress, metrics_only, stride, unstable_at_reference)
+        return _one_by_one(plant, law, settings, sim, P, X0, A, progress, metrics_only, stride,
+                           unstable_at_reference)
 
     kern = plant_kernels(plant, "numpy")
     limit = float(sim.divergence_limit)
@@ -300,7 +307,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     fail_time = np.full(N, np.nan)
     active = np.ones(N, dtype=bool)
     t_arr = np.arange(steps + 1) * dt
-    hold = Hold(plant, [A[:, j] for j in range(len(dists))], sim)
+    hold = Hold(plant, settings, [A[:, j] for j in range(len(dists))], sim)
     estimator = StateFeedback()
     # metrics-only: buffers of one block plus a column for the output written one sample ahead
     width = min(int(block_samples), steps + 1) + 1 if metrics_only else steps + 1
@@ -308,11 +315,11 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     us = np.full((N, width, mi), np.nan)
     vs = np.full((N, width, mi), np.nan)
     k0 = 0  # the sample held in column 0
-    r_arr = np.reshape(references_at(plant, t_arr), (steps + 1, mi))
+    r_arr = np.reshape(references_at(plant, settings, t_arr), (steps + 1, mi))
     law_step = LawStep(law, "numpy", t_arr)
     if metrics_only:
         u_ss_arr = np.reshape(law_step.equilibrium_inputs(), (steps + 1, mi))
-        accs = [MetricsAccumulator(N, steps + 1, float(r_arr[-1, i]), u_limits=(plant.u_lower[i], plant.u_upper[i]))
+        accs = [MetricsAccumulator(N, steps + 1, float(r_arr[-1, i]), u_limits=(settings.u_lower[i], settings.u_upper[i]))
                 for i in range(mi)]
         envelope: list[np.ndarray] = []
         with_v = law_step.has_virtual_input
@@ -483,7 +490,7 @@ def _newton(kern, X, Xp, u, d, p_cols, dt, n, N):
     return Z, done
 
 
-def _one_by_one(plant, law, sim, P, X0, A, progress, metrics_only: bool, stride: int,
+def _one_by_one(plant, law, settings, sim, P, X0, A, progress, metrics_only: bool, stride: int,
                 unstable_at_reference: bool = False) -> BatchTrajectory | BatchMetrics:
     """rk45 / radau: one single-run simulation per scenario (adaptive steps are not shared by lanes).
 
@@ -491,10 +498,10 @@ def _one_by_one(plant, law, sim, P, X0, A, progress, metrics_only: bool, stride:
     ``metrics_only`` each is reduced as it ends (and only its decimated output kept).
     """
     N = P.shape[0]
-    dt, t_final, steps = run_length(plant, None, None, sim)
+    dt, t_final, steps = run_length(sim, None, None)
     mi = plant.m
     t_arr = np.arange(steps + 1) * dt
-    r_arr = np.reshape(references_at(plant, t_arr), (steps + 1, mi))
+    r_arr = np.reshape(references_at(plant, settings, t_arr), (steps + 1, mi))
     u_ss = np.reshape(law.equilibrium_inputs(t_arr), (steps + 1, mi))
     status = np.zeros(N, dtype=np.int8)
     fail_time = np.full(N, np.nan)
@@ -506,7 +513,7 @@ def _one_by_one(plant, law, sim, P, X0, A, progress, metrics_only: bool, stride:
     metrics = {k: np.full((N, mi), np.nan) for k in METRIC_NAMES}
     with_v = has_virtual_input(law.name)
     for i in range(N):
-        tr = simulate(plant, law, sim, parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i],
+        tr = simulate(plant, law, settings, simulation=sim, parameter_values=P[i], x0=X0[i], disturbance_amplitudes=A[i],
                       unstable_at_reference=unstable_at_reference)
         y, u, v = (np.full((steps + 1, mi), np.nan) for _ in range(3))
         y[:len(tr.t)], u[:len(tr.t)], v[:len(tr.t)] = tr.y, tr.u, tr.v
@@ -518,7 +525,7 @@ def _one_by_one(plant, law, sim, P, X0, A, progress, metrics_only: bool, stride:
         if metrics_only:
             res = batch_channel_metrics(t_arr, y[None], r_arr, u[None], v[None] if with_v else None,
                                         complete=np.array([tr.ok]), u_ss=u_ss,
-                                        u_limits=(plant.u_lower, plant.u_upper), at_rest=np.array([tr.at_rest]))
+                                        u_limits=(settings.u_lower, settings.u_upper), at_rest=np.array([tr.at_rest]))
             for key in METRIC_NAMES:
                 metrics[key][i] = res[key][0]
             ys[i] = y[::stride]
@@ -530,4 +537,4 @@ def _one_by_one(plant, law, sim, P, X0, A, progress, metrics_only: bool, stride:
         return _batch_metrics(law.name, metrics, status, fail_time, x_final, t_arr, stride, ys, r_arr, dt,
                               t_final)
     return BatchTrajectory(law.name, t_arr, ys, us, vs, r_arr, x_final, status, fail_time, dt, t_final,
-                           u_ss, Hold(plant, None, sim).limits, at_rest)
+                           u_ss, Hold(plant, settings, None, sim).limits, at_rest)

@@ -362,8 +362,8 @@ def simulate(plant: Path = PLANT_ARG,
         if out is not None:
             _ensure_out(out)
         p = load_plant(plant)
-        check_overrides(p, t_final, dt)
-        with _refusal(p, "cannot simulate", json_out):
+        check_overrides(p.settings, t_final, dt)
+        with _refusal(p.plant, "cannot simulate", json_out):
             with stderr.status("simulating ..."):
                 result = simulate_plant(p, controller, t_final=t_final, dt=dt, integrator=integrator)
         if json_out:
@@ -417,10 +417,10 @@ def report(plant: Path = PLANT_ARG,
         if out is not None:
             _ensure_out(out)
         p = load_plant(plant)
-        folder = out if out is not None else Path(f"{p.name}-report")
+        folder = out if out is not None else Path(f"{p.plant.name}-report")
         _ensure_out(folder)
-        check_overrides(p, t_final, dt)
-        with _refusal(p, "no report written", False):
+        check_overrides(p.settings, t_final, dt)
+        with _refusal(p.plant, "no report written", False):
             with stderr.status("simulating ..."):
                 result = simulate_plant(p, controller, t_final=t_final, dt=dt)
         with stderr.status("writing the report ..."):
@@ -564,7 +564,7 @@ def export(plant: Path = PLANT_ARG,
         # start-up time: imported when the command runs
         from .pipeline import load_plant
         p = load_plant(plant)
-        folder = out if out is not None else Path(f"{p.name}-export")
+        folder = out if out is not None else Path(f"{p.plant.name}-export")
         _ensure_out(folder)
         code = export_plant(p, lang, controller, precision)
         _warn(code.warnings)

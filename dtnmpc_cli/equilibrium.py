@@ -17,7 +17,7 @@ __all__ = ["find_equilibrium", "equilibrium_inputs"]
 
 
 def find_equilibrium(plant: SymbolicPlant, w, parameter_values=None,
-                     tol: float = 1e-9) -> tuple[np.ndarray, float] | tuple[np.ndarray, np.ndarray] | None:
+                     tol: float = 1e-9, *, x0=None) -> tuple[np.ndarray, float] | tuple[np.ndarray, np.ndarray] | None:
     """Solve f(x) + g(x) u = 0, h(x) = w for (x, u): n + m equations in n + m unknowns.
 
     Several starting points are tried (x0, the origin, x0 with small
@@ -32,6 +32,9 @@ def find_equilibrium(plant: SymbolicPlant, w, parameter_values=None,
         Default: nominal.
     tol : float
         Largest residual accepted (relative to 1 + max |w_i|).
+    x0 : array of shape (n,), optional
+        The state to start from and to be nearest to (the file's ``simulation.x0``,
+        :attr:`PlantSettings.x0 <dtnmpc_cli.settings.PlantSettings.x0>`); default: the origin.
 
     Returns
     -------
@@ -49,6 +52,7 @@ def find_equilibrium(plant: SymbolicPlant, w, parameter_values=None,
     fn = _residual_function(plant)
     p = [float(v) for v in (plant.parameter_values if parameter_values is None else parameter_values)]
     scale = 1 + float(np.max(np.abs(w_vec)))
+    x0 = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float)
 
     def residual(z):
         try:
@@ -59,9 +63,9 @@ def find_equilibrium(plant: SymbolicPlant, w, parameter_values=None,
         r[n:] -= w_vec
         return np.where(np.isfinite(r), r, 1e10)
 
-    starts = [np.append(plant.x0, np.zeros(m)), np.zeros(n + m)]
+    starts = [np.append(x0, np.zeros(m)), np.zeros(n + m)]
     rng = np.random.default_rng(7)
-    starts += [np.append(plant.x0 + rng.normal(0, 0.5, n), np.zeros(m)) for _ in range(4)]
+    starts += [np.append(x0 + rng.normal(0, 0.5, n), np.zeros(m)) for _ in range(4)]
     best = None
     for z0 in starts:
         with np.errstate(all="ignore"):
@@ -69,7 +73,7 @@ def find_equilibrium(plant: SymbolicPlant, w, parameter_values=None,
         if not np.all(np.isfinite(sol.x)):
             continue
         if np.max(np.abs(residual(sol.x))) <= tol * scale:
-            dist = np.linalg.norm(sol.x[:n] - plant.x0)
+            dist = np.linalg.norm(sol.x[:n] - x0)
             if best is None or dist < best[0] - 1e-12:
                 best = (dist, sol.x)
     if best is None:
@@ -96,7 +100,8 @@ def _residual_function(plant: SymbolicPlant):
     return plant._cache[key]
 
 
-def equilibrium_inputs(plant: SymbolicPlant, w: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, int]:
+def equilibrium_inputs(plant: SymbolicPlant, w: np.ndarray, tol: float = 1e-9, *,
+                       x0=None) -> tuple[np.ndarray, int]:
     """Quasi-static equilibrium inputs along a reference: u*(t_k) with h(x*) = w(t_k).
 
     Each sample's solve starts from the previous sample's solution (nominal model).
@@ -106,6 +111,8 @@ def equilibrium_inputs(plant: SymbolicPlant, w: np.ndarray, tol: float = 1e-9) -
     plant : SymbolicPlant
     w : numpy.ndarray, shape (K,) for one input, (K, m) for m inputs
         The reference at the samples.
+    x0 : array of shape (n,), optional
+        Where the first solve starts (as for :func:`find_equilibrium`); default: the origin.
 
     Returns
     -------
@@ -123,8 +130,9 @@ def equilibrium_inputs(plant: SymbolicPlant, w: np.ndarray, tol: float = 1e-9) -
     misses = 0
     first = None
     if len(w_rows) and np.all(np.isfinite(w_rows[0])):
-        first = find_equilibrium(plant, float(w_rows[0, 0]) if m == 1 else w_rows[0])
-    z = (np.append(first[0], first[1]) if first is not None else np.append(plant.x0, np.zeros(m)))
+        first = find_equilibrium(plant, float(w_rows[0, 0]) if m == 1 else w_rows[0], x0=x0)
+    start = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float)
+    z = (np.append(first[0], first[1]) if first is not None else np.append(start, np.zeros(m)))
     last_u = np.zeros(m)
     for k, wk in enumerate(w_rows):
         if not np.all(np.isfinite(wk)):

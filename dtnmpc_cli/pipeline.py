@@ -22,6 +22,7 @@ from .controllers.law import DtnmpcDesign
 from .errors import AnalysisError, AnalysisRefused, SpecError, parameter
 from .formatting import format_complex, format_modulus, format_number
 from .metrics import ChannelMetrics, Metrics, channel_metrics, compute_metrics
+from .settings import LoadedPlant, PlantSettings
 from .setup import (
     check_overrides,
     load_plant,
@@ -52,6 +53,7 @@ class CheckResult:
     """What ``dtnmpc check`` reports."""
 
     plant: SymbolicPlant
+    settings: PlantSettings
     analysis: Analysis
     laws: dict
     stability: tuple[LocalStability, ...]
@@ -110,13 +112,14 @@ class CheckResult:
                 f"{len(self.warnings)} warning(s)>")
 
 
-def check_plant(source: str | os.PathLike | SymbolicPlant, *,
+def check_plant(source: str | os.PathLike | LoadedPlant, *,
                 overrides: Mapping[str, object] | None = None) -> CheckResult:
     """Analyse a plant and, where its relative degree allows, design its laws.
 
     Parameters
     ----------
-    source : path, shipped plant name or SymbolicPlant
+    source : path, shipped plant name, or LoadedPlant
+        A file, or a plant and its settings (``load_plant(...)``).
     overrides : mapping, optional
         Keys of the file to replace first, see :func:`with_overrides`.
 
@@ -124,27 +127,27 @@ def check_plant(source: str | os.PathLike | SymbolicPlant, *,
     -------
     CheckResult
     """
-    plant = _plant(source, overrides)
-    analysis = analyse(plant)
+    plant, settings = _plant(source, overrides)
+    analysis = analyse(plant, settings)
     warnings = list(analysis.warnings)
-    _add_new(warnings, sampling_warnings(plant))
+    _add_new(warnings, sampling_warnings(settings))
     laws: dict = {}
     stab: list[LocalStability] = []
     if analysis.failure is None:
-        for name in resolve_controllers(plant):
+        for name in resolve_controllers(settings):
             law, st = _design_and_linearise(analysis, name, None, warnings)
             laws[name] = law
             stab.append(st)
             _add_new(warnings, law.warnings)
     # the note spells out the paper weighting (with "integral" the horizon k_h dt shapes T_hat)
-    notes = ((kh_cancels_note(plant),) if not plant.is_mimo and any(
+    notes = ((kh_cancels_note(settings),) if not plant.is_mimo and any(
         isinstance(law.design, DtnmpcDesign) and law.design.weighting == "paper" for law in laws.values()) else ())
-    return CheckResult(plant, analysis, laws, tuple(stab), tuple(warnings), notes)
+    return CheckResult(plant, settings, analysis, laws, tuple(stab), tuple(warnings), notes)
 
 
-def kh_cancels_note(plant: SymbolicPlant) -> str:
+def kh_cancels_note(settings: PlantSettings) -> str:
     """Why k_h has no effect on law (20) for a scalar input (both weights carry it)."""
-    kh = file_tuning(plant, "dtnmpc").kh
+    kh = file_tuning(settings, "dtnmpc").kh
     return ("DT-NMPC: k_h cancels from law (20): T_hat = k_h dt T_y T_y^T and R = k_h R_bar both carry "
             "it, so u = u_d - dt T_y[rho] A (T_y . (M + H u_d)) / (dt T_y[rho]^2 A^2 + lambda R_bar) "
             f"with A = L_g L_f^(rho-1) h; changing kh (here {kh}) changes nothing: tune Ty, lambda "
@@ -197,6 +200,7 @@ class SimulationResult:
     """What ``dtnmpc simulate`` reports."""
 
     plant: SymbolicPlant
+    settings: PlantSettings
     analysis: Analysis
     runs: tuple[RunResult, ...]
     warnings: tuple[str, ...] = field(default=())
@@ -240,7 +244,7 @@ class SimulationResult:
                 f"{len(self.warnings)} warning(s)>")
 
 
-def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = EVERY_CONTROLLER, *,
+def simulate_plant(source: str | os.PathLike | LoadedPlant, controller: str = EVERY_CONTROLLER, *,
                    t_final: float | None = None, dt: float | None = None,
                    integrator: str | None = None,
                    overrides: Mapping[str, object] | None = None) -> SimulationResult:
@@ -248,7 +252,8 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
 
     Parameters
     ----------
-    source : path, shipped plant name or SymbolicPlant
+    source : path, shipped plant name, or LoadedPlant
+        A file, or a plant and its settings (``load_plant(...)``).
     controller : {"both", "dtnmpc", "flc"}
     t_final, dt : float, optional
         Override the plant file (``dt`` also enters T_hat = k_h dt T_y T_y^T).
@@ -270,24 +275,24 @@ def simulate_plant(source: str | os.PathLike | SymbolicPlant, controller: str = 
         (an AnalysisError) When the plant cannot be controlled (not
         controllable, relative degree undefined at x0); it names the file.
     """
-    plant = _plant(source, overrides)
-    settings = simulation_settings(plant, t_final=t_final, dt=dt, integrator=integrator)
-    names = resolve_controllers(plant, controller)
-    analysis = analyse(plant)
+    plant, settings = _plant(source, overrides)
+    simulation = simulation_settings(settings, t_final=t_final, dt=dt, integrator=integrator)
+    names = resolve_controllers(settings, controller)
+    analysis = analyse(plant, settings)
     if analysis.failure is not None:
         raise AnalysisRefused(plant.file, plant.name, analysis.failure)
     warnings = list(analysis.warnings)
-    _add_new(warnings, sampling_warnings(plant, dt))
+    _add_new(warnings, sampling_warnings(settings, dt))
     from .simulate import simulate  # start-up time: a check never simulates
     runs = []
     for name in names:
         law, st = _design_and_linearise(analysis, name, dt, warnings, integrator)
-        traj = simulate(plant, law, settings, unstable_at_reference=st.unstable_at_reference)
+        traj = simulate(plant, law, settings, simulation=simulation, unstable_at_reference=st.unstable_at_reference)
         _add_new(warnings, traj.warnings)  # the run's own (a quasi-static u_d that had to hold)
         metrics = (compute_metrics(traj) if plant.m == 1
                    else channel_metrics(traj, plant.output_names, plant.input_names))
         runs.append(RunResult(name, law, traj, metrics, st))
-    return SimulationResult(plant, analysis, tuple(runs), tuple(warnings))
+    return SimulationResult(plant, settings, analysis, tuple(runs), tuple(warnings))
 
 
 def simulate_tuned(outcome: TuneOutcome, source_text: str, file: str) -> SimulationResult | None:
@@ -316,12 +321,22 @@ def simulate_tuned(outcome: TuneOutcome, source_text: str, file: str) -> Simulat
     return simulate_plant(plant, chosen[0] if len(chosen) == 1 else EVERY_CONTROLLER)
 
 
-def _plant(source, overrides) -> SymbolicPlant:
-    plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
-    return with_overrides(plant, overrides) if overrides else plant
+def _plant(source, overrides) -> LoadedPlant:
+    loaded = _loaded(source)
+    return with_overrides(loaded.settings, overrides) if overrides else loaded
 
 
-def sampling_warnings(plant: SymbolicPlant, dt: float | None = None) -> list[str]:
+def _loaded(source) -> LoadedPlant:
+    """A path or a shipped name, read; a (plant, settings) pair as given."""
+    if isinstance(source, tuple) and len(source) == 2 and isinstance(source[0], SymbolicPlant):
+        return LoadedPlant(*source)
+    if isinstance(source, SymbolicPlant):
+        raise TypeError("give the plant with its settings: plant, settings = load_plant(...); "
+                        "then pass (plant, settings)")
+    return load_plant(source)
+
+
+def sampling_warnings(settings: PlantSettings, dt: float | None = None) -> list[str]:
     """Warnings about what sampling every ``dt`` hides: sine disturbances at or above Nyquist.
 
     The disturbance is evaluated at the samples t_k = k dt (and held), so a sine
@@ -332,10 +347,10 @@ def sampling_warnings(plant: SymbolicPlant, dt: float | None = None) -> list[str
     -------
     list of str
     """
-    step = float(plant.spec.simulation.dt if dt is None else dt)
+    step = float(settings.simulation.dt if dt is None else dt)
     nyquist = 0.5 / step
     out = []
-    for i, d in enumerate(plant.spec.simulation.disturbances):
+    for i, d in enumerate(settings.simulation.disturbances):
         if d.shape != "sine" or d.frequency_hz is None:
             continue
         f = float(d.frequency_hz)
@@ -354,7 +369,7 @@ def _design_and_linearise(analysis: Analysis, name: str, dt: float | None, warni
                           integrator: str | None = None) -> tuple[CompiledLaw, LocalStability]:
     """Design one law and its local stability; warn when the linearised loop is not stable."""
     law = design(analysis, name, dt=dt)
-    st = local_stability(analysis.plant, law, dt=dt, integrator=integrator)
+    st = local_stability(analysis.plant, law, analysis.settings, dt=dt, integrator=integrator)
     if st.stable is False and st.eigenvalues is not None:  # a verdict comes with its eigenvalues
         warnings.append(f"{name}: the closed loop linearised at the reference has an eigenvalue "
                         "with non-negative real part (" + ", ".join(format_complex(e) for e in st.eigenvalues) + ")")
@@ -394,7 +409,7 @@ def export_plant(source, lang: str = "c", controller: str = EVERY_CONTROLLER,
 
     Parameters
     ----------
-    source : path or SymbolicPlant
+    source : path, shipped plant name, or LoadedPlant
     lang : {"c", "python"}
     controller : {"both", "dtnmpc", "flc"}
     precision : {"double", "single"}
@@ -415,10 +430,10 @@ def export_plant(source, lang: str = "c", controller: str = EVERY_CONTROLLER,
     from .codegen import LANGUAGES, export_laws
     if lang not in LANGUAGES:
         raise SpecError(f"{parameter('lang')} {lang!r} is not one of {', '.join(LANGUAGES)}")
-    plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
-    names = resolve_controllers(plant, controller)
-    analysis = analyse(plant)
+    plant, settings = _loaded(source)
+    names = resolve_controllers(settings, controller)
+    analysis = analyse(plant, settings)
     if analysis.failure is not None:
         raise AnalysisError(f"{plant.file}: no law to export: {analysis.failure}")
     laws = [design(analysis, name) for name in names]
-    return export_laws(plant, laws, lang, precision)
+    return export_laws(plant, settings, laws, lang, precision)

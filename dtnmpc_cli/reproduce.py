@@ -129,7 +129,7 @@ def _zoh_exact(result: SimulationResult, controller: str, cache: dict):
     """The same loop with an accurate plant integrator (rk45), run once per controller."""
     if controller not in cache:
         run = next(r for r in result.runs if r.controller == controller)
-        cache[controller] = simulate(result.plant, run.law, integrator="rk45")
+        cache[controller] = simulate(result.plant, run.law, result.settings, integrator="rk45")
     return cache[controller]
 
 

@@ -21,11 +21,12 @@ from .controllers import controller_names
 from .errors import SpecError, parameter
 from .loader import load_spec, spec_from_mapping, validate_table
 from .plants import PLANTS_DIR
-from .spec import SimulationSpec
-from .symbolic import SymbolicPlant, build_plant
+from .settings import LoadedPlant, PlantSettings, build_settings
+from .spec import PlantSpec, SimulationSpec
+from .symbolic import build_plant
 
-__all__ = ["shipped_plants", "resolve_plant_path", "load_plant", "with_overrides", "resolve_controllers",
-           "simulation_settings", "check_overrides"]
+__all__ = ["shipped_plants", "resolve_plant_path", "load_plant", "plant_from_spec", "with_overrides",
+           "resolve_controllers", "simulation_settings", "check_overrides"]
 
 def shipped_plants() -> dict[str, Path]:
     """The plant files shipped with the package, by name (the file name without ``.toml``).
@@ -70,19 +71,32 @@ def resolve_plant_path(plant: str | os.PathLike) -> Path:
     return path
 
 
-def load_plant(path: str | os.PathLike) -> SymbolicPlant:
-    """Read, validate and parse a plant file (a path, or a shipped plant's name)."""
+def load_plant(path: str | os.PathLike) -> LoadedPlant:
+    """Read, validate and parse a plant file (a path, or a shipped plant's name).
+
+    Returns
+    -------
+    LoadedPlant
+        ``(plant, settings)``: the symbolic model and, beside it, the file's settings.
+    """
     path = resolve_plant_path(path)
-    spec = load_spec(path)
-    return build_plant(spec, str(path))
+    return plant_from_spec(load_spec(path), str(path))
 
 
-def with_overrides(plant: SymbolicPlant, overrides: Mapping[str, object]) -> SymbolicPlant:
-    """The plant with some keys of its file replaced, validated as the file is.
+def plant_from_spec(spec: PlantSpec, file: str = "<input>") -> LoadedPlant:
+    """The model and settings of a validated spec (:func:`~dtnmpc_cli.symbolic.build_plant`,
+    then :func:`~dtnmpc_cli.settings.build_settings`)."""
+    plant = build_plant(spec, file)
+    return LoadedPlant(plant, build_settings(spec, plant, file))
+
+
+def with_overrides(settings: PlantSettings, overrides: Mapping[str, object]) -> LoadedPlant:
+    """The plant file with some of its keys replaced, validated as the file is.
 
     Parameters
     ----------
-    plant : SymbolicPlant
+    settings : PlantSettings
+        The file's settings (they hold the validated file).
     overrides : mapping of str to value
         Key paths as in the file, e.g. ``{"controllers.dtnmpc.lambda": 0.01,
         "simulation.x0[0]": 0.5, "parameters.m": 0.11}``; the value ``None``
@@ -90,20 +104,18 @@ def with_overrides(plant: SymbolicPlant, overrides: Mapping[str, object]) -> Sym
 
     Returns
     -------
-    SymbolicPlant
-        A new plant; ``plant`` is unchanged.
+    LoadedPlant
+        A new model and settings, built again from the changed file.
 
     Raises
     ------
     SpecError
         With the file and the key path, exactly as a bad value in the file would.
     """
-    if not overrides:
-        return plant
-    data = plant.spec.model_dump(by_alias=True, exclude_none=True, mode="python")
+    data = settings.spec.model_dump(by_alias=True, exclude_none=True, mode="python")
     for key, value in overrides.items():
-        _set_key(data, key, value, plant.file)
-    return build_plant(spec_from_mapping(data, plant.file), plant.file)
+        _set_key(data, key, value, settings.file)
+    return plant_from_spec(spec_from_mapping(data, settings.file), settings.file)
 
 
 def _set_key(data: dict, key: str, value, file: str) -> None:
@@ -141,7 +153,7 @@ def _set_key(data: dict, key: str, value, file: str) -> None:
         node[last] = value
 
 
-def resolve_controllers(plant: SymbolicPlant, choice: str = "both") -> tuple[str, ...]:
+def resolve_controllers(settings: PlantSettings, choice: str = "both") -> tuple[str, ...]:
     """The controllers to run: ``both`` means every one the file configures.
 
     Raises
@@ -150,23 +162,23 @@ def resolve_controllers(plant: SymbolicPlant, choice: str = "both") -> tuple[str
         When a requested controller has no table in the file.
     """
     names = controller_names()
-    present = tuple(c for c in names if getattr(plant.spec.controllers, c) is not None)
+    present = tuple(c for c in names if getattr(settings.controllers, c) is not None)
     if choice == "both":
         return present
     if choice not in names:
         raise SpecError(f"unknown controller {choice!r}; choose dtnmpc, flc or both")
     if choice not in present:
         raise SpecError(f"{parameter('controller')} {choice} was asked for but the file has no "
-                        f"[controllers.{choice}] table", file=plant.file, key=f"controllers.{choice}")
+                        f"[controllers.{choice}] table", file=settings.file, key=f"controllers.{choice}")
     return (choice,)
 
 
-def simulation_settings(plant: SymbolicPlant, **overrides) -> SimulationSpec:
+def simulation_settings(settings: PlantSettings, **overrides) -> SimulationSpec:
     """The plant file's ``[simulation]`` settings with some keys replaced, validated as the file's are.
 
     Parameters
     ----------
-    plant : SymbolicPlant
+    settings : PlantSettings
     **overrides
         Keys of the table as the file spells them (``t_final``, ``dt``, ``integrator``,
         ``divergence_limit``, ...); None leaves a key as the file has it.
@@ -183,16 +195,16 @@ def simulation_settings(plant: SymbolicPlant, **overrides) -> SimulationSpec:
     """
     given = {k: v for k, v in overrides.items() if v is not None}
     if not given:
-        return plant.spec.simulation
-    data = plant.spec.simulation.model_dump(by_alias=True, exclude_none=True, mode="python")
+        return settings.simulation
+    data = settings.simulation.model_dump(by_alias=True, exclude_none=True, mode="python")
     data.update(given)
-    return validate_table(SimulationSpec, data, plant.file, "simulation")
+    return validate_table(SimulationSpec, data, settings.file, "simulation")
 
 
 
-def check_overrides(plant: SymbolicPlant, t_final, dt) -> None:
+def check_overrides(settings: PlantSettings, t_final, dt) -> None:
     """Refuse t_final / dt overrides that are not positive, finite and consistent."""
-    sim = plant.spec.simulation
+    sim = settings.simulation
     for flag, v in ((parameter("t_final"), t_final), (parameter("dt"), dt)):
         if v is not None and (not math.isfinite(v) or v <= 0):
             raise SpecError(f"{flag} must be a positive finite number, got {v}")

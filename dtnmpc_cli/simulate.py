@@ -47,6 +47,7 @@ from .kernels import (  # noqa: F401
     plant_output,
     solve_small,
 )
+from .settings import PlantSettings, references_at
 from .spec import SimulationSpec
 from .steps import (
     INTEGRATORS,
@@ -61,9 +62,10 @@ from .steps import (
     measure,
     rest_message,
     run_length,
+    run_settings,
     state_bounds,
 )
-from .symbolic import SymbolicPlant, references_at
+from .symbolic import SymbolicPlant
 
 __all__ = ["Trajectory", "Channel", "simulate", "closed_loop", "ODE_MAX_EVALUATIONS_PER_SAMPLE"]
 
@@ -225,8 +227,8 @@ class Trajectory:
                 f"{self.integrator}>")
 
 
-def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | None = None, *,
-             t_final: float | None = None,
+def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: PlantSettings | None = None, *,
+             simulation: SimulationSpec | None = None, t_final: float | None = None,
              dt: float | None = None, integrator: str | None = None,
              parameter_values: Sequence[float] | None = None,
              x0: Sequence[float] | None = None,
@@ -242,10 +244,13 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
     plant : SymbolicPlant
     law : CompiledLaw
         Designed for the same plant (its model: nominal parameters).
-    settings : SimulationSpec, optional
+    settings : PlantSettings, optional
+        The plant file's settings: x0, references, input limits, the simulated plant's
+        parameters (default: the ones the law was designed with, ``law.settings``).
+    simulation : SimulationSpec, optional
         The simulation settings (dt, t_final, integrator, disturbances, state limits,
         divergence limit, max_steps), validated as the file's ``[simulation]`` table is
-        (:func:`dtnmpc_cli.pipeline.simulation_settings`); default: the plant file's.
+        (:func:`dtnmpc_cli.setup.simulation_settings`); default: ``settings.simulation``.
     t_final, dt : float, optional
         Override the settings.
     integrator : {"backward-euler", "rk45", "radau"}, optional
@@ -265,23 +270,23 @@ def simulate(plant: SymbolicPlant, law: CompiledLaw, settings: SimulationSpec | 
     Trajectory
         u, v, y, r and u_ss of shape (K + 1, m), one column per channel (m = 1 for one input).
     """
-    sim = plant.spec.simulation if settings is None else settings
-    dt, t_final, steps = run_length(plant, t_final, dt, sim)
+    settings, sim = run_settings(law, settings, simulation)
+    dt, t_final, steps = run_length(sim, t_final, dt)
     integrator = integrator or sim.integrator
     if integrator not in INTEGRATORS:
         raise SpecError(f"unknown integrator {integrator!r}; choose one of {', '.join(INTEGRATORS)}",
                         key="simulation.integrator")
-    p = [float(v) for v in (plant.plant_parameter_values if parameter_values is None else parameter_values)]
-    x = [float(v) for v in (plant.x0 if x0 is None else x0)]
-    hold = Hold(plant, disturbance_amplitudes, sim)
+    p = [float(v) for v in (settings.plant_parameter_values if parameter_values is None else parameter_values)]
+    x = [float(v) for v in (settings.x0 if x0 is None else x0)]
+    hold = Hold(plant, settings, disturbance_amplitudes, sim)
     integrate = _integrator(plant_kernels(plant, "math"), p, hold, integrator, int(sim.max_steps), dt)
     law_step = LawStep(law, "math", np.arange(steps + 1) * dt)
     loop = closed_loop(law_step.m)
     xs_list, us_list, vs_list, status = loop(plant, law_step, StateFeedback(), integrate, x, dt, steps,
                                              float(sim.divergence_limit), state_bounds(plant, sim),
                                              hold.u_lo.tolist(), hold.u_hi.tolist())
-    return _trajectory(plant, law_step, hold, xs_list, us_list, vs_list, p, dt, t_final, integrator, status,
-                       unstable_at_reference)
+    return _trajectory(plant, settings, law_step, hold, xs_list, us_list, vs_list, p, dt, t_final, integrator,
+                       status, unstable_at_reference)
 
 
 #: The closed loop of one run on floats (:func:`closed_loop` specialises it for m inputs): at each
@@ -426,8 +431,8 @@ def closed_loop(m: int) -> Callable:
     return _LOOPS[m]
 
 
-def _trajectory(plant: SymbolicPlant, law_step: LawStep, hold: Hold, xs_list: list, us_list: list,
-                vs_list: list, p: list, dt: float, t_final: float, integrator: str,
+def _trajectory(plant: SymbolicPlant, settings: PlantSettings, law_step: LawStep, hold: Hold, xs_list: list,
+                us_list: list, vs_list: list, p: list, dt: float, t_final: float, integrator: str,
                 status: Status, unstable_at_reference: bool = False) -> Trajectory:
     """The :class:`Trajectory` of a finished loop: the samples as arrays of one column per channel."""
     count, n, m = len(xs_list), plant.n, law_step.m
@@ -436,7 +441,7 @@ def _trajectory(plant: SymbolicPlant, law_step: LawStep, hold: Hold, xs_list: li
     with np.errstate(all="ignore"):  # the measure step, every sample at once
         ys = measure(plant_output(plant, "numpy"), xs.T, p, count).reshape(count, m)
     u_ss = law_step.equilibrium_inputs()
-    rs = references_at(plant, ts).reshape(count, m)
+    rs = references_at(plant, settings, ts).reshape(count, m)
     warnings = list(law_step.warnings)
     at_rest = True
     if status[0] == STATUS_OK:  # the output may look settled while a state it does not see still moves

@@ -35,12 +35,10 @@ equilibrium f(x*) + g(x*) u* = 0, h(x*) = w of the m outputs; an input at or
 beyond its own limit at the equilibrium is said per input. The law is always
 called through its record (:meth:`CompiledLaw.evaluate`).
 
-Neither is computed when the reference equilibrium lies on the singular set
-(the decoupling term L_g L_f^(rho-1) h vanishes there, by the analysis's
-relative zero test or the simulator's ``|dec(x*)| <= 1e-8 |dec(x0)|``, or is not
-finite; for m inputs the law's output det A(x), the decoupling matrix's
-determinant, by the simulator's test): no law of this relative degree can hold the reference, and the
-linearisation would only print the round-off of a division by zero.
+Neither is computed when the reference equilibrium lies on the singular set (the decoupling
+term L_g L_f^(rho-1) h, or for m inputs det A(x), vanishes there by the analysis's relative zero
+test or the simulator's ``|dec(x*)| <= 1e-8 |dec(x0)|``, or is not finite): no law of this
+relative degree can hold the reference, and the linearisation would only print round-off.
 
 Linearisation cannot decide when an eigenvalue is on the boundary (a real
 part within ``REL_TOL`` of the largest |eigenvalue| of 0, or a modulus within
@@ -62,6 +60,8 @@ from .controllers.law import CompiledLaw
 from .equilibrium import find_equilibrium
 from .formatting import format_modulus, format_vector
 from .kernels import SINGULAR_TOL, plant_kernels
+from .settings import PlantSettings
+from .steps import run_settings
 from .symbolic import SymbolicPlant
 
 __all__ = ["LocalStability", "SampledStability", "local_stability", "sampled_stability",
@@ -224,24 +224,26 @@ def _sorted(eig: np.ndarray) -> np.ndarray:
     return eig[np.lexsort((eig.imag, eig.real))]
 
 
-def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None = None,
-                    integrator: str | None = None) -> LocalStability:
+def local_stability(plant: SymbolicPlant, law: CompiledLaw, settings: PlantSettings | None = None, *,
+                    dt: float | None = None, integrator: str | None = None) -> LocalStability:
     """Linearise a closed loop at the reference equilibrium (nominal model), continuous and sampled.
 
     Parameters
     ----------
     plant : SymbolicPlant
     law : CompiledLaw
+    settings : PlantSettings, optional
+        References, limits, x0, ``[simulation]`` (default: ``law.settings``, as designed).
     dt : float, optional
-        Sampling time of the sampled loop (default: the plant file's).
+        Sampling time of the sampled loop (default: the settings').
     integrator : {"backward-euler", "rk45", "radau"}, optional
-        Default: the plant file's.
+        Default: the settings'.
 
     Returns
     -------
     LocalStability
     """
-    sim = plant.spec.simulation
+    settings, sim = run_settings(law, settings)
     dt = float(sim.dt if dt is None else dt)
     integrator = integrator or sim.integrator
 
@@ -249,18 +251,17 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
         return LocalStability(law.name, None, None, None, note,
                               SampledStability(None, None, note, dt, integrator))
 
-    if not plant.reference_is_constant:
+    if not settings.reference_is_constant:
         return none("not computed: the reference varies in time")
-    subs = plant.nominal_substitutions()
     m = plant.m
     w: float | np.ndarray
     if m == 1:
-        w = float(plant.reference.subs(subs))
-        eq = find_equilibrium(plant, w)
+        w = settings.nominal_references(plant)[0]
+        eq = find_equilibrium(plant, w, x0=settings.x0)
         where = f"h(x) = {w:g}"
     else:
-        w = np.array([float(r.subs(subs)) for r in plant.references])
-        eq = find_equilibrium(plant, w)
+        w = np.array(settings.nominal_references(plant))
+        eq = find_equilibrium(plant, w, x0=settings.x0)
         where = f"h(x) = w = {format_vector(w, '.6g')}"
     if eq is None:
         return none(f"not computed: no equilibrium with {where} was found")
@@ -268,8 +269,8 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
     kern = plant_kernels(plant, "math")
     p = [float(v) for v in plant.parameter_values]
     t = float(sim.t_final)
-    on_set = _on_singular_set_note(plant)
-    why = decoupling_vanishes_at(plant, law, xs)
+    on_set = ON_SINGULAR_SET if plant.m == 1 else ON_SINGULAR_SET_MIMO  # the MIMO form names det A(x)
+    why = decoupling_vanishes_at(plant, law, xs, settings)
     if why:
         note = on_set.replace("= 0", why)
         return LocalStability(law.name, xs, None, None, note, SampledStability(None, None, note, dt, integrator),
@@ -292,7 +293,7 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
         notes.append(f"the loop rests at x = {format_vector(rest)}, not at the reference equilibrium "
                      f"x* = {format_vector(xs)} (u_d is not the equilibrium input); linearised there")
         xs = rest
-        why = decoupling_vanishes_at(plant, law, xs)
+        why = decoupling_vanishes_at(plant, law, xs, settings)
         if why:
             note = on_set.replace("the reference equilibrium", "the loop's rest point").replace("= 0", why)
             return LocalStability(law.name, xs, None, None, note,
@@ -302,7 +303,7 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
     except (ValueError, ZeroDivisionError, OverflowError) as exc:
         return LocalStability(law.name, xs, None, None, f"not computed: {exc}",
                               SampledStability(None, None, f"not computed: {exc}", dt, integrator))
-    sampled = sampled_stability(plant, law, xs, dt=dt, integrator=integrator)
+    sampled = sampled_stability(plant, law, xs, settings, dt=dt, integrator=integrator)
     u_star = _law_input(law, t, xs, xs)
     absurd = _absurd(J, _plant_scale(plant, kern, xs, u_star, p))
     if absurd:
@@ -310,7 +311,7 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, *, dt: float | None 
                               sampled)
     eig = _sorted(np.linalg.eigvals(J))
     stable, note = classify_continuous(eig)
-    sat = _saturation_note(plant, u_star)
+    sat = _saturation_note(plant, settings, u_star)
     if sat.startswith(SATURATED_AT_REFERENCE):
         # the eigenvalues are the unsaturated law's; the saturated loop has no rest point at x*
         return LocalStability(law.name, xs, eig, None, "not computed: " + "; ".join(s for s in (*notes, sat) if s),
@@ -327,11 +328,6 @@ def _law_input(law: CompiledLaw, t: float, x, xp) -> np.ndarray:
 def _plant_input(u: np.ndarray):
     """u as the plant kernels take it: a float for one input, the array of m for several."""
     return float(u[0]) if len(u) == 1 else u
-
-
-def _on_singular_set_note(plant: SymbolicPlant) -> str:
-    """ON_SINGULAR_SET, or for several inputs its form with the decoupling matrix's determinant."""
-    return ON_SINGULAR_SET if plant.m == 1 else ON_SINGULAR_SET_MIMO
 
 
 def _rest_point(closed, xs: np.ndarray) -> np.ndarray | None:
@@ -357,8 +353,8 @@ def _rest_point(closed, xs: np.ndarray) -> np.ndarray | None:
     return None
 
 
-def _input_limits(plant: SymbolicPlant, j: int = 0) -> tuple[float, float]:
-    lo, hi = plant.u_lower[j], plant.u_upper[j]
+def _input_limits(settings: PlantSettings, j: int = 0) -> tuple[float, float]:
+    lo, hi = settings.u_lower[j], settings.u_upper[j]
     return (-math.inf if lo is None else float(lo), math.inf if hi is None else float(hi))
 
 
@@ -366,12 +362,12 @@ def _input_limits(plant: SymbolicPlant, j: int = 0) -> tuple[float, float]:
 SATURATED_AT_REFERENCE = "the input limits are active at the equilibrium"
 
 
-def _saturation_note(plant: SymbolicPlant, u_star) -> str:
+def _saturation_note(plant: SymbolicPlant, settings: PlantSettings, u_star) -> str:
     """Whether the equilibrium input u* (float, or shape (m,)) is beyond or on a limit, or ""."""
     u = np.atleast_1d(np.asarray(u_star, dtype=float))
     if plant.m == 1:
         u_star = float(u[0])
-        lo, hi = _input_limits(plant)
+        lo, hi = _input_limits(settings)
         tol = 1e-9 * (1.0 + abs(u_star))
         if u_star < lo - tol or u_star > hi + tol:
             return (f"{SATURATED_AT_REFERENCE}: it needs u* = {u_star:.6g}, outside "
@@ -382,7 +378,7 @@ def _saturation_note(plant: SymbolicPlant, u_star) -> str:
         return ""
     beyond, on = [], []
     for j, name in enumerate(plant.input_names):
-        lo, hi = _input_limits(plant, j)
+        lo, hi = _input_limits(settings, j)
         uj = float(u[j])
         tol = 1e-9 * (1.0 + abs(uj))
         if uj < lo - tol or uj > hi + tol:
@@ -445,8 +441,8 @@ def _input_matrix(kern, xs: np.ndarray, u_star: np.ndarray, p: list) -> np.ndarr
     return np.stack(cols, axis=1)
 
 
-def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: float,
-                      integrator: str) -> SampledStability:
+def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, settings: PlantSettings | None = None,
+                      *, dt: float, integrator: str) -> SampledStability:
     """Eigenvalues of the sampled loop's one-step map at a rest point x_star.
 
     Parameters
@@ -455,6 +451,8 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
     law : CompiledLaw
     x_star : array of shape (n,)
         A rest point of the loop (nominal model).
+    settings : PlantSettings, optional
+        Input limits and ``[simulation]`` (default: ``law.settings``).
     dt : float
     integrator : {"backward-euler", "rk45", "radau"}
 
@@ -462,11 +460,12 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
     -------
     SampledStability
     """
+    settings, sim = run_settings(law, settings)
     n = plant.n
     xs = np.asarray(x_star, dtype=float)
     kern = plant_kernels(plant, "math")
     p = [float(v) for v in plant.parameter_values]
-    t = float(plant.spec.simulation.t_final)
+    t = float(sim.t_final)
     augmented = law.uses_previous_state()
 
     def fail(note):
@@ -474,7 +473,7 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
 
     try:
         u_star = _law_input(law, t, xs, xs)
-        sat = _saturation_note(plant, u_star)
+        sat = _saturation_note(plant, settings, u_star)
         if sat.startswith(SATURATED_AT_REFERENCE):
             return fail(sat)
         A = _plant_jacobian(kern, xs, u_star, p)
@@ -521,7 +520,7 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, *, dt: flo
     return SampledStability(eig, stable, note, dt, integrator, augmented)
 
 
-def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
+def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x, settings: PlantSettings | None = None) -> str:
     """Whether x lies on the singular set: the law's decoupling term is zero or not finite there.
 
     Zero is the analysis's relative zero test (|dec| <= ZERO_TOLERANCE times its
@@ -536,6 +535,8 @@ def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
     law : CompiledLaw
         Its ``decoupling_term`` is in (t, x, x_prev, u_d).
     x : array of shape (n,)
+    settings : PlantSettings, optional
+        x0 (the singular test's scale), ``[simulation]`` (default: ``law.settings``).
 
     Returns
     -------
@@ -543,13 +544,14 @@ def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
         ``"= 0"``, ``"is not finite"``, or ``""`` (not on the singular set).
     """
     from .analysis.zero_test import ZERO_TOLERANCE, evaluate_with_scale  # start-up time: see _rest_point
+    settings, sim = run_settings(law, settings)
     if plant.m > 1:
-        return _determinant_vanishes_at(plant, law, x)
+        return _determinant_vanishes_at(plant, law, x, settings)
     dec = law.decoupling_term
     if dec is None:
         return ""
     n = plant.n
-    t = float(plant.spec.simulation.t_final)
+    t = float(sim.t_final)
 
     def value(state):
         vals = [t, *state, *state, law.u_d]
@@ -562,7 +564,7 @@ def decoupling_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
         return "is not finite"
     if abs(v) <= ZERO_TOLERANCE * scale:
         return "= 0"
-    v0, _ = value(np.asarray(plant.x0, dtype=float))
+    v0, _ = value(np.asarray(settings.x0, dtype=float))
     return _against_x0(lambda state: value(state)[0], np.asarray(x, dtype=float)[:n], v, v0)
 
 
@@ -580,11 +582,11 @@ def _against_x0(fn, x: np.ndarray, v: float, v0: float) -> str:
     return _within_reach(fn, x, v)
 
 
-def _determinant_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
+def _determinant_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x, settings: PlantSettings) -> str:
     """:func:`decoupling_vanishes_at` for m > 1 inputs: the law's output det A(x) (the
     decoupling matrix's determinant), by the simulator's test |det A(x)| <= SINGULAR_TOL
     |det A(x0)| (and its reciprocal for a pole), or not finite."""
-    t = float(plant.spec.simulation.t_final)
+    t = float(settings.simulation.t_final)
 
     def det(state):
         try:
@@ -596,7 +598,7 @@ def _determinant_vanishes_at(plant: SymbolicPlant, law: CompiledLaw, x) -> str:
         return "is not finite"
     if v == 0.0:
         return "= 0"
-    return _against_x0(det, np.asarray(x, dtype=float)[:plant.n], v, det(np.asarray(plant.x0, dtype=float)))
+    return _against_x0(det, np.asarray(x, dtype=float)[:plant.n], v, det(np.asarray(settings.x0, dtype=float)))
 
 
 #: How far from the true equilibrium a solved one may lie, relative to 1 + |x*|: where the singular

@@ -33,12 +33,13 @@ import numpy as np
 from . import choices
 from .controllers import has_virtual_input
 from .controllers.law import CompiledLaw
+from .settings import PlantSettings
 from .spec import DisturbanceSpec, SimulationSpec
 from .symbolic import SymbolicPlant
 
 __all__ = ["Status", "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "MODEL_EVALUATION_ERRORS",
            "is_model_domain_error", "LawStep", "StateFeedback", "Hold", "measure", "lanes",
-           "disturbance_function", "state_bounds", "run_length", "RestWatch", "rest_message"]
+           "disturbance_function", "state_bounds", "run_length", "run_settings", "RestWatch", "rest_message"]
 
 #: A step's verdict: (status, message); status "ok" or one of FAILURE_STATUSES.
 Status = tuple[str, str]
@@ -106,11 +107,32 @@ def _raised_in_generated_code(exc: BaseException) -> bool:
     return name.startswith("<") and name.endswith(">")
 
 
-def run_length(plant: SymbolicPlant, t_final: float | None, dt: float | None,
-               settings: SimulationSpec | None = None) -> tuple[float, float, int]:
-    """(dt, t_final, number of sample intervals K >= 1): the arguments, else the settings'
-    (default: the plant file's ``[simulation]``)."""
-    sim = plant.spec.simulation if settings is None else settings
+def run_settings(law: CompiledLaw, settings: PlantSettings | None,
+                 simulation: SimulationSpec | None = None) -> tuple[PlantSettings, SimulationSpec]:
+    """The settings of a run: the ones given, else the ones the law was designed with.
+
+    Returns
+    -------
+    (PlantSettings, SimulationSpec)
+        The settings, and the ``[simulation]`` table to run with (``simulation`` when
+        given, e.g. with t_final replaced by :func:`dtnmpc_cli.setup.simulation_settings`).
+
+    Raises
+    ------
+    ValueError
+        When neither is known (a law built by hand, without settings).
+    """
+    if settings is None:
+        settings = law.settings
+    if settings is None:
+        raise ValueError("the law carries no plant settings: pass the settings "
+                         "(plant, settings = load_plant(...))")
+    return settings, settings.simulation if simulation is None else simulation
+
+
+def run_length(sim: SimulationSpec, t_final: float | None, dt: float | None) -> tuple[float, float, int]:
+    """(dt, t_final, number of sample intervals K >= 1): the arguments, else the ``[simulation]``
+    settings' ``sim``."""
     dt = float(sim.dt if dt is None else dt)
     t_final = float(sim.t_final if t_final is None else t_final)
     return dt, t_final, max(1, int(round(t_final / dt)))
@@ -229,10 +251,12 @@ class Hold:
     Parameters
     ----------
     plant : SymbolicPlant
+    settings : PlantSettings
+        The input limits.
     amplitudes : sequence of float or of arrays of shape (N,), optional
         The file's disturbances' amplitudes (default: as in the file; arrays for lanes).
-    settings : SimulationSpec, optional
-        The simulation settings whose disturbances act (default: the plant file's).
+    simulation : SimulationSpec, optional
+        The simulation settings whose disturbances act (default: ``settings.simulation``).
 
     Attributes
     ----------
@@ -243,14 +267,16 @@ class Hold:
         ``d(t) -> (du, [dx_1..dx_n])`` (:func:`disturbance_function`).
     """
 
-    def __init__(self, plant: SymbolicPlant, amplitudes=None, settings: SimulationSpec | None = None):
+    def __init__(self, plant: SymbolicPlant, settings: PlantSettings, amplitudes=None,
+                 simulation: SimulationSpec | None = None):
         self.n = plant.n
         self.m = plant.m
-        self.u_lo = np.array([-math.inf if v is None else v for v in plant.u_lower], dtype=float)
-        self.u_hi = np.array([math.inf if v is None else v for v in plant.u_upper], dtype=float)
+        lower, upper = settings.u_lower, settings.u_upper
+        self.u_lo = np.array([-math.inf if v is None else v for v in lower], dtype=float)
+        self.u_hi = np.array([math.inf if v is None else v for v in upper], dtype=float)
         self._limits = list(zip(self.u_lo.tolist(), self.u_hi.tolist()))
-        self.limits = (plant.u_lower[0], plant.u_upper[0]) if plant.m == 1 else (plant.u_lower, plant.u_upper)
-        sim = plant.spec.simulation if settings is None else settings
+        self.limits = (lower[0], upper[0]) if plant.m == 1 else (lower, upper)
+        sim = settings.simulation if simulation is None else simulation
         self.disturbance = disturbance_function(sim.disturbances, plant.state_names, amplitudes,
                                                 plant.input_names)
 
@@ -363,9 +389,9 @@ def _input_vector_disturbance(disturbances, index: dict, n: int, input_names: li
     return d
 
 
-def state_bounds(plant: SymbolicPlant, settings: SimulationSpec | None = None) -> list[tuple[int, float, float]]:
-    """``simulation.limits`` (of the settings, default the file's) as (state index, low, high), in state order."""
-    limits = (plant.spec.simulation if settings is None else settings).limits
+def state_bounds(plant: SymbolicPlant, sim: SimulationSpec) -> list[tuple[int, float, float]]:
+    """``simulation.limits`` of the settings ``sim`` as (state index, low, high), in state order."""
+    limits = sim.limits
     return [(i, float(limits[name][0]), float(limits[name][1]))
             for i, name in enumerate(plant.state_names) if name in limits]
 

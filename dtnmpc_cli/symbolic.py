@@ -16,11 +16,12 @@ import numpy as np
 import sympy as sp
 
 from .errors import DtnmpcError, ExpressionError, SpecError
-from .expressions import Name, UnknownNameError, names_used, parse_complex, parse_expression
-from .numeric import derived_parameter_functions, function_of_time
+from .expressions import Name, UnknownNameError, names_used, parse_expression
+from .numeric import derived_parameter_functions
 from .spec import PlantSpec
 
-__all__ = ["SymbolicPlant", "NotSingleInputError", "build_plant", "reference_samples", "references_at", "TIME"]
+__all__ = ["SymbolicPlant", "NotSingleInputError", "single_channel", "build_plant", "parse_at_key",
+           "finite_at_key", "parameter_scope", "TIME"]
 
 #: The time symbol used in references.
 TIME = sp.Symbol("t", real=True)
@@ -32,6 +33,21 @@ class NotSingleInputError(DtnmpcError, TypeError):
     Those fields would silently give the first channel; read the per-channel tuples
     (``outputs``, ``u_lower``, ...) instead.
     """
+
+
+def single_channel(values: tuple, what: str, plant_name: str):
+    """The one entry of a per-channel tuple, read by a single-input field.
+
+    Raises
+    ------
+    NotSingleInputError
+        When there are several channels (never the first in silence).
+    """
+    if len(values) != 1:
+        raise NotSingleInputError(
+            f"{what} is a single-input field, but the plant {plant_name!r} has {len(values)} inputs; "
+            "use the per-channel tuple instead")
+    return values[0]
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,26 +68,22 @@ class SymbolicPlant:
         for a parameter given as a plain number.
     parameter_values : numpy.ndarray, shape (p,)
         Nominal values, the controllers' model.
-    plant_parameter_values : numpy.ndarray, shape (p,)
-        Values of the simulated plant (differs where ``simulation.plant_parameters`` says).
     f : sympy.Matrix, shape (n, 1)
     g : sympy.Matrix, shape (n, m)
         Column j is the input vector field g_j of input j (n x 1 for one input, as before).
     outputs : tuple of sympy.Expr, length m
         h_1 ... h_m.
-    references : tuple of sympy.Expr, length m
-        w_i(t), in ``TIME`` and parameters.
-    x0 : numpy.ndarray, shape (n,)
-    u_lower, u_upper : tuple of (float or None), length m
-        Per-input limits (None: no limit).
     units : dict of str to str
-    spec : PlantSpec
     file : str
+        The plant file, named in messages.
 
-    The single-input fields ``input_name``, ``output_name``, ``h``, ``reference``,
-    ``u_min`` and ``u_max`` are properties: for m = 1 they are the only channel's values
-    (exactly as before), for m > 1 reading one raises :class:`NotSingleInputError`
-    (never the first channel in silence).
+    The model only: what a file sets beside it (x0, references, input limits, the
+    simulated plant's parameters, disturbances, tunings) is a
+    :class:`~dtnmpc_cli.settings.PlantSettings`, passed beside the plant.
+
+    The single-input fields ``input_name``, ``output_name`` and ``h`` are properties:
+    for m = 1 they are the only channel's values, for m > 1 reading one raises
+    :class:`NotSingleInputError` (never the first channel in silence).
     """
 
     name: str
@@ -84,16 +96,10 @@ class SymbolicPlant:
     parameters: tuple[sp.Symbol, ...]
     parameter_definitions: tuple[sp.Expr | None, ...]
     parameter_values: np.ndarray
-    plant_parameter_values: np.ndarray
     f: sp.Matrix
     g: sp.Matrix
     outputs: tuple[sp.Expr, ...]
-    references: tuple[sp.Expr, ...]
-    x0: np.ndarray
-    u_lower: tuple[float | None, ...]
-    u_upper: tuple[float | None, ...]
     units: dict[str, str]
-    spec: PlantSpec
     file: str = "<input>"
     _cache: dict = field(default_factory=dict, repr=False)
 
@@ -113,11 +119,7 @@ class SymbolicPlant:
         return self.m > 1
 
     def _single(self, values: tuple, what: str):
-        if len(values) != 1:
-            raise NotSingleInputError(
-                f"{what} is a single-input field, but the plant {self.name!r} has {self.m} inputs; "
-                "use the per-channel tuple instead")
-        return values[0]
+        return single_channel(values, what, self.name)
 
     @property
     def input_name(self) -> str:
@@ -133,25 +135,6 @@ class SymbolicPlant:
     def h(self) -> sp.Expr:
         """The output h(x) (one input only; see ``outputs``)."""
         return self._single(self.outputs, "h")
-
-    @property
-    def reference(self) -> sp.Expr:
-        """The reference w(t) (one input only; see ``references``)."""
-        return self._single(self.references, "reference")
-
-    @property
-    def u_min(self) -> float | None:
-        """The lower input limit (one input only; see ``u_lower``)."""
-        return self._single(self.u_lower, "u_min")
-
-    @property
-    def u_max(self) -> float | None:
-        """The upper input limit (one input only; see ``u_upper``)."""
-        return self._single(self.u_upper, "u_max")
-
-    @property
-    def reference_is_constant(self) -> bool:
-        return not any(w.has(TIME) for w in self.references)
 
     def unit(self, name: str) -> str:
         """The unit of a state, an input or an output ('' when not given).
@@ -174,7 +157,7 @@ class SymbolicPlant:
         return {s: float(v) for s, v in zip(self.parameters, self.parameter_values)}
 
     def parameter_vector(self, overrides: Mapping[str, float] | None = None,
-                         base: np.ndarray | None = None, pinned=None):
+                         base: np.ndarray | None = None, pinned=()):
         """Evaluate all parameters, derived ones included, with some values overridden.
 
         Parameters
@@ -187,9 +170,10 @@ class SymbolicPlant:
             Values to start from (default: nominal).
         pinned : collection of str, optional
             Derived parameters that keep their ``base`` value even when their inputs
-            change. By default, when ``base`` is the simulated plant's values, the
-            parameters set in ``simulation.plant_parameters``: they override the plant
-            itself, not its formula (Monte Carlo varies the plant the file describes).
+            change (:meth:`PlantSettings.simulated_parameters
+            <dtnmpc_cli.settings.PlantSettings.simulated_parameters>` pins the ones
+            ``simulation.plant_parameters`` sets: they override the plant itself, not its
+            formula).
 
         Returns
         -------
@@ -203,11 +187,6 @@ class SymbolicPlant:
         if "defs" not in self._cache:
             self._cache["defs"] = derived_parameter_functions(self.parameters, self.parameter_definitions)
             self._cache["deps"] = _dependencies(self.parameters, self.parameter_definitions)
-        if pinned is None:
-            pinned = ()
-            if base is not None and np.array_equal(np.asarray(base, dtype=float), self.plant_parameter_values,
-                                                   equal_nan=True):
-                pinned = tuple(self.spec.simulation.plant_parameters)
         return _propagate(self.parameter_names, self._cache["defs"],
                           self.parameter_values if base is None else base, overrides,
                           self._cache["deps"], pinned)
@@ -248,35 +227,16 @@ def _propagate(names, funcs, base, overrides, deps=None, pinned=()):
     return values
 
 
-def reference_samples(plant: SymbolicPlant, t: np.ndarray, output: int | None = None) -> np.ndarray:
-    """w(t) at the given times (nominal parameters), shape like ``t``; NaN where undefined.
-
-    ``output`` picks output i's reference w_i (required for a plant of several outputs).
-    """
-    t = np.asarray(t, dtype=float)
-    w = (plant.reference if output is None else plant.references[output]).subs(plant.nominal_substitutions())
-    if not w.has(TIME):
-        return np.full_like(t, float(w), dtype=float)
-    fn = function_of_time(w, TIME)
-    with np.errstate(all="ignore"):
-        return np.asarray(fn(t), dtype=float) * np.ones_like(t)
-
-
-def references_at(plant: SymbolicPlant, t: np.ndarray) -> np.ndarray:
-    """Every output's reference at the times ``t``: shape (K,) for one output, (K, m) for m outputs."""
-    if plant.m == 1:
-        return reference_samples(plant, t)
-    return np.stack([reference_samples(plant, t, i) for i in range(plant.m)], axis=-1)
-
-
-def _parse(source, names, key: str, file: str, **kw):
+def parse_at_key(source, names, key: str, file: str, **kw):
+    """Parse an expression of the file, a :class:`SpecError` naming ``file`` and ``key`` if it is bad."""
     try:
         return parse_expression(source, names, **kw)
     except ExpressionError as exc:
         raise SpecError(str(exc), file=file, key=key) from None
 
 
-def _finite_value(value, key: str, file: str, what: str) -> float:
+def finite_at_key(value, key: str, file: str, what: str) -> float:
+    """A constant's finite value, or a :class:`SpecError` naming ``file`` and ``key``."""
     if value is None:
         raise SpecError(f"{what} must be a constant (numbers, pi and parameters only)", file=file, key=key)
     if not math.isfinite(value):
@@ -325,7 +285,7 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
         if value is None:
             raise SpecError("a parameter must be a number or an expression of the parameters above it",
                             file=file, key=key)
-        value = _finite_value(value, key, file, f"parameter {pname!r}")
+        value = finite_at_key(value, key, file, f"parameter {pname!r}")
         sym = sp.Symbol(pname, real=True)
         params.append(sym)
         defs.append(None if isinstance(source, (int, float)) or expr.is_number else expr)
@@ -350,7 +310,7 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
                 raise SpecError(f"the input {name!r} may not appear in f, g or h; the model is "
                                 "x' = f(x) + g(x) u, so put the input's coefficient in g",
                                 file=file, key=key)
-        expr, _ = _parse(source, model_names, key, file)
+        expr, _ = parse_at_key(source, model_names, key, file)
         return expr
 
     f = sp.Matrix([model_expr(src, f"model.f[{i}]") for i, src in enumerate(m.f)])
@@ -376,71 +336,12 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
         if not outputs[0].free_symbols & set(states):
             raise SpecError("h does not depend on any state", file=file, key="model.h")
 
-    sim = spec.simulation
-    x0 = []
-    for i, src in enumerate(sim.x0):
-        _, value = _parse(src, names, f"simulation.x0[{i}]", file)
-        x0.append(_finite_value(value, f"simulation.x0[{i}]", file, "x0"))
-    count = len(input_names)
-    if mimo:
-        sources = sim.reference if isinstance(sim.reference, list) else [sim.reference] * count
-        references = tuple(_parse(src, names, f"simulation.reference[{i}]", file, allow_time=True,
-                                  time_symbol=TIME)[0] for i, src in enumerate(sources))
-    else:
-        references = (_parse(sim.reference, names, "simulation.reference", file, allow_time=True,
-                             time_symbol=TIME)[0],)
-    limits: list[tuple[float | None, ...]] = []
-    for key in ("u_min", "u_max"):
-        src = getattr(sim, key)
-        if src is None:
-            limits.append((None,) * count)
-            continue
-        if isinstance(src, list):
-            limits.append(tuple(_finite_value(_parse(item, names, f"simulation.{key}[{j}]", file)[1],
-                                              f"simulation.{key}[{j}]", file, key)
-                                for j, item in enumerate(src)))
-            continue
-        _, value = _parse(src, names, f"simulation.{key}", file)
-        limits.append((_finite_value(value, f"simulation.{key}", file, key),) * count)
-    for j, (lo, hi) in enumerate(zip(*limits)):
-        if lo is not None and hi is not None and lo >= hi:
-            if mimo:
-                raise SpecError(f"u_min ({lo}) must be below u_max ({hi}) for input {input_names[j]!r}",
-                                file=file, key=f"simulation.u_min[{j}]" if isinstance(sim.u_min, list)
-                                else "simulation.u_min")
-            raise SpecError(f"u_min ({lo}) must be below u_max ({hi})", file=file, key="simulation.u_min")
-
-    plant_values = list(values)
-    if sim.plant_parameters:
-        overrides = {}
-        for pname, src in sim.plant_parameters.items():
-            key = f"simulation.plant_parameters.{pname}"
-            _, value = _parse(src, names, key, file)
-            overrides[pname] = _finite_value(value, key, file, f"plant parameter {pname!r}")
-        plant_values = [float(v) for v in _propagate(
-            tuple(spec.parameters), derived_parameter_functions(params, defs), values, overrides,
-            _dependencies(params, defs))]
-        for pname, d, v in zip(spec.parameters, defs, plant_values):
-            if math.isfinite(v):
-                continue
-            if pname in overrides:
-                raise SpecError(f"plant parameter {pname!r} evaluates to a non-finite value",
-                                file=file, key=f"simulation.plant_parameters.{pname}")
-            cause = next((o for o in overrides if d is not None and sp.Symbol(o, real=True) in d.free_symbols),
-                         next(iter(overrides)))
-            raise SpecError(f"with this value the derived parameter {pname!r} = {d} is undefined or not "
-                            f"finite (division by zero, log of zero, ...)", file=file,
-                            key=f"simulation.plant_parameters.{cause}")
-
     plant = SymbolicPlant(
         name=spec.name, description=spec.description, state_names=tuple(m.states),
         input_names=tuple(input_names), output_names=tuple(m.output_names), states=states,
         parameter_names=tuple(spec.parameters), parameters=tuple(params),
         parameter_definitions=tuple(defs), parameter_values=np.array(values, dtype=float),
-        plant_parameter_values=np.array(plant_values, dtype=float), f=f, g=g, outputs=outputs,
-        references=references, x0=np.array(x0, dtype=float), u_lower=limits[0], u_upper=limits[1],
-        units=dict(m.units), spec=spec, file=file)
-    _validate_flc_gains(plant, file)
+        f=f, g=g, outputs=outputs, units=dict(m.units), file=file)
     return plant
 
 
@@ -449,25 +350,7 @@ def _mentions(source: str, name: str) -> bool:
     return name in names_used(source)
 
 
-def _validate_flc_gains(plant: SymbolicPlant, file: str) -> None:
-    flc = plant.spec.controllers.flc
-    if flc is None:
-        return
-    names = _parameter_names(plant)
-    for i, row in enumerate(flc.gains or ()):
-        for k, src in (enumerate(row) if isinstance(row, list) else [(None, row)]):
-            key = f"controllers.flc.gains[{i}]" + ("" if k is None else f"[{k}]")
-            _, value = _parse(src, names, key, file)
-            _finite_value(value, key, file, "a gain")
-    for i, row in enumerate(flc.poles or ()):
-        for k, src in (enumerate(row) if isinstance(row, list) else [(None, row)]):
-            try:
-                parse_complex(src)
-            except ExpressionError as exc:
-                key = f"controllers.flc.poles[{i}]" + ("" if k is None else f"[{k}]")
-                raise SpecError(str(exc), file=file, key=key) from None
-
-
-def _parameter_names(plant: SymbolicPlant) -> dict:
+def parameter_scope(plant: SymbolicPlant) -> dict:
+    """The names a setting may use: each parameter, with its nominal value."""
     return {n: Name(s, float(v)) for n, s, v in zip(plant.parameter_names, plant.parameters,
                                                       plant.parameter_values)}

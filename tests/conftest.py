@@ -153,8 +153,8 @@ gains = [[4.0, 4.0], [4.0, 4.0]]
 def plant_from_text(text: str):
     """The symbolic plant of a plant file's text (validated as a file is)."""
     from dtnmpc_cli.loader import spec_from_mapping
-    from dtnmpc_cli.symbolic import build_plant
-    return build_plant(spec_from_mapping(tomllib.loads(text)))
+    from dtnmpc_cli.setup import plant_from_spec
+    return plant_from_spec(spec_from_mapping(tomllib.loads(text)))
 
 
 def readme_commands() -> list[str]:

@@ -16,8 +16,8 @@ def sym(plant, name):
 
 
 def test_flexible_joint_matches_paper_section_4_1():
-    p = load_plant(PLANTS_DIR / "flexible_joint.toml")
-    a = analyse(p)
+    p, ps = load_plant(PLANTS_DIR / "flexible_joint.toml")
+    a = analyse(p, ps)
     x1, x2, x3 = p.states
     c, fj, al, e, bb, d = (sym(p, n) for n in ("c", "fj", "a", "e", "bb", "d"))
     assert a.relative_degree == 3
@@ -44,8 +44,8 @@ def test_flexible_joint_matches_paper_section_4_1():
 
 def test_siso_analysis_has_the_vector_fields_with_m_1():
     for name in ("pendulum.toml", "two_tank.toml", "flexible_joint.toml"):
-        p = load_plant(PLANTS_DIR / name)
-        a = analyse(p)
+        p, ps = load_plant(PLANTS_DIR / name)
+        a = analyse(p, ps)
         assert a.m == 1
         assert a.relative_degrees == (a.relative_degree,)
         assert a.output_lie_derivatives == (a.lie_derivatives,)
@@ -60,7 +60,7 @@ def test_siso_analysis_has_the_vector_fields_with_m_1():
 
 
 def test_the_one_input_names_are_empty_for_several_inputs():
-    a = analyse(load_plant(PLANTS_DIR / "two_link_arm.toml"))
+    a = analyse(*load_plant(PLANTS_DIR / "two_link_arm.toml"))
     assert a.m == 2 and a.relative_degrees == (2, 2)
     assert a.relative_degree is None and a.decoupling_term is None and a.decoupling_at_x0 is None
     assert a.lie_derivatives == () and a.lg_lie_derivatives == ()

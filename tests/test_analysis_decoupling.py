@@ -14,7 +14,7 @@ from dtnmpc_cli.pipeline import load_plant
 
 
 def test_pendulum_relative_degree_and_decoupling():
-    a = analyse(load_plant(PLANTS_DIR / "pendulum.toml"))
+    a = analyse(*load_plant(PLANTS_DIR / "pendulum.toml"))
     assert a.relative_degree == 2
     assert str(a.decoupling_term) == "c"
     assert a.decoupling_at_x0 == pytest.approx(1 / (0.104 * 0.98 ** 2), rel=1e-12)
@@ -24,7 +24,7 @@ def test_pendulum_relative_degree_and_decoupling():
 def test_trigonometric_identity_is_recognised_as_zero():
     # L_g h = c (sin^2 + cos^2 - 1) = 0 identically: the relative degree is 2, not 1
     text = GOOD.replace('g = ["0", "c"]', '["c*(sin(x2)**2 + cos(x2)**2 - 1)", "c"]'.join(['g = ', '']))
-    a = analyse(plant_from_text(text))
+    a = analyse(*plant_from_text(text))
     assert a.relative_degree == 2
 
 
@@ -47,7 +47,7 @@ lambda = 0.001
 kh = 10
 Rbar = 0.1
 '''
-    a = analyse(plant_from_text(text))
+    a = analyse(*plant_from_text(text))
     assert a.relative_degree == 5
     assert any("not Hurwitz" in w for w in a.warnings)
 
@@ -69,8 +69,8 @@ def _num(expr, plant, x):
 def test_two_link_arm_decoupling_matrix_is_the_inverse_mass_matrix():
     """A(x) = M(q)^-1 for outputs q1, q2 (relative degree [2, 2]), against numpy's inverse of the
     mass matrix written by hand (Spong et al. sec. 7.4) at random joint angles."""
-    p = load_plant(MIMO_DIR / "two_link_arm.toml")
-    a = analyse(p)
+    p, ps = load_plant(MIMO_DIR / "two_link_arm.toml")
+    a = analyse(p, ps)
     assert a.relative_degrees == (2, 2)
     assert a.zero_dynamics_dimension == 0 and a.minimum_phase is True
     assert a.failure is None
@@ -86,7 +86,7 @@ def test_two_link_arm_decoupling_matrix_is_the_inverse_mass_matrix():
         c2 = np.cos(x[1])
         mass = np.array([[ia + 2 * ib * c2, id_ + ib * c2], [id_ + ib * c2, id_]])
         np.testing.assert_allclose(_num(a.decoupling_matrix, p, x), np.linalg.inv(mass), rtol=1e-12, atol=0)
-    c2 = np.cos(p.x0[1])
+    c2 = np.cos(ps.x0[1])
     mass0 = np.array([[ia + 2 * ib * c2, id_ + ib * c2], [id_ + ib * c2, id_]])
     np.testing.assert_allclose(a.decoupling_matrix_at_x0, np.linalg.inv(mass0), rtol=1e-12)
     # det A = 1 / det M never vanishes: nothing in the singular set
@@ -115,10 +115,10 @@ def test_linear_mimo_relative_degrees_and_decoupling_against_markov_parameters(s
                       [[str(int(v)) for v in r] for r in b_mat], [lin(r) for r in c_mat],
                       [0.3, -0.2, 0.1, 0.4], "[0.0, 0.0]")
     try:
-        p = plant_from_text(text)
+        p, ps = plant_from_text(text)
     except Exception as exc:  # a row of C equal to another gives duplicate default names
         pytest.skip(f"degenerate draw: {exc}")
-    a = analyse(p)
+    a = analyse(p, ps)
     expected_rho, rows = [], []
     for i in range(2):
         for k in range(n):
@@ -141,7 +141,7 @@ def test_linear_mimo_relative_degrees_and_decoupling_against_markov_parameters(s
 def test_mimo_output_not_reached_has_no_relative_degree():
     text = mimo_text(["x1", "x2", "x3"], ["u1", "u2"], ["x2", "0", "-x3"], [["0", "0"], ["1", "1"], ["0", "0"]],
                       ["x1", "x3"], [0.1, 0.0, 0.2])
-    a = analyse(plant_from_text(text))
+    a = analyse(*plant_from_text(text))
     assert a.relative_degrees is None
     assert len(a.output_lie_derivatives[1]) == 4  # h_2, L_f h_2 .. L_f^3 h_2: never reached
     assert "not controllable" in a.failure  # an output no input reaches makes the plant uncontrollable
@@ -151,7 +151,7 @@ def test_mimo_relative_degree_five_warns_per_output():
     states = [f"x{i}" for i in range(1, 7)]
     f = ["x2", "x3", "x4", "x5", "0", "0"]
     g = [["0", "0"]] * 4 + [["1", "0"], ["0", "1"]]
-    a = analyse(plant_from_text(mimo_text(states, ["u1", "u2"], f, g, ["x1", "x6"], [0.0] * 6)))
+    a = analyse(*plant_from_text(mimo_text(states, ["u1", "u2"], f, g, ["x1", "x6"], [0.0] * 6)))
     assert a.relative_degrees == (5, 1)
     assert [w for w in a.warnings if "relative degree 5" in w and "output x1" in w]
     assert not [w for w in a.warnings if "output x6" in w]
@@ -159,7 +159,7 @@ def test_mimo_relative_degree_five_warns_per_output():
 
 def test_decoupling_zero_at_x0_is_a_failure():
     text = GOOD.replace('g = ["0", "c"]', 'g = ["0", "x1"]').replace("x0 = [1.0, 0.0]", "x0 = [0.0, 0.0]")
-    a = analyse(plant_from_text(text))
+    a = analyse(*plant_from_text(text))
     assert a.relative_degree == 2 and a.decoupling_at_x0 == 0.0
     assert "initial state" in a.failure
 
@@ -167,7 +167,7 @@ def test_decoupling_zero_at_x0_is_a_failure():
 def test_one_input_is_the_one_vector_of_the_vector_relative_degree():
     # pendulum: theta' = omega, omega' = ... + c u, y = theta: L_g h = 0, L_g L_f h = c, rho = (2,)
     from dtnmpc_cli.analysis import decoupling_matrix, relative_degree
-    p = load_plant(PLANTS_DIR / "pendulum.toml")
+    p, ps = load_plant(PLANTS_DIR / "pendulum.toml")
     rhos, lie, input_lie = relative_degree(p)
     assert rhos == (2,)
     theta, omega = p.states

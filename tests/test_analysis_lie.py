@@ -30,7 +30,7 @@ def test_lie_derivative_and_bracket_by_hand():
 
 def test_tora_controllability_rank_drops_where_cos_theta_vanishes():
     # the claim of plants/tora.toml: rank [g, ad_f g, ad_f^2 g, ad_f^3 g] = 4 generically, 3 at theta = pi/2
-    p = load_plant(PLANTS_DIR / "tora.toml")
+    p, ps = load_plant(PLANTS_DIR / "tora.toml")
     C = sp.Matrix.hstack(*brackets(p.f, p.g, p.states, 4)).subs(p.nominal_substitutions())
     fn = sp.lambdify(list(p.states), C, "numpy")
     for theta, rank in [(0.3, 4), (1.2, 4), (np.pi / 2, 3), (-np.pi / 2, 3)]:
@@ -46,7 +46,7 @@ def _params(k):
 def test_products_of_many_binomials_are_bounded(k):
     g = "*".join(f"(x+a{i})" for i in range(k))
     start = time.process_time()
-    a = analyse(one_state(g, params=_params(k)))
+    a = analyse(*one_state(g, params=_params(k)))
     assert a.relative_degree == 1
     assert time.process_time() - start < 15
 
@@ -57,7 +57,7 @@ def test_products_of_many_binomials_are_bounded(k):
 def test_sums_of_reciprocals_are_bounded(k, shape):
     g = shape.format(s="+".join(f"1/(x+a{i})" for i in range(k)))
     start = time.process_time()
-    a = analyse(one_state(g, f="5-x" if "sqrt" in shape else "-x", x0="6.0", params=_params(k)))
+    a = analyse(*one_state(g, f="5-x" if "sqrt" in shape else "-x", x0="6.0", params=_params(k)))
     assert a.relative_degree == 1
     assert time.process_time() - start < 15
 
@@ -67,7 +67,7 @@ def test_nested_power_sum_is_bounded_and_honest():
     text = GOOD.replace('g = ["0", "c"]', 'g = ["((x1+x2+2)**99+1)**99", "1"]').replace(
         "x0 = [1.0, 0.0]", "x0 = [0.1, 0.0]")
     start = time.process_time()
-    a = analyse(plant_from_text(text))
+    a = analyse(*plant_from_text(text))
     assert time.process_time() - start < 15
     assert a.relative_degree == 1
     assert a.decoupling_at_x0 is None and "cannot be evaluated at x0" in a.failure

@@ -50,7 +50,7 @@ Rbar = 0.1
 ])
 def test_singular_set_lists_each_condition_once_with_all_its_sources(text, condition):
     """A factor of both the decoupling term and the controllability determinant is one entry."""
-    a = analyse(plant_from_text(text))
+    a = analyse(*plant_from_text(text))
     conditions = [_condition(s) for s in a.singular_set]
     assert len(conditions) == len(set(conditions)), a.singular_set
     (entry,) = [s for s in a.singular_set if _condition(s) == condition]
@@ -60,29 +60,29 @@ def test_singular_set_lists_each_condition_once_with_all_its_sources(text, condi
 def test_singular_set_keeps_a_lone_source_as_before():
     # the decoupling term x1 - 1 (g = [0, x1 - 1]): det[g, ad_f g] = -(x1 - 1)^2 shares the factor
     text = GOOD.replace('g = ["0", "c"]', 'g = ["0", "x1 - 1"]')
-    a = analyse(plant_from_text(text))
+    a = analyse(*plant_from_text(text))
     assert a.singular_set == ("x1 - 1 = 0 (decoupling term; controllability rank drops)",)
     # only the determinant vanishes (relative degree 1, output x2, g = [x1, 1], decoupling 1)
     text = GOOD.replace('g = ["0", "c"]', 'g = ["x1", "1"]').replace('h = "x1"', 'h = "x2"')
-    a = analyse(plant_from_text(text))
+    a = analyse(*plant_from_text(text))
     assert a.singular_set == ("k*x1**2 + x1 - x2 + 1 = 0 (controllability rank drops)",)
     # only the decoupling term vanishes (x1 (1 + x2^2)): listed without a source, as ever
     text = GOOD.replace('g = ["0", "c"]', 'g = ["0", "1 + x2**2"]').replace('h = "x1"', 'h = "x1*x2"')
-    a = analyse(plant_from_text(text))
+    a = analyse(*plant_from_text(text))
     assert a.singular_set == ("x1 = 0",)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(p.stem for p in PLANTS_DIR.glob("*.toml")))
 def test_shipped_plants_list_no_condition_twice(name):
-    a = analyse(load_plant(PLANTS_DIR / f"{name}.toml"))
+    a = analyse(*load_plant(PLANTS_DIR / f"{name}.toml"))
     conditions = [_condition(s) for s in a.singular_set]
     assert len(conditions) == len(set(conditions)), a.singular_set
 
 
 def test_vanishing_decoupling_term_is_located():
     text = GOOD.replace('g = ["0", "c"]', 'g = ["0", "c*cos(x1)"]')
-    a = analyse(plant_from_text(text))
+    a = analyse(*plant_from_text(text))
     assert a.relative_degree == 2
     assert any("cos(x1) = 0" in s for s in a.singular_set)
 
@@ -91,11 +91,11 @@ def test_mimo_decoupling_singular_at_x0_only():
     """A(x) = [[1, 0], [0, x1]] is invertible except on x1 = 0, where x0 lies: not defined at x0."""
     text = mimo_text(["x1", "x2"], ["u1", "u2"], ["0", "0"], [["1", "0"], ["0", "x1"]], ["x1", "x2"],
                       [0.0, 1.0], "[0.5, 0.5]")
-    a = analyse(plant_from_text(text))
+    a = analyse(*plant_from_text(text))
     assert a.relative_degrees == (1, 1)
     assert a.decoupling_rank == 2
     assert "not defined at the initial state" in a.failure and "singular" in a.failure
     assert a.singular_set == ("x1 = 0",)
     # the same plant from x0 off the singular set is fine
-    b = analyse(plant_from_text(text.replace("x0 = [0.0, 1.0]", "x0 = [0.2, 1.0]")))
+    b = analyse(*plant_from_text(text.replace("x0 = [0.0, 1.0]", "x0 = [0.2, 1.0]")))
     assert b.failure is None and b.zero_dynamics_dimension == 0

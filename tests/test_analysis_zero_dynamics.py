@@ -39,8 +39,8 @@ def _quadruple_tank_by_hand(path):
                                                  ("quadruple_tank_nonminphase", False)])
 def test_quadruple_tank_zeros_against_johansson(name, minimum_phase):
     path = MIMO_DIR / f"{name}.toml"
-    p = load_plant(path)
-    a = analyse(p)
+    p, ps = load_plant(path)
+    a = analyse(p, ps)
     assert a.relative_degrees == (1, 1)
     assert a.zero_dynamics_dimension == 2
     levels, v, zeros = _quadruple_tank_by_hand(path)
@@ -124,7 +124,7 @@ def test_mimo_zero_dynamics_of_a_plant_with_sign_are_those_of_its_smooth_form():
     # are positive, so sign = 1 there and the plant linearises as its form without sign.
     smooth = THREE_TANK_SIGN.replace("sign(h1 - h2)*sqrt(abs(h1 - h2))", "sqrt(h1 - h2)").replace(
         "sign(h3 - h2)*sqrt(abs(h3 - h2))", "sqrt(h3 - h2)")
-    with_sign, without = analyse(plant_from_text(THREE_TANK_SIGN)), analyse(plant_from_text(smooth))
+    with_sign, without = analyse(*plant_from_text(THREE_TANK_SIGN)), analyse(*plant_from_text(smooth))
     assert without.zeros is not None and len(without.zeros) == 1
     assert with_sign.zeros is not None and with_sign.minimum_phase is True
     np.testing.assert_allclose(np.real(with_sign.zeros), np.real(without.zeros), rtol=1e-9)
@@ -137,7 +137,7 @@ def test_mimo_zero_dynamics_of_a_plant_with_sign_are_those_of_its_smooth_form():
 
 def test_relative_degree_below_order_and_zero_dynamics_note():
     text = GOOD.replace('h = "x1"', 'h = "x2"')
-    a = analyse(plant_from_text(text))
+    a = analyse(*plant_from_text(text))
     assert a.relative_degree == 1
     assert a.transformation is None
     assert any("zero" in n for n in a.notes)
@@ -156,7 +156,7 @@ def test_one_input_unstable_internal_dynamics_are_not_minimum_phase():
     # f = [0, x2 + x1], g = [1, 0], h = x1: rho = 1 < n = 2. Holding y = x1 = 0 takes u = 0, and
     # what remains is x2' = x2: one zero at +1. The transfer function C (sI - A)^-1 B = 1/s hides
     # it (the mode is unobservable); the Rosenbrock pencil's determinant is s - 1.
-    a = analyse(_siso(["x1", "x2"], ["0", "x2 + x1"], ["1", "0"], "x1", [0.0, 0.0], 0.0))
+    a = analyse(*_siso(["x1", "x2"], ["0", "x2 + x1"], ["1", "0"], "x1", [0.0, 0.0], 0.0))
     assert a.relative_degree == 1 and a.zero_dynamics_dimension == 1
     np.testing.assert_allclose(a.zeros, [1.0], atol=1e-12)
     assert a.minimum_phase is False
@@ -171,24 +171,24 @@ def test_one_input_unstable_internal_dynamics_are_not_minimum_phase():
 def test_one_input_stable_zero_dynamics_by_hand():
     # x1' = u, x2' = -3 x2 + x1^2 + x1, y = x1 -> w = 0.5: u* = 0, x2* = (w^2 + w) / 3 = 0.25, and on
     # y = w the zero dynamics x2' = -3 x2 + w^2 + w have the one eigenvalue -3
-    a = analyse(_siso(["x1", "x2"], ["0", "-3*x2 + x1**2 + x1"], ["1", "0"], "x1", [0.4, 0.0], 0.5))
+    a = analyse(*_siso(["x1", "x2"], ["0", "-3*x2 + x1**2 + x1"], ["1", "0"], "x1", [0.4, 0.0], 0.5))
     assert a.zero_dynamics_dimension == 1 and a.minimum_phase is True
     np.testing.assert_allclose(a.zeros, [-3.0], rtol=1e-12)
     np.testing.assert_allclose(a.zero_dynamics_equilibrium[0], [0.5, 0.25], rtol=1e-9)
     # rho = 2 < n = 3: x1' = x2, x2' = u, x3' = -2 x3 + x2 + sin(x1), y = x1 -> on y = 0, x3' = -2 x3
-    b = analyse(_siso(["x1", "x2", "x3"], ["x2", "0", "-2*x3 + x2 + sin(x1)"], ["0", "1", "0"], "x1",
+    b = analyse(*_siso(["x1", "x2", "x3"], ["x2", "0", "-2*x3 + x2 + sin(x1)"], ["0", "1", "0"], "x1",
                       [0.1, 0.0, 0.0], 0.0))
     assert b.relative_degree == 2 and b.zero_dynamics_dimension == 1 and b.minimum_phase is True
     np.testing.assert_allclose(b.zeros, [-2.0], rtol=1e-12)
 
 
 def test_one_input_with_rho_n_has_no_zero_dynamics():
-    a = analyse(load_plant(PLANTS_DIR / "pendulum.toml"))
+    a = analyse(*load_plant(PLANTS_DIR / "pendulum.toml"))
     assert a.zero_dynamics_dimension == 0 and a.zeros == () and a.minimum_phase is True
     assert a.zero_dynamics_note == "rho = n: no zero dynamics"
 
 
 def test_one_input_decoupling_zero_at_x0_leaves_the_zero_dynamics_undetermined():
-    a = analyse(load_plant(PLANTS_DIR / "ball_beam.toml"))  # rho = 3 < 4, L_g L_f^2 h = 0 at x0
+    a = analyse(*load_plant(PLANTS_DIR / "ball_beam.toml"))  # rho = 3 < 4, L_g L_f^2 h = 0 at x0
     assert a.zero_dynamics_dimension == 1 and a.zeros is None and a.minimum_phase is None
     assert "decoupling term vanishes at x0" in a.zero_dynamics_note

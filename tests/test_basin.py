@@ -126,9 +126,9 @@ def test_initial_state_on_the_singular_set_is_singular_at_t0_for_any_plant(tmp_p
 
 def test_singular_rule_is_the_analysis_rule_at_x0():
     # cart pendulum: -cos(theta)/l vanishes at +-pi/2 only (cos(pi/2) is 6e-17 in floating point)
-    plant = load_plant(CART)
+    plant, plant_settings = load_plant(CART)
     from dtnmpc_cli.analysis import analyse
-    a = analyse(plant)
+    a = analyse(plant, plant_settings)
     theta = np.array([-math.pi / 2, -1.0, 0.0, 1.5, math.pi / 2, math.pi / 2 + 1e-6, 3.0])
     X0 = np.column_stack([theta, np.zeros_like(theta)])
     assert_array_equal(decoupling_vanishes(plant, a, X0), [True, False, False, False, True, False, False])
@@ -176,8 +176,8 @@ def test_chunks_follow_the_memory_plan_and_leave_the_map_unchanged(monkeypatch):
     import dtnmpc_cli.studies.basin as basin_mod
     import dtnmpc_cli.studies.memory as mc
     from dtnmpc_cli.studies.basin import plan_map_memory
-    plant = load_plant(CART)
-    steps = int(round(2.0 / float(plant.spec.simulation.dt)))
+    plant, plant_settings = load_plant(CART)
+    steps = int(round(2.0 / float(plant_settings.simulation.dt)))
     per_cell = (steps + 1) * 8 * mc._TRAJECTORY_ARRAYS + plant.n * 24
     grid = ["theta=-pi:pi:17", "omega=-8:8:9"]
     one = basin_map(CART, grid, t_final=2.0)
@@ -189,14 +189,14 @@ def test_chunks_follow_the_memory_plan_and_leave_the_map_unchanged(monkeypatch):
         return real(src, file, c, X0, tf, *fingerprint)
     monkeypatch.setattr(basin_mod, "run_cells", spy)
     monkeypatch.setattr(mc, "_CHUNK_WORK_BYTES", 10 * per_cell)
-    assert plan_map_memory(plant, 153, 2, 2.0) == 10
+    assert plan_map_memory(plant, plant_settings, 153, 2, 2.0) == 10
     small = basin_map(CART, grid, t_final=2.0, chunk_size=2048)  # the plan caps a given chunk size too
     assert max(sizes) <= 10 and sum(sizes) == 2 * 153
     _same(one, small)
     # a 10 s run at dt = 1 ms: no longer 2048 cells per chunk
     monkeypatch.undo()
-    long_run = load_plant(CART)
-    chunk = plan_map_memory(long_run, 101 * 101, 2, 10.0 * float(long_run.spec.simulation.dt) / 1e-3)
+    long_run, long_run_settings = load_plant(CART)
+    chunk = plan_map_memory(long_run, long_run_settings, 101 * 101, 2, 10.0 * float(long_run_settings.simulation.dt) / 1e-3)
     assert chunk * (10.0 / 1e-3) * 8 * mc._TRAJECTORY_ARRAYS <= mc._CHUNK_WORK_BYTES * 1.01
 
 
@@ -323,7 +323,7 @@ def test_progress_counts_cells_and_moves_with_two_workers():
 
 
 def test_parse_grid_accepts_constant_expressions():
-    plant = load_plant(PENDULUM)
+    plant, plant_settings = load_plant(PENDULUM)
     ax = parse_grid(" theta = -pi/2 : 2*pi : 5 ", plant)
     assert ax.state == "theta" and ax.index == 0
     assert_allclose(ax.values, np.linspace(-math.pi / 2, 2 * math.pi, 5))
@@ -447,21 +447,20 @@ def _mimo_plant(g4="1"):
 
 
 def test_mimo_cells_are_what_the_single_run_gives_for_that_x0():
-    import dataclasses
 
     from dtnmpc_cli.analysis import analyse
     from dtnmpc_cli.controllers import design
     from dtnmpc_cli.metrics import channel_metrics
     from dtnmpc_cli.simulate import simulate
-    plant = _mimo_plant("x3")
-    m = basin_map(plant, ["x1=-2:2:3", "x3=0.25:1.25:3"], t_final=4.0)
-    analysis = analyse(plant)
+    plant, plant_settings = _mimo_plant("x3")
+    m = basin_map((plant, plant_settings), ["x1=-2:2:3", "x3=0.25:1.25:3"], t_final=4.0)
+    analysis = analyse(plant, plant_settings)
     X0 = m.cell_states()
     for r in m.results:
         law = design(analysis, r.controller)
         for flat in range(m.cells):
             cell = np.unravel_index(flat, m.shape)
-            tr = simulate(dataclasses.replace(plant, x0=X0[flat]), law, t_final=4.0)
+            tr = simulate(plant, law, x0=X0[flat], t_final=4.0)
             ref = channel_metrics(tr)
             assert r.status_words()[cell] == tr.status, (r.controller, X0[flat])
             ts = [ref.outputs[name].settling_time_s for name in plant.output_names]
@@ -487,13 +486,13 @@ def test_mimo_cells_are_what_the_single_run_gives_for_that_x0():
 
 def test_mimo_cells_where_the_decoupling_matrix_is_singular_are_singular_at_t0():
     from dtnmpc_cli.analysis import analyse
-    plant = _mimo_plant("x3")
-    a = analyse(plant)
-    X0 = np.tile(plant.x0, (5, 1))
+    plant, plant_settings = _mimo_plant("x3")
+    a = analyse(plant, plant_settings)
+    X0 = np.tile(plant_settings.x0, (5, 1))
     X0[:, 2] = [-1.0, -1e-20, 0.0, 1e-3, 1.0]
     # det A = x3: rank 1 at x3 = 0 only; 1e-20 is far below the rank tolerance once the rows are scaled
     assert_array_equal(decoupling_vanishes(plant, a, X0), [False, False, True, False, False])
-    m = basin_map(plant, ["x3=-1:1:5"], t_final=4.0)
+    m = basin_map((plant, plant_settings), ["x3=-1:1:5"], t_final=4.0)
     x3 = m.cell_states()[:, 2]
     for r in m.results:
         words = r.status_words()

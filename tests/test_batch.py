@@ -16,11 +16,11 @@ from dtnmpc_cli.pipeline import load_plant, simulation_settings
 from dtnmpc_cli.simulate import simulate
 
 
-def compare(plant, law, P, X0=None, A=None, **kw):
-    settings = simulation_settings(plant, **kw)
-    b = simulate_batch(plant, law, P, X0, A, settings=settings)
+def compare(plant, plant_settings, law, P, X0=None, A=None, **kw):
+    settings = simulation_settings(plant_settings, **kw)
+    b = simulate_batch(plant, law, P, X0, A, simulation=settings)
     for i in range(P.shape[0]):
-        tr = simulate(plant, law, settings, parameter_values=P[i], x0=None if X0 is None else X0[i],
+        tr = simulate(plant, law, simulation=settings, parameter_values=P[i], x0=None if X0 is None else X0[i],
                       disturbance_amplitudes=None if A is None else A[i])
         k = len(tr.t)
         assert b.status_names()[i] == tr.status
@@ -47,21 +47,21 @@ def draws(plant, name, spread, N, seed=3):
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", ["dtnmpc", "flc"])
 def test_each_scenario_matches_single_run(file, name, controller):
-    p = load_plant(PLANTS_DIR / file)
-    a = analyse(p)
+    p, ps = load_plant(PLANTS_DIR / file)
+    a = analyse(p, ps)
     law = design_dtnmpc(a) if controller == "dtnmpc" else design_flc(a)
     P = draws(p, name, 0.2, 4)
     rng = np.random.default_rng(5)
-    X0 = p.x0 + rng.normal(0, 0.05, (4, p.n)) * (p.x0 != 0)
-    compare(p, law, P, X0, t_final=3.0)
+    X0 = ps.x0 + rng.normal(0, 0.05, (4, p.n)) * (ps.x0 != 0)
+    compare(p, ps, law, P, X0, t_final=3.0)
 
 
 def test_failure_statuses_per_scenario():
     # cart pendulum: strong gravity makes DT-NMPC lose the pendulum past pi/2 (singular)
-    p = load_plant(PLANTS_DIR / "cart_pendulum.toml")
-    law = design_dtnmpc(analyse(p))
+    p, ps = load_plant(PLANTS_DIR / "cart_pendulum.toml")
+    law = design_dtnmpc(analyse(p, ps))
     P = columns(p, {"grav": np.array([9.81, 30.0, 9.81, 40.0])}, 4)
-    b = compare(p, law, P)
+    b = compare(p, ps, law, P)
     assert b.status_names() == ["ok", "singular", "ok", "singular"]
     assert np.isnan(b.fail_time[0]) and b.fail_time[1] > 0
 
@@ -88,11 +88,11 @@ divergence_limit = 100.0
 [controllers.flc]
 gains = [1.0]
 '''
-    p = load_plant(write_plant(text))
-    law = design_flc(analyse(p))
+    p, ps = load_plant(write_plant(text))
+    law = design_flc(analyse(p, ps))
     # a = 0.2: the limited input holds it; a = 3: it runs away; s = -2: sqrt(x - 2) at x0 = 1
     P = np.array([[0.2, 5.0], [3.0, 5.0], [-3.0, -2.0]])
-    b = compare(p, law, P)
+    b = compare(p, ps, law, P)
     assert b.status_names() == ["ok", "diverged", "domain_error"]
 
 
@@ -105,36 +105,36 @@ amplitude = 1.0
 frequency_hz = 0.5
 start = 0.2
 '''
-    p = load_plant(write_plant(text))
-    law = design_dtnmpc(analyse(p))
-    P = np.tile(p.plant_parameter_values, (3, 1))
+    p, ps = load_plant(write_plant(text))
+    law = design_dtnmpc(analyse(p, ps))
+    P = np.tile(ps.plant_parameter_values, (3, 1))
     A = np.array([[0.0], [1.0], [-2.5]])
-    b = compare(p, law, P, A=A)
+    b = compare(p, ps, law, P, A=A)
     assert not np.allclose(b.y[0], b.y[1])
 
 
 def test_rk45_batch_runs_single_simulator():
-    p = load_plant(PLANTS_DIR / "pendulum.toml")
-    law = design_flc(analyse(p))
-    compare(p, law, draws(p, "m", 0.1, 2), integrator="rk45", t_final=1.0)
+    p, ps = load_plant(PLANTS_DIR / "pendulum.toml")
+    law = design_flc(analyse(p, ps))
+    compare(p, ps, law, draws(p, "m", 0.1, 2), integrator="rk45", t_final=1.0)
 
 
 def test_chunks_are_independent():
-    p = load_plant(PLANTS_DIR / "pendulum.toml")
-    law = design_dtnmpc(analyse(p))
+    p, ps = load_plant(PLANTS_DIR / "pendulum.toml")
+    law = design_dtnmpc(analyse(p, ps))
     P = draws(p, "m", 0.3, 10)
-    settings = simulation_settings(p, t_final=2.0)
-    whole = simulate_batch(p, law, P, settings=settings)
-    parts = [simulate_batch(p, law, P[i:i + 3], settings=settings) for i in range(0, 10, 3)]
+    settings = simulation_settings(ps, t_final=2.0)
+    whole = simulate_batch(p, law, P, simulation=settings)
+    parts = [simulate_batch(p, law, P[i:i + 3], simulation=settings) for i in range(0, 10, 3)]
     assert np.array_equal(whole.y, np.concatenate([q.y for q in parts]), equal_nan=True)
 
 
 def test_newton_failures_match_single_run(write_plant):
     from conftest import NO_ROOT
-    p = load_plant(write_plant(NO_ROOT.replace("X0", "1.0")))
-    law = design_flc(analyse(p))
+    p, ps = load_plant(write_plant(NO_ROOT.replace("X0", "1.0")))
+    law = design_flc(analyse(p, ps))
     X0 = np.array([[1.0], [2.0], [0.01]])
-    b = compare(p, law, np.tile(p.plant_parameter_values, (3, 1)), X0)
+    b = compare(p, ps, law, np.tile(ps.plant_parameter_values, (3, 1)), X0)
     assert b.status_names() == ["newton_failed", "newton_failed", "ok"]
 
 
@@ -168,17 +168,17 @@ bessel_settling_time = 1.0
                                     "{ x = [0.0, 2.0], z = [-10.0, 10.0] }"])
 @pytest.mark.parametrize("controller", ["dtnmpc", "flc"])
 def test_out_of_bounds_in_single_run_and_batch_alike(write_plant, limits, controller):
-    p = load_plant(write_plant(_LIMITED.replace("LIMITS", limits)))
-    a = analyse(p)
+    p, ps = load_plant(write_plant(_LIMITED.replace("LIMITS", limits)))
+    a = analyse(p, ps)
     law = design_dtnmpc(a) if controller == "dtnmpc" else design_flc(a)
     # k varies per scenario; the same sample fails in both simulators
     P = np.array([[2.0], [1.0], [4.0]])
-    b = compare(p, law, P)
+    b = compare(p, ps, law, P)
     for i in range(3):
         tr = simulate(p, law, parameter_values=P[i])
         if tr.status == "out_of_bounds":
             assert b.fail_time[i] == pytest.approx(float(tr.message.rsplit("t = ", 1)[1].split(" s")[0]))
-            bounds = p.spec.simulation.limits
+            bounds = ps.simulation.limits
             j = next(j for j, s in enumerate(p.state_names) if s in bounds and not (
                 bounds[s][0] <= tr.x[-1, j] <= bounds[s][1]))
             inside = [(bounds[s][0] <= tr.x[:-1, jj]).all() & (tr.x[:-1, jj] <= bounds[s][1]).all()
@@ -231,11 +231,11 @@ def test_require_settled_exits_1_only_when_a_run_does_not_settle(write_plant):
 
 # ---- metrics only: no trajectory kept, the same numbers --------------------------------------
 
-def _assert_metrics_mode_matches(p, law, P, block, **kw):
+def _assert_metrics_mode_matches(p, ps, law, P, block, **kw):
     from dtnmpc_cli.metrics import METRIC_NAMES
-    settings = simulation_settings(p, **kw)
-    full = simulate_batch(p, law, P, settings=settings)
-    lean = simulate_batch(p, law, P, settings=settings, keep="metrics", block_samples=block)
+    settings = simulation_settings(ps, **kw)
+    full = simulate_batch(p, law, P, simulation=settings)
+    lean = simulate_batch(p, law, P, simulation=settings, keep="metrics", block_samples=block)
     ref = full.measure(law.name == "flc")
     assert np.array_equal(lean.status, full.status)
     assert_allclose(lean.fail_time, full.fail_time, rtol=0, equal_nan=True)
@@ -254,36 +254,36 @@ def _assert_metrics_mode_matches(p, law, P, block, **kw):
 @pytest.mark.parametrize("block", [1, 3, 50, 4096])
 @pytest.mark.parametrize("controller", ["dtnmpc", "flc"])
 def test_metrics_only_mode_equals_the_full_trajectories(block, controller):
-    p = load_plant(PLANTS_DIR / "cart_pendulum.toml")
-    a = analyse(p)
+    p, ps = load_plant(PLANTS_DIR / "cart_pendulum.toml")
+    a = analyse(p, ps)
     law = design_dtnmpc(a) if controller == "dtnmpc" else design_flc(a)
     # strong gravity makes some runs fail (singular / diverged) at different times
     P = columns(p, {"grav": np.array([9.81, 30.0, 9.81, 40.0, 12.0])}, 5)
-    lean = _assert_metrics_mode_matches(p, law, P, block, t_final=1.5)
+    lean = _assert_metrics_mode_matches(p, ps, law, P, block, t_final=1.5)
     assert lean.y.shape == (5, lean.t.size)
 
 
 def test_metrics_only_mode_with_every_run_failing_early(write_plant):
     from conftest import NO_ROOT
-    p = load_plant(write_plant(NO_ROOT.replace("X0", "1.0")))
-    law = design_flc(analyse(p))
-    lean = _assert_metrics_mode_matches(p, law, np.tile(p.plant_parameter_values, (2, 1)), 7)
+    p, ps = load_plant(write_plant(NO_ROOT.replace("X0", "1.0")))
+    law = design_flc(analyse(p, ps))
+    lean = _assert_metrics_mode_matches(p, ps, law, np.tile(ps.plant_parameter_values, (2, 1)), 7)
     assert set(lean.status_names()) == {"newton_failed"}
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("file", ["pendulum.toml", "two_tank.toml", "tora.toml"])
 def test_metrics_only_mode_on_shipped_plants(file):
-    p = load_plant(PLANTS_DIR / file)
-    a = analyse(p)
+    p, ps = load_plant(PLANTS_DIR / file)
+    a = analyse(p, ps)
     for law in (design_dtnmpc(a), design_flc(a)):
         name = p.parameter_names[0]
-        _assert_metrics_mode_matches(p, law, draws(p, name, 0.2, 3), 128, t_final=3.0)
+        _assert_metrics_mode_matches(p, ps, law, draws(p, name, 0.2, 3), 128, t_final=3.0)
 
 
 def test_metrics_only_mode_rk45():
-    p = load_plant(PLANTS_DIR / "pendulum.toml")
-    _assert_metrics_mode_matches(p, design_flc(analyse(p)), draws(p, "m", 0.1, 2), 64, integrator="rk45",
+    p, ps = load_plant(PLANTS_DIR / "pendulum.toml")
+    _assert_metrics_mode_matches(p, ps, design_flc(analyse(p, ps)), draws(p, "m", 0.1, 2), 64, integrator="rk45",
                                  t_final=1.0)
 
 
@@ -291,15 +291,15 @@ def test_metrics_only_mode_time_varying_reference_and_no_step(write_plant):
     # a reference that moves (quasi-static u_d, u_ss per sample), and a run that starts at r(t_final)
     base = (PLANTS_DIR / "pendulum.toml").read_text().replace(
         "reference = 0.0", 'reference = "1.0 + 0.3*sin(t)"').replace('x0 = ["pi", 0.0]', "x0 = [1.0, 0.0]")
-    p = load_plant(write_plant(base))
-    a = analyse(p)
+    p, ps = load_plant(write_plant(base))
+    a = analyse(p, ps)
     for law in (design_dtnmpc(a), design_flc(a)):
-        _assert_metrics_mode_matches(p, law, draws(p, "m", 0.2, 3), 33, t_final=2.0)
+        _assert_metrics_mode_matches(p, ps, law, draws(p, "m", 0.2, 3), 33, t_final=2.0)
     flat = (PLANTS_DIR / "pendulum.toml").read_text().replace('x0 = ["pi", 0.0]', "x0 = [0.0, 5.0]")
-    p = load_plant(write_plant(flat, "flat.toml"))
-    a = analyse(p)
+    p, ps = load_plant(write_plant(flat, "flat.toml"))
+    a = analyse(p, ps)
     for law in (design_dtnmpc(a), design_flc(a)):
-        lean = _assert_metrics_mode_matches(p, law, draws(p, "m", 0.2, 3), 100, t_final=4.0)
+        lean = _assert_metrics_mode_matches(p, ps, law, draws(p, "m", 0.2, 3), 100, t_final=4.0)
         assert np.all(np.isnan(lean.metrics["overshoot_pct"]))  # no step: not defined
 
 
@@ -308,8 +308,8 @@ def test_metrics_only_mode_time_varying_reference_and_no_step(write_plant):
 @functools.cache
 def mimo_law(file: str, controller: str):
     """(plant, law) of a shipped MIMO plant, designed once per module (the design is the slow part)."""
-    p = load_plant(PLANTS_DIR / file)
-    a = analyse(p)
+    p, ps = load_plant(PLANTS_DIR / file)
+    a = analyse(p, ps)
     return p, (design_dtnmpc(a) if controller == "dtnmpc" else design_flc(a))
 
 
@@ -322,7 +322,7 @@ def _mimo_compare(plant, law, P, X0=None, A=None, settings=None):
         channel_metrics,
         split_channels,
     )
-    b = simulate_batch(plant, law, P, X0, A, settings=settings)
+    b = simulate_batch(plant, law, P, X0, A, simulation=settings)
     N, m = P.shape[0], plant.m
     assert b.y.shape == b.u.shape == b.v.shape == (N, len(b.t), m)
     assert b.r.shape == (len(b.t), m)
@@ -330,7 +330,7 @@ def _mimo_compare(plant, law, P, X0=None, A=None, settings=None):
                                     complete=b.status == 0, u_ss=b.u_ss, u_limits=b.u_limits)
     outs, ins = split_channels(metrics, plant.output_names, plant.input_names)
     for i in range(N):
-        tr = simulate(plant, law, settings, parameter_values=P[i], x0=None if X0 is None else X0[i],
+        tr = simulate(plant, law, simulation=settings, parameter_values=P[i], x0=None if X0 is None else X0[i],
                       disturbance_amplitudes=None if A is None else A[i])
         k = len(tr.t)
         y, u, v = (np.reshape(a, (k, -1)) for a in (tr.y, tr.u, tr.v))
@@ -361,8 +361,8 @@ def test_mimo_lanes_match_single_run(file, name, t_final, controller):
     p, law = mimo_law(file, controller)
     P = draws(p, name, 0.3, 3)
     rng = np.random.default_rng(7)
-    X0 = p.x0 * (1 + rng.uniform(-0.1, 0.1, (3, p.n)))
-    b = _mimo_compare(p, law, P, X0, settings=simulation_settings(p, t_final=t_final))
+    X0 = law.settings.x0 * (1 + rng.uniform(-0.1, 0.1, (3, p.n)))
+    b = _mimo_compare(p, law, P, X0, settings=simulation_settings(law.settings, t_final=t_final))
     assert len(set(b.y[:, -1, 0])) == 3  # the lanes really differ
 
 
@@ -400,8 +400,8 @@ bessel_settling_time = [1.0, 1.0]
 def test_mimo_singular_lane_and_input_disturbance_as_single_run(write_plant, controller):
     # det A = x1: the lane starting at x1 = -1 crosses 0 on its way to r1 = 1 (singular), the
     # one at 0.5 does not; each lane's own amplitude of the disturbance on input u2
-    p = load_plant(write_plant(SINGULAR_MIMO))
-    a = analyse(p)
+    p, ps = load_plant(write_plant(SINGULAR_MIMO))
+    a = analyse(p, ps)
     law = design_dtnmpc(a) if controller == "dtnmpc" else design_flc(a)
     X0 = np.array([[-1.0, 0.0], [0.5, 0.0], [0.8, 0.1]])
     A = np.array([[0.3], [-0.5], [2.5]])
@@ -415,9 +415,9 @@ def test_mimo_metrics_only_mode_equals_full_trajectories():
     from dtnmpc_cli.metrics import METRIC_NAMES, batch_channel_metrics
     p, law = mimo_law("two_link_arm.toml", "flc")
     P = draws(p, "m2", 0.4, 3)
-    settings = simulation_settings(p, t_final=0.6)
-    full = simulate_batch(p, law, P, settings=settings)
-    lean = simulate_batch(p, law, P, settings=settings, keep="metrics", block_samples=17)
+    settings = simulation_settings(law.settings, t_final=0.6)
+    full = simulate_batch(p, law, P, simulation=settings)
+    lean = simulate_batch(p, law, P, simulation=settings, keep="metrics", block_samples=17)
     ref = batch_channel_metrics(full.t, full.y, full.r, full.u, full.v, complete=full.status == 0,
                                 u_ss=full.u_ss, u_limits=full.u_limits)
     for key in METRIC_NAMES:
@@ -430,9 +430,9 @@ def test_mimo_metrics_only_mode_equals_full_trajectories():
 
 def test_mimo_rk45_batch_runs_single_simulator():
     p, law = mimo_law("two_link_arm.toml", "flc")
-    settings = simulation_settings(p, t_final=0.1, integrator="rk45")
+    settings = simulation_settings(law.settings, t_final=0.1, integrator="rk45")
     _mimo_compare(p, law, draws(p, "m2", 0.2, 2), settings=settings)
-    lean = simulate_batch(p, law, draws(p, "m2", 0.2, 2), settings=settings, keep="metrics")
+    lean = simulate_batch(p, law, draws(p, "m2", 0.2, 2), simulation=settings, keep="metrics")
     assert lean.metrics["iae"].shape == (2, 2)
 
 

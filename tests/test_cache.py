@@ -19,12 +19,13 @@ def test_one_cache_serves_montecarlo_and_basin(monkeypatch):
     text = read_plant_text(PEND)
     cache.clear()
     builds = []
-    real = cache.build_plant  # the cache's own binding: the name it calls
-    monkeypatch.setattr(cache, "build_plant", lambda *a, **k: builds.append(1) or real(*a, **k))
+    real = cache.plant_from_spec  # the cache's own binding: the name it calls
+    monkeypatch.setattr(cache, "plant_from_spec", lambda *a, **k: builds.append(1) or real(*a, **k))
     plant, law, mark = cache.compiled_law(text, str(PEND), "flc")
+    plant_settings = law.settings
     P = np.array([plant.parameter_values] * 2, dtype=float)
     run_chunk(text, str(PEND), "flc", P, 0.5, None, fingerprint=mark)
-    run_cells(text, str(PEND), "flc", np.array([plant.x0, plant.x0]), 0.5, mark)
+    run_cells(text, str(PEND), "flc", np.array([plant_settings.x0, plant_settings.x0]), 0.5, mark)
     assert len(builds) == 1
     assert cache.compiled_law(text, str(PEND), "flc")[1] is law
 
@@ -43,12 +44,12 @@ def test_a_new_plant_replaces_the_cached_one_and_keys_include_the_source():
 def test_a_worker_with_other_code_refuses_in_every_study():
     import numpy as np
     text = read_plant_text(PEND)
-    plant = load_plant(PEND)
+    plant, plant_settings = load_plant(PEND)
     with pytest.raises(RuntimeError, match="compiled different code"):
         run_chunk(text, str(PEND), "flc", np.array([plant.parameter_values], dtype=float), 0.5, None,
                   fingerprint="not-the-parent's")
     with pytest.raises(RuntimeError, match="compiled different code"):
-        run_cells(text, str(PEND), "flc", np.array([plant.x0]), 0.5, "not-the-parent's")
+        run_cells(text, str(PEND), "flc", np.array([plant_settings.x0]), 0.5, "not-the-parent's")
 
 
 def test_basin_primes_the_shared_cache():
@@ -70,9 +71,9 @@ def test_fingerprint_tells_laws_of_several_inputs_apart(name, override):
     from dtnmpc_cli.controllers import design
     from dtnmpc_cli.setup import load_plant, with_overrides
     from dtnmpc_cli.studies.cache import fingerprint
-    plant = load_plant("two_link_arm")
-    other = with_overrides(plant, override)
-    law, other_law = design(analyse(plant), name), design(analyse(other), name)
+    plant, plant_settings = load_plant("two_link_arm")
+    other, other_settings = with_overrides(plant_settings, override)
+    law, other_law = design(analyse(plant, plant_settings), name), design(analyse(other, other_settings), name)
     assert np.allclose(np.ravel(law.u_d), np.ravel(other_law.u_d))  # u_d alone cannot tell them apart
     assert fingerprint(plant, law) != fingerprint(other, other_law)
-    assert fingerprint(plant, law) == fingerprint(plant, design(analyse(plant), name))
+    assert fingerprint(plant, law) == fingerprint(plant, design(analyse(plant, plant_settings), name))

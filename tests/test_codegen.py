@@ -44,13 +44,13 @@ TRAJ_TOL = 1e-9       # closed loop: states and inputs of the run with the expor
 
 def _export_and_build(path: Path, folder: Path) -> dict:
     """Design both laws of a plant file, export C (double and single) and Python, build, load."""
-    plant = load_plant(path)
-    analysis = analyse(plant)
-    laws = {name: design(analysis, name) for name in resolve_controllers(plant)}
-    out = {"plant": plant, "laws": laws,
-           "forms": {name: codegen.law_form(law, plant.x0) for name, law in laws.items()}}
-    c_code = codegen.export_laws(plant, list(laws.values()), "c")
-    py_code = codegen.export_laws(plant, list(laws.values()), "python")
+    plant, plant_settings = load_plant(path)
+    analysis = analyse(plant, plant_settings)
+    laws = {name: design(analysis, name) for name in resolve_controllers(plant_settings)}
+    out = {"plant": plant, "settings": plant_settings, "laws": laws,
+           "forms": {name: codegen.law_form(law, plant_settings.x0) for name, law in laws.items()}}
+    c_code = codegen.export_laws(plant, plant_settings, list(laws.values()), "c")
+    py_code = codegen.export_laws(plant, plant_settings, list(laws.values()), "python")
     prefix = c_code.prefix
     write_export(c_code, folder / "c")
     write_export(py_code, folder / "py")
@@ -59,7 +59,7 @@ def _export_and_build(path: Path, folder: Path) -> dict:
     if CC is not None:
         lib = codegen.compile_c(folder / "c" / f"{prefix}_controller.c", folder / "c" / "liblaw.so")
         out["c"] = codegen.load_c_laws(lib, prefix, plant.n)
-        single = codegen.export_laws(plant, list(laws.values()), "c", "single")
+        single = codegen.export_laws(plant, plant_settings, list(laws.values()), "c", "single")
         write_export(single, folder / "single")
         lib1 = codegen.compile_c(folder / "single" / f"{prefix}_controller.c",
                                  folder / "single" / "liblaw.so")
@@ -80,7 +80,7 @@ def exported(tmp_path_factory):
     return get
 
 
-def _random_cases(plant, law, rng, count=1000, moves=(-4, -1)):
+def _random_cases(plant, plant_settings, law, rng, count=1000, moves=(-4, -1)):
     """Random (t, x, x_prev, u_d): x_prev equal to x, moved by 10**moves (relative), moved
     below the discrete Lie derivatives' guard, or far.
 
@@ -91,9 +91,9 @@ def _random_cases(plant, law, rng, count=1000, moves=(-4, -1)):
     by more than 1e-12 relative.
     """
     n = plant.n
-    x0 = np.asarray(plant.x0, dtype=float)
+    x0 = np.asarray(plant_settings.x0, dtype=float)
     scale = np.maximum(1.0, np.abs(x0))
-    t_final = float(plant.spec.simulation.t_final)
+    t_final = float(plant_settings.simulation.t_final)
     cases = []
     for k in range(count):
         x = x0 + rng.uniform(-2.0, 2.0, n) * scale
@@ -114,7 +114,7 @@ def _random_cases(plant, law, rng, count=1000, moves=(-4, -1)):
     return cases
 
 
-def _expected(plant, law, form, t, x, xp, u_d):
+def _expected(plant, plant_settings, law, form, t, x, xp, u_d):
     """(code, u) the simulator would take from the compiled Python law at one sample."""
     fn = law.function("math")
     try:
@@ -129,19 +129,20 @@ def _expected(plant, law, form, t, x, xp, u_d):
         return 2, math.nan
     if isinstance(u, complex) or not math.isfinite(u):
         return 2, math.nan
-    lo = -math.inf if plant.u_min is None else plant.u_min
-    hi = math.inf if plant.u_max is None else plant.u_max
+    lo = -math.inf if plant_settings.u_min is None else plant_settings.u_min
+    hi = math.inf if plant_settings.u_max is None else plant_settings.u_max
     return 0, min(max(float(u), lo), hi)
 
 
 def _compare_random(built, target, controller, seed=0):
     plant, law, form = built["plant"], built["laws"][controller], built["forms"][controller]
+    plant_settings = built["settings"]
     call = built[target][controller]
     rng = np.random.default_rng(seed)
     codes = {0: 0, 1: 0, 2: 0}
     worst = 0.0
-    for t, x, xp, u_d in _random_cases(plant, law, rng):
-        want_code, want_u = _expected(plant, law, form, t, x, xp, u_d)
+    for t, x, xp, u_d in _random_cases(plant, plant_settings, law, rng):
+        want_code, want_u = _expected(plant, plant_settings, law, form, t, x, xp, u_d)
         code, (u,) = call(t, list(x), list(xp), [u_d])
         assert code == want_code, (target, controller, t, x, xp, u_d, code, want_code)
         codes[code] += 1
@@ -185,7 +186,7 @@ def test_random_states_reach_every_return_code_and_the_limits(exported):
     assert codes[2] > 50  # sqrt of a negative level
     rng = np.random.default_rng(1)
     saturated = 0
-    for t, x, xp, u_d in _random_cases(cart["plant"], cart["laws"]["flc"], rng, 200):
+    for t, x, xp, u_d in _random_cases(cart["plant"], cart["settings"], cart["laws"]["flc"], rng, 200):
         code, (u,) = cart["c"]["flc"](t, list(x), list(xp), [u_d])
         saturated += code == 0 and abs(u) == 30.0
     assert saturated > 10
@@ -200,17 +201,17 @@ def test_ill_conditioned_moves_are_no_worse_than_the_simulator(exported, name):
     import mpmath
     import sympy as sp
     built = exported(PLANTS / f"{name}.toml")
-    plant = built["plant"]
+    plant, plant_settings = built["plant"], built["settings"]
     for controller, law in built["laws"].items():
         exact = sp.lambdify(law.args, law.expressions[0], "mpmath")
         rng = np.random.default_rng(11)
         worse = 0
-        cases = [c for i, c in enumerate(_random_cases(plant, law, rng, 400, moves=(-8, -4))) if i % 4 == 1]
+        cases = [c for i, c in enumerate(_random_cases(plant, plant_settings, law, rng, 400, moves=(-8, -4))) if i % 4 == 1]
         for t, x, xp, u_d in cases:
-            want_code, want_u = _expected(plant, law, built["forms"][controller], t, x, xp, u_d)
+            want_code, want_u = _expected(plant, plant_settings, law, built["forms"][controller], t, x, xp, u_d)
             code, (u,) = built["c"][controller](t, list(x), list(xp), [u_d])
             assert code == want_code
-            if code != 0 or abs(want_u) in (abs(plant.u_min or math.inf), abs(plant.u_max or math.inf)):
+            if code != 0 or abs(want_u) in (abs(plant_settings.u_min or math.inf), abs(plant_settings.u_max or math.inf)):
                 continue
             with mpmath.workdps(30):
                 true = float(exact(*[mpmath.mpf(float(v)) for v in (t, *x, *xp, u_d)]))
@@ -633,12 +634,12 @@ def test_exported_form_is_the_simulators_cse_form(name):
     import sympy as sp
 
     from dtnmpc_cli.numeric import cse_form
-    plant = load_plant(name)
-    an = analyse(plant)
+    plant, plant_settings = load_plant(name)
+    an = analyse(plant, plant_settings)
     for controller in ("dtnmpc", "flc"):
         law = design(an, controller)
         form = cse_form(law.args, law.expressions)
-        lf = codegen.law_form(law, plant.x0)
+        lf = codegen.law_form(law, plant_settings.x0)
         back = dict(zip([lf.t, *lf.x, *lf.xp, lf.ud], form.args))
         back.update({s: f for (s, _), (f, _) in zip(lf.temporaries, form.temporaries)})
         assert len(lf.temporaries) == len(form.temporaries)
@@ -712,16 +713,16 @@ MIMO_TOL = dict(rtol=1e-12, atol=1e-12)   # C against the simulator's law, per i
 
 def _mimo_build(path: Path, folder: Path) -> dict:
     """Design both laws of a square plant, export C (double), build it once, load it."""
-    plant = load_plant(path)
-    analysis = analyse(plant)
-    laws = {name: design(analysis, name) for name in resolve_controllers(plant)}
-    forms = {name: codegen.law_form(law, plant.x0) for name, law in laws.items()}
-    code = codegen.export_laws(plant, list(laws.values()), "c")
+    plant, plant_settings = load_plant(path)
+    analysis = analyse(plant, plant_settings)
+    laws = {name: design(analysis, name) for name in resolve_controllers(plant_settings)}
+    forms = {name: codegen.law_form(law, plant_settings.x0) for name, law in laws.items()}
+    code = codegen.export_laws(plant, plant_settings, list(laws.values()), "c")
     write_export(code, folder)
     lib = codegen.compile_c(folder / f"{code.prefix}_controller.c", folder / "liblaw.so")
-    py_code = codegen.export_laws(plant, list(laws.values()), "python")
+    py_code = codegen.export_laws(plant, plant_settings, list(laws.values()), "python")
     write_export(py_code, folder / "py")
-    return {"plant": plant, "laws": laws, "forms": forms, "code": code, "folder": folder, "py_code": py_code,
+    return {"plant": plant, "settings": plant_settings, "laws": laws, "forms": forms, "code": code, "folder": folder, "py_code": py_code,
             "c": codegen.load_c_laws(lib, code.prefix, plant.n, m=plant.m),
             "python": codegen.load_python_laws(folder / "py" / f"{code.prefix}_controller.py", code.prefix)}
 
@@ -758,7 +759,7 @@ def _decoupling_matrix_function(law):
     return _A_FUNCTIONS[id(law)][1]
 
 
-def _expected_mimo(plant, law, form, t, x, xp, u_d):
+def _expected_mimo(plant, plant_settings, law, form, t, x, xp, u_d):
     """(code, u) the simulator would take at one sample: A(x) from the law's own compiled
     pieces, the singular test on det A against det A(x0), then the assembled law (the
     simulator's function) and each input clipped to its limits."""
@@ -782,18 +783,18 @@ def _expected_mimo(plant, law, form, t, x, xp, u_d):
         return 2, [math.nan] * m
     if not all(math.isfinite(q) for q in u):
         return 2, [math.nan] * m
-    lo = [-math.inf if v is None else v for v in plant.u_lower]
-    hi = [math.inf if v is None else v for v in plant.u_upper]
+    lo = [-math.inf if v is None else v for v in plant_settings.u_lower]
+    hi = [math.inf if v is None else v for v in plant_settings.u_upper]
     return 0, [min(max(q, lo[j]), hi[j]) for j, q in enumerate(u)]
 
 
-def _mimo_cases(plant, law, rng, count):
+def _mimo_cases(plant, plant_settings, law, rng, count):
     """Random (t, x, x_prev, u_d) around x0 (x_prev equal, moved a little, or far)."""
     n, m = plant.n, plant.m
-    x0 = np.asarray(plant.x0, dtype=float)
+    x0 = np.asarray(plant_settings.x0, dtype=float)
     scale = np.maximum(1.0, np.abs(x0))
     ud0 = np.broadcast_to(np.asarray(law.u_d, dtype=float), (m,))
-    t_final = float(plant.spec.simulation.t_final)
+    t_final = float(plant_settings.simulation.t_final)
     cases = []
     for k in range(count):
         x = x0 + rng.uniform(-1.5, 1.5, n) * scale
@@ -806,17 +807,18 @@ def _mimo_cases(plant, law, rng, count):
 
 def _compare_mimo(built, controller, count=400, seed=0, lang="c"):
     plant, law, form = built["plant"], built["laws"][controller], built["forms"][controller]
+    plant_settings = built["settings"]
     call = built[lang][controller]
     codes = {0: 0, 1: 0, 2: 0}
     clipped = np.zeros(plant.m, dtype=int)
-    for t, x, xp, u_d in _mimo_cases(plant, law, np.random.default_rng(seed), count):
-        want_code, want_u = _expected_mimo(plant, law, form, t, x, xp, u_d)
+    for t, x, xp, u_d in _mimo_cases(plant, plant_settings, law, np.random.default_rng(seed), count):
+        want_code, want_u = _expected_mimo(plant, plant_settings, law, form, t, x, xp, u_d)
         code, u = call(t, x, xp, u_d)
         assert code == want_code, (controller, t, x, xp, u_d, code, want_code)
         codes[code] += 1
         if code == 0:
             np.testing.assert_allclose(u, want_u, **MIMO_TOL, err_msg=f"{controller} t={t} x={x} xp={xp}")
-            clipped += [u[j] in (plant.u_lower[j], plant.u_upper[j]) for j in range(plant.m)]
+            clipped += [u[j] in (plant_settings.u_lower[j], plant_settings.u_upper[j]) for j in range(plant.m)]
         else:
             assert all(math.isnan(q) for q in u), "the law wrote u although it returned a failure code"
     return codes, clipped
@@ -848,7 +850,7 @@ def test_mimo_random_states_reach_the_singular_set_and_each_inputs_limits(mimo, 
             codes, hits = _compare_mimo(built, controller, count=200, seed=3, lang=lang)
             assert codes[1] > 25, (name, controller, codes)
             clipped = clipped + hits
-        limited = [j for j in range(built["plant"].m) if abs(built["plant"].u_upper[j]) < 1e3]
+        limited = [j for j in range(built["plant"].m) if abs(built["settings"].u_upper[j]) < 1e3]
         assert all(clipped[j] > 5 for j in limited), (name, clipped)
     arm = mimo("two_link_arm")
     _, clipped = _compare_mimo(arm, "flc", count=200, seed=3, lang=lang)
@@ -934,8 +936,8 @@ def test_mimo_header_and_source(mimo):
 
 def test_mimo_single_precision_compiles_and_follows_the_double_law(mimo, tmp_path):
     built = mimo("two_link_arm")
-    plant = built["plant"]
-    code = codegen.export_laws(plant, list(built["laws"].values()), "c", "single")
+    plant, plant_settings = built["plant"], built["settings"]
+    code = codegen.export_laws(plant, plant_settings, list(built["laws"].values()), "c", "single")
     write_export(code, tmp_path)
     assert "float u[two_link_arm_NU]" in code.files["two_link_arm_controller.h"]
     lib = codegen.compile_c(tmp_path / "two_link_arm_controller.c", tmp_path / "lib1.so")

@@ -34,7 +34,7 @@ def test_registry_describes_both_controllers():
 
 
 def test_unknown_controller_and_bad_tuning_raise_spec_error_naming_the_key():
-    a = analyse(load_plant(PLANTS_DIR / "pendulum.toml"))
+    a = analyse(*load_plant(PLANTS_DIR / "pendulum.toml"))
     with pytest.raises(SpecError, match="unknown controller 'pid'; choose dtnmpc or flc"):
         design(a, "pid")
     with pytest.raises(SpecError) as err:
@@ -45,9 +45,9 @@ def test_unknown_controller_and_bad_tuning_raise_spec_error_naming_the_key():
 
 
 def test_a_tuning_from_python_equals_the_same_tuning_in_the_file():
-    plant = load_plant(PLANTS_DIR / "pendulum.toml")
-    a = analyse(plant)
-    t = plant.spec.controllers.dtnmpc
+    plant, plant_settings = load_plant(PLANTS_DIR / "pendulum.toml")
+    a = analyse(plant, plant_settings)
+    t = plant_settings.controllers.dtnmpc
     same = tuning_from_mapping(plant, "dtnmpc", t.model_dump(by_alias=True, exclude_none=True))
     x = [3.0, 0.2]
     assert design(a, "dtnmpc", same).evaluate(0.0, x) == design(a, "dtnmpc").evaluate(0.0, x)

@@ -332,6 +332,6 @@ def test_the_documented_plant_file_loads(page):
     import tomllib
 
     from dtnmpc_cli.loader import spec_from_mapping
-    from dtnmpc_cli.symbolic import build_plant
-    plant = build_plant(spec_from_mapping(tomllib.loads(_first_toml_block(page))))
+    from dtnmpc_cli.setup import plant_from_spec
+    plant, plant_settings = plant_from_spec(spec_from_mapping(tomllib.loads(_first_toml_block(page))))
     assert plant.n == 2

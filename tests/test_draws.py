@@ -23,8 +23,18 @@ PEND = PLANTS_DIR / "pendulum.toml"
 
 
 @pytest.fixture(scope="module")
-def plant():
+def loaded():
     return load_plant(PEND)
+
+
+@pytest.fixture(scope="module")
+def plant(loaded):
+    return loaded.plant
+
+
+@pytest.fixture(scope="module")
+def plant_settings(loaded):
+    return loaded.settings
 
 
 def test_spec_forms(plant):
@@ -48,30 +58,30 @@ def test_bad_specs(plant, option, fragment):
     assert fragment in str(info.value)
 
 
-def test_non_physical_spread_reports_the_count(plant):
+def test_non_physical_spread_reports_the_count(plant, plant_settings):
     v = parse_vary("m", "normal:0.104:0.1", plant, "--vary m=normal:0.104:0.1")
     draws = draw_samples(plant, [v], 1000, 1)
     expected = int((draws["m"] <= 0).sum())
     assert expected > 0
     with pytest.raises(SpecError) as info:
-        parameter_matrix(plant, draws, 1000, [v])
+        parameter_matrix(plant, plant_settings, draws, 1000, [v])
     assert f"{expected} of 1000 samples make 'm' <= 0" in str(info.value)
     assert info.value.key == "--vary m=normal:0.104:0.1"
 
 
-def test_derived_parameters_follow_the_draws(plant):
+def test_derived_parameters_follow_the_draws(plant, plant_settings):
     v = parse_vary("m", "20%", plant, "x")
     draws = draw_samples(plant, [v], 50, 2)
-    P = parameter_matrix(plant, draws, 50)
+    P = parameter_matrix(plant, plant_settings, draws, 50)
     c = P[:, plant.parameter_names.index("c")]
     np.testing.assert_allclose(c, 1 / (draws["m"] * 0.98 ** 2), rtol=1e-14)
 
 
-def test_chunked_draws_equal_one_draw(plant):
+def test_chunked_draws_equal_one_draw(plant, plant_settings):
     varies = [parse_vary("m", "normal:0.104:0.002", plant, "x"), parse_vary("l", "0.9:1.1", plant, "y")]
-    whole = parameter_matrix(plant, draw_samples(plant, varies, 1001, 5), 1001)
+    whole = parameter_matrix(plant, plant_settings, draw_samples(plant, varies, 1001, 5), 1001)
     for chunk in (1, 7, 1000, 5000):
-        parts = np.concatenate([P for _, _, P in iter_parameter_chunks(plant, varies, 1001, 5, chunk)])
+        parts = np.concatenate([P for _, _, P in iter_parameter_chunks(plant, plant_settings, varies, 1001, 5, chunk)])
         assert np.array_equal(parts, whole), chunk
 
 

@@ -18,7 +18,7 @@ def test_quadruple_tank_equilibrium_by_hand():
     voltages, then the upper levels from their own balance (Johansson 2000, sec. II)."""
     path = MIMO_DIR / "quadruple_tank_minphase.toml"
     prm = tomllib.loads(path.read_text())["parameters"]
-    p = load_plant(path)
+    p, ps = load_plant(path)
     w = [12.4, 12.7]
     x, u = find_equilibrium(p, w)
     g1, g2, k1, k2, grav = prm["gam1"], prm["gam2"], prm["k1"], prm["k2"], prm["grav"]
@@ -33,7 +33,7 @@ def test_quadruple_tank_equilibrium_by_hand():
 
 def test_two_link_arm_equilibrium_holds_gravity():
     """At rest tau = G(q): tau2 = m2 lc2 grav cos(q1 + q2), tau1 adds (m1 lc1 + m2 l1) grav cos q1."""
-    p = load_plant(MIMO_DIR / "two_link_arm.toml")
+    p, ps = load_plant(MIMO_DIR / "two_link_arm.toml")
     x, u = find_equilibrium(p, [-0.5, 0.8])
     np.testing.assert_allclose(x, [-0.5, 0.8, 0.0, 0.0], atol=1e-9)
     grav = 9.81
@@ -42,7 +42,7 @@ def test_two_link_arm_equilibrium_holds_gravity():
 
 
 def test_mimo_equilibrium_inputs_along_a_reference():
-    p = load_plant(MIMO_DIR / "two_link_arm.toml")
+    p, ps = load_plant(MIMO_DIR / "two_link_arm.toml")
     w = np.array([[-0.5, 0.8], [-0.4, 0.8], [-0.3, 0.7]])
     u, misses = equilibrium_inputs(p, w)
     assert misses == 0 and u.shape == (3, 2)
@@ -51,7 +51,7 @@ def test_mimo_equilibrium_inputs_along_a_reference():
 
 
 def test_single_input_equilibrium_keeps_its_shapes():
-    p = load_plant(PLANTS_DIR / "two_tank.toml")
+    p, ps = load_plant(PLANTS_DIR / "two_tank.toml")
     x, u = find_equilibrium(p, 0.5)
     assert isinstance(u, float) and x.shape == (p.n,)
     us, misses = equilibrium_inputs(p, np.array([0.5, 0.5]))

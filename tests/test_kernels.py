@@ -58,7 +58,7 @@ def test_decoupling_vanished_same_verdict_on_floats_and_lanes():
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_kernels_are_cached_and_the_newton_update_is_built_on_first_use(name):
-    plant = load_plant(PLANTS_DIR / name)
+    plant, plant_settings = load_plant(PLANTS_DIR / name)
     k = plant_kernels(plant, "math")
     assert plant_kernels(plant, "math") is k
     if plant.n <= 3:
@@ -69,12 +69,12 @@ def test_kernels_are_cached_and_the_newton_update_is_built_on_first_use(name):
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_general_update_equals_the_closed_form_update_on_floats_and_lanes(name):
-    plant = load_plant(PLANTS_DIR / name)
+    plant, plant_settings = load_plant(PLANTS_DIR / name)
     n = plant.n
     p = [float(v) for v in plant.parameter_values]
     rng = np.random.default_rng(3)
-    x = list(plant.x0 + rng.uniform(-0.1, 0.1, n))
-    xp = list(plant.x0 + rng.uniform(-0.1, 0.1, n))
+    x = list(plant_settings.x0 + rng.uniform(-0.1, 0.1, n))
+    xp = list(plant_settings.x0 + rng.uniform(-0.1, 0.1, n))
     z = newton_predictor(x, xp)
     assert_allclose(z, 2 * np.array(x) - np.array(xp), rtol=0, atol=0)
     d, dt = [0.0] * n, 0.01

@@ -17,12 +17,12 @@ from dtnmpc_cli.pipeline import load_plant
 
 @pytest.fixture(scope="module")
 def pendulum():
-    return analyse(load_plant(PLANTS_DIR / "pendulum.toml"))
+    return analyse(*load_plant(PLANTS_DIR / "pendulum.toml"))
 
 
 @pytest.fixture(scope="module")
 def flexible():
-    return analyse(load_plant(PLANTS_DIR / "flexible_joint.toml"))
+    return analyse(*load_plant(PLANTS_DIR / "flexible_joint.toml"))
 
 
 def test_printed_t_hat_flexible_joint():
@@ -141,7 +141,7 @@ Rbar = 0.1
 lie = "discrete"
 '''
     from dtnmpc_cli.pipeline import load_plant
-    a = analyse(load_plant(write_plant(text)))
+    a = analyse(*load_plant(write_plant(text)))
     law = design_dtnmpc(a)
     x = [0.5, 0.1, -0.2, 0.3]
     u_same = law.evaluate(0.0, x, x)[0]
@@ -160,8 +160,8 @@ def test_quasi_static_steady_state_input_matches_closed_form(write_plant):
     from dtnmpc_cli.pipeline import load_plant
     text = (PLANTS_DIR / "pendulum.toml").read_text().replace(
         "reference = 0.0", 'reference = "1.0 + 0.3*sin(t)"')
-    p = load_plant(write_plant(text))
-    law = design_dtnmpc(analyse(p))
+    p, ps = load_plant(write_plant(text))
+    law = design_dtnmpc(analyse(p, ps))
     assert law.quasi_static
     t = np.linspace(0.0, 5.0, 51)
     a, c = 9.81 / 0.98, 1 / (0.104 * 0.98 ** 2)
@@ -175,9 +175,9 @@ def test_quasi_static_input_removes_the_tracking_offset(write_plant):
         "reference = 0.0", 'reference = "1.0 + 0.3*sin(t)"').replace('x0 = ["pi", 0.0]', "x0 = [1.0, 0.0]")
     errors = {}
     for offset_free in ("true", "false"):
-        p = load_plant(write_plant(base.replace('lie = "discrete"', f'lie = "discrete"\noffset_free = {offset_free}'),
+        p, ps = load_plant(write_plant(base.replace('lie = "discrete"', f'lie = "discrete"\noffset_free = {offset_free}'),
                                    f"p_{offset_free}.toml"))
-        tr = simulate(p, design_dtnmpc(analyse(p)))
+        tr = simulate(p, design_dtnmpc(analyse(p, ps)))
         errors[offset_free] = np.abs((tr.y - tr.r)[tr.t > 5]).mean()
     assert errors["true"] < 0.1 * errors["false"]
 
@@ -187,11 +187,11 @@ def test_quasi_static_input_removes_the_tracking_offset(write_plant):
 def test_quasi_static_u_d_is_a_number_with_a_flag(write_plant):
     from dtnmpc_cli.pipeline import load_plant
     text = (PLANTS_DIR / "pendulum.toml").read_text().replace("reference = 0.0", 'reference = "0.5*sin(t) + 1"')
-    law = design_dtnmpc(analyse(load_plant(write_plant(text))))
+    law = design_dtnmpc(analyse(*load_plant(write_plant(text))))
     assert law.design.u_d_quasi_static is True
     a, c = 9.81 / 0.98, 1 / (0.104 * 0.98 ** 2)
     assert law.design.u_d == pytest.approx(a / c * np.sin(1.0), rel=1e-9)  # u_d(0)
-    const = design_dtnmpc(analyse(load_plant(PLANTS_DIR / "pendulum.toml")))
+    const = design_dtnmpc(analyse(*load_plant(PLANTS_DIR / "pendulum.toml")))
     assert const.design.u_d_quasi_static is False and isinstance(const.design.u_d, float)
 
 
@@ -219,7 +219,7 @@ DESIGN
 def test_non_finite_flc_design_is_refused_naming_the_key(write_plant, design, key):
     from dtnmpc_cli.errors import SpecError
     from dtnmpc_cli.pipeline import load_plant
-    a = analyse(load_plant(write_plant(_TWO_STATE_FLC.replace("DESIGN", design))))
+    a = analyse(*load_plant(write_plant(_TWO_STATE_FLC.replace("DESIGN", design))))
     with pytest.raises(SpecError) as err:
         design_flc(a)
     assert err.value.key == f"controllers.flc.{key}"
@@ -246,8 +246,8 @@ gains = [["6.25", "5.0"], ["10.0"]]
 
 def _mimo_analysis(text=MIMO_LINEAR):
     from dtnmpc_cli.loader import spec_from_text
-    from dtnmpc_cli.symbolic import build_plant
-    return analyse(build_plant(spec_from_text(text, "mimo.toml"), "mimo.toml"))
+    from dtnmpc_cli.setup import plant_from_spec
+    return analyse(*plant_from_spec(spec_from_text(text, "mimo.toml"), "mimo.toml"))
 
 
 def test_mimo_decoupling_matrix_and_flc_law_against_hand_derivation():
@@ -277,7 +277,7 @@ def test_mimo_dtnmpc_at_lambda_zero_is_the_decoupled_law_of_truncated_exponentia
     mpc = design_dtnmpc(a, u_d=np.zeros(2))
     tau1, tau2 = 0.4, 0.2
     gains = [[str(1 / (tau1 ** 2 / 2)), str(tau1 / (tau1 ** 2 / 2))], [str(1 / tau2)]]
-    flc = design_flc(a, a.plant.spec.controllers.flc.model_copy(update={"gains": gains}))
+    flc = design_flc(a, a.settings.controllers.flc.model_copy(update={"gains": gains}))
     rng = np.random.default_rng(5)
     for t in (0.0, 1.3):
         x = rng.normal(size=3)

@@ -20,9 +20,9 @@ from dtnmpc_cli.spec import PlantSpec
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_plants_load(name):
-    plant = load_plant(PLANTS_DIR / name)
-    assert plant.n == len(plant.spec.model.states)
-    assert plant.x0.shape == (plant.n,)
+    plant, plant_settings = load_plant(PLANTS_DIR / name)
+    assert plant.n == len(plant_settings.spec.model.states)
+    assert plant_settings.x0.shape == (plant.n,)
 
 
 def test_format_loc():
@@ -44,14 +44,14 @@ def test_lambda_key_is_the_paper_symbol():
 
 
 def test_derived_parameters_evaluate_in_order():
-    plant = load_plant(PLANTS_DIR / "pendulum.toml")
+    plant, plant_settings = load_plant(PLANTS_DIR / "pendulum.toml")
     values = dict(zip(plant.parameter_names, plant.parameter_values))
     assert values["a"] == pytest.approx(9.81 / 0.98, rel=1e-15)
     assert values["c"] == pytest.approx(1 / (0.104 * 0.98 ** 2), rel=1e-15)
 
 
 def test_parameter_vector_propagates_overrides():
-    plant = load_plant(PLANTS_DIR / "pendulum.toml")
+    plant, plant_settings = load_plant(PLANTS_DIR / "pendulum.toml")
     v = dict(zip(plant.parameter_names, plant.parameter_vector({"m": 0.2})))
     assert v["b"] == pytest.approx(0.099 / (0.2 * 0.98 ** 2))
     assert v["a"] == pytest.approx(9.81 / 0.98)
@@ -59,9 +59,9 @@ def test_parameter_vector_propagates_overrides():
 
 def test_parameter_referring_to_later_one_is_refused():
     data = tomllib.loads(GOOD.replace('c = "k/2"', 'c = "z/2"\nz = 1.0'))
-    from dtnmpc_cli.symbolic import build_plant
+    from dtnmpc_cli.setup import plant_from_spec
     with pytest.raises(SpecError) as info:
-        build_plant(spec_from_mapping(data), "p.toml")
+        plant_from_spec(spec_from_mapping(data), "p.toml")
     assert info.value.key == "parameters.c"
     assert "unknown name 'z'" in info.value.message
 
@@ -220,11 +220,11 @@ def test_integers_beyond_pythons_digit_limit_name_line_and_key(old, template, li
 
 
 def test_parameter_declared_below_says_move_it_up():
-    from dtnmpc_cli.symbolic import build_plant
+    from dtnmpc_cli.setup import plant_from_spec
     for text in (GOOD.replace('c = "k/2"', 'c = "z/2"\nz = 1.0'),
                  GOOD.replace('k = 2.0\nc = "k/2"', 'c = "k/2"\nk = 2.0')):
         with pytest.raises(SpecError) as info:
-            build_plant(spec_from_mapping(tomllib.loads(text)), "p.toml")
+            plant_from_spec(spec_from_mapping(tomllib.loads(text)), "p.toml")
         assert info.value.key == "parameters.c"
         assert "declared below it; move it up" in info.value.message
 
@@ -233,17 +233,17 @@ def test_parameter_declared_below_says_move_it_up():
     ("1/k", 0), ("1/k", 0.0), ("log(k)", 0), ("sqrt(k - 1.5)", 1.0), ("1/(k - 1)", 1), ("exp(k)", 1000.0),
 ])
 def test_plant_parameter_that_breaks_a_derived_one_is_bad_input(definition, value):
-    from dtnmpc_cli.symbolic import build_plant
+    from dtnmpc_cli.setup import plant_from_spec
     text = GOOD.replace('c = "k/2"', f'c = "{definition}"').replace(
         "reference = 0.0", f"reference = 0.0\nplant_parameters = {{ k = {value} }}")
     with pytest.raises(SpecError) as info:
-        build_plant(spec_from_mapping(tomllib.loads(text)), "p.toml")
+        plant_from_spec(spec_from_mapping(tomllib.loads(text)), "p.toml")
     assert info.value.key == "simulation.plant_parameters.k"
     assert "'c'" in info.value.message
 
 
 def test_parameter_vector_with_a_breaking_override_gives_nan_not_an_exception():
-    plant = load_plant(PLANTS_DIR / "pendulum.toml")
+    plant, plant_settings = load_plant(PLANTS_DIR / "pendulum.toml")
     v = dict(zip(plant.parameter_names, plant.parameter_vector({"m": 0.0})))
     assert not np.isfinite(v["c"])
 
@@ -258,17 +258,17 @@ def test_parameter_vector_with_a_breaking_override_gives_nan_not_an_exception():
     ('{ x2 = "m/s" }', None, ""),
 ])
 def test_output_unit(units, output, expected):
-    from dtnmpc_cli.symbolic import build_plant
+    from dtnmpc_cli.setup import plant_from_spec
     extra = f"\nunits = {units}" + (f'\noutput = "{output}"' if output else "")
-    plant = build_plant(spec_from_mapping(tomllib.loads(GOOD.replace('h = "x1"', 'h = "x1"' + extra))))
+    plant, plant_settings = plant_from_spec(spec_from_mapping(tomllib.loads(GOOD.replace('h = "x1"', 'h = "x1"' + extra))))
     assert plant.unit(plant.output_name) == expected
     assert plant.unit("x1") == ("m" if "x1 =" in units else "")
 
 
 def test_output_unit_not_inherited_when_h_is_not_a_bare_state():
-    from dtnmpc_cli.symbolic import build_plant
+    from dtnmpc_cli.setup import plant_from_spec
     text = GOOD.replace('h = "x1"', 'h = "2*x1"\nunits = { x1 = "m" }')
-    plant = build_plant(spec_from_mapping(tomllib.loads(text)))
+    plant, plant_settings = plant_from_spec(spec_from_mapping(tomllib.loads(text)))
     assert plant.unit(plant.output_name) == ""
 
 
@@ -366,10 +366,10 @@ def test_the_introspection_finds_the_known_real_valued_keys():
 @pytest.mark.parametrize("path", REAL_KEYS, ids=lambda k: ".".join(map(str, k)))
 def test_every_real_valued_key_refuses_a_huge_integer_naming_file_and_key(path, sign):
     # TOML integers have no size limit; float(10**400) raises OverflowError (an internal error)
-    from dtnmpc_cli.symbolic import build_plant
+    from dtnmpc_cli.setup import plant_from_spec
     data = _with_huge(path, sign * 10 ** 400)
     with pytest.raises(SpecError) as info:  # expression-valued keys are checked when parsed
-        build_plant(spec_from_mapping(data, "big.toml"), "big.toml")
+        plant_from_spec(spec_from_mapping(data, "big.toml"), "big.toml")
     err = info.value
     top = ".".join(str(p) for p in path if not isinstance(p, int))
     assert err.file == "big.toml"
@@ -381,10 +381,10 @@ def test_every_real_valued_key_refuses_a_huge_integer_naming_file_and_key(path, 
 @pytest.mark.parametrize("path", REAL_KEYS, ids=lambda k: ".".join(map(str, k)))
 def test_every_real_valued_key_takes_an_integer_up_to_1e300(path):
     # the bound refuses only what cannot be a float; in range, an integer is a number as before
-    from dtnmpc_cli.symbolic import build_plant
+    from dtnmpc_cli.setup import plant_from_spec
     data = _with_huge(path, 3)
     try:
-        build_plant(spec_from_mapping(data, "ok.toml"), "ok.toml")
+        plant_from_spec(spec_from_mapping(data, "ok.toml"), "ok.toml")
     except SpecError as err:  # a range or cross-field rule, never an overflow
         assert "1e+300" not in err.message and "internal" not in err.message
 
@@ -419,14 +419,14 @@ def test_parameter_vector_keeps_plant_parameter_overrides_of_derived_parameters(
                                                                                  untouched):
     text = _PEND_TEXT.replace('integrator = "backward-euler"',
                               f'integrator = "backward-euler"\nplant_parameters = {{ {override} }}')
-    plant = load_plant(write_plant(text))
+    plant, plant_settings = load_plant(write_plant(text))
     given = dict(tomllib.loads("x = {" + override + "}")["x"])
-    base = dict(zip(plant.parameter_names, plant.plant_parameter_values))
+    base = dict(zip(plant.parameter_names, plant_settings.plant_parameter_values))
     for k, v in given.items():
         assert base[k] == v
     nominal = dict(zip(plant.parameter_names, plant.parameter_values))
-    new = dict(zip(plant.parameter_names, plant.parameter_vector(
-        {vary: np.array([nominal[vary], 1.1 * nominal[vary]])}, base=plant.plant_parameter_values)))
+    new = dict(zip(plant.parameter_names, plant_settings.simulated_parameters(
+        plant, {vary: np.array([nominal[vary], 1.1 * nominal[vary]])})))
     for k, v in given.items():
         np.testing.assert_array_equal(np.broadcast_to(new[k], (2,)), [v, v])
     # what the file does not override still follows its formula
@@ -466,13 +466,13 @@ MIMO_DIR = PLANTS_DIR  # the square MIMO plants ship with the others
 def _mimo(text=None):
     from conftest import MIMO_GOOD
 
-    from dtnmpc_cli.symbolic import build_plant
-    return build_plant(spec_from_mapping(tomllib.loads(text or MIMO_GOOD)), "mimo.toml")
+    from dtnmpc_cli.setup import plant_from_spec
+    return plant_from_spec(spec_from_mapping(tomllib.loads(text or MIMO_GOOD)), "mimo.toml")
 
 
 def test_mimo_plant_fields():
     import sympy as sp
-    p = _mimo()
+    p, ps = _mimo()
     assert p.m == 2 and p.is_mimo
     assert p.input_names == ("u1", "u2")
     assert p.output_names == ("x1", "x3")  # bare state names
@@ -480,36 +480,37 @@ def test_mimo_plant_fields():
     x1, x2, x3, x4 = p.states
     assert p.outputs == (x1, x3)
     assert p.g[1, 1] == sp.Float(0.5) and p.g[3, 1] == 1 and p.g[3, 0] == 0
-    assert [float(w) for w in p.references] == [0.0, 0.2]
-    assert p.u_lower == (-10.0, -10.0) and p.u_upper == (10.0, 10.0)  # a number applies to every input
-    assert p.reference_is_constant
+    assert [float(w) for w in ps.references] == [0.0, 0.2]
+    assert ps.u_lower == (-10.0, -10.0) and ps.u_upper == (10.0, 10.0)  # a number applies to every input
+    assert ps.reference_is_constant
 
 
 def test_mimo_default_output_names_and_explicit_names():
     from conftest import MIMO_GOOD
-    p = _mimo(MIMO_GOOD.replace('h = ["x1", "x3"]', 'h = ["x1", "x1 + x3"]'))
+    p, ps = _mimo(MIMO_GOOD.replace('h = ["x1", "x3"]', 'h = ["x1", "x1 + x3"]'))
     assert p.output_names == ("x1", "y2")
-    q = _mimo(MIMO_GOOD.replace('h = ["x1", "x3"]', 'h = ["x1", "x3"]\noutputs = ["pos", "angle"]'))
+    q, q_settings = _mimo(MIMO_GOOD.replace('h = ["x1", "x3"]', 'h = ["x1", "x3"]\noutputs = ["pos", "angle"]'))
     assert q.output_names == ("pos", "angle")
 
 
 def test_mimo_single_input_fields_refuse_instead_of_giving_the_first_channel():
     from dtnmpc_cli.symbolic import NotSingleInputError
-    p = _mimo()
-    for name in ("input_name", "output_name", "h", "reference", "u_min", "u_max"):
+    p, ps = _mimo()
+    for obj, name in ((p, "input_name"), (p, "output_name"), (p, "h"), (ps, "reference"), (ps, "u_min"),
+                      (ps, "u_max")):
         with pytest.raises(NotSingleInputError, match=name):
-            getattr(p, name)
+            getattr(obj, name)
 
 
 @pytest.mark.parametrize("name", [n for n in SHIPPED if "input = " in (PLANTS_DIR / n).read_text()])
 def test_siso_plants_keep_their_single_input_fields(name):
-    p = load_plant(PLANTS_DIR / name)
+    p, ps = load_plant(PLANTS_DIR / name)
     assert p.m == 1 and not p.is_mimo
     assert p.g.shape == (p.n, 1)
     assert p.input_names == (p.input_name,) and p.output_names == (p.output_name,)
-    assert p.outputs == (p.h,) and p.references == (p.reference,)
-    assert p.u_lower == (p.u_min,) and p.u_upper == (p.u_max,)
-    assert p.input_name == p.spec.model.input and p.output_name == p.spec.model.output
+    assert p.outputs == (p.h,) and ps.references == (ps.reference,)
+    assert ps.u_lower == (ps.u_min,) and ps.u_upper == (ps.u_max,)
+    assert p.input_name == ps.spec.model.input and p.output_name == ps.spec.model.output
 
 
 def test_mimo_per_channel_tunings_and_expressions_of_t():
@@ -523,21 +524,21 @@ def test_mimo_per_channel_tunings_and_expressions_of_t():
         return per_channel(value, m, "controllers.dtnmpc", p)
     text = (MIMO_GOOD.replace("reference = [0.0, 0.2]", 'reference = [0.0, "0.2 + 0.1*sin(t)"]')
             .replace("u_max = 10.0", "u_max = [10.0, 5.0]").replace("Rbar = 0.1", "Rbar = [0.1, 0.2]"))
-    p = _mimo(text)
-    assert p.references[1].has(TIME) and not p.reference_is_constant
-    assert p.u_upper == (10.0, 5.0)
-    assert per_output(p.spec.controllers.dtnmpc.Rbar, 2) == [0.1, 0.2]
-    assert per_output(p.spec.controllers.dtnmpc.Ty, 2) == [0.5, 0.5]
-    assert [channel_gains(p, p.spec.controllers.flc, i, 2)[0].tolist() for i in range(2)] == [[4.0, 4.0]] * 2
-    q = _mimo(text.replace("gains = [[4.0, 4.0], [4.0, 4.0]]", "bessel_settling_time = [1.0, 2.0]"))
-    assert q.spec.controllers.flc.bessel_settling_time == [1.0, 2.0]
+    p, ps = _mimo(text)
+    assert ps.references[1].has(TIME) and not ps.reference_is_constant
+    assert ps.u_upper == (10.0, 5.0)
+    assert per_output(ps.controllers.dtnmpc.Rbar, 2) == [0.1, 0.2]
+    assert per_output(ps.controllers.dtnmpc.Ty, 2) == [0.5, 0.5]
+    assert [channel_gains(p, ps.controllers.flc, i, 2)[0].tolist() for i in range(2)] == [[4.0, 4.0]] * 2
+    q, q_settings = _mimo(text.replace("gains = [[4.0, 4.0], [4.0, 4.0]]", "bessel_settling_time = [1.0, 2.0]"))
+    assert q_settings.controllers.flc.bessel_settling_time == [1.0, 2.0]
 
 
 def test_mimo_disturbance_targets_an_input_by_name():
     from conftest import MIMO_GOOD
     text = MIMO_GOOD.replace("[controllers.dtnmpc]",
                              '[[simulation.disturbances]]\ntarget = "u2"\namplitude = 1.0\n[controllers.dtnmpc]')
-    assert _mimo(text).spec.simulation.disturbances[0].target == "u2"
+    assert _mimo(text).settings.simulation.disturbances[0].target == "u2"
 
 
 MIMO_SHIPPED = ("planar_vtol", "quadruple_tank_minphase", "quadruple_tank_nonminphase", "two_link_arm")
@@ -545,7 +546,7 @@ MIMO_SHIPPED = ("planar_vtol", "quadruple_tank_minphase", "quadruple_tank_nonmin
 
 @pytest.mark.parametrize("path", [MIMO_DIR / f"{n}.toml" for n in MIMO_SHIPPED], ids=lambda p: p.stem)
 def test_shipped_mimo_plants_load(path):
-    p = load_plant(path)
+    p, ps = load_plant(path)
     assert p.is_mimo and p.g.shape == (p.n, p.m) and len(p.outputs) == p.m
 
 
@@ -555,22 +556,22 @@ def test_bad_mimo_catalogue_names_key_paths():
     from bad_plants import CATALOGUE
 
     from dtnmpc_cli.loader import spec_from_text
-    from dtnmpc_cli.symbolic import build_plant
+    from dtnmpc_cli.setup import plant_from_spec
     cases = [c for c in CATALOGUE if c[0].startswith(("mimo-", "siso-"))]
     assert len(cases) >= 30
     for case_id, content, fragment in cases:
         with pytest.raises(SpecError) as info:
-            build_plant(spec_from_text(content, "bad.toml"), "bad.toml")
+            plant_from_spec(spec_from_text(content, "bad.toml"), "bad.toml")
         assert fragment in str(info.value), (case_id, str(info.value))
         assert "bad.toml" in str(info.value)
 @pytest.mark.parametrize("value", [math.inf, -math.inf, math.nan], ids=["inf", "-inf", "nan"])
 @pytest.mark.parametrize("path", REAL_KEYS, ids=lambda k: ".".join(map(str, k)))
 def test_every_real_valued_key_refuses_inf_and_nan_naming_file_and_key(path, value):
     # TOML has inf and nan; the models' allow_inf_nan=False refuses them at every float key
-    from dtnmpc_cli.symbolic import build_plant
+    from dtnmpc_cli.setup import plant_from_spec
     data = _with_huge(path, value)
     with pytest.raises(SpecError) as info:
-        build_plant(spec_from_mapping(data, "inf.toml"), "inf.toml")
+        plant_from_spec(spec_from_mapping(data, "inf.toml"), "inf.toml")
     err = info.value
     top = ".".join(str(p) for p in path if not isinstance(p, int))
     assert err.file == "inf.toml"
@@ -595,8 +596,8 @@ def test_every_cross_field_problem_is_listed():
 
 
 def build_plant_from_text(text):
-    from dtnmpc_cli.symbolic import build_plant
-    return build_plant(spec_from_mapping(tomllib.loads(text), "mimo.toml"), "mimo.toml")
+    from dtnmpc_cli.setup import plant_from_spec
+    return plant_from_spec(spec_from_mapping(tomllib.loads(text), "mimo.toml"), "mimo.toml")
 
 
 def test_one_entry_inputs_list_points_at_the_single_input_form():

@@ -34,13 +34,13 @@ def test_memory_plan_bounds_the_chunk_and_refuses_beyond_the_budget():
 
 
 def test_study_plan_counts_the_file_steps_and_applies_no_budget():
-    plant = load_plant(PLANTS_DIR / "pendulum.toml")
-    sim = plant.spec.simulation
-    sp = study_plan(plant, 100, 2, 3, memory_budget_gib=1e-6)
+    plant, plant_settings = load_plant(PLANTS_DIR / "pendulum.toml")
+    sim = plant_settings.simulation
+    sp = study_plan(plant_settings.simulation, 100, 2, 3, memory_budget_gib=1e-6)
     assert sp.steps == round(sim.t_final / sim.dt) and sp.budget_gib == 1e-6 and sp.over_budget
     assert sp.plan.total == plan_memory(100, 2, sp.steps, 3, budget_gib=float("inf")).total
-    assert not study_plan(plant, 100, 2, 3).over_budget
-    assert study_plan(plant, 10, 1, 3, t_final=2 * sim.t_final).steps == 2 * sp.steps
+    assert not study_plan(plant_settings.simulation, 100, 2, 3).over_budget
+    assert study_plan(plant_settings.simulation, 10, 1, 3, t_final=2 * sim.t_final).steps == 2 * sp.steps
 
 
 def test_format_gib():

@@ -108,8 +108,8 @@ def test_single_run_metrics_carry_the_new_keys():
     from dtnmpc_cli.controllers import design_dtnmpc, design_flc
     from dtnmpc_cli.pipeline import load_plant
     from dtnmpc_cli.simulate import simulate
-    p = load_plant(PLANTS_DIR / "cart_pendulum.toml")
-    a = analyse(p)
+    p, ps = load_plant(PLANTS_DIR / "cart_pendulum.toml")
+    a = analyse(p, ps)
     for law in (design_dtnmpc(a), design_flc(a)):
         tr = simulate(p, law, t_final=2.0)
         m = compute_metrics(tr)
@@ -118,7 +118,7 @@ def test_single_run_metrics_carry_the_new_keys():
         # the cart pendulum's equilibrium at theta = 0 needs no input: du = u
         assert m.du_max_abs == pytest.approx(m.u_max_abs, rel=1e-9, abs=1e-12)
         assert 0.0 <= m.saturated_share <= 1.0
-        assert m.saturated_share == pytest.approx(np.mean((tr.u[:-1] <= p.u_min) | (tr.u[:-1] >= p.u_max)))
+        assert m.saturated_share == pytest.approx(np.mean((tr.u[:-1] <= ps.u_min) | (tr.u[:-1] >= ps.u_max)))
 
 
 # ---- no step: the output starts at the reference ---------------------------------------------

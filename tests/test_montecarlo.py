@@ -22,8 +22,18 @@ PEND = PLANTS_DIR / "pendulum.toml"
 
 
 @pytest.fixture(scope="module")
-def plant():
+def loaded():
     return load_plant(PEND)
+
+
+@pytest.fixture(scope="module")
+def plant(loaded):
+    return loaded.plant
+
+
+@pytest.fixture(scope="module")
+def plant_settings(loaded):
+    return loaded.settings
 
 
 @pytest.fixture(scope="module")
@@ -31,9 +41,9 @@ def text():
     return read_plant_text(PEND)
 
 
-def _run(plant, text, **kw):
+def _run(plant, plant_settings, text, **kw):
     varies = [parse_vary("m", "30%", plant, "x"), parse_vary("l", "0.9:1.1", plant, "y")]
-    return run_montecarlo(plant, text, ["dtnmpc", "flc"], 40, varies, seed=7, t_final=3.0, **kw)
+    return run_montecarlo(plant, plant_settings, text, ["dtnmpc", "flc"], 40, varies, seed=7, t_final=3.0, **kw)
 
 
 def _same(a, b):
@@ -45,48 +55,48 @@ def _same(a, b):
 
 
 @pytest.mark.slow
-def test_same_seed_same_numbers_whatever_the_chunking(plant, text):
-    base = _run(plant, text, chunk_size=40)
-    _same(base, _run(plant, text, chunk_size=7))
-    _same(base, _run(plant, text, chunk_size=3))
-    other = run_montecarlo(plant, text, ["dtnmpc"], 40, [parse_vary("m", "30%", plant, "x")], seed=8,
+def test_same_seed_same_numbers_whatever_the_chunking(plant, plant_settings, text):
+    base = _run(plant, plant_settings, text, chunk_size=40)
+    _same(base, _run(plant, plant_settings, text, chunk_size=7))
+    _same(base, _run(plant, plant_settings, text, chunk_size=3))
+    other = run_montecarlo(plant, plant_settings, text, ["dtnmpc"], 40, [parse_vary("m", "30%", plant, "x")], seed=8,
                            t_final=3.0)
     assert not np.array_equal(other.parameters, base.parameters)
 
 
-def test_vary_order_does_not_matter(plant, text):
+def test_vary_order_does_not_matter(plant, plant_settings, text):
     a = [parse_vary("m", "30%", plant, "x"), parse_vary("l", "0.9:1.1", plant, "y")]
-    pa = parameter_matrix(plant, draw_samples(plant, a, 30, 3), 30)
-    pb = parameter_matrix(plant, draw_samples(plant, a[::-1], 30, 3), 30)
+    pa = parameter_matrix(plant, plant_settings, draw_samples(plant, a, 30, 3), 30)
+    pb = parameter_matrix(plant, plant_settings, draw_samples(plant, a[::-1], 30, 3), 30)
     assert np.array_equal(pa, pb)
 
 
 @pytest.mark.slow
-def test_local_processes_match(plant, text):
-    _same(_run(plant, text, chunk_size=40), _run(plant, text, chunk_size=15, workers=2))
+def test_local_processes_match(plant, plant_settings, text):
+    _same(_run(plant, plant_settings, text, chunk_size=40), _run(plant, plant_settings, text, chunk_size=15, workers=2))
 
 
 @pytest.mark.slow
-def test_dask_local_cluster_matches(plant, text):
+def test_dask_local_cluster_matches(plant, plant_settings, text):
     distributed = pytest.importorskip("dask.distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None) as cluster:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
-        remote = _run(plant, text, chunk_size=15, scheduler=cluster.scheduler_address)
+        remote = _run(plant, plant_settings, text, chunk_size=15, scheduler=cluster.scheduler_address)
     assert remote.backend.startswith("dask")
-    _same(_run(plant, text, chunk_size=40), remote)
+    _same(_run(plant, plant_settings, text, chunk_size=40), remote)
 
 
-def test_unreachable_scheduler_is_bad_input(plant, text, monkeypatch):
+def test_unreachable_scheduler_is_bad_input(plant, plant_settings, text, monkeypatch):
     pytest.importorskip("dask.distributed")
     from dtnmpc_cli.studies import executor
     monkeypatch.setattr(executor, "DASK_CONNECT_TIMEOUT_S", 0.5)  # refused at once; the wait is all the time
     with pytest.raises(SpecError, match="cannot reach"):
-        _run(plant, text, scheduler="tcp://127.0.0.1:1")
+        _run(plant, plant_settings, text, scheduler="tcp://127.0.0.1:1")
 
 
-def test_shares_count_every_run_once(plant, text):
-    res = _run(plant, text)
+def test_shares_count_every_run_once(plant, plant_settings, text):
+    res = _run(plant, plant_settings, text)
     doc = montecarlo_json(res)
     for r in doc["results"]:
         assert sum(r["shares"].values()) == pytest.approx(1.0)
@@ -187,9 +197,9 @@ def test_compiled_code_is_the_same_in_a_fresh_process_whatever_ran_before(plant,
         assert out.stdout.strip() == mine
 
 
-def test_a_worker_with_different_code_refuses(plant, text):
+def test_a_worker_with_different_code_refuses(plant, plant_settings, text):
     from dtnmpc_cli.studies.montecarlo import run_chunk
-    P = parameter_matrix(plant, draw_samples(plant, [parse_vary("m", "5%", plant, "x")], 3, 0), 3)
+    P = parameter_matrix(plant, plant_settings, draw_samples(plant, [parse_vary("m", "5%", plant, "x")], 3, 0), 3)
     with pytest.raises(RuntimeError, match="compiled different code"):
         run_chunk(text, str(PEND), "flc", P, 1.0, None, fingerprint="0" * 64)
 
@@ -420,8 +430,8 @@ bessel_settling_time = 1.0
     assert "derived" in out and "s (--vary s=-1:1)" in out
 
 
-def test_reprs_are_short(plant, text):
-    res = _run(plant, text)
+def test_reprs_are_short(plant, plant_settings, text):
+    res = _run(plant, plant_settings, text)
     assert len(repr(res)) < 400 and "array(" not in repr(res)
     assert len(repr(res.results[0])) < 200
 
@@ -503,7 +513,7 @@ def test_metrics_only_chunks_give_the_same_study(monkeypatch, cart_study):
     from dtnmpc_cli.studies import montecarlo as mc
     monkeypatch.setattr(memory, "_CHUNK_WORK_BYTES", 2 ** 20)
     lean = mc.study(CART, samples=300, seed=3, vary=["grav=30%"])
-    steps = round(cart_study.plant.spec.simulation.t_final / cart_study.plant.spec.simulation.dt)
+    steps = round(cart_study.settings.simulation.t_final / cart_study.settings.simulation.dt)
     plan = mc.plan_memory(300, 2, steps, len(cart_study.plant.parameter_names))
     assert plan.keep == "metrics" and lean.chunk_size == plan.chunk < 300
     for a, b in zip(cart_study.results, lean.results):
@@ -552,8 +562,8 @@ def test_cli_montecarlo_on_a_mimo_plant_keys_metrics_by_channel(write_plant, tmp
     assert "x3: IAE" in r.stdout and "u1: effort" in r.stdout  # the table: rows per output and input
     doc = json.loads((tmp_path / "mc" / "test-mimo_montecarlo.json").read_text())
     assert doc["samples"] == 6 and doc["vary"] == {"k": "30%"}
-    plant0 = load_plant(path)
-    P = parameter_matrix(plant0, draw_samples(plant0, [parse_vary_option("k=30%", plant0)], 6, 2), 6)
+    plant0, plant0_settings = load_plant(path)
+    P = parameter_matrix(plant0, plant0_settings, draw_samples(plant0, [parse_vary_option("k=30%", plant0)], 6, 2), 6)
     for item in doc["results"]:
         assert set(item) == {"controller", "shares", "failures", "metrics", "input_metrics"}
         assert set(item["metrics"]) == {"x1", "x3"} and set(item["input_metrics"]) == {"u1", "u2"}
@@ -564,7 +574,7 @@ def test_cli_montecarlo_on_a_mimo_plant_keys_metrics_by_channel(write_plant, tmp
         from dtnmpc_cli.pipeline import simulation_settings
         from dtnmpc_cli.studies.cache import compiled_law
         plant, law, _ = compiled_law(read_plant_text(path), str(path), item["controller"], None)
-        b = simulate_batch(plant, law, P, settings=simulation_settings(plant, t_final=1.5))
+        b = simulate_batch(plant, law, P, simulation=simulation_settings(law.settings, t_final=1.5))
         m = batch_channel_metrics(b.t, b.y, b.r, b.u, b.v if law.name == "flc" else None,
                                   complete=b.status == 0, u_ss=b.u_ss, u_limits=b.u_limits)
         ok = b.status == 0

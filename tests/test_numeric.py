@@ -130,15 +130,16 @@ def test_reference_samples_compile_w_once(monkeypatch):
     from conftest import GOOD
 
     from dtnmpc_cli.loader import spec_from_mapping
-    from dtnmpc_cli.symbolic import build_plant, reference_samples
-    plant = build_plant(spec_from_mapping(tomllib.loads(
+    from dtnmpc_cli.settings import reference_samples
+    from dtnmpc_cli.setup import plant_from_spec
+    plant, plant_settings = plant_from_spec(spec_from_mapping(tomllib.loads(
         GOOD.replace("reference = 0.0", 'reference = "0.5*sin(1.3*t)"'))))
     t = np.linspace(0.0, 1.0, 11)
-    first = reference_samples(plant, t)
+    first = reference_samples(plant, plant_settings, t)
     calls = []
     real = sp.lambdify
     monkeypatch.setattr(sp, "lambdify", lambda *a, **k: calls.append(a) or real(*a, **k))
-    np.testing.assert_array_equal(reference_samples(plant, t), first)
+    np.testing.assert_array_equal(reference_samples(plant, plant_settings, t), first)
     np.testing.assert_allclose(first, 0.5 * np.sin(1.3 * t), rtol=1e-15)
     assert calls == []
 

@@ -41,12 +41,12 @@ def good_plant(tmp_path_factory):
 def test_simulation_overrides_are_validated_like_the_file(good_plant, kwargs, key):
     with pytest.raises(SpecError) as err:
         simulate_plant(good_plant, **kwargs)
-    assert err.value.file == good_plant.file
+    assert err.value.file == good_plant.plant.file
     assert err.value.key == key
     # the same value written in the file gives the same message
     name, value = next(iter(kwargs.items()))
     with pytest.raises(SpecError) as in_file:
-        with_overrides(good_plant, {f"simulation.{name}": value})
+        with_overrides(good_plant.settings, {f"simulation.{name}": value})
     assert in_file.value.message == err.value.message
 
 
@@ -56,7 +56,7 @@ def test_integrator_override_is_used_not_just_named(good_plant):
 
 
 def test_design_refuses_unknown_controller(good_plant):
-    a = analyse(good_plant)
+    a = analyse(*good_plant)
     with pytest.raises(SpecError, match="unknown controller 'pid'"):
         design(a, "pid")
     assert design(a, "flc").design.gains is not None
@@ -65,15 +65,15 @@ def test_design_refuses_unknown_controller(good_plant):
 def test_overrides_change_the_tuning_without_text(good_plant):
     base = simulate_plant(good_plant, "dtnmpc", t_final=1.0)
     tuned = simulate_plant(good_plant, "dtnmpc", t_final=1.0, overrides={"controllers.dtnmpc.lambda": 1.0})
-    assert tuned.plant.spec.controllers.dtnmpc.lambda_ == 1.0
-    assert good_plant.spec.controllers.dtnmpc.lambda_ == 0.01  # unchanged
+    assert tuned.settings.controllers.dtnmpc.lambda_ == 1.0
+    assert good_plant.settings.controllers.dtnmpc.lambda_ == 0.01  # unchanged
     # a much heavier input weight gives a gentler first input
     assert abs(tuned["dtnmpc"].trajectory.u[0, 0]) < abs(base["dtnmpc"].trajectory.u[0, 0])
     # list entries, parameters and removing a key to switch the FLC design
-    p = with_overrides(good_plant, {"simulation.x0[0]": 0.5, "parameters.k": 3.0,
+    p, ps = with_overrides(good_plant.settings, {"simulation.x0[0]": 0.5, "parameters.k": 3.0,
                                     "controllers.flc.gains": None, "controllers.flc.poles": [-2, -3]})
-    assert list(p.x0) == [0.5, 0.0]
-    assert check_plant(p).laws["flc"].design.gains == pytest.approx([6.0, 5.0])
+    assert list(ps.x0) == [0.5, 0.0]
+    assert check_plant((p, ps)).laws["flc"].design.gains == pytest.approx([6.0, 5.0])
 
 
 @pytest.mark.parametrize("overrides, key, fragment", [
@@ -89,13 +89,13 @@ def test_bad_overrides_raise_spec_error_with_key_path(good_plant, overrides, key
     with pytest.raises(SpecError) as err:
         simulate_plant(good_plant, overrides=overrides)
     assert err.value.key == key, err.value
-    assert err.value.file == good_plant.file
+    assert err.value.file == good_plant.plant.file
     assert fragment in err.value.message
 
 
 def test_result_reprs_are_short_summaries():
     res = simulate_plant(PLANTS_DIR / "pendulum.toml")
-    for obj in (res, res.runs[0], res.runs[1], res.runs[0].trajectory, check_plant(res.plant)):
+    for obj in (res, res.runs[0], res.runs[1], res.runs[0].trajectory, check_plant((res.plant, res.settings))):
         text = repr(obj)
         assert len(text) < 300, text
     assert "inverted-pendulum" in repr(res) and "dtnmpc ok" in repr(res)
@@ -134,15 +134,15 @@ def test_shipped_plants_resolve_by_name_from_anywhere(tmp_path, monkeypatch):
 
 def test_sine_above_nyquist_warns(good_plant):
     for freq, warned in ((10.0, False), (49.9, False), (50.0, True), (1e9, True), (130.0, True)):
-        p = with_overrides(good_plant, {"simulation.disturbances": [
+        p, ps = with_overrides(good_plant.settings, {"simulation.disturbances": [
             {"target": "input", "shape": "sine", "amplitude": 1.0, "frequency_hz": freq}]})
-        for warnings in (check_plant(p).warnings, simulate_plant(p, "flc", t_final=0.1).warnings):
+        for warnings in (check_plant((p, ps)).warnings, simulate_plant((p, ps), "flc", t_final=0.1).warnings):
             hits = [w for w in warnings if "Nyquist" in w]
             assert bool(hits) == warned, (freq, warnings)
     # the alias is named: 130 Hz sampled at 100 Hz looks like 30 Hz
-    assert any("30 Hz" in w for w in check_plant(p).warnings)
+    assert any("30 Hz" in w for w in check_plant((p, ps)).warnings)
     # a finer --dt lifts the Nyquist frequency
-    assert not [w for w in simulate_plant(p, "flc", t_final=0.05, dt=0.001).warnings if "Nyquist" in w]
+    assert not [w for w in simulate_plant((p, ps), "flc", t_final=0.05, dt=0.001).warnings if "Nyquist" in w]
 
 
 def test_simulate_plant_refusal_names_the_file_and_keeps_the_failure():
@@ -239,10 +239,10 @@ def test_every_study_takes_a_mimo_plant_up_to_its_argument_validation(args, mess
 
 @pytest.mark.slow
 def test_mimo_plant_from_python_and_the_designed_laws():
-    p = load_plant(MIMO_DIR / "two_link_arm.toml")
-    res = check_plant(p)
+    p, ps = load_plant(MIMO_DIR / "two_link_arm.toml")
+    res = check_plant((p, ps))
     assert set(res.laws) == {"dtnmpc", "flc"} and res.failure is None and res.designed
-    sim = simulate_plant(p)
+    sim = simulate_plant((p, ps))
     assert [r.status for r in sim.runs] == ["ok", "ok"] and all(r.settled for r in sim.runs)
 
 

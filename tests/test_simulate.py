@@ -26,8 +26,8 @@ def test_flc_on_linear_plant_matches_closed_form():
     # With exact cancellation the error obeys e'' + 4 e' + 4 e = 0 in continuous time. With the
     # input held between samples the loop is sampled-data, so compare the accurate integrator at a
     # small dt against the closed form x(t) = expm(A_cl t) x0.
-    p = plant_from_text(LINEAR.replace("dt = 0.01", "dt = 0.0005"))
-    law = design_flc(analyse(p))
+    p, ps = plant_from_text(LINEAR.replace("dt = 0.01", "dt = 0.0005"))
+    law = design_flc(analyse(p, ps))
     tr = simulate(p, law, integrator="radau", t_final=2.0)
     A = np.array([[0.0, 1.0], [-4.0, -4.0]])
     exact = expm(A * tr.t[:, None, None]) @ np.array([1.0, 0.0])  # one batched expm per sample time
@@ -39,8 +39,8 @@ def test_flc_zoh_error_shrinks_with_dt():
     errs = []
     A = np.array([[0.0, 1.0], [-4.0, -4.0]])
     for dt in (0.02, 0.01, 0.005):
-        p = plant_from_text(LINEAR.replace("dt = 0.01", f"dt = {dt}"))
-        tr = simulate(p, design_flc(analyse(p)), integrator="rk45", t_final=1.0)
+        p, ps = plant_from_text(LINEAR.replace("dt = 0.01", f"dt = {dt}"))
+        tr = simulate(p, design_flc(analyse(p, ps)), integrator="rk45", t_final=1.0)
         exact = expm(A * tr.t[-1]) @ np.array([1.0, 0.0])
         errs.append(np.max(np.abs(tr.x[-1] - exact)))
     assert errs[0] > errs[1] > errs[2]
@@ -48,8 +48,8 @@ def test_flc_zoh_error_shrinks_with_dt():
 
 
 def test_backward_euler_converges_to_solve_ivp_as_dt_shrinks():
-    p = load_plant(PLANTS_DIR / "pendulum.toml")
-    a = analyse(p)
+    p, ps = load_plant(PLANTS_DIR / "pendulum.toml")
+    a = analyse(p, ps)
     diffs = []
     for dt in (0.01, 0.005, 0.0025):
         law = design_flc(a)
@@ -68,8 +68,8 @@ def test_pendulum_table_4_within_justified_tolerances():
     and 2.73 s in a 1 % band, FLC 17.0 % and 5.05 s; the paper's own integration is
     unknown, so overshoot is checked to 0.25 points and settling to 0.1 s.
     """
-    p = load_plant(PLANTS_DIR / "pendulum.toml")
-    a = analyse(p)
+    p, ps = load_plant(PLANTS_DIR / "pendulum.toml")
+    a = analyse(p, ps)
     d = simulate(p, design_dtnmpc(a), integrator="rk45")
     f = simulate(p, design_flc(a), integrator="rk45")
     md = batch_metrics(d.t, d.y.T, d.r[:, 0], d.u.T)  # one channel: (K + 1, 1) -> (N = 1, K + 1)
@@ -87,8 +87,8 @@ def test_pendulum_table_4_within_justified_tolerances():
 def test_singular_status_when_decoupling_vanishes():
     text = GOOD.replace('g = ["0", "c"]', 'g = ["0", "cos(x1)"]').replace(
         "x0 = [1.0, 0.0]", "x0 = [0.0, 0.0]").replace("reference = 0.0", "reference = 2.0")
-    p = plant_from_text(text)
-    tr = simulate(p, design_flc(analyse(p)))
+    p, ps = plant_from_text(text)
+    tr = simulate(p, design_flc(analyse(p, ps)))
     assert tr.status == "singular"
     assert "vanished" in tr.message
     assert 0 < tr.t[-1] < 2.0 and len(tr.t) == len(tr.x) == len(tr.u)
@@ -117,8 +117,8 @@ divergence_limit = 1000.0
 [controllers.flc]
 gains = [1.0]
 '''
-    p = plant_from_text(text)
-    tr = simulate(p, design_flc(analyse(p)))
+    p, ps = plant_from_text(text)
+    tr = simulate(p, design_flc(analyse(p, ps)))
     assert tr.status == "diverged"
     assert "divergence_limit" in tr.message
     assert tr.t[-1] < 30.0
@@ -128,8 +128,8 @@ gains = [1.0]
 def test_newton_failure_status(x0, singular):
     # x' = x^2 (input limited to 1e-6): z - x0 - dt z^2 = 0 has no real root when 4 dt x0 > 1;
     # from x0 = 1 the first Newton Jacobian 1 - 2 dt z is exactly singular
-    p = plant_from_text(NO_ROOT.replace("X0", str(x0)))
-    tr = simulate(p, design_flc(analyse(p)))
+    p, ps = plant_from_text(NO_ROOT.replace("X0", str(x0)))
+    tr = simulate(p, design_flc(analyse(p, ps)))
     assert tr.status == "newton_failed"
     assert ("singular" in tr.message) == singular
     assert tr.t[-1] == 0.0 and len(tr.x) == 1
@@ -138,9 +138,9 @@ def test_newton_failure_status(x0, singular):
 @pytest.mark.parametrize("method", ["rk45", "radau"])
 def test_integrator_failed_status(method):
     # the exact solution 1/(1 - t) blows up inside the first step of 2 s
-    p = plant_from_text(NO_ROOT.replace("X0", "1.0").replace("dt = 0.5", "dt = 2.0").replace(
+    p, ps = plant_from_text(NO_ROOT.replace("X0", "1.0").replace("dt = 0.5", "dt = 2.0").replace(
         "t_final = 5.0", "t_final = 10.0"))
-    tr = simulate(p, design_flc(analyse(p)), integrator=method)
+    tr = simulate(p, design_flc(analyse(p, ps)), integrator=method)
     assert tr.status == "integrator_failed"
     assert "solve_ivp" in tr.message
 
@@ -163,15 +163,15 @@ reference = -1.0
 [controllers.flc]
 gains = [5.0]
 '''
-    p = plant_from_text(text)
-    tr = simulate(p, design_flc(analyse(p)))
+    p, ps = plant_from_text(text)
+    tr = simulate(p, design_flc(analyse(p, ps)))
     assert tr.status == "domain_error"
     assert "cannot be evaluated" in tr.message
 
 
 def test_saturation_limits_the_applied_input():
-    p = load_plant(PLANTS_DIR / "cart_pendulum.toml")
-    tr = simulate(p, design_flc(analyse(p)))
+    p, ps = load_plant(PLANTS_DIR / "cart_pendulum.toml")
+    tr = simulate(p, design_flc(analyse(p, ps)))
     assert np.max(np.abs(tr.u[:-1])) <= 30.0 + 1e-12
 
 
@@ -184,12 +184,12 @@ amplitude = 1.0
 start = 0.5
 stop = 1.0
 '''
-    p = plant_from_text(text)
-    law = design_flc(analyse(p))
+    p, ps = plant_from_text(text)
+    law = design_flc(analyse(p, ps))
     dist = simulate(p, law)
     assert_allclose(simulate(p, law).y, dist.y)  # deterministic
-    p0 = plant_from_text(GOOD)
-    clean = simulate(p0, design_flc(analyse(p0)))
+    p0, p0_settings = plant_from_text(GOOD)
+    clean = simulate(p0, design_flc(analyse(p0, p0_settings)))
     assert np.max(np.abs(dist.y - clean.y)) > 1e-3  # the pulse acts
     i = np.searchsorted(dist.t, 0.5)
     assert_allclose(dist.y[:i], clean.y[:i], atol=1e-12)  # not before it starts
@@ -197,17 +197,17 @@ stop = 1.0
 
 def test_plant_parameter_mismatch_changes_the_plant_not_the_model():
     text = GOOD.replace("reference = 0.0", "reference = 0.0\nplant_parameters = { k = 3.0 }")
-    p = plant_from_text(text)
-    assert p.parameter_values[0] == 2.0 and p.plant_parameter_values[0] == 3.0
-    assert p.plant_parameter_values[1] == 1.5  # c = k/2 follows the plant's k
-    law = design_flc(analyse(p))
+    p, ps = plant_from_text(text)
+    assert p.parameter_values[0] == 2.0 and ps.plant_parameter_values[0] == 3.0
+    assert ps.plant_parameter_values[1] == 1.5  # c = k/2 follows the plant's k
+    law = design_flc(analyse(p, ps))
     assert law.evaluate(0.0, [1.0, 0.0])[0] == pytest.approx(
-        design_flc(analyse(plant_from_text(GOOD))).evaluate(0.0, [1.0, 0.0])[0])
+        design_flc(analyse(*plant_from_text(GOOD))).evaluate(0.0, [1.0, 0.0])[0])
 
 
 def test_discrete_and_exact_lie_coincide_for_pendulum():
-    p = load_plant(PLANTS_DIR / "pendulum.toml")
-    a = analyse(p)
+    p, ps = load_plant(PLANTS_DIR / "pendulum.toml")
+    a = analyse(p, ps)
     law = design_dtnmpc(a)
     x, xp = [1.0, 0.3], [0.99, 0.31]
     assert law.evaluate(0.0, x, xp)[0] == pytest.approx(law.evaluate(0.0, x, x)[0], rel=1e-14)
@@ -215,8 +215,8 @@ def test_discrete_and_exact_lie_coincide_for_pendulum():
 
 def test_discrete_lie_uses_backward_difference_flexible_joint():
     # notes sec. 3: L_f^3 h uses (sin x1^k - sin x1^(k-1)) / (x1^k - x1^(k-1)) in place of cos(x1)
-    p = load_plant(PLANTS_DIR / "flexible_joint.toml")
-    a = analyse(p)
+    p, ps = load_plant(PLANTS_DIR / "flexible_joint.toml")
+    a = analyse(p, ps)
     law = design_dtnmpc(a)
     x, xp = [1.0, 0.5, 0.2], [0.9, 0.45, 0.2]
     u_disc = law.evaluate(0.0, x, xp)[0]
@@ -284,8 +284,8 @@ _INTERNAL_LIKE = ["d__0", "d__1", "u__eq", "u__in", "u_d__", "u_d", "xk__0", "xk
 
 def _renamed_runs(names, reference):
     from dtnmpc_cli.batch import simulate_batch
-    p = plant_from_text(_RENAMED_TEMPLATE.format(REF=reference, **names))
-    a = analyse(p)
+    p, ps = plant_from_text(_RENAMED_TEMPLATE.format(REF=reference, **names))
+    a = analyse(p, ps)
     out = []
     for law in (design_dtnmpc(a), design_flc(a)):
         tr = simulate(p, law)
@@ -381,8 +381,8 @@ bessel_settling_time = 2.0
 def test_coulomb_friction_plant_runs_with_both_controllers(lie, reference):
     # A reference that keeps the mass moving: at rest Coulomb friction sticks, and backward
     # Euler then has no solution (newton_failed, honestly); while it moves, both laws track.
-    p = plant_from_text(_COULOMB.format(REF=reference, LIE=lie))
-    a = analyse(p)
+    p, ps = plant_from_text(_COULOMB.format(REF=reference, LIE=lie))
+    a = analyse(p, ps)
     for law in (design_dtnmpc(a), design_flc(a)):
         for expr in law.expressions:
             assert not sp.sympify(expr).has(sp.DiracDelta)
@@ -395,11 +395,11 @@ def test_coulomb_friction_plant_runs_with_both_controllers(lie, reference):
 
 
 def test_coulomb_friction_first_order_plant_settles():
-    p = plant_from_text(_COULOMB.format(REF="0.5", LIE="exact").replace(
+    p, ps = plant_from_text(_COULOMB.format(REF="0.5", LIE="exact").replace(
         'states = ["x", "v"]', 'states = ["x"]').replace(
         'f = ["v", "-x - 0.4*v - 0.05*sign(v) + 0.1*abs(x)"]', 'f = ["-x - 0.1*sign(x)"]').replace(
         'g = ["0", "1"]', 'g = ["1"]').replace("x0 = [0.0, 0.0]", "x0 = [1.0]"))
-    a = analyse(p)
+    a = analyse(p, ps)
     for law in (design_dtnmpc(a), design_flc(a)):
         tr = simulate(p, law)
         assert tr.ok, tr.message
@@ -411,7 +411,7 @@ def test_newton_jacobian_of_sign_is_zero_almost_everywhere():
     # n = 1 and n = 2 closed-form Newton updates and the general one agree on a sign() plant
     from dtnmpc_cli.kernels import general_newton_update as _general_update
     from dtnmpc_cli.kernels import plant_kernels
-    p = plant_from_text(_COULOMB.format(REF="0.5", LIE="exact"))
+    p, ps = plant_from_text(_COULOMB.format(REF="0.5", LIE="exact"))
     kern = plant_kernels(p)
     z, x = [0.3, -0.2], [0.31, -0.19]
     closed = kern.newton_update(*z, *x, 0.7, 0.0, 0.1, 0.01)
@@ -470,7 +470,7 @@ def test_magnetic_suspension_check_and_simulate_finish(write_plant, tmp_path):
 def test_staged_newton_update_equals_general_iteration():
     from dtnmpc_cli.kernels import general_newton_update as _general_update
     from dtnmpc_cli.kernels import plant_kernels
-    p = plant_from_text(MAGNETIC_SUSPENSION)
+    p, ps = plant_from_text(MAGNETIC_SUSPENSION)
     kern = plant_kernels(p)
     assert kern.newton_update is not None
     pv = list(p.parameter_values)
@@ -505,9 +505,9 @@ bessel_settling_time = 1.0
 @pytest.mark.parametrize("k", ["1e8", "1e12"])
 def test_rk45_on_a_stiff_plant_ends_integrator_failed(k):
     import time
-    p = plant_from_text(STIFF.replace("K", k))
+    p, ps = plant_from_text(STIFF.replace("K", k))
     start = time.process_time()
-    tr = simulate(p, design_flc(analyse(p)), integrator="rk45")
+    tr = simulate(p, design_flc(analyse(p, ps)), integrator="rk45")
     assert time.process_time() - start < 30  # a bound, not a benchmark: it took hours
     assert tr.status == "integrator_failed"
     assert "stiff" in tr.message and "backward-euler" in tr.message
@@ -516,17 +516,17 @@ def test_rk45_on_a_stiff_plant_ends_integrator_failed(k):
 
 def test_ode_evaluations_are_bounded_by_max_steps():
     # a small max_steps also bounds a non-stiff run's evaluations over the whole run
-    p = plant_from_text(STIFF.replace("K", "1.0").replace("t_final = 2.0", "t_final = 2.0\nmax_steps = 300"))
-    tr = simulate(p, design_flc(analyse(p)), integrator="rk45")
+    p, ps = plant_from_text(STIFF.replace("K", "1.0").replace("t_final = 2.0", "t_final = 2.0\nmax_steps = 300"))
+    tr = simulate(p, design_flc(analyse(p, ps)), integrator="rk45")
     assert tr.status == "integrator_failed" and "max_steps" in tr.message
-    assert simulate(p, design_flc(analyse(p)), integrator="backward-euler").ok
+    assert simulate(p, design_flc(analyse(p, ps)), integrator="backward-euler").ok
 
 
 def test_unknown_integrator_is_refused():
     from dtnmpc_cli.errors import SpecError
-    p = plant_from_text(LINEAR)
+    p, ps = plant_from_text(LINEAR)
     with pytest.raises(SpecError, match="euler"):
-        simulate(p, design_flc(analyse(p)), integrator="euler")
+        simulate(p, design_flc(analyse(p, ps)), integrator="euler")
 
 
 # --- a fractional power of a negative state: domain_error, single run and batch alike -------
@@ -561,8 +561,8 @@ offset_free = false
 [controllers.flc]
 bessel_settling_time = 0.5
 '''
-    p = plant_from_text(text)
-    a = analyse(p)
+    p, ps = plant_from_text(text)
+    a = analyse(p, ps)
     law = design_dtnmpc(a) if controller == "dtnmpc" else design_flc(a)
     tr = simulate(p, law)
     b = simulate_batch(p, law, n_scenarios=1)
@@ -592,8 +592,8 @@ gains = [["6.25", "5.0"], ["3.0"]]
 def _mimo_flc_error(dt, integrator="rk45"):
     """Largest deviation of the FLC loop from its decoupled closed form (continuous time)."""
     from scipy.linalg import expm
-    p = plant_from_text(MIMO_LINEAR.replace("DT", repr(dt)))
-    tr = simulate(p, design_flc(analyse(p)), integrator=integrator)
+    p, ps = plant_from_text(MIMO_LINEAR.replace("DT", repr(dt)))
+    tr = simulate(p, design_flc(analyse(p, ps)), integrator=integrator)
     assert tr.status == "ok" and tr.u.shape == (len(tr.t), 2) and tr.y.shape == (len(tr.t), 2)
     # e1'' + 5 e1' + 6.25 e1 = 0 and e2' + 3 e2 = 0 (law (5) decouples the outputs)
     A1 = np.array([[0.0, 1.0], [-6.25, -5.0]])
@@ -626,8 +626,8 @@ frequency_hz = 2.0
 start = 0.2
 """
     for case in (text, disturbed):
-        p = plant_from_text(case)
-        law = design_flc(analyse(p))
+        p, ps = plant_from_text(case)
+        law = design_flc(analyse(p, ps))
         runs = [simulate(p, law, integrator=method) for method in ("radau", "rk45")]
         assert [r.status for r in runs] == ["ok", "ok"], runs[0].message
         assert_allclose(runs[0].x, runs[1].x, rtol=0, atol=1e-7)  # both to tolerances 1e-9 / 1e-11
@@ -639,8 +639,8 @@ def test_an_error_of_the_code_propagates_and_is_not_a_domain_error(monkeypatch, 
     """Only the model's math domain errors become a ``domain_error`` status; a TypeError or
     ValueError of the code itself (a tuple plus a float) propagates out of simulate."""
     from dtnmpc_cli.kernels import plant_kernels
-    p = plant_from_text(LINEAR)
-    law = design_flc(analyse(p))
+    p, ps = plant_from_text(LINEAR)
+    law = design_flc(analyse(p, ps))
 
     def broken(*args):
         return (1.0, 2.0) + 0.0  # TypeError: can only concatenate tuple (not "float") to tuple
@@ -698,8 +698,8 @@ def test_a_law_that_is_not_finite_is_a_domain_error_in_both_simulators_for_every
     """Regression: the one-input run did not test the law's finiteness (it ended ``diverged`` one
     step later, the batch ``domain_error``); every m now ends as the batch does, at the sample."""
     from dtnmpc_cli.batch import simulate_batch
-    p = plant_from_text(TINY_GAIN[m])
-    law = design_flc(analyse(p))
+    p, ps = plant_from_text(TINY_GAIN[m])
+    law = design_flc(analyse(p, ps))
     tr = simulate(p, law)
     assert tr.status == "domain_error" and "not finite" in tr.message and len(tr.t) == 1
     b = simulate_batch(p, law, n_scenarios=2)
@@ -708,15 +708,15 @@ def test_a_law_that_is_not_finite_is_a_domain_error_in_both_simulators_for_every
 
 def test_mimo_run_saturates_each_input_to_its_own_limit_and_detects_a_singular_matrix():
     text = MIMO_LINEAR.replace("DT", "0.01").replace('integrator = "rk45"', 'u_min = [-0.5, -10.0]\nu_max = [0.5, 10.0]')
-    p = plant_from_text(text)
-    tr = simulate(p, design_flc(analyse(p)))
+    p, ps = plant_from_text(text)
+    tr = simulate(p, design_flc(analyse(p, ps)))
     assert tr.status == "ok"
     assert np.max(np.abs(tr.u[:-1, 0])) <= 0.5 + 1e-15 and np.max(np.abs(tr.u[:-1, 1])) > 0.5
     # g's columns become parallel where x1 = 1: A(x) = [[1, 0.3 x1], [0.5, 0.15]] is singular there
-    sing = plant_from_text(MIMO_LINEAR.replace("DT", "0.01").replace('g = [["0", "0"], ["1", "0.3"], ["0.5", "1"]]',
+    sing, sing_settings = plant_from_text(MIMO_LINEAR.replace("DT", "0.01").replace('g = [["0", "0"], ["1", "0.3"], ["0.5", "1"]]',
                                         'g = [["0", "0"], ["1", "0.3*x1"], ["0.5", "0.15"]]')
                            .replace("reference = [0.5, -0.3]", "reference = [1.5, -0.3]"))
-    res = simulate(sing, design_flc(analyse(sing)))
+    res = simulate(sing, design_flc(analyse(sing, sing_settings)))
     assert res.status == "singular" and "decoupling matrix A(x) became singular" in res.message
 
 
@@ -763,23 +763,23 @@ def test_every_trajectory_array_is_2d_for_one_and_for_several_inputs():
     """The documented shapes for m = 1 and m = 2, both controllers, a full and a truncated run."""
     from conftest import MIMO_GOOD
     siso, mimo = plant_from_text(FIRST_ORDER), plant_from_text(MIMO_GOOD)
-    for p, m in ((siso, 1), (mimo, 2)):
-        a = analyse(p)
+    for (p, ps), m in ((siso, 1), (mimo, 2)):
+        a = analyse(p, ps)
         for law in (design_dtnmpc(a), design_flc(a)):
             _assert_documented_shapes(simulate(p, law, t_final=0.5), p.n, m)
             failed = simulate(p, law, t_final=0.5, x0=[1e9] * p.n)  # outside divergence_limit at once
             assert failed.status != "ok" and len(failed.t) < 5
             _assert_documented_shapes(failed, p.n, m)
     with pytest.raises(KeyError, match="no output or input 'nope'"):
-        simulate(siso, design_flc(analyse(siso)), t_final=0.1).channel("nope")
+        simulate(siso[0], design_flc(analyse(*siso)), t_final=0.1).channel("nope")
 
 
 def test_first_order_loop_metrics_equal_the_discrete_closed_form():
     """x' = -x + u, FLC u = x + k (r - x): backward Euler (eq. 6) gives e_(k+1) = a e_k exactly,
     a = 1 - k dt / (1 + dt), so every metric of the 2-D trajectory has a closed form."""
     from dtnmpc_cli.metrics import channel_metrics
-    p = plant_from_text(FIRST_ORDER)
-    tr = simulate(p, design_flc(analyse(p)))
+    p, ps = plant_from_text(FIRST_ORDER)
+    tr = simulate(p, design_flc(analyse(p, ps)))
     k, dt, K = 2.0, 0.01, 300
     a = 1.0 - k * dt / (1.0 + dt)
     e = a ** np.arange(K + 1)                    # r - y, from y0 = 0 to r = 1
@@ -825,14 +825,15 @@ reference = {refs}
 [controllers.flc]
 gains = {[[2.0]] * m}
 """.replace("'", '"')
-    p = plant_from_text(text)
-    tr = simulate(p, design_flc(analyse(p)))
+    p, ps = plant_from_text(text)
+    tr = simulate(p, design_flc(analyse(p, ps)))
     a = 1.0 - 2.0 * 0.01 / (1.0 + 0.01)
     e = a ** np.arange(301)
     assert tr.ok and tr.y.shape == (301, m)
     for i, r in enumerate(refs):
         assert_allclose(tr.y[:, i], r * (1.0 - e), rtol=0, atol=1e-12)
-    one = simulate(plant_from_text(FIRST_ORDER), design_flc(analyse(plant_from_text(FIRST_ORDER))))
+    one_plant, one_settings = plant_from_text(FIRST_ORDER)
+    one = simulate(one_plant, design_flc(analyse(one_plant, one_settings)))
     assert_allclose(tr.y[:, 0], one.y[:, 0], rtol=0, atol=1e-13)  # the 1 x 1 case of the same loop
 
 
@@ -868,8 +869,8 @@ poles = ["-3"]
 def test_output_settled_while_a_hidden_state_diverges_is_not_settled():
     from dtnmpc_cli.batch import simulate_batch
     from dtnmpc_cli.pipeline import simulate_plant
-    plant = plant_from_text(UNSTABLE_ZERO_DYNAMICS)
-    law = design_flc(analyse(plant))
+    plant, plant_settings = plant_from_text(UNSTABLE_ZERO_DYNAMICS)
+    law = design_flc(analyse(plant, plant_settings))
     # the output settles (e' = -3 e) while x2 grows like e^t: by its output alone the run "settled"
     tr = simulate(plant, law)
     assert tr.x[-1, 1] > 1e4 and tr.x[-1, 1] / tr.x[-101, 1] == pytest.approx(math.e, rel=0.02)
@@ -877,13 +878,13 @@ def test_output_settled_while_a_hidden_state_diverges_is_not_settled():
     assert batch_metrics(ch.t, ch.y[None], ch.r, ch.u[None])["settling_time_s"][0] < 2.0
     assert tr.status == "ok" and not tr.at_rest and compute_metrics(tr).settling_time_s is None
     assert any("the state x2 is still moving at the end of the run" in w for w in tr.warnings), tr.warnings
-    result = simulate_plant(plant)
+    result = simulate_plant((plant, plant_settings))
     for run in result.runs:
         assert run.stability.unstable_at_reference and run.status == "ok" and not run.settled
     assert any("x2 is still moving" in w and "unstable at the reference" in w for w in result.warnings)
     # the batch, both ways, agrees lane by lane
     for keep in ("trajectories", "metrics"):
-        out = simulate_batch(plant, law, np.tile(plant.plant_parameter_values, (3, 1)), keep=keep)
+        out = simulate_batch(plant, law, np.tile(plant_settings.plant_parameter_values, (3, 1)), keep=keep)
         m = out.measure(False) if keep == "trajectories" else out.metrics
         assert np.isnan(m["settling_time_s"]).all()
 
@@ -902,8 +903,8 @@ def test_a_jacobian_that_is_zero_over_zero_where_the_plant_is_not_says_so():
     text = GOOD.replace('"-k*x1 - x2"', '"-k*x1 - x2*sqrt(x1**2 + x2**2)"').replace("x0 = [1.0, 0.0]",
                                                                                    "x0 = [0.0, 0.0]")
     assert text != GOOD
-    plant = plant_from_text(text)
-    law = design_flc(analyse(plant))
+    plant, plant_settings = plant_from_text(text)
+    law = design_flc(analyse(plant, plant_settings))
     run = simulate(plant, law)
     assert run.status == "newton_failed" and "cannot be evaluated at x = [0, 0] although the plant can" in run.message
     assert (simulate_batch(plant, law, n_scenarios=2).status == STATUS_CODES["newton_failed"]).all()

@@ -16,8 +16,8 @@ from dtnmpc_cli.stability import local_stability
 
 
 def test_pendulum_flc_eigenvalues_are_the_designed_poles():
-    p = load_plant(PLANTS_DIR / "pendulum.toml")
-    st = local_stability(p, design_flc(analyse(p)))
+    p, ps = load_plant(PLANTS_DIR / "pendulum.toml")
+    st = local_stability(p, design_flc(analyse(p, ps)))
     b = 0.099 / (0.104 * 0.98 ** 2)
     expected = np.roots([1.0, 0.7 + b, 3.0])  # s^2 + (0.7 + b) s + 3 (paper eq. 31's loop)
     assert_allclose(np.sort_complex(st.eigenvalues), np.sort_complex(expected), atol=1e-6)
@@ -26,8 +26,8 @@ def test_pendulum_flc_eigenvalues_are_the_designed_poles():
 
 def test_pendulum_dtnmpc_eigenvalues_by_hand():
     # linearised at 0: u = -K x with K from law (20); x'' = -a x - b x' + c u
-    p = load_plant(PLANTS_DIR / "pendulum.toml")
-    st = local_stability(p, design_dtnmpc(analyse(p)))
+    p, ps = load_plant(PLANTS_DIR / "pendulum.toml")
+    st = local_stability(p, design_dtnmpc(analyse(p, ps)))
     a, b, c = 9.81 / 0.98, 0.099 / (0.104 * 0.98 ** 2), 1 / (0.104 * 0.98 ** 2)
     ty = np.array([1, 0.6, 0.18])
     k = 0.14 * ty[2] * c / (0.14 * ty[2] ** 2 * c ** 2 + 0.02 * 1.4)
@@ -41,8 +41,8 @@ def test_time_varying_reference_is_not_linearised(tmp_path):
     from conftest import GOOD
     path = tmp_path / "p.toml"
     path.write_text(GOOD.replace("reference = 0.0", 'reference = "0.5*sin(t)"'))
-    p = load_plant(path)
-    st = local_stability(p, design_flc(analyse(p)))
+    p, ps = load_plant(path)
+    st = local_stability(p, design_flc(analyse(p, ps)))
     assert st.eigenvalues is None and "varies" in st.note
 
 
@@ -168,8 +168,8 @@ def _match(a, b):
 @pytest.mark.parametrize("integrator", INTEGRATORS)
 @pytest.mark.parametrize("k, dt", [(5.0, 0.1), (25.0, 0.1), (1.0, 0.01)])
 def test_integrator_flc_sampled_eigenvalue_is_one_minus_k_dt(tmp_path, integrator, k, dt):
-    p = _plant(tmp_path, INTEGRATOR_PLANT.format(k=k, dt=dt, integrator=integrator, ty=0.5, lam=0.01))
-    st = local_stability(p, design_flc(analyse(p)))
+    p, ps = _plant(tmp_path, INTEGRATOR_PLANT.format(k=k, dt=dt, integrator=integrator, ty=0.5, lam=0.01))
+    st = local_stability(p, design_flc(analyse(p, ps)))
     assert_allclose(st.eigenvalues, [-k], rtol=1e-8)
     assert st.stable is True  # continuous time: always stable
     assert_allclose(st.sampled.eigenvalues, [1.0 - k * dt], rtol=1e-9, atol=1e-12)
@@ -181,8 +181,8 @@ def test_integrator_flc_sampled_eigenvalue_is_one_minus_k_dt(tmp_path, integrato
 def test_integrator_dtnmpc_sampled_eigenvalue_closed_form(tmp_path, integrator):
     # rho = 1: u = -k (x - w) with k = dt Ty / (dt Ty^2 + lambda Rbar) (kh cancels)
     dt, ty, lam = 0.05, 0.02, 1e-5
-    p = _plant(tmp_path, INTEGRATOR_PLANT.format(k=1.0, dt=dt, integrator=integrator, ty=ty, lam=lam))
-    st = local_stability(p, design_dtnmpc(analyse(p)))
+    p, ps = _plant(tmp_path, INTEGRATOR_PLANT.format(k=1.0, dt=dt, integrator=integrator, ty=ty, lam=lam))
+    st = local_stability(p, design_dtnmpc(analyse(p, ps)))
     k = dt * ty / (dt * ty ** 2 + lam * 0.1)
     assert k * dt > 2  # continuous-stable, sampled-unstable
     assert st.stable is True
@@ -191,8 +191,8 @@ def test_integrator_dtnmpc_sampled_eigenvalue_closed_form(tmp_path, integrator):
 
 
 def test_integrator_at_k_dt_two_is_not_decided(tmp_path):
-    p = _plant(tmp_path, INTEGRATOR_PLANT.format(k=20.0, dt=0.1, integrator="backward-euler", ty=0.5, lam=0.01))
-    st = local_stability(p, design_flc(analyse(p)))
+    p, ps = _plant(tmp_path, INTEGRATOR_PLANT.format(k=20.0, dt=0.1, integrator="backward-euler", ty=0.5, lam=0.01))
+    st = local_stability(p, design_flc(analyse(p, ps)))
     assert_allclose(st.sampled.eigenvalues, [-1.0], atol=1e-12)
     assert st.sampled.stable is None
     assert "not decided by linearisation" in st.sampled.note
@@ -225,8 +225,8 @@ gains = [{k0}, {k1}]
 @pytest.mark.parametrize("dt, k0, k1", [(0.01, 9.0, 6.0), (0.1, 40.0, 12.0), (0.2, 40.0, 12.0)])
 def test_second_order_zoh_matches_cont2discrete(tmp_path, integrator, dt, k0, k1):
     # FLC: u = (-k0 (x1 - w) - k1 x2 + a x1 + b x2) / c, i.e. u = K x + const
-    p = _plant(tmp_path, SECOND_ORDER.format(dt=dt, integrator=integrator, k0=k0, k1=k1))
-    st = local_stability(p, design_flc(analyse(p)))
+    p, ps = _plant(tmp_path, SECOND_ORDER.format(dt=dt, integrator=integrator, k0=k0, k1=k1))
+    st = local_stability(p, design_flc(analyse(p, ps)))
     a, b, c = 3.0, 0.4, 2.0
     A = np.array([[0.0, 1.0], [-a, -b]])
     B = np.array([[0.0], [c]])
@@ -262,8 +262,8 @@ def _step_map_jacobian_by_simulator(plant, law, xs, dt, h=1e-5):
 
 
 def test_maglev_continuous_stable_but_unstable_as_sampled(tmp_path):
-    p = _plant(tmp_path, MAGLEV)
-    law = design_dtnmpc(analyse(p))
+    p, ps = _plant(tmp_path, MAGLEV)
+    law = design_dtnmpc(analyse(p, ps))
     st = local_stability(p, law)
     assert st.stable is True and np.all(st.eigenvalues.real < 0)
     s = st.sampled
@@ -310,8 +310,8 @@ def test_maglev_run_ends_ok_yet_check_says_unstable(tmp_path):
 @pytest.mark.parametrize("plant_name, controller", [("pendulum.toml", "flc"), ("flexible_joint.toml", "flc"),
                                                     ("pendulum.toml", "dtnmpc")])
 def test_sampled_eigenvalues_converge_to_exp_lambda_dt(plant_name, controller, integrator):
-    p = load_plant(PLANTS_DIR / plant_name)
-    a = analyse(p)
+    p, ps = load_plant(PLANTS_DIR / plant_name)
+    a = analyse(p, ps)
     errors = []
     for dt in (0.01, 0.005, 0.0025):
         law = design_flc(a) if controller == "flc" else design_dtnmpc(a, dt=dt)
@@ -332,8 +332,8 @@ def test_sampled_eigenvalues_converge_to_exp_lambda_dt(plant_name, controller, i
 @pytest.mark.parametrize("integrator", INTEGRATORS)
 @pytest.mark.parametrize("controller", ["flc", "dtnmpc"])
 def test_boundary_eigenvalue_is_not_decided(tmp_path, integrator, controller):
-    p = _plant(tmp_path, CUBIC_ZERO_DYNAMICS.format(integrator=integrator))
-    a = analyse(p)
+    p, ps = _plant(tmp_path, CUBIC_ZERO_DYNAMICS.format(integrator=integrator))
+    a = analyse(p, ps)
     st = local_stability(p, design_flc(a) if controller == "flc" else design_dtnmpc(a))
     assert np.min(np.abs(st.eigenvalues)) < 1e-9  # the zero-dynamics eigenvalue, ~0 (or -1e-12)
     assert st.stable is None and "not decided by linearisation" in st.note
@@ -399,8 +399,8 @@ def test_shipped_plants_sampled_verdicts(name):
     got = {st.controller: (st.stable, st.sampled.stable) for st in res.stability}
     assert got == SHIPPED_SAMPLED[name]
     for st in res.stability:
-        assert st.sampled.dt == res.plant.spec.simulation.dt
-        assert st.sampled.integrator == res.plant.spec.simulation.integrator
+        assert st.sampled.dt == res.settings.simulation.dt
+        assert st.sampled.integrator == res.settings.simulation.integrator
         if res.plant.is_mimo:  # linearised as for one input: n continuous eigenvalues, n sampled
             assert st.eigenvalues.shape == (res.plant.n,) and st.sampled.eigenvalues.shape == (res.plant.n,)
         else:
@@ -420,8 +420,8 @@ def test_saturation_active_at_the_equilibrium_is_said(tmp_path):
     from conftest import GOOD
     # x1 = 1 needs u* = k x1 / c = 2; the limit 1 cannot hold it there
     text = GOOD.replace("reference = 0.0", "reference = 1.0\nu_min = -1.0\nu_max = 1.0")
-    p = _plant(tmp_path, text)
-    st = local_stability(p, design_flc(analyse(p)))
+    p, ps = _plant(tmp_path, text)
+    st = local_stability(p, design_flc(analyse(p, ps)))
     assert st.sampled.stable is None and st.sampled.eigenvalues is None
     assert "input limits are active at the equilibrium" in st.sampled.note
     assert "input limits are active" in st.note
@@ -444,8 +444,8 @@ def test_saturation_active_at_the_equilibrium_is_said(tmp_path):
 def test_rest_point_away_from_the_reference_is_used_and_said(tmp_path):
     from conftest import GOOD
     text = GOOD.replace("reference = 0.0", "reference = 1.0").replace("Rbar = 0.1", "Rbar = 0.1\noffset_free = false")
-    p = _plant(tmp_path, text)
-    law = design_dtnmpc(analyse(p))
+    p, ps = _plant(tmp_path, text)
+    law = design_dtnmpc(analyse(p, ps))
     assert law.u_d == 0.0
     st = local_stability(p, law)
     assert "rests at" in st.note
@@ -458,8 +458,8 @@ def test_rest_point_away_from_the_reference_is_used_and_said(tmp_path):
 
 def test_time_varying_reference_sampled_not_computed(tmp_path):
     from conftest import GOOD
-    p = _plant(tmp_path, GOOD.replace("reference = 0.0", 'reference = "0.5*sin(t)"'))
-    st = local_stability(p, design_dtnmpc(analyse(p)))
+    p, ps = _plant(tmp_path, GOOD.replace("reference = 0.0", 'reference = "0.5*sin(t)"'))
+    st = local_stability(p, design_dtnmpc(analyse(p, ps)))
     assert st.sampled.eigenvalues is None and st.sampled.stable is None
     assert "varies" in st.sampled.note
 
@@ -482,9 +482,9 @@ def test_kh_cancels_from_the_dtnmpc_law(tmp_path, name):
     import re
     laws = []
     for kh in (1, 37):
-        p = _plant(tmp_path, re.sub(r"(?m)^kh = \d+", f"kh = {kh}", text), f"kh{kh}.toml")
-        assert p.spec.controllers.dtnmpc.kh == kh
-        laws.append(design_dtnmpc(analyse(p)))
+        p, ps = _plant(tmp_path, re.sub(r"(?m)^kh = \d+", f"kh = {kh}", text), f"kh{kh}.toml")
+        assert ps.controllers.dtnmpc.kh == kh
+        laws.append(design_dtnmpc(analyse(p, ps)))
     rng = np.random.default_rng(3)
     n = laws[0].plant.n
     fns = [law.function("math") for law in laws]
@@ -529,8 +529,8 @@ gains = [4.62]
 def test_stiff_plant_slow_eigenvalue_is_decided(tmp_path, integrator):
     # eigenvalues -1e8 and -4.62: the band is relative to the spectrum, but not so wide
     # that the slow, well-determined mode becomes "not decided"
-    p = _plant(tmp_path, STIFF.format(integrator=integrator))
-    st = local_stability(p, design_flc(analyse(p)))
+    p, ps = _plant(tmp_path, STIFF.format(integrator=integrator))
+    st = local_stability(p, design_flc(analyse(p, ps)))
     # u = -4.62 x - (z - x): x' = -4.62 x, z' = -k (z - x)
     assert_allclose(np.sort(st.eigenvalues.real), [-1e8, -4.62], rtol=1e-6)
     assert st.stable is True
@@ -566,8 +566,8 @@ def test_reference_equilibrium_on_the_singular_set_is_not_computed(case, tmp_pat
     text, x_star, why = ON_SET_CASES[case]
     path = tmp_path / "on_set.toml"
     path.write_text(text)
-    p = load_plant(path)
-    a = analyse(p)
+    p, ps = load_plant(path)
+    a = analyse(p, ps)
     assert a.failure is None and a.decoupling_at_x0 != 0  # x0 itself is fine
     note = f"not computed: the reference equilibrium lies on the singular set (L_g L_f^(rho-1) h {why} there)"
     for law in (design_dtnmpc(a), design_flc(a)):
@@ -611,8 +611,8 @@ reference = 0.5
 [controllers.flc]
 gains = [1e14]
 ''')
-    p = load_plant(path)
-    st = local_stability(p, design_flc(analyse(p)))
+    p, ps = load_plant(path)
+    st = local_stability(p, design_flc(analyse(p, ps)))
     assert st.stable is None and st.eigenvalues is None and st.note.startswith("not decided by linearisation")
     assert "1e+12 times the plant's scale" in st.note
     assert st.sampled.stable is None and st.sampled.eigenvalues is None
@@ -623,8 +623,8 @@ gains = [1e14]
     assert "(stable)" not in out.output and "(unstable)" not in out.output
     # a moderate gain (1e3) is decided as ever: FLC cancels -x1, leaving x1' = -1e3 (x1 - w)
     path.write_text(path.read_text().replace("gains = [1e14]", "gains = [1e3]"))
-    p = load_plant(path)
-    st = local_stability(p, design_flc(analyse(p)))
+    p, ps = load_plant(path)
+    st = local_stability(p, design_flc(analyse(p, ps)))
     assert st.stable is True
     assert_allclose(st.eigenvalues, [-1000.0], rtol=1e-6)
 
@@ -675,8 +675,8 @@ def _linear_flc_gain():
 
 
 def test_linear_mimo_flc_continuous_eigenvalues_are_the_error_polynomials_roots():
-    p = _linear_mimo()
-    st = local_stability(p, design_flc(analyse(p)))
+    p, ps = _linear_mimo()
+    st = local_stability(p, design_flc(analyse(p, ps)))
     (k10, k11), (k20,) = LIN_GAINS
     expected = np.concatenate([np.roots([1.0, k11, k10]), np.roots([1.0, k20])])
     assert_allclose(np.sort_complex(st.eigenvalues), np.sort_complex(expected), rtol=1e-6)
@@ -689,8 +689,8 @@ def test_linear_mimo_flc_continuous_eigenvalues_are_the_error_polynomials_roots(
 
 def test_linear_mimo_dtnmpc_continuous_eigenvalues_are_the_truncated_exponentials():
     # lambda -> 0 (1e-12), exact Lie derivatives: output i obeys sum_k tau_i^k / k! e_i^(k) = 0
-    p = _linear_mimo()
-    st = local_stability(p, design_dtnmpc(analyse(p)))
+    p, ps = _linear_mimo()
+    st = local_stability(p, design_dtnmpc(analyse(p, ps)))
     expected = np.concatenate([np.roots([0.4 ** 2 / 2, 0.4, 1.0]), np.roots([0.2, 1.0])])
     assert_allclose(np.sort_complex(st.eigenvalues), np.sort_complex(expected), rtol=1e-6)
     assert st.stable is True and not st.sampled.augmented
@@ -698,8 +698,8 @@ def test_linear_mimo_dtnmpc_continuous_eigenvalues_are_the_truncated_exponential
 
 @pytest.mark.parametrize("integrator, dt", [("backward-euler", 0.05), ("backward-euler", 0.2), ("rk45", 0.05)])
 def test_linear_mimo_flc_sampled_map_against_hand_computed_matrix(integrator, dt):
-    p = _linear_mimo(integrator, dt)
-    st = local_stability(p, design_flc(analyse(p)))
+    p, ps = _linear_mimo(integrator, dt)
+    st = local_stability(p, design_flc(analyse(p, ps)))
     K = _linear_flc_gain()
     n = 3
     if integrator == "backward-euler":
@@ -721,8 +721,8 @@ def test_mimo_discrete_lie_map_is_augmented_and_converges_to_exp_lambda_dt():
     # and as dt -> 0 the n slowest approach exp(lambda dt) of the continuous loop
     errors = []
     for dt in (0.004, 0.002):
-        p = plant_from_text(_linear_mimo_text(dt=dt, lie="discrete").replace('f = ["x2",', 'f = ["x2 + 0.1*x1**2",'))
-        st = local_stability(p, design_dtnmpc(analyse(p), dt=dt))
+        p, ps = plant_from_text(_linear_mimo_text(dt=dt, lie="discrete").replace('f = ["x2",', 'f = ["x2 + 0.1*x1**2",'))
+        st = local_stability(p, design_dtnmpc(analyse(p, ps), dt=dt))
         s = st.sampled
         assert s.augmented and s.eigenvalues.shape == (6,) and s.stable is True and st.stable is True
         ref = np.exp(st.eigenvalues * dt)
@@ -735,14 +735,14 @@ def test_linear_mimo_input_on_its_limit_is_said():
     xs = np.array([0.5, 0.0, 0.2])
     u_star = np.linalg.lstsq(LIN_B, -LIN_A @ xs, rcond=None)[0]
     text_limits = f"u_min = [-100.0, -100.0]\nu_max = [{float(u_star[0])!r}, 100.0]\n"
-    p = plant_from_text(_linear_mimo_text().replace("reference = [0.5, 0.2]\n",
+    p, ps = plant_from_text(_linear_mimo_text().replace("reference = [0.5, 0.2]\n",
                                                     "reference = [0.5, 0.2]\n" + text_limits))
-    st = local_stability(p, design_flc(analyse(p)))
+    st = local_stability(p, design_flc(analyse(p, ps)))
     assert "an input sits on its limit at the equilibrium (u1* = " in st.note
     assert st.sampled.stable is None  # saturation is not differentiable there
-    beyond = plant_from_text(_linear_mimo_text().replace(
+    beyond, beyond_settings = plant_from_text(_linear_mimo_text().replace(
         "reference = [0.5, 0.2]\n", f"reference = [0.5, 0.2]\nu_max = [{float(u_star[0]) / 2!r}, 100.0]\n"))
-    st = local_stability(beyond, design_flc(analyse(beyond)))
+    st = local_stability(beyond, design_flc(analyse(beyond, beyond_settings)))
     assert st.sampled.eigenvalues is None and "the input limits are active" in st.sampled.note
     assert "u1* = " in st.sampled.note and "input limits are active" in st.note
     assert st.stable is None and stability_verdict([st])[0] == "saturated"
@@ -920,8 +920,8 @@ def test_sampled_loop_through_a_removable_zero_over_zero_in_the_jacobian():
     # zero" and the verdict still said OK. At rest the plant is two double integrators: under FLC
     # u = m v, v_i = -k_i0 (p_i - r_i) - k_i1 v_i, the map is (I - dt A)^-1 (I - dt B K), by hand.
     from conftest import plant_from_text
-    plant = plant_from_text(POINT_MASS_DRAG)
-    law = design_flc(analyse(plant))
+    plant, plant_settings = plant_from_text(POINT_MASS_DRAG)
+    law = design_flc(analyse(plant, plant_settings))
     st = local_stability(plant, law)
     dt = 0.01
     A = np.zeros((4, 4))
@@ -977,8 +977,8 @@ def test_reference_on_the_singular_set_is_found_although_solved_only_to_the_squa
     # (the square root of the residual), and |det A| = 3e-8 passed the relative test 1e-8 |det A(x0)|:
     # FLC was "unstable in continuous time", DT-NMPC "stable".
     from conftest import plant_from_text
-    plant = plant_from_text(ARM_KINEMATIC.replace("REF", reference))
-    a = analyse(plant)
+    plant, plant_settings = plant_from_text(ARM_KINEMATIC.replace("REF", reference))
+    a = analyse(plant, plant_settings)
     for law in (design_dtnmpc(a), design_flc(a)):
         st = local_stability(plant, law)
         assert st.on_singular_set is on_set, (reference, law.name, st.note)

@@ -17,6 +17,7 @@ from dtnmpc_cli.controllers import design_dtnmpc, design_flc
 from dtnmpc_cli.kernels import plant_kernels
 from dtnmpc_cli.loader import spec_from_mapping
 from dtnmpc_cli.pipeline import load_plant
+from dtnmpc_cli.setup import plant_from_spec
 from dtnmpc_cli.steps import (
     FAILURE_STATUSES,
     Hold,
@@ -29,7 +30,6 @@ from dtnmpc_cli.steps import (
     run_length,
     state_bounds,
 )
-from dtnmpc_cli.symbolic import build_plant
 
 DISTURBED = GOOD.replace("[simulation]", "[simulation]\nlimits = { x1 = [-2.0, 2.0] }") + '''
 [[simulation.disturbances]]
@@ -48,38 +48,38 @@ frequency_hz = 2.0
 
 
 def _plant(text):
-    return build_plant(spec_from_mapping(tomllib.loads(text)))
+    return plant_from_spec(spec_from_mapping(tomllib.loads(text)))
 
 
 def test_saturation_on_floats_and_lanes_agree_including_nan_and_infinite_limits():
-    p = load_plant(PLANTS_DIR / "cart_pendulum.toml")  # u limits +-30
-    hold = Hold(p)
+    p, ps = load_plant(PLANTS_DIR / "cart_pendulum.toml")  # u limits +-30
+    hold = Hold(p, ps)
     u = np.array([-1e9, -30.0, -0.0, 12.5, 30.0, 31.0, np.inf, -np.inf, np.nan])
     floats = [hold.saturate([float(v)])[0] for v in u]
     assert_array_equal(hold.saturate_lanes(u[None]), [floats])  # m lanes of shape (N,), m = 1
     assert floats[:6] == [-30.0, -30.0, 0.0, 12.5, 30.0, 30.0] and math.isnan(floats[-1])
-    free = Hold(_plant(GOOD))  # no limits: nothing is clipped
+    free = Hold(*_plant(GOOD))  # no limits: nothing is clipped
     assert (list(free.u_lo), list(free.u_hi)) == ([-math.inf], [math.inf])
     assert_array_equal(free.saturate_lanes(u[None]), [[free.saturate([float(v)])[0] for v in u]])
 
 
 def test_disturbances_on_floats_and_lanes_agree():
-    p = _plant(DISTURBED)
+    p, ps = _plant(DISTURBED)
     amps = [np.array([1.0, 2.0, -1.0]), np.array([0.2, 0.0, 0.4])]
-    lane_hold, float_holds = Hold(p, amps), [Hold(p, [a[i] for a in amps]) for i in range(3)]
+    lane_hold, float_holds = Hold(p, ps, amps), [Hold(p, ps, [a[i] for a in amps]) for i in range(3)]
     for t in (0.0, 0.3, 0.5, 0.75, 1.0, 1.7):
         du, dx = lane_hold.disturbed(t)
         for i, h in enumerate(float_holds):
             fdu, fdx = h.disturbed(t)
             assert np.broadcast_to(du, (3,))[i] == fdu
             assert [np.broadcast_to(v, (3,))[i] for v in dx] == fdx
-    assert Hold(p).disturbed(0.7)[0] == 1.0  # the file's amplitude inside the pulse window
+    assert Hold(p, ps).disturbed(0.7)[0] == 1.0  # the file's amplitude inside the pulse window
     zeros = [0.0, 0.0]
-    assert Hold(_plant(GOOD)).disturbed(0.7, zeros) == (0.0, zeros)
+    assert Hold(*_plant(GOOD)).disturbed(0.7, zeros) == (0.0, zeros)
     # on lanes, du adds to inputs of shape (m, N) = (1, 3)
     du, _ = lane_hold.disturbed_lanes(0.75)
     assert np.shape(du) == (1, 3) and np.array_equal(du[0], [1.0, 2.0, -1.0])
-    assert np.shape(Hold(p).disturbed_lanes(0.75)[0]) == (1, 1)
+    assert np.shape(Hold(p, ps).disturbed_lanes(0.75)[0]) == (1, 1)
 
 
 def test_mimo_saturation_and_named_input_disturbances_on_floats_and_lanes_agree():
@@ -98,9 +98,9 @@ start = 0.0
 stop = 1.0
 frequency_hz = 1.0
 '''
-    p = _plant(text)  # u_min = [-10, -10], u_max = 10
+    p, ps = _plant(text)  # u_min = [-10, -10], u_max = 10
     amps = [np.array([0.5, -2.0, 0.0]), np.array([1.0, 0.3, 4.0])]
-    lane_hold, float_holds = Hold(p, amps), [Hold(p, [a[i] for a in amps]) for i in range(3)]
+    lane_hold, float_holds = Hold(p, ps, amps), [Hold(p, ps, [a[i] for a in amps]) for i in range(3)]
     for t in (0.0, 0.1, 0.25, 0.9, 1.5):
         du = np.broadcast_to(np.array(lane_hold.disturbed_lanes(t)[0]), (2, 3))  # m of (1,) or (N,)
         for i, h in enumerate(float_holds):
@@ -108,7 +108,7 @@ frequency_hz = 1.0
             assert fdu.shape == (2,)
             assert_array_equal(du[:, i], fdu)
     # each input to its own limits, lanes of shape (m, N) as floats one by one
-    hold = Hold(_plant(MIMO_GOOD.replace("u_max = 10.0", "u_max = [10.0, 3.0]")))
+    hold = Hold(*_plant(MIMO_GOOD.replace("u_max = 10.0", "u_max = [10.0, 3.0]")))
     u = np.array([[-11.0, 0.5, 12.0, np.nan], [-11.0, 2.9, 3.5, 1.0]])
     lo, hi = hold.u_lo, hold.u_hi
     floats = [[min(max(q, lo[j]), hi[j]) for q in u[j]] for j in range(2)]
@@ -121,20 +121,20 @@ frequency_hz = 1.0
 @pytest.mark.parametrize("name", SHIPPED)
 @pytest.mark.parametrize("design", [design_dtnmpc, design_flc])
 def test_law_step_on_floats_and_lanes_is_the_law(name, design):
-    plant = load_plant(PLANTS_DIR / name)
-    analysis = analyse(plant)
+    plant, plant_settings = load_plant(PLANTS_DIR / name)
+    analysis = analyse(plant, plant_settings)
     if plant.is_mimo:
         if analysis.failure is not None:
             pytest.skip("the check refuses this plant: no law to step")
-        return _mimo_lanes_are_the_law(plant, design(analysis))
+        return _mimo_lanes_are_the_law(plant, plant_settings, design(analysis))
     law = design(analysis)
-    dt, _, steps = run_length(plant, 5 * plant.spec.simulation.dt, None)
+    dt, _, steps = run_length(plant_settings.simulation, 5 * plant_settings.simulation.dt, None)
     assert steps == 5
     times = np.arange(steps + 1) * dt
     single, batch = LawStep(law, "math", times), LawStep(law, "numpy", times)
     assert_array_equal(single.u_d, law.steady_state_inputs(times))
     rng = np.random.default_rng(7)
-    X = [plant.x0[i] + rng.uniform(-0.05, 0.05, 4) for i in range(plant.n)]
+    X = [plant_settings.x0[i] + rng.uniform(-0.05, 0.05, 4) for i in range(plant.n)]
     Xp = [c + 1e-3 for c in X]
     u, v, dec = (np.array(q) for q in batch.on_lanes(2, times[2], X, Xp, 4))
     assert u.shape == v.shape == (1, 4) and dec.shape == (4,)  # m lanes for m = 1 too
@@ -151,10 +151,10 @@ def test_law_step_on_floats_and_lanes_is_the_law(name, design):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_measure_is_h_on_samples_and_lanes(name):
-    plant = load_plant(PLANTS_DIR / name)
+    plant, plant_settings = load_plant(PLANTS_DIR / name)
     kern_n, kern_m = plant_kernels(plant, "numpy"), plant_kernels(plant, "math")
     p = [float(v) for v in plant.parameter_values]
-    X = [plant.x0[i] + np.linspace(-0.1, 0.1, 5) for i in range(plant.n)]
+    X = [plant_settings.x0[i] + np.linspace(-0.1, 0.1, 5) for i in range(plant.n)]
     y = measure(kern_n.output, X, p, 5)
     assert y.shape == (5, plant.m)  # one column per output, for every m
     ref = [kern_m.output(*[float(c[j]) for c in X], *p) for j in range(5)]
@@ -174,15 +174,15 @@ def test_state_feedback_is_the_identity():
 
 
 def test_state_bounds_in_state_order():
-    assert state_bounds(_plant(DISTURBED)) == [(0, -2.0, 2.0)]
-    assert state_bounds(_plant(GOOD)) == []
+    assert state_bounds(_plant(DISTURBED).plant, _plant(DISTURBED).settings.simulation) == [(0, -2.0, 2.0)]
+    assert state_bounds(_plant(GOOD).plant, _plant(GOOD).settings.simulation) == []
 
 
 @pytest.mark.parametrize("integrator", ["backward-euler", "rk45"])
 def test_integrate_step_reports_a_status_tuple(integrator):
     # the integrate step returns (state, None) or (None, (status, message)), never "word:message"
-    p = _plant(NO_ROOT.replace("X0", "2.0"))  # x' = x^2: z - x - dt z^2 = 0 has no real root when 4 dt x > 1
-    step = simulate_module._integrator(plant_kernels(p, "math"), [], Hold(p), integrator, 10 ** 6, 0.5)
+    p, ps = _plant(NO_ROOT.replace("X0", "2.0"))  # x' = x^2: z - x - dt z^2 = 0 has no real root when 4 dt x > 1
+    step = simulate_module._integrator(plant_kernels(p, "math"), [], Hold(p, ps), integrator, 10 ** 6, 0.5)
     z, failure = step(0.0, 0.5, [0.1], [0.1], 0.0)
     assert failure is None and len(z) == 1
     z, failure = step(0.0, 0.5, [2.0], [2.0], 0.0)  # no root / blows up within the interval
@@ -192,13 +192,13 @@ def test_integrate_step_reports_a_status_tuple(integrator):
     assert status == ("newton_failed" if integrator == "backward-euler" else "integrator_failed")
 
 
-def _mimo_lanes_are_the_law(plant, law):
+def _mimo_lanes_are_the_law(plant, plant_settings, law):
     """For m > 1 inputs each lane of the numpy law (batched small solves) is the float law."""
-    dt = float(plant.spec.simulation.dt)
+    dt = float(plant_settings.simulation.dt)
     times = np.arange(6) * dt
     single, batch = LawStep(law, "math", times), LawStep(law, "numpy", times)
     rng = np.random.default_rng(8)
-    X = [plant.x0[i] + rng.uniform(-0.05, 0.05, 4) * (1 + abs(plant.x0[i])) for i in range(plant.n)]
+    X = [plant_settings.x0[i] + rng.uniform(-0.05, 0.05, 4) * (1 + abs(plant_settings.x0[i])) for i in range(plant.n)]
     Xp = [c + 1e-3 for c in X]
     u, v, dec = (np.array(q) for q in batch.on_lanes(2, times[2], X, Xp, 4))
     assert u.shape == (plant.m, 4) and dec.shape == (4,)

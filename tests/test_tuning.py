@@ -18,6 +18,7 @@ from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.loader import spec_from_text
 from dtnmpc_cli.metrics import batch_metrics
 from dtnmpc_cli.pipeline import load_plant, simulate_plant
+from dtnmpc_cli.setup import plant_from_spec
 from dtnmpc_cli.studies.tuning import (
     Specs,
     TuneResult,
@@ -29,7 +30,6 @@ from dtnmpc_cli.studies.tuning import (
     tune_plant,
     tuned_file_text,
 )
-from dtnmpc_cli.symbolic import build_plant
 
 runner = CliRunner()
 FJ = PLANTS_DIR / "flexible_joint.toml"
@@ -48,10 +48,10 @@ def _result(c, metrics) -> TuneResult:
 
 
 def _two_tank_cands():
-    p = load_plant(TT)
-    t = p.spec.controllers.dtnmpc
-    rho = analyse(p).relative_degree
-    dt = float(p.spec.simulation.dt)
+    p, ps = load_plant(TT)
+    t = ps.controllers.dtnmpc
+    rho = analyse(p, ps).relative_degree
+    dt = float(ps.simulation.dt)
     return [dtnmpc_candidate(float(t.Ty) * 0.5, float(t.lambda_) * 0.1, int(t.kh), float(t.Rbar), "paper", None,
                              rho, dt),
             dtnmpc_candidate(float(t.Ty), float(t.lambda_), int(t.kh), float(t.Rbar), "paper", None, rho, dt),
@@ -87,16 +87,16 @@ def test_candidate_metrics_are_what_simulate_reports_for_the_written_file(path, 
         cands = _two_tank_cands()
     if isinstance(path, str):
         path = _with_integrator(PEND, path.split("-")[1], tmp_path)
-    plant = load_plant(path)
-    a = analyse(plant)
+    plant, plant_settings = load_plant(path)
+    a = analyse(plant, plant_settings)
     text = path.read_text()
     for c in cands:
         study = TuningStudy(plant, a, c.controller, Specs(), (c.tuning.get("weighting", "paper"),))
         study.evaluate([c])
         got = study.metrics_of(0)
         written = tuned_file_text(text, [_result(c, got)])
-        tuned = build_plant(spec_from_text(written, "tuned.toml"), "tuned.toml")
-        run = simulate_plant(tuned, c.controller).runs[0]
+        tuned, tuned_settings = plant_from_spec(spec_from_text(written, "tuned.toml"), "tuned.toml")
+        run = simulate_plant((tuned, tuned_settings), c.controller).runs[0]
         assert run.status == "ok", (c.tuning, run.status)
         ref = run.metrics.as_dict()
         assert set(METRIC_KEYS) <= set(got)
@@ -134,7 +134,7 @@ def test_written_file_keeps_everything_else(tmp_path):
 def test_flexible_joint_target_is_found():
     """Paper weighting, settling <= 3 s, overshoot <= 0.5 %, |u| <= 75 V (docs/tune.md's first target)."""
     specs = Specs(3.0, 0.5, 75.0)
-    r = tune(load_plant(FJ), "dtnmpc", specs, budget=2000, seed=0)
+    r = tune(*load_plant(FJ), "dtnmpc", specs, budget=2000, seed=0)
     assert r.feasible and r.tuning["weighting"] == "paper"
     m = r.metrics
     assert m["settling_time_s"] <= 3.0 and m["overshoot_pct"] <= 0.5 and m["u_max_abs"] <= 75.0
@@ -150,7 +150,7 @@ def test_flexible_joint_target_is_found():
 
 def test_pendulum_paper_weighting_is_infeasible_with_misses():
     """The do-mpc loop's 1.6 s / 1.1 % / 2.02 N m: out of reach of the rank-one weighting."""
-    r = tune(load_plant(PEND), "dtnmpc", Specs(1.6, 1.1, 2.02), weighting="paper", budget=300, seed=0)
+    r = tune(*load_plant(PEND), "dtnmpc", Specs(1.6, 1.1, 2.02), weighting="paper", budget=300, seed=0)
     assert not r.feasible
     assert r.misses and all(m["value"] is None or m["value"] > m["limit"] for m in r.misses)
     assert "damping 0.7071" in r.note
@@ -158,11 +158,11 @@ def test_pendulum_paper_weighting_is_infeasible_with_misses():
 
 @pytest.mark.slow
 def test_same_seed_same_result_other_seed_other_design():
-    plant = load_plant(PEND)
-    a = [tune(plant, "dtnmpc", Specs(3.0, 5.0, 2.0), budget=60, seed=s) for s in (1, 1)]
+    plant, plant_settings = load_plant(PEND)
+    a = [tune(plant, plant_settings, "dtnmpc", Specs(3.0, 5.0, 2.0), budget=60, seed=s) for s in (1, 1)]
     assert a[0].tuning == a[1].tuning and a[0].metrics == a[1].metrics
     assert a[0].pareto == a[1].pareto
-    an = analyse(plant)
+    an = analyse(plant, plant_settings)
     designs = []
     for seed in (1, 1, 2):
         study = TuningStudy(plant, an, "dtnmpc", Specs(3.0, 5.0, 2.0))
@@ -174,24 +174,24 @@ def test_same_seed_same_result_other_seed_other_design():
 
 def test_robust_percentile_matches_the_drawn_plants():
     from dtnmpc_cli.studies.draws import draw_samples, parameter_matrix, parse_vary_option
-    plant = load_plant(PEND)
-    out = tune_plant(plant, "dtnmpc", Specs(4.0, 10.0, None), budget=20, seed=3, robust=["m=10%"], samples=7)
+    plant, plant_settings = load_plant(PEND)
+    out = tune_plant((plant, plant_settings), "dtnmpc", Specs(4.0, 10.0, None), budget=20, seed=3, robust=["m=10%"], samples=7)
     r = out.results[0]
     assert r.robust is not None and r.robust["samples"] == 7
     varies = [parse_vary_option("m=10%", plant)]
-    P = parameter_matrix(plant, draw_samples(plant, varies, 7, 3), 7, varies)
+    P = parameter_matrix(plant, plant_settings, draw_samples(plant, varies, 7, 3), 7, varies)
     text = tuned_file_text(PEND.read_text(), [r])
-    tuned = build_plant(spec_from_text(text, "t.toml"), "t.toml")
+    tuned, tuned_settings = plant_from_spec(spec_from_text(text, "t.toml"), "t.toml")
     from dtnmpc_cli.controllers import design_dtnmpc
-    tr = simulate_batch(tuned, design_dtnmpc(analyse(tuned)), P)
+    tr = simulate_batch(tuned, design_dtnmpc(analyse(tuned, tuned_settings)), P)
     m = batch_metrics(tr.t, tr.y[..., 0], tr.r[:, 0], tr.u[..., 0], complete=tr.status == 0)  # one channel
     for key in ("settling_time_s", "overshoot_pct", "u_max_abs"):
         assert_allclose(r.robust["p95"][key], np.percentile(m[key], 95), rtol=1e-9)
 
 
 def test_robust_failed_run_is_a_violation():
-    plant = load_plant(PEND)
-    a = analyse(plant)
+    plant, plant_settings = load_plant(PEND)
+    a = analyse(plant, plant_settings)
     cols = plant.parameter_vector({"m": np.array([0.104, 1e-9])})  # the second plant: a near-massless rod
     P = np.column_stack([np.broadcast_to(np.asarray(c, float), (2,)) for c in cols])
     cand = dtnmpc_candidate(0.6, 0.02, 14, 0.1, "paper", None, 2, 0.01)
@@ -278,16 +278,16 @@ def test_cli_feasible_json_write_and_simulate(tmp_path):
 def test_a_u_max_spec_the_limits_already_enforce_is_flagged():
     # cart pendulum: |u| <= 30 by its limits, so --u-max 30 (or more) binds nothing; 29.9 binds; a plant
     # with an unlimited input (the pendulum) can always exceed any value
-    cart = load_plant(PLANTS_DIR / "cart_pendulum.toml")
-    (w,) = spec_warnings(cart, Specs(u_max_abs=30.0))
+    cart, cart_settings = load_plant(PLANTS_DIR / "cart_pendulum.toml")
+    (w,) = spec_warnings(cart, cart_settings, Specs(u_max_abs=30.0))
     assert "max |u| spec 30 constrains nothing" in w and "[-30, 30]" in w
-    assert spec_warnings(cart, Specs(u_max_abs=1e6)) != []
-    assert spec_warnings(cart, Specs(u_max_abs=29.9)) == [] and spec_warnings(cart, Specs(settling_time_s=3)) == []
-    assert spec_warnings(load_plant(PEND), Specs(u_max_abs=1e-3)) == []
+    assert spec_warnings(cart, cart_settings, Specs(u_max_abs=1e6)) != []
+    assert spec_warnings(cart, cart_settings, Specs(u_max_abs=29.9)) == [] and spec_warnings(cart, cart_settings, Specs(settling_time_s=3)) == []
+    assert spec_warnings(*load_plant(PEND), Specs(u_max_abs=1e-3)) == []
     res = invoke("tune", PLANTS_DIR / "cart_pendulum.toml", "--controller", "flc", "--u-max", "40", "--budget", "4",
                  "--json")
     assert res.exit_code == 0, res.output
-    assert json.loads(res.stdout)["warnings"] == spec_warnings(cart, Specs(u_max_abs=40.0))
+    assert json.loads(res.stdout)["warnings"] == spec_warnings(cart, cart_settings, Specs(u_max_abs=40.0))
     assert "warning: the max |u| spec 40 constrains nothing" in " ".join(res.stderr.split())
 
 
@@ -319,9 +319,9 @@ def test_parametric_laws_equal_the_file_laws_for_nonsmooth_references(reference,
     line = next(ln for ln in text.splitlines() if ln.strip().startswith("reference"))
     path = tmp_path / "ref.toml"
     path.write_text(text.replace(line, f'reference = "{reference}"'))
-    plant = load_plant(path)
-    a = analyse(plant)
-    dt = float(plant.spec.simulation.dt)
+    plant, plant_settings = load_plant(path)
+    a = analyse(plant, plant_settings)
+    dt = float(plant_settings.simulation.dt)
     pairs = [(design_dtnmpc(a, dt=dt), design_dtnmpc(a, dt=dt, parametric=True), "dtnmpc"),
              (design_flc(a), design_flc(a, parametric=True), "flc")]
     rng = np.random.default_rng(4)
@@ -354,9 +354,9 @@ def test_rk45_file_is_tuned_and_the_result_is_what_simulate_reports(tmp_path):
 
 @pytest.mark.slow
 def test_chunking_does_not_change_the_metrics():
-    plant = load_plant(PEND)
-    a = analyse(plant)
-    P = np.tile(plant.plant_parameter_values, (5, 1)) * np.linspace(0.95, 1.05, 5)[:, None]
+    plant, plant_settings = load_plant(PEND)
+    a = analyse(plant, plant_settings)
+    P = np.tile(plant_settings.plant_parameter_values, (5, 1)) * np.linspace(0.95, 1.05, 5)[:, None]
     cands = [dtnmpc_candidate(tau, 0.001, 14, 0.1, "paper", None, 2, 0.01) for tau in (0.3, 0.5, 0.8)]
     out = []
     for lanes in (None, 1, 4):
@@ -400,8 +400,8 @@ def test_cli_seed_and_samples_cap_exit_2(args, fragment):
 
 def test_best_eligible_checks_every_feasible_candidate_until_a_stable_one(monkeypatch):
     """A stable feasible candidate far down the IAE ranking is still found (no check budget)."""
-    plant = load_plant(PEND)
-    study = TuningStudy(plant, analyse(plant), "flc", Specs())
+    plant, plant_settings = load_plant(PEND)
+    study = TuningStudy(plant, analyse(plant, plant_settings), "flc", Specs())
     study.evaluate([flc_candidate(ts, 2) for ts in np.geomspace(0.5, 4.0, 90)])
     feasible, _, objective = study.scores()
     ranked = [int(i) for i in np.argsort(objective, kind="stable") if feasible[i]]
@@ -421,9 +421,9 @@ def test_search_box_stays_inside_the_validated_ranges(weighting, tmp_path):
     tf = next(ln for ln in lines if ln.strip().startswith("t_final"))
     path = tmp_path / "long.toml"
     path.write_text(text.replace(tf, "t_final = 6000.0\nmax_steps = 2000000"))
-    plant = load_plant(path)
-    a = analyse(plant)
-    space = DtnmpcSpace(plant, a, weighting, float(plant.spec.simulation.dt))
+    plant, plant_settings = load_plant(path)
+    a = analyse(plant, plant_settings)
+    space = DtnmpcSpace(plant, a, weighting, float(plant_settings.simulation.dt))
     for corner in np.array(np.meshgrid(*[[0.0, 0.5, 1.0]] * space.dim)).T.reshape(-1, space.dim):
         t = dict(space.candidate(corner).tuning)
         t["lambda"] = t.pop("lambda")
@@ -538,7 +538,7 @@ def test_mimo_rk45_and_robust_tunes_run_and_report_per_channel(mimo_file):
     """rk45 lanes run one by one with their own tuning values; the robust p95 is of the worst channel."""
     from dtnmpc_cli.studies.tuning import tune_plant, tuned_plant
     text = mimo_file.read_text(encoding="utf-8").replace("t_final = 2.0", 't_final = 2.0\nintegrator = "rk45"')
-    out = tune_plant(build_plant(spec_from_text(text, "rk.toml"), "rk.toml"), "flc", Specs(settling_time_s=1.5),
+    out = tune_plant(plant_from_spec(spec_from_text(text, "rk.toml"), "rk.toml"), "flc", Specs(settling_time_s=1.5),
                      budget=3)
     (r,) = out.results
     run = simulate_plant(tuned_plant(text, "rk.toml", out), "flc").runs[0]
@@ -564,10 +564,10 @@ def test_one_output_dtnmpc_space_is_the_closed_form_paper_ratio():
     """x = (1/2, 1/2): tau the geometric mean of the box, lambda = 10^-1 T_hat[rho, rho] A(x0)^2 / (k_h R_bar),
     with T_hat = k_h dt T_y T_y^T and T_y[rho] = tau^rho / rho! (eq. 12), both rounded to 4 digits."""
     from dtnmpc_cli.studies.tuning.spaces import DtnmpcSpace
-    plant = load_plant(PEND)
-    a = analyse(plant)
-    t = plant.spec.controllers.dtnmpc
-    dt, rho, kh, rbar = float(plant.spec.simulation.dt), a.relative_degree, int(t.kh), float(t.Rbar)
+    plant, plant_settings = load_plant(PEND)
+    a = analyse(plant, plant_settings)
+    t = plant_settings.controllers.dtnmpc
+    dt, rho, kh, rbar = float(plant_settings.simulation.dt), a.relative_degree, int(t.kh), float(t.Rbar)
     space = DtnmpcSpace(plant, a, "paper", dt)
     assert space.dim == 2
     c = space.candidate(np.array([0.5, 0.5]))
@@ -586,9 +586,9 @@ def test_several_outputs_search_one_tau_per_output_and_the_lanes_follow_the_law(
     lambda k_h R_bar_i; FLC: Bessel gains of each output's settling time, in output order."""
     from dtnmpc_cli.controllers.flc import bessel_poles
     from dtnmpc_cli.studies.tuning.spaces import DtnmpcSpace, FlcSpace
-    plant = load_plant(mimo_file)
-    a = analyse(plant)
-    dt = float(plant.spec.simulation.dt)
+    plant, plant_settings = load_plant(mimo_file)
+    a = analyse(plant, plant_settings)
+    dt = float(plant_settings.simulation.dt)
     space = DtnmpcSpace(plant, a, "paper", dt)
     assert space.dim == plant.m + 1 == 3
     c = space.candidate(np.array([0.0, 1.0, 0.5]))

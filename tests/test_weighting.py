@@ -25,8 +25,8 @@ from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.loader import spec_from_text
 from dtnmpc_cli.metrics import compute_metrics
 from dtnmpc_cli.pipeline import check_plant
+from dtnmpc_cli.setup import plant_from_spec
 from dtnmpc_cli.simulate import simulate
-from dtnmpc_cli.symbolic import build_plant
 
 DOUBLE_INTEGRATOR = '''
 name = "double-integrator"
@@ -117,7 +117,7 @@ def test_row_derivative():
 
 def _double_integrator(tau, extra="", dt=0.001, kh=10):
     text = DOUBLE_INTEGRATOR.format(tau=tau, extra=extra, dt=dt, kh=kh)
-    return build_plant(spec_from_text(text, "di.toml"), "di.toml")
+    return plant_from_spec(spec_from_text(text, "di.toml"), "di.toml")
 
 
 @pytest.mark.parametrize("extra, kh, zeta_expected", [
@@ -127,8 +127,8 @@ def _double_integrator(tau, extra="", dt=0.001, kh=10):
 ])
 def test_closed_loop_follows_the_lambda0_polynomial(extra, kh, zeta_expected):
     """Double integrator, lambda = 0, exact Lie derivatives: y follows c_0 / (c_2 s^2 + c_1 s + c_0)."""
-    plant = _double_integrator(0.6, extra, kh=kh)
-    law = design_dtnmpc(analyse(plant))
+    plant, plant_settings = _double_integrator(0.6, extra, kh=kh)
+    law = design_dtnmpc(analyse(plant, plant_settings))
     c = np.array(law.design.error_polynomial_lambda0)
     assert error_damping(c)[0] == pytest.approx(zeta_expected, rel=1e-12)
     tr = simulate(plant, law)
@@ -147,8 +147,8 @@ def test_paper_weighting_law_reduces_to_the_general_row_form():
     from dtnmpc_cli.pipeline import load_plant
     from dtnmpc_cli.plants import shipped_plant
     from dtnmpc_cli.studies.tuning import dtnmpc_candidate
-    plant = load_plant(shipped_plant("flexible_joint.toml"))
-    a = analyse(plant)
+    plant, plant_settings = load_plant(shipped_plant("flexible_joint.toml"))
+    a = analyse(plant, plant_settings)
     law = design_dtnmpc(a)
     general = design_dtnmpc(a, dt=0.01, parametric=True).with_tuning_values(
         dtnmpc_candidate(0.88, 0.032, 33, 0.03, "paper", None, 3, 0.01).values)
@@ -182,9 +182,9 @@ def test_bad_weighting_keys(extra, fragment):
 
 
 def test_wrong_number_of_derivative_weights_names_the_key():
-    plant = _double_integrator(0.6, 'weighting = "derivative"\nderivative_weights = [1.0]')
+    plant, plant_settings = _double_integrator(0.6, 'weighting = "derivative"\nderivative_weights = [1.0]')
     with pytest.raises(SpecError) as exc:
-        design_dtnmpc(analyse(plant))
+        design_dtnmpc(analyse(plant, plant_settings))
     assert "controllers.dtnmpc.derivative_weights" in exc.value.format()
 
 

@@ -263,8 +263,7 @@ def constant_rank_near_x0(mat: sp.Matrix, sampler: Sampler) -> tuple[int | None,
     (rank_at_x0, constant) : int or None, bool or None
         None where not determined (not finite at x0, or at too few nearby states).
     """
-    plant = sampler.plant
-    points = [plant.x0] + list(sampler.near_points)
+    points = [sampler.x0] + list(sampler.near_points)
     vals, scales = sampler.evaluate(list(mat), points)
     scales = finite_scale(vals, scales)
     ranks: list[int | None] = []

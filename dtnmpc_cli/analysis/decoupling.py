@@ -29,6 +29,8 @@ def relative_degree(plant: SymbolicPlant, sampler: Sampler | None = None,
     ----------
     plant : SymbolicPlant
     sampler : Sampler, optional
+        The states the zero tests sample (default: around the origin; :func:`analyse
+        <dtnmpc_cli.analysis.plant_analysis.analyse>` samples around the file's x0).
     undetermined : list, optional
         Receives the reason when a zero test could not decide (the result is then None:
         not determined, rather than a guess).

@@ -14,6 +14,7 @@ import numpy as np
 import sympy as sp
 
 from ..budget import STEP_CPU_SECONDS, BudgetExceeded, run_bounded
+from ..settings import PlantSettings
 from ..symbolic import SymbolicPlant
 from .controllability import controllability
 from .decoupling import decoupling_matrix, relative_degree
@@ -35,6 +36,10 @@ class Analysis:
     Attributes
     ----------
     plant : SymbolicPlant
+    settings : PlantSettings
+        The file's settings the analysis was made at: x0 (the operating point it samples
+        around and evaluates A(x0) at) and the references (the zero dynamics' equilibrium);
+        the designs read their references from it.
     relative_degrees : tuple of int, length m, or None
         The row degrees (rho_1 .. rho_m): rho_i is the first k + 1 with some L_gj L_f^k h_i not
         identically zero; None when some rho_i is not defined or not determined. They are
@@ -93,6 +98,7 @@ class Analysis:
     """
 
     plant: SymbolicPlant
+    settings: PlantSettings
     relative_degrees: tuple | None
     output_lie_derivatives: tuple
     input_lie_derivatives: tuple
@@ -243,19 +249,21 @@ class Analysis:
         return self.decoupling_failure
 
 
-def analyse(plant: SymbolicPlant) -> Analysis:
+def analyse(plant: SymbolicPlant, settings: PlantSettings) -> Analysis:
     """Analyse a square plant of m >= 1 inputs: relative degree, brackets, controllability,
     involutivity, zero dynamics.
 
     Parameters
     ----------
     plant : SymbolicPlant
+    settings : PlantSettings
+        The plant file's settings (``plant, settings = load_plant(...)``).
 
     Returns
     -------
     Analysis
     """
-    sampler = Sampler(plant)
+    sampler = Sampler(plant, settings.x0)
     n, m = plant.n, plant.m
     warnings: list[str] = []
     notes: list[str] = []
@@ -266,7 +274,7 @@ def analyse(plant: SymbolicPlant) -> Analysis:
     if rhos is not None:
         decoupling = decoupling_matrix(rhos, input_lies)
         dec_rank = numeric_rank(decoupling, sampler)
-        dec_x0 = matrix_at(decoupling, plant, plant.x0)
+        dec_x0 = matrix_at(decoupling, plant, settings.x0)
         dec_det = _decoupling_determinant(decoupling, notes)
         for i, rho in enumerate(rhos):
             if rho > MAX_RELATIVE_DEGREE_STABLE:
@@ -285,7 +293,7 @@ def analyse(plant: SymbolicPlant) -> Analysis:
         sources.append((CONTROLLABILITY_SOURCE, ctrl.determinant))
     singular = singular_conditions(sources, plant)
 
-    zd = zero_dynamics(plant, rhos, decoupling, dec_rank, dec_x0)
+    zd = zero_dynamics(plant, settings, rhos, decoupling, dec_rank, dec_x0)
     isl = ctrl.input_state_linearizable
     if m == 1 and rhos is not None and rhos[0] < n:
         notes.append(f"the relative degree {rhos[0]} is below the order {n}: internal (zero) dynamics of "
@@ -308,7 +316,7 @@ def analyse(plant: SymbolicPlant) -> Analysis:
     if isl is False and ctrl.controllable:
         notes.append("the plant is controllable but not input-state linearisable")
     return Analysis(
-        plant=plant, relative_degrees=rhos, output_lie_derivatives=tuple(tuple(lf) for lf in lies),
+        plant=plant, settings=settings, relative_degrees=rhos, output_lie_derivatives=tuple(tuple(lf) for lf in lies),
         input_lie_derivatives=tuple(tuple(tuple(row) for row in rows) for rows in input_lies),
         decoupling_matrix=decoupling, decoupling_matrix_at_x0=dec_x0, decoupling_determinant=dec_det,
         decoupling_rank=dec_rank, singular_set=tuple(singular), brackets=ctrl.brackets,

@@ -16,7 +16,8 @@ import sympy as sp
 
 from ..equilibrium import find_equilibrium
 from ..numeric import compile_exprs
-from ..symbolic import TIME, SymbolicPlant
+from ..settings import PlantSettings
+from ..symbolic import SymbolicPlant
 from .lie import tidy_derivative
 from .zero_test import matrix_at, rank_at
 
@@ -113,13 +114,15 @@ def linearisation(plant: SymbolicPlant, x_star: np.ndarray, u_star: np.ndarray):
     return a_mat, b_mat, c_mat
 
 
-def zero_dynamics(plant: SymbolicPlant, rhos: tuple | None, decoupling: sp.Matrix | None,
+def zero_dynamics(plant: SymbolicPlant, settings: PlantSettings, rhos: tuple | None, decoupling: sp.Matrix | None,
                   decoupling_rank: int | None, decoupling_at_x0: np.ndarray | None) -> ZeroDynamics:
     """The zero dynamics of a plant of m >= 1 inputs, from its (vector) relative degree.
 
     Parameters
     ----------
     plant : SymbolicPlant
+    settings : PlantSettings
+        The references (at t = 0) and x0 the equilibrium is sought at and near.
     rhos : tuple of int, length m, or None
         The relative degrees (None: not defined, and neither are the zero dynamics).
     decoupling : sympy.Matrix, shape (m, m), or None
@@ -144,28 +147,28 @@ def zero_dynamics(plant: SymbolicPlant, rhos: tuple | None, decoupling: sp.Matri
     if decoupling_rank == m and decoupling_at_x0 is not None \
             and rank_at(decoupling_at_x0, np.zeros_like(decoupling_at_x0)) == m:
         assert decoupling is not None
-        return _zeros_at_reference(plant, rhos, decoupling)
+        return _zeros_at_reference(plant, settings, rhos, decoupling)
     dim = plant.n - sum(rhos) if sum(rhos) <= plant.n else None
     singular = "the decoupling term vanishes" if m == 1 else "the decoupling matrix is singular"
     return ZeroDynamics(dimension=dim, note=(f"not determined: {singular} at x0, so the zero dynamics are not "
                                              "defined there") if dim else "")
 
 
-def _zeros_at_reference(plant: SymbolicPlant, rhos: tuple, decoupling: sp.Matrix) -> ZeroDynamics:
+def _zeros_at_reference(plant: SymbolicPlant, settings: PlantSettings, rhos: tuple,
+                        decoupling: sp.Matrix) -> ZeroDynamics:
     """Dimension, zeros, minimum phase, equilibrium and note of the zero dynamics."""
     total = "rho" if plant.m == 1 else "sum rho_i"
     dim = plant.n - sum(rhos)
     if dim == 0:
         return ZeroDynamics(dim, (), True, None, f"{total} = n: no zero dynamics")
-    subs = plant.nominal_substitutions()
     try:
-        w = [float(r.subs(subs).subs(TIME, 0)) for r in plant.references]
+        w = settings.nominal_references(plant, t=0.0)
     except (TypeError, ValueError):
         return ZeroDynamics(dim, note="not determined: the reference at t = 0 is not a finite number")
-    where = "" if plant.reference_is_constant else " (of the reference at t = 0: it varies in time)"
+    where = "" if settings.reference_is_constant else " (of the reference at t = 0: it varies in time)"
     if not all(np.isfinite(w)):
         return ZeroDynamics(dim, note="not determined: the reference at t = 0 is not a finite number")
-    eq = find_equilibrium(plant, w)
+    eq = find_equilibrium(plant, w, x0=settings.x0)
     if eq is None:
         return ZeroDynamics(dim, note="not determined: no equilibrium f(x*) + g(x*) u* = 0 with h(x*) = w "
                                       "was found")

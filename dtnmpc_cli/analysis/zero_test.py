@@ -219,26 +219,31 @@ class Sampler:
     Parameters
     ----------
     plant : SymbolicPlant
+    x0 : numpy.ndarray, shape (n,), optional
+        The operating point (the file's ``simulation.x0``); default: the origin.
 
     Attributes
     ----------
+    x0 : numpy.ndarray, shape (n,)
     points : list of numpy.ndarray, each shape (n,)
         :data:`SAMPLE_POINTS` states spread over the box, then one near x0 (the last).
     near_points : list of numpy.ndarray, each shape (n,)
         :data:`SAMPLE_POINTS` states within 10 % of x0 (at least 0.1 per state).
     """
 
-    def __init__(self, plant: SymbolicPlant):
+    def __init__(self, plant: SymbolicPlant, x0: np.ndarray | None = None):
         self.plant = plant
+        x0 = np.zeros(plant.n) if x0 is None else np.asarray(x0, dtype=float)
+        self.x0 = x0
         rng = np.random.default_rng(20260613)
         n = plant.n
         pts = [rng.uniform(0.15, 1.7, n) for _ in range(SAMPLE_POINTS // 2)]
         pts += [rng.uniform(-1.7, 1.7, n) for _ in range(SAMPLE_POINTS - len(pts))]
-        pts.append(plant.x0 + rng.uniform(0.05, 0.3, n))
+        pts.append(x0 + rng.uniform(0.05, 0.3, n))
         self.points = pts
         near = np.random.default_rng(20260614)
-        scale = 0.1 * np.maximum(1.0, np.abs(plant.x0))
-        self.near_points = [plant.x0 + scale * near.uniform(-1.0, 1.0, n) for _ in range(SAMPLE_POINTS)]
+        scale = 0.1 * np.maximum(1.0, np.abs(x0))
+        self.near_points = [x0 + scale * near.uniform(-1.0, 1.0, n) for _ in range(SAMPLE_POINTS)]
         self.args = list(plant.states) + list(plant.parameters)
         self.pvals = [float(v) for v in plant.parameter_values]
 

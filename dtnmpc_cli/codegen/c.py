@@ -30,7 +30,7 @@ def _signature(prefix: str, name: str, history: bool, real_t: str) -> str:
     return f"int {prefix}_{name}({real_t} t, const {real_t} x[{prefix}_NX], {real_t} u[{prefix}_NU])"
 
 
-def _c_function(prefix: str, form: LawForm, plant, printer) -> str:
+def _c_function(prefix: str, form: LawForm, plant, settings, printer) -> str:
     """The C definition of one law, for every number of inputs.
 
     A closed form (one input) prints the decoupling term, the singular test and the
@@ -43,9 +43,9 @@ def _c_function(prefix: str, form: LawForm, plant, printer) -> str:
     history = controller(form.name).export.history
     body: list[str] = _c_arguments(form, plant, history, real_t)
     if form.closed:
-        body += _c_closed(form, plant, printer, real_t)
+        body += _c_closed(form, settings, printer, real_t)
     else:
-        body += _c_assembled(prefix, form, plant, printer, real_t)
+        body += _c_assembled(prefix, form, settings, printer, real_t)
     body.append("return 0;")
     check_printed(printer, form.name, "C99")
     return _signature(prefix, form.name, history, real_t) + "\n{\n" + "\n".join("    " + line for line in body) + "\n}\n"
@@ -73,7 +73,7 @@ def _c_arguments(form: LawForm, plant, history: bool, real_t: str) -> list[str]:
     return body
 
 
-def _c_closed(form: LawForm, plant, printer, real_t: str) -> list[str]:
+def _c_closed(form: LawForm, settings, printer, real_t: str) -> list[str]:
     """The closed form's body: decoupling term, singular test, the input, its limits."""
     fabs = "fabsf" if printer.single else "fabs"
     lit = printer.literal
@@ -94,7 +94,7 @@ def _c_closed(form: LawForm, plant, printer, real_t: str) -> list[str]:
     assign(form.needed([form.u], known={s for s, _ in first}))
     body.append(f"{real_t} v = {printer.doprint(form.u)};")
     body.append("if (!isfinite(v)) return 2;")
-    lo, hi = plant.u_lower[0], plant.u_upper[0]
+    lo, hi = settings.u_lower[0], settings.u_upper[0]
     if lo is not None:
         body.append(f"if (v < {lit(lo)}) v = {lit(lo)};")
     if hi is not None:
@@ -103,7 +103,7 @@ def _c_closed(form: LawForm, plant, printer, real_t: str) -> list[str]:
     return body
 
 
-def _c_assembled(prefix: str, form: LawForm, plant, printer, real_t: str) -> list[str]:
+def _c_assembled(prefix: str, form: LawForm, settings, printer, real_t: str) -> list[str]:
     """The assembled form's body: A(x), det A and the singular test, the per-output terms,
     the assembly's program, each input's limits."""
     fabs = "fabsf" if printer.single else "fabs"
@@ -177,7 +177,7 @@ def _c_assembled(prefix: str, form: LawForm, plant, printer, real_t: str) -> lis
     body.append("if (!(" + " && ".join(f"isfinite({w})" for w in out) + ")) return 2;")
     body.append("/* each input to its own limits */")
     for j, w in enumerate(out):
-        lo, hi = plant.u_lower[j], plant.u_upper[j]
+        lo, hi = settings.u_lower[j], settings.u_upper[j]
         if lo is not None:
             body.append(f"if ({w} < {lit(lo)}) {w} = {lit(lo)};")
         if hi is not None:
@@ -276,13 +276,15 @@ static int {prefix}_solve({real_t} a_in[{n}][{n}], const {real_t} b[{n}], {real_
 """
 
 
-def c_files(prefix: str, plant, laws: dict, precision: str, u_d: list) -> dict:
+def c_files(prefix: str, plant, settings, laws: dict, precision: str, u_d: list) -> dict:
     """The header and source file of the laws.
 
     Parameters
     ----------
     prefix : str
     plant : SymbolicPlant
+    settings : PlantSettings
+        The input limits (applied inside the law) and dt.
     laws : dict
         Law name -> (CompiledLaw, LawForm).
     precision : {"double", "single"}
@@ -297,14 +299,14 @@ def c_files(prefix: str, plant, laws: dict, precision: str, u_d: list) -> dict:
     single = precision == "single"
     real_t = "float" if single else "double"
     printer = CLawPrinter(single=single)
-    doc = describe(plant, laws, precision)
+    doc = describe(plant, settings, laws, precision)
     guard = f"DTNMPC_{prefix.upper()}_CONTROLLER_H"
     h = ["/*", *(f" * {line}".rstrip() for line in doc), " */",
          f"#ifndef {guard}", f"#define {guard}", "",
          "#ifdef __cplusplus", 'extern "C" {', "#endif", "",
          f"#define {prefix}_NX  {plant.n}   /* number of states */",
          f"#define {prefix}_NU  {plant.m}   /* number of inputs */",
-         f"#define {prefix}_DT  {printer.literal(float(plant.spec.simulation.dt))}   "
+         f"#define {prefix}_DT  {printer.literal(float(settings.simulation.dt))}   "
          "/* sampling time the law was designed for, s */", "",
          "/* steady-state input at the file's constant reference (zeros if none): pass it as",
          "   u_d, or your own u_d(t) for a reference that varies in time */",
@@ -329,7 +331,7 @@ def c_files(prefix: str, plant, laws: dict, precision: str, u_d: list) -> dict:
     if plant.m > 2:
         c.append(_c_small_linear_algebra(prefix, real_t, "fabsf" if single else "fabs"))
     for name in names:
-        c.append(_c_function(prefix, laws[name][1], plant, printer))
+        c.append(_c_function(prefix, laws[name][1], plant, settings, printer))
     return {f"{prefix}_controller.h": "\n".join(h), f"{prefix}_controller.c": "\n".join(c)}
 
 

@@ -69,13 +69,15 @@ class ExportedCode:
 
 
 
-def export_laws(plant, laws: Sequence[CompiledLaw], lang: str = "c",
+def export_laws(plant, settings, laws: Sequence[CompiledLaw], lang: str = "c",
                 precision: str = "double") -> ExportedCode:
     """Generate the source files of designed laws.
 
     Parameters
     ----------
     plant : SymbolicPlant
+    settings : PlantSettings
+        The file's settings: input limits, dt, references, x0 (the singular test's scale).
     laws : sequence of CompiledLaw
         Designed for ``plant`` (at most one per controller name).
     lang : {"c", "python"}
@@ -103,12 +105,12 @@ def export_laws(plant, laws: Sequence[CompiledLaw], lang: str = "c",
         raise AnalysisError("no law to export")
     prefix = c_identifier(plant.name)
     try:
-        forms = {law.name: (law, law_form(law, plant.x0, precision)) for law in laws}
-        u_d = steady_state_input(plant, forms)
+        forms = {law.name: (law, law_form(law, settings.x0, precision)) for law in laws}
+        u_d = steady_state_input(plant, settings, forms)
         if lang == "c":
-            files = c_files(prefix, plant, forms, precision, u_d)
+            files = c_files(prefix, plant, settings, forms, precision, u_d)
         else:
-            files = python_files(prefix, plant, forms, u_d)
+            files = python_files(prefix, plant, settings, forms, u_d)
     except NotImplementedError as exc:  # sympy's strict printers: a function with no equivalent
         func = str(exc).split(":")[-1].strip().splitlines()[0]
         hint = (" (the derivative of sign() in a discrete Lie derivative; use lie = \"exact\" or a "

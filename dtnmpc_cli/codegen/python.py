@@ -31,7 +31,7 @@ def _head(prefix: str, name: str, m: int) -> list[str]:
     return [f"def {prefix}_{name}({args}):", *("    " + line for line in doc)]
 
 
-def _python_function(prefix: str, form: LawForm, plant) -> str:
+def _python_function(prefix: str, form: LawForm, plant, settings) -> str:
     """The Python definition of one law, for every number of inputs: :func:`~dtnmpc_cli.codegen.c`'s
     steps, in the same order and with the same operations (the simulator's), on Python floats;
     a math-domain error (``sqrt`` of a negative, a division by zero) is code 2, as the
@@ -52,7 +52,8 @@ def _python_function(prefix: str, form: LawForm, plant) -> str:
                 body.append(f"{s} = float(u_d[{j}])")
     if form.uses(form.t):
         body.append("t = float(t)")
-    body += _python_closed(form, plant, printer) if form.closed else _python_assembled(form, plant, printer)
+    body += (_python_closed(form, settings, printer) if form.closed
+             else _python_assembled(form, settings, printer))
     check_printed(printer, form.name, "Python's math module")
     return "\n".join(head + ["    " + line for line in body]) + "\n"
 
@@ -60,7 +61,7 @@ def _python_function(prefix: str, form: LawForm, plant) -> str:
 _DOMAIN_ERROR = ["except (ValueError, ZeroDivisionError, OverflowError):", "    return 2, None"]
 
 
-def _python_closed(form: LawForm, plant, printer) -> list[str]:
+def _python_closed(form: LawForm, settings, printer) -> list[str]:
     """The closed form's body: decoupling term, singular test, the input, its limits."""
     body = []
     first = form.needed([form.decoupling])
@@ -83,7 +84,7 @@ def _python_closed(form: LawForm, plant, printer) -> list[str]:
     body += _DOMAIN_ERROR
     body.append("if not math.isfinite(v):")
     body.append("    return 2, None")
-    lo, hi = plant.u_lower[0], plant.u_upper[0]
+    lo, hi = settings.u_lower[0], settings.u_upper[0]
     if lo is not None:
         body += [f"if v < {float(lo)!r}:", f"    v = {float(lo)!r}"]
     if hi is not None:
@@ -92,7 +93,7 @@ def _python_closed(form: LawForm, plant, printer) -> list[str]:
     return body
 
 
-def _python_assembled(form: LawForm, plant, printer) -> list[str]:
+def _python_assembled(form: LawForm, settings, printer) -> list[str]:
     """The assembled form's body: A(x), det A and the singular test, the per-output terms, the
     assembly's program (:meth:`~dtnmpc_cli.controllers.assembly.DtnmpcAssembly.program`), the limits."""
     m = form.m
@@ -151,7 +152,7 @@ def _python_assembled(form: LawForm, plant, printer) -> list[str]:
     body.append("    return 2, None")
     body.append("# each input to its own limits")
     for j, w in enumerate(out):
-        lo, hi = plant.u_lower[j], plant.u_upper[j]
+        lo, hi = settings.u_lower[j], settings.u_upper[j]
         if lo is not None:
             body += [f"if {w} < {float(lo)!r}:", f"    {w} = {float(lo)!r}"]
         if hi is not None:
@@ -170,13 +171,15 @@ def _python_small_linear_algebra() -> str:
                           for fn, name in ((det_small, "_det"), (solve_small_dense, "_solve")))
 
 
-def python_files(prefix: str, plant, laws: dict, u_d: list) -> dict:
+def python_files(prefix: str, plant, settings, laws: dict, u_d: list) -> dict:
     """The Python module of the laws.
 
     Parameters
     ----------
     prefix : str
     plant : SymbolicPlant
+    settings : PlantSettings
+        The input limits (applied inside the law) and dt.
     laws : dict
         Law name -> (CompiledLaw, LawForm).
     u_d : list of float, length m
@@ -187,7 +190,7 @@ def python_files(prefix: str, plant, laws: dict, u_d: list) -> dict:
     dict
         File name -> text.
     """
-    doc = describe(plant, laws, "double")
+    doc = describe(plant, settings, laws, "double")
     units = [plant.unit(s) for s in plant.state_names]
     inputs = tuple(plant.input_names)
     u_ds = [float(v) for v in u_d]
@@ -196,7 +199,7 @@ def python_files(prefix: str, plant, laws: dict, u_d: list) -> dict:
              "import math", "",
              f"{prefix}_NX = {plant.n}  # number of states",
              f"{prefix}_NU = {plant.m}  # number of inputs",
-             f"{prefix}_DT = {float(plant.spec.simulation.dt)!r}  # sampling time the law was designed for, s",
+             f"{prefix}_DT = {float(settings.simulation.dt)!r}  # sampling time the law was designed for, s",
              f"{prefix}_STATES = {tuple(plant.state_names)!r}",
              f"{prefix}_STATE_UNITS = {tuple(units)!r}",
              f"{prefix}_INPUTS = {inputs!r}",
@@ -206,7 +209,7 @@ def python_files(prefix: str, plant, laws: dict, u_d: list) -> dict:
         text += [_python_small_linear_algebra(), "", ""]
     for name in CONTROLLERS:  # the registry's order
         if name in laws:
-            text.append(_python_function(prefix, laws[name][1], plant))
+            text.append(_python_function(prefix, laws[name][1], plant, settings))
             text.append("")
     return {f"{prefix}_controller.py": "\n".join(text).rstrip() + "\n"}
 

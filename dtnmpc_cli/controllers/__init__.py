@@ -34,12 +34,12 @@ from ..errors import AnalysisError, SpecError
 
 if TYPE_CHECKING:  # annotations only: importing the registry loads neither sympy nor numpy
     from ..analysis import Analysis
-    from ..spec import SimulationSpec
+    from ..settings import PlantSettings
     from ..symbolic import SymbolicPlant
     from .law import CompiledLaw, ExportInterface
 
 __all__ = ["Controller", "CONTROLLERS", "EVERY_CONTROLLER", "controller", "controller_names", "file_tuning",
-           "file_settings", "tuning_from_mapping", "design", "design_dtnmpc", "design_flc", "CompiledLaw",
+           "tuning_from_mapping", "design", "design_dtnmpc", "design_flc", "CompiledLaw",
            "has_virtual_input", "controller_label"]
 
 
@@ -188,7 +188,7 @@ def controller(name: str) -> Controller:
         raise SpecError(f"unknown controller {name!r}; choose {choices}") from None
 
 
-def file_tuning(plant: SymbolicPlant, name: str) -> Any:
+def file_tuning(settings: PlantSettings, name: str) -> Any:
     """The tuning the plant file gives a controller (its ``[controllers.NAME]`` table).
 
     Raises
@@ -196,15 +196,10 @@ def file_tuning(plant: SymbolicPlant, name: str) -> Any:
     AnalysisError
         When the file has no such table.
     """
-    tuning = getattr(plant.spec.controllers, controller(name).name)
+    tuning = getattr(settings.controllers, controller(name).name)
     if tuning is None:
         raise AnalysisError(f"the plant file has no [controllers.{name}] table")
     return tuning
-
-
-def file_settings(plant: SymbolicPlant) -> SimulationSpec:
-    """The plant file's ``[simulation]`` settings."""
-    return plant.spec.simulation
 
 
 def tuning_from_mapping(plant: SymbolicPlant, name: str, data: Mapping) -> Any:

@@ -17,9 +17,10 @@ import sympy as sp
 from ..analysis import Analysis, tidy_derivative
 from ..equilibrium import find_equilibrium
 from ..errors import AnalysisError, SpecError
+from ..settings import PlantSettings
 from ..spec import DtnmpcTuning
 from ..symbolic import TIME, SymbolicPlant
-from . import file_settings, file_tuning
+from . import file_tuning
 from .assembly import DtnmpcAssembly
 from .law import CompiledLaw, DtnmpcDesign, law_layout
 from .weighting import prediction_row
@@ -73,10 +74,11 @@ def require_relative_degree(analysis: Analysis) -> int:
     return max(require_relative_degrees(analysis))
 
 
-def reference_derivatives(plant: SymbolicPlant, rho: int, output: int | None = None) -> list[sp.Expr]:
+def reference_derivatives(plant: SymbolicPlant, settings: PlantSettings, rho: int,
+                          output: int | None = None) -> list[sp.Expr]:
     """[w, w', ..., w^(rho)] of the reference (of output ``output`` for several outputs),
     nominal parameters substituted, distributions tidied."""
-    w = (plant.reference if output is None else plant.references[output]).subs(plant.nominal_substitutions())
+    w = (settings.reference if output is None else settings.references[output]).subs(plant.nominal_substitutions())
     return [tidy_derivative(sp.diff(w, TIME, i)) if i else w for i in range(rho + 1)]
 
 
@@ -215,9 +217,9 @@ def design_dtnmpc(analysis: Analysis, tuning: DtnmpcTuning | None = None, dt: fl
     -------
     CompiledLaw
     """
-    plant = analysis.plant
-    tuning = file_tuning(plant, "dtnmpc") if tuning is None else tuning
-    dt = float(file_settings(plant).dt if dt is None else dt)
+    plant, settings = analysis.plant, analysis.settings
+    tuning = file_tuning(settings, "dtnmpc") if tuning is None else tuning
+    dt = float(settings.simulation.dt if dt is None else dt)
     m = plant.m
     rhos = require_relative_degrees(analysis)
     taus = per_channel(tuning.Ty, m, "controllers.dtnmpc.Ty", plant)
@@ -233,7 +235,7 @@ def design_dtnmpc(analysis: Analysis, tuning: DtnmpcTuning | None = None, dt: fl
     for i, rho in enumerate(rhos):
         exact = [e.subs(subs) for e in analysis.output_lie_derivatives[i]]
         lie = discrete_lie_derivatives(plant, exact, layout.previous) if tuning.lie == "discrete" else exact
-        w = reference_derivatives(plant, rho, i)
+        w = reference_derivatives(plant, settings, rho, i)
         ty = prediction_weights(taus[i], rho)
         t_hat = _weighting(plant, tuning, taus[i], rho, dt, i)
         row = [float(v) for v in t_hat[rho]]
@@ -267,17 +269,17 @@ def design_dtnmpc(analysis: Analysis, tuning: DtnmpcTuning | None = None, dt: fl
     warnings: list[str] = []
     quasi_static = False
     if u_d is None:
-        quasi_static = tuning.offset_free and not plant.reference_is_constant
+        quasi_static = tuning.offset_free and not settings.reference_is_constant
         if quasi_static:
             u_d = np.zeros(m)
         else:
-            u_d, warn = _steady_state_input(plant, enabled=tuning.offset_free)
+            u_d, warn = _steady_state_input(plant, settings, enabled=tuning.offset_free)
             if warn:
                 warnings.append(warn)
     u_d = np.broadcast_to(np.asarray(u_d, dtype=float), (m,)).copy()
     law = CompiledLaw("dtnmpc", max(rhos), pieces, assembly, layout, float(u_d[0]) if m == 1 else u_d, None,
                       warnings, quasi_static=quasi_static, tuning_names=names, tuning_values=values,
-                      u_d_is_equilibrium=bool(tuning.offset_free), plant=plant)
+                      u_d_is_equilibrium=bool(tuning.offset_free), plant=plant, settings=settings)
     shown = np.ravel(law.steady_state_inputs(np.array([0.0]))[0]) if quasi_static else u_d
     warnings.extend(law.steady_state_warnings(np.array([0.0])))
     one = m == 1  # one input: the design prints scalars and the H vector, not per-output lists
@@ -294,13 +296,12 @@ def design_dtnmpc(analysis: Analysis, tuning: DtnmpcTuning | None = None, dt: fl
     return law
 
 
-def _steady_state_input(plant: SymbolicPlant, enabled: bool = True):
+def _steady_state_input(plant: SymbolicPlant, settings: PlantSettings, enabled: bool = True):
     """u_d of the reference equilibrium (m floats; a float for one input) and a warning, or None."""
     if not enabled:
         return np.zeros(plant.m), None
-    subs = plant.nominal_substitutions()
-    w = [float(r.subs(subs)) for r in plant.references]
-    eq = find_equilibrium(plant, w[0] if plant.m == 1 else np.array(w))
+    w = settings.nominal_references(plant)
+    eq = find_equilibrium(plant, w[0] if plant.m == 1 else np.array(w), x0=settings.x0)
     if eq is None:
         shown = f"{w[0]:g}" if plant.m == 1 else "[" + ", ".join(f"{v:g}" for v in w) + "]"
         return np.zeros(plant.m), (f"DT-NMPC: no equilibrium with h(x) = {shown} was found, so the "

@@ -143,7 +143,7 @@ def flc_gains(analysis: Analysis, tuning: FlcTuning | None = None) -> tuple[np.n
         ``bessel_settling_time`` of 1e-200), naming the key they came from.
     """
     plant = analysis.plant
-    flc = file_tuning(plant, "flc") if tuning is None else tuning
+    flc = file_tuning(analysis.settings, "flc") if tuning is None else tuning
     return channel_gains(plant, flc, 0, require_relative_degrees(analysis)[0])
 
 
@@ -221,8 +221,8 @@ def design_flc(analysis: Analysis, tuning: FlcTuning | None = None, *, parametri
     -------
     CompiledLaw
     """
-    plant = analysis.plant
-    tuning = file_tuning(plant, "flc") if tuning is None else tuning
+    plant, settings = analysis.plant, analysis.settings
+    tuning = file_tuning(settings, "flc") if tuning is None else tuning
     m = plant.m
     rhos = require_relative_degrees(analysis)
     subs = plant.nominal_substitutions()
@@ -235,7 +235,7 @@ def design_flc(analysis: Analysis, tuning: FlcTuning | None = None, *, parametri
     for i, rho in enumerate(rhos):
         gains, poles = channel_gains(plant, tuning, i, rho)
         lie = [e.subs(subs) for e in analysis.output_lie_derivatives[i]]
-        w = reference_derivatives(plant, rho, i)
+        w = reference_derivatives(plant, settings, rho, i)
         k: list
         if parametric:  # the gains as symbols: a search binds them (per lane)
             k = [sp.Dummy(f"k{j}" if m == 1 else f"k{i + 1}_{j}", real=True) for j in range(rho)]
@@ -260,4 +260,5 @@ def design_flc(analysis: Analysis, tuning: FlcTuning | None = None, *, parametri
     # one input: the design prints one list of gains and poles, not one per output
     design = FlcDesign(all_gains[0], all_poles[0]) if m == 1 else FlcDesign(all_gains, all_poles)
     return CompiledLaw("flc", max(rhos), pieces, FlcAssembly(m), layout, 0.0 if m == 1 else np.zeros(m),
-                       design, warnings, tuning_names=tuple(names), tuning_values=tuple(values), plant=plant)
+                       design, warnings, tuning_names=tuple(names), tuning_values=tuple(values), plant=plant,
+                       settings=settings)

@@ -32,7 +32,8 @@ import sympy as sp
 
 from ..equilibrium import equilibrium_inputs, find_equilibrium
 from ..numeric import compile_exprs
-from ..symbolic import TIME, SymbolicPlant, references_at
+from ..settings import PlantSettings, references_at
+from ..symbolic import TIME, SymbolicPlant
 
 __all__ = ["LawLayout", "CompiledLaw", "DtnmpcDesign", "FlcDesign", "ExportInterface", "DTNMPC_EXPORT",
            "FLC_EXPORT", "law_layout", "bound_tuning"]
@@ -277,6 +278,10 @@ class CompiledLaw:
         Whether u_d was designed as the reference equilibrium's input (DT-NMPC,
         ``offset_free``), so :meth:`equilibrium_inputs` need not solve for it again.
     plant : SymbolicPlant
+        The model it was designed for.
+    settings : PlantSettings
+        The settings it was designed with (its references; the default settings of a
+        simulation of it).
     """
 
     name: str
@@ -292,6 +297,7 @@ class CompiledLaw:
     tuning_values: tuple = ()
     u_d_is_equilibrium: bool = False
     plant: SymbolicPlant | None = field(default=None, repr=False)
+    settings: PlantSettings | None = field(default=None, repr=False)
     _compiled: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -373,8 +379,10 @@ class CompiledLaw:
     def _quasi_static(self, t: np.ndarray):
         key = ("u_d", t.size, float(t[0]) if t.size else 0.0, float(t[-1]) if t.size else 0.0)
         if key not in self._compiled:
-            assert self.plant is not None  # a quasi-static u_d is designed from the plant
-            self._compiled[key] = equilibrium_inputs(self.plant, references_at(self.plant, t))
+            # a quasi-static u_d is designed from the plant and its references
+            assert self.plant is not None and self.settings is not None
+            self._compiled[key] = equilibrium_inputs(self.plant, references_at(self.plant, self.settings, t),
+                                                     x0=self.settings.x0)
         return self._compiled[key]
 
     def equilibrium_inputs(self, t: np.ndarray) -> np.ndarray:
@@ -385,20 +393,20 @@ class CompiledLaw:
         reference input that metrics measure deviations from. NaN where none is found.
         """
         t = np.asarray(t, dtype=float)
-        if self.plant is None:
+        if self.plant is None or self.settings is None:
             return self._constant(t, np.nan)
         if self.quasi_static:
             return self.steady_state_inputs(t)
         key = "u_eq"
         if key not in self._compiled:
-            if self.plant.reference_is_constant:
+            if self.settings.reference_is_constant:
                 u_eq: float | np.ndarray
                 if self.u_d_is_equilibrium and not self.warnings_about_u_d():
                     u_eq = self.u_d
                 else:
-                    subs = self.plant.nominal_substitutions()
-                    w = [float(r.subs(subs)) for r in self.plant.references]
-                    eq = find_equilibrium(self.plant, w[0] if self.layout.m == 1 else np.array(w))
+                    w = self.settings.nominal_references(self.plant)
+                    eq = find_equilibrium(self.plant, w[0] if self.layout.m == 1 else np.array(w),
+                                          x0=self.settings.x0)
                     if self.layout.m == 1:
                         u_eq = math.nan if eq is None else float(eq[1])
                     else:

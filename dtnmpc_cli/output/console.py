@@ -236,7 +236,7 @@ def simulate_renderables(result, command: str = "simulate") -> list:
                            f"integrator {run0.integrator}\nsettling band: "
                            + ("2 % of |r-y0|" if len(run0.y) == 0 or not no_step(run0.y[0, 0], run0.r[-1, 0]) else
                               "2 % of max|y-r|\n(no step: y0 = r; overshoot not defined)")
-                           + ("" if p.reference_is_constant else
+                           + ("" if result.settings.reference_is_constant else
                               "\nthe reference varies in time:\nstep metrics describe the step to r(t_final)"))
     return [t, *_failures(result)]
 
@@ -557,7 +557,7 @@ def _mimo_simulate_renderables(result: SimulationResult, command: str) -> list:
     docs = [channel_metrics_json(r) for r in result.runs]
     for i, name in enumerate(p.output_names):
         unit = p.unit(name)
-        varies = p.references[i].has(TIME)  # its step metrics are to r_i(t_final), and say so
+        varies = result.settings.references[i].has(TIME)  # its step metrics are to r_i(t_final), and say so
         t.add_row(f"[bold]output {escape(name)}[/]" + (f" ({escape(unit)})" if unit else ""), *[""] * len(result.runs))
         for key in OUTPUT_METRIC_NAMES:
             if key == "v_max_abs" and not any(controller(r.controller).virtual_input for r in result.runs):

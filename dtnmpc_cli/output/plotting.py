@@ -84,7 +84,7 @@ def response_figure(result) -> Figure:
         name = run.controller
         ch = tr.channel(0)
         if not ref_drawn and len(tr.t):
-            _reference_and_band(ax_y, plant, ch)
+            _reference_and_band(ax_y, result.settings, ch)
             ref_drawn = True
         ts = "not settled" if m.settling_time_s is None else f"{m.settling_time_s:.2f} s"
         label = (f"{LABELS[name]}: ts {ts}, OS {format_number(m.overshoot_pct, '.2f')} %, "
@@ -107,14 +107,14 @@ def response_figure(result) -> Figure:
     return fig
 
 
-def _reference_and_band(ax, plant, ch) -> None:
+def _reference_and_band(ax, settings, ch) -> None:
     """Channel ``ch``'s reference, and its 2 % band around r(t_final) when that means something.
 
     A band around r(t_final) means nothing for a moving w(t); with no step each run's band
     is 2 % of its own largest excursion, so no common band is drawn.
     """
     y0, r_final = ch.y[0], ch.r[-1]
-    if plant.reference_is_constant and not no_step(y0, r_final):
+    if settings.reference_is_constant and not no_step(y0, r_final):
         band = SETTLING_BAND * abs(r_final - y0)
         ax.axhspan(r_final - band, r_final + band, color="#2e8b57", alpha=0.22, lw=0,
                    label=f"±{SETTLING_BAND:.0%} band")
@@ -133,7 +133,7 @@ def _channels_response_figure(result) -> Figure:
         for k, run in enumerate(result.runs):
             tr = run.trajectory
             if k == 0 and len(tr.t):
-                _reference_and_band(ax, plant, tr.channel(i))
+                _reference_and_band(ax, result.settings, tr.channel(i))
             om = run.metrics.outputs[name]
             ts = "not settled" if om.settling_time_s is None else f"{om.settling_time_s:.2f} s"
             label = f"{LABELS[run.controller]}: ts {ts}, OS {format_number(om.overshoot_pct, '.2f')} %"

@@ -71,7 +71,7 @@ def metric_rows(result) -> list[tuple[str, list[str]]]:
     for key in METRIC_NAMES:
         if key == "v_max_abs" and not any(has_virtual_input(r.controller) for r in result.runs):
             continue
-        rows.append((metric_label(key, unit_u, not p.reference_is_constant), metric_cells(result, key)))
+        rows.append((metric_label(key, unit_u, not result.settings.reference_is_constant), metric_cells(result, key)))
     return rows
 
 

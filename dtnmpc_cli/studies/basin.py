@@ -45,8 +45,9 @@ from ..expressions import UnknownNameError, parse_expression
 from ..loader import read_plant_text, spec_from_text
 from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 from ..numeric import compile_exprs
-from ..setup import check_overrides, resolve_controllers, simulation_settings
-from ..symbolic import SymbolicPlant, build_plant
+from ..settings import PlantSettings
+from ..setup import check_overrides, plant_from_spec, resolve_controllers, simulation_settings
+from ..symbolic import SymbolicPlant
 from .cache import cached_plant, check_fingerprint, compiled_law, prime, unstable_at_reference
 from .executor import capped_workers, check_executor_options, run_tasks, scheduler_workers
 from .memory import format_gib as gib
@@ -211,8 +212,9 @@ def decoupling_vanishes(plant: SymbolicPlant, analysis, X0: np.ndarray) -> np.nd
     fn = compile_exprs(list(plant.states) + list(plant.parameters), [dec], "numpy")
     p = [float(v) for v in plant.parameter_values]
     try:
-        sampler = Sampler(plant)
-        offset = np.asarray(sampler.points[-1], dtype=float) - plant.x0  # independent of x0
+        x0 = analysis.settings.x0
+        sampler = Sampler(plant, x0)
+        offset = np.asarray(sampler.points[-1], dtype=float) - x0  # independent of x0
         typical_fixed = float(np.nanmax(np.abs(sampler.values([dec])[:-1, 0]), initial=0.0))
     except (ImportError, AttributeError, IndexError):  # the analysis changed its sampling: scale 1
         offset, typical_fixed = np.zeros(plant.n), 0.0
@@ -303,7 +305,9 @@ def run_cells(plant_source, file: str, controller: str, x0_cells: np.ndarray,
     metrics = {k: np.full(N, np.nan) for k in keys}
     run = ~decoupling_vanishes(plant, analysis, X0)
     if run.any():
-        traj = simulate_batch(plant, law, x0=X0[run], settings=simulation_settings(plant, t_final=t_final),
+        settings = analysis.settings
+        traj = simulate_batch(plant, law, x0=X0[run], settings=settings,
+                              simulation=simulation_settings(settings, t_final=t_final),
                               unstable_at_reference=unstable_at_reference(plant_source, file, controller))
         m = _cell_metrics(plant, controller, traj)
         status[run] = traj.status
@@ -427,34 +431,33 @@ class BasinResult:
         return f"BasinResult({self.plant.name!r}, {grid}, t_final={self.t_final:g} s: {shares})"
 
 
-def _reference_value(plant: SymbolicPlant):
+def _reference_value(plant: SymbolicPlant, settings: PlantSettings):
     """The constant reference: a float, or an array of m for a plant of m > 1 outputs."""
-    subs = plant.nominal_substitutions()
-    if plant.m == 1:
-        return float(plant.reference.subs(subs))
-    return np.array([float(w.subs(subs)) for w in plant.references])
+    w = settings.nominal_references(plant)
+    return w[0] if plant.m == 1 else np.array(w)
 
 
 def _shown(w) -> str:
     return f"{w:g}" if np.ndim(w) == 0 else "[" + ", ".join(f"{v:g}" for v in w) + "]"
 
 
-def _reference_equilibrium(plant: SymbolicPlant) -> np.ndarray | None:
-    if not plant.reference_is_constant:
+def _reference_equilibrium(plant: SymbolicPlant, settings: PlantSettings) -> np.ndarray | None:
+    if not settings.reference_is_constant:
         return None
-    eq = find_equilibrium(plant, _reference_value(plant))
+    eq = find_equilibrium(plant, _reference_value(plant, settings), x0=settings.x0)
     return None if eq is None else np.asarray(eq[0], dtype=float)
 
 
-def _equilibrium_warning(plant: SymbolicPlant, axes, x_star: np.ndarray | None, label: str) -> str | None:
+def _equilibrium_warning(plant: SymbolicPlant, settings: PlantSettings, axes, x_star: np.ndarray | None,
+                         label: str) -> str | None:
     """A law's u_d designed at the equilibrium nearest x0 (the registry's ``steady_input``): say so
     when that equilibrium depends on x0."""
     if x_star is None:
         return None
-    w = _reference_value(plant)
-    corners = _cell_states(plant.x0, [dataclasses.replace(a, values=a.values[[0, -1]]) for a in axes])
+    w = _reference_value(plant, settings)
+    corners = _cell_states(settings.x0, [dataclasses.replace(a, values=a.values[[0, -1]]) for a in axes])
     for x in corners:
-        eq = find_equilibrium(dataclasses.replace(plant, x0=x, _cache={}), w)
+        eq = find_equilibrium(plant, w, x0=x)
         if eq is not None and not np.allclose(eq[0], x_star, rtol=1e-6, atol=1e-6):
             fmt = lambda v: "[" + ", ".join(f"{c:.4g}" for c in v) + "]"  # noqa: E731
             return (f"the equilibrium with h(x) = {_shown(w)} nearest x0 depends on x0: from x0 = {fmt(x)} "
@@ -499,7 +502,7 @@ def chunk_bounds(cells: int, chunk_size: int) -> list[tuple[int, int]]:
     return [(lo, hi) for lo, hi in zip(edges[:-1], edges[1:]) if hi > lo]
 
 
-def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final: float | None = None,
+def plan_map_memory(plant: SymbolicPlant, settings: PlantSettings, cells: int, controllers: int, t_final: float | None = None,
                     workers: int | None = None, scheduler: str | None = None,
                     memory_budget_gib: float | None = None) -> int:
     """The most cells per chunk the memory allows; refuse a map beyond the budget.
@@ -512,6 +515,8 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
     Parameters
     ----------
     plant : SymbolicPlant
+    settings : PlantSettings
+        Its ``[simulation]`` table fixes the steps per run.
     cells, controllers : int
     t_final : float, optional
         Override of ``simulation.t_final``.
@@ -533,7 +538,7 @@ def plan_map_memory(plant: SymbolicPlant, cells: int, controllers: int, t_final:
     """
     processes = 1 if scheduler is not None else (capped_workers(workers)[0] or 1)
     # a map keeps each cell's whole run (the batch simulator's arrays), never the metrics-only mode
-    sp = study_plan(plant, cells, controllers, plant.n, t_final=t_final, processes=processes,
+    sp = study_plan(settings.simulation, cells, controllers, plant.n, t_final=t_final, processes=processes,
                     chunk_size=DEFAULT_CHUNK, keep="trajectories", memory_budget_gib=memory_budget_gib)
     plan, steps, budget = sp.plan, sp.steps, sp.budget_gib
     if sp.over_budget:
@@ -552,8 +557,8 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
 
     Parameters
     ----------
-    source : str, path-like or SymbolicPlant
-        The plant file (or an already parsed plant).
+    source : str, path-like or LoadedPlant
+        The plant file (or an already parsed plant and its settings, ``load_plant(...)``).
     grid : str or sequence of str
         One or two ``STATE=LOW:HIGH:COUNT`` items (or :class:`GridAxis`).
     controller : {"both", "dtnmpc", "flc"}
@@ -596,25 +601,25 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int)
                                    or chunk_size < 1):
         raise SpecError(f"the chunk size must be a whole number of at least 1, got {chunk_size!r}")
-    if isinstance(source, SymbolicPlant):
-        plant = source
-        plant_source: str | dict = plant.spec.model_dump(by_alias=True, exclude_none=True, mode="json")
+    if isinstance(source, tuple) and len(source) == 2 and isinstance(source[0], SymbolicPlant):
+        plant, settings = source
+        plant_source: str | dict = settings.spec.model_dump(by_alias=True, exclude_none=True, mode="json")
     else:
         text = read_plant_text(source)  # read once: the text validated is the text workers get
-        plant = build_plant(spec_from_text(text, str(source)), str(source))
+        plant, settings = plant_from_spec(spec_from_text(text, str(source)), str(source))
         plant_source = text
     axes = _parse_axes(grid, plant)
-    check_overrides(plant, t_final, None)
-    names = resolve_controllers(plant, controller)
+    check_overrides(settings, t_final, None)
+    names = resolve_controllers(settings, controller)
     # refused before the analysis and any run; a chunk's size never changes a cell's result
-    memory_chunk = plan_map_memory(plant, math.prod(len(a.values) for a in axes), len(names), t_final, workers,
+    memory_chunk = plan_map_memory(plant, settings, math.prod(len(a.values) for a in axes), len(names), t_final, workers,
                                    scheduler, memory_budget_gib)
-    analysis = analyse(plant)
+    analysis = analyse(plant, settings)
     if analysis.controllable is False or analysis.relative_degrees is None:
         raise AnalysisRefused(plant.file, plant.name, str(analysis.failure))  # names the file, as simulate does
     # (a decoupling term vanishing at the file's own x0 is no reason to refuse: the cells decide)
     prime(plant_source, plant.file, plant, analysis)
-    X0 = _cell_states(plant.x0, axes)
+    X0 = _cell_states(settings.x0, axes)
     N = X0.shape[0]
     if chunk_size is None:
         chunk_size = chunk_size_for(N, workers, scheduler)
@@ -646,20 +651,20 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
             status=np.concatenate([p["status"] for p in mine]).reshape(shape),
             fail_time=np.concatenate([p["fail_time"] for p in mine]).reshape(shape),
             metrics={k: np.concatenate([p["metrics"][k] for p in mine]).reshape(shape) for k in keys}))
-    x_star = _reference_equilibrium(plant)
+    x_star = _reference_equilibrium(plant, settings)
     warnings = [w for w in analysis.warnings]
     for c in names:
         warnings += [w for w in compiled_law(plant_source, plant.file, c)[1].warnings if w not in warnings]
     for c in names:
         if CONTROLLERS[c].steady_input:
-            note = _equilibrium_warning(plant, axes, x_star, controller_label(c))
+            note = _equilibrium_warning(plant, settings, axes, x_star, controller_label(c))
             if note:
                 warnings.append(note)
     used = min(capped_workers(workers)[0] or 1, len(tasks))  # the processes that got work
     backend = ("dask " + scheduler if scheduler is not None
                else f"{used} local processes" if used > 1 else "this process")
-    tf = float(plant.spec.simulation.t_final if t_final is None else t_final)
-    return BasinResult(plant, axes, np.asarray(plant.x0, dtype=float).copy(), x_star, tuple(results), tf,
+    tf = float(settings.simulation.t_final if t_final is None else t_final)
+    return BasinResult(plant, axes, np.asarray(settings.x0, dtype=float).copy(), x_star, tuple(results), tf,
                        backend, tuple(warnings))
 
 

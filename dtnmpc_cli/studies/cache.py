@@ -25,8 +25,8 @@ from ..analysis import analyse
 from ..controllers import design
 from ..kernels import plant_kernels
 from ..loader import spec_from_mapping, spec_from_text
+from ..setup import plant_from_spec
 from ..stability import local_stability
-from ..symbolic import build_plant
 
 __all__ = ["source_key", "prime", "cached_plant", "compiled_law", "unstable_at_reference", "fingerprint",
            "check_fingerprint", "clear"]
@@ -54,19 +54,20 @@ def clear() -> None:
 
 
 def prime(plant_source, file: str, plant, analysis) -> None:
-    """Let this process reuse an already parsed and analysed plant (the parent of a study)."""
+    """Let this process reuse an already parsed and analysed plant (the parent of a study);
+    the analysis holds the plant's settings."""
     _ENTRY.clear()
     _ENTRY.update(key=source_key(plant_source, file), plant=plant, analysis=analysis, laws={})
 
 
 def cached_plant(plant_source, file: str) -> tuple:
-    """``(plant, analysis)`` of the plant source, parsed and analysed on first use in this process."""
+    """``(plant, analysis)`` of the plant source (``analysis.settings``: its settings), parsed and analysed on first use in this process."""
     key = source_key(plant_source, file)
     if _ENTRY.get("key") != key:
         spec = (spec_from_text(plant_source, file) if isinstance(plant_source, str)
                 else spec_from_mapping(plant_source, file))
-        plant = build_plant(spec, file)
-        prime(plant_source, file, plant, analyse(plant))  # one plant per process at a time
+        plant, settings = plant_from_spec(spec, file)
+        prime(plant_source, file, plant, analyse(plant, settings))  # one plant per process at a time
     return _ENTRY["plant"], _ENTRY["analysis"]
 
 

@@ -22,6 +22,7 @@ from typing import cast
 import numpy as np
 
 from ..errors import SpecError, parameter
+from ..settings import PlantSettings
 from ..spec import MonteCarloSpec
 from ..symbolic import SymbolicPlant
 
@@ -158,9 +159,10 @@ def draw_samples(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int,
     return {v.name: v.draw(rng, samples) for v, rng in _streams(plant, varies, seed)}
 
 
-def _unchecked_matrix(plant: SymbolicPlant, draws: dict[str, np.ndarray], n: int) -> np.ndarray:
+def _unchecked_matrix(plant: SymbolicPlant, settings: PlantSettings, draws: dict[str, np.ndarray],
+                      n: int) -> np.ndarray:
     # parameter_vector broadcasts arrays of draws as it does numbers
-    cols = plant.parameter_vector(cast("Mapping[str, float]", draws), base=plant.plant_parameter_values)
+    cols = settings.simulated_parameters(plant, cast("Mapping[str, float]", draws))
     with np.errstate(all="ignore"):
         return np.column_stack([np.broadcast_to(np.asarray(c, dtype=float), (n,)) for c in cols])
 
@@ -187,7 +189,7 @@ def _raise_bad(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int,
                             + _derived_note(plant, name, varies), key=key, file=file)
 
 
-def parameter_matrix(plant: SymbolicPlant, draws: dict[str, np.ndarray], samples: int,
+def parameter_matrix(plant: SymbolicPlant, settings: PlantSettings, draws: dict[str, np.ndarray], samples: int,
                      varies: Sequence[VarySpec] = ()) -> np.ndarray:
     """All parameters of every scenario's plant, shape (samples, m); refuse non-physical draws.
 
@@ -200,13 +202,13 @@ def parameter_matrix(plant: SymbolicPlant, draws: dict[str, np.ndarray], samples
         Naming the parameter, where its spread was given, the plant file and how
         many samples are affected.
     """
-    P = _unchecked_matrix(plant, draws, samples)
+    P = _unchecked_matrix(plant, settings, draws, samples)
     _raise_bad(plant, varies, samples, *_bad_counts(plant, P))
     return P
 
 
-def iter_parameter_chunks(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int, seed: int,
-                          chunk: int) -> Iterator[tuple[int, int, np.ndarray]]:
+def iter_parameter_chunks(plant: SymbolicPlant, settings: PlantSettings, varies: Sequence[VarySpec],
+                          samples: int, seed: int, chunk: int) -> Iterator[tuple[int, int, np.ndarray]]:
     """Draw the scenarios' parameters chunk by chunk (the same numbers as :func:`draw_samples`).
 
     Yields
@@ -219,11 +221,11 @@ def iter_parameter_chunks(plant: SymbolicPlant, varies: Sequence[VarySpec], samp
     streams = _streams(plant, varies, seed)
     for lo in range(0, samples, chunk):
         hi = min(lo + chunk, samples)
-        yield lo, hi, _unchecked_matrix(plant, {v.name: v.draw(rng, hi - lo) for v, rng in streams}, hi - lo)
+        yield lo, hi, _unchecked_matrix(plant, settings, {v.name: v.draw(rng, hi - lo) for v, rng in streams}, hi - lo)
 
 
-def check_draws(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int, seed: int,
-                chunk: int) -> None:
+def check_draws(plant: SymbolicPlant, settings: PlantSettings, varies: Sequence[VarySpec], samples: int,
+                seed: int, chunk: int) -> None:
     """Refuse non-physical draws over all ``samples`` scenarios, in bounded memory.
 
     Raises
@@ -233,7 +235,7 @@ def check_draws(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int, 
     """
     m = len(plant.parameter_names)
     nonfinite, nonpositive = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
-    for _, _, P in iter_parameter_chunks(plant, varies, samples, seed, chunk):
+    for _, _, P in iter_parameter_chunks(plant, settings, varies, samples, seed, chunk):
         a, b = _bad_counts(plant, P)
         nonfinite += a
         nonpositive += b

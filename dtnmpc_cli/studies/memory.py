@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from ..errors import SpecError, parameter
 from ..metrics import METRIC_NAMES
-from ..symbolic import SymbolicPlant
+from ..spec import SimulationSpec
 
 __all__ = ["MemoryPlan", "plan_memory", "format_gib", "StudyPlan", "study_plan", "DEFAULT_CHUNK",
            "DEFAULT_MEMORY_BUDGET_GIB", "ENVELOPE_RUNS", "ENVELOPE_POINTS", "MIN_TRAJECTORY_CHUNK", "MAX_BLOCK"]
@@ -183,15 +183,15 @@ class StudyPlan:
         return self.plan.total > self.budget_gib * 2 ** 30
 
 
-def study_plan(plant: SymbolicPlant, runs: int, controllers: int, parameters: int, *,
+def study_plan(sim: SimulationSpec, runs: int, controllers: int, parameters: int, *,
                t_final: float | None = None, processes: int = 1, chunk_size: int | None = None,
                keep: str | None = None, memory_budget_gib: float | None = None) -> StudyPlan:
     """The memory plan of ``runs`` x ``controllers`` runs of the plant's ``simulation`` steps.
 
     Parameters
     ----------
-    plant : SymbolicPlant
-        Its ``simulation.t_final`` (or ``t_final``) and ``dt`` fix the steps per run.
+    sim : SimulationSpec
+        Its ``t_final`` (or ``t_final``) and ``dt`` fix the steps per run.
     runs, controllers, parameters : int
         Runs (cells, lanes), controllers, and the per-run numbers counted as parameters.
     t_final : float, optional
@@ -208,7 +208,6 @@ def study_plan(plant: SymbolicPlant, runs: int, controllers: int, parameters: in
     StudyPlan
     """
     budget = DEFAULT_MEMORY_BUDGET_GIB if memory_budget_gib is None else float(memory_budget_gib)
-    sim = plant.spec.simulation
     tf = float(sim.t_final if t_final is None else t_final)
     steps = max(1, int(round(tf / float(sim.dt))))
     plan = plan_memory(runs, controllers, steps, parameters, processes=processes,

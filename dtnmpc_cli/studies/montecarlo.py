@@ -29,9 +29,10 @@ from ..batch import BatchMetrics, BatchTrajectory, simulate_batch
 from ..controllers import has_virtual_input
 from ..errors import AnalysisRefused, SpecError, parameter
 from ..loader import read_plant_text, spec_from_text
-from ..setup import check_overrides, resolve_controllers, simulation_settings
-from ..symbolic import SymbolicPlant, build_plant
-from .cache import check_fingerprint, compiled_law, prime, unstable_at_reference
+from ..settings import PlantSettings
+from ..setup import check_overrides, plant_from_spec, resolve_controllers, simulation_settings
+from ..symbolic import SymbolicPlant
+from .cache import cached_plant, check_fingerprint, compiled_law, prime, unstable_at_reference
 from .draws import (
     DEFAULT_SEED,
     VarySpec,
@@ -105,12 +106,13 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
     """
     plant, law, mine = compiled_law(plant_text, file, controller, dt)
     check_fingerprint(mine, fingerprint)
-    settings = simulation_settings(plant, t_final=t_final, dt=dt)
+    settings = cached_plant(plant_text, file)[1].settings
+    simulation = simulation_settings(settings, t_final=t_final, dt=dt)
     watch = unstable_at_reference(plant_text, file, controller, dt)  # the nominal loop's verdict
     k = max(0, min(len(parameters), envelope_runs - first_index))
     if keep == "metrics":
-        steps = max(1, int(round(float(settings.t_final) / float(settings.dt))))
-        lean = simulate_batch(plant, law, parameters, settings=settings, progress=progress,
+        steps = max(1, int(round(float(simulation.t_final) / float(simulation.dt))))
+        lean = simulate_batch(plant, law, parameters, settings=settings, simulation=simulation, progress=progress,
                               keep="metrics", block_samples=block, unstable_at_reference=watch,
                               stride=max(1, math.ceil((steps + 1) / ENVELOPE_POINTS)))
         assert isinstance(lean, BatchMetrics)  # keep="metrics"
@@ -118,7 +120,8 @@ def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarra
                "t": lean.t, "y": lean.y[:k].copy(), "r": lean.r}
         del lean
         return out
-    traj = simulate_batch(plant, law, parameters, settings=settings, progress=progress, unstable_at_reference=watch)
+    traj = simulate_batch(plant, law, parameters, settings=settings, simulation=simulation, progress=progress,
+                          unstable_at_reference=watch)
     assert isinstance(traj, BatchTrajectory)  # keep="trajectories"
     metrics = traj.measure(has_virtual_input(controller))  # m > 1: (n, m) per channel
     stride = max(1, math.ceil(len(traj.t) / ENVELOPE_POINTS))
@@ -144,9 +147,9 @@ def _combine(controller: str, parts: list[dict]) -> ControllerStudy:
 class _ChunkTasks:
     """The tasks of a study, generated lazily in scenario order (each chunk drawn once)."""
 
-    def __init__(self, plant, varies, samples, seed, chunk, controllers, plant_text, t_final, dt,
+    def __init__(self, plant, settings, varies, samples, seed, chunk, controllers, plant_text, t_final, dt,
                  fingerprints, keep="trajectories", block=MAX_BLOCK, step_progress=None):
-        self.args = (plant, varies, samples, seed, chunk)
+        self.args = (plant, settings, varies, samples, seed, chunk)
         self.keep, self.block = keep, block
         # in this process only (a callable does not travel to workers): progress within each chunk
         self.step_progress = step_progress
@@ -178,7 +181,8 @@ def _run_chunk_task(plant_text, file, controller, parameters, t_final, dt, progr
                      keep=keep, block=block)
 
 
-def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[str], samples: int,
+def run_montecarlo(plant: SymbolicPlant, settings: PlantSettings, plant_text: str, controllers: Sequence[str],
+                   samples: int,
                    varies: Sequence[VarySpec], seed: int = DEFAULT_SEED, *, workers: int | None = None,
                    scheduler: str | None = None, chunk_size: int = DEFAULT_CHUNK,
                    t_final: float | None = None, dt: float | None = None,
@@ -191,6 +195,8 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
     ----------
     plant : SymbolicPlant
         The parsed plant (for validation and sampling).
+    settings : PlantSettings
+        Its file's settings.
     plant_text : str
         The plant file's text (sent to workers).
     controllers : sequence of str
@@ -236,24 +242,24 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
     workers, note = capped_workers(workers)
     if note:
         warnings.append(note)
-    sim = plant.spec.simulation
+    sim = settings.simulation
     steps = max(1, int(round(float(sim.t_final if t_final is None else t_final)
                              / float(sim.dt if dt is None else dt))))
     processes = workers if workers is not None and workers > 1 else 1
     plan = plan_memory(samples, len(controllers), steps, len(plant.parameter_names), processes=processes,
                        chunk_size=int(chunk_size), budget_gib=float(memory_budget_gib), channels=plant.m)
-    check_draws(plant, varies, samples, seed, plan.chunk)
+    check_draws(plant, settings, varies, samples, seed, plan.chunk)
     if analysis is not None:
         prime(plant_text, plant.file, plant, analysis)
     fingerprints = {c: compiled_law(plant_text, plant.file, c, dt)[2] for c in controllers}
     if notice is not None and samples * steps * len(controllers) > LONG_STUDY_SCENARIO_STEPS:
-        seconds = estimate_seconds(plant, plant_text, controllers, samples, seed, varies, steps, plan,
+        seconds = estimate_seconds(plant, settings, plant_text, controllers, samples, seed, varies, steps, plan,
                                    t_final, dt, processes if scheduler is None else None)
         notice(f"this study runs {samples} x {len(controllers)} runs of {steps} steps "
                f"({samples * steps * len(controllers):.3g} scenario-steps, {plan.keep} mode, "
                f"chunks of {plan.chunk}): estimated {_duration(seconds)} of wall time")
     local = scheduler is None and not ((workers or 1) > 1 and -(-samples // plan.chunk) * len(controllers) > 1)
-    tasks = _ChunkTasks(plant, tuple(varies), samples, seed, plan.chunk, controllers, plant_text, t_final,
+    tasks = _ChunkTasks(plant, settings, tuple(varies), samples, seed, plan.chunk, controllers, plant_text, t_final,
                         dt, fingerprints, plan.keep, plan.block,
                         step_progress=progress if (local and progress is not None) else None)
     if scheduler is not None:
@@ -267,7 +273,7 @@ def run_montecarlo(plant: SymbolicPlant, plant_text: str, controllers: Sequence[
     C = len(controllers)
     results = [_combine(c, parts[i::C]) for i, c in enumerate(controllers)]
     del parts
-    return MonteCarloResult(plant, samples, seed, tuple(varies), results, backend, warnings, plan.chunk,
+    return MonteCarloResult(plant, settings, samples, seed, tuple(varies), results, backend, warnings, plan.chunk,
                             plan.total)
 
 
@@ -284,7 +290,7 @@ def _duration(seconds: float) -> str:
     return f"about {seconds / 3600:.1f} h"
 
 
-def estimate_seconds(plant: SymbolicPlant, plant_text: str, controllers: Sequence[str], samples: int,
+def estimate_seconds(plant: SymbolicPlant, settings: PlantSettings, plant_text: str, controllers: Sequence[str], samples: int,
                      seed: int, varies: Sequence[VarySpec], steps: int, plan: MemoryPlan,
                      t_final: float | None, dt: float | None, processes: int | None) -> float:
     """Wall time of a study, from timing :data:`_PROBE_STEPS` steps of one full chunk per controller.
@@ -293,16 +299,16 @@ def estimate_seconds(plant: SymbolicPlant, plant_text: str, controllers: Sequenc
     estimate is the probe's time per step x steps x chunks, divided among the local
     processes (for a Dask cluster, whose size is not known here, one process is assumed).
     """
-    _, _, P = next(iter_parameter_chunks(plant, varies, samples, seed, plan.chunk))
-    sim = plant.spec.simulation
+    _, _, P = next(iter_parameter_chunks(plant, settings, varies, samples, seed, plan.chunk))
+    sim = settings.simulation
     step_dt = float(sim.dt if dt is None else dt)
     probe = min(steps, _PROBE_STEPS)
-    settings = simulation_settings(plant, t_final=probe * step_dt, dt=step_dt)
+    simulation = simulation_settings(settings, t_final=probe * step_dt, dt=step_dt)
     total = 0.0
     for c in controllers:
         _, law, _ = compiled_law(plant_text, plant.file, c, dt)
         start = time.perf_counter()
-        simulate_batch(plant, law, P, settings=settings, keep=plan.keep,
+        simulate_batch(plant, law, P, settings=settings, simulation=simulation, keep=plan.keep,
                        block_samples=max(1, min(plan.block, probe + 1)))
         total += (time.perf_counter() - start) / probe * steps * -(-samples // plan.chunk)
     return total / max(1, processes or 1)
@@ -341,9 +347,9 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
         check_samples(samples)
     check_executor_options(workers, scheduler)
     text = read_plant_text(path)  # read once: the text validated is the text the workers get
-    plant = build_plant(spec_from_text(text, str(path)), str(path))
-    check_overrides(plant, t_final, dt)
-    mc = plant.spec.montecarlo
+    plant, settings = plant_from_spec(spec_from_text(text, str(path)), str(path))
+    check_overrides(settings, t_final, dt)
+    mc = settings.montecarlo
     n = samples if samples is not None else mc.samples
     if n is None:
         raise SpecError(f"give {parameter('samples')} N (or montecarlo.samples in the plant file)")
@@ -354,12 +360,12 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
         specs[v.name] = v
     if not specs:
         raise SpecError(f"nothing to vary: give {parameter('vary')} NAME=SPEC (e.g. m=10%) or a [montecarlo] vary table")
-    names = resolve_controllers(plant, controller)
-    analysis = analyse(plant)
+    names = resolve_controllers(settings, controller)
+    analysis = analyse(plant, settings)
     if analysis.failure is not None:
         raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
     s = seed if seed is not None else (mc.seed if mc.seed is not None else DEFAULT_SEED)
-    return run_montecarlo(plant, text, names, n, list(specs.values()), s, workers=workers,
+    return run_montecarlo(plant, settings, text, names, n, list(specs.values()), s, workers=workers,
                           scheduler=scheduler, chunk_size=chunk_size, t_final=t_final, dt=dt,
                           progress=progress, analysis=analysis, memory_budget_gib=memory_budget_gib,
                           notice=notice)

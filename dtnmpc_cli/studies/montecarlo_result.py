@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..batch import STATUS_CODES, STATUS_NAMES
+from ..settings import PlantSettings
 from ..symbolic import SymbolicPlant
 from .draws import VarySpec, draw_samples, iter_parameter_chunks, parameter_matrix
 from .memory import DEFAULT_CHUNK
@@ -132,6 +133,8 @@ class MonteCarloResult:
     ----------
     plant : SymbolicPlant
         The nominal plant (the controllers' model).
+    settings : PlantSettings
+        Its file's settings (the simulated plant's parameters the draws vary).
     samples : int
         N, the number of scenarios.
     seed : int
@@ -155,6 +158,7 @@ class MonteCarloResult:
     """
 
     plant: SymbolicPlant
+    settings: PlantSettings
     samples: int
     seed: int
     varies: tuple[VarySpec, ...]
@@ -177,8 +181,8 @@ class MonteCarloResult:
     @property
     def parameters(self) -> np.ndarray:
         """Every parameter of every scenario's plant, shape (N, m) (redrawn from the seed)."""
-        return parameter_matrix(self.plant, self.draws, self.samples, self.varies)
+        return parameter_matrix(self.plant, self.settings, self.draws, self.samples, self.varies)
 
     def parameter_chunks(self) -> Iterator[tuple[int, int, np.ndarray]]:
         """:func:`iter_parameter_chunks` of this study (bounded memory)."""
-        return iter_parameter_chunks(self.plant, self.varies, self.samples, self.seed, self.chunk_size)
+        return iter_parameter_chunks(self.plant, self.settings, self.varies, self.samples, self.seed, self.chunk_size)

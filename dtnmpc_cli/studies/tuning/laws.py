@@ -20,6 +20,7 @@ from ...controllers.dtnmpc import mimo_tuning_arguments
 from ...controllers.flc import channel_gains
 from ...controllers.weighting import WEIGHTINGS, describe_error_polynomial, weighting_matrix
 from ...errors import SpecError
+from ...settings import PlantSettings
 from ...symbolic import SymbolicPlant
 from .spaces import Candidate, DtnmpcSpace, FlcSpace, SearchSpace, paper_only
 
@@ -33,7 +34,7 @@ class LawSearch:
     Attributes
     ----------
     weightings : callable
-        ``weightings(plant, weighting) -> tuple of str``: the DT-NMPC weightings searched
+        ``weightings(plant, settings, weighting) -> tuple of str``: the DT-NMPC weightings searched
         for the ``weighting`` asked (None: the file's), checked; ``()`` for a law without.
     spaces : callable
         ``spaces(plant, analysis, weightings, dt) -> list of SearchSpace``.
@@ -45,7 +46,7 @@ class LawSearch:
         ``write(table, tuning)``: the tuning written into the file's ``[controllers.NAME]`` table.
     """
 
-    weightings: Callable[[SymbolicPlant, str | None], tuple[str, ...]]
+    weightings: Callable[[SymbolicPlant, PlantSettings, str | None], tuple[str, ...]]
     spaces: Callable[..., list[SearchSpace]]
     current: Callable[..., Candidate]
     note: Callable[..., str]
@@ -54,8 +55,8 @@ class LawSearch:
 
 # ---- DT-NMPC, law (20)
 
-def _dtnmpc_weightings(plant: SymbolicPlant, weighting: str | None) -> tuple[str, ...]:
-    w = weighting or file_tuning(plant, "dtnmpc").weighting
+def _dtnmpc_weightings(plant: SymbolicPlant, settings: PlantSettings, weighting: str | None) -> tuple[str, ...]:
+    w = weighting or file_tuning(settings, "dtnmpc").weighting
     if w not in (*WEIGHTINGS, "any"):
         raise SpecError(f"unknown weighting {w!r}; choose paper, integral, derivative or any")
     paper_only(plant, w, from_file=weighting is None)  # the file's own weighting: name the file and the key
@@ -67,7 +68,7 @@ def _dtnmpc_spaces(plant: SymbolicPlant, analysis, weightings: Sequence[str], dt
 
 
 def _dtnmpc_current(plant: SymbolicPlant, analysis, dt: float) -> Candidate:
-    t = file_tuning(plant, "dtnmpc")
+    t = file_tuning(analysis.settings, "dtnmpc")
     tuning = {"Ty": t.Ty if not isinstance(t.Ty, (list, tuple)) else list(t.Ty), "lambda": float(t.lambda_),
               "kh": int(t.kh), "Rbar": t.Rbar if not isinstance(t.Rbar, (list, tuple)) else list(t.Rbar),
               "weighting": t.weighting}
@@ -101,7 +102,7 @@ def _dtnmpc_write(table, tuning: dict) -> None:
 
 # ---- FLC, law (5)
 
-def _no_weightings(plant: SymbolicPlant, weighting: str | None) -> tuple[str, ...]:
+def _no_weightings(plant: SymbolicPlant, settings: PlantSettings, weighting: str | None) -> tuple[str, ...]:
     return ()
 
 
@@ -110,7 +111,7 @@ def _flc_spaces(plant: SymbolicPlant, analysis, weightings: Sequence[str], dt: f
 
 
 def _flc_current(plant: SymbolicPlant, analysis, dt: float) -> Candidate:
-    flc = file_tuning(plant, "flc")
+    flc = file_tuning(analysis.settings, "flc")
     gains = [float(g) for i, rho in enumerate(analysis.relative_degrees)
              for g in channel_gains(plant, flc, i, rho)[0]]
     tuning = {k: getattr(flc, k) for k in ("gains", "poles", "bessel_settling_time") if getattr(flc, k) is not None}

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from ...controllers import has_virtual_input
 from ...formatting import finite_or_none
 from ...metrics import INPUT_METRIC_NAMES, OUTPUT_METRIC_NAMES
+from ...settings import PlantSettings
 from ...symbolic import SymbolicPlant
 from .specs import Specs
 
@@ -60,6 +61,7 @@ class TuneOutcome:
     """All controllers' results of one ``tune`` run."""
 
     plant: SymbolicPlant
+    settings: PlantSettings
     specs: Specs
     results: tuple
     budget: int

@@ -18,6 +18,7 @@ from ...analysis import Analysis, analyse
 from ...controllers.weighting import WEIGHTINGS
 from ...errors import AnalysisRefused, SpecError, parameter
 from ...metrics import METRIC_NAMES
+from ...settings import PlantSettings
 from ...setup import load_plant, resolve_controllers
 from ...symbolic import SymbolicPlant
 from ..draws import check_samples, check_seed, draw_samples, parameter_matrix, parse_vary_option
@@ -34,7 +35,7 @@ DEFAULT_BUDGET = 2000
 DEFAULT_SEED = 0
 
 
-def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str | None = None,
+def tune(plant: SymbolicPlant, settings: PlantSettings, controller: str, specs: Specs, *, weighting: str | None = None,
          budget: int = DEFAULT_BUDGET, seed: int = DEFAULT_SEED, analysis: Analysis | None = None,
          scenario_parameters: np.ndarray | None = None, memory_budget_gib: float | None = None) -> TuneResult:
     """Search one controller's tuning.
@@ -42,6 +43,8 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
     Parameters
     ----------
     plant : SymbolicPlant
+    settings : PlantSettings
+        The file's settings (``plant, settings = load_plant(...)``).
     controller : str
         A registered controller.
     specs : Specs
@@ -63,12 +66,12 @@ def tune(plant: SymbolicPlant, controller: str, specs: Specs, *, weighting: str 
     if budget < 1:
         raise SpecError(f"{parameter('budget')} must be at least 1, got {budget}")
     seed = check_seed(seed)
-    analysis = analysis or analyse(plant)
+    analysis = analysis or analyse(plant, settings)
     if analysis.failure is not None:
         raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
-    dt = float(plant.spec.simulation.dt)
+    dt = float(settings.simulation.dt)
     search = law_search(controller)
-    weightings = search.weightings(plant, weighting)
+    weightings = search.weightings(plant, settings, weighting)
     study = TuningStudy(plant, analysis, controller, specs, weightings, scenario_parameters, memory_budget_gib)
     current = search.current(plant, analysis, dt)
     study.run(budget, seed, extra=[current])
@@ -113,7 +116,7 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
 
     Parameters
     ----------
-    source : path or SymbolicPlant
+    source : path, shipped plant name, or LoadedPlant
     controller : {"both", "dtnmpc", "flc"}
     specs : Specs
     weighting : {"paper", "integral", "derivative", "any"}, optional
@@ -131,29 +134,33 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
     -------
     TuneOutcome
     """
-    plant = source if isinstance(source, SymbolicPlant) else load_plant(source)
+    if isinstance(source, tuple) and len(source) == 2 and isinstance(source[0], SymbolicPlant):
+        plant, settings = source
+    else:
+        plant, settings = load_plant(source)
     specs = specs or Specs()
     if budget < 1:
         raise SpecError(f"{parameter('budget')} must be at least 1, got {budget}")
     if weighting is not None and weighting not in (*WEIGHTINGS, "any"):
         raise SpecError(f"unknown weighting {weighting!r}; choose paper, integral, derivative or any")
     seed = check_seed(seed)
-    names = resolve_controllers(plant, controller)
+    names = resolve_controllers(settings, controller)
     P, robust_doc = None, None
     if robust:
         n = check_samples(20 if samples is None else samples)
-        plan_lanes(plant, n + 1, memory_budget_gib)  # refuse before drawing
+        plan_lanes(plant, settings, n + 1, memory_budget_gib)  # refuse before drawing
         varies = [parse_vary_option(opt, plant) for opt in robust]
         draws = draw_samples(plant, varies, n, seed)
-        P = parameter_matrix(plant, draws, n, varies)
+        P = parameter_matrix(plant, settings, draws, n, varies)
         robust_doc = {"samples": n, "vary": [v.describe() for v in varies], "percentile": 95}
     elif samples is not None:
         raise SpecError(f"{parameter('samples')} applies to {parameter('robust')} only")
     else:
-        plan_lanes(plant, 1, memory_budget_gib)
-    analysis = analyse(plant)
+        plan_lanes(plant, settings, 1, memory_budget_gib)
+    analysis = analyse(plant, settings)
     if analysis.failure is not None:
         raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
-    results = tuple(tune(plant, name, specs, weighting=weighting, budget=budget, seed=seed, analysis=analysis,
+    results = tuple(tune(plant, settings, name, specs, weighting=weighting, budget=budget, seed=seed, analysis=analysis,
                          scenario_parameters=P, memory_budget_gib=memory_budget_gib) for name in names)
-    return TuneOutcome(plant, specs, results, budget, seed, robust_doc, tuple(spec_warnings(plant, specs)))
+    return TuneOutcome(plant, settings, specs, results, budget, seed, robust_doc,
+                       tuple(spec_warnings(plant, settings, specs)))

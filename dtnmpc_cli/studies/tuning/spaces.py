@@ -208,7 +208,7 @@ class DtnmpcSpace(SearchSpace):
 
     def __init__(self, plant: SymbolicPlant, analysis, weighting: str, dt: float):
         paper_only(plant, weighting)
-        tun = file_tuning(plant, "dtnmpc")
+        tun = file_tuning(analysis.settings, "dtnmpc")
         self.m, self.dt, self.weighting = plant.m, dt, weighting
         self.rhos = tuple(analysis.relative_degrees)
         self.kh = int(tun.kh)
@@ -219,7 +219,7 @@ class DtnmpcSpace(SearchSpace):
         A0 = np.asarray(analysis.decoupling_matrix_at_x0, dtype=float)
         rows = np.linalg.norm(A0, axis=1) ** 2 if A0.shape == (plant.m, plant.m) else np.ones(plant.m)
         self.row2 = np.where(np.isfinite(rows) & (rows > 0), rows, 1.0)
-        t_final = float(plant.spec.simulation.t_final)
+        t_final = float(analysis.settings.simulation.t_final)
         ty_max, kh_max = _spec_limit("Ty"), int(_spec_limit("kh"))
         self.tau_range = (min(3 * dt, ty_max / 2), min(ty_max, max(4 * dt, t_final / 3)))
         self.kh_range = (min(3, kh_max), min(kh_max, max(4, int(t_final / (3 * dt)))))
@@ -262,7 +262,7 @@ class FlcSpace(SearchSpace):
         self.m = plant.m
         self.rhos = tuple(analysis.relative_degrees)
         self.dim = plant.m
-        t_final = float(plant.spec.simulation.t_final)
+        t_final = float(analysis.settings.simulation.t_final)
         self.range = (10 * dt, max(11 * dt, t_final / 2))
 
     def candidate(self, x) -> Candidate:

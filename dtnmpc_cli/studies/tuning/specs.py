@@ -16,6 +16,7 @@ import numpy as np
 
 from ...errors import SpecError, parameter
 from ...metrics import METRIC_NAMES, OUTPUT_METRIC_NAMES
+from ...settings import PlantSettings
 from ...symbolic import SymbolicPlant
 
 __all__ = ["SPEC_KEYS", "Specs", "spec_misses", "spec_warnings", "worst_case", "worst_case_metrics",
@@ -83,16 +84,16 @@ def spec_misses(specs: Specs, metrics: dict) -> list:
     return out
 
 
-def spec_warnings(plant: SymbolicPlant, specs: Specs) -> list[str]:
+def spec_warnings(plant: SymbolicPlant, settings: PlantSettings, specs: Specs) -> list[str]:
     """Specs that cannot bind: a max |u| at or above what the input limits already allow."""
     if specs.u_max_abs is None:
         return []
-    limits = list(zip(plant.u_lower, plant.u_upper))
+    limits = list(zip(settings.u_lower, settings.u_upper))
     reach = [max(abs(lo), abs(hi)) for lo, hi in limits if lo is not None and hi is not None]
     if len(reach) < len(limits) or max(reach) > specs.u_max_abs:  # an input without both limits: no bound
         return []
     names = ", ".join(f"{name} [{lo:g}, {hi:g}]" for name, lo, hi in
-                      zip(plant.input_names, plant.u_lower, plant.u_upper))
+                      zip(plant.input_names, settings.u_lower, settings.u_upper))
     return [f"the max |u| spec {specs.u_max_abs:g} constrains nothing: the input limits ({names}) "
             f"already keep every |u| <= {max(reach):g}, so every candidate meets it; give a value below "
             f"{max(reach):g}, or leave it out"]

@@ -28,6 +28,7 @@ from ...batch import STATUS_CODES, BatchTrajectory, simulate_batch
 from ...controllers import design, has_virtual_input
 from ...errors import SpecError, parameter
 from ...metrics import METRIC_NAMES
+from ...settings import PlantSettings
 from ...stability import local_stability
 from ...symbolic import SymbolicPlant
 from ..memory import format_gib as gib
@@ -64,12 +65,14 @@ class _Pool:
         return np.asarray(self.metrics.get(key, []), dtype=float)
 
 
-def plan_lanes(plant: SymbolicPlant, scenarios: int, memory_budget_gib: float | None = None) -> int:
+def plan_lanes(plant: SymbolicPlant, settings: PlantSettings, scenarios: int,
+               memory_budget_gib: float | None = None) -> int:
     """Lanes simulated at once, from the Monte Carlo memory plan; refuse a study beyond the budget.
 
     Parameters
     ----------
     plant : SymbolicPlant
+    settings : PlantSettings
         Its ``simulation.t_final`` / ``dt`` fix the steps per run.
     scenarios : int
         Runs per candidate (1, or 1 + the drawn plants of the robust mode).
@@ -86,7 +89,7 @@ def plan_lanes(plant: SymbolicPlant, scenarios: int, memory_budget_gib: float | 
         With the estimate, when it exceeds the budget.
     """
     # the lanes of one evaluation group (at least one candidate's) are kept at once
-    study = study_plan(plant, max(int(scenarios), MAX_LANES), 1, len(plant.parameters), chunk_size=MAX_LANES,
+    study = study_plan(settings.simulation, max(int(scenarios), MAX_LANES), 1, len(plant.parameters), chunk_size=MAX_LANES,
                        memory_budget_gib=memory_budget_gib)
     plan, steps, budget = study.plan, study.steps, study.budget_gib
     if study.over_budget:
@@ -126,14 +129,15 @@ class TuningStudy:
                  weightings: Sequence[str] = ("paper",), scenario_parameters: np.ndarray | None = None,
                  memory_budget_gib: float | None = None):
         self.plant, self.analysis, self.controller, self.specs = plant, analysis, controller, specs
-        self.dt = float(plant.spec.simulation.dt)
+        self.settings = analysis.settings
+        self.dt = float(self.settings.simulation.dt)
         # reports of several outputs are per channel (the search itself reads worst-case columns)
         self.mimo = plant.m > 1
         self.spaces = law_search(controller).spaces(plant, analysis, weightings, self.dt)
         self.base = design(analysis, controller, dt=self.dt, parametric=True)
-        nominal = np.asarray(plant.plant_parameter_values, dtype=float)[None, :]
+        nominal = np.asarray(self.settings.plant_parameter_values, dtype=float)[None, :]
         self.scenarios = nominal if scenario_parameters is None else np.vstack([nominal, scenario_parameters])
-        self.lanes_per_chunk = plan_lanes(plant, len(self.scenarios), memory_budget_gib)
+        self.lanes_per_chunk = plan_lanes(plant, self.settings, len(self.scenarios), memory_budget_gib)
         self.pool = _Pool()
         self._stability: dict = {}
 
@@ -180,7 +184,7 @@ class TuningStudy:
         """
         L = values.shape[0]
         parts, oks = [], []
-        backward_euler = self.plant.spec.simulation.integrator == "backward-euler"
+        backward_euler = self.settings.simulation.integrator == "backward-euler"
         # the batch simulator runs rk45 / radau lane by lane through the single-run simulator,
         # which takes one value per tuning symbol: there, one lane per call
         step = self.lanes_per_chunk if backward_euler else 1
@@ -190,7 +194,7 @@ class TuningStudy:
                 law = self.base.with_tuning_values([values[lo:hi, j].copy() for j in range(values.shape[1])])
             else:
                 law = self.base.with_tuning_values([float(v) for v in values[lo]])
-            traj = simulate_batch(self.plant, law, P[lo:hi], settings=self.plant.spec.simulation)
+            traj = simulate_batch(self.plant, law, P[lo:hi], settings=self.settings)
             assert isinstance(traj, BatchTrajectory)  # keep="trajectories"
             parts.append(traj.measure(has_virtual_input(self.controller)))
             oks.append(traj.status == STATUS_CODES["ok"])
@@ -227,7 +231,7 @@ class TuningStudy:
         if c.key not in self._stability:
             law = self.base.with_tuning_values(c.values)
             try:
-                st = local_stability(self.plant, law, dt=self.dt)
+                st = local_stability(self.plant, law, self.settings, dt=self.dt)
                 s = st.sampled
                 self._stability[c.key] = (None if s is None else s.stable,
                                           None if s is None else s.spectral_radius,

@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from ...loader import spec_from_text
-from ...symbolic import SymbolicPlant, build_plant
+from ...settings import LoadedPlant
+from ...setup import plant_from_spec
 from .laws import law_search
 from .results import TuneOutcome, TuneResult
 
@@ -35,7 +36,7 @@ def tuned_file_text(text: str, results: Sequence[TuneResult]) -> str:
     return tomlkit.dumps(doc)
 
 
-def tuned_plant(source_text: str, file: str, outcome: TuneOutcome) -> SymbolicPlant:
-    """The plant of the tuned file (validated as ``simulate`` would read it)."""
+def tuned_plant(source_text: str, file: str, outcome: TuneOutcome) -> LoadedPlant:
+    """The plant and settings of the tuned file (validated as ``simulate`` would read it)."""
     text = tuned_file_text(source_text, outcome.results)
-    return build_plant(spec_from_text(text, file), file)
+    return plant_from_spec(spec_from_text(text, file), file)
