@@ -41,6 +41,17 @@ class TuneResult:
     robust : dict or None
         The 95th-percentile metrics over the drawn plants (robust mode).
     note : str
+    verification : dict or None
+        The chosen tuning re-run on the nominal plant with an accurate integrator:
+        ``{"integrator", "dt", "metrics", "meets_specs", "misses", "checked"}`` (``metrics`` as
+        :attr:`metrics`; ``checked``: how many candidates were verified before this one passed
+        or the search gave up). Each :attr:`pareto` entry carries the same
+        ``{"integrator", "metrics", "meets_specs"}`` as its ``"verification"``.
+    validation : dict or None
+        Robust mode: the chosen tuning on fresh draws of an independent seed stream:
+        ``{"samples", "seed", "share_meeting_specs", "share_lower_95", "p95", "failed",
+        "meets_specs", "misses"}`` (``share_lower_95``: the Clopper-Pearson 95 % lower bound;
+        ``p95``: each metric's 95th percentile, as :attr:`robust`).
     """
 
     controller: str
@@ -54,6 +65,8 @@ class TuneResult:
     stability: dict
     robust: dict | None = None
     note: str = ""
+    verification: dict | None = None
+    validation: dict | None = None
 
 
 @dataclass(frozen=True, eq=False)
