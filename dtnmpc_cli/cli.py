@@ -60,7 +60,8 @@ FLAGS = {"samples": "--samples", "seed": "--seed", "vary": "--vary", "workers": 
          "controller": "--controller", "grid": "--grid", "out_dir": "--out", "formats": "--format",
          "budget": "--budget", "robust": "--robust", "settling_time_s": "--settling-time",
          "overshoot_pct": "--overshoot", "u_max_abs": "--u-max", "lang": "--lang",
-         "precision": "--precision", "weighting": "--weighting"}
+         "precision": "--precision", "weighting": "--weighting", "validate": "--validate",
+         "max_minutes": "--max-minutes", "verify_integrator": "--verify-integrator"}
 
 
 def _flags(text: str) -> str:
@@ -676,6 +677,15 @@ def tune(plant: Path = PLANT_ARG,
          samples: Optional[int] = typer.Option(None, "--samples", "-n", help="Drawn plants of --robust (default 20)."),
          seed: int = typer.Option(0, "--seed", help="Seed of the search design (and of --robust draws)."),
          budget: int = typer.Option(2000, "--budget", help="Candidate loops to simulate per controller."),
+         verify_integrator: str = typer.Option(
+             "rk45", "--verify-integrator",
+             help=f"Accurate integrator the answer (and each Pareto point) is re-run with, {words(INTEGRATORS)}; "
+                  "it must meet the specs there too."),
+         validate: Optional[int] = typer.Option(
+             None, "--validate", help="--robust: fresh plants the answer is validated on (default 1000); "
+                                      "its p95 must meet the specs."),
+         max_minutes: float = typer.Option(60.0, "--max-minutes",
+                                           help="Refuse a search estimated longer than this, before it runs."),
          json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
          out: Optional[Path] = typer.Option(None, "--out", help="Write the Pareto and tuned-response figures and the JSON here."),
          write: Optional[Path] = typer.Option(None, "--write", metavar="FILE",
@@ -712,8 +722,9 @@ def tune(plant: Path = PLANT_ARG,
             _ensure_out(out)
         text = read_plant_text(plant)
         with stderr.status("tuning ..."):
-            outcome = tune_plant(plant, controller, specs, weighting=weighting,
-                                 budget=budget, seed=seed, robust=robust, samples=samples)
+            outcome = tune_plant(plant, controller, specs, weighting=weighting, budget=budget, seed=seed,
+                                 robust=robust, samples=samples, verify_integrator=verify_integrator,
+                                 validate=validate, max_minutes=max_minutes)
         if json_out:
             _print_json(tune_json(outcome))
         else:

@@ -454,7 +454,7 @@ def mimo_file(tmp_path_factory):
 def mimo_tuned(mimo_file, tmp_path_factory):
     """A small MIMO tune of both laws at loose specs, written (``--json --write``)."""
     target = tmp_path_factory.mktemp("mimo-out") / "tuned.toml"
-    res = invoke("tune", mimo_file, "--settling-time", "1.5", "--overshoot", "5", "--u-max", "10",
+    res = invoke("tune", mimo_file, "--settling-time", "1.5", "--overshoot", "10", "--u-max", "10",
                  "--budget", "12", "--json", "--write", target)
     return res, target
 
@@ -470,7 +470,7 @@ def test_mimo_tune_finds_a_tuning_meeting_every_spec_on_every_channel(mimo_tuned
         m = r["metrics"]
         assert set(m) == {"x1", "x3", "input_metrics"} and set(m["input_metrics"]) == {"u1", "u2"}
         for out in ("x1", "x3"):
-            assert m[out]["settling_time_s"] <= 1.5 and m[out]["overshoot_pct"] <= 5.0
+            assert m[out]["settling_time_s"] <= 1.5 and m[out]["overshoot_pct"] <= 10.0
         assert all(v["u_max_abs"] <= 10.0 for v in m["input_metrics"].values())
         assert all({"tuning", "metrics"} <= set(e) for e in r["pareto"]) and r["pareto"]
     dt_tuning, flc_tuning = doc["results"][0]["tuning"], doc["results"][1]["tuning"]

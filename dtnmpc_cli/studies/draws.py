@@ -26,11 +26,13 @@ from ..settings import PlantSettings
 from ..spec import MonteCarloSpec
 from ..symbolic import SymbolicPlant
 
-__all__ = ["VarySpec", "parse_vary", "parse_vary_option", "draw_samples", "parameter_matrix",
+__all__ = ["VarySpec", "parse_vary", "parse_vary_option", "draw_samples", "parameter_matrix", "VALIDATION_STREAM",
            "iter_parameter_chunks", "check_draws", "check_seed", "check_samples", "DEFAULT_SEED", "MAX_SAMPLES"]
 
 #: The seed of a study when neither ``--seed`` nor ``montecarlo.seed`` is given.
 DEFAULT_SEED = 0
+#: The draw stream of ``tune --validate``: fresh plants, independent of the search's (stream 0).
+VALIDATION_STREAM = 1
 
 
 def _max_samples() -> int:
@@ -139,24 +141,32 @@ def parse_vary_option(option: str, plant: SymbolicPlant) -> VarySpec:
     return parse_vary(name.strip(), spec, plant, f"{parameter('vary')} {option}")
 
 
-def _streams(plant: SymbolicPlant, varies: Sequence[VarySpec], seed: int) -> list:
-    """One generator per varied parameter, seeded by (seed, declaration index)."""
-    return [(v, np.random.default_rng([int(seed), plant.parameter_names.index(v.name)])) for v in varies]
+def _streams(plant: SymbolicPlant, varies: Sequence[VarySpec], seed: int, stream: int = 0) -> list:
+    """One generator per varied parameter, seeded by (seed, declaration index[, stream])."""
+    return [(v, np.random.default_rng([int(seed), plant.parameter_names.index(v.name)]
+                                      + ([int(stream)] if stream else []))) for v in varies]
 
 
-def draw_samples(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int, seed: int
-                 ) -> dict[str, np.ndarray]:
+def draw_samples(plant: SymbolicPlant, varies: Sequence[VarySpec], samples: int, seed: int,
+                 stream: int = 0) -> dict[str, np.ndarray]:
     """Draw every varied parameter for all scenarios at once.
 
     One stream per parameter, seeded by (seed, declaration index), so the draws
     do not depend on how the scenarios are later split (:func:`iter_parameter_chunks`
     draws the same numbers chunk by chunk).
 
+    Parameters
+    ----------
+    stream : int
+        0 (the studies' draws), or another stream independent of it for the same seed
+        (seeded by (seed, declaration index, stream)): ``tune --validate`` draws fresh
+        plants from :data:`VALIDATION_STREAM`.
+
     Returns
     -------
     dict of str to numpy.ndarray of shape (samples,)
     """
-    return {v.name: v.draw(rng, samples) for v, rng in _streams(plant, varies, seed)}
+    return {v.name: v.draw(rng, samples) for v, rng in _streams(plant, varies, seed, stream)}
 
 
 def _unchecked_matrix(plant: SymbolicPlant, settings: PlantSettings, draws: dict[str, np.ndarray],
@@ -269,18 +279,21 @@ def check_seed(seed) -> int:
     return int(seed)
 
 
-def check_samples(samples) -> int:
+def check_samples(samples, name: str = "samples") -> int:
     """A study's number of scenarios, checked: a whole number, 1 .. :data:`MAX_SAMPLES`.
+
+    ``name`` is the parameter the messages name (``samples``, or ``validate`` for tune's
+    fresh plants).
 
     Raises
     ------
     SpecError
     """
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)):
-        raise SpecError(f"{parameter('samples')} must be a whole number, got {samples!r}")
+        raise SpecError(f"{parameter(name)} must be a whole number, got {samples!r}")
     if samples < 1:
-        raise SpecError(f"{parameter('samples')} must be at least 1, got {samples}")
+        raise SpecError(f"{parameter(name)} must be at least 1, got {samples}")
     if samples > MAX_SAMPLES:
-        raise SpecError(f"{parameter('samples')} {samples} is above the limit of {MAX_SAMPLES} scenarios per study; "
+        raise SpecError(f"{parameter(name)} {samples} is above the limit of {MAX_SAMPLES} scenarios per study; "
                         "split the study into several seeds")
     return int(samples)

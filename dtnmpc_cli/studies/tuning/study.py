@@ -29,16 +29,19 @@ from ...controllers import design, has_virtual_input
 from ...errors import SpecError, parameter
 from ...metrics import METRIC_NAMES
 from ...settings import PlantSettings
+from ...setup import simulation_settings
+from ...spec import SimulationSpec
 from ...stability import local_stability
 from ...symbolic import SymbolicPlant
+from ..memory import DEFAULT_MEMORY_BUDGET_GIB, study_plan
 from ..memory import format_gib as gib
-from ..memory import study_plan
 from .laws import law_search
 from .results import channel_metric_dict, metric_dict
 from .spaces import Candidate
 from .specs import Specs, worst_case
 
-__all__ = ["TuningStudy", "plan_lanes", "SCREEN_FRACTION", "REFINE_ROUNDS", "MAX_LANES", "MAX_PARETO"]
+__all__ = ["TuningStudy", "plan_lanes", "check_pool_memory", "SCREEN_FRACTION", "REFINE_ROUNDS", "MAX_LANES",
+           "MAX_PARETO", "POOL_BYTES_PER_CANDIDATE", "PROBE_LANES", "PROBE_STEPS"]
 
 #: Share of the budget spent on the space-filling screen.
 SCREEN_FRACTION = 0.5
@@ -48,6 +51,11 @@ REFINE_ROUNDS = 4
 MAX_LANES = 4000
 #: Largest Pareto set reported.
 MAX_PARETO = 40
+#: Bytes the search keeps per evaluated candidate: its tuning, unit point, metrics and verdicts
+#: (about 2 KiB measured on the pendulum; a margin for several channels and the robust summary).
+POOL_BYTES_PER_CANDIDATE = 8192
+#: Lanes and steps of the probe that times a search before it runs (:meth:`TuningStudy.estimate_seconds`).
+PROBE_LANES, PROBE_STEPS = 256, 100
 
 
 @dataclass(eq=False)
@@ -101,6 +109,23 @@ def plan_lanes(plant: SymbolicPlant, settings: PlantSettings, scenarios: int,
     return plan.chunk
 
 
+def check_pool_memory(budget: int, controllers: int, memory_budget_gib: float | None = None) -> None:
+    """Refuse a ``--budget`` whose evaluated candidates alone exceed the memory budget.
+
+    Raises
+    ------
+    SpecError
+        With the estimate and the largest budget that fits.
+    """
+    limit = (DEFAULT_MEMORY_BUDGET_GIB if memory_budget_gib is None else float(memory_budget_gib)) * 2 ** 30
+    need = (int(budget) + 1) * int(controllers) * POOL_BYTES_PER_CANDIDATE
+    if need > limit:
+        fits = max(1, int(limit // (POOL_BYTES_PER_CANDIDATE * max(1, controllers))) - 1)
+        raise SpecError(f"{parameter('budget')} {budget} keeps an estimated {gib(need)} of candidates "
+                        f"({POOL_BYTES_PER_CANDIDATE} bytes each, {controllers} controller(s)), above the memory "
+                        f"budget of {limit / 2 ** 30:g} GiB; the largest budget that fits is {fits}")
+
+
 class TuningStudy:
     """The search for one controller (one or several DT-NMPC weightings).
 
@@ -135,11 +160,59 @@ class TuningStudy:
         self.mimo = plant.m > 1
         self.spaces = law_search(controller).spaces(plant, analysis, weightings, self.dt)
         self.base = design(analysis, controller, dt=self.dt, parametric=True)
-        nominal = np.asarray(self.settings.plant_parameter_values, dtype=float)[None, :]
-        self.scenarios = nominal if scenario_parameters is None else np.vstack([nominal, scenario_parameters])
-        self.lanes_per_chunk = plan_lanes(plant, self.settings, len(self.scenarios), memory_budget_gib)
+        self.memory_budget_gib = memory_budget_gib
+        self.set_scenarios(scenario_parameters)
         self.pool = _Pool()
         self._stability: dict = {}
+
+    def set_scenarios(self, scenario_parameters: np.ndarray | None) -> None:
+        """The plants each candidate runs on: the nominal one, then ``scenario_parameters`` (robust mode).
+
+        Raises
+        ------
+        SpecError
+            When one candidate's runs would exceed the memory budget.
+        """
+        nominal = np.asarray(self.settings.plant_parameter_values, dtype=float)[None, :]
+        self.scenarios = nominal if scenario_parameters is None else np.vstack([nominal, scenario_parameters])
+        self.lanes_per_chunk = plan_lanes(self.plant, self.settings, len(self.scenarios), self.memory_budget_gib)
+
+    def estimate_seconds(self, current: Candidate, budget: int, validate: int = 0, verify_runs: int = 0,
+                         verify_integrator: str = "rk45", scenarios: int | None = None) -> tuple[float, float]:
+        """Wall time of the whole search of this controller, timed on a probe before it runs.
+
+        The probe runs :data:`PROBE_LANES` lanes of the file's candidate for :data:`PROBE_STEPS`
+        steps (fewer lanes and steps run per lane-step slower, so the estimate errs long), and
+        one run of ``verify_integrator`` of as many steps; the search then costs (budget + 1)
+        candidates x S scenarios x K steps of lanes, the validation ``validate`` x K, and the
+        verification ``verify_runs`` single runs of K steps. ``scenarios`` is S (default: the
+        study's), so a robust search is bounded before its plants are drawn.
+
+        Returns
+        -------
+        (per_candidate, fixed) : float, float
+            Seconds per candidate of the search, and of what does not depend on the budget
+            (the validation and the verification).
+        """
+        import time  # start-up time: only a search times itself
+        steps = max(1, int(round(float(self.settings.simulation.t_final) / self.dt)))
+        probe_steps = min(steps, PROBE_STEPS)
+        S = len(self.scenarios) if scenarios is None else int(scenarios)
+        lanes = max(1, min(PROBE_LANES, self.lanes_per_chunk, (budget + 1) * S))
+        short = simulation_settings(self.settings, t_final=probe_steps * self.dt)
+        values = np.tile(np.asarray(current.values, dtype=float), (lanes, 1))
+        P = np.tile(self.scenarios, (lanes, 1))[:lanes]
+        start = time.perf_counter()
+        self._run_lanes(values, P, short)
+        per_lane_step = (time.perf_counter() - start) / (lanes * probe_steps)
+        per_verify_step = 0.0
+        if verify_runs:
+            start = time.perf_counter()
+            accurate = simulation_settings(self.settings, t_final=probe_steps * self.dt, integrator=verify_integrator)
+            self._run_lanes(values[:1], P[:1], accurate)
+            per_verify_step = (time.perf_counter() - start) / probe_steps
+        return (per_lane_step * S * steps,
+                per_lane_step * validate * steps + per_verify_step * verify_runs * steps)
 
     # -- evaluation
     def evaluate(self, cands: list[Candidate], units: list | None = None) -> None:
@@ -172,7 +245,24 @@ class TuningStudy:
         self.pool.candidates.extend(cands)
         self.pool.units.extend(units if units is not None else [None] * len(cands))
 
-    def _run_lanes(self, values: np.ndarray, P: np.ndarray) -> tuple[dict, np.ndarray]:
+    def run_candidate(self, i: int, P: np.ndarray, simulation: SimulationSpec | None = None
+                      ) -> tuple[dict, np.ndarray]:
+        """Candidate i on the plants P (shape (L, p)), with other simulation settings if given.
+
+        What the search measures, elsewhere: the verification with an accurate integrator
+        (``simulation`` with ``integrator = "rk45"``) and the validation on fresh draws.
+
+        Returns
+        -------
+        metrics : dict of numpy.ndarray, shape (L,)
+            Worst-case columns for m > 1 (and ``"per_channel"``: shape (L, m) each).
+        complete : numpy.ndarray of bool, shape (L,)
+        """
+        values = np.tile(np.asarray(self.pool.candidates[i].values, dtype=float), (len(P), 1))
+        return self._run_lanes(values, np.asarray(P, dtype=float), simulation)
+
+    def _run_lanes(self, values: np.ndarray, P: np.ndarray,
+                   simulation: SimulationSpec | None = None) -> tuple[dict, np.ndarray]:
         """Metrics of L lanes, lane i with tuning values[i] (shape (L, k)) on plant parameters P[i].
 
         Returns
@@ -184,7 +274,8 @@ class TuningStudy:
         """
         L = values.shape[0]
         parts, oks = [], []
-        backward_euler = self.settings.simulation.integrator == "backward-euler"
+        simulation = self.settings.simulation if simulation is None else simulation
+        backward_euler = simulation.integrator == "backward-euler"
         # the batch simulator runs rk45 / radau lane by lane through the single-run simulator,
         # which takes one value per tuning symbol: there, one lane per call
         step = self.lanes_per_chunk if backward_euler else 1
@@ -194,7 +285,7 @@ class TuningStudy:
                 law = self.base.with_tuning_values([values[lo:hi, j].copy() for j in range(values.shape[1])])
             else:
                 law = self.base.with_tuning_values([float(v) for v in values[lo]])
-            traj = simulate_batch(self.plant, law, P[lo:hi], settings=self.settings)
+            traj = simulate_batch(self.plant, law, P[lo:hi], settings=self.settings, simulation=simulation)
             assert isinstance(traj, BatchTrajectory)  # keep="trajectories"
             parts.append(traj.measure(has_virtual_input(self.controller)))
             oks.append(traj.status == STATUS_CODES["ok"])
@@ -240,14 +331,21 @@ class TuningStudy:
                 self._stability[c.key] = (None, None, f"not computed: {exc}")
         return self._stability[c.key]
 
+    def feasible_order(self):
+        """The feasible candidates whose sampled-data loop is stable, least IAE first (a generator:
+        each stability check, about a millisecond, is made when the candidate is reached)."""
+        feasible, _, objective = self.scores()
+        for i in np.lexsort((objective, ~feasible)):  # feasible first, then by IAE
+            if not feasible[i]:
+                return
+            if self.stable(int(i))[0] is True:
+                yield int(i)
+
     def best_eligible(self) -> tuple[int | None, bool]:
         """(index, feasible): the least-IAE feasible stable candidate, else the nearest stable one."""
+        for i in self.feasible_order():
+            return i, True
         feasible, total, objective = self.scores()
-        order = [i for i in np.lexsort((objective, ~feasible)) if feasible[i]]  # feasible first, then by IAE
-        # every candidate in turn until one is stable (a check costs about a millisecond)
-        for i in order:
-            if self.stable(int(i))[0] is True:
-                return int(i), True
         near = [i for i in np.lexsort((objective, total)) if np.isfinite(total[i])]
         for i in near:
             if self.stable(int(i))[0] is True:
