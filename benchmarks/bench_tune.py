@@ -9,6 +9,10 @@ the parametric law, screening, refining, the stability checks and the Pareto
 set included). Baseline, in the same run: the single-run simulator looped over
 candidates with the same law (compiled once). Target: N >= 2000 in <= 60 s on
 one core.
+
+Then the checks on the plant (docs/tune.md): the same search alone against the
+verification of its answer and of every Pareto point with rk45, timed in the
+same run; target: at most 30 % of the search.
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ from dtnmpc_cli.pipeline import load_plant
 from dtnmpc_cli.plants import shipped_plant
 from dtnmpc_cli.simulate import simulate
 from dtnmpc_cli.studies.tuning import Specs, TuningStudy, dtnmpc_candidate, tune
+from dtnmpc_cli.studies.tuning.search import prepare_study
+from dtnmpc_cli.studies.tuning.verification import first_verified, verify_pareto
 
 
 def main() -> None:
@@ -58,6 +64,26 @@ def main() -> None:
     print(f"batch only  : {args.budget} loops in {el_b:7.2f} s  = {args.budget / el_b:8.1f} loops/s")
     print(f"speed-up of the whole search over looping single runs: {rate / loop_rate:.1f}x; "
           f"target {'met' if r.evaluated >= 2000 and el <= 60 else 'NOT met'} (>= 2000 loops in <= 60 s)")
+
+    # the checks on the plant against the search alone, same run: the search as it ran before them
+    # (screen, refine, pick the least-IAE stable candidate, its Pareto set), then the verification of
+    # the answer and of every Pareto point with rk45
+    specs = Specs(3.0, 0.5, 75.0)
+    t0 = time.perf_counter()
+    bare, current = prepare_study(plant, plant_settings, "dtnmpc", specs)
+    bare.run(args.budget, 0, extra=[current])
+    best, _ = bare.best_eligible()
+    front = bare.pareto(best)
+    el_search = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if best is not None:
+        first_verified(bare, bare.feasible_order())
+    verify_pareto(bare, front)
+    el_verify = time.perf_counter() - t0
+    share = el_verify / el_search
+    print(f"search alone: {el_search:7.2f} s; verification (answer + {len(front)} Pareto points, rk45): "
+          f"{el_verify:7.2f} s = {100 * share:.0f} % of the search; target <= 30 %: "
+          f"{'met' if share <= 0.3 else 'NOT met'}")
 
 
 if __name__ == "__main__":
