@@ -143,3 +143,84 @@ def test_check_json_of_one_input_has_zero_dynamics_only_below_the_order(name, mi
         assert zd["zeros"] == [[pytest.approx(-0.1 / (2 * 0.5 * np.sqrt(h2)), rel=1e-9), 0.0]]
     else:  # the TORA's internal oscillator: zeros +-j, on the imaginary axis
         assert sorted(z[1] for z in zd["zeros"]) == [pytest.approx(-1.0), pytest.approx(1.0)]
+
+
+# ------------------------------------------------------------------ tune --json
+
+@pytest.fixture(scope="module")
+def tuned():
+    from dtnmpc_cli.studies.tuning import Specs, tune_plant
+    return tune_plant(PLANTS_DIR / "flexible_joint.toml", "flc",
+                      Specs(settling_time_s=3.0, overshoot_pct=0.5, u_max_abs=75.0), budget=3)
+
+
+def _noisy(metrics: dict) -> dict:
+    """Metrics as an accurate re-run or a percentile may carry them: representation noise, round-off, NaN."""
+    return {**metrics, "settling_time_s": 1.4800000000000002, "steady_state_error": -2.95e-156,
+            "overshoot_pct": 1e-13, "rise_time_s": float("nan"), "iae": 2.5100000000000002}
+
+
+def test_tune_json_cleans_every_metric_as_simulate_does(tuned):
+    import dataclasses
+    import math
+
+    from dtnmpc_cli.output.documents import dumps, tune_json
+    r = tuned.results[0]
+    m = _noisy(r.metrics)
+    ver = {"integrator": "rk45", "dt": 0.01, "metrics": m, "meets_specs": False,
+           "misses": [{"spec": "overshoot_pct", "limit": 0.5, "value": 0.9600000000000001, "by": 0.46}], "checked": 2}
+    val = {"samples": 50, "seed": 7, "share_meeting_specs": 0.9, "share_lower_95": 0.7819999999999999,
+           "p95": {"settling_time_s": 1.4812345, "overshoot_pct": 1e-13, "u_max_abs": None,
+                   "steady_state_error": -2.95e-156}, "failed": 0, "meets_specs": True, "misses": []}
+    r = dataclasses.replace(
+        r, metrics=m, current={**r.current, "metrics": _noisy(r.current["metrics"])},
+        pareto=[{**e, "metrics": _noisy(e["metrics"]),
+                 "verification": {"integrator": "rk45", "metrics": _noisy(e["metrics"]), "meets_specs": True}}
+                for e in r.pareto],
+        robust={"p95": {"settling_time_s": 1.4812345, "steady_state_error": -2.95e-156}, "failed": 0, "samples": 5},
+        verification=ver, validation=val)
+    doc = json.loads(dumps(tune_json(dataclasses.replace(tuned, results=(r,)))))
+    (d,) = doc["results"]
+    assert d["verification"]["integrator"] == "rk45" and d["verification"]["checked"] == 2
+    assert d["verification"]["misses"][0]["value"] == 0.96
+    assert d["validation"]["share_lower_95"] == 0.782 and d["validation"]["samples"] == 50
+    runs = [d["metrics"], d["current"]["metrics"], d["verification"]["metrics"],
+            *[e["metrics"] for e in d["pareto"]], *[e["verification"]["metrics"] for e in d["pareto"]]]
+    assert d["pareto"] and all(e["verification"]["meets_specs"] is True for e in d["pareto"])
+    for mm in runs:  # on the dt grid, round-off 0, no NaN, noise gone
+        assert mm["settling_time_s"] == 1.48 and mm["steady_state_error"] == 0.0 and mm["overshoot_pct"] == 0.0
+        assert mm["rise_time_s"] is None and mm["iae"] == 2.51
+        assert isinstance(mm["u_max_abs"], float) and mm["u_max_abs"] > 0
+    for p95 in (d["robust"]["p95"], d["validation"]["p95"]):  # percentiles: off the grid, round-off 0
+        assert p95["settling_time_s"] == 1.4812345 and p95["steady_state_error"] == 0.0
+    assert d["validation"]["p95"]["overshoot_pct"] == 0.0 and d["validation"]["p95"]["u_max_abs"] is None
+    # a result without the new records has none of their keys; its other numbers are unchanged
+    plain = tune_json(tuned)["results"][0]
+    assert "verification" not in plain and "validation" not in plain
+    assert plain["tuning"] == tuned.results[0].tuning and plain["misses"] == tuned.results[0].misses
+    for k, v in tuned.results[0].metrics.items():
+        assert plain["metrics"][k] == pytest.approx(v, rel=1e-11, abs=1e-12) or (v is None and plain["metrics"][k] is None)
+    assert not any(isinstance(v, float) and not math.isfinite(v) for v in plain["metrics"].values())
+
+
+def test_tune_json_cleans_each_channel_of_several_outputs():
+    import dataclasses
+    from types import SimpleNamespace
+
+    from dtnmpc_cli.output.documents import tune_result_json
+    from dtnmpc_cli.pipeline import load_plant
+    from dtnmpc_cli.studies.tuning import TuneResult
+    plant, settings = load_plant(PLANTS_DIR / "two_link_arm.toml")
+    ch = {"settling_time_s": 1.0000000000000002, "steady_state_error": 3e-17, "overshoot_pct": 2.0}
+    ins = {"u_max_abs": 10.0, "du_max_abs": 1e-14}
+    m = {name: dict(ch) for name in plant.output_names} | {"input_metrics": {n: dict(ins) for n in plant.input_names}}
+    r = TuneResult("flc", True, {"bessel_settling_time": [1.0, 1.0]}, m, [], 1, [], {"tuning": None, "metrics": m}, {})
+    outcome = SimpleNamespace(plant=plant, settings=settings)
+    d = tune_result_json(dataclasses.replace(r, verification={"integrator": "rk45", "dt": 0.01, "metrics": m,
+                                                              "meets_specs": True, "misses": [], "checked": 1}),
+                         outcome)
+    for mm in (d["metrics"], d["current"]["metrics"], d["verification"]["metrics"]):
+        for name in plant.output_names:
+            assert mm[name] == {"settling_time_s": 1.0, "steady_state_error": 0.0, "overshoot_pct": 2.0}
+        for name in plant.input_names:
+            assert mm["input_metrics"][name] == {"u_max_abs": 10.0, "du_max_abs": 0.0}

@@ -10,7 +10,7 @@ carries representation noise and none carries NaN or inf (they are null).
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -244,22 +244,126 @@ def basin_json(result) -> dict:
             "results": res, "warnings": list(result.warnings)}
 
 
-def tune_result_json(r) -> dict:
-    """One controller's part of the ``tune --json`` document (a :class:`~dtnmpc_cli.studies.tuning.TuneResult`)."""
+class _StepScale(NamedTuple):
+    """What :func:`~dtnmpc_cli.formatting.clean_metrics` reads of a channel (a tune document has no
+    trajectory): y(0) and r(t_final), each a 1-tuple, and the dt grid (None: no grid)."""
+
+    y: tuple
+    r: tuple
+    dt: float | None
+
+
+def _tune_scales(outcome) -> dict:
+    """Each output's :class:`_StepScale` of a tune run (output name -> scale): y0 = h_i(x0) on the simulated
+    plant, r_i(t_final) with the nominal parameters and the run's dt, as ``simulate`` reads them off its
+    trajectory."""
+    plant, settings = outcome.plant, outcome.settings
+    dt, t_final = float(settings.simulation.dt), float(settings.simulation.t_final)
+    subs = dict(zip(plant.states, (float(v) for v in settings.x0)))
+    subs.update(zip(plant.parameters, (float(v) for v in settings.plant_parameter_values)))
+    try:
+        refs = settings.nominal_references(plant, t_final)
+    except (TypeError, ValueError):
+        refs = [float("nan")] * plant.m
+    out = {}
+    for name, h, r in zip(plant.output_names, plant.outputs, refs):
+        try:
+            y0 = float(h.subs(subs))
+        except (TypeError, ValueError):
+            y0 = float("nan")
+        out[name] = _StepScale((y0,), (r,), dt)
+    return out
+
+
+def _largest_step(scales: dict) -> _StepScale | None:
+    """The scale of the output with the largest step (the worst-case columns' error scale)."""
+    def step(s):
+        v = abs(s.r[0] - s.y[0])
+        return v if v == v else -1.0  # NaN last
+    return max(scales.values(), key=step, default=None)
+
+
+def _clean_tune_metrics(metrics, scales: dict | None, dt: float | None = None, grid: bool = True):
+    """One tune metrics dict cleaned as ``simulate --json`` cleans a run's: times on the dt grid, the
+    steady-state error round-off relative to the step, the overshoot relative to 100 %, max |u - u_d| relative
+    to max |u|. Per-channel form (several outputs) by channel; a worst-case dict at the largest step.
+
+    Parameters
+    ----------
+    metrics : dict or None
+    scales : dict or None
+        :func:`_tune_scales` (None: no step known, the other rules still apply).
+    dt : float, optional
+        The grid of these metrics when it is not the run's (an accurate re-run's).
+    grid : bool
+        False for percentiles over drawn plants, which lie off the grid.
+    """
+    if not isinstance(metrics, dict):
+        return metrics
+    scales = scales or {}
+
+    def scale(s):
+        s = s or _StepScale((), (), None)
+        return s._replace(dt=(dt if dt is not None else s.dt) if grid else None)
+
+    if "input_metrics" in metrics:  # several outputs: keyed by output name, and input_metrics by input name
+        out = {}
+        for name, vals in metrics.items():
+            if name == "input_metrics":
+                out[name] = {u: {k: clean_number(v, d.get("u_max_abs") if k == "du_max_abs" else None)
+                                 for k, v in d.items()} for u, d in vals.items()}
+            else:
+                out[name] = clean_metrics(vals, scale(scales.get(name)))
+        return out
+    return clean_metrics(metrics, scale(_largest_step(scales)))
+
+
+def _with(d, key: str, value):
+    """A copy of dict ``d`` with ``key`` replaced (``d`` itself when it is not a dict or has no ``key``)."""
+    if not isinstance(d, dict) or key not in d:
+        return d
+    return {**d, key: value}
+
+
+def tune_result_json(r, outcome=None) -> dict:
+    """One controller's part of the ``tune --json`` document (a :class:`~dtnmpc_cli.studies.tuning.TuneResult`).
+
+    Every metrics dict in it (the chosen and current tuning's, the Pareto points', the percentiles, the
+    verification's and the validation's) is cleaned as ``simulate --json`` cleans a run's; ``outcome`` (the
+    :class:`~dtnmpc_cli.studies.tuning.TuneOutcome`) gives the step and the dt grid they are cleaned against.
+    """
+    scales = None if outcome is None else _tune_scales(outcome)
+    ver = r.verification
+    ver_dt = ver.get("dt") if isinstance(ver, dict) else None
+
+    def clean(m, **kw):
+        return _clean_tune_metrics(m, scales, **kw)
+
+    def point(e):
+        e = _with(e, "metrics", clean(e.get("metrics")))
+        v = e.get("verification")
+        return _with(e, "verification", _with(v, "metrics", clean(v.get("metrics") if isinstance(v, dict) else None,
+                                                                  dt=ver_dt)))
+
     d = {"controller": r.controller, "feasible": r.feasible, "tuning": r.tuning,
-         "metrics": r.metrics, "evaluated": r.evaluated, "pareto": r.pareto,
-         "misses": r.misses, "current": r.current, "stability": r.stability}
+         "metrics": clean(r.metrics), "evaluated": r.evaluated, "pareto": [point(e) for e in r.pareto],
+         "misses": r.misses, "current": _with(r.current, "metrics", clean(r.current.get("metrics"))),
+         "stability": r.stability}
     if r.robust is not None:
-        d["robust"] = r.robust
+        d["robust"] = _with(r.robust, "p95", clean(r.robust.get("p95"), grid=False))
     if r.note:
         d["note"] = r.note
+    if ver is not None:
+        d["verification"] = _with(ver, "metrics", clean(ver.get("metrics"), dt=ver_dt))
+    if r.validation is not None:
+        d["validation"] = _with(r.validation, "p95", clean(r.validation.get("p95"), grid=False))
     return d
 
 
 def tune_json(outcome) -> dict:
     """The ``tune --json`` document (a :class:`~dtnmpc_cli.studies.tuning.TuneOutcome`)."""
     d = {"plant": outcome.plant.name, "specs": outcome.specs.as_dict(),
-         "results": [tune_result_json(r) for r in outcome.results], "budget": outcome.budget,
+         "results": [tune_result_json(r, outcome) for r in outcome.results], "budget": outcome.budget,
          "seed": outcome.seed, "warnings": list(outcome.warnings)}
     if outcome.robust is not None:
         d["robust"] = outcome.robust
