@@ -127,3 +127,83 @@ def test_check_text_of_one_input_prints_zero_dynamics_only_below_the_order():
     assert "zero dynamics: dimension 1: stable (minimum phase): the zeros of the linearisation" in out
     out = runner.invoke(app, ["check", str(PLANTS_DIR / "pendulum.toml")], env={"COLUMNS": "100"}).output
     assert "zero dynamics" not in out
+
+
+# ------------------------------------------------------------------ tune
+
+@pytest.fixture(scope="module")
+def tuned():
+    from dtnmpc_cli.studies.tuning import Specs, tune_plant
+    return tune_plant(PLANTS_DIR / "flexible_joint.toml", "both",
+                      Specs(settling_time_s=3.0, overshoot_pct=0.5, u_max_abs=75.0), budget=3)
+
+
+def _tune_text(outcome, width: int = 200) -> str:
+    from rich.console import Console
+
+    from dtnmpc_cli.output.console import tune_renderables
+    console = Console(width=width, record=True, file=open("/dev/null", "w"))  # noqa: SIM115
+    for part in tune_renderables(outcome):
+        console.print(part)
+    return console.export_text()
+
+
+def test_tune_table_uses_simulates_labels_units_and_words(tuned):
+    text = _tune_text(tuned)
+    assert "specs: settling time <= 3 s, overshoot <= 0.5 %, max |u| <= 75 V;" in text
+    for label in ("settling time (2 %), s", "overshoot, %", "max |u|, V", "rise time 10-90 %, s", "IAE"):
+        assert f"│ {label} " in text, label
+    assert "settling_time_s" not in text and "u_max_abs" not in text and "n/a" not in text
+    # the file's DT-NMPC tuning does not settle: said as simulate says it
+    dt = next(r for r in tuned.results if r.controller == "dtnmpc")
+    assert dt.current["metrics"]["settling_time_s"] is None
+    assert "not settled" in text
+    assert "misses overshoot <= 0.5 %: " in text
+    assert "max |u| <= 75 :" not in text  # no unit-less spec with a dangling space
+    assert "max |u|, V" in text.split("Pareto set")[1] and "settling, s" in text  # the Pareto table's columns too
+
+
+def test_tune_table_renders_the_accurate_check_and_the_validation(tuned):
+    import dataclasses
+    r = next(r for r in tuned.results if r.controller == "flc")
+    vm = {**r.metrics, "settling_time_s": 1.93, "overshoot_pct": 0.41, "u_max_abs": 58.2}
+    ver = {"integrator": "rk45", "dt": 0.01, "metrics": vm, "meets_specs": False, "checked": 3,
+           "misses": [{"spec": "u_max_abs", "limit": 75.0, "value": 80.5, "by": 5.5}]}
+    val = {"samples": 200, "seed": 11, "share_meeting_specs": 0.955, "share_lower_95": 0.9163,
+           "p95": {"settling_time_s": 2.51, "overshoot_pct": 0.47, "u_max_abs": 70.1}, "failed": 2,
+           "meets_specs": True, "misses": []}
+    pareto = [{**e, "verification": {"integrator": "rk45", "metrics": e["metrics"], "meets_specs": i % 2 == 0}}
+              for i, e in enumerate(r.pareto)]
+    r2 = dataclasses.replace(r, verification=ver, validation=val, pareto=pareto)
+    text = _tune_text(dataclasses.replace(tuned, results=(r2,)))
+    head = next(line for line in text.splitlines() if "nearest" in line or "tuned" in line)
+    assert "rk45 check" in head and "same, dt = 0.01 s" in text
+    row = next(line for line in text.splitlines() if line.startswith("│ settling time (2 %), s"))
+    assert row.rstrip("│ ").endswith("1.93")
+    assert next(line for line in text.splitlines() if line.startswith("│ max |u|, V")).rstrip("│ ").endswith("58.2")
+    assert next(line for line in text.splitlines() if line.startswith("│ specs")).rstrip("│ ").endswith("misses")
+    assert "rk45 check misses max |u| <= 75 V: 80.5 (by 5.5)" in text
+    assert "rk45 check: 3 candidate(s) re-run" in text
+    assert ("validated on 200 fresh plants (seed 11): 95.5 % meet every spec (95 % lower bound 91.63 %), p95 "
+            "settling time 2.51 s, overshoot 0.47 %, max |u| 70.1 V; 2 runs failed: meets the specs") in text
+    pareto_text = text.split("Pareto set")[1]
+    assert "rk45" in pareto_text.splitlines()[2]  # a column header
+    assert pareto_text.count("meets") == (len(pareto) + 1) // 2 and pareto_text.count("misses") == len(pareto) // 2
+    # without the records the table is as before: no check column, no validation line
+    plain = _tune_text(dataclasses.replace(tuned, results=(r,)))
+    assert "rk45" not in plain and "validated" not in plain and "│ specs" not in plain
+
+
+def test_tune_spec_line_of_several_inputs_with_different_units_has_no_u_unit():
+    from types import SimpleNamespace
+
+    from dtnmpc_cli.output.console import _input_unit, _spec_text
+    from dtnmpc_cli.pipeline import load_plant
+    plant, _ = load_plant(PLANTS_DIR / "planar_vtol.toml")
+    units = {plant.unit(n) for n in plant.input_names}
+    assert _input_unit(plant) == (units.pop() if len(units) == 1 else "")
+    assert _spec_text("u_max_abs", 75.0, "") == "max |u| <= 75"
+    assert _spec_text("u_max_abs", 75.0, "V") == "max |u| <= 75 V"
+    assert _spec_text("settling_time_s", 3.0, "V") == "settling time <= 3 s"
+    two = SimpleNamespace(input_names=("a", "b"), unit={"a": "N", "b": "N m"}.get)
+    assert _input_unit(two) == ""

@@ -307,6 +307,21 @@ def basin_renderables(result) -> list:
 
 _SPEC_WORDS = {"settling_time_s": ("settling time", "s"), "overshoot_pct": ("overshoot", "%"),
                "u_max_abs": ("max |u|", "")}
+#: The rows of a tune table: the spec metrics, then rise time and IAE (as simulate labels them).
+_TUNE_ROWS = ("settling_time_s", "overshoot_pct", "u_max_abs", "rise_time_s", "iae")
+
+
+def _input_unit(plant) -> str:
+    """The unit of u for a tune table: the input's, or the inputs' common one ("" when they differ)."""
+    units = {plant.unit(name) for name in plant.input_names}
+    return units.pop() if len(units) == 1 else ""
+
+
+def _spec_text(key: str, limit: float, unit_u: str) -> str:
+    """``settling time <= 3 s``: a spec with its unit (u's for max |u|, none when it is not known)."""
+    word, unit = _SPEC_WORDS.get(key, (key, ""))
+    unit = unit_u if key == "u_max_abs" else unit
+    return f"{word} <= {limit:g}" + (f" {unit}" if unit else "")
 
 
 def _fmt_tuning(t: dict | None) -> str:
@@ -315,12 +330,50 @@ def _fmt_tuning(t: dict | None) -> str:
     return ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}" for k, v in t.items())
 
 
+def _meets_word(v) -> str:
+    return {True: "[green]meets[/]", False: "[red]misses[/]"}.get(v, "-")
+
+
+def _miss_lines(misses, plant, unit_u: str, prefix: str = "misses") -> list[str]:
+    """One line per missed spec: the spec with its unit, the value and by how much (plain text)."""
+    lines = []
+    for m in misses:
+        channel = m.get("channel")
+        unit = plant.unit(channel) if channel and m["spec"] == "u_max_abs" else unit_u
+        spec = _spec_text(m["spec"], m["limit"], unit) if m["spec"] in _SPEC_WORDS else f"{m['spec']} <= {m['limit']:g}"
+        where = f" ({channel})" if channel else ""
+        if m["value"] is None:
+            lines.append(f"{prefix} {spec}{where}: not defined (did not settle / failed)")
+        else:
+            lines.append(f"{prefix} {spec}{where}: {m['value']:.4g} (by {m['by']:.3g})")
+    return lines
+
+
+def _validation_line(v: dict, unit_u: str) -> str:
+    """The validation of a robust tuning on fresh plants, in one sentence (plain text)."""
+    from ..studies.tuning import SPEC_KEYS  # start-up time: only tune loads the study
+    p95 = v.get("p95") or {}
+    parts = []
+    for k in SPEC_KEYS:
+        word, unit = _SPEC_WORDS[k]
+        unit = unit_u if k == "u_max_abs" else unit
+        value = p95.get(k)
+        parts.append(f"{word} {metric_cell(value, k)}" + (f" {unit}" if unit and value is not None else ""))
+    failed = f"; {v['failed']} runs failed" if v.get("failed") else ""
+    return (f"validated on {v['samples']} fresh plants (seed {v['seed']}): {100 * v['share_meeting_specs']:.4g} % "
+            f"meet every spec (95 % lower bound {100 * v['share_lower_95']:.4g} %), p95 " + ", ".join(parts)
+            + failed + (": meets the specs" if v.get("meets_specs") else ": misses the specs"))
+
+
 def tune_renderables(outcome) -> list:
-    """Rich renderables: per controller, the best tuning beside the file's, the misses, the Pareto set."""
+    """Rich renderables: per controller, the best tuning beside the file's (and its accurate re-run), the misses,
+    the validation on fresh plants, the Pareto set. Rows and units as ``simulate`` labels them."""
     from ..studies.tuning import SPEC_KEYS, worst_case_metrics  # start-up time: only tune loads the study
     parts: list = []
+    plant = outcome.plant
+    unit_u = _input_unit(plant)
     specs = outcome.specs.as_dict()
-    spec_line = ", ".join(f"{_SPEC_WORDS[k][0]} <= {v:g} {_SPEC_WORDS[k][1]}".rstrip() for k, v in specs.items())
+    spec_line = ", ".join(_spec_text(k, v, unit_u) for k, v in specs.items())
     parts.append(Text(f"dtnmpc tune: {outcome.plant.name}; specs: {spec_line or 'none'}; "
                       f"least IAE among the tunings meeting them with a stable sampled-data loop"))
     if outcome.robust:
@@ -330,56 +383,92 @@ def tune_renderables(outcome) -> list:
     if mimo:
         parts.append(Text("every spec holds on every channel: the rows show the worst channel (the largest "
                           "settling time, overshoot, rise time and max |u|; IAE summed over the outputs)"))
+
+    def label(key: str) -> str:
+        if key == "iae" and mimo:
+            return "IAE (sum)"
+        return ("worst " if mimo else "") + metric_label(key, unit_u, with_unit=("u_max_abs",))
+
+    def cell(metrics, key: str) -> str:
+        return "-" if metrics is None else metric_cell(metrics.get(key), key)
+
     for r in outcome.results:
         head = "[green]meets every spec[/]" if r.feasible else "[red]no tuning meets every spec[/]"
+        ver = r.verification
         t = Table(title=f"{r.controller}: {head} ({r.evaluated} loops)", title_justify="left")
         t.add_column("")
         t.add_column("tuned" if r.feasible else "nearest")
         t.add_column("file's current")
-        t.add_row("tuning", escape(_fmt_tuning(r.tuning)), escape(_fmt_tuning(r.current["tuning"])))
+        if ver is not None:
+            t.add_column(escape(f"{ver['integrator']} check"))
+        extra = [""] if ver is not None else []
+        vm = None if ver is None else worst_case_metrics(ver.get("metrics"))
+        t.add_row("tuning", escape(_fmt_tuning(r.tuning)), escape(_fmt_tuning(r.current["tuning"])),
+                  *([f"same, dt = {ver['dt']:g} s"] if ver is not None else []))
         cm, rm = worst_case_metrics(r.current["metrics"]), worst_case_metrics(r.metrics)
-        for key in ("settling_time_s", "overshoot_pct", "u_max_abs", "rise_time_s", "iae"):
-            t.add_row(("worst " if mimo else "") + key if key != "iae" or not mimo else "iae (sum)",
-                      format_number(None if rm is None else rm.get(key)),
-                      format_number(None if cm is None else cm.get(key)))
+        for key in _TUNE_ROWS:
+            t.add_row(escape(label(key)), cell(rm, key), cell(cm, key), *([cell(vm, key)] if ver is not None else []))
         if mimo and r.metrics is not None:  # each channel's values of the tuned (or nearest) loop
             for name, vals in r.metrics.items():
                 if name != "input_metrics":
                     t.add_row(f"  {escape(name)}: settling s / overshoot % / IAE",
-                              " / ".join(format_number(vals.get(k)) for k in ("settling_time_s", "overshoot_pct", "iae")),
-                              "")
+                              " / ".join(metric_cell(vals.get(k), k) for k in ("settling_time_s", "overshoot_pct", "iae")),
+                              "", *extra)
             for name, vals in r.metrics["input_metrics"].items():
-                t.add_row(f"  {escape(name)}: max |u|", format_number(vals.get("u_max_abs")), "")
+                t.add_row("  " + escape(f"{name}: {metric_label('u_max_abs', plant.unit(name))}"),
+                          metric_cell(vals.get("u_max_abs"), "u_max_abs"), "", *extra)
         if r.robust is not None:
             for key in SPEC_KEYS:
-                t.add_row(f"p95 {key}", format_number(r.robust["p95"].get(key)), "")
+                t.add_row(escape("p95 " + metric_label(key, unit_u, with_unit=("u_max_abs",))),
+                          metric_cell(r.robust["p95"].get(key), key), "", *extra)
         t.add_row("sampled loop", _stable_word(r.stability.get("sampled_stable")),
-                  _stable_word(r.current.get("sampled_stable")))
+                  _stable_word(r.current.get("sampled_stable")), *extra)
+        if ver is not None:
+            t.add_row("specs", _meets_word(r.feasible), _meets_word(r.current.get("feasible")),
+                      _meets_word(ver.get("meets_specs")))
         parts.append(t)
-        lines = []
-        for m in r.misses:
-            word, unit = _SPEC_WORDS.get(m["spec"], (m["spec"], ""))
-            where = f" ({m['channel']})" if m.get("channel") else ""
-            if m["value"] is None:
-                lines.append(f"misses {word} <= {m['limit']:g} {unit}{where}: not defined (did not settle / failed)")
-            else:
-                lines.append(f"misses {word} <= {m['limit']:g} {unit}{where}: {m['value']:.4g} (by {m['by']:.3g})")
+        lines = _miss_lines(r.misses, plant, unit_u)
+        if ver is not None:
+            lines += _miss_lines(ver.get("misses") or [], plant, unit_u, f"{ver['integrator']} check misses")
+            if ver.get("checked"):
+                lines.append(f"{ver['integrator']} check: {ver['checked']} candidate(s) re-run")
+        if r.validation is not None:
+            lines.append(_validation_line(r.validation, unit_u))
+            lines += _miss_lines(r.validation.get("misses") or [], plant, unit_u, "validation misses")
         if r.note:
             lines.append(r.note)
         if lines:
             parts.append(Text("\n".join(f"  {s}" for s in lines)))
         if r.pareto:
-            p = Table(title=f"{r.controller}: Pareto set (settling time against max |u| at the overshoot spec)",
-                      title_justify="left")
-            for c in ("tuning", "settling s", "max |u|", "overshoot %", "IAE"):
-                p.add_column(c)
-            for e in r.pareto:
-                m = worst_case_metrics(e["metrics"])
-                assert m is not None  # a Pareto point always carries its metrics
-                p.add_row(escape(_fmt_tuning(e["tuning"])), format_number(m["settling_time_s"]), format_number(m["u_max_abs"]),
-                          format_number(m["overshoot_pct"]), format_number(m["iae"]))
-            parts.append(p)
+            parts.append(_pareto_table(r, unit_u, worst_case_metrics))
     return parts
+
+
+#: The Pareto table's column headers.
+_PARETO_HEADERS = {"settling_time_s": "settling, s", "u_max_abs": "max |u|", "overshoot_pct": "overshoot, %",
+                   "iae": "IAE"}
+
+
+def _pareto_table(r, unit_u: str, worst_case_metrics) -> Table:
+    """The Pareto points of one result, with each point's accurate re-run (meets / misses) when it has one."""
+    p = Table(title=f"{r.controller}: Pareto set (settling time against max |u| at the overshoot spec)",
+              title_justify="left")
+    keys = ("settling_time_s", "u_max_abs", "overshoot_pct", "iae")
+    checks = [e.get("verification") for e in r.pareto]
+    integrators = {v.get("integrator") for v in checks if v}
+    p.add_column("tuning")
+    for key in keys:  # short headers (simulate's labels would squeeze the tunings), with units
+        p.add_column(escape(_PARETO_HEADERS[key] + (f", {unit_u}" if key == "u_max_abs" and unit_u else "")))
+    if integrators:
+        p.add_column(escape(integrators.pop() if len(integrators) == 1 else "check"))
+    for e, v in zip(r.pareto, checks):
+        m = worst_case_metrics(e["metrics"])
+        assert m is not None  # a Pareto point always carries its metrics
+        row = [escape(_fmt_tuning(e["tuning"])), *[metric_cell(m.get(k), k) for k in keys]]
+        if len(p.columns) > len(row):
+            row.append("-" if not v else _meets_word(v.get("meets_specs")))
+        p.add_row(*row)
+    return p
 
 
 def _stable_word(v) -> str:
