@@ -129,3 +129,93 @@ def _numbers(text: str) -> list[float]:
 
 def _toml(text: str) -> str:
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+# ------------------------------------------------------------------ tune's Pareto figure
+
+@pytest.fixture(scope="module")
+def tuned():
+    from dtnmpc_cli.studies.tuning import Specs, tune_plant
+    return tune_plant(PLANTS_DIR / "flexible_joint.toml", "flc",
+                      Specs(settling_time_s=3.0, overshoot_pct=0.5, u_max_abs=75.0), budget=3)
+
+
+def _with_front(outcome, points, chosen=(1.5, 60.0), specs=None):
+    """The outcome with a hand-made Pareto set of (settling time, max |u|) points and chosen point."""
+    import dataclasses
+    r = outcome.results[0]
+    base = r.metrics
+    front = [{"tuning": {"bessel_settling_time": ts}, "metrics": {**base, "settling_time_s": ts, "u_max_abs": u,
+                                                                 "overshoot_pct": 0.1 * i}}
+             for i, (ts, u) in enumerate(points)]
+    metrics = None if chosen is None else {**base, "settling_time_s": chosen[0], "u_max_abs": chosen[1]}
+    r = dataclasses.replace(r, pareto=front, metrics=metrics)
+    return dataclasses.replace(outcome, results=(r,), specs=specs or outcome.specs)
+
+
+def _drawn_texts(fig) -> list[str]:
+    from matplotlib.text import Text
+    fig.canvas.draw()
+    return [t.get_text() for t in fig.findobj(Text) if t.get_visible() and t.get_text()]
+
+
+def test_pareto_figure_log_axis_has_plain_tick_labels(tuned):
+    import matplotlib.pyplot as plt
+
+    from dtnmpc_cli.output.plotting import pareto_figure
+    from dtnmpc_cli.studies.tuning import Specs
+    # no max |u| spec and no chosen point: nothing bounds the range, the points span 4 decades: log axis
+    out = _with_front(tuned, [(0.1, 2.5e5), (0.3, 1e4), (0.6, 800.0), (1.2, 40.0)], chosen=None,
+                      specs=Specs(overshoot_pct=0.5))
+    fig = pareto_figure(out)
+    try:
+        ax = fig.axes[0]
+        assert ax.get_yscale() == "log"
+        texts = _drawn_texts(fig)
+        ticks = [t.get_text() for t in ax.get_yticklabels(which="both") if t.get_text()]
+        assert ticks and all("$" not in t and "mathdefault" not in t for t in texts)
+        assert "1e5" in ticks and "1000" in ticks
+        assert ax.get_ylabel() == "max |u| [V]" and ax.get_xlabel() == "settling time (2 %) [s]"
+    finally:
+        plt.close(fig)
+
+
+def test_pareto_figure_draws_far_points_at_the_edge_and_counts_them(tuned):
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from dtnmpc_cli.output.plotting import PARETO_RANGE, _pareto_limit, pareto_figure
+    # the rule: PARETO_RANGE times the larger of the spec and the chosen point's value
+    assert PARETO_RANGE == 3.0
+    assert _pareto_limit(75.0, 60.0) == 225.0 and _pareto_limit(75.0, 100.0) == 300.0
+    assert _pareto_limit(None, 60.0) == 180.0 and _pareto_limit(None, None) is None
+    pts = [(0.1, 2.5e5), (0.2, 1.6e5), (0.5, 3e4), (1.0, 70.0), (1.4, 62.0), (12.0, 20.0)]
+    fig = pareto_figure(_with_front(tuned, pts))  # specs 3 s / 75 V, chosen (1.5 s, 60 V): range 9 s, 225 V
+    try:
+        ax = fig.axes[0]
+        assert ax.get_yscale() == "linear"  # the far points no longer flatten the rest
+        (y0, y1), (x0, x1) = ax.get_ylim(), ax.get_xlim()
+        assert y0 < 20.0 and 225.0 <= y1 < 260.0 and 9.0 <= x1 < 10.5 and x0 == 0.0
+        drawn = np.concatenate([c.get_offsets() for c in ax.collections if len(c.get_offsets())])
+        assert drawn[:, 1].max() == 225.0 and drawn[:, 0].max() == 9.0  # clipped onto the edge
+        assert len(drawn) == len(pts)
+        labels = [t.get_text() for t in ax.get_legend().get_texts()]
+        assert "4 points beyond the plotted range (at its edge)" in labels  # 3 in max |u|, 1 in settling time
+        assert labels.index("spec box") < labels.index("nearest (infeasible)")
+        markers = {c.get_paths()[0].vertices.round(3).tobytes() for c in ax.collections if len(c.get_offsets())}
+        assert len(markers) >= 3  # circles, triangles up, triangles right
+    finally:
+        plt.close(fig)
+    # every point inside the range: none is clipped, no count in the legend
+    fig = pareto_figure(_with_front(tuned, [(1.0, 70.0), (1.4, 62.0)]))
+    try:
+        labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+        assert not any("beyond" in s for s in labels) and "spec box" in labels
+    finally:
+        plt.close(fig)
+
+
+def test_plain_tick_numbers():
+    from dtnmpc_cli.output.plotting import _plain_number
+    assert [_plain_number(v) for v in (1e5, 2.5e5, 1e4, 1000.0, 30.0, 1.0, 0.002, 2e-5, 0.0)] == [
+        "1e5", "2.5e5", "10000", "1000", "30", "1", "0.002", "2e-5", "0"]

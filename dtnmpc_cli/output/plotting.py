@@ -20,6 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.text import Text
+from matplotlib.ticker import LogFormatter
 
 from ..controllers import CONTROLLERS, controller_label
 from ..formatting import format_number
@@ -352,9 +353,108 @@ def montecarlo_figure(study) -> Figure:
     return fig
 
 
+#: The Pareto figure shows the region near the specs: up to this many times the larger of the spec and the chosen
+#: point's value on each axis; a point beyond is drawn at that edge (a triangle) and counted in the legend.
+PARETO_RANGE = 3.0
+
+
+def _pareto_limit(spec, chosen) -> float | None:
+    """The plotted range's upper end on one axis of the Pareto figure (None: no spec and no chosen point,
+    the axis shows every point)."""
+    refs = [float(v) for v in (spec, chosen) if v is not None and np.isfinite(v) and v > 0]
+    return PARETO_RANGE * max(refs) if refs else None
+
+
+def _plain_number(x: float) -> str:
+    """A tick value without mathtext: 30, 1000, 0.002 as such; 100000 as 1e5, 2e-05 as 2e-5."""
+    if x == 0 or 1e-3 <= abs(x) < 1e5:
+        return f"{x:.6g}"
+    mantissa, exponent = f"{x:.3g}".split("e")
+    return f"{mantissa}e{int(exponent)}"
+
+
+class _PlainLogFormatter(LogFormatter):
+    """The log axis' labelled ticks (LogFormatter chooses them) written plainly (:func:`_plain_number`): the
+    default formatter writes mathtext, which our literal text (``text.parse_math`` off) would print as
+    ``$\\mathdefault{10^{5}}$``."""
+
+    def __call__(self, x, pos=None):
+        return _plain_number(x) if super().__call__(x, pos) else ""
+
+
+def _plain_log_axis(axis) -> None:
+    """Plain tick labels on a log axis (major and minor), after its scale is set."""
+    axis.set_major_formatter(_PlainLogFormatter())
+    axis.set_minor_formatter(_PlainLogFormatter(labelOnlyBase=False))
+
+
+def _common_input_unit(plant) -> str:
+    """The inputs' unit (one input's, or the one all share; "" when they differ)."""
+    units = {plant.unit(name) for name in plant.input_names}
+    return units.pop() if len(units) == 1 else ""
+
+
+def _pareto_points(ax, fig, pts: np.ndarray, x_lim: float | None, y_lim: float | None) -> int:
+    """Draw the Pareto points (settling time, max |u|, overshoot), those beyond the limits at the limit as
+    triangles (up: beyond in max |u|, right: beyond in settling time only), with a colour bar and a legend
+    entry counting the triangles; return their number."""
+    x, y, c = pts[:, 0].copy(), pts[:, 1].copy(), pts[:, 2]
+    over_x = np.zeros(len(x), bool) if x_lim is None else x > x_lim
+    over_y = np.zeros(len(y), bool) if y_lim is None else y > y_lim
+    if x_lim is not None:
+        x[over_x] = x_lim
+    if y_lim is not None:
+        y[over_y] = y_lim
+    inside = ~(over_x | over_y)
+    finite_c = c[np.isfinite(c)]
+    norm = matplotlib.colors.Normalize(*(finite_c.min(), finite_c.max()) if finite_c.size else (0.0, 1.0))
+    sc = ax.scatter(x[inside], y[inside], c=c[inside], cmap="viridis", norm=norm, s=28, zorder=3)
+    clipped = int((~inside).sum())
+    for mask, marker in ((over_y, "^"), (over_x & ~over_y, ">")):
+        if mask.any():
+            ax.scatter(x[mask], y[mask], c=c[mask], cmap="viridis", norm=norm, s=46, marker=marker, zorder=3,
+                       clip_on=False, edgecolors="0.2", linewidths=0.6)
+    if clipped:  # one legend entry for the triangles of both kinds
+        ax.scatter([], [], marker="^" if over_y.any() else ">", color="0.5", edgecolors="0.2", linewidths=0.6, s=46,
+                   label=f"{clipped} point{'s' if clipped != 1 else ''} beyond the plotted range (at its edge)")
+    fig.colorbar(sc, ax=ax, label="overshoot [%]")
+    return clipped
+
+
+def _spec_box(ax, ts_lim, u_lim):
+    """The spec box (settling time <= ts_lim, max |u| <= u_lim) from the axes' left and bottom edge; the limits
+    widened to show it, then fixed (so the box meets the edges). Returns its line (None without a spec)."""
+    if ts_lim is None and u_lim is None:
+        return None
+    ax.autoscale_view()
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    x0 = min(x0, 0.0)
+    if ts_lim is not None:
+        x1 = max(x1, ts_lim + 0.05 * (x1 - x0))
+    if u_lim is not None:
+        if ax.get_yscale() == "log":
+            if u_lim > 0:
+                y0, y1 = min(y0, u_lim / 1.15), max(y1, u_lim * 1.15)
+        else:
+            span = y1 - y0
+            y0, y1 = min(y0, u_lim - 0.05 * span), max(y1, u_lim + 0.05 * span)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    bx = ts_lim if ts_lim is not None else x1
+    by = u_lim if u_lim is not None else y1
+    (line,) = ax.plot([x0, bx, bx], [by, by, y0], ls="--", color="#c0392b", lw=1.2, label="spec box",
+                      scalex=False, scaley=False)
+    return line
+
+
 @styled
 def pareto_figure(outcome) -> Figure:
     """Settling time against max |u| of the Pareto points, coloured by overshoot; spec box; chosen point.
+
+    The axes show the region near the specs: up to :data:`PARETO_RANGE` times the larger of the spec and the
+    chosen point's value; the points beyond are drawn at that edge as triangles and counted in the legend.
+    Tick labels are plain (``1e5``), the axes carry the units (``max |u| [V]``; for several inputs their
+    common unit, none when they differ).
 
     Parameters
     ----------
@@ -368,33 +468,42 @@ def pareto_figure(outcome) -> Figure:
     res = list(outcome.results)
     fig, axes = plt.subplots(1, len(res), figsize=(6.0 * len(res), 4.5), squeeze=False)
     specs = outcome.specs
+    plant = outcome.plant
+    worst = "worst " if plant.m > 1 else ""
     from ..studies.tuning import worst_case_metrics  # start-up time: only tune's figures load the study
     for ax, r in zip(axes[0], res):
         front = [worst_case_metrics(e["metrics"]) for e in r.pareto]
         pts = [(m["settling_time_s"], m["u_max_abs"], m["overshoot_pct"]) for m in front if m is not None]
-        if pts:
+        chosen = worst_case_metrics(r.metrics)
+        ch_x = None if chosen is None else chosen.get("settling_time_s")
+        ch_y = None if chosen is None else chosen.get("u_max_abs")
+        if pts:  # the points beyond the limits sit at them: the autoscaled axes end there
             a = np.array(pts, dtype=float)
-            sc = ax.scatter(a[:, 0], a[:, 1], c=a[:, 2], cmap="viridis", s=28, zorder=3)
-            fig.colorbar(sc, ax=ax, label="overshoot [%]")
+            y_lim = _pareto_limit(specs.u_max_abs, ch_y)
+            _pareto_points(ax, fig, a, _pareto_limit(specs.settling_time_s, ch_x), y_lim)
+            shown_y = a[:, 1] if y_lim is None else np.minimum(a[:, 1], y_lim)
+            if np.nanmax(shown_y) > 30 * max(np.nanmin(shown_y), 1e-300):
+                ax.set_yscale("log")  # extreme points (lambda -> 0) would flatten the rest
+                _plain_log_axis(ax.yaxis)
         else:
             ax.text(0.5, 0.5, "no Pareto point", ha="center", va="center", transform=ax.transAxes)
-        if pts and np.nanmax(a[:, 1]) > 30 * max(np.nanmin(a[:, 1]), 1e-300):
-            ax.set_yscale("log")  # extreme points (lambda -> 0) would flatten the rest
-        ts_lim, u_lim = specs.settling_time_s, specs.u_max_abs
-        if ts_lim is not None or u_lim is not None:
-            (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
-            bx = ts_lim if ts_lim is not None else x1
-            by = u_lim if u_lim is not None else y1
-            ax.plot([min(x0, 0.0), bx, bx], [by, by, y0], ls="--", color="#c0392b", lw=1.2, label="spec box")
-        chosen = worst_case_metrics(r.metrics)
-        if chosen is not None and chosen.get("settling_time_s") is not None:
-            ax.plot([chosen["settling_time_s"]], [chosen["u_max_abs"]], marker="*", ms=16, color="#c0392b",
-                    ls="none", zorder=4, label="chosen" if r.feasible else "nearest (infeasible)")
-        ax.set_xlabel("settling time [s]")
-        ax.set_ylabel("max |u|")
+        star = None
+        if ch_x is not None:
+            (star,) = ax.plot([ch_x], [ch_y], marker="*", ms=16, color="#c0392b",
+                              ls="none", zorder=4, label="chosen" if r.feasible else "nearest (infeasible)")
+        box = _spec_box(ax, specs.settling_time_s, specs.u_max_abs)
+        if box is not None and star is not None:  # the legend lists the box before the chosen point
+            handles, labels = ax.get_legend_handles_labels()
+            i, j = handles.index(star), handles.index(box)
+            handles.insert(i, handles.pop(j))
+            labels.insert(i, labels.pop(j))
+            ax.legend(handles, labels, loc="best", fontsize=8.5)
+        ax.set_xlabel(_label(f"{worst}settling time (2 %)", "s"))
+        ax.set_ylabel(_label(f"{worst}max |u|", _common_input_unit(plant)))
         ax.set_title(f"{controller_label(r.controller)}: Pareto set")
         ax.set_xlim(left=0)
-        ax.legend(loc="upper right")
+        if ax.get_legend() is None and ax.get_legend_handles_labels()[1]:
+            ax.legend(loc="best", fontsize=8.5)
     fig.tight_layout()
     return fig
 
