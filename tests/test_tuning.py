@@ -117,10 +117,14 @@ def test_written_file_keeps_everything_else(tmp_path):
     out = tuned_file_text(text, [_result(c, {}), _result(flc_candidate(0.8, 3), {})])
     import difflib
     diff = [d for d in difflib.ndiff(text.splitlines(), out.splitlines()) if d[:1] in "+-"]
-    assert sorted(d[:1] + d[2:].split("=")[0].strip() for d in diff) == sorted([
+    headers = [d for d in diff if d[2:].startswith("[controllers.")]  # their comment says who wrote them
+    assert sorted(d[:1] + d[2:].split("#")[0].strip() for d in headers) == sorted([
+        "-[controllers.dtnmpc]", "+[controllers.dtnmpc]", "-[controllers.flc]", "+[controllers.flc]"])
+    assert sorted(d[:1] + d[2:].split("=")[0].strip() for d in diff if d not in headers) == sorted([
         "-Ty", "-lambda", "+Ty", "+lambda", "+weighting", "+derivative_weights",
         "-bessel_settling_time", "+bessel_settling_time"])
-    assert "# Single-link flexible-joint robot" in out and "# the paper's tuning (sec. 4.1)" in out
+    assert "# Single-link flexible-joint robot" in out and "# the paper's tuning (sec. 4.1)" not in out
+    assert "[controllers.dtnmpc]             # written by dtnmpc tune\n" in out
     spec = spec_from_text(out, "x.toml")
     assert spec.controllers.dtnmpc.weighting == "derivative"
     assert spec.controllers.dtnmpc.derivative_weights == [0.1, 0.0, 0.0]
@@ -609,3 +613,63 @@ def test_several_outputs_search_one_tau_per_output_and_the_lanes_follow_the_law(
     for ts, rho in zip(settling, a.relative_degrees):  # the monic polynomial prod(s - p_j) = s^rho + sum k_j s^j
         gains += list(np.real(np.poly(bessel_poles(rho, ts)))[::-1][:rho])
     np.testing.assert_allclose(flc.values, gains, rtol=1e-10)
+
+
+# ------------------------------------------------------------------ the tuned file's comments
+
+_WRITTEN = {"flexible_joint": ({"Ty": 0.9, "lambda": 0.0024, "kh": 33, "Rbar": 0.03, "weighting": "paper"},
+                               {"bessel_settling_time": 0.8}),
+            "pendulum": ({"Ty": 0.5, "lambda": 0.01, "kh": 10, "Rbar": 0.1, "weighting": "paper"},
+                         {"bessel_settling_time": 1.2}),
+            "two_link_arm": ({"Ty": [0.4, 0.4], "lambda": 1e-6, "kh": 10, "Rbar": [1.0, 1.0], "weighting": "paper"},
+                             {"bessel_settling_time": [1.0, 1.5]})}
+_TUNING_KEYS = ("Ty", "lambda", "kh", "Rbar", "weighting", "derivative_weights", "bessel_settling_time", "gains",
+                "poles")
+
+
+@pytest.mark.parametrize("name", sorted(_WRITTEN))
+def test_written_tables_say_who_wrote_them_and_to_which_specs(name):
+    """Each written header's comment is replaced (or added): by dtnmpc tune, the specs with their units,
+    whether the tuning meets them; every other comment and key of the shipped file is kept."""
+    import dataclasses
+    path = PLANTS_DIR / f"{name}.toml"
+    text = path.read_text()
+    plant, _ = load_plant(path)
+    results = [TuneResult(c, c == "dtnmpc", t, None, [], 1, [], {}, {}) for c, t in zip(("dtnmpc", "flc"), _WRITTEN[name])]
+    out = tuned_file_text(text, results, Specs(3.0, 0.5, 75.0))
+    before, after = text.splitlines(), out.splitlines()
+    # every line but the written headers and tuning keys is kept, in order
+    def kept(lines):
+        return [x for x in lines if not x.startswith("[controllers.") and x.split("=")[0].strip() not in _TUNING_KEYS]
+    assert kept(before) == kept(after)
+    assert [x for x in before if x.lstrip().startswith("#")] == [x for x in after if x.lstrip().startswith("#")]
+    units = {plant.unit(n) for n in plant.input_names}
+    unit = units.pop() if len(units) == 1 else ""
+    assert unit  # every file here names it: V, N m, N m
+    specs_text = f"settling time <= 3 s, overshoot <= 0.5 %, max |u| <= 75 {unit}"
+    heads = {x.split("#")[0].strip(): x for x in after if x.startswith("[controllers.")}
+    old = {x.split("#")[0].strip(): x for x in before if x.startswith("[controllers.")}
+    assert heads["[controllers.dtnmpc]"].split("#", 1)[1] == f" written by dtnmpc tune: {specs_text}"
+    assert heads["[controllers.flc]"].split("#", 1)[1] == (f" written by dtnmpc tune: {specs_text} "
+                                                           "(nearest tuning: misses them)")
+    for key, line in old.items():  # a replaced comment keeps its column
+        if "#" in line:
+            assert heads[key].index("#") == line.index("#")
+    assert "the paper's tuning" not in out
+    spec = spec_from_text(out, path.name)
+    assert spec.controllers.flc.bessel_settling_time == _WRITTEN[name][1]["bessel_settling_time"]
+    # written again: replaced, not appended to; without specs the comment names none
+    again = tuned_file_text(out, [dataclasses.replace(results[0], feasible=True)])
+    line = next(x for x in again.splitlines() if x.startswith("[controllers.dtnmpc]"))
+    assert line.split("#", 1)[1] == " written by dtnmpc tune" and again.count("written by dtnmpc tune") == 2
+
+
+def test_tuned_plant_comment_names_the_outcomes_specs():
+    from dtnmpc_cli.studies.tuning.tuned_file import tuned_comment
+    r = TuneResult("flc", False, {"bessel_settling_time": 1.0}, None, [], 1, [], {}, {})
+    assert tuned_comment(r) == "# written by dtnmpc tune (nearest tuning: misses the specs)"
+    assert tuned_comment(r, Specs(overshoot_pct=2.0), "V") == ("# written by dtnmpc tune: overshoot <= 2 % "
+                                                               "(nearest tuning: misses them)")
+    ok = TuneResult("flc", True, {"bessel_settling_time": 1.0}, None, [], 1, [], {}, {})
+    assert tuned_comment(ok, Specs(u_max_abs=75.0)) == "# written by dtnmpc tune: max |u| <= 75"
+    assert tuned_comment(ok, Specs()) == "# written by dtnmpc tune: no specs"
