@@ -349,6 +349,17 @@ def _miss_lines(misses, plant, unit_u: str, prefix: str = "misses") -> list[str]
     return lines
 
 
+def _check_name(ver: dict) -> str:
+    """The accurate re-run's integrator (its column's name)."""
+    return str(ver.get("integrator") or "accurate")
+
+
+def _check_tuning_cell(ver: dict) -> str:
+    """The re-run's cell of the tuning row: the same tuning, at its dt."""
+    dt = ver.get("dt")
+    return "same" if dt is None else f"same, dt = {dt:g} s"
+
+
 def _validation_line(v: dict, unit_u: str) -> str:
     """The validation of a robust tuning on fresh plants, in one sentence (plain text)."""
     from ..studies.tuning import SPEC_KEYS  # start-up time: only tune loads the study
@@ -360,8 +371,13 @@ def _validation_line(v: dict, unit_u: str) -> str:
         value = p95.get(k)
         parts.append(f"{word} {metric_cell(value, k)}" + (f" {unit}" if unit and value is not None else ""))
     failed = f"; {v['failed']} runs failed" if v.get("failed") else ""
-    return (f"validated on {v['samples']} fresh plants (seed {v['seed']}): {100 * v['share_meeting_specs']:.4g} % "
-            f"meet every spec (95 % lower bound {100 * v['share_lower_95']:.4g} %), p95 " + ", ".join(parts)
+    def pct(key: str) -> str:
+        x = v.get(key)
+        return "-" if x is None else f"{100 * x:.4g} %"
+
+    seed = "" if v.get("seed") is None else f" (seed {v['seed']})"
+    return (f"validated on {v.get('samples', '?')} fresh plants{seed}: {pct('share_meeting_specs')} "
+            f"meet every spec (95 % lower bound {pct('share_lower_95')}), p95 " + ", ".join(parts)
             + failed + (": meets the specs" if v.get("meets_specs") else ": misses the specs"))
 
 
@@ -400,11 +416,11 @@ def tune_renderables(outcome) -> list:
         t.add_column("tuned" if r.feasible else "nearest")
         t.add_column("file's current")
         if ver is not None:
-            t.add_column(escape(f"{ver['integrator']} check"))
+            t.add_column(escape(f"{_check_name(ver)} check"))
         extra = [""] if ver is not None else []
         vm = None if ver is None else worst_case_metrics(ver.get("metrics"))
         t.add_row("tuning", escape(_fmt_tuning(r.tuning)), escape(_fmt_tuning(r.current["tuning"])),
-                  *([f"same, dt = {ver['dt']:g} s"] if ver is not None else []))
+                  *([_check_tuning_cell(ver)] if ver is not None else []))
         cm, rm = worst_case_metrics(r.current["metrics"]), worst_case_metrics(r.metrics)
         for key in _TUNE_ROWS:
             t.add_row(escape(label(key)), cell(rm, key), cell(cm, key), *([cell(vm, key)] if ver is not None else []))
@@ -429,9 +445,9 @@ def tune_renderables(outcome) -> list:
         parts.append(t)
         lines = _miss_lines(r.misses, plant, unit_u)
         if ver is not None:
-            lines += _miss_lines(ver.get("misses") or [], plant, unit_u, f"{ver['integrator']} check misses")
+            lines += _miss_lines(ver.get("misses") or [], plant, unit_u, f"{_check_name(ver)} check misses")
             if ver.get("checked"):
-                lines.append(f"{ver['integrator']} check: {ver['checked']} candidate(s) re-run")
+                lines.append(f"{_check_name(ver)} check: {ver['checked']} candidate(s) re-run")
         if r.validation is not None:
             lines.append(_validation_line(r.validation, unit_u))
             lines += _miss_lines(r.validation.get("misses") or [], plant, unit_u, "validation misses")
@@ -455,7 +471,7 @@ def _pareto_table(r, unit_u: str, worst_case_metrics) -> Table:
               title_justify="left")
     keys = ("settling_time_s", "u_max_abs", "overshoot_pct", "iae")
     checks = [e.get("verification") for e in r.pareto]
-    integrators = {v.get("integrator") for v in checks if v}
+    integrators = {_check_name(v) for v in checks if v}
     p.add_column("tuning")
     for key in keys:  # short headers (simulate's labels would squeeze the tunings), with units
         p.add_column(escape(_PARETO_HEADERS[key] + (f", {unit_u}" if key == "u_max_abs" and unit_u else "")))
