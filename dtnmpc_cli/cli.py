@@ -733,7 +733,7 @@ def tune(plant: Path = PLANT_ARG,
         _warn(outcome.warnings)
         written = []
         if write is not None:
-            written.append(atomic_write_text(write, tuned_file_text(text, outcome.results)))
+            written.append(atomic_write_text(write, tuned_file_text(text, outcome.results, outcome.specs)))
         if out is not None:
             with stderr.status("writing figures ..."):
                 response = simulate_tuned(outcome, text, str(plant))

@@ -190,7 +190,9 @@ def test_tune_table_renders_the_accurate_check_and_the_validation(tuned):
     assert "rk45" in pareto_text.splitlines()[2]  # a column header
     assert pareto_text.count("meets") == (len(pareto) + 1) // 2 and pareto_text.count("misses") == len(pareto) // 2
     # without the records the table is as before: no check column, no validation line
-    plain = _tune_text(dataclasses.replace(tuned, results=(r,)))
+    bare = dataclasses.replace(r, verification=None, validation=None,
+                               pareto=[{k: v for k, v in e.items() if k != "verification"} for e in r.pareto])
+    plain = _tune_text(dataclasses.replace(tuned, results=(bare,)))
     assert "rk45" not in plain and "validated" not in plain and "│ specs" not in plain
 
 

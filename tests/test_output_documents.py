@@ -195,7 +195,8 @@ def test_tune_json_cleans_every_metric_as_simulate_does(tuned):
         assert p95["settling_time_s"] == 1.4812345 and p95["steady_state_error"] == 0.0
     assert d["validation"]["p95"]["overshoot_pct"] == 0.0 and d["validation"]["p95"]["u_max_abs"] is None
     # a result without the new records has none of their keys; its other numbers are unchanged
-    plain = tune_json(tuned)["results"][0]
+    bare = dataclasses.replace(tuned.results[0], verification=None, validation=None)
+    plain = tune_json(dataclasses.replace(tuned, results=(bare,)))["results"][0]
     assert "verification" not in plain and "validation" not in plain
     assert plain["tuning"] == tuned.results[0].tuning and plain["misses"] == tuned.results[0].misses
     for k, v in tuned.results[0].metrics.items():
