@@ -55,7 +55,7 @@ from .kernels import (
     plant_kernels,
 )
 from .metrics import METRIC_NAMES, SETTLING_BAND, MetricsAccumulator, batch_channel_metrics
-from .settings import PlantSettings, references_at
+from .settings import PlantSettings, references_at, run_settings
 from .simulate import simulate
 from .spec import SimulationSpec
 from .steps import (
@@ -68,7 +68,6 @@ from .steps import (
     lanes,
     measure,
     run_length,
-    run_settings,
     state_bounds,
 )
 from .symbolic import SymbolicPlant

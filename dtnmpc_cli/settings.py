@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import sympy as sp
@@ -24,7 +24,7 @@ from .numeric import function_of_time
 from .spec import ControllersSpec, MonteCarloSpec, PlantSpec, SimulationSpec
 from .symbolic import TIME, SymbolicPlant, finite_at_key, parameter_scope, parse_at_key, single_channel
 
-__all__ = ["PlantSettings", "LoadedPlant", "build_settings", "reference_samples", "references_at"]
+__all__ = ["PlantSettings", "LoadedPlant", "build_settings", "run_settings", "reference_samples", "references_at"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -241,6 +241,30 @@ def _validate_flc_gains(controllers: ControllersSpec, names: dict, file: str) ->
             except ExpressionError as exc:
                 key = f"controllers.flc.poles[{i}]" + ("" if k is None else f"[{k}]")
                 raise SpecError(str(exc), file=file, key=key) from None
+
+
+def run_settings(law: Any, settings: PlantSettings | None,
+                 simulation: SimulationSpec | None = None) -> tuple[PlantSettings, SimulationSpec]:
+    """The settings of a run: the ones given, else the ones the law was designed with (``law.settings``,
+    a :class:`~dtnmpc_cli.controllers.law.CompiledLaw`'s).
+
+    Returns
+    -------
+    (PlantSettings, SimulationSpec)
+        The settings, and the ``[simulation]`` table to run with (``simulation`` when
+        given, e.g. with t_final replaced by :func:`dtnmpc_cli.setup.simulation_settings`).
+
+    Raises
+    ------
+    ValueError
+        When neither is known (a law built by hand, without settings).
+    """
+    if settings is None:
+        settings = law.settings
+    if settings is None:
+        raise ValueError("the law carries no plant settings: pass the settings "
+                         "(plant, settings = load_plant(...))")
+    return settings, settings.simulation if simulation is None else simulation
 
 
 def reference_samples(plant: SymbolicPlant, settings: PlantSettings, t: np.ndarray,

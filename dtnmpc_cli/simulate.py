@@ -47,7 +47,7 @@ from .kernels import (  # noqa: F401
     plant_output,
     solve_small,
 )
-from .settings import PlantSettings, references_at
+from .settings import PlantSettings, references_at, run_settings
 from .spec import SimulationSpec
 from .steps import (
     INTEGRATORS,
@@ -62,7 +62,6 @@ from .steps import (
     measure,
     rest_message,
     run_length,
-    run_settings,
     state_bounds,
 )
 from .symbolic import SymbolicPlant

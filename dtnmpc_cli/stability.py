@@ -60,8 +60,7 @@ from .controllers.law import CompiledLaw
 from .equilibrium import find_equilibrium
 from .formatting import format_modulus, format_vector
 from .kernels import SINGULAR_TOL, plant_kernels
-from .settings import PlantSettings
-from .steps import run_settings
+from .settings import PlantSettings, run_settings
 from .symbolic import SymbolicPlant
 
 __all__ = ["LocalStability", "SampledStability", "local_stability", "sampled_stability",

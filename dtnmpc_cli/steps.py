@@ -39,7 +39,7 @@ from .symbolic import SymbolicPlant
 
 __all__ = ["Status", "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "MODEL_EVALUATION_ERRORS",
            "is_model_domain_error", "LawStep", "StateFeedback", "Hold", "measure", "lanes",
-           "disturbance_function", "state_bounds", "run_length", "run_settings", "RestWatch", "rest_message"]
+           "disturbance_function", "state_bounds", "run_length", "RestWatch", "rest_message"]
 
 #: A step's verdict: (status, message); status "ok" or one of FAILURE_STATUSES.
 Status = tuple[str, str]
@@ -105,29 +105,6 @@ def _raised_in_generated_code(exc: BaseException) -> bool:
         tb = tb.tb_next
     name = tb.tb_frame.f_code.co_filename
     return name.startswith("<") and name.endswith(">")
-
-
-def run_settings(law: CompiledLaw, settings: PlantSettings | None,
-                 simulation: SimulationSpec | None = None) -> tuple[PlantSettings, SimulationSpec]:
-    """The settings of a run: the ones given, else the ones the law was designed with.
-
-    Returns
-    -------
-    (PlantSettings, SimulationSpec)
-        The settings, and the ``[simulation]`` table to run with (``simulation`` when
-        given, e.g. with t_final replaced by :func:`dtnmpc_cli.setup.simulation_settings`).
-
-    Raises
-    ------
-    ValueError
-        When neither is known (a law built by hand, without settings).
-    """
-    if settings is None:
-        settings = law.settings
-    if settings is None:
-        raise ValueError("the law carries no plant settings: pass the settings "
-                         "(plant, settings = load_plant(...))")
-    return settings, settings.simulation if simulation is None else simulation
 
 
 def run_length(sim: SimulationSpec, t_final: float | None, dt: float | None) -> tuple[float, float, int]:

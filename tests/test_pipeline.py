@@ -120,11 +120,11 @@ def test_shipped_plants_resolve_by_name_from_anywhere(tmp_path, monkeypatch):
     for name in names:
         for given in (name, f"{name}.toml", f"plants/{name}.toml"):
             assert resolve_plant_path(given) == names[name]
-    assert load_plant("pendulum").name == "inverted-pendulum"
+    assert load_plant("pendulum").plant.name == "inverted-pendulum"
     # a path that exists wins over a shipped name
     (tmp_path / "pendulum.toml").write_text(GOOD)
     assert resolve_plant_path("pendulum.toml").resolve() == (tmp_path / "pendulum.toml").resolve()
-    assert load_plant("pendulum.toml").name == "test-plant"
+    assert load_plant("pendulum.toml").plant.name == "test-plant"
     # anything else stays as given, so the reader says "no such file"
     for given in ("nope", "../pendulum", "plants/sub/pendulum.toml", "pendulum.txt"):
         assert str(resolve_plant_path(given)) == given
