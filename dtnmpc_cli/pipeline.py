@@ -16,6 +16,16 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+# start-up: stability is imported before analysis on purpose. The order sets the call depth at which
+# numpy, sympy and scipy.optimize are first imported. CPython 3.11 keeps frames in 16 KiB chunks; a
+# call that does not fit in the current chunk maps a new one and unmaps it on return, so at an
+# unlucky depth the loops of those libraries' import code map and unmap a chunk thousands of times
+# (a page fault and two system calls each). With analysis first, `python -m dtnmpc_cli check` did
+# about 2,100 more than with this order (some 25 ms). Count them after reordering these imports:
+# strace -f -e trace=munmap -o OUT python -m dtnmpc_cli check plants/pendulum.toml; grep -c ', 16384)' OUT
+from .stability import LocalStability, local_stability
+
+# isort: split
 from .analysis import Analysis, analyse
 from .controllers import EVERY_CONTROLLER, CompiledLaw, controller_names, design, file_tuning
 from .controllers.law import DtnmpcDesign
@@ -31,7 +41,6 @@ from .setup import (
     simulation_settings,
     with_overrides,
 )
-from .stability import LocalStability, local_stability
 from .symbolic import SymbolicPlant
 
 if TYPE_CHECKING:
