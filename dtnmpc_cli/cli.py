@@ -76,7 +76,11 @@ app = typer.Typer(
     rich_markup_mode="rich",
     help=("dtnmpc: discrete-time nonlinear MPC and feedback-linearisation control from one "
           "plain TOML plant file.\n\n"
-          "Example: [bold]dtnmpc simulate pendulum --controller both[/]"),
+          "Example: [bold]dtnmpc simulate pendulum --controller both[/]\n\n"
+          "Exit codes: [bold]0[/] done; [bold]1[/] the plant or a run failed (check: not controllable, "
+          "relative degree not defined, or a reference the laws cannot hold; with --strict any verdict "
+          "but ok; simulate/report: a run did not end ok; tune: a spec not met); [bold]2[/] bad input "
+          "(the file, a key, a flag), nothing written."),
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
@@ -278,14 +282,21 @@ PLANT_ARG = typer.Argument(..., metavar="PLANT", callback=_resolve_plant, show_d
 @app.command(epilog="Example: dtnmpc check pendulum   |   "
                     "dtnmpc check flexible_joint --json")
 def check(plant: Path = PLANT_ARG,
-          json_out: bool = typer.Option(False, "--json", help="Print the JSON document only.")):
+          json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
+          strict: bool = typer.Option(False, "--strict",
+                                      help="Exit 1 unless the verdict is ok (stable as sampled, every law).")):
     """Validate a plant file and analyse it symbolically.
 
     Prints the Lie derivatives, relative degree, decoupling term and where it
     vanishes, the Lie brackets, controllability and involutivity, the
     feedback-linearising transformation and both controller designs with the
-    eigenvalues of each closed loop at the reference. Exits 1 when the plant
-    is valid but not controllable or its relative degree is not defined.
+    eigenvalues of each closed loop at the reference.
+
+    Exit codes: 0 the laws were designed (whatever the verdict, unless
+    --strict); 1 the plant is valid but not controllable, its relative degree
+    is not defined, or the laws cannot hold the reference (verdict failed), and
+    with --strict also a verdict other than ok (unstable, undecided, not
+    computed); 2 bad input.
     """
     # start-up time: imported when the command runs
     from .pipeline import check_plant
@@ -306,6 +317,13 @@ def check(plant: Path = PLANT_ARG,
             if json_out:
                 stderr.print(f"[red]failed:[/] {_escape(result.failure)}", soft_wrap=True)
             raise typer.Exit(EXIT_FAILED)
+        if strict:
+            # start-up time: imported when the command runs
+            from .output.documents import check_verdict
+            level, text = check_verdict(result)
+            if level != "ok":
+                stderr.print(f"[red]verdict {level} (--strict):[/] {_escape(text)}", soft_wrap=True)
+                raise typer.Exit(EXIT_FAILED)
     _run(go)
 
 

@@ -48,7 +48,7 @@ if TYPE_CHECKING:
     from .simulate import Trajectory
     from .studies.tuning import TuneOutcome
 
-__all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant",
+__all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant", "unreachable_equilibrium",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
            "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused",
            "simulation_settings", "kh_cancels_note", "sampling_warnings", "simulate_tuned", "export_plant"]
@@ -81,7 +81,8 @@ class CheckResult:
         The analysis's failure, else a reference equilibrium on the singular set
         (the decoupling term vanishes where the loop must rest), else a reference
         equilibrium that needs an input beyond its limits (the saturated loop cannot
-        rest there).
+        rest there), else one outside ``[simulation] limits`` or beyond
+        ``divergence_limit`` (every run would end ``out_of_bounds`` or ``diverged``).
         """
         if self.analysis.failure is not None:
             return self.analysis.failure
@@ -89,9 +90,7 @@ class CheckResult:
         if on_set:
             where = ""
             if on_set[0].equilibrium is not None:
-                xs = [float(v) for v in on_set[0].equilibrium]
-                tiny = 1e-12 * (1.0 + max(abs(v) for v in xs))  # a root solved to round-off
-                where = " x* = [" + ", ".join(f"{0.0 if abs(v) <= tiny else v:.6g}" for v in xs) + "]"
+                where = " x* = " + _state_text(on_set[0].equilibrium)
             why = "is not finite" if "not finite" in on_set[0].note else "vanishes"
             if self.plant.is_mimo:
                 det = self.analysis.decoupling_determinant
@@ -107,6 +106,10 @@ class CheckResult:
         for st in self.stability:
             if st.saturated_at_reference is not None:
                 return "the law cannot hold the reference: " + st.saturated_at_reference
+        for st in self.stability:
+            why = unreachable_equilibrium(self.plant, self.settings, st.equilibrium)
+            if why:
+                return "the law cannot hold the reference: " + why
         return None
 
     def __repr__(self) -> str:
@@ -119,6 +122,42 @@ class CheckResult:
         return (f"<CheckResult {self.plant.name!r}: relative degree {a.relative_degree}, "
                 f"controllable {a.controllable}, laws {list(self.laws)}, {verdict}, "
                 f"{len(self.warnings)} warning(s)>")
+
+
+def unreachable_equilibrium(plant: SymbolicPlant, settings: PlantSettings, x_star) -> str:
+    """Why the loop can never rest at ``x_star`` as the simulator runs it, or ``""``.
+
+    A state outside its ``[simulation] limits`` (the bounds are inclusive, as the simulator
+    tests them) ends every run ``out_of_bounds``; a state beyond ``divergence_limit`` in
+    magnitude ends it ``diverged`` before it gets there.
+    """
+    if x_star is None:
+        return ""
+    x = [float(v) for v in x_star]
+    tiny = 1e-12 * (1.0 + max(abs(v) for v in x))  # a root solved to round-off shows as 0
+    x = [0.0 if abs(v) <= tiny else v for v in x]
+    shown = _state_text(x)
+    limits = settings.simulation.limits  # the bounds steps.state_bounds gives the simulator
+    for i, name in enumerate(plant.state_names):
+        if name not in limits:
+            continue
+        lo, hi = (float(v) for v in limits[name])
+        if not lo <= x[i] <= hi:
+            return (f"the reference equilibrium x* = {shown} has {name} = {x[i]:.6g} outside "
+                    f"simulation.limits.{name} = [{lo:g}, {hi:g}], so every run ends out_of_bounds")
+    limit = float(settings.simulation.divergence_limit)
+    for name, v in zip(plant.state_names, x):
+        if not abs(v) <= limit:
+            return (f"the reference equilibrium x* = {shown} has |{name}| = {abs(v):.6g} beyond "
+                    f"simulation.divergence_limit = {limit:g}, so every run ends diverged")
+    return ""
+
+
+def _state_text(x_star) -> str:
+    """An equilibrium as ``[a, b, ...]`` (6 digits), its entries within round-off of 0 shown as 0."""
+    xs = [float(v) for v in x_star]
+    tiny = 1e-12 * (1.0 + max((abs(v) for v in xs), default=0.0))  # a root solved to round-off
+    return "[" + ", ".join(f"{0.0 if abs(v) <= tiny else v:.6g}" for v in xs) + "]"
 
 
 def check_plant(source: str | os.PathLike | LoadedPlant, *,

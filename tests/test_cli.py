@@ -729,3 +729,23 @@ def test_integrator_flag_is_checked_against_the_integrators():
     result = invoke("simulate", "pendulum", "--integrator", "euler")
     assert result.exit_code == 2
     assert f"is not one of {', '.join(INTEGRATORS)}" in result.output
+
+
+@pytest.mark.parametrize("plant, strict_exit, level", [
+    ("pendulum", 0, "ok"),
+    ("quadruple_tank_nonminphase", 1, "unstable"),  # unstable zero dynamics: designed, not working
+])
+def test_check_strict_exits_1_unless_the_verdict_is_ok(plant, strict_exit, level):
+    plain = runner.invoke(app, ["check", plant, "--json"])
+    assert plain.exit_code == 0 and json.loads(plain.stdout)["verdict_level"] == level
+    strict = runner.invoke(app, ["check", plant, "--json", "--strict"])
+    assert strict.exit_code == strict_exit, strict.output
+    assert json.loads(strict.stdout)["verdict_level"] == level  # the same document either way
+    if strict_exit:
+        assert f"verdict {level} (--strict)" in strict.stderr
+
+
+def test_help_says_what_each_exit_code_means():
+    for args in (["--help"], ["check", "--help"]):
+        text = " ".join(runner.invoke(app, args).output.split())
+        assert "Exit codes" in text and "0" in text and "bad input" in text and "--strict" in text

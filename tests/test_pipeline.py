@@ -268,3 +268,34 @@ def test_simulate_tuned_runs_nothing_when_no_controller_was_tuned():
     from dtnmpc_cli.pipeline import simulate_tuned
     outcome = SimpleNamespace(results=[SimpleNamespace(controller="dtnmpc", tuning=None)])
     assert simulate_tuned(outcome, "", "unused.toml") is None
+
+
+@pytest.mark.parametrize("mimo", [False, True])
+@pytest.mark.parametrize("change, words", [
+    # x1 rests at the reference 0, outside its limits [0.5, 2]: every run ends out_of_bounds
+    ("limits = { x1 = [0.5, 2.0] }", "x1 = 0 outside simulation.limits.x1 = [0.5, 2], so every run ends out_of_bounds"),
+    # the reference state is beyond |x| <= 0.15: every run ends diverged on its way there
+    ("divergence_limit = 0.15", "beyond simulation.divergence_limit = 0.15, so every run ends diverged"),
+])
+def test_a_reference_the_loop_can_never_hold_is_failed(tmp_path, mimo, change, words):
+    """The reference equilibrium outside the state limits, or beyond the divergence limit: check's
+    verdict is FAILED with the reason (exit 1), as for a reference the input limits cannot hold."""
+    from conftest import MIMO_GOOD
+
+    from dtnmpc_cli.cli import app
+    text = (MIMO_GOOD.replace("reference = [0.0, 0.2]", "reference = [0.0, 0.2]\n" + change) if mimo else
+            GOOD.replace("reference = 0.0", "reference = 0.0\n" + change))
+    if "divergence" in change:  # keep x0 inside the limit, the reference equilibrium beyond it
+        text = (text.replace("reference = [0.0, 0.2]", "reference = [0.0, 0.2]") if mimo
+                else text.replace("reference = 0.0", "reference = 0.2").replace("x0 = [1.0, 0.0]", "x0 = [0.1, 0.0]"))
+        if mimo:
+            text = text.replace("x0 = [1.0, 0.0, 0.5, 0.0]", "x0 = [0.1, 0.0, 0.1, 0.0]")
+    path = tmp_path / "p.toml"
+    path.write_text(text)
+    res = _runner.invoke(app, ["check", str(path), "--json"])
+    assert res.exit_code == 1, res.output
+    doc = _json.loads(res.stdout)
+    assert doc["verdict_level"] == "failed" and words in doc["failure"]
+    # and the runs do end as the verdict says
+    run = simulate_plant(path, "flc").runs[0]
+    assert run.status == ("out_of_bounds" if "limits" in change else "diverged")

@@ -23,7 +23,7 @@ if TYPE_CHECKING:  # annotations only
 from ..formatting import clean_complex_list, clean_metrics, clean_number, clean_vector, finite_or_none
 
 __all__ = ["dumps", "check_json", "simulate_json", "montecarlo_json", "basin_json", "tune_json",
-           "tune_result_json", "reproduce_json", "u0_value", "mimo_check_json", "mimo_verdict", "siso_verdict",
+           "tune_result_json", "reproduce_json", "u0_value", "mimo_check_json", "mimo_verdict", "siso_verdict", "check_verdict",
            "channel_metrics_json", "input_metrics_json", "bracket_label"]
 
 
@@ -123,6 +123,11 @@ def check_json(result) -> dict:
         "notes": list(a.notes) + list(result.notes),
         "warnings": list(result.warnings),
     }
+
+
+def check_verdict(result) -> tuple[str, str]:
+    """(level, text) of a check, for any number of inputs: :func:`mimo_verdict` or :func:`siso_verdict`."""
+    return mimo_verdict(result) if result.plant.is_mimo else siso_verdict(result)
 
 
 def siso_verdict(result) -> tuple[str, str]:
