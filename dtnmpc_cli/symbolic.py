@@ -335,6 +335,7 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
             raise SpecError("g is zero everywhere: the input does not act on the plant", file=file, key="model.g")
         if not outputs[0].free_symbols & set(states):
             raise SpecError("h does not depend on any state", file=file, key="model.h")
+    _check_output_names(m, states, outputs, file)
 
     plant = SymbolicPlant(
         name=spec.name, description=spec.description, state_names=tuple(m.states),
@@ -343,6 +344,27 @@ def build_plant(spec: PlantSpec, file: str = "<input>") -> SymbolicPlant:
         parameter_definitions=tuple(defs), parameter_values=np.array(values, dtype=float),
         f=f, g=g, outputs=outputs, units=dict(m.units), file=file)
     return plant
+
+
+def _check_output_names(m, states: tuple, outputs: tuple, file: str) -> None:
+    """Refuse an output name that would label other data: another state's name, or an input's.
+
+    An output is labelled, and takes its unit, by its name; named like a state it is
+    read as that state (``outputs = ["x3", "x1"]`` with ``h = ["x1", "x3"]`` would write
+    x1 in a column named ``y_x3``), named like an input it takes that input's unit.
+    """
+    by_name = {s.name: s for s in states}
+    for i, (name, h_i) in enumerate(zip(m.output_names, outputs)):
+        key = "model.output" if not m.is_mimo else f"model.outputs[{i}]"
+        if m.is_mimo and m.outputs is None:
+            continue  # the default names: a bare state's own name, else y<i>
+        if name in m.input_names:
+            raise SpecError(f"the output name {name!r} is an input's name: the output would be labelled, "
+                            "and get the unit of, the input; give it a name of its own", file=file, key=key)
+        if name in by_name and h_i != by_name[name]:
+            raise SpecError(f"the output name {name!r} is a state's name, but the output is h = {h_i}, not "
+                            f"{name}: its data would be labelled as the state {name!r} (and get its unit); "
+                            f"name the output after what h measures, or as the state h is", file=file, key=key)
 
 
 def _mentions(source: str, name: str) -> bool:

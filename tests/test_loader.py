@@ -10,7 +10,7 @@ import typing
 import numpy as np
 import pydantic
 import pytest
-from conftest import GOOD, PLANTS_DIR, SHIPPED
+from conftest import GOOD, PLANTS_DIR, SHIPPED, plant_from_text
 
 from dtnmpc_cli.errors import SpecError
 from dtnmpc_cli.loader import format_loc, load_spec, spec_from_mapping
@@ -632,3 +632,29 @@ def test_the_controllers_table_has_one_key_per_registered_controller_in_its_orde
         assert fields[name].annotation == ctl.tuning_model | None
     with pytest.raises(SpecError, match=r"give at least one of \[controllers\.dtnmpc\] and \[controllers\.flc\]"):
         spec_from_mapping({**tomllib.loads(GOOD), "controllers": {}})
+
+
+@pytest.mark.parametrize("mimo, old, new, key", [
+    (True, 'h = ["x1", "x3"]', 'h = ["x1", "x3"]\noutputs = ["x3", "x1"]', "model.outputs[0]"),  # swapped
+    (True, 'h = ["x1", "x3"]', 'h = ["x1", "x3"]\noutputs = ["pos", "u2"]', "model.outputs[1]"),  # an input's
+    (False, 'h = "x1"', 'h = "x1"\noutput = "x2"', "model.output"),  # another state's, with its unit
+    (False, 'h = "x1"', 'h = "x1"\noutput = "u"', "model.output"),
+])
+def test_an_output_name_that_would_label_other_data_is_refused(mimo, old, new, key):
+    from conftest import MIMO_GOOD
+    text = (MIMO_GOOD if mimo else GOOD).replace(old, new)
+    with pytest.raises(SpecError) as err:
+        plant_from_text(text)
+    assert err.value.key == key and "name" in str(err.value)
+
+
+@pytest.mark.parametrize("mimo, old, new", [
+    (True, 'h = ["x1", "x3"]', 'h = ["x1", "x3"]\noutputs = ["x1", "angle"]'),  # a state's own name
+    (True, 'h = ["x1", "x3"]', 'h = ["x1", "x3"]\noutputs = ["pos", "angle"]'),
+    (False, 'h = "x1"', 'h = "x1"\noutput = "x1"'),
+    (False, 'h = "x1"', 'h = "x1"\noutput = "position"'),
+])
+def test_an_output_named_as_what_it_measures_is_accepted(mimo, old, new):
+    from conftest import MIMO_GOOD
+    plant, _ = plant_from_text((MIMO_GOOD if mimo else GOOD).replace(old, new))
+    assert plant.output_names[0] in ("x1", "pos", "position")
