@@ -991,3 +991,36 @@ def test_codegen_asks_the_registry_not_the_law_names():
     for path in folder.glob("*.py"):
         text = path.read_text()
         assert '"dtnmpc"' not in text and '"flc"' not in text, path.name
+
+
+def test_single_precision_writes_a_subnormal_constant_and_refuses_one_float_cannot_hold():
+    """A constant below float's normal range (1.18e-38) is written as its (subnormal) literal,
+    never dropped to 0.0F; one below half the smallest float (7e-46) would round to 0: refused."""
+    from dtnmpc_cli.codegen.printers import FLT_TRUE_MIN, CLawPrinter
+    single = CLawPrinter(single=True)
+    for value in (1e-39, -3.3e-42, 2 * FLT_TRUE_MIN):
+        text = single.literal(value)
+        assert text.endswith("F") and float(text[:-1]) != 0.0
+        assert np.float32(float(text[:-1])) == np.float32(value)  # the float the compiler makes of it
+    assert single.literal(0.0) == "0.0F"
+    with pytest.raises(ValueError, match="below the float range"):
+        single.literal(1e-50)
+    assert float(CLawPrinter().literal(1e-50)) == 1e-50  # double holds it
+    # end to end: the term c x1^3 with c = 1e-39 is in the float law; with c = 1e-50 export refuses
+    import tempfile
+
+    from conftest import GOOD
+    for c, code in (("1e-39", 0), ("1e-50", 2)):
+        text = GOOD.replace('f = ["x2", "-k*x1 - x2"]', 'f = ["x2", "-k*x1 - x2 + cc*x1**3"]').replace(
+            "[parameters]", f"[parameters]\ncc = {c}")
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "tiny.toml"
+            path.write_text(text)
+            res = CliRunner().invoke(app, ["export", str(path), "--precision", "single", "--controller", "flc",
+                                           "--out", str(Path(tmp) / "out")])
+            assert res.exit_code == code, res.output
+            if code == 0:
+                src = next((Path(tmp) / "out").glob("*_controller.c")).read_text()
+                assert "e-39F" in src
+            else:
+                assert "below the float range" in " ".join(res.output.split())

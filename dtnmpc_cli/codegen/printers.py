@@ -30,7 +30,10 @@ from sympy.printing.pycode import PythonCodePrinter
 
 from .form import NotExportable
 
-__all__ = ["CLawPrinter", "PythonLawPrinter", "check_printed"]
+__all__ = ["CLawPrinter", "PythonLawPrinter", "check_printed", "FLT_TRUE_MIN"]
+
+#: The smallest positive float (a subnormal, 2^-149): a constant below half of it rounds to 0 in float.
+FLT_TRUE_MIN = 1.401298464324817e-45
 
 
 class CLawPrinter(C99CodePrinter):
@@ -66,8 +69,11 @@ class CLawPrinter(C99CodePrinter):
         value = float(value)
         if not math.isfinite(value) or (self.single and abs(value) > 3.4028234663852886e38):
             raise ValueError(f"the constant {value!r} has no finite {'float' if self.single else 'double'} literal")
-        if self.single and abs(value) < 1.1754943508222875e-38:
-            value = 0.0  # below float's normal range (round-off of a zero): a float literal would warn
+        if self.single and 0.0 < abs(value) < FLT_TRUE_MIN / 2:
+            # it would round to 0 in float: never drop a term in silence
+            raise ValueError(f"the constant {value!r} is below the float range (it would be 0 in single "
+                             "precision); export in double precision, or write the model in units that "
+                             "keep its constants above 1e-38")
         text = f"{value:.{self.literal_digits}g}"
         if not any(ch in text for ch in ".eEn"):
             text += ".0"
