@@ -240,8 +240,8 @@ def _escape(text: str) -> str:
 
 
 def _print_json(doc: dict) -> None:
-    # start-up time: imported when the command runs
-    from .output.documents import dumps
+    # start-up time: imported when the command runs (the one JSON writer, without numpy)
+    from .formatting import dumps
     sys.stdout.write(dumps(doc) + "\n")
     sys.stdout.flush()
 
@@ -271,7 +271,7 @@ def _resolve_plant(value: Optional[Path]) -> Optional[Path]:
     if value is None:
         return None
     # start-up time: imported when the command runs
-    from .pipeline import resolve_plant_path
+    from .plants import resolve_plant_path
     return resolve_plant_path(value)
 
 
@@ -655,8 +655,8 @@ def plants(json_out: bool = typer.Option(False, "--json", help="Print the JSON d
         # start-up time: imported when the command runs
         import tomllib
 
-        # start-up time: imported when the command runs
-        from .pipeline import shipped_plants
+        # start-up time: imported when the command runs (the plant files only: no sympy to list them)
+        from .plants import shipped_plants
         rows = []
         for name, path in shipped_plants().items():
             try:

@@ -16,10 +16,11 @@ it too), and nothing beyond the standard library.
 
 from __future__ import annotations
 
+import json
 import math
 
 __all__ = ["finite_or_none", "clean_number", "clean_vector", "clean_complex", "clean_complex_list",
-           "clean_metrics", "GRID_METRICS", "format_number", "format_vector", "format_complex", "format_modulus"]
+           "clean_metrics", "GRID_METRICS", "format_number", "format_vector", "format_complex", "format_modulus", "dumps"]
 
 #: Metrics that are times on the sample grid t_k = k dt.
 GRID_METRICS = ("settling_time_s", "rise_time_s")
@@ -122,3 +123,23 @@ def format_modulus(m: float) -> str:
     if m != 1.0 and abs(m - 1.0) < 1e-5:
         return f"1 {'+' if m > 1 else '-'} {abs(m - 1.0):.2g}"
     return f"{m:.6g}"
+
+
+def dumps(doc: dict) -> str:
+    """JSON text of a report document, the one writer of every ``--json`` and JSON file.
+
+    Every float goes through :func:`~dtnmpc_cli.formatting.clean_number` here, so no document of any command
+    carries representation noise (2.5100000000000002 is 2.51) and NaN or inf
+    never appears (it becomes null).
+    """
+    return json.dumps(_plain_numbers(doc), indent=2, allow_nan=False)
+
+
+def _plain_numbers(value):
+    if isinstance(value, dict):
+        return {k: _plain_numbers(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain_numbers(v) for v in value]
+    if isinstance(value, float):
+        return clean_number(value)
+    return value

@@ -102,6 +102,14 @@ def test_help_builds_its_choices_without_the_numeric_libraries(modules_after, ar
     assert heavy == []
 
 
+@pytest.mark.parametrize("argv", [("plants",), ("plants", "--json")], ids=["plants", "plants-json"])
+def test_listing_the_plants_reads_files_not_the_numeric_libraries(modules_after, argv):
+    # `dtnmpc plants` lists names and descriptions: it took 2 s importing sympy through the front door
+    modules = modules_after(*argv)
+    assert "dtnmpc_cli.plants" in modules and "dtnmpc_cli.pipeline" not in modules
+    assert [m for m in modules if m.split(".")[0] in ("sympy", "numpy", "scipy")] == []
+
+
 def test_the_registry_imports_its_heavy_parts_on_use():
     # the light part (names, labels, colours) is plain data; the design functions and the tuning
     # models are imported when first asked for

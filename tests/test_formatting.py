@@ -75,4 +75,4 @@ def test_format_imports_nothing_of_ours():
         if isinstance(node, ast.ImportFrom):
             assert node.module == "__future__", node.module
         elif isinstance(node, ast.Import):
-            assert all(a.name in ("math",) for a in node.names)
+            assert all(a.name in ("json", "math") for a in node.names)

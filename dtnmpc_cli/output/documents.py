@@ -20,7 +20,7 @@ from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 if TYPE_CHECKING:  # annotations only
     from ..pipeline import CheckResult
 
-from ..formatting import clean_complex_list, clean_metrics, clean_number, clean_vector, finite_or_none
+from ..formatting import clean_complex_list, clean_metrics, clean_number, clean_vector, dumps, finite_or_none
 
 __all__ = ["dumps", "check_json", "simulate_json", "montecarlo_json", "basin_json", "tune_json",
            "tune_result_json", "reproduce_json", "u0_value", "mimo_check_json", "mimo_verdict", "siso_verdict", "check_verdict",
@@ -41,26 +41,6 @@ def _clean_tree(value, key: str = ""):
         if isinstance(value, int):
             return value
         return clean_number(value, 1.0 if key == "u_d" else None)
-    return value
-
-
-def dumps(doc: dict) -> str:
-    """JSON text of a report document, the one writer of every ``--json`` and JSON file.
-
-    Every float goes through :func:`~dtnmpc_cli.formatting.clean_number` here, so no document of any command
-    carries representation noise (2.5100000000000002 is 2.51) and NaN or inf
-    never appears (it becomes null).
-    """
-    return json.dumps(_plain_numbers(doc), indent=2, allow_nan=False)
-
-
-def _plain_numbers(value):
-    if isinstance(value, dict):
-        return {k: _plain_numbers(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain_numbers(v) for v in value]
-    if isinstance(value, float):
-        return clean_number(value)
     return value
 
 
