@@ -233,10 +233,18 @@ def _translate_errors(fn):
                     "(set DTNMPC_DEBUG=1 for a traceback, and please report it)", EXIT_FAILED) from None
 
 
+def _visible(text: str, keep: str = "\n\t") -> str:
+    """``text`` with its control characters (other than ``keep``) shown as ``\\xHH`` escapes, so a
+    plant path or a name never sends a terminal escape sequence (ESC, CR, BEL, C1 codes)."""
+    return "".join(ch if ch in keep or not (ord(ch) < 32 or 127 <= ord(ch) < 160)
+                   else f"\\x{ord(ch):02x}" for ch in str(text))
+
+
 def _escape(text: str) -> str:
+    """Text for rich: control characters made visible, then markup escaped."""
     # start-up time: imported when the command runs
     from rich.markup import escape
-    return escape(text)
+    return escape(_visible(text))
 
 
 def _print_json(doc: dict) -> None:
@@ -257,7 +265,9 @@ def _print_paths(paths, to_stderr: bool = False) -> None:
     stream = sys.stderr if to_stderr else sys.stdout
     stream.flush()
     for path in paths:
-        data = os.fsencode(os.fspath(path)) + b"\n"
+        # the bytes as written, but a control byte shown as \xHH (a newline would read as two paths)
+        raw = os.fsencode(os.fspath(path))
+        data = b"".join(bytes([c]) if 32 <= c != 127 else f"\\x{c:02x}".encode() for c in raw) + b"\n"
         buffer = getattr(stream, "buffer", None)
         if buffer is not None:
             buffer.write(data)

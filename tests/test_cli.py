@@ -749,3 +749,22 @@ def test_help_says_what_each_exit_code_means():
     for args in (["--help"], ["check", "--help"]):
         text = " ".join(runner.invoke(app, args).output.split())
         assert "Exit codes" in text and "0" in text and "bad input" in text and "--strict" in text
+
+
+def test_control_characters_in_paths_never_reach_the_terminal_raw(tmp_path):
+    """A plant path or an --out folder with ESC / BEL / CR in its name: error lines and listed
+    paths show them as \\xHH, never as the raw bytes a terminal would act on."""
+    evil = "p\x1b[2J\x07\r"
+    bad = tmp_path / f"{evil}.toml"
+    bad.write_text("name = 1\n")
+    res = runner.invoke(app, ["check", str(bad)])
+    assert res.exit_code == 2
+    assert "\x1b" not in res.output and "\x07" not in res.output and "\r" not in res.output
+    assert "\\x1b[2J\\x07\\x0d" in res.output
+    good = tmp_path / "good.toml"
+    good.write_text(GOOD)
+    out = tmp_path / f"out{evil}"
+    res = runner.invoke(app, ["export", str(good), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "\x1b" not in res.stdout and "\\x1b[2J\\x07\\x0d" in res.stdout
+    assert (out / "test_plant_controller.c").exists()  # the files themselves keep their names
