@@ -61,7 +61,7 @@ FLAGS = {"samples": "--samples", "seed": "--seed", "vary": "--vary", "workers": 
          "budget": "--budget", "robust": "--robust", "settling_time_s": "--settling-time",
          "overshoot_pct": "--overshoot", "u_max_abs": "--u-max", "lang": "--lang",
          "precision": "--precision", "weighting": "--weighting", "validate": "--validate",
-         "max_minutes": "--max-minutes", "verify_integrator": "--verify-integrator"}
+         "max_minutes": "--max-minutes", "verify_integrator": "--verify-integrator", "write": "--write"}
 
 
 def _flags(text: str) -> str:
@@ -281,8 +281,11 @@ def _resolve_plant(value: Optional[Path]) -> Optional[Path]:
     if value is None:
         return None
     # start-up time: imported when the command runs
+    from .output.files import protect_input
     from .plants import resolve_plant_path
-    return resolve_plant_path(value)
+    path = resolve_plant_path(value)
+    protect_input(path)  # no output of the run may replace the file it reads
+    return path
 
 
 PLANT_ARG = typer.Argument(..., metavar="PLANT", callback=_resolve_plant, show_default=False,
@@ -735,7 +738,7 @@ def tune(plant: Path = PLANT_ARG,
         from .loader import read_plant_text
         from .output.console import tune_renderables
         from .output.documents import tune_json
-        from .output.files import atomic_write_text
+        from .output.files import atomic_write_text, check_write_target
         from .output.writers import write_tune_outputs
         from .pipeline import simulate_tuned
         from .studies.tuning import Specs, tune_plant, tuned_file_text
@@ -745,7 +748,7 @@ def tune(plant: Path = PLANT_ARG,
         if samples is not None and samples < 1:
             raise SpecError(f"--samples must be at least 1, got {samples}")
         if write is not None:
-            _check_write_target(plant, write)
+            check_write_target(plant, write)
         if out is not None:
             _ensure_out(out)
         text = read_plant_text(plant)
@@ -770,19 +773,6 @@ def tune(plant: Path = PLANT_ARG,
         if not outcome.all_feasible:
             raise typer.Exit(EXIT_FAILED)
     _run(go)
-
-
-def _check_write_target(source: Path, target: Path) -> None:
-    """Refuse --write onto the input file, onto a folder, or into a missing folder."""
-    if target.exists() and target.is_dir():
-        raise SpecError(f"--write {target}: is a folder; give a file name")
-    if target.exists() and source.exists() and os.path.samefile(source, target):
-        raise SpecError(f"--write {target}: that is the input file; write the tuned copy elsewhere")
-    parent = target.parent if str(target.parent) else Path(".")
-    if not parent.is_dir():
-        raise SpecError(f"--write {target}: the folder {parent} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise SpecError(f"--write {target}: no permission to write in {parent}")
 
 
 def main() -> None:

@@ -995,22 +995,22 @@ def test_codegen_asks_the_registry_not_the_law_names():
 
 def test_single_precision_writes_a_subnormal_constant_and_refuses_one_float_cannot_hold():
     """A constant below float's normal range (1.18e-38) is written as its (subnormal) literal,
-    never dropped to 0.0F; one below half the smallest float (7e-46) would round to 0: refused."""
+    never dropped to 0.0F; one below half the smallest float (7e-46), which float cannot hold, is
+    written as 0.0F and said in a warning (never in silence)."""
     from dtnmpc_cli.codegen.printers import FLT_TRUE_MIN, CLawPrinter
     single = CLawPrinter(single=True)
     for value in (1e-39, -3.3e-42, 2 * FLT_TRUE_MIN):
         text = single.literal(value)
         assert text.endswith("F") and float(text[:-1]) != 0.0
         assert np.float32(float(text[:-1])) == np.float32(value)  # the float the compiler makes of it
-    assert single.literal(0.0) == "0.0F"
-    with pytest.raises(ValueError, match="below the float range"):
-        single.literal(1e-50)
+    assert single.literal(0.0) == "0.0F" and single.below_float_range == []
+    assert single.literal(1e-50) == "0.0F" and single.below_float_range == [1e-50]
     assert float(CLawPrinter().literal(1e-50)) == 1e-50  # double holds it
-    # end to end: the term c x1^3 with c = 1e-39 is in the float law; with c = 1e-50 export refuses
+    # end to end: the term c x1^3 with c = 1e-39 is in the float law; with c = 1e-50 export warns
     import tempfile
 
     from conftest import GOOD
-    for c, code in (("1e-39", 0), ("1e-50", 2)):
+    for c, code in (("1e-39", 0), ("1e-50", 0)):
         text = GOOD.replace('f = ["x2", "-k*x1 - x2"]', 'f = ["x2", "-k*x1 - x2 + cc*x1**3"]').replace(
             "[parameters]", f"[parameters]\ncc = {c}")
         with tempfile.TemporaryDirectory() as tmp:
@@ -1019,8 +1019,6 @@ def test_single_precision_writes_a_subnormal_constant_and_refuses_one_float_cann
             res = CliRunner().invoke(app, ["export", str(path), "--precision", "single", "--controller", "flc",
                                            "--out", str(Path(tmp) / "out")])
             assert res.exit_code == code, res.output
-            if code == 0:
-                src = next((Path(tmp) / "out").glob("*_controller.c")).read_text()
-                assert "e-39F" in src
-            else:
-                assert "below the float range" in " ".join(res.output.split())
+            src = next((Path(tmp) / "out").glob("*_controller.c")).read_text()
+            said = "below the float range" in " ".join(res.output.split())
+            assert ("e-39F" in src and not said) if c == "1e-39" else said

@@ -120,3 +120,25 @@ def test_every_file_of_a_montecarlo_study_honours_the_umask(tmp_path, umask):
     written = [p for p in (tmp_path / "mc").iterdir()]
     assert any(p.suffix == ".csv" for p in written)
     assert {p.name: mode(p) for p in written} == {p.name: 0o644 for p in written}
+
+
+def test_outputs_never_replace_the_plant_file_or_a_special_file(tmp_path):
+    """A written name equal to the plant file's, in the plant's own folder, is refused (the plant file
+    kept, nothing of the set published); so is a FIFO as a --write target (it stays a FIFO)."""
+    from conftest import GOOD
+    from typer.testing import CliRunner
+
+    from dtnmpc_cli.cli import app
+    plant = tmp_path / "test_plant_controller.h"  # the name export writes for this plant's header
+    plant.write_text(GOOD)
+    res = CliRunner().invoke(app, ["export", str(plant), "--out", str(tmp_path)])
+    assert res.exit_code == 2, res.output
+    assert "the plant file this run reads" in " ".join(res.output.split())
+    assert plant.read_text() == GOOD and not (tmp_path / "test_plant_controller.c").exists()
+    good = tmp_path / "good.toml"
+    good.write_text(GOOD)
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    res = CliRunner().invoke(app, ["tune", str(good), "--budget", "2", "--write", str(fifo)])
+    assert res.exit_code == 2, res.output
+    assert "a FIFO" in res.output and stat.S_ISFIFO(os.stat(fifo).st_mode)

@@ -276,7 +276,8 @@ static int {prefix}_solve({real_t} a_in[{n}][{n}], const {real_t} b[{n}], {real_
 """
 
 
-def c_files(prefix: str, plant, settings, laws: dict, precision: str, u_d: list) -> dict:
+def c_files(prefix: str, plant, settings, laws: dict, precision: str, u_d: list,
+            notes: list | None = None) -> dict:
     """The header and source file of the laws.
 
     Parameters
@@ -290,6 +291,9 @@ def c_files(prefix: str, plant, settings, laws: dict, precision: str, u_d: list)
     precision : {"double", "single"}
     u_d : list of float, length m
         The steady-state input compiled in as ``P_U_D``.
+    notes : list, optional
+        Receives a warning when a constant had to be written as 0 (float has no number
+        that small).
 
     Returns
     -------
@@ -332,6 +336,12 @@ def c_files(prefix: str, plant, settings, laws: dict, precision: str, u_d: list)
         c.append(_c_small_linear_algebra(prefix, real_t, "fabsf" if single else "fabs"))
     for name in names:
         c.append(_c_function(prefix, laws[name][1], plant, settings, printer))
+    if printer.below_float_range and notes is not None:
+        tiny = printer.below_float_range
+        notes.append(f"single precision: {len(tiny)} constant(s) of the law below the float range (the "
+                     f"largest {max(abs(v) for v in tiny):.3g}; float stops at 1.4e-45) are written as 0.0F: "
+                     "round-off of a zero, or a model constant float cannot hold (then export in double, "
+                     "or write the model in other units)")
     return {f"{prefix}_controller.h": "\n".join(h), f"{prefix}_controller.c": "\n".join(c)}
 
 

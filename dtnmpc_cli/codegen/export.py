@@ -107,8 +107,9 @@ def export_laws(plant, settings, laws: Sequence[CompiledLaw], lang: str = "c",
     try:
         forms = {law.name: (law, law_form(law, settings.x0, precision)) for law in laws}
         u_d = steady_state_input(plant, settings, forms)
+        notes: list[str] = []
         if lang == "c":
-            files = c_files(prefix, plant, settings, forms, precision, u_d)
+            files = c_files(prefix, plant, settings, forms, precision, u_d, notes)
         else:
             files = python_files(prefix, plant, settings, forms, u_d)
     except NotImplementedError as exc:  # sympy's strict printers: a function with no equivalent
@@ -121,7 +122,7 @@ def export_laws(plant, settings, laws: Sequence[CompiledLaw], lang: str = "c",
         raise SpecError(f"cannot export as {lang}: {exc}", file=plant.file) from None
     except ValueError as exc:  # a printer met something it cannot write (a constant beyond float)
         raise SpecError(f"cannot export as {lang} ({precision}): {exc}", file=plant.file) from None
-    warnings = [w for law in laws for w in law.warnings]
+    warnings = [w for law in laws for w in law.warnings] + notes
     warnings += [f"the reference varies in time: the {controller_label(law.name)} law's u_d is quasi-static "
                  f"in the simulator; {prefix}_U_D is zero and the caller supplies u_d(t)"
                  for law in laws if law.quasi_static]

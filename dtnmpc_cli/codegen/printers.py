@@ -49,6 +49,8 @@ class CLawPrinter(C99CodePrinter):
         settings = {"type_aliases": {real: float32}} if single else {}
         super().__init__(settings)
         self.single = single
+        #: Constants written as 0 because float has no number that small (``export`` warns of them).
+        self.below_float_range: list[float] = []
         self.literal_digits = 9 if single else 17
 
     @property
@@ -70,10 +72,9 @@ class CLawPrinter(C99CodePrinter):
         if not math.isfinite(value) or (self.single and abs(value) > 3.4028234663852886e38):
             raise ValueError(f"the constant {value!r} has no finite {'float' if self.single else 'double'} literal")
         if self.single and 0.0 < abs(value) < FLT_TRUE_MIN / 2:
-            # it would round to 0 in float: never drop a term in silence
-            raise ValueError(f"the constant {value!r} is below the float range (it would be 0 in single "
-                             "precision); export in double precision, or write the model in units that "
-                             "keep its constants above 1e-38")
+            # float has no such number (it rounds to 0): written as 0, and said (never in silence)
+            self.below_float_range.append(value)
+            value = 0.0
         text = f"{value:.{self.literal_digits}g}"
         if not any(ch in text for ch in ".eEn"):
             text += ".0"

@@ -4,7 +4,9 @@ An interrupted run never leaves a half-written file behind, and a run that
 writes several files publishes them together (:func:`staged_folder`), so a
 folder never holds a mix of two runs' files. Files get the permissions a
 plain ``open()`` would give them: ``0o666`` less the umask for a new file, the
-old file's mode when one is replaced.
+old file's mode when one is replaced. A file is only ever replaced when it is a
+regular file and not an input of the run (:func:`protect_input`): a FIFO, a
+device, a folder or the plant file being read is refused, never replaced.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import contextlib
 import errno
 import os
 import shutil
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,10 +24,68 @@ from typing import IO
 from ..errors import SpecError, parameter
 
 __all__ = ["atomic_file", "atomic_write_bytes", "atomic_write_text", "ensure_dir", "check_out_dir", "staged_folder",
-           "current_umask", "write_export"]
+           "current_umask", "write_export", "protect_input", "check_replaceable", "check_write_target"]
 
 #: Prefix of the hidden folder a run's files are staged in before they are published.
 STAGE_PREFIX = ".dtnmpc-stage-"
+
+
+#: (st_dev, st_ino) of the files this process reads as input: never written over.
+_INPUTS: set[tuple[int, int]] = set()
+
+
+def protect_input(path: str | os.PathLike) -> None:
+    """Mark a file as an input of this run: no writer of this module will replace it.
+
+    The command line marks the plant file it reads; a written name that happens to
+    equal it (``--out`` onto the plant's own folder) is then refused, not replaced.
+    """
+    with contextlib.suppress(OSError):
+        st = os.stat(path)
+        _INPUTS.add((st.st_dev, st.st_ino))
+
+
+def check_replaceable(target: str | os.PathLike) -> None:
+    """Refuse to write ``target`` when it exists and is not a regular file, or is an input.
+
+    Raises
+    ------
+    SpecError
+        Naming the target and what it is.
+    """
+    try:
+        st = os.stat(target)
+    except OSError:
+        return  # nothing there (or a dangling link): a new file is made
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a folder" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode)
+                else "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else "not a regular file")
+        raise SpecError(f"cannot write {target}: it is {kind}, not a regular file; give another name")
+    if (st.st_dev, st.st_ino) in _INPUTS:
+        raise SpecError(f"cannot write {target}: it is the plant file this run reads; write elsewhere "
+                        f"(another {parameter('out_dir')} folder or name)")
+
+
+def check_write_target(source: str | os.PathLike, target: str | os.PathLike) -> None:
+    """Refuse a file to write onto the input file, onto a folder, a FIFO or a device, or into a
+    missing or read-only folder, before any work (``tune --write``).
+
+    Raises
+    ------
+    SpecError
+    """
+    source, target = Path(source), Path(target)
+    flag = parameter("write")
+    if target.exists() and target.is_dir():
+        raise SpecError(f"{flag} {target}: is a folder; give a file name")
+    if target.exists() and source.exists() and os.path.samefile(source, target):
+        raise SpecError(f"{flag} {target}: that is the input file; write the tuned copy elsewhere")
+    check_replaceable(target)  # a FIFO or a device node is refused, never replaced by a regular file
+    parent = target.parent if str(target.parent) else Path(".")
+    if not parent.is_dir():
+        raise SpecError(f"{flag} {target}: the folder {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise SpecError(f"{flag} {target}: no permission to write in {parent}")
 
 
 def current_umask() -> int:
@@ -133,6 +194,7 @@ def atomic_file(path: str | os.PathLike, *, text: bool = False) -> Iterator[IO]:
         When the file cannot be written.
     """
     target = Path(path)
+    check_replaceable(target)
     try:
         fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     except OSError as exc:
@@ -209,6 +271,8 @@ def staged_folder(folder: str | os.PathLike):
     try:
         yield stage
         with _locked(out):
+            for item in sorted(stage.iterdir()):  # every target checked before any is replaced
+                check_replaceable(out / item.name)
             for item in sorted(stage.iterdir()):
                 target = out / item.name
                 with contextlib.suppress(OSError):  # a replaced file keeps its mode
