@@ -397,9 +397,17 @@ def _channel_values(ch, band: float) -> dict:
     """
     if len(ch.t) < 2:
         return {k: None for k in METRIC_NAMES}
-    m = batch_metrics(ch.t, ch.y[None, :], ch.r, ch.u[None, :],
-                      ch.v[None, :] if has_virtual_input(ch.controller) else None,
-                      complete=np.array([ch.ok]), band=band, u_ss=ch.u_ss, u_limits=ch.u_limits,
+    t, y, r, u, v, u_ss = ch.t, ch.y, ch.r, ch.u, ch.v, ch.u_ss
+    if not ch.ok:
+        # a failed run's last input was applied (held over the interval in which it failed): one more
+        # sample of NaN makes it count, as in the batch, whose arrays run on as NaN after a failure
+        def more(a):
+            return None if a is None else np.append(np.asarray(a, dtype=float), np.nan)
+        t = np.append(t, 2.0 * t[-1] - t[-2])
+        r = np.append(r, r[-1])  # the step is to the reference where the run stopped, as before
+        y, u, v, u_ss = more(y), more(u), more(v), more(u_ss)
+    m = batch_metrics(t, y[None, :], r, u[None, :], v[None, :] if has_virtual_input(ch.controller) else None,
+                      complete=np.array([ch.ok]), band=band, u_ss=u_ss, u_limits=ch.u_limits,
                       at_rest=np.array([ch.at_rest]))
     return {k: _none(m[k][0]) for k in METRIC_NAMES}
 

@@ -274,3 +274,25 @@ def test_blocked_metrics_of_a_run_stopped_early_equal_a_nan_tail():
     blocked = acc.result(np.zeros(y.shape[0], bool))
     for key in METRIC_NAMES:
         assert_allclose(blocked[key], whole[key], rtol=0, equal_nan=True, err_msg=key)
+
+
+def test_a_failed_runs_input_metrics_count_the_input_it_failed_under(tmp_path):
+    """simulate's metrics of a run that ends in a domain error count the last input, held over the
+    interval in which the plant failed, as montecarlo's and basin's batch does (they disagreed)."""
+    from dtnmpc_cli.batch import simulate_batch
+    from dtnmpc_cli.pipeline import simulate_plant
+    path = tmp_path / "dom.toml"
+    path.write_text('name = "dom"\n[model]\nstates = ["x"]\ninput = "u"\nf = ["-sqrt(x)"]\ng = ["1"]\nh = "x"\n'
+                    '[simulation]\ndt = 0.05\nt_final = 3.0\nx0 = [1.0]\nreference = "0.5 - 5*t"\n'
+                    '[controllers.flc]\ngains = [3.0]\n')
+    run = simulate_plant(path, "flc").runs[0]
+    tr = run.trajectory
+    assert tr.status == "domain_error"
+    last = abs(float(tr.u[-1, 0]))
+    assert last == np.nanmax(np.abs(tr.u))  # the input it failed under is the largest
+    single = compute_metrics(tr)
+    assert single.u_max_abs == last
+    batch = simulate_batch(run.law.plant, run.law, n_scenarios=1)
+    m = batch.measure(True)
+    for key in ("u_max_abs", "du_max_abs", "saturated_share", "v_max_abs"):
+        assert getattr(single, key) == pytest.approx(float(m[key][0]), rel=1e-15), key
