@@ -167,6 +167,9 @@ class Terminated(BaseException):
 
 
 def _on_sigterm(signum, frame):
+    # the first one stops the work; one more while its cleanup runs (a second `kill`) is ignored,
+    # so the cleanup finishes and nothing prints a traceback from inside it
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise Terminated()
 
 

@@ -768,3 +768,28 @@ def test_control_characters_in_paths_never_reach_the_terminal_raw(tmp_path):
     assert res.exit_code == 0, res.output
     assert "\x1b" not in res.stdout and "\\x1b[2J\\x07\\x0d" in res.stdout
     assert (out / "test_plant_controller.c").exists()  # the files themselves keep their names
+
+
+def test_a_second_sigterm_during_cleanup_is_ignored(tmp_path):
+    import signal
+
+    from dtnmpc_cli import cli
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        signal.signal(signal.SIGTERM, cli._on_sigterm)
+        with pytest.raises(cli.Terminated):
+            os.kill(os.getpid(), signal.SIGTERM)  # the handler runs before the next line
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_IGN  # the cleanup is not interrupted again
+        os.kill(os.getpid(), signal.SIGTERM)  # ignored: no second Terminated
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    # end to end: two signals back to back stop a report with one message and no traceback
+    out = tmp_path / "rep"
+    proc = _hooked(tmp_path, "A", "1:never", "report", PLANTS_DIR / "pendulum.toml", "--out", out,
+                   "--t-final", "1", "--format", "csv,json,md")
+    _wait_for(tmp_path / "marks" / "A-1", proc)
+    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert err.count("terminated") == 1 and "Traceback" not in err
