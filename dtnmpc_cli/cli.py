@@ -766,12 +766,12 @@ def tune(plant: Path = PLANT_ARG,
                 stdout.print(part)
         _warn(outcome.warnings)
         written = []
-        if write is not None:
-            written.append(atomic_write_text(write, tuned_file_text(text, outcome.results, outcome.specs)))
-        if out is not None:
+        if out is not None:  # the figures first: a figure that fails leaves no tuned file behind
             with stderr.status("writing figures ..."):
                 response = simulate_tuned(outcome, text, str(plant))
                 written.extend(write_tune_outputs(outcome, out, response))
+        if write is not None:
+            written.insert(0, atomic_write_text(write, tuned_file_text(text, outcome.results, outcome.specs)))
         _print_paths(written, to_stderr=json_out)
         if not outcome.all_feasible:
             raise typer.Exit(EXIT_FAILED)

@@ -317,7 +317,8 @@ def _fsync_dir(folder: Path) -> None:
 
 def write_export(code, out: str | os.PathLike) -> list[Path]:
     """Write exported code's files (:class:`dtnmpc_cli.codegen.ExportedCode`) into ``out``
-    (created if needed), each atomically.
+    (created if needed), published together (:func:`staged_folder`: never a header without
+    its source).
 
     Returns
     -------
@@ -325,5 +326,6 @@ def write_export(code, out: str | os.PathLike) -> list[Path]:
         The paths written, in order.
     """
     check_out_dir(out)
-    folder = ensure_dir(out)
-    return [atomic_write_text(folder / name, text) for name, text in code.files.items()]
+    with staged_folder(out) as stage:
+        names = [atomic_write_text(stage / name, text).name for name, text in code.files.items()]
+    return [Path(out) / name for name in names]

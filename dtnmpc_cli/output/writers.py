@@ -1,8 +1,8 @@
 """What each command writes into ``--out``: the sets of files, each written atomically.
 
-``simulate`` and ``report`` stage their files and publish them together
-(:func:`~dtnmpc_cli.output.files.staged_folder`); ``montecarlo``, ``basin`` and
-``tune`` write each file atomically (:mod:`.files`). Every function returns the
+Every command stages its set of files and publishes it whole
+(:func:`~dtnmpc_cli.output.files.staged_folder`): a figure that cannot be
+written leaves no CSV or JSON of its run behind. Every function returns the
 paths it wrote, in order. Figures are imported on use (matplotlib is not
 loaded by a command that writes none).
 
@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 from .. import choices
 from ..errors import SpecError, parameter
 from .documents import basin_json, dumps, montecarlo_json, simulate_json, tune_json
-from .files import atomic_file, atomic_write_bytes, atomic_write_text, ensure_dir, staged_folder
+from .files import atomic_file, atomic_write_bytes, atomic_write_text, staged_folder
 from .tables import cells_csv, metrics_csv, scenario_rows, summary_markdown, trajectory_csv
 
 if TYPE_CHECKING:  # annotations only: the output layer is given results, it never makes them
@@ -115,13 +115,13 @@ def _write_report_files(result: SimulationResult, out: Path, formats: tuple) -> 
 def write_montecarlo_outputs(result: MonteCarloResult, out_dir) -> list[Path]:
     """Scenario CSV (streamed), the JSON document and the envelope/histogram figure."""
     from . import plotting  # start-up time: matplotlib only when figures are written
-    out = ensure_dir(out_dir)
     name = result.plant.name
-    paths = [write_scenarios_csv(result, out / f"{name}_montecarlo_scenarios.csv"),
-             atomic_write_text(out / f"{name}_montecarlo.json", dumps(montecarlo_json(result)) + "\n")]
-    fig = plotting.montecarlo_figure(result)
-    paths.append(atomic_write_bytes(out / f"{name}_montecarlo.png", plotting.figure_bytes(fig, "png")))
-    return paths
+    with staged_folder(out_dir) as stage:
+        names = [write_scenarios_csv(result, stage / f"{name}_montecarlo_scenarios.csv").name,
+                 atomic_write_text(stage / f"{name}_montecarlo.json", dumps(montecarlo_json(result)) + "\n").name]
+        fig = plotting.montecarlo_figure(result)
+        names.append(atomic_write_bytes(stage / f"{name}_montecarlo.png", plotting.figure_bytes(fig, "png")).name)
+    return [Path(out_dir) / n for n in names]
 
 
 def write_scenarios_csv(result: MonteCarloResult, path) -> Path:
@@ -138,19 +138,19 @@ def write_scenarios_csv(result: MonteCarloResult, path) -> Path:
 
 
 def write_basin_outputs(result: BasinResult, out_dir) -> list[Path]:
-    """Write the cells CSV, the JSON document and the map figure (PNG), each atomically.
+    """Write the cells CSV, the JSON document and the map figure (PNG), published together.
 
     Returns
     -------
     list of pathlib.Path
     """
-    out = ensure_dir(out_dir)
-    name = result.plant.name
-    paths = [atomic_write_text(out / f"{name}_basin_cells.csv", cells_csv(result)),
-             atomic_write_text(out / f"{name}_basin.json", dumps(basin_json(result)) + "\n")]
     from .basin_plots import basin_figure_bytes  # start-up time: matplotlib only when figures are written
-    paths.append(atomic_write_bytes(out / f"{name}_basin.png", basin_figure_bytes(result, "png")))
-    return paths
+    name = result.plant.name
+    with staged_folder(out_dir) as stage:
+        names = [atomic_write_text(stage / f"{name}_basin_cells.csv", cells_csv(result)).name,
+                 atomic_write_text(stage / f"{name}_basin.json", dumps(basin_json(result)) + "\n").name,
+                 atomic_write_bytes(stage / f"{name}_basin.png", basin_figure_bytes(result, "png")).name]
+    return [Path(out_dir) / n for n in names]
 
 
 def write_tune_outputs(outcome: TuneOutcome, out_dir, response: SimulationResult | None = None) -> list[Path]:
@@ -169,12 +169,12 @@ def write_tune_outputs(outcome: TuneOutcome, out_dir, response: SimulationResult
     list of pathlib.Path
     """
     from . import plotting  # start-up time: matplotlib only when figures are written
-    folder = ensure_dir(out_dir)
     name = outcome.plant.name
-    paths = [atomic_write_bytes(Path(folder) / f"{name}-tune-pareto.png",
-                                plotting.figure_bytes(plotting.pareto_figure(outcome), "png"))]
-    if response is not None:
-        paths.append(atomic_write_bytes(Path(folder) / f"{name}-tune-response.png",
-                                        plotting.figure_bytes(plotting.response_figure(response), "png")))
-    paths.append(atomic_write_text(Path(folder) / f"{name}-tune.json", dumps(tune_json(outcome)) + "\n"))
-    return paths
+    with staged_folder(out_dir) as stage:
+        names = [atomic_write_bytes(stage / f"{name}-tune-pareto.png",
+                                    plotting.figure_bytes(plotting.pareto_figure(outcome), "png")).name]
+        if response is not None:
+            names.append(atomic_write_bytes(stage / f"{name}-tune-response.png",
+                                            plotting.figure_bytes(plotting.response_figure(response), "png")).name)
+        names.append(atomic_write_text(stage / f"{name}-tune.json", dumps(tune_json(outcome)) + "\n").name)
+    return [Path(out_dir) / n for n in names]
