@@ -240,3 +240,43 @@ def test_scheduler_workers_refuses_a_bad_address_before_connecting(monkeypatch):
     monkeypatch.setattr(executor, "_connect", lambda address: pytest.fail("connected"))
     with pytest.raises(SpecError, match="not supported"):
         executor.scheduler_workers("tls://10.0.0.1:8786")
+
+
+@pytest.mark.parametrize("reply, words", [(None, "sent nothing"), (b"\xff" * 64, "Dask scheduler")])
+def test_a_server_that_is_not_a_scheduler_is_bad_input_in_bounded_time(monkeypatch, reply, words):
+    """A --scheduler address that accepts TCP but stays silent hung for minutes; one that answers with
+    other bytes ended in an internal MemoryError. Both: exit 2 within the connect timeout."""
+    pytest.importorskip("dask.distributed")
+    import socket
+    import threading
+
+    from typer.testing import CliRunner
+
+    from dtnmpc_cli.cli import app
+    from dtnmpc_cli.studies import executor
+    monkeypatch.setattr(executor, "DASK_CONNECT_TIMEOUT_S", 0.5)
+    server = socket.create_server(("127.0.0.1", 0))
+    held = []
+
+    def serve():
+        while True:
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            held.append(conn)
+            if reply:
+                conn.sendall(reply)
+    threading.Thread(target=serve, daemon=True).start()
+    port = server.getsockname()[1]
+    start = time.monotonic()
+    try:
+        res = CliRunner().invoke(app, ["montecarlo", "pendulum", "-n", "5", "--vary", "m=10%",
+                                       "--scheduler", f"tcp://127.0.0.1:{port}"])
+    finally:
+        server.close()
+        for c in held:
+            c.close()
+    assert res.exit_code == 2, res.output
+    assert words in " ".join(res.output.split()) and "internal error" not in res.output
+    assert time.monotonic() - start < 30

@@ -275,11 +275,46 @@ def _connect(address: str):
     except ImportError:
         raise SpecError(f"{parameter('scheduler')} needs the optional Dask extra: pip install 'dtnmpc[dask]' "
                         "(or pip install '.[dask]' from a checkout)") from None
+    _probe_scheduler(address)
     try:
         return Client(address, timeout=DASK_CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
         raise SpecError(f"cannot reach the Dask scheduler at {address!r}: {exc} "
                         "(give the address of a running scheduler, e.g. tcp://HOST:8786)") from None
+
+
+def _probe_scheduler(address: str) -> None:
+    """Refuse, within :data:`DASK_CONNECT_TIMEOUT_S`, a TCP address that is not a Dask scheduler.
+
+    A scheduler writes its handshake as soon as a connection is accepted; a server that
+    accepts and stays silent would keep the client waiting for ever (the client's own
+    timeout covers the connection, not the handshake). Other protocols are left to the client.
+
+    Raises
+    ------
+    SpecError
+        When nothing listens there, or what listens sends nothing in time.
+    """
+    import re
+    import socket  # start-up time: only a --scheduler run connects
+    m = re.fullmatch(r"(?:tcp://)?\[?([^\[\]/]+?)\]?:(\d+)/?", address.strip())
+    if m is None:
+        return
+    host, port = m.group(1), int(m.group(2))
+    try:
+        with socket.create_connection((host, port), timeout=DASK_CONNECT_TIMEOUT_S) as sock:
+            sock.settimeout(DASK_CONNECT_TIMEOUT_S)
+            first = sock.recv(1)
+    except TimeoutError:
+        raise SpecError(f"the server at {address!r} accepted the connection but sent nothing in "
+                        f"{DASK_CONNECT_TIMEOUT_S:g} s: it is not a Dask scheduler (give the address of a "
+                        "running scheduler, e.g. tcp://HOST:8786)") from None
+    except OSError as exc:
+        raise SpecError(f"cannot reach the Dask scheduler at {address!r}: {exc.strerror or exc} "
+                        "(give the address of a running scheduler, e.g. tcp://HOST:8786)") from None
+    if not first:
+        raise SpecError(f"the server at {address!r} closed the connection at once: it is not a Dask "
+                        "scheduler (give the address of a running scheduler, e.g. tcp://HOST:8786)")
 
 
 def scheduler_workers(scheduler: str) -> int:
