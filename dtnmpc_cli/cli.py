@@ -35,14 +35,16 @@ import typer
 from .choices import ANY_WEIGHTING, INTEGRATORS, REPORT_FORMATS, WEIGHTINGS, Language, Precision, words
 from .controllers import EVERY_CONTROLLER, controller_names
 from .errors import DtnmpcError, SpecError, name_parameters
+from .terminal import ProgressBar as _ProgressBar
+from .terminal import escape as _escape
+from .terminal import print_json as _print_json
+from .terminal import print_paths as _print_paths
+from .terminal import stderr, stdout
 
 __all__ = ["app", "main", "check", "simulate", "report", "reproduce", "montecarlo", "export", "basin", "plants",
            "tune", "Terminated"]
 
 if TYPE_CHECKING:  # a type checker sees text; typer, at run time, the choices themselves
-    from rich.console import Console
-    from rich.progress import Progress, TaskID
-
     ControllerChoice = str
     WeightingChoice = str
 else:
@@ -84,36 +86,6 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
-class _LazyConsole:
-    """A rich Console made on first use: a ``--json`` run that prints no warning never imports rich."""
-
-    def __init__(self, **options):
-        self._options = options
-        self._console: Console | None = None
-
-    def real(self) -> Console:
-        """The console itself, made on the first call."""
-        if self._console is None:
-            from rich.console import Console  # start-up time: rich only when something is printed
-            self._console = Console(**self._options)
-        return self._console
-
-    def __getattr__(self, name):
-        return getattr(self.real(), name)
-
-    # rich's Live and Progress (given console=stderr) enter the console as a context
-    def __enter__(self):
-        return self.real().__enter__()
-
-    def __exit__(self, *exc):
-        return self.real().__exit__(*exc)
-
-
-# emoji=False: a ":name:" in a file name, unit or value is shown as written, never as an emoji
-stdout = _LazyConsole(highlight=False, soft_wrap=False, emoji=False)
-stderr = _LazyConsole(stderr=True, highlight=False, emoji=False)
-
-
 def _version_callback(value: bool) -> None:
     if value:
         from . import __version__  # start-up time: importlib.metadata only for --version
@@ -130,36 +102,6 @@ def _root(version: bool = typer.Option(False, "--version", is_eager=True, callba
 def _fail(message: str, code: int) -> typer.Exit:
     stderr.print(f"[bold red]error:[/] {message}", markup=True, highlight=False, soft_wrap=True)
     return typer.Exit(code)
-
-
-class _ProgressBar:
-    """A transient progress bar on stderr that appears at the first report, once the input is known to be good.
-
-    Off a terminal it shows nothing (rich would print an empty line when it stops).
-    """
-
-    def __init__(self, label: str, unit: str):
-        self.label, self.unit = label, unit
-        self._bar: tuple[Progress, TaskID] | None = None
-
-    def update(self, done: float, total: float | None) -> None:
-        if self._bar is None:
-            if not stderr.is_terminal:
-                return
-            # start-up time: rich's progress bar only when a study reports progress on a terminal
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-            count = ([TextColumn("{task.percentage:>3.0f}%")] if self.unit == "percent"
-                     else [MofNCompleteColumn(), TextColumn(self.unit)])
-            bar = Progress(TextColumn(self.label), BarColumn(), *count, TimeRemainingColumn(),
-                           console=stderr.real(), transient=True)
-            self._bar = bar, bar.add_task(self.label, total=total)
-            bar.start()
-        bar, task = self._bar
-        bar.update(task, completed=done, total=total)
-
-    def stop(self) -> None:
-        if self._bar is not None:
-            self._bar[0].stop()
 
 
 class Terminated(BaseException):
@@ -236,48 +178,10 @@ def _translate_errors(fn):
                     "(set DTNMPC_DEBUG=1 for a traceback, and please report it)", EXIT_FAILED) from None
 
 
-def _visible(text: str, keep: str = "\n\t") -> str:
-    """``text`` with its control characters (other than ``keep``) shown as ``\\xHH`` escapes, so a
-    plant path or a name never sends a terminal escape sequence (ESC, CR, BEL, C1 codes)."""
-    return "".join(ch if ch in keep or not (ord(ch) < 32 or 127 <= ord(ch) < 160)
-                   else f"\\x{ord(ch):02x}" for ch in str(text))
-
-
-def _escape(text: str) -> str:
-    """Text for rich: control characters made visible, then markup escaped."""
-    # start-up time: imported when the command runs
-    from rich.markup import escape
-    return escape(_visible(text))
-
-
-def _print_json(doc: dict) -> None:
-    # start-up time: imported when the command runs (the one JSON writer, without numpy)
-    from .formatting import dumps
-    sys.stdout.write(dumps(doc) + "\n")
-    sys.stdout.flush()
-
-
 def _warn(messages) -> None:
     """Warnings, always on stderr."""
     for w in messages:
         stderr.print(f"[yellow]warning:[/] {_escape(_flags(w))}", soft_wrap=True)
-
-
-def _print_paths(paths, to_stderr: bool = False) -> None:
-    """Written files, one path per line exactly as written: never wrapped, never read as markup."""
-    stream = sys.stderr if to_stderr else sys.stdout
-    stream.flush()
-    for path in paths:
-        # the bytes as written, but a control byte shown as \xHH (a newline would read as two paths)
-        raw = os.fsencode(os.fspath(path))
-        data = b"".join(bytes([c]) if 32 <= c != 127 else f"\\x{c:02x}".encode() for c in raw) + b"\n"
-        buffer = getattr(stream, "buffer", None)
-        if buffer is not None:
-            buffer.write(data)
-            buffer.flush()
-        else:
-            stream.write(os.fsdecode(data))
-    stream.flush()
 
 
 def _resolve_plant(value: Optional[Path]) -> Optional[Path]:

@@ -295,7 +295,7 @@ def _probe_scheduler(address: str) -> None:
     SpecError
         When nothing listens there, or what listens sends nothing in time.
     """
-    import re
+    import re  # start-up time: only a --scheduler run connects
     import socket  # start-up time: only a --scheduler run connects
     m = re.fullmatch(r"(?:tcp://)?\[?([^\[\]/]+?)\]?:(\d+)/?", address.strip())
     if m is None:
