@@ -44,7 +44,9 @@ class LazyConsole:
 
 
 # emoji=False: a ":name:" in a file name, unit or value is shown as written, never as an emoji
+#: The tables and documents a command prints.
 stdout = LazyConsole(highlight=False, soft_wrap=False, emoji=False)
+#: Errors, warnings, progress and (with ``--json``) the paths written.
 stderr = LazyConsole(stderr=True, highlight=False, emoji=False)
 
 
@@ -93,6 +95,7 @@ def escape(text: str) -> str:
 
 
 def print_json(doc: dict) -> None:
+    """Print a document as JSON on stdout (the one writer, :func:`dtnmpc_cli.formatting.dumps`)."""
     # start-up time: imported when the command runs (the one JSON writer, without numpy)
     from .formatting import dumps
     sys.stdout.write(dumps(doc) + "\n")
