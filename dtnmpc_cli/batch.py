@@ -9,9 +9,15 @@ math), the same Newton iteration with the same predictor and stopping rule
 the same failure statuses, one per scenario. A failed lane is frozen; its
 outputs after the failure are NaN.
 
-For ``rk45`` / ``radau`` the scenarios are run one by one through the
-single-run simulator (adaptive step sizes cannot be shared across lanes), stored or
-reduced to their metrics as each ends.
+The integrate step is the one thing the integrator chooses: ``backward-euler``'s Newton
+iteration on all lanes, or ``rk45``'s Dormand-Prince 5(4) on the lanes
+(:mod:`dtnmpc_cli.ode_lanes`), each lane with its own step size and time inside a sample
+interval, what the single run's ``solve_ivp`` does for it: the same evaluations (and the
+same bound on them), the same accepted steps; the stages are summed left to right where
+scipy's BLAS may fuse and reorder, and numpy's ``exp`` may differ from ``math.exp`` in the
+last digit, so an rk45 lane agrees with its single run to rounding (tested to 1e-9
+relative), not always bit for bit. For ``radau`` the scenarios are run one by one through
+the single-run simulator, stored or reduced to their metrics as each ends.
 
 Inside, every m runs the same code: the inputs on lanes are m lanes of shape (N,) and the
 buffers of y, u, v (N, samples, m), the channels on the last axis; only the records
@@ -55,16 +61,19 @@ from .kernels import (
     plant_kernels,
 )
 from .metrics import METRIC_NAMES, SETTLING_BAND, MetricsAccumulator, batch_channel_metrics
+from .ode_lanes import DOMAIN_ERROR, FINISHED, STEP_TOO_SMALL, TOO_MANY_EVALUATIONS, dormand_prince_lanes
 from .settings import PlantSettings, references_at, run_settings
-from .simulate import simulate
+from .simulate import ODE_MAX_EVALUATIONS_PER_SAMPLE, ode_right_hand_side, simulate
 from .spec import SimulationSpec
 from .steps import (
     FAILURE_STATUSES,
+    MODEL_EVALUATION_ERRORS,
     STATUS_OK,
     Hold,
     LawStep,
     RestWatch,
     StateFeedback,
+    is_model_domain_error,
     lanes,
     measure,
     run_length,
@@ -293,7 +302,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
          else np.asarray(disturbance_amplitudes, dtype=float).reshape(N, len(dists)))
     metrics_only = keep == "metrics"
     stride = int(stride) if stride is not None else envelope_stride(steps + 1)
-    if integrator != "backward-euler":
+    if integrator not in _LANE_INTEGRATORS:  # radau
         return _one_by_one(plant, law, settings, sim, P, X0, A, progress, metrics_only, stride,
                            unstable_at_reference)
 
@@ -307,6 +316,7 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     active = np.ones(N, dtype=bool)
     t_arr = np.arange(steps + 1) * dt
     hold = Hold(plant, settings, [A[:, j] for j in range(len(dists))], sim)
+    integrate = _LANE_INTEGRATORS[integrator](plant, settings, sim, kern, hold, P, A, p_cols, dt)
     estimator = StateFeedback()
     # metrics-only: buffers of one block plus a column for the output written one sample ahead
     width = min(int(block_samples), steps + 1) + 1 if metrics_only else steps + 1
@@ -340,7 +350,6 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
             k0 += n_cols
     dec0 = None
     report_every = max(1, steps // 50)
-    zeros = [0.0] * n
     watch = RestWatch(steps)
 
     def fail(mask, code, t):
@@ -392,15 +401,9 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                     flush(c + 1)
                 break
             t_next = t + dt
-            du, d = hold.disturbed_lanes(t_next, zeros)
-            ud = kern.input_argument([q + e for q, e in zip(u, du)])  # as the compiled plant takes them
-            Z, ok = _newton(kern, X, Xp, ud, d, p_cols, dt, n, N)
-            if not ok.all():
-                # where Newton failed: a plant that cannot be evaluated is a domain error, as in a single run
-                rhs = np.stack([lanes(q, N) for q in kern.rhs(*Z, ud, *p_cols)])
-                bad_domain = ~ok & ~np.all(np.isfinite(rhs), axis=0)
-                fail(bad_domain, STATUS_CODES["domain_error"], t_next)
-                fail(~ok, STATUS_CODES["newton_failed"], t_next)
+            Z, failures, when = integrate(t, t_next, X, Xp, u, active)  # the one step the integrator chooses
+            for mask, word in failures:
+                fail(mask, STATUS_CODES[word], when)
             big = np.zeros(N, dtype=bool)
             for zi in Z:
                 big |= ~(np.abs(zi) <= limit)
@@ -409,6 +412,9 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
                 newly = newly | fail(outside(Z), STATUS_CODES["out_of_bounds"], t_next)
             if newly.any() and k + 1 <= steps:
                 ys[newly, c + 1] = measure(kern.output, Z, p_cols, N)[newly]
+                if integrate.single_run_records:  # the single run's last state is the one that left
+                    for i in range(n):
+                        X[i] = np.where(newly, Z[i], X[i])
             if metrics_only and c + 1 == width - 1:
                 flush(width - 1)
             if active.all():
@@ -424,6 +430,8 @@ def simulate_batch(plant: SymbolicPlant, law: CompiledLaw, parameter_values: np.
     # a lane whose state is still moving at the end is not settled, as a single run
     moving = watch.moving(RestWatch.GROWTH_UNSTABLE if unstable_at_reference else RestWatch.GROWTH)
     at_rest = ~np.broadcast_to(moving.any(axis=0) if moving.ndim else moving, (N,))
+    if integrate.single_run_records:  # a single run judges rest only when it reached its end
+        at_rest = at_rest | (status != STATUS_CODES["ok"])
     if metrics_only:
         per = [acc.result(status == STATUS_CODES["ok"], at_rest) for acc in accs]
         metrics = {key: np.stack([q[key] for q in per], axis=-1) for key in per[0]}
@@ -459,6 +467,123 @@ def _pad(y: np.ndarray, width: int) -> np.ndarray:
     if y.shape[1] >= width:
         return y
     return np.concatenate([y, np.full((y.shape[0], width - y.shape[1], *y.shape[2:]), np.nan)], axis=1)
+
+
+class _LaneIntegrator:
+    """The integrate step of the lanes: ``step(t, t_next, X, Xp, u, active) -> (Z, failures, when)``.
+
+    Z: the states at t_next (n lanes; a failed lane's as it was), failures: (mask of shape
+    (N,), status word) in the order they are tested, when: the time they are reported at.
+    Built as ``cls(plant, settings, sim, kern, hold, P, A, p_cols, dt)``.
+    """
+
+    #: whether a failed lane keeps the single run's records (the state that left the limits as its
+    #: last; rest judged only for complete runs) rather than the batch's (its last good state)
+    single_run_records: bool = False
+
+    def __call__(self, t: float, t_next: float, X: list, Xp: list, u: list,
+                 active: np.ndarray) -> tuple[list, list, float]:
+        raise NotImplementedError
+
+
+class _BackwardEulerLanes(_LaneIntegrator):
+    """The integrate step by backward Euler (eq. (6)), all lanes at once (:func:`_newton`);
+    failures are reported at t_next, the step's end."""
+
+    def __init__(self, plant, settings, sim, kern, hold, P, A, p_cols, dt):
+        self.kern, self.hold, self.p_cols, self.dt = kern, hold, p_cols, dt
+        self.n, self.N = plant.n, P.shape[0]
+        self.zeros = [0.0] * plant.n
+
+    def __call__(self, t, t_next, X, Xp, u, active):
+        kern, N = self.kern, self.N
+        du, d = self.hold.disturbed_lanes(t_next, self.zeros)
+        ud = kern.input_argument([q + e for q, e in zip(u, du)])  # as the compiled plant takes them
+        Z, ok = _newton(kern, X, Xp, ud, d, self.p_cols, self.dt, self.n, N)
+        failures = []
+        if not ok.all():
+            # where Newton failed: a plant that cannot be evaluated is a domain error, as in a single run
+            rhs = np.stack([lanes(q, N) for q in kern.rhs(*Z, ud, *self.p_cols)])
+            bad_domain = ~ok & ~np.all(np.isfinite(rhs), axis=0)
+            failures = [(bad_domain, "domain_error"), (~ok, "newton_failed")]
+        return Z, failures, t_next
+
+
+class _RK45Lanes(_LaneIntegrator):
+    """The integrate step by scipy's RK45 on the active lanes (:func:`~dtnmpc_cli.ode_lanes.dormand_prince_lanes`).
+
+    What the single run's ``solve_ivp(..., method="RK45", rtol=1e-9, atol=1e-11)`` does per
+    sample interval (:func:`dtnmpc_cli.simulate.simulate`), lane by lane: the input held, the
+    disturbances at each lane's own times, at most ODE_MAX_EVALUATIONS_PER_SAMPLE plant
+    evaluations per interval and ``simulation.max_steps`` over the run (else
+    ``integrator_failed``, as is a step below 10 ulp), a plant that raises a model domain error
+    in the single run's evaluation (asked where a lane's numpy evaluation is not finite)
+    ``domain_error``. Failures are reported at the sample time t, and a failed lane keeps the
+    single run's records (the state that left the limits; rest judged only for complete runs),
+    as the one-by-one path has them.
+    """
+
+    single_run_records = True
+
+    def __init__(self, plant, settings, sim, kern, hold, P, A, p_cols, dt):
+        self.plant, self.settings, self.sim = plant, settings, sim
+        self.kern, self.hold, self.p_cols, self.P, self.A = kern, hold, p_cols, P, A
+        self.n, self.m = plant.n, plant.m
+        self.budget = int(sim.max_steps)
+        self.used = np.zeros(P.shape[0], dtype=np.int64)
+        self._dists: dict = {}
+
+    def __call__(self, t, t_next, X, Xp, u, active):
+        kern, n, N = self.kern, self.n, self.P.shape[0]
+        idx = np.flatnonzero(active)
+        L = idx.size
+        y0 = np.array([X[i][idx] for i in range(n)]).reshape(n, L)
+        us = [lanes(q, N)[idx] for q in u]
+        ps = [c[idx] for c in self.p_cols]
+        dist = self.hold.disturbance_lanes
+
+        def fun(tl, y, sel):
+            l = len(sel)
+            u_sel, p_sel = (us, ps) if l == L else ([q[sel] for q in us], [c[sel] for c in ps])
+            if dist is None:
+                return [lanes(v, l) for v in kern.rhs(*y, kern.input_argument(u_sel), *p_sel)]
+            du, dx = dist(tl, idx[sel])
+            vals = kern.rhs(*y, kern.input_argument([q + e for q, e in zip(u_sel, du)]), *p_sel)
+            return [lanes(v, l) + dx[i] for i, v in enumerate(vals)]
+
+        def domain_error(tt, y, j):
+            return self._raises(int(idx[j]), tt, y, u)
+
+        limit = np.minimum(ODE_MAX_EVALUATIONS_PER_SAMPLE, np.maximum(self.budget - self.used[idx], 0))
+        Y, code, count = dormand_prince_lanes(fun, t, t_next, y0, limit, domain_error)
+        self.used[idx] += count
+        done = idx[code == FINISHED]
+        Z = [x.copy() for x in X]
+        for i in range(n):
+            Z[i][done] = Y[i][code == FINISHED]
+        integ = np.zeros(N, dtype=bool)
+        integ[idx[(code == TOO_MANY_EVALUATIONS) | (code == STEP_TOO_SMALL)]] = True
+        domain = np.zeros(N, dtype=bool)
+        domain[idx[code == DOMAIN_ERROR]] = True
+        return Z, [(domain, "domain_error"), (integ, "integrator_failed")], t
+
+    def _raises(self, lane: int, t: float, y: np.ndarray, u) -> bool:
+        """Whether the single run's right-hand side of ``lane`` raises a model domain error at (t, y)."""
+        if lane not in self._dists:
+            self._dists[lane] = Hold(self.plant, self.settings, self.A[lane], self.sim).disturbance
+        held = float(u[0][lane]) if self.m == 1 else tuple(float(q[lane]) for q in u)
+        rhs = ode_right_hand_side(plant_kernels(self.plant, "math"), self.P[lane].tolist(), self._dists[lane], held)
+        try:
+            np.asarray(rhs(t, y), dtype=float)  # as solve_ivp wraps it
+        except MODEL_EVALUATION_ERRORS as exc:
+            if not is_model_domain_error(exc):
+                raise
+            return True
+        return False
+
+
+#: The integrators whose lanes run together, and their integrate steps (radau: one by one).
+_LANE_INTEGRATORS: dict[str, Callable[..., _LaneIntegrator]] = {"backward-euler": _BackwardEulerLanes, "rk45": _RK45Lanes}
 
 
 def _newton(kern, X, Xp, u, d, p_cols, dt, n, N):

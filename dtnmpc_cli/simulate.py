@@ -66,7 +66,8 @@ from .steps import (
 )
 from .symbolic import SymbolicPlant
 
-__all__ = ["Trajectory", "Channel", "simulate", "closed_loop", "ODE_MAX_EVALUATIONS_PER_SAMPLE"]
+__all__ = ["Trajectory", "Channel", "simulate", "closed_loop", "ode_right_hand_side",
+           "ODE_MAX_EVALUATIONS_PER_SAMPLE"]
 
 
 @dataclass(frozen=True, eq=False)  # arrays: no element-wise ==
@@ -591,6 +592,26 @@ class _TooManyEvaluations(Exception):
     pass
 
 
+def ode_right_hand_side(kern: PlantKernels, p, dist, u) -> Callable:
+    """``f(t, z)``: the plant over a sample interval with the input ``u`` held, as solve_ivp sees it.
+
+    The disturbances ``dist`` (:attr:`~dtnmpc_cli.steps.Hold.disturbance`, or None) are
+    evaluated at t; ``z`` is solve_ivp's array of n (its entries numpy floats). The batch's
+    lanes ask it whether a lane's plant raises a model domain error where their numpy
+    evaluation is not finite (:mod:`dtnmpc_cli.batch`).
+    """
+    n = kern.n
+    if dist is None:
+        return lambda t, z: kern.rhs(*z, u, *p)
+
+    def rhs(t, z):
+        du, dx = dist(t)
+        vals = kern.rhs(*z, _disturbed_input(u, du), *p)
+        return [vals[i] + dx[i] for i in range(n)]
+
+    return rhs
+
+
 def _ode_stepper(kern: PlantKernels, p, dist, method: str, total_budget: int):
     """The integrate step by solve_ivp between two samples, plant evaluations bounded.
 
@@ -605,16 +626,13 @@ def _ode_stepper(kern: PlantKernels, p, dist, method: str, total_budget: int):
     def step(t0, t1, x, xprev, u):
         limit = min(ODE_MAX_EVALUATIONS_PER_SAMPLE, max(total_budget - used[0], 0))
         count = [0]
+        rhs = ode_right_hand_side(kern, p, dist, u)
 
         def fun(t, z):
             count[0] += 1
             if count[0] > limit:
                 raise _TooManyEvaluations
-            if dist is not None:
-                du, dx = dist(t)
-                vals = kern.rhs(*z, _disturbed_input(u, du), *p)
-                return [vals[i] + dx[i] for i in range(n)]
-            return kern.rhs(*z, u, *p)
+            return rhs(t, z)
 
         def jac(t, z):
             out = kern.rhs_jac(*z, u if dist is None else _disturbed_input(u, dist(t)[0]), *p)

@@ -39,7 +39,7 @@ from .symbolic import SymbolicPlant
 
 __all__ = ["Status", "STATUS_OK", "FAILURE_STATUSES", "INTEGRATORS", "MODEL_EVALUATION_ERRORS",
            "is_model_domain_error", "LawStep", "StateFeedback", "Hold", "measure", "lanes",
-           "disturbance_function", "state_bounds", "run_length", "RestWatch", "rest_message"]
+           "disturbance_function", "disturbance_on_lanes", "state_bounds", "run_length", "RestWatch", "rest_message"]
 
 #: A step's verdict: (status, message); status "ok" or one of FAILURE_STATUSES.
 Status = tuple[str, str]
@@ -242,6 +242,9 @@ class Hold:
     limits : (float or None, float or None), or (tuple, tuple) of length m for m > 1
     disturbance : callable or None
         ``d(t) -> (du, [dx_1..dx_n])`` (:func:`disturbance_function`).
+    disturbance_lanes : callable or None
+        The same at lanes of their own times, ``d(t, lanes) -> (du, dx)``
+        (:func:`disturbance_on_lanes`: the batch's adaptive integrator).
     """
 
     def __init__(self, plant: SymbolicPlant, settings: PlantSettings, amplitudes=None,
@@ -256,6 +259,8 @@ class Hold:
         sim = settings.simulation if simulation is None else simulation
         self.disturbance = disturbance_function(sim.disturbances, plant.state_names, amplitudes,
                                                 plant.input_names)
+        self.disturbance_lanes = disturbance_on_lanes(sim.disturbances, plant.state_names, amplitudes,
+                                                      plant.input_names)
 
     def saturate(self, u: Sequence[float]) -> list[float]:
         """The m inputs, each clipped to its own [u_lo, u_hi] (NaN stays NaN): floats.
@@ -362,6 +367,59 @@ def _input_vector_disturbance(disturbances, index: dict, n: int, input_names: li
             else:
                 dx[index[target]] += val
         return np.array(np.broadcast_arrays(*du), dtype=float), dx
+
+    return d
+
+
+def disturbance_on_lanes(disturbances: Sequence[DisturbanceSpec], state_names: Sequence[str],
+                         amplitudes: Sequence | None = None, input_names: Sequence[str] = ("input",)):
+    """:func:`disturbance_function` for lanes that each have their own time.
+
+    The batch's adaptive integrator evaluates the plant of each lane at its own times
+    inside a sample interval; this is d(t) of each lane, with the single run's arithmetic
+    (the disturbances added in the file's order, from 0.0, the sine as
+    ``amp * sin(2 pi f (t - start))``).
+
+    Parameters
+    ----------
+    disturbances, state_names, input_names
+        As for :func:`disturbance_function`.
+    amplitudes : sequence of float or of numpy.ndarray of shape (N,), optional
+
+    Returns
+    -------
+    callable or None
+        ``d(t, lanes) -> (du, dx)``: ``t`` of shape (l,) the times of the lanes ``lanes`` (int
+        array into the N amplitudes); du a list of m arrays of shape (l,), one per input, dx a list
+        of n; None when there are no disturbances.
+    """
+    if not disturbances:
+        return None
+    index = {name: i for i, name in enumerate(state_names)}
+    n, m = len(state_names), max(1, len(input_names))
+    inputs = {name: j for j, name in enumerate(input_names)} if m > 1 else {"input": 0}
+    amps = [float(d.amplitude) for d in disturbances] if amplitudes is None else list(amplitudes)
+    items = [(d.target, d.shape, a, float(d.start), math.inf if d.stop is None else float(d.stop),
+              float(d.frequency_hz or 0.0)) for d, a in zip(disturbances, amps)]
+
+    def d(t: np.ndarray, which: np.ndarray):
+        t = np.asarray(t, dtype=float)
+        du = [np.zeros(t.shape) for _ in range(m)]
+        dx = [np.zeros(t.shape) for _ in range(n)]
+        for target, shape, amp, start, stop, freq in items:
+            on = (start <= t) & (t < stop)
+            if not on.any():
+                continue
+            a = np.asarray(amp, dtype=float)
+            a = a[which] if a.ndim else a
+            val = a * np.sin(2 * math.pi * freq * (t - start)) if shape == "sine" else np.broadcast_to(a, t.shape)
+            if target in inputs:
+                j = inputs[target]
+                du[j] = np.where(on, du[j] + val, du[j])
+            else:
+                i = index[target]
+                dx[i] = np.where(on, dx[i] + val, dx[i])
+        return du, dx
 
     return d
 
