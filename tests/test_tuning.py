@@ -82,7 +82,7 @@ def _with_integrator(path, integrator, tmp_path):
     ("pend-radau", [flc_candidate(1.3, 2)]),
 ])
 def test_candidate_metrics_are_what_simulate_reports_for_the_written_file(path, cands, tmp_path):
-    """Every metric key, on every integrator (rk45 / radau run lane by lane with their own tuning)."""
+    """Every metric key, on every integrator (rk45 lanes together, each its own tuning; radau lane by lane)."""
     if path == TT:
         cands = _two_tank_cands()
     if isinstance(path, str):
@@ -673,3 +673,30 @@ def test_tuned_plant_comment_names_the_outcomes_specs():
     ok = TuneResult("flc", True, {"bessel_settling_time": 1.0}, None, [], 1, [], {}, {})
     assert tuned_comment(ok, Specs(u_max_abs=75.0)) == "# written by dtnmpc tune: max |u| <= 75"
     assert tuned_comment(ok, Specs()) == "# written by dtnmpc tune: no specs"
+
+
+@pytest.mark.parametrize("integrator, calls", [("rk45", 1), ("radau", 3)])
+def test_rk45_candidates_run_as_lanes_of_one_batch_radau_one_by_one(integrator, calls, tmp_path, monkeypatch):
+    """rk45 lanes run together with a tuning value each (as backward Euler's); radau one lane per call."""
+    from dtnmpc_cli.studies.tuning import study as study_module
+    path = _with_integrator(PEND, integrator, tmp_path)
+    plant, plant_settings = load_plant(path)
+    cands = [flc_candidate(s, 2) for s in (1.0, 1.3, 2.0)]
+    study = TuningStudy(plant, analyse(plant, plant_settings), "flc", Specs(), ("paper",))
+    seen = []
+
+    def counting(*args, **kwargs):
+        seen.append(len(args[2]))
+        return simulate_batch(*args, **kwargs)
+
+    monkeypatch.setattr(study_module, "simulate_batch", counting)
+    study.evaluate(cands)
+    assert len(seen) == calls and sum(seen) == 3
+    for i, c in enumerate(cands):  # each lane is its own tuning's single run
+        alone = TuningStudy(plant, analyse(plant, plant_settings), "flc", Specs(), ("paper",))
+        alone.evaluate([c])
+        for key, want in alone.metrics_of(0).items():
+            got = study.metrics_of(i)[key]
+            assert (got is None) == (want is None), key
+            if want is not None:
+                assert_allclose(got, want, rtol=1e-9, atol=1e-12, err_msg=key)

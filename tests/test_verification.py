@@ -25,6 +25,7 @@ from dtnmpc_cli.studies.tuning.verification import (
     first_verified,
     percentile_counting_failures,
     verify,
+    verify_pareto,
 )
 
 PEND = PLANTS_DIR / "pendulum.toml"
@@ -197,3 +198,31 @@ def test_one_run_plant_of_our_own_verification_equals_simulate_with_rk45():
         assert v["metrics"][key] == pytest.approx(ref[key], rel=1e-9, abs=1e-12), key
     assert v["meets_specs"] == (ref["settling_time_s"] <= 5.0)
     assert_allclose(v["dt"], settings.simulation.dt)
+
+
+@pytest.mark.parametrize("controller", ["flc", "dtnmpc"])
+def test_pareto_points_verified_as_lanes_of_one_batch_are_each_ones_verification(controller):
+    """verify_pareto runs the points together (a tuning per rk45 lane): each is verify's record of it."""
+    from dtnmpc_cli.studies.tuning.spaces import dtnmpc_candidate, flc_candidate
+    plant, settings = plant_from_text(GOOD.replace("t_final = 2.0", "t_final = 4.0"))
+    study, current = prepare_study(plant, settings, controller, Specs(settling_time_s=2.5, overshoot_pct=5.0))
+    if controller == "flc":
+        cands = [flc_candidate(s, 2) for s in (0.8, 1.5, 2.5, 4.0)]
+    else:
+        cands = [dtnmpc_candidate(ty, lam, 10, 0.1, "paper", None, 2, settings.simulation.dt)
+                 for ty, lam in ((0.3, 0.01), (0.5, 0.001), (0.8, 0.05))]
+    study.evaluate([current, *cands])
+    indices = [3, 0, 1, 2]
+    together = verify_pareto(study, indices)
+    assert len(together) == len(indices)
+    for i, v in zip(indices, together):
+        alone = verify(study, i)
+        assert v["integrator"] == alone["integrator"] == "rk45"
+        assert v["meets_specs"] == alone["meets_specs"]
+        for key, want in alone["metrics"].items():
+            if want is None or isinstance(want, str):
+                assert v["metrics"][key] == want, key
+            else:
+                assert v["metrics"][key] == pytest.approx(want, rel=1e-9, abs=1e-12), key
+    assert verify_pareto(study, []) == []
+    assert len({v["metrics"]["iae"] for v in together}) == len(indices)  # the lanes really differ

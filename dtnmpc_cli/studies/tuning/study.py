@@ -258,8 +258,23 @@ class TuningStudy:
             Worst-case columns for m > 1 (and ``"per_channel"``: shape (L, m) each).
         complete : numpy.ndarray of bool, shape (L,)
         """
-        values = np.tile(np.asarray(self.pool.candidates[i].values, dtype=float), (len(P), 1))
-        return self._run_lanes(values, np.asarray(P, dtype=float), simulation)
+        return self.run_candidates([i], P, simulation)
+
+    def run_candidates(self, indices, P: np.ndarray, simulation: SimulationSpec | None = None
+                       ) -> tuple[dict, np.ndarray]:
+        """Candidates ``indices`` (C of them) on the plants P (shape (L, p)), as lanes of one batch.
+
+        Lane c * L + j is candidate ``indices[c]`` on plant P[j] (each its own tuning values):
+        what :meth:`run_candidate` measures for each, chunked as the search's lanes are.
+
+        Returns
+        -------
+        metrics : dict of numpy.ndarray, shape (C * L,)
+        complete : numpy.ndarray of bool, shape (C * L,)
+        """
+        P = np.asarray(P, dtype=float)
+        vals = np.array([self.pool.candidates[i].values for i in indices], dtype=float).reshape(len(indices), -1)
+        return self._run_lanes(np.repeat(vals, len(P), axis=0), np.tile(P, (len(indices), 1)), simulation)
 
     def _run_lanes(self, values: np.ndarray, P: np.ndarray,
                    simulation: SimulationSpec | None = None) -> tuple[dict, np.ndarray]:
@@ -275,13 +290,14 @@ class TuningStudy:
         L = values.shape[0]
         parts, oks = [], []
         simulation = self.settings.simulation if simulation is None else simulation
-        backward_euler = simulation.integrator == "backward-euler"
-        # the batch simulator runs rk45 / radau lane by lane through the single-run simulator,
-        # which takes one value per tuning symbol: there, one lane per call
-        step = self.lanes_per_chunk if backward_euler else 1
+        together = simulation.integrator in ("backward-euler", "rk45")
+        # backward Euler and rk45 run lanes together (a tuning value per lane); the batch runs radau
+        # lane by lane through the single-run simulator, which takes one value per tuning symbol:
+        # there, one lane per call
+        step = self.lanes_per_chunk if together else 1
         for lo in range(0, L, step):
             hi = min(L, lo + step)
-            if backward_euler:
+            if together:
                 law = self.base.with_tuning_values([values[lo:hi, j].copy() for j in range(values.shape[1])])
             else:
                 law = self.base.with_tuning_values([float(v) for v in values[lo]])

@@ -72,10 +72,15 @@ def verify(study: TuningStudy, i: int, integrator: str = VERIFY_INTEGRATOR) -> d
     """
     simulation = simulation_settings(study.settings, integrator=integrator)
     metrics, complete = study.run_candidate(i, study.scenarios[:1], simulation)
-    worst = {k: _finite(np.asarray(metrics[k], dtype=float)[0]) for k in SPEC_KEYS}
-    misses = spec_misses(study.specs, worst) if complete[0] else [dict(_RUN_FAILED)]
-    return {"integrator": integrator, "dt": study.dt, "metrics": _lane_metrics(study, metrics, 0),
-            "meets_specs": bool(complete[0]) and not misses, "misses": misses}
+    return _verdict(study, metrics, complete, 0, integrator)
+
+
+def _verdict(study: TuningStudy, metrics: dict, complete: np.ndarray, lane: int, integrator: str) -> dict:
+    """:func:`verify`'s record of one lane of a nominal-plant run."""
+    worst = {k: _finite(np.asarray(metrics[k], dtype=float)[lane]) for k in SPEC_KEYS}
+    misses = spec_misses(study.specs, worst) if complete[lane] else [dict(_RUN_FAILED)]
+    return {"integrator": integrator, "dt": study.dt, "metrics": _lane_metrics(study, metrics, lane),
+            "meets_specs": bool(complete[lane]) and not misses, "misses": misses}
 
 
 def first_verified(study: TuningStudy, order: Sequence[int], integrator: str = VERIFY_INTEGRATOR
@@ -105,10 +110,19 @@ def first_verified(study: TuningStudy, order: Sequence[int], integrator: str = V
 
 
 def verify_pareto(study: TuningStudy, indices: Sequence[int], integrator: str = VERIFY_INTEGRATOR) -> list[dict]:
-    """``{"integrator", "metrics", "meets_specs"}`` of each Pareto point, re-run as :func:`verify` does."""
+    """``{"integrator", "metrics", "meets_specs"}`` of each Pareto point, re-run as :func:`verify` does.
+
+    The points run as the lanes of one batch (:meth:`~dtnmpc_cli.studies.tuning.study.TuningStudy.run_candidates`,
+    a tuning per lane): a lane's metrics are its single run's, whatever runs beside it.
+    """
+    indices = list(indices)
+    if not indices:
+        return []
+    simulation = simulation_settings(study.settings, integrator=integrator)
+    metrics, complete = study.run_candidates(indices, study.scenarios[:1], simulation)
     out = []
-    for i in indices:
-        v = verify(study, i, integrator)
+    for lane in range(len(indices)):
+        v = _verdict(study, metrics, complete, lane, integrator)
         out.append({"integrator": v["integrator"], "metrics": v["metrics"], "meets_specs": v["meets_specs"]})
     return out
 
