@@ -543,13 +543,20 @@ class _RK45Lanes(_LaneIntegrator):
         dist = self.hold.disturbance_lanes
 
         def fun(tl, y, sel):
-            l = len(sel)
-            u_sel, p_sel = (us, ps) if l == L else ([q[sel] for q in us], [c[sel] for c in ps])
+            if sel is None:  # every active lane
+                l, u_sel, p_sel, which = L, us, ps, idx
+            else:
+                l, u_sel, p_sel, which = len(sel), [q[sel] for q in us], [c[sel] for c in ps], idx[sel]
+            out = np.empty((n, l))
             if dist is None:
-                return [lanes(v, l) for v in kern.rhs(*y, kern.input_argument(u_sel), *p_sel)]
-            du, dx = dist(tl, idx[sel])
+                for i, v in enumerate(kern.rhs(*y, kern.input_argument(u_sel), *p_sel)):
+                    out[i] = v  # a lane, or a number for all (a constant entry of F)
+                return out
+            du, dx = dist(tl, which)
             vals = kern.rhs(*y, kern.input_argument([q + e for q, e in zip(u_sel, du)]), *p_sel)
-            return [lanes(v, l) + dx[i] for i, v in enumerate(vals)]
+            for i, v in enumerate(vals):
+                out[i] = v + dx[i]
+            return out
 
         def domain_error(tt, y, j):
             return self._raises(int(idx[j]), tt, y, u)

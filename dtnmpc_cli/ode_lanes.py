@@ -26,7 +26,8 @@ is 10, ``max(0.2, nan)`` is 0.2), the powers are Python's float powers, lane by 
 vectorised ``power`` may differ from the C library's in the last digit). The linear combinations
 of the stages are summed left to right; scipy's ``np.dot`` hands them to BLAS, which may fuse
 and reorder them (for 4 or more stages and 2 or more states on this build), so a lane agrees
-with solve_ivp to rounding (about 1e-16 relative per step), not always bit for bit.
+with solve_ivp to rounding (about 1e-16 relative per step), not always bit for bit. A lane's
+arithmetic is its own, elementwise: it does not depend on the other lanes or their number.
 
 Each evaluation of a lane is counted; a lane whose count would exceed its ``limit`` stops
 there (as a right-hand side raising once it has been called ``limit`` times stops solve_ivp),
@@ -43,15 +44,18 @@ import numpy as np
 __all__ = ["dormand_prince_lanes", "rms_norm", "SAFETY", "MIN_FACTOR", "MAX_FACTOR", "C", "A", "B", "E",
            "FINISHED", "TOO_MANY_EVALUATIONS", "STEP_TOO_SMALL", "DOMAIN_ERROR"]
 
-#: scipy's step-size factor rule (rk.py).
+#: scipy's step-size factor rule (rk.py): the safety factor of err^(-1/5),
 SAFETY = 0.9
+#: the least factor a rejected step is multiplied by,
 MIN_FACTOR = 0.2
+#: and the greatest an accepted one is.
 MAX_FACTOR = 10
 #: RK45's error estimator is of order 4: the error exponent is -1 / 5.
 ERROR_ESTIMATOR_ORDER = 4
 ERROR_EXPONENT = -1 / (ERROR_ESTIMATOR_ORDER + 1)
-#: The Dormand-Prince tableau, as scipy's ``RK45`` writes it.
+#: The Dormand-Prince tableau, as scipy's ``RK45`` writes it: the stage times,
 C = np.array([0, 1/5, 3/10, 4/5, 8/9, 1])
+#: the stages' coefficients (row s for stage s),
 A = np.array([
     [0, 0, 0, 0, 0],
     [1/5, 0, 0, 0, 0],
@@ -60,7 +64,9 @@ A = np.array([
     [19372/6561, -25360/2187, 64448/6561, -212/729, 0],
     [9017/3168, -355/33, 46732/5247, 49/176, -5103/18656]
 ])
+#: the fifth-order solution's weights,
 B = np.array([35/384, 0, 500/1113, 125/192, -2187/6784, 11/84])
+#: and the error estimate's (of the seven stages, FSAL's last included).
 E = np.array([-71/57600, 0, 71/16695, -71/1920, 17253/339200, -22/525, 1/40])
 
 #: Codes of a lane's end: reached t_bound; too many evaluations; the step below 10 ulp(t);
@@ -77,12 +83,16 @@ def rms_norm(x: np.ndarray) -> np.ndarray:
     return np.sqrt(sq) / n ** 0.5
 
 
-def _combine(K: list, coef: np.ndarray, s: int) -> np.ndarray:
-    """sum_j coef[j] K[j] over the first s stages, left to right (scipy's ``np.dot(K[:s].T, coef[:s])``)."""
-    acc = K[0] * coef[0]
-    for j in range(1, s):
-        acc = acc + K[j] * coef[j]
-    return acc
+def _combine(K: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """sum_j coef[j] K[j] over the stages of ``K`` (shape (s, n, l)), left to right: numpy adds the
+    rows of an outer axis in order (scipy's ``np.dot(K[:s].T, coef[:s])`` of each lane)."""
+    return np.add.reduce(K * coef, axis=0)
+
+
+#: The tableau's rows as (s, 1, 1) columns for :func:`_combine`.
+_A_ROWS = [A[s, :s].reshape(s, 1, 1) for s in range(6)]
+_B_ROW = B.reshape(6, 1, 1)
+_E_ROW = E.reshape(7, 1, 1)
 
 
 def _power(x: np.ndarray, exponent: float) -> np.ndarray:
@@ -108,9 +118,10 @@ def dormand_prince_lanes(fun: Callable, t0: float, t_bound: float, y0: np.ndarra
     Parameters
     ----------
     fun : callable
-        ``fun(t, y, lanes) -> f``: the derivative of the lanes ``lanes`` (int array into
-        0 .. L - 1) at their times ``t`` (shape (l,)) and states ``y`` (shape (n, l)); an
-        array of shape (n, l), non-finite where it cannot be evaluated.
+        ``fun(t, y, lanes) -> f``: the derivative of the lanes ``lanes`` (a sorted int array
+        into 0 .. L - 1, or None for all L) at their times ``t`` (shape (l,)) and states ``y``
+        (shape (n, l)); an array of shape (n, l) (or n lanes), non-finite where it cannot be
+        evaluated.
     t0, t_bound : float
         The interval, t0 < t_bound.
     y0 : numpy.ndarray, shape (n, L)
@@ -131,7 +142,7 @@ def dormand_prince_lanes(fun: Callable, t0: float, t_bound: float, y0: np.ndarra
         :data:`FINISHED`, :data:`TOO_MANY_EVALUATIONS`, :data:`STEP_TOO_SMALL` or :data:`DOMAIN_ERROR`.
     count : numpy.ndarray of int, shape (L,)
         The evaluations each lane used (the one that would exceed ``limit`` included, as
-        the single run counts it).
+        the single run counts it); of a lane that failed otherwise, up to its attempt's end.
     """
     y0 = np.asarray(y0, dtype=float)
     n, L = y0.shape
@@ -139,30 +150,35 @@ def dormand_prince_lanes(fun: Callable, t0: float, t_bound: float, y0: np.ndarra
     count = np.zeros(L, dtype=np.int64)
     alive = np.ones(L, dtype=bool)
     limit = np.asarray(limit, dtype=np.int64)
+    every = np.arange(L)
+    near = [True]  # some lane of the attempt may reach its limit: test before each evaluation
 
-    def evaluate(sel: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """One evaluation of the lanes ``sel``: counted against the limit, then the domain test."""
-        over = alive[sel] & (count[sel] >= limit[sel])
-        if over.any():
-            count[sel[over]] += 1  # the call that raises is counted too
-            code[sel[over]] = TOO_MANY_EVALUATIONS
-            alive[sel[over]] = False
-        live = alive[sel]
-        count[sel[live]] += 1
-        f = np.asarray(fun(t, y, sel), dtype=float).reshape(n, len(sel))
-        bad = live & ~np.isfinite(f).all(axis=0)
-        if bad.any() and domain_error is not None:
-            for j in np.flatnonzero(bad).tolist():
-                if domain_error(float(t[j]), y[:, j].copy(), int(sel[j])):
-                    code[sel[j]] = DOMAIN_ERROR
-                    alive[sel[j]] = False
+    def evaluate(sel: np.ndarray | None, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """One evaluation of the lanes ``sel`` (None: all L): counted against the limit (when an
+        attempt may reach it; else the attempt counts its six at once), then the domain test."""
+        lanes_ = every if sel is None else sel
+        if near[0]:
+            over = alive[lanes_] & (count[lanes_] >= limit[lanes_])
+            if over.any():
+                count[lanes_[over]] += 1  # the call that raises is counted too
+                code[lanes_[over]] = TOO_MANY_EVALUATIONS
+                alive[lanes_[over]] = False
+            count[lanes_[alive[lanes_]]] += 1
+        f = np.asarray(fun(t, y, sel), dtype=float).reshape(n, len(lanes_))
+        if not np.isfinite(f).all():
+            bad = alive[lanes_] & ~np.isfinite(f).all(axis=0)
+            if domain_error is not None:
+                for j in np.flatnonzero(bad).tolist():
+                    if domain_error(float(t[j]), y[:, j].copy(), int(lanes_[j])):
+                        code[lanes_[j]] = DOMAIN_ERROR
+                        alive[lanes_[j]] = False
         return f
 
-    every = np.arange(L)
     t = np.full(L, float(t0))
     y = y0.copy()
     with np.errstate(all="ignore"):
-        f = evaluate(every, t, y)
+        near[0] = True
+        f = evaluate(None, t, y)
         # select_initial_step (common.py), direction +1
         interval = abs(t_bound - t0)
         scale = atol + np.abs(y) * rtol
@@ -170,7 +186,7 @@ def dormand_prince_lanes(fun: Callable, t0: float, t_bound: float, y0: np.ndarra
         d1 = rms_norm(f / scale)
         h0 = np.where((d0 < 1e-5) | (d1 < 1e-5), 1e-6, 0.01 * d0 / d1)
         h0 = _py_min(h0, interval)
-        f1 = evaluate(every, t0 + h0, y + h0 * f)
+        f1 = evaluate(None, t0 + h0, y + h0 * f)
         d2 = rms_norm((f1 - f) / scale) / h0
         flat = (d1 <= 1e-15) & (d2 <= 1e-15)
         h1 = np.where(flat, _py_max(1e-6, h0 * 1e-3),
@@ -182,42 +198,54 @@ def dormand_prince_lanes(fun: Callable, t0: float, t_bound: float, y0: np.ndarra
         rejected = np.zeros(L, dtype=bool)
         min_step = np.zeros(L)
         while True:
-            run = np.flatnonzero(alive & ~finished)
-            if run.size == 0:
-                break
-            starting = run[new_step[run]]
-            if starting.size:
-                ts = t[starting]
+            running = alive & ~finished
+            if running.all():
+                sel = None  # every lane: whole arrays, no gathering
+            else:
+                sel = np.flatnonzero(running)
+                if sel.size == 0:
+                    break
+            idx = every if sel is None else sel
+            starting = new_step[idx]
+            if starting.any():  # _step_impl's start: min_step, and h_abs at least that
+                st = idx[starting]
+                ts = t[st]
                 ms = 10 * np.abs(np.nextafter(ts, np.inf) - ts)
-                min_step[starting] = ms
-                h_abs[starting] = np.where(h_abs[starting] < ms, ms, h_abs[starting])
-                rejected[starting] = False
-                new_step[starting] = False
-            tiny = h_abs[run] < min_step[run]
+                min_step[st] = ms
+                h_abs[st] = np.where(h_abs[st] < ms, ms, h_abs[st])
+                rejected[st] = False
+                new_step[st] = False
+            tiny = h_abs[idx] < min_step[idx]
             if tiny.any():
-                code[run[tiny]] = STEP_TOO_SMALL
-                alive[run[tiny]] = False
-                run = run[~tiny]
-                if run.size == 0:
-                    continue
-            tr, yr = t[run], y[:, run]
-            t_new = tr + h_abs[run]
+                code[idx[tiny]] = STEP_TOO_SMALL
+                alive[idx[tiny]] = False
+                continue
+            near[0] = bool(np.any(count[idx] + 6 > limit[idx]))
+            if not near[0]:  # no lane reaches its limit in this attempt: its six evaluations at once
+                count[idx] += 6
+            if sel is None:
+                tr, yr, fr, ha = t, y, f, h_abs
+            else:
+                tr, yr, fr, ha = t[sel], y[:, sel], f[:, sel], h_abs[sel]
+            t_new = tr + ha
             t_new = np.where(t_new - t_bound > 0, t_bound, t_new)
             h = t_new - tr
-            h_abs[run] = np.abs(h)
-            K = [f[:, run]]
+            K = np.empty((7, n, idx.size))
+            K[0] = fr
             for s in range(1, 6):  # rk_step
-                dy = _combine(K, A[s], s) * h
-                K.append(evaluate(run, tr + C[s] * h, yr + dy))
-            y_new = yr + h * _combine(K, B, 6)
-            f_new = evaluate(run, tr + h, y_new)
-            K.append(f_new)
+                dy = _combine(K[:s], _A_ROWS[s]) * h
+                K[s] = evaluate(sel, tr + C[s] * h, yr + dy)
+            y_new = yr + h * _combine(K[:6], _B_ROW)
+            f_new = evaluate(sel, tr + h, y_new)
+            K[6] = f_new
             scale = atol + np.maximum(np.abs(yr), np.abs(y_new)) * rtol
-            err = rms_norm(_combine(K, E, 7) * h / scale)
-            live = alive[run]
-            good = live & (err < 1)
+            err = rms_norm(_combine(K, _E_ROW) * h / scale)
+            h_abs[idx] = np.abs(h)
+            live = alive[idx]
+            below = err < 1
+            good = live & below
             if good.any():
-                g, e = run[good], err[good]
+                g, e = idx[good], err[good]
                 nonzero = e != 0
                 factor = np.full(e.shape, float(MAX_FACTOR))
                 if nonzero.any():
@@ -229,9 +257,9 @@ def dormand_prince_lanes(fun: Callable, t0: float, t_bound: float, y0: np.ndarra
                 f[:, g] = f_new[:, good]
                 finished[g] = t_new[good] - t_bound >= 0
                 new_step[g] = True
-            bad = live & ~(err < 1)
+            bad = live & ~below
             if bad.any():
-                b = run[bad]
+                b = idx[bad]
                 h_abs[b] = h_abs[b] * _py_max(MIN_FACTOR, SAFETY * _power(err[bad], ERROR_EXPONENT))
                 rejected[b] = True
     return y, code, count

@@ -98,6 +98,7 @@ def test_each_lane_is_one_solve_ivp_call(interval):
     y0 = rng.normal(size=(2, L))
 
     def fun(t, y, sel):
+        sel = slice(None) if sel is None else sel
         return np.array([y[1], -k[sel] * np.sin(y[0]) - 0.3 * y[1] + u[sel] + 0.5 * np.sin(3 * t)])
 
     t0, t1 = interval
@@ -117,7 +118,7 @@ def test_each_lane_is_one_solve_ivp_call(interval):
 
 def test_the_evaluation_limit_stops_a_lane_where_the_raising_call_would():
     def fun(t, y, sel):
-        return -np.array([1.0, 1e6])[sel] * y  # the second lane is stiff for RK45
+        return -np.array([1.0, 1e6])[slice(None) if sel is None else sel] * y  # the second lane is stiff for RK45
 
     y, code, count = dormand_prince_lanes(fun, 0.0, 1.0, np.ones((1, 2)), np.array([20000, 500]))
     assert code.tolist() == [0, 1] and count[1] == 501
@@ -265,3 +266,15 @@ def test_input_disturbance_and_singular_lane_of_several_inputs():
     X0 = np.array([[-1.0, 0.0], [0.5, 0.0], [0.8, 0.1]])
     b = against_single_runs(p, law, np.empty((3, 0)), X0, np.array([[0.3], [-0.5], [2.5]]), sim=ps.simulation)
     assert b.status_names()[:2] == ["singular", "ok"]
+
+
+def test_a_lane_does_not_depend_on_the_lanes_beside_it():
+    # each lane's arithmetic is elementwise: chunks give the whole batch's numbers to the last bit
+    p, ps = load_plant(PLANTS_DIR / "pendulum.toml")
+    law = design_flc(analyse(p, ps))
+    P = spread(p, "m", 10, 0.5)
+    sim = simulation_settings(ps, t_final=2.0, integrator="rk45")
+    whole = simulate_batch(p, law, P, simulation=sim)
+    parts = [simulate_batch(p, law, P[i:i + 3], simulation=sim) for i in range(0, 10, 3)]
+    assert np.array_equal(whole.y, np.concatenate([q.y for q in parts]), equal_nan=True)
+    assert np.array_equal(whole.x_final, np.concatenate([q.x_final for q in parts]))
