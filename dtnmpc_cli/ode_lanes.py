@@ -151,33 +151,37 @@ def dormand_prince_lanes(fun: Callable, t0: float, t_bound: float, y0: np.ndarra
     alive = np.ones(L, dtype=bool)
     limit = np.asarray(limit, dtype=np.int64)
     every = np.arange(L)
-    near = [True]  # some lane of the attempt may reach its limit: test before each evaluation
 
     def evaluate(sel: np.ndarray | None, t: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """One evaluation of the lanes ``sel`` (None: all L): counted against the limit (when an
-        attempt may reach it; else the attempt counts its six at once), then the domain test."""
+        """One evaluation of the lanes ``sel`` (None: all L) while some may reach their limit:
+        counted against it, then the domain test (in the single run's order)."""
         lanes_ = every if sel is None else sel
-        if near[0]:
-            over = alive[lanes_] & (count[lanes_] >= limit[lanes_])
-            if over.any():
-                count[lanes_[over]] += 1  # the call that raises is counted too
-                code[lanes_[over]] = TOO_MANY_EVALUATIONS
-                alive[lanes_[over]] = False
-            count[lanes_[alive[lanes_]]] += 1
+        over = alive[lanes_] & (count[lanes_] >= limit[lanes_])
+        if over.any():
+            count[lanes_[over]] += 1  # the call that raises is counted too
+            code[lanes_[over]] = TOO_MANY_EVALUATIONS
+            alive[lanes_[over]] = False
+        count[lanes_[alive[lanes_]]] += 1
         f = np.asarray(fun(t, y, sel), dtype=float).reshape(n, len(lanes_))
         if not np.isfinite(f).all():
-            bad = alive[lanes_] & ~np.isfinite(f).all(axis=0)
-            if domain_error is not None:
-                for j in np.flatnonzero(bad).tolist():
-                    if domain_error(float(t[j]), y[:, j].copy(), int(lanes_[j])):
-                        code[lanes_[j]] = DOMAIN_ERROR
-                        alive[lanes_[j]] = False
+            check(lanes_, [(t, y, f)])
         return f
+
+    def check(lanes_: np.ndarray, evaluations: list) -> None:
+        """The domain test of the live lanes whose evaluations (in order) are not all finite: the
+        first one the single run's right-hand side raises at fails the lane."""
+        if domain_error is None:
+            return
+        for j in np.flatnonzero(alive[lanes_]).tolist():
+            for te, ye, fe in evaluations:
+                if not np.isfinite(fe[:, j]).all() and domain_error(float(te[j]), ye[:, j].copy(), int(lanes_[j])):
+                    code[lanes_[j]] = DOMAIN_ERROR
+                    alive[lanes_[j]] = False
+                    break
 
     t = np.full(L, float(t0))
     y = y0.copy()
     with np.errstate(all="ignore"):
-        near[0] = True
         f = evaluate(None, t, y)
         # select_initial_step (common.py), direction +1
         interval = abs(t_bound - t0)
@@ -201,65 +205,70 @@ def dormand_prince_lanes(fun: Callable, t0: float, t_bound: float, y0: np.ndarra
             running = alive & ~finished
             if running.all():
                 sel = None  # every lane: whole arrays, no gathering
+                idx = every
+                tr, yr, fr, ha, starting = t, y, f, h_abs, new_step.copy()
             else:
-                sel = np.flatnonzero(running)
+                sel = idx = np.flatnonzero(running)
                 if sel.size == 0:
                     break
-            idx = every if sel is None else sel
-            starting = new_step[idx]
-            if starting.any():  # _step_impl's start: min_step, and h_abs at least that
-                st = idx[starting]
-                ts = t[st]
-                ms = 10 * np.abs(np.nextafter(ts, np.inf) - ts)
-                min_step[st] = ms
-                h_abs[st] = np.where(h_abs[st] < ms, ms, h_abs[st])
-                rejected[st] = False
-                new_step[st] = False
-            tiny = h_abs[idx] < min_step[idx]
+                tr, yr, fr, ha, starting = t[sel], y[:, sel], f[:, sel], h_abs[sel], new_step[sel]
+            # _step_impl's start (new steps): min_step = 10 ulp(t), h_abs at least that
+            ms = 10 * np.abs(np.nextafter(tr, np.inf) - tr)
+            ms = np.where(starting, ms, min_step[idx])
+            ha = np.where(starting & (ha < ms), ms, ha)
+            min_step[idx] = ms
+            rejected[idx] = rejected[idx] & ~starting
+            new_step[idx] = False
+            tiny = ha < ms
             if tiny.any():
+                h_abs[idx] = ha
                 code[idx[tiny]] = STEP_TOO_SMALL
                 alive[idx[tiny]] = False
                 continue
-            near[0] = bool(np.any(count[idx] + 6 > limit[idx]))
-            if not near[0]:  # no lane reaches its limit in this attempt: its six evaluations at once
+            near = bool(np.any(count[idx] + 6 > limit[idx]))
+            if not near:  # no lane reaches its limit in this attempt: its six evaluations at once
                 count[idx] += 6
-            if sel is None:
-                tr, yr, fr, ha = t, y, f, h_abs
-            else:
-                tr, yr, fr, ha = t[sel], y[:, sel], f[:, sel], h_abs[sel]
             t_new = tr + ha
             t_new = np.where(t_new - t_bound > 0, t_bound, t_new)
             h = t_new - tr
             K = np.empty((7, n, idx.size))
             K[0] = fr
-            for s in range(1, 6):  # rk_step
-                dy = _combine(K[:s], _A_ROWS[s]) * h
-                K[s] = evaluate(sel, tr + C[s] * h, yr + dy)
-            y_new = yr + h * _combine(K[:6], _B_ROW)
-            f_new = evaluate(sel, tr + h, y_new)
-            K[6] = f_new
+            stages = []
+            for s in range(1, 7):  # rk_step; the sixth evaluation is f(t + h, y_new), FSAL
+                if s < 6:
+                    ts, ys = tr + C[s] * h, yr + _combine(K[:s], _A_ROWS[s]) * h
+                else:
+                    ts, ys = tr + h, yr + h * _combine(K[:6], _B_ROW)
+                if near:
+                    K[s] = evaluate(sel, ts, ys)
+                else:
+                    K[s] = np.asarray(fun(ts, ys, sel), dtype=float).reshape(n, idx.size)
+                stages.append((ts, ys, K[s]))
+            if not near and not np.isfinite(K[1:]).all():
+                check(idx, stages)
+            y_new = stages[-1][1]
             scale = atol + np.maximum(np.abs(yr), np.abs(y_new)) * rtol
             err = rms_norm(_combine(K, _E_ROW) * h / scale)
-            h_abs[idx] = np.abs(h)
             live = alive[idx]
             below = err < 1
             good = live & below
-            if good.any():
-                g, e = idx[good], err[good]
-                nonzero = e != 0
-                factor = np.full(e.shape, float(MAX_FACTOR))
-                if nonzero.any():
-                    factor[nonzero] = _py_min(MAX_FACTOR, SAFETY * _power(e[nonzero], ERROR_EXPONENT))
-                factor = np.where(rejected[g], _py_min(1, factor), factor)
-                h_abs[g] = h_abs[g] * factor
-                t[g] = t_new[good]
-                y[:, g] = y_new[:, good]
-                f[:, g] = f_new[:, good]
-                finished[g] = t_new[good] - t_bound >= 0
-                new_step[g] = True
             bad = live & ~below
-            if bad.any():
-                b = idx[bad]
-                h_abs[b] = h_abs[b] * _py_max(MIN_FACTOR, SAFETY * _power(err[bad], ERROR_EXPONENT))
-                rejected[b] = True
+            # the factor: min(10, 0.9 err^-1/5) (10 for err = 0; at most 1 after a rejection) when
+            # accepted, max(0.2, 0.9 err^-1/5) when rejected
+            pw = SAFETY * _power(np.where(err == 0, 1.0, err), ERROR_EXPONENT)
+            up = np.where(err == 0, float(MAX_FACTOR), _py_min(MAX_FACTOR, pw))
+            up = np.where(rejected[idx], _py_min(1, up), up)
+            factor = np.where(good, up, np.where(bad, _py_max(MIN_FACTOR, pw), 1.0))
+            h_abs[idx] = np.abs(h) * factor
+            rejected[idx] = rejected[idx] | bad
+            new_step[idx] = good
+            finished[idx] = finished[idx] | (good & (t_new - t_bound >= 0))
+            if sel is None:
+                t = np.where(good, t_new, t)
+                y = np.where(good, y_new, y)
+                f = np.where(good, K[6], f)
+            else:
+                t[sel] = np.where(good, t_new, tr)
+                y[:, sel] = np.where(good, y_new, yr)
+                f[:, sel] = np.where(good, K[6], fr)
     return y, code, count
