@@ -18,6 +18,7 @@ same run; target: at most 30 % of the search.
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 
 from dtnmpc_cli.analysis import analyse
@@ -27,7 +28,7 @@ from dtnmpc_cli.plants import shipped_plant
 from dtnmpc_cli.simulate import simulate
 from dtnmpc_cli.studies.tuning import Specs, TuningStudy, dtnmpc_candidate, tune
 from dtnmpc_cli.studies.tuning.search import prepare_study
-from dtnmpc_cli.studies.tuning.verification import first_verified, verify_pareto
+from dtnmpc_cli.studies.tuning.verification import MAX_VERIFIED, verify_many
 
 
 def main() -> None:
@@ -76,12 +77,13 @@ def main() -> None:
     front = bare.pareto(best)
     el_search = time.perf_counter() - t0
     t0 = time.perf_counter()
-    if best is not None:
-        first_verified(bare, bare.feasible_order())
-    verify_pareto(bare, front)
+    # as tune does: the first feasible candidates and every Pareto point, one rk45 batch
+    order = list(itertools.islice(bare.feasible_order(), MAX_VERIFIED))
+    verify_many(bare, order + front)
     el_verify = time.perf_counter() - t0
     share = el_verify / el_search
-    print(f"search alone: {el_search:7.2f} s; verification (answer + {len(front)} Pareto points, rk45): "
+    print(f"search alone: {el_search:7.2f} s; verification ({len(order)} candidates + {len(front)} Pareto "
+          f"points, rk45): "
           f"{el_verify:7.2f} s = {100 * share:.0f} % of the search; target <= 30 %: "
           f"{'met' if share <= 0.3 else 'NOT met'}")
 

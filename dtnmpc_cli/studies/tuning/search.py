@@ -12,6 +12,7 @@ and in robust mode on fresh draws; "feasible" requires both.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -31,7 +32,7 @@ from .results import TuneOutcome, TuneResult, metric_dict
 from .spaces import Candidate
 from .specs import Specs, spec_misses, spec_warnings, worst_case_metrics, worst_channel
 from .study import MAX_PARETO, TuningStudy, check_pool_memory, plan_lanes
-from .verification import DEFAULT_VALIDATE, MAX_VERIFIED, VERIFY_INTEGRATOR, first_verified, verify, verify_pareto
+from .verification import DEFAULT_VALIDATE, MAX_VERIFIED, VERIFY_INTEGRATOR, first_passing, pareto_record, verify_many
 from .verification import validate as validate_candidate
 
 __all__ = ["tune", "tune_plant", "prepare_study", "DEFAULT_BUDGET", "DEFAULT_SEED", "DEFAULT_MAX_MINUTES"]
@@ -117,8 +118,16 @@ def tune(plant: SymbolicPlant, settings: PlantSettings, controller: str, specs: 
     feasible_arr, _, _ = study.scores()
     best, feasible = study.best_eligible()
     verification, checks = None, []
+    # the accurate re-runs, one batch: the first feasible candidates (least IAE first; the answer is the
+    # first that passes) or the nearest one, and every Pareto point
+    order = list(itertools.islice(study.feasible_order(), MAX_VERIFIED)) if feasible else \
+        ([best] if best is not None else [])
+    front = study.pareto(best)
+    records = verify_many(study, order + front, verify_integrator)
+    pareto = [{"tuning": study.pool.candidates[i].tuning, "metrics": study.metrics_of(i),
+               "verification": pareto_record(v)} for i, v in zip(front, records[len(order):])]
     if feasible:  # the least-IAE feasible candidate that also meets every spec with an accurate integrator
-        chosen, verification, checked = first_verified(study, study.feasible_order(), verify_integrator)
+        chosen, verification, checked = first_passing(order, records[:len(order)])
         if chosen is None:
             feasible = False  # best stays the least-IAE one; its verification says what it misses
             checks.append(f"none of the {checked} least-IAE candidates meeting every spec with "
@@ -132,14 +141,11 @@ def tune(plant: SymbolicPlant, settings: PlantSettings, controller: str, specs: 
         assert verification is not None  # the feasible order holds best at least
         verification = dict(verification, checked=checked)
     elif best is not None:
-        verification = dict(verify(study, best, verify_integrator), checked=1)
+        verification = dict(records[0], checked=1)
     evaluated = len(study.pool.candidates)
     current_entry = {"tuning": current.tuning, "metrics": study.metrics_of(0),
                      "feasible": bool(feasible_arr[0]) and study.stable(0)[0] is True,
                      "sampled_stable": study.stable(0)[0]}
-    front = study.pareto(best)
-    pareto = [{"tuning": study.pool.candidates[i].tuning, "metrics": study.metrics_of(i), "verification": v}
-              for i, v in zip(front, verify_pareto(study, front, verify_integrator))]
     if best is None:
         return TuneResult(controller, False, None, None, [], evaluated, pareto, current_entry,
                           {"sampled_stable": None},

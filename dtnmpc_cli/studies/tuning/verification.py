@@ -23,8 +23,9 @@ statement about the plant:
 
 from __future__ import annotations
 
+import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
@@ -35,7 +36,8 @@ from .results import channel_metric_dict, metric_dict
 from .specs import SPEC_KEYS, spec_misses
 from .study import TuningStudy
 
-__all__ = ["VERIFY_INTEGRATOR", "MAX_VERIFIED", "DEFAULT_VALIDATE", "verify", "verify_pareto", "first_verified",
+__all__ = ["VERIFY_INTEGRATOR", "MAX_VERIFIED", "DEFAULT_VALIDATE", "verify", "verify_many", "verify_pareto",
+           "first_verified", "first_passing", "pareto_record",
            "validate", "clopper_pearson_lower", "percentile_counting_failures"]
 
 #: The accurate integrator a chosen tuning is re-run with (``--verify-integrator``).
@@ -83,30 +85,42 @@ def _verdict(study: TuningStudy, metrics: dict, complete: np.ndarray, lane: int,
             "meets_specs": bool(complete[lane]) and not misses, "misses": misses}
 
 
-def first_verified(study: TuningStudy, order: Sequence[int], integrator: str = VERIFY_INTEGRATOR
-                   ) -> tuple[int | None, dict | None, int]:
-    """The first candidate of ``order`` (feasible ones, least IAE first) that passes :func:`verify`.
+def verify_many(study: TuningStudy, indices: Sequence[int], integrator: str = VERIFY_INTEGRATOR) -> list[dict]:
+    """:func:`verify` of each candidate, run as the lanes of one batch
+    (:meth:`~dtnmpc_cli.studies.tuning.study.TuningStudy.run_candidates`): a lane's metrics
+    are its single run's, whatever runs beside it."""
+    indices = list(indices)
+    if not indices:
+        return []
+    simulation = simulation_settings(study.settings, integrator=integrator)
+    metrics, complete = study.run_candidates(indices, study.scenarios[:1], simulation)
+    return [_verdict(study, metrics, complete, lane, integrator) for lane in range(len(indices))]
+
+
+def first_passing(order: Sequence[int], records: Sequence[dict]) -> tuple[int | None, dict | None, int]:
+    """The first candidate of ``order`` whose verification ``records`` (the same order) meets the specs.
 
     Returns
     -------
     index : int or None
-        None when none of the first :data:`MAX_VERIFIED` passes.
+        None when none passes.
     verification : dict or None
-        Its verification (of the first one tried when none passes; None when ``order`` is empty).
+        Its record (the first one's when none passes; None when ``order`` is empty).
     checked : int
-        Candidates verified.
+        Position of the one returned, counting from 1 (``len(order)`` when none passes).
     """
-    first = None
-    checked = 0
-    for i in order:
-        if checked == MAX_VERIFIED:
-            break
-        v = verify(study, i, integrator)
-        checked += 1
-        first = v if first is None else first
+    for k, (i, v) in enumerate(zip(order, records)):
         if v["meets_specs"]:
-            return i, v, checked
-    return None, first, checked
+            return i, v, k + 1
+    return None, (records[0] if records else None), len(order)
+
+
+def first_verified(study: TuningStudy, order: Iterable[int], integrator: str = VERIFY_INTEGRATOR
+                   ) -> tuple[int | None, dict | None, int]:
+    """The first of the first :data:`MAX_VERIFIED` candidates of ``order`` (feasible ones, least IAE
+    first) that passes :func:`verify`, all verified as one batch (:func:`verify_many`, :func:`first_passing`)."""
+    order = list(itertools.islice(order, MAX_VERIFIED))
+    return first_passing(order, verify_many(study, order, integrator))
 
 
 def verify_pareto(study: TuningStudy, indices: Sequence[int], integrator: str = VERIFY_INTEGRATOR) -> list[dict]:
@@ -115,16 +129,12 @@ def verify_pareto(study: TuningStudy, indices: Sequence[int], integrator: str = 
     The points run as the lanes of one batch (:meth:`~dtnmpc_cli.studies.tuning.study.TuningStudy.run_candidates`,
     a tuning per lane): a lane's metrics are its single run's, whatever runs beside it.
     """
-    indices = list(indices)
-    if not indices:
-        return []
-    simulation = simulation_settings(study.settings, integrator=integrator)
-    metrics, complete = study.run_candidates(indices, study.scenarios[:1], simulation)
-    out = []
-    for lane in range(len(indices)):
-        v = _verdict(study, metrics, complete, lane, integrator)
-        out.append({"integrator": v["integrator"], "metrics": v["metrics"], "meets_specs": v["meets_specs"]})
-    return out
+    return [pareto_record(v) for v in verify_many(study, indices, integrator)]
+
+
+def pareto_record(v: dict) -> dict:
+    """The part of a verification a Pareto point carries: ``{"integrator", "metrics", "meets_specs"}``."""
+    return {"integrator": v["integrator"], "metrics": v["metrics"], "meets_specs": v["meets_specs"]}
 
 
 def validate(study: TuningStudy, i: int, varies: Sequence[VarySpec], samples: int, seed: int) -> dict:
