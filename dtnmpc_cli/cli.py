@@ -63,7 +63,8 @@ FLAGS = {"samples": "--samples", "seed": "--seed", "vary": "--vary", "workers": 
          "budget": "--budget", "robust": "--robust", "settling_time_s": "--settling-time",
          "overshoot_pct": "--overshoot", "u_max_abs": "--u-max", "lang": "--lang",
          "precision": "--precision", "weighting": "--weighting", "validate": "--validate",
-         "max_minutes": "--max-minutes", "verify_integrator": "--verify-integrator", "write": "--write"}
+         "max_minutes": "--max-minutes", "verify_integrator": "--verify-integrator", "write": "--write",
+         "set": "--set"}
 
 
 def _flags(text: str) -> str:
@@ -195,6 +196,29 @@ def _resolve_plant(value: Optional[Path]) -> Optional[Path]:
     return path
 
 
+#: ``--set KEY=VALUE``, on every command that runs loops.
+SET_OPT = typer.Option([], "--set", metavar="KEY=VALUE",
+                       help="Replace a plant-file key for this run, validated as the file is "
+                            "(controllers.dtnmpc.lambda=0.01, simulation.x0=[0.5, 0]). Repeatable.")
+#: ``--integrator``, on every command that runs loops.
+INTEGRATOR_OPT = typer.Option(None, "--integrator", help=f"Override simulation.integrator: {words(INTEGRATORS)}.")
+
+
+def _with_sets(plant: Path, sets: list[str], **keys):
+    """The plant file, or, with ``--set`` items or options that set file keys (``simulation.dt=...``,
+    given as keyword ``simulation_dt``), the plant and its settings with those keys replaced."""
+    # start-up time: imported when the command runs
+    from .pipeline import load_plant, with_overrides
+    from .setup import parse_set
+    overrides = dict(parse_set(item) for item in sets)
+    overrides.update({k.replace("_", ".", 1): v for k, v in keys.items() if v is not None})
+    if not overrides:
+        return plant
+    if overrides.get("simulation.integrator") not in (None, *INTEGRATORS):
+        raise SpecError(f"--integrator {overrides['simulation.integrator']!r} is not one of {', '.join(INTEGRATORS)}")
+    return with_overrides(load_plant(plant).settings, overrides)
+
+
 PLANT_ARG = typer.Argument(..., metavar="PLANT", callback=_resolve_plant, show_default=False,
                            help="The plant file (TOML), or a shipped plant's name (see `dtnmpc plants`).")
 
@@ -280,8 +304,8 @@ def simulate(plant: Path = PLANT_ARG,
                                                    help="Which controller(s) to run."),
              t_final: Optional[float] = typer.Option(None, "--t-final", help="Override simulation.t_final, s."),
              dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s (also enters T_hat)."),
-             integrator: Optional[str] = typer.Option(
-                 None, "--integrator", help=f"Override simulation.integrator: {words(INTEGRATORS)}."),
+             integrator: Optional[str] = INTEGRATOR_OPT,
+             sets: list[str] = SET_OPT,
              json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
              out: Optional[Path] = typer.Option(None, "--out", help="Write trajectories (CSV) and metrics (CSV, JSON) here."),
              require_settled: bool = typer.Option(
@@ -300,7 +324,8 @@ def simulate(plant: Path = PLANT_ARG,
             raise SpecError(f"--integrator {integrator!r} is not one of {', '.join(INTEGRATORS)}")
         if out is not None:
             _ensure_out(out)
-        p = load_plant(plant)
+        p = _with_sets(plant, sets)
+        p = p if isinstance(p, tuple) else load_plant(p)
         check_overrides(p.settings, t_final, dt)
         with _refusal(p.plant, "cannot simulate", json_out):
             with stderr.status("simulating ..."):
@@ -337,7 +362,9 @@ def report(plant: Path = PLANT_ARG,
            formats: str = typer.Option("png,csv,json,md", "--format",
                                        help=f"Comma-separated: {', '.join(REPORT_FORMATS)}."),
            t_final: Optional[float] = typer.Option(None, "--t-final", help="Override simulation.t_final, s."),
-           dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s.")):
+           dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s."),
+           integrator: Optional[str] = INTEGRATOR_OPT,
+           sets: list[str] = SET_OPT):
     """Simulate and write a report: figures in the paper's layout, CSV, JSON, Markdown.
 
     Writes the output/reference and input figure (2 % band shaded, legend with
@@ -355,7 +382,8 @@ def report(plant: Path = PLANT_ARG,
         fmts = parse_formats(formats)
         if out is not None:
             _ensure_out(out)
-        p = load_plant(plant)
+        p = _with_sets(plant, sets, simulation_integrator=integrator)
+        p = p if isinstance(p, tuple) else load_plant(p)
         folder = out if out is not None else Path(f"{p.plant.name}-report")
         _ensure_out(folder)
         check_overrides(p.settings, t_final, dt)
@@ -428,6 +456,8 @@ def montecarlo(plant: Path = PLANT_ARG,
                                                    help="Refuse a study estimated to need more memory, GiB."),
                t_final: Optional[float] = typer.Option(None, "--t-final", help="Override simulation.t_final, s."),
                dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s."),
+               integrator: Optional[str] = INTEGRATOR_OPT,
+               sets: list[str] = SET_OPT,
                json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
                out: Optional[Path] = typer.Option(None, "--out",
                                                   help="Write every scenario (CSV), the JSON and a figure here.")):
@@ -450,7 +480,7 @@ def montecarlo(plant: Path = PLANT_ARG,
             _ensure_out(out)
         bar = _ProgressBar("montecarlo", "percent")
         try:
-            result = study(plant, samples=samples, seed=seed, vary=vary, controller=controller,
+            result = study(_with_sets(plant, sets, simulation_integrator=integrator), samples=samples, seed=seed, vary=vary, controller=controller,
                            workers=workers, scheduler=scheduler, chunk_size=chunk_size, t_final=t_final,
                            dt=dt, progress=lambda f: bar.update(f, 1.0),
                            memory_budget_gib=memory_budget,
@@ -520,6 +550,9 @@ def basin(plant: Path = PLANT_ARG,
           controller: ControllerChoice = typer.Option(EVERY_CONTROLLER, "--controller", "-c",
                                                 help="Which controller(s) to map."),
           t_final: Optional[float] = typer.Option(None, "--t-final", help="Override simulation.t_final, s."),
+          dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s (also enters T_hat)."),
+          integrator: Optional[str] = INTEGRATOR_OPT,
+          sets: list[str] = SET_OPT,
           workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes (default: this process; not with --scheduler)."),
           scheduler: Optional[str] = typer.Option(None, "--scheduler",
                                                   help="Address of a running Dask scheduler, tcp://HOST:8786."),
@@ -544,7 +577,8 @@ def basin(plant: Path = PLANT_ARG,
             _ensure_out(out)
         bar = _ProgressBar("basin", "cells")
         try:
-            result = basin_map(plant, grid, controller, t_final=t_final, workers=workers,
+            source = _with_sets(plant, sets, simulation_dt=dt, simulation_integrator=integrator)
+            result = basin_map(source, grid, controller, t_final=t_final, workers=workers,
                                scheduler=scheduler, progress=bar.update)
         finally:
             bar.stop()
@@ -624,6 +658,10 @@ def tune(plant: Path = PLANT_ARG,
                                       "its p95 must meet the specs."),
          max_minutes: float = typer.Option(60.0, "--max-minutes",
                                            help="Refuse a search estimated longer than this, before it runs."),
+         t_final: Optional[float] = typer.Option(None, "--t-final", help="Override simulation.t_final, s."),
+         dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s (also enters T_hat)."),
+         integrator: Optional[str] = INTEGRATOR_OPT,
+         sets: list[str] = SET_OPT,
          json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
          out: Optional[Path] = typer.Option(None, "--out", help="Write the Pareto and tuned-response figures and the JSON here."),
          write: Optional[Path] = typer.Option(None, "--write", metavar="FILE",
@@ -648,6 +686,7 @@ def tune(plant: Path = PLANT_ARG,
         from .output.files import atomic_write_text, check_write_target
         from .output.writers import write_tune_outputs
         from .pipeline import simulate_tuned
+        from .setup import parse_set
         from .studies.tuning import Specs, tune_plant, tuned_file_text
         specs = Specs(settling_time, overshoot, u_max)
         if budget < 1:
@@ -659,8 +698,12 @@ def tune(plant: Path = PLANT_ARG,
         if out is not None:
             _ensure_out(out)
         text = read_plant_text(plant)
+        keys = {"simulation.t_final": t_final, "simulation.dt": dt, "simulation.integrator": integrator}
+        overrides = {**dict(parse_set(item) for item in sets), **{k: v for k, v in keys.items() if v is not None}}
+        source = _with_sets(plant, sets, simulation_t_final=t_final, simulation_dt=dt,
+                            simulation_integrator=integrator)
         with stderr.status("tuning ..."):
-            outcome = tune_plant(plant, controller, specs, weighting=weighting, budget=budget, seed=seed,
+            outcome = tune_plant(source, controller, specs, weighting=weighting, budget=budget, seed=seed,
                                  robust=robust, samples=samples, verify_integrator=verify_integrator,
                                  validate=validate, max_minutes=max_minutes)
         if json_out:
@@ -672,7 +715,7 @@ def tune(plant: Path = PLANT_ARG,
         written = []
         if out is not None:  # the figures first: a figure that fails leaves no tuned file behind
             with stderr.status("writing figures ..."):
-                response = simulate_tuned(outcome, text, str(plant))
+                response = simulate_tuned(outcome, text, str(plant), overrides or None)
                 written.extend(write_tune_outputs(outcome, out, response))
         if write is not None:
             written.insert(0, atomic_write_text(write, tuned_file_text(text, outcome.results, outcome.specs)))

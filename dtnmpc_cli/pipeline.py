@@ -343,7 +343,8 @@ def simulate_plant(source: str | os.PathLike | LoadedPlant, controller: str = EV
     return SimulationResult(plant, settings, analysis, tuple(runs), tuple(warnings))
 
 
-def simulate_tuned(outcome: TuneOutcome, source_text: str, file: str) -> SimulationResult | None:
+def simulate_tuned(outcome: TuneOutcome, source_text: str, file: str,
+                   overrides: Mapping[str, object] | None = None) -> SimulationResult | None:
     """The closed loop of a search's tunings: the plant file with the tuned tables, simulated.
 
     Parameters
@@ -354,6 +355,8 @@ def simulate_tuned(outcome: TuneOutcome, source_text: str, file: str) -> Simulat
         The plant file's text, the one the search read.
     file : str
         The plant file's name (messages name it).
+    overrides : mapping, optional
+        Keys replaced for the run, as the search had them (:func:`with_overrides`).
 
     Returns
     -------
@@ -366,7 +369,7 @@ def simulate_tuned(outcome: TuneOutcome, source_text: str, file: str) -> Simulat
     if not chosen:
         return None
     plant = tuned_plant(source_text, file, outcome)
-    return simulate_plant(plant, chosen[0] if len(chosen) == 1 else EVERY_CONTROLLER)
+    return simulate_plant(plant, chosen[0] if len(chosen) == 1 else EVERY_CONTROLLER, overrides=overrides)
 
 
 def _plant(source, overrides) -> LoadedPlant:

@@ -25,7 +25,7 @@ from .spec import PlantSpec, SimulationSpec
 from .symbolic import build_plant
 
 __all__ = ["shipped_plants", "resolve_plant_path", "load_plant", "plant_from_spec", "with_overrides",
-           "resolve_controllers", "simulation_settings", "check_overrides"]
+           "parse_set", "resolve_controllers", "simulation_settings", "check_overrides"]
 
 def load_plant(path: str | os.PathLike) -> LoadedPlant:
     """Read, validate and parse a plant file (a path, or a shipped plant's name).
@@ -72,6 +72,29 @@ def with_overrides(settings: PlantSettings, overrides: Mapping[str, object]) -> 
     for key, value in overrides.items():
         _set_key(data, key, value, settings.file)
     return plant_from_spec(spec_from_mapping(data, settings.file), settings.file)
+
+
+def parse_set(item: str) -> tuple[str, object]:
+    """``KEY=VALUE`` (a ``--set`` item) as a key path and a value, the value read as TOML.
+
+    ``controllers.dtnmpc.lambda=0.01`` gives 0.01, ``simulation.x0=[0.5, 0]`` a list,
+    ``simulation.integrator=rk45`` (not TOML: a bare word) the string ``"rk45"``. The
+    value is validated when applied (:func:`with_overrides`), as the file's is.
+
+    Raises
+    ------
+    SpecError
+        When there is no ``=`` or no key.
+    """
+    import tomllib  # start-up time: only a run with --set reads one
+    key, sep, raw = str(item).partition("=")
+    if not sep or not key.strip():
+        raise SpecError(f"{parameter('set')} {item!r}: give KEY=VALUE, e.g. controllers.dtnmpc.lambda=0.01")
+    try:
+        value = tomllib.loads(f"value = {raw.strip()}")["value"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()  # a bare word is a string: rk45, paper
+    return key.strip(), value
 
 
 def _set_key(data: dict, key: str, value, file: str) -> None:

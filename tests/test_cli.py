@@ -793,3 +793,32 @@ def test_a_second_sigterm_during_cleanup_is_ignored(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143, err
     assert err.count("terminated") == 1 and "Traceback" not in err
+
+
+@pytest.mark.parametrize("command", ["simulate", "report", "montecarlo", "basin", "tune"])
+def test_every_command_that_runs_loops_takes_the_common_options(command):
+    text = runner.invoke(app, [command, "--help"]).output
+    for flag in ("--dt", "--t-final", "--integrator", "--set"):
+        assert flag in text, (command, flag)
+
+
+def test_set_replaces_a_key_for_the_run_validated_as_the_file_is(tmp_path):
+    base = json.loads(runner.invoke(app, ["simulate", "pendulum", "--json", "--controller", "dtnmpc"]).stdout)
+    heavy = runner.invoke(app, ["simulate", "pendulum", "--json", "--controller", "dtnmpc",
+                                "--set", "controllers.dtnmpc.lambda=1", "--set", "simulation.t_final=4"])
+    assert heavy.exit_code == 0, heavy.output
+    doc = json.loads(heavy.stdout)
+    assert doc["results"][0]["metrics"]["u_max_abs"] < base["results"][0]["metrics"]["u_max_abs"]
+    bad = runner.invoke(app, ["simulate", "pendulum", "--set", "controllers.dtnmpc.lambda=-1"])
+    assert bad.exit_code == 2 and "controllers.dtnmpc.lambda" in bad.output
+    for item in ("nope", "=3"):
+        res = runner.invoke(app, ["simulate", "pendulum", "--set", item])
+        assert res.exit_code == 2 and "--set" in res.output and "KEY=VALUE" in res.output
+    # basin and tune read the replaced keys too
+    b = json.loads(runner.invoke(app, ["basin", "pendulum", "--grid", "theta=-1:1:2", "--controller", "flc",
+                                       "--set", "simulation.t_final=0.5", "--integrator", "rk45",
+                                       "--json"]).stdout)
+    assert b["t_final"] == 0.5
+    t = runner.invoke(app, ["tune", "pendulum", "--controller", "dtnmpc", "--budget", "2", "--t-final", "1",
+                            "--json"])
+    assert json.loads(t.stdout)["results"][0]["current"]["metrics"]["settling_time_s"] is None  # 2.51 s in 10 s

@@ -66,7 +66,7 @@ __all__ = ["run_montecarlo", "run_chunk", "study", "estimate_seconds", "LONG_STU
 
 # ---- the unit of work, the same for every backend -------------------------------------------
 
-def run_chunk(plant_text: str, file: str, controller: str, parameters: np.ndarray,
+def run_chunk(plant_text: str | dict, file: str, controller: str, parameters: np.ndarray,
               t_final: float | None, dt: float | None, progress=None, *, first_index: int = 0,
               envelope_runs: int = ENVELOPE_RUNS, fingerprint: str | None = None,
               keep: str = "trajectories", block: int = MAX_BLOCK) -> dict:
@@ -181,7 +181,7 @@ def _run_chunk_task(plant_text, file, controller, parameters, t_final, dt, progr
                      keep=keep, block=block)
 
 
-def run_montecarlo(plant: SymbolicPlant, settings: PlantSettings, plant_text: str, controllers: Sequence[str],
+def run_montecarlo(plant: SymbolicPlant, settings: PlantSettings, plant_text: str | dict, controllers: Sequence[str],
                    samples: int,
                    varies: Sequence[VarySpec], seed: int = DEFAULT_SEED, *, workers: int | None = None,
                    scheduler: str | None = None, chunk_size: int = DEFAULT_CHUNK,
@@ -197,7 +197,7 @@ def run_montecarlo(plant: SymbolicPlant, settings: PlantSettings, plant_text: st
         The parsed plant (for validation and sampling).
     settings : PlantSettings
         Its file's settings.
-    plant_text : str
+    plant_text : str or dict
         The plant file's text (sent to workers).
     controllers : sequence of str
     samples : int
@@ -290,7 +290,7 @@ def _duration(seconds: float) -> str:
     return f"about {seconds / 3600:.1f} h"
 
 
-def estimate_seconds(plant: SymbolicPlant, settings: PlantSettings, plant_text: str, controllers: Sequence[str], samples: int,
+def estimate_seconds(plant: SymbolicPlant, settings: PlantSettings, plant_text: str | dict, controllers: Sequence[str], samples: int,
                      seed: int, varies: Sequence[VarySpec], steps: int, plan: MemoryPlan,
                      t_final: float | None, dt: float | None, processes: int | None) -> float:
     """Wall time of a study, from timing :data:`_PROBE_STEPS` steps of one full chunk per controller.
@@ -324,8 +324,9 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
 
     Parameters
     ----------
-    path : str or path-like
-        The plant file.
+    path : str, path-like or LoadedPlant
+        The plant file, or a plant and its settings (``load_plant(...)``, keys replaced by
+        :func:`~dtnmpc_cli.setup.with_overrides`): then its validated spec travels to the workers.
     samples, seed : int, optional
         Default: the file's ``[montecarlo]`` table (seed 0 when neither gives one).
     vary : sequence of str
@@ -346,8 +347,13 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     if samples is not None:
         check_samples(samples)
     check_executor_options(workers, scheduler)
-    text = read_plant_text(path)  # read once: the text validated is the text the workers get
-    plant, settings = plant_from_spec(spec_from_text(text, str(path)), str(path))
+    plant_source: str | dict
+    if isinstance(path, tuple) and len(path) == 2 and isinstance(path[0], SymbolicPlant):
+        plant, settings = path
+        plant_source = settings.spec.model_dump(by_alias=True, exclude_none=True, mode="json")
+    else:
+        plant_source = read_plant_text(path)  # read once: the text validated is the text the workers get
+        plant, settings = plant_from_spec(spec_from_text(plant_source, str(path)), str(path))
     check_overrides(settings, t_final, dt)
     mc = settings.montecarlo
     n = samples if samples is not None else mc.samples
@@ -365,7 +371,7 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     if analysis.failure is not None:
         raise AnalysisRefused(plant.file, plant.name, analysis.failure)  # names the file, as simulate does
     s = seed if seed is not None else (mc.seed if mc.seed is not None else DEFAULT_SEED)
-    return run_montecarlo(plant, settings, text, names, n, list(specs.values()), s, workers=workers,
+    return run_montecarlo(plant, settings, plant_source, names, n, list(specs.values()), s, workers=workers,
                           scheduler=scheduler, chunk_size=chunk_size, t_final=t_final, dt=dt,
                           progress=progress, analysis=analysis, memory_budget_gib=memory_budget_gib,
                           notice=notice)
