@@ -74,11 +74,16 @@ def _describe(error: ErrorDetails, errors: list[ErrorDetails]) -> tuple[str, str
         msg = error["msg"]
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
+        if msg.startswith("Input should be"):  # pydantic's "input" is the value given, not the plant's input
+            msg = "the value should be" + msg[len("Input should be"):]
         if "input" in error and kind.endswith("_type"):
             msg += f" (got {_short(error['input'])})"
             msg += _decimal_comma_hint(error["input"])
         if kind == "too_short" and key == "model.inputs":
             msg += '; a plant of one input writes input = "u" instead'
+        if key == "model.input" and isinstance(error.get("input"), list):
+            msg += ("; a plant of several inputs writes inputs = [...] (g with one entry per input in each "
+                    "row, h a list of as many outputs)")
     return key, msg
 
 

@@ -610,9 +610,9 @@ def test_one_entry_inputs_list_points_at_the_single_input_form():
 
 @pytest.mark.parametrize("old, new, key, message", [
     # a parameter may be an integer, a number or a formula: nan is no finite number (not "no integer")
-    ("k = 2.0", "k = nan", "parameters.k", "Input should be a finite number"),
+    ("k = 2.0", "k = nan", "parameters.k", "the value should be a finite number"),
     # Ty, Rbar: one number or one per channel; the list member says what is wrong inside the list
-    ("Rbar = 0.1", "Rbar = [1.0, -1.0]", "controllers.dtnmpc.Rbar[1]", "Input should be greater than 0"),
+    ("Rbar = 0.1", "Rbar = [1.0, -1.0]", "controllers.dtnmpc.Rbar[1]", "the value should be greater than 0"),
 ])
 def test_a_union_reports_what_is_wrong_with_the_value_not_another_members_type(old, new, key, message):
     assert old in GOOD
@@ -658,3 +658,14 @@ def test_an_output_named_as_what_it_measures_is_accepted(mimo, old, new):
     from conftest import MIMO_GOOD
     plant, _ = plant_from_text((MIMO_GOOD if mimo else GOOD).replace(old, new))
     assert plant.output_names[0] in ("x1", "pos", "position")
+
+
+@pytest.mark.parametrize("old, new, key, words", [
+    ("lambda = 0.01", "lambda = -1", "controllers.dtnmpc.lambda", "the value should be greater than or equal to 0"),
+    ('input = "u"', 'input = ["u"]', "model.input", "inputs = [...]"),
+])
+def test_pydantic_messages_speak_of_the_value_and_hint_the_other_form(old, new, key, words):
+    with pytest.raises(SpecError) as err:
+        plant_from_text(GOOD.replace(old, new))
+    text = str(err.value.format({}))
+    assert key in text and words in text and "Input should be" not in text
