@@ -95,7 +95,7 @@ def _version_callback(value: bool) -> None:
 
 
 @app.callback()
-def _root(version: bool = typer.Option(False, "--version", is_eager=True, callback=_version_callback,
+def _root(version: bool = typer.Option(False, "--version", metavar="", is_eager=True, callback=_version_callback,
                                        help="Print the version and exit.")):
     """dtnmpc: discrete-time nonlinear MPC and feedback-linearisation control from one plain TOML plant file."""
 
@@ -226,8 +226,8 @@ PLANT_ARG = typer.Argument(..., metavar="PLANT", callback=_resolve_plant, show_d
 @app.command(epilog="Example: dtnmpc check pendulum   |   "
                     "dtnmpc check flexible_joint --json")
 def check(plant: Path = PLANT_ARG,
-          json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
-          strict: bool = typer.Option(False, "--strict",
+          json_out: bool = typer.Option(False, "--json", metavar="", help="Print the JSON document only."),
+          strict: bool = typer.Option(False, "--strict", metavar="",
                                       help="Exit 1 unless the verdict is ok (stable as sampled, every law).")):
     """Validate a plant file and analyse it symbolically.
 
@@ -306,10 +306,10 @@ def simulate(plant: Path = PLANT_ARG,
              dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s (also enters T_hat)."),
              integrator: Optional[str] = INTEGRATOR_OPT,
              sets: list[str] = SET_OPT,
-             json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
+             json_out: bool = typer.Option(False, "--json", metavar="", help="Print the JSON document only."),
              out: Optional[Path] = typer.Option(None, "--out", help="Write trajectories (CSV) and metrics (CSV, JSON) here."),
              require_settled: bool = typer.Option(
-                 False, "--require-settled", help="Exit 1 when a run does not settle (settling time not defined).")):
+                 False, "--require-settled", metavar="", metavar="", help="Exit 1 when a run does not settle (settling time not defined).")):
     """Design the controllers and simulate them in closed loop.
 
     Prints the metrics of each controller side by side. A run that ends
@@ -403,7 +403,7 @@ def report(plant: Path = PLANT_ARG,
 
 @app.command(epilog="Example: dtnmpc reproduce --out paper-figures")
 def reproduce(out: Optional[Path] = typer.Option(None, "--out", help="Also write both examples' figures here."),
-              json_out: bool = typer.Option(False, "--json", help="Print the JSON document only.")):
+              json_out: bool = typer.Option(False, "--json", metavar="", help="Print the JSON document only.")):
     """Run the paper's two examples and set Tables 2 and 4 beside the measured values.
 
     Each row shows the paper's value, the measured one, the difference and,
@@ -458,7 +458,7 @@ def montecarlo(plant: Path = PLANT_ARG,
                dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s."),
                integrator: Optional[str] = INTEGRATOR_OPT,
                sets: list[str] = SET_OPT,
-               json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
+               json_out: bool = typer.Option(False, "--json", metavar="", help="Print the JSON document only."),
                out: Optional[Path] = typer.Option(None, "--out",
                                                   help="Write every scenario (CSV), the JSON and a figure here.")):
     """Robustness under uncertain plant parameters: many closed-loop runs.
@@ -556,7 +556,7 @@ def basin(plant: Path = PLANT_ARG,
           workers: Optional[int] = typer.Option(None, "--workers", help="Local worker processes (default: this process; not with --scheduler)."),
           scheduler: Optional[str] = typer.Option(None, "--scheduler",
                                                   help="Address of a running Dask scheduler, tcp://HOST:8786."),
-          json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
+          json_out: bool = typer.Option(False, "--json", metavar="", help="Print the JSON document only."),
           out: Optional[Path] = typer.Option(None, "--out",
                                              help="Write the map figure (PNG), every cell (CSV) and the JSON here.")):
     """Region of attraction: from which initial states does each controller settle?
@@ -598,7 +598,7 @@ def basin(plant: Path = PLANT_ARG,
 
 
 @app.command(epilog="Example: dtnmpc plants   |   dtnmpc check pendulum")
-def plants(json_out: bool = typer.Option(False, "--json", help="Print the JSON document only.")):
+def plants(json_out: bool = typer.Option(False, "--json", metavar="", help="Print the JSON document only.")):
     """List the shipped plants: the name to give any command, and what each shows.
 
     A shipped plant works by name from any folder (`dtnmpc check pendulum`,
@@ -662,7 +662,7 @@ def tune(plant: Path = PLANT_ARG,
          dt: Optional[float] = typer.Option(None, "--dt", help="Override simulation.dt, s (also enters T_hat)."),
          integrator: Optional[str] = INTEGRATOR_OPT,
          sets: list[str] = SET_OPT,
-         json_out: bool = typer.Option(False, "--json", help="Print the JSON document only."),
+         json_out: bool = typer.Option(False, "--json", metavar="", help="Print the JSON document only."),
          out: Optional[Path] = typer.Option(None, "--out", help="Write the Pareto and tuned-response figures and the JSON here."),
          write: Optional[Path] = typer.Option(None, "--write", metavar="FILE",
                                               help="Write a copy of the plant file with the tuned table(s).")):

@@ -822,3 +822,9 @@ def test_set_replaces_a_key_for_the_run_validated_as_the_file_is(tmp_path):
     t = runner.invoke(app, ["tune", "pendulum", "--controller", "dtnmpc", "--budget", "2", "--t-final", "1",
                             "--json"])
     assert json.loads(t.stdout)["results"][0]["current"]["metrics"]["settling_time_s"] is None  # 2.51 s in 10 s
+
+
+@pytest.mark.parametrize("command", ["check", "simulate", "montecarlo", "basin", "tune", "plants", "reproduce"])
+def test_boolean_flags_show_no_value_placeholder(command):
+    text = runner.invoke(app, [command, "--help"]).output
+    assert "--json" in text and "<bool>" not in text
