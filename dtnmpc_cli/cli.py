@@ -309,7 +309,7 @@ def simulate(plant: Path = PLANT_ARG,
              json_out: bool = typer.Option(False, "--json", metavar="", help="Print the JSON document only."),
              out: Optional[Path] = typer.Option(None, "--out", help="Write trajectories (CSV) and metrics (CSV, JSON) here."),
              require_settled: bool = typer.Option(
-                 False, "--require-settled", metavar="", metavar="", help="Exit 1 when a run does not settle (settling time not defined).")):
+                 False, "--require-settled", metavar="", help="Exit 1 when a run does not settle (settling time not defined).")):
     """Design the controllers and simulate them in closed loop.
 
     Prints the metrics of each controller side by side. A run that ends
