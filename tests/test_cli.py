@@ -827,4 +827,5 @@ def test_set_replaces_a_key_for_the_run_validated_as_the_file_is(tmp_path):
 @pytest.mark.parametrize("command", ["check", "simulate", "montecarlo", "basin", "tune", "plants", "reproduce"])
 def test_boolean_flags_show_no_value_placeholder(command):
     text = runner.invoke(app, [command, "--help"]).output
-    assert "--json" in text and "<bool>" not in text
+    ours = [line for line in text.splitlines() if "--json" in line or "--strict" in line or "--require" in line]
+    assert ours and not any("<bool>" in line for line in ours)  # (typer's own --help keeps its own)
