@@ -140,7 +140,8 @@ class SymbolicPlant:
         """The unit of a state, an input or an output ('' when not given).
 
         An output's unit is ``units[output name]``, else (one output) ``units["y"]``, else,
-        when h is a bare state, that state's unit.
+        when h is a bare state, that state's unit. The unit ``"1"`` (dimensionless) is ''
+        (a label never reads "max |u| 1.39 1").
         """
         single = len(self.output_names) == 1
         if name in self.output_names or (single and name == "y"):
@@ -149,8 +150,8 @@ class SymbolicPlant:
             unit = self.units.get(oname) or (self.units.get("y") if single else "")
             if not unit and self.outputs[i] in self.states:
                 unit = self.units.get(str(self.outputs[i]), "")
-            return unit or ""
-        return self.units.get(name, "")
+            return _dimensioned(unit or "")
+        return _dimensioned(self.units.get(name, ""))
 
     def nominal_substitutions(self) -> dict[sp.Symbol, float]:
         """Parameter symbol -> nominal value."""
@@ -365,6 +366,11 @@ def _check_output_names(m, states: tuple, outputs: tuple, file: str) -> None:
             raise SpecError(f"the output name {name!r} is a state's name, but the output is h = {h_i}, not "
                             f"{name}: its data would be labelled as the state {name!r} (and get its unit); "
                             f"name the output after what h measures, or as the state h is", file=file, key=key)
+
+
+def _dimensioned(unit: str) -> str:
+    """A unit as labels show it: '' for the dimensionless "1"."""
+    return "" if unit.strip() == "1" else unit
 
 
 def _mentions(source: str, name: str) -> bool:

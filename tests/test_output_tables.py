@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
-from dtnmpc_cli.output.tables import trajectory_csv
+from dtnmpc_cli.output.tables import metric_rows, trajectory_csv
 from dtnmpc_cli.output.writers import write_report
 from dtnmpc_cli.pipeline import simulate_plant
 
@@ -98,3 +98,19 @@ def test_trajectory_csv_states_named_like_a_column_are_prefixed():
         if run.controller == "flc":
             assert [float(r["v"]) for r in rows[:-1]] == [float(v) for v in run.trajectory.v[:-1, 0]]
     assert heads == {"dtnmpc": "t,y,r,u,state_y,state_v", "flc": "t,y,r,u,state_y,state_v,v"}
+
+
+def test_error_metrics_carry_the_outputs_unit_and_a_dimensionless_unit_is_not_shown(tmp_path):
+    from conftest import GOOD
+
+    from dtnmpc_cli.output.tables import metric_label
+    assert metric_label("iae", unit_y="rad") == "IAE, rad s"
+    assert metric_label("ise", unit_y="rad") == "ISE, rad^2 s"
+    assert metric_label("steady_state_error", unit_y="m").endswith(", m")
+    assert metric_label("iae") == "IAE"  # no unit given: none shown
+    plant = tmp_path / "p.toml"
+    plant.write_text(GOOD.replace('h = "x1"', 'h = "x1"\nunits = { x1 = "m", u = "1" }'))
+    res = simulate_plant(plant, "flc", t_final=0.5)
+    rows = dict(metric_rows(res))
+    assert "IAE, m s" in rows and "max |u|" in rows  # "1": dimensionless, no ", 1"
+    assert res.plant.unit("u") == "" and res.plant.unit("x1") == "m"

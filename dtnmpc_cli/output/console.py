@@ -668,7 +668,7 @@ def _mimo_simulate_renderables(result: SimulationResult, command: str) -> list:
             if key == "v_max_abs" and not any(controller(r.controller).virtual_input for r in result.runs):
                 continue
             cells = [metric_cell(d[name].get(key), key) if key in d[name] else "-" for d in docs]
-            t.add_row("  " + escape(metric_label(key, reference_varies=varies)), *cells)
+            t.add_row("  " + escape(metric_label(key, reference_varies=varies, unit_y=unit)), *cells)
     inputs = [input_metrics_json(r) for r in result.runs]
     for j, name in enumerate(p.input_names):
         unit = p.unit(name)

@@ -46,12 +46,16 @@ METRIC_LABELS = {
 
 
 def metric_label(key: str, unit_u: str = "", reference_varies: bool = False,
-                 with_unit: tuple[str, ...] = ("u_max_abs", "du_max_abs")) -> str:
-    """A metric's row label (:data:`METRIC_LABELS`), with the unit of u on the metrics in ``with_unit``;
-    step metrics say so when the reference varies in time."""
+                 with_unit: tuple[str, ...] = ("u_max_abs", "du_max_abs"), unit_y: str = "") -> str:
+    """A metric's row label (:data:`METRIC_LABELS`), with the unit of u on the metrics in ``with_unit``
+    and, given the output's unit ``unit_y``, the error metrics' units (IAE in y s, ISE in y^2 s, the
+    steady-state and RMS errors in y); step metrics say so when the reference varies in time."""
     label = METRIC_LABELS[key]
     if key in with_unit and unit_u:
         label += f", {unit_u}"
+    error_units = {"iae": f"{unit_y} s", "ise": f"{unit_y}^2 s", "steady_state_error": unit_y, "rms_error": unit_y}
+    if unit_y and key in error_units:
+        label += f", {error_units[key]}"
     if reference_varies and key in STEP_METRIC_NAMES:
         label = "step " + label + " (to r(t_final))"
     return label
@@ -71,7 +75,8 @@ def metric_rows(result) -> list[tuple[str, list[str]]]:
     for key in METRIC_NAMES:
         if key == "v_max_abs" and not any(has_virtual_input(r.controller) for r in result.runs):
             continue
-        rows.append((metric_label(key, unit_u, not result.settings.reference_is_constant), metric_cells(result, key)))
+        rows.append((metric_label(key, unit_u, not result.settings.reference_is_constant, unit_y=p.unit("y")),
+                     metric_cells(result, key)))
     return rows
 
 
