@@ -103,7 +103,8 @@ def test_mimo_check_shows_each_outputs_design(monkeypatch):
         ((pole_re, pole_im),) = doc["controllers"]["flc"]["poles"][i]
         assert pole_im == 0 and gain == pytest.approx(-pole_re, rel=1e-12)
         assert f"output {name}: gains k_0..k_(rho-1) = [{gain:.6g}], poles = {pole_re:.4g}" in out
-    assert out.count("error dynamics at lambda = 0: s + 0.05: roots -0.05") == 2, out
+    assert out.count("error dynamics at lambda = 0 (the weighting's target, not the loop's poles when lambda "
+                     "matters): s + 0.05: roots -0.05") == 2, out
     u_d = doc["controllers"]["dtnmpc"]["u_d"]
     assert f"u_d = [{u_d[0]:.6g}, {u_d[1]:.6g}]" in out
 

@@ -127,8 +127,8 @@ def check_renderables(result) -> list:
             d.append(f"  T_hat ({_WEIGHTING_FORMULA.get(det.get('weighting', 'paper'), '')}) =\n")
             for row in det["T_hat"]:
                 d.append(f"    {format_vector(row, clean=True)}\n")
-            d.append("  error dynamics at lambda = 0 (row rho of T_hat): "
-                     f"{describe_error_polynomial(det['T_hat'])}\n")
+            d.append("  error dynamics at lambda = 0 (row rho of T_hat; the weighting's target, not the "
+                     f"loop's poles when lambda matters: see the eigenvalues): {describe_error_polynomial(det['T_hat'])}\n")
             u_d = clean_number(det["u_d"], 1.0)
             d.append(f"  R = k_h R_bar = {det['R']:.6g}, lambda = {det['lambda']:.6g}, "
                      f"H(x0) = {format_vector(det['H_at_x0'], clean=True)}, u_d = "
@@ -632,7 +632,8 @@ def _mimo_design_lines(d: Text, result: CheckResult) -> None:
                 d.append(f"  output {out}: T_y = {format_vector(det['T_y'][i], clean=True)}, row rho of T_hat "
                          f"({_WEIGHTING_FORMULA.get(det.get('weighting', 'paper'), '')}) = "
                          f"{format_vector(t_hat[-1], clean=True)}\n")
-                d.append(f"    error dynamics at lambda = 0: {describe_error_polynomial(t_hat)}\n")
+                d.append(f"    error dynamics at lambda = 0 (the weighting's target, not the loop's poles when "
+                         f"lambda matters): {describe_error_polynomial(t_hat)}\n")
             u_d = det["u_d"]
             u_d_text = "n/a" if u_d is None else format_vector(u_d, clean=True)
             d.append(f"  R = k_h R_bar = {format_vector(det['R'], clean=True)}, lambda = {det['lambda']:.6g}, "

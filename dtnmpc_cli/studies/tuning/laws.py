@@ -84,8 +84,8 @@ def _dtnmpc_note(plant: SymbolicPlant, analysis, tuning: dict, dt: float) -> str
                                                         tuning.get("derivative_weights")))
              for tau, rho in zip(taus, analysis.relative_degrees)]
     if plant.m == 1:
-        return "error dynamics at lambda = 0: " + parts[0]
-    return "error dynamics at lambda = 0: " + "; ".join(f"{name}: {part}"
+        return "error dynamics at lambda = 0 (the weighting's target; with lambda the loop's poles differ): " + parts[0]
+    return "error dynamics at lambda = 0 (the weighting's target; with lambda the loop's poles differ): " + "; ".join(f"{name}: {part}"
                                                         for name, part in zip(plant.output_names, parts))
 
 
