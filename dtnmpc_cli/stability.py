@@ -61,25 +61,18 @@ from .equilibrium import find_equilibrium
 from .formatting import format_modulus, format_vector
 from .kernels import SINGULAR_TOL, plant_kernels
 from .settings import PlantSettings, run_settings
+from .spectra import UNDECIDED, classify_continuous, classify_sampled, eigenvalue_bounds
+from .spectra import vouched as _vouched
 from .symbolic import SymbolicPlant
 
 __all__ = ["LocalStability", "SampledStability", "local_stability", "sampled_stability",
-           "classify_continuous", "classify_sampled", "stability_verdict", "REL_TOL",
-           "ABS_TOL_SAMPLED", "ABSURD_SCALE", "ON_SINGULAR_SET", "ON_SINGULAR_SET_MIMO",
+           "stability_verdict", "ABSURD_SCALE", "ON_SINGULAR_SET", "ON_SINGULAR_SET_MIMO",
            "decoupling_vanishes_at", "SATURATED_AT_REFERENCE"]
 
-#: Eigenvalues this close to the stability boundary, relative to the scale of the
-#: spectrum, are "not decided by linearisation" (the Richardson-extrapolated central
-#: differences are accurate to ~1e-11 of the Jacobian's scale; anything nearer the
-#: boundary is decided by the nonlinear terms, or by noise).
-REL_TOL = 1e-9
-#: Floor of the sampled band: the map's Jacobian is ~I + O(dt), its entries O(1).
-ABS_TOL_SAMPLED = 1e-9
 #: Relative step of the law's central differences (the discrete Lie derivatives
 #: are difference quotients already; a smaller step would lose digits to them).
 LAW_STEP = 1e-4
 
-UNDECIDED = "not decided by linearisation"
 #: Jacobian entries beyond this many times the plant's own scale are round-off of a
 #: near-division by zero, not a linearisation: the verdict is "not decided".
 ABSURD_SCALE = 1e12
@@ -167,56 +160,6 @@ class LocalStability:
             if part is not None and SATURATED_AT_REFERENCE in part.note:
                 return part.note[part.note.index(SATURATED_AT_REFERENCE):]
         return None
-
-
-def classify_continuous(eig: np.ndarray) -> tuple[bool | None, str]:
-    """Stable / unstable / not decided for continuous-time eigenvalues.
-
-    Parameters
-    ----------
-    eig : numpy.ndarray of complex, shape (n,)
-
-    Returns
-    -------
-    (stable, note)
-        ``stable`` is None when a real part lies within REL_TOL max |eig| of 0.
-    """
-    scale = float(np.max(np.abs(eig))) if eig.size else 0.0
-    tol = REL_TOL * scale
-    if np.any(eig.real > tol):
-        return False, ("an eigenvalue has a non-negative real part: the closed loop is not "
-                       "locally asymptotically stable at the reference")
-    if np.any(np.abs(eig.real) <= tol):
-        return None, (f"{UNDECIDED}: an eigenvalue has a real part within {tol:.2g} of 0 "
-                      f"({REL_TOL:g} of the largest |eigenvalue|), so the nonlinear terms decide")
-    return True, ""
-
-
-def classify_sampled(eig: np.ndarray, error: float = 0.0) -> tuple[bool | None, str]:
-    """Stable / unstable / not decided for the eigenvalues of a one-step map.
-
-    Parameters
-    ----------
-    eig : numpy.ndarray of complex, shape (N,)
-    error : float
-        Estimated error of the map's Jacobian (2-norm), added to the band.
-
-    Returns
-    -------
-    (stable, note)
-        ``stable`` is None when a modulus lies within
-        REL_TOL max |eig - 1| + ABS_TOL_SAMPLED + error of 1.
-    """
-    mod = np.abs(eig)
-    scale = float(np.max(np.abs(eig - 1.0))) if eig.size else 0.0
-    tol = REL_TOL * scale + ABS_TOL_SAMPLED + error
-    if np.any(mod > 1.0 + tol):
-        return False, (f"an eigenvalue of the one-step map has modulus {format_modulus(float(np.max(mod)))} >= 1: "
-                       "the sampled loop is not locally asymptotically stable at the reference")
-    if np.any(mod >= 1.0 - tol):
-        return None, (f"{UNDECIDED}: an eigenvalue of the one-step map has modulus within "
-                      f"{tol:.2g} of 1, so the nonlinear terms decide")
-    return True, ""
 
 
 def _sorted(eig: np.ndarray) -> np.ndarray:
@@ -310,6 +253,11 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, settings: PlantSetti
                               sampled)
     eig = _sorted(np.linalg.eigvals(J))
     stable, note = classify_continuous(eig)
+    try:  # the Jacobian's error, by doubling the step, and what it does to the eigenvalues
+        worst = float(np.max(eigenvalue_bounds(J, float(np.linalg.norm(J - _central_jacobian(closed, xs, 2e-5), 2)))[2]))
+    except (ValueError, ZeroDivisionError, OverflowError, np.linalg.LinAlgError):
+        worst = math.inf
+    stable, note = _vouched(eig, stable, note, worst)
     sat = _saturation_note(plant, settings, u_star)
     if sat.startswith(SATURATED_AT_REFERENCE):
         # the eigenvalues are the unsaturated law's; the saturated loop has no rest point at x*
@@ -409,9 +357,9 @@ def _plant_jacobian(kern, xs: np.ndarray, u_star, p: list) -> np.ndarray:
     return _central_jacobian(lambda x: kern.rhs(*x, ui, *p), xs)
 
 
-def _central_jacobian(fn, xs: np.ndarray) -> np.ndarray:
+def _central_jacobian(fn, xs: np.ndarray, step: float = 1e-5) -> np.ndarray:
     """d fn/dx at xs, shape (k, n) for fn: (n,) -> (k,), by central differences of step
-    1e-5 (1 + |x_j|), Richardson-extrapolated (4 D(h/2) - D(h)) / 3 so that the h^2 term
+    ``step`` (1 + |x_j|), Richardson-extrapolated (4 D(h/2) - D(h)) / 3 so that the h^2 term
     cancels. Raises what ``fn`` raises."""
     n = len(xs)
     cols = []
@@ -421,7 +369,7 @@ def _central_jacobian(fn, xs: np.ndarray) -> np.ndarray:
 
         def d(h, e=e):
             return (np.asarray(fn(xs + h * e), dtype=float) - np.asarray(fn(xs - h * e), dtype=float)) / (2 * h)
-        h = 1e-5 * (1.0 + abs(xs[j]))
+        h = step * (1.0 + abs(xs[j]))
         cols.append((4.0 * d(h / 2) - d(h)) / 3.0)
     return np.stack(cols, axis=-1)
 
@@ -502,6 +450,11 @@ def sampled_stability(plant: SymbolicPlant, law: CompiledLaw, x_star, settings: 
     eig = _sorted(np.linalg.eigvals(Jd))
     # the law's slopes are the only differenced part: their error moves Jd by |Phi_u| |dK|
     error = 10.0 * float(np.linalg.norm(phi_u)) * K_err
+    # and an eigenvalue moves by its condition number times that (first order)
+    try:
+        error = max(error, float(np.max(eigenvalue_bounds(Jd, error)[2])))
+    except (ValueError, np.linalg.LinAlgError):
+        error = math.inf
     stable, note = classify_sampled(eig, error)
     if integrator == "backward-euler":
         # backward Euler damps (|1/(1 - j w dt)| < 1): say when the exact hold disagrees

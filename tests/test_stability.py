@@ -60,7 +60,8 @@ from dtnmpc_cli import simulate as simulate_module  # noqa: E402
 from dtnmpc_cli.cli import app  # noqa: E402
 from dtnmpc_cli.pipeline import check_plant, simulate_plant  # noqa: E402
 from dtnmpc_cli.simulate import simulate  # noqa: E402
-from dtnmpc_cli.stability import ABS_TOL_SAMPLED, REL_TOL, classify_sampled, stability_verdict  # noqa: E402
+from dtnmpc_cli.spectra import ABS_TOL_SAMPLED, REL_TOL, classify_sampled  # noqa: E402
+from dtnmpc_cli.stability import stability_verdict  # noqa: E402
 
 INTEGRATORS = ("backward-euler", "rk45", "radau")
 
@@ -984,3 +985,31 @@ def test_reference_on_the_singular_set_is_found_although_solved_only_to_the_squa
         assert st.on_singular_set is on_set, (reference, law.name, st.note)
         if not on_set:
             assert st.stable is True and st.sampled.stable is True
+
+
+def _chain_text(n: int) -> str:
+    states = [f"x{i}" for i in range(1, n + 1)]
+    q = lambda items: "[" + ", ".join(f'"{s}"' for s in items) + "]"  # noqa: E731
+    return (f'name = "chain{n}"\n[model]\nstates = {q(states)}\ninput = "u"\n'
+            f'f = {q(states[1:] + ["0"])}\ng = {q(["0"] * (n - 1) + ["1"])}\nh = "x1"\n'
+            f'[simulation]\ndt = 0.01\nt_final = 10.0\nx0 = {[0.0] * n}\nreference = 1.0\n'
+            '[controllers.flc]\nbessel_settling_time = 1.0\n')
+
+
+@pytest.mark.parametrize("n", [3, 10])
+def test_eigenvalues_of_an_ill_conditioned_loop_are_exact_or_not_vouched_for(tmp_path, n):
+    """A chain of n integrators under FLC with Bessel poles: the closed loop's eigenvalues are the
+    designed poles exactly. Its companion Jacobian is ill-conditioned for n = 10, and the finite
+    differences printed -15.64+-12.11j where the poles are -4.68+-12.39j ...: then the verdict is
+    not decided (and says why) instead of 'stable' on wrong numbers."""
+    res = check_plant(_plant(tmp_path, _chain_text(n)))
+    (st,) = [s for s in res.stability if s.controller == "flc"]
+    poles = np.array([complex(*z) for z in res.laws["flc"].design.as_dict()["poles"]])
+    err = max(min(abs(e - p) for p in poles) for e in st.eigenvalues)
+    if err <= 1e-3 * float(np.max(np.abs(poles))):
+        assert st.stable is True  # accurate: vouched for
+    else:
+        assert st.stable is None and "known only to about" in st.note
+        assert st.sampled.stable is None and "known only to about" in st.sampled.note
+    if n == 3:
+        assert err <= 1e-6 and st.stable is True and st.sampled.stable is True
