@@ -20,7 +20,7 @@ import json
 import math
 
 __all__ = ["finite_or_none", "clean_number", "clean_vector", "clean_complex", "clean_complex_list",
-           "clean_metrics", "GRID_METRICS", "format_number", "format_vector", "format_complex", "format_modulus", "dumps"]
+           "clean_metrics", "GRID_METRICS", "format_number", "format_vector", "format_complex", "format_modulus", "dumps", "visible"]
 
 #: Metrics that are times on the sample grid t_k = k dt.
 GRID_METRICS = ("settling_time_s", "rise_time_s")
@@ -143,3 +143,10 @@ def _plain_numbers(value):
     if isinstance(value, float):
         return clean_number(value)
     return value
+
+
+def visible(text: str, keep: str = "\n\t") -> str:
+    """``text`` with its control characters (other than ``keep``) shown as ``\\xHH`` escapes, so a
+    plant path or a name never sends a terminal escape sequence (ESC, CR, BEL, C1 codes)."""
+    return "".join(ch if ch in keep or not (ord(ch) < 32 or 127 <= ord(ch) < 160)
+                   else f"\\x{ord(ch):02x}" for ch in str(text))

@@ -11,6 +11,8 @@ import os
 import sys
 from typing import TYPE_CHECKING
 
+from .formatting import visible
+
 if TYPE_CHECKING:
     from rich.console import Console
     from rich.progress import Progress, TaskID
@@ -78,13 +80,6 @@ class ProgressBar:
     def stop(self) -> None:
         if self._bar is not None:
             self._bar[0].stop()
-
-
-def visible(text: str, keep: str = "\n\t") -> str:
-    """``text`` with its control characters (other than ``keep``) shown as ``\\xHH`` escapes, so a
-    plant path or a name never sends a terminal escape sequence (ESC, CR, BEL, C1 codes)."""
-    return "".join(ch if ch in keep or not (ord(ch) < 32 or 127 <= ord(ch) < 160)
-                   else f"\\x{ord(ch):02x}" for ch in str(text))
 
 
 def escape(text: str) -> str:

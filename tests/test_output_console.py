@@ -210,3 +210,14 @@ def test_tune_spec_line_of_several_inputs_with_different_units_has_no_u_unit():
     assert _spec_text("settling_time_s", 3.0, "V") == "settling time <= 3 s"
     two = SimpleNamespace(input_names=("a", "b"), unit={"a": "N", "b": "N m"}.get)
     assert _input_unit(two) == ""
+
+
+def test_control_characters_of_a_plant_never_reach_the_terminal_from_a_table(tmp_path):
+    """The check table's file row shows the plant's path: an ESC in it is shown as \\x1b."""
+    from conftest import GOOD
+    path = tmp_path / "p\x1b[2J\x07.toml"
+    path.write_text(GOOD)
+    res = CliRunner().invoke(app, ["check", str(path)])
+    assert res.exit_code == 0, res.output
+    assert "\x1b" not in res.output and "\x07" not in res.output
+    assert "\\x1b[2J\\x07" in " ".join(res.output.split()).replace(" ", "") or "\\x1b" in res.output

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from rich.console import Group
-from rich.markup import escape
+from rich.markup import escape as _markup_escape
 from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
@@ -27,6 +27,7 @@ from ..formatting import (
     format_modulus,
     format_number,
     format_vector,
+    visible,
 )
 from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES, no_step
 from ..symbolic import TIME
@@ -38,6 +39,12 @@ if TYPE_CHECKING:  # annotations only
 
 __all__ = ["controller_table", "check_renderables", "simulate_renderables", "montecarlo_renderables",
            "basin_renderables", "tune_renderables", "reproduce_renderables", "mimo_check_renderables"]
+
+
+def escape(text) -> str:
+    """User text for a rich table: control characters shown as ``\\xHH``
+    (:func:`~dtnmpc_cli.formatting.visible`), then markup escaped."""
+    return _markup_escape(visible(str(text)))
 
 
 def controller_table(title: str, first_column: str, controllers) -> Table:
