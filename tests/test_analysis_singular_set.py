@@ -99,3 +99,14 @@ def test_mimo_decoupling_singular_at_x0_only():
     # the same plant from x0 off the singular set is fine
     b = analyse(*plant_from_text(text.replace("x0 = [0.0, 1.0]", "x0 = [0.2, 1.0]")))
     assert b.failure is None and b.zero_dynamics_dimension == 0
+
+
+def test_the_determinant_uses_sin_squared_plus_cos_squared_is_one_when_it_shortens():
+    import sympy as sp
+
+    from dtnmpc_cli.analysis.singular_set import symbolic_determinant
+    th, eps, q = sp.symbols("th eps q", real=True)
+    rot = sp.Matrix([[sp.cos(th), -eps * sp.sin(th)], [sp.sin(th), eps * sp.cos(th)]])
+    assert symbolic_determinant(rot) == eps  # not eps*(sin(th)**2 + cos(th)**2)
+    only_cos = sp.Matrix([[1, sp.cos(q) ** 2], [1, 2]])
+    assert symbolic_determinant(only_cos) == sp.factor(only_cos.det())  # nothing to apply: as before

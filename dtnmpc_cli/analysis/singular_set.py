@@ -33,10 +33,28 @@ def symbolic_determinant(mat: sp.Matrix) -> sp.Expr:
     Returns
     -------
     sympy.Expr
-        Factored when it has at most :data:`~dtnmpc_cli.analysis.lie.MAX_SYMBOLIC_OPS` operations.
+        Factored when it has at most :data:`~dtnmpc_cli.analysis.lie.MAX_SYMBOLIC_OPS` operations,
+        with sin(a)^2 + cos(a)^2 = 1 applied where both appear and it makes the result shorter
+        (a planar VTOL's det A is -eps, not -eps*(sin(th)**2 + cos(th)**2)).
     """
     det = mat.det(method="berkowitz")
-    return sp.factor(det) if sp.count_ops(det) <= MAX_SYMBOLIC_OPS else det
+    if sp.count_ops(det) > MAX_SYMBOLIC_OPS:
+        return det
+    det = sp.factor(det)
+    return _pythagoras(det)
+
+
+def _pythagoras(expr: sp.Expr) -> sp.Expr:
+    """``expr`` with sin(a)^2 = 1 - cos(a)^2 for each a whose sin^2 and cos^2 both appear, refactored,
+    when that is shorter; else ``expr`` as it is."""
+    squares = [p for p in expr.atoms(sp.Pow) if p.exp == 2 and isinstance(p.base, (sp.sin, sp.cos))]
+    both = ({p.base.args[0] for p in squares if isinstance(p.base, sp.sin)}
+            & {p.base.args[0] for p in squares if isinstance(p.base, sp.cos)})
+    if not both:
+        return expr
+    new = expr.subs({sp.sin(a) ** 2: 1 - sp.cos(a) ** 2 for a in both})
+    new = sp.factor(new)
+    return new if sp.count_ops(new) < sp.count_ops(expr) else expr
 
 
 def singular_conditions(sources: list[tuple[str, sp.Expr]], plant: SymbolicPlant) -> list[str]:
