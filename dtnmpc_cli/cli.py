@@ -216,7 +216,12 @@ def _with_sets(plant: Path, sets: list[str], **keys):
         return plant
     if overrides.get("simulation.integrator") not in (None, *INTEGRATORS):
         raise SpecError(f"--integrator {overrides['simulation.integrator']!r} is not one of {', '.join(INTEGRATORS)}")
-    return with_overrides(load_plant(plant).settings, overrides)
+    loaded = load_plant(plant)  # a bad file is the file's error
+    try:
+        return with_overrides(loaded.settings, overrides)
+    except SpecError as exc:  # a bad value given on the command line is the command line's
+        given = ", ".join(f"{k}={v!r}" for k, v in overrides.items())
+        raise SpecError(f"{exc.message} (from the command line: {given})", key=exc.key) from None
 
 
 PLANT_ARG = typer.Argument(..., metavar="PLANT", callback=_resolve_plant, show_default=False,
@@ -695,6 +700,11 @@ def tune(plant: Path = PLANT_ARG,
             raise SpecError(f"--samples must be at least 1, got {samples}")
         if write is not None:
             check_write_target(plant, write)
+            if sets or t_final is not None or dt is not None or integrator is not None:
+                raise SpecError("--write writes the plant file with the tuned tables only, so the run's --set, "
+                                "--dt, --t-final or --integrator would not be in it and the file would not meet "
+                                "the specs as tuned: put those changes into the plant file first, or leave out "
+                                "--write")
         if out is not None:
             _ensure_out(out)
         text = read_plant_text(plant)

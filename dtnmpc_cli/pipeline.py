@@ -110,6 +110,11 @@ class CheckResult:
             why = unreachable_equilibrium(self.plant, self.settings, st.equilibrium)
             if why:
                 return "the law cannot hold the reference: " + why
+        if self.laws:
+            why = unreachable_equilibrium(self.plant, self.settings, self.settings.x0)
+            if why:  # the same tests on the state every run starts from
+                return ("every run fails at once: " + why.replace("the reference equilibrium x*", "the initial "
+                        "state x0").replace("every run ends", "the run ends"))
         return None
 
     def __repr__(self) -> str:
@@ -369,7 +374,10 @@ def simulate_tuned(outcome: TuneOutcome, source_text: str, file: str,
     if not chosen:
         return None
     plant = tuned_plant(source_text, file, outcome)
-    return simulate_plant(plant, chosen[0] if len(chosen) == 1 else EVERY_CONTROLLER, overrides=overrides)
+    # the run's other changes still apply; a change of a tuned table does not: the tuning replaces it
+    kept = {k: v for k, v in (overrides or {}).items()
+            if not any(k == f"controllers.{c}" or k.startswith(f"controllers.{c}.") for c in chosen)}
+    return simulate_plant(plant, chosen[0] if len(chosen) == 1 else EVERY_CONTROLLER, overrides=kept or None)
 
 
 def _plant(source, overrides) -> LoadedPlant:

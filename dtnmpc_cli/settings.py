@@ -264,6 +264,13 @@ def run_settings(law: Any, settings: PlantSettings | None,
     if settings is None:
         raise ValueError("the law carries no plant settings: pass the settings "
                          "(plant, settings = load_plant(...))")
+    designed = getattr(law, "settings", None)
+    if designed is not None and settings is not designed and tuple(settings.references) != tuple(designed.references):
+        # the law tracks the references it was designed for: a run against others would show one
+        # reference while the law holds another
+        raise ValueError(f"the law was designed for the references {list(designed.references)}, these settings "
+                         f"have {list(settings.references)}: design the law from these settings "
+                         "(analyse(plant, settings), then design)")
     return settings, settings.simulation if simulation is None else simulation
 
 

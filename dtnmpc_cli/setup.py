@@ -70,6 +70,10 @@ def with_overrides(settings: PlantSettings, overrides: Mapping[str, object]) -> 
     """
     data = settings.spec.model_dump(by_alias=True, exclude_none=True, mode="python")
     for key, value in overrides.items():
+        head, _, name = str(key).partition(".")
+        if head == "parameters" and name.split("[")[0] not in data.get("parameters", {}):
+            raise SpecError(f"override key {key!r}: the file has no parameter {name!r}; its parameters are "
+                            f"{', '.join(data.get('parameters', {})) or '(none)'}", file=settings.file, key=str(key))
         _set_key(data, key, value, settings.file)
     return plant_from_spec(spec_from_mapping(data, settings.file), settings.file)
 

@@ -17,6 +17,7 @@ from dtnmpc_cli.pipeline import (
     resolve_plant_path,
     shipped_plants,
     simulate_plant,
+    simulate_tuned,
     with_overrides,
 )
 
@@ -299,3 +300,49 @@ def test_a_reference_the_loop_can_never_hold_is_failed(tmp_path, mimo, change, w
     # and the runs do end as the verdict says
     run = simulate_plant(path, "flc").runs[0]
     assert run.status == ("out_of_bounds" if "limits" in change else "diverged")
+
+
+def test_an_initial_state_outside_the_limits_fails_check(tmp_path):
+    from dtnmpc_cli.cli import app
+    path = tmp_path / "x0.toml"
+    path.write_text(GOOD.replace("reference = 0.0", "reference = 0.0\nlimits = { x1 = [-1.0, 0.5] }"))  # x0 = [1, 0]
+    res = _runner.invoke(app, ["check", str(path), "--json"])
+    assert res.exit_code == 1
+    doc = _json.loads(res.stdout)
+    assert doc["verdict_level"] == "failed" and "initial state x0 = [1, 0] has x1 = 1 outside" in doc["failure"]
+    assert simulate_plant(path, "flc").runs[0].status == "out_of_bounds"
+
+
+def test_a_law_is_not_run_against_other_references_than_it_was_designed_for():
+    from dtnmpc_cli.controllers import design
+    from dtnmpc_cli.simulate import simulate
+    plant, settings = load_plant(PLANTS_DIR / "pendulum.toml")
+    law = design(analyse(plant, settings), "flc")
+    _, other = with_overrides(settings, {"simulation.reference": 0.5})
+    with pytest.raises(ValueError, match="designed for the references"):
+        simulate(plant, law, other)
+    _, moved = with_overrides(settings, {"simulation.x0": [1.0, 0.0]})  # another x0 is fine
+    assert simulate(plant, law, moved, t_final=0.2).x[0, 0] == 1.0
+
+
+def test_tuned_runs_keep_the_tuning_over_a_set_of_the_same_table_and_write_refuses_sets(tmp_path):
+    from dtnmpc_cli.cli import app
+    from dtnmpc_cli.studies.tuning import Specs, tune_plant
+    text = (PLANTS_DIR / "pendulum.toml").read_text()
+    loaded = load_plant(PLANTS_DIR / "pendulum.toml")
+    sets = {"controllers.flc.gains": [1.0, 1.0], "simulation.t_final": 5.0}
+    plant, settings = with_overrides(loaded.settings, {**sets, "controllers.flc.poles": None,
+                                                       "controllers.flc.bessel_settling_time": None})
+    outcome = tune_plant((plant, settings), "flc", Specs(settling_time_s=4.0), budget=5)
+    res = simulate_tuned(outcome, text, str(PLANTS_DIR / "pendulum.toml"), sets)
+    run = res.runs[0]
+    tuned = outcome.results[0].tuning["bessel_settling_time"]
+    assert run.law.design.gains != [1.0, 1.0] and run.trajectory.t_final == 5.0  # tuned gains, the run's t_final
+    assert tuned is not None
+    written = tmp_path / "t.toml"
+    r = _runner.invoke(app, ["tune", "pendulum", "-c", "flc", "--budget", "3", "--set", "simulation.t_final=5",
+                             "--write", str(written)])
+    assert r.exit_code == 2 and "--write writes the plant file with the tuned tables only" in " ".join(r.output.split())
+    assert not written.exists()
+    r = _runner.invoke(app, ["simulate", "pendulum", "--set", "parameters.mm=0.2"])
+    assert r.exit_code == 2 and "no parameter 'mm'" in r.output
