@@ -37,7 +37,7 @@ from .tables import METRIC_LABELS, display_status, metric_cell, metric_label, me
 if TYPE_CHECKING:  # annotations only
     from ..pipeline import CheckResult, SimulationResult
 
-__all__ = ["controller_table", "check_renderables", "simulate_renderables", "montecarlo_renderables",
+__all__ = ["escape", "controller_table", "check_renderables", "simulate_renderables", "montecarlo_renderables",
            "basin_renderables", "tune_renderables", "reproduce_renderables", "mimo_check_renderables"]
 
 
