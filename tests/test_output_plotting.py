@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import struct
 
+import numpy as np
 import pytest
 from conftest import PLANTS_DIR
 
@@ -219,3 +220,21 @@ def test_plain_tick_numbers():
     from dtnmpc_cli.output.plotting import _plain_number
     assert [_plain_number(v) for v in (1e5, 2.5e5, 1e4, 1000.0, 30.0, 1.0, 0.002, 2e-5, 0.0)] == [
         "1e5", "2.5e5", "10000", "1000", "30", "1", "0.002", "2e-5", "0"]
+
+
+def test_a_basin_cell_that_starts_in_its_band_is_marked_not_a_drop_of_the_line():
+    """1-D map through the reference: the cell at theta = 0 (omega = 0) starts at the reference, its
+    settling time is 0; the line skips it and a hollow marker says so (it dropped to 0 s)."""
+    import matplotlib
+
+    from dtnmpc_cli.output.basin_plots import IN_BAND_LABEL, basin_figure
+    from dtnmpc_cli.studies.basin import basin_map
+    m = basin_map(PLANTS_DIR / "pendulum.toml", ["theta=-0.5:0.5:3"], "flc", t_final=20.0)
+    r = m.results[0]
+    assert r.settled[1] and r.settling_time[1] == 0.0  # the middle cell starts at the reference
+    with matplotlib.rc_context({"text.usetex": False}):
+        fig = basin_figure(m)
+    ax = fig.axes[0]
+    line = next(ln for ln in ax.lines if ln.get_label().endswith("settling time"))
+    assert np.isnan(line.get_ydata()[1]) and np.all(np.isfinite(np.asarray(line.get_ydata())[[0, 2]]))
+    assert any(ln.get_label() == IN_BAND_LABEL for ln in ax.lines)

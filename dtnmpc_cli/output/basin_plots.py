@@ -24,7 +24,7 @@ from ..batch import STATUS_CODES, STATUS_NAMES
 from ..controllers import CONTROLLERS, controller_label
 from ..studies.basin import BasinResult
 
-__all__ = ["basin_figure", "basin_figure_bytes", "FAILURE_COLORS", "NOT_SETTLED_COLOR"]
+__all__ = ["basin_figure", "basin_figure_bytes", "FAILURE_COLORS", "NOT_SETTLED_COLOR", "IN_BAND_LABEL"]
 
 LINE_COLORS = {name: c.colour for name, c in CONTROLLERS.items()}
 #: Failure words -> colours (outside viridis, which shows settling time).
@@ -154,6 +154,10 @@ def _two_axes(result: BasinResult) -> Figure:
     return fig
 
 
+#: The legend of a cell that starts within its settling band (settling time 0).
+IN_BAND_LABEL = "starts in its band (0 s)"
+
+
 def _runs(mask: np.ndarray):
     """(start, stop) index pairs of the True runs of a 1-D mask."""
     idx = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
@@ -170,6 +174,7 @@ def _one_axis(result: BasinResult) -> Figure:
     x = ax0.values
     edges = _edges(x)
     top = _settling_top(result)
+    starts_in_band = False
     for ax, r in zip(axes, result.results):
         ok = r.status == STATUS_CODES["ok"]
         for code, word in enumerate(STATUS_NAMES):
@@ -179,9 +184,17 @@ def _one_axis(result: BasinResult) -> Figure:
                 ax.axvspan(edges[a], edges[b], color=_failure_color(word), alpha=_SPAN_ALPHA, lw=0)
         for a, b in _runs(ok & ~r.settled):
             ax.axvspan(edges[a], edges[b], color=NOT_SETTLED_COLOR, alpha=_SPAN_ALPHA, lw=0)
-        ts = np.where(r.settled, r.settling_time, np.nan)
-        ax.plot(x, ts, color=LINE_COLORS.get(r.controller, "black"), marker="." if len(x) <= 201 else None,
+        # a cell that starts in its band (settling time 0, e.g. at the reference) is a marker of its own,
+        # not a drop of the line to 0 s between its neighbours
+        in_band = r.settled & (r.settling_time == 0)
+        ts = np.where(r.settled & ~in_band, r.settling_time, np.nan)
+        color = LINE_COLORS.get(r.controller, "black")
+        ax.plot(x, ts, color=color, marker="." if len(x) <= 201 else None,
                 ms=4, lw=1.4, label=f"{controller_label(r.controller)} settling time")
+        if np.any(in_band):
+            ax.plot(x[in_band], np.zeros(int(np.sum(in_band))), ls="none", marker="o", mfc="none", mec=color,
+                    ms=6, label=IN_BAND_LABEL)
+            starts_in_band = True
         ax.axvline(result.x0[ax0.index], color="black", ls="--", lw=1.0)
         if result.equilibrium is not None:
             ax.axvline(result.equilibrium[ax0.index], color="black", ls=":", lw=1.2)
@@ -196,6 +209,8 @@ def _one_axis(result: BasinResult) -> Figure:
                  + (", " + ", ".join(others) if others else "") + ")", x=0.01, ha="left", fontsize=11)
     handles = _category_handles(result, _SPAN_ALPHA) + [
         Line2D([], [], color="black", ls="--", lw=1.0, label="the file's x0")]
+    if starts_in_band:
+        handles.append(Line2D([], [], ls="none", marker="o", mfc="none", mec="black", label=IN_BAND_LABEL))
     if result.equilibrium is not None:
         handles.append(Line2D([], [], color="black", ls=":", lw=1.2, label="reference equilibrium"))
     fig.legend(handles=handles, loc="outside lower center", ncol=min(4, len(handles)), fontsize=9, frameon=False)
