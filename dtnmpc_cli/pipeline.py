@@ -36,6 +36,7 @@ from .settings import LoadedPlant, PlantSettings
 from .setup import (
     check_overrides,
     load_plant,
+    loaded_plant,
     resolve_controllers,
     resolve_plant_path,
     shipped_plants,
@@ -381,18 +382,8 @@ def simulate_tuned(outcome: TuneOutcome, source_text: str, file: str,
 
 
 def _plant(source, overrides) -> LoadedPlant:
-    loaded = _loaded(source)
+    loaded = loaded_plant(source)
     return with_overrides(loaded.settings, overrides) if overrides else loaded
-
-
-def _loaded(source) -> LoadedPlant:
-    """A path or a shipped name, read; a (plant, settings) pair as given."""
-    if isinstance(source, tuple) and len(source) == 2 and isinstance(source[0], SymbolicPlant):
-        return LoadedPlant(*source)
-    if isinstance(source, SymbolicPlant):
-        raise TypeError("give the plant with its settings: plant, settings = load_plant(...); "
-                        "then pass (plant, settings)")
-    return load_plant(source)
 
 
 def sampling_warnings(settings: PlantSettings, dt: float | None = None) -> list[str]:
@@ -489,7 +480,7 @@ def export_plant(source, lang: str = "c", controller: str = EVERY_CONTROLLER,
     from .codegen import LANGUAGES, export_laws
     if lang not in LANGUAGES:
         raise SpecError(f"{parameter('lang')} {lang!r} is not one of {', '.join(LANGUAGES)}")
-    plant, settings = _loaded(source)
+    plant, settings = loaded_plant(source)
     names = resolve_controllers(settings, controller)
     analysis = analyse(plant, settings)
     if analysis.failure is not None:

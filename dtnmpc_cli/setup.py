@@ -22,9 +22,9 @@ from .loader import load_spec, spec_from_mapping, validate_table
 from .plants import resolve_plant_path, shipped_plants
 from .settings import LoadedPlant, PlantSettings, build_settings
 from .spec import PlantSpec, SimulationSpec
-from .symbolic import build_plant
+from .symbolic import SymbolicPlant, build_plant
 
-__all__ = ["shipped_plants", "resolve_plant_path", "load_plant", "plant_from_spec", "with_overrides",
+__all__ = ["shipped_plants", "resolve_plant_path", "load_plant", "loaded_plant", "plant_from_spec", "with_overrides",
            "parse_set", "resolve_controllers", "simulation_settings", "check_overrides"]
 
 def load_plant(path: str | os.PathLike) -> LoadedPlant:
@@ -37,6 +37,23 @@ def load_plant(path: str | os.PathLike) -> LoadedPlant:
     """
     path = resolve_plant_path(path)
     return plant_from_spec(load_spec(path), str(path))
+
+
+def loaded_plant(source) -> LoadedPlant:
+    """What a library call is given as its plant: a path or a shipped name, read; a
+    ``(plant, settings)`` pair (``load_plant(...)``, :func:`with_overrides`) as it is.
+
+    Raises
+    ------
+    TypeError
+        For a bare :class:`~dtnmpc_cli.symbolic.SymbolicPlant`: the model without its settings.
+    """
+    if isinstance(source, tuple) and len(source) == 2 and isinstance(source[0], SymbolicPlant):
+        return LoadedPlant(*source)
+    if isinstance(source, SymbolicPlant):
+        raise TypeError("give the plant with its settings: plant, settings = load_plant(...); "
+                        "then pass (plant, settings)")
+    return load_plant(source)
 
 
 def plant_from_spec(spec: PlantSpec, file: str = "<input>") -> LoadedPlant:

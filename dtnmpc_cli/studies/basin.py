@@ -42,13 +42,12 @@ from ..controllers import CONTROLLERS, controller_label, has_virtual_input
 from ..equilibrium import find_equilibrium
 from ..errors import AnalysisError, AnalysisRefused, ExpressionError, SpecError, parameter
 from ..expressions import UnknownNameError, parse_expression
-from ..loader import read_plant_text, spec_from_text
 from ..metrics import INPUT_METRIC_NAMES, METRIC_NAMES, OUTPUT_METRIC_NAMES
 from ..numeric import compile_exprs
 from ..settings import PlantSettings
-from ..setup import check_overrides, plant_from_spec, resolve_controllers, simulation_settings
+from ..setup import check_overrides, resolve_controllers, simulation_settings
 from ..symbolic import SymbolicPlant
-from .cache import cached_plant, check_fingerprint, compiled_law, prime, unstable_at_reference
+from .cache import cached_plant, check_fingerprint, compiled_law, plant_and_source, prime, unstable_at_reference
 from .executor import capped_workers, check_executor_options, run_tasks, scheduler_workers
 from .memory import format_gib as gib
 from .memory import study_plan
@@ -601,13 +600,7 @@ def basin_map(source, grid, controller: str = "both", *, t_final: float | None =
     if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int)
                                    or chunk_size < 1):
         raise SpecError(f"the chunk size must be a whole number of at least 1, got {chunk_size!r}")
-    if isinstance(source, tuple) and len(source) == 2 and isinstance(source[0], SymbolicPlant):
-        plant, settings = source
-        plant_source: str | dict = settings.spec.model_dump(by_alias=True, exclude_none=True, mode="json")
-    else:
-        text = read_plant_text(source)  # read once: the text validated is the text workers get
-        plant, settings = plant_from_spec(spec_from_text(text, str(source)), str(source))
-        plant_source = text
+    (plant, settings), plant_source = plant_and_source(source)
     axes = _parse_axes(grid, plant)
     check_overrides(settings, t_final, None)
     names = resolve_controllers(settings, controller)

@@ -24,15 +24,27 @@ import numpy as np
 from ..analysis import analyse
 from ..controllers import design
 from ..kernels import plant_kernels
-from ..loader import spec_from_mapping, spec_from_text
+from ..loader import read_plant_text, spec_from_mapping, spec_from_text
 from ..setup import plant_from_spec
 from ..stability import local_stability
+from ..symbolic import SymbolicPlant
 
-__all__ = ["source_key", "prime", "cached_plant", "compiled_law", "unstable_at_reference", "fingerprint",
+__all__ = ["plant_and_source", "source_key", "prime", "cached_plant", "compiled_law", "unstable_at_reference", "fingerprint",
            "check_fingerprint", "clear"]
 
 #: {"key": source_key, "plant": SymbolicPlant, "analysis": Analysis, "laws": {(controller, dt): (law, fingerprint)}}
 _ENTRY: dict[str, Any] = {}
+
+
+def plant_and_source(source) -> tuple:
+    """``((plant, settings), plant_source)`` of a study's plant: a file read once (its text is what
+    the workers parse, the text validated), or a ``(plant, settings)`` pair and its validated spec
+    as a mapping (keys replaced by :func:`~dtnmpc_cli.setup.with_overrides` travel with it)."""
+    if isinstance(source, tuple) and len(source) == 2 and isinstance(source[0], SymbolicPlant):
+        plant, settings = source
+        return (plant, settings), settings.spec.model_dump(by_alias=True, exclude_none=True, mode="json")
+    text = read_plant_text(source)
+    return plant_from_spec(spec_from_text(text, str(source)), str(source)), text
 
 
 def source_key(plant_source, file: str) -> tuple[str, str]:

@@ -28,11 +28,10 @@ from ..analysis import analyse
 from ..batch import BatchMetrics, BatchTrajectory, simulate_batch
 from ..controllers import has_virtual_input
 from ..errors import AnalysisRefused, SpecError, parameter
-from ..loader import read_plant_text, spec_from_text
 from ..settings import PlantSettings
-from ..setup import check_overrides, plant_from_spec, resolve_controllers, simulation_settings
+from ..setup import check_overrides, resolve_controllers, simulation_settings
 from ..symbolic import SymbolicPlant
-from .cache import cached_plant, check_fingerprint, compiled_law, prime, unstable_at_reference
+from .cache import cached_plant, check_fingerprint, compiled_law, plant_and_source, prime, unstable_at_reference
 from .draws import (
     DEFAULT_SEED,
     VarySpec,
@@ -347,13 +346,7 @@ def study(path, samples: int | None = None, seed: int | None = None, vary: Seque
     if samples is not None:
         check_samples(samples)
     check_executor_options(workers, scheduler)
-    plant_source: str | dict
-    if isinstance(path, tuple) and len(path) == 2 and isinstance(path[0], SymbolicPlant):
-        plant, settings = path
-        plant_source = settings.spec.model_dump(by_alias=True, exclude_none=True, mode="json")
-    else:
-        plant_source = read_plant_text(path)  # read once: the text validated is the text the workers get
-        plant, settings = plant_from_spec(spec_from_text(plant_source, str(path)), str(path))
+    (plant, settings), plant_source = plant_and_source(path)
     check_overrides(settings, t_final, dt)
     mc = settings.montecarlo
     n = samples if samples is not None else mc.samples

@@ -24,7 +24,7 @@ from ...controllers.weighting import WEIGHTINGS
 from ...errors import AnalysisRefused, SpecError, parameter
 from ...metrics import METRIC_NAMES
 from ...settings import PlantSettings
-from ...setup import load_plant, resolve_controllers
+from ...setup import loaded_plant, resolve_controllers
 from ...symbolic import SymbolicPlant
 from ..draws import VarySpec, check_samples, check_seed, draw_samples, parameter_matrix, parse_vary_option
 from .laws import law_search
@@ -223,10 +223,7 @@ def tune_plant(source, controller: str = "both", specs: Specs | None = None, *, 
     -------
     TuneOutcome
     """
-    if isinstance(source, tuple) and len(source) == 2 and isinstance(source[0], SymbolicPlant):
-        plant, settings = source
-    else:
-        plant, settings = load_plant(source)
+    plant, settings = loaded_plant(source)
     specs = specs or Specs()
     if budget < 1:
         raise SpecError(f"{parameter('budget')} must be at least 1, got {budget}")
