@@ -204,18 +204,26 @@ SET_OPT = typer.Option([], "--set", metavar="KEY=VALUE",
 INTEGRATOR_OPT = typer.Option(None, "--integrator", help=f"Override simulation.integrator: {words(INTEGRATORS)}.")
 
 
-def _with_sets(plant: Path, sets: list[str], **keys):
-    """The plant file, or, with ``--set`` items or options that set file keys (``simulation.dt=...``,
-    given as keyword ``simulation_dt``), the plant and its settings with those keys replaced."""
+def _overrides(sets: list[str], **keys) -> dict:
+    """The file keys a run replaces: its ``--set`` items, then the options that set file keys
+    (``simulation.dt=...``, given as keyword ``simulation_dt``; None: not given)."""
     # start-up time: imported when the command runs
-    from .pipeline import load_plant, with_overrides
     from .setup import parse_set
     overrides = dict(parse_set(item) for item in sets)
     overrides.update({k.replace("_", ".", 1): v for k, v in keys.items() if v is not None})
-    if not overrides:
-        return plant
     if overrides.get("simulation.integrator") not in (None, *INTEGRATORS):
         raise SpecError(f"--integrator {overrides['simulation.integrator']!r} is not one of {', '.join(INTEGRATORS)}")
+    return overrides
+
+
+def _with_sets(plant: Path, sets: list[str], **keys):
+    """The plant file, or, with keys to replace (:func:`_overrides`), the plant and its settings with
+    those keys replaced."""
+    overrides = _overrides(sets, **keys)
+    if not overrides:
+        return plant
+    # start-up time: imported when the command runs
+    from .pipeline import load_plant, with_overrides
     loaded = load_plant(plant)  # a bad file is the file's error
     try:
         return with_overrides(loaded.settings, overrides)
@@ -322,15 +330,15 @@ def simulate(plant: Path = PLANT_ARG,
     command exits 1.
     """
     # start-up time: imported when the command runs
-    from .pipeline import check_overrides, load_plant, simulate_plant
+    from .pipeline import check_overrides, simulate_plant
+    from .setup import loaded_plant
 
     def go():
         if integrator is not None and integrator not in INTEGRATORS:
             raise SpecError(f"--integrator {integrator!r} is not one of {', '.join(INTEGRATORS)}")
         if out is not None:
             _ensure_out(out)
-        p = _with_sets(plant, sets)
-        p = p if isinstance(p, tuple) else load_plant(p)
+        p = loaded_plant(_with_sets(plant, sets))
         check_overrides(p.settings, t_final, dt)
         with _refusal(p.plant, "cannot simulate", json_out):
             with stderr.status("simulating ..."):
@@ -378,7 +386,8 @@ def report(plant: Path = PLANT_ARG,
     summary that embeds the figures. Prints the paths it wrote.
     """
     # start-up time: imported when the command runs
-    from .pipeline import check_overrides, load_plant, simulate_plant
+    from .pipeline import check_overrides, simulate_plant
+    from .setup import loaded_plant
 
     def go():
         # start-up time: imported when the command runs
@@ -387,8 +396,7 @@ def report(plant: Path = PLANT_ARG,
         fmts = parse_formats(formats)
         if out is not None:
             _ensure_out(out)
-        p = _with_sets(plant, sets, simulation_integrator=integrator)
-        p = p if isinstance(p, tuple) else load_plant(p)
+        p = loaded_plant(_with_sets(plant, sets, simulation_integrator=integrator))
         folder = out if out is not None else Path(f"{p.plant.name}-report")
         _ensure_out(folder)
         check_overrides(p.settings, t_final, dt)
@@ -691,7 +699,6 @@ def tune(plant: Path = PLANT_ARG,
         from .output.files import atomic_write_text, check_write_target
         from .output.writers import write_tune_outputs
         from .pipeline import simulate_tuned
-        from .setup import parse_set
         from .studies.tuning import Specs, tune_plant, tuned_file_text
         specs = Specs(settling_time, overshoot, u_max)
         if budget < 1:
@@ -708,10 +715,9 @@ def tune(plant: Path = PLANT_ARG,
         if out is not None:
             _ensure_out(out)
         text = read_plant_text(plant)
-        keys = {"simulation.t_final": t_final, "simulation.dt": dt, "simulation.integrator": integrator}
-        overrides = {**dict(parse_set(item) for item in sets), **{k: v for k, v in keys.items() if v is not None}}
-        source = _with_sets(plant, sets, simulation_t_final=t_final, simulation_dt=dt,
-                            simulation_integrator=integrator)
+        keys = {"simulation_t_final": t_final, "simulation_dt": dt, "simulation_integrator": integrator}
+        overrides = _overrides(sets, **keys)
+        source = _with_sets(plant, sets, **keys)
         with stderr.status("tuning ..."):
             outcome = tune_plant(source, controller, specs, weighting=weighting, budget=budget, seed=seed,
                                  robust=robust, samples=samples, verify_integrator=verify_integrator,
