@@ -49,7 +49,7 @@ if TYPE_CHECKING:
     from .simulate import Trajectory
     from .studies.tuning import TuneOutcome
 
-__all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant", "unreachable_equilibrium",
+__all__ = ["load_plant", "CheckResult", "RunResult", "SimulationResult", "check_plant", "unreachable_state",
            "simulate_plant", "resolve_controllers", "check_overrides", "design", "CONTROLLERS",
            "resolve_plant_path", "shipped_plants", "with_overrides", "AnalysisRefused",
            "simulation_settings", "kh_cancels_note", "sampling_warnings", "simulate_tuned", "export_plant"]
@@ -108,14 +108,14 @@ class CheckResult:
             if st.saturated_at_reference is not None:
                 return "the law cannot hold the reference: " + st.saturated_at_reference
         for st in self.stability:
-            why = unreachable_equilibrium(self.plant, self.settings, st.equilibrium)
+            why = unreachable_state(self.plant, self.settings, st.equilibrium)
             if why:
                 return "the law cannot hold the reference: " + why
-        if self.laws:
-            why = unreachable_equilibrium(self.plant, self.settings, self.settings.x0)
-            if why:  # the same tests on the state every run starts from
-                return ("every run fails at once: " + why.replace("the reference equilibrium x*", "the initial "
-                        "state x0").replace("every run ends", "the run ends"))
+        if self.laws:  # the same tests on the state every run starts from
+            why = unreachable_state(self.plant, self.settings, self.settings.x0, "the initial state x0",
+                                    "the run ends")
+            if why:
+                return "every run fails at once: " + why
         return None
 
     def __repr__(self) -> str:
@@ -130,18 +130,18 @@ class CheckResult:
                 f"{len(self.warnings)} warning(s)>")
 
 
-def unreachable_equilibrium(plant: SymbolicPlant, settings: PlantSettings, x_star) -> str:
-    """Why the loop can never rest at ``x_star`` as the simulator runs it, or ``""``.
+def unreachable_state(plant: SymbolicPlant, settings: PlantSettings, x_star,
+                      what: str = "the reference equilibrium x*", ends: str = "every run ends") -> str:
+    """Why the loop can never be at ``x_star`` as the simulator runs it, or ``""``.
 
     A state outside its ``[simulation] limits`` (the bounds are inclusive, as the simulator
-    tests them) ends every run ``out_of_bounds``; a state beyond ``divergence_limit`` in
-    magnitude ends it ``diverged`` before it gets there.
+    tests them) ends a run ``out_of_bounds``; a state beyond ``divergence_limit`` in
+    magnitude ends it ``diverged``. ``what`` names the state in the message (the reference
+    equilibrium, or the initial state), ``ends`` says which runs end so.
     """
     if x_star is None:
         return ""
-    x = [float(v) for v in x_star]
-    tiny = 1e-12 * (1.0 + max(abs(v) for v in x))  # a root solved to round-off shows as 0
-    x = [0.0 if abs(v) <= tiny else v for v in x]
+    x = _round_off_to_zero(x_star)
     shown = _state_text(x)
     limits = settings.simulation.limits  # the bounds steps.state_bounds gives the simulator
     for i, name in enumerate(plant.state_names):
@@ -149,21 +149,26 @@ def unreachable_equilibrium(plant: SymbolicPlant, settings: PlantSettings, x_sta
             continue
         lo, hi = (float(v) for v in limits[name])
         if not lo <= x[i] <= hi:
-            return (f"the reference equilibrium x* = {shown} has {name} = {x[i]:.6g} outside "
-                    f"simulation.limits.{name} = [{lo:g}, {hi:g}], so every run ends out_of_bounds")
+            return (f"{what} = {shown} has {name} = {x[i]:.6g} outside "
+                    f"simulation.limits.{name} = [{lo:g}, {hi:g}], so {ends} out_of_bounds")
     limit = float(settings.simulation.divergence_limit)
     for name, v in zip(plant.state_names, x):
         if not abs(v) <= limit:
-            return (f"the reference equilibrium x* = {shown} has |{name}| = {abs(v):.6g} beyond "
-                    f"simulation.divergence_limit = {limit:g}, so every run ends diverged")
+            return (f"{what} = {shown} has |{name}| = {abs(v):.6g} beyond "
+                    f"simulation.divergence_limit = {limit:g}, so {ends} diverged")
     return ""
+
+
+def _round_off_to_zero(x_star) -> list[float]:
+    """A state's entries, those within round-off of 0 (a root solved to it) as 0."""
+    xs = [float(v) for v in x_star]
+    tiny = 1e-12 * (1.0 + max((abs(v) for v in xs), default=0.0))
+    return [0.0 if abs(v) <= tiny else v for v in xs]
 
 
 def _state_text(x_star) -> str:
     """An equilibrium as ``[a, b, ...]`` (6 digits), its entries within round-off of 0 shown as 0."""
-    xs = [float(v) for v in x_star]
-    tiny = 1e-12 * (1.0 + max((abs(v) for v in xs), default=0.0))  # a root solved to round-off
-    return "[" + ", ".join(f"{0.0 if abs(v) <= tiny else v:.6g}" for v in xs) + "]"
+    return "[" + ", ".join(f"{v:.6g}" for v in _round_off_to_zero(x_star)) + "]"
 
 
 def check_plant(source: str | os.PathLike | LoadedPlant, *,
