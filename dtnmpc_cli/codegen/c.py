@@ -60,16 +60,9 @@ def _c_arguments(form: LawForm, plant, history: bool, real_t: str) -> list[str]:
         body.append("(void)x_prev;")
     if history and not any(form.reads_steady_input(s) for s in form.uds):
         body.append("(void)u_d;")
-    for i, s in enumerate(form.x):
-        if form.uses(s):
-            body.append(f"const {real_t} {s} = x[{i}]; /* {comment_text(plant.state_names[i])} */")
-    if history:
-        for i, s in enumerate(form.xp):
-            if form.uses(s):
-                body.append(f"const {real_t} {s} = x_prev[{i}];")
-        for j, s in enumerate(form.uds):
-            if form.reads_steady_input(s):
-                body.append(f"const {real_t} {s} = u_d[{j}];")
+    for array, i, s in form.read_arguments(history):
+        note = f" /* {comment_text(plant.state_names[i])} */" if array == "x" else ""
+        body.append(f"const {real_t} {s} = {array}[{i}];{note}")
     return body
 
 

@@ -121,6 +121,19 @@ class LawForm:
         assembly that reads u_d always."""
         return self.uses(symbol) or (not self.closed and self.assembly.reads_steady_input)
 
+    def read_arguments(self, history: bool) -> list[tuple[str, int, sp.Symbol]]:
+        """The entries of the law's array arguments the code reads, in order, each emitter's to print.
+
+        ``("x", i, symbol)`` for each state the law uses; with ``history`` (an interface that
+        takes them) then ``("x_prev", i, symbol)`` for each previous state it uses and
+        ``("u_d", j, symbol)`` for each entry of u_d it reads.
+        """
+        read = [("x", i, s) for i, s in enumerate(self.x) if self.uses(s)]
+        if history:
+            read += [("x_prev", i, s) for i, s in enumerate(self.xp) if self.uses(s)]
+            read += [("u_d", j, s) for j, s in enumerate(self.uds) if self.reads_steady_input(s)]
+        return read
+
 
 def law_form(law: CompiledLaw, x0: Sequence[float], precision: str = "double") -> LawForm:
     """The law's CSE form (:func:`~dtnmpc_cli.numeric.cse_form`, the simulator's), in the code's symbols.

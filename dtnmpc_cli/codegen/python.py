@@ -40,16 +40,9 @@ def _python_function(prefix: str, form: LawForm, plant, settings) -> str:
     history = controller(form.name).export.history
     head = _head(prefix, form.name, form.m)
     body = []
-    for i, s in enumerate(form.x):
-        if form.uses(s):
-            body.append(f"{s} = float(x[{i}])  # {comment_text(plant.state_names[i])}")
-    if history:
-        for i, s in enumerate(form.xp):
-            if form.uses(s):
-                body.append(f"{s} = float(x_prev[{i}])")
-        for j, s in enumerate(form.uds):
-            if form.reads_steady_input(s):
-                body.append(f"{s} = float(u_d[{j}])")
+    for array, i, s in form.read_arguments(history):
+        note = f"  # {comment_text(plant.state_names[i])}" if array == "x" else ""
+        body.append(f"{s} = float({array}[{i}]){note}")
     if form.uses(form.t):
         body.append("t = float(t)")
     body += (_python_closed(form, settings, printer) if form.closed
