@@ -196,15 +196,9 @@ def local_stability(plant: SymbolicPlant, law: CompiledLaw, settings: PlantSetti
     if not settings.reference_is_constant:
         return none("not computed: the reference varies in time")
     m = plant.m
-    w: float | np.ndarray
-    if m == 1:
-        w = settings.nominal_references(plant)[0]
-        eq = find_equilibrium(plant, w, x0=settings.x0)
-        where = f"h(x) = {w:g}"
-    else:
-        w = np.array(settings.nominal_references(plant))
-        eq = find_equilibrium(plant, w, x0=settings.x0)
-        where = f"h(x) = w = {format_vector(w, '.6g')}"
+    w = settings.nominal_references(plant)  # one per output: find_equilibrium takes the list for any m
+    eq = find_equilibrium(plant, w, x0=settings.x0)
+    where = f"h(x) = {w[0]:g}" if m == 1 else f"h(x) = w = {format_vector(np.array(w), '.6g')}"
     if eq is None:
         return none(f"not computed: no equilibrium with {where} was found")
     xs, _ = eq

@@ -153,5 +153,5 @@ def steady_state_input(plant, settings, laws: dict) -> list[float]:
     if not settings.reference_is_constant:
         return [0.0] * m
     w = settings.nominal_references(plant)
-    eq = find_equilibrium(plant, w[0] if m == 1 else np.array(w), x0=settings.x0)
+    eq = find_equilibrium(plant, w, x0=settings.x0)
     return [0.0] * m if eq is None else [float(v) for v in np.ravel(eq[1])]

@@ -301,7 +301,7 @@ def _steady_state_input(plant: SymbolicPlant, settings: PlantSettings, enabled: 
     if not enabled:
         return np.zeros(plant.m), None
     w = settings.nominal_references(plant)
-    eq = find_equilibrium(plant, w[0] if plant.m == 1 else np.array(w), x0=settings.x0)
+    eq = find_equilibrium(plant, w, x0=settings.x0)
     if eq is None:
         shown = f"{w[0]:g}" if plant.m == 1 else "[" + ", ".join(f"{v:g}" for v in w) + "]"
         return np.zeros(plant.m), (f"DT-NMPC: no equilibrium with h(x) = {shown} was found, so the "

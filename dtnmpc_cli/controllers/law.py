@@ -405,8 +405,7 @@ class CompiledLaw:
                     u_eq = self.u_d
                 else:
                     w = self.settings.nominal_references(self.plant)
-                    eq = find_equilibrium(self.plant, w[0] if self.layout.m == 1 else np.array(w),
-                                          x0=self.settings.x0)
+                    eq = find_equilibrium(self.plant, w, x0=self.settings.x0)
                     if self.layout.m == 1:
                         u_eq = math.nan if eq is None else float(eq[1])
                     else:
