@@ -357,8 +357,8 @@ def _check_output_names(m, states: tuple, outputs: tuple, file: str) -> None:
     by_name = {s.name: s for s in states}
     for i, (name, h_i) in enumerate(zip(m.output_names, outputs)):
         key = "model.output" if not m.is_mimo else f"model.outputs[{i}]"
-        if m.is_mimo and m.outputs is None:
-            continue  # the default names: a bare state's own name, else y<i>
+        if (m.outputs is None) if m.is_mimo else ("output" not in m.model_fields_set):
+            continue  # a name the file did not give (a bare state's own, y<i>, or y): not the file's mistake
         if name in m.input_names:
             raise SpecError(f"the output name {name!r} is an input's name: the output would be labelled, "
                             "and get the unit of, the input; give it a name of its own", file=file, key=key)

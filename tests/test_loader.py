@@ -669,3 +669,15 @@ def test_pydantic_messages_speak_of_the_value_and_hint_the_other_form(old, new, 
         plant_from_text(GOOD.replace(old, new))
     text = str(err.value.format({}))
     assert key in text and words in text and "Input should be" not in text
+
+
+def test_a_default_output_name_is_not_the_files_mistake():
+    """A state named y with the output left unnamed (its default name is y): accepted, as before;
+    naming the output y while h is another state is refused. Found by the renaming property test."""
+    text = GOOD.replace('states = ["x1", "x2"]', 'states = ["x1", "y"]').replace(
+        'f = ["x2", "-k*x1 - x2"]', 'f = ["y", "-k*x1 - y"]')
+    plant, _ = plant_from_text(text)
+    assert plant.output_names == ("y",)
+    with pytest.raises(SpecError) as err:
+        plant_from_text(text.replace('h = "x1"', 'h = "x1"\noutput = "y"'))
+    assert err.value.key == "model.output"
